@@ -1,0 +1,218 @@
+//! The drone side of the simulated graph: the identified AR.Drone 2.0 thrust → altitude model of the
+//! paper (sec. 3.1) with seeded Gaussian process and measurement noise.
+//!
+//! - [`Plant`]: the pure model (no I/O), stepped once per sample period.
+//! - [`node`]: the plant process: publishes y(k) at Ts on absolute deadlines (real time) or
+//!   as fast as the graph acknowledges each tick (lockstep), and applies the commands it receives.
+
+pub mod node;
+
+use althold_services::config::{ModelConfig, PlantConfig};
+use althold_services::sample::Measurement;
+use anyhow::Result;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// The thrust limits of the AR.Drone `gaz` command.
+pub const U_MIN: f64 = -1.0;
+pub const U_MAX: f64 = 1.0;
+
+/// One output sample of the plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Output {
+    /// y(k) = C x(k) + v(k).
+    pub y_m: f64,
+    /// C x(k), the noise-free altitude.
+    pub y_true_m: f64,
+}
+
+/// x(k) = A x(k−1) + B u + Γ w(k−1), y(k) = C x(k) + v(k), with u the command held during
+/// the last period (the plant's own one-step hold).
+#[derive(Debug, Clone)]
+pub struct Plant {
+    n: usize,
+    m: usize,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    gamma: Vec<f64>,
+    sd_w: Vec<f64>,
+    sd_v: f64,
+    noise: bool,
+    x: Vec<f64>,
+    scratch: Vec<f64>,
+    w: Vec<f64>,
+    rng: ChaCha8Rng,
+    u_held: f64,
+    held_seq: u64,
+}
+
+impl Plant {
+    pub fn new(model: &ModelConfig, plant: &PlantConfig, seed: u64) -> Result<Plant> {
+        model.validate()?;
+        let n = model.order();
+        let m = model.sigma2_w.len();
+        let mut x = vec![0.0; n];
+        x[0] = plant.y0_m;
+        Ok(Plant {
+            n,
+            m,
+            a: model.a.iter().flatten().copied().collect(),
+            b: model.b.clone(),
+            c: model.c.clone(),
+            gamma: model.gamma.iter().flatten().copied().collect(),
+            sd_w: model.sigma2_w.iter().map(|v| v.sqrt()).collect(),
+            sd_v: model.sigma2_v.sqrt(),
+            noise: plant.noise,
+            x,
+            scratch: vec![0.0; n],
+            w: vec![0.0; m],
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            u_held: 0.0,
+            held_seq: althold_services::sample::NO_COMMAND,
+        })
+    }
+
+    fn gauss(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    /// Advances one period: x(k) = A x(k−1) + B u_held + Γ w(k−1).
+    pub fn advance(&mut self) {
+        for j in 0..self.m {
+            self.w[j] = if self.noise {
+                self.sd_w[j] * self.gauss()
+            } else {
+                0.0
+            };
+        }
+        for i in 0..self.n {
+            let mut v = self.b[i] * self.u_held;
+            for j in 0..self.n {
+                v += self.a[i * self.n + j] * self.x[j];
+            }
+            for j in 0..self.m {
+                v += self.gamma[i * self.m + j] * self.w[j];
+            }
+            self.scratch[i] = v;
+        }
+        std::mem::swap(&mut self.x, &mut self.scratch);
+    }
+
+    /// Samples y(k) = C x(k) + v(k).
+    pub fn sample(&mut self) -> Output {
+        let y_true: f64 = self.c.iter().zip(&self.x).map(|(c, x)| c * x).sum();
+        let v = if self.noise {
+            self.sd_v * self.gauss()
+        } else {
+            0.0
+        };
+        Output {
+            y_m: y_true + v,
+            y_true_m: y_true,
+        }
+    }
+
+    /// Holds command `seq` with thrust `u` (saturated to [−1, 1]) from now on. A non-finite thrust
+    /// is refused and the previous command stays in force.
+    pub fn apply(&mut self, seq: u64, u: f64) -> Result<f64, f64> {
+        if !u.is_finite() {
+            return Err(u);
+        }
+        self.u_held = u.clamp(U_MIN, U_MAX);
+        self.held_seq = seq;
+        Ok(self.u_held)
+    }
+
+    /// The thrust currently held and the seq of its command.
+    pub fn held(&self) -> (f64, u64) {
+        (self.u_held, self.held_seq)
+    }
+
+    /// Samples y(k) and packs it with the command that drove x(k).
+    pub fn measurement(&mut self, k: u64, time_ns: u64, drone_id: u32) -> Measurement {
+        let out = self.sample();
+        Measurement {
+            seq: k,
+            time_ns,
+            y_m: out.y_m,
+            y_true_m: out.y_true_m,
+            applied_u: self.u_held,
+            applied_cmd_seq: self.held_seq,
+            drone_id,
+            flags: 0,
+        }
+    }
+
+    pub fn state(&self) -> &[f64] {
+        &self.x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quiet() -> Plant {
+        let plant = PlantConfig {
+            noise: false,
+            ..PlantConfig::default()
+        };
+        Plant::new(&ModelConfig::default(), &plant, 1).unwrap()
+    }
+
+    #[test]
+    fn one_step_hold_and_model() {
+        let mut p = quiet();
+        assert_eq!(p.sample().y_m, 0.0);
+        p.apply(0, 0.5).unwrap();
+        p.advance();
+        // x(1) = A·0 + B·0.5
+        assert!((p.state()[0] - 0.0370 * 0.5).abs() < 1e-15);
+        assert!((p.state()[1] - 0.5699 * 0.5).abs() < 1e-15);
+        assert_eq!(p.held(), (0.5, 0));
+    }
+
+    #[test]
+    fn thrust_saturates_and_nan_is_refused() {
+        let mut p = quiet();
+        assert_eq!(p.apply(1, 7.0), Ok(1.0));
+        assert_eq!(p.apply(2, -7.0), Ok(-1.0));
+        assert!(p.apply(3, f64::NAN).is_err());
+        assert_eq!(p.held(), (-1.0, 2));
+    }
+
+    #[test]
+    fn noise_is_seeded() {
+        let mk = |seed| {
+            let mut p = Plant::new(&ModelConfig::default(), &PlantConfig::default(), seed).unwrap();
+            (0..50)
+                .map(|_| {
+                    p.advance();
+                    p.sample().y_m
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(mk(7), mk(7));
+        assert_ne!(mk(7), mk(8));
+    }
+
+    #[test]
+    fn noise_has_the_configured_variance() {
+        let mut p = Plant::new(&ModelConfig::default(), &PlantConfig::default(), 3).unwrap();
+        let n = 200_000;
+        let v: Vec<f64> = (0..n)
+            .map(|_| {
+                let o = p.sample();
+                o.y_m - o.y_true_m
+            })
+            .collect();
+        let var = v.iter().map(|x| x * x).sum::<f64>() / n as f64;
+        // σ²v = 0.0016; the standard error of a variance estimate is σ² sqrt(2/n).
+        assert!(
+            (var - 0.0016).abs() < 4.0 * 0.0016 * (2.0 / n as f64).sqrt(),
+            "{var}"
+        );
+    }
+}

@@ -1,0 +1,194 @@
+//! The paper's performance indexes (Table 1), computed from what the plant saw and applied:
+//! σ²Δu, σ²[y(k+Ny) − y_r(k)] and σ²φ with φ(k+Ny) = y(k+Ny) − y_r(k) + λΔu(k).
+//!
+//! Index k is the controller's time: u(k) is the command computed from measurement y(k), carried
+//! with `seq = k`. Δu(k) is taken from the thrust the plant *applied* for command k (the plant
+//! echoes it in every measurement), so a command lost on the way counts as a held thrust.
+
+use althold_services::sample::{Command, Measurement, controller_id};
+use serde::Serialize;
+use std::collections::HashMap;
+
+/// The paper's altitude hold requirement, ±0.2 m (sec. 4.1).
+pub const BAND_M: f64 = 0.2;
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SegmentIndexes {
+    pub controller: String,
+    pub from_k: u64,
+    pub to_k: u64,
+    pub samples: u64,
+    pub var_du: f64,
+    pub var_e: f64,
+    pub var_phi: f64,
+    /// Samples k in the segment with |y(k) − y_r(k)| > 0.2 m (measured altitude).
+    pub out_of_band: u64,
+}
+
+fn variance(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n
+}
+
+/// Table 1 per run of consecutive samples with the same controller, over k ≥ `skip`.
+/// `measurements` are the drone-side samples, `commands` the ground-side ones (any order).
+pub fn segments(
+    measurements: &[Measurement],
+    commands: &[Command],
+    ny: usize,
+    lambda: f64,
+    skip: u64,
+) -> Vec<SegmentIndexes> {
+    let Some(max_seq) = measurements.iter().map(|m| m.seq).max() else {
+        return Vec::new();
+    };
+    let len = max_seq as usize + 1;
+    let mut y = vec![f64::NAN; len];
+    let mut applied: HashMap<u64, f64> = HashMap::new();
+    for m in measurements {
+        y[m.seq as usize] = m.y_m;
+        if m.applied_cmd_seq != althold_services::sample::NO_COMMAND {
+            applied.insert(m.applied_cmd_seq, m.applied_u);
+        }
+    }
+    let mut cmd: Vec<Option<&Command>> = vec![None; len];
+    for c in commands {
+        if (c.seq as usize) < len {
+            cmd[c.seq as usize] = Some(c);
+        }
+    }
+    // u_app(k): thrust the plant applied for command k; a command never applied holds the last one.
+    let mut u_app = vec![0.0; len];
+    let mut last = 0.0;
+    for (k, u) in u_app.iter_mut().enumerate() {
+        if let Some(v) = applied.get(&(k as u64)) {
+            last = *v;
+        }
+        *u = last;
+    }
+
+    let mut out: Vec<SegmentIndexes> = Vec::new();
+    let mut current: Option<Segment> = None;
+    for k in (skip as usize).max(1)..len.saturating_sub(ny) {
+        let (Some(c), yk, yk_ny) = (cmd[k], y[k], y[k + ny]) else {
+            continue;
+        };
+        if !(yk.is_finite() && yk_ny.is_finite()) {
+            continue;
+        }
+        if current
+            .as_ref()
+            .is_some_and(|cur| cur.controller != c.controller)
+        {
+            out.extend(current.take().map(Segment::finish));
+        }
+        let cur = current.get_or_insert_with(|| Segment::new(c.controller, k as u64));
+        let du = u_app[k] - u_app[k - 1];
+        let e = yk_ny - c.y_r_m;
+        cur.du.push(du);
+        cur.e.push(e);
+        cur.phi.push(e + lambda * du);
+        if (yk - c.y_r_m).abs() > BAND_M {
+            cur.out_of_band += 1;
+        }
+        cur.to_k = k as u64;
+    }
+    out.extend(current.map(Segment::finish));
+    out
+}
+
+/// Samples of one controller segment, collected before the variances are taken.
+struct Segment {
+    controller: u32,
+    from_k: u64,
+    to_k: u64,
+    du: Vec<f64>,
+    e: Vec<f64>,
+    phi: Vec<f64>,
+    out_of_band: u64,
+}
+
+impl Segment {
+    fn new(controller: u32, from_k: u64) -> Self {
+        Segment {
+            controller,
+            from_k,
+            to_k: from_k,
+            du: Vec::new(),
+            e: Vec::new(),
+            phi: Vec::new(),
+            out_of_band: 0,
+        }
+    }
+
+    fn finish(self) -> SegmentIndexes {
+        SegmentIndexes {
+            controller: controller_id::name(self.controller).to_string(),
+            from_k: self.from_k,
+            to_k: self.to_k,
+            samples: self.du.len() as u64,
+            var_du: variance(&self.du),
+            var_e: variance(&self.e),
+            var_phi: variance(&self.phi),
+            out_of_band: self.out_of_band,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variance_is_population_variance() {
+        assert_eq!(variance(&[1.0, 3.0]), 1.0);
+        assert!(variance(&[]).is_nan());
+    }
+
+    #[test]
+    fn segments_split_at_controller_changes_and_use_applied_thrust() {
+        let n = 40u64;
+        let meas: Vec<Measurement> = (0..n)
+            .map(|k| Measurement {
+                seq: k,
+                y_m: if k == 12 { 1.5 } else { 1.0 },
+                // The plant applied command k−1 at sample k, with thrust 0.1·(k−1) except command 5
+                // which was lost (never echoed).
+                applied_u: 0.1 * (k as f64 - 1.0),
+                applied_cmd_seq: if k == 0 || k == 6 { u64::MAX } else { k - 1 },
+                ..Default::default()
+            })
+            .collect();
+        let cmds: Vec<Command> = (0..n)
+            .map(|k| Command {
+                seq: k,
+                y_r_m: 1.0,
+                controller: if k < 20 {
+                    controller_id::GMVSS
+                } else {
+                    controller_id::P
+                },
+                ..Default::default()
+            })
+            .collect();
+        let s = segments(&meas, &cmds, 5, 2.0, 2);
+        assert_eq!(s.len(), 2);
+        assert_eq!(
+            (s[0].controller.as_str(), s[0].from_k, s[0].to_k),
+            ("gmvss", 2, 19)
+        );
+        assert_eq!(
+            (s[1].controller.as_str(), s[1].from_k, s[1].to_k),
+            ("p", 20, 34)
+        );
+        assert_eq!(s[0].out_of_band, 1, "y(12) = 1.5 is outside ±0.2 m");
+        // Δu is 0.1 everywhere except around the lost command 5: u_app(5) holds 0.4, so Δu(5) = 0
+        // and Δu(6) = 0.2; the variance is not zero.
+        assert!(s[0].var_du > 0.0);
+        assert!(s[1].var_du < 1e-20, "constant increments in the P segment");
+    }
+}

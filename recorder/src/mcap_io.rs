@@ -1,0 +1,286 @@
+//! The MCAP layout of an althold recording, and reading one back.
+//!
+//! One channel per service, topic = service name, JSON-encoded messages with a JSON Schema, so
+//! Foxglove plots every field and the Python `mcap` reader decodes them. A message is the sample's
+//! payload fields plus `sent_ns` and `publisher` from its per-hop stamp. log_time is the graph time
+//! the copy was published (stamp), publish_time the sample's origin time.
+//!
+//! Metadata records: `althold` (mode, seed, versions, the effective config as TOML) at the start and
+//! `recorder` (per-channel counts) at the end.
+
+use althold_services::config::GraphConfig;
+use althold_services::names;
+use althold_services::sample::{Command, Measurement, Reference, Role, Stamp, Status};
+use anyhow::{Context, Result, anyhow, bail};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// File name of the recording inside a run directory.
+pub const RECORDING_FILE: &str = "recording.mcap";
+
+/// What a channel carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    Measurement,
+    Command,
+    Reference,
+    StepDone,
+    Status,
+}
+
+impl Kind {
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            Kind::Measurement => "althold.Measurement",
+            Kind::Command => "althold.Command",
+            Kind::Reference => "althold.Reference",
+            Kind::StepDone => "althold.StepDone",
+            Kind::Status => "althold.Status",
+        }
+    }
+
+    /// (field, JSON type, description) of the payload.
+    fn fields(self) -> &'static [(&'static str, &'static str, &'static str)] {
+        match self {
+            Kind::Measurement => &[
+                ("seq", "integer", "sample index k"),
+                ("time_ns", "integer", "graph time y(k) was sampled [ns]"),
+                ("y_m", "number", "measured altitude y(k) [m]"),
+                (
+                    "y_true_m",
+                    "number",
+                    "true altitude [m] (null when unknown)",
+                ),
+                (
+                    "applied_u",
+                    "number",
+                    "thrust that drove x(k), after saturation",
+                ),
+                ("applied_cmd_seq", "integer", "seq of the command applied"),
+                ("drone_id", "integer", "drone id"),
+                ("flags", "integer", "flags"),
+            ],
+            Kind::Command => &[
+                ("seq", "integer", "k of the measurement answered"),
+                (
+                    "meas_time_ns",
+                    "integer",
+                    "origin time of that measurement [ns]",
+                ),
+                ("u", "number", "thrust u(k) in [-1, 1]"),
+                ("du", "number", "increment du(k)"),
+                ("y_r_m", "number", "reference y_r(k) [m]"),
+                ("controller", "integer", "1 = p, 2 = gmvss, 3 = openloop"),
+                ("drone_id", "integer", "drone id"),
+            ],
+            Kind::Reference => &[
+                ("seq", "integer", "reference update number"),
+                ("y_r_m", "number", "reference [m]"),
+                ("drone_id", "integer", "drone id"),
+                ("_reserved", "integer", "reserved"),
+            ],
+            Kind::StepDone => &[
+                ("tick", "integer", "lockstep tick acknowledged"),
+                ("time_ns", "integer", "graph time of the tick [ns]"),
+            ],
+            Kind::Status => &[
+                ("wall_ns", "integer", "monotonic clock [ns]"),
+                ("processed", "integer", "samples handled"),
+                ("rejected", "integer", "samples rejected"),
+                ("pid", "integer", "process id"),
+                (
+                    "role",
+                    "integer",
+                    "1 plant, 2 link, 3 controller, 4 recorder",
+                ),
+                (
+                    "state",
+                    "integer",
+                    "0 starting, 1 ready, 2 running, 3 finished, 4 stopping",
+                ),
+                ("drone_id", "integer", "drone id"),
+            ],
+        }
+    }
+
+    /// The JSON Schema of a recorded message of this kind.
+    pub fn json_schema(self) -> String {
+        let mut props = serde_json::Map::new();
+        for (name, ty, desc) in self.fields() {
+            let ty = if *name == "y_true_m" {
+                serde_json::json!(["number", "null"])
+            } else {
+                serde_json::json!(ty)
+            };
+            props.insert(
+                (*name).into(),
+                serde_json::json!({"type": ty, "description": desc}),
+            );
+        }
+        props.insert(
+            "sent_ns".into(),
+            serde_json::json!({"type": "integer", "description": "graph time this copy was published [ns]"}),
+        );
+        props.insert(
+            "publisher".into(),
+            serde_json::json!({"type": "string", "description": "role of the publisher"}),
+        );
+        let required: Vec<&str> = self.fields().iter().map(|f| f.0).collect();
+        serde_json::json!({
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": self.schema_name(),
+            "type": "object",
+            "properties": props,
+            "required": required,
+        })
+        .to_string()
+    }
+}
+
+/// The channels of drone `id`, in the fixed order the recorder writes them.
+pub fn channels(id: u32) -> Vec<(String, Kind)> {
+    vec![
+        (names::drone_measurement(id), Kind::Measurement),
+        (names::gnc_measurement(id), Kind::Measurement),
+        (names::gnc_command(id), Kind::Command),
+        (names::drone_command(id), Kind::Command),
+        (names::gnc_reference(id), Kind::Reference),
+        (names::sim_step(id), Kind::StepDone),
+        (names::STATUS.to_string(), Kind::Status),
+    ]
+}
+
+#[derive(Serialize)]
+struct Envelope<'a, T: Serialize> {
+    #[serde(flatten)]
+    sample: &'a T,
+    sent_ns: u64,
+    publisher: &'static str,
+}
+
+/// The JSON message of one recorded sample.
+pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
+    let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
+    // Serializing plain numeric structs to a Vec cannot fail.
+    serde_json::to_vec(&Envelope {
+        sample,
+        sent_ns: stamp.sent_ns,
+        publisher,
+    })
+    .unwrap_or_default()
+}
+
+#[derive(Deserialize)]
+struct OwnedEnvelope<T> {
+    #[serde(flatten)]
+    sample: T,
+    sent_ns: u64,
+}
+
+/// Decodes a recorded message into its send time and payload.
+pub fn decode<T: DeserializeOwned>(data: &[u8]) -> Result<(u64, T)> {
+    let env: OwnedEnvelope<T> = serde_json::from_slice(data).context("bad recorded message")?;
+    Ok((env.sent_ns, env.sample))
+}
+
+/// A recording read back into memory.
+#[derive(Debug, Default)]
+pub struct Recording {
+    /// The `althold` metadata record (mode, seed, config, …).
+    pub meta: BTreeMap<String, String>,
+    /// The `recorder` metadata record written when the file was closed; empty if it was cut short.
+    pub recorder_meta: BTreeMap<String, String>,
+    /// Messages per topic.
+    pub counts: BTreeMap<String, u64>,
+    /// `drone/<id>/measurement`: (sent_ns, sample).
+    pub drone_measurements: Vec<(u64, Measurement)>,
+    pub gnc_measurements: Vec<(u64, Measurement)>,
+    pub gnc_commands: Vec<(u64, Command)>,
+    pub drone_commands: Vec<(u64, Command)>,
+    pub references: Vec<(u64, Reference)>,
+    pub statuses: Vec<(u64, Status)>,
+    /// The file ended without its summary (recorder killed): data up to the last complete chunk.
+    pub truncated: bool,
+}
+
+impl Recording {
+    pub fn config(&self) -> Result<GraphConfig> {
+        let text = self
+            .meta
+            .get("config")
+            .ok_or_else(|| anyhow!("the recording has no althold config metadata"))?;
+        GraphConfig::from_toml(text).context("config stored in the recording")
+    }
+}
+
+/// Resolves a run directory (or a direct path to an .mcap file) to the recording file.
+pub fn recording_path(run: &Path) -> Result<std::path::PathBuf> {
+    if run.is_dir() {
+        let p = run.join(RECORDING_FILE);
+        if !p.exists() {
+            bail!("{} has no {RECORDING_FILE}", run.display());
+        }
+        Ok(p)
+    } else if run.exists() {
+        Ok(run.to_path_buf())
+    } else {
+        bail!("no run at {}", run.display())
+    }
+}
+
+/// Reads a whole recording. A file cut short (no footer) is read up to its last complete record.
+pub fn read(run: &Path) -> Result<Recording> {
+    let path = recording_path(run)?;
+    let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut rec = Recording::default();
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
+    let reader = mcap::read::ChunkFlattener::new_with_options(&buf, options)
+        .with_context(|| format!("{} is not an MCAP file", path.display()))?;
+    let mut saw_footer = false;
+    for record in reader {
+        let record = match record {
+            Ok(r) => r,
+            Err(_) => {
+                rec.truncated = true;
+                break;
+            }
+        };
+        use mcap::records::Record;
+        match record {
+            Record::Channel(c) => {
+                topics.insert(c.id, c.topic.clone());
+            }
+            Record::Metadata(m) if m.name == "althold" => rec.meta = m.metadata,
+            Record::Metadata(m) if m.name == "recorder" => rec.recorder_meta = m.metadata,
+            Record::Footer(_) => saw_footer = true,
+            Record::Message { header, data } => {
+                let Some(topic) = topics.get(&header.channel_id) else {
+                    continue;
+                };
+                *rec.counts.entry(topic.clone()).or_default() += 1;
+                let kind = topic.rsplit('/').next().unwrap_or("");
+                match (topic.split('/').next(), kind) {
+                    (Some("drone"), "measurement") => {
+                        rec.drone_measurements.push(decode(&data)?);
+                    }
+                    (Some("gnc"), "measurement") => {
+                        rec.gnc_measurements.push(decode(&data)?);
+                    }
+                    (Some("gnc"), "command") => rec.gnc_commands.push(decode(&data)?),
+                    (Some("drone"), "command") => rec.drone_commands.push(decode(&data)?),
+                    (Some("gnc"), "reference") => rec.references.push(decode(&data)?),
+                    (Some("graph"), "status") => rec.statuses.push(decode(&data)?),
+                    _ => {}
+                }
+            }
+            _ => {}
+        }
+    }
+    if !saw_footer {
+        rec.truncated = true;
+    }
+    Ok(rec)
+}

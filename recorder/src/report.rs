@@ -1,0 +1,166 @@
+//! `althold report`: the paper's Table 1 per controller segment, band violations, the plant's period
+//! jitter and what each channel carried, from one recording.
+
+use crate::indexes::{self, SegmentIndexes};
+use crate::mcap_io::Recording;
+use althold_services::sample::Measurement;
+use anyhow::Result;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Jitter {
+    /// Sample periods measured (consecutive plant samples).
+    pub periods: u64,
+    pub mean_period_ms: f64,
+    pub p50_abs_us: f64,
+    pub p99_abs_us: f64,
+    pub max_abs_us: f64,
+    /// Periods longer than 1.5 Ts (a tick came late).
+    pub missed: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelCount {
+    pub recorded: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub mode: String,
+    pub seed: String,
+    pub ny: usize,
+    pub lambda: f64,
+    pub skip: u64,
+    pub loop_delay_samples: u64,
+    pub segments: Vec<SegmentIndexes>,
+    /// Plant samples published (max seq + 1) and recorded.
+    pub plant_samples_published: u64,
+    pub plant_samples_recorded: u64,
+    pub jitter: Option<Jitter>,
+    pub channels: BTreeMap<String, ChannelCount>,
+    /// The file ended without its summary: the recorder was killed; data up to the last chunk.
+    pub truncated: bool,
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let idx = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[idx.min(sorted.len() - 1)]
+}
+
+/// Period jitter of the plant: |t(k) − t(k−1) − Ts| over consecutive samples.
+pub fn jitter(measurements: &[Measurement], ts_ns: u64) -> Option<Jitter> {
+    let mut by_seq: Vec<(u64, u64)> = measurements.iter().map(|m| (m.seq, m.time_ns)).collect();
+    by_seq.sort_unstable();
+    let mut abs = Vec::new();
+    let mut sum = 0.0;
+    let mut missed = 0;
+    for w in by_seq.windows(2) {
+        if w[1].0 != w[0].0 + 1 {
+            continue;
+        }
+        let period = w[1].1 as f64 - w[0].1 as f64;
+        sum += period;
+        if period > 1.5 * ts_ns as f64 {
+            missed += 1;
+        }
+        abs.push((period - ts_ns as f64).abs() / 1e3);
+    }
+    if abs.is_empty() {
+        return None;
+    }
+    let n = abs.len();
+    abs.sort_by(f64::total_cmp);
+    Some(Jitter {
+        periods: n as u64,
+        mean_period_ms: sum / n as f64 / 1e6,
+        p50_abs_us: percentile(&abs, 0.5),
+        p99_abs_us: percentile(&abs, 0.99),
+        max_abs_us: abs[n - 1],
+        missed,
+    })
+}
+
+pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
+    let cfg = rec.config()?;
+    let ny = cfg.controller.gmvss.ny;
+    let lambda = cfg.controller.gmvss.lambda;
+    let meas: Vec<Measurement> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+    let cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    let segments = indexes::segments(&meas, &cmds, ny, lambda, skip);
+    let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
+    Ok(Report {
+        mode: rec.meta.get("mode").cloned().unwrap_or_default(),
+        seed: rec.meta.get("seed").cloned().unwrap_or_default(),
+        ny,
+        lambda,
+        skip,
+        loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
+        segments,
+        plant_samples_published: published,
+        plant_samples_recorded: meas.len() as u64,
+        jitter: jitter(&meas, cfg.model.ts_ns()),
+        channels: rec
+            .counts
+            .iter()
+            .map(|(k, v)| (k.clone(), ChannelCount { recorded: *v }))
+            .collect(),
+        truncated: rec.truncated,
+    })
+}
+
+pub fn render(r: &Report) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "run: {} mode, seed {}, Ny = {}, lambda = {}, loop delay d = {} samples, indexes over k >= {}",
+        r.mode, r.seed, r.ny, r.lambda, r.loop_delay_samples, r.skip
+    );
+    if r.truncated {
+        let _ = writeln!(
+            s,
+            "WARNING: the recording was cut short (recorder killed?): read up to its last complete chunk"
+        );
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "{:<10} {:>7} {:>7} {:>12} {:>16} {:>14} {:>12}",
+        "controller", "from_k", "to_k", "var(du)", "var(y(k+Ny)-yr)", "var(phi)", "out of band"
+    );
+    for g in &r.segments {
+        let _ = writeln!(
+            s,
+            "{:<10} {:>7} {:>7} {:>12.5e} {:>16.5e} {:>14.5e} {:>12}",
+            g.controller, g.from_k, g.to_k, g.var_du, g.var_e, g.var_phi, g.out_of_band
+        );
+    }
+    if r.segments.is_empty() {
+        let _ = writeln!(
+            s,
+            "(no complete segment: the run is shorter than skip + Ny samples)"
+        );
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "plant samples: {} published, {} recorded",
+        r.plant_samples_published, r.plant_samples_recorded
+    );
+    if let Some(j) = &r.jitter {
+        let _ = writeln!(
+            s,
+            "plant period: mean {:.4} ms, |jitter| p50 {:.1} us, p99 {:.1} us, max {:.1} us, {} late periods",
+            j.mean_period_ms, j.p50_abs_us, j.p99_abs_us, j.max_abs_us, j.missed
+        );
+    }
+    let _ = writeln!(s, "channels:");
+    for (topic, c) in &r.channels {
+        let _ = writeln!(s, "  {topic:<24} {:>8} messages", c.recorded);
+    }
+    s
+}

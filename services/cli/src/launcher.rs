@@ -1,0 +1,367 @@
+//! `althold up`: starts every process of the graph as a child, streams their logs with a prefix,
+//! and stops them all — on Ctrl-C/SIGTERM, at the end of `--duration`, when a lockstep run is done,
+//! or when a child dies — leaving no process and no iceoryx2 resource behind.
+//!
+//! Stop order: the plant first (no new samples), then link and controller, then the recorder, which
+//! drains what is still queued before it closes the file. Children run in their own process group
+//! (so a terminal Ctrl-C reaches only the launcher, which orders the shutdown) and get SIGTERM from
+//! the kernel if the launcher itself dies (PR_SET_PDEATHSIG).
+
+use althold_services::config::GraphConfig;
+use althold_services::names;
+use althold_services::ports;
+use althold_services::sample::{Role, Status, state};
+use anyhow::{Context, Result, bail};
+use core::time::Duration;
+use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::Instant;
+
+/// What `up` runs.
+#[derive(Debug, Clone)]
+pub struct UpOptions {
+    pub config: GraphConfig,
+    pub lockstep: bool,
+    pub steps: Option<u64>,
+    pub duration: Option<Duration>,
+    pub record_dir: PathBuf,
+}
+
+struct Proc {
+    role: Role,
+    child: Child,
+    status: Option<ExitStatus>,
+    asked_to_stop: bool,
+}
+
+impl Proc {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none()
+            && let Ok(Some(s)) = self.child.try_wait()
+        {
+            self.status = Some(s);
+        }
+        self.status
+    }
+
+    fn signal(&mut self, sig: i32) {
+        if self.poll().is_none() {
+            // SAFETY: plain kill(2) on our own child's pid, which we have not reaped yet.
+            unsafe { libc::kill(self.child.id() as i32, sig) };
+        }
+    }
+}
+
+fn forward_logs<R: std::io::Read + Send + 'static>(role: Role, stream: R) {
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines() {
+            let Ok(line) = line else { break };
+            eprintln!("[{:<10}] {line}", role.name());
+        }
+    });
+}
+
+fn spawn(role: Role, args: &[String]) -> Result<Proc> {
+    let exe = std::env::current_exe().context("cannot find the althold executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("node")
+        .arg(role.name())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0);
+    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let mut child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start the {} process", role.name()))?;
+    if let Some(out) = child.stdout.take() {
+        forward_logs(role, out);
+    }
+    if let Some(err) = child.stderr.take() {
+        forward_logs(role, err);
+    }
+    Ok(Proc {
+        role,
+        child,
+        status: None,
+        asked_to_stop: false,
+    })
+}
+
+/// Why the run ended.
+#[derive(Debug)]
+enum End {
+    Finished,
+    Duration,
+    Signal,
+    ChildDied(Role, ExitStatus),
+}
+
+fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if procs
+            .iter_mut()
+            .filter(|p| roles.contains(&p.role))
+            .all(|p| p.poll().is_some())
+        {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
+    for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
+        p.asked_to_stop = true;
+        p.signal(libc::SIGTERM);
+    }
+    wait_all(procs, roles, timeout);
+    for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
+        if p.poll().is_none() {
+            tracing::warn!(
+                "{} did not stop within {:?}: killing it",
+                p.role.name(),
+                timeout
+            );
+            p.signal(libc::SIGKILL);
+            let _ = p.child.wait().map(|s| p.status = Some(s));
+        }
+    }
+}
+
+/// Runs the graph; returns the process exit code.
+pub fn up(opts: &UpOptions) -> Result<i32> {
+    let cfg = &opts.config;
+    let graph = cfg.graph.name.clone();
+    let id = cfg.graph.drone_id;
+    let cleanup = althold_services::node::cleanup_dead_nodes(&graph)?;
+    if cleanup.removed > 0 {
+        tracing::info!(
+            "removed the resources of {} dead process(es) of graph {graph:?}",
+            cleanup.removed
+        );
+    }
+    if cleanup.alive > 0 {
+        bail!(
+            "a graph named {graph:?} is already running ({} live processes); stop it first or pick \
+             another name with --name",
+            cleanup.alive
+        );
+    }
+
+    std::fs::create_dir_all(&opts.record_dir)
+        .with_context(|| format!("cannot create {}", opts.record_dir.display()))?;
+    let recording = opts
+        .record_dir
+        .join(althold_recorder::mcap_io::RECORDING_FILE);
+    if recording.exists() {
+        bail!(
+            "{} already holds a recording; choose another --record directory",
+            opts.record_dir.display()
+        );
+    }
+    let config_path = opts.record_dir.join("config.toml");
+    std::fs::write(&config_path, cfg.to_toml())
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+
+    let node = althold_services::node::create(&graph, Role::Launcher, id)?;
+    let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
+
+    let mut common = vec!["--config".to_string(), path_arg(&config_path)];
+    if opts.lockstep {
+        common.push("--lockstep".into());
+    }
+    let mut procs = Vec::new();
+    let spawn_all = |procs: &mut Vec<Proc>| -> Result<()> {
+        let mut rec_args = common.clone();
+        rec_args.extend(["--output".into(), path_arg(&recording)]);
+        if let Some(n) = opts.steps {
+            rec_args.extend(["--steps".into(), n.to_string()]);
+        }
+        procs.push(spawn(Role::Recorder, &rec_args)?);
+        procs.push(spawn(Role::Controller, &common)?);
+        procs.push(spawn(Role::Link, &common)?);
+        let mut plant_args = common.clone();
+        plant_args.extend(["--wait-for".into(), "link,controller,recorder".into()]);
+        if let Some(n) = opts.steps {
+            plant_args.extend(["--steps".into(), n.to_string()]);
+        }
+        procs.push(spawn(Role::Plant, &plant_args)?);
+        Ok(())
+    };
+    if let Err(e) = spawn_all(&mut procs) {
+        stop(&mut procs, &Role::ALL, Duration::from_secs(2));
+        return Err(e);
+    }
+    tracing::info!(
+        "graph {graph:?} starting: {} mode, controller {}, recording to {}",
+        if opts.lockstep {
+            "lockstep"
+        } else {
+            "real-time"
+        },
+        cfg.controller.kind,
+        recording.display()
+    );
+
+    let mut running_since: Option<Instant> = None;
+    let end = loop {
+        if node.wait(Duration::from_millis(10)).is_err() {
+            break End::Signal;
+        }
+        let _ = status_rx.drain(|_, s| {
+            if s.role == Role::Plant as u32 && s.state == state::RUNNING && running_since.is_none()
+            {
+                running_since = Some(Instant::now());
+                tracing::info!("graph connected: plant running");
+            }
+        });
+        if let (Some(d), Some(t)) = (opts.duration, running_since)
+            && t.elapsed() >= d
+        {
+            break End::Duration;
+        }
+        // With --steps the plant exits 0 when done and the recorder exits 0 once it has seen that
+        // (either may be noticed first); any other exit is a failure.
+        let finishing = |p: &Proc, s: ExitStatus| {
+            opts.steps.is_some() && s.success() && matches!(p.role, Role::Plant | Role::Recorder)
+        };
+        let mut died = None;
+        let mut finished = false;
+        for p in procs.iter_mut() {
+            if let Some(s) = p.poll() {
+                if finishing(p, s) {
+                    finished = true;
+                } else if died.is_none() {
+                    died = Some((p.role, s));
+                }
+            }
+        }
+        if let Some((role, s)) = died {
+            break End::ChildDied(role, s);
+        }
+        if finished {
+            break End::Finished;
+        }
+    };
+
+    match &end {
+        End::Finished => {
+            // The recorder closes its file by itself once it saw the plant finish.
+            wait_all(
+                &mut procs,
+                &[Role::Plant, Role::Recorder],
+                Duration::from_secs(60),
+            );
+            stop(
+                &mut procs,
+                &[Role::Link, Role::Controller],
+                Duration::from_secs(2),
+            );
+            stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
+        }
+        _ => {
+            stop(&mut procs, &[Role::Plant], Duration::from_secs(1));
+            stop(
+                &mut procs,
+                &[Role::Link, Role::Controller],
+                Duration::from_secs(1),
+            );
+            stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
+        }
+    }
+    drop(status_rx);
+    drop(node);
+    match althold_services::node::remove_graph_resources(&graph) {
+        Ok(true) => {}
+        Ok(false) => tracing::warn!("graph {graph:?} still has live processes: left its resources"),
+        Err(e) => tracing::warn!("cleanup of graph {graph:?}: {e:#}"),
+    }
+
+    let mut code = 0;
+    if let End::ChildDied(role, s) = &end {
+        tracing::error!(
+            "the {} process exited unexpectedly ({s}); stopped the graph",
+            role.name()
+        );
+        code = 1;
+    }
+    for p in &procs {
+        match p.status {
+            Some(s) if s.success() => {}
+            Some(s) => {
+                if !matches!(&end, End::ChildDied(r, _) if *r == p.role) {
+                    tracing::error!("the {} process ended with {s}", p.role.name());
+                }
+                code = 1;
+            }
+            None => code = 1,
+        }
+    }
+    let why = match end {
+        End::Finished => "run finished",
+        End::Duration => "duration reached",
+        End::Signal => "stopped by signal",
+        End::ChildDied(..) => "a process died",
+    };
+    tracing::info!(
+        "{why}; recording in {} (read it with: althold report {})",
+        opts.record_dir.display(),
+        opts.record_dir.display()
+    );
+    Ok(code)
+}
+
+fn path_arg(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+/// `runs/<UTC timestamp>`, e.g. `runs/20261214-153012`.
+pub fn default_record_dir() -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    let (y, m, d) = civil_from_days(days as i64);
+    PathBuf::from("runs").join(format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    ))
+}
+
+/// Days since 1970-01-01 → (year, month, day), proleptic Gregorian (H. Hinnant's algorithm).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    (y, m, d)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn civil_dates() {
+        assert_eq!(super::civil_from_days(0), (1970, 1, 1));
+        assert_eq!(super::civil_from_days(20_801), (2026, 12, 14));
+        assert_eq!(super::civil_from_days(11_016), (2000, 2, 29));
+    }
+}

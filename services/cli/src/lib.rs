@@ -1,0 +1,6 @@
+//! The `althold` command: launches and supervises the graph (`up`), and the tools around it
+//! (`design`, `report`, `config`). Each process of the graph is this same binary started as
+//! `althold node <role>`, so one build gives every process the same iceoryx2 version.
+
+pub mod launcher;
+pub mod sim;

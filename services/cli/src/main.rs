@@ -1,0 +1,311 @@
+//! `althold`: run a networked altitude-hold autopilot (paper: "Predictive Minimum Variance Control:
+//! a Case Study on Wireless Altitude Hold Autopilot") as a graph of processes over iceoryx2.
+
+use althold::launcher::{self, UpOptions};
+use althold::sim;
+use althold_services::config::{CONTROLLER_KINDS, DEFAULT_TOML, GraphConfig};
+use althold_services::runtime::NodeArgs;
+use althold_services::sample::Role;
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "althold",
+    version,
+    about = "Networked altitude-hold autopilot: plant, link, P/GMVSS controller and recorder as processes over iceoryx2",
+    long_about = "althold runs the altitude-hold loop of a quadcopter as a graph of processes that exchange \
+samples over iceoryx2 shared memory: a simulated AR.Drone 2.0 plant, a link that delays measurements and \
+commands like the paper's Wi-Fi (d = 6 samples, 0.39 s), a controller (the P baseline or GMVSS), and a \
+recorder that writes every sample to MCAP.\n\nStart with `althold up` (real time, GMVSS, until Ctrl-C) or \
+`althold up --lockstep --steps 3000` (simulated time, as fast as possible), then `althold report RUN_DIR`."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Launch the whole graph and supervise it until Ctrl-C, --duration, or the end of --steps
+    Up(UpArgs),
+    /// Print the GMVSS design of a config: L, F, the R(q^-1) coefficients and a closed-loop check
+    Design(DesignArgs),
+    /// Print the paper's Table 1 indexes per controller segment of a recording
+    Report(ReportArgs),
+    /// Print the default config file (every key, with comments)
+    Config,
+    /// The AR.Drone 2.0 UDP gateway: not implemented yet (placeholder crate)
+    #[command(long_about = althold_drone_gateway::STATUS)]
+    Gateway,
+    /// Run one process of the graph (started by `althold up`; not for direct use)
+    #[command(hide = true)]
+    Node(NodeCmd),
+}
+
+#[derive(Args)]
+struct UpArgs {
+    /// Graph config file (TOML); without it the embedded default is used (see `althold config`)
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Controller to run (overrides controller.kind)
+    #[arg(long, value_parser = CONTROLLER_KINDS)]
+    controller: Option<String>,
+    /// Stop after this long in real time once the graph is connected, e.g. 30s, 2m
+    #[arg(long, value_name = "D")]
+    duration: Option<String>,
+    /// Directory for the recording and the effective config [default: runs/<UTC timestamp>]
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+    /// Seed of all noise (overrides graph.seed)
+    #[arg(long, value_name = "S")]
+    seed: Option<u64>,
+    /// Simulated time: run as fast as the graph allows (needs --steps); same seed => same recording
+    #[arg(long, requires = "steps")]
+    lockstep: bool,
+    /// Number of plant samples to run, then stop (exit 0)
+    #[arg(long, value_name = "N")]
+    steps: Option<u64>,
+    /// Graph name, i.e. the iceoryx2 prefix (overrides graph.name); graphs with different names are isolated
+    #[arg(long, value_name = "NAME")]
+    name: Option<String>,
+    /// Fly a real AR.Drone 2.0 at HOST instead of the simulated plant (not implemented yet)
+    #[arg(long, value_name = "HOST")]
+    drone: Option<String>,
+}
+
+#[derive(Args)]
+struct DesignArgs {
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Machine-readable output: {"L":[..],"F":[..],"R":[..],"Ny":..,"lambda":..}
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ReportArgs {
+    /// Run directory (from `althold up --record`) or an .mcap file
+    run: PathBuf,
+    /// Ignore samples k < K (the transient), as the paper's indexes do
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    skip: u64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct NodeCmd {
+    /// plant | link | controller | recorder | gateway
+    role: String,
+    #[arg(long)]
+    config: PathBuf,
+    #[arg(long)]
+    lockstep: bool,
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Comma-separated roles the plant waits for before its first sample
+    #[arg(long, value_delimiter = ',')]
+    wait_for: Vec<String>,
+    #[arg(long)]
+    output: Option<PathBuf>,
+}
+
+fn load_config(path: Option<&PathBuf>) -> Result<GraphConfig> {
+    match path {
+        Some(p) => GraphConfig::from_file(p),
+        None => Ok(GraphConfig::default()),
+    }
+}
+
+fn init_logging(child: bool) {
+    let level = match std::env::var("ALTHOLD_LOG").as_deref() {
+        Ok("trace") => tracing::Level::TRACE,
+        Ok("debug") => tracing::Level::DEBUG,
+        Ok("warn") => tracing::Level::WARN,
+        Ok("error") => tracing::Level::ERROR,
+        _ => tracing::Level::INFO,
+    };
+    let builder = tracing_subscriber::fmt()
+        .with_max_level(level)
+        .with_writer(std::io::stderr)
+        .with_target(false);
+    // Children's lines get the launcher's prefix and time is the launcher's business.
+    if child {
+        builder.without_time().with_ansi(false).init();
+    } else {
+        builder.init();
+    }
+}
+
+fn up(a: UpArgs) -> Result<i32> {
+    if let Some(host) = a.drone {
+        bail!(
+            "--drone {host}: {} (the simulated graph runs without --drone)",
+            althold_drone_gateway::STATUS
+        );
+    }
+    let mut config = load_config(a.config.as_ref())?;
+    if let Some(k) = a.controller {
+        config.controller.kind = k;
+    }
+    if let Some(s) = a.seed {
+        config.graph.seed = s;
+    }
+    if let Some(n) = a.name {
+        config.graph.name = n;
+    }
+    config.validate()?;
+    if a.steps == Some(0) {
+        bail!("--steps must be at least 1");
+    }
+    // Fail before starting anything if the controller cannot be designed.
+    althold_controller_node::build(&config, config.plant.y0_m)?;
+    let duration = a
+        .duration
+        .as_deref()
+        .map(althold_services::clock::parse_duration)
+        .transpose()
+        .context("--duration")?;
+    if a.lockstep && duration.is_some() {
+        bail!("--duration is real time; in lockstep use --steps N");
+    }
+    let opts = UpOptions {
+        config,
+        lockstep: a.lockstep,
+        steps: a.steps,
+        duration,
+        record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
+    };
+    launcher::up(&opts)
+}
+
+fn design(a: DesignArgs) -> Result<i32> {
+    let config = load_config(a.config.as_ref())?;
+    let d = althold_controller_node::gmvss_design(&config)?;
+    let mut gmvss_cfg = config.clone();
+    gmvss_cfg.controller.kind = "gmvss".into();
+    let check = sim::step_check(&gmvss_cfg, 3000)?;
+    if a.json {
+        let v = serde_json::json!({
+            "L": d.l.as_slice(),
+            "F": d.f.as_slice(),
+            "R": d.r,
+            "Ny": d.tuning.ny,
+            "lambda": d.tuning.lambda,
+            "riccati_iterations": d.riccati_iterations,
+            "closed_loop": check,
+        });
+        println!("{v}");
+        return Ok(0);
+    }
+    let fmt = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.6}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!(
+        "GMVSS design: Ny = {}, lambda = {}, Riccati (eq. 11) converged in {} iterations",
+        d.tuning.ny, d.tuning.lambda, d.riccati_iterations
+    );
+    println!(
+        "  Kalman gain       L = Aa S Ca' (Ca S Ca' + R)^-1  (eq. 12) = [{}]",
+        fmt(d.l.as_slice())
+    );
+    println!(
+        "  predictor gain    F = Aa^(Ny-1) L                 (eq. 9)  = [{}]",
+        fmt(d.f.as_slice())
+    );
+    println!(
+        "  state weight      Ca Aa^Ny - Ca F Ca              (eq. 14) = [{}]",
+        fmt(&d.kx)
+    );
+    println!(
+        "  R(q^-1) coefficients r_j = Ca Aa^j Ba, j = 0..{} (eq. 27):",
+        d.tuning.ny - 1
+    );
+    for (i, chunk) in d.r.chunks(5).enumerate() {
+        println!("    r{:<2}.. {}", i * 5, fmt(chunk));
+    }
+    println!(
+        "closed-loop check (noise-free step 0 -> {} m, loop delay d = {}, {} samples): peak {:.4} m at k = {}, final {:.4} m: {}",
+        config.controller.reference_m,
+        check.loop_delay_samples,
+        check.steps,
+        check.peak_m,
+        check.peak_k,
+        check.final_m,
+        if check.settled {
+            "settled on the reference"
+        } else {
+            "NOT settled"
+        }
+    );
+    Ok(0)
+}
+
+fn report(a: ReportArgs) -> Result<i32> {
+    let rec = althold_recorder::mcap_io::read(&a.run)?;
+    let r = althold_recorder::report::build(&rec, a.skip)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        print!("{}", althold_recorder::report::render(&r));
+    }
+    Ok(0)
+}
+
+fn node(a: NodeCmd) -> Result<i32> {
+    let Some(role) = Role::parse(&a.role) else {
+        bail!(
+            "unknown role {:?}: plant, link, controller, recorder or gateway",
+            a.role
+        );
+    };
+    let mut wait_for = Vec::new();
+    for r in &a.wait_for {
+        wait_for.push(Role::parse(r).with_context(|| format!("unknown role {r:?} in --wait-for"))?);
+    }
+    let args = NodeArgs {
+        config: GraphConfig::from_file(&a.config)?,
+        lockstep: a.lockstep,
+        steps: a.steps,
+        wait_for,
+        output: a.output,
+    };
+    match role {
+        Role::Plant => althold_plant_sim::node::run(&args)?,
+        Role::Link => althold_link::node::run(&args)?,
+        Role::Controller => althold_controller_node::run(&args)?,
+        Role::Recorder => althold_recorder::node::run(&args)?,
+        Role::Gateway => bail!("{}", althold_drone_gateway::STATUS),
+        Role::Launcher => bail!("the launcher is `althold up`"),
+    }
+    Ok(0)
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let child = matches!(cli.command, Cmd::Node(_));
+    init_logging(child);
+    let result = match cli.command {
+        Cmd::Up(a) => up(a),
+        Cmd::Design(a) => design(a),
+        Cmd::Report(a) => report(a),
+        Cmd::Config => {
+            print!("{DEFAULT_TOML}");
+            Ok(0)
+        }
+        Cmd::Gateway => Err(anyhow::anyhow!("{}", althold_drone_gateway::STATUS)),
+        Cmd::Node(a) => node(a),
+    };
+    match result {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}

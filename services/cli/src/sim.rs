@@ -1,0 +1,176 @@
+//! The whole simulated graph stepped in one process, with no IPC: the same plant, delay lines and
+//! controller host as the processes, in the same order as lockstep. It is the reference the
+//! multi-process graph must match sample for sample, and what `althold design` uses for its
+//! closed-loop check.
+
+use althold_controller_node::Host;
+use althold_link::DelayLine;
+use althold_plant_sim::Plant;
+use althold_services::config::GraphConfig;
+use althold_services::sample::{Command, Measurement};
+use anyhow::Result;
+
+#[derive(Debug, Clone, Default)]
+pub struct SimRun {
+    /// Drone-side measurements, seq 0..steps.
+    pub measurements: Vec<Measurement>,
+    /// Ground-side commands, in the order the controller produced them.
+    pub commands: Vec<Command>,
+}
+
+/// Runs `steps` plant samples of `cfg` in lockstep order.
+pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
+    let id = cfg.graph.drone_id;
+    let ts = cfg.model.ts_ns();
+    let mut plant = Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?;
+    let mut host = Host::new(cfg)?;
+    let mut down: DelayLine<Measurement> = DelayLine::new(cfg.link.downlink_ns());
+    let mut up: DelayLine<Command> = DelayLine::new(cfg.link.uplink_ns());
+    let mut run = SimRun::default();
+    for k in 0..steps {
+        let t = k * ts;
+        if k > 0 {
+            plant.advance();
+        }
+        let m = plant.measurement(k, t, id);
+        run.measurements.push(m);
+        down.push(t, m);
+        while let Some((_, m)) = down.pop_due(t) {
+            let c = host.answer(&m);
+            run.commands.push(c);
+            up.push(t, c);
+        }
+        while let Some((_, c)) = up.pop_due(t) {
+            let _ = plant.apply(c.seq, c.u);
+        }
+    }
+    Ok(run)
+}
+
+/// Noise-free step response 0 → y_r of the configured loop.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StepCheck {
+    pub controller: String,
+    pub loop_delay_samples: u64,
+    pub steps: u64,
+    pub peak_m: f64,
+    pub peak_k: u64,
+    pub final_m: f64,
+    /// Final value within 2 % of the reference and the last 10 % of the run within ±0.01 m of it.
+    pub settled: bool,
+}
+
+pub fn step_check(cfg: &GraphConfig, steps: u64) -> Result<StepCheck> {
+    let mut quiet = cfg.clone();
+    quiet.plant.noise = false;
+    let run = simulate(&quiet, steps)?;
+    let y: Vec<f64> = run.measurements.iter().map(|m| m.y_true_m).collect();
+    let (peak_k, peak) =
+        y.iter().enumerate().fold(
+            (0, f64::MIN),
+            |acc, (k, v)| if *v > acc.1 { (k, *v) } else { acc },
+        );
+    let final_m = *y.last().unwrap_or(&f64::NAN);
+    let tail = &y[y.len() - y.len() / 10..];
+    let settled_value = tail.iter().all(|v| (v - final_m).abs() < 0.01);
+    let reference = cfg.controller.reference_m;
+    Ok(StepCheck {
+        controller: cfg.controller.kind.clone(),
+        loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
+        steps,
+        peak_m: peak,
+        peak_k: peak_k as u64,
+        final_m,
+        settled: settled_value && (final_m - reference).abs() <= 0.02 * reference.abs().max(1e-9),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use althold_recorder::indexes;
+
+    fn with(kind: &str, seed: u64) -> GraphConfig {
+        let mut c = GraphConfig::default();
+        c.controller.kind = kind.into();
+        c.graph.seed = seed;
+        c
+    }
+
+    /// A step in the command reaches y exactly d = 6 samples later (default config, lockstep order).
+    #[test]
+    fn command_step_reaches_y_after_the_loop_delay() {
+        let mut cfg = with("openloop", 1);
+        cfg.plant.noise = false;
+        cfg.controller.openloop = althold_services::config::OpenLoopConfig {
+            u0: 0.0,
+            u1: 0.5,
+            step_at: 30,
+        };
+        let d = cfg.link.loop_delay_samples(cfg.model.ts_ns());
+        assert_eq!(d, 6);
+        let run = simulate(&cfg, 60).unwrap();
+        let first_moved = run
+            .measurements
+            .iter()
+            .position(|m| m.y_true_m != 0.0)
+            .unwrap() as u64;
+        assert_eq!(first_moved, 30 + d, "u(30) must first show in y(36)");
+        // And the other way: with 10 ms more on the uplink the command misses a tick: d = 7.
+        cfg.link.uplink_delay_ms += 10.0;
+        let run = simulate(&cfg, 60).unwrap();
+        let first_moved = run
+            .measurements
+            .iter()
+            .position(|m| m.y_true_m != 0.0)
+            .unwrap();
+        assert_eq!(first_moved, 37);
+    }
+
+    #[test]
+    fn noise_free_step_responses_match_design_md() {
+        let g = step_check(&with("gmvss", 1), 3000).unwrap();
+        // DESIGN.md: GMVSS peaks ≈ 1.14 m near k ≈ 105 and tracks 1 m.
+        assert!((g.peak_m - 1.14).abs() < 0.02, "{g:?}");
+        assert!((g.peak_k as i64 - 105).abs() <= 10, "{g:?}");
+        assert!(g.settled && (g.final_m - 1.0).abs() < 1e-3, "{g:?}");
+        // P settles ≈ 0.987 m (steady-state error of a type-0 loop).
+        let p = step_check(&with("p", 1), 3000).unwrap();
+        assert!((p.final_m - 0.987).abs() < 0.002, "{p:?}");
+    }
+
+    /// Table 1 of DESIGN.md (mean of seeds 1..5, k ≥ 500, 3000 samples), ±30 %.
+    #[test]
+    fn table_1_in_process() {
+        let expected = [
+            ("gmvss", [1.0e-4, 1.8e-3, 4.3e-3]),
+            ("p", [3.4e-3, 1.7e-3, 8.5e-2]),
+        ];
+        let mut du = [0.0; 2];
+        for (i, (kind, want)) in expected.iter().enumerate() {
+            let mut sum = [0.0; 3];
+            for seed in 1..=5 {
+                let run = simulate(&with(kind, seed), 3000).unwrap();
+                let seg = indexes::segments(&run.measurements, &run.commands, 25, 5.0, 500);
+                assert_eq!(seg.len(), 1);
+                sum[0] += seg[0].var_du / 5.0;
+                sum[1] += seg[0].var_e / 5.0;
+                sum[2] += seg[0].var_phi / 5.0;
+            }
+            for j in 0..3 {
+                let ratio = sum[j] / want[j];
+                assert!(
+                    (0.7..=1.3).contains(&ratio),
+                    "{kind} index {j}: {} vs {}",
+                    sum[j],
+                    want[j]
+                );
+            }
+            du[i] = sum[0];
+        }
+        assert!(
+            du[1] >= 20.0 * du[0],
+            "GMVSS var(du) at least 20x below P's"
+        );
+    }
+}

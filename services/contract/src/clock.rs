@@ -1,0 +1,158 @@
+//! The graph clock. In real time, graph time is CLOCK_MONOTONIC in ns (shared by every process on the
+//! machine); in lockstep it is simulated: the plant's tick k is at k·Ts and every other process takes
+//! its time from the stamps of the samples it receives.
+
+use anyhow::{Result, bail};
+use core::time::Duration;
+use iceoryx2::prelude::{FileDescriptor, FileDescriptorBased, SynchronousMultiplexing};
+
+/// CLOCK_MONOTONIC in nanoseconds.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// A timerfd armed on absolute CLOCK_MONOTONIC deadlines, attachable to an iceoryx2 WaitSet.
+/// The WaitSet's own timeouts go through epoll and round up to whole milliseconds; this one fires
+/// at the deadline to the microsecond, and absolute deadlines never drift.
+#[derive(Debug)]
+pub struct DeadlineTimer {
+    fd: FileDescriptor,
+}
+
+impl DeadlineTimer {
+    pub fn new() -> Result<Self> {
+        // SAFETY: plain syscall; the returned fd is checked below and owned by `FileDescriptor`.
+        let raw = unsafe {
+            libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
+            )
+        };
+        let Some(fd) = FileDescriptor::new(raw) else {
+            bail!("timerfd_create failed: {}", std::io::Error::last_os_error());
+        };
+        Ok(Self { fd })
+    }
+
+    /// Fires once at monotonic time `deadline_ns` (immediately if it is in the past).
+    pub fn arm_at(&self, deadline_ns: u64) -> Result<()> {
+        // A zero it_value disarms the timer, so the earliest deadline we arm is 1 ns.
+        let deadline_ns = deadline_ns.max(1);
+        self.set(deadline_ns)
+    }
+
+    pub fn disarm(&self) -> Result<()> {
+        self.set(0)
+    }
+
+    fn set(&self, deadline_ns: u64) -> Result<()> {
+        let spec = libc::itimerspec {
+            it_interval: libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            },
+            it_value: libc::timespec {
+                tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+                tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+            },
+        };
+        // SAFETY: valid fd owned by self, valid pointers.
+        let rc = unsafe {
+            libc::timerfd_settime(
+                self.raw(),
+                libc::TFD_TIMER_ABSTIME,
+                &spec,
+                core::ptr::null_mut(),
+            )
+        };
+        if rc != 0 {
+            bail!(
+                "timerfd_settime failed: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+        Ok(())
+    }
+
+    /// Consumes the expiration so the fd stops being readable; true if the timer had fired.
+    pub fn clear(&self) -> bool {
+        let mut buf = [0u8; 8];
+        // SAFETY: reading 8 bytes into an 8-byte buffer from our own non-blocking fd.
+        let n = unsafe { libc::read(self.raw(), buf.as_mut_ptr().cast(), 8) };
+        n == 8
+    }
+
+    fn raw(&self) -> i32 {
+        // SAFETY: the fd stays valid for the lifetime of self.
+        unsafe { self.fd.native_handle() }
+    }
+}
+
+impl FileDescriptorBased for DeadlineTimer {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.fd
+    }
+}
+impl SynchronousMultiplexing for DeadlineTimer {}
+
+/// Parses a human duration: `5s`, `250ms`, `2m`, `1h`, `1.5s`, or a bare number of seconds.
+pub fn parse_duration(text: &str) -> Result<Duration> {
+    let t = text.trim();
+    let (num, scale) = if let Some(v) = t.strip_suffix("ms") {
+        (v, 1e-3)
+    } else if let Some(v) = t.strip_suffix("us") {
+        (v, 1e-6)
+    } else if let Some(v) = t.strip_suffix('s') {
+        (v, 1.0)
+    } else if let Some(v) = t.strip_suffix('m') {
+        (v, 60.0)
+    } else if let Some(v) = t.strip_suffix('h') {
+        (v, 3600.0)
+    } else {
+        (t, 1.0)
+    };
+    let value: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| anyhow::anyhow!("invalid duration {text:?}: expected e.g. 5s, 250ms, 2m"))?;
+    if !value.is_finite() || value < 0.0 {
+        bail!("invalid duration {text:?}: must be a non-negative number");
+    }
+    let secs = value * scale;
+    if secs > 1.0e9 {
+        bail!("invalid duration {text:?}: too long");
+    }
+    Ok(Duration::from_secs_f64(secs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_parse() {
+        assert_eq!(parse_duration("5s").unwrap(), Duration::from_secs(5));
+        assert_eq!(parse_duration("250ms").unwrap(), Duration::from_millis(250));
+        assert_eq!(parse_duration("2m").unwrap(), Duration::from_secs(120));
+        assert_eq!(parse_duration("1.5").unwrap(), Duration::from_millis(1500));
+        assert!(parse_duration("-1s").is_err());
+        assert!(parse_duration("abc").is_err());
+        assert!(parse_duration("5 parsecs").is_err());
+    }
+
+    #[test]
+    fn timer_fires_at_absolute_deadline() {
+        let t = DeadlineTimer::new().unwrap();
+        let deadline = monotonic_ns() + 2_000_000;
+        t.arm_at(deadline).unwrap();
+        assert!(!t.clear(), "must not fire early");
+        while monotonic_ns() < deadline + 200_000 {}
+        assert!(t.clear(), "must have fired after the deadline");
+    }
+}

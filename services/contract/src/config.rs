@@ -1,0 +1,463 @@
+//! The graph config: one TOML file, every field defaulted, unknown keys rejected.
+//! `althold config` prints [`DEFAULT_TOML`], which parses to `GraphConfig::default()` (tested).
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraphConfig {
+    pub graph: GraphSection,
+    pub model: ModelConfig,
+    pub plant: PlantConfig,
+    pub link: LinkConfig,
+    pub controller: ControllerConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraphSection {
+    /// Graph name: the iceoryx2 prefix. Graphs with different names never see each other.
+    pub name: String,
+    pub drone_id: u32,
+    /// Seed of every random source of the graph (plant noise).
+    pub seed: u64,
+    /// How long `up` waits for all processes to be connected before it gives up.
+    pub connect_timeout_s: f64,
+}
+
+impl Default for GraphSection {
+    fn default() -> Self {
+        Self {
+            name: "althold".into(),
+            drone_id: 0,
+            seed: 1,
+            connect_timeout_s: 20.0,
+        }
+    }
+}
+
+/// The identified thrust → altitude model of the paper, sec. 3.1 (eq. 18–19):
+/// x(k) = A x(k−1) + B u(k−d) + Γ w(k−1), y(k) = C x(k) + v(k).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Sampling time Ts in seconds (AR.Drone navdata demo rate).
+    pub ts_s: f64,
+    pub a: Vec<Vec<f64>>,
+    pub b: Vec<f64>,
+    pub gamma: Vec<Vec<f64>>,
+    pub c: Vec<f64>,
+    /// Variances of w (one per column of Γ).
+    pub sigma2_w: Vec<f64>,
+    /// Variance of the measurement noise v.
+    pub sigma2_v: f64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            ts_s: 0.065,
+            a: vec![vec![0.9995, 0.0119], vec![-0.0080, 0.1823]],
+            b: vec![0.0370, 0.5699],
+            gamma: vec![vec![0.0014, 0.0012], vec![0.0214, 0.0182]],
+            c: vec![1.0, 0.0],
+            sigma2_w: vec![0.0016, 0.0210],
+            sigma2_v: 0.0016,
+        }
+    }
+}
+
+impl ModelConfig {
+    pub fn ts_ns(&self) -> u64 {
+        (self.ts_s * 1e9).round() as u64
+    }
+
+    /// Number of states n.
+    pub fn order(&self) -> usize {
+        self.a.len()
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if !(self.ts_s.is_finite() && self.ts_s >= 0.001 && self.ts_s <= 10.0) {
+            bail!("model.ts_s = {}: must be between 0.001 and 10 s", self.ts_s);
+        }
+        let n = self.a.len();
+        if n == 0 {
+            bail!("model.a is empty: the model needs at least one state");
+        }
+        for (i, row) in self.a.iter().enumerate() {
+            if row.len() != n {
+                bail!("model.a must be {n}x{n}: row {i} has {} entries", row.len());
+            }
+        }
+        if self.b.len() != n {
+            bail!(
+                "model.b must have {n} entries (one per state), has {}",
+                self.b.len()
+            );
+        }
+        if self.c.len() != n {
+            bail!(
+                "model.c must have {n} entries (one per state), has {}",
+                self.c.len()
+            );
+        }
+        if self.gamma.len() != n {
+            bail!(
+                "model.gamma must have {n} rows (one per state), has {}",
+                self.gamma.len()
+            );
+        }
+        let m = self.sigma2_w.len();
+        for (i, row) in self.gamma.iter().enumerate() {
+            if row.len() != m {
+                bail!(
+                    "model.gamma row {i} has {} entries but model.sigma2_w has {m}: they must match",
+                    row.len()
+                );
+            }
+        }
+        let all = self
+            .a
+            .iter()
+            .flatten()
+            .chain(&self.b)
+            .chain(&self.c)
+            .chain(self.gamma.iter().flatten())
+            .chain(&self.sigma2_w)
+            .chain(std::iter::once(&self.sigma2_v));
+        if all.clone().any(|v| !v.is_finite()) {
+            bail!("the model has a non-finite entry (NaN or infinity)");
+        }
+        if self.sigma2_w.iter().any(|v| *v < 0.0) || self.sigma2_v < 0.0 {
+            bail!("model variances must be >= 0");
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Initial altitude x1(0) in metres.
+    pub y0_m: f64,
+    /// Process and measurement noise on (seeded by graph.seed).
+    pub noise: bool,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            y0_m: 0.0,
+            noise: true,
+        }
+    }
+}
+
+/// Fixed per-direction delay of the link, in graph time. Together with the plant's own one-step
+/// hold, the defaults make the paper's loop delay d = 1 + (130 + 195) / 65 = 6 samples (0.39 s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LinkConfig {
+    /// Measurements, drone → ground.
+    pub downlink_delay_ms: f64,
+    /// Commands, ground → drone.
+    pub uplink_delay_ms: f64,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            downlink_delay_ms: 130.0,
+            uplink_delay_ms: 195.0,
+        }
+    }
+}
+
+impl LinkConfig {
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("link.downlink_delay_ms", self.downlink_delay_ms),
+            ("link.uplink_delay_ms", self.uplink_delay_ms),
+        ] {
+            if !(v.is_finite() && (0.0..=60_000.0).contains(&v)) {
+                bail!("{name} = {v}: must be between 0 and 60000 ms");
+            }
+        }
+        Ok(())
+    }
+
+    pub fn downlink_ns(&self) -> u64 {
+        (self.downlink_delay_ms * 1e6).round() as u64
+    }
+
+    pub fn uplink_ns(&self) -> u64 {
+        (self.uplink_delay_ms * 1e6).round() as u64
+    }
+
+    /// Total loop delay d in samples: the link's delay rounded up to whole periods (a sample due
+    /// between two ticks is used at the next one), plus the plant's one-step hold.
+    pub fn loop_delay_samples(&self, ts_ns: u64) -> u64 {
+        let link = self.downlink_ns() + self.uplink_ns();
+        1 + link.div_ceil(ts_ns)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// `gmvss`, `p`, or `openloop` (a scripted thrust step, for identification and delay tests).
+    pub kind: String,
+    /// Altitude reference y_r in metres.
+    pub reference_m: f64,
+    pub reference_min_m: f64,
+    pub reference_max_m: f64,
+    pub gmvss: GmvssConfig,
+    pub p: PConfig,
+    pub openloop: OpenLoopConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            kind: "gmvss".into(),
+            reference_m: 1.0,
+            reference_min_m: 0.0,
+            reference_max_m: 3.0,
+            gmvss: GmvssConfig::default(),
+            p: PConfig::default(),
+            openloop: OpenLoopConfig::default(),
+        }
+    }
+}
+
+pub const CONTROLLER_KINDS: [&str; 3] = ["gmvss", "p", "openloop"];
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GmvssConfig {
+    /// Virtual delay / prediction horizon Ny (paper sec. 4.2).
+    pub ny: usize,
+    /// Control increment weight λ (eq. 7).
+    pub lambda: f64,
+    /// Riccati iteration (eq. 11) stops when max |S(k+1) − S(k)| < tol ...
+    pub riccati_tol: f64,
+    /// ... or fails after this many iterations.
+    pub riccati_max_iter: usize,
+}
+
+impl Default for GmvssConfig {
+    fn default() -> Self {
+        Self {
+            ny: 25,
+            lambda: 5.0,
+            riccati_tol: 1e-12,
+            riccati_max_iter: 100_000,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PConfig {
+    /// Proportional gain of the AR Drone Simulink Development-Kit baseline: u = sat(kp (y_r − y)).
+    pub kp: f64,
+}
+
+impl Default for PConfig {
+    fn default() -> Self {
+        Self { kp: 1.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OpenLoopConfig {
+    /// Thrust before the step.
+    pub u0: f64,
+    /// Thrust from measurement `step_at` on.
+    pub u1: f64,
+    pub step_at: u64,
+}
+
+impl Default for OpenLoopConfig {
+    fn default() -> Self {
+        Self {
+            u0: 0.0,
+            u1: 0.2,
+            step_at: 20,
+        }
+    }
+}
+
+impl GraphConfig {
+    /// Parses a config file; errors name the file, line and key.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config file {}", path.display()))?;
+        Self::from_toml(&text).with_context(|| format!("in config file {}", path.display()))
+    }
+
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let config: GraphConfig = toml::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        // Serializing plain data with string keys cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        crate::node::validate_graph_name(&self.graph.name)?;
+        if !(self.graph.connect_timeout_s.is_finite() && self.graph.connect_timeout_s > 0.0) {
+            bail!("graph.connect_timeout_s must be > 0");
+        }
+        self.model.validate()?;
+        self.link.validate()?;
+        if !self.plant.y0_m.is_finite() {
+            bail!("plant.y0_m must be finite");
+        }
+        let c = &self.controller;
+        if !CONTROLLER_KINDS.contains(&c.kind.as_str()) {
+            bail!(
+                "controller.kind = {:?}: must be one of {}",
+                c.kind,
+                CONTROLLER_KINDS.join(", ")
+            );
+        }
+        if !(c.reference_min_m.is_finite()
+            && c.reference_max_m.is_finite()
+            && c.reference_min_m <= c.reference_max_m)
+        {
+            bail!("controller.reference_min_m must be <= controller.reference_max_m");
+        }
+        if !(c.reference_m.is_finite()
+            && (c.reference_min_m..=c.reference_max_m).contains(&c.reference_m))
+        {
+            bail!(
+                "controller.reference_m = {}: outside [{}, {}]",
+                c.reference_m,
+                c.reference_min_m,
+                c.reference_max_m
+            );
+        }
+        if c.gmvss.ny == 0 {
+            bail!("controller.gmvss.ny must be >= 1 (Ny = 0 has no prediction horizon)");
+        }
+        if !(c.gmvss.lambda.is_finite() && c.gmvss.lambda >= 0.0) {
+            bail!("controller.gmvss.lambda = {}: must be >= 0", c.gmvss.lambda);
+        }
+        if !(c.gmvss.riccati_tol.is_finite() && c.gmvss.riccati_tol > 0.0) {
+            bail!("controller.gmvss.riccati_tol must be > 0");
+        }
+        if c.gmvss.riccati_max_iter == 0 {
+            bail!("controller.gmvss.riccati_max_iter must be >= 1");
+        }
+        if !c.p.kp.is_finite() {
+            bail!("controller.p.kp must be finite");
+        }
+        for (n, v) in [("u0", c.openloop.u0), ("u1", c.openloop.u1)] {
+            if !(v.is_finite() && (-1.0..=1.0).contains(&v)) {
+                bail!("controller.openloop.{n} = {v}: must be in [-1, 1]");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The default config file, with comments. Parses to `GraphConfig::default()`.
+pub const DEFAULT_TOML: &str = r#"# althold graph config. Every key is optional: a missing key takes the value shown here.
+
+[graph]
+name = "althold"          # iceoryx2 prefix: graphs with different names never see each other
+drone_id = 0              # service names are drone/<id>/..., gnc/<id>/...
+seed = 1                  # seeds all noise; same seed + config => byte-identical lockstep recording
+connect_timeout_s = 20.0  # how long `up` waits for every process to connect
+
+# Identified AR.Drone 2.0 thrust -> altitude model (paper sec. 3.1, eq. 18-19):
+#   x(k) = A x(k-1) + B u(k-d) + Gamma w(k-1),  y(k) = C x(k) + v(k)
+[model]
+ts_s = 0.065
+a = [[0.9995, 0.0119], [-0.008, 0.1823]]
+b = [0.037, 0.5699]
+gamma = [[0.0014, 0.0012], [0.0214, 0.0182]]
+c = [1.0, 0.0]
+sigma2_w = [0.0016, 0.021]
+sigma2_v = 0.0016
+
+[plant]
+y0_m = 0.0                # initial altitude
+noise = true              # Gaussian process and measurement noise
+
+# Fixed delay per direction, in graph time. With the plant's own one-step hold the loop delay is
+# d = 1 + (130 + 195) / 65 = 6 samples (0.39 s), the paper's value.
+[link]
+downlink_delay_ms = 130.0 # measurements, drone -> ground
+uplink_delay_ms = 195.0   # commands, ground -> drone
+
+[controller]
+kind = "gmvss"            # gmvss | p | openloop
+reference_m = 1.0
+reference_min_m = 0.0
+reference_max_m = 3.0
+
+[controller.gmvss]
+ny = 25                   # virtual delay / prediction horizon Ny
+lambda = 5.0              # control increment weight
+riccati_tol = 1e-12       # Riccati iteration (eq. 11) convergence tolerance
+riccati_max_iter = 100000
+
+[controller.p]
+kp = 1.0                  # u = sat(kp * (y_r - y)), the AR Drone Simulink Development-Kit baseline
+
+[controller.openloop]
+u0 = 0.0                  # thrust before the step
+u1 = 0.2                  # thrust from measurement step_at on
+step_at = 20
+"#;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_file_parses_to_default() {
+        assert_eq!(
+            GraphConfig::from_toml(DEFAULT_TOML).unwrap(),
+            GraphConfig::default()
+        );
+    }
+
+    #[test]
+    fn default_loop_delay_is_six() {
+        let c = GraphConfig::default();
+        assert_eq!(c.link.loop_delay_samples(c.model.ts_ns()), 6);
+    }
+
+    #[test]
+    fn serialized_config_round_trips() {
+        let c = GraphConfig::default();
+        assert_eq!(GraphConfig::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn errors_name_key_and_line() {
+        let e = GraphConfig::from_toml("[graph]\nseed = 1\nsede = 2\n").unwrap_err();
+        let msg = format!("{e:#}");
+        assert!(msg.contains("sede") && msg.contains("line 3"), "{msg}");
+        let e = GraphConfig::from_toml("[controller.gmvss]\nny = \"x\"\n").unwrap_err();
+        assert!(format!("{e:#}").contains("ny"), "{e:#}");
+        let e = GraphConfig::from_toml("[controller.gmvss]\nny = 0\n").unwrap_err();
+        assert!(format!("{e:#}").contains("ny"), "{e:#}");
+        let e = GraphConfig::from_toml("[controller]\nkind = \"pid\"\n").unwrap_err();
+        assert!(format!("{e:#}").contains("pid"), "{e:#}");
+        let e = GraphConfig::from_toml("[model]\nb = [1.0]\n").unwrap_err();
+        assert!(format!("{e:#}").contains("model.b"), "{e:#}");
+        let e = GraphConfig::from_toml("[link]\nuplink_delay_ms = -5.0\n").unwrap_err();
+        assert!(format!("{e:#}").contains("uplink"), "{e:#}");
+    }
+}

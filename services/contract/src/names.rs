@@ -1,0 +1,29 @@
+//! Service names. The drone side and the ground side of drone `<id>` are namespaced by the id, so one
+//! graph can carry many drones; separate graphs are kept apart by the iceoryx2 prefix ([`crate::node`]).
+
+/// Measurements as sampled on the drone: plant/gateway → link.
+pub fn drone_measurement(id: u32) -> String {
+    format!("drone/{id}/measurement")
+}
+/// Commands as delivered to the drone: link → plant/gateway.
+pub fn drone_command(id: u32) -> String {
+    format!("drone/{id}/command")
+}
+/// Measurements as delivered to the ground: link → controller.
+pub fn gnc_measurement(id: u32) -> String {
+    format!("gnc/{id}/measurement")
+}
+/// Commands as sent by the ground: controller → link.
+pub fn gnc_command(id: u32) -> String {
+    format!("gnc/{id}/command")
+}
+/// Altitude reference updates: anyone → controller.
+pub fn gnc_reference(id: u32) -> String {
+    format!("gnc/{id}/reference")
+}
+/// Lockstep barrier: link → plant.
+pub fn sim_step(id: u32) -> String {
+    format!("sim/{id}/step")
+}
+/// Heartbeats and lifecycle of every process of the graph.
+pub const STATUS: &str = "graph/status";

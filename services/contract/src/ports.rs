@@ -1,0 +1,221 @@
+//! The one way to open a service. The first process to create a service fixes its QoS in iceoryx2, so
+//! every process opens every service here, with the same settings; each publish-subscribe service is
+//! paired with an event service of the same name so that receivers can block in a WaitSet.
+
+use anyhow::{Context, Result, anyhow};
+use core::fmt::Debug;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::sample::{Role, Stamp};
+
+/// Samples a subscriber can hold before the publisher applies backpressure. At Ts = 65 ms this is
+/// over 4 minutes of backlog per subscriber; in lockstep, a full buffer blocks the publisher instead
+/// of losing the sample.
+pub const SUBSCRIBER_BUFFER: usize = 4096;
+/// Per service: the drone side, the link, the controller, tools (CLI, tests), and spares.
+pub const MAX_PUBLISHERS: usize = 8;
+/// Per service: the link or controller, the recorder, tools, and spares.
+pub const MAX_SUBSCRIBERS: usize = 8;
+/// Per service, including the launcher and CLI tools that look at it.
+pub const MAX_NODES: usize = 16;
+/// The status service: every process of the graph publishes its heartbeat there.
+pub const STATUS_MAX_PUBLISHERS: usize = 32;
+
+/// What a publisher does when a subscriber's buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Wait until the subscriber made room: nothing is lost (lockstep).
+    Lossless,
+    /// Drop the sample for that subscriber: the publisher never stalls (real time); gaps show in seq.
+    NeverBlock,
+}
+
+impl Delivery {
+    pub fn for_mode(lockstep: bool) -> Self {
+        if lockstep {
+            Delivery::Lossless
+        } else {
+            Delivery::NeverBlock
+        }
+    }
+}
+
+type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, Stamp>;
+type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// A publish-subscribe service with its paired event service.
+pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
+    name: String,
+    pubsub: PubSub<T>,
+    event: EventService,
+}
+
+/// Opens (or creates, with the fixed QoS) the service `name` carrying `T`.
+pub fn open<T: Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<Channel<T>> {
+    let service_name: ServiceName = name
+        .try_into()
+        .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
+    let max_publishers = if name == crate::names::STATUS {
+        STATUS_MAX_PUBLISHERS
+    } else {
+        MAX_PUBLISHERS
+    };
+    let pubsub = node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .user_header::<Stamp>()
+        .max_publishers(max_publishers)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES + max_publishers)
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(0)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(|e| anyhow!("cannot open service {name:?}: {e:?}"))?;
+    let event = node
+        .service_builder(&service_name)
+        .event()
+        .max_notifiers(max_publishers)
+        .max_listeners(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES + max_publishers)
+        .open_or_create()
+        .map_err(|e| anyhow!("cannot open event service {name:?}: {e:?}"))?;
+    Ok(Channel {
+        name: name.to_string(),
+        pubsub,
+        event,
+    })
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn publisher(&self, role: Role, delivery: Delivery) -> Result<Tx<T>> {
+        let strategy = match delivery {
+            Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
+            Delivery::NeverBlock => BackpressureStrategy::DiscardData,
+        };
+        let publisher = self
+            .pubsub
+            .publisher_builder()
+            .backpressure_strategy(strategy)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| anyhow!("cannot create publisher on {:?}: {e:?}", self.name))?;
+        let notifier = self
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create notifier on {:?}: {e:?}", self.name))?;
+        Ok(Tx {
+            publisher,
+            notifier,
+            role,
+            name: self.name.clone(),
+        })
+    }
+
+    pub fn subscriber(&self) -> Result<Rx<T>> {
+        let subscriber = self
+            .pubsub
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create subscriber on {:?}: {e:?}", self.name))?;
+        let listener = self
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create listener on {:?}: {e:?}", self.name))?;
+        Ok(Rx {
+            subscriber,
+            listener,
+            name: self.name.clone(),
+        })
+    }
+
+    pub fn subscriber_count(&self) -> usize {
+        self.pubsub.dynamic_config().number_of_subscribers()
+    }
+}
+
+/// Sending end: publishes a sample with its [`Stamp`] and wakes the receivers.
+pub struct Tx<T: Debug + ZeroCopySend + Copy + 'static> {
+    publisher: Publisher<ipc::Service, T, Stamp>,
+    notifier: Notifier<ipc::Service>,
+    role: Role,
+    name: String,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
+    /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`.
+    pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| anyhow!("cannot loan a sample on {:?}: {e:?}", self.name))?;
+        *sample.user_header_mut() = Stamp {
+            sent_ns,
+            role: self.role as u32,
+            _reserved: 0,
+        };
+        sample
+            .write_payload(*payload)
+            .send()
+            .map_err(|e| anyhow!("cannot send on {:?}: {e:?}", self.name))?;
+        self.notifier
+            .notify()
+            .map_err(|e| anyhow!("cannot notify on {:?}: {e:?}", self.name))?;
+        Ok(())
+    }
+}
+
+/// Receiving end: a subscriber and the listener to attach to a WaitSet.
+pub struct Rx<T: Debug + ZeroCopySend + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, Stamp>,
+    listener: Listener<ipc::Service>,
+    name: String,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consumes pending wake-ups, then hands every queued sample to `f` in arrival order.
+    /// Wake-ups are consumed first so a sample that arrives meanwhile still leaves one behind.
+    pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| anyhow!("cannot read events on {:?}: {e:?}", self.name))?;
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| anyhow!("cannot receive on {:?}: {e:?}", self.name))?
+        {
+            f(*sample.user_header(), *sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Takes the next queued sample without touching the wake-ups.
+    pub fn next(&self) -> Result<Option<(Stamp, T)>> {
+        Ok(self
+            .subscriber
+            .receive()
+            .with_context(|| format!("cannot receive on {:?}", self.name))?
+            .map(|s| (*s.user_header(), *s.payload())))
+    }
+}

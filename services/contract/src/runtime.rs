@@ -1,0 +1,139 @@
+//! What every process of the graph shares at run time: its arguments, its heartbeat, and the wait for
+//! the rest of the graph to be connected.
+
+use anyhow::{Result, bail};
+use core::time::Duration;
+use iceoryx2::prelude::*;
+pub use iceoryx2::waitset::WaitSetRunResult;
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+use crate::config::GraphConfig;
+use crate::names;
+use crate::ports::{self, Delivery, Rx, Tx};
+use crate::sample::{Role, Status, state};
+
+/// How often every process publishes its heartbeat.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
+
+/// Arguments the launcher passes to each process (`althold node <role> …`).
+#[derive(Debug, Clone)]
+pub struct NodeArgs {
+    pub config: GraphConfig,
+    /// Simulated graph time, as fast as the graph allows; otherwise real time.
+    pub lockstep: bool,
+    /// Plant: number of samples to run (lockstep: required; real time: optional).
+    pub steps: Option<u64>,
+    /// Plant: roles that must report ready before the first sample.
+    pub wait_for: Vec<Role>,
+    /// Recorder: the MCAP file to write.
+    pub output: Option<PathBuf>,
+}
+
+/// Publishes this process's [`Status`] on the graph's status service.
+pub struct Heartbeat {
+    tx: Tx<Status>,
+    role: Role,
+    drone_id: u32,
+    pid: u32,
+}
+
+impl Heartbeat {
+    pub fn new(node: &Node<ipc::Service>, role: Role, drone_id: u32) -> Result<Self> {
+        let tx =
+            ports::open::<Status>(node, names::STATUS)?.publisher(role, Delivery::NeverBlock)?;
+        Ok(Self {
+            tx,
+            role,
+            drone_id,
+            pid: std::process::id(),
+        })
+    }
+
+    pub fn publish(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
+        let now = crate::clock::monotonic_ns();
+        self.tx.send(
+            &Status {
+                wall_ns: now,
+                processed,
+                rejected,
+                pid: self.pid,
+                role: self.role as u32,
+                state: st,
+                drone_id: self.drone_id,
+            },
+            now,
+        )
+    }
+}
+
+/// Blocks until every role in `roles` has reported READY (or later) for `drone_id`, or fails after
+/// `timeout` naming the ones that did not. Returns early (Ok(false)) on SIGINT/SIGTERM.
+pub fn wait_for_roles(
+    node: &Node<ipc::Service>,
+    roles: &[Role],
+    drone_id: u32,
+    timeout: Duration,
+    heartbeat: &Heartbeat,
+) -> Result<bool> {
+    let status_rx: Rx<Status> = ports::open::<Status>(node, names::STATUS)?.subscriber()?;
+    let mut missing: BTreeSet<Role> = roles.iter().copied().collect();
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("cannot create waitset: {e:?}"))?;
+    let guard = waitset
+        .attach_notification(status_rx.listener())
+        .map_err(|e| anyhow::anyhow!("cannot attach to waitset: {e:?}"))?;
+    let tick = waitset
+        .attach_interval(HEARTBEAT_PERIOD)
+        .map_err(|e| anyhow::anyhow!("cannot attach interval: {e:?}"))?;
+    let start = std::time::Instant::now();
+    let mut failure = None;
+    while !missing.is_empty() {
+        if start.elapsed() > timeout {
+            let names: Vec<_> = missing.iter().map(|r| r.name()).collect();
+            bail!(
+                "the graph did not connect within {:.1} s: no ready report from {}",
+                timeout.as_secs_f64(),
+                names.join(", ")
+            );
+        }
+        let result = waitset.wait_and_process_once(|id| {
+            if id.has_event_from(&guard)
+                && let Err(e) = status_rx.drain(|_, s| {
+                    if s.state >= state::READY
+                        && s.state <= state::FINISHED
+                        && (s.drone_id == drone_id || s.role == Role::Recorder as u32)
+                        && let Some(r) = Role::from_u32(s.role)
+                    {
+                        missing.remove(&r);
+                    }
+                })
+            {
+                failure = Some(e);
+            }
+            if id.has_event_from(&tick)
+                && let Err(e) = heartbeat.publish(state::STARTING, 0, 0)
+            {
+                failure = Some(e);
+            }
+            CallbackProgression::Continue
+        });
+        if let Some(e) = failure.take() {
+            return Err(e);
+        }
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
+                return Ok(false);
+            }
+            Ok(_) => {}
+            Err(e) => bail!("waitset failed: {e:?}"),
+        }
+    }
+    Ok(true)
+}
+
+/// Maps a WaitSet error to anyhow.
+pub fn ws_err<E: core::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("waitset: {e:?}")
+}

@@ -1,0 +1,178 @@
+//! Sample types exchanged over iceoryx2. All are plain `#[repr(C)]` data with an explicit
+//! `type_name`, so other crates and languages (the Python bindings) can open the services.
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+/// JSON has no NaN: serde_json writes it as `null`; this reads `null` back as NaN.
+pub fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// Sentinel for "no command applied yet" in [`Measurement::applied_cmd_seq`].
+pub const NO_COMMAND: u64 = u64::MAX;
+
+/// Per-hop header (iceoryx2 user header): when and by whom this copy was published.
+/// The link rewrites only the header, never the payload, so a relayed payload stays bit-identical.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Stamp")]
+pub struct Stamp {
+    /// Graph time (ns) at which this copy was published.
+    pub sent_ns: u64,
+    /// [`Role`] of the publisher, as u32.
+    pub role: u32,
+    pub _reserved: u32,
+}
+
+/// One altitude sample y(k) taken by the drone side (plant-sim or gateway).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Measurement")]
+pub struct Measurement {
+    /// Sample index k (plant-side, starts at 0, +1 per period).
+    pub seq: u64,
+    /// Graph time (ns) at which y(k) was sampled: the origin time of the sample.
+    pub time_ns: u64,
+    /// Measured altitude y(k) in metres (with measurement noise).
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub y_m: f64,
+    /// True altitude x1(k) in metres where known (simulation), NaN otherwise.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub y_true_m: f64,
+    /// The thrust command that drove x(k), i.e. held during [t(k-1), t(k)), after saturation.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub applied_u: f64,
+    /// `seq` of the command whose value is `applied_u`, [`NO_COMMAND`] before the first one.
+    pub applied_cmd_seq: u64,
+    pub drone_id: u32,
+    pub flags: u32,
+}
+
+/// Controller identifiers carried in [`Command::controller`].
+pub mod controller_id {
+    pub const P: u32 = 1;
+    pub const GMVSS: u32 = 2;
+    pub const OPEN_LOOP: u32 = 3;
+
+    pub fn name(id: u32) -> &'static str {
+        match id {
+            P => "p",
+            GMVSS => "gmvss",
+            OPEN_LOOP => "openloop",
+            _ => "unknown",
+        }
+    }
+}
+
+/// One thrust command u(k), computed by the ground side from measurement y(k).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Command")]
+pub struct Command {
+    /// Equals the `seq` of the measurement y(k) this command answers.
+    pub seq: u64,
+    /// Graph time (ns) of the measurement it answers (its origin time).
+    pub meas_time_ns: u64,
+    /// Thrust u(k) in [-1, 1], saturated.
+    pub u: f64,
+    /// Δu(k) = u(k) - u(k-1) after saturation (eq. 17).
+    pub du: f64,
+    /// Reference y_r(k) in metres used for this command.
+    pub y_r_m: f64,
+    /// The controller that produced it ([`controller_id`]).
+    pub controller: u32,
+    pub drone_id: u32,
+}
+
+/// An altitude reference y_r in metres, applied from the next measurement on.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Reference")]
+pub struct Reference {
+    pub seq: u64,
+    pub y_r_m: f64,
+    pub drone_id: u32,
+    pub _reserved: u32,
+}
+
+/// Lockstep barrier: the link tells the plant that every consequence of tick `tick` has been delivered.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::StepDone")]
+pub struct StepDone {
+    pub tick: u64,
+    pub time_ns: u64,
+}
+
+/// The processes of a graph.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    Plant = 1,
+    Link = 2,
+    Controller = 3,
+    Recorder = 4,
+    Gateway = 5,
+    Launcher = 6,
+}
+
+impl Role {
+    pub const ALL: [Role; 6] = [
+        Role::Plant,
+        Role::Link,
+        Role::Controller,
+        Role::Recorder,
+        Role::Gateway,
+        Role::Launcher,
+    ];
+
+    pub fn from_u32(v: u32) -> Option<Role> {
+        Self::ALL.into_iter().find(|r| *r as u32 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Link => "link",
+            Role::Controller => "controller",
+            Role::Recorder => "recorder",
+            Role::Gateway => "gateway",
+            Role::Launcher => "launcher",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Role> {
+        Self::ALL.into_iter().find(|r| r.name() == s)
+    }
+}
+
+/// Lifecycle states reported in [`Status::state`].
+pub mod state {
+    pub const STARTING: u32 = 0;
+    /// All ports are open: the process will not miss a sample from now on.
+    pub const READY: u32 = 1;
+    pub const RUNNING: u32 = 2;
+    /// The process finished its work (lockstep: the plant ran all its steps; the recorder closed its file).
+    pub const FINISHED: u32 = 3;
+    pub const STOPPING: u32 = 4;
+}
+
+/// Heartbeat and lifecycle of one process. Published on a timer (wall clock), so it is liveness
+/// information, not graph data: see ARCHITECTURE.md on what the recorder keeps in lockstep.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Status")]
+pub struct Status {
+    /// Monotonic clock (ns) at publication.
+    pub wall_ns: u64,
+    /// Samples this process handled so far.
+    pub processed: u64,
+    /// Samples this process rejected (non-finite, out of range) so far.
+    pub rejected: u64,
+    pub pid: u32,
+    pub role: u32,
+    pub state: u32,
+    pub drone_id: u32,
+}
