@@ -150,6 +150,55 @@ impl Plant {
     }
 }
 
+/// Applies commands by graph time, not by arrival order: a command released (stamped) at
+/// t in [t(k), t(k+1)) drives x(k+1). In real time a command released just after t(k) can reach the
+/// plant before the plant got round to its own (slightly late) tick k; it is then deferred until
+/// that tick has been taken, so the loop delay never depends on scheduling.
+#[derive(Debug, Default, Clone)]
+pub struct CommandHold {
+    deferred: Option<(u64, f64)>,
+    pub applied: u64,
+    pub rejected: u64,
+}
+
+impl CommandHold {
+    /// Takes a command stamped `sent_ns`; `next_tick_ns` is the nominal time of the tick the plant
+    /// has not taken yet.
+    pub fn receive(
+        &mut self,
+        plant: &mut Plant,
+        sent_ns: u64,
+        seq: u64,
+        u: f64,
+        next_tick_ns: u64,
+    ) {
+        if !u.is_finite() {
+            self.rejected += 1;
+            return;
+        }
+        if sent_ns < next_tick_ns {
+            self.apply(plant, seq, u);
+        } else {
+            // A later command for the same period replaces an earlier one.
+            self.deferred = Some((seq, u));
+        }
+    }
+
+    /// Call right after tick k was taken: what was deferred for the period starting at t(k) applies.
+    pub fn tick_taken(&mut self, plant: &mut Plant) {
+        if let Some((seq, u)) = self.deferred.take() {
+            self.apply(plant, seq, u);
+        }
+    }
+
+    fn apply(&mut self, plant: &mut Plant, seq: u64, u: f64) {
+        match plant.apply(seq, u) {
+            Ok(_) => self.applied += 1,
+            Err(_) => self.rejected += 1,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -172,6 +221,27 @@ mod tests {
         assert!((p.state()[0] - 0.0370 * 0.5).abs() < 1e-15);
         assert!((p.state()[1] - 0.5699 * 0.5).abs() < 1e-15);
         assert_eq!(p.held(), (0.5, 0));
+    }
+
+    #[test]
+    fn commands_apply_by_graph_time_not_arrival_order() {
+        let mut p = quiet();
+        let mut hold = CommandHold::default();
+        // Released before the next tick (at 1000): drives the coming period.
+        hold.receive(&mut p, 900, 1, 0.1, 1000);
+        assert_eq!(p.held(), (0.1, 1));
+        // Released at/after 1000 but the plant has not taken tick 1000 yet: deferred.
+        hold.receive(&mut p, 1000, 2, 0.2, 1000);
+        hold.receive(&mut p, 1010, 3, 0.3, 1000);
+        assert_eq!(p.held(), (0.1, 1), "the tick at 1000 still uses command 1");
+        hold.tick_taken(&mut p);
+        assert_eq!(
+            p.held(),
+            (0.3, 3),
+            "the latest deferred command drives the next period"
+        );
+        hold.receive(&mut p, 1020, 4, f64::INFINITY, 2000);
+        assert_eq!((hold.applied, hold.rejected), (2, 1));
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! Lockstep: tick k is at k·Ts; after publishing y(k) the plant waits for the link's StepDone(k),
 //! which says every consequence of y(k) due at t(k) has been delivered, then takes the next step.
 
-use crate::Plant;
+use crate::{CommandHold, Plant};
 use althold_services::clock::{DeadlineTimer, monotonic_ns};
 use althold_services::names;
 use althold_services::ports::{self, Delivery, Rx};
@@ -18,24 +18,14 @@ use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
 
-struct Counters {
-    applied: u64,
-    rejected: u64,
-    late_ticks: u64,
-}
-
-fn apply_commands(plant: &mut Plant, rx: &Rx<Command>, c: &mut Counters) -> Result<()> {
-    rx.drain(|_, cmd| match plant.apply(cmd.seq, cmd.u) {
-        Ok(_) => c.applied += 1,
-        Err(u) => {
-            c.rejected += 1;
-            tracing::warn!(
-                seq = cmd.seq,
-                u,
-                "non-finite command refused; holding the last one"
-            );
-        }
-    })?;
+/// Drains the command queue into the hold; `next_tick_ns` is the nominal time of the next tick.
+fn receive(
+    plant: &mut Plant,
+    rx: &Rx<Command>,
+    hold: &mut CommandHold,
+    next_tick_ns: u64,
+) -> Result<()> {
+    rx.drain(|stamp, cmd| hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns))?;
     Ok(())
 }
 
@@ -59,11 +49,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     heartbeat.publish(state::RUNNING, 0, 0)?;
     let ts_ns = cfg.model.ts_ns();
     let steps = args.steps;
-    let mut c = Counters {
-        applied: 0,
-        rejected: 0,
-        late_ticks: 0,
-    };
+    let mut hold = CommandHold::default();
+    let mut late_ticks: u64 = 0;
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -97,14 +84,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             let result = waitset.wait_and_process_once(|attachment| {
                 let mut step = || -> Result<()> {
                     if attachment.has_event_from(&g_cmd) {
-                        apply_commands(&mut plant, &cmd_rx, &mut c)?;
+                        receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
                     }
                     if attachment.has_event_from(&g_step) {
                         let mut done_k = None;
                         step_rx.drain(|_, s| done_k = Some(s.tick))?;
                         if done_k == Some(k) {
                             // Everything the link released at t(k) is in the command queue now.
-                            apply_commands(&mut plant, &cmd_rx, &mut c)?;
+                            receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
                             k += 1;
                             if k >= total {
                                 finished = true;
@@ -116,7 +103,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         }
                     }
                     if attachment.has_event_from(&g_beat) {
-                        heartbeat.publish(state::RUNNING, k, c.rejected)?;
+                        heartbeat.publish(state::RUNNING, k, hold.rejected)?;
                     }
                     Ok(())
                 };
@@ -146,20 +133,21 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             let result = waitset.wait_and_process_once(|attachment| {
                 let mut step = || -> Result<()> {
                     if attachment.has_event_from(&g_cmd) {
-                        apply_commands(&mut plant, &cmd_rx, &mut c)?;
+                        receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns)?;
                     }
                     if attachment.has_event_from(&g_timer) && timer.clear() {
-                        // Commands that arrived up to now drive this period.
-                        apply_commands(&mut plant, &cmd_rx, &mut c)?;
-                        let now = monotonic_ns();
                         let deadline = t0 + k * ts_ns;
+                        // Commands released before t(k) drive this period; later ones wait.
+                        receive(&mut plant, &cmd_rx, &mut hold, deadline)?;
+                        let now = monotonic_ns();
                         if now > deadline + ts_ns / 2 {
-                            c.late_ticks += 1;
+                            late_ticks += 1;
                         }
                         if k > 0 {
                             plant.advance();
                         }
                         meas_tx.send(&plant.measurement(k, now, id), now)?;
+                        hold.tick_taken(&mut plant);
                         k += 1;
                         if steps.is_some_and(|n| k >= n) {
                             finished = true;
@@ -168,7 +156,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         }
                     }
                     if attachment.has_event_from(&g_beat) {
-                        heartbeat.publish(state::RUNNING, k, c.rejected)?;
+                        heartbeat.publish(state::RUNNING, k, hold.rejected)?;
                     }
                     Ok(())
                 };
@@ -198,12 +186,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     } else {
         state::STOPPING
     };
-    heartbeat.publish(final_state, k, c.rejected)?;
+    heartbeat.publish(final_state, k, hold.rejected)?;
     tracing::info!(
         samples = k,
-        commands = c.applied,
-        rejected = c.rejected,
-        late_ticks = c.late_ticks,
+        commands = hold.applied,
+        rejected = hold.rejected,
+        late_ticks,
         "plant {}",
         if finished { "finished" } else { "stopped" }
     );

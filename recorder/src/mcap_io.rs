@@ -251,6 +251,7 @@ pub fn read(run: &Path) -> Result<Recording> {
         use mcap::records::Record;
         match record {
             Record::Channel(c) => {
+                rec.counts.entry(c.topic.clone()).or_default();
                 topics.insert(c.id, c.topic.clone());
             }
             Record::Metadata(m) if m.name == "althold" => rec.meta = m.metadata,

@@ -1,1 +1,193 @@
+//! Harness for tests that start the real althold processes: unique graph names (iceoryx2 prefixes)
+//! so tests run in parallel, and a guard that stops the launcher, reaps its children and removes the
+//! graph's iceoryx2 resources whatever the test's outcome.
 
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// A graph name no other test (or test process) uses.
+pub fn unique_name(tag: &str) -> String {
+    format!(
+        "t{}{}{}",
+        tag,
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A fresh directory under the system temp dir.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("althold-test-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create temp dir");
+    d
+}
+
+/// Files of graph `name` in /dev/shm.
+pub fn shm_leftovers(name: &str) -> Vec<String> {
+    let prefix = althold_services::node::prefix(name);
+    std::fs::read_dir("/dev/shm")
+        .map(|it| {
+            it.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Pids of live processes whose command line contains `needle` (e.g. a test's run directory).
+pub fn processes_with(needle: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    let me = std::process::id();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if pid == me {
+            continue;
+        }
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        let zombie = std::fs::read_to_string(e.path().join("stat"))
+            .map(|s| s.contains(") Z "))
+            .unwrap_or(false);
+        if cmd.contains(needle) && !zombie {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+/// Runs `althold ARGS` to completion.
+pub fn run(bin: &Path, args: &[&str]) -> Output {
+    Command::new(bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run althold")
+}
+
+/// A running `althold up`, stopped and cleaned up on drop.
+pub struct Graph {
+    pub name: String,
+    pub dir: PathBuf,
+    pub child: Option<Child>,
+}
+
+impl Graph {
+    /// Starts `althold up --name NAME --record DIR ARGS` with stderr captured to DIR/up.log.
+    pub fn start(bin: &Path, tag: &str, args: &[&str]) -> Graph {
+        Self::start_named(bin, &unique_name(tag), args)
+    }
+
+    /// Like [`Graph::start`] with a given graph name (for runs that must have the same config).
+    pub fn start_named(bin: &Path, name: &str, args: &[&str]) -> Graph {
+        let name = name.to_string();
+        let dir = temp_dir(&unique_name("dir"));
+        let log = std::fs::File::create(dir.join("up.log")).expect("log file");
+        let child = Command::new(bin)
+            .args(["up", "--name", &name, "--record"])
+            .arg(dir.join("run"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().expect("log"))
+            .stderr(log)
+            .spawn()
+            .expect("start althold up");
+        Graph {
+            name,
+            dir,
+            child: Some(child),
+        }
+    }
+
+    pub fn run_dir(&self) -> PathBuf {
+        self.dir.join("run")
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.join("up.log")).unwrap_or_default()
+    }
+
+    /// Waits for the launcher to exit; None on timeout.
+    pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let child = self.child.as_mut()?;
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if let Ok(Some(s)) = child.try_wait() {
+                self.child = None;
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// Waits until the launcher's log contains `text`.
+    pub fn wait_for_log(&self, text: &str, timeout: Duration) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if self.log().contains(text) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    pub fn signal(&self, sig: i32) {
+        if let Some(c) = &self.child {
+            // SAFETY: kill(2) on our own unreaped child.
+            unsafe { libc::kill(c.id() as i32, sig) };
+        }
+    }
+
+    /// Pids of the graph's child processes (their command lines name the run directory).
+    pub fn children(&self) -> Vec<u32> {
+        let needle = self.run_dir().to_string_lossy().into_owned();
+        processes_with(&needle)
+            .into_iter()
+            .filter(|p| Some(*p) != self.child.as_ref().map(|c| c.id()))
+            .collect()
+    }
+}
+
+impl Drop for Graph {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // SAFETY: kill(2) on our own unreaped child.
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_secs(5) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        for pid in self.children() {
+            // SAFETY: these processes belong to this test's graph.
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(5) {
+            if matches!(
+                althold_services::node::remove_graph_resources(&self.name),
+                Ok(true)
+            ) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}

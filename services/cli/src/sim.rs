@@ -5,7 +5,7 @@
 
 use althold_controller_node::Host;
 use althold_link::DelayLine;
-use althold_plant_sim::Plant;
+use althold_plant_sim::{CommandHold, Plant};
 use althold_services::config::GraphConfig;
 use althold_services::sample::{Command, Measurement};
 use anyhow::Result;
@@ -26,6 +26,7 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
     let mut host = Host::new(cfg)?;
     let mut down: DelayLine<Measurement> = DelayLine::new(cfg.link.downlink_ns());
     let mut up: DelayLine<Command> = DelayLine::new(cfg.link.uplink_ns());
+    let mut hold = CommandHold::default();
     let mut run = SimRun::default();
     for k in 0..steps {
         let t = k * ts;
@@ -41,7 +42,7 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
             up.push(t, c);
         }
         while let Some((_, c)) = up.pop_due(t) {
-            let _ = plant.apply(c.seq, c.u);
+            hold.receive(&mut plant, t, c.seq, c.u, t + ts);
         }
     }
     Ok(run)

@@ -1,0 +1,145 @@
+//! The CLI as a user meets it: the default config, the design, and clear errors for bad input.
+
+use std::path::Path;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = althold_tests::run(Path::new(BIN), args);
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn design_json_matches_the_paper() {
+    let (code, out, err) = run(&["design", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let l: Vec<f64> = serde_json::from_value(v["L"].clone()).unwrap();
+    let f: Vec<f64> = serde_json::from_value(v["F"].clone()).unwrap();
+    let r: Vec<f64> = serde_json::from_value(v["R"].clone()).unwrap();
+    for (got, want) in l.iter().zip([0.6230, 0.0031, 0.0]) {
+        assert!((got - want).abs() < 0.001, "L = {l:?}");
+    }
+    for (got, want) in f.iter().zip([0.6963, 0.0030, 0.0]) {
+        assert!((got - want).abs() < 0.003, "F = {f:?}");
+    }
+    assert_eq!((l.len(), f.len(), r.len()), (3, 3, 25));
+    assert_eq!(v["Ny"], 25);
+    assert_eq!(v["lambda"], 5.0);
+    assert_eq!(v["closed_loop"]["settled"], true);
+}
+
+#[test]
+fn printed_default_config_is_a_valid_config() {
+    let (code, out, _) = run(&["config"]);
+    assert_eq!(code, 0);
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("cfg"));
+    let path = dir.join("althold.toml");
+    std::fs::write(&path, out).unwrap();
+    let (code, out, err) = run(&["design", "--config", path.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("settled on the reference"), "{out}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn bad_input_gives_a_clear_error_and_starts_nothing() {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("bad"));
+    let cases = [
+        ("[graph]\nseed = 1\nsede = 2\n", "sede"),
+        ("[controller.gmvss]\nny = 0\n", "ny"),
+        ("[controller.gmvss]\nlambda = -1.0\n", "lambda"),
+        ("[controller]\nkind = \"pid\"\n", "pid"),
+        ("[model]\nb = [1.0]\n", "model.b"),
+        ("[link]\nuplink_delay_ms = \"fast\"\n", "uplink_delay_ms"),
+        (
+            "[controller.gmvss]\nriccati_max_iter = 2\n",
+            "did not converge",
+        ),
+    ];
+    for (i, (text, needle)) in cases.iter().enumerate() {
+        let path = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let run_dir = dir.join(format!("run{i}"));
+        let (code, _, err) = run(&[
+            "up",
+            "--lockstep",
+            "--steps",
+            "10",
+            "--config",
+            path.to_str().unwrap(),
+            "--record",
+            run_dir.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 2, "{text}: {err}");
+        assert!(
+            err.contains(needle),
+            "{text}: error should name {needle:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(!run_dir.exists(), "nothing may start on a bad config");
+    }
+    // Errors name the file and the line.
+    let (_, _, err) = run(&[
+        "design",
+        "--config",
+        dir.join("bad0.toml").to_str().unwrap(),
+    ]);
+    assert!(err.contains("bad0.toml") && err.contains("line 3"), "{err}");
+
+    for (args, needle) in [
+        (vec!["up", "--steps", "0", "--lockstep"], "at least 1"),
+        (vec!["up", "--lockstep"], "--steps"),
+        (vec!["up", "--duration", "soon"], "duration"),
+        (vec!["up", "--controller", "pid"], "pid"),
+        (vec!["up", "--name", "bad/name"], "graph name"),
+        (vec!["up", "--drone", "192.168.1.1"], "not implemented"),
+        (vec!["report", "/nonexistent/run"], "no run at"),
+        (vec!["gateway"], "not implemented"),
+    ] {
+        let (code, _, err) = run(&args);
+        assert_ne!(code, 0, "{args:?}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn refuses_to_overwrite_a_recording() {
+    let name = althold_tests::unique_name("ow");
+    let dir = althold_tests::temp_dir(&name);
+    let run_dir = dir.join("run");
+    let args = [
+        "up",
+        "--lockstep",
+        "--steps",
+        "5",
+        "--name",
+        &name,
+        "--record",
+        run_dir.to_str().unwrap(),
+    ];
+    let (code, _, err) = run(&args);
+    assert_eq!(code, 0, "{err}");
+    let before = std::fs::read(run_dir.join("recording.mcap")).unwrap();
+    let (code, _, err) = run(&args);
+    assert_eq!(code, 2);
+    assert!(err.contains("already holds a recording"), "{err}");
+    assert_eq!(
+        std::fs::read(run_dir.join("recording.mcap")).unwrap(),
+        before
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn gateway_placeholder_says_so_in_help() {
+    let (code, out, _) = run(&["gateway", "--help"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("not implemented yet"), "{out}");
+}

@@ -1,0 +1,217 @@
+//! The real process graph in lockstep: determinism, equality with the in-process reference, the
+//! loop delay, and the paper's Table 1 through `althold report`.
+
+use althold_services::config::GraphConfig;
+use althold_tests::{Graph, shm_leftovers};
+use std::path::Path;
+use std::time::Duration;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+fn lockstep(tag: &str, args: &[&str]) -> Graph {
+    lockstep_named(&althold_tests::unique_name(tag), args)
+}
+
+fn lockstep_named(name: &str, args: &[&str]) -> Graph {
+    let mut g = Graph::start_named(Path::new(BIN), name, args);
+    let status = g
+        .wait(Duration::from_secs(120))
+        .expect("lockstep run timed out");
+    assert!(
+        status.success(),
+        "althold up failed ({status}):\n{}",
+        g.log()
+    );
+    assert!(
+        shm_leftovers(&g.name).is_empty(),
+        "leftovers: {:?}",
+        shm_leftovers(&g.name)
+    );
+    assert!(g.children().is_empty(), "orphan processes");
+    g
+}
+
+fn recording(g: &Graph) -> Vec<u8> {
+    std::fs::read(g.run_dir().join("recording.mcap")).expect("recording")
+}
+
+#[test]
+fn same_seed_gives_identical_recordings_and_another_seed_differs() {
+    // One graph name for all three: the name is part of the recorded config.
+    let name = althold_tests::unique_name("det");
+    let a = lockstep_named(&name, &["--lockstep", "--steps", "800", "--seed", "7"]);
+    let b = lockstep_named(&name, &["--lockstep", "--steps", "800", "--seed", "7"]);
+    let c = lockstep_named(&name, &["--lockstep", "--steps", "800", "--seed", "8"]);
+    let (ra, rb, rc) = (recording(&a), recording(&b), recording(&c));
+    assert!(ra.len() > 10_000);
+    assert!(
+        ra == rb,
+        "same seed and config must give byte-identical recordings"
+    );
+    assert!(ra != rc, "a different seed must give a different recording");
+}
+
+/// Every sample the processes exchanged equals the one-process reference, bit for bit: the graph
+/// adds no numerical effect of its own, and the link relays payloads unchanged.
+#[test]
+fn graph_matches_the_in_process_simulation_sample_for_sample() {
+    for kind in ["gmvss", "p"] {
+        let g = lockstep(
+            "sim",
+            &[
+                "--lockstep",
+                "--steps",
+                "600",
+                "--seed",
+                "3",
+                "--controller",
+                kind,
+            ],
+        );
+        let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+        let mut cfg = GraphConfig::default();
+        cfg.graph.seed = 3;
+        cfg.controller.kind = kind.into();
+        let reference = althold::sim::simulate(&cfg, 600).unwrap();
+        let drone: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+        assert_eq!(drone.len(), 600);
+        for (got, want) in drone.iter().zip(&reference.measurements) {
+            assert_eq!(got.y_m.to_bits(), want.y_m.to_bits(), "y({})", want.seq);
+            assert_eq!(
+                got.applied_u.to_bits(),
+                want.applied_u.to_bits(),
+                "u at {}",
+                want.seq
+            );
+            assert_eq!(got.applied_cmd_seq, want.applied_cmd_seq);
+        }
+        let cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+        assert_eq!(cmds, reference.commands, "{kind}: commands differ");
+        // The link delivers what it was given: ground-side measurements are drone-side ones.
+        for (_, m) in &rec.gnc_measurements {
+            assert_eq!(m, &drone[m.seq as usize]);
+        }
+        for (_, c) in &rec.drone_commands {
+            assert_eq!(c, &cmds[c.seq as usize]);
+        }
+        // Delays in graph time: downlink 130 ms, uplink 195 ms.
+        for (sent, m) in &rec.gnc_measurements {
+            assert_eq!(*sent, m.time_ns + 130_000_000);
+        }
+        for (sent, c) in &rec.drone_commands {
+            assert_eq!(*sent, c.meas_time_ns + 130_000_000 + 195_000_000);
+        }
+    }
+}
+
+/// A step in the command shows in the plant's y exactly d = 6 samples later.
+#[test]
+fn command_step_reaches_y_after_six_samples_through_the_processes() {
+    let cfg = "[plant]\nnoise = false\n[controller]\nkind = \"openloop\"\n\
+               [controller.openloop]\nu0 = 0.0\nu1 = 0.4\nstep_at = 40\n";
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("stepcfg"));
+    let path = dir.join("step.toml");
+    std::fs::write(&path, cfg).unwrap();
+    let g = lockstep(
+        "step",
+        &[
+            "--lockstep",
+            "--steps",
+            "80",
+            "--config",
+            path.to_str().unwrap(),
+        ],
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let first_moved = rec
+        .drone_measurements
+        .iter()
+        .find(|(_, m)| m.y_true_m != 0.0)
+        .map(|(_, m)| m.seq)
+        .unwrap();
+    assert_eq!(first_moved, 46, "u(40) must first show in y(46): d = 6");
+    // The plant reports applying command 40 from sample 46 on (it drove x(46)).
+    let m46 = rec
+        .drone_measurements
+        .iter()
+        .find(|(_, m)| m.seq == 46)
+        .unwrap()
+        .1;
+    assert_eq!((m46.applied_cmd_seq, m46.applied_u), (40, 0.4));
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+fn report(g: &Graph, skip: &str) -> serde_json::Value {
+    let out = althold_tests::run(
+        Path::new(BIN),
+        &[
+            "report",
+            g.run_dir().to_str().unwrap(),
+            "--skip",
+            skip,
+            "--json",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("report JSON")
+}
+
+/// DESIGN.md's simulated Table 1 (mean of seeds 1..5, 3000 samples, k ≥ 500) within ±30 %, and
+/// GMVSS's σ²Δu at least 20× below P's — through the real processes and `althold report`.
+#[test]
+fn table_1_reproduced_by_the_real_graph() {
+    let expected = [
+        ("gmvss", [1.0e-4, 1.8e-3, 4.3e-3]),
+        ("p", [3.4e-3, 1.7e-3, 8.5e-2]),
+    ];
+    let mut var_du = Vec::new();
+    for (kind, want) in expected {
+        let mut mean = [0.0; 3];
+        for seed in 1..=5 {
+            let seed = seed.to_string();
+            let g = lockstep(
+                "t1",
+                &[
+                    "--lockstep",
+                    "--steps",
+                    "3000",
+                    "--seed",
+                    &seed,
+                    "--controller",
+                    kind,
+                ],
+            );
+            let r = report(&g, "500");
+            let segs = r["segments"].as_array().unwrap();
+            assert_eq!(segs.len(), 1, "{r}");
+            let s = &segs[0];
+            assert_eq!(s["controller"], kind);
+            assert_eq!(s["from_k"], 500);
+            for (i, key) in ["var_du", "var_e", "var_phi"].iter().enumerate() {
+                mean[i] += s[key].as_f64().unwrap() / 5.0;
+            }
+            assert_eq!(r["plant_samples_published"], 3000);
+            assert_eq!(r["plant_samples_recorded"], 3000);
+        }
+        for i in 0..3 {
+            let ratio = mean[i] / want[i];
+            assert!(
+                (0.7..=1.3).contains(&ratio),
+                "{kind} index {i}: {:.3e} vs {:.3e}",
+                mean[i],
+                want[i]
+            );
+        }
+        var_du.push(mean[0]);
+    }
+    assert!(
+        var_du[1] >= 20.0 * var_du[0],
+        "P {:.3e} vs GMVSS {:.3e}",
+        var_du[1],
+        var_du[0]
+    );
+}
