@@ -59,6 +59,9 @@ pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
     if tuning.ny == 0 {
         return Err(DesignError::ZeroHorizon);
     }
+    if tuning.ny > MAX_NY {
+        return Err(DesignError::HorizonTooLong(tuning.ny));
+    }
     if !tuning.lambda.is_finite() {
         return Err(DesignError::NonFinite("lambda"));
     }
@@ -189,6 +192,10 @@ pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
     })
 }
 
+/// Longest horizon a design may have; the Δu history is kept this long so that a retune to a
+/// longer horizon starts with a full history.
+pub const MAX_NY: usize = 1000;
+
 /// The running GMVSS controller: filter state x̄(k), the Δu history and u(k−1).
 #[derive(Debug, Clone)]
 pub struct Gmvss {
@@ -196,7 +203,7 @@ pub struct Gmvss {
     /// x̄(k): one-step prediction of the augmented state (eq. 10).
     xbar: Vec<f64>,
     scratch: Vec<f64>,
-    /// Ring of Δu(k−1), Δu(k−2), …, Δu(k−Ny+1); `head` is Δu(k−1).
+    /// Ring of Δu(k−1), Δu(k−2), …; `head` is Δu(k−1).
     du_hist: Vec<f64>,
     head: usize,
     u_prev: f64,
@@ -208,12 +215,11 @@ impl Gmvss {
         let na = design.ba.len();
         let mut xbar = vec![0.0; na];
         xbar[0] = y0;
-        let hist_len = design.tuning.ny.saturating_sub(1).max(1);
         Gmvss {
             design,
             xbar,
             scratch: vec![0.0; na],
-            du_hist: vec![0.0; hist_len],
+            du_hist: vec![0.0; MAX_NY],
             head: 0,
             u_prev: saturate(u_prev),
         }
@@ -228,6 +234,11 @@ impl Gmvss {
         &self.xbar
     }
 
+    /// u(k−1), the last applied thrust.
+    pub fn last_u(&self) -> f64 {
+        self.u_prev
+    }
+
     fn hist(&self, lag: usize) -> f64 {
         // lag 1 = Δu(k−1)
         let len = self.du_hist.len();
@@ -240,33 +251,55 @@ impl Gmvss {
         self.du_hist[self.head] = du;
     }
 
-    /// Control law (eq. 14) in incremental form (eq. 17), then the filter update (eq. 10) with the
-    /// controller's own model delay of one step, driven by the Δu actually applied after saturation.
-    pub fn step_law(&mut self, y: f64, y_r: f64) -> ControlOutput {
+    /// The increment the control law (eq. 14) asks for at y(k), before saturation.
+    pub fn propose(&self, y: f64, y_r: f64) -> f64 {
         let d = &self.design;
-        let ny = d.tuning.ny;
         let mut past = 0.0;
-        for j in 1..ny {
+        for j in 1..d.tuning.ny {
             past += d.r[j] * self.hist(j);
         }
         let kx_xbar: f64 = d.kx.iter().zip(&self.xbar).map(|(a, b)| a * b).sum();
-        let du_raw = (y_r - kx_xbar - d.cf * y - past) / (d.r[0] + d.tuning.lambda);
-        let u = saturate(self.u_prev + du_raw);
-        let du = u - self.u_prev;
+        (y_r - kx_xbar - d.cf * y - past) / (d.r[0] + d.tuning.lambda)
+    }
 
+    /// Takes in y(k) and the increment Δu(k) that was actually applied (by this controller after
+    /// saturation, or by whichever controller was active): the filter update (eq. 10) with the
+    /// controller's own one-step model delay, the Δu history, and u(k) = u(k−1) + Δu(k) (eq. 17).
+    /// Called every sample whether this controller is active or not, so it is always warm.
+    pub fn commit(&mut self, y: f64, du_applied: f64) {
         // x̄(k+1) = (Aa − L Ca) x̄(k) + Ba Δu(k) + L y(k)
         let na = self.xbar.len();
         for i in 0..na {
             let row = &self.design.a_lc[i * na..(i + 1) * na];
             let ax: f64 = row.iter().zip(&self.xbar).map(|(a, b)| a * b).sum();
-            self.scratch[i] = ax + self.design.ba[i] * du + self.design.l[i] * y;
+            self.scratch[i] = ax + self.design.ba[i] * du_applied + self.design.l[i] * y;
         }
         std::mem::swap(&mut self.xbar, &mut self.scratch);
-        if ny > 1 {
-            self.push_hist(du);
-        }
-        self.u_prev = u;
+        self.push_hist(du_applied);
+        self.u_prev = saturate(self.u_prev + du_applied);
+    }
+
+    /// Control law and filter update in one: u(k) = sat(u(k−1) + Δu(k)), then [`Gmvss::commit`].
+    pub fn step_law(&mut self, y: f64, y_r: f64) -> ControlOutput {
+        let du_raw = self.propose(y, y_r);
+        let u = saturate(self.u_prev + du_raw);
+        let du = u - self.u_prev;
+        self.commit(y, du);
         ControlOutput { u, du }
+    }
+
+    /// Replaces the design and keeps x̄ and the Δu history: L depends only on the model, so the
+    /// filter state stays valid; the new Ny and λ act from the next sample.
+    pub fn retune(&mut self, design: Design) -> Result<(), DesignError> {
+        if design.ba.len() != self.xbar.len() {
+            return Err(DesignError::BadDimensions(format!(
+                "the new design has {} augmented states, the running filter {}",
+                design.ba.len(),
+                self.xbar.len()
+            )));
+        }
+        self.design = design;
+        Ok(())
     }
 }
 
@@ -393,6 +426,34 @@ mod tests {
 
     fn c_state_before(d: &Design, du: f64, y: f64) -> Vec<f64> {
         (0..3).map(|i| d.ba[i] * du + d.l[i] * y).collect()
+    }
+
+    #[test]
+    fn retune_keeps_the_filter_and_history() {
+        let m = Model::paper();
+        let mut a = Gmvss::new(design(&m, Tuning::default()).unwrap(), 0.0, 0.0);
+        for k in 0..50 {
+            a.step_law(0.01 * k as f64, 1.0);
+        }
+        let x = a.state().to_vec();
+        let t = Tuning {
+            ny: 40,
+            lambda: 2.0,
+            ..Tuning::default()
+        };
+        a.retune(design(&m, t).unwrap()).unwrap();
+        assert_eq!(a.state(), &x[..]);
+        assert_eq!(a.design().tuning.ny, 40);
+        assert!(matches!(
+            design(
+                &m,
+                Tuning {
+                    ny: MAX_NY + 1,
+                    ..t
+                }
+            ),
+            Err(DesignError::HorizonTooLong(_))
+        ));
     }
 
     #[test]

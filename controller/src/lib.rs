@@ -5,8 +5,11 @@
 //! - [`p`]: the AR Drone Simulink Development-Kit baseline, u = sat(kp (y_r − y)).
 //! - [`openloop`]: a scripted thrust step, for identification and delay measurements.
 //!
-//! Every controller implements [`Controller`]; the controller process hosts one selected by config.
+//! - [`bank`]: all of them observing every sample, so any can take over bumplessly.
+//!
+//! Every controller implements [`Controller`]; the controller process hosts a [`bank::Bank`].
 
+pub mod bank;
 pub mod gmvss;
 pub mod model;
 pub mod openloop;

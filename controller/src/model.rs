@@ -20,6 +20,7 @@ pub enum DesignError {
     NonFinite(&'static str),
     NegativeVariance,
     ZeroHorizon,
+    HorizonTooLong(usize),
     NegativeLambda(f64),
     /// The Riccati iteration (eq. 11) did not settle within the cap.
     NotConverged {
@@ -37,6 +38,11 @@ impl std::fmt::Display for DesignError {
             DesignError::NonFinite(what) => write!(f, "{what} has a NaN or infinite entry"),
             DesignError::NegativeVariance => write!(f, "noise variances must be >= 0"),
             DesignError::ZeroHorizon => write!(f, "Ny must be >= 1 (Ny = 0 has no horizon)"),
+            DesignError::HorizonTooLong(n) => write!(
+                f,
+                "Ny = {n} is longer than the {} samples the controller keeps",
+                crate::gmvss::MAX_NY
+            ),
             DesignError::NegativeLambda(l) => write!(f, "lambda = {l} must be >= 0"),
             DesignError::NotConverged {
                 iterations,

@@ -1,4 +1,10 @@
-//! The baseline P controller of the AR Drone Simulink Development-Kit (paper sec. 4.2).
+//! The baseline P controller of the AR Drone Simulink Development-Kit (paper sec. 4.2), with an
+//! optional bumpless-transfer bias.
+//!
+//! Bumpless transfer to P: P is not incremental, so taking over from another controller would jump
+//! from the last applied thrust to kp (y_r − y). On activation P adds a bias b that starts at exactly
+//! that gap, so its first command equals the last applied thrust, and decays as b·exp(−n/τ) over
+//! the n samples since the switch (τ = `bumpless_tau_s` / Ts). τ = 0 disables the bias (a hard switch).
 
 use crate::{ControlOutput, Controller, Kind, saturate};
 
@@ -6,6 +12,11 @@ use crate::{ControlOutput, Controller, Kind, saturate};
 pub struct P {
     pub kp: f64,
     u_prev: f64,
+    /// Decay time constant of the transfer bias, in samples (0: no bias).
+    tau_samples: f64,
+    bias0: f64,
+    since: u64,
+    bias_pending: bool,
 }
 
 impl P {
@@ -13,7 +24,54 @@ impl P {
         P {
             kp,
             u_prev: saturate(u_prev),
+            tau_samples: 0.0,
+            bias0: 0.0,
+            since: 0,
+            bias_pending: false,
         }
+    }
+
+    /// With a transfer bias decaying over `tau_samples` samples after each activation.
+    pub fn with_bumpless(mut self, tau_samples: f64) -> P {
+        self.tau_samples = if tau_samples.is_finite() {
+            tau_samples.max(0.0)
+        } else {
+            0.0
+        };
+        self
+    }
+
+    /// P takes over at the next sample: its bias will start at the gap to the last applied thrust.
+    pub fn activate(&mut self) {
+        self.bias_pending = self.tau_samples > 0.0;
+        self.bias0 = 0.0;
+    }
+
+    /// The current transfer bias (0 once decayed or when disabled).
+    pub fn bias(&self) -> f64 {
+        if self.tau_samples > 0.0 {
+            self.bias0 * (-(self.since as f64) / self.tau_samples).exp()
+        } else {
+            0.0
+        }
+    }
+
+    /// u(k) = sat(kp (y_r − y) + b(k)).
+    pub fn law(&mut self, y: f64, y_r: f64) -> f64 {
+        let raw = self.kp * (y_r - y);
+        if self.bias_pending {
+            self.bias_pending = false;
+            self.bias0 = self.u_prev - raw;
+            self.since = 0;
+        }
+        let u = saturate(raw + self.bias());
+        self.since = self.since.saturating_add(1);
+        u
+    }
+
+    /// The thrust applied this sample, whoever computed it.
+    pub fn observe(&mut self, u_applied: f64) {
+        self.u_prev = u_applied;
     }
 }
 
@@ -22,9 +80,8 @@ impl Controller for P {
         Kind::P
     }
 
-    /// u(k) = sat±1(kp (y_r(k) − y(k))).
     fn step(&mut self, _k: u64, y: f64, y_r: f64) -> ControlOutput {
-        let u = saturate(self.kp * (y_r - y));
+        let u = self.law(y, y_r);
         let du = u - self.u_prev;
         self.u_prev = u;
         ControlOutput { u, du }
@@ -50,5 +107,27 @@ mod tests {
             0.0,
             "NaN never reaches the thrust"
         );
+    }
+
+    #[test]
+    fn transfer_bias_starts_at_the_gap_and_decays() {
+        let mut p = P::new(1.0, 0.0).with_bumpless(10.0);
+        p.observe(0.3); // the outgoing controller applied 0.3
+        p.activate();
+        let u0 = p.law(0.9, 1.0); // raw 0.1, bias 0.2
+        assert!(
+            (u0 - 0.3).abs() < 1e-15,
+            "first command continues from the last thrust"
+        );
+        let u1 = p.law(0.9, 1.0);
+        assert!((u1 - (0.1 + 0.2 * (-0.1f64).exp())).abs() < 1e-15);
+        for _ in 0..200 {
+            p.law(0.9, 1.0);
+        }
+        assert!(p.bias().abs() < 1e-9, "the bias decays to nothing");
+        let mut hard = P::new(1.0, 0.0);
+        hard.observe(0.3);
+        hard.activate();
+        assert!((hard.law(0.9, 1.0) - 0.1).abs() < 1e-15, "tau = 0: plain P");
     }
 }

@@ -5,7 +5,7 @@
 //! with `seq = k`. Δu(k) is taken from the thrust the plant *applied* for command k (the plant
 //! echoes it in every measurement), so a command lost on the way counts as a held thrust.
 
-use althold_services::sample::{Command, Measurement, controller_id};
+use althold_services::sample::{Command, ControlEvent, Measurement, controller_id};
 use serde::Serialize;
 use std::collections::HashMap;
 
@@ -15,6 +15,9 @@ pub const BAND_M: f64 = 0.2;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SegmentIndexes {
     pub controller: String,
+    /// GMVSS tuning in force in the segment (also the Ny and λ of its indexes).
+    pub ny: usize,
+    pub lambda: f64,
     pub from_k: u64,
     pub to_k: u64,
     pub samples: u64,
@@ -34,11 +37,14 @@ fn variance(v: &[f64]) -> f64 {
     v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n
 }
 
-/// Table 1 per run of consecutive samples with the same controller, over k ≥ `skip`.
+/// Table 1 per segment over k ≥ `skip`. A segment is a run of consecutive samples with the same
+/// controller and no change between them: every switch, retune and reference change (`events`)
+/// starts a new one. `ny`/`lambda` are the tuning at the start; a retune event brings its own.
 /// `measurements` are the drone-side samples, `commands` the ground-side ones (any order).
 pub fn segments(
     measurements: &[Measurement],
     commands: &[Command],
+    events: &[ControlEvent],
     ny: usize,
     lambda: f64,
     skip: u64,
@@ -71,9 +77,27 @@ pub fn segments(
         *u = last;
     }
 
+    let mut events: Vec<ControlEvent> = events.to_vec();
+    events.sort_by_key(|e| e.k);
+    let mut next_event = 0;
+    let (mut ny, mut lambda) = (ny, lambda);
     let mut out: Vec<SegmentIndexes> = Vec::new();
     let mut current: Option<Segment> = None;
-    for k in (skip as usize).max(1)..len.saturating_sub(ny) {
+    for k in 1..len {
+        // Every change that took effect by k closes the running segment.
+        let mut changed = false;
+        while next_event < events.len() && events[next_event].k <= k as u64 {
+            ny = events[next_event].ny as usize;
+            lambda = events[next_event].lambda;
+            next_event += 1;
+            changed = true;
+        }
+        if changed {
+            out.extend(current.take().map(Segment::finish));
+        }
+        if (k as u64) < skip || k + ny >= len {
+            continue;
+        }
         let (Some(c), yk, yk_ny) = (cmd[k], y[k], y[k + ny]) else {
             continue;
         };
@@ -86,7 +110,7 @@ pub fn segments(
         {
             out.extend(current.take().map(Segment::finish));
         }
-        let cur = current.get_or_insert_with(|| Segment::new(c.controller, k as u64));
+        let cur = current.get_or_insert_with(|| Segment::new(c.controller, k as u64, ny, lambda));
         let du = u_app[k] - u_app[k - 1];
         let e = yk_ny - c.y_r_m;
         cur.du.push(du);
@@ -104,6 +128,8 @@ pub fn segments(
 /// Samples of one controller segment, collected before the variances are taken.
 struct Segment {
     controller: u32,
+    ny: usize,
+    lambda: f64,
     from_k: u64,
     to_k: u64,
     du: Vec<f64>,
@@ -113,9 +139,11 @@ struct Segment {
 }
 
 impl Segment {
-    fn new(controller: u32, from_k: u64) -> Self {
+    fn new(controller: u32, from_k: u64, ny: usize, lambda: f64) -> Self {
         Segment {
             controller,
+            ny,
+            lambda,
             from_k,
             to_k: from_k,
             du: Vec::new(),
@@ -128,6 +156,8 @@ impl Segment {
     fn finish(self) -> SegmentIndexes {
         SegmentIndexes {
             controller: controller_id::name(self.controller).to_string(),
+            ny: self.ny,
+            lambda: self.lambda,
             from_k: self.from_k,
             to_k: self.to_k,
             samples: self.du.len() as u64,
@@ -175,7 +205,7 @@ mod tests {
                 ..Default::default()
             })
             .collect();
-        let s = segments(&meas, &cmds, 5, 2.0, 2);
+        let s = segments(&meas, &cmds, &[], 5, 2.0, 2);
         assert_eq!(s.len(), 2);
         assert_eq!(
             (s[0].controller.as_str(), s[0].from_k, s[0].to_k),

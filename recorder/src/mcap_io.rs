@@ -10,7 +10,9 @@
 
 use althold_services::config::GraphConfig;
 use althold_services::names;
-use althold_services::sample::{Command, Measurement, Reference, Role, Stamp, Status};
+use althold_services::sample::{
+    Command, ControlEvent, Measurement, Reference, Role, Stamp, Status,
+};
 use anyhow::{Context, Result, anyhow, bail};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -26,6 +28,7 @@ pub enum Kind {
     Measurement,
     Command,
     Reference,
+    Event,
     StepDone,
     Status,
 }
@@ -36,6 +39,7 @@ impl Kind {
             Kind::Measurement => "althold.Measurement",
             Kind::Command => "althold.Command",
             Kind::Reference => "althold.Reference",
+            Kind::Event => "althold.ControlEvent",
             Kind::StepDone => "althold.StepDone",
             Kind::Status => "althold.Status",
         }
@@ -80,6 +84,20 @@ impl Kind {
                 ("y_r_m", "number", "reference [m]"),
                 ("drone_id", "integer", "drone id"),
                 ("_reserved", "integer", "reserved"),
+            ],
+            Kind::Event => &[
+                ("k", "integer", "first sample the change applies to"),
+                ("kind", "integer", "1 switch, 2 retune, 3 reference"),
+                (
+                    "controller",
+                    "integer",
+                    "active controller after the change",
+                ),
+                ("previous", "integer", "active controller before the change"),
+                ("drone_id", "integer", "drone id"),
+                ("ny", "integer", "GMVSS Ny after the change"),
+                ("lambda", "number", "GMVSS lambda after the change"),
+                ("y_r_m", "number", "reference after the change [m]"),
             ],
             Kind::StepDone => &[
                 ("tick", "integer", "lockstep tick acknowledged"),
@@ -147,6 +165,7 @@ pub fn channels(id: u32) -> Vec<(String, Kind)> {
         (names::gnc_command(id), Kind::Command),
         (names::drone_command(id), Kind::Command),
         (names::gnc_reference(id), Kind::Reference),
+        (names::gnc_event(id), Kind::Event),
         (names::sim_step(id), Kind::StepDone),
         (names::STATUS.to_string(), Kind::Status),
     ]
@@ -200,6 +219,7 @@ pub struct Recording {
     pub gnc_commands: Vec<(u64, Command)>,
     pub drone_commands: Vec<(u64, Command)>,
     pub references: Vec<(u64, Reference)>,
+    pub events: Vec<(u64, ControlEvent)>,
     pub statuses: Vec<(u64, Status)>,
     /// The file ended without its summary (recorder killed): data up to the last complete chunk.
     pub truncated: bool,
@@ -273,6 +293,7 @@ pub fn read(run: &Path) -> Result<Recording> {
                     (Some("gnc"), "command") => rec.gnc_commands.push(decode(&data)?),
                     (Some("drone"), "command") => rec.drone_commands.push(decode(&data)?),
                     (Some("gnc"), "reference") => rec.references.push(decode(&data)?),
+                    (Some("gnc"), "event") => rec.events.push(decode(&data)?),
                     (Some("graph"), "status") => rec.statuses.push(decode(&data)?),
                     _ => {}
                 }

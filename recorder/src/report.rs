@@ -3,7 +3,7 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use crate::mcap_io::Recording;
-use althold_services::sample::Measurement;
+use althold_services::sample::{Measurement, controller_id, event_kind};
 use anyhow::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -21,6 +21,13 @@ pub struct Jitter {
 }
 
 #[derive(Debug, Clone, Serialize)]
+pub struct EventLine {
+    pub k: u64,
+    pub kind: String,
+    pub what: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
 pub struct ChannelCount {
     pub recorded: u64,
 }
@@ -34,6 +41,8 @@ pub struct Report {
     pub skip: u64,
     pub loop_delay_samples: u64,
     pub segments: Vec<SegmentIndexes>,
+    /// Switches, retunes and reference changes, as they took effect.
+    pub events: Vec<EventLine>,
     /// Plant samples published (max seq + 1) and recorded.
     pub plant_samples_published: u64,
     pub plant_samples_recorded: u64,
@@ -90,7 +99,8 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     let lambda = cfg.controller.gmvss.lambda;
     let meas: Vec<Measurement> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
     let cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
-    let segments = indexes::segments(&meas, &cmds, ny, lambda, skip);
+    let events: Vec<_> = rec.events.iter().map(|(_, e)| *e).collect();
+    let segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
     Ok(Report {
         mode: rec.meta.get("mode").cloned().unwrap_or_default(),
@@ -100,6 +110,24 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         skip,
         loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
         segments,
+        events: events
+            .iter()
+            .map(|e| EventLine {
+                k: e.k,
+                kind: event_kind::name(e.kind).to_string(),
+                what: match e.kind {
+                    event_kind::SWITCH => format!(
+                        "switch {} -> {}",
+                        controller_id::name(e.previous),
+                        controller_id::name(e.controller)
+                    ),
+                    event_kind::RETUNE => {
+                        format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
+                    }
+                    _ => format!("reference {} m", e.y_r_m),
+                },
+            })
+            .collect(),
         plant_samples_published: published,
         plant_samples_recorded: meas.len() as u64,
         jitter: jitter(&meas, cfg.model.ts_ns()),
@@ -129,15 +157,37 @@ pub fn render(r: &Report) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "{:<10} {:>7} {:>7} {:>12} {:>16} {:>14} {:>12}",
-        "controller", "from_k", "to_k", "var(du)", "var(y(k+Ny)-yr)", "var(phi)", "out of band"
+        "{:<10} {:>4} {:>6} {:>7} {:>7} {:>12} {:>16} {:>14} {:>12}",
+        "controller",
+        "Ny",
+        "lambda",
+        "from_k",
+        "to_k",
+        "var(du)",
+        "var(y(k+Ny)-yr)",
+        "var(phi)",
+        "out of band"
     );
     for g in &r.segments {
         let _ = writeln!(
             s,
-            "{:<10} {:>7} {:>7} {:>12.5e} {:>16.5e} {:>14.5e} {:>12}",
-            g.controller, g.from_k, g.to_k, g.var_du, g.var_e, g.var_phi, g.out_of_band
+            "{:<10} {:>4} {:>6} {:>7} {:>7} {:>12.5e} {:>16.5e} {:>14.5e} {:>12}",
+            g.controller,
+            g.ny,
+            g.lambda,
+            g.from_k,
+            g.to_k,
+            g.var_du,
+            g.var_e,
+            g.var_phi,
+            g.out_of_band
         );
+    }
+    if !r.events.is_empty() {
+        let _ = writeln!(s, "\nchanges:");
+        for e in &r.events {
+            let _ = writeln!(s, "  k = {:>6}  {}", e.k, e.what);
+        }
     }
     if r.segments.is_empty() {
         let _ = writeln!(

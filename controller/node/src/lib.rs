@@ -1,17 +1,26 @@
-//! The controller process: receives y(k) on `gnc/<id>/measurement`, answers each one with u(k) on
-//! `gnc/<id>/command`, and applies reference updates from `gnc/<id>/reference`.
-//! The control math lives in the pure `althold-controller` crate; this is the thin shell around it.
+//! The controller process: receives y(k) on `gnc/<id>/measurement`, answers each one with exactly one
+//! u(k) on `gnc/<id>/command`, and serves the control plane on `gnc/<id>/control` (switch, retune,
+//! reference, status). The control math lives in the pure `althold-controller` crate; [`Host`] adds
+//! the sample-boundary semantics of changes and is pure too; [`run`] is the thin process around it.
 
-use althold_controller::gmvss::{self, Tuning};
+use althold_controller::bank::Bank;
+use althold_controller::gmvss::{self, Design, Tuning};
+use althold_controller::openloop::OpenLoop;
+use althold_controller::p::P;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use althold_services::clock::monotonic_ns;
-use althold_services::config::GraphConfig;
+use althold_services::config::{Action, GraphConfig};
+use althold_services::control::{self, ControlResponse, ControlServer, PendingRequest, op};
 use althold_services::names;
 use althold_services::ports::{self, Delivery};
 use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
-use althold_services::sample::{Command, Measurement, Reference, Role, controller_id, state};
+use althold_services::sample::{
+    Command, ControlEvent, Measurement, Reference, Role, controller_id, event_kind, state,
+};
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
+use std::collections::BTreeMap;
+use std::thread::JoinHandle;
 
 /// The model of the config as the controller library sees it.
 pub fn model(cfg: &GraphConfig) -> Result<Model> {
@@ -31,12 +40,12 @@ pub fn tuning(cfg: &GraphConfig) -> Tuning {
 }
 
 /// The GMVSS design of the config.
-pub fn gmvss_design(cfg: &GraphConfig) -> Result<gmvss::Design> {
+pub fn gmvss_design(cfg: &GraphConfig) -> Result<Design> {
     gmvss::design(&model(cfg)?, tuning(cfg)).map_err(|e| anyhow!("GMVSS design failed: {e}"))
 }
 
-/// Builds the controller selected by `controller.kind`, starting from rest at `y0`.
-pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Box<dyn Controller>> {
+/// The controller bank of the config, with `controller.kind` active, starting from rest at `y0`.
+pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Bank> {
     let c = &cfg.controller;
     let kind = Kind::parse(&c.kind).ok_or_else(|| {
         anyhow!(
@@ -44,15 +53,16 @@ pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Box<dyn Controller>> {
             c.kind
         )
     })?;
-    Ok(match kind {
-        Kind::Gmvss => Box::new(gmvss::Gmvss::new(gmvss_design(cfg)?, y0, 0.0)),
-        Kind::P => Box::new(althold_controller::p::P::new(c.p.kp, 0.0)),
-        Kind::OpenLoop => Box::new(althold_controller::openloop::OpenLoop::new(
-            c.openloop.u0,
-            c.openloop.u1,
-            c.openloop.step_at,
-        )),
-    })
+    let tau_samples = c.p.bumpless_tau_s / cfg.model.ts_s;
+    let openloop = (kind == Kind::OpenLoop)
+        .then(|| OpenLoop::new(c.openloop.u0, c.openloop.u1, c.openloop.step_at));
+    Bank::new(
+        kind,
+        gmvss::Gmvss::new(gmvss_design(cfg)?, y0, 0.0),
+        P::new(c.p.kp, 0.0).with_bumpless(tau_samples),
+        openloop,
+    )
+    .map_err(|e| anyhow!(e))
 }
 
 pub fn wire_id(kind: Kind) -> u32 {
@@ -63,38 +73,227 @@ pub fn wire_id(kind: Kind) -> u32 {
     }
 }
 
-/// Hosts one controller and answers every measurement with exactly one command.
+pub fn kind_of(id: u32) -> Option<Kind> {
+    match id {
+        controller_id::P => Some(Kind::P),
+        controller_id::GMVSS => Some(Kind::Gmvss),
+        controller_id::OPEN_LOOP => Some(Kind::OpenLoop),
+        _ => None,
+    }
+}
+
+enum Change {
+    Switch(Kind),
+    Retune(Box<Design>),
+    Reference(f64),
+}
+
+/// Hosts the bank and answers every measurement with exactly one command. Changes (requested
+/// between samples, or scheduled for sample k) take effect at a sample boundary, in the order they
+/// were made, and each one that took effect is reported as a [`ControlEvent`].
 pub struct Host {
-    controller: Box<dyn Controller>,
+    bank: Bank,
+    model: Model,
+    tuning: Tuning,
     y_r: f64,
+    reference_range: (f64, f64),
     last: ControlOutput,
+    last_y: f64,
+    last_seq: Option<u64>,
     drone_id: u32,
+    schedule: BTreeMap<u64, Vec<Action>>,
+    pending: Vec<Change>,
+    events: Vec<ControlEvent>,
     pub processed: u64,
     pub rejected: u64,
 }
 
 impl Host {
     pub fn new(cfg: &GraphConfig) -> Result<Host> {
+        let mut schedule: BTreeMap<u64, Vec<Action>> = BTreeMap::new();
+        for a in &cfg.schedule {
+            schedule
+                .entry(a.at)
+                .or_default()
+                .push(Action::parse(&a.action)?);
+        }
         Ok(Host {
-            controller: build(cfg, cfg.plant.y0_m)?,
+            bank: build(cfg, cfg.plant.y0_m)?,
+            model: model(cfg)?,
+            tuning: tuning(cfg),
             y_r: cfg.controller.reference_m,
+            reference_range: (
+                cfg.controller.reference_min_m,
+                cfg.controller.reference_max_m,
+            ),
             last: ControlOutput { u: 0.0, du: 0.0 },
+            last_y: f64::NAN,
+            last_seq: None,
             drone_id: cfg.graph.drone_id,
+            schedule,
+            pending: Vec::new(),
+            events: Vec::new(),
             processed: 0,
             rejected: 0,
         })
     }
 
-    pub fn set_reference(&mut self, y_r: f64) {
-        self.y_r = y_r;
+    pub fn active(&self) -> Kind {
+        self.bank.active()
     }
 
-    /// The command for measurement `m`. A non-finite altitude is not fed to the controller: the
-    /// answer holds the last thrust (Δu = 0), so the loop keeps its one-command-per-sample rhythm.
+    pub fn reference(&self) -> f64 {
+        self.y_r
+    }
+
+    pub fn tuning(&self) -> Tuning {
+        self.tuning
+    }
+
+    /// The sample a change requested now would first apply to.
+    pub fn next_k(&self) -> u64 {
+        self.last_seq.map_or(0, |k| k + 1)
+    }
+
+    /// Queues a switch for the next sample.
+    pub fn request_switch(&mut self, to: Kind) -> Result<(), String> {
+        if to == Kind::OpenLoop {
+            return Err(
+                "openloop is a scripted input: select it at startup (--controller openloop)".into(),
+            );
+        }
+        if self.bank.active() == Kind::OpenLoop {
+            return Err(
+                "this graph runs the openloop script; it has no controller to switch".into(),
+            );
+        }
+        self.pending.push(Change::Switch(to));
+        Ok(())
+    }
+
+    /// Queues a reference change for the next sample, if inside the configured limits.
+    pub fn request_reference(&mut self, y_r: f64) -> Result<(), String> {
+        let (min, max) = self.reference_range;
+        if !(y_r.is_finite() && (min..=max).contains(&y_r)) {
+            return Err(format!(
+                "reference {y_r} m is outside the limits [{min}, {max}] m"
+            ));
+        }
+        self.pending.push(Change::Reference(y_r));
+        Ok(())
+    }
+
+    /// The tuning a retune request asks for, with the numerical settings of the running design.
+    pub fn tuning_for(&self, ny: Option<usize>, lambda: Option<f64>) -> Tuning {
+        Tuning {
+            ny: ny.unwrap_or(self.tuning.ny),
+            lambda: lambda.unwrap_or(self.tuning.lambda),
+            ..self.tuning
+        }
+    }
+
+    /// What a design needs, to compute it elsewhere (off the loop's thread).
+    pub fn design_inputs(&self) -> Model {
+        self.model.clone()
+    }
+
+    /// Queues a finished, valid design for the next sample.
+    pub fn request_retune(&mut self, design: Design) {
+        self.pending.push(Change::Retune(Box::new(design)));
+    }
+
+    /// Changes that took effect since the last call.
+    pub fn take_events(&mut self) -> Vec<ControlEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn apply(&mut self, k: u64, change: Change) {
+        let previous = wire_id(self.bank.active());
+        let kind = match change {
+            Change::Switch(to) => {
+                if to == self.bank.active() {
+                    return;
+                }
+                if let Err(e) = self.bank.switch(to) {
+                    tracing::warn!("switch to {} refused: {e}", to.name());
+                    return;
+                }
+                event_kind::SWITCH
+            }
+            Change::Retune(design) => {
+                let tuning = design.tuning;
+                if let Err(e) = self.bank.retune(*design) {
+                    tracing::warn!("retune refused: {e}");
+                    return;
+                }
+                self.tuning = tuning;
+                event_kind::RETUNE
+            }
+            Change::Reference(y_r) => {
+                self.y_r = y_r;
+                event_kind::REFERENCE
+            }
+        };
+        self.events.push(ControlEvent {
+            k,
+            kind,
+            controller: wire_id(self.bank.active()),
+            previous,
+            drone_id: self.drone_id,
+            ny: self.tuning.ny as u64,
+            lambda: self.tuning.lambda,
+            y_r_m: self.y_r,
+        });
+    }
+
+    fn apply_scheduled(&mut self, k: u64) {
+        let Some(actions) = self.schedule.remove(&k) else {
+            return;
+        };
+        for action in actions {
+            let change = match action {
+                Action::Switch(name) => match Kind::parse(name) {
+                    Some(kind) => Change::Switch(kind),
+                    None => continue,
+                },
+                Action::Reference(y_r) => {
+                    let (min, max) = self.reference_range;
+                    if !(min..=max).contains(&y_r) {
+                        tracing::warn!(
+                            "scheduled reference {y_r} m at k = {k} outside limits: ignored"
+                        );
+                        continue;
+                    }
+                    Change::Reference(y_r)
+                }
+                Action::Tune { ny, lambda } => {
+                    // Scheduled retunes are designed here, on the sample, so lockstep stays exact.
+                    match gmvss::design(&self.model, self.tuning_for(ny, lambda)) {
+                        Ok(d) => Change::Retune(Box::new(d)),
+                        Err(e) => {
+                            tracing::warn!("scheduled retune at k = {k} refused: {e}");
+                            continue;
+                        }
+                    }
+                }
+            };
+            self.apply(k, change);
+        }
+    }
+
+    /// The command for measurement `m`. Scheduled actions for k and changes requested since the last
+    /// sample apply first. A non-finite altitude is not fed to the controllers: the answer holds
+    /// the last thrust (Δu = 0), so the loop keeps its one-command-per-sample rhythm.
     pub fn answer(&mut self, m: &Measurement) -> Command {
+        let k = m.seq;
+        self.apply_scheduled(k);
+        for change in std::mem::take(&mut self.pending) {
+            self.apply(k, change);
+        }
         let out = if m.y_m.is_finite() {
             self.processed += 1;
-            self.controller.step(m.seq, m.y_m, self.y_r)
+            self.last_y = m.y_m;
+            self.bank.step(k, m.y_m, self.y_r)
         } else {
             self.rejected += 1;
             ControlOutput {
@@ -103,15 +302,139 @@ impl Host {
             }
         };
         self.last = out;
+        self.last_seq = Some(k);
         Command {
-            seq: m.seq,
+            seq: k,
             meas_time_ns: m.time_ns,
             u: out.u,
             du: out.du,
             y_r_m: self.y_r,
-            controller: wire_id(self.controller.kind()),
+            controller: wire_id(self.bank.active()),
             drone_id: self.drone_id,
         }
+    }
+
+    /// The state for a control-plane answer.
+    pub fn response(&self) -> ControlResponse {
+        ControlResponse {
+            active: wire_id(self.bank.active()),
+            switches: self.bank.switches,
+            retunes: self.bank.retunes,
+            effective_k: self.next_k(),
+            ny: self.tuning.ny as u64,
+            lambda: self.tuning.lambda,
+            kp: self.bank.p().kp,
+            y_r_m: self.y_r,
+            last_seq: self.last_seq.unwrap_or(u64::MAX),
+            last_y_m: self.last_y,
+            last_u: self.last.u,
+            processed: self.processed,
+            rejected: self.rejected,
+            pid: std::process::id(),
+            ..ControlResponse::default()
+        }
+    }
+}
+
+struct PendingTune {
+    job: JoinHandle<Result<Design, althold_controller::DesignError>>,
+    request: PendingRequest,
+}
+
+/// Serves one control request; retunes are designed on another thread and answered when done.
+fn serve(host: &mut Host, request: PendingRequest, tunes: &mut Vec<PendingTune>) {
+    let req = *request.payload();
+    let reply = |host: &Host, result: Result<String, String>| match result {
+        Ok(msg) => host.response().with_message(true, &msg),
+        Err(msg) => host.response().with_message(false, &msg),
+    };
+    let response = match req.op {
+        op::SWITCH => match kind_of(req.controller) {
+            Some(kind) => {
+                let r = host.request_switch(kind).map(|()| {
+                    format!(
+                        "switching to {} from sample k = {}",
+                        kind.name(),
+                        host.next_k()
+                    )
+                });
+                reply(host, r)
+            }
+            None => reply(
+                host,
+                Err(format!("unknown controller id {}", req.controller)),
+            ),
+        },
+        op::REFERENCE => {
+            let r = host.request_reference(req.y_r_m).map(|()| {
+                format!(
+                    "reference {} m from sample k = {}",
+                    req.y_r_m,
+                    host.next_k()
+                )
+            });
+            reply(host, r)
+        }
+        op::TUNE => {
+            let lambda = req.lambda;
+            if req.ny == 0 {
+                reply(
+                    host,
+                    Err("Ny must be >= 1 (Ny = 0 has no prediction horizon)".into()),
+                )
+            } else if !(lambda.is_finite() && lambda >= 0.0) {
+                reply(host, Err(format!("lambda = {lambda} must be >= 0")))
+            } else if req.ny as usize > gmvss::MAX_NY {
+                reply(
+                    host,
+                    Err(format!(
+                        "Ny = {} exceeds the maximum {}",
+                        req.ny,
+                        gmvss::MAX_NY
+                    )),
+                )
+            } else {
+                let tuning = host.tuning_for(Some(req.ny as usize), Some(lambda));
+                let model = host.design_inputs();
+                let job = std::thread::spawn(move || gmvss::design(&model, tuning));
+                tunes.push(PendingTune { job, request });
+                return;
+            }
+        }
+        op::STATUS => reply(host, Ok("status".into())),
+        other => reply(host, Err(format!("unknown request op {other}"))),
+    };
+    control::answer(request, response);
+}
+
+/// Answers retunes whose design finished: valid ones are swapped in at the next sample.
+fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
+    let mut i = 0;
+    while i < tunes.len() {
+        if !tunes[i].job.is_finished() {
+            i += 1;
+            continue;
+        }
+        let t = tunes.swap_remove(i);
+        let response = match t.job.join() {
+            Ok(Ok(design)) => {
+                let msg = format!(
+                    "retuned to Ny = {}, lambda = {} from sample k = {}",
+                    design.tuning.ny,
+                    design.tuning.lambda,
+                    host.next_k()
+                );
+                host.request_retune(design);
+                host.response().with_message(true, &msg)
+            }
+            Ok(Err(e)) => host
+                .response()
+                .with_message(false, &format!("design refused, the old one stays: {e}")),
+            Err(_) => host
+                .response()
+                .with_message(false, "the design thread failed"),
+        };
+        control::answer(t.request, response);
     }
 }
 
@@ -119,16 +442,16 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let mut host = Host::new(cfg)?;
-    let (min, max) = (
-        cfg.controller.reference_min_m,
-        cfg.controller.reference_max_m,
-    );
     let node = althold_services::node::create(&cfg.graph.name, Role::Controller, id)?;
     let delivery = Delivery::for_mode(args.lockstep);
     let meas_rx = ports::open::<Measurement>(&node, &names::gnc_measurement(id))?.subscriber()?;
-    let ref_rx = ports::open::<Reference>(&node, &names::gnc_reference(id))?.subscriber()?;
     let cmd_tx = ports::open::<Command>(&node, &names::gnc_command(id))?
         .publisher(Role::Controller, delivery)?;
+    let ref_tx = ports::open::<Reference>(&node, &names::gnc_reference(id))?
+        .publisher(Role::Controller, delivery)?;
+    let event_tx = ports::open::<ControlEvent>(&node, &names::gnc_event(id))?
+        .publisher(Role::Controller, delivery)?;
+    let server = ControlServer::new(&node, &names::gnc_control(id))?;
     let heartbeat = Heartbeat::new(&node, Role::Controller, id)?;
 
     let waitset = WaitSetBuilder::new()
@@ -137,30 +460,36 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let g_meas = waitset
         .attach_notification(meas_rx.listener())
         .map_err(ws_err)?;
-    let g_ref = waitset
-        .attach_notification(ref_rx.listener())
+    let g_ctl = waitset
+        .attach_notification(server.listener())
         .map_err(ws_err)?;
     let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+
+    // The reference in force from the start; lockstep stamps it at graph time 0.
+    let mut reference_seq = 0;
+    let start = if args.lockstep { 0 } else { monotonic_ns() };
+    ref_tx.send(
+        &Reference {
+            seq: reference_seq,
+            y_r_m: host.reference(),
+            drone_id: id,
+            _reserved: 0,
+        },
+        start,
+    )?;
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, "controller ready");
 
+    let mut tunes: Vec<PendingTune> = Vec::new();
     let mut failure: Option<anyhow::Error> = None;
     loop {
         let result = waitset.wait_and_process_once(|attachment| {
             let mut step = || -> Result<()> {
-                if attachment.has_event_from(&g_ref) || attachment.has_event_from(&g_meas) {
-                    // References first, so a reference sent before a measurement applies to it.
-                    ref_rx.drain(|_, r| {
-                        if r.y_r_m.is_finite() && (min..=max).contains(&r.y_r_m) {
-                            host.set_reference(r.y_r_m);
-                        } else {
-                            host.rejected += 1;
-                            tracing::warn!(
-                                y_r = r.y_r_m,
-                                "reference outside [{min}, {max}] m refused"
-                            );
-                        }
-                    })?;
+                if attachment.has_event_from(&g_ctl) {
+                    server.drain(|request| serve(&mut host, request, &mut tunes))?;
+                }
+                finish_tunes(&mut host, &mut tunes);
+                if attachment.has_event_from(&g_meas) {
                     let mut send_err = None;
                     meas_rx.drain(|stamp, m| {
                         let cmd = host.answer(&m);
@@ -170,6 +499,27 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         } else {
                             monotonic_ns()
                         };
+                        for event in host.take_events() {
+                            let sent = event_tx.send(&event, now).and_then(|()| {
+                                if event.kind == event_kind::REFERENCE {
+                                    reference_seq += 1;
+                                    ref_tx.send(
+                                        &Reference {
+                                            seq: reference_seq,
+                                            y_r_m: event.y_r_m,
+                                            drone_id: id,
+                                            _reserved: 0,
+                                        },
+                                        now,
+                                    )
+                                } else {
+                                    Ok(())
+                                }
+                            });
+                            if let Err(e) = sent {
+                                send_err = Some(e);
+                            }
+                        }
                         if let Err(e) = cmd_tx.send(&cmd, now) {
                             send_err = Some(e);
                         }
@@ -204,6 +554,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     tracing::info!(
         processed = host.processed,
         rejected = host.rejected,
+        switches = host.bank.switches,
         "controller stopped"
     );
     Ok(())

@@ -36,6 +36,14 @@ enum Cmd {
     Report(ReportArgs),
     /// Print the default config file (every key, with comments)
     Config,
+    /// Switch the running graph's active controller at the next sample, bumplessly
+    Switch(SwitchArgs),
+    /// Retune the running graph's GMVSS (new design computed off the loop, swapped in if valid)
+    Tune(TuneArgs),
+    /// Move the running graph's altitude reference (metres, within the config's limits)
+    Ref(RefArgs),
+    /// Show the running graph: active controller, parameters, reference, last sample, processes
+    Status(StatusArgs),
     /// The AR.Drone 2.0 UDP gateway: not implemented yet (placeholder crate)
     #[command(long_about = althold_drone_gateway::STATUS)]
     Gateway,
@@ -73,6 +81,56 @@ struct UpArgs {
     /// Fly a real AR.Drone 2.0 at HOST instead of the simulated plant (not implemented yet)
     #[arg(long, value_name = "HOST")]
     drone: Option<String>,
+    /// Schedule an action at sample K (repeatable): K:switch=p|gmvss, K:tune=ny=N,lambda=L, K:ref=M
+    #[arg(long = "at", value_name = "K:ACTION")]
+    at: Vec<String>,
+}
+
+#[derive(Args)]
+struct Target {
+    /// Graph name (as given to `up --name`)
+    #[arg(long, value_name = "NAME", default_value = "althold")]
+    name: String,
+    /// Drone id within the graph
+    #[arg(long = "drone-id", value_name = "ID", default_value_t = 0)]
+    drone_id: u32,
+}
+
+#[derive(Args)]
+struct SwitchArgs {
+    /// Controller to activate: p or gmvss
+    controller: String,
+    #[command(flatten)]
+    target: Target,
+}
+
+#[derive(Args)]
+struct TuneArgs {
+    /// Prediction horizon Ny (>= 1); keeps the current one if left out
+    #[arg(long)]
+    ny: Option<u64>,
+    /// Control increment weight lambda (>= 0); keeps the current one if left out
+    #[arg(long, allow_negative_numbers = true)]
+    lambda: Option<f64>,
+    #[command(flatten)]
+    target: Target,
+}
+
+#[derive(Args)]
+struct RefArgs {
+    /// Altitude reference in metres
+    #[arg(allow_negative_numbers = true)]
+    metres: f64,
+    #[command(flatten)]
+    target: Target,
+}
+
+#[derive(Args)]
+struct StatusArgs {
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    target: Target,
 }
 
 #[derive(Args)]
@@ -155,6 +213,11 @@ fn up(a: UpArgs) -> Result<i32> {
     }
     if let Some(n) = a.name {
         config.graph.name = n;
+    }
+    for at in &a.at {
+        config
+            .schedule
+            .push(althold_services::config::ScheduledAction::parse_at(at)?);
     }
     config.validate()?;
     if a.steps == Some(0) {
@@ -257,6 +320,85 @@ fn report(a: ReportArgs) -> Result<i32> {
     Ok(0)
 }
 
+fn answer(r: althold_services::control::ControlResponse) -> Result<i32> {
+    if r.is_ok() {
+        println!("ok: {}", r.message());
+        Ok(0)
+    } else {
+        bail!("refused: {}", r.message())
+    }
+}
+
+fn switch(a: SwitchArgs) -> Result<i32> {
+    use althold_services::control::{ControlRequest, op};
+    use althold_services::sample::controller_id;
+    let id = match a.controller.as_str() {
+        "p" => controller_id::P,
+        "gmvss" => controller_id::GMVSS,
+        other => bail!("unknown controller {other:?}: p or gmvss"),
+    };
+    let r = althold::ctl::call(
+        &a.target.name,
+        a.target.drone_id,
+        ControlRequest {
+            op: op::SWITCH,
+            controller: id,
+            ..Default::default()
+        },
+    )?;
+    answer(r)
+}
+
+fn tune(a: TuneArgs) -> Result<i32> {
+    use althold_services::control::{ControlRequest, op};
+    if a.ny.is_none() && a.lambda.is_none() {
+        bail!("give --ny N and/or --lambda L");
+    }
+    let current = althold::ctl::call(
+        &a.target.name,
+        a.target.drone_id,
+        ControlRequest {
+            op: op::STATUS,
+            ..Default::default()
+        },
+    )?;
+    let r = althold::ctl::call(
+        &a.target.name,
+        a.target.drone_id,
+        ControlRequest {
+            op: op::TUNE,
+            ny: a.ny.unwrap_or(current.ny),
+            lambda: a.lambda.unwrap_or(current.lambda),
+            ..Default::default()
+        },
+    )?;
+    answer(r)
+}
+
+fn reference(a: RefArgs) -> Result<i32> {
+    use althold_services::control::{ControlRequest, op};
+    let r = althold::ctl::call(
+        &a.target.name,
+        a.target.drone_id,
+        ControlRequest {
+            op: op::REFERENCE,
+            y_r_m: a.metres,
+            ..Default::default()
+        },
+    )?;
+    answer(r)
+}
+
+fn status(a: StatusArgs) -> Result<i32> {
+    let s = althold::ctl::status(&a.target.name, a.target.drone_id)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        print!("{}", althold::ctl::render_status(&s));
+    }
+    Ok(0)
+}
+
 fn node(a: NodeCmd) -> Result<i32> {
     let Some(role) = Role::parse(&a.role) else {
         bail!(
@@ -281,7 +423,7 @@ fn node(a: NodeCmd) -> Result<i32> {
         Role::Controller => althold_controller_node::run(&args)?,
         Role::Recorder => althold_recorder::node::run(&args)?,
         Role::Gateway => bail!("{}", althold_drone_gateway::STATUS),
-        Role::Launcher => bail!("the launcher is `althold up`"),
+        Role::Launcher | Role::Tool => bail!("{} is not a graph process", role.name()),
     }
     Ok(0)
 }
@@ -298,6 +440,10 @@ fn main() {
             print!("{DEFAULT_TOML}");
             Ok(0)
         }
+        Cmd::Switch(a) => switch(a),
+        Cmd::Tune(a) => tune(a),
+        Cmd::Ref(a) => reference(a),
+        Cmd::Status(a) => status(a),
         Cmd::Gateway => Err(anyhow::anyhow!("{}", althold_drone_gateway::STATUS)),
         Cmd::Node(a) => node(a),
     };

@@ -140,6 +140,100 @@ mod tests {
         assert!((p.final_m - 0.987).abs() < 0.002, "{p:?}");
     }
 
+    fn std_dev(v: &[f64]) -> f64 {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+    }
+
+    /// Issue 4, acceptance 1 in one process: at each switch |u(k) − u(k−1)| is within 3σ of the
+    /// outgoing controller's Δu over the 100 samples before.
+    #[test]
+    fn switches_are_bumpless_within_three_sigma() {
+        for seed in 1..=5 {
+            let mut cfg = with("gmvss", seed);
+            for (at, action) in [(1500, "switch=p"), (2200, "switch=gmvss")] {
+                cfg.schedule
+                    .push(althold_services::config::ScheduledAction {
+                        at,
+                        action: action.into(),
+                    });
+            }
+            let run = simulate(&cfg, 3000).unwrap();
+            let u: Vec<f64> = run.commands.iter().map(|c| c.u).collect();
+            for k in [1500usize, 2200] {
+                assert_ne!(run.commands[k].controller, run.commands[k - 1].controller);
+                let du: Vec<f64> = (k - 100..k).map(|j| u[j] - u[j - 1]).collect();
+                let bound = 3.0 * std_dev(&du);
+                let jump = (u[k] - u[k - 1]).abs();
+                assert!(
+                    jump <= bound,
+                    "seed {seed}, k {k}: |du| {jump:.4} > 3 sigma {bound:.4}"
+                );
+            }
+        }
+    }
+
+    /// Without the transfer bias, switching to P jumps (the bound above is not trivially met).
+    #[test]
+    fn a_hard_switch_to_p_would_bump() {
+        let mut cfg = with("gmvss", 1);
+        cfg.controller.p.bumpless_tau_s = 0.0;
+        cfg.controller.reference_m = 1.0;
+        cfg.schedule
+            .push(althold_services::config::ScheduledAction {
+                at: 60,
+                action: "switch=p".into(),
+            });
+        let run = simulate(&cfg, 100).unwrap();
+        let u: Vec<f64> = run.commands.iter().map(|c| c.u).collect();
+        let du: Vec<f64> = (20..60).map(|j| u[j] - u[j - 1]).collect();
+        assert!(
+            (u[60] - u[59]).abs() > 3.0 * std_dev(&du),
+            "mid-transient, P's raw command differs"
+        );
+    }
+
+    /// Issue 4, acceptance 3: retuning at runtime gives, after a settling window, the indexes of a
+    /// run started with that tuning (same noise: same seed).
+    #[test]
+    fn retune_at_runtime_matches_a_fresh_run_after_settling() {
+        let mut retuned = with("gmvss", 2);
+        retuned
+            .schedule
+            .push(althold_services::config::ScheduledAction {
+                at: 1000,
+                action: "tune=ny=30,lambda=10".into(),
+            });
+        let mut fresh = with("gmvss", 2);
+        fresh.controller.gmvss.ny = 30;
+        fresh.controller.gmvss.lambda = 10.0;
+        let a = simulate(&retuned, 4000).unwrap();
+        let b = simulate(&fresh, 4000).unwrap();
+        let events = [althold_services::sample::ControlEvent {
+            k: 1000,
+            kind: althold_services::sample::event_kind::RETUNE,
+            ny: 30,
+            lambda: 10.0,
+            ..Default::default()
+        }];
+        let sa = indexes::segments(&a.measurements, &a.commands, &events, 25, 5.0, 1500);
+        let sb = indexes::segments(&b.measurements, &b.commands, &[], 30, 10.0, 1500);
+        assert_eq!((sa.len(), sb.len()), (1, 1));
+        assert_eq!((sa[0].ny, sa[0].lambda), (30, 10.0));
+        for (x, y) in [
+            (sa[0].var_du, sb[0].var_du),
+            (sa[0].var_e, sb[0].var_e),
+            (sa[0].var_phi, sb[0].var_phi),
+        ] {
+            assert!((x / y - 1.0).abs() < 0.01, "{x:.4e} vs {y:.4e}");
+        }
+        // And the retune did change the loop: the old tuning gives other indexes.
+        let old = simulate(&with("gmvss", 2), 4000).unwrap();
+        let so = indexes::segments(&old.measurements, &old.commands, &[], 25, 5.0, 1500);
+        assert!((so[0].var_du / sb[0].var_du - 1.0).abs() > 0.1);
+    }
+
     /// Table 1 of DESIGN.md (mean of seeds 1..5, k ≥ 500, 3000 samples), ±30 %.
     #[test]
     fn table_1_in_process() {
@@ -152,7 +246,7 @@ mod tests {
             let mut sum = [0.0; 3];
             for seed in 1..=5 {
                 let run = simulate(&with(kind, seed), 3000).unwrap();
-                let seg = indexes::segments(&run.measurements, &run.commands, 25, 5.0, 500);
+                let seg = indexes::segments(&run.measurements, &run.commands, &[], 25, 5.0, 500);
                 assert_eq!(seg.len(), 1);
                 sum[0] += seg[0].var_du / 5.0;
                 sum[1] += seg[0].var_e / 5.0;

@@ -13,6 +13,102 @@ pub struct GraphConfig {
     pub plant: PlantConfig,
     pub link: LinkConfig,
     pub controller: ControllerConfig,
+    /// Actions at given samples, e.g. `{ at = 1500, action = "switch=p" }` (also `up --at`).
+    pub schedule: Vec<ScheduledAction>,
+}
+
+/// One action of the schedule: applied before the command answering y(`at`) is computed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduledAction {
+    pub at: u64,
+    pub action: String,
+}
+
+/// A control-plane action, as scheduled or sent by `althold switch|tune|ref`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Activate a controller: `switch=p`, `switch=gmvss`.
+    Switch(&'static str),
+    /// Retune GMVSS: `tune=ny=30,lambda=4` (either key may be left out: it keeps its value).
+    Tune {
+        ny: Option<usize>,
+        lambda: Option<f64>,
+    },
+    /// Move the altitude reference (m): `ref=1.5`.
+    Reference(f64),
+}
+
+impl Action {
+    pub fn parse(text: &str) -> Result<Action> {
+        let (verb, arg) = text.split_once('=').ok_or_else(|| {
+            anyhow::anyhow!(
+                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L or ref=METRES"
+            )
+        })?;
+        match verb.trim() {
+            "switch" => match arg.trim() {
+                "p" => Ok(Action::Switch("p")),
+                "gmvss" => Ok(Action::Switch("gmvss")),
+                other => bail!("action {text:?}: unknown controller {other:?} (p or gmvss)"),
+            },
+            "ref" => {
+                let v: f64 = arg.trim().parse().map_err(|_| {
+                    anyhow::anyhow!("action {text:?}: {arg:?} is not a number of metres")
+                })?;
+                if !v.is_finite() {
+                    bail!("action {text:?}: the reference must be finite");
+                }
+                Ok(Action::Reference(v))
+            }
+            "tune" => {
+                let (mut ny, mut lambda) = (None, None);
+                for part in arg.split(',') {
+                    let (k, v) = part.split_once('=').ok_or_else(|| {
+                        anyhow::anyhow!("action {text:?}: {part:?} is not key=value")
+                    })?;
+                    match k.trim() {
+                        "ny" => {
+                            ny = Some(v.trim().parse::<usize>().map_err(|_| {
+                                anyhow::anyhow!("action {text:?}: ny = {v:?} is not a whole number")
+                            })?)
+                        }
+                        "lambda" => {
+                            lambda = Some(v.trim().parse::<f64>().map_err(|_| {
+                                anyhow::anyhow!("action {text:?}: lambda = {v:?} is not a number")
+                            })?)
+                        }
+                        other => {
+                            bail!("action {text:?}: unknown tuning key {other:?} (ny, lambda)")
+                        }
+                    }
+                }
+                if ny.is_none() && lambda.is_none() {
+                    bail!("action {text:?}: give ny=N and/or lambda=L");
+                }
+                Ok(Action::Tune { ny, lambda })
+            }
+            other => bail!("action {text:?}: unknown action {other:?} (switch, tune, ref)"),
+        }
+    }
+}
+
+impl ScheduledAction {
+    /// Parses `K:ACTION`, e.g. `1500:switch=p`.
+    pub fn parse_at(text: &str) -> Result<ScheduledAction> {
+        let (k, action) = text.split_once(':').ok_or_else(|| {
+            anyhow::anyhow!("--at {text:?}: expected K:ACTION, e.g. 1500:switch=p")
+        })?;
+        let at: u64 = k
+            .trim()
+            .parse()
+            .map_err(|_| anyhow::anyhow!("--at {text:?}: {k:?} is not a sample number"))?;
+        Action::parse(action)?;
+        Ok(ScheduledAction {
+            at,
+            action: action.trim().to_string(),
+        })
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -264,11 +360,17 @@ impl Default for GmvssConfig {
 pub struct PConfig {
     /// Proportional gain of the AR Drone Simulink Development-Kit baseline: u = sat(kp (y_r − y)).
     pub kp: f64,
+    /// Bumpless transfer to P: a bias that starts at the gap to the last applied thrust decays with
+    /// this time constant (s). 0 switches hard.
+    pub bumpless_tau_s: f64,
 }
 
 impl Default for PConfig {
     fn default() -> Self {
-        Self { kp: 1.0 }
+        Self {
+            kp: 1.0,
+            bumpless_tau_s: 2.0,
+        }
     }
 }
 
@@ -360,6 +462,30 @@ impl GraphConfig {
         if !c.p.kp.is_finite() {
             bail!("controller.p.kp must be finite");
         }
+        if !(c.p.bumpless_tau_s.is_finite() && c.p.bumpless_tau_s >= 0.0) {
+            bail!("controller.p.bumpless_tau_s must be >= 0");
+        }
+        for a in &self.schedule {
+            match Action::parse(&a.action).with_context(|| format!("schedule entry at {}", a.at))? {
+                Action::Reference(v) if !(c.reference_min_m..=c.reference_max_m).contains(&v) => {
+                    bail!(
+                        "schedule entry at {}: reference {v} m outside [{}, {}]",
+                        a.at,
+                        c.reference_min_m,
+                        c.reference_max_m
+                    )
+                }
+                Action::Tune { ny: Some(0), .. } => {
+                    bail!("schedule entry at {}: Ny must be >= 1", a.at)
+                }
+                Action::Tune {
+                    lambda: Some(l), ..
+                } if l < 0.0 || !l.is_finite() => {
+                    bail!("schedule entry at {}: lambda must be >= 0", a.at)
+                }
+                _ => {}
+            }
+        }
         for (n, v) in [("u0", c.openloop.u0), ("u1", c.openloop.u1)] {
             if !(v.is_finite() && (-1.0..=1.0).contains(&v)) {
                 bail!("controller.openloop.{n} = {v}: must be in [-1, 1]");
@@ -371,6 +497,11 @@ impl GraphConfig {
 
 /// The default config file, with comments. Parses to `GraphConfig::default()`.
 pub const DEFAULT_TOML: &str = r#"# althold graph config. Every key is optional: a missing key takes the value shown here.
+
+# Actions at given samples, applied before the command answering y(at): switch=p|gmvss,
+# tune=ny=N,lambda=L, ref=METRES. E.g. [{ at = 1500, action = "switch=p" }].
+# Same as `althold up --at 1500:switch=p`.
+schedule = []
 
 [graph]
 name = "althold"          # iceoryx2 prefix: graphs with different names never see each other
@@ -413,6 +544,7 @@ riccati_max_iter = 100000
 
 [controller.p]
 kp = 1.0                  # u = sat(kp * (y_r - y)), the AR Drone Simulink Development-Kit baseline
+bumpless_tau_s = 2.0      # switching to P: a bias starting at the thrust gap decays with this time constant
 
 [controller.openloop]
 u0 = 0.0                  # thrust before the step
@@ -442,6 +574,39 @@ mod tests {
     fn serialized_config_round_trips() {
         let c = GraphConfig::default();
         assert_eq!(GraphConfig::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn actions_parse_with_clear_errors() {
+        assert_eq!(Action::parse("switch=p").unwrap(), Action::Switch("p"));
+        assert_eq!(Action::parse("ref=1.5").unwrap(), Action::Reference(1.5));
+        assert_eq!(
+            Action::parse("tune=ny=30,lambda=4").unwrap(),
+            Action::Tune {
+                ny: Some(30),
+                lambda: Some(4.0)
+            }
+        );
+        assert_eq!(
+            ScheduledAction::parse_at("1500:switch=gmvss").unwrap(),
+            ScheduledAction {
+                at: 1500,
+                action: "switch=gmvss".into()
+            }
+        );
+        for bad in [
+            "switch=pid",
+            "ref=high",
+            "tune=nx=3",
+            "tune=ny=-1",
+            "jump=1",
+            "switch",
+        ] {
+            assert!(Action::parse(bad).is_err(), "{bad}");
+        }
+        assert!(ScheduledAction::parse_at("soon:switch=p").is_err());
+        let e = GraphConfig::from_toml("schedule = [{ at = 5, action = \"ref=9\" }]").unwrap_err();
+        assert!(format!("{e:#}").contains("outside"), "{e:#}");
     }
 
     #[test]

@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod control;
 pub mod names;
 pub mod node;
 pub mod ports;

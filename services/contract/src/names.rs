@@ -17,9 +17,17 @@ pub fn gnc_measurement(id: u32) -> String {
 pub fn gnc_command(id: u32) -> String {
     format!("gnc/{id}/command")
 }
-/// Altitude reference updates: anyone → controller.
+/// The reference in force, announced by the controller at start and on every change.
 pub fn gnc_reference(id: u32) -> String {
     format!("gnc/{id}/reference")
+}
+/// Control plane (request-response): CLI → controller.
+pub fn gnc_control(id: u32) -> String {
+    format!("gnc/{id}/control")
+}
+/// Changes as they took effect (switch, retune, reference): controller → recorder.
+pub fn gnc_event(id: u32) -> String {
+    format!("gnc/{id}/event")
 }
 /// Lockstep barrier: link → plant.
 pub fn sim_step(id: u32) -> String {

@@ -96,6 +96,42 @@ pub struct Reference {
     pub _reserved: u32,
 }
 
+/// What a [`ControlEvent`] records.
+pub mod event_kind {
+    pub const SWITCH: u32 = 1;
+    pub const RETUNE: u32 = 2;
+    pub const REFERENCE: u32 = 3;
+
+    pub fn name(kind: u32) -> &'static str {
+        match kind {
+            SWITCH => "switch",
+            RETUNE => "retune",
+            REFERENCE => "reference",
+            _ => "unknown",
+        }
+    }
+}
+
+/// A change made through the control plane or a scheduled action, as it took effect: from sample
+/// `k` on (the command answering y(k) is the first one made under the change).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::ControlEvent")]
+pub struct ControlEvent {
+    pub k: u64,
+    pub kind: u32,
+    /// Active controller after the change ([`controller_id`]).
+    pub controller: u32,
+    /// Active controller before the change.
+    pub previous: u32,
+    pub drone_id: u32,
+    /// GMVSS tuning in force after the change.
+    pub ny: u64,
+    pub lambda: f64,
+    /// Reference in force after the change.
+    pub y_r_m: f64,
+}
+
 /// Lockstep barrier: the link tells the plant that every consequence of tick `tick` has been delivered.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
@@ -116,16 +152,19 @@ pub enum Role {
     Recorder = 4,
     Gateway = 5,
     Launcher = 6,
+    /// A CLI client (`althold switch`, `status`, …).
+    Tool = 7,
 }
 
 impl Role {
-    pub const ALL: [Role; 6] = [
+    pub const ALL: [Role; 7] = [
         Role::Plant,
         Role::Link,
         Role::Controller,
         Role::Recorder,
         Role::Gateway,
         Role::Launcher,
+        Role::Tool,
     ];
 
     pub fn from_u32(v: u32) -> Option<Role> {
@@ -140,6 +179,7 @@ impl Role {
             Role::Recorder => "recorder",
             Role::Gateway => "gateway",
             Role::Launcher => "launcher",
+            Role::Tool => "tool",
         }
     }
 

@@ -1,0 +1,206 @@
+//! A bank of controllers that all observe every sample, so any of them can take over at the next
+//! sample boundary without a bump.
+//!
+//! Every sample exactly one controller (the active one) decides u(k); then every controller takes in
+//! y(k) and the applied increment Δu(k) = u(k) − u(k−1). GMVSS is incremental, so after a switch it
+//! continues from the last applied thrust by construction, with a filter and Δu history that are
+//! current; P gets a decaying bias that starts at the gap (see [`crate::p`]). A switch requested
+//! between samples takes effect at the next one, so no sample gets two commands or none.
+
+use crate::gmvss::{Design, Gmvss};
+use crate::openloop::OpenLoop;
+use crate::p::P;
+use crate::{ControlOutput, Controller, DesignError, Kind, saturate};
+
+#[derive(Debug, Clone)]
+pub struct Bank {
+    gmvss: Gmvss,
+    p: P,
+    openloop: Option<OpenLoop>,
+    active: Kind,
+    u_last: f64,
+    pub switches: u64,
+    pub retunes: u64,
+}
+
+impl Bank {
+    /// `openloop` is only available if given here (it is a scripted test input, not a controller to
+    /// switch to in flight).
+    pub fn new(
+        active: Kind,
+        gmvss: Gmvss,
+        p: P,
+        openloop: Option<OpenLoop>,
+    ) -> Result<Bank, String> {
+        if active == Kind::OpenLoop && openloop.is_none() {
+            return Err("openloop needs its script".into());
+        }
+        Ok(Bank {
+            u_last: gmvss.last_u(),
+            gmvss,
+            p,
+            openloop,
+            active,
+            switches: 0,
+            retunes: 0,
+        })
+    }
+
+    pub fn active(&self) -> Kind {
+        self.active
+    }
+
+    pub fn gmvss(&self) -> &Gmvss {
+        &self.gmvss
+    }
+
+    pub fn p(&self) -> &P {
+        &self.p
+    }
+
+    /// The last applied thrust u(k−1).
+    pub fn last_u(&self) -> f64 {
+        self.u_last
+    }
+
+    /// Makes `to` the active controller from the next sample on. Switching to the active one is a
+    /// no-op (not counted).
+    pub fn switch(&mut self, to: Kind) -> Result<(), String> {
+        if to == self.active {
+            return Ok(());
+        }
+        if to == Kind::OpenLoop {
+            return Err(
+                "openloop is a scripted input; select it at startup with --controller openloop"
+                    .into(),
+            );
+        }
+        if to == Kind::P {
+            self.p.activate();
+        }
+        self.active = to;
+        self.switches += 1;
+        Ok(())
+    }
+
+    /// Swaps in a new GMVSS design (new Ny, λ) from the next sample on, keeping its filter state.
+    pub fn retune(&mut self, design: Design) -> Result<(), DesignError> {
+        self.gmvss.retune(design)?;
+        self.retunes += 1;
+        Ok(())
+    }
+}
+
+impl Controller for Bank {
+    fn kind(&self) -> Kind {
+        self.active
+    }
+
+    fn step(&mut self, k: u64, y: f64, y_r: f64) -> ControlOutput {
+        let u = match self.active {
+            Kind::Gmvss => saturate(self.u_last + self.gmvss.propose(y, y_r)),
+            Kind::P => self.p.law(y, y_r),
+            Kind::OpenLoop => match self.openloop.as_mut() {
+                Some(o) => o.step(k, y, y_r).u,
+                None => self.u_last,
+            },
+        };
+        let du = u - self.u_last;
+        self.gmvss.commit(y, du);
+        self.p.observe(u);
+        self.u_last = u;
+        ControlOutput { u, du }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Model;
+    use crate::gmvss::{Tuning, design};
+
+    fn bank(active: Kind) -> Bank {
+        let d = design(&Model::paper(), Tuning::default()).unwrap();
+        Bank::new(
+            active,
+            Gmvss::new(d, 0.0, 0.0),
+            P::new(1.0, 0.0).with_bumpless(30.0),
+            None,
+        )
+        .unwrap()
+    }
+
+    /// A first-order stand-in for the plant, enough to exercise the transfer logic.
+    fn plant(y: f64, u: f64) -> f64 {
+        0.97 * y + 0.05 * u
+    }
+
+    #[test]
+    fn gmvss_in_a_bank_equals_gmvss_alone() {
+        let d = design(&Model::paper(), Tuning::default()).unwrap();
+        let mut alone = Gmvss::new(d, 0.0, 0.0);
+        let mut b = bank(Kind::Gmvss);
+        let mut y = 0.0;
+        for k in 0..300 {
+            let a = alone.step_law(y, 1.0);
+            let o = b.step(k, y, 1.0);
+            assert_eq!(a, o);
+            y = plant(y, o.u);
+        }
+    }
+
+    #[test]
+    fn switches_continue_from_the_last_applied_thrust() {
+        let mut b = bank(Kind::Gmvss);
+        let mut y = 0.0;
+        let mut last = ControlOutput { u: 0.0, du: 0.0 };
+        for k in 0..400u64 {
+            if k == 200 {
+                b.switch(Kind::P).unwrap();
+            }
+            if k == 300 {
+                b.switch(Kind::Gmvss).unwrap();
+            }
+            let o = b.step(k, y, 1.0);
+            if k == 200 {
+                assert!(
+                    (o.u - last.u).abs() < 1e-12,
+                    "P's first command is the last thrust"
+                );
+                assert_eq!(b.active(), Kind::P);
+            }
+            if k == 300 {
+                assert!(
+                    (o.u - (last.u + o.du)).abs() < 1e-15,
+                    "GMVSS continues incrementally"
+                );
+            }
+            last = o;
+            y = plant(y, o.u);
+        }
+        assert_eq!(b.switches, 2);
+        b.switch(Kind::Gmvss).unwrap();
+        assert_eq!(
+            b.switches, 2,
+            "switching to the active controller changes nothing"
+        );
+        assert!(b.switch(Kind::OpenLoop).is_err());
+    }
+
+    #[test]
+    fn an_inactive_gmvss_stays_warm() {
+        // GMVSS observing a P-controlled flight has the same filter state as one that watched the
+        // same samples and increments directly.
+        let d = design(&Model::paper(), Tuning::default()).unwrap();
+        let mut b = bank(Kind::P);
+        let mut shadow = Gmvss::new(d, 0.0, 0.0);
+        let mut y = 0.0;
+        for k in 0..100 {
+            let o = b.step(k, y, 1.0);
+            shadow.commit(y, o.du);
+            y = plant(y, o.u);
+        }
+        assert_eq!(b.gmvss().state(), shadow.state());
+        assert_eq!(b.gmvss().last_u(), b.last_u());
+    }
+}

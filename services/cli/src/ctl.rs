@@ -1,0 +1,170 @@
+//! `althold switch|tune|ref|status`: clients of a running graph's control plane.
+
+use althold_services::control::{ControlClient, ControlRequest, ControlResponse, op};
+use althold_services::names;
+use althold_services::ports;
+use althold_services::sample::{Role, Status, controller_id, state};
+use anyhow::{Result, bail};
+use core::time::Duration;
+use iceoryx2::prelude::*;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// How long a control request may take: a switch is answered within one sample period; a retune
+/// also waits for its design.
+pub const TIMEOUT: Duration = Duration::from_secs(3);
+
+fn connect(graph: &str) -> Result<Node<ipc::Service>> {
+    // Refuse before creating anything: a client on a graph that is not running would create
+    // the graph's services itself and then wait for an answer that never comes.
+    if althold_services::node::alive_nodes(graph)? == 0 {
+        bail!("no graph named {graph:?} is running (start one with `althold up`, or pass --name)");
+    }
+    althold_services::node::create(graph, Role::Tool, 0)
+}
+
+/// Sends one request to drone `id`'s controller and returns its answer.
+pub fn call(graph: &str, id: u32, request: ControlRequest) -> Result<ControlResponse> {
+    let node = connect(graph)?;
+    let client = ControlClient::new(&node, &names::gnc_control(id))?;
+    client.call(request, TIMEOUT)
+}
+
+#[derive(Debug, Serialize)]
+pub struct ProcessHealth {
+    pub role: String,
+    pub drone_id: u32,
+    pub pid: u32,
+    pub state: String,
+    /// Time since its last heartbeat.
+    pub last_heartbeat_ms: f64,
+    pub healthy: bool,
+    pub processed: u64,
+    pub rejected: u64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct StatusReport {
+    pub graph: String,
+    pub drone_id: u32,
+    pub controller: String,
+    pub ny: u64,
+    pub lambda: f64,
+    pub kp: f64,
+    pub switches: u64,
+    pub retunes: u64,
+    pub reference_m: f64,
+    pub last_k: Option<u64>,
+    pub last_y_m: f64,
+    pub last_u: f64,
+    pub processes: Vec<ProcessHealth>,
+}
+
+fn state_name(s: u32) -> &'static str {
+    match s {
+        state::STARTING => "starting",
+        state::READY => "ready",
+        state::RUNNING => "running",
+        state::FINISHED => "finished",
+        state::STOPPING => "stopping",
+        _ => "unknown",
+    }
+}
+
+/// The controller's state plus every process's last heartbeat (listened to for 0.5 s).
+pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
+    let node = connect(graph)?;
+    let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
+    let client = ControlClient::new(&node, &names::gnc_control(id))?;
+    let r = client.call(
+        ControlRequest {
+            op: op::STATUS,
+            ..Default::default()
+        },
+        TIMEOUT,
+    )?;
+    let mut latest: BTreeMap<(u32, u32, u32), Status> = BTreeMap::new();
+    let start = std::time::Instant::now();
+    // Heartbeats come every 200 ms; 2.5 periods see each process at least twice.
+    while start.elapsed() < Duration::from_millis(500) {
+        status_rx.drain(|_, s| {
+            latest.insert((s.role, s.drone_id, s.pid), s);
+        })?;
+        if node.wait(Duration::from_millis(20)).is_err() {
+            break;
+        }
+    }
+    let now = althold_services::clock::monotonic_ns();
+    let processes = latest
+        .values()
+        .map(|s| {
+            let age_ms = now.saturating_sub(s.wall_ns) as f64 / 1e6;
+            ProcessHealth {
+                role: Role::from_u32(s.role)
+                    .map_or("unknown", Role::name)
+                    .to_string(),
+                drone_id: s.drone_id,
+                pid: s.pid,
+                state: state_name(s.state).to_string(),
+                last_heartbeat_ms: age_ms,
+                healthy: age_ms < 1000.0 && matches!(s.state, state::READY | state::RUNNING),
+                processed: s.processed,
+                rejected: s.rejected,
+            }
+        })
+        .collect();
+    Ok(StatusReport {
+        graph: graph.to_string(),
+        drone_id: id,
+        controller: controller_id::name(r.active).to_string(),
+        ny: r.ny,
+        lambda: r.lambda,
+        kp: r.kp,
+        switches: r.switches,
+        retunes: r.retunes,
+        reference_m: r.y_r_m,
+        last_k: (r.last_seq != u64::MAX).then_some(r.last_seq),
+        last_y_m: r.last_y_m,
+        last_u: r.last_u,
+        processes,
+    })
+}
+
+pub fn render_status(s: &StatusReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(out, "graph {:?}, drone {}", s.graph, s.drone_id);
+    let _ = writeln!(
+        out,
+        "controller: {} (GMVSS Ny = {}, lambda = {}; P kp = {}), {} switches, {} retunes",
+        s.controller, s.ny, s.lambda, s.kp, s.switches, s.retunes
+    );
+    let _ = writeln!(out, "reference: {} m", s.reference_m);
+    match s.last_k {
+        Some(k) => {
+            let _ = writeln!(
+                out,
+                "last sample: k = {k}, y = {:.4} m, u = {:.4}",
+                s.last_y_m, s.last_u
+            );
+        }
+        None => {
+            let _ = writeln!(out, "last sample: none yet");
+        }
+    }
+    let _ = writeln!(out, "processes:");
+    for p in &s.processes {
+        let _ = writeln!(
+            out,
+            "  {:<10} pid {:>7}  {:<8} {:>7.0} ms ago  {}  processed {} rejected {}",
+            p.role,
+            p.pid,
+            p.state,
+            p.last_heartbeat_ms,
+            if p.healthy { "ok   " } else { "STALE" },
+            p.processed,
+            p.rejected
+        );
+    }
+    out
+}
