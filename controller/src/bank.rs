@@ -83,6 +83,16 @@ impl Bank {
         Ok(())
     }
 
+    /// A sample whose measurement was lost: no command is issued for it; GMVSS predicts.
+    pub fn predict_missing(&mut self) {
+        self.gmvss.predict_missing();
+    }
+
+    /// The thrust applied `lag` samples ago differed from the commanded one by `delta`.
+    pub fn correct(&mut self, lag: usize, delta: f64) {
+        self.gmvss.correct(lag, delta);
+    }
+
     /// Swaps in a new GMVSS design (new Ny, λ) from the next sample on, keeping its filter state.
     pub fn retune(&mut self, design: Design) -> Result<(), DesignError> {
         self.gmvss.retune(design)?;

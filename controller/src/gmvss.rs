@@ -205,8 +205,11 @@ pub struct Gmvss {
     scratch: Vec<f64>,
     /// Ring of Δu(k−1), Δu(k−2), …; `head` is Δu(k−1).
     du_hist: Vec<f64>,
+    /// Parallel ring: whether that step had no measurement (a pure prediction step).
+    predicted: Vec<bool>,
     head: usize,
     u_prev: f64,
+    correction: Vec<f64>,
 }
 
 impl Gmvss {
@@ -220,8 +223,10 @@ impl Gmvss {
             xbar,
             scratch: vec![0.0; na],
             du_hist: vec![0.0; MAX_NY],
+            predicted: vec![false; MAX_NY],
             head: 0,
             u_prev: saturate(u_prev),
+            correction: vec![0.0; na],
         }
     }
 
@@ -239,16 +244,25 @@ impl Gmvss {
         self.u_prev
     }
 
+    /// The increment the filter took in `lag` samples ago (lag 1 = Δu(k−1)); 0 beyond the history.
+    pub fn increment(&self, lag: usize) -> f64 {
+        if lag == 0 || lag > self.du_hist.len() {
+            return 0.0;
+        }
+        self.hist(lag)
+    }
+
     fn hist(&self, lag: usize) -> f64 {
         // lag 1 = Δu(k−1)
         let len = self.du_hist.len();
         self.du_hist[(self.head + lag - 1) % len]
     }
 
-    fn push_hist(&mut self, du: f64) {
+    fn push_hist(&mut self, du: f64, predicted: bool) {
         let len = self.du_hist.len();
         self.head = (self.head + len - 1) % len;
         self.du_hist[self.head] = du;
+        self.predicted[self.head] = predicted;
     }
 
     /// The increment the control law (eq. 14) asks for at y(k), before saturation.
@@ -275,8 +289,61 @@ impl Gmvss {
             self.scratch[i] = ax + self.design.ba[i] * du_applied + self.design.l[i] * y;
         }
         std::mem::swap(&mut self.xbar, &mut self.scratch);
-        self.push_hist(du_applied);
+        self.push_hist(du_applied, false);
         self.u_prev = saturate(self.u_prev + du_applied);
+    }
+
+    /// A sample whose measurement never arrived: a pure prediction step of the filter,
+    /// x̄(k+1) = Aa x̄(k) (no innovation), with Δu(k) = 0 since no command was issued for it.
+    pub fn predict_missing(&mut self) {
+        let na = self.xbar.len();
+        for i in 0..na {
+            let mut v = 0.0;
+            for j in 0..na {
+                v += self.design.aa[(i, j)] * self.xbar[j];
+            }
+            self.scratch[i] = v;
+        }
+        std::mem::swap(&mut self.xbar, &mut self.scratch);
+        self.push_hist(0.0, true);
+    }
+
+    /// The increment applied `lag` samples ago (lag ≥ 1) was `delta` more than the filter took in
+    /// (e.g. the command was lost and the plant held the previous thrust). Corrects the Δu history
+    /// and x̄ exactly: the filter is linear, so the error is Ba·delta carried through each step
+    /// since, by (Aa − L Ca) for a filtered step or Aa for a prediction step. u(k−1), the last
+    /// *commanded* thrust, is not touched: commands are absolute.
+    pub fn correct(&mut self, lag: usize, delta: f64) {
+        let len = self.du_hist.len();
+        if lag == 0 || lag > len || delta == 0.0 || !delta.is_finite() {
+            return;
+        }
+        let na = self.xbar.len();
+        let idx = (self.head + lag - 1) % len;
+        self.du_hist[idx] += delta;
+        for i in 0..na {
+            self.correction[i] = self.design.ba[i] * delta;
+        }
+        // Steps lag−1 … 1 ago, oldest first.
+        for step in (1..lag).rev() {
+            let was_predicted = self.predicted[(self.head + step - 1) % len];
+            for i in 0..na {
+                let mut v = 0.0;
+                for j in 0..na {
+                    let a = if was_predicted {
+                        self.design.aa[(i, j)]
+                    } else {
+                        self.design.a_lc[i * na + j]
+                    };
+                    v += a * self.correction[j];
+                }
+                self.scratch[i] = v;
+            }
+            self.correction.copy_from_slice(&self.scratch);
+        }
+        for i in 0..na {
+            self.xbar[i] += self.correction[i];
+        }
     }
 
     /// Control law and filter update in one: u(k) = sat(u(k−1) + Δu(k)), then [`Gmvss::commit`].
@@ -454,6 +521,41 @@ mod tests {
             ),
             Err(DesignError::HorizonTooLong(_))
         ));
+    }
+
+    #[test]
+    fn correction_equals_having_known_the_applied_increment() {
+        // Filter A is told a wrong increment 4 steps ago and corrected; filter B knew it all along.
+        let d = design(&Model::paper(), Tuning::default()).unwrap();
+        let mut a = Gmvss::new(d.clone(), 0.0, 0.0);
+        let mut b = Gmvss::new(d, 0.0, 0.0);
+        let ys = [0.1, 0.12, 0.15, 0.2, 0.22, 0.21, 0.25];
+        let dus = [0.01, 0.02, -0.01, 0.03, 0.0, 0.01, 0.02];
+        for (i, (y, du)) in ys.iter().zip(dus).enumerate() {
+            if i == 4 {
+                a.predict_missing();
+                b.predict_missing();
+                continue;
+            }
+            let told = if i == 2 { du + 0.05 } else { du };
+            a.commit(*y, told);
+            b.commit(*y, du);
+        }
+        // Index 2 is 5 steps back (indices 3, 4, 5, 6 came after it).
+        a.correct(5, -0.05);
+        for i in 0..3 {
+            assert!(
+                (a.state()[i] - b.state()[i]).abs() < 1e-15,
+                "{:?} vs {:?}",
+                a.state(),
+                b.state()
+            );
+        }
+        assert!((a.hist(5) - b.hist(5)).abs() < 1e-15);
+        assert!(
+            a.predicted[(a.head + 2) % MAX_NY],
+            "index 4 was a prediction step"
+        );
     }
 
     #[test]

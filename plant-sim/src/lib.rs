@@ -157,8 +157,12 @@ impl Plant {
 #[derive(Debug, Default, Clone)]
 pub struct CommandHold {
     deferred: Option<(u64, f64)>,
+    newest: Option<u64>,
     pub applied: u64,
     pub rejected: u64,
+    /// Commands not newer than one already taken (duplicated or overtaken on the link): ignored,
+    /// as the AR.Drone ignores AT commands whose seq is not above the last one.
+    pub stale: u64,
 }
 
 impl CommandHold {
@@ -176,6 +180,11 @@ impl CommandHold {
             self.rejected += 1;
             return;
         }
+        if self.newest.is_some_and(|n| seq <= n) {
+            self.stale += 1;
+            return;
+        }
+        self.newest = Some(seq);
         if sent_ns < next_tick_ns {
             self.apply(plant, seq, u);
         } else {
@@ -242,6 +251,10 @@ mod tests {
         );
         hold.receive(&mut p, 1020, 4, f64::INFINITY, 2000);
         assert_eq!((hold.applied, hold.rejected), (2, 1));
+        // A duplicate or an overtaken command is ignored.
+        hold.receive(&mut p, 1030, 3, 0.9, 2000);
+        hold.receive(&mut p, 1030, 2, 0.9, 2000);
+        assert_eq!((p.held(), hold.stale), ((0.3, 3), 2));
     }
 
     #[test]

@@ -83,6 +83,7 @@ pub fn segments(
     let (mut ny, mut lambda) = (ny, lambda);
     let mut out: Vec<SegmentIndexes> = Vec::new();
     let mut current: Option<Segment> = None;
+    let mut last_cmd: Option<&Command> = None;
     for k in 1..len {
         // Every change that took effect by k closes the running segment.
         let mut changed = false;
@@ -95,10 +96,15 @@ pub fn segments(
         if changed {
             out.extend(current.take().map(Segment::finish));
         }
+        // A sample whose measurement was lost on the way has no command: it still flew, under the
+        // controller and reference of the last command (and Δu = 0: the plant held its thrust).
+        if cmd[k].is_some() {
+            last_cmd = cmd[k];
+        }
         if (k as u64) < skip || k + ny >= len {
             continue;
         }
-        let (Some(c), yk, yk_ny) = (cmd[k], y[k], y[k + ny]) else {
+        let (Some(c), yk, yk_ny) = (last_cmd, y[k], y[k + ny]) else {
             continue;
         };
         if !(yk.is_finite() && yk_ny.is_finite()) {

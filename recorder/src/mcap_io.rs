@@ -11,7 +11,7 @@
 use althold_services::config::GraphConfig;
 use althold_services::names;
 use althold_services::sample::{
-    Command, ControlEvent, Measurement, Reference, Role, Stamp, Status,
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use serde::de::DeserializeOwned;
@@ -29,6 +29,7 @@ pub enum Kind {
     Command,
     Reference,
     Event,
+    LinkEvent,
     StepDone,
     Status,
 }
@@ -40,6 +41,7 @@ impl Kind {
             Kind::Command => "althold.Command",
             Kind::Reference => "althold.Reference",
             Kind::Event => "althold.ControlEvent",
+            Kind::LinkEvent => "althold.LinkEvent",
             Kind::StepDone => "althold.StepDone",
             Kind::Status => "althold.Status",
         }
@@ -78,6 +80,12 @@ impl Kind {
                 ("y_r_m", "number", "reference y_r(k) [m]"),
                 ("controller", "integer", "1 = p, 2 = gmvss, 3 = openloop"),
                 ("drone_id", "integer", "drone id"),
+                (
+                    "flags",
+                    "integer",
+                    "1 = noop (answer to a stale measurement)",
+                ),
+                ("_reserved", "integer", "reserved"),
             ],
             Kind::Reference => &[
                 ("seq", "integer", "reference update number"),
@@ -98,6 +106,16 @@ impl Kind {
                 ("ny", "integer", "GMVSS Ny after the change"),
                 ("lambda", "number", "GMVSS lambda after the change"),
                 ("y_r_m", "number", "reference after the change [m]"),
+            ],
+            Kind::LinkEvent => &[
+                (
+                    "time_ns",
+                    "integer",
+                    "graph time from which the spec applies [ns]",
+                ),
+                ("direction", "string", "uplink or downlink"),
+                ("drone_id", "integer", "drone id"),
+                ("spec", "string", "impairment in netem words"),
             ],
             Kind::StepDone => &[
                 ("tick", "integer", "lockstep tick acknowledged"),
@@ -127,7 +145,7 @@ impl Kind {
     pub fn json_schema(self) -> String {
         let mut props = serde_json::Map::new();
         for (name, ty, desc) in self.fields() {
-            let ty = if *name == "y_true_m" {
+            let ty = if matches!(*name, "y_true_m" | "y_m" | "applied_u") {
                 serde_json::json!(["number", "null"])
             } else {
                 serde_json::json!(ty)
@@ -166,6 +184,7 @@ pub fn channels(id: u32) -> Vec<(String, Kind)> {
         (names::drone_command(id), Kind::Command),
         (names::gnc_reference(id), Kind::Reference),
         (names::gnc_event(id), Kind::Event),
+        (names::link_event(id), Kind::LinkEvent),
         (names::sim_step(id), Kind::StepDone),
         (names::STATUS.to_string(), Kind::Status),
     ]
@@ -220,6 +239,7 @@ pub struct Recording {
     pub drone_commands: Vec<(u64, Command)>,
     pub references: Vec<(u64, Reference)>,
     pub events: Vec<(u64, ControlEvent)>,
+    pub link_events: Vec<(u64, LinkEvent)>,
     pub statuses: Vec<(u64, Status)>,
     /// The file ended without its summary (recorder killed): data up to the last complete chunk.
     pub truncated: bool,
@@ -294,6 +314,7 @@ pub fn read(run: &Path) -> Result<Recording> {
                     (Some("drone"), "command") => rec.drone_commands.push(decode(&data)?),
                     (Some("gnc"), "reference") => rec.references.push(decode(&data)?),
                     (Some("gnc"), "event") => rec.events.push(decode(&data)?),
+                    (Some("link"), "event") => rec.link_events.push(decode(&data)?),
                     (Some("graph"), "status") => rec.statuses.push(decode(&data)?),
                     _ => {}
                 }

@@ -14,7 +14,7 @@ use althold_services::names;
 use althold_services::ports::{self, Rx};
 use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
 use althold_services::sample::{
-    Command, ControlEvent, Measurement, Reference, Role, Stamp, Status, StepDone, state,
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone, state,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
@@ -36,6 +36,7 @@ struct Subscriptions {
     drone_cmd: Rx<Command>,
     reference: Rx<Reference>,
     event: Rx<ControlEvent>,
+    link_event: Rx<LinkEvent>,
     step: Rx<StepDone>,
     status: Rx<Status>,
 }
@@ -83,8 +84,10 @@ impl Recorder {
             .drain(|st, r| batch.push((4, st, st.sent_ns, mcap_io::encode(&st, &r))))?;
         s.event
             .drain(|st, e| batch.push((5, st, st.sent_ns, mcap_io::encode(&st, &e))))?;
+        s.link_event
+            .drain(|st, e| batch.push((6, st, e.time_ns, mcap_io::encode(&st, &e))))?;
         s.step
-            .drain(|st, d| batch.push((6, st, d.time_ns, mcap_io::encode(&st, &d))))?;
+            .drain(|st, d| batch.push((7, st, d.time_ns, mcap_io::encode(&st, &d))))?;
         let lockstep = self.lockstep;
         let drone_id = self.drone_id;
         let mut finished = false;
@@ -96,7 +99,7 @@ impl Recorder {
                 finished = true;
             }
             if !lockstep {
-                batch.push((7, st, status.wall_ns, mcap_io::encode(&st, &status)));
+                batch.push((8, st, status.wall_ns, mcap_io::encode(&st, &status)));
             }
         })?;
         for (channel, stamp, publish_time, data) in batch {
@@ -226,7 +229,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .map_err(|e| anyhow!("cannot add channel {topic}: {e}"))?;
         channel_ids.push(ch);
     }
-    debug_assert!(matches!(layout[5].1, Kind::Event) && matches!(layout[7].1, Kind::Status));
+    debug_assert!(matches!(layout[6].1, Kind::LinkEvent) && matches!(layout[8].1, Kind::Status));
 
     let node = althold_services::node::create(&cfg.graph.name, Role::Recorder, id)?;
     let subs = Subscriptions {
@@ -236,6 +239,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         drone_cmd: ports::open(&node, &names::drone_command(id))?.subscriber()?,
         reference: ports::open(&node, &names::gnc_reference(id))?.subscriber()?,
         event: ports::open(&node, &names::gnc_event(id))?.subscriber()?,
+        link_event: ports::open(&node, &names::link_event(id))?.subscriber()?,
         step: ports::open(&node, &names::sim_step(id))?.subscriber()?,
         status: ports::open(&node, names::STATUS)?.subscriber()?,
     };
@@ -263,6 +267,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         subs.drone_cmd.listener(),
         subs.reference.listener(),
         subs.event.listener(),
+        subs.link_event.listener(),
         subs.step.listener(),
         subs.status.listener(),
     ];

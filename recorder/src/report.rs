@@ -3,7 +3,7 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use crate::mcap_io::Recording;
-use althold_services::sample::{Measurement, controller_id, event_kind};
+use althold_services::sample::{Measurement, command_flags, controller_id, direction, event_kind};
 use anyhow::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -27,6 +27,60 @@ pub struct EventLine {
     pub what: String,
 }
 
+/// What one link direction did to the samples, from the recording: sent (entered the link),
+/// delivered (distinct samples that came out), lost, duplicated, and the delay each delivered
+/// sample saw (its stamp on leaving the link minus its stamp on entering).
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct LinkStats {
+    pub spec: String,
+    pub sent: u64,
+    pub delivered: u64,
+    pub lost: u64,
+    pub duplicated: u64,
+    pub delay_mean_ms: f64,
+    pub delay_p50_ms: f64,
+    pub delay_p99_ms: f64,
+    pub delay_max_ms: f64,
+}
+
+fn link_stats(sent: &[(u64, u64)], delivered: &[(u64, u64)], spec: String) -> LinkStats {
+    use std::collections::HashMap;
+    // (seq, time it entered the link) and (seq, time it left)
+    let entered: HashMap<u64, u64> = sent.iter().copied().collect();
+    let mut seen = std::collections::HashSet::new();
+    let mut delays = Vec::new();
+    let mut duplicated = 0;
+    for (seq, left) in delivered {
+        if !seen.insert(*seq) {
+            duplicated += 1;
+            continue;
+        }
+        if let Some(t) = entered.get(seq) {
+            delays.push(left.saturating_sub(*t) as f64 / 1e6);
+        }
+    }
+    delays.sort_by(f64::total_cmp);
+    let pick = |q: f64| {
+        if delays.is_empty() {
+            f64::NAN
+        } else {
+            delays[((delays.len() - 1) as f64 * q).round() as usize]
+        }
+    };
+    let n = delays.len().max(1) as f64;
+    LinkStats {
+        spec,
+        sent: entered.len() as u64,
+        delivered: seen.len() as u64,
+        lost: (entered.len() as u64).saturating_sub(seen.len() as u64),
+        duplicated,
+        delay_mean_ms: delays.iter().sum::<f64>() / n,
+        delay_p50_ms: pick(0.5),
+        delay_p99_ms: pick(0.99),
+        delay_max_ms: delays.last().copied().unwrap_or(f64::NAN),
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct ChannelCount {
     pub recorded: u64,
@@ -43,6 +97,8 @@ pub struct Report {
     pub segments: Vec<SegmentIndexes>,
     /// Switches, retunes and reference changes, as they took effect.
     pub events: Vec<EventLine>,
+    pub downlink: LinkStats,
+    pub uplink: LinkStats,
     /// Plant samples published (max seq + 1) and recorded.
     pub plant_samples_published: u64,
     pub plant_samples_recorded: u64,
@@ -98,10 +154,61 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     let ny = cfg.controller.gmvss.ny;
     let lambda = cfg.controller.gmvss.lambda;
     let meas: Vec<Measurement> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
-    let cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    let cmds: Vec<_> = rec
+        .gnc_commands
+        .iter()
+        .filter(|(_, c)| c.flags & command_flags::NOOP == 0)
+        .map(|(_, c)| *c)
+        .collect();
     let events: Vec<_> = rec.events.iter().map(|(_, e)| *e).collect();
     let segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
+    let last_spec = |dir: u32| {
+        let specs: Vec<String> = rec
+            .link_events
+            .iter()
+            .filter(|(_, e)| e.direction == dir)
+            .map(|(_, e)| match e.spec.as_str() {
+                "" => "clean".to_string(),
+                spec => spec.to_string(),
+            })
+            .collect();
+        match specs.len() {
+            0 => String::new(),
+            1 => specs[0].clone(),
+            n => format!(
+                "{} (changed {} times; last: {})",
+                specs[0],
+                n - 1,
+                specs[n - 1]
+            ),
+        }
+    };
+    let downlink = link_stats(
+        &rec.drone_measurements
+            .iter()
+            .map(|(t, m)| (m.seq, *t))
+            .collect::<Vec<_>>(),
+        &rec.gnc_measurements
+            .iter()
+            .map(|(t, m)| (m.seq, *t))
+            .collect::<Vec<_>>(),
+        last_spec(direction::DOWNLINK),
+    );
+    let real_commands: Vec<(u64, u64)> = rec
+        .gnc_commands
+        .iter()
+        .filter(|(_, c)| c.flags & command_flags::NOOP == 0)
+        .map(|(t, c)| (c.seq, *t))
+        .collect();
+    let uplink = link_stats(
+        &real_commands,
+        &rec.drone_commands
+            .iter()
+            .map(|(t, c)| (c.seq, *t))
+            .collect::<Vec<_>>(),
+        last_spec(direction::UPLINK),
+    );
     Ok(Report {
         mode: rec.meta.get("mode").cloned().unwrap_or_default(),
         seed: rec.meta.get("seed").cloned().unwrap_or_default(),
@@ -128,6 +235,8 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 },
             })
             .collect(),
+        downlink,
+        uplink,
         plant_samples_published: published,
         plant_samples_recorded: meas.len() as u64,
         jitter: jitter(&meas, cfg.model.ts_ns()),
@@ -201,6 +310,21 @@ pub fn render(r: &Report) -> String {
         "plant samples: {} published, {} recorded",
         r.plant_samples_published, r.plant_samples_recorded
     );
+    for (name, l) in [("downlink", &r.downlink), ("uplink", &r.uplink)] {
+        let _ = writeln!(
+            s,
+            "{name:<8} \"{}\": {} sent, {} delivered, {} lost, {} duplicated; delay mean {:.3} ms, p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+            l.spec,
+            l.sent,
+            l.delivered,
+            l.lost,
+            l.duplicated,
+            l.delay_mean_ms,
+            l.delay_p50_ms,
+            l.delay_p99_ms,
+            l.delay_max_ms
+        );
+    }
     if let Some(j) = &r.jitter {
         let _ = writeln!(
             s,

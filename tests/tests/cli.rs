@@ -55,7 +55,8 @@ fn bad_input_gives_a_clear_error_and_starts_nothing() {
         ("[controller.gmvss]\nlambda = -1.0\n", "lambda"),
         ("[controller]\nkind = \"pid\"\n", "pid"),
         ("[model]\nb = [1.0]\n", "model.b"),
-        ("[link]\nuplink_delay_ms = \"fast\"\n", "uplink_delay_ms"),
+        ("[link]\nuplink = \"delay fast\"\n", "fast"),
+        ("[link]\ndownlink = \"loss random 130%\"\n", "130%"),
         (
             "[controller.gmvss]\nriccati_max_iter = 2\n",
             "did not converge",
@@ -98,6 +99,14 @@ fn bad_input_gives_a_clear_error_and_starts_nothing() {
         (vec!["up", "--controller", "pid"], "pid"),
         (vec!["up", "--name", "bad/name"], "graph name"),
         (vec!["up", "--drone", "192.168.1.1"], "not implemented"),
+        (vec!["up", "--uplink", "delay -5ms"], "-5ms"),
+        (vec!["up", "--downlink", "loss random 101%"], "101%"),
+        (vec!["up", "--uplink", "jitter 5ms"], "jitter"),
+        (vec!["up", "--uplink", "delay 61s"], "61s"),
+        (
+            vec!["link", "show", "--name", "nonexistentgraph"],
+            "no graph named",
+        ),
         (vec!["report", "/nonexistent/run"], "no run at"),
         (vec!["gateway"], "not implemented"),
     ] {

@@ -10,7 +10,7 @@ use althold_controller::p::P;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use althold_services::clock::monotonic_ns;
 use althold_services::config::{Action, GraphConfig};
-use althold_services::control::{self, ControlResponse, ControlServer, PendingRequest, op};
+use althold_services::control::{self, Answer, ControlResponse, ControlServer, PendingRequest, op};
 use althold_services::names;
 use althold_services::ports::{self, Delivery};
 use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
@@ -104,9 +104,18 @@ pub struct Host {
     schedule: BTreeMap<u64, Vec<Action>>,
     pending: Vec<Change>,
     events: Vec<ControlEvent>,
+    loss_aware: bool,
+    /// The newest command seq the plant has reported applying.
+    newest_applied: Option<u64>,
     pub processed: u64,
     pub rejected: u64,
+    /// Measurements that never arrived (predicted over) and stale or duplicate ones (ignored).
+    pub missing: u64,
+    pub stale: u64,
 }
+
+/// Longest gap (samples) the loss-aware bookkeeping looks back over.
+const LOOKBACK: u64 = 512;
 
 impl Host {
     pub fn new(cfg: &GraphConfig) -> Result<Host> {
@@ -133,8 +142,12 @@ impl Host {
             schedule,
             pending: Vec::new(),
             events: Vec::new(),
+            loss_aware: cfg.controller.loss_aware,
+            newest_applied: None,
             processed: 0,
             rejected: 0,
+            missing: 0,
+            stale: 0,
         })
     }
 
@@ -283,9 +296,32 @@ impl Host {
 
     /// The command for measurement `m`. Scheduled actions for k and changes requested since the last
     /// sample apply first. A non-finite altitude is not fed to the controllers: the answer holds
-    /// the last thrust (Δu = 0), so the loop keeps its one-command-per-sample rhythm.
+    /// the last thrust (Δu = 0), so the loop keeps its one-command-per-sample rhythm. A stale or
+    /// duplicate measurement (seq not after the last one) is answered with a NOOP command.
+    ///
+    /// Loss-aware (default): samples skipped since the last measurement are prediction steps, and
+    /// the thrust the plant reports it applied corrects the filter where it differs from what the
+    /// filter assumed (a lost command). Naive: every measurement is taken as the next sample and
+    /// the commanded increments as applied.
     pub fn answer(&mut self, m: &Measurement) -> Command {
         let k = m.seq;
+        if self.last_seq.is_some_and(|last| k <= last) {
+            self.stale += 1;
+            return Command {
+                seq: k,
+                meas_time_ns: m.time_ns,
+                u: self.last.u,
+                du: 0.0,
+                y_r_m: self.y_r,
+                controller: wire_id(self.bank.active()),
+                drone_id: self.drone_id,
+                flags: althold_services::sample::command_flags::NOOP,
+                _reserved: 0,
+            };
+        }
+        if self.loss_aware {
+            self.catch_up(m);
+        }
         self.apply_scheduled(k);
         for change in std::mem::take(&mut self.pending) {
             self.apply(k, change);
@@ -311,6 +347,53 @@ impl Host {
             y_r_m: self.y_r,
             controller: wire_id(self.bank.active()),
             drone_id: self.drone_id,
+            flags: 0,
+            _reserved: 0,
+        }
+    }
+
+    /// Loss-aware bookkeeping before answering y(k): prediction steps for the samples whose
+    /// measurement never arrived, then what the echo says about lost commands.
+    ///
+    /// The plant ignores commands older than one it already applied, so when its echo first shows
+    /// command a applied after command p, every command between them was lost (or overtaken) and
+    /// will never apply: the plant went from u(p) straight to u(a). The filter took in their
+    /// increments at their own samples; they are moved to sample a, where they really took effect
+    /// (commands are absolute thrusts, so u(a) is right either way). No loop delay is assumed.
+    fn catch_up(&mut self, m: &Measurement) {
+        let k = m.seq;
+        if let Some(last) = self.last_seq {
+            let gap = (k - last - 1).min(LOOKBACK);
+            for _ in 0..gap {
+                self.bank.predict_missing();
+                self.missing += 1;
+            }
+        }
+        let a = m.applied_cmd_seq;
+        if a == althold_services::sample::NO_COMMAND || self.newest_applied.is_some_and(|p| a <= p)
+        {
+            return;
+        }
+        let first_lost = self
+            .newest_applied
+            .map_or(0, |p| p + 1)
+            .max(k.saturating_sub(LOOKBACK));
+        self.newest_applied = Some(a);
+        // The filter has taken in samples up to k − 1: sample j's increment is `k − j` steps back.
+        if a >= k {
+            return;
+        }
+        let mut moved = 0.0;
+        for j in first_lost..a {
+            let lag = (k - j) as usize;
+            let du = self.bank.gmvss().increment(lag);
+            if du != 0.0 {
+                self.bank.correct(lag, -du);
+                moved += du;
+            }
+        }
+        if moved != 0.0 {
+            self.bank.correct((k - a) as usize, moved);
         }
     }
 
@@ -465,18 +548,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .map_err(ws_err)?;
     let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
 
-    // The reference in force from the start; lockstep stamps it at graph time 0.
+    // The reference in force is announced with the first measurement: only then is it certain that
+    // the recorder is subscribed (the plant starts after every process reported ready).
     let mut reference_seq = 0;
-    let start = if args.lockstep { 0 } else { monotonic_ns() };
-    ref_tx.send(
-        &Reference {
-            seq: reference_seq,
-            y_r_m: host.reference(),
-            drone_id: id,
-            _reserved: 0,
-        },
-        start,
-    )?;
+    let mut announced = false;
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, "controller ready");
 
@@ -492,13 +567,25 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 if attachment.has_event_from(&g_meas) {
                     let mut send_err = None;
                     meas_rx.drain(|stamp, m| {
-                        let cmd = host.answer(&m);
                         // Lockstep: the command leaves at the graph time the measurement arrived.
                         let now = if args.lockstep {
                             stamp.sent_ns
                         } else {
                             monotonic_ns()
                         };
+                        if !announced {
+                            announced = true;
+                            let first = Reference {
+                                seq: 0,
+                                y_r_m: host.reference(),
+                                drone_id: id,
+                                _reserved: 0,
+                            };
+                            if let Err(e) = ref_tx.send(&first, now) {
+                                send_err = Some(e);
+                            }
+                        }
+                        let cmd = host.answer(&m);
                         for event in host.take_events() {
                             let sent = event_tx.send(&event, now).and_then(|()| {
                                 if event.kind == event_kind::REFERENCE {

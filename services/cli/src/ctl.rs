@@ -168,3 +168,91 @@ pub fn render_status(s: &StatusReport) -> String {
     }
     out
 }
+
+/// Sends one request to drone `id`'s link and returns its answer.
+pub fn link_call(
+    graph: &str,
+    id: u32,
+    request: althold_services::control::LinkRequest,
+) -> Result<althold_services::control::LinkResponse> {
+    let node = connect(graph)?;
+    let client = althold_services::control::LinkClient::new(&node, &names::link_control(id))?;
+    client.call(request, TIMEOUT)
+}
+
+#[derive(Debug, Serialize)]
+pub struct LinkDirectionView {
+    pub spec: String,
+    pub sent: u64,
+    pub delivered: u64,
+    pub dropped_by_model: u64,
+    pub dropped_by_limit: u64,
+    pub duplicated: u64,
+    pub reordered: u64,
+    pub queued: u64,
+    pub delay_mean_ms: f64,
+    pub delay_p50_ms: f64,
+    pub delay_p99_ms: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct LinkView {
+    pub uplink: LinkDirectionView,
+    pub downlink: LinkDirectionView,
+}
+
+fn direction_view(d: &althold_services::control::LinkDirection) -> LinkDirectionView {
+    LinkDirectionView {
+        spec: d.spec.as_str().to_string(),
+        sent: d.sent,
+        delivered: d.delivered,
+        dropped_by_model: d.dropped_model,
+        dropped_by_limit: d.dropped_limit,
+        duplicated: d.duplicated,
+        reordered: d.reordered,
+        queued: d.queued,
+        delay_mean_ms: d.delay_mean_ms,
+        delay_p50_ms: d.delay_p50_ms,
+        delay_p99_ms: d.delay_p99_ms,
+    }
+}
+
+pub fn link_view(r: &althold_services::control::LinkResponse) -> LinkView {
+    LinkView {
+        uplink: direction_view(&r.uplink),
+        downlink: direction_view(&r.downlink),
+    }
+}
+
+pub fn render_link(v: &LinkView) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    for (name, d) in [
+        ("uplink (commands)", &v.uplink),
+        ("downlink (measurements)", &v.downlink),
+    ] {
+        let spec = if d.spec.is_empty() {
+            "clean (no impairment)"
+        } else {
+            d.spec.as_str()
+        };
+        let _ = writeln!(out, "{name}: {spec}");
+        let _ = writeln!(
+            out,
+            "  sent {}  delivered {}  dropped by model {}  dropped by limit {}  duplicated {}  reordered {}  queued {}",
+            d.sent,
+            d.delivered,
+            d.dropped_by_model,
+            d.dropped_by_limit,
+            d.duplicated,
+            d.reordered,
+            d.queued
+        );
+        let _ = writeln!(
+            out,
+            "  delay mean {:.3} ms  p50 {:.3} ms  p99 {:.3} ms (last 4096 samples)",
+            d.delay_mean_ms, d.delay_p50_ms, d.delay_p99_ms
+        );
+    }
+    out
+}

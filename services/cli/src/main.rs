@@ -44,6 +44,9 @@ enum Cmd {
     Ref(RefArgs),
     /// Show the running graph: active controller, parameters, reference, last sample, processes
     Status(StatusArgs),
+    /// Change or show the running graph's link impairments (netem words)
+    #[command(subcommand)]
+    Link(LinkCmd),
     /// The AR.Drone 2.0 UDP gateway: not implemented yet (placeholder crate)
     #[command(long_about = althold_drone_gateway::STATUS)]
     Gateway,
@@ -84,6 +87,61 @@ struct UpArgs {
     /// Schedule an action at sample K (repeatable): K:switch=p|gmvss, K:tune=ny=N,lambda=L, K:ref=M
     #[arg(long = "at", value_name = "K:ACTION")]
     at: Vec<String>,
+    /// Link impairment for commands, ground -> drone, in netem words (overrides link.uplink)
+    #[arg(long, value_name = "SPEC")]
+    uplink: Option<String>,
+    /// Link impairment for measurements, drone -> ground (overrides link.downlink)
+    #[arg(long, value_name = "SPEC")]
+    downlink: Option<String>,
+    /// Naive control under loss: no prediction steps for lost measurements, commanded (not
+    /// applied) increments in the filter; for comparison with the loss-aware default
+    #[arg(long)]
+    naive_loss: bool,
+}
+
+#[derive(Subcommand)]
+enum LinkCmd {
+    /// Replace the impairment of one or both directions (both are checked before either changes)
+    #[command(after_help = SPEC_HELP)]
+    Set(LinkSetArgs),
+    /// Print the active specs and live counters per direction
+    Show(LinkShowArgs),
+}
+
+const SPEC_HELP: &str = "SPEC, in netem's words (times need a unit, % may be left out):
+  delay TIME [JITTER [CORR%]] [distribution uniform|normal|pareto|paretonormal]
+  loss random P% [CORR%]            loss gemodel P% [R% [1-H% [1-K%]]]
+  duplicate P%    reorder P% [gap N]    rate Npps    limit N    seed S
+Examples:
+  --uplink \"delay 195ms\" --downlink \"delay 130ms\"          the paper's 0.39 s loop (the default)
+  --uplink \"delay 195ms 20ms loss gemodel 1% 30% 80%\"      bursty Wi-Fi loss
+  --uplink \"delay 300ms 80ms 25% distribution pareto loss random 10% duplicate 1% reorder 5%\"
+Jitter never reorders samples (a delayed sample leaves after the one before it); use reorder.";
+
+#[derive(Args)]
+struct LinkSetArgs {
+    /// Spec for commands, ground -> drone ("" = clean)
+    #[arg(long, value_name = "SPEC")]
+    uplink: Option<String>,
+    /// Spec for measurements, drone -> ground ("" = clean)
+    #[arg(long, value_name = "SPEC")]
+    downlink: Option<String>,
+    /// A perfect link both ways: no delay, no loss
+    #[arg(long, conflicts_with_all = ["uplink", "downlink", "reset"])]
+    clear: bool,
+    /// Back to the specs the graph started with
+    #[arg(long, conflicts_with_all = ["uplink", "downlink", "clear"])]
+    reset: bool,
+    #[command(flatten)]
+    target: Target,
+}
+
+#[derive(Args)]
+struct LinkShowArgs {
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    target: Target,
 }
 
 #[derive(Args)]
@@ -214,6 +272,15 @@ fn up(a: UpArgs) -> Result<i32> {
     if let Some(n) = a.name {
         config.graph.name = n;
     }
+    if let Some(s) = a.uplink {
+        config.link.uplink = s;
+    }
+    if let Some(s) = a.downlink {
+        config.link.downlink = s;
+    }
+    if a.naive_loss {
+        config.controller.loss_aware = false;
+    }
     for at in &a.at {
         config
             .schedule
@@ -321,6 +388,7 @@ fn report(a: ReportArgs) -> Result<i32> {
 }
 
 fn answer(r: althold_services::control::ControlResponse) -> Result<i32> {
+    use althold_services::control::Answer;
     if r.is_ok() {
         println!("ok: {}", r.message());
         Ok(0)
@@ -399,6 +467,69 @@ fn status(a: StatusArgs) -> Result<i32> {
     Ok(0)
 }
 
+fn link(cmd: LinkCmd) -> Result<i32> {
+    use althold_services::control::{Answer, LinkRequest, SpecText, link_op};
+    let text = |s: &str| {
+        SpecText::new(s).ok_or_else(|| {
+            anyhow::anyhow!(
+                "spec {s:?} is longer than {} bytes",
+                althold_services::control::SPEC_LEN
+            )
+        })
+    };
+    let (target, request, json) = match cmd {
+        LinkCmd::Show(a) => (
+            a.target,
+            LinkRequest {
+                op: link_op::SHOW,
+                ..Default::default()
+            },
+            a.json,
+        ),
+        LinkCmd::Set(a) => {
+            let op = if a.clear {
+                link_op::CLEAR
+            } else if a.reset {
+                link_op::RESET
+            } else if a.uplink.is_none() && a.downlink.is_none() {
+                bail!("give --uplink SPEC and/or --downlink SPEC, or --clear, or --reset");
+            } else {
+                link_op::SET
+            };
+            // Check the words here too, for an error before anything is sent.
+            for (name, s) in [("--uplink", &a.uplink), ("--downlink", &a.downlink)] {
+                if let Some(s) = s {
+                    althold_services::spec::Spec::parse(s)
+                        .map_err(|e| anyhow::anyhow!("{name} {s:?}: {e}"))?;
+                }
+            }
+            let request = LinkRequest {
+                op,
+                set_uplink: u32::from(a.uplink.is_some()),
+                set_downlink: u32::from(a.downlink.is_some()),
+                _reserved: 0,
+                uplink: text(a.uplink.as_deref().unwrap_or(""))?,
+                downlink: text(a.downlink.as_deref().unwrap_or(""))?,
+            };
+            (a.target, request, false)
+        }
+    };
+    let r = althold::ctl::link_call(&target.name, target.drone_id, request)?;
+    if !r.is_ok() {
+        bail!("refused: {}", r.message());
+    }
+    let view = althold::ctl::link_view(&r);
+    if json {
+        println!("{}", serde_json::to_string(&view)?);
+    } else {
+        if request.op != link_op::SHOW {
+            println!("ok: {}", r.message());
+        }
+        print!("{}", althold::ctl::render_link(&view));
+    }
+    Ok(0)
+}
+
 fn node(a: NodeCmd) -> Result<i32> {
     let Some(role) = Role::parse(&a.role) else {
         bail!(
@@ -444,6 +575,7 @@ fn main() {
         Cmd::Tune(a) => tune(a),
         Cmd::Ref(a) => reference(a),
         Cmd::Status(a) => status(a),
+        Cmd::Link(c) => link(c),
         Cmd::Gateway => Err(anyhow::anyhow!("{}", althold_drone_gateway::STATUS)),
         Cmd::Node(a) => node(a),
     };

@@ -4,10 +4,10 @@
 //! closed-loop check.
 
 use althold_controller_node::Host;
-use althold_link::DelayLine;
+use althold_link::impair::{Impairment, derive_seed};
 use althold_plant_sim::{CommandHold, Plant};
 use althold_services::config::GraphConfig;
-use althold_services::sample::{Command, Measurement};
+use althold_services::sample::{Command, Measurement, command_flags};
 use anyhow::Result;
 
 #[derive(Debug, Clone, Default)]
@@ -24,8 +24,10 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
     let ts = cfg.model.ts_ns();
     let mut plant = Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?;
     let mut host = Host::new(cfg)?;
-    let mut down: DelayLine<Measurement> = DelayLine::new(cfg.link.downlink_ns());
-    let mut up: DelayLine<Command> = DelayLine::new(cfg.link.uplink_ns());
+    let mut down: Impairment<Measurement> =
+        Impairment::new(cfg.link.downlink_spec()?, derive_seed(cfg.graph.seed, 2));
+    let mut up: Impairment<Command> =
+        Impairment::new(cfg.link.uplink_spec()?, derive_seed(cfg.graph.seed, 1));
     let mut hold = CommandHold::default();
     let mut run = SimRun::default();
     for k in 0..steps {
@@ -38,8 +40,10 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
         down.push(t, m);
         while let Some((_, m)) = down.pop_due(t) {
             let c = host.answer(&m);
-            run.commands.push(c);
-            up.push(t, c);
+            if c.flags & command_flags::NOOP == 0 {
+                run.commands.push(c);
+                up.push(t, c);
+            }
         }
         while let Some((_, c)) = up.pop_due(t) {
             hold.receive(&mut plant, t, c.seq, c.u, t + ts);
@@ -118,7 +122,7 @@ mod tests {
             .unwrap() as u64;
         assert_eq!(first_moved, 30 + d, "u(30) must first show in y(36)");
         // And the other way: with 10 ms more on the uplink the command misses a tick: d = 7.
-        cfg.link.uplink_delay_ms += 10.0;
+        cfg.link.uplink = "delay 205ms".into();
         let run = simulate(&cfg, 60).unwrap();
         let first_moved = run
             .measurements
@@ -267,5 +271,68 @@ mod tests {
             du[1] >= 20.0 * du[0],
             "GMVSS var(du) at least 20x below P's"
         );
+    }
+}
+
+#[cfg(test)]
+mod loss_tests {
+    use super::*;
+
+    /// (plant samples with k ≥ 500 outside ±0.2 m, max |y − 1|) under `spec` on both directions.
+    fn out_of_band(loss_aware: bool, seed: u64, spec: &str) -> (usize, f64) {
+        let mut cfg = GraphConfig::default();
+        cfg.graph.seed = seed;
+        cfg.link.uplink = format!("delay 195ms {spec}");
+        cfg.link.downlink = format!("delay 130ms {spec}");
+        cfg.controller.loss_aware = loss_aware;
+        let run = simulate(&cfg, 3000).unwrap();
+        let after = run.measurements.iter().filter(|m| m.seq >= 500);
+        let dev: Vec<f64> = after.map(|m| (m.y_m - 1.0).abs()).collect();
+        (
+            dev.iter().filter(|d| **d > 0.2).count(),
+            dev.iter().cloned().fold(0.0, f64::max),
+        )
+    }
+
+    /// Issue 3, acceptance 4 in one process: 30 % loss both ways.
+    #[test]
+    fn loss_aware_gmvss_holds_the_band_where_naive_does_not() {
+        for seed in 1..=3 {
+            let (aware, max) = out_of_band(true, seed, "loss random 30%");
+            assert_eq!(
+                aware, 0,
+                "seed {seed}: loss-aware left the band (max {max:.3} m)"
+            );
+            let (naive, _) = out_of_band(false, seed, "loss random 30%");
+            assert!(
+                naive > 2500 / 50,
+                "seed {seed}: naive left the band only {naive} times"
+            );
+        }
+    }
+
+    /// Jitter makes the loop delay vary (6 or 7 samples); the loss-aware bookkeeping must not take
+    /// that for loss (an earlier version assumed a fixed delay and left the band 700+ times here).
+    #[test]
+    fn jitter_is_not_mistaken_for_loss() {
+        for spec in ["delay 195ms 2ms", "delay 195ms 20ms distribution normal"] {
+            let mut cfg = GraphConfig::default();
+            cfg.graph.seed = 4;
+            cfg.link.uplink = spec.into();
+            let run = simulate(&cfg, 3000).unwrap();
+            let oob = run
+                .measurements
+                .iter()
+                .filter(|m| m.seq >= 500 && (m.y_m - 1.0).abs() > 0.2)
+                .count();
+            assert_eq!(oob, 0, "{spec}");
+        }
+    }
+
+    /// Duplicated and reordered samples are ignored by seq; the loop keeps working.
+    #[test]
+    fn duplicates_and_reordering_do_not_upset_the_loop() {
+        let (oob, max) = out_of_band(true, 4, "delay 5ms 2ms duplicate 10% reorder 10%");
+        assert_eq!(oob, 0, "max {max}");
     }
 }

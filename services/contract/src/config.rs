@@ -1,6 +1,7 @@
 //! The graph config: one TOML file, every field defaulted, unknown keys rejected.
 //! `althold config` prints [`DEFAULT_TOML`], which parses to `GraphConfig::default()` (tested).
 
+use crate::spec::Spec;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -252,52 +253,48 @@ impl Default for PlantConfig {
     }
 }
 
-/// Fixed per-direction delay of the link, in graph time. Together with the plant's own one-step
-/// hold, the defaults make the paper's loop delay d = 1 + (130 + 195) / 65 = 6 samples (0.39 s).
+/// The link's impairment per direction, in netem's words (see `althold_services::spec`). The
+/// defaults are fixed delays that, with the plant's own one-step hold, make the paper's loop delay
+/// d = 1 + (130 + 195) / 65 = 6 samples (0.39 s).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LinkConfig {
     /// Measurements, drone → ground.
-    pub downlink_delay_ms: f64,
+    pub downlink: String,
     /// Commands, ground → drone.
-    pub uplink_delay_ms: f64,
+    pub uplink: String,
 }
 
 impl Default for LinkConfig {
     fn default() -> Self {
         Self {
-            downlink_delay_ms: 130.0,
-            uplink_delay_ms: 195.0,
+            downlink: "delay 130ms".into(),
+            uplink: "delay 195ms".into(),
         }
     }
 }
 
 impl LinkConfig {
     pub fn validate(&self) -> Result<()> {
-        for (name, v) in [
-            ("link.downlink_delay_ms", self.downlink_delay_ms),
-            ("link.uplink_delay_ms", self.uplink_delay_ms),
-        ] {
-            if !(v.is_finite() && (0.0..=60_000.0).contains(&v)) {
-                bail!("{name} = {v}: must be between 0 and 60000 ms");
-            }
-        }
+        self.downlink_spec()?;
+        self.uplink_spec()?;
         Ok(())
     }
 
-    pub fn downlink_ns(&self) -> u64 {
-        (self.downlink_delay_ms * 1e6).round() as u64
+    pub fn downlink_spec(&self) -> Result<Spec> {
+        Spec::parse(&self.downlink)
+            .map_err(|e| anyhow::anyhow!("link.downlink {:?}: {e}", self.downlink))
     }
 
-    pub fn uplink_ns(&self) -> u64 {
-        (self.uplink_delay_ms * 1e6).round() as u64
+    pub fn uplink_spec(&self) -> Result<Spec> {
+        Spec::parse(&self.uplink).map_err(|e| anyhow::anyhow!("link.uplink {:?}: {e}", self.uplink))
     }
 
-    /// Total loop delay d in samples: the link's delay rounded up to whole periods (a sample due
-    /// between two ticks is used at the next one), plus the plant's one-step hold.
+    /// Total loop delay d in samples without jitter: the link's base delays rounded up to whole
+    /// periods (a sample due between two ticks is used at the next one), plus the plant's hold.
     pub fn loop_delay_samples(&self, ts_ns: u64) -> u64 {
-        let link = self.downlink_ns() + self.uplink_ns();
-        1 + link.div_ceil(ts_ns)
+        let base = |s: Result<Spec>| s.map(|s| s.delay_ns).unwrap_or(0);
+        1 + (base(self.downlink_spec()) + base(self.uplink_spec())).div_ceil(ts_ns)
     }
 }
 
@@ -310,6 +307,9 @@ pub struct ControllerConfig {
     pub reference_m: f64,
     pub reference_min_m: f64,
     pub reference_max_m: f64,
+    /// Loss-aware control: a lost measurement is a pure prediction step, and the filter takes in
+    /// the thrust the plant reports it applied (not the one commanded). false = naive.
+    pub loss_aware: bool,
     pub gmvss: GmvssConfig,
     pub p: PConfig,
     pub openloop: OpenLoopConfig,
@@ -322,6 +322,7 @@ impl Default for ControllerConfig {
             reference_m: 1.0,
             reference_min_m: 0.0,
             reference_max_m: 3.0,
+            loss_aware: true,
             gmvss: GmvssConfig::default(),
             p: PConfig::default(),
             openloop: OpenLoopConfig::default(),
@@ -524,17 +525,20 @@ sigma2_v = 0.0016
 y0_m = 0.0                # initial altitude
 noise = true              # Gaussian process and measurement noise
 
-# Fixed delay per direction, in graph time. With the plant's own one-step hold the loop delay is
-# d = 1 + (130 + 195) / 65 = 6 samples (0.39 s), the paper's value.
+# Impairment per direction in netem's words: delay TIME [JITTER [CORR%]] [distribution uniform|
+# normal|pareto|paretonormal], loss random P% [CORR%], loss gemodel P% [R% [1-H% [1-K%]]],
+# duplicate P%, reorder P% [gap N], rate Npps, limit N, seed S. With the plant's own one-step
+# hold the defaults give the paper's loop delay d = 1 + (130 + 195) / 65 = 6 samples (0.39 s).
 [link]
-downlink_delay_ms = 130.0 # measurements, drone -> ground
-uplink_delay_ms = 195.0   # commands, ground -> drone
+downlink = "delay 130ms"  # measurements, drone -> ground
+uplink = "delay 195ms"    # commands, ground -> drone
 
 [controller]
 kind = "gmvss"            # gmvss | p | openloop
 reference_m = 1.0
 reference_min_m = 0.0
 reference_max_m = 3.0
+loss_aware = true         # lost samples: prediction steps and applied (echoed) thrust; false = naive
 
 [controller.gmvss]
 ny = 25                   # virtual delay / prediction horizon Ny
@@ -622,7 +626,10 @@ mod tests {
         assert!(format!("{e:#}").contains("pid"), "{e:#}");
         let e = GraphConfig::from_toml("[model]\nb = [1.0]\n").unwrap_err();
         assert!(format!("{e:#}").contains("model.b"), "{e:#}");
-        let e = GraphConfig::from_toml("[link]\nuplink_delay_ms = -5.0\n").unwrap_err();
-        assert!(format!("{e:#}").contains("uplink"), "{e:#}");
+        let e = GraphConfig::from_toml("[link]\nuplink = \"delay -5ms\"\n").unwrap_err();
+        assert!(
+            format!("{e:#}").contains("uplink") && format!("{e:#}").contains("-5ms"),
+            "{e:#}"
+        );
     }
 }

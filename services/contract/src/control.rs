@@ -1,14 +1,14 @@
 //! The control plane: iceoryx2 request-response with answers. The controller process serves
-//! `gnc/<id>/control`; `althold switch|tune|ref|status` are its clients. Each request is followed by
+//! `gnc/<id>/control` (`althold switch|tune|ref|status`), the link serves `link/<id>/control`
+//! (`althold link set|show`). Each request is followed by
 //! a notification on the event service of the same name, so the server wakes in its WaitSet instead
 //! of polling for requests.
 
 use anyhow::{Result, anyhow, bail};
+use core::fmt::Debug;
 use core::time::Duration;
-use iceoryx2::port::client::Client;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 
 /// What a [`ControlRequest`] asks for.
@@ -85,45 +85,177 @@ impl Default for ControlResponse {
     }
 }
 
-impl ControlResponse {
-    /// Sets the human-readable answer (cut at a character boundary if too long).
-    pub fn with_message(mut self, ok: bool, text: &str) -> Self {
-        self.ok = u32::from(ok);
-        let mut end = text.len().min(MESSAGE_LEN);
-        while !text.is_char_boundary(end) {
-            end -= 1;
+/// Largest spec text a [`LinkRequest`] or [`LinkResponse`] carries.
+pub const SPEC_LEN: usize = 240;
+
+/// Fixed-size UTF-8 text inside a sample.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("althold::SpecText")]
+pub struct SpecText {
+    pub len: u32,
+    pub bytes: [u8; SPEC_LEN],
+}
+
+impl Default for SpecText {
+    fn default() -> Self {
+        Self {
+            len: 0,
+            bytes: [0; SPEC_LEN],
         }
-        self.message = [0; MESSAGE_LEN];
-        self.message[..end].copy_from_slice(&text.as_bytes()[..end]);
-        self.message_len = end as u32;
+    }
+}
+
+impl SpecText {
+    /// None if `text` does not fit.
+    pub fn new(text: &str) -> Option<Self> {
+        if text.len() > SPEC_LEN {
+            return None;
+        }
+        let mut t = SpecText::default();
+        t.bytes[..text.len()].copy_from_slice(text.as_bytes());
+        t.len = text.len() as u32;
+        Some(t)
+    }
+
+    pub fn as_str(&self) -> &str {
+        let len = (self.len as usize).min(SPEC_LEN);
+        core::str::from_utf8(&self.bytes[..len]).unwrap_or("<invalid text>")
+    }
+}
+
+/// What a [`LinkRequest`] asks for.
+pub mod link_op {
+    /// Replace the spec of the directions given (both validated before either changes).
+    pub const SET: u32 = 1;
+    pub const SHOW: u32 = 2;
+    /// A perfect link both ways (no delay, no loss).
+    pub const CLEAR: u32 = 3;
+    /// Back to the specs the graph started with.
+    pub const RESET: u32 = 4;
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("althold::LinkRequest")]
+pub struct LinkRequest {
+    pub op: u32,
+    pub set_uplink: u32,
+    pub set_downlink: u32,
+    pub _reserved: u32,
+    pub uplink: SpecText,
+    pub downlink: SpecText,
+}
+
+/// One direction's spec and live counters.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("althold::LinkDirection")]
+pub struct LinkDirection {
+    pub spec: SpecText,
+    pub sent: u64,
+    pub delivered: u64,
+    pub dropped_model: u64,
+    pub dropped_limit: u64,
+    pub duplicated: u64,
+    pub reordered: u64,
+    pub queued: u64,
+    pub delay_mean_ms: f64,
+    pub delay_p50_ms: f64,
+    pub delay_p99_ms: f64,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("althold::LinkResponse")]
+pub struct LinkResponse {
+    pub ok: u32,
+    pub message_len: u32,
+    pub message: [u8; MESSAGE_LEN],
+    pub uplink: LinkDirection,
+    pub downlink: LinkDirection,
+}
+
+impl Default for LinkResponse {
+    fn default() -> Self {
+        Self {
+            ok: 0,
+            message_len: 0,
+            message: [0; MESSAGE_LEN],
+            uplink: LinkDirection::default(),
+            downlink: LinkDirection::default(),
+        }
+    }
+}
+
+/// Responses that carry an ok flag and a message.
+pub trait Answer: Copy {
+    fn with_message(self, ok: bool, text: &str) -> Self;
+    fn message(&self) -> &str;
+    fn is_ok(&self) -> bool;
+}
+
+fn write_message(buf: &mut [u8; MESSAGE_LEN], text: &str) -> u32 {
+    let mut end = text.len().min(MESSAGE_LEN);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    *buf = [0; MESSAGE_LEN];
+    buf[..end].copy_from_slice(&text.as_bytes()[..end]);
+    end as u32
+}
+
+fn read_message(buf: &[u8; MESSAGE_LEN], len: u32) -> &str {
+    let len = (len as usize).min(MESSAGE_LEN);
+    core::str::from_utf8(&buf[..len]).unwrap_or("<invalid message>")
+}
+
+impl Answer for ControlResponse {
+    fn with_message(mut self, ok: bool, text: &str) -> Self {
+        self.ok = u32::from(ok);
+        self.message_len = write_message(&mut self.message, text);
         self
     }
-
-    pub fn message(&self) -> &str {
-        let len = (self.message_len as usize).min(MESSAGE_LEN);
-        core::str::from_utf8(&self.message[..len]).unwrap_or("<invalid message>")
+    fn message(&self) -> &str {
+        read_message(&self.message, self.message_len)
     }
-
-    pub fn is_ok(&self) -> bool {
+    fn is_ok(&self) -> bool {
         self.ok == 1
     }
 }
 
-type ControlService = iceoryx2::service::port_factory::request_response::PortFactory<
-    ipc::Service,
-    ControlRequest,
-    (),
-    ControlResponse,
-    (),
->;
+impl Answer for LinkResponse {
+    fn with_message(mut self, ok: bool, text: &str) -> Self {
+        self.ok = u32::from(ok);
+        self.message_len = write_message(&mut self.message, text);
+        self
+    }
+    fn message(&self) -> &str {
+        read_message(&self.message, self.message_len)
+    }
+    fn is_ok(&self) -> bool {
+        self.ok == 1
+    }
+}
 
-fn open(node: &Node<ipc::Service>, name: &str) -> Result<(ControlService, EventService)> {
+type RrService<Req, Resp> =
+    iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Resp, ()>;
+type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// Payloads of the control plane.
+pub trait Payload: Debug + ZeroCopySend + Copy + 'static {}
+impl<T: Debug + ZeroCopySend + Copy + 'static> Payload for T {}
+
+fn open<Req: Payload, Resp: Payload>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<(RrService<Req, Resp>, EventService)> {
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
     let rr = node
         .service_builder(&service_name)
-        .request_response::<ControlRequest, ControlResponse>()
+        .request_response::<Req, Resp>()
         .max_servers(2)
         .max_clients(16)
         .max_active_requests_per_client(4)
@@ -141,25 +273,29 @@ fn open(node: &Node<ipc::Service>, name: &str) -> Result<(ControlService, EventS
     Ok((rr, event))
 }
 
-type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+/// A request being handled; answer it with [`answer`], now or later.
+pub type Pending<Req, Resp> =
+    iceoryx2::active_request::ActiveRequest<ipc::Service, Req, (), Resp, ()>;
+/// A controller request being handled.
+pub type PendingRequest = Pending<ControlRequest, ControlResponse>;
 
 /// The serving end, owned by the process that carries out the requests.
-pub struct ControlServer {
-    server: Server<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+pub struct Server<Req: Payload, Resp: Payload> {
+    server: iceoryx2::port::server::Server<ipc::Service, Req, (), Resp, ()>,
     listener: Listener<ipc::Service>,
-    _services: (ControlService, EventService),
+    _services: (RrService<Req, Resp>, EventService),
 }
 
-/// A request being handled; answer it with [`PendingRequest::answer`], now or later.
-pub type PendingRequest =
-    iceoryx2::active_request::ActiveRequest<ipc::Service, ControlRequest, (), ControlResponse, ()>;
+pub type ControlServer = Server<ControlRequest, ControlResponse>;
+pub type LinkServer = Server<LinkRequest, LinkResponse>;
 
-impl ControlServer {
+impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
     pub fn new(node: &Node<ipc::Service>, name: &str) -> Result<Self> {
-        let (rr, event) = open(node, name)?;
-        let server = rr.server_builder().create().map_err(|e| {
-            anyhow!("cannot serve {name:?} (is another controller running?): {e:?}")
-        })?;
+        let (rr, event) = open::<Req, Resp>(node, name)?;
+        let server = rr
+            .server_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot serve {name:?} (is another one serving it?): {e:?}"))?;
         let listener = event
             .listener_builder()
             .create()
@@ -176,7 +312,7 @@ impl ControlServer {
     }
 
     /// Hands every queued request to `f`, which answers it or keeps it for later.
-    pub fn drain(&self, mut f: impl FnMut(PendingRequest)) -> Result<()> {
+    pub fn drain(&self, mut f: impl FnMut(Pending<Req, Resp>)) -> Result<()> {
         self.listener
             .try_wait(|_| {})
             .map_err(|e| anyhow!("control events: {e:?}"))?;
@@ -192,21 +328,24 @@ impl ControlServer {
 }
 
 /// Answers a request; a client that went away is not an error of the server.
-pub fn answer(request: PendingRequest, response: ControlResponse) {
+pub fn answer<Req: Payload, Resp: Payload>(request: Pending<Req, Resp>, response: Resp) {
     let _ = request.send_copy(response);
 }
 
 /// The calling end, used by the CLI.
-pub struct ControlClient {
-    client: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+pub struct Client<Req: Payload, Resp: Payload> {
+    client: iceoryx2::port::client::Client<ipc::Service, Req, (), Resp, ()>,
     notifier: Notifier<ipc::Service>,
     name: String,
-    _services: (ControlService, EventService),
+    _services: (RrService<Req, Resp>, EventService),
 }
 
-impl ControlClient {
+pub type ControlClient = Client<ControlRequest, ControlResponse>;
+pub type LinkClient = Client<LinkRequest, LinkResponse>;
+
+impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
     pub fn new(node: &Node<ipc::Service>, name: &str) -> Result<Self> {
-        let (rr, event) = open(node, name)?;
+        let (rr, event) = open::<Req, Resp>(node, name)?;
         let client = rr
             .client_builder()
             .create()
@@ -224,7 +363,7 @@ impl ControlClient {
     }
 
     /// Sends `request` and waits up to `timeout` for the answer.
-    pub fn call(&self, request: ControlRequest, timeout: Duration) -> Result<ControlResponse> {
+    pub fn call(&self, request: Req, timeout: Duration) -> Result<Resp> {
         let start = std::time::Instant::now();
         // The server may not be connected yet right after this client was created.
         let pending = loop {
@@ -260,6 +399,15 @@ impl ControlClient {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn spec_text_round_trips_and_refuses_what_does_not_fit() {
+        assert_eq!(
+            SpecText::new("delay 325ms").unwrap().as_str(),
+            "delay 325ms"
+        );
+        assert!(SpecText::new(&"x".repeat(SPEC_LEN + 1)).is_none());
+    }
 
     #[test]
     fn messages_are_cut_at_character_boundaries() {

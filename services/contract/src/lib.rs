@@ -15,5 +15,6 @@ pub mod node;
 pub mod ports;
 pub mod runtime;
 pub mod sample;
+pub mod spec;
 
 pub use config::GraphConfig;

@@ -35,3 +35,12 @@ pub fn sim_step(id: u32) -> String {
 }
 /// Heartbeats and lifecycle of every process of the graph.
 pub const STATUS: &str = "graph/status";
+
+/// Control plane of drone `<id>`'s link (request-response): CLI → link.
+pub fn link_control(id: u32) -> String {
+    format!("link/{id}/control")
+}
+/// Impairment changes as they took effect: link → recorder.
+pub fn link_event(id: u32) -> String {
+    format!("link/{id}/event")
+}

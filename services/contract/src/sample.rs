@@ -83,6 +83,16 @@ pub struct Command {
     /// The controller that produced it ([`controller_id`]).
     pub controller: u32,
     pub drone_id: u32,
+    /// [`command_flags`].
+    pub flags: u32,
+    pub _reserved: u32,
+}
+
+/// Bits of [`Command::flags`].
+pub mod command_flags {
+    /// The answer to a stale or duplicate measurement: keeps the lockstep rhythm (one answer per
+    /// delivered measurement) but carries no new command; the link does not forward it.
+    pub const NOOP: u32 = 1;
 }
 
 /// An altitude reference y_r in metres, applied from the next measurement on.
@@ -130,6 +140,69 @@ pub struct ControlEvent {
     pub lambda: f64,
     /// Reference in force after the change.
     pub y_r_m: f64,
+}
+
+/// Which link direction a [`LinkEvent`] is about.
+pub mod direction {
+    pub const UPLINK: u32 = 1;
+    pub const DOWNLINK: u32 = 2;
+
+    pub fn name(d: u32) -> &'static str {
+        match d {
+            UPLINK => "uplink",
+            DOWNLINK => "downlink",
+            _ => "unknown",
+        }
+    }
+}
+
+/// A link direction's impairment spec, as it took effect (at start and on every change).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("althold::LinkEvent")]
+pub struct LinkEvent {
+    /// Graph time from which samples entering the link get this spec.
+    pub time_ns: u64,
+    pub direction: u32,
+    pub drone_id: u32,
+    pub spec: crate::control::SpecText,
+}
+
+#[derive(Serialize, Deserialize)]
+struct LinkEventJson {
+    time_ns: u64,
+    direction: String,
+    drone_id: u32,
+    spec: String,
+}
+
+impl Serialize for LinkEvent {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        LinkEventJson {
+            time_ns: self.time_ns,
+            direction: direction::name(self.direction).to_string(),
+            drone_id: self.drone_id,
+            spec: self.spec.as_str().to_string(),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for LinkEvent {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let j = LinkEventJson::deserialize(d)?;
+        Ok(LinkEvent {
+            time_ns: j.time_ns,
+            direction: if j.direction == "uplink" {
+                direction::UPLINK
+            } else {
+                direction::DOWNLINK
+            },
+            drone_id: j.drone_id,
+            spec: crate::control::SpecText::new(&j.spec)
+                .ok_or_else(|| serde::de::Error::custom("spec text too long"))?,
+        })
+    }
 }
 
 /// Lockstep barrier: the link tells the plant that every consequence of tick `tick` has been delivered.

@@ -1,27 +1,57 @@
-//! The link process: `drone/<id>/measurement` → (downlink delay) → `gnc/<id>/measurement` and
-//! `gnc/<id>/command` → (uplink delay) → `drone/<id>/command`. Payloads are forwarded bit for bit;
-//! only the per-hop stamp (user header) is new.
+//! The link process: `drone/<id>/measurement` → downlink impairment → `gnc/<id>/measurement` and
+//! `gnc/<id>/command` → uplink impairment → `drone/<id>/command`. Payloads are forwarded bit for
+//! bit; only the per-hop stamp (user header) is new. `link/<id>/control` changes either direction's
+//! spec while the graph runs; each change is published on `link/<id>/event` and recorded.
 //!
-//! Real time: a sample stamped t leaves at t + delay, on a timerfd deadline (µs precision).
+//! Real time: a sample leaves when its release time comes, on a timerfd deadline (µs precision).
 //! Lockstep: graph time is the stamp of the plant's latest measurement, t(k). The link releases
 //! what is due at t(k), waits for the controller's answer to every measurement it released, releases
 //! the commands due at t(k), then publishes StepDone(k) so the plant may take the next step.
 
-use crate::DelayLine;
+use crate::impair::{Impairment, derive_seed};
 use althold_services::clock::{DeadlineTimer, monotonic_ns};
+use althold_services::control::{
+    self, Answer, LinkDirection, LinkRequest, LinkResponse, LinkServer, SpecText, link_op,
+};
 use althold_services::names;
 use althold_services::ports::{self, Delivery, Tx};
 use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
-use althold_services::sample::{Command, Measurement, Role, StepDone, state};
+use althold_services::sample::{
+    Command, LinkEvent, Measurement, Role, StepDone, command_flags, direction, state,
+};
+use althold_services::spec::Spec;
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 
 struct Link {
-    down: DelayLine<Measurement>,
-    up: DelayLine<Command>,
+    down: Impairment<Measurement>,
+    up: Impairment<Command>,
     gnc_meas_tx: Tx<Measurement>,
     drone_cmd_tx: Tx<Command>,
-    relayed: u64,
+    event_tx: Tx<LinkEvent>,
+    initial: (Spec, Spec),
+    drone_id: u32,
+}
+
+fn describe(
+    imp_spec: &Spec,
+    c: &crate::impair::Counters,
+    queued: usize,
+    d: crate::impair::DelayStats,
+) -> LinkDirection {
+    LinkDirection {
+        spec: SpecText::new(&imp_spec.to_string()).unwrap_or_default(),
+        sent: c.sent,
+        delivered: c.delivered,
+        dropped_model: c.dropped_model,
+        dropped_limit: c.dropped_limit,
+        duplicated: c.duplicated,
+        reordered: c.reordered,
+        queued: queued as u64,
+        delay_mean_ms: d.mean_ms,
+        delay_p50_ms: d.p50_ms,
+        delay_p99_ms: d.p99_ms,
+    }
 }
 
 impl Link {
@@ -31,7 +61,6 @@ impl Link {
             self.gnc_meas_tx.send(&m, now)?;
             n += 1;
         }
-        self.relayed += n;
         Ok(n)
     }
 
@@ -41,7 +70,6 @@ impl Link {
             self.drone_cmd_tx.send(&c, now)?;
             n += 1;
         }
-        self.relayed += n;
         Ok(n)
     }
 
@@ -50,6 +78,97 @@ impl Link {
             (Some(a), Some(b)) => Some(a.min(b)),
             (a, b) => a.or(b),
         }
+    }
+
+    fn announce(&self, dir: u32, spec: &Spec, now: u64) -> Result<()> {
+        self.event_tx.send(
+            &LinkEvent {
+                time_ns: now,
+                direction: dir,
+                drone_id: self.drone_id,
+                spec: SpecText::new(&spec.to_string()).unwrap_or_default(),
+            },
+            now,
+        )
+    }
+
+    /// Both directions' specs in force.
+    fn announce_specs(&self, now: u64) -> Result<()> {
+        self.announce(direction::UPLINK, self.up.spec(), now)?;
+        self.announce(direction::DOWNLINK, self.down.spec(), now)
+    }
+
+    fn state(&self) -> LinkResponse {
+        LinkResponse {
+            uplink: describe(
+                self.up.spec(),
+                &self.up.counters,
+                self.up.queued(),
+                self.up.delay_stats(),
+            ),
+            downlink: describe(
+                self.down.spec(),
+                &self.down.counters,
+                self.down.queued(),
+                self.down.delay_stats(),
+            ),
+            ..LinkResponse::default()
+        }
+    }
+
+    /// Carries out a control request; a refused one changes nothing.
+    fn serve(&mut self, req: &LinkRequest, now: u64) -> Result<LinkResponse> {
+        let (up, down): (Option<Spec>, Option<Spec>) = match req.op {
+            link_op::SHOW => return Ok(self.state().with_message(true, "link state")),
+            link_op::CLEAR => (Some(Spec::default()), Some(Spec::default())),
+            link_op::RESET => (Some(self.initial.0.clone()), Some(self.initial.1.clone())),
+            link_op::SET => {
+                let parse =
+                    |set: u32, text: &SpecText, name: &str| -> Result<Option<Spec>, String> {
+                        if set == 0 {
+                            return Ok(None);
+                        }
+                        Spec::parse(text.as_str())
+                            .map(Some)
+                            .map_err(|e| format!("{name} {:?}: {e}", text.as_str()))
+                    };
+                let up = parse(req.set_uplink, &req.uplink, "uplink");
+                let down = parse(req.set_downlink, &req.downlink, "downlink");
+                match (up, down) {
+                    (Ok(u), Ok(d)) if u.is_some() || d.is_some() => (u, d),
+                    (Ok(_), Ok(_)) => {
+                        return Ok(self.state().with_message(
+                            false,
+                            "nothing to set: give --uplink and/or --downlink",
+                        ));
+                    }
+                    (Err(e), _) | (_, Err(e)) => {
+                        return Ok(self
+                            .state()
+                            .with_message(false, &format!("{e}; the previous spec stays")));
+                    }
+                }
+            }
+            other => {
+                return Ok(self
+                    .state()
+                    .with_message(false, &format!("unknown link request op {other}")));
+            }
+        };
+        let mut changed = Vec::new();
+        if let Some(s) = up {
+            self.up.set_spec(s.clone());
+            self.announce(direction::UPLINK, &s, now)?;
+            changed.push(format!("uplink \"{s}\""));
+        }
+        if let Some(s) = down {
+            self.down.set_spec(s.clone());
+            self.announce(direction::DOWNLINK, &s, now)?;
+            changed.push(format!("downlink \"{s}\""));
+        }
+        Ok(self
+            .state()
+            .with_message(true, &format!("set {}", changed.join(", "))))
     }
 }
 
@@ -65,22 +184,28 @@ struct Tick {
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
+    let up_spec = cfg.link.uplink_spec()?;
+    let down_spec = cfg.link.downlink_spec()?;
     let node = althold_services::node::create(&cfg.graph.name, Role::Link, id)?;
     let delivery = Delivery::for_mode(args.lockstep);
     let drone_meas_rx =
         ports::open::<Measurement>(&node, &names::drone_measurement(id))?.subscriber()?;
     let gnc_cmd_rx = ports::open::<Command>(&node, &names::gnc_command(id))?.subscriber()?;
     let mut link = Link {
-        down: DelayLine::new(cfg.link.downlink_ns()),
-        up: DelayLine::new(cfg.link.uplink_ns()),
+        down: Impairment::new(down_spec.clone(), derive_seed(cfg.graph.seed, 2)),
+        up: Impairment::new(up_spec.clone(), derive_seed(cfg.graph.seed, 1)),
         gnc_meas_tx: ports::open::<Measurement>(&node, &names::gnc_measurement(id))?
             .publisher(Role::Link, delivery)?,
         drone_cmd_tx: ports::open::<Command>(&node, &names::drone_command(id))?
             .publisher(Role::Link, delivery)?,
-        relayed: 0,
+        event_tx: ports::open::<LinkEvent>(&node, &names::link_event(id))?
+            .publisher(Role::Link, delivery)?,
+        initial: (up_spec.clone(), down_spec.clone()),
+        drone_id: id,
     };
     let step_tx =
         ports::open::<StepDone>(&node, &names::sim_step(id))?.publisher(Role::Link, delivery)?;
+    let server = LinkServer::new(&node, &names::link_control(id))?;
     let heartbeat = Heartbeat::new(&node, Role::Link, id)?;
 
     let waitset = WaitSetBuilder::new()
@@ -92,17 +217,20 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let g_cmd = waitset
         .attach_notification(gnc_cmd_rx.listener())
         .map_err(ws_err)?;
+    let g_ctl = waitset
+        .attach_notification(server.listener())
+        .map_err(ws_err)?;
     let timer = DeadlineTimer::new()?;
     let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
     let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
-    heartbeat.publish(state::READY, 0, 0)?;
-    tracing::info!(
-        downlink_ms = cfg.link.downlink_delay_ms,
-        uplink_ms = cfg.link.uplink_delay_ms,
-        "link ready"
-    );
 
     let lockstep = args.lockstep;
+    // The specs in force are announced with the first measurement: only then is it certain that the
+    // recorder is subscribed (the plant starts after every process reported ready).
+    let mut announced = false;
+    heartbeat.publish(state::READY, 0, 0)?;
+    tracing::info!(uplink = %up_spec, downlink = %down_spec, "link ready");
+
     let mut tick = Tick {
         k: 0,
         now: 0,
@@ -113,10 +241,27 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     loop {
         let result = waitset.wait_and_process_once(|attachment| {
             let mut step = || -> Result<()> {
+                if attachment.has_event_from(&g_ctl) {
+                    let now = if lockstep { tick.now } else { monotonic_ns() };
+                    let mut err = None;
+                    server.drain(|request| match link.serve(request.payload(), now) {
+                        Ok(response) => control::answer(request, response),
+                        Err(e) => err = Some(e),
+                    })?;
+                    if let Some(e) = err {
+                        return Err(e);
+                    }
+                }
                 if lockstep {
                     if attachment.has_event_from(&g_meas) {
                         let mut relay_err = None;
                         drone_meas_rx.drain(|stamp, m| {
+                            if !announced {
+                                announced = true;
+                                if let Err(e) = link.announce_specs(stamp.sent_ns) {
+                                    relay_err = Some(e);
+                                }
+                            }
                             tick = Tick {
                                 k: m.seq,
                                 now: stamp.sent_ns,
@@ -136,8 +281,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                     if attachment.has_event_from(&g_cmd) {
                         let mut answered = 0;
                         gnc_cmd_rx.drain(|stamp, c| {
-                            link.up.push(stamp.sent_ns, c);
                             answered += 1;
+                            if c.flags & command_flags::NOOP == 0 {
+                                link.up.push(stamp.sent_ns, c);
+                            }
                         })?;
                         tick.awaiting = tick.awaiting.saturating_sub(answered);
                     }
@@ -154,10 +301,26 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                     }
                 } else {
                     if attachment.has_event_from(&g_meas) {
-                        drone_meas_rx.drain(|stamp, m| link.down.push(stamp.sent_ns, m))?;
+                        let mut relay_err = None;
+                        drone_meas_rx.drain(|stamp, m| {
+                            if !announced {
+                                announced = true;
+                                if let Err(e) = link.announce_specs(monotonic_ns()) {
+                                    relay_err = Some(e);
+                                }
+                            }
+                            link.down.push(stamp.sent_ns, m);
+                        })?;
+                        if let Some(e) = relay_err {
+                            return Err(e);
+                        }
                     }
                     if attachment.has_event_from(&g_cmd) {
-                        gnc_cmd_rx.drain(|stamp, c| link.up.push(stamp.sent_ns, c))?;
+                        gnc_cmd_rx.drain(|stamp, c| {
+                            if c.flags & command_flags::NOOP == 0 {
+                                link.up.push(stamp.sent_ns, c);
+                            }
+                        })?;
                     }
                     if attachment.has_event_from(&g_timer) {
                         timer.clear();
@@ -171,7 +334,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                     }
                 }
                 if attachment.has_event_from(&g_beat) {
-                    heartbeat.publish(state::RUNNING, link.relayed, 0)?;
+                    let relayed = link.up.counters.delivered + link.down.counters.delivered;
+                    let dropped = link.up.counters.dropped_model
+                        + link.up.counters.dropped_limit
+                        + link.down.counters.dropped_model
+                        + link.down.counters.dropped_limit;
+                    heartbeat.publish(state::RUNNING, relayed, dropped)?;
                 }
                 Ok(())
             };
@@ -192,10 +360,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             Err(e) => bail!("link waitset failed: {e:?}"),
         }
     }
-    let _ = heartbeat.publish(state::STOPPING, link.relayed, 0);
+    let (u, d) = (link.up.counters, link.down.counters);
+    let _ = heartbeat.publish(state::STOPPING, u.delivered + d.delivered, 0);
     tracing::info!(
-        relayed = link.relayed,
-        in_flight = link.down.len() + link.up.len(),
+        uplink_delivered = u.delivered,
+        uplink_lost = u.dropped_model + u.dropped_limit,
+        downlink_delivered = d.delivered,
+        downlink_lost = d.dropped_model + d.dropped_limit,
         "link stopped"
     );
     Ok(())
