@@ -152,3 +152,30 @@ fn gateway_placeholder_says_so_in_help() {
     assert_eq!(code, 0);
     assert!(out.contains("not implemented yet"), "{out}");
 }
+
+/// `bench link` runs both phases on the real graph and reports figures (values are not asserted:
+/// timing belongs to benchmarks, not tests).
+#[test]
+fn bench_link_reports_both_phases() {
+    let name = althold_tests::unique_name("bench");
+    let (code, out, err) = run(&[
+        "bench",
+        "link",
+        "--duration",
+        "1s",
+        "--spec",
+        "delay 100ms",
+        "--name",
+        &name,
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["delayed"]["spec_delay_ms"], 100.0);
+    assert!(
+        v["baseline"]["samples"].as_u64().unwrap() > 5
+            && v["delayed"]["samples"].as_u64().unwrap() > 5,
+        "{v}"
+    );
+    assert!(althold_tests::shm_leftovers(&name).is_empty());
+}

@@ -2,6 +2,7 @@
 //! (`design`, `report`, `config`). Each process of the graph is this same binary started as
 //! `althold node <role>`, so one build gives every process the same iceoryx2 version.
 
+pub mod bench;
 pub mod ctl;
 pub mod launcher;
 pub mod sim;

@@ -47,6 +47,9 @@ enum Cmd {
     /// Change or show the running graph's link impairments (netem words)
     #[command(subcommand)]
     Link(LinkCmd),
+    /// Measure the real graph, against a baseline in the same run
+    #[command(subcommand)]
+    Bench(BenchCmd),
     /// The AR.Drone 2.0 UDP gateway: not implemented yet (placeholder crate)
     #[command(long_about = althold_drone_gateway::STATUS)]
     Gateway,
@@ -134,6 +137,27 @@ struct LinkSetArgs {
     reset: bool,
     #[command(flatten)]
     target: Target,
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Real-time precision of a link delay: each sample's delay minus the one asked, vs. delay 0
+    Link(BenchLinkArgs),
+}
+
+#[derive(Args)]
+struct BenchLinkArgs {
+    /// The delay to measure, in netem words
+    #[arg(long, default_value = "delay 325ms")]
+    spec: String,
+    /// Real time per phase (two phases)
+    #[arg(long, default_value = "30s")]
+    duration: String,
+    /// Graph name used for the runs
+    #[arg(long, default_value = "althold-bench")]
+    name: String,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -576,6 +600,16 @@ fn main() {
         Cmd::Ref(a) => reference(a),
         Cmd::Status(a) => status(a),
         Cmd::Link(c) => link(c),
+        Cmd::Bench(BenchCmd::Link(a)) => (|| {
+            let d = althold_services::clock::parse_duration(&a.duration)?;
+            let b = althold::bench::link(&a.spec, d, &a.name)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&b)?);
+            } else {
+                print!("{}", althold::bench::render(&b));
+            }
+            Ok(0)
+        })(),
         Cmd::Gateway => Err(anyhow::anyhow!("{}", althold_drone_gateway::STATUS)),
         Cmd::Node(a) => node(a),
     };
