@@ -58,7 +58,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let g_cmd = waitset
         .attach_notification(cmd_rx.listener())
         .map_err(ws_err)?;
-    let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
+    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
     let timer = DeadlineTimer::new()?;
     let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
     let g_step = waitset
@@ -102,9 +103,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                             }
                         }
                     }
-                    if attachment.has_event_from(&g_beat) {
-                        heartbeat.publish(state::RUNNING, k, hold.rejected)?;
-                    }
+                    // Every wake-up may beat (the interval alone starves under load).
+                    heartbeat.tick(state::RUNNING, k, hold.rejected)?;
                     Ok(())
                 };
                 match step() {
@@ -155,9 +155,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                             timer.arm_at(t0 + k * ts_ns)?;
                         }
                     }
-                    if attachment.has_event_from(&g_beat) {
-                        heartbeat.publish(state::RUNNING, k, hold.rejected)?;
-                    }
+                    // Every wake-up may beat (the interval alone starves under load).
+                    heartbeat.tick(state::RUNNING, k, hold.rejected)?;
                     Ok(())
                 };
                 match step() {

@@ -5,7 +5,10 @@
 //! - [`node`]: the recorder process, which writes every sample of the graph to MCAP,
 //! - [`report`]: `althold report`, Table 1 per controller segment plus band and timing statistics.
 
+pub mod export;
 pub mod indexes;
 pub mod mcap_io;
 pub mod node;
+pub mod plot;
+pub mod progress;
 pub mod report;

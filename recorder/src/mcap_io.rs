@@ -141,6 +141,11 @@ impl Kind {
         }
     }
 
+    /// (field, JSON type, description) of the payload, for other modules.
+    pub fn fields_pub(self) -> &'static [(&'static str, &'static str, &'static str)] {
+        self.fields()
+    }
+
     /// The JSON Schema of a recorded message of this kind.
     pub fn json_schema(self) -> String {
         let mut props = serde_json::Map::new();
@@ -158,6 +163,10 @@ impl Kind {
         props.insert(
             "sent_ns".into(),
             serde_json::json!({"type": "integer", "description": "graph time this copy was published [ns]"}),
+        );
+        props.insert(
+            "pub_seq".into(),
+            serde_json::json!({"type": "integer", "description": "samples its publisher sent on this channel before it"}),
         );
         props.insert(
             "publisher".into(),
@@ -195,6 +204,7 @@ struct Envelope<'a, T: Serialize> {
     #[serde(flatten)]
     sample: &'a T,
     sent_ns: u64,
+    pub_seq: u64,
     publisher: &'static str,
 }
 
@@ -205,6 +215,7 @@ pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
     serde_json::to_vec(&Envelope {
         sample,
         sent_ns: stamp.sent_ns,
+        pub_seq: stamp.pub_seq,
         publisher,
     })
     .unwrap_or_default()
@@ -215,6 +226,14 @@ struct OwnedEnvelope<T> {
     #[serde(flatten)]
     sample: T,
     sent_ns: u64,
+}
+
+#[derive(Deserialize)]
+struct PublisherInfo {
+    #[serde(default)]
+    pub_seq: u64,
+    #[serde(default)]
+    publisher: String,
 }
 
 /// Decodes a recorded message into its send time and payload.
@@ -230,8 +249,11 @@ pub struct Recording {
     pub meta: BTreeMap<String, String>,
     /// The `recorder` metadata record written when the file was closed; empty if it was cut short.
     pub recorder_meta: BTreeMap<String, String>,
-    /// Messages per topic.
+    /// Messages recorded per topic.
     pub counts: BTreeMap<String, u64>,
+    /// Messages published per topic, from the publishers' own numbering (the highest `pub_seq`
+    /// seen + 1, per publisher). A publisher's samples after the last recorded one are not counted.
+    pub published: BTreeMap<String, u64>,
     /// `drone/<id>/measurement`: (sent_ns, sample).
     pub drone_measurements: Vec<(u64, Measurement)>,
     pub gnc_measurements: Vec<(u64, Measurement)>,
@@ -270,60 +292,113 @@ pub fn recording_path(run: &Path) -> Result<std::path::PathBuf> {
     }
 }
 
-/// Reads a whole recording. A file cut short (no footer) is read up to its last complete record.
-pub fn read(run: &Path) -> Result<Recording> {
+/// One raw message of a recording.
+pub struct RawMessage<'a> {
+    pub topic: &'a str,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub data: &'a [u8],
+}
+
+/// What a raw pass over a recording found besides the messages.
+#[derive(Debug, Default)]
+pub struct Scan {
+    pub meta: BTreeMap<String, String>,
+    pub recorder_meta: BTreeMap<String, String>,
+    /// Every channel of the file (also those without a message).
+    pub topics: Vec<String>,
+    pub messages: u64,
+    pub truncated: bool,
+}
+
+/// Hands every message of the recording at `run` to `f`, in file order. A file cut short (no
+/// footer: the recorder was killed) is read up to its last complete record.
+pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<Scan> {
     let path = recording_path(run)?;
     let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut rec = Recording::default();
+    let mut out = Scan::default();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
     let reader = mcap::read::ChunkFlattener::new_with_options(&buf, options)
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let mut saw_footer = false;
+    let progress = crate::progress::counter("reading", buf.len() > 64 << 20);
     for record in reader {
-        let record = match record {
-            Ok(r) => r,
-            Err(_) => {
-                rec.truncated = true;
-                break;
-            }
+        let Ok(record) = record else {
+            out.truncated = true;
+            break;
         };
         use mcap::records::Record;
         match record {
             Record::Channel(c) => {
-                rec.counts.entry(c.topic.clone()).or_default();
+                if !out.topics.contains(&c.topic) {
+                    out.topics.push(c.topic.clone());
+                }
                 topics.insert(c.id, c.topic.clone());
             }
-            Record::Metadata(m) if m.name == "althold" => rec.meta = m.metadata,
-            Record::Metadata(m) if m.name == "recorder" => rec.recorder_meta = m.metadata,
+            Record::Metadata(m) if m.name == "althold" => out.meta = m.metadata,
+            Record::Metadata(m) if m.name == "recorder" => out.recorder_meta = m.metadata,
             Record::Footer(_) => saw_footer = true,
             Record::Message { header, data } => {
                 let Some(topic) = topics.get(&header.channel_id) else {
                     continue;
                 };
-                *rec.counts.entry(topic.clone()).or_default() += 1;
-                let kind = topic.rsplit('/').next().unwrap_or("");
-                match (topic.split('/').next(), kind) {
-                    (Some("drone"), "measurement") => {
-                        rec.drone_measurements.push(decode(&data)?);
-                    }
-                    (Some("gnc"), "measurement") => {
-                        rec.gnc_measurements.push(decode(&data)?);
-                    }
-                    (Some("gnc"), "command") => rec.gnc_commands.push(decode(&data)?),
-                    (Some("drone"), "command") => rec.drone_commands.push(decode(&data)?),
-                    (Some("gnc"), "reference") => rec.references.push(decode(&data)?),
-                    (Some("gnc"), "event") => rec.events.push(decode(&data)?),
-                    (Some("link"), "event") => rec.link_events.push(decode(&data)?),
-                    (Some("graph"), "status") => rec.statuses.push(decode(&data)?),
-                    _ => {}
+                out.messages += 1;
+                if out.messages.is_multiple_of(50_000) {
+                    progress.set_position(out.messages);
                 }
+                f(&RawMessage {
+                    topic,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: &data,
+                })
+                .with_context(|| format!("message {} on {topic}", out.messages))?;
             }
             _ => {}
         }
     }
-    if !saw_footer {
-        rec.truncated = true;
+    progress.finish_and_clear();
+    out.truncated |= !saw_footer;
+    Ok(out)
+}
+
+/// Reads a whole recording. A file cut short (no footer) is read up to its last complete record.
+pub fn read(run: &Path) -> Result<Recording> {
+    let mut rec = Recording::default();
+    let mut last_seq: BTreeMap<(String, String), u64> = BTreeMap::new();
+    let scan = scan(run, |m| {
+        *rec.counts.entry(m.topic.to_string()).or_default() += 1;
+        let info: PublisherInfo = serde_json::from_slice(m.data).context("bad recorded message")?;
+        let key = (m.topic.to_string(), info.publisher);
+        let e = last_seq.entry(key).or_default();
+        *e = (*e).max(info.pub_seq + 1);
+        let data = m.data;
+        match (
+            m.topic.split('/').next(),
+            m.topic.rsplit('/').next().unwrap_or(""),
+        ) {
+            (Some("drone"), "measurement") => rec.drone_measurements.push(decode(data)?),
+            (Some("gnc"), "measurement") => rec.gnc_measurements.push(decode(data)?),
+            (Some("gnc"), "command") => rec.gnc_commands.push(decode(data)?),
+            (Some("drone"), "command") => rec.drone_commands.push(decode(data)?),
+            (Some("gnc"), "reference") => rec.references.push(decode(data)?),
+            (Some("gnc"), "event") => rec.events.push(decode(data)?),
+            (Some("link"), "event") => rec.link_events.push(decode(data)?),
+            (Some("graph"), "status") => rec.statuses.push(decode(data)?),
+            _ => {}
+        }
+        Ok(())
+    })?;
+    for topic in &scan.topics {
+        rec.counts.entry(topic.clone()).or_default();
+        rec.published.entry(topic.clone()).or_default();
     }
+    for ((topic, _), n) in last_seq {
+        *rec.published.entry(topic).or_default() += n;
+    }
+    rec.meta = scan.meta;
+    rec.recorder_meta = scan.recorder_meta;
+    rec.truncated = scan.truncated;
     Ok(rec)
 }

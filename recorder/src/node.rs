@@ -189,6 +189,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     meta.insert("seed".into(), cfg.graph.seed.to_string());
     meta.insert("althold_version".into(), env!("CARGO_PKG_VERSION").into());
     meta.insert("iceoryx2_version".into(), "0.10.0".into());
+    meta.insert("git_commit".into(), env!("ALTHOLD_GIT_COMMIT").into());
     meta.insert("drone_id".into(), id.to_string());
     meta.insert("ts_ns".into(), cfg.model.ts_ns().to_string());
     meta.insert(
@@ -275,12 +276,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     for l in listeners {
         guards.push(waitset.attach_notification(l).map_err(ws_err)?);
     }
-    let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
+    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(file = %path.display(), "recorder ready");
 
     let mut failure: Option<anyhow::Error> = None;
-    let mut beats: u64 = 0;
+    let mut last_flush = std::time::Instant::now();
     loop {
         let result = waitset.wait_and_process_once(|attachment| {
             let mut step = || -> Result<()> {
@@ -288,16 +290,15 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                     rec.drain(&subs)?;
                     rec.write(false)?;
                 }
-                if attachment.has_event_from(&g_beat) {
-                    beats += 1;
-                    let written: u64 = rec.written.iter().sum();
-                    heartbeat.publish(state::RUNNING, written, 0)?;
-                    // Real time: close a chunk every second, so a crash loses at most ~1 s.
-                    if !rec.lockstep && beats.is_multiple_of(5) {
-                        rec.writer
-                            .flush()
-                            .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
-                    }
+                // Every wake-up may beat (the interval alone starves under load).
+                let written: u64 = rec.written.iter().sum();
+                heartbeat.tick(state::RUNNING, written, 0)?;
+                // Real time: close a chunk every second, so a crash loses at most ~1 s.
+                if !rec.lockstep && last_flush.elapsed() >= std::time::Duration::from_secs(1) {
+                    last_flush = std::time::Instant::now();
+                    rec.writer
+                        .flush()
+                        .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
                 }
                 Ok(())
             };

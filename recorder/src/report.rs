@@ -36,6 +36,8 @@ pub struct LinkStats {
     pub sent: u64,
     pub delivered: u64,
     pub lost: u64,
+    /// Entered after the last delivered sample: still in the link when the run ended.
+    pub in_flight: u64,
     pub duplicated: u64,
     pub delay_mean_ms: f64,
     pub delay_p50_ms: f64,
@@ -68,11 +70,22 @@ fn link_stats(sent: &[(u64, u64)], delivered: &[(u64, u64)], spec: String) -> Li
         }
     };
     let n = delays.len().max(1) as f64;
+    let last_delivered_entry = seen.iter().filter_map(|s| entered.get(s)).max().copied();
+    let missing: Vec<u64> = entered
+        .iter()
+        .filter(|(seq, _)| !seen.contains(*seq))
+        .map(|(_, t)| *t)
+        .collect();
+    let in_flight = missing
+        .iter()
+        .filter(|t| last_delivered_entry.is_none_or(|last| **t > last))
+        .count() as u64;
     LinkStats {
         spec,
         sent: entered.len() as u64,
         delivered: seen.len() as u64,
-        lost: (entered.len() as u64).saturating_sub(seen.len() as u64),
+        lost: missing.len() as u64 - in_flight,
+        in_flight,
         duplicated,
         delay_mean_ms: delays.iter().sum::<f64>() / n,
         delay_p50_ms: pick(0.5),
@@ -83,7 +96,70 @@ fn link_stats(sent: &[(u64, u64)], delivered: &[(u64, u64)], spec: String) -> Li
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ChannelCount {
+    pub published: u64,
     pub recorded: u64,
+}
+
+/// The response to the first reference, up to the first change (uses the true altitude where the
+/// recording has it, the measured one otherwise).
+#[derive(Debug, Clone, Serialize)]
+pub struct Transient {
+    pub y0_m: f64,
+    pub reference_m: f64,
+    pub peak_m: f64,
+    pub peak_time_s: f64,
+    /// (peak − y_r) / (y_r − y0), in percent (0 if the response never passes the reference).
+    pub overshoot_pct: f64,
+    /// From the first sample until the altitude stays within ±5 % of the step of the reference.
+    pub settling_time_s: Option<f64>,
+    /// Whether the true (noise-free) altitude was used.
+    pub true_altitude: bool,
+}
+
+fn transient(
+    meas: &[Measurement],
+    cmds: &[althold_services::sample::Command],
+    first_change: Option<u64>,
+    ts_s: f64,
+) -> Option<Transient> {
+    let mut meas: Vec<&Measurement> = meas.iter().collect();
+    meas.sort_by_key(|m| m.seq);
+    let end = first_change.unwrap_or(u64::MAX);
+    let window: Vec<&&Measurement> = meas.iter().filter(|m| m.seq < end).collect();
+    let first = window.first()?;
+    let reference = cmds.iter().min_by_key(|c| c.seq)?.y_r_m;
+    let use_true = window.iter().all(|m| m.y_true_m.is_finite());
+    let y = |m: &Measurement| if use_true { m.y_true_m } else { m.y_m };
+    let y0 = y(first);
+    let step = reference - y0;
+    if step.abs() < 1e-9 {
+        return None;
+    }
+    let (peak_m, peak_seq) = window
+        .iter()
+        .map(|m| (y(m) * step.signum(), m.seq))
+        .fold((f64::MIN, 0), |a, b| if b.0 > a.0 { b } else { a });
+    let peak_m = peak_m * step.signum();
+    let tol = 0.05 * step.abs();
+    let last_out = window
+        .iter()
+        .rev()
+        .find(|m| (y(m) - reference).abs() > tol)
+        .map(|m| m.seq);
+    let settling_time_s = match last_out {
+        None => Some(0.0),
+        Some(k) if k == window.last()?.seq => None,
+        Some(k) => Some((k + 1 - first.seq) as f64 * ts_s),
+    };
+    Some(Transient {
+        y0_m: y0,
+        reference_m: reference,
+        peak_m,
+        peak_time_s: (peak_seq - first.seq) as f64 * ts_s,
+        overshoot_pct: ((peak_m - reference) / step * 100.0).max(0.0),
+        settling_time_s,
+        true_altitude: use_true,
+    })
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -103,6 +179,8 @@ pub struct Report {
     pub plant_samples_published: u64,
     pub plant_samples_recorded: u64,
     pub jitter: Option<Jitter>,
+    /// The first reference step, up to the first change: overshoot and settling.
+    pub transient: Option<Transient>,
     pub channels: BTreeMap<String, ChannelCount>,
     /// The file ended without its summary: the recorder was killed; data up to the last chunk.
     pub truncated: bool,
@@ -240,10 +318,24 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         plant_samples_published: published,
         plant_samples_recorded: meas.len() as u64,
         jitter: jitter(&meas, cfg.model.ts_ns()),
+        transient: transient(
+            &meas,
+            &cmds,
+            events.iter().map(|e| e.k).min(),
+            cfg.model.ts_s,
+        ),
         channels: rec
             .counts
             .iter()
-            .map(|(k, v)| (k.clone(), ChannelCount { recorded: *v }))
+            .map(|(k, v)| {
+                (
+                    k.clone(),
+                    ChannelCount {
+                        published: rec.published.get(k).copied().unwrap_or(0),
+                        recorded: *v,
+                    },
+                )
+            })
             .collect(),
         truncated: rec.truncated,
     })
@@ -313,11 +405,12 @@ pub fn render(r: &Report) -> String {
     for (name, l) in [("downlink", &r.downlink), ("uplink", &r.uplink)] {
         let _ = writeln!(
             s,
-            "{name:<8} \"{}\": {} sent, {} delivered, {} lost, {} duplicated; delay mean {:.3} ms, p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+            "{name:<8} \"{}\": {} sent, {} delivered, {} lost, {} in flight at the end, {} duplicated; delay mean {:.3} ms, p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
             l.spec,
             l.sent,
             l.delivered,
             l.lost,
+            l.in_flight,
             l.duplicated,
             l.delay_mean_ms,
             l.delay_p50_ms,
@@ -332,9 +425,109 @@ pub fn render(r: &Report) -> String {
             j.mean_period_ms, j.p50_abs_us, j.p99_abs_us, j.max_abs_us, j.missed
         );
     }
-    let _ = writeln!(s, "channels:");
+    if let Some(t) = &r.transient {
+        let _ = writeln!(
+            s,
+            "first step {:.3} -> {:.3} m: peak {:.3} m at {:.2} s, overshoot {:.1} %, settling (±5 %) {} ({} altitude)",
+            t.y0_m,
+            t.reference_m,
+            t.peak_m,
+            t.peak_time_s,
+            t.overshoot_pct,
+            t.settling_time_s
+                .map_or("not reached".to_string(), |v| format!("{v:.2} s")),
+            if t.true_altitude { "true" } else { "measured" }
+        );
+    }
+    let _ = writeln!(s, "channels (published by their publishers / recorded):");
     for (topic, c) in &r.channels {
-        let _ = writeln!(s, "  {topic:<24} {:>8} messages", c.recorded);
+        let lost = c.published.saturating_sub(c.recorded);
+        let _ = writeln!(
+            s,
+            "  {topic:<24} {:>8} / {:>8}{}",
+            c.published,
+            c.recorded,
+            if lost > 0 {
+                format!("  ({lost} NOT RECORDED)")
+            } else {
+                String::new()
+            }
+        );
+    }
+    s
+}
+
+/// Two (or more) reports as one table: a column per run and controller segment.
+pub fn render_side_by_side(reports: &[&Report], names: &[String]) -> String {
+    use std::fmt::Write;
+    let mut cols: Vec<(String, &SegmentIndexes)> = Vec::new();
+    for (i, r) in reports.iter().enumerate() {
+        for g in &r.segments {
+            cols.push((format!("{}:{}", (b'A' + i as u8) as char, g.controller), g));
+        }
+    }
+    let mut s = String::new();
+    for (i, n) in names.iter().enumerate() {
+        let r = reports[i];
+        let _ = writeln!(
+            s,
+            "{}: {n} ({} mode, seed {}, k >= {})",
+            (b'A' + i as u8) as char,
+            r.mode,
+            r.seed,
+            r.skip
+        );
+    }
+    let _ = writeln!(s);
+    let _ = write!(s, "{:<22}", "");
+    for (name, _) in &cols {
+        let _ = write!(s, " {name:>14}");
+    }
+    let _ = writeln!(s);
+    type Cell = fn(&SegmentIndexes) -> String;
+    let rows: [(&str, Cell); 7] = [
+        ("segment k", |g| format!("{}-{}", g.from_k, g.to_k)),
+        ("Ny / lambda", |g| format!("{}/{}", g.ny, g.lambda)),
+        ("var(du)", |g| format!("{:.5e}", g.var_du)),
+        ("var(y(k+Ny)-y_r)", |g| format!("{:.5e}", g.var_e)),
+        ("var(phi)", |g| format!("{:.5e}", g.var_phi)),
+        ("out of band", |g| g.out_of_band.to_string()),
+        ("samples", |g| g.samples.to_string()),
+    ];
+    for (label, f) in rows {
+        let _ = write!(s, "{label:<22}");
+        for (_, g) in &cols {
+            let _ = write!(s, " {:>14}", f(g));
+        }
+        let _ = writeln!(s);
+    }
+    let _ = writeln!(s);
+    for (i, r) in reports.iter().enumerate() {
+        let c = (b'A' + i as u8) as char;
+        if let Some(t) = &r.transient {
+            let _ = writeln!(
+                s,
+                "{c}: overshoot {:.1} %, settling time {}, peak {:.3} m at {:.2} s",
+                t.overshoot_pct,
+                t.settling_time_s
+                    .map_or("not settled".to_string(), |v| format!("{v:.2} s")),
+                t.peak_m,
+                t.peak_time_s
+            );
+        }
+        let _ = writeln!(
+            s,
+            "{c}: downlink lost {}, uplink lost {}; plant samples {} published, {} recorded{}",
+            r.downlink.lost,
+            r.uplink.lost,
+            r.plant_samples_published,
+            r.plant_samples_recorded,
+            if r.truncated {
+                " (recording cut short)"
+            } else {
+                ""
+            }
+        );
     }
     s
 }

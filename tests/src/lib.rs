@@ -191,3 +191,44 @@ impl Drop for Graph {
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
+
+/// A Python virtualenv with `packages` installed (pip from PyPI), made once under `dir` by the test
+/// setup itself. Returns its python interpreter.
+pub fn python_env(dir: &Path, packages: &[&str]) -> PathBuf {
+    let python = dir.join("bin/python");
+    let marker = dir.join(format!(
+        "installed-{}",
+        packages.join("-").replace(['=', '/'], "_")
+    ));
+    if marker.exists() {
+        return python;
+    }
+    let status = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(dir)
+        .status()
+        .expect("python3 -m venv");
+    assert!(
+        status.success(),
+        "could not make a virtualenv in {}",
+        dir.display()
+    );
+    let out = Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+        ])
+        .args(packages)
+        .output()
+        .expect("pip install");
+    assert!(
+        out.status.success(),
+        "pip install {packages:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(&marker, b"").expect("marker");
+    python
+}

@@ -179,3 +179,36 @@ fn bench_link_reports_both_phases() {
     );
     assert!(althold_tests::shm_leftovers(&name).is_empty());
 }
+
+/// `bench recorder` runs the recorder process against a load generator and accounts for every
+/// sample (drops are reported, not asserted: timing belongs to benchmarks).
+#[test]
+fn bench_recorder_accounts_for_every_sample() {
+    let name = althold_tests::unique_name("brec");
+    let (code, out, err) = run(&[
+        "bench",
+        "recorder",
+        "--rate",
+        "500",
+        "--duration",
+        "1s",
+        "--name",
+        &name,
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let (p, r, d) = (
+        v["published"].as_u64().unwrap(),
+        v["recorded"].as_u64().unwrap(),
+        v["dropped"].as_u64().unwrap(),
+    );
+    assert_eq!(p, r + d);
+    assert_eq!(p, 500 * 8, "500 samples on each of 8 channels");
+    assert!(v["recorder_cpu_pct"].as_f64().unwrap() >= 0.0);
+    assert!(
+        althold_tests::shm_leftovers(&name).is_empty(),
+        "{:?}",
+        althold_tests::shm_leftovers(&name)
+    );
+}

@@ -546,7 +546,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let g_ctl = waitset
         .attach_notification(server.listener())
         .map_err(ws_err)?;
-    let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
+    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
 
     // The reference in force is announced with the first measurement: only then is it certain that
     // the recorder is subscribed (the plant starts after every process reported ready).
@@ -615,9 +616,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         return Err(e);
                     }
                 }
-                if attachment.has_event_from(&g_beat) {
-                    heartbeat.publish(state::RUNNING, host.processed, host.rejected)?;
-                }
+                // Every wake-up may beat (the interval alone starves under load).
+                heartbeat.tick(state::RUNNING, host.processed, host.rejected)?;
                 Ok(())
             };
             match step() {

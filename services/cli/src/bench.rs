@@ -141,3 +141,362 @@ pub fn render(b: &LinkBench) -> String {
     );
     s
 }
+
+/// `bench recorder`: the recorder process, fed by a load generator at `rate` Hz on every data
+/// channel, in real time (publishers never block, so a recorder that falls behind loses samples).
+#[derive(Debug, Serialize)]
+pub struct RecorderBench {
+    pub rate_hz: f64,
+    pub channels: usize,
+    pub duration_s: f64,
+    pub published: u64,
+    pub recorded: u64,
+    pub dropped: u64,
+    /// Recorder CPU time over wall time while the load ran, % of one core.
+    pub recorder_cpu_pct: f64,
+    pub recorder_cpu_us_per_message: f64,
+    /// The same encode + MCAP write in one process, no IPC: CPU µs per message.
+    pub baseline_us_per_message: f64,
+    pub file_mb: f64,
+}
+
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // After the command: state is field 3; utime and stime are fields 14 and 15 (1-based).
+    let utime: u64 = fields.get(11)?.parse().ok()?;
+    let stime: u64 = fields.get(12)?.parse().ok()?;
+    Some(utime + stime)
+}
+
+fn ticks_per_second() -> f64 {
+    // SAFETY: sysconf is always safe to call.
+    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if t > 0 { t as f64 } else { 100.0 }
+}
+
+/// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory.
+fn baseline_us_per_message(n: u64) -> Result<f64> {
+    use althold_recorder::mcap_io;
+    use althold_services::sample::*;
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .chunk_size(Some(64 * 1024))
+        .create(std::io::Cursor::new(Vec::new()))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let schema = w
+        .add_schema("s", "jsonschema", b"{}")
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ch = w
+        .add_channel(schema, "x", "json", &Default::default())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let start = std::time::Instant::now();
+    for i in 0..n {
+        let st = Stamp {
+            sent_ns: i,
+            pub_seq: i,
+            role: 1,
+            _reserved: 0,
+        };
+        let m = Measurement {
+            seq: i,
+            time_ns: i,
+            y_m: 1.0 + i as f64 * 1e-6,
+            y_true_m: 1.0,
+            applied_u: 0.1,
+            applied_cmd_seq: i,
+            drone_id: 0,
+            flags: 0,
+        };
+        let c = Command {
+            seq: i,
+            meas_time_ns: i,
+            u: 0.1,
+            du: 0.001,
+            y_r_m: 1.0,
+            controller: 2,
+            drone_id: 0,
+            flags: 0,
+            _reserved: 0,
+        };
+        for data in [mcap_io::encode(&st, &m), mcap_io::encode(&st, &c)] {
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: i as u32,
+                    log_time: i,
+                    publish_time: i,
+                },
+                &data,
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+    }
+    w.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(start.elapsed().as_secs_f64() * 1e6 / (2 * n) as f64)
+}
+
+pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<RecorderBench> {
+    let dir = std::env::temp_dir().join(format!("althold-bench-rec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut config = GraphConfig::default();
+    config.graph.name = name.to_string();
+    let cfg_path = dir.join("config.toml");
+    std::fs::write(&cfg_path, config.to_toml())?;
+    let out = dir.join("recording.mcap");
+    althold_services::node::cleanup_dead_nodes(name)?;
+    let exe = std::env::current_exe()?;
+    let mut rec = std::process::Command::new(&exe)
+        .args(["node", "recorder", "--config"])
+        .arg(&cfg_path)
+        .arg("--output")
+        .arg(&out)
+        .stderr(std::process::Stdio::null())
+        .spawn()?;
+    let load = std::process::Command::new(&exe)
+        .args(["node", "loadgen", "--config"])
+        .arg(&cfg_path)
+        .args([
+            "--rate",
+            &rate_hz.to_string(),
+            "--steps",
+            &((rate_hz * duration.as_secs_f64()) as u64).to_string(),
+        ])
+        .stderr(std::process::Stdio::inherit())
+        .output()?;
+    if !load.status.success() {
+        let _ = rec.kill();
+        bail!("the load generator failed");
+    }
+    // The load generator prints the recorder's CPU ticks and the wall time of the loaded phase.
+    let text = String::from_utf8_lossy(&load.stdout).to_string();
+    let mut cpu = 0.0;
+    let mut wall = 0.0;
+    for line in text.lines() {
+        if let Some(v) = line.strip_prefix("recorder_cpu_s=") {
+            cpu = v.parse().unwrap_or(0.0);
+        }
+        if let Some(v) = line.strip_prefix("wall_s=") {
+            wall = v.parse().unwrap_or(0.0);
+        }
+    }
+    let status = rec.wait()?;
+    if !status.success() {
+        bail!("the recorder failed: {status}");
+    }
+    let recording = althold_recorder::mcap_io::read(&out)?;
+    let data_channels: Vec<&String> = recording
+        .published
+        .keys()
+        .filter(|t| !t.starts_with("graph/"))
+        .collect();
+    let published: u64 = data_channels.iter().map(|t| recording.published[*t]).sum();
+    let recorded: u64 = data_channels.iter().map(|t| recording.counts[*t]).sum();
+    let file_mb = std::fs::metadata(&out)
+        .map(|m| m.len() as f64 / 1e6)
+        .unwrap_or(0.0);
+    let baseline = baseline_us_per_message(200_000)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = althold_services::node::remove_graph_resources(name);
+    Ok(RecorderBench {
+        rate_hz,
+        channels: data_channels.len(),
+        duration_s: wall,
+        published,
+        recorded,
+        dropped: published.saturating_sub(recorded),
+        recorder_cpu_pct: if wall > 0.0 { cpu / wall * 100.0 } else { 0.0 },
+        recorder_cpu_us_per_message: if recorded > 0 {
+            cpu * 1e6 / recorded as f64
+        } else {
+            0.0
+        },
+        baseline_us_per_message: baseline,
+        file_mb,
+    })
+}
+
+pub fn render_recorder(b: &RecorderBench) -> String {
+    format!(
+        "recorder at {:.0} Hz on each of {} channels for {:.1} s (real time, publishers never block):\n  \
+         published {}  recorded {}  dropped {}\n  \
+         recorder CPU {:.1} % of one core, {:.2} us per message; in-process encode+write baseline {:.2} us per message ({:.1}x)\n  \
+         file {:.1} MB\n",
+        b.rate_hz,
+        b.channels,
+        b.duration_s,
+        b.published,
+        b.recorded,
+        b.dropped,
+        b.recorder_cpu_pct,
+        b.recorder_cpu_us_per_message,
+        b.baseline_us_per_message,
+        b.recorder_cpu_us_per_message / b.baseline_us_per_message.max(1e-9),
+        b.file_mb
+    )
+}
+
+/// The load generator process of `bench recorder`: publishes every data channel of drone 0 at
+/// `rate_hz`, `steps` times, on absolute deadlines; then plays the plant's part in ending a run
+/// (a FINISHED status), so the recorder drains and closes its file.
+pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Result<()> {
+    use althold_services::clock::{DeadlineTimer, monotonic_ns};
+    use althold_services::names;
+    use althold_services::ports::{self, Delivery};
+    use althold_services::runtime::{Heartbeat, wait_for_roles};
+    use althold_services::sample::*;
+    use iceoryx2::prelude::*;
+    let cfg = &args.config;
+    let node = althold_services::node::create(&cfg.graph.name, Role::Tool, 0)?;
+    let d = Delivery::NeverBlock;
+    let meas = [names::drone_measurement(0), names::gnc_measurement(0)]
+        .iter()
+        .map(|n| ports::open::<Measurement>(&node, n)?.publisher(Role::Plant, d))
+        .collect::<Result<Vec<_>>>()?;
+    let cmds = [names::gnc_command(0), names::drone_command(0)]
+        .iter()
+        .map(|n| ports::open::<Command>(&node, n)?.publisher(Role::Controller, d))
+        .collect::<Result<Vec<_>>>()?;
+    let reference = ports::open::<Reference>(&node, &names::gnc_reference(0))?
+        .publisher(Role::Controller, d)?;
+    let events =
+        ports::open::<ControlEvent>(&node, &names::gnc_event(0))?.publisher(Role::Controller, d)?;
+    let link_events =
+        ports::open::<LinkEvent>(&node, &names::link_event(0))?.publisher(Role::Link, d)?;
+    let steps_tx = ports::open::<StepDone>(&node, &names::sim_step(0))?.publisher(Role::Link, d)?;
+    let finish = ports::open::<Status>(&node, names::STATUS)?.publisher(Role::Plant, d)?;
+    let heartbeat = Heartbeat::new(&node, Role::Tool, 0)?;
+    if !wait_for_roles(
+        &node,
+        &[Role::Recorder],
+        0,
+        Duration::from_secs(20),
+        &heartbeat,
+    )? {
+        return Ok(());
+    }
+    // The recorder's pid, for its CPU time.
+    let recorder_pid = {
+        let rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
+        let mut pid = None;
+        let start = std::time::Instant::now();
+        while pid.is_none() && start.elapsed() < Duration::from_secs(5) {
+            rx.drain(|_, s| {
+                if s.role == Role::Recorder as u32 {
+                    pid = Some(s.pid);
+                }
+            })?;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        pid.ok_or_else(|| anyhow::anyhow!("no heartbeat from the recorder"))?
+    };
+    let period_ns = (1e9 / rate_hz).round() as u64;
+    let total = args.steps.unwrap_or(10_000);
+    let timer = DeadlineTimer::new()?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(althold_services::runtime::ws_err)?;
+    let _g = waitset
+        .attach_notification(&timer)
+        .map_err(althold_services::runtime::ws_err)?;
+    let cpu0 = cpu_ticks(recorder_pid).unwrap_or(0);
+    let t0 = monotonic_ns();
+    let mut k = 0u64;
+    timer.arm_at(t0)?;
+    while k < total {
+        match waitset.wait_and_process_once(|_| CallbackProgression::Continue) {
+            Ok(
+                iceoryx2::waitset::WaitSetRunResult::TerminationRequest
+                | iceoryx2::waitset::WaitSetRunResult::Interrupt,
+            ) => break,
+            Ok(_) => {}
+            Err(e) => bail!("waitset: {e:?}"),
+        }
+        timer.clear();
+        let now = monotonic_ns();
+        // Catch up on every period that is due (a late wake-up publishes what it owes).
+        while k < total && t0 + k * period_ns <= now {
+            let m = Measurement {
+                seq: k,
+                time_ns: now,
+                y_m: 1.0,
+                y_true_m: 1.0,
+                applied_u: 0.0,
+                applied_cmd_seq: k,
+                drone_id: 0,
+                flags: 0,
+            };
+            let c = Command {
+                seq: k,
+                meas_time_ns: now,
+                u: 0.0,
+                du: 0.0,
+                y_r_m: 1.0,
+                controller: controller_id::GMVSS,
+                drone_id: 0,
+                flags: 0,
+                _reserved: 0,
+            };
+            for tx in &meas {
+                tx.send(&m, now)?;
+            }
+            for tx in &cmds {
+                tx.send(&c, now)?;
+            }
+            reference.send(
+                &Reference {
+                    seq: k,
+                    y_r_m: 1.0,
+                    drone_id: 0,
+                    _reserved: 0,
+                },
+                now,
+            )?;
+            events.send(
+                &ControlEvent {
+                    k,
+                    ..Default::default()
+                },
+                now,
+            )?;
+            link_events.send(
+                &LinkEvent {
+                    time_ns: now,
+                    direction: direction::UPLINK,
+                    drone_id: 0,
+                    spec: Default::default(),
+                },
+                now,
+            )?;
+            steps_tx.send(
+                &StepDone {
+                    tick: k,
+                    time_ns: now,
+                },
+                now,
+            )?;
+            k += 1;
+        }
+        timer.arm_at(t0 + k * period_ns)?;
+    }
+    let wall = (monotonic_ns() - t0) as f64 / 1e9;
+    let cpu = cpu_ticks(recorder_pid).unwrap_or(0).saturating_sub(cpu0) as f64 / ticks_per_second();
+    println!("recorder_cpu_s={cpu}");
+    println!("wall_s={wall}");
+    let now = monotonic_ns();
+    finish.send(
+        &Status {
+            wall_ns: now,
+            processed: k,
+            rejected: 0,
+            pid: std::process::id(),
+            role: Role::Plant as u32,
+            state: state::FINISHED,
+            drone_id: 0,
+        },
+        now,
+    )?;
+    Ok(())
+}

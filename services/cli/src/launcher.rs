@@ -54,13 +54,36 @@ impl Proc {
     }
 }
 
+/// The progress bar of a long run, if one is shown; log lines go through it so they don't tear it.
+static PROGRESS: std::sync::OnceLock<indicatif::ProgressBar> = std::sync::OnceLock::new();
+
 fn forward_logs<R: std::io::Read + Send + 'static>(role: Role, stream: R) {
     std::thread::spawn(move || {
         for line in BufReader::new(stream).lines() {
             let Ok(line) = line else { break };
-            eprintln!("[{:<10}] {line}", role.name());
+            let line = format!("[{:<10}] {line}", role.name());
+            match PROGRESS.get() {
+                Some(bar) if !bar.is_hidden() => bar.println(line),
+                _ => eprintln!("{line}"),
+            }
         }
     });
+}
+
+/// A bar over the plant's samples (`--steps`) or the run's seconds (`--duration`), drawn only on a
+/// terminal.
+fn progress_bar(opts: &UpOptions) -> indicatif::ProgressBar {
+    use indicatif::{ProgressBar, ProgressStyle};
+    let (len, template) = match (opts.steps, opts.duration) {
+        (Some(n), _) => (n, "{bar:40} {pos}/{len} samples, {per_sec}, eta {eta}"),
+        (None, Some(d)) => (d.as_secs().max(1), "{bar:40} {pos}/{len} s"),
+        (None, None) => return ProgressBar::hidden(),
+    };
+    let bar = ProgressBar::new(len);
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        bar.set_style(style);
+    }
+    bar
 }
 
 fn spawn(role: Role, args: &[String]) -> Result<Proc> {
@@ -215,17 +238,25 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
     );
 
     let mut running_since: Option<Instant> = None;
+    let bar = PROGRESS.get_or_init(|| progress_bar(opts));
     let end = loop {
         if node.wait(Duration::from_millis(10)).is_err() {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {
-            if s.role == Role::Plant as u32 && s.state == state::RUNNING && running_since.is_none()
-            {
-                running_since = Some(Instant::now());
-                tracing::info!("graph connected: plant running");
+            if s.role == Role::Plant as u32 && s.state == state::RUNNING {
+                if running_since.is_none() {
+                    running_since = Some(Instant::now());
+                    tracing::info!("graph connected: plant running");
+                }
+                if opts.steps.is_some() {
+                    bar.set_position(s.processed);
+                }
             }
         });
+        if let (None, Some(t)) = (opts.steps, running_since) {
+            bar.set_position(t.elapsed().as_secs());
+        }
         if let (Some(d), Some(t)) = (opts.duration, running_since)
             && t.elapsed() >= d
         {
@@ -255,6 +286,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         }
     };
 
+    bar.finish_and_clear();
     match &end {
         End::Finished => {
             // The recorder closes its file by itself once it saw the plant finish.

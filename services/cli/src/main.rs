@@ -34,6 +34,10 @@ enum Cmd {
     Design(DesignArgs),
     /// Print the paper's Table 1 indexes per controller segment of a recording
     Report(ReportArgs),
+    /// Draw a recording in the paper's layout: altitude with the ±0.2 m band, thrust u, du
+    Plot(PlotArgs),
+    /// Export a recording: one CSV per channel, SI units in the column names
+    Export(ExportArgs),
     /// Print the default config file (every key, with comments)
     Config,
     /// Switch the running graph's active controller at the next sample, bumplessly
@@ -143,6 +147,21 @@ struct LinkSetArgs {
 enum BenchCmd {
     /// Real-time precision of a link delay: each sample's delay minus the one asked, vs. delay 0
     Link(BenchLinkArgs),
+    /// The recorder process at a given rate on every channel: drops and CPU share
+    Recorder(BenchRecorderArgs),
+}
+
+#[derive(Args)]
+struct BenchRecorderArgs {
+    /// Samples per second on each channel
+    #[arg(long, default_value_t = 10_000.0)]
+    rate: f64,
+    #[arg(long, default_value = "10s")]
+    duration: String,
+    #[arg(long, default_value = "althold-bench-rec")]
+    name: String,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -225,9 +244,42 @@ struct DesignArgs {
 }
 
 #[derive(Args)]
+struct PlotArgs {
+    /// Run directory or .mcap file
+    run: PathBuf,
+    /// Output file, .png or .svg [default: RUN/plot.png]
+    #[arg(short, long, value_name = "FILE")]
+    output: Option<PathBuf>,
+    /// Zoom on the transient: the first 20 s (the paper's Figs. 4 and 6)
+    #[arg(long, conflicts_with_all = ["from", "to"])]
+    transient: bool,
+    /// Start of the window, seconds from the first sample
+    #[arg(long, value_name = "S")]
+    from: Option<f64>,
+    /// End of the window, seconds from the first sample
+    #[arg(long, value_name = "S")]
+    to: Option<f64>,
+    #[arg(long, default_value_t = 1400)]
+    width: u32,
+    #[arg(long, default_value_t = 1000)]
+    height: u32,
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// Run directory or .mcap file
+    run: PathBuf,
+    /// Directory for the CSV files (one per channel)
+    #[arg(long, value_name = "DIR")]
+    csv: PathBuf,
+}
+
+#[derive(Args)]
 struct ReportArgs {
     /// Run directory (from `althold up --record`) or an .mcap file
     run: PathBuf,
+    /// A second run, shown side by side with the first
+    run_b: Option<PathBuf>,
     /// Ignore samples k < K (the transient), as the paper's indexes do
     #[arg(long, value_name = "K", default_value_t = 0)]
     skip: u64,
@@ -250,6 +302,9 @@ struct NodeCmd {
     wait_for: Vec<String>,
     #[arg(long)]
     output: Option<PathBuf>,
+    /// loadgen (bench recorder): samples per second on every channel
+    #[arg(long)]
+    rate: Option<f64>,
 }
 
 fn load_config(path: Option<&PathBuf>) -> Result<GraphConfig> {
@@ -403,10 +458,58 @@ fn design(a: DesignArgs) -> Result<i32> {
 fn report(a: ReportArgs) -> Result<i32> {
     let rec = althold_recorder::mcap_io::read(&a.run)?;
     let r = althold_recorder::report::build(&rec, a.skip)?;
+    let Some(run_b) = a.run_b else {
+        if a.json {
+            println!("{}", serde_json::to_string(&r)?);
+        } else {
+            print!("{}", althold_recorder::report::render(&r));
+        }
+        return Ok(0);
+    };
+    let rec_b = althold_recorder::mcap_io::read(&run_b)?;
+    let rb = althold_recorder::report::build(&rec_b, a.skip)?;
     if a.json {
-        println!("{}", serde_json::to_string(&r)?);
+        println!("{}", serde_json::json!({ "runs": [r, rb] }));
     } else {
-        print!("{}", althold_recorder::report::render(&r));
+        let names = [a.run.display().to_string(), run_b.display().to_string()];
+        print!(
+            "{}",
+            althold_recorder::report::render_side_by_side(&[&r, &rb], &names)
+        );
+    }
+    Ok(0)
+}
+
+fn plot(a: PlotArgs) -> Result<i32> {
+    let rec = althold_recorder::mcap_io::read(&a.run)?;
+    let out = match a.output {
+        Some(o) => o,
+        None if a.run.is_dir() => a.run.join(if a.transient {
+            "transient.png"
+        } else {
+            "plot.png"
+        }),
+        None => a.run.with_extension("png"),
+    };
+    let window = althold_recorder::plot::Window {
+        from_s: a.from.unwrap_or(0.0),
+        to_s: if a.transient { Some(20.0) } else { a.to },
+    };
+    let title = format!(
+        "{} — {}, seed {}",
+        a.run.display(),
+        rec.meta.get("mode").map_or("", |s| s.as_str()),
+        rec.meta.get("seed").map_or("", |s| s.as_str())
+    );
+    althold_recorder::plot::plot(&rec, &out, window, &title, (a.width, a.height))?;
+    println!("wrote {}", out.display());
+    Ok(0)
+}
+
+fn export(a: ExportArgs) -> Result<i32> {
+    let files = althold_recorder::export::csv(&a.run, &a.csv)?;
+    for (path, rows) in files {
+        println!("{} ({rows} rows)", path.display());
     }
     Ok(0)
 }
@@ -555,6 +658,17 @@ fn link(cmd: LinkCmd) -> Result<i32> {
 }
 
 fn node(a: NodeCmd) -> Result<i32> {
+    if a.role == "loadgen" {
+        let args = NodeArgs {
+            config: GraphConfig::from_file(&a.config)?,
+            lockstep: false,
+            steps: a.steps,
+            wait_for: Vec::new(),
+            output: None,
+        };
+        althold::bench::loadgen(&args, a.rate.unwrap_or(10_000.0))?;
+        return Ok(0);
+    }
     let Some(role) = Role::parse(&a.role) else {
         bail!(
             "unknown role {:?}: plant, link, controller, recorder or gateway",
@@ -591,6 +705,8 @@ fn main() {
         Cmd::Up(a) => up(a),
         Cmd::Design(a) => design(a),
         Cmd::Report(a) => report(a),
+        Cmd::Plot(a) => plot(a),
+        Cmd::Export(a) => export(a),
         Cmd::Config => {
             print!("{DEFAULT_TOML}");
             Ok(0)
@@ -600,6 +716,19 @@ fn main() {
         Cmd::Ref(a) => reference(a),
         Cmd::Status(a) => status(a),
         Cmd::Link(c) => link(c),
+        Cmd::Bench(BenchCmd::Recorder(a)) => (|| {
+            if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
+                bail!("--rate must be between 0 and 100000 Hz");
+            }
+            let d = althold_services::clock::parse_duration(&a.duration)?;
+            let b = althold::bench::recorder(a.rate, d, &a.name)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&b)?);
+            } else {
+                print!("{}", althold::bench::render_recorder(&b));
+            }
+            Ok(0)
+        })(),
         Cmd::Bench(BenchCmd::Link(a)) => (|| {
             let d = althold_services::clock::parse_duration(&a.duration)?;
             let b = althold::bench::link(&a.spec, d, &a.name)?;

@@ -123,6 +123,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             notifier,
             role,
             name: self.name.clone(),
+            sent: core::cell::Cell::new(0),
         })
     }
 
@@ -155,9 +156,15 @@ pub struct Tx<T: Debug + ZeroCopySend + Copy + 'static> {
     notifier: Notifier<ipc::Service>,
     role: Role,
     name: String,
+    sent: core::cell::Cell<u64>,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
+    /// Samples sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sent.get()
+    }
+
     /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`.
     pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
         let mut sample = self
@@ -166,6 +173,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
             .map_err(|e| anyhow!("cannot loan a sample on {:?}: {e:?}", self.name))?;
         *sample.user_header_mut() = Stamp {
             sent_ns,
+            pub_seq: self.sent.get(),
             role: self.role as u32,
             _reserved: 0,
         };
@@ -173,6 +181,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
             .write_payload(*payload)
             .send()
             .map_err(|e| anyhow!("cannot send on {:?}: {e:?}", self.name))?;
+        self.sent.set(self.sent.get() + 1);
         self.notifier
             .notify()
             .map_err(|e| anyhow!("cannot notify on {:?}: {e:?}", self.name))?;

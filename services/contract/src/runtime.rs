@@ -36,6 +36,7 @@ pub struct Heartbeat {
     role: Role,
     drone_id: u32,
     pid: u32,
+    last: core::cell::Cell<Option<std::time::Instant>>,
 }
 
 impl Heartbeat {
@@ -47,10 +48,26 @@ impl Heartbeat {
             role,
             drone_id,
             pid: std::process::id(),
+            last: core::cell::Cell::new(None),
         })
     }
 
+    /// Publishes if a heartbeat period has passed since the last one. Called on every wake-up: a
+    /// WaitSet that always has an event ready (lockstep) never lets its interval fire, so the
+    /// interval attachment alone would starve the heartbeat of a busy process.
+    pub fn tick(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
+        if self
+            .last
+            .get()
+            .is_none_or(|t| t.elapsed() >= HEARTBEAT_PERIOD)
+        {
+            self.publish(st, processed, rejected)?;
+        }
+        Ok(())
+    }
+
     pub fn publish(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
+        self.last.set(Some(std::time::Instant::now()));
         let now = crate::clock::monotonic_ns();
         self.tx.send(
             &Status {

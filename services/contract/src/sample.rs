@@ -20,6 +20,9 @@ pub const NO_COMMAND: u64 = u64::MAX;
 pub struct Stamp {
     /// Graph time (ns) at which this copy was published.
     pub sent_ns: u64,
+    /// Number of samples this publisher sent on this service before this one (0, 1, 2, …): a
+    /// receiver that knows the last one knows how many were published, and so how many it missed.
+    pub pub_seq: u64,
     /// [`Role`] of the publisher, as u32.
     pub role: u32,
     pub _reserved: u32,

@@ -222,7 +222,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .map_err(ws_err)?;
     let timer = DeadlineTimer::new()?;
     let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
-    let g_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
+    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
 
     let lockstep = args.lockstep;
     // The specs in force are announced with the first measurement: only then is it certain that the
@@ -333,13 +334,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         None => timer.disarm()?,
                     }
                 }
-                if attachment.has_event_from(&g_beat) {
+                // Every wake-up may beat (the interval alone starves under load).
+                {
                     let relayed = link.up.counters.delivered + link.down.counters.delivered;
                     let dropped = link.up.counters.dropped_model
                         + link.up.counters.dropped_limit
                         + link.down.counters.dropped_model
                         + link.down.counters.dropped_limit;
-                    heartbeat.publish(state::RUNNING, relayed, dropped)?;
+                    heartbeat.tick(state::RUNNING, relayed, dropped)?;
                 }
                 Ok(())
             };

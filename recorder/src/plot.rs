@@ -1,0 +1,269 @@
+//! `althold plot`: the paper's figure layout (Figs. 3–6) from a recording: altitude against the
+//! reference with the ±0.2 m band, the applied thrust u, and Δu; one colour per controller
+//! segment, every switch, retune and reference change marked. PNG or SVG, by the file's extension.
+
+use crate::indexes::BAND_M;
+use crate::mcap_io::Recording;
+use althold_services::sample::{controller_id, event_kind};
+use anyhow::{Result, anyhow, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// The time window to draw, in seconds from the first sample.
+#[derive(Debug, Clone, Copy)]
+pub struct Window {
+    pub from_s: f64,
+    pub to_s: Option<f64>,
+}
+
+fn colour(controller: u32) -> RGBColor {
+    match controller {
+        controller_id::GMVSS => RGBColor(31, 119, 180),
+        controller_id::P => RGBColor(214, 39, 40),
+        _ => RGBColor(44, 160, 44),
+    }
+}
+
+/// (t, y, y_r, u, du, controller) of one plant sample.
+type Row = (f64, f64, f64, f64, f64, u32);
+
+struct Series {
+    rows: Vec<Row>,
+    /// (t, label) of each change.
+    marks: Vec<(f64, String)>,
+}
+
+fn series(rec: &Recording, window: Window) -> Result<Series> {
+    let cfg = rec.config()?;
+    let ts = cfg.model.ts_s;
+    let mut meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+    meas.sort_by_key(|m| m.seq);
+    if meas.is_empty() {
+        bail!("the recording has no plant sample to plot");
+    }
+    let mut cmd_of = std::collections::HashMap::new();
+    for (_, c) in &rec.gnc_commands {
+        cmd_of.insert(c.seq, *c);
+    }
+    let first_seq = meas[0].seq;
+    let t_of = |seq: u64| (seq - first_seq) as f64 * ts;
+    let mut rows = Vec::with_capacity(meas.len());
+    let mut y_r = cfg.controller.reference_m;
+    let mut ctl = controller_id::GMVSS;
+    if let Some(c) = rec.gnc_commands.first() {
+        ctl = c.1.controller;
+    }
+    let mut prev_u = None;
+    for m in &meas {
+        if let Some(c) = cmd_of.get(&m.seq) {
+            y_r = c.y_r_m;
+            ctl = c.controller;
+        }
+        let du = prev_u.map_or(0.0, |p| m.applied_u - p);
+        prev_u = Some(m.applied_u);
+        let t = t_of(m.seq);
+        if t + 1e-9 < window.from_s || window.to_s.is_some_and(|to| t > to + 1e-9) {
+            continue;
+        }
+        rows.push((t, m.y_m, y_r, m.applied_u, du, ctl));
+    }
+    if rows.is_empty() {
+        bail!(
+            "no sample in the window {:.1} s .. {:?} s",
+            window.from_s,
+            window.to_s
+        );
+    }
+    let marks = rec
+        .events
+        .iter()
+        .filter(|(_, e)| e.k >= first_seq)
+        .map(|(_, e)| {
+            let label = match e.kind {
+                event_kind::SWITCH => format!("-> {}", controller_id::name(e.controller)),
+                event_kind::RETUNE => format!("Ny={} l={}", e.ny, e.lambda),
+                _ => format!("ref {} m", e.y_r_m),
+            };
+            (t_of(e.k), label)
+        })
+        .collect();
+    Ok(Series { rows, marks })
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, s: &Series, title: &str) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(err)?;
+    let panels = root.split_evenly((3, 1));
+    let t0 = s.rows[0].0;
+    let t1 = s.rows[s.rows.len() - 1].0.max(t0 + 1e-3);
+    let range = |f: &dyn Fn(&Row) -> [f64; 2], pad: f64| {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for r in &s.rows {
+            for v in f(r) {
+                if v.is_finite() {
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+        }
+        if !(lo.is_finite() && hi.is_finite()) {
+            return (-1.0, 1.0);
+        }
+        let span = (hi - lo).max(1e-3);
+        (lo - pad * span, hi + pad * span)
+    };
+    let panels_spec: [(&str, (f64, f64)); 3] = [
+        ("altitude [m]", range(&|r| [r.1, r.2 + BAND_M], 0.05)),
+        ("thrust u", range(&|r| [r.3, r.3], 0.1)),
+        ("du", range(&|r| [r.4, r.4], 0.1)),
+    ];
+    for (i, (panel, (ylabel, (y0, y1)))) in panels.iter().zip(panels_spec).enumerate() {
+        let (y0, y1) = if i == 0 {
+            (
+                y0.min(
+                    s.rows
+                        .iter()
+                        .map(|r| r.2 - BAND_M)
+                        .fold(f64::INFINITY, f64::min),
+                ),
+                y1,
+            )
+        } else {
+            (y0, y1)
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .margin(8)
+            .x_label_area_size(38)
+            .y_label_area_size(64)
+            .build_cartesian_2d(t0..t1, y0..y1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("time [s]")
+            .y_desc(ylabel)
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 15))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(err)?;
+        if i == 0 {
+            // The ±0.2 m band around the reference (sec. 4.1), then the reference itself.
+            let mut band: Vec<(f64, f64)> = s.rows.iter().map(|r| (r.0, r.2 + BAND_M)).collect();
+            band.extend(s.rows.iter().rev().map(|r| (r.0, r.2 - BAND_M)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    band,
+                    RGBColor(200, 200, 200).mix(0.45).filled(),
+                )))
+                .map_err(err)?
+                .label("±0.2 m band")
+                .legend(|(x, y)| {
+                    Rectangle::new(
+                        [(x, y - 5), (x + 18, y + 5)],
+                        RGBColor(200, 200, 200).filled(),
+                    )
+                });
+            chart
+                .draw_series(LineSeries::new(
+                    s.rows.iter().map(|r| (r.0, r.2)),
+                    BLACK.stroke_width(1),
+                ))
+                .map_err(err)?
+                .label("reference y_r")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
+        }
+        // One line per controller segment, one legend entry per controller.
+        let mut labelled = Vec::new();
+        let mut start = 0;
+        while start < s.rows.len() {
+            let ctl = s.rows[start].5;
+            let mut end = start;
+            while end + 1 < s.rows.len() && s.rows[end + 1].5 == ctl {
+                end += 1;
+            }
+            let pts: Vec<(f64, f64)> = s.rows[start..=end.min(s.rows.len() - 1)]
+                .iter()
+                .chain(s.rows.get(end + 1))
+                .map(|r| (r.0, [r.1, r.3, r.4][i]))
+                .collect();
+            let c = colour(ctl);
+            let drawn = chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(1)))
+                .map_err(err)?;
+            if !labelled.contains(&ctl) {
+                labelled.push(ctl);
+                let name = match i {
+                    0 => format!("altitude y, {}", controller_id::name(ctl)),
+                    1 => format!("u, {}", controller_id::name(ctl)),
+                    _ => format!("du, {}", controller_id::name(ctl)),
+                };
+                drawn.label(name).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+            }
+            start = end + 1;
+        }
+        // Changes: a vertical line each, labelled on the top panel.
+        for (t, label) in &s.marks {
+            if *t < t0 || *t > t1 {
+                continue;
+            }
+            chart
+                .draw_series(LineSeries::new(
+                    vec![(*t, y0), (*t, y1)],
+                    RGBColor(90, 90, 90).stroke_width(1),
+                ))
+                .map_err(err)?;
+            if i == 0 {
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        label.clone(),
+                        (*t, y1 - 0.04 * (y1 - y0)),
+                        ("sans-serif", 13).into_font().color(&RGBColor(60, 60, 60)),
+                    )))
+                    .map_err(err)?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(150, 150, 150))
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Draws the recording to `out` (.png or .svg), `width`×`height` pixels.
+pub fn plot(
+    rec: &Recording,
+    out: &Path,
+    window: Window,
+    title: &str,
+    size: (u32, u32),
+) -> Result<()> {
+    register_font();
+    let s = series(rec, window)?;
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("png") => draw(BitMapBackend::new(out, size).into_drawing_area(), &s, title),
+        Some("svg") => draw(SVGBackend::new(out, size).into_drawing_area(), &s, title),
+        _ => bail!("{}: the output must end in .png or .svg", out.display()),
+    }
+}
