@@ -98,7 +98,15 @@ fn bad_input_gives_a_clear_error_and_starts_nothing() {
         (vec!["up", "--duration", "soon"], "duration"),
         (vec!["up", "--controller", "pid"], "pid"),
         (vec!["up", "--name", "bad/name"], "graph name"),
-        (vec!["up", "--drone", "192.168.1.1"], "not implemented"),
+        (
+            vec!["up", "--drone", "127.0.0.1", "--lockstep", "--steps", "5"],
+            "real time",
+        ),
+        (vec!["up", "--at-port", "5556"], "--drone"),
+        (
+            vec!["drone", "takeoff", "--name", "nonexistentgraph"],
+            "no graph named",
+        ),
         (vec!["up", "--uplink", "delay -5ms"], "-5ms"),
         (vec!["up", "--downlink", "loss random 101%"], "101%"),
         (vec!["up", "--uplink", "jitter 5ms"], "jitter"),
@@ -108,7 +116,6 @@ fn bad_input_gives_a_clear_error_and_starts_nothing() {
             "no graph named",
         ),
         (vec!["report", "/nonexistent/run"], "no run at"),
-        (vec!["gateway"], "not implemented"),
     ] {
         let (code, _, err) = run(&args);
         assert_ne!(code, 0, "{args:?}");
@@ -147,10 +154,13 @@ fn refuses_to_overwrite_a_recording() {
 }
 
 #[test]
-fn gateway_placeholder_says_so_in_help() {
-    let (code, out, _) = run(&["gateway", "--help"]);
+fn emulator_help_names_its_ports() {
+    let (code, out, _) = run(&["emulate-drone", "--help"]);
     assert_eq!(code, 0);
-    assert!(out.contains("not implemented yet"), "{out}");
+    assert!(
+        out.contains("--at-port") && out.contains("--navdata-port") && out.contains("--video-port"),
+        "{out}"
+    );
 }
 
 /// `bench link` runs both phases on the real graph and reports figures (values are not asserted:

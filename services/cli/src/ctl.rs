@@ -58,6 +58,8 @@ pub struct StatusReport {
     pub last_y_m: f64,
     pub last_u: f64,
     pub processes: Vec<ProcessHealth>,
+    /// The gateway's view of a real drone's link, when the graph flies one.
+    pub drone_link: Option<DroneView>,
 }
 
 fn state_name(s: u32) -> &'static str {
@@ -95,7 +97,7 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
         }
     }
     let now = althold_services::clock::monotonic_ns();
-    let processes = latest
+    let processes: Vec<ProcessHealth> = latest
         .values()
         .map(|s| {
             let age_ms = now.saturating_sub(s.wall_ns) as f64 / 1e6;
@@ -126,6 +128,25 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
         last_k: (r.last_seq != u64::MAX).then_some(r.last_seq),
         last_y_m: r.last_y_m,
         last_u: r.last_u,
+        drone_link: if processes
+            .iter()
+            .any(|p: &ProcessHealth| p.role == "gateway")
+        {
+            althold_services::control::DroneClient::new(&node, &names::drone_control(id))
+                .and_then(|c| {
+                    c.call(
+                        althold_services::control::DroneRequest {
+                            op: althold_services::control::drone_op::SHOW,
+                            _reserved: 0,
+                        },
+                        TIMEOUT,
+                    )
+                })
+                .ok()
+                .map(|r| drone_view(&r))
+        } else {
+            None
+        },
         processes,
     })
 }
@@ -151,6 +172,9 @@ pub fn render_status(s: &StatusReport) -> String {
         None => {
             let _ = writeln!(out, "last sample: none yet");
         }
+    }
+    if let Some(d) = &s.drone_link {
+        out.push_str(&render_drone(d));
     }
     let _ = writeln!(out, "processes:");
     for p in &s.processes {
@@ -255,4 +279,72 @@ pub fn render_link(v: &LinkView) -> String {
         );
     }
     out
+}
+
+/// Sends one request to drone `id`'s gateway and returns its answer.
+pub fn drone_call(
+    graph: &str,
+    id: u32,
+    request: althold_services::control::DroneRequest,
+) -> Result<althold_services::control::DroneResponse> {
+    let node = connect(graph)?;
+    let client = althold_services::control::DroneClient::new(&node, &names::drone_control(id))?;
+    client.call(request, TIMEOUT)
+}
+
+#[derive(Debug, Serialize)]
+pub struct DroneView {
+    pub navdata_rate_hz: f64,
+    pub last_navdata_seq: u64,
+    pub state_bits: u32,
+    pub flying: bool,
+    pub com_watchdog: bool,
+    pub emergency: bool,
+    pub navdata_port_local: u32,
+    pub dropped_foreign: u64,
+    pub rejected_navdata: u64,
+    pub stale_navdata: u64,
+    pub rejected_commands: u64,
+    pub at_sent: u64,
+    pub navdata_restarts: u64,
+}
+
+pub fn drone_view(r: &althold_services::control::DroneResponse) -> DroneView {
+    use althold_drone_gateway::protocol::state;
+    DroneView {
+        navdata_rate_hz: r.navdata_rate_hz,
+        last_navdata_seq: r.last_navdata_seq,
+        state_bits: r.state,
+        flying: r.state & state::FLYING != 0,
+        com_watchdog: r.state & state::COM_WATCHDOG != 0,
+        emergency: r.state & state::EMERGENCY != 0,
+        navdata_port_local: r.navdata_port_local,
+        dropped_foreign: r.dropped_foreign,
+        rejected_navdata: r.rejected_navdata,
+        stale_navdata: r.stale_navdata,
+        rejected_commands: r.rejected_commands,
+        at_sent: r.at_sent,
+        navdata_restarts: r.navdata_restarts,
+    }
+}
+
+pub fn render_drone(v: &DroneView) -> String {
+    format!(
+        "drone link: navdata {:.0} Hz, last seq {}, state {:#010x} (flying {}, com watchdog {}, emergency {})\n  \
+         AT commands sent {}, navdata restarts {}, dropped from foreign senders {}, bad navdata {}, stale navdata {}, \
+         refused commands {}; gateway navdata port {}\n",
+        v.navdata_rate_hz,
+        v.last_navdata_seq,
+        v.state_bits,
+        v.flying,
+        v.com_watchdog,
+        v.emergency,
+        v.at_sent,
+        v.navdata_restarts,
+        v.dropped_foreign,
+        v.rejected_navdata,
+        v.stale_navdata,
+        v.rejected_commands,
+        v.navdata_port_local
+    )
 }

@@ -204,6 +204,12 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
     if opts.lockstep {
         common.push("--lockstep".into());
     }
+    // The drone side: the simulated plant, or the gateway to a real drone (or the emulator).
+    let drone_side = if cfg.drone.host.is_empty() {
+        Role::Plant
+    } else {
+        Role::Gateway
+    };
     let mut procs = Vec::new();
     let spawn_all = |procs: &mut Vec<Proc>| -> Result<()> {
         let mut rec_args = common.clone();
@@ -214,12 +220,12 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         procs.push(spawn(Role::Recorder, &rec_args)?);
         procs.push(spawn(Role::Controller, &common)?);
         procs.push(spawn(Role::Link, &common)?);
-        let mut plant_args = common.clone();
-        plant_args.extend(["--wait-for".into(), "link,controller,recorder".into()]);
+        let mut drone_args = common.clone();
+        drone_args.extend(["--wait-for".into(), "link,controller,recorder".into()]);
         if let Some(n) = opts.steps {
-            plant_args.extend(["--steps".into(), n.to_string()]);
+            drone_args.extend(["--steps".into(), n.to_string()]);
         }
-        procs.push(spawn(Role::Plant, &plant_args)?);
+        procs.push(spawn(drone_side, &drone_args)?);
         Ok(())
     };
     if let Err(e) = spawn_all(&mut procs) {
@@ -244,7 +250,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {
-            if s.role == Role::Plant as u32 && s.state == state::RUNNING {
+            if s.role == drone_side as u32 && s.state == state::RUNNING {
                 if running_since.is_none() {
                     running_since = Some(Instant::now());
                     tracing::info!("graph connected: plant running");
@@ -265,7 +271,9 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         // With --steps the plant exits 0 when done and the recorder exits 0 once it has seen that
         // (either may be noticed first); any other exit is a failure.
         let finishing = |p: &Proc, s: ExitStatus| {
-            opts.steps.is_some() && s.success() && matches!(p.role, Role::Plant | Role::Recorder)
+            opts.steps.is_some()
+                && s.success()
+                && matches!(p.role, Role::Plant | Role::Gateway | Role::Recorder)
         };
         let mut died = None;
         let mut finished = false;
@@ -303,7 +311,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
         }
         _ => {
-            stop(&mut procs, &[Role::Plant], Duration::from_secs(1));
+            stop(&mut procs, &[drone_side], Duration::from_secs(1));
             stop(
                 &mut procs,
                 &[Role::Link, Role::Controller],

@@ -54,9 +54,11 @@ enum Cmd {
     /// Measure the real graph, against a baseline in the same run
     #[command(subcommand)]
     Bench(BenchCmd),
-    /// The AR.Drone 2.0 UDP gateway: not implemented yet (placeholder crate)
-    #[command(long_about = althold_drone_gateway::STATUS)]
-    Gateway,
+    /// Take off, land, cut the motors, or show the link of a real drone flown with `up --drone`
+    #[command(subcommand)]
+    Drone(DroneCmd),
+    /// Be an AR.Drone 2.0 on UDP (AT 5556, navdata 5554, video 5555) flying the paper's model
+    EmulateDrone(EmulateArgs),
     /// Run one process of the graph (started by `althold up`; not for direct use)
     #[command(hide = true)]
     Node(NodeCmd),
@@ -88,9 +90,15 @@ struct UpArgs {
     /// Graph name, i.e. the iceoryx2 prefix (overrides graph.name); graphs with different names are isolated
     #[arg(long, value_name = "NAME")]
     name: Option<String>,
-    /// Fly a real AR.Drone 2.0 at HOST instead of the simulated plant (not implemented yet)
+    /// Fly a real AR.Drone 2.0 (or `althold emulate-drone`) at HOST instead of the simulated plant
     #[arg(long, value_name = "HOST")]
     drone: Option<String>,
+    /// The drone's AT command port (with --drone)
+    #[arg(long, value_name = "PORT", requires = "drone")]
+    at_port: Option<u16>,
+    /// The drone's navdata port (with --drone)
+    #[arg(long, value_name = "PORT", requires = "drone")]
+    navdata_port: Option<u16>,
     /// Schedule an action at sample K (repeatable): K:switch=p|gmvss, K:tune=ny=N,lambda=L, K:ref=M
     #[arg(long = "at", value_name = "K:ACTION")]
     at: Vec<String>,
@@ -141,6 +149,48 @@ struct LinkSetArgs {
     reset: bool,
     #[command(flatten)]
     target: Target,
+}
+
+#[derive(Subcommand)]
+enum DroneCmd {
+    /// AT*REF takeoff
+    Takeoff(Target),
+    /// AT*REF land
+    Land(Target),
+    /// AT*REF emergency: cuts the motors at once (the drone falls); send again to reset
+    Emergency(Target),
+    /// The gateway's view of the link: navdata rate, last seq, state bits, drops
+    Show(DroneShowArgs),
+}
+
+#[derive(Args)]
+struct DroneShowArgs {
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    target: Target,
+}
+
+#[derive(Args)]
+struct EmulateArgs {
+    /// Address to listen on (only 127.0.0.0/8 is used by the tests)
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: String,
+    #[arg(long, default_value_t = 5556)]
+    at_port: u16,
+    #[arg(long, default_value_t = 5554)]
+    navdata_port: u16,
+    #[arg(long, default_value_t = 5555)]
+    video_port: u16,
+    /// Seed of the model's noise
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Graph config whose [model] the emulator flies (default: the paper's)
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// No process or measurement noise
+    #[arg(long)]
+    no_noise: bool,
 }
 
 #[derive(Subcommand)]
@@ -335,13 +385,19 @@ fn init_logging(child: bool) {
 }
 
 fn up(a: UpArgs) -> Result<i32> {
-    if let Some(host) = a.drone {
-        bail!(
-            "--drone {host}: {} (the simulated graph runs without --drone)",
-            althold_drone_gateway::STATUS
-        );
-    }
     let mut config = load_config(a.config.as_ref())?;
+    if let Some(host) = a.drone {
+        if a.lockstep || a.steps.is_some() {
+            bail!("--drone flies in real time: --lockstep and --steps are for the simulated plant");
+        }
+        config.drone.host = host;
+    }
+    if let Some(p) = a.at_port {
+        config.drone.at_port = p;
+    }
+    if let Some(p) = a.navdata_port {
+        config.drone.navdata_port = p;
+    }
     if let Some(k) = a.controller {
         config.controller.kind = k;
     }
@@ -657,6 +713,48 @@ fn link(cmd: LinkCmd) -> Result<i32> {
     Ok(0)
 }
 
+fn drone(cmd: DroneCmd) -> Result<i32> {
+    use althold_services::control::{Answer, DroneRequest, drone_op};
+    let (op, target, json) = match cmd {
+        DroneCmd::Takeoff(t) => (drone_op::TAKEOFF, t, false),
+        DroneCmd::Land(t) => (drone_op::LAND, t, false),
+        DroneCmd::Emergency(t) => (drone_op::EMERGENCY, t, false),
+        DroneCmd::Show(a) => (drone_op::SHOW, a.target, a.json),
+    };
+    let r = althold::ctl::drone_call(
+        &target.name,
+        target.drone_id,
+        DroneRequest { op, _reserved: 0 },
+    )?;
+    if !r.is_ok() {
+        bail!("refused: {}", r.message());
+    }
+    let view = althold::ctl::drone_view(&r);
+    if json {
+        println!("{}", serde_json::to_string(&view)?);
+    } else {
+        if op != drone_op::SHOW {
+            println!("ok: {}", r.message());
+        }
+        print!("{}", althold::ctl::render_drone(&view));
+    }
+    Ok(0)
+}
+
+fn emulate(a: EmulateArgs) -> Result<i32> {
+    let config = load_config(a.config.as_ref())?;
+    althold_drone_gateway::emulator::run(&althold_drone_gateway::emulator::EmulatorOptions {
+        bind: a.bind,
+        at_port: a.at_port,
+        navdata_port: a.navdata_port,
+        video_port: a.video_port,
+        seed: a.seed,
+        model: config.model,
+        noise: !a.no_noise,
+    })?;
+    Ok(0)
+}
+
 fn node(a: NodeCmd) -> Result<i32> {
     if a.role == "loadgen" {
         let args = NodeArgs {
@@ -691,7 +789,7 @@ fn node(a: NodeCmd) -> Result<i32> {
         Role::Link => althold_link::node::run(&args)?,
         Role::Controller => althold_controller_node::run(&args)?,
         Role::Recorder => althold_recorder::node::run(&args)?,
-        Role::Gateway => bail!("{}", althold_drone_gateway::STATUS),
+        Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
         Role::Launcher | Role::Tool => bail!("{} is not a graph process", role.name()),
     }
     Ok(0)
@@ -739,7 +837,8 @@ fn main() {
             }
             Ok(0)
         })(),
-        Cmd::Gateway => Err(anyhow::anyhow!("{}", althold_drone_gateway::STATUS)),
+        Cmd::Drone(c) => drone(c),
+        Cmd::EmulateDrone(a) => emulate(a),
         Cmd::Node(a) => node(a),
     };
     match result {

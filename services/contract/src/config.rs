@@ -14,8 +14,31 @@ pub struct GraphConfig {
     pub plant: PlantConfig,
     pub link: LinkConfig,
     pub controller: ControllerConfig,
+    /// The real AR.Drone 2.0 (or emulator) the gateway flies; used only with `up --drone`.
+    pub drone: DroneConfig,
     /// Actions at given samples, e.g. `{ at = 1500, action = "switch=p" }` (also `up --at`).
     pub schedule: Vec<ScheduledAction>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DroneConfig {
+    /// Address of the drone (its own Wi-Fi: 192.168.1.1); empty = the simulated plant.
+    pub host: String,
+    pub at_port: u16,
+    pub navdata_port: u16,
+    pub video_port: u16,
+}
+
+impl Default for DroneConfig {
+    fn default() -> Self {
+        Self {
+            host: String::new(),
+            at_port: 5556,
+            navdata_port: 5554,
+            video_port: 5555,
+        }
+    }
 }
 
 /// One action of the schedule: applied before the command answering y(`at`) is computed.
@@ -554,6 +577,13 @@ bumpless_tau_s = 2.0      # switching to P: a bias starting at the thrust gap de
 u0 = 0.0                  # thrust before the step
 u1 = 0.2                  # thrust from measurement step_at on
 step_at = 20
+
+# A real AR.Drone 2.0 (or `althold emulate-drone`), flown by the gateway with `up --drone HOST`.
+[drone]
+host = ""                 # empty: the simulated plant
+at_port = 5556
+navdata_port = 5554
+video_port = 5555
 "#;
 
 #[cfg(test)]

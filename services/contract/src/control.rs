@@ -188,6 +188,85 @@ impl Default for LinkResponse {
     }
 }
 
+/// What a [`DroneRequest`] asks the gateway for.
+pub mod drone_op {
+    pub const SHOW: u32 = 1;
+    pub const TAKEOFF: u32 = 2;
+    pub const LAND: u32 = 3;
+    pub const EMERGENCY: u32 = 4;
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("althold::DroneRequest")]
+pub struct DroneRequest {
+    pub op: u32,
+    pub _reserved: u32,
+}
+
+/// The gateway's view of the drone link.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("althold::DroneResponse")]
+pub struct DroneResponse {
+    pub ok: u32,
+    pub message_len: u32,
+    pub message: [u8; MESSAGE_LEN],
+    /// Navdata packets accepted per second (last second).
+    pub navdata_rate_hz: f64,
+    pub last_navdata_seq: u64,
+    /// The drone's state bits of the last navdata.
+    pub state: u32,
+    pub navdata_port_local: u32,
+    /// Datagrams from anyone but the drone, dropped.
+    pub dropped_foreign: u64,
+    /// Navdata that did not parse or had a bad checksum.
+    pub rejected_navdata: u64,
+    /// Navdata not newer than the last one.
+    pub stale_navdata: u64,
+    /// Commands that were not finite.
+    pub rejected_commands: u64,
+    pub at_sent: u64,
+    pub navdata_restarts: u64,
+}
+
+impl Default for DroneResponse {
+    fn default() -> Self {
+        Self {
+            ok: 0,
+            message_len: 0,
+            message: [0; MESSAGE_LEN],
+            navdata_rate_hz: 0.0,
+            last_navdata_seq: 0,
+            state: 0,
+            navdata_port_local: 0,
+            dropped_foreign: 0,
+            rejected_navdata: 0,
+            stale_navdata: 0,
+            rejected_commands: 0,
+            at_sent: 0,
+            navdata_restarts: 0,
+        }
+    }
+}
+
+impl Answer for DroneResponse {
+    fn with_message(mut self, ok: bool, text: &str) -> Self {
+        self.ok = u32::from(ok);
+        self.message_len = write_message(&mut self.message, text);
+        self
+    }
+    fn message(&self) -> &str {
+        read_message(&self.message, self.message_len)
+    }
+    fn is_ok(&self) -> bool {
+        self.ok == 1
+    }
+}
+
+pub type DroneServer = Server<DroneRequest, DroneResponse>;
+pub type DroneClient = Client<DroneRequest, DroneResponse>;
+
 /// Responses that carry an ok flag and a message.
 pub trait Answer: Copy {
     fn with_message(self, ok: bool, text: &str) -> Self;

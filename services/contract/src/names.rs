@@ -44,3 +44,8 @@ pub fn link_control(id: u32) -> String {
 pub fn link_event(id: u32) -> String {
     format!("link/{id}/event")
 }
+
+/// Control plane of drone `<id>`'s gateway (request-response): CLI → gateway.
+pub fn drone_control(id: u32) -> String {
+    format!("drone/{id}/control")
+}

@@ -1,0 +1,341 @@
+//! `althold emulate-drone`: a Parrot AR.Drone 2.0 on UDP, flying the paper's identified model
+//! (gaz → thrust u) with its noise, for tests and for trying the gateway without hardware.
+//!
+//! What a client sees: any small datagram to the navdata port makes the emulator stream navdata to
+//! the sender's ip:port, from the navdata port; bootstrap packets (header + checksum) until
+//! `AT*CONFIG=…,"general:navdata_demo","TRUE"`, then the command-ACK bit until `AT*CTRL=…,5,0`, and
+//! 500-byte demo packets every 65 ms. `AT*REF` takes off, lands or toggles emergency; `AT*PCMD`'s
+//! gaz is the thrust while flying. A command whose seq is not above the last one is ignored (seq 1
+//! resets). Without AT commands for 50 ms the com-watchdog bit is set and the drone hovers (gaz 0);
+//! after 2 s it lands, as the real drone does. TCP connections to the video port are accepted and
+//! kept open (no video is sent).
+
+use crate::protocol::{self, AtCommand, Demo, Navdata, state};
+use althold_plant_sim::Plant;
+use althold_services::config::{ModelConfig, PlantConfig};
+use anyhow::{Context, Result};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone)]
+pub struct EmulatorOptions {
+    pub bind: String,
+    pub at_port: u16,
+    pub navdata_port: u16,
+    pub video_port: u16,
+    pub seed: u64,
+    pub model: ModelConfig,
+    pub noise: bool,
+}
+
+/// The drone's behaviour, without sockets.
+pub struct Drone {
+    plant: Plant,
+    model: ModelConfig,
+    noise: bool,
+    seed: u64,
+    flying: bool,
+    emergency: bool,
+    demo_mode: bool,
+    ack: bool,
+    gaz: f64,
+    last_seq: Option<u32>,
+    last_command: Option<Instant>,
+    navdata_seq: u32,
+    pub rejected: u64,
+    pub stale: u64,
+}
+
+/// Silence after which the drone sets its com-watchdog bit and hovers.
+pub const WATCHDOG: Duration = Duration::from_millis(50);
+/// Silence after which the drone lands.
+pub const LINK_LOST: Duration = Duration::from_secs(2);
+
+impl Drone {
+    pub fn new(model: &ModelConfig, noise: bool, seed: u64) -> Result<Drone> {
+        Ok(Drone {
+            plant: Self::ground(model, noise, seed)?,
+            model: model.clone(),
+            noise,
+            seed,
+            flying: false,
+            emergency: false,
+            demo_mode: false,
+            ack: false,
+            gaz: 0.0,
+            last_seq: None,
+            last_command: None,
+            navdata_seq: 0,
+            rejected: 0,
+            stale: 0,
+        })
+    }
+
+    fn ground(model: &ModelConfig, noise: bool, seed: u64) -> Result<Plant> {
+        Plant::new(model, &PlantConfig { y0_m: 0.0, noise }, seed)
+    }
+
+    pub fn flying(&self) -> bool {
+        self.flying
+    }
+
+    /// Takes one AT datagram.
+    pub fn at(&mut self, bytes: &[u8], now: Instant) {
+        let parsed = protocol::parse_at(bytes);
+        self.rejected += parsed.rejected as u64;
+        for cmd in parsed.commands {
+            let seq = cmd.seq();
+            if seq != 1 && self.last_seq.is_some_and(|last| seq <= last) {
+                self.stale += 1;
+                continue;
+            }
+            self.last_seq = Some(seq);
+            self.last_command = Some(now);
+            match cmd {
+                AtCommand::Ref { input, .. } => {
+                    if input & (1 << 8) != 0 {
+                        self.emergency = !self.emergency;
+                        if self.emergency {
+                            self.land();
+                        }
+                    } else if input & (1 << 9) != 0 {
+                        if !self.flying && !self.emergency {
+                            self.flying = true;
+                            self.gaz = 0.0;
+                        }
+                    } else {
+                        self.land();
+                    }
+                }
+                AtCommand::Pcmd { flag, gaz, .. } => {
+                    if !gaz.is_finite() {
+                        self.rejected += 1;
+                    } else if self.flying {
+                        // Flag 0 asks for hover.
+                        self.gaz = if flag & 1 == 1 {
+                            (gaz as f64).clamp(-1.0, 1.0)
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+                AtCommand::Config { key, value, .. } => {
+                    if key == "general:navdata_demo" {
+                        self.demo_mode = value.eq_ignore_ascii_case("TRUE");
+                    }
+                    self.ack = true;
+                }
+                AtCommand::Ctrl { mode: 5, .. } => self.ack = false,
+                _ => {}
+            }
+        }
+    }
+
+    fn land(&mut self) {
+        self.flying = false;
+        self.gaz = 0.0;
+    }
+
+    /// One sample period; returns the navdata packet to stream.
+    pub fn tick(&mut self, now: Instant) -> Result<Vec<u8>> {
+        let silence = self.last_command.map(|t| now - t);
+        let watchdog = silence.is_none_or(|s| s > WATCHDOG);
+        if self.flying && watchdog {
+            self.gaz = 0.0; // hover
+        }
+        if self.flying && silence.is_some_and(|s| s > LINK_LOST) {
+            self.land();
+        }
+        let altitude_mm = if self.flying {
+            let _ = self.plant.apply(self.navdata_seq as u64, self.gaz);
+            self.plant.advance();
+            (self.plant.sample().y_m.max(0.0) * 1000.0).round() as i32
+        } else {
+            // On the ground: the model restarts from 0 m at the next takeoff.
+            self.plant = Self::ground(
+                &self.model,
+                self.noise,
+                self.seed.wrapping_add(self.navdata_seq as u64),
+            )?;
+            0
+        };
+        let mut bits = state::ALTITUDE_CONTROL | state::CONTROL;
+        if self.flying {
+            bits |= state::FLYING;
+        }
+        if self.emergency {
+            bits |= state::EMERGENCY;
+        }
+        if watchdog {
+            bits |= state::COM_WATCHDOG;
+        }
+        if self.ack {
+            bits |= state::COMMAND_ACK;
+        }
+        bits |= if self.demo_mode {
+            state::NAVDATA_DEMO
+        } else {
+            state::NAVDATA_BOOTSTRAP
+        };
+        self.navdata_seq = self.navdata_seq.wrapping_add(1);
+        let nav = Navdata {
+            state: bits,
+            seq: self.navdata_seq,
+            vision_flag: 1,
+            demo: self.demo_mode.then_some(Demo {
+                ctrl_state: if self.flying {
+                    0x0003_0000
+                } else {
+                    0x0002_0000
+                },
+                battery_pct: 87,
+                altitude_mm,
+                ..Demo::default()
+            }),
+        };
+        Ok(protocol::encode_navdata(&nav))
+    }
+}
+
+/// Runs the emulator until the process is stopped.
+pub fn run(opts: &EmulatorOptions) -> Result<()> {
+    let at = UdpSocket::bind((opts.bind.as_str(), opts.at_port))
+        .with_context(|| format!("cannot bind the AT port {}:{}", opts.bind, opts.at_port))?;
+    let nav = UdpSocket::bind((opts.bind.as_str(), opts.navdata_port)).with_context(|| {
+        format!(
+            "cannot bind the navdata port {}:{}",
+            opts.bind, opts.navdata_port
+        )
+    })?;
+    let video = TcpListener::bind((opts.bind.as_str(), opts.video_port)).with_context(|| {
+        format!(
+            "cannot bind the video port {}:{}",
+            opts.bind, opts.video_port
+        )
+    })?;
+    for s in [&at, &nav] {
+        s.set_nonblocking(true)?;
+    }
+    video.set_nonblocking(true)?;
+    tracing::info!(
+        "AR.Drone 2.0 emulator on {}: AT {}/udp, navdata {}/udp, video {}/tcp",
+        opts.bind,
+        opts.at_port,
+        opts.navdata_port,
+        opts.video_port
+    );
+    let mut drone = Drone::new(&opts.model, opts.noise, opts.seed)?;
+    let mut client: Option<SocketAddr> = None;
+    let mut video_clients: Vec<TcpStream> = Vec::new();
+    let period = Duration::from_secs_f64(opts.model.ts_s);
+    let start = Instant::now();
+    let mut k: u32 = 1;
+    let mut buf = [0u8; 2048];
+    let fds = [at.as_raw_fd_(), nav.as_raw_fd_(), video.as_raw_fd_()];
+    loop {
+        let deadline = start + period * k;
+        let now = Instant::now();
+        if now >= deadline {
+            let packet = drone.tick(now)?;
+            if let Some(c) = client {
+                let _ = nav.send_to(&packet, c);
+            }
+            k += 1;
+            continue;
+        }
+        let wait_ms = (deadline - now).as_micros().div_ceil(1000) as i32;
+        let mut pfds: Vec<libc::pollfd> = fds
+            .iter()
+            .map(|fd| libc::pollfd {
+                fd: *fd,
+                events: libc::POLLIN,
+                revents: 0,
+            })
+            .collect();
+        // SAFETY: pfds is a valid array of pollfd for the duration of the call.
+        unsafe { libc::poll(pfds.as_mut_ptr(), pfds.len() as libc::nfds_t, wait_ms) };
+        while let Ok((n, _from)) = at.recv_from(&mut buf) {
+            drone.at(&buf[..n], Instant::now());
+        }
+        while let Ok((n, from)) = nav.recv_from(&mut buf) {
+            // Any small datagram (`01 00 00 00`, `01`, `01 0D`) asks for navdata to be sent back.
+            if n <= 16 {
+                if client != Some(from) {
+                    tracing::info!("navdata client {from}");
+                }
+                client = Some(from);
+            }
+        }
+        while let Ok((stream, from)) = video.accept() {
+            tracing::info!("video client {from} (kept open; no video is sent)");
+            video_clients.push(stream);
+        }
+    }
+}
+
+trait RawFd {
+    fn as_raw_fd_(&self) -> i32;
+}
+
+impl<T: std::os::fd::AsRawFd> RawFd for T {
+    fn as_raw_fd_(&self) -> i32 {
+        self.as_raw_fd()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(seq: u32, body: &str) -> Vec<u8> {
+        format!("AT*{body}\r")
+            .replace("SEQ", &seq.to_string())
+            .into_bytes()
+    }
+
+    #[test]
+    fn takes_off_climbs_with_gaz_and_lands_without_commands() {
+        let mut d = Drone::new(&ModelConfig::default(), false, 1).unwrap();
+        let t0 = Instant::now();
+        d.at(&at(1, "CONFIG=SEQ,\"general:navdata_demo\",\"TRUE\""), t0);
+        let p = protocol::parse_navdata(&d.tick(t0).unwrap()).unwrap();
+        assert!(p.state & state::COMMAND_ACK != 0 && p.demo.is_some());
+        d.at(&at(2, "CTRL=SEQ,5,0"), t0);
+        d.at(&at(3, &format!("REF=SEQ,{}", protocol::REF_TAKEOFF)), t0);
+        let mut t = t0;
+        let mut alt = 0;
+        for i in 0..40 {
+            t += Duration::from_millis(65);
+            d.at(
+                &at(
+                    4 + i,
+                    &format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(0.5)),
+                ),
+                t,
+            );
+            let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
+            assert!(p.state & state::FLYING != 0 && p.state & state::COMMAND_ACK == 0);
+            alt = p.demo.unwrap().altitude_mm;
+        }
+        assert!(alt > 300, "gaz 0.5 for 2.6 s climbs: {alt} mm");
+        // A stale command is ignored.
+        d.at(
+            &at(
+                10,
+                &format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(-1.0)),
+            ),
+            t,
+        );
+        assert_eq!(d.stale, 1);
+        // Silence: hover (watchdog bit), then land after 2 s.
+        t += Duration::from_millis(100);
+        let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
+        assert!(p.state & state::COM_WATCHDOG != 0 && p.state & state::FLYING != 0);
+        t += Duration::from_millis(2100);
+        let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
+        assert!(
+            p.state & state::FLYING == 0,
+            "landed after 2 s without commands"
+        );
+    }
+}
