@@ -83,6 +83,29 @@ impl Bank {
         Ok(())
     }
 
+    /// Picks up a flight in progress (after a restart): the plant holds thrust `u` at altitude `y`.
+    pub fn resync_start(&mut self, y: f64, u: f64) {
+        let u = saturate(u);
+        self.gmvss.reset(y, u);
+        self.p.observe(u);
+        self.u_last = u;
+    }
+
+    /// Takes in a sample without deciding anything: y(k) and the thrust the plant applied.
+    pub fn observe(&mut self, y: f64, u_applied: f64) {
+        let u = saturate(u_applied);
+        self.gmvss.commit(y, u - self.u_last);
+        self.p.observe(u);
+        self.u_last = u;
+    }
+
+    /// The resync is over and control starts: P needs its transfer bias as after a switch.
+    pub fn resume_control(&mut self) {
+        if self.active == Kind::P {
+            self.p.activate();
+        }
+    }
+
     /// A sample whose measurement was lost: no command is issued for it; GMVSS predicts.
     pub fn predict_missing(&mut self) {
         self.gmvss.predict_missing();

@@ -355,6 +355,16 @@ impl Gmvss {
         ControlOutput { u, du }
     }
 
+    /// Restarts the filter at altitude `y` (rest: no velocity), no past increments, and u(k−1) = `u`:
+    /// where a restarted controller picks up a flight in progress.
+    pub fn reset(&mut self, y: f64, u: f64) {
+        self.xbar.iter_mut().for_each(|v| *v = 0.0);
+        self.xbar[0] = y;
+        self.du_hist.iter_mut().for_each(|v| *v = 0.0);
+        self.predicted.iter_mut().for_each(|v| *v = false);
+        self.u_prev = saturate(u);
+    }
+
     /// Replaces the design and keeps x̄ and the Δu history: L depends only on the model, so the
     /// filter state stays valid; the new Ny and λ act from the next sample.
     pub fn retune(&mut self, design: Design) -> Result<(), DesignError> {

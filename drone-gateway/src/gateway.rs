@@ -17,7 +17,9 @@ use althold_services::ports::{self, Delivery};
 use althold_services::runtime::{
     HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, wait_for_roles, ws_err,
 };
-use althold_services::sample::{Command, Measurement, NO_COMMAND, Role, state as life};
+use althold_services::sample::{
+    Command, Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
+};
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -80,6 +82,13 @@ struct Gateway {
     nav_times: std::collections::VecDeque<Instant>,
     flying: bool,
     r: DroneResponse,
+    /// When the last command from the graph arrived (None before the first one).
+    last_cmd_at: Option<Instant>,
+    failsafe: u32,
+    hold: Duration,
+    land_after: Duration,
+    events: althold_services::ports::Tx<SupervisionEvent>,
+    drone_id: u32,
 }
 
 impl Gateway {
@@ -103,6 +112,51 @@ impl Gateway {
             gaz,
             yaw: 0.0,
         })
+    }
+
+    fn event(&self, kind: u32) -> Result<()> {
+        let now = monotonic_ns();
+        self.events.send(
+            &SupervisionEvent {
+                time_ns: now,
+                k: self.last_nav_seq.unwrap_or(0) as u64,
+                kind,
+                role: Role::Gateway as u32,
+                pid: std::process::id(),
+                drone_id: self.drone_id,
+                ..Default::default()
+            },
+            now,
+        )
+    }
+
+    /// Commands stopped (controller or link dead): hold the last one, then hover (gaz 0), then
+    /// land, as the drone would by itself; resume when they return.
+    fn failsafe(&mut self) -> Result<()> {
+        let Some(t) = self.last_cmd_at else {
+            return Ok(());
+        };
+        let quiet = t.elapsed();
+        let next = if quiet > self.land_after {
+            supervision_kind::FAILSAFE_LAND
+        } else if quiet > self.hold {
+            supervision_kind::FAILSAFE_HOVER
+        } else {
+            return Ok(());
+        };
+        if next != self.failsafe {
+            self.failsafe = next;
+            tracing::warn!("failsafe: {}", supervision_kind::name(next));
+            self.event(next)?;
+            self.last_gaz = 0.0;
+            if next == supervision_kind::FAILSAFE_LAND {
+                self.send(|seq| AtCommand::Ref {
+                    seq,
+                    input: protocol::REF_LAND,
+                })?;
+            }
+        }
+        Ok(())
     }
 
     fn keepalive(&mut self) -> Result<()> {
@@ -182,6 +236,15 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         nav_times: std::collections::VecDeque::new(),
         flying: false,
         r: DroneResponse::default(),
+        last_cmd_at: None,
+        failsafe: 0,
+        hold: Duration::from_secs_f64(
+            cfg.supervision.failsafe_hold_samples as f64 * cfg.model.ts_s,
+        ),
+        land_after: Duration::from_secs_f64(cfg.supervision.failsafe_land_after_s),
+        events: ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
+            .publisher(Role::Gateway, Delivery::NeverBlock)?,
+        drone_id: id,
     };
     gw.r.navdata_port_local = nav
         .socket
@@ -294,6 +357,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         let gaz = c.u.clamp(-1.0, 1.0) as f32;
                         gw.last_gaz = gaz;
                         gw.last_cmd_seq = c.seq;
+                        gw.last_cmd_at = Some(Instant::now());
+                        if gw.failsafe != 0 {
+                            gw.failsafe = 0;
+                            tracing::warn!("failsafe: commands are back");
+                            gw.event(supervision_kind::FAILSAFE_RESUME)?;
+                        }
                         gw.pcmd(gaz)?;
                     }
                 }
@@ -343,6 +412,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 if attachment.has_event_from(&g_timer) {
                     timer.clear();
                 }
+                gw.failsafe()?;
                 gw.keepalive()?;
                 if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
                     nav.socket

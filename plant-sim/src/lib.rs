@@ -130,6 +130,23 @@ impl Plant {
         (self.u_held, self.held_seq)
     }
 
+    /// Applies the failsafe for the coming period: hover holds gaz 0, landing descends until the
+    /// ground, where the model rests.
+    pub fn failsafe(&mut self, mode: FailsafeMode) {
+        match mode {
+            FailsafeMode::Normal | FailsafeMode::Hold => {}
+            FailsafeMode::Hover => self.u_held = 0.0,
+            FailsafeMode::Land => {
+                if self.x[0] <= 0.0 {
+                    self.x.iter_mut().for_each(|v| *v = 0.0);
+                    self.u_held = 0.0;
+                } else {
+                    self.u_held = LAND_THRUST;
+                }
+            }
+        }
+    }
+
     /// Samples y(k) and packs it with the command that drove x(k).
     pub fn measurement(&mut self, k: u64, time_ns: u64, drone_id: u32) -> Measurement {
         let out = self.sample();
@@ -149,6 +166,69 @@ impl Plant {
         &self.x
     }
 }
+
+/// What the drone side does when commands stop (controller or link dead, or total loss): hold the
+/// last command, then hover (gaz 0), then land, as the AR.Drone does; resume when commands return.
+/// Counted in samples, so lockstep stays exact. Armed by the first command (before it, the loop is
+/// still filling its delay).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailsafeMode {
+    Normal,
+    Hold,
+    Hover,
+    Land,
+}
+
+#[derive(Debug, Clone)]
+pub struct Failsafe {
+    hold_samples: u64,
+    land_after_samples: u64,
+    armed: bool,
+    quiet: u64,
+    mode: FailsafeMode,
+}
+
+impl Failsafe {
+    pub fn new(hold_samples: u32, land_after_s: f64, ts_s: f64) -> Failsafe {
+        Failsafe {
+            hold_samples: hold_samples as u64,
+            land_after_samples: (land_after_s / ts_s).ceil().max(1.0) as u64,
+            armed: false,
+            quiet: 0,
+            mode: FailsafeMode::Normal,
+        }
+    }
+
+    pub fn mode(&self) -> FailsafeMode {
+        self.mode
+    }
+
+    /// One sample: whether a command arrived since the last one. Returns the new mode on a change.
+    pub fn tick(&mut self, got_command: bool) -> Option<FailsafeMode> {
+        if got_command {
+            self.armed = true;
+            self.quiet = 0;
+        } else if self.armed {
+            self.quiet += 1;
+        }
+        let next = if !self.armed || self.quiet == 0 {
+            FailsafeMode::Normal
+        } else if self.quiet >= self.land_after_samples {
+            FailsafeMode::Land
+        } else if self.quiet > self.hold_samples {
+            FailsafeMode::Hover
+        } else {
+            FailsafeMode::Hold
+        };
+        (next != self.mode).then(|| {
+            self.mode = next;
+            next
+        })
+    }
+}
+
+/// Thrust while landing: a gentle descent.
+pub const LAND_THRUST: f64 = -0.3;
 
 /// Applies commands by graph time, not by arrival order: a command released (stamped) at
 /// t in [t(k), t(k+1)) drives x(k+1). In real time a command released just after t(k) can reach the
@@ -255,6 +335,29 @@ mod tests {
         hold.receive(&mut p, 1030, 3, 0.9, 2000);
         hold.receive(&mut p, 1030, 2, 0.9, 2000);
         assert_eq!((p.held(), hold.stale), ((0.3, 3), 2));
+    }
+
+    #[test]
+    fn failsafe_holds_then_hovers_then_lands_and_resumes() {
+        let mut f = Failsafe::new(3, 0.65, 0.065); // land after 10 samples
+        assert_eq!(f.tick(false), None, "not armed before the first command");
+        assert_eq!(f.tick(true), None);
+        let modes: Vec<_> = (0..12).map(|_| f.tick(false)).collect();
+        assert_eq!(modes[0], Some(FailsafeMode::Hold));
+        assert_eq!(modes[3], Some(FailsafeMode::Hover), "after 3 held samples");
+        assert_eq!(
+            modes[9],
+            Some(FailsafeMode::Land),
+            "after 10 samples without commands"
+        );
+        assert_eq!(modes.iter().flatten().count(), 3);
+        assert_eq!(f.tick(true), Some(FailsafeMode::Normal));
+        let mut p = quiet();
+        p.apply(0, 0.4).unwrap();
+        p.failsafe(FailsafeMode::Hover);
+        assert_eq!(p.held().0, 0.0);
+        p.failsafe(FailsafeMode::Land);
+        assert_eq!(p.held().0, 0.0, "already on the ground: rests");
     }
 
     #[test]

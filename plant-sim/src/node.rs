@@ -6,14 +6,16 @@
 //! Lockstep: tick k is at k·Ts; after publishing y(k) the plant waits for the link's StepDone(k),
 //! which says every consequence of y(k) due at t(k) has been delivered, then takes the next step.
 
-use crate::{CommandHold, Plant};
+use crate::{CommandHold, Failsafe, FailsafeMode, Plant};
 use althold_services::clock::{DeadlineTimer, monotonic_ns};
 use althold_services::names;
 use althold_services::ports::{self, Delivery, Rx};
 use althold_services::runtime::{
     HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, wait_for_roles, ws_err,
 };
-use althold_services::sample::{Command, Measurement, Role, StepDone, state};
+use althold_services::sample::{
+    Command, Measurement, Role, StepDone, SupervisionEvent, state, supervision_kind,
+};
 use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
@@ -51,6 +53,47 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let steps = args.steps;
     let mut hold = CommandHold::default();
     let mut late_ticks: u64 = 0;
+    let sv = &cfg.supervision;
+    let mut failsafe = Failsafe::new(
+        sv.failsafe_hold_samples,
+        sv.failsafe_land_after_s,
+        cfg.model.ts_s,
+    );
+    let events_tx = ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
+        .publisher(Role::Plant, delivery)?;
+    let mut applied_before = 0;
+    // Before each step: has a command arrived since the last one? The failsafe acts on the answer.
+    let mut check_failsafe =
+        |plant: &mut Plant, hold: &CommandHold, k: u64, now: u64| -> Result<()> {
+            let got = hold.applied > applied_before;
+            applied_before = hold.applied;
+            if let Some(mode) = failsafe.tick(got) {
+                let kind = match mode {
+                    FailsafeMode::Normal => supervision_kind::FAILSAFE_RESUME,
+                    FailsafeMode::Hold => supervision_kind::FAILSAFE_HOLD,
+                    FailsafeMode::Hover => supervision_kind::FAILSAFE_HOVER,
+                    FailsafeMode::Land => supervision_kind::FAILSAFE_LAND,
+                };
+                if mode != FailsafeMode::Hold {
+                    tracing::warn!(k, "failsafe: {}", supervision_kind::name(kind));
+                }
+                events_tx.send(
+                    &SupervisionEvent {
+                        time_ns: now,
+                        k,
+                        kind,
+                        role: Role::Plant as u32,
+                        // Lockstep recordings must not depend on the pid.
+                        pid: if args.lockstep { 0 } else { std::process::id() },
+                        drone_id: id,
+                        ..Default::default()
+                    },
+                    now,
+                )?;
+            }
+            plant.failsafe(failsafe.mode());
+            Ok(())
+        };
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -97,8 +140,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                             if k >= total {
                                 finished = true;
                             } else {
-                                plant.advance();
                                 let t = k * ts_ns;
+                                check_failsafe(&mut plant, &hold, k, t)?;
+                                plant.advance();
                                 meas_tx.send(&plant.measurement(k, t, id), t)?;
                             }
                         }
@@ -126,9 +170,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         }
     } else {
         tracing::info!(ts_ms = cfg.model.ts_s * 1e3, "plant running in real time");
-        // First tick one period from now, so every subscriber sees the whole run.
-        let t0 = monotonic_ns() + ts_ns;
-        timer.arm_at(t0)?;
+        // First tick one period from now, so every subscriber sees the whole run. A restarted plant
+        // continues the sample numbering it is given (the controller ignores seqs it has seen).
+        k = args.start_seq.unwrap_or(0);
+        let t0 = (monotonic_ns() + ts_ns).saturating_sub(k * ts_ns);
+        timer.arm_at(t0 + k * ts_ns)?;
+        let first_k = k;
         loop {
             let result = waitset.wait_and_process_once(|attachment| {
                 let mut step = || -> Result<()> {
@@ -143,7 +190,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         if now > deadline + ts_ns / 2 {
                             late_ticks += 1;
                         }
-                        if k > 0 {
+                        if k > first_k {
+                            check_failsafe(&mut plant, &hold, k, now)?;
                             plant.advance();
                         }
                         meas_tx.send(&plant.measurement(k, now, id), now)?;

@@ -11,7 +11,7 @@
 use althold_services::config::GraphConfig;
 use althold_services::names;
 use althold_services::sample::{
-    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status,
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, SupervisionEvent,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use serde::de::DeserializeOwned;
@@ -30,6 +30,7 @@ pub enum Kind {
     Reference,
     Event,
     LinkEvent,
+    Supervision,
     StepDone,
     Status,
 }
@@ -42,6 +43,7 @@ impl Kind {
             Kind::Reference => "althold.Reference",
             Kind::Event => "althold.ControlEvent",
             Kind::LinkEvent => "althold.LinkEvent",
+            Kind::Supervision => "althold.SupervisionEvent",
             Kind::StepDone => "althold.StepDone",
             Kind::Status => "althold.Status",
         }
@@ -116,6 +118,24 @@ impl Kind {
                 ("direction", "string", "uplink or downlink"),
                 ("drone_id", "integer", "drone id"),
                 ("spec", "string", "impairment in netem words"),
+            ],
+            Kind::Supervision => &[
+                ("time_ns", "integer", "when it happened [ns]"),
+                ("k", "integer", "plant sample (failsafe) or 0"),
+                (
+                    "kind",
+                    "integer",
+                    "1-4 failsafe hold/hover/land/resume, 10 died, 11 restarted, 12 hung, 13 gave up",
+                ),
+                (
+                    "role",
+                    "integer",
+                    "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway",
+                ),
+                ("pid", "integer", "its pid (0 in lockstep)"),
+                ("count", "integer", "restarts so far"),
+                ("code", "integer", "exit status, or -signal"),
+                ("drone_id", "integer", "drone id"),
             ],
             Kind::StepDone => &[
                 ("tick", "integer", "lockstep tick acknowledged"),
@@ -194,6 +214,7 @@ pub fn channels(id: u32) -> Vec<(String, Kind)> {
         (names::gnc_reference(id), Kind::Reference),
         (names::gnc_event(id), Kind::Event),
         (names::link_event(id), Kind::LinkEvent),
+        (names::SUPERVISION.to_string(), Kind::Supervision),
         (names::sim_step(id), Kind::StepDone),
         (names::STATUS.to_string(), Kind::Status),
     ]
@@ -262,9 +283,12 @@ pub struct Recording {
     pub references: Vec<(u64, Reference)>,
     pub events: Vec<(u64, ControlEvent)>,
     pub link_events: Vec<(u64, LinkEvent)>,
+    pub supervision: Vec<(u64, SupervisionEvent)>,
     pub statuses: Vec<(u64, Status)>,
     /// The file ended without its summary (recorder killed): data up to the last complete chunk.
     pub truncated: bool,
+    /// Each segment: (file, first and last log time); more than one when the recorder restarted.
+    pub segments: Vec<(String, u64, u64, bool)>,
 }
 
 impl Recording {
@@ -275,6 +299,41 @@ impl Recording {
             .ok_or_else(|| anyhow!("the recording has no althold config metadata"))?;
         GraphConfig::from_toml(text).context("config stored in the recording")
     }
+}
+
+/// `path` if it does not exist yet, else the first free `<stem>.<n>.mcap` beside it.
+pub fn next_segment(path: &Path) -> std::path::PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    (1..)
+        .map(|n| path.with_file_name(format!("{stem}.{n}.mcap")))
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| path.to_path_buf())
+}
+
+/// The segments of a run, in order: recording.mcap, recording.1.mcap, recording.2.mcap, …
+pub fn segments(run: &Path) -> Result<Vec<std::path::PathBuf>> {
+    let first = recording_path(run)?;
+    let mut out = vec![first.clone()];
+    if run.is_dir() {
+        let stem = first
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        for n in 1.. {
+            let p = first.with_file_name(format!("{stem}.{n}.mcap"));
+            if !p.exists() {
+                break;
+            }
+            out.push(p);
+        }
+    }
+    Ok(out)
 }
 
 /// Resolves a run directory (or a direct path to an .mcap file) to the recording file.
@@ -363,16 +422,56 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
     Ok(out)
 }
 
-/// Reads a whole recording. A file cut short (no footer) is read up to its last complete record.
+/// Reads a whole recording, every segment in order. A file cut short (no footer) is read up to its
+/// last complete record.
 pub fn read(run: &Path) -> Result<Recording> {
     let mut rec = Recording::default();
-    let mut last_seq: BTreeMap<(String, String), u64> = BTreeMap::new();
-    let scan = scan(run, |m| {
+    // Per (topic, publisher): (samples counted for earlier instances, highest pub_seq + 1 of the
+    // current one). A publisher numbers its samples 0, 1, 2, … and they arrive in order, so a
+    // number that does not go up is a restarted publisher.
+    let mut last_seq: BTreeMap<(String, String), (u64, u64)> = BTreeMap::new();
+    for file in segments(run)? {
+        let (mut first, mut last) = (u64::MAX, 0);
+        let scan = scan_one(&file, &mut rec, &mut last_seq, &mut first, &mut last)?;
+        if rec.meta.is_empty() {
+            rec.meta = scan.meta.clone();
+        }
+        if !scan.recorder_meta.is_empty() {
+            rec.recorder_meta = scan.recorder_meta.clone();
+        }
+        rec.truncated |= scan.truncated;
+        for topic in &scan.topics {
+            rec.counts.entry(topic.clone()).or_default();
+            rec.published.entry(topic.clone()).or_default();
+        }
+        rec.segments
+            .push((file.display().to_string(), first, last, scan.truncated));
+    }
+    for ((topic, _), (earlier, current)) in last_seq {
+        *rec.published.entry(topic).or_default() += earlier + current;
+    }
+    Ok(rec)
+}
+
+fn scan_one(
+    file: &Path,
+    rec: &mut Recording,
+    last_seq: &mut BTreeMap<(String, String), (u64, u64)>,
+    first: &mut u64,
+    last: &mut u64,
+) -> Result<Scan> {
+    scan(file, |m| {
+        *first = (*first).min(m.log_time);
+        *last = (*last).max(m.log_time);
         *rec.counts.entry(m.topic.to_string()).or_default() += 1;
         let info: PublisherInfo = serde_json::from_slice(m.data).context("bad recorded message")?;
         let key = (m.topic.to_string(), info.publisher);
-        let e = last_seq.entry(key).or_default();
-        *e = (*e).max(info.pub_seq + 1);
+        let (earlier, current) = last_seq.entry(key).or_default();
+        if info.pub_seq < *current {
+            *earlier += *current;
+            *current = 0;
+        }
+        *current = (*current).max(info.pub_seq + 1);
         let data = m.data;
         match (
             m.topic.split('/').next(),
@@ -385,20 +484,10 @@ pub fn read(run: &Path) -> Result<Recording> {
             (Some("gnc"), "reference") => rec.references.push(decode(data)?),
             (Some("gnc"), "event") => rec.events.push(decode(data)?),
             (Some("link"), "event") => rec.link_events.push(decode(data)?),
+            (Some("graph"), "supervision") => rec.supervision.push(decode(data)?),
             (Some("graph"), "status") => rec.statuses.push(decode(data)?),
             _ => {}
         }
         Ok(())
-    })?;
-    for topic in &scan.topics {
-        rec.counts.entry(topic.clone()).or_default();
-        rec.published.entry(topic.clone()).or_default();
-    }
-    for ((topic, _), n) in last_seq {
-        *rec.published.entry(topic).or_default() += n;
-    }
-    rec.meta = scan.meta;
-    rec.recorder_meta = scan.recorder_meta;
-    rec.truncated = scan.truncated;
-    Ok(rec)
+    })
 }

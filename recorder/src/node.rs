@@ -14,7 +14,8 @@ use althold_services::names;
 use althold_services::ports::{self, Rx};
 use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
 use althold_services::sample::{
-    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone, state,
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
+    SupervisionEvent, state,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
@@ -37,6 +38,7 @@ struct Subscriptions {
     reference: Rx<Reference>,
     event: Rx<ControlEvent>,
     link_event: Rx<LinkEvent>,
+    supervision: Rx<SupervisionEvent>,
     step: Rx<StepDone>,
     status: Rx<Status>,
 }
@@ -86,8 +88,10 @@ impl Recorder {
             .drain(|st, e| batch.push((5, st, st.sent_ns, mcap_io::encode(&st, &e))))?;
         s.link_event
             .drain(|st, e| batch.push((6, st, e.time_ns, mcap_io::encode(&st, &e))))?;
+        s.supervision
+            .drain(|st, e| batch.push((7, st, e.time_ns, mcap_io::encode(&st, &e))))?;
         s.step
-            .drain(|st, d| batch.push((7, st, d.time_ns, mcap_io::encode(&st, &d))))?;
+            .drain(|st, d| batch.push((8, st, d.time_ns, mcap_io::encode(&st, &d))))?;
         let lockstep = self.lockstep;
         let drone_id = self.drone_id;
         let mut finished = false;
@@ -99,7 +103,7 @@ impl Recorder {
                 finished = true;
             }
             if !lockstep {
-                batch.push((8, st, status.wall_ns, mcap_io::encode(&st, &status)));
+                batch.push((9, st, status.wall_ns, mcap_io::encode(&st, &status)));
             }
         })?;
         for (channel, stamp, publish_time, data) in batch {
@@ -167,6 +171,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .output
         .as_ref()
         .ok_or_else(|| anyhow!("the recorder needs --output FILE.mcap"))?;
+    // A restarted recorder continues into the next segment: recording.1.mcap, recording.2.mcap, …
+    let path = &crate::mcap_io::next_segment(path);
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let options = mcap::WriteOptions::new()
         .compression(None)
@@ -230,7 +236,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .map_err(|e| anyhow!("cannot add channel {topic}: {e}"))?;
         channel_ids.push(ch);
     }
-    debug_assert!(matches!(layout[6].1, Kind::LinkEvent) && matches!(layout[8].1, Kind::Status));
+    debug_assert!(matches!(layout[7].1, Kind::Supervision) && matches!(layout[9].1, Kind::Status));
 
     let node = althold_services::node::create(&cfg.graph.name, Role::Recorder, id)?;
     let subs = Subscriptions {
@@ -241,6 +247,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         reference: ports::open(&node, &names::gnc_reference(id))?.subscriber()?,
         event: ports::open(&node, &names::gnc_event(id))?.subscriber()?,
         link_event: ports::open(&node, &names::link_event(id))?.subscriber()?,
+        supervision: ports::open(&node, names::SUPERVISION)?.subscriber()?,
         step: ports::open(&node, &names::sim_step(id))?.subscriber()?,
         status: ports::open(&node, names::STATUS)?.subscriber()?,
     };
@@ -269,6 +276,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         subs.reference.listener(),
         subs.event.listener(),
         subs.link_event.listener(),
+        subs.supervision.listener(),
         subs.step.listener(),
         subs.status.listener(),
     ];

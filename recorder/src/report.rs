@@ -3,7 +3,9 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use crate::mcap_io::Recording;
-use althold_services::sample::{Measurement, command_flags, controller_id, direction, event_kind};
+use althold_services::sample::{
+    Measurement, Role, command_flags, controller_id, direction, event_kind, supervision_kind,
+};
 use anyhow::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -184,6 +186,11 @@ pub struct Report {
     pub channels: BTreeMap<String, ChannelCount>,
     /// The file ended without its summary: the recorder was killed; data up to the last chunk.
     pub truncated: bool,
+    /// The recording's files (more than one when the recorder was restarted) and the gaps between.
+    pub recording_segments: usize,
+    pub gaps_s: Vec<f64>,
+    /// Failsafe transitions and supervisor actions, in order.
+    pub faults: Vec<EventLine>,
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -338,6 +345,30 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             })
             .collect(),
         truncated: rec.truncated,
+        recording_segments: rec.segments.len(),
+        gaps_s: rec
+            .segments
+            .windows(2)
+            .map(|w| (w[1].1.saturating_sub(w[0].2)) as f64 / 1e9)
+            .collect(),
+        faults: rec
+            .supervision
+            .iter()
+            .map(|(_, e)| EventLine {
+                k: e.k,
+                kind: supervision_kind::name(e.kind).to_string(),
+                what: format!(
+                    "{} {}{}",
+                    Role::from_u32(e.role).map_or("?", Role::name),
+                    supervision_kind::name(e.kind),
+                    if e.kind == supervision_kind::RESTARTED {
+                        format!(" (restart {})", e.count)
+                    } else {
+                        String::new()
+                    }
+                ),
+            })
+            .collect(),
     })
 }
 
@@ -353,6 +384,15 @@ pub fn render(r: &Report) -> String {
         let _ = writeln!(
             s,
             "WARNING: the recording was cut short (recorder killed?): read up to its last complete chunk"
+        );
+    }
+    if r.recording_segments > 1 {
+        let gaps: Vec<String> = r.gaps_s.iter().map(|g| format!("{g:.3} s")).collect();
+        let _ = writeln!(
+            s,
+            "the recorder was restarted: {} segments stitched, gaps {} (samples published in a gap are missing)",
+            r.recording_segments,
+            gaps.join(", ")
         );
     }
     let _ = writeln!(s);
@@ -383,6 +423,21 @@ pub fn render(r: &Report) -> String {
             g.var_phi,
             g.out_of_band
         );
+    }
+    if !r.faults.is_empty() {
+        let _ = writeln!(s, "\nfaults:");
+        for e in &r.faults {
+            let _ = writeln!(
+                s,
+                "  {}{}",
+                if e.k > 0 {
+                    format!("k = {:>6}  ", e.k)
+                } else {
+                    String::new()
+                },
+                e.what
+            );
+        }
     }
     if !r.events.is_empty() {
         let _ = writeln!(s, "\nchanges:");

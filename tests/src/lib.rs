@@ -232,3 +232,14 @@ pub fn python_env(dir: &Path, packages: &[&str]) -> PathBuf {
     std::fs::write(&marker, b"").expect("marker");
     python
 }
+
+/// Writes a graph config file with `toml` into a fresh directory and returns its path.
+pub fn config_file(toml: &str) -> PathBuf {
+    let dir = temp_dir(&unique_name("conf"));
+    let path = dir.join("althold.toml");
+    std::fs::write(&path, toml).expect("write config");
+    path
+}
+
+/// A config in which no process is restarted: a child that dies stops the graph.
+pub const NO_RESTARTS: &str = "[supervision]\nrestart = \"never\"\n";

@@ -61,7 +61,34 @@ fn bad_input_gives_a_clear_error_and_starts_nothing() {
             "[controller.gmvss]\nriccati_max_iter = 2\n",
             "did not converge",
         ),
+        ("[model]\nts_s = 0.0\n", "ts_s"),
+        ("[model]\nsigma2_v = -1.0\n", "variances"),
+        ("[model]\ngamma = [[0.1], [0.2]]\n", "gamma"),
+        ("[supervision]\nrestart = \"sometimes\"\n", "sometimes"),
+        (
+            "[supervision]\nbackoff_ms = 5000\nmax_backoff_ms = 100\n",
+            "backoff_ms",
+        ),
+        ("schedule = [{ at = 10, action = \"jump=1\" }]\n", "jump"),
+        ("schedule = [{ at = 10, action = \"ref=99\" }]\n", "outside"),
+        ("[graph]\nname = \"has space\"\n", "graph name"),
+        ("[graph]\nconnect_timeout_s = 0.0\n", "connect_timeout_s"),
+        (
+            "[controller]\nreference_min_m = 2.0\nreference_max_m = 1.0\n",
+            "reference_min_m",
+        ),
+        ("[controller.openloop]\nu1 = 5.0\n", "u1"),
+        ("[controller.p]\nbumpless_tau_s = -1.0\n", "bumpless_tau_s"),
+        ("[drone]\nat_port = 70000\n", "at_port"),
+        ("[plant]\nnoise = \"yes\"\n", "noise"),
+        (
+            "[link]\ndownlink = \"delay 10ms reorder 10% gap 0\"\n",
+            "gap",
+        ),
+        ("[graph\nseed = 1\n", "line 1"),
+        ("[supervision]\npolicy = { pilot = \"always\" }\n", "pilot"),
     ];
+    assert!(cases.len() >= 20, "{} malformed configs", cases.len());
     for (i, (text, needle)) in cases.iter().enumerate() {
         let path = dir.join(format!("bad{i}.toml"));
         std::fs::write(&path, text).unwrap();

@@ -122,7 +122,9 @@ fn duration_ends_the_run_by_itself() {
 
 #[test]
 fn a_child_that_dies_is_reported_and_the_graph_stopped() {
-    let mut g = Graph::start(Path::new(BIN), "die", &[]);
+    // With restarts off (`supervision.restart = "never"`); restarts are tests/faults.rs.
+    let cfg = althold_tests::config_file(althold_tests::NO_RESTARTS);
+    let mut g = Graph::start(Path::new(BIN), "die", &["--config", cfg.to_str().unwrap()]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),
         "{}",

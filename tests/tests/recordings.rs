@@ -93,7 +93,9 @@ fn python_mcap_reader_agrees_with_what_was_published() {
 /// Issue 6, acceptance 2: `kill -9` of the recorder leaves a file `report` reads, ≤ 1 s lost.
 #[test]
 fn a_killed_recorder_leaves_a_readable_file_losing_at_most_a_second() {
-    let mut g = Graph::start(Path::new(BIN), "k9", &[]);
+    // Restarts off, so the file the killed recorder left is the whole recording.
+    let cfg = althold_tests::config_file(althold_tests::NO_RESTARTS);
+    let mut g = Graph::start(Path::new(BIN), "k9", &["--config", cfg.to_str().unwrap()]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),
         "{}",

@@ -112,7 +112,14 @@ pub struct Host {
     /// Measurements that never arrived (predicted over) and stale or duplicate ones (ignored).
     pub missing: u64,
     pub stale: u64,
+    /// After a restart: samples still to observe before acting.
+    resync: u32,
+    resync_started: bool,
 }
+
+/// Samples a restarted controller watches before it acts: one horizon (Ny = 25), so that its filter
+/// and Δu history hold what the plant really did, not what a dead predecessor intended.
+pub const RESYNC_SAMPLES: u32 = 25;
 
 /// Longest gap (samples) the loss-aware bookkeeping looks back over.
 const LOOKBACK: u64 = 512;
@@ -148,7 +155,29 @@ impl Host {
             rejected: 0,
             missing: 0,
             stale: 0,
+            resync: 0,
+            resync_started: false,
         })
+    }
+
+    /// This controller replaces one that died: before acting it resynchronises from the plant's
+    /// reported applied thrust and a few measurements, so the restart causes no thrust step.
+    pub fn resume(&mut self) {
+        self.resync = RESYNC_SAMPLES;
+    }
+
+    fn noop(&self, m: &Measurement) -> Command {
+        Command {
+            seq: m.seq,
+            meas_time_ns: m.time_ns,
+            u: self.last.u,
+            du: 0.0,
+            y_r_m: self.y_r,
+            controller: wire_id(self.bank.active()),
+            drone_id: self.drone_id,
+            flags: althold_services::sample::command_flags::NOOP,
+            _reserved: 0,
+        }
     }
 
     pub fn active(&self) -> Kind {
@@ -307,17 +336,34 @@ impl Host {
         let k = m.seq;
         if self.last_seq.is_some_and(|last| k <= last) {
             self.stale += 1;
-            return Command {
-                seq: k,
-                meas_time_ns: m.time_ns,
-                u: self.last.u,
+            return self.noop(m);
+        }
+        if self.resync > 0 {
+            if m.applied_cmd_seq == althold_services::sample::NO_COMMAND || !m.y_m.is_finite() {
+                return self.noop(m);
+            }
+            if self.resync_started {
+                self.bank.observe(m.y_m, m.applied_u);
+            } else {
+                self.bank.resync_start(m.y_m, m.applied_u);
+                self.resync_started = true;
+            }
+            self.resync -= 1;
+            self.last = ControlOutput {
+                u: m.applied_u,
                 du: 0.0,
-                y_r_m: self.y_r,
-                controller: wire_id(self.bank.active()),
-                drone_id: self.drone_id,
-                flags: althold_services::sample::command_flags::NOOP,
-                _reserved: 0,
             };
+            self.last_seq = Some(k);
+            self.newest_applied = Some(m.applied_cmd_seq);
+            if self.resync == 0 {
+                self.bank.resume_control();
+                tracing::info!(
+                    k,
+                    u = m.applied_u,
+                    "resynchronised after a restart: taking over"
+                );
+            }
+            return self.noop(m);
         }
         if self.loss_aware {
             self.catch_up(m);
@@ -525,6 +571,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let mut host = Host::new(cfg)?;
+    if args.restarted {
+        host.resume();
+    }
     let node = althold_services::node::create(&cfg.graph.name, Role::Controller, id)?;
     let delivery = Delivery::for_mode(args.lockstep);
     let meas_rx = ports::open::<Measurement>(&node, &names::gnc_measurement(id))?.subscriber()?;

@@ -41,6 +41,8 @@ pub struct ProcessHealth {
     pub healthy: bool,
     pub processed: u64,
     pub rejected: u64,
+    /// Times the supervisor restarted this process.
+    pub restarts: u32,
 }
 
 #[derive(Debug, Serialize)]
@@ -96,6 +98,17 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
             break;
         }
     }
+    let supervisor = althold_services::control::SupervisorClient::new(&node, names::SUPERVISOR)
+        .and_then(|c| {
+            c.call(
+                althold_services::control::SupervisorRequest::default(),
+                Duration::from_millis(500),
+            )
+        })
+        .ok();
+    // Only the live process of each role: a restarted one leaves its predecessor's last beat.
+    let live_pid = |role: u32| supervisor.map(|r| r.pids[role as usize % 8]);
+    latest.retain(|(role, _, pid), _| live_pid(*role).is_none_or(|p| p == 0 || p == *pid));
     let now = althold_services::clock::monotonic_ns();
     let processes: Vec<ProcessHealth> = latest
         .values()
@@ -112,6 +125,7 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
                 healthy: age_ms < 1000.0 && matches!(s.state, state::READY | state::RUNNING),
                 processed: s.processed,
                 rejected: s.rejected,
+                restarts: supervisor.map_or(0, |r| r.restarts[s.role as usize % 8]),
             }
         })
         .collect();
@@ -180,14 +194,15 @@ pub fn render_status(s: &StatusReport) -> String {
     for p in &s.processes {
         let _ = writeln!(
             out,
-            "  {:<10} pid {:>7}  {:<8} {:>7.0} ms ago  {}  processed {} rejected {}",
+            "  {:<10} pid {:>7}  {:<8} {:>7.0} ms ago  {}  processed {} rejected {} restarts {}",
             p.role,
             p.pid,
             p.state,
             p.last_heartbeat_ms,
             if p.healthy { "ok   " } else { "STALE" },
             p.processed,
-            p.rejected
+            p.rejected,
+            p.restarts
         );
     }
     out

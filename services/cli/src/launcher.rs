@@ -7,10 +7,12 @@
 //! (so a terminal Ctrl-C reaches only the launcher, which orders the shutdown) and get SIGTERM from
 //! the kernel if the launcher itself dies (PR_SET_PDEATHSIG).
 
-use althold_services::config::GraphConfig;
+use althold_services::config::{GraphConfig, RestartPolicy};
+use althold_services::control::{self, SupervisorResponse, SupervisorServer};
 use althold_services::names;
 use althold_services::ports;
 use althold_services::sample::{Role, Status, state};
+use althold_services::sample::{SupervisionEvent, supervision_kind};
 use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use std::io::{BufRead, BufReader};
@@ -34,6 +36,16 @@ struct Proc {
     child: Child,
     status: Option<ExitStatus>,
     asked_to_stop: bool,
+    /// The arguments it was started with (to start it again).
+    args: Vec<String>,
+    restarts: u32,
+    hung_kills: u32,
+    /// When a dead process is due to be started again.
+    restart_at: Option<Instant>,
+    /// Its last heartbeat, and the plant's sample count in it.
+    last_beat: Option<Instant>,
+    last_processed: u64,
+    started: Instant,
 }
 
 impl Proc {
@@ -117,7 +129,36 @@ fn spawn(role: Role, args: &[String]) -> Result<Proc> {
         child,
         status: None,
         asked_to_stop: false,
+        args: args.to_vec(),
+        restarts: 0,
+        hung_kills: 0,
+        restart_at: None,
+        last_beat: None,
+        last_processed: 0,
+        started: Instant::now(),
     })
+}
+
+fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: i32) {
+    let now = althold_services::clock::monotonic_ns();
+    let _ = tx.send(
+        &SupervisionEvent {
+            time_ns: now,
+            k: 0,
+            kind,
+            role: p.role as u32,
+            pid: p.child.id(),
+            count: p.restarts,
+            code,
+            drone_id: 0,
+        },
+        now,
+    );
+}
+
+fn exit_code(s: &ExitStatus) -> i32 {
+    use std::os::unix::process::ExitStatusExt;
+    s.code().unwrap_or_else(|| -s.signal().unwrap_or(0))
 }
 
 /// Why the run ended.
@@ -199,6 +240,9 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
 
     let node = althold_services::node::create(&graph, Role::Launcher, id)?;
     let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
+    let events_tx = ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
+        .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
+    let supervisor = SupervisorServer::new(&node, names::SUPERVISOR)?;
 
     let mut common = vec!["--config".to_string(), path_arg(&config_path)];
     if opts.lockstep {
@@ -250,6 +294,12 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {
+            if let Some(p) = procs.iter_mut().find(|p| p.child.id() == s.pid) {
+                p.last_beat = Some(Instant::now());
+                if s.role == drone_side as u32 {
+                    p.last_processed = s.processed;
+                }
+            }
             if s.role == drone_side as u32 && s.state == state::RUNNING {
                 if running_since.is_none() {
                     running_since = Some(Instant::now());
@@ -275,15 +325,43 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
                 && s.success()
                 && matches!(p.role, Role::Plant | Role::Gateway | Role::Recorder)
         };
+        let sv = &cfg.supervision;
         let mut died = None;
         let mut finished = false;
+        let now = Instant::now();
         for p in procs.iter_mut() {
-            if let Some(s) = p.poll() {
-                if finishing(p, s) {
-                    finished = true;
-                } else if died.is_none() {
-                    died = Some((p.role, s));
-                }
+            if p.restart_at.is_some() {
+                continue;
+            }
+            let Some(s) = p.poll() else { continue };
+            if finishing(p, s) {
+                finished = true;
+                continue;
+            }
+            let may_restart = !opts.lockstep
+                && match sv.policy_of(p.role.name()) {
+                    RestartPolicy::Always => true,
+                    RestartPolicy::OnFailure => !s.success(),
+                    RestartPolicy::Never => false,
+                };
+            supervise_event(&events_tx, supervision_kind::DIED, p, exit_code(&s));
+            if !may_restart {
+                died.get_or_insert((p.role, s));
+            } else if p.restarts >= sv.max_restarts {
+                supervise_event(&events_tx, supervision_kind::GAVE_UP, p, exit_code(&s));
+                tracing::error!(
+                    "the {} process died {} times: giving up",
+                    p.role.name(),
+                    p.restarts + 1
+                );
+                died.get_or_insert((p.role, s));
+            } else {
+                let backoff = (sv.backoff_ms << p.restarts.min(16)).min(sv.max_backoff_ms);
+                tracing::warn!(
+                    "the {} process died ({s}); restarting it in {backoff} ms",
+                    p.role.name()
+                );
+                p.restart_at = Some(now + Duration::from_millis(backoff));
             }
         }
         if let Some((role, s)) = died {
@@ -292,6 +370,83 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         if finished {
             break End::Finished;
         }
+        // Restarts that are due.
+        let plant_k = procs
+            .iter()
+            .find(|p| p.role == drone_side)
+            .map(|p| (p.last_processed, p.last_beat));
+        for p in procs.iter_mut() {
+            if p.restart_at.is_none_or(|t| t > now) {
+                continue;
+            }
+            let mut args = p.args.clone();
+            args.retain(|a| a != "--restarted");
+            args.push("--restarted".into());
+            if p.role == Role::Plant {
+                // Continue the sample numbering past what the plant reached (it beat every
+                // 200 ms; count the periods since), so the controller takes the new samples.
+                let (k, beat) = plant_k.unwrap_or((0, None));
+                let since = beat.map_or(0.0, |b| b.elapsed().as_secs_f64());
+                let start = k + (since / cfg.model.ts_s).ceil() as u64 + 2;
+                if let Some(i) = args.iter().position(|a| a == "--start-seq") {
+                    args.drain(i..i + 2);
+                }
+                args.extend(["--start-seq".into(), start.to_string()]);
+            }
+            match spawn(p.role, &args) {
+                Ok(mut fresh) => {
+                    fresh.restarts = p.restarts + 1;
+                    fresh.hung_kills = p.hung_kills;
+                    fresh.args = p.args.clone();
+                    *p = fresh;
+                    supervise_event(&events_tx, supervision_kind::RESTARTED, p, 0);
+                    tracing::warn!(
+                        "restarted the {} process (pid {}, restart {})",
+                        p.role.name(),
+                        p.child.id(),
+                        p.restarts
+                    );
+                }
+                Err(e) => {
+                    tracing::error!("cannot restart the {} process: {e:#}", p.role.name());
+                    p.restart_at = Some(now + Duration::from_millis(sv.max_backoff_ms));
+                }
+            }
+        }
+        // Hung processes: alive, but no heartbeat for too long (a stopped or spinning process).
+        if !opts.lockstep && sv.hung_after_beats > 0 {
+            let limit = althold_services::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
+            for p in procs.iter_mut() {
+                let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
+                let grace = p.started.elapsed()
+                    > limit + Duration::from_secs(cfg.graph.connect_timeout_s as u64);
+                if p.restart_at.is_none()
+                    && p.poll().is_none()
+                    && quiet > limit
+                    && (p.last_beat.is_some() || grace)
+                {
+                    tracing::warn!(
+                        "the {} process sent no heartbeat for {:?}: killing it",
+                        p.role.name(),
+                        quiet
+                    );
+                    p.hung_kills += 1;
+                    supervise_event(&events_tx, supervision_kind::HUNG, p, 0);
+                    p.signal(libc::SIGKILL);
+                    p.last_beat = None;
+                }
+            }
+        }
+        let _ = supervisor.drain(|request| {
+            let mut r = SupervisorResponse::default();
+            for p in procs.iter() {
+                let i = p.role as usize % 8;
+                r.restarts[i] = p.restarts;
+                r.hung_kills[i] = p.hung_kills;
+                r.pids[i] = p.child.id();
+            }
+            control::answer(request, r);
+        });
     };
 
     bar.finish_and_clear();
@@ -321,6 +476,8 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         }
     }
     drop(status_rx);
+    drop(events_tx);
+    drop(supervisor);
     drop(node);
     match althold_services::node::remove_graph_resources(&graph) {
         Ok(true) => {}

@@ -355,6 +355,12 @@ struct NodeCmd {
     /// loadgen (bench recorder): samples per second on every channel
     #[arg(long)]
     rate: Option<f64>,
+    /// Set by the supervisor when this process replaces one that died
+    #[arg(long)]
+    restarted: bool,
+    /// Plant, when restarted: the sample index to continue from
+    #[arg(long)]
+    start_seq: Option<u64>,
 }
 
 fn load_config(path: Option<&PathBuf>) -> Result<GraphConfig> {
@@ -372,10 +378,13 @@ fn init_logging(child: bool) {
         Ok("error") => tracing::Level::ERROR,
         _ => tracing::Level::INFO,
     };
+    use std::io::IsTerminal;
     let builder = tracing_subscriber::fmt()
         .with_max_level(level)
         .with_writer(std::io::stderr)
-        .with_target(false);
+        .with_target(false)
+        // Colours for a terminal only: a log file or a pipe gets plain text.
+        .with_ansi(std::io::stderr().is_terminal());
     // Children's lines get the launcher's prefix and time is the launcher's business.
     if child {
         builder.without_time().with_ansi(false).init();
@@ -763,6 +772,8 @@ fn node(a: NodeCmd) -> Result<i32> {
             steps: a.steps,
             wait_for: Vec::new(),
             output: None,
+            restarted: false,
+            start_seq: None,
         };
         althold::bench::loadgen(&args, a.rate.unwrap_or(10_000.0))?;
         return Ok(0);
@@ -783,6 +794,8 @@ fn node(a: NodeCmd) -> Result<i32> {
         steps: a.steps,
         wait_for,
         output: a.output,
+        restarted: a.restarted,
+        start_seq: a.start_seq,
     };
     match role {
         Role::Plant => althold_plant_sim::node::run(&args)?,

@@ -5,7 +5,7 @@
 
 use althold_controller_node::Host;
 use althold_link::impair::{Impairment, derive_seed};
-use althold_plant_sim::{CommandHold, Plant};
+use althold_plant_sim::{CommandHold, Failsafe, Plant};
 use althold_services::config::GraphConfig;
 use althold_services::sample::{Command, Measurement, command_flags};
 use anyhow::Result;
@@ -29,10 +29,21 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
     let mut up: Impairment<Command> =
         Impairment::new(cfg.link.uplink_spec()?, derive_seed(cfg.graph.seed, 1));
     let mut hold = CommandHold::default();
+    let sv = &cfg.supervision;
+    let mut failsafe = Failsafe::new(
+        sv.failsafe_hold_samples,
+        sv.failsafe_land_after_s,
+        cfg.model.ts_s,
+    );
+    let mut applied_before = 0;
     let mut run = SimRun::default();
     for k in 0..steps {
         let t = k * ts;
         if k > 0 {
+            // The plant process's order: the failsafe looks at the commands of the last period.
+            let _ = failsafe.tick(hold.applied > applied_before);
+            applied_before = hold.applied;
+            plant.failsafe(failsafe.mode());
             plant.advance();
         }
         let m = plant.measurement(k, t, id);

@@ -16,8 +16,62 @@ pub struct GraphConfig {
     pub controller: ControllerConfig,
     /// The real AR.Drone 2.0 (or emulator) the gateway flies; used only with `up --drone`.
     pub drone: DroneConfig,
+    /// Restarts, hang detection and the drone side's failsafe.
+    pub supervision: SupervisionConfig,
     /// Actions at given samples, e.g. `{ at = 1500, action = "switch=p" }` (also `up --at`).
     pub schedule: Vec<ScheduledAction>,
+}
+
+/// When `up` restarts a process that died (real time only: a lockstep run with a restarted process
+/// would not be reproducible, so lockstep stops and reports instead).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Always,
+    OnFailure,
+    Never,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupervisionConfig {
+    pub restart: RestartPolicy,
+    /// Per process, overriding `restart`: e.g. `{ recorder = "always", plant = "never" }`.
+    pub policy: std::collections::BTreeMap<String, RestartPolicy>,
+    /// Delay before the first restart of a process; doubles with each restart up to the max.
+    pub backoff_ms: u64,
+    pub max_backoff_ms: u64,
+    /// Restarts per process per run before `up` gives up and stops the graph.
+    pub max_restarts: u32,
+    /// Heartbeat periods (200 ms) without a heartbeat after which a process counts as hung and is
+    /// killed and restarted; 0 disables.
+    pub hung_after_beats: u32,
+    /// Drone side: samples without a new command during which the last command is held...
+    pub failsafe_hold_samples: u32,
+    /// ... then it hovers (gaz 0), and lands after this long without commands (as the AR.Drone).
+    pub failsafe_land_after_s: f64,
+}
+
+impl SupervisionConfig {
+    /// The policy of the process named `role`.
+    pub fn policy_of(&self, role: &str) -> RestartPolicy {
+        self.policy.get(role).copied().unwrap_or(self.restart)
+    }
+}
+
+impl Default for SupervisionConfig {
+    fn default() -> Self {
+        Self {
+            restart: RestartPolicy::OnFailure,
+            policy: std::collections::BTreeMap::new(),
+            backoff_ms: 50,
+            max_backoff_ms: 2000,
+            max_restarts: 10,
+            hung_after_beats: 10,
+            failsafe_hold_samples: 10,
+            failsafe_land_after_s: 2.0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -489,6 +543,23 @@ impl GraphConfig {
         if !(c.p.bumpless_tau_s.is_finite() && c.p.bumpless_tau_s >= 0.0) {
             bail!("controller.p.bumpless_tau_s must be >= 0");
         }
+        let sv = &self.supervision;
+        for role in sv.policy.keys() {
+            if !["plant", "link", "controller", "recorder", "gateway"].contains(&role.as_str()) {
+                bail!(
+                    "supervision.policy: {role:?} is not a process (plant, link, controller, recorder, gateway)"
+                );
+            }
+        }
+        if sv.backoff_ms > 60_000
+            || sv.max_backoff_ms > 600_000
+            || sv.backoff_ms > sv.max_backoff_ms
+        {
+            bail!("supervision.backoff_ms must be <= max_backoff_ms <= 600000");
+        }
+        if !(sv.failsafe_land_after_s.is_finite() && sv.failsafe_land_after_s > 0.0) {
+            bail!("supervision.failsafe_land_after_s must be > 0");
+        }
         for a in &self.schedule {
             match Action::parse(&a.action).with_context(|| format!("schedule entry at {}", a.at))? {
                 Action::Reference(v) if !(c.reference_min_m..=c.reference_max_m).contains(&v) => {
@@ -577,6 +648,17 @@ bumpless_tau_s = 2.0      # switching to P: a bias starting at the thrust gap de
 u0 = 0.0                  # thrust before the step
 u1 = 0.2                  # thrust from measurement step_at on
 step_at = 20
+
+# Real time: what `up` does when a process dies or hangs, and the drone side's failsafe.
+[supervision]
+restart = "on-failure"    # always | on-failure | never
+policy = {}               # per process, e.g. { recorder = "always", plant = "never" }
+backoff_ms = 50           # first restart delay; doubles per restart up to max_backoff_ms
+max_backoff_ms = 2000
+max_restarts = 10         # per process; then the graph is stopped
+hung_after_beats = 10     # heartbeats (200 ms each) missed before a process is killed and restarted; 0 = off
+failsafe_hold_samples = 10 # commands stop: hold the last one this many samples, then hover (gaz 0)...
+failsafe_land_after_s = 2.0 # ...and land after this long without commands, like the AR.Drone
 
 # A real AR.Drone 2.0 (or `althold emulate-drone`), flown by the gateway with `up --drone HOST`.
 [drone]

@@ -267,6 +267,27 @@ impl Answer for DroneResponse {
 pub type DroneServer = Server<DroneRequest, DroneResponse>;
 pub type DroneClient = Client<DroneRequest, DroneResponse>;
 
+/// The supervisor's view: restarts and pids per role (indexed by `Role as usize`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("althold::SupervisorRequest")]
+pub struct SupervisorRequest {
+    pub op: u32,
+    pub _reserved: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("althold::SupervisorResponse")]
+pub struct SupervisorResponse {
+    pub restarts: [u32; 8],
+    pub pids: [u32; 8],
+    pub hung_kills: [u32; 8],
+}
+
+pub type SupervisorServer = Server<SupervisorRequest, SupervisorResponse>;
+pub type SupervisorClient = Client<SupervisorRequest, SupervisorResponse>;
+
 /// Responses that carry an ok flag and a message.
 pub trait Answer: Copy {
     fn with_message(self, ok: bool, text: &str) -> Self;

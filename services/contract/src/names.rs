@@ -49,3 +49,9 @@ pub fn link_event(id: u32) -> String {
 pub fn drone_control(id: u32) -> String {
     format!("drone/{id}/control")
 }
+
+/// Faults and recoveries (failsafe transitions, restarts): plant/gateway and launcher → recorder.
+pub const SUPERVISION: &str = "graph/supervision";
+
+/// The launcher's supervisor (request-response): restarts per process, for `althold status`.
+pub const SUPERVISOR: &str = "graph/supervisor";

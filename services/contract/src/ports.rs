@@ -63,7 +63,7 @@ pub fn open<T: Debug + ZeroCopySend + Copy + 'static>(
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
-    let max_publishers = if name == crate::names::STATUS {
+    let max_publishers = if name == crate::names::STATUS || name == crate::names::SUPERVISION {
         STATUS_MAX_PUBLISHERS
     } else {
         MAX_PUBLISHERS

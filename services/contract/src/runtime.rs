@@ -28,6 +28,10 @@ pub struct NodeArgs {
     pub wait_for: Vec<Role>,
     /// Recorder: the MCAP file to write.
     pub output: Option<PathBuf>,
+    /// This process replaces one that died (the supervisor restarted it).
+    pub restarted: bool,
+    /// Plant, when restarted: the sample index to continue from.
+    pub start_seq: Option<u64>,
 }
 
 /// Publishes this process's [`Status`] on the graph's status service.

@@ -145,6 +145,58 @@ pub struct ControlEvent {
     pub y_r_m: f64,
 }
 
+/// What a [`SupervisionEvent`] records.
+pub mod supervision_kind {
+    /// The drone side's failsafe: commands stopped, holding the last one.
+    pub const FAILSAFE_HOLD: u32 = 1;
+    /// Still no command: hovering (gaz 0).
+    pub const FAILSAFE_HOVER: u32 = 2;
+    /// No command for `failsafe_land_after_s`: landing.
+    pub const FAILSAFE_LAND: u32 = 3;
+    /// Commands are back.
+    pub const FAILSAFE_RESUME: u32 = 4;
+    /// A process died (`code` = its exit status, or −signal).
+    pub const DIED: u32 = 10;
+    /// A process was restarted (`count` = its restarts so far).
+    pub const RESTARTED: u32 = 11;
+    /// A process stopped beating and was killed.
+    pub const HUNG: u32 = 12;
+    /// A process died too often: the graph was stopped.
+    pub const GAVE_UP: u32 = 13;
+
+    pub fn name(kind: u32) -> &'static str {
+        match kind {
+            FAILSAFE_HOLD => "failsafe hold",
+            FAILSAFE_HOVER => "failsafe hover",
+            FAILSAFE_LAND => "failsafe land",
+            FAILSAFE_RESUME => "failsafe resume",
+            DIED => "died",
+            RESTARTED => "restarted",
+            HUNG => "hung, killed",
+            GAVE_UP => "gave up",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Faults and what was done about them: the drone side's failsafe, the supervisor's restarts.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::SupervisionEvent")]
+pub struct SupervisionEvent {
+    /// Monotonic time (real time) when it happened.
+    pub time_ns: u64,
+    /// The plant sample it happened at (failsafe), or 0.
+    pub k: u64,
+    pub kind: u32,
+    /// [`Role`] of the process concerned.
+    pub role: u32,
+    pub pid: u32,
+    pub count: u32,
+    pub code: i32,
+    pub drone_id: u32,
+}
+
 /// Which link direction a [`LinkEvent`] is about.
 pub mod direction {
     pub const UPLINK: u32 = 1;

@@ -1,0 +1,359 @@
+//! Fault injection on the real graph in real time: SIGKILL and SIGSTOP of each process, a kill -9
+//! of everything, and a flood of malformed control requests. Timing is printed, not asserted
+//! tightly (the bounds only catch a supervisor that does not act).
+
+use althold_services::control::{
+    Answer, ControlClient, ControlRequest, LinkClient, LinkRequest, SpecText, link_op, op,
+};
+use althold_services::sample::{Role, supervision_kind};
+use althold_tests::{Graph, processes_with, shm_leftovers};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+fn pid_of(g: &Graph, role: &str) -> u32 {
+    let needle = format!("node {role} --config {}", g.run_dir().display());
+    let pids = processes_with(&needle);
+    assert_eq!(pids.len(), 1, "{role}: {pids:?}");
+    pids[0]
+}
+
+fn kill(pid: u32, sig: i32) {
+    // SAFETY: processes of this test's own graph.
+    unsafe { libc::kill(pid as i32, sig) };
+}
+
+/// Seconds between the launcher's "died" and "restarted" lines for `role`.
+fn restart_latency(log: &str, role: &str) -> Option<f64> {
+    let time = |line: &str| -> Option<f64> {
+        let ts = line.split_whitespace().next()?;
+        let t = ts.split('T').nth(1)?.trim_end_matches('Z');
+        let mut parts = t.split(':');
+        let (h, m, s): (f64, f64, f64) = (
+            parts.next()?.parse().ok()?,
+            parts.next()?.parse().ok()?,
+            parts.next()?.parse().ok()?,
+        );
+        Some(h * 3600.0 + m * 60.0 + s)
+    };
+    let died = log
+        .lines()
+        .find(|l| l.contains(&format!("the {role} process died")))?;
+    let back = log
+        .lines()
+        .find(|l| l.contains(&format!("restarted the {role} process")))?;
+    Some(time(back)? - time(died)?)
+}
+
+/// A graph already hovering at its 1 m reference: the faults are injected into a settled flight,
+/// not into the take-off transient (which alone swings ±0.1 m for tens of seconds).
+fn hovering(tag: &str) -> Graph {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("cfg"));
+    let cfg = dir.join("hover.toml");
+    std::fs::write(&cfg, "[plant]\ny0_m = 1.0\n").unwrap();
+    Graph::start(Path::new(BIN), tag, &["--config", cfg.to_str().unwrap()])
+}
+
+fn settle(g: &Graph) {
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(5));
+}
+
+fn stop(mut g: Graph) -> (Graph, althold_recorder::mcap_io::Recording) {
+    g.signal(libc::SIGINT);
+    let status = g.wait(Duration::from_secs(20)).expect("up did not stop");
+    assert!(status.success(), "{}", g.log());
+    assert!(g.children().is_empty(), "orphans");
+    assert!(
+        shm_leftovers(&g.name).is_empty(),
+        "{:?}",
+        shm_leftovers(&g.name)
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    (g, rec)
+}
+
+fn kill_and_recover(role: &str, must_hold_band: bool) {
+    let g = hovering(&format!("f{}", &role[..2]));
+    settle(&g);
+    let victim = pid_of(&g, role);
+    kill(victim, libc::SIGKILL);
+    std::thread::sleep(Duration::from_secs(4));
+    let fresh = pid_of(&g, role);
+    assert_ne!(fresh, victim, "a new {role} process");
+    let log = g.log();
+    let latency = restart_latency(&log, role).unwrap_or_else(|| panic!("no restart in:\n{log}"));
+    println!("{role}: SIGKILL -> restarted in {:.0} ms", latency * 1e3);
+    assert!(latency < 5.0, "{latency} s");
+    let (_g, rec) = stop(g);
+    let kinds: Vec<u32> = rec.supervision.iter().map(|(_, e)| e.kind).collect();
+    assert!(kinds.contains(&supervision_kind::RESTARTED), "{kinds:?}");
+    let mut meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+    meas.sort_by_key(|m| m.seq);
+    let last = meas.last().unwrap().seq;
+    assert!(meas.len() > 120, "the loop ran on after the kill");
+    if must_hold_band {
+        // Every plant sample from 1 s on (so across the kill and the restart) inside ±0.2 m.
+        let worst = meas
+            .iter()
+            .filter(|m| m.seq >= 15)
+            .map(|m| (m.y_m - 1.0).abs())
+            .fold(0.0, f64::max);
+        println!("{role}: worst |y - 1| across the restart: {worst:.3} m (last k {last})");
+        assert!(worst <= 0.2, "{role} restart left the band: {worst}");
+    }
+}
+
+#[test]
+fn sigkill_of_the_controller_is_survived_inside_the_band() {
+    kill_and_recover("controller", true);
+}
+
+#[test]
+fn sigkill_of_the_link_is_survived_inside_the_band() {
+    kill_and_recover("link", true);
+}
+
+#[test]
+fn sigkill_of_the_plant_restarts_it_and_the_loop_resumes() {
+    kill_and_recover("plant", false);
+}
+
+#[test]
+fn sigkill_of_the_recorder_continues_into_a_new_segment() {
+    let g = hovering("frec");
+    settle(&g);
+    kill(pid_of(&g, "recorder"), libc::SIGKILL);
+    std::thread::sleep(Duration::from_secs(3));
+    let (g, rec) = stop(g);
+    assert_eq!(rec.segments.len(), 2, "{:?}", rec.segments);
+    let (code, out, _) = {
+        let o = althold_tests::run(Path::new(BIN), &["report", g.run_dir().to_str().unwrap()]);
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+            (),
+        )
+    };
+    assert_eq!(code, Some(0));
+    assert!(
+        out.contains("2 segments stitched") && out.contains("gaps"),
+        "{out}"
+    );
+}
+
+/// Acceptance 2: the controller stopped for 3 s: failsafe hold, then hover; the supervisor finds
+/// it hung, kills and restarts it; the loop recovers. All of it is in the recording.
+#[test]
+fn sigstop_of_the_controller_gives_failsafe_hover_then_recovery() {
+    let g = hovering("fstop");
+    settle(&g);
+    let pid = pid_of(&g, "controller");
+    kill(pid, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(3));
+    kill(pid, libc::SIGCONT);
+    std::thread::sleep(Duration::from_secs(4));
+    let (_g, rec) = stop(g);
+    let kinds: Vec<(u32, u32)> = rec
+        .supervision
+        .iter()
+        .map(|(_, e)| (e.kind, e.role))
+        .collect();
+    println!("events: {kinds:?}");
+    let has = |k: u32| kinds.iter().any(|(kind, _)| *kind == k);
+    assert!(has(supervision_kind::FAILSAFE_HOLD), "{kinds:?}");
+    assert!(has(supervision_kind::FAILSAFE_HOVER), "{kinds:?}");
+    assert!(
+        has(supervision_kind::HUNG) && has(supervision_kind::RESTARTED),
+        "{kinds:?}"
+    );
+    assert!(has(supervision_kind::FAILSAFE_RESUME), "{kinds:?}");
+    let resumed_at = rec
+        .supervision
+        .iter()
+        .filter(|(_, e)| e.kind == supervision_kind::FAILSAFE_RESUME)
+        .map(|(_, e)| e.k)
+        .max()
+        .unwrap();
+    let after = rec
+        .gnc_commands
+        .iter()
+        .filter(|(_, c)| c.seq > resumed_at && c.flags == 0)
+        .count();
+    assert!(
+        after > 20,
+        "commands flow again after the recovery: {after}"
+    );
+    let _ = Role::Controller;
+}
+
+/// Acceptance 3: kill -9 of the launcher and every child, then `up` again: no manual step.
+#[test]
+fn kill_9_of_everything_then_up_starts_cleanly() {
+    let name = althold_tests::unique_name("k9all");
+    let g = Graph::start_named(Path::new(BIN), &name, &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    let mut all = g.children();
+    all.push(g.child.as_ref().unwrap().id());
+    for pid in &all {
+        kill(*pid, libc::SIGKILL);
+    }
+    let start = Instant::now();
+    while all.iter().any(|p| {
+        Path::new(&format!("/proc/{p}")).exists()
+            && !processes_with(&g.run_dir().display().to_string()).is_empty()
+    }) {
+        assert!(start.elapsed() < Duration::from_secs(10));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        !shm_leftovers(&name).is_empty(),
+        "a kill -9 leaves iceoryx2 resources behind…"
+    );
+    drop(g);
+    // … which the next `up` of the same graph cleans up by itself.
+    let mut again = Graph::start_named(Path::new(BIN), &name, &["--duration", "2s"]);
+    let status = again
+        .wait(Duration::from_secs(40))
+        .expect("second up did not finish");
+    assert!(status.success(), "{}", again.log());
+    assert!(again.children().is_empty());
+    assert!(
+        shm_leftovers(&name).is_empty(),
+        "{:?}",
+        shm_leftovers(&name)
+    );
+}
+
+/// Acceptance 4 (control plane): 1000 malformed requests, each refused with a reason; the graph
+/// keeps running.
+#[test]
+fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
+    let g = Graph::start(Path::new(BIN), "fmal", &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let node = althold_services::node::create(&g.name, Role::Tool, 0).unwrap();
+    let ctl = ControlClient::new(&node, &althold_services::names::gnc_control(0)).unwrap();
+    let link = LinkClient::new(&node, &althold_services::names::link_control(0)).unwrap();
+    let mut x: u64 = 12345;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let t0 = Instant::now();
+    for i in 0..1000 {
+        let r = next();
+        if i % 4 == 3 {
+            // Link: garbage specs (random words and bytes) or unknown ops.
+            let junk: Vec<u8> = (0..(r % 60) as usize)
+                .map(|j| (r.rotate_left(j as u32) % 94 + 33) as u8)
+                .collect();
+            let text = format!("delay {}ms {}", r % 7, String::from_utf8_lossy(&junk));
+            let mut req = LinkRequest {
+                op: if r % 5 == 0 { 99 } else { link_op::SET },
+                set_uplink: 1,
+                ..Default::default()
+            };
+            req.uplink = SpecText::new(&text).unwrap_or_default();
+            req.uplink.len = req.uplink.len.max(1);
+            let resp = link.call(req, Duration::from_secs(3)).unwrap();
+            if resp.is_ok() {
+                // A random spec can be valid by chance: put the link back.
+                let mut back = LinkRequest {
+                    op: link_op::RESET,
+                    ..Default::default()
+                };
+                back.set_uplink = 0;
+                assert!(link.call(back, Duration::from_secs(3)).unwrap().is_ok());
+            } else {
+                assert!(!resp.message().is_empty());
+            }
+            continue;
+        }
+        let bad = [f64::NAN, f64::INFINITY, -1.0, 1e300, -0.5, 99.0][(r % 6) as usize];
+        let req = match r % 5 {
+            0 => ControlRequest {
+                op: 1000 + (r % 50) as u32,
+                ..Default::default()
+            },
+            1 => ControlRequest {
+                op: op::SWITCH,
+                controller: 7 + (r % 90) as u32,
+                ..Default::default()
+            },
+            2 => ControlRequest {
+                op: op::TUNE,
+                ny: 0,
+                lambda: 5.0,
+                ..Default::default()
+            },
+            3 => ControlRequest {
+                op: op::TUNE,
+                ny: 25,
+                lambda: if bad.is_finite() && bad >= 0.0 {
+                    f64::NAN
+                } else {
+                    bad
+                },
+                ..Default::default()
+            },
+            _ => ControlRequest {
+                op: op::REFERENCE,
+                y_r_m: bad,
+                ..Default::default()
+            },
+        };
+        let resp = ctl.call(req, Duration::from_secs(3)).unwrap();
+        assert!(
+            !resp.is_ok(),
+            "request {req:?} must be refused, got {}",
+            resp.message()
+        );
+        assert!(!resp.message().is_empty());
+    }
+    println!("1000 malformed requests answered in {:?}", t0.elapsed());
+    let s = ctl
+        .call(
+            ControlRequest {
+                op: op::STATUS,
+                ..Default::default()
+            },
+            Duration::from_secs(3),
+        )
+        .unwrap();
+    assert!(s.is_ok());
+    assert_eq!(
+        (s.ny, s.lambda, s.y_r_m, s.switches),
+        (25, 5.0, 1.0, 0),
+        "nothing changed"
+    );
+    let processed = s.processed;
+    std::thread::sleep(Duration::from_millis(700));
+    let s2 = ctl
+        .call(
+            ControlRequest {
+                op: op::STATUS,
+                ..Default::default()
+            },
+            Duration::from_secs(3),
+        )
+        .unwrap();
+    assert!(s2.processed > processed, "the loop keeps running");
+    drop((ctl, link, node));
+    let _ = stop(g);
+}
