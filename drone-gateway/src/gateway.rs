@@ -15,7 +15,7 @@ use althold_services::control::{self, Answer, DroneResponse, DroneServer, drone_
 use althold_services::names;
 use althold_services::ports::{self, Delivery};
 use althold_services::runtime::{
-    HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, wait_for_roles, ws_err,
+    HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
 };
 use althold_services::sample::{
     Command, Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
@@ -272,186 +272,166 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     timer.arm_at(monotonic_ns() + KEEPALIVE.as_nanos() as u64)?;
     let mut published: u64 = 0;
     let mut buf = [0u8; 4096];
-    let mut failure: Option<anyhow::Error> = None;
-    loop {
-        let result = waitset.wait_and_process_once(|attachment| {
-            let mut step = || -> Result<()> {
-                if attachment.has_event_from(&g_nav) {
-                    while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
-                        if from != gw.nav_addr {
-                            gw.r.dropped_foreign += 1;
-                            continue;
-                        }
-                        let nd = match protocol::parse_navdata(&buf[..n]) {
-                            Ok(nd) => nd,
-                            Err(_) => {
-                                gw.r.rejected_navdata += 1;
-                                continue;
-                            }
-                        };
-                        if gw.last_nav_seq.is_some_and(|last| nd.seq <= last) {
-                            gw.r.stale_navdata += 1;
-                            continue;
-                        }
-                        let now = Instant::now();
-                        gw.last_nav_seq = Some(nd.seq);
-                        gw.last_nav_at = now;
-                        gw.nav_state = nd.state;
-                        gw.flying = nd.state & state::FLYING != 0;
-                        gw.nav_times.push_back(now);
-                        while gw
-                            .nav_times
-                            .front()
-                            .is_some_and(|t| now - *t > Duration::from_secs(1))
-                        {
-                            gw.nav_times.pop_front();
-                        }
-                        // Bootstrap → ask for demo mode; an ACK → acknowledge it.
-                        if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
-                            gw.send(|seq| AtCommand::Config {
-                                seq,
-                                key: "general:navdata_demo".into(),
-                                value: "TRUE".into(),
-                            })?;
-                        }
-                        if nd.state & state::COMMAND_ACK != 0 {
-                            gw.send(|seq| AtCommand::Ctrl {
-                                seq,
-                                mode: 5,
-                                arg: 0,
-                            })?;
-                        }
-                        let Some(demo) = nd.demo else { continue };
-                        // The loop runs only in the air: on the ground the altitude says nothing
-                        // about thrust, and a controller fed y = 0 would wind its thrust up.
-                        if !gw.flying {
-                            continue;
-                        }
-                        let first = *gw.first_nav_seq.get_or_insert(nd.seq);
-                        let t = monotonic_ns();
-                        let m = Measurement {
-                            seq: nd.seq.wrapping_sub(first) as u64,
-                            time_ns: t,
-                            y_m: demo.altitude_mm as f64 / 1000.0,
-                            y_true_m: f64::NAN,
-                            applied_u: gw.last_gaz as f64,
-                            applied_cmd_seq: gw.last_cmd_seq,
-                            drone_id: id,
-                            flags: nd.state,
-                        };
-                        meas_tx.send(&m, t)?;
-                        published += 1;
-                    }
+    event_loop(&waitset, "gateway", |attachment| {
+        if attachment.has_event_from(&g_nav) {
+            while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
+                if from != gw.nav_addr {
+                    gw.r.dropped_foreign += 1;
+                    continue;
                 }
-                if attachment.has_event_from(&g_cmd) {
-                    let mut cmds = Vec::new();
-                    cmd_rx.drain(|_, c| cmds.push(c))?;
-                    for c in cmds {
-                        if !c.u.is_finite() {
-                            gw.r.rejected_commands += 1;
-                            continue;
-                        }
-                        if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
-                            continue; // stale or duplicated on the link
-                        }
-                        let gaz = c.u.clamp(-1.0, 1.0) as f32;
-                        gw.last_gaz = gaz;
-                        gw.last_cmd_seq = c.seq;
-                        gw.last_cmd_at = Some(Instant::now());
-                        if gw.failsafe != 0 {
-                            gw.failsafe = 0;
-                            tracing::warn!("failsafe: commands are back");
-                            gw.event(supervision_kind::FAILSAFE_RESUME)?;
-                        }
-                        gw.pcmd(gaz)?;
+                let nd = match protocol::parse_navdata(&buf[..n]) {
+                    Ok(nd) => nd,
+                    Err(_) => {
+                        gw.r.rejected_navdata += 1;
+                        continue;
                     }
+                };
+                if gw.last_nav_seq.is_some_and(|last| nd.seq <= last) {
+                    gw.r.stale_navdata += 1;
+                    continue;
                 }
-                if attachment.has_event_from(&g_ctl) {
-                    let mut err = None;
-                    server.drain(|request| {
-                        let op = request.payload().op;
-                        let r = match op {
-                            drone_op::SHOW => Ok("drone link state"),
-                            drone_op::TAKEOFF => gw
-                                .send(|seq| AtCommand::Ref {
-                                    seq,
-                                    input: protocol::REF_TAKEOFF,
-                                })
-                                .map(|()| "takeoff sent"),
-                            drone_op::LAND => gw
-                                .send(|seq| AtCommand::Ref {
-                                    seq,
-                                    input: protocol::REF_LAND,
-                                })
-                                .map(|()| "land sent"),
-                            drone_op::EMERGENCY => gw
-                                .send(|seq| AtCommand::Ref {
-                                    seq,
-                                    input: protocol::REF_EMERGENCY,
-                                })
-                                .map(|()| "emergency sent: motors cut"),
-                            _ => Ok(""),
-                        };
-                        let response = match r {
-                            Ok("") => gw
-                                .state()
-                                .with_message(false, &format!("unknown drone request op {op}")),
-                            Ok(msg) => gw.state().with_message(true, msg),
-                            Err(e) => {
-                                let response = gw.state().with_message(false, &format!("{e:#}"));
-                                err = Some(e);
-                                response
-                            }
-                        };
-                        control::answer(request, response);
+                let now = Instant::now();
+                gw.last_nav_seq = Some(nd.seq);
+                gw.last_nav_at = now;
+                gw.nav_state = nd.state;
+                gw.flying = nd.state & state::FLYING != 0;
+                gw.nav_times.push_back(now);
+                while gw
+                    .nav_times
+                    .front()
+                    .is_some_and(|t| now - *t > Duration::from_secs(1))
+                {
+                    gw.nav_times.pop_front();
+                }
+                // Bootstrap → ask for demo mode; an ACK → acknowledge it.
+                if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
+                    gw.send(|seq| AtCommand::Config {
+                        seq,
+                        key: "general:navdata_demo".into(),
+                        value: "TRUE".into(),
                     })?;
-                    if let Some(e) = err {
-                        tracing::warn!("drone request failed: {e:#}");
-                    }
                 }
-                if attachment.has_event_from(&g_timer) {
-                    timer.clear();
+                if nd.state & state::COMMAND_ACK != 0 {
+                    gw.send(|seq| AtCommand::Ctrl {
+                        seq,
+                        mode: 5,
+                        arg: 0,
+                    })?;
                 }
-                gw.failsafe()?;
-                gw.keepalive()?;
-                if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
-                    nav.socket
-                        .send_to(&[1, 0, 0, 0], gw.nav_addr)
-                        .context("cannot restart navdata")?;
-                    gw.last_nav_at = Instant::now();
-                    gw.r.navdata_restarts += 1;
-                    tracing::warn!(
-                        "no navdata for {:?}: sent the init datagram again",
-                        NAVDATA_RESTART
-                    );
+                let Some(demo) = nd.demo else { continue };
+                // The loop runs only in the air: on the ground the altitude says nothing
+                // about thrust, and a controller fed y = 0 would wind its thrust up.
+                if !gw.flying {
+                    continue;
                 }
-                let next = gw.last_at + KEEPALIVE;
-                let wait = next.saturating_duration_since(Instant::now());
-                timer.arm_at(monotonic_ns() + wait.as_nanos() as u64)?;
-                heartbeat.tick(
-                    life::RUNNING,
-                    published,
-                    gw.r.dropped_foreign + gw.r.rejected_navdata,
-                )?;
-                Ok(())
-            };
-            match step() {
-                Ok(()) => CallbackProgression::Continue,
-                Err(e) => {
-                    failure = Some(e);
-                    CallbackProgression::Stop
-                }
+                let first = *gw.first_nav_seq.get_or_insert(nd.seq);
+                let t = monotonic_ns();
+                let m = Measurement {
+                    seq: nd.seq.wrapping_sub(first) as u64,
+                    time_ns: t,
+                    y_m: demo.altitude_mm as f64 / 1000.0,
+                    y_true_m: f64::NAN,
+                    applied_u: gw.last_gaz as f64,
+                    applied_cmd_seq: gw.last_cmd_seq,
+                    drone_id: id,
+                    flags: nd.state,
+                };
+                meas_tx.send(&m, t)?;
+                published += 1;
             }
-        });
-        if let Some(e) = failure.take() {
-            return Err(e).context("gateway");
         }
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-            Ok(_) => {}
-            Err(e) => bail!("gateway waitset failed: {e:?}"),
+        if attachment.has_event_from(&g_cmd) {
+            let mut cmds = Vec::new();
+            cmd_rx.drain(|_, c| cmds.push(c))?;
+            for c in cmds {
+                if !c.u.is_finite() {
+                    gw.r.rejected_commands += 1;
+                    continue;
+                }
+                if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
+                    continue; // stale or duplicated on the link
+                }
+                let gaz = c.u.clamp(-1.0, 1.0) as f32;
+                gw.last_gaz = gaz;
+                gw.last_cmd_seq = c.seq;
+                gw.last_cmd_at = Some(Instant::now());
+                if gw.failsafe != 0 {
+                    gw.failsafe = 0;
+                    tracing::warn!("failsafe: commands are back");
+                    gw.event(supervision_kind::FAILSAFE_RESUME)?;
+                }
+                gw.pcmd(gaz)?;
+            }
         }
-    }
+        if attachment.has_event_from(&g_ctl) {
+            let mut err = None;
+            server.drain(|request| {
+                let op = request.payload().op;
+                let r = match op {
+                    drone_op::SHOW => Ok("drone link state"),
+                    drone_op::TAKEOFF => gw
+                        .send(|seq| AtCommand::Ref {
+                            seq,
+                            input: protocol::REF_TAKEOFF,
+                        })
+                        .map(|()| "takeoff sent"),
+                    drone_op::LAND => gw
+                        .send(|seq| AtCommand::Ref {
+                            seq,
+                            input: protocol::REF_LAND,
+                        })
+                        .map(|()| "land sent"),
+                    drone_op::EMERGENCY => gw
+                        .send(|seq| AtCommand::Ref {
+                            seq,
+                            input: protocol::REF_EMERGENCY,
+                        })
+                        .map(|()| "emergency sent: motors cut"),
+                    _ => Ok(""),
+                };
+                let response = match r {
+                    Ok("") => gw
+                        .state()
+                        .with_message(false, &format!("unknown drone request op {op}")),
+                    Ok(msg) => gw.state().with_message(true, msg),
+                    Err(e) => {
+                        let response = gw.state().with_message(false, &format!("{e:#}"));
+                        err = Some(e);
+                        response
+                    }
+                };
+                control::answer(request, response);
+            })?;
+            if let Some(e) = err {
+                tracing::warn!("drone request failed: {e:#}");
+            }
+        }
+        if attachment.has_event_from(&g_timer) {
+            timer.clear();
+        }
+        gw.failsafe()?;
+        gw.keepalive()?;
+        if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
+            nav.socket
+                .send_to(&[1, 0, 0, 0], gw.nav_addr)
+                .context("cannot restart navdata")?;
+            gw.last_nav_at = Instant::now();
+            gw.r.navdata_restarts += 1;
+            tracing::warn!(
+                "no navdata for {:?}: sent the init datagram again",
+                NAVDATA_RESTART
+            );
+        }
+        let next = gw.last_at + KEEPALIVE;
+        let wait = next.saturating_duration_since(Instant::now());
+        timer.arm_at(monotonic_ns() + wait.as_nanos() as u64)?;
+        heartbeat.tick(
+            life::RUNNING,
+            published,
+            gw.r.dropped_foreign + gw.r.rejected_navdata,
+        )?;
+        Ok(true)
+    })?;
     let _ = heartbeat.publish(life::STOPPING, published, gw.r.dropped_foreign);
     tracing::info!(
         navdata = published,

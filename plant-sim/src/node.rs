@@ -11,12 +11,12 @@ use althold_services::clock::{DeadlineTimer, monotonic_ns};
 use althold_services::names;
 use althold_services::ports::{self, Delivery, Rx};
 use althold_services::runtime::{
-    HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, wait_for_roles, ws_err,
+    HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
 };
 use althold_services::sample::{
     Command, Measurement, Role, StepDone, SupervisionEvent, state, supervision_kind,
 };
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
 
@@ -110,7 +110,6 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .map_err(ws_err)?;
 
     let mut k: u64 = 0;
-    let mut failure: Option<anyhow::Error> = None;
     let mut finished = false;
 
     if args.lockstep {
@@ -124,49 +123,32 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         } else {
             finished = true;
         }
-        while !finished {
-            let result = waitset.wait_and_process_once(|attachment| {
-                let mut step = || -> Result<()> {
-                    if attachment.has_event_from(&g_cmd) {
+        if !finished {
+            event_loop(&waitset, "plant", |attachment| {
+                if attachment.has_event_from(&g_cmd) {
+                    receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
+                }
+                if attachment.has_event_from(&g_step) {
+                    let mut done_k = None;
+                    step_rx.drain(|_, s| done_k = Some(s.tick))?;
+                    if done_k == Some(k) {
+                        // Everything the link released at t(k) is in the command queue now.
                         receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
-                    }
-                    if attachment.has_event_from(&g_step) {
-                        let mut done_k = None;
-                        step_rx.drain(|_, s| done_k = Some(s.tick))?;
-                        if done_k == Some(k) {
-                            // Everything the link released at t(k) is in the command queue now.
-                            receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
-                            k += 1;
-                            if k >= total {
-                                finished = true;
-                            } else {
-                                let t = k * ts_ns;
-                                check_failsafe(&mut plant, &hold, k, t)?;
-                                plant.advance();
-                                meas_tx.send(&plant.measurement(k, t, id), t)?;
-                            }
+                        k += 1;
+                        if k >= total {
+                            finished = true;
+                        } else {
+                            let t = k * ts_ns;
+                            check_failsafe(&mut plant, &hold, k, t)?;
+                            plant.advance();
+                            meas_tx.send(&plant.measurement(k, t, id), t)?;
                         }
                     }
-                    // Every wake-up may beat (the interval alone starves under load).
-                    heartbeat.tick(state::RUNNING, k, hold.rejected)?;
-                    Ok(())
-                };
-                match step() {
-                    Ok(()) => CallbackProgression::Continue,
-                    Err(e) => {
-                        failure = Some(e);
-                        CallbackProgression::Stop
-                    }
                 }
-            });
-            if let Some(e) = failure.take() {
-                return Err(e).context("plant");
-            }
-            match result {
-                Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-                Ok(_) => {}
-                Err(e) => bail!("plant waitset failed: {e:?}"),
-            }
+                // Every wake-up may beat (the interval alone starves under load).
+                heartbeat.tick(state::RUNNING, k, hold.rejected)?;
+                Ok(!finished)
+            })?;
         }
     } else {
         tracing::info!(ts_ms = cfg.model.ts_s * 1e3, "plant running in real time");
@@ -176,57 +158,35 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         let t0 = (monotonic_ns() + ts_ns).saturating_sub(k * ts_ns);
         timer.arm_at(t0 + k * ts_ns)?;
         let first_k = k;
-        loop {
-            let result = waitset.wait_and_process_once(|attachment| {
-                let mut step = || -> Result<()> {
-                    if attachment.has_event_from(&g_cmd) {
-                        receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns)?;
-                    }
-                    if attachment.has_event_from(&g_timer) && timer.clear() {
-                        let deadline = t0 + k * ts_ns;
-                        // Commands released before t(k) drive this period; later ones wait.
-                        receive(&mut plant, &cmd_rx, &mut hold, deadline)?;
-                        let now = monotonic_ns();
-                        if now > deadline + ts_ns / 2 {
-                            late_ticks += 1;
-                        }
-                        if k > first_k {
-                            check_failsafe(&mut plant, &hold, k, now)?;
-                            plant.advance();
-                        }
-                        meas_tx.send(&plant.measurement(k, now, id), now)?;
-                        hold.tick_taken(&mut plant);
-                        k += 1;
-                        if steps.is_some_and(|n| k >= n) {
-                            finished = true;
-                        } else {
-                            timer.arm_at(t0 + k * ts_ns)?;
-                        }
-                    }
-                    // Every wake-up may beat (the interval alone starves under load).
-                    heartbeat.tick(state::RUNNING, k, hold.rejected)?;
-                    Ok(())
-                };
-                match step() {
-                    Ok(()) => CallbackProgression::Continue,
-                    Err(e) => {
-                        failure = Some(e);
-                        CallbackProgression::Stop
-                    }
+        event_loop(&waitset, "plant", |attachment| {
+            if attachment.has_event_from(&g_cmd) {
+                receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns)?;
+            }
+            if attachment.has_event_from(&g_timer) && timer.clear() {
+                let deadline = t0 + k * ts_ns;
+                // Commands released before t(k) drive this period; later ones wait.
+                receive(&mut plant, &cmd_rx, &mut hold, deadline)?;
+                let now = monotonic_ns();
+                if now > deadline + ts_ns / 2 {
+                    late_ticks += 1;
                 }
-            });
-            if let Some(e) = failure.take() {
-                return Err(e).context("plant");
+                if k > first_k {
+                    check_failsafe(&mut plant, &hold, k, now)?;
+                    plant.advance();
+                }
+                meas_tx.send(&plant.measurement(k, now, id), now)?;
+                hold.tick_taken(&mut plant);
+                k += 1;
+                if steps.is_some_and(|n| k >= n) {
+                    finished = true;
+                } else {
+                    timer.arm_at(t0 + k * ts_ns)?;
+                }
             }
-            if finished {
-                break;
-            }
-            match result {
-                Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-                Ok(_) => {}
-                Err(e) => bail!("plant waitset failed: {e:?}"),
-            }
-        }
+            // Every wake-up may beat (the interval alone starves under load).
+            heartbeat.tick(state::RUNNING, k, hold.rejected)?;
+            Ok(!finished)
+        })?;
     }
     let final_state = if finished {
         state::FINISHED

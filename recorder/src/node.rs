@@ -12,12 +12,12 @@
 use crate::mcap_io::{self, Kind, channels};
 use althold_services::names;
 use althold_services::ports::{self, Rx};
-use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
+use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
 use althold_services::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
     SupervisionEvent, state,
 };
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -289,47 +289,25 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(file = %path.display(), "recorder ready");
 
-    let mut failure: Option<anyhow::Error> = None;
     let mut last_flush = std::time::Instant::now();
-    loop {
-        let result = waitset.wait_and_process_once(|attachment| {
-            let mut step = || -> Result<()> {
-                if guards.iter().any(|g| attachment.has_event_from(g)) {
-                    rec.drain(&subs)?;
-                    rec.write(false)?;
-                }
-                // Every wake-up may beat (the interval alone starves under load).
-                let written: u64 = rec.written.iter().sum();
-                heartbeat.tick(state::RUNNING, written, 0)?;
-                // Real time: close a chunk every second, so a crash loses at most ~1 s.
-                if !rec.lockstep && last_flush.elapsed() >= std::time::Duration::from_secs(1) {
-                    last_flush = std::time::Instant::now();
-                    rec.writer
-                        .flush()
-                        .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
-                }
-                Ok(())
-            };
-            match step() {
-                Ok(()) => CallbackProgression::Continue,
-                Err(e) => {
-                    failure = Some(e);
-                    CallbackProgression::Stop
-                }
-            }
-        });
-        if let Some(e) = failure.take() {
-            return Err(e).context("recorder");
+    event_loop(&waitset, "recorder", |attachment| {
+        if guards.iter().any(|g| attachment.has_event_from(g)) {
+            rec.drain(&subs)?;
+            rec.write(false)?;
         }
-        if rec.plant_finished {
-            break;
+        // Every wake-up may beat (the interval alone starves under load).
+        let written: u64 = rec.written.iter().sum();
+        heartbeat.tick(state::RUNNING, written, 0)?;
+        // Real time: close a chunk every second, so a crash loses at most ~1 s.
+        if !rec.lockstep && last_flush.elapsed() >= std::time::Duration::from_secs(1) {
+            last_flush = std::time::Instant::now();
+            rec.writer
+                .flush()
+                .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
         }
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-            Ok(_) => {}
-            Err(e) => bail!("recorder waitset failed: {e:?}"),
-        }
-    }
+        // Lockstep: the plant finished, everything it caused is queued: close the file.
+        Ok(!rec.plant_finished)
+    })?;
     // Whatever is still queued (also from publishers that already exited) goes into the file.
     rec.drain(&subs)?;
     let finished_run = rec.plant_finished;

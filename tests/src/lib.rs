@@ -243,3 +243,13 @@ pub fn config_file(toml: &str) -> PathBuf {
 
 /// A config in which no process is restarted: a child that dies stops the graph.
 pub const NO_RESTARTS: &str = "[supervision]\nrestart = \"never\"\n";
+
+/// Runs `althold ARGS`: (exit code, stdout, stderr).
+pub fn cli(bin: &Path, args: &[&str]) -> (i32, String, String) {
+    let out = run(bin, args);
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}

@@ -7,12 +7,7 @@ use std::time::{Duration, Instant};
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 fn cli(args: &[&str]) -> (i32, String, String) {
-    let out = althold_tests::run(Path::new(BIN), args);
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    althold_tests::cli(Path::new(BIN), args)
 }
 
 fn std_dev(v: &[f64]) -> f64 {

@@ -8,12 +8,7 @@ use std::time::Duration;
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 fn cli(args: &[&str]) -> (i32, String, String) {
-    let out = althold_tests::run(Path::new(BIN), args);
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    althold_tests::cli(Path::new(BIN), args)
 }
 
 fn lockstep(tag: &str, args: &[&str]) -> Graph {

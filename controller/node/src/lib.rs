@@ -13,11 +13,11 @@ use althold_services::config::{Action, GraphConfig};
 use althold_services::control::{self, Answer, ControlResponse, ControlServer, PendingRequest, op};
 use althold_services::names;
 use althold_services::ports::{self, Delivery};
-use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
+use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
 use althold_services::sample::{
     Command, ControlEvent, Measurement, Reference, Role, controller_id, event_kind, state,
 };
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
@@ -606,86 +606,66 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     tracing::info!(controller = %cfg.controller.kind, "controller ready");
 
     let mut tunes: Vec<PendingTune> = Vec::new();
-    let mut failure: Option<anyhow::Error> = None;
-    loop {
-        let result = waitset.wait_and_process_once(|attachment| {
-            let mut step = || -> Result<()> {
-                if attachment.has_event_from(&g_ctl) {
-                    server.drain(|request| serve(&mut host, request, &mut tunes))?;
-                }
-                finish_tunes(&mut host, &mut tunes);
-                if attachment.has_event_from(&g_meas) {
-                    let mut send_err = None;
-                    meas_rx.drain(|stamp, m| {
-                        // Lockstep: the command leaves at the graph time the measurement arrived.
-                        let now = if args.lockstep {
-                            stamp.sent_ns
-                        } else {
-                            monotonic_ns()
-                        };
-                        if !announced {
-                            announced = true;
-                            let first = Reference {
-                                seq: 0,
-                                y_r_m: host.reference(),
-                                drone_id: id,
-                                _reserved: 0,
-                            };
-                            if let Err(e) = ref_tx.send(&first, now) {
-                                send_err = Some(e);
-                            }
-                        }
-                        let cmd = host.answer(&m);
-                        for event in host.take_events() {
-                            let sent = event_tx.send(&event, now).and_then(|()| {
-                                if event.kind == event_kind::REFERENCE {
-                                    reference_seq += 1;
-                                    ref_tx.send(
-                                        &Reference {
-                                            seq: reference_seq,
-                                            y_r_m: event.y_r_m,
-                                            drone_id: id,
-                                            _reserved: 0,
-                                        },
-                                        now,
-                                    )
-                                } else {
-                                    Ok(())
-                                }
-                            });
-                            if let Err(e) = sent {
-                                send_err = Some(e);
-                            }
-                        }
-                        if let Err(e) = cmd_tx.send(&cmd, now) {
-                            send_err = Some(e);
-                        }
-                    })?;
-                    if let Some(e) = send_err {
-                        return Err(e);
+    event_loop(&waitset, "controller", |attachment| {
+        if attachment.has_event_from(&g_ctl) {
+            server.drain(|request| serve(&mut host, request, &mut tunes))?;
+        }
+        finish_tunes(&mut host, &mut tunes);
+        if attachment.has_event_from(&g_meas) {
+            let mut send_err = None;
+            meas_rx.drain(|stamp, m| {
+                // Lockstep: the command leaves at the graph time the measurement arrived.
+                let now = if args.lockstep {
+                    stamp.sent_ns
+                } else {
+                    monotonic_ns()
+                };
+                if !announced {
+                    announced = true;
+                    let first = Reference {
+                        seq: 0,
+                        y_r_m: host.reference(),
+                        drone_id: id,
+                        _reserved: 0,
+                    };
+                    if let Err(e) = ref_tx.send(&first, now) {
+                        send_err = Some(e);
                     }
                 }
-                // Every wake-up may beat (the interval alone starves under load).
-                heartbeat.tick(state::RUNNING, host.processed, host.rejected)?;
-                Ok(())
-            };
-            match step() {
-                Ok(()) => CallbackProgression::Continue,
-                Err(e) => {
-                    failure = Some(e);
-                    CallbackProgression::Stop
+                let cmd = host.answer(&m);
+                for event in host.take_events() {
+                    let sent = event_tx.send(&event, now).and_then(|()| {
+                        if event.kind == event_kind::REFERENCE {
+                            reference_seq += 1;
+                            ref_tx.send(
+                                &Reference {
+                                    seq: reference_seq,
+                                    y_r_m: event.y_r_m,
+                                    drone_id: id,
+                                    _reserved: 0,
+                                },
+                                now,
+                            )
+                        } else {
+                            Ok(())
+                        }
+                    });
+                    if let Err(e) = sent {
+                        send_err = Some(e);
+                    }
                 }
+                if let Err(e) = cmd_tx.send(&cmd, now) {
+                    send_err = Some(e);
+                }
+            })?;
+            if let Some(e) = send_err {
+                return Err(e);
             }
-        });
-        if let Some(e) = failure.take() {
-            return Err(e).context("controller");
         }
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-            Ok(_) => {}
-            Err(e) => bail!("controller waitset failed: {e:?}"),
-        }
-    }
+        // Every wake-up may beat (the interval alone starves under load).
+        heartbeat.tick(state::RUNNING, host.processed, host.rejected)?;
+        Ok(true)
+    })?;
     let _ = heartbeat.publish(state::STOPPING, host.processed, host.rejected);
     tracing::info!(
         processed = host.processed,

@@ -9,6 +9,7 @@ use crate::launcher::{UpOptions, up};
 use althold_services::config::GraphConfig;
 use anyhow::{Result, bail};
 use core::time::Duration;
+use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
 #[derive(Debug, Serialize)]
@@ -499,4 +500,245 @@ pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Resu
         now,
     )?;
     Ok(())
+}
+
+/// A 64-byte sample for the hop benchmark (its send time travels in the Stamp header).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("althold::BenchHop")]
+pub struct Hop {
+    pub seq: u64,
+    pub pad: [u8; 56],
+}
+
+#[derive(Debug, Serialize, Clone)]
+pub struct Latency {
+    pub transport: String,
+    pub samples: usize,
+    pub min_us: f64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+    /// UDP loopback p50 / this p50 (how many times lower than the baseline).
+    pub vs_udp_p50: f64,
+}
+
+fn latency(transport: &str, mut us: Vec<f64>) -> Latency {
+    us.sort_by(f64::total_cmp);
+    let q = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
+    Latency {
+        transport: transport.into(),
+        samples: us.len(),
+        min_us: us[0],
+        p50_us: q(0.5),
+        p99_us: q(0.99),
+        p999_us: q(0.999),
+        max_us: us[us.len() - 1],
+        vs_udp_p50: 0.0,
+    }
+}
+
+/// The receiving process of `bench hop`: takes `n` samples by `mode` and prints each one-way
+/// latency (µs, one per line) on stdout.
+pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()> {
+    use althold_services::clock::monotonic_ns;
+    use althold_services::ports;
+    use iceoryx2::prelude::*;
+    let mut out = Vec::with_capacity(n as usize);
+    match mode {
+        "udp" => {
+            let sock = std::net::UdpSocket::bind(("127.0.0.1", udp_port))?;
+            println!("ready");
+            let mut buf = [0u8; 64];
+            while (out.len() as u64) < n {
+                let (len, _) = sock.recv_from(&mut buf)?;
+                let now = monotonic_ns();
+                if len == 64 {
+                    let t = u64::from_le_bytes(buf[..8].try_into().unwrap_or([0; 8]));
+                    out.push(now.saturating_sub(t));
+                }
+            }
+        }
+        _ => {
+            let node =
+                althold_services::node::create(graph, althold_services::sample::Role::Tool, 0)?;
+            let rx = ports::open::<Hop>(&node, "bench/hop")?.subscriber()?;
+            println!("ready");
+            if mode == "poll" {
+                while (out.len() as u64) < n {
+                    if let Some((stamp, _)) = rx.next()? {
+                        out.push(monotonic_ns().saturating_sub(stamp.sent_ns));
+                    } else {
+                        std::hint::spin_loop();
+                    }
+                }
+            } else {
+                let waitset = WaitSetBuilder::new()
+                    .create::<ipc::Service>()
+                    .map_err(althold_services::runtime::ws_err)?;
+                let _g = waitset
+                    .attach_notification(rx.listener())
+                    .map_err(althold_services::runtime::ws_err)?;
+                while (out.len() as u64) < n {
+                    let _ = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
+                    rx.drain(|stamp, _| out.push(monotonic_ns().saturating_sub(stamp.sent_ns)))?;
+                }
+            }
+        }
+    }
+    for ns in out {
+        println!("{}", ns as f64 / 1e3);
+    }
+    Ok(())
+}
+
+/// `bench hop`: one-way latency of a 64-byte sample between two processes.
+pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
+    use althold_services::clock::monotonic_ns;
+    use althold_services::ports::{self, Delivery};
+    use std::io::BufRead;
+    let exe = std::env::current_exe()?;
+    let mut results = Vec::new();
+    for mode in ["event", "poll", "udp"] {
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let mut child = std::process::Command::new(&exe)
+            .args([
+                "node",
+                "hopper",
+                "--config",
+                "/dev/null",
+                "--hop-mode",
+                mode,
+                "--steps",
+                &samples.to_string(),
+            ])
+            .args(["--hop-port", &port.to_string(), "--hop-graph", graph])
+            .stdout(std::process::Stdio::piped())
+            .spawn()?;
+        let stdout = child
+            .stdout
+            .take()
+            .ok_or_else(|| anyhow::anyhow!("no stdout"))?;
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        if lines.next().transpose()?.as_deref() != Some("ready") {
+            bail!("the {mode} receiver did not start");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let node = althold_services::node::create(graph, althold_services::sample::Role::Tool, 0)?;
+        let tx = ports::open::<Hop>(&node, "bench/hop")?
+            .publisher(althold_services::sample::Role::Tool, Delivery::NeverBlock)?;
+        let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let period = (1e9 / rate_hz) as u64;
+        let t0 = monotonic_ns();
+        for i in 0..samples {
+            // Paced by spinning: the sender's own timing must not add to what is measured.
+            while monotonic_ns() < t0 + i * period {
+                std::hint::spin_loop();
+            }
+            if mode == "udp" {
+                let mut buf = [0u8; 64];
+                buf[..8].copy_from_slice(&monotonic_ns().to_le_bytes());
+                buf[8..16].copy_from_slice(&i.to_le_bytes());
+                sock.send_to(&buf, ("127.0.0.1", port))?;
+            } else {
+                tx.send(
+                    &Hop {
+                        seq: i,
+                        pad: [0; 56],
+                    },
+                    monotonic_ns(),
+                )?;
+            }
+        }
+        let us: Vec<f64> = lines
+            .map_while(|l| l.ok())
+            .filter_map(|l| l.trim().parse().ok())
+            .collect();
+        let _ = child.wait();
+        if us.is_empty() {
+            bail!("the {mode} receiver reported nothing");
+        }
+        results.push(latency(
+            match mode {
+                "event" => "iceoryx2, event (WaitSet wake-up)",
+                "poll" => "iceoryx2, polling",
+                _ => "UDP loopback (baseline)",
+            },
+            us,
+        ));
+    }
+    let udp = results[2].p50_us;
+    for r in &mut results {
+        r.vs_udp_p50 = udp / r.p50_us.max(1e-9);
+    }
+    let _ = althold_services::node::remove_graph_resources(graph);
+    Ok(results)
+}
+
+pub fn render_hop(rs: &[Latency]) -> String {
+    let mut s = format!(
+        "{:<36} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}\n",
+        "one-way, 64 bytes, process to process",
+        "samples",
+        "min us",
+        "p50 us",
+        "p99 us",
+        "p99.9 us",
+        "max us",
+        "vs UDP p50"
+    );
+    for r in rs {
+        s += &format!(
+            "{:<36} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.1} {:>9.1}x\n",
+            r.transport, r.samples, r.min_us, r.p50_us, r.p99_us, r.p999_us, r.max_us, r.vs_udp_p50
+        );
+    }
+    s
+}
+
+#[derive(Debug, Serialize)]
+pub struct LockstepBench {
+    pub steps: u64,
+    pub graph_steps_per_s: f64,
+    pub in_process_steps_per_s: f64,
+    pub real_time_steps_per_s: f64,
+    pub graph_vs_real_time: f64,
+    pub in_process_vs_graph: f64,
+}
+
+/// `bench lockstep`: the four-process graph in lockstep vs the same models in one process.
+pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
+    let mut config = GraphConfig::default();
+    config.graph.name = name.to_string();
+    let dir = std::env::temp_dir().join(format!("althold-bench-ls-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let t = std::time::Instant::now();
+    let code = up(&UpOptions {
+        config: config.clone(),
+        lockstep: true,
+        steps: Some(steps),
+        duration: None,
+        record_dir: dir.clone(),
+    })?;
+    let graph_s = t.elapsed().as_secs_f64();
+    if code != 0 {
+        bail!("the lockstep run failed");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let t = std::time::Instant::now();
+    let run = crate::sim::simulate(&config, steps)?;
+    let sim_s = t.elapsed().as_secs_f64();
+    let _ = run;
+    let rt = 1.0 / config.model.ts_s;
+    Ok(LockstepBench {
+        steps,
+        graph_steps_per_s: steps as f64 / graph_s,
+        in_process_steps_per_s: steps as f64 / sim_s,
+        real_time_steps_per_s: rt,
+        graph_vs_real_time: steps as f64 / graph_s / rt,
+        in_process_vs_graph: graph_s / sim_s,
+    })
 }

@@ -199,6 +199,33 @@ enum BenchCmd {
     Link(BenchLinkArgs),
     /// The recorder process at a given rate on every channel: drops and CPU share
     Recorder(BenchRecorderArgs),
+    /// One-way latency of a 64-byte sample between processes: iceoryx2 (event, polling) vs UDP
+    Hop(BenchHopArgs),
+    /// The whole graph in lockstep vs the same models in one process, and vs real time
+    Lockstep(BenchLockstepArgs),
+}
+
+#[derive(Args)]
+struct BenchHopArgs {
+    #[arg(long, default_value_t = 20_000)]
+    samples: u64,
+    /// Samples per second
+    #[arg(long, default_value_t = 2000.0)]
+    rate: f64,
+    #[arg(long, default_value = "althold-bench-hop")]
+    name: String,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct BenchLockstepArgs {
+    #[arg(long, default_value_t = 20_000)]
+    steps: u64,
+    #[arg(long, default_value = "althold-bench-ls")]
+    name: String,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -361,6 +388,13 @@ struct NodeCmd {
     /// Plant, when restarted: the sample index to continue from
     #[arg(long)]
     start_seq: Option<u64>,
+    /// hopper (bench hop): event | poll | udp
+    #[arg(long)]
+    hop_mode: Option<String>,
+    #[arg(long)]
+    hop_port: Option<u16>,
+    #[arg(long)]
+    hop_graph: Option<String>,
 }
 
 fn load_config(path: Option<&PathBuf>) -> Result<GraphConfig> {
@@ -765,6 +799,15 @@ fn emulate(a: EmulateArgs) -> Result<i32> {
 }
 
 fn node(a: NodeCmd) -> Result<i32> {
+    if a.role == "hopper" {
+        althold::bench::hop_receiver(
+            a.hop_graph.as_deref().unwrap_or("althold-bench-hop"),
+            a.hop_mode.as_deref().unwrap_or("event"),
+            a.steps.unwrap_or(1000),
+            a.hop_port.unwrap_or(0),
+        )?;
+        return Ok(0);
+    }
     if a.role == "loadgen" {
         let args = NodeArgs {
             config: GraphConfig::from_file(&a.config)?,
@@ -827,6 +870,37 @@ fn main() {
         Cmd::Ref(a) => reference(a),
         Cmd::Status(a) => status(a),
         Cmd::Link(c) => link(c),
+        Cmd::Bench(BenchCmd::Hop(a)) => (|| {
+            if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) || a.samples == 0 {
+                bail!("--rate must be in (0, 100000] Hz and --samples >= 1");
+            }
+            let r = althold::bench::hop(&a.name, a.samples, a.rate)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", althold::bench::render_hop(&r));
+            }
+            Ok(0)
+        })(),
+        Cmd::Bench(BenchCmd::Lockstep(a)) => (|| {
+            if a.steps == 0 {
+                bail!("--steps must be >= 1");
+            }
+            let b = althold::bench::lockstep(a.steps, &a.name)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&b)?);
+            } else {
+                println!(
+                    "lockstep, {} steps: graph (4 processes) {:.0} steps/s = {:.0}x real time; the same models in one process {:.0} steps/s ({:.1}x the graph)",
+                    b.steps,
+                    b.graph_steps_per_s,
+                    b.graph_vs_real_time,
+                    b.in_process_steps_per_s,
+                    b.in_process_vs_graph
+                );
+            }
+            Ok(0)
+        })(),
         Cmd::Bench(BenchCmd::Recorder(a)) => (|| {
             if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
                 bail!("--rate must be between 0 and 100000 Hz");

@@ -250,20 +250,6 @@ impl Default for DroneResponse {
     }
 }
 
-impl Answer for DroneResponse {
-    fn with_message(mut self, ok: bool, text: &str) -> Self {
-        self.ok = u32::from(ok);
-        self.message_len = write_message(&mut self.message, text);
-        self
-    }
-    fn message(&self) -> &str {
-        read_message(&self.message, self.message_len)
-    }
-    fn is_ok(&self) -> bool {
-        self.ok == 1
-    }
-}
-
 pub type DroneServer = Server<DroneRequest, DroneResponse>;
 pub type DroneClient = Client<DroneRequest, DroneResponse>;
 
@@ -310,33 +296,26 @@ fn read_message(buf: &[u8; MESSAGE_LEN], len: u32) -> &str {
     core::str::from_utf8(&buf[..len]).unwrap_or("<invalid message>")
 }
 
-impl Answer for ControlResponse {
-    fn with_message(mut self, ok: bool, text: &str) -> Self {
-        self.ok = u32::from(ok);
-        self.message_len = write_message(&mut self.message, text);
-        self
-    }
-    fn message(&self) -> &str {
-        read_message(&self.message, self.message_len)
-    }
-    fn is_ok(&self) -> bool {
-        self.ok == 1
-    }
+/// Implements [`Answer`] for responses with `ok`, `message` and `message_len` fields.
+macro_rules! answer {
+    ($($t:ty),*) => {$(
+        impl Answer for $t {
+            fn with_message(mut self, ok: bool, text: &str) -> Self {
+                self.ok = u32::from(ok);
+                self.message_len = write_message(&mut self.message, text);
+                self
+            }
+            fn message(&self) -> &str {
+                read_message(&self.message, self.message_len)
+            }
+            fn is_ok(&self) -> bool {
+                self.ok == 1
+            }
+        }
+    )*};
 }
 
-impl Answer for LinkResponse {
-    fn with_message(mut self, ok: bool, text: &str) -> Self {
-        self.ok = u32::from(ok);
-        self.message_len = write_message(&mut self.message, text);
-        self
-    }
-    fn message(&self) -> &str {
-        read_message(&self.message, self.message_len)
-    }
-    fn is_ok(&self) -> bool {
-        self.ok == 1
-    }
-}
+answer!(DroneResponse, ControlResponse, LinkResponse);
 
 type RrService<Req, Resp> =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Resp, ()>;

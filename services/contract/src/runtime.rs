@@ -158,3 +158,40 @@ pub fn wait_for_roles(
 pub fn ws_err<E: core::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow::anyhow!("waitset: {e:?}")
 }
+
+/// A process's event loop: `step` on every wake-up of `waitset`, until SIGINT or SIGTERM
+/// (returns `Ok(true)`) or until `step` returns `Ok(false)`, its work done (returns `Ok(false)`).
+/// A failing step ends the loop with its error, in the context of `what`.
+pub fn event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, mut step: F) -> Result<bool>
+where
+    F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
+{
+    loop {
+        let mut failure = None;
+        let mut done = false;
+        let result = waitset.wait_and_process_once(|attachment| match step(attachment) {
+            Ok(true) => CallbackProgression::Continue,
+            Ok(false) => {
+                done = true;
+                CallbackProgression::Stop
+            }
+            Err(e) => {
+                failure = Some(e);
+                CallbackProgression::Stop
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e.context(what.to_string()));
+        }
+        if done {
+            return Ok(false);
+        }
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
+                return Ok(true);
+            }
+            Ok(_) => {}
+            Err(e) => bail!("{what}: waitset failed: {e:?}"),
+        }
+    }
+}

@@ -15,12 +15,12 @@ use althold_services::control::{
 };
 use althold_services::names;
 use althold_services::ports::{self, Delivery, Tx};
-use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, WaitSetRunResult, ws_err};
+use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
 use althold_services::sample::{
     Command, LinkEvent, Measurement, Role, StepDone, command_flags, direction, state,
 };
 use althold_services::spec::Spec;
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use iceoryx2::prelude::*;
 
 struct Link {
@@ -238,130 +238,110 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         awaiting: 0,
         open: false,
     };
-    let mut failure: Option<anyhow::Error> = None;
-    loop {
-        let result = waitset.wait_and_process_once(|attachment| {
-            let mut step = || -> Result<()> {
-                if attachment.has_event_from(&g_ctl) {
-                    let now = if lockstep { tick.now } else { monotonic_ns() };
-                    let mut err = None;
-                    server.drain(|request| match link.serve(request.payload(), now) {
-                        Ok(response) => control::answer(request, response),
-                        Err(e) => err = Some(e),
-                    })?;
-                    if let Some(e) = err {
-                        return Err(e);
-                    }
-                }
-                if lockstep {
-                    if attachment.has_event_from(&g_meas) {
-                        let mut relay_err = None;
-                        drone_meas_rx.drain(|stamp, m| {
-                            if !announced {
-                                announced = true;
-                                if let Err(e) = link.announce_specs(stamp.sent_ns) {
-                                    relay_err = Some(e);
-                                }
-                            }
-                            tick = Tick {
-                                k: m.seq,
-                                now: stamp.sent_ns,
-                                awaiting: 0,
-                                open: true,
-                            };
-                            link.down.push(stamp.sent_ns, m);
-                            match link.release_down(tick.now) {
-                                Ok(n) => tick.awaiting += n,
-                                Err(e) => relay_err = Some(e),
-                            }
-                        })?;
-                        if let Some(e) = relay_err {
-                            return Err(e);
+    event_loop(&waitset, "link", |attachment| {
+        if attachment.has_event_from(&g_ctl) {
+            let now = if lockstep { tick.now } else { monotonic_ns() };
+            let mut err = None;
+            server.drain(|request| match link.serve(request.payload(), now) {
+                Ok(response) => control::answer(request, response),
+                Err(e) => err = Some(e),
+            })?;
+            if let Some(e) = err {
+                return Err(e);
+            }
+        }
+        if lockstep {
+            if attachment.has_event_from(&g_meas) {
+                let mut relay_err = None;
+                drone_meas_rx.drain(|stamp, m| {
+                    if !announced {
+                        announced = true;
+                        if let Err(e) = link.announce_specs(stamp.sent_ns) {
+                            relay_err = Some(e);
                         }
                     }
-                    if attachment.has_event_from(&g_cmd) {
-                        let mut answered = 0;
-                        gnc_cmd_rx.drain(|stamp, c| {
-                            answered += 1;
-                            if c.flags & command_flags::NOOP == 0 {
-                                link.up.push(stamp.sent_ns, c);
-                            }
-                        })?;
-                        tick.awaiting = tick.awaiting.saturating_sub(answered);
+                    tick = Tick {
+                        k: m.seq,
+                        now: stamp.sent_ns,
+                        awaiting: 0,
+                        open: true,
+                    };
+                    link.down.push(stamp.sent_ns, m);
+                    match link.release_down(tick.now) {
+                        Ok(n) => tick.awaiting += n,
+                        Err(e) => relay_err = Some(e),
                     }
-                    if tick.open && tick.awaiting == 0 {
-                        link.release_up(tick.now)?;
-                        tick.open = false;
-                        step_tx.send(
-                            &StepDone {
-                                tick: tick.k,
-                                time_ns: tick.now,
-                            },
-                            tick.now,
-                        )?;
-                    }
-                } else {
-                    if attachment.has_event_from(&g_meas) {
-                        let mut relay_err = None;
-                        drone_meas_rx.drain(|stamp, m| {
-                            if !announced {
-                                announced = true;
-                                if let Err(e) = link.announce_specs(monotonic_ns()) {
-                                    relay_err = Some(e);
-                                }
-                            }
-                            link.down.push(stamp.sent_ns, m);
-                        })?;
-                        if let Some(e) = relay_err {
-                            return Err(e);
-                        }
-                    }
-                    if attachment.has_event_from(&g_cmd) {
-                        gnc_cmd_rx.drain(|stamp, c| {
-                            if c.flags & command_flags::NOOP == 0 {
-                                link.up.push(stamp.sent_ns, c);
-                            }
-                        })?;
-                    }
-                    if attachment.has_event_from(&g_timer) {
-                        timer.clear();
-                    }
-                    let now = monotonic_ns();
-                    link.release_down(now)?;
-                    link.release_up(now)?;
-                    match link.next_due() {
-                        Some(due) => timer.arm_at(due)?,
-                        None => timer.disarm()?,
-                    }
-                }
-                // Every wake-up may beat (the interval alone starves under load).
-                {
-                    let relayed = link.up.counters.delivered + link.down.counters.delivered;
-                    let dropped = link.up.counters.dropped_model
-                        + link.up.counters.dropped_limit
-                        + link.down.counters.dropped_model
-                        + link.down.counters.dropped_limit;
-                    heartbeat.tick(state::RUNNING, relayed, dropped)?;
-                }
-                Ok(())
-            };
-            match step() {
-                Ok(()) => CallbackProgression::Continue,
-                Err(e) => {
-                    failure = Some(e);
-                    CallbackProgression::Stop
+                })?;
+                if let Some(e) = relay_err {
+                    return Err(e);
                 }
             }
-        });
-        if let Some(e) = failure.take() {
-            return Err(e).context("link");
+            if attachment.has_event_from(&g_cmd) {
+                let mut answered = 0;
+                gnc_cmd_rx.drain(|stamp, c| {
+                    answered += 1;
+                    if c.flags & command_flags::NOOP == 0 {
+                        link.up.push(stamp.sent_ns, c);
+                    }
+                })?;
+                tick.awaiting = tick.awaiting.saturating_sub(answered);
+            }
+            if tick.open && tick.awaiting == 0 {
+                link.release_up(tick.now)?;
+                tick.open = false;
+                step_tx.send(
+                    &StepDone {
+                        tick: tick.k,
+                        time_ns: tick.now,
+                    },
+                    tick.now,
+                )?;
+            }
+        } else {
+            if attachment.has_event_from(&g_meas) {
+                let mut relay_err = None;
+                drone_meas_rx.drain(|stamp, m| {
+                    if !announced {
+                        announced = true;
+                        if let Err(e) = link.announce_specs(monotonic_ns()) {
+                            relay_err = Some(e);
+                        }
+                    }
+                    link.down.push(stamp.sent_ns, m);
+                })?;
+                if let Some(e) = relay_err {
+                    return Err(e);
+                }
+            }
+            if attachment.has_event_from(&g_cmd) {
+                gnc_cmd_rx.drain(|stamp, c| {
+                    if c.flags & command_flags::NOOP == 0 {
+                        link.up.push(stamp.sent_ns, c);
+                    }
+                })?;
+            }
+            if attachment.has_event_from(&g_timer) {
+                timer.clear();
+            }
+            let now = monotonic_ns();
+            link.release_down(now)?;
+            link.release_up(now)?;
+            match link.next_due() {
+                Some(due) => timer.arm_at(due)?,
+                None => timer.disarm()?,
+            }
         }
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-            Ok(_) => {}
-            Err(e) => bail!("link waitset failed: {e:?}"),
+        // Every wake-up may beat (the interval alone starves under load).
+        {
+            let relayed = link.up.counters.delivered + link.down.counters.delivered;
+            let dropped = link.up.counters.dropped_model
+                + link.up.counters.dropped_limit
+                + link.down.counters.dropped_model
+                + link.down.counters.dropped_limit;
+            heartbeat.tick(state::RUNNING, relayed, dropped)?;
         }
-    }
+        Ok(true)
+    })?;
     let (u, d) = (link.up.counters, link.down.counters);
     let _ = heartbeat.publish(state::STOPPING, u.delivered + d.delivered, 0);
     tracing::info!(
