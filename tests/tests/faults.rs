@@ -78,7 +78,7 @@ fn stop(mut g: Graph) -> (Graph, althold_recorder::mcap_io::Recording) {
     (g, rec)
 }
 
-fn kill_and_recover(role: &str, must_hold_band: bool) {
+fn kill_and_recover(role: &str, must_hold_band: bool) -> althold_recorder::mcap_io::Recording {
     let g = hovering(&format!("f{}", &role[..2]));
     settle(&g);
     let victim = pid_of(&g, role);
@@ -107,21 +107,62 @@ fn kill_and_recover(role: &str, must_hold_band: bool) {
         println!("{role}: worst |y - 1| across the restart: {worst:.3} m (last k {last})");
         assert!(worst <= 0.2, "{role} restart left the band: {worst}");
     }
+    rec
 }
 
 #[test]
 fn sigkill_of_the_controller_is_survived_inside_the_band() {
-    kill_and_recover("controller", true);
+    let rec = kill_and_recover("controller", true);
+    // No thrust step (the hot-swap bound): the restarted controller's first command continues
+    // from the thrust the plant holds, within 3 σ of Δu before the kill.
+    let mut cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    cmds.sort_by_key(|c| c.seq);
+    let first_noop = cmds
+        .iter()
+        .position(|c| c.flags != 0)
+        .expect("the resync answers with NOOPs");
+    let takeover = cmds[first_noop..]
+        .iter()
+        .find(|c| c.flags == 0)
+        .expect("it took over");
+    let held = rec
+        .drone_measurements
+        .iter()
+        .filter(|(_, m)| m.seq <= takeover.seq)
+        .max_by_key(|(_, m)| m.seq)
+        .map(|(_, m)| m.applied_u)
+        .unwrap();
+    let before: Vec<f64> = cmds[..first_noop]
+        .windows(2)
+        .map(|w| w[1].u - w[0].u)
+        .rev()
+        .take(60)
+        .collect();
+    let n = before.len() as f64;
+    let mean = before.iter().sum::<f64>() / n;
+    let sd = (before.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let jump = (takeover.u - held).abs();
+    println!(
+        "controller restart: first command {:.4}, plant held {:.4}: |step| {jump:.4} vs 3 sigma {:.4}",
+        takeover.u,
+        held,
+        3.0 * sd
+    );
+    assert!(
+        jump <= 3.0 * sd,
+        "a thrust step at the takeover: {jump} > {}",
+        3.0 * sd
+    );
 }
 
 #[test]
 fn sigkill_of_the_link_is_survived_inside_the_band() {
-    kill_and_recover("link", true);
+    let _ = kill_and_recover("link", true);
 }
 
 #[test]
 fn sigkill_of_the_plant_restarts_it_and_the_loop_resumes() {
-    kill_and_recover("plant", false);
+    let _ = kill_and_recover("plant", false);
 }
 
 #[test]

@@ -114,12 +114,20 @@ pub struct Host {
     pub stale: u64,
     /// After a restart: samples still to observe before acting.
     resync: u32,
+    resync_len: u32,
     resync_started: bool,
 }
 
-/// Samples a restarted controller watches before it acts: one horizon (Ny = 25), so that its filter
-/// and Δu history hold what the plant really did, not what a dead predecessor intended.
-pub const RESYNC_SAMPLES: u32 = 25;
+/// Samples a restarted controller watches before it acts: enough for its filter to settle on the
+/// measured altitude, and fewer than the drone side's failsafe holds the last command, so that the
+/// controller takes over from that command (no thrust step) rather than from the hover thrust the
+/// failsafe would switch to. Commands still in flight on the link add several samples of margin.
+pub fn resync_samples(cfg: &GraphConfig) -> u32 {
+    cfg.supervision
+        .failsafe_hold_samples
+        .saturating_sub(2)
+        .clamp(3, 25)
+}
 
 /// Longest gap (samples) the loss-aware bookkeeping looks back over.
 const LOOKBACK: u64 = 512;
@@ -156,6 +164,7 @@ impl Host {
             missing: 0,
             stale: 0,
             resync: 0,
+            resync_len: resync_samples(cfg),
             resync_started: false,
         })
     }
@@ -163,7 +172,7 @@ impl Host {
     /// This controller replaces one that died: before acting it resynchronises from the plant's
     /// reported applied thrust and a few measurements, so the restart causes no thrust step.
     pub fn resume(&mut self) {
-        self.resync = RESYNC_SAMPLES;
+        self.resync = self.resync_len;
     }
 
     fn noop(&self, m: &Measurement) -> Command {
