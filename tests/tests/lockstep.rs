@@ -215,3 +215,35 @@ fn table_1_reproduced_by_the_real_graph() {
         var_du[0]
     );
 }
+
+/// Two graphs with different names on one machine at the same time never see each other's
+/// samples: each recording is exactly its own seed's reference.
+#[test]
+fn two_graphs_at_once_stay_apart() {
+    let mut a = Graph::start(
+        Path::new(BIN),
+        "iso",
+        &["--lockstep", "--steps", "1500", "--seed", "21"],
+    );
+    let mut b = Graph::start(
+        Path::new(BIN),
+        "iso",
+        &["--lockstep", "--steps", "1500", "--seed", "22"],
+    );
+    for g in [&mut a, &mut b] {
+        let status = g.wait(Duration::from_secs(120)).expect("run timed out");
+        assert!(status.success(), "{}", g.log());
+    }
+    for (g, seed) in [(&a, 21), (&b, 22)] {
+        let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+        let mut cfg = GraphConfig::default();
+        cfg.graph.seed = seed;
+        let reference = althold::sim::simulate(&cfg, 1500).unwrap();
+        let got: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+        assert_eq!(
+            got, reference.measurements,
+            "seed {seed}: samples of the other graph?"
+        );
+        assert_eq!(rec.counts["drone/0/measurement"], 1500);
+    }
+}
