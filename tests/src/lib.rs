@@ -116,6 +116,29 @@ impl Graph {
         std::fs::read_to_string(self.dir.join("up.log")).unwrap_or_default()
     }
 
+    /// Runs `althold up --name NAME … ARGS` (a lockstep run, or one with --duration) to its end and
+    /// checks that it succeeded.
+    pub fn run_to_end(bin: &Path, name: &str, args: &[&str]) -> Graph {
+        let mut g = Graph::start_named(bin, name, args);
+        let status = g.wait(Duration::from_secs(120)).expect("run timed out");
+        assert!(
+            status.success(),
+            "althold up failed ({status}):\n{}",
+            g.log()
+        );
+        g
+    }
+
+    /// `althold report RUN --json EXTRA…`, parsed.
+    pub fn report_json(&self, bin: &Path, extra: &[&str]) -> serde_json::Value {
+        let run_dir = self.run_dir();
+        let mut args = vec!["report", run_dir.to_str().unwrap_or_default(), "--json"];
+        args.extend(extra);
+        let (code, out, err) = cli(bin, &args);
+        assert_eq!(code, 0, "{err}");
+        serde_json::from_str(&out).expect("report JSON")
+    }
+
     /// Waits for the launcher to exit; None on timeout.
     pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
         let child = self.child.as_mut()?;

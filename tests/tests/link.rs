@@ -13,12 +13,7 @@ fn cli(args: &[&str]) -> (i32, String, String) {
 }
 
 fn lockstep_named(name: &str, args: &[&str]) -> Graph {
-    let mut g = Graph::start_named(Path::new(BIN), name, args);
-    let status = g
-        .wait(Duration::from_secs(120))
-        .expect("lockstep run timed out");
-    assert!(status.success(), "{}", g.log());
-    g
+    Graph::run_to_end(Path::new(BIN), name, args)
 }
 
 const RICH_UP: &str = "delay 195ms 20ms 30% distribution normal loss gemodel 2% 30% 90% duplicate 2% reorder 5% gap 3";

@@ -13,15 +13,7 @@ fn lockstep(tag: &str, args: &[&str]) -> Graph {
 }
 
 fn lockstep_named(name: &str, args: &[&str]) -> Graph {
-    let mut g = Graph::start_named(Path::new(BIN), name, args);
-    let status = g
-        .wait(Duration::from_secs(120))
-        .expect("lockstep run timed out");
-    assert!(
-        status.success(),
-        "althold up failed ({status}):\n{}",
-        g.log()
-    );
+    let g = Graph::run_to_end(Path::new(BIN), name, args);
     assert!(
         shm_leftovers(&g.name).is_empty(),
         "leftovers: {:?}",
@@ -142,22 +134,7 @@ fn command_step_reaches_y_after_six_samples_through_the_processes() {
 }
 
 fn report(g: &Graph, skip: &str) -> serde_json::Value {
-    let out = althold_tests::run(
-        Path::new(BIN),
-        &[
-            "report",
-            g.run_dir().to_str().unwrap(),
-            "--skip",
-            skip,
-            "--json",
-        ],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("report JSON")
+    g.report_json(Path::new(BIN), &["--skip", skip])
 }
 
 /// DESIGN.md's simulated Table 1 (mean of seeds 1..5, 3000 samples, k ≥ 500) within ±30 %, and

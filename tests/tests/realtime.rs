@@ -9,16 +9,7 @@ use std::time::{Duration, Instant};
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 fn report_json(g: &Graph) -> serde_json::Value {
-    let out = althold_tests::run(
-        Path::new(BIN),
-        &["report", g.run_dir().to_str().unwrap(), "--json"],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    g.report_json(Path::new(BIN), &[])
 }
 
 fn assert_clean(g: &Graph) {

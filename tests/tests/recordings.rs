@@ -12,10 +12,7 @@ fn cli(args: &[&str]) -> (i32, String, String) {
 }
 
 fn lockstep(tag: &str, args: &[&str]) -> Graph {
-    let mut g = Graph::start(Path::new(BIN), tag, args);
-    let status = g.wait(Duration::from_secs(120)).expect("run timed out");
-    assert!(status.success(), "{}", g.log());
-    g
+    Graph::run_to_end(Path::new(BIN), &althold_tests::unique_name(tag), args)
 }
 
 /// Issue 6, acceptance 1: the PyPI `mcap` package reads every channel, schema, count and value.
