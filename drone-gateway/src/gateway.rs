@@ -261,7 +261,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .map_err(ws_err)?;
     let g_nav = waitset.attach_notification(&nav).map_err(ws_err)?;
     let g_cmd = waitset
-        .attach_notification(cmd_rx.listener())
+        .attach_notification(cmd_rx.listener()?)
         .map_err(ws_err)?;
     let g_ctl = waitset
         .attach_notification(server.listener())

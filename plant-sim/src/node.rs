@@ -14,11 +14,41 @@ use althold_services::runtime::{
     HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
 };
 use althold_services::sample::{
-    Command, Measurement, Role, StepDone, SupervisionEvent, state, supervision_kind,
+    Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
 };
-use anyhow::{Result, bail};
+use althold_services::stats::{LatencyHistogram, LoopStats};
+use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
+
+/// Real time: how long each command took from its measurement's publication to the plant.
+/// Samples of the first [`WARMUP_SAMPLES`] periods are not counted: the figure describes the
+/// running loop, not process start-up (caches cold, other processes of the graph still starting).
+struct LoopMeter {
+    overhead: LatencyHistogram,
+    /// Graph time of this run's first sample: earlier commands answer a previous plant's samples.
+    since_ns: u64,
+    period_ns: u64,
+    commands: u64,
+    late: u64,
+}
+
+impl LoopMeter {
+    fn take(&mut self, cmd: &Command, now: u64) {
+        if cmd.flags & command_flags::NOOP != 0 || cmd.meas_time_ns < self.since_ns {
+            return;
+        }
+        let took = now.saturating_sub(cmd.meas_time_ns);
+        self.overhead.record_ns(took);
+        self.commands += 1;
+        if took > self.period_ns {
+            self.late += 1;
+        }
+    }
+}
+
+/// Periods at the start of a real-time run that the loop statistics leave out (about 1 s).
+const WARMUP_SAMPLES: u64 = 16;
 
 /// Drains the command queue into the hold; `next_tick_ns` is the nominal time of the next tick.
 fn receive(
@@ -26,8 +56,20 @@ fn receive(
     rx: &Rx<Command>,
     hold: &mut CommandHold,
     next_tick_ns: u64,
+    meter: Option<&mut LoopMeter>,
 ) -> Result<()> {
-    rx.drain(|stamp, cmd| hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns))?;
+    match meter {
+        Some(meter) => {
+            let now = monotonic_ns();
+            rx.drain(|stamp, cmd| {
+                meter.take(&cmd, now);
+                hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns)
+            })?
+        }
+        None => {
+            rx.drain(|stamp, cmd| hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns))?
+        }
+    };
     Ok(())
 }
 
@@ -99,18 +141,19 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .create::<ipc::Service>()
         .map_err(ws_err)?;
     let g_cmd = waitset
-        .attach_notification(cmd_rx.listener())
+        .attach_notification(cmd_rx.listener()?)
         .map_err(ws_err)?;
     // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
     let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
     let timer = DeadlineTimer::new()?;
     let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
     let g_step = waitset
-        .attach_notification(step_rx.listener())
+        .attach_notification(step_rx.listener()?)
         .map_err(ws_err)?;
 
     let mut k: u64 = 0;
     let mut finished = false;
+    let mut meter: Option<LoopMeter> = None;
 
     if args.lockstep {
         tracing::info!(steps = ?steps, "plant running in lockstep");
@@ -126,14 +169,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         if !finished {
             event_loop(&waitset, "plant", |attachment| {
                 if attachment.has_event_from(&g_cmd) {
-                    receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
+                    receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns, None)?;
                 }
                 if attachment.has_event_from(&g_step) {
                     let mut done_k = None;
                     step_rx.drain(|_, s| done_k = Some(s.tick))?;
                     if done_k == Some(k) {
                         // Everything the link released at t(k) is in the command queue now.
-                        receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns)?;
+                        receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns, None)?;
                         k += 1;
                         if k >= total {
                             finished = true;
@@ -155,19 +198,33 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         // First tick one period from now, so every subscriber sees the whole run. A restarted plant
         // continues the sample numbering it is given (the controller ignores seqs it has seen).
         k = args.start_seq.unwrap_or(0);
-        let t0 = (monotonic_ns() + ts_ns).saturating_sub(k * ts_ns);
+        let now = monotonic_ns();
+        let first_tick = match args.start_at {
+            // A common start (`up --drones N`): the first period boundary of the graph's
+            // schedule from now on, so the plants of a many-drone graph tick in fixed phases.
+            Some(at) if at > 0 => at + (now.saturating_sub(at)).div_ceil(ts_ns) * ts_ns,
+            _ => now + ts_ns,
+        };
+        let t0 = first_tick.saturating_sub(k * ts_ns);
         timer.arm_at(t0 + k * ts_ns)?;
+        let meter = meter.insert(LoopMeter {
+            overhead: LatencyHistogram::new(),
+            since_ns: t0 + (k + WARMUP_SAMPLES) * ts_ns,
+            period_ns: ts_ns,
+            commands: 0,
+            late: 0,
+        });
         let first_k = k;
         event_loop(&waitset, "plant", |attachment| {
             if attachment.has_event_from(&g_cmd) {
-                receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns)?;
+                receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns, Some(meter))?;
             }
             if attachment.has_event_from(&g_timer) && timer.clear() {
                 let deadline = t0 + k * ts_ns;
                 // Commands released before t(k) drive this period; later ones wait.
-                receive(&mut plant, &cmd_rx, &mut hold, deadline)?;
+                receive(&mut plant, &cmd_rx, &mut hold, deadline, Some(meter))?;
                 let now = monotonic_ns();
-                if now > deadline + ts_ns / 2 {
+                if now > deadline + ts_ns / 2 && k >= first_k + WARMUP_SAMPLES {
                     late_ticks += 1;
                 }
                 if k > first_k {
@@ -193,6 +250,20 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     } else {
         state::STOPPING
     };
+    if let (Some(meter), Some(path)) = (&meter, &args.output) {
+        let stats = LoopStats {
+            drone_id: id,
+            samples: k,
+            warmup_samples: WARMUP_SAMPLES,
+            late_ticks,
+            commands: meter.commands,
+            late_commands: meter.late,
+            round_trip: meter.overhead.summary(),
+        };
+        let text = serde_json::to_string_pretty(&stats)?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
     heartbeat.publish(final_state, k, hold.rejected)?;
     tracing::info!(
         samples = k,

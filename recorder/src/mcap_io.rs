@@ -220,6 +220,15 @@ pub fn channels(id: u32) -> Vec<(String, Kind)> {
     ]
 }
 
+/// The channels of every drone after the first in a multi-drone recording (`up --drones N`), in
+/// the recorder's per-drone slot order: [`channels`] without the graph-wide two.
+pub fn drone_channels(id: u32) -> Vec<(String, Kind)> {
+    channels(id)
+        .into_iter()
+        .filter(|(t, _)| t != names::SUPERVISION && t != names::STATUS)
+        .collect()
+}
+
 #[derive(Serialize)]
 struct Envelope<'a, T: Serialize> {
     #[serde(flatten)]
@@ -231,15 +240,26 @@ struct Envelope<'a, T: Serialize> {
 
 /// The JSON message of one recorded sample.
 pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
+    let mut buf = Vec::new();
+    encode_into(&mut buf, stamp, sample);
+    buf
+}
+
+/// [`encode`] into `buf` (cleared first): a reused buffer keeps the recorder's sample path free of
+/// allocation once the buffers have grown to a message's size.
+pub fn encode_into<T: Serialize>(buf: &mut Vec<u8>, stamp: &Stamp, sample: &T) {
+    buf.clear();
     let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
     // Serializing plain numeric structs to a Vec cannot fail.
-    serde_json::to_vec(&Envelope {
-        sample,
-        sent_ns: stamp.sent_ns,
-        pub_seq: stamp.pub_seq,
-        publisher,
-    })
-    .unwrap_or_default()
+    let _ = serde_json::to_writer(
+        &mut *buf,
+        &Envelope {
+            sample,
+            sent_ns: stamp.sent_ns,
+            pub_seq: stamp.pub_seq,
+            publisher,
+        },
+    );
 }
 
 #[derive(Deserialize)]
@@ -357,6 +377,18 @@ pub struct RawMessage<'a> {
     pub log_time: u64,
     pub publish_time: u64,
     pub data: &'a [u8],
+    /// The topic is graph-wide or belongs to the file's first drone: the drone `report`, `plot` and
+    /// `export` describe (a `--drones N` recording holds N drones' topics).
+    pub primary: bool,
+}
+
+/// The drone id in a per-drone topic (`drone/3/measurement` → 3); None for graph-wide topics.
+pub fn topic_drone(topic: &str) -> Option<u32> {
+    let mut parts = topic.split('/');
+    match parts.next() {
+        Some("drone" | "gnc" | "link" | "sim") => parts.next()?.parse().ok(),
+        _ => None,
+    }
 }
 
 /// What a raw pass over a recording found besides the messages.
@@ -376,7 +408,9 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
     let path = recording_path(run)?;
     let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut out = Scan::default();
-    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut topics: BTreeMap<u16, (String, bool)> = BTreeMap::new();
+    // Channels are written before any message, the first drone's first.
+    let mut first_drone: Option<u32> = None;
     let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
     let reader = mcap::read::ChunkFlattener::new_with_options(&buf, options)
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
@@ -393,13 +427,18 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
                 if !out.topics.contains(&c.topic) {
                     out.topics.push(c.topic.clone());
                 }
-                topics.insert(c.id, c.topic.clone());
+                let drone = topic_drone(&c.topic);
+                if first_drone.is_none() {
+                    first_drone = drone;
+                }
+                let primary = drone.is_none() || drone == first_drone;
+                topics.insert(c.id, (c.topic.clone(), primary));
             }
             Record::Metadata(m) if m.name == "althold" => out.meta = m.metadata,
             Record::Metadata(m) if m.name == "recorder" => out.recorder_meta = m.metadata,
             Record::Footer(_) => saw_footer = true,
             Record::Message { header, data } => {
-                let Some(topic) = topics.get(&header.channel_id) else {
+                let Some((topic, primary)) = topics.get(&header.channel_id) else {
                     continue;
                 };
                 out.messages += 1;
@@ -411,6 +450,7 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
                     log_time: header.log_time,
                     publish_time: header.publish_time,
                     data: &data,
+                    primary: *primary,
                 })
                 .with_context(|| format!("message {} on {topic}", out.messages))?;
             }
@@ -472,6 +512,9 @@ fn scan_one(
             *current = 0;
         }
         *current = (*current).max(info.pub_seq + 1);
+        if !m.primary {
+            return Ok(());
+        }
         let data = m.data;
         match (
             m.topic.split('/').next(),

@@ -1,4 +1,5 @@
-//! The recorder process: subscribes to every service of drone `<id>` and writes every sample to MCAP.
+//! The recorder process: subscribes to every service of drone `<id>` (of each of the `--drones N`
+//! from `<id>` on) and writes every sample to MCAP.
 //!
 //! Order and determinism: samples arrive on several services in an order that depends on scheduling,
 //! so the recorder buffers them and writes in (log_time, channel) order. In lockstep it writes a tick
@@ -30,7 +31,8 @@ struct Pending {
     data: Vec<u8>,
 }
 
-struct Subscriptions {
+/// The services of one drone, in the per-drone slot order of [`mcap_io::drone_channels`].
+struct DroneSubs {
     drone_meas: Rx<Measurement>,
     gnc_meas: Rx<Measurement>,
     gnc_cmd: Rx<Command>,
@@ -38,10 +40,73 @@ struct Subscriptions {
     reference: Rx<Reference>,
     event: Rx<ControlEvent>,
     link_event: Rx<LinkEvent>,
-    supervision: Rx<SupervisionEvent>,
     step: Rx<StepDone>,
+}
+
+impl DroneSubs {
+    fn open(node: &Node<ipc::Service>, id: u32, polled: bool) -> Result<Self> {
+        Ok(Self {
+            drone_meas: subscribe(node, &names::drone_measurement(id), polled)?,
+            gnc_meas: subscribe(node, &names::gnc_measurement(id), polled)?,
+            gnc_cmd: subscribe(node, &names::gnc_command(id), polled)?,
+            drone_cmd: subscribe(node, &names::drone_command(id), polled)?,
+            reference: subscribe(node, &names::gnc_reference(id), polled)?,
+            event: subscribe(node, &names::gnc_event(id), polled)?,
+            link_event: subscribe(node, &names::link_event(id), polled)?,
+            step: subscribe(node, &names::sim_step(id), polled)?,
+        })
+    }
+
+    fn listeners(&self) -> [Result<&iceoryx2::port::listener::Listener<ipc::Service>>; 8] {
+        [
+            self.drone_meas.listener(),
+            self.gnc_meas.listener(),
+            self.gnc_cmd.listener(),
+            self.drone_cmd.listener(),
+            self.reference.listener(),
+            self.event.listener(),
+            self.link_event.listener(),
+            self.step.listener(),
+        ]
+    }
+}
+
+fn subscribe<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    polled: bool,
+) -> Result<Rx<T>> {
+    let channel = ports::open::<T>(node, name)?;
+    if polled {
+        channel.subscriber_polled()
+    } else {
+        channel.subscriber()
+    }
+}
+
+/// Real time: how often the recorder reads its queues. It polls rather than being woken by every
+/// sample: nothing waits on it, each queue holds minutes of samples, and one wake-up per poll
+/// replaces one per sample per channel (and the publishers' notification syscalls for it).
+const POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(20);
+
+struct Subscriptions {
+    drones: Vec<DroneSubs>,
+    supervision: Rx<SupervisionEvent>,
     status: Rx<Status>,
 }
+
+/// Channel index of slot `slot` (0..8, [`mcap_io::drone_channels`] order) of the `j`-th drone: the
+/// first drone keeps the single-drone layout of [`mcap_io::channels`], the others follow it.
+fn channel_of(j: usize, slot: usize) -> usize {
+    const FIRST: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 8];
+    if j == 0 {
+        FIRST[slot]
+    } else {
+        10 + (j - 1) * 8 + slot
+    }
+}
+const SUPERVISION_CHANNEL: usize = 7;
+const STATUS_CHANNEL: usize = 9;
 
 struct Recorder {
     writer: mcap::Writer<BufWriter<File>>,
@@ -50,15 +115,30 @@ struct Recorder {
     sequence: Vec<u32>,
     written: Vec<u64>,
     pending: Vec<Pending>,
+    /// Encoded-message buffers to reuse: no allocation per sample once they have grown.
+    spare: Vec<Vec<u8>>,
     lockstep: bool,
     /// Lockstep: graph time of the newest plant measurement seen.
     watermark: u64,
-    plant_finished: bool,
-    drone_id: u32,
+    /// Per recorded drone: its plant reported FINISHED.
+    finished: Vec<bool>,
+    first_drone: u32,
 }
 
 impl Recorder {
-    fn push(&mut self, channel: usize, stamp: &Stamp, publish_time: u64, data: Vec<u8>) {
+    fn plant_finished(&self) -> bool {
+        self.finished.iter().all(|&f| f)
+    }
+
+    fn push<T: serde::Serialize>(
+        &mut self,
+        channel: usize,
+        stamp: &Stamp,
+        publish_time: u64,
+        sample: &T,
+    ) {
+        let mut data = self.spare.pop().unwrap_or_default();
+        mcap_io::encode_into(&mut data, stamp, sample);
         self.pending.push(Pending {
             log_time: stamp.sent_ns,
             publish_time,
@@ -70,47 +150,74 @@ impl Recorder {
     /// Moves every queued sample into `pending`, channel by channel in the fixed order; the plant's
     /// measurements first, so the watermark never runs ahead of what the other queues hold.
     fn drain(&mut self, s: &Subscriptions) -> Result<()> {
-        let mut batch: Vec<(usize, Stamp, u64, Vec<u8>)> = Vec::new();
-        let mut newest = self.watermark;
-        s.drone_meas.drain(|st, m| {
-            newest = newest.max(st.sent_ns);
-            batch.push((0, st, m.time_ns, mcap_io::encode(&st, &m)));
-        })?;
-        s.gnc_meas
-            .drain(|st, m| batch.push((1, st, m.time_ns, mcap_io::encode(&st, &m))))?;
-        s.gnc_cmd
-            .drain(|st, c| batch.push((2, st, c.meas_time_ns, mcap_io::encode(&st, &c))))?;
-        s.drone_cmd
-            .drain(|st, c| batch.push((3, st, c.meas_time_ns, mcap_io::encode(&st, &c))))?;
-        s.reference
-            .drain(|st, r| batch.push((4, st, st.sent_ns, mcap_io::encode(&st, &r))))?;
-        s.event
-            .drain(|st, e| batch.push((5, st, st.sent_ns, mcap_io::encode(&st, &e))))?;
-        s.link_event
-            .drain(|st, e| batch.push((6, st, e.time_ns, mcap_io::encode(&st, &e))))?;
-        s.supervision
-            .drain(|st, e| batch.push((7, st, e.time_ns, mcap_io::encode(&st, &e))))?;
-        s.step
-            .drain(|st, d| batch.push((8, st, d.time_ns, mcap_io::encode(&st, &d))))?;
-        let lockstep = self.lockstep;
-        let drone_id = self.drone_id;
-        let mut finished = false;
-        s.status.drain(|st, status| {
-            if status.role == Role::Plant as u32
-                && status.drone_id == drone_id
-                && status.state == state::FINISHED
-            {
-                finished = true;
-            }
-            if !lockstep {
-                batch.push((9, st, status.wall_ns, mcap_io::encode(&st, &status)));
-            }
-        })?;
-        for (channel, stamp, publish_time, data) in batch {
-            self.push(channel, &stamp, publish_time, data);
+        for i in 0..s.drones.len() * 8 + 2 {
+            self.drain_one(s, i)?;
         }
-        self.watermark = newest;
-        self.plant_finished |= finished;
+        Ok(())
+    }
+
+    /// Drains subscription `i`: slot `i % 8` of drone `i / 8`, then supervision, then status.
+    fn drain_one(&mut self, s: &Subscriptions, i: usize) -> Result<()> {
+        let n = s.drones.len() * 8;
+        if i < n {
+            let (j, slot) = (i / 8, i % 8);
+            let d = &s.drones[j];
+            let ch = channel_of(j, slot);
+            match slot {
+                0 => {
+                    let mut newest = self.watermark;
+                    d.drone_meas.drain(|st, m| {
+                        newest = newest.max(st.sent_ns);
+                        self.push(ch, &st, m.time_ns, &m);
+                    })?;
+                    self.watermark = newest;
+                }
+                1 => {
+                    d.gnc_meas
+                        .drain(|st, m| self.push(ch, &st, m.time_ns, &m))?;
+                }
+                2 => {
+                    d.gnc_cmd
+                        .drain(|st, c| self.push(ch, &st, c.meas_time_ns, &c))?;
+                }
+                3 => {
+                    d.drone_cmd
+                        .drain(|st, c| self.push(ch, &st, c.meas_time_ns, &c))?;
+                }
+                4 => {
+                    d.reference
+                        .drain(|st, r| self.push(ch, &st, st.sent_ns, &r))?;
+                }
+                5 => {
+                    d.event.drain(|st, e| self.push(ch, &st, st.sent_ns, &e))?;
+                }
+                6 => {
+                    d.link_event
+                        .drain(|st, e| self.push(ch, &st, e.time_ns, &e))?;
+                }
+                _ => {
+                    d.step.drain(|st, e| self.push(ch, &st, e.time_ns, &e))?;
+                }
+            }
+        } else if i == n {
+            s.supervision
+                .drain(|st, e| self.push(SUPERVISION_CHANNEL, &st, e.time_ns, &e))?;
+        } else {
+            s.status.drain(|st, status| {
+                if status.role == Role::Plant as u32
+                    && status.state == state::FINISHED
+                    && let Some(f) = status
+                        .drone_id
+                        .checked_sub(self.first_drone)
+                        .and_then(|j| self.finished.get_mut(j as usize))
+                {
+                    *f = true;
+                }
+                if !self.lockstep {
+                    self.push(STATUS_CHANNEL, &st, status.wall_ns, &status);
+                }
+            })?;
+        }
         Ok(())
     }
 
@@ -126,6 +233,7 @@ impl Recorder {
         };
         for p in self.pending.drain(..cut) {
             let seq = self.sequence[p.channel];
+            let data = p.data;
             self.sequence[p.channel] = seq.wrapping_add(1);
             self.written[p.channel] += 1;
             self.writer
@@ -136,9 +244,10 @@ impl Recorder {
                         log_time: p.log_time,
                         publish_time: p.publish_time,
                     },
-                    &p.data,
+                    &data,
                 )
                 .map_err(|e| anyhow!("cannot write to the recording: {e}"))?;
+            self.spare.push(data);
         }
         Ok(())
     }
@@ -197,6 +306,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     meta.insert("iceoryx2_version".into(), "0.10.0".into());
     meta.insert("git_commit".into(), env!("ALTHOLD_GIT_COMMIT").into());
     meta.insert("drone_id".into(), id.to_string());
+    if args.drones > 1 {
+        meta.insert("drones".into(), args.drones.to_string());
+    }
     meta.insert("ts_ns".into(), cfg.model.ts_ns().to_string());
     meta.insert(
         "loop_delay_samples".into(),
@@ -213,7 +325,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         })
         .map_err(|e| anyhow!("cannot write metadata: {e}"))?;
 
-    let layout = channels(id);
+    let drones = args.drones.max(1);
+    if args.lockstep && drones > 1 {
+        anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
+    }
+    let mut layout = channels(id);
+    for j in 1..drones {
+        layout.extend(mcap_io::drone_channels(id + j));
+    }
     let mut channel_ids = Vec::new();
     let mut schema_ids: BTreeMap<&str, u16> = BTreeMap::new();
     for (topic, kind) in &layout {
@@ -236,20 +355,21 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .map_err(|e| anyhow!("cannot add channel {topic}: {e}"))?;
         channel_ids.push(ch);
     }
-    debug_assert!(matches!(layout[7].1, Kind::Supervision) && matches!(layout[9].1, Kind::Status));
+    debug_assert!(
+        matches!(layout[SUPERVISION_CHANNEL].1, Kind::Supervision)
+            && matches!(layout[STATUS_CHANNEL].1, Kind::Status)
+    );
 
     let node = althold_services::node::create(&cfg.graph.name, Role::Recorder, id)?;
+    // Lockstep is event-driven (the watermark follows the plant's samples as they come);
+    // real time polls.
+    let polled = !args.lockstep;
     let subs = Subscriptions {
-        drone_meas: ports::open(&node, &names::drone_measurement(id))?.subscriber()?,
-        gnc_meas: ports::open(&node, &names::gnc_measurement(id))?.subscriber()?,
-        gnc_cmd: ports::open(&node, &names::gnc_command(id))?.subscriber()?,
-        drone_cmd: ports::open(&node, &names::drone_command(id))?.subscriber()?,
-        reference: ports::open(&node, &names::gnc_reference(id))?.subscriber()?,
-        event: ports::open(&node, &names::gnc_event(id))?.subscriber()?,
-        link_event: ports::open(&node, &names::link_event(id))?.subscriber()?,
-        supervision: ports::open(&node, names::SUPERVISION)?.subscriber()?,
-        step: ports::open(&node, &names::sim_step(id))?.subscriber()?,
-        status: ports::open(&node, names::STATUS)?.subscriber()?,
+        drones: (0..drones)
+            .map(|j| DroneSubs::open(&node, id + j, polled))
+            .collect::<Result<_>>()?,
+        supervision: subscribe(&node, names::SUPERVISION, polled)?,
+        status: subscribe(&node, names::STATUS, polled)?,
     };
     let heartbeat = Heartbeat::new(&node, Role::Recorder, id)?;
     let mut rec = Recorder {
@@ -259,39 +379,39 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         sequence: vec![0; layout.len()],
         written: vec![0; layout.len()],
         pending: Vec::with_capacity(4096),
+        spare: Vec::with_capacity(4096),
         lockstep: args.lockstep,
         watermark: 0,
-        plant_finished: false,
-        drone_id: id,
+        finished: vec![false; drones as usize],
+        first_drone: id,
     };
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .map_err(ws_err)?;
-    let listeners = [
-        subs.drone_meas.listener(),
-        subs.gnc_meas.listener(),
-        subs.gnc_cmd.listener(),
-        subs.drone_cmd.listener(),
-        subs.reference.listener(),
-        subs.event.listener(),
-        subs.link_event.listener(),
-        subs.supervision.listener(),
-        subs.step.listener(),
-        subs.status.listener(),
-    ];
     let mut guards = Vec::new();
-    for l in listeners {
-        guards.push(waitset.attach_notification(l).map_err(ws_err)?);
+    if !polled {
+        let mut listeners: Vec<_> = subs.drones.iter().flat_map(|d| d.listeners()).collect();
+        listeners.extend([subs.supervision.listener(), subs.status.listener()]);
+        for l in listeners {
+            guards.push(waitset.attach_notification(l?).map_err(ws_err)?);
+        }
     }
-    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
-    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    // Real time: the polling period. Lockstep: wakes an idle process so that it still beats (a
+    // busy one beats from `Heartbeat::tick`).
+    let _interval = waitset
+        .attach_interval(if polled {
+            POLL_PERIOD
+        } else {
+            HEARTBEAT_PERIOD
+        })
+        .map_err(ws_err)?;
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(file = %path.display(), "recorder ready");
 
     let mut last_flush = std::time::Instant::now();
     event_loop(&waitset, "recorder", |attachment| {
-        if guards.iter().any(|g| attachment.has_event_from(g)) {
+        if polled || guards.iter().any(|g| attachment.has_event_from(g)) {
             rec.drain(&subs)?;
             rec.write(false)?;
         }
@@ -306,11 +426,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
         }
         // Lockstep: the plant finished, everything it caused is queued: close the file.
-        Ok(!rec.plant_finished)
+        Ok(!rec.plant_finished())
     })?;
     // Whatever is still queued (also from publishers that already exited) goes into the file.
     rec.drain(&subs)?;
-    let finished_run = rec.plant_finished;
+    let finished_run = rec.plant_finished();
     let total = rec.finish()?;
     heartbeat.publish(state::FINISHED, total, 0)?;
     tracing::info!(

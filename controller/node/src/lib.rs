@@ -599,7 +599,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .create::<ipc::Service>()
         .map_err(ws_err)?;
     let g_meas = waitset
-        .attach_notification(meas_rx.listener())
+        .attach_notification(meas_rx.listener()?)
         .map_err(ws_err)?;
     let g_ctl = waitset
         .attach_notification(server.listener())

@@ -92,6 +92,7 @@ pub fn link(delay: &str, duration: Duration, name: &str) -> Result<LinkBench> {
             steps: None,
             duration: Some(duration),
             record_dir: run.clone(),
+            drones: 1,
         })?;
         if code != 0 {
             bail!("the {phase} run failed");
@@ -578,7 +579,7 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
                     .create::<ipc::Service>()
                     .map_err(althold_services::runtime::ws_err)?;
                 let _g = waitset
-                    .attach_notification(rx.listener())
+                    .attach_notification(rx.listener()?)
                     .map_err(althold_services::runtime::ws_err)?;
                 while (out.len() as u64) < n {
                     let _ = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
@@ -722,6 +723,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         steps: Some(steps),
         duration: None,
         record_dir: dir.clone(),
+        drones: 1,
     })?;
     let graph_s = t.elapsed().as_secs_f64();
     if code != 0 {
@@ -741,4 +743,331 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         graph_vs_real_time: steps as f64 / graph_s / rt,
         in_process_vs_graph: graph_s / sim_s,
     })
+}
+
+/// One process of a running graph, as `/proc` shows it.
+#[derive(Debug, Clone)]
+struct ProcSample {
+    pid: u32,
+    role: String,
+    cpu_ticks: u64,
+    rss_kb: u64,
+}
+
+/// Every process whose parent is `parent`, with its role (`althold node <role>`, or "launcher").
+fn children_of(parent: u32) -> Vec<ProcSample> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for entry in dir.flatten() {
+        let Some(pid) = entry
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        let Some((_, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let ppid: Option<u32> = rest.split_whitespace().nth(1).and_then(|s| s.parse().ok());
+        if ppid != Some(parent) {
+            continue;
+        }
+        if let Some(p) = proc_sample(pid) {
+            out.push(p);
+        }
+    }
+    out
+}
+
+fn proc_sample(pid: u32) -> Option<ProcSample> {
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+    let role = match args.iter().position(|a| *a == b"node") {
+        Some(i) => String::from_utf8_lossy(args.get(i + 1)?).into_owned(),
+        None => "launcher".to_string(),
+    };
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss_kb = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0);
+    Some(ProcSample {
+        pid,
+        role,
+        cpu_ticks: cpu_ticks(pid)?,
+        rss_kb,
+    })
+}
+
+/// (busy, total) jiffies of the whole machine from /proc/stat.
+fn machine_ticks() -> (u64, u64) {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let Some(line) = stat.lines().next() else {
+        return (0, 0);
+    };
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    let total: u64 = v.iter().sum();
+    let idle = v.get(3).copied().unwrap_or(0) + v.get(4).copied().unwrap_or(0);
+    (total - idle, total)
+}
+
+fn cores() -> f64 {
+    std::thread::available_parallelism().map_or(1.0, |n| n.get() as f64)
+}
+
+/// CPU share and memory of one role's processes over the measured window.
+#[derive(Debug, Serialize, Clone)]
+pub struct RoleFigures {
+    pub role: String,
+    pub processes: usize,
+    /// Summed over the role's processes, in % of one core.
+    pub cpu_pct_of_core: f64,
+    pub rss_mb_mean: f64,
+    pub rss_mb_max: f64,
+}
+
+/// `bench scale`: one `up --drones N` run in real time.
+#[derive(Debug, Serialize, Clone)]
+pub struct ScaleRun {
+    pub drones: u32,
+    pub processes: usize,
+    pub window_s: f64,
+    /// The graph's processes (launcher included) over the window, in % of the whole machine
+    /// (all cores): the target is < 25 % at N = 100.
+    pub graph_cpu_pct_of_machine: f64,
+    /// The same in % of one core.
+    pub graph_cpu_pct_of_core: f64,
+    /// Everything the machine ran over the window (/proc/stat), in % of all cores.
+    pub machine_busy_pct: f64,
+    pub roles: Vec<RoleFigures>,
+    pub samples: u64,
+    /// Per-drone loop round trip (measurement published → its command at the plant), µs: the
+    /// median over drones of each drone's p50, p99 and p99.9, and the worst of each.
+    pub loop_p50_us_median: f64,
+    pub loop_p99_us_median: f64,
+    pub loop_p99_us_worst: f64,
+    pub loop_p999_us_worst: f64,
+    pub loop_min_us: f64,
+    pub loop_max_us: f64,
+    /// Ticks taken more than Ts/2 late, over all drones.
+    pub late_ticks: u64,
+    /// Commands that arrived more than a period after their measurement (a missed period).
+    pub late_commands: u64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs `althold up --drones N` as a child with an unimpaired link, measures CPU and memory of
+/// its processes over `window` once all of them run, stops it with SIGINT, and reads every
+/// plant's loop statistics.
+pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> {
+    use althold_services::stats::LoopStats;
+    use anyhow::Context;
+    let dir = std::env::temp_dir().join(format!(
+        "althold-bench-scale-{}-{drones}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut config = GraphConfig::default();
+    config.graph.name = name.to_string();
+    config.link.uplink = "delay 0ms".into();
+    config.link.downlink = "delay 0ms".into();
+    let config_path = dir.join("bench.toml");
+    std::fs::write(&config_path, config.to_toml())?;
+    let log = std::fs::File::create(dir.join("up.log"))?;
+    let run_dir = dir.join("run");
+    let exe = std::env::current_exe()?;
+    let mut child = std::process::Command::new(exe)
+        .arg("up")
+        .arg("--config")
+        .arg(&config_path)
+        .arg("--record")
+        .arg(&run_dir)
+        .args(["--drones", &drones.to_string()])
+        .stdin(std::process::Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .context("cannot start althold up")?;
+    let launcher = child.id();
+    let expected = 3 * drones as usize + 1;
+    let started = std::time::Instant::now();
+    let fail = |child: &mut std::process::Child, why: String| -> anyhow::Error {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        let _ = child.wait();
+        anyhow::anyhow!("{why} (log: {})", dir.join("up.log").display())
+    };
+    loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            bail!(
+                "althold up --drones {drones} ended early ({s}); log: {}",
+                dir.join("up.log").display()
+            );
+        }
+        if children_of(launcher)
+            .iter()
+            .filter(|p| p.role == "plant")
+            .count()
+            == drones as usize
+        {
+            break;
+        }
+        if started.elapsed() > Duration::from_secs(120) {
+            return Err(fail(
+                &mut child,
+                "the graph did not start within 120 s".into(),
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // Let the last plants get going (and pass their warm-up), then measure.
+    // (They tick from a common start, 0.5 s + 20 ms per drone after the launcher spawned them.)
+    std::thread::sleep(Duration::from_secs(3) + Duration::from_millis(20) * drones);
+    let snapshot = || {
+        let mut v = children_of(launcher);
+        v.extend(proc_sample(launcher));
+        v
+    };
+    let a = snapshot();
+    let (busy_a, total_a) = machine_ticks();
+    let t_a = std::time::Instant::now();
+    std::thread::sleep(window);
+    let b = snapshot();
+    let (busy_b, total_b) = machine_ticks();
+    let window_s = t_a.elapsed().as_secs_f64();
+    // SAFETY: kill(2) on our own child: the launcher stops the graph as on Ctrl-C.
+    unsafe { libc::kill(launcher as i32, libc::SIGINT) };
+    let status = child.wait()?;
+    if b.len() < expected {
+        bail!(
+            "only {} of {expected} graph processes were alive at the end of the window; log: {}",
+            b.len() - 1,
+            dir.join("up.log").display()
+        );
+    }
+    let tps = ticks_per_second();
+    let mut roles: std::collections::BTreeMap<String, (usize, f64, Vec<f64>)> =
+        std::collections::BTreeMap::new();
+    let mut total_cpu = 0.0;
+    for p in &b {
+        let Some(before) = a.iter().find(|q| q.pid == p.pid) else {
+            continue;
+        };
+        let cpu_s = p.cpu_ticks.saturating_sub(before.cpu_ticks) as f64 / tps;
+        total_cpu += cpu_s;
+        let e = roles.entry(p.role.clone()).or_default();
+        e.0 += 1;
+        e.1 += cpu_s;
+        e.2.push(p.rss_kb as f64 / 1024.0);
+    }
+    let roles = roles
+        .into_iter()
+        .map(|(role, (n, cpu, rss))| RoleFigures {
+            role,
+            processes: n,
+            cpu_pct_of_core: cpu / window_s * 100.0,
+            rss_mb_mean: rss.iter().sum::<f64>() / rss.len().max(1) as f64,
+            rss_mb_max: rss.iter().copied().fold(0.0, f64::max),
+        })
+        .collect();
+    let mut stats = Vec::new();
+    for i in 0..drones {
+        let path = run_dir.join(crate::launcher::loop_stats_file(config.graph.drone_id + i));
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "no loop statistics from drone {i} ({}); launcher ended with {status}",
+                path.display()
+            )
+        })?;
+        let s: LoopStats = serde_json::from_str(&text)
+            .with_context(|| format!("bad loop statistics in {}", path.display()))?;
+        stats.push(s);
+    }
+    let rt = |f: fn(&LoopStats) -> f64| stats.iter().map(f).collect::<Vec<f64>>();
+    let worst = |v: Vec<f64>| v.into_iter().fold(0.0, f64::max);
+    let run = ScaleRun {
+        drones,
+        processes: b.len(),
+        window_s,
+        graph_cpu_pct_of_machine: total_cpu / window_s / cores() * 100.0,
+        graph_cpu_pct_of_core: total_cpu / window_s * 100.0,
+        machine_busy_pct: (busy_b - busy_a) as f64 / (total_b - total_a).max(1) as f64 * 100.0,
+        roles,
+        samples: stats.iter().map(|s| s.samples).sum(),
+        loop_p50_us_median: median(rt(|s| s.round_trip.p50_us)),
+        loop_p99_us_median: median(rt(|s| s.round_trip.p99_us)),
+        loop_p99_us_worst: worst(rt(|s| s.round_trip.p99_us)),
+        loop_p999_us_worst: worst(rt(|s| s.round_trip.p999_us)),
+        loop_min_us: rt(|s| s.round_trip.min_us)
+            .into_iter()
+            .fold(f64::INFINITY, f64::min),
+        loop_max_us: worst(rt(|s| s.round_trip.max_us)),
+        late_ticks: stats.iter().map(|s| s.late_ticks).sum(),
+        late_commands: stats.iter().map(|s| s.late_commands).sum(),
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(run)
+}
+
+pub fn render_scale(runs: &[ScaleRun]) -> String {
+    let mut s = format!(
+        "{:>6} {:>6} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10} {:>6} {:>6}\n",
+        "drones",
+        "procs",
+        "CPU %all",
+        "CPU %core",
+        "machine%",
+        "loop p50",
+        "p99 (med)",
+        "p99 worst",
+        "max",
+        "late",
+        "missed"
+    );
+    for r in runs {
+        s += &format!(
+            "{:>6} {:>6} {:>9.1} {:>9.1} {:>9.1} {:>8.0}us {:>8.0}us {:>8.0}us {:>8.0}us {:>6} {:>6}\n",
+            r.drones,
+            r.processes,
+            r.graph_cpu_pct_of_machine,
+            r.graph_cpu_pct_of_core,
+            r.machine_busy_pct,
+            r.loop_p50_us_median,
+            r.loop_p99_us_median,
+            r.loop_p99_us_worst,
+            r.loop_max_us,
+            r.late_ticks,
+            r.late_commands
+        );
+    }
+    s += "per role (last run): ";
+    if let Some(r) = runs.last() {
+        for f in &r.roles {
+            s += &format!(
+                "{} ×{}: {:.1} % of a core, RSS {:.1} MB mean / {:.1} MB max; ",
+                f.role, f.processes, f.cpu_pct_of_core, f.rss_mb_mean, f.rss_mb_max
+            );
+        }
+    }
+    s.push('\n');
+    s
 }

@@ -29,10 +29,15 @@ pub struct UpOptions {
     pub steps: Option<u64>,
     pub duration: Option<Duration>,
     pub record_dir: PathBuf,
+    /// Independent drone loops in the graph: a plant, a link and a controller process each, one
+    /// recorder for all (`--drones N`).
+    pub drones: u32,
 }
 
 struct Proc {
     role: Role,
+    /// Which of the graph's drones it serves (0 .. drones), i.e. `--drone-index`.
+    drone: u32,
     child: Child,
     status: Option<ExitStatus>,
     asked_to_stop: bool,
@@ -69,11 +74,11 @@ impl Proc {
 /// The progress bar of a long run, if one is shown; log lines go through it so they don't tear it.
 static PROGRESS: std::sync::OnceLock<indicatif::ProgressBar> = std::sync::OnceLock::new();
 
-fn forward_logs<R: std::io::Read + Send + 'static>(role: Role, stream: R) {
+fn forward_logs<R: std::io::Read + Send + 'static>(label: String, stream: R) {
     std::thread::spawn(move || {
         for line in BufReader::new(stream).lines() {
             let Ok(line) = line else { break };
-            let line = format!("[{:<10}] {line}", role.name());
+            let line = format!("[{label:<10}] {line}");
             match PROGRESS.get() {
                 Some(bar) if !bar.is_hidden() => bar.println(line),
                 _ => eprintln!("{line}"),
@@ -98,7 +103,7 @@ fn progress_bar(opts: &UpOptions) -> indicatif::ProgressBar {
     bar
 }
 
-fn spawn(role: Role, args: &[String]) -> Result<Proc> {
+fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
     let exe = std::env::current_exe().context("cannot find the althold executable")?;
     let mut cmd = Command::new(exe);
     cmd.arg("node")
@@ -118,14 +123,20 @@ fn spawn(role: Role, args: &[String]) -> Result<Proc> {
     let mut child = cmd
         .spawn()
         .with_context(|| format!("cannot start the {} process", role.name()))?;
+    let label = if drone == 0 || role == Role::Recorder {
+        role.name().to_string()
+    } else {
+        format!("{}.{drone}", role.name())
+    };
     if let Some(out) = child.stdout.take() {
-        forward_logs(role, out);
+        forward_logs(label.clone(), out);
     }
     if let Some(err) = child.stderr.take() {
-        forward_logs(role, err);
+        forward_logs(label, err);
     }
     Ok(Proc {
         role,
+        drone,
         child,
         status: None,
         asked_to_stop: false,
@@ -139,7 +150,7 @@ fn spawn(role: Role, args: &[String]) -> Result<Proc> {
     })
 }
 
-fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: i32) {
+fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: i32, base: u32) {
     let now = althold_services::clock::monotonic_ns();
     let _ = tx.send(
         &SupervisionEvent {
@@ -150,10 +161,49 @@ fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: 
             pid: p.child.id(),
             count: p.restarts,
             code,
-            drone_id: 0,
+            drone_id: base + p.drone,
         },
         now,
     );
+}
+
+/// Waits until every process in `procs` has reported READY (or later) on the status service.
+fn wait_ready(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    status_rx: &ports::Rx<Status>,
+    procs: &mut [Proc],
+    timeout: Duration,
+) -> Result<()> {
+    let start = Instant::now();
+    let mut ready = vec![false; procs.len()];
+    while !ready.iter().all(|&r| r) {
+        if node.wait(Duration::from_millis(10)).is_err() {
+            bail!("stopped by signal while the graph was starting");
+        }
+        status_rx.drain(|_, s| {
+            if s.state >= state::READY
+                && let Some(i) = procs.iter().position(|p| p.child.id() == s.pid)
+            {
+                ready[i] = true;
+            }
+        })?;
+        for p in procs.iter_mut() {
+            if p.poll().is_some() {
+                bail!(
+                    "the {} process exited while the graph was starting",
+                    p.role.name()
+                );
+            }
+        }
+        if start.elapsed() > timeout {
+            let waiting = ready.iter().filter(|&&r| !r).count();
+            bail!(
+                "the graph did not connect within {:.1} s: {waiting} process(es) not ready",
+                timeout.as_secs_f64()
+            );
+        }
+    }
+    Ok(())
 }
 
 fn exit_code(s: &ExitStatus) -> i32 {
@@ -208,6 +258,19 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
     let cfg = &opts.config;
     let graph = cfg.graph.name.clone();
     let id = cfg.graph.drone_id;
+    let drones = opts.drones;
+    if drones == 0 || drones as usize > ports::MAX_DRONES {
+        bail!("--drones must be 1 to {}, not {drones}", ports::MAX_DRONES);
+    }
+    if drones > 1 && opts.lockstep {
+        bail!("--drones {drones} runs in real time: a lockstep run steps one drone");
+    }
+    if drones > 1 && !cfg.drone.host.is_empty() {
+        bail!("--drones {drones} needs the simulated plant: a gateway flies one real drone");
+    }
+    if id.checked_add(drones).is_none() {
+        bail!("graph.drone_id {id} + --drones {drones} is out of range");
+    }
     let cleanup = althold_services::node::cleanup_dead_nodes(&graph)?;
     if cleanup.removed > 0 {
         tracing::info!(
@@ -261,15 +324,53 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         if let Some(n) = opts.steps {
             rec_args.extend(["--steps".into(), n.to_string()]);
         }
-        procs.push(spawn(Role::Recorder, &rec_args)?);
-        procs.push(spawn(Role::Controller, &common)?);
-        procs.push(spawn(Role::Link, &common)?);
-        let mut drone_args = common.clone();
-        drone_args.extend(["--wait-for".into(), "link,controller,recorder".into()]);
-        if let Some(n) = opts.steps {
-            drone_args.extend(["--steps".into(), n.to_string()]);
+        if drones > 1 {
+            rec_args.extend(["--drones".into(), drones.to_string()]);
         }
-        procs.push(spawn(drone_side, &drone_args)?);
+        procs.push(spawn(Role::Recorder, 0, &rec_args)?);
+        let drone_args = |j: u32| {
+            let mut args = common.clone();
+            if j > 0 {
+                args.extend(["--drone-index".into(), j.to_string()]);
+            }
+            args
+        };
+        for j in 0..drones {
+            procs.push(spawn(Role::Controller, j, &drone_args(j))?);
+            procs.push(spawn(Role::Link, j, &drone_args(j))?);
+        }
+        if drones > 1 {
+            // Many drones: the plants start once the whole ground side is ready, so that no loop
+            // runs while hundreds of processes are still starting on the same cores.
+            let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
+            wait_ready(&node, &status_rx, procs, timeout)?;
+        }
+        // Many drones: one schedule, the plants' ticks spread evenly over the period (no
+        // thundering herd at the same instant), starting once they have all been spawned.
+        let ts_ns = cfg.model.ts_ns();
+        let start_at =
+            althold_services::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
+        for j in 0..drones {
+            let mut drone_args = drone_args(j);
+            if drones > 1 {
+                let phase = ts_ns * u64::from(j) / u64::from(drones);
+                drone_args.extend(["--start-at".into(), (start_at + phase).to_string()]);
+            }
+            if drones == 1 {
+                // With many drones the launcher has already seen them all ready (above): a
+                // plant that subscribed to the status of hundreds of processes only to wait
+                // would make the start-up slow.
+                drone_args.extend(["--wait-for".into(), "link,controller,recorder".into()]);
+            }
+            if let Some(n) = opts.steps {
+                drone_args.extend(["--steps".into(), n.to_string()]);
+            }
+            if drone_side == Role::Plant {
+                let stats = opts.record_dir.join(loop_stats_file(id + j));
+                drone_args.extend(["--output".into(), path_arg(&stats)]);
+            }
+            procs.push(spawn(drone_side, j, &drone_args)?);
+        }
         Ok(())
     };
     if let Err(e) = spawn_all(&mut procs) {
@@ -277,7 +378,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         return Err(e);
     }
     tracing::info!(
-        "graph {graph:?} starting: {} mode, controller {}, recording to {}",
+        "graph {graph:?} starting: {drones} drone(s), {} mode, controller {}, recording to {}",
         if opts.lockstep {
             "lockstep"
         } else {
@@ -296,11 +397,11 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         let _ = status_rx.drain(|_, s| {
             if let Some(p) = procs.iter_mut().find(|p| p.child.id() == s.pid) {
                 p.last_beat = Some(Instant::now());
-                if s.role == drone_side as u32 {
+                if s.role == drone_side as u32 && s.drone_id == p.drone + id {
                     p.last_processed = s.processed;
                 }
             }
-            if s.role == drone_side as u32 && s.state == state::RUNNING {
+            if s.role == drone_side as u32 && s.drone_id == id && s.state == state::RUNNING {
                 if running_since.is_none() {
                     running_since = Some(Instant::now());
                     tracing::info!("graph connected: plant running");
@@ -344,11 +445,11 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
                     RestartPolicy::OnFailure => !s.success(),
                     RestartPolicy::Never => false,
                 };
-            supervise_event(&events_tx, supervision_kind::DIED, p, exit_code(&s));
+            supervise_event(&events_tx, supervision_kind::DIED, p, exit_code(&s), id);
             if !may_restart {
                 died.get_or_insert((p.role, s));
             } else if p.restarts >= sv.max_restarts {
-                supervise_event(&events_tx, supervision_kind::GAVE_UP, p, exit_code(&s));
+                supervise_event(&events_tx, supervision_kind::GAVE_UP, p, exit_code(&s), id);
                 tracing::error!(
                     "the {} process died {} times: giving up",
                     p.role.name(),
@@ -371,10 +472,14 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             break End::Finished;
         }
         // Restarts that are due.
-        let plant_k = procs
-            .iter()
-            .find(|p| p.role == drone_side)
-            .map(|p| (p.last_processed, p.last_beat));
+        let plant_k: Vec<(u64, Option<Instant>)> = (0..drones)
+            .map(|j| {
+                procs
+                    .iter()
+                    .find(|p| p.role == drone_side && p.drone == j)
+                    .map_or((0, None), |p| (p.last_processed, p.last_beat))
+            })
+            .collect();
         for p in procs.iter_mut() {
             if p.restart_at.is_none_or(|t| t > now) {
                 continue;
@@ -385,7 +490,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             if p.role == Role::Plant {
                 // Continue the sample numbering past what the plant reached (it beat every
                 // 200 ms; count the periods since), so the controller takes the new samples.
-                let (k, beat) = plant_k.unwrap_or((0, None));
+                let (k, beat) = plant_k[p.drone as usize];
                 let since = beat.map_or(0.0, |b| b.elapsed().as_secs_f64());
                 let start = k + (since / cfg.model.ts_s).ceil() as u64 + 2;
                 if let Some(i) = args.iter().position(|a| a == "--start-seq") {
@@ -393,13 +498,13 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
                 }
                 args.extend(["--start-seq".into(), start.to_string()]);
             }
-            match spawn(p.role, &args) {
+            match spawn(p.role, p.drone, &args) {
                 Ok(mut fresh) => {
                     fresh.restarts = p.restarts + 1;
                     fresh.hung_kills = p.hung_kills;
                     fresh.args = p.args.clone();
                     *p = fresh;
-                    supervise_event(&events_tx, supervision_kind::RESTARTED, p, 0);
+                    supervise_event(&events_tx, supervision_kind::RESTARTED, p, 0, id);
                     tracing::warn!(
                         "restarted the {} process (pid {}, restart {})",
                         p.role.name(),
@@ -431,7 +536,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
                         quiet
                     );
                     p.hung_kills += 1;
-                    supervise_event(&events_tx, supervision_kind::HUNG, p, 0);
+                    supervise_event(&events_tx, supervision_kind::HUNG, p, 0, id);
                     p.signal(libc::SIGKILL);
                     p.last_beat = None;
                 }
@@ -439,11 +544,14 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         }
         let _ = supervisor.drain(|request| {
             let mut r = SupervisorResponse::default();
+            // Per role: restarts summed over the drones; the pid of drone 0's process.
             for p in procs.iter() {
                 let i = p.role as usize % 8;
-                r.restarts[i] = p.restarts;
-                r.hung_kills[i] = p.hung_kills;
-                r.pids[i] = p.child.id();
+                r.restarts[i] += p.restarts;
+                r.hung_kills[i] += p.hung_kills;
+                if p.drone == 0 {
+                    r.pids[i] = p.child.id();
+                }
             }
             control::answer(request, r);
         });
@@ -466,12 +574,10 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
         }
         _ => {
-            stop(&mut procs, &[drone_side], Duration::from_secs(1));
-            stop(
-                &mut procs,
-                &[Role::Link, Role::Controller],
-                Duration::from_secs(1),
-            );
+            // Many processes stopping at once on two cores take longer than one.
+            let grace = Duration::from_secs(1) + Duration::from_millis(50) * drones;
+            stop(&mut procs, &[drone_side], grace);
+            stop(&mut procs, &[Role::Link, Role::Controller], grace);
             stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
         }
     }
@@ -517,6 +623,11 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         opts.record_dir.display()
     );
     Ok(code)
+}
+
+/// Where the plant of drone `id` writes its loop statistics in the run directory (real time).
+pub fn loop_stats_file(id: u32) -> String {
+    format!("loop-{id}.json")
 }
 
 fn path_arg(p: &Path) -> String {

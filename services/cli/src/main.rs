@@ -112,6 +112,11 @@ struct UpArgs {
     /// applied) increments in the filter; for comparison with the loss-aware default
     #[arg(long)]
     naive_loss: bool,
+    /// Independent drone loops in one graph (real time, simulated plant): drones graph.drone_id ..
+    /// +N, each its own plant, link and controller process, seeded graph.seed + index; one
+    /// recorder records them all
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    drones: u32,
 }
 
 #[derive(Subcommand)]
@@ -203,6 +208,22 @@ enum BenchCmd {
     Hop(BenchHopArgs),
     /// The whole graph in lockstep vs the same models in one process, and vs real time
     Lockstep(BenchLockstepArgs),
+    /// `up --drones N` in real time at each N: CPU share, RSS per process, loop overhead, missed periods
+    Scale(BenchScaleArgs),
+}
+
+#[derive(Args)]
+struct BenchScaleArgs {
+    /// Drone counts to run, one graph each
+    #[arg(long, value_delimiter = ',', default_value = "1,10,100")]
+    drones: Vec<u32>,
+    /// Measured window per run, once every process runs
+    #[arg(long, default_value = "20s")]
+    window: String,
+    #[arg(long, default_value = "althold-bench-scale")]
+    name: String,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -388,6 +409,15 @@ struct NodeCmd {
     /// Plant, when restarted: the sample index to continue from
     #[arg(long)]
     start_seq: Option<u64>,
+    /// Plant: CLOCK_MONOTONIC ns of the first tick (a common schedule, `up --drones N`)
+    #[arg(long)]
+    start_at: Option<u64>,
+    /// This process serves drone graph.drone_id + INDEX (seeded graph.seed + INDEX): `up --drones N`
+    #[arg(long, value_name = "INDEX", default_value_t = 0)]
+    drone_index: u32,
+    /// Recorder: record drones graph.drone_id .. graph.drone_id + N
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    drones: u32,
     /// hopper (bench hop): event | poll | udp
     #[arg(long)]
     hop_mode: Option<String>,
@@ -485,6 +515,7 @@ fn up(a: UpArgs) -> Result<i32> {
         steps: a.steps,
         duration,
         record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
+        drones: a.drones,
     };
     launcher::up(&opts)
 }
@@ -814,9 +845,11 @@ fn node(a: NodeCmd) -> Result<i32> {
             lockstep: false,
             steps: a.steps,
             wait_for: Vec::new(),
+            drones: 1,
             output: None,
             restarted: false,
             start_seq: None,
+            start_at: None,
         };
         althold::bench::loadgen(&args, a.rate.unwrap_or(10_000.0))?;
         return Ok(0);
@@ -831,14 +864,26 @@ fn node(a: NodeCmd) -> Result<i32> {
     for r in &a.wait_for {
         wait_for.push(Role::parse(r).with_context(|| format!("unknown role {r:?} in --wait-for"))?);
     }
+    let mut config = GraphConfig::from_file(&a.config)?;
+    if a.drone_index > 0 {
+        // Drone j of `up --drones N`: its own services and its own noise.
+        config.graph.drone_id = config
+            .graph
+            .drone_id
+            .checked_add(a.drone_index)
+            .context("--drone-index: drone id out of range")?;
+        config.graph.seed = config.graph.seed.wrapping_add(u64::from(a.drone_index));
+    }
     let args = NodeArgs {
-        config: GraphConfig::from_file(&a.config)?,
+        config,
+        drones: a.drones,
         lockstep: a.lockstep,
         steps: a.steps,
         wait_for,
         output: a.output,
         restarted: a.restarted,
         start_seq: a.start_seq,
+        start_at: a.start_at,
     };
     match role {
         Role::Plant => althold_plant_sim::node::run(&args)?,
@@ -911,6 +956,35 @@ fn main() {
                 println!("{}", serde_json::to_string(&b)?);
             } else {
                 print!("{}", althold::bench::render_recorder(&b));
+            }
+            Ok(0)
+        })(),
+        Cmd::Bench(BenchCmd::Scale(a)) => (|| {
+            let window = althold_services::clock::parse_duration(&a.window)?;
+            let mut runs = Vec::new();
+            for &n in &a.drones {
+                if n == 0 || n as usize > althold_services::ports::MAX_DRONES {
+                    bail!(
+                        "--drones: each count must be 1 to {}",
+                        althold_services::ports::MAX_DRONES
+                    );
+                }
+            }
+            for &n in &a.drones {
+                eprintln!(
+                    "bench scale: {n} drone(s), {:.0} s window ...",
+                    window.as_secs_f64()
+                );
+                runs.push(althold::bench::scale_run(
+                    n,
+                    window,
+                    &format!("{}-{n}", a.name),
+                )?);
+            }
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&runs)?);
+            } else {
+                print!("{}", althold::bench::render_scale(&runs));
             }
             Ok(0)
         })(),

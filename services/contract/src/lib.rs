@@ -16,5 +16,6 @@ pub mod ports;
 pub mod runtime;
 pub mod sample;
 pub mod spec;
+pub mod stats;
 
 pub use config::GraphConfig;

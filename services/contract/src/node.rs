@@ -32,6 +32,12 @@ pub fn iceoryx_config(name: &str) -> Result<Config> {
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix(name).as_bytes())
         .map_err(|e| anyhow!("invalid iceoryx2 prefix for graph {name:?}: {e:?}"))?;
+    // A subscriber keeps the undelivered samples of a publisher that went away; the status
+    // service has one publisher per process of the graph, all of which exit together at the end.
+    config
+        .defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = crate::ports::STATUS_MAX_PUBLISHERS;
     Ok(config)
 }
 

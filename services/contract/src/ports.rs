@@ -22,8 +22,17 @@ pub const MAX_PUBLISHERS: usize = 8;
 pub const MAX_SUBSCRIBERS: usize = 8;
 /// Per service, including the launcher and CLI tools that look at it.
 pub const MAX_NODES: usize = 16;
-/// The status service: every process of the graph publishes its heartbeat there.
-pub const STATUS_MAX_PUBLISHERS: usize = 32;
+/// Most drones one graph carries (`althold up --drones N`): sizes the graph-wide services.
+pub const MAX_DRONES: usize = 128;
+/// The graph-wide services (status, supervision): every process of every drone publishes there
+/// (plant, link, controller per drone, the recorder, the launcher, tools).
+pub const STATUS_MAX_PUBLISHERS: usize = 3 * MAX_DRONES + 16;
+/// Status subscribers: the launcher, the recorder, tools, and each plant while it waits for its
+/// drone's processes to be ready.
+pub const STATUS_MAX_SUBSCRIBERS: usize = MAX_DRONES + 8;
+/// Heartbeats are small and periodic (5 Hz per process); readers drain them every few ms, so a
+/// short buffer suffices, and it keeps the many publisher-subscriber connections cheap.
+pub const STATUS_BUFFER: usize = 64;
 
 /// What a publisher does when a subscriber's buffer is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -63,19 +72,25 @@ pub fn open<T: Debug + ZeroCopySend + Copy + 'static>(
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
-    let max_publishers = if name == crate::names::STATUS || name == crate::names::SUPERVISION {
+    let graph_wide = name == crate::names::STATUS || name == crate::names::SUPERVISION;
+    let max_publishers = if graph_wide {
         STATUS_MAX_PUBLISHERS
     } else {
         MAX_PUBLISHERS
+    };
+    let (max_subscribers, buffer) = if name == crate::names::STATUS {
+        (STATUS_MAX_SUBSCRIBERS, STATUS_BUFFER)
+    } else {
+        (MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER)
     };
     let pubsub = node
         .service_builder(&service_name)
         .publish_subscribe::<T>()
         .user_header::<Stamp>()
         .max_publishers(max_publishers)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES + max_publishers)
-        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .max_subscribers(max_subscribers)
+        .max_nodes(MAX_NODES + max_publishers + max_subscribers)
+        .subscriber_max_buffer_size(buffer)
         .subscriber_max_borrowed_samples(2)
         .history_size(0)
         .enable_safe_overflow(false)
@@ -85,8 +100,8 @@ pub fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         .service_builder(&service_name)
         .event()
         .max_notifiers(max_publishers)
-        .max_listeners(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES + max_publishers)
+        .max_listeners(max_subscribers)
+        .max_nodes(MAX_NODES + max_publishers + max_subscribers)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open event service {name:?}: {e:?}"))?;
     Ok(Channel {
@@ -128,19 +143,27 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
     }
 
     pub fn subscriber(&self) -> Result<Rx<T>> {
+        let mut rx = self.subscriber_polled()?;
+        rx.listener = Some(
+            self.event
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow!("cannot create listener on {:?}: {e:?}", self.name))?,
+        );
+        Ok(rx)
+    }
+
+    /// A subscriber without a listener, for a reader that polls on its own schedule: publishers
+    /// then send it no wake-up at all (each wake-up is a syscall on both sides).
+    pub fn subscriber_polled(&self) -> Result<Rx<T>> {
         let subscriber = self
             .pubsub
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow!("cannot create subscriber on {:?}: {e:?}", self.name))?;
-        let listener = self
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow!("cannot create listener on {:?}: {e:?}", self.name))?;
         Ok(Rx {
             subscriber,
-            listener,
+            listener: None,
             name: self.name.clone(),
         })
     }
@@ -167,6 +190,20 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
 
     /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`.
     pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
+        self.publish(payload, sent_ns)?;
+        self.notifier
+            .notify()
+            .map_err(|e| anyhow!("cannot notify on {:?}: {e:?}", self.name))?;
+        Ok(())
+    }
+
+    /// Publishes without waking the receivers: for samples nobody waits on (periodic heartbeats,
+    /// which readers poll), so they cost no wake-up in every process that reads them.
+    pub fn send_quiet(&self, payload: &T, sent_ns: u64) -> Result<()> {
+        self.publish(payload, sent_ns)
+    }
+
+    fn publish(&self, payload: &T, sent_ns: u64) -> Result<()> {
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -182,9 +219,6 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
             .send()
             .map_err(|e| anyhow!("cannot send on {:?}: {e:?}", self.name))?;
         self.sent.set(self.sent.get() + 1);
-        self.notifier
-            .notify()
-            .map_err(|e| anyhow!("cannot notify on {:?}: {e:?}", self.name))?;
         Ok(())
     }
 }
@@ -192,21 +226,29 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
 /// Receiving end: a subscriber and the listener to attach to a WaitSet.
 pub struct Rx<T: Debug + ZeroCopySend + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, Stamp>,
-    listener: Listener<ipc::Service>,
+    listener: Option<Listener<ipc::Service>>,
     name: String,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    /// The listener to attach to a WaitSet; an error for a subscriber opened for polling.
+    pub fn listener(&self) -> Result<&Listener<ipc::Service>> {
+        self.listener.as_ref().ok_or_else(|| {
+            anyhow!(
+                "the subscriber on {:?} polls: it has no listener",
+                self.name
+            )
+        })
     }
 
     /// Consumes pending wake-ups, then hands every queued sample to `f` in arrival order.
     /// Wake-ups are consumed first so a sample that arrives meanwhile still leaves one behind.
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
-        self.listener
-            .try_wait(|_| {})
-            .map_err(|e| anyhow!("cannot read events on {:?}: {e:?}", self.name))?;
+        if let Some(listener) = &self.listener {
+            listener
+                .try_wait(|_| {})
+                .map_err(|e| anyhow!("cannot read events on {:?}: {e:?}", self.name))?;
+        }
         let mut n = 0;
         while let Some(sample) = self
             .subscriber

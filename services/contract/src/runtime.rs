@@ -26,12 +26,17 @@ pub struct NodeArgs {
     pub steps: Option<u64>,
     /// Plant: roles that must report ready before the first sample.
     pub wait_for: Vec<Role>,
-    /// Recorder: the MCAP file to write.
+    /// Recorder: how many drones to record, from `graph.drone_id` on (`up --drones N`).
+    pub drones: u32,
+    /// Recorder: the MCAP file to write. Plant (real time): where to write its loop statistics.
     pub output: Option<PathBuf>,
     /// This process replaces one that died (the supervisor restarted it).
     pub restarted: bool,
     /// Plant, when restarted: the sample index to continue from.
     pub start_seq: Option<u64>,
+    /// Plant (real time): graph time (CLOCK_MONOTONIC ns) of its first tick, or of the schedule
+    /// it joins at the next period boundary if that has passed.
+    pub start_at: Option<u64>,
 }
 
 /// Publishes this process's [`Status`] on the graph's status service.
@@ -65,26 +70,35 @@ impl Heartbeat {
             .get()
             .is_none_or(|t| t.elapsed() >= HEARTBEAT_PERIOD)
         {
-            self.publish(st, processed, rejected)?;
+            self.send(st, processed, rejected, false)?;
         }
         Ok(())
     }
 
+    /// Publishes now and wakes the readers: for changes of state (ready, running, finished), which
+    /// a plant waiting for its graph or a recorder waiting for the end reacts to. Periodic beats
+    /// ([`Self::tick`]) are published quietly: their readers poll them.
     pub fn publish(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
+        self.send(st, processed, rejected, true)
+    }
+
+    fn send(&self, st: u32, processed: u64, rejected: u64, wake: bool) -> Result<()> {
         self.last.set(Some(std::time::Instant::now()));
         let now = crate::clock::monotonic_ns();
-        self.tx.send(
-            &Status {
-                wall_ns: now,
-                processed,
-                rejected,
-                pid: self.pid,
-                role: self.role as u32,
-                state: st,
-                drone_id: self.drone_id,
-            },
-            now,
-        )
+        let status = Status {
+            wall_ns: now,
+            processed,
+            rejected,
+            pid: self.pid,
+            role: self.role as u32,
+            state: st,
+            drone_id: self.drone_id,
+        };
+        if wake {
+            self.tx.send(&status, now)
+        } else {
+            self.tx.send_quiet(&status, now)
+        }
     }
 }
 
@@ -97,13 +111,16 @@ pub fn wait_for_roles(
     timeout: Duration,
     heartbeat: &Heartbeat,
 ) -> Result<bool> {
+    if roles.is_empty() {
+        return Ok(true);
+    }
     let status_rx: Rx<Status> = ports::open::<Status>(node, names::STATUS)?.subscriber()?;
     let mut missing: BTreeSet<Role> = roles.iter().copied().collect();
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("cannot create waitset: {e:?}"))?;
     let guard = waitset
-        .attach_notification(status_rx.listener())
+        .attach_notification(status_rx.listener()?)
         .map_err(|e| anyhow::anyhow!("cannot attach to waitset: {e:?}"))?;
     let tick = waitset
         .attach_interval(HEARTBEAT_PERIOD)

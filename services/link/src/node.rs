@@ -212,10 +212,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .create::<ipc::Service>()
         .map_err(ws_err)?;
     let g_meas = waitset
-        .attach_notification(drone_meas_rx.listener())
+        .attach_notification(drone_meas_rx.listener()?)
         .map_err(ws_err)?;
     let g_cmd = waitset
-        .attach_notification(gnc_cmd_rx.listener())
+        .attach_notification(gnc_cmd_rx.listener()?)
         .map_err(ws_err)?;
     let g_ctl = waitset
         .attach_notification(server.listener())

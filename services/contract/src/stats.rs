@@ -1,0 +1,147 @@
+//! A fixed-size latency histogram: recording a value never allocates, so it can sit on the sample
+//! path of a process (the plant's loop-overhead figure, issue 7) and be summarised at exit.
+
+use serde::{Deserialize, Serialize};
+
+/// Resolution and range: 1 µs buckets up to [`Self::RANGE_US`]; longer values land in one
+/// overflow count (their maximum is still exact).
+pub struct LatencyHistogram {
+    buckets: Box<[u32]>,
+    overflow: u64,
+    count: u64,
+    min_ns: u64,
+    max_ns: u64,
+    sum_ns: u128,
+}
+
+/// What a histogram says, in µs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    pub count: u64,
+    pub min_us: f64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+    pub mean_us: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LatencyHistogram {
+    pub const RANGE_US: usize = 1 << 17; // 131 ms: two sample periods
+
+    pub fn new() -> Self {
+        Self {
+            buckets: vec![0; Self::RANGE_US].into_boxed_slice(),
+            overflow: 0,
+            count: 0,
+            min_ns: u64::MAX,
+            max_ns: 0,
+            sum_ns: 0,
+        }
+    }
+
+    pub fn record_ns(&mut self, ns: u64) {
+        let us = (ns / 1000) as usize;
+        match self.buckets.get_mut(us) {
+            Some(b) => *b = b.saturating_add(1),
+            None => self.overflow += 1,
+        }
+        self.count += 1;
+        self.min_ns = self.min_ns.min(ns);
+        self.max_ns = self.max_ns.max(ns);
+        self.sum_ns += u128::from(ns);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// The value (µs, the bucket's upper edge; exact min/max at the ends) at quantile `q`.
+    pub fn quantile_us(&self, q: f64) -> f64 {
+        if self.count == 0 {
+            return f64::NAN;
+        }
+        let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
+        let mut seen = 0u64;
+        for (us, &n) in self.buckets.iter().enumerate() {
+            seen += u64::from(n);
+            if seen >= rank {
+                let edge = (us + 1) as f64;
+                return edge
+                    .min(self.max_ns as f64 / 1e3)
+                    .max(self.min_ns as f64 / 1e3);
+            }
+        }
+        self.max_ns as f64 / 1e3
+    }
+
+    pub fn summary(&self) -> LatencySummary {
+        if self.count == 0 {
+            return LatencySummary::default();
+        }
+        LatencySummary {
+            count: self.count,
+            min_us: self.min_ns as f64 / 1e3,
+            p50_us: self.quantile_us(0.5),
+            p99_us: self.quantile_us(0.99),
+            p999_us: self.quantile_us(0.999),
+            max_us: self.max_ns as f64 / 1e3,
+            mean_us: self.sum_ns as f64 / self.count as f64 / 1e3,
+        }
+    }
+}
+
+/// What a real-time plant measured of its loop, written to `loop-<id>.json` next to the recording.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LoopStats {
+    pub drone_id: u32,
+    /// Samples published.
+    pub samples: u64,
+    /// The first samples of the run, left out of the figures below (process start-up).
+    pub warmup_samples: u64,
+    /// Ticks taken more than half a period after their deadline.
+    pub late_ticks: u64,
+    /// Commands received that answer a measurement of this run.
+    pub commands: u64,
+    /// Of those, commands that arrived more than a period after their measurement: a missed period.
+    pub late_commands: u64,
+    /// From publishing y(k) to receiving the command u(k) computed from it, through link,
+    /// controller and link again: with no impairment on the link, the graph's loop overhead; it
+    /// includes whatever delay the link is set to.
+    pub round_trip: LatencySummary,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_of_a_known_spread() {
+        let mut h = LatencyHistogram::new();
+        for us in 1..=1000u64 {
+            h.record_ns(us * 1000 - 500);
+        }
+        let s = h.summary();
+        assert_eq!(s.count, 1000);
+        assert!((s.p50_us - 500.0).abs() <= 1.0, "{s:?}");
+        assert!((s.p99_us - 990.0).abs() <= 1.0, "{s:?}");
+        assert!((s.min_us - 0.5).abs() < 1e-9 && (s.max_us - 999.5).abs() < 1e-9);
+        assert!((s.mean_us - 500.0).abs() < 1e-6, "{s:?}");
+    }
+
+    #[test]
+    fn overflow_keeps_the_maximum() {
+        let mut h = LatencyHistogram::new();
+        h.record_ns(10_000);
+        h.record_ns(5_000_000_000);
+        assert_eq!(h.quantile_us(1.0), 5e6);
+        assert_eq!(h.summary().max_us, 5e6);
+        assert_eq!(LatencyHistogram::new().summary().count, 0);
+    }
+}
