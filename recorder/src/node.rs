@@ -26,6 +26,8 @@ use std::io::BufWriter;
 
 struct Pending {
     log_time: u64,
+    /// Arrival order: keeps samples of one channel with equal times in the order they came.
+    arrival: u64,
     publish_time: u64,
     channel: usize,
     data: Vec<u8>,
@@ -89,6 +91,9 @@ fn subscribe<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
 /// replaces one per sample per channel (and the publishers' notification syscalls for it).
 const POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(20);
 
+const SPARE_BUFFERS: usize = 1024;
+const MESSAGE_CAPACITY: usize = 1024;
+
 struct Subscriptions {
     drones: Vec<DroneSubs>,
     supervision: Rx<SupervisionEvent>,
@@ -117,6 +122,7 @@ struct Recorder {
     pending: Vec<Pending>,
     /// Encoded-message buffers to reuse: no allocation per sample once they have grown.
     spare: Vec<Vec<u8>>,
+    arrivals: u64,
     lockstep: bool,
     /// Lockstep: graph time of the newest plant measurement seen.
     watermark: u64,
@@ -137,10 +143,15 @@ impl Recorder {
         publish_time: u64,
         sample: &T,
     ) {
-        let mut data = self.spare.pop().unwrap_or_default();
+        let mut data = self
+            .spare
+            .pop()
+            .unwrap_or_else(|| Vec::with_capacity(MESSAGE_CAPACITY));
         mcap_io::encode_into(&mut data, stamp, sample);
+        self.arrivals += 1;
         self.pending.push(Pending {
             log_time: stamp.sent_ns,
+            arrival: self.arrivals,
             publish_time,
             channel,
             data,
@@ -224,7 +235,9 @@ impl Recorder {
     /// Writes pending samples in (log_time, channel) order: all of them, or in lockstep only the
     /// ticks before the watermark.
     fn write(&mut self, all: bool) -> Result<()> {
-        self.pending.sort_by_key(|p| (p.log_time, p.channel));
+        // Unstable sort on a total key: the same order as a stable sort, without its buffer.
+        self.pending
+            .sort_unstable_by_key(|p| (p.log_time, p.channel, p.arrival));
         let cut = if all || !self.lockstep {
             self.pending.len()
         } else {
@@ -236,8 +249,10 @@ impl Recorder {
             let data = p.data;
             self.sequence[p.channel] = seq.wrapping_add(1);
             self.written[p.channel] += 1;
-            self.writer
-                .write_to_known_channel(
+            // The mcap crate regrows its chunk buffer and message indexes for every chunk: counted
+            // as a dependency's allocations, apart from the recorder's own.
+            althold_services::alloc_count::outside(|| {
+                self.writer.write_to_known_channel(
                     &mcap::records::MessageHeader {
                         channel_id: self.channel_ids[p.channel],
                         sequence: seq,
@@ -246,7 +261,8 @@ impl Recorder {
                     },
                     &data,
                 )
-                .map_err(|e| anyhow!("cannot write to the recording: {e}"))?;
+            })
+            .map_err(|e| anyhow!("cannot write to the recording: {e}"))?;
             self.spare.push(data);
         }
         Ok(())
@@ -286,7 +302,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let options = mcap::WriteOptions::new()
         .compression(None)
         .profile("althold")
-        .chunk_size(Some(64 * 1024));
+        .chunk_size(Some(1024 * 1024));
     let mut writer = options
         .create(BufWriter::new(file))
         .map_err(|e| anyhow!("cannot start the MCAP file: {e}"))?;
@@ -379,7 +395,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         sequence: vec![0; layout.len()],
         written: vec![0; layout.len()],
         pending: Vec::with_capacity(4096),
-        spare: Vec::with_capacity(4096),
+        // Buffers for the messages in flight, allocated once: a message (JSON) is well under
+        // MESSAGE_CAPACITY bytes, and more than SPARE_BUFFERS are queued only if the file
+        // cannot keep up.
+        spare: (0..SPARE_BUFFERS)
+            .map(|_| Vec::with_capacity(MESSAGE_CAPACITY))
+            .collect(),
+        arrivals: 0,
         lockstep: args.lockstep,
         watermark: 0,
         finished: vec![false; drones as usize],
@@ -421,8 +443,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         // Real time: close a chunk every second, so a crash loses at most ~1 s.
         if !rec.lockstep && last_flush.elapsed() >= std::time::Duration::from_secs(1) {
             last_flush = std::time::Instant::now();
-            rec.writer
-                .flush()
+            althold_services::alloc_count::outside(|| rec.writer.flush())
                 .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
         }
         // Lockstep: the plant finished, everything it caused is queued: close the file.

@@ -1071,3 +1071,213 @@ pub fn render_scale(runs: &[ScaleRun]) -> String {
     s.push('\n');
     s
 }
+
+/// Controller cost measured in this binary (the criterion benches in `controller` are the
+/// reference; these are the same calls, timed with a plain loop so `bench` can show them).
+#[derive(Debug, Serialize, Clone)]
+pub struct ControllerCost {
+    pub gmvss_step_ns: f64,
+    pub gmvss_design_ms_min: f64,
+    pub gmvss_design_ms_median: f64,
+    /// The baseline: a P step.
+    pub p_step_ns: f64,
+    pub gmvss_step_vs_p: f64,
+}
+
+pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
+    use althold_controller::gmvss::{Gmvss, Tuning, design};
+    use althold_controller::p::P;
+    use althold_controller::{Controller, Model};
+    use std::hint::black_box;
+    let model = Model::paper();
+    let mut designs = Vec::new();
+    let mut d = None;
+    for _ in 0..if quick { 5 } else { 30 } {
+        let t = std::time::Instant::now();
+        let out = design(black_box(&model), black_box(Tuning::default()))
+            .map_err(|e| anyhow::anyhow!("GMVSS design failed: {e}"))?;
+        designs.push(t.elapsed().as_secs_f64() * 1e3);
+        d = Some(out);
+    }
+    let d = d.ok_or_else(|| anyhow::anyhow!("no design"))?;
+    let n: u64 = if quick { 200_000 } else { 2_000_000 };
+    let mut g = Gmvss::new(d, 0.0, 0.0);
+    let t = std::time::Instant::now();
+    for k in 0..n {
+        black_box(g.step_law(black_box(1.0 + (k % 7) as f64 * 1e-3), black_box(1.0)));
+    }
+    let gmvss_step_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
+    let mut p = P::new(1.0, 0.0);
+    let t = std::time::Instant::now();
+    for k in 0..n {
+        black_box(p.step(black_box(k), black_box(0.98), black_box(1.0)));
+    }
+    let p_step_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
+    let min = designs.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok(ControllerCost {
+        gmvss_step_ns,
+        gmvss_design_ms_min: min,
+        gmvss_design_ms_median: median(designs),
+        p_step_ns,
+        gmvss_step_vs_p: gmvss_step_ns / p_step_ns.max(1e-3),
+    })
+}
+
+/// The graph's own overhead in real time: the loop round trip of one drone with an unimpaired
+/// link, against the sum of the four single hops it takes (plant → link → controller → link →
+/// plant), each the event-driven hop of `bench hop` in the same run.
+#[derive(Debug, Serialize, Clone)]
+pub struct LoopOverhead {
+    pub samples: u64,
+    pub min_us: f64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+    pub four_hops_p50_us: f64,
+    pub four_hops_p99_us: f64,
+    /// Loop p50 / (4 × hop p50): what the graph adds beyond the hops themselves.
+    pub p50_vs_hops: f64,
+    pub p99_vs_hops: f64,
+    /// p99 in % of the 65 ms period.
+    pub p99_pct_of_period: f64,
+}
+
+/// Everything `althold bench` measures, in one run.
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub machine: String,
+    pub quick: bool,
+    pub hop: Vec<Latency>,
+    pub loop_overhead: LoopOverhead,
+    pub lockstep: LockstepBench,
+    /// Lockstep steps/s that the event-driven hop latency allows: one tick is five hops in a
+    /// row (measurement to link and controller, command back through the link, the step done).
+    pub lockstep_hop_bound_steps_per_s: f64,
+    pub lockstep_vs_hop_bound: f64,
+    pub controller: ControllerCost,
+    pub scale: Vec<ScaleRun>,
+}
+
+fn machine() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo
+        .lines()
+        .find_map(|l| l.strip_prefix("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .unwrap_or("unknown CPU")
+        .trim()
+        .to_string();
+    let mem_gib = std::fs::read_to_string("/proc/meminfo")
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("MemTotal:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0 / 1024.0);
+    format!("{} × {model}, {mem_gib:.0} GiB", cores() as u32)
+}
+
+/// `althold bench`: every figure, each against its baseline, in one run.
+pub fn all(quick: bool, name: &str) -> Result<Summary> {
+    let step = |what: &str| eprintln!("bench: {what} ...");
+    step("hop latency (iceoryx2 event, polling; UDP loopback)");
+    let hop = hop(
+        &format!("{name}-hop"),
+        if quick { 3_000 } else { 20_000 },
+        2_000.0,
+    )?;
+    step("controller cost");
+    let controller = controller_cost(quick)?;
+    step("lockstep throughput");
+    let lockstep = lockstep(if quick { 3_000 } else { 20_000 }, &format!("{name}-ls"))?;
+    let counts: &[u32] = if quick { &[1, 10] } else { &[1, 10, 100] };
+    let window = Duration::from_secs(if quick { 6 } else { 20 });
+    let mut scale = Vec::new();
+    for &n in counts {
+        step(&format!(
+            "scale: {n} drone(s) in real time, {} s window",
+            window.as_secs()
+        ));
+        scale.push(scale_run(n, window, &format!("{name}-scale-{n}"))?);
+    }
+    let event = &hop[0];
+    let one = &scale[0];
+    let (hops_p50, hops_p99) = (4.0 * event.p50_us, 4.0 * event.p99_us);
+    let loop_overhead = LoopOverhead {
+        samples: one.samples,
+        min_us: one.loop_min_us,
+        p50_us: one.loop_p50_us_median,
+        p99_us: one.loop_p99_us_median,
+        p999_us: one.loop_p999_us_worst,
+        max_us: one.loop_max_us,
+        four_hops_p50_us: hops_p50,
+        four_hops_p99_us: hops_p99,
+        p50_vs_hops: one.loop_p50_us_median / hops_p50.max(1e-9),
+        p99_vs_hops: one.loop_p99_us_median / hops_p99.max(1e-9),
+        p99_pct_of_period: one.loop_p99_us_median / 65_000.0 * 100.0,
+    };
+    let bound = 1e6 / (5.0 * event.p50_us.max(1e-9));
+    Ok(Summary {
+        machine: machine(),
+        quick,
+        lockstep_hop_bound_steps_per_s: bound,
+        lockstep_vs_hop_bound: bound / lockstep.graph_steps_per_s.max(1e-9),
+        hop,
+        loop_overhead,
+        lockstep,
+        controller,
+        scale,
+    })
+}
+
+pub fn render_all(s: &Summary) -> String {
+    let mut out = format!(
+        "althold bench on {}{}\n\n",
+        s.machine,
+        if s.quick { " (--quick)" } else { "" }
+    );
+    out += "1. one-way hop latency, 64-byte sample, process to process (baseline: UDP loopback)\n";
+    out += &render_hop(&s.hop);
+    let l = &s.loop_overhead;
+    out += &format!(
+        "\n2. loop overhead in real time, plant -> link -> controller -> link -> plant ({} samples)\n   \
+         min {:.0} us, p50 {:.0} us, p99 {:.0} us ({:.2} % of the period), p99.9 {:.0} us, max {:.0} us\n   \
+         baseline, the sum of four event-driven hops: p50 {:.0} us, p99 {:.0} us -> loop / hops: p50 {:.2}x, p99 {:.2}x\n",
+        l.samples,
+        l.min_us,
+        l.p50_us,
+        l.p99_us,
+        l.p99_pct_of_period,
+        l.p999_us,
+        l.max_us,
+        l.four_hops_p50_us,
+        l.four_hops_p99_us,
+        l.p50_vs_hops,
+        l.p99_vs_hops
+    );
+    let b = &s.lockstep;
+    out += &format!(
+        "\n3. lockstep, {} steps: the graph {:.0} steps/s = {:.0}x real time ({:.1} steps/s); the same models in one process {:.0} steps/s ({:.1}x the graph); \
+         the hop latency allows {:.0} steps/s ({:.1}x the graph)\n",
+        b.steps,
+        b.graph_steps_per_s,
+        b.graph_vs_real_time,
+        b.real_time_steps_per_s,
+        b.in_process_steps_per_s,
+        b.in_process_vs_graph,
+        s.lockstep_hop_bound_steps_per_s,
+        s.lockstep_vs_hop_bound
+    );
+    let c = &s.controller;
+    out += &format!(
+        "\n4. controller cost: GMVSS step {:.1} ns ({:.1}x a P step, {:.1} ns); GMVSS design (Ny = 25) {:.3} ms min, {:.3} ms median\n",
+        c.gmvss_step_ns,
+        c.gmvss_step_vs_p,
+        c.p_step_ns,
+        c.gmvss_design_ms_min,
+        c.gmvss_design_ms_median
+    );
+    out += "\n5. scale: althold up --drones N in real time\n";
+    out += &render_scale(&s.scale);
+    out
+}

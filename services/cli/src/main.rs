@@ -51,9 +51,9 @@ enum Cmd {
     /// Change or show the running graph's link impairments (netem words)
     #[command(subcommand)]
     Link(LinkCmd),
-    /// Measure the real graph, against a baseline in the same run
-    #[command(subcommand)]
-    Bench(BenchCmd),
+    /// Measure the real graph, against a baseline in the same run (without a subcommand: every
+    /// figure, in one run)
+    Bench(BenchArgs),
     /// Take off, land, cut the motors, or show the link of a real drone flown with `up --drone`
     #[command(subcommand)]
     Drone(DroneCmd),
@@ -210,6 +210,22 @@ enum BenchCmd {
     Lockstep(BenchLockstepArgs),
     /// `up --drones N` in real time at each N: CPU share, RSS per process, loop overhead, missed periods
     Scale(BenchScaleArgs),
+}
+
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
+struct BenchArgs {
+    #[command(subcommand)]
+    which: Option<BenchCmd>,
+    /// Every figure as JSON on stdout (progress goes to stderr)
+    #[arg(long)]
+    json: bool,
+    /// Shorter runs (about 1 minute instead of about 3): fewer samples, N = 1 and 10 only
+    #[arg(long)]
+    quick: bool,
+    /// Graph-name prefix of the benchmark's graphs
+    #[arg(long, default_value = "althold-bench")]
+    name: String,
 }
 
 #[derive(Args)]
@@ -896,6 +912,10 @@ fn node(a: NodeCmd) -> Result<i32> {
     Ok(0)
 }
 
+/// Counts allocations, for the test that the sample path of every process allocates nothing.
+#[global_allocator]
+static ALLOCATOR: althold_services::alloc_count::Counting = althold_services::alloc_count::Counting;
+
 fn main() {
     let cli = Cli::parse();
     let child = matches!(cli.command, Cmd::Node(_));
@@ -915,7 +935,24 @@ fn main() {
         Cmd::Ref(a) => reference(a),
         Cmd::Status(a) => status(a),
         Cmd::Link(c) => link(c),
-        Cmd::Bench(BenchCmd::Hop(a)) => (|| {
+        Cmd::Bench(BenchArgs {
+            which: None,
+            json,
+            quick,
+            name,
+        }) => (|| {
+            let s = althold::bench::all(quick, &name)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print!("{}", althold::bench::render_all(&s));
+            }
+            Ok(0)
+        })(),
+        Cmd::Bench(BenchArgs {
+            which: Some(BenchCmd::Hop(a)),
+            ..
+        }) => (|| {
             if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) || a.samples == 0 {
                 bail!("--rate must be in (0, 100000] Hz and --samples >= 1");
             }
@@ -927,7 +964,10 @@ fn main() {
             }
             Ok(0)
         })(),
-        Cmd::Bench(BenchCmd::Lockstep(a)) => (|| {
+        Cmd::Bench(BenchArgs {
+            which: Some(BenchCmd::Lockstep(a)),
+            ..
+        }) => (|| {
             if a.steps == 0 {
                 bail!("--steps must be >= 1");
             }
@@ -946,7 +986,10 @@ fn main() {
             }
             Ok(0)
         })(),
-        Cmd::Bench(BenchCmd::Recorder(a)) => (|| {
+        Cmd::Bench(BenchArgs {
+            which: Some(BenchCmd::Recorder(a)),
+            ..
+        }) => (|| {
             if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
                 bail!("--rate must be between 0 and 100000 Hz");
             }
@@ -959,7 +1002,10 @@ fn main() {
             }
             Ok(0)
         })(),
-        Cmd::Bench(BenchCmd::Scale(a)) => (|| {
+        Cmd::Bench(BenchArgs {
+            which: Some(BenchCmd::Scale(a)),
+            ..
+        }) => (|| {
             let window = althold_services::clock::parse_duration(&a.window)?;
             let mut runs = Vec::new();
             for &n in &a.drones {
@@ -988,7 +1034,10 @@ fn main() {
             }
             Ok(0)
         })(),
-        Cmd::Bench(BenchCmd::Link(a)) => (|| {
+        Cmd::Bench(BenchArgs {
+            which: Some(BenchCmd::Link(a)),
+            ..
+        }) => (|| {
             let d = althold_services::clock::parse_duration(&a.duration)?;
             let b = althold::bench::link(&a.spec, d, &a.name)?;
             if a.json {

@@ -7,6 +7,7 @@
 //! - [`clock`]: the graph clock and a precise absolute-deadline timer for WaitSets,
 //! - [`node`]: node creation with the per-graph iceoryx2 prefix, and stale-resource cleanup.
 
+pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod control;

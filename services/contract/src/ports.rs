@@ -10,6 +10,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
+use crate::alloc_count::outside;
 use crate::sample::{Role, Stamp};
 
 /// Samples a subscriber can hold before the publisher applies backpressure. At Ts = 65 ms this is
@@ -191,8 +192,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
     /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`.
     pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
         self.publish(payload, sent_ns)?;
-        self.notifier
-            .notify()
+        outside(|| self.notifier.notify())
             .map_err(|e| anyhow!("cannot notify on {:?}: {e:?}", self.name))?;
         Ok(())
     }
@@ -204,20 +204,23 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
     }
 
     fn publish(&self, payload: &T, sent_ns: u64) -> Result<()> {
-        let mut sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| anyhow!("cannot loan a sample on {:?}: {e:?}", self.name))?;
-        *sample.user_header_mut() = Stamp {
+        let stamp = Stamp {
             sent_ns,
             pub_seq: self.sent.get(),
             role: self.role as u32,
             _reserved: 0,
         };
-        sample
-            .write_payload(*payload)
-            .send()
-            .map_err(|e| anyhow!("cannot send on {:?}: {e:?}", self.name))?;
+        outside(|| {
+            let mut sample = self
+                .publisher
+                .loan_uninit()
+                .map_err(|e| anyhow!("cannot loan a sample on {:?}: {e:?}", self.name))?;
+            *sample.user_header_mut() = stamp;
+            sample
+                .write_payload(*payload)
+                .send()
+                .map_err(|e| anyhow!("cannot send on {:?}: {e:?}", self.name))
+        })?;
         self.sent.set(self.sent.get() + 1);
         Ok(())
     }
@@ -245,17 +248,18 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
     /// Wake-ups are consumed first so a sample that arrives meanwhile still leaves one behind.
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
         if let Some(listener) = &self.listener {
-            listener
-                .try_wait(|_| {})
+            outside(|| listener.try_wait(|_| {}))
                 .map_err(|e| anyhow!("cannot read events on {:?}: {e:?}", self.name))?;
         }
         let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| anyhow!("cannot receive on {:?}: {e:?}", self.name))?
+        while let Some((stamp, payload)) = outside(|| {
+            self.subscriber
+                .receive()
+                .map(|s| s.map(|s| (*s.user_header(), *s.payload())))
+        })
+        .map_err(|e| anyhow!("cannot receive on {:?}: {e:?}", self.name))?
         {
-            f(*sample.user_header(), *sample.payload());
+            f(stamp, payload);
             n += 1;
         }
         Ok(n)

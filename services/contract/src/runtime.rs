@@ -8,6 +8,7 @@ pub use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
+use crate::alloc_count::{inside, outside};
 use crate::config::GraphConfig;
 use crate::names;
 use crate::ports::{self, Delivery, Rx, Tx};
@@ -183,19 +184,31 @@ pub fn event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, mut step: F) -
 where
     F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
 {
+    let before = crate::alloc_count::allocations();
+    let result = run_event_loop(waitset, what, &mut step);
+    crate::alloc_count::report(what, before);
+    result
+}
+
+fn run_event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, step: &mut F) -> Result<bool>
+where
+    F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
+{
     loop {
         let mut failure = None;
         let mut done = false;
-        let result = waitset.wait_and_process_once(|attachment| match step(attachment) {
-            Ok(true) => CallbackProgression::Continue,
-            Ok(false) => {
-                done = true;
-                CallbackProgression::Stop
-            }
-            Err(e) => {
-                failure = Some(e);
-                CallbackProgression::Stop
-            }
+        let result = outside(|| {
+            waitset.wait_and_process_once(|attachment| match inside(|| step(attachment)) {
+                Ok(true) => CallbackProgression::Continue,
+                Ok(false) => {
+                    done = true;
+                    CallbackProgression::Stop
+                }
+                Err(e) => {
+                    failure = Some(e);
+                    CallbackProgression::Stop
+                }
+            })
         });
         if let Some(e) = failure {
             return Err(e.context(what.to_string()));
