@@ -377,6 +377,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     );
 
     let node = althold_services::node::create(&cfg.graph.name, Role::Recorder, id)?;
+    let status_node =
+        althold_services::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
     // Lockstep is event-driven (the watermark follows the plant's samples as they come);
     // real time polls.
     let polled = !args.lockstep;
@@ -385,7 +387,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .map(|j| DroneSubs::open(&node, id + j, polled))
             .collect::<Result<_>>()?,
         supervision: subscribe(&node, names::SUPERVISION, polled)?,
-        status: subscribe(&node, names::STATUS, polled)?,
+        status: subscribe(&status_node, names::STATUS, polled)?,
     };
     let heartbeat = Heartbeat::new(&node, Role::Recorder, id)?;
     let mut rec = Recorder {

@@ -301,7 +301,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
     std::fs::write(&config_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
 
-    let node = althold_services::node::create(&graph, Role::Launcher, id)?;
+    let node = althold_services::node::create_status_reader(&graph, Role::Launcher, id)?;
     let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
     let events_tx = ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
         .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
@@ -390,8 +390,15 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
 
     let mut running_since: Option<Instant> = None;
     let bar = PROGRESS.get_or_init(|| progress_bar(opts));
+    // How often the supervisor looks at its children and their heartbeats: with hundreds of
+    // processes, every look (a waitpid each, hundreds of heartbeats) costs more.
+    let tick = if drones > 1 {
+        Duration::from_millis(50)
+    } else {
+        Duration::from_millis(10)
+    };
     let end = loop {
-        if node.wait(Duration::from_millis(10)).is_err() {
+        if node.wait(tick).is_err() {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {

@@ -32,13 +32,44 @@ pub fn iceoryx_config(name: &str) -> Result<Config> {
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix(name).as_bytes())
         .map_err(|e| anyhow!("invalid iceoryx2 prefix for graph {name:?}: {e:?}"))?;
-    // A subscriber keeps the undelivered samples of a publisher that went away; the status
-    // service has one publisher per process of the graph, all of which exit together at the end.
+    // Room for the undelivered samples of publishers that went away, allocated per subscriber: a
+    // data service has at most MAX_PUBLISHERS publishers (the default, 128, made a recorder of 100
+    // drones hold 400 MB of it). The status readers get more ([`create_status_reader`]).
+    config
+        .defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = 2 * crate::ports::MAX_PUBLISHERS;
+    Ok(config)
+}
+
+/// Creates the node a process reads the graph-wide status service on (launcher, recorder). A
+/// subscriber keeps the undelivered samples of publishers that went away until it reads them;
+/// on the status service, every process of the graph is a publisher and they all exit at the
+/// end, so these subscribers need room for all of them. The room is allocated per subscriber
+/// (iceoryx2 0.10), so only this node gets it, not every subscriber of the process.
+pub fn create_status_reader(graph: &str, role: Role, drone_id: u32) -> Result<Node<ipc::Service>> {
+    let mut config = iceoryx_config(graph)?;
     config
         .defaults
         .publish_subscribe
         .subscriber_expired_connection_buffer = crate::ports::STATUS_MAX_PUBLISHERS;
-    Ok(config)
+    build(
+        &config,
+        &format!("althold-{}-status-{drone_id}", role.name()),
+        role,
+    )
+}
+
+fn build(config: &Config, name: &str, role: Role) -> Result<Node<ipc::Service>> {
+    set_iceoryx_log_level();
+    let name: NodeName = name
+        .try_into()
+        .map_err(|e| anyhow!("invalid node name: {e:?}"))?;
+    NodeBuilder::new()
+        .name(&name)
+        .config(config)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("cannot create iceoryx2 node for {}: {e:?}", role.name()))
 }
 
 /// iceoryx2 logs only warnings and errors unless `ALTHOLD_IOX_LOG` (or iceoryx2's own
@@ -57,17 +88,12 @@ pub fn set_iceoryx_log_level() {
 
 /// Creates the node of `role` for drone `drone_id` in graph `graph`.
 pub fn create(graph: &str, role: Role, drone_id: u32) -> Result<Node<ipc::Service>> {
-    set_iceoryx_log_level();
     let config = iceoryx_config(graph)?;
-    let name: NodeName = format!("althold-{}-{drone_id}", role.name())
-        .as_str()
-        .try_into()
-        .map_err(|e| anyhow!("invalid node name: {e:?}"))?;
-    NodeBuilder::new()
-        .name(&name)
-        .config(&config)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create iceoryx2 node for {}: {e:?}", role.name()))
+    build(
+        &config,
+        &format!("althold-{}-{drone_id}", role.name()),
+        role,
+    )
 }
 
 /// Outcome of [`cleanup_dead_nodes`].

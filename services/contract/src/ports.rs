@@ -14,9 +14,10 @@ use crate::alloc_count::outside;
 use crate::sample::{Role, Stamp};
 
 /// Samples a subscriber can hold before the publisher applies backpressure. At Ts = 65 ms this is
-/// over 4 minutes of backlog per subscriber; in lockstep, a full buffer blocks the publisher instead
-/// of losing the sample.
-pub const SUBSCRIBER_BUFFER: usize = 4096;
+/// over a minute of backlog per subscriber (the real-time recorder reads every 20 ms); in lockstep,
+/// a full buffer blocks the publisher instead of losing the sample. It also sizes each publisher's
+/// shared-memory pool (max subscribers × buffer samples), which every reader maps.
+pub const SUBSCRIBER_BUFFER: usize = 1024;
 /// Per service: the drone side, the link, the controller, tools (CLI, tests), and spares.
 pub const MAX_PUBLISHERS: usize = 8;
 /// Per service: the link or controller, the recorder, tools, and spares.
