@@ -91,6 +91,7 @@ fn subscribe<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
 /// replaces one per sample per channel (and the publishers' notification syscalls for it).
 const POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(20);
 
+/// Real time: message buffers allocated up front.
 const SPARE_BUFFERS: usize = 1024;
 const MESSAGE_CAPACITY: usize = 1024;
 
@@ -390,17 +391,25 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         status: subscribe(&status_node, names::STATUS, polled)?,
     };
     let heartbeat = Heartbeat::new(&node, Role::Recorder, id)?;
+    // Messages in flight at most: lockstep drains every queue at once, so up to a full subscriber
+    // buffer per channel (a slow recorder under load gets there); real time writes everything it
+    // read every POLL_PERIOD, a few messages per drone, so more is allocated only if the file
+    // cannot keep up.
+    let in_flight = if args.lockstep {
+        layout.len() * ports::SUBSCRIBER_BUFFER
+    } else {
+        SPARE_BUFFERS
+    };
     let mut rec = Recorder {
         writer,
         channel_ids,
         topics: layout.iter().map(|(t, _)| t.clone()).collect(),
         sequence: vec![0; layout.len()],
         written: vec![0; layout.len()],
-        pending: Vec::with_capacity(4096),
+        pending: Vec::with_capacity(in_flight),
         // Buffers for the messages in flight, allocated once: a message (JSON) is well under
-        // MESSAGE_CAPACITY bytes, and more than SPARE_BUFFERS are queued only if the file
-        // cannot keep up.
-        spare: (0..SPARE_BUFFERS)
+        // MESSAGE_CAPACITY bytes.
+        spare: (0..in_flight)
             .map(|_| Vec::with_capacity(MESSAGE_CAPACITY))
             .collect(),
         arrivals: 0,
