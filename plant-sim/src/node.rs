@@ -220,12 +220,25 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns, Some(meter))?;
             }
             if attachment.has_event_from(&g_timer) && timer.clear() {
+                // Told to stop (the launcher signals every plant at once): no more ticks. With
+                // a hundred processes exiting together a tick here would be late for nothing.
+                if node.wait(Duration::ZERO).is_err() {
+                    return Ok(false);
+                }
                 let deadline = t0 + k * ts_ns;
                 // Commands released before t(k) drive this period; later ones wait.
                 receive(&mut plant, &cmd_rx, &mut hold, deadline, Some(meter))?;
                 let now = monotonic_ns();
                 if now > deadline + ts_ns / 2 && k >= first_k + WARMUP_SAMPLES {
                     late_ticks += 1;
+                    // Said for the first few only: a machine that cannot keep up would flood the log.
+                    if late_ticks <= 3 {
+                        tracing::warn!(
+                            k,
+                            late_ms = (now - deadline) as f64 / 1e6,
+                            "tick taken more than half a period late"
+                        );
+                    }
                 }
                 if k > first_k {
                     check_failsafe(&mut plant, &hold, k, now)?;

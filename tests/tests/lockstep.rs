@@ -43,6 +43,35 @@ fn same_seed_gives_identical_recordings_and_another_seed_differs() {
     assert!(ra != rc, "a different seed must give a different recording");
 }
 
+/// Spin-then-block waiting (`graph.lockstep_spin_us`) changes when processes sleep, never what
+/// they exchange: the same seed gives the same samples on every channel.
+#[test]
+fn spinning_before_blocking_changes_no_sample() {
+    let blocking = althold_tests::config_file("[graph]\nlockstep_spin_us = 0\n");
+    let spinning = althold_tests::config_file("[graph]\nlockstep_spin_us = 300\n");
+    let run = |config: &Path| {
+        let g = lockstep(
+            "spin",
+            &[
+                "--lockstep",
+                "--steps",
+                "500",
+                "--seed",
+                "5",
+                "--config",
+                config.to_str().unwrap(),
+            ],
+        );
+        althold_recorder::mcap_io::read(&g.run_dir()).expect("read the recording")
+    };
+    let (a, b) = (run(&blocking), run(&spinning));
+    assert_eq!(a.drone_measurements.len(), 500);
+    assert_eq!(a.drone_measurements, b.drone_measurements);
+    assert_eq!(a.gnc_measurements, b.gnc_measurements);
+    assert_eq!(a.gnc_commands, b.gnc_commands);
+    assert_eq!(a.drone_commands, b.drone_commands);
+}
+
 /// Every sample the processes exchanged equals the one-process reference, bit for bit: the graph
 /// adds no numerical effect of its own, and the link relays payloads unchanged.
 #[test]

@@ -940,8 +940,9 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
         std::thread::sleep(Duration::from_millis(100));
     }
     // Let the last plants get going (and pass their warm-up), then measure.
-    // (They tick from a common start, 0.5 s + 20 ms per drone after the launcher spawned them.)
-    std::thread::sleep(Duration::from_secs(3) + Duration::from_millis(20) * drones);
+    // (They tick from a common start, 0.5 s + 50 ms per drone after the launcher began spawning
+    // them, then leave out 16 samples.)
+    std::thread::sleep(Duration::from_secs(3) + Duration::from_millis(50) * drones);
     let snapshot = || {
         let mut v = children_of(launcher);
         v.extend(proc_sample(launcher));

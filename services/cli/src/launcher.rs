@@ -346,7 +346,9 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
             wait_ready(&node, &status_rx, procs, timeout)?;
         }
         // Many drones: one schedule, the plants' ticks spread evenly over the period (no
-        // thundering herd at the same instant), starting once they have all been spawned.
+        // thundering herd at the same instant), starting once they have all been spawned (a
+        // plant takes up to ~40 ms to start on a busy 2-core machine; one that starts late joins
+        // the schedule at its next period boundary).
         let ts_ns = cfg.model.ts_ns();
         let start_at =
             althold_services::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);

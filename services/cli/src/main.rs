@@ -890,6 +890,11 @@ fn node(a: NodeCmd) -> Result<i32> {
             .context("--drone-index: drone id out of range")?;
         config.graph.seed = config.graph.seed.wrapping_add(u64::from(a.drone_index));
     }
+    althold_services::runtime::set_spin(std::time::Duration::from_micros(if a.lockstep {
+        config.graph.lockstep_spin_us
+    } else {
+        config.graph.spin_us
+    }));
     let args = NodeArgs {
         config,
         drones: a.drones,

@@ -189,6 +189,9 @@ impl ScheduledAction {
     }
 }
 
+/// Default of `graph.lockstep_spin_us`.
+pub const LOCKSTEP_SPIN_US: u64 = 0;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GraphSection {
@@ -199,6 +202,13 @@ pub struct GraphSection {
     pub seed: u64,
     /// How long `up` waits for all processes to be connected before it gives up.
     pub connect_timeout_s: f64,
+    /// Real time: after each wake-up a process polls for this long (µs) before it sleeps in the
+    /// kernel (spin-then-block); 0 = sleep at once. Trades CPU for the wake-up latency.
+    pub spin_us: u64,
+    /// The same in lockstep. Off by default: on 2 cores the four or five spinning processes take
+    /// the CPU from the one that has the sample (20 000 steps: 1.0 s blocking, 1.7–2.3 s spinning
+    /// 50–1000 µs).
+    pub lockstep_spin_us: u64,
 }
 
 impl Default for GraphSection {
@@ -208,6 +218,8 @@ impl Default for GraphSection {
             drone_id: 0,
             seed: 1,
             connect_timeout_s: 20.0,
+            spin_us: 0,
+            lockstep_spin_us: LOCKSTEP_SPIN_US,
         }
     }
 }
@@ -493,6 +505,9 @@ impl GraphConfig {
 
     pub fn validate(&self) -> Result<()> {
         crate::node::validate_graph_name(&self.graph.name)?;
+        if self.graph.spin_us > 1_000_000 || self.graph.lockstep_spin_us > 1_000_000 {
+            bail!("graph.spin_us and graph.lockstep_spin_us must be at most 1000000 (1 s)");
+        }
         if !(self.graph.connect_timeout_s.is_finite() && self.graph.connect_timeout_s > 0.0) {
             bail!("graph.connect_timeout_s must be > 0");
         }
@@ -603,6 +618,8 @@ name = "althold"          # iceoryx2 prefix: graphs with different names never s
 drone_id = 0              # service names are drone/<id>/..., gnc/<id>/...
 seed = 1                  # seeds all noise; same seed + config => byte-identical lockstep recording
 connect_timeout_s = 20.0  # how long `up` waits for every process to connect
+spin_us = 0               # real time: poll this long (us) after each wake-up before sleeping; 0 = sleep at once
+lockstep_spin_us = 0      # the same in lockstep (measured on 2 cores: spinning makes it slower)
 
 # Identified AR.Drone 2.0 thrust -> altitude model (paper sec. 3.1, eq. 18-19):
 #   x(k) = A x(k-1) + B u(k-d) + Gamma w(k-1),  y(k) = C x(k) + v(k)

@@ -7,6 +7,7 @@ use iceoryx2::prelude::*;
 pub use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::BTreeSet;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::alloc_count::{inside, outside};
 use crate::config::GraphConfig;
@@ -190,30 +191,69 @@ where
     result
 }
 
+/// How long a process polls its WaitSet (yielding the CPU between polls) before it blocks; zero:
+/// block at once. See [`set_spin`].
+static SPIN_NS: AtomicU64 = AtomicU64::new(0);
+
+/// Spin-then-block waiting for every [`event_loop`] of this process: after each wake-up, poll
+/// for up to `spin` before sleeping in the kernel. The next sample of a lockstep chain usually
+/// comes within tens of µs, and a process that is still on its CPU takes it without the wake-up
+/// (scheduler plus idle exit) that dominates the event-driven hop. Polls yield, so on 2 cores the
+/// process with work gets the CPU from the ones spinning.
+pub fn set_spin(spin: Duration) {
+    SPIN_NS.store(
+        spin.as_nanos().min(u128::from(u64::MAX)) as u64,
+        Ordering::Relaxed,
+    );
+}
+
 fn run_event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, step: &mut F) -> Result<bool>
 where
     F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
 {
+    use core::cell::Cell;
+    let spin = Duration::from_nanos(SPIN_NS.load(Ordering::Relaxed));
     loop {
-        let mut failure = None;
-        let mut done = false;
-        let result = outside(|| {
-            waitset.wait_and_process_once(|attachment| match inside(|| step(attachment)) {
+        let failure = Cell::new(None);
+        let done = Cell::new(false);
+        let fired = Cell::new(false);
+        let mut on_event = |attachment: WaitSetAttachmentId<ipc::Service>| {
+            fired.set(true);
+            match inside(|| step(attachment)) {
                 Ok(true) => CallbackProgression::Continue,
                 Ok(false) => {
-                    done = true;
+                    done.set(true);
                     CallbackProgression::Stop
                 }
                 Err(e) => {
-                    failure = Some(e);
+                    failure.set(Some(e));
                     CallbackProgression::Stop
                 }
-            })
-        });
-        if let Some(e) = failure {
+            }
+        };
+        let mut result = None;
+        if !spin.is_zero() {
+            let until = std::time::Instant::now() + spin;
+            loop {
+                let r = outside(|| {
+                    waitset.wait_and_process_once_with_timeout(&mut on_event, Duration::ZERO)
+                });
+                let idle = matches!(r, Ok(WaitSetRunResult::AllEventsHandled)) && !fired.get();
+                if !idle || std::time::Instant::now() >= until {
+                    if !idle {
+                        result = Some(r);
+                    }
+                    break;
+                }
+                std::thread::yield_now();
+            }
+        }
+        let result =
+            result.unwrap_or_else(|| outside(|| waitset.wait_and_process_once(&mut on_event)));
+        if let Some(e) = failure.take() {
             return Err(e.context(what.to_string()));
         }
-        if done {
+        if done.get() {
             return Ok(false);
         }
         match result {
