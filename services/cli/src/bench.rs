@@ -1155,6 +1155,7 @@ pub struct Summary {
     /// Lockstep steps/s that the event-driven hop latency allows: one tick is five hops in a
     /// row (measurement to link and controller, command back through the link, the step done).
     pub lockstep_hop_bound_steps_per_s: f64,
+    /// The graph's steps/s over that bound (above 1: faster than five idle-machine wake-ups).
     pub lockstep_vs_hop_bound: f64,
     pub controller: ControllerCost,
     pub scale: Vec<ScaleRun>,
@@ -1222,7 +1223,7 @@ pub fn all(quick: bool, name: &str) -> Result<Summary> {
         machine: machine(),
         quick,
         lockstep_hop_bound_steps_per_s: bound,
-        lockstep_vs_hop_bound: bound / lockstep.graph_steps_per_s.max(1e-9),
+        lockstep_vs_hop_bound: lockstep.graph_steps_per_s / bound.max(1e-9),
         hop,
         loop_overhead,
         lockstep,
@@ -1259,7 +1260,7 @@ pub fn render_all(s: &Summary) -> String {
     let b = &s.lockstep;
     out += &format!(
         "\n3. lockstep, {} steps: the graph {:.0} steps/s = {:.0}x real time ({:.1} steps/s); the same models in one process {:.0} steps/s ({:.1}x the graph); \
-         the hop latency allows {:.0} steps/s ({:.1}x the graph)\n",
+         five event hops at their p50 allow {:.0} steps/s (the graph runs at {:.1}x that)\n",
         b.steps,
         b.graph_steps_per_s,
         b.graph_vs_real_time,
