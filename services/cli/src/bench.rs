@@ -716,8 +716,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     config.graph.name = name.to_string();
     let dir = std::env::temp_dir().join(format!("althold-bench-ls-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let t = std::time::Instant::now();
-    let code = up(&UpOptions {
+    let outcome = crate::launcher::run(&UpOptions {
         config: config.clone(),
         lockstep: true,
         steps: Some(steps),
@@ -725,10 +724,14 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         record_dir: dir.clone(),
         drones: 1,
     })?;
-    let graph_s = t.elapsed().as_secs_f64();
-    if code != 0 {
+    if outcome.code != 0 {
         bail!("the lockstep run failed");
     }
+    // From the first sample to the end: process start-up is not stepping.
+    let graph_s = outcome
+        .running
+        .ok_or_else(|| anyhow::anyhow!("the lockstep run never reported running"))?
+        .as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
     let t = std::time::Instant::now();
     let run = crate::sim::simulate(&config, steps)?;

@@ -255,6 +255,21 @@ fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
 
 /// Runs the graph; returns the process exit code.
 pub fn up(opts: &UpOptions) -> Result<i32> {
+    Ok(run(opts)?.code)
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy)]
+pub struct Outcome {
+    /// The process exit code `up` returns.
+    pub code: i32,
+    /// From the plant's first sample (as the launcher saw it, ±10 ms) to the end of the run: what
+    /// a lockstep run's throughput is measured over (process start-up excluded).
+    pub running: Option<Duration>,
+}
+
+/// [`up`], telling also how long the graph ran.
+pub fn run(opts: &UpOptions) -> Result<Outcome> {
     let cfg = &opts.config;
     let graph = cfg.graph.name.clone();
     let id = cfg.graph.drone_id;
@@ -566,6 +581,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         });
     };
 
+    let running = running_since.map(|t| t.elapsed());
     bar.finish_and_clear();
     match &end {
         End::Finished => {
@@ -631,7 +647,7 @@ pub fn up(opts: &UpOptions) -> Result<i32> {
         opts.record_dir.display(),
         opts.record_dir.display()
     );
-    Ok(code)
+    Ok(Outcome { code, running })
 }
 
 /// Where the plant of drone `id` writes its loop statistics in the run directory (real time).
