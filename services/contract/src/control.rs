@@ -344,6 +344,7 @@ fn open<Req: Payload, Resp: Payload>(
     let event = node
         .service_builder(&service_name)
         .event()
+        .event_id_max_value(crate::ports::EVENT_ID_MAX)
         .max_notifiers(16)
         .max_listeners(2)
         .max_nodes(32)

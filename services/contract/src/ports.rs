@@ -36,6 +36,11 @@ pub const STATUS_MAX_SUBSCRIBERS: usize = MAX_DRONES + 8;
 /// short buffer suffices, and it keeps the many publisher-subscriber connections cheap.
 pub const STATUS_BUFFER: usize = 64;
 
+/// Highest event id on our event services: we notify with the default id (0) only. iceoryx2's
+/// listener resets one counter per possible id on every read, so its default of 255 cost 256
+/// atomic swaps per drain: measured at over a fifth of all CPU in a lockstep run.
+pub const EVENT_ID_MAX: usize = 1;
+
 /// What a publisher does when a subscriber's buffer is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Delivery {
@@ -101,6 +106,7 @@ pub fn open<T: Debug + ZeroCopySend + Copy + 'static>(
     let event = node
         .service_builder(&service_name)
         .event()
+        .event_id_max_value(EVENT_ID_MAX)
         .max_notifiers(max_publishers)
         .max_listeners(max_subscribers)
         .max_nodes(MAX_NODES + max_publishers + max_subscribers)
