@@ -473,3 +473,28 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The channel a drone's slot is written to carries that drone's topic, for every drone of a
+    /// many-drone recording, and the graph-wide channels sit where the recorder writes them.
+    #[test]
+    fn channel_of_matches_the_layout() {
+        let (first, drones) = (4, 5);
+        let mut layout = channels(first);
+        for j in 1..drones {
+            layout.extend(mcap_io::drone_channels(first + j));
+        }
+        assert_eq!(layout.len(), 10 + 8 * (drones as usize - 1));
+        for j in 0..drones {
+            let own = mcap_io::drone_channels(first + j);
+            for (slot, (topic, _)) in own.iter().enumerate() {
+                assert_eq!(&layout[channel_of(j as usize, slot)].0, topic);
+            }
+        }
+        assert_eq!(layout[SUPERVISION_CHANNEL].0, names::SUPERVISION);
+        assert_eq!(layout[STATUS_CHANNEL].0, names::STATUS);
+    }
+}
