@@ -56,20 +56,15 @@ fn receive(
     rx: &Rx<Command>,
     hold: &mut CommandHold,
     next_tick_ns: u64,
-    meter: Option<&mut LoopMeter>,
+    mut meter: Option<&mut LoopMeter>,
 ) -> Result<()> {
-    match meter {
-        Some(meter) => {
-            let now = monotonic_ns();
-            rx.drain(|stamp, cmd| {
-                meter.take(&cmd, now);
-                hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns)
-            })?
+    let now = monotonic_ns();
+    rx.drain(|stamp, cmd| {
+        if let Some(meter) = meter.as_deref_mut() {
+            meter.take(&cmd, now);
         }
-        None => {
-            rx.drain(|stamp, cmd| hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns))?
-        }
-    };
+        hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns)
+    })?;
     Ok(())
 }
 

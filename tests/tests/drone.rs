@@ -175,15 +175,7 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
         g.log()
     );
 
-    let (code, out, err) = cli(&[
-        "report",
-        g.run_dir().to_str().unwrap(),
-        "--json",
-        "--skip",
-        "185",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let r = g.report_json(Path::new(BIN), &["--skip", "185"]);
     let segs = r["segments"].as_array().unwrap();
     let names: Vec<&str> = segs
         .iter()

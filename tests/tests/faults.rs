@@ -368,15 +368,17 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
         assert!(!resp.message().is_empty());
     }
     println!("1000 malformed requests answered in {:?}", t0.elapsed());
-    let s = ctl
-        .call(
+    let status = || {
+        ctl.call(
             ControlRequest {
                 op: op::STATUS,
                 ..Default::default()
             },
             Duration::from_secs(3),
         )
-        .unwrap();
+        .unwrap()
+    };
+    let s = status();
     assert!(s.is_ok());
     assert_eq!(
         (s.ny, s.lambda, s.y_r_m, s.switches),
@@ -385,15 +387,7 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
     );
     let processed = s.processed;
     std::thread::sleep(Duration::from_millis(700));
-    let s2 = ctl
-        .call(
-            ControlRequest {
-                op: op::STATUS,
-                ..Default::default()
-            },
-            Duration::from_secs(3),
-        )
-        .unwrap();
+    let s2 = status();
     assert!(s2.processed > processed, "the loop keeps running");
     drop((ctl, link, node));
     let _ = stop(g);

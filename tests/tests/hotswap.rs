@@ -55,15 +55,7 @@ fn scheduled_switches_are_bumpless_and_split_the_report() {
     // One command per sample, none twice, none missing.
     assert!(cmds.iter().enumerate().all(|(i, c)| c.seq == i as u64));
 
-    let (code, out, err) = cli(&[
-        "report",
-        g.run_dir().to_str().unwrap(),
-        "--skip",
-        "500",
-        "--json",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let r = g.report_json(Path::new(BIN), &["--skip", "500"]);
     let segs = r["segments"].as_array().unwrap();
     let names: Vec<_> = segs
         .iter()

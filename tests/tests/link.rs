@@ -93,15 +93,7 @@ fn loss_aware_holds_the_band_and_naive_does_not() {
                 args.push("--naive-loss");
             }
             let g = lockstep_named(&althold_tests::unique_name("la"), &args);
-            let (code, out, err) = cli(&[
-                "report",
-                g.run_dir().to_str().unwrap(),
-                "--skip",
-                "500",
-                "--json",
-            ]);
-            assert_eq!(code, 0, "{err}");
-            let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+            let r = g.report_json(Path::new(BIN), &["--skip", "500"]);
             let oob: u64 = r["segments"]
                 .as_array()
                 .unwrap()

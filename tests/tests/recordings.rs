@@ -108,9 +108,7 @@ fn a_killed_recorder_leaves_a_readable_file_losing_at_most_a_second() {
         .and_then(|s| s.split_whitespace().next())
         .and_then(|s| s.parse().ok())
         .unwrap_or_else(|| panic!("no plant summary in:\n{log}"));
-    let (code, out, err) = cli(&["report", g.run_dir().to_str().unwrap(), "--json"]);
-    assert_eq!(code, 0, "{err}");
-    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let r = g.report_json(Path::new(BIN), &[]);
     assert_eq!(r["truncated"], true);
     let recorded = r["plant_samples_recorded"].as_u64().unwrap();
     let lost = plant_samples - recorded;

@@ -943,8 +943,8 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
         std::thread::sleep(Duration::from_millis(100));
     }
     // Let the last plants get going (and pass their warm-up), then measure.
-    // (They tick from a common start, 0.5 s + 50 ms per drone after the launcher began spawning
-    // them, then leave out 16 samples.)
+    // (They tick from a common start, 0.5 s + 20 ms per drone after the launcher began spawning
+    // them, then leave out 16 samples; spawning itself can take ~50 ms per plant.)
     std::thread::sleep(Duration::from_secs(3) + Duration::from_millis(50) * drones);
     let snapshot = || {
         let mut v = children_of(launcher);

@@ -354,16 +354,15 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             procs.push(spawn(Role::Controller, j, &drone_args(j))?);
             procs.push(spawn(Role::Link, j, &drone_args(j))?);
         }
-        if drones > 1 {
-            // Many drones: the plants start once the whole ground side is ready, so that no loop
-            // runs while hundreds of processes are still starting on the same cores.
-            let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
-            wait_ready(&node, &status_rx, procs, timeout)?;
-        }
+        // The drone side starts once the whole ground side is ready: its first sample then finds
+        // every subscriber in place, and with many drones no loop runs while hundreds of
+        // processes are still starting on the same cores.
+        let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
+        wait_ready(&node, &status_rx, procs, timeout)?;
         // Many drones: one schedule, the plants' ticks spread evenly over the period (no
-        // thundering herd at the same instant), starting once they have all been spawned (a
-        // plant takes up to ~40 ms to start on a busy 2-core machine; one that starts late joins
-        // the schedule at its next period boundary).
+        // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
+        // most have been spawned (one that starts late joins the schedule at its next period
+        // boundary).
         let ts_ns = cfg.model.ts_ns();
         let start_at =
             althold_services::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
@@ -372,12 +371,6 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             if drones > 1 {
                 let phase = ts_ns * u64::from(j) / u64::from(drones);
                 drone_args.extend(["--start-at".into(), (start_at + phase).to_string()]);
-            }
-            if drones == 1 {
-                // With many drones the launcher has already seen them all ready (above): a
-                // plant that subscribed to the status of hundreds of processes only to wait
-                // would make the start-up slow.
-                drone_args.extend(["--wait-for".into(), "link,controller,recorder".into()]);
             }
             if let Some(n) = opts.steps {
                 drone_args.extend(["--steps".into(), n.to_string()]);

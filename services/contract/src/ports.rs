@@ -29,8 +29,8 @@ pub const MAX_DRONES: usize = 128;
 /// The graph-wide services (status, supervision): every process of every drone publishes there
 /// (plant, link, controller per drone, the recorder, the launcher, tools).
 pub const STATUS_MAX_PUBLISHERS: usize = 3 * MAX_DRONES + 16;
-/// Status subscribers: the launcher, the recorder, tools, and each plant while it waits for its
-/// drone's processes to be ready.
+/// Status subscribers: the launcher, the recorder, tools (`status`, the recorder bench's load
+/// generator), and any drone-side process started by hand with `--wait-for`.
 pub const STATUS_MAX_SUBSCRIBERS: usize = MAX_DRONES + 8;
 /// Heartbeats are small and periodic (5 Hz per process); readers drain them every few ms, so a
 /// short buffer suffices, and it keeps the many publisher-subscriber connections cheap.
