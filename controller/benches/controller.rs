@@ -1,5 +1,6 @@
 //! Controller cost (issue 7, figure 4): one GMVSS step, a GMVSS design at Ny = 25, one P step, one
-//! step of the whole bank (GMVSS active, P warm). `cargo bench -p althold-controller`.
+//! step of the whole bank (GMVSS active, P warm).
+//! `cargo bench -p althold-controller --bench controller`.
 
 use althold_controller::bank::Bank;
 use althold_controller::gmvss::{Gmvss, Tuning, design};
