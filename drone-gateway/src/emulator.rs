@@ -6,9 +6,13 @@
 //! `AT*CONFIG=…,"general:navdata_demo","TRUE"`, then the command-ACK bit until `AT*CTRL=…,5,0`, and
 //! 500-byte demo packets every 65 ms. `AT*REF` takes off, lands or toggles emergency; `AT*PCMD`'s
 //! gaz is the thrust while flying. A command whose seq is not above the last one is ignored (seq 1
-//! resets). Without AT commands for 50 ms the com-watchdog bit is set and the drone hovers (gaz 0);
-//! after 2 s it lands, as the real drone does. TCP connections to the video port are accepted and
-//! kept open (no video is sent).
+//! resets). A PCMD acts from the moment it arrives until the next one supersedes it or the
+//! connection is lost: each sample's thrust is the gaz averaged over the time each was in force
+//! during the period, so a ground station sending one datagram per 65 ms period (the AR Drone
+//! Simulink Development-Kit) flies. As the developer guide has it: the com-watchdog bit is set
+//! after 100 ms without a command (notes to the guide: "send something every 50-100 ms"), and
+//! after 2 s without one the connection is lost and the drone hovers (gaz 0); this model lands it
+//! after 4 s. TCP connections to the video port are accepted and kept open (no video is sent).
 
 use crate::protocol::{self, AtCommand, Demo, Navdata, state};
 use althold_plant_sim::Plant;
@@ -38,7 +42,12 @@ pub struct Drone {
     emergency: bool,
     demo_mode: bool,
     ack: bool,
+    /// The gaz in force and since when (a PCMD acts until superseded or the connection is lost).
     gaz: f64,
+    gaz_since: Option<Instant>,
+    /// ∫ gaz dt over the current period so far [s], and the period's start.
+    gaz_integral: f64,
+    period_start: Option<Instant>,
     last_seq: Option<u32>,
     last_command: Option<Instant>,
     navdata_seq: u32,
@@ -46,10 +55,13 @@ pub struct Drone {
     pub stale: u64,
 }
 
-/// Silence after which the drone sets its com-watchdog bit and hovers.
-pub const WATCHDOG: Duration = Duration::from_millis(50);
-/// Silence after which the drone lands.
-pub const LINK_LOST: Duration = Duration::from_secs(2);
+/// Silence after which the drone sets its com-watchdog bit (it keeps flying the last PCMD).
+pub const WATCHDOG: Duration = Duration::from_millis(100);
+/// Silence after which the connection is lost: the drone hovers (developer guide: two
+/// consecutive commands must come within less than 2 s).
+pub const CONNECTION_LOST: Duration = Duration::from_secs(2);
+/// Silence after which this model lands the drone.
+pub const LINK_LOST: Duration = Duration::from_secs(4);
 
 impl Drone {
     pub fn new(model: &ModelConfig, noise: bool, seed: u64) -> Result<Drone> {
@@ -63,6 +75,9 @@ impl Drone {
             demo_mode: false,
             ack: false,
             gaz: 0.0,
+            gaz_since: None,
+            gaz_integral: 0.0,
+            period_start: None,
             last_seq: None,
             last_command: None,
             navdata_seq: 0,
@@ -112,11 +127,12 @@ impl Drone {
                         self.rejected += 1;
                     } else if self.flying {
                         // Flag 0 asks for hover.
-                        self.gaz = if flag & 1 == 1 {
+                        let gaz = if flag & 1 == 1 {
                             (gaz as f64).clamp(-1.0, 1.0)
                         } else {
                             0.0
                         };
+                        self.set_gaz(gaz, now);
                     }
                 }
                 AtCommand::Config { key, value, .. } => {
@@ -134,20 +150,49 @@ impl Drone {
     fn land(&mut self) {
         self.flying = false;
         self.gaz = 0.0;
+        self.gaz_since = None;
+        self.gaz_integral = 0.0;
+    }
+
+    /// Integrates the gaz in force up to `t`, then makes `gaz` the one in force from `t` on.
+    fn set_gaz(&mut self, gaz: f64, t: Instant) {
+        if let Some(since) = self.gaz_since {
+            let from = self.period_start.map_or(since, |p| since.max(p));
+            self.gaz_integral += self.gaz * t.saturating_duration_since(from).as_secs_f64();
+        }
+        self.gaz = gaz;
+        self.gaz_since = Some(t);
     }
 
     /// One sample period; returns the navdata packet to stream.
     pub fn tick(&mut self, now: Instant) -> Result<Vec<u8>> {
         let silence = self.last_command.map(|t| now - t);
         let watchdog = silence.is_none_or(|s| s > WATCHDOG);
-        if self.flying && watchdog {
-            self.gaz = 0.0; // hover
+        if self.flying
+            && let Some(t) = self.last_command
+            && silence.is_some_and(|s| s > CONNECTION_LOST)
+            && self.gaz != 0.0
+        {
+            // The connection was lost at t + CONNECTION_LOST: hover from then on.
+            self.set_gaz(0.0, t + CONNECTION_LOST);
         }
         if self.flying && silence.is_some_and(|s| s > LINK_LOST) {
             self.land();
         }
+        // This period's thrust: the gaz of each command averaged over the time it was in force.
+        let start = self.period_start;
+        let gaz = self.gaz;
+        if self.gaz_since.is_some() {
+            self.set_gaz(gaz, now);
+        }
+        let u = match start {
+            Some(start) if now > start => self.gaz_integral / (now - start).as_secs_f64(),
+            _ => gaz,
+        };
+        self.gaz_integral = 0.0;
+        self.period_start = Some(now);
         let altitude_mm = if self.flying {
-            let _ = self.plant.apply(self.navdata_seq as u64, self.gaz);
+            let _ = self.plant.apply(self.navdata_seq as u64, u);
             self.plant.advance();
             (self.plant.sample().y_m.max(0.0) * 1000.0).round() as i32
         } else {
@@ -197,7 +242,7 @@ impl Drone {
     }
 }
 
-/// Runs the emulator until the process is stopped.
+/// Runs the emulator until SIGINT or SIGTERM.
 pub fn run(opts: &EmulatorOptions) -> Result<()> {
     let at = UdpSocket::bind((opts.bind.as_str(), opts.at_port))
         .with_context(|| format!("cannot bind the AT port {}:{}", opts.bind, opts.at_port))?;
@@ -224,6 +269,11 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         opts.navdata_port,
         opts.video_port
     );
+    // Stop on SIGINT and SIGTERM like every other command, also when started with `&` from a
+    // script (which starts it with SIGINT ignored): the handler replaces that disposition.
+    static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+    ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::Relaxed))
+        .context("cannot install the SIGINT/SIGTERM handler")?;
     let mut drone = Drone::new(&opts.model, opts.noise, opts.seed)?;
     let mut client: Option<SocketAddr> = None;
     let mut video_clients: Vec<TcpStream> = Vec::new();
@@ -232,7 +282,7 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
     let mut k: u32 = 1;
     let mut buf = [0u8; 2048];
     let fds = [at.as_raw_fd_(), nav.as_raw_fd_(), video.as_raw_fd_()];
-    loop {
+    while !STOP.load(std::sync::atomic::Ordering::Relaxed) {
         let deadline = start + period * k;
         let now = Instant::now();
         if now >= deadline {
@@ -271,6 +321,8 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
             video_clients.push(stream);
         }
     }
+    tracing::info!("emulator stopped");
+    Ok(())
 }
 
 trait RawFd {
@@ -327,15 +379,41 @@ mod tests {
             t,
         );
         assert_eq!(d.stale, 1);
-        // Silence: hover (watchdog bit), then land after 2 s.
-        t += Duration::from_millis(100);
+        // Silence: the watchdog bit after 100 ms (still flying the last PCMD), hover once the
+        // connection is lost (2 s), landed after 4 s.
+        t += Duration::from_millis(150);
         let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
         assert!(p.state & state::COM_WATCHDOG != 0 && p.state & state::FLYING != 0);
-        t += Duration::from_millis(2100);
+        assert_eq!(d.gaz, 0.5, "the last PCMD is still in force");
+        t += Duration::from_millis(2000);
+        let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
+        assert!(p.state & state::FLYING != 0 && d.gaz == 0.0, "hovering");
+        t += Duration::from_millis(2000);
         let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
         assert!(
             p.state & state::FLYING == 0,
-            "landed after 2 s without commands"
+            "landed after 4 s without commands"
         );
+    }
+
+    /// A command arriving mid-period acts for the rest of it: the period's thrust is the
+    /// time-weighted gaz, and one PCMD per 65 ms period keeps acting for the whole next period.
+    #[test]
+    fn thrust_is_integrated_over_the_time_each_command_was_in_force() {
+        let mut d = Drone::new(&ModelConfig::default(), false, 1).unwrap();
+        let t0 = Instant::now();
+        d.at(&at(1, &format!("REF=SEQ,{}", protocol::REF_TAKEOFF)), t0);
+        d.tick(t0).unwrap();
+        let pcmd = |g: f64| format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(g as f32));
+        // 0 for the first 13 ms of the period, then 1.0 for 52 ms: u = 0.8.
+        d.at(&at(2, &pcmd(1.0)), t0 + Duration::from_millis(13));
+        let t1 = t0 + Duration::from_millis(65);
+        d.tick(t1).unwrap();
+        let u = d.plant.held().0;
+        assert!((u - 0.8).abs() < 1e-9, "u = {u}");
+        // No command in the next period: the PCMD is still in force for all of it.
+        d.tick(t1 + Duration::from_millis(65)).unwrap();
+        let u = d.plant.held().0;
+        assert!((u - 1.0).abs() < 1e-9, "u = {u}");
     }
 }

@@ -62,10 +62,37 @@ impl FileDescriptorBased for WaitableUdp {
 }
 impl SynchronousMultiplexing for WaitableUdp {}
 
-/// Keep-alive period: the drone sets its com-watchdog bit after 50 ms without a command.
+/// Keep-alive period: well inside any watchdog (the developer guide asks for a command at least
+/// every 2 s and recommends one every 30 ms).
 const KEEPALIVE: Duration = Duration::from_millis(40);
 /// Navdata silence after which the init datagram is sent again.
 const NAVDATA_RESTART: Duration = Duration::from_secs(1);
+/// Navdata packets in a row with the com-watchdog bit set, although the gateway keeps sending,
+/// after which it takes the drone to be ignoring its AT sequence (a datagram with a higher
+/// sequence number from someone else took over) and resets the sequence to 1.
+const WATCHDOG_PACKETS: u32 = 3;
+/// At most one such resync per this long.
+const RESYNC_EVERY: Duration = Duration::from_secs(1);
+/// A takeoff or land whose effect the navdata does not show after this long is sent again with
+/// the sequence reset to 1 ...
+const REF_RESEND_AFTER: Duration = Duration::from_millis(1000);
+/// ... and after this long the request fails.
+pub const REF_TIMEOUT: Duration = Duration::from_millis(3000);
+/// A clean stop with the drone flying: how long to hover before landing, and to wait for the
+/// drone to report it landed.
+const STOP_HOVER: Duration = Duration::from_millis(500);
+const STOP_LAND_TIMEOUT: Duration = Duration::from_secs(6);
+
+/// A takeoff or land request waiting for the navdata to show its effect.
+struct PendingRef {
+    request: control::Pending<althold_services::control::DroneRequest, DroneResponse>,
+    op: u32,
+    sent: Instant,
+    resent: bool,
+    /// The newest navdata seq when it was sent: only later packets (two on, so that one
+    /// generated before the command arrived is not taken) can show its effect.
+    nav_seq_at_send: u32,
+}
 
 struct Gateway {
     at: UdpSocket,
@@ -89,9 +116,146 @@ struct Gateway {
     land_after: Duration,
     events: althold_services::ports::Tx<SupervisionEvent>,
     drone_id: u32,
+    /// Navdata in a row showing the com-watchdog bit while the gateway was sending.
+    watchdog_packets: u32,
+    last_resync: Option<Instant>,
+    pending: Option<PendingRef>,
+    /// Set by a commanded land or emergency, cleared by a commanded takeoff: the failsafe is
+    /// disarmed meanwhile.
+    grounded_on_request: bool,
 }
 
 impl Gateway {
+    /// The next command goes out with sequence number 1, which the AR.Drone takes as a reset of
+    /// its sequence counter: the way back after a foreign datagram with a huge sequence number
+    /// made the drone ignore every later command.
+    fn resync(&mut self, why: &str) -> Result<()> {
+        self.seq = 0;
+        self.r.at_resyncs += 1;
+        self.last_resync = Some(Instant::now());
+        self.watchdog_packets = 0;
+        tracing::warn!(
+            "the drone stopped following the gateway's AT commands ({why}): reset the AT \
+             sequence to 1 (resync {})",
+            self.r.at_resyncs
+        );
+        let count = self.r.at_resyncs as u32;
+        self.event_with(supervision_kind::AT_RESYNC, count)?;
+        self.send(|seq| AtCommand::Comwdg { seq })
+    }
+
+    /// Called on every navdata packet: the drone shows its com-watchdog bit although the gateway
+    /// has been sending all along, so its commands are not being taken.
+    fn check_following(&mut self) -> Result<()> {
+        let sending = self.last_at.elapsed() < 2 * KEEPALIVE;
+        if self.nav_state & state::COM_WATCHDOG != 0 && sending && self.r.at_sent > 0 {
+            self.watchdog_packets += 1;
+        } else {
+            self.watchdog_packets = 0;
+        }
+        if self.watchdog_packets >= WATCHDOG_PACKETS
+            && self.last_resync.is_none_or(|t| t.elapsed() >= RESYNC_EVERY)
+        {
+            self.resync("com-watchdog bit set while sending")?;
+            // A takeoff or land sent into the ignored sequence goes again, in the new one.
+            if let Some(op) = self.pending.as_ref().filter(|p| !p.resent).map(|p| p.op) {
+                self.send_ref(op)?;
+                if let Some(p) = self.pending.as_mut() {
+                    p.resent = true;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Answers a takeoff or land once the navdata shows it took effect; resends it once with the
+    /// sequence reset; fails it after [`REF_TIMEOUT`].
+    fn finish_pending(&mut self) -> Result<()> {
+        let Some(p) = &self.pending else {
+            return Ok(());
+        };
+        let flying = self.flying;
+        // Only what fresh navdata says counts: no navdata is no evidence of a landing.
+        let fresh = self
+            .nav_times
+            .back()
+            .is_some_and(|t| t.elapsed() < Duration::from_millis(500))
+            && self
+                .last_nav_seq
+                .is_some_and(|s| s > p.nav_seq_at_send.saturating_add(1));
+        let done = fresh
+            && match p.op {
+                drone_op::TAKEOFF => flying,
+                _ => !flying,
+            };
+        let (op, sent, resent) = (p.op, p.sent, p.resent);
+        let verb = if op == drone_op::TAKEOFF {
+            "take off"
+        } else {
+            "land"
+        };
+        if done {
+            let p = self.pending.take().expect("checked above");
+            if op == drone_op::TAKEOFF {
+                // In the air again: the failsafe arms on the first command of this flight.
+                self.grounded_on_request = false;
+                self.last_cmd_at = None;
+            }
+            let msg = if op == drone_op::TAKEOFF {
+                "took off: the drone reports flying"
+            } else {
+                "landed: the drone reports it is on the ground"
+            };
+            control::answer(p.request, self.state().with_message(true, msg));
+        } else if sent.elapsed() >= REF_TIMEOUT {
+            let p = self.pending.take().expect("checked above");
+            let msg = format!(
+                "the drone did not {verb} within {:.1} s (state {:#010x}); is it the drone at the \
+                 configured address, and is it in emergency?",
+                REF_TIMEOUT.as_secs_f64(),
+                self.nav_state
+            );
+            tracing::warn!("{msg}");
+            control::answer(p.request, self.state().with_message(false, &msg));
+        } else if !resent && sent.elapsed() >= REF_RESEND_AFTER {
+            self.resync(&format!(
+                "no {verb} {:?} after the command",
+                REF_RESEND_AFTER
+            ))?;
+            self.send_ref(op)?;
+            if let Some(p) = self.pending.as_mut() {
+                p.resent = true;
+            }
+        }
+        Ok(())
+    }
+
+    fn send_ref(&mut self, op: u32) -> Result<()> {
+        let input = if op == drone_op::TAKEOFF {
+            protocol::REF_TAKEOFF
+        } else {
+            protocol::REF_LAND
+        };
+        self.send(|seq| AtCommand::Ref { seq, input })
+    }
+
+    /// Landed or cut on request: the loop's last commands (still in flight for a loop delay)
+    /// must not arm the failsafe, which would report a fault for what the user asked for.
+    fn ground_commanded(&mut self) {
+        self.grounded_on_request = true;
+        self.last_cmd_at = None;
+        self.failsafe = 0;
+    }
+
+    /// A commanded land: the loop's commands stop for good, so the failsafe is disarmed (it
+    /// would report a fault for what the user asked for).
+    fn commanded_land(&mut self) -> Result<()> {
+        self.ground_commanded();
+        self.last_gaz = 0.0;
+        self.event(supervision_kind::COMMANDED_LAND)?;
+        self.send_ref(drone_op::LAND)
+    }
+
     fn send(&mut self, cmd: impl FnOnce(u32) -> AtCommand) -> Result<()> {
         self.seq = self.seq.wrapping_add(1);
         let text = cmd(self.seq).encode();
@@ -115,14 +279,24 @@ impl Gateway {
     }
 
     fn event(&self, kind: u32) -> Result<()> {
+        self.event_with(kind, 0)
+    }
+
+    fn event_with(&self, kind: u32, count: u32) -> Result<()> {
         let now = monotonic_ns();
+        // k in the measurements' numbering (navdata seq − the first flying one).
+        let k = match (self.last_nav_seq, self.first_nav_seq) {
+            (Some(last), Some(first)) => last.wrapping_sub(first) as u64,
+            _ => 0,
+        };
         self.events.send(
             &SupervisionEvent {
                 time_ns: now,
-                k: self.last_nav_seq.unwrap_or(0) as u64,
+                k,
                 kind,
                 role: Role::Gateway as u32,
                 pid: std::process::id(),
+                count,
                 drone_id: self.drone_id,
                 ..Default::default()
             },
@@ -133,7 +307,7 @@ impl Gateway {
     /// Commands stopped (controller or link dead): hold the last one, then hover (gaz 0), then
     /// land, as the drone would by itself; resume when they return.
     fn failsafe(&mut self) -> Result<()> {
-        let Some(t) = self.last_cmd_at else {
+        let Some(t) = self.last_cmd_at.filter(|_| !self.grounded_on_request) else {
             return Ok(());
         };
         let quiet = t.elapsed();
@@ -245,6 +419,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         events: ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
             .publisher(Role::Gateway, Delivery::NeverBlock)?,
         drone_id: id,
+        watchdog_packets: 0,
+        last_resync: None,
+        pending: None,
+        grounded_on_request: false,
     };
     gw.r.navdata_port_local = nav
         .socket
@@ -295,6 +473,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 gw.last_nav_at = now;
                 gw.nav_state = nd.state;
                 gw.flying = nd.state & state::FLYING != 0;
+                gw.check_following()?;
                 gw.nav_times.push_back(now);
                 while gw
                     .nav_times
@@ -354,7 +533,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 let gaz = c.u.clamp(-1.0, 1.0) as f32;
                 gw.last_gaz = gaz;
                 gw.last_cmd_seq = c.seq;
-                gw.last_cmd_at = Some(Instant::now());
+                if !gw.grounded_on_request {
+                    gw.last_cmd_at = Some(Instant::now());
+                }
                 if gw.failsafe != 0 {
                     gw.failsafe = 0;
                     tracing::warn!("failsafe: commands are back");
@@ -367,40 +548,56 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             let mut err = None;
             server.drain(|request| {
                 let op = request.payload().op;
+                let busy = gw.pending.is_some();
                 let r = match op {
                     drone_op::SHOW => Ok("drone link state"),
+                    drone_op::TAKEOFF | drone_op::LAND if busy => Ok("busy"),
                     drone_op::TAKEOFF => gw
-                        .send(|seq| AtCommand::Ref {
-                            seq,
-                            input: protocol::REF_TAKEOFF,
-                        })
-                        .map(|()| "takeoff sent"),
-                    drone_op::LAND => gw
-                        .send(|seq| AtCommand::Ref {
-                            seq,
-                            input: protocol::REF_LAND,
-                        })
-                        .map(|()| "land sent"),
+                        .event(supervision_kind::COMMANDED_TAKEOFF)
+                        .and_then(|()| gw.send_ref(op))
+                        .map(|()| "pending"),
+                    drone_op::LAND => gw.commanded_land().map(|()| "pending"),
                     drone_op::EMERGENCY => gw
-                        .send(|seq| AtCommand::Ref {
-                            seq,
-                            input: protocol::REF_EMERGENCY,
+                        .event(supervision_kind::COMMANDED_EMERGENCY)
+                        .and_then(|()| {
+                            // Motors cut on request: no failsafe to run for a drone that fell.
+                            gw.ground_commanded();
+                            gw.send(|seq| AtCommand::Ref {
+                                seq,
+                                input: protocol::REF_EMERGENCY,
+                            })
                         })
                         .map(|()| "emergency sent: motors cut"),
                     _ => Ok(""),
                 };
-                let response = match r {
-                    Ok("") => gw
-                        .state()
-                        .with_message(false, &format!("unknown drone request op {op}")),
-                    Ok(msg) => gw.state().with_message(true, msg),
+                match r {
+                    // Answered once the navdata shows the drone took off or landed.
+                    Ok("pending") => {
+                        gw.pending = Some(PendingRef {
+                            request,
+                            op,
+                            sent: Instant::now(),
+                            resent: false,
+                            nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
+                        });
+                    }
+                    Ok("busy") => control::answer(
+                        request,
+                        gw.state()
+                            .with_message(false, "a takeoff or land is still under way"),
+                    ),
+                    Ok("") => control::answer(
+                        request,
+                        gw.state()
+                            .with_message(false, &format!("unknown drone request op {op}")),
+                    ),
+                    Ok(msg) => control::answer(request, gw.state().with_message(true, msg)),
                     Err(e) => {
                         let response = gw.state().with_message(false, &format!("{e:#}"));
                         err = Some(e);
-                        response
+                        control::answer(request, response);
                     }
-                };
-                control::answer(request, response);
+                }
             })?;
             if let Some(e) = err {
                 tracing::warn!("drone request failed: {e:#}");
@@ -409,6 +606,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         if attachment.has_event_from(&g_timer) {
             timer.clear();
         }
+        gw.finish_pending()?;
         gw.failsafe()?;
         gw.keepalive()?;
         if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
@@ -433,12 +631,88 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         Ok(true)
     })?;
     let _ = heartbeat.publish(life::STOPPING, published, gw.r.dropped_foreign);
+    if let Some(p) = gw.pending.take() {
+        control::answer(
+            p.request,
+            gw.state()
+                .with_message(false, "the graph is stopping: request abandoned"),
+        );
+    }
+    if gw.flying {
+        stop_flying(&mut gw, &nav, &cfg.drone.on_stop)?;
+    }
     tracing::info!(
         navdata = published,
         dropped_foreign = gw.r.dropped_foreign,
         rejected_navdata = gw.r.rejected_navdata,
         at_sent = gw.r.at_sent,
         "gateway stopped"
+    );
+    Ok(())
+}
+
+/// The graph stopped cleanly with the drone in the air: its last thrust must not stay latched.
+/// Hover for a moment, then land (or leave it hovering, `drone.on_stop = "hover"`), and say so.
+fn stop_flying(gw: &mut Gateway, nav: &WaitableUdp, on_stop: &str) -> Result<()> {
+    gw.last_gaz = 0.0;
+    let hover = |gw: &mut Gateway| {
+        gw.send(|seq| AtCommand::Pcmd {
+            seq,
+            flag: 0,
+            roll: 0.0,
+            pitch: 0.0,
+            gaz: 0.0,
+            yaw: 0.0,
+        })
+    };
+    hover(gw)?;
+    if on_stop == "hover" {
+        tracing::warn!(
+            "the graph stopped with the drone flying: it was told to hover and is left hovering \
+             (drone.on_stop = \"hover\"); it lands by itself once it hears nothing for a while"
+        );
+        return Ok(());
+    }
+    tracing::warn!("the graph stopped with the drone flying: hovering, then landing");
+    let start = Instant::now();
+    let mut landing = false;
+    let mut buf = [0u8; 4096];
+    while start.elapsed() < STOP_HOVER + STOP_LAND_TIMEOUT {
+        if !landing && start.elapsed() >= STOP_HOVER {
+            landing = true;
+            gw.commanded_land()?;
+        }
+        while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
+            if from != gw.nav_addr {
+                continue;
+            }
+            if let Ok(nd) = protocol::parse_navdata(&buf[..n])
+                && gw.last_nav_seq.is_none_or(|last| nd.seq > last)
+            {
+                gw.last_nav_seq = Some(nd.seq);
+                gw.nav_state = nd.state;
+                gw.flying = nd.state & state::FLYING != 0;
+            }
+        }
+        if landing && !gw.flying {
+            tracing::info!(
+                "the drone landed ({:.1} s after the stop)",
+                start.elapsed().as_secs_f64()
+            );
+            return Ok(());
+        }
+        if gw.last_at.elapsed() >= KEEPALIVE {
+            if landing {
+                gw.send_ref(drone_op::LAND)?;
+            } else {
+                hover(gw)?;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    tracing::error!(
+        "the drone still reports flying {:.1} s after the land command: land it by hand",
+        STOP_LAND_TIMEOUT.as_secs_f64()
     );
     Ok(())
 }

@@ -17,7 +17,7 @@ use althold_services::sample::{
     Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
 };
 use althold_services::stats::{LatencyHistogram, LoopStats};
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
 
@@ -248,8 +248,17 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                     timer.arm_at(t0 + k * ts_ns)?;
                 }
             }
-            // Every wake-up may beat (the interval alone starves under load).
-            heartbeat.tick(state::RUNNING, k, hold.rejected)?;
+            // Every wake-up may beat (the interval alone starves under load). The beat carries
+            // the loop's round trip p99 so far (`up`'s live line); the histogram is scanned
+            // only when a beat is due.
+            let overhead = &meter.overhead;
+            heartbeat.tick_with(state::RUNNING, k, hold.rejected, 0, || {
+                if overhead.count() == 0 {
+                    0
+                } else {
+                    overhead.quantile_us(0.99).min(f64::from(u32::MAX)) as u32
+                }
+            })?;
             Ok(!finished)
         })?;
     }
@@ -269,8 +278,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             round_trip: meter.overhead.summary(),
         };
         let text = serde_json::to_string_pretty(&stats)?;
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        // The flight is over and went well; statistics that do not fit (a full disk) are a
+        // warning, not a failed run.
+        if let Err(e) = std::fs::write(path, text + "\n") {
+            let _ = std::fs::remove_file(path);
+            tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
+        }
     }
     heartbeat.publish(final_state, k, hold.rejected)?;
     tracing::info!(

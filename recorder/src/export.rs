@@ -2,39 +2,79 @@
 //! (times in seconds as `*_s`; altitudes `*_m`; thrust is dimensionless).
 
 use crate::mcap_io::{self, Kind, RawMessage};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// The columns of a channel: (JSON field, CSV column, scale applied to the value).
-fn columns(kind: Kind) -> Vec<(String, String, Option<f64>)> {
-    let mut cols = vec![(
-        "@log_time".to_string(),
-        "log_time_s".to_string(),
-        Some(1e-9),
-    )];
+/// How a column's JSON value becomes a CSV cell.
+#[derive(Debug, Clone, Copy)]
+enum Cell {
+    Plain,
+    /// A time in ns written in seconds.
+    Seconds,
+    /// A controller id written as its name (p, gmvss, openloop).
+    Controller,
+    /// An event or supervision kind, or a process role, written as its name.
+    Named(fn(u32) -> &'static str),
+}
+
+fn role_name(v: u32) -> &'static str {
+    althold_services::sample::Role::from_u32(v).map_or("unknown", |r| r.name())
+}
+
+/// The columns of a channel: (JSON field, CSV column, how the value is written). The first two
+/// are the log time: seconds since the run's first message, and the graph clock in ns.
+fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
+    use althold_services::sample::{event_kind, supervision_kind};
+    let mut cols = vec![
+        (
+            "@log_time_s".to_string(),
+            "log_time_s".to_string(),
+            Cell::Plain,
+        ),
+        (
+            "@log_time_ns".to_string(),
+            "log_time_ns".to_string(),
+            Cell::Plain,
+        ),
+    ];
     for (field, _, _) in kind.fields_pub() {
-        let (name, scale) = match field.strip_suffix("_ns") {
-            Some(base) => (format!("{base}_s"), Some(1e-9)),
-            None => (field.to_string(), None),
+        // Padding carries nothing.
+        if field.starts_with('_') {
+            continue;
+        }
+        let (name, cell) = match (*field, kind) {
+            ("controller" | "previous", _) => (field.to_string(), Cell::Controller),
+            ("kind", Kind::Event) => (field.to_string(), Cell::Named(event_kind::name)),
+            ("kind", Kind::Supervision) => (field.to_string(), Cell::Named(supervision_kind::name)),
+            ("role", Kind::Supervision | Kind::Status) => {
+                (field.to_string(), Cell::Named(role_name))
+            }
+            _ => match field.strip_suffix("_ns") {
+                Some(base) => (format!("{base}_s"), Cell::Seconds),
+                None => (field.to_string(), Cell::Plain),
+            },
         };
-        cols.push((field.to_string(), name, scale));
+        cols.push((field.to_string(), name, cell));
     }
-    cols.push(("sent_ns".into(), "sent_s".into(), Some(1e-9)));
-    cols.push(("pub_seq".into(), "pub_seq".into(), None));
-    cols.push(("publisher".into(), "publisher".into(), None));
+    cols.push(("sent_ns".into(), "sent_s".into(), Cell::Seconds));
+    cols.push(("pub_seq".into(), "pub_seq".into(), Cell::Plain));
+    cols.push(("publisher".into(), "publisher".into(), Cell::Plain));
     cols
 }
 
-fn csv_field(v: &serde_json::Value, scale: Option<f64>) -> String {
+fn csv_field(v: &serde_json::Value, cell: Cell) -> String {
+    use althold_services::sample::controller_id;
     match v {
         serde_json::Value::Null => String::new(), // NaN / unknown
         // u64::MAX is the "none" sentinel (e.g. no command applied yet).
         serde_json::Value::Number(n) if n.as_u64() == Some(u64::MAX) => String::new(),
-        serde_json::Value::Number(n) => match scale {
-            Some(s) => format!("{}", n.as_f64().unwrap_or(f64::NAN) * s),
-            None => n.to_string(),
+        serde_json::Value::Number(n) => match (cell, n.as_u64()) {
+            (Cell::Seconds, _) => format!("{}", n.as_f64().unwrap_or(f64::NAN) * 1e-9),
+            (Cell::Controller, Some(id)) => controller_id::name(id as u32).to_string(),
+            (Cell::Named(name), Some(id)) => name(id as u32).to_string(),
+            _ => n.to_string(),
         },
         serde_json::Value::String(s) if s.contains([',', '"', '\n']) => {
             format!("\"{}\"", s.replace('"', "\"\""))
@@ -44,10 +84,34 @@ fn csv_field(v: &serde_json::Value, scale: Option<f64>) -> String {
     }
 }
 
-/// Writes the CSVs; returns (file, rows) per channel that had messages.
-pub fn csv(run: &Path, dir: &Path) -> Result<Vec<(PathBuf, u64)>> {
+/// Writes the CSVs; returns (file, rows) per channel that had messages. Refuses a folder that
+/// already holds CSV files unless `force` (they would be overwritten).
+pub fn csv(run: &Path, dir: &Path, force: bool) -> Result<Vec<(PathBuf, u64)>> {
+    // Read the recording first: a file that is not one fails before anything is created.
+    let mut t0 = u64::MAX;
+    let rec_meta = mcap_io::scan(run, |m| {
+        t0 = t0.min(m.log_time);
+        Ok(())
+    })?;
+    if rec_meta.messages == 0 {
+        bail!("no message to export in {}", run.display());
+    }
+    if !force && let Ok(entries) = std::fs::read_dir(dir) {
+        let existing: Vec<String> = entries
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".csv"))
+            .collect();
+        if !existing.is_empty() {
+            bail!(
+                "{} already holds {} CSV file(s) (e.g. {}); choose another folder or pass --force to overwrite",
+                dir.display(),
+                existing.len(),
+                existing[0]
+            );
+        }
+    }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let rec_meta = mcap_io::scan(run, |_| Ok(()))?;
     let drone_id: u32 = rec_meta
         .meta
         .get("drone_id")
@@ -67,30 +131,31 @@ pub fn csv(run: &Path, dir: &Path) -> Result<Vec<(PathBuf, u64)>> {
                     .with_context(|| format!("cannot create {}", path.display()))?,
             );
             let header: Vec<String> = columns(kind).into_iter().map(|c| c.1).collect();
-            writeln!(w, "{}", header.join(","))?;
+            writeln!(w, "{}", header.join(","))
+                .with_context(|| format!("cannot write {}", path.display()))?;
             files.insert(m.topic.to_string(), (w, path, 0, kind));
         }
-        let Some((w, _, rows, kind)) = files.get_mut(m.topic) else {
+        let Some((w, path, rows, kind)) = files.get_mut(m.topic) else {
             return Ok(());
         };
         let v: serde_json::Value = serde_json::from_slice(m.data).context("bad message")?;
         let row: Vec<String> = columns(*kind)
             .iter()
-            .map(|(field, _, scale)| {
-                if field == "@log_time" {
-                    format!("{}", m.log_time as f64 * 1e-9)
-                } else {
-                    csv_field(v.get(field).unwrap_or(&serde_json::Value::Null), *scale)
-                }
+            .map(|(field, _, cell)| match field.as_str() {
+                "@log_time_s" => format!("{}", m.log_time.saturating_sub(t0) as f64 * 1e-9),
+                "@log_time_ns" => m.log_time.to_string(),
+                _ => csv_field(v.get(field).unwrap_or(&serde_json::Value::Null), *cell),
             })
             .collect();
-        writeln!(w, "{}", row.join(","))?;
+        writeln!(w, "{}", row.join(","))
+            .with_context(|| format!("cannot write {}", path.display()))?;
         *rows += 1;
         Ok(())
     })?;
     let mut out = Vec::new();
     for (_, (mut w, path, rows, _)) in files {
-        w.flush()?;
+        w.flush()
+            .with_context(|| format!("cannot write {}", path.display()))?;
         out.push((path, rows));
     }
     Ok(out)

@@ -157,6 +157,16 @@ impl Kind {
                     "0 starting, 1 ready, 2 running, 3 finished, 4 stopping",
                 ),
                 ("drone_id", "integer", "drone id"),
+                (
+                    "fault",
+                    "integer",
+                    "recorder: 0 none, 1 disk full, 2 file size limit, 3 write error (recording stopped)",
+                ),
+                (
+                    "detail",
+                    "integer",
+                    "plant (real time): loop round trip p99 so far [us]",
+                ),
             ],
         }
     }
@@ -407,6 +417,15 @@ pub struct Scan {
 pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<Scan> {
     let path = recording_path(run)?;
     let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    if buf.is_empty() {
+        bail!("{} is empty: not an MCAP file", path.display());
+    }
+    if !buf.starts_with(MCAP_MAGIC) {
+        bail!(
+            "{} is not an MCAP file (it does not start with MCAP's magic bytes)",
+            path.display()
+        );
+    }
     let mut out = Scan::default();
     let mut topics: BTreeMap<u16, (String, bool)> = BTreeMap::new();
     // Channels are written before any message, the first drone's first.
@@ -459,8 +478,22 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
     }
     progress.finish_and_clear();
     out.truncated |= !saw_footer;
+    if out.meta.is_empty() {
+        bail!(
+            "no althold recording in {}: the MCAP file has no althold metadata{}",
+            path.display(),
+            if out.truncated {
+                format!(" (it is cut short after {} bytes)", buf.len())
+            } else {
+                String::new()
+            }
+        );
+    }
     Ok(out)
 }
+
+/// The first bytes of every MCAP file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 /// Reads a whole recording, every segment in order. A file cut short (no footer) is read up to its
 /// last complete record.
@@ -470,8 +503,16 @@ pub fn read(run: &Path) -> Result<Recording> {
     // current one). A publisher numbers its samples 0, 1, 2, … and they arrive in order, so a
     // number that does not go up is a restarted publisher.
     let mut last_seq: BTreeMap<(String, String), (u64, u64)> = BTreeMap::new();
-    for file in segments(run)? {
+    for (n, file) in segments(run)?.into_iter().enumerate() {
         let (mut first, mut last) = (u64::MAX, 0);
+        // A restarted recorder that could not write anything (a full disk) leaves an empty
+        // segment: nothing to read in it, and no reason to refuse the segments around it.
+        if n > 0 && std::fs::metadata(&file).is_ok_and(|m| m.len() == 0) {
+            rec.truncated = true;
+            rec.segments
+                .push((file.display().to_string(), first, last, true));
+            continue;
+        }
         let scan = scan_one(&file, &mut rec, &mut last_seq, &mut first, &mut last)?;
         if rec.meta.is_empty() {
             rec.meta = scan.meta.clone();

@@ -114,8 +114,50 @@ fn channel_of(j: usize, slot: usize) -> usize {
 const SUPERVISION_CHANNEL: usize = 7;
 const STATUS_CHANNEL: usize = 9;
 
+/// Why recording stopped while the graph went on flying.
+#[derive(Debug, Clone)]
+struct Stopped {
+    fault: u32,
+    why: String,
+}
+
+/// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
+fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
+    use althold_services::sample::recorder_fault;
+    use std::io::ErrorKind;
+    let io = match e {
+        mcap::McapError::Io(io) => Some(io),
+        _ => None,
+    };
+    let (fault, what) = match io.map(std::io::Error::kind) {
+        Some(ErrorKind::StorageFull) => (recorder_fault::DISK_FULL, "disk full".to_string()),
+        Some(ErrorKind::QuotaExceeded) => (recorder_fault::DISK_FULL, "disk quota exceeded".into()),
+        Some(ErrorKind::FileTooLarge) => (
+            recorder_fault::FILE_TOO_LARGE,
+            "file size limit reached (RLIMIT_FSIZE or the file system's limit)".into(),
+        ),
+        _ => (
+            recorder_fault::WRITE_ERROR,
+            format!(
+                "write error: {}",
+                io.map_or_else(|| e.to_string(), |io| io.to_string())
+            ),
+        ),
+    };
+    Stopped {
+        fault,
+        why: format!("{what} writing {}", path.display()),
+    }
+}
+
 struct Recorder {
-    writer: mcap::Writer<BufWriter<File>>,
+    /// None once recording stopped (disk full, write error): the graph keeps flying, the queues
+    /// are still drained so no publisher backs up, and what was written stays readable.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    path: std::path::PathBuf,
+    stopped: Option<Stopped>,
+    /// Messages received after recording stopped.
+    not_recorded: u64,
     channel_ids: Vec<u16>,
     topics: Vec<String>,
     sequence: Vec<u32>,
@@ -245,15 +287,22 @@ impl Recorder {
             self.pending
                 .partition_point(|p| p.log_time < self.watermark)
         };
+        let mut failed = None;
         for p in self.pending.drain(..cut) {
-            let seq = self.sequence[p.channel];
             let data = p.data;
-            self.sequence[p.channel] = seq.wrapping_add(1);
-            self.written[p.channel] += 1;
+            let writer = match self.writer.as_mut() {
+                Some(w) if failed.is_none() => w,
+                _ => {
+                    self.not_recorded += 1;
+                    self.spare.push(data);
+                    continue;
+                }
+            };
+            let seq = self.sequence[p.channel];
             // The mcap crate regrows its chunk buffer and message indexes for every chunk: counted
             // as a dependency's allocations, apart from the recorder's own.
-            althold_services::alloc_count::outside(|| {
-                self.writer.write_to_known_channel(
+            let written = althold_services::alloc_count::outside(|| {
+                writer.write_to_known_channel(
                     &mcap::records::MessageHeader {
                         channel_id: self.channel_ids[p.channel],
                         sequence: seq,
@@ -262,35 +311,85 @@ impl Recorder {
                     },
                     &data,
                 )
-            })
-            .map_err(|e| anyhow!("cannot write to the recording: {e}"))?;
+            });
+            match written {
+                Ok(()) => {
+                    self.sequence[p.channel] = seq.wrapping_add(1);
+                    self.written[p.channel] += 1;
+                }
+                Err(e) => {
+                    failed = Some(e);
+                    self.not_recorded += 1;
+                }
+            }
             self.spare.push(data);
+        }
+        if let Some(e) = failed {
+            self.stop(&e);
         }
         Ok(())
     }
 
+    /// Closes a chunk (real time, every second), so a crash loses at most that much.
+    fn flush(&mut self) {
+        if let Some(w) = self.writer.as_mut()
+            && let Err(e) = althold_services::alloc_count::outside(|| w.flush())
+        {
+            self.stop(&e);
+        }
+    }
+
+    /// Stops recording after a write error; the file keeps what reached the disk.
+    fn stop(&mut self, e: &mcap::McapError) {
+        let s = stop_reason(e, &self.path);
+        tracing::error!(
+            "recording stopped: {}; the graph keeps flying, nothing more is recorded \
+             (what was written stays readable with `althold report`)",
+            s.why
+        );
+        if let Some(w) = self.writer.take() {
+            // Drop the unwritten buffer instead of letting the writer's drop try to finish the
+            // file: a summary written after a gap (space freed later) would corrupt it.
+            let (_file, _unwritten) = w.into_inner().into_parts();
+        }
+        self.stopped = Some(s);
+    }
+
+    fn fault(&self) -> u32 {
+        self.stopped.as_ref().map_or(0, |s| s.fault)
+    }
+
     fn finish(mut self) -> Result<u64> {
         self.write(true)?;
+        let total = self.written.iter().sum();
+        if self.stopped.is_some() {
+            return Ok(total);
+        }
         let mut meta = BTreeMap::new();
-        let mut total = 0;
         for (topic, n) in self.topics.iter().zip(&self.written) {
             meta.insert(format!("written:{topic}"), n.to_string());
-            total += n;
         }
-        self.writer
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(total);
+        };
+        let closed = writer
             .write_metadata(&mcap::records::Metadata {
                 name: "recorder".into(),
                 metadata: meta,
             })
-            .map_err(|e| anyhow!("cannot write the recorder summary: {e}"))?;
-        self.writer
-            .finish()
-            .map_err(|e| anyhow!("cannot finish the recording: {e}"))?;
+            .and_then(|()| writer.finish().map(|_| ()));
+        if let Err(e) = closed {
+            self.stop(&e);
+        }
         Ok(total)
     }
 }
 
 pub fn run(args: &NodeArgs) -> Result<()> {
+    // Past RLIMIT_FSIZE a write gets SIGXFSZ, whose default is to kill the process: take the
+    // EFBIG error instead and handle it like a full disk.
+    // SAFETY: setting a signal's disposition to SIG_IGN has no preconditions.
+    unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let path = args
@@ -401,7 +500,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         SPARE_BUFFERS
     };
     let mut rec = Recorder {
-        writer,
+        writer: Some(writer),
+        path: path.to_path_buf(),
+        stopped: None,
+        not_recorded: 0,
         channel_ids,
         topics: layout.iter().map(|(t, _)| t.clone()).collect(),
         sequence: vec![0; layout.len()],
@@ -450,12 +552,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         }
         // Every wake-up may beat (the interval alone starves under load).
         let written: u64 = rec.written.iter().sum();
-        heartbeat.tick(state::RUNNING, written, 0)?;
+        heartbeat.tick_with(state::RUNNING, written, rec.not_recorded, rec.fault(), || 0)?;
         // Real time: close a chunk every second, so a crash loses at most ~1 s.
         if !rec.lockstep && last_flush.elapsed() >= std::time::Duration::from_secs(1) {
             last_flush = std::time::Instant::now();
-            althold_services::alloc_count::outside(|| rec.writer.flush())
-                .map_err(|e| anyhow!("cannot flush the recording: {e}"))?;
+            rec.flush();
         }
         // Lockstep: the plant finished, everything it caused is queued: close the file.
         Ok(!rec.plant_finished())
@@ -463,14 +564,22 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     // Whatever is still queued (also from publishers that already exited) goes into the file.
     rec.drain(&subs)?;
     let finished_run = rec.plant_finished();
+    let (fault, not_recorded, stopped) = (rec.fault(), rec.not_recorded, rec.stopped.clone());
     let total = rec.finish()?;
-    heartbeat.publish(state::FINISHED, total, 0)?;
-    tracing::info!(
-        messages = total,
-        file = %path.display(),
-        "recording closed{}",
-        if finished_run { " (run finished)" } else { "" }
-    );
+    heartbeat.publish_with(state::FINISHED, total, not_recorded, fault)?;
+    match stopped {
+        None => tracing::info!(
+            messages = total,
+            file = %path.display(),
+            "recording closed{}",
+            if finished_run { " (run finished)" } else { "" }
+        ),
+        Some(s) => tracing::error!(
+            "recording incomplete: {}; {total} messages recorded before it stopped, \
+             {not_recorded} after it were not",
+            s.why
+        ),
+    }
     Ok(())
 }
 

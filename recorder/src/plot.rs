@@ -79,9 +79,11 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
     }
     if rows.is_empty() {
         bail!(
-            "no sample in the window {:.1} s .. {:?} s",
+            "no sample in the window {:.1} s .. {}",
             window.from_s,
-            window.to_s
+            window
+                .to_s
+                .map_or_else(|| "the end".to_string(), |t| format!("{t:.1} s"))
         );
     }
     let marks = rec
@@ -251,6 +253,10 @@ where
     Ok(())
 }
 
+/// Smallest and largest plot side in pixels: a 8000 x 8000 PNG is 192 MB of pixels already.
+pub const MIN_SIDE: u32 = 200;
+pub const MAX_SIDE: u32 = 8000;
+
 /// Draws the recording to `out` (.png or .svg), `width`×`height` pixels.
 pub fn plot(
     rec: &Recording,
@@ -259,6 +265,29 @@ pub fn plot(
     title: &str,
     size: (u32, u32),
 ) -> Result<()> {
+    let (w, h) = size;
+    if !(MIN_SIDE..=MAX_SIDE).contains(&w) || !(MIN_SIDE..=MAX_SIDE).contains(&h) {
+        bail!("the plot must be {MIN_SIDE} to {MAX_SIDE} pixels wide and high, not {w}x{h}");
+    }
+    if !(window.from_s.is_finite() && window.from_s >= 0.0)
+        || window
+            .to_s
+            .is_some_and(|t| !t.is_finite() || t <= window.from_s)
+    {
+        bail!("the window must have 0 <= --from < --to");
+    }
+    // Say which folder is missing, not the image library's error chain.
+    let folder = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        bail!(
+            "cannot write {}: the folder {} does not exist",
+            out.display(),
+            folder.display()
+        );
+    }
     register_font();
     let s = series(rec, window)?;
     match out.extension().and_then(|e| e.to_str()) {

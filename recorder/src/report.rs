@@ -4,7 +4,8 @@
 use crate::indexes::{self, SegmentIndexes};
 use crate::mcap_io::Recording;
 use althold_services::sample::{
-    Measurement, Role, command_flags, controller_id, direction, event_kind, supervision_kind,
+    Measurement, Role, SupervisionEvent, command_flags, controller_id, direction, event_kind,
+    supervision_kind,
 };
 use anyhow::Result;
 use serde::Serialize;
@@ -180,6 +181,11 @@ pub struct Report {
     /// Plant samples published (max seq + 1) and recorded.
     pub plant_samples_published: u64,
     pub plant_samples_recorded: u64,
+    /// Sample numbers passed while a real drone was on the ground after a commanded land (the
+    /// gateway publishes only in the air): not published, so not lost.
+    pub plant_samples_on_ground: u64,
+    /// Published but not recorded: published − recorded − on the ground.
+    pub plant_samples_lost: u64,
     pub jitter: Option<Jitter>,
     /// The first reference step, up to the first change: overshoot and settling.
     pub transient: Option<Transient>,
@@ -191,6 +197,49 @@ pub struct Report {
     pub gaps_s: Vec<f64>,
     /// Failsafe transitions and supervisor actions, in order.
     pub faults: Vec<EventLine>,
+    /// Takeoffs, landings and emergencies the user commanded (`althold drone …`).
+    pub drone_commands: Vec<EventLine>,
+}
+
+/// Sample numbers skipped over a commanded land: the gap between two consecutive measurements
+/// that has a commanded land inside it (the drone was on the ground until the next takeoff).
+fn samples_on_ground(meas: &[Measurement], supervision: &[(u64, SupervisionEvent)]) -> u64 {
+    let lands: Vec<u64> = supervision
+        .iter()
+        .filter(|(_, e)| e.kind == supervision_kind::COMMANDED_LAND)
+        .map(|(_, e)| e.time_ns)
+        .collect();
+    if lands.is_empty() {
+        return 0;
+    }
+    let mut sorted: Vec<&Measurement> = meas.iter().collect();
+    sorted.sort_by_key(|m| m.seq);
+    sorted
+        .windows(2)
+        .filter(|w| {
+            lands
+                .iter()
+                .any(|&t| w[0].time_ns <= t && t <= w[1].time_ns)
+        })
+        .map(|w| w[1].seq.saturating_sub(w[0].seq + 1))
+        .sum()
+}
+
+fn supervision_line(e: &SupervisionEvent) -> EventLine {
+    EventLine {
+        k: e.k,
+        kind: supervision_kind::name(e.kind).to_string(),
+        what: format!(
+            "{} {}{}",
+            Role::from_u32(e.role).map_or("?", Role::name),
+            supervision_kind::name(e.kind),
+            if e.kind == supervision_kind::RESTARTED {
+                format!(" (restart {})", e.count)
+            } else {
+                String::new()
+            }
+        ),
+    }
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -248,6 +297,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     let events: Vec<_> = rec.events.iter().map(|(_, e)| *e).collect();
     let segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
+    let on_ground = samples_on_ground(&meas, &rec.supervision);
     let last_spec = |dir: u32| {
         let specs: Vec<String> = rec
             .link_events
@@ -324,6 +374,8 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         uplink,
         plant_samples_published: published,
         plant_samples_recorded: meas.len() as u64,
+        plant_samples_on_ground: on_ground,
+        plant_samples_lost: published.saturating_sub(meas.len() as u64 + on_ground),
         jitter: jitter(&meas, cfg.model.ts_ns()),
         transient: transient(
             &meas,
@@ -346,28 +398,26 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             .collect(),
         truncated: rec.truncated,
         recording_segments: rec.segments.len(),
+        // Between segments that hold messages: an empty one (first = MAX, last = 0) has no time.
         gaps_s: rec
             .segments
+            .iter()
+            .filter(|s| s.1 <= s.2)
+            .collect::<Vec<_>>()
             .windows(2)
             .map(|w| (w[1].1.saturating_sub(w[0].2)) as f64 / 1e9)
             .collect(),
         faults: rec
             .supervision
             .iter()
-            .map(|(_, e)| EventLine {
-                k: e.k,
-                kind: supervision_kind::name(e.kind).to_string(),
-                what: format!(
-                    "{} {}{}",
-                    Role::from_u32(e.role).map_or("?", Role::name),
-                    supervision_kind::name(e.kind),
-                    if e.kind == supervision_kind::RESTARTED {
-                        format!(" (restart {})", e.count)
-                    } else {
-                        String::new()
-                    }
-                ),
-            })
+            .filter(|(_, e)| !supervision_kind::is_command(e.kind))
+            .map(|(_, e)| supervision_line(e))
+            .collect(),
+        drone_commands: rec
+            .supervision
+            .iter()
+            .filter(|(_, e)| supervision_kind::is_command(e.kind))
+            .map(|(_, e)| supervision_line(e))
             .collect(),
     })
 }
@@ -383,7 +433,7 @@ pub fn render(r: &Report) -> String {
     if r.truncated {
         let _ = writeln!(
             s,
-            "WARNING: the recording was cut short (recorder killed?): read up to its last complete chunk"
+            "WARNING: the recording was cut short (its recorder was killed, or its disk filled): read up to its last complete chunk"
         );
     }
     if r.recording_segments > 1 {
@@ -439,6 +489,12 @@ pub fn render(r: &Report) -> String {
             );
         }
     }
+    if !r.drone_commands.is_empty() {
+        let _ = writeln!(s, "\ndrone commands:");
+        for e in &r.drone_commands {
+            let _ = writeln!(s, "  k = {:>6}  {}", e.k, e.what);
+        }
+    }
     if !r.events.is_empty() {
         let _ = writeln!(s, "\nchanges:");
         for e in &r.events {
@@ -454,8 +510,18 @@ pub fn render(r: &Report) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "plant samples: {} published, {} recorded",
-        r.plant_samples_published, r.plant_samples_recorded
+        "plant samples: {} published, {} recorded{}, {} lost",
+        r.plant_samples_published,
+        r.plant_samples_recorded,
+        if r.plant_samples_on_ground > 0 {
+            format!(
+                ", {} on the ground (commanded land to takeoff)",
+                r.plant_samples_on_ground
+            )
+        } else {
+            String::new()
+        },
+        r.plant_samples_lost
     );
     for (name, l) in [("downlink", &r.downlink), ("uplink", &r.uplink)] {
         let _ = writeln!(

@@ -276,3 +276,58 @@ pub fn cli(bin: &Path, args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// Three free UDP ports and one TCP port on 127.0.0.1 (released before use: a small race).
+pub fn free_ports() -> (u16, u16, u16) {
+    let u1 = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp port");
+    let u2 = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp port");
+    let t = std::net::TcpListener::bind("127.0.0.1:0").expect("tcp port");
+    (
+        u1.local_addr().expect("addr").port(),
+        u2.local_addr().expect("addr").port(),
+        t.local_addr().expect("addr").port(),
+    )
+}
+
+/// `althold emulate-drone` on 127.0.0.1 (AT, navdata, video ports), killed on drop.
+pub struct Emulator {
+    pub child: Child,
+    pub at: u16,
+    pub nav: u16,
+}
+
+impl Emulator {
+    pub fn start(bin: &Path, at: u16, nav: u16, video: u16) -> Emulator {
+        let child = Command::new(bin)
+            .args(["emulate-drone", "--bind", "127.0.0.1"])
+            .args([
+                "--at-port",
+                &at.to_string(),
+                "--navdata-port",
+                &nav.to_string(),
+                "--video-port",
+                &video.to_string(),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start the emulator");
+        // Wait until it listens on the video port.
+        let start = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", video)).is_err() {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "emulator did not start"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Emulator { child, at, nav }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}

@@ -1,9 +1,9 @@
 //! The AR.Drone 2.0 gateway and the emulator, over real UDP on 127.0.0.1.
 
-use althold_tests::Graph;
+use althold_tests::{Emulator, Graph, free_ports};
 use std::net::UdpSocket;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
@@ -12,62 +12,11 @@ fn cli(args: &[&str]) -> (i32, String, String) {
     althold_tests::cli(Path::new(BIN), args)
 }
 
-/// Three free UDP ports and one TCP port on 127.0.0.1 (released before use: a small race).
-fn free_ports() -> (u16, u16, u16) {
-    let u1 = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let u2 = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let t = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    (
-        u1.local_addr().unwrap().port(),
-        u2.local_addr().unwrap().port(),
-        t.local_addr().unwrap().port(),
-    )
-}
-
-/// `althold emulate-drone`, killed on drop.
-struct Emulator(Child);
-
-impl Emulator {
-    fn start(at: u16, nav: u16, video: u16) -> Emulator {
-        let child = Command::new(BIN)
-            .args(["emulate-drone", "--bind", "127.0.0.1"])
-            .args([
-                "--at-port",
-                &at.to_string(),
-                "--navdata-port",
-                &nav.to_string(),
-                "--video-port",
-                &video.to_string(),
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        // Wait until it listens on the video port.
-        let start = Instant::now();
-        while std::net::TcpStream::connect(("127.0.0.1", video)).is_err() {
-            assert!(
-                start.elapsed() < Duration::from_secs(10),
-                "emulator did not start"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Emulator(child)
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// Issue 5, acceptance 1: the PyPI client pyardrone flies the emulator.
 #[test]
 fn pyardrone_flies_the_emulator_and_every_packet_passes_its_checksum() {
     let (at, nav, video) = free_ports();
-    let _emu = Emulator::start(at, nav, video);
+    let _emu = Emulator::start(Path::new(BIN), at, nav, video);
     let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-pyardrone");
     let python = althold_tests::python_env(&venv, &["pyardrone==0.6.1"]);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/fly_pyardrone.py");
@@ -102,7 +51,7 @@ fn drone_show(name: &str) -> serde_json::Value {
 #[test]
 fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
     let (at, nav, video) = free_ports();
-    let _emu = Emulator::start(at, nav, video);
+    let _emu = Emulator::start(Path::new(BIN), at, nav, video);
     let mut g = Graph::start(
         Path::new(BIN),
         "gw",

@@ -227,7 +227,7 @@ impl Host {
         let (min, max) = self.reference_range;
         if !(y_r.is_finite() && (min..=max).contains(&y_r)) {
             return Err(format!(
-                "reference {y_r} m is outside the limits [{min}, {max}] m"
+                "reference {y_r:?} m is outside the limits [{min:?}, {max:?}] m"
             ));
         }
         self.pending.push(Change::Reference(y_r));
@@ -311,7 +311,7 @@ impl Host {
                     let (min, max) = self.reference_range;
                     if !(min..=max).contains(&y_r) {
                         tracing::warn!(
-                            "scheduled reference {y_r} m at k = {k} outside limits: ignored"
+                            "scheduled reference {y_r:?} m at k = {k} outside limits: ignored"
                         );
                         continue;
                     }
@@ -474,13 +474,24 @@ impl Host {
     }
 }
 
+/// The closed-loop check a retune must pass before it flies (the one `althold design` prints):
+/// given the graph config with the new Ny and λ, `Err(reason)` if the loop does not settle.
+/// Injected by the binary, which owns the in-process simulation of the whole graph.
+pub type TuningCheck = fn(&GraphConfig) -> Result<(), String>;
+
 struct PendingTune {
-    job: JoinHandle<Result<Design, althold_controller::DesignError>>,
+    job: JoinHandle<Result<Design, String>>,
     request: PendingRequest,
 }
 
 /// Serves one control request; retunes are designed on another thread and answered when done.
-fn serve(host: &mut Host, request: PendingRequest, tunes: &mut Vec<PendingTune>) {
+fn serve(
+    host: &mut Host,
+    request: PendingRequest,
+    tunes: &mut Vec<PendingTune>,
+    cfg: &GraphConfig,
+    check: TuningCheck,
+) {
     let req = *request.payload();
     let reply = |host: &Host, result: Result<String, String>| match result {
         Ok(msg) => host.response().with_message(true, &msg),
@@ -506,7 +517,7 @@ fn serve(host: &mut Host, request: PendingRequest, tunes: &mut Vec<PendingTune>)
         op::REFERENCE => {
             let r = host.request_reference(req.y_r_m).map(|()| {
                 format!(
-                    "reference {} m from sample k = {}",
+                    "reference {:?} m from sample k = {}",
                     req.y_r_m,
                     host.next_k()
                 )
@@ -534,7 +545,18 @@ fn serve(host: &mut Host, request: PendingRequest, tunes: &mut Vec<PendingTune>)
             } else {
                 let tuning = host.tuning_for(Some(req.ny as usize), Some(lambda));
                 let model = host.design_inputs();
-                let job = std::thread::spawn(move || gmvss::design(&model, tuning));
+                let mut trial = cfg.clone();
+                trial.controller.gmvss.ny = tuning.ny;
+                trial.controller.gmvss.lambda = tuning.lambda;
+                let force = req.force != 0;
+                let job = std::thread::spawn(move || {
+                    let design = gmvss::design(&model, tuning).map_err(|e| e.to_string())?;
+                    if !force {
+                        check(&trial)
+                            .map_err(|why| format!("{why} (--force applies it anyway)"))?;
+                    }
+                    Ok(design)
+                });
                 tunes.push(PendingTune { job, request });
                 return;
             }
@@ -567,7 +589,7 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
             }
             Ok(Err(e)) => host
                 .response()
-                .with_message(false, &format!("design refused, the old one stays: {e}")),
+                .with_message(false, &format!("tuning refused, the old one stays: {e}")),
             Err(_) => host
                 .response()
                 .with_message(false, "the design thread failed"),
@@ -576,7 +598,7 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
     }
 }
 
-pub fn run(args: &NodeArgs) -> Result<()> {
+pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let mut host = Host::new(cfg)?;
@@ -617,7 +639,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let mut tunes: Vec<PendingTune> = Vec::new();
     event_loop(&waitset, "controller", |attachment| {
         if attachment.has_event_from(&g_ctl) {
-            server.drain(|request| serve(&mut host, request, &mut tunes))?;
+            server.drain(|request| serve(&mut host, request, &mut tunes, cfg, check))?;
         }
         finish_tunes(&mut host, &mut tunes);
         if attachment.has_event_from(&g_meas) {

@@ -93,6 +93,7 @@ pub fn link(delay: &str, duration: Duration, name: &str) -> Result<LinkBench> {
             duration: Some(duration),
             record_dir: run.clone(),
             drones: 1,
+            scratch: true,
         })?;
         if code != 0 {
             bail!("the {phase} run failed");
@@ -497,6 +498,7 @@ pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Resu
             role: Role::Plant as u32,
             state: state::FINISHED,
             drone_id: 0,
+            ..Default::default()
         },
         now,
     )?;
@@ -723,6 +725,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         duration: None,
         record_dir: dir.clone(),
         drones: 1,
+        scratch: true,
     })?;
     if outcome.code != 0 {
         bail!("the lockstep run failed");

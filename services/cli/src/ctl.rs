@@ -14,20 +14,90 @@ use std::collections::BTreeMap;
 /// also waits for its design.
 pub const TIMEOUT: Duration = Duration::from_secs(3);
 
-fn connect(graph: &str) -> Result<Node<ipc::Service>> {
+/// Which graph a client reached: its launcher answers for it.
+#[derive(Debug, Clone, Serialize)]
+pub struct GraphInfo {
+    pub graph: String,
+    pub launcher_pid: u32,
+    pub run_dir: String,
+    pub first_drone: u32,
+    pub drones: u32,
+    pub has_gateway: bool,
+}
+
+impl std::fmt::Display for GraphInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "graph {:?}, launcher pid {}, run {}",
+            self.graph, self.launcher_pid, self.run_dir
+        )
+    }
+}
+
+/// What a request needs of the graph besides the drone id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Needs {
+    Nothing,
+    /// `althold drone …`: the graph flies a real drone through the gateway.
+    Gateway,
+}
+
+/// Connects to graph `graph` and checks, with its launcher, that drone `id` is one of its drones
+/// (and that it has a gateway, if `needs` says so): a wrong id or a graph without a drone fails
+/// at once with the reason instead of waiting for an answer that cannot come.
+fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, GraphInfo)> {
     // Refuse before creating anything: a client on a graph that is not running would create
     // the graph's services itself and then wait for an answer that never comes.
     if althold_services::node::alive_nodes(graph)? == 0 {
         bail!("no graph named {graph:?} is running (start one with `althold up`, or pass --name)");
     }
-    althold_services::node::create(graph, Role::Tool, 0)
+    let node = althold_services::node::create(graph, Role::Tool, 0)?;
+    let r = althold_services::control::SupervisorClient::new(&node, names::SUPERVISOR)
+        .and_then(|c| {
+            c.call(
+                althold_services::control::SupervisorRequest::default(),
+                TIMEOUT,
+            )
+        })
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "graph {graph:?} has live processes but its launcher does not answer: {e:#}"
+            )
+        })?;
+    let info = GraphInfo {
+        graph: graph.to_string(),
+        launcher_pid: r.launcher_pid,
+        run_dir: r.run_dir.as_str().to_string(),
+        first_drone: r.first_drone,
+        drones: r.drones,
+        has_gateway: r.has_gateway != 0,
+    };
+    let last = info.first_drone + info.drones.max(1) - 1;
+    if !(info.first_drone..=last).contains(&id) {
+        bail!(
+            "{info} has {}: there is no drone {id} (--drone-id)",
+            if info.drones <= 1 {
+                format!("one drone, id {}", info.first_drone)
+            } else {
+                format!("drones {} to {last}", info.first_drone)
+            }
+        );
+    }
+    if needs == Needs::Gateway && !info.has_gateway {
+        bail!(
+            "{info} flies the simulated plant: there is no drone gateway to command (start the \
+             graph with `althold up --drone HOST`)"
+        );
+    }
+    Ok((node, info))
 }
 
 /// Sends one request to drone `id`'s controller and returns its answer.
-pub fn call(graph: &str, id: u32, request: ControlRequest) -> Result<ControlResponse> {
-    let node = connect(graph)?;
+pub fn call(graph: &str, id: u32, request: ControlRequest) -> Result<(ControlResponse, GraphInfo)> {
+    let (node, info) = connect(graph, id, Needs::Nothing)?;
     let client = ControlClient::new(&node, &names::gnc_control(id))?;
-    client.call(request, TIMEOUT)
+    Ok((client.call(request, TIMEOUT)?, info))
 }
 
 #[derive(Debug, Serialize)]
@@ -43,11 +113,16 @@ pub struct ProcessHealth {
     pub rejected: u64,
     /// Times the supervisor restarted this process.
     pub restarts: u32,
+    /// What keeps it from doing all of its work although it runs (the recorder: recording
+    /// stopped, and why), if anything.
+    pub fault: Option<String>,
 }
 
 #[derive(Debug, Serialize)]
 pub struct StatusReport {
     pub graph: String,
+    pub launcher_pid: u32,
+    pub run_dir: String,
     pub drone_id: u32,
     pub controller: String,
     pub ny: u64,
@@ -77,7 +152,7 @@ fn state_name(s: u32) -> &'static str {
 
 /// The controller's state plus every process's last heartbeat (listened to for 0.5 s).
 pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
-    let node = connect(graph)?;
+    let (node, info) = connect(graph, id, Needs::Nothing)?;
     let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
     let client = ControlClient::new(&node, &names::gnc_control(id))?;
     let r = client.call(
@@ -122,15 +197,22 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
                 pid: s.pid,
                 state: state_name(s.state).to_string(),
                 last_heartbeat_ms: age_ms,
-                healthy: age_ms < 1000.0 && matches!(s.state, state::READY | state::RUNNING),
+                healthy: age_ms < 1000.0
+                    && matches!(s.state, state::READY | state::RUNNING)
+                    && s.fault == 0,
                 processed: s.processed,
                 rejected: s.rejected,
                 restarts: supervisor.map_or(0, |r| r.restarts[s.role as usize % 8]),
+                fault: (s.fault != 0).then(|| {
+                    althold_services::sample::recorder_fault::describe(s.fault).to_string()
+                }),
             }
         })
         .collect();
     Ok(StatusReport {
         graph: graph.to_string(),
+        launcher_pid: info.launcher_pid,
+        run_dir: info.run_dir.clone(),
         drone_id: id,
         controller: controller_id::name(r.active).to_string(),
         ny: r.ny,
@@ -168,13 +250,17 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
 pub fn render_status(s: &StatusReport) -> String {
     use std::fmt::Write;
     let mut out = String::new();
-    let _ = writeln!(out, "graph {:?}, drone {}", s.graph, s.drone_id);
     let _ = writeln!(
         out,
-        "controller: {} (GMVSS Ny = {}, lambda = {}; P kp = {}), {} switches, {} retunes",
+        "graph {:?}, drone {} (launcher pid {}, run {})",
+        s.graph, s.drone_id, s.launcher_pid, s.run_dir
+    );
+    let _ = writeln!(
+        out,
+        "controller: {} (GMVSS Ny = {}, lambda = {:?}; P kp = {:?}), {} switches, {} retunes",
         s.controller, s.ny, s.lambda, s.kp, s.switches, s.retunes
     );
-    let _ = writeln!(out, "reference: {} m", s.reference_m);
+    let _ = writeln!(out, "reference: {:?} m", s.reference_m);
     match s.last_k {
         Some(k) => {
             let _ = writeln!(
@@ -199,11 +285,24 @@ pub fn render_status(s: &StatusReport) -> String {
             p.pid,
             p.state,
             p.last_heartbeat_ms,
-            if p.healthy { "ok   " } else { "STALE" },
+            if p.fault.is_some() {
+                "FAULT"
+            } else if p.healthy {
+                "ok   "
+            } else {
+                "STALE"
+            },
             p.processed,
             p.rejected,
             p.restarts
         );
+        if let Some(f) = &p.fault {
+            let _ = writeln!(
+                out,
+                "             {f} ({} messages not recorded)",
+                p.rejected
+            );
+        }
     }
     out
 }
@@ -213,10 +312,10 @@ pub fn link_call(
     graph: &str,
     id: u32,
     request: althold_services::control::LinkRequest,
-) -> Result<althold_services::control::LinkResponse> {
-    let node = connect(graph)?;
+) -> Result<(althold_services::control::LinkResponse, GraphInfo)> {
+    let (node, info) = connect(graph, id, Needs::Nothing)?;
     let client = althold_services::control::LinkClient::new(&node, &names::link_control(id))?;
-    client.call(request, TIMEOUT)
+    Ok((client.call(request, TIMEOUT)?, info))
 }
 
 #[derive(Debug, Serialize)]
@@ -301,10 +400,12 @@ pub fn drone_call(
     graph: &str,
     id: u32,
     request: althold_services::control::DroneRequest,
-) -> Result<althold_services::control::DroneResponse> {
-    let node = connect(graph)?;
+) -> Result<(althold_services::control::DroneResponse, GraphInfo)> {
+    let (node, info) = connect(graph, id, Needs::Gateway)?;
     let client = althold_services::control::DroneClient::new(&node, &names::drone_control(id))?;
-    client.call(request, TIMEOUT)
+    // A takeoff or land is answered once the drone shows it took effect.
+    let timeout = althold_drone_gateway::gateway::REF_TIMEOUT + Duration::from_secs(2);
+    Ok((client.call(request, timeout)?, info))
 }
 
 #[derive(Debug, Serialize)]
@@ -322,6 +423,7 @@ pub struct DroneView {
     pub rejected_commands: u64,
     pub at_sent: u64,
     pub navdata_restarts: u64,
+    pub at_resyncs: u64,
 }
 
 pub fn drone_view(r: &althold_services::control::DroneResponse) -> DroneView {
@@ -340,14 +442,15 @@ pub fn drone_view(r: &althold_services::control::DroneResponse) -> DroneView {
         rejected_commands: r.rejected_commands,
         at_sent: r.at_sent,
         navdata_restarts: r.navdata_restarts,
+        at_resyncs: r.at_resyncs,
     }
 }
 
 pub fn render_drone(v: &DroneView) -> String {
     format!(
         "drone link: navdata {:.0} Hz, last seq {}, state {:#010x} (flying {}, com watchdog {}, emergency {})\n  \
-         AT commands sent {}, navdata restarts {}, dropped from foreign senders {}, bad navdata {}, stale navdata {}, \
-         refused commands {}; gateway navdata port {}\n",
+         AT commands sent {}, AT sequence resyncs {}, navdata restarts {}, dropped from foreign senders {}, bad navdata {}, \
+         stale navdata {}, refused commands {}; gateway navdata port {}\n",
         v.navdata_rate_hz,
         v.last_navdata_seq,
         v.state_bits,
@@ -355,6 +458,7 @@ pub fn render_drone(v: &DroneView) -> String {
         v.com_watchdog,
         v.emergency,
         v.at_sent,
+        v.at_resyncs,
         v.navdata_restarts,
         v.dropped_foreign,
         v.rejected_navdata,

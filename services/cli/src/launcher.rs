@@ -32,6 +32,9 @@ pub struct UpOptions {
     /// Independent drone loops in the graph: a plant, a link and a controller process each, one
     /// recorder for all (`--drones N`).
     pub drones: u32,
+    /// The run folder is a benchmark's scratch space, removed after the run: do not point the
+    /// user to it.
+    pub scratch: bool,
 }
 
 struct Proc {
@@ -81,26 +84,156 @@ fn forward_logs<R: std::io::Read + Send + 'static>(label: String, stream: R) {
             let line = format!("[{label:<10}] {line}");
             match PROGRESS.get() {
                 Some(bar) if !bar.is_hidden() => bar.println(line),
-                _ => eprintln!("{line}"),
+                // A closed or full stderr must not stop the flight: the line is dropped, and the
+                // child's pipe keeps being read so it never blocks on its log.
+                _ => {
+                    use std::io::Write;
+                    let _ = writeln!(std::io::stderr().lock(), "{line}");
+                }
             }
         }
     });
 }
 
-/// A bar over the plant's samples (`--steps`) or the run's seconds (`--duration`), drawn only on a
-/// terminal.
+/// A bar over the plant's samples (`--steps`) or the run's seconds (`--duration`), with the live
+/// status line as its message; drawn only on a terminal (indicatif hides it elsewhere).
 fn progress_bar(opts: &UpOptions) -> indicatif::ProgressBar {
     use indicatif::{ProgressBar, ProgressStyle};
-    let (len, template) = match (opts.steps, opts.duration) {
-        (Some(n), _) => (n, "{bar:40} {pos}/{len} samples, {per_sec}, eta {eta}"),
-        (None, Some(d)) => (d.as_secs().max(1), "{bar:40} {pos}/{len} s"),
-        (None, None) => return ProgressBar::hidden(),
+    let (bar, template) = match (opts.steps, opts.duration) {
+        (Some(n), _) => (
+            ProgressBar::new(n),
+            "{bar:30} {pos}/{len} samples, {per_sec}, eta {eta}  {msg}",
+        ),
+        (None, Some(d)) => (
+            ProgressBar::new(d.as_secs().max(1)),
+            "{bar:30} {pos}/{len} s  {msg}",
+        ),
+        (None, None) => (ProgressBar::new_spinner(), "{elapsed:>5}  {msg}"),
     };
-    let bar = ProgressBar::new(len);
     if let Ok(style) = ProgressStyle::with_template(template) {
         bar.set_style(style);
     }
     bar
+}
+
+/// The one-line live status of a real-time run (drone 0): sample, altitude, reference,
+/// controller, link loss and the loop's round trip p99. Asked of the controller and the link
+/// without blocking the supervisor, twice a second; shown in place on a terminal, and as a log
+/// line every 10 s elsewhere.
+struct LiveLine {
+    ctl: control::ControlClient,
+    link: control::LinkClient,
+    asked: Option<(
+        control::Asked<control::ControlRequest, control::ControlResponse>,
+        control::Asked<control::LinkRequest, control::LinkResponse>,
+    )>,
+    answers: (
+        Option<control::ControlResponse>,
+        Option<control::LinkResponse>,
+    ),
+    last_ask: Option<Instant>,
+    last_log: Instant,
+    /// From the plant's heartbeat.
+    loop_p99_us: u32,
+}
+
+impl LiveLine {
+    fn new(
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        id: u32,
+    ) -> Result<Self> {
+        Ok(Self {
+            ctl: control::ControlClient::new(node, &names::gnc_control(id))?,
+            link: control::LinkClient::new(node, &names::link_control(id))?,
+            asked: None,
+            answers: (None, None),
+            last_ask: None,
+            last_log: Instant::now(),
+            loop_p99_us: 0,
+        })
+    }
+
+    fn tick(&mut self, bar: &indicatif::ProgressBar) {
+        if let Some((c, l)) = &self.asked {
+            if self.answers.0.is_none() {
+                self.answers.0 = c.answer();
+            }
+            if self.answers.1.is_none() {
+                self.answers.1 = l.answer();
+            }
+            let stale = c.since.elapsed() > Duration::from_secs(2);
+            if (self.answers.0.is_some() && self.answers.1.is_some()) || stale {
+                self.asked = None;
+                if let Some(text) = self.render() {
+                    if bar.is_hidden() {
+                        if self.last_log.elapsed() >= Duration::from_secs(10) {
+                            self.last_log = Instant::now();
+                            tracing::info!("{text}");
+                        }
+                    } else {
+                        bar.set_message(text);
+                    }
+                }
+            }
+        }
+        if self.asked.is_none()
+            && self
+                .last_ask
+                .is_none_or(|t| t.elapsed() >= Duration::from_millis(500))
+        {
+            self.last_ask = Some(Instant::now());
+            self.answers = (None, None);
+            let ask = self.ctl.ask(control::ControlRequest {
+                op: control::op::STATUS,
+                ..Default::default()
+            });
+            let ask_link = self.link.ask(control::LinkRequest {
+                op: control::link_op::SHOW,
+                ..Default::default()
+            });
+            if let (Ok(c), Ok(l)) = (ask, ask_link) {
+                self.asked = Some((c, l));
+            }
+        }
+    }
+
+    fn render(&self) -> Option<String> {
+        use althold_services::control::LinkDirection;
+        let c = self.answers.0?;
+        if c.last_seq == u64::MAX {
+            return None;
+        }
+        let loss = |d: &LinkDirection| {
+            if d.sent == 0 {
+                0.0
+            } else {
+                (d.dropped_model + d.dropped_limit) as f64 / d.sent as f64 * 100.0
+            }
+        };
+        let link = self.answers.1.map_or_else(
+            || "link ?".to_string(),
+            |l| {
+                format!(
+                    "loss down {:.1}% up {:.1}%",
+                    loss(&l.downlink),
+                    loss(&l.uplink)
+                )
+            },
+        );
+        let p99 = if self.loop_p99_us == 0 {
+            "-".to_string()
+        } else {
+            format!("{:.2} ms", f64::from(self.loop_p99_us) / 1e3)
+        };
+        Some(format!(
+            "k {}  y {:.3} m  ref {:.3} m  {}  u {:+.3}  {link}  loop p99 {p99}",
+            c.last_seq,
+            c.last_y_m,
+            c.y_r_m,
+            althold_services::sample::controller_id::name(c.active),
+            c.last_u
+        ))
+    }
 }
 
 fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
@@ -286,6 +419,8 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     if id.checked_add(drones).is_none() {
         bail!("graph.drone_id {id} + --drones {drones} is out of range");
     }
+    // Held until this function returns: exactly one launcher per graph name, whatever the timing.
+    let _lock = althold_services::node::GraphLock::acquire(&graph)?;
     let cleanup = althold_services::node::cleanup_dead_nodes(&graph)?;
     if cleanup.removed > 0 {
         tracing::info!(
@@ -299,6 +434,11 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
              another name with --name",
             cleanup.alive
         );
+    }
+    // Nothing of the graph is alive and this launcher holds its lock: whatever an earlier run
+    // left (iceoryx2's node counter, orphaned node files) goes now.
+    if let Err(e) = althold_services::node::remove_graph_resources(&graph) {
+        tracing::warn!("cleanup of graph {graph:?} before the start: {e:#}");
     }
 
     std::fs::create_dir_all(&opts.record_dir)
@@ -400,6 +540,12 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
 
     let mut running_since: Option<Instant> = None;
     let bar = PROGRESS.get_or_init(|| progress_bar(opts));
+    // Real time only: in lockstep the bar counts samples and nothing else talks to the loop.
+    let mut live = if opts.lockstep {
+        None
+    } else {
+        LiveLine::new(&node, id).ok()
+    };
     // How often the supervisor looks at its children and their heartbeats: with hundreds of
     // processes, every look (a waitpid each, hundreds of heartbeats) costs more.
     let tick = if drones > 1 {
@@ -407,16 +553,31 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     } else {
         Duration::from_millis(10)
     };
+    // Set once the recorder reports that it stopped recording (a full disk): the graph flies on.
+    let mut recording_fault = 0;
     let end = loop {
         if node.wait(tick).is_err() {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {
+            if s.role == Role::Recorder as u32 && s.fault != 0 && recording_fault == 0 {
+                recording_fault = s.fault;
+                tracing::error!(
+                    "{}: the graph keeps flying without a recording",
+                    althold_services::sample::recorder_fault::describe(s.fault)
+                );
+            }
             if let Some(p) = procs.iter_mut().find(|p| p.child.id() == s.pid) {
                 p.last_beat = Some(Instant::now());
                 if s.role == drone_side as u32 && s.drone_id == p.drone + id {
                     p.last_processed = s.processed;
                 }
+            }
+            if s.role == drone_side as u32
+                && s.drone_id == id
+                && let Some(l) = live.as_mut()
+            {
+                l.loop_p99_us = s.detail;
             }
             if s.role == drone_side as u32 && s.drone_id == id && s.state == state::RUNNING {
                 if running_since.is_none() {
@@ -430,6 +591,14 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         });
         if let (None, Some(t)) = (opts.steps, running_since) {
             bar.set_position(t.elapsed().as_secs());
+        }
+        if running_since.is_some()
+            && let Some(l) = live.as_mut()
+        {
+            l.tick(bar);
+        }
+        if opts.steps.is_none() && opts.duration.is_none() {
+            bar.tick();
         }
         if let (Some(d), Some(t)) = (opts.duration, running_since)
             && t.elapsed() >= d
@@ -560,7 +729,14 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             }
         }
         let _ = supervisor.drain(|request| {
-            let mut r = SupervisorResponse::default();
+            let mut r = SupervisorResponse {
+                launcher_pid: std::process::id(),
+                first_drone: id,
+                drones,
+                has_gateway: u32::from(drone_side == Role::Gateway),
+                run_dir: control::RunDirText::new(&opts.record_dir.display().to_string()),
+                ..SupervisorResponse::default()
+            };
             // Per role: restarts summed over the drones; the pid of drone 0's process.
             for p in procs.iter() {
                 let i = p.role as usize % 8;
@@ -594,11 +770,18 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         _ => {
             // Many processes stopping at once on two cores take longer than one.
             let grace = Duration::from_secs(1) + Duration::from_millis(50) * drones;
-            stop(&mut procs, &[drone_side], grace);
+            // A gateway with the drone in the air hovers it and lands it before it exits.
+            let drone_grace = if drone_side == Role::Gateway {
+                Duration::from_secs(10)
+            } else {
+                grace
+            };
+            stop(&mut procs, &[drone_side], drone_grace);
             stop(&mut procs, &[Role::Link, Role::Controller], grace);
             stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
         }
     }
+    drop(live);
     drop(status_rx);
     drop(events_tx);
     drop(supervisor);
@@ -629,17 +812,28 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             None => code = 1,
         }
     }
+    if recording_fault != 0 {
+        tracing::error!(
+            "the recording is incomplete ({}): it holds what was written before",
+            althold_services::sample::recorder_fault::describe(recording_fault)
+        );
+        code = 1;
+    }
     let why = match end {
         End::Finished => "run finished",
         End::Duration => "duration reached",
         End::Signal => "stopped by signal",
         End::ChildDied(..) => "a process died",
     };
-    tracing::info!(
-        "{why}; recording in {} (read it with: althold report {})",
-        opts.record_dir.display(),
-        opts.record_dir.display()
-    );
+    if opts.scratch {
+        tracing::info!("{why}");
+    } else {
+        tracing::info!(
+            "{why}; recording in {} (read it with: althold report {})",
+            opts.record_dir.display(),
+            opts.record_dir.display()
+        );
+    }
     Ok(Outcome { code, running })
 }
 

@@ -117,6 +117,9 @@ struct UpArgs {
     /// recorder records them all
     #[arg(long, value_name = "N", default_value_t = 1)]
     drones: u32,
+    /// Fly GMVSS tunings (config or --at) that fail the closed-loop check of `althold design`
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Subcommand)]
@@ -327,6 +330,9 @@ struct TuneArgs {
     /// Control increment weight lambda (>= 0); keeps the current one if left out
     #[arg(long, allow_negative_numbers = true)]
     lambda: Option<f64>,
+    /// Apply a tuning even if it fails the closed-loop check (see `althold design`)
+    #[arg(long)]
+    force: bool,
     #[command(flatten)]
     target: Target,
 }
@@ -386,6 +392,9 @@ struct ExportArgs {
     /// Directory for the CSV files (one per channel)
     #[arg(long, value_name = "DIR")]
     csv: PathBuf,
+    /// Overwrite CSV files already in DIR
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Args)]
@@ -463,6 +472,9 @@ fn init_logging(child: bool) {
         .with_max_level(level)
         .with_writer(std::io::stderr)
         .with_target(false)
+        // A closed or full stderr must not panic a process that flies: its log lines are lost,
+        // and tracing-subscriber's own report of that would panic in `eprintln!`.
+        .log_internal_errors(false)
         // Colours for a terminal only: a log file or a pipe gets plain text.
         .with_ansi(std::io::stderr().is_terminal());
     // Children's lines get the launcher's prefix and time is the launcher's business.
@@ -514,14 +526,23 @@ fn up(a: UpArgs) -> Result<i32> {
     if a.steps == Some(0) {
         bail!("--steps must be at least 1");
     }
-    // Fail before starting anything if the controller cannot be designed.
+    // Fail before starting anything if the controller cannot be designed, or if a tuning it
+    // would fly does not hold the loop.
     althold_controller_node::build(&config, config.plant.y0_m)?;
+    if !a.force {
+        sim::check_tunings(&config).map_err(|e| {
+            anyhow::anyhow!("{e:#}\n(--force flies it anyway; `althold design` shows the check)")
+        })?;
+    }
     let duration = a
         .duration
         .as_deref()
         .map(althold_services::clock::parse_duration)
         .transpose()
         .context("--duration")?;
+    if duration.is_some_and(|d| d.is_zero()) {
+        bail!("--duration must be longer than 0 s (e.g. 30s)");
+    }
     if a.lockstep && duration.is_some() {
         bail!("--duration is real time; in lockstep use --steps N");
     }
@@ -532,6 +553,7 @@ fn up(a: UpArgs) -> Result<i32> {
         duration,
         record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
         drones: a.drones,
+        scratch: false,
     };
     launcher::up(&opts)
 }
@@ -539,9 +561,7 @@ fn up(a: UpArgs) -> Result<i32> {
 fn design(a: DesignArgs) -> Result<i32> {
     let config = load_config(a.config.as_ref())?;
     let d = althold_controller_node::gmvss_design(&config)?;
-    let mut gmvss_cfg = config.clone();
-    gmvss_cfg.controller.kind = "gmvss".into();
-    let check = sim::step_check(&gmvss_cfg, 3000)?;
+    let check = sim::step_check(&sim::check_config(&config)?, 3000)?;
     if a.json {
         let v = serde_json::json!({
             "L": d.l.as_slice(),
@@ -585,7 +605,7 @@ fn design(a: DesignArgs) -> Result<i32> {
         println!("    r{:<2}.. {}", i * 5, fmt(chunk));
     }
     println!(
-        "closed-loop check (noise-free step 0 -> {} m, loop delay d = {}, {} samples): peak {:.4} m at k = {}, final {:.4} m: {}",
+        "closed-loop check (noise-free, the link at its base delays, step 0 -> {} m, loop delay d = {}, {} samples): peak {:.4} m at k = {}, final {:.4} m: {}",
         config.controller.reference_m,
         check.loop_delay_samples,
         check.steps,
@@ -653,20 +673,25 @@ fn plot(a: PlotArgs) -> Result<i32> {
 }
 
 fn export(a: ExportArgs) -> Result<i32> {
-    let files = althold_recorder::export::csv(&a.run, &a.csv)?;
+    let files = althold_recorder::export::csv(&a.run, &a.csv, a.force)?;
     for (path, rows) in files {
         println!("{} ({rows} rows)", path.display());
     }
     Ok(0)
 }
 
-fn answer(r: althold_services::control::ControlResponse) -> Result<i32> {
+fn answer(
+    (r, info): (
+        althold_services::control::ControlResponse,
+        althold::ctl::GraphInfo,
+    ),
+) -> Result<i32> {
     use althold_services::control::Answer;
     if r.is_ok() {
-        println!("ok: {}", r.message());
+        println!("ok: {} ({info})", r.message());
         Ok(0)
     } else {
-        bail!("refused: {}", r.message())
+        bail!("refused by {info}: {}", r.message())
     }
 }
 
@@ -695,7 +720,7 @@ fn tune(a: TuneArgs) -> Result<i32> {
     if a.ny.is_none() && a.lambda.is_none() {
         bail!("give --ny N and/or --lambda L");
     }
-    let current = althold::ctl::call(
+    let (current, _) = althold::ctl::call(
         &a.target.name,
         a.target.drone_id,
         ControlRequest {
@@ -710,6 +735,7 @@ fn tune(a: TuneArgs) -> Result<i32> {
             op: op::TUNE,
             ny: a.ny.unwrap_or(current.ny),
             lambda: a.lambda.unwrap_or(current.lambda),
+            force: u32::from(a.force),
             ..Default::default()
         },
     )?;
@@ -745,7 +771,8 @@ fn link(cmd: LinkCmd) -> Result<i32> {
     let text = |s: &str| {
         SpecText::new(s).ok_or_else(|| {
             anyhow::anyhow!(
-                "spec {s:?} is longer than {} bytes",
+                "spec {:?} is longer than {} bytes",
+                althold_services::spec::shorten(s),
                 althold_services::control::SPEC_LEN
             )
         })
@@ -772,8 +799,9 @@ fn link(cmd: LinkCmd) -> Result<i32> {
             // Check the words here too, for an error before anything is sent.
             for (name, s) in [("--uplink", &a.uplink), ("--downlink", &a.downlink)] {
                 if let Some(s) = s {
-                    althold_services::spec::Spec::parse(s)
-                        .map_err(|e| anyhow::anyhow!("{name} {s:?}: {e}"))?;
+                    althold_services::spec::Spec::parse(s).map_err(|e| {
+                        anyhow::anyhow!("{name} {:?}: {e}", althold_services::spec::shorten(s))
+                    })?;
                 }
             }
             let request = LinkRequest {
@@ -787,16 +815,18 @@ fn link(cmd: LinkCmd) -> Result<i32> {
             (a.target, request, false)
         }
     };
-    let r = althold::ctl::link_call(&target.name, target.drone_id, request)?;
+    let (r, info) = althold::ctl::link_call(&target.name, target.drone_id, request)?;
     if !r.is_ok() {
-        bail!("refused: {}", r.message());
+        bail!("refused by {info}: {}", r.message());
     }
     let view = althold::ctl::link_view(&r);
     if json {
         println!("{}", serde_json::to_string(&view)?);
     } else {
         if request.op != link_op::SHOW {
-            println!("ok: {}", r.message());
+            println!("ok: {} ({info})", r.message());
+        } else {
+            println!("{info}, drone {}", target.drone_id);
         }
         print!("{}", althold::ctl::render_link(&view));
     }
@@ -811,20 +841,22 @@ fn drone(cmd: DroneCmd) -> Result<i32> {
         DroneCmd::Emergency(t) => (drone_op::EMERGENCY, t, false),
         DroneCmd::Show(a) => (drone_op::SHOW, a.target, a.json),
     };
-    let r = althold::ctl::drone_call(
+    let (r, info) = althold::ctl::drone_call(
         &target.name,
         target.drone_id,
         DroneRequest { op, _reserved: 0 },
     )?;
     if !r.is_ok() {
-        bail!("refused: {}", r.message());
+        bail!("{info}: {}", r.message());
     }
     let view = althold::ctl::drone_view(&r);
     if json {
         println!("{}", serde_json::to_string(&view)?);
     } else {
         if op != drone_op::SHOW {
-            println!("ok: {}", r.message());
+            println!("ok: {} ({info})", r.message());
+        } else {
+            println!("{info}, drone {}", target.drone_id);
         }
         print!("{}", althold::ctl::render_drone(&view));
     }
@@ -909,7 +941,7 @@ fn node(a: NodeCmd) -> Result<i32> {
     match role {
         Role::Plant => althold_plant_sim::node::run(&args)?,
         Role::Link => althold_link::node::run(&args)?,
-        Role::Controller => althold_controller_node::run(&args)?,
+        Role::Controller => althold_controller_node::run(&args, sim::tuning_check)?,
         Role::Recorder => althold_recorder::node::run(&args)?,
         Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
         Role::Launcher | Role::Tool => bail!("{} is not a graph process", role.name()),
@@ -924,6 +956,17 @@ static ALLOCATOR: althold_services::alloc_count::Counting = althold_services::al
 fn main() {
     let cli = Cli::parse();
     let child = matches!(cli.command, Cmd::Node(_));
+    // Commands that print and end (report, export, design, …) stop quietly when their reader
+    // goes away (`| head`), like other Unix tools. Processes that fly or supervise the graph
+    // (`up`, `node`, `emulate-drone`, `bench`) keep SIGPIPE ignored and never fail on a closed
+    // output.
+    if !matches!(
+        cli.command,
+        Cmd::Up(_) | Cmd::Node(_) | Cmd::EmulateDrone(_) | Cmd::Bench(_)
+    ) {
+        // SAFETY: restoring a signal's default disposition has no preconditions.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
     init_logging(child);
     let result = match cli.command {
         Cmd::Up(a) => up(a),
@@ -1059,7 +1102,8 @@ fn main() {
     match result {
         Ok(code) => std::process::exit(code),
         Err(e) => {
-            eprintln!("error: {e:#}");
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "error: {e:#}");
             std::process::exit(2);
         }
     }

@@ -101,6 +101,58 @@ pub fn step_check(cfg: &GraphConfig, steps: u64) -> Result<StepCheck> {
     })
 }
 
+/// What the closed-loop check of a tuning runs: GMVSS with the config's model, tuning and
+/// reference, over a link with only its base delays (no jitter, loss or duplicates: the check
+/// is of the design, not of one random draw of the link), and no scheduled change.
+pub fn check_config(cfg: &GraphConfig) -> Result<GraphConfig> {
+    let mut g = cfg.clone();
+    g.controller.kind = "gmvss".into();
+    g.schedule.clear();
+    g.link.uplink = format!("delay {}us", cfg.link.uplink_spec()?.delay_ns / 1000);
+    g.link.downlink = format!("delay {}us", cfg.link.downlink_spec()?.delay_ns / 1000);
+    Ok(g)
+}
+
+/// The closed-loop check of the GMVSS tuning in `cfg` (the one `althold design` prints): the
+/// noise-free step response must settle on the reference. `Err` says why it does not.
+pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
+    let g = check_config(cfg).map_err(|e| format!("{e:#}"))?;
+    let c = step_check(&g, 3000).map_err(|e| format!("{e:#}"))?;
+    if c.settled {
+        return Ok(());
+    }
+    Err(format!(
+        "Ny = {}, lambda = {} fails the closed-loop check: the noise-free step 0 -> {} m with loop \
+         delay d = {} does not settle (peak {:.3} m at k = {}, final {:.3} m; see `althold design`)",
+        g.controller.gmvss.ny,
+        g.controller.gmvss.lambda,
+        g.controller.reference_m,
+        c.loop_delay_samples,
+        c.peak_m,
+        c.peak_k,
+        c.final_m
+    ))
+}
+
+/// Every GMVSS tuning a run would fly: the config's own, then each scheduled retune in sample
+/// order (a retune that leaves out Ny or λ keeps the one in force). Each must pass
+/// [`tuning_check`].
+pub fn check_tunings(cfg: &GraphConfig) -> anyhow::Result<()> {
+    use althold_services::config::Action;
+    tuning_check(cfg).map_err(|e| anyhow::anyhow!("controller.gmvss: {e}"))?;
+    let mut schedule: Vec<_> = cfg.schedule.iter().collect();
+    schedule.sort_by_key(|a| a.at);
+    let mut g = cfg.clone();
+    for a in schedule {
+        if let Ok(Action::Tune { ny, lambda }) = Action::parse(&a.action) {
+            g.controller.gmvss.ny = ny.unwrap_or(g.controller.gmvss.ny);
+            g.controller.gmvss.lambda = lambda.unwrap_or(g.controller.gmvss.lambda);
+            tuning_check(&g).map_err(|e| anyhow::anyhow!("scheduled tune at k = {}: {e}", a.at))?;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -111,6 +163,22 @@ mod tests {
         c.controller.kind = kind.into();
         c.graph.seed = seed;
         c
+    }
+
+    #[test]
+    fn unsettled_tunings_are_refused_and_the_paper_tuning_passes() {
+        let mut c = with("gmvss", 1);
+        assert!(tuning_check(&c).is_ok());
+        c.controller.gmvss.ny = 2;
+        c.controller.gmvss.lambda = 0.0;
+        let e = tuning_check(&c).unwrap_err();
+        assert!(e.contains("does not settle"), "{e}");
+        let mut s = with("gmvss", 1);
+        s.schedule.push(
+            althold_services::config::ScheduledAction::parse_at("100:tune=ny=1,lambda=0").unwrap(),
+        );
+        let e = check_tunings(&s).unwrap_err().to_string();
+        assert!(e.contains("k = 100"), "{e}");
     }
 
     /// A step in the command reaches y exactly d = 6 samples later (default config, lockstep order).
@@ -293,8 +361,16 @@ mod loss_tests {
     fn out_of_band(loss_aware: bool, seed: u64, spec: &str) -> (usize, f64) {
         let mut cfg = GraphConfig::default();
         cfg.graph.seed = seed;
-        cfg.link.uplink = format!("delay 195ms {spec}");
-        cfg.link.downlink = format!("delay 130ms {spec}");
+        // A spec with its own delay replaces the paper's (a repeated word is refused).
+        let base = |d: &str| {
+            if spec.contains("delay") {
+                spec.to_string()
+            } else {
+                format!("delay {d} {spec}")
+            }
+        };
+        cfg.link.uplink = base("195ms");
+        cfg.link.downlink = base("130ms");
         cfg.controller.loss_aware = loss_aware;
         let run = simulate(&cfg, 3000).unwrap();
         let after = run.measurements.iter().filter(|m| m.seq >= 500);

@@ -82,6 +82,9 @@ pub struct DroneConfig {
     pub at_port: u16,
     pub navdata_port: u16,
     pub video_port: u16,
+    /// What the gateway does with a flying drone when the graph stops cleanly (Ctrl-C, end of
+    /// `--duration`): `land` (hover, then land) or `hover` (leave it hovering on its own).
+    pub on_stop: String,
 }
 
 impl Default for DroneConfig {
@@ -91,7 +94,68 @@ impl Default for DroneConfig {
             at_port: 5556,
             navdata_port: 5554,
             video_port: 5555,
+            on_stop: "land".into(),
         }
+    }
+}
+
+impl DroneConfig {
+    /// Checks the drone's address and ports before anything starts: a bad one would only show
+    /// as a gateway that fails and is restarted over and over.
+    pub fn validate(&self) -> Result<()> {
+        if !["land", "hover"].contains(&self.on_stop.as_str()) {
+            bail!("drone.on_stop = {:?}: must be land or hover", self.on_stop);
+        }
+        if self.host.is_empty() {
+            return Ok(());
+        }
+        for (name, port) in [
+            ("at_port", self.at_port),
+            ("navdata_port", self.navdata_port),
+        ] {
+            if port == 0 {
+                bail!("drone.{name} = 0: the drone's port must be 1 to 65535");
+            }
+        }
+        if self.at_port == self.navdata_port {
+            bail!("drone.at_port and drone.navdata_port must differ");
+        }
+        self.ipv4().map(|_| ())
+    }
+
+    /// The drone's IPv4 address: a dotted quad, or a name resolved once.
+    pub fn ipv4(&self) -> Result<std::net::Ipv4Addr> {
+        use std::net::{Ipv4Addr, SocketAddr, ToSocketAddrs};
+        let host = self.host.trim();
+        if let Ok(ip) = host.parse::<Ipv4Addr>() {
+            return Ok(ip);
+        }
+        // Digits and dots that are not an address (300.1.1.1) are a typo, not a host name.
+        if host.chars().all(|c| c.is_ascii_digit() || c == '.') {
+            bail!(
+                "drone host {host:?} is not an IPv4 address (four numbers 0-255, e.g. 192.168.1.1)"
+            );
+        }
+        let valid_name = !host.is_empty()
+            && host.len() <= 253
+            && host.split('.').all(|l| {
+                !l.is_empty()
+                    && l.len() <= 63
+                    && l.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+                    && !l.starts_with('-')
+                    && !l.ends_with('-')
+            });
+        if !valid_name {
+            bail!("drone host {host:?} is neither an IPv4 address nor a host name");
+        }
+        (host, self.at_port)
+            .to_socket_addrs()
+            .with_context(|| format!("cannot resolve the drone host {host:?}"))?
+            .find_map(|a| match a {
+                SocketAddr::V4(v4) => Some(*v4.ip()),
+                SocketAddr::V6(_) => None,
+            })
+            .ok_or_else(|| anyhow::anyhow!("the drone host {host:?} has no IPv4 address"))
     }
 }
 
@@ -371,12 +435,18 @@ impl LinkConfig {
     }
 
     pub fn downlink_spec(&self) -> Result<Spec> {
-        Spec::parse(&self.downlink)
-            .map_err(|e| anyhow::anyhow!("link.downlink {:?}: {e}", self.downlink))
+        Spec::parse(&self.downlink).map_err(|e| {
+            anyhow::anyhow!(
+                "link.downlink {:?}: {e}",
+                crate::spec::shorten(&self.downlink)
+            )
+        })
     }
 
     pub fn uplink_spec(&self) -> Result<Spec> {
-        Spec::parse(&self.uplink).map_err(|e| anyhow::anyhow!("link.uplink {:?}: {e}", self.uplink))
+        Spec::parse(&self.uplink).map_err(|e| {
+            anyhow::anyhow!("link.uplink {:?}: {e}", crate::spec::shorten(&self.uplink))
+        })
     }
 
     /// Total loop delay d in samples without jitter: the link's base delays rounded up to whole
@@ -513,6 +583,7 @@ impl GraphConfig {
         }
         self.model.validate()?;
         self.link.validate()?;
+        self.drone.validate()?;
         if !self.plant.y0_m.is_finite() {
             bail!("plant.y0_m must be finite");
         }
@@ -683,6 +754,7 @@ host = ""                 # empty: the simulated plant
 at_port = 5556
 navdata_port = 5554
 video_port = 5555
+on_stop = "land"          # a clean stop with the drone flying: land (hover, then land) | hover
 "#;
 
 #[cfg(test)]

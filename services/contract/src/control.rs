@@ -32,6 +32,9 @@ pub struct ControlRequest {
     pub lambda: f64,
     /// REFERENCE: y_r in metres.
     pub y_r_m: f64,
+    /// TUNE: 1 = apply even if the closed-loop check fails.
+    pub force: u32,
+    pub _reserved: u32,
 }
 
 const MESSAGE_LEN: usize = 200;
@@ -86,7 +89,7 @@ impl Default for ControlResponse {
 }
 
 /// Largest spec text a [`LinkRequest`] or [`LinkResponse`] carries.
-pub const SPEC_LEN: usize = 240;
+pub const SPEC_LEN: usize = crate::spec::MAX_TEXT_LEN;
 
 /// Fixed-size UTF-8 text inside a sample.
 #[repr(C)]
@@ -228,6 +231,8 @@ pub struct DroneResponse {
     pub rejected_commands: u64,
     pub at_sent: u64,
     pub navdata_restarts: u64,
+    /// Times the drone stopped following the gateway's AT sequence and the gateway reset it.
+    pub at_resyncs: u64,
 }
 
 impl Default for DroneResponse {
@@ -246,6 +251,7 @@ impl Default for DroneResponse {
             rejected_commands: 0,
             at_sent: 0,
             navdata_restarts: 0,
+            at_resyncs: 0,
         }
     }
 }
@@ -263,12 +269,75 @@ pub struct SupervisorRequest {
 }
 
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("althold::SupervisorResponse")]
 pub struct SupervisorResponse {
     pub restarts: [u32; 8],
     pub pids: [u32; 8],
     pub hung_kills: [u32; 8],
+    /// The launcher's own pid: which `althold up` a client reached.
+    pub launcher_pid: u32,
+    /// The graph's drones: ids `first_drone .. first_drone + drones`.
+    pub first_drone: u32,
+    pub drones: u32,
+    /// 1 when the drone side is the gateway to a real drone (`up --drone`).
+    pub has_gateway: u32,
+    /// The run folder (recording and config), as the launcher was given it.
+    pub run_dir: RunDirText,
+}
+
+impl Default for SupervisorResponse {
+    fn default() -> Self {
+        Self {
+            restarts: [0; 8],
+            pids: [0; 8],
+            hung_kills: [0; 8],
+            launcher_pid: 0,
+            first_drone: 0,
+            drones: 0,
+            has_gateway: 0,
+            run_dir: RunDirText::default(),
+        }
+    }
+}
+
+/// Longest run folder path a [`SupervisorResponse`] carries (longer ones are cut).
+pub const RUN_DIR_LEN: usize = 512;
+
+/// A path inside a sample, cut at a character boundary if too long.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("althold::RunDirText")]
+pub struct RunDirText {
+    pub len: u32,
+    pub bytes: [u8; RUN_DIR_LEN],
+}
+
+impl Default for RunDirText {
+    fn default() -> Self {
+        Self {
+            len: 0,
+            bytes: [0; RUN_DIR_LEN],
+        }
+    }
+}
+
+impl RunDirText {
+    pub fn new(text: &str) -> Self {
+        let mut end = text.len().min(RUN_DIR_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut t = Self::default();
+        t.bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
+        t.len = end as u32;
+        t
+    }
+
+    pub fn as_str(&self) -> &str {
+        let len = (self.len as usize).min(RUN_DIR_LEN);
+        core::str::from_utf8(&self.bytes[..len]).unwrap_or("<invalid path>")
+    }
 }
 
 pub type SupervisorServer = Server<SupervisorRequest, SupervisorResponse>;
@@ -442,6 +511,20 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         })
     }
 
+    /// Sends `request` without waiting: poll the answer with [`Asked::answer`]. For a caller
+    /// that must not block (the launcher's live status line).
+    pub fn ask(&self, request: Req) -> Result<Asked<Req, Resp>> {
+        let pending = self
+            .client
+            .send_copy(request)
+            .map_err(|e| anyhow!("cannot send to {:?}: {e:?}", self.name))?;
+        let _ = self.notifier.notify();
+        Ok(Asked {
+            pending,
+            since: std::time::Instant::now(),
+        })
+    }
+
     /// Sends `request` and waits up to `timeout` for the answer.
     pub fn call(&self, request: Req, timeout: Duration) -> Result<Resp> {
         let start = std::time::Instant::now();
@@ -472,6 +555,22 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
                 );
             }
             std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
+/// A request sent with [`Client::ask`], its answer still to come.
+pub struct Asked<Req: Payload, Resp: Payload> {
+    pending: iceoryx2::pending_response::PendingResponse<ipc::Service, Req, (), Resp, ()>,
+    pub since: std::time::Instant,
+}
+
+impl<Req: Payload, Resp: Payload> Asked<Req, Resp> {
+    /// The answer, if it has come.
+    pub fn answer(&self) -> Option<Resp> {
+        match self.pending.receive() {
+            Ok(Some(r)) => Some(*r.payload()),
+            _ => None,
         }
     }
 }

@@ -3,6 +3,7 @@
 
 use anyhow::{Result, anyhow, bail};
 use iceoryx2::prelude::*;
+use std::collections::BTreeSet;
 
 use crate::sample::Role;
 
@@ -143,8 +144,165 @@ pub fn remove_graph_resources(graph: &str) -> Result<bool> {
         return Ok(false);
     }
     let config = iceoryx_config(graph)?;
+    remove_orphan_node_files(&config);
     // SAFETY: no process of this graph's iceoryx2 domain is alive (checked just above).
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
         .map_err(|e| anyhow!("cannot remove the node counter of graph {graph:?}: {e:?}"))?;
     Ok(true)
+}
+
+/// Removes node files of this graph's prefix that belong to no node iceoryx2 can list: a process
+/// killed while it created or dropped its node leaves `nodes/<id>/<prefix>node.details` (and tags)
+/// without the monitor files next to `nodes/<id>/` that `Node::list` goes by, so no dead-node
+/// cleanup ever finds them. Called only while no node of the graph is alive.
+fn remove_orphan_node_files(config: &Config) {
+    let prefix = config.global.prefix.as_bytes().to_vec();
+    let prefix = String::from_utf8_lossy(&prefix).into_owned();
+    let nodes = std::path::PathBuf::from(
+        String::from_utf8_lossy(config.global.node_dir().as_bytes()).into_owned(),
+    );
+    let Ok(entries) = std::fs::read_dir(&nodes) else {
+        return;
+    };
+    let mut monitored = BTreeSet::new();
+    let mut dirs = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if e.path().is_dir() {
+            dirs.push(e.path());
+        } else if let Some(rest) = name.strip_prefix(&prefix) {
+            // `<prefix><node id>.node_monitor_…`
+            if let Some((id, _)) = rest.split_once('.') {
+                monitored.insert(id.to_string());
+            }
+        }
+    }
+    for dir in dirs {
+        let id = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if monitored.contains(&id) {
+            continue;
+        }
+        let Ok(files) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for f in files.flatten() {
+            if f.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_file(f.path());
+            }
+        }
+        // Only if nothing of another graph is left in it.
+        let _ = std::fs::remove_dir(&dir);
+    }
+}
+
+/// Where graph locks live: one file per graph name, shared by everyone on the machine.
+pub fn lock_dir() -> std::path::PathBuf {
+    std::env::temp_dir().join("althold-graphs")
+}
+
+/// The lock file of graph `name`.
+pub fn lock_path(name: &str) -> std::path::PathBuf {
+    lock_dir().join(format!("{name}.lock"))
+}
+
+/// An exclusive `flock` on graph `name`'s lock file, held by `althold up` for the graph's whole
+/// lifetime. The kernel releases it when the holder dies however it dies, so a crashed launcher
+/// never blocks the next one, and two launchers started at the same instant cannot both hold it.
+/// The file holds the holder's pid (for the refusal message) and is removed on drop.
+#[derive(Debug)]
+pub struct GraphLock {
+    file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+impl GraphLock {
+    /// Takes the lock or fails at once naming the process that holds it.
+    pub fn acquire(name: &str) -> Result<GraphLock> {
+        use std::io::{Read, Seek, Write};
+        use std::os::unix::fs::MetadataExt;
+        validate_graph_name(name)?;
+        let dir = lock_dir();
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| anyhow!("cannot create the lock folder {}: {e}", dir.display()))?;
+        let path = lock_path(name);
+        // A holder removes its file before it unlocks, so a lock taken on a file that is no
+        // longer at `path` was taken on a removed file: try again on the new one.
+        for _ in 0..100 {
+            let mut file = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(&path)
+                .map_err(|e| anyhow!("cannot open the graph lock {}: {e}", path.display()))?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let mut holder = String::new();
+                    let _ = file.read_to_string(&mut holder);
+                    let holder = holder.trim();
+                    bail!(
+                        "a graph named {name:?} is already running{}; stop it first or pick \
+                         another name with --name",
+                        if holder.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" (launcher pid {holder})")
+                        }
+                    );
+                }
+                Err(std::fs::TryLockError::Error(e)) => {
+                    bail!("cannot lock {}: {e}", path.display())
+                }
+            }
+            let same = match (file.metadata(), std::fs::metadata(&path)) {
+                (Ok(a), Ok(b)) => a.ino() == b.ino() && a.dev() == b.dev(),
+                _ => false,
+            };
+            if !same {
+                continue;
+            }
+            file.set_len(0)
+                .and_then(|()| file.rewind())
+                .and_then(|()| writeln!(file, "{}", std::process::id()))
+                .map_err(|e| anyhow!("cannot write {}: {e}", path.display()))?;
+            return Ok(GraphLock { file, path });
+        }
+        bail!(
+            "cannot take the lock {}: it keeps being replaced",
+            path.display()
+        )
+    }
+}
+
+impl Drop for GraphLock {
+    fn drop(&mut self) {
+        // Remove first, unlock second (closing the file): see `acquire`.
+        let _ = std::fs::remove_file(&self.path);
+        let _ = self.file.unlock();
+    }
+}
+
+#[cfg(test)]
+mod lock_tests {
+    use super::GraphLock;
+
+    #[test]
+    fn one_holder_at_a_time_and_released_on_drop() {
+        let name = format!("locktest{}", std::process::id());
+        let a = GraphLock::acquire(&name).expect("first lock");
+        let e = GraphLock::acquire(&name).expect_err("second lock must fail");
+        assert!(
+            e.to_string()
+                .contains(&format!("launcher pid {}", std::process::id())),
+            "{e}"
+        );
+        drop(a);
+        assert!(!super::lock_path(&name).exists());
+        let b = GraphLock::acquire(&name).expect("lock after release");
+        drop(b);
+    }
 }

@@ -67,12 +67,28 @@ impl Heartbeat {
     /// WaitSet that always has an event ready (lockstep) never lets its interval fire, so the
     /// interval attachment alone would starve the heartbeat of a busy process.
     pub fn tick(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
-        if self
-            .last
+        self.tick_with(st, processed, rejected, 0, || 0)
+    }
+
+    /// Whether the next [`Self::tick`] publishes.
+    pub fn is_due(&self) -> bool {
+        self.last
             .get()
             .is_none_or(|t| t.elapsed() >= HEARTBEAT_PERIOD)
-        {
-            self.send(st, processed, rejected, false)?;
+    }
+
+    /// [`Self::tick`] with a fault code and a role-specific figure ([`Status::fault`],
+    /// [`Status::detail`]), computed only when a beat is due.
+    pub fn tick_with(
+        &self,
+        st: u32,
+        processed: u64,
+        rejected: u64,
+        fault: u32,
+        detail: impl FnOnce() -> u32,
+    ) -> Result<()> {
+        if self.is_due() {
+            self.send(st, processed, rejected, fault, detail(), false)?;
         }
         Ok(())
     }
@@ -81,10 +97,23 @@ impl Heartbeat {
     /// a plant waiting for its graph or a recorder waiting for the end reacts to. Periodic beats
     /// ([`Self::tick`]) are published quietly: their readers poll them.
     pub fn publish(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
-        self.send(st, processed, rejected, true)
+        self.send(st, processed, rejected, 0, 0, true)
     }
 
-    fn send(&self, st: u32, processed: u64, rejected: u64, wake: bool) -> Result<()> {
+    /// [`Self::publish`] with a fault code ([`Status::fault`]).
+    pub fn publish_with(&self, st: u32, processed: u64, rejected: u64, fault: u32) -> Result<()> {
+        self.send(st, processed, rejected, fault, 0, true)
+    }
+
+    fn send(
+        &self,
+        st: u32,
+        processed: u64,
+        rejected: u64,
+        fault: u32,
+        detail: u32,
+        wake: bool,
+    ) -> Result<()> {
         self.last.set(Some(std::time::Instant::now()));
         let now = crate::clock::monotonic_ns();
         let status = Status {
@@ -95,6 +124,8 @@ impl Heartbeat {
             role: self.role as u32,
             state: st,
             drone_id: self.drone_id,
+            fault,
+            detail,
         };
         if wake {
             self.tx.send(&status, now)

@@ -163,9 +163,31 @@ pub mod supervision_kind {
     pub const HUNG: u32 = 12;
     /// A process died too often: the graph was stopped.
     pub const GAVE_UP: u32 = 13;
+    /// The gateway was told to take off (`althold drone takeoff`): not a fault.
+    pub const COMMANDED_TAKEOFF: u32 = 20;
+    /// The gateway was told to land (`althold drone land`, or a clean stop with the drone
+    /// flying): not a fault; the samples until the next takeoff are on the ground, not lost.
+    pub const COMMANDED_LAND: u32 = 21;
+    /// `althold drone emergency`: motors cut on request.
+    pub const COMMANDED_EMERGENCY: u32 = 22;
+    /// The drone stopped taking the gateway's AT commands (a foreign sequence number took over):
+    /// the gateway reset the sequence to 1, the AR.Drone's way (`count` = resyncs so far).
+    pub const AT_RESYNC: u32 = 23;
+
+    /// Commanded by the user, not a fault.
+    pub fn is_command(kind: u32) -> bool {
+        matches!(
+            kind,
+            COMMANDED_TAKEOFF | COMMANDED_LAND | COMMANDED_EMERGENCY
+        )
+    }
 
     pub fn name(kind: u32) -> &'static str {
         match kind {
+            COMMANDED_TAKEOFF => "takeoff (commanded)",
+            COMMANDED_LAND => "land (commanded)",
+            COMMANDED_EMERGENCY => "emergency (commanded)",
+            AT_RESYNC => "AT sequence resynchronised",
             FAILSAFE_HOLD => "failsafe hold",
             FAILSAFE_HOVER => "failsafe hover",
             FAILSAFE_LAND => "failsafe land",
@@ -343,4 +365,26 @@ pub struct Status {
     pub role: u32,
     pub state: u32,
     pub drone_id: u32,
+    /// Something that keeps the process from doing all of its work although it runs
+    /// (`recorder_fault` for the recorder); 0 = none.
+    pub fault: u32,
+    /// Role-specific figure: the real-time plant's loop round trip p99 so far [µs] (0 = none).
+    pub detail: u32,
+}
+
+/// [`Status::fault`] of the recorder: why it stopped recording while the graph flies on.
+pub mod recorder_fault {
+    pub const NONE: u32 = 0;
+    pub const DISK_FULL: u32 = 1;
+    pub const FILE_TOO_LARGE: u32 = 2;
+    pub const WRITE_ERROR: u32 = 3;
+
+    pub fn describe(fault: u32) -> &'static str {
+        match fault {
+            NONE => "none",
+            DISK_FULL => "recording stopped: disk full",
+            FILE_TOO_LARGE => "recording stopped: file size limit reached",
+            _ => "recording stopped: write error (see the recorder's log)",
+        }
+    }
 }

@@ -18,6 +18,20 @@ use std::fmt;
 
 /// Longest delay a spec may ask for.
 pub const MAX_DELAY_NS: u64 = 60_000_000_000;
+/// Longest spec text, in bytes: what the control plane carries (`link set`), and so what a
+/// config or `up --uplink` may give too.
+pub const MAX_TEXT_LEN: usize = 240;
+
+/// A long text shortened for an error message.
+pub fn shorten(text: &str) -> String {
+    const KEEP: usize = 60;
+    if text.chars().count() <= KEEP {
+        return text.to_string();
+    }
+    let head: String = text.chars().take(KEEP).collect();
+    format!("{head}… ({} bytes)", text.len())
+}
+
 /// Queue bound when `limit` is not given (netem's default).
 pub const DEFAULT_LIMIT: usize = 1000;
 
@@ -131,7 +145,10 @@ fn parse_time(tok: &str) -> Result<u64, SpecError> {
     let v: f64 = num
         .parse()
         .map_err(|_| SpecError(format!("{tok:?} is not a time (e.g. 325ms)")))?;
-    if !v.is_finite() || v < 0.0 {
+    if !v.is_finite() {
+        return err(format!("{tok:?} is not a finite time (e.g. 325ms)"));
+    }
+    if v < 0.0 {
         return err(format!("{tok:?}: a time must not be negative"));
     }
     let ns = v * scale;
@@ -168,13 +185,25 @@ fn looks_like_number(tok: &str) -> bool {
 impl Spec {
     /// Parses netem words; see the module doc.
     pub fn parse(text: &str) -> Result<Spec, SpecError> {
+        if text.len() > MAX_TEXT_LEN {
+            return err(format!(
+                "the spec is {} bytes, longer than the {MAX_TEXT_LEN} a link spec may have",
+                text.len()
+            ));
+        }
         let toks: Vec<&str> = text.split_whitespace().collect();
         let mut s = Spec::default();
         let mut i = 0;
         let next_is_number = |i: usize| toks.get(i).is_some_and(|t| looks_like_number(t));
+        let mut seen: Vec<&str> = Vec::new();
         while i < toks.len() {
             let word = toks[i];
             i += 1;
+            // netem refuses a repeated option rather than taking the last one; so does althold.
+            if seen.contains(&word) {
+                return err(format!("{word:?} is given twice"));
+            }
+            seen.push(word);
             match word {
                 "delay" => {
                     let Some(t) = toks.get(i) else {
