@@ -197,16 +197,21 @@ fn csv_export_has_a_file_per_channel_with_si_columns() {
     let mut lines = text.lines();
     let header = lines.next().unwrap();
     assert!(
-        header.starts_with("log_time_s,seq,time_s,y_m,y_true_m,applied_u"),
+        header.starts_with("log_time_s,log_time_ns,seq,time_s,y_m,y_true_m,applied_u"),
         "{header}"
     );
     assert_eq!(lines.clone().count(), 300);
     let row: Vec<&str> = lines.nth(10).unwrap().split(',').collect();
-    assert_eq!(row[1], "10");
+    assert_eq!(row[2], "10");
     assert!(
-        (row[2].parse::<f64>().unwrap() - 0.65).abs() < 1e-9,
+        (row[3].parse::<f64>().unwrap() - 0.65).abs() < 1e-9,
         "time in seconds"
     );
+    assert!(
+        (row[0].parse::<f64>().unwrap() - 0.65).abs() < 1e-9,
+        "log time in seconds since the first message"
+    );
+    assert_eq!(row[1], "650000000", "the graph clock in ns");
     let cmds = std::fs::read_to_string(dir.join("gnc_0_command.csv")).unwrap();
     assert!(
         cmds.lines()

@@ -269,7 +269,7 @@ pub struct SupervisorRequest {
 }
 
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::SupervisorResponse")]
 pub struct SupervisorResponse {
     pub restarts: [u32; 8],
@@ -284,21 +284,6 @@ pub struct SupervisorResponse {
     pub has_gateway: u32,
     /// The run folder (recording and config), as the launcher was given it.
     pub run_dir: RunDirText,
-}
-
-impl Default for SupervisorResponse {
-    fn default() -> Self {
-        Self {
-            restarts: [0; 8],
-            pids: [0; 8],
-            hung_kills: [0; 8],
-            launcher_pid: 0,
-            first_drone: 0,
-            drones: 0,
-            has_gateway: 0,
-            run_dir: RunDirText::default(),
-        }
-    }
 }
 
 /// Longest run folder path a [`SupervisorResponse`] carries (longer ones are cut).
