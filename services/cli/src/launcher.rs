@@ -226,7 +226,7 @@ impl LiveLine {
             format!("{:.2} ms", f64::from(self.loop_p99_us) / 1e3)
         };
         Some(format!(
-            "k {}  y {:.3} m  ref {:.3} m  {}  u {:+.3}  {link}  loop p99 {p99}",
+            "k {}  y {:.3} m  ref {:.3} m  {}  u {:+.3}  {link}  round trip p99 {p99}",
             c.last_seq,
             c.last_y_m,
             c.y_r_m,
