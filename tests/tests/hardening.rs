@@ -109,34 +109,24 @@ fn same_name_graphs_started_together_exactly_one_runs() {
 /// changed) on a running graph, in `--at` and in a config file, unless `--force`.
 #[test]
 fn unsettled_tunings_are_refused_unless_forced() {
-    let (code, _, err) = cli(&[
-        "up",
-        "--name",
-        &unique_name("tune"),
-        "--lockstep",
-        "--steps",
-        "100",
-        "--at",
-        "50:tune=ny=1,lambda=0",
-    ]);
+    let lockstep_with = |extra: &[&str]| {
+        let name = unique_name("tune");
+        let mut args = vec!["up", "--name", &name, "--lockstep", "--steps", "100"];
+        args.extend_from_slice(extra);
+        cli(&args)
+    };
+    let (code, _, err) = lockstep_with(&["--at", "50:tune=ny=1,lambda=0"]);
     assert_eq!(code, 2, "{err}");
     assert!(
         err.contains("k = 50") && err.contains("closed-loop check"),
         "{err}"
     );
     let config = althold_tests::config_file("[controller.gmvss]\nny = 2\nlambda = 0.0\n");
-    let (code, _, err) = cli(&[
-        "up",
-        "--name",
-        &unique_name("tune"),
-        "--lockstep",
-        "--steps",
-        "100",
-        "--config",
-        config.to_str().unwrap(),
-    ]);
+    let (code, _, err) = lockstep_with(&["--config", config.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--force"), "{err}");
+    let (code, _, err) = lockstep_with(&["--config", config.to_str().unwrap(), "--force"]);
+    assert_eq!(code, 0, "--force flies it: {err}");
 
     let g = Graph::start(bin(), "tune", &[]);
     assert!(

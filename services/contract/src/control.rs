@@ -309,19 +309,13 @@ impl Default for RunDirText {
 
 impl RunDirText {
     pub fn new(text: &str) -> Self {
-        let mut end = text.len().min(RUN_DIR_LEN);
-        while !text.is_char_boundary(end) {
-            end -= 1;
-        }
         let mut t = Self::default();
-        t.bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
-        t.len = end as u32;
+        t.len = write_cut(&mut t.bytes, text);
         t
     }
 
     pub fn as_str(&self) -> &str {
-        let len = (self.len as usize).min(RUN_DIR_LEN);
-        core::str::from_utf8(&self.bytes[..len]).unwrap_or("<invalid path>")
+        read_text(&self.bytes, self.len)
     }
 }
 
@@ -335,19 +329,22 @@ pub trait Answer: Copy {
     fn is_ok(&self) -> bool;
 }
 
-fn write_message(buf: &mut [u8; MESSAGE_LEN], text: &str) -> u32 {
-    let mut end = text.len().min(MESSAGE_LEN);
+/// Copies as much of `text` as fits into `buf` (cut at a character boundary, the rest zeroed);
+/// returns the length written.
+fn write_cut(buf: &mut [u8], text: &str) -> u32 {
+    let mut end = text.len().min(buf.len());
     while !text.is_char_boundary(end) {
         end -= 1;
     }
-    *buf = [0; MESSAGE_LEN];
+    buf.fill(0);
     buf[..end].copy_from_slice(&text.as_bytes()[..end]);
     end as u32
 }
 
-fn read_message(buf: &[u8; MESSAGE_LEN], len: u32) -> &str {
-    let len = (len as usize).min(MESSAGE_LEN);
-    core::str::from_utf8(&buf[..len]).unwrap_or("<invalid message>")
+/// The text of `len` bytes at the start of `buf`.
+fn read_text(buf: &[u8], len: u32) -> &str {
+    let len = (len as usize).min(buf.len());
+    core::str::from_utf8(&buf[..len]).unwrap_or("<invalid text>")
 }
 
 /// Implements [`Answer`] for responses with `ok`, `message` and `message_len` fields.
@@ -356,11 +353,11 @@ macro_rules! answer {
         impl Answer for $t {
             fn with_message(mut self, ok: bool, text: &str) -> Self {
                 self.ok = u32::from(ok);
-                self.message_len = write_message(&mut self.message, text);
+                self.message_len = write_cut(&mut self.message, text);
                 self
             }
             fn message(&self) -> &str {
-                read_message(&self.message, self.message_len)
+                read_text(&self.message, self.message_len)
             }
             fn is_ok(&self) -> bool {
                 self.ok == 1
