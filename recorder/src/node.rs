@@ -124,15 +124,51 @@ struct Stopped {
 /// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
 fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
     use althold_services::sample::recorder_fault;
+    // The I/O error anywhere in the chain (the mcap crate wraps it in more than one way).
+    let mut io: Option<&std::io::Error> = None;
+    let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(c) = cause {
+        if let Some(found) = c.downcast_ref::<std::io::Error>() {
+            io = Some(found);
+            break;
+        }
+        cause = c.source();
+    }
     use std::io::ErrorKind;
-    let io = match e {
-        mcap::McapError::Io(io) => Some(io),
-        _ => None,
-    };
-    let (fault, what) = match io.map(std::io::Error::kind) {
-        Some(ErrorKind::StorageFull) => (recorder_fault::DISK_FULL, "disk full".to_string()),
-        Some(ErrorKind::QuotaExceeded) => (recorder_fault::DISK_FULL, "disk quota exceeded".into()),
-        Some(ErrorKind::FileTooLarge) => (
+    // An io::Error may wrap another one (`io::Error::new(kind, inner)`), whose errno is then
+    // only in the inner one.
+    let mut errno = None;
+    let mut level = io;
+    while let Some(e) = level {
+        errno = e.raw_os_error().or(match e.kind() {
+            ErrorKind::StorageFull => Some(libc::ENOSPC),
+            ErrorKind::QuotaExceeded => Some(libc::EDQUOT),
+            ErrorKind::FileTooLarge => Some(libc::EFBIG),
+            _ => None,
+        });
+        if errno.is_some() {
+            break;
+        }
+        level = e
+            .get_ref()
+            .and_then(|inner| inner.downcast_ref::<std::io::Error>());
+    }
+    // The mcap crate also wraps it in a binrw error inside `io::Error::other`, which keeps the
+    // errno only in its text ("File too large (os error 27)").
+    if errno.is_none() {
+        let text = io.map_or_else(|| e.to_string(), |io| io.to_string());
+        errno = text.split("os error ").nth(1).and_then(|rest| {
+            rest.chars()
+                .take_while(char::is_ascii_digit)
+                .collect::<String>()
+                .parse()
+                .ok()
+        });
+    }
+    let (fault, what) = match errno {
+        Some(libc::ENOSPC) => (recorder_fault::DISK_FULL, "disk full".to_string()),
+        Some(libc::EDQUOT) => (recorder_fault::DISK_FULL, "disk quota exceeded".into()),
+        Some(libc::EFBIG) => (
             recorder_fault::FILE_TOO_LARGE,
             "file size limit reached (RLIMIT_FSIZE or the file system's limit)".into(),
         ),
@@ -586,6 +622,41 @@ pub fn run(args: &NodeArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cause of a write error is found however the mcap crate wrapped it.
+    #[test]
+    fn write_errors_are_named_by_their_cause() {
+        use althold_services::sample::recorder_fault;
+        use std::io::Error;
+        #[derive(Debug)]
+        struct Opaque;
+        impl std::fmt::Display for Opaque {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("File too large (os error 27)")
+            }
+        }
+        impl std::error::Error for Opaque {}
+        let path = std::path::Path::new("/run/recording.mcap");
+        let fault = |e: Error| stop_reason(&mcap::McapError::Io(e), path);
+        assert_eq!(
+            fault(Error::from_raw_os_error(libc::ENOSPC)).fault,
+            recorder_fault::DISK_FULL
+        );
+        let nested = fault(Error::other(Error::from_raw_os_error(libc::EFBIG)));
+        assert_eq!(nested.fault, recorder_fault::FILE_TOO_LARGE);
+        assert_eq!(
+            fault(Error::other(Opaque)).fault,
+            recorder_fault::FILE_TOO_LARGE
+        );
+        let other = fault(Error::from_raw_os_error(libc::EIO));
+        assert_eq!(other.fault, recorder_fault::WRITE_ERROR);
+        assert!(other.why.contains("/run/recording.mcap"), "{}", other.why);
+        assert!(
+            fault(Error::from_raw_os_error(libc::ENOSPC))
+                .why
+                .starts_with("disk full")
+        );
+    }
 
     /// The channel a drone's slot is written to carries that drone's topic, for every drone of a
     /// many-drone recording, and the graph-wide channels sit where the recorder writes them.

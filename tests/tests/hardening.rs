@@ -222,7 +222,8 @@ fn a_full_disk_stops_the_recording_not_the_flight() {
         assert!((y - 1.0).abs() <= 0.2, "y = {y} at k = {k}");
         assert!(
             recorder_fault(&s).is_some_and(|f| f.contains("file size limit")),
-            "{s}"
+            "{s}\n{}",
+            g.log()
         );
         for p in s["processes"].as_array().unwrap() {
             assert_eq!(p["restarts"], 0, "nothing restarted: {p}");
