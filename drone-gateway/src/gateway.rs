@@ -120,8 +120,8 @@ struct Gateway {
     watchdog_packets: u32,
     last_resync: Option<Instant>,
     pending: Option<PendingRef>,
-    /// Set by a commanded land or emergency, cleared by a commanded takeoff: the failsafe is
-    /// disarmed meanwhile.
+    /// Set by a commanded land or emergency, cleared once the navdata confirms a commanded
+    /// takeoff: the failsafe is disarmed meanwhile.
     grounded_on_request: bool,
 }
 

@@ -188,13 +188,18 @@ fn remove_orphan_node_files(config: &Config) {
         let Ok(files) = std::fs::read_dir(&dir) else {
             continue;
         };
+        let mut ours = false;
         for f in files.flatten() {
             if f.file_name().to_string_lossy().starts_with(&prefix) {
+                ours = true;
                 let _ = std::fs::remove_file(f.path());
             }
         }
-        // Only if nothing of another graph is left in it.
-        let _ = std::fs::remove_dir(&dir);
+        // A node's folder is its own: remove it only if it was this graph's (an empty folder may
+        // be another graph's node being created right now), and only once it is empty.
+        if ours {
+            let _ = std::fs::remove_dir(&dir);
+        }
     }
 }
 
