@@ -230,8 +230,14 @@ impl GraphLock {
         use std::os::unix::fs::MetadataExt;
         validate_graph_name(name)?;
         let dir = lock_dir();
-        std::fs::create_dir_all(&dir)
-            .map_err(|e| anyhow!("cannot create the lock folder {}: {e}", dir.display()))?;
+        if !dir.is_dir() {
+            std::fs::create_dir_all(&dir)
+                .map_err(|e| anyhow!("cannot create the lock folder {}: {e}", dir.display()))?;
+            // Shared by every user of the machine, like /tmp itself (sticky: each removes only
+            // their own locks).
+            use std::os::unix::fs::PermissionsExt;
+            let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o1777));
+        }
         let path = lock_path(name);
         // A holder removes its file before it unlocks, so a lock taken on a file that is no
         // longer at `path` was taken on a removed file: try again on the new one.
