@@ -22,7 +22,7 @@ use althold_services::sample::{
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
-use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};
 
@@ -324,10 +324,7 @@ impl Gateway {
             self.event(next)?;
             self.last_gaz = 0.0;
             if next == supervision_kind::FAILSAFE_LAND {
-                self.send(|seq| AtCommand::Ref {
-                    seq,
-                    input: protocol::REF_LAND,
-                })?;
+                self.send_ref(drone_op::LAND)?;
             }
         }
         Ok(())
@@ -343,6 +340,37 @@ impl Gateway {
             }
         }
         Ok(())
+    }
+
+    /// Takes one navdata datagram: only from the drone, only if it parses, only if newer than
+    /// the last (each refusal counted); updates the drone's state and the navdata rate.
+    fn take_navdata(&mut self, datagram: &[u8], from: SocketAddr) -> Option<protocol::Navdata> {
+        if from != self.nav_addr {
+            self.r.dropped_foreign += 1;
+            return None;
+        }
+        let Ok(nd) = protocol::parse_navdata(datagram) else {
+            self.r.rejected_navdata += 1;
+            return None;
+        };
+        if self.last_nav_seq.is_some_and(|last| nd.seq <= last) {
+            self.r.stale_navdata += 1;
+            return None;
+        }
+        let now = Instant::now();
+        self.last_nav_seq = Some(nd.seq);
+        self.last_nav_at = now;
+        self.nav_state = nd.state;
+        self.flying = nd.state & state::FLYING != 0;
+        self.nav_times.push_back(now);
+        while self
+            .nav_times
+            .front()
+            .is_some_and(|t| now - *t > Duration::from_secs(1))
+        {
+            self.nav_times.pop_front();
+        }
+        Some(nd)
     }
 
     fn state(&self) -> DroneResponse {
@@ -361,14 +389,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     if d.host.is_empty() {
         bail!("the gateway needs the drone's address (up --drone HOST)");
     }
-    let resolve = |port: u16| -> Result<SocketAddr> {
-        (d.host.as_str(), port)
-            .to_socket_addrs()
-            .with_context(|| format!("cannot resolve the drone address {:?}", d.host))?
-            .find(|a| a.is_ipv4())
-            .ok_or_else(|| anyhow!("no IPv4 address for {:?}", d.host))
-    };
-    let (at_addr, nav_addr) = (resolve(d.at_port)?, resolve(d.navdata_port)?);
+    // The same resolution `up` checked before it started anything.
+    let ip = d.ipv4()?;
+    let (at_addr, nav_addr) = (
+        SocketAddr::from((ip, d.at_port)),
+        SocketAddr::from((ip, d.navdata_port)),
+    );
     let local = if at_addr.ip().is_loopback() {
         "127.0.0.1:0"
     } else {
@@ -453,35 +479,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     event_loop(&waitset, "gateway", |attachment| {
         if attachment.has_event_from(&g_nav) {
             while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
-                if from != gw.nav_addr {
-                    gw.r.dropped_foreign += 1;
+                let Some(nd) = gw.take_navdata(&buf[..n], from) else {
                     continue;
-                }
-                let nd = match protocol::parse_navdata(&buf[..n]) {
-                    Ok(nd) => nd,
-                    Err(_) => {
-                        gw.r.rejected_navdata += 1;
-                        continue;
-                    }
                 };
-                if gw.last_nav_seq.is_some_and(|last| nd.seq <= last) {
-                    gw.r.stale_navdata += 1;
-                    continue;
-                }
-                let now = Instant::now();
-                gw.last_nav_seq = Some(nd.seq);
-                gw.last_nav_at = now;
-                gw.nav_state = nd.state;
-                gw.flying = nd.state & state::FLYING != 0;
                 gw.check_following()?;
-                gw.nav_times.push_back(now);
-                while gw
-                    .nav_times
-                    .front()
-                    .is_some_and(|t| now - *t > Duration::from_secs(1))
-                {
-                    gw.nav_times.pop_front();
-                }
                 // Bootstrap → ask for demo mode; an ACK → acknowledge it.
                 if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
                     gw.send(|seq| AtCommand::Config {
@@ -683,16 +684,7 @@ fn stop_flying(gw: &mut Gateway, nav: &WaitableUdp, on_stop: &str) -> Result<()>
             gw.commanded_land()?;
         }
         while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
-            if from != gw.nav_addr {
-                continue;
-            }
-            if let Ok(nd) = protocol::parse_navdata(&buf[..n])
-                && gw.last_nav_seq.is_none_or(|last| nd.seq > last)
-            {
-                gw.last_nav_seq = Some(nd.seq);
-                gw.nav_state = nd.state;
-                gw.flying = nd.state & state::FLYING != 0;
-            }
+            gw.take_navdata(&buf[..n], from);
         }
         if landing && !gw.flying {
             tracing::info!(

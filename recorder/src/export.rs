@@ -118,7 +118,8 @@ pub fn csv(run: &Path, dir: &Path, force: bool) -> Result<Vec<(PathBuf, u64)>> {
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
     let kinds: BTreeMap<String, Kind> = mcap_io::channels(drone_id).into_iter().collect();
-    let mut files: BTreeMap<String, (std::io::BufWriter<std::fs::File>, PathBuf, u64, Kind)> =
+    type Columns = Vec<(String, String, Cell)>;
+    let mut files: BTreeMap<String, (std::io::BufWriter<std::fs::File>, PathBuf, u64, Columns)> =
         BTreeMap::new();
     mcap_io::scan(run, |m: &RawMessage| {
         let Some(kind) = kinds.get(m.topic).copied() else {
@@ -130,16 +131,17 @@ pub fn csv(run: &Path, dir: &Path, force: bool) -> Result<Vec<(PathBuf, u64)>> {
                 std::fs::File::create(&path)
                     .with_context(|| format!("cannot create {}", path.display()))?,
             );
-            let header: Vec<String> = columns(kind).into_iter().map(|c| c.1).collect();
+            let cols = columns(kind);
+            let header: Vec<&str> = cols.iter().map(|c| c.1.as_str()).collect();
             writeln!(w, "{}", header.join(","))
                 .with_context(|| format!("cannot write {}", path.display()))?;
-            files.insert(m.topic.to_string(), (w, path, 0, kind));
+            files.insert(m.topic.to_string(), (w, path, 0, cols));
         }
-        let Some((w, path, rows, kind)) = files.get_mut(m.topic) else {
+        let Some((w, path, rows, cols)) = files.get_mut(m.topic) else {
             return Ok(());
         };
         let v: serde_json::Value = serde_json::from_slice(m.data).context("bad message")?;
-        let row: Vec<String> = columns(*kind)
+        let row: Vec<String> = cols
             .iter()
             .map(|(field, _, cell)| match field.as_str() {
                 "@log_time_s" => format!("{}", m.log_time.saturating_sub(t0) as f64 * 1e-9),

@@ -122,49 +122,43 @@ struct Stopped {
 }
 
 /// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
+/// The errno of an I/O error, also when it is wrapped: `io::Error::new(kind, inner)` keeps it
+/// only in the inner error, and the mcap crate's binrw error inside `io::Error::other` only in
+/// its text ("File too large (os error 27)").
+fn errno_of(io: &std::io::Error) -> Option<i32> {
+    use std::io::ErrorKind;
+    let direct = io.raw_os_error().or(match io.kind() {
+        ErrorKind::StorageFull => Some(libc::ENOSPC),
+        ErrorKind::QuotaExceeded => Some(libc::EDQUOT),
+        ErrorKind::FileTooLarge => Some(libc::EFBIG),
+        _ => None,
+    });
+    direct
+        .or_else(|| {
+            io.get_ref()
+                .and_then(|inner| inner.downcast_ref::<std::io::Error>())
+                .and_then(errno_of)
+        })
+        .or_else(|| {
+            let text = io.to_string();
+            let digits: String = text
+                .split("os error ")
+                .nth(1)?
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect();
+            digits.parse().ok()
+        })
+}
+
+/// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
 fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
     use althold_services::sample::recorder_fault;
-    // The I/O error anywhere in the chain (the mcap crate wraps it in more than one way).
-    let mut io: Option<&std::io::Error> = None;
-    let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(e);
-    while let Some(c) = cause {
-        if let Some(found) = c.downcast_ref::<std::io::Error>() {
-            io = Some(found);
-            break;
-        }
-        cause = c.source();
-    }
-    use std::io::ErrorKind;
-    // An io::Error may wrap another one (`io::Error::new(kind, inner)`), whose errno is then
-    // only in the inner one.
-    let mut errno = None;
-    let mut level = io;
-    while let Some(e) = level {
-        errno = e.raw_os_error().or(match e.kind() {
-            ErrorKind::StorageFull => Some(libc::ENOSPC),
-            ErrorKind::QuotaExceeded => Some(libc::EDQUOT),
-            ErrorKind::FileTooLarge => Some(libc::EFBIG),
-            _ => None,
-        });
-        if errno.is_some() {
-            break;
-        }
-        level = e
-            .get_ref()
-            .and_then(|inner| inner.downcast_ref::<std::io::Error>());
-    }
-    // The mcap crate also wraps it in a binrw error inside `io::Error::other`, which keeps the
-    // errno only in its text ("File too large (os error 27)").
-    if errno.is_none() {
-        let text = io.map_or_else(|| e.to_string(), |io| io.to_string());
-        errno = text.split("os error ").nth(1).and_then(|rest| {
-            rest.chars()
-                .take_while(char::is_ascii_digit)
-                .collect::<String>()
-                .parse()
-                .ok()
-        });
-    }
+    let io = match e {
+        mcap::McapError::Io(io) => Some(io),
+        _ => None,
+    };
+    let errno = io.and_then(errno_of);
     let (fault, what) = match errno {
         Some(libc::ENOSPC) => (recorder_fault::DISK_FULL, "disk full".to_string()),
         Some(libc::EDQUOT) => (recorder_fault::DISK_FULL, "disk quota exceeded".into()),
@@ -398,9 +392,6 @@ impl Recorder {
     fn finish(mut self) -> Result<u64> {
         self.write(true)?;
         let total = self.written.iter().sum();
-        if self.stopped.is_some() {
-            return Ok(total);
-        }
         let mut meta = BTreeMap::new();
         for (topic, n) in self.topics.iter().zip(&self.written) {
             meta.insert(format!("written:{topic}"), n.to_string());

@@ -437,7 +437,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     }
     // Nothing of the graph is alive and this launcher holds its lock: whatever an earlier run
     // left (iceoryx2's node counter, orphaned node files) goes now.
-    if let Err(e) = althold_services::node::remove_graph_resources(&graph) {
+    if let Err(e) = althold_services::node::remove_leftovers(&graph) {
         tracing::warn!("cleanup of graph {graph:?} before the start: {e:#}");
     }
 

@@ -116,14 +116,12 @@ impl SpecText {
             return None;
         }
         let mut t = SpecText::default();
-        t.bytes[..text.len()].copy_from_slice(text.as_bytes());
-        t.len = text.len() as u32;
+        t.len = write_cut(&mut t.bytes, text);
         Some(t)
     }
 
     pub fn as_str(&self) -> &str {
-        let len = (self.len as usize).min(SPEC_LEN);
-        core::str::from_utf8(&self.bytes[..len]).unwrap_or("<invalid text>")
+        read_text(&self.bytes, self.len)
     }
 }
 

@@ -143,12 +143,21 @@ pub fn remove_graph_resources(graph: &str) -> Result<bool> {
     if cleanup.alive > 0 {
         return Ok(false);
     }
+    remove_leftovers(graph)?;
+    Ok(true)
+}
+
+/// The part of [`remove_graph_resources`] after the dead nodes: iceoryx2's node counter and
+/// orphaned node files. Only for a caller that has just seen no node of the graph alive (with
+/// [`cleanup_dead_nodes`]) and keeps others from starting one (the launcher, holding the
+/// [`GraphLock`]).
+pub fn remove_leftovers(graph: &str) -> Result<()> {
     let config = iceoryx_config(graph)?;
     remove_orphan_node_files(&config);
-    // SAFETY: no process of this graph's iceoryx2 domain is alive (checked just above).
+    // SAFETY: no process of this graph's iceoryx2 domain is alive (the caller checked).
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
-        .map_err(|e| anyhow!("cannot remove the node counter of graph {graph:?}: {e:?}"))?;
-    Ok(true)
+        .map(|_existed| ())
+        .map_err(|e| anyhow!("cannot remove the node counter of graph {graph:?}: {e:?}"))
 }
 
 /// Removes node files of this graph's prefix that belong to no node iceoryx2 can list: a process
