@@ -8,6 +8,9 @@
 //! - [`bank`]: all of them observing every sample, so any can take over bumplessly.
 //!
 //! Every controller implements [`Controller`]; the controller process hosts a [`bank::Bank`].
+//!
+//! **Never**: I/O, clocks, allocation per step, or a dependency on iceoryx2 or the contract crate
+//! (the contract depends on this crate for [`Kind`], not the other way round).
 
 pub mod bank;
 pub mod gmvss;
@@ -39,16 +42,36 @@ pub struct ControlOutput {
     pub du: f64,
 }
 
-/// The controllers a host can run.
+/// The controllers a host can run: the one table of their wire ids (`Command::controller`,
+/// `ControlEvent::controller`) and names (config, CLI, reports).
+#[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
-    P,
-    Gmvss,
-    OpenLoop,
+    /// The Development-Kit baseline.
+    P = 1,
+    /// GMVSS (the paper's controller).
+    Gmvss = 2,
+    /// A scripted thrust step.
+    OpenLoop = 3,
 }
 
 impl Kind {
-    pub fn name(self) -> &'static str {
+    /// Every kind, in the order help texts list them.
+    pub const ALL: [Kind; 3] = [Kind::Gmvss, Kind::P, Kind::OpenLoop];
+
+    /// Their names, in [`Kind::ALL`] order.
+    pub const NAMES: [&'static str; 3] = {
+        let mut names = [""; 3];
+        let mut i = 0;
+        while i < Self::ALL.len() {
+            names[i] = Self::ALL[i].name();
+            i += 1;
+        }
+        names
+    };
+
+    /// Its name (`p`, `gmvss`, `openloop`).
+    pub const fn name(self) -> &'static str {
         match self {
             Kind::P => "p",
             Kind::Gmvss => "gmvss",
@@ -56,13 +79,19 @@ impl Kind {
         }
     }
 
+    /// The kind called `s`.
     pub fn parse(s: &str) -> Option<Kind> {
-        match s {
-            "p" => Some(Kind::P),
-            "gmvss" => Some(Kind::Gmvss),
-            "openloop" => Some(Kind::OpenLoop),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|k| k.name() == s)
+    }
+
+    /// The kind with wire id `id`.
+    pub fn from_u32(id: u32) -> Option<Kind> {
+        Self::ALL.into_iter().find(|k| *k as u32 == id)
+    }
+
+    /// The name of wire id `id`, `unknown` for none.
+    pub fn name_of(id: u32) -> &'static str {
+        Self::from_u32(id).map_or("unknown", Kind::name)
     }
 }
 

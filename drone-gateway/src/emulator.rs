@@ -15,8 +15,8 @@
 //! after 4 s. TCP connections to the video port are accepted and kept open (no video is sent).
 
 use crate::protocol::{self, AtCommand, Demo, Navdata, state};
+use althold_contract::config::{ModelConfig, PlantConfig};
 use althold_plant_sim::Plant;
-use althold_services::config::{ModelConfig, PlantConfig};
 use anyhow::{Context, Result};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::time::{Duration, Instant};

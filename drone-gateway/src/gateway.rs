@@ -10,15 +10,15 @@
 //! one, so a lost navdata packet is a gap the controller sees.
 
 use crate::protocol::{self, AtCommand, state};
-use althold_services::clock::{DeadlineTimer, monotonic_ns};
-use althold_services::control::{self, Answer, DroneResponse, DroneServer, drone_op};
-use althold_services::names;
-use althold_services::ports::{self, Delivery};
-use althold_services::runtime::{
+use althold_contract::clock::{DeadlineTimer, monotonic_ns};
+use althold_contract::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
+use althold_contract::graph;
+use althold_contract::ports::{self, Delivery};
+use althold_contract::runtime::{
     HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
 };
-use althold_services::sample::{
-    Command, Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
+use althold_contract::sample::{
+    Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
@@ -85,8 +85,8 @@ const STOP_LAND_TIMEOUT: Duration = Duration::from_secs(6);
 
 /// A takeoff or land request waiting for the navdata to show its effect.
 struct PendingRef {
-    request: control::Pending<althold_services::control::DroneRequest, DroneResponse>,
-    op: u32,
+    request: control::Pending<althold_contract::control::DroneRequest, DroneResponse>,
+    op: DroneOp,
     sent: Instant,
     resent: bool,
     /// The newest navdata seq when it was sent: only later packets (two on, so that one
@@ -114,7 +114,7 @@ struct Gateway {
     failsafe: u32,
     hold: Duration,
     land_after: Duration,
-    events: althold_services::ports::Tx<SupervisionEvent>,
+    events: althold_contract::ports::Tx<SupervisionEvent>,
     drone_id: u32,
     /// Navdata in a row showing the com-watchdog bit while the gateway was sending.
     watchdog_packets: u32,
@@ -185,23 +185,23 @@ impl Gateway {
                 .is_some_and(|s| s > p.nav_seq_at_send.saturating_add(1));
         let done = fresh
             && match p.op {
-                drone_op::TAKEOFF => flying,
+                DroneOp::Takeoff => flying,
                 _ => !flying,
             };
         let (op, sent, resent) = (p.op, p.sent, p.resent);
-        let verb = if op == drone_op::TAKEOFF {
+        let verb = if op == DroneOp::Takeoff {
             "take off"
         } else {
             "land"
         };
         if done {
             let p = self.pending.take().expect("checked above");
-            if op == drone_op::TAKEOFF {
+            if op == DroneOp::Takeoff {
                 // In the air again: the failsafe arms on the first command of this flight.
                 self.grounded_on_request = false;
                 self.last_cmd_at = None;
             }
-            let msg = if op == drone_op::TAKEOFF {
+            let msg = if op == DroneOp::Takeoff {
                 "took off: the drone reports flying"
             } else {
                 "landed: the drone reports it is on the ground"
@@ -230,8 +230,8 @@ impl Gateway {
         Ok(())
     }
 
-    fn send_ref(&mut self, op: u32) -> Result<()> {
-        let input = if op == drone_op::TAKEOFF {
+    fn send_ref(&mut self, op: DroneOp) -> Result<()> {
+        let input = if op == DroneOp::Takeoff {
             protocol::REF_TAKEOFF
         } else {
             protocol::REF_LAND
@@ -253,7 +253,7 @@ impl Gateway {
         self.ground_commanded();
         self.last_gaz = 0.0;
         self.event(supervision_kind::COMMANDED_LAND)?;
-        self.send_ref(drone_op::LAND)
+        self.send_ref(DroneOp::Land)
     }
 
     fn send(&mut self, cmd: impl FnOnce(u32) -> AtCommand) -> Result<()> {
@@ -324,7 +324,7 @@ impl Gateway {
             self.event(next)?;
             self.last_gaz = 0.0;
             if next == supervision_kind::FAILSAFE_LAND {
-                self.send_ref(drone_op::LAND)?;
+                self.send_ref(DroneOp::Land)?;
             }
         }
         Ok(())
@@ -403,11 +403,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let at = UdpSocket::bind(local).context("cannot open the AT socket")?;
     let nav = WaitableUdp::new(UdpSocket::bind(local).context("cannot open the navdata socket")?)?;
 
-    let node = althold_services::node::create(&cfg.graph.name, Role::Gateway, id)?;
-    let meas_tx = ports::open::<Measurement>(&node, &names::drone_measurement(id))?
+    let node = althold_contract::node::create(&cfg.graph.name, Role::Gateway, id)?;
+    let meas_tx = ports::open(&node, graph::DRONE_MEASUREMENT, id)?
         .publisher(Role::Gateway, Delivery::NeverBlock)?;
-    let cmd_rx = ports::open::<Command>(&node, &names::drone_command(id))?.subscriber()?;
-    let server = DroneServer::new(&node, &names::drone_control(id))?;
+    let cmd_rx = ports::open(&node, graph::DRONE_COMMAND, id)?.subscriber()?;
+    let server = DroneServer::new(&node, graph::DRONE_CONTROL, id)?;
     let heartbeat = Heartbeat::new(&node, Role::Gateway, id)?;
     heartbeat.publish(life::STARTING, 0, 0)?;
     if !wait_for_roles(
@@ -442,7 +442,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             cfg.supervision.failsafe_hold_samples as f64 * cfg.model.ts_s,
         ),
         land_after: Duration::from_secs_f64(cfg.supervision.failsafe_land_after_s),
-        events: ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
+        events: ports::open(&node, graph::SUPERVISION, 0)?
             .publisher(Role::Gateway, Delivery::NeverBlock)?,
         drone_id: id,
         watchdog_packets: 0,
@@ -548,17 +548,18 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         if attachment.has_event_from(&g_ctl) {
             let mut err = None;
             server.drain(|request| {
-                let op = request.payload().op;
+                let raw_op = request.payload().op;
+                let op = DroneOp::from_u32(raw_op);
                 let busy = gw.pending.is_some();
                 let r = match op {
-                    drone_op::SHOW => Ok("drone link state"),
-                    drone_op::TAKEOFF | drone_op::LAND if busy => Ok("busy"),
-                    drone_op::TAKEOFF => gw
+                    Some(DroneOp::Show) => Ok("drone link state"),
+                    Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
+                    Some(DroneOp::Takeoff) => gw
                         .event(supervision_kind::COMMANDED_TAKEOFF)
-                        .and_then(|()| gw.send_ref(op))
+                        .and_then(|()| gw.send_ref(DroneOp::Takeoff))
                         .map(|()| "pending"),
-                    drone_op::LAND => gw.commanded_land().map(|()| "pending"),
-                    drone_op::EMERGENCY => gw
+                    Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
+                    Some(DroneOp::Emergency) => gw
                         .event(supervision_kind::COMMANDED_EMERGENCY)
                         .and_then(|()| {
                             // Motors cut on request: no failsafe to run for a drone that fell.
@@ -573,7 +574,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 };
                 match r {
                     // Answered once the navdata shows the drone took off or landed.
-                    Ok("pending") => {
+                    Ok("pending") if let Some(op) = op => {
                         gw.pending = Some(PendingRef {
                             request,
                             op,
@@ -590,7 +591,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                     Ok("") => control::answer(
                         request,
                         gw.state()
-                            .with_message(false, &format!("unknown drone request op {op}")),
+                            .with_message(false, &format!("unknown drone request op {raw_op}")),
                     ),
                     Ok(msg) => control::answer(request, gw.state().with_message(true, msg)),
                     Err(e) => {
@@ -695,7 +696,7 @@ fn stop_flying(gw: &mut Gateway, nav: &WaitableUdp, on_stop: &str) -> Result<()>
         }
         if gw.last_at.elapsed() >= KEEPALIVE {
             if landing {
-                gw.send_ref(drone_op::LAND)?;
+                gw.send_ref(DroneOp::Land)?;
             } else {
                 hover(gw)?;
             }

@@ -4,11 +4,14 @@
 //! - [`Plant`]: the pure model (no I/O), stepped once per sample period.
 //! - [`node`]: the plant process: publishes y(k) at Ts on absolute deadlines (real time) or
 //!   as fast as the graph acknowledges each tick (lockstep), and applies the commands it receives.
+//!
+//! **Never**: I/O or clocks in [`Plant`] (the same model runs in `althold::sim`); a command older
+//! than one already applied.
 
 pub mod node;
 
-use althold_services::config::{ModelConfig, PlantConfig};
-use althold_services::sample::Measurement;
+use althold_contract::config::{ModelConfig, PlantConfig};
+use althold_contract::sample::Measurement;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -70,7 +73,7 @@ impl Plant {
             w: vec![0.0; m],
             rng: ChaCha8Rng::seed_from_u64(seed),
             u_held: 0.0,
-            held_seq: althold_services::sample::NO_COMMAND,
+            held_seq: althold_contract::sample::NO_COMMAND,
         })
     }
 

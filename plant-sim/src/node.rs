@@ -7,16 +7,16 @@
 //! which says every consequence of y(k) due at t(k) has been delivered, then takes the next step.
 
 use crate::{CommandHold, Failsafe, FailsafeMode, Plant};
-use althold_services::clock::{DeadlineTimer, monotonic_ns};
-use althold_services::names;
-use althold_services::ports::{self, Delivery, Rx};
-use althold_services::runtime::{
+use althold_contract::clock::{DeadlineTimer, monotonic_ns};
+use althold_contract::graph;
+use althold_contract::ports::{self, Delivery, Rx};
+use althold_contract::runtime::{
     HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
 };
-use althold_services::sample::{
-    Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
+use althold_contract::sample::{
+    Command, Role, SupervisionEvent, command_flags, state, supervision_kind,
 };
-use althold_services::stats::{LatencyHistogram, LoopStats};
+use althold_contract::stats::{LatencyHistogram, LoopStats};
 use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
@@ -72,12 +72,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let mut plant = Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?;
-    let node = althold_services::node::create(&cfg.graph.name, Role::Plant, id)?;
+    let node = althold_contract::node::create(&cfg.graph.name, Role::Plant, id)?;
     let delivery = Delivery::for_mode(args.lockstep);
-    let meas_tx = ports::open::<Measurement>(&node, &names::drone_measurement(id))?
-        .publisher(Role::Plant, delivery)?;
-    let cmd_rx = ports::open::<Command>(&node, &names::drone_command(id))?.subscriber()?;
-    let step_rx = ports::open::<StepDone>(&node, &names::sim_step(id))?.subscriber()?;
+    let meas_tx =
+        ports::open(&node, graph::DRONE_MEASUREMENT, id)?.publisher(Role::Plant, delivery)?;
+    let cmd_rx = ports::open(&node, graph::DRONE_COMMAND, id)?.subscriber()?;
+    let step_rx = ports::open(&node, graph::SIM_STEP, id)?.subscriber()?;
     let heartbeat = Heartbeat::new(&node, Role::Plant, id)?;
     heartbeat.publish(state::STARTING, 0, 0)?;
 
@@ -96,8 +96,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         sv.failsafe_land_after_s,
         cfg.model.ts_s,
     );
-    let events_tx = ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
-        .publisher(Role::Plant, delivery)?;
+    let events_tx = ports::open(&node, graph::SUPERVISION, 0)?.publisher(Role::Plant, delivery)?;
     let mut applied_before = 0;
     // Before each step: has a command arrived since the last one? The failsafe acts on the answer.
     let mut check_failsafe =

@@ -20,13 +20,13 @@ enum Cell {
 }
 
 fn role_name(v: u32) -> &'static str {
-    althold_services::sample::Role::from_u32(v).map_or("unknown", |r| r.name())
+    althold_contract::sample::Role::from_u32(v).map_or("unknown", |r| r.name())
 }
 
 /// The columns of a channel: (JSON field, CSV column, how the value is written). The first two
 /// are the log time: seconds since the run's first message, and the graph clock in ns.
 fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
-    use althold_services::sample::{event_kind, supervision_kind};
+    use althold_contract::sample::{event_kind, supervision_kind};
     let mut cols = vec![
         (
             "@log_time_s".to_string(),
@@ -39,7 +39,8 @@ fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
             Cell::Plain,
         ),
     ];
-    for (field, _, _) in kind.fields_pub() {
+    for (field, _, _) in kind.fields() {
+        let field = &field;
         // Padding carries nothing.
         if field.starts_with('_') {
             continue;
@@ -65,14 +66,14 @@ fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
 }
 
 fn csv_field(v: &serde_json::Value, cell: Cell) -> String {
-    use althold_services::sample::controller_id;
+    use althold_contract::sample::ControllerKind;
     match v {
         serde_json::Value::Null => String::new(), // NaN / unknown
         // u64::MAX is the "none" sentinel (e.g. no command applied yet).
         serde_json::Value::Number(n) if n.as_u64() == Some(u64::MAX) => String::new(),
         serde_json::Value::Number(n) => match (cell, n.as_u64()) {
             (Cell::Seconds, _) => format!("{}", n.as_f64().unwrap_or(f64::NAN) * 1e-9),
-            (Cell::Controller, Some(id)) => controller_id::name(id as u32).to_string(),
+            (Cell::Controller, Some(id)) => ControllerKind::name_of(id as u32).to_string(),
             (Cell::Named(name), Some(id)) => name(id as u32).to_string(),
             _ => n.to_string(),
         },

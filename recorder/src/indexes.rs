@@ -5,7 +5,7 @@
 //! with `seq = k`. Δu(k) is taken from the thrust the plant *applied* for command k (the plant
 //! echoes it in every measurement), so a command lost on the way counts as a held thrust.
 
-use althold_services::sample::{Command, ControlEvent, Measurement, controller_id};
+use althold_contract::sample::{Command, ControlEvent, ControllerKind, Measurement};
 use serde::Serialize;
 use std::collections::HashMap;
 
@@ -57,7 +57,7 @@ pub fn segments(
     let mut applied: HashMap<u64, f64> = HashMap::new();
     for m in measurements {
         y[m.seq as usize] = m.y_m;
-        if m.applied_cmd_seq != althold_services::sample::NO_COMMAND {
+        if m.applied_cmd_seq != althold_contract::sample::NO_COMMAND {
             applied.insert(m.applied_cmd_seq, m.applied_u);
         }
     }
@@ -161,7 +161,7 @@ impl Segment {
 
     fn finish(self) -> SegmentIndexes {
         SegmentIndexes {
-            controller: controller_id::name(self.controller).to_string(),
+            controller: ControllerKind::name_of(self.controller).to_string(),
             ny: self.ny,
             lambda: self.lambda,
             from_k: self.from_k,
@@ -204,9 +204,9 @@ mod tests {
                 seq: k,
                 y_r_m: 1.0,
                 controller: if k < 20 {
-                    controller_id::GMVSS
+                    ControllerKind::Gmvss as u32
                 } else {
-                    controller_id::P
+                    ControllerKind::P as u32
                 },
                 ..Default::default()
             })

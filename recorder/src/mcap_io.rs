@@ -8,9 +8,9 @@
 //! Metadata records: `althold` (mode, seed, versions, the effective config as TOML) at the start and
 //! `recorder` (per-channel counts) at the end.
 
-use althold_services::config::GraphConfig;
-use althold_services::names;
-use althold_services::sample::{
+use althold_contract::config::GraphConfig;
+use althold_contract::graph;
+use althold_contract::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, SupervisionEvent,
 };
 use anyhow::{Context, Result, anyhow, bail};
@@ -49,137 +49,61 @@ impl Kind {
         }
     }
 
-    /// (field, JSON type, description) of the payload.
-    fn fields(self) -> &'static [(&'static str, &'static str, &'static str)] {
+    /// The payload type it carries.
+    pub fn layout(self) -> &'static graph::Layout {
+        use graph::Wire;
         match self {
-            Kind::Measurement => &[
-                ("seq", "integer", "sample index k"),
-                ("time_ns", "integer", "graph time y(k) was sampled [ns]"),
-                ("y_m", "number", "measured altitude y(k) [m]"),
-                (
-                    "y_true_m",
-                    "number",
-                    "true altitude [m] (null when unknown)",
-                ),
-                (
-                    "applied_u",
-                    "number",
-                    "thrust that drove x(k), after saturation",
-                ),
-                ("applied_cmd_seq", "integer", "seq of the command applied"),
-                ("drone_id", "integer", "drone id"),
-                ("flags", "integer", "flags"),
-            ],
-            Kind::Command => &[
-                ("seq", "integer", "k of the measurement answered"),
-                (
-                    "meas_time_ns",
-                    "integer",
-                    "origin time of that measurement [ns]",
-                ),
-                ("u", "number", "thrust u(k) in [-1, 1]"),
-                ("du", "number", "increment du(k)"),
-                ("y_r_m", "number", "reference y_r(k) [m]"),
-                ("controller", "integer", "1 = p, 2 = gmvss, 3 = openloop"),
-                ("drone_id", "integer", "drone id"),
-                (
-                    "flags",
-                    "integer",
-                    "1 = noop (answer to a stale measurement)",
-                ),
-                ("_reserved", "integer", "reserved"),
-            ],
-            Kind::Reference => &[
-                ("seq", "integer", "reference update number"),
-                ("y_r_m", "number", "reference [m]"),
-                ("drone_id", "integer", "drone id"),
-                ("_reserved", "integer", "reserved"),
-            ],
-            Kind::Event => &[
-                ("k", "integer", "first sample the change applies to"),
-                ("kind", "integer", "1 switch, 2 retune, 3 reference"),
-                (
-                    "controller",
-                    "integer",
-                    "active controller after the change",
-                ),
-                ("previous", "integer", "active controller before the change"),
-                ("drone_id", "integer", "drone id"),
-                ("ny", "integer", "GMVSS Ny after the change"),
-                ("lambda", "number", "GMVSS lambda after the change"),
-                ("y_r_m", "number", "reference after the change [m]"),
-            ],
-            Kind::LinkEvent => &[
-                (
-                    "time_ns",
-                    "integer",
-                    "graph time from which the spec applies [ns]",
-                ),
-                ("direction", "string", "uplink or downlink"),
-                ("drone_id", "integer", "drone id"),
-                ("spec", "string", "impairment in netem words"),
-            ],
-            Kind::Supervision => &[
-                ("time_ns", "integer", "when it happened [ns]"),
-                ("k", "integer", "plant sample (failsafe) or 0"),
-                (
-                    "kind",
-                    "integer",
-                    "1-4 failsafe hold/hover/land/resume, 10 died, 11 restarted, 12 hung, 13 gave up",
-                ),
-                (
-                    "role",
-                    "integer",
-                    "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway",
-                ),
-                ("pid", "integer", "its pid (0 in lockstep)"),
-                ("count", "integer", "restarts so far"),
-                ("code", "integer", "exit status, or -signal"),
-                ("drone_id", "integer", "drone id"),
-            ],
-            Kind::StepDone => &[
-                ("tick", "integer", "lockstep tick acknowledged"),
-                ("time_ns", "integer", "graph time of the tick [ns]"),
-            ],
-            Kind::Status => &[
-                ("wall_ns", "integer", "monotonic clock [ns]"),
-                ("processed", "integer", "samples handled"),
-                ("rejected", "integer", "samples rejected"),
-                ("pid", "integer", "process id"),
-                (
-                    "role",
-                    "integer",
-                    "1 plant, 2 link, 3 controller, 4 recorder",
-                ),
-                (
-                    "state",
-                    "integer",
-                    "0 starting, 1 ready, 2 running, 3 finished, 4 stopping",
-                ),
-                ("drone_id", "integer", "drone id"),
-                (
-                    "fault",
-                    "integer",
-                    "recorder: 0 none, 1 disk full, 2 file size limit, 3 write error (recording stopped)",
-                ),
-                (
-                    "detail",
-                    "integer",
-                    "plant (real time): loop round trip p99 so far [us]",
-                ),
-            ],
+            Kind::Measurement => &Measurement::LAYOUT,
+            Kind::Command => &Command::LAYOUT,
+            Kind::Reference => &Reference::LAYOUT,
+            Kind::Event => &ControlEvent::LAYOUT,
+            Kind::LinkEvent => &LinkEvent::LAYOUT,
+            Kind::Supervision => &SupervisionEvent::LAYOUT,
+            Kind::StepDone => &althold_contract::sample::StepDone::LAYOUT,
+            Kind::Status => &Status::LAYOUT,
         }
     }
 
-    /// (field, JSON type, description) of the payload, for other modules.
-    pub fn fields_pub(self) -> &'static [(&'static str, &'static str, &'static str)] {
-        self.fields()
+    /// The kind of a service of the graph table.
+    pub fn of(spec: &graph::ServiceSpec) -> Option<Kind> {
+        let name = spec.payload()?.type_name;
+        Self::ALL.into_iter().find(|k| k.layout().type_name == name)
+    }
+
+    const ALL: [Kind; 8] = [
+        Kind::Measurement,
+        Kind::Command,
+        Kind::Reference,
+        Kind::Event,
+        Kind::LinkEvent,
+        Kind::Supervision,
+        Kind::StepDone,
+        Kind::Status,
+    ];
+
+    /// (field, JSON type, description) of the payload, as the recorded JSON has them.
+    pub fn fields(self) -> Vec<(&'static str, &'static str, &'static str)> {
+        self.layout()
+            .fields
+            .iter()
+            .map(|f| {
+                let ty = match f.ty {
+                    // LinkEvent's direction is written by name.
+                    _ if self == Kind::LinkEvent && f.name == "direction" => "string",
+                    graph::FieldType::Prim(graph::Prim::F64) => "number",
+                    graph::FieldType::Prim(_) => "integer",
+                    graph::FieldType::Array(..) | graph::FieldType::Struct(_) => "string",
+                };
+                (f.name, ty, f.doc)
+            })
+            .collect()
     }
 
     /// The JSON Schema of a recorded message of this kind.
     pub fn json_schema(self) -> String {
         let mut props = serde_json::Map::new();
         for (name, ty, desc) in self.fields() {
+            let (name, ty, desc) = (&name, &ty, &desc);
             let ty = if matches!(*name, "y_true_m" | "y_m" | "applied_u") {
                 serde_json::json!(["number", "null"])
             } else {
@@ -214,29 +138,18 @@ impl Kind {
     }
 }
 
-/// The channels of drone `id`, in the fixed order the recorder writes them.
-pub fn channels(id: u32) -> Vec<(String, Kind)> {
-    vec![
-        (names::drone_measurement(id), Kind::Measurement),
-        (names::gnc_measurement(id), Kind::Measurement),
-        (names::gnc_command(id), Kind::Command),
-        (names::drone_command(id), Kind::Command),
-        (names::gnc_reference(id), Kind::Reference),
-        (names::gnc_event(id), Kind::Event),
-        (names::link_event(id), Kind::LinkEvent),
-        (names::SUPERVISION.to_string(), Kind::Supervision),
-        (names::sim_step(id), Kind::StepDone),
-        (names::STATUS.to_string(), Kind::Status),
-    ]
+/// The channels of a recording of drones `first .. first + drones`, in the order the recorder
+/// writes them ([`graph::recorded_services`]).
+pub fn channels_of(first: u32, drones: u32) -> Vec<(String, Kind)> {
+    graph::recorded_services(first, drones)
+        .into_iter()
+        .filter_map(|(name, spec)| Some((name, Kind::of(spec)?)))
+        .collect()
 }
 
-/// The channels of every drone after the first in a multi-drone recording (`up --drones N`), in
-/// the recorder's per-drone slot order: [`channels`] without the graph-wide two.
-pub fn drone_channels(id: u32) -> Vec<(String, Kind)> {
-    channels(id)
-        .into_iter()
-        .filter(|(t, _)| t != names::SUPERVISION && t != names::STATUS)
-        .collect()
+/// The channels of a single-drone recording of drone `id`.
+pub fn channels(id: u32) -> Vec<(String, Kind)> {
+    channels_of(id, 1)
 }
 
 #[derive(Serialize)]

@@ -10,11 +10,11 @@
 //! Loss: publishers block in lockstep rather than drop, and in real time the subscriber buffer holds
 //! minutes of samples. Samples still queued when a publisher exits are drained before the file closes.
 
-use crate::mcap_io::{self, Kind, channels};
-use althold_services::names;
-use althold_services::ports::{self, Rx};
-use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
-use althold_services::sample::{
+use crate::mcap_io::{self, Kind};
+use althold_contract::graph;
+use althold_contract::ports::{self, Rx};
+use althold_contract::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
+use althold_contract::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
     SupervisionEvent, state,
 };
@@ -33,57 +33,73 @@ struct Pending {
     data: Vec<u8>,
 }
 
-/// The services of one drone, in the per-drone slot order of [`mcap_io::drone_channels`].
-struct DroneSubs {
-    drone_meas: Rx<Measurement>,
-    gnc_meas: Rx<Measurement>,
-    gnc_cmd: Rx<Command>,
-    drone_cmd: Rx<Command>,
-    reference: Rx<Reference>,
-    event: Rx<ControlEvent>,
-    link_event: Rx<LinkEvent>,
-    step: Rx<StepDone>,
+/// One recorded channel's subscription, typed by what it carries.
+enum Sub {
+    Measurement(Rx<Measurement>),
+    Command(Rx<Command>),
+    Reference(Rx<Reference>),
+    Event(Rx<ControlEvent>),
+    LinkEvent(Rx<LinkEvent>),
+    Supervision(Rx<SupervisionEvent>),
+    StepDone(Rx<StepDone>),
+    Status(Rx<Status>),
 }
 
-impl DroneSubs {
-    fn open(node: &Node<ipc::Service>, id: u32, polled: bool) -> Result<Self> {
-        Ok(Self {
-            drone_meas: subscribe(node, &names::drone_measurement(id), polled)?,
-            gnc_meas: subscribe(node, &names::gnc_measurement(id), polled)?,
-            gnc_cmd: subscribe(node, &names::gnc_command(id), polled)?,
-            drone_cmd: subscribe(node, &names::drone_command(id), polled)?,
-            reference: subscribe(node, &names::gnc_reference(id), polled)?,
-            event: subscribe(node, &names::gnc_event(id), polled)?,
-            link_event: subscribe(node, &names::link_event(id), polled)?,
-            step: subscribe(node, &names::sim_step(id), polled)?,
+impl Sub {
+    /// Subscribes to the recorded service `name` of the graph table. The graph-wide status
+    /// service is read through `status_node` ([`althold_contract::node::create_status_reader`]).
+    fn open(
+        node: &Node<ipc::Service>,
+        status_node: &Node<ipc::Service>,
+        name: &str,
+        spec: &graph::ServiceSpec,
+        polled: bool,
+    ) -> Result<Self> {
+        fn rx<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
+            node: &Node<ipc::Service>,
+            name: &str,
+            spec: &graph::ServiceSpec,
+            polled: bool,
+        ) -> Result<Rx<T>> {
+            let channel = ports::open_named::<T>(node, name, spec.qos)?;
+            if polled {
+                channel.subscriber_polled()
+            } else {
+                channel.subscriber()
+            }
+        }
+        let kind = Kind::of(spec).ok_or_else(|| anyhow!("{name}: not a recordable payload"))?;
+        Ok(match kind {
+            Kind::Measurement => Sub::Measurement(rx(node, name, spec, polled)?),
+            Kind::Command => Sub::Command(rx(node, name, spec, polled)?),
+            Kind::Reference => Sub::Reference(rx(node, name, spec, polled)?),
+            Kind::Event => Sub::Event(rx(node, name, spec, polled)?),
+            Kind::LinkEvent => Sub::LinkEvent(rx(node, name, spec, polled)?),
+            Kind::Supervision => Sub::Supervision(rx(node, name, spec, polled)?),
+            Kind::StepDone => Sub::StepDone(rx(node, name, spec, polled)?),
+            Kind::Status => Sub::Status(rx(status_node, name, spec, polled)?),
         })
     }
 
-    fn listeners(&self) -> [Result<&iceoryx2::port::listener::Listener<ipc::Service>>; 8] {
-        [
-            self.drone_meas.listener(),
-            self.gnc_meas.listener(),
-            self.gnc_cmd.listener(),
-            self.drone_cmd.listener(),
-            self.reference.listener(),
-            self.event.listener(),
-            self.link_event.listener(),
-            self.step.listener(),
-        ]
+    fn listener(&self) -> Result<&iceoryx2::port::listener::Listener<ipc::Service>> {
+        match self {
+            Sub::Measurement(r) => r.listener(),
+            Sub::Command(r) => r.listener(),
+            Sub::Reference(r) => r.listener(),
+            Sub::Event(r) => r.listener(),
+            Sub::LinkEvent(r) => r.listener(),
+            Sub::Supervision(r) => r.listener(),
+            Sub::StepDone(r) => r.listener(),
+            Sub::Status(r) => r.listener(),
+        }
     }
 }
 
-fn subscribe<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
-    node: &Node<ipc::Service>,
-    name: &str,
-    polled: bool,
-) -> Result<Rx<T>> {
-    let channel = ports::open::<T>(node, name)?;
-    if polled {
-        channel.subscriber_polled()
-    } else {
-        channel.subscriber()
-    }
+/// A recorded channel: its subscription, and whether it is a drone side's measurements (which
+/// move the lockstep watermark).
+struct Subscription {
+    sub: Sub,
+    drone_side: bool,
 }
 
 /// Real time: how often the recorder reads its queues. It polls rather than being woken by every
@@ -94,25 +110,6 @@ const POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(20);
 /// Real time: message buffers allocated up front.
 const SPARE_BUFFERS: usize = 1024;
 const MESSAGE_CAPACITY: usize = 1024;
-
-struct Subscriptions {
-    drones: Vec<DroneSubs>,
-    supervision: Rx<SupervisionEvent>,
-    status: Rx<Status>,
-}
-
-/// Channel index of slot `slot` (0..8, [`mcap_io::drone_channels`] order) of the `j`-th drone: the
-/// first drone keeps the single-drone layout of [`mcap_io::channels`], the others follow it.
-fn channel_of(j: usize, slot: usize) -> usize {
-    const FIRST: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 8];
-    if j == 0 {
-        FIRST[slot]
-    } else {
-        10 + (j - 1) * 8 + slot
-    }
-}
-const SUPERVISION_CHANNEL: usize = 7;
-const STATUS_CHANNEL: usize = 9;
 
 /// Why recording stopped while the graph went on flying.
 #[derive(Debug, Clone)]
@@ -153,21 +150,21 @@ fn errno_of(io: &std::io::Error) -> Option<i32> {
 
 /// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
 fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
-    use althold_services::sample::recorder_fault;
+    use althold_contract::sample::RecorderFault;
     let io = match e {
         mcap::McapError::Io(io) => Some(io),
         _ => None,
     };
     let errno = io.and_then(errno_of);
     let (fault, what) = match errno {
-        Some(libc::ENOSPC) => (recorder_fault::DISK_FULL, "disk full".to_string()),
-        Some(libc::EDQUOT) => (recorder_fault::DISK_FULL, "disk quota exceeded".into()),
+        Some(libc::ENOSPC) => (RecorderFault::DiskFull as u32, "disk full".to_string()),
+        Some(libc::EDQUOT) => (RecorderFault::DiskFull as u32, "disk quota exceeded".into()),
         Some(libc::EFBIG) => (
-            recorder_fault::FILE_TOO_LARGE,
+            RecorderFault::FileTooLarge as u32,
             "file size limit reached (RLIMIT_FSIZE or the file system's limit)".into(),
         ),
         _ => (
-            recorder_fault::WRITE_ERROR,
+            RecorderFault::WriteError as u32,
             format!(
                 "write error: {}",
                 io.map_or_else(|| e.to_string(), |io| io.to_string())
@@ -231,63 +228,37 @@ impl Recorder {
         });
     }
 
-    /// Moves every queued sample into `pending`, channel by channel in the fixed order; the plant's
-    /// measurements first, so the watermark never runs ahead of what the other queues hold.
-    fn drain(&mut self, s: &Subscriptions) -> Result<()> {
-        for i in 0..s.drones.len() * 8 + 2 {
-            self.drain_one(s, i)?;
+    /// Moves every queued sample into `pending`, channel by channel in the fixed order; each
+    /// drone's measurements come first of its channels, so the watermark never runs ahead of
+    /// what the other queues hold.
+    fn drain(&mut self, subs: &[Subscription]) -> Result<()> {
+        for (ch, s) in subs.iter().enumerate() {
+            self.drain_one(ch, s)?;
         }
         Ok(())
     }
 
-    /// Drains subscription `i`: slot `i % 8` of drone `i / 8`, then supervision, then status.
-    fn drain_one(&mut self, s: &Subscriptions, i: usize) -> Result<()> {
-        let n = s.drones.len() * 8;
-        if i < n {
-            let (j, slot) = (i / 8, i % 8);
-            let d = &s.drones[j];
-            let ch = channel_of(j, slot);
-            match slot {
-                0 => {
-                    let mut newest = self.watermark;
-                    d.drone_meas.drain(|st, m| {
-                        newest = newest.max(st.sent_ns);
-                        self.push(ch, &st, m.time_ns, &m);
-                    })?;
+    /// Drains channel `ch`. Its publish time is the sample's origin time where it has one.
+    fn drain_one(&mut self, ch: usize, s: &Subscription) -> Result<usize> {
+        match &s.sub {
+            Sub::Measurement(rx) => {
+                let mut newest = self.watermark;
+                let n = rx.drain(|st, m| {
+                    newest = newest.max(st.sent_ns);
+                    self.push(ch, &st, m.time_ns, &m);
+                })?;
+                if s.drone_side {
                     self.watermark = newest;
                 }
-                1 => {
-                    d.gnc_meas
-                        .drain(|st, m| self.push(ch, &st, m.time_ns, &m))?;
-                }
-                2 => {
-                    d.gnc_cmd
-                        .drain(|st, c| self.push(ch, &st, c.meas_time_ns, &c))?;
-                }
-                3 => {
-                    d.drone_cmd
-                        .drain(|st, c| self.push(ch, &st, c.meas_time_ns, &c))?;
-                }
-                4 => {
-                    d.reference
-                        .drain(|st, r| self.push(ch, &st, st.sent_ns, &r))?;
-                }
-                5 => {
-                    d.event.drain(|st, e| self.push(ch, &st, st.sent_ns, &e))?;
-                }
-                6 => {
-                    d.link_event
-                        .drain(|st, e| self.push(ch, &st, e.time_ns, &e))?;
-                }
-                _ => {
-                    d.step.drain(|st, e| self.push(ch, &st, e.time_ns, &e))?;
-                }
+                Ok(n)
             }
-        } else if i == n {
-            s.supervision
-                .drain(|st, e| self.push(SUPERVISION_CHANNEL, &st, e.time_ns, &e))?;
-        } else {
-            s.status.drain(|st, status| {
+            Sub::Command(rx) => rx.drain(|st, c| self.push(ch, &st, c.meas_time_ns, &c)),
+            Sub::Reference(rx) => rx.drain(|st, r| self.push(ch, &st, st.sent_ns, &r)),
+            Sub::Event(rx) => rx.drain(|st, e| self.push(ch, &st, st.sent_ns, &e)),
+            Sub::LinkEvent(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
+            Sub::Supervision(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
+            Sub::StepDone(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
+            Sub::Status(rx) => rx.drain(|st, status| {
                 if status.role == Role::Plant as u32
                     && status.state == state::FINISHED
                     && let Some(f) = status
@@ -297,12 +268,12 @@ impl Recorder {
                 {
                     *f = true;
                 }
+                // Heartbeats carry the wall clock: a lockstep file does not depend on it.
                 if !self.lockstep {
-                    self.push(STATUS_CHANNEL, &st, status.wall_ns, &status);
+                    self.push(ch, &st, status.wall_ns, &status);
                 }
-            })?;
+            }),
         }
-        Ok(())
     }
 
     /// Writes pending samples in (log_time, channel) order: all of them, or in lockstep only the
@@ -331,7 +302,7 @@ impl Recorder {
             let seq = self.sequence[p.channel];
             // The mcap crate regrows its chunk buffer and message indexes for every chunk: counted
             // as a dependency's allocations, apart from the recorder's own.
-            let written = althold_services::alloc_count::outside(|| {
+            let written = althold_contract::alloc_count::outside(|| {
                 writer.write_to_known_channel(
                     &mcap::records::MessageHeader {
                         channel_id: self.channel_ids[p.channel],
@@ -363,7 +334,7 @@ impl Recorder {
     /// Closes a chunk (real time, every second), so a crash loses at most that much.
     fn flush(&mut self) {
         if let Some(w) = self.writer.as_mut()
-            && let Err(e) = althold_services::alloc_count::outside(|| w.flush())
+            && let Err(e) = althold_contract::alloc_count::outside(|| w.flush())
         {
             self.stop(&e);
         }
@@ -472,10 +443,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     if args.lockstep && drones > 1 {
         anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
     }
-    let mut layout = channels(id);
-    for j in 1..drones {
-        layout.extend(mcap_io::drone_channels(id + j));
-    }
+    let services = graph::recorded_services(id, drones);
+    let layout = mcap_io::channels_of(id, drones);
     let mut channel_ids = Vec::new();
     let mut schema_ids: BTreeMap<&str, u16> = BTreeMap::new();
     for (topic, kind) in &layout {
@@ -498,31 +467,29 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .map_err(|e| anyhow!("cannot add channel {topic}: {e}"))?;
         channel_ids.push(ch);
     }
-    debug_assert!(
-        matches!(layout[SUPERVISION_CHANNEL].1, Kind::Supervision)
-            && matches!(layout[STATUS_CHANNEL].1, Kind::Status)
-    );
 
-    let node = althold_services::node::create(&cfg.graph.name, Role::Recorder, id)?;
+    let node = althold_contract::node::create(&cfg.graph.name, Role::Recorder, id)?;
     let status_node =
-        althold_services::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
+        althold_contract::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
     // Lockstep is event-driven (the watermark follows the plant's samples as they come);
     // real time polls.
     let polled = !args.lockstep;
-    let subs = Subscriptions {
-        drones: (0..drones)
-            .map(|j| DroneSubs::open(&node, id + j, polled))
-            .collect::<Result<_>>()?,
-        supervision: subscribe(&node, names::SUPERVISION, polled)?,
-        status: subscribe(&status_node, names::STATUS, polled)?,
-    };
+    let subs = services
+        .iter()
+        .map(|(name, spec)| {
+            Ok(Subscription {
+                sub: Sub::open(&node, &status_node, name, spec, polled)?,
+                drone_side: spec.template == graph::DRONE_MEASUREMENT.spec().template,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
     let heartbeat = Heartbeat::new(&node, Role::Recorder, id)?;
     // Messages in flight at most: lockstep drains every queue at once, so up to a full subscriber
     // buffer per channel (a slow recorder under load gets there); real time writes everything it
     // read every POLL_PERIOD, a few messages per drone, so more is allocated only if the file
     // cannot keep up.
     let in_flight = if args.lockstep {
-        layout.len() * ports::SUBSCRIBER_BUFFER
+        layout.len() * graph::SUBSCRIBER_BUFFER
     } else {
         SPARE_BUFFERS
     };
@@ -553,10 +520,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .map_err(ws_err)?;
     let mut guards = Vec::new();
     if !polled {
-        let mut listeners: Vec<_> = subs.drones.iter().flat_map(|d| d.listeners()).collect();
-        listeners.extend([subs.supervision.listener(), subs.status.listener()]);
-        for l in listeners {
-            guards.push(waitset.attach_notification(l?).map_err(ws_err)?);
+        for s in &subs {
+            guards.push(
+                waitset
+                    .attach_notification(s.sub.listener()?)
+                    .map_err(ws_err)?,
+            );
         }
     }
     // Real time: the polling period. Lockstep: wakes an idle process so that it still beats (a
@@ -617,7 +586,7 @@ mod tests {
     /// The cause of a write error is found however the mcap crate wrapped it.
     #[test]
     fn write_errors_are_named_by_their_cause() {
-        use althold_services::sample::recorder_fault;
+        use althold_contract::sample::RecorderFault;
         use std::io::Error;
         #[derive(Debug)]
         struct Opaque;
@@ -631,41 +600,21 @@ mod tests {
         let fault = |e: Error| stop_reason(&mcap::McapError::Io(e), path);
         assert_eq!(
             fault(Error::from_raw_os_error(libc::ENOSPC)).fault,
-            recorder_fault::DISK_FULL
+            RecorderFault::DiskFull as u32
         );
         let nested = fault(Error::other(Error::from_raw_os_error(libc::EFBIG)));
-        assert_eq!(nested.fault, recorder_fault::FILE_TOO_LARGE);
+        assert_eq!(nested.fault, RecorderFault::FileTooLarge as u32);
         assert_eq!(
             fault(Error::other(Opaque)).fault,
-            recorder_fault::FILE_TOO_LARGE
+            RecorderFault::FileTooLarge as u32
         );
         let other = fault(Error::from_raw_os_error(libc::EIO));
-        assert_eq!(other.fault, recorder_fault::WRITE_ERROR);
+        assert_eq!(other.fault, RecorderFault::WriteError as u32);
         assert!(other.why.contains("/run/recording.mcap"), "{}", other.why);
         assert!(
             fault(Error::from_raw_os_error(libc::ENOSPC))
                 .why
                 .starts_with("disk full")
         );
-    }
-
-    /// The channel a drone's slot is written to carries that drone's topic, for every drone of a
-    /// many-drone recording, and the graph-wide channels sit where the recorder writes them.
-    #[test]
-    fn channel_of_matches_the_layout() {
-        let (first, drones) = (4, 5);
-        let mut layout = channels(first);
-        for j in 1..drones {
-            layout.extend(mcap_io::drone_channels(first + j));
-        }
-        assert_eq!(layout.len(), 10 + 8 * (drones as usize - 1));
-        for j in 0..drones {
-            let own = mcap_io::drone_channels(first + j);
-            for (slot, (topic, _)) in own.iter().enumerate() {
-                assert_eq!(&layout[channel_of(j as usize, slot)].0, topic);
-            }
-        }
-        assert_eq!(layout[SUPERVISION_CHANNEL].0, names::SUPERVISION);
-        assert_eq!(layout[STATUS_CHANNEL].0, names::STATUS);
     }
 }

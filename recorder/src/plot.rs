@@ -4,7 +4,7 @@
 
 use crate::indexes::BAND_M;
 use crate::mcap_io::Recording;
-use althold_services::sample::{controller_id, event_kind};
+use althold_contract::sample::{ControllerKind, event_kind};
 use anyhow::{Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -28,8 +28,8 @@ pub struct Window {
 
 fn colour(controller: u32) -> RGBColor {
     match controller {
-        controller_id::GMVSS => RGBColor(31, 119, 180),
-        controller_id::P => RGBColor(214, 39, 40),
+        g if g == ControllerKind::Gmvss as u32 => RGBColor(31, 119, 180),
+        p if p == ControllerKind::P as u32 => RGBColor(214, 39, 40),
         _ => RGBColor(44, 160, 44),
     }
 }
@@ -59,7 +59,7 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
     let t_of = |seq: u64| (seq - first_seq) as f64 * ts;
     let mut rows = Vec::with_capacity(meas.len());
     let mut y_r = cfg.controller.reference_m;
-    let mut ctl = controller_id::GMVSS;
+    let mut ctl = ControllerKind::Gmvss as u32;
     if let Some(c) = rec.gnc_commands.first() {
         ctl = c.1.controller;
     }
@@ -92,7 +92,7 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
         .filter(|(_, e)| e.k >= first_seq)
         .map(|(_, e)| {
             let label = match e.kind {
-                event_kind::SWITCH => format!("-> {}", controller_id::name(e.controller)),
+                event_kind::SWITCH => format!("-> {}", ControllerKind::name_of(e.controller)),
                 event_kind::RETUNE => format!("Ny={} l={}", e.ny, e.lambda),
                 _ => format!("ref {} m", e.y_r_m),
             };
@@ -209,9 +209,9 @@ where
             if !labelled.contains(&ctl) {
                 labelled.push(ctl);
                 let name = match i {
-                    0 => format!("altitude y, {}", controller_id::name(ctl)),
-                    1 => format!("u, {}", controller_id::name(ctl)),
-                    _ => format!("du, {}", controller_id::name(ctl)),
+                    0 => format!("altitude y, {}", ControllerKind::name_of(ctl)),
+                    1 => format!("u, {}", ControllerKind::name_of(ctl)),
+                    _ => format!("du, {}", ControllerKind::name_of(ctl)),
                 };
                 drawn.label(name).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))

@@ -3,8 +3,8 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use crate::mcap_io::Recording;
-use althold_services::sample::{
-    Measurement, Role, SupervisionEvent, command_flags, controller_id, direction, event_kind,
+use althold_contract::sample::{
+    ControllerKind, Measurement, Role, SupervisionEvent, command_flags, direction, event_kind,
     supervision_kind,
 };
 use anyhow::Result;
@@ -121,7 +121,7 @@ pub struct Transient {
 
 fn transient(
     meas: &[Measurement],
-    cmds: &[althold_services::sample::Command],
+    cmds: &[althold_contract::sample::Command],
     first_change: Option<u64>,
     ts_s: f64,
 ) -> Option<Transient> {
@@ -204,22 +204,32 @@ pub struct Report {
 /// Sample numbers skipped over a commanded land: the gap between two consecutive measurements
 /// that has a commanded land inside it (the drone was on the ground until the next takeoff).
 fn samples_on_ground(meas: &[Measurement], supervision: &[(u64, SupervisionEvent)]) -> u64 {
-    let lands: Vec<u64> = supervision
-        .iter()
-        .filter(|(_, e)| e.kind == supervision_kind::COMMANDED_LAND)
-        .map(|(_, e)| e.time_ns)
-        .collect();
-    if lands.is_empty() {
+    let at = |kinds: &[u32]| -> Vec<u64> {
+        supervision
+            .iter()
+            .filter(|(_, e)| kinds.contains(&e.kind))
+            .map(|(_, e)| e.time_ns)
+            .collect()
+    };
+    let downs = at(&[
+        supervision_kind::COMMANDED_LAND,
+        supervision_kind::COMMANDED_EMERGENCY,
+    ]);
+    let takeoffs = at(&[supervision_kind::COMMANDED_TAKEOFF]);
+    if downs.is_empty() {
         return 0;
     }
     let mut sorted: Vec<&Measurement> = meas.iter().collect();
     sorted.sort_by_key(|m| m.seq);
+    // A gap is time on the ground when a commanded land (or motor cut) came before its end and
+    // after the last takeoff before its start. The land is requested while the drone still
+    // flies, so it may come before the last measurement of the flight, or after it.
     sorted
         .windows(2)
         .filter(|w| {
-            lands
-                .iter()
-                .any(|&t| w[0].time_ns <= t && t <= w[1].time_ns)
+            let last_down = downs.iter().filter(|&&t| t < w[1].time_ns).max();
+            let last_up = takeoffs.iter().filter(|&&t| t <= w[0].time_ns).max();
+            last_down.is_some_and(|d| last_up.is_none_or(|u| d > u))
         })
         .map(|w| w[1].seq.saturating_sub(w[0].seq + 1))
         .sum()
@@ -360,8 +370,8 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 what: match e.kind {
                     event_kind::SWITCH => format!(
                         "switch {} -> {}",
-                        controller_id::name(e.previous),
-                        controller_id::name(e.controller)
+                        ControllerKind::name_of(e.previous),
+                        ControllerKind::name_of(e.controller)
                     ),
                     event_kind::RETUNE => {
                         format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
@@ -651,4 +661,52 @@ pub fn render_side_by_side(reports: &[&Report], names: &[String]) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(seq: u64, t: u64) -> Measurement {
+        Measurement {
+            seq,
+            time_ns: t,
+            ..Measurement::default()
+        }
+    }
+
+    fn ev(kind: u32, t: u64) -> (u64, SupervisionEvent) {
+        (
+            t,
+            SupervisionEvent {
+                kind,
+                time_ns: t,
+                ..SupervisionEvent::default()
+            },
+        )
+    }
+
+    /// The gap between a commanded land and the next takeoff is on the ground, whether the land
+    /// was asked before or after the flight's last measurement; the loss gap 51 -> 60 after the
+    /// takeoff is not (47 = the samples 3..=49 only).
+    #[test]
+    fn time_on_the_ground_is_the_gap_after_a_commanded_land() {
+        use supervision_kind::{COMMANDED_LAND, COMMANDED_TAKEOFF};
+        let meas = [
+            m(0, 0),
+            m(1, 10),
+            m(2, 20),
+            m(50, 500),
+            m(51, 510),
+            m(60, 600),
+        ];
+        // Land asked while still flying (before seq 2), takeoff during the gap.
+        let early = [ev(COMMANDED_LAND, 15), ev(COMMANDED_TAKEOFF, 450)];
+        assert_eq!(samples_on_ground(&meas, &early), 47);
+        // Land asked after the last flying measurement.
+        let late = [ev(COMMANDED_LAND, 25), ev(COMMANDED_TAKEOFF, 450)];
+        assert_eq!(samples_on_ground(&meas, &late), 47);
+        // No land: every gap is loss.
+        assert_eq!(samples_on_ground(&meas, &[]), 0);
+    }
 }

@@ -29,7 +29,7 @@ pub fn temp_dir(name: &str) -> PathBuf {
 
 /// Files of graph `name` in /dev/shm.
 pub fn shm_leftovers(name: &str) -> Vec<String> {
-    let prefix = althold_services::node::prefix(name);
+    let prefix = althold_contract::node::prefix(name);
     std::fs::read_dir("/dev/shm")
         .map(|it| {
             it.filter_map(|e| e.ok())
@@ -204,7 +204,7 @@ impl Drop for Graph {
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(5) {
             if matches!(
-                althold_services::node::remove_graph_resources(&self.name),
+                althold_contract::node::remove_graph_resources(&self.name),
                 Ok(true)
             ) {
                 break;

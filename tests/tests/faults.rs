@@ -2,10 +2,10 @@
 //! of everything, and a flood of malformed control requests. Timing is printed, not asserted
 //! tightly (the bounds only catch a supervisor that does not act).
 
-use althold_services::control::{
-    Answer, ControlClient, ControlRequest, LinkClient, LinkRequest, SpecText, link_op, op,
+use althold_contract::control::{
+    Answer, ControlClient, ControlOp, ControlRequest, LinkClient, LinkOp, LinkRequest, SpecText,
 };
-use althold_services::sample::{Role, supervision_kind};
+use althold_contract::sample::{Role, supervision_kind};
 use althold_tests::{Graph, processes_with, shm_leftovers};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -286,9 +286,9 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
         "{}",
         g.log()
     );
-    let node = althold_services::node::create(&g.name, Role::Tool, 0).unwrap();
-    let ctl = ControlClient::new(&node, &althold_services::names::gnc_control(0)).unwrap();
-    let link = LinkClient::new(&node, &althold_services::names::link_control(0)).unwrap();
+    let node = althold_contract::node::create(&g.name, Role::Tool, 0).unwrap();
+    let ctl = ControlClient::new(&node, althold_contract::graph::GNC_CONTROL, 0).unwrap();
+    let link = LinkClient::new(&node, althold_contract::graph::LINK_CONTROL, 0).unwrap();
     let mut x: u64 = 12345;
     let mut next = || {
         x ^= x << 13;
@@ -306,7 +306,7 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
                 .collect();
             let text = format!("delay {}ms {}", r % 7, String::from_utf8_lossy(&junk));
             let mut req = LinkRequest {
-                op: if r % 5 == 0 { 99 } else { link_op::SET },
+                op: if r % 5 == 0 { 99 } else { LinkOp::Set as u32 },
                 set_uplink: 1,
                 ..Default::default()
             };
@@ -316,7 +316,7 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
             if resp.is_ok() {
                 // A random spec can be valid by chance: put the link back.
                 let mut back = LinkRequest {
-                    op: link_op::RESET,
+                    op: LinkOp::Reset as u32,
                     ..Default::default()
                 };
                 back.set_uplink = 0;
@@ -333,18 +333,18 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
                 ..Default::default()
             },
             1 => ControlRequest {
-                op: op::SWITCH,
+                op: ControlOp::Switch as u32,
                 controller: 7 + (r % 90) as u32,
                 ..Default::default()
             },
             2 => ControlRequest {
-                op: op::TUNE,
+                op: ControlOp::Tune as u32,
                 ny: 0,
                 lambda: 5.0,
                 ..Default::default()
             },
             3 => ControlRequest {
-                op: op::TUNE,
+                op: ControlOp::Tune as u32,
                 ny: 25,
                 lambda: if bad.is_finite() && bad >= 0.0 {
                     f64::NAN
@@ -354,7 +354,7 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
                 ..Default::default()
             },
             _ => ControlRequest {
-                op: op::REFERENCE,
+                op: ControlOp::Reference as u32,
                 y_r_m: bad,
                 ..Default::default()
             },
@@ -371,7 +371,7 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
     let status = || {
         ctl.call(
             ControlRequest {
-                op: op::STATUS,
+                op: ControlOp::Status as u32,
                 ..Default::default()
             },
             Duration::from_secs(3),

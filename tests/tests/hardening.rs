@@ -101,7 +101,7 @@ fn same_name_graphs_started_together_exactly_one_runs() {
         );
         assert!(shm_leftovers(&name).is_empty(), "attempt {attempt}");
     }
-    assert!(!althold_services::node::lock_path(&name).exists());
+    assert!(!althold_contract::node::lock_path(&name).exists());
     let _ = std::fs::remove_dir_all(&base);
 }
 
@@ -691,7 +691,7 @@ fn zero_duration_is_refused_and_orphaned_node_files_are_cleaned() {
     std::fs::create_dir_all(&orphan).unwrap();
     let details = orphan.join(format!(
         "{}node.details",
-        althold_services::node::prefix(&name)
+        althold_contract::node::prefix(&name)
     ));
     std::fs::write(&details, b"orphan").unwrap();
     let _g = Graph::run_to_end(bin(), &name, &["--lockstep", "--steps", "50"]);

@@ -1,7 +1,7 @@
 //! The impairment link through the real processes: determinism and equality with the in-process
 //! reference under impairments, loss-aware vs naive control, and live changes.
 
-use althold_services::config::GraphConfig;
+use althold_contract::config::GraphConfig;
 use althold_tests::{Graph, shm_leftovers};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -205,7 +205,7 @@ fn live_link_changes_show_and_are_recorded() {
     let specs: Vec<String> = rec
         .link_events
         .iter()
-        .filter(|(_, e)| e.direction == althold_services::sample::direction::UPLINK)
+        .filter(|(_, e)| e.direction == althold_contract::sample::direction::UPLINK)
         .map(|(_, e)| e.spec.as_str().to_string())
         .collect();
     assert_eq!(specs, ["delay 195ms", "loss random 30%", "", "delay 195ms"]);

@@ -1,7 +1,7 @@
 //! The real process graph in lockstep: determinism, equality with the in-process reference, the
 //! loop delay, and the paper's Table 1 through `althold report`.
 
-use althold_services::config::GraphConfig;
+use althold_contract::config::GraphConfig;
 use althold_tests::{Graph, shm_leftovers};
 use std::path::Path;
 use std::time::Duration;

@@ -2,21 +2,26 @@
 //! u(k) on `gnc/<id>/command`, and serves the control plane on `gnc/<id>/control` (switch, retune,
 //! reference, status). The control math lives in the pure `althold-controller` crate; [`Host`] adds
 //! the sample-boundary semantics of changes and is pure too; [`run`] is the thin process around it.
+//!
+//! **Never**: more or fewer than one command per measurement (the lockstep rhythm); a change in the
+//! middle of a sample; a retune designed on the loop's thread in real time.
 
+use althold_contract::clock::monotonic_ns;
+use althold_contract::config::{Action, GraphConfig};
+use althold_contract::control::{
+    self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
+};
+use althold_contract::graph;
+use althold_contract::ports::{self, Delivery};
+use althold_contract::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
+use althold_contract::sample::{
+    Command, ControlEvent, Measurement, Reference, Role, event_kind, state,
+};
 use althold_controller::bank::Bank;
 use althold_controller::gmvss::{self, Design, Tuning};
 use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
-use althold_services::clock::monotonic_ns;
-use althold_services::config::{Action, GraphConfig};
-use althold_services::control::{self, Answer, ControlResponse, ControlServer, PendingRequest, op};
-use althold_services::names;
-use althold_services::ports::{self, Delivery};
-use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
-use althold_services::sample::{
-    Command, ControlEvent, Measurement, Reference, Role, controller_id, event_kind, state,
-};
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
@@ -63,23 +68,6 @@ pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Bank> {
         openloop,
     )
     .map_err(|e| anyhow!(e))
-}
-
-pub fn wire_id(kind: Kind) -> u32 {
-    match kind {
-        Kind::P => controller_id::P,
-        Kind::Gmvss => controller_id::GMVSS,
-        Kind::OpenLoop => controller_id::OPEN_LOOP,
-    }
-}
-
-pub fn kind_of(id: u32) -> Option<Kind> {
-    match id {
-        controller_id::P => Some(Kind::P),
-        controller_id::GMVSS => Some(Kind::Gmvss),
-        controller_id::OPEN_LOOP => Some(Kind::OpenLoop),
-        _ => None,
-    }
 }
 
 enum Change {
@@ -182,9 +170,9 @@ impl Host {
             u: self.last.u,
             du: 0.0,
             y_r_m: self.y_r,
-            controller: wire_id(self.bank.active()),
+            controller: self.bank.active() as u32,
             drone_id: self.drone_id,
-            flags: althold_services::sample::command_flags::NOOP,
+            flags: althold_contract::sample::command_flags::NOOP,
             _reserved: 0,
         }
     }
@@ -259,7 +247,7 @@ impl Host {
     }
 
     fn apply(&mut self, k: u64, change: Change) {
-        let previous = wire_id(self.bank.active());
+        let previous = self.bank.active() as u32;
         let kind = match change {
             Change::Switch(to) => {
                 if to == self.bank.active() {
@@ -288,7 +276,7 @@ impl Host {
         self.events.push(ControlEvent {
             k,
             kind,
-            controller: wire_id(self.bank.active()),
+            controller: self.bank.active() as u32,
             previous,
             drone_id: self.drone_id,
             ny: self.tuning.ny as u64,
@@ -303,10 +291,7 @@ impl Host {
         };
         for action in actions {
             let change = match action {
-                Action::Switch(name) => match Kind::parse(name) {
-                    Some(kind) => Change::Switch(kind),
-                    None => continue,
-                },
+                Action::Switch(kind) => Change::Switch(kind),
                 Action::Reference(y_r) => {
                     let (min, max) = self.reference_range;
                     if !(min..=max).contains(&y_r) {
@@ -348,7 +333,7 @@ impl Host {
             return self.noop(m);
         }
         if self.resync > 0 {
-            if m.applied_cmd_seq == althold_services::sample::NO_COMMAND || !m.y_m.is_finite() {
+            if m.applied_cmd_seq == althold_contract::sample::NO_COMMAND || !m.y_m.is_finite() {
                 return self.noop(m);
             }
             if self.resync_started {
@@ -400,7 +385,7 @@ impl Host {
             u: out.u,
             du: out.du,
             y_r_m: self.y_r,
-            controller: wire_id(self.bank.active()),
+            controller: self.bank.active() as u32,
             drone_id: self.drone_id,
             flags: 0,
             _reserved: 0,
@@ -425,7 +410,7 @@ impl Host {
             }
         }
         let a = m.applied_cmd_seq;
-        if a == althold_services::sample::NO_COMMAND || self.newest_applied.is_some_and(|p| a <= p)
+        if a == althold_contract::sample::NO_COMMAND || self.newest_applied.is_some_and(|p| a <= p)
         {
             return;
         }
@@ -455,7 +440,7 @@ impl Host {
     /// The state for a control-plane answer.
     pub fn response(&self) -> ControlResponse {
         ControlResponse {
-            active: wire_id(self.bank.active()),
+            active: self.bank.active() as u32,
             switches: self.bank.switches,
             retunes: self.bank.retunes,
             effective_k: self.next_k(),
@@ -497,8 +482,8 @@ fn serve(
         Ok(msg) => host.response().with_message(true, &msg),
         Err(msg) => host.response().with_message(false, &msg),
     };
-    let response = match req.op {
-        op::SWITCH => match kind_of(req.controller) {
+    let response = match ControlOp::from_u32(req.op) {
+        Some(ControlOp::Switch) => match Kind::from_u32(req.controller) {
             Some(kind) => {
                 let r = host.request_switch(kind).map(|()| {
                     format!(
@@ -514,7 +499,7 @@ fn serve(
                 Err(format!("unknown controller id {}", req.controller)),
             ),
         },
-        op::REFERENCE => {
+        Some(ControlOp::Reference) => {
             let r = host.request_reference(req.y_r_m).map(|()| {
                 format!(
                     "reference {:?} m from sample k = {}",
@@ -524,7 +509,7 @@ fn serve(
             });
             reply(host, r)
         }
-        op::TUNE => {
+        Some(ControlOp::Tune) => {
             let lambda = req.lambda;
             if req.ny == 0 {
                 reply(
@@ -561,8 +546,8 @@ fn serve(
                 return;
             }
         }
-        op::STATUS => reply(host, Ok("status".into())),
-        other => reply(host, Err(format!("unknown request op {other}"))),
+        Some(ControlOp::Status) => reply(host, Ok("status".into())),
+        None => reply(host, Err(format!("unknown request op {}", req.op))),
     };
     control::answer(request, response);
 }
@@ -605,16 +590,16 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     if args.restarted {
         host.resume();
     }
-    let node = althold_services::node::create(&cfg.graph.name, Role::Controller, id)?;
+    let node = althold_contract::node::create(&cfg.graph.name, Role::Controller, id)?;
     let delivery = Delivery::for_mode(args.lockstep);
-    let meas_rx = ports::open::<Measurement>(&node, &names::gnc_measurement(id))?.subscriber()?;
-    let cmd_tx = ports::open::<Command>(&node, &names::gnc_command(id))?
-        .publisher(Role::Controller, delivery)?;
-    let ref_tx = ports::open::<Reference>(&node, &names::gnc_reference(id))?
-        .publisher(Role::Controller, delivery)?;
-    let event_tx = ports::open::<ControlEvent>(&node, &names::gnc_event(id))?
-        .publisher(Role::Controller, delivery)?;
-    let server = ControlServer::new(&node, &names::gnc_control(id))?;
+    let meas_rx = ports::open(&node, graph::GNC_MEASUREMENT, id)?.subscriber()?;
+    let cmd_tx =
+        ports::open(&node, graph::GNC_COMMAND, id)?.publisher(Role::Controller, delivery)?;
+    let ref_tx =
+        ports::open(&node, graph::GNC_REFERENCE, id)?.publisher(Role::Controller, delivery)?;
+    let event_tx =
+        ports::open(&node, graph::GNC_EVENT, id)?.publisher(Role::Controller, delivery)?;
+    let server = ControlServer::new(&node, graph::GNC_CONTROL, id)?;
     let heartbeat = Heartbeat::new(&node, Role::Controller, id)?;
 
     let waitset = WaitSetBuilder::new()

@@ -6,7 +6,7 @@
 //! sample's delay is its stamp on leaving the link minus its stamp on entering it.
 
 use crate::launcher::{UpOptions, up};
-use althold_services::config::GraphConfig;
+use althold_contract::config::GraphConfig;
 use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::ZeroCopySend;
@@ -68,7 +68,7 @@ fn figures(run: &std::path::Path, spec_delay_ns: u64) -> Result<DelayFigures> {
 }
 
 pub fn link(delay: &str, duration: Duration, name: &str) -> Result<LinkBench> {
-    let spec = althold_services::spec::Spec::parse(delay)?;
+    let spec = althold_contract::spec::Spec::parse(delay)?;
     let dir = std::env::temp_dir().join(format!("althold-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut results = Vec::new();
@@ -181,8 +181,8 @@ fn ticks_per_second() -> f64 {
 
 /// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory.
 fn baseline_us_per_message(n: u64) -> Result<f64> {
+    use althold_contract::sample::*;
     use althold_recorder::mcap_io;
-    use althold_services::sample::*;
     let mut w = mcap::WriteOptions::new()
         .compression(None)
         .chunk_size(Some(64 * 1024))
@@ -249,7 +249,7 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
     let cfg_path = dir.join("config.toml");
     std::fs::write(&cfg_path, config.to_toml())?;
     let out = dir.join("recording.mcap");
-    althold_services::node::cleanup_dead_nodes(name)?;
+    althold_contract::node::cleanup_dead_nodes(name)?;
     let exe = std::env::current_exe()?;
     let mut rec = std::process::Command::new(&exe)
         .args(["node", "recorder", "--config"])
@@ -302,7 +302,7 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
         .unwrap_or(0.0);
     let baseline = baseline_us_per_message(200_000)?;
     let _ = std::fs::remove_dir_all(&dir);
-    let _ = althold_services::node::remove_graph_resources(name);
+    let _ = althold_contract::node::remove_graph_resources(name);
     Ok(RecorderBench {
         rate_hz,
         channels: data_channels.len(),
@@ -344,32 +344,29 @@ pub fn render_recorder(b: &RecorderBench) -> String {
 /// The load generator process of `bench recorder`: publishes every data channel of drone 0 at
 /// `rate_hz`, `steps` times, on absolute deadlines; then plays the plant's part in ending a run
 /// (a FINISHED status), so the recorder drains and closes its file.
-pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Result<()> {
-    use althold_services::clock::{DeadlineTimer, monotonic_ns};
-    use althold_services::names;
-    use althold_services::ports::{self, Delivery};
-    use althold_services::runtime::{Heartbeat, wait_for_roles};
-    use althold_services::sample::*;
+pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Result<()> {
+    use althold_contract::clock::{DeadlineTimer, monotonic_ns};
+    use althold_contract::graph;
+    use althold_contract::ports::{self, Delivery};
+    use althold_contract::runtime::{Heartbeat, wait_for_roles};
+    use althold_contract::sample::*;
     use iceoryx2::prelude::*;
     let cfg = &args.config;
-    let node = althold_services::node::create(&cfg.graph.name, Role::Tool, 0)?;
+    let node = althold_contract::node::create(&cfg.graph.name, Role::Tool, 0)?;
     let d = Delivery::NeverBlock;
-    let meas = [names::drone_measurement(0), names::gnc_measurement(0)]
-        .iter()
-        .map(|n| ports::open::<Measurement>(&node, n)?.publisher(Role::Plant, d))
+    let meas = [graph::DRONE_MEASUREMENT, graph::GNC_MEASUREMENT]
+        .into_iter()
+        .map(|t| ports::open(&node, t, 0)?.publisher(Role::Plant, d))
         .collect::<Result<Vec<_>>>()?;
-    let cmds = [names::gnc_command(0), names::drone_command(0)]
-        .iter()
-        .map(|n| ports::open::<Command>(&node, n)?.publisher(Role::Controller, d))
+    let cmds = [graph::GNC_COMMAND, graph::DRONE_COMMAND]
+        .into_iter()
+        .map(|t| ports::open(&node, t, 0)?.publisher(Role::Controller, d))
         .collect::<Result<Vec<_>>>()?;
-    let reference = ports::open::<Reference>(&node, &names::gnc_reference(0))?
-        .publisher(Role::Controller, d)?;
-    let events =
-        ports::open::<ControlEvent>(&node, &names::gnc_event(0))?.publisher(Role::Controller, d)?;
-    let link_events =
-        ports::open::<LinkEvent>(&node, &names::link_event(0))?.publisher(Role::Link, d)?;
-    let steps_tx = ports::open::<StepDone>(&node, &names::sim_step(0))?.publisher(Role::Link, d)?;
-    let finish = ports::open::<Status>(&node, names::STATUS)?.publisher(Role::Plant, d)?;
+    let reference = ports::open(&node, graph::GNC_REFERENCE, 0)?.publisher(Role::Controller, d)?;
+    let events = ports::open(&node, graph::GNC_EVENT, 0)?.publisher(Role::Controller, d)?;
+    let link_events = ports::open(&node, graph::LINK_EVENT, 0)?.publisher(Role::Link, d)?;
+    let steps_tx = ports::open(&node, graph::SIM_STEP, 0)?.publisher(Role::Link, d)?;
+    let finish = ports::open(&node, graph::STATUS, 0)?.publisher(Role::Plant, d)?;
     let heartbeat = Heartbeat::new(&node, Role::Tool, 0)?;
     if !wait_for_roles(
         &node,
@@ -382,7 +379,7 @@ pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Resu
     }
     // The recorder's pid, for its CPU time.
     let recorder_pid = {
-        let rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
+        let rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
         let mut pid = None;
         let start = std::time::Instant::now();
         while pid.is_none() && start.elapsed() < Duration::from_secs(5) {
@@ -400,10 +397,10 @@ pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Resu
     let timer = DeadlineTimer::new()?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(althold_services::runtime::ws_err)?;
+        .map_err(althold_contract::runtime::ws_err)?;
     let _g = waitset
         .attach_notification(&timer)
-        .map_err(althold_services::runtime::ws_err)?;
+        .map_err(althold_contract::runtime::ws_err)?;
     let cpu0 = cpu_ticks(recorder_pid).unwrap_or(0);
     let t0 = monotonic_ns();
     let mut k = 0u64;
@@ -437,7 +434,7 @@ pub fn loadgen(args: &althold_services::runtime::NodeArgs, rate_hz: f64) -> Resu
                 u: 0.0,
                 du: 0.0,
                 y_r_m: 1.0,
-                controller: controller_id::GMVSS,
+                controller: ControllerKind::Gmvss as u32,
                 drone_id: 0,
                 flags: 0,
                 _reserved: 0,
@@ -545,8 +542,8 @@ fn latency(transport: &str, mut us: Vec<f64>) -> Latency {
 /// The receiving process of `bench hop`: takes `n` samples by `mode` and prints each one-way
 /// latency (µs, one per line) on stdout.
 pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()> {
-    use althold_services::clock::monotonic_ns;
-    use althold_services::ports;
+    use althold_contract::clock::monotonic_ns;
+    use althold_contract::ports;
     use iceoryx2::prelude::*;
     let mut out = Vec::with_capacity(n as usize);
     match mode {
@@ -565,8 +562,13 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
         }
         _ => {
             let node =
-                althold_services::node::create(graph, althold_services::sample::Role::Tool, 0)?;
-            let rx = ports::open::<Hop>(&node, "bench/hop")?.subscriber()?;
+                althold_contract::node::create(graph, althold_contract::sample::Role::Tool, 0)?;
+            let rx = ports::open_named::<Hop>(
+                &node,
+                "bench/hop",
+                althold_contract::graph::QosClass::Data,
+            )?
+            .subscriber()?;
             println!("ready");
             if mode == "poll" {
                 while (out.len() as u64) < n {
@@ -579,10 +581,10 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
             } else {
                 let waitset = WaitSetBuilder::new()
                     .create::<ipc::Service>()
-                    .map_err(althold_services::runtime::ws_err)?;
+                    .map_err(althold_contract::runtime::ws_err)?;
                 let _g = waitset
                     .attach_notification(rx.listener()?)
-                    .map_err(althold_services::runtime::ws_err)?;
+                    .map_err(althold_contract::runtime::ws_err)?;
                 while (out.len() as u64) < n {
                     let _ = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
                     rx.drain(|stamp, _| out.push(monotonic_ns().saturating_sub(stamp.sent_ns)))?;
@@ -598,8 +600,8 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
 
 /// `bench hop`: one-way latency of a 64-byte sample between two processes.
 pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
-    use althold_services::clock::monotonic_ns;
-    use althold_services::ports::{self, Delivery};
+    use althold_contract::clock::monotonic_ns;
+    use althold_contract::ports::{self, Delivery};
     use std::io::BufRead;
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
@@ -630,9 +632,10 @@ pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
             bail!("the {mode} receiver did not start");
         }
         std::thread::sleep(Duration::from_millis(200));
-        let node = althold_services::node::create(graph, althold_services::sample::Role::Tool, 0)?;
-        let tx = ports::open::<Hop>(&node, "bench/hop")?
-            .publisher(althold_services::sample::Role::Tool, Delivery::NeverBlock)?;
+        let node = althold_contract::node::create(graph, althold_contract::sample::Role::Tool, 0)?;
+        let tx =
+            ports::open_named::<Hop>(&node, "bench/hop", althold_contract::graph::QosClass::Data)?
+                .publisher(althold_contract::sample::Role::Tool, Delivery::NeverBlock)?;
         let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
         let period = (1e9 / rate_hz) as u64;
         let t0 = monotonic_ns();
@@ -677,7 +680,7 @@ pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
     for r in &mut results {
         r.vs_udp_p50 = udp / r.p50_us.max(1e-9);
     }
-    let _ = althold_services::node::remove_graph_resources(graph);
+    let _ = althold_contract::node::remove_graph_resources(graph);
     Ok(results)
 }
 
@@ -884,7 +887,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// its processes over `window` once all of them run, stops it with SIGINT, and reads every
 /// plant's loop statistics.
 pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> {
-    use althold_services::stats::LoopStats;
+    use althold_contract::stats::LoopStats;
     use anyhow::Context;
     let dir = std::env::temp_dir().join(format!(
         "althold-bench-scale-{}-{drones}",

@@ -1,9 +1,10 @@
 //! `althold switch|tune|ref|status`: clients of a running graph's control plane.
 
-use althold_services::control::{ControlClient, ControlRequest, ControlResponse, op};
-use althold_services::names;
-use althold_services::ports;
-use althold_services::sample::{Role, Status, controller_id, state};
+use althold_contract::control::DroneOp;
+use althold_contract::control::{ControlClient, ControlOp, ControlRequest, ControlResponse};
+use althold_contract::graph;
+use althold_contract::ports;
+use althold_contract::sample::{ControllerKind, Role, Status, state};
 use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
@@ -49,14 +50,14 @@ pub enum Needs {
 fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, GraphInfo)> {
     // Refuse before creating anything: a client on a graph that is not running would create
     // the graph's services itself and then wait for an answer that never comes.
-    if althold_services::node::alive_nodes(graph)? == 0 {
+    if althold_contract::node::alive_nodes(graph)? == 0 {
         bail!("no graph named {graph:?} is running (start one with `althold up`, or pass --name)");
     }
-    let node = althold_services::node::create(graph, Role::Tool, 0)?;
-    let r = althold_services::control::SupervisorClient::new(&node, names::SUPERVISOR)
+    let node = althold_contract::node::create(graph, Role::Tool, 0)?;
+    let r = althold_contract::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)
         .and_then(|c| {
             c.call(
-                althold_services::control::SupervisorRequest::default(),
+                althold_contract::control::SupervisorRequest::default(),
                 TIMEOUT,
             )
         })
@@ -96,7 +97,7 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
 /// Sends one request to drone `id`'s controller and returns its answer.
 pub fn call(graph: &str, id: u32, request: ControlRequest) -> Result<(ControlResponse, GraphInfo)> {
     let (node, info) = connect(graph, id, Needs::Nothing)?;
-    let client = ControlClient::new(&node, &names::gnc_control(id))?;
+    let client = ControlClient::new(&node, graph::GNC_CONTROL, id)?;
     Ok((client.call(request, TIMEOUT)?, info))
 }
 
@@ -153,11 +154,11 @@ fn state_name(s: u32) -> &'static str {
 /// The controller's state plus every process's last heartbeat (listened to for 0.5 s).
 pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
     let (node, info) = connect(graph, id, Needs::Nothing)?;
-    let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
-    let client = ControlClient::new(&node, &names::gnc_control(id))?;
+    let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
+    let client = ControlClient::new(&node, graph::GNC_CONTROL, id)?;
     let r = client.call(
         ControlRequest {
-            op: op::STATUS,
+            op: ControlOp::Status as u32,
             ..Default::default()
         },
         TIMEOUT,
@@ -173,18 +174,20 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
             break;
         }
     }
-    let supervisor = althold_services::control::SupervisorClient::new(&node, names::SUPERVISOR)
+    let supervisor = althold_contract::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)
         .and_then(|c| {
             c.call(
-                althold_services::control::SupervisorRequest::default(),
+                althold_contract::control::SupervisorRequest::default(),
                 Duration::from_millis(500),
             )
         })
         .ok();
     // Only the live process of each role: a restarted one leaves its predecessor's last beat.
-    let live_pid = |role: u32| supervisor.map(|r| r.pids[role as usize % 8]);
+    // Figures per role come in arrays indexed by Role::index; an unknown role has none.
+    let slot = |role: u32| Role::from_u32(role).map(Role::index);
+    let live_pid = |role: u32| supervisor.zip(slot(role)).map(|(r, i)| r.pids[i]);
     latest.retain(|(role, _, pid), _| live_pid(*role).is_none_or(|p| p == 0 || p == *pid));
-    let now = althold_services::clock::monotonic_ns();
+    let now = althold_contract::clock::monotonic_ns();
     let processes: Vec<ProcessHealth> = latest
         .values()
         .map(|s| {
@@ -202,9 +205,11 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
                     && s.fault == 0,
                 processed: s.processed,
                 rejected: s.rejected,
-                restarts: supervisor.map_or(0, |r| r.restarts[s.role as usize % 8]),
+                restarts: supervisor
+                    .zip(slot(s.role))
+                    .map_or(0, |(r, i)| r.restarts[i]),
                 fault: (s.fault != 0).then(|| {
-                    althold_services::sample::recorder_fault::describe(s.fault).to_string()
+                    althold_contract::sample::RecorderFault::describe(s.fault).to_string()
                 }),
             }
         })
@@ -214,7 +219,7 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
         launcher_pid: info.launcher_pid,
         run_dir: info.run_dir.clone(),
         drone_id: id,
-        controller: controller_id::name(r.active).to_string(),
+        controller: ControllerKind::name_of(r.active).to_string(),
         ny: r.ny,
         lambda: r.lambda,
         kp: r.kp,
@@ -228,11 +233,11 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
             .iter()
             .any(|p: &ProcessHealth| p.role == "gateway")
         {
-            althold_services::control::DroneClient::new(&node, &names::drone_control(id))
+            althold_contract::control::DroneClient::new(&node, graph::DRONE_CONTROL, id)
                 .and_then(|c| {
                     c.call(
-                        althold_services::control::DroneRequest {
-                            op: althold_services::control::drone_op::SHOW,
+                        althold_contract::control::DroneRequest {
+                            op: DroneOp::Show as u32,
                             _reserved: 0,
                         },
                         TIMEOUT,
@@ -311,10 +316,10 @@ pub fn render_status(s: &StatusReport) -> String {
 pub fn link_call(
     graph: &str,
     id: u32,
-    request: althold_services::control::LinkRequest,
-) -> Result<(althold_services::control::LinkResponse, GraphInfo)> {
+    request: althold_contract::control::LinkRequest,
+) -> Result<(althold_contract::control::LinkResponse, GraphInfo)> {
     let (node, info) = connect(graph, id, Needs::Nothing)?;
-    let client = althold_services::control::LinkClient::new(&node, &names::link_control(id))?;
+    let client = althold_contract::control::LinkClient::new(&node, graph::LINK_CONTROL, id)?;
     Ok((client.call(request, TIMEOUT)?, info))
 }
 
@@ -339,7 +344,7 @@ pub struct LinkView {
     pub downlink: LinkDirectionView,
 }
 
-fn direction_view(d: &althold_services::control::LinkDirection) -> LinkDirectionView {
+fn direction_view(d: &althold_contract::control::LinkDirection) -> LinkDirectionView {
     LinkDirectionView {
         spec: d.spec.as_str().to_string(),
         sent: d.sent,
@@ -355,7 +360,7 @@ fn direction_view(d: &althold_services::control::LinkDirection) -> LinkDirection
     }
 }
 
-pub fn link_view(r: &althold_services::control::LinkResponse) -> LinkView {
+pub fn link_view(r: &althold_contract::control::LinkResponse) -> LinkView {
     LinkView {
         uplink: direction_view(&r.uplink),
         downlink: direction_view(&r.downlink),
@@ -399,10 +404,10 @@ pub fn render_link(v: &LinkView) -> String {
 pub fn drone_call(
     graph: &str,
     id: u32,
-    request: althold_services::control::DroneRequest,
-) -> Result<(althold_services::control::DroneResponse, GraphInfo)> {
+    request: althold_contract::control::DroneRequest,
+) -> Result<(althold_contract::control::DroneResponse, GraphInfo)> {
     let (node, info) = connect(graph, id, Needs::Gateway)?;
-    let client = althold_services::control::DroneClient::new(&node, &names::drone_control(id))?;
+    let client = althold_contract::control::DroneClient::new(&node, graph::DRONE_CONTROL, id)?;
     // A takeoff or land is answered once the drone shows it took effect.
     let timeout = althold_drone_gateway::gateway::REF_TIMEOUT + Duration::from_secs(2);
     Ok((client.call(request, timeout)?, info))
@@ -426,7 +431,7 @@ pub struct DroneView {
     pub at_resyncs: u64,
 }
 
-pub fn drone_view(r: &althold_services::control::DroneResponse) -> DroneView {
+pub fn drone_view(r: &althold_contract::control::DroneResponse) -> DroneView {
     use althold_drone_gateway::protocol::state;
     DroneView {
         navdata_rate_hz: r.navdata_rate_hz,

@@ -7,12 +7,14 @@
 //! (so a terminal Ctrl-C reaches only the launcher, which orders the shutdown) and get SIGTERM from
 //! the kernel if the launcher itself dies (PR_SET_PDEATHSIG).
 
-use althold_services::config::{GraphConfig, RestartPolicy};
-use althold_services::control::{self, SupervisorResponse, SupervisorServer};
-use althold_services::names;
-use althold_services::ports;
-use althold_services::sample::{Role, Status, state};
-use althold_services::sample::{SupervisionEvent, supervision_kind};
+use althold_contract::config::{GraphConfig, RestartPolicy};
+use althold_contract::control::{self, SupervisorResponse, SupervisorServer};
+use althold_contract::control::{ControlOp, LinkOp};
+use althold_contract::graph;
+use althold_contract::graph::{Phase, ROLES, Scope};
+use althold_contract::ports;
+use althold_contract::sample::{Role, Status, state};
+use althold_contract::sample::{SupervisionEvent, supervision_kind};
 use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use std::io::{BufRead, BufReader};
@@ -143,8 +145,8 @@ impl LiveLine {
         id: u32,
     ) -> Result<Self> {
         Ok(Self {
-            ctl: control::ControlClient::new(node, &names::gnc_control(id))?,
-            link: control::LinkClient::new(node, &names::link_control(id))?,
+            ctl: control::ControlClient::new(node, graph::GNC_CONTROL, id)?,
+            link: control::LinkClient::new(node, graph::LINK_CONTROL, id)?,
             asked: None,
             answers: (None, None),
             last_ask: None,
@@ -184,11 +186,11 @@ impl LiveLine {
             self.last_ask = Some(Instant::now());
             self.answers = (None, None);
             let ask = self.ctl.ask(control::ControlRequest {
-                op: control::op::STATUS,
+                op: ControlOp::Status as u32,
                 ..Default::default()
             });
             let ask_link = self.link.ask(control::LinkRequest {
-                op: control::link_op::SHOW,
+                op: LinkOp::Show as u32,
                 ..Default::default()
             });
             if let (Ok(c), Ok(l)) = (ask, ask_link) {
@@ -198,7 +200,7 @@ impl LiveLine {
     }
 
     fn render(&self) -> Option<String> {
-        use althold_services::control::LinkDirection;
+        use althold_contract::control::LinkDirection;
         let c = self.answers.0?;
         if c.last_seq == u64::MAX {
             return None;
@@ -230,7 +232,7 @@ impl LiveLine {
             c.last_seq,
             c.last_y_m,
             c.y_r_m,
-            althold_services::sample::controller_id::name(c.active),
+            althold_contract::sample::ControllerKind::name_of(c.active),
             c.last_u
         ))
     }
@@ -284,7 +286,7 @@ fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
 }
 
 fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: i32, base: u32) {
-    let now = althold_services::clock::monotonic_ns();
+    let now = althold_contract::clock::monotonic_ns();
     let _ = tx.send(
         &SupervisionEvent {
             time_ns: now,
@@ -420,8 +422,8 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         bail!("graph.drone_id {id} + --drones {drones} is out of range");
     }
     // Held until this function returns: exactly one launcher per graph name, whatever the timing.
-    let _lock = althold_services::node::GraphLock::acquire(&graph)?;
-    let cleanup = althold_services::node::cleanup_dead_nodes(&graph)?;
+    let _lock = althold_contract::node::GraphLock::acquire(&graph)?;
+    let cleanup = althold_contract::node::cleanup_dead_nodes(&graph)?;
     if cleanup.removed > 0 {
         tracing::info!(
             "removed the resources of {} dead process(es) of graph {graph:?}",
@@ -437,7 +439,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     }
     // Nothing of the graph is alive and this launcher holds its lock: whatever an earlier run
     // left (iceoryx2's node counter, orphaned node files) goes now.
-    if let Err(e) = althold_services::node::remove_leftovers(&graph) {
+    if let Err(e) = althold_contract::node::remove_leftovers(&graph) {
         tracing::warn!("cleanup of graph {graph:?} before the start: {e:#}");
     }
 
@@ -456,22 +458,24 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     std::fs::write(&config_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
 
-    let node = althold_services::node::create_status_reader(&graph, Role::Launcher, id)?;
-    let status_rx = ports::open::<Status>(&node, names::STATUS)?.subscriber()?;
-    let events_tx = ports::open::<SupervisionEvent>(&node, names::SUPERVISION)?
+    let node = althold_contract::node::create_status_reader(&graph, Role::Launcher, id)?;
+    let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
+    let events_tx = ports::open(&node, graph::SUPERVISION, 0)?
         .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
-    let supervisor = SupervisorServer::new(&node, names::SUPERVISOR)?;
+    let supervisor = SupervisorServer::new(&node, graph::SUPERVISOR, 0)?;
 
     let mut common = vec!["--config".to_string(), path_arg(&config_path)];
     if opts.lockstep {
         common.push("--lockstep".into());
     }
     // The drone side: the simulated plant, or the gateway to a real drone (or the emulator).
-    let drone_side = if cfg.drone.host.is_empty() {
-        Role::Plant
-    } else {
-        Role::Gateway
-    };
+    let real_drone = !cfg.drone.host.is_empty();
+    // The drone side: the one DroneSide role of the table this kind of graph has.
+    let drone_side = ROLES
+        .iter()
+        .find(|r| r.phase == Phase::DroneSide && r.exists_in(opts.lockstep, real_drone))
+        .map(|r| r.role)
+        .context("the role table has no drone side for this graph")?;
     let mut procs = Vec::new();
     let spawn_all = |procs: &mut Vec<Proc>| -> Result<()> {
         let mut rec_args = common.clone();
@@ -482,7 +486,23 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         if drones > 1 {
             rec_args.extend(["--drones".into(), drones.to_string()]);
         }
-        procs.push(spawn(Role::Recorder, 0, &rec_args)?);
+        // The ground side, in the role table's order: the graph-wide roles once, the per-drone
+        // ones for every drone.
+        let ground = |scope| {
+            ROLES.iter().filter(move |r| {
+                r.phase == Phase::Ground
+                    && r.scope == scope
+                    && r.exists_in(opts.lockstep, real_drone)
+            })
+        };
+        for r in ground(Scope::Graph) {
+            let args = if r.role == Role::Recorder {
+                rec_args.clone()
+            } else {
+                common.clone()
+            };
+            procs.push(spawn(r.role, 0, &args)?);
+        }
         let drone_args = |j: u32| {
             let mut args = common.clone();
             if j > 0 {
@@ -491,8 +511,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             args
         };
         for j in 0..drones {
-            procs.push(spawn(Role::Controller, j, &drone_args(j))?);
-            procs.push(spawn(Role::Link, j, &drone_args(j))?);
+            for r in ground(Scope::PerDrone) {
+                procs.push(spawn(r.role, j, &drone_args(j))?);
+            }
         }
         // The drone side starts once the whole ground side is ready: its first sample then finds
         // every subscriber in place, and with many drones no loop runs while hundreds of
@@ -505,7 +526,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         // boundary).
         let ts_ns = cfg.model.ts_ns();
         let start_at =
-            althold_services::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
+            althold_contract::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
         for j in 0..drones {
             let mut drone_args = drone_args(j);
             if drones > 1 {
@@ -564,7 +585,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
                 recording_fault = s.fault;
                 tracing::error!(
                     "{}: the graph keeps flying without a recording",
-                    althold_services::sample::recorder_fault::describe(s.fault)
+                    althold_contract::sample::RecorderFault::describe(s.fault)
                 );
             }
             if let Some(p) = procs.iter_mut().find(|p| p.child.id() == s.pid) {
@@ -607,11 +628,8 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         }
         // With --steps the plant exits 0 when done and the recorder exits 0 once it has seen that
         // (either may be noticed first); any other exit is a failure.
-        let finishing = |p: &Proc, s: ExitStatus| {
-            opts.steps.is_some()
-                && s.success()
-                && matches!(p.role, Role::Plant | Role::Gateway | Role::Recorder)
-        };
+        let finishing =
+            |p: &Proc, s: ExitStatus| opts.steps.is_some() && s.success() && p.role.spec().finishes;
         let sv = &cfg.supervision;
         let mut died = None;
         let mut finished = false;
@@ -706,7 +724,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         }
         // Hung processes: alive, but no heartbeat for too long (a stopped or spinning process).
         if !opts.lockstep && sv.hung_after_beats > 0 {
-            let limit = althold_services::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
+            let limit = althold_contract::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
             for p in procs.iter_mut() {
                 let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
                 let grace = p.started.elapsed()
@@ -739,7 +757,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             };
             // Per role: restarts summed over the drones; the pid of drone 0's process.
             for p in procs.iter() {
-                let i = p.role as usize % 8;
+                let i = p.role.index();
                 r.restarts[i] += p.restarts;
                 r.hung_kills[i] += p.hung_kills;
                 if p.drone == 0 {
@@ -752,41 +770,44 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
 
     let running = running_since.map(|t| t.elapsed());
     bar.finish_and_clear();
-    match &end {
-        End::Finished => {
-            // The recorder closes its file by itself once it saw the plant finish.
-            wait_all(
-                &mut procs,
-                &[Role::Plant, Role::Recorder],
-                Duration::from_secs(60),
-            );
-            stop(
-                &mut procs,
-                &[Role::Link, Role::Controller],
-                Duration::from_secs(2),
-            );
-            stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
-        }
-        _ => {
-            // Many processes stopping at once on two cores take longer than one.
-            let grace = Duration::from_secs(1) + Duration::from_millis(50) * drones;
-            // A gateway with the drone in the air hovers it and lands it before it exits.
-            let drone_grace = if drone_side == Role::Gateway {
-                Duration::from_secs(10)
-            } else {
-                grace
-            };
-            stop(&mut procs, &[drone_side], drone_grace);
-            stop(&mut procs, &[Role::Link, Role::Controller], grace);
-            stop(&mut procs, &[Role::Recorder], Duration::from_secs(5));
-        }
+    // Many processes stopping at once on two cores take longer than one.
+    let grace = Duration::from_secs(1) + Duration::from_millis(50) * drones;
+    let stop_grace = |role: Role| match role {
+        // A gateway with the drone in the air hovers it and lands it before it exits.
+        Role::Gateway => Duration::from_secs(10),
+        // The recorder drains what is still queued and closes the file.
+        Role::Recorder => Duration::from_secs(5),
+        _ if matches!(end, End::Finished) => Duration::from_secs(2),
+        _ => grace,
+    };
+    if matches!(end, End::Finished) {
+        // The roles that finish by themselves (the plant, the recorder once it saw that) do.
+        let finishing: Vec<Role> = ROLES
+            .iter()
+            .filter(|r| r.finishes)
+            .map(|r| r.role)
+            .collect();
+        wait_all(&mut procs, &finishing, Duration::from_secs(60));
+    }
+    // The table's stop order: the drone side first (no new samples), the recorder last.
+    let mut orders: Vec<u8> = procs.iter().map(|p| p.role.spec().stop_order).collect();
+    orders.sort_unstable();
+    orders.dedup();
+    for order in orders {
+        let roles: Vec<Role> = ROLES
+            .iter()
+            .filter(|r| r.stop_order == order && procs.iter().any(|p| p.role == r.role))
+            .map(|r| r.role)
+            .collect();
+        let timeout = roles.iter().map(|r| stop_grace(*r)).max().unwrap_or(grace);
+        stop(&mut procs, &roles, timeout);
     }
     drop(live);
     drop(status_rx);
     drop(events_tx);
     drop(supervisor);
     drop(node);
-    match althold_services::node::remove_graph_resources(&graph) {
+    match althold_contract::node::remove_graph_resources(&graph) {
         Ok(true) => {}
         Ok(false) => tracing::warn!("graph {graph:?} still has live processes: left its resources"),
         Err(e) => tracing::warn!("cleanup of graph {graph:?}: {e:#}"),
@@ -815,7 +836,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     if recording_fault != 0 {
         tracing::error!(
             "the recording is incomplete ({}): it holds what was written before",
-            althold_services::sample::recorder_fault::describe(recording_fault)
+            althold_contract::sample::RecorderFault::describe(recording_fault)
         );
         code = 1;
     }

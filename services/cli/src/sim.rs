@@ -3,11 +3,11 @@
 //! multi-process graph must match sample for sample, and what `althold design` uses for its
 //! closed-loop check.
 
+use althold_contract::config::GraphConfig;
+use althold_contract::sample::{Command, Measurement, command_flags};
 use althold_controller_node::Host;
 use althold_link::impair::{Impairment, derive_seed};
 use althold_plant_sim::{CommandHold, Failsafe, Plant};
-use althold_services::config::GraphConfig;
-use althold_services::sample::{Command, Measurement, command_flags};
 use anyhow::Result;
 
 #[derive(Debug, Clone, Default)]
@@ -138,7 +138,7 @@ pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
 /// order (a retune that leaves out Ny or λ keeps the one in force). Each must pass
 /// [`tuning_check`].
 pub fn check_tunings(cfg: &GraphConfig) -> anyhow::Result<()> {
-    use althold_services::config::Action;
+    use althold_contract::config::Action;
     tuning_check(cfg).map_err(|e| anyhow::anyhow!("controller.gmvss: {e}"))?;
     let mut schedule: Vec<_> = cfg.schedule.iter().collect();
     schedule.sort_by_key(|a| a.at);
@@ -175,7 +175,7 @@ mod tests {
         assert!(e.contains("does not settle"), "{e}");
         let mut s = with("gmvss", 1);
         s.schedule.push(
-            althold_services::config::ScheduledAction::parse_at("100:tune=ny=1,lambda=0").unwrap(),
+            althold_contract::config::ScheduledAction::parse_at("100:tune=ny=1,lambda=0").unwrap(),
         );
         let e = check_tunings(&s).unwrap_err().to_string();
         assert!(e.contains("k = 100"), "{e}");
@@ -186,7 +186,7 @@ mod tests {
     fn command_step_reaches_y_after_the_loop_delay() {
         let mut cfg = with("openloop", 1);
         cfg.plant.noise = false;
-        cfg.controller.openloop = althold_services::config::OpenLoopConfig {
+        cfg.controller.openloop = althold_contract::config::OpenLoopConfig {
             u0: 0.0,
             u1: 0.5,
             step_at: 30,
@@ -237,7 +237,7 @@ mod tests {
             let mut cfg = with("gmvss", seed);
             for (at, action) in [(1500, "switch=p"), (2200, "switch=gmvss")] {
                 cfg.schedule
-                    .push(althold_services::config::ScheduledAction {
+                    .push(althold_contract::config::ScheduledAction {
                         at,
                         action: action.into(),
                     });
@@ -264,7 +264,7 @@ mod tests {
         cfg.controller.p.bumpless_tau_s = 0.0;
         cfg.controller.reference_m = 1.0;
         cfg.schedule
-            .push(althold_services::config::ScheduledAction {
+            .push(althold_contract::config::ScheduledAction {
                 at: 60,
                 action: "switch=p".into(),
             });
@@ -284,7 +284,7 @@ mod tests {
         let mut retuned = with("gmvss", 2);
         retuned
             .schedule
-            .push(althold_services::config::ScheduledAction {
+            .push(althold_contract::config::ScheduledAction {
                 at: 1000,
                 action: "tune=ny=30,lambda=10".into(),
             });
@@ -293,9 +293,9 @@ mod tests {
         fresh.controller.gmvss.lambda = 10.0;
         let a = simulate(&retuned, 4000).unwrap();
         let b = simulate(&fresh, 4000).unwrap();
-        let events = [althold_services::sample::ControlEvent {
+        let events = [althold_contract::sample::ControlEvent {
             k: 1000,
-            kind: althold_services::sample::event_kind::RETUNE,
+            kind: althold_contract::sample::event_kind::RETUNE,
             ny: 30,
             lambda: 10.0,
             ..Default::default()

@@ -87,7 +87,7 @@ pub fn allocations() -> (u64, u64) {
 /// The environment variable naming the directory where processes report their counts.
 pub const REPORT_ENV: &str = "ALTHOLD_ALLOC_REPORT";
 
-/// Writes `<dir>/<what>-<pid>.alloc` holding "<ours> <dependencies'>" allocations since `since`, if
+/// Writes `<dir>/<what>-<pid>.alloc` holding `"<ours> <dependencies'>"` allocations since `since`, if
 /// [`REPORT_ENV`] is set.
 pub fn report(what: &str, since: (u64, u64)) {
     if let Some(dir) = std::env::var_os(REPORT_ENV) {

@@ -171,7 +171,7 @@ pub struct ScheduledAction {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Action {
     /// Activate a controller: `switch=p`, `switch=gmvss`.
-    Switch(&'static str),
+    Switch(crate::sample::ControllerKind),
     /// Retune GMVSS: `tune=ny=30,lambda=4` (either key may be left out: it keeps its value).
     Tune {
         ny: Option<usize>,
@@ -190,8 +190,8 @@ impl Action {
         })?;
         match verb.trim() {
             "switch" => match arg.trim() {
-                "p" => Ok(Action::Switch("p")),
-                "gmvss" => Ok(Action::Switch("gmvss")),
+                "p" => Ok(Action::Switch(crate::sample::ControllerKind::P)),
+                "gmvss" => Ok(Action::Switch(crate::sample::ControllerKind::Gmvss)),
                 other => bail!("action {text:?}: unknown controller {other:?} (p or gmvss)"),
             },
             "ref" => {
@@ -406,7 +406,7 @@ impl Default for PlantConfig {
     }
 }
 
-/// The link's impairment per direction, in netem's words (see `althold_services::spec`). The
+/// The link's impairment per direction, in netem's words (see `althold_contract::spec`). The
 /// defaults are fixed delays that, with the plant's own one-step hold, make the paper's loop delay
 /// d = 1 + (130 + 195) / 65 = 6 samples (0.39 s).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -489,7 +489,7 @@ impl Default for ControllerConfig {
     }
 }
 
-pub const CONTROLLER_KINDS: [&str; 3] = ["gmvss", "p", "openloop"];
+pub use crate::sample::ControllerKind;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -588,11 +588,11 @@ impl GraphConfig {
             bail!("plant.y0_m must be finite");
         }
         let c = &self.controller;
-        if !CONTROLLER_KINDS.contains(&c.kind.as_str()) {
+        if ControllerKind::parse(&c.kind).is_none() {
             bail!(
                 "controller.kind = {:?}: must be one of {}",
                 c.kind,
-                CONTROLLER_KINDS.join(", ")
+                ControllerKind::NAMES.join(", ")
             );
         }
         if !(c.reference_min_m.is_finite()
@@ -631,9 +631,12 @@ impl GraphConfig {
         }
         let sv = &self.supervision;
         for role in sv.policy.keys() {
-            if !["plant", "link", "controller", "recorder", "gateway"].contains(&role.as_str()) {
+            let started = crate::graph::Role::parse(role)
+                .is_some_and(|r| r.spec().phase != crate::graph::Phase::NotStarted);
+            if !started {
                 bail!(
-                    "supervision.policy: {role:?} is not a process (plant, link, controller, recorder, gateway)"
+                    "supervision.policy: {role:?} is not a process ({})",
+                    crate::graph::Role::process_names()
                 );
             }
         }
@@ -783,7 +786,10 @@ mod tests {
 
     #[test]
     fn actions_parse_with_clear_errors() {
-        assert_eq!(Action::parse("switch=p").unwrap(), Action::Switch("p"));
+        assert_eq!(
+            Action::parse("switch=p").unwrap(),
+            Action::Switch(ControllerKind::P)
+        );
         assert_eq!(Action::parse("ref=1.5").unwrap(), Action::Reference(1.5));
         assert_eq!(
             Action::parse("tune=ny=30,lambda=4").unwrap(),

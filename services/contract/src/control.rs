@@ -11,12 +11,18 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 
-/// What a [`ControlRequest`] asks for.
-pub mod op {
-    pub const SWITCH: u32 = 1;
-    pub const TUNE: u32 = 2;
-    pub const REFERENCE: u32 = 3;
-    pub const STATUS: u32 = 4;
+wire_enum! {
+    /// What a [`ControlRequest`] asks for (`ControlRequest::op`).
+    pub enum ControlOp {
+        /// Activate `controller`.
+        Switch = 1 => "switch",
+        /// Retune GMVSS to `ny`, `lambda`.
+        Tune = 2 => "tune",
+        /// Move the reference to `y_r_m`.
+        Reference = 3 => "reference",
+        /// Nothing but the state.
+        Status = 4 => "status",
+    }
 }
 
 #[repr(C)]
@@ -24,7 +30,7 @@ pub mod op {
 #[type_name("althold::ControlRequest")]
 pub struct ControlRequest {
     pub op: u32,
-    /// SWITCH: the controller id to activate (`sample::controller_id`).
+    /// SWITCH: the controller id to activate (`sample::ControllerKind` as u32).
     pub controller: u32,
     /// TUNE: Ny.
     pub ny: u64,
@@ -125,15 +131,18 @@ impl SpecText {
     }
 }
 
-/// What a [`LinkRequest`] asks for.
-pub mod link_op {
-    /// Replace the spec of the directions given (both validated before either changes).
-    pub const SET: u32 = 1;
-    pub const SHOW: u32 = 2;
-    /// A perfect link both ways (no delay, no loss).
-    pub const CLEAR: u32 = 3;
-    /// Back to the specs the graph started with.
-    pub const RESET: u32 = 4;
+wire_enum! {
+    /// What a [`LinkRequest`] asks for (`LinkRequest::op`).
+    pub enum LinkOp {
+        /// Replace the spec of the directions given (both validated before either changes).
+        Set = 1 => "set",
+        /// Nothing but the state.
+        Show = 2 => "show",
+        /// A perfect link both ways (no delay, no loss).
+        Clear = 3 => "clear",
+        /// Back to the specs the graph started with.
+        Reset = 4 => "reset",
+    }
 }
 
 #[repr(C)]
@@ -189,12 +198,18 @@ impl Default for LinkResponse {
     }
 }
 
-/// What a [`DroneRequest`] asks the gateway for.
-pub mod drone_op {
-    pub const SHOW: u32 = 1;
-    pub const TAKEOFF: u32 = 2;
-    pub const LAND: u32 = 3;
-    pub const EMERGENCY: u32 = 4;
+wire_enum! {
+    /// What a [`DroneRequest`] asks the gateway for (`DroneRequest::op`).
+    pub enum DroneOp {
+        /// Nothing but the state.
+        Show = 1 => "show",
+        /// Take off (answered once navdata shows it flying).
+        Takeoff = 2 => "takeoff",
+        /// Land (answered once navdata shows it landed).
+        Land = 3 => "land",
+        /// Cut the motors.
+        Emergency = 4 => "emergency",
+    }
 }
 
 #[repr(C)]
@@ -270,9 +285,9 @@ pub struct SupervisorRequest {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::SupervisorResponse")]
 pub struct SupervisorResponse {
-    pub restarts: [u32; 8],
-    pub pids: [u32; 8],
-    pub hung_kills: [u32; 8],
+    pub restarts: [u32; crate::graph::ROLE_SLOTS],
+    pub pids: [u32; crate::graph::ROLE_SLOTS],
+    pub hung_kills: [u32; crate::graph::ROLE_SLOTS],
     /// The launcher's own pid: which `althold up` a client reached.
     pub launcher_pid: u32,
     /// The graph's drones: ids `first_drone .. first_drone + drones`.
@@ -371,8 +386,7 @@ type RrService<Req, Resp> =
 type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 /// Payloads of the control plane.
-pub trait Payload: Debug + ZeroCopySend + Copy + 'static {}
-impl<T: Debug + ZeroCopySend + Copy + 'static> Payload for T {}
+pub use crate::graph::Wire as Payload;
 
 fn open<Req: Payload, Resp: Payload>(
     node: &Node<ipc::Service>,
@@ -381,22 +395,23 @@ fn open<Req: Payload, Resp: Payload>(
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
+    let q = crate::graph::QosClass::Control.qos();
     let rr = node
         .service_builder(&service_name)
         .request_response::<Req, Resp>()
-        .max_servers(2)
-        .max_clients(16)
-        .max_active_requests_per_client(4)
-        .max_nodes(32)
+        .max_servers(q.max_subscribers)
+        .max_clients(q.max_publishers)
+        .max_active_requests_per_client(q.max_active_requests_per_client)
+        .max_nodes(q.max_nodes)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open control service {name:?}: {e:?}"))?;
     let event = node
         .service_builder(&service_name)
         .event()
-        .event_id_max_value(crate::ports::EVENT_ID_MAX)
-        .max_notifiers(16)
-        .max_listeners(2)
-        .max_nodes(32)
+        .event_id_max_value(q.event_id_max_value)
+        .max_notifiers(q.max_notifiers)
+        .max_listeners(q.max_listeners)
+        .max_nodes(q.max_nodes)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open control event service {name:?}: {e:?}"))?;
     Ok((rr, event))
@@ -419,7 +434,13 @@ pub type ControlServer = Server<ControlRequest, ControlResponse>;
 pub type LinkServer = Server<LinkRequest, LinkResponse>;
 
 impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
-    pub fn new(node: &Node<ipc::Service>, name: &str) -> Result<Self> {
+    /// Serves control plane `plane` of drone `id`.
+    pub fn new(
+        node: &Node<ipc::Service>,
+        plane: crate::graph::ControlPlane<Req, Resp>,
+        id: u32,
+    ) -> Result<Self> {
+        let name = &plane.name(id);
         let (rr, event) = open::<Req, Resp>(node, name)?;
         let server = rr
             .server_builder()
@@ -473,7 +494,13 @@ pub type ControlClient = Client<ControlRequest, ControlResponse>;
 pub type LinkClient = Client<LinkRequest, LinkResponse>;
 
 impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
-    pub fn new(node: &Node<ipc::Service>, name: &str) -> Result<Self> {
+    /// A client of control plane `plane` of drone `id`.
+    pub fn new(
+        node: &Node<ipc::Service>,
+        plane: crate::graph::ControlPlane<Req, Resp>,
+        id: u32,
+    ) -> Result<Self> {
+        let name = &plane.name(id);
         let (rr, event) = open::<Req, Resp>(node, name)?;
         let client = rr
             .client_builder()

@@ -1,17 +1,55 @@
 //! The contract of an althold graph: everything two processes must agree on.
 //!
 //! - [`sample`]: the `#[repr(C)]` zero-copy sample types and the per-hop [`sample::Stamp`] header,
-//! - [`names`]: service names, namespaced by drone id,
+//! - [`graph`]: the graph as data: every service (name, types, QoS, who publishes and subscribes)
+//!   and every process role, in one table,
 //! - [`ports`]: the one helper that opens every service with fixed QoS, paired with its event service,
 //! - [`config`]: the graph config (TOML, every field defaulted),
 //! - [`clock`]: the graph clock and a precise absolute-deadline timer for WaitSets,
 //! - [`node`]: node creation with the per-graph iceoryx2 prefix, and stale-resource cleanup.
+//!
+//! **API boundary.** Every process and tool, in Rust or (through `althold graph --json`) any other
+//! language, joins a graph through this crate: [`graph`] says what exists, [`ports`] and
+//! [`control`] open it. **Never**: a service name, QoS number or payload layout outside
+//! [`graph`]; process logic (it belongs to the role's crate); blocking or allocating on the
+//! sample path in [`ports`].
+
+/// A `#[repr(u32)]` enum that travels as a u32 field, with its one name table: `name`,
+/// `from_u32` (None for a number no variant has), `parse` and `ALL`.
+macro_rules! wire_enum {
+    ($(#[$m:meta])* pub enum $name:ident {
+        $($(#[$vm:meta])* $v:ident = $n:literal => $text:literal),* $(,)?
+    }) => {
+        $(#[$m])*
+        #[repr(u32)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum $name {
+            $($(#[$vm])* $v = $n),*
+        }
+        impl $name {
+            /// Every variant.
+            pub const ALL: &'static [$name] = &[$($name::$v),*];
+            /// Its name.
+            pub const fn name(self) -> &'static str {
+                match self { $($name::$v => $text),* }
+            }
+            /// The variant with wire number `v`.
+            pub const fn from_u32(v: u32) -> Option<Self> {
+                match v { $($n => Some($name::$v),)* _ => None }
+            }
+            /// The variant called `s`.
+            pub fn parse(s: &str) -> Option<Self> {
+                Self::ALL.iter().copied().find(|x| x.name() == s)
+            }
+        }
+    };
+}
 
 pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod control;
-pub mod names;
+pub mod graph;
 pub mod node;
 pub mod ports;
 pub mod runtime;

@@ -11,35 +11,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use crate::alloc_count::outside;
+use crate::graph::{QosClass, Topic, Wire};
 use crate::sample::{Role, Stamp};
 
-/// Samples a subscriber can hold before the publisher applies backpressure. At Ts = 65 ms this is
-/// over a minute of backlog per subscriber (the real-time recorder reads every 20 ms); in lockstep,
-/// a full buffer blocks the publisher instead of losing the sample. It also sizes each publisher's
-/// shared-memory pool (max subscribers × buffer samples), which every reader maps.
-pub const SUBSCRIBER_BUFFER: usize = 1024;
-/// Per service: the drone side, the link, the controller, tools (CLI, tests), and spares.
-pub const MAX_PUBLISHERS: usize = 8;
-/// Per service: the link or controller, the recorder, tools, and spares.
-pub const MAX_SUBSCRIBERS: usize = 8;
-/// Per service, including the launcher and CLI tools that look at it.
-pub const MAX_NODES: usize = 16;
-/// Most drones one graph carries (`althold up --drones N`): sizes the graph-wide services.
-pub const MAX_DRONES: usize = 128;
-/// The graph-wide services (status, supervision): every process of every drone publishes there
-/// (plant, link, controller per drone, the recorder, the launcher, tools).
-pub const STATUS_MAX_PUBLISHERS: usize = 3 * MAX_DRONES + 16;
-/// Status subscribers: the launcher, the recorder, tools (`status`, the recorder bench's load
-/// generator), and any drone-side process started by hand with `--wait-for`.
-pub const STATUS_MAX_SUBSCRIBERS: usize = MAX_DRONES + 8;
-/// Heartbeats are small and periodic (5 Hz per process); readers drain them every few ms, so a
-/// short buffer suffices, and it keeps the many publisher-subscriber connections cheap.
-pub const STATUS_BUFFER: usize = 64;
-
-/// Highest event id on our event services: we notify with the default id (0) only. iceoryx2's
-/// listener resets one counter per possible id on every read, so its default of 255 cost 256
-/// atomic swaps per drain: measured at over a fifth of all CPU in a lockstep run.
-pub const EVENT_ID_MAX: usize = 1;
+pub use crate::graph::{EVENT_ID_MAX, MAX_DRONES, MAX_PUBLISHERS, STATUS_MAX_PUBLISHERS};
 
 /// What a publisher does when a subscriber's buffer is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -69,53 +44,51 @@ pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
     name: String,
     pubsub: PubSub<T>,
     event: EventService,
+    loaned: usize,
 }
 
-/// Opens (or creates, with the fixed QoS) the service `name` carrying `T`.
-pub fn open<T: Debug + ZeroCopySend + Copy + 'static>(
+/// Opens (or creates, with the table's QoS) service `topic` of drone `id`.
+pub fn open<T: Wire>(node: &Node<ipc::Service>, topic: Topic<T>, id: u32) -> Result<Channel<T>> {
+    open_named(node, &topic.name(id), topic.spec().qos)
+}
+
+/// Opens a service that is not in the graph table (a benchmark's own), with QoS class `class`.
+pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
+    class: QosClass,
 ) -> Result<Channel<T>> {
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
-    let graph_wide = name == crate::names::STATUS || name == crate::names::SUPERVISION;
-    let max_publishers = if graph_wide {
-        STATUS_MAX_PUBLISHERS
-    } else {
-        MAX_PUBLISHERS
-    };
-    let (max_subscribers, buffer) = if name == crate::names::STATUS {
-        (STATUS_MAX_SUBSCRIBERS, STATUS_BUFFER)
-    } else {
-        (MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER)
-    };
+    let q = class.qos();
     let pubsub = node
         .service_builder(&service_name)
         .publish_subscribe::<T>()
         .user_header::<Stamp>()
-        .max_publishers(max_publishers)
-        .max_subscribers(max_subscribers)
-        .max_nodes(MAX_NODES + max_publishers + max_subscribers)
-        .subscriber_max_buffer_size(buffer)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(0)
-        .enable_safe_overflow(false)
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .max_nodes(q.max_nodes)
+        .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
+        .subscriber_max_borrowed_samples(q.subscriber_max_borrowed_samples)
+        .history_size(q.history_size)
+        .enable_safe_overflow(q.enable_safe_overflow)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open service {name:?}: {e:?}"))?;
     let event = node
         .service_builder(&service_name)
         .event()
-        .event_id_max_value(EVENT_ID_MAX)
-        .max_notifiers(max_publishers)
-        .max_listeners(max_subscribers)
-        .max_nodes(MAX_NODES + max_publishers + max_subscribers)
+        .event_id_max_value(q.event_id_max_value)
+        .max_notifiers(q.max_notifiers)
+        .max_listeners(q.max_listeners)
+        .max_nodes(q.max_nodes)
         .open_or_create()
         .map_err(|e| anyhow!("cannot open event service {name:?}: {e:?}"))?;
     Ok(Channel {
         name: name.to_string(),
         pubsub,
         event,
+        loaned: q.publisher_max_loaned_samples,
     })
 }
 
@@ -133,7 +106,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .pubsub
             .publisher_builder()
             .backpressure_strategy(strategy)
-            .max_loaned_samples(2)
+            .max_loaned_samples(self.loaned)
             .create()
             .map_err(|e| anyhow!("cannot create publisher on {:?}: {e:?}", self.name))?;
         let notifier = self

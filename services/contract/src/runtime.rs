@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::alloc_count::{inside, outside};
 use crate::config::GraphConfig;
-use crate::names;
+use crate::graph;
 use crate::ports::{self, Delivery, Rx, Tx};
 use crate::sample::{Role, Status, state};
 
@@ -52,8 +52,7 @@ pub struct Heartbeat {
 
 impl Heartbeat {
     pub fn new(node: &Node<ipc::Service>, role: Role, drone_id: u32) -> Result<Self> {
-        let tx =
-            ports::open::<Status>(node, names::STATUS)?.publisher(role, Delivery::NeverBlock)?;
+        let tx = ports::open(node, graph::STATUS, 0)?.publisher(role, Delivery::NeverBlock)?;
         Ok(Self {
             tx,
             role,
@@ -147,7 +146,7 @@ pub fn wait_for_roles(
     if roles.is_empty() {
         return Ok(true);
     }
-    let status_rx: Rx<Status> = ports::open::<Status>(node, names::STATUS)?.subscriber()?;
+    let status_rx: Rx<Status> = ports::open(node, graph::STATUS, 0)?.subscriber()?;
     let mut missing: BTreeSet<Role> = roles.iter().copied().collect();
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()

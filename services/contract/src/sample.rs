@@ -52,21 +52,9 @@ pub struct Measurement {
     pub flags: u32,
 }
 
-/// Controller identifiers carried in [`Command::controller`].
-pub mod controller_id {
-    pub const P: u32 = 1;
-    pub const GMVSS: u32 = 2;
-    pub const OPEN_LOOP: u32 = 3;
-
-    pub fn name(id: u32) -> &'static str {
-        match id {
-            P => "p",
-            GMVSS => "gmvss",
-            OPEN_LOOP => "openloop",
-            _ => "unknown",
-        }
-    }
-}
+/// The controllers, by wire id ([`Command::controller`]) and name: one table, in the pure
+/// controller crate (which must not depend on this one).
+pub use althold_controller::Kind as ControllerKind;
 
 /// One thrust command u(k), computed by the ground side from measurement y(k).
 #[repr(C)]
@@ -83,7 +71,7 @@ pub struct Command {
     pub du: f64,
     /// Reference y_r(k) in metres used for this command.
     pub y_r_m: f64,
-    /// The controller that produced it ([`controller_id`]).
+    /// The controller that produced it ([`ControllerKind`] as u32).
     pub controller: u32,
     pub drone_id: u32,
     /// [`command_flags`].
@@ -133,7 +121,7 @@ pub mod event_kind {
 pub struct ControlEvent {
     pub k: u64,
     pub kind: u32,
-    /// Active controller after the change ([`controller_id`]).
+    /// Active controller after the change ([`ControllerKind`] as u32).
     pub controller: u32,
     /// Active controller before the change.
     pub previous: u32,
@@ -291,52 +279,7 @@ pub struct StepDone {
     pub time_ns: u64,
 }
 
-/// The processes of a graph.
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Role {
-    Plant = 1,
-    Link = 2,
-    Controller = 3,
-    Recorder = 4,
-    Gateway = 5,
-    Launcher = 6,
-    /// A CLI client (`althold switch`, `status`, …).
-    Tool = 7,
-}
-
-impl Role {
-    pub const ALL: [Role; 7] = [
-        Role::Plant,
-        Role::Link,
-        Role::Controller,
-        Role::Recorder,
-        Role::Gateway,
-        Role::Launcher,
-        Role::Tool,
-    ];
-
-    pub fn from_u32(v: u32) -> Option<Role> {
-        Self::ALL.into_iter().find(|r| *r as u32 == v)
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Plant => "plant",
-            Role::Link => "link",
-            Role::Controller => "controller",
-            Role::Recorder => "recorder",
-            Role::Gateway => "gateway",
-            Role::Launcher => "launcher",
-            Role::Tool => "tool",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<Role> {
-        Self::ALL.into_iter().find(|r| r.name() == s)
-    }
-}
+pub use crate::graph::Role;
 
 /// Lifecycle states reported in [`Status::state`].
 pub mod state {
@@ -368,23 +311,29 @@ pub struct Status {
     /// Something that keeps the process from doing all of its work although it runs
     /// (`recorder_fault` for the recorder); 0 = none.
     pub fault: u32,
-    /// Role-specific figure: the real-time plant's loop round trip p99 so far [µs] (0 = none).
+    /// Role-specific figure: the real-time plant's loop round trip p99 so far (µs) (0 = none).
     pub detail: u32,
 }
 
-/// [`Status::fault`] of the recorder: why it stopped recording while the graph flies on.
-pub mod recorder_fault {
-    pub const NONE: u32 = 0;
-    pub const DISK_FULL: u32 = 1;
-    pub const FILE_TOO_LARGE: u32 = 2;
-    pub const WRITE_ERROR: u32 = 3;
+wire_enum! {
+    /// [`Status::fault`] of the recorder: why it stopped recording while the graph flies on.
+    pub enum RecorderFault {
+        /// Recording.
+        None = 0 => "none",
+        /// ENOSPC or EDQUOT.
+        DiskFull = 1 => "recording stopped: disk full",
+        /// EFBIG (RLIMIT_FSIZE or the file system's limit).
+        FileTooLarge = 2 => "recording stopped: file size limit reached",
+        /// Any other write error.
+        WriteError = 3 => "recording stopped: write error (see the recorder's log)",
+    }
+}
 
+impl RecorderFault {
+    /// The text of a fault number as a heartbeat carries it (an unknown one is a write error).
     pub fn describe(fault: u32) -> &'static str {
-        match fault {
-            NONE => "none",
-            DISK_FULL => "recording stopped: disk full",
-            FILE_TOO_LARGE => "recording stopped: file size limit reached",
-            _ => "recording stopped: write error (see the recorder's log)",
-        }
+        Self::from_u32(fault)
+            .unwrap_or(RecorderFault::WriteError)
+            .name()
     }
 }

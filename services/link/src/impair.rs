@@ -9,7 +9,7 @@
 //! sample ahead of the queue. Correlated jitter uses a Gaussian AR(1) process mapped through each
 //! distribution's quantile function, so the marginal distribution is exactly the one asked for.
 
-use althold_services::spec::{Distribution, Loss, Spec};
+use althold_contract::spec::{Distribution, Loss, Spec};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rand_distr::{Distribution as _, StandardNormal};

@@ -3,8 +3,11 @@
 //! packet loss live here.
 //!
 //! - [`impair`]: the pure per-direction engine (no I/O): loss, duplication, limit, reordering,
-//!   delay with jitter, rate; the spec it runs is `althold_services::spec::Spec`.
+//!   delay with jitter, rate; the spec it runs is `althold_contract::spec::Spec`.
 //! - [`node`]: the link process and its control plane.
+//!
+//! **Never**: writes a payload (samples are relayed bit for bit, only the `Stamp` is new); reads a
+//! clock in [`impair`] (time is an argument, so the engine runs in graph time and in `sim`).
 
 pub mod impair;
 pub mod node;

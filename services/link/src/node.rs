@@ -9,17 +9,17 @@
 //! the commands due at t(k), then publishes StepDone(k) so the plant may take the next step.
 
 use crate::impair::{Impairment, derive_seed};
-use althold_services::clock::{DeadlineTimer, monotonic_ns};
-use althold_services::control::{
-    self, Answer, LinkDirection, LinkRequest, LinkResponse, LinkServer, SpecText, link_op,
+use althold_contract::clock::{DeadlineTimer, monotonic_ns};
+use althold_contract::control::{
+    self, Answer, LinkDirection, LinkOp, LinkRequest, LinkResponse, LinkServer, SpecText,
 };
-use althold_services::names;
-use althold_services::ports::{self, Delivery, Tx};
-use althold_services::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
-use althold_services::sample::{
+use althold_contract::graph;
+use althold_contract::ports::{self, Delivery, Tx};
+use althold_contract::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
+use althold_contract::sample::{
     Command, LinkEvent, Measurement, Role, StepDone, command_flags, direction, state,
 };
-use althold_services::spec::Spec;
+use althold_contract::spec::Spec;
 use anyhow::Result;
 use iceoryx2::prelude::*;
 
@@ -118,11 +118,11 @@ impl Link {
 
     /// Carries out a control request; a refused one changes nothing.
     fn serve(&mut self, req: &LinkRequest, now: u64) -> Result<LinkResponse> {
-        let (up, down): (Option<Spec>, Option<Spec>) = match req.op {
-            link_op::SHOW => return Ok(self.state().with_message(true, "link state")),
-            link_op::CLEAR => (Some(Spec::default()), Some(Spec::default())),
-            link_op::RESET => (Some(self.initial.0.clone()), Some(self.initial.1.clone())),
-            link_op::SET => {
+        let (up, down): (Option<Spec>, Option<Spec>) = match LinkOp::from_u32(req.op) {
+            Some(LinkOp::Show) => return Ok(self.state().with_message(true, "link state")),
+            Some(LinkOp::Clear) => (Some(Spec::default()), Some(Spec::default())),
+            Some(LinkOp::Reset) => (Some(self.initial.0.clone()), Some(self.initial.1.clone())),
+            Some(LinkOp::Set) => {
                 let parse =
                     |set: u32, text: &SpecText, name: &str| -> Result<Option<Spec>, String> {
                         if set == 0 {
@@ -149,10 +149,10 @@ impl Link {
                     }
                 }
             }
-            other => {
+            None => {
                 return Ok(self
                     .state()
-                    .with_message(false, &format!("unknown link request op {other}")));
+                    .with_message(false, &format!("unknown link request op {}", req.op)));
             }
         };
         let mut changed = Vec::new();
@@ -186,26 +186,23 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let id = cfg.graph.drone_id;
     let up_spec = cfg.link.uplink_spec()?;
     let down_spec = cfg.link.downlink_spec()?;
-    let node = althold_services::node::create(&cfg.graph.name, Role::Link, id)?;
+    let node = althold_contract::node::create(&cfg.graph.name, Role::Link, id)?;
     let delivery = Delivery::for_mode(args.lockstep);
-    let drone_meas_rx =
-        ports::open::<Measurement>(&node, &names::drone_measurement(id))?.subscriber()?;
-    let gnc_cmd_rx = ports::open::<Command>(&node, &names::gnc_command(id))?.subscriber()?;
+    let drone_meas_rx = ports::open(&node, graph::DRONE_MEASUREMENT, id)?.subscriber()?;
+    let gnc_cmd_rx = ports::open(&node, graph::GNC_COMMAND, id)?.subscriber()?;
     let mut link = Link {
         down: Impairment::new(down_spec.clone(), derive_seed(cfg.graph.seed, 2)),
         up: Impairment::new(up_spec.clone(), derive_seed(cfg.graph.seed, 1)),
-        gnc_meas_tx: ports::open::<Measurement>(&node, &names::gnc_measurement(id))?
+        gnc_meas_tx: ports::open(&node, graph::GNC_MEASUREMENT, id)?
             .publisher(Role::Link, delivery)?,
-        drone_cmd_tx: ports::open::<Command>(&node, &names::drone_command(id))?
+        drone_cmd_tx: ports::open(&node, graph::DRONE_COMMAND, id)?
             .publisher(Role::Link, delivery)?,
-        event_tx: ports::open::<LinkEvent>(&node, &names::link_event(id))?
-            .publisher(Role::Link, delivery)?,
+        event_tx: ports::open(&node, graph::LINK_EVENT, id)?.publisher(Role::Link, delivery)?,
         initial: (up_spec.clone(), down_spec.clone()),
         drone_id: id,
     };
-    let step_tx =
-        ports::open::<StepDone>(&node, &names::sim_step(id))?.publisher(Role::Link, delivery)?;
-    let server = LinkServer::new(&node, &names::link_control(id))?;
+    let step_tx = ports::open(&node, graph::SIM_STEP, id)?.publisher(Role::Link, delivery)?;
+    let server = LinkServer::new(&node, graph::LINK_CONTROL, id)?;
     let heartbeat = Heartbeat::new(&node, Role::Link, id)?;
 
     let waitset = WaitSetBuilder::new()

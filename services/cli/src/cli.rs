@@ -1,0 +1,459 @@
+//! The command line: every command, flag and help text of `althold`, and nothing else.
+
+use althold_contract::config::ControllerKind;
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "althold",
+    version,
+    about = "Networked altitude-hold autopilot: plant, link, P/GMVSS controller and recorder as processes over iceoryx2",
+    long_about = "althold runs the altitude-hold loop of a quadcopter as a graph of processes that exchange \
+samples over iceoryx2 shared memory: a simulated AR.Drone 2.0 plant, a link that delays measurements and \
+commands like the paper's Wi-Fi (d = 6 samples, 0.39 s), a controller (the P baseline or GMVSS), and a \
+recorder that writes every sample to MCAP.\n\nStart with `althold up` (real time, GMVSS, until Ctrl-C) or \
+`althold up --lockstep --steps 3000` (simulated time, as fast as possible), then `althold report RUN_DIR`."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Cmd,
+}
+
+#[derive(Subcommand)]
+pub enum Cmd {
+    /// Launch the whole graph and supervise it until Ctrl-C, --duration, or the end of --steps
+    Up(UpArgs),
+    /// Print the GMVSS design of a config: L, F, the R(q^-1) coefficients and a closed-loop check
+    Design(DesignArgs),
+    /// Print the paper's Table 1 indexes per controller segment of a recording
+    Report(ReportArgs),
+    /// Draw a recording in the paper's layout: altitude with the ±0.2 m band, thrust u, du
+    Plot(PlotArgs),
+    /// Export a recording: one CSV per channel, SI units in the column names
+    Export(ExportArgs),
+    /// Print the default config file (every key, with comments)
+    Config,
+    /// Print the graph's wire spec: every service, type layout, QoS and the iceoryx2 config a
+    /// process in any language needs to join a graph
+    Graph(GraphArgs),
+    /// Switch the running graph's active controller at the next sample, bumplessly
+    Switch(SwitchArgs),
+    /// Retune the running graph's GMVSS (new design computed off the loop, swapped in if valid)
+    Tune(TuneArgs),
+    /// Move the running graph's altitude reference (metres, within the config's limits)
+    Ref(RefArgs),
+    /// Show the running graph: active controller, parameters, reference, last sample, processes
+    Status(StatusArgs),
+    /// Change or show the running graph's link impairments (netem words)
+    #[command(subcommand)]
+    Link(LinkCmd),
+    /// Measure the real graph, against a baseline in the same run (without a subcommand: every
+    /// figure, in one run)
+    Bench(BenchArgs),
+    /// Take off, land, cut the motors, or show the link of a real drone flown with `up --drone`
+    #[command(subcommand)]
+    Drone(DroneCmd),
+    /// Be an AR.Drone 2.0 on UDP (AT 5556, navdata 5554, video 5555) flying the paper's model
+    EmulateDrone(EmulateArgs),
+    /// Run one process of the graph (started by `althold up`; not for direct use)
+    #[command(hide = true)]
+    Node(NodeCmd),
+}
+
+#[derive(Args)]
+pub struct UpArgs {
+    /// Graph config file (TOML); without it the embedded default is used (see `althold config`)
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Controller to run (overrides controller.kind)
+    #[arg(long, value_parser = ControllerKind::NAMES)]
+    pub controller: Option<String>,
+    /// Stop after this long in real time once the graph is connected, e.g. 30s, 2m
+    #[arg(long, value_name = "D")]
+    pub duration: Option<String>,
+    /// Directory for the recording and the effective config [default: runs/<UTC timestamp>]
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// Seed of all noise (overrides graph.seed)
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Simulated time: run as fast as the graph allows (needs --steps); same seed => same recording
+    #[arg(long, requires = "steps")]
+    pub lockstep: bool,
+    /// Number of plant samples to run, then stop (exit 0)
+    #[arg(long, value_name = "N")]
+    pub steps: Option<u64>,
+    /// Graph name, i.e. the iceoryx2 prefix (overrides graph.name); graphs with different names are isolated
+    #[arg(long, value_name = "NAME")]
+    pub name: Option<String>,
+    /// Fly a real AR.Drone 2.0 (or `althold emulate-drone`) at HOST instead of the simulated plant
+    #[arg(long, value_name = "HOST")]
+    pub drone: Option<String>,
+    /// The drone's AT command port (with --drone)
+    #[arg(long, value_name = "PORT", requires = "drone")]
+    pub at_port: Option<u16>,
+    /// The drone's navdata port (with --drone)
+    #[arg(long, value_name = "PORT", requires = "drone")]
+    pub navdata_port: Option<u16>,
+    /// Schedule an action at sample K (repeatable): K:switch=p|gmvss, K:tune=ny=N,lambda=L, K:ref=M
+    #[arg(long = "at", value_name = "K:ACTION")]
+    pub at: Vec<String>,
+    /// Link impairment for commands, ground -> drone, in netem words (overrides link.uplink)
+    #[arg(long, value_name = "SPEC")]
+    pub uplink: Option<String>,
+    /// Link impairment for measurements, drone -> ground (overrides link.downlink)
+    #[arg(long, value_name = "SPEC")]
+    pub downlink: Option<String>,
+    /// Naive control under loss: no prediction steps for lost measurements, commanded (not
+    /// applied) increments in the filter; for comparison with the loss-aware default
+    #[arg(long)]
+    pub naive_loss: bool,
+    /// Independent drone loops in one graph (real time, simulated plant): drones graph.drone_id ..
+    /// +N, each its own plant, link and controller process, seeded graph.seed + index; one
+    /// recorder records them all
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub drones: u32,
+    /// Fly GMVSS tunings (config or --at) that fail the closed-loop check of `althold design`
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Subcommand)]
+pub enum LinkCmd {
+    /// Replace the impairment of one or both directions (both are checked before either changes)
+    #[command(after_help = SPEC_HELP)]
+    Set(LinkSetArgs),
+    /// Print the active specs and live counters per direction
+    Show(LinkShowArgs),
+}
+
+const SPEC_HELP: &str = "SPEC, in netem's words (times need a unit, % may be left out):
+  delay TIME [JITTER [CORR%]] [distribution uniform|normal|pareto|paretonormal]
+  loss random P% [CORR%]            loss gemodel P% [R% [1-H% [1-K%]]]
+  duplicate P%    reorder P% [gap N]    rate Npps    limit N    seed S
+Examples:
+  --uplink \"delay 195ms\" --downlink \"delay 130ms\"          the paper's 0.39 s loop (the default)
+  --uplink \"delay 195ms 20ms loss gemodel 1% 30% 80%\"      bursty Wi-Fi loss
+  --uplink \"delay 300ms 80ms 25% distribution pareto loss random 10% duplicate 1% reorder 5%\"
+Jitter never reorders samples (a delayed sample leaves after the one before it); use reorder.";
+
+#[derive(Args)]
+pub struct LinkSetArgs {
+    /// Spec for commands, ground -> drone ("" = clean)
+    #[arg(long, value_name = "SPEC")]
+    pub uplink: Option<String>,
+    /// Spec for measurements, drone -> ground ("" = clean)
+    #[arg(long, value_name = "SPEC")]
+    pub downlink: Option<String>,
+    /// A perfect link both ways: no delay, no loss
+    #[arg(long, conflicts_with_all = ["uplink", "downlink", "reset"])]
+    pub clear: bool,
+    /// Back to the specs the graph started with
+    #[arg(long, conflicts_with_all = ["uplink", "downlink", "clear"])]
+    pub reset: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Subcommand)]
+pub enum DroneCmd {
+    /// AT*REF takeoff
+    Takeoff(Target),
+    /// AT*REF land
+    Land(Target),
+    /// AT*REF emergency: cuts the motors at once (the drone falls); send again to reset
+    Emergency(Target),
+    /// The gateway's view of the link: navdata rate, last seq, state bits, drops
+    Show(DroneShowArgs),
+}
+
+#[derive(Args)]
+pub struct DroneShowArgs {
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct EmulateArgs {
+    /// Address to listen on (only 127.0.0.0/8 is used by the tests)
+    #[arg(long, default_value = "127.0.0.1")]
+    pub bind: String,
+    #[arg(long, default_value_t = 5556)]
+    pub at_port: u16,
+    #[arg(long, default_value_t = 5554)]
+    pub navdata_port: u16,
+    #[arg(long, default_value_t = 5555)]
+    pub video_port: u16,
+    /// Seed of the model's noise
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Graph config whose [model] the emulator flies (default: the paper's)
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// No process or measurement noise
+    #[arg(long)]
+    pub no_noise: bool,
+}
+
+#[derive(Subcommand)]
+pub enum BenchCmd {
+    /// Real-time precision of a link delay: each sample's delay minus the one asked, vs. delay 0
+    Link(BenchLinkArgs),
+    /// The recorder process at a given rate on every channel: drops and CPU share
+    Recorder(BenchRecorderArgs),
+    /// One-way latency of a 64-byte sample between processes: iceoryx2 (event, polling) vs UDP
+    Hop(BenchHopArgs),
+    /// The whole graph in lockstep vs the same models in one process, and vs real time
+    Lockstep(BenchLockstepArgs),
+    /// `up --drones N` in real time at each N: CPU share, RSS per process, loop overhead, missed periods
+    Scale(BenchScaleArgs),
+}
+
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    pub which: Option<BenchCmd>,
+    /// Every figure as JSON on stdout (progress goes to stderr)
+    #[arg(long)]
+    pub json: bool,
+    /// Shorter runs (about 1 minute instead of about 3): fewer samples, N = 1 and 10 only
+    #[arg(long)]
+    pub quick: bool,
+    /// Graph-name prefix of the benchmark's graphs
+    #[arg(long, default_value = "althold-bench")]
+    pub name: String,
+}
+
+#[derive(Args)]
+pub struct BenchScaleArgs {
+    /// Drone counts to run, one graph each
+    #[arg(long, value_delimiter = ',', default_value = "1,10,100")]
+    pub drones: Vec<u32>,
+    /// Measured window per run, once every process runs
+    #[arg(long, default_value = "20s")]
+    pub window: String,
+    #[arg(long, default_value = "althold-bench-scale")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchHopArgs {
+    #[arg(long, default_value_t = 20_000)]
+    pub samples: u64,
+    /// Samples per second
+    #[arg(long, default_value_t = 2000.0)]
+    pub rate: f64,
+    #[arg(long, default_value = "althold-bench-hop")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchLockstepArgs {
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    #[arg(long, default_value = "althold-bench-ls")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchRecorderArgs {
+    /// Samples per second on each channel
+    #[arg(long, default_value_t = 10_000.0)]
+    pub rate: f64,
+    #[arg(long, default_value = "10s")]
+    pub duration: String,
+    #[arg(long, default_value = "althold-bench-rec")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchLinkArgs {
+    /// The delay to measure, in netem words
+    #[arg(long, default_value = "delay 325ms")]
+    pub spec: String,
+    /// Real time per phase (two phases)
+    #[arg(long, default_value = "30s")]
+    pub duration: String,
+    /// Graph name used for the runs
+    #[arg(long, default_value = "althold-bench")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct LinkShowArgs {
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct Target {
+    /// Graph name (as given to `up --name`)
+    #[arg(long, value_name = "NAME", default_value = "althold")]
+    pub name: String,
+    /// Drone id within the graph
+    #[arg(long = "drone-id", value_name = "ID", default_value_t = 0)]
+    pub drone_id: u32,
+}
+
+#[derive(Args)]
+pub struct SwitchArgs {
+    /// Controller to activate: p or gmvss
+    pub controller: String,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct TuneArgs {
+    /// Prediction horizon Ny (>= 1); keeps the current one if left out
+    #[arg(long)]
+    pub ny: Option<u64>,
+    /// Control increment weight lambda (>= 0); keeps the current one if left out
+    #[arg(long, allow_negative_numbers = true)]
+    pub lambda: Option<f64>,
+    /// Apply a tuning even if it fails the closed-loop check (see `althold design`)
+    #[arg(long)]
+    pub force: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct RefArgs {
+    /// Altitude reference in metres
+    #[arg(allow_negative_numbers = true)]
+    pub metres: f64,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct StatusArgs {
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct DesignArgs {
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Machine-readable output: {"L":[..],"F":[..],"R":[..],"Ny":..,"lambda":..}
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct PlotArgs {
+    /// Run directory or .mcap file
+    pub run: PathBuf,
+    /// Output file, .png or .svg [default: RUN/plot.png]
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Zoom on the transient: the first 20 s (the paper's Figs. 4 and 6)
+    #[arg(long, conflicts_with_all = ["from", "to"])]
+    pub transient: bool,
+    /// Start of the window, seconds from the first sample
+    #[arg(long, value_name = "S")]
+    pub from: Option<f64>,
+    /// End of the window, seconds from the first sample
+    #[arg(long, value_name = "S")]
+    pub to: Option<f64>,
+    #[arg(long, default_value_t = 1400)]
+    pub width: u32,
+    #[arg(long, default_value_t = 1000)]
+    pub height: u32,
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// Run directory or .mcap file
+    pub run: PathBuf,
+    /// Directory for the CSV files (one per channel)
+    #[arg(long, value_name = "DIR")]
+    pub csv: PathBuf,
+    /// Overwrite CSV files already in DIR
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Run directory (from `althold up --record`) or an .mcap file
+    pub run: PathBuf,
+    /// A second run, shown side by side with the first
+    pub run_b: Option<PathBuf>,
+    /// Ignore samples k < K (the transient), as the paper's indexes do
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub skip: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct NodeCmd {
+    /// plant | link | controller | recorder | gateway
+    pub role: String,
+    #[arg(long)]
+    pub config: PathBuf,
+    #[arg(long)]
+    pub lockstep: bool,
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Comma-separated roles the plant waits for before its first sample
+    #[arg(long, value_delimiter = ',')]
+    pub wait_for: Vec<String>,
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+    /// loadgen (bench recorder): samples per second on every channel
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Set by the supervisor when this process replaces one that died
+    #[arg(long)]
+    pub restarted: bool,
+    /// Plant, when restarted: the sample index to continue from
+    #[arg(long)]
+    pub start_seq: Option<u64>,
+    /// Plant: CLOCK_MONOTONIC ns of the first tick (a common schedule, `up --drones N`)
+    #[arg(long)]
+    pub start_at: Option<u64>,
+    /// This process serves drone graph.drone_id + INDEX (seeded graph.seed + INDEX): `up --drones N`
+    #[arg(long, value_name = "INDEX", default_value_t = 0)]
+    pub drone_index: u32,
+    /// Recorder: record drones graph.drone_id .. graph.drone_id + N
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub drones: u32,
+    /// hopper (bench hop): event | poll | udp
+    #[arg(long)]
+    pub hop_mode: Option<String>,
+    #[arg(long)]
+    pub hop_port: Option<u16>,
+    #[arg(long)]
+    pub hop_graph: Option<String>,
+}
+
+#[derive(Args)]
+pub struct GraphArgs {
+    /// The whole spec as JSON (what a foreign process reads: sizes, offsets, QoS, event ids)
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub target: Target,
+}

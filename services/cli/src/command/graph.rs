@@ -1,0 +1,41 @@
+//! `althold graph`: the wire spec of a graph ([`althold_contract::graph::wire_spec`]), for a
+//! process in another language that joins it.
+
+use crate::cli::GraphArgs;
+use althold_contract::graph::{self, Pattern};
+use anyhow::Result;
+
+pub fn run(a: GraphArgs) -> Result<i32> {
+    let (name, id) = (&a.target.name, a.target.drone_id);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&graph::wire_spec(name, id)?)?
+        );
+        return Ok(0);
+    }
+    althold_contract::node::validate_graph_name(name)?;
+    println!(
+        "graph {name:?}, drone {id}: iceoryx2 0.10 prefix {:?} (the full spec: --json)",
+        althold_contract::node::prefix(name)
+    );
+    let roles = |r: &[graph::Role]| r.iter().map(|r| r.name()).collect::<Vec<_>>().join(",");
+    for s in graph::SERVICES {
+        let types = match s.pattern {
+            Pattern::PublishSubscribe { payload } => {
+                format!("{} ({} B)", payload.type_name, payload.size)
+            }
+            Pattern::RequestResponse { request, response } => {
+                format!("{} -> {}", request.type_name, response.type_name)
+            }
+        };
+        println!(
+            "  {:<22} {:<44} {} -> {}",
+            s.name(id),
+            types,
+            roles(s.publishers),
+            roles(s.subscribers)
+        );
+    }
+    Ok(0)
+}

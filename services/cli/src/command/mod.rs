@@ -1,0 +1,44 @@
+//! One module per command: each has `run(args) -> Result<exit code>`. The schema of every
+//! command's flags is [`crate::cli`]; the work is in the library crates.
+
+pub mod bench;
+pub mod design;
+pub mod drone;
+pub mod emulate;
+pub mod export;
+pub mod graph;
+pub mod link;
+pub mod node;
+pub mod plot;
+pub mod reference;
+pub mod report;
+pub mod status;
+pub mod switch;
+pub mod tune;
+pub mod up;
+
+use althold_contract::config::GraphConfig;
+use anyhow::{Result, bail};
+use std::path::PathBuf;
+
+pub fn load_config(path: Option<&PathBuf>) -> Result<GraphConfig> {
+    match path {
+        Some(p) => GraphConfig::from_file(p),
+        None => Ok(GraphConfig::default()),
+    }
+}
+
+pub fn answer(
+    (r, info): (
+        althold_contract::control::ControlResponse,
+        althold::ctl::GraphInfo,
+    ),
+) -> Result<i32> {
+    use althold_contract::control::Answer;
+    if r.is_ok() {
+        println!("ok: {} ({info})", r.message());
+        Ok(0)
+    } else {
+        bail!("refused by {info}: {}", r.message())
+    }
+}

@@ -1,0 +1,80 @@
+//! `althold up`: check the config, then launch and supervise the graph ([`althold::launcher`]).
+
+use super::*;
+use crate::cli::*;
+use althold::launcher::{self, UpOptions};
+use althold::sim;
+use anyhow::{Context, Result, bail};
+
+pub fn run(a: UpArgs) -> Result<i32> {
+    let mut config = load_config(a.config.as_ref())?;
+    if let Some(host) = a.drone {
+        if a.lockstep || a.steps.is_some() {
+            bail!("--drone flies in real time: --lockstep and --steps are for the simulated plant");
+        }
+        config.drone.host = host;
+    }
+    if let Some(p) = a.at_port {
+        config.drone.at_port = p;
+    }
+    if let Some(p) = a.navdata_port {
+        config.drone.navdata_port = p;
+    }
+    if let Some(k) = a.controller {
+        config.controller.kind = k;
+    }
+    if let Some(s) = a.seed {
+        config.graph.seed = s;
+    }
+    if let Some(n) = a.name {
+        config.graph.name = n;
+    }
+    if let Some(s) = a.uplink {
+        config.link.uplink = s;
+    }
+    if let Some(s) = a.downlink {
+        config.link.downlink = s;
+    }
+    if a.naive_loss {
+        config.controller.loss_aware = false;
+    }
+    for at in &a.at {
+        config
+            .schedule
+            .push(althold_contract::config::ScheduledAction::parse_at(at)?);
+    }
+    config.validate()?;
+    if a.steps == Some(0) {
+        bail!("--steps must be at least 1");
+    }
+    // Fail before starting anything if the controller cannot be designed, or if a tuning it
+    // would fly does not hold the loop.
+    althold_controller_node::build(&config, config.plant.y0_m)?;
+    if !a.force {
+        sim::check_tunings(&config).map_err(|e| {
+            anyhow::anyhow!("{e:#}\n(--force flies it anyway; `althold design` shows the check)")
+        })?;
+    }
+    let duration = a
+        .duration
+        .as_deref()
+        .map(althold_contract::clock::parse_duration)
+        .transpose()
+        .context("--duration")?;
+    if duration.is_some_and(|d| d.is_zero()) {
+        bail!("--duration must be longer than 0 s (e.g. 30s)");
+    }
+    if a.lockstep && duration.is_some() {
+        bail!("--duration is real time; in lockstep use --steps N");
+    }
+    let opts = UpOptions {
+        config,
+        lockstep: a.lockstep,
+        steps: a.steps,
+        duration,
+        record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
+        drones: a.drones,
+        scratch: false,
+    };
+    launcher::up(&opts)
+}

@@ -1,0 +1,1422 @@
+//! The graph as data: the one table of every service and every process role of an althold graph.
+//!
+//! Everything else reads it: service names ([`Topic::name`]), the QoS [`crate::ports::open`] and
+//! [`crate::control`] create services with, the recorder's channels and MCAP schemas, the
+//! launcher's start and stop order, the supervisor's per-role figures, and `althold graph --json`,
+//! the wire spec a process in another language joins a graph with. Adding a service or a role is
+//! a line here (and its implementation); nothing of it is written a second time.
+//!
+//! ```
+//! use althold_contract::graph::{self, Role};
+//! assert_eq!(graph::DRONE_MEASUREMENT.name(3), "drone/3/measurement");
+//! assert!(graph::DRONE_MEASUREMENT.spec().publishers.contains(&Role::Plant));
+//! ```
+
+use crate::control::{
+    ControlRequest, ControlResponse, DroneRequest, DroneResponse, LinkDirection, LinkRequest,
+    LinkResponse, RunDirText, SpecText, SupervisorRequest, SupervisorResponse,
+};
+use crate::sample::{
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Stamp, Status, StepDone,
+    SupervisionEvent,
+};
+use core::fmt::Debug;
+use core::marker::PhantomData;
+use iceoryx2::prelude::ZeroCopySend;
+use serde::Serialize;
+
+// ------------------------------------------------------------------------------------------------
+// Payload layouts
+// ------------------------------------------------------------------------------------------------
+
+/// A primitive field type, as a foreign language spells it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Prim {
+    /// Unsigned byte (text bytes).
+    U8,
+    /// Unsigned 32-bit integer.
+    U32,
+    /// Signed 32-bit integer.
+    I32,
+    /// Unsigned 64-bit integer.
+    U64,
+    /// IEEE 754 double.
+    F64,
+}
+
+impl Prim {
+    /// Size in bytes.
+    pub const fn size(self) -> usize {
+        match self {
+            Prim::U8 => 1,
+            Prim::U32 | Prim::I32 => 4,
+            Prim::U64 | Prim::F64 => 8,
+        }
+    }
+}
+
+/// The type of one field of a payload.
+#[derive(Debug, Clone, Copy)]
+pub enum FieldType {
+    /// A primitive.
+    Prim(Prim),
+    /// A fixed-size array of primitives.
+    Array(Prim, usize),
+    /// A nested `#[repr(C)]` struct.
+    Struct(&'static Layout),
+}
+
+impl FieldType {
+    /// Size in bytes.
+    pub const fn size(&self) -> usize {
+        match self {
+            FieldType::Prim(p) => p.size(),
+            FieldType::Array(p, n) => p.size() * *n,
+            FieldType::Struct(l) => l.size,
+        }
+    }
+}
+
+/// One field of a payload: where it is and what it holds.
+#[derive(Debug, Clone, Copy)]
+pub struct Field {
+    /// The field's name, as in the Rust struct and the recorded JSON.
+    pub name: &'static str,
+    /// Byte offset from the start of the payload.
+    pub offset: usize,
+    /// Its type.
+    pub ty: FieldType,
+    /// Unit ("" for counts, ids and flags).
+    pub unit: &'static str,
+    /// What it means (also the description in the recording's JSON Schema).
+    pub doc: &'static str,
+}
+
+/// The memory layout of a `#[repr(C)]` payload, for processes that are not written in Rust.
+#[derive(Debug, Clone, Copy)]
+pub struct Layout {
+    /// The iceoryx2 type name (`#[type_name]`): a foreign process must declare exactly this.
+    pub type_name: &'static str,
+    /// `size_of`.
+    pub size: usize,
+    /// `align_of`.
+    pub align: usize,
+    /// Every field, in declaration (= offset) order.
+    pub fields: &'static [Field],
+}
+
+/// A type carried by a graph service, with its layout.
+pub trait Wire: Debug + ZeroCopySend + Copy + 'static {
+    /// Its layout.
+    const LAYOUT: Layout;
+}
+
+/// Something a [`Field`] can be: gives its [`FieldType`].
+pub trait FieldKind {
+    /// Its type.
+    const TYPE: FieldType;
+}
+
+macro_rules! prim_kind {
+    ($($t:ty => $p:ident),*) => {$(
+        impl FieldKind for $t { const TYPE: FieldType = FieldType::Prim(Prim::$p); }
+        impl<const N: usize> FieldKind for [$t; N] { const TYPE: FieldType = FieldType::Array(Prim::$p, N); }
+    )*};
+}
+prim_kind!(u8 => U8, u32 => U32, i32 => I32, u64 => U64, f64 => F64);
+
+/// The [`FieldType`] of the field a (never called) accessor returns.
+#[doc(hidden)]
+pub const fn field_type<S, T: FieldKind>(_: fn(S) -> T) -> FieldType {
+    T::TYPE
+}
+
+/// Implements [`Wire`] for a `#[repr(C)]` struct from its field list: offsets, sizes and
+/// alignment come from the compiler (`offset_of!`), never from a hand-written number.
+macro_rules! wire {
+    ($t:ident, $name:literal, [$(($f:ident, $unit:literal, $doc:literal)),* $(,)?]) => {
+        impl Wire for $t {
+            const LAYOUT: Layout = Layout {
+                type_name: $name,
+                size: core::mem::size_of::<$t>(),
+                align: core::mem::align_of::<$t>(),
+                fields: &[$(Field {
+                    name: stringify!($f),
+                    offset: core::mem::offset_of!($t, $f),
+                    ty: field_type(|s: $t| s.$f),
+                    unit: $unit,
+                    doc: $doc,
+                }),*],
+            };
+        }
+        impl FieldKind for $t {
+            const TYPE: FieldType = FieldType::Struct(&<$t as Wire>::LAYOUT);
+        }
+    };
+}
+
+wire!(
+    Stamp,
+    "althold::Stamp",
+    [
+        (sent_ns, "ns", "graph time this copy was published"),
+        (
+            pub_seq,
+            "",
+            "samples its publisher sent on this service before this one"
+        ),
+        (role, "", "role of the publisher (see roles)"),
+        (_reserved, "", "zero"),
+    ]
+);
+wire!(
+    Measurement,
+    "althold::Measurement",
+    [
+        (seq, "", "sample index k"),
+        (time_ns, "ns", "graph time y(k) was sampled [ns]"),
+        (y_m, "m", "measured altitude y(k) [m]"),
+        (y_true_m, "m", "true altitude [m] (null when unknown)"),
+        (applied_u, "", "thrust that drove x(k), after saturation"),
+        (applied_cmd_seq, "", "seq of the command applied"),
+        (drone_id, "", "drone id"),
+        (flags, "", "flags"),
+    ]
+);
+wire!(
+    Command,
+    "althold::Command",
+    [
+        (seq, "", "k of the measurement answered"),
+        (meas_time_ns, "ns", "origin time of that measurement [ns]"),
+        (u, "", "thrust u(k) in [-1, 1]"),
+        (du, "", "increment du(k)"),
+        (y_r_m, "m", "reference y_r(k) [m]"),
+        (controller, "", "1 = p, 2 = gmvss, 3 = openloop"),
+        (drone_id, "", "drone id"),
+        (flags, "", "1 = noop (answer to a stale measurement)"),
+        (_reserved, "", "reserved"),
+    ]
+);
+wire!(
+    Reference,
+    "althold::Reference",
+    [
+        (seq, "", "reference update number"),
+        (y_r_m, "m", "reference [m]"),
+        (drone_id, "", "drone id"),
+        (_reserved, "", "reserved"),
+    ]
+);
+wire!(
+    ControlEvent,
+    "althold::ControlEvent",
+    [
+        (k, "", "first sample the change applies to"),
+        (kind, "", "1 switch, 2 retune, 3 reference"),
+        (controller, "", "active controller after the change"),
+        (previous, "", "active controller before the change"),
+        (drone_id, "", "drone id"),
+        (ny, "", "GMVSS Ny after the change"),
+        (lambda, "", "GMVSS lambda after the change"),
+        (y_r_m, "m", "reference after the change [m]"),
+    ]
+);
+wire!(
+    SpecText,
+    "althold::SpecText",
+    [
+        (len, "", "bytes of text"),
+        (bytes, "", "UTF-8 text, zero-padded"),
+    ]
+);
+wire!(
+    LinkEvent,
+    "althold::LinkEvent",
+    [
+        (time_ns, "ns", "graph time from which the spec applies [ns]"),
+        (direction, "", "uplink or downlink"),
+        (drone_id, "", "drone id"),
+        (spec, "", "impairment in netem words"),
+    ]
+);
+wire!(
+    SupervisionEvent,
+    "althold::SupervisionEvent",
+    [
+        (time_ns, "ns", "when it happened [ns]"),
+        (k, "", "plant sample (failsafe) or 0"),
+        (
+            kind,
+            "",
+            "1-4 failsafe hold/hover/land/resume, 10 died, 11 restarted, 12 hung, 13 gave up"
+        ),
+        (
+            role,
+            "",
+            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway"
+        ),
+        (pid, "", "its pid (0 in lockstep)"),
+        (count, "", "restarts so far"),
+        (code, "", "exit status, or -signal"),
+        (drone_id, "", "drone id"),
+    ]
+);
+wire!(
+    StepDone,
+    "althold::StepDone",
+    [
+        (tick, "", "lockstep tick acknowledged"),
+        (time_ns, "ns", "graph time of the tick [ns]"),
+    ]
+);
+wire!(
+    Status,
+    "althold::Status",
+    [
+        (wall_ns, "ns", "monotonic clock [ns]"),
+        (processed, "", "samples handled"),
+        (rejected, "", "samples rejected"),
+        (pid, "", "process id"),
+        (role, "", "1 plant, 2 link, 3 controller, 4 recorder"),
+        (
+            state,
+            "",
+            "0 starting, 1 ready, 2 running, 3 finished, 4 stopping"
+        ),
+        (drone_id, "", "drone id"),
+        (
+            fault,
+            "",
+            "recorder: 0 none, 1 disk full, 2 file size limit, 3 write error (recording stopped)"
+        ),
+        (
+            detail,
+            "us",
+            "plant (real time): loop round trip p99 so far [us]"
+        ),
+    ]
+);
+wire!(
+    ControlRequest,
+    "althold::ControlRequest",
+    [
+        (op, "", "1 switch, 2 tune, 3 reference, 4 status"),
+        (controller, "", "switch: controller id"),
+        (ny, "", "tune: Ny"),
+        (lambda, "", "tune: lambda"),
+        (y_r_m, "m", "reference: y_r"),
+        (
+            force,
+            "",
+            "tune: 1 = apply even if the closed-loop check fails"
+        ),
+        (_reserved, "", "zero"),
+    ]
+);
+wire!(
+    ControlResponse,
+    "althold::ControlResponse",
+    [
+        (ok, "", "1 = done"),
+        (active, "", "active controller id"),
+        (switches, "", "switches so far"),
+        (retunes, "", "retunes so far"),
+        (effective_k, "", "first sample the change applies to"),
+        (ny, "", "GMVSS Ny"),
+        (lambda, "", "GMVSS lambda"),
+        (kp, "", "P gain"),
+        (y_r_m, "m", "reference"),
+        (last_seq, "", "last measurement seq"),
+        (last_y_m, "m", "last measured altitude"),
+        (last_u, "", "last thrust"),
+        (processed, "", "measurements handled"),
+        (rejected, "", "measurements rejected"),
+        (pid, "", "controller pid"),
+        (message_len, "", "bytes of message"),
+        (message, "", "UTF-8 message"),
+    ]
+);
+wire!(
+    LinkRequest,
+    "althold::LinkRequest",
+    [
+        (op, "", "1 set, 2 show, 3 clear, 4 reset"),
+        (set_uplink, "", "set: 1 = replace the uplink spec"),
+        (set_downlink, "", "set: 1 = replace the downlink spec"),
+        (_reserved, "", "zero"),
+        (uplink, "", "uplink spec"),
+        (downlink, "", "downlink spec"),
+    ]
+);
+wire!(
+    LinkDirection,
+    "althold::LinkDirection",
+    [
+        (spec, "", "spec in force"),
+        (sent, "", "samples that entered"),
+        (delivered, "", "samples delivered"),
+        (dropped_model, "", "lost by the loss model"),
+        (dropped_limit, "", "lost to the queue limit"),
+        (duplicated, "", "duplicated"),
+        (reordered, "", "reordered"),
+        (queued, "", "in flight"),
+        (delay_mean_ms, "ms", "mean delay"),
+        (delay_p50_ms, "ms", "median delay"),
+        (delay_p99_ms, "ms", "99th percentile delay"),
+    ]
+);
+wire!(
+    LinkResponse,
+    "althold::LinkResponse",
+    [
+        (ok, "", "1 = done"),
+        (message_len, "", "bytes of message"),
+        (message, "", "UTF-8 message"),
+        (uplink, "", "uplink state"),
+        (downlink, "", "downlink state"),
+    ]
+);
+wire!(
+    DroneRequest,
+    "althold::DroneRequest",
+    [
+        (op, "", "1 show, 2 takeoff, 3 land, 4 emergency"),
+        (_reserved, "", "zero"),
+    ]
+);
+wire!(
+    DroneResponse,
+    "althold::DroneResponse",
+    [
+        (ok, "", "1 = done"),
+        (message_len, "", "bytes of message"),
+        (message, "", "UTF-8 message"),
+        (navdata_rate_hz, "Hz", "navdata accepted per second"),
+        (last_navdata_seq, "", "last navdata sequence number"),
+        (state, "", "the drone's state bits"),
+        (navdata_port_local, "", "local navdata port"),
+        (dropped_foreign, "", "datagrams from anyone but the drone"),
+        (rejected_navdata, "", "navdata that did not parse"),
+        (stale_navdata, "", "navdata not newer than the last"),
+        (rejected_commands, "", "commands that were not finite"),
+        (at_sent, "", "AT commands sent"),
+        (navdata_restarts, "", "navdata stream restarts"),
+        (at_resyncs, "", "AT sequence resets"),
+    ]
+);
+wire!(
+    SupervisorRequest,
+    "althold::SupervisorRequest",
+    [(op, "", "0 = show"), (_reserved, "", "zero"),]
+);
+wire!(
+    RunDirText,
+    "althold::RunDirText",
+    [
+        (len, "", "bytes of text"),
+        (bytes, "", "UTF-8 path, zero-padded"),
+    ]
+);
+wire!(
+    SupervisorResponse,
+    "althold::SupervisorResponse",
+    [
+        (restarts, "", "restarts per role (index = role id)"),
+        (pids, "", "pid per role, drone 0 (index = role id)"),
+        (hung_kills, "", "hung kills per role (index = role id)"),
+        (launcher_pid, "", "the launcher's pid"),
+        (first_drone, "", "first drone id"),
+        (drones, "", "number of drones"),
+        (has_gateway, "", "1 = the drone side is a gateway"),
+        (run_dir, "", "the run folder"),
+    ]
+);
+
+// ------------------------------------------------------------------------------------------------
+// Roles
+// ------------------------------------------------------------------------------------------------
+
+/// The processes of a graph. The numbers are on the wire ([`Stamp::role`], [`Status::role`]).
+#[repr(u32)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+#[allow(missing_docs)]
+pub enum Role {
+    Plant = 1,
+    Link = 2,
+    Controller = 3,
+    Recorder = 4,
+    Gateway = 5,
+    Launcher = 6,
+    /// A CLI client (`althold switch`, `status`, …).
+    Tool = 7,
+}
+
+/// Which graphs a role runs in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Modes {
+    /// `up --lockstep`.
+    pub lockstep: bool,
+    /// `up` with the simulated plant, real time (also `--drones N`).
+    pub real_time: bool,
+    /// `up --drone HOST`: a real drone (or the emulator) behind the gateway.
+    pub real_drone: bool,
+}
+
+impl RoleSpec {
+    /// Does a graph of this kind have it?
+    pub fn exists_in(&self, lockstep: bool, real_drone: bool) -> bool {
+        if real_drone {
+            self.modes.real_drone
+        } else if lockstep {
+            self.modes.lockstep
+        } else {
+            self.modes.real_time
+        }
+    }
+}
+
+/// When the launcher starts a role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Not started by the launcher (the launcher itself, CLI tools).
+    NotStarted,
+    /// Started first; the launcher waits for every one of them to be ready.
+    Ground,
+    /// Started once the ground side is ready, so its first sample finds every subscriber.
+    DroneSide,
+}
+
+/// How many of a role a graph has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scope {
+    /// One per drone (`--drone-index` picks which).
+    PerDrone,
+    /// One for the whole graph (it serves every drone).
+    Graph,
+}
+
+/// One row of the role table.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct RoleSpec {
+    /// The role.
+    pub role: Role,
+    /// Its name: `althold node <name>`, log prefixes, config keys (`supervision.policy`).
+    pub name: &'static str,
+    /// One per drone or one per graph.
+    pub scope: Scope,
+    /// When the launcher starts it.
+    pub phase: Phase,
+    /// Stop order (lower first): the drone side stops first (no new samples), the recorder last
+    /// (it drains what is still queued).
+    pub stop_order: u8,
+    /// The graphs it exists in.
+    pub modes: Modes,
+    /// Exits 0 by itself at the end of a `--steps` run (the others are stopped).
+    pub finishes: bool,
+}
+
+const ALL_MODES: Modes = Modes {
+    lockstep: true,
+    real_time: true,
+    real_drone: true,
+};
+const NO_MODES: Modes = Modes {
+    lockstep: false,
+    real_time: false,
+    real_drone: false,
+};
+
+/// The role table.
+pub const ROLES: [RoleSpec; 7] = [
+    RoleSpec {
+        role: Role::Plant,
+        name: "plant",
+        scope: Scope::PerDrone,
+        phase: Phase::DroneSide,
+        stop_order: 0,
+        modes: Modes {
+            real_drone: false,
+            ..ALL_MODES
+        },
+        finishes: true,
+    },
+    RoleSpec {
+        role: Role::Link,
+        name: "link",
+        scope: Scope::PerDrone,
+        phase: Phase::Ground,
+        stop_order: 1,
+        modes: ALL_MODES,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::Controller,
+        name: "controller",
+        scope: Scope::PerDrone,
+        phase: Phase::Ground,
+        stop_order: 1,
+        modes: ALL_MODES,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::Recorder,
+        name: "recorder",
+        scope: Scope::Graph,
+        phase: Phase::Ground,
+        stop_order: 2,
+        modes: ALL_MODES,
+        finishes: true,
+    },
+    RoleSpec {
+        role: Role::Gateway,
+        name: "gateway",
+        scope: Scope::PerDrone,
+        phase: Phase::DroneSide,
+        stop_order: 0,
+        modes: Modes {
+            real_drone: true,
+            ..NO_MODES
+        },
+        finishes: true,
+    },
+    RoleSpec {
+        role: Role::Launcher,
+        name: "launcher",
+        scope: Scope::Graph,
+        phase: Phase::NotStarted,
+        stop_order: u8::MAX,
+        modes: NO_MODES,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::Tool,
+        name: "tool",
+        scope: Scope::Graph,
+        phase: Phase::NotStarted,
+        stop_order: u8::MAX,
+        modes: NO_MODES,
+        finishes: false,
+    },
+];
+
+/// Room for every role's figure in fixed-size per-role arrays ([`SupervisorResponse`]), indexed
+/// by [`Role::index`].
+pub const ROLE_SLOTS: usize = 8;
+const _: () = assert!(ROLES.len() < ROLE_SLOTS);
+
+impl Role {
+    /// Every role, in table order.
+    pub const ALL: [Role; ROLES.len()] = {
+        let mut all = [Role::Plant; ROLES.len()];
+        let mut i = 0;
+        while i < ROLES.len() {
+            all[i] = ROLES[i].role;
+            i += 1;
+        }
+        all
+    };
+
+    /// Its row of [`ROLES`].
+    pub fn spec(self) -> &'static RoleSpec {
+        ROLES
+            .iter()
+            .find(|r| r.role == self)
+            .expect("every role has a row in ROLES")
+    }
+
+    /// The role with wire number `v`.
+    pub fn from_u32(v: u32) -> Option<Role> {
+        Self::ALL.into_iter().find(|r| *r as u32 == v)
+    }
+
+    /// Its name (`plant`, `link`, …).
+    pub fn name(self) -> &'static str {
+        self.spec().name
+    }
+
+    /// The role called `s`.
+    pub fn parse(s: &str) -> Option<Role> {
+        ROLES.iter().find(|r| r.name == s).map(|r| r.role)
+    }
+
+    /// Its slot in a per-role array of [`ROLE_SLOTS`] entries (its wire number).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Names of the roles the launcher starts, for messages ("plant, link, …").
+    pub fn process_names() -> String {
+        ROLES
+            .iter()
+            .filter(|r| r.phase != Phase::NotStarted)
+            .map(|r| r.name)
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+// ------------------------------------------------------------------------------------------------
+// Services
+// ------------------------------------------------------------------------------------------------
+
+/// The QoS class of a service: [`Qos`] gives its numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QosClass {
+    /// A drone's data (one or two publishers, a few subscribers, deep buffers).
+    Data,
+    /// The graph-wide heartbeats: every process publishes, buffers are short.
+    Status,
+    /// The graph-wide faults: every process may publish, few read.
+    Supervision,
+    /// A control plane (request-response).
+    Control,
+}
+
+/// Samples a subscriber can hold before the publisher applies backpressure. At Ts = 65 ms this is
+/// over a minute of backlog per subscriber (the real-time recorder reads every 20 ms); in lockstep,
+/// a full buffer blocks the publisher instead of losing the sample. It also sizes each publisher's
+/// shared-memory pool (max subscribers × buffer samples), which every reader maps.
+pub const SUBSCRIBER_BUFFER: usize = 1024;
+/// Per service: the drone side, the link, the controller, tools (CLI, tests), and spares.
+pub const MAX_PUBLISHERS: usize = 8;
+/// Per service: the link or controller, the recorder, tools, and spares.
+pub const MAX_SUBSCRIBERS: usize = 8;
+/// Per service, including the launcher and CLI tools that look at it.
+pub const MAX_NODES: usize = 16;
+/// Most drones one graph carries (`althold up --drones N`): sizes the graph-wide services.
+pub const MAX_DRONES: usize = 128;
+/// The graph-wide services (status, supervision): every process of every drone publishes there
+/// (plant, link, controller per drone, the recorder, the launcher, tools).
+pub const STATUS_MAX_PUBLISHERS: usize = 3 * MAX_DRONES + 16;
+/// Status subscribers: the launcher, the recorder, tools (`status`, the recorder bench's load
+/// generator), and any drone-side process started by hand with `--wait-for`.
+pub const STATUS_MAX_SUBSCRIBERS: usize = MAX_DRONES + 8;
+/// Heartbeats are small and periodic (5 Hz per process); readers drain them every few ms, so a
+/// short buffer suffices, and it keeps the many publisher-subscriber connections cheap.
+pub const STATUS_BUFFER: usize = 64;
+/// Highest event id on our event services: we notify with the default id (0) only. iceoryx2's
+/// listener resets one counter per possible id on every read, so its default of 255 cost 256
+/// atomic swaps per drain: measured at over a fifth of all CPU in a lockstep run.
+pub const EVENT_ID_MAX: usize = 1;
+/// The one event id notified on every paired event service.
+pub const EVENT_ID: usize = 0;
+
+/// The QoS numbers of a class, as every process must open the service with them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Qos {
+    /// Publishers (request-response: clients).
+    pub max_publishers: usize,
+    /// Subscribers (request-response: servers).
+    pub max_subscribers: usize,
+    /// Nodes that may open the service.
+    pub max_nodes: usize,
+    /// Samples a subscriber buffers.
+    pub subscriber_max_buffer_size: usize,
+    /// Samples a subscriber may hold at once.
+    pub subscriber_max_borrowed_samples: usize,
+    /// Samples a late subscriber gets (none: history would replay old samples).
+    pub history_size: usize,
+    /// A full buffer never overwrites its oldest sample: the publisher's backpressure decides.
+    pub enable_safe_overflow: bool,
+    /// Samples a publisher may loan at once.
+    pub publisher_max_loaned_samples: usize,
+    /// Request-response: requests a client may have in flight.
+    pub max_active_requests_per_client: usize,
+    /// Paired event service: highest event id.
+    pub event_id_max_value: usize,
+    /// Paired event service: notifiers (= publishers or clients).
+    pub max_notifiers: usize,
+    /// Paired event service: listeners (= subscribers or servers).
+    pub max_listeners: usize,
+}
+
+impl QosClass {
+    /// Its numbers.
+    pub const fn qos(self) -> Qos {
+        let (max_publishers, max_subscribers, buffer) = match self {
+            QosClass::Data => (MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER),
+            QosClass::Status => (STATUS_MAX_PUBLISHERS, STATUS_MAX_SUBSCRIBERS, STATUS_BUFFER),
+            QosClass::Supervision => (STATUS_MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER),
+            // Clients and servers; the event service has a notifier per client, a listener per server.
+            QosClass::Control => (16, 2, 0),
+        };
+        let max_nodes = match self {
+            QosClass::Control => 32,
+            _ => MAX_NODES + max_publishers + max_subscribers,
+        };
+        Qos {
+            max_publishers,
+            max_subscribers,
+            max_nodes,
+            subscriber_max_buffer_size: buffer,
+            subscriber_max_borrowed_samples: 2,
+            history_size: 0,
+            enable_safe_overflow: false,
+            publisher_max_loaned_samples: 2,
+            max_active_requests_per_client: 4,
+            event_id_max_value: EVENT_ID_MAX,
+            max_notifiers: max_publishers,
+            max_listeners: max_subscribers,
+        }
+    }
+}
+
+/// What kind of iceoryx2 service it is.
+#[derive(Debug, Clone, Copy)]
+pub enum Pattern {
+    /// Publish-subscribe with user header [`Stamp`].
+    PublishSubscribe {
+        /// Payload layout.
+        payload: &'static Layout,
+    },
+    /// Request-response (no headers).
+    RequestResponse {
+        /// Request layout.
+        request: &'static Layout,
+        /// Response layout.
+        response: &'static Layout,
+    },
+}
+
+/// What the recorder does with a service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Recorded {
+    /// Not recorded.
+    No,
+    /// Every sample, every mode.
+    Yes,
+    /// A channel in every recording, samples only in real time: they carry wall-clock data, so
+    /// a lockstep file would depend on it.
+    RealTimeOnly,
+}
+
+/// One row of the service table.
+#[derive(Debug, Clone, Copy)]
+pub struct ServiceSpec {
+    /// The name, with `{id}` for the drone id (graph-wide services have none).
+    pub template: &'static str,
+    /// Publish-subscribe or request-response, with the types.
+    pub pattern: Pattern,
+    /// Who publishes (request-response: who asks).
+    pub publishers: &'static [Role],
+    /// Who subscribes (request-response: who serves).
+    pub subscribers: &'static [Role],
+    /// Its QoS class.
+    pub qos: QosClass,
+    /// Whether the recorder keeps it.
+    pub recorded: Recorded,
+    /// What it carries.
+    pub doc: &'static str,
+}
+
+impl ServiceSpec {
+    /// Its full name for drone `id`.
+    pub fn name(&self, id: u32) -> String {
+        self.template.replace("{id}", &id.to_string())
+    }
+
+    /// One per drone (its name holds the id), or one for the graph.
+    pub fn per_drone(&self) -> bool {
+        self.template.contains("{id}")
+    }
+
+    /// Does the recorder give it a channel?
+    pub fn recorded(&self) -> bool {
+        self.recorded != Recorded::No
+    }
+
+    /// The payload layout of a publish-subscribe service.
+    pub fn payload(&self) -> Option<&'static Layout> {
+        match self.pattern {
+            Pattern::PublishSubscribe { payload } => Some(payload),
+            Pattern::RequestResponse { .. } => None,
+        }
+    }
+}
+
+/// A publish-subscribe service of payload `T`: [`crate::ports::open`] opens it, typed.
+#[derive(Debug)]
+pub struct Topic<T: Wire> {
+    spec: &'static ServiceSpec,
+    _payload: PhantomData<fn() -> T>,
+}
+
+impl<T: Wire> Clone for Topic<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T: Wire> Copy for Topic<T> {}
+
+impl<T: Wire> Topic<T> {
+    const fn new(spec: &'static ServiceSpec) -> Self {
+        Topic {
+            spec,
+            _payload: PhantomData,
+        }
+    }
+    /// Its row of the table.
+    pub fn spec(&self) -> &'static ServiceSpec {
+        self.spec
+    }
+    /// Its full name for drone `id`.
+    pub fn name(&self, id: u32) -> String {
+        self.spec.name(id)
+    }
+}
+
+/// A request-response service: [`crate::control`] opens it, typed.
+#[derive(Debug)]
+pub struct ControlPlane<Req: Wire, Resp: Wire> {
+    spec: &'static ServiceSpec,
+    _types: PhantomData<fn() -> (Req, Resp)>,
+}
+
+impl<Req: Wire, Resp: Wire> Clone for ControlPlane<Req, Resp> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<Req: Wire, Resp: Wire> Copy for ControlPlane<Req, Resp> {}
+
+impl<Req: Wire, Resp: Wire> ControlPlane<Req, Resp> {
+    const fn new(spec: &'static ServiceSpec) -> Self {
+        ControlPlane {
+            spec,
+            _types: PhantomData,
+        }
+    }
+    /// Its row of the table.
+    pub fn spec(&self) -> &'static ServiceSpec {
+        self.spec
+    }
+    /// Its full name for drone `id`.
+    pub fn name(&self, id: u32) -> String {
+        self.spec.name(id)
+    }
+}
+
+const fn data<T: Wire>(
+    template: &'static str,
+    publishers: &'static [Role],
+    subscribers: &'static [Role],
+    qos: QosClass,
+    recorded: Recorded,
+    doc: &'static str,
+) -> ServiceSpec {
+    ServiceSpec {
+        template,
+        pattern: Pattern::PublishSubscribe {
+            payload: &T::LAYOUT,
+        },
+        publishers,
+        subscribers,
+        qos,
+        recorded,
+        doc,
+    }
+}
+
+const fn control<Req: Wire, Resp: Wire>(
+    template: &'static str,
+    clients: &'static [Role],
+    servers: &'static [Role],
+    doc: &'static str,
+) -> ServiceSpec {
+    ServiceSpec {
+        template,
+        pattern: Pattern::RequestResponse {
+            request: &Req::LAYOUT,
+            response: &Resp::LAYOUT,
+        },
+        publishers: clients,
+        subscribers: servers,
+        qos: QosClass::Control,
+        recorded: Recorded::No,
+        doc,
+    }
+}
+
+use QosClass::{Data, Status as StatusQos, Supervision};
+use Role::{Controller, Gateway, Launcher, Link, Plant, Recorder, Tool};
+
+/// The service table, in the order the recorder writes its channels (the first drone's, then
+/// the graph-wide ones between them, as recordings have always had them).
+pub const SERVICES: [&ServiceSpec; 14] = [
+    DRONE_MEASUREMENT.spec,
+    GNC_MEASUREMENT.spec,
+    GNC_COMMAND.spec,
+    DRONE_COMMAND.spec,
+    GNC_REFERENCE.spec,
+    GNC_EVENT.spec,
+    LINK_EVENT.spec,
+    SUPERVISION.spec,
+    SIM_STEP.spec,
+    STATUS.spec,
+    GNC_CONTROL.spec,
+    LINK_CONTROL.spec,
+    DRONE_CONTROL.spec,
+    SUPERVISOR.spec,
+];
+
+/// Measurements as sampled on the drone: plant/gateway → link.
+pub const DRONE_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
+    "drone/{id}/measurement",
+    &[Plant, Gateway],
+    &[Link, Recorder],
+    Data,
+    Recorded::Yes,
+    "altitude samples y(k) as taken on the drone",
+));
+/// Measurements as delivered to the ground: link → controller.
+pub const GNC_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
+    "gnc/{id}/measurement",
+    &[Link],
+    &[Controller, Recorder],
+    Data,
+    Recorded::Yes,
+    "altitude samples as delivered to the ground (after the downlink)",
+));
+/// Commands as sent by the ground: controller → link.
+pub const GNC_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
+    "gnc/{id}/command",
+    &[Controller],
+    &[Link, Recorder],
+    Data,
+    Recorded::Yes,
+    "thrust commands u(k) as sent by the ground",
+));
+/// Commands as delivered to the drone: link → plant/gateway.
+pub const DRONE_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
+    "drone/{id}/command",
+    &[Link],
+    &[Plant, Gateway, Recorder],
+    Data,
+    Recorded::Yes,
+    "thrust commands as delivered to the drone (after the uplink)",
+));
+/// The reference in force, announced by the controller at start and on every change.
+pub const GNC_REFERENCE: Topic<Reference> = Topic::new(&data::<Reference>(
+    "gnc/{id}/reference",
+    &[Controller],
+    &[Recorder],
+    Data,
+    Recorded::Yes,
+    "the reference in force, at start and on every change",
+));
+/// Changes as they took effect (switch, retune, reference): controller → recorder.
+pub const GNC_EVENT: Topic<ControlEvent> = Topic::new(&data::<ControlEvent>(
+    "gnc/{id}/event",
+    &[Controller],
+    &[Recorder],
+    Data,
+    Recorded::Yes,
+    "switches, retunes and reference changes as they took effect",
+));
+/// Impairment changes as they took effect: link → recorder.
+pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
+    "link/{id}/event",
+    &[Link],
+    &[Recorder],
+    Data,
+    Recorded::Yes,
+    "impairment specs as they took effect",
+));
+/// Faults and recoveries (failsafe transitions, restarts): plant/gateway and launcher → recorder.
+pub const SUPERVISION: Topic<SupervisionEvent> = Topic::new(&data::<SupervisionEvent>(
+    "graph/supervision",
+    &[Plant, Gateway, Launcher],
+    &[Recorder, Tool],
+    Supervision,
+    Recorded::Yes,
+    "faults and recoveries: failsafe transitions, deaths, restarts",
+));
+/// Lockstep barrier: link → plant.
+pub const SIM_STEP: Topic<StepDone> = Topic::new(&data::<StepDone>(
+    "sim/{id}/step",
+    &[Link],
+    &[Plant, Recorder],
+    Data,
+    Recorded::Yes,
+    "lockstep: every consequence of a tick has been delivered",
+));
+/// Heartbeats and lifecycle of every process of the graph.
+pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
+    "graph/status",
+    &[Plant, Link, Controller, Recorder, Gateway, Launcher],
+    &[Launcher, Recorder, Tool, Plant, Gateway],
+    StatusQos,
+    Recorded::RealTimeOnly,
+    "heartbeats and lifecycle of every process (5 Hz, wall clock)",
+));
+/// Control plane of the controller: CLI → controller.
+pub const GNC_CONTROL: ControlPlane<ControlRequest, ControlResponse> =
+    ControlPlane::new(&control::<ControlRequest, ControlResponse>(
+        "gnc/{id}/control",
+        &[Tool, Launcher],
+        &[Controller],
+        "switch, tune, reference, status (althold switch|tune|ref|status)",
+    ));
+/// Control plane of drone `<id>`'s link: CLI → link.
+pub const LINK_CONTROL: ControlPlane<LinkRequest, LinkResponse> =
+    ControlPlane::new(&control::<LinkRequest, LinkResponse>(
+        "link/{id}/control",
+        &[Tool, Launcher],
+        &[Link],
+        "impairment set, show, clear, reset (althold link)",
+    ));
+/// Control plane of drone `<id>`'s gateway: CLI → gateway.
+pub const DRONE_CONTROL: ControlPlane<DroneRequest, DroneResponse> =
+    ControlPlane::new(&control::<DroneRequest, DroneResponse>(
+        "drone/{id}/control",
+        &[Tool],
+        &[Gateway],
+        "takeoff, land, emergency, show (althold drone)",
+    ));
+/// The launcher's supervisor: restarts per process, for `althold status`.
+pub const SUPERVISOR: ControlPlane<SupervisorRequest, SupervisorResponse> =
+    ControlPlane::new(&control::<SupervisorRequest, SupervisorResponse>(
+        "graph/supervisor",
+        &[Tool],
+        &[Launcher],
+        "restarts, pids and the run folder (althold status)",
+    ));
+
+/// The services the recorder writes for a graph of drones `first .. first + drones`, in channel
+/// order: the first drone's with the graph-wide ones among them ([`SERVICES`] order), then each
+/// further drone's own.
+pub fn recorded_services(first: u32, drones: u32) -> Vec<(String, &'static ServiceSpec)> {
+    let mut out: Vec<(String, &'static ServiceSpec)> = SERVICES
+        .iter()
+        .filter(|s| s.recorded())
+        .map(|s| (s.name(first), *s))
+        .collect();
+    for id in first + 1..first + drones {
+        out.extend(
+            SERVICES
+                .iter()
+                .filter(|s| s.per_drone() && s.recorded())
+                .map(|s| (s.name(id), *s)),
+        );
+    }
+    out
+}
+
+// ------------------------------------------------------------------------------------------------
+// The wire spec (`althold graph --json`)
+// ------------------------------------------------------------------------------------------------
+
+fn layout_json(l: &Layout) -> serde_json::Value {
+    let fields: Vec<serde_json::Value> = l
+        .fields
+        .iter()
+        .map(|f| {
+            let (ty, count) = match f.ty {
+                FieldType::Prim(p) => (serde_json::json!(p), None),
+                FieldType::Array(p, n) => (serde_json::json!(p), Some(n)),
+                FieldType::Struct(s) => (serde_json::json!(s.type_name), None),
+            };
+            let mut v = serde_json::json!({
+                "name": f.name,
+                "offset": f.offset,
+                "size": f.ty.size(),
+                "type": ty,
+                "unit": f.unit,
+                "doc": f.doc,
+            });
+            if let Some(n) = count {
+                v["count"] = n.into();
+            }
+            v
+        })
+        .collect();
+    serde_json::json!({"size": l.size, "align": l.align, "fields": fields})
+}
+
+fn collect_types(l: &'static Layout, out: &mut serde_json::Map<String, serde_json::Value>) {
+    for f in l.fields {
+        if let FieldType::Struct(s) = f.ty {
+            collect_types(s, out);
+        }
+    }
+    out.insert(l.type_name.into(), layout_json(l));
+}
+
+/// What a process needs to join graph `graph` as drone `id`'s peer, in any language: the
+/// iceoryx2 config, every type's layout, every service with its QoS, paired event service and
+/// who publishes and subscribes, and the role and controller numbers on the wire.
+pub fn wire_spec(graph: &str, id: u32) -> anyhow::Result<serde_json::Value> {
+    let config = crate::node::iceoryx_config(graph)?;
+    let mut types = serde_json::Map::new();
+    collect_types(&Stamp::LAYOUT, &mut types);
+    let services: Vec<serde_json::Value> = SERVICES
+        .iter()
+        .map(|s| {
+            let q = s.qos.qos();
+            let mut v = serde_json::json!({
+                "name": s.name(id),
+                "template": s.template,
+                "doc": s.doc,
+                "qos_class": s.qos,
+                "publishers": s.publishers,
+                "subscribers": s.subscribers,
+                "recorded": s.recorded,
+                "event_service": {
+                    "name": s.name(id),
+                    "event_ids": [EVENT_ID],
+                    "event_id_max_value": q.event_id_max_value,
+                    "max_notifiers": q.max_notifiers,
+                    "max_listeners": q.max_listeners,
+                    "max_nodes": q.max_nodes,
+                    "notified": "after every sample sent (heartbeats: never; they are polled)",
+                },
+            });
+            match s.pattern {
+                Pattern::PublishSubscribe { payload } => {
+                    collect_types(payload, &mut types);
+                    v["pattern"] = "publish_subscribe".into();
+                    v["payload"] = payload.type_name.into();
+                    v["payload_size"] = payload.size.into();
+                    v["payload_align"] = payload.align.into();
+                    v["user_header"] = Stamp::LAYOUT.type_name.into();
+                    v["qos"] = serde_json::json!({
+                        "max_publishers": q.max_publishers,
+                        "max_subscribers": q.max_subscribers,
+                        "max_nodes": q.max_nodes,
+                        "subscriber_max_buffer_size": q.subscriber_max_buffer_size,
+                        "subscriber_max_borrowed_samples": q.subscriber_max_borrowed_samples,
+                        "history_size": q.history_size,
+                        "enable_safe_overflow": q.enable_safe_overflow,
+                        "publisher_max_loaned_samples": q.publisher_max_loaned_samples,
+                        "backpressure": "lockstep: retry until delivered; real time: discard",
+                    });
+                }
+                Pattern::RequestResponse { request, response } => {
+                    collect_types(request, &mut types);
+                    collect_types(response, &mut types);
+                    v["pattern"] = "request_response".into();
+                    v["request"] = request.type_name.into();
+                    v["response"] = response.type_name.into();
+                    v["qos"] = serde_json::json!({
+                        "max_clients": q.max_publishers,
+                        "max_servers": q.max_subscribers,
+                        "max_nodes": q.max_nodes,
+                        "max_active_requests_per_client": q.max_active_requests_per_client,
+                    });
+                    v["event_service"]["notified"] =
+                        "by the client after every request: the server waits on it".into();
+                }
+            }
+            v
+        })
+        .collect();
+    let roles: Vec<serde_json::Value> = ROLES
+        .iter()
+        .map(|r| {
+            let mut v = serde_json::to_value(r).unwrap_or_default();
+            v["id"] = (r.role as u32).into();
+            v
+        })
+        .collect();
+    let controllers: serde_json::Map<String, serde_json::Value> =
+        crate::sample::ControllerKind::ALL
+            .iter()
+            .map(|k| (k.name().to_string(), (*k as u32).into()))
+            .collect();
+    Ok(serde_json::json!({
+        "graph": graph,
+        "drone_id": id,
+        "iceoryx2": {
+            "version": "0.10.0",
+            "service_type": "ipc",
+            "prefix": crate::node::prefix(graph),
+            "root_path": config.global.root_path().to_string(),
+            "service_dir": config.global.service_dir().to_string(),
+            "node_dir": config.global.node_dir().to_string(),
+            "differs_from_defaults": {
+                "global.prefix": crate::node::prefix(graph),
+                "defaults.publish_subscribe.subscriber_expired_connection_buffer":
+                    config.defaults.publish_subscribe.subscriber_expired_connection_buffer,
+            },
+            "note": "open every service with exactly these QoS values: the first process creates \
+                     it, and a process asking for more is refused",
+        },
+        "user_header": Stamp::LAYOUT.type_name,
+        "types": types,
+        "services": services,
+        "roles": roles,
+        "controllers": controllers,
+        "time": "graph time in ns: CLOCK_MONOTONIC in real time, k * Ts in lockstep",
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every layout is whole: fields in offset order, none overlapping, each aligned, padding
+    /// only where `repr(C)` puts it, and the size a C compiler would give.
+    fn check(l: &Layout) {
+        let mut end: usize = 0;
+        let mut align = 1;
+        for f in l.fields {
+            let a = match f.ty {
+                FieldType::Prim(p) | FieldType::Array(p, _) => p.size(),
+                FieldType::Struct(s) => s.align,
+            };
+            align = align.max(a);
+            let expected = end.next_multiple_of(a);
+            assert_eq!(f.offset, expected, "{}.{}", l.type_name, f.name);
+            end = f.offset + f.ty.size();
+            if let FieldType::Struct(s) = f.ty {
+                check(s);
+            }
+        }
+        assert_eq!(l.align, align, "{} alignment", l.type_name);
+        assert_eq!(l.size, end.next_multiple_of(align), "{} size", l.type_name);
+    }
+
+    #[test]
+    fn layouts_are_complete_and_match_the_rust_types() {
+        for s in SERVICES {
+            match s.pattern {
+                Pattern::PublishSubscribe { payload } => check(payload),
+                Pattern::RequestResponse { request, response } => {
+                    check(request);
+                    check(response);
+                }
+            }
+        }
+        check(&Stamp::LAYOUT);
+        // The names a foreign process must declare are iceoryx2's own.
+        fn name_of<T: Wire>() {
+            // SAFETY: type_name only returns the `#[type_name]` string.
+            assert_eq!(T::LAYOUT.type_name, unsafe {
+                <T as ZeroCopySend>::type_name()
+            });
+        }
+        name_of::<Stamp>();
+        name_of::<Measurement>();
+        name_of::<Command>();
+        name_of::<Reference>();
+        name_of::<ControlEvent>();
+        name_of::<LinkEvent>();
+        name_of::<SupervisionEvent>();
+        name_of::<StepDone>();
+        name_of::<Status>();
+        name_of::<ControlRequest>();
+        name_of::<ControlResponse>();
+        name_of::<LinkRequest>();
+        name_of::<LinkResponse>();
+        name_of::<DroneRequest>();
+        name_of::<DroneResponse>();
+        name_of::<SupervisorRequest>();
+        name_of::<SupervisorResponse>();
+    }
+
+    #[test]
+    fn recorded_json_has_exactly_the_layout_fields() {
+        // The recorder writes serde's JSON of each payload: its keys are the layout's fields.
+        fn keys<T: Wire + Default + serde::Serialize>() {
+            let v = serde_json::to_value(T::default()).unwrap();
+            let keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+            let mut fields: Vec<&str> = T::LAYOUT.fields.iter().map(|f| f.name).collect();
+            fields.sort_unstable();
+            let mut keys = keys;
+            keys.sort_unstable();
+            assert_eq!(keys, fields, "{}", T::LAYOUT.type_name);
+        }
+        keys::<Measurement>();
+        keys::<Command>();
+        keys::<Reference>();
+        keys::<ControlEvent>();
+        keys::<SupervisionEvent>();
+        keys::<StepDone>();
+        keys::<Status>();
+        keys::<Stamp>();
+    }
+
+    #[test]
+    fn the_wire_spec_names_every_service_and_type() {
+        let spec = wire_spec("spec-test", 3).unwrap();
+        let services = spec["services"].as_array().unwrap();
+        assert_eq!(services.len(), SERVICES.len());
+        let meas = services
+            .iter()
+            .find(|s| s["name"] == "drone/3/measurement")
+            .unwrap();
+        assert_eq!(meas["payload"], "althold::Measurement");
+        assert_eq!(meas["payload_size"], core::mem::size_of::<Measurement>());
+        assert_eq!(meas["qos"]["subscriber_max_buffer_size"], SUBSCRIBER_BUFFER);
+        let ty = &spec["types"]["althold::Measurement"];
+        assert_eq!(ty["fields"][2]["name"], "y_m");
+        assert_eq!(
+            ty["fields"][2]["offset"],
+            core::mem::offset_of!(Measurement, y_m)
+        );
+        assert_eq!(ty["fields"][2]["type"], "f64");
+        assert_eq!(
+            spec["types"]["althold::Stamp"]["size"],
+            core::mem::size_of::<Stamp>()
+        );
+        assert_eq!(spec["iceoryx2"]["prefix"], "alth_spec-test_");
+        // Every type a service names is described.
+        for s in services {
+            for key in ["payload", "request", "response"] {
+                if let Some(t) = s[key].as_str() {
+                    assert!(spec["types"][t].is_object(), "{t}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn names_and_roles() {
+        assert_eq!(GNC_COMMAND.name(7), "gnc/7/command");
+        assert_eq!(STATUS.name(7), "graph/status");
+        assert!(!STATUS.spec().per_drone());
+        for r in Role::ALL {
+            assert_eq!(Role::parse(r.name()), Some(r));
+            assert_eq!(Role::from_u32(r as u32), Some(r));
+            assert!(r.index() < ROLE_SLOTS);
+        }
+        let names: Vec<&str> = SERVICES.iter().map(|s| s.template).collect();
+        let mut unique = names.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len(), "a service is in the table twice");
+    }
+
+    #[test]
+    fn recorder_layout_is_the_historic_one() {
+        let one: Vec<String> = recorded_services(0, 1).into_iter().map(|c| c.0).collect();
+        assert_eq!(
+            one,
+            [
+                "drone/0/measurement",
+                "gnc/0/measurement",
+                "gnc/0/command",
+                "drone/0/command",
+                "gnc/0/reference",
+                "gnc/0/event",
+                "link/0/event",
+                "graph/supervision",
+                "sim/0/step",
+                "graph/status"
+            ]
+        );
+        let two = recorded_services(4, 2);
+        assert_eq!(two.len(), 18);
+        assert_eq!(two[10].0, "drone/5/measurement");
+        assert_eq!(two[17].0, "sim/5/step");
+    }
+}

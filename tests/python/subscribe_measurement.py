@@ -1,0 +1,113 @@
+"""Joins a running althold graph from Python using nothing but `althold graph --json` and the
+PyPI iceoryx2 0.10 package: the ctypes structs, the iceoryx2 prefix and the QoS all come from the
+spec (no size, offset or name is written here), then every sample of drone/<id>/measurement is
+received until the publisher has been quiet for a while.
+
+usage: subscribe_measurement.py SPEC.json OUT.json
+Prints "ready" once subscribed; writes [[seq, y_m bits as hex], ...] to OUT.json.
+"""
+import ctypes
+import json
+import struct
+import sys
+import time
+
+import iceoryx2 as iox2
+
+PRIMS = {
+    "u8": ctypes.c_uint8,
+    "u32": ctypes.c_uint32,
+    "i32": ctypes.c_int32,
+    "u64": ctypes.c_uint64,
+    "f64": ctypes.c_double,
+}
+
+
+def build_types(spec):
+    """ctypes.Structure classes for every type of the spec, checked against its layout."""
+    built = {}
+
+    def build(name):
+        if name in built:
+            return built[name]
+        desc = spec["types"][name]
+        fields = []
+        for f in desc["fields"]:
+            if f["type"] in PRIMS:
+                t = PRIMS[f["type"]]
+                if "count" in f:
+                    t = t * f["count"]
+            else:
+                t = build(f["type"])
+            fields.append((f["name"], t))
+        cls = type(
+            name.replace("::", "_"),
+            (ctypes.Structure,),
+            {"_fields_": fields, "type_name": staticmethod(lambda n=name: n)},
+        )
+        assert ctypes.sizeof(cls) == desc["size"], (name, ctypes.sizeof(cls), desc["size"])
+        assert ctypes.alignment(cls) == desc["align"], name
+        for f in desc["fields"]:
+            assert getattr(cls, f["name"]).offset == f["offset"], (name, f["name"])
+        built[name] = cls
+        return cls
+
+    for name in spec["types"]:
+        build(name)
+    return built
+
+
+def main():
+    spec = json.load(open(sys.argv[1]))
+    out_path = sys.argv[2]
+    types = build_types(spec)
+    service = next(
+        s for s in spec["services"] if s["template"] == "drone/{id}/measurement"
+    )
+    payload = types[service["payload"]]
+    header = types[spec["user_header"]]
+    q = service["qos"]
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+    cfg = iox2.config.default()
+    cfg.global_cfg.prefix = iox2.FileName.new(spec["iceoryx2"]["prefix"])
+    node = iox2.NodeBuilder.new().config(cfg).create(iox2.ServiceType.Ipc)
+    svc = (
+        node.service_builder(iox2.ServiceName.new(service["name"]))
+        .publish_subscribe(payload)
+        .user_header(header)
+        .max_publishers(q["max_publishers"])
+        .max_subscribers(q["max_subscribers"])
+        .max_nodes(q["max_nodes"])
+        .subscriber_max_buffer_size(q["subscriber_max_buffer_size"])
+        .subscriber_max_borrowed_samples(q["subscriber_max_borrowed_samples"])
+        .history_size(q["history_size"])
+        .enable_safe_overflow(q["enable_safe_overflow"])
+        .open()
+    )
+    sub = svc.subscriber_builder().create()
+    print("ready", flush=True)
+
+    got = []
+    last = time.monotonic()
+    started = last
+    while True:
+        sample = sub.receive()
+        if sample is None:
+            now = time.monotonic()
+            # The graph stops: no sample for 2 s once some came (or 60 s without any).
+            if now - last > (2.0 if got else 60.0):
+                break
+            time.sleep(0.005)
+            continue
+        m = sample.payload().contents
+        stamp = sample.user_header().contents
+        got.append([m.seq, struct.pack("<d", m.y_m).hex(), stamp.pub_seq])
+        sample.delete()
+        last = time.monotonic()
+    json.dump(got, open(out_path, "w"))
+    print(f"received {len(got)} samples in {time.monotonic() - started:.1f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
