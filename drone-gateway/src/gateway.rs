@@ -13,10 +13,7 @@ use crate::protocol::{self, AtCommand, state};
 use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
 use althold_contract::graph;
-use althold_contract::ports::{self, Delivery};
-use althold_contract::runtime::{
-    HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
-};
+use althold_contract::runtime::{NodeArgs, Process, wait_for_roles};
 use althold_contract::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
 };
@@ -403,19 +400,19 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let at = UdpSocket::bind(local).context("cannot open the AT socket")?;
     let nav = WaitableUdp::new(UdpSocket::bind(local).context("cannot open the navdata socket")?)?;
 
-    let node = althold_contract::node::create(&cfg.graph.name, Role::Gateway, id)?;
-    let meas_tx = ports::open(&node, graph::DRONE_MEASUREMENT, id)?
-        .publisher(Role::Gateway, Delivery::NeverBlock)?;
-    let cmd_rx = ports::open(&node, graph::DRONE_COMMAND, id)?.subscriber()?;
-    let server = DroneServer::new(&node, graph::DRONE_CONTROL, id)?;
-    let heartbeat = Heartbeat::new(&node, Role::Gateway, id)?;
+    // Real time only (`up --drone` refuses lockstep): publishers never block.
+    let p = Process::new(args, Role::Gateway)?;
+    let meas_tx = p.publisher(graph::DRONE_MEASUREMENT)?;
+    let cmd_rx = p.subscriber(graph::DRONE_COMMAND)?;
+    let server = DroneServer::new(&p.node, graph::DRONE_CONTROL, id)?;
+    let heartbeat = &p.heartbeat;
     heartbeat.publish(life::STARTING, 0, 0)?;
     if !wait_for_roles(
-        &node,
+        &p.node,
         &args.wait_for,
         id,
         Duration::from_secs_f64(cfg.graph.connect_timeout_s),
-        &heartbeat,
+        heartbeat,
     )? {
         return Ok(());
     }
@@ -442,8 +439,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             cfg.supervision.failsafe_hold_samples as f64 * cfg.model.ts_s,
         ),
         land_after: Duration::from_secs_f64(cfg.supervision.failsafe_land_after_s),
-        events: ports::open(&node, graph::SUPERVISION, 0)?
-            .publisher(Role::Gateway, Delivery::NeverBlock)?,
+        events: p.publisher(graph::SUPERVISION)?,
         drone_id: id,
         watchdog_packets: 0,
         last_resync: None,
@@ -460,23 +456,16 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .context("cannot start navdata")?;
     tracing::info!(drone = %d.host, at = %at_addr, navdata = %nav_addr, "gateway started navdata");
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(ws_err)?;
-    let g_nav = waitset.attach_notification(&nav).map_err(ws_err)?;
-    let g_cmd = waitset
-        .attach_notification(cmd_rx.listener()?)
-        .map_err(ws_err)?;
-    let g_ctl = waitset
-        .attach_notification(server.listener())
-        .map_err(ws_err)?;
+    let g_nav = p.attach(&nav)?;
+    let g_cmd = p.attach(cmd_rx.listener()?)?;
+    let g_ctl = p.attach(server.listener())?;
     let timer = DeadlineTimer::new()?;
-    let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
-    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    let g_timer = p.attach(&timer)?;
+    let _wake_to_beat = p.wake_to_beat()?;
     timer.arm_at(monotonic_ns() + KEEPALIVE.as_nanos() as u64)?;
     let mut published: u64 = 0;
     let mut buf = [0u8; 4096];
-    event_loop(&waitset, "gateway", |attachment| {
+    p.run(|attachment| {
         if attachment.has_event_from(&g_nav) {
             while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
                 let Some(nd) = gw.take_navdata(&buf[..n], from) else {

@@ -11,7 +11,8 @@
 pub mod node;
 
 use althold_contract::config::{ModelConfig, PlantConfig};
-use althold_contract::sample::Measurement;
+use althold_contract::lockstep::DroneSide;
+use althold_contract::sample::{Command, Measurement, supervision_kind};
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -288,6 +289,76 @@ impl CommandHold {
             Ok(_) => self.applied += 1,
             Err(_) => self.rejected += 1,
         }
+    }
+}
+
+/// The plant as a node of the graph, in graph time: the model, its one-step command hold and
+/// its failsafe. The plant process drives it from its WaitSet in real time and lockstep, and
+/// `althold::sim` steps the same implementation in one process ([`DroneSide`]).
+#[derive(Debug, Clone)]
+pub struct PlantTask {
+    plant: Plant,
+    hold: CommandHold,
+    failsafe: Failsafe,
+    /// `hold.applied` at the last tick: has a command come since?
+    applied_before: u64,
+    drone_id: u32,
+    /// A tick was taken: the next one advances the model.
+    started: bool,
+}
+
+impl PlantTask {
+    /// Drone `cfg.graph.drone_id` of `cfg`, seeded with `cfg.graph.seed`.
+    pub fn new(cfg: &althold_contract::GraphConfig) -> Result<Self> {
+        let sv = &cfg.supervision;
+        Ok(PlantTask {
+            plant: Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?,
+            hold: CommandHold::default(),
+            failsafe: Failsafe::new(
+                sv.failsafe_hold_samples,
+                sv.failsafe_land_after_s,
+                cfg.model.ts_s,
+            ),
+            applied_before: 0,
+            drone_id: cfg.graph.drone_id,
+            started: false,
+        })
+    }
+
+    /// The command hold's counts (applied, rejected, stale).
+    pub fn hold(&self) -> &CommandHold {
+        &self.hold
+    }
+}
+
+impl DroneSide for PlantTask {
+    fn on_command(&mut self, sent_ns: u64, c: &Command, next_tick_ns: u64) {
+        self.hold
+            .receive(&mut self.plant, sent_ns, c.seq, c.u, next_tick_ns);
+    }
+
+    fn tick(&mut self, k: u64, t_ns: u64, failsafe: &mut dyn FnMut(u32)) -> Measurement {
+        if self.started {
+            // Has a command arrived in the last period? The failsafe acts on the answer.
+            let got = self.hold.applied > self.applied_before;
+            self.applied_before = self.hold.applied;
+            if let Some(mode) = self.failsafe.tick(got) {
+                failsafe(match mode {
+                    FailsafeMode::Normal => supervision_kind::FAILSAFE_RESUME,
+                    FailsafeMode::Hold => supervision_kind::FAILSAFE_HOLD,
+                    FailsafeMode::Hover => supervision_kind::FAILSAFE_HOVER,
+                    FailsafeMode::Land => supervision_kind::FAILSAFE_LAND,
+                });
+            }
+            self.plant.failsafe(self.failsafe.mode());
+            self.plant.advance();
+        }
+        self.started = true;
+        let m = self.plant.measurement(k, t_ns, self.drone_id);
+        // A command deferred for the period that starts now applies (real time only: in
+        // lockstep every command comes before the next tick's time).
+        self.hold.tick_taken(&mut self.plant);
+        m
     }
 }
 

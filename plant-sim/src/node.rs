@@ -6,20 +6,18 @@
 //! Lockstep: tick k is at k·Ts; after publishing y(k) the plant waits for the link's StepDone(k),
 //! which says every consequence of y(k) due at t(k) has been delivered, then takes the next step.
 
-use crate::{CommandHold, Failsafe, FailsafeMode, Plant};
+use crate::PlantTask;
 use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::graph;
-use althold_contract::ports::{self, Delivery, Rx};
-use althold_contract::runtime::{
-    HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, wait_for_roles, ws_err,
-};
+use althold_contract::lockstep::DroneSide;
+use althold_contract::ports::{Rx, Tx};
+use althold_contract::runtime::{NodeArgs, Process, wait_for_roles};
 use althold_contract::sample::{
-    Command, Role, SupervisionEvent, command_flags, state, supervision_kind,
+    Command, Measurement, Role, SupervisionEvent, command_flags, state, supervision_kind,
 };
 use althold_contract::stats::{LatencyHistogram, LoopStats};
 use anyhow::{Result, bail};
 use core::time::Duration;
-use iceoryx2::prelude::*;
 
 /// Real time: how long each command took from its measurement's publication to the plant.
 /// Samples of the first [`WARMUP_SAMPLES`] periods are not counted: the figure describes the
@@ -50,11 +48,10 @@ impl LoopMeter {
 /// Periods at the start of a real-time run that the loop statistics leave out (about 1 s).
 const WARMUP_SAMPLES: u64 = 16;
 
-/// Drains the command queue into the hold; `next_tick_ns` is the nominal time of the next tick.
+/// Drains the command queue into the plant; `next_tick_ns` is the nominal time of the next tick.
 fn receive(
-    plant: &mut Plant,
+    task: &mut PlantTask,
     rx: &Rx<Command>,
-    hold: &mut CommandHold,
     next_tick_ns: u64,
     mut meter: Option<&mut LoopMeter>,
 ) -> Result<()> {
@@ -63,87 +60,70 @@ fn receive(
         if let Some(meter) = meter.as_deref_mut() {
             meter.take(&cmd, now);
         }
-        hold.receive(plant, stamp.sent_ns, cmd.seq, cmd.u, next_tick_ns)
+        task.on_command(stamp.sent_ns, &cmd, next_tick_ns)
     })?;
     Ok(())
+}
+
+/// Takes tick `k` at `t`; a failsafe transition is logged and published on `graph/supervision`.
+fn take_tick(
+    task: &mut PlantTask,
+    k: u64,
+    t: u64,
+    events_tx: &Tx<SupervisionEvent>,
+    lockstep: bool,
+) -> Result<Measurement> {
+    let mut transition = None;
+    let m = task.tick(k, t, &mut |kind| transition = Some(kind));
+    if let Some(kind) = transition {
+        if kind != supervision_kind::FAILSAFE_HOLD {
+            tracing::warn!(k, "failsafe: {}", supervision_kind::name(kind));
+        }
+        events_tx.send(
+            &SupervisionEvent {
+                time_ns: t,
+                k,
+                kind,
+                role: Role::Plant as u32,
+                // Lockstep recordings must not depend on the pid.
+                pid: if lockstep { 0 } else { std::process::id() },
+                drone_id: m.drone_id,
+                ..Default::default()
+            },
+            t,
+        )?;
+    }
+    Ok(m)
 }
 
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
-    let mut plant = Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?;
-    let node = althold_contract::node::create(&cfg.graph.name, Role::Plant, id)?;
-    let delivery = Delivery::for_mode(args.lockstep);
-    let meas_tx =
-        ports::open(&node, graph::DRONE_MEASUREMENT, id)?.publisher(Role::Plant, delivery)?;
-    let cmd_rx = ports::open(&node, graph::DRONE_COMMAND, id)?.subscriber()?;
-    let step_rx = ports::open(&node, graph::SIM_STEP, id)?.subscriber()?;
-    let heartbeat = Heartbeat::new(&node, Role::Plant, id)?;
+    let mut task = PlantTask::new(cfg)?;
+    let p = Process::new(args, Role::Plant)?;
+    let node = &p.node;
+    let meas_tx = p.publisher(graph::DRONE_MEASUREMENT)?;
+    let cmd_rx = p.subscriber(graph::DRONE_COMMAND)?;
+    let step_rx = p.subscriber(graph::SIM_STEP)?;
+    let heartbeat = &p.heartbeat;
     heartbeat.publish(state::STARTING, 0, 0)?;
 
     let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
-    if !wait_for_roles(&node, &args.wait_for, id, timeout, &heartbeat)? {
+    if !wait_for_roles(node, &args.wait_for, id, timeout, heartbeat)? {
         return Ok(()); // stopped before the graph connected
     }
     heartbeat.publish(state::RUNNING, 0, 0)?;
     let ts_ns = cfg.model.ts_ns();
     let steps = args.steps;
-    let mut hold = CommandHold::default();
     let mut late_ticks: u64 = 0;
-    let sv = &cfg.supervision;
-    let mut failsafe = Failsafe::new(
-        sv.failsafe_hold_samples,
-        sv.failsafe_land_after_s,
-        cfg.model.ts_s,
-    );
-    let events_tx = ports::open(&node, graph::SUPERVISION, 0)?.publisher(Role::Plant, delivery)?;
-    let mut applied_before = 0;
-    // Before each step: has a command arrived since the last one? The failsafe acts on the answer.
-    let mut check_failsafe =
-        |plant: &mut Plant, hold: &CommandHold, k: u64, now: u64| -> Result<()> {
-            let got = hold.applied > applied_before;
-            applied_before = hold.applied;
-            if let Some(mode) = failsafe.tick(got) {
-                let kind = match mode {
-                    FailsafeMode::Normal => supervision_kind::FAILSAFE_RESUME,
-                    FailsafeMode::Hold => supervision_kind::FAILSAFE_HOLD,
-                    FailsafeMode::Hover => supervision_kind::FAILSAFE_HOVER,
-                    FailsafeMode::Land => supervision_kind::FAILSAFE_LAND,
-                };
-                if mode != FailsafeMode::Hold {
-                    tracing::warn!(k, "failsafe: {}", supervision_kind::name(kind));
-                }
-                events_tx.send(
-                    &SupervisionEvent {
-                        time_ns: now,
-                        k,
-                        kind,
-                        role: Role::Plant as u32,
-                        // Lockstep recordings must not depend on the pid.
-                        pid: if args.lockstep { 0 } else { std::process::id() },
-                        drone_id: id,
-                        ..Default::default()
-                    },
-                    now,
-                )?;
-            }
-            plant.failsafe(failsafe.mode());
-            Ok(())
-        };
+    let events_tx = p.publisher(graph::SUPERVISION)?;
+    let lockstep = args.lockstep;
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(ws_err)?;
-    let g_cmd = waitset
-        .attach_notification(cmd_rx.listener()?)
-        .map_err(ws_err)?;
-    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
-    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    let g_cmd = p.attach(cmd_rx.listener()?)?;
+    let _wake_to_beat = p.wake_to_beat()?;
     let timer = DeadlineTimer::new()?;
-    let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
-    let g_step = waitset
-        .attach_notification(step_rx.listener()?)
-        .map_err(ws_err)?;
+    let g_timer = p.attach(&timer)?;
+    let g_step = p.attach(step_rx.listener()?)?;
 
     let mut k: u64 = 0;
     let mut finished = false;
@@ -156,34 +136,32 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         };
         // Tick 0 is published before the loop; each StepDone(k) triggers tick k+1.
         if total > 0 {
-            meas_tx.send(&plant.measurement(0, 0, id), 0)?;
+            meas_tx.send(&take_tick(&mut task, 0, 0, &events_tx, lockstep)?, 0)?;
         } else {
             finished = true;
         }
         if !finished {
-            event_loop(&waitset, "plant", |attachment| {
+            p.run(|attachment| {
                 if attachment.has_event_from(&g_cmd) {
-                    receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns, None)?;
+                    receive(&mut task, &cmd_rx, (k + 1) * ts_ns, None)?;
                 }
                 if attachment.has_event_from(&g_step) {
                     let mut done_k = None;
                     step_rx.drain(|_, s| done_k = Some(s.tick))?;
                     if done_k == Some(k) {
                         // Everything the link released at t(k) is in the command queue now.
-                        receive(&mut plant, &cmd_rx, &mut hold, (k + 1) * ts_ns, None)?;
+                        receive(&mut task, &cmd_rx, (k + 1) * ts_ns, None)?;
                         k += 1;
                         if k >= total {
                             finished = true;
                         } else {
                             let t = k * ts_ns;
-                            check_failsafe(&mut plant, &hold, k, t)?;
-                            plant.advance();
-                            meas_tx.send(&plant.measurement(k, t, id), t)?;
+                            meas_tx.send(&take_tick(&mut task, k, t, &events_tx, lockstep)?, t)?;
                         }
                     }
                 }
                 // Every wake-up may beat (the interval alone starves under load).
-                heartbeat.tick(state::RUNNING, k, hold.rejected)?;
+                heartbeat.tick(state::RUNNING, k, task.hold().rejected)?;
                 Ok(!finished)
             })?;
         }
@@ -209,9 +187,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             late: 0,
         });
         let first_k = k;
-        event_loop(&waitset, "plant", |attachment| {
+        p.run(|attachment| {
             if attachment.has_event_from(&g_cmd) {
-                receive(&mut plant, &cmd_rx, &mut hold, t0 + k * ts_ns, Some(meter))?;
+                receive(&mut task, &cmd_rx, t0 + k * ts_ns, Some(meter))?;
             }
             if attachment.has_event_from(&g_timer) && timer.clear() {
                 // Told to stop (the launcher signals every plant at once): no more ticks. With
@@ -221,7 +199,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 }
                 let deadline = t0 + k * ts_ns;
                 // Commands released before t(k) drive this period; later ones wait.
-                receive(&mut plant, &cmd_rx, &mut hold, deadline, Some(meter))?;
+                receive(&mut task, &cmd_rx, deadline, Some(meter))?;
                 let now = monotonic_ns();
                 if now > deadline + ts_ns / 2 && k >= first_k + WARMUP_SAMPLES {
                     late_ticks += 1;
@@ -234,12 +212,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                         );
                     }
                 }
-                if k > first_k {
-                    check_failsafe(&mut plant, &hold, k, now)?;
-                    plant.advance();
-                }
-                meas_tx.send(&plant.measurement(k, now, id), now)?;
-                hold.tick_taken(&mut plant);
+                meas_tx.send(&take_tick(&mut task, k, now, &events_tx, lockstep)?, now)?;
                 k += 1;
                 if steps.is_some_and(|n| k >= n) {
                     finished = true;
@@ -251,7 +224,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             // the loop's round trip p99 so far (`up`'s live line); the histogram is scanned
             // only when a beat is due.
             let overhead = &meter.overhead;
-            heartbeat.tick_with(state::RUNNING, k, hold.rejected, 0, || {
+            heartbeat.tick_with(state::RUNNING, k, task.hold().rejected, 0, || {
                 if overhead.count() == 0 {
                     0
                 } else {
@@ -284,11 +257,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
         }
     }
-    heartbeat.publish(final_state, k, hold.rejected)?;
+    heartbeat.publish(final_state, k, task.hold().rejected)?;
     tracing::info!(
         samples = k,
-        commands = hold.applied,
-        rejected = hold.rejected,
+        commands = task.hold().applied,
+        rejected = task.hold().rejected,
         late_ticks,
         "plant {}",
         if finished { "finished" } else { "stopped" }

@@ -13,7 +13,7 @@
 use crate::mcap_io::{self, Kind};
 use althold_contract::graph;
 use althold_contract::ports::{self, Rx};
-use althold_contract::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
+use althold_contract::runtime::{HEARTBEAT_PERIOD, NodeArgs, Process, ws_err};
 use althold_contract::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
     SupervisionEvent, state,
@@ -468,7 +468,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         channel_ids.push(ch);
     }
 
-    let node = althold_contract::node::create(&cfg.graph.name, Role::Recorder, id)?;
+    let p = Process::new(args, Role::Recorder)?;
+    let node = &p.node;
     let status_node =
         althold_contract::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
     // Lockstep is event-driven (the watermark follows the plant's samples as they come);
@@ -478,12 +479,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .iter()
         .map(|(name, spec)| {
             Ok(Subscription {
-                sub: Sub::open(&node, &status_node, name, spec, polled)?,
+                sub: Sub::open(node, &status_node, name, spec, polled)?,
                 drone_side: spec.template == graph::DRONE_MEASUREMENT.spec().template,
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    let heartbeat = Heartbeat::new(&node, Role::Recorder, id)?;
+    let heartbeat = &p.heartbeat;
     // Messages in flight at most: lockstep drains every queue at once, so up to a full subscriber
     // buffer per channel (a slow recorder under load gets there); real time writes everything it
     // read every POLL_PERIOD, a few messages per drone, so more is allocated only if the file
@@ -515,22 +516,16 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         first_drone: id,
     };
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(ws_err)?;
     let mut guards = Vec::new();
     if !polled {
         for s in &subs {
-            guards.push(
-                waitset
-                    .attach_notification(s.sub.listener()?)
-                    .map_err(ws_err)?,
-            );
+            guards.push(p.attach(s.sub.listener()?)?);
         }
     }
     // Real time: the polling period. Lockstep: wakes an idle process so that it still beats (a
     // busy one beats from `Heartbeat::tick`).
-    let _interval = waitset
+    let _interval = p
+        .waitset
         .attach_interval(if polled {
             POLL_PERIOD
         } else {
@@ -541,7 +536,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     tracing::info!(file = %path.display(), "recorder ready");
 
     let mut last_flush = std::time::Instant::now();
-    event_loop(&waitset, "recorder", |attachment| {
+    p.run(|attachment| {
         if polled || guards.iter().any(|g| attachment.has_event_from(g)) {
             rec.drain(&subs)?;
             rec.write(false)?;

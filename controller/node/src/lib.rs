@@ -12,8 +12,7 @@ use althold_contract::control::{
     self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
 };
 use althold_contract::graph;
-use althold_contract::ports::{self, Delivery};
-use althold_contract::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
+use althold_contract::runtime::{NodeArgs, Process};
 use althold_contract::sample::{
     Command, ControlEvent, Measurement, Reference, Role, event_kind, state,
 };
@@ -23,7 +22,6 @@ use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use anyhow::{Result, anyhow};
-use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 
@@ -68,6 +66,13 @@ pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Bank> {
         openloop,
     )
     .map_err(|e| anyhow!(e))
+}
+
+/// The controller host is the ground side of the lockstep protocol: one command per measurement.
+impl althold_contract::lockstep::Ground for Host {
+    fn answer(&mut self, m: &Measurement) -> Command {
+        Host::answer(self, m)
+    }
 }
 
 enum Change {
@@ -590,29 +595,16 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     if args.restarted {
         host.resume();
     }
-    let node = althold_contract::node::create(&cfg.graph.name, Role::Controller, id)?;
-    let delivery = Delivery::for_mode(args.lockstep);
-    let meas_rx = ports::open(&node, graph::GNC_MEASUREMENT, id)?.subscriber()?;
-    let cmd_tx =
-        ports::open(&node, graph::GNC_COMMAND, id)?.publisher(Role::Controller, delivery)?;
-    let ref_tx =
-        ports::open(&node, graph::GNC_REFERENCE, id)?.publisher(Role::Controller, delivery)?;
-    let event_tx =
-        ports::open(&node, graph::GNC_EVENT, id)?.publisher(Role::Controller, delivery)?;
-    let server = ControlServer::new(&node, graph::GNC_CONTROL, id)?;
-    let heartbeat = Heartbeat::new(&node, Role::Controller, id)?;
-
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(ws_err)?;
-    let g_meas = waitset
-        .attach_notification(meas_rx.listener()?)
-        .map_err(ws_err)?;
-    let g_ctl = waitset
-        .attach_notification(server.listener())
-        .map_err(ws_err)?;
-    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
-    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    let p = Process::new(args, Role::Controller)?;
+    let meas_rx = p.subscriber(graph::GNC_MEASUREMENT)?;
+    let cmd_tx = p.publisher(graph::GNC_COMMAND)?;
+    let ref_tx = p.publisher(graph::GNC_REFERENCE)?;
+    let event_tx = p.publisher(graph::GNC_EVENT)?;
+    let server = ControlServer::new(&p.node, graph::GNC_CONTROL, id)?;
+    let heartbeat = &p.heartbeat;
+    let g_meas = p.attach(meas_rx.listener()?)?;
+    let g_ctl = p.attach(server.listener())?;
+    let _wake_to_beat = p.wake_to_beat()?;
 
     // The reference in force is announced with the first measurement: only then is it certain that
     // the recorder is subscribed (the plant starts after every process reported ready).
@@ -622,7 +614,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     tracing::info!(controller = %cfg.controller.kind, "controller ready");
 
     let mut tunes: Vec<PendingTune> = Vec::new();
-    event_loop(&waitset, "controller", |attachment| {
+    p.run(|attachment| {
         if attachment.has_event_from(&g_ctl) {
             server.drain(|request| serve(&mut host, request, &mut tunes, cfg, check))?;
         }

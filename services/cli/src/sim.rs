@@ -1,13 +1,15 @@
-//! The whole simulated graph stepped in one process, with no IPC: the same plant, delay lines and
-//! controller host as the processes, in the same order as lockstep. It is the reference the
+//! The whole simulated graph stepped in one process, with no IPC: the same plant, link and
+//! controller implementations as the processes ([`PlantTask`], [`LinkTask`], [`Host`]), in the
+//! lockstep protocol's order ([`lockstep`]). It is the reference the
 //! multi-process graph must match sample for sample, and what `althold design` uses for its
 //! closed-loop check.
 
 use althold_contract::config::GraphConfig;
-use althold_contract::sample::{Command, Measurement, command_flags};
+use althold_contract::lockstep::{self, Stepped};
+use althold_contract::sample::{Command, Measurement};
 use althold_controller_node::Host;
-use althold_link::impair::{Impairment, derive_seed};
-use althold_plant_sim::{CommandHold, Failsafe, Plant};
+use althold_link::task::LinkTask;
+use althold_plant_sim::PlantTask;
 use anyhow::Result;
 
 #[derive(Debug, Clone, Default)]
@@ -18,47 +20,19 @@ pub struct SimRun {
     pub commands: Vec<Command>,
 }
 
-/// Runs `steps` plant samples of `cfg` in lockstep order.
+/// Runs `steps` plant samples of `cfg`: the plant, link and controller implementations the
+/// processes run, stepped in the lockstep protocol's order ([`lockstep::step`]).
 pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
-    let id = cfg.graph.drone_id;
     let ts = cfg.model.ts_ns();
-    let mut plant = Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?;
+    let mut plant = PlantTask::new(cfg)?;
+    let mut link = LinkTask::new(cfg)?;
     let mut host = Host::new(cfg)?;
-    let mut down: Impairment<Measurement> =
-        Impairment::new(cfg.link.downlink_spec()?, derive_seed(cfg.graph.seed, 2));
-    let mut up: Impairment<Command> =
-        Impairment::new(cfg.link.uplink_spec()?, derive_seed(cfg.graph.seed, 1));
-    let mut hold = CommandHold::default();
-    let sv = &cfg.supervision;
-    let mut failsafe = Failsafe::new(
-        sv.failsafe_hold_samples,
-        sv.failsafe_land_after_s,
-        cfg.model.ts_s,
-    );
-    let mut applied_before = 0;
     let mut run = SimRun::default();
     for k in 0..steps {
-        let t = k * ts;
-        if k > 0 {
-            // The plant process's order: the failsafe looks at the commands of the last period.
-            let _ = failsafe.tick(hold.applied > applied_before);
-            applied_before = hold.applied;
-            plant.failsafe(failsafe.mode());
-            plant.advance();
-        }
-        let m = plant.measurement(k, t, id);
-        run.measurements.push(m);
-        down.push(t, m);
-        while let Some((_, m)) = down.pop_due(t) {
-            let c = host.answer(&m);
-            if c.flags & command_flags::NOOP == 0 {
-                run.commands.push(c);
-                up.push(t, c);
-            }
-        }
-        while let Some((_, c)) = up.pop_due(t) {
-            hold.receive(&mut plant, t, c.seq, c.u, t + ts);
-        }
+        lockstep::step(k, ts, &mut plant, &mut link, &mut host, &mut |s| match s {
+            Stepped::Measurement(m) => run.measurements.push(m),
+            Stepped::Command(c) => run.commands.push(c),
+        });
     }
     Ok(run)
 }

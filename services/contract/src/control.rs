@@ -4,7 +4,7 @@
 //! a notification on the event service of the same name, so the server wakes in its WaitSet instead
 //! of polling for requests.
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use core::fmt::Debug;
 use core::time::Duration;
 use iceoryx2::port::listener::Listener;
@@ -394,7 +394,7 @@ fn open<Req: Payload, Resp: Payload>(
 ) -> Result<(RrService<Req, Resp>, EventService)> {
     let service_name: ServiceName = name
         .try_into()
-        .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
+        .with_context(|| format!("invalid service name {name:?}"))?;
     let q = crate::graph::QosClass::Control.qos();
     let rr = node
         .service_builder(&service_name)
@@ -404,7 +404,7 @@ fn open<Req: Payload, Resp: Payload>(
         .max_active_requests_per_client(q.max_active_requests_per_client)
         .max_nodes(q.max_nodes)
         .open_or_create()
-        .map_err(|e| anyhow!("cannot open control service {name:?}: {e:?}"))?;
+        .with_context(|| format!("cannot open control service {name:?}"))?;
     let event = node
         .service_builder(&service_name)
         .event()
@@ -413,7 +413,7 @@ fn open<Req: Payload, Resp: Payload>(
         .max_listeners(q.max_listeners)
         .max_nodes(q.max_nodes)
         .open_or_create()
-        .map_err(|e| anyhow!("cannot open control event service {name:?}: {e:?}"))?;
+        .with_context(|| format!("cannot open control event service {name:?}"))?;
     Ok((rr, event))
 }
 
@@ -445,11 +445,11 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
         let server = rr
             .server_builder()
             .create()
-            .map_err(|e| anyhow!("cannot serve {name:?} (is another one serving it?): {e:?}"))?;
+            .with_context(|| format!("cannot serve {name:?} (is another one serving it?)"))?;
         let listener = event
             .listener_builder()
             .create()
-            .map_err(|e| anyhow!("cannot listen on {name:?}: {e:?}"))?;
+            .with_context(|| format!("cannot listen on {name:?}"))?;
         Ok(Self {
             server,
             listener,
@@ -463,13 +463,11 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
 
     /// Hands every queued request to `f`, which answers it or keeps it for later.
     pub fn drain(&self, mut f: impl FnMut(Pending<Req, Resp>)) -> Result<()> {
-        self.listener
-            .try_wait(|_| {})
-            .map_err(|e| anyhow!("control events: {e:?}"))?;
+        self.listener.try_wait(|_| {}).context("control events")?;
         while let Some(request) = self
             .server
             .receive()
-            .map_err(|e| anyhow!("cannot receive a control request: {e:?}"))?
+            .context("cannot receive a control request")?
         {
             f(request);
         }
@@ -505,11 +503,11 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         let client = rr
             .client_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create a client of {name:?}: {e:?}"))?;
+            .with_context(|| format!("cannot create a client of {name:?}"))?;
         let notifier = event
             .notifier_builder()
             .create()
-            .map_err(|e| anyhow!("cannot notify {name:?}: {e:?}"))?;
+            .with_context(|| format!("cannot notify {name:?}"))?;
         Ok(Self {
             client,
             notifier,
@@ -524,7 +522,7 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         let pending = self
             .client
             .send_copy(request)
-            .map_err(|e| anyhow!("cannot send to {:?}: {e:?}", self.name))?;
+            .with_context(|| format!("cannot send to {:?}", self.name))?;
         let _ = self.notifier.notify();
         Ok(Asked {
             pending,
@@ -540,7 +538,7 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
             let pending = self
                 .client
                 .send_copy(request)
-                .map_err(|e| anyhow!("cannot send to {:?}: {e:?}", self.name))?;
+                .with_context(|| format!("cannot send to {:?}", self.name))?;
             if pending.is_connected() || start.elapsed() > timeout {
                 break pending;
             }
@@ -550,7 +548,7 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         loop {
             if let Some(response) = pending
                 .receive()
-                .map_err(|e| anyhow!("cannot receive from {:?}: {e:?}", self.name))?
+                .with_context(|| format!("cannot receive from {:?}", self.name))?
             {
                 return Ok(*response.payload());
             }

@@ -50,6 +50,7 @@ pub mod clock;
 pub mod config;
 pub mod control;
 pub mod graph;
+pub mod lockstep;
 pub mod node;
 pub mod ports;
 pub mod runtime;

@@ -1,7 +1,7 @@
 //! iceoryx2 nodes of a graph. Every graph has its own iceoryx2 file prefix derived from its name, so two
 //! graphs (or two parallel tests) on one machine never see each other's services.
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
 use std::collections::BTreeSet;
 
@@ -32,7 +32,7 @@ pub fn iceoryx_config(name: &str) -> Result<Config> {
     validate_graph_name(name)?;
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix(name).as_bytes())
-        .map_err(|e| anyhow!("invalid iceoryx2 prefix for graph {name:?}: {e:?}"))?;
+        .with_context(|| format!("invalid iceoryx2 prefix for graph {name:?}"))?;
     // Room for the undelivered samples of publishers that went away, allocated per subscriber: a
     // data service has at most MAX_PUBLISHERS publishers (the default, 128, made a recorder of 100
     // drones hold 400 MB of it). The status readers get more ([`create_status_reader`]).
@@ -63,14 +63,12 @@ pub fn create_status_reader(graph: &str, role: Role, drone_id: u32) -> Result<No
 
 fn build(config: &Config, name: &str, role: Role) -> Result<Node<ipc::Service>> {
     set_iceoryx_log_level();
-    let name: NodeName = name
-        .try_into()
-        .map_err(|e| anyhow!("invalid node name: {e:?}"))?;
+    let name: NodeName = name.try_into().context("invalid node name")?;
     NodeBuilder::new()
         .name(&name)
         .config(config)
         .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create iceoryx2 node for {}: {e:?}", role.name()))
+        .with_context(|| format!("cannot create iceoryx2 node for {}", role.name()))
 }
 
 /// iceoryx2 logs only warnings and errors unless `ALTHOLD_IOX_LOG` (or iceoryx2's own
@@ -118,7 +116,7 @@ pub fn cleanup_dead_nodes(graph: &str) -> Result<Cleanup> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| anyhow!("cannot list iceoryx2 nodes of graph {graph:?}: {e:?}"))?;
+    .with_context(|| format!("cannot list iceoryx2 nodes of graph {graph:?}"))?;
     for view in dead {
         match view.try_remove_stale_resources() {
             Ok(()) => out.removed += 1,
@@ -157,7 +155,7 @@ pub fn remove_leftovers(graph: &str) -> Result<()> {
     // SAFETY: no process of this graph's iceoryx2 domain is alive (the caller checked).
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
         .map(|_existed| ())
-        .map_err(|e| anyhow!("cannot remove the node counter of graph {graph:?}: {e:?}"))
+        .with_context(|| format!("cannot remove the node counter of graph {graph:?}"))
 }
 
 /// Removes node files of this graph's prefix that belong to no node iceoryx2 can list: a process

@@ -60,7 +60,7 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
 ) -> Result<Channel<T>> {
     let service_name: ServiceName = name
         .try_into()
-        .map_err(|e| anyhow!("invalid service name {name:?}: {e:?}"))?;
+        .with_context(|| format!("invalid service name {name:?}"))?;
     let q = class.qos();
     let pubsub = node
         .service_builder(&service_name)
@@ -74,7 +74,7 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
         .history_size(q.history_size)
         .enable_safe_overflow(q.enable_safe_overflow)
         .open_or_create()
-        .map_err(|e| anyhow!("cannot open service {name:?}: {e:?}"))?;
+        .with_context(|| format!("cannot open service {name:?}"))?;
     let event = node
         .service_builder(&service_name)
         .event()
@@ -83,7 +83,7 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
         .max_listeners(q.max_listeners)
         .max_nodes(q.max_nodes)
         .open_or_create()
-        .map_err(|e| anyhow!("cannot open event service {name:?}: {e:?}"))?;
+        .with_context(|| format!("cannot open event service {name:?}"))?;
     Ok(Channel {
         name: name.to_string(),
         pubsub,
@@ -108,12 +108,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .backpressure_strategy(strategy)
             .max_loaned_samples(self.loaned)
             .create()
-            .map_err(|e| anyhow!("cannot create publisher on {:?}: {e:?}", self.name))?;
+            .with_context(|| format!("cannot create publisher on {:?}", self.name))?;
         let notifier = self
             .event
             .notifier_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create notifier on {:?}: {e:?}", self.name))?;
+            .with_context(|| format!("cannot create notifier on {:?}", self.name))?;
         Ok(Tx {
             publisher,
             notifier,
@@ -129,7 +129,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             self.event
                 .listener_builder()
                 .create()
-                .map_err(|e| anyhow!("cannot create listener on {:?}: {e:?}", self.name))?,
+                .with_context(|| format!("cannot create listener on {:?}", self.name))?,
         );
         Ok(rx)
     }
@@ -141,7 +141,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .pubsub
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create subscriber on {:?}: {e:?}", self.name))?;
+            .with_context(|| format!("cannot create subscriber on {:?}", self.name))?;
         Ok(Rx {
             subscriber,
             listener: None,
@@ -173,7 +173,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
     pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
         self.publish(payload, sent_ns)?;
         outside(|| self.notifier.notify())
-            .map_err(|e| anyhow!("cannot notify on {:?}: {e:?}", self.name))?;
+            .with_context(|| format!("cannot notify on {:?}", self.name))?;
         Ok(())
     }
 
@@ -194,12 +194,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
             let mut sample = self
                 .publisher
                 .loan_uninit()
-                .map_err(|e| anyhow!("cannot loan a sample on {:?}: {e:?}", self.name))?;
+                .with_context(|| format!("cannot loan a sample on {:?}", self.name))?;
             *sample.user_header_mut() = stamp;
             sample
                 .write_payload(*payload)
                 .send()
-                .map_err(|e| anyhow!("cannot send on {:?}: {e:?}", self.name))
+                .with_context(|| format!("cannot send on {:?}", self.name))
         })?;
         self.sent.set(self.sent.get() + 1);
         Ok(())
@@ -229,7 +229,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
         if let Some(listener) = &self.listener {
             outside(|| listener.try_wait(|_| {}))
-                .map_err(|e| anyhow!("cannot read events on {:?}: {e:?}", self.name))?;
+                .with_context(|| format!("cannot read events on {:?}", self.name))?;
         }
         let mut n = 0;
         while let Some((stamp, payload)) = outside(|| {
@@ -237,7 +237,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
                 .receive()
                 .map(|s| s.map(|s| (*s.user_header(), *s.payload())))
         })
-        .map_err(|e| anyhow!("cannot receive on {:?}: {e:?}", self.name))?
+        .with_context(|| format!("cannot receive on {:?}", self.name))?
         {
             f(stamp, payload);
             n += 1;

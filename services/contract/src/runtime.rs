@@ -1,7 +1,7 @@
 //! What every process of the graph shares at run time: its arguments, its heartbeat, and the wait for
 //! the rest of the graph to be connected.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
 pub use iceoryx2::waitset::WaitSetRunResult;
@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::alloc_count::{inside, outside};
 use crate::config::GraphConfig;
-use crate::graph;
+use crate::graph::{self, Topic, Wire};
 use crate::ports::{self, Delivery, Rx, Tx};
 use crate::sample::{Role, Status, state};
 
@@ -39,6 +39,79 @@ pub struct NodeArgs {
     /// Plant (real time): graph time (CLOCK_MONOTONIC ns) of its first tick, or of the schedule
     /// it joins at the next period boundary if that has passed.
     pub start_at: Option<u64>,
+}
+
+/// One graph process at run time, whatever its role: its iceoryx2 node (the graph's prefix), its
+/// heartbeat, and the WaitSet its event loop blocks in, which also wakes it to beat when idle.
+/// A role's process is one of these plus its node implementation (the plant's `PlantTask`, the
+/// link's `LinkTask`, the controller's `Host`, …) and the services the graph table gives it.
+pub struct Process {
+    /// The iceoryx2 node, named after the role and drone.
+    pub node: Node<ipc::Service>,
+    /// Its status on `graph/status`.
+    pub heartbeat: Heartbeat,
+    /// What its event loop blocks in.
+    pub waitset: WaitSet<ipc::Service>,
+    /// Its role.
+    pub role: Role,
+    /// The drone it serves.
+    pub drone_id: u32,
+    /// Lockstep: publishers block instead of dropping.
+    pub delivery: Delivery,
+}
+
+impl Process {
+    /// The process of `role` for `args` (graph, drone, mode).
+    pub fn new(args: &NodeArgs, role: Role) -> Result<Self> {
+        let cfg = &args.config;
+        let drone_id = cfg.graph.drone_id;
+        let node = crate::node::create(&cfg.graph.name, role, drone_id)?;
+        let heartbeat = Heartbeat::new(&node, role, drone_id)?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(ws_err)?;
+        Ok(Process {
+            node,
+            heartbeat,
+            waitset,
+            role,
+            drone_id,
+            delivery: Delivery::for_mode(args.lockstep),
+        })
+    }
+
+    /// A publisher of `topic` for this drone (graph-wide topics have one name for all).
+    pub fn publisher<T: Wire>(&self, topic: Topic<T>) -> Result<Tx<T>> {
+        ports::open(&self.node, topic, self.drone_id)?.publisher(self.role, self.delivery)
+    }
+
+    /// A subscriber of `topic` for this drone, with a listener to [`Self::attach`].
+    pub fn subscriber<T: Wire>(&self, topic: Topic<T>) -> Result<Rx<T>> {
+        ports::open(&self.node, topic, self.drone_id)?.subscriber()
+    }
+
+    /// Wakes the event loop when `source` (a listener, a timer, a socket) has an event.
+    pub fn attach<'a, S: SynchronousMultiplexing + core::fmt::Debug + ?Sized>(
+        &'a self,
+        source: &'a S,
+    ) -> Result<WaitSetGuard<'a, 'a, ipc::Service>> {
+        self.waitset.attach_notification(source).map_err(ws_err)
+    }
+
+    /// Wakes an idle process so that it still beats; a busy one beats from [`Heartbeat::tick`].
+    pub fn wake_to_beat(&self) -> Result<WaitSetGuard<'_, 'static, ipc::Service>> {
+        self.waitset
+            .attach_interval(HEARTBEAT_PERIOD)
+            .map_err(ws_err)
+    }
+
+    /// The event loop ([`event_loop`]), its errors in the context of the role.
+    pub fn run<F>(&self, step: F) -> Result<bool>
+    where
+        F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
+    {
+        event_loop(&self.waitset, self.role.name(), step)
+    }
 }
 
 /// Publishes this process's [`Status`] on the graph's status service.
@@ -150,13 +223,13 @@ pub fn wait_for_roles(
     let mut missing: BTreeSet<Role> = roles.iter().copied().collect();
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("cannot create waitset: {e:?}"))?;
+        .context("cannot create waitset")?;
     let guard = waitset
         .attach_notification(status_rx.listener()?)
-        .map_err(|e| anyhow::anyhow!("cannot attach to waitset: {e:?}"))?;
+        .context("cannot attach to waitset")?;
     let tick = waitset
         .attach_interval(HEARTBEAT_PERIOD)
-        .map_err(|e| anyhow::anyhow!("cannot attach interval: {e:?}"))?;
+        .context("cannot attach interval")?;
     let start = std::time::Instant::now();
     let mut failure = None;
     while !missing.is_empty() {
@@ -197,15 +270,15 @@ pub fn wait_for_roles(
                 return Ok(false);
             }
             Ok(_) => {}
-            Err(e) => bail!("waitset failed: {e:?}"),
+            Err(e) => return Err(anyhow::Error::new(e).context("waitset failed")),
         }
     }
     Ok(true)
 }
 
-/// Maps a WaitSet error to anyhow.
-pub fn ws_err<E: core::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("waitset: {e:?}")
+/// A WaitSet error, kept as the source of the error returned.
+pub fn ws_err<E: core::error::Error + Send + Sync + 'static>(e: E) -> anyhow::Error {
+    anyhow::Error::new(e).context("waitset")
 }
 
 /// A process's event loop: `step` on every wake-up of `waitset`, until SIGINT or SIGTERM
@@ -291,7 +364,7 @@ where
                 return Ok(true);
             }
             Ok(_) => {}
-            Err(e) => bail!("{what}: waitset failed: {e:?}"),
+            Err(e) => return Err(anyhow::Error::new(e).context(format!("{what}: waitset failed"))),
         }
     }
 }

@@ -11,3 +11,4 @@
 
 pub mod impair;
 pub mod node;
+pub mod task;

@@ -8,24 +8,21 @@
 //! what is due at t(k), waits for the controller's answer to every measurement it released, releases
 //! the commands due at t(k), then publishes StepDone(k) so the plant may take the next step.
 
-use crate::impair::{Impairment, derive_seed};
+use crate::task::LinkTask;
 use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::control::{
     self, Answer, LinkDirection, LinkOp, LinkRequest, LinkResponse, LinkServer, SpecText,
 };
 use althold_contract::graph;
-use althold_contract::ports::{self, Delivery, Tx};
-use althold_contract::runtime::{HEARTBEAT_PERIOD, Heartbeat, NodeArgs, event_loop, ws_err};
-use althold_contract::sample::{
-    Command, LinkEvent, Measurement, Role, StepDone, command_flags, direction, state,
-};
+use althold_contract::lockstep::{Barrier, Relay};
+use althold_contract::ports::Tx;
+use althold_contract::runtime::{NodeArgs, Process};
+use althold_contract::sample::{Command, LinkEvent, Measurement, Role, StepDone, direction, state};
 use althold_contract::spec::Spec;
 use anyhow::Result;
-use iceoryx2::prelude::*;
 
 struct Link {
-    down: Impairment<Measurement>,
-    up: Impairment<Command>,
+    task: LinkTask,
     gnc_meas_tx: Tx<Measurement>,
     drone_cmd_tx: Tx<Command>,
     event_tx: Tx<LinkEvent>,
@@ -55,29 +52,26 @@ fn describe(
 }
 
 impl Link {
+    /// Publishes the measurements due at `now`; returns how many.
     fn release_down(&mut self, now: u64) -> Result<u64> {
-        let mut n = 0;
-        while let Some((_, m)) = self.down.pop_due(now) {
-            self.gnc_meas_tx.send(&m, now)?;
-            n += 1;
-        }
-        Ok(n)
+        let (tx, mut err) = (&self.gnc_meas_tx, None);
+        let n = self.task.release_measurements(now, &mut |m| {
+            if err.is_none() {
+                err = tx.send(&m, now).err();
+            }
+        });
+        err.map_or(Ok(n), Err)
     }
 
+    /// Publishes the commands due at `now`; returns how many.
     fn release_up(&mut self, now: u64) -> Result<u64> {
-        let mut n = 0;
-        while let Some((_, c)) = self.up.pop_due(now) {
-            self.drone_cmd_tx.send(&c, now)?;
-            n += 1;
-        }
-        Ok(n)
-    }
-
-    fn next_due(&self) -> Option<u64> {
-        match (self.down.next_due(), self.up.next_due()) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        }
+        let (tx, mut err) = (&self.drone_cmd_tx, None);
+        let n = self.task.release_commands(now, &mut |c| {
+            if err.is_none() {
+                err = tx.send(&c, now).err();
+            }
+        });
+        err.map_or(Ok(n), Err)
     }
 
     fn announce(&self, dir: u32, spec: &Spec, now: u64) -> Result<()> {
@@ -94,23 +88,23 @@ impl Link {
 
     /// Both directions' specs in force.
     fn announce_specs(&self, now: u64) -> Result<()> {
-        self.announce(direction::UPLINK, self.up.spec(), now)?;
-        self.announce(direction::DOWNLINK, self.down.spec(), now)
+        self.announce(direction::UPLINK, self.task.up.spec(), now)?;
+        self.announce(direction::DOWNLINK, self.task.down.spec(), now)
     }
 
     fn state(&self) -> LinkResponse {
         LinkResponse {
             uplink: describe(
-                self.up.spec(),
-                &self.up.counters,
-                self.up.queued(),
-                self.up.delay_stats(),
+                self.task.up.spec(),
+                &self.task.up.counters,
+                self.task.up.queued(),
+                self.task.up.delay_stats(),
             ),
             downlink: describe(
-                self.down.spec(),
-                &self.down.counters,
-                self.down.queued(),
-                self.down.delay_stats(),
+                self.task.down.spec(),
+                &self.task.down.counters,
+                self.task.down.queued(),
+                self.task.down.delay_stats(),
             ),
             ..LinkResponse::default()
         }
@@ -157,12 +151,12 @@ impl Link {
         };
         let mut changed = Vec::new();
         if let Some(s) = up {
-            self.up.set_spec(s.clone());
+            self.task.up.set_spec(s.clone());
             self.announce(direction::UPLINK, &s, now)?;
             changed.push(format!("uplink \"{s}\""));
         }
         if let Some(s) = down {
-            self.down.set_spec(s.clone());
+            self.task.down.set_spec(s.clone());
             self.announce(direction::DOWNLINK, &s, now)?;
             changed.push(format!("downlink \"{s}\""));
         }
@@ -172,55 +166,31 @@ impl Link {
     }
 }
 
-/// Lockstep progress of the current tick.
-struct Tick {
-    k: u64,
-    now: u64,
-    /// Measurements released this tick that the controller has not answered yet.
-    awaiting: u64,
-    open: bool,
-}
-
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let up_spec = cfg.link.uplink_spec()?;
     let down_spec = cfg.link.downlink_spec()?;
-    let node = althold_contract::node::create(&cfg.graph.name, Role::Link, id)?;
-    let delivery = Delivery::for_mode(args.lockstep);
-    let drone_meas_rx = ports::open(&node, graph::DRONE_MEASUREMENT, id)?.subscriber()?;
-    let gnc_cmd_rx = ports::open(&node, graph::GNC_COMMAND, id)?.subscriber()?;
+    let p = Process::new(args, Role::Link)?;
+    let drone_meas_rx = p.subscriber(graph::DRONE_MEASUREMENT)?;
+    let gnc_cmd_rx = p.subscriber(graph::GNC_COMMAND)?;
     let mut link = Link {
-        down: Impairment::new(down_spec.clone(), derive_seed(cfg.graph.seed, 2)),
-        up: Impairment::new(up_spec.clone(), derive_seed(cfg.graph.seed, 1)),
-        gnc_meas_tx: ports::open(&node, graph::GNC_MEASUREMENT, id)?
-            .publisher(Role::Link, delivery)?,
-        drone_cmd_tx: ports::open(&node, graph::DRONE_COMMAND, id)?
-            .publisher(Role::Link, delivery)?,
-        event_tx: ports::open(&node, graph::LINK_EVENT, id)?.publisher(Role::Link, delivery)?,
+        task: LinkTask::new(cfg)?,
+        gnc_meas_tx: p.publisher(graph::GNC_MEASUREMENT)?,
+        drone_cmd_tx: p.publisher(graph::DRONE_COMMAND)?,
+        event_tx: p.publisher(graph::LINK_EVENT)?,
         initial: (up_spec.clone(), down_spec.clone()),
         drone_id: id,
     };
-    let step_tx = ports::open(&node, graph::SIM_STEP, id)?.publisher(Role::Link, delivery)?;
-    let server = LinkServer::new(&node, graph::LINK_CONTROL, id)?;
-    let heartbeat = Heartbeat::new(&node, Role::Link, id)?;
-
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(ws_err)?;
-    let g_meas = waitset
-        .attach_notification(drone_meas_rx.listener()?)
-        .map_err(ws_err)?;
-    let g_cmd = waitset
-        .attach_notification(gnc_cmd_rx.listener()?)
-        .map_err(ws_err)?;
-    let g_ctl = waitset
-        .attach_notification(server.listener())
-        .map_err(ws_err)?;
+    let step_tx = p.publisher(graph::SIM_STEP)?;
+    let server = LinkServer::new(&p.node, graph::LINK_CONTROL, id)?;
+    let heartbeat = &p.heartbeat;
+    let g_meas = p.attach(drone_meas_rx.listener()?)?;
+    let g_cmd = p.attach(gnc_cmd_rx.listener()?)?;
+    let g_ctl = p.attach(server.listener())?;
     let timer = DeadlineTimer::new()?;
-    let g_timer = waitset.attach_notification(&timer).map_err(ws_err)?;
-    // Wakes an idle process so that it still beats; a busy one beats from `Heartbeat::tick`.
-    let _wake_to_beat = waitset.attach_interval(HEARTBEAT_PERIOD).map_err(ws_err)?;
+    let g_timer = p.attach(&timer)?;
+    let _wake_to_beat = p.wake_to_beat()?;
 
     let lockstep = args.lockstep;
     // The specs in force are announced with the first measurement: only then is it certain that the
@@ -229,15 +199,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(uplink = %up_spec, downlink = %down_spec, "link ready");
 
-    let mut tick = Tick {
-        k: 0,
-        now: 0,
-        awaiting: 0,
-        open: false,
-    };
-    event_loop(&waitset, "link", |attachment| {
+    let mut tick = Barrier::default();
+    p.run(|attachment| {
         if attachment.has_event_from(&g_ctl) {
-            let now = if lockstep { tick.now } else { monotonic_ns() };
+            let now = if lockstep { tick.now() } else { monotonic_ns() };
             let mut err = None;
             server.drain(|request| match link.serve(request.payload(), now) {
                 Ok(response) => control::answer(request, response),
@@ -257,15 +222,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                             relay_err = Some(e);
                         }
                     }
-                    tick = Tick {
-                        k: m.seq,
-                        now: stamp.sent_ns,
-                        awaiting: 0,
-                        open: true,
-                    };
-                    link.down.push(stamp.sent_ns, m);
-                    match link.release_down(tick.now) {
-                        Ok(n) => tick.awaiting += n,
+                    tick.open(m.seq, stamp.sent_ns);
+                    link.task.on_measurement(stamp.sent_ns, m);
+                    match link.release_down(tick.now()) {
+                        Ok(n) => tick.released(n),
                         Err(e) => relay_err = Some(e),
                     }
                 })?;
@@ -277,21 +237,18 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 let mut answered = 0;
                 gnc_cmd_rx.drain(|stamp, c| {
                     answered += 1;
-                    if c.flags & command_flags::NOOP == 0 {
-                        link.up.push(stamp.sent_ns, c);
-                    }
+                    link.task.on_command(stamp.sent_ns, c);
                 })?;
-                tick.awaiting = tick.awaiting.saturating_sub(answered);
+                tick.answered(answered);
             }
-            if tick.open && tick.awaiting == 0 {
-                link.release_up(tick.now)?;
-                tick.open = false;
+            if let Some((k, t)) = tick.close() {
+                link.release_up(t)?;
                 step_tx.send(
                     &StepDone {
-                        tick: tick.k,
-                        time_ns: tick.now,
+                        tick: k,
+                        time_ns: t,
                     },
-                    tick.now,
+                    t,
                 )?;
             }
         } else {
@@ -304,18 +261,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                             relay_err = Some(e);
                         }
                     }
-                    link.down.push(stamp.sent_ns, m);
+                    link.task.on_measurement(stamp.sent_ns, m);
                 })?;
                 if let Some(e) = relay_err {
                     return Err(e);
                 }
             }
             if attachment.has_event_from(&g_cmd) {
-                gnc_cmd_rx.drain(|stamp, c| {
-                    if c.flags & command_flags::NOOP == 0 {
-                        link.up.push(stamp.sent_ns, c);
-                    }
-                })?;
+                gnc_cmd_rx.drain(|stamp, c| link.task.on_command(stamp.sent_ns, c))?;
             }
             if attachment.has_event_from(&g_timer) {
                 timer.clear();
@@ -323,23 +276,23 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             let now = monotonic_ns();
             link.release_down(now)?;
             link.release_up(now)?;
-            match link.next_due() {
+            match link.task.next_due() {
                 Some(due) => timer.arm_at(due)?,
                 None => timer.disarm()?,
             }
         }
         // Every wake-up may beat (the interval alone starves under load).
         {
-            let relayed = link.up.counters.delivered + link.down.counters.delivered;
-            let dropped = link.up.counters.dropped_model
-                + link.up.counters.dropped_limit
-                + link.down.counters.dropped_model
-                + link.down.counters.dropped_limit;
+            let relayed = link.task.up.counters.delivered + link.task.down.counters.delivered;
+            let dropped = link.task.up.counters.dropped_model
+                + link.task.up.counters.dropped_limit
+                + link.task.down.counters.dropped_model
+                + link.task.down.counters.dropped_limit;
             heartbeat.tick(state::RUNNING, relayed, dropped)?;
         }
         Ok(true)
     })?;
-    let (u, d) = (link.up.counters, link.down.counters);
+    let (u, d) = (link.task.up.counters, link.task.down.counters);
     let _ = heartbeat.publish(state::STOPPING, u.delivered + d.delivered, 0);
     tracing::info!(
         uplink_delivered = u.delivered,

@@ -1,0 +1,66 @@
+//! The link as a node of the graph, in graph time: both directions' impairments. The link
+//! process drives it from its WaitSet; `althold::sim` steps the same implementation in one
+//! process ([`Relay`]).
+
+use crate::impair::{Impairment, derive_seed};
+use althold_contract::GraphConfig;
+use althold_contract::lockstep::Relay;
+use althold_contract::sample::{Command, Measurement, command_flags};
+use anyhow::Result;
+
+/// Downlink (measurements, drone → ground) and uplink (commands, ground → drone).
+pub struct LinkTask {
+    /// Measurements on their way to the ground.
+    pub down: Impairment<Measurement>,
+    /// Commands on their way to the drone.
+    pub up: Impairment<Command>,
+}
+
+impl LinkTask {
+    /// The link of `cfg`, each direction with its own random stream seeded from `graph.seed`.
+    pub fn new(cfg: &GraphConfig) -> Result<Self> {
+        Ok(LinkTask {
+            down: Impairment::new(cfg.link.downlink_spec()?, derive_seed(cfg.graph.seed, 2)),
+            up: Impairment::new(cfg.link.uplink_spec()?, derive_seed(cfg.graph.seed, 1)),
+        })
+    }
+
+    /// The earliest release time of anything queued in either direction.
+    pub fn next_due(&self) -> Option<u64> {
+        match (self.down.next_due(), self.up.next_due()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+}
+
+impl Relay for LinkTask {
+    fn on_measurement(&mut self, t_ns: u64, m: Measurement) {
+        self.down.push(t_ns, m);
+    }
+
+    fn on_command(&mut self, t_ns: u64, c: Command) {
+        // A NOOP is the lockstep answer to a stale measurement: nothing to deliver.
+        if c.flags & command_flags::NOOP == 0 {
+            self.up.push(t_ns, c);
+        }
+    }
+
+    fn release_measurements(&mut self, t_ns: u64, out: &mut dyn FnMut(Measurement)) -> u64 {
+        let mut n = 0;
+        while let Some((_, m)) = self.down.pop_due(t_ns) {
+            out(m);
+            n += 1;
+        }
+        n
+    }
+
+    fn release_commands(&mut self, t_ns: u64, out: &mut dyn FnMut(Command)) -> u64 {
+        let mut n = 0;
+        while let Some((_, c)) = self.up.pop_due(t_ns) {
+            out(c);
+            n += 1;
+        }
+        n
+    }
+}
