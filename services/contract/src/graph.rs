@@ -492,6 +492,19 @@ pub enum Phase {
     DroneSide,
 }
 
+/// What the launcher runs for a role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Program {
+    /// `althold node <name>`: the role is built into the `althold` binary.
+    Node,
+    /// An executable of this name next to the `althold` binary (a node built on its own),
+    /// started with the same arguments as `althold node <name>` gets after the role.
+    Executable(&'static str),
+    /// Not started by the launcher.
+    None,
+}
+
 /// How many of a role a graph has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -513,6 +526,10 @@ pub struct RoleSpec {
     pub scope: Scope,
     /// When the launcher starts it.
     pub phase: Phase,
+    /// What the launcher runs.
+    pub program: Program,
+    /// Started only when asked for (`up --with <name>`).
+    pub optional: bool,
     /// Stop order (lower first): the drone side stops first (no new samples), the recorder last
     /// (it drains what is still queued).
     pub stop_order: u8,
@@ -545,6 +562,8 @@ pub const ROLES: [RoleSpec; 7] = [
             real_drone: false,
             ..ALL_MODES
         },
+        program: Program::Node,
+        optional: false,
         finishes: true,
     },
     RoleSpec {
@@ -554,6 +573,8 @@ pub const ROLES: [RoleSpec; 7] = [
         phase: Phase::Ground,
         stop_order: 1,
         modes: ALL_MODES,
+        program: Program::Node,
+        optional: false,
         finishes: false,
     },
     RoleSpec {
@@ -563,6 +584,8 @@ pub const ROLES: [RoleSpec; 7] = [
         phase: Phase::Ground,
         stop_order: 1,
         modes: ALL_MODES,
+        program: Program::Node,
+        optional: false,
         finishes: false,
     },
     RoleSpec {
@@ -572,6 +595,8 @@ pub const ROLES: [RoleSpec; 7] = [
         phase: Phase::Ground,
         stop_order: 2,
         modes: ALL_MODES,
+        program: Program::Node,
+        optional: false,
         finishes: true,
     },
     RoleSpec {
@@ -584,6 +609,8 @@ pub const ROLES: [RoleSpec; 7] = [
             real_drone: true,
             ..NO_MODES
         },
+        program: Program::Node,
+        optional: false,
         finishes: true,
     },
     RoleSpec {
@@ -593,6 +620,8 @@ pub const ROLES: [RoleSpec; 7] = [
         phase: Phase::NotStarted,
         stop_order: u8::MAX,
         modes: NO_MODES,
+        program: Program::None,
+        optional: false,
         finishes: false,
     },
     RoleSpec {
@@ -602,13 +631,15 @@ pub const ROLES: [RoleSpec; 7] = [
         phase: Phase::NotStarted,
         stop_order: u8::MAX,
         modes: NO_MODES,
+        program: Program::None,
+        optional: false,
         finishes: false,
     },
 ];
 
 /// Room for every role's figure in fixed-size per-role arrays ([`SupervisorResponse`]), indexed
 /// by [`Role::index`].
-pub const ROLE_SLOTS: usize = 8;
+pub const ROLE_SLOTS: usize = 16;
 const _: () = assert!(ROLES.len() < ROLE_SLOTS);
 
 impl Role {

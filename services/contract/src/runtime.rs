@@ -41,6 +41,32 @@ pub struct NodeArgs {
     pub start_at: Option<u64>,
 }
 
+/// The config a process of drone index `drone_index` runs with (`--config`, `--drone-index`):
+/// drone j of `up --drones N` gets its own services (id + j) and its own noise (seed + j). Also
+/// sets the event loops' spin-then-block time for the mode.
+pub fn node_config(
+    path: &std::path::Path,
+    drone_index: u32,
+    lockstep: bool,
+) -> Result<GraphConfig> {
+    use anyhow::Context;
+    let mut config = GraphConfig::from_file(path)?;
+    if drone_index > 0 {
+        config.graph.drone_id = config
+            .graph
+            .drone_id
+            .checked_add(drone_index)
+            .context("--drone-index: drone id out of range")?;
+        config.graph.seed = config.graph.seed.wrapping_add(u64::from(drone_index));
+    }
+    set_spin(Duration::from_micros(if lockstep {
+        config.graph.lockstep_spin_us
+    } else {
+        config.graph.spin_us
+    }));
+    Ok(config)
+}
+
 /// One graph process at run time, whatever its role: its iceoryx2 node (the graph's prefix), its
 /// heartbeat, and the WaitSet its event loop blocks in, which also wakes it to beat when idle.
 /// A role's process is one of these plus its node implementation (the plant's `PlantTask`, the

@@ -117,6 +117,10 @@ pub struct UpArgs {
     /// Fly GMVSS tunings (config or --at) that fail the closed-loop check of `althold design`
     #[arg(long)]
     pub force: bool,
+    /// Also start these optional nodes of the graph table (e.g. observer); repeat or separate
+    /// with commas
+    #[arg(long, value_name = "NODE", value_delimiter = ',')]
+    pub with: Vec<String>,
 }
 
 #[derive(Subcommand)]
@@ -422,9 +426,6 @@ pub struct NodeCmd {
     pub wait_for: Vec<String>,
     #[arg(long)]
     pub output: Option<PathBuf>,
-    /// loadgen (bench recorder): samples per second on every channel
-    #[arg(long)]
-    pub rate: Option<f64>,
     /// Set by the supervisor when this process replaces one that died
     #[arg(long)]
     pub restarted: bool,
@@ -440,13 +441,6 @@ pub struct NodeCmd {
     /// Recorder: record drones graph.drone_id .. graph.drone_id + N
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub drones: u32,
-    /// hopper (bench hop): event | poll | udp
-    #[arg(long)]
-    pub hop_mode: Option<String>,
-    #[arg(long)]
-    pub hop_port: Option<u16>,
-    #[arg(long)]
-    pub hop_graph: Option<String>,
 }
 
 #[derive(Args)]

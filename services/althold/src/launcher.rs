@@ -11,7 +11,7 @@ use althold_contract::config::{GraphConfig, RestartPolicy};
 use althold_contract::control::{self, SupervisorResponse, SupervisorServer};
 use althold_contract::control::{ControlOp, LinkOp};
 use althold_contract::graph;
-use althold_contract::graph::{Phase, ROLES, Scope};
+use althold_contract::graph::{Phase, Program, ROLES, Scope};
 use althold_contract::ports;
 use althold_contract::sample::{Role, Status, state};
 use althold_contract::sample::{SupervisionEvent, supervision_kind};
@@ -37,6 +37,8 @@ pub struct UpOptions {
     /// The run folder is a benchmark's scratch space, removed after the run: do not point the
     /// user to it.
     pub scratch: bool,
+    /// Optional roles to start too (`up --with NAME`).
+    pub with: Vec<Role>,
 }
 
 struct Proc {
@@ -239,11 +241,27 @@ impl LiveLine {
 }
 
 fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
-    let exe = std::env::current_exe().context("cannot find the althold executable")?;
-    let mut cmd = Command::new(exe);
-    cmd.arg("node")
-        .arg(role.name())
-        .args(args)
+    let althold = std::env::current_exe().context("cannot find the althold executable")?;
+    let mut cmd = match role.spec().program {
+        Program::Node => {
+            let mut cmd = Command::new(althold);
+            cmd.arg("node").arg(role.name());
+            cmd
+        }
+        Program::Executable(name) => {
+            let exe = althold.with_file_name(name);
+            if !exe.exists() {
+                bail!(
+                    "the {} node is {}, which is missing (`cargo build -p althold` builds it)",
+                    role.name(),
+                    exe.display()
+                );
+            }
+            Command::new(exe)
+        }
+        Program::None => bail!("{} is not a process the launcher starts", role.name()),
+    };
+    cmd.args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -258,7 +276,7 @@ fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
     let mut child = cmd
         .spawn()
         .with_context(|| format!("cannot start the {} process", role.name()))?;
-    let label = if drone == 0 || role == Role::Recorder {
+    let label = if drone == 0 || role.spec().scope == Scope::Graph {
         role.name().to_string()
     } else {
         format!("{}.{drone}", role.name())
@@ -418,6 +436,18 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     if drones > 1 && !cfg.drone.host.is_empty() {
         bail!("--drones {drones} needs the simulated plant: a gateway flies one real drone");
     }
+    for r in &opts.with {
+        let spec = r.spec();
+        if !spec.optional {
+            bail!(
+                "--with {}: it is not an optional node (it runs anyway, or never)",
+                r.name()
+            );
+        }
+        if !spec.exists_in(opts.lockstep, !cfg.drone.host.is_empty()) {
+            bail!("--with {}: it does not run in this kind of graph", r.name());
+        }
+    }
     if id.checked_add(drones).is_none() {
         bail!("graph.drone_id {id} + --drones {drones} is out of range");
     }
@@ -493,6 +523,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
                 r.phase == Phase::Ground
                     && r.scope == scope
                     && r.exists_in(opts.lockstep, real_drone)
+                    && (!r.optional || opts.with.contains(&r.role))
             })
         };
         for r in ground(Scope::Graph) {

@@ -4,6 +4,7 @@ use super::*;
 use crate::cli::*;
 use althold::launcher::{self, UpOptions};
 use althold::sim;
+use althold_contract::graph::Role;
 use anyhow::{Context, Result, bail};
 
 pub fn run(a: UpArgs) -> Result<i32> {
@@ -67,6 +68,16 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if a.lockstep && duration.is_some() {
         bail!("--duration is real time; in lockstep use --steps N");
     }
+    let mut with = Vec::new();
+    for name in &a.with {
+        match Role::parse(name) {
+            Some(r) if r.spec().optional => with.push(r),
+            _ => bail!(
+                "--with {name:?}: not an optional node ({})",
+                optional_names()
+            ),
+        }
+    }
     let opts = UpOptions {
         config,
         lockstep: a.lockstep,
@@ -75,6 +86,21 @@ pub fn run(a: UpArgs) -> Result<i32> {
         record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
         drones: a.drones,
         scratch: false,
+        with,
     };
     launcher::up(&opts)
+}
+
+/// The optional nodes of the graph table, for messages.
+fn optional_names() -> String {
+    let names: Vec<&str> = althold_contract::graph::ROLES
+        .iter()
+        .filter(|r| r.optional)
+        .map(|r| r.name)
+        .collect();
+    if names.is_empty() {
+        "the graph table has none".into()
+    } else {
+        names.join(", ")
+    }
 }

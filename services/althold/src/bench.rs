@@ -94,6 +94,7 @@ pub fn link(delay: &str, duration: Duration, name: &str) -> Result<LinkBench> {
             record_dir: run.clone(),
             drones: 1,
             scratch: true,
+            with: Vec::new(),
         })?;
         if code != 0 {
             bail!("the {phase} run failed");
@@ -258,8 +259,8 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
         .arg(&out)
         .stderr(std::process::Stdio::null())
         .spawn()?;
-    let load = std::process::Command::new(&exe)
-        .args(["node", "loadgen", "--config"])
+    let load = std::process::Command::new(worker_exe()?)
+        .args(["loadgen", "--config"])
         .arg(&cfg_path)
         .args([
             "--rate",
@@ -598,20 +599,33 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
     Ok(())
 }
 
+/// The benchmark-only processes (`hopper`, `loadgen`): their own binary, built next to
+/// `althold`, so that the product's `althold node` knows only the graph's roles.
+fn worker_exe() -> Result<std::path::PathBuf> {
+    let exe = std::env::current_exe()?.with_file_name("althold-bench-worker");
+    if !exe.exists() {
+        anyhow::bail!(
+            "{} is missing: build it with `cargo build --release -p althold` (it builds every \
+             binary of the package)",
+            exe.display()
+        );
+    }
+    Ok(exe)
+}
+
 /// `bench hop`: one-way latency of a 64-byte sample between two processes.
 pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
     use althold_contract::clock::monotonic_ns;
     use althold_contract::ports::{self, Delivery};
     use std::io::BufRead;
-    let exe = std::env::current_exe()?;
+    let worker = worker_exe()?;
     let mut results = Vec::new();
     for mode in ["event", "poll", "udp"] {
         let port = std::net::UdpSocket::bind("127.0.0.1:0")?
             .local_addr()?
             .port();
-        let mut child = std::process::Command::new(&exe)
+        let mut child = std::process::Command::new(&worker)
             .args([
-                "node",
                 "hopper",
                 "--config",
                 "/dev/null",
@@ -729,6 +743,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         record_dir: dir.clone(),
         drones: 1,
         scratch: true,
+        with: Vec::new(),
     })?;
     if outcome.code != 0 {
         bail!("the lockstep run failed");

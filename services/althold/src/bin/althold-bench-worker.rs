@@ -1,0 +1,74 @@
+//! The benchmark-only processes that `althold bench` starts: not roles of a graph, so not in the
+//! product's `althold node`.
+
+use althold_contract::config::GraphConfig;
+use althold_contract::runtime::NodeArgs;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(about = "Benchmark workers started by `althold bench` (not for direct use)")]
+struct Cli {
+    #[command(subcommand)]
+    worker: Worker,
+}
+
+#[derive(Subcommand)]
+enum Worker {
+    /// `bench hop`: receives the 64-byte hops and answers them (event | poll | udp)
+    Hopper {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value = "event")]
+        hop_mode: String,
+        #[arg(long, default_value_t = 1000)]
+        steps: u64,
+        #[arg(long, default_value_t = 0)]
+        hop_port: u16,
+        #[arg(long, default_value = "althold-bench-hop")]
+        hop_graph: String,
+    },
+    /// `bench recorder`: publishes on every recorded channel at `--rate` samples per second
+    Loadgen {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
+        #[arg(long)]
+        steps: Option<u64>,
+    },
+}
+
+fn main() {
+    let result = match Cli::parse().worker {
+        Worker::Hopper {
+            hop_mode,
+            steps,
+            hop_port,
+            hop_graph,
+            ..
+        } => althold::bench::hop_receiver(&hop_graph, &hop_mode, steps, hop_port),
+        Worker::Loadgen {
+            config,
+            rate,
+            steps,
+        } => GraphConfig::from_file(&config).and_then(|config| {
+            let args = NodeArgs {
+                config,
+                lockstep: false,
+                steps,
+                wait_for: Vec::new(),
+                drones: 1,
+                output: None,
+                restarted: false,
+                start_seq: None,
+                start_at: None,
+            };
+            althold::bench::loadgen(&args, rate)
+        }),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}
