@@ -32,7 +32,12 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         Role::Controller => althold_controller_node::run(&args, sim::tuning_check)?,
         Role::Recorder => althold_recorder::node::run(&args)?,
         Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
-        Role::Launcher | Role::Tool => bail!("{} is not a graph process", role.name()),
+        // Roles the launcher runs as their own executable, or not at all.
+        other => bail!(
+            "{} is not a role of `althold node` (the launcher runs it as {:?})",
+            other.name(),
+            other.spec().program
+        ),
     }
     Ok(0)
 }
