@@ -454,6 +454,8 @@ pub enum Role {
     Launcher = 6,
     /// A CLI client (`althold switch`, `status`, …).
     Tool = 7,
+    /// Watches a drone's altitude against its reference (an example node: `up --with observer`).
+    Observer = 8,
 }
 
 /// Which graphs a role runs in.
@@ -551,7 +553,7 @@ const NO_MODES: Modes = Modes {
 };
 
 /// The role table.
-pub const ROLES: [RoleSpec; 7] = [
+pub const ROLES: [RoleSpec; 8] = [
     RoleSpec {
         role: Role::Plant,
         name: "plant",
@@ -612,6 +614,17 @@ pub const ROLES: [RoleSpec; 7] = [
         program: Program::Node,
         optional: false,
         finishes: true,
+    },
+    RoleSpec {
+        role: Role::Observer,
+        name: "observer",
+        scope: Scope::PerDrone,
+        phase: Phase::Ground,
+        program: Program::Executable("althold-observer"),
+        optional: true,
+        stop_order: 1,
+        modes: ALL_MODES,
+        finishes: false,
     },
     RoleSpec {
         role: Role::Launcher,
@@ -978,7 +991,7 @@ const fn control<Req: Wire, Resp: Wire>(
 }
 
 use QosClass::{Data, Status as StatusQos, Supervision};
-use Role::{Controller, Gateway, Launcher, Link, Plant, Recorder, Tool};
+use Role::{Controller, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool};
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
 /// the graph-wide ones between them, as recordings have always had them).
@@ -1003,7 +1016,7 @@ pub const SERVICES: [&ServiceSpec; 14] = [
 pub const DRONE_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
     "drone/{id}/measurement",
     &[Plant, Gateway],
-    &[Link, Recorder],
+    &[Link, Recorder, Observer],
     Data,
     Recorded::Yes,
     "altitude samples y(k) as taken on the drone",
@@ -1039,7 +1052,7 @@ pub const DRONE_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
 pub const GNC_REFERENCE: Topic<Reference> = Topic::new(&data::<Reference>(
     "gnc/{id}/reference",
     &[Controller],
-    &[Recorder],
+    &[Recorder, Observer],
     Data,
     Recorded::Yes,
     "the reference in force, at start and on every change",
@@ -1083,7 +1096,9 @@ pub const SIM_STEP: Topic<StepDone> = Topic::new(&data::<StepDone>(
 /// Heartbeats and lifecycle of every process of the graph.
 pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
     "graph/status",
-    &[Plant, Link, Controller, Recorder, Gateway, Launcher],
+    &[
+        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer,
+    ],
     &[Launcher, Recorder, Tool, Plant, Gateway],
     StatusQos,
     Recorded::RealTimeOnly,
