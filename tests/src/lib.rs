@@ -65,6 +65,25 @@ pub fn processes_with(needle: &str) -> Vec<u32> {
     out
 }
 
+/// Builds binary `name` of the althold package next to `althold-under-test` (the launcher runs
+/// nodes with `Program::Executable` from its own folder); cargo builds a package's binaries only
+/// for that package's own tests. Returns its path.
+pub fn build_node_bin(althold: &Path, name: &str) -> PathBuf {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["build", "--quiet", "-p", "althold", "--bin", name])
+        .output()
+        .expect("run cargo build");
+    assert!(
+        out.status.success(),
+        "cargo build --bin {name} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bin = althold.with_file_name(name);
+    assert!(bin.exists(), "{} was not built", bin.display());
+    bin
+}
+
 /// Runs `althold ARGS` to completion.
 pub fn run(bin: &Path, args: &[&str]) -> Output {
     Command::new(bin)

@@ -9,6 +9,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 #[test]
 fn the_observer_node_joins_from_its_table_row_and_changes_nothing() {
+    althold_tests::build_node_bin(Path::new(BIN), "althold-observer");
     let name = althold_tests::unique_name("obs");
     let args = ["--lockstep", "--steps", "500", "--seed", "3"];
     let plain = Graph::run_to_end(Path::new(BIN), &name, &args);

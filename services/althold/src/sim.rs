@@ -130,7 +130,7 @@ pub fn check_tunings(cfg: &GraphConfig) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use althold_recorder::indexes;
+    use althold_analysis::indexes;
 
     fn with(kind: &str, seed: u64) -> GraphConfig {
         let mut c = GraphConfig::default();

@@ -4,7 +4,7 @@ use crate::cli::*;
 use anyhow::Result;
 
 pub fn run(a: ExportArgs) -> Result<i32> {
-    let files = althold_recorder::export::csv(&a.run, &a.csv, a.force)?;
+    let files = althold_analysis::export::csv(&a.run, &a.csv, a.force)?;
     for (path, rows) in files {
         println!("{} ({rows} rows)", path.display());
     }

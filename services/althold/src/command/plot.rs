@@ -14,7 +14,7 @@ pub fn run(a: PlotArgs) -> Result<i32> {
         }),
         None => a.run.with_extension("png"),
     };
-    let window = althold_recorder::plot::Window {
+    let window = althold_analysis::plot::Window {
         from_s: a.from.unwrap_or(0.0),
         to_s: if a.transient { Some(20.0) } else { a.to },
     };
@@ -24,7 +24,7 @@ pub fn run(a: PlotArgs) -> Result<i32> {
         rec.meta.get("mode").map_or("", |s| s.as_str()),
         rec.meta.get("seed").map_or("", |s| s.as_str())
     );
-    althold_recorder::plot::plot(&rec, &out, window, &title, (a.width, a.height))?;
+    althold_analysis::plot::plot(&rec, &out, window, &title, (a.width, a.height))?;
     println!("wrote {}", out.display());
     Ok(0)
 }

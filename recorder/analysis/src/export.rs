@@ -1,7 +1,7 @@
 //! `althold export RUN --csv DIR`: one CSV per channel, a header row, SI units in the column names
 //! (times in seconds as `*_s`; altitudes `*_m`; thrust is dimensionless).
 
-use crate::mcap_io::{self, Kind, RawMessage};
+use althold_recorder::mcap_io::{self, Kind, RawMessage};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::io::Write;

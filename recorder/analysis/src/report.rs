@@ -2,11 +2,11 @@
 //! jitter and what each channel carried, from one recording.
 
 use crate::indexes::{self, SegmentIndexes};
-use crate::mcap_io::Recording;
 use althold_contract::sample::{
     ControllerKind, Measurement, Role, SupervisionEvent, command_flags, direction, event_kind,
     supervision_kind,
 };
+use althold_recorder::mcap_io::Recording;
 use anyhow::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -3,8 +3,8 @@
 //! segment, every switch, retune and reference change marked. PNG or SVG, by the file's extension.
 
 use crate::indexes::BAND_M;
-use crate::mcap_io::Recording;
 use althold_contract::sample::{ControllerKind, event_kind};
+use althold_recorder::mcap_io::Recording;
 use anyhow::{Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
