@@ -26,6 +26,7 @@ pub struct DeadlineTimer {
 }
 
 impl DeadlineTimer {
+    /// A disarmed timer.
     pub fn new() -> Result<Self> {
         // SAFETY: plain syscall; the returned fd is checked below and owned by `FileDescriptor`.
         let raw = unsafe {
@@ -47,6 +48,7 @@ impl DeadlineTimer {
         self.set(deadline_ns)
     }
 
+    /// Stops it: no event until armed again.
     pub fn disarm(&self) -> Result<()> {
         self.set(0)
     }

@@ -6,13 +6,19 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The whole graph config (`althold config` prints it with comments); every key is optional.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct GraphConfig {
+    /// `[graph]`: name, drone id, seed, timeouts.
     pub graph: GraphSection,
+    /// `[model]`: the identified plant model of the paper (sec. 3.1).
     pub model: ModelConfig,
+    /// `[plant]`: the simulated plant (noise, initial altitude).
     pub plant: PlantConfig,
+    /// `[link]`: both directions' impairments.
     pub link: LinkConfig,
+    /// `[controller]`: kind, reference, tunings.
     pub controller: ControllerConfig,
     /// The real AR.Drone 2.0 (or emulator) the gateway flies; used only with `up --drone`.
     pub drone: DroneConfig,
@@ -27,19 +33,25 @@ pub struct GraphConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RestartPolicy {
+    /// Restart on any exit.
     Always,
+    /// Restart on a non-zero exit or a signal.
     OnFailure,
+    /// Stop the graph instead.
     Never,
 }
 
+/// `[supervision]`: restarts, hang detection, failsafe timing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SupervisionConfig {
+    /// The restart policy of every process not in `policy`.
     pub restart: RestartPolicy,
     /// Per process, overriding `restart`: e.g. `{ recorder = "always", plant = "never" }`.
     pub policy: std::collections::BTreeMap<String, RestartPolicy>,
     /// Delay before the first restart of a process; doubles with each restart up to the max.
     pub backoff_ms: u64,
+    /// Longest wait before a restart.
     pub max_backoff_ms: u64,
     /// Restarts per process per run before `up` gives up and stops the graph.
     pub max_restarts: u32,
@@ -74,13 +86,17 @@ impl Default for SupervisionConfig {
     }
 }
 
+/// `[drone]`: the real AR.Drone 2.0 behind the gateway (`up --drone`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DroneConfig {
     /// Address of the drone (its own Wi-Fi: 192.168.1.1); empty = the simulated plant.
     pub host: String,
+    /// UDP port of AT commands (5556).
     pub at_port: u16,
+    /// UDP port of navdata (5554).
     pub navdata_port: u16,
+    /// UDP port of video (5555; the emulator only).
     pub video_port: u16,
     /// What the gateway does with a flying drone when the graph stops cleanly (Ctrl-C, end of
     /// `--duration`): `land` (hover, then land) or `hover` (leave it hovering on its own).
@@ -163,7 +179,9 @@ impl DroneConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScheduledAction {
+    /// The sample k it applies at.
     pub at: u64,
+    /// `switch=NAME`, `tune=ny=N,lambda=L` or `ref=METRES`.
     pub action: String,
 }
 
@@ -174,7 +192,9 @@ pub enum Action {
     Switch(crate::sample::ControllerKind),
     /// Retune GMVSS: `tune=ny=30,lambda=4` (either key may be left out: it keeps its value).
     Tune {
+        /// New Ny, or keep.
         ny: Option<usize>,
+        /// New λ, or keep.
         lambda: Option<f64>,
     },
     /// Move the altitude reference (m): `ref=1.5`.
@@ -182,6 +202,7 @@ pub enum Action {
 }
 
 impl Action {
+    /// Parses `switch=…`, `tune=…` or `ref=…`.
     pub fn parse(text: &str) -> Result<Action> {
         let (verb, arg) = text.split_once('=').ok_or_else(|| {
             anyhow::anyhow!(
@@ -256,11 +277,13 @@ impl ScheduledAction {
 /// Default of `graph.lockstep_spin_us`.
 pub const LOCKSTEP_SPIN_US: u64 = 0;
 
+/// `[graph]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GraphSection {
     /// Graph name: the iceoryx2 prefix. Graphs with different names never see each other.
     pub name: String,
+    /// Id of the (first) drone: its services are `drone/<id>/…`, `gnc/<id>/…`.
     pub drone_id: u32,
     /// Seed of every random source of the graph (plant noise).
     pub seed: u64,
@@ -295,9 +318,13 @@ impl Default for GraphSection {
 pub struct ModelConfig {
     /// Sampling time Ts in seconds (AR.Drone navdata demo rate).
     pub ts_s: f64,
+    /// State matrix A (n × n).
     pub a: Vec<Vec<f64>>,
+    /// Input vector B (n).
     pub b: Vec<f64>,
+    /// Process noise input Γ (n × m).
     pub gamma: Vec<Vec<f64>>,
+    /// Output vector C (n).
     pub c: Vec<f64>,
     /// Variances of w (one per column of Γ).
     pub sigma2_w: Vec<f64>,
@@ -320,6 +347,7 @@ impl Default for ModelConfig {
 }
 
 impl ModelConfig {
+    /// The sample period Ts in ns.
     pub fn ts_ns(&self) -> u64 {
         (self.ts_s * 1e9).round() as u64
     }
@@ -329,6 +357,7 @@ impl ModelConfig {
         self.a.len()
     }
 
+    /// Checks the model: sizes agree, Ts > 0, variances ≥ 0.
     pub fn validate(&self) -> Result<()> {
         if !(self.ts_s.is_finite() && self.ts_s >= 0.001 && self.ts_s <= 10.0) {
             bail!("model.ts_s = {}: must be between 0.001 and 10 s", self.ts_s);
@@ -388,6 +417,7 @@ impl ModelConfig {
     }
 }
 
+/// `[plant]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantConfig {
@@ -428,12 +458,14 @@ impl Default for LinkConfig {
 }
 
 impl LinkConfig {
+    /// Checks that both specs parse.
     pub fn validate(&self) -> Result<()> {
         self.downlink_spec()?;
         self.uplink_spec()?;
         Ok(())
     }
 
+    /// The downlink's spec, parsed.
     pub fn downlink_spec(&self) -> Result<Spec> {
         Spec::parse(&self.downlink).map_err(|e| {
             anyhow::anyhow!(
@@ -443,6 +475,7 @@ impl LinkConfig {
         })
     }
 
+    /// The uplink's spec, parsed.
     pub fn uplink_spec(&self) -> Result<Spec> {
         Spec::parse(&self.uplink).map_err(|e| {
             anyhow::anyhow!("link.uplink {:?}: {e}", crate::spec::shorten(&self.uplink))
@@ -457,6 +490,7 @@ impl LinkConfig {
     }
 }
 
+/// `[controller]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
@@ -464,13 +498,18 @@ pub struct ControllerConfig {
     pub kind: String,
     /// Altitude reference y_r in metres.
     pub reference_m: f64,
+    /// Lowest reference `ref` accepts (m).
     pub reference_min_m: f64,
+    /// Highest reference `ref` accepts (m).
     pub reference_max_m: f64,
     /// Loss-aware control: a lost measurement is a pure prediction step, and the filter takes in
     /// the thrust the plant reports it applied (not the one commanded). false = naive.
     pub loss_aware: bool,
+    /// `[controller.gmvss]`: Ny, λ.
     pub gmvss: GmvssConfig,
+    /// `[controller.p]`: the baseline's gain and bumpless transfer.
     pub p: PConfig,
+    /// `[controller.openloop]`: the scripted step.
     pub openloop: OpenLoopConfig,
 }
 
@@ -491,6 +530,7 @@ impl Default for ControllerConfig {
 
 pub use crate::sample::ControllerKind;
 
+/// `[controller.gmvss]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GmvssConfig {
@@ -515,6 +555,7 @@ impl Default for GmvssConfig {
     }
 }
 
+/// `[controller.p]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PConfig {
@@ -534,6 +575,7 @@ impl Default for PConfig {
     }
 }
 
+/// `[controller.openloop]`: u0 until `step_at`, u1 after.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OpenLoopConfig {
@@ -541,6 +583,7 @@ pub struct OpenLoopConfig {
     pub u0: f64,
     /// Thrust from measurement `step_at` on.
     pub u1: f64,
+    /// The sample the step happens at.
     pub step_at: u64,
 }
 
@@ -562,17 +605,20 @@ impl GraphConfig {
         Self::from_toml(&text).with_context(|| format!("in config file {}", path.display()))
     }
 
+    /// Parses and validates a config file's text.
     pub fn from_toml(text: &str) -> Result<Self> {
         let config: GraphConfig = toml::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
         config.validate()?;
         Ok(config)
     }
 
+    /// The config as TOML (every key).
     pub fn to_toml(&self) -> String {
         // Serializing plain data with string keys cannot fail.
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// Checks every section; the error names the key.
     pub fn validate(&self) -> Result<()> {
         crate::node::validate_graph_name(&self.graph.name)?;
         if self.graph.spin_us > 1_000_000 || self.graph.lockstep_spin_us > 1_000_000 {

@@ -25,10 +25,12 @@ wire_enum! {
     }
 }
 
+/// A request to the controller (`gnc/<id>/control`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::ControlRequest")]
 pub struct ControlRequest {
+    /// 1 switch, 2 tune, 3 reference, 4 status.
     pub op: u32,
     /// SWITCH: the controller id to activate (`sample::ControllerKind` as u32).
     pub controller: u32,
@@ -40,6 +42,7 @@ pub struct ControlRequest {
     pub y_r_m: f64,
     /// TUNE: 1 = apply even if the closed-loop check fails.
     pub force: u32,
+    /// Zero.
     pub _reserved: u32,
 }
 
@@ -50,23 +53,39 @@ const MESSAGE_LEN: usize = 200;
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("althold::ControlResponse")]
 pub struct ControlResponse {
+    /// 1 = done.
     pub ok: u32,
+    /// Active controller id.
     pub active: u32,
+    /// Switches so far.
     pub switches: u64,
+    /// Retunes so far.
     pub retunes: u64,
     /// The first sample k the change applies to (a change takes effect at a sample boundary).
     pub effective_k: u64,
+    /// GMVSS Ny.
     pub ny: u64,
+    /// GMVSS lambda.
     pub lambda: f64,
+    /// P gain.
     pub kp: f64,
+    /// Reference (m).
     pub y_r_m: f64,
+    /// Last measurement seq.
     pub last_seq: u64,
+    /// Last measured altitude (m).
     pub last_y_m: f64,
+    /// Last thrust.
     pub last_u: f64,
+    /// Measurements handled.
     pub processed: u64,
+    /// Measurements rejected.
     pub rejected: u64,
+    /// Controller pid.
     pub pid: u32,
+    /// Bytes of message.
     pub message_len: u32,
+    /// UTF-8 message.
     pub message: [u8; MESSAGE_LEN],
 }
 
@@ -102,7 +121,9 @@ pub const SPEC_LEN: usize = crate::spec::MAX_TEXT_LEN;
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("althold::SpecText")]
 pub struct SpecText {
+    /// Bytes of text.
     pub len: u32,
+    /// UTF-8 text, zero-padded.
     pub bytes: [u8; SPEC_LEN],
 }
 
@@ -126,6 +147,7 @@ impl SpecText {
         Some(t)
     }
 
+    /// The text.
     pub fn as_str(&self) -> &str {
         read_text(&self.bytes, self.len)
     }
@@ -145,15 +167,22 @@ wire_enum! {
     }
 }
 
+/// A request to the link (`link/<id>/control`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::LinkRequest")]
 pub struct LinkRequest {
+    /// 1 set, 2 show, 3 clear, 4 reset.
     pub op: u32,
+    /// Set: 1 = replace the uplink spec.
     pub set_uplink: u32,
+    /// Set: 1 = replace the downlink spec.
     pub set_downlink: u32,
+    /// Zero.
     pub _reserved: u32,
+    /// Uplink spec.
     pub uplink: SpecText,
+    /// Downlink spec.
     pub downlink: SpecText,
 }
 
@@ -162,27 +191,44 @@ pub struct LinkRequest {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::LinkDirection")]
 pub struct LinkDirection {
+    /// Spec in force.
     pub spec: SpecText,
+    /// Samples that entered.
     pub sent: u64,
+    /// Samples delivered.
     pub delivered: u64,
+    /// Lost by the loss model.
     pub dropped_model: u64,
+    /// Lost to the queue limit.
     pub dropped_limit: u64,
+    /// Duplicated.
     pub duplicated: u64,
+    /// Reordered.
     pub reordered: u64,
+    /// In flight.
     pub queued: u64,
+    /// Mean delay (ms).
     pub delay_mean_ms: f64,
+    /// Median delay (ms).
     pub delay_p50_ms: f64,
+    /// 99th percentile delay (ms).
     pub delay_p99_ms: f64,
 }
 
+/// The link's answer: both directions' specs and counters.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("althold::LinkResponse")]
 pub struct LinkResponse {
+    /// 1 = done.
     pub ok: u32,
+    /// Bytes of message.
     pub message_len: u32,
+    /// UTF-8 message.
     pub message: [u8; MESSAGE_LEN],
+    /// Uplink state.
     pub uplink: LinkDirection,
+    /// Downlink state.
     pub downlink: LinkDirection,
 }
 
@@ -212,11 +258,14 @@ wire_enum! {
     }
 }
 
+/// A request to the gateway (`drone/<id>/control`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::DroneRequest")]
 pub struct DroneRequest {
+    /// 1 show, 2 takeoff, 3 land, 4 emergency.
     pub op: u32,
+    /// Zero.
     pub _reserved: u32,
 }
 
@@ -225,14 +274,19 @@ pub struct DroneRequest {
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("althold::DroneResponse")]
 pub struct DroneResponse {
+    /// 1 = done.
     pub ok: u32,
+    /// Bytes of message.
     pub message_len: u32,
+    /// UTF-8 message.
     pub message: [u8; MESSAGE_LEN],
     /// Navdata packets accepted per second (last second).
     pub navdata_rate_hz: f64,
+    /// Last navdata sequence number.
     pub last_navdata_seq: u64,
     /// The drone's state bits of the last navdata.
     pub state: u32,
+    /// Local navdata port.
     pub navdata_port_local: u32,
     /// Datagrams from anyone but the drone, dropped.
     pub dropped_foreign: u64,
@@ -242,7 +296,9 @@ pub struct DroneResponse {
     pub stale_navdata: u64,
     /// Commands that were not finite.
     pub rejected_commands: u64,
+    /// AT commands sent.
     pub at_sent: u64,
+    /// Navdata stream restarts.
     pub navdata_restarts: u64,
     /// Times the drone stopped following the gateway's AT sequence and the gateway reset it.
     pub at_resyncs: u64,
@@ -269,7 +325,9 @@ impl Default for DroneResponse {
     }
 }
 
+/// The gateway's end of `drone/<id>/control`.
 pub type DroneServer = Server<DroneRequest, DroneResponse>;
+/// A client of `drone/<id>/control`.
 pub type DroneClient = Client<DroneRequest, DroneResponse>;
 
 /// The supervisor's view: restarts and pids per role (indexed by `Role as usize`).
@@ -277,21 +335,28 @@ pub type DroneClient = Client<DroneRequest, DroneResponse>;
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::SupervisorRequest")]
 pub struct SupervisorRequest {
+    /// 0 = show.
     pub op: u32,
+    /// Zero.
     pub _reserved: u32,
 }
 
+/// The supervisor's answer: per-role figures (indexed by `Role::index`) and the run.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::SupervisorResponse")]
 pub struct SupervisorResponse {
+    /// Restarts per role (index = role id).
     pub restarts: [u32; crate::graph::ROLE_SLOTS],
+    /// Pid per role, drone 0 (index = role id).
     pub pids: [u32; crate::graph::ROLE_SLOTS],
+    /// Hung kills per role (index = role id).
     pub hung_kills: [u32; crate::graph::ROLE_SLOTS],
     /// The launcher's own pid: which `althold up` a client reached.
     pub launcher_pid: u32,
     /// The graph's drones: ids `first_drone .. first_drone + drones`.
     pub first_drone: u32,
+    /// Number of drones.
     pub drones: u32,
     /// 1 when the drone side is the gateway to a real drone (`up --drone`).
     pub has_gateway: u32,
@@ -307,7 +372,9 @@ pub const RUN_DIR_LEN: usize = 512;
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("althold::RunDirText")]
 pub struct RunDirText {
+    /// Bytes of text.
     pub len: u32,
+    /// UTF-8 path, zero-padded.
     pub bytes: [u8; RUN_DIR_LEN],
 }
 
@@ -321,24 +388,31 @@ impl Default for RunDirText {
 }
 
 impl RunDirText {
+    /// `text`, cut at a character boundary if it does not fit.
     pub fn new(text: &str) -> Self {
         let mut t = Self::default();
         t.len = write_cut(&mut t.bytes, text);
         t
     }
 
+    /// The text.
     pub fn as_str(&self) -> &str {
         read_text(&self.bytes, self.len)
     }
 }
 
+/// The launcher's end of `graph/supervisor`.
 pub type SupervisorServer = Server<SupervisorRequest, SupervisorResponse>;
+/// A client of `graph/supervisor`.
 pub type SupervisorClient = Client<SupervisorRequest, SupervisorResponse>;
 
 /// Responses that carry an ok flag and a message.
 pub trait Answer: Copy {
+    /// The response with `ok` and `text` (cut to fit).
     fn with_message(self, ok: bool, text: &str) -> Self;
+    /// Its message.
     fn message(&self) -> &str;
+    /// Whether the request was carried out.
     fn is_ok(&self) -> bool;
 }
 
@@ -430,7 +504,9 @@ pub struct Server<Req: Payload, Resp: Payload> {
     _services: (RrService<Req, Resp>, EventService),
 }
 
+/// The controller's end of `gnc/<id>/control`.
 pub type ControlServer = Server<ControlRequest, ControlResponse>;
+/// The link's end of `link/<id>/control`.
 pub type LinkServer = Server<LinkRequest, LinkResponse>;
 
 impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
@@ -457,6 +533,7 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
         })
     }
 
+    /// The listener to attach to a WaitSet: a request arrived.
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
     }
@@ -488,7 +565,9 @@ pub struct Client<Req: Payload, Resp: Payload> {
     _services: (RrService<Req, Resp>, EventService),
 }
 
+/// A client of `gnc/<id>/control`.
 pub type ControlClient = Client<ControlRequest, ControlResponse>;
+/// A client of `link/<id>/control`.
 pub type LinkClient = Client<LinkRequest, LinkResponse>;
 
 impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
@@ -567,6 +646,7 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
 /// A request sent with [`Client::ask`], its answer still to come.
 pub struct Asked<Req: Payload, Resp: Payload> {
     pending: iceoryx2::pending_response::PendingResponse<ipc::Service, Req, (), Resp, ()>,
+    /// When it was sent.
     pub since: std::time::Instant,
 }
 

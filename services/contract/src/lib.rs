@@ -1,3 +1,5 @@
+// The contract is the API every node is written against: everything public is documented.
+#![warn(missing_docs)]
 //! The contract of an althold graph: everything two processes must agree on.
 //!
 //! - [`sample`]: the `#[repr(C)]` zero-copy sample types and the per-hop [`sample::Stamp`] header,

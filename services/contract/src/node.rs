@@ -98,8 +98,11 @@ pub fn create(graph: &str, role: Role, drone_id: u32) -> Result<Node<ipc::Servic
 /// Outcome of [`cleanup_dead_nodes`].
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct Cleanup {
+    /// Live nodes found.
     pub alive: usize,
+    /// Dead nodes whose resources were removed.
     pub removed: usize,
+    /// Nodes that could not be read or removed.
     pub failed: usize,
 }
 

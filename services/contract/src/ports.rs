@@ -26,6 +26,7 @@ pub enum Delivery {
 }
 
 impl Delivery {
+    /// Lossless in lockstep, never blocking in real time.
     pub fn for_mode(lockstep: bool) -> Self {
         if lockstep {
             Delivery::Lossless
@@ -93,10 +94,12 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
+    /// The service's full name.
     pub fn name(&self) -> &str {
         &self.name
     }
 
+    /// A publisher stamping its samples as `role`, with `delivery`'s backpressure.
     pub fn publisher(&self, role: Role, delivery: Delivery) -> Result<Tx<T>> {
         let strategy = match delivery {
             Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
@@ -123,6 +126,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         })
     }
 
+    /// A subscriber with a listener, for a reader that waits in a WaitSet.
     pub fn subscriber(&self) -> Result<Rx<T>> {
         let mut rx = self.subscriber_polled()?;
         rx.listener = Some(
@@ -149,6 +153,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         })
     }
 
+    /// Subscribers connected now.
     pub fn subscriber_count(&self) -> usize {
         self.pubsub.dynamic_config().number_of_subscribers()
     }

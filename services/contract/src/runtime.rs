@@ -21,6 +21,7 @@ pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 /// Arguments the launcher passes to each process (`althold node <role> …`).
 #[derive(Debug, Clone)]
 pub struct NodeArgs {
+    /// The graph config, for this drone (`--drone-index` applied).
     pub config: GraphConfig,
     /// Simulated graph time, as fast as the graph allows; otherwise real time.
     pub lockstep: bool,
@@ -150,6 +151,7 @@ pub struct Heartbeat {
 }
 
 impl Heartbeat {
+    /// The heartbeat of `role` for drone `drone_id`.
     pub fn new(node: &Node<ipc::Service>, role: Role, drone_id: u32) -> Result<Self> {
         let tx = ports::open(node, graph::STATUS, 0)?.publisher(role, Delivery::NeverBlock)?;
         Ok(Self {

@@ -25,6 +25,7 @@ pub struct Stamp {
     pub pub_seq: u64,
     /// [`Role`] of the publisher, as u32.
     pub role: u32,
+    /// Zero.
     pub _reserved: u32,
 }
 
@@ -48,7 +49,9 @@ pub struct Measurement {
     pub applied_u: f64,
     /// `seq` of the command whose value is `applied_u`, [`NO_COMMAND`] before the first one.
     pub applied_cmd_seq: u64,
+    /// Drone id.
     pub drone_id: u32,
+    /// Flags.
     pub flags: u32,
 }
 
@@ -73,9 +76,11 @@ pub struct Command {
     pub y_r_m: f64,
     /// The controller that produced it ([`ControllerKind`] as u32).
     pub controller: u32,
+    /// Drone id.
     pub drone_id: u32,
     /// [`command_flags`].
     pub flags: u32,
+    /// Reserved.
     pub _reserved: u32,
 }
 
@@ -91,18 +96,26 @@ pub mod command_flags {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("althold::Reference")]
 pub struct Reference {
+    /// Reference update number.
     pub seq: u64,
+    /// Reference (m).
     pub y_r_m: f64,
+    /// Drone id.
     pub drone_id: u32,
+    /// Reserved.
     pub _reserved: u32,
 }
 
 /// What a [`ControlEvent`] records.
 pub mod event_kind {
+    /// The active controller changed.
     pub const SWITCH: u32 = 1;
+    /// GMVSS got a new Ny or λ.
     pub const RETUNE: u32 = 2;
+    /// The reference moved.
     pub const REFERENCE: u32 = 3;
 
+    /// Its name, `unknown` for none.
     pub fn name(kind: u32) -> &'static str {
         match kind {
             SWITCH => "switch",
@@ -119,15 +132,19 @@ pub mod event_kind {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("althold::ControlEvent")]
 pub struct ControlEvent {
+    /// First sample the change applies to.
     pub k: u64,
+    /// 1 switch, 2 retune, 3 reference.
     pub kind: u32,
     /// Active controller after the change ([`ControllerKind`] as u32).
     pub controller: u32,
     /// Active controller before the change.
     pub previous: u32,
+    /// Drone id.
     pub drone_id: u32,
     /// GMVSS tuning in force after the change.
     pub ny: u64,
+    /// GMVSS lambda after the change.
     pub lambda: f64,
     /// Reference in force after the change.
     pub y_r_m: f64,
@@ -170,6 +187,7 @@ pub mod supervision_kind {
         )
     }
 
+    /// Its name, `unknown` for none.
     pub fn name(kind: u32) -> &'static str {
         match kind {
             COMMANDED_TAKEOFF => "takeoff (commanded)",
@@ -198,20 +216,28 @@ pub struct SupervisionEvent {
     pub time_ns: u64,
     /// The plant sample it happened at (failsafe), or 0.
     pub k: u64,
+    /// 1-4 failsafe hold/hover/land/resume, 10 died, 11 restarted, 12 hung, 13 gave up.
     pub kind: u32,
     /// [`Role`] of the process concerned.
     pub role: u32,
+    /// Its pid (0 in lockstep).
     pub pid: u32,
+    /// Restarts so far.
     pub count: u32,
+    /// Exit status, or -signal.
     pub code: i32,
+    /// Drone id.
     pub drone_id: u32,
 }
 
 /// Which link direction a [`LinkEvent`] is about.
 pub mod direction {
+    /// Commands, ground → drone.
     pub const UPLINK: u32 = 1;
+    /// Measurements, drone → ground.
     pub const DOWNLINK: u32 = 2;
 
+    /// Its name, `unknown` for none.
     pub fn name(d: u32) -> &'static str {
         match d {
             UPLINK => "uplink",
@@ -228,8 +254,11 @@ pub mod direction {
 pub struct LinkEvent {
     /// Graph time from which samples entering the link get this spec.
     pub time_ns: u64,
+    /// Uplink or downlink.
     pub direction: u32,
+    /// Drone id.
     pub drone_id: u32,
+    /// Impairment in netem words.
     pub spec: crate::control::SpecText,
 }
 
@@ -275,7 +304,9 @@ impl<'de> Deserialize<'de> for LinkEvent {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("althold::StepDone")]
 pub struct StepDone {
+    /// Lockstep tick acknowledged.
     pub tick: u64,
+    /// Graph time of the tick (ns).
     pub time_ns: u64,
 }
 
@@ -283,12 +314,15 @@ pub use crate::graph::Role;
 
 /// Lifecycle states reported in [`Status::state`].
 pub mod state {
+    /// Opening its ports.
     pub const STARTING: u32 = 0;
     /// All ports are open: the process will not miss a sample from now on.
     pub const READY: u32 = 1;
+    /// Doing its work.
     pub const RUNNING: u32 = 2;
     /// The process finished its work (lockstep: the plant ran all its steps; the recorder closed its file).
     pub const FINISHED: u32 = 3;
+    /// Told to stop, finishing up.
     pub const STOPPING: u32 = 4;
 }
 
@@ -304,9 +338,13 @@ pub struct Status {
     pub processed: u64,
     /// Samples this process rejected (non-finite, out of range) so far.
     pub rejected: u64,
+    /// Process id.
     pub pid: u32,
+    /// 1 plant, 2 link, 3 controller, 4 recorder.
     pub role: u32,
+    /// 0 starting, 1 ready, 2 running, 3 finished, 4 stopping.
     pub state: u32,
+    /// Drone id.
     pub drone_id: u32,
     /// Something that keeps the process from doing all of its work although it runs
     /// (`recorder_fault` for the recorder); 0 = none.

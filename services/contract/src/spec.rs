@@ -35,11 +35,16 @@ pub fn shorten(text: &str) -> String {
 /// Queue bound when `limit` is not given (netem's default).
 pub const DEFAULT_LIMIT: usize = 1000;
 
+/// The distribution of jitter around the delay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Distribution {
+    /// Uniform over ±jitter (netem's default).
     Uniform,
+    /// Normal with σ = jitter.
     Normal,
+    /// Pareto (α = 3) standardised to σ = jitter.
     Pareto,
+    /// 25 % of the variance normal, 75 % Pareto.
     ParetoNormal,
 }
 
@@ -54,21 +59,30 @@ impl Distribution {
     }
 }
 
+/// A loss model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Loss {
+    /// No loss.
     None,
     /// Bernoulli with probability `p`; `corr` is the lag-1 correlation of the loss indicator.
     Random {
+        /// Loss probability.
         p: f64,
+        /// Lag-1 correlation of the loss indicator.
         corr: f64,
     },
     /// Gilbert-Elliott: p = P(good → bad), r = P(bad → good), loss probability 1−h in bad, 1−k in good.
     /// Given as 1 (Bernoulli), 2 (simple Gilbert), 3 (Gilbert) or 4 parameters; `given` says how many.
     GilbertElliott {
+        /// P(good → bad).
         p: f64,
+        /// P(bad → good).
         r: f64,
+        /// Loss probability in the bad state.
         one_minus_h: f64,
+        /// Loss probability in the good state.
         one_minus_k: f64,
+        /// Parameters given (1–4).
         given: u8,
     },
 }
@@ -76,17 +90,27 @@ pub enum Loss {
 /// One direction's impairments.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Spec {
+    /// Base delay (ns).
     pub delay_ns: u64,
+    /// Jitter around it (ns; see `distribution`).
     pub jitter_ns: u64,
+    /// Correlation of successive jitter draws (0..1).
     pub delay_corr: f64,
+    /// Distribution of the jitter.
     pub distribution: Distribution,
+    /// The loss model.
     pub loss: Loss,
+    /// Probability a sample is sent twice.
     pub duplicate: f64,
+    /// Probability a sample skips the delay (sent at once: reordered).
     pub reorder: f64,
+    /// Reorder only every gap-th sample (netem's `gap`).
     pub reorder_gap: u64,
     /// Packets per second; 0 = unlimited.
     pub rate_pps: f64,
+    /// Most samples queued; more are dropped (0 = unlimited).
     pub limit: usize,
+    /// Its own random stream's seed (else derived from `graph.seed`).
     pub seed: Option<u64>,
 }
 
@@ -367,6 +391,7 @@ impl Spec {
         }
     }
 
+    /// No delay, no jitter, no loss, nothing else: a perfect link.
     pub fn is_clean(&self) -> bool {
         *self
             == Spec {

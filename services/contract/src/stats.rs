@@ -17,12 +17,19 @@ pub struct LatencyHistogram {
 /// What a histogram says, in µs.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct LatencySummary {
+    /// Samples.
     pub count: u64,
+    /// Smallest (µs).
     pub min_us: f64,
+    /// Median (µs).
     pub p50_us: f64,
+    /// 99th percentile (µs).
     pub p99_us: f64,
+    /// 99.9th percentile (µs).
     pub p999_us: f64,
+    /// Largest (µs).
     pub max_us: f64,
+    /// Mean (µs).
     pub mean_us: f64,
 }
 
@@ -33,8 +40,10 @@ impl Default for LatencyHistogram {
 }
 
 impl LatencyHistogram {
+    /// Range of 1-µs bins; longer latencies count in the last one.
     pub const RANGE_US: usize = 1 << 17; // 131 ms: two sample periods
 
+    /// An empty histogram.
     pub fn new() -> Self {
         Self {
             buckets: vec![0; Self::RANGE_US].into_boxed_slice(),
@@ -46,6 +55,7 @@ impl LatencyHistogram {
         }
     }
 
+    /// Counts one latency of `ns`.
     pub fn record_ns(&mut self, ns: u64) {
         let us = (ns / 1000) as usize;
         match self.buckets.get_mut(us) {
@@ -58,6 +68,7 @@ impl LatencyHistogram {
         self.sum_ns += u128::from(ns);
     }
 
+    /// Latencies counted.
     pub fn count(&self) -> u64 {
         self.count
     }
@@ -81,6 +92,7 @@ impl LatencyHistogram {
         self.max_ns as f64 / 1e3
     }
 
+    /// Count, min, p50, p99, p99.9, max and mean.
     pub fn summary(&self) -> LatencySummary {
         if self.count == 0 {
             return LatencySummary::default();
@@ -100,6 +112,7 @@ impl LatencyHistogram {
 /// What a real-time plant measured of its loop, written to `loop-<id>.json` next to the recording.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct LoopStats {
+    /// The drone.
     pub drone_id: u32,
     /// Samples published.
     pub samples: u64,
