@@ -44,6 +44,14 @@ pub struct ControlOutput {
 
 /// The controllers a host can run: the one table of their wire ids (`Command::controller`,
 /// `ControlEvent::controller`) and names (config, CLI, reports).
+///
+/// ```
+/// use althold_controller::Kind;
+/// assert_eq!(Kind::parse("gmvss"), Some(Kind::Gmvss));
+/// assert_eq!(Kind::Gmvss as u32, 2);
+/// assert_eq!(Kind::name_of(1), "p");
+/// assert_eq!(Kind::name_of(99), "unknown");
+/// ```
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {

@@ -81,6 +81,18 @@ pub fn step(
 
 /// The link's side of the barrier in the processes: tick k opens with the drone side's y(k),
 /// and closes (`StepDone(k)` may go out) once every measurement released at t(k) is answered.
+///
+/// ```
+/// use althold_contract::lockstep::Barrier;
+/// let mut b = Barrier::default();
+/// b.open(3, 195_000_000);
+/// b.released(2);
+/// b.answered(1);
+/// assert_eq!(b.close(), None); // one answer still missing
+/// b.answered(1);
+/// assert_eq!(b.close(), Some((3, 195_000_000)));
+/// assert_eq!(b.close(), None); // closed once
+/// ```
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Barrier {
     k: u64,

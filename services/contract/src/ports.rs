@@ -49,6 +49,22 @@ pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
 }
 
 /// Opens (or creates, with the table's QoS) service `topic` of drone `id`.
+///
+/// ```
+/// use althold_contract::{graph, node, ports, sample::{Measurement, Role}};
+/// let graph_name = format!("doc-ports-{}", std::process::id());
+/// let node = node::create(&graph_name, Role::Tool, 0)?;
+/// let channel = ports::open(&node, graph::DRONE_MEASUREMENT, 0)?;
+/// let rx = channel.subscriber()?;
+/// let tx = channel.publisher(Role::Plant, ports::Delivery::NeverBlock)?;
+/// tx.send(&Measurement { seq: 7, y_m: 1.0, ..Default::default() }, 0)?;
+/// let mut got = Vec::new();
+/// rx.drain(|stamp, m| got.push((stamp.pub_seq, m.seq)))?;
+/// assert_eq!(got, [(0, 7)]);
+/// drop((tx, rx, channel, node));
+/// node::remove_graph_resources(&graph_name)?; // nothing of the graph is left behind
+/// # Ok::<(), anyhow::Error>(())
+/// ```
 pub fn open<T: Wire>(node: &Node<ipc::Service>, topic: Topic<T>, id: u32) -> Result<Channel<T>> {
     open_named(node, &topic.name(id), topic.spec().qos)
 }
