@@ -457,7 +457,7 @@ answer!(DroneResponse, ControlResponse, LinkResponse);
 
 type RrService<Req, Resp> =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Resp, ()>;
-type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+use crate::ports::EventService;
 
 /// Payloads of the control plane.
 pub use crate::graph::Wire as Payload;
@@ -479,15 +479,7 @@ fn open<Req: Payload, Resp: Payload>(
         .max_nodes(q.max_nodes)
         .open_or_create()
         .with_context(|| format!("cannot open control service {name:?}"))?;
-    let event = node
-        .service_builder(&service_name)
-        .event()
-        .event_id_max_value(q.event_id_max_value)
-        .max_notifiers(q.max_notifiers)
-        .max_listeners(q.max_listeners)
-        .max_nodes(q.max_nodes)
-        .open_or_create()
-        .with_context(|| format!("cannot open control event service {name:?}"))?;
+    let event = crate::ports::open_event(node, &service_name, &q)?;
     Ok((rr, event))
 }
 

@@ -38,7 +38,7 @@ impl Delivery {
 
 type PubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, Stamp>;
-type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+pub(crate) type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 /// A publish-subscribe service with its paired event service.
 pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
@@ -92,21 +92,30 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
         .enable_safe_overflow(q.enable_safe_overflow)
         .open_or_create()
         .with_context(|| format!("cannot open service {name:?}"))?;
-    let event = node
-        .service_builder(&service_name)
-        .event()
-        .event_id_max_value(q.event_id_max_value)
-        .max_notifiers(q.max_notifiers)
-        .max_listeners(q.max_listeners)
-        .max_nodes(q.max_nodes)
-        .open_or_create()
-        .with_context(|| format!("cannot open event service {name:?}"))?;
+    let event = open_event(node, &service_name, &q)?;
     Ok(Channel {
         name: name.to_string(),
         pubsub,
         event,
         loaned: q.publisher_max_loaned_samples,
     })
+}
+
+/// The event service paired with service `name` (publish-subscribe or request-response): the
+/// same name, the QoS of its class.
+pub(crate) fn open_event(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+    q: &crate::graph::Qos,
+) -> Result<EventService> {
+    node.service_builder(name)
+        .event()
+        .event_id_max_value(q.event_id_max_value)
+        .max_notifiers(q.max_notifiers)
+        .max_listeners(q.max_listeners)
+        .max_nodes(q.max_nodes)
+        .open_or_create()
+        .with_context(|| format!("cannot open event service {:?}", name.as_str()))
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {

@@ -13,7 +13,7 @@ use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::control::{
     self, Answer, LinkDirection, LinkOp, LinkRequest, LinkResponse, LinkServer, SpecText,
 };
-use althold_contract::graph;
+use althold_contract::graph::{self, Wire};
 use althold_contract::lockstep::{Barrier, Relay};
 use althold_contract::ports::Tx;
 use althold_contract::runtime::{NodeArgs, Process};
@@ -51,27 +51,36 @@ fn describe(
     }
 }
 
+/// Publishes on `tx` what `release` hands out at `now`; returns how many, or the first error.
+fn publish_released<T: Wire>(
+    tx: &Tx<T>,
+    now: u64,
+    release: impl FnOnce(&mut dyn FnMut(T)) -> u64,
+) -> Result<u64> {
+    let mut err = None;
+    let n = release(&mut |sample| {
+        if err.is_none() {
+            err = tx.send(&sample, now).err();
+        }
+    });
+    err.map_or(Ok(n), Err)
+}
+
 impl Link {
     /// Publishes the measurements due at `now`; returns how many.
     fn release_down(&mut self, now: u64) -> Result<u64> {
-        let (tx, mut err) = (&self.gnc_meas_tx, None);
-        let n = self.task.release_measurements(now, &mut |m| {
-            if err.is_none() {
-                err = tx.send(&m, now).err();
-            }
-        });
-        err.map_or(Ok(n), Err)
+        let Link {
+            task, gnc_meas_tx, ..
+        } = self;
+        publish_released(gnc_meas_tx, now, |out| task.release_measurements(now, out))
     }
 
     /// Publishes the commands due at `now`; returns how many.
     fn release_up(&mut self, now: u64) -> Result<u64> {
-        let (tx, mut err) = (&self.drone_cmd_tx, None);
-        let n = self.task.release_commands(now, &mut |c| {
-            if err.is_none() {
-                err = tx.send(&c, now).err();
-            }
-        });
-        err.map_or(Ok(n), Err)
+        let Link {
+            task, drone_cmd_tx, ..
+        } = self;
+        publish_released(drone_cmd_tx, now, |out| task.release_commands(now, out))
     }
 
     fn announce(&self, dir: u32, spec: &Spec, now: u64) -> Result<()> {

@@ -1,121 +1,111 @@
 //! `althold bench`: the real graph measured against a baseline in the same run ([`althold::bench`]).
 
 use crate::cli::*;
+use althold::bench;
+use althold_contract::clock::parse_duration;
+use althold_contract::graph::MAX_DRONES;
 use anyhow::{Result, bail};
+use serde::Serialize;
+
+/// How `--json` prints: one line (one bench's figures) or indented (every bench, scale runs).
+#[derive(Clone, Copy)]
+enum Json {
+    Line,
+    Pretty,
+}
+
+/// Prints `figures` as JSON (`--json`) or as `text` renders them.
+fn emit<T: Serialize>(
+    json: Option<Json>,
+    figures: &T,
+    text: impl FnOnce(&T) -> String,
+) -> Result<i32> {
+    if let Some(style) = json {
+        let out = match style {
+            Json::Line => serde_json::to_string(figures)?,
+            Json::Pretty => serde_json::to_string_pretty(figures)?,
+        };
+        println!("{out}");
+    } else {
+        print!("{}", text(figures));
+    }
+    Ok(0)
+}
+
+fn rate_ok(rate: f64) -> bool {
+    rate.is_finite() && rate > 0.0 && rate <= 100_000.0
+}
 
 pub fn run(a: BenchArgs) -> Result<i32> {
-    match a {
-        BenchArgs {
-            which: None,
-            json,
-            quick,
-            name,
-        } => (|| {
-            let s = althold::bench::all(quick, &name)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
-            } else {
-                print!("{}", althold::bench::render_all(&s));
-            }
-            Ok(0)
-        })(),
-        BenchArgs {
-            which: Some(BenchCmd::Hop(a)),
-            ..
-        } => (|| {
-            if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) || a.samples == 0 {
+    let Some(which) = a.which else {
+        let all = bench::all(a.quick, &a.name)?;
+        return emit(a.json.then_some(Json::Pretty), &all, bench::render_all);
+    };
+    match which {
+        BenchCmd::Hop(a) => {
+            if !rate_ok(a.rate) || a.samples == 0 {
                 bail!("--rate must be in (0, 100000] Hz and --samples >= 1");
             }
-            let r = althold::bench::hop(&a.name, a.samples, a.rate)?;
-            if a.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                print!("{}", althold::bench::render_hop(&r));
-            }
-            Ok(0)
-        })(),
-        BenchArgs {
-            which: Some(BenchCmd::Lockstep(a)),
-            ..
-        } => (|| {
+            emit(
+                a.json.then_some(Json::Line),
+                &bench::hop(&a.name, a.samples, a.rate)?,
+                |r| bench::render_hop(r),
+            )
+        }
+        BenchCmd::Lockstep(a) => {
             if a.steps == 0 {
                 bail!("--steps must be >= 1");
             }
-            let b = althold::bench::lockstep(a.steps, &a.name)?;
-            if a.json {
-                println!("{}", serde_json::to_string(&b)?);
-            } else {
-                println!(
-                    "lockstep, {} steps: graph (4 processes) {:.0} steps/s = {:.0}x real time; the same models in one process {:.0} steps/s ({:.1}x the graph)",
-                    b.steps,
-                    b.graph_steps_per_s,
-                    b.graph_vs_real_time,
-                    b.in_process_steps_per_s,
-                    b.in_process_vs_graph
-                );
-            }
-            Ok(0)
-        })(),
-        BenchArgs {
-            which: Some(BenchCmd::Recorder(a)),
-            ..
-        } => (|| {
-            if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 100_000.0) {
+            emit(
+                a.json.then_some(Json::Line),
+                &bench::lockstep(a.steps, &a.name)?,
+                |b| {
+                    format!(
+                        "lockstep, {} steps: graph (4 processes) {:.0} steps/s = {:.0}x real time; the same models in one process {:.0} steps/s ({:.1}x the graph)\n",
+                        b.steps,
+                        b.graph_steps_per_s,
+                        b.graph_vs_real_time,
+                        b.in_process_steps_per_s,
+                        b.in_process_vs_graph
+                    )
+                },
+            )
+        }
+        BenchCmd::Recorder(a) => {
+            if !rate_ok(a.rate) {
                 bail!("--rate must be between 0 and 100000 Hz");
             }
-            let d = althold_contract::clock::parse_duration(&a.duration)?;
-            let b = althold::bench::recorder(a.rate, d, &a.name)?;
-            if a.json {
-                println!("{}", serde_json::to_string(&b)?);
-            } else {
-                print!("{}", althold::bench::render_recorder(&b));
+            let d = parse_duration(&a.duration)?;
+            emit(
+                a.json.then_some(Json::Line),
+                &bench::recorder(a.rate, d, &a.name)?,
+                bench::render_recorder,
+            )
+        }
+        BenchCmd::Scale(a) => {
+            let window = parse_duration(&a.window)?;
+            if a.drones.iter().any(|&n| n == 0 || n as usize > MAX_DRONES) {
+                bail!("--drones: each count must be 1 to {MAX_DRONES}");
             }
-            Ok(0)
-        })(),
-        BenchArgs {
-            which: Some(BenchCmd::Scale(a)),
-            ..
-        } => (|| {
-            let window = althold_contract::clock::parse_duration(&a.window)?;
             let mut runs = Vec::new();
-            for &n in &a.drones {
-                if n == 0 || n as usize > althold_contract::ports::MAX_DRONES {
-                    bail!(
-                        "--drones: each count must be 1 to {}",
-                        althold_contract::ports::MAX_DRONES
-                    );
-                }
-            }
             for &n in &a.drones {
                 eprintln!(
                     "bench scale: {n} drone(s), {:.0} s window ...",
                     window.as_secs_f64()
                 );
-                runs.push(althold::bench::scale_run(
-                    n,
-                    window,
-                    &format!("{}-{n}", a.name),
-                )?);
+                runs.push(bench::scale_run(n, window, &format!("{}-{n}", a.name))?);
             }
-            if a.json {
-                println!("{}", serde_json::to_string_pretty(&runs)?);
-            } else {
-                print!("{}", althold::bench::render_scale(&runs));
-            }
-            Ok(0)
-        })(),
-        BenchArgs {
-            which: Some(BenchCmd::Link(a)),
-            ..
-        } => (|| {
-            let d = althold_contract::clock::parse_duration(&a.duration)?;
-            let b = althold::bench::link(&a.spec, d, &a.name)?;
-            if a.json {
-                println!("{}", serde_json::to_string(&b)?);
-            } else {
-                print!("{}", althold::bench::render(&b));
-            }
-            Ok(0)
-        })(),
+            emit(a.json.then_some(Json::Pretty), &runs, |r| {
+                bench::render_scale(r)
+            })
+        }
+        BenchCmd::Link(a) => {
+            let d = parse_duration(&a.duration)?;
+            emit(
+                a.json.then_some(Json::Line),
+                &bench::link(&a.spec, d, &a.name)?,
+                bench::render,
+            )
+        }
     }
 }

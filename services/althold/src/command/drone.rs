@@ -20,15 +20,13 @@ pub fn run(cmd: DroneCmd) -> Result<i32> {
         bail!("{info}: {}", r.message());
     }
     let view = althold::ctl::drone_view(&r);
-    if json {
-        println!("{}", serde_json::to_string(&view)?);
-    } else {
-        if op != DroneOp::Show as u32 {
-            println!("ok: {} ({info})", r.message());
-        } else {
-            println!("{info}, drone {}", target.drone_id);
-        }
-        print!("{}", althold::ctl::render_drone(&view));
-    }
-    Ok(0)
+    super::print_state(
+        json,
+        op == DroneOp::Show as u32,
+        r.message(),
+        &info,
+        target.drone_id,
+        &view,
+        althold::ctl::render_drone,
+    )
 }

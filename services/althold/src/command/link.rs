@@ -57,15 +57,13 @@ pub fn run(cmd: LinkCmd) -> Result<i32> {
         bail!("refused by {info}: {}", r.message());
     }
     let view = althold::ctl::link_view(&r);
-    if json {
-        println!("{}", serde_json::to_string(&view)?);
-    } else {
-        if request.op != LinkOp::Show as u32 {
-            println!("ok: {} ({info})", r.message());
-        } else {
-            println!("{info}, drone {}", target.drone_id);
-        }
-        print!("{}", althold::ctl::render_link(&view));
-    }
-    Ok(0)
+    super::print_state(
+        json,
+        request.op == LinkOp::Show as u32,
+        r.message(),
+        &info,
+        target.drone_id,
+        &view,
+        althold::ctl::render_link,
+    )
 }

@@ -42,3 +42,27 @@ pub fn answer(
         bail!("refused by {info}: {}", r.message())
     }
 }
+
+/// Prints a control-plane answer's state (`link`, `drone`): JSON, or what was done (unless the
+/// request only asked to show) and then the state as `render` draws it.
+pub fn print_state<V: serde::Serialize>(
+    json: bool,
+    show_only: bool,
+    message: &str,
+    info: &althold::ctl::GraphInfo,
+    drone_id: u32,
+    view: &V,
+    render: impl FnOnce(&V) -> String,
+) -> Result<i32> {
+    if json {
+        println!("{}", serde_json::to_string(view)?);
+        return Ok(0);
+    }
+    if show_only {
+        println!("{info}, drone {drone_id}");
+    } else {
+        println!("ok: {message} ({info})");
+    }
+    print!("{}", render(view));
+    Ok(0)
+}
