@@ -2,10 +2,14 @@
 //! and stops them all — on Ctrl-C/SIGTERM, at the end of `--duration`, when a lockstep run is done,
 //! or when a child dies — leaving no process and no iceoryx2 resource behind.
 //!
-//! Stop order: the plant first (no new samples), then link and controller, then the recorder, which
-//! drains what is still queued before it closes the file. Children run in their own process group
-//! (so a terminal Ctrl-C reaches only the launcher, which orders the shutdown) and get SIGTERM from
-//! the kernel if the launcher itself dies (PR_SET_PDEATHSIG).
+//! The steps, in order: `check_options`, `claim` (the graph's lock, what dead runs left),
+//! `start_graph` (the role table's start order), the supervision loop of `run` (`reap`
+//! deaths and back off, `restart_due`, `kill_hung`, answer `status` with `figures`), then
+//! `shutdown` (the table's stop order: the drone side first, so no new samples; then link and
+//! controller; the recorder last, which drains what is still queued) and `exit_code_of`.
+//! Children run in their own process group (so a terminal Ctrl-C reaches only the launcher, which
+//! orders the shutdown) and get SIGTERM from the kernel if the launcher itself dies
+//! (PR_SET_PDEATHSIG).
 
 use althold_contract::config::{GraphConfig, RestartPolicy};
 use althold_contract::control::{self, SupervisorResponse, SupervisorServer};
@@ -406,25 +410,93 @@ fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
     }
 }
 
-/// Runs the graph; returns the process exit code.
-pub fn up(opts: &UpOptions) -> Result<i32> {
-    Ok(run(opts)?.code)
-}
-
-/// How a run ended.
-#[derive(Debug, Clone, Copy)]
-pub struct Outcome {
-    /// The process exit code `up` returns.
-    pub code: i32,
-    /// From the plant's first sample (as the launcher saw it, ±10 ms) to the end of the run: what
-    /// a lockstep run's throughput is measured over (process start-up excluded).
-    pub running: Option<Duration>,
-}
-
-/// [`up`], telling also how long the graph ran.
-pub fn run(opts: &UpOptions) -> Result<Outcome> {
+/// Starts the graph's processes: the ground side in the role table's order (the graph-wide
+/// roles once, the per-drone ones for every drone), then — once all of it reported ready — the
+/// drone side.
+fn start_graph(
+    procs: &mut Vec<Proc>,
+    opts: &UpOptions,
+    common: &[String],
+    recording: &Path,
+    drone_side: Role,
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    status_rx: &ports::Rx<Status>,
+) -> Result<()> {
     let cfg = &opts.config;
-    let graph = cfg.graph.name.clone();
+    let (id, drones) = (cfg.graph.drone_id, opts.drones);
+    let real_drone = !cfg.drone.host.is_empty();
+    let common = common.to_vec();
+    let mut rec_args = common.clone();
+    rec_args.extend(["--output".into(), path_arg(recording)]);
+    if let Some(n) = opts.steps {
+        rec_args.extend(["--steps".into(), n.to_string()]);
+    }
+    if drones > 1 {
+        rec_args.extend(["--drones".into(), drones.to_string()]);
+    }
+    // The ground side, in the role table's order: the graph-wide roles once, the per-drone
+    // ones for every drone.
+    let ground = |scope| {
+        ROLES.iter().filter(move |r| {
+            r.phase == Phase::Ground
+                && r.scope == scope
+                && r.exists_in(opts.lockstep, real_drone)
+                && (!r.optional || opts.with.contains(&r.role))
+        })
+    };
+    for r in ground(Scope::Graph) {
+        let args = if r.role == Role::Recorder {
+            rec_args.clone()
+        } else {
+            common.clone()
+        };
+        procs.push(spawn(r.role, 0, &args)?);
+    }
+    let drone_args = |j: u32| {
+        let mut args = common.clone();
+        if j > 0 {
+            args.extend(["--drone-index".into(), j.to_string()]);
+        }
+        args
+    };
+    for j in 0..drones {
+        for r in ground(Scope::PerDrone) {
+            procs.push(spawn(r.role, j, &drone_args(j))?);
+        }
+    }
+    // The drone side starts once the whole ground side is ready: its first sample then finds
+    // every subscriber in place, and with many drones no loop runs while hundreds of
+    // processes are still starting on the same cores.
+    let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
+    wait_ready(node, status_rx, procs, timeout)?;
+    // Many drones: one schedule, the plants' ticks spread evenly over the period (no
+    // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
+    // most have been spawned (one that starts late joins the schedule at its next period
+    // boundary).
+    let ts_ns = cfg.model.ts_ns();
+    let start_at =
+        althold_contract::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
+    for j in 0..drones {
+        let mut drone_args = drone_args(j);
+        if drones > 1 {
+            let phase = ts_ns * u64::from(j) / u64::from(drones);
+            drone_args.extend(["--start-at".into(), (start_at + phase).to_string()]);
+        }
+        if let Some(n) = opts.steps {
+            drone_args.extend(["--steps".into(), n.to_string()]);
+        }
+        if drone_side == Role::Plant {
+            let stats = opts.record_dir.join(loop_stats_file(id + j));
+            drone_args.extend(["--output".into(), path_arg(&stats)]);
+        }
+        procs.push(spawn(drone_side, j, &drone_args)?);
+    }
+    Ok(())
+}
+
+/// Refuses what `up` cannot run before anything is touched.
+fn check_options(opts: &UpOptions) -> Result<()> {
+    let cfg = &opts.config;
     let id = cfg.graph.drone_id;
     let drones = opts.drones;
     if drones == 0 || drones as usize > ports::MAX_DRONES {
@@ -451,9 +523,13 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     if id.checked_add(drones).is_none() {
         bail!("graph.drone_id {id} + --drones {drones} is out of range");
     }
-    // Held until this function returns: exactly one launcher per graph name, whatever the timing.
-    let _lock = althold_contract::node::GraphLock::acquire(&graph)?;
-    let cleanup = althold_contract::node::cleanup_dead_nodes(&graph)?;
+    Ok(())
+}
+
+/// Takes graph `graph`'s lock and clears what dead runs of it left; refuses a graph that runs.
+fn claim(graph: &str) -> Result<althold_contract::node::GraphLock> {
+    let lock = althold_contract::node::GraphLock::acquire(graph)?;
+    let cleanup = althold_contract::node::cleanup_dead_nodes(graph)?;
     if cleanup.removed > 0 {
         tracing::info!(
             "removed the resources of {} dead process(es) of graph {graph:?}",
@@ -469,9 +545,284 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     }
     // Nothing of the graph is alive and this launcher holds its lock: whatever an earlier run
     // left (iceoryx2's node counter, orphaned node files) goes now.
-    if let Err(e) = althold_contract::node::remove_leftovers(&graph) {
+    if let Err(e) = althold_contract::node::remove_leftovers(graph) {
         tracing::warn!("cleanup of graph {graph:?} before the start: {e:#}");
     }
+    Ok(lock)
+}
+
+/// `up`'s exit code: 1 if a process died or failed, or the recording is incomplete.
+fn exit_code_of(procs: &[Proc], end: &End, recording_fault: u32) -> i32 {
+    let mut code = 0;
+    if let End::ChildDied(role, s) = end {
+        tracing::error!(
+            "the {} process exited unexpectedly ({s}); stopped the graph",
+            role.name()
+        );
+        code = 1;
+    }
+    for p in procs {
+        match p.status {
+            Some(s) if s.success() => {}
+            Some(s) => {
+                if !matches!(end, End::ChildDied(r, _) if *r == p.role) {
+                    tracing::error!("the {} process ended with {s}", p.role.name());
+                }
+                code = 1;
+            }
+            None => code = 1,
+        }
+    }
+    if recording_fault != 0 {
+        tracing::error!(
+            "the recording is incomplete ({}): it holds what was written before",
+            althold_contract::sample::RecorderFault::describe(recording_fault)
+        );
+        code = 1;
+    }
+    code
+}
+
+/// What the supervisor's steps need of the run.
+struct Ctx<'a> {
+    opts: &'a UpOptions,
+    events_tx: &'a ports::Tx<SupervisionEvent>,
+    /// The plant, or the gateway with `--drone`.
+    drone_side: Role,
+}
+
+/// Looks at every child that exited since the last look: a finished run, a death that ends the
+/// run (policy, or too many restarts), or a restart after a backoff.
+fn reap(procs: &mut [Proc], ctx: &Ctx, now: Instant) -> Option<End> {
+    let opts = ctx.opts;
+    let sv = &opts.config.supervision;
+    let id = opts.config.graph.drone_id;
+    // With --steps the plant exits 0 when done and the recorder exits 0 once it has seen that
+    // (either may be noticed first); any other exit is a failure.
+    let finishing =
+        |p: &Proc, s: ExitStatus| opts.steps.is_some() && s.success() && p.role.spec().finishes;
+    let mut died = None;
+    let mut finished = false;
+    for p in procs.iter_mut() {
+        if p.restart_at.is_some() {
+            continue;
+        }
+        let Some(s) = p.poll() else { continue };
+        if finishing(p, s) {
+            finished = true;
+            continue;
+        }
+        let may_restart = !opts.lockstep
+            && match sv.policy_of(p.role.name()) {
+                RestartPolicy::Always => true,
+                RestartPolicy::OnFailure => !s.success(),
+                RestartPolicy::Never => false,
+            };
+        supervise_event(ctx.events_tx, supervision_kind::DIED, p, exit_code(&s), id);
+        if !may_restart {
+            died.get_or_insert((p.role, s));
+        } else if p.restarts >= sv.max_restarts {
+            supervise_event(
+                ctx.events_tx,
+                supervision_kind::GAVE_UP,
+                p,
+                exit_code(&s),
+                id,
+            );
+            tracing::error!(
+                "the {} process died {} times: giving up",
+                p.role.name(),
+                p.restarts + 1
+            );
+            died.get_or_insert((p.role, s));
+        } else {
+            let backoff = (sv.backoff_ms << p.restarts.min(16)).min(sv.max_backoff_ms);
+            tracing::warn!(
+                "the {} process died ({s}); restarting it in {backoff} ms",
+                p.role.name()
+            );
+            p.restart_at = Some(now + Duration::from_millis(backoff));
+        }
+    }
+    match died {
+        Some((role, s)) => Some(End::ChildDied(role, s)),
+        None => finished.then_some(End::Finished),
+    }
+}
+
+/// Starts again every dead child whose backoff is over.
+fn restart_due(procs: &mut [Proc], ctx: &Ctx, now: Instant) {
+    let cfg = &ctx.opts.config;
+    let id = cfg.graph.drone_id;
+    let plant_k: Vec<(u64, Option<Instant>)> = (0..ctx.opts.drones)
+        .map(|j| {
+            procs
+                .iter()
+                .find(|p| p.role == ctx.drone_side && p.drone == j)
+                .map_or((0, None), |p| (p.last_processed, p.last_beat))
+        })
+        .collect();
+    for p in procs.iter_mut() {
+        if p.restart_at.is_none_or(|t| t > now) {
+            continue;
+        }
+        let mut args = p.args.clone();
+        args.retain(|a| a != "--restarted");
+        args.push("--restarted".into());
+        if p.role == Role::Plant {
+            // Continue the sample numbering past what the plant reached (it beat every
+            // 200 ms; count the periods since), so the controller takes the new samples.
+            let (k, beat) = plant_k[p.drone as usize];
+            let since = beat.map_or(0.0, |b| b.elapsed().as_secs_f64());
+            let start = k + (since / cfg.model.ts_s).ceil() as u64 + 2;
+            if let Some(i) = args.iter().position(|a| a == "--start-seq") {
+                args.drain(i..i + 2);
+            }
+            args.extend(["--start-seq".into(), start.to_string()]);
+        }
+        match spawn(p.role, p.drone, &args) {
+            Ok(mut fresh) => {
+                fresh.restarts = p.restarts + 1;
+                fresh.hung_kills = p.hung_kills;
+                fresh.args = p.args.clone();
+                *p = fresh;
+                supervise_event(ctx.events_tx, supervision_kind::RESTARTED, p, 0, id);
+                tracing::warn!(
+                    "restarted the {} process (pid {}, restart {})",
+                    p.role.name(),
+                    p.child.id(),
+                    p.restarts
+                );
+            }
+            Err(e) => {
+                tracing::error!("cannot restart the {} process: {e:#}", p.role.name());
+                p.restart_at = Some(now + Duration::from_millis(cfg.supervision.max_backoff_ms));
+            }
+        }
+    }
+}
+
+/// Kills the children that are alive but sent no heartbeat for too long (stopped or spinning):
+/// the next look restarts them like any death.
+fn kill_hung(procs: &mut [Proc], ctx: &Ctx) {
+    let cfg = &ctx.opts.config;
+    let sv = &cfg.supervision;
+    if ctx.opts.lockstep || sv.hung_after_beats == 0 {
+        return;
+    }
+    let limit = althold_contract::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
+    for p in procs.iter_mut() {
+        let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
+        let grace =
+            p.started.elapsed() > limit + Duration::from_secs(cfg.graph.connect_timeout_s as u64);
+        if p.restart_at.is_none()
+            && p.poll().is_none()
+            && quiet > limit
+            && (p.last_beat.is_some() || grace)
+        {
+            tracing::warn!(
+                "the {} process sent no heartbeat for {:?}: killing it",
+                p.role.name(),
+                quiet
+            );
+            p.hung_kills += 1;
+            supervise_event(
+                ctx.events_tx,
+                supervision_kind::HUNG,
+                p,
+                0,
+                cfg.graph.drone_id,
+            );
+            p.signal(libc::SIGKILL);
+            p.last_beat = None;
+        }
+    }
+}
+
+/// What `althold status` asks the supervisor: per role, restarts summed over the drones and
+/// the pid of drone 0's process; the run.
+fn figures(procs: &[Proc], ctx: &Ctx) -> SupervisorResponse {
+    let opts = ctx.opts;
+    let mut r = SupervisorResponse {
+        launcher_pid: std::process::id(),
+        first_drone: opts.config.graph.drone_id,
+        drones: opts.drones,
+        has_gateway: u32::from(ctx.drone_side == Role::Gateway),
+        run_dir: control::RunDirText::new(&opts.record_dir.display().to_string()),
+        ..SupervisorResponse::default()
+    };
+    for p in procs {
+        let i = p.role.index();
+        r.restarts[i] += p.restarts;
+        r.hung_kills[i] += p.hung_kills;
+        if p.drone == 0 {
+            r.pids[i] = p.child.id();
+        }
+    }
+    r
+}
+
+/// Stops every child in the role table's stop order: the drone side first (no new samples),
+/// the recorder last (it drains what is queued). A finished run first lets the roles that
+/// finish by themselves do so.
+fn shutdown(procs: &mut [Proc], end: &End, drones: u32) {
+    let finished = matches!(end, End::Finished);
+    // Many processes stopping at once on two cores take longer than one.
+    let grace = if finished {
+        Duration::from_secs(2)
+    } else {
+        Duration::from_secs(1) + Duration::from_millis(50) * drones
+    };
+    let stop_grace = |role: Role| match role.spec().stop_grace_ms {
+        0 => grace,
+        ms => Duration::from_millis(ms),
+    };
+    if finished {
+        let finishing: Vec<Role> = ROLES
+            .iter()
+            .filter(|r| r.finishes)
+            .map(|r| r.role)
+            .collect();
+        wait_all(procs, &finishing, Duration::from_secs(60));
+    }
+    let mut orders: Vec<u8> = procs.iter().map(|p| p.role.spec().stop_order).collect();
+    orders.sort_unstable();
+    orders.dedup();
+    for order in orders {
+        let roles: Vec<Role> = ROLES
+            .iter()
+            .filter(|r| r.stop_order == order && procs.iter().any(|p| p.role == r.role))
+            .map(|r| r.role)
+            .collect();
+        let timeout = roles.iter().map(|r| stop_grace(*r)).max().unwrap_or(grace);
+        stop(procs, &roles, timeout);
+    }
+}
+
+/// Runs the graph; returns the process exit code.
+pub fn up(opts: &UpOptions) -> Result<i32> {
+    Ok(run(opts)?.code)
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy)]
+pub struct Outcome {
+    /// The process exit code `up` returns.
+    pub code: i32,
+    /// From the plant's first sample (as the launcher saw it, ±10 ms) to the end of the run: what
+    /// a lockstep run's throughput is measured over (process start-up excluded).
+    pub running: Option<Duration>,
+}
+
+/// [`up`], telling also how long the graph ran.
+pub fn run(opts: &UpOptions) -> Result<Outcome> {
+    let cfg = &opts.config;
+    let graph = cfg.graph.name.clone();
+    let id = cfg.graph.drone_id;
+    let drones = opts.drones;
+    check_options(opts)?;
+    // Held until this function returns: exactly one launcher per graph name, whatever the timing.
+    let _lock = claim(&graph)?;
 
     std::fs::create_dir_all(&opts.record_dir)
         .with_context(|| format!("cannot create {}", opts.record_dir.display()))?;
@@ -507,75 +858,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         .map(|r| r.role)
         .context("the role table has no drone side for this graph")?;
     let mut procs = Vec::new();
-    let spawn_all = |procs: &mut Vec<Proc>| -> Result<()> {
-        let mut rec_args = common.clone();
-        rec_args.extend(["--output".into(), path_arg(&recording)]);
-        if let Some(n) = opts.steps {
-            rec_args.extend(["--steps".into(), n.to_string()]);
-        }
-        if drones > 1 {
-            rec_args.extend(["--drones".into(), drones.to_string()]);
-        }
-        // The ground side, in the role table's order: the graph-wide roles once, the per-drone
-        // ones for every drone.
-        let ground = |scope| {
-            ROLES.iter().filter(move |r| {
-                r.phase == Phase::Ground
-                    && r.scope == scope
-                    && r.exists_in(opts.lockstep, real_drone)
-                    && (!r.optional || opts.with.contains(&r.role))
-            })
-        };
-        for r in ground(Scope::Graph) {
-            let args = if r.role == Role::Recorder {
-                rec_args.clone()
-            } else {
-                common.clone()
-            };
-            procs.push(spawn(r.role, 0, &args)?);
-        }
-        let drone_args = |j: u32| {
-            let mut args = common.clone();
-            if j > 0 {
-                args.extend(["--drone-index".into(), j.to_string()]);
-            }
-            args
-        };
-        for j in 0..drones {
-            for r in ground(Scope::PerDrone) {
-                procs.push(spawn(r.role, j, &drone_args(j))?);
-            }
-        }
-        // The drone side starts once the whole ground side is ready: its first sample then finds
-        // every subscriber in place, and with many drones no loop runs while hundreds of
-        // processes are still starting on the same cores.
-        let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
-        wait_ready(&node, &status_rx, procs, timeout)?;
-        // Many drones: one schedule, the plants' ticks spread evenly over the period (no
-        // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
-        // most have been spawned (one that starts late joins the schedule at its next period
-        // boundary).
-        let ts_ns = cfg.model.ts_ns();
-        let start_at =
-            althold_contract::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
-        for j in 0..drones {
-            let mut drone_args = drone_args(j);
-            if drones > 1 {
-                let phase = ts_ns * u64::from(j) / u64::from(drones);
-                drone_args.extend(["--start-at".into(), (start_at + phase).to_string()]);
-            }
-            if let Some(n) = opts.steps {
-                drone_args.extend(["--steps".into(), n.to_string()]);
-            }
-            if drone_side == Role::Plant {
-                let stats = opts.record_dir.join(loop_stats_file(id + j));
-                drone_args.extend(["--output".into(), path_arg(&stats)]);
-            }
-            procs.push(spawn(drone_side, j, &drone_args)?);
-        }
-        Ok(())
-    };
-    if let Err(e) = spawn_all(&mut procs) {
+    if let Err(e) = start_graph(
+        &mut procs, opts, &common, &recording, drone_side, &node, &status_rx,
+    ) {
         stop(&mut procs, &Role::ALL, Duration::from_secs(2));
         return Err(e);
     }
@@ -590,6 +875,11 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         recording.display()
     );
 
+    let ctx = Ctx {
+        opts,
+        events_tx: &events_tx,
+        drone_side,
+    };
     let mut running_since: Option<Instant> = None;
     let bar = PROGRESS.get_or_init(|| progress_bar(opts));
     // Real time only: in lockstep the bar counts samples and nothing else talks to the loop.
@@ -657,182 +947,18 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         {
             break End::Duration;
         }
-        // With --steps the plant exits 0 when done and the recorder exits 0 once it has seen that
-        // (either may be noticed first); any other exit is a failure.
-        let finishing =
-            |p: &Proc, s: ExitStatus| opts.steps.is_some() && s.success() && p.role.spec().finishes;
-        let sv = &cfg.supervision;
-        let mut died = None;
-        let mut finished = false;
         let now = Instant::now();
-        for p in procs.iter_mut() {
-            if p.restart_at.is_some() {
-                continue;
-            }
-            let Some(s) = p.poll() else { continue };
-            if finishing(p, s) {
-                finished = true;
-                continue;
-            }
-            let may_restart = !opts.lockstep
-                && match sv.policy_of(p.role.name()) {
-                    RestartPolicy::Always => true,
-                    RestartPolicy::OnFailure => !s.success(),
-                    RestartPolicy::Never => false,
-                };
-            supervise_event(&events_tx, supervision_kind::DIED, p, exit_code(&s), id);
-            if !may_restart {
-                died.get_or_insert((p.role, s));
-            } else if p.restarts >= sv.max_restarts {
-                supervise_event(&events_tx, supervision_kind::GAVE_UP, p, exit_code(&s), id);
-                tracing::error!(
-                    "the {} process died {} times: giving up",
-                    p.role.name(),
-                    p.restarts + 1
-                );
-                died.get_or_insert((p.role, s));
-            } else {
-                let backoff = (sv.backoff_ms << p.restarts.min(16)).min(sv.max_backoff_ms);
-                tracing::warn!(
-                    "the {} process died ({s}); restarting it in {backoff} ms",
-                    p.role.name()
-                );
-                p.restart_at = Some(now + Duration::from_millis(backoff));
-            }
+        if let Some(end) = reap(&mut procs, &ctx, now) {
+            break end;
         }
-        if let Some((role, s)) = died {
-            break End::ChildDied(role, s);
-        }
-        if finished {
-            break End::Finished;
-        }
-        // Restarts that are due.
-        let plant_k: Vec<(u64, Option<Instant>)> = (0..drones)
-            .map(|j| {
-                procs
-                    .iter()
-                    .find(|p| p.role == drone_side && p.drone == j)
-                    .map_or((0, None), |p| (p.last_processed, p.last_beat))
-            })
-            .collect();
-        for p in procs.iter_mut() {
-            if p.restart_at.is_none_or(|t| t > now) {
-                continue;
-            }
-            let mut args = p.args.clone();
-            args.retain(|a| a != "--restarted");
-            args.push("--restarted".into());
-            if p.role == Role::Plant {
-                // Continue the sample numbering past what the plant reached (it beat every
-                // 200 ms; count the periods since), so the controller takes the new samples.
-                let (k, beat) = plant_k[p.drone as usize];
-                let since = beat.map_or(0.0, |b| b.elapsed().as_secs_f64());
-                let start = k + (since / cfg.model.ts_s).ceil() as u64 + 2;
-                if let Some(i) = args.iter().position(|a| a == "--start-seq") {
-                    args.drain(i..i + 2);
-                }
-                args.extend(["--start-seq".into(), start.to_string()]);
-            }
-            match spawn(p.role, p.drone, &args) {
-                Ok(mut fresh) => {
-                    fresh.restarts = p.restarts + 1;
-                    fresh.hung_kills = p.hung_kills;
-                    fresh.args = p.args.clone();
-                    *p = fresh;
-                    supervise_event(&events_tx, supervision_kind::RESTARTED, p, 0, id);
-                    tracing::warn!(
-                        "restarted the {} process (pid {}, restart {})",
-                        p.role.name(),
-                        p.child.id(),
-                        p.restarts
-                    );
-                }
-                Err(e) => {
-                    tracing::error!("cannot restart the {} process: {e:#}", p.role.name());
-                    p.restart_at = Some(now + Duration::from_millis(sv.max_backoff_ms));
-                }
-            }
-        }
-        // Hung processes: alive, but no heartbeat for too long (a stopped or spinning process).
-        if !opts.lockstep && sv.hung_after_beats > 0 {
-            let limit = althold_contract::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
-            for p in procs.iter_mut() {
-                let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
-                let grace = p.started.elapsed()
-                    > limit + Duration::from_secs(cfg.graph.connect_timeout_s as u64);
-                if p.restart_at.is_none()
-                    && p.poll().is_none()
-                    && quiet > limit
-                    && (p.last_beat.is_some() || grace)
-                {
-                    tracing::warn!(
-                        "the {} process sent no heartbeat for {:?}: killing it",
-                        p.role.name(),
-                        quiet
-                    );
-                    p.hung_kills += 1;
-                    supervise_event(&events_tx, supervision_kind::HUNG, p, 0, id);
-                    p.signal(libc::SIGKILL);
-                    p.last_beat = None;
-                }
-            }
-        }
-        let _ = supervisor.drain(|request| {
-            let mut r = SupervisorResponse {
-                launcher_pid: std::process::id(),
-                first_drone: id,
-                drones,
-                has_gateway: u32::from(drone_side == Role::Gateway),
-                run_dir: control::RunDirText::new(&opts.record_dir.display().to_string()),
-                ..SupervisorResponse::default()
-            };
-            // Per role: restarts summed over the drones; the pid of drone 0's process.
-            for p in procs.iter() {
-                let i = p.role.index();
-                r.restarts[i] += p.restarts;
-                r.hung_kills[i] += p.hung_kills;
-                if p.drone == 0 {
-                    r.pids[i] = p.child.id();
-                }
-            }
-            control::answer(request, r);
-        });
+        restart_due(&mut procs, &ctx, now);
+        kill_hung(&mut procs, &ctx);
+        let _ = supervisor.drain(|request| control::answer(request, figures(&procs, &ctx)));
     };
 
     let running = running_since.map(|t| t.elapsed());
     bar.finish_and_clear();
-    // Many processes stopping at once on two cores take longer than one.
-    let grace = Duration::from_secs(1) + Duration::from_millis(50) * drones;
-    let stop_grace = |role: Role| match role {
-        // A gateway with the drone in the air hovers it and lands it before it exits.
-        Role::Gateway => Duration::from_secs(10),
-        // The recorder drains what is still queued and closes the file.
-        Role::Recorder => Duration::from_secs(5),
-        _ if matches!(end, End::Finished) => Duration::from_secs(2),
-        _ => grace,
-    };
-    if matches!(end, End::Finished) {
-        // The roles that finish by themselves (the plant, the recorder once it saw that) do.
-        let finishing: Vec<Role> = ROLES
-            .iter()
-            .filter(|r| r.finishes)
-            .map(|r| r.role)
-            .collect();
-        wait_all(&mut procs, &finishing, Duration::from_secs(60));
-    }
-    // The table's stop order: the drone side first (no new samples), the recorder last.
-    let mut orders: Vec<u8> = procs.iter().map(|p| p.role.spec().stop_order).collect();
-    orders.sort_unstable();
-    orders.dedup();
-    for order in orders {
-        let roles: Vec<Role> = ROLES
-            .iter()
-            .filter(|r| r.stop_order == order && procs.iter().any(|p| p.role == r.role))
-            .map(|r| r.role)
-            .collect();
-        let timeout = roles.iter().map(|r| stop_grace(*r)).max().unwrap_or(grace);
-        stop(&mut procs, &roles, timeout);
-    }
+    shutdown(&mut procs, &end, drones);
     drop(live);
     drop(status_rx);
     drop(events_tx);
@@ -844,33 +970,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         Err(e) => tracing::warn!("cleanup of graph {graph:?}: {e:#}"),
     }
 
-    let mut code = 0;
-    if let End::ChildDied(role, s) = &end {
-        tracing::error!(
-            "the {} process exited unexpectedly ({s}); stopped the graph",
-            role.name()
-        );
-        code = 1;
-    }
-    for p in &procs {
-        match p.status {
-            Some(s) if s.success() => {}
-            Some(s) => {
-                if !matches!(&end, End::ChildDied(r, _) if *r == p.role) {
-                    tracing::error!("the {} process ended with {s}", p.role.name());
-                }
-                code = 1;
-            }
-            None => code = 1,
-        }
-    }
-    if recording_fault != 0 {
-        tracing::error!(
-            "the recording is incomplete ({}): it holds what was written before",
-            althold_contract::sample::RecorderFault::describe(recording_fault)
-        );
-        code = 1;
-    }
+    let code = exit_code_of(&procs, &end, recording_fault);
     let why = match end {
         End::Finished => "run finished",
         End::Duration => "duration reached",

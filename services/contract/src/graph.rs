@@ -535,6 +535,9 @@ pub struct RoleSpec {
     /// Stop order (lower first): the drone side stops first (no new samples), the recorder last
     /// (it drains what is still queued).
     pub stop_order: u8,
+    /// How long it may take to stop before it is killed (ms); 0: the graph's default (about a
+    /// second, more with many drones).
+    pub stop_grace_ms: u64,
     /// The graphs it exists in.
     pub modes: Modes,
     /// Exits 0 by itself at the end of a `--steps` run (the others are stopped).
@@ -560,6 +563,7 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::PerDrone,
         phase: Phase::DroneSide,
         stop_order: 0,
+        stop_grace_ms: 0,
         modes: Modes {
             real_drone: false,
             ..ALL_MODES
@@ -574,6 +578,7 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::PerDrone,
         phase: Phase::Ground,
         stop_order: 1,
+        stop_grace_ms: 0,
         modes: ALL_MODES,
         program: Program::Node,
         optional: false,
@@ -585,6 +590,7 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::PerDrone,
         phase: Phase::Ground,
         stop_order: 1,
+        stop_grace_ms: 0,
         modes: ALL_MODES,
         program: Program::Node,
         optional: false,
@@ -596,6 +602,8 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::Graph,
         phase: Phase::Ground,
         stop_order: 2,
+        // It drains what is still queued and closes the file.
+        stop_grace_ms: 5_000,
         modes: ALL_MODES,
         program: Program::Node,
         optional: false,
@@ -607,6 +615,8 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::PerDrone,
         phase: Phase::DroneSide,
         stop_order: 0,
+        // It hovers a flying drone, lands it and waits for the navdata to say so.
+        stop_grace_ms: 10_000,
         modes: Modes {
             real_drone: true,
             ..NO_MODES
@@ -623,6 +633,7 @@ pub const ROLES: [RoleSpec; 8] = [
         program: Program::Executable("althold-observer"),
         optional: true,
         stop_order: 1,
+        stop_grace_ms: 0,
         modes: ALL_MODES,
         finishes: false,
     },
@@ -632,6 +643,7 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::Graph,
         phase: Phase::NotStarted,
         stop_order: u8::MAX,
+        stop_grace_ms: 0,
         modes: NO_MODES,
         program: Program::None,
         optional: false,
@@ -643,6 +655,7 @@ pub const ROLES: [RoleSpec; 8] = [
         scope: Scope::Graph,
         phase: Phase::NotStarted,
         stop_order: u8::MAX,
+        stop_grace_ms: 0,
         modes: NO_MODES,
         program: Program::None,
         optional: false,
