@@ -286,7 +286,7 @@ impl Gateway {
             (Some(last), Some(first)) => last.wrapping_sub(first) as u64,
             _ => 0,
         };
-        self.events.send(
+        Ok(self.events.send(
             &SupervisionEvent {
                 time_ns: now,
                 k,
@@ -298,7 +298,7 @@ impl Gateway {
                 ..Default::default()
             },
             now,
-        )
+        )?)
     }
 
     /// Commands stopped (controller or link dead): hold the last one, then hover (gaz 0), then

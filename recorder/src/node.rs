@@ -60,7 +60,7 @@ impl Sub {
             name: &str,
             spec: &graph::ServiceSpec,
             polled: bool,
-        ) -> Result<Rx<T>> {
+        ) -> althold_contract::error::Result<Rx<T>> {
             let channel = ports::open_named::<T>(node, name, spec.qos)?;
             if polled {
                 channel.subscriber_polled()
@@ -81,7 +81,9 @@ impl Sub {
         })
     }
 
-    fn listener(&self) -> Result<&iceoryx2::port::listener::Listener<ipc::Service>> {
+    fn listener(
+        &self,
+    ) -> althold_contract::error::Result<&iceoryx2::port::listener::Listener<ipc::Service>> {
         match self {
             Sub::Measurement(r) => r.listener(),
             Sub::Command(r) => r.listener(),
@@ -239,7 +241,7 @@ impl Recorder {
     }
 
     /// Drains channel `ch`. Its publish time is the sample's origin time where it has one.
-    fn drain_one(&mut self, ch: usize, s: &Subscription) -> Result<usize> {
+    fn drain_one(&mut self, ch: usize, s: &Subscription) -> althold_contract::error::Result<usize> {
         match &s.sub {
             Sub::Measurement(rx) => {
                 let mut newest = self.watermark;

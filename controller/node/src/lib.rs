@@ -667,7 +667,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
                 }
             })?;
             if let Some(e) = send_err {
-                return Err(e);
+                return Err(e.into());
             }
         }
         // Every wake-up may beat (the interval alone starves under load).

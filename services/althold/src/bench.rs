@@ -358,11 +358,11 @@ pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Resu
     let meas = [graph::DRONE_MEASUREMENT, graph::GNC_MEASUREMENT]
         .into_iter()
         .map(|t| ports::open(&node, t, 0)?.publisher(Role::Plant, d))
-        .collect::<Result<Vec<_>>>()?;
+        .collect::<althold_contract::error::Result<Vec<_>>>()?;
     let cmds = [graph::GNC_COMMAND, graph::DRONE_COMMAND]
         .into_iter()
         .map(|t| ports::open(&node, t, 0)?.publisher(Role::Controller, d))
-        .collect::<Result<Vec<_>>>()?;
+        .collect::<althold_contract::error::Result<Vec<_>>>()?;
     let reference = ports::open(&node, graph::GNC_REFERENCE, 0)?.publisher(Role::Controller, d)?;
     let events = ports::open(&node, graph::GNC_EVENT, 0)?.publisher(Role::Controller, d)?;
     let link_events = ports::open(&node, graph::LINK_EVENT, 0)?.publisher(Role::Link, d)?;

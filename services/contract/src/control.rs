@@ -4,7 +4,7 @@
 //! a notification on the event service of the same name, so the server wakes in its WaitSet instead
 //! of polling for requests.
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Error, Result};
 use core::fmt::Debug;
 use core::time::Duration;
 use iceoryx2::port::listener::Listener;
@@ -468,7 +468,7 @@ fn open<Req: Payload, Resp: Payload>(
 ) -> Result<(RrService<Req, Resp>, EventService)> {
     let service_name: ServiceName = name
         .try_into()
-        .with_context(|| format!("invalid service name {name:?}"))?;
+        .map_err(|e| Error::service(name, format!("invalid service name {name:?}"), e))?;
     let q = crate::graph::QosClass::Control.qos();
     let rr = node
         .service_builder(&service_name)
@@ -478,7 +478,7 @@ fn open<Req: Payload, Resp: Payload>(
         .max_active_requests_per_client(q.max_active_requests_per_client)
         .max_nodes(q.max_nodes)
         .open_or_create()
-        .with_context(|| format!("cannot open control service {name:?}"))?;
+        .map_err(|e| Error::service(name, format!("cannot open control service {name:?}"), e))?;
     let event = crate::ports::open_event(node, &service_name, &q)?;
     Ok((rr, event))
 }
@@ -493,6 +493,7 @@ pub type PendingRequest = Pending<ControlRequest, ControlResponse>;
 pub struct Server<Req: Payload, Resp: Payload> {
     server: iceoryx2::port::server::Server<ipc::Service, Req, (), Resp, ()>,
     listener: Listener<ipc::Service>,
+    name: String,
     _services: (RrService<Req, Resp>, EventService),
 }
 
@@ -510,17 +511,21 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
     ) -> Result<Self> {
         let name = &plane.name(id);
         let (rr, event) = open::<Req, Resp>(node, name)?;
-        let server = rr
-            .server_builder()
-            .create()
-            .with_context(|| format!("cannot serve {name:?} (is another one serving it?)"))?;
+        let server = rr.server_builder().create().map_err(|e| {
+            Error::service(
+                name,
+                format!("cannot serve {name:?} (is another one serving it?)"),
+                e,
+            )
+        })?;
         let listener = event
             .listener_builder()
             .create()
-            .with_context(|| format!("cannot listen on {name:?}"))?;
+            .map_err(|e| Error::service(name, format!("cannot listen on {name:?}"), e))?;
         Ok(Self {
             server,
             listener,
+            name: name.to_string(),
             _services: (rr, event),
         })
     }
@@ -532,12 +537,16 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
 
     /// Hands every queued request to `f`, which answers it or keeps it for later.
     pub fn drain(&self, mut f: impl FnMut(Pending<Req, Resp>)) -> Result<()> {
-        self.listener.try_wait(|_| {}).context("control events")?;
-        while let Some(request) = self
-            .server
-            .receive()
-            .context("cannot receive a control request")?
-        {
+        self.listener.try_wait(|_| {}).map_err(|e| {
+            Error::service(&self.name, format!("control events of {:?}", self.name), e)
+        })?;
+        while let Some(request) = self.server.receive().map_err(|e| {
+            Error::service(
+                &self.name,
+                format!("cannot receive a request on {:?}", self.name),
+                e,
+            )
+        })? {
             f(request);
         }
         Ok(())
@@ -574,11 +583,11 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         let client = rr
             .client_builder()
             .create()
-            .with_context(|| format!("cannot create a client of {name:?}"))?;
+            .map_err(|e| Error::service(name, format!("cannot create a client of {name:?}"), e))?;
         let notifier = event
             .notifier_builder()
             .create()
-            .with_context(|| format!("cannot notify {name:?}"))?;
+            .map_err(|e| Error::service(name, format!("cannot notify {name:?}"), e))?;
         Ok(Self {
             client,
             notifier,
@@ -590,10 +599,9 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
     /// Sends `request` without waiting: poll the answer with [`Asked::answer`]. For a caller
     /// that must not block (the launcher's live status line).
     pub fn ask(&self, request: Req) -> Result<Asked<Req, Resp>> {
-        let pending = self
-            .client
-            .send_copy(request)
-            .with_context(|| format!("cannot send to {:?}", self.name))?;
+        let pending = self.client.send_copy(request).map_err(|e| {
+            Error::service(&self.name, format!("cannot send to {:?}", self.name), e)
+        })?;
         let _ = self.notifier.notify();
         Ok(Asked {
             pending,
@@ -606,10 +614,9 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         let start = std::time::Instant::now();
         // The server may not be connected yet right after this client was created.
         let pending = loop {
-            let pending = self
-                .client
-                .send_copy(request)
-                .with_context(|| format!("cannot send to {:?}", self.name))?;
+            let pending = self.client.send_copy(request).map_err(|e| {
+                Error::service(&self.name, format!("cannot send to {:?}", self.name), e)
+            })?;
             if pending.is_connected() || start.elapsed() > timeout {
                 break pending;
             }
@@ -617,18 +624,20 @@ impl<Req: Payload, Resp: Payload> Client<Req, Resp> {
         };
         let _ = self.notifier.notify();
         loop {
-            if let Some(response) = pending
-                .receive()
-                .with_context(|| format!("cannot receive from {:?}", self.name))?
-            {
+            if let Some(response) = pending.receive().map_err(|e| {
+                Error::service(
+                    &self.name,
+                    format!("cannot receive from {:?}", self.name),
+                    e,
+                )
+            })? {
                 return Ok(*response.payload());
             }
             if start.elapsed() > timeout {
-                bail!(
-                    "no answer from {:?} within {:.1} s (is the graph running?)",
-                    self.name,
-                    timeout.as_secs_f64()
-                );
+                return Err(Error::NoAnswer {
+                    service: self.name.clone(),
+                    waited: timeout,
+                });
             }
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -655,6 +664,39 @@ impl<Req: Payload, Resp: Payload> Asked<Req, Resp> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Errors say what failed on which service and keep iceoryx2's error as the source; a
+    /// request nobody serves is a `NoAnswer`, not a string.
+    #[test]
+    fn errors_are_typed_and_keep_iceoryx2_as_the_source() {
+        use crate::graph::{self, QosClass};
+        use crate::sample::{Measurement, Role};
+        let name = format!("errtest-{}", std::process::id());
+        let node = crate::node::create(&name, Role::Tool, 0).unwrap();
+        let client = ControlClient::new(&node, graph::GNC_CONTROL, 0).unwrap();
+        match client.call(ControlRequest::default(), Duration::from_millis(30)) {
+            Err(Error::NoAnswer { service, waited }) => {
+                assert_eq!(service, "gnc/0/control");
+                assert_eq!(waited, Duration::from_millis(30));
+            }
+            other => panic!("expected NoAnswer, got {other:?}"),
+        }
+        // A service created with few publishers cannot be opened asking for many.
+        let _small = crate::ports::open_named::<Measurement>(&node, "t/x", QosClass::Data).unwrap();
+        let Err(e) = crate::ports::open_named::<Measurement>(&node, "t/x", QosClass::Status) else {
+            panic!("opened with incompatible QoS");
+        };
+        assert!(e.to_string().contains("cannot open service \"t/x\""), "{e}");
+        let source = std::error::Error::source(&e).expect("iceoryx2's error as the source");
+        assert!(
+            source
+                .downcast_ref::<iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError>()
+                .is_some(),
+            "{source:?}"
+        );
+        drop((client, _small, node));
+        crate::node::remove_graph_resources(&name).unwrap();
+    }
 
     #[test]
     fn spec_text_round_trips_and_refuses_what_does_not_fit() {

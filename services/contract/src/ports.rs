@@ -2,7 +2,7 @@
 //! every process opens every service here, with the same settings; each publish-subscribe service is
 //! paired with an event service of the same name so that receivers can block in a WaitSet.
 
-use anyhow::{Context, Result, anyhow};
+use crate::error::{Error, Result};
 use core::fmt::Debug;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -77,7 +77,7 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
 ) -> Result<Channel<T>> {
     let service_name: ServiceName = name
         .try_into()
-        .with_context(|| format!("invalid service name {name:?}"))?;
+        .map_err(|e| Error::service(name, format!("invalid service name {name:?}"), e))?;
     let q = class.qos();
     let pubsub = node
         .service_builder(&service_name)
@@ -91,7 +91,7 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
         .history_size(q.history_size)
         .enable_safe_overflow(q.enable_safe_overflow)
         .open_or_create()
-        .with_context(|| format!("cannot open service {name:?}"))?;
+        .map_err(|e| Error::service(name, format!("cannot open service {name:?}"), e))?;
     let event = open_event(node, &service_name, &q)?;
     Ok(Channel {
         name: name.to_string(),
@@ -115,7 +115,13 @@ pub(crate) fn open_event(
         .max_listeners(q.max_listeners)
         .max_nodes(q.max_nodes)
         .open_or_create()
-        .with_context(|| format!("cannot open event service {:?}", name.as_str()))
+        .map_err(|e| {
+            Error::service(
+                name.as_str(),
+                format!("cannot open event service {:?}", name.as_str()),
+                e,
+            )
+        })
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
@@ -136,12 +142,20 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .backpressure_strategy(strategy)
             .max_loaned_samples(self.loaned)
             .create()
-            .with_context(|| format!("cannot create publisher on {:?}", self.name))?;
-        let notifier = self
-            .event
-            .notifier_builder()
-            .create()
-            .with_context(|| format!("cannot create notifier on {:?}", self.name))?;
+            .map_err(|e| {
+                Error::service(
+                    &self.name,
+                    format!("cannot create publisher on {:?}", self.name),
+                    e,
+                )
+            })?;
+        let notifier = self.event.notifier_builder().create().map_err(|e| {
+            Error::service(
+                &self.name,
+                format!("cannot create notifier on {:?}", self.name),
+                e,
+            )
+        })?;
         Ok(Tx {
             publisher,
             notifier,
@@ -154,23 +168,26 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
     /// A subscriber with a listener, for a reader that waits in a WaitSet.
     pub fn subscriber(&self) -> Result<Rx<T>> {
         let mut rx = self.subscriber_polled()?;
-        rx.listener = Some(
-            self.event
-                .listener_builder()
-                .create()
-                .with_context(|| format!("cannot create listener on {:?}", self.name))?,
-        );
+        rx.listener = Some(self.event.listener_builder().create().map_err(|e| {
+            Error::service(
+                &self.name,
+                format!("cannot create listener on {:?}", self.name),
+                e,
+            )
+        })?);
         Ok(rx)
     }
 
     /// A subscriber without a listener, for a reader that polls on its own schedule: publishers
     /// then send it no wake-up at all (each wake-up is a syscall on both sides).
     pub fn subscriber_polled(&self) -> Result<Rx<T>> {
-        let subscriber = self
-            .pubsub
-            .subscriber_builder()
-            .create()
-            .with_context(|| format!("cannot create subscriber on {:?}", self.name))?;
+        let subscriber = self.pubsub.subscriber_builder().create().map_err(|e| {
+            Error::service(
+                &self.name,
+                format!("cannot create subscriber on {:?}", self.name),
+                e,
+            )
+        })?;
         Ok(Rx {
             subscriber,
             listener: None,
@@ -202,8 +219,9 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
     /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`.
     pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
         self.publish(payload, sent_ns)?;
-        outside(|| self.notifier.notify())
-            .with_context(|| format!("cannot notify on {:?}", self.name))?;
+        outside(|| self.notifier.notify()).map_err(|e| {
+            Error::service(&self.name, format!("cannot notify on {:?}", self.name), e)
+        })?;
         Ok(())
     }
 
@@ -221,15 +239,17 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
             _reserved: 0,
         };
         outside(|| {
-            let mut sample = self
-                .publisher
-                .loan_uninit()
-                .with_context(|| format!("cannot loan a sample on {:?}", self.name))?;
+            let mut sample = self.publisher.loan_uninit().map_err(|e| {
+                Error::service(
+                    &self.name,
+                    format!("cannot loan a sample on {:?}", self.name),
+                    e,
+                )
+            })?;
             *sample.user_header_mut() = stamp;
-            sample
-                .write_payload(*payload)
-                .send()
-                .with_context(|| format!("cannot send on {:?}", self.name))
+            sample.write_payload(*payload).send().map_err(|e| {
+                Error::service(&self.name, format!("cannot send on {:?}", self.name), e)
+            })
         })?;
         self.sent.set(self.sent.get() + 1);
         Ok(())
@@ -247,10 +267,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
     /// The listener to attach to a WaitSet; an error for a subscriber opened for polling.
     pub fn listener(&self) -> Result<&Listener<ipc::Service>> {
         self.listener.as_ref().ok_or_else(|| {
-            anyhow!(
+            Error::Misuse(format!(
                 "the subscriber on {:?} polls: it has no listener",
                 self.name
-            )
+            ))
         })
     }
 
@@ -258,8 +278,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
     /// Wake-ups are consumed first so a sample that arrives meanwhile still leaves one behind.
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
         if let Some(listener) = &self.listener {
-            outside(|| listener.try_wait(|_| {}))
-                .with_context(|| format!("cannot read events on {:?}", self.name))?;
+            outside(|| listener.try_wait(|_| {})).map_err(|e| {
+                Error::service(
+                    &self.name,
+                    format!("cannot read events on {:?}", self.name),
+                    e,
+                )
+            })?;
         }
         let mut n = 0;
         while let Some((stamp, payload)) = outside(|| {
@@ -267,7 +292,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
                 .receive()
                 .map(|s| s.map(|s| (*s.user_header(), *s.payload())))
         })
-        .with_context(|| format!("cannot receive on {:?}", self.name))?
+        .map_err(|e| Error::service(&self.name, format!("cannot receive on {:?}", self.name), e))?
         {
             f(stamp, payload);
             n += 1;
@@ -280,7 +305,9 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
         Ok(self
             .subscriber
             .receive()
-            .with_context(|| format!("cannot receive on {:?}", self.name))?
+            .map_err(|e| {
+                Error::service(&self.name, format!("cannot receive on {:?}", self.name), e)
+            })?
             .map(|s| (*s.user_header(), *s.payload())))
     }
 }

@@ -109,12 +109,12 @@ impl Process {
 
     /// A publisher of `topic` for this drone (graph-wide topics have one name for all).
     pub fn publisher<T: Wire>(&self, topic: Topic<T>) -> Result<Tx<T>> {
-        ports::open(&self.node, topic, self.drone_id)?.publisher(self.role, self.delivery)
+        Ok(ports::open(&self.node, topic, self.drone_id)?.publisher(self.role, self.delivery)?)
     }
 
     /// A subscriber of `topic` for this drone, with a listener to [`Self::attach`].
     pub fn subscriber<T: Wire>(&self, topic: Topic<T>) -> Result<Rx<T>> {
-        ports::open(&self.node, topic, self.drone_id)?.subscriber()
+        Ok(ports::open(&self.node, topic, self.drone_id)?.subscriber()?)
     }
 
     /// Wakes the event loop when `source` (a listener, a timer, a socket) has an event.
@@ -228,9 +228,9 @@ impl Heartbeat {
             detail,
         };
         if wake {
-            self.tx.send(&status, now)
+            Ok(self.tx.send(&status, now)?)
         } else {
-            self.tx.send_quiet(&status, now)
+            Ok(self.tx.send_quiet(&status, now)?)
         }
     }
 }
@@ -281,7 +281,7 @@ pub fn wait_for_roles(
                     }
                 })
             {
-                failure = Some(e);
+                failure = Some(anyhow::Error::from(e));
             }
             if id.has_event_from(&tick)
                 && let Err(e) = heartbeat.publish(state::STARTING, 0, 0)

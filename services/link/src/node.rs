@@ -63,7 +63,10 @@ fn publish_released<T: Wire>(
             err = tx.send(&sample, now).err();
         }
     });
-    err.map_or(Ok(n), Err)
+    match err {
+        Some(e) => Err(e.into()),
+        None => Ok(n),
+    }
 }
 
 impl Link {
@@ -84,7 +87,7 @@ impl Link {
     }
 
     fn announce(&self, dir: u32, spec: &Spec, now: u64) -> Result<()> {
-        self.event_tx.send(
+        Ok(self.event_tx.send(
             &LinkEvent {
                 time_ns: now,
                 direction: dir,
@@ -92,7 +95,7 @@ impl Link {
                 spec: SpecText::new(&spec.to_string()).unwrap_or_default(),
             },
             now,
-        )
+        )?)
     }
 
     /// Both directions' specs in force.
