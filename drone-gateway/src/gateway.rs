@@ -13,12 +13,14 @@ use crate::protocol::{self, AtCommand, state};
 use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
 use althold_contract::graph;
-use althold_contract::runtime::{NodeArgs, Process, wait_for_roles};
+use althold_contract::ports::{Rx, Tx};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, wait_for_roles};
 use althold_contract::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
+use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};
@@ -379,6 +381,224 @@ impl Gateway {
     }
 }
 
+/// The gateway process's task: the gateway, its counts and the ports and sockets it borrows.
+struct GatewayTask<'a> {
+    gw: Gateway,
+    /// Measurements published.
+    published: u64,
+    buf: [u8; 4096],
+    drone_id: u32,
+    on_stop: &'a str,
+    nav: &'a WaitableUdp,
+    meas_tx: &'a Tx<Measurement>,
+    cmd_rx: &'a Rx<althold_contract::sample::Command>,
+    server: &'a DroneServer,
+    timer: &'a DeadlineTimer,
+    on_nav: WaitSetAttachmentId<ipc::Service>,
+    on_cmd: WaitSetAttachmentId<ipc::Service>,
+    on_ctl: WaitSetAttachmentId<ipc::Service>,
+    on_timer: WaitSetAttachmentId<ipc::Service>,
+}
+
+impl Task for GatewayTask<'_> {
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+        let (nav, meas_tx, cmd_rx, server, timer, id) = (
+            self.nav,
+            self.meas_tx,
+            self.cmd_rx,
+            self.server,
+            self.timer,
+            self.drone_id,
+        );
+        let (gw, published, buf) = (&mut self.gw, &mut self.published, &mut self.buf);
+        if woke == self.on_nav {
+            while let Ok((n, from)) = nav.socket.recv_from(buf) {
+                let Some(nd) = gw.take_navdata(&buf[..n], from) else {
+                    continue;
+                };
+                gw.check_following()?;
+                // Bootstrap → ask for demo mode; an ACK → acknowledge it.
+                if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
+                    gw.send(|seq| AtCommand::Config {
+                        seq,
+                        key: "general:navdata_demo".into(),
+                        value: "TRUE".into(),
+                    })?;
+                }
+                if nd.state & state::COMMAND_ACK != 0 {
+                    gw.send(|seq| AtCommand::Ctrl {
+                        seq,
+                        mode: 5,
+                        arg: 0,
+                    })?;
+                }
+                let Some(demo) = nd.demo else { continue };
+                // The loop runs only in the air: on the ground the altitude says nothing
+                // about thrust, and a controller fed y = 0 would wind its thrust up.
+                if !gw.flying {
+                    continue;
+                }
+                let first = *gw.first_nav_seq.get_or_insert(nd.seq);
+                let t = monotonic_ns();
+                let m = Measurement {
+                    seq: nd.seq.wrapping_sub(first) as u64,
+                    time_ns: t,
+                    y_m: demo.altitude_mm as f64 / 1000.0,
+                    y_true_m: f64::NAN,
+                    applied_u: gw.last_gaz as f64,
+                    applied_cmd_seq: gw.last_cmd_seq,
+                    drone_id: id,
+                    flags: nd.state,
+                };
+                meas_tx.send(&m, t)?;
+                *published += 1;
+            }
+        }
+        if woke == self.on_cmd {
+            let mut cmds = Vec::new();
+            cmd_rx.drain(|_, c| cmds.push(c))?;
+            for c in cmds {
+                if !c.u.is_finite() {
+                    gw.r.rejected_commands += 1;
+                    continue;
+                }
+                if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
+                    continue; // stale or duplicated on the link
+                }
+                let gaz = c.u.clamp(-1.0, 1.0) as f32;
+                gw.last_gaz = gaz;
+                gw.last_cmd_seq = c.seq;
+                if !gw.grounded_on_request {
+                    gw.last_cmd_at = Some(Instant::now());
+                }
+                if gw.failsafe != 0 {
+                    gw.failsafe = 0;
+                    tracing::warn!("failsafe: commands are back");
+                    gw.event(supervision_kind::FAILSAFE_RESUME)?;
+                }
+                gw.pcmd(gaz)?;
+            }
+        }
+        if woke == self.on_ctl {
+            let mut err = None;
+            server.drain(|request| {
+                let raw_op = request.payload().op;
+                let op = DroneOp::from_u32(raw_op);
+                let busy = gw.pending.is_some();
+                let r = match op {
+                    Some(DroneOp::Show) => Ok("drone link state"),
+                    Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
+                    Some(DroneOp::Takeoff) => gw
+                        .event(supervision_kind::COMMANDED_TAKEOFF)
+                        .and_then(|()| gw.send_ref(DroneOp::Takeoff))
+                        .map(|()| "pending"),
+                    Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
+                    Some(DroneOp::Emergency) => gw
+                        .event(supervision_kind::COMMANDED_EMERGENCY)
+                        .and_then(|()| {
+                            // Motors cut on request: no failsafe to run for a drone that fell.
+                            gw.ground_commanded();
+                            gw.send(|seq| AtCommand::Ref {
+                                seq,
+                                input: protocol::REF_EMERGENCY,
+                            })
+                        })
+                        .map(|()| "emergency sent: motors cut"),
+                    _ => Ok(""),
+                };
+                match r {
+                    // Answered once the navdata shows the drone took off or landed.
+                    Ok("pending") if let Some(op) = op => {
+                        gw.pending = Some(PendingRef {
+                            request,
+                            op,
+                            sent: Instant::now(),
+                            resent: false,
+                            nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
+                        });
+                    }
+                    Ok("busy") => control::answer(
+                        request,
+                        gw.state()
+                            .with_message(false, "a takeoff or land is still under way"),
+                    ),
+                    Ok("") => control::answer(
+                        request,
+                        gw.state()
+                            .with_message(false, &format!("unknown drone request op {raw_op}")),
+                    ),
+                    Ok(msg) => control::answer(request, gw.state().with_message(true, msg)),
+                    Err(e) => {
+                        let response = gw.state().with_message(false, &format!("{e:#}"));
+                        err = Some(e);
+                        control::answer(request, response);
+                    }
+                }
+            })?;
+            if let Some(e) = err {
+                tracing::warn!("drone request failed: {e:#}");
+            }
+        }
+        if woke == self.on_timer {
+            timer.clear();
+        }
+        gw.finish_pending()?;
+        gw.failsafe()?;
+        gw.keepalive()?;
+        if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
+            nav.socket
+                .send_to(&[1, 0, 0, 0], gw.nav_addr)
+                .context("cannot restart navdata")?;
+            gw.last_nav_at = Instant::now();
+            gw.r.navdata_restarts += 1;
+            tracing::warn!(
+                "no navdata for {:?}: sent the init datagram again",
+                NAVDATA_RESTART
+            );
+        }
+        let next = gw.last_at + KEEPALIVE;
+        let wait = next.saturating_duration_since(Instant::now());
+        timer.arm_at(monotonic_ns() + wait.as_nanos() as u64)?;
+        Ok(true)
+    }
+
+    fn beat(&self) -> Beat {
+        Beat {
+            state: life::RUNNING,
+            processed: self.published,
+            rejected: self.gw.r.dropped_foreign + self.gw.r.rejected_navdata,
+            fault: 0,
+        }
+    }
+
+    fn stop(mut self, _done: bool) -> Result<Beat> {
+        let gw = &mut self.gw;
+        if let Some(p) = gw.pending.take() {
+            control::answer(
+                p.request,
+                gw.state()
+                    .with_message(false, "the graph is stopping: request abandoned"),
+            );
+        }
+        if gw.flying {
+            stop_flying(gw, self.nav, self.on_stop)?;
+        }
+        tracing::info!(
+            navdata = self.published,
+            dropped_foreign = gw.r.dropped_foreign,
+            rejected_navdata = gw.r.rejected_navdata,
+            at_sent = gw.r.at_sent,
+            "gateway stopped"
+        );
+        Ok(Beat {
+            state: life::STOPPING,
+            processed: self.published,
+            rejected: gw.r.dropped_foreign,
+            fault: 0,
+        })
+    }
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
@@ -463,183 +683,23 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let g_timer = p.attach(&timer)?;
     let _wake_to_beat = p.wake_to_beat()?;
     timer.arm_at(monotonic_ns() + KEEPALIVE.as_nanos() as u64)?;
-    let mut published: u64 = 0;
-    let mut buf = [0u8; 4096];
-    p.run(|attachment| {
-        if attachment.has_event_from(&g_nav) {
-            while let Ok((n, from)) = nav.socket.recv_from(&mut buf) {
-                let Some(nd) = gw.take_navdata(&buf[..n], from) else {
-                    continue;
-                };
-                gw.check_following()?;
-                // Bootstrap → ask for demo mode; an ACK → acknowledge it.
-                if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
-                    gw.send(|seq| AtCommand::Config {
-                        seq,
-                        key: "general:navdata_demo".into(),
-                        value: "TRUE".into(),
-                    })?;
-                }
-                if nd.state & state::COMMAND_ACK != 0 {
-                    gw.send(|seq| AtCommand::Ctrl {
-                        seq,
-                        mode: 5,
-                        arg: 0,
-                    })?;
-                }
-                let Some(demo) = nd.demo else { continue };
-                // The loop runs only in the air: on the ground the altitude says nothing
-                // about thrust, and a controller fed y = 0 would wind its thrust up.
-                if !gw.flying {
-                    continue;
-                }
-                let first = *gw.first_nav_seq.get_or_insert(nd.seq);
-                let t = monotonic_ns();
-                let m = Measurement {
-                    seq: nd.seq.wrapping_sub(first) as u64,
-                    time_ns: t,
-                    y_m: demo.altitude_mm as f64 / 1000.0,
-                    y_true_m: f64::NAN,
-                    applied_u: gw.last_gaz as f64,
-                    applied_cmd_seq: gw.last_cmd_seq,
-                    drone_id: id,
-                    flags: nd.state,
-                };
-                meas_tx.send(&m, t)?;
-                published += 1;
-            }
-        }
-        if attachment.has_event_from(&g_cmd) {
-            let mut cmds = Vec::new();
-            cmd_rx.drain(|_, c| cmds.push(c))?;
-            for c in cmds {
-                if !c.u.is_finite() {
-                    gw.r.rejected_commands += 1;
-                    continue;
-                }
-                if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
-                    continue; // stale or duplicated on the link
-                }
-                let gaz = c.u.clamp(-1.0, 1.0) as f32;
-                gw.last_gaz = gaz;
-                gw.last_cmd_seq = c.seq;
-                if !gw.grounded_on_request {
-                    gw.last_cmd_at = Some(Instant::now());
-                }
-                if gw.failsafe != 0 {
-                    gw.failsafe = 0;
-                    tracing::warn!("failsafe: commands are back");
-                    gw.event(supervision_kind::FAILSAFE_RESUME)?;
-                }
-                gw.pcmd(gaz)?;
-            }
-        }
-        if attachment.has_event_from(&g_ctl) {
-            let mut err = None;
-            server.drain(|request| {
-                let raw_op = request.payload().op;
-                let op = DroneOp::from_u32(raw_op);
-                let busy = gw.pending.is_some();
-                let r = match op {
-                    Some(DroneOp::Show) => Ok("drone link state"),
-                    Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
-                    Some(DroneOp::Takeoff) => gw
-                        .event(supervision_kind::COMMANDED_TAKEOFF)
-                        .and_then(|()| gw.send_ref(DroneOp::Takeoff))
-                        .map(|()| "pending"),
-                    Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
-                    Some(DroneOp::Emergency) => gw
-                        .event(supervision_kind::COMMANDED_EMERGENCY)
-                        .and_then(|()| {
-                            // Motors cut on request: no failsafe to run for a drone that fell.
-                            gw.ground_commanded();
-                            gw.send(|seq| AtCommand::Ref {
-                                seq,
-                                input: protocol::REF_EMERGENCY,
-                            })
-                        })
-                        .map(|()| "emergency sent: motors cut"),
-                    _ => Ok(""),
-                };
-                match r {
-                    // Answered once the navdata shows the drone took off or landed.
-                    Ok("pending") if let Some(op) = op => {
-                        gw.pending = Some(PendingRef {
-                            request,
-                            op,
-                            sent: Instant::now(),
-                            resent: false,
-                            nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
-                        });
-                    }
-                    Ok("busy") => control::answer(
-                        request,
-                        gw.state()
-                            .with_message(false, "a takeoff or land is still under way"),
-                    ),
-                    Ok("") => control::answer(
-                        request,
-                        gw.state()
-                            .with_message(false, &format!("unknown drone request op {raw_op}")),
-                    ),
-                    Ok(msg) => control::answer(request, gw.state().with_message(true, msg)),
-                    Err(e) => {
-                        let response = gw.state().with_message(false, &format!("{e:#}"));
-                        err = Some(e);
-                        control::answer(request, response);
-                    }
-                }
-            })?;
-            if let Some(e) = err {
-                tracing::warn!("drone request failed: {e:#}");
-            }
-        }
-        if attachment.has_event_from(&g_timer) {
-            timer.clear();
-        }
-        gw.finish_pending()?;
-        gw.failsafe()?;
-        gw.keepalive()?;
-        if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
-            nav.socket
-                .send_to(&[1, 0, 0, 0], gw.nav_addr)
-                .context("cannot restart navdata")?;
-            gw.last_nav_at = Instant::now();
-            gw.r.navdata_restarts += 1;
-            tracing::warn!(
-                "no navdata for {:?}: sent the init datagram again",
-                NAVDATA_RESTART
-            );
-        }
-        let next = gw.last_at + KEEPALIVE;
-        let wait = next.saturating_duration_since(Instant::now());
-        timer.arm_at(monotonic_ns() + wait.as_nanos() as u64)?;
-        heartbeat.tick(
-            life::RUNNING,
-            published,
-            gw.r.dropped_foreign + gw.r.rejected_navdata,
-        )?;
-        Ok(true)
-    })?;
-    let _ = heartbeat.publish(life::STOPPING, published, gw.r.dropped_foreign);
-    if let Some(p) = gw.pending.take() {
-        control::answer(
-            p.request,
-            gw.state()
-                .with_message(false, "the graph is stopping: request abandoned"),
-        );
-    }
-    if gw.flying {
-        stop_flying(&mut gw, &nav, &cfg.drone.on_stop)?;
-    }
-    tracing::info!(
-        navdata = published,
-        dropped_foreign = gw.r.dropped_foreign,
-        rejected_navdata = gw.r.rejected_navdata,
-        at_sent = gw.r.at_sent,
-        "gateway stopped"
-    );
-    Ok(())
+    let task = GatewayTask {
+        gw,
+        published: 0,
+        buf: [0u8; 4096],
+        drone_id: id,
+        on_stop: &cfg.drone.on_stop,
+        nav: &nav,
+        meas_tx: &meas_tx,
+        cmd_rx: &cmd_rx,
+        server: &server,
+        timer: &timer,
+        on_nav: WaitSetAttachmentId::from_guard(&g_nav),
+        on_cmd: WaitSetAttachmentId::from_guard(&g_cmd),
+        on_ctl: WaitSetAttachmentId::from_guard(&g_ctl),
+        on_timer: WaitSetAttachmentId::from_guard(&g_timer),
+    };
+    p.drive(task)
 }
 
 /// The graph stopped cleanly with the drone in the air: its last thrust must not stay latched.

@@ -11,13 +11,14 @@ use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::graph;
 use althold_contract::lockstep::DroneSide;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{NodeArgs, Process, wait_for_roles};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, wait_for_roles};
 use althold_contract::sample::{
-    Command, Measurement, Role, SupervisionEvent, command_flags, state, supervision_kind,
+    Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
 };
 use althold_contract::stats::{LatencyHistogram, LoopStats};
 use anyhow::{Result, bail};
 use core::time::Duration;
+use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 
 /// Real time: how long each command took from its measurement's publication to the plant.
 /// Samples of the first [`WARMUP_SAMPLES`] periods are not counted: the figure describes the
@@ -96,79 +97,244 @@ fn take_tick(
     Ok(m)
 }
 
+/// How the plant's ticks are clocked.
+enum Clock {
+    /// Tick k+1 when the link says tick k is done (`StepDone(k)`); `total` ticks in all.
+    Lockstep { total: u64 },
+    /// Tick k at t0 + k·Ts on an absolute deadline (timerfd).
+    RealTime {
+        t0: u64,
+        first_k: u64,
+        late_ticks: u64,
+        meter: LoopMeter,
+    },
+}
+
+/// The plant process's task: the plant, its clock and the ports it borrows.
+struct PlantProcess<'a> {
+    task: PlantTask,
+    clock: Clock,
+    /// The next tick to take (lockstep: the last one taken).
+    k: u64,
+    ts_ns: u64,
+    steps: Option<u64>,
+    finished: bool,
+    lockstep: bool,
+    drone_id: u32,
+    output: Option<&'a std::path::Path>,
+    node: &'a iceoryx2::prelude::Node<ipc::Service>,
+    meas_tx: &'a Tx<Measurement>,
+    events_tx: &'a Tx<SupervisionEvent>,
+    cmd_rx: &'a Rx<Command>,
+    step_rx: &'a Rx<StepDone>,
+    timer: &'a DeadlineTimer,
+    on_cmd: WaitSetAttachmentId<ipc::Service>,
+    on_step: WaitSetAttachmentId<ipc::Service>,
+    on_timer: WaitSetAttachmentId<ipc::Service>,
+}
+
+impl PlantProcess<'_> {
+    fn lockstep_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>, total: u64) -> Result<()> {
+        let ts_ns = self.ts_ns;
+        if woke == self.on_cmd {
+            receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
+        }
+        if woke == self.on_step {
+            let mut done_k = None;
+            self.step_rx.drain(|_, s| done_k = Some(s.tick))?;
+            if done_k == Some(self.k) {
+                // Everything the link released at t(k) is in the command queue now.
+                receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
+                self.k += 1;
+                if self.k >= total {
+                    self.finished = true;
+                } else {
+                    let t = self.k * ts_ns;
+                    let m = take_tick(&mut self.task, self.k, t, self.events_tx, self.lockstep)?;
+                    self.meas_tx.send(&m, t)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn real_time_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+        let ts_ns = self.ts_ns;
+        let Clock::RealTime {
+            t0,
+            first_k,
+            late_ticks,
+            meter,
+        } = &mut self.clock
+        else {
+            return Ok(true);
+        };
+        if woke == self.on_cmd {
+            receive(
+                &mut self.task,
+                self.cmd_rx,
+                *t0 + self.k * ts_ns,
+                Some(meter),
+            )?;
+        }
+        if woke == self.on_timer && self.timer.clear() {
+            // Told to stop (the launcher signals every plant at once): no more ticks. With
+            // a hundred processes exiting together a tick here would be late for nothing.
+            if self.node.wait(Duration::ZERO).is_err() {
+                return Ok(false);
+            }
+            let deadline = *t0 + self.k * ts_ns;
+            // Commands released before t(k) drive this period; later ones wait.
+            receive(&mut self.task, self.cmd_rx, deadline, Some(meter))?;
+            let now = monotonic_ns();
+            if now > deadline + ts_ns / 2 && self.k >= *first_k + WARMUP_SAMPLES {
+                *late_ticks += 1;
+                // Said for the first few only: a machine that cannot keep up would flood the log.
+                if *late_ticks <= 3 {
+                    tracing::warn!(
+                        k = self.k,
+                        late_ms = (now - deadline) as f64 / 1e6,
+                        "tick taken more than half a period late"
+                    );
+                }
+            }
+            let m = take_tick(&mut self.task, self.k, now, self.events_tx, self.lockstep)?;
+            self.meas_tx.send(&m, now)?;
+            self.k += 1;
+            if self.steps.is_some_and(|n| self.k >= n) {
+                self.finished = true;
+            } else {
+                self.timer.arm_at(*t0 + self.k * ts_ns)?;
+            }
+        }
+        Ok(true)
+    }
+}
+
+impl Task for PlantProcess<'_> {
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+        match self.clock {
+            Clock::Lockstep { total } => self.lockstep_wake(woke, total)?,
+            Clock::RealTime { .. } => {
+                if !self.real_time_wake(woke)? {
+                    return Ok(false);
+                }
+            }
+        }
+        Ok(!self.finished)
+    }
+
+    fn beat(&self) -> Beat {
+        Beat {
+            state: state::RUNNING,
+            processed: self.k,
+            rejected: self.task.hold().rejected,
+            fault: 0,
+        }
+    }
+
+    /// The loop's round trip p99 so far (`up`'s live line); the histogram is scanned only when
+    /// a beat is due.
+    fn detail(&self) -> u32 {
+        match &self.clock {
+            Clock::RealTime { meter, .. } if meter.overhead.count() > 0 => {
+                meter.overhead.quantile_us(0.99).min(f64::from(u32::MAX)) as u32
+            }
+            _ => 0,
+        }
+    }
+
+    fn stop(self, _done: bool) -> Result<Beat> {
+        let (k, hold) = (self.k, self.task.hold());
+        let mut late = 0;
+        if let (
+            Clock::RealTime {
+                meter, late_ticks, ..
+            },
+            Some(path),
+        ) = (&self.clock, self.output)
+        {
+            late = *late_ticks;
+            let stats = LoopStats {
+                drone_id: self.drone_id,
+                samples: k,
+                warmup_samples: WARMUP_SAMPLES,
+                late_ticks: *late_ticks,
+                commands: meter.commands,
+                late_commands: meter.late,
+                round_trip: meter.overhead.summary(),
+            };
+            let text = serde_json::to_string_pretty(&stats)?;
+            // The flight is over and went well; statistics that do not fit (a full disk) are a
+            // warning, not a failed run.
+            if let Err(e) = std::fs::write(path, text + "\n") {
+                let _ = std::fs::remove_file(path);
+                tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
+            }
+        }
+        tracing::info!(
+            samples = k,
+            commands = hold.applied,
+            rejected = hold.rejected,
+            late_ticks = late,
+            "plant {}",
+            if self.finished { "finished" } else { "stopped" }
+        );
+        Ok(Beat {
+            state: if self.finished {
+                state::FINISHED
+            } else {
+                state::STOPPING
+            },
+            processed: k,
+            rejected: hold.rejected,
+            fault: 0,
+        })
+    }
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let mut task = PlantTask::new(cfg)?;
     let p = Process::new(args, Role::Plant)?;
-    let node = &p.node;
     let meas_tx = p.publisher(graph::DRONE_MEASUREMENT)?;
     let cmd_rx = p.subscriber(graph::DRONE_COMMAND)?;
     let step_rx = p.subscriber(graph::SIM_STEP)?;
-    let heartbeat = &p.heartbeat;
-    heartbeat.publish(state::STARTING, 0, 0)?;
+    p.heartbeat.publish(state::STARTING, 0, 0)?;
 
     let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
-    if !wait_for_roles(node, &args.wait_for, id, timeout, heartbeat)? {
+    if !wait_for_roles(&p.node, &args.wait_for, id, timeout, &p.heartbeat)? {
         return Ok(()); // stopped before the graph connected
     }
-    heartbeat.publish(state::RUNNING, 0, 0)?;
+    p.heartbeat.publish(state::RUNNING, 0, 0)?;
     let ts_ns = cfg.model.ts_ns();
-    let steps = args.steps;
-    let mut late_ticks: u64 = 0;
     let events_tx = p.publisher(graph::SUPERVISION)?;
-    let lockstep = args.lockstep;
-
     let g_cmd = p.attach(cmd_rx.listener()?)?;
     let _wake_to_beat = p.wake_to_beat()?;
     let timer = DeadlineTimer::new()?;
     let g_timer = p.attach(&timer)?;
     let g_step = p.attach(step_rx.listener()?)?;
 
-    let mut k: u64 = 0;
+    let mut k = 0;
     let mut finished = false;
-    let mut meter: Option<LoopMeter> = None;
-
-    if args.lockstep {
-        tracing::info!(steps = ?steps, "plant running in lockstep");
-        let Some(total) = steps else {
+    let clock = if args.lockstep {
+        tracing::info!(steps = ?args.steps, "plant running in lockstep");
+        let Some(total) = args.steps else {
             bail!("lockstep needs --steps N");
         };
         // Tick 0 is published before the loop; each StepDone(k) triggers tick k+1.
         if total > 0 {
-            meas_tx.send(&take_tick(&mut task, 0, 0, &events_tx, lockstep)?, 0)?;
+            meas_tx.send(&take_tick(&mut task, 0, 0, &events_tx, true)?, 0)?;
         } else {
             finished = true;
         }
-        if !finished {
-            p.run(|attachment| {
-                if attachment.has_event_from(&g_cmd) {
-                    receive(&mut task, &cmd_rx, (k + 1) * ts_ns, None)?;
-                }
-                if attachment.has_event_from(&g_step) {
-                    let mut done_k = None;
-                    step_rx.drain(|_, s| done_k = Some(s.tick))?;
-                    if done_k == Some(k) {
-                        // Everything the link released at t(k) is in the command queue now.
-                        receive(&mut task, &cmd_rx, (k + 1) * ts_ns, None)?;
-                        k += 1;
-                        if k >= total {
-                            finished = true;
-                        } else {
-                            let t = k * ts_ns;
-                            meas_tx.send(&take_tick(&mut task, k, t, &events_tx, lockstep)?, t)?;
-                        }
-                    }
-                }
-                // Every wake-up may beat (the interval alone starves under load).
-                heartbeat.tick(state::RUNNING, k, task.hold().rejected)?;
-                Ok(!finished)
-            })?;
-        }
+        Clock::Lockstep { total }
     } else {
         tracing::info!(ts_ms = cfg.model.ts_s * 1e3, "plant running in real time");
-        // First tick one period from now, so every subscriber sees the whole run. A restarted plant
-        // continues the sample numbering it is given (the controller ignores seqs it has seen).
+        // First tick one period from now, so every subscriber sees the whole run. A restarted
+        // plant continues the sample numbering it is given (the controller ignores seqs it has
+        // seen).
         k = args.start_seq.unwrap_or(0);
         let now = monotonic_ns();
         let first_tick = match args.start_at {
@@ -179,92 +345,45 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         };
         let t0 = first_tick.saturating_sub(k * ts_ns);
         timer.arm_at(t0 + k * ts_ns)?;
-        let meter = meter.insert(LoopMeter {
-            overhead: LatencyHistogram::new(),
-            since_ns: t0 + (k + WARMUP_SAMPLES) * ts_ns,
-            period_ns: ts_ns,
-            commands: 0,
-            late: 0,
-        });
-        let first_k = k;
-        p.run(|attachment| {
-            if attachment.has_event_from(&g_cmd) {
-                receive(&mut task, &cmd_rx, t0 + k * ts_ns, Some(meter))?;
-            }
-            if attachment.has_event_from(&g_timer) && timer.clear() {
-                // Told to stop (the launcher signals every plant at once): no more ticks. With
-                // a hundred processes exiting together a tick here would be late for nothing.
-                if node.wait(Duration::ZERO).is_err() {
-                    return Ok(false);
-                }
-                let deadline = t0 + k * ts_ns;
-                // Commands released before t(k) drive this period; later ones wait.
-                receive(&mut task, &cmd_rx, deadline, Some(meter))?;
-                let now = monotonic_ns();
-                if now > deadline + ts_ns / 2 && k >= first_k + WARMUP_SAMPLES {
-                    late_ticks += 1;
-                    // Said for the first few only: a machine that cannot keep up would flood the log.
-                    if late_ticks <= 3 {
-                        tracing::warn!(
-                            k,
-                            late_ms = (now - deadline) as f64 / 1e6,
-                            "tick taken more than half a period late"
-                        );
-                    }
-                }
-                meas_tx.send(&take_tick(&mut task, k, now, &events_tx, lockstep)?, now)?;
-                k += 1;
-                if steps.is_some_and(|n| k >= n) {
-                    finished = true;
-                } else {
-                    timer.arm_at(t0 + k * ts_ns)?;
-                }
-            }
-            // Every wake-up may beat (the interval alone starves under load). The beat carries
-            // the loop's round trip p99 so far (`up`'s live line); the histogram is scanned
-            // only when a beat is due.
-            let overhead = &meter.overhead;
-            heartbeat.tick_with(state::RUNNING, k, task.hold().rejected, 0, || {
-                if overhead.count() == 0 {
-                    0
-                } else {
-                    overhead.quantile_us(0.99).min(f64::from(u32::MAX)) as u32
-                }
-            })?;
-            Ok(!finished)
-        })?;
-    }
-    let final_state = if finished {
-        state::FINISHED
-    } else {
-        state::STOPPING
-    };
-    if let (Some(meter), Some(path)) = (&meter, &args.output) {
-        let stats = LoopStats {
-            drone_id: id,
-            samples: k,
-            warmup_samples: WARMUP_SAMPLES,
-            late_ticks,
-            commands: meter.commands,
-            late_commands: meter.late,
-            round_trip: meter.overhead.summary(),
-        };
-        let text = serde_json::to_string_pretty(&stats)?;
-        // The flight is over and went well; statistics that do not fit (a full disk) are a
-        // warning, not a failed run.
-        if let Err(e) = std::fs::write(path, text + "\n") {
-            let _ = std::fs::remove_file(path);
-            tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
+        Clock::RealTime {
+            t0,
+            first_k: k,
+            late_ticks: 0,
+            meter: LoopMeter {
+                overhead: LatencyHistogram::new(),
+                since_ns: t0 + (k + WARMUP_SAMPLES) * ts_ns,
+                period_ns: ts_ns,
+                commands: 0,
+                late: 0,
+            },
         }
+    };
+    let process = PlantProcess {
+        task,
+        clock,
+        k,
+        ts_ns,
+        steps: args.steps,
+        finished,
+        lockstep: args.lockstep,
+        drone_id: id,
+        output: args.output.as_deref(),
+        node: &p.node,
+        meas_tx: &meas_tx,
+        events_tx: &events_tx,
+        cmd_rx: &cmd_rx,
+        step_rx: &step_rx,
+        timer: &timer,
+        on_cmd: WaitSetAttachmentId::from_guard(&g_cmd),
+        on_step: WaitSetAttachmentId::from_guard(&g_step),
+        on_timer: WaitSetAttachmentId::from_guard(&g_timer),
+    };
+    if finished {
+        // Nothing to run (`--steps 0`): the final status only.
+        let last = process.stop(true)?;
+        return p
+            .heartbeat
+            .publish(last.state, last.processed, last.rejected);
     }
-    heartbeat.publish(final_state, k, task.hold().rejected)?;
-    tracing::info!(
-        samples = k,
-        commands = task.hold().applied,
-        rejected = task.hold().rejected,
-        late_ticks,
-        "plant {}",
-        if finished { "finished" } else { "stopped" }
-    );
-    Ok(())
+    p.drive(process)
 }

@@ -13,7 +13,7 @@
 use crate::mcap_io::{self, Kind};
 use althold_contract::graph;
 use althold_contract::ports::{self, Rx};
-use althold_contract::runtime::{HEARTBEAT_PERIOD, NodeArgs, Process, ws_err};
+use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, ws_err};
 use althold_contract::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
     SupervisionEvent, state,
@@ -385,6 +385,71 @@ impl Recorder {
     }
 }
 
+/// The recorder process's task: the recorder and the subscriptions it drains.
+struct RecorderTask<'a> {
+    rec: Recorder,
+    subs: &'a [Subscription],
+    /// Lockstep: the attachments of the subscriptions (real time polls instead).
+    on_data: Vec<WaitSetAttachmentId<ipc::Service>>,
+    polled: bool,
+    last_flush: std::time::Instant,
+}
+
+impl Task for RecorderTask<'_> {
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+        let rec = &mut self.rec;
+        if self.polled || self.on_data.contains(&woke) {
+            rec.drain(self.subs)?;
+            rec.write(false)?;
+        }
+        // Real time: close a chunk every second, so a crash loses at most ~1 s.
+        if !rec.lockstep && self.last_flush.elapsed() >= std::time::Duration::from_secs(1) {
+            self.last_flush = std::time::Instant::now();
+            rec.flush();
+        }
+        // Lockstep: the plant finished, everything it caused is queued: close the file.
+        Ok(!rec.plant_finished())
+    }
+
+    fn beat(&self) -> Beat {
+        Beat {
+            state: state::RUNNING,
+            processed: self.rec.written.iter().sum(),
+            rejected: self.rec.not_recorded,
+            fault: self.rec.fault(),
+        }
+    }
+
+    fn stop(self, _done: bool) -> Result<Beat> {
+        let mut rec = self.rec;
+        // Whatever is still queued (also from publishers that already exited) goes into the file.
+        rec.drain(self.subs)?;
+        let finished_run = rec.plant_finished();
+        let (fault, not_recorded, stopped) = (rec.fault(), rec.not_recorded, rec.stopped.clone());
+        let path = rec.path.clone();
+        let total = rec.finish()?;
+        match stopped {
+            None => tracing::info!(
+                messages = total,
+                file = %path.display(),
+                "recording closed{}",
+                if finished_run { " (run finished)" } else { "" }
+            ),
+            Some(s) => tracing::error!(
+                "recording incomplete: {}; {total} messages recorded before it stopped, \
+                 {not_recorded} after it were not",
+                s.why
+            ),
+        }
+        Ok(Beat {
+            state: state::FINISHED,
+            processed: total,
+            rejected: not_recorded,
+            fault,
+        })
+    }
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     // Past RLIMIT_FSIZE a write gets SIGXFSZ, whose default is to kill the process: take the
     // EFBIG error instead and handle it like a full disk.
@@ -496,7 +561,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     } else {
         SPARE_BUFFERS
     };
-    let mut rec = Recorder {
+    let rec = Recorder {
         writer: Some(writer),
         path: path.to_path_buf(),
         stopped: None,
@@ -537,43 +602,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(file = %path.display(), "recorder ready");
 
-    let mut last_flush = std::time::Instant::now();
-    p.run(|attachment| {
-        if polled || guards.iter().any(|g| attachment.has_event_from(g)) {
-            rec.drain(&subs)?;
-            rec.write(false)?;
-        }
-        // Every wake-up may beat (the interval alone starves under load).
-        let written: u64 = rec.written.iter().sum();
-        heartbeat.tick_with(state::RUNNING, written, rec.not_recorded, rec.fault(), || 0)?;
-        // Real time: close a chunk every second, so a crash loses at most ~1 s.
-        if !rec.lockstep && last_flush.elapsed() >= std::time::Duration::from_secs(1) {
-            last_flush = std::time::Instant::now();
-            rec.flush();
-        }
-        // Lockstep: the plant finished, everything it caused is queued: close the file.
-        Ok(!rec.plant_finished())
-    })?;
-    // Whatever is still queued (also from publishers that already exited) goes into the file.
-    rec.drain(&subs)?;
-    let finished_run = rec.plant_finished();
-    let (fault, not_recorded, stopped) = (rec.fault(), rec.not_recorded, rec.stopped.clone());
-    let total = rec.finish()?;
-    heartbeat.publish_with(state::FINISHED, total, not_recorded, fault)?;
-    match stopped {
-        None => tracing::info!(
-            messages = total,
-            file = %path.display(),
-            "recording closed{}",
-            if finished_run { " (run finished)" } else { "" }
-        ),
-        Some(s) => tracing::error!(
-            "recording incomplete: {}; {total} messages recorded before it stopped, \
-             {not_recorded} after it were not",
-            s.why
-        ),
-    }
-    Ok(())
+    let task = RecorderTask {
+        rec,
+        subs: &subs,
+        on_data: guards.iter().map(WaitSetAttachmentId::from_guard).collect(),
+        polled,
+        last_flush: std::time::Instant::now(),
+    };
+    p.drive(task)
 }
 
 #[cfg(test)]

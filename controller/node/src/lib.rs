@@ -12,7 +12,8 @@ use althold_contract::control::{
     self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
 };
 use althold_contract::graph;
-use althold_contract::runtime::{NodeArgs, Process};
+use althold_contract::ports::{Rx, Tx};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task};
 use althold_contract::sample::{
     Command, ControlEvent, Measurement, Reference, Role, event_kind, state,
 };
@@ -22,6 +23,7 @@ use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use anyhow::{Result, anyhow};
+use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 
@@ -588,6 +590,116 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
     }
 }
 
+/// The controller process's task: the host, its pending retunes and the ports it borrows.
+struct ControllerTask<'a> {
+    args: &'a NodeArgs,
+    check: TuningCheck,
+    host: Host,
+    tunes: Vec<PendingTune>,
+    meas_rx: &'a Rx<Measurement>,
+    cmd_tx: &'a Tx<Command>,
+    ref_tx: &'a Tx<Reference>,
+    event_tx: &'a Tx<ControlEvent>,
+    server: &'a ControlServer,
+    on_meas: WaitSetAttachmentId<ipc::Service>,
+    on_ctl: WaitSetAttachmentId<ipc::Service>,
+    /// The reference in force is announced with the first measurement: only then is it certain
+    /// that the recorder is subscribed (the plant starts after every process reported ready).
+    announced: bool,
+    reference_seq: u64,
+}
+
+impl ControllerTask<'_> {
+    /// Answers `m` (published at `stamp`): the command, the events of changes that took effect
+    /// with it, and the reference when it moved.
+    fn answer(&mut self, stamp: althold_contract::sample::Stamp, m: &Measurement) -> Result<()> {
+        let id = self.args.config.graph.drone_id;
+        // Lockstep: the command leaves at the graph time the measurement arrived.
+        let now = if self.args.lockstep {
+            stamp.sent_ns
+        } else {
+            monotonic_ns()
+        };
+        if !self.announced {
+            self.announced = true;
+            let first = Reference {
+                seq: 0,
+                y_r_m: self.host.reference(),
+                drone_id: id,
+                _reserved: 0,
+            };
+            self.ref_tx.send(&first, now)?;
+        }
+        let cmd = self.host.answer(m);
+        for event in self.host.take_events() {
+            self.event_tx.send(&event, now)?;
+            if event.kind == event_kind::REFERENCE {
+                self.reference_seq += 1;
+                let moved = Reference {
+                    seq: self.reference_seq,
+                    y_r_m: event.y_r_m,
+                    drone_id: id,
+                    _reserved: 0,
+                };
+                self.ref_tx.send(&moved, now)?;
+            }
+        }
+        self.cmd_tx.send(&cmd, now)?;
+        Ok(())
+    }
+}
+
+impl Task for ControllerTask<'_> {
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+        if woke == self.on_ctl {
+            let (host, tunes, cfg, check) = (
+                &mut self.host,
+                &mut self.tunes,
+                &self.args.config,
+                self.check,
+            );
+            self.server
+                .drain(|request| serve(host, request, tunes, cfg, check))?;
+        }
+        finish_tunes(&mut self.host, &mut self.tunes);
+        if woke == self.on_meas {
+            let mut failed = None;
+            let rx = self.meas_rx;
+            rx.drain(|stamp, m| {
+                if failed.is_none() {
+                    failed = self.answer(stamp, &m).err();
+                }
+            })?;
+            if let Some(e) = failed {
+                return Err(e);
+            }
+        }
+        Ok(true)
+    }
+
+    fn beat(&self) -> Beat {
+        Beat {
+            state: state::RUNNING,
+            processed: self.host.processed,
+            rejected: self.host.rejected,
+            fault: 0,
+        }
+    }
+
+    fn stop(self, _done: bool) -> Result<Beat> {
+        tracing::info!(
+            processed = self.host.processed,
+            rejected = self.host.rejected,
+            switches = self.host.bank.switches,
+            "controller stopped"
+        );
+        Ok(Beat {
+            state: state::STOPPING,
+            ..self.beat()
+        })
+    }
+}
+
 pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
@@ -601,85 +713,25 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let ref_tx = p.publisher(graph::GNC_REFERENCE)?;
     let event_tx = p.publisher(graph::GNC_EVENT)?;
     let server = ControlServer::new(&p.node, graph::GNC_CONTROL, id)?;
-    let heartbeat = &p.heartbeat;
     let g_meas = p.attach(meas_rx.listener()?)?;
     let g_ctl = p.attach(server.listener())?;
     let _wake_to_beat = p.wake_to_beat()?;
-
-    // The reference in force is announced with the first measurement: only then is it certain that
-    // the recorder is subscribed (the plant starts after every process reported ready).
-    let mut reference_seq = 0;
-    let mut announced = false;
-    heartbeat.publish(state::READY, 0, 0)?;
+    p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, "controller ready");
-
-    let mut tunes: Vec<PendingTune> = Vec::new();
-    p.run(|attachment| {
-        if attachment.has_event_from(&g_ctl) {
-            server.drain(|request| serve(&mut host, request, &mut tunes, cfg, check))?;
-        }
-        finish_tunes(&mut host, &mut tunes);
-        if attachment.has_event_from(&g_meas) {
-            let mut send_err = None;
-            meas_rx.drain(|stamp, m| {
-                // Lockstep: the command leaves at the graph time the measurement arrived.
-                let now = if args.lockstep {
-                    stamp.sent_ns
-                } else {
-                    monotonic_ns()
-                };
-                if !announced {
-                    announced = true;
-                    let first = Reference {
-                        seq: 0,
-                        y_r_m: host.reference(),
-                        drone_id: id,
-                        _reserved: 0,
-                    };
-                    if let Err(e) = ref_tx.send(&first, now) {
-                        send_err = Some(e);
-                    }
-                }
-                let cmd = host.answer(&m);
-                for event in host.take_events() {
-                    let sent = event_tx.send(&event, now).and_then(|()| {
-                        if event.kind == event_kind::REFERENCE {
-                            reference_seq += 1;
-                            ref_tx.send(
-                                &Reference {
-                                    seq: reference_seq,
-                                    y_r_m: event.y_r_m,
-                                    drone_id: id,
-                                    _reserved: 0,
-                                },
-                                now,
-                            )
-                        } else {
-                            Ok(())
-                        }
-                    });
-                    if let Err(e) = sent {
-                        send_err = Some(e);
-                    }
-                }
-                if let Err(e) = cmd_tx.send(&cmd, now) {
-                    send_err = Some(e);
-                }
-            })?;
-            if let Some(e) = send_err {
-                return Err(e.into());
-            }
-        }
-        // Every wake-up may beat (the interval alone starves under load).
-        heartbeat.tick(state::RUNNING, host.processed, host.rejected)?;
-        Ok(true)
-    })?;
-    let _ = heartbeat.publish(state::STOPPING, host.processed, host.rejected);
-    tracing::info!(
-        processed = host.processed,
-        rejected = host.rejected,
-        switches = host.bank.switches,
-        "controller stopped"
-    );
-    Ok(())
+    let task = ControllerTask {
+        args,
+        check,
+        host,
+        tunes: Vec::new(),
+        meas_rx: &meas_rx,
+        cmd_tx: &cmd_tx,
+        ref_tx: &ref_tx,
+        event_tx: &event_tx,
+        server: &server,
+        on_meas: WaitSetAttachmentId::from_guard(&g_meas),
+        on_ctl: WaitSetAttachmentId::from_guard(&g_ctl),
+        announced: false,
+        reference_seq: 0,
+    };
+    p.drive(task)
 }

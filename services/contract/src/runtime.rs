@@ -132,6 +132,27 @@ impl Process {
             .map_err(ws_err)
     }
 
+    /// Runs `task` until its work is done or the process is told to stop ([`Task`]).
+    pub fn drive<T: Task>(&self, mut task: T) -> Result<()> {
+        let told_to_stop = self.run(|woke| {
+            let more = task.on_wake(woke)?;
+            let b = task.beat();
+            // Every wake-up may beat (the interval alone starves under load).
+            self.heartbeat
+                .tick_with(b.state, b.processed, b.rejected, b.fault, || task.detail())?;
+            Ok(more)
+        })?;
+        let last = task.stop(!told_to_stop)?;
+        // The graph may be going away around it: a status that cannot go out is not a failure.
+        if let Err(e) =
+            self.heartbeat
+                .publish_with(last.state, last.processed, last.rejected, last.fault)
+        {
+            tracing::warn!("cannot publish the final status: {e:#}");
+        }
+        Ok(())
+    }
+
     /// The event loop ([`event_loop`]), its errors in the context of the role.
     pub fn run<F>(&self, step: F) -> Result<bool>
     where
@@ -139,6 +160,41 @@ impl Process {
     {
         event_loop(&self.waitset, self.role.name(), step)
     }
+}
+
+/// What a task's heartbeat says now ([`Task::beat`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Beat {
+    /// Its lifecycle state ([`state`]).
+    pub state: u32,
+    /// Samples it handled.
+    pub processed: u64,
+    /// Samples it rejected.
+    pub rejected: u64,
+    /// A fault it runs with ([`Status::fault`]), 0 = none.
+    pub fault: u32,
+}
+
+/// The lifecycle every role's process implements (plant, link, controller, gateway, recorder,
+/// and nodes built on their own), as copper-rs's tasks: a task is created from the config, with
+/// the ports and WaitSet attachments it borrows from its [`Process`]; [`Process::drive`] owns the
+/// loop: on every wake-up it calls [`Task::on_wake`] and then beats with [`Task::beat`]; when the
+/// loop ends — the task's work done, or the process told to stop — it calls [`Task::stop`] once.
+pub trait Task {
+    /// One wake-up; `woke` says what fired (compare it with the ids of the task's attachments,
+    /// `WaitSetAttachmentId::from_guard`). `Ok(false)`: its work is done.
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool>;
+    /// What its heartbeat carries now.
+    fn beat(&self) -> Beat;
+    /// A role-specific figure for the heartbeat ([`Status::detail`]), computed only when a beat
+    /// is due.
+    fn detail(&self) -> u32 {
+        0
+    }
+    /// The loop ended: `done` is true when the task's work is finished, false when the process
+    /// was told to stop. Its last words; returns the final status to publish (FINISHED or
+    /// STOPPING, with its figures).
+    fn stop(self, done: bool) -> Result<Beat>;
 }
 
 /// Publishes this process's [`Status`] on the graph's status service.

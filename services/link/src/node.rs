@@ -15,11 +15,13 @@ use althold_contract::control::{
 };
 use althold_contract::graph::{self, Wire};
 use althold_contract::lockstep::{Barrier, Relay};
+use althold_contract::ports::Rx;
 use althold_contract::ports::Tx;
-use althold_contract::runtime::{NodeArgs, Process};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task};
 use althold_contract::sample::{Command, LinkEvent, Measurement, Role, StepDone, direction, state};
 use althold_contract::spec::Spec;
 use anyhow::Result;
+use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 
 struct Link {
     task: LinkTask,
@@ -178,6 +180,144 @@ impl Link {
     }
 }
 
+/// The link process's task: the link, the lockstep barrier and the ports it borrows.
+struct LinkProcess<'a> {
+    link: Link,
+    tick: Barrier,
+    /// The specs in force are announced with the first measurement: only then is it certain
+    /// that the recorder is subscribed (the plant starts after every process reported ready).
+    announced: bool,
+    lockstep: bool,
+    drone_meas_rx: &'a Rx<Measurement>,
+    gnc_cmd_rx: &'a Rx<Command>,
+    server: &'a LinkServer,
+    step_tx: &'a Tx<StepDone>,
+    timer: &'a DeadlineTimer,
+    on_meas: WaitSetAttachmentId<ipc::Service>,
+    on_cmd: WaitSetAttachmentId<ipc::Service>,
+    on_ctl: WaitSetAttachmentId<ipc::Service>,
+    on_timer: WaitSetAttachmentId<ipc::Service>,
+}
+
+impl Task for LinkProcess<'_> {
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+        if woke == self.on_ctl {
+            let now = if self.lockstep {
+                self.tick.now()
+            } else {
+                monotonic_ns()
+            };
+            let mut err = None;
+            self.server
+                .drain(|request| match self.link.serve(request.payload(), now) {
+                    Ok(response) => control::answer(request, response),
+                    Err(e) => err = Some(e),
+                })?;
+            if let Some(e) = err {
+                return Err(e);
+            }
+        }
+        if self.lockstep {
+            if woke == self.on_meas {
+                let mut relay_err = None;
+                self.drone_meas_rx.drain(|stamp, m| {
+                    if !self.announced {
+                        self.announced = true;
+                        if let Err(e) = self.link.announce_specs(stamp.sent_ns) {
+                            relay_err = Some(e);
+                        }
+                    }
+                    self.tick.open(m.seq, stamp.sent_ns);
+                    self.link.task.on_measurement(stamp.sent_ns, m);
+                    match self.link.release_down(self.tick.now()) {
+                        Ok(n) => self.tick.released(n),
+                        Err(e) => relay_err = Some(e),
+                    }
+                })?;
+                if let Some(e) = relay_err {
+                    return Err(e);
+                }
+            }
+            if woke == self.on_cmd {
+                let mut answered = 0;
+                self.gnc_cmd_rx.drain(|stamp, c| {
+                    answered += 1;
+                    self.link.task.on_command(stamp.sent_ns, c);
+                })?;
+                self.tick.answered(answered);
+            }
+            if let Some((k, t)) = self.tick.close() {
+                self.link.release_up(t)?;
+                self.step_tx.send(
+                    &StepDone {
+                        tick: k,
+                        time_ns: t,
+                    },
+                    t,
+                )?;
+            }
+        } else {
+            if woke == self.on_meas {
+                let mut relay_err = None;
+                self.drone_meas_rx.drain(|stamp, m| {
+                    if !self.announced {
+                        self.announced = true;
+                        if let Err(e) = self.link.announce_specs(monotonic_ns()) {
+                            relay_err = Some(e);
+                        }
+                    }
+                    self.link.task.on_measurement(stamp.sent_ns, m);
+                })?;
+                if let Some(e) = relay_err {
+                    return Err(e);
+                }
+            }
+            if woke == self.on_cmd {
+                self.gnc_cmd_rx
+                    .drain(|stamp, c| self.link.task.on_command(stamp.sent_ns, c))?;
+            }
+            if woke == self.on_timer {
+                self.timer.clear();
+            }
+            let now = monotonic_ns();
+            self.link.release_down(now)?;
+            self.link.release_up(now)?;
+            match self.link.task.next_due() {
+                Some(due) => self.timer.arm_at(due)?,
+                None => self.timer.disarm()?,
+            }
+        }
+        Ok(true)
+    }
+
+    fn beat(&self) -> Beat {
+        let (u, d) = (&self.link.task.up.counters, &self.link.task.down.counters);
+        Beat {
+            state: state::RUNNING,
+            processed: u.delivered + d.delivered,
+            rejected: u.dropped_model + u.dropped_limit + d.dropped_model + d.dropped_limit,
+            fault: 0,
+        }
+    }
+
+    fn stop(self, _done: bool) -> Result<Beat> {
+        let (u, d) = (self.link.task.up.counters, self.link.task.down.counters);
+        tracing::info!(
+            uplink_delivered = u.delivered,
+            uplink_lost = u.dropped_model + u.dropped_limit,
+            downlink_delivered = d.delivered,
+            downlink_lost = d.dropped_model + d.dropped_limit,
+            "link stopped"
+        );
+        Ok(Beat {
+            state: state::STOPPING,
+            processed: u.delivered + d.delivered,
+            rejected: 0,
+            fault: 0,
+        })
+    }
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
@@ -186,7 +326,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let p = Process::new(args, Role::Link)?;
     let drone_meas_rx = p.subscriber(graph::DRONE_MEASUREMENT)?;
     let gnc_cmd_rx = p.subscriber(graph::GNC_COMMAND)?;
-    let mut link = Link {
+    let link = Link {
         task: LinkTask::new(cfg)?,
         gnc_meas_tx: p.publisher(graph::GNC_MEASUREMENT)?,
         drone_cmd_tx: p.publisher(graph::DRONE_COMMAND)?,
@@ -196,7 +336,6 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     };
     let step_tx = p.publisher(graph::SIM_STEP)?;
     let server = LinkServer::new(&p.node, graph::LINK_CONTROL, id)?;
-    let heartbeat = &p.heartbeat;
     let g_meas = p.attach(drone_meas_rx.listener()?)?;
     let g_cmd = p.attach(gnc_cmd_rx.listener()?)?;
     let g_ctl = p.attach(server.listener())?;
@@ -205,113 +344,23 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let _wake_to_beat = p.wake_to_beat()?;
 
     let lockstep = args.lockstep;
-    // The specs in force are announced with the first measurement: only then is it certain that the
-    // recorder is subscribed (the plant starts after every process reported ready).
-    let mut announced = false;
-    heartbeat.publish(state::READY, 0, 0)?;
+    p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(uplink = %up_spec, downlink = %down_spec, "link ready");
 
-    let mut tick = Barrier::default();
-    p.run(|attachment| {
-        if attachment.has_event_from(&g_ctl) {
-            let now = if lockstep { tick.now() } else { monotonic_ns() };
-            let mut err = None;
-            server.drain(|request| match link.serve(request.payload(), now) {
-                Ok(response) => control::answer(request, response),
-                Err(e) => err = Some(e),
-            })?;
-            if let Some(e) = err {
-                return Err(e);
-            }
-        }
-        if lockstep {
-            if attachment.has_event_from(&g_meas) {
-                let mut relay_err = None;
-                drone_meas_rx.drain(|stamp, m| {
-                    if !announced {
-                        announced = true;
-                        if let Err(e) = link.announce_specs(stamp.sent_ns) {
-                            relay_err = Some(e);
-                        }
-                    }
-                    tick.open(m.seq, stamp.sent_ns);
-                    link.task.on_measurement(stamp.sent_ns, m);
-                    match link.release_down(tick.now()) {
-                        Ok(n) => tick.released(n),
-                        Err(e) => relay_err = Some(e),
-                    }
-                })?;
-                if let Some(e) = relay_err {
-                    return Err(e);
-                }
-            }
-            if attachment.has_event_from(&g_cmd) {
-                let mut answered = 0;
-                gnc_cmd_rx.drain(|stamp, c| {
-                    answered += 1;
-                    link.task.on_command(stamp.sent_ns, c);
-                })?;
-                tick.answered(answered);
-            }
-            if let Some((k, t)) = tick.close() {
-                link.release_up(t)?;
-                step_tx.send(
-                    &StepDone {
-                        tick: k,
-                        time_ns: t,
-                    },
-                    t,
-                )?;
-            }
-        } else {
-            if attachment.has_event_from(&g_meas) {
-                let mut relay_err = None;
-                drone_meas_rx.drain(|stamp, m| {
-                    if !announced {
-                        announced = true;
-                        if let Err(e) = link.announce_specs(monotonic_ns()) {
-                            relay_err = Some(e);
-                        }
-                    }
-                    link.task.on_measurement(stamp.sent_ns, m);
-                })?;
-                if let Some(e) = relay_err {
-                    return Err(e);
-                }
-            }
-            if attachment.has_event_from(&g_cmd) {
-                gnc_cmd_rx.drain(|stamp, c| link.task.on_command(stamp.sent_ns, c))?;
-            }
-            if attachment.has_event_from(&g_timer) {
-                timer.clear();
-            }
-            let now = monotonic_ns();
-            link.release_down(now)?;
-            link.release_up(now)?;
-            match link.task.next_due() {
-                Some(due) => timer.arm_at(due)?,
-                None => timer.disarm()?,
-            }
-        }
-        // Every wake-up may beat (the interval alone starves under load).
-        {
-            let relayed = link.task.up.counters.delivered + link.task.down.counters.delivered;
-            let dropped = link.task.up.counters.dropped_model
-                + link.task.up.counters.dropped_limit
-                + link.task.down.counters.dropped_model
-                + link.task.down.counters.dropped_limit;
-            heartbeat.tick(state::RUNNING, relayed, dropped)?;
-        }
-        Ok(true)
-    })?;
-    let (u, d) = (link.task.up.counters, link.task.down.counters);
-    let _ = heartbeat.publish(state::STOPPING, u.delivered + d.delivered, 0);
-    tracing::info!(
-        uplink_delivered = u.delivered,
-        uplink_lost = u.dropped_model + u.dropped_limit,
-        downlink_delivered = d.delivered,
-        downlink_lost = d.dropped_model + d.dropped_limit,
-        "link stopped"
-    );
-    Ok(())
+    let task = LinkProcess {
+        link,
+        tick: Barrier::default(),
+        announced: false,
+        lockstep,
+        drone_meas_rx: &drone_meas_rx,
+        gnc_cmd_rx: &gnc_cmd_rx,
+        server: &server,
+        step_tx: &step_tx,
+        timer: &timer,
+        on_meas: WaitSetAttachmentId::from_guard(&g_meas),
+        on_cmd: WaitSetAttachmentId::from_guard(&g_cmd),
+        on_ctl: WaitSetAttachmentId::from_guard(&g_ctl),
+        on_timer: WaitSetAttachmentId::from_guard(&g_timer),
+    };
+    p.drive(task)
 }

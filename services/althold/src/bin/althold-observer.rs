@@ -3,9 +3,11 @@
 //! Optional (`althold up --with observer`); it only reads, so the loop is the same with it.
 
 use althold_contract::graph::{self, Role};
-use althold_contract::runtime::{NodeArgs, Process, node_config};
-use althold_contract::sample::state;
+use althold_contract::ports::Rx;
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, node_config};
+use althold_contract::sample::{Measurement, Reference, state};
 use clap::Parser;
+use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 use std::path::PathBuf;
 
 /// The arguments the launcher gives every node (`althold node <role> …` without the role).
@@ -22,6 +24,57 @@ struct Args {
 }
 
 const BAND_M: f64 = 0.2;
+
+/// What the observer keeps, and the ports it reads.
+struct Observer<'a> {
+    measurements: &'a Rx<Measurement>,
+    references: &'a Rx<Reference>,
+    on_meas: WaitSetAttachmentId<ipc::Service>,
+    on_ref: WaitSetAttachmentId<ipc::Service>,
+    y_r: f64,
+    samples: u64,
+    out_of_band: u64,
+    worst: f64,
+}
+
+impl Task for Observer<'_> {
+    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> anyhow::Result<bool> {
+        if woke == self.on_ref {
+            self.references.drain(|_, r| self.y_r = r.y_r_m)?;
+        }
+        if woke == self.on_meas {
+            self.measurements.drain(|_, m| {
+                let e = (m.y_m - self.y_r).abs();
+                self.samples += 1;
+                self.out_of_band += u64::from(e > BAND_M);
+                self.worst = self.worst.max(e);
+            })?;
+        }
+        Ok(true)
+    }
+
+    fn beat(&self) -> Beat {
+        Beat {
+            state: state::RUNNING,
+            processed: self.samples,
+            ..Beat::default()
+        }
+    }
+
+    fn stop(self, _done: bool) -> anyhow::Result<Beat> {
+        let (samples, out_of_band) = (self.samples, self.out_of_band);
+        tracing::info!(
+            samples,
+            out_of_band,
+            worst_m = self.worst,
+            "observer: {samples} samples, {out_of_band} outside the ±{BAND_M} m band"
+        );
+        Ok(Beat {
+            state: state::STOPPING,
+            ..self.beat()
+        })
+    }
+}
 
 fn run(a: Args) -> anyhow::Result<()> {
     let args = NodeArgs {
@@ -42,32 +95,16 @@ fn run(a: Args) -> anyhow::Result<()> {
     let g_ref = p.attach(references.listener()?)?;
     let _beat = p.wake_to_beat()?;
     p.heartbeat.publish(state::READY, 0, 0)?;
-
-    let mut y_r = args.config.controller.reference_m;
-    let (mut samples, mut out_of_band, mut worst) = (0u64, 0u64, 0.0f64);
-    p.run(|attachment| {
-        if attachment.has_event_from(&g_ref) {
-            references.drain(|_, r| y_r = r.y_r_m)?;
-        }
-        if attachment.has_event_from(&g_meas) {
-            measurements.drain(|_, m| {
-                let e = (m.y_m - y_r).abs();
-                samples += 1;
-                out_of_band += u64::from(e > BAND_M);
-                worst = worst.max(e);
-            })?;
-        }
-        p.heartbeat.tick(state::RUNNING, samples, 0)?;
-        Ok(true)
-    })?;
-    tracing::info!(
-        samples,
-        out_of_band,
-        worst_m = worst,
-        "observer: {samples} samples, {out_of_band} outside the ±{BAND_M} m band"
-    );
-    p.heartbeat.publish(state::STOPPING, samples, 0)?;
-    Ok(())
+    p.drive(Observer {
+        measurements: &measurements,
+        references: &references,
+        on_meas: WaitSetAttachmentId::from_guard(&g_meas),
+        on_ref: WaitSetAttachmentId::from_guard(&g_ref),
+        y_r: args.config.controller.reference_m,
+        samples: 0,
+        out_of_band: 0,
+        worst: 0.0,
+    })
 }
 
 fn main() {
