@@ -14,13 +14,12 @@ use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
 use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, wait_for_roles};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, wait_for_roles};
 use althold_contract::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
-use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};
@@ -394,14 +393,14 @@ struct GatewayTask<'a> {
     cmd_rx: &'a Rx<althold_contract::sample::Command>,
     server: &'a DroneServer,
     timer: &'a DeadlineTimer,
-    on_nav: WaitSetAttachmentId<ipc::Service>,
-    on_cmd: WaitSetAttachmentId<ipc::Service>,
-    on_ctl: WaitSetAttachmentId<ipc::Service>,
-    on_timer: WaitSetAttachmentId<ipc::Service>,
+    on_nav: Wake,
+    on_cmd: Wake,
+    on_ctl: Wake,
+    on_timer: Wake,
 }
 
 impl Task for GatewayTask<'_> {
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         let (nav, meas_tx, cmd_rx, server, timer, id) = (
             self.nav,
             self.meas_tx,
@@ -676,11 +675,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .context("cannot start navdata")?;
     tracing::info!(drone = %d.host, at = %at_addr, navdata = %nav_addr, "gateway started navdata");
 
-    let g_nav = p.attach(&nav)?;
-    let g_cmd = p.attach(cmd_rx.listener()?)?;
-    let g_ctl = p.attach(server.listener())?;
+    let (_g_nav, on_nav) = p.attach(&nav)?;
+    let (_g_cmd, on_cmd) = p.attach(cmd_rx.listener()?)?;
+    let (_g_ctl, on_ctl) = p.attach(server.listener())?;
     let timer = DeadlineTimer::new()?;
-    let g_timer = p.attach(&timer)?;
+    let (_g_timer, on_timer) = p.attach(&timer)?;
     let _wake_to_beat = p.wake_to_beat()?;
     timer.arm_at(monotonic_ns() + KEEPALIVE.as_nanos() as u64)?;
     let task = GatewayTask {
@@ -694,10 +693,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         cmd_rx: &cmd_rx,
         server: &server,
         timer: &timer,
-        on_nav: WaitSetAttachmentId::from_guard(&g_nav),
-        on_cmd: WaitSetAttachmentId::from_guard(&g_cmd),
-        on_ctl: WaitSetAttachmentId::from_guard(&g_ctl),
-        on_timer: WaitSetAttachmentId::from_guard(&g_timer),
+        on_nav,
+        on_cmd,
+        on_ctl,
+        on_timer,
     };
     p.drive(task)
 }

@@ -11,14 +11,13 @@ use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::graph;
 use althold_contract::lockstep::DroneSide;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, wait_for_roles};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, wait_for_roles};
 use althold_contract::sample::{
     Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
 };
 use althold_contract::stats::{LatencyHistogram, LoopStats};
 use anyhow::{Result, bail};
 use core::time::Duration;
-use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 
 /// Real time: how long each command took from its measurement's publication to the plant.
 /// Samples of the first [`WARMUP_SAMPLES`] periods are not counted: the figure describes the
@@ -122,19 +121,19 @@ struct PlantProcess<'a> {
     lockstep: bool,
     drone_id: u32,
     output: Option<&'a std::path::Path>,
-    node: &'a iceoryx2::prelude::Node<ipc::Service>,
+    node: &'a iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
     meas_tx: &'a Tx<Measurement>,
     events_tx: &'a Tx<SupervisionEvent>,
     cmd_rx: &'a Rx<Command>,
     step_rx: &'a Rx<StepDone>,
     timer: &'a DeadlineTimer,
-    on_cmd: WaitSetAttachmentId<ipc::Service>,
-    on_step: WaitSetAttachmentId<ipc::Service>,
-    on_timer: WaitSetAttachmentId<ipc::Service>,
+    on_cmd: Wake,
+    on_step: Wake,
+    on_timer: Wake,
 }
 
 impl PlantProcess<'_> {
-    fn lockstep_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>, total: u64) -> Result<()> {
+    fn lockstep_wake(&mut self, woke: Wake, total: u64) -> Result<()> {
         let ts_ns = self.ts_ns;
         if woke == self.on_cmd {
             receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
@@ -158,7 +157,7 @@ impl PlantProcess<'_> {
         Ok(())
     }
 
-    fn real_time_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+    fn real_time_wake(&mut self, woke: Wake) -> Result<bool> {
         let ts_ns = self.ts_ns;
         let Clock::RealTime {
             t0,
@@ -212,7 +211,7 @@ impl PlantProcess<'_> {
 }
 
 impl Task for PlantProcess<'_> {
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         match self.clock {
             Clock::Lockstep { total } => self.lockstep_wake(woke, total)?,
             Clock::RealTime { .. } => {
@@ -310,11 +309,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     p.heartbeat.publish(state::RUNNING, 0, 0)?;
     let ts_ns = cfg.model.ts_ns();
     let events_tx = p.publisher(graph::SUPERVISION)?;
-    let g_cmd = p.attach(cmd_rx.listener()?)?;
+    let (_g_cmd, on_cmd) = p.attach(cmd_rx.listener()?)?;
     let _wake_to_beat = p.wake_to_beat()?;
     let timer = DeadlineTimer::new()?;
-    let g_timer = p.attach(&timer)?;
-    let g_step = p.attach(step_rx.listener()?)?;
+    let (_g_timer, on_timer) = p.attach(&timer)?;
+    let (_g_step, on_step) = p.attach(step_rx.listener()?)?;
 
     let mut k = 0;
     let mut finished = false;
@@ -374,9 +373,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         cmd_rx: &cmd_rx,
         step_rx: &step_rx,
         timer: &timer,
-        on_cmd: WaitSetAttachmentId::from_guard(&g_cmd),
-        on_step: WaitSetAttachmentId::from_guard(&g_step),
-        on_timer: WaitSetAttachmentId::from_guard(&g_timer),
+        on_cmd,
+        on_step,
+        on_timer,
     };
     if finished {
         // Nothing to run (`--steps 0`): the final status only.

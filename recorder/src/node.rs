@@ -13,7 +13,7 @@
 use crate::mcap_io::{self, Kind};
 use althold_contract::graph;
 use althold_contract::ports::{self, Rx};
-use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, ws_err};
+use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, Wake, ws_err};
 use althold_contract::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
     SupervisionEvent, state,
@@ -390,13 +390,13 @@ struct RecorderTask<'a> {
     rec: Recorder,
     subs: &'a [Subscription],
     /// Lockstep: the attachments of the subscriptions (real time polls instead).
-    on_data: Vec<WaitSetAttachmentId<ipc::Service>>,
+    on_data: Vec<Wake>,
     polled: bool,
     last_flush: std::time::Instant,
 }
 
 impl Task for RecorderTask<'_> {
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         let rec = &mut self.rec;
         if self.polled || self.on_data.contains(&woke) {
             rec.drain(self.subs)?;
@@ -583,10 +583,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         first_drone: id,
     };
 
-    let mut guards = Vec::new();
+    let (mut guards, mut on_data) = (Vec::new(), Vec::new());
     if !polled {
         for s in &subs {
-            guards.push(p.attach(s.sub.listener()?)?);
+            let (guard, wake) = p.attach(s.sub.listener()?)?;
+            guards.push(guard);
+            on_data.push(wake);
         }
     }
     // Real time: the polling period. Lockstep: wakes an idle process so that it still beats (a
@@ -605,7 +607,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let task = RecorderTask {
         rec,
         subs: &subs,
-        on_data: guards.iter().map(WaitSetAttachmentId::from_guard).collect(),
+        on_data,
         polled,
         last_flush: std::time::Instant::now(),
     };

@@ -13,7 +13,7 @@ use althold_contract::control::{
 };
 use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
 use althold_contract::sample::{
     Command, ControlEvent, Measurement, Reference, Role, event_kind, state,
 };
@@ -23,7 +23,6 @@ use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use anyhow::{Result, anyhow};
-use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 
@@ -601,8 +600,8 @@ struct ControllerTask<'a> {
     ref_tx: &'a Tx<Reference>,
     event_tx: &'a Tx<ControlEvent>,
     server: &'a ControlServer,
-    on_meas: WaitSetAttachmentId<ipc::Service>,
-    on_ctl: WaitSetAttachmentId<ipc::Service>,
+    on_meas: Wake,
+    on_ctl: Wake,
     /// The reference in force is announced with the first measurement: only then is it certain
     /// that the recorder is subscribed (the plant starts after every process reported ready).
     announced: bool,
@@ -650,7 +649,7 @@ impl ControllerTask<'_> {
 }
 
 impl Task for ControllerTask<'_> {
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         if woke == self.on_ctl {
             let (host, tunes, cfg, check) = (
                 &mut self.host,
@@ -713,8 +712,8 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let ref_tx = p.publisher(graph::GNC_REFERENCE)?;
     let event_tx = p.publisher(graph::GNC_EVENT)?;
     let server = ControlServer::new(&p.node, graph::GNC_CONTROL, id)?;
-    let g_meas = p.attach(meas_rx.listener()?)?;
-    let g_ctl = p.attach(server.listener())?;
+    let (_g_meas, on_meas) = p.attach(meas_rx.listener()?)?;
+    let (_g_ctl, on_ctl) = p.attach(server.listener())?;
     let _wake_to_beat = p.wake_to_beat()?;
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, "controller ready");
@@ -728,8 +727,8 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         ref_tx: &ref_tx,
         event_tx: &event_tx,
         server: &server,
-        on_meas: WaitSetAttachmentId::from_guard(&g_meas),
-        on_ctl: WaitSetAttachmentId::from_guard(&g_ctl),
+        on_meas,
+        on_ctl,
         announced: false,
         reference_seq: 0,
     };

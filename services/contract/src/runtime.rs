@@ -117,12 +117,15 @@ impl Process {
         Ok(ports::open(&self.node, topic, self.drone_id)?.subscriber()?)
     }
 
-    /// Wakes the event loop when `source` (a listener, a timer, a socket) has an event.
+    /// Wakes the event loop when `source` (a listener, a timer, a socket) has an event. Keep the
+    /// guard for as long as the loop runs; the [`Wake`] is what [`Task::on_wake`] is told.
     pub fn attach<'a, S: SynchronousMultiplexing + core::fmt::Debug + ?Sized>(
         &'a self,
         source: &'a S,
-    ) -> Result<WaitSetGuard<'a, 'a, ipc::Service>> {
-        self.waitset.attach_notification(source).map_err(ws_err)
+    ) -> Result<(WaitSetGuard<'a, 'a, ipc::Service>, Wake)> {
+        let guard = self.waitset.attach_notification(source).map_err(ws_err)?;
+        let wake = WaitSetAttachmentId::from_guard(&guard);
+        Ok((guard, wake))
     }
 
     /// Wakes an idle process so that it still beats; a busy one beats from [`Heartbeat::tick`].
@@ -162,6 +165,9 @@ impl Process {
     }
 }
 
+/// Which attachment woke a process ([`Process::attach`], [`Task::on_wake`]).
+pub type Wake = WaitSetAttachmentId<ipc::Service>;
+
 /// What a task's heartbeat says now ([`Task::beat`]).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Beat {
@@ -181,9 +187,9 @@ pub struct Beat {
 /// loop: on every wake-up it calls [`Task::on_wake`] and then beats with [`Task::beat`]; when the
 /// loop ends — the task's work done, or the process told to stop — it calls [`Task::stop`] once.
 pub trait Task {
-    /// One wake-up; `woke` says what fired (compare it with the ids of the task's attachments,
-    /// `WaitSetAttachmentId::from_guard`). `Ok(false)`: its work is done.
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool>;
+    /// One wake-up; `woke` says what fired (compare it with the [`Wake`]s of the task's
+    /// attachments). `Ok(false)`: its work is done.
+    fn on_wake(&mut self, woke: Wake) -> Result<bool>;
     /// What its heartbeat carries now.
     fn beat(&self) -> Beat;
     /// A role-specific figure for the heartbeat ([`Status::detail`]), computed only when a beat

@@ -17,11 +17,10 @@ use althold_contract::graph::{self, Wire};
 use althold_contract::lockstep::{Barrier, Relay};
 use althold_contract::ports::Rx;
 use althold_contract::ports::Tx;
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
 use althold_contract::sample::{Command, LinkEvent, Measurement, Role, StepDone, direction, state};
 use althold_contract::spec::Spec;
 use anyhow::Result;
-use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 
 struct Link {
     task: LinkTask,
@@ -193,14 +192,14 @@ struct LinkProcess<'a> {
     server: &'a LinkServer,
     step_tx: &'a Tx<StepDone>,
     timer: &'a DeadlineTimer,
-    on_meas: WaitSetAttachmentId<ipc::Service>,
-    on_cmd: WaitSetAttachmentId<ipc::Service>,
-    on_ctl: WaitSetAttachmentId<ipc::Service>,
-    on_timer: WaitSetAttachmentId<ipc::Service>,
+    on_meas: Wake,
+    on_cmd: Wake,
+    on_ctl: Wake,
+    on_timer: Wake,
 }
 
 impl Task for LinkProcess<'_> {
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> Result<bool> {
+    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         if woke == self.on_ctl {
             let now = if self.lockstep {
                 self.tick.now()
@@ -336,11 +335,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     };
     let step_tx = p.publisher(graph::SIM_STEP)?;
     let server = LinkServer::new(&p.node, graph::LINK_CONTROL, id)?;
-    let g_meas = p.attach(drone_meas_rx.listener()?)?;
-    let g_cmd = p.attach(gnc_cmd_rx.listener()?)?;
-    let g_ctl = p.attach(server.listener())?;
+    let (_g_meas, on_meas) = p.attach(drone_meas_rx.listener()?)?;
+    let (_g_cmd, on_cmd) = p.attach(gnc_cmd_rx.listener()?)?;
+    let (_g_ctl, on_ctl) = p.attach(server.listener())?;
     let timer = DeadlineTimer::new()?;
-    let g_timer = p.attach(&timer)?;
+    let (_g_timer, on_timer) = p.attach(&timer)?;
     let _wake_to_beat = p.wake_to_beat()?;
 
     let lockstep = args.lockstep;
@@ -357,10 +356,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         server: &server,
         step_tx: &step_tx,
         timer: &timer,
-        on_meas: WaitSetAttachmentId::from_guard(&g_meas),
-        on_cmd: WaitSetAttachmentId::from_guard(&g_cmd),
-        on_ctl: WaitSetAttachmentId::from_guard(&g_ctl),
-        on_timer: WaitSetAttachmentId::from_guard(&g_timer),
+        on_meas,
+        on_cmd,
+        on_ctl,
+        on_timer,
     };
     p.drive(task)
 }

@@ -4,10 +4,9 @@
 
 use althold_contract::graph::{self, Role};
 use althold_contract::ports::Rx;
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, node_config};
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, node_config};
 use althold_contract::sample::{Measurement, Reference, state};
 use clap::Parser;
-use iceoryx2::prelude::{WaitSetAttachmentId, ipc};
 use std::path::PathBuf;
 
 /// The arguments the launcher gives every node (`althold node <role> …` without the role).
@@ -29,8 +28,8 @@ const BAND_M: f64 = 0.2;
 struct Observer<'a> {
     measurements: &'a Rx<Measurement>,
     references: &'a Rx<Reference>,
-    on_meas: WaitSetAttachmentId<ipc::Service>,
-    on_ref: WaitSetAttachmentId<ipc::Service>,
+    on_meas: Wake,
+    on_ref: Wake,
     y_r: f64,
     samples: u64,
     out_of_band: u64,
@@ -38,7 +37,7 @@ struct Observer<'a> {
 }
 
 impl Task for Observer<'_> {
-    fn on_wake(&mut self, woke: WaitSetAttachmentId<ipc::Service>) -> anyhow::Result<bool> {
+    fn on_wake(&mut self, woke: Wake) -> anyhow::Result<bool> {
         if woke == self.on_ref {
             self.references.drain(|_, r| self.y_r = r.y_r_m)?;
         }
@@ -91,15 +90,15 @@ fn run(a: Args) -> anyhow::Result<()> {
     let p = Process::new(&args, Role::Observer)?;
     let measurements = p.subscriber(graph::DRONE_MEASUREMENT)?;
     let references = p.subscriber(graph::GNC_REFERENCE)?;
-    let g_meas = p.attach(measurements.listener()?)?;
-    let g_ref = p.attach(references.listener()?)?;
+    let (_g_meas, on_meas) = p.attach(measurements.listener()?)?;
+    let (_g_ref, on_ref) = p.attach(references.listener()?)?;
     let _beat = p.wake_to_beat()?;
     p.heartbeat.publish(state::READY, 0, 0)?;
     p.drive(Observer {
         measurements: &measurements,
         references: &references,
-        on_meas: WaitSetAttachmentId::from_guard(&g_meas),
-        on_ref: WaitSetAttachmentId::from_guard(&g_ref),
+        on_meas,
+        on_ref,
         y_r: args.config.controller.reference_m,
         samples: 0,
         out_of_band: 0,
