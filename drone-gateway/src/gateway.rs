@@ -505,9 +505,9 @@ impl Task for GatewayTask<'_> {
                         .map(|()| "emergency sent: motors cut"),
                     _ => Ok(""),
                 };
-                match r {
+                match (r, op) {
                     // Answered once the navdata shows the drone took off or landed.
-                    Ok("pending") if let Some(op) = op => {
+                    (Ok("pending"), Some(op)) => {
                         gw.pending = Some(PendingRef {
                             request,
                             op,
@@ -516,18 +516,18 @@ impl Task for GatewayTask<'_> {
                             nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
                         });
                     }
-                    Ok("busy") => control::answer(
+                    (Ok("busy"), _) => control::answer(
                         request,
                         gw.state()
                             .with_message(false, "a takeoff or land is still under way"),
                     ),
-                    Ok("") => control::answer(
+                    (Ok(""), _) => control::answer(
                         request,
                         gw.state()
                             .with_message(false, &format!("unknown drone request op {raw_op}")),
                     ),
-                    Ok(msg) => control::answer(request, gw.state().with_message(true, msg)),
-                    Err(e) => {
+                    (Ok(msg), _) => control::answer(request, gw.state().with_message(true, msg)),
+                    (Err(e), _) => {
                         let response = gw.state().with_message(false, &format!("{e:#}"));
                         err = Some(e);
                         control::answer(request, response);

@@ -216,6 +216,8 @@ fn bench_link_reports_both_phases() {
 /// sample (drops are reported, not asserted: timing belongs to benchmarks).
 #[test]
 fn bench_recorder_accounts_for_every_sample() {
+    // Its load generator is the benchmark worker, a binary of its own next to althold.
+    althold_tests::build_node_bin(std::path::Path::new(BIN), "althold-bench-worker");
     let name = althold_tests::unique_name("brec");
     let (code, out, err) = run(&[
         "bench",

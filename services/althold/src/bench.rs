@@ -252,6 +252,8 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
     let out = dir.join("recording.mcap");
     althold_contract::node::cleanup_dead_nodes(name)?;
     let exe = std::env::current_exe()?;
+    // Found before anything starts: a missing worker must not leave a recorder running.
+    let worker = worker_exe()?;
     let mut rec = std::process::Command::new(&exe)
         .args(["node", "recorder", "--config"])
         .arg(&cfg_path)
@@ -259,7 +261,7 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
         .arg(&out)
         .stderr(std::process::Stdio::null())
         .spawn()?;
-    let load = std::process::Command::new(worker_exe()?)
+    let load = std::process::Command::new(worker)
         .args(["loadgen", "--config"])
         .arg(&cfg_path)
         .args([
@@ -269,9 +271,18 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
             &((rate_hz * duration.as_secs_f64()) as u64).to_string(),
         ])
         .stderr(std::process::Stdio::inherit())
-        .output()?;
+        .output();
+    let load = match load {
+        Ok(load) => load,
+        Err(e) => {
+            let _ = rec.kill();
+            let _ = rec.wait();
+            return Err(anyhow::Error::new(e).context("cannot start the load generator"));
+        }
+    };
     if !load.status.success() {
         let _ = rec.kill();
+        let _ = rec.wait();
         bail!("the load generator failed");
     }
     // The load generator prints the recorder's CPU ticks and the wall time of the loaded phase.
@@ -605,8 +616,8 @@ fn worker_exe() -> Result<std::path::PathBuf> {
     let exe = std::env::current_exe()?.with_file_name("althold-bench-worker");
     if !exe.exists() {
         anyhow::bail!(
-            "{} is missing: build it with `cargo build --release -p althold` (it builds every \
-             binary of the package)",
+            "{} is missing: `cargo build -p althold` builds it next to althold (with --release \
+             for a release althold)",
             exe.display()
         );
     }
