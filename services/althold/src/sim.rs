@@ -28,8 +28,10 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
     let mut link = LinkTask::new(cfg)?;
     let mut host = Host::new(cfg)?;
     let mut run = SimRun::default();
+    let mut answers = Vec::with_capacity(4);
     for k in 0..steps {
-        lockstep::step(k, ts, &mut plant, &mut link, &mut host, &mut |s| match s {
+        let (p, l, h) = (&mut plant, &mut link, &mut host);
+        lockstep::step(k, ts, p, l, h, &mut answers, &mut |s| match s {
             Stepped::Measurement(m) => run.measurements.push(m),
             Stepped::Command(c) => run.commands.push(c),
         });

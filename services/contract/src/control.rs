@@ -116,40 +116,57 @@ impl Default for ControlResponse {
 /// Largest spec text a [`LinkRequest`] or [`LinkResponse`] carries.
 pub const SPEC_LEN: usize = crate::spec::MAX_TEXT_LEN;
 
-/// Fixed-size UTF-8 text inside a sample.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("althold::SpecText")]
-pub struct SpecText {
-    /// Bytes of text.
-    pub len: u32,
-    /// UTF-8 text, zero-padded.
-    pub bytes: [u8; SPEC_LEN],
+/// Declares a fixed-size UTF-8 text type for samples: its length and zero-padded bytes, `cut`
+/// (at a character boundary) and `as_str`.
+macro_rules! fixed_text {
+    ($(#[$m:meta])* $t:ident, $type_name:literal, $len:expr) => {
+        $(#[$m])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+        #[type_name($type_name)]
+        pub struct $t {
+            /// Bytes of text.
+            pub len: u32,
+            /// UTF-8 text, zero-padded.
+            pub bytes: [u8; $len],
+        }
+
+        impl Default for $t {
+            fn default() -> Self {
+                Self {
+                    len: 0,
+                    bytes: [0; $len],
+                }
+            }
+        }
+
+        impl $t {
+            /// `text`, cut at a character boundary if it does not fit.
+            pub fn cut(text: &str) -> Self {
+                let mut t = Self::default();
+                t.len = write_cut(&mut t.bytes, text);
+                t
+            }
+
+            /// The text.
+            pub fn as_str(&self) -> &str {
+                read_text(&self.bytes, self.len)
+            }
+        }
+    };
 }
 
-impl Default for SpecText {
-    fn default() -> Self {
-        Self {
-            len: 0,
-            bytes: [0; SPEC_LEN],
-        }
-    }
-}
+fixed_text!(
+    /// Fixed-size UTF-8 text inside a sample (an impairment spec).
+    SpecText,
+    "althold::SpecText",
+    SPEC_LEN
+);
 
 impl SpecText {
     /// None if `text` does not fit.
     pub fn new(text: &str) -> Option<Self> {
-        if text.len() > SPEC_LEN {
-            return None;
-        }
-        let mut t = SpecText::default();
-        t.len = write_cut(&mut t.bytes, text);
-        Some(t)
-    }
-
-    /// The text.
-    pub fn as_str(&self) -> &str {
-        read_text(&self.bytes, self.len)
+        (text.len() <= SPEC_LEN).then(|| Self::cut(text))
     }
 }
 
@@ -367,37 +384,17 @@ pub struct SupervisorResponse {
 /// Longest run folder path a [`SupervisorResponse`] carries (longer ones are cut).
 pub const RUN_DIR_LEN: usize = 512;
 
-/// A path inside a sample, cut at a character boundary if too long.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("althold::RunDirText")]
-pub struct RunDirText {
-    /// Bytes of text.
-    pub len: u32,
-    /// UTF-8 path, zero-padded.
-    pub bytes: [u8; RUN_DIR_LEN],
-}
-
-impl Default for RunDirText {
-    fn default() -> Self {
-        Self {
-            len: 0,
-            bytes: [0; RUN_DIR_LEN],
-        }
-    }
-}
+fixed_text!(
+    /// A path inside a sample, cut at a character boundary if too long.
+    RunDirText,
+    "althold::RunDirText",
+    RUN_DIR_LEN
+);
 
 impl RunDirText {
     /// `text`, cut at a character boundary if it does not fit.
     pub fn new(text: &str) -> Self {
-        let mut t = Self::default();
-        t.len = write_cut(&mut t.bytes, text);
-        t
-    }
-
-    /// The text.
-    pub fn as_str(&self) -> &str {
-        read_text(&self.bytes, self.len)
+        Self::cut(text)
     }
 }
 

@@ -54,13 +54,15 @@ pub enum Stepped {
     Command(Command),
 }
 
-/// Tick `k` of the whole loop in one process, in the protocol's order.
+/// Tick `k` of the whole loop in one process, in the protocol's order. `answers` is scratch
+/// room for the tick's commands, kept by the caller so that a run allocates it once.
 pub fn step(
     k: u64,
     ts_ns: u64,
     drone: &mut impl DroneSide,
     link: &mut impl Relay,
     ground: &mut impl Ground,
+    answers: &mut Vec<Command>,
     out: &mut impl FnMut(Stepped),
 ) {
     let t = k * ts_ns;
@@ -68,9 +70,9 @@ pub fn step(
     let m = drone.tick(k, t, &mut |_| {});
     out(Stepped::Measurement(m));
     link.on_measurement(t, m);
-    let mut answers = Vec::new();
+    answers.clear();
     link.release_measurements(t, &mut |m| answers.push(ground.answer(&m)));
-    for c in answers {
+    for c in answers.drain(..) {
         if c.flags & command_flags::NOOP == 0 {
             out(Stepped::Command(c));
             link.on_command(t, c);

@@ -68,16 +68,19 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if a.lockstep && duration.is_some() {
         bail!("--duration is real time; in lockstep use --steps N");
     }
-    let mut with = Vec::new();
-    for name in &a.with {
-        match Role::parse(name) {
-            Some(r) if r.spec().optional => with.push(r),
-            _ => bail!(
-                "--with {name:?}: not an optional node ({})",
-                optional_names()
-            ),
-        }
-    }
+    // Names to roles here; whether each may be asked for is the launcher's check.
+    let with = a
+        .with
+        .iter()
+        .map(|name| {
+            Role::parse(name).with_context(|| {
+                format!(
+                    "--with {name:?}: not an optional node ({})",
+                    optional_names()
+                )
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
     let opts = UpOptions {
         config,
         lockstep: a.lockstep,
