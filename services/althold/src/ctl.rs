@@ -96,9 +96,29 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
 
 /// Sends one request to drone `id`'s controller and returns its answer.
 pub fn call(graph: &str, id: u32, request: ControlRequest) -> Result<(ControlResponse, GraphInfo)> {
-    let (node, info) = connect(graph, id, Needs::Nothing)?;
-    let client = ControlClient::new(&node, graph::GNC_CONTROL, id)?;
-    Ok((client.call(request, TIMEOUT)?, info))
+    ask(
+        graph,
+        id,
+        graph::GNC_CONTROL,
+        Needs::Nothing,
+        request,
+        TIMEOUT,
+    )
+}
+
+/// Sends `request` on control plane `plane` of drone `id` of a live graph and waits up to
+/// `timeout` for the answer.
+fn ask<Req: althold_contract::graph::Wire, Resp: althold_contract::graph::Wire>(
+    graph: &str,
+    id: u32,
+    plane: althold_contract::graph::ControlPlane<Req, Resp>,
+    needs: Needs,
+    request: Req,
+    timeout: Duration,
+) -> Result<(Resp, GraphInfo)> {
+    let (node, info) = connect(graph, id, needs)?;
+    let client = althold_contract::control::Client::new(&node, plane, id)?;
+    Ok((client.call(request, timeout)?, info))
 }
 
 #[derive(Debug, Serialize)]
@@ -318,9 +338,14 @@ pub fn link_call(
     id: u32,
     request: althold_contract::control::LinkRequest,
 ) -> Result<(althold_contract::control::LinkResponse, GraphInfo)> {
-    let (node, info) = connect(graph, id, Needs::Nothing)?;
-    let client = althold_contract::control::LinkClient::new(&node, graph::LINK_CONTROL, id)?;
-    Ok((client.call(request, TIMEOUT)?, info))
+    ask(
+        graph,
+        id,
+        graph::LINK_CONTROL,
+        Needs::Nothing,
+        request,
+        TIMEOUT,
+    )
 }
 
 #[derive(Debug, Serialize)]
@@ -406,11 +431,16 @@ pub fn drone_call(
     id: u32,
     request: althold_contract::control::DroneRequest,
 ) -> Result<(althold_contract::control::DroneResponse, GraphInfo)> {
-    let (node, info) = connect(graph, id, Needs::Gateway)?;
-    let client = althold_contract::control::DroneClient::new(&node, graph::DRONE_CONTROL, id)?;
     // A takeoff or land is answered once the drone shows it took effect.
     let timeout = althold_drone_gateway::gateway::REF_TIMEOUT + Duration::from_secs(2);
-    Ok((client.call(request, timeout)?, info))
+    ask(
+        graph,
+        id,
+        graph::DRONE_CONTROL,
+        Needs::Gateway,
+        request,
+        timeout,
+    )
 }
 
 #[derive(Debug, Serialize)]
