@@ -6,6 +6,8 @@
 //! - [`openloop`]: a scripted thrust step, for identification and delay measurements.
 //!
 //! - [`bank`]: all of them observing every sample, so any can take over bumplessly.
+//! - [`transfer`]: the decaying bias that makes a non-incremental controller (P, an external one)
+//!   take over without a thrust step.
 //!
 //! Every controller implements [`Controller`]; the controller process hosts a [`bank::Bank`].
 //!
@@ -17,6 +19,7 @@ pub mod gmvss;
 pub mod model;
 pub mod openloop;
 pub mod p;
+pub mod transfer;
 
 pub use model::{DesignError, Model};
 

@@ -4,19 +4,17 @@
 //! Bumpless transfer to P: P is not incremental, so taking over from another controller would jump
 //! from the last applied thrust to kp (y_r − y). On activation P adds a bias b that starts at exactly
 //! that gap, so its first command equals the last applied thrust, and decays as b·exp(−n/τ) over
-//! the n samples since the switch (τ = `bumpless_tau_s` / Ts). τ = 0 disables the bias (a hard switch).
+//! the n samples since the switch (τ = `bumpless_tau_s` / Ts). τ = 0 disables the bias (a hard
+//! switch). The bias is [`crate::transfer::Transfer`], shared with external controllers.
 
+use crate::transfer::Transfer;
 use crate::{ControlOutput, Controller, Kind, saturate};
 
 #[derive(Debug, Clone)]
 pub struct P {
     pub kp: f64,
     u_prev: f64,
-    /// Decay time constant of the transfer bias, in samples (0: no bias).
-    tau_samples: f64,
-    bias0: f64,
-    since: u64,
-    bias_pending: bool,
+    transfer: Transfer,
 }
 
 impl P {
@@ -24,49 +22,29 @@ impl P {
         P {
             kp,
             u_prev: saturate(u_prev),
-            tau_samples: 0.0,
-            bias0: 0.0,
-            since: 0,
-            bias_pending: false,
+            transfer: Transfer::new(0.0),
         }
     }
 
     /// With a transfer bias decaying over `tau_samples` samples after each activation.
     pub fn with_bumpless(mut self, tau_samples: f64) -> P {
-        self.tau_samples = if tau_samples.is_finite() {
-            tau_samples.max(0.0)
-        } else {
-            0.0
-        };
+        self.transfer = Transfer::new(tau_samples);
         self
     }
 
     /// P takes over at the next sample: its bias will start at the gap to the last applied thrust.
     pub fn activate(&mut self) {
-        self.bias_pending = self.tau_samples > 0.0;
-        self.bias0 = 0.0;
+        self.transfer.arm();
     }
 
     /// The current transfer bias (0 once decayed or when disabled).
     pub fn bias(&self) -> f64 {
-        if self.tau_samples > 0.0 {
-            self.bias0 * (-(self.since as f64) / self.tau_samples).exp()
-        } else {
-            0.0
-        }
+        self.transfer.bias()
     }
 
     /// u(k) = sat(kp (y_r − y) + b(k)).
     pub fn law(&mut self, y: f64, y_r: f64) -> f64 {
-        let raw = self.kp * (y_r - y);
-        if self.bias_pending {
-            self.bias_pending = false;
-            self.bias0 = self.u_prev - raw;
-            self.since = 0;
-        }
-        let u = saturate(raw + self.bias());
-        self.since = self.since.saturating_add(1);
-        u
+        self.transfer.apply(self.kp * (y_r - y), self.u_prev)
     }
 
     /// The thrust applied this sample, whoever computed it.

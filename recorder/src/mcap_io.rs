@@ -33,6 +33,8 @@ pub enum Kind {
     Supervision,
     StepDone,
     Status,
+    ProposalRequest,
+    Proposal,
 }
 
 impl Kind {
@@ -46,6 +48,8 @@ impl Kind {
             Kind::Supervision => "althold.SupervisionEvent",
             Kind::StepDone => "althold.StepDone",
             Kind::Status => "althold.Status",
+            Kind::ProposalRequest => "althold.ProposalRequest",
+            Kind::Proposal => "althold.Proposal",
         }
     }
 
@@ -61,6 +65,8 @@ impl Kind {
             Kind::Supervision => &SupervisionEvent::LAYOUT,
             Kind::StepDone => &althold_contract::sample::StepDone::LAYOUT,
             Kind::Status => &Status::LAYOUT,
+            Kind::ProposalRequest => &althold_contract::sample::ProposalRequest::LAYOUT,
+            Kind::Proposal => &althold_contract::sample::Proposal::LAYOUT,
         }
     }
 
@@ -70,7 +76,7 @@ impl Kind {
         Self::ALL.into_iter().find(|k| k.layout().type_name == name)
     }
 
-    const ALL: [Kind; 8] = [
+    const ALL: [Kind; 10] = [
         Kind::Measurement,
         Kind::Command,
         Kind::Reference,
@@ -79,6 +85,8 @@ impl Kind {
         Kind::Supervision,
         Kind::StepDone,
         Kind::Status,
+        Kind::ProposalRequest,
+        Kind::Proposal,
     ];
 
     /// (field, JSON type, description) of the payload, as the recorded JSON has them.
@@ -104,7 +112,9 @@ impl Kind {
         let mut props = serde_json::Map::new();
         for (name, ty, desc) in self.fields() {
             let (name, ty, desc) = (&name, &ty, &desc);
-            let ty = if matches!(*name, "y_true_m" | "y_m" | "applied_u") {
+            let ty = if matches!(*name, "y_true_m" | "y_m" | "applied_u")
+                || (self == Kind::Proposal && *name == "u")
+            {
                 serde_json::json!(["number", "null"])
             } else {
                 serde_json::json!(ty)
@@ -228,6 +238,10 @@ pub struct Recording {
     pub link_events: Vec<(u64, LinkEvent)>,
     pub supervision: Vec<(u64, SupervisionEvent)>,
     pub statuses: Vec<(u64, Status)>,
+    /// `gnc/<id>/ext/request` and `gnc/<id>/ext/proposal`: what the external controllers were
+    /// asked and what they proposed.
+    pub ext_requests: Vec<(u64, althold_contract::sample::ProposalRequest)>,
+    pub proposals: Vec<(u64, althold_contract::sample::Proposal)>,
     /// The file ended without its summary (recorder killed): data up to the last complete chunk.
     pub truncated: bool,
     /// Each segment: (file, first and last log time); more than one when the recorder restarted.
@@ -483,6 +497,8 @@ fn scan_one(
             (Some("link"), "event") => rec.link_events.push(decode(data)?),
             (Some("graph"), "supervision") => rec.supervision.push(decode(data)?),
             (Some("graph"), "status") => rec.statuses.push(decode(data)?),
+            (Some("gnc"), "request") => rec.ext_requests.push(decode(data)?),
+            (Some("gnc"), "proposal") => rec.proposals.push(decode(data)?),
             _ => {}
         }
         Ok(())

@@ -43,6 +43,8 @@ enum Sub {
     Supervision(Rx<SupervisionEvent>),
     StepDone(Rx<StepDone>),
     Status(Rx<Status>),
+    ProposalRequest(Rx<althold_contract::sample::ProposalRequest>),
+    Proposal(Rx<althold_contract::sample::Proposal>),
 }
 
 impl Sub {
@@ -78,6 +80,8 @@ impl Sub {
             Kind::Supervision => Sub::Supervision(rx(node, name, spec, polled)?),
             Kind::StepDone => Sub::StepDone(rx(node, name, spec, polled)?),
             Kind::Status => Sub::Status(rx(status_node, name, spec, polled)?),
+            Kind::ProposalRequest => Sub::ProposalRequest(rx(node, name, spec, polled)?),
+            Kind::Proposal => Sub::Proposal(rx(node, name, spec, polled)?),
         })
     }
 
@@ -93,6 +97,8 @@ impl Sub {
             Sub::Supervision(r) => r.listener(),
             Sub::StepDone(r) => r.listener(),
             Sub::Status(r) => r.listener(),
+            Sub::ProposalRequest(r) => r.listener(),
+            Sub::Proposal(r) => r.listener(),
         }
     }
 }
@@ -260,6 +266,8 @@ impl Recorder {
             Sub::LinkEvent(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
             Sub::Supervision(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
             Sub::StepDone(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
+            Sub::ProposalRequest(rx) => rx.drain(|st, r| self.push(ch, &st, r.time_ns, &r)),
+            Sub::Proposal(rx) => rx.drain(|st, p| self.push(ch, &st, st.sent_ns, &p)),
             Sub::Status(rx) => rx.drain(|st, status| {
                 if status.role == Role::Plant as u32
                     && status.state == state::FINISHED

@@ -7,6 +7,7 @@
 //! middle of a sample; a retune designed on the loop's thread in real time.
 
 use althold_contract::clock::monotonic_ns;
+use althold_contract::config::SwitchTarget;
 use althold_contract::config::{Action, GraphConfig};
 use althold_contract::control::{
     self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
@@ -15,12 +16,14 @@ use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
 use althold_contract::sample::{
-    Command, ControlEvent, Measurement, Reference, Role, event_kind, state,
+    Command, ControlEvent, EXTERNAL_CONTROLLER_BASE, Measurement, Proposal, ProposalRequest,
+    Reference, Role, command_flags, event_kind, state,
 };
 use althold_controller::bank::Bank;
 use althold_controller::gmvss::{self, Design, Tuning};
 use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
+use althold_controller::transfer::Transfer;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use anyhow::{Result, anyhow};
 use std::collections::BTreeMap;
@@ -78,8 +81,48 @@ impl althold_contract::lockstep::Ground for Host {
 
 enum Change {
     Switch(Kind),
+    SwitchExternal(usize),
     Retune(Box<Design>),
     Reference(f64),
+}
+
+/// Which controller decides u(k).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Active {
+    /// One of the bank's own.
+    Builtin(Kind),
+    /// External controller n (`[[node]]` order among the controllers).
+    External(usize),
+}
+
+/// An external controller as the host sees it: its proposal for the sample being answered, its
+/// transfer bias and what it missed.
+#[derive(Debug, Clone)]
+pub struct External {
+    /// Its `[[node]]` name.
+    pub name: String,
+    transfer: Transfer,
+    /// Its proposal for the pending sample.
+    proposal: Option<f64>,
+    /// The pid its proposals came from (0: none yet).
+    pub pid: u32,
+    consecutive_misses: u32,
+    /// Proposals taken in (for any sample).
+    pub proposals: u64,
+    /// Samples it was active for but did not answer in time (the fallback answered).
+    pub misses: u64,
+    /// Proposals refused (not finite) or clamped (outside [-1, 1]).
+    pub refused: u64,
+}
+
+/// What [`Host::begin`] made of a measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Begun {
+    /// Answered at once (no external controller, or nothing to ask them).
+    Answered(Command),
+    /// The external controllers are asked: collect their proposals with [`Host::offer`], then
+    /// [`Host::finish`] (when [`Host::waiting`] says no more is needed, or at the deadline).
+    Asking(ProposalRequest),
 }
 
 /// Hosts the bank and answers every measurement with exactly one command. Changes (requested
@@ -110,6 +153,20 @@ pub struct Host {
     resync: u32,
     resync_len: u32,
     resync_started: bool,
+    /// Switches that took effect.
+    pub switches: u64,
+    /// The external controllers (`[[node]]` of kind controller, in order).
+    pub externals: Vec<External>,
+    /// The active external controller, if one is.
+    active_external: Option<usize>,
+    /// The built-in controller that answers a missed sample and takes over after `max_misses`.
+    fallback: Kind,
+    max_misses: u32,
+    /// The measurement whose proposals are being collected.
+    asking: Option<Measurement>,
+    /// Automatic fallbacks from an external controller, and why the last one happened.
+    pub fallbacks: u64,
+    pub fallback_reason: Option<String>,
 }
 
 /// Samples a restarted controller watches before it acts: enough for its filter to settle on the
@@ -135,6 +192,23 @@ impl Host {
                 .or_default()
                 .push(Action::parse(&a.action)?);
         }
+        let ext = &cfg.controller.external;
+        let fallback = Kind::parse(&ext.fallback)
+            .ok_or_else(|| anyhow!("controller.external.fallback {:?}", ext.fallback))?;
+        let tau_samples = ext.bumpless_tau_s / cfg.model.ts_s;
+        let externals = cfg
+            .external_controllers()
+            .map(|n| External {
+                name: n.name.clone(),
+                transfer: Transfer::new(tau_samples),
+                proposal: None,
+                pid: 0,
+                consecutive_misses: 0,
+                proposals: 0,
+                misses: 0,
+                refused: 0,
+            })
+            .collect();
         Ok(Host {
             bank: build(cfg, cfg.plant.y0_m)?,
             model: model(cfg)?,
@@ -160,7 +234,94 @@ impl Host {
             resync: 0,
             resync_len: resync_samples(cfg),
             resync_started: false,
+            switches: 0,
+            externals,
+            active_external: None,
+            fallback,
+            max_misses: ext.max_misses,
+            asking: None,
+            fallbacks: 0,
+            fallback_reason: None,
         })
+    }
+
+    /// The active controller.
+    pub fn active_controller(&self) -> Active {
+        match self.active_external {
+            Some(i) => Active::External(i),
+            None => Active::Builtin(self.bank.active()),
+        }
+    }
+
+    /// The active controller's wire id.
+    pub fn active_id(&self) -> u32 {
+        match self.active_external {
+            Some(i) => EXTERNAL_CONTROLLER_BASE + i as u32,
+            None => self.bank.active() as u32,
+        }
+    }
+
+    /// The index of external controller `name`, or why not (with the names known).
+    pub fn external_index(&self, name: &str) -> Result<usize, String> {
+        self.externals
+            .iter()
+            .position(|e| e.name == name)
+            .ok_or_else(|| {
+                let mut known = vec!["gmvss".to_string(), "p".to_string()];
+                known.extend(self.externals.iter().map(|e| format!("ext:{}", e.name)));
+                format!(
+                    "unknown controller \"ext:{name}\": known are {}",
+                    known.join(", ")
+                )
+            })
+    }
+
+    /// Queues a switch to external controller `index` for the next sample.
+    pub fn request_switch_external(&mut self, index: usize) -> Result<(), String> {
+        if index >= self.externals.len() {
+            return Err(format!("no external controller number {index}"));
+        }
+        if self.bank.active() == Kind::OpenLoop {
+            return Err(
+                "this graph runs the openloop script; it has no controller to switch".into(),
+            );
+        }
+        self.pending.push(Change::SwitchExternal(index));
+        Ok(())
+    }
+
+    /// The node with pid `pid` died: if it is the active external controller, the fallback
+    /// takes over from the next sample (its proposals will not come).
+    pub fn node_died(&mut self, pid: u32) {
+        let Some(i) = self.active_external else {
+            return;
+        };
+        if pid != 0 && self.externals[i].pid == pid {
+            let why = format!("ext:{} died", self.externals[i].name);
+            self.fall_back(self.next_k(), why);
+        }
+    }
+
+    fn fall_back(&mut self, k: u64, why: String) {
+        let previous = self.active_id();
+        self.active_external = None;
+        self.bank.resume_control();
+        self.fallbacks += 1;
+        tracing::warn!(k, "{why}: {} takes over", self.bank.active().name());
+        self.fallback_reason = Some(format!(
+            "{why}; {} took over at k = {k}",
+            self.bank.active().name()
+        ));
+        self.events.push(ControlEvent {
+            k,
+            kind: event_kind::FALLBACK,
+            controller: self.bank.active() as u32,
+            previous,
+            drone_id: self.drone_id,
+            ny: self.tuning.ny as u64,
+            lambda: self.tuning.lambda,
+            y_r_m: self.y_r,
+        });
     }
 
     /// This controller replaces one that died: before acting it resynchronises from the plant's
@@ -176,9 +337,9 @@ impl Host {
             u: self.last.u,
             du: 0.0,
             y_r_m: self.y_r,
-            controller: self.bank.active() as u32,
+            controller: self.active_id(),
             drone_id: self.drone_id,
-            flags: althold_contract::sample::command_flags::NOOP,
+            flags: command_flags::NOOP,
             _reserved: 0,
         }
     }
@@ -253,16 +414,42 @@ impl Host {
     }
 
     fn apply(&mut self, k: u64, change: Change) {
-        let previous = self.bank.active() as u32;
+        let previous = self.active_id();
         let kind = match change {
             Change::Switch(to) => {
-                if to == self.bank.active() {
+                if self.active_external.is_none() && to == self.bank.active() {
                     return;
                 }
                 if let Err(e) = self.bank.switch(to) {
                     tracing::warn!("switch to {} refused: {e}", to.name());
                     return;
                 }
+                // Leaving an external controller for the bank's active one: P needs its bias
+                // (GMVSS is incremental and continues from the last applied thrust anyway).
+                self.active_external = None;
+                self.bank.resume_control();
+                self.switches += 1;
+                event_kind::SWITCH
+            }
+            Change::SwitchExternal(i) => {
+                if self.active_external == Some(i) {
+                    return;
+                }
+                // The fallback answers the samples it misses: it must be the bank's active one
+                // (armed, if P, so that it too starts at the gap).
+                if self.bank.active() != self.fallback {
+                    if let Err(e) = self.bank.switch(self.fallback) {
+                        tracing::warn!("switch to ext:{} refused: {e}", self.externals[i].name);
+                        return;
+                    }
+                } else {
+                    self.bank.resume_control();
+                }
+                let e = &mut self.externals[i];
+                e.transfer.arm();
+                e.consecutive_misses = 0;
+                self.active_external = Some(i);
+                self.switches += 1;
                 event_kind::SWITCH
             }
             Change::Retune(design) => {
@@ -282,7 +469,7 @@ impl Host {
         self.events.push(ControlEvent {
             k,
             kind,
-            controller: self.bank.active() as u32,
+            controller: self.active_id(),
             previous,
             drone_id: self.drone_id,
             ny: self.tuning.ny as u64,
@@ -297,7 +484,14 @@ impl Host {
         };
         for action in actions {
             let change = match action {
-                Action::Switch(kind) => Change::Switch(kind),
+                Action::Switch(SwitchTarget::Builtin(kind)) => Change::Switch(kind),
+                Action::Switch(SwitchTarget::External(name)) => match self.external_index(&name) {
+                    Ok(i) => Change::SwitchExternal(i),
+                    Err(e) => {
+                        tracing::warn!("scheduled switch at k = {k} refused: {e}");
+                        continue;
+                    }
+                },
                 Action::Reference(y_r) => {
                     let (min, max) = self.reference_range;
                     if !(min..=max).contains(&y_r) {
@@ -333,14 +527,29 @@ impl Host {
     /// filter assumed (a lost command). Naive: every measurement is taken as the next sample and
     /// the commanded increments as applied.
     pub fn answer(&mut self, m: &Measurement) -> Command {
+        match self.begin(m) {
+            Begun::Answered(cmd) => cmd,
+            Begun::Asking(_) => self.finish(),
+        }
+    }
+
+    /// [`Self::answer`] in two halves, for a graph with external controllers: the bookkeeping
+    /// and the changes due at y(k), then either the answer or the request to put to the
+    /// external controllers (every one is asked, active or not, so that each stays warm).
+    pub fn begin(&mut self, m: &Measurement) -> Begun {
         let k = m.seq;
+        if self.asking.is_some() {
+            // The previous sample was never finished: answer it now, in order (the caller
+            // missed its deadline; this cannot happen in a well-formed loop).
+            let _ = self.finish();
+        }
         if self.last_seq.is_some_and(|last| k <= last) {
             self.stale += 1;
-            return self.noop(m);
+            return Begun::Answered(self.noop(m));
         }
         if self.resync > 0 {
             if m.applied_cmd_seq == althold_contract::sample::NO_COMMAND || !m.y_m.is_finite() {
-                return self.noop(m);
+                return Begun::Answered(self.noop(m));
             }
             if self.resync_started {
                 self.bank.observe(m.y_m, m.applied_u);
@@ -363,7 +572,7 @@ impl Host {
                     "resynchronised after a restart: taking over"
                 );
             }
-            return self.noop(m);
+            return Begun::Answered(self.noop(m));
         }
         if self.loss_aware {
             self.catch_up(m);
@@ -372,30 +581,170 @@ impl Host {
         for change in std::mem::take(&mut self.pending) {
             self.apply(k, change);
         }
-        let out = if m.y_m.is_finite() {
-            self.processed += 1;
-            self.last_y = m.y_m;
-            self.bank.step(k, m.y_m, self.y_r)
-        } else {
+        if !m.y_m.is_finite() {
             self.rejected += 1;
-            ControlOutput {
+            self.last = ControlOutput {
                 u: self.last.u,
                 du: 0.0,
+            };
+            self.last_seq = Some(k);
+            return Begun::Answered(self.command(m, self.last, 0));
+        }
+        self.asking = Some(*m);
+        if self.externals.is_empty() {
+            return Begun::Answered(self.finish());
+        }
+        for e in &mut self.externals {
+            e.proposal = None;
+        }
+        Begun::Asking(ProposalRequest {
+            seq: k,
+            time_ns: m.time_ns,
+            y_m: m.y_m,
+            y_true_m: m.y_true_m,
+            applied_u: m.applied_u,
+            applied_cmd_seq: m.applied_cmd_seq,
+            y_r_m: self.y_r,
+            u_prev: self.last.u,
+            active: self.active_id(),
+            drone_id: self.drone_id,
+        })
+    }
+
+    /// Takes in an external controller's proposal; true if it is for the sample being
+    /// answered (the first one of each node counts).
+    pub fn offer(&mut self, p: &Proposal) -> bool {
+        let Some(m) = self.asking else {
+            return false;
+        };
+        let Some(e) = self
+            .externals
+            .iter_mut()
+            .find(|e| e.name == p.node.as_str())
+        else {
+            return false;
+        };
+        e.pid = p.pid;
+        if p.seq != m.seq || e.proposal.is_some() {
+            return false;
+        }
+        e.proposals += 1;
+        e.proposal = Some(p.u);
+        true
+    }
+
+    /// Whether the sample being answered still waits for a proposal: in lockstep for every
+    /// external controller's (each is in the loop, so the run is deterministic), in real time
+    /// for the active one's (until the deadline).
+    pub fn waiting(&self, lockstep: bool) -> bool {
+        if self.asking.is_none() {
+            return false;
+        }
+        if lockstep {
+            self.externals.iter().any(|e| e.proposal.is_none())
+        } else {
+            self.active_external
+                .is_some_and(|i| self.externals[i].proposal.is_none())
+        }
+    }
+
+    /// Answers the sample being asked about: the active external controller's proposal through
+    /// saturation and its transfer bias, or — if it did not come or is not finite — the
+    /// fallback's command (a miss; after `max_misses` in a row the fallback takes over).
+    pub fn finish(&mut self) -> Command {
+        let Some(m) = self.asking.take() else {
+            // Nothing is being asked: the last command again, held.
+            return Command {
+                flags: command_flags::NOOP,
+                ..self.command(&Measurement::default(), self.last, 0)
+            };
+        };
+        let k = m.seq;
+        self.processed += 1;
+        self.last_y = m.y_m;
+        let mut flags = 0;
+        let out = match self.active_external {
+            Some(i) => {
+                let u_prev = self.bank.last_u();
+                let e = &mut self.externals[i];
+                match e.proposal {
+                    Some(u) if u.is_finite() => {
+                        if !(-1.0..=1.0).contains(&u) {
+                            e.refused += 1;
+                            flags |= command_flags::CLAMPED;
+                        }
+                        e.consecutive_misses = 0;
+                        let u = e.transfer.apply(althold_controller::saturate(u), u_prev);
+                        self.bank.observe(m.y_m, u);
+                        ControlOutput { u, du: u - u_prev }
+                    }
+                    other => {
+                        if other.is_some() {
+                            e.refused += 1;
+                        }
+                        e.misses += 1;
+                        e.consecutive_misses += 1;
+                        flags |= command_flags::FALLBACK;
+                        let out = self.bank.step(k, m.y_m, self.y_r);
+                        let e = &self.externals[i];
+                        if e.consecutive_misses >= self.max_misses {
+                            let why = format!(
+                                "ext:{} missed {} samples in a row",
+                                e.name, e.consecutive_misses
+                            );
+                            // The command below is still the active one's (a fallback answer);
+                            // the switch applies from the next sample.
+                            let id = self.active_id();
+                            self.fall_back(k + 1, why);
+                            self.last = out;
+                            self.last_seq = Some(k);
+                            return Command {
+                                controller: id,
+                                ..self.command(&m, out, flags)
+                            };
+                        }
+                        out
+                    }
+                }
             }
+            None => self.bank.step(k, m.y_m, self.y_r),
         };
         self.last = out;
         self.last_seq = Some(k);
+        self.command(&m, out, flags)
+    }
+
+    fn command(&self, m: &Measurement, out: ControlOutput, flags: u32) -> Command {
         Command {
-            seq: k,
+            seq: m.seq,
             meas_time_ns: m.time_ns,
             u: out.u,
             du: out.du,
             y_r_m: self.y_r,
-            controller: self.bank.active() as u32,
+            controller: self.active_id(),
             drone_id: self.drone_id,
-            flags: 0,
+            flags,
             _reserved: 0,
         }
+    }
+
+    /// Whether a sample waits to be finished ([`Self::finish`]).
+    pub fn asking(&self) -> bool {
+        self.asking.is_some()
+    }
+
+    /// The pid the active external controller's proposals came from, if any came.
+    pub fn active_external_pid(&self) -> Option<u32> {
+        self.active_external
+            .map(|i| self.externals[i].pid)
+            .filter(|&pid| pid != 0)
+    }
+
+    /// Samples the active external controllers missed, proposals refused or clamped, over all.
+    pub fn external_figures(&self) -> (u64, u64) {
+        self.externals
+            .iter()
+            .fold((0, 0), |(m, r), e| (m + e.misses, r + e.refused))
     }
 
     /// Loss-aware bookkeeping before answering y(k): prediction steps for the samples whose
@@ -445,9 +794,13 @@ impl Host {
 
     /// The state for a control-plane answer.
     pub fn response(&self) -> ControlResponse {
+        let (ext_misses, ext_refused) = self.external_figures();
         ControlResponse {
-            active: self.bank.active() as u32,
-            switches: self.bank.switches,
+            active: self.active_id(),
+            switches: self.switches,
+            ext_misses,
+            ext_refused,
+            ext_fallbacks: self.fallbacks,
             retunes: self.bank.retunes,
             effective_k: self.next_k(),
             ny: self.tuning.ny as u64,
@@ -489,6 +842,14 @@ fn serve(
         Err(msg) => host.response().with_message(false, &msg),
     };
     let response = match ControlOp::from_u32(req.op) {
+        Some(ControlOp::Switch) if req.controller == 0 => {
+            let name = req.node.as_str().to_string();
+            let r = host
+                .external_index(&name)
+                .and_then(|i| host.request_switch_external(i))
+                .map(|()| format!("switching to ext:{name} from sample k = {}", host.next_k()));
+            reply(host, r)
+        }
         Some(ControlOp::Switch) => match Kind::from_u32(req.controller) {
             Some(kind) => {
                 let r = host.request_switch(kind).map(|()| {
@@ -552,7 +913,10 @@ fn serve(
                 return;
             }
         }
-        Some(ControlOp::Status) => reply(host, Ok("status".into())),
+        Some(ControlOp::Status) => {
+            let why = host.fallback_reason.clone();
+            reply(host, Ok(why.unwrap_or_else(|| "status".into())))
+        }
         None => reply(host, Err(format!("unknown request op {}", req.op))),
     };
     control::answer(request, response);
@@ -589,6 +953,17 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
     }
 }
 
+/// The ports of the external controllers (only in a graph that has some).
+struct ExternalPorts<'a> {
+    request_tx: &'a Tx<ProposalRequest>,
+    proposal_rx: &'a Rx<Proposal>,
+    on_proposal: Wake,
+    /// Real time: fires at the deadline of the sample being asked about.
+    deadline: &'a althold_contract::clock::DeadlineTimer,
+    on_deadline: Wake,
+    deadline_ns: u64,
+}
+
 /// The controller process's task: the host, its pending retunes and the ports it borrows.
 struct ControllerTask<'a> {
     args: &'a NodeArgs,
@@ -602,6 +977,11 @@ struct ControllerTask<'a> {
     server: &'a ControlServer,
     on_meas: Wake,
     on_ctl: Wake,
+    ext: Option<ExternalPorts<'a>>,
+    /// Measurements that arrived while an earlier one waits for proposals, in order.
+    queue: std::collections::VecDeque<(althold_contract::sample::Stamp, Measurement)>,
+    /// The graph time the sample being asked about arrived at (its answer leaves then too).
+    asked_at: u64,
     /// The reference in force is announced with the first measurement: only then is it certain
     /// that the recorder is subscribed (the plant starts after every process reported ready).
     announced: bool,
@@ -609,27 +989,67 @@ struct ControllerTask<'a> {
 }
 
 impl ControllerTask<'_> {
-    /// Answers `m` (published at `stamp`): the command, the events of changes that took effect
-    /// with it, and the reference when it moved.
-    fn answer(&mut self, stamp: althold_contract::sample::Stamp, m: &Measurement) -> Result<()> {
-        let id = self.args.config.graph.drone_id;
-        // Lockstep: the command leaves at the graph time the measurement arrived.
-        let now = if self.args.lockstep {
+    /// The graph time now: in lockstep, the time the measurement arrived (its stamp).
+    fn now(&self, stamp: althold_contract::sample::Stamp) -> u64 {
+        if self.args.lockstep {
             stamp.sent_ns
         } else {
             monotonic_ns()
-        };
+        }
+    }
+
+    /// Handles the queued measurements in order until one waits for external proposals.
+    fn pump(&mut self) -> Result<()> {
+        while !self.host.waiting(self.args.lockstep) {
+            let Some((stamp, m)) = self.queue.pop_front() else {
+                break;
+            };
+            let now = self.now(stamp);
+            self.announce(now)?;
+            match self.host.begin(&m) {
+                Begun::Answered(cmd) => self.send(now, &cmd)?,
+                Begun::Asking(request) => {
+                    let Some(ext) = &self.ext else {
+                        // No ports without externals: the host never asks then.
+                        let cmd = self.host.finish();
+                        self.send(now, &cmd)?;
+                        continue;
+                    };
+                    ext.request_tx.send(&request, now)?;
+                    self.asked_at = now;
+                    if self.host.waiting(self.args.lockstep) {
+                        if !self.args.lockstep {
+                            ext.deadline.arm_at(monotonic_ns() + ext.deadline_ns)?;
+                        }
+                    } else {
+                        let cmd = self.host.finish();
+                        self.send(now, &cmd)?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The reference in force, once, with the first measurement.
+    fn announce(&mut self, now: u64) -> Result<()> {
         if !self.announced {
             self.announced = true;
             let first = Reference {
                 seq: 0,
                 y_r_m: self.host.reference(),
-                drone_id: id,
+                drone_id: self.args.config.graph.drone_id,
                 _reserved: 0,
             };
             self.ref_tx.send(&first, now)?;
         }
-        let cmd = self.host.answer(m);
+        Ok(())
+    }
+
+    /// Sends `cmd` with the events of changes that took effect with it, and the reference when
+    /// it moved.
+    fn send(&mut self, now: u64, cmd: &Command) -> Result<()> {
+        let id = self.args.config.graph.drone_id;
         for event in self.host.take_events() {
             self.event_tx.send(&event, now)?;
             if event.kind == event_kind::REFERENCE {
@@ -643,8 +1063,56 @@ impl ControllerTask<'_> {
                 self.ref_tx.send(&moved, now)?;
             }
         }
-        self.cmd_tx.send(&cmd, now)?;
+        self.cmd_tx.send(cmd, now)?;
         Ok(())
+    }
+
+    /// The sample being asked about has all it needs, or its deadline passed: answer it.
+    fn finish_asked(&mut self) -> Result<()> {
+        if let Some(ext) = &self.ext
+            && !self.args.lockstep
+        {
+            ext.deadline.disarm()?;
+        }
+        let cmd = self.host.finish();
+        self.send(self.asked_at, &cmd)
+    }
+
+    fn on_proposals(&mut self) -> Result<()> {
+        let Some(ext) = &self.ext else {
+            return Ok(());
+        };
+        let host = &mut self.host;
+        ext.proposal_rx.drain(|_, p| {
+            host.offer(&p);
+        })?;
+        if self.host.asking() && !self.host.waiting(self.args.lockstep) {
+            self.finish_asked()?;
+        }
+        Ok(())
+    }
+
+    fn on_deadline(&mut self) -> Result<()> {
+        let Some(ext) = &self.ext else {
+            return Ok(());
+        };
+        if !ext.deadline.clear() || !self.host.asking() || self.args.lockstep {
+            return Ok(());
+        }
+        // Proposals that came with the deadline still count.
+        let host = &mut self.host;
+        ext.proposal_rx.drain(|_, p| {
+            host.offer(&p);
+        })?;
+        if self.host.waiting(false) {
+            // A dead node's proposals will not come: the fallback takes over at once.
+            if let Some(pid) = self.host.active_external_pid()
+                && !std::path::Path::new(&format!("/proc/{pid}")).exists()
+            {
+                self.host.node_died(pid);
+            }
+        }
+        self.finish_asked()
     }
 }
 
@@ -661,18 +1129,18 @@ impl Task for ControllerTask<'_> {
                 .drain(|request| serve(host, request, tunes, cfg, check))?;
         }
         finish_tunes(&mut self.host, &mut self.tunes);
-        if woke == self.on_meas {
-            let mut failed = None;
-            let rx = self.meas_rx;
-            rx.drain(|stamp, m| {
-                if failed.is_none() {
-                    failed = self.answer(stamp, &m).err();
-                }
-            })?;
-            if let Some(e) = failed {
-                return Err(e);
+        if let Some(ext) = &self.ext {
+            if woke == ext.on_proposal {
+                self.on_proposals()?;
+            } else if woke == ext.on_deadline {
+                self.on_deadline()?;
             }
         }
+        if woke == self.on_meas {
+            let queue = &mut self.queue;
+            self.meas_rx.drain(|stamp, m| queue.push_back((stamp, m)))?;
+        }
+        self.pump()?;
         Ok(true)
     }
 
@@ -686,10 +1154,13 @@ impl Task for ControllerTask<'_> {
     }
 
     fn stop(self, _done: bool) -> Result<Beat> {
+        let (misses, refused) = self.host.external_figures();
         tracing::info!(
             processed = self.host.processed,
             rejected = self.host.rejected,
-            switches = self.host.bank.switches,
+            switches = self.host.switches,
+            external_misses = misses,
+            external_refused = refused,
             "controller stopped"
         );
         Ok(Beat {
@@ -715,8 +1186,35 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let (_g_meas, on_meas) = p.attach(meas_rx.listener()?)?;
     let (_g_ctl, on_ctl) = p.attach(server.listener())?;
     let _wake_to_beat = p.wake_to_beat()?;
+    // The external controllers' services exist only in a graph that has some.
+    let has_externals = !host.externals.is_empty();
+    let request_tx = has_externals
+        .then(|| p.publisher(graph::GNC_EXT_REQUEST))
+        .transpose()?;
+    let proposal_rx = has_externals
+        .then(|| p.subscriber(graph::GNC_EXT_PROPOSAL))
+        .transpose()?;
+    let deadline = althold_contract::clock::DeadlineTimer::new()?;
+    let mut guards = Vec::new();
+    let ext = match (&request_tx, &proposal_rx) {
+        (Some(request_tx), Some(proposal_rx)) => {
+            let (g_prop, on_proposal) = p.attach(proposal_rx.listener()?)?;
+            let (g_deadline, on_deadline) = p.attach(&deadline)?;
+            guards.push(g_prop);
+            guards.push(g_deadline);
+            Some(ExternalPorts {
+                request_tx,
+                proposal_rx,
+                on_proposal,
+                deadline: &deadline,
+                on_deadline,
+                deadline_ns: (cfg.controller.external.deadline_ms * 1e6) as u64,
+            })
+        }
+        _ => None,
+    };
     p.heartbeat.publish(state::READY, 0, 0)?;
-    tracing::info!(controller = %cfg.controller.kind, "controller ready");
+    tracing::info!(controller = %cfg.controller.kind, externals = host.externals.len(), "controller ready");
     let task = ControllerTask {
         args,
         check,
@@ -729,8 +1227,122 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         server: &server,
         on_meas,
         on_ctl,
+        ext,
+        queue: std::collections::VecDeque::with_capacity(64),
+        asked_at: 0,
         announced: false,
         reference_seq: 0,
     };
     p.drive(task)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use althold_contract::control::NodeName;
+
+    fn host() -> Host {
+        let cfg = GraphConfig::from_toml(
+            "[controller.external]\nmax_misses = 2\n[[node]]\nname = \"pd\"\n",
+        )
+        .unwrap();
+        Host::new(&cfg).unwrap()
+    }
+
+    fn meas(k: u64, y: f64, u: f64) -> Measurement {
+        Measurement {
+            seq: k,
+            y_m: y,
+            applied_u: u,
+            applied_cmd_seq: k.saturating_sub(1),
+            ..Default::default()
+        }
+    }
+
+    fn proposal(k: u64, u: f64) -> Proposal {
+        Proposal {
+            seq: k,
+            u,
+            pid: 42,
+            drone_id: 0,
+            node: NodeName::cut("pd"),
+        }
+    }
+
+    /// One sample with the external controller's proposal `u` (None: it misses).
+    fn step(h: &mut Host, k: u64, u: Option<f64>) -> Command {
+        let m = meas(k, 0.9, h.last.u);
+        match h.begin(&m) {
+            Begun::Answered(c) => c,
+            Begun::Asking(r) => {
+                assert_eq!((r.seq, r.y_r_m), (k, 1.0));
+                if let Some(u) = u {
+                    assert!(h.offer(&proposal(k, u)));
+                }
+                assert!(!h.waiting(false) || u.is_none());
+                h.finish()
+            }
+        }
+    }
+
+    #[test]
+    fn an_external_controller_switches_in_without_a_step_and_falls_back_on_misses() {
+        let mut h = host();
+        for k in 0..50 {
+            step(&mut h, k, Some(0.9));
+        }
+        let before = h.last.u;
+        h.request_switch_external(h.external_index("pd").unwrap())
+            .unwrap();
+        let first = step(&mut h, 50, Some(0.9));
+        assert_eq!(first.controller, EXTERNAL_CONTROLLER_BASE);
+        assert!(
+            (first.u - before).abs() < 1e-12,
+            "switch-in continues from the last thrust"
+        );
+        let second = step(&mut h, 51, Some(0.9));
+        assert!(second.u != before && second.u < 0.9, "the bias decays");
+        // Out of range: clamped, flagged, counted; never applied raw.
+        let c = step(&mut h, 52, Some(7.0));
+        assert!(c.u <= 1.0 && c.flags & command_flags::CLAMPED != 0);
+        // Not finite: refused, the fallback answers.
+        let c = step(&mut h, 53, Some(f64::NAN));
+        assert!(c.u.is_finite() && c.flags & command_flags::FALLBACK != 0);
+        assert_eq!(h.active_controller(), Active::External(0));
+        // Second miss in a row (max_misses = 2): the fallback takes over from the next sample.
+        let c = step(&mut h, 54, None);
+        assert_eq!(c.flags & command_flags::FALLBACK, command_flags::FALLBACK);
+        assert_eq!(h.active_controller(), Active::Builtin(Kind::Gmvss));
+        let events = h.take_events();
+        assert!(
+            events
+                .iter()
+                .any(|e| e.kind == event_kind::FALLBACK && e.k == 55)
+        );
+        assert_eq!(h.externals[0].misses, 2);
+        assert_eq!(h.externals[0].refused, 2);
+        let c = step(&mut h, 55, Some(0.5));
+        assert_eq!(c.controller, Kind::Gmvss as u32);
+        assert!(h.fallback_reason.as_deref().unwrap().contains("in a row"));
+    }
+
+    #[test]
+    fn unknown_external_names_list_the_known_ones() {
+        let h = host();
+        let e = h.external_index("nosuch").unwrap_err();
+        assert!(e.contains("known are gmvss, p, ext:pd"), "{e}");
+    }
+
+    #[test]
+    fn lockstep_waits_for_every_external_controller() {
+        let mut h = host();
+        let Begun::Asking(_) = h.begin(&meas(0, 0.0, 0.0)) else {
+            panic!("a graph with an external controller asks it");
+        };
+        assert!(h.waiting(true), "lockstep waits for an inactive one too");
+        assert!(!h.waiting(false), "real time waits only for the active one");
+        assert!(!h.offer(&proposal(1, 0.0)), "a proposal for another sample");
+        assert!(h.offer(&proposal(0, 0.0)));
+        assert!(!h.waiting(true));
+    }
 }

@@ -65,15 +65,19 @@ fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
     cols
 }
 
-fn csv_field(v: &serde_json::Value, cell: Cell) -> String {
-    use althold_contract::sample::ControllerKind;
+/// One CSV cell; controller ids are named as the recording's config names them (`ext:NAME`).
+fn csv_field(
+    v: &serde_json::Value,
+    cell: Cell,
+    cfg: &althold_contract::config::GraphConfig,
+) -> String {
     match v {
         serde_json::Value::Null => String::new(), // NaN / unknown
         // u64::MAX is the "none" sentinel (e.g. no command applied yet).
         serde_json::Value::Number(n) if n.as_u64() == Some(u64::MAX) => String::new(),
         serde_json::Value::Number(n) => match (cell, n.as_u64()) {
             (Cell::Seconds, _) => format!("{}", n.as_f64().unwrap_or(f64::NAN) * 1e-9),
-            (Cell::Controller, Some(id)) => ControllerKind::name_of(id as u32).to_string(),
+            (Cell::Controller, Some(id)) => cfg.controller_name(id as u32),
             (Cell::Named(name), Some(id)) => name(id as u32).to_string(),
             _ => n.to_string(),
         },
@@ -119,6 +123,13 @@ pub fn csv(run: &Path, dir: &Path, force: bool) -> Result<Vec<(PathBuf, u64)>> {
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
     let kinds: BTreeMap<String, Kind> = mcap_io::channels(drone_id).into_iter().collect();
+    // The recording's own config names its external controllers; an unreadable one leaves
+    // them `unknown` (the built-in names need no config).
+    let cfg = rec_meta
+        .meta
+        .get("config")
+        .and_then(|t| althold_contract::config::GraphConfig::from_toml(t).ok())
+        .unwrap_or_default();
     type Columns = Vec<(String, String, Cell)>;
     let mut files: BTreeMap<String, (std::io::BufWriter<std::fs::File>, PathBuf, u64, Columns)> =
         BTreeMap::new();
@@ -147,7 +158,11 @@ pub fn csv(run: &Path, dir: &Path, force: bool) -> Result<Vec<(PathBuf, u64)>> {
             .map(|(field, _, cell)| match field.as_str() {
                 "@log_time_s" => format!("{}", m.log_time.saturating_sub(t0) as f64 * 1e-9),
                 "@log_time_ns" => m.log_time.to_string(),
-                _ => csv_field(v.get(field).unwrap_or(&serde_json::Value::Null), *cell),
+                _ => csv_field(
+                    v.get(field).unwrap_or(&serde_json::Value::Null),
+                    *cell,
+                    &cfg,
+                ),
             })
             .collect();
         writeln!(w, "{}", row.join(","))

@@ -14,7 +14,11 @@ pub const BAND_M: f64 = 0.2;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SegmentIndexes {
+    /// Its name: `gmvss`, `p`, `ext:NAME` (named by the recording's config, see
+    /// [`name_segments`]).
     pub controller: String,
+    /// Its wire id (`Command::controller`).
+    pub controller_id: u32,
     /// GMVSS tuning in force in the segment (also the Ny and λ of its indexes).
     pub ny: usize,
     pub lambda: f64,
@@ -162,6 +166,7 @@ impl Segment {
     fn finish(self) -> SegmentIndexes {
         SegmentIndexes {
             controller: ControllerKind::name_of(self.controller).to_string(),
+            controller_id: self.controller,
             ny: self.ny,
             lambda: self.lambda,
             from_k: self.from_k,
@@ -172,6 +177,14 @@ impl Segment {
             var_phi: variance(&self.phi),
             out_of_band: self.out_of_band,
         }
+    }
+}
+
+/// Names each segment's controller as the recording's config does (external controllers are
+/// `ext:NAME` only there).
+pub fn name_segments(segments: &mut [SegmentIndexes], cfg: &althold_contract::config::GraphConfig) {
+    for s in segments {
+        s.controller = cfg.controller_name(s.controller_id);
     }
 }
 

@@ -38,6 +38,8 @@ fn colour(controller: u32) -> RGBColor {
 type Row = (f64, f64, f64, f64, f64, u32);
 
 struct Series {
+    /// The recording's config: it names the controllers (`ext:NAME`).
+    cfg: althold_contract::config::GraphConfig,
     rows: Vec<Row>,
     /// (t, label) of each change.
     marks: Vec<(f64, String)>,
@@ -92,14 +94,16 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
         .filter(|(_, e)| e.k >= first_seq)
         .map(|(_, e)| {
             let label = match e.kind {
-                event_kind::SWITCH => format!("-> {}", ControllerKind::name_of(e.controller)),
+                event_kind::SWITCH | event_kind::FALLBACK => {
+                    format!("-> {}", cfg.controller_name(e.controller))
+                }
                 event_kind::RETUNE => format!("Ny={} l={}", e.ny, e.lambda),
                 _ => format!("ref {} m", e.y_r_m),
             };
             (t_of(e.k), label)
         })
         .collect();
-    Ok(Series { rows, marks })
+    Ok(Series { cfg, rows, marks })
 }
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, s: &Series, title: &str) -> Result<()>
@@ -209,9 +213,9 @@ where
             if !labelled.contains(&ctl) {
                 labelled.push(ctl);
                 let name = match i {
-                    0 => format!("altitude y, {}", ControllerKind::name_of(ctl)),
-                    1 => format!("u, {}", ControllerKind::name_of(ctl)),
-                    _ => format!("du, {}", ControllerKind::name_of(ctl)),
+                    0 => format!("altitude y, {}", s.cfg.controller_name(ctl)),
+                    1 => format!("u, {}", s.cfg.controller_name(ctl)),
+                    _ => format!("du, {}", s.cfg.controller_name(ctl)),
                 };
                 drawn.label(name).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))

@@ -3,8 +3,7 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use althold_contract::sample::{
-    ControllerKind, Measurement, Role, SupervisionEvent, command_flags, direction, event_kind,
-    supervision_kind,
+    Measurement, Role, SupervisionEvent, command_flags, direction, event_kind, supervision_kind,
 };
 use althold_recorder::mcap_io::Recording;
 use anyhow::Result;
@@ -21,6 +20,79 @@ pub struct Jitter {
     pub max_abs_us: f64,
     /// Periods longer than 1.5 Ts (a tick came late).
     pub missed: u64,
+}
+
+/// What one external controller (`[[node]]`) did, from the recording.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExternalLine {
+    /// `ext:NAME`.
+    pub controller: String,
+    /// Proposals it published (any sample).
+    pub proposals: u64,
+    /// Samples it was the active controller for.
+    pub active_samples: u64,
+    /// Of those, samples the fallback answered (its proposal late, missing or not finite).
+    pub fallback_samples: u64,
+    /// Of those, samples whose proposal was outside [-1, 1] and clamped.
+    pub clamped: u64,
+    /// Proposals that were not finite (refused).
+    pub not_finite: u64,
+    /// Real time: the hop request → proposal (its stamp minus the request's), µs.
+    pub hop_p50_us: Option<f64>,
+    pub hop_p99_us: Option<f64>,
+    pub hop_max_us: Option<f64>,
+}
+
+/// Per external controller: its proposals, the samples it answered, and the hop to it.
+fn external_lines(
+    rec: &Recording,
+    cfg: &althold_contract::config::GraphConfig,
+) -> Vec<ExternalLine> {
+    let asked: BTreeMap<u64, u64> = rec.ext_requests.iter().map(|(t, r)| (r.seq, *t)).collect();
+    let real_time = rec.meta.get("mode").is_some_and(|m| m != "lockstep");
+    cfg.external_controllers()
+        .enumerate()
+        .map(|(i, n)| {
+            let id = althold_contract::sample::EXTERNAL_CONTROLLER_BASE + i as u32;
+            let mine: Vec<&(u64, althold_contract::sample::Proposal)> = rec
+                .proposals
+                .iter()
+                .filter(|(_, p)| p.node.as_str() == n.name)
+                .collect();
+            let mut hops: Vec<f64> = mine
+                .iter()
+                .filter_map(|(t, p)| {
+                    let asked_at = asked.get(&p.seq)?;
+                    Some(t.saturating_sub(*asked_at) as f64 / 1e3)
+                })
+                .collect();
+            hops.sort_by(f64::total_cmp);
+            let active: Vec<&althold_contract::sample::Command> = rec
+                .gnc_commands
+                .iter()
+                .map(|(_, c)| c)
+                .filter(|c| c.controller == id && c.flags & command_flags::NOOP == 0)
+                .collect();
+            let hop = |p: f64| (real_time && !hops.is_empty()).then(|| percentile(&hops, p));
+            ExternalLine {
+                controller: format!("ext:{}", n.name),
+                proposals: mine.len() as u64,
+                active_samples: active.len() as u64,
+                fallback_samples: active
+                    .iter()
+                    .filter(|c| c.flags & command_flags::FALLBACK != 0)
+                    .count() as u64,
+                clamped: active
+                    .iter()
+                    .filter(|c| c.flags & command_flags::CLAMPED != 0)
+                    .count() as u64,
+                not_finite: mine.iter().filter(|(_, p)| !p.u.is_finite()).count() as u64,
+                hop_p50_us: hop(0.5),
+                hop_p99_us: hop(0.99),
+                hop_max_us: hop(1.0),
+            }
+        })
+        .collect()
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -174,6 +246,8 @@ pub struct Report {
     pub skip: u64,
     pub loop_delay_samples: u64,
     pub segments: Vec<SegmentIndexes>,
+    /// The external controllers of the config (`[[node]]`).
+    pub externals: Vec<ExternalLine>,
     /// Switches, retunes and reference changes, as they took effect.
     pub events: Vec<EventLine>,
     pub downlink: LinkStats,
@@ -305,7 +379,9 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         .map(|(_, c)| *c)
         .collect();
     let events: Vec<_> = rec.events.iter().map(|(_, e)| *e).collect();
-    let segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
+    let mut segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
+    indexes::name_segments(&mut segments, &cfg);
+    let externals = external_lines(rec, &cfg);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
     let on_ground = samples_on_ground(&meas, &rec.supervision);
     let last_spec = |dir: u32| {
@@ -362,6 +438,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         skip,
         loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
         segments,
+        externals,
         events: events
             .iter()
             .map(|e| EventLine {
@@ -370,8 +447,13 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 what: match e.kind {
                     event_kind::SWITCH => format!(
                         "switch {} -> {}",
-                        ControllerKind::name_of(e.previous),
-                        ControllerKind::name_of(e.controller)
+                        cfg.controller_name(e.previous),
+                        cfg.controller_name(e.controller)
+                    ),
+                    event_kind::FALLBACK => format!(
+                        "fallback {} -> {} (missed deadlines or the node died)",
+                        cfg.controller_name(e.previous),
+                        cfg.controller_name(e.controller)
                     ),
                     event_kind::RETUNE => {
                         format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
@@ -483,6 +565,29 @@ pub fn render(r: &Report) -> String {
             g.var_phi,
             g.out_of_band
         );
+    }
+    if !r.externals.is_empty() {
+        let _ = writeln!(s, "\nexternal controllers:");
+        for e in &r.externals {
+            let hop = match (e.hop_p50_us, e.hop_p99_us, e.hop_max_us) {
+                (Some(p50), Some(p99), Some(max)) => {
+                    format!(
+                        "; hop request -> proposal p50 {p50:.0} us, p99 {p99:.0} us, max {max:.0} us"
+                    )
+                }
+                _ => String::new(),
+            };
+            let _ = writeln!(
+                s,
+                "  {:<12} {} proposals ({} not finite); active {} samples, {} answered by the fallback, {} clamped{hop}",
+                e.controller,
+                e.proposals,
+                e.not_finite,
+                e.active_samples,
+                e.fallback_samples,
+                e.clamped
+            );
+        }
     }
     if !r.faults.is_empty() {
         let _ = writeln!(s, "\nfaults:");

@@ -121,6 +121,11 @@ pub struct UpArgs {
     /// with commas
     #[arg(long, value_name = "NODE", value_delimiter = ',')]
     pub with: Vec<String>,
+    /// Run an external node too, as a controller the bank can switch to (`switch ext:NAME`):
+    /// COMMAND is split at spaces and run without a shell (it must be the node itself, not a
+    /// wrapper such as `cargo run`); the same as a `[[node]]` entry of the config. Repeatable
+    #[arg(long, value_name = "NAME=COMMAND")]
+    pub node: Vec<String>,
 }
 
 #[derive(Subcommand)]
@@ -317,7 +322,7 @@ pub struct Target {
 
 #[derive(Args)]
 pub struct SwitchArgs {
-    /// Controller to activate: p or gmvss
+    /// Controller to activate: p, gmvss, or ext:NAME (an external controller node of the graph)
     pub controller: String,
     #[command(flatten)]
     pub target: Target,

@@ -124,6 +124,8 @@ fn ask<Req: althold_contract::graph::Wire, Resp: althold_contract::graph::Wire>(
 #[derive(Debug, Serialize)]
 pub struct ProcessHealth {
     pub role: String,
+    /// An external node's `[[node]]` name.
+    pub node: Option<String>,
     pub drone_id: u32,
     pub pid: u32,
     pub state: String,
@@ -156,6 +158,12 @@ pub struct StatusReport {
     pub last_y_m: f64,
     pub last_u: f64,
     pub processes: Vec<ProcessHealth>,
+    /// External controllers: samples the active one missed (the fallback answered), proposals
+    /// refused or clamped, automatic fallbacks and why the last one happened.
+    pub external_misses: u64,
+    pub external_refused: u64,
+    pub external_fallbacks: u64,
+    pub last_fallback: Option<String>,
     /// The gateway's view of a real drone's link, when the graph flies one.
     pub drone_link: Option<DroneView>,
 }
@@ -206,7 +214,31 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
     // Figures per role come in arrays indexed by Role::index; an unknown role has none.
     let slot = |role: u32| Role::from_u32(role).map(Role::index);
     let live_pid = |role: u32| supervisor.zip(slot(role)).map(|(r, i)| r.pids[i]);
-    latest.retain(|(role, _, pid), _| live_pid(*role).is_none_or(|p| p == 0 || p == *pid));
+    // External nodes: one role, many processes; the supervisor lists them by name.
+    let node_names: Vec<String> = supervisor
+        .map(|r| {
+            r.node_names
+                .as_str()
+                .split(',')
+                .filter(|n| !n.is_empty())
+                .map(str::to_string)
+                .collect()
+        })
+        .unwrap_or_default();
+    let node_of = |pid: u32| {
+        supervisor.and_then(|r| {
+            let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
+            node_names.get(i).cloned()
+        })
+    };
+    let external = Role::External as u32;
+    latest.retain(|(role, _, pid), _| {
+        if *role == external {
+            supervisor.is_none() || node_of(*pid).is_some()
+        } else {
+            live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
+        }
+    });
     let now = althold_contract::clock::monotonic_ns();
     let processes: Vec<ProcessHealth> = latest
         .values()
@@ -216,6 +248,7 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
                 role: Role::from_u32(s.role)
                     .map_or("unknown", Role::name)
                     .to_string(),
+                node: (s.role == external).then(|| node_of(s.pid)).flatten(),
                 drone_id: s.drone_id,
                 pid: s.pid,
                 state: state_name(s.state).to_string(),
@@ -225,9 +258,18 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
                     && s.fault == 0,
                 processed: s.processed,
                 rejected: s.rejected,
-                restarts: supervisor
-                    .zip(slot(s.role))
-                    .map_or(0, |(r, i)| r.restarts[i]),
+                restarts: if s.role == external {
+                    supervisor
+                        .and_then(|r| {
+                            let i = r.node_pids.iter().position(|&p| p == s.pid)?;
+                            Some(r.node_restarts[i])
+                        })
+                        .unwrap_or(0)
+                } else {
+                    supervisor
+                        .zip(slot(s.role))
+                        .map_or(0, |(r, i)| r.restarts[i])
+                },
                 fault: (s.fault != 0).then(|| {
                     althold_contract::sample::RecorderFault::describe(s.fault).to_string()
                 }),
@@ -239,7 +281,22 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
         launcher_pid: info.launcher_pid,
         run_dir: info.run_dir.clone(),
         drone_id: id,
-        controller: ControllerKind::name_of(r.active).to_string(),
+        // External controllers are named by the run's config (the effective one, in the run
+        // folder); the wire id alone says only "the n-th".
+        controller: althold_contract::config::GraphConfig::from_file(
+            &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
+        )
+        .map_or_else(
+            |_| ControllerKind::name_of(r.active).to_string(),
+            |c| c.controller_name(r.active),
+        ),
+        external_misses: r.ext_misses,
+        external_refused: r.ext_refused,
+        external_fallbacks: r.ext_fallbacks,
+        last_fallback: {
+            use althold_contract::control::Answer;
+            (r.message() != "status").then(|| r.message().to_string())
+        },
         ny: r.ny,
         lambda: r.lambda,
         kp: r.kp,
@@ -298,6 +355,16 @@ pub fn render_status(s: &StatusReport) -> String {
             let _ = writeln!(out, "last sample: none yet");
         }
     }
+    if s.external_misses + s.external_refused + s.external_fallbacks > 0 {
+        let _ = writeln!(
+            out,
+            "external controllers: {} missed samples (the fallback answered), {} proposals refused or clamped, {} fallbacks",
+            s.external_misses, s.external_refused, s.external_fallbacks
+        );
+    }
+    if let Some(why) = &s.last_fallback {
+        let _ = writeln!(out, "last fallback: {why}");
+    }
     if let Some(d) = &s.drone_link {
         out.push_str(&render_drone(d));
     }
@@ -306,7 +373,7 @@ pub fn render_status(s: &StatusReport) -> String {
         let _ = writeln!(
             out,
             "  {:<10} pid {:>7}  {:<8} {:>7.0} ms ago  {}  processed {} rejected {} restarts {}",
-            p.role,
+            p.node.as_deref().unwrap_or(&p.role),
             p.pid,
             p.state,
             p.last_heartbeat_ms,

@@ -45,8 +45,21 @@ pub struct UpOptions {
     pub with: Vec<Role>,
 }
 
+/// How the launcher starts an external node (`[[node]]`) again.
+#[derive(Debug, Clone)]
+struct NodeLaunch {
+    /// Its index in the config's `[[node]]` list.
+    index: usize,
+    run: Vec<String>,
+    env: Vec<(String, String)>,
+}
+
 struct Proc {
     role: Role,
+    /// Its name in logs and messages: the role (`controller`, `plant.3`) or the node's name.
+    label: String,
+    /// An external node: what it runs.
+    node: Option<NodeLaunch>,
     /// Which of the graph's drones it serves (0 .. drones), i.e. `--drone-index`.
     drone: u32,
     child: Child,
@@ -263,10 +276,49 @@ fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
             }
             Command::new(exe)
         }
-        Program::None => bail!("{} is not a process the launcher starts", role.name()),
+        Program::Configured | Program::None => {
+            bail!("{} is not a process the launcher starts", role.name())
+        }
     };
-    cmd.args(args)
-        .stdin(Stdio::null())
+    cmd.args(args);
+    let label = if drone == 0 || role.spec().scope == Scope::Graph {
+        role.name().to_string()
+    } else {
+        format!("{}.{drone}", role.name())
+    };
+    let mut p = start(cmd, role, drone, label, None)?;
+    p.args = args.to_vec();
+    Ok(p)
+}
+
+/// Starts external node `launch` (its `[[node]]` command) for drone index `drone`.
+fn spawn_node(name: &str, drone: u32, launch: &NodeLaunch, restarted: bool) -> Result<Proc> {
+    let (program, rest) = launch
+        .run
+        .split_first()
+        .with_context(|| format!("node {name:?} has no command"))?;
+    let mut cmd = Command::new(program);
+    cmd.args(rest).envs(launch.env.iter().map(|(k, v)| (k, v)));
+    if restarted {
+        cmd.env("ALTHOLD_RESTARTED", "1");
+    }
+    let label = if drone == 0 {
+        name.to_string()
+    } else {
+        format!("{name}.{drone}")
+    };
+    start(cmd, Role::External, drone, label, Some(launch.clone()))
+        .with_context(|| format!("node {name:?}: cannot run {:?}", launch.run.join(" ")))
+}
+
+fn start(
+    mut cmd: Command,
+    role: Role,
+    drone: u32,
+    label: String,
+    node: Option<NodeLaunch>,
+) -> Result<Proc> {
+    cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
@@ -279,25 +331,22 @@ fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
     }
     let mut child = cmd
         .spawn()
-        .with_context(|| format!("cannot start the {} process", role.name()))?;
-    let label = if drone == 0 || role.spec().scope == Scope::Graph {
-        role.name().to_string()
-    } else {
-        format!("{}.{drone}", role.name())
-    };
+        .with_context(|| format!("cannot start the {label} process"))?;
     if let Some(out) = child.stdout.take() {
         forward_logs(label.clone(), out);
     }
     if let Some(err) = child.stderr.take() {
-        forward_logs(label, err);
+        forward_logs(label.clone(), err);
     }
     Ok(Proc {
         role,
+        label,
+        node,
         drone,
         child,
         status: None,
         asked_to_stop: false,
-        args: args.to_vec(),
+        args: Vec::new(),
         restarts: 0,
         hung_kills: 0,
         restart_at: None,
@@ -305,6 +354,38 @@ fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
         last_processed: 0,
         started: Instant::now(),
     })
+}
+
+/// The launches of the config's external nodes that the launcher runs (a `run` command),
+/// for drone index `drone`: the node learns its graph from the environment.
+fn node_launches(opts: &UpOptions, config_path: &Path, drone: u32) -> Result<Vec<NodeLaunch>> {
+    let althold = std::env::current_exe().context("cannot find the althold executable")?;
+    Ok(opts
+        .config
+        .node
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| !n.run.is_empty())
+        .map(|(index, n)| NodeLaunch {
+            index,
+            run: n.run.clone(),
+            env: vec![
+                ("ALTHOLD_CONFIG".into(), path_arg(config_path)),
+                ("ALTHOLD_NODE".into(), n.name.clone()),
+                ("ALTHOLD_GRAPH".into(), opts.config.graph.name.clone()),
+                ("ALTHOLD_DRONE_INDEX".into(), drone.to_string()),
+                (
+                    "ALTHOLD_DRONE_ID".into(),
+                    (opts.config.graph.drone_id + drone).to_string(),
+                ),
+                (
+                    "ALTHOLD_LOCKSTEP".into(),
+                    if opts.lockstep { "1" } else { "0" }.into(),
+                ),
+                ("ALTHOLD_BIN".into(), path_arg(&althold)),
+            ],
+        })
+        .collect())
 }
 
 fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: i32, base: u32) {
@@ -348,7 +429,7 @@ fn wait_ready(
             if p.poll().is_some() {
                 bail!(
                     "the {} process exited while the graph was starting",
-                    p.role.name()
+                    p.label
                 );
             }
         }
@@ -374,7 +455,7 @@ enum End {
     Finished,
     Duration,
     Signal,
-    ChildDied(Role, ExitStatus),
+    ChildDied(String, ExitStatus),
 }
 
 fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
@@ -399,11 +480,7 @@ fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
     wait_all(procs, roles, timeout);
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         if p.poll().is_none() {
-            tracing::warn!(
-                "{} did not stop within {:?}: killing it",
-                p.role.name(),
-                timeout
-            );
+            tracing::warn!("{} did not stop within {:?}: killing it", p.label, timeout);
             p.signal(libc::SIGKILL);
             let _ = p.child.wait().map(|s| p.status = Some(s));
         }
@@ -422,6 +499,7 @@ fn start_graph(
     node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
     status_rx: &ports::Rx<Status>,
 ) -> Result<()> {
+    let config_path = &opts.record_dir.join(CONFIG_FILE);
     let cfg = &opts.config;
     let (id, drones) = (cfg.graph.drone_id, opts.drones);
     let real_drone = !cfg.drone.host.is_empty();
@@ -461,6 +539,13 @@ fn start_graph(
     };
     for j in 0..drones {
         for r in ground(Scope::PerDrone) {
+            if r.program == Program::Configured {
+                for launch in node_launches(opts, config_path, j)? {
+                    let name = &cfg.node[launch.index].name;
+                    procs.push(spawn_node(name, j, &launch, false)?);
+                }
+                continue;
+            }
             procs.push(spawn(r.role, j, &drone_args(j))?);
         }
     }
@@ -554,19 +639,16 @@ fn claim(graph: &str) -> Result<althold_contract::node::GraphLock> {
 /// `up`'s exit code: 1 if a process died or failed, or the recording is incomplete.
 fn exit_code_of(procs: &[Proc], end: &End, recording_fault: u32) -> i32 {
     let mut code = 0;
-    if let End::ChildDied(role, s) = end {
-        tracing::error!(
-            "the {} process exited unexpectedly ({s}); stopped the graph",
-            role.name()
-        );
+    if let End::ChildDied(label, s) = end {
+        tracing::error!("the {label} process exited unexpectedly ({s}); stopped the graph");
         code = 1;
     }
     for p in procs {
         match p.status {
             Some(s) if s.success() => {}
             Some(s) => {
-                if !matches!(end, End::ChildDied(r, _) if *r == p.role) {
-                    tracing::error!("the {} process ended with {s}", p.role.name());
+                if !matches!(end, End::ChildDied(l, _) if *l == p.label) {
+                    tracing::error!("the {} process ended with {s}", p.label);
                 }
                 code = 1;
             }
@@ -612,15 +694,19 @@ fn reap(procs: &mut [Proc], ctx: &Ctx, now: Instant) -> Option<End> {
             finished = true;
             continue;
         }
+        let policy_key = match &p.node {
+            Some(n) => opts.config.node[n.index].name.as_str(),
+            None => p.role.name(),
+        };
         let may_restart = !opts.lockstep
-            && match sv.policy_of(p.role.name()) {
+            && match sv.policy_of(policy_key) {
                 RestartPolicy::Always => true,
                 RestartPolicy::OnFailure => !s.success(),
                 RestartPolicy::Never => false,
             };
         supervise_event(ctx.events_tx, supervision_kind::DIED, p, exit_code(&s), id);
         if !may_restart {
-            died.get_or_insert((p.role, s));
+            died.get_or_insert((p.label.clone(), s));
         } else if p.restarts >= sv.max_restarts {
             supervise_event(
                 ctx.events_tx,
@@ -631,21 +717,21 @@ fn reap(procs: &mut [Proc], ctx: &Ctx, now: Instant) -> Option<End> {
             );
             tracing::error!(
                 "the {} process died {} times: giving up",
-                p.role.name(),
+                p.label,
                 p.restarts + 1
             );
-            died.get_or_insert((p.role, s));
+            died.get_or_insert((p.label.clone(), s));
         } else {
             let backoff = (sv.backoff_ms << p.restarts.min(16)).min(sv.max_backoff_ms);
             tracing::warn!(
                 "the {} process died ({s}); restarting it in {backoff} ms",
-                p.role.name()
+                p.label
             );
             p.restart_at = Some(now + Duration::from_millis(backoff));
         }
     }
     match died {
-        Some((role, s)) => Some(End::ChildDied(role, s)),
+        Some((label, s)) => Some(End::ChildDied(label, s)),
         None => finished.then_some(End::Finished),
     }
 }
@@ -680,7 +766,11 @@ fn restart_due(procs: &mut [Proc], ctx: &Ctx, now: Instant) {
             }
             args.extend(["--start-seq".into(), start.to_string()]);
         }
-        match spawn(p.role, p.drone, &args) {
+        let fresh = match &p.node {
+            Some(launch) => spawn_node(&cfg.node[launch.index].name, p.drone, launch, true),
+            None => spawn(p.role, p.drone, &args),
+        };
+        match fresh {
             Ok(mut fresh) => {
                 fresh.restarts = p.restarts + 1;
                 fresh.hung_kills = p.hung_kills;
@@ -689,13 +779,13 @@ fn restart_due(procs: &mut [Proc], ctx: &Ctx, now: Instant) {
                 supervise_event(ctx.events_tx, supervision_kind::RESTARTED, p, 0, id);
                 tracing::warn!(
                     "restarted the {} process (pid {}, restart {})",
-                    p.role.name(),
+                    p.label,
                     p.child.id(),
                     p.restarts
                 );
             }
             Err(e) => {
-                tracing::error!("cannot restart the {} process: {e:#}", p.role.name());
+                tracing::error!("cannot restart the {} process: {e:#}", p.label);
                 p.restart_at = Some(now + Duration::from_millis(cfg.supervision.max_backoff_ms));
             }
         }
@@ -722,7 +812,7 @@ fn kill_hung(procs: &mut [Proc], ctx: &Ctx) {
         {
             tracing::warn!(
                 "the {} process sent no heartbeat for {:?}: killing it",
-                p.role.name(),
+                p.label,
                 quiet
             );
             p.hung_kills += 1;
@@ -758,7 +848,20 @@ fn figures(procs: &[Proc], ctx: &Ctx) -> SupervisorResponse {
         if p.drone == 0 {
             r.pids[i] = p.child.id();
         }
+        if let (Some(n), 0) = (&p.node, p.drone)
+            && n.index < r.node_pids.len()
+        {
+            r.node_pids[n.index] = if p.status.is_none() && p.restart_at.is_none() {
+                p.child.id()
+            } else {
+                0
+            };
+            r.node_restarts[n.index] = p.restarts;
+        }
     }
+    let names: Vec<&str> = opts.config.node.iter().map(|n| n.name.as_str()).collect();
+    r.nodes = names.len() as u32;
+    r.node_names = control::NodeListText::cut(&names.join(","));
     r
 }
 
@@ -835,7 +938,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             opts.record_dir.display()
         );
     }
-    let config_path = opts.record_dir.join("config.toml");
+    let config_path = opts.record_dir.join(CONFIG_FILE);
     std::fs::write(&config_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
 
@@ -988,6 +1091,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     }
     Ok(Outcome { code, running })
 }
+
+/// The effective config every process of a run reads, in its run folder.
+pub const CONFIG_FILE: &str = "config.toml";
 
 /// Where the plant of drone `id` writes its loop statistics in the run directory (real time).
 pub fn loop_stats_file(id: u32) -> String {

@@ -26,6 +26,104 @@ pub struct GraphConfig {
     pub supervision: SupervisionConfig,
     /// Actions at given samples, e.g. `{ at = 1500, action = "switch=p" }` (also `up --at`).
     pub schedule: Vec<ScheduledAction>,
+    /// External nodes (`[[node]]`, also `up --node NAME=COMMAND`): the launcher starts,
+    /// supervises and stops them; controllers among them join the bank as `ext:NAME`.
+    pub node: Vec<NodeConfig>,
+}
+
+/// What an external node is to the graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum NodeKind {
+    /// Proposes u(k) for every request on `gnc/<id>/ext/proposal`; `switch ext:NAME` makes it
+    /// active.
+    #[default]
+    Controller,
+    /// Only watches (and may publish its own heartbeat).
+    Observer,
+}
+
+/// One `[[node]]`: an external process in the graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeConfig {
+    /// Its name: `ext:NAME` in `switch`, log prefixes, `status`, `supervision.policy` keys.
+    pub name: String,
+    /// `controller` (default) or `observer`.
+    #[serde(default)]
+    pub kind: NodeKind,
+    /// The command the launcher runs (program and arguments, no shell); empty: the node is
+    /// started by hand (the launcher neither starts nor supervises it).
+    #[serde(default)]
+    pub run: Vec<String>,
+}
+
+impl NodeConfig {
+    /// Parses `up --node NAME=COMMAND` (COMMAND split at white space; a controller).
+    pub fn parse_cli(text: &str) -> Result<NodeConfig> {
+        let (name, command) = text.split_once('=').ok_or_else(|| {
+            anyhow::anyhow!(
+                "--node {text:?}: expected NAME=COMMAND, e.g. pd=\"python3 examples/python/pd_controller.py\""
+            )
+        })?;
+        let run: Vec<String> = command.split_whitespace().map(str::to_string).collect();
+        if run.is_empty() {
+            bail!("--node {text:?}: the command is empty");
+        }
+        Ok(NodeConfig {
+            name: name.trim().to_string(),
+            kind: NodeKind::Controller,
+            run,
+        })
+    }
+}
+
+/// Checks an external node's name: 1 to [`crate::control::NODE_NAME_LEN`] of `a-z 0-9 _ -`.
+pub fn validate_node_name(name: &str) -> Result<()> {
+    let max = crate::control::NODE_NAME_LEN;
+    if name.is_empty() || name.len() > max {
+        bail!("node name {name:?} must have 1 to {max} characters");
+    }
+    if !name
+        .chars()
+        .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-')
+    {
+        bail!("node name {name:?} may only contain a-z, 0-9, '_' and '-'");
+    }
+    Ok(())
+}
+
+/// Which controller a switch makes active.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SwitchTarget {
+    /// A built-in controller (`p`, `gmvss`).
+    Builtin(ControllerKind),
+    /// An external controller node (`ext:NAME`).
+    External(String),
+}
+
+impl SwitchTarget {
+    /// Parses `p`, `gmvss` or `ext:NAME`.
+    pub fn parse(text: &str) -> Result<SwitchTarget> {
+        let text = text.trim();
+        if let Some(name) = text.strip_prefix("ext:") {
+            validate_node_name(name)?;
+            return Ok(SwitchTarget::External(name.to_string()));
+        }
+        match ControllerKind::parse(text) {
+            Some(k @ (ControllerKind::P | ControllerKind::Gmvss)) => Ok(SwitchTarget::Builtin(k)),
+            _ => bail!("unknown controller {text:?} (p, gmvss or ext:NAME)"),
+        }
+    }
+}
+
+impl core::fmt::Display for SwitchTarget {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            SwitchTarget::Builtin(k) => f.write_str(k.name()),
+            SwitchTarget::External(n) => write!(f, "ext:{n}"),
+        }
+    }
 }
 
 /// When `up` restarts a process that died (real time only: a lockstep run with a restarted process
@@ -186,10 +284,10 @@ pub struct ScheduledAction {
 }
 
 /// A control-plane action, as scheduled or sent by `althold switch|tune|ref`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Action {
-    /// Activate a controller: `switch=p`, `switch=gmvss`.
-    Switch(crate::sample::ControllerKind),
+    /// Activate a controller: `switch=p`, `switch=gmvss`, `switch=ext:pd`.
+    Switch(SwitchTarget),
     /// Retune GMVSS: `tune=ny=30,lambda=4` (either key may be left out: it keeps its value).
     Tune {
         /// New Ny, or keep.
@@ -210,11 +308,9 @@ impl Action {
             )
         })?;
         match verb.trim() {
-            "switch" => match arg.trim() {
-                "p" => Ok(Action::Switch(crate::sample::ControllerKind::P)),
-                "gmvss" => Ok(Action::Switch(crate::sample::ControllerKind::Gmvss)),
-                other => bail!("action {text:?}: unknown controller {other:?} (p or gmvss)"),
-            },
+            "switch" => Ok(Action::Switch(
+                SwitchTarget::parse(arg).with_context(|| format!("action {text:?}"))?,
+            )),
             "ref" => {
                 let v: f64 = arg.trim().parse().map_err(|_| {
                     anyhow::anyhow!("action {text:?}: {arg:?} is not a number of metres")
@@ -511,6 +607,35 @@ pub struct ControllerConfig {
     pub p: PConfig,
     /// `[controller.openloop]`: the scripted step.
     pub openloop: OpenLoopConfig,
+    /// `[controller.external]`: deadline, fallback and transfer of external controllers.
+    pub external: ExternalConfig,
+}
+
+/// `[controller.external]`: how the bank runs an external controller (`[[node]]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExternalConfig {
+    /// Real time: how long after a measurement the active external controller's proposal may
+    /// come (ms); later, the fallback answers that sample. Lockstep waits for it.
+    pub deadline_ms: f64,
+    /// Consecutive samples it may miss before the bank switches back to the fallback.
+    pub max_misses: u32,
+    /// The built-in controller that answers a missed sample and takes over (`gmvss` or `p`).
+    pub fallback: String,
+    /// Switching to an external controller: a bias starting at the gap between its first
+    /// proposal and the last applied thrust decays with this time constant (s). 0: hard switch.
+    pub bumpless_tau_s: f64,
+}
+
+impl Default for ExternalConfig {
+    fn default() -> Self {
+        Self {
+            deadline_ms: 20.0,
+            max_misses: 3,
+            fallback: "gmvss".into(),
+            bumpless_tau_s: 2.0,
+        }
+    }
 }
 
 impl Default for ControllerConfig {
@@ -524,6 +649,7 @@ impl Default for ControllerConfig {
             gmvss: GmvssConfig::default(),
             p: PConfig::default(),
             openloop: OpenLoopConfig::default(),
+            external: ExternalConfig::default(),
         }
     }
 }
@@ -675,13 +801,16 @@ impl GraphConfig {
         if !(c.p.bumpless_tau_s.is_finite() && c.p.bumpless_tau_s >= 0.0) {
             bail!("controller.p.bumpless_tau_s must be >= 0");
         }
+        self.validate_nodes()?;
         let sv = &self.supervision;
         for role in sv.policy.keys() {
-            let started = crate::graph::Role::parse(role)
-                .is_some_and(|r| r.spec().phase != crate::graph::Phase::NotStarted);
+            let started = crate::graph::Role::parse(role).is_some_and(|r| {
+                r.spec().phase != crate::graph::Phase::NotStarted
+                    && r != crate::graph::Role::External
+            }) || self.node.iter().any(|n| &n.name == role);
             if !started {
                 bail!(
-                    "supervision.policy: {role:?} is not a process ({})",
+                    "supervision.policy: {role:?} is not a process ({}, or a [[node]] name)",
                     crate::graph::Role::process_names()
                 );
             }
@@ -716,12 +845,109 @@ impl GraphConfig {
                 _ => {}
             }
         }
+        for a in &self.schedule {
+            if let Ok(Action::Switch(SwitchTarget::External(name))) = Action::parse(&a.action) {
+                self.external_index(&name)
+                    .with_context(|| format!("schedule entry at {}", a.at))?;
+            }
+        }
         for (n, v) in [("u0", c.openloop.u0), ("u1", c.openloop.u1)] {
             if !(v.is_finite() && (-1.0..=1.0).contains(&v)) {
                 bail!("controller.openloop.{n} = {v}: must be in [-1, 1]");
             }
         }
         Ok(())
+    }
+}
+
+impl GraphConfig {
+    fn validate_nodes(&self) -> Result<()> {
+        let max = crate::control::MAX_NODES;
+        if self.node.len() > max {
+            bail!(
+                "[[node]]: at most {max} external nodes, not {}",
+                self.node.len()
+            );
+        }
+        for (i, n) in self.node.iter().enumerate() {
+            validate_node_name(&n.name).with_context(|| format!("[[node]] number {}", i + 1))?;
+            if self.node[..i].iter().any(|m| m.name == n.name) {
+                bail!("[[node]]: the name {:?} is given twice", n.name);
+            }
+            if n.run.first().is_some_and(|p| p.trim().is_empty()) {
+                bail!("[[node]] {:?}: run starts with an empty program", n.name);
+            }
+        }
+        let e = &self.controller.external;
+        if !(e.deadline_ms.is_finite()
+            && e.deadline_ms > 0.0
+            && e.deadline_ms < self.model.ts_s * 1e3)
+        {
+            bail!(
+                "controller.external.deadline_ms = {}: must be > 0 and under the period ({} ms)",
+                e.deadline_ms,
+                self.model.ts_s * 1e3
+            );
+        }
+        if e.max_misses == 0 {
+            bail!("controller.external.max_misses must be >= 1");
+        }
+        if !matches!(
+            ControllerKind::parse(&e.fallback),
+            Some(ControllerKind::Gmvss | ControllerKind::P)
+        ) {
+            bail!(
+                "controller.external.fallback = {:?}: must be gmvss or p",
+                e.fallback
+            );
+        }
+        if !(e.bumpless_tau_s.is_finite() && e.bumpless_tau_s >= 0.0) {
+            bail!("controller.external.bumpless_tau_s must be >= 0");
+        }
+        Ok(())
+    }
+
+    /// The external controllers (`[[node]]` of kind controller), in order: external
+    /// controller n has wire id [`crate::sample::EXTERNAL_CONTROLLER_BASE`] + n.
+    pub fn external_controllers(&self) -> impl Iterator<Item = &NodeConfig> {
+        self.node.iter().filter(|n| n.kind == NodeKind::Controller)
+    }
+
+    /// The index of external controller `name`, or an error listing the known ones.
+    pub fn external_index(&self, name: &str) -> Result<usize> {
+        self.external_controllers()
+            .position(|n| n.name == name)
+            .ok_or_else(|| anyhow::anyhow!("{}", self.unknown_controller(&format!("ext:{name}"))))
+    }
+
+    /// "unknown controller X: known are …".
+    pub fn unknown_controller(&self, what: &str) -> String {
+        format!(
+            "unknown controller {what:?}: known are {}",
+            self.controller_names().join(", ")
+        )
+    }
+
+    /// Every controller a switch may name: `gmvss`, `p`, then `ext:NAME` for each external one.
+    pub fn controller_names(&self) -> Vec<String> {
+        let mut names = vec!["gmvss".to_string(), "p".to_string()];
+        names.extend(
+            self.external_controllers()
+                .map(|n| format!("ext:{}", n.name)),
+        );
+        names
+    }
+
+    /// The name of controller wire id `id` (`gmvss`, `ext:pd`, …), `unknown` for none.
+    pub fn controller_name(&self, id: u32) -> String {
+        let base = crate::sample::EXTERNAL_CONTROLLER_BASE;
+        if id >= base {
+            return self
+                .external_controllers()
+                .nth((id - base) as usize)
+                .map_or_else(|| "unknown".to_string(), |n| format!("ext:{}", n.name));
+        }
+        ControllerKind::name_of(id).to_string()
     }
 }
 
@@ -732,6 +958,15 @@ pub const DEFAULT_TOML: &str = r#"# althold graph config. Every key is optional:
 # tune=ny=N,lambda=L, ref=METRES. E.g. [{ at = 1500, action = "switch=p" }].
 # Same as `althold up --at 1500:switch=p`.
 schedule = []
+
+# External nodes, any language (also `althold up --node NAME=COMMAND`): the launcher starts,
+# supervises and stops them like its own processes. A controller proposes u(k) for every
+# measurement and becomes active with `althold switch ext:NAME`. E.g.
+#   [[node]]
+#   name = "pd"
+#   kind = "controller"       # controller | observer
+#   run = ["python3", "examples/python/pd_controller.py"]   # [] = started by hand
+node = []
 
 [graph]
 name = "althold"          # iceoryx2 prefix: graphs with different names never see each other
@@ -786,6 +1021,15 @@ u0 = 0.0                  # thrust before the step
 u1 = 0.2                  # thrust from measurement step_at on
 step_at = 20
 
+# External controllers ([[node]]): real time, a proposal later than deadline_ms after its
+# measurement is a miss and the fallback answers that sample; after max_misses in a row (or the
+# node's death) the bank switches to the fallback. Lockstep waits for every proposal.
+[controller.external]
+deadline_ms = 20.0
+max_misses = 3
+fallback = "gmvss"        # gmvss | p
+bumpless_tau_s = 2.0      # switching in: a bias starting at the thrust gap decays with this time constant
+
 # Real time: what `up` does when a process dies or hangs, and the drone side's failsafe.
 [supervision]
 restart = "on-failure"    # always | on-failure | never
@@ -834,7 +1078,11 @@ mod tests {
     fn actions_parse_with_clear_errors() {
         assert_eq!(
             Action::parse("switch=p").unwrap(),
-            Action::Switch(ControllerKind::P)
+            Action::Switch(SwitchTarget::Builtin(ControllerKind::P))
+        );
+        assert_eq!(
+            Action::parse("switch=ext:pd").unwrap(),
+            Action::Switch(SwitchTarget::External("pd".into()))
         );
         assert_eq!(Action::parse("ref=1.5").unwrap(), Action::Reference(1.5));
         assert_eq!(
@@ -853,6 +1101,9 @@ mod tests {
         );
         for bad in [
             "switch=pid",
+            "switch=ext:",
+            "switch=ext:Bad Name",
+            "switch=openloop",
             "ref=high",
             "tune=nx=3",
             "tune=ny=-1",
@@ -864,6 +1115,16 @@ mod tests {
         assert!(ScheduledAction::parse_at("soon:switch=p").is_err());
         let e = GraphConfig::from_toml("schedule = [{ at = 5, action = \"ref=9\" }]").unwrap_err();
         assert!(format!("{e:#}").contains("outside"), "{e:#}");
+        let e = GraphConfig::from_toml("schedule = [{ at = 5, action = \"switch=ext:pd\" }]")
+            .unwrap_err();
+        assert!(format!("{e:#}").contains("known are gmvss, p"), "{e:#}");
+        let c = GraphConfig::from_toml(
+            "schedule = [{ at = 5, action = \"switch=ext:pd\" }]\n[[node]]\nname = \"pd\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.controller_name(16), "ext:pd");
+        assert_eq!(c.controller_name(2), "gmvss");
+        assert_eq!(c.external_index("pd").unwrap(), 0);
     }
 
     #[test]

@@ -32,7 +32,8 @@ wire_enum! {
 pub struct ControlRequest {
     /// 1 switch, 2 tune, 3 reference, 4 status.
     pub op: u32,
-    /// SWITCH: the controller id to activate (`sample::ControllerKind` as u32).
+    /// SWITCH: the controller id to activate (`sample::ControllerKind` as u32), or 0 for the
+    /// external controller named `node`.
     pub controller: u32,
     /// TUNE: Ny.
     pub ny: u64,
@@ -44,6 +45,8 @@ pub struct ControlRequest {
     pub force: u32,
     /// Zero.
     pub _reserved: u32,
+    /// SWITCH with `controller` = 0: the external controller's node name (`switch ext:NAME`).
+    pub node: NodeName,
 }
 
 const MESSAGE_LEN: usize = 200;
@@ -81,6 +84,12 @@ pub struct ControlResponse {
     pub processed: u64,
     /// Measurements rejected.
     pub rejected: u64,
+    /// Samples an active external controller did not answer in time (the fallback answered).
+    pub ext_misses: u64,
+    /// External proposals refused (not finite) or clamped (outside [-1, 1]).
+    pub ext_refused: u64,
+    /// Times the bank fell back from an external controller by itself.
+    pub ext_fallbacks: u64,
     /// Controller pid.
     pub pid: u32,
     /// Bytes of message.
@@ -106,6 +115,9 @@ impl Default for ControlResponse {
             last_u: 0.0,
             processed: 0,
             rejected: 0,
+            ext_misses: 0,
+            ext_refused: 0,
+            ext_fallbacks: 0,
             pid: 0,
             message_len: 0,
             message: [0; MESSAGE_LEN],
@@ -379,6 +391,50 @@ pub struct SupervisorResponse {
     pub has_gateway: u32,
     /// The run folder (recording and config), as the launcher was given it.
     pub run_dir: RunDirText,
+    /// External nodes (`[[node]]`) of drone 0, in config order: how many there are.
+    pub nodes: u32,
+    /// Their names, comma-separated, in config order.
+    pub node_names: NodeListText,
+    /// Their pids (0: not running, or started by hand).
+    pub node_pids: [u32; MAX_NODES],
+    /// Their restarts.
+    pub node_restarts: [u32; MAX_NODES],
+}
+
+/// Most external nodes (`[[node]]`) a graph has per drone.
+pub const MAX_NODES: usize = 6;
+
+fixed_text!(
+    /// Node names, comma-separated.
+    NodeListText,
+    "althold::NodeListText",
+    MAX_NODES * (NODE_NAME_LEN + 1)
+);
+
+/// Longest external node name.
+pub const NODE_NAME_LEN: usize = 28;
+
+fixed_text!(
+    /// An external node's name inside a sample.
+    NodeName,
+    "althold::NodeName",
+    NODE_NAME_LEN
+);
+
+impl serde::Serialize for NodeName {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> core::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for NodeName {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> core::result::Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        if text.len() > NODE_NAME_LEN {
+            return Err(serde::de::Error::custom("node name too long"));
+        }
+        Ok(Self::cut(&text))
+    }
 }
 
 /// Longest run folder path a [`SupervisorResponse`] carries (longer ones are cut).

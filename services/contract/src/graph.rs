@@ -14,11 +14,12 @@
 
 use crate::control::{
     ControlRequest, ControlResponse, DroneRequest, DroneResponse, LinkDirection, LinkRequest,
-    LinkResponse, RunDirText, SpecText, SupervisorRequest, SupervisorResponse,
+    LinkResponse, NodeListText, NodeName, RunDirText, SpecText, SupervisorRequest,
+    SupervisorResponse,
 };
 use crate::sample::{
-    Command, ControlEvent, LinkEvent, Measurement, Reference, Stamp, Status, StepDone,
-    SupervisionEvent,
+    Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Stamp,
+    Status, StepDone, SupervisionEvent,
 };
 use core::fmt::Debug;
 use core::marker::PhantomData;
@@ -224,6 +225,57 @@ wire!(
     ]
 );
 wire!(
+    ProposalRequest,
+    "althold::ProposalRequest",
+    [
+        (seq, "", "sample index k"),
+        (time_ns, "ns", "graph time y(k) was sampled [ns]"),
+        (y_m, "m", "measured altitude y(k) [m]"),
+        (y_true_m, "m", "true altitude [m] (null when unknown)"),
+        (applied_u, "", "thrust the drone side applied before y(k)"),
+        (applied_cmd_seq, "", "seq of that command"),
+        (y_r_m, "m", "reference y_r(k) in force [m]"),
+        (u_prev, "", "thrust commanded last, u(k-1)"),
+        (
+            active,
+            "",
+            "active controller id (16 + n: the n-th external controller)"
+        ),
+        (drone_id, "", "drone id"),
+    ]
+);
+wire!(
+    NodeName,
+    "althold::NodeName",
+    [
+        (len, "", "bytes of text"),
+        (bytes, "", "UTF-8 name, zero-padded"),
+    ]
+);
+wire!(
+    Proposal,
+    "althold::Proposal",
+    [
+        (seq, "", "k of the request answered"),
+        (
+            u,
+            "",
+            "proposed thrust u(k), before saturation and transfer bias"
+        ),
+        (pid, "", "pid of the proposing process"),
+        (drone_id, "", "drone id"),
+        (node, "", "the node's name ([[node]] entry)"),
+    ]
+);
+wire!(
+    NodeListText,
+    "althold::NodeListText",
+    [
+        (len, "", "bytes of text"),
+        (bytes, "", "UTF-8 names, comma-separated, zero-padded"),
+    ]
+);
+wire!(
     SpecText,
     "althold::SpecText",
     [
@@ -313,6 +365,7 @@ wire!(
             "tune: 1 = apply even if the closed-loop check fails"
         ),
         (_reserved, "", "zero"),
+        (node, "", "switch to controller 0: the external node's name"),
     ]
 );
 wire!(
@@ -333,6 +386,17 @@ wire!(
         (last_u, "", "last thrust"),
         (processed, "", "measurements handled"),
         (rejected, "", "measurements rejected"),
+        (
+            ext_misses,
+            "",
+            "samples an active external controller missed"
+        ),
+        (ext_refused, "", "external proposals refused or clamped"),
+        (
+            ext_fallbacks,
+            "",
+            "automatic fallbacks from an external controller"
+        ),
         (pid, "", "controller pid"),
         (message_len, "", "bytes of message"),
         (message, "", "UTF-8 message"),
@@ -431,6 +495,14 @@ wire!(
         (drones, "", "number of drones"),
         (has_gateway, "", "1 = the drone side is a gateway"),
         (run_dir, "", "the run folder"),
+        (nodes, "", "external nodes of drone 0"),
+        (node_names, "", "their names, comma-separated"),
+        (
+            node_pids,
+            "",
+            "their pids (0: not running or started by hand)"
+        ),
+        (node_restarts, "", "their restarts"),
     ]
 );
 
@@ -456,6 +528,9 @@ pub enum Role {
     Tool = 7,
     /// Watches a drone's altitude against its reference (an example node: `up --with observer`).
     Observer = 8,
+    /// A node of the config's `[[node]]` list (`up --node NAME=COMMAND`): a controller proposing
+    /// thrust to the bank, or an observer; any language.
+    External = 9,
 }
 
 /// Which graphs a role runs in.
@@ -503,6 +578,8 @@ pub enum Program {
     /// An executable of this name next to the `althold` binary (a node built on its own),
     /// started with the same arguments as `althold node <name>` gets after the role.
     Executable(&'static str),
+    /// The command of its `[[node]]` entry (one process per entry; none: started by hand).
+    Configured,
     /// Not started by the launcher.
     None,
 }
@@ -556,7 +633,7 @@ const NO_MODES: Modes = Modes {
 };
 
 /// The role table.
-pub const ROLES: [RoleSpec; 8] = [
+pub const ROLES: [RoleSpec; 9] = [
     RoleSpec {
         role: Role::Plant,
         name: "plant",
@@ -632,6 +709,18 @@ pub const ROLES: [RoleSpec; 8] = [
         phase: Phase::Ground,
         program: Program::Executable("althold-observer"),
         optional: true,
+        stop_order: 1,
+        stop_grace_ms: 0,
+        modes: ALL_MODES,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::External,
+        name: "external",
+        scope: Scope::PerDrone,
+        phase: Phase::Ground,
+        program: Program::Configured,
+        optional: false,
         stop_order: 1,
         stop_grace_ms: 0,
         modes: ALL_MODES,
@@ -1004,11 +1093,11 @@ const fn control<Req: Wire, Resp: Wire>(
 }
 
 use QosClass::{Data, Status as StatusQos, Supervision};
-use Role::{Controller, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool};
+use Role::{Controller, External, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool};
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
 /// the graph-wide ones between them, as recordings have always had them).
-pub const SERVICES: [&ServiceSpec; 14] = [
+pub const SERVICES: [&ServiceSpec; 16] = [
     DRONE_MEASUREMENT.spec,
     GNC_MEASUREMENT.spec,
     GNC_COMMAND.spec,
@@ -1023,6 +1112,8 @@ pub const SERVICES: [&ServiceSpec; 14] = [
     LINK_CONTROL.spec,
     DRONE_CONTROL.spec,
     SUPERVISOR.spec,
+    GNC_EXT_REQUEST.spec,
+    GNC_EXT_PROPOSAL.spec,
 ];
 
 /// Measurements as sampled on the drone: plant/gateway → link.
@@ -1110,12 +1201,30 @@ pub const SIM_STEP: Topic<StepDone> = Topic::new(&data::<StepDone>(
 pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
     "graph/status",
     &[
-        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer,
+        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer, External,
     ],
     &[Launcher, Recorder, Tool, Plant, Gateway],
     StatusQos,
     Recorded::RealTimeOnly,
     "heartbeats and lifecycle of every process (5 Hz, wall clock)",
+));
+/// What the controller asks the external controllers for every sample: controller → nodes.
+pub const GNC_EXT_REQUEST: Topic<ProposalRequest> = Topic::new(&data::<ProposalRequest>(
+    "gnc/{id}/ext/request",
+    &[Controller],
+    &[External, Recorder],
+    Data,
+    Recorded::Yes,
+    "every accepted measurement with the reference in force and u(k-1), for the external controllers",
+));
+/// The external controllers' proposals: nodes → controller (the single writer of the command).
+pub const GNC_EXT_PROPOSAL: Topic<Proposal> = Topic::new(&data::<Proposal>(
+    "gnc/{id}/ext/proposal",
+    &[External],
+    &[Controller, Recorder],
+    Data,
+    Recorded::Yes,
+    "each external controller's proposed u(k), one per request",
 ));
 /// Control plane of the controller: CLI → controller.
 pub const GNC_CONTROL: ControlPlane<ControlRequest, ControlResponse> =
@@ -1470,12 +1579,16 @@ mod tests {
                 "link/0/event",
                 "graph/supervision",
                 "sim/0/step",
-                "graph/status"
+                "graph/status",
+                // Since external controllers (the historic channels keep their places).
+                "gnc/0/ext/request",
+                "gnc/0/ext/proposal",
             ]
         );
         let two = recorded_services(4, 2);
-        assert_eq!(two.len(), 18);
-        assert_eq!(two[10].0, "drone/5/measurement");
-        assert_eq!(two[17].0, "sim/5/step");
+        assert_eq!(two.len(), 22);
+        assert_eq!(two[12].0, "drone/5/measurement");
+        assert_eq!(two[19].0, "sim/5/step");
+        assert_eq!(two[21].0, "gnc/5/ext/proposal");
     }
 }

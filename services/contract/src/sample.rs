@@ -89,6 +89,81 @@ pub mod command_flags {
     /// The answer to a stale or duplicate measurement: keeps the lockstep rhythm (one answer per
     /// delivered measurement) but carries no new command; the link does not forward it.
     pub const NOOP: u32 = 1;
+    /// An external controller was active but its proposal did not come in time (or was not
+    /// finite): the fallback controller answered this sample.
+    pub const FALLBACK: u32 = 2;
+    /// The active external controller's proposal was outside [-1, 1] and was clamped.
+    pub const CLAMPED: u32 = 4;
+}
+
+/// Wire ids of external controllers ([`Command::controller`], [`ControlEvent::controller`]):
+/// this plus the controller's index among the config's controller nodes (`[[node]]`, in order).
+pub const EXTERNAL_CONTROLLER_BASE: u32 = 16;
+
+/// What the controller asks every external controller for sample k: the measurement it
+/// accepted, the reference in force and the thrust it applied last, so that an inactive
+/// controller stays warm (`gnc/<id>/ext/request`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::ProposalRequest")]
+pub struct ProposalRequest {
+    /// Sample index k (the measurement's seq).
+    pub seq: u64,
+    /// Graph time (ns) y(k) was sampled.
+    pub time_ns: u64,
+    /// Measured altitude y(k) (m).
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub y_m: f64,
+    /// True altitude (m), NaN when unknown.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub y_true_m: f64,
+    /// Thrust the drone side applied before y(k), as it reported.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub applied_u: f64,
+    /// Seq of that command.
+    pub applied_cmd_seq: u64,
+    /// Reference y_r(k) in force for this sample (m).
+    pub y_r_m: f64,
+    /// The thrust the controller commanded last, u(k−1), whoever computed it.
+    pub u_prev: f64,
+    /// The active controller's wire id for this sample.
+    pub active: u32,
+    /// Drone id.
+    pub drone_id: u32,
+}
+
+impl ProposalRequest {
+    /// The measurement it carries.
+    pub fn measurement(&self) -> Measurement {
+        Measurement {
+            seq: self.seq,
+            time_ns: self.time_ns,
+            y_m: self.y_m,
+            y_true_m: self.y_true_m,
+            applied_u: self.applied_u,
+            applied_cmd_seq: self.applied_cmd_seq,
+            drone_id: self.drone_id,
+            flags: 0,
+        }
+    }
+}
+
+/// An external controller's proposed thrust for sample `seq` (`gnc/<id>/ext/proposal`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Proposal")]
+pub struct Proposal {
+    /// The k of the request answered.
+    pub seq: u64,
+    /// Proposed thrust u(k), before the controller's saturation and transfer bias.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub u: f64,
+    /// The proposing process's pid.
+    pub pid: u32,
+    /// Drone id.
+    pub drone_id: u32,
+    /// The node's name (its `[[node]]` entry).
+    pub node: crate::control::NodeName,
 }
 
 /// An altitude reference y_r in metres, applied from the next measurement on.
@@ -114,6 +189,9 @@ pub mod event_kind {
     pub const RETUNE: u32 = 2;
     /// The reference moved.
     pub const REFERENCE: u32 = 3;
+    /// The bank fell back from an external controller by itself (missed deadlines, refused
+    /// proposals, or its node died): `controller` is the fallback.
+    pub const FALLBACK: u32 = 4;
 
     /// Its name, `unknown` for none.
     pub fn name(kind: u32) -> &'static str {
@@ -121,6 +199,7 @@ pub mod event_kind {
             SWITCH => "switch",
             RETUNE => "retune",
             REFERENCE => "reference",
+            FALLBACK => "fallback",
             _ => "unknown",
         }
     }

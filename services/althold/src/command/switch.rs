@@ -2,21 +2,25 @@
 
 use super::*;
 use crate::cli::*;
-use althold_contract::config::ControllerKind;
-use anyhow::{Result, bail};
+use althold_contract::config::SwitchTarget;
+use althold_contract::control::NodeName;
+use anyhow::Result;
 
 pub fn run(a: SwitchArgs) -> Result<i32> {
     use althold_contract::control::{ControlOp, ControlRequest};
-    let id = match ControllerKind::parse(&a.controller) {
-        Some(k @ (ControllerKind::P | ControllerKind::Gmvss)) => k as u32,
-        _ => bail!("unknown controller {:?}: p or gmvss", a.controller),
+    // The controller checks an external name against its own list (and answers with the
+    // known names): the CLI does not know the running graph's config.
+    let (controller, node) = match SwitchTarget::parse(&a.controller)? {
+        SwitchTarget::Builtin(k) => (k as u32, NodeName::default()),
+        SwitchTarget::External(name) => (0, NodeName::cut(&name)),
     };
     let r = althold::ctl::call(
         &a.target.name,
         a.target.drone_id,
         ControlRequest {
             op: ControlOp::Switch as u32,
-            controller: id,
+            controller,
+            node,
             ..Default::default()
         },
     )?;

@@ -39,6 +39,11 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if a.naive_loss {
         config.controller.loss_aware = false;
     }
+    for n in &a.node {
+        config
+            .node
+            .push(althold_contract::config::NodeConfig::parse_cli(n)?);
+    }
     for at in &a.at {
         config
             .schedule
