@@ -29,8 +29,8 @@ impl Controller for Pd {
 
 fn main() -> anyhow::Result<()> {
     let pd = Pd {
-        kp: 0.6,
-        kd: 0.25,
+        kp: 0.8,
+        kd: 0.02,
         ts_s: 0.065,
         u_hover: 0.0,
         last_error: None,

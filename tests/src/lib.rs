@@ -54,7 +54,11 @@ pub fn processes_with(needle: &str) -> Vec<u32> {
         let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
             continue;
         };
-        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        // External nodes learn their run from the environment (ALTHOLD_CONFIG).
+        let env = std::fs::read(e.path().join("environ")).unwrap_or_default();
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ")
+            + " "
+            + &String::from_utf8_lossy(&env).replace('\0', " ");
         let zombie = std::fs::read_to_string(e.path().join("stat"))
             .map(|s| s.contains(") Z "))
             .unwrap_or(false);
@@ -82,6 +86,36 @@ pub fn build_node_bin(althold: &Path, name: &str) -> PathBuf {
     let bin = althold.with_file_name(name);
     assert!(bin.exists(), "{} was not built", bin.display());
     bin
+}
+
+/// Builds example `name` of package `package` (the SDK's examples: an external node) and
+/// returns its path (`target/<profile>/examples/<name>`, next to `althold`'s folder).
+pub fn build_example(althold: &Path, package: &str, name: &str) -> PathBuf {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["build", "--quiet", "-p", package, "--example", name])
+        .output()
+        .expect("run cargo build");
+    assert!(
+        out.status.success(),
+        "cargo build --example {name} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bin = althold
+        .parent()
+        .expect("althold has a folder")
+        .join("examples")
+        .join(name);
+    assert!(bin.exists(), "{} was not built", bin.display());
+    bin
+}
+
+/// The repository's root (tests run in `tests/`).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
 }
 
 /// Runs `althold ARGS` to completion.

@@ -158,7 +158,7 @@ pub struct Proposal {
     /// Proposed thrust u(k), before the controller's saturation and transfer bias.
     #[serde(deserialize_with = "f64_or_nan")]
     pub u: f64,
-    /// The proposing process's pid.
+    /// The proposing process's pid (0 in lockstep: a recording must not depend on it).
     pub pid: u32,
     /// Drone id.
     pub drone_id: u32,

@@ -172,7 +172,9 @@ pub fn run_controller_with<C: Controller>(opts: &NodeOptions, controller: C) -> 
         controller,
         name: NodeName::cut(&opts.node),
         drone_id: opts.config.graph.drone_id,
-        pid: std::process::id(),
+        // A lockstep recording must not depend on the pid; only real time uses it (to tell a
+        // dead node's silence from a slow one's).
+        pid: if opts.lockstep { 0 } else { std::process::id() },
         lockstep: opts.lockstep,
         request_rx: &request_rx,
         proposal_tx: &proposal_tx,

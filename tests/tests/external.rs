@@ -1,0 +1,368 @@
+//! External controllers (`[[node]]`, `up --node`): the Rust SDK example and the Python one in the
+//! loop, switched in and out without a bump, supervised, and refused when they misbehave.
+
+use althold_recorder::mcap_io::Recording;
+use althold_tests::{Graph, shm_leftovers};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+fn cli(args: &[&str]) -> (i32, String, String) {
+    althold_tests::cli(Path::new(BIN), args)
+}
+
+fn rust_pd() -> PathBuf {
+    althold_tests::build_example(Path::new(BIN), "althold-node", "pd_controller")
+}
+
+/// The venv with PyPI iceoryx2 0.10.0 (made once per test binary: tests run in parallel).
+fn python() -> PathBuf {
+    static VENV: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
+    let mut venv = VENV.lock().unwrap_or_else(|e| e.into_inner());
+    venv.get_or_insert_with(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-iceoryx2-external");
+        althold_tests::python_env(&dir, &["iceoryx2==0.10.0"])
+    })
+    .clone()
+}
+
+fn python_pd(extra: &str) -> String {
+    let script = althold_tests::repo_root().join("examples/python/pd_controller.py");
+    format!("pd={} {} {extra}", python().display(), script.display())
+}
+
+fn std_dev(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+/// The commands in sample order, checking that every delivered measurement got exactly one.
+fn one_command_per_measurement(rec: &Recording) -> Vec<althold_contract::sample::Command> {
+    let mut cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    cmds.sort_by_key(|c| c.seq);
+    let mut meas: Vec<u64> = rec.gnc_measurements.iter().map(|(_, m)| m.seq).collect();
+    meas.sort_unstable();
+    meas.dedup();
+    let seqs: Vec<u64> = cmds.iter().map(|c| c.seq).collect();
+    assert_eq!(seqs, meas, "exactly one command per delivered measurement");
+    cmds
+}
+
+/// Lockstep, 3000 samples, `ext:pd` from 1500 to 2200: three segments, no bump at either
+/// switch, and the same seed twice gives the same bytes.
+fn lockstep_switches(tag: &str, node: &str) {
+    let name = althold_tests::unique_name(tag);
+    let args = [
+        "--lockstep",
+        "--steps",
+        "3000",
+        "--seed",
+        "7",
+        "--node",
+        node,
+        "--at",
+        "1500:switch=ext:pd",
+        "--at",
+        "2200:switch=gmvss",
+    ];
+    let mut bytes = Vec::new();
+    for run in 0..2 {
+        let mut g = Graph::start_named(Path::new(BIN), &name, &args);
+        let status = g.wait(Duration::from_secs(240)).expect("run timed out");
+        assert!(status.success(), "{}", g.log());
+        bytes.push(std::fs::read(g.run_dir().join("recording.mcap")).unwrap());
+        if run == 1 {
+            continue;
+        }
+        let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+        let cmds = one_command_per_measurement(&rec);
+        assert!(cmds.iter().enumerate().all(|(i, c)| c.seq == i as u64));
+        let u: Vec<f64> = cmds.iter().map(|c| c.u).collect();
+        for k in [1500usize, 2200] {
+            assert_ne!(cmds[k].controller, cmds[k - 1].controller, "switch at {k}");
+            let du: Vec<f64> = (k - 300..k).map(|j| u[j] - u[j - 1]).collect();
+            let (jump, bound) = ((u[k] - u[k - 1]).abs(), 3.0 * std_dev(&du));
+            println!(
+                "{tag}: switch at {k}: |du| = {jump:.5}, 3 sigma of the outgoing du = {bound:.5}"
+            );
+            assert!(jump <= bound, "bump at {k}: {jump} > {bound}");
+        }
+        let r = g.report_json(Path::new(BIN), &[]);
+        let names: Vec<_> = r["segments"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["controller"].as_str().unwrap())
+            .collect();
+        assert_eq!(names, ["gmvss", "ext:pd", "gmvss"], "{r}");
+        let ext = &r["externals"][0];
+        assert_eq!(ext["controller"], "ext:pd");
+        assert_eq!(ext["active_samples"], 700, "{ext}");
+        assert_eq!(ext["fallback_samples"], 0, "lockstep waits: {ext}");
+        assert!(shm_leftovers(&g.name).is_empty());
+    }
+    assert!(
+        bytes[0] == bytes[1],
+        "{tag}: the same seed twice must give the same recording"
+    );
+}
+
+#[test]
+fn the_rust_example_switches_in_and_out_bumplessly_in_lockstep() {
+    let node = format!("pd={}", rust_pd().display());
+    lockstep_switches("extrs", &node);
+}
+
+#[test]
+fn the_python_example_switches_in_and_out_bumplessly_in_lockstep() {
+    lockstep_switches("extpy", &python_pd(""));
+}
+
+fn status(name: &str) -> serde_json::Value {
+    let (code, out, err) = cli(&["status", "--name", name, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    serde_json::from_str(&out).unwrap()
+}
+
+fn node_pid(s: &serde_json::Value, node: &str) -> Option<u64> {
+    s["processes"]
+        .as_array()?
+        .iter()
+        .find(|p| p["node"] == node)
+        .and_then(|p| p["pid"].as_u64())
+}
+
+/// Real time: kill the active external controller with SIGKILL at a settled hover. Every sample
+/// still gets one command, the fallback takes over within a period, the loop stays in band, the
+/// supervisor restarts the node and it can be switched in again.
+#[test]
+fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
+    let node = format!("pd={}", rust_pd().display());
+    let mut g = Graph::start(Path::new(BIN), "extkill", &["--node", &node]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    // The first step (0 -> 1 m) settles in about 9 s.
+    std::thread::sleep(Duration::from_secs(12));
+    let name = g.name.clone();
+
+    let (code, _, err) = cli(&["switch", "ext:nosuch", "--name", &name]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("known are gmvss, p, ext:pd"), "{err}");
+    let s = status(&name);
+    assert_eq!(
+        (s["controller"].as_str(), s["switches"].as_u64()),
+        (Some("gmvss"), Some(0))
+    );
+
+    let (code, out, err) = cli(&["switch", "ext:pd", "--name", &name]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("switching to ext:pd"), "{out}");
+    std::thread::sleep(Duration::from_secs(3));
+    let s = status(&name);
+    assert_eq!(s["controller"], "ext:pd", "{s}");
+    let pid = node_pid(&s, "pd").expect("status lists the node");
+    // SAFETY: kill(2) of the node's pid, which status just reported alive.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    std::thread::sleep(Duration::from_secs(3));
+    let s = status(&name);
+    assert_eq!(s["controller"], "gmvss", "{s}");
+    assert!(
+        s["last_fallback"]
+            .as_str()
+            .is_some_and(|w| w.contains("ext:pd died")),
+        "{s}"
+    );
+    let restarted = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["node"] == "pd")
+        .expect("the restarted node is listed");
+    assert_eq!(restarted["restarts"], 1, "{s}");
+    assert_ne!(restarted["pid"].as_u64(), Some(pid));
+    let (code, _, err) = cli(&["switch", "ext:pd", "--name", &name]);
+    assert_eq!(code, 0, "the restarted node switches in again: {err}");
+    std::thread::sleep(Duration::from_secs(3));
+    assert_eq!(status(&name)["controller"], "ext:pd");
+
+    g.signal(libc::SIGINT);
+    assert!(
+        g.wait(Duration::from_secs(20)).expect("stop").success(),
+        "{}",
+        g.log()
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    one_command_per_measurement(&rec);
+    use althold_contract::sample::{Role, event_kind, supervision_kind};
+    let switch_in = rec
+        .events
+        .iter()
+        .find(|(_, e)| e.kind == event_kind::SWITCH)
+        .map(|(_, e)| e.k)
+        .expect("the switch is recorded");
+    let fallback = rec
+        .events
+        .iter()
+        .find(|(_, e)| e.kind == event_kind::FALLBACK)
+        .map(|(_, e)| e.k)
+        .expect("the fallback is recorded");
+    let died = rec
+        .supervision
+        .iter()
+        .find(|(_, e)| e.kind == supervision_kind::DIED && e.role == Role::External as u32)
+        .map(|(_, e)| e.time_ns)
+        .expect("the death is recorded");
+    assert!(
+        rec.supervision
+            .iter()
+            .any(|(_, e)| e.kind == supervision_kind::RESTARTED && e.role == Role::External as u32)
+    );
+    // The first sample the fallback answered arrived within one period of the death (the
+    // launcher notices a death within 10 ms, so `died` is at or after it).
+    let arrived = rec
+        .gnc_measurements
+        .iter()
+        .find(|(_, m)| m.seq == fallback)
+        .map(|(t, _)| *t)
+        .expect("the fallback's first sample");
+    let ts_ns = 65_000_000;
+    println!(
+        "fallback at k = {fallback}: its measurement arrived {:.1} ms after the death was seen",
+        (arrived as f64 - died as f64) / 1e6
+    );
+    assert!(arrived <= died + ts_ns, "the fallback took over late");
+    // The band is the drone's (true altitude): the sensor's own noise (sigma 0.04 m) alone
+    // passes 0.2 m in a 5-sigma sample, whoever controls.
+    let worst = |f: fn(&althold_contract::sample::Measurement) -> f64| {
+        rec.drone_measurements
+            .iter()
+            .filter(|(_, m)| m.seq >= switch_in)
+            .map(|(_, m)| (m.seq, (f(m) - 1.0).abs()))
+            .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a })
+    };
+    let (k_true, true_worst) = worst(|m| m.y_true_m);
+    let (k_meas, meas_worst) = worst(|m| m.y_m);
+    println!(
+        "from the switch-in (k = {switch_in}, fallback at {fallback}) on: worst |x1 - y_r| {true_worst:.3} m at k = {k_true}, worst measured |y - y_r| {meas_worst:.3} m at k = {k_meas}"
+    );
+    assert!(
+        true_worst <= 0.2,
+        "the drone left the band: {true_worst} m at k = {k_true}"
+    );
+    assert!(shm_leftovers(&g.name).is_empty());
+}
+
+/// Real time: a Python controller that sleeps 100 ms per sample misses every deadline; the
+/// fallback answers each miss and takes over after `max_misses`; the loop stays in band.
+#[test]
+fn a_slow_python_controller_is_answered_for_and_dropped() {
+    let node = python_pd("--sleep-ms 100");
+    let mut g = Graph::start(Path::new(BIN), "extslow", &["--node", &node]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(12));
+    let name = g.name.clone();
+    let (code, _, err) = cli(&["switch", "ext:pd", "--name", &name]);
+    assert_eq!(code, 0, "{err}");
+    std::thread::sleep(Duration::from_secs(2));
+    let s = status(&name);
+    assert_eq!(s["controller"], "gmvss", "{s}");
+    assert!(s["external_fallbacks"].as_u64() >= Some(1), "{s}");
+    assert!(s["external_misses"].as_u64() >= Some(3), "{s}");
+    assert!(
+        s["last_fallback"]
+            .as_str()
+            .is_some_and(|w| w.contains("missed 3 samples in a row")),
+        "{s}"
+    );
+    g.signal(libc::SIGINT);
+    assert!(
+        g.wait(Duration::from_secs(20)).expect("stop").success(),
+        "{}",
+        g.log()
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let cmds = one_command_per_measurement(&rec);
+    let missed = cmds
+        .iter()
+        .filter(|c| c.flags & althold_contract::sample::command_flags::FALLBACK != 0)
+        .count();
+    assert_eq!(
+        missed, 3,
+        "max_misses = 3 fallback answers, then the switch back"
+    );
+    let settled = rec
+        .drone_measurements
+        .iter()
+        .filter(|(t, _)| *t > rec.drone_measurements[0].0 + 11_000_000_000);
+    let worst = settled
+        .map(|(_, m)| (m.y_true_m - 1.0).abs())
+        .fold(0.0, f64::max);
+    println!("worst |x1 - y_r| once settled: {worst:.3} m");
+    assert!(worst <= 0.2, "the drone left the band: {worst}");
+}
+
+/// A node whose proposals are NaN or out of range: refused or clamped and counted, never
+/// applied raw (lockstep, so exactly reproducible).
+#[test]
+fn bad_proposals_are_refused_or_clamped() {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("badnode"));
+    let script = dir.join("bad.py");
+    std::fs::write(
+        &script,
+        format!(
+            "import sys\nsys.path.insert(0, {:?})\nimport althold_node\n\n\
+             class Bad:\n    def step(self, y, y_r):\n        \
+             return float('nan') if y.seq % 2 else 5.0\n\n\
+             althold_node.run_controller('bad', Bad())\n",
+            althold_tests::repo_root()
+                .join("examples/python")
+                .display()
+                .to_string()
+        ),
+    )
+    .unwrap();
+    let config = althold_tests::config_file(&format!(
+        "[controller.external]\nmax_misses = 100000\n\n[[node]]\nname = \"bad\"\nrun = [{:?}, {:?}]\n",
+        python().display().to_string(),
+        script.display().to_string()
+    ));
+    let mut g = Graph::start(
+        Path::new(BIN),
+        "extbad",
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--lockstep",
+            "--steps",
+            "600",
+            "--at",
+            "300:switch=ext:bad",
+        ],
+    );
+    let status = g.wait(Duration::from_secs(240)).expect("run timed out");
+    assert!(status.success(), "{}", g.log());
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let cmds = one_command_per_measurement(&rec);
+    assert!(cmds.iter().all(|c| c.u.is_finite() && c.u.abs() <= 1.0));
+    let r = g.report_json(Path::new(BIN), &[]);
+    let ext = &r["externals"][0];
+    let active = ext["active_samples"].as_u64().unwrap();
+    assert!(active >= 290, "{ext}");
+    assert_eq!(
+        ext["fallback_samples"].as_u64().unwrap() + ext["clamped"].as_u64().unwrap(),
+        active,
+        "every sample refused (NaN) or clamped (5.0): {ext}"
+    );
+    assert!(ext["not_finite"].as_u64().unwrap() > 0);
+    let (_, text, _) = cli(&["report", g.run_dir().to_str().unwrap()]);
+    assert!(text.contains("ext:bad"), "{text}");
+}
