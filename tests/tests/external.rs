@@ -366,3 +366,66 @@ fn bad_proposals_are_refused_or_clamped() {
     let (_, text, _) = cli(&["report", g.run_dir().to_str().unwrap()]);
     assert!(text.contains("ext:bad"), "{text}");
 }
+
+/// Lockstep: an external controller that dies stops the run, and the error names it.
+#[test]
+fn a_dead_external_controller_stops_a_lockstep_run_naming_it() {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("dies"));
+    let script = dir.join("dies.py");
+    std::fs::write(
+        &script,
+        format!(
+            "import os, sys\nsys.path.insert(0, {:?})\nimport althold_node\n\n\
+             class Dies:\n    def step(self, y, y_r):\n        \
+             if y.seq == 200:\n            os._exit(3)\n        return 0.0\n\n\
+             althold_node.run_controller('dies', Dies())\n",
+            althold_tests::repo_root()
+                .join("examples/python")
+                .display()
+                .to_string()
+        ),
+    )
+    .unwrap();
+    let node = format!("dies={} {}", python().display(), script.display());
+    let mut g = Graph::start(
+        Path::new(BIN),
+        "extdies",
+        &["--lockstep", "--steps", "1000", "--node", &node],
+    );
+    let status = g.wait(Duration::from_secs(120)).expect("the run must stop");
+    assert!(!status.success(), "{}", g.log());
+    assert!(
+        g.log()
+            .contains("the dies process exited unexpectedly (exit status: 3)"),
+        "{}",
+        g.log()
+    );
+    assert!(g.children().is_empty(), "orphan processes");
+}
+
+/// `bench external` measures the Rust example against the built-in controller (figures are
+/// printed, not asserted: timing belongs to benchmarks).
+#[test]
+fn bench_external_measures_the_rust_example() {
+    rust_pd();
+    let name = althold_tests::unique_name("bext");
+    let (code, out, err) = cli(&[
+        "bench",
+        "external",
+        "--steps",
+        "300",
+        "--duration",
+        "2s",
+        "--name",
+        &name,
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["skipped"].as_array().map(Vec::len), Some(0), "{v}");
+    let rust = &v["nodes"][0];
+    assert_eq!(rust["node"], "rust", "{v}");
+    assert!(rust["samples"].as_u64().unwrap() > 10, "{v}");
+    assert!(rust["hop_p50_us"].as_f64().is_some_and(|h| h > 0.0), "{v}");
+    assert!(v["builtin_steps_per_s"].as_f64().unwrap() > 0.0);
+}

@@ -1075,7 +1075,14 @@ impl ControllerTask<'_> {
             ext.deadline.disarm()?;
         }
         let cmd = self.host.finish();
-        self.send(self.asked_at, &cmd)
+        // Real time: the command leaves now (after the proposal came); lockstep: at the graph
+        // time its measurement arrived.
+        let now = if self.args.lockstep {
+            self.asked_at
+        } else {
+            monotonic_ns()
+        };
+        self.send(now, &cmd)
     }
 
     fn on_proposals(&mut self) -> Result<()> {

@@ -780,6 +780,278 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     })
 }
 
+/// An external controller node to measure (`bench external`): a label and its command.
+#[derive(Debug, Clone)]
+pub struct NodeUnderTest {
+    pub label: String,
+    pub run: Vec<String>,
+}
+
+/// One external controller, active from the first sample: lockstep throughput and the real-time
+/// hop to it, each against the graph without it in the same run.
+#[derive(Debug, Serialize, Clone)]
+pub struct ExternalFigures {
+    pub node: String,
+    pub lockstep_steps_per_s: f64,
+    /// Its lockstep steps/s over the built-in GMVSS's.
+    pub lockstep_vs_builtin: f64,
+    /// Real time: samples measured, and the hop request -> proposal (controller to node and
+    /// back, the node's step included).
+    pub samples: u64,
+    pub hop_p50_us: f64,
+    pub hop_p99_us: f64,
+    pub hop_max_us: f64,
+    /// The loop's command latency (measurement in -> command out at the controller) with it
+    /// active, and with the built-in GMVSS in the same run.
+    pub answer_p50_us: f64,
+    pub answer_p99_us: f64,
+    pub builtin_answer_p50_us: f64,
+    pub builtin_answer_p99_us: f64,
+    /// Samples the fallback answered (a proposal later than the deadline).
+    pub fallback_samples: u64,
+}
+
+#[derive(Debug, Serialize, Clone)]
+pub struct ExternalBench {
+    pub steps: u64,
+    /// Lockstep runs per controller (interleaved: the VM's speed drifts); figures are medians.
+    pub repeats: usize,
+    pub real_time_s: f64,
+    /// The graph with the built-in GMVSS (no external node), lockstep.
+    pub builtin_steps_per_s: f64,
+    pub nodes: Vec<ExternalFigures>,
+    /// Nodes that could not be measured, and why.
+    pub skipped: Vec<String>,
+}
+
+/// Measurement-in to command-out at the controller, per sample (µs), sorted.
+fn answer_latencies(rec: &althold_recorder::mcap_io::Recording, active: Option<u32>) -> Vec<f64> {
+    let arrived: std::collections::BTreeMap<u64, u64> = rec
+        .gnc_measurements
+        .iter()
+        .map(|(t, m)| (m.seq, *t))
+        .collect();
+    let mut us: Vec<f64> = rec
+        .gnc_commands
+        .iter()
+        .filter(|(_, c)| active.is_none_or(|id| c.controller == id))
+        .filter_map(|(t, c)| Some(t.saturating_sub(*arrived.get(&c.seq)?) as f64 / 1e3))
+        .collect();
+    us.sort_by(f64::total_cmp);
+    us
+}
+
+fn pct(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Runs the graph once (lockstep `steps`, or real time for `real_time`) with `node` as
+/// external controller `pd`, active from the first sample; returns (steps/s, recording).
+fn external_run(
+    name: &str,
+    node: Option<&NodeUnderTest>,
+    lockstep: bool,
+    steps: u64,
+    real_time: Duration,
+) -> Result<(f64, althold_recorder::mcap_io::Recording)> {
+    let mut config = GraphConfig::default();
+    config.graph.name = name.to_string();
+    if let Some(n) = node {
+        config.node.push(althold_contract::config::NodeConfig {
+            name: "pd".into(),
+            kind: althold_contract::config::NodeKind::Controller,
+            run: n.run.clone(),
+        });
+        config
+            .schedule
+            .push(althold_contract::config::ScheduledAction {
+                at: 0,
+                action: "switch=ext:pd".into(),
+            });
+    }
+    config.validate()?;
+    let dir = std::env::temp_dir().join(format!("althold-bench-ext-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let outcome = crate::launcher::run(&UpOptions {
+        config,
+        lockstep,
+        steps: lockstep.then_some(steps),
+        duration: (!lockstep).then_some(real_time),
+        record_dir: dir.clone(),
+        drones: 1,
+        scratch: true,
+        with: Vec::new(),
+    })?;
+    let rec = althold_recorder::mcap_io::read(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    if outcome.code != 0 {
+        bail!("the run failed (see the log above)");
+    }
+    let running = outcome
+        .running
+        .ok_or_else(|| anyhow::anyhow!("the run never reported running"))?
+        .as_secs_f64();
+    Ok((steps as f64 / running, rec?))
+}
+
+/// `bench external`: each node as the active controller, against the built-in GMVSS in the same
+/// run: lockstep steps/s, and in real time the hop to the node and the loop's answer latency.
+pub fn external(
+    nodes: &[NodeUnderTest],
+    steps: u64,
+    real_time: Duration,
+    name: &str,
+) -> Result<ExternalBench> {
+    let step = |what: &str| eprintln!("bench external: {what} ...");
+    let mut out = ExternalBench {
+        steps,
+        repeats: LOCKSTEP_REPEATS,
+        real_time_s: real_time.as_secs_f64(),
+        builtin_steps_per_s: f64::NAN,
+        nodes: Vec::new(),
+        skipped: Vec::new(),
+    };
+    let mut runnable: Vec<&NodeUnderTest> = Vec::new();
+    for n in nodes {
+        match n.run.first().map(std::path::Path::new) {
+            Some(program) if program.is_absolute() && !program.exists() => {
+                out.skipped.push(format!(
+                    "{}: {} is missing (cargo build --release -p althold-node --example pd_controller)",
+                    n.label,
+                    program.display()
+                ));
+            }
+            _ => runnable.push(n),
+        }
+    }
+    // Lockstep: built-in, then each node, LOCKSTEP_REPEATS rounds, so that a drift of the
+    // machine's speed hits all alike.
+    let mut rates: Vec<Vec<f64>> = vec![Vec::new(); runnable.len() + 1];
+    let mut failed: Vec<Option<String>> = vec![None; runnable.len()];
+    for round in 0..LOCKSTEP_REPEATS {
+        step(&format!(
+            "lockstep {steps} steps, round {}/{LOCKSTEP_REPEATS}",
+            round + 1
+        ));
+        let (sps, _) = external_run(&format!("{name}-ls"), None, true, steps, real_time)?;
+        rates[0].push(sps);
+        for (i, n) in runnable.iter().enumerate() {
+            if failed[i].is_some() {
+                continue;
+            }
+            match external_run(&format!("{name}-ls{i}"), Some(n), true, steps, real_time) {
+                Ok((sps, _)) => rates[i + 1].push(sps),
+                Err(e) => failed[i] = Some(format!("{e:#}")),
+            }
+        }
+    }
+    let builtin = median(rates[0].clone());
+    out.builtin_steps_per_s = builtin;
+    step(&format!(
+        "built-in GMVSS, real time {:.0} s",
+        real_time.as_secs_f64()
+    ));
+    let (_, builtin_rt) = external_run(&format!("{name}-rt"), None, false, steps, real_time)?;
+    let builtin_answer = answer_latencies(&builtin_rt, None);
+    for (i, n) in runnable.iter().enumerate() {
+        if let Some(why) = &failed[i] {
+            out.skipped.push(format!("{}: {why}", n.label));
+            continue;
+        }
+        step(&format!(
+            "{}: real time {:.0} s",
+            n.label,
+            real_time.as_secs_f64()
+        ));
+        let rec = match external_run(&format!("{name}-rt{i}"), Some(n), false, steps, real_time) {
+            Ok((_, rec)) => rec,
+            Err(e) => {
+                out.skipped.push(format!("{}: {e:#}", n.label));
+                continue;
+            }
+        };
+        let report = althold_analysis::report::build(&rec, 0)?;
+        let ext = report.externals.first().ok_or_else(|| {
+            anyhow::anyhow!("{}: no external controller in the recording", n.label)
+        })?;
+        let answer = answer_latencies(
+            &rec,
+            Some(althold_contract::sample::EXTERNAL_CONTROLLER_BASE),
+        );
+        let sps = median(rates[i + 1].clone());
+        out.nodes.push(ExternalFigures {
+            node: n.label.clone(),
+            lockstep_steps_per_s: sps,
+            lockstep_vs_builtin: sps / builtin.max(1e-9),
+            samples: ext.proposals,
+            hop_p50_us: ext.hop_p50_us.unwrap_or(f64::NAN),
+            hop_p99_us: ext.hop_p99_us.unwrap_or(f64::NAN),
+            hop_max_us: ext.hop_max_us.unwrap_or(f64::NAN),
+            answer_p50_us: pct(&answer, 0.5),
+            answer_p99_us: pct(&answer, 0.99),
+            builtin_answer_p50_us: pct(&builtin_answer, 0.5),
+            builtin_answer_p99_us: pct(&builtin_answer, 0.99),
+            fallback_samples: ext.fallback_samples,
+        });
+    }
+    Ok(out)
+}
+
+/// Lockstep runs per controller in `bench external`.
+const LOCKSTEP_REPEATS: usize = 3;
+
+pub fn render_external(b: &ExternalBench) -> String {
+    let mut s = format!(
+        "external controllers, active from the first sample (lockstep {} steps, median of {} interleaved runs each; real time {:.0} s)\n  baseline: the built-in GMVSS in the same run, lockstep {:.0} steps/s\n",
+        b.steps, b.repeats, b.real_time_s, b.builtin_steps_per_s
+    );
+    for n in &b.nodes {
+        s += &format!(
+            "  {:<8} lockstep {:.0} steps/s ({:.2}x the built-in)\n           real time, {} samples: hop controller -> node -> controller p50 {:.0} us, p99 {:.0} us, max {:.0} us\n           measurement in -> command out p50 {:.0} us, p99 {:.0} us (built-in: p50 {:.0} us, p99 {:.0} us); {} samples answered by the fallback\n",
+            n.node,
+            n.lockstep_steps_per_s,
+            n.lockstep_vs_builtin,
+            n.samples,
+            n.hop_p50_us,
+            n.hop_p99_us,
+            n.hop_max_us,
+            n.answer_p50_us,
+            n.answer_p99_us,
+            n.builtin_answer_p50_us,
+            n.builtin_answer_p99_us,
+            n.fallback_samples
+        );
+    }
+    for why in &b.skipped {
+        s += &format!("  skipped {why}\n");
+    }
+    s
+}
+
+/// The example nodes `bench external` measures by default: the Rust example next to this
+/// binary (`cargo build -p althold-node --example pd_controller`), and the Python one with
+/// `python` (an interpreter that has PyPI iceoryx2 0.10.0) if given.
+pub fn default_nodes(python: Option<&str>) -> Vec<NodeUnderTest> {
+    let mut nodes = Vec::new();
+    if let Ok(exe) = std::env::current_exe() {
+        let rust = exe.with_file_name("examples").join("pd_controller");
+        nodes.push(NodeUnderTest {
+            label: "rust".into(),
+            run: vec![rust.to_string_lossy().into_owned()],
+        });
+    }
+    if let Some(py) = python {
+        nodes.push(NodeUnderTest {
+            label: "python".into(),
+            run: vec![py.to_string(), "examples/python/pd_controller.py".into()],
+        });
+    }
+    nodes
+}
+
 /// One process of a running graph, as `/proc` shows it.
 #[derive(Debug, Clone)]
 struct ProcSample {
@@ -1194,6 +1466,8 @@ pub struct Summary {
     pub lockstep_vs_hop_bound: f64,
     pub controller: ControllerCost,
     pub scale: Vec<ScaleRun>,
+    /// External controllers in the loop (the examples that are built / given).
+    pub external: ExternalBench,
 }
 
 fn machine() -> String {
@@ -1215,7 +1489,7 @@ fn machine() -> String {
 }
 
 /// `althold bench`: every figure, each against its baseline, in one run.
-pub fn all(quick: bool, name: &str) -> Result<Summary> {
+pub fn all(quick: bool, name: &str, python: Option<&str>) -> Result<Summary> {
     let step = |what: &str| eprintln!("bench: {what} ...");
     step("hop latency (iceoryx2 event, polling; UDP loopback)");
     let hop = hop(
@@ -1237,6 +1511,13 @@ pub fn all(quick: bool, name: &str) -> Result<Summary> {
         ));
         scale.push(scale_run(n, window, &format!("{name}-scale-{n}"))?);
     }
+    step("external controllers");
+    let external = external(
+        &default_nodes(python),
+        if quick { 3_000 } else { 10_000 },
+        Duration::from_secs(if quick { 8 } else { 20 }),
+        &format!("{name}-ext"),
+    )?;
     let event = &hop[0];
     let one = &scale[0];
     let (hops_p50, hops_p99) = (4.0 * event.p50_us, 4.0 * event.p99_us);
@@ -1264,6 +1545,7 @@ pub fn all(quick: bool, name: &str) -> Result<Summary> {
         lockstep,
         controller,
         scale,
+        external,
     })
 }
 
@@ -1316,5 +1598,7 @@ pub fn render_all(s: &Summary) -> String {
     );
     out += "\n5. scale: althold up --drones N in real time\n";
     out += &render_scale(&s.scale);
+    out += "\n6. ";
+    out += &render_external(&s.external);
     out
 }

@@ -121,10 +121,11 @@ pub struct UpArgs {
     /// with commas
     #[arg(long, value_name = "NODE", value_delimiter = ',')]
     pub with: Vec<String>,
-    /// Run an external node too, as a controller the bank can switch to (`switch ext:NAME`):
-    /// COMMAND is split at spaces and run without a shell (it must be the node itself, not a
-    /// wrapper such as `cargo run`); the same as a `[[node]]` entry of the config. Repeatable
-    #[arg(long, value_name = "NAME=COMMAND")]
+    /// An external controller the bank can switch to (`switch ext:NAME`), as a `[[node]]` entry
+    /// of the config: NAME=COMMAND runs COMMAND (split at spaces, no shell; it must be the node
+    /// itself, not a wrapper such as `cargo run`) and supervises it; NAME alone is a node you
+    /// start yourself (real time only). Repeatable
+    #[arg(long, value_name = "NAME[=COMMAND]")]
     pub node: Vec<String>,
 }
 
@@ -219,6 +220,27 @@ pub enum BenchCmd {
     Lockstep(BenchLockstepArgs),
     /// `up --drones N` in real time at each N: CPU share, RSS per process, loop overhead, missed periods
     Scale(BenchScaleArgs),
+    /// External controllers (the Rust and Python PD examples) active: lockstep steps/s and the
+    /// real-time hop to the node, vs the built-in GMVSS
+    External(BenchExternalArgs),
+}
+
+#[derive(Args)]
+pub struct BenchExternalArgs {
+    /// Lockstep steps per run
+    #[arg(long, default_value_t = 5_000)]
+    pub steps: u64,
+    /// Real-time run per node
+    #[arg(long, default_value = "20s")]
+    pub duration: String,
+    /// A Python interpreter with PyPI iceoryx2 0.10.0, to measure examples/python/pd_controller.py
+    /// too (run from the repository's root); without it only the Rust example is measured
+    #[arg(long, value_name = "PYTHON")]
+    pub python: Option<String>,
+    #[arg(long, default_value = "althold-bench-ext")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]
@@ -235,6 +257,10 @@ pub struct BenchArgs {
     /// Graph-name prefix of the benchmark's graphs
     #[arg(long, default_value = "althold-bench")]
     pub name: String,
+    /// A Python interpreter with PyPI iceoryx2 0.10.0: also measure the Python example
+    /// controller (see `bench external`)
+    #[arg(long, value_name = "PYTHON")]
+    pub python: Option<String>,
 }
 
 #[derive(Args)]

@@ -232,14 +232,15 @@ pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
         })
     };
     let external = Role::External as u32;
-    latest.retain(|(role, _, pid), _| {
+    let now = althold_contract::clock::monotonic_ns();
+    latest.retain(|(role, _, pid), s| {
         if *role == external {
-            supervisor.is_none() || node_of(*pid).is_some()
+            // Launched ones by the supervisor's list; one started by hand while it beats.
+            node_of(*pid).is_some() || now.saturating_sub(s.wall_ns) < 1_000_000_000
         } else {
             live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
         }
     });
-    let now = althold_contract::clock::monotonic_ns();
     let processes: Vec<ProcessHealth> = latest
         .values()
         .map(|s| {

@@ -156,12 +156,15 @@ struct LiveLine {
     last_log: Instant,
     /// From the plant's heartbeat.
     loop_p99_us: u32,
+    /// The run's config: it names the controllers (`ext:NAME`).
+    config: GraphConfig,
 }
 
 impl LiveLine {
     fn new(
         node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
         id: u32,
+        config: &GraphConfig,
     ) -> Result<Self> {
         Ok(Self {
             ctl: control::ControlClient::new(node, graph::GNC_CONTROL, id)?,
@@ -171,6 +174,7 @@ impl LiveLine {
             last_ask: None,
             last_log: Instant::now(),
             loop_p99_us: 0,
+            config: config.clone(),
         })
     }
 
@@ -251,7 +255,7 @@ impl LiveLine {
             c.last_seq,
             c.last_y_m,
             c.y_r_m,
-            althold_contract::sample::ControllerKind::name_of(c.active),
+            self.config.controller_name(c.active),
             c.last_u
         ))
     }
@@ -604,6 +608,15 @@ fn check_options(opts: &UpOptions) -> Result<()> {
         if !spec.exists_in(opts.lockstep, !cfg.drone.host.is_empty()) {
             bail!("--with {}: it does not run in this kind of graph", r.name());
         }
+    }
+    if opts.lockstep
+        && let Some(n) = cfg.node.iter().find(|n| n.run.is_empty())
+    {
+        bail!(
+            "node {:?} has no command: in lockstep the controller waits for every node from the \
+             first sample, so the launcher must start each one (give it a run command)",
+            n.name
+        );
     }
     if id.checked_add(drones).is_none() {
         bail!("graph.drone_id {id} + --drones {drones} is out of range");
@@ -989,7 +1002,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     let mut live = if opts.lockstep {
         None
     } else {
-        LiveLine::new(&node, id).ok()
+        LiveLine::new(&node, id, cfg).ok()
     };
     // How often the supervisor looks at its children and their heartbeats: with hundreds of
     // processes, every look (a waitpid each, hundreds of heartbeats) costs more.

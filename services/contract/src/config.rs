@@ -59,19 +59,20 @@ pub struct NodeConfig {
 }
 
 impl NodeConfig {
-    /// Parses `up --node NAME=COMMAND` (COMMAND split at white space; a controller).
+    /// Parses `up --node NAME=COMMAND` (COMMAND split at white space; a controller), or
+    /// `--node NAME`: a controller started by hand.
     pub fn parse_cli(text: &str) -> Result<NodeConfig> {
-        let (name, command) = text.split_once('=').ok_or_else(|| {
-            anyhow::anyhow!(
-                "--node {text:?}: expected NAME=COMMAND, e.g. pd=\"python3 examples/python/pd_controller.py\""
-            )
-        })?;
+        let (name, command) = text.split_once('=').unwrap_or((text, ""));
         let run: Vec<String> = command.split_whitespace().map(str::to_string).collect();
-        if run.is_empty() {
-            bail!("--node {text:?}: the command is empty");
+        if text.contains('=') && run.is_empty() {
+            bail!(
+                "--node {text:?}: the command after '=' is empty (leave out '=' for a node started by hand)"
+            );
         }
+        let name = name.trim().to_string();
+        validate_node_name(&name).with_context(|| format!("--node {text:?}"))?;
         Ok(NodeConfig {
-            name: name.trim().to_string(),
+            name,
             kind: NodeKind::Controller,
             run,
         })

@@ -35,11 +35,12 @@ use althold_contract::clock::monotonic_ns;
 use althold_contract::control::NodeName;
 use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_contract::runtime::{Beat, NodeArgs, Wake};
 use althold_contract::sample::{Role, Stamp, state};
 use anyhow::{Context, Result, bail};
 
 pub use althold_contract::config::GraphConfig;
+pub use althold_contract::runtime::{Process, Task};
 pub use althold_contract::sample::{Measurement, Proposal, ProposalRequest};
 
 /// Your controller: stepped once for every sample of the drone, whether it is the active
@@ -141,8 +142,11 @@ pub fn run_controller<C: Controller>(default_node: &str, controller: C) -> Resul
         .with_context(|| format!("external controller {:?}", opts.node))
 }
 
-/// [`run_controller`] with options made by the caller.
-pub fn run_controller_with<C: Controller>(opts: &NodeOptions, controller: C) -> Result<()> {
+/// Joins the graph as external node `opts.node` without the controller loop: for an observer
+/// (`kind = "observer"` in its `[[node]]`), which opens the services it reads with
+/// [`Process::subscriber`] (`althold_contract::graph` has them all), attaches them and runs
+/// a [`Task`] with [`Process::drive`]. Publish READY on its heartbeat once subscribed.
+pub fn join(opts: &NodeOptions) -> Result<Process> {
     let args = NodeArgs {
         config: opts.config.clone(),
         lockstep: opts.lockstep,
@@ -154,7 +158,12 @@ pub fn run_controller_with<C: Controller>(opts: &NodeOptions, controller: C) -> 
         start_seq: None,
         start_at: None,
     };
-    let p = Process::new(&args, Role::External)?;
+    Process::new(&args, Role::External)
+}
+
+/// [`run_controller`] with options made by the caller.
+pub fn run_controller_with<C: Controller>(opts: &NodeOptions, controller: C) -> Result<()> {
+    let p = join(opts)?;
     let request_rx = p.subscriber(graph::GNC_EXT_REQUEST)?;
     let proposal_tx = p.publisher(graph::GNC_EXT_PROPOSAL)?;
     let (_guard, on_request) = p.attach(request_rx.listener()?)?;
@@ -225,13 +234,20 @@ impl<C: Controller> Task for ControllerNode<'_, C> {
         if woke != self.on_request {
             return Ok(true);
         }
+        let rx = self.request_rx;
         if self.lockstep {
-            while let Some((stamp, r)) = self.request_rx.next()? {
-                self.answer(stamp, &r)?;
+            let mut failed = None;
+            rx.drain(|stamp, r| {
+                if failed.is_none() {
+                    failed = self.answer(stamp, &r).err();
+                }
+            })?;
+            if let Some(e) = failed {
+                return Err(e);
             }
         } else {
             let mut newest = None;
-            self.request_rx.drain(|stamp, r| {
+            rx.drain(|stamp, r| {
                 if newest.is_some() {
                     self.skipped += 1;
                 }

@@ -38,7 +38,7 @@ fn rate_ok(rate: f64) -> bool {
 
 pub fn run(a: BenchArgs) -> Result<i32> {
     let Some(which) = a.which else {
-        let all = bench::all(a.quick, &a.name)?;
+        let all = bench::all(a.quick, &a.name, a.python.as_deref())?;
         return emit(a.json.then_some(Json::Pretty), &all, bench::render_all);
     };
     match which {
@@ -98,6 +98,21 @@ pub fn run(a: BenchArgs) -> Result<i32> {
             emit(a.json.then_some(Json::Pretty), &runs, |r| {
                 bench::render_scale(r)
             })
+        }
+        BenchCmd::External(a) => {
+            if a.steps == 0 {
+                bail!("--steps must be >= 1");
+            }
+            let d = parse_duration(&a.duration)?;
+            if d.is_zero() {
+                bail!("--duration must be longer than 0 s");
+            }
+            let nodes = bench::default_nodes(a.python.as_deref());
+            emit(
+                a.json.then_some(Json::Line),
+                &bench::external(&nodes, a.steps, d, &a.name)?,
+                bench::render_external,
+            )
         }
         BenchCmd::Link(a) => {
             let d = parse_duration(&a.duration)?;
