@@ -46,7 +46,7 @@ fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
             continue;
         }
         let (name, cell) = match (*field, kind) {
-            ("controller" | "previous", _) => (field.to_string(), Cell::Controller),
+            ("controller" | "previous" | "active", _) => (field.to_string(), Cell::Controller),
             ("kind", Kind::Event) => (field.to_string(), Cell::Named(event_kind::name)),
             ("kind", Kind::Supervision) => (field.to_string(), Cell::Named(supervision_kind::name)),
             ("role", Kind::Supervision | Kind::Status) => {

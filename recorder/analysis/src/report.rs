@@ -309,13 +309,25 @@ fn samples_on_ground(meas: &[Measurement], supervision: &[(u64, SupervisionEvent
         .sum()
 }
 
-fn supervision_line(e: &SupervisionEvent) -> EventLine {
+/// An external node's name by pid, from its proposals (real time: lockstep ones carry pid 0).
+fn node_names(rec: &Recording) -> BTreeMap<u32, String> {
+    rec.proposals
+        .iter()
+        .filter(|(_, p)| p.pid != 0)
+        .map(|(_, p)| (p.pid, p.node.as_str().to_string()))
+        .collect()
+}
+
+fn supervision_line(e: &SupervisionEvent, nodes: &BTreeMap<u32, String>) -> EventLine {
+    let who = match (Role::from_u32(e.role), nodes.get(&e.pid)) {
+        (Some(Role::External), Some(name)) => format!("external {name}"),
+        (role, _) => role.map_or("?", Role::name).to_string(),
+    };
     EventLine {
         k: e.k,
         kind: supervision_kind::name(e.kind).to_string(),
         what: format!(
-            "{} {}{}",
-            Role::from_u32(e.role).map_or("?", Role::name),
+            "{who} {}{}",
             supervision_kind::name(e.kind),
             if e.kind == supervision_kind::RESTARTED {
                 format!(" (restart {})", e.count)
@@ -382,6 +394,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     let mut segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
     indexes::name_segments(&mut segments, &cfg);
     let externals = external_lines(rec, &cfg);
+    let nodes = node_names(rec);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
     let on_ground = samples_on_ground(&meas, &rec.supervision);
     let last_spec = |dir: u32| {
@@ -503,13 +516,13 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             .supervision
             .iter()
             .filter(|(_, e)| !supervision_kind::is_command(e.kind))
-            .map(|(_, e)| supervision_line(e))
+            .map(|(_, e)| supervision_line(e, &nodes))
             .collect(),
         drone_commands: rec
             .supervision
             .iter()
             .filter(|(_, e)| supervision_kind::is_command(e.kind))
-            .map(|(_, e)| supervision_line(e))
+            .map(|(_, e)| supervision_line(e, &nodes))
             .collect(),
     })
 }

@@ -228,7 +228,7 @@ pub enum BenchCmd {
 #[derive(Args)]
 pub struct BenchExternalArgs {
     /// Lockstep steps per run
-    #[arg(long, default_value_t = 5_000)]
+    #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
     /// Real-time run per node
     #[arg(long, default_value = "20s")]
