@@ -1,60 +1,25 @@
 """Joins a running althold graph from Python using nothing but `althold graph --json` and the
 PyPI iceoryx2 0.10 package: the ctypes structs, the iceoryx2 prefix and the QoS all come from the
-spec (no size, offset or name is written here), then every sample of drone/<id>/measurement is
-received until the publisher has been quiet for a while.
+spec (no size, offset or name is written here; `build_types` is the example node module's),
+then every sample of drone/<id>/measurement is received until the publisher has been quiet for
+a while.
 
 usage: subscribe_measurement.py SPEC.json OUT.json
 Prints "ready" once subscribed; writes [[seq, y_m bits as hex], ...] to OUT.json.
 """
-import ctypes
 import json
+import os
 import struct
 import sys
 import time
 
 import iceoryx2 as iox2
 
-PRIMS = {
-    "u8": ctypes.c_uint8,
-    "u32": ctypes.c_uint32,
-    "i32": ctypes.c_int32,
-    "u64": ctypes.c_uint64,
-    "f64": ctypes.c_double,
-}
-
-
-def build_types(spec):
-    """ctypes.Structure classes for every type of the spec, checked against its layout."""
-    built = {}
-
-    def build(name):
-        if name in built:
-            return built[name]
-        desc = spec["types"][name]
-        fields = []
-        for f in desc["fields"]:
-            if f["type"] in PRIMS:
-                t = PRIMS[f["type"]]
-                if "count" in f:
-                    t = t * f["count"]
-            else:
-                t = build(f["type"])
-            fields.append((f["name"], t))
-        cls = type(
-            name.replace("::", "_"),
-            (ctypes.Structure,),
-            {"_fields_": fields, "type_name": staticmethod(lambda n=name: n)},
-        )
-        assert ctypes.sizeof(cls) == desc["size"], (name, ctypes.sizeof(cls), desc["size"])
-        assert ctypes.alignment(cls) == desc["align"], name
-        for f in desc["fields"]:
-            assert getattr(cls, f["name"]).offset == f["offset"], (name, f["name"])
-        built[name] = cls
-        return cls
-
-    for name in spec["types"]:
-        build(name)
-    return built
+# The ctypes structs come from the example node module, which checks each against the spec.
+sys.path.insert(
+    0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "examples", "python")
+)
+from althold_node import build_types  # noqa: E402
 
 
 def main():

@@ -32,6 +32,25 @@ fn python_pd(extra: &str) -> String {
     format!("pd={} {} {extra}", python().display(), script.display())
 }
 
+/// Writes a Python node `name` whose controller class has `step` = `body` (indented for a
+/// method) into a fresh folder; returns the script's path.
+fn python_node_script(name: &str, body: &str) -> PathBuf {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name(name));
+    let script = dir.join(format!("{name}.py"));
+    let module_dir = althold_tests::repo_root().join("examples/python");
+    std::fs::write(
+        &script,
+        format!(
+            "import os, sys\nsys.path.insert(0, {:?})\nimport althold_node\n\n\
+             class Node:\n    def step(self, y, y_r):\n{body}\n\n\
+             althold_node.run_controller({name:?}, Node())\n",
+            module_dir.display().to_string()
+        ),
+    )
+    .unwrap();
+    script
+}
+
 fn std_dev(v: &[f64]) -> f64 {
     let n = v.len() as f64;
     let mean = v.iter().sum::<f64>() / n;
@@ -126,6 +145,19 @@ fn status(name: &str) -> serde_json::Value {
     serde_json::from_str(&out).unwrap()
 }
 
+/// A real-time graph with external controller `node`, settled at its 1 m hover (the first step
+/// from 0 m settles in about 9 s).
+fn settled_graph(tag: &str, node: &str) -> Graph {
+    let g = Graph::start(Path::new(BIN), tag, &["--node", node]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(12));
+    g
+}
+
 fn node_pid(s: &serde_json::Value, node: &str) -> Option<u64> {
     s["processes"]
         .as_array()?
@@ -139,15 +171,7 @@ fn node_pid(s: &serde_json::Value, node: &str) -> Option<u64> {
 /// supervisor restarts the node and it can be switched in again.
 #[test]
 fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
-    let node = format!("pd={}", rust_pd().display());
-    let mut g = Graph::start(Path::new(BIN), "extkill", &["--node", &node]);
-    assert!(
-        g.wait_for_log("graph connected", Duration::from_secs(30)),
-        "{}",
-        g.log()
-    );
-    // The first step (0 -> 1 m) settles in about 9 s.
-    std::thread::sleep(Duration::from_secs(12));
+    let mut g = settled_graph("extkill", &format!("pd={}", rust_pd().display()));
     let name = g.name.clone();
 
     let (code, _, err) = cli(&["switch", "ext:nosuch", "--name", &name]);
@@ -261,14 +285,7 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
 /// fallback answers each miss and takes over after `max_misses`; the loop stays in band.
 #[test]
 fn a_slow_python_controller_is_answered_for_and_dropped() {
-    let node = python_pd("--sleep-ms 100");
-    let mut g = Graph::start(Path::new(BIN), "extslow", &["--node", &node]);
-    assert!(
-        g.wait_for_log("graph connected", Duration::from_secs(60)),
-        "{}",
-        g.log()
-    );
-    std::thread::sleep(Duration::from_secs(12));
+    let mut g = settled_graph("extslow", &python_pd("--sleep-ms 100"));
     let name = g.name.clone();
     let (code, _, err) = cli(&["switch", "ext:pd", "--name", &name]);
     assert_eq!(code, 0, "{err}");
@@ -314,22 +331,7 @@ fn a_slow_python_controller_is_answered_for_and_dropped() {
 /// applied raw (lockstep, so exactly reproducible).
 #[test]
 fn bad_proposals_are_refused_or_clamped() {
-    let dir = althold_tests::temp_dir(&althold_tests::unique_name("badnode"));
-    let script = dir.join("bad.py");
-    std::fs::write(
-        &script,
-        format!(
-            "import sys\nsys.path.insert(0, {:?})\nimport althold_node\n\n\
-             class Bad:\n    def step(self, y, y_r):\n        \
-             return float('nan') if y.seq % 2 else 5.0\n\n\
-             althold_node.run_controller('bad', Bad())\n",
-            althold_tests::repo_root()
-                .join("examples/python")
-                .display()
-                .to_string()
-        ),
-    )
-    .unwrap();
+    let script = python_node_script("bad", "        return float('nan') if y.seq % 2 else 5.0");
     let config = althold_tests::config_file(&format!(
         "[controller.external]\nmax_misses = 100000\n\n[[node]]\nname = \"bad\"\nrun = [{:?}, {:?}]\n",
         python().display().to_string(),
@@ -370,22 +372,10 @@ fn bad_proposals_are_refused_or_clamped() {
 /// Lockstep: an external controller that dies stops the run, and the error names it.
 #[test]
 fn a_dead_external_controller_stops_a_lockstep_run_naming_it() {
-    let dir = althold_tests::temp_dir(&althold_tests::unique_name("dies"));
-    let script = dir.join("dies.py");
-    std::fs::write(
-        &script,
-        format!(
-            "import os, sys\nsys.path.insert(0, {:?})\nimport althold_node\n\n\
-             class Dies:\n    def step(self, y, y_r):\n        \
-             if y.seq == 200:\n            os._exit(3)\n        return 0.0\n\n\
-             althold_node.run_controller('dies', Dies())\n",
-            althold_tests::repo_root()
-                .join("examples/python")
-                .display()
-                .to_string()
-        ),
-    )
-    .unwrap();
+    let script = python_node_script(
+        "dies",
+        "        if y.seq == 200:\n            os._exit(3)\n        return 0.0",
+    );
     let node = format!("dies={} {}", python().display(), script.display());
     let mut g = Graph::start(
         Path::new(BIN),

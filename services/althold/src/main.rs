@@ -14,32 +14,6 @@ use cli::{Cli, Cmd};
 #[global_allocator]
 static ALLOCATOR: althold_contract::alloc_count::Counting = althold_contract::alloc_count::Counting;
 
-fn init_logging(child: bool) {
-    let level = match std::env::var("ALTHOLD_LOG").as_deref() {
-        Ok("trace") => tracing::Level::TRACE,
-        Ok("debug") => tracing::Level::DEBUG,
-        Ok("warn") => tracing::Level::WARN,
-        Ok("error") => tracing::Level::ERROR,
-        _ => tracing::Level::INFO,
-    };
-    use std::io::IsTerminal;
-    let builder = tracing_subscriber::fmt()
-        .with_max_level(level)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        // A closed or full stderr must not panic a process that flies: its log lines are lost,
-        // and tracing-subscriber's own report of that would panic in `eprintln!`.
-        .log_internal_errors(false)
-        // Colours for a terminal only: a log file or a pipe gets plain text.
-        .with_ansi(std::io::stderr().is_terminal());
-    // Children's lines get the launcher's prefix and time is the launcher's business.
-    if child {
-        builder.without_time().with_ansi(false).init();
-    } else {
-        builder.init();
-    }
-}
-
 fn main() {
     let cli = Cli::parse();
     let child = matches!(cli.command, Cmd::Node(_));
@@ -54,7 +28,7 @@ fn main() {
         // SAFETY: restoring a signal's default disposition has no preconditions.
         unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     }
-    init_logging(child);
+    althold_contract::runtime::init_logging(child);
     let result = match cli.command {
         Cmd::Up(a) => command::up::run(a),
         Cmd::Design(a) => command::design::run(a),

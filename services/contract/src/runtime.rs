@@ -42,6 +42,51 @@ pub struct NodeArgs {
     pub start_at: Option<u64>,
 }
 
+impl NodeArgs {
+    /// The arguments of a process that needs only its config and mode (an observer, an
+    /// external node, a benchmark's worker): nothing to count, wait for or write.
+    pub fn new(config: GraphConfig, lockstep: bool) -> NodeArgs {
+        NodeArgs {
+            config,
+            lockstep,
+            steps: None,
+            wait_for: Vec::new(),
+            drones: 1,
+            output: None,
+            restarted: false,
+            start_seq: None,
+            start_at: None,
+        }
+    }
+}
+
+/// Logs to stderr at `ALTHOLD_LOG`'s level (trace, debug, info — the default —, warn, error).
+/// A `child` of the launcher logs plain lines without time (the launcher prefixes each with the
+/// process's name); on a terminal, colours. A closed or full stderr never panics a process that
+/// flies: its lines are lost.
+pub fn init_logging(child: bool) {
+    let level = match std::env::var("ALTHOLD_LOG").as_deref() {
+        Ok("trace") => tracing::Level::TRACE,
+        Ok("debug") => tracing::Level::DEBUG,
+        Ok("warn") => tracing::Level::WARN,
+        Ok("error") => tracing::Level::ERROR,
+        _ => tracing::Level::INFO,
+    };
+    use std::io::IsTerminal;
+    let builder = tracing_subscriber::fmt()
+        .with_max_level(level)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        // tracing-subscriber's own report of a failed write would panic in `eprintln!`.
+        .log_internal_errors(false)
+        .with_ansi(!child && std::io::stderr().is_terminal());
+    let _ = if child {
+        builder.without_time().try_init()
+    } else {
+        builder.try_init()
+    };
+}
+
 /// The config a process of drone index `drone_index` runs with (`--config`, `--drone-index`):
 /// drone j of `up --drones N` gets its own services (id + j) and its own noise (seed + j). Also
 /// sets the event loops' spin-then-block time for the mode.

@@ -136,7 +136,8 @@ impl NodeOptions {
 /// Runs `controller` as external controller node `default_node` (unless the command line or
 /// the launcher names it otherwise) until the graph stops it (SIGINT, SIGTERM).
 pub fn run_controller<C: Controller>(default_node: &str, controller: C) -> Result<()> {
-    init_logging();
+    // A child of the launcher or not, its lines are plain: the launcher prefixes them.
+    althold_contract::runtime::init_logging(true);
     let opts = NodeOptions::from_env(default_node)?;
     run_controller_with(&opts, controller)
         .with_context(|| format!("external controller {:?}", opts.node))
@@ -147,17 +148,7 @@ pub fn run_controller<C: Controller>(default_node: &str, controller: C) -> Resul
 /// [`Process::subscriber`] (`althold_contract::graph` has them all), attaches them and runs
 /// a [`Task`] with [`Process::drive`]. Publish READY on its heartbeat once subscribed.
 pub fn join(opts: &NodeOptions) -> Result<Process> {
-    let args = NodeArgs {
-        config: opts.config.clone(),
-        lockstep: opts.lockstep,
-        steps: None,
-        wait_for: Vec::new(),
-        drones: 1,
-        output: None,
-        restarted: false,
-        start_seq: None,
-        start_at: None,
-    };
+    let args = NodeArgs::new(opts.config.clone(), opts.lockstep);
     Process::new(&args, Role::External)
 }
 
@@ -280,24 +271,4 @@ impl<C: Controller> Task for ControllerNode<'_, C> {
             ..self.beat()
         })
     }
-}
-
-/// Logs to stderr (the launcher prefixes each line with the node's name), at `ALTHOLD_LOG`'s
-/// level (default info).
-fn init_logging() {
-    let level = match std::env::var("ALTHOLD_LOG").as_deref() {
-        Ok("trace") => tracing::Level::TRACE,
-        Ok("debug") => tracing::Level::DEBUG,
-        Ok("warn") => tracing::Level::WARN,
-        Ok("error") => tracing::Level::ERROR,
-        _ => tracing::Level::INFO,
-    };
-    let _ = tracing_subscriber::fmt()
-        .with_max_level(level)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .without_time()
-        .with_ansi(false)
-        .log_internal_errors(false)
-        .try_init();
 }

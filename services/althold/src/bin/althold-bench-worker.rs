@@ -54,15 +54,8 @@ fn main() {
             steps,
         } => GraphConfig::from_file(&config).and_then(|config| {
             let args = NodeArgs {
-                config,
-                lockstep: false,
                 steps,
-                wait_for: Vec::new(),
-                drones: 1,
-                output: None,
-                restarted: false,
-                start_seq: None,
-                start_at: None,
+                ..NodeArgs::new(config, false)
             };
             althold::bench::loadgen(&args, rate)
         }),

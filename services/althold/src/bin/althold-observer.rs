@@ -77,15 +77,11 @@ impl Task for Observer<'_> {
 
 fn run(a: Args) -> anyhow::Result<()> {
     let args = NodeArgs {
-        config: node_config(&a.config, a.drone_index, a.lockstep)?,
-        lockstep: a.lockstep,
-        steps: None,
-        wait_for: Vec::new(),
-        drones: 1,
-        output: None,
         restarted: a.restarted,
-        start_seq: None,
-        start_at: None,
+        ..NodeArgs::new(
+            node_config(&a.config, a.drone_index, a.lockstep)?,
+            a.lockstep,
+        )
     };
     let p = Process::new(&args, Role::Observer)?;
     let measurements = p.subscriber(graph::DRONE_MEASUREMENT)?;
@@ -107,12 +103,7 @@ fn run(a: Args) -> anyhow::Result<()> {
 }
 
 fn main() {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .without_time()
-        .with_ansi(false)
-        .init();
+    althold_contract::runtime::init_logging(true);
     if let Err(e) = run(Args::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(2);
