@@ -150,16 +150,16 @@ impl Kind {
 
 /// The channels of a recording of drones `first .. first + drones`, in the order the recorder
 /// writes them ([`graph::recorded_services`]).
-pub fn channels_of(first: u32, drones: u32) -> Vec<(String, Kind)> {
-    graph::recorded_services(first, drones)
+pub fn channels_of(first: u32, drones: u32, external_controllers: bool) -> Vec<(String, Kind)> {
+    graph::recorded_services(first, drones, external_controllers)
         .into_iter()
         .filter_map(|(name, spec)| Some((name, Kind::of(spec)?)))
         .collect()
 }
 
-/// The channels of a single-drone recording of drone `id`.
+/// Every channel a single-drone recording of drone `id` may have (with external controllers).
 pub fn channels(id: u32) -> Vec<(String, Kind)> {
-    channels_of(id, 1)
+    channels_of(id, 1, true)
 }
 
 #[derive(Serialize)]

@@ -518,8 +518,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     if args.lockstep && drones > 1 {
         anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
     }
-    let services = graph::recorded_services(id, drones);
-    let layout = mcap_io::channels_of(id, drones);
+    let externals = cfg.external_controllers().next().is_some();
+    let services = graph::recorded_services(id, drones, externals);
+    let layout = mcap_io::channels_of(id, drones, externals);
     let mut channel_ids = Vec::new();
     let mut schema_ids: BTreeMap<&str, u16> = BTreeMap::new();
     for (topic, kind) in &layout {

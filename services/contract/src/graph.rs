@@ -943,6 +943,9 @@ pub enum Recorded {
     /// A channel in every recording, samples only in real time: they carry wall-clock data, so
     /// a lockstep file would depend on it.
     RealTimeOnly,
+    /// Every sample, in a graph that has external controllers (`[[node]]`); a graph without
+    /// them records the channels it always had.
+    WithExternalControllers,
 }
 
 /// One row of the service table.
@@ -1214,7 +1217,7 @@ pub const GNC_EXT_REQUEST: Topic<ProposalRequest> = Topic::new(&data::<ProposalR
     &[Controller],
     &[External, Recorder],
     Data,
-    Recorded::Yes,
+    Recorded::WithExternalControllers,
     "every accepted measurement with the reference in force and u(k-1), for the external controllers",
 ));
 /// The external controllers' proposals: nodes → controller (the single writer of the command).
@@ -1223,7 +1226,7 @@ pub const GNC_EXT_PROPOSAL: Topic<Proposal> = Topic::new(&data::<Proposal>(
     &[External],
     &[Controller, Recorder],
     Data,
-    Recorded::Yes,
+    Recorded::WithExternalControllers,
     "each external controller's proposed u(k), one per request",
 ));
 /// Control plane of the controller: CLI → controller.
@@ -1261,18 +1264,29 @@ pub const SUPERVISOR: ControlPlane<SupervisorRequest, SupervisorResponse> =
 
 /// The services the recorder writes for a graph of drones `first .. first + drones`, in channel
 /// order: the first drone's with the graph-wide ones among them ([`SERVICES`] order), then each
-/// further drone's own.
-pub fn recorded_services(first: u32, drones: u32) -> Vec<(String, &'static ServiceSpec)> {
+/// further drone's own. `external_controllers`: the graph has some (`[[node]]`), so their
+/// requests and proposals are recorded too.
+pub fn recorded_services(
+    first: u32,
+    drones: u32,
+    external_controllers: bool,
+) -> Vec<(String, &'static ServiceSpec)> {
+    let kept = |s: &&&ServiceSpec| match s.recorded {
+        Recorded::No => false,
+        Recorded::WithExternalControllers => external_controllers,
+        Recorded::Yes | Recorded::RealTimeOnly => true,
+    };
     let mut out: Vec<(String, &'static ServiceSpec)> = SERVICES
         .iter()
-        .filter(|s| s.recorded())
+        .filter(kept)
         .map(|s| (s.name(first), *s))
         .collect();
     for id in first + 1..first + drones {
         out.extend(
             SERVICES
                 .iter()
-                .filter(|s| s.per_drone() && s.recorded())
+                .filter(|s| s.per_drone())
+                .filter(kept)
                 .map(|s| (s.name(id), *s)),
         );
     }
@@ -1566,29 +1580,36 @@ mod tests {
 
     #[test]
     fn recorder_layout_is_the_historic_one() {
-        let one: Vec<String> = recorded_services(0, 1).into_iter().map(|c| c.0).collect();
-        assert_eq!(
-            one,
-            [
-                "drone/0/measurement",
-                "gnc/0/measurement",
-                "gnc/0/command",
-                "drone/0/command",
-                "gnc/0/reference",
-                "gnc/0/event",
-                "link/0/event",
-                "graph/supervision",
-                "sim/0/step",
-                "graph/status",
-                // Since external controllers (the historic channels keep their places).
-                "gnc/0/ext/request",
-                "gnc/0/ext/proposal",
-            ]
-        );
-        let two = recorded_services(4, 2);
+        let historic = [
+            "drone/0/measurement",
+            "gnc/0/measurement",
+            "gnc/0/command",
+            "drone/0/command",
+            "gnc/0/reference",
+            "gnc/0/event",
+            "link/0/event",
+            "graph/supervision",
+            "sim/0/step",
+            "graph/status",
+        ];
+        let one: Vec<String> = recorded_services(0, 1, false)
+            .into_iter()
+            .map(|c| c.0)
+            .collect();
+        assert_eq!(one, historic);
+        let two = recorded_services(4, 2, false);
+        assert_eq!(two.len(), 18);
+        assert_eq!(two[10].0, "drone/5/measurement");
+        assert_eq!(two[17].0, "sim/5/step");
+        // With external controllers: their two channels after the historic ones, per drone.
+        let ext: Vec<String> = recorded_services(0, 1, true)
+            .into_iter()
+            .map(|c| c.0)
+            .collect();
+        assert_eq!(ext[..10], historic);
+        assert_eq!(ext[10..], ["gnc/0/ext/request", "gnc/0/ext/proposal"]);
+        let two = recorded_services(4, 2, true);
         assert_eq!(two.len(), 22);
-        assert_eq!(two[12].0, "drone/5/measurement");
-        assert_eq!(two[19].0, "sim/5/step");
         assert_eq!(two[21].0, "gnc/5/ext/proposal");
     }
 }
