@@ -212,7 +212,8 @@ class Heartbeat:
 
     STARTING, READY, RUNNING, FINISHED, STOPPING = range(5)
 
-    def __init__(self, graph, role, lockstep):
+    def __init__(self, graph, role):
+        # Heartbeats never block (their readers poll them).
         self.tx = Publisher(graph.port("graph/status"), role, lockstep=False)
         self.role = role
         self.drone_id = graph.drone_id
@@ -271,7 +272,7 @@ def run_controller(default_node, controller):
     NodeName = dict(Proposal._fields_)["node"]
     name = opts.node.encode()
     node_name = NodeName(len=len(name), bytes=(ctypes.c_uint8 * len(NodeName().bytes))(*name))
-    heartbeat = Heartbeat(graph, role, opts.lockstep)
+    heartbeat = Heartbeat(graph, role)
     stop = []
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.append(True))

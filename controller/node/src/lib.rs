@@ -529,7 +529,7 @@ impl Host {
     pub fn answer(&mut self, m: &Measurement) -> Command {
         match self.begin(m) {
             Begun::Answered(cmd) => cmd,
-            Begun::Asking(_) => self.finish(),
+            Begun::Asking(_) => self.finish().unwrap_or_else(|| self.noop(m)),
         }
     }
 
@@ -538,11 +538,9 @@ impl Host {
     /// external controllers (every one is asked, active or not, so that each stays warm).
     pub fn begin(&mut self, m: &Measurement) -> Begun {
         let k = m.seq;
-        if self.asking.is_some() {
-            // The previous sample was never finished: answer it now, in order (the caller
-            // missed its deadline; this cannot happen in a well-formed loop).
-            let _ = self.finish();
-        }
+        // The caller finishes a sample before it begins the next (the process queues the
+        // measurements that arrive meanwhile): each gets its one command, in order.
+        debug_assert!(self.asking.is_none(), "begin() while a sample waits");
         if self.last_seq.is_some_and(|last| k <= last) {
             self.stale += 1;
             return Begun::Answered(self.noop(m));
@@ -590,10 +588,10 @@ impl Host {
             self.last_seq = Some(k);
             return Begun::Answered(self.command(m, self.last, 0));
         }
-        self.asking = Some(*m);
         if self.externals.is_empty() {
-            return Begun::Answered(self.finish());
+            return Begun::Answered(self.decide(m, None));
         }
+        self.asking = Some(*m);
         for e in &mut self.externals {
             e.proposal = None;
         }
@@ -651,67 +649,64 @@ impl Host {
     /// Answers the sample being asked about: the active external controller's proposal through
     /// saturation and its transfer bias, or — if it did not come or is not finite — the
     /// fallback's command (a miss; after `max_misses` in a row the fallback takes over).
-    pub fn finish(&mut self) -> Command {
-        let Some(m) = self.asking.take() else {
-            // Nothing is being asked: the last command again, held.
-            return Command {
-                flags: command_flags::NOOP,
-                ..self.command(&Measurement::default(), self.last, 0)
-            };
-        };
+    pub fn finish(&mut self) -> Option<Command> {
+        let m = self.asking.take()?;
+        let proposal = self.active_external.map(|i| self.externals[i].proposal);
+        Some(self.decide(&m, proposal))
+    }
+
+    /// The command for accepted measurement `m`: the bank's, or with an external controller
+    /// active (`proposal` = Some(what it proposed, if anything)) its proposal through saturation
+    /// and its transfer bias, or the fallback's for a miss.
+    fn decide(&mut self, m: &Measurement, proposal: Option<Option<f64>>) -> Command {
         let k = m.seq;
         self.processed += 1;
         self.last_y = m.y_m;
         let mut flags = 0;
-        let out = match self.active_external {
-            Some(i) => {
+        let mut controller = self.active_id();
+        let out = match (self.active_external, proposal) {
+            (Some(i), Some(Some(u))) if u.is_finite() => {
                 let u_prev = self.bank.last_u();
                 let e = &mut self.externals[i];
-                match e.proposal {
-                    Some(u) if u.is_finite() => {
-                        if !(-1.0..=1.0).contains(&u) {
-                            e.refused += 1;
-                            flags |= command_flags::CLAMPED;
-                        }
-                        e.consecutive_misses = 0;
-                        let u = e.transfer.apply(althold_controller::saturate(u), u_prev);
-                        self.bank.observe(m.y_m, u);
-                        ControlOutput { u, du: u - u_prev }
-                    }
-                    other => {
-                        if other.is_some() {
-                            e.refused += 1;
-                        }
-                        e.misses += 1;
-                        e.consecutive_misses += 1;
-                        flags |= command_flags::FALLBACK;
-                        let out = self.bank.step(k, m.y_m, self.y_r);
-                        let e = &self.externals[i];
-                        if e.consecutive_misses >= self.max_misses {
-                            let why = format!(
-                                "ext:{} missed {} samples in a row",
-                                e.name, e.consecutive_misses
-                            );
-                            // The command below is still the active one's (a fallback answer);
-                            // the switch applies from the next sample.
-                            let id = self.active_id();
-                            self.fall_back(k + 1, why);
-                            self.last = out;
-                            self.last_seq = Some(k);
-                            return Command {
-                                controller: id,
-                                ..self.command(&m, out, flags)
-                            };
-                        }
-                        out
-                    }
+                if !(-1.0..=1.0).contains(&u) {
+                    e.refused += 1;
+                    flags |= command_flags::CLAMPED;
                 }
+                e.consecutive_misses = 0;
+                let u = e.transfer.apply(althold_controller::saturate(u), u_prev);
+                self.bank.observe(m.y_m, u);
+                ControlOutput { u, du: u - u_prev }
             }
-            None => self.bank.step(k, m.y_m, self.y_r),
+            (Some(i), _) => {
+                let e = &mut self.externals[i];
+                if proposal.flatten().is_some() {
+                    e.refused += 1;
+                }
+                e.misses += 1;
+                e.consecutive_misses += 1;
+                flags |= command_flags::FALLBACK;
+                let out = self.bank.step(k, m.y_m, self.y_r);
+                let e = &self.externals[i];
+                if e.consecutive_misses >= self.max_misses {
+                    let why = format!(
+                        "ext:{} missed {} samples in a row",
+                        e.name, e.consecutive_misses
+                    );
+                    // This command is still the external controller's (answered by the
+                    // fallback); the switch applies from the next sample.
+                    controller = self.active_id();
+                    self.fall_back(k + 1, why);
+                }
+                out
+            }
+            (None, _) => self.bank.step(k, m.y_m, self.y_r),
         };
         self.last = out;
         self.last_seq = Some(k);
-        self.command(&m, out, flags)
+        Command {
+            controller,
+            ..self.command(m, out, flags)
+        }
     }
 
     fn command(&self, m: &Measurement, out: ControlOutput, flags: u32) -> Command {
@@ -982,6 +977,8 @@ struct ControllerTask<'a> {
     queue: std::collections::VecDeque<(althold_contract::sample::Stamp, Measurement)>,
     /// The graph time the sample being asked about arrived at (its answer leaves then too).
     asked_at: u64,
+    /// Real time: its deadline (monotonic ns); an expiry seen before it is a stale one.
+    deadline_at: u64,
     /// The reference in force is announced with the first measurement: only then is it certain
     /// that the recorder is subscribed (the plant starts after every process reported ready).
     announced: bool,
@@ -1011,18 +1008,19 @@ impl ControllerTask<'_> {
                 Begun::Asking(request) => {
                     let Some(ext) = &self.ext else {
                         // No ports without externals: the host never asks then.
-                        let cmd = self.host.finish();
-                        self.send(now, &cmd)?;
+                        if let Some(cmd) = self.host.finish() {
+                            self.send(now, &cmd)?;
+                        }
                         continue;
                     };
                     ext.request_tx.send(&request, now)?;
                     self.asked_at = now;
                     if self.host.waiting(self.args.lockstep) {
                         if !self.args.lockstep {
-                            ext.deadline.arm_at(monotonic_ns() + ext.deadline_ns)?;
+                            self.deadline_at = monotonic_ns() + ext.deadline_ns;
+                            ext.deadline.arm_at(self.deadline_at)?;
                         }
-                    } else {
-                        let cmd = self.host.finish();
+                    } else if let Some(cmd) = self.host.finish() {
                         self.send(now, &cmd)?;
                     }
                 }
@@ -1074,7 +1072,9 @@ impl ControllerTask<'_> {
         {
             ext.deadline.disarm()?;
         }
-        let cmd = self.host.finish();
+        let Some(cmd) = self.host.finish() else {
+            return Ok(());
+        };
         // Real time: the command leaves now (after the proposal came); lockstep: at the graph
         // time its measurement arrived.
         let now = if self.args.lockstep {
@@ -1103,7 +1103,13 @@ impl ControllerTask<'_> {
         let Some(ext) = &self.ext else {
             return Ok(());
         };
-        if !ext.deadline.clear() || !self.host.asking() || self.args.lockstep {
+        // An expiry of an earlier sample's timer (its proposal came just as it fired) must not
+        // cut the wait for this one short.
+        if !ext.deadline.clear()
+            || !self.host.asking()
+            || self.args.lockstep
+            || monotonic_ns() < self.deadline_at
+        {
             return Ok(());
         }
         // Proposals that came with the deadline still count.
@@ -1237,6 +1243,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         ext,
         queue: std::collections::VecDeque::with_capacity(64),
         asked_at: 0,
+        deadline_at: 0,
         announced: false,
         reference_seq: 0,
     };
@@ -1287,7 +1294,7 @@ mod tests {
                     assert!(h.offer(&proposal(k, u)));
                 }
                 assert!(!h.waiting(false) || u.is_none());
-                h.finish()
+                h.finish().expect("a sample is being asked about")
             }
         }
     }

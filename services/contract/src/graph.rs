@@ -194,9 +194,17 @@ wire!(
         (u, "", "thrust u(k) in [-1, 1]"),
         (du, "", "increment du(k)"),
         (y_r_m, "m", "reference y_r(k) [m]"),
-        (controller, "", "1 = p, 2 = gmvss, 3 = openloop"),
+        (
+            controller,
+            "",
+            "1 = p, 2 = gmvss, 3 = openloop, 16 + n = external controller n"
+        ),
         (drone_id, "", "drone id"),
-        (flags, "", "1 = noop (answer to a stale measurement)"),
+        (
+            flags,
+            "",
+            "1 = noop (answer to a stale measurement), 2 = the fallback answered for an external controller, 4 = its proposal was clamped"
+        ),
         (_reserved, "", "reserved"),
     ]
 );
@@ -215,7 +223,7 @@ wire!(
     "althold::ControlEvent",
     [
         (k, "", "first sample the change applies to"),
-        (kind, "", "1 switch, 2 retune, 3 reference"),
+        (kind, "", "1 switch, 2 retune, 3 reference, 4 fallback"),
         (controller, "", "active controller after the change"),
         (previous, "", "active controller before the change"),
         (drone_id, "", "drone id"),
@@ -307,7 +315,7 @@ wire!(
         (
             role,
             "",
-            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway"
+            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external"
         ),
         (pid, "", "its pid (0 in lockstep)"),
         (count, "", "restarts so far"),
@@ -331,7 +339,11 @@ wire!(
         (processed, "", "samples handled"),
         (rejected, "", "samples rejected"),
         (pid, "", "process id"),
-        (role, "", "1 plant, 2 link, 3 controller, 4 recorder"),
+        (
+            role,
+            "",
+            "1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external"
+        ),
         (
             state,
             "",

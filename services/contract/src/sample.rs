@@ -74,7 +74,8 @@ pub struct Command {
     pub du: f64,
     /// Reference y_r(k) in metres used for this command.
     pub y_r_m: f64,
-    /// The controller that produced it ([`ControllerKind`] as u32).
+    /// The controller in force for it ([`ControllerKind`] as u32, or
+    /// [`EXTERNAL_CONTROLLER_BASE`] + n for external controller n).
     pub controller: u32,
     /// Drone id.
     pub drone_id: u32,
