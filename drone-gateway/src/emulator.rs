@@ -244,6 +244,12 @@ impl Drone {
 
 /// Runs the emulator until SIGINT or SIGTERM.
 pub fn run(opts: &EmulatorOptions) -> Result<()> {
+    // Stop on SIGINT and SIGTERM like every other command, also when started with `&` from a
+    // script (which starts it with SIGINT ignored): the handler replaces that disposition. It
+    // goes in before the ports are bound: whoever sees them open may signal at once.
+    static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+    ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::Relaxed))
+        .context("cannot install the SIGINT/SIGTERM handler")?;
     let at = UdpSocket::bind((opts.bind.as_str(), opts.at_port))
         .with_context(|| format!("cannot bind the AT port {}:{}", opts.bind, opts.at_port))?;
     let nav = UdpSocket::bind((opts.bind.as_str(), opts.navdata_port)).with_context(|| {
@@ -269,11 +275,6 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         opts.navdata_port,
         opts.video_port
     );
-    // Stop on SIGINT and SIGTERM like every other command, also when started with `&` from a
-    // script (which starts it with SIGINT ignored): the handler replaces that disposition.
-    static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-    ctrlc::set_handler(|| STOP.store(true, std::sync::atomic::Ordering::Relaxed))
-        .context("cannot install the SIGINT/SIGTERM handler")?;
     let mut drone = Drone::new(&opts.model, opts.noise, opts.seed)?;
     let mut client: Option<SocketAddr> = None;
     let mut video_clients: Vec<TcpStream> = Vec::new();
