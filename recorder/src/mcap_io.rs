@@ -162,6 +162,11 @@ pub fn channels(id: u32) -> Vec<(String, Kind)> {
     channels_of(id, 1, true)
 }
 
+/// What [`encode_into`] writes, the serde way: the sample's fields, then the stamp's, in one
+/// object. `#[serde(flatten)]` goes through serde's map serializer, field by field; the recorder
+/// writes the same bytes more directly (it encodes every sample of a lockstep run: ~500 000 a
+/// second).
+#[cfg(test)]
 #[derive(Serialize)]
 struct Envelope<'a, T: Serialize> {
     #[serde(flatten)]
@@ -179,19 +184,25 @@ pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
 }
 
 /// [`encode`] into `buf` (cleared first): a reused buffer keeps the recorder's sample path free of
-/// allocation once the buffers have grown to a message's size.
+/// allocation once the buffers have grown to a message's size. The sample's JSON object, its
+/// closing brace replaced by the stamp's fields.
 pub fn encode_into<T: Serialize>(buf: &mut Vec<u8>, stamp: &Stamp, sample: &T) {
+    use std::io::Write;
     buf.clear();
     let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
-    // Serializing plain numeric structs to a Vec cannot fail.
-    let _ = serde_json::to_writer(
-        &mut *buf,
-        &Envelope {
-            sample,
-            sent_ns: stamp.sent_ns,
-            pub_seq: stamp.pub_seq,
-            publisher,
-        },
+    // Serializing plain numeric structs to a Vec cannot fail; every sample is a JSON object.
+    let _ = serde_json::to_writer(&mut *buf, sample);
+    if buf.last() == Some(&b'}') {
+        buf.pop();
+        if buf.len() > 1 {
+            buf.push(b',');
+        }
+    }
+    // Role names are plain identifiers: no JSON escaping needed.
+    let _ = write!(
+        buf,
+        "\"sent_ns\":{},\"pub_seq\":{},\"publisher\":\"{publisher}\"}}",
+        stamp.sent_ns, stamp.pub_seq
     );
 }
 
@@ -503,4 +514,64 @@ fn scan_one(
         }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use althold_contract::sample::*;
+
+    /// The recorder's direct encoding writes the bytes serde's flattened envelope writes, for
+    /// every recorded payload type (recordings stay byte for byte what they were).
+    #[test]
+    fn direct_encoding_equals_the_flattened_envelope() {
+        fn check<T: Serialize>(sample: &T) {
+            for (role, sent_ns, pub_seq) in [
+                (1u32, 0u64, 0u64),
+                (3, 195_000_000, 7),
+                (99, u64::MAX, u64::MAX),
+            ] {
+                let stamp = Stamp {
+                    sent_ns,
+                    pub_seq,
+                    role,
+                    _reserved: 0,
+                };
+                let envelope = serde_json::to_vec(&Envelope {
+                    sample,
+                    sent_ns,
+                    pub_seq,
+                    publisher: Role::from_u32(role).map_or("unknown", Role::name),
+                })
+                .unwrap();
+                assert_eq!(
+                    String::from_utf8(encode(&stamp, sample)).unwrap(),
+                    String::from_utf8(envelope).unwrap()
+                );
+            }
+        }
+        check(&Measurement {
+            seq: 12,
+            time_ns: 1_234_567,
+            y_m: -0.123_456_789_012_345_6,
+            y_true_m: f64::NAN,
+            ..Default::default()
+        });
+        check(&Command {
+            seq: 3,
+            u: 1e-300,
+            ..Default::default()
+        });
+        check(&Reference::default());
+        check(&ControlEvent::default());
+        check(&SupervisionEvent::default());
+        check(&LinkEvent::default());
+        check(&StepDone {
+            tick: 5,
+            time_ns: 9,
+        });
+        check(&Status::default());
+        check(&ProposalRequest::default());
+        check(&Proposal::default());
+    }
 }
