@@ -98,8 +98,12 @@ fn take_tick(
 
 /// How the plant's ticks are clocked.
 enum Clock {
-    /// Tick k+1 when the link says tick k is done (`StepDone(k)`); `total` ticks in all.
-    Lockstep { total: u64 },
+    /// Tick k+1 when the link says tick k is done (`StepDone(k)`); `total` ticks in all;
+    /// `started`: when tick 0 went out (the stepping time is the final status's detail).
+    Lockstep {
+        total: u64,
+        started: std::time::Instant,
+    },
     /// Tick k at t0 + k·Ts on an absolute deadline (timerfd).
     RealTime {
         t0: u64,
@@ -213,7 +217,7 @@ impl PlantProcess<'_> {
 impl Task for PlantProcess<'_> {
     fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         match self.clock {
-            Clock::Lockstep { total } => self.lockstep_wake(woke, total)?,
+            Clock::Lockstep { total, .. } => self.lockstep_wake(woke, total)?,
             Clock::RealTime { .. } => {
                 if !self.real_time_wake(woke)? {
                     return Ok(false);
@@ -232,10 +236,14 @@ impl Task for PlantProcess<'_> {
         }
     }
 
-    /// The loop's round trip p99 so far (`up`'s live line); the histogram is scanned only when
-    /// a beat is due.
+    /// Real time: the loop's round trip p99 so far (`up`'s live line); the histogram is scanned
+    /// only when a beat is due. Lockstep: µs since tick 0 went out (the last one: the run's
+    /// stepping time, what `bench lockstep` divides by).
     fn detail(&self) -> u32 {
         match &self.clock {
+            Clock::Lockstep { started, .. } => {
+                started.elapsed().as_micros().min(u128::from(u32::MAX)) as u32
+            }
             Clock::RealTime { meter, .. } if meter.overhead.count() > 0 => {
                 meter.overhead.quantile_us(0.99).min(f64::from(u32::MAX)) as u32
             }
@@ -328,7 +336,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         } else {
             finished = true;
         }
-        Clock::Lockstep { total }
+        Clock::Lockstep {
+            total,
+            started: std::time::Instant::now(),
+        }
     } else {
         tracing::info!(ts_ms = cfg.model.ts_s * 1e3, "plant running in real time");
         // First tick one period from now, so every subscriber sees the whole run. A restarted
@@ -373,8 +384,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         cmd_rx: &cmd_rx,
         step_rx: &step_rx,
         timer: &timer,
-        on_cmd,
-        on_step,
+        on_cmd: on_cmd.clone(),
+        on_step: on_step.clone(),
         on_timer,
     };
     if finished {
@@ -384,5 +395,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .heartbeat
             .publish(last.state, last.processed, last.rejected);
     }
-    p.drive(process)
+    let inputs: [(Wake, &dyn althold_contract::ports::Input); 2] =
+        [(on_step, &step_rx), (on_cmd, &cmd_rx)];
+    p.drive_polling(process, &inputs)
 }

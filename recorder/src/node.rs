@@ -114,6 +114,10 @@ struct Subscription {
 /// sample: nothing waits on it, each queue holds minutes of samples, and one wake-up per poll
 /// replaces one per sample per channel (and the publishers' notification syscalls for it).
 const POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(20);
+/// The same in a polling lockstep graph: the loop's samples wait in the subscriber buffers
+/// (SUBSCRIBER_BUFFER each) until the recorder drains them, so it must come back well before a
+/// buffer fills (1024 samples: ~10 ms at 100 000 steps/s), or the chain waits for it.
+const LOCKSTEP_POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(1);
 
 /// Real time: message buffers allocated up front.
 const SPARE_BUFFERS: usize = 1024;
@@ -548,9 +552,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let node = &p.node;
     let status_node =
         althold_contract::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
-    // Lockstep is event-driven (the watermark follows the plant's samples as they come);
-    // real time polls.
-    let polled = !args.lockstep;
+    // Real time polls; so does lockstep when its loop polls (`graph.lockstep_spin_us` > 0): the
+    // recorder is then no receiver on the loop's path, senders skip its wake-ups, and the
+    // (log_time, channel) order of the file does not depend on when it drains. Lockstep with
+    // `lockstep_spin_us = 0` is event-driven, as before.
+    let polled = !args.lockstep || cfg.graph.lockstep_spin_us > 0;
     let subs = services
         .iter()
         .map(|(name, spec)| {
@@ -604,10 +610,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     // busy one beats from `Heartbeat::tick`).
     let _interval = p
         .waitset
-        .attach_interval(if polled {
-            POLL_PERIOD
-        } else {
-            HEARTBEAT_PERIOD
+        .attach_interval(match (polled, args.lockstep) {
+            (true, false) => POLL_PERIOD,
+            (true, true) => LOCKSTEP_POLL_PERIOD,
+            (false, _) => HEARTBEAT_PERIOD,
         })
         .map_err(ws_err)?;
     heartbeat.publish(state::READY, 0, 0)?;

@@ -43,12 +43,15 @@ fn same_seed_gives_identical_recordings_and_another_seed_differs() {
     assert!(ra != rc, "a different seed must give a different recording");
 }
 
-/// Spin-then-block waiting (`graph.lockstep_spin_us`) changes when processes sleep, never what
-/// they exchange: the same seed gives the same samples on every channel.
+/// How a lockstep process waits (`graph.lockstep_spin_us`: 0 = event-driven, every sample
+/// notifies and every receiver blocks; > 0 = polling with doorbells, the recorder polling on its
+/// own) changes when processes sleep, never what they exchange: the same seed gives the same
+/// messages on every channel, in the same order.
 #[test]
-fn spinning_before_blocking_changes_no_sample() {
-    let blocking = althold_tests::config_file("[graph]\nlockstep_spin_us = 0\n");
-    let spinning = althold_tests::config_file("[graph]\nlockstep_spin_us = 300\n");
+fn polling_and_event_driven_lockstep_record_the_same_messages() {
+    let event_driven = althold_tests::config_file("[graph]\nlockstep_spin_us = 0\n");
+    let polling = althold_tests::config_file("[graph]\nlockstep_spin_us = 300\n");
+    let default = althold_tests::config_file("");
     let run = |config: &Path| {
         let g = lockstep(
             "spin",
@@ -64,12 +67,87 @@ fn spinning_before_blocking_changes_no_sample() {
         );
         althold_recorder::mcap_io::read(&g.run_dir()).expect("read the recording")
     };
-    let (a, b) = (run(&blocking), run(&spinning));
+    let (a, b, c) = (run(&event_driven), run(&polling), run(&default));
     assert_eq!(a.drone_measurements.len(), 500);
-    assert_eq!(a.drone_measurements, b.drone_measurements);
-    assert_eq!(a.gnc_measurements, b.gnc_measurements);
-    assert_eq!(a.gnc_commands, b.gnc_commands);
-    assert_eq!(a.drone_commands, b.drone_commands);
+    for other in [&b, &c] {
+        assert_eq!(a.counts, other.counts);
+        assert_eq!(a.drone_measurements, other.drone_measurements);
+        assert_eq!(a.gnc_measurements, other.gnc_measurements);
+        assert_eq!(a.gnc_commands, other.gnc_commands);
+        assert_eq!(a.drone_commands, other.drone_commands);
+        assert_eq!(
+            format!("{:?}", a.references),
+            format!("{:?}", other.references)
+        );
+        assert_eq!(format!("{:?}", a.events), format!("{:?}", other.events));
+        assert_eq!(
+            format!("{:?}", a.link_events),
+            format!("{:?}", other.link_events)
+        );
+        assert_eq!(
+            format!("{:?}", a.supervision),
+            format!("{:?}", other.supervision)
+        );
+    }
+}
+
+/// CPU ticks (user + system, 1/100 s) process `pid` has used.
+fn cpu_ticks(pid: u32) -> u64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // After the command name in parentheses: state is field 3, utime 14, stime 15.
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let n = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+    n(11) + n(12)
+}
+
+/// A polling lockstep graph whose step is paused (its plant stopped with SIGSTOP) stops polling:
+/// within its spin time the link, controller and recorder block and use next to no CPU (a
+/// polling process would use most of a core). The doorbell wakes them when the plant goes on
+/// (SIGCONT): the run finishes, and no process is left behind spinning.
+#[test]
+fn a_paused_lockstep_graph_blocks_and_wakes_again() {
+    let mut g = Graph::start(Path::new(BIN), "idle", &["--lockstep", "--steps", "300000"]);
+    assert!(
+        g.wait_for_log("plant running", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let role = |name: &str| {
+        g.children().into_iter().find(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|c| String::from_utf8_lossy(&c).contains(&format!("node\0{name}\0")))
+                .unwrap_or(false)
+        })
+    };
+    let plant = role("plant").expect("the plant process");
+    let others: Vec<u32> = ["link", "controller", "recorder"]
+        .iter()
+        .map(|r| role(r).unwrap_or_else(|| panic!("the {r} process")))
+        .collect();
+    std::thread::sleep(Duration::from_millis(200));
+    // SAFETY: kill(2) on a process of this test's graph.
+    unsafe { libc::kill(plant as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(300));
+    let before: Vec<u64> = others.iter().map(|&p| cpu_ticks(p)).collect();
+    std::thread::sleep(Duration::from_secs(1));
+    let used: Vec<u64> = others
+        .iter()
+        .zip(&before)
+        .map(|(&p, b)| cpu_ticks(p) - b)
+        .collect();
+    // SAFETY: as above.
+    unsafe { libc::kill(plant as i32, libc::SIGCONT) };
+    // A process polling for that second uses tens of ticks (100 a core); a blocked one ~0.
+    assert!(
+        used.iter().all(|&t| t <= 10),
+        "link, controller, recorder used {used:?} CPU ticks in 1 s of a paused graph"
+    );
+    let status = g
+        .wait(Duration::from_secs(300))
+        .expect("the run resumed and ended");
+    assert!(status.success(), "{}", g.log());
+    assert!(g.children().is_empty(), "processes left after the run");
 }
 
 /// Every sample the processes exchanged equals the one-process reference, bit for bit: the graph

@@ -1228,6 +1228,11 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     };
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, externals = host.externals.len(), "controller ready");
+    let mut inputs: Vec<(Wake, &dyn althold_contract::ports::Input)> =
+        vec![(on_meas.clone(), &meas_rx)];
+    if let (Some(e), Some(rx)) = (&ext, &proposal_rx) {
+        inputs.push((e.on_proposal.clone(), rx));
+    }
     let task = ControllerTask {
         args,
         check,
@@ -1247,7 +1252,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         announced: false,
         reference_seq: 0,
     };
-    p.drive(task)
+    p.drive_polling(task, &inputs)
 }
 
 #[cfg(test)]

@@ -610,6 +610,119 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
     Ok(())
 }
 
+/// The service member `i` of a ring of `bench ring` reads from.
+fn ring_service(i: usize) -> String {
+    format!("bench/ring/{i}")
+}
+
+/// The token that ends a ring: its members pass it on once and leave.
+const RING_STOP: u64 = u64::MAX;
+
+/// Member `index` (1 ..< size) of the polling ring (`bench lockstep`'s baseline): takes the
+/// token from its own service by polling the subscriber's shared memory (yielding the CPU
+/// between polls, never blocking) and hands it to the next member without a notification.
+pub fn ring_member(graph: &str, index: usize, size: usize) -> Result<()> {
+    use althold_contract::graph::QosClass;
+    use althold_contract::ports::{self, Delivery};
+    use althold_contract::sample::Role;
+    let node = althold_contract::node::create(graph, Role::Tool, index as u32)?;
+    let rx = ports::open_named::<Hop>(&node, &ring_service(index), QosClass::Data)?
+        .subscriber_polled()?;
+    let tx = ports::open_named::<Hop>(&node, &ring_service((index + 1) % size), QosClass::Data)?
+        .publisher(Role::Tool, Delivery::Lossless)?;
+    println!("ready");
+    loop {
+        match rx.next()? {
+            Some((_, token)) => {
+                tx.send_quiet(&token, 0)?;
+                if token.seq == RING_STOP {
+                    return Ok(());
+                }
+            }
+            None => std::thread::yield_now(),
+        }
+    }
+}
+
+/// The polling ring: `size` processes (this one and `size - 1` workers) hand one token around,
+/// polling, for `laps` laps; returns laps per second. The bound of any lockstep chain of `size`
+/// processes on this machine: no work, no kernel on the path.
+pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
+    use althold_contract::graph::QosClass;
+    use althold_contract::ports::{self, Delivery};
+    use althold_contract::sample::Role;
+    use std::io::BufRead;
+    if size < 2 {
+        bail!("a ring needs at least 2 processes");
+    }
+    let worker = worker_exe()?;
+    let mut children = Vec::new();
+    let result = (|| -> Result<f64> {
+        for i in 1..size {
+            let mut child = std::process::Command::new(&worker)
+                .args(["ring", "--ring-graph", graph])
+                .args([
+                    "--ring-index",
+                    &i.to_string(),
+                    "--ring-size",
+                    &size.to_string(),
+                ])
+                .stdout(std::process::Stdio::piped())
+                .spawn()?;
+            let stdout = child
+                .stdout
+                .take()
+                .ok_or_else(|| anyhow::anyhow!("no stdout"))?;
+            children.push(child);
+            let mut line = String::new();
+            std::io::BufReader::new(stdout).read_line(&mut line)?;
+            if line.trim() != "ready" {
+                bail!("ring member {i} did not start");
+            }
+        }
+        let node = althold_contract::node::create(graph, Role::Tool, 0)?;
+        let rx = ports::open_named::<Hop>(&node, &ring_service(0), QosClass::Data)?
+            .subscriber_polled()?;
+        let tx = ports::open_named::<Hop>(&node, &ring_service(1), QosClass::Data)?
+            .publisher(Role::Tool, Delivery::Lossless)?;
+        let mut token = Hop {
+            seq: 0,
+            pad: [0; 56],
+        };
+        let lap = |token: &mut Hop| -> Result<()> {
+            tx.send_quiet(token, 0)?;
+            loop {
+                if let Some((_, t)) = rx.next()? {
+                    *token = t;
+                    return Ok(());
+                }
+                std::thread::yield_now();
+            }
+        };
+        // Warm-up laps: page faults and first scheduling are not the ring.
+        for _ in 0..laps.min(1000) {
+            lap(&mut token)?;
+        }
+        let t = std::time::Instant::now();
+        for _ in 0..laps {
+            token.seq += 1;
+            lap(&mut token)?;
+        }
+        let s = t.elapsed().as_secs_f64();
+        token.seq = RING_STOP;
+        lap(&mut token)?;
+        Ok(laps as f64 / s)
+    })();
+    for mut c in children {
+        if result.is_err() {
+            let _ = c.kill();
+        }
+        let _ = c.wait();
+    }
+    let _ = althold_contract::node::remove_graph_resources(graph);
+    result
+}
+
 /// The benchmark-only processes (`hopper`, `loadgen`): their own binary, built next to
 /// `althold`, so that the product's `althold node` knows only the graph's roles.
 fn worker_exe() -> Result<std::path::PathBuf> {
@@ -734,17 +847,79 @@ pub fn render_hop(rs: &[Latency]) -> String {
 pub struct LockstepBench {
     pub steps: u64,
     pub graph_steps_per_s: f64,
+    /// The baseline: as many processes as the lockstep graph handing one token around by polling,
+    /// no work ([`ring`]), laps per second, measured in the same run.
+    pub ring_laps_per_s: f64,
+    /// The graph's steps/s over the ring's laps/s (target ≥ 0.6).
+    pub graph_vs_ring: f64,
+    /// The same graph waiting the event-driven way (`graph.lockstep_spin_us = 0`: every sample
+    /// notifies, every receiver blocks), in the same run.
+    pub event_driven_steps_per_s: f64,
+    /// Polling over event-driven.
+    pub polling_vs_event_driven: f64,
     pub in_process_steps_per_s: f64,
     pub real_time_steps_per_s: f64,
     pub graph_vs_real_time: f64,
     pub in_process_vs_graph: f64,
 }
 
-/// `bench lockstep`: the four-process graph in lockstep vs the same models in one process.
+/// Processes of a one-drone lockstep graph: plant, link, controller, recorder.
+pub const LOCKSTEP_PROCESSES: usize = 4;
+
+/// Rounds of `bench lockstep`: the ring and the graph alternate, and each figure is the median
+/// of its rounds, so that the ratio compares the two at the same moments (this VM's speed moves
+/// within minutes).
+const LOCKSTEP_ROUNDS: usize = 3;
+
+/// `bench lockstep`: the four-process graph in lockstep vs the polling ring of as many processes
+/// (rounds interleaved, medians), the event-driven wait, and the same models in one process, all
+/// in the same run.
 pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     let mut config = GraphConfig::default();
     config.graph.name = name.to_string();
-    let dir = std::env::temp_dir().join(format!("althold-bench-ls-{}", std::process::id()));
+    let (mut ring_rates, mut graph_rates) = (Vec::new(), Vec::new());
+    for round in 0..LOCKSTEP_ROUNDS {
+        eprintln!(
+            "bench lockstep: round {} of {LOCKSTEP_ROUNDS} ...",
+            round + 1
+        );
+        ring_rates.push(ring(&format!("{name}-ring"), LOCKSTEP_PROCESSES, steps)?);
+        graph_rates.push(steps as f64 / lockstep_graph(&config, steps)?);
+    }
+    let ring_laps_per_s = median(ring_rates);
+    let graph_steps_per_s = median(graph_rates);
+    eprintln!("bench lockstep: the event-driven wait ...");
+    let mut event_driven = config.clone();
+    event_driven.graph.name = format!("{name}-event");
+    event_driven.graph.lockstep_spin_us = 0;
+    let event_s = lockstep_graph(&event_driven, steps)?;
+    let t = std::time::Instant::now();
+    let run = crate::sim::simulate(&config, steps)?;
+    let sim_s = t.elapsed().as_secs_f64();
+    let _ = run;
+    let rt = 1.0 / config.model.ts_s;
+    Ok(LockstepBench {
+        steps,
+        graph_steps_per_s,
+        ring_laps_per_s,
+        graph_vs_ring: graph_steps_per_s / ring_laps_per_s,
+        event_driven_steps_per_s: steps as f64 / event_s,
+        polling_vs_event_driven: graph_steps_per_s * event_s / steps as f64,
+        in_process_steps_per_s: steps as f64 / sim_s,
+        real_time_steps_per_s: rt,
+        graph_vs_real_time: graph_steps_per_s / rt,
+        in_process_vs_graph: steps as f64 / sim_s / graph_steps_per_s,
+    })
+}
+
+/// Seconds a lockstep graph of `config` takes for `steps` steps, from its first sample to its
+/// last step as the plant measured them (process start-up and shutdown are not stepping).
+fn lockstep_graph(config: &GraphConfig, steps: u64) -> Result<f64> {
+    let dir = std::env::temp_dir().join(format!(
+        "althold-bench-ls-{}-{}",
+        std::process::id(),
+        config.graph.name
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     let outcome = crate::launcher::run(&UpOptions {
         config: config.clone(),
@@ -755,29 +930,18 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         drones: 1,
         scratch: true,
         with: Vec::new(),
-    })?;
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    let outcome = outcome?;
     if outcome.code != 0 {
         bail!("the lockstep run failed");
     }
-    // From the first sample to the end: process start-up is not stepping.
-    let graph_s = outcome
-        .running
+    // The plant's own stepping time; the launcher's view (±10 ms) if it did not report one.
+    Ok(outcome
+        .stepping
+        .or(outcome.running)
         .ok_or_else(|| anyhow::anyhow!("the lockstep run never reported running"))?
-        .as_secs_f64();
-    let _ = std::fs::remove_dir_all(&dir);
-    let t = std::time::Instant::now();
-    let run = crate::sim::simulate(&config, steps)?;
-    let sim_s = t.elapsed().as_secs_f64();
-    let _ = run;
-    let rt = 1.0 / config.model.ts_s;
-    Ok(LockstepBench {
-        steps,
-        graph_steps_per_s: steps as f64 / graph_s,
-        in_process_steps_per_s: steps as f64 / sim_s,
-        real_time_steps_per_s: rt,
-        graph_vs_real_time: steps as f64 / graph_s / rt,
-        in_process_vs_graph: graph_s / sim_s,
-    })
+        .as_secs_f64())
 }
 
 /// An external controller node to measure (`bench external`): a label and its command.
@@ -1576,12 +1740,14 @@ pub fn render_all(s: &Summary) -> String {
     );
     let b = &s.lockstep;
     out += &format!(
-        "\n3. lockstep, {} steps: the graph {:.0} steps/s = {:.0}x real time ({:.1} steps/s); the same models in one process {:.0} steps/s ({:.1}x the graph); \
+        "\n3. lockstep, {} steps: the graph {:.0} steps/s = {:.0}x real time ({:.1} steps/s) = {:.2}x the polling ring ({:.0} laps/s); the same models in one process {:.0} steps/s ({:.1}x the graph); \
          five event hops at their p50 allow {:.0} steps/s (the graph runs at {:.1}x that)\n",
         b.steps,
         b.graph_steps_per_s,
         b.graph_vs_real_time,
         b.real_time_steps_per_s,
+        b.graph_vs_ring,
+        b.ring_laps_per_s,
         b.in_process_steps_per_s,
         b.in_process_vs_graph,
         s.lockstep_hop_bound_steps_per_s,

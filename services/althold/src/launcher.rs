@@ -928,6 +928,8 @@ pub struct Outcome {
     /// From the plant's first sample (as the launcher saw it, ±10 ms) to the end of the run: what
     /// a lockstep run's throughput is measured over (process start-up excluded).
     pub running: Option<Duration>,
+    /// Lockstep: from tick 0 to the last step, as the plant measured it (its final status).
+    pub stepping: Option<Duration>,
 }
 
 /// [`up`], telling also how long the graph ran.
@@ -997,6 +999,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         drone_side,
     };
     let mut running_since: Option<Instant> = None;
+    let mut stepping = None;
     let bar = PROGRESS.get_or_init(|| progress_bar(opts));
     // Real time only: in lockstep the bar counts samples and nothing else talks to the loop.
     let mut live = if opts.lockstep {
@@ -1037,6 +1040,13 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             {
                 l.loop_p99_us = s.detail;
             }
+            if opts.lockstep
+                && s.role == Role::Plant as u32
+                && s.drone_id == id
+                && s.state == state::FINISHED
+            {
+                stepping = Some(Duration::from_micros(u64::from(s.detail)));
+            }
             if s.role == drone_side as u32 && s.drone_id == id && s.state == state::RUNNING {
                 if running_since.is_none() {
                     running_since = Some(Instant::now());
@@ -1075,6 +1085,16 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     let running = running_since.map(|t| t.elapsed());
     bar.finish_and_clear();
     shutdown(&mut procs, &end, drones);
+    // The plant's last status may have come after the last look.
+    let _ = status_rx.drain(|_, s| {
+        if opts.lockstep
+            && s.role == Role::Plant as u32
+            && s.drone_id == id
+            && s.state == state::FINISHED
+        {
+            stepping = Some(Duration::from_micros(u64::from(s.detail)));
+        }
+    });
     drop(live);
     drop(status_rx);
     drop(events_tx);
@@ -1102,7 +1122,11 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             opts.record_dir.display()
         );
     }
-    Ok(Outcome { code, running })
+    Ok(Outcome {
+        code,
+        running,
+        stepping,
+    })
 }
 
 /// The effective config every process of a run reads, in its run folder.

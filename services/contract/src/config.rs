@@ -372,7 +372,7 @@ impl ScheduledAction {
 }
 
 /// Default of `graph.lockstep_spin_us`.
-pub const LOCKSTEP_SPIN_US: u64 = 0;
+pub const LOCKSTEP_SPIN_US: u64 = 800;
 
 /// `[graph]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -389,9 +389,11 @@ pub struct GraphSection {
     /// Real time: after each wake-up a process polls for this long (µs) before it sleeps in the
     /// kernel (spin-then-block); 0 = sleep at once. Trades CPU for the wake-up latency.
     pub spin_us: u64,
-    /// The same in lockstep. Off by default: on 2 cores the four or five spinning processes take
-    /// the CPU from the one that has the sample (20 000 steps: 1.0 s blocking, 1.7–2.3 s spinning
-    /// 50–1000 µs).
+    /// Lockstep: the plant, link and controller take their samples by polling shared memory
+    /// (yielding between polls) and block only after the graph was idle this long (µs); 0 = the
+    /// event-driven wait (every sample notifies, every receiver blocks: 3–8× slower, kept to
+    /// compare). Stalls of 0.2–1 ms are common on 2 busy cores; at 200 µs a run of 300 000 steps
+    /// blocked ~1 000 times per process, at 1 000 µs ~20.
     pub lockstep_spin_us: u64,
 }
 
@@ -975,7 +977,7 @@ drone_id = 0              # service names are drone/<id>/..., gnc/<id>/...
 seed = 1                  # seeds all noise; same seed + config => byte-identical lockstep recording
 connect_timeout_s = 20.0  # how long `up` waits for every process to connect
 spin_us = 0               # real time: poll this long (us) after each wake-up before sleeping; 0 = sleep at once
-lockstep_spin_us = 0      # the same in lockstep (measured on 2 cores: spinning makes it slower)
+lockstep_spin_us = 800    # lockstep: poll shared memory, block after this long (us) idle; 0 = event-driven (slower)
 
 # Identified AR.Drone 2.0 thrust -> altitude model (paper sec. 3.1, eq. 18-19):
 #   x(k) = A x(k-1) + B u(k-d) + Gamma w(k-1),  y(k) = C x(k) + v(k)

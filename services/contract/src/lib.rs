@@ -51,6 +51,7 @@ pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod control;
+pub mod doorbell;
 pub mod error;
 pub mod graph;
 pub mod lockstep;

@@ -11,6 +11,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use crate::alloc_count::outside;
+use crate::doorbell::Bells;
 use crate::graph::{QosClass, Topic, Wire};
 use crate::sample::{Role, Stamp};
 
@@ -162,7 +163,24 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             role,
             name: self.name.clone(),
             sent: core::cell::Cell::new(0),
+            doorbells: None,
         })
+    }
+
+    /// [`Self::publisher`] for a sender in a polling lockstep graph: it notifies only when a
+    /// receiver may be asleep ([`crate::doorbell`]).
+    pub fn into_publisher_with_doorbells(
+        self,
+        role: Role,
+        delivery: Delivery,
+        bells: Bells,
+    ) -> Result<Tx<T>> {
+        let mut tx = self.publisher(role, delivery)?;
+        tx.doorbells = Some(Doorbells {
+            bells: core::cell::RefCell::new(bells),
+            event: self.event,
+        });
+        Ok(tx)
     }
 
     /// A subscriber with a listener, for a reader that waits in a WaitSet.
@@ -208,6 +226,13 @@ pub struct Tx<T: Debug + ZeroCopySend + Copy + 'static> {
     role: Role,
     name: String,
     sent: core::cell::Cell<u64>,
+    doorbells: Option<Doorbells>,
+}
+
+/// The doorbells a lockstep sender reads before it notifies, and the listeners to compare with.
+struct Doorbells {
+    bells: core::cell::RefCell<Bells>,
+    event: EventService,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
@@ -216,9 +241,16 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
         self.sent.get()
     }
 
-    /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`.
+    /// Publishes `payload` (copied bit for bit) stamped with graph time `sent_ns`, and wakes the
+    /// receivers that may be asleep.
     pub fn send(&self, payload: &T, sent_ns: u64) -> Result<()> {
         self.publish(payload, sent_ns)?;
+        if let Some(d) = &self.doorbells {
+            let listeners = d.event.dynamic_config().number_of_listeners();
+            if d.bells.borrow_mut().all_awake(listeners) {
+                return Ok(());
+            }
+        }
         outside(|| self.notifier.notify()).map_err(|e| {
             Error::service(&self.name, format!("cannot notify on {:?}", self.name), e)
         })?;
@@ -256,6 +288,28 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
     }
 }
 
+/// Set by a polling lockstep loop ([`crate::runtime`]) for the whole process: it consumes the
+/// wake-ups itself before it blocks, so [`Rx::drain`] does not.
+pub(crate) static LOOP_CLEARS_WAKEUPS: core::sync::atomic::AtomicBool =
+    core::sync::atomic::AtomicBool::new(false);
+
+/// A subscriber a polling loop can probe, whatever its payload type.
+pub trait Input {
+    /// Whether a sample is queued ([`Rx::has_samples`]).
+    fn has_samples(&self) -> Result<bool>;
+    /// Consumes the pending wake-ups ([`Rx::clear_wakeups`]).
+    fn clear_wakeups(&self) -> Result<()>;
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Input for Rx<T> {
+    fn has_samples(&self) -> Result<bool> {
+        Rx::has_samples(self)
+    }
+    fn clear_wakeups(&self) -> Result<()> {
+        Rx::clear_wakeups(self)
+    }
+}
+
 /// Receiving end: a subscriber and the listener to attach to a WaitSet.
 pub struct Rx<T: Debug + ZeroCopySend + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, Stamp>,
@@ -276,15 +330,11 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
 
     /// Consumes pending wake-ups, then hands every queued sample to `f` in arrival order.
     /// Wake-ups are consumed first so a sample that arrives meanwhile still leaves one behind.
+    /// In a polling lockstep loop the loop consumes them, once, before it blocks
+    /// ([`crate::runtime`]): a wake-up read per sample would be a syscall per sample.
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
-        if let Some(listener) = &self.listener {
-            outside(|| listener.try_wait(|_| {})).map_err(|e| {
-                Error::service(
-                    &self.name,
-                    format!("cannot read events on {:?}", self.name),
-                    e,
-                )
-            })?;
+        if !LOOP_CLEARS_WAKEUPS.load(core::sync::atomic::Ordering::Relaxed) {
+            self.clear_wakeups()?;
         }
         let mut n = 0;
         while let Some((stamp, payload)) = outside(|| {
@@ -298,6 +348,27 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
             n += 1;
         }
         Ok(n)
+    }
+
+    /// Consumes the pending wake-ups of its listener (none: nothing to do).
+    pub fn clear_wakeups(&self) -> Result<()> {
+        if let Some(listener) = &self.listener {
+            outside(|| listener.try_wait(|_| {})).map_err(|e| {
+                Error::service(
+                    &self.name,
+                    format!("cannot read events on {:?}", self.name),
+                    e,
+                )
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Whether a sample is queued: a read of shared memory, no syscall.
+    pub fn has_samples(&self) -> Result<bool> {
+        outside(|| self.subscriber.has_samples()).map_err(|e| {
+            Error::service(&self.name, format!("cannot receive on {:?}", self.name), e)
+        })
     }
 
     /// Takes the next queued sample without touching the wake-ups.

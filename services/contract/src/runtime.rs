@@ -11,9 +11,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::alloc_count::{inside, outside};
 use crate::config::GraphConfig;
+use crate::doorbell::{ASLEEP, AWAKE, Bells, Doorbell, POLLING_ROLES};
 use crate::graph::{self, Topic, Wire};
-use crate::ports::{self, Delivery, Rx, Tx};
+use crate::ports::{self, Delivery, Input, Rx, Tx};
 use crate::sample::{Role, Status, state};
+use std::rc::Rc;
 
 /// How often every process publishes its heartbeat.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
@@ -89,7 +91,8 @@ pub fn init_logging(child: bool) {
 
 /// The config a process of drone index `drone_index` runs with (`--config`, `--drone-index`):
 /// drone j of `up --drones N` gets its own services (id + j) and its own noise (seed + j). Also
-/// sets the event loops' spin-then-block time for the mode.
+/// sets the real-time event loops' spin-then-block time (`graph.spin_us`; lockstep polls
+/// instead, see [`Process::drive_polling`]).
 pub fn node_config(
     path: &std::path::Path,
     drone_index: u32,
@@ -106,7 +109,7 @@ pub fn node_config(
         config.graph.seed = config.graph.seed.wrapping_add(u64::from(drone_index));
     }
     set_spin(Duration::from_micros(if lockstep {
-        config.graph.lockstep_spin_us
+        0
     } else {
         config.graph.spin_us
     }));
@@ -118,8 +121,9 @@ pub fn node_config(
 /// A role's process is one of these plus its node implementation (the plant's `PlantTask`, the
 /// link's `LinkTask`, the controller's `Host`, …) and the services the graph table gives it.
 pub struct Process {
-    /// The iceoryx2 node, named after the role and drone.
-    pub node: Node<ipc::Service>,
+    /// The iceoryx2 node, named after the role and drone (shared with the doorbells its
+    /// publishers open later).
+    pub node: Rc<Node<ipc::Service>>,
     /// Its status on `graph/status`.
     pub heartbeat: Heartbeat,
     /// What its event loop blocks in.
@@ -130,6 +134,9 @@ pub struct Process {
     pub drone_id: u32,
     /// Lockstep: publishers block instead of dropping.
     pub delivery: Delivery,
+    /// A polling lockstep process: its doorbell and how long it polls an idle graph before it
+    /// blocks ([`Self::drive_polling`]).
+    polling: Option<(Doorbell, Duration)>,
 }
 
 impl Process {
@@ -142,19 +149,38 @@ impl Process {
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(ws_err)?;
+        let spin = Duration::from_micros(cfg.graph.lockstep_spin_us);
+        let polling = if args.lockstep && !spin.is_zero() && POLLING_ROLES.contains(&role) {
+            Some((Doorbell::create(&node, role, drone_id)?, spin))
+        } else {
+            None
+        };
         Ok(Process {
-            node,
+            node: Rc::new(node),
             heartbeat,
             waitset,
             role,
             drone_id,
             delivery: Delivery::for_mode(args.lockstep),
+            polling,
         })
     }
 
-    /// A publisher of `topic` for this drone (graph-wide topics have one name for all).
+    /// A publisher of `topic` for this drone (graph-wide topics have one name for all). In a
+    /// polling lockstep process it rings its receivers' doorbells instead of notifying them
+    /// while they poll ([`crate::doorbell`]).
     pub fn publisher<T: Wire>(&self, topic: Topic<T>) -> Result<Tx<T>> {
-        Ok(ports::open(&self.node, topic, self.drone_id)?.publisher(self.role, self.delivery)?)
+        let channel = ports::open(&self.node, topic, self.drone_id)?;
+        let bells = self
+            .polling
+            .as_ref()
+            .and_then(|_| Bells::for_service(&self.node, topic.spec(), self.drone_id));
+        Ok(match bells {
+            Some(bells) => {
+                channel.into_publisher_with_doorbells(self.role, self.delivery, bells)?
+            }
+            None => channel.publisher(self.role, self.delivery)?,
+        })
     }
 
     /// A subscriber of `topic` for this drone, with a listener to [`Self::attach`].
@@ -181,21 +207,47 @@ impl Process {
     }
 
     /// Runs `task` until its work is done or the process is told to stop ([`Task`]).
-    pub fn drive<T: Task>(&self, mut task: T) -> Result<()> {
-        let told_to_stop = self.run(|woke| {
+    pub fn drive<T: Task>(&self, task: T) -> Result<()> {
+        self.drive_polling(task, &[])
+    }
+
+    /// [`Self::drive`] for a task whose samples come from `inputs` (each with the [`Wake`] of its
+    /// listener). In lockstep, for the roles that poll ([`crate::doorbell::POLLING_ROLES`],
+    /// `graph.lockstep_spin_us` > 0), the loop takes them by polling the subscribers' shared
+    /// memory, yielding the CPU between polls, and blocks only after the graph was idle for
+    /// `lockstep_spin_us`; its other attachments (control plane, timers, the beat) are looked at
+    /// about every [`OTHERS_PERIOD`]. Otherwise (real time) it is the event loop.
+    pub fn drive_polling<T: Task>(&self, mut task: T, inputs: &[(Wake, &dyn Input)]) -> Result<()> {
+        let mut step = |woke| {
             let more = task.on_wake(woke)?;
             let b = task.beat();
             // Every wake-up may beat (the interval alone starves under load).
             self.heartbeat
                 .tick_with(b.state, b.processed, b.rejected, b.fault, || task.detail())?;
             Ok(more)
-        })?;
+        };
+        let told_to_stop = match &self.polling {
+            Some((bell, spin)) if !inputs.is_empty() => {
+                let before = crate::alloc_count::allocations();
+                let r = poll_loop(&self.waitset, bell, *spin, inputs, &mut step)
+                    .with_context(|| self.role.name().to_string());
+                crate::alloc_count::report(self.role.name(), before);
+                r?
+            }
+            _ => self.run(step)?,
+        };
+        // The last figure (the plant's stepping time in lockstep) goes with the final status.
+        let detail = task.detail();
         let last = task.stop(!told_to_stop)?;
         // The graph may be going away around it: a status that cannot go out is not a failure.
-        if let Err(e) =
-            self.heartbeat
-                .publish_with(last.state, last.processed, last.rejected, last.fault)
-        {
+        if let Err(e) = self.heartbeat.send(
+            last.state,
+            last.processed,
+            last.rejected,
+            last.fault,
+            detail,
+            true,
+        ) {
             tracing::warn!("cannot publish the final status: {e:#}");
         }
         Ok(())
@@ -449,57 +501,159 @@ fn run_event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, step: &mut F) 
 where
     F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
 {
-    use core::cell::Cell;
     let spin = Duration::from_nanos(SPIN_NS.load(Ordering::Relaxed));
     loop {
-        let failure = Cell::new(None);
-        let done = Cell::new(false);
-        let fired = Cell::new(false);
-        let mut on_event = |attachment: WaitSetAttachmentId<ipc::Service>| {
-            fired.set(true);
-            match inside(|| step(attachment)) {
-                Ok(true) => CallbackProgression::Continue,
-                Ok(false) => {
-                    done.set(true);
-                    CallbackProgression::Stop
-                }
-                Err(e) => {
-                    failure.set(Some(e));
-                    CallbackProgression::Stop
-                }
-            }
-        };
-        let mut result = None;
-        if !spin.is_zero() {
-            let until = std::time::Instant::now() + spin;
-            loop {
-                let r = outside(|| {
-                    waitset.wait_and_process_once_with_timeout(&mut on_event, Duration::ZERO)
-                });
-                let idle = matches!(r, Ok(WaitSetRunResult::AllEventsHandled)) && !fired.get();
-                if !idle || std::time::Instant::now() >= until {
-                    if !idle {
-                        result = Some(r);
-                    }
-                    break;
-                }
-                std::thread::yield_now();
-            }
-        }
-        let result =
-            result.unwrap_or_else(|| outside(|| waitset.wait_and_process_once(&mut on_event)));
-        if let Some(e) = failure.take() {
-            return Err(e.context(what.to_string()));
-        }
-        if done.get() {
-            return Ok(false);
-        }
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
-                return Ok(true);
-            }
-            Ok(_) => {}
-            Err(e) => return Err(anyhow::Error::new(e).context(format!("{what}: waitset failed"))),
+        if let Some(told_to_stop) =
+            wait_once(waitset, spin, Some(Duration::MAX), step).with_context(|| what.to_string())?
+        {
+            return Ok(told_to_stop);
         }
     }
+}
+
+/// One round of a WaitSet: spin-then-block for up to `spin` (yielding between zero-timeout
+/// polls), then wait for up to `block` (`None`: not at all), calling `step` for every attachment
+/// that fired. `Some(told_to_stop)` when the loop is over: `step`'s work done (`false`) or
+/// SIGINT/SIGTERM (`true`).
+fn wait_once<F>(
+    waitset: &WaitSet<ipc::Service>,
+    spin: Duration,
+    block: Option<Duration>,
+    step: &mut F,
+) -> Result<Option<bool>>
+where
+    F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
+{
+    use core::cell::Cell;
+    let failure = Cell::new(None);
+    let done = Cell::new(false);
+    let fired = Cell::new(false);
+    let mut on_event = |attachment: WaitSetAttachmentId<ipc::Service>| {
+        fired.set(true);
+        match inside(|| step(attachment)) {
+            Ok(true) => CallbackProgression::Continue,
+            Ok(false) => {
+                done.set(true);
+                CallbackProgression::Stop
+            }
+            Err(e) => {
+                failure.set(Some(e));
+                CallbackProgression::Stop
+            }
+        }
+    };
+    let mut result = None;
+    if !spin.is_zero() || block.is_none() {
+        let until = std::time::Instant::now() + spin;
+        loop {
+            let r = outside(|| {
+                waitset.wait_and_process_once_with_timeout(&mut on_event, Duration::ZERO)
+            });
+            let idle = matches!(r, Ok(WaitSetRunResult::AllEventsHandled)) && !fired.get();
+            if !idle || std::time::Instant::now() >= until {
+                if !idle || block.is_none() {
+                    result = Some(r);
+                }
+                break;
+            }
+            std::thread::yield_now();
+        }
+    }
+    let result = result.unwrap_or_else(|| {
+        outside(|| match block {
+            Some(Duration::MAX) | None => waitset.wait_and_process_once(&mut on_event),
+            Some(timeout) => waitset.wait_and_process_once_with_timeout(&mut on_event, timeout),
+        })
+    });
+    if let Some(e) = failure.take() {
+        return Err(e);
+    }
+    if done.get() {
+        return Ok(Some(false));
+    }
+    match result {
+        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => Ok(Some(true)),
+        Ok(_) => Ok(None),
+        Err(e) => Err(anyhow::Error::new(e).context("waitset failed")),
+    }
+}
+
+/// How often a polling loop looks at its attachments that are not polled (the control plane,
+/// timers, the beat, SIGINT/SIGTERM): one zero-timeout WaitSet round, a syscall.
+pub const OTHERS_PERIOD: Duration = Duration::from_millis(1);
+
+/// The polling lockstep loop ([`Process::drive_polling`]): an input has a sample → `step` with
+/// its wake; idle for `spin` → block, with the doorbell protocol ([`crate::doorbell`]): clear the
+/// wake-ups, say [`ASLEEP`] (fenced), look once more, and only then wait.
+fn poll_loop<F>(
+    waitset: &WaitSet<ipc::Service>,
+    bell: &Doorbell,
+    spin: Duration,
+    inputs: &[(Wake, &dyn Input)],
+    step: &mut F,
+) -> Result<bool>
+where
+    F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
+{
+    use std::time::Instant;
+    ports::LOOP_CLEARS_WAKEUPS.store(true, Ordering::Relaxed);
+    let any_input = || -> Result<bool> {
+        for (_, rx) in inputs {
+            if rx.has_samples()? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    };
+    bell.set(AWAKE);
+    let mut idle_since = Instant::now();
+    let mut others_due = idle_since + OTHERS_PERIOD;
+    let mut sleeps = 0u64;
+    let result = (|| loop {
+        let mut worked = false;
+        for (wake, rx) in inputs {
+            if rx.has_samples()? {
+                worked = true;
+                if !inside(|| step(wake.clone()))? {
+                    return Ok(false);
+                }
+            }
+        }
+        let now = Instant::now();
+        if now >= others_due {
+            others_due = now + OTHERS_PERIOD;
+            if let Some(told_to_stop) = wait_once(waitset, Duration::ZERO, None, step)? {
+                return Ok(told_to_stop);
+            }
+            // The inputs' wake-ups (from senders that saw a stale ASLEEP, or that notify every
+            // sample) would fire this round again and again.
+            for (_, rx) in inputs {
+                rx.clear_wakeups()?;
+            }
+        }
+        if worked {
+            idle_since = now;
+            continue;
+        }
+        if now.duration_since(idle_since) < spin {
+            std::thread::yield_now();
+            continue;
+        }
+        for (_, rx) in inputs {
+            rx.clear_wakeups()?;
+        }
+        bell.set(ASLEEP);
+        sleeps += 1;
+        if !any_input()? {
+            let ended = wait_once(waitset, Duration::ZERO, Some(Duration::MAX), step)?;
+            if let Some(told_to_stop) = ended {
+                return Ok(told_to_stop);
+            }
+        }
+        bell.set(AWAKE);
+        idle_since = Instant::now();
+        others_due = idle_since + OTHERS_PERIOD;
+    })();
+    tracing::debug!(sleeps, "polling loop ended");
+    result
 }

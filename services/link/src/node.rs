@@ -356,10 +356,12 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         server: &server,
         step_tx: &step_tx,
         timer: &timer,
-        on_meas,
-        on_cmd,
+        on_meas: on_meas.clone(),
+        on_cmd: on_cmd.clone(),
         on_ctl,
         on_timer,
     };
-    p.drive(task)
+    let inputs: [(Wake, &dyn althold_contract::ports::Input); 2] =
+        [(on_meas, &drone_meas_rx), (on_cmd, &gnc_cmd_rx)];
+    p.drive_polling(task, &inputs)
 }

@@ -28,6 +28,15 @@ enum Worker {
         #[arg(long, default_value = "althold-bench-hop")]
         hop_graph: String,
     },
+    /// `bench lockstep`'s baseline: one member of the polling ring
+    Ring {
+        #[arg(long)]
+        ring_graph: String,
+        #[arg(long)]
+        ring_index: usize,
+        #[arg(long)]
+        ring_size: usize,
+    },
     /// `bench recorder`: publishes on every recorded channel at `--rate` samples per second
     Loadgen {
         #[arg(long)]
@@ -48,6 +57,11 @@ fn main() {
             hop_graph,
             ..
         } => althold::bench::hop_receiver(&hop_graph, &hop_mode, steps, hop_port),
+        Worker::Ring {
+            ring_graph,
+            ring_index,
+            ring_size,
+        } => althold::bench::ring_member(&ring_graph, ring_index, ring_size),
         Worker::Loadgen {
             config,
             rate,

@@ -61,10 +61,14 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 &bench::lockstep(a.steps, &a.name)?,
                 |b| {
                     format!(
-                        "lockstep, {} steps: graph (4 processes) {:.0} steps/s = {:.0}x real time; the same models in one process {:.0} steps/s ({:.1}x the graph)\n",
+                        "lockstep, {} steps: graph (4 processes) {:.0} steps/s = {:.0}x real time = {:.2}x the polling ring of 4 processes ({:.0} laps/s); event-driven (lockstep_spin_us = 0) {:.0} steps/s ({:.1}x slower); the same models in one process {:.0} steps/s ({:.1}x the graph)\n",
                         b.steps,
                         b.graph_steps_per_s,
                         b.graph_vs_real_time,
+                        b.graph_vs_ring,
+                        b.ring_laps_per_s,
+                        b.event_driven_steps_per_s,
+                        b.polling_vs_event_driven,
                         b.in_process_steps_per_s,
                         b.in_process_vs_graph
                     )
