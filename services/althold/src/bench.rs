@@ -651,7 +651,6 @@ pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
     use althold_contract::graph::QosClass;
     use althold_contract::ports::{self, Delivery};
     use althold_contract::sample::Role;
-    use std::io::BufRead;
     if size < 2 {
         bail!("a ring needs at least 2 processes");
     }
@@ -659,26 +658,15 @@ pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
     let mut children = Vec::new();
     let result = (|| -> Result<f64> {
         for i in 1..size {
-            let mut child = std::process::Command::new(&worker)
-                .args(["ring", "--ring-graph", graph])
-                .args([
-                    "--ring-index",
-                    &i.to_string(),
-                    "--ring-size",
-                    &size.to_string(),
-                ])
-                .stdout(std::process::Stdio::piped())
-                .spawn()?;
-            let stdout = child
-                .stdout
-                .take()
-                .ok_or_else(|| anyhow::anyhow!("no stdout"))?;
+            let mut command = std::process::Command::new(&worker);
+            command.args(["ring", "--ring-graph", graph]).args([
+                "--ring-index",
+                &i.to_string(),
+                "--ring-size",
+                &size.to_string(),
+            ]);
+            let (child, _) = start_worker(command, &format!("ring member {i}"))?;
             children.push(child);
-            let mut line = String::new();
-            std::io::BufReader::new(stdout).read_line(&mut line)?;
-            if line.trim() != "ready" {
-                bail!("ring member {i} did not start");
-            }
         }
         let node = althold_contract::node::create(graph, Role::Tool, 0)?;
         let rx = ports::open_named::<Hop>(&node, &ring_service(0), QosClass::Data)?
@@ -723,6 +711,30 @@ pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
     result
 }
 
+/// Starts a benchmark worker and waits for its "ready" line; returns it and the rest of its
+/// stdout. A worker that does not get ready is killed.
+fn start_worker(
+    mut command: std::process::Command,
+    what: &str,
+) -> Result<(
+    std::process::Child,
+    std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
+)> {
+    use std::io::BufRead;
+    let mut child = command.stdout(std::process::Stdio::piped()).spawn()?;
+    let mut lines = child
+        .stdout
+        .take()
+        .map(|out| std::io::BufReader::new(out).lines())
+        .ok_or_else(|| anyhow::anyhow!("{what}: no stdout"))?;
+    if lines.next().transpose()?.as_deref() != Some("ready") {
+        let _ = child.kill();
+        let _ = child.wait();
+        bail!("{what} did not start");
+    }
+    Ok((child, lines))
+}
+
 /// The benchmark-only processes (`hopper`, `loadgen`): their own binary, built next to
 /// `althold`, so that the product's `althold node` knows only the graph's roles.
 fn worker_exe() -> Result<std::path::PathBuf> {
@@ -741,14 +753,14 @@ fn worker_exe() -> Result<std::path::PathBuf> {
 pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
     use althold_contract::clock::monotonic_ns;
     use althold_contract::ports::{self, Delivery};
-    use std::io::BufRead;
     let worker = worker_exe()?;
     let mut results = Vec::new();
     for mode in ["event", "poll", "udp"] {
         let port = std::net::UdpSocket::bind("127.0.0.1:0")?
             .local_addr()?
             .port();
-        let mut child = std::process::Command::new(&worker)
+        let mut command = std::process::Command::new(&worker);
+        command
             .args([
                 "hopper",
                 "--config",
@@ -758,17 +770,8 @@ pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
                 "--steps",
                 &samples.to_string(),
             ])
-            .args(["--hop-port", &port.to_string(), "--hop-graph", graph])
-            .stdout(std::process::Stdio::piped())
-            .spawn()?;
-        let stdout = child
-            .stdout
-            .take()
-            .ok_or_else(|| anyhow::anyhow!("no stdout"))?;
-        let mut lines = std::io::BufReader::new(stdout).lines();
-        if lines.next().transpose()?.as_deref() != Some("ready") {
-            bail!("the {mode} receiver did not start");
-        }
+            .args(["--hop-port", &port.to_string(), "--hop-graph", graph]);
+        let (mut child, lines) = start_worker(command, &format!("the {mode} receiver"))?;
         std::thread::sleep(Duration::from_millis(200));
         let node = althold_contract::node::create(graph, althold_contract::sample::Role::Tool, 0)?;
         let tx =
