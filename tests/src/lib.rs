@@ -384,3 +384,52 @@ impl Drop for Emulator {
         let _ = self.child.wait();
     }
 }
+
+/// Where two recordings (run directories) first differ: the metadata or the first message that
+/// is not the same (index, topic, log time, JSON), for a failing byte comparison to say why.
+pub fn first_difference(a: &Path, b: &Path) -> String {
+    type Message = (String, u64, String);
+    let read = |run: &Path| {
+        let mut messages: Vec<Message> = Vec::new();
+        let scan = althold_recorder::mcap_io::scan(run, |m| {
+            messages.push((
+                m.topic.to_string(),
+                m.log_time,
+                String::from_utf8_lossy(m.data).into_owned(),
+            ));
+            Ok(())
+        });
+        (scan, messages)
+    };
+    let ((sa, ma), (sb, mb)) = (read(a), read(b));
+    let (sa, sb) = match (sa, sb) {
+        (Ok(sa), Ok(sb)) => (sa, sb),
+        (ra, rb) => return format!("cannot read both: {:?} / {:?}", ra.err(), rb.err()),
+    };
+    if sa.meta != sb.meta {
+        return format!("metadata differs:\n{:?}\n{:?}", sa.meta, sb.meta);
+    }
+    if sa.recorder_meta != sb.recorder_meta {
+        return format!(
+            "recorder metadata differs:\n{:?}\n{:?}",
+            sa.recorder_meta, sb.recorder_meta
+        );
+    }
+    match ma.iter().zip(&mb).position(|(x, y)| x != y) {
+        Some(i) => format!(
+            "message {i} of {}/{} differs:\n{:?}\n{:?}",
+            ma.len(),
+            mb.len(),
+            ma[i],
+            mb[i]
+        ),
+        None if ma.len() != mb.len() => {
+            format!(
+                "{} against {} messages, the same up to there",
+                ma.len(),
+                mb.len()
+            )
+        }
+        None => "the same messages and metadata (the files differ elsewhere)".into(),
+    }
+}

@@ -87,11 +87,17 @@ fn lockstep_switches(tag: &str, node: &str) {
         "2200:switch=gmvss",
     ];
     let mut bytes = Vec::new();
+    // Each run's recording, kept apart from its graph's folder (removed with the graph) so that
+    // a difference can be shown.
+    let kept = althold_tests::temp_dir(&althold_tests::unique_name("kept"));
     for run in 0..2 {
         let mut g = Graph::start_named(Path::new(BIN), &name, &args);
         let status = g.wait(Duration::from_secs(240)).expect("run timed out");
         assert!(status.success(), "{}", g.log());
         bytes.push(std::fs::read(g.run_dir().join("recording.mcap")).unwrap());
+        let copy = kept.join(format!("run{run}"));
+        std::fs::create_dir_all(&copy).unwrap();
+        std::fs::write(copy.join("recording.mcap"), &bytes[run]).unwrap();
         if run == 1 {
             continue;
         }
@@ -122,9 +128,13 @@ fn lockstep_switches(tag: &str, node: &str) {
         assert_eq!(ext["fallback_samples"], 0, "lockstep waits: {ext}");
         assert!(shm_leftovers(&g.name).is_empty());
     }
+    let why = (bytes[0] != bytes[1])
+        .then(|| althold_tests::first_difference(&kept.join("run0"), &kept.join("run1")));
+    let _ = std::fs::remove_dir_all(&kept);
     assert!(
-        bytes[0] == bytes[1],
-        "{tag}: the same seed twice must give the same recording"
+        why.is_none(),
+        "{tag}: the same seed twice must give the same recording: {}",
+        why.unwrap_or_default()
     );
 }
 
