@@ -208,6 +208,11 @@ struct Recorder {
     lockstep: bool,
     /// Lockstep: graph time of the newest plant measurement seen.
     watermark: u64,
+    /// Lockstep: the newest log time written, and the messages that came at or before it after
+    /// it was written (their place in the file then depended on timing: never, if every
+    /// publisher delivers to the recorder first; see the launcher).
+    written_up_to: Option<u64>,
+    late: u64,
     /// Per recorded drone: its plant reported FINISHED.
     finished: Vec<bool>,
     first_drone: u32,
@@ -231,6 +236,9 @@ impl Recorder {
             .unwrap_or_else(|| Vec::with_capacity(MESSAGE_CAPACITY));
         mcap_io::encode_into(&mut data, stamp, sample);
         self.arrivals += 1;
+        if self.lockstep && self.written_up_to.is_some_and(|t| stamp.sent_ns <= t) {
+            self.late += 1;
+        }
         self.pending.push(Pending {
             log_time: stamp.sent_ns,
             arrival: self.arrivals,
@@ -330,6 +338,7 @@ impl Recorder {
             match written {
                 Ok(()) => {
                     self.sequence[p.channel] = seq.wrapping_add(1);
+                    self.written_up_to = Some(self.written_up_to.unwrap_or(0).max(p.log_time));
                     self.written[p.channel] += 1;
                 }
                 Err(e) => {
@@ -439,6 +448,13 @@ impl Task for RecorderTask<'_> {
         let finished_run = rec.plant_finished();
         let (fault, not_recorded, stopped) = (rec.fault(), rec.not_recorded, rec.stopped.clone());
         let path = rec.path.clone();
+        if rec.late > 0 {
+            tracing::error!(
+                "{} messages came after later ones were written: this lockstep recording's order \
+                 depended on timing and may not be reproducible",
+                rec.late
+            );
+        }
         let total = rec.finish()?;
         match stopped {
             None => tracing::info!(
@@ -594,6 +610,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         arrivals: 0,
         lockstep: args.lockstep,
         watermark: 0,
+        written_up_to: None,
+        late: 0,
         finished: vec![false; drones as usize],
         first_drone: id,
     };

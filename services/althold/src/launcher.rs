@@ -534,6 +534,16 @@ fn start_graph(
         };
         procs.push(spawn(r.role, 0, &args)?);
     }
+    let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
+    // Lockstep: the recorder subscribes before anyone else, so that it is every recorded
+    // service's first subscriber and every publisher delivers to it first (iceoryx2 delivers in
+    // subscriber order): a sample the next process of the chain sees is in the recorder's queue
+    // already, which its (log_time, channel) order relies on (ARCHITECTURE.md).
+    let mut ready_before = 0;
+    if opts.lockstep {
+        wait_ready(node, status_rx, procs, timeout)?;
+        ready_before = procs.len();
+    }
     let drone_args = |j: u32| {
         let mut args = common.clone();
         if j > 0 {
@@ -556,8 +566,7 @@ fn start_graph(
     // The drone side starts once the whole ground side is ready: its first sample then finds
     // every subscriber in place, and with many drones no loop runs while hundreds of
     // processes are still starting on the same cores.
-    let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
-    wait_ready(node, status_rx, procs, timeout)?;
+    wait_ready(node, status_rx, &mut procs[ready_before..], timeout)?;
     // Many drones: one schedule, the plants' ticks spread evenly over the period (no
     // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
     // most have been spawned (one that starts late joins the schedule at its next period
