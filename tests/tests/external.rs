@@ -233,18 +233,14 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     one_command_per_measurement(&rec);
     use althold_contract::sample::{Role, event_kind, supervision_kind};
-    let switch_in = rec
-        .events
-        .iter()
-        .find(|(_, e)| e.kind == event_kind::SWITCH)
-        .map(|(_, e)| e.k)
-        .expect("the switch is recorded");
-    let fallback = rec
-        .events
-        .iter()
-        .find(|(_, e)| e.kind == event_kind::FALLBACK)
-        .map(|(_, e)| e.k)
-        .expect("the fallback is recorded");
+    let first_k = |kind| {
+        rec.events
+            .iter()
+            .find(|(_, e)| e.kind == kind)
+            .map(|(_, e)| e.k)
+    };
+    let switch_in = first_k(event_kind::SWITCH).expect("the switch is recorded");
+    let fallback = first_k(event_kind::FALLBACK).expect("the fallback is recorded");
     let died = rec
         .supervision
         .iter()

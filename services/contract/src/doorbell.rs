@@ -98,7 +98,7 @@ const RETRY: std::time::Duration = std::time::Duration::from_millis(10);
 pub struct Bells {
     /// Per polling subscriber role: its doorbell service's name and, once open, its value.
     doors: Vec<(String, Option<Door>)>,
-    next_try: core::cell::Cell<std::time::Instant>,
+    next_try: std::time::Instant,
     opener: std::rc::Rc<Node<ipc::Service>>,
 }
 
@@ -129,7 +129,7 @@ impl Bells {
         }
         let mut bells = Bells {
             doors,
-            next_try: core::cell::Cell::new(std::time::Instant::now()),
+            next_try: std::time::Instant::now(),
             opener: node.clone(),
         };
         bells.open_missing();
@@ -142,14 +142,13 @@ impl Bells {
                 *door = crate::alloc_count::outside(|| open_door(&self.opener, name));
             }
         }
-        self.next_try.set(std::time::Instant::now() + RETRY);
+        self.next_try = std::time::Instant::now() + RETRY;
     }
 
     /// Whether `listeners` wake-up receivers are all known to be polling (so a notification is
     /// not needed). Call after the sample is written: this fences first.
     pub fn all_awake(&mut self, listeners: usize) -> bool {
-        if self.doors.iter().any(|(_, d)| d.is_none())
-            && std::time::Instant::now() >= self.next_try.get()
+        if self.doors.iter().any(|(_, d)| d.is_none()) && std::time::Instant::now() >= self.next_try
         {
             self.open_missing();
         }

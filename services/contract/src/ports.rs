@@ -210,6 +210,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             subscriber,
             listener: None,
             name: self.name.clone(),
+            loop_clears_wakeups: core::cell::Cell::new(false),
         })
     }
 
@@ -288,17 +289,14 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
     }
 }
 
-/// Set by a polling lockstep loop ([`crate::runtime`]) for the whole process: it consumes the
-/// wake-ups itself before it blocks, so [`Rx::drain`] does not.
-pub(crate) static LOOP_CLEARS_WAKEUPS: core::sync::atomic::AtomicBool =
-    core::sync::atomic::AtomicBool::new(false);
-
 /// A subscriber a polling loop can probe, whatever its payload type.
 pub trait Input {
     /// Whether a sample is queued ([`Rx::has_samples`]).
     fn has_samples(&self) -> Result<bool>;
     /// Consumes the pending wake-ups ([`Rx::clear_wakeups`]).
     fn clear_wakeups(&self) -> Result<()>;
+    /// From now on a polling loop consumes its wake-ups ([`Rx::drain`] leaves them).
+    fn polled_by_loop(&self);
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Input for Rx<T> {
@@ -308,6 +306,9 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Input for Rx<T> {
     fn clear_wakeups(&self) -> Result<()> {
         Rx::clear_wakeups(self)
     }
+    fn polled_by_loop(&self) {
+        self.loop_clears_wakeups.set(true);
+    }
 }
 
 /// Receiving end: a subscriber and the listener to attach to a WaitSet.
@@ -315,6 +316,9 @@ pub struct Rx<T: Debug + ZeroCopySend + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, Stamp>,
     listener: Option<Listener<ipc::Service>>,
     name: String,
+    /// A polling lockstep loop consumes this subscriber's wake-ups itself, once, before it
+    /// blocks ([`Input::polled_by_loop`]).
+    loop_clears_wakeups: core::cell::Cell<bool>,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
@@ -333,7 +337,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
     /// In a polling lockstep loop the loop consumes them, once, before it blocks
     /// ([`crate::runtime`]): a wake-up read per sample would be a syscall per sample.
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
-        if !LOOP_CLEARS_WAKEUPS.load(core::sync::atomic::Ordering::Relaxed) {
+        if !self.loop_clears_wakeups.get() {
             self.clear_wakeups()?;
         }
         let mut n = 0;

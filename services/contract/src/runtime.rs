@@ -504,21 +504,21 @@ where
     let spin = Duration::from_nanos(SPIN_NS.load(Ordering::Relaxed));
     loop {
         if let Some(told_to_stop) =
-            wait_once(waitset, spin, Some(Duration::MAX), step).with_context(|| what.to_string())?
+            wait_once(waitset, spin, true, step).with_context(|| what.to_string())?
         {
             return Ok(told_to_stop);
         }
     }
 }
 
-/// One round of a WaitSet: spin-then-block for up to `spin` (yielding between zero-timeout
-/// polls), then wait for up to `block` (`None`: not at all), calling `step` for every attachment
-/// that fired. `Some(told_to_stop)` when the loop is over: `step`'s work done (`false`) or
+/// One round of a WaitSet: spin for up to `spin` (yielding between zero-timeout polls), then,
+/// if `block` and nothing fired, wait until something does; `step` for every attachment that
+/// fired. `Some(told_to_stop)` when the loop is over: `step`'s work done (`false`) or
 /// SIGINT/SIGTERM (`true`).
 fn wait_once<F>(
     waitset: &WaitSet<ipc::Service>,
     spin: Duration,
-    block: Option<Duration>,
+    block: bool,
     step: &mut F,
 ) -> Result<Option<bool>>
 where
@@ -543,7 +543,7 @@ where
         }
     };
     let mut result = None;
-    if !spin.is_zero() || block.is_none() {
+    if !spin.is_zero() || !block {
         let until = std::time::Instant::now() + spin;
         loop {
             let r = outside(|| {
@@ -551,7 +551,7 @@ where
             });
             let idle = matches!(r, Ok(WaitSetRunResult::AllEventsHandled)) && !fired.get();
             if !idle || std::time::Instant::now() >= until {
-                if !idle || block.is_none() {
+                if !idle || !block {
                     result = Some(r);
                 }
                 break;
@@ -559,12 +559,7 @@ where
             std::thread::yield_now();
         }
     }
-    let result = result.unwrap_or_else(|| {
-        outside(|| match block {
-            Some(Duration::MAX) | None => waitset.wait_and_process_once(&mut on_event),
-            Some(timeout) => waitset.wait_and_process_once_with_timeout(&mut on_event, timeout),
-        })
-    });
+    let result = result.unwrap_or_else(|| outside(|| waitset.wait_and_process_once(&mut on_event)));
     if let Some(e) = failure.take() {
         return Err(e);
     }
@@ -596,7 +591,9 @@ where
     F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
 {
     use std::time::Instant;
-    ports::LOOP_CLEARS_WAKEUPS.store(true, Ordering::Relaxed);
+    for (_, rx) in inputs {
+        rx.polled_by_loop();
+    }
     let any_input = || -> Result<bool> {
         for (_, rx) in inputs {
             if rx.has_samples()? {
@@ -622,7 +619,7 @@ where
         let now = Instant::now();
         if now >= others_due {
             others_due = now + OTHERS_PERIOD;
-            if let Some(told_to_stop) = wait_once(waitset, Duration::ZERO, None, step)? {
+            if let Some(told_to_stop) = wait_once(waitset, Duration::ZERO, false, step)? {
                 return Ok(told_to_stop);
             }
             // The inputs' wake-ups (from senders that saw a stale ASLEEP, or that notify every
@@ -645,7 +642,7 @@ where
         bell.set(ASLEEP);
         sleeps += 1;
         if !any_input()? {
-            let ended = wait_once(waitset, Duration::ZERO, Some(Duration::MAX), step)?;
+            let ended = wait_once(waitset, Duration::ZERO, true, step)?;
             if let Some(told_to_stop) = ended {
                 return Ok(told_to_stop);
             }
