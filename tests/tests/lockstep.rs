@@ -91,16 +91,6 @@ fn polling_and_event_driven_lockstep_record_the_same_messages() {
     }
 }
 
-/// CPU ticks (user + system, 1/100 s) process `pid` has used.
-fn cpu_ticks(pid: u32) -> u64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    // After the command name in parentheses: state is field 3, utime 14, stime 15.
-    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let n = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
-    n(11) + n(12)
-}
-
 /// A polling lockstep graph whose step is paused (its plant stopped with SIGSTOP) stops polling:
 /// within its spin time the link, controller and recorder block and use next to no CPU (a
 /// polling process would use most of a core). The doorbell wakes them when the plant goes on
@@ -129,6 +119,7 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
     // SAFETY: kill(2) on a process of this test's graph.
     unsafe { libc::kill(plant as i32, libc::SIGSTOP) };
     std::thread::sleep(Duration::from_millis(300));
+    let cpu_ticks = |pid| althold::bench::cpu_ticks(pid).expect("the process is running");
     let before: Vec<u64> = others.iter().map(|&p| cpu_ticks(p)).collect();
     std::thread::sleep(Duration::from_secs(1));
     let used: Vec<u64> = others

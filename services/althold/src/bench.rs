@@ -164,7 +164,9 @@ pub struct RecorderBench {
     pub file_mb: f64,
 }
 
-fn cpu_ticks(pid: u32) -> Option<u64> {
+/// CPU ticks (user + system, in `sysconf(_SC_CLK_TCK)` units) process `pid` has used; None if
+/// it is gone.
+pub fn cpu_ticks(pid: u32) -> Option<u64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     let rest = stat.rsplit_once(')')?.1;
     let fields: Vec<&str> = rest.split_whitespace().collect();
