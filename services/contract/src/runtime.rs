@@ -577,6 +577,9 @@ where
 /// timers, the beat, SIGINT/SIGTERM): one zero-timeout WaitSet round, a syscall.
 pub const OTHERS_PERIOD: Duration = Duration::from_millis(1);
 
+/// A polling loop reads the clock once per this many polls.
+const CLOCK_EVERY: u32 = 8;
+
 /// The polling lockstep loop ([`Process::drive_polling`]): an input has a sample → `step` with
 /// its wake; idle for `spin` → block, with the doorbell protocol ([`crate::doorbell`]): clear the
 /// wake-ups, say [`ASLEEP`] (fenced), look once more, and only then wait.
@@ -606,6 +609,9 @@ where
     let mut idle_since = Instant::now();
     let mut others_due = idle_since + OTHERS_PERIOD;
     let mut sleeps = 0u64;
+    let mut polls = 0u32;
+    // Work came since the clock was last read: the idle time starts at the next reading.
+    let mut worked_unclocked = false;
     let result = (|| loop {
         let mut worked = false;
         for (wake, rx) in inputs {
@@ -615,6 +621,16 @@ where
                     return Ok(false);
                 }
             }
+        }
+        worked_unclocked |= worked;
+        polls = polls.wrapping_add(1);
+        // A clock read per poll was 5 % of a lockstep tick's CPU; every CLOCK_EVERY polls
+        // (a few µs with the yields) is exact enough for a spin of hundreds of µs.
+        if !polls.is_multiple_of(CLOCK_EVERY) {
+            if !worked {
+                std::thread::yield_now();
+            }
+            continue;
         }
         let now = Instant::now();
         if now >= others_due {
@@ -628,8 +644,12 @@ where
                 rx.clear_wakeups()?;
             }
         }
-        if worked {
+        if worked_unclocked {
+            worked_unclocked = false;
             idle_since = now;
+            if !worked {
+                std::thread::yield_now();
+            }
             continue;
         }
         if now.duration_since(idle_since) < spin {
