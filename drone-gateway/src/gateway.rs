@@ -14,7 +14,7 @@ use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
 use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, wait_for_roles};
+use althold_contract::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
 use althold_contract::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
 };
@@ -567,6 +567,13 @@ impl Task for GatewayTask<'_> {
             processed: self.published,
             rejected: self.gw.r.dropped_foreign + self.gw.r.rejected_navdata,
             fault: 0,
+        }
+    }
+
+    fn detail(&self) -> Detail {
+        Detail {
+            failsafe: self.gw.failsafe,
+            ..Detail::default()
         }
     }
 

@@ -329,6 +329,16 @@ impl PlantTask {
     pub fn hold(&self) -> &CommandHold {
         &self.hold
     }
+
+    /// The failsafe's state as a heartbeat carries it ([`althold_contract::sample::Status::failsafe`]).
+    pub fn failsafe_code(&self) -> u32 {
+        match self.failsafe.mode() {
+            FailsafeMode::Normal => 0,
+            FailsafeMode::Hold => supervision_kind::FAILSAFE_HOLD,
+            FailsafeMode::Hover => supervision_kind::FAILSAFE_HOVER,
+            FailsafeMode::Land => supervision_kind::FAILSAFE_LAND,
+        }
+    }
 }
 
 impl DroneSide for PlantTask {

@@ -11,7 +11,7 @@ use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::graph;
 use althold_contract::lockstep::DroneSide;
 use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, wait_for_roles};
+use althold_contract::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
 use althold_contract::sample::{
     Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
 };
@@ -236,18 +236,29 @@ impl Task for PlantProcess<'_> {
         }
     }
 
-    /// Real time: the loop's round trip p99 so far (`up`'s live line); the histogram is scanned
-    /// only when a beat is due. Lockstep: µs since tick 0 went out (the last one: the run's
-    /// stepping time, what `bench lockstep` divides by).
-    fn detail(&self) -> u32 {
+    /// Real time: the loop's round trip p99 and p50 so far (`up`'s live line, `althold top`);
+    /// the histogram is scanned only when a beat is due. Lockstep: µs since tick 0 went out (the
+    /// last one: the run's stepping time, what `bench lockstep` divides by).
+    fn detail(&self) -> Detail {
+        let us = |q: f64, meter: &LoopMeter| {
+            meter.overhead.quantile_us(q).min(f64::from(u32::MAX)) as u32
+        };
+        let failsafe = self.task.failsafe_code();
         match &self.clock {
-            Clock::Lockstep { started, .. } => {
-                started.elapsed().as_micros().min(u128::from(u32::MAX)) as u32
-            }
-            Clock::RealTime { meter, .. } if meter.overhead.count() > 0 => {
-                meter.overhead.quantile_us(0.99).min(f64::from(u32::MAX)) as u32
-            }
-            _ => 0,
+            Clock::Lockstep { started, .. } => Detail {
+                figure: started.elapsed().as_micros().min(u128::from(u32::MAX)) as u32,
+                failsafe,
+                ..Detail::default()
+            },
+            Clock::RealTime { meter, .. } if meter.overhead.count() > 0 => Detail {
+                figure: us(0.99, meter),
+                loop_p50_us: us(0.5, meter),
+                failsafe,
+            },
+            _ => Detail {
+                failsafe,
+                ..Detail::default()
+            },
         }
     }
 

@@ -13,3 +13,4 @@
 pub mod mcap_io;
 pub mod node;
 pub mod progress;
+pub mod viewer;

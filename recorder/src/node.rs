@@ -34,7 +34,7 @@ struct Pending {
 }
 
 /// One recorded channel's subscription, typed by what it carries.
-enum Sub {
+pub(crate) enum Sub {
     Measurement(Rx<Measurement>),
     Command(Rx<Command>),
     Reference(Rx<Reference>),
@@ -50,7 +50,7 @@ enum Sub {
 impl Sub {
     /// Subscribes to the recorded service `name` of the graph table. The graph-wide status
     /// service is read through `status_node` ([`althold_contract::node::create_status_reader`]).
-    fn open(
+    pub(crate) fn open(
         node: &Node<ipc::Service>,
         status_node: &Node<ipc::Service>,
         name: &str,
@@ -85,6 +85,23 @@ impl Sub {
         })
     }
 
+    /// Hands every queued sample to `to`, with its publish time: the sample's origin time where
+    /// it has one.
+    pub(crate) fn drain_to<S: Take>(&self, to: &mut S) -> althold_contract::error::Result<usize> {
+        match self {
+            Sub::Measurement(rx) => rx.drain(|st, m| to.measurement(&st, &m)),
+            Sub::Command(rx) => rx.drain(|st, c| to.command(&st, &c)),
+            Sub::Reference(rx) => rx.drain(|st, r| to.take(&st, st.sent_ns, &r)),
+            Sub::Event(rx) => rx.drain(|st, e| to.take(&st, st.sent_ns, &e)),
+            Sub::LinkEvent(rx) => rx.drain(|st, e| to.take(&st, e.time_ns, &e)),
+            Sub::Supervision(rx) => rx.drain(|st, e| to.take(&st, e.time_ns, &e)),
+            Sub::StepDone(rx) => rx.drain(|st, e| to.take(&st, e.time_ns, &e)),
+            Sub::ProposalRequest(rx) => rx.drain(|st, r| to.take(&st, r.time_ns, &r)),
+            Sub::Proposal(rx) => rx.drain(|st, p| to.take(&st, st.sent_ns, &p)),
+            Sub::Status(rx) => rx.drain(|st, status| to.status(&st, &status)),
+        }
+    }
+
     fn listener(
         &self,
     ) -> althold_contract::error::Result<&iceoryx2::port::listener::Listener<ipc::Service>> {
@@ -99,6 +116,55 @@ impl Sub {
             Sub::Status(r) => r.listener(),
             Sub::ProposalRequest(r) => r.listener(),
             Sub::Proposal(r) => r.listener(),
+        }
+    }
+}
+
+/// What [`Sub::drain_to`] hands the samples to: the recorder's queue, or the viewer.
+pub(crate) trait Take {
+    /// One sample, stamped `st`, originally published at `publish_time`.
+    fn take<T: serde::Serialize>(&mut self, st: &Stamp, publish_time: u64, sample: &T);
+    /// A heartbeat; taken like any sample unless the taker says otherwise.
+    fn status(&mut self, st: &Stamp, status: &Status) {
+        self.take(st, status.wall_ns, status);
+    }
+    /// A measurement, published at its sample time.
+    fn measurement(&mut self, st: &Stamp, m: &Measurement) {
+        self.take(st, m.time_ns, m);
+    }
+    /// A command, published at its measurement's time.
+    fn command(&mut self, st: &Stamp, c: &Command) {
+        self.take(st, c.meas_time_ns, c);
+    }
+}
+
+/// The recorder's queue, taking channel `ch`; `newest`: the newest stamp taken.
+struct Queue<'a> {
+    rec: &'a mut Recorder,
+    ch: usize,
+    newest: u64,
+}
+
+impl Take for Queue<'_> {
+    fn take<T: serde::Serialize>(&mut self, st: &Stamp, publish_time: u64, sample: &T) {
+        self.newest = self.newest.max(st.sent_ns);
+        self.rec.push(self.ch, st, publish_time, sample);
+    }
+
+    fn status(&mut self, st: &Stamp, status: &Status) {
+        let rec = &mut *self.rec;
+        if status.role == Role::Plant as u32
+            && status.state == state::FINISHED
+            && let Some(f) = status
+                .drone_id
+                .checked_sub(rec.first_drone)
+                .and_then(|j| rec.finished.get_mut(j as usize))
+        {
+            *f = true;
+        }
+        // Heartbeats carry the wall clock: a lockstep file does not depend on it.
+        if !rec.lockstep {
+            rec.push(self.ch, st, status.wall_ns, status);
         }
     }
 }
@@ -258,44 +324,20 @@ impl Recorder {
         Ok(())
     }
 
-    /// Drains channel `ch`. Its publish time is the sample's origin time where it has one.
+    /// Drains channel `ch`; a drone side's measurements move the watermark.
     fn drain_one(&mut self, ch: usize, s: &Subscription) -> althold_contract::error::Result<usize> {
-        match &s.sub {
-            Sub::Measurement(rx) => {
-                let mut newest = self.watermark;
-                let n = rx.drain(|st, m| {
-                    newest = newest.max(st.sent_ns);
-                    self.push(ch, &st, m.time_ns, &m);
-                })?;
-                if s.drone_side {
-                    self.watermark = newest;
-                }
-                Ok(n)
-            }
-            Sub::Command(rx) => rx.drain(|st, c| self.push(ch, &st, c.meas_time_ns, &c)),
-            Sub::Reference(rx) => rx.drain(|st, r| self.push(ch, &st, st.sent_ns, &r)),
-            Sub::Event(rx) => rx.drain(|st, e| self.push(ch, &st, st.sent_ns, &e)),
-            Sub::LinkEvent(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
-            Sub::Supervision(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
-            Sub::StepDone(rx) => rx.drain(|st, e| self.push(ch, &st, e.time_ns, &e)),
-            Sub::ProposalRequest(rx) => rx.drain(|st, r| self.push(ch, &st, r.time_ns, &r)),
-            Sub::Proposal(rx) => rx.drain(|st, p| self.push(ch, &st, st.sent_ns, &p)),
-            Sub::Status(rx) => rx.drain(|st, status| {
-                if status.role == Role::Plant as u32
-                    && status.state == state::FINISHED
-                    && let Some(f) = status
-                        .drone_id
-                        .checked_sub(self.first_drone)
-                        .and_then(|j| self.finished.get_mut(j as usize))
-                {
-                    *f = true;
-                }
-                // Heartbeats carry the wall clock: a lockstep file does not depend on it.
-                if !self.lockstep {
-                    self.push(ch, &st, status.wall_ns, &status);
-                }
-            }),
+        let watermark = self.watermark;
+        let mut into = Queue {
+            rec: self,
+            ch,
+            newest: watermark,
+        };
+        let n = s.sub.drain_to(&mut into)?;
+        let newest = into.newest;
+        if s.drone_side {
+            self.watermark = newest;
         }
+        Ok(n)
     }
 
     /// Writes pending samples in (log_time, channel) order: all of them, or in lockstep only the

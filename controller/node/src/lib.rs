@@ -16,8 +16,8 @@ use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
 use althold_contract::sample::{
-    Command, ControlEvent, EXTERNAL_CONTROLLER_BASE, Measurement, Proposal, ProposalRequest,
-    Reference, Role, command_flags, event_kind, state,
+    BAND_M, Command, ControlEvent, EXTERNAL_CONTROLLER_BASE, Measurement, Proposal,
+    ProposalRequest, Reference, Role, command_flags, event_kind, state,
 };
 use althold_controller::bank::Bank;
 use althold_controller::gmvss::{self, Design, Tuning};
@@ -166,6 +166,8 @@ pub struct Host {
     asking: Option<Measurement>,
     /// Automatic fallbacks from an external controller, and why the last one happened.
     pub fallbacks: u64,
+    /// Accepted measurements more than [`BAND_M`] from the reference in force.
+    pub out_of_band: u64,
     pub fallback_reason: Option<String>,
 }
 
@@ -241,6 +243,7 @@ impl Host {
             max_misses: ext.max_misses,
             asking: None,
             fallbacks: 0,
+            out_of_band: 0,
             fallback_reason: None,
         })
     }
@@ -662,6 +665,9 @@ impl Host {
         let k = m.seq;
         self.processed += 1;
         self.last_y = m.y_m;
+        if (m.y_m - self.y_r).abs() > BAND_M {
+            self.out_of_band += 1;
+        }
         let mut flags = 0;
         let mut controller = self.active_id();
         let out = match (self.active_external, proposal) {
@@ -796,6 +802,7 @@ impl Host {
             ext_misses,
             ext_refused,
             ext_fallbacks: self.fallbacks,
+            out_of_band: self.out_of_band,
             retunes: self.bank.retunes,
             effective_k: self.next_k(),
             ny: self.tuning.ny as u64,

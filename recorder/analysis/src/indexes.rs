@@ -9,8 +9,7 @@ use althold_contract::sample::{Command, ControlEvent, ControllerKind, Measuremen
 use serde::Serialize;
 use std::collections::HashMap;
 
-/// The paper's altitude hold requirement, ±0.2 m (sec. 4.1).
-pub const BAND_M: f64 = 0.2;
+pub use althold_contract::sample::BAND_M;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SegmentIndexes {

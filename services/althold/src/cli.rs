@@ -121,6 +121,11 @@ pub struct UpArgs {
     /// with commas
     #[arg(long, value_name = "NODE", value_delimiter = ',')]
     pub with: Vec<String>,
+    /// Serve the graph live over the Foxglove WebSocket protocol (real time): every recorded
+    /// channel plus view/<id>/loop and view/<id>/link; in Foxglove, Open connection → Foxglove
+    /// WebSocket → ws://ADDR. Without a value: live.addr of the config (127.0.0.1:8765)
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = "")]
+    pub live: Option<String>,
     /// An external controller the bank can switch to (`switch ext:NAME`), as a `[[node]]` entry
     /// of the config: NAME=COMMAND runs COMMAND (split at spaces, no shell; it must be the node
     /// itself, not a wrapper such as `cargo run`) and supervises it; NAME alone is a node you

@@ -527,11 +527,14 @@ fn start_graph(
         })
     };
     for r in ground(Scope::Graph) {
-        let args = if r.role == Role::Recorder {
+        let mut args = if r.role == Role::Recorder {
             rec_args.clone()
         } else {
             common.clone()
         };
+        if r.role == Role::Viewer && drones > 1 {
+            args.extend(["--drones".into(), drones.to_string()]);
+        }
         procs.push(spawn(r.role, 0, &args)?);
     }
     let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);

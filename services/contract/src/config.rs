@@ -29,6 +29,44 @@ pub struct GraphConfig {
     /// External nodes (`[[node]]`, also `up --node NAME=COMMAND`): the launcher starts,
     /// supervises and stops them; controllers among them join the bank as `ext:NAME`.
     pub node: Vec<NodeConfig>,
+    /// The live view (`up --live`): the viewer's Foxglove WebSocket server.
+    pub live: LiveConfig,
+}
+
+/// `[live]`: where the viewer (`up --live`) serves the graph over the Foxglove WebSocket protocol.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiveConfig {
+    /// `HOST:PORT` to listen on. The server only sends (no client may publish or call), but
+    /// anyone who reaches the address sees the flight: keep it on loopback unless that is meant.
+    pub addr: String,
+    /// Messages queued per WebSocket client; a client that reads slower loses the oldest.
+    pub backlog: usize,
+}
+
+impl Default for LiveConfig {
+    fn default() -> Self {
+        Self {
+            addr: "127.0.0.1:8765".into(),
+            backlog: 1024,
+        }
+    }
+}
+
+impl LiveConfig {
+    /// The address as host and port, or a message that says what is wrong with it.
+    pub fn host_port(&self) -> Result<(String, u16)> {
+        let addr: std::net::SocketAddr = self.addr.parse().with_context(|| {
+            format!(
+                "live.addr {:?}: not an IP address and port (e.g. 127.0.0.1:8765)",
+                self.addr
+            )
+        })?;
+        if self.backlog == 0 {
+            bail!("live.backlog must be at least 1");
+        }
+        Ok((addr.ip().to_string(), addr.port()))
+    }
 }
 
 /// What an external node is to the graph.
@@ -1051,6 +1089,11 @@ at_port = 5556
 navdata_port = 5554
 video_port = 5555
 on_stop = "land"          # a clean stop with the drone flying: land (hover, then land) | hover
+
+# The live view (`up --live`): a Foxglove WebSocket server in its own process, off the loop's path.
+[live]
+addr = "127.0.0.1:8765"   # HOST:PORT; it only sends, but anyone who reaches it sees the flight
+backlog = 1024            # messages queued per client; a slow client loses the oldest
 "#;
 
 #[cfg(test)]

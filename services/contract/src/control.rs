@@ -90,6 +90,8 @@ pub struct ControlResponse {
     pub ext_refused: u64,
     /// Times the bank fell back from an external controller by itself.
     pub ext_fallbacks: u64,
+    /// Accepted measurements more than [`crate::sample::BAND_M`] from the reference in force.
+    pub out_of_band: u64,
     /// Controller pid.
     pub pid: u32,
     /// Bytes of message.
@@ -118,6 +120,7 @@ impl Default for ControlResponse {
             ext_misses: 0,
             ext_refused: 0,
             ext_fallbacks: 0,
+            out_of_band: 0,
             pid: 0,
             message_len: 0,
             message: [0; MESSAGE_LEN],

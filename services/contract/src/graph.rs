@@ -315,7 +315,7 @@ wire!(
         (
             role,
             "",
-            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external"
+            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external, 10 viewer"
         ),
         (pid, "", "its pid (0 in lockstep)"),
         (count, "", "restarts so far"),
@@ -342,7 +342,7 @@ wire!(
         (
             role,
             "",
-            "1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external"
+            "1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external, 10 viewer"
         ),
         (
             state,
@@ -359,6 +359,16 @@ wire!(
             detail,
             "us",
             "plant (real time): loop round trip p99 so far [us]"
+        ),
+        (
+            loop_p50_us,
+            "us",
+            "plant (real time): loop round trip p50 so far [us]"
+        ),
+        (
+            failsafe,
+            "",
+            "drone side: 0 flying on commands, 1 holding, 2 hovering, 3 landing"
         ),
     ]
 );
@@ -408,6 +418,11 @@ wire!(
             ext_fallbacks,
             "",
             "automatic fallbacks from an external controller"
+        ),
+        (
+            out_of_band,
+            "",
+            "accepted measurements more than 0.2 m from the reference"
         ),
         (pid, "", "controller pid"),
         (message_len, "", "bytes of message"),
@@ -543,6 +558,9 @@ pub enum Role {
     /// A node of the config's `[[node]]` list (`up --node NAME=COMMAND`): a controller proposing
     /// thrust to the bank, or an observer; any language.
     External = 9,
+    /// Serves the graph live over the Foxglove WebSocket protocol (`up --live`), off the loop's
+    /// path: it only reads.
+    Viewer = 10,
 }
 
 /// Which graphs a role runs in.
@@ -645,7 +663,7 @@ const NO_MODES: Modes = Modes {
 };
 
 /// The role table.
-pub const ROLES: [RoleSpec; 9] = [
+pub const ROLES: [RoleSpec; 10] = [
     RoleSpec {
         role: Role::Plant,
         name: "plant",
@@ -724,6 +742,23 @@ pub const ROLES: [RoleSpec; 9] = [
         stop_order: 1,
         stop_grace_ms: 0,
         modes: ALL_MODES,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::Viewer,
+        name: "viewer",
+        scope: Scope::Graph,
+        phase: Phase::Ground,
+        program: Program::Node,
+        // Started by `up --live`. Not in lockstep: there every subscriber's full buffer blocks
+        // its publisher, so a viewer would pace the loop; real time drops for it instead.
+        optional: true,
+        stop_order: 1,
+        stop_grace_ms: 0,
+        modes: Modes {
+            lockstep: false,
+            ..ALL_MODES
+        },
         finishes: false,
     },
     RoleSpec {
@@ -1108,7 +1143,9 @@ const fn control<Req: Wire, Resp: Wire>(
 }
 
 use QosClass::{Data, Status as StatusQos, Supervision};
-use Role::{Controller, External, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool};
+use Role::{
+    Controller, External, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool, Viewer,
+};
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
 /// the graph-wide ones between them, as recordings have always had them).
@@ -1135,7 +1172,7 @@ pub const SERVICES: [&ServiceSpec; 16] = [
 pub const DRONE_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
     "drone/{id}/measurement",
     &[Plant, Gateway],
-    &[Link, Recorder, Observer],
+    &[Link, Recorder, Observer, Viewer],
     Data,
     Recorded::Yes,
     "altitude samples y(k) as taken on the drone",
@@ -1144,7 +1181,7 @@ pub const DRONE_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement
 pub const GNC_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
     "gnc/{id}/measurement",
     &[Link],
-    &[Controller, Recorder],
+    &[Controller, Recorder, Viewer],
     Data,
     Recorded::Yes,
     "altitude samples as delivered to the ground (after the downlink)",
@@ -1153,7 +1190,7 @@ pub const GNC_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
 pub const GNC_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
     "gnc/{id}/command",
     &[Controller],
-    &[Link, Recorder],
+    &[Link, Recorder, Viewer],
     Data,
     Recorded::Yes,
     "thrust commands u(k) as sent by the ground",
@@ -1162,7 +1199,7 @@ pub const GNC_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
 pub const DRONE_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
     "drone/{id}/command",
     &[Link],
-    &[Plant, Gateway, Recorder],
+    &[Plant, Gateway, Recorder, Viewer],
     Data,
     Recorded::Yes,
     "thrust commands as delivered to the drone (after the uplink)",
@@ -1171,7 +1208,7 @@ pub const DRONE_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
 pub const GNC_REFERENCE: Topic<Reference> = Topic::new(&data::<Reference>(
     "gnc/{id}/reference",
     &[Controller],
-    &[Recorder, Observer],
+    &[Recorder, Observer, Viewer],
     Data,
     Recorded::Yes,
     "the reference in force, at start and on every change",
@@ -1180,7 +1217,7 @@ pub const GNC_REFERENCE: Topic<Reference> = Topic::new(&data::<Reference>(
 pub const GNC_EVENT: Topic<ControlEvent> = Topic::new(&data::<ControlEvent>(
     "gnc/{id}/event",
     &[Controller],
-    &[Recorder],
+    &[Recorder, Viewer],
     Data,
     Recorded::Yes,
     "switches, retunes and reference changes as they took effect",
@@ -1189,7 +1226,7 @@ pub const GNC_EVENT: Topic<ControlEvent> = Topic::new(&data::<ControlEvent>(
 pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
     "link/{id}/event",
     &[Link],
-    &[Recorder],
+    &[Recorder, Viewer],
     Data,
     Recorded::Yes,
     "impairment specs as they took effect",
@@ -1198,7 +1235,7 @@ pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
 pub const SUPERVISION: Topic<SupervisionEvent> = Topic::new(&data::<SupervisionEvent>(
     "graph/supervision",
     &[Plant, Gateway, Launcher],
-    &[Recorder, Tool],
+    &[Recorder, Tool, Viewer],
     Supervision,
     Recorded::Yes,
     "faults and recoveries: failsafe transitions, deaths, restarts",
@@ -1207,7 +1244,7 @@ pub const SUPERVISION: Topic<SupervisionEvent> = Topic::new(&data::<SupervisionE
 pub const SIM_STEP: Topic<StepDone> = Topic::new(&data::<StepDone>(
     "sim/{id}/step",
     &[Link],
-    &[Plant, Recorder],
+    &[Plant, Recorder, Viewer],
     Data,
     Recorded::Yes,
     "lockstep: every consequence of a tick has been delivered",
@@ -1216,9 +1253,9 @@ pub const SIM_STEP: Topic<StepDone> = Topic::new(&data::<StepDone>(
 pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
     "graph/status",
     &[
-        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer, External,
+        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer, External, Viewer,
     ],
-    &[Launcher, Recorder, Tool, Plant, Gateway],
+    &[Launcher, Recorder, Tool, Plant, Gateway, Viewer],
     StatusQos,
     Recorded::RealTimeOnly,
     "heartbeats and lifecycle of every process (5 Hz, wall clock)",
@@ -1227,7 +1264,7 @@ pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
 pub const GNC_EXT_REQUEST: Topic<ProposalRequest> = Topic::new(&data::<ProposalRequest>(
     "gnc/{id}/ext/request",
     &[Controller],
-    &[External, Recorder],
+    &[External, Recorder, Viewer],
     Data,
     Recorded::WithExternalControllers,
     "every accepted measurement with the reference in force and u(k-1), for the external controllers",
@@ -1236,7 +1273,7 @@ pub const GNC_EXT_REQUEST: Topic<ProposalRequest> = Topic::new(&data::<ProposalR
 pub const GNC_EXT_PROPOSAL: Topic<Proposal> = Topic::new(&data::<Proposal>(
     "gnc/{id}/ext/proposal",
     &[External],
-    &[Controller, Recorder],
+    &[Controller, Recorder, Viewer],
     Data,
     Recorded::WithExternalControllers,
     "each external controller's proposed u(k), one per request",

@@ -278,6 +278,18 @@ pub struct Beat {
     pub fault: u32,
 }
 
+/// The role-specific figures of a heartbeat ([`Status::detail`], [`Status::loop_p50_us`],
+/// [`Status::failsafe`]); 0 = none.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Detail {
+    /// [`Status::detail`].
+    pub figure: u32,
+    /// [`Status::loop_p50_us`].
+    pub loop_p50_us: u32,
+    /// [`Status::failsafe`].
+    pub failsafe: u32,
+}
+
 /// The lifecycle every role's process implements (plant, link, controller, gateway, recorder,
 /// and nodes built on their own), as copper-rs's tasks: a task is created from the config, with
 /// the ports and WaitSet attachments it borrows from its [`Process`]; [`Process::drive`] owns the
@@ -289,10 +301,9 @@ pub trait Task {
     fn on_wake(&mut self, woke: Wake) -> Result<bool>;
     /// What its heartbeat carries now.
     fn beat(&self) -> Beat;
-    /// A role-specific figure for the heartbeat ([`Status::detail`]), computed only when a beat
-    /// is due.
-    fn detail(&self) -> u32 {
-        0
+    /// The role-specific figures of the heartbeat, computed only when a beat is due.
+    fn detail(&self) -> Detail {
+        Detail::default()
     }
     /// The loop ended: `done` is true when the task's work is finished, false when the process
     /// was told to stop. Its last words; returns the final status to publish (FINISHED or
@@ -326,7 +337,7 @@ impl Heartbeat {
     /// WaitSet that always has an event ready (lockstep) never lets its interval fire, so the
     /// interval attachment alone would starve the heartbeat of a busy process.
     pub fn tick(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
-        self.tick_with(st, processed, rejected, 0, || 0)
+        self.tick_with(st, processed, rejected, 0, Detail::default)
     }
 
     /// Whether the next [`Self::tick`] publishes.
@@ -336,15 +347,15 @@ impl Heartbeat {
             .is_none_or(|t| t.elapsed() >= HEARTBEAT_PERIOD)
     }
 
-    /// [`Self::tick`] with a fault code and a role-specific figure ([`Status::fault`],
-    /// [`Status::detail`]), computed only when a beat is due.
+    /// [`Self::tick`] with a fault code ([`Status::fault`]) and the role-specific figures,
+    /// computed only when a beat is due.
     pub fn tick_with(
         &self,
         st: u32,
         processed: u64,
         rejected: u64,
         fault: u32,
-        detail: impl FnOnce() -> u32,
+        detail: impl FnOnce() -> Detail,
     ) -> Result<()> {
         if self.is_due() {
             self.send(st, processed, rejected, fault, detail(), false)?;
@@ -356,12 +367,12 @@ impl Heartbeat {
     /// a plant waiting for its graph or a recorder waiting for the end reacts to. Periodic beats
     /// ([`Self::tick`]) are published quietly: their readers poll them.
     pub fn publish(&self, st: u32, processed: u64, rejected: u64) -> Result<()> {
-        self.send(st, processed, rejected, 0, 0, true)
+        self.send(st, processed, rejected, 0, Detail::default(), true)
     }
 
     /// [`Self::publish`] with a fault code ([`Status::fault`]).
     pub fn publish_with(&self, st: u32, processed: u64, rejected: u64, fault: u32) -> Result<()> {
-        self.send(st, processed, rejected, fault, 0, true)
+        self.send(st, processed, rejected, fault, Detail::default(), true)
     }
 
     fn send(
@@ -370,7 +381,7 @@ impl Heartbeat {
         processed: u64,
         rejected: u64,
         fault: u32,
-        detail: u32,
+        detail: Detail,
         wake: bool,
     ) -> Result<()> {
         self.last.set(Some(std::time::Instant::now()));
@@ -384,7 +395,9 @@ impl Heartbeat {
             state: st,
             drone_id: self.drone_id,
             fault,
-            detail,
+            detail: detail.figure,
+            loop_p50_us: detail.loop_p50_us,
+            failsafe: detail.failsafe,
         };
         if wake {
             Ok(self.tx.send(&status, now)?)

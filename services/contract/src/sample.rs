@@ -230,6 +230,9 @@ pub struct ControlEvent {
     pub y_r_m: f64,
 }
 
+/// The paper's altitude hold requirement, ±0.2 m around the reference (sec. 4.1).
+pub const BAND_M: f64 = 0.2;
+
 /// What a [`SupervisionEvent`] records.
 pub mod supervision_kind {
     /// The drone side's failsafe: commands stopped, holding the last one.
@@ -431,6 +434,11 @@ pub struct Status {
     pub fault: u32,
     /// Role-specific figure: the real-time plant's loop round trip p99 so far (µs) (0 = none).
     pub detail: u32,
+    /// The real-time plant's loop round trip p50 so far (µs) (0 = none).
+    pub loop_p50_us: u32,
+    /// The drone side's failsafe (plant, gateway): 0 flying on commands, else the
+    /// [`supervision_kind`] of its state (1 holding, 2 hovering, 3 landing); 0 for other roles.
+    pub failsafe: u32,
 }
 
 wire_enum! {

@@ -31,6 +31,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         Role::Link => althold_link::node::run(&args)?,
         Role::Controller => althold_controller_node::run(&args, sim::tuning_check)?,
         Role::Recorder => althold_recorder::node::run(&args)?,
+        Role::Viewer => althold_recorder::viewer::run(&args)?,
         Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
         // Roles the launcher runs as their own executable, or not at all.
         other => bail!(

@@ -49,6 +49,28 @@ pub fn run(a: UpArgs) -> Result<i32> {
             .schedule
             .push(althold_contract::config::ScheduledAction::parse_at(at)?);
     }
+    if let Some(addr) = &a.live {
+        if a.lockstep {
+            bail!(
+                "--live runs in real time: in lockstep a viewer that falls behind would pace the loop \
+                 (open the recording in Foxglove instead)"
+            );
+        }
+        if !addr.is_empty() {
+            config.live.addr = addr.clone();
+        }
+        let (host, _) = config.live.host_port().context("--live")?;
+        if !host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+        {
+            tracing::warn!(
+                "--live {}: listening beyond loopback; the server only sends, but anyone who \
+                 reaches it sees the flight",
+                config.live.addr
+            );
+        }
+    }
     config.validate()?;
     if a.steps == Some(0) {
         bail!("--steps must be at least 1");
@@ -86,6 +108,10 @@ pub fn run(a: UpArgs) -> Result<i32> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
+    let mut with = with;
+    if a.live.is_some() && !with.contains(&Role::Viewer) {
+        with.push(Role::Viewer);
+    }
     let opts = UpOptions {
         config,
         lockstep: a.lockstep,

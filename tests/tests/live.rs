@@ -1,0 +1,162 @@
+//! Issue 16: the live view. A real WebSocket client speaking the Foxglove protocol (Python
+//! `websockets`, subprotocol `foxglove.websocket.v1`) watches a 20 s real-time flight served by
+//! `up --live`, while a second client subscribes and never reads.
+
+use althold_tests::{Graph, cli, python_env, repo_root};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+fn client(python: &Path, url: &str, topics: &[&str], seconds: u32, extra: &[&str]) -> Command {
+    let mut c = Command::new(python);
+    c.arg(repo_root().join("tests/python/foxglove_client.py"))
+        .arg(url)
+        .args(["--seconds", &seconds.to_string()])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    for t in topics {
+        c.args(["--topic", t]);
+    }
+    c
+}
+
+#[test]
+fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
+    let python = python_env(
+        &repo_root().join("target/test-venv-live"),
+        &["websockets>=13,<18", "jsonschema>=4,<5"],
+    );
+    let (port, _, _) = althold_tests::free_ports();
+    let url = format!("ws://127.0.0.1:{port}");
+    // Both clients start first and retry until the server answers, so that they see the
+    // flight from its first sample.
+    let topics = ["drone/0/measurement", "view/0/loop", "gnc/0/event"];
+    let watcher = client(&python, &url, &topics, 120, &[])
+        .spawn()
+        .expect("start the client");
+    let staller = client(&python, &url, &["drone/0/measurement"], 30, &["--stall"])
+        .spawn()
+        .expect("start the stalled client");
+    let addr = format!("127.0.0.1:{port}");
+    let mut g = Graph::start(
+        Path::new(BIN),
+        "live",
+        &["--live", &addr, "--duration", "20s"],
+    );
+    assert!(
+        g.wait_for_log("live view on", Duration::from_secs(30)),
+        "no live view:\n{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(8));
+    let (code, _, err) = cli(Path::new(BIN), &["switch", "p", "--name", &g.name]);
+    assert_eq!(code, 0, "switch: {err}");
+    let status = g.wait(Duration::from_secs(60)).expect("graph timed out");
+    assert!(status.success(), "althold up failed:\n{}", g.log());
+
+    // The viewer stopped with the graph: the client's connection closed, and it reports.
+    let start = Instant::now();
+    let out = watcher.wait_with_output().expect("client");
+    assert!(start.elapsed() < Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "client failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("client summary JSON");
+    let _ = staller.wait_with_output();
+
+    // Every recorded channel is advertised, with the views; no client may publish.
+    let advertised: Vec<&str> = summary["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_str())
+        .collect();
+    for t in [
+        "drone/0/measurement",
+        "gnc/0/measurement",
+        "gnc/0/command",
+        "drone/0/command",
+        "gnc/0/reference",
+        "gnc/0/event",
+        "link/0/event",
+        "graph/status",
+        "view/0/loop",
+        "view/0/link",
+    ] {
+        assert!(
+            advertised.contains(&t),
+            "{t} not advertised: {advertised:?}"
+        );
+    }
+    assert_eq!(summary["capabilities"], serde_json::json!([]));
+
+    let report = g.report_json(Path::new(BIN), &[]);
+    let published = report["plant_samples_published"].as_u64().unwrap();
+    assert!(published > 250, "a 20 s run has ~307 samples: {published}");
+    let meas = &summary["result"]["drone/0/measurement"];
+    assert_eq!(meas["invalid"], 0, "{meas}");
+    let mut seqs: Vec<u64> = meas["seqs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_u64().unwrap())
+        .collect();
+    seqs.sort_unstable();
+    seqs.dedup();
+    assert!(
+        seqs.len() as f64 >= 0.95 * published as f64,
+        "the client received {} of {published} samples live",
+        seqs.len()
+    );
+    let view = &summary["result"]["view/0/loop"];
+    assert_eq!(view["invalid"], 0, "{view}");
+    assert!(view["messages"].as_u64().unwrap() as f64 >= 0.9 * published as f64);
+    // The switch appeared as it happened.
+    let events = &summary["result"]["gnc/0/event"];
+    assert_eq!(events["invalid"], 0);
+    assert!(
+        events["messages"].as_u64().unwrap() >= 1,
+        "no event: {events}"
+    );
+    let log = g.log();
+    assert!(log.contains("[viewer"), "{log}");
+}
+
+#[test]
+fn live_refuses_lockstep_and_a_bad_address() {
+    let name = althold_tests::unique_name("livebad");
+    let (code, _, err) = cli(
+        Path::new(BIN),
+        &[
+            "up",
+            "--name",
+            &name,
+            "--lockstep",
+            "--steps",
+            "10",
+            "--live",
+        ],
+    );
+    assert_ne!(code, 0);
+    assert!(err.contains("real time"), "{err}");
+    let (code, _, err) = cli(
+        Path::new(BIN),
+        &[
+            "up",
+            "--name",
+            &name,
+            "--duration",
+            "1s",
+            "--live",
+            "localhost",
+        ],
+    );
+    assert_ne!(code, 0);
+    assert!(err.contains("IP address and port"), "{err}");
+}
