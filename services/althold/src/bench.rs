@@ -176,7 +176,8 @@ pub fn cpu_ticks(pid: u32) -> Option<u64> {
     Some(utime + stime)
 }
 
-fn ticks_per_second() -> f64 {
+/// Clock ticks per second of `/proc/PID/stat` times.
+pub fn ticks_per_second() -> f64 {
     // SAFETY: sysconf is always safe to call.
     let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
     if t > 0 { t as f64 } else { 100.0 }
@@ -609,6 +610,74 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
     for ns in out {
         println!("{}", ns as f64 / 1e3);
     }
+    Ok(())
+}
+
+/// `bench live`'s WebSocket client (`althold-bench-worker live-client`): connects to the live view
+/// with the protocol's old subprotocol name, subscribes to every advertised channel and reads for
+/// `seconds`, then prints how many messages came; with `stall`, subscribes and never reads.
+pub fn live_client(url: &str, seconds: f64, stall: bool) -> Result<()> {
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let (mut ws, _) = loop {
+        let mut request = url.into_client_request()?;
+        request.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            "foxglove.websocket.v1".parse().expect("a header value"),
+        );
+        match tungstenite::connect(request) {
+            Ok(c) => break c,
+            Err(e) if std::time::Instant::now() > deadline => {
+                bail!("cannot connect to {url}: {e}")
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(50)),
+        }
+    };
+    if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+        s.set_read_timeout(Some(Duration::from_millis(200)))?;
+    }
+    println!("ready");
+    let end = std::time::Instant::now() + Duration::from_secs_f64(seconds);
+    let mut messages = 0u64;
+    let mut next_id = 1u64;
+    while std::time::Instant::now() < end {
+        match ws.read() {
+            Ok(Message::Text(t)) => {
+                let v: serde_json::Value = serde_json::from_str(t.as_str())?;
+                if v["op"] == "advertise" {
+                    let subs: Vec<serde_json::Value> = v["channels"]
+                        .as_array()
+                        .map(|a| a.as_slice())
+                        .unwrap_or_default()
+                        .iter()
+                        .map(|ch| {
+                            next_id += 1;
+                            serde_json::json!({"id": next_id, "channelId": ch["id"]})
+                        })
+                        .collect();
+                    let msg = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+                    ws.send(Message::Text(msg.to_string().into()))?;
+                    if stall {
+                        std::thread::sleep(
+                            end.saturating_duration_since(std::time::Instant::now()),
+                        );
+                        break;
+                    }
+                }
+            }
+            Ok(Message::Binary(b)) if b.first() == Some(&1) => messages += 1,
+            Ok(_) => {}
+            Err(tungstenite::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => break,
+            Err(e) => bail!("reading {url}: {e}"),
+        }
+    }
+    println!("{messages}");
     Ok(())
 }
 
@@ -1340,6 +1409,9 @@ pub struct ScaleRun {
     pub late_ticks: u64,
     /// Commands that arrived more than a period after their measurement (a missed period).
     pub late_commands: u64,
+    /// With the live view (`bench live`): messages its reading client received in the window
+    /// and after it (a stalled client is connected too).
+    pub live_messages: Option<u64>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -1354,6 +1426,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// its processes over `window` once all of them run, stops it with SIGINT, and reads every
 /// plant's loop statistics.
 pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> {
+    scale_run_with(drones, window, name, false)
+}
+
+/// [`scale_run`], with `live`: the live view on, one Foxglove client reading every channel and
+/// one that subscribes to every channel and never reads.
+pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> Result<ScaleRun> {
     use althold_contract::stats::LoopStats;
     use anyhow::Context;
     let dir = std::env::temp_dir().join(format!(
@@ -1371,6 +1449,14 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
     let log = std::fs::File::create(dir.join("up.log"))?;
     let run_dir = dir.join("run");
     let exe = std::env::current_exe()?;
+    let live_addr = if live {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        Some(format!("127.0.0.1:{port}"))
+    } else {
+        None
+    };
     let mut child = std::process::Command::new(exe)
         .arg("up")
         .arg("--config")
@@ -1378,13 +1464,14 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
         .arg("--record")
         .arg(&run_dir)
         .args(["--drones", &drones.to_string()])
+        .args(live_addr.iter().flat_map(|a| ["--live", a.as_str()]))
         .stdin(std::process::Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
         .spawn()
         .context("cannot start althold up")?;
     let launcher = child.id();
-    let expected = 3 * drones as usize + 1;
+    let expected = 3 * drones as usize + 1 + usize::from(live);
     let started = std::time::Instant::now();
     let fail = |child: &mut std::process::Child, why: String| -> anyhow::Error {
         // SAFETY: kill(2) on our own child.
@@ -1418,7 +1505,30 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
     // Let the last plants get going (and pass their warm-up), then measure.
     // (They tick from a common start, 0.5 s + 20 ms per drone after the launcher began spawning
     // them, then leave out 16 samples; spawning itself can take ~50 ms per plant.)
-    std::thread::sleep(Duration::from_secs(3) + Duration::from_millis(50) * drones);
+    let settle = Duration::from_secs(3) + Duration::from_millis(50) * drones;
+    let mut clients = Vec::new();
+    if let Some(addr) = &live_addr {
+        let url = format!("ws://{addr}");
+        let seconds = (settle + window).as_secs_f64() + 1.0;
+        for stall in [false, true] {
+            let mut command = std::process::Command::new(worker_exe()?);
+            command.args([
+                "live-client",
+                "--url",
+                &url,
+                "--seconds",
+                &seconds.to_string(),
+            ]);
+            if stall {
+                command.arg("--stall");
+            }
+            match start_worker(command, "live client") {
+                Ok(c) => clients.push(c),
+                Err(e) => return Err(fail(&mut child, format!("{e:#}"))),
+            }
+        }
+    }
+    std::thread::sleep(settle);
     let snapshot = || {
         let mut v = children_of(launcher);
         v.extend(proc_sample(launcher));
@@ -1431,6 +1541,18 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
     let b = snapshot();
     let (busy_b, total_b) = machine_ticks();
     let window_s = t_a.elapsed().as_secs_f64();
+    // The reading client ends by itself just after the window and prints its count.
+    let mut live_messages = None;
+    for (i, (mut c, mut lines)) in clients.into_iter().enumerate() {
+        if i == 0 {
+            live_messages = lines
+                .next()
+                .and_then(|l| l.ok())
+                .and_then(|l| l.trim().parse().ok());
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
     // SAFETY: kill(2) on our own child: the launcher stops the graph as on Ctrl-C.
     unsafe { libc::kill(launcher as i32, libc::SIGINT) };
     let status = child.wait()?;
@@ -1500,9 +1622,49 @@ pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> 
         loop_max_us: worst(rt(|s| s.round_trip.max_us)),
         late_ticks: stats.iter().map(|s| s.late_ticks).sum(),
         late_commands: stats.iter().map(|s| s.late_commands).sum(),
+        live_messages,
     };
     let _ = std::fs::remove_dir_all(&dir);
     Ok(run)
+}
+
+/// `bench live`: one line per run.
+pub fn render_live(runs: &[ScaleRun]) -> String {
+    let mut s = format!(
+        "{:>6} {:>6} {:>11} {:>11} {:>9} {:>10} {:>10} {:>6} {:>10}\n",
+        "drones",
+        "viewer",
+        "viewer CPU%",
+        "viewer MiB",
+        "loop p50",
+        "p99 (med)",
+        "p99 worst",
+        "late",
+        "received"
+    );
+    for r in runs {
+        let viewer = r.roles.iter().find(|f| f.role == "viewer");
+        s += &format!(
+            "{:>6} {:>6} {:>11} {:>11} {:>9.0} {:>10.0} {:>10.0} {:>6} {:>10}\n",
+            r.drones,
+            if r.live_messages.is_some() {
+                "on"
+            } else {
+                "off"
+            },
+            viewer.map_or("-".into(), |v| format!("{:.1}", v.cpu_pct_of_core)),
+            viewer.map_or("-".into(), |v| format!("{:.1}", v.rss_mb_max)),
+            r.loop_p50_us_median,
+            r.loop_p99_us_median,
+            r.loop_p99_us_worst,
+            r.late_commands,
+            r.live_messages.map_or("-".into(), |n| n.to_string()),
+        );
+    }
+    s += "loop: µs from a measurement's publication to its command at the plant (clean link), \
+          per drone; late: commands more than a period late; received: messages of the reading \
+          client (a stalled client subscribed to every channel too)\n";
+    s
 }
 
 pub fn render_scale(runs: &[ScaleRun]) -> String {

@@ -45,6 +45,9 @@ pub enum Cmd {
     Ref(RefArgs),
     /// Show the running graph: active controller, parameters, reference, last sample, processes
     Status(StatusArgs),
+    /// Watch the running graph live in the terminal: per process CPU, memory, rate, restarts;
+    /// per drone controller, reference, altitude, band, loop round trip, link, failsafe
+    Top(TopArgs),
     /// Change or show the running graph's link impairments (netem words)
     #[command(subcommand)]
     Link(LinkCmd),
@@ -225,6 +228,10 @@ pub enum BenchCmd {
     Lockstep(BenchLockstepArgs),
     /// `up --drones N` in real time at each N: CPU share, RSS per process, loop overhead, missed periods
     Scale(BenchScaleArgs),
+    /// The live view (`up --live`) at each drone count, with a reading and a stalled Foxglove
+    /// client, against the same graph without it (interleaved): the viewer's CPU and memory, the
+    /// loop's round trip and missed periods
+    Live(BenchLiveArgs),
     /// External controllers (the Rust and Python PD examples) active: lockstep steps/s and the
     /// real-time hop to the node, vs the built-in GMVSS
     External(BenchExternalArgs),
@@ -277,6 +284,23 @@ pub struct BenchScaleArgs {
     #[arg(long, default_value = "20s")]
     pub window: String,
     #[arg(long, default_value = "althold-bench-scale")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchLiveArgs {
+    /// Drone counts to run
+    #[arg(long, value_delimiter = ',', default_value = "1,100")]
+    pub drones: Vec<u32>,
+    /// Measured window per run, once every process runs
+    #[arg(long, default_value = "20s")]
+    pub window: String,
+    /// Pairs of runs (without, with the live view) per drone count
+    #[arg(long, default_value_t = 2)]
+    pub rounds: u32,
+    #[arg(long, default_value = "althold-bench-live")]
     pub name: String,
     #[arg(long)]
     pub json: bool,
@@ -387,6 +411,22 @@ pub struct RefArgs {
 pub struct StatusArgs {
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct TopArgs {
+    /// Print one snapshot and exit (for scripts); with --json as JSON
+    #[arg(long)]
+    pub once: bool,
+    /// With --once: the snapshot as JSON (every drone's entry has the keys of `status --json`)
+    #[arg(long, requires = "once")]
+    pub json: bool,
+    /// Refresh period in milliseconds
+    #[arg(long, value_name = "MS", default_value_t = 500)]
+    pub refresh_ms: u64,
+    /// Graph name and the drone shown first (arrows or Tab move between a graph's drones)
     #[command(flatten)]
     pub target: Target,
 }

@@ -157,6 +157,7 @@ pub struct StatusReport {
     pub last_k: Option<u64>,
     pub last_y_m: f64,
     pub last_u: f64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
     pub processes: Vec<ProcessHealth>,
     /// External controllers: samples the active one missed (the fallback answered), proposals
     /// refused or clamped, automatic fallbacks and why the last one happened.
@@ -166,6 +167,25 @@ pub struct StatusReport {
     pub last_fallback: Option<String>,
     /// The gateway's view of a real drone's link, when the graph flies one.
     pub drone_link: Option<DroneView>,
+    /// Accepted measurements more than 0.2 m from the reference in force.
+    pub out_of_band: u64,
+    /// The real-time loop's round trip so far (the plant's heartbeat), when it has one.
+    pub loop_p50_us: Option<u32>,
+    pub loop_p99_us: Option<u32>,
+    /// The drone side's failsafe: none, holding, hovering or landing.
+    pub failsafe: String,
+}
+
+/// The name of a failsafe state as a heartbeat carries it ([`Status::failsafe`]).
+pub fn failsafe_name(code: u32) -> &'static str {
+    use althold_contract::sample::supervision_kind as k;
+    match code {
+        0 => "none",
+        k::FAILSAFE_HOLD => "holding",
+        k::FAILSAFE_HOVER => "hovering",
+        k::FAILSAFE_LAND => "landing",
+        _ => "unknown",
+    }
 }
 
 fn state_name(s: u32) -> &'static str {
@@ -181,153 +201,240 @@ fn state_name(s: u32) -> &'static str {
 
 /// The controller's state plus every process's last heartbeat (listened to for 0.5 s).
 pub fn status(graph: &str, id: u32) -> Result<StatusReport> {
-    let (node, info) = connect(graph, id, Needs::Nothing)?;
-    let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
-    let client = ControlClient::new(&node, graph::GNC_CONTROL, id)?;
-    let r = client.call(
-        ControlRequest {
-            op: ControlOp::Status as u32,
-            ..Default::default()
-        },
-        TIMEOUT,
-    )?;
-    let mut latest: BTreeMap<(u32, u32, u32), Status> = BTreeMap::new();
-    let start = std::time::Instant::now();
+    let mut w = Watch::connect(graph, id)?;
+    let controller = w.controller(id)?;
     // Heartbeats come every 200 ms; 2.5 periods see each process at least twice.
-    while start.elapsed() < Duration::from_millis(500) {
-        status_rx.drain(|_, s| {
-            latest.insert((s.role, s.drone_id, s.pid), s);
-        })?;
-        if node.wait(Duration::from_millis(20)).is_err() {
-            break;
+    w.listen(Duration::from_millis(500))?;
+    w.report(id, &controller)
+}
+
+/// A client that watches a running graph (`status`, `top`): it stays subscribed to the
+/// heartbeats and keeps the last one of every process, and asks the control planes on demand.
+pub struct Watch {
+    node: Node<ipc::Service>,
+    pub info: GraphInfo,
+    status_rx: ports::Rx<Status>,
+    latest: BTreeMap<(u32, u32, u32), Status>,
+    controllers: BTreeMap<u32, ControlClient>,
+    links: BTreeMap<u32, althold_contract::control::LinkClient>,
+    supervisor: althold_contract::control::SupervisorClient,
+}
+
+impl Watch {
+    /// Connects to graph `graph` (drone `id` must be one of its drones).
+    pub fn connect(graph: &str, id: u32) -> Result<Watch> {
+        let (node, info) = connect(graph, id, Needs::Nothing)?;
+        let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
+        let supervisor =
+            althold_contract::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)?;
+        Ok(Watch {
+            node,
+            info,
+            status_rx,
+            latest: BTreeMap::new(),
+            controllers: BTreeMap::new(),
+            links: BTreeMap::new(),
+            supervisor,
+        })
+    }
+
+    /// Takes the heartbeats that came, for `d` (zero: only those already queued).
+    pub fn listen(&mut self, d: Duration) -> Result<()> {
+        let start = std::time::Instant::now();
+        loop {
+            let latest = &mut self.latest;
+            self.status_rx.drain(|_, s| {
+                latest.insert((s.role, s.drone_id, s.pid), s);
+            })?;
+            if start.elapsed() >= d || self.node.wait(Duration::from_millis(20)).is_err() {
+                return Ok(());
+            }
         }
     }
-    let supervisor = althold_contract::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)
-        .and_then(|c| {
-            c.call(
+
+    /// The last heartbeats, one per (role, drone, pid) that ever beat.
+    pub fn heartbeats(&self) -> impl Iterator<Item = &Status> {
+        self.latest.values()
+    }
+
+    /// Drone `id`'s controller state.
+    pub fn controller(&mut self, id: u32) -> Result<ControlResponse> {
+        if !self.controllers.contains_key(&id) {
+            let c = ControlClient::new(&self.node, graph::GNC_CONTROL, id)?;
+            self.controllers.insert(id, c);
+        }
+        Ok(self.controllers[&id].call(
+            ControlRequest {
+                op: ControlOp::Status as u32,
+                ..Default::default()
+            },
+            TIMEOUT,
+        )?)
+    }
+
+    /// Drone `id`'s link: both directions' specs and counters.
+    pub fn link(&mut self, id: u32) -> Result<LinkView> {
+        if !self.links.contains_key(&id) {
+            let c =
+                althold_contract::control::LinkClient::new(&self.node, graph::LINK_CONTROL, id)?;
+            self.links.insert(id, c);
+        }
+        let r = self.links[&id].call(
+            althold_contract::control::LinkRequest {
+                op: althold_contract::control::LinkOp::Show as u32,
+                ..Default::default()
+            },
+            TIMEOUT,
+        )?;
+        Ok(link_view(&r))
+    }
+
+    /// The report of drone `id` with controller state `r`, from the heartbeats taken so far.
+    pub fn report(&mut self, id: u32, r: &ControlResponse) -> Result<StatusReport> {
+        let graph = self.info.graph.clone();
+        let info = &self.info;
+        let node = &self.node;
+        let supervisor = self
+            .supervisor
+            .call(
                 althold_contract::control::SupervisorRequest::default(),
                 Duration::from_millis(500),
             )
-        })
-        .ok();
-    // Only the live process of each role: a restarted one leaves its predecessor's last beat.
-    // Figures per role come in arrays indexed by Role::index; an unknown role has none.
-    let slot = |role: u32| Role::from_u32(role).map(Role::index);
-    let live_pid = |role: u32| supervisor.zip(slot(role)).map(|(r, i)| r.pids[i]);
-    // External nodes: one role, many processes; the supervisor lists them by name.
-    let node_names: Vec<String> = supervisor
-        .map(|r| {
-            r.node_names
-                .as_str()
-                .split(',')
-                .filter(|n| !n.is_empty())
-                .map(str::to_string)
-                .collect()
-        })
-        .unwrap_or_default();
-    let node_of = |pid: u32| {
-        supervisor.and_then(|r| {
-            let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
-            node_names.get(i).cloned()
-        })
-    };
-    let external = Role::External as u32;
-    let now = althold_contract::clock::monotonic_ns();
-    latest.retain(|(role, _, pid), s| {
-        if *role == external {
-            // Launched ones by the supervisor's list; one started by hand while it beats.
-            node_of(*pid).is_some() || now.saturating_sub(s.wall_ns) < 1_000_000_000
-        } else {
-            live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
-        }
-    });
-    let processes: Vec<ProcessHealth> = latest
-        .values()
-        .map(|s| {
-            let age_ms = now.saturating_sub(s.wall_ns) as f64 / 1e6;
-            ProcessHealth {
-                role: Role::from_u32(s.role)
-                    .map_or("unknown", Role::name)
-                    .to_string(),
-                node: (s.role == external).then(|| node_of(s.pid)).flatten(),
-                drone_id: s.drone_id,
-                pid: s.pid,
-                state: state_name(s.state).to_string(),
-                last_heartbeat_ms: age_ms,
-                healthy: age_ms < 1000.0
-                    && matches!(s.state, state::READY | state::RUNNING)
-                    && s.fault == 0,
-                processed: s.processed,
-                rejected: s.rejected,
-                restarts: if s.role == external {
-                    supervisor
-                        .and_then(|r| {
-                            let i = r.node_pids.iter().position(|&p| p == s.pid)?;
-                            Some(r.node_restarts[i])
-                        })
-                        .unwrap_or(0)
-                } else {
-                    supervisor
-                        .zip(slot(s.role))
-                        .map_or(0, |(r, i)| r.restarts[i])
-                },
-                fault: (s.fault != 0).then(|| {
-                    althold_contract::sample::RecorderFault::describe(s.fault).to_string()
-                }),
+            .ok();
+        let mut latest = self.latest.clone();
+        // Only the live process of each role: a restarted one leaves its predecessor's last beat.
+        // Figures per role come in arrays indexed by Role::index; an unknown role has none.
+        let slot = |role: u32| Role::from_u32(role).map(Role::index);
+        let live_pid = |role: u32| supervisor.zip(slot(role)).map(|(r, i)| r.pids[i]);
+        // External nodes: one role, many processes; the supervisor lists them by name.
+        let node_names: Vec<String> = supervisor
+            .map(|r| {
+                r.node_names
+                    .as_str()
+                    .split(',')
+                    .filter(|n| !n.is_empty())
+                    .map(str::to_string)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let node_of = |pid: u32| {
+            supervisor.and_then(|r| {
+                let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
+                node_names.get(i).cloned()
+            })
+        };
+        let external = Role::External as u32;
+        let now = althold_contract::clock::monotonic_ns();
+        latest.retain(|(role, _, pid), s| {
+            if *role == external {
+                // Launched ones by the supervisor's list; one started by hand while it beats.
+                node_of(*pid).is_some() || now.saturating_sub(s.wall_ns) < 1_000_000_000
+            } else {
+                live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
             }
+        });
+        // Drone `id`'s drone side (plant or gateway): its loop figures and failsafe.
+        let drone_side = latest
+            .values()
+            .filter(|s| {
+                s.drone_id == id && (s.role == Role::Plant as u32 || s.role == Role::Gateway as u32)
+            })
+            .max_by_key(|s| s.wall_ns)
+            .copied();
+        let processes: Vec<ProcessHealth> = latest
+            .values()
+            .map(|s| {
+                let age_ms = now.saturating_sub(s.wall_ns) as f64 / 1e6;
+                ProcessHealth {
+                    role: Role::from_u32(s.role)
+                        .map_or("unknown", Role::name)
+                        .to_string(),
+                    node: (s.role == external).then(|| node_of(s.pid)).flatten(),
+                    drone_id: s.drone_id,
+                    pid: s.pid,
+                    state: state_name(s.state).to_string(),
+                    last_heartbeat_ms: age_ms,
+                    healthy: age_ms < 1000.0
+                        && matches!(s.state, state::READY | state::RUNNING)
+                        && s.fault == 0,
+                    processed: s.processed,
+                    rejected: s.rejected,
+                    restarts: if s.role == external {
+                        supervisor
+                            .and_then(|r| {
+                                let i = r.node_pids.iter().position(|&p| p == s.pid)?;
+                                Some(r.node_restarts[i])
+                            })
+                            .unwrap_or(0)
+                    } else {
+                        supervisor
+                            .zip(slot(s.role))
+                            .map_or(0, |(r, i)| r.restarts[i])
+                    },
+                    fault: (s.fault != 0).then(|| {
+                        althold_contract::sample::RecorderFault::describe(s.fault).to_string()
+                    }),
+                }
+            })
+            .collect();
+        Ok(StatusReport {
+            graph: graph.to_string(),
+            launcher_pid: info.launcher_pid,
+            run_dir: info.run_dir.clone(),
+            drone_id: id,
+            // External controllers are named by the run's config (the effective one, in the run
+            // folder); the wire id alone says only "the n-th".
+            controller: althold_contract::config::GraphConfig::from_file(
+                &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
+            )
+            .map_or_else(
+                |_| ControllerKind::name_of(r.active).to_string(),
+                |c| c.controller_name(r.active),
+            ),
+            external_misses: r.ext_misses,
+            external_refused: r.ext_refused,
+            external_fallbacks: r.ext_fallbacks,
+            last_fallback: {
+                use althold_contract::control::Answer;
+                (r.message() != "status").then(|| r.message().to_string())
+            },
+            ny: r.ny,
+            lambda: r.lambda,
+            kp: r.kp,
+            switches: r.switches,
+            retunes: r.retunes,
+            reference_m: r.y_r_m,
+            last_k: (r.last_seq != u64::MAX).then_some(r.last_seq),
+            last_y_m: r.last_y_m,
+            last_u: r.last_u,
+            out_of_band: r.out_of_band,
+            loop_p50_us: drone_side
+                .filter(|s| s.loop_p50_us > 0)
+                .map(|s| s.loop_p50_us),
+            loop_p99_us: drone_side.filter(|s| s.detail > 0).map(|s| s.detail),
+            failsafe: failsafe_name(drone_side.map_or(0, |s| s.failsafe)).to_string(),
+            drone_link: if processes
+                .iter()
+                .any(|p: &ProcessHealth| p.role == "gateway")
+            {
+                althold_contract::control::DroneClient::new(node, graph::DRONE_CONTROL, id)
+                    .and_then(|c| {
+                        c.call(
+                            althold_contract::control::DroneRequest {
+                                op: DroneOp::Show as u32,
+                                _reserved: 0,
+                            },
+                            TIMEOUT,
+                        )
+                    })
+                    .ok()
+                    .map(|r| drone_view(&r))
+            } else {
+                None
+            },
+            processes,
         })
-        .collect();
-    Ok(StatusReport {
-        graph: graph.to_string(),
-        launcher_pid: info.launcher_pid,
-        run_dir: info.run_dir.clone(),
-        drone_id: id,
-        // External controllers are named by the run's config (the effective one, in the run
-        // folder); the wire id alone says only "the n-th".
-        controller: althold_contract::config::GraphConfig::from_file(
-            &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
-        )
-        .map_or_else(
-            |_| ControllerKind::name_of(r.active).to_string(),
-            |c| c.controller_name(r.active),
-        ),
-        external_misses: r.ext_misses,
-        external_refused: r.ext_refused,
-        external_fallbacks: r.ext_fallbacks,
-        last_fallback: {
-            use althold_contract::control::Answer;
-            (r.message() != "status").then(|| r.message().to_string())
-        },
-        ny: r.ny,
-        lambda: r.lambda,
-        kp: r.kp,
-        switches: r.switches,
-        retunes: r.retunes,
-        reference_m: r.y_r_m,
-        last_k: (r.last_seq != u64::MAX).then_some(r.last_seq),
-        last_y_m: r.last_y_m,
-        last_u: r.last_u,
-        drone_link: if processes
-            .iter()
-            .any(|p: &ProcessHealth| p.role == "gateway")
-        {
-            althold_contract::control::DroneClient::new(&node, graph::DRONE_CONTROL, id)
-                .and_then(|c| {
-                    c.call(
-                        althold_contract::control::DroneRequest {
-                            op: DroneOp::Show as u32,
-                            _reserved: 0,
-                        },
-                        TIMEOUT,
-                    )
-                })
-                .ok()
-                .map(|r| drone_view(&r))
-        } else {
-            None
-        },
-        processes,
-    })
+    }
 }
 
 pub fn render_status(s: &StatusReport) -> String {
@@ -343,7 +450,14 @@ pub fn render_status(s: &StatusReport) -> String {
         "controller: {} (GMVSS Ny = {}, lambda = {:?}; P kp = {:?}), {} switches, {} retunes",
         s.controller, s.ny, s.lambda, s.kp, s.switches, s.retunes
     );
-    let _ = writeln!(out, "reference: {:?} m", s.reference_m);
+    let _ = writeln!(
+        out,
+        "reference: {:?} m, {} samples out of the ±0.2 m band, failsafe {}",
+        s.reference_m, s.out_of_band, s.failsafe
+    );
+    if let (Some(p50), Some(p99)) = (s.loop_p50_us, s.loop_p99_us) {
+        let _ = writeln!(out, "loop round trip: p50 {p50} us, p99 {p99} us");
+    }
     match s.last_k {
         Some(k) => {
             let _ = writeln!(

@@ -9,3 +9,4 @@ pub mod bench;
 pub mod ctl;
 pub mod launcher;
 pub mod sim;
+pub mod top;

@@ -44,6 +44,7 @@ fn main() {
         Cmd::Tune(a) => command::tune::run(a),
         Cmd::Ref(a) => command::reference::run(a),
         Cmd::Status(a) => command::status::run(a),
+        Cmd::Top(a) => command::top::run(a),
         Cmd::Link(c) => command::link::run(c),
         Cmd::Bench(a) => command::bench::run(a),
         Cmd::Drone(c) => command::drone::run(c),

@@ -3,10 +3,12 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Resolution and range: 1 µs buckets up to [`Self::RANGE_US`]; longer values land in one
-/// overflow count (their maximum is still exact).
+/// Resolution and range: 1 µs buckets up to [`Self::RANGE_US`], then [`Self::COARSE_US`]-µs
+/// buckets up to [`Self::COARSE_RANGE_US`] (a loop through a delayed link: the default 325 ms);
+/// longer values land in one overflow count (their maximum is still exact).
 pub struct LatencyHistogram {
     buckets: Box<[u32]>,
+    coarse: Box<[u32]>,
     overflow: u64,
     count: u64,
     min_ns: u64,
@@ -42,11 +44,17 @@ impl Default for LatencyHistogram {
 impl LatencyHistogram {
     /// Range of 1-µs bins; longer latencies count in the last one.
     pub const RANGE_US: usize = 1 << 17; // 131 ms: two sample periods
+    /// Width of a bucket past [`Self::RANGE_US`].
+    pub const COARSE_US: usize = 100;
+    /// Range of the coarse buckets.
+    pub const COARSE_RANGE_US: usize = Self::RANGE_US + (1 << 16) * Self::COARSE_US; // 6.7 s
 
     /// An empty histogram.
     pub fn new() -> Self {
         Self {
             buckets: vec![0; Self::RANGE_US].into_boxed_slice(),
+            coarse: vec![0; (Self::COARSE_RANGE_US - Self::RANGE_US) / Self::COARSE_US]
+                .into_boxed_slice(),
             overflow: 0,
             count: 0,
             min_ns: u64::MAX,
@@ -58,7 +66,11 @@ impl LatencyHistogram {
     /// Counts one latency of `ns`.
     pub fn record_ns(&mut self, ns: u64) {
         let us = (ns / 1000) as usize;
-        match self.buckets.get_mut(us) {
+        let bucket = match us.checked_sub(Self::RANGE_US) {
+            None => self.buckets.get_mut(us),
+            Some(past) => self.coarse.get_mut(past / Self::COARSE_US),
+        };
+        match bucket {
             Some(b) => *b = b.saturating_add(1),
             None => self.overflow += 1,
         }
@@ -80,11 +92,16 @@ impl LatencyHistogram {
         }
         let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
         let mut seen = 0u64;
-        for (us, &n) in self.buckets.iter().enumerate() {
+        let fine = self.buckets.iter().enumerate().map(|(us, &n)| (us + 1, n));
+        let coarse = self
+            .coarse
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| (Self::RANGE_US + (i + 1) * Self::COARSE_US, n));
+        for (edge, n) in fine.chain(coarse) {
             seen += u64::from(n);
             if seen >= rank {
-                let edge = (us + 1) as f64;
-                return edge
+                return (edge as f64)
                     .min(self.max_ns as f64 / 1e3)
                     .max(self.min_ns as f64 / 1e3);
             }
@@ -152,9 +169,22 @@ mod tests {
     fn overflow_keeps_the_maximum() {
         let mut h = LatencyHistogram::new();
         h.record_ns(10_000);
-        h.record_ns(5_000_000_000);
-        assert_eq!(h.quantile_us(1.0), 5e6);
-        assert_eq!(h.summary().max_us, 5e6);
+        h.record_ns(9_000_000_000);
+        assert_eq!(h.quantile_us(1.0), 9e6);
+        assert_eq!(h.summary().max_us, 9e6);
         assert_eq!(LatencyHistogram::new().summary().count, 0);
+    }
+
+    /// A loop through the default link (325 ms) has quantiles to 100 µs, not just its maximum.
+    #[test]
+    fn long_latencies_have_coarse_quantiles() {
+        let mut h = LatencyHistogram::new();
+        for i in 0..100u64 {
+            h.record_ns(325_000_000 + i * 10_000); // 325.00 .. 325.99 ms
+        }
+        let s = h.summary();
+        assert!((s.p50_us - 325_500.0).abs() <= 100.0, "{s:?}");
+        assert!((s.p99_us - 325_990.0).abs() <= 100.0, "{s:?}");
+        assert!(s.p50_us < s.p99_us, "{s:?}");
     }
 }

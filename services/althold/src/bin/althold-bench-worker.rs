@@ -37,6 +37,16 @@ enum Worker {
         #[arg(long)]
         ring_size: usize,
     },
+    /// `bench live`: a Foxglove WebSocket client subscribed to every channel, reading (counts
+    /// the messages, prints the count when the time is up) or, with --stall, never reading
+    LiveClient {
+        #[arg(long)]
+        url: String,
+        #[arg(long)]
+        seconds: f64,
+        #[arg(long)]
+        stall: bool,
+    },
     /// `bench recorder`: publishes on every recorded channel at `--rate` samples per second
     Loadgen {
         #[arg(long)]
@@ -62,6 +72,11 @@ fn main() {
             ring_index,
             ring_size,
         } => althold::bench::ring_member(&ring_graph, ring_index, ring_size),
+        Worker::LiveClient {
+            url,
+            seconds,
+            stall,
+        } => althold::bench::live_client(&url, seconds, stall),
         Worker::Loadgen {
             config,
             rate,

@@ -103,6 +103,41 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 bench::render_scale(r)
             })
         }
+        BenchCmd::Live(a) => {
+            let window = parse_duration(&a.window)?;
+            if a.drones.iter().any(|&n| n == 0 || n as usize > MAX_DRONES) {
+                bail!("--drones: each count must be 1 to {MAX_DRONES}");
+            }
+            if a.rounds == 0 {
+                bail!("--rounds must be at least 1");
+            }
+            let mut runs = Vec::new();
+            for &n in &a.drones {
+                for round in 1..=a.rounds {
+                    for live in [false, true] {
+                        eprintln!(
+                            "bench live: {n} drone(s), round {round}/{}, {}, {:.0} s window ...",
+                            a.rounds,
+                            if live {
+                                "live view + 2 clients"
+                            } else {
+                                "no viewer"
+                            },
+                            window.as_secs_f64()
+                        );
+                        runs.push(bench::scale_run_with(
+                            n,
+                            window,
+                            &format!("{}-{n}", a.name),
+                            live,
+                        )?);
+                    }
+                }
+            }
+            emit(a.json.then_some(Json::Pretty), &runs, |r| {
+                bench::render_live(r)
+            })
+        }
         BenchCmd::External(a) => {
             if a.steps == 0 {
                 bail!("--steps must be >= 1");

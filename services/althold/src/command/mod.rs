@@ -14,6 +14,7 @@ pub mod reference;
 pub mod report;
 pub mod status;
 pub mod switch;
+pub mod top;
 pub mod tune;
 pub mod up;
 

@@ -1,0 +1,343 @@
+//! `althold top`: the running graph on one screen (ratatui), refreshed about twice a second;
+//! `--once [--json]` prints one snapshot for scripts.
+
+use crate::cli::*;
+use althold::ctl::LinkDirectionView;
+use althold::top::{DroneRow, Snapshot, Top};
+use anyhow::{Context, Result, bail};
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::layout::{Constraint, Layout};
+use ratatui::style::{Modifier, Style, Stylize};
+use ratatui::text::Line;
+use ratatui::widgets::{Block, Paragraph, Row, Table};
+use std::time::{Duration, Instant};
+
+/// How often the heartbeats are drained between refreshes: a graph of many drones beats faster
+/// than a heartbeat subscriber's buffer (64) holds for long.
+const DRAIN_PERIOD: Duration = Duration::from_millis(20);
+
+pub fn run(a: TopArgs) -> Result<i32> {
+    let mut top = Top::connect(&a.target.name, a.target.drone_id)?;
+    if a.refresh_ms < 100 {
+        bail!("--refresh-ms must be at least 100");
+    }
+    if a.once {
+        // Two looks half a second apart: the rates and CPU shares are differences.
+        let ids: Vec<u32> = top.drone_ids().collect();
+        top.snapshot(&[], Duration::from_millis(300))?;
+        let snap = top.snapshot(&ids, Duration::from_millis(500))?;
+        if a.json {
+            println!("{}", serde_json::to_string(&snap)?);
+        } else {
+            print!("{}", render_text(&snap));
+        }
+        return Ok(0);
+    }
+    if !std::io::IsTerminal::is_terminal(&std::io::stdout()) {
+        bail!("althold top needs a terminal (use --once or --once --json in scripts)");
+    }
+    let ids: Vec<u32> = top.drone_ids().collect();
+    let mut selected = ids
+        .iter()
+        .position(|&i| i == a.target.drone_id)
+        .unwrap_or(0);
+    let refresh = Duration::from_millis(a.refresh_ms);
+    let mut terminal = ratatui::init();
+    let result = (|| -> Result<()> {
+        // The first screen waits for a round of heartbeats (every process beats at 5 Hz).
+        let mut snap = top.snapshot(&[ids[selected]], Duration::from_millis(250))?;
+        let mut last = Instant::now();
+        loop {
+            terminal
+                .draw(|f| draw(f, &snap, selected, ids.len()))
+                .context("cannot draw")?;
+            if event::poll(DRAIN_PERIOD)?
+                && let Event::Key(k) = event::read()?
+                && k.kind == KeyEventKind::Press
+            {
+                let before = selected;
+                match k.code {
+                    KeyCode::Char('q') | KeyCode::Esc => return Ok(()),
+                    KeyCode::Char('c') if k.modifiers.contains(KeyModifiers::CONTROL) => {
+                        return Ok(());
+                    }
+                    KeyCode::Right | KeyCode::Down | KeyCode::Tab => {
+                        selected = (selected + 1) % ids.len();
+                    }
+                    KeyCode::Left | KeyCode::Up | KeyCode::BackTab => {
+                        selected = (selected + ids.len() - 1) % ids.len();
+                    }
+                    _ => {}
+                }
+                if selected != before {
+                    snap = top.snapshot(&[ids[selected]], Duration::ZERO)?;
+                    last = Instant::now();
+                    continue;
+                }
+            }
+            if last.elapsed() >= refresh {
+                snap = top.snapshot(&[ids[selected]], Duration::ZERO)?;
+                last = Instant::now();
+            } else {
+                top.drain()?;
+            }
+        }
+    })();
+    ratatui::restore();
+    result?;
+    Ok(0)
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |v| format!("{v:.digits$}"))
+}
+
+fn link_rows(d: &DroneRow) -> Vec<(&'static str, &LinkDirectionView)> {
+    d.link
+        .as_ref()
+        .map(|l| vec![("downlink", &l.downlink), ("uplink", &l.uplink)])
+        .unwrap_or_default()
+}
+
+fn drone_lines(d: &DroneRow) -> Vec<String> {
+    let s = &d.status;
+    vec![
+        format!(
+            "controller {}   GMVSS Ny = {}, λ = {}   P kp = {}   {} switches, {} retunes",
+            s.controller, s.ny, s.lambda, s.kp, s.switches, s.retunes
+        ),
+        format!(
+            "reference {:.3} m   last k = {}   y = {:.4} m   u = {:.4}   out of band {}",
+            s.reference_m,
+            s.last_k.map_or("-".into(), |k| k.to_string()),
+            s.last_y_m,
+            s.last_u,
+            s.out_of_band
+        ),
+        format!(
+            "loop round trip p50 {} us, p99 {} us   failsafe {}",
+            s.loop_p50_us.map_or("-".into(), |v| v.to_string()),
+            s.loop_p99_us.map_or("-".into(), |v| v.to_string()),
+            s.failsafe
+        ),
+    ]
+}
+
+fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize) {
+    let [head, procs, drone, link] = Layout::vertical([
+        Constraint::Length(2),
+        Constraint::Min(6),
+        Constraint::Length(5),
+        Constraint::Length(5),
+    ])
+    .areas(f.area());
+    let d = snap.drones.first();
+    f.render_widget(
+        Paragraph::new(vec![
+            Line::from(format!(
+                "althold top — graph {:?}, launcher pid {}, run {}",
+                snap.graph, snap.launcher_pid, snap.run_dir
+            ))
+            .bold(),
+            Line::from(format!(
+                "drone {} ({} of {drones}; ←/→ or Tab)   q quits",
+                d.map_or(0, |d| d.status.drone_id),
+                selected + 1
+            )),
+        ]),
+        head,
+    );
+    let header = Row::new([
+        "process",
+        "drone",
+        "pid",
+        "state",
+        "CPU %",
+        "RSS MiB",
+        "rate/s",
+        "processed",
+        "rejected",
+        "restarts",
+        "health",
+    ])
+    .style(Style::new().add_modifier(Modifier::BOLD));
+    let shown = d.map(|d| d.status.drone_id);
+    let rows: Vec<Row> = snap
+        .processes
+        .iter()
+        // With many drones: the graph-wide processes and the selected drone's.
+        .filter(|p| {
+            drones == 1
+                || Some(p.health.drone_id) == shown
+                || p.health.role == "recorder"
+                || p.health.role == "viewer"
+        })
+        .map(|p| {
+            let h = &p.health;
+            Row::new([
+                h.node.clone().unwrap_or_else(|| h.role.clone()),
+                h.drone_id.to_string(),
+                h.pid.to_string(),
+                h.state.clone(),
+                opt(p.cpu_percent, 1),
+                opt(p.rss_mib, 1),
+                opt(p.rate_per_s, 1),
+                h.processed.to_string(),
+                h.rejected.to_string(),
+                h.restarts.to_string(),
+                if h.fault.is_some() {
+                    "FAULT".into()
+                } else if h.healthy {
+                    "ok".into()
+                } else {
+                    "STALE".into()
+                },
+            ])
+        })
+        .collect();
+    let widths = [
+        Constraint::Length(12),
+        Constraint::Length(5),
+        Constraint::Length(8),
+        Constraint::Length(9),
+        Constraint::Length(6),
+        Constraint::Length(8),
+        Constraint::Length(7),
+        Constraint::Length(10),
+        Constraint::Length(9),
+        Constraint::Length(8),
+        Constraint::Length(6),
+    ];
+    f.render_widget(
+        Table::new(rows, widths)
+            .header(header)
+            .block(Block::bordered().title(" processes ")),
+        procs,
+    );
+    let lines: Vec<Line> = d
+        .map(drone_lines)
+        .unwrap_or_else(|| vec!["no drone".into()])
+        .into_iter()
+        .map(Line::from)
+        .collect();
+    f.render_widget(
+        Paragraph::new(lines).block(Block::bordered().title(" drone ")),
+        drone,
+    );
+    let link_header = Row::new([
+        "direction",
+        "spec",
+        "sent",
+        "delivered",
+        "lost",
+        "dup",
+        "in flight",
+        "p50 ms",
+        "p99 ms",
+    ])
+    .style(Style::new().add_modifier(Modifier::BOLD));
+    let link_rows: Vec<Row> = d
+        .map(link_rows)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|(name, l)| {
+            Row::new([
+                name.to_string(),
+                if l.spec.is_empty() {
+                    "clean".into()
+                } else {
+                    l.spec.clone()
+                },
+                l.sent.to_string(),
+                l.delivered.to_string(),
+                (l.dropped_by_model + l.dropped_by_limit).to_string(),
+                l.duplicated.to_string(),
+                l.queued.to_string(),
+                format!("{:.1}", l.delay_p50_ms),
+                format!("{:.1}", l.delay_p99_ms),
+            ])
+        })
+        .collect();
+    f.render_widget(
+        Table::new(
+            link_rows,
+            [
+                Constraint::Length(9),
+                Constraint::Min(12),
+                Constraint::Length(8),
+                Constraint::Length(9),
+                Constraint::Length(6),
+                Constraint::Length(5),
+                Constraint::Length(9),
+                Constraint::Length(7),
+                Constraint::Length(7),
+            ],
+        )
+        .header(link_header)
+        .block(Block::bordered().title(" link ")),
+        link,
+    );
+}
+
+/// `--once` without `--json`: the same figures as lines of text.
+fn render_text(snap: &Snapshot) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "graph {:?}, launcher pid {}, run {}",
+        snap.graph, snap.launcher_pid, snap.run_dir
+    );
+    let _ = writeln!(
+        out,
+        "{:<12} {:>5} {:>8} {:<9} {:>6} {:>8} {:>7} {:>10} {:>9} {:>8}",
+        "process",
+        "drone",
+        "pid",
+        "state",
+        "CPU %",
+        "RSS MiB",
+        "rate/s",
+        "processed",
+        "rejected",
+        "restarts"
+    );
+    for p in &snap.processes {
+        let h = &p.health;
+        let _ = writeln!(
+            out,
+            "{:<12} {:>5} {:>8} {:<9} {:>6} {:>8} {:>7} {:>10} {:>9} {:>8}",
+            h.node.as_deref().unwrap_or(&h.role),
+            h.drone_id,
+            h.pid,
+            h.state,
+            opt(p.cpu_percent, 1),
+            opt(p.rss_mib, 1),
+            opt(p.rate_per_s, 1),
+            h.processed,
+            h.rejected,
+            h.restarts
+        );
+    }
+    for d in &snap.drones {
+        let _ = writeln!(out, "drone {}:", d.status.drone_id);
+        for l in drone_lines(d) {
+            let _ = writeln!(out, "  {l}");
+        }
+        for (name, l) in link_rows(d) {
+            let _ = writeln!(
+                out,
+                "  {name:<9} {:<24} sent {} delivered {} lost {} dup {} in flight {} delay p50 {:.1} ms p99 {:.1} ms",
+                if l.spec.is_empty() { "clean" } else { &l.spec },
+                l.sent,
+                l.delivered,
+                l.dropped_by_model + l.dropped_by_limit,
+                l.duplicated,
+                l.queued,
+                l.delay_p50_ms,
+                l.delay_p99_ms
+            );
+        }
+    }
+    out
+}

@@ -1,0 +1,146 @@
+//! `althold top`'s figures: one snapshot of a running graph, from what the graph already
+//! publishes (heartbeats, the launcher's supervisor, the controller's and the link's control
+//! planes) plus each process's CPU time and resident memory from `/proc` (the graph runs on this
+//! host). Rates and CPU shares are differences between two snapshots.
+
+use crate::ctl::{LinkView, ProcessHealth, StatusReport, Watch};
+use anyhow::Result;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+/// One process of the graph.
+#[derive(Debug, Serialize)]
+pub struct ProcessRow {
+    #[serde(flatten)]
+    pub health: ProcessHealth,
+    /// Share of one CPU since the previous snapshot (%).
+    pub cpu_percent: Option<f64>,
+    /// Resident memory (MiB).
+    pub rss_mib: Option<f64>,
+    /// Samples handled per second since the previous snapshot.
+    pub rate_per_s: Option<f64>,
+}
+
+/// One drone: what `althold status --json` says of it, and its link.
+#[derive(Debug, Serialize)]
+pub struct DroneRow {
+    #[serde(flatten)]
+    pub status: StatusReport,
+    pub link: Option<LinkView>,
+}
+
+/// One screen's worth.
+#[derive(Debug, Serialize)]
+pub struct Snapshot {
+    pub graph: String,
+    pub launcher_pid: u32,
+    pub run_dir: String,
+    pub first_drone: u32,
+    pub drones_in_graph: u32,
+    pub processes: Vec<ProcessRow>,
+    pub drones: Vec<DroneRow>,
+}
+
+/// A watched graph and what the previous snapshot saw (for rates).
+pub struct Top {
+    watch: Watch,
+    cpu: HashMap<u32, (u64, Instant)>,
+    processed: HashMap<(String, u32, u32), (u64, Instant)>,
+    ticks_per_s: f64,
+    page_mib: f64,
+}
+
+/// Resident memory of `pid` in pages (`/proc/PID/statm`, second field).
+fn rss_pages(pid: u32) -> Option<u64> {
+    let statm = std::fs::read_to_string(format!("/proc/{pid}/statm")).ok()?;
+    statm.split_whitespace().nth(1)?.parse().ok()
+}
+
+impl Top {
+    /// Connects to graph `graph` (drone `id` must be one of its drones).
+    pub fn connect(graph: &str, id: u32) -> Result<Top> {
+        // SAFETY: sysconf is always safe to call.
+        let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(4096) as f64;
+        Ok(Top {
+            watch: Watch::connect(graph, id)?,
+            cpu: HashMap::new(),
+            processed: HashMap::new(),
+            ticks_per_s: crate::bench::ticks_per_second(),
+            page_mib: page / (1024.0 * 1024.0),
+        })
+    }
+
+    /// The drones of the graph, first to last.
+    pub fn drone_ids(&self) -> std::ops::Range<u32> {
+        let i = &self.watch.info;
+        i.first_drone..i.first_drone + i.drones.max(1)
+    }
+
+    /// Takes the heartbeats that came (between snapshots, so that none is dropped for a full
+    /// buffer).
+    pub fn drain(&mut self) -> Result<()> {
+        self.watch.listen(Duration::ZERO)
+    }
+
+    /// Takes the heartbeats for `listen`, then a snapshot of drones `ids`.
+    pub fn snapshot(&mut self, ids: &[u32], listen: Duration) -> Result<Snapshot> {
+        self.watch.listen(listen)?;
+        let mut drones = Vec::new();
+        let mut processes = Vec::new();
+        for (n, &id) in ids.iter().enumerate() {
+            let controller = self.watch.controller(id)?;
+            let mut status = self.watch.report(id, &controller)?;
+            if n == 0 {
+                processes = std::mem::take(&mut status.processes);
+            } else {
+                status.processes.clear();
+            }
+            let link = self.watch.link(id).ok();
+            drones.push(DroneRow { status, link });
+        }
+        if ids.is_empty() {
+            let id = self.watch.info.first_drone;
+            let controller = self.watch.controller(id)?;
+            processes = self.watch.report(id, &controller)?.processes;
+        }
+        let now = Instant::now();
+        let rows = processes
+            .into_iter()
+            .map(|health| {
+                let pid = health.pid;
+                let cpu_percent = crate::bench::cpu_ticks(pid).and_then(|ticks| {
+                    let before = self.cpu.insert(pid, (ticks, now));
+                    let (t0, at) = before?;
+                    let dt = now.duration_since(at).as_secs_f64();
+                    (dt > 0.0)
+                        .then(|| ticks.saturating_sub(t0) as f64 / self.ticks_per_s / dt * 100.0)
+                });
+                let key = (health.role.clone(), health.drone_id, pid);
+                let rate_per_s = self
+                    .processed
+                    .insert(key, (health.processed, now))
+                    .and_then(|(n0, at)| {
+                        let dt = now.duration_since(at).as_secs_f64();
+                        (dt > 0.0).then(|| health.processed.saturating_sub(n0) as f64 / dt)
+                    });
+                ProcessRow {
+                    cpu_percent,
+                    rss_mib: rss_pages(pid).map(|p| p as f64 * self.page_mib),
+                    rate_per_s,
+                    health,
+                }
+            })
+            .collect();
+        let info = &self.watch.info;
+        Ok(Snapshot {
+            graph: info.graph.clone(),
+            launcher_pid: info.launcher_pid,
+            run_dir: info.run_dir.clone(),
+            first_drone: info.first_drone,
+            drones_in_graph: info.drones.max(1),
+            processes: rows,
+            drones,
+        })
+    }
+}
