@@ -21,6 +21,8 @@ pub const CURRENT: &str = "foxglove.sdk.v1";
 
 /// An HTTP upgrade request or answer is a few hundred bytes; more is not a WebSocket client.
 const MAX_HEAD: usize = 16 * 1024;
+/// Connections served at once (two threads each); more are closed at once.
+const MAX_CONNECTIONS: usize = 32;
 
 /// Listens on `public` and forwards every connection to the server at `inner`. Returns the
 /// address bound (port 0 picks one); the accepting thread runs until the process exits.
@@ -28,17 +30,33 @@ pub fn serve(public: &str, inner: SocketAddr) -> Result<SocketAddr> {
     let listener =
         TcpListener::bind(public).with_context(|| format!("cannot listen on {public}"))?;
     let bound = listener.local_addr()?;
+    let open = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     std::thread::Builder::new()
         .name("live-accept".into())
         .spawn(move || {
+            use std::sync::atomic::Ordering::SeqCst;
             for client in listener.incoming().flatten() {
-                let _ = std::thread::Builder::new()
-                    .name("live-conn".into())
-                    .spawn(move || {
-                        if let Err(e) = forward(client, inner) {
-                            tracing::debug!("live view connection: {e:#}");
-                        }
-                    });
+                if open.fetch_add(1, SeqCst) >= MAX_CONNECTIONS {
+                    open.fetch_sub(1, SeqCst);
+                    tracing::warn!(
+                        "live view: more than {MAX_CONNECTIONS} connections, refusing one"
+                    );
+                    continue;
+                }
+                let mine = open.clone();
+                let spawned =
+                    std::thread::Builder::new()
+                        .name("live-conn".into())
+                        .spawn(move || {
+                            if let Err(e) = forward(client, inner) {
+                                tracing::debug!("live view connection: {e:#}");
+                            }
+                            mine.fetch_sub(1, SeqCst);
+                        });
+                if spawned.is_err() {
+                    open.fetch_sub(1, SeqCst);
+                    tracing::warn!("live view: cannot start a connection's thread");
+                }
             }
         })?;
     Ok(bound)

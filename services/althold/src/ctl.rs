@@ -259,6 +259,11 @@ impl Watch {
 
     /// Drone `id`'s controller state.
     pub fn controller(&mut self, id: u32) -> Result<ControlResponse> {
+        self.controller_within(id, TIMEOUT)
+    }
+
+    /// Drone `id`'s controller state, if it answers within `timeout`.
+    pub fn controller_within(&mut self, id: u32, timeout: Duration) -> Result<ControlResponse> {
         if !self.controllers.contains_key(&id) {
             let c = ControlClient::new(&self.node, graph::GNC_CONTROL, id)?;
             self.controllers.insert(id, c);
@@ -268,12 +273,12 @@ impl Watch {
                 op: ControlOp::Status as u32,
                 ..Default::default()
             },
-            TIMEOUT,
+            timeout,
         )?)
     }
 
-    /// Drone `id`'s link: both directions' specs and counters.
-    pub fn link(&mut self, id: u32) -> Result<LinkView> {
+    /// Drone `id`'s link: both directions' specs and counters, if it answers within `timeout`.
+    pub fn link(&mut self, id: u32, timeout: Duration) -> Result<LinkView> {
         if !self.links.contains_key(&id) {
             let c =
                 althold_contract::control::LinkClient::new(&self.node, graph::LINK_CONTROL, id)?;
@@ -284,7 +289,7 @@ impl Watch {
                 op: althold_contract::control::LinkOp::Show as u32,
                 ..Default::default()
             },
-            TIMEOUT,
+            timeout,
         )?;
         Ok(link_view(&r))
     }

@@ -27,8 +27,14 @@ pub struct ProcessRow {
 pub struct DroneRow {
     #[serde(flatten)]
     pub status: StatusReport,
+    /// The controller answered this time (it may be restarting: its figures are then zero).
+    pub controller_answered: bool,
     pub link: Option<LinkView>,
 }
+
+/// How long a snapshot waits for a controller or a link: a restarting one must not freeze the
+/// screen (`status` waits longer).
+const CALL_TIMEOUT: Duration = Duration::from_millis(300);
 
 /// One screen's worth.
 #[derive(Debug, Serialize)]
@@ -45,10 +51,30 @@ pub struct Snapshot {
 /// A watched graph and what the previous snapshot saw (for rates).
 pub struct Top {
     watch: Watch,
-    cpu: HashMap<u32, (u64, Instant)>,
-    processed: HashMap<(String, u32, u32), (u64, Instant)>,
+    cpu: HashMap<u32, Window>,
+    processed: HashMap<(String, u32, u32), Window>,
     ticks_per_s: f64,
     page_mib: f64,
+}
+
+/// A counter's readings of the last [`WINDOW`]: rates over it, not over one refresh (CPU time
+/// moves in 10 ms ticks; a process using 1 % of a core gains 0 or 1 tick per half second).
+#[derive(Default)]
+struct Window(std::collections::VecDeque<(u64, Instant)>);
+
+const WINDOW: Duration = Duration::from_secs(2);
+
+impl Window {
+    /// Takes reading `n` at `now`; the rate per second since the oldest reading kept.
+    fn rate(&mut self, n: u64, now: Instant) -> Option<f64> {
+        self.0.push_back((n, now));
+        while self.0.len() > 2 && now.duration_since(self.0[1].1) >= WINDOW {
+            self.0.pop_front();
+        }
+        let (n0, at) = *self.0.front()?;
+        let dt = now.duration_since(at).as_secs_f64();
+        (dt > 0.0).then(|| n.saturating_sub(n0) as f64 / dt)
+    }
 }
 
 /// Resident memory of `pid` in pages (`/proc/PID/statm`, second field).
@@ -89,41 +115,46 @@ impl Top {
         let mut drones = Vec::new();
         let mut processes = Vec::new();
         for (n, &id) in ids.iter().enumerate() {
-            let controller = self.watch.controller(id)?;
+            let controller = self.watch.controller_within(id, CALL_TIMEOUT);
+            let controller_answered = controller.is_ok();
+            let controller = controller.unwrap_or_default();
             let mut status = self.watch.report(id, &controller)?;
             if n == 0 {
                 processes = std::mem::take(&mut status.processes);
             } else {
                 status.processes.clear();
             }
-            let link = self.watch.link(id).ok();
-            drones.push(DroneRow { status, link });
+            let link = self.watch.link(id, CALL_TIMEOUT).ok();
+            drones.push(DroneRow {
+                status,
+                controller_answered,
+                link,
+            });
         }
         if ids.is_empty() {
             let id = self.watch.info.first_drone;
-            let controller = self.watch.controller(id)?;
-            processes = self.watch.report(id, &controller)?.processes;
+            let controller = self.watch.controller_within(id, CALL_TIMEOUT);
+            processes = self
+                .watch
+                .report(id, &controller.unwrap_or_default())?
+                .processes;
         }
         let now = Instant::now();
         let rows = processes
             .into_iter()
             .map(|health| {
                 let pid = health.pid;
+                let tps = self.ticks_per_s;
                 let cpu_percent = crate::bench::cpu_ticks(pid).and_then(|ticks| {
-                    let before = self.cpu.insert(pid, (ticks, now));
-                    let (t0, at) = before?;
-                    let dt = now.duration_since(at).as_secs_f64();
-                    (dt > 0.0)
-                        .then(|| ticks.saturating_sub(t0) as f64 / self.ticks_per_s / dt * 100.0)
+                    let w = self.cpu.entry(pid).or_default();
+                    w.rate(ticks, now).map(|t| t / tps * 100.0)
                 });
                 let key = (health.role.clone(), health.drone_id, pid);
                 let rate_per_s = self
                     .processed
-                    .insert(key, (health.processed, now))
-                    .and_then(|(n0, at)| {
-                        let dt = now.duration_since(at).as_secs_f64();
-                        (dt > 0.0).then(|| health.processed.saturating_sub(n0) as f64 / dt)
-                    });
+                    .entry(key)
+                    .or_default()
+                    .rate(health.processed, now);
                 ProcessRow {
                     cpu_percent,
                     rss_mib: rss_pages(pid).map(|p| p as f64 * self.page_mib),

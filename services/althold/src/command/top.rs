@@ -88,6 +88,15 @@ pub fn run(a: TopArgs) -> Result<i32> {
     Ok(0)
 }
 
+/// A latency in µs, in ms from 10 ms on (a loop through a delayed link takes hundreds).
+fn latency(us: Option<u32>) -> String {
+    match us {
+        None => "-".into(),
+        Some(us) if us >= 10_000 => format!("{:.1} ms", f64::from(us) / 1e3),
+        Some(us) => format!("{us} µs"),
+    }
+}
+
 fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".into(), |v| format!("{v:.digits$}"))
 }
@@ -101,6 +110,17 @@ fn link_rows(d: &DroneRow) -> Vec<(&'static str, &LinkDirectionView)> {
 
 fn drone_lines(d: &DroneRow) -> Vec<String> {
     let s = &d.status;
+    if !d.controller_answered {
+        return vec![
+            "the controller does not answer (restarting?)".into(),
+            format!(
+                "loop round trip p50 {}, p99 {}   failsafe {}",
+                latency(s.loop_p50_us),
+                latency(s.loop_p99_us),
+                s.failsafe
+            ),
+        ];
+    }
     vec![
         format!(
             "controller {}   GMVSS Ny = {}, λ = {}   P kp = {}   {} switches, {} retunes",
@@ -115,23 +135,36 @@ fn drone_lines(d: &DroneRow) -> Vec<String> {
             s.out_of_band
         ),
         format!(
-            "loop round trip p50 {} us, p99 {} us   failsafe {}",
-            s.loop_p50_us.map_or("-".into(), |v| v.to_string()),
-            s.loop_p99_us.map_or("-".into(), |v| v.to_string()),
+            "loop round trip p50 {}, p99 {}   failsafe {}",
+            latency(s.loop_p50_us),
+            latency(s.loop_p99_us),
             s.failsafe
         ),
     ]
 }
 
 fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize) {
-    let [head, procs, drone, link] = Layout::vertical([
+    let d = snap.drones.first();
+    let shown = d.map(|d| d.status.drone_id);
+    // With many drones: the graph-wide processes and the selected drone's.
+    let listed: Vec<&althold::top::ProcessRow> = snap
+        .processes
+        .iter()
+        .filter(|p| {
+            drones == 1
+                || Some(p.health.drone_id) == shown
+                || p.health.role == "recorder"
+                || p.health.role == "viewer"
+        })
+        .collect();
+    let [head, procs, drone, link, _] = Layout::vertical([
         Constraint::Length(2),
-        Constraint::Min(6),
+        Constraint::Length(listed.len() as u16 + 3),
         Constraint::Length(5),
         Constraint::Length(5),
+        Constraint::Min(0),
     ])
     .areas(f.area());
-    let d = snap.drones.first();
     f.render_widget(
         Paragraph::new(vec![
             Line::from(format!(
