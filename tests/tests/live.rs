@@ -77,20 +77,14 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
         .iter()
         .filter_map(|t| t.as_str())
         .collect();
-    for t in [
-        "drone/0/measurement",
-        "gnc/0/measurement",
-        "gnc/0/command",
-        "drone/0/command",
-        "gnc/0/reference",
-        "gnc/0/event",
-        "link/0/event",
-        "graph/status",
-        "view/0/loop",
-        "view/0/link",
-    ] {
+    let mut expected: Vec<String> = althold_recorder::mcap_io::channels_of(0, 1, false)
+        .into_iter()
+        .map(|(topic, _)| topic)
+        .collect();
+    expected.extend(["view/0/loop".into(), "view/0/link".into()]);
+    for t in &expected {
         assert!(
-            advertised.contains(&t),
+            advertised.contains(&t.as_str()),
             "{t} not advertised: {advertised:?}"
         );
     }

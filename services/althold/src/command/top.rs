@@ -3,7 +3,7 @@
 
 use crate::cli::*;
 use althold::ctl::LinkDirectionView;
-use althold::top::{DroneRow, Snapshot, Top};
+use althold::top::{DroneRow, ProcessRow, Snapshot, Top};
 use anyhow::{Context, Result, bail};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout};
@@ -88,6 +88,46 @@ pub fn run(a: TopArgs) -> Result<i32> {
     Ok(0)
 }
 
+/// The process table's columns and their widths (characters), on screen and in `--once`.
+const PROCESS_COLUMNS: [&str; 11] = [
+    "process",
+    "drone",
+    "pid",
+    "state",
+    "CPU %",
+    "RSS MiB",
+    "rate/s",
+    "processed",
+    "rejected",
+    "restarts",
+    "health",
+];
+const PROCESS_WIDTHS: [usize; 11] = [12, 5, 8, 9, 6, 8, 7, 10, 9, 8, 6];
+
+/// One process's cells, in [`PROCESS_COLUMNS`] order.
+fn process_cells(p: &ProcessRow) -> [String; 11] {
+    let h = &p.health;
+    [
+        h.node.clone().unwrap_or_else(|| h.role.clone()),
+        h.drone_id.to_string(),
+        h.pid.to_string(),
+        h.state.clone(),
+        opt(p.cpu_percent, 1),
+        opt(p.rss_mib, 1),
+        opt(p.rate_per_s, 1),
+        h.processed.to_string(),
+        h.rejected.to_string(),
+        h.restarts.to_string(),
+        if h.fault.is_some() {
+            "FAULT".into()
+        } else if h.healthy {
+            "ok".into()
+        } else {
+            "STALE".into()
+        },
+    ]
+}
+
 /// A latency in µs, in ms from 10 ms on (a loop through a delayed link takes hundreds).
 fn latency(us: Option<u32>) -> String {
     match us {
@@ -147,7 +187,7 @@ fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize)
     let d = snap.drones.first();
     let shown = d.map(|d| d.status.drone_id);
     // With many drones: the graph-wide processes and the selected drone's.
-    let listed: Vec<&althold::top::ProcessRow> = snap
+    let listed: Vec<&ProcessRow> = snap
         .processes
         .iter()
         .filter(|p| {
@@ -180,67 +220,9 @@ fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize)
         ]),
         head,
     );
-    let header = Row::new([
-        "process",
-        "drone",
-        "pid",
-        "state",
-        "CPU %",
-        "RSS MiB",
-        "rate/s",
-        "processed",
-        "rejected",
-        "restarts",
-        "health",
-    ])
-    .style(Style::new().add_modifier(Modifier::BOLD));
-    let shown = d.map(|d| d.status.drone_id);
-    let rows: Vec<Row> = snap
-        .processes
-        .iter()
-        // With many drones: the graph-wide processes and the selected drone's.
-        .filter(|p| {
-            drones == 1
-                || Some(p.health.drone_id) == shown
-                || p.health.role == "recorder"
-                || p.health.role == "viewer"
-        })
-        .map(|p| {
-            let h = &p.health;
-            Row::new([
-                h.node.clone().unwrap_or_else(|| h.role.clone()),
-                h.drone_id.to_string(),
-                h.pid.to_string(),
-                h.state.clone(),
-                opt(p.cpu_percent, 1),
-                opt(p.rss_mib, 1),
-                opt(p.rate_per_s, 1),
-                h.processed.to_string(),
-                h.rejected.to_string(),
-                h.restarts.to_string(),
-                if h.fault.is_some() {
-                    "FAULT".into()
-                } else if h.healthy {
-                    "ok".into()
-                } else {
-                    "STALE".into()
-                },
-            ])
-        })
-        .collect();
-    let widths = [
-        Constraint::Length(12),
-        Constraint::Length(5),
-        Constraint::Length(8),
-        Constraint::Length(9),
-        Constraint::Length(6),
-        Constraint::Length(8),
-        Constraint::Length(7),
-        Constraint::Length(10),
-        Constraint::Length(9),
-        Constraint::Length(8),
-        Constraint::Length(6),
-    ];
+    let header = Row::new(PROCESS_COLUMNS).style(Style::new().add_modifier(Modifier::BOLD));
+    let rows: Vec<Row> = listed.iter().map(|p| Row::new(process_cells(p))).collect();
+    let widths = PROCESS_WIDTHS.map(|w| Constraint::Length(w as u16 + 1));
     f.render_widget(
         Table::new(rows, widths)
             .header(header)
@@ -321,36 +303,19 @@ fn render_text(snap: &Snapshot) -> String {
         "graph {:?}, launcher pid {}, run {}",
         snap.graph, snap.launcher_pid, snap.run_dir
     );
-    let _ = writeln!(
-        out,
-        "{:<12} {:>5} {:>8} {:<9} {:>6} {:>8} {:>7} {:>10} {:>9} {:>8}",
-        "process",
-        "drone",
-        "pid",
-        "state",
-        "CPU %",
-        "RSS MiB",
-        "rate/s",
-        "processed",
-        "rejected",
-        "restarts"
-    );
+    let line = |cells: &[&str]| {
+        let padded: Vec<String> = cells
+            .iter()
+            .zip(PROCESS_WIDTHS)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect();
+        padded.join(" ").trim_end().to_string()
+    };
+    let _ = writeln!(out, "{}", line(&PROCESS_COLUMNS));
     for p in &snap.processes {
-        let h = &p.health;
-        let _ = writeln!(
-            out,
-            "{:<12} {:>5} {:>8} {:<9} {:>6} {:>8} {:>7} {:>10} {:>9} {:>8}",
-            h.node.as_deref().unwrap_or(&h.role),
-            h.drone_id,
-            h.pid,
-            h.state,
-            opt(p.cpu_percent, 1),
-            opt(p.rss_mib, 1),
-            opt(p.rate_per_s, 1),
-            h.processed,
-            h.rejected,
-            h.restarts
-        );
+        let cells = process_cells(p);
+        let cells: Vec<&str> = cells.iter().map(String::as_str).collect();
+        let _ = writeln!(out, "{}", line(&cells));
     }
     for d in &snap.drones {
         let _ = writeln!(out, "drone {}:", d.status.drone_id);
