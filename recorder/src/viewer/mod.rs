@@ -7,8 +7,8 @@
 //! subscriptions every 20 ms (nobody notifies it); in real time a publisher drops a sample for a
 //! full subscriber buffer rather than wait, so a stalled viewer loses samples, counted from the
 //! gaps in `pub_seq` (its heartbeat's `rejected`), and never slows the loop. The WebSocket side
-//! queues at most `live.backlog` messages per client; a client that reads slower loses the oldest
-//! (the foxglove crate's policy; it logs it). Nothing is encoded for a channel no client
+//! queues at most `live.backlog` messages per client (`subprotocol`'s outbox); a client that reads
+//! slower loses the oldest data messages, counted (also in `rejected`). Nothing is encoded for a channel no client
 //! subscribed to. No client can publish or call: the server advertises no such capability.
 
 mod subprotocol;
@@ -276,25 +276,28 @@ impl Task for ViewerTask {
         Ok(true)
     }
 
+    /// `rejected`: samples missed by the viewer, plus messages dropped for slow clients.
     fn beat(&self) -> Beat {
         Beat {
             state: state::RUNNING,
             processed: self.forwarded,
-            rejected: self.missed,
+            rejected: self.missed + subprotocol::dropped(),
             fault: 0,
         }
     }
 
     fn stop(self, _done: bool) -> Result<Beat> {
+        let dropped = subprotocol::dropped();
         tracing::info!(
-            forwarded = self.forwarded,
+            read = self.forwarded,
             missed = self.missed,
+            dropped_for_slow_clients = dropped,
             "live view closed"
         );
         Ok(Beat {
             state: state::FINISHED,
             processed: self.forwarded,
-            rejected: self.missed,
+            rejected: self.missed + dropped,
             fault: 0,
         })
     }
@@ -364,7 +367,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .start_blocking()
         .map_err(|e| anyhow!("cannot start the live view's WebSocket server: {e}"))?;
     let inner = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
-    let public = subprotocol::serve(&cfg.live.addr, inner).context("live.addr / up --live")?;
+    let public = subprotocol::serve(&cfg.live.addr, inner, cfg.live.backlog)
+        .context("live.addr / up --live")?;
     let _interval = p.waitset.attach_interval(POLL_PERIOD).map_err(ws_err)?;
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(

@@ -1412,6 +1412,9 @@ pub struct ScaleRun {
     /// With the live view (`bench live`): messages its reading client received in the window
     /// and after it (a stalled client is connected too).
     pub live_messages: Option<u64>,
+    /// With the live view: messages it dropped for the slow (stalled) client, from its last log
+    /// line.
+    pub live_dropped_for_slow_clients: Option<u64>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -1623,6 +1626,14 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
         late_ticks: stats.iter().map(|s| s.late_ticks).sum(),
         late_commands: stats.iter().map(|s| s.late_commands).sum(),
         live_messages,
+        live_dropped_for_slow_clients: live_addr.as_ref().and_then(|_| {
+            let log = std::fs::read_to_string(dir.join("up.log")).ok()?;
+            let (_, rest) = log.rsplit_once("dropped_for_slow_clients=")?;
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        }),
     };
     let _ = std::fs::remove_dir_all(&dir);
     Ok(run)
@@ -1630,8 +1641,17 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
 
 /// `bench live`: one line per run.
 pub fn render_live(runs: &[ScaleRun]) -> String {
-    let mut s = format!(
-        "{:>6} {:>6} {:>11} {:>11} {:>9} {:>10} {:>10} {:>6} {:>10}\n",
+    let row = |cells: [String; 10]| {
+        let widths = [6, 6, 11, 11, 9, 10, 10, 6, 10, 8];
+        let padded: Vec<String> = cells
+            .iter()
+            .zip(widths)
+            .map(|(c, w)| format!("{c:>w$}"))
+            .collect();
+        padded.join(" ") + "\n"
+    };
+    let dash = || "-".to_string();
+    let mut s = row([
         "drones",
         "viewer",
         "viewer CPU%",
@@ -1640,30 +1660,35 @@ pub fn render_live(runs: &[ScaleRun]) -> String {
         "p99 (med)",
         "p99 worst",
         "late",
-        "received"
-    );
+        "received",
+        "dropped",
+    ]
+    .map(String::from));
     for r in runs {
         let viewer = r.roles.iter().find(|f| f.role == "viewer");
-        s += &format!(
-            "{:>6} {:>6} {:>11} {:>11} {:>9.0} {:>10.0} {:>10.0} {:>6} {:>10}\n",
-            r.drones,
+        s += &row([
+            r.drones.to_string(),
             if r.live_messages.is_some() {
                 "on"
             } else {
                 "off"
-            },
-            viewer.map_or("-".into(), |v| format!("{:.1}", v.cpu_pct_of_core)),
-            viewer.map_or("-".into(), |v| format!("{:.1}", v.rss_mb_max)),
-            r.loop_p50_us_median,
-            r.loop_p99_us_median,
-            r.loop_p99_us_worst,
-            r.late_commands,
-            r.live_messages.map_or("-".into(), |n| n.to_string()),
-        );
+            }
+            .into(),
+            viewer.map_or_else(dash, |v| format!("{:.1}", v.cpu_pct_of_core)),
+            viewer.map_or_else(dash, |v| format!("{:.1}", v.rss_mb_max)),
+            format!("{:.0}", r.loop_p50_us_median),
+            format!("{:.0}", r.loop_p99_us_median),
+            format!("{:.0}", r.loop_p99_us_worst),
+            r.late_commands.to_string(),
+            r.live_messages.map_or_else(dash, |n| n.to_string()),
+            r.live_dropped_for_slow_clients
+                .map_or_else(dash, |n| n.to_string()),
+        ]);
     }
     s += "loop: µs from a measurement's publication to its command at the plant (clean link), \
           per drone; late: commands more than a period late; received: messages of the reading \
-          client (a stalled client subscribed to every channel too)\n";
+          client; dropped: messages the viewer dropped for the stalled client (subscribed to \
+          every channel, never reading)\n";
     s
 }
 
