@@ -134,7 +134,8 @@ pub struct ProcessHealth {
     pub healthy: bool,
     pub processed: u64,
     pub rejected: u64,
-    /// Times the supervisor restarted this process.
+    /// Times the supervisor restarted this process's role (with many drones: all drones'
+    /// processes of the role together; the supervisor counts per role).
     pub restarts: u32,
     /// What keeps it from doing all of its work although it runs (the recorder: recording
     /// stopped, and why), if anything.
@@ -330,12 +331,23 @@ impl Watch {
         };
         let external = Role::External as u32;
         let now = althold_contract::clock::monotonic_ns();
-        latest.retain(|(role, _, pid), s| {
+        // The newest beat of each (role, drone): the supervisor names the live pids of the first
+        // drone's processes only; of another drone's, a restarted one's predecessor beat last
+        // before it.
+        let mut newest: BTreeMap<(u32, u32), u64> = BTreeMap::new();
+        for ((role, drone, _), s) in &latest {
+            let t = newest.entry((*role, *drone)).or_default();
+            *t = (*t).max(s.wall_ns);
+        }
+        let first_drone = info.first_drone;
+        latest.retain(|(role, drone, pid), s| {
             if *role == external {
                 // Launched ones by the supervisor's list; one started by hand while it beats.
                 node_of(*pid).is_some() || now.saturating_sub(s.wall_ns) < 1_000_000_000
-            } else {
+            } else if *drone == first_drone {
                 live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
+            } else {
+                newest.get(&(*role, *drone)) == Some(&s.wall_ns)
             }
         });
         // Drone `id`'s drone side (plant or gateway): its loop figures and failsafe.
