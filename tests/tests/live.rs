@@ -103,6 +103,10 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
         .collect();
     seqs.sort_unstable();
     seqs.dedup();
+    eprintln!(
+        "the client received {} of {published} samples live",
+        seqs.len()
+    );
     assert!(
         seqs.len() as f64 >= 0.95 * published as f64,
         "the client received {} of {published} samples live",
