@@ -352,9 +352,20 @@ pub struct Scan {
 
 /// Hands every message of the recording at `run` to `f`, in file order. A file cut short (no
 /// footer: the recorder was killed) is read up to its last complete record.
-pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<Scan> {
+pub fn scan(run: &Path, f: impl FnMut(&RawMessage) -> Result<()>) -> Result<Scan> {
     let path = recording_path(run)?;
     let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    scan_bytes(&path, &buf, f)
+}
+
+/// [`scan`] of a file's bytes `buf`; `path` names it in errors. Any bytes at all: a corrupt or
+/// hostile file is an error or a file read up to its last good record, never a panic (the
+/// `recorder/fuzz` target feeds it arbitrary input).
+pub fn scan_bytes(
+    path: &Path,
+    buf: &[u8],
+    mut f: impl FnMut(&RawMessage) -> Result<()>,
+) -> Result<Scan> {
     if buf.is_empty() {
         bail!("{} is empty: not an MCAP file", path.display());
     }
@@ -364,12 +375,16 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
             path.display()
         );
     }
+    let whole =
+        check_records(buf).map_err(|e| anyhow::anyhow!("{} is corrupt: {e}", path.display()))?;
+    let cut_short = whole < buf.len() && !buf[whole..].starts_with(MCAP_MAGIC);
+    let buf = &buf[..whole];
     let mut out = Scan::default();
     let mut topics: BTreeMap<u16, (String, bool)> = BTreeMap::new();
     // Channels are written before any message, the first drone's first.
     let mut first_drone: Option<u32> = None;
     let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
-    let reader = mcap::read::ChunkFlattener::new_with_options(&buf, options)
+    let reader = mcap::read::ChunkFlattener::new_with_options(buf, options)
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let mut saw_footer = false;
     let progress = crate::progress::counter("reading", buf.len() > 64 << 20);
@@ -415,7 +430,7 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
         }
     }
     progress.finish_and_clear();
-    out.truncated |= !saw_footer;
+    out.truncated |= !saw_footer || cut_short;
     if out.meta.is_empty() {
         bail!(
             "no althold recording in {}: the MCAP file has no althold metadata{}",
@@ -432,6 +447,175 @@ pub fn scan(run: &Path, mut f: impl FnMut(&RawMessage) -> Result<()>) -> Result<
 
 /// The first bytes of every MCAP file.
 const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// Checks the records of an MCAP file before the mcap crate parses them: every record, and every
+/// length-prefixed field inside the records althold reads, must fit in what contains it. The
+/// crate reserves a string's or map's memory from its length prefix before it reads it, so a
+/// hostile length (found by the `recorder/fuzz` target: a 1 GiB metadata string in a 100-byte
+/// file) would allocate without bound. Returns the length of the prefix that holds whole records:
+/// a record cut short at the end is a file cut short (a killed recorder), read up to there; a
+/// record whose fields do not fit is an error naming its offset.
+fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
+    /// A cursor over one record's content.
+    struct Fields<'a> {
+        b: &'a [u8],
+        at: usize,
+    }
+    impl Fields<'_> {
+        fn take(&mut self, n: u64, what: &str) -> std::result::Result<usize, String> {
+            let left = (self.b.len() - self.at) as u64;
+            if n > left {
+                return Err(format!(
+                    "{what} of {n} bytes, only {left} left in the record"
+                ));
+            }
+            let start = self.at;
+            self.at += n as usize;
+            Ok(start)
+        }
+        fn int(&mut self, n: usize) -> std::result::Result<u64, String> {
+            let start = self.take(n as u64, "an integer")?;
+            let mut v = [0u8; 8];
+            v[..n].copy_from_slice(&self.b[start..start + n]);
+            Ok(u64::from_le_bytes(v))
+        }
+        /// A u32-length string or byte array (or a u64-length one).
+        fn bytes(&mut self, prefix: usize, what: &str) -> std::result::Result<usize, String> {
+            let n = self.int(prefix)?;
+            self.take(n, what)
+        }
+        /// A map: its u32 byte length, then entries of `entry`.
+        fn map(
+            &mut self,
+            entry: impl Fn(&mut Fields) -> std::result::Result<(), String>,
+        ) -> std::result::Result<(), String> {
+            let start = self.bytes(4, "a map")?;
+            let mut inner = Fields {
+                b: &self.b[start..self.at],
+                at: 0,
+            };
+            while inner.at < inner.b.len() {
+                entry(&mut inner)?;
+            }
+            Ok(())
+        }
+    }
+    fn strings(f: &mut Fields) -> std::result::Result<(), String> {
+        f.bytes(4, "a string")?;
+        f.bytes(4, "a string")?;
+        Ok(())
+    }
+    /// The records in `b` (a file after its magic, or a chunk's records), offsets from `base`.
+    fn walk(b: &[u8], base: usize, top: bool) -> std::result::Result<usize, String> {
+        let mut at = 0;
+        while at < b.len() {
+            if b.len() - at < 9 {
+                return if top {
+                    Ok(at)
+                } else {
+                    Err(format!("a cut record at offset {}", base + at))
+                };
+            }
+            let opcode = b[at];
+            let len = u64::from_le_bytes(b[at + 1..at + 9].try_into().expect("8 bytes"));
+            let left = (b.len() - at - 9) as u64;
+            if len > left {
+                // The end magic is not a record; a record longer than the rest is a cut file.
+                return if top {
+                    Ok(at)
+                } else {
+                    Err(format!(
+                        "a record of {len} bytes at offset {} in a chunk with {left} left",
+                        base + at
+                    ))
+                };
+            }
+            let content = &b[at + 9..at + 9 + len as usize];
+            let mut f = Fields { b: content, at: 0 };
+            let checked = match opcode {
+                0x01 => strings(&mut f),
+                0x03 => (|| {
+                    f.int(2)?;
+                    strings(&mut f)?;
+                    f.bytes(4, "schema data")?;
+                    Ok(())
+                })(),
+                0x04 => (|| {
+                    f.int(2)?;
+                    f.int(2)?;
+                    strings(&mut f)?;
+                    f.map(strings)
+                })(),
+                0x06 => (|| {
+                    f.int(8)?;
+                    f.int(8)?;
+                    f.int(8)?;
+                    f.int(4)?;
+                    let c = f.bytes(4, "a string")?;
+                    if f.at > c {
+                        return Err("a compressed chunk: althold writes none".to_string());
+                    }
+                    let start = f.bytes(8, "chunk records")?;
+                    walk(&content[start..f.at], base + at + 9 + start, false).map(|_| ())
+                })(),
+                0x07 => (|| {
+                    f.int(2)?;
+                    f.bytes(4, "a message index")?;
+                    Ok(())
+                })(),
+                0x08 => (|| {
+                    for _ in 0..4 {
+                        f.int(8)?;
+                    }
+                    f.map(|e| e.int(2).and(e.int(8)).map(|_| ()))?;
+                    f.int(8)?;
+                    f.bytes(4, "a string")?;
+                    Ok(())
+                })(),
+                0x09 => (|| {
+                    f.int(8)?;
+                    f.int(8)?;
+                    strings(&mut f)?;
+                    f.bytes(8, "attachment data")?;
+                    Ok(())
+                })(),
+                0x0A => (|| {
+                    for _ in 0..5 {
+                        f.int(8)?;
+                    }
+                    strings(&mut f)
+                })(),
+                0x0B => (|| {
+                    f.int(8)?;
+                    f.int(2)?;
+                    for _ in 0..4 {
+                        f.int(4)?;
+                    }
+                    f.int(8)?;
+                    f.int(8)?;
+                    f.map(|e| e.int(2).and(e.int(8)).map(|_| ()))
+                })(),
+                0x0C => (|| {
+                    f.bytes(4, "a string")?;
+                    f.map(strings)
+                })(),
+                0x0D => (|| {
+                    f.int(8)?;
+                    f.int(8)?;
+                    f.bytes(4, "a string")?;
+                    Ok(())
+                })(),
+                // Messages, footer, summary offsets, data end: fixed fields (the crate checks
+                // them against the record); unknown records are skipped by their length.
+                _ => Ok(()),
+            };
+            checked.map_err(|e| format!("record 0x{opcode:02x} at offset {}: {e}", base + at))?;
+            at += 9 + len as usize;
+        }
+        Ok(at)
+    }
+    walk(&buf[MCAP_MAGIC.len()..], MCAP_MAGIC.len(), true).map(|n| MCAP_MAGIC.len() + n)
+}
 
 /// Reads a whole recording, every segment in order. A file cut short (no footer) is read up to its
 /// last complete record.
@@ -472,6 +656,18 @@ pub fn read(run: &Path) -> Result<Recording> {
     Ok(rec)
 }
 
+/// Reads one recording file's bytes as [`read`] reads a segment: every message decoded. For the
+/// fuzz target and tests; `path` names it in errors.
+pub fn read_bytes(path: &Path, buf: &[u8]) -> Result<Recording> {
+    let mut rec = Recording::default();
+    let (mut first, mut last) = (u64::MAX, 0);
+    let mut last_seq = BTreeMap::new();
+    let scan = scan_one_bytes(path, buf, &mut rec, &mut last_seq, &mut first, &mut last)?;
+    rec.meta = scan.meta;
+    rec.truncated = scan.truncated;
+    Ok(rec)
+}
+
 fn scan_one(
     file: &Path,
     rec: &mut Recording,
@@ -479,7 +675,20 @@ fn scan_one(
     first: &mut u64,
     last: &mut u64,
 ) -> Result<Scan> {
-    scan(file, |m| {
+    let path = recording_path(file)?;
+    let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    scan_one_bytes(&path, &buf, rec, last_seq, first, last)
+}
+
+fn scan_one_bytes(
+    file: &Path,
+    buf: &[u8],
+    rec: &mut Recording,
+    last_seq: &mut BTreeMap<(String, String), (u64, u64)>,
+    first: &mut u64,
+    last: &mut u64,
+) -> Result<Scan> {
+    scan_bytes(file, buf, |m| {
         *first = (*first).min(m.log_time);
         *last = (*last).max(m.log_time);
         *rec.counts.entry(m.topic.to_string()).or_default() += 1;
@@ -490,7 +699,7 @@ fn scan_one(
             *earlier += *current;
             *current = 0;
         }
-        *current = (*current).max(info.pub_seq + 1);
+        *current = (*current).max(info.pub_seq.saturating_add(1));
         if !m.primary {
             return Ok(());
         }
@@ -573,5 +782,56 @@ mod tests {
         check(&Status::default());
         check(&ProposalRequest::default());
         check(&Proposal::default());
+    }
+
+    /// A record of `opcode` with `content`, as MCAP frames it.
+    fn record(opcode: u8, content: &[u8]) -> Vec<u8> {
+        let mut r = vec![opcode];
+        r.extend_from_slice(&(content.len() as u64).to_le_bytes());
+        r.extend_from_slice(content);
+        r
+    }
+
+    fn string(s: &str) -> Vec<u8> {
+        let mut b = (s.len() as u32).to_le_bytes().to_vec();
+        b.extend_from_slice(s.as_bytes());
+        b
+    }
+
+    /// Fuzz finding 1 (mcap_reader, oom-199d04e2…): a metadata record whose string claims 1 GiB
+    /// made the mcap crate reserve 1 GiB. Now an error naming the file and the record's offset.
+    #[test]
+    fn a_hostile_length_is_an_error_with_its_offset_not_an_allocation() {
+        let mut file = MCAP_MAGIC.to_vec();
+        file.extend(record(0x01, &[string("althold"), string("x")].concat()));
+        let at = file.len();
+        let mut meta = 0x4000_0000u32.to_le_bytes().to_vec(); // name: "1 GiB"
+        meta.extend_from_slice(b"althold");
+        file.extend(record(0x0C, &meta));
+        file.extend_from_slice(MCAP_MAGIC);
+        let e = read_bytes(Path::new("hostile.mcap"), &file).unwrap_err();
+        let text = format!("{e:#}");
+        assert!(text.contains("hostile.mcap is corrupt"), "{text}");
+        assert!(text.contains(&format!("offset {at}")), "{text}");
+    }
+
+    /// A file cut inside its last record (a killed recorder) is read up to there, as before.
+    #[test]
+    fn a_file_cut_short_is_read_up_to_its_last_whole_record() {
+        let mut file = MCAP_MAGIC.to_vec();
+        file.extend(record(0x01, &[string("althold"), string("x")].concat()));
+        let mut meta = string("althold");
+        let mut map = Vec::new();
+        map.extend(string("seed"));
+        map.extend(string("1"));
+        meta.extend_from_slice(&(map.len() as u32).to_le_bytes());
+        meta.extend(map);
+        file.extend(record(0x0C, &meta));
+        let whole = read_bytes(Path::new("cut.mcap"), &file).unwrap();
+        assert_eq!(whole.meta.get("seed").map(String::as_str), Some("1"));
+        file.extend(&record(0x05, &[0u8; 40])[..20]);
+        let cut = read_bytes(Path::new("cut.mcap"), &file).unwrap();
+        assert!(cut.truncated);
+        assert_eq!(cut.meta.get("seed").map(String::as_str), Some("1"));
     }
 }
