@@ -158,3 +158,34 @@ fn live_refuses_lockstep_and_a_bad_address() {
     assert_ne!(code, 0);
     assert!(err.contains("IP address and port"), "{err}");
 }
+
+/// A live view that cannot listen (the port is taken) stops the start with the reason, and the
+/// graph that did not start leaves nothing in /dev/shm.
+#[test]
+fn a_port_in_use_fails_the_start_and_leaves_nothing() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("a port");
+    let addr = taken.local_addr().unwrap().to_string();
+    let name = althold_tests::unique_name("livebusy");
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("livebusy"));
+    let run = dir.join("run");
+    let (code, _, err) = cli(
+        Path::new(BIN),
+        &[
+            "up",
+            "--name",
+            &name,
+            "--duration",
+            "5s",
+            "--record",
+            run.to_str().unwrap(),
+            "--live",
+            &addr,
+        ],
+    );
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("cannot listen on"), "{err}");
+    assert!(err.contains("viewer"), "{err}");
+    let left = althold_tests::shm_leftovers(&name);
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -992,6 +992,11 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         &mut procs, opts, &common, &recording, drone_side, &node, &status_rx,
     ) {
         stop(&mut procs, &Role::ALL, Duration::from_secs(2));
+        // As at the end of a run: nothing of the graph is left in /dev/shm.
+        drop((status_rx, events_tx, supervisor, node));
+        if let Err(c) = althold_contract::node::remove_graph_resources(&graph) {
+            tracing::warn!("cleanup of graph {graph:?}: {c:#}");
+        }
         return Err(e);
     }
     tracing::info!(
