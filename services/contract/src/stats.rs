@@ -9,6 +9,9 @@ use serde::{Deserialize, Serialize};
 pub struct LatencyHistogram {
     buckets: Box<[u32]>,
     coarse: Box<[u32]>,
+    /// Counts per [`Self::BLOCK`] buckets (fine, then coarse): a quantile walks these and one
+    /// block, not 196 608 buckets (the plant computes its p50 and p99 at every heartbeat).
+    blocks: Box<[u64]>,
     overflow: u64,
     count: u64,
     min_ns: u64,
@@ -46,6 +49,8 @@ impl LatencyHistogram {
     pub const RANGE_US: usize = 1 << 17; // 131 ms: two sample periods
     /// Width of a bucket past [`Self::RANGE_US`].
     pub const COARSE_US: usize = 100;
+    /// Buckets per entry of the block counts.
+    const BLOCK: usize = 1024;
     /// Range of the coarse buckets.
     pub const COARSE_RANGE_US: usize = Self::RANGE_US + (1 << 16) * Self::COARSE_US; // 6.7 s
 
@@ -53,7 +58,8 @@ impl LatencyHistogram {
     pub fn new() -> Self {
         Self {
             buckets: vec![0; Self::RANGE_US].into_boxed_slice(),
-            coarse: vec![0; (Self::COARSE_RANGE_US - Self::RANGE_US) / Self::COARSE_US]
+            coarse: vec![0; Self::COARSE_BUCKETS].into_boxed_slice(),
+            blocks: vec![0; (Self::RANGE_US + Self::COARSE_BUCKETS) / Self::BLOCK]
                 .into_boxed_slice(),
             overflow: 0,
             count: 0,
@@ -63,15 +69,34 @@ impl LatencyHistogram {
         }
     }
 
+    const COARSE_BUCKETS: usize = (Self::COARSE_RANGE_US - Self::RANGE_US) / Self::COARSE_US;
+
+    /// Bucket `i` of the fine buckets followed by the coarse ones, and its upper edge (µs).
+    fn bucket(&self, i: usize) -> (u32, usize) {
+        match i.checked_sub(Self::RANGE_US) {
+            None => (self.buckets[i], i + 1),
+            Some(j) => (self.coarse[j], Self::RANGE_US + (j + 1) * Self::COARSE_US),
+        }
+    }
+
     /// Counts one latency of `ns`.
     pub fn record_ns(&mut self, ns: u64) {
         let us = (ns / 1000) as usize;
-        let bucket = match us.checked_sub(Self::RANGE_US) {
-            None => self.buckets.get_mut(us),
-            Some(past) => self.coarse.get_mut(past / Self::COARSE_US),
+        let index = match us.checked_sub(Self::RANGE_US) {
+            None => Some(us),
+            Some(past) => Some(Self::RANGE_US + past / Self::COARSE_US)
+                .filter(|&i| i < Self::RANGE_US + Self::COARSE_BUCKETS),
         };
-        match bucket {
-            Some(b) => *b = b.saturating_add(1),
+        match index {
+            Some(i) if i < Self::RANGE_US => {
+                self.buckets[i] = self.buckets[i].saturating_add(1);
+                self.blocks[i / Self::BLOCK] += 1;
+            }
+            Some(i) => {
+                let b = &mut self.coarse[i - Self::RANGE_US];
+                *b = b.saturating_add(1);
+                self.blocks[i / Self::BLOCK] += 1;
+            }
             None => self.overflow += 1,
         }
         self.count += 1;
@@ -92,18 +117,19 @@ impl LatencyHistogram {
         }
         let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
         let mut seen = 0u64;
-        let fine = self.buckets.iter().enumerate().map(|(us, &n)| (us + 1, n));
-        let coarse = self
-            .coarse
-            .iter()
-            .enumerate()
-            .map(|(i, &n)| (Self::RANGE_US + (i + 1) * Self::COARSE_US, n));
-        for (edge, n) in fine.chain(coarse) {
-            seen += u64::from(n);
-            if seen >= rank {
-                return (edge as f64)
-                    .min(self.max_ns as f64 / 1e3)
-                    .max(self.min_ns as f64 / 1e3);
+        for (b, &in_block) in self.blocks.iter().enumerate() {
+            if seen + in_block < rank {
+                seen += in_block;
+                continue;
+            }
+            for i in b * Self::BLOCK..(b + 1) * Self::BLOCK {
+                let (n, edge) = self.bucket(i);
+                seen += u64::from(n);
+                if seen >= rank {
+                    return (edge as f64)
+                        .min(self.max_ns as f64 / 1e3)
+                        .max(self.min_ns as f64 / 1e3);
+                }
             }
         }
         self.max_ns as f64 / 1e3
