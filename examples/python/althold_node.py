@@ -162,7 +162,9 @@ class Subscriber:
     """Receives samples; `wait` blocks until one is announced or `timeout_s` passed."""
 
     def __init__(self, port):
-        self.subscriber = port.service.subscriber_builder().create()
+        # No history: a node that starts (or restarts) late acts only on what comes from now
+        # on; the publishers keep their last samples for a restarted recorder.
+        self.subscriber = port.service.subscriber_builder().history_request(0).create()
         self.listener = port.event.listener_builder().create()
 
     def wait(self, timeout_s):

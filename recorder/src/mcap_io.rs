@@ -284,6 +284,26 @@ pub fn next_segment(path: &Path) -> std::path::PathBuf {
         .unwrap_or_else(|| path.to_path_buf())
 }
 
+/// The segments before segment `path` ([`next_segment`]'s `<stem>.<n>.mcap`) that hold
+/// something, in order: none for the first.
+pub fn earlier_segments(path: &Path) -> Vec<std::path::PathBuf> {
+    let name = path
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let Some((stem, n)) = name
+        .strip_suffix(".mcap")
+        .and_then(|s| s.rsplit_once('.'))
+        .and_then(|(stem, n)| Some((stem.to_string(), n.parse::<u32>().ok()?)))
+    else {
+        return Vec::new();
+    };
+    std::iter::once(path.with_file_name(format!("{stem}.mcap")))
+        .chain((1..n).map(|i| path.with_file_name(format!("{stem}.{i}.mcap"))))
+        .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 0))
+        .collect()
+}
+
 /// The segments of a run, in order: recording.mcap, recording.1.mcap, recording.2.mcap, …
 pub fn segments(run: &Path) -> Result<Vec<std::path::PathBuf>> {
     let first = recording_path(run)?;

@@ -33,6 +33,18 @@ struct Pending {
     data: Vec<u8>,
 }
 
+/// How a [`Sub`] is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Read {
+    /// Polled, from now on (the viewer).
+    Polled,
+    /// Polled, starting with what each publisher still holds (the real-time recorder: after a
+    /// restart, what was published while it was down).
+    PolledWithHistory,
+    /// Woken by every sample (the event-driven lockstep recorder).
+    Woken,
+}
+
 /// One recorded channel's subscription, typed by what it carries.
 pub(crate) enum Sub {
     Measurement(Rx<Measurement>),
@@ -55,33 +67,33 @@ impl Sub {
         status_node: &Node<ipc::Service>,
         name: &str,
         spec: &graph::ServiceSpec,
-        polled: bool,
+        read: Read,
     ) -> Result<Self> {
         fn rx<T: core::fmt::Debug + ZeroCopySend + Copy + 'static>(
             node: &Node<ipc::Service>,
             name: &str,
             spec: &graph::ServiceSpec,
-            polled: bool,
+            read: Read,
         ) -> althold_contract::error::Result<Rx<T>> {
             let channel = ports::open_named::<T>(node, name, spec.qos)?;
-            if polled {
-                channel.subscriber_polled()
-            } else {
-                channel.subscriber()
+            match read {
+                Read::Polled => channel.subscriber_polled(),
+                Read::PolledWithHistory => channel.subscriber_with_history(),
+                Read::Woken => channel.subscriber(),
             }
         }
         let kind = Kind::of(spec).ok_or_else(|| anyhow!("{name}: not a recordable payload"))?;
         Ok(match kind {
-            Kind::Measurement => Sub::Measurement(rx(node, name, spec, polled)?),
-            Kind::Command => Sub::Command(rx(node, name, spec, polled)?),
-            Kind::Reference => Sub::Reference(rx(node, name, spec, polled)?),
-            Kind::Event => Sub::Event(rx(node, name, spec, polled)?),
-            Kind::LinkEvent => Sub::LinkEvent(rx(node, name, spec, polled)?),
-            Kind::Supervision => Sub::Supervision(rx(node, name, spec, polled)?),
-            Kind::StepDone => Sub::StepDone(rx(node, name, spec, polled)?),
-            Kind::Status => Sub::Status(rx(status_node, name, spec, polled)?),
-            Kind::ProposalRequest => Sub::ProposalRequest(rx(node, name, spec, polled)?),
-            Kind::Proposal => Sub::Proposal(rx(node, name, spec, polled)?),
+            Kind::Measurement => Sub::Measurement(rx(node, name, spec, read)?),
+            Kind::Command => Sub::Command(rx(node, name, spec, read)?),
+            Kind::Reference => Sub::Reference(rx(node, name, spec, read)?),
+            Kind::Event => Sub::Event(rx(node, name, spec, read)?),
+            Kind::LinkEvent => Sub::LinkEvent(rx(node, name, spec, read)?),
+            Kind::Supervision => Sub::Supervision(rx(node, name, spec, read)?),
+            Kind::StepDone => Sub::StepDone(rx(node, name, spec, read)?),
+            Kind::Status => Sub::Status(rx(status_node, name, spec, read)?),
+            Kind::ProposalRequest => Sub::ProposalRequest(rx(node, name, spec, read)?),
+            Kind::Proposal => Sub::Proposal(rx(node, name, spec, read)?),
         })
     }
 
@@ -282,6 +294,9 @@ struct Recorder {
     /// Per recorded drone: its plant reported FINISHED.
     finished: Vec<bool>,
     first_drone: u32,
+    /// A restarted recorder: digests of the messages the earlier segments hold, so that the
+    /// history the publishers deliver again is not recorded twice ([`Earlier`]).
+    earlier: Earlier,
 }
 
 impl Recorder {
@@ -301,6 +316,10 @@ impl Recorder {
             .pop()
             .unwrap_or_else(|| Vec::with_capacity(MESSAGE_CAPACITY));
         mcap_io::encode_into(&mut data, stamp, sample);
+        if self.earlier.recorded(&self.topics[channel], &data) {
+            self.spare.push(data);
+            return;
+        }
         self.arrivals += 1;
         if self.lockstep && self.written_up_to.is_some_and(|t| stamp.sent_ns <= t) {
             self.late += 1;
@@ -429,6 +448,12 @@ impl Recorder {
         self.write(true)?;
         let total = self.written.iter().sum();
         let mut meta = BTreeMap::new();
+        if self.earlier.dropped > 0 {
+            meta.insert(
+                "already_recorded".to_string(),
+                self.earlier.dropped.to_string(),
+            );
+        }
         for (topic, n) in self.topics.iter().zip(&self.written) {
             meta.insert(format!("written:{topic}"), n.to_string());
         }
@@ -445,6 +470,84 @@ impl Recorder {
             self.stop(&e);
         }
         Ok(total)
+    }
+}
+
+/// What the earlier segments of this run hold, as digests of (topic, message bytes): the
+/// history a publisher delivers to a restarted recorder is the last samples it sent, some of
+/// which its predecessor flushed. A message is its stamp (graph time in ns, the publisher's
+/// count, role) and payload, so equal bytes on one topic are the same sample.
+#[derive(Default)]
+struct Earlier {
+    digests: std::collections::HashSet<u64>,
+    /// Messages dropped as already recorded.
+    dropped: u64,
+}
+
+/// Of the loop's channels, only what the last this many ns of the earlier segments hold can
+/// come again (a publisher keeps [`graph::DATA_HISTORY`] samples, 8.3 s at 65 ms); the rare
+/// channels (events, the reference, supervision) are kept whole.
+const EARLIER_WINDOW_NS: u64 = 60_000_000_000;
+
+impl Earlier {
+    fn digest(topic: &str, data: &[u8]) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::hash::DefaultHasher::new();
+        topic.hash(&mut h);
+        data.hash(&mut h);
+        h.finish()
+    }
+
+    /// Reads `segments`; one that cannot be read is named and skipped (a duplicate recorded is
+    /// better than a recorder that does not start).
+    fn of(segments: &[std::path::PathBuf]) -> Self {
+        let mut all: Vec<(u64, bool, u64)> = Vec::new();
+        for seg in segments {
+            let read = mcap_io::scan(seg, |m| {
+                let frequent = m.topic.ends_with("/measurement")
+                    || m.topic.ends_with("/command")
+                    || m.topic.ends_with("/status")
+                    || m.topic.ends_with("/step")
+                    || m.topic.ends_with("/request")
+                    || m.topic.ends_with("/proposal");
+                all.push((m.log_time, frequent, Self::digest(m.topic, m.data)));
+                Ok(())
+            });
+            if let Err(e) = read {
+                tracing::warn!(
+                    "cannot read the earlier segment {}: {e:#}; samples it holds may be recorded twice",
+                    seg.display()
+                );
+            }
+        }
+        let newest = all.iter().map(|m| m.0).max().unwrap_or(0);
+        let from = newest.saturating_sub(EARLIER_WINDOW_NS);
+        let digests = all
+            .into_iter()
+            .filter(|&(t, frequent, _)| !frequent || t >= from)
+            .map(|m| m.2)
+            .collect::<std::collections::HashSet<_>>();
+        if !segments.is_empty() {
+            tracing::info!(
+                segments = segments.len(),
+                messages = digests.len(),
+                "continuing a recording: samples the earlier segments hold are not written again"
+            );
+        }
+        Earlier {
+            digests,
+            dropped: 0,
+        }
+    }
+
+    /// Whether `data` on `topic` is in an earlier segment (then it is not written again).
+    fn recorded(&mut self, topic: &str, data: &[u8]) -> bool {
+        if self.digests.is_empty() {
+            return false;
+        }
+        let seen = self.digests.remove(&Self::digest(topic, data));
+        self.dropped += u64::from(seen);
+        seen
     }
 }
 
@@ -615,11 +718,19 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     // (log_time, channel) order of the file does not depend on when it drains. Lockstep with
     // `lockstep_spin_us = 0` is event-driven, as before.
     let polled = !args.lockstep || cfg.graph.lockstep_spin_us > 0;
+    // Real time asks for the publishers' history: a restarted recorder then receives what was
+    // published while it was down and what its predecessor had not flushed. Lockstep restarts
+    // nothing, and its recorder subscribes before anything is published.
+    let read = match (polled, args.lockstep) {
+        (true, false) => Read::PolledWithHistory,
+        (true, true) => Read::Polled,
+        (false, _) => Read::Woken,
+    };
     let subs = services
         .iter()
         .map(|(name, spec)| {
             Ok(Subscription {
-                sub: Sub::open(node, &status_node, name, spec, polled)?,
+                sub: Sub::open(node, &status_node, name, spec, read)?,
                 drone_side: spec.template == graph::DRONE_MEASUREMENT.spec().template,
             })
         })
@@ -656,6 +767,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         late: 0,
         finished: vec![false; drones as usize],
         first_drone: id,
+        earlier: Earlier::of(&crate::mcap_io::earlier_segments(path)),
     };
 
     let (mut guards, mut on_data) = (Vec::new(), Vec::new());

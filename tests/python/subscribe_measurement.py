@@ -50,7 +50,7 @@ def main():
         .enable_safe_overflow(q["enable_safe_overflow"])
         .open()
     )
-    sub = svc.subscriber_builder().create()
+    sub = svc.subscriber_builder().history_request(0).create()
     print("ready", flush=True)
 
     got = []

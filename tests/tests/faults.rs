@@ -183,9 +183,100 @@ fn sigkill_of_the_recorder_continues_into_a_new_segment() {
     };
     assert_eq!(code, Some(0));
     assert!(
-        out.contains("2 segments stitched") && out.contains("gaps"),
+        out.contains("2 segments stitched") && out.contains("nothing missing"),
         "{out}"
     );
+}
+
+/// Five SIGKILLs of the recorder at random moments of a settled hover: the publishers' history
+/// gives each restarted recorder what was published while it was down and what its predecessor
+/// had not flushed, duplicates are dropped, and `report` counts every channel's published =
+/// recorded across the six segments.
+#[test]
+fn five_recorder_kills_lose_nothing() {
+    let g = hovering("frec5");
+    settle(&g);
+    // A random moment, reproducible from the printed seed.
+    let mut x = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos() as u64
+        | 1;
+    println!("kill moments from seed {x}");
+    let mut random_ms = |lo: u64, hi: u64| {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        lo + x % (hi - lo)
+    };
+    let mut victim = 0;
+    for n in 0..6 {
+        // The recorder that replaced the last one (the supervisor's backoff doubles: 50 ms …).
+        let start = Instant::now();
+        let pid = loop {
+            let pids = processes_with(&format!("node recorder --config {}", g.run_dir().display()));
+            if let [p] = pids[..]
+                && p != victim
+            {
+                break p;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "no new recorder\n{}",
+                g.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let wait = random_ms(300, 2500);
+        std::thread::sleep(Duration::from_millis(wait));
+        if n == 5 {
+            break;
+        }
+        println!("kill {}: recorder {pid} after {wait} ms", n + 1);
+        kill(pid, libc::SIGKILL);
+        victim = pid;
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let (g, rec) = stop(g);
+    assert_eq!(rec.segments.len(), 6, "{:?}", rec.segments);
+    // Every plant sample once: no gap, no duplicate.
+    let mut seqs: Vec<u64> = rec.drone_measurements.iter().map(|(_, m)| m.seq).collect();
+    let n = seqs.len();
+    seqs.sort_unstable();
+    seqs.dedup();
+    assert_eq!(seqs.len(), n, "a plant sample recorded twice");
+    let (first, last) = (seqs[0], *seqs.last().unwrap());
+    assert_eq!(
+        last - first + 1,
+        n as u64,
+        "plant samples missing between {first} and {last}"
+    );
+    let out = althold_tests::run(
+        Path::new(BIN),
+        &["report", "--json", g.run_dir().to_str().unwrap()],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let channels = report["channels"].as_object().unwrap();
+    let mut lost = Vec::new();
+    for (topic, c) in channels {
+        let (p, r) = (
+            c["published"].as_u64().unwrap(),
+            c["recorded"].as_u64().unwrap(),
+        );
+        println!("  {topic:<24} published {p:>6} recorded {r:>6}");
+        if p != r {
+            lost.push(format!("{topic}: {p} published, {r} recorded"));
+        }
+    }
+    assert!(lost.is_empty(), "{lost:?}");
+    assert_eq!(report["plant_samples_lost"].as_u64(), Some(0));
+    let text = althold_tests::run(Path::new(BIN), &["report", g.run_dir().to_str().unwrap()]);
+    println!("{}", String::from_utf8_lossy(&text.stdout));
 }
 
 /// Acceptance 2: the controller stopped for 3 s: failsafe hold, then hover; the supervisor finds

@@ -264,8 +264,12 @@ pub struct Report {
     /// The first reference step, up to the first change: overshoot and settling.
     pub transient: Option<Transient>,
     pub channels: BTreeMap<String, ChannelCount>,
-    /// The file ended without its summary: the recorder was killed; data up to the last chunk.
+    /// The last file ended without its summary (the recorder was killed, or its disk filled):
+    /// data up to its last chunk. Earlier segments cut short are counted apart: a restarted
+    /// recorder begins with what its predecessor had not flushed.
     pub truncated: bool,
+    /// Segments before the last one that were cut short (recorders killed and restarted).
+    pub segments_cut_short: usize,
     /// The recording's files (more than one when the recorder was restarted) and the gaps between.
     pub recording_segments: usize,
     pub gaps_s: Vec<f64>,
@@ -501,7 +505,14 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 )
             })
             .collect(),
-        truncated: rec.truncated,
+        truncated: rec.segments.last().map_or(rec.truncated, |seg| seg.3),
+        segments_cut_short: rec
+            .segments
+            .iter()
+            .rev()
+            .skip(1)
+            .filter(|seg| seg.3)
+            .count(),
         recording_segments: rec.segments.len(),
         // Between segments that hold messages: an empty one (first = MAX, last = 0) has no time.
         gaps_s: rec
@@ -542,12 +553,23 @@ pub fn render(r: &Report) -> String {
         );
     }
     if r.recording_segments > 1 {
-        let gaps: Vec<String> = r.gaps_s.iter().map(|g| format!("{g:.3} s")).collect();
+        let missing: u64 = r
+            .channels
+            .values()
+            .map(|c| c.published.saturating_sub(c.recorded))
+            .sum();
         let _ = writeln!(
             s,
-            "the recorder was restarted: {} segments stitched, gaps {} (samples published in a gap are missing)",
+            "the recorder was restarted: {} segments stitched ({} cut short by the restarts), {}",
             r.recording_segments,
-            gaps.join(", ")
+            r.segments_cut_short,
+            if missing == 0 {
+                "nothing missing (each restarted recorder received what was published while it \
+                 was down)"
+                    .to_string()
+            } else {
+                format!("{missing} published messages missing (see channels)")
+            }
         );
     }
     let _ = writeln!(s);

@@ -14,7 +14,7 @@
 mod subprotocol;
 
 use crate::mcap_io;
-use crate::node::{Sub, Take};
+use crate::node::{Read, Sub, Take};
 use althold_contract::control::{LinkClient, LinkDirection, LinkRequest, LinkResponse};
 use althold_contract::graph;
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
@@ -333,7 +333,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         althold_contract::node::create_status_reader(&cfg.graph.name, Role::Viewer, id)?;
     let mut subs = Vec::new();
     for ((name, spec), (topic, kind)) in services.iter().zip(&layout) {
-        let sub = Sub::open(node, &status_node, name, spec, true)?;
+        let sub = Sub::open(node, &status_node, name, spec, Read::Polled)?;
         let channel = channel(topic, kind.schema_name(), &kind.json_schema())?;
         subs.push((sub, channel, spec.per_drone()));
     }

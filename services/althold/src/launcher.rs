@@ -965,6 +965,20 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             opts.record_dir.display()
         );
     }
+    // A restarted recorder receives what was published while it was down from the publishers'
+    // history, which lasts a fixed number of samples: say so when the restart may take longer.
+    let down = Duration::from_secs(2) + Duration::from_millis(cfg.supervision.max_backoff_ms);
+    let window = graph::history_window(cfg.model.ts_ns());
+    if !opts.lockstep && down > window {
+        tracing::warn!(
+            "a restarted recorder may lose samples: it can be down {:.1} s (1 s unflushed, \
+             supervision.max_backoff_ms, its start) but the publishers keep {:.1} s of history \
+             at model.ts_s = {}",
+            down.as_secs_f64(),
+            window.as_secs_f64(),
+            cfg.model.ts_s
+        );
+    }
     let config_path = opts.record_dir.join(CONFIG_FILE);
     std::fs::write(&config_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
@@ -1010,6 +1024,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         recording.display()
     );
 
+    let events_reconnect = events_tx.reconnect();
     let ctx = Ctx {
         opts,
         events_tx: &events_tx,
@@ -1096,6 +1111,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         }
         restart_due(&mut procs, &ctx, now);
         kill_hung(&mut procs, &ctx);
+        // A restarted recorder gets the supervision events it missed (the death that restarted
+        // it among them) from the history, delivered when the publisher updates its connections.
+        events_reconnect.update();
         let _ = supervisor.drain(|request| control::answer(request, figures(&procs, &ctx)));
     };
 
@@ -1114,6 +1132,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     });
     drop(live);
     drop(status_rx);
+    drop(events_reconnect);
     drop(events_tx);
     drop(supervisor);
     drop(node);

@@ -895,6 +895,24 @@ pub const STATUS_MAX_SUBSCRIBERS: usize = MAX_DRONES + 8;
 /// Heartbeats are small and periodic (5 Hz per process); readers drain them every few ms, so a
 /// short buffer suffices, and it keeps the many publisher-subscriber connections cheap.
 pub const STATUS_BUFFER: usize = 64;
+/// Samples each publisher of a drone's data keeps for a subscriber that connects late: what a
+/// restarted recorder must still receive. The recorder loses, when killed, what it had not
+/// flushed (a chunk closes every second) and then misses what is published until its successor
+/// subscribes (the supervisor's backoff, at most `max_backoff_ms` = 2 s by default, and the
+/// start): about 3.5 s, 54 samples at Ts = 65 ms. 128 holds 8.3 s and leaves 7/8 of the
+/// subscriber's buffer free for the samples that keep coming. Only the recorder asks for it
+/// ([`crate::ports::Channel::subscriber_with_history`]): everyone else starts from now.
+pub const DATA_HISTORY: usize = 128;
+/// The same for heartbeats: 32 beats of each process = 6.4 s (half of [`STATUS_BUFFER`]).
+pub const STATUS_HISTORY: usize = 32;
+/// How long the history lasts at sample period `ts_ns` (heartbeats: 5 Hz): a recorder that
+/// is down longer than this (its unflushed second, the supervisor's backoff and its start)
+/// loses samples. `up` checks the supervision policy against it.
+pub fn history_window(ts_ns: u64) -> core::time::Duration {
+    let data = core::time::Duration::from_nanos(ts_ns.saturating_mul(DATA_HISTORY as u64));
+    let beats = crate::runtime::HEARTBEAT_PERIOD * STATUS_HISTORY as u32;
+    data.min(beats)
+}
 /// Highest event id on our event services: we notify with the default id (0) only. iceoryx2's
 /// listener resets one counter per possible id on every read, so its default of 255 cost 256
 /// atomic swaps per drain: measured at over a fifth of all CPU in a lockstep run.
@@ -915,7 +933,7 @@ pub struct Qos {
     pub subscriber_max_buffer_size: usize,
     /// Samples a subscriber may hold at once.
     pub subscriber_max_borrowed_samples: usize,
-    /// Samples a late subscriber gets (none: history would replay old samples).
+    /// Samples each publisher keeps for a late subscriber that asks for them (the recorder).
     pub history_size: usize,
     /// A full buffer never overwrites its oldest sample: the publisher's backpressure decides.
     pub enable_safe_overflow: bool,
@@ -934,12 +952,27 @@ pub struct Qos {
 impl QosClass {
     /// Its numbers.
     pub const fn qos(self) -> Qos {
-        let (max_publishers, max_subscribers, buffer) = match self {
-            QosClass::Data => (MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER),
-            QosClass::Status => (STATUS_MAX_PUBLISHERS, STATUS_MAX_SUBSCRIBERS, STATUS_BUFFER),
-            QosClass::Supervision => (STATUS_MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER),
+        let (max_publishers, max_subscribers, buffer, history_size) = match self {
+            QosClass::Data => (
+                MAX_PUBLISHERS,
+                MAX_SUBSCRIBERS,
+                SUBSCRIBER_BUFFER,
+                DATA_HISTORY,
+            ),
+            QosClass::Status => (
+                STATUS_MAX_PUBLISHERS,
+                STATUS_MAX_SUBSCRIBERS,
+                STATUS_BUFFER,
+                STATUS_HISTORY,
+            ),
+            QosClass::Supervision => (
+                STATUS_MAX_PUBLISHERS,
+                MAX_SUBSCRIBERS,
+                SUBSCRIBER_BUFFER,
+                DATA_HISTORY,
+            ),
             // Clients and servers; the event service has a notifier per client, a listener per server.
-            QosClass::Control => (16, 2, 0),
+            QosClass::Control => (16, 2, 0, 0),
         };
         let max_nodes = match self {
             QosClass::Control => 32,
@@ -951,7 +984,7 @@ impl QosClass {
             max_nodes,
             subscriber_max_buffer_size: buffer,
             subscriber_max_borrowed_samples: 2,
-            history_size: 0,
+            history_size,
             enable_safe_overflow: false,
             publisher_max_loaned_samples: 2,
             max_active_requests_per_client: 4,

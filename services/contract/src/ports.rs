@@ -8,7 +8,9 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use std::rc::Rc;
 
 use crate::alloc_count::outside;
 use crate::doorbell::Bells;
@@ -158,7 +160,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             )
         })?;
         Ok(Tx {
-            publisher,
+            publisher: Rc::new(publisher),
             notifier,
             role,
             name: self.name.clone(),
@@ -183,7 +185,8 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         Ok(tx)
     }
 
-    /// A subscriber with a listener, for a reader that waits in a WaitSet.
+    /// A subscriber with a listener, for a reader that waits in a WaitSet. It gets no history:
+    /// only what is published from now on (a restarted controller must not act on old samples).
     pub fn subscriber(&self) -> Result<Rx<T>> {
         let mut rx = self.subscriber_polled()?;
         rx.listener = Some(self.event.listener_builder().create().map_err(|e| {
@@ -197,15 +200,32 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
     }
 
     /// A subscriber without a listener, for a reader that polls on its own schedule: publishers
-    /// then send it no wake-up at all (each wake-up is a syscall on both sides).
+    /// then send it no wake-up at all (each wake-up is a syscall on both sides). No history.
     pub fn subscriber_polled(&self) -> Result<Rx<T>> {
-        let subscriber = self.pubsub.subscriber_builder().create().map_err(|e| {
-            Error::service(
-                &self.name,
-                format!("cannot create subscriber on {:?}", self.name),
-                e,
-            )
-        })?;
+        self.subscriber_polled_with_history(0)
+    }
+
+    /// [`Self::subscriber_polled`] that first receives the last samples each live publisher
+    /// still holds (at most the service's `history_size`, [`crate::graph::Qos`]), delivered when
+    /// the publisher next sends or updates its connections ([`Tx::reconnect`]). The recorder
+    /// asks for all of it: a restarted recorder gets what was published while it was down.
+    pub fn subscriber_with_history(&self) -> Result<Rx<T>> {
+        self.subscriber_polled_with_history(self.pubsub.static_config().history_size())
+    }
+
+    fn subscriber_polled_with_history(&self, history: usize) -> Result<Rx<T>> {
+        let subscriber = self
+            .pubsub
+            .subscriber_builder()
+            .history_request(history)
+            .create()
+            .map_err(|e| {
+                Error::service(
+                    &self.name,
+                    format!("cannot create subscriber on {:?}", self.name),
+                    e,
+                )
+            })?;
         Ok(Rx {
             subscriber,
             listener: None,
@@ -222,7 +242,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
 
 /// Sending end: publishes a sample with its [`Stamp`] and wakes the receivers.
 pub struct Tx<T: Debug + ZeroCopySend + Copy + 'static> {
-    publisher: Publisher<ipc::Service, T, Stamp>,
+    publisher: Rc<Publisher<ipc::Service, T, Stamp>>,
     notifier: Notifier<ipc::Service>,
     role: Role,
     name: String,
@@ -236,7 +256,27 @@ struct Doorbells {
     event: EventService,
 }
 
+/// A publisher's connections, to update without sending: see [`Tx::reconnect`].
+#[derive(Clone)]
+pub struct Reconnect(Rc<dyn UpdateConnections>);
+
+impl Reconnect {
+    /// Connects subscribers that arrived since the publisher last sent, and delivers them its
+    /// history. A failure (a subscriber gone meanwhile) is retried at the next call.
+    pub fn update(&self) {
+        let _ = outside(|| self.0.update_connections());
+    }
+}
+
 impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
+    /// Its connections, for a process to update them periodically: a publisher delivers its
+    /// history to a new subscriber only when it sends or updates its connections, and one that
+    /// sends rarely (events, the reference) would otherwise keep a restarted recorder waiting
+    /// until its next sample, or the end of the run.
+    pub fn reconnect(&self) -> Reconnect {
+        Reconnect(self.publisher.clone())
+    }
+
     /// Samples sent so far.
     pub fn sent(&self) -> u64 {
         self.sent.get()

@@ -175,12 +175,14 @@ impl Process {
             .polling
             .as_ref()
             .and_then(|_| Bells::for_service(&self.node, topic.spec(), self.drone_id));
-        Ok(match bells {
+        let tx = match bells {
             Some(bells) => {
                 channel.into_publisher_with_doorbells(self.role, self.delivery, bells)?
             }
             None => channel.publisher(self.role, self.delivery)?,
-        })
+        };
+        self.heartbeat.keep_connected(tx.reconnect());
+        Ok(tx)
     }
 
     /// A subscriber of `topic` for this drone, with a listener to [`Self::attach`].
@@ -318,6 +320,8 @@ pub struct Heartbeat {
     drone_id: u32,
     pid: u32,
     last: core::cell::Cell<Option<std::time::Instant>>,
+    /// The process's publishers, whose connections each beat updates ([`Tx::reconnect`]).
+    publishers: core::cell::RefCell<Vec<ports::Reconnect>>,
 }
 
 impl Heartbeat {
@@ -330,7 +334,14 @@ impl Heartbeat {
             drone_id,
             pid: std::process::id(),
             last: core::cell::Cell::new(None),
+            publishers: core::cell::RefCell::new(Vec::new()),
         })
+    }
+
+    /// Updates `publisher`'s connections at every beat, so a subscriber that came late (a
+    /// restarted recorder) gets its history within a beat even if it sends rarely.
+    pub fn keep_connected(&self, publisher: ports::Reconnect) {
+        self.publishers.borrow_mut().push(publisher);
     }
 
     /// Publishes if a heartbeat period has passed since the last one. Called on every wake-up: a
@@ -400,10 +411,14 @@ impl Heartbeat {
             failsafe: detail.failsafe,
         };
         if wake {
-            Ok(self.tx.send(&status, now)?)
+            self.tx.send(&status, now)?;
         } else {
-            Ok(self.tx.send_quiet(&status, now)?)
+            self.tx.send_quiet(&status, now)?;
         }
+        for p in self.publishers.borrow().iter() {
+            p.update();
+        }
+        Ok(())
     }
 }
 
