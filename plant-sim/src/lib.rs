@@ -4,11 +4,14 @@
 //! - [`Plant`]: the pure model (no I/O), stepped once per sample period.
 //! - [`node`]: the plant process: publishes y(k) at Ts on absolute deadlines (real time) or
 //!   as fast as the graph acknowledges each tick (lockstep), and applies the commands it receives.
+//! - [`Snapshot`] and [`state_file`]: everything the simulated drone is, written at every
+//!   real-time tick, so that a restarted plant continues the flight instead of starting over.
 //!
 //! **Never**: I/O or clocks in [`Plant`] (the same model runs in `althold::sim`); a command older
 //! than one already applied.
 
 pub mod node;
+pub mod state_file;
 
 use althold_contract::config::{ModelConfig, PlantConfig};
 use althold_contract::lockstep::DroneSide;
@@ -169,6 +172,56 @@ impl Plant {
     pub fn state(&self) -> &[f64] {
         &self.x
     }
+
+    /// Continues from `s`: the state vector, the command held and the noise stream's position
+    /// (the stream itself comes from the seed).
+    fn restore(&mut self, s: &Snapshot) -> Result<()> {
+        if s.x.len() != self.n || s.x.iter().any(|v| !v.is_finite()) {
+            anyhow::bail!(
+                "the saved state has {} entries, the model {} (or one is not finite)",
+                s.x.len(),
+                self.n
+            );
+        }
+        self.x.copy_from_slice(&s.x);
+        self.u_held = s.u_held;
+        self.held_seq = s.held_seq;
+        self.rng
+            .set_word_pos((u128::from(s.noise_pos[0]) << 64) | u128::from(s.noise_pos[1]));
+        Ok(())
+    }
+}
+
+/// Everything the simulated drone is between two ticks: the model's state, the command it
+/// holds (and one deferred to the next period), the failsafe, where the noise stream is, and
+/// the real-time schedule (tick k at `t0_ns` + k·`ts_ns`). A plant restarted from it flies on
+/// as the dead one would have: the same noise, the same failsafe count.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Snapshot {
+    /// Whose it is: a snapshot of another drone or seed is refused.
+    pub drone_id: u32,
+    pub seed: u64,
+    /// x(k) after the last tick taken.
+    pub x: Vec<f64>,
+    pub u_held: f64,
+    pub held_seq: u64,
+    /// The noise stream's word position (ChaCha8), high and low 64 bits.
+    pub noise_pos: [u64; 2],
+    pub deferred: Option<(u64, f64)>,
+    pub newest: Option<u64>,
+    pub applied: u64,
+    pub rejected: u64,
+    pub stale: u64,
+    pub failsafe_armed: bool,
+    pub failsafe_quiet: u64,
+    /// 0 normal, 1 hold, 2 hover, 3 land.
+    pub failsafe_mode: u8,
+    pub applied_before: u64,
+    pub started: bool,
+    pub t0_ns: u64,
+    pub ts_ns: u64,
+    /// The next tick to take.
+    pub next_k: u64,
 }
 
 /// What the drone side does when commands stop (controller or link dead, or total loss): hold the
@@ -303,11 +356,66 @@ pub struct PlantTask {
     /// `hold.applied` at the last tick: has a command come since?
     applied_before: u64,
     drone_id: u32,
+    seed: u64,
     /// A tick was taken: the next one advances the model.
     started: bool,
 }
 
 impl PlantTask {
+    /// Fills `s` with the state after the last tick (no allocation once `s.x` has its size);
+    /// the schedule fields are the caller's.
+    pub fn snapshot_into(&self, s: &mut Snapshot) {
+        s.drone_id = self.drone_id;
+        s.seed = self.seed;
+        s.x.clear();
+        s.x.extend_from_slice(&self.plant.x);
+        (s.u_held, s.held_seq) = self.plant.held();
+        let pos = self.plant.rng.get_word_pos();
+        s.noise_pos = [(pos >> 64) as u64, pos as u64];
+        s.deferred = self.hold.deferred;
+        s.newest = self.hold.newest;
+        (s.applied, s.rejected, s.stale) = (self.hold.applied, self.hold.rejected, self.hold.stale);
+        s.failsafe_armed = self.failsafe.armed;
+        s.failsafe_quiet = self.failsafe.quiet;
+        s.failsafe_mode = match self.failsafe.mode {
+            FailsafeMode::Normal => 0,
+            FailsafeMode::Hold => 1,
+            FailsafeMode::Hover => 2,
+            FailsafeMode::Land => 3,
+        };
+        s.applied_before = self.applied_before;
+        s.started = self.started;
+    }
+
+    /// Continues from snapshot `s` of this drone (same id and seed, same model order).
+    pub fn restore(&mut self, s: &Snapshot) -> Result<()> {
+        if s.drone_id != self.drone_id || s.seed != self.seed {
+            anyhow::bail!(
+                "the saved state is drone {} seed {}, this plant drone {} seed {}",
+                s.drone_id,
+                s.seed,
+                self.drone_id,
+                self.seed
+            );
+        }
+        self.plant.restore(s)?;
+        self.hold.deferred = s.deferred;
+        self.hold.newest = s.newest;
+        (self.hold.applied, self.hold.rejected, self.hold.stale) = (s.applied, s.rejected, s.stale);
+        self.failsafe.armed = s.failsafe_armed;
+        self.failsafe.quiet = s.failsafe_quiet;
+        self.failsafe.mode = match s.failsafe_mode {
+            0 => FailsafeMode::Normal,
+            1 => FailsafeMode::Hold,
+            2 => FailsafeMode::Hover,
+            3 => FailsafeMode::Land,
+            m => anyhow::bail!("the saved failsafe mode {m} is not one"),
+        };
+        self.applied_before = s.applied_before;
+        self.started = s.started;
+        Ok(())
+    }
+
     /// Drone `cfg.graph.drone_id` of `cfg`, seeded with `cfg.graph.seed`.
     pub fn new(cfg: &althold_contract::GraphConfig) -> Result<Self> {
         let sv = &cfg.supervision;
@@ -321,6 +429,7 @@ impl PlantTask {
             ),
             applied_before: 0,
             drone_id: cfg.graph.drone_id,
+            seed: cfg.graph.seed,
             started: false,
         })
     }
@@ -484,5 +593,63 @@ mod tests {
             (var - 0.0016).abs() < 4.0 * 0.0016 * (2.0 / n as f64).sqrt(),
             "{var}"
         );
+    }
+
+    /// A plant restored from a snapshot taken after tick 20 flies on exactly as the one that
+    /// was never interrupted: the same state, command hold, failsafe count and noise.
+    #[test]
+    fn a_restored_plant_continues_bit_for_bit() {
+        let cfg = althold_contract::GraphConfig::default();
+        let mut a = PlantTask::new(&cfg).unwrap();
+        let command = |k: u64| Command {
+            seq: k,
+            u: 0.01 * (k as f64 * 0.7).sin(),
+            ..Default::default()
+        };
+        let ts = cfg.model.ts_ns();
+        let mut events = |_: u32| {};
+        let mut snap = Snapshot::default();
+        for k in 0..=20 {
+            a.tick(k, k * ts, &mut events);
+            // Commands stop for 12 ticks: the failsafe is counting when the snapshot is taken.
+            if !(8..20).contains(&k) {
+                a.on_command(k * ts + 1, &command(k), (k + 1) * ts);
+            }
+        }
+        a.snapshot_into(&mut snap);
+        let dir = std::env::temp_dir().join(format!("althold-restore-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("plant.state");
+        state_file::StateFile::open(&path, 0)
+            .unwrap()
+            .write(&snap)
+            .unwrap();
+        let (read, _) = state_file::StateFile::read(&path).unwrap().unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(read, snap);
+        let mut b = PlantTask::new(&cfg).unwrap();
+        b.restore(&read).unwrap();
+        for k in 21..60 {
+            let (ma, mb) = (
+                a.tick(k, k * ts, &mut events),
+                b.tick(k, k * ts, &mut events),
+            );
+            assert_eq!(ma.y_m.to_bits(), mb.y_m.to_bits(), "k {k}");
+            assert_eq!(ma, mb, "k {k}");
+            if k % 3 != 0 {
+                a.on_command(k * ts + 1, &command(k), (k + 1) * ts);
+                b.on_command(k * ts + 1, &command(k), (k + 1) * ts);
+            }
+        }
+        assert_eq!(a.failsafe_code(), b.failsafe_code());
+        // Another drone's or seed's state is refused.
+        let other = althold_contract::GraphConfig {
+            graph: althold_contract::config::GraphSection {
+                seed: 9,
+                ..cfg.graph.clone()
+            },
+            ..cfg.clone()
+        };
+        assert!(PlantTask::new(&other).unwrap().restore(&read).is_err());
     }
 }

@@ -6,7 +6,8 @@
 //! Lockstep: tick k is at k·Ts; after publishing y(k) the plant waits for the link's StepDone(k),
 //! which says every consequence of y(k) due at t(k) has been delivered, then takes the next step.
 
-use crate::PlantTask;
+use crate::state_file::StateFile;
+use crate::{PlantTask, Snapshot};
 use althold_contract::clock::{DeadlineTimer, monotonic_ns};
 use althold_contract::graph;
 use althold_contract::lockstep::DroneSide;
@@ -134,6 +135,25 @@ struct PlantProcess<'a> {
     on_cmd: Wake,
     on_step: Wake,
     on_timer: Wake,
+    /// Real time: where the state goes at every tick ([`crate::state_file`]), and its buffer.
+    state: Option<(StateFile, Snapshot)>,
+}
+
+impl PlantProcess<'_> {
+    /// Saves the state after a tick. A file that cannot be written costs the ability to resume
+    /// after a crash, never the flight: said once, then no more attempts.
+    fn save(&mut self, t0: u64) {
+        if let Some((file, snap)) = self.state.as_mut() {
+            self.task.snapshot_into(snap);
+            (snap.t0_ns, snap.ts_ns, snap.next_k) = (t0, self.ts_ns, self.k);
+            if let Err(e) = file.write(snap) {
+                tracing::warn!(
+                    "{e:#}: a restarted plant will start the flight over at y0 instead of continuing it"
+                );
+                self.state = None;
+            }
+        }
+    }
 }
 
 impl PlantProcess<'_> {
@@ -204,11 +224,13 @@ impl PlantProcess<'_> {
             let m = take_tick(&mut self.task, self.k, now, self.events_tx, self.lockstep)?;
             self.meas_tx.send(&m, now)?;
             self.k += 1;
+            let t0 = *t0;
             if self.steps.is_some_and(|n| self.k >= n) {
                 self.finished = true;
             } else {
-                self.timer.arm_at(*t0 + self.k * ts_ns)?;
+                self.timer.arm_at(t0 + self.k * ts_ns)?;
             }
+            self.save(t0);
         }
         Ok(true)
     }
@@ -311,6 +333,74 @@ impl Task for PlantProcess<'_> {
     }
 }
 
+/// A restarted plant continues the flight its predecessor saved in `path`: the same schedule
+/// (tick k at t0 + k·Ts), and the ticks that passed while no plant ran are flown unseen (the
+/// model advances with the command it held, the failsafe counts them, the noise stream moves
+/// on; nothing is published for them). Returns the next tick to publish, the schedule's t0
+/// and the snapshot's generation; None (with a warning: the flight starts over at y0) when
+/// nothing usable was saved.
+fn resume(
+    task: &mut PlantTask,
+    path: &std::path::Path,
+    ts_ns: u64,
+    events_tx: &Tx<SupervisionEvent>,
+) -> Result<Option<(u64, u64, u64)>> {
+    let saved = match StateFile::read(path) {
+        Ok(Some((s, generation))) if s.ts_ns == ts_ns => Some((s, generation)),
+        Ok(Some((s, _))) => {
+            tracing::warn!(
+                "the saved state has Ts = {} ns, the config {ts_ns} ns",
+                s.ts_ns
+            );
+            None
+        }
+        Ok(None) => None,
+        Err(e) => {
+            tracing::warn!("{e:#}");
+            None
+        }
+    };
+    let Some((s, generation)) = saved else {
+        tracing::warn!(
+            "no saved plant state in {}: the simulated drone starts over at y0",
+            path.display()
+        );
+        return Ok(None);
+    };
+    if let Err(e) = task.restore(&s) {
+        tracing::warn!("{e:#}: the simulated drone starts over at y0");
+        return Ok(None);
+    }
+    // The first tick at least half a period from now: time to get to the loop.
+    let now = monotonic_ns();
+    let due = (now + ts_ns / 2).saturating_sub(s.t0_ns).div_ceil(ts_ns);
+    let next = due.max(s.next_k);
+    for k in s.next_k..next {
+        take_tick(task, k, s.t0_ns + k * ts_ns, events_tx, false)?;
+    }
+    let unseen = next - s.next_k;
+    tracing::warn!(
+        k = next,
+        unseen,
+        "resumed the flight from the saved state of tick {} ({unseen} ticks flown unseen while no plant ran)",
+        s.next_k.saturating_sub(1)
+    );
+    events_tx.send(
+        &SupervisionEvent {
+            time_ns: now,
+            k: next,
+            kind: supervision_kind::RESUMED,
+            role: Role::Plant as u32,
+            pid: std::process::id(),
+            count: unseen.min(u64::from(u32::MAX)) as u32,
+            drone_id: s.drone_id,
+            ..Default::default()
+        },
+        now,
+    )?;
+    Ok(Some((next, s.t0_ns, generation)))
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
@@ -336,6 +426,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
 
     let mut k = 0;
     let mut finished = false;
+    let mut state = None;
     let clock = if args.lockstep {
         tracing::info!(steps = ?args.steps, "plant running in lockstep");
         let Some(total) = args.steps else {
@@ -364,7 +455,21 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             Some(at) if at > 0 => at + (now.saturating_sub(at)).div_ceil(ts_ns) * ts_ns,
             _ => now + ts_ns,
         };
-        let t0 = first_tick.saturating_sub(k * ts_ns);
+        let mut t0 = first_tick.saturating_sub(k * ts_ns);
+        let saved = match (&args.state, args.restarted) {
+            (Some(path), true) => resume(&mut task, path, ts_ns, &events_tx)?,
+            _ => None,
+        };
+        let after = match saved {
+            Some((next_k, origin, generation)) => {
+                (k, t0) = (next_k, origin);
+                generation
+            }
+            None => 0,
+        };
+        if let Some(path) = &args.state {
+            state = Some((StateFile::open(path, after)?, Snapshot::default()));
+        }
         timer.arm_at(t0 + k * ts_ns)?;
         Clock::RealTime {
             t0,
@@ -398,6 +503,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         on_cmd: on_cmd.clone(),
         on_step: on_step.clone(),
         on_timer,
+        state,
     };
     if finished {
         // Nothing to run (`--steps 0`): the final status only.

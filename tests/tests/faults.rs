@@ -160,9 +160,50 @@ fn sigkill_of_the_link_is_survived_inside_the_band() {
     let _ = kill_and_recover("link", true);
 }
 
+/// The simulated drone's state survives its plant: the restarted plant continues the flight
+/// from the state saved at its predecessor's last tick (the same schedule, the ticks it missed
+/// flown unseen), so the loop stays in the band and the numbering goes on.
 #[test]
-fn sigkill_of_the_plant_restarts_it_and_the_loop_resumes() {
-    let _ = kill_and_recover("plant", false);
+fn sigkill_of_the_plant_is_survived_inside_the_band() {
+    let rec = kill_and_recover("plant", true);
+    let resumed: Vec<_> = rec
+        .supervision
+        .iter()
+        .filter(|(_, e)| e.kind == supervision_kind::RESUMED)
+        .map(|(_, e)| *e)
+        .collect();
+    assert_eq!(resumed.len(), 1, "{:?}", rec.supervision);
+    let r = resumed[0];
+    let mut seqs: Vec<u64> = rec.drone_measurements.iter().map(|(_, m)| m.seq).collect();
+    seqs.sort_unstable();
+    let before = seqs.iter().filter(|&&k| k < r.k).count() as u64;
+    let gap = r.k - before;
+    println!(
+        "plant restart: resumed at k {} after {} ticks flown unseen ({} samples missing)",
+        r.k, r.count, gap
+    );
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "numbering continues");
+    assert!(seqs.contains(&r.k), "the first resumed sample is recorded");
+    assert!(
+        gap <= u64::from(r.count) + 1,
+        "only the unseen ticks are missing"
+    );
+    // The flight went on: the first sample after the restart is near the last before it (a
+    // reset would start at y0 = 1 m with the hover thrust lost).
+    let y = |k: u64| {
+        rec.drone_measurements
+            .iter()
+            .find(|(_, m)| m.seq == k)
+            .map(|(_, m)| m.y_true_m)
+            .unwrap()
+    };
+    let last_before = *seqs.iter().filter(|&&k| k < r.k).max().unwrap();
+    println!(
+        "true altitude {:.4} m at k {last_before}, {:.4} m at k {}",
+        y(last_before),
+        y(r.k),
+        r.k
+    );
 }
 
 #[test]

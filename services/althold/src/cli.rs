@@ -511,6 +511,10 @@ pub struct NodeCmd {
     /// Plant: CLOCK_MONOTONIC ns of the first tick (a common schedule, `up --drones N`)
     #[arg(long)]
     pub start_at: Option<u64>,
+    /// Plant (real time): keep the simulated drone's state in FILE at every tick; with
+    /// --restarted, continue the flight from it
+    #[arg(long, value_name = "FILE")]
+    pub state: Option<PathBuf>,
     /// This process serves drone graph.drone_id + INDEX (seeded graph.seed + INDEX): `up --drones N`
     #[arg(long, value_name = "INDEX", default_value_t = 0)]
     pub drone_index: u32,

@@ -589,6 +589,11 @@ fn start_graph(
         if drone_side == Role::Plant {
             let stats = opts.record_dir.join(loop_stats_file(id + j));
             drone_args.extend(["--output".into(), path_arg(&stats)]);
+            if !opts.lockstep {
+                // What a restarted plant continues the flight from (lockstep restarts nothing).
+                let state = opts.record_dir.join(format!("plant-{}.state", id + j));
+                drone_args.extend(["--state".into(), path_arg(&state)]);
+            }
         }
         procs.push(spawn(drone_side, j, &drone_args)?);
     }

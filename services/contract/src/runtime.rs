@@ -42,6 +42,9 @@ pub struct NodeArgs {
     /// Plant (real time): graph time (CLOCK_MONOTONIC ns) of its first tick, or of the schedule
     /// it joins at the next period boundary if that has passed.
     pub start_at: Option<u64>,
+    /// Plant (real time): the file it keeps its state in at every tick, and resumes from when
+    /// restarted.
+    pub state: Option<PathBuf>,
 }
 
 impl NodeArgs {
@@ -58,6 +61,7 @@ impl NodeArgs {
             restarted: false,
             start_seq: None,
             start_at: None,
+            state: None,
         }
     }
 }

@@ -251,6 +251,9 @@ pub mod supervision_kind {
     pub const HUNG: u32 = 12;
     /// A process died too often: the graph was stopped.
     pub const GAVE_UP: u32 = 13;
+    /// A restarted plant continued the flight from its saved state (`k`: its first tick,
+    /// `count`: the ticks the drone flew, unseen, while no plant ran).
+    pub const RESUMED: u32 = 14;
     /// The gateway was told to take off (`althold drone takeoff`): not a fault.
     pub const COMMANDED_TAKEOFF: u32 = 20;
     /// The gateway was told to land (`althold drone land`, or a clean stop with the drone
@@ -285,6 +288,7 @@ pub mod supervision_kind {
             RESTARTED => "restarted",
             HUNG => "hung, killed",
             GAVE_UP => "gave up",
+            RESUMED => "resumed the flight from its saved state",
             _ => "unknown",
         }
     }

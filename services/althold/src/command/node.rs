@@ -25,6 +25,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         restarted: a.restarted,
         start_seq: a.start_seq,
         start_at: a.start_at,
+        state: a.state,
     };
     match role {
         Role::Plant => althold_plant_sim::node::run(&args)?,
