@@ -1736,6 +1736,177 @@ pub fn render_scale(runs: &[ScaleRun]) -> String {
     s
 }
 
+/// One run of `bench realtime`: the loop under CPU hogs, with or without `[realtime]`.
+#[derive(Debug, Serialize, Clone)]
+pub struct RealtimeRun {
+    pub realtime: bool,
+    pub priority: u32,
+    pub hogs: u32,
+    pub duration_s: f64,
+    pub samples: u64,
+    /// Periods longer than 1.5 Ts between consecutive plant samples (the report's "late
+    /// periods"): a tick the plant could not take in time.
+    pub missed_periods: u64,
+    /// Ticks taken more than half a period late (the plant's own count).
+    pub late_ticks: u64,
+    /// Commands whose round trip was longer than a period.
+    pub late_commands: u64,
+    pub period_jitter_p99_us: f64,
+    pub period_jitter_max_us: f64,
+    /// The loop's round trip (measurement published → its command at the plant) through a
+    /// clean link: the graph's own overhead.
+    pub loop_p50_us: f64,
+    pub loop_p99_us: f64,
+    pub loop_max_us: f64,
+}
+
+/// A CPU-bound process for `bench realtime`: spins until killed.
+pub fn hog() -> ! {
+    println!("ready");
+    let mut x: u64 = 1;
+    loop {
+        x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
+    }
+}
+
+/// `bench realtime`: the loop (clean link, so the round trip is the graph's own) with `hogs`
+/// CPU-bound processes on the machine, without and with real-time scheduling (SCHED_FIFO at
+/// `priority`, memory locked), in interleaved pairs so both see the same machine.
+pub fn realtime(
+    duration: Duration,
+    rounds: u32,
+    hogs: u32,
+    priority: u32,
+    name: &str,
+) -> Result<Vec<RealtimeRun>> {
+    use althold_contract::stats::LoopStats;
+    use anyhow::Context;
+    let rt = althold_contract::config::RealtimeConfig {
+        priority,
+        lock_memory: true,
+        ..Default::default()
+    };
+    althold_contract::rt::check(&rt).context(
+        "bench realtime compares with real-time scheduling, which is not permitted here",
+    )?;
+    let dir = std::env::temp_dir().join(format!("althold-bench-rt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut runs = Vec::new();
+    for round in 1..=rounds {
+        for realtime in [false, true] {
+            eprintln!(
+                "bench realtime: round {round}/{rounds}, {}, {hogs} CPU hog(s), {:.0} s ...",
+                if realtime {
+                    format!("SCHED_FIFO {priority} + mlockall")
+                } else {
+                    "normal scheduling".to_string()
+                },
+                duration.as_secs_f64()
+            );
+            let mut config = GraphConfig::default();
+            config.graph.name = format!("{name}-{round}-{}", u8::from(realtime));
+            config.link.uplink = "delay 0ms".into();
+            config.link.downlink = "delay 0ms".into();
+            if realtime {
+                config.realtime = rt.clone();
+            }
+            let mut hog_procs = Vec::new();
+            for _ in 0..hogs {
+                let mut c = std::process::Command::new(worker_exe()?);
+                c.arg("hog");
+                hog_procs.push(start_worker(c, "a CPU hog")?.0);
+            }
+            let run_dir = dir.join(format!("{round}-{realtime}"));
+            let result = up(&UpOptions {
+                config: config.clone(),
+                lockstep: false,
+                steps: None,
+                duration: Some(duration),
+                record_dir: run_dir.clone(),
+                drones: 1,
+                scratch: true,
+                with: Vec::new(),
+            });
+            for mut h in hog_procs {
+                let _ = h.kill();
+                let _ = h.wait();
+            }
+            if result? != 0 {
+                bail!("the run failed (its log is above)");
+            }
+            let stats_path = run_dir.join(crate::launcher::loop_stats_file(config.graph.drone_id));
+            let stats: LoopStats = serde_json::from_str(
+                &std::fs::read_to_string(&stats_path)
+                    .with_context(|| format!("cannot read {}", stats_path.display()))?,
+            )?;
+            let rec = althold_recorder::mcap_io::read(&run_dir)?;
+            let meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+            let jitter = althold_analysis::report::jitter(&meas, config.model.ts_ns())
+                .context("no plant periods recorded")?;
+            runs.push(RealtimeRun {
+                realtime,
+                priority: if realtime { priority } else { 0 },
+                hogs,
+                duration_s: duration.as_secs_f64(),
+                samples: stats.samples,
+                missed_periods: jitter.missed,
+                late_ticks: stats.late_ticks,
+                late_commands: stats.late_commands,
+                period_jitter_p99_us: jitter.p99_abs_us,
+                period_jitter_max_us: jitter.max_abs_us,
+                loop_p50_us: stats.round_trip.p50_us,
+                loop_p99_us: stats.round_trip.p99_us,
+                loop_max_us: stats.round_trip.max_us,
+            });
+            let _ = std::fs::remove_dir_all(&run_dir);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(runs)
+}
+
+/// `bench realtime`: one line per run.
+pub fn render_realtime(runs: &[RealtimeRun]) -> String {
+    let mut s = format!(
+        "{:<22} {:>5} {:>8} {:>7} {:>6} {:>6} {:>11} {:>11} {:>10} {:>10} {:>10}\n",
+        "scheduling",
+        "hogs",
+        "samples",
+        "missed",
+        "late",
+        "late u",
+        "jitter p99",
+        "jitter max",
+        "loop p50",
+        "loop p99",
+        "loop max"
+    );
+    for r in runs {
+        let sched = if r.realtime {
+            format!("SCHED_FIFO {} + mlock", r.priority)
+        } else {
+            "normal".to_string()
+        };
+        s += &format!(
+            "{sched:<22} {:>5} {:>8} {:>7} {:>6} {:>6} {:>9.0}us {:>9.0}us {:>8.0}us {:>8.0}us {:>8.0}us\n",
+            r.hogs,
+            r.samples,
+            r.missed_periods,
+            r.late_ticks,
+            r.late_commands,
+            r.period_jitter_p99_us,
+            r.period_jitter_max_us,
+            r.loop_p50_us,
+            r.loop_p99_us,
+            r.loop_max_us
+        );
+    }
+    s += "missed: periods > 1.5 Ts between plant samples; late: ticks > Ts/2 late; late u: \
+          commands back after more than a period; loop: measurement published -> its command at \
+          the plant, clean link\n";
+    s
+}
+
 /// Controller cost measured in this binary (the criterion benches in `controller` are the
 /// reference; these are the same calls, timed with a plain loop so `bench` can show them).
 #[derive(Debug, Serialize, Clone)]

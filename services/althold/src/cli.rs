@@ -129,6 +129,12 @@ pub struct UpArgs {
     /// WebSocket → ws://ADDR. Without a value: live.addr of the config (127.0.0.1:8765)
     #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = "")]
     pub live: Option<String>,
+    /// Run the loop's processes (plant or gateway, link, controller) with real-time scheduling:
+    /// SCHED_FIFO at PRIO (default: realtime.priority of the config, else 50) and memory locked;
+    /// pin them with realtime.cpus. Needs CAP_SYS_NICE / `ulimit -r` and CAP_IPC_LOCK /
+    /// `ulimit -l`: refused before anything starts when not permitted. Real time only
+    #[arg(long, value_name = "PRIO", num_args = 0..=1, default_missing_value = "0")]
+    pub realtime: Option<u32>,
     /// An external controller the bank can switch to (`switch ext:NAME`), as a `[[node]]` entry
     /// of the config: NAME=COMMAND runs COMMAND (split at spaces, no shell; it must be the node
     /// itself, not a wrapper such as `cargo run`) and supervises it; NAME alone is a node you
@@ -232,6 +238,9 @@ pub enum BenchCmd {
     /// client, against the same graph without it (interleaved): the viewer's CPU and memory, the
     /// loop's round trip and missed periods
     Live(BenchLiveArgs),
+    /// The loop with CPU-bound hog processes on the machine, without and with real-time
+    /// scheduling (`up --realtime`; interleaved pairs): missed periods, jitter, loop round trip
+    Realtime(BenchRealtimeArgs),
     /// External controllers (the Rust and Python PD examples) active: lockstep steps/s and the
     /// real-time hop to the node, vs the built-in GMVSS
     External(BenchExternalArgs),
@@ -284,6 +293,26 @@ pub struct BenchScaleArgs {
     #[arg(long, default_value = "20s")]
     pub window: String,
     #[arg(long, default_value = "althold-bench-scale")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchRealtimeArgs {
+    /// Real-time run per configuration
+    #[arg(long, default_value = "30s")]
+    pub duration: String,
+    /// Pairs of runs (normal, real-time scheduling)
+    #[arg(long, default_value_t = 2)]
+    pub rounds: u32,
+    /// CPU-bound processes spinning during each run (the machine's cores is the hard case)
+    #[arg(long, default_value_t = 2)]
+    pub hogs: u32,
+    /// SCHED_FIFO priority of the real-time runs
+    #[arg(long, default_value_t = 50)]
+    pub priority: u32,
+    #[arg(long, default_value = "althold-bench-rt")]
     pub name: String,
     #[arg(long)]
     pub json: bool,

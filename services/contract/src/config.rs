@@ -31,6 +31,45 @@ pub struct GraphConfig {
     pub node: Vec<NodeConfig>,
     /// The live view (`up --live`): the viewer's Foxglove WebSocket server.
     pub live: LiveConfig,
+    /// Real-time scheduling of the loop's processes (`up --realtime`).
+    pub realtime: RealtimeConfig,
+}
+
+/// `[realtime]`: how the loop's processes (plant or gateway, link, controller) are scheduled in
+/// a real-time graph ([`crate::rt`]). Off by default: it needs privileges (CAP_SYS_NICE, or
+/// `ulimit -r` ≥ the priority; CAP_IPC_LOCK or `ulimit -l` for memory locking), and `up` refuses
+/// to start without them rather than fly with less than was asked for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority 1..=99 of the loop's processes (their event-loop thread); 0: the
+    /// normal scheduler.
+    pub priority: u32,
+    /// CPUs to pin the loop's processes to (empty: any).
+    pub cpus: Vec<usize>,
+    /// Lock their memory (mlockall: present and future pages), so no page fault waits on the disk.
+    pub lock_memory: bool,
+}
+
+impl RealtimeConfig {
+    /// Whether anything is asked for.
+    pub fn enabled(&self) -> bool {
+        self.priority > 0 || !self.cpus.is_empty() || self.lock_memory
+    }
+
+    /// Checks the values (not the privileges: [`crate::rt::check`]).
+    pub fn validate(&self) -> Result<()> {
+        if self.priority > 99 {
+            bail!(
+                "realtime.priority = {}: SCHED_FIFO priorities are 1..=99 (0: off)",
+                self.priority
+            );
+        }
+        if let Some(c) = self.cpus.iter().find(|&&c| c >= libc::CPU_SETSIZE as usize) {
+            bail!("realtime.cpus: CPU {c} is out of range");
+        }
+        Ok(())
+    }
 }
 
 /// `[live]`: where the viewer (`up --live`) serves the graph over the Foxglove WebSocket protocol.
@@ -797,6 +836,7 @@ impl GraphConfig {
         self.model.validate()?;
         self.link.validate()?;
         self.drone.validate()?;
+        self.realtime.validate()?;
         if !self.plant.y0_m.is_finite() {
             bail!("plant.y0_m must be finite");
         }
@@ -1094,6 +1134,14 @@ on_stop = "land"          # a clean stop with the drone flying: land (hover, the
 [live]
 addr = "127.0.0.1:8765"   # HOST:PORT; it only sends, but anyone who reaches it sees the flight
 backlog = 1024            # messages queued per client; a slow client loses the oldest
+
+# Real-time scheduling of the loop's processes (plant or gateway, link, controller) in a real-time
+# graph; also `up --realtime`. Needs CAP_SYS_NICE or `ulimit -r` >= priority (and CAP_IPC_LOCK or
+# `ulimit -l` for lock_memory): `up` refuses to start without them.
+[realtime]
+priority = 0              # SCHED_FIFO priority 1..99 of their event loops; 0 = normal scheduling
+cpus = []                 # pin them to these CPUs, e.g. [1]; empty = any
+lock_memory = false       # mlockall: no page fault on the loop's path
 "#;
 
 #[cfg(test)]

@@ -57,6 +57,7 @@ pub mod graph;
 pub mod lockstep;
 pub mod node;
 pub mod ports;
+pub mod rt;
 pub mod runtime;
 pub mod sample;
 pub mod spec;

@@ -148,6 +148,18 @@ impl Process {
     pub fn new(args: &NodeArgs, role: Role) -> Result<Self> {
         let cfg = &args.config;
         let drone_id = cfg.graph.drone_id;
+        if !args.lockstep && cfg.realtime.enabled() && crate::rt::REALTIME_ROLES.contains(&role) {
+            use anyhow::Context;
+            crate::rt::apply(&cfg.realtime).context("[realtime]")?;
+            let (policy, priority) = crate::rt::current();
+            tracing::info!(
+                policy,
+                priority,
+                cpus = ?cfg.realtime.cpus,
+                memory_locked = cfg.realtime.lock_memory,
+                "real-time scheduling"
+            );
+        }
         let node = crate::node::create(&cfg.graph.name, role, drone_id)?;
         let heartbeat = Heartbeat::new(&node, role, drone_id)?;
         let waitset = WaitSetBuilder::new()

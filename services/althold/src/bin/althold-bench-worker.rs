@@ -47,6 +47,8 @@ enum Worker {
         #[arg(long)]
         stall: bool,
     },
+    /// `bench realtime`: a CPU-bound process that spins until killed
+    Hog,
     /// `bench recorder`: publishes on every recorded channel at `--rate` samples per second
     Loadgen {
         #[arg(long)]
@@ -72,6 +74,7 @@ fn main() {
             ring_index,
             ring_size,
         } => althold::bench::ring_member(&ring_graph, ring_index, ring_size),
+        Worker::Hog => althold::bench::hog(),
         Worker::LiveClient {
             url,
             seconds,

@@ -138,6 +138,19 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 bench::render_live(r)
             })
         }
+        BenchCmd::Realtime(a) => {
+            let d = parse_duration(&a.duration)?;
+            if d.is_zero() || a.rounds == 0 || !(1..=99).contains(&a.priority) || a.hogs > 64 {
+                bail!(
+                    "--duration must be > 0, --rounds >= 1, --priority 1..=99, --hogs at most 64"
+                );
+            }
+            emit(
+                a.json.then_some(Json::Pretty),
+                &bench::realtime(d, a.rounds, a.hogs, a.priority, &a.name)?,
+                |r| bench::render_realtime(r),
+            )
+        }
         BenchCmd::External(a) => {
             if a.steps == 0 {
                 bail!("--steps must be >= 1");

@@ -71,7 +71,27 @@ pub fn run(a: UpArgs) -> Result<i32> {
             );
         }
     }
+    if let Some(priority) = a.realtime {
+        if a.lockstep {
+            bail!(
+                "--realtime is for real time: lockstep's processes poll, and polling at a \
+                 real-time priority would starve the machine"
+            );
+        }
+        let rt = &mut config.realtime;
+        rt.priority = match (priority, rt.priority) {
+            (0, 0) => 50,
+            (0, configured) => configured,
+            (p, _) => p,
+        };
+        rt.lock_memory = true;
+    }
     config.validate()?;
+    if !a.lockstep && config.realtime.enabled() {
+        althold_contract::rt::check(&config.realtime).context(
+            "real-time scheduling was asked for (--realtime or [realtime]) and is not permitted here",
+        )?;
+    }
     if a.steps == Some(0) {
         bail!("--steps must be at least 1");
     }

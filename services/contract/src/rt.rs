@@ -1,0 +1,171 @@
+//! Real-time scheduling for the loop's processes (`[realtime]`, `up --realtime`): SCHED_FIFO,
+//! CPU affinity and locked memory, so that the period holds when other work wants the CPUs.
+//!
+//! Only the event-loop thread gets the priority: it is set with SCHED_RESET_ON_FORK, so the
+//! threads a process starts later (the controller's retune design, iceoryx2's own) are normally
+//! scheduled and cannot starve the loop. Lockstep never runs with it: its processes poll, and
+//! polling at a real-time priority would starve everything else.
+
+use crate::config::RealtimeConfig;
+use crate::sample::Role;
+use anyhow::{Result, bail};
+
+/// The roles on the loop's path: the ones `[realtime]` schedules.
+pub const REALTIME_ROLES: [Role; 4] = [Role::Plant, Role::Gateway, Role::Link, Role::Controller];
+
+/// What failed, with what to do about it.
+fn explain(what: &str, errno: i32, needs: &str) -> anyhow::Error {
+    let cause = std::io::Error::from_raw_os_error(errno);
+    if errno == libc::EPERM {
+        anyhow::anyhow!("{what}: not permitted ({cause}); {needs}")
+    } else {
+        anyhow::anyhow!("{what}: {cause}")
+    }
+}
+
+fn errno() -> i32 {
+    std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
+}
+
+/// Pins the calling thread to `cpus`.
+fn set_affinity(cpus: &[usize]) -> Result<()> {
+    // SAFETY: cpu_set_t is plain data; CPU_SET is given indices below CPU_SETSIZE (validated).
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        for &c in cpus {
+            if c >= libc::CPU_SETSIZE as usize {
+                bail!("realtime.cpus: CPU {c} is out of range");
+            }
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc != 0 {
+        let e = errno();
+        if e == libc::EINVAL {
+            bail!("realtime.cpus = {cpus:?}: none of these CPUs is available to this process");
+        }
+        return Err(explain(
+            "pinning to realtime.cpus",
+            e,
+            "it needs CAP_SYS_NICE",
+        ));
+    }
+    Ok(())
+}
+
+/// SCHED_FIFO at `priority` for the calling thread (not inherited by threads it starts).
+fn set_fifo(priority: u32) -> Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority as i32,
+    };
+    // SAFETY: a valid sched_param for the calling thread (pid 0).
+    let rc = unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+    };
+    if rc != 0 {
+        return Err(explain(
+            &format!("SCHED_FIFO priority {priority}"),
+            errno(),
+            &format!(
+                "it needs CAP_SYS_NICE (run as root, or `setcap cap_sys_nice+ep` on the binary) \
+                 or an RLIMIT_RTPRIO of at least {priority} (`ulimit -r`, limits.conf rtprio)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn lock_memory(flags: i32) -> Result<()> {
+    // SAFETY: mlockall has no memory-safety preconditions.
+    if unsafe { libc::mlockall(flags) } != 0 {
+        let e = errno();
+        let needs = "it needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK (`ulimit -l`)";
+        return Err(if e == libc::ENOMEM {
+            anyhow::anyhow!("locking memory: RLIMIT_MEMLOCK is too small; {needs}")
+        } else {
+            explain("locking memory", e, needs)
+        });
+    }
+    Ok(())
+}
+
+/// Applies `cfg` to the calling process (its event-loop thread). An error says what was not
+/// permitted and what would permit it.
+pub fn apply(cfg: &RealtimeConfig) -> Result<()> {
+    if !cfg.cpus.is_empty() {
+        set_affinity(&cfg.cpus)?;
+    }
+    if cfg.priority > 0 {
+        set_fifo(cfg.priority)?;
+    }
+    if cfg.lock_memory {
+        lock_memory(libc::MCL_CURRENT | libc::MCL_FUTURE)?;
+    }
+    Ok(())
+}
+
+/// Whether [`apply`] would succeed here, tried on a thread of its own (affinity and policy are
+/// per thread) and with the memory lock undone: `up` checks before it starts anything.
+pub fn check(cfg: &RealtimeConfig) -> Result<()> {
+    let trial = cfg.clone();
+    let tried = std::thread::spawn(move || -> Result<()> {
+        if !trial.cpus.is_empty() {
+            set_affinity(&trial.cpus)?;
+        }
+        if trial.priority > 0 {
+            set_fifo(trial.priority)?;
+        }
+        Ok(())
+    })
+    .join()
+    .map_err(|_| anyhow::anyhow!("the real-time check panicked"))?;
+    tried?;
+    if cfg.lock_memory {
+        lock_memory(libc::MCL_CURRENT)?;
+        // SAFETY: undoes the lock just taken.
+        unsafe { libc::munlockall() };
+    }
+    Ok(())
+}
+
+/// The scheduling the calling thread has, for the log: (policy name, priority).
+pub fn current() -> (&'static str, i32) {
+    // SAFETY: plain queries of the calling thread.
+    let (policy, param) = unsafe {
+        let mut param = libc::sched_param { sched_priority: 0 };
+        let policy = libc::sched_getscheduler(0);
+        libc::sched_getparam(0, &mut param);
+        (policy & !libc::SCHED_RESET_ON_FORK, param.sched_priority)
+    };
+    let name = match policy {
+        libc::SCHED_FIFO => "SCHED_FIFO",
+        libc::SCHED_RR => "SCHED_RR",
+        libc::SCHED_OTHER => "SCHED_OTHER",
+        libc::SCHED_BATCH => "SCHED_BATCH",
+        libc::SCHED_IDLE => "SCHED_IDLE",
+        _ => "other",
+    };
+    (name, param)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Nothing asked: nothing done. A priority out of range never reaches the kernel.
+    #[test]
+    fn off_is_a_no_op_and_bad_values_are_refused() {
+        assert!(check(&RealtimeConfig::default()).is_ok());
+        let bad = RealtimeConfig {
+            priority: 100,
+            ..RealtimeConfig::default()
+        };
+        assert!(bad.validate().is_err());
+        let cpus = RealtimeConfig {
+            cpus: vec![4096],
+            ..RealtimeConfig::default()
+        };
+        assert!(cpus.validate().is_err());
+    }
+}
