@@ -387,6 +387,20 @@ impl PlantTask {
         s.started = self.started;
     }
 
+    /// The command held now: (thrust, seq).
+    pub fn held(&self) -> (f64, u64) {
+        self.plant.held()
+    }
+
+    /// Holds command `seq` with thrust `u` from now on, whatever was received: for `althold
+    /// replay`, whose lockstep twin of a real-time flight follows the command the real plant
+    /// applied where timing made it differ. Returns the command held before.
+    pub fn force_hold(&mut self, seq: u64, u: f64) -> (f64, u64) {
+        let before = self.plant.held();
+        let _ = self.plant.apply(seq, u);
+        before
+    }
+
     /// Continues from snapshot `s` of this drone (same id and seed, same model order).
     pub fn restore(&mut self, s: &Snapshot) -> Result<()> {
         if s.drone_id != self.drone_id || s.seed != self.seed {

@@ -228,7 +228,7 @@ pub fn decode<T: DeserializeOwned>(data: &[u8]) -> Result<(u64, T)> {
 }
 
 /// A recording read back into memory.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone)]
 pub struct Recording {
     /// The `althold` metadata record (mode, seed, config, …).
     pub meta: BTreeMap<String, String>,

@@ -147,4 +147,19 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
         );
     }
     assert!(althold_tests::shm_leftovers(&g.name).is_empty());
+
+    // `replay` of an emulator flight: no twin (the drone side was the emulator), but the
+    // controller re-fed the recorded measurements gives every command bit for bit, the two
+    // switches made over the control plane included.
+    let out = althold_tests::run(
+        Path::new(BIN),
+        &["replay", "--json", g.run_dir().to_str().unwrap()],
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("replay: {}", r["open_loop"]);
+    assert_eq!(out.status.code(), Some(0), "{r}");
+    assert!(r["closed_loop"].is_null(), "{r}");
+    let o = &r["open_loop"];
+    assert!(o["commands_compared"].as_u64().unwrap() > 250, "{o}");
+    assert_eq!(o["bit_identical"], o["commands_compared"], "{o}");
 }

@@ -1749,15 +1749,17 @@ pub struct RealtimeRun {
     pub missed_periods: u64,
     /// Ticks taken more than half a period late (the plant's own count).
     pub late_ticks: u64,
-    /// Commands whose round trip was longer than a period.
-    pub late_commands: u64,
     pub period_jitter_p99_us: f64,
     pub period_jitter_max_us: f64,
-    /// The loop's round trip (measurement published → its command at the plant) through a
-    /// clean link: the graph's own overhead.
+    /// The loop's round trip (measurement published → its command at the plant) minus the
+    /// link's delays (130 + 195 ms): the graph's own share.
     pub loop_p50_us: f64,
     pub loop_p99_us: f64,
     pub loop_max_us: f64,
+    /// `althold replay` of the run: samples that differ from its lockstep twin, and how many of
+    /// them no recorded cause explains.
+    pub replay_differences: usize,
+    pub replay_unexplained: usize,
 }
 
 /// A CPU-bound process for `bench realtime`: spins until killed.
@@ -1769,9 +1771,10 @@ pub fn hog() -> ! {
     }
 }
 
-/// `bench realtime`: the loop (clean link, so the round trip is the graph's own) with `hogs`
-/// CPU-bound processes on the machine, without and with real-time scheduling (SCHED_FIFO at
-/// `priority`, memory locked), in interleaved pairs so both see the same machine.
+/// `bench realtime`: the loop (the paper's link: 130 ms down, 195 ms up) with `hogs` CPU-bound
+/// processes on the machine, without and with real-time scheduling (SCHED_FIFO at `priority`,
+/// memory locked), in interleaved pairs so both see the same machine; each run is replayed
+/// against its lockstep twin (`althold replay`).
 pub fn realtime(
     duration: Duration,
     rounds: u32,
@@ -1805,8 +1808,8 @@ pub fn realtime(
             );
             let mut config = GraphConfig::default();
             config.graph.name = format!("{name}-{round}-{}", u8::from(realtime));
-            config.link.uplink = "delay 0ms".into();
-            config.link.downlink = "delay 0ms".into();
+            config.link.uplink = "delay 195ms".into();
+            config.link.downlink = "delay 130ms".into();
             if realtime {
                 config.realtime = rt.clone();
             }
@@ -1843,6 +1846,8 @@ pub fn realtime(
             let meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
             let jitter = althold_analysis::report::jitter(&meas, config.model.ts_ns())
                 .context("no plant periods recorded")?;
+            let twin = crate::replay::closed_loop(&rec)?;
+            let link_us = 325_000.0;
             runs.push(RealtimeRun {
                 realtime,
                 priority: if realtime { priority } else { 0 },
@@ -1851,12 +1856,13 @@ pub fn realtime(
                 samples: stats.samples,
                 missed_periods: jitter.missed,
                 late_ticks: stats.late_ticks,
-                late_commands: stats.late_commands,
                 period_jitter_p99_us: jitter.p99_abs_us,
                 period_jitter_max_us: jitter.max_abs_us,
-                loop_p50_us: stats.round_trip.p50_us,
-                loop_p99_us: stats.round_trip.p99_us,
-                loop_max_us: stats.round_trip.max_us,
+                loop_p50_us: stats.round_trip.p50_us - link_us,
+                loop_p99_us: stats.round_trip.p99_us - link_us,
+                loop_max_us: stats.round_trip.max_us - link_us,
+                replay_differences: twin.differences.len(),
+                replay_unexplained: twin.unexplained,
             });
             let _ = std::fs::remove_dir_all(&run_dir);
         }
@@ -1868,18 +1874,18 @@ pub fn realtime(
 /// `bench realtime`: one line per run.
 pub fn render_realtime(runs: &[RealtimeRun]) -> String {
     let mut s = format!(
-        "{:<22} {:>5} {:>8} {:>7} {:>6} {:>6} {:>11} {:>11} {:>10} {:>10} {:>10}\n",
+        "{:<22} {:>5} {:>8} {:>7} {:>6} {:>11} {:>11} {:>10} {:>10} {:>10} {:>8}\n",
         "scheduling",
         "hogs",
         "samples",
         "missed",
         "late",
-        "late u",
         "jitter p99",
         "jitter max",
         "loop p50",
         "loop p99",
-        "loop max"
+        "loop max",
+        "replay"
     );
     for r in runs {
         let sched = if r.realtime {
@@ -1888,22 +1894,23 @@ pub fn render_realtime(runs: &[RealtimeRun]) -> String {
             "normal".to_string()
         };
         s += &format!(
-            "{sched:<22} {:>5} {:>8} {:>7} {:>6} {:>6} {:>9.0}us {:>9.0}us {:>8.0}us {:>8.0}us {:>8.0}us\n",
+            "{sched:<22} {:>5} {:>8} {:>7} {:>6} {:>9.0}us {:>9.0}us {:>8.0}us {:>8.0}us {:>8.0}us {:>4}/{:<3}\n",
             r.hogs,
             r.samples,
             r.missed_periods,
             r.late_ticks,
-            r.late_commands,
             r.period_jitter_p99_us,
             r.period_jitter_max_us,
             r.loop_p50_us,
             r.loop_p99_us,
-            r.loop_max_us
+            r.loop_max_us,
+            r.replay_differences,
+            r.replay_unexplained
         );
     }
-    s += "missed: periods > 1.5 Ts between plant samples; late: ticks > Ts/2 late; late u: \
-          commands back after more than a period; loop: measurement published -> its command at \
-          the plant, clean link\n";
+    s += "missed: periods > 1.5 Ts between plant samples; late: ticks > Ts/2 late; loop: measurement published -> its command at \
+          the plant, minus the link's 325 ms; replay: samples differing from the lockstep twin (late \
+          commands) / of them unexplained\n";
     s
 }
 

@@ -28,6 +28,10 @@ pub enum Cmd {
     Design(DesignArgs),
     /// Print the paper's Table 1 indexes per controller segment of a recording
     Report(ReportArgs),
+    /// Prove a recorded flight by running it again: its lockstep twin compared sample by sample
+    /// (every difference with its k, channel and cause), and its controller re-fed the recorded
+    /// measurements open loop (as recorded: bit for bit; or with other settings)
+    Replay(ReplayArgs),
     /// Draw a recording in the paper's layout: altitude with the ±0.2 m band, thrust u, du
     Plot(PlotArgs),
     /// Export a recording: one CSV per channel, SI units in the column names
@@ -510,6 +514,27 @@ pub struct ReportArgs {
     /// A second run, shown side by side with the first
     pub run_b: Option<PathBuf>,
     /// Ignore samples k < K (the transient), as the paper's indexes do
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub skip: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// Run directory (from `althold up --record`) or an .mcap file
+    pub run: PathBuf,
+    /// Open loop with another controller: what it would have commanded on this flight's
+    /// measurements (never flown), its indexes next to the flight's
+    #[arg(long, value_parser = ControllerKind::NAMES)]
+    pub controller: Option<String>,
+    /// Open loop with GMVSS's horizon Ny
+    #[arg(long, value_name = "N")]
+    pub ny: Option<usize>,
+    /// Open loop with GMVSS's lambda
+    #[arg(long, value_name = "L")]
+    pub lambda: Option<f64>,
+    /// Ignore samples k < K in the indexes (with changes)
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub skip: u64,
     #[arg(long)]

@@ -247,7 +247,9 @@ impl Watch {
             self.status_rx.drain(|_, s| {
                 latest.insert((s.role, s.drone_id, s.pid), s);
             })?;
-            if start.elapsed() >= d || self.node.wait(Duration::from_millis(20)).is_err() {
+            if start.elapsed() >= d
+                || althold_contract::runtime::sleep_or_stop(&self.node, Duration::from_millis(20))
+            {
                 return Ok(());
             }
         }

@@ -419,7 +419,7 @@ fn wait_ready(
     let start = Instant::now();
     let mut ready = vec![false; procs.len()];
     while !ready.iter().all(|&r| r) {
-        if node.wait(Duration::from_millis(10)).is_err() {
+        if althold_contract::runtime::sleep_or_stop(node, Duration::from_millis(10)) {
             bail!("stopped by signal while the graph was starting");
         }
         status_rx.drain(|_, s| {
@@ -1054,7 +1054,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     // Set once the recorder reports that it stopped recording (a full disk): the graph flies on.
     let mut recording_fault = 0;
     let end = loop {
-        if node.wait(tick).is_err() {
+        if althold_contract::runtime::sleep_or_stop(&node, tick) {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {

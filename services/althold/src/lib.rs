@@ -8,5 +8,6 @@
 pub mod bench;
 pub mod ctl;
 pub mod launcher;
+pub mod replay;
 pub mod sim;
 pub mod top;

@@ -33,6 +33,7 @@ fn main() {
         Cmd::Up(a) => command::up::run(a),
         Cmd::Design(a) => command::design::run(a),
         Cmd::Report(a) => command::report::run(a),
+        Cmd::Replay(a) => command::replay::run(a),
         Cmd::Plot(a) => command::plot::run(a),
         Cmd::Export(a) => command::export::run(a),
         Cmd::Config => {

@@ -120,6 +120,17 @@ pub fn node_config(
     Ok(config)
 }
 
+/// Sleeps up to `d` on `node`; true when SIGINT or SIGTERM asked the process to stop. A sleep
+/// cut short by EINTR alone (the process stopped and continued: SIGSTOP/SIGCONT, Ctrl-Z and fg)
+/// is not a stop: iceoryx2 reports it as `Interrupt` like a SIGINT, so the handler's flag is
+/// looked at once more.
+pub fn sleep_or_stop(node: &Node<ipc::Service>, d: Duration) -> bool {
+    match node.wait(d) {
+        Ok(()) => false,
+        Err(_) => node.wait(Duration::ZERO).is_err(),
+    }
+}
+
 /// One graph process at run time, whatever its role: its iceoryx2 node (the graph's prefix), its
 /// heartbeat, and the WaitSet its event loop blocks in, which also wakes it to beat when idle.
 /// A role's process is one of these plus its node implementation (the plant's `PlantTask`, the
@@ -497,9 +508,9 @@ pub fn wait_for_roles(
             return Err(e);
         }
         match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
-                return Ok(false);
-            }
+            Ok(WaitSetRunResult::TerminationRequest) => return Ok(false),
+            // EINTR is not a stop: see `wait_once`.
+            Ok(WaitSetRunResult::Interrupt) => {}
             Ok(_) => {}
             Err(e) => return Err(anyhow::Error::new(e).context("waitset failed")),
         }
@@ -611,7 +622,14 @@ where
         return Ok(Some(false));
     }
     match result {
-        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => Ok(Some(true)),
+        Ok(WaitSetRunResult::TerminationRequest) => Ok(Some(true)),
+        // The wait was interrupted (EINTR), which is not a stop by itself: a process stopped and
+        // continued (SIGSTOP/SIGCONT: a debugger, Ctrl-Z and fg, a freezer cgroup) has its
+        // epoll_wait return EINTR with no signal handled. SIGINT and SIGTERM are seen by
+        // iceoryx2's handler, and the next wait returns TerminationRequest before it blocks.
+        // (Treating Interrupt as a stop made a controller continued after 0.3 s exit 0 and took
+        // the graph down.)
+        Ok(WaitSetRunResult::Interrupt) => Ok(None),
         Ok(_) => Ok(None),
         Err(e) => Err(anyhow::Error::new(e).context("waitset failed")),
     }

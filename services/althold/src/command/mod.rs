@@ -11,6 +11,7 @@ pub mod link;
 pub mod node;
 pub mod plot;
 pub mod reference;
+pub mod replay;
 pub mod report;
 pub mod status;
 pub mod switch;

@@ -1,0 +1,691 @@
+//! `althold replay RUN`: proves what a recorded flight did by running it again.
+//!
+//! - **Closed loop** (a simulated-plant recording): the flight's config and seed stepped in
+//!   lockstep in one process (the implementations the processes run, [`lockstep::step`]), its
+//!   control-plane changes applied at the samples the recording says they took effect, and
+//!   compared with the recording channel by channel, sample by sample, bit for bit. Where the
+//!   real plant applied another command than the twin would have (a command that came after its
+//!   period in real time, one lost on the link), the twin takes the command the plant applied,
+//!   so one cause is one difference and not the rest of the flight; every difference is given
+//!   with its k, channel and cause, and one no cause accounts for is counted as unexplained.
+//! - **Open loop**: the recorded ground-side measurements fed, in their order, to the controller
+//!   (as recorded, or with `--controller`, `--ny`, `--lambda`): without changes it must give
+//!   every recorded command bit for bit (lockstep and emulator recordings alike: the controller
+//!   sees only what reached it); with changes, what it would have commanded, reported next to
+//!   the flight's own indexes and labelled open-loop (its commands were never flown).
+
+use althold_contract::config::{GraphConfig, ScheduledAction};
+use althold_contract::lockstep::{self, DroneSide, Ground, Stepped};
+use althold_contract::sample::{
+    Command, Measurement, Role, command_flags, event_kind, supervision_kind,
+};
+use althold_controller_node::Host;
+use althold_link::task::LinkTask;
+use althold_plant_sim::PlantTask;
+use althold_recorder::mcap_io::Recording;
+use anyhow::{Result, bail};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+
+/// One sample where the replay and the recording differ.
+#[derive(Debug, Clone, Serialize)]
+pub struct Difference {
+    pub k: u64,
+    pub channel: String,
+    /// What differs, recorded vs replayed.
+    pub what: String,
+    /// Why, in words; "unexplained" when no recorded cause accounts for it.
+    pub cause: String,
+    pub explained: bool,
+}
+
+/// Per channel: samples compared and how many were bit-identical.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ChannelMatch {
+    pub compared: u64,
+    pub identical: u64,
+}
+
+/// The closed-loop comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClosedLoop {
+    /// The recording's mode (realtime | lockstep).
+    pub mode: String,
+    pub seed: u64,
+    /// Plant ticks replayed.
+    pub ticks: u64,
+    /// Control-plane changes (switch, retune, reference) re-applied at their recorded sample.
+    pub changes: usize,
+    pub channels: BTreeMap<String, ChannelMatch>,
+    pub differences: Vec<Difference>,
+    pub unexplained: usize,
+}
+
+/// The open-loop replay of the controller.
+#[derive(Debug, Clone, Serialize)]
+pub struct OpenLoop {
+    /// What was replayed: "as recorded", or the changes.
+    pub controller: String,
+    pub measurements_fed: u64,
+    /// Recorded commands with a replayed one for the same sample, and how many are identical.
+    pub commands_compared: u64,
+    pub bit_identical: u64,
+    /// The first commands that differ (recorded vs replayed), at most 10.
+    pub first_differences: Vec<Difference>,
+}
+
+/// Everything `replay` found.
+#[derive(Debug, Clone, Serialize)]
+pub struct Replay {
+    pub run: String,
+    /// None when the recording has no simulated plant (a real drone or the emulator: the twin
+    /// cannot fly it) or was asked to change the controller.
+    pub closed_loop: Option<ClosedLoop>,
+    pub open_loop: OpenLoop,
+    /// Why there is no closed-loop comparison.
+    pub closed_loop_skipped: Option<String>,
+}
+
+/// What `replay --controller/--ny/--lambda` changes.
+#[derive(Debug, Clone, Default)]
+pub struct Changes {
+    pub controller: Option<String>,
+    pub ny: Option<usize>,
+    pub lambda: Option<f64>,
+}
+
+impl Changes {
+    pub fn any(&self) -> bool {
+        self.controller.is_some() || self.ny.is_some() || self.lambda.is_some()
+    }
+
+    fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if let Some(c) = &self.controller {
+            parts.push(format!("controller {c}"));
+        }
+        if let Some(n) = self.ny {
+            parts.push(format!("Ny = {n}"));
+        }
+        if let Some(l) = self.lambda {
+            parts.push(format!("lambda = {l}"));
+        }
+        parts.join(", ")
+    }
+}
+
+/// The recording's control-plane changes as scheduled actions at the samples they took effect
+/// (a real-time `switch` or `tune` is applied at a sample boundary and recorded with it).
+fn recorded_changes(rec: &Recording, cfg: &GraphConfig) -> Result<Vec<ScheduledAction>> {
+    let mut out = Vec::new();
+    for (_, e) in &rec.events {
+        let action = match e.kind {
+            event_kind::SWITCH => {
+                let name = cfg.controller_name(e.controller);
+                if name.starts_with("ext:") {
+                    bail!(
+                        "the flight switched to the external controller {name} at k = {}: a \
+                         replay runs the built-in controllers only",
+                        e.k
+                    );
+                }
+                format!("switch={name}")
+            }
+            event_kind::RETUNE => format!("tune=ny={},lambda={}", e.ny, e.lambda),
+            event_kind::REFERENCE => format!("ref={}", e.y_r_m),
+            event_kind::FALLBACK => bail!(
+                "the flight fell back from an external controller at k = {}: a replay runs the \
+                 built-in controllers only",
+                e.k
+            ),
+            other => bail!("unknown control event kind {other} at k = {}", e.k),
+        };
+        out.push(ScheduledAction { at: e.k, action });
+    }
+    Ok(out)
+}
+
+/// The flight's config with its changes as the schedule (the config's own schedule is among
+/// them: every scheduled action that took effect was recorded as an event).
+fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
+    let mut cfg = rec.config()?;
+    if cfg.external_controllers().next().is_some() && !rec.proposals.is_empty() {
+        // Proposals are recorded only from external nodes; if one was active its commands came
+        // from a program the replay cannot run. Inactive ones never drive a command.
+        let active_ext = rec
+            .gnc_commands
+            .iter()
+            .any(|(_, c)| c.controller >= althold_contract::sample::EXTERNAL_CONTROLLER_BASE);
+        if active_ext {
+            bail!(
+                "the flight was flown by an external controller: a replay runs the built-ins only"
+            );
+        }
+    }
+    cfg.node.clear();
+    cfg.schedule = recorded_changes(rec, &cfg)?;
+    let n = cfg.schedule.len();
+    Ok((cfg, n))
+}
+
+/// Supervision facts near sample `k`, as a cause.
+fn restart_near(rec: &Recording, k: u64, before: u64) -> Option<String> {
+    let ts_ns = rec.config().map(|c| c.model.ts_ns()).unwrap_or(65_000_000);
+    let t_of = |kk: u64| {
+        rec.drone_measurements
+            .iter()
+            .find(|(_, m)| m.seq >= kk)
+            .map(|(_, m)| m.time_ns)
+    };
+    let (from, to) = (t_of(k.saturating_sub(before))?, t_of(k).unwrap_or(u64::MAX));
+    rec.supervision
+        .iter()
+        .find(|(_, e)| {
+            matches!(
+                e.kind,
+                supervision_kind::DIED | supervision_kind::RESTARTED | supervision_kind::HUNG
+            ) && e.time_ns + ts_ns >= from
+                && e.time_ns <= to
+        })
+        .map(|(_, e)| {
+            format!(
+                "the {} process {} (supervision, pid {})",
+                Role::from_u32(e.role).map_or("unknown", Role::name),
+                supervision_kind::name(e.kind),
+                e.pid
+            )
+        })
+}
+
+/// The twin's drone side: the plant, following the command the recorded plant applied.
+struct Following<'r> {
+    plant: PlantTask,
+    rec: &'r Recording,
+    /// Recorded y(k) by k.
+    recorded: &'r HashMap<u64, Measurement>,
+    /// Recorded commands delivered to the plant by seq: (release time, command).
+    delivered: &'r HashMap<u64, (u64, Command)>,
+    loop_delay: u64,
+    differences: Vec<Difference>,
+    /// Commands the twin delivered to the plant (drone/command), in order.
+    to_plant: Vec<Command>,
+}
+
+impl Following<'_> {
+    /// Why the recorded plant applied command `applied` at tick `k` where the twin holds `twin`.
+    fn cause(&self, k: u64, applied: u64, twin: u64, tick_ns: u64) -> (String, bool) {
+        let no = althold_contract::sample::NO_COMMAND;
+        if let Some(why) = restart_near(self.rec, k, self.loop_delay + 4) {
+            return (format!("{why} shortly before"), true);
+        }
+        if twin != no && (applied == no || applied < twin) {
+            return match self.delivered.get(&twin) {
+                Some((at, _)) if *at >= tick_ns => (
+                    format!(
+                        "late command: u({twin}) reached the plant {:.1} ms after tick {k} was \
+                         due (lockstep applies it at tick {k})",
+                        (*at - tick_ns) as f64 / 1e6
+                    ),
+                    true,
+                ),
+                Some((at, _)) => (
+                    format!(
+                        "u({twin}) reached the plant {:.1} ms before tick {k} and was not applied",
+                        (tick_ns - at) as f64 / 1e6
+                    ),
+                    false,
+                ),
+                None => (
+                    format!("u({twin}) never reached the plant (lost on the uplink)"),
+                    self.rec.drone_commands.iter().all(|(_, c)| c.seq != twin),
+                ),
+            };
+        }
+        (
+            format!("the plant applied u({applied}), newer than the twin's u({twin})"),
+            false,
+        )
+    }
+}
+
+impl DroneSide for Following<'_> {
+    fn on_command(&mut self, sent_ns: u64, c: &Command, next_tick_ns: u64) {
+        self.to_plant.push(*c);
+        self.plant.on_command(sent_ns, c, next_tick_ns);
+    }
+
+    fn tick(&mut self, k: u64, t_ns: u64, failsafe: &mut dyn FnMut(u32)) -> Measurement {
+        let Some(r) = self.recorded.get(&k).copied() else {
+            return self.plant.tick(k, t_ns, failsafe);
+        };
+        // The tick's command: the recorded echo says which one drove x(k).
+        let before = self.plant.clone();
+        let m = self.plant.tick(k, t_ns, failsafe);
+        if m.applied_cmd_seq == r.applied_cmd_seq && m.applied_u.to_bits() == r.applied_u.to_bits()
+        {
+            return m;
+        }
+        let (cause, explained) = self.cause(k, r.applied_cmd_seq, m.applied_cmd_seq, r.time_ns);
+        self.differences.push(Difference {
+            k,
+            channel: "drone/measurement".into(),
+            what: format!(
+                "command applied: recorded u({}) = {}, replayed u({}) = {}",
+                r.applied_cmd_seq, r.applied_u, m.applied_cmd_seq, m.applied_u
+            ),
+            cause,
+            explained,
+        });
+        // Take the tick again with the command the recorded plant applied; a newer one the twin
+        // already holds applies from the next period, as it did in the flight.
+        self.plant = before;
+        let held = self.plant.force_hold(r.applied_cmd_seq, r.applied_u);
+        let m = self.plant.tick(k, t_ns, failsafe);
+        let no = althold_contract::sample::NO_COMMAND;
+        if held.1 != no && (r.applied_cmd_seq == no || held.1 > r.applied_cmd_seq) {
+            self.plant.force_hold(held.1, held.0);
+        }
+        m
+    }
+}
+
+/// The twin's ground side: the controller, keeping what reached it.
+struct Keeping {
+    host: Host,
+    received: Vec<Measurement>,
+}
+
+impl Ground for Keeping {
+    fn answer(&mut self, m: &Measurement) -> Command {
+        self.received.push(*m);
+        self.host.answer(m)
+    }
+}
+
+fn same_measurement(a: &Measurement, b: &Measurement) -> bool {
+    a.seq == b.seq
+        && a.y_m.to_bits() == b.y_m.to_bits()
+        && a.y_true_m.to_bits() == b.y_true_m.to_bits()
+        && a.applied_u.to_bits() == b.applied_u.to_bits()
+        && a.applied_cmd_seq == b.applied_cmd_seq
+        && a.flags == b.flags
+}
+
+fn same_command(a: &Command, b: &Command) -> bool {
+    a.seq == b.seq
+        && a.u.to_bits() == b.u.to_bits()
+        && a.du.to_bits() == b.du.to_bits()
+        && a.y_r_m.to_bits() == b.y_r_m.to_bits()
+        && a.flags == b.flags
+        && a.controller == b.controller
+}
+
+/// The closed-loop twin of a simulated-plant recording, compared with it.
+pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
+    let (cfg, changes) = twin_config(rec)?;
+    let ts = cfg.model.ts_ns();
+    let recorded: HashMap<u64, Measurement> = rec
+        .drone_measurements
+        .iter()
+        .map(|(_, m)| (m.seq, *m))
+        .collect();
+    let delivered: HashMap<u64, (u64, Command)> = rec
+        .drone_commands
+        .iter()
+        .map(|(t, c)| (c.seq, (*t, *c)))
+        .collect();
+    let Some(last) = recorded.keys().max().copied() else {
+        bail!("the recording holds no plant sample");
+    };
+    let mut drone = Following {
+        plant: PlantTask::new(&cfg)?,
+        rec,
+        recorded: &recorded,
+        delivered: &delivered,
+        loop_delay: cfg.link.loop_delay_samples(ts),
+        differences: Vec::new(),
+        to_plant: Vec::new(),
+    };
+    let mut link = LinkTask::new(&cfg)?;
+    let mut ground = Keeping {
+        host: Host::new(&cfg)?,
+        received: Vec::new(),
+    };
+    let (mut measurements, mut commands) = (Vec::new(), Vec::new());
+    let mut answers = Vec::with_capacity(4);
+    // On past the last plant tick for one loop delay: in real time the link and the controller
+    // stop after the plant, so what was in flight at its last tick still arrived.
+    for k in 0..=last + drone.loop_delay {
+        lockstep::step(
+            k,
+            ts,
+            &mut drone,
+            &mut link,
+            &mut ground,
+            &mut answers,
+            &mut |s| match s {
+                Stepped::Measurement(m) => measurements.push(m),
+                Stepped::Command(c) => commands.push(c),
+            },
+        );
+    }
+    let mut differences = std::mem::take(&mut drone.differences);
+    let mut channels: BTreeMap<String, ChannelMatch> = BTreeMap::new();
+
+    // drone/measurement: y(k) of every recorded tick.
+    let ch = channels.entry("drone/measurement".into()).or_default();
+    for m in measurements.iter().filter(|m| m.seq <= last) {
+        match recorded.get(&m.seq) {
+            Some(r) => {
+                ch.compared += 1;
+                if same_measurement(r, m) {
+                    ch.identical += 1;
+                } else if r.applied_cmd_seq == m.applied_cmd_seq {
+                    let why = restart_near(rec, m.seq, 4);
+                    differences.push(Difference {
+                        k: m.seq,
+                        channel: "drone/measurement".into(),
+                        what: format!("y: recorded {}, replayed {}", r.y_m, m.y_m),
+                        explained: why.is_some(),
+                        cause: why.unwrap_or_else(|| "unexplained".into()),
+                    });
+                }
+            }
+            None => {
+                let why = restart_near(rec, m.seq, 2);
+                differences.push(Difference {
+                    k: m.seq,
+                    channel: "drone/measurement".into(),
+                    what: "not in the recording".into(),
+                    explained: why.is_some(),
+                    cause: why.map_or_else(
+                        || "unexplained: the plant published no sample k".into(),
+                        |w| format!("no plant ran: {w}"),
+                    ),
+                });
+            }
+        }
+    }
+    // gnc/measurement and drone/command: what each side received, in order.
+    let sequences: [(&str, Vec<u64>, Vec<u64>); 2] = [
+        (
+            "gnc/measurement",
+            rec.gnc_measurements.iter().map(|(_, m)| m.seq).collect(),
+            ground.received.iter().map(|m| m.seq).collect(),
+        ),
+        (
+            "drone/command",
+            rec.drone_commands.iter().map(|(_, c)| c.seq).collect(),
+            drone.to_plant.iter().map(|c| c.seq).collect(),
+        ),
+    ];
+    for (name, recorded_seqs, replayed_seqs) in sequences {
+        let ch = channels.entry(name.into()).or_default();
+        let replayed_set: std::collections::HashSet<u64> = replayed_seqs.iter().copied().collect();
+        let recorded_set: std::collections::HashSet<u64> = recorded_seqs.iter().copied().collect();
+        for s in &recorded_seqs {
+            ch.compared += 1;
+            if replayed_set.contains(s) {
+                ch.identical += 1;
+            } else if *s <= last {
+                let why = restart_near(rec, *s, 8);
+                differences.push(Difference {
+                    k: *s,
+                    channel: name.into(),
+                    what: "in the recording, not delivered in the replay".into(),
+                    explained: why.is_some(),
+                    cause: why.unwrap_or_else(|| "unexplained".into()),
+                });
+            }
+        }
+        // The flight's last samples still in flight when it stopped are not a difference.
+        let in_flight = last.saturating_sub(drone.loop_delay);
+        for s in replayed_seqs
+            .iter()
+            .filter(|s| !recorded_set.contains(s) && **s < in_flight)
+        {
+            let why = restart_near(rec, *s, 8);
+            differences.push(Difference {
+                k: *s,
+                channel: name.into(),
+                what: "delivered in the replay, not in the recording".into(),
+                explained: why.is_some(),
+                cause: why.unwrap_or_else(|| "unexplained".into()),
+            });
+        }
+    }
+    // gnc/command: each command the controller sent, by sample.
+    let twin_cmds: HashMap<u64, Command> = commands.iter().map(|c| (c.seq, *c)).collect();
+    let ch = channels.entry("gnc/command".into()).or_default();
+    for (_, c) in &rec.gnc_commands {
+        if c.flags & command_flags::NOOP != 0 {
+            continue;
+        }
+        ch.compared += 1;
+        match twin_cmds.get(&c.seq) {
+            Some(t) if same_command(c, t) => ch.identical += 1,
+            other => {
+                let why = restart_near(rec, c.seq, 40);
+                differences.push(Difference {
+                    k: c.seq,
+                    channel: "gnc/command".into(),
+                    what: match other {
+                        Some(t) => format!("u: recorded {}, replayed {}", c.u, t.u),
+                        None => format!("u = {}: the replay sent no command for k", c.u),
+                    },
+                    explained: why.is_some(),
+                    cause: why.map_or_else(
+                        || "unexplained".into(),
+                        |w| format!("{w}: its state was rebuilt"),
+                    ),
+                });
+            }
+        }
+    }
+    differences.sort_by_key(|d| (d.k, d.channel.clone()));
+    let unexplained = differences.iter().filter(|d| !d.explained).count();
+    let meta = |key: &str| rec.meta.get(key).cloned().unwrap_or_default();
+    Ok(ClosedLoop {
+        mode: meta("mode"),
+        seed: cfg.graph.seed,
+        ticks: last + 1,
+        changes,
+        channels,
+        differences,
+        unexplained,
+    })
+}
+
+/// The recorded ground-side measurements fed to the controller of `cfg`, open loop: the
+/// commands it answers them with (NOOPs included), in order.
+fn refeed(rec: &Recording, cfg: &GraphConfig) -> Result<Vec<Command>> {
+    let mut host = Host::new(cfg)?;
+    Ok(rec
+        .gnc_measurements
+        .iter()
+        .map(|(_, m)| host.answer(m))
+        .collect())
+}
+
+/// The open-loop replay: as recorded (every command must come back bit for bit) or with
+/// `changes`. Returns the replay and, with changes, the recording as the replayed controller
+/// would have commanded it (for its indexes; y stays the recorded flight's).
+pub fn open_loop(rec: &Recording, changes: &Changes) -> Result<(OpenLoop, Option<Recording>)> {
+    let (mut cfg, _) = twin_config(rec)?;
+    if let Some(c) = &changes.controller {
+        cfg.controller.kind = c.clone();
+    }
+    if let Some(n) = changes.ny {
+        cfg.controller.gmvss.ny = n;
+    }
+    if let Some(l) = changes.lambda {
+        cfg.controller.gmvss.lambda = l;
+    }
+    if changes.any() {
+        // The flight's switches and retunes would undo the change: only reference moves stay.
+        cfg.schedule.retain(|a| a.action.starts_with("ref="));
+        cfg.validate()?;
+    }
+    let replayed = refeed(rec, &cfg)?;
+    let sent: Vec<Command> = replayed
+        .iter()
+        .copied()
+        .filter(|c| c.flags & command_flags::NOOP == 0)
+        .collect();
+    let by_seq: HashMap<u64, Command> = sent.iter().map(|c| (c.seq, *c)).collect();
+    let (mut compared, mut identical, mut first) = (0, 0, Vec::new());
+    for (_, c) in rec
+        .gnc_commands
+        .iter()
+        .filter(|(_, c)| c.flags & command_flags::NOOP == 0)
+    {
+        let Some(r) = by_seq.get(&c.seq) else {
+            continue;
+        };
+        compared += 1;
+        if same_command(c, r) {
+            identical += 1;
+        } else if first.len() < 10 {
+            first.push(Difference {
+                k: c.seq,
+                channel: "gnc/command".into(),
+                what: format!("u: recorded {}, replayed {}", c.u, r.u),
+                explained: changes.any(),
+                cause: if changes.any() {
+                    format!("open loop with {}", changes.describe())
+                } else {
+                    restart_near(rec, c.seq, 40).unwrap_or_else(|| "unexplained".into())
+                },
+            });
+        }
+    }
+    let what = OpenLoop {
+        controller: if changes.any() {
+            format!(
+                "{}{}, the flight's switches and retunes left out",
+                if changes.controller.is_none() {
+                    format!("{}, ", cfg.controller.kind)
+                } else {
+                    String::new()
+                },
+                changes.describe()
+            )
+        } else {
+            "as recorded".into()
+        },
+        measurements_fed: rec.gnc_measurements.len() as u64,
+        commands_compared: compared,
+        bit_identical: identical,
+        first_differences: first,
+    };
+    if !changes.any() {
+        return Ok((what, None));
+    }
+    // The flight as the replayed controller would have commanded it: its commands on the
+    // ground channel, and each drone-side echo carrying the replayed thrust of the command it
+    // names (Δu is taken from the echoes). The config names the replayed tuning.
+    let mut as_replayed = rec.clone();
+    as_replayed.gnc_commands = sent.iter().map(|c| (c.meas_time_ns, *c)).collect();
+    for (_, m) in &mut as_replayed.drone_measurements {
+        if let Some(c) = by_seq.get(&m.applied_cmd_seq) {
+            m.applied_u =
+                c.u.clamp(althold_plant_sim::U_MIN, althold_plant_sim::U_MAX);
+        }
+    }
+    // Only the reference moves stay, with the replayed controller and tuning in force.
+    as_replayed
+        .events
+        .retain(|(_, e)| e.kind == event_kind::REFERENCE);
+    let kind = althold_contract::sample::ControllerKind::parse(&cfg.controller.kind)
+        .map_or(0, |k| k as u32);
+    for (_, e) in &mut as_replayed.events {
+        (e.controller, e.previous) = (kind, kind);
+        (e.ny, e.lambda) = (cfg.controller.gmvss.ny as u64, cfg.controller.gmvss.lambda);
+    }
+    as_replayed.meta.insert("config".into(), cfg.to_toml());
+    Ok((what, Some(as_replayed)))
+}
+
+/// `althold replay RUN [changes]`.
+pub fn replay(run: &std::path::Path, changes: &Changes) -> Result<(Replay, Option<Recording>)> {
+    let rec = althold_recorder::mcap_io::read(run)?;
+    let cfg = rec.config()?;
+    let (open_loop, as_replayed) = open_loop(&rec, changes)?;
+    let skipped = if changes.any() {
+        Some("the controller was changed: an open-loop replay only".to_string())
+    } else if !cfg.drone.host.is_empty() {
+        Some(format!(
+            "the drone side was a real drone or the emulator ({}): the twin cannot fly it",
+            cfg.drone.host
+        ))
+    } else {
+        None
+    };
+    let closed_loop = match skipped {
+        None => Some(closed_loop(&rec)?),
+        Some(_) => None,
+    };
+    Ok((
+        Replay {
+            run: run.display().to_string(),
+            closed_loop,
+            open_loop,
+            closed_loop_skipped: skipped,
+        },
+        as_replayed,
+    ))
+}
+
+/// The replay in words.
+pub fn render(r: &Replay) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    if let Some(c) = &r.closed_loop {
+        let _ = writeln!(
+            s,
+            "closed loop: the {} flight's lockstep twin (seed {}, {} ticks, {} control-plane change(s) at their recorded samples), sample by sample:",
+            c.mode, c.seed, c.ticks, c.changes
+        );
+        for (name, m) in &c.channels {
+            let _ = writeln!(
+                s,
+                "  {name:<20} {:>7} compared, {:>7} bit-identical",
+                m.compared, m.identical
+            );
+        }
+        if c.differences.is_empty() {
+            let _ = writeln!(s, "  0 differing samples: the flight is its lockstep twin");
+        } else {
+            let _ = writeln!(
+                s,
+                "  {} differing sample(s), {} unexplained:",
+                c.differences.len(),
+                c.unexplained
+            );
+            for d in &c.differences {
+                let _ = writeln!(
+                    s,
+                    "  k {:>6} {:<18} {}  <- {}{}",
+                    d.k,
+                    d.channel,
+                    d.what,
+                    d.cause,
+                    if d.explained { "" } else { "  [UNEXPLAINED]" }
+                );
+            }
+        }
+    }
+    if let Some(why) = &r.closed_loop_skipped {
+        let _ = writeln!(s, "closed loop: not replayed ({why})");
+    }
+    let o = &r.open_loop;
+    let _ = writeln!(
+        s,
+        "open loop ({}): {} recorded ground-side measurements fed to the controller; {} of {} commands bit-identical to the recording",
+        o.controller, o.measurements_fed, o.bit_identical, o.commands_compared
+    );
+    for d in &o.first_differences {
+        let _ = writeln!(s, "  k {:>6} {}  <- {}", d.k, d.what, d.cause);
+    }
+    s
+}

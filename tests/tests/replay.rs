@@ -1,0 +1,199 @@
+//! `althold replay`: a real-time flight against its lockstep twin (idle, and loaded with CPU
+//! hogs and a controller stopped for 0.3 s), and the open-loop replay of a lockstep flight as
+//! recorded (bit for bit) and with another tuning (labelled open loop).
+
+use althold_tests::{Graph, processes_with};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+/// The idle flight must not share the machine with the loaded one's hogs.
+static ONE_FLIGHT_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn replay(run: &Path, extra: &[&str]) -> (i32, serde_json::Value, String) {
+    let mut args = vec!["replay", "--json"];
+    args.extend_from_slice(extra);
+    args.push(run.to_str().unwrap());
+    let out = althold_tests::run(Path::new(BIN), &args);
+    let without_json: Vec<&str> = args.iter().copied().filter(|a| *a != "--json").collect();
+    let text = althold_tests::run(Path::new(BIN), &without_json);
+    let v = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    (
+        out.status.code().unwrap_or(-1),
+        v,
+        String::from_utf8_lossy(&text.stdout).into_owned(),
+    )
+}
+
+/// Every difference of the closed-loop replay has a cause; returns how many there were.
+fn all_explained(run: &Path) -> usize {
+    let (code, r, text) = replay(run, &[]);
+    println!("{text}");
+    let c = &r["closed_loop"];
+    let diffs = c["differences"].as_array().unwrap();
+    assert_eq!(c["unexplained"], 0, "{text}");
+    assert_eq!(code, 0, "{text}");
+    for ch in [
+        "drone/measurement",
+        "gnc/measurement",
+        "gnc/command",
+        "drone/command",
+    ] {
+        assert!(
+            c["channels"][ch]["compared"].as_u64().unwrap() > 100,
+            "{ch}: {}",
+            c["channels"]
+        );
+    }
+    let o = &r["open_loop"];
+    assert_eq!(o["bit_identical"], o["commands_compared"], "{o}");
+    diffs.len()
+}
+
+struct Hogs(Vec<Child>);
+
+impl Hogs {
+    fn start(n: usize) -> Hogs {
+        Hogs(
+            (0..n)
+                .map(|_| {
+                    Command::new("sh")
+                        .args(["-c", "while :; do :; done"])
+                        .stdout(Stdio::null())
+                        .spawn()
+                        .unwrap()
+                })
+                .collect(),
+        )
+    }
+}
+
+impl Drop for Hogs {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn flight(tag: &str, seconds: u32, during: impl FnOnce(&Graph)) -> Graph {
+    let mut g = Graph::start(
+        Path::new(BIN),
+        tag,
+        &[
+            "--duration",
+            &format!("{seconds}s"),
+            "--downlink",
+            "delay 130ms",
+            "--uplink",
+            "delay 195ms",
+        ],
+    );
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    during(&g);
+    let status = g
+        .wait(Duration::from_secs(u64::from(seconds) + 30))
+        .expect("up ends");
+    assert!(status.success(), "{}", g.log());
+    g
+}
+
+#[test]
+fn a_real_time_flight_is_its_lockstep_twin() {
+    let _alone = ONE_FLIGHT_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let g = flight("rpidle", 60, |_| {});
+    let n = all_explained(&g.run_dir());
+    println!("idle machine: {n} differing samples, every one explained");
+}
+
+/// Loaded: two CPU hogs for the whole flight, and the controller stopped for 0.3 s (SIGSTOP,
+/// SIGCONT), which makes commands late for certain. The controller must also survive it: a
+/// stopped-and-continued process gets EINTR from its wait, which is not a stop.
+#[test]
+fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
+    let _alone = ONE_FLIGHT_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let _hogs = Hogs::start(2);
+    let g = flight("rpload", 60, |g| {
+        std::thread::sleep(Duration::from_secs(20));
+        let pids = processes_with(&format!(
+            "node controller --config {}",
+            g.run_dir().display()
+        ));
+        assert_eq!(pids.len(), 1);
+        // SAFETY: the controller of this test's own graph.
+        unsafe { libc::kill(pids[0] as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(300));
+        unsafe { libc::kill(pids[0] as i32, libc::SIGCONT) };
+    });
+    assert!(!g.log().contains("died"), "{}", g.log());
+    let n = all_explained(&g.run_dir());
+    assert!(n > 0, "the stopped controller made commands late");
+    println!("loaded machine: {n} differing samples, every one explained");
+}
+
+#[test]
+fn replay_of_a_lockstep_flight_as_recorded_and_open_loop() {
+    let name = althold_tests::unique_name("rplock");
+    let g = Graph::run_to_end(
+        Path::new(BIN),
+        &name,
+        &[
+            "--lockstep",
+            "--steps",
+            "1500",
+            "--at",
+            "700:switch=p",
+            "--at",
+            "1000:ref=1.5",
+        ],
+    );
+    let run = g.run_dir();
+    let (code, r, text) = replay(&run, &[]);
+    println!("{text}");
+    assert_eq!(code, 0);
+    let c = &r["closed_loop"];
+    assert_eq!(c["differences"].as_array().unwrap().len(), 0, "{text}");
+    assert_eq!(c["changes"], 2);
+    for (ch, m) in c["channels"].as_object().unwrap() {
+        assert_eq!(m["identical"], m["compared"], "{ch}");
+    }
+    let o = &r["open_loop"];
+    assert!(o["commands_compared"].as_u64().unwrap() >= 1490, "{o}");
+    assert_eq!(o["bit_identical"], o["commands_compared"], "{o}");
+
+    // Another tuning, open loop: its indexes next to the flight's, said to be open loop.
+    let (code, r, text) = replay(&run, &["--ny", "30", "--lambda", "10", "--skip", "200"]);
+    println!("{text}");
+    assert_eq!(code, 0);
+    assert!(r["closed_loop"].is_null());
+    assert!(
+        text.contains("OPEN LOOP") && text.contains("open loop"),
+        "{text}"
+    );
+    let flown = r["flown"]["segments"].as_array().unwrap();
+    let open = r["open_loop_report"]["segments"].as_array().unwrap();
+    assert!(!flown.is_empty() && !open.is_empty());
+    assert_eq!(open[0]["ny"], 30, "{}", open[0]);
+    assert_eq!(open[0]["lambda"], 10.0);
+    // A heavier lambda moves less: the open-loop commands chatter less than the flown ones.
+    let var_du = |s: &serde_json::Value| s["var_du"].as_f64().unwrap();
+    assert!(
+        var_du(&open[0]) < var_du(&flown[0]),
+        "{} vs {}",
+        open[0],
+        flown[0]
+    );
+    assert!(o["bit_identical"].as_u64().unwrap() > 0);
+}
