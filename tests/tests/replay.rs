@@ -135,6 +135,7 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
         // SAFETY: the controller of this test's own graph.
         unsafe { libc::kill(pids[0] as i32, libc::SIGSTOP) };
         std::thread::sleep(Duration::from_millis(300));
+        // SAFETY: as above.
         unsafe { libc::kill(pids[0] as i32, libc::SIGCONT) };
     });
     assert!(!g.log().contains("died"), "{}", g.log());
