@@ -144,6 +144,37 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
     println!("loaded machine: {n} differing samples, every one explained");
 }
 
+/// A jittered uplink and a `link set` while flying: real time and lockstep then release some
+/// commands at different ticks, and every such sample is explained as link timing; the link
+/// change is replayed at its tick, so the controller's commands stay bit for bit.
+#[test]
+fn jitter_and_a_link_change_are_explained_not_flagged() {
+    let _alone = ONE_FLIGHT_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let mut g = Graph::start(
+        Path::new(BIN),
+        "rpjit",
+        &["--duration", "15s", "--uplink", "delay 195ms 20ms"],
+    );
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(6));
+    let (code, _, err) = althold_tests::cli(
+        Path::new(BIN),
+        &["link", "set", "--name", &g.name, "--downlink", "delay 65ms"],
+    );
+    assert_eq!(code, 0, "{err}");
+    let status = g.wait(Duration::from_secs(45)).expect("up ends");
+    assert!(status.success(), "{}", g.log());
+    let n = all_explained(&g.run_dir());
+    assert!(n > 0, "a 20 ms jitter moves some commands by a tick");
+    println!("jittered uplink and a link change: {n} differing samples, every one explained");
+}
+
 #[test]
 fn replay_of_a_lockstep_flight_as_recorded_and_open_loop() {
     let name = althold_tests::unique_name("rplock");

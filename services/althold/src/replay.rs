@@ -197,6 +197,55 @@ fn restart_near(rec: &Recording, k: u64, before: u64) -> Option<String> {
         })
 }
 
+/// The recording's link changes (`link set` while it flew): (first tick they act on, direction,
+/// spec), in order. The specs each direction started with are not changes.
+fn link_changes(
+    rec: &Recording,
+    cfg: &GraphConfig,
+) -> Result<Vec<(u64, u32, althold_contract::spec::Spec)>> {
+    use althold_contract::sample::direction;
+    use althold_contract::spec::Spec;
+    let mut in_force = [cfg.link.uplink_spec()?, cfg.link.downlink_spec()?];
+    let mut out = Vec::new();
+    for (_, e) in &rec.link_events {
+        let spec = Spec::parse(e.spec.as_str()).map_err(|err| {
+            anyhow::anyhow!("a recorded link spec {:?}: {err:?}", e.spec.as_str())
+        })?;
+        let slot = match e.direction {
+            direction::UPLINK => 0,
+            direction::DOWNLINK => 1,
+            _ => continue,
+        };
+        if spec == in_force[slot] {
+            continue;
+        }
+        in_force[slot] = spec.clone();
+        let k = rec
+            .drone_measurements
+            .iter()
+            .filter(|(_, m)| m.time_ns >= e.time_ns)
+            .map(|(_, m)| m.seq)
+            .min()
+            .unwrap_or(u64::MAX);
+        out.push((k, e.direction, spec));
+    }
+    Ok(out)
+}
+
+/// Whether every delay the flight's link had is a whole number of periods with no jitter, rate
+/// or reordering: only then do real time and lockstep release every sample at the same tick
+/// (lockstep acts in whole periods: a sample is released at the first tick at or after its
+/// time, and real time applies a command from the period it arrives in).
+fn whole_periods(rec: &Recording, cfg: &GraphConfig) -> bool {
+    let ts = cfg.model.ts_ns();
+    let whole = |s: &althold_contract::spec::Spec| {
+        s.jitter_ns == 0 && s.delay_ns.is_multiple_of(ts) && s.rate_pps == 0.0 && s.reorder == 0.0
+    };
+    let base = [cfg.link.uplink_spec(), cfg.link.downlink_spec()];
+    base.iter().all(|s| s.as_ref().is_ok_and(whole))
+        && link_changes(rec, cfg).is_ok_and(|c| c.iter().all(|(_, _, s)| whole(s)))
+}
+
 /// The twin's drone side: the plant, following the command the recorded plant applied.
 struct Following<'r> {
     plant: PlantTask,
@@ -206,6 +255,10 @@ struct Following<'r> {
     /// Recorded commands delivered to the plant by seq: (release time, command).
     delivered: &'r HashMap<u64, (u64, Command)>,
     loop_delay: u64,
+    /// The link acts in whole periods (see [`whole_periods`]).
+    whole_periods: bool,
+    /// Ticks at which a recorded link change took effect.
+    link_changed_at: Vec<u64>,
     differences: Vec<Difference>,
     /// Commands the twin delivered to the plant (drone/command), in order.
     to_plant: Vec<Command>,
@@ -217,6 +270,24 @@ impl Following<'_> {
         let no = althold_contract::sample::NO_COMMAND;
         if let Some(why) = restart_near(self.rec, k, self.loop_delay + 4) {
             return (format!("{why} shortly before"), true);
+        }
+        if let Some(at) = self
+            .link_changed_at
+            .iter()
+            .find(|&&at| at <= k && k <= at + self.loop_delay + 1)
+        {
+            return (
+                format!("the link changed at tick {at} (`link set`) between two samples"),
+                true,
+            );
+        }
+        if !self.whole_periods {
+            return (
+                "link timing (jitter, a rate, reordering or a delay off the period grid): real \
+                 time applies a command in the period it arrives, lockstep at the next tick"
+                    .to_string(),
+                true,
+            );
         }
         if twin != no && (applied == no || applied < twin) {
             return match self.delivered.get(&twin) {
@@ -270,8 +341,11 @@ impl DroneSide for Following<'_> {
             k,
             channel: "drone/measurement".into(),
             what: format!(
-                "command applied: recorded u({}) = {}, replayed u({}) = {}",
-                r.applied_cmd_seq, r.applied_u, m.applied_cmd_seq, m.applied_u
+                "command applied: recorded {} = {}, replayed {} = {}",
+                command_name(r.applied_cmd_seq),
+                r.applied_u,
+                command_name(m.applied_cmd_seq),
+                m.applied_u
             ),
             cause,
             explained,
@@ -299,6 +373,15 @@ impl Ground for Keeping {
     fn answer(&mut self, m: &Measurement) -> Command {
         self.received.push(*m);
         self.host.answer(m)
+    }
+}
+
+/// `u(k)`, or "no command" before the first.
+fn command_name(seq: u64) -> String {
+    if seq == althold_contract::sample::NO_COMMAND {
+        "no command".into()
+    } else {
+        format!("u({seq})")
     }
 }
 
@@ -337,12 +420,15 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
     let Some(last) = recorded.keys().max().copied() else {
         bail!("the recording holds no plant sample");
     };
+    let changes_of_link = link_changes(rec, &cfg)?;
     let mut drone = Following {
         plant: PlantTask::new(&cfg)?,
         rec,
         recorded: &recorded,
         delivered: &delivered,
         loop_delay: cfg.link.loop_delay_samples(ts),
+        whole_periods: whole_periods(rec, &cfg),
+        link_changed_at: changes_of_link.iter().map(|c| c.0).collect(),
         differences: Vec::new(),
         to_plant: Vec::new(),
     };
@@ -356,6 +442,13 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
     // On past the last plant tick for one loop delay: in real time the link and the controller
     // stop after the plant, so what was in flight at its last tick still arrived.
     for k in 0..=last + drone.loop_delay {
+        for (_, dir, spec) in changes_of_link.iter().filter(|c| c.0 == k) {
+            if *dir == althold_contract::sample::direction::UPLINK {
+                link.up.set_spec(spec.clone());
+            } else {
+                link.down.set_spec(spec.clone());
+            }
+        }
         lockstep::step(
             k,
             ts,
