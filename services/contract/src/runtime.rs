@@ -123,11 +123,14 @@ pub fn node_config(
 /// Sleeps up to `d` on `node`; true when SIGINT or SIGTERM asked the process to stop. A sleep
 /// cut short by EINTR alone (the process stopped and continued: SIGSTOP/SIGCONT, Ctrl-Z and fg)
 /// is not a stop: iceoryx2 reports it as `Interrupt` like a SIGINT, so the handler's flag is
-/// looked at once more.
+/// looked at once more. (`TerminationRequest` means iceoryx2 read the flag, which reading
+/// clears: it is a stop as it is, and a second look would miss it.)
 pub fn sleep_or_stop(node: &Node<ipc::Service>, d: Duration) -> bool {
+    use iceoryx2::node::NodeWaitFailure;
     match node.wait(d) {
         Ok(()) => false,
-        Err(_) => node.wait(Duration::ZERO).is_err(),
+        Err(NodeWaitFailure::TerminationRequest) => true,
+        Err(NodeWaitFailure::Interrupt) => node.wait(Duration::ZERO).is_err(),
     }
 }
 
