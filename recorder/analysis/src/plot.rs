@@ -300,3 +300,122 @@ pub fn plot(
         _ => bail!("{}: the output must end in .png or .svg", out.display()),
     }
 }
+
+/// One line of an [`xy_chart`]: its name and points, drawn as a line with markers, or as
+/// markers only.
+pub struct XySeries {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    pub line: bool,
+}
+
+/// A scatter/line chart of `series` (PNG), for `althold sweep`: the σ²Δu–σ²e trade-off and
+/// out-of-band against loss. `log_y`: a logarithmic y axis (the trade-off spans decades).
+pub fn xy_chart(
+    out: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[XySeries],
+    log_y: bool,
+) -> Result<()> {
+    register_font();
+    let all: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .filter(|(x, y)| x.is_finite() && y.is_finite() && (!log_y || *y > 0.0))
+        .collect();
+    if all.is_empty() {
+        bail!("nothing to draw in {}", out.display());
+    }
+    let span = |v: &mut dyn Iterator<Item = f64>| {
+        let (lo, hi) = v.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+        if hi > lo {
+            (lo, hi)
+        } else {
+            (lo - 0.5 * lo.abs().max(1e-9), hi + 0.5 * hi.abs().max(1e-9))
+        }
+    };
+    let (x0, x1) = span(&mut all.iter().map(|p| p.0));
+    let (y0, y1) = span(&mut all.iter().map(|p| p.1));
+    let pad = (x1 - x0) * 0.05;
+    let root = BitMapBackend::new(out, (1000, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let palette = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+        RGBColor(23, 190, 207),
+    ];
+    let mut builder = ChartBuilder::on(&root);
+    let chart = builder
+        .caption(title, ("sans-serif", 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80);
+    macro_rules! draw_into {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .y_desc(y_label)
+                .label_style(("sans-serif", 14))
+                .draw()
+                .map_err(|e| anyhow!("{e}"))?;
+            for (i, s) in series.iter().enumerate() {
+                let c = palette[i % palette.len()];
+                let pts: Vec<(f64, f64)> = s
+                    .points
+                    .iter()
+                    .copied()
+                    .filter(|(x, y)| x.is_finite() && y.is_finite() && (!log_y || *y > 0.0))
+                    .collect();
+                if s.line {
+                    chart
+                        .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+                        .map_err(|e| anyhow!("{e}"))?
+                        .label(s.name.clone())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+                    chart
+                        .draw_series(pts.iter().map(|p| Circle::new(*p, 4, c.filled())))
+                        .map_err(|e| anyhow!("{e}"))?;
+                } else {
+                    chart
+                        .draw_series(pts.iter().map(|p| Cross::new(*p, 8, c.stroke_width(3))))
+                        .map_err(|e| anyhow!("{e}"))?
+                        .label(s.name.clone())
+                        .legend(move |(x, y)| Cross::new((x + 10, y), 6, c.stroke_width(2)));
+                }
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(|e| anyhow!("{e}"))?;
+        }};
+    }
+    if log_y {
+        draw_into!(
+            chart
+                .build_cartesian_2d((x0 - pad)..(x1 + pad), (y0 * 0.7..y1 * 1.4).log_scale())
+                .map_err(|e| anyhow!("{e}"))?
+        );
+    } else {
+        let ypad = (y1 - y0) * 0.08;
+        draw_into!(
+            chart
+                .build_cartesian_2d((x0 - pad)..(x1 + pad), (y0 - ypad)..(y1 + ypad))
+                .map_err(|e| anyhow!("{e}"))?
+        );
+    }
+    root.present()
+        .map_err(|e| anyhow!("cannot write {}: {e}", out.display()))?;
+    Ok(())
+}

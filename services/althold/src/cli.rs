@@ -32,6 +32,10 @@ pub enum Cmd {
     /// (every difference with its k, channel and cause), and its controller re-fed the recorded
     /// measurements open loop (as recorded: bit for bit; or with other settings)
     Replay(ReplayArgs),
+    /// A grid of lockstep runs (seeds × controller × Ny × lambda × loss), in parallel: one CSV
+    /// row per run, the trade-off of chattering against tracking over lambda and out-of-band
+    /// against loss, plotted; an interrupted sweep keeps its rows and a rerun skips them
+    Sweep(SweepArgs),
     /// Draw a recording in the paper's layout: altitude with the ±0.2 m band, thrust u, du
     Plot(PlotArgs),
     /// Export a recording: one CSV per channel, SI units in the column names
@@ -516,6 +520,48 @@ pub struct ReportArgs {
     /// Ignore samples k < K (the transient), as the paper's indexes do
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub skip: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct SweepArgs {
+    /// Folder for sweep.csv, summary.csv, tradeoff.png and loss.png (a rerun into it skips the
+    /// rows it holds)
+    #[arg(long, value_name = "DIR", default_value = "runs/sweep")]
+    pub out: PathBuf,
+    /// Base config (TOML); the grid overrides seed, controller, tuning and loss
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Seeds: a list (1,2,3) or a range (1..5, inclusive)
+    #[arg(long, default_value = "1..5")]
+    pub seeds: String,
+    /// Controllers: gmvss (loss-aware), gmvss-naive, p
+    #[arg(long, value_delimiter = ',', default_value = "gmvss,p")]
+    pub controllers: Vec<String>,
+    /// GMVSS horizons Ny
+    #[arg(long, value_delimiter = ',', default_value = "10,25,40")]
+    pub ny: Vec<usize>,
+    /// GMVSS lambdas
+    #[arg(long, value_delimiter = ',', default_value = "0.5,1,2,5,10,20")]
+    pub lambda: Vec<f64>,
+    /// Random loss on both directions, percent
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub loss: Vec<f64>,
+    /// Plant samples per run
+    #[arg(long, default_value_t = 3000)]
+    pub steps: u64,
+    /// Indexes over k >= K (the transient left out)
+    #[arg(long, value_name = "K", default_value_t = 500)]
+    pub skip: u64,
+    /// Runs at once [default: the number of cores]
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Step the same implementations in this process instead of a lockstep graph per run
+    /// (bit-identical to the graph, and far faster)
+    #[arg(long)]
+    pub in_process: bool,
+    /// Print the outcome as JSON
     #[arg(long)]
     pub json: bool,
 }

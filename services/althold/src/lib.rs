@@ -10,4 +10,5 @@ pub mod ctl;
 pub mod launcher;
 pub mod replay;
 pub mod sim;
+pub mod sweep;
 pub mod top;

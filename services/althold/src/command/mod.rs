@@ -14,6 +14,7 @@ pub mod reference;
 pub mod replay;
 pub mod report;
 pub mod status;
+pub mod sweep;
 pub mod switch;
 pub mod top;
 pub mod tune;

@@ -1,0 +1,809 @@
+//! `althold sweep`: the studies the paper stops short of, as a grid of lockstep runs: seeds ×
+//! controller (loss-aware GMVSS, naive GMVSS, P) × Ny × λ × link loss. One CSV row per run and
+//! tuning, written as each finishes (an interrupted sweep keeps them; a rerun skips them), a
+//! summary of the trade-off over λ with its sampling error, and the plots.
+//!
+//! Runs are lockstep graphs of the real processes (`up --lockstep`, as many at once as `--jobs`)
+//! or, with `--in-process`, the same implementations stepped in one process ([`crate::sim`],
+//! proven bit-identical to the graph): both give the same rows, byte for byte. A P run does not
+//! depend on Ny or λ, so it runs once per seed and loss and is indexed with every Ny and λ.
+
+use crate::sim;
+use althold_analysis::indexes;
+use althold_contract::config::GraphConfig;
+use althold_contract::sample::{Command, Measurement};
+use anyhow::{Context, Result, bail};
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// The controllers a sweep compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Variant {
+    /// GMVSS, loss-aware (the default).
+    Gmvss,
+    /// GMVSS without loss awareness (`--naive-loss`).
+    GmvssNaive,
+    /// The Development-Kit P controller.
+    P,
+}
+
+impl Variant {
+    pub const NAMES: [&'static str; 3] = ["gmvss", "gmvss-naive", "p"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Gmvss => "gmvss",
+            Variant::GmvssNaive => "gmvss-naive",
+            Variant::P => "p",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Variant> {
+        match s {
+            "gmvss" => Some(Variant::Gmvss),
+            "gmvss-naive" | "naive" => Some(Variant::GmvssNaive),
+            "p" => Some(Variant::P),
+            _ => None,
+        }
+    }
+}
+
+/// What a sweep runs.
+#[derive(Debug, Clone)]
+pub struct Grid {
+    pub base: GraphConfig,
+    pub seeds: Vec<u64>,
+    pub variants: Vec<Variant>,
+    pub ny: Vec<usize>,
+    pub lambda: Vec<f64>,
+    /// Random loss on both directions, in percent.
+    pub loss_pct: Vec<f64>,
+    pub steps: u64,
+    /// Indexes over k ≥ skip.
+    pub skip: u64,
+}
+
+/// One run: what is simulated (a P run stands for every Ny and λ).
+#[derive(Debug, Clone)]
+struct Run {
+    seed: u64,
+    variant: Variant,
+    /// GMVSS's tuning (None for P).
+    tuning: Option<(usize, f64)>,
+    loss_pct: f64,
+}
+
+/// One CSV row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub seed: u64,
+    pub controller: String,
+    pub ny: usize,
+    pub lambda: f64,
+    pub loss_pct: f64,
+    pub steps: u64,
+    pub skip: u64,
+    pub samples: u64,
+    pub var_du: f64,
+    pub var_e: f64,
+    pub var_phi: f64,
+    pub out_of_band: u64,
+    /// GMVSS's tuning against `althold design`'s closed-loop check (the noise-free step over the
+    /// link's base delays settles): `pass`, `fail`; `n/a` for P.
+    pub check: String,
+}
+
+pub const HEADER: &str = "seed,controller,ny,lambda,loss_pct,steps,skip,samples,var_du,var_e,var_phi,out_of_band,out_of_band_frac,closed_loop_check";
+
+impl Row {
+    /// What identifies it: a rerun skips a key already in the file.
+    pub fn key(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{}",
+            self.seed, self.controller, self.ny, self.lambda, self.loss_pct, self.steps, self.skip
+        )
+    }
+
+    pub fn csv(&self) -> String {
+        format!(
+            "{},{},{},{},{},{}",
+            self.key(),
+            self.samples,
+            self.var_du,
+            self.var_e,
+            self.var_phi,
+            self.out_of_band
+        ) + &format!(",{},{}", self.out_of_band_frac(), self.check)
+    }
+
+    pub fn out_of_band_frac(&self) -> f64 {
+        if self.samples == 0 {
+            0.0
+        } else {
+            self.out_of_band as f64 / self.samples as f64
+        }
+    }
+
+    fn parse(line: &str) -> Option<Row> {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 14 {
+            return None;
+        }
+        Some(Row {
+            seed: f[0].parse().ok()?,
+            controller: f[1].to_string(),
+            ny: f[2].parse().ok()?,
+            lambda: f[3].parse().ok()?,
+            loss_pct: f[4].parse().ok()?,
+            steps: f[5].parse().ok()?,
+            skip: f[6].parse().ok()?,
+            samples: f[7].parse().ok()?,
+            var_du: f[8].parse().ok()?,
+            var_e: f[9].parse().ok()?,
+            var_phi: f[10].parse().ok()?,
+            out_of_band: f[11].parse().ok()?,
+            check: f[13].to_string(),
+        })
+    }
+}
+
+impl Grid {
+    fn runs(&self) -> Vec<Run> {
+        let mut out = Vec::new();
+        for &seed in &self.seeds {
+            for &loss_pct in &self.loss_pct {
+                for &variant in &self.variants {
+                    if variant == Variant::P {
+                        out.push(Run {
+                            seed,
+                            variant,
+                            tuning: None,
+                            loss_pct,
+                        });
+                        continue;
+                    }
+                    for &ny in &self.ny {
+                        for &lambda in &self.lambda {
+                            out.push(Run {
+                                seed,
+                                variant,
+                                tuning: Some((ny, lambda)),
+                                loss_pct,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The rows `run` gives (one, or one per Ny and λ for P).
+    fn keys_of(&self, run: &Run) -> Vec<String> {
+        self.tunings_of(run)
+            .into_iter()
+            .map(|(ny, lambda)| {
+                Row {
+                    seed: run.seed,
+                    controller: run.variant.name().into(),
+                    ny,
+                    lambda,
+                    loss_pct: run.loss_pct,
+                    steps: self.steps,
+                    skip: self.skip,
+                    samples: 0,
+                    var_du: 0.0,
+                    var_e: 0.0,
+                    var_phi: 0.0,
+                    out_of_band: 0,
+                    check: String::new(),
+                }
+                .key()
+            })
+            .collect()
+    }
+
+    fn tunings_of(&self, run: &Run) -> Vec<(usize, f64)> {
+        match run.tuning {
+            Some(t) => vec![t],
+            None => self
+                .ny
+                .iter()
+                .flat_map(|&ny| self.lambda.iter().map(move |&l| (ny, l)))
+                .collect(),
+        }
+    }
+
+    /// The graph config of `run`.
+    fn config(&self, run: &Run) -> GraphConfig {
+        let mut cfg = self.base.clone();
+        cfg.graph.seed = run.seed;
+        cfg.schedule.clear();
+        cfg.node.clear();
+        cfg.controller.kind = match run.variant {
+            Variant::P => "p",
+            _ => "gmvss",
+        }
+        .into();
+        cfg.controller.loss_aware = run.variant != Variant::GmvssNaive;
+        if let Some((ny, lambda)) = run.tuning {
+            cfg.controller.gmvss.ny = ny;
+            cfg.controller.gmvss.lambda = lambda;
+        }
+        let with_loss = |spec: &str| {
+            if run.loss_pct > 0.0 {
+                format!("{spec} loss random {}%", run.loss_pct)
+            } else {
+                spec.to_string()
+            }
+        };
+        let down = cfg.link.downlink.clone();
+        let up = cfg.link.uplink.clone();
+        cfg.link.downlink = with_loss(&down);
+        cfg.link.uplink = with_loss(&up);
+        cfg
+    }
+
+    /// Checks the grid before anything runs: every config valid, every GMVSS tuning designable.
+    pub fn validate(&self) -> Result<()> {
+        if self.seeds.is_empty() || self.variants.is_empty() || self.loss_pct.is_empty() {
+            bail!("the grid is empty: give at least one seed, controller and loss rate");
+        }
+        if self.variants.iter().any(|v| *v != Variant::P)
+            && (self.ny.is_empty() || self.lambda.is_empty())
+        {
+            bail!("GMVSS needs at least one Ny and one lambda");
+        }
+        if self.steps <= self.skip {
+            bail!(
+                "--steps ({}) must be more than --skip ({})",
+                self.steps,
+                self.skip
+            );
+        }
+        if let Some(l) = self.loss_pct.iter().find(|l| !(0.0..100.0).contains(*l)) {
+            bail!("--loss {l}: a loss rate in percent, 0 to below 100");
+        }
+        for run in self.runs() {
+            let cfg = self.config(&run);
+            cfg.validate().with_context(|| format!("{run:?}"))?;
+            althold_controller_node::build(&cfg, cfg.plant.y0_m)
+                .with_context(|| format!("cannot design {run:?}"))?;
+        }
+        Ok(())
+    }
+}
+
+/// The rows of one run from what the plant saw and the controller sent: the same function for
+/// the graph's recording and the in-process run, so equal samples give equal rows.
+fn rows_of(grid: &Grid, run: &Run, measurements: &[Measurement], commands: &[Command]) -> Vec<Row> {
+    let check = match run.tuning {
+        None => "n/a",
+        Some(_) if sim::tuning_check(&grid.config(run)).is_ok() => "pass",
+        Some(_) => "fail",
+    };
+    grid.tunings_of(run)
+        .into_iter()
+        .map(|(ny, lambda)| {
+            let segs = indexes::segments(measurements, commands, &[], ny, lambda, grid.skip);
+            // One controller, no change: one segment (none if the run is too short).
+            let (samples, var_du, var_e, var_phi, oob) = segs
+                .first()
+                .map_or((0, f64::NAN, f64::NAN, f64::NAN, 0), |s| {
+                    (s.samples, s.var_du, s.var_e, s.var_phi, s.out_of_band)
+                });
+            Row {
+                seed: run.seed,
+                controller: run.variant.name().into(),
+                ny,
+                lambda,
+                loss_pct: run.loss_pct,
+                steps: grid.steps,
+                skip: grid.skip,
+                samples,
+                var_du,
+                var_e,
+                var_phi,
+                out_of_band: oob,
+                check: check.into(),
+            }
+        })
+        .collect()
+}
+
+fn run_in_process(grid: &Grid, run: &Run) -> Result<Vec<Row>> {
+    let s = sim::simulate(&grid.config(run), grid.steps)?;
+    Ok(rows_of(grid, run, &s.measurements, &s.commands))
+}
+
+/// Set by Ctrl-C: no new run starts, running graphs are stopped.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+fn run_graph(grid: &Grid, run: &Run, scratch: &Path, n: usize) -> Result<Option<Vec<Row>>> {
+    let dir = scratch.join(format!("run-{n}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let cfg_path = dir.join("sweep.toml");
+    let mut cfg = grid.config(run);
+    cfg.graph.name = format!("sweep{}-{n}", std::process::id());
+    std::fs::write(&cfg_path, cfg.to_toml())?;
+    let log = std::fs::File::create(dir.join("up.log"))?;
+    let record = dir.join("run");
+    let mut child = std::process::Command::new(std::env::current_exe()?)
+        .arg("up")
+        .arg("--lockstep")
+        .args(["--steps", &grid.steps.to_string()])
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--record")
+        .arg(&record)
+        .arg("--force")
+        .stdin(std::process::Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .context("cannot start `althold up`")?;
+    let status = loop {
+        if let Some(s) = child.try_wait()? {
+            break s;
+        }
+        if STOP.load(Ordering::Relaxed) {
+            // SAFETY: kill(2) of our own child.
+            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            let _ = child.wait();
+            let _ = std::fs::remove_dir_all(&dir);
+            return Ok(None);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    if !status.success() {
+        let log = std::fs::read_to_string(dir.join("up.log")).unwrap_or_default();
+        bail!("the lockstep graph of {run:?} failed ({status}):\n{log}");
+    }
+    let rec = althold_recorder::mcap_io::read(&record)?;
+    let meas: Vec<Measurement> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+    let cmds: Vec<Command> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(Some(rows_of(grid, run, &meas, &cmds)))
+}
+
+/// What a sweep did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Outcome {
+    pub csv: PathBuf,
+    pub runs_done: usize,
+    pub runs_skipped: usize,
+    pub rows: usize,
+    pub interrupted: bool,
+    pub seconds: f64,
+}
+
+/// Rows already in `csv` (a malformed line, the last of an interrupted write, is dropped and
+/// the file rewritten without it).
+fn existing_rows(csv: &Path) -> Result<Vec<Row>> {
+    let text = match std::fs::read_to_string(csv) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", csv.display())),
+    };
+    let mut lines = text.lines();
+    if let Some(h) = lines.next()
+        && h != HEADER
+    {
+        bail!(
+            "{} is not a sweep table of this version (its header differs); choose another --out",
+            csv.display()
+        );
+    }
+    let all: Vec<&str> = lines.collect();
+    let rows: Vec<Row> = all.iter().filter_map(|l| Row::parse(l)).collect();
+    if rows.len() != all.len() {
+        let mut f = std::fs::File::create(csv)?;
+        writeln!(f, "{HEADER}")?;
+        for r in &rows {
+            writeln!(f, "{}", r.csv())?;
+        }
+    }
+    Ok(rows)
+}
+
+/// Runs `grid` into `out/sweep.csv`, `jobs` at a time, in process or as graphs.
+pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<Outcome> {
+    grid.validate()?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let csv = out.join("sweep.csv");
+    let done: BTreeSet<String> = existing_rows(&csv)?.iter().map(Row::key).collect();
+    let runs: Vec<Run> = grid
+        .runs()
+        .into_iter()
+        .filter(|r| !grid.keys_of(r).iter().all(|k| done.contains(k)))
+        .collect();
+    let skipped = grid.runs().len() - runs.len();
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv)
+        .with_context(|| format!("cannot write {}", csv.display()))?;
+    if file.metadata()?.len() == 0 {
+        writeln!(file, "{HEADER}")?;
+    }
+    let _ = ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+        eprintln!("\nsweep: stopping (finished rows are kept; Ctrl-C again to quit at once)");
+    });
+    let started = std::time::Instant::now();
+    let scratch = std::env::temp_dir().join(format!("althold-sweep-{}", std::process::id()));
+    if skipped > 0 {
+        eprintln!(
+            "sweep: {skipped} run(s) already in {}, skipped",
+            csv.display()
+        );
+    }
+    let total = runs.len();
+    let next = AtomicUsize::new(0);
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<Option<Vec<Row>>>)>();
+    let mut rows_written = 0;
+    let mut failure = None;
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.max(1).min(total.max(1)) {
+            let tx = tx.clone();
+            let (runs, next, scratch) = (&runs, &next, &scratch);
+            scope.spawn(move || {
+                loop {
+                    if STOP.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(run) = runs.get(i) else { break };
+                    let result = if in_process {
+                        run_in_process(grid, run).map(Some)
+                    } else {
+                        run_graph(grid, run, scratch, i)
+                    };
+                    let failed = result.is_err();
+                    if tx.send((i, result)).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut finished = 0;
+        for (i, result) in rx {
+            match result {
+                Ok(Some(rows)) => {
+                    finished += 1;
+                    // A run redone for its missing rows (a P run indexed at several tunings,
+                    // cut in the middle) writes only those.
+                    let rows: Vec<Row> = rows
+                        .into_iter()
+                        .filter(|r| !done.contains(&r.key()))
+                        .collect();
+                    let mut text = String::new();
+                    for r in &rows {
+                        text += &r.csv();
+                        text.push('\n');
+                    }
+                    // One write per run: a kill leaves whole rows (or one cut line, dropped on
+                    // the next start).
+                    if let Err(e) = file.write_all(text.as_bytes()).and_then(|()| file.flush()) {
+                        failure.get_or_insert(anyhow::Error::from(e));
+                        STOP.store(true, Ordering::Relaxed);
+                        continue;
+                    }
+                    rows_written += rows.len();
+                    let run = &runs[i];
+                    let el = started.elapsed().as_secs_f64();
+                    eprintln!(
+                        "sweep: [{finished}/{total}] seed {} {} {} loss {} %  ({:.0} s, about {:.0} s left)",
+                        run.seed,
+                        run.variant.name(),
+                        run.tuning
+                            .map_or("(every Ny, lambda)".to_string(), |(n, l)| format!(
+                                "Ny {n} lambda {l}"
+                            )),
+                        run.loss_pct,
+                        el,
+                        el / finished as f64 * (total - finished) as f64
+                    );
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    STOP.store(true, Ordering::Relaxed);
+                }
+            }
+        }
+    });
+    let _ = std::fs::remove_dir_all(&scratch);
+    if let Some(e) = failure {
+        return Err(e.context(format!(
+            "the sweep stopped; the rows finished before are in {}",
+            csv.display()
+        )));
+    }
+    let interrupted = STOP.load(Ordering::Relaxed);
+    let all = existing_rows(&csv)?;
+    if !interrupted {
+        write_summary(grid, &all, out)?;
+        plots(grid, &all, out)?;
+    }
+    Ok(Outcome {
+        csv,
+        runs_done: if interrupted { 0 } else { total },
+        runs_skipped: skipped,
+        rows: rows_written,
+        interrupted,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Mean and standard error of the mean.
+fn mean_se(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    if v.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+/// Per (controller, Ny, λ, loss) of the grid: means over the seeds.
+struct Cell {
+    du: (f64, f64),
+    e: (f64, f64),
+    oob_frac: f64,
+    n: usize,
+    /// The tuning passes the closed-loop check (P: always).
+    stable: bool,
+}
+
+type CellKey = (String, usize, String, String);
+
+fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
+    let mut groups: BTreeMap<CellKey, Vec<&Row>> = BTreeMap::new();
+    for r in rows.iter().filter(|r| {
+        r.steps == grid.steps
+            && r.skip == grid.skip
+            && grid.seeds.contains(&r.seed)
+            && grid.ny.contains(&r.ny)
+            && grid.lambda.contains(&r.lambda)
+            && grid.loss_pct.contains(&r.loss_pct)
+    }) {
+        groups
+            .entry((
+                r.controller.clone(),
+                r.ny,
+                format!("{:020.6}", r.lambda),
+                format!("{:08.3}", r.loss_pct),
+            ))
+            .or_default()
+            .push(r);
+    }
+    groups
+        .into_iter()
+        .map(|(k, rs)| {
+            let du: Vec<f64> = rs.iter().map(|r| r.var_du).collect();
+            let e: Vec<f64> = rs.iter().map(|r| r.var_e).collect();
+            let oob = rs.iter().map(|r| r.out_of_band_frac()).sum::<f64>() / rs.len() as f64;
+            (
+                k,
+                Cell {
+                    du: mean_se(&du),
+                    e: mean_se(&e),
+                    oob_frac: oob,
+                    n: rs.len(),
+                    stable: rs.iter().all(|r| r.check != "fail"),
+                },
+            )
+        })
+        .collect()
+}
+
+/// `summary.csv`: means over the seeds with standard errors, and for GMVSS whether each step
+/// up in λ lowers σ²Δu and raises σ²e within sampling error (2 standard errors of the
+/// difference), between tunings that pass the closed-loop check (below that λ the loop is
+/// unstable and saturates: no trade-off to speak of, and it is said). Prints the verdict per Ny.
+fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
+    let cells = cells(grid, rows);
+    let mut text = String::from(
+        "controller,ny,lambda,loss_pct,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda\n",
+    );
+    let mut prev: Option<(&CellKey, &Cell)> = None;
+    for (k, c) in &cells {
+        let same_curve = prev.is_some_and(|(pk, _)| pk.0 == k.0 && pk.1 == k.1 && pk.3 == k.3);
+        let (falls, rises) = match prev {
+            Some((_, p)) if same_curve && k.0 != "p" && p.stable && c.stable => {
+                let tol = |a: (f64, f64), b: (f64, f64)| 2.0 * (a.1 * a.1 + b.1 * b.1).sqrt();
+                (
+                    (c.du.0 <= p.du.0 + tol(c.du, p.du)).to_string(),
+                    (c.e.0 >= p.e.0 - tol(c.e, p.e)).to_string(),
+                )
+            }
+            _ => (String::new(), String::new()),
+        };
+        text += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            k.0,
+            k.1,
+            k.2.parse::<f64>().unwrap_or(0.0),
+            k.3.parse::<f64>().unwrap_or(0.0),
+            c.n,
+            c.du.0,
+            c.du.1,
+            c.e.0,
+            c.e.1,
+            c.oob_frac,
+            if k.0 == "p" {
+                "n/a"
+            } else if c.stable {
+                "pass"
+            } else {
+                "fail"
+            },
+            falls,
+            rises
+        );
+        prev = Some((k, c));
+    }
+    std::fs::write(out.join("summary.csv"), &text)?;
+    // The verdict: per GMVSS curve (Ny, loss), monotone or where not.
+    /// Per GMVSS curve: the lambdas that fail the check, the steps compared, those that break
+    /// monotony.
+    #[derive(Default)]
+    struct Curve(Vec<String>, usize, Vec<String>);
+    let mut verdicts: BTreeMap<(String, String), Curve> = BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[0] != "gmvss" {
+            continue;
+        }
+        let v = verdicts
+            .entry((f[1].to_string(), f[3].to_string()))
+            .or_default();
+        if f[10] == "fail" {
+            v.0.push(f[2].to_string());
+        }
+        if !f[11].is_empty() {
+            v.1 += 1;
+            if !(f[11] == "true" && f[12] == "true") {
+                v.2.push(format!("lambda {}", f[2]));
+            }
+        }
+    }
+    for ((ny, loss), Curve(unstable, compared, bad)) in verdicts {
+        let unstable = if unstable.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; fails the closed-loop check (unstable) at lambda {}",
+                unstable.join(", ")
+            )
+        };
+        let verdict = if compared == 0 {
+            "fewer than two stable lambdas: no trade-off to check".to_string()
+        } else if bad.is_empty() {
+            format!(
+                "monotone in lambda over its {} stable step(s) (var du falls, var e rises) within 2 standard errors",
+                compared
+            )
+        } else {
+            format!(
+                "NOT monotone within 2 standard errors at {}",
+                bad.join(", ")
+            )
+        };
+        eprintln!("sweep: GMVSS Ny {ny}, loss {loss} %: {verdict}{unstable}");
+    }
+    Ok(())
+}
+
+/// `tradeoff.png` (σ²Δu against σ²e over λ, one line per Ny; P as points) and `loss.png`
+/// (out-of-band fraction against loss per controller), where the grid has what they need.
+fn plots(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
+    use althold_analysis::plot::{XySeries, xy_chart};
+    let cells = cells(grid, rows);
+    let lowest_loss = grid.loss_pct.iter().copied().fold(f64::INFINITY, f64::min);
+    let loss_key = format!("{lowest_loss:08.3}");
+    if grid.lambda.len() >= 2 {
+        let mut series = Vec::new();
+        for &ny in &grid.ny {
+            let points: Vec<(f64, f64)> = cells
+                .iter()
+                .filter(|(k, c)| k.0 == "gmvss" && k.1 == ny && k.3 == loss_key && c.stable)
+                .map(|(_, c)| (c.e.0, c.du.0))
+                .collect();
+            if !points.is_empty() {
+                series.push(XySeries {
+                    name: format!("GMVSS Ny = {ny} (the lambdas that pass the closed-loop check)"),
+                    points,
+                    line: true,
+                });
+            }
+        }
+        let p: Vec<(f64, f64)> = grid
+            .ny
+            .iter()
+            .filter_map(|&ny| {
+                cells
+                    .iter()
+                    .find(|(k, _)| k.0 == "p" && k.1 == ny && k.3 == loss_key)
+                    .map(|(_, c)| (c.e.0, c.du.0))
+            })
+            .collect();
+        if !p.is_empty() {
+            series.push(XySeries {
+                name: "P (its e over each Ny)".into(),
+                points: p,
+                line: false,
+            });
+        }
+        if !series.is_empty() {
+            xy_chart(
+                &out.join("tradeoff.png"),
+                &format!(
+                    "chattering vs tracking over lambda (loss {lowest_loss} %, means over {} seeds)",
+                    grid.seeds.len()
+                ),
+                "var[y(k+Ny) - y_r(k)]  [m^2]",
+                "var(du)",
+                &series,
+                true,
+            )?;
+        }
+    }
+    if grid.loss_pct.len() >= 2 {
+        let (ny, lambda) = (
+            grid.base.controller.gmvss.ny,
+            grid.base.controller.gmvss.lambda,
+        );
+        let (ny, lambda) = if grid.ny.contains(&ny) && grid.lambda.contains(&lambda) {
+            (ny, lambda)
+        } else {
+            (
+                grid.ny.first().copied().unwrap_or(ny),
+                grid.lambda.first().copied().unwrap_or(lambda),
+            )
+        };
+        let lambda_key = format!("{lambda:020.6}");
+        let mut series = Vec::new();
+        for (name, label) in [
+            ("gmvss", "GMVSS, loss-aware"),
+            ("gmvss-naive", "GMVSS, naive"),
+            ("p", "P"),
+        ] {
+            let points: Vec<(f64, f64)> = cells
+                .iter()
+                .filter(|(k, _)| k.0 == name && k.1 == ny && k.2 == lambda_key)
+                .map(|(k, c)| (k.3.parse::<f64>().unwrap_or(0.0), c.oob_frac))
+                .collect();
+            if !points.is_empty() {
+                series.push(XySeries {
+                    name: label.into(),
+                    points,
+                    line: true,
+                });
+            }
+        }
+        if !series.is_empty() {
+            xy_chart(
+                &out.join("loss.png"),
+                &format!(
+                    "out of band vs loss (Ny = {ny}, lambda = {lambda}, k >= {}, means over {} seeds)",
+                    grid.skip,
+                    grid.seeds.len()
+                ),
+                "random loss on both directions [%]",
+                "fraction of samples outside +-0.2 m",
+                &series,
+                false,
+            )?;
+        }
+    }
+    Ok(())
+}
