@@ -30,11 +30,14 @@ pub struct EmulatorOptions {
     pub seed: u64,
     pub model: ModelConfig,
     pub noise: bool,
+    /// The drone it is, where it is not the model (`[plant]`'s scenario keys; y0 is the ground).
+    pub plant: PlantConfig,
 }
 
 /// The drone's behaviour, without sockets.
 pub struct Drone {
     plant: Plant,
+    scenario: PlantConfig,
     model: ModelConfig,
     noise: bool,
     seed: u64,
@@ -65,8 +68,19 @@ pub const LINK_LOST: Duration = Duration::from_secs(4);
 
 impl Drone {
     pub fn new(model: &ModelConfig, noise: bool, seed: u64) -> Result<Drone> {
+        Self::with_scenario(model, &PlantConfig::default(), noise, seed)
+    }
+
+    /// A drone that differs from `model` as `scenario` says.
+    pub fn with_scenario(
+        model: &ModelConfig,
+        scenario: &PlantConfig,
+        noise: bool,
+        seed: u64,
+    ) -> Result<Drone> {
         Ok(Drone {
-            plant: Self::ground(model, noise, seed)?,
+            plant: Self::ground(model, scenario, noise, seed)?,
+            scenario: scenario.clone(),
             model: model.clone(),
             noise,
             seed,
@@ -86,8 +100,21 @@ impl Drone {
         })
     }
 
-    fn ground(model: &ModelConfig, noise: bool, seed: u64) -> Result<Plant> {
-        Plant::new(model, &PlantConfig { y0_m: 0.0, noise }, seed)
+    fn ground(
+        model: &ModelConfig,
+        scenario: &PlantConfig,
+        noise: bool,
+        seed: u64,
+    ) -> Result<Plant> {
+        Plant::new(
+            model,
+            &PlantConfig {
+                y0_m: 0.0,
+                noise,
+                ..scenario.clone()
+            },
+            seed,
+        )
     }
 
     pub fn flying(&self) -> bool {
@@ -199,6 +226,7 @@ impl Drone {
             // On the ground: the model restarts from 0 m at the next takeoff.
             self.plant = Self::ground(
                 &self.model,
+                &self.scenario,
                 self.noise,
                 self.seed.wrapping_add(self.navdata_seq as u64),
             )?;
@@ -275,7 +303,7 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         opts.navdata_port,
         opts.video_port
     );
-    let mut drone = Drone::new(&opts.model, opts.noise, opts.seed)?;
+    let mut drone = Drone::with_scenario(&opts.model, &opts.plant, opts.noise, opts.seed)?;
     let mut client: Option<SocketAddr> = None;
     let mut video_clients: Vec<TcpStream> = Vec::new();
     let period = Duration::from_secs_f64(opts.model.ts_s);
@@ -344,6 +372,47 @@ mod tests {
         format!("AT*{body}\r")
             .replace("SEQ", &seq.to_string())
             .into_bytes()
+    }
+
+    /// The emulator flies `[plant]`'s scenario: the same gaz climbs less on a drone with less
+    /// thrust and a negative thrust offset (the "real-flight" preset) than on the model.
+    #[test]
+    fn the_emulator_flies_the_scenario_not_the_model() {
+        let fly = |scenario: &str| {
+            let plant = PlantConfig {
+                scenario: scenario.into(),
+                ..PlantConfig::default()
+            };
+            let mut d = Drone::with_scenario(&ModelConfig::default(), &plant, false, 1).unwrap();
+            let t0 = Instant::now();
+            d.at(&at(1, "CONFIG=SEQ,\"general:navdata_demo\",\"TRUE\""), t0);
+            d.tick(t0).unwrap();
+            d.at(&at(2, "CTRL=SEQ,5,0"), t0);
+            d.at(&at(3, &format!("REF=SEQ,{}", protocol::REF_TAKEOFF)), t0);
+            let mut t = t0;
+            let mut alt = 0;
+            for i in 0..40 {
+                t += Duration::from_millis(65);
+                d.at(
+                    &at(
+                        4 + i,
+                        &format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(0.5)),
+                    ),
+                    t,
+                );
+                alt = protocol::parse_navdata(&d.tick(t).unwrap())
+                    .unwrap()
+                    .demo
+                    .unwrap()
+                    .altitude_mm;
+            }
+            alt
+        };
+        let (model, real) = (fly(""), fly("real-flight"));
+        assert!(
+            real < model - 100,
+            "model {model} mm, real-flight {real} mm"
+        );
     }
 
     #[test]

@@ -53,20 +53,95 @@ pub struct Plant {
     rng: ChaCha8Rng,
     u_held: f64,
     held_seq: u64,
+    /// How the flown drone differs from the model ([`PlantConfig`]'s mismatch keys).
+    mismatch: Mismatch,
+    /// Periods advanced so far (the bias drift and turbulence are functions of time).
+    ticks: u64,
+    /// Commands on their way through the extra delay, oldest first.
+    delayed: std::collections::VecDeque<f64>,
+}
+
+/// The scenario's part of the plant: all neutral for the identified model, and then the plant
+/// computes exactly what it always did (no term is added, no factor applied).
+#[derive(Debug, Clone, Default)]
+struct Mismatch {
+    ts_s: f64,
+    extra_delay: usize,
+    thrust_bias: f64,
+    bias_drift_per_s: f64,
+    ground_effect_m: f64,
+    ground_effect_gain: f64,
+    turbulence_every_s: f64,
+    turbulence_s: f64,
+    turbulence_gain: f64,
+}
+
+impl Mismatch {
+    /// The thrust the model sees for command `u` at time `t_s` and altitude `y`.
+    fn thrust(&self, u: f64, t_s: f64, y: f64) -> f64 {
+        let mut total = u;
+        if self.thrust_bias != 0.0 || self.bias_drift_per_s != 0.0 {
+            total += self.thrust_bias + self.bias_drift_per_s * t_s;
+        }
+        if self.ground_effect_m > 0.0 && y < self.ground_effect_m {
+            total += self.ground_effect_gain * (1.0 - y.max(0.0) / self.ground_effect_m);
+        }
+        total
+    }
+
+    /// The process noise's σ factor at time `t_s`.
+    fn turbulence(&self, t_s: f64) -> Option<f64> {
+        (self.turbulence_every_s > 0.0
+            && self.turbulence_gain != 1.0
+            && t_s.rem_euclid(self.turbulence_every_s) < self.turbulence_s)
+            .then_some(self.turbulence_gain)
+    }
 }
 
 impl Plant {
     pub fn new(model: &ModelConfig, plant: &PlantConfig, seed: u64) -> Result<Plant> {
         model.validate()?;
+        let plant = &plant.effective()?;
         let n = model.order();
         let m = model.sigma2_w.len();
         let mut x = vec![0.0; n];
         x[0] = plant.y0_m;
+        let mut a: Vec<f64> = model.a.iter().flatten().copied().collect();
+        let mut b = model.b.clone();
+        // A slower (or faster) velocity loop: its pole a → a^(1/f), its input keeping the
+        // loop's static gain b / (1 − a). Computed only when asked, so the model stays exact.
+        if plant.time_constant != 1.0 {
+            let i = n - 1;
+            let pole = a[i * n + i];
+            if !(pole > 0.0 && pole < 1.0) {
+                anyhow::bail!(
+                    "plant.time_constant needs the model's last pole in (0, 1); it is {pole}"
+                );
+            }
+            let slower = pole.powf(1.0 / plant.time_constant);
+            b[i] *= (1.0 - slower) / (1.0 - pole);
+            a[i * n + i] = slower;
+        }
+        if plant.gain != 1.0 {
+            b.iter_mut().for_each(|v| *v *= plant.gain);
+        }
+        let mismatch = Mismatch {
+            ts_s: model.ts_s,
+            extra_delay: plant.extra_delay_samples as usize,
+            thrust_bias: plant.thrust_bias,
+            bias_drift_per_s: plant.bias_drift_per_s,
+            ground_effect_m: plant.ground_effect_m,
+            ground_effect_gain: plant.ground_effect_gain,
+            turbulence_every_s: plant.turbulence_every_s,
+            turbulence_s: plant.turbulence_s,
+            turbulence_gain: plant.turbulence_gain,
+        };
+        let delayed = std::iter::repeat_n(0.0, mismatch.extra_delay).collect();
         Ok(Plant {
             n,
             m,
-            a: model.a.iter().flatten().copied().collect(),
-            b: model.b.clone(),
+            a,
+            b,
             c: model.c.clone(),
             gamma: model.gamma.iter().flatten().copied().collect(),
             sd_w: model.sigma2_w.iter().map(|v| v.sqrt()).collect(),
@@ -78,6 +153,9 @@ impl Plant {
             rng: ChaCha8Rng::seed_from_u64(seed),
             u_held: 0.0,
             held_seq: althold_contract::sample::NO_COMMAND,
+            mismatch,
+            ticks: 0,
+            delayed,
         })
     }
 
@@ -85,17 +163,28 @@ impl Plant {
         StandardNormal.sample(&mut self.rng)
     }
 
-    /// Advances one period: x(k) = A x(k−1) + B u_held + Γ w(k−1).
+    /// Advances one period: x(k) = A x(k−1) + B u + Γ w(k−1), u the command held (after the
+    /// scenario's extra delay, bias and ground effect).
     pub fn advance(&mut self) {
+        let t_s = self.ticks as f64 * self.mismatch.ts_s;
+        self.ticks += 1;
+        let burst = self.mismatch.turbulence(t_s);
         for j in 0..self.m {
             self.w[j] = if self.noise {
-                self.sd_w[j] * self.gauss()
+                let w = self.sd_w[j] * self.gauss();
+                burst.map_or(w, |g| w * g)
             } else {
                 0.0
             };
         }
+        let mut u = self.u_held;
+        if self.mismatch.extra_delay > 0 {
+            self.delayed.push_back(u);
+            u = self.delayed.pop_front().unwrap_or(0.0);
+        }
+        let u = self.mismatch.thrust(u, t_s, self.x[0]);
         for i in 0..self.n {
-            let mut v = self.b[i] * self.u_held;
+            let mut v = self.b[i] * u;
             for j in 0..self.n {
                 v += self.a[i * self.n + j] * self.x[j];
             }
@@ -186,6 +275,15 @@ impl Plant {
         self.x.copy_from_slice(&s.x);
         self.u_held = s.u_held;
         self.held_seq = s.held_seq;
+        if s.delayed.len() != self.mismatch.extra_delay {
+            anyhow::bail!(
+                "the saved state delays commands by {} samples, this plant by {}",
+                s.delayed.len(),
+                self.mismatch.extra_delay
+            );
+        }
+        self.delayed = s.delayed.iter().copied().collect();
+        self.ticks = s.ticks;
         self.rng
             .set_word_pos((u128::from(s.noise_pos[0]) << 64) | u128::from(s.noise_pos[1]));
         Ok(())
@@ -222,6 +320,12 @@ pub struct Snapshot {
     pub ts_ns: u64,
     /// The next tick to take.
     pub next_k: u64,
+    /// Periods the model advanced (the scenario's drift and turbulence follow it).
+    #[serde(default)]
+    pub ticks: u64,
+    /// Commands inside the scenario's extra delay, oldest first.
+    #[serde(default)]
+    pub delayed: Vec<f64>,
 }
 
 /// What the drone side does when commands stop (controller or link dead, or total loss): hold the
@@ -369,6 +473,9 @@ impl PlantTask {
         s.seed = self.seed;
         s.x.clear();
         s.x.extend_from_slice(&self.plant.x);
+        s.ticks = self.plant.ticks;
+        s.delayed.clear();
+        s.delayed.extend(self.plant.delayed.iter().copied());
         (s.u_held, s.held_seq) = self.plant.held();
         let pos = self.plant.rng.get_word_pos();
         s.noise_pos = [(pos >> 64) as u64, pos as u64];

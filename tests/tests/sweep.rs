@@ -153,7 +153,7 @@ fn the_loss_sweep_reproduces_the_readme_table() {
             .iter()
             .map(|l| l.split(',').collect::<Vec<_>>())
             .find(|f| f[0] == seed && f[1] == controller && f[4] == "30")
-            .unwrap()[11]
+            .unwrap()[12]
             .parse()
             .unwrap()
     };
@@ -198,6 +198,53 @@ fn the_tradeoff_sweep_writes_its_verdict_and_plot() {
     let summary = std::fs::read_to_string(dir.join("summary.csv")).unwrap();
     assert!(summary.lines().count() > 30);
     check_png(&dir.join("tradeoff.png"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Under the "real-flight" drone (not its model: less thrust gain, a slower velocity loop, an
+/// extra delay sample, a draining thrust offset, ground effect) P, without integral action,
+/// keeps a steady-state error; GMVSS, incremental, does not: P's is more than twice GMVSS's.
+#[test]
+fn p_has_a_steady_state_error_on_a_drone_that_is_not_its_model_and_gmvss_not() {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("sweepscn"));
+    let out = sweep(&[
+        "--in-process",
+        "--out",
+        dir.to_str().unwrap(),
+        "--controllers",
+        "gmvss,p",
+        "--ny",
+        "25",
+        "--lambda",
+        "5",
+        "--scenarios",
+        "model,real-flight",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mean_abs_e = |controller: &str, scenario: &str| -> f64 {
+        let v: Vec<f64> = rows(&dir)
+            .iter()
+            .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+            .filter(|f| f[1] == controller && f[5] == scenario)
+            .map(|f| f[14].parse::<f64>().unwrap().abs())
+            .collect();
+        assert_eq!(v.len(), 5, "{controller} {scenario}");
+        v.iter().sum::<f64>() / 5.0
+    };
+    let (p, g) = (
+        mean_abs_e("p", "real-flight"),
+        mean_abs_e("gmvss", "real-flight"),
+    );
+    println!(
+        "steady-state error, real-flight: P {p:.4} m, GMVSS {g:.4} m; on the model: P {:.4} m, GMVSS {:.4} m",
+        mean_abs_e("p", "model"),
+        mean_abs_e("gmvss", "model")
+    );
+    assert!(p > 2.0 * g, "P {p} vs GMVSS {g}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

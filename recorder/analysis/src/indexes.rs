@@ -29,6 +29,9 @@ pub struct SegmentIndexes {
     pub var_phi: f64,
     /// Samples k in the segment with |y(k) − y_r(k)| > 0.2 m (measured altitude).
     pub out_of_band: u64,
+    /// Mean of y(k+Ny) − y_r(k): the steady-state error (P's, under a drone that is not its
+    /// model; an integrating controller's is near 0).
+    pub mean_e: f64,
 }
 
 fn variance(v: &[f64]) -> f64 {
@@ -175,6 +178,11 @@ impl Segment {
             var_e: variance(&self.e),
             var_phi: variance(&self.phi),
             out_of_band: self.out_of_band,
+            mean_e: if self.e.is_empty() {
+                f64::NAN
+            } else {
+                self.e.iter().sum::<f64>() / self.e.len() as f64
+            },
         }
     }
 }

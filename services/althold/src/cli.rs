@@ -548,6 +548,10 @@ pub struct SweepArgs {
     /// Random loss on both directions, percent
     #[arg(long, value_delimiter = ',', default_value = "0")]
     pub loss: Vec<f64>,
+    /// Drones: model (the identified model itself) and plant.scenario presets (real-flight,
+    /// battery, turbulence, mismatch)
+    #[arg(long, value_delimiter = ',', default_value = "model")]
+    pub scenarios: Vec<String>,
     /// Plant samples per run
     #[arg(long, default_value_t = 3000)]
     pub steps: u64,

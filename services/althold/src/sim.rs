@@ -78,12 +78,18 @@ pub fn step_check(cfg: &GraphConfig, steps: u64) -> Result<StepCheck> {
 }
 
 /// What the closed-loop check of a tuning runs: GMVSS with the config's model, tuning and
-/// reference, over a link with only its base delays (no jitter, loss or duplicates: the check
+/// reference, on the model itself (no scenario), over a link with only its base delays (no jitter, loss or duplicates: the check
 /// is of the design, not of one random draw of the link), and no scheduled change.
 pub fn check_config(cfg: &GraphConfig) -> Result<GraphConfig> {
     let mut g = cfg.clone();
     g.controller.kind = "gmvss".into();
     g.schedule.clear();
+    // The design is checked against the model it was designed for, not a scenario's drone.
+    g.plant = althold_contract::config::PlantConfig {
+        y0_m: cfg.plant.y0_m,
+        noise: cfg.plant.noise,
+        ..Default::default()
+    };
     g.link.uplink = format!("delay {}us", cfg.link.uplink_spec()?.delay_ns / 1000);
     g.link.downlink = format!("delay {}us", cfg.link.downlink_spec()?.delay_ns / 1000);
     Ok(g)

@@ -60,6 +60,8 @@ pub struct Grid {
     pub lambda: Vec<f64>,
     /// Random loss on both directions, in percent.
     pub loss_pct: Vec<f64>,
+    /// Drones that are not the model (`plant.scenario`; "" for the model itself).
+    pub scenarios: Vec<String>,
     pub steps: u64,
     /// Indexes over k ≥ skip.
     pub skip: u64,
@@ -73,6 +75,7 @@ struct Run {
     /// GMVSS's tuning (None for P).
     tuning: Option<(usize, f64)>,
     loss_pct: f64,
+    scenario: String,
 }
 
 /// One CSV row.
@@ -83,6 +86,8 @@ pub struct Row {
     pub ny: usize,
     pub lambda: f64,
     pub loss_pct: f64,
+    /// `plant.scenario` ("model" for the identified model itself).
+    pub scenario: String,
     pub steps: u64,
     pub skip: u64,
     pub samples: u64,
@@ -90,19 +95,28 @@ pub struct Row {
     pub var_e: f64,
     pub var_phi: f64,
     pub out_of_band: u64,
+    /// Mean of y(k+Ny) − y_r(k): the steady-state error.
+    pub mean_e: f64,
     /// GMVSS's tuning against `althold design`'s closed-loop check (the noise-free step over the
     /// link's base delays settles): `pass`, `fail`; `n/a` for P.
     pub check: String,
 }
 
-pub const HEADER: &str = "seed,controller,ny,lambda,loss_pct,steps,skip,samples,var_du,var_e,var_phi,out_of_band,out_of_band_frac,closed_loop_check";
+pub const HEADER: &str = "seed,controller,ny,lambda,loss_pct,scenario,steps,skip,samples,var_du,var_e,var_phi,out_of_band,out_of_band_frac,mean_e,closed_loop_check";
 
 impl Row {
     /// What identifies it: a rerun skips a key already in the file.
     pub fn key(&self) -> String {
         format!(
-            "{},{},{},{},{},{},{}",
-            self.seed, self.controller, self.ny, self.lambda, self.loss_pct, self.steps, self.skip
+            "{},{},{},{},{},{},{},{}",
+            self.seed,
+            self.controller,
+            self.ny,
+            self.lambda,
+            self.loss_pct,
+            self.scenario,
+            self.steps,
+            self.skip
         )
     }
 
@@ -115,7 +129,12 @@ impl Row {
             self.var_e,
             self.var_phi,
             self.out_of_band
-        ) + &format!(",{},{}", self.out_of_band_frac(), self.check)
+        ) + &format!(
+            ",{},{},{}",
+            self.out_of_band_frac(),
+            self.mean_e,
+            self.check
+        )
     }
 
     pub fn out_of_band_frac(&self) -> f64 {
@@ -128,7 +147,7 @@ impl Row {
 
     fn parse(line: &str) -> Option<Row> {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 14 {
+        if f.len() != 16 {
             return None;
         }
         Some(Row {
@@ -137,41 +156,51 @@ impl Row {
             ny: f[2].parse().ok()?,
             lambda: f[3].parse().ok()?,
             loss_pct: f[4].parse().ok()?,
-            steps: f[5].parse().ok()?,
-            skip: f[6].parse().ok()?,
-            samples: f[7].parse().ok()?,
-            var_du: f[8].parse().ok()?,
-            var_e: f[9].parse().ok()?,
-            var_phi: f[10].parse().ok()?,
-            out_of_band: f[11].parse().ok()?,
-            check: f[13].to_string(),
+            scenario: f[5].to_string(),
+            steps: f[6].parse().ok()?,
+            skip: f[7].parse().ok()?,
+            samples: f[8].parse().ok()?,
+            var_du: f[9].parse().ok()?,
+            var_e: f[10].parse().ok()?,
+            var_phi: f[11].parse().ok()?,
+            out_of_band: f[12].parse().ok()?,
+            mean_e: f[14].parse().ok()?,
+            check: f[15].to_string(),
         })
+    }
+}
+
+/// A scenario as the CSV names it.
+fn scenario_name(s: &str) -> String {
+    if s.is_empty() {
+        "model".into()
+    } else {
+        s.into()
     }
 }
 
 impl Grid {
     fn runs(&self) -> Vec<Run> {
         let mut out = Vec::new();
-        for &seed in &self.seeds {
-            for &loss_pct in &self.loss_pct {
-                for &variant in &self.variants {
-                    if variant == Variant::P {
-                        out.push(Run {
+        for scenario in &self.scenarios {
+            for &seed in &self.seeds {
+                for &loss_pct in &self.loss_pct {
+                    for &variant in &self.variants {
+                        let run = |tuning| Run {
                             seed,
                             variant,
-                            tuning: None,
+                            tuning,
                             loss_pct,
-                        });
-                        continue;
-                    }
-                    for &ny in &self.ny {
-                        for &lambda in &self.lambda {
-                            out.push(Run {
-                                seed,
-                                variant,
-                                tuning: Some((ny, lambda)),
-                                loss_pct,
-                            });
+                            scenario: scenario.clone(),
+                        };
+                        if variant == Variant::P {
+                            out.push(run(None));
+                            continue;
+                        }
+                        for &ny in &self.ny {
+                            for &lambda in &self.lambda {
+                                out.push(run(Some((ny, lambda))));
+                            }
                         }
                     }
                 }
@@ -191,6 +220,7 @@ impl Grid {
                     ny,
                     lambda,
                     loss_pct: run.loss_pct,
+                    scenario: scenario_name(&run.scenario),
                     steps: self.steps,
                     skip: self.skip,
                     samples: 0,
@@ -198,6 +228,7 @@ impl Grid {
                     var_e: 0.0,
                     var_phi: 0.0,
                     out_of_band: 0,
+                    mean_e: 0.0,
                     check: String::new(),
                 }
                 .key()
@@ -220,6 +251,7 @@ impl Grid {
     fn config(&self, run: &Run) -> GraphConfig {
         let mut cfg = self.base.clone();
         cfg.graph.seed = run.seed;
+        cfg.plant.scenario = run.scenario.clone();
         cfg.schedule.clear();
         cfg.node.clear();
         cfg.controller.kind = match run.variant {
@@ -248,7 +280,11 @@ impl Grid {
 
     /// Checks the grid before anything runs: every config valid, every GMVSS tuning designable.
     pub fn validate(&self) -> Result<()> {
-        if self.seeds.is_empty() || self.variants.is_empty() || self.loss_pct.is_empty() {
+        if self.seeds.is_empty()
+            || self.variants.is_empty()
+            || self.loss_pct.is_empty()
+            || self.scenarios.is_empty()
+        {
             bail!("the grid is empty: give at least one seed, controller and loss rate");
         }
         if self.variants.iter().any(|v| *v != Variant::P)
@@ -289,17 +325,25 @@ fn rows_of(grid: &Grid, run: &Run, measurements: &[Measurement], commands: &[Com
         .map(|(ny, lambda)| {
             let segs = indexes::segments(measurements, commands, &[], ny, lambda, grid.skip);
             // One controller, no change: one segment (none if the run is too short).
-            let (samples, var_du, var_e, var_phi, oob) = segs
-                .first()
-                .map_or((0, f64::NAN, f64::NAN, f64::NAN, 0), |s| {
-                    (s.samples, s.var_du, s.var_e, s.var_phi, s.out_of_band)
-                });
+            let (samples, var_du, var_e, var_phi, oob, mean_e) =
+                segs.first()
+                    .map_or((0, f64::NAN, f64::NAN, f64::NAN, 0, f64::NAN), |s| {
+                        (
+                            s.samples,
+                            s.var_du,
+                            s.var_e,
+                            s.var_phi,
+                            s.out_of_band,
+                            s.mean_e,
+                        )
+                    });
             Row {
                 seed: run.seed,
                 controller: run.variant.name().into(),
                 ny,
                 lambda,
                 loss_pct: run.loss_pct,
+                scenario: scenario_name(&run.scenario),
                 steps: grid.steps,
                 skip: grid.skip,
                 samples,
@@ -307,6 +351,7 @@ fn rows_of(grid: &Grid, run: &Run, measurements: &[Measurement], commands: &[Com
                 var_e,
                 var_phi,
                 out_of_band: oob,
+                mean_e,
                 check: check.into(),
             }
         })
@@ -563,7 +608,8 @@ struct Cell {
     stable: bool,
 }
 
-type CellKey = (String, usize, String, String);
+/// (controller, Ny, λ, loss, scenario), λ and loss formatted to sort as numbers.
+type CellKey = (String, usize, String, String, String);
 
 fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
     let mut groups: BTreeMap<CellKey, Vec<&Row>> = BTreeMap::new();
@@ -574,6 +620,10 @@ fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
             && grid.ny.contains(&r.ny)
             && grid.lambda.contains(&r.lambda)
             && grid.loss_pct.contains(&r.loss_pct)
+            && grid
+                .scenarios
+                .iter()
+                .any(|s| scenario_name(s) == r.scenario)
     }) {
         groups
             .entry((
@@ -581,6 +631,7 @@ fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
                 r.ny,
                 format!("{:020.6}", r.lambda),
                 format!("{:08.3}", r.loss_pct),
+                r.scenario.clone(),
             ))
             .or_default()
             .push(r);
@@ -612,11 +663,12 @@ fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
 fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
     let cells = cells(grid, rows);
     let mut text = String::from(
-        "controller,ny,lambda,loss_pct,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda\n",
+        "controller,ny,lambda,loss_pct,scenario,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda\n",
     );
     let mut prev: Option<(&CellKey, &Cell)> = None;
     for (k, c) in &cells {
-        let same_curve = prev.is_some_and(|(pk, _)| pk.0 == k.0 && pk.1 == k.1 && pk.3 == k.3);
+        let same_curve =
+            prev.is_some_and(|(pk, _)| pk.0 == k.0 && pk.1 == k.1 && pk.3 == k.3 && pk.4 == k.4);
         let (falls, rises) = match prev {
             Some((_, p)) if same_curve && k.0 != "p" && p.stable && c.stable => {
                 let tol = |a: (f64, f64), b: (f64, f64)| 2.0 * (a.1 * a.1 + b.1 * b.1).sqrt();
@@ -628,11 +680,12 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             _ => (String::new(), String::new()),
         };
         text += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             k.0,
             k.1,
             k.2.parse::<f64>().unwrap_or(0.0),
             k.3.parse::<f64>().unwrap_or(0.0),
+            k.4,
             c.n,
             c.du.0,
             c.du.1,
@@ -664,17 +717,20 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             continue;
         }
         let v = verdicts
-            .entry((f[1].to_string(), f[3].to_string()))
+            .entry((f[1].to_string(), format!("{} %, {}", f[3], f[4])))
             .or_default();
-        if f[10] == "fail" {
+        if f[11] == "fail" {
             v.0.push(f[2].to_string());
         }
-        if !f[11].is_empty() {
+        if !f[12].is_empty() {
             v.1 += 1;
-            if !(f[11] == "true" && f[12] == "true") {
+            if !(f[12] == "true" && f[13] == "true") {
                 v.2.push(format!("lambda {}", f[2]));
             }
         }
+    }
+    if grid.lambda.len() < 2 {
+        return Ok(());
     }
     for ((ny, loss), Curve(unstable, compared, bad)) in verdicts {
         let unstable = if unstable.is_empty() {
@@ -698,7 +754,7 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
                 bad.join(", ")
             )
         };
-        eprintln!("sweep: GMVSS Ny {ny}, loss {loss} %: {verdict}{unstable}");
+        eprintln!("sweep: GMVSS Ny {ny}, loss {loss}: {verdict}{unstable}");
     }
     Ok(())
 }
@@ -710,12 +766,15 @@ fn plots(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
     let cells = cells(grid, rows);
     let lowest_loss = grid.loss_pct.iter().copied().fold(f64::INFINITY, f64::min);
     let loss_key = format!("{lowest_loss:08.3}");
+    let scenario = scenario_name(grid.scenarios.first().map_or("", String::as_str));
     if grid.lambda.len() >= 2 {
         let mut series = Vec::new();
         for &ny in &grid.ny {
             let points: Vec<(f64, f64)> = cells
                 .iter()
-                .filter(|(k, c)| k.0 == "gmvss" && k.1 == ny && k.3 == loss_key && c.stable)
+                .filter(|(k, c)| {
+                    k.0 == "gmvss" && k.1 == ny && k.3 == loss_key && k.4 == scenario && c.stable
+                })
                 .map(|(_, c)| (c.e.0, c.du.0))
                 .collect();
             if !points.is_empty() {
@@ -732,7 +791,7 @@ fn plots(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             .filter_map(|&ny| {
                 cells
                     .iter()
-                    .find(|(k, _)| k.0 == "p" && k.1 == ny && k.3 == loss_key)
+                    .find(|(k, _)| k.0 == "p" && k.1 == ny && k.3 == loss_key && k.4 == scenario)
                     .map(|(_, c)| (c.e.0, c.du.0))
             })
             .collect();
@@ -779,7 +838,7 @@ fn plots(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
         ] {
             let points: Vec<(f64, f64)> = cells
                 .iter()
-                .filter(|(k, _)| k.0 == name && k.1 == ny && k.2 == lambda_key)
+                .filter(|(k, _)| k.0 == name && k.1 == ny && k.2 == lambda_key && k.4 == scenario)
                 .map(|(k, c)| (k.3.parse::<f64>().unwrap_or(0.0), c.oob_frac))
                 .collect();
             if !points.is_empty() {

@@ -601,6 +601,31 @@ pub struct PlantConfig {
     pub y0_m: f64,
     /// Process and measurement noise on (seeded by graph.seed).
     pub noise: bool,
+    /// A named drone that is not the identified model ([`PlantConfig::SCENARIOS`]); its values
+    /// fill the mismatch keys left at their neutral value. Empty: the model itself.
+    pub scenario: String,
+    /// Thrust gain of the flown drone relative to the model's B (1: the model).
+    pub gain: f64,
+    /// Its vertical-velocity time constant relative to the model's (1: the model): the pole
+    /// A[1][1] becomes a^(1/factor), B[1] keeps the velocity loop's static gain.
+    pub time_constant: f64,
+    /// Samples more before a command acts (0: the model's one-step hold only).
+    pub extra_delay_samples: u32,
+    /// A constant thrust offset the model does not know (gaz units): the drone needs
+    /// u = −bias to hover. P's lack of integral action shows against it.
+    pub thrust_bias: f64,
+    /// The offset's drift per second (a draining battery: negative).
+    pub bias_drift_per_s: f64,
+    /// Ground effect: below this altitude (m) the ground pushes up (0: none) …
+    pub ground_effect_m: f64,
+    /// … with an extra thrust of `ground_effect_gain` · (1 − y / ground_effect_m).
+    pub ground_effect_gain: f64,
+    /// Turbulence: a burst of process noise every this many seconds (0: none) …
+    pub turbulence_every_s: f64,
+    /// … lasting this long …
+    pub turbulence_s: f64,
+    /// … with the process noise's σ multiplied by this.
+    pub turbulence_gain: f64,
 }
 
 impl Default for PlantConfig {
@@ -608,7 +633,118 @@ impl Default for PlantConfig {
         Self {
             y0_m: 0.0,
             noise: true,
+            scenario: String::new(),
+            gain: 1.0,
+            time_constant: 1.0,
+            extra_delay_samples: 0,
+            thrust_bias: 0.0,
+            bias_drift_per_s: 0.0,
+            ground_effect_m: 0.0,
+            ground_effect_gain: 0.0,
+            turbulence_every_s: 0.0,
+            turbulence_s: 0.0,
+            turbulence_gain: 1.0,
         }
+    }
+}
+
+impl PlantConfig {
+    /// The named scenarios: (name, what it is).
+    pub const SCENARIOS: [(&'static str, &'static str); 4] = [
+        (
+            "real-flight",
+            "a drone that is not its model: 15 % less thrust gain, a 30 % slower velocity loop, \
+             one more sample of delay, a thrust offset of -0.05 draining by 0.0002 per second, \
+             ground effect below 0.3 m",
+        ),
+        (
+            "battery",
+            "a thrust offset draining by 0.001 per second from 0",
+        ),
+        (
+            "turbulence",
+            "bursts of 3 s with 4 times the process noise every 15 s",
+        ),
+        (
+            "mismatch",
+            "20 % more thrust gain and a 50 % slower velocity loop",
+        ),
+    ];
+
+    /// This config with its scenario's values in the keys left neutral; an unknown name is an
+    /// error naming the known ones.
+    pub fn effective(&self) -> Result<PlantConfig> {
+        let mut p = self.clone();
+        let mut set = |f: fn(&mut PlantConfig) -> &mut f64, v: f64| {
+            let neutral = *f(&mut PlantConfig::default());
+            let slot = f(&mut p);
+            if *slot == neutral {
+                *slot = v;
+            }
+        };
+        match self.scenario.as_str() {
+            "" => {}
+            "real-flight" => {
+                set(|p| &mut p.gain, 0.85);
+                set(|p| &mut p.time_constant, 1.3);
+                set(|p| &mut p.thrust_bias, -0.05);
+                set(|p| &mut p.bias_drift_per_s, -0.0002);
+                set(|p| &mut p.ground_effect_m, 0.3);
+                set(|p| &mut p.ground_effect_gain, 0.1);
+                if p.extra_delay_samples == 0 {
+                    p.extra_delay_samples = 1;
+                }
+            }
+            "battery" => set(|p| &mut p.bias_drift_per_s, -0.001),
+            "turbulence" => {
+                set(|p| &mut p.turbulence_every_s, 15.0);
+                set(|p| &mut p.turbulence_s, 3.0);
+                set(|p| &mut p.turbulence_gain, 4.0);
+            }
+            "mismatch" => {
+                set(|p| &mut p.gain, 1.2);
+                set(|p| &mut p.time_constant, 1.5);
+            }
+            other => bail!(
+                "plant.scenario = {other:?}: not a scenario ({})",
+                Self::SCENARIOS.map(|s| s.0).join(", ")
+            ),
+        }
+        Ok(p)
+    }
+
+    /// Checks the values (after the scenario).
+    pub fn validate(&self) -> Result<()> {
+        let p = self.effective()?;
+        let finite = [
+            p.y0_m,
+            p.gain,
+            p.time_constant,
+            p.thrust_bias,
+            p.bias_drift_per_s,
+            p.ground_effect_m,
+            p.ground_effect_gain,
+            p.turbulence_every_s,
+            p.turbulence_s,
+            p.turbulence_gain,
+        ];
+        if finite.iter().any(|v| !v.is_finite()) {
+            bail!("[plant]: every value must be finite");
+        }
+        if !(0.1..=10.0).contains(&p.gain) || !(0.1..=10.0).contains(&p.time_constant) {
+            bail!("plant.gain and plant.time_constant must be between 0.1 and 10");
+        }
+        if p.extra_delay_samples > 100 {
+            bail!("plant.extra_delay_samples must be at most 100");
+        }
+        if p.ground_effect_m < 0.0
+            || p.turbulence_every_s < 0.0
+            || p.turbulence_s < 0.0
+            || p.turbulence_gain < 0.0
+        {
+            bail!("plant.ground_effect_m and the turbulence values must be >= 0");
+        }
+        Ok(())
     }
 }
 
@@ -837,9 +973,7 @@ impl GraphConfig {
         self.link.validate()?;
         self.drone.validate()?;
         self.realtime.validate()?;
-        if !self.plant.y0_m.is_finite() {
-            bail!("plant.y0_m must be finite");
-        }
+        self.plant.validate()?;
         let c = &self.controller;
         if ControllerKind::parse(&c.kind).is_none() {
             bail!(
@@ -1071,6 +1205,18 @@ sigma2_v = 0.0016
 [plant]
 y0_m = 0.0                # initial altitude
 noise = true              # Gaussian process and measurement noise
+# A drone that is not the identified model (the controllers still use [model]); the emulator flies it too.
+scenario = ""             # a preset: real-flight | battery | turbulence | mismatch; fills the keys below left neutral
+gain = 1.0                # thrust gain relative to the model's B
+time_constant = 1.0       # vertical-velocity time constant relative to the model's
+extra_delay_samples = 0   # samples more before a command acts
+thrust_bias = 0.0         # a thrust offset the model does not know (gaz units)
+bias_drift_per_s = 0.0    # its drift per second (a draining battery: negative)
+ground_effect_m = 0.0     # below this altitude the ground pushes up (0 = none) ...
+ground_effect_gain = 0.0  # ... by this · (1 - y / ground_effect_m) of thrust
+turbulence_every_s = 0.0  # a burst of process noise every this many seconds (0 = none) ...
+turbulence_s = 0.0        # ... lasting this long ...
+turbulence_gain = 1.0     # ... with the noise's sigma times this
 
 # Impairment per direction in netem's words: delay TIME [JITTER [CORR%]] [distribution uniform|
 # normal|pareto|paretonormal], loss random P% [CORR%], loss gemodel P% [R% [1-H% [1-K%]]],

@@ -14,6 +14,7 @@ pub fn run(a: EmulateArgs) -> Result<i32> {
         seed: a.seed,
         model: config.model,
         noise: !a.no_noise,
+        plant: config.plant,
     })?;
     Ok(0)
 }

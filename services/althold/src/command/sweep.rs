@@ -49,6 +49,17 @@ pub fn run(a: SweepArgs) -> Result<i32> {
         ny: a.ny,
         lambda: a.lambda,
         loss_pct: a.loss,
+        scenarios: a
+            .scenarios
+            .iter()
+            .map(|s| {
+                if s == "model" {
+                    String::new()
+                } else {
+                    s.clone()
+                }
+            })
+            .collect(),
         steps: a.steps,
         skip: a.skip,
     };
