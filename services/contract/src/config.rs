@@ -607,7 +607,7 @@ pub struct PlantConfig {
     /// Thrust gain of the flown drone relative to the model's B (1: the model).
     pub gain: f64,
     /// Its vertical-velocity time constant relative to the model's (1: the model): the pole
-    /// the pole `A[1][1]` becomes a^(1/factor), `B[1]` keeps the velocity loop's static gain.
+    /// `A[1][1]` becomes a^(1/factor), `B[1]` keeps the velocity loop's static gain.
     pub time_constant: f64,
     /// Samples more before a command acts (0: the model's one-step hold only).
     pub extra_delay_samples: u32,
