@@ -143,6 +143,11 @@ pub struct UpArgs {
     /// `ulimit -l`: refused before anything starts when not permitted. Real time only
     #[arg(long, value_name = "PRIO", num_args = 0..=1, default_missing_value = "0")]
     pub realtime: Option<u32>,
+    /// Reference profile (overrides controller.profile): steps:1,1.5,0.8@20s (the first from
+    /// the start, then the next every 20 s), file:PATH (lines `t_s ref_m`), or fig5 (the
+    /// paper's Fig. 5: steps between several altitudes)
+    #[arg(long, value_name = "PROFILE")]
+    pub profile: Option<String>,
     /// An external controller the bank can switch to (`switch ext:NAME`), as a `[[node]]` entry
     /// of the config: NAME=COMMAND runs COMMAND (split at spaces, no shell; it must be the node
     /// itself, not a wrapper such as `cargo run`) and supervises it; NAME alone is a node you

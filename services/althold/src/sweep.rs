@@ -252,7 +252,9 @@ impl Grid {
         let mut cfg = self.base.clone();
         cfg.graph.seed = run.seed;
         cfg.plant.scenario = run.scenario.clone();
-        cfg.schedule.clear();
+        // The base config's reference moves (its profile, expanded) stay; its switches and
+        // retunes would undo the grid's controller and tuning.
+        cfg.schedule.retain(|a| a.action.starts_with("ref="));
         cfg.node.clear();
         cfg.controller.kind = match run.variant {
             Variant::P => "p",

@@ -825,6 +825,11 @@ pub struct ControllerConfig {
     pub openloop: OpenLoopConfig,
     /// `[controller.external]`: deadline, fallback and transfer of external controllers.
     pub external: ExternalConfig,
+    /// A reference profile: `steps:A,B,C@20s` (A from the start, then the next every 20 s),
+    /// `file:PATH` (lines `t_s ref_m`), or the preset `fig5` (steps between several altitudes,
+    /// as the paper's Fig. 5). `up` turns it into scheduled `ref=` actions
+    /// ([`GraphConfig::expand_profile`]). Empty: `reference_m` throughout.
+    pub profile: String,
 }
 
 /// `[controller.external]`: how the bank runs an external controller (`[[node]]`).
@@ -866,6 +871,7 @@ impl Default for ControllerConfig {
             p: PConfig::default(),
             openloop: OpenLoopConfig::default(),
             external: ExternalConfig::default(),
+            profile: String::new(),
         }
     }
 }
@@ -952,6 +958,95 @@ impl GraphConfig {
         let config: GraphConfig = toml::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
         config.validate()?;
         Ok(config)
+    }
+
+    /// The reference profile's preset `fig5`: steps between several altitudes, 20 s each.
+    pub const FIG5_PROFILE: &'static str = "steps:1.0,1.5,0.7,1.2,1.0@20s";
+
+    /// Turns `controller.profile` into the reference at the start and scheduled `ref=` actions
+    /// (appended to the schedule), and clears it: the effective config says what will be flown,
+    /// and a recording's replay finds its reference changes among the recorded events.
+    pub fn expand_profile(&mut self) -> Result<()> {
+        let text = std::mem::take(&mut self.controller.profile);
+        let text = text.trim();
+        if text.is_empty() {
+            return Ok(());
+        }
+        let text = if text == "fig5" {
+            Self::FIG5_PROFILE.to_string()
+        } else {
+            text.to_string()
+        };
+        let points: Vec<(f64, f64)> = if let Some(rest) = text.strip_prefix("steps:") {
+            let (values, every) = rest.split_once('@').with_context(|| {
+                format!("controller.profile {text:?}: expected steps:A,B,…@DURATION, e.g. steps:1,1.5@20s")
+            })?;
+            let every = crate::clock::parse_duration(every)
+                .with_context(|| format!("controller.profile {text:?}: the step duration"))?
+                .as_secs_f64();
+            if every <= 0.0 {
+                bail!("controller.profile {text:?}: the step duration must be > 0");
+            }
+            values
+                .split(',')
+                .enumerate()
+                .map(|(i, v)| {
+                    let v: f64 = v.trim().parse().with_context(|| {
+                        format!("controller.profile {text:?}: {v:?} is not an altitude")
+                    })?;
+                    Ok((i as f64 * every, v))
+                })
+                .collect::<Result<_>>()?
+        } else if let Some(path) = text.strip_prefix("file:") {
+            let body = std::fs::read_to_string(path)
+                .with_context(|| format!("controller.profile: cannot read {path}"))?;
+            let mut points = Vec::new();
+            for (n, line) in body.lines().enumerate() {
+                let line = line.split('#').next().unwrap_or("").trim();
+                if line.is_empty() {
+                    continue;
+                }
+                let mut f = line.split_whitespace().map(str::parse::<f64>);
+                match (f.next(), f.next(), f.next()) {
+                    (Some(Ok(t)), Some(Ok(y)), None) if t.is_finite() && t >= 0.0 => {
+                        points.push((t, y))
+                    }
+                    _ => bail!("{path}:{}: expected `t_s ref_m`, got {line:?}", n + 1),
+                }
+            }
+            points
+        } else {
+            bail!("controller.profile {text:?}: expected steps:A,B,…@DURATION, file:PATH or fig5");
+        };
+        if points.is_empty() {
+            bail!("controller.profile {text:?}: no reference in it");
+        }
+        let c = &self.controller;
+        if let Some((_, y)) = points
+            .iter()
+            .find(|(_, y)| !(y.is_finite() && (c.reference_min_m..=c.reference_max_m).contains(y)))
+        {
+            bail!(
+                "controller.profile: reference {y} m is outside [{}, {}] m",
+                c.reference_min_m,
+                c.reference_max_m
+            );
+        }
+        let ts = self.model.ts_s;
+        let mut points = points;
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (t, y) in points {
+            let k = (t / ts).round() as u64;
+            if k == 0 {
+                self.controller.reference_m = y;
+            } else {
+                self.schedule.push(ScheduledAction {
+                    at: k,
+                    action: format!("ref={y}"),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The config as TOML (every key).
@@ -1232,6 +1327,7 @@ reference_m = 1.0
 reference_min_m = 0.0
 reference_max_m = 3.0
 loss_aware = true         # lost samples: prediction steps and applied (echoed) thrust; false = naive
+profile = ""              # reference profile: steps:1,1.5,0.8@20s | file:PATH (lines "t_s ref_m") | fig5
 
 [controller.gmvss]
 ny = 25                   # virtual delay / prediction horizon Ny
@@ -1300,6 +1396,58 @@ mod tests {
             GraphConfig::from_toml(DEFAULT_TOML).unwrap(),
             GraphConfig::default()
         );
+    }
+
+    /// A profile becomes the starting reference and scheduled `ref=` actions at the nearest
+    /// sample; a bad one is refused naming what is wrong.
+    #[test]
+    fn reference_profiles_expand_into_the_schedule() {
+        let mut c = GraphConfig::default();
+        c.controller.profile = "fig5".into();
+        c.expand_profile().unwrap();
+        assert!(c.controller.profile.is_empty());
+        assert_eq!(c.controller.reference_m, 1.0);
+        let at: Vec<(u64, &str)> = c
+            .schedule
+            .iter()
+            .map(|a| (a.at, a.action.as_str()))
+            .collect();
+        assert_eq!(
+            at,
+            [
+                (308, "ref=1.5"),
+                (615, "ref=0.7"),
+                (923, "ref=1.2"),
+                (1231, "ref=1")
+            ]
+        );
+        let path = std::env::temp_dir().join(format!("althold-profile-{}.txt", std::process::id()));
+        std::fs::write(&path, "# t ref\n0 0.5\n\n6.5 2.0  # climb\n").unwrap();
+        let mut c = GraphConfig::default();
+        c.controller.profile = format!("file:{}", path.display());
+        c.expand_profile().unwrap();
+        assert_eq!(c.controller.reference_m, 0.5);
+        assert_eq!(
+            (c.schedule[0].at, c.schedule[0].action.as_str()),
+            (100, "ref=2")
+        );
+        std::fs::write(&path, "0 0.5\n1 two\n").unwrap();
+        let mut c = GraphConfig::default();
+        c.controller.profile = format!("file:{}", path.display());
+        let e = c.expand_profile().unwrap_err().to_string();
+        assert!(e.contains(":2: expected `t_s ref_m`"), "{e}");
+        let _ = std::fs::remove_file(&path);
+        for bad in [
+            "steps:1,9@1s",
+            "steps:1,2",
+            "ramp:1",
+            "steps:1,x@2s",
+            "steps:1@0s",
+        ] {
+            let mut c = GraphConfig::default();
+            c.controller.profile = bad.into();
+            assert!(c.expand_profile().is_err(), "{bad}");
+        }
     }
 
     #[test]

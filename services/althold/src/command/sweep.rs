@@ -42,8 +42,10 @@ pub fn run(a: SweepArgs) -> Result<i32> {
     if let Some(l) = a.lambda.iter().find(|l| !(l.is_finite() && **l > 0.0)) {
         bail!("--lambda {l}: lambda must be > 0");
     }
+    let mut base = load_config(a.config.as_ref())?;
+    base.expand_profile()?;
     let grid = Grid {
-        base: load_config(a.config.as_ref())?,
+        base,
         seeds: seeds(&a.seeds)?,
         variants,
         ny: a.ny,

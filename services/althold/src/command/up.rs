@@ -86,6 +86,10 @@ pub fn run(a: UpArgs) -> Result<i32> {
         };
         rt.lock_memory = true;
     }
+    if let Some(p) = a.profile {
+        config.controller.profile = p;
+    }
+    config.expand_profile()?;
     config.validate()?;
     if !a.lockstep && config.realtime.enabled() {
         althold_contract::rt::check(&config.realtime).context(
