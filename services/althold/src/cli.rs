@@ -36,6 +36,10 @@ pub enum Cmd {
     /// row per run, the trade-off of chattering against tracking over lambda and out-of-band
     /// against loss, plotted; an interrupted sweep keeps its rows and a rerun skips them
     Sweep(SweepArgs),
+    /// Reproduce the paper in one folder with a Markdown report: the design, Table 1 and
+    /// Figs 3-4 (lockstep), a Table 2 analogue and Figs 5-6 from real-time flights of a drone
+    /// that is not its model through the gateway and the emulator, each next to the paper's
+    Paper(PaperArgs),
     /// Draw a recording in the paper's layout: altitude with the ±0.2 m band, thrust u, du
     Plot(PlotArgs),
     /// Export a recording: one CSV per channel, SI units in the column names
@@ -525,6 +529,19 @@ pub struct ReportArgs {
     /// Ignore samples k < K (the transient), as the paper's indexes do
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub skip: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct PaperArgs {
+    /// Folder for REPORT.md, the figures and the runs (must not hold a report already)
+    #[arg(long, value_name = "DIR", default_value = "runs/paper")]
+    pub out: PathBuf,
+    /// Seconds each real-time flight lasts (P, then GMVSS); the reference profile takes 100
+    #[arg(long, value_name = "S", default_value_t = 100)]
+    pub flight_s: u64,
+    /// Print what was measured as JSON (the report is written either way)
     #[arg(long)]
     pub json: bool,
 }

@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod ctl;
 pub mod launcher;
+pub mod paper;
 pub mod replay;
 pub mod sim;
 pub mod sweep;

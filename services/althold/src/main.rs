@@ -35,6 +35,7 @@ fn main() {
         Cmd::Report(a) => command::report::run(a),
         Cmd::Replay(a) => command::replay::run(a),
         Cmd::Sweep(a) => command::sweep::run(a),
+        Cmd::Paper(a) => command::paper::run(a),
         Cmd::Plot(a) => command::plot::run(a),
         Cmd::Export(a) => command::export::run(a),
         Cmd::Config => {

@@ -429,7 +429,7 @@ pub struct Outcome {
 
 /// Rows already in `csv` (a malformed line, the last of an interrupted write, is dropped and
 /// the file rewritten without it).
-fn existing_rows(csv: &Path) -> Result<Vec<Row>> {
+pub fn existing_rows(csv: &Path) -> Result<Vec<Row>> {
     let text = match std::fs::read_to_string(csv) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),

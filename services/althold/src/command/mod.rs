@@ -9,6 +9,7 @@ pub mod export;
 pub mod graph;
 pub mod link;
 pub mod node;
+pub mod paper;
 pub mod plot;
 pub mod reference;
 pub mod replay;

@@ -1,0 +1,31 @@
+//! `althold paper`: the paper's tables and figures in one folder ([`althold::paper`]). Exit 1
+//! when a result does not go the paper's way (the report says which).
+
+use crate::cli::*;
+use anyhow::{Result, bail};
+
+pub fn run(a: PaperArgs) -> Result<i32> {
+    if a.flight_s < 30 || a.flight_s > 3600 {
+        bail!("--flight-s must be between 30 and 3600 s");
+    }
+    let p = althold::paper::paper(&a.out, a.flight_s)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&p)?);
+    } else {
+        println!(
+            "{}: Table 1 within ±30 %: {}; Table 2 direction: {}; P's steady-state error > 2× GMVSS's: {}; {:.0} s",
+            p.out.join("REPORT.md").display(),
+            p.table_1_within_30pct,
+            p.table_2_direction,
+            p.p_error_over_2x_gmvss,
+            p.seconds
+        );
+    }
+    Ok(
+        if p.table_1_within_30pct && p.table_2_direction && p.p_error_over_2x_gmvss {
+            0
+        } else {
+            1
+        },
+    )
+}

@@ -1,0 +1,523 @@
+//! `althold paper`: the paper's results in one folder with a Markdown report, each next to the
+//! paper's own figure: the design (L, F, R against eq. 26/27), Table 1 (lockstep graphs, seeds
+//! 1..5), Figs 3–4, and a Table 2 analogue with Figs 5–6 from "real flights": the `real-flight`
+//! drone (not its model) flown by `althold emulate-drone` in real time, through the gateway over
+//! UDP and the Wi-Fi link delays, by P and by GMVSS on the same reference profile (Fig. 5's
+//! steps). Every difference's direction is checked against the paper's.
+
+use crate::sweep::{self, Grid, Variant};
+use althold_analysis::{indexes, plot, report};
+use althold_contract::config::GraphConfig;
+use anyhow::{Context, Result, bail};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// The paper's Table 1 (simulation) and Table 2 (real flights): (σ²Δu, σ²e, σ²φ) for P, GMVSS.
+pub const TABLE_1: [[f64; 3]; 2] = [[0.00373, 0.00364, 0.09449], [0.00009, 0.00356, 0.00454]];
+pub const TABLE_2: [[f64; 3]; 2] = [[0.00178, 0.00876, 0.04945], [0.00024, 0.00470, 0.00708]];
+/// Eq. 26.
+pub const PAPER_L: [f64; 3] = [0.6229, 0.0030, 0.0];
+pub const PAPER_F: [f64; 3] = [0.6946, 0.0030, 0.0];
+
+/// What `paper` measured, for `--json` and the test.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Paper {
+    pub out: PathBuf,
+    pub l: Vec<f64>,
+    pub f: Vec<f64>,
+    pub r_degree: usize,
+    /// Means over the seeds: [P, GMVSS] × (σ²Δu, σ²e, σ²φ).
+    pub table_1: [[f64; 3]; 2],
+    /// Table 1 within ±30 % of the paper on σ²Δu and σ²φ, for both controllers.
+    pub table_1_within_30pct: bool,
+    pub table_2: [[f64; 3]; 2],
+    /// GMVSS lower than P on all three Table 2 indexes, as in the paper.
+    pub table_2_direction: bool,
+    /// Steady-state error |mean(y − y_r)| over the second half of each reference step: P, GMVSS.
+    pub steady_state_error_m: [f64; 2],
+    /// P's is more than twice GMVSS's.
+    pub p_error_over_2x_gmvss: bool,
+    pub figures: Vec<PathBuf>,
+    pub seconds: f64,
+}
+
+fn step(what: &str, started: Instant) {
+    eprintln!("paper: [{:>5.1} s] {what}", started.elapsed().as_secs_f64());
+}
+
+/// A child `althold` with its output in `log`.
+fn althold(args: &[&str], log: &Path) -> Result<std::process::Child> {
+    let log = std::fs::File::create(log)?;
+    Ok(std::process::Command::new(std::env::current_exe()?)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()?)
+}
+
+/// Kills and reaps on drop: nothing of `paper` outlives it.
+struct Reaped(std::process::Child);
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        // Already reaped (std keeps its status): its pid may be someone else's now.
+        if let Ok(Some(_)) = self.0.try_wait() {
+            return;
+        }
+        // SAFETY: kill(2) of our own child, not reaped yet; SIGTERM lets it clean up.
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_for(log: &Path, text: &str, timeout: Duration) -> Result<()> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if std::fs::read_to_string(log).is_ok_and(|l| l.contains(text)) {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    bail!(
+        "no {text:?} within {:.0} s; the log {} says:\n{}",
+        timeout.as_secs_f64(),
+        log.display(),
+        std::fs::read_to_string(log).unwrap_or_default()
+    )
+}
+
+/// |mean(y − y_r)| over the second half of each reference step, averaged over the steps.
+fn steady_state_error(rec: &althold_recorder::mcap_io::Recording) -> f64 {
+    let y_r: std::collections::HashMap<u64, f64> = rec
+        .gnc_commands
+        .iter()
+        .map(|(_, c)| (c.seq, c.y_r_m))
+        .collect();
+    let mut meas: Vec<(u64, f64, f64)> = rec
+        .drone_measurements
+        .iter()
+        .filter_map(|(_, m)| y_r.get(&m.seq).map(|r| (m.seq, m.y_m, *r)))
+        .collect();
+    meas.sort_by_key(|m| m.0);
+    let mut steps: Vec<Vec<f64>> = Vec::new();
+    let mut last = f64::NAN;
+    for (_, y, r) in meas {
+        if r != last {
+            steps.push(Vec::new());
+            last = r;
+        }
+        if let Some(s) = steps.last_mut() {
+            s.push(y - r);
+        }
+    }
+    let means: Vec<f64> = steps
+        .iter()
+        .filter(|s| s.len() >= 20)
+        .map(|s| {
+            let half = &s[s.len() / 2..];
+            (half.iter().sum::<f64>() / half.len() as f64).abs()
+        })
+        .collect();
+    means.iter().sum::<f64>() / means.len().max(1) as f64
+}
+
+/// One real flight: the emulator flying `real-flight`, the graph through the gateway.
+fn real_flight(
+    controller: &str,
+    dir: &Path,
+    seconds: u64,
+    started: Instant,
+) -> Result<althold_recorder::mcap_io::Recording> {
+    let (at, nav, video) = free_ports()?;
+    let name = format!("paper{}{controller}", std::process::id());
+    let mut cfg = GraphConfig::default();
+    cfg.plant.scenario = "real-flight".into();
+    cfg.controller.profile = GraphConfig::FIG5_PROFILE.into();
+    cfg.controller.kind = controller.into();
+    let cfg_path = dir.join(format!("real-flight-{controller}.toml"));
+    std::fs::write(&cfg_path, cfg.to_toml())?;
+    let cfg_arg = cfg_path.to_string_lossy().into_owned();
+    let emu_log = dir.join(format!("emulator-{controller}.log"));
+    let _emulator = Reaped(althold(
+        &[
+            "emulate-drone",
+            "--config",
+            &cfg_arg,
+            "--bind",
+            "127.0.0.1",
+            "--at-port",
+            &at.to_string(),
+            "--navdata-port",
+            &nav.to_string(),
+            "--video-port",
+            &video.to_string(),
+        ],
+        &emu_log,
+    )?);
+    wait_for(&emu_log, "emulator on", Duration::from_secs(20))?;
+    let run = dir.join(format!("real-flight-{controller}"));
+    let up_log = dir.join(format!("up-{controller}.log"));
+    let duration = format!("{seconds}s");
+    let mut up = Reaped(althold(
+        &[
+            "up",
+            "--config",
+            &cfg_arg,
+            "--name",
+            &name,
+            "--drone",
+            "127.0.0.1",
+            "--at-port",
+            &at.to_string(),
+            "--navdata-port",
+            &nav.to_string(),
+            "--record",
+            &run.to_string_lossy(),
+            "--duration",
+            &duration,
+        ],
+        &up_log,
+    )?);
+    wait_for(&up_log, "graph connected", Duration::from_secs(60))?;
+    let takeoff = std::process::Command::new(std::env::current_exe()?)
+        .args(["drone", "takeoff", "--name", &name])
+        .output()?;
+    if !takeoff.status.success() {
+        bail!(
+            "takeoff failed: {}",
+            String::from_utf8_lossy(&takeoff.stderr)
+        );
+    }
+    step(
+        &format!("real flight with {controller}: flying for {seconds} s (real time)"),
+        started,
+    );
+    let deadline = Instant::now() + Duration::from_secs(seconds + 60);
+    let status = loop {
+        if let Some(s) = up.0.try_wait()? {
+            break s;
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "the {controller} flight did not end; see {}",
+                up_log.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    if !status.success() {
+        bail!(
+            "the {controller} flight failed ({status}):\n{}",
+            std::fs::read_to_string(&up_log).unwrap_or_default()
+        );
+    }
+    althold_recorder::mcap_io::read(&run)
+}
+
+fn free_ports() -> Result<(u16, u16, u16)> {
+    let port = || -> Result<u16> {
+        let s = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let t = std::net::TcpListener::bind(("127.0.0.1", s.local_addr()?.port()));
+        let p = s.local_addr()?.port();
+        drop((s, t));
+        Ok(p)
+    };
+    Ok((port()?, port()?, port()?))
+}
+
+fn table_indexes(rec: &althold_recorder::mcap_io::Recording, skip: u64) -> Result<[f64; 3]> {
+    let cfg = rec.config()?;
+    let meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+    let cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    // The whole flight as one segment, its reference steps included: the paper's Table 2 is
+    // "computed based on the registered flight data".
+    let segs = indexes::segments(
+        &meas,
+        &cmds,
+        &[],
+        cfg.controller.gmvss.ny,
+        cfg.controller.gmvss.lambda,
+        skip,
+    );
+    let s = segs.first().context("the flight has no sample to index")?;
+    Ok([s.var_du, s.var_e, s.var_phi])
+}
+
+fn rel(ours: f64, paper: f64) -> String {
+    format!("{:+.0} %", (ours / paper - 1.0) * 100.0)
+}
+
+/// Runs everything into `out` (created; it must not hold an earlier report).
+pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
+    let started = Instant::now();
+    if out.join("REPORT.md").exists() {
+        bail!(
+            "{} already holds a report; choose another --out",
+            out.display()
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let cfg = GraphConfig::default();
+    let mut md = String::from("# The paper, reproduced by althold\n\n");
+    let _ = writeln!(
+        md,
+        "Silveira et al., *Predictive Minimum Variance Control: a Case Study on Wireless Altitude \
+         Hold Autopilot*. Made by `althold paper` ({}, git {}).\n",
+        env!("CARGO_PKG_VERSION"),
+        option_env!("ALTHOLD_GIT_COMMIT").unwrap_or("unknown")
+    );
+
+    // The design.
+    step("the GMVSS design (eq. 11-14)", started);
+    let d = althold_controller_node::gmvss_design(&cfg)?;
+    let (l, f) = (d.l.as_slice().to_vec(), d.f.as_slice().to_vec());
+    let _ = writeln!(md, "## Design (Ny = 25, λ = 5)\n");
+    let _ = writeln!(md, "| | althold | paper (eq. 26/27) |\n|---|---|---|");
+    let v = |x: &[f64]| {
+        x.iter()
+            .map(|v| format!("{v:.4}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let _ = writeln!(md, "| L | {} | {} |", v(&l), v(&PAPER_L));
+    let _ = writeln!(md, "| F | {} | {} |", v(&f), v(&PAPER_F));
+    let _ = writeln!(
+        md,
+        "| R(q⁻¹) | degree {} | degree 24 (values omitted in the paper) |\n",
+        d.r.len() - 1
+    );
+
+    // Table 1 and Figs 3-4: lockstep graphs.
+    step("Table 1: lockstep graphs, P and GMVSS, seeds 1..5", started);
+    let grid = Grid {
+        base: cfg.clone(),
+        seeds: (1..=5).collect(),
+        variants: vec![Variant::P, Variant::Gmvss],
+        ny: vec![25],
+        lambda: vec![5.0],
+        loss_pct: vec![0.0],
+        scenarios: vec![String::new()],
+        steps: 3000,
+        skip: 500,
+    };
+    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let t1_dir = out.join("table1");
+    sweep::sweep(&grid, &t1_dir, jobs, false)?;
+    let rows = sweep::existing_rows(&t1_dir.join("sweep.csv"))?;
+    let mut table_1 = [[0.0; 3]; 2];
+    for (i, name) in ["p", "gmvss"].iter().enumerate() {
+        let rs: Vec<_> = rows.iter().filter(|r| r.controller == *name).collect();
+        if rs.len() != 5 {
+            bail!("Table 1: {} runs of {name}, expected 5", rs.len());
+        }
+        let n = rs.len() as f64;
+        table_1[i] = [
+            rs.iter().map(|r| r.var_du).sum::<f64>() / n,
+            rs.iter().map(|r| r.var_e).sum::<f64>() / n,
+            rs.iter().map(|r| r.var_phi).sum::<f64>() / n,
+        ];
+    }
+    let within = |ours: f64, paper: f64| (ours / paper - 1.0).abs() <= 0.3;
+    let table_1_within_30pct = (0..2)
+        .all(|i| within(table_1[i][0], TABLE_1[i][0]) && within(table_1[i][2], TABLE_1[i][2]));
+    let names = ["σ²Δu", "σ²[y(k+Ny) − y_r(k)]", "σ²φ"];
+    let table = |md: &mut String, ours: &[[f64; 3]; 2], paper: &[[f64; 3]; 2]| {
+        let _ = writeln!(
+            md,
+            "| index | P | paper P | | GMVSS | paper GMVSS | |\n|---|---|---|---|---|---|---|"
+        );
+        for j in 0..3 {
+            let _ = writeln!(
+                md,
+                "| {} | {:.5} | {:.5} | {} | {:.5} | {:.5} | {} |",
+                names[j],
+                ours[0][j],
+                paper[0][j],
+                rel(ours[0][j], paper[0][j]),
+                ours[1][j],
+                paper[1][j],
+                rel(ours[1][j], paper[1][j])
+            );
+        }
+    };
+    let _ = writeln!(
+        md,
+        "## Table 1: simulation (lockstep graphs of the real processes, seeds 1..5, 3000 samples, k ≥ 500, means)\n"
+    );
+    table(&mut md, &table_1, &TABLE_1);
+    let _ = writeln!(
+        md,
+        "\nσ²Δu and σ²φ within ±30 % of the paper for both controllers: **{}**.\n",
+        if table_1_within_30pct { "yes" } else { "NO" }
+    );
+    step(
+        "Figs 3-4: lockstep flights of P and GMVSS (seed 1)",
+        started,
+    );
+    let mut figures = Vec::new();
+    for controller in ["gmvss", "p"] {
+        let run = out.join(format!("sim-{controller}"));
+        let log = out.join(format!("sim-{controller}.log"));
+        let status = althold(
+            &[
+                "up",
+                "--lockstep",
+                "--steps",
+                "3000",
+                "--seed",
+                "1",
+                "--controller",
+                controller,
+                "--name",
+                &format!("papersim{}{controller}", std::process::id()),
+                "--record",
+                &run.to_string_lossy(),
+            ],
+            &log,
+        )?
+        .wait()?;
+        if !status.success() {
+            bail!(
+                "the lockstep {controller} flight failed; see {}",
+                log.display()
+            );
+        }
+        let rec = althold_recorder::mcap_io::read(&run)?;
+        for (fig, window, what) in [
+            (
+                3,
+                plot::Window {
+                    from_s: 0.0,
+                    to_s: None,
+                },
+                "altitude hold, simulation",
+            ),
+            (
+                4,
+                plot::Window {
+                    from_s: 0.0,
+                    to_s: Some(20.0),
+                },
+                "the transient, simulation",
+            ),
+        ] {
+            let path = out.join(format!("fig{fig}-{controller}.png"));
+            plot::plot(
+                &rec,
+                &path,
+                window,
+                &format!("Fig. {fig} ({controller}): {what}"),
+                (1400, 1000),
+            )?;
+            figures.push(path);
+        }
+    }
+    let _ = writeln!(
+        md,
+        "Fig. 3 (whole flight) and Fig. 4 (first 20 s): `fig3-gmvss.png`, `fig3-p.png`, `fig4-gmvss.png`, `fig4-p.png`.\n"
+    );
+
+    // Table 2 and Figs 5-6: real flights.
+    step(
+        "Table 2: real-time flights through the gateway and the emulator",
+        started,
+    );
+    let mut table_2 = [[0.0; 3]; 2];
+    let mut ss = [0.0; 2];
+    // The takeoff and first climb left out: 10 s.
+    let skip = (10.0 / cfg.model.ts_s) as u64;
+    for (i, controller) in ["p", "gmvss"].iter().enumerate() {
+        let rec = real_flight(controller, out, flight_s, started)?;
+        table_2[i] = table_indexes(&rec, skip)?;
+        ss[i] = steady_state_error(&rec);
+        for (fig, window, what) in [
+            (
+                5,
+                plot::Window {
+                    from_s: 0.0,
+                    to_s: None,
+                },
+                "altitude hold, real flight",
+            ),
+            (
+                6,
+                plot::Window {
+                    from_s: 0.0,
+                    to_s: Some(25.0),
+                },
+                "the transient, real flight",
+            ),
+        ] {
+            let path = out.join(format!("fig{fig}-{controller}.png"));
+            plot::plot(
+                &rec,
+                &path,
+                window,
+                &format!("Fig. {fig} ({controller}): {what}"),
+                (1400, 1000),
+            )?;
+            figures.push(path);
+        }
+        let r = report::build(&rec, skip)?;
+        std::fs::write(
+            out.join(format!("real-flight-{controller}.txt")),
+            report::render(&r),
+        )?;
+    }
+    let table_2_direction = (0..3).all(|j| table_2[1][j] < table_2[0][j]);
+    let p_error_over_2x_gmvss = ss[0] > 2.0 * ss[1];
+    let _ = writeln!(
+        md,
+        "## Table 2 analogue: \"real flights\"\n\nThe drone is `plant.scenario = \"real-flight\"` \
+         (not its model: 15 % less thrust gain, a 30 % slower velocity loop, one more sample of \
+         delay, a thrust offset of −0.05 draining by 0.0002/s, ground effect below 0.3 m), flown \
+         by `althold emulate-drone` in real time; the graph flies it through the gateway over UDP \
+         and the Wi-Fi delays (130 ms down, 195 ms up), P and GMVSS on the same reference profile \
+         (`fig5`: 1, 1.5, 0.7, 1.2, 1 m, 20 s each), {flight_s} s each, indexes over the flight \
+         after its first 10 s.\n"
+    );
+    table(&mut md, &table_2, &TABLE_2);
+    let _ = writeln!(
+        md,
+        "\nGMVSS lower than P on all three, as in the paper: **{}**.\n\nSteady-state error \
+         (|mean(y − y_r)| over the second half of each step): P {:.4} m, GMVSS {:.4} m; P's more \
+         than twice GMVSS's (the paper: P \"can not guarantee asymptotic reference tracking\"): \
+         **{}**.\n\nFig. 5 (whole flight) and Fig. 6 (first 25 s): `fig5-p.png`, `fig5-gmvss.png`, \
+         `fig6-p.png`, `fig6-gmvss.png`; each flight's `althold report` is in \
+         `real-flight-<controller>.txt`.\n",
+        if table_2_direction { "yes" } else { "NO" },
+        ss[0],
+        ss[1],
+        if p_error_over_2x_gmvss { "yes" } else { "NO" }
+    );
+    let seconds = started.elapsed().as_secs_f64();
+    let _ = writeln!(md, "Made in {seconds:.0} s.");
+    std::fs::write(out.join("REPORT.md"), &md)?;
+    step(
+        &format!("done: {}", out.join("REPORT.md").display()),
+        started,
+    );
+    Ok(Paper {
+        out: out.to_path_buf(),
+        l,
+        f,
+        r_degree: d.r.len() - 1,
+        table_1,
+        table_1_within_30pct,
+        table_2,
+        table_2_direction,
+        steady_state_error_m: ss,
+        p_error_over_2x_gmvss,
+        figures,
+        seconds,
+    })
+}

@@ -1,0 +1,78 @@
+//! `althold paper`: one folder with the report, every figure a real image, Table 1 next to the
+//! paper's within ±30 % on σ²Δu and σ²φ, and P's steady-state error on the "real-flight" drone
+//! more than twice GMVSS's. Short flights (30 s each) to keep the suite's time; `paper`'s
+//! default is 100 s.
+
+use std::path::Path;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+fn check_png(path: &Path) {
+    let decoder = png::Decoder::new(std::fs::File::open(path).unwrap());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(
+        (info.width, info.height),
+        (1400, 1000),
+        "{}",
+        path.display()
+    );
+    let px = info.color_type.samples();
+    let colours: std::collections::HashSet<&[u8]> = buf[..info.buffer_size()].chunks(px).collect();
+    assert!(
+        colours.len() > 50,
+        "{}: only {} colours",
+        path.display(),
+        colours.len()
+    );
+}
+
+#[test]
+fn paper_writes_the_report_and_its_figures() {
+    let dir = althold_tests::temp_dir(&althold_tests::unique_name("paper")).join("out");
+    let out = althold_tests::run(
+        Path::new(BIN),
+        &[
+            "paper",
+            "--out",
+            dir.to_str().unwrap(),
+            "--flight-s",
+            "30",
+            "--json",
+        ],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    println!("{err}");
+    // Exit 1 says a result did not go the paper's way: the report says which; what it claims is
+    // checked below.
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{err}");
+    let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("{p}");
+    let report = std::fs::read_to_string(dir.join("REPORT.md")).unwrap();
+    for section in ["## Design", "## Table 1", "## Table 2 analogue", "Made in"] {
+        assert!(report.contains(section), "{section}\n{report}");
+    }
+    assert_eq!(p["table_1_within_30pct"], true, "{report}");
+    assert_eq!(p["p_error_over_2x_gmvss"], true, "{report}");
+    assert_eq!(p["r_degree"], 24);
+    let figures = p["figures"].as_array().unwrap();
+    assert_eq!(figures.len(), 8);
+    for f in figures {
+        check_png(Path::new(f.as_str().unwrap()));
+    }
+    // The paper's L and F (eq. 26) to the printed precision.
+    let l: Vec<f64> = p["l"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        (l[0] - 0.6229).abs() < 0.001 && (l[1] - 0.0030).abs() < 0.0005,
+        "{l:?}"
+    );
+    // Nothing left running.
+    assert!(althold_tests::processes_with(dir.to_str().unwrap()).is_empty());
+    let _ = std::fs::remove_dir_all(dir.parent().unwrap());
+}
