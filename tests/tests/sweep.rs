@@ -92,9 +92,17 @@ fn in_process_and_graph_rows_are_identical_and_an_interrupted_sweep_resumes() {
             "a kept row differs from the in-process one: {r}"
         );
     }
-    // No graph of the sweep is left running.
+    // No graph of the sweep is left running, and none left its iceoryx2 resources.
     std::thread::sleep(Duration::from_millis(500));
     assert!(althold_tests::processes_with(b.to_str().unwrap()).is_empty());
+    let prefix = format!("alth_sweep{}-", child.id());
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 
     // The rerun skips what is there and finishes: the same rows as the in-process engine, byte
     // for byte.

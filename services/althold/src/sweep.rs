@@ -400,6 +400,9 @@ fn run_graph(grid: &Grid, run: &Run, scratch: &Path, n: usize) -> Result<Option<
             // SAFETY: kill(2) of our own child.
             unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
             let _ = child.wait();
+            // `up` removes its graph's resources as it ends; one stopped while it was still
+            // starting may not have got that far.
+            let _ = althold_contract::node::remove_graph_resources(&cfg.graph.name);
             let _ = std::fs::remove_dir_all(&dir);
             return Ok(None);
         }
