@@ -1012,6 +1012,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     ) {
         stop(&mut procs, &Role::ALL, Duration::from_secs(2));
         // As at the end of a run: nothing of the graph is left in /dev/shm.
+        althold_contract::node::remove_abandoned_segments(&graph);
         drop((status_rx, events_tx, supervisor, node));
         if let Err(c) = althold_contract::node::remove_graph_resources(&graph) {
             tracing::warn!("cleanup of graph {graph:?}: {c:#}");
@@ -1140,6 +1141,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     drop(events_reconnect);
     drop(events_tx);
     drop(supervisor);
+    // Dropping the node cleans up dead nodes' resources, which hangs on a segment a killed
+    // child left empty (see `remove_abandoned_segments`).
+    althold_contract::node::remove_abandoned_segments(&graph);
     drop(node);
     match althold_contract::node::remove_graph_resources(&graph) {
         Ok(true) => {}

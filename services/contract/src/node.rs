@@ -50,6 +50,7 @@ pub fn iceoryx_config(name: &str) -> Result<Config> {
 /// (iceoryx2 0.10), so only this node gets it, not every subscriber of the process.
 pub fn create_status_reader(graph: &str, role: Role, drone_id: u32) -> Result<Node<ipc::Service>> {
     let mut config = iceoryx_config(graph)?;
+    remove_abandoned_segments(graph);
     config
         .defaults
         .publish_subscribe
@@ -59,6 +60,39 @@ pub fn create_status_reader(graph: &str, role: Role, drone_id: u32) -> Result<No
         &format!("althold-{}-status-{drone_id}", role.name()),
         role,
     )
+}
+
+/// Shared-memory files of graph `graph` that a process was killed while creating: still empty
+/// (size 0) a second after they were made. iceoryx2 0.10 waits for such a segment to be sized
+/// without a timeout when it opens it (`posix_shared_memory::open_impl`, the
+/// `MappingSizeIsZero` case), and it opens every connection of a dead node to clean it up: in
+/// every node creation (a restarted process, a new `up`) and every node drop (the launcher at the
+/// end of a run). Found: a recorder killed while it created a connection left one, and the
+/// launcher hung in its last node drop. Removed first, these are only ever garbage: a live
+/// creator sizes its segment right after it makes it. Returns how many were removed.
+pub fn remove_abandoned_segments(graph: &str) -> usize {
+    let prefix = prefix(graph);
+    let old = std::time::SystemTime::now() - std::time::Duration::from_secs(1);
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in dir.flatten() {
+        let name = e.file_name();
+        if !name.to_string_lossy().starts_with(&prefix) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        let abandoned = meta.len() == 0 && meta.modified().is_ok_and(|t| t < old);
+        if abandoned && std::fs::remove_file(e.path()).is_ok() {
+            tracing::warn!(
+                "removed {}: an empty shared-memory segment whose creator died making it",
+                name.to_string_lossy()
+            );
+            removed += 1;
+        }
+    }
+    removed
 }
 
 fn build(config: &Config, name: &str, role: Role) -> Result<Node<ipc::Service>> {
@@ -88,6 +122,7 @@ pub fn set_iceoryx_log_level() {
 /// Creates the node of `role` for drone `drone_id` in graph `graph`.
 pub fn create(graph: &str, role: Role, drone_id: u32) -> Result<Node<ipc::Service>> {
     let config = iceoryx_config(graph)?;
+    remove_abandoned_segments(graph);
     build(
         &config,
         &format!("althold-{}-{drone_id}", role.name()),
@@ -109,6 +144,7 @@ pub struct Cleanup {
 /// Removes the resources of every dead node (a process that was SIGKILLed) of graph `graph`.
 pub fn cleanup_dead_nodes(graph: &str) -> Result<Cleanup> {
     let config = iceoryx_config(graph)?;
+    remove_abandoned_segments(graph);
     let mut out = Cleanup::default();
     let mut dead = Vec::new();
     Node::<ipc::Service>::list(&config, |state| {
@@ -325,5 +361,38 @@ mod lock_tests {
         assert!(!super::lock_path(&name).exists());
         let b = GraphLock::acquire(&name).expect("lock after release");
         drop(b);
+    }
+
+    /// An empty segment of the graph older than a second is removed; a fresh empty one (its
+    /// creator may be sizing it now), a sized one and another graph's are left.
+    #[test]
+    fn only_abandoned_empty_segments_are_removed() {
+        let graph = format!("abandon{}", std::process::id());
+        let shm = std::path::Path::new("/dev/shm");
+        let file = |name: &str, bytes: usize| {
+            let p = shm.join(format!("{}{name}", super::prefix(&graph)));
+            std::fs::write(&p, vec![0u8; bytes]).unwrap();
+            p
+        };
+        let old_empty = file("old.connection", 0);
+        let sized = file("sized.connection", 16);
+        let other = shm.join(format!("{}x.connection", super::prefix("someoneelse")));
+        std::fs::write(&other, b"").unwrap();
+        let past = std::time::SystemTime::now() - std::time::Duration::from_secs(5);
+        for p in [&old_empty, &sized, &other] {
+            std::fs::File::options()
+                .write(true)
+                .open(p)
+                .unwrap()
+                .set_modified(past)
+                .unwrap();
+        }
+        let fresh_empty = file("fresh.connection", 0);
+        assert_eq!(super::remove_abandoned_segments(&graph), 1);
+        assert!(!old_empty.exists());
+        assert!(sized.exists() && fresh_empty.exists() && other.exists());
+        for p in [sized, fresh_empty, other] {
+            std::fs::remove_file(p).unwrap();
+        }
     }
 }
