@@ -252,6 +252,25 @@ fn table_indexes(rec: &althold_recorder::mcap_io::Recording, skip: u64) -> Resul
     Ok([s.var_du, s.var_e, s.var_phi])
 }
 
+/// One figure per window of `rec`, `fig<n>-<controller>.png` in `out`: (n, end of the window
+/// in s or the whole flight, what it shows).
+fn draw(
+    rec: &althold_recorder::mcap_io::Recording,
+    out: &Path,
+    controller: &str,
+    windows: [(u32, Option<f64>, &str); 2],
+    figures: &mut Vec<PathBuf>,
+) -> Result<()> {
+    for (fig, to_s, what) in windows {
+        let path = out.join(format!("fig{fig}-{controller}.png"));
+        let window = plot::Window { from_s: 0.0, to_s };
+        let title = format!("Fig. {fig} ({controller}): {what}");
+        plot::plot(rec, &path, window, &title, (1400, 1000))?;
+        figures.push(path);
+    }
+    Ok(())
+}
+
 fn rel(ours: f64, paper: f64) -> String {
     format!("{:+.0} %", (ours / paper - 1.0) * 100.0)
 }
@@ -392,34 +411,11 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
             );
         }
         let rec = althold_recorder::mcap_io::read(&run)?;
-        for (fig, window, what) in [
-            (
-                3,
-                plot::Window {
-                    from_s: 0.0,
-                    to_s: None,
-                },
-                "altitude hold, simulation",
-            ),
-            (
-                4,
-                plot::Window {
-                    from_s: 0.0,
-                    to_s: Some(20.0),
-                },
-                "the transient, simulation",
-            ),
-        ] {
-            let path = out.join(format!("fig{fig}-{controller}.png"));
-            plot::plot(
-                &rec,
-                &path,
-                window,
-                &format!("Fig. {fig} ({controller}): {what}"),
-                (1400, 1000),
-            )?;
-            figures.push(path);
-        }
+        let windows = [
+            (3, None, "altitude hold, simulation"),
+            (4, Some(20.0), "the transient, simulation"),
+        ];
+        draw(&rec, out, controller, windows, &mut figures)?;
     }
     let _ = writeln!(
         md,
@@ -439,34 +435,11 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
         let rec = real_flight(controller, out, flight_s, started)?;
         table_2[i] = table_indexes(&rec, skip)?;
         ss[i] = steady_state_error(&rec);
-        for (fig, window, what) in [
-            (
-                5,
-                plot::Window {
-                    from_s: 0.0,
-                    to_s: None,
-                },
-                "altitude hold, real flight",
-            ),
-            (
-                6,
-                plot::Window {
-                    from_s: 0.0,
-                    to_s: Some(25.0),
-                },
-                "the transient, real flight",
-            ),
-        ] {
-            let path = out.join(format!("fig{fig}-{controller}.png"));
-            plot::plot(
-                &rec,
-                &path,
-                window,
-                &format!("Fig. {fig} ({controller}): {what}"),
-                (1400, 1000),
-            )?;
-            figures.push(path);
-        }
+        let windows = [
+            (5, None, "altitude hold, real flight"),
+            (6, Some(25.0), "the transient, real flight"),
+        ];
+        draw(&rec, out, controller, windows, &mut figures)?;
         let r = report::build(&rec, skip)?;
         std::fs::write(
             out.join(format!("real-flight-{controller}.txt")),

@@ -213,27 +213,29 @@ impl Grid {
     fn keys_of(&self, run: &Run) -> Vec<String> {
         self.tunings_of(run)
             .into_iter()
-            .map(|(ny, lambda)| {
-                Row {
-                    seed: run.seed,
-                    controller: run.variant.name().into(),
-                    ny,
-                    lambda,
-                    loss_pct: run.loss_pct,
-                    scenario: scenario_name(&run.scenario),
-                    steps: self.steps,
-                    skip: self.skip,
-                    samples: 0,
-                    var_du: 0.0,
-                    var_e: 0.0,
-                    var_phi: 0.0,
-                    out_of_band: 0,
-                    mean_e: 0.0,
-                    check: String::new(),
-                }
-                .key()
-            })
+            .map(|(ny, lambda)| self.row(run, ny, lambda).key())
             .collect()
+    }
+
+    /// The row of `run` indexed at (`ny`, `lambda`), its figures not measured yet.
+    fn row(&self, run: &Run, ny: usize, lambda: f64) -> Row {
+        Row {
+            seed: run.seed,
+            controller: run.variant.name().into(),
+            ny,
+            lambda,
+            loss_pct: run.loss_pct,
+            scenario: scenario_name(&run.scenario),
+            steps: self.steps,
+            skip: self.skip,
+            samples: 0,
+            var_du: f64::NAN,
+            var_e: f64::NAN,
+            var_phi: f64::NAN,
+            out_of_band: 0,
+            mean_e: f64::NAN,
+            check: String::new(),
+        }
     }
 
     fn tunings_of(&self, run: &Run) -> Vec<(usize, f64)> {
@@ -326,35 +328,22 @@ fn rows_of(grid: &Grid, run: &Run, measurements: &[Measurement], commands: &[Com
         .into_iter()
         .map(|(ny, lambda)| {
             let segs = indexes::segments(measurements, commands, &[], ny, lambda, grid.skip);
-            // One controller, no change: one segment (none if the run is too short).
-            let (samples, var_du, var_e, var_phi, oob, mean_e) =
-                segs.first()
-                    .map_or((0, f64::NAN, f64::NAN, f64::NAN, 0, f64::NAN), |s| {
-                        (
-                            s.samples,
-                            s.var_du,
-                            s.var_e,
-                            s.var_phi,
-                            s.out_of_band,
-                            s.mean_e,
-                        )
-                    });
-            Row {
-                seed: run.seed,
-                controller: run.variant.name().into(),
-                ny,
-                lambda,
-                loss_pct: run.loss_pct,
-                scenario: scenario_name(&run.scenario),
-                steps: grid.steps,
-                skip: grid.skip,
-                samples,
-                var_du,
-                var_e,
-                var_phi,
-                out_of_band: oob,
-                mean_e,
+            let blank = Row {
                 check: check.into(),
+                ..grid.row(run, ny, lambda)
+            };
+            // One controller, no change: one segment (none if the run is too short).
+            match segs.first() {
+                Some(s) => Row {
+                    samples: s.samples,
+                    var_du: s.var_du,
+                    var_e: s.var_e,
+                    var_phi: s.var_phi,
+                    out_of_band: s.out_of_band,
+                    mean_e: s.mean_e,
+                    ..blank
+                },
+                None => blank,
             }
         })
         .collect()
