@@ -53,6 +53,33 @@ pub struct Design {
     a_lc: Vec<f64>,
 }
 
+impl Design {
+    /// The largest |pole| of the law's own recursion in Δu: eq. 14 is
+    /// (r0 + λ) Δu(k) = … − Σ_{j≥1} r_j Δu(k−j), so its poles are the roots of
+    /// (r0 + λ) q^(Ny−1) + r1 q^(Ny−2) + … + r_(Ny−1). Above 1 the controller itself is unstable
+    /// (the r_j grow with j on this integrating model: long horizons need a larger λ); the loop
+    /// may still settle, as `althold design`'s closed-loop check shows, but with little margin.
+    pub fn controller_pole_radius(&self) -> f64 {
+        let n = self.r.len() - 1;
+        if n == 0 {
+            return 0.0;
+        }
+        let lead = self.r[0] + self.tuning.lambda;
+        // The companion matrix of the monic polynomial: its eigenvalues are the roots.
+        let mut c = DMatrix::<f64>::zeros(n, n);
+        for j in 0..n {
+            c[(0, j)] = -self.r[j + 1] / lead;
+        }
+        for i in 1..n {
+            c[(i, i - 1)] = 1.0;
+        }
+        c.complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max)
+    }
+}
+
 /// Designs GMVSS for `model` with `tuning`.
 pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
     model.check()?;
@@ -396,6 +423,34 @@ mod tests {
 
     fn paper_design() -> Design {
         design(&Model::paper(), Tuning::default()).unwrap()
+    }
+
+    /// The law's own poles against numpy's `roots` of (r0 + λ, r1, …) from `althold design
+    /// --json` (computed apart, 2026-12-16): the controller is unstable below λ ≈ 5 at Ny = 25
+    /// and below λ = 20 at Ny = 40, where the sweep's closed-loop check fails.
+    #[test]
+    fn controller_poles_match_an_independent_root_finder() {
+        for (ny, lambda, numpy) in [
+            (10, 0.5, 1.0930),
+            (10, 5.0, 0.8418),
+            (25, 2.0, 1.0573),
+            (25, 5.0, 1.0188),
+            (25, 20.0, 0.9559),
+            (40, 5.0, 1.0366),
+            (40, 20.0, 0.9994),
+        ] {
+            let tuning = Tuning {
+                ny,
+                lambda,
+                ..Tuning::default()
+            };
+            let d = design(&Model::paper(), tuning).unwrap();
+            let radius = d.controller_pole_radius();
+            assert!(
+                (radius - numpy).abs() < 1e-3,
+                "Ny {ny} lambda {lambda}: {radius} against {numpy}"
+            );
+        }
     }
 
     #[test]

@@ -59,7 +59,14 @@ pub struct Plant {
     ticks: u64,
     /// Commands on their way through the extra delay, oldest first.
     delayed: std::collections::VecDeque<f64>,
+    /// The gust thrust now, and its own noise stream: the model's noise draws stay the same
+    /// with gusts or without, so a scenario changes the drone and nothing else.
+    gust: f64,
+    gust_rng: ChaCha8Rng,
 }
+
+/// The gusts' stream is the seed's, apart from the model noise's.
+const GUST_STREAM: u64 = 0x6775_7374;
 
 /// The scenario's part of the plant: all neutral for the identified model, and then the plant
 /// computes exactly what it always did (no term is added, no factor applied).
@@ -74,6 +81,9 @@ struct Mismatch {
     turbulence_every_s: f64,
     turbulence_s: f64,
     turbulence_gain: f64,
+    /// Gusts g(k+1) = a g(k) + b n(k): a = exp(−Ts/τ), b = σ √(1 − a²) (0: none).
+    gust_a: f64,
+    gust_b: f64,
 }
 
 impl Mismatch {
@@ -125,7 +135,7 @@ impl Plant {
         if plant.gain != 1.0 {
             b.iter_mut().for_each(|v| *v *= plant.gain);
         }
-        let mismatch = Mismatch {
+        let mut mismatch = Mismatch {
             ts_s: model.ts_s,
             extra_delay: plant.extra_delay_samples as usize,
             thrust_bias: plant.thrust_bias,
@@ -135,8 +145,17 @@ impl Plant {
             turbulence_every_s: plant.turbulence_every_s,
             turbulence_s: plant.turbulence_s,
             turbulence_gain: plant.turbulence_gain,
+            gust_a: 0.0,
+            gust_b: 0.0,
         };
+        if plant.gust_sigma > 0.0 {
+            let a = (-model.ts_s / plant.gust_tau_s).exp();
+            mismatch.gust_a = a;
+            mismatch.gust_b = plant.gust_sigma * (1.0 - a * a).sqrt();
+        }
         let delayed = std::iter::repeat_n(0.0, mismatch.extra_delay).collect();
+        let mut gust_rng = ChaCha8Rng::seed_from_u64(seed);
+        gust_rng.set_stream(GUST_STREAM);
         Ok(Plant {
             n,
             m,
@@ -156,6 +175,8 @@ impl Plant {
             mismatch,
             ticks: 0,
             delayed,
+            gust: 0.0,
+            gust_rng,
         })
     }
 
@@ -182,7 +203,12 @@ impl Plant {
             self.delayed.push_back(u);
             u = self.delayed.pop_front().unwrap_or(0.0);
         }
-        let u = self.mismatch.thrust(u, t_s, self.x[0]);
+        let mut u = self.mismatch.thrust(u, t_s, self.x[0]);
+        if self.mismatch.gust_b > 0.0 {
+            let n: f64 = StandardNormal.sample(&mut self.gust_rng);
+            self.gust = self.mismatch.gust_a * self.gust + self.mismatch.gust_b * n;
+            u += self.gust;
+        }
         for i in 0..self.n {
             let mut v = self.b[i] * u;
             for j in 0..self.n {
@@ -286,6 +312,9 @@ impl Plant {
         self.ticks = s.ticks;
         self.rng
             .set_word_pos((u128::from(s.noise_pos[0]) << 64) | u128::from(s.noise_pos[1]));
+        self.gust = s.gust;
+        self.gust_rng
+            .set_word_pos((u128::from(s.gust_pos[0]) << 64) | u128::from(s.gust_pos[1]));
         Ok(())
     }
 }
@@ -326,6 +355,11 @@ pub struct Snapshot {
     /// Commands inside the scenario's extra delay, oldest first.
     #[serde(default)]
     pub delayed: Vec<f64>,
+    /// The gust thrust and its noise stream's word position (high, low).
+    #[serde(default)]
+    pub gust: f64,
+    #[serde(default)]
+    pub gust_pos: [u64; 2],
 }
 
 /// What the drone side does when commands stop (controller or link dead, or total loss): hold the
@@ -479,6 +513,9 @@ impl PlantTask {
         (s.u_held, s.held_seq) = self.plant.held();
         let pos = self.plant.rng.get_word_pos();
         s.noise_pos = [(pos >> 64) as u64, pos as u64];
+        s.gust = self.plant.gust;
+        let pos = self.plant.gust_rng.get_word_pos();
+        s.gust_pos = [(pos >> 64) as u64, pos as u64];
         s.deferred = self.hold.deferred;
         s.newest = self.hold.newest;
         (s.applied, s.rejected, s.stale) = (self.hold.applied, self.hold.rejected, self.hold.stale);
@@ -716,12 +753,68 @@ mod tests {
         );
     }
 
+    /// Gusts are a Gauss–Markov thrust disturbance of the configured σ and correlation time,
+    /// drawn from their own stream: the model's noise is the same with them or without.
+    #[test]
+    fn gusts_have_their_sigma_and_correlation_and_leave_the_noise_alone() {
+        let model = ModelConfig::default();
+        let gusty = PlantConfig {
+            gust_sigma: 0.1,
+            gust_tau_s: 2.0,
+            ..PlantConfig::default()
+        };
+        let (mut calm, mut p) = (
+            Plant::new(&model, &PlantConfig::default(), 5).unwrap(),
+            Plant::new(&model, &gusty, 5).unwrap(),
+        );
+        let n = 200_000;
+        let mut g = Vec::with_capacity(n);
+        for _ in 0..n {
+            calm.advance();
+            p.advance();
+            g.push(p.gust);
+            calm.sample();
+            p.sample();
+            // The same process-noise draws, and the model's stream at the same place.
+            assert_eq!(calm.w, p.w);
+            assert_eq!(calm.rng.get_word_pos(), p.rng.get_word_pos());
+        }
+        let var = g.iter().map(|x| x * x).sum::<f64>() / n as f64;
+        let lag1 = g.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (n - 1) as f64 / var;
+        let a = (-model.ts_s / 2.0f64).exp();
+        // Correlated samples: the variance estimate's error is larger than for white noise
+        // (about sqrt(2 τ / (n Ts)) relative); 10 % is several of it.
+        assert!((var.sqrt() - 0.1).abs() < 0.01, "sigma {}", var.sqrt());
+        assert!(
+            (lag1 - a).abs() < 0.005,
+            "lag-1 correlation {lag1}, expected {a}"
+        );
+        // Gusts change the flight.
+        assert_ne!(calm.state(), p.state());
+        // A sigma without a correlation time is refused.
+        let bad = PlantConfig {
+            gust_sigma: 0.1,
+            ..PlantConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+
     /// A plant restored from a snapshot taken after tick 20 flies on exactly as the one that
-    /// was never interrupted: the same state, command hold, failsafe count and noise.
+    /// was never interrupted: the same state, command hold, failsafe count and noise (also for
+    /// a drone that is not its model: its delayed commands and gusts).
     #[test]
     fn a_restored_plant_continues_bit_for_bit() {
-        let cfg = althold_contract::GraphConfig::default();
-        let mut a = PlantTask::new(&cfg).unwrap();
+        let mut unlike = althold_contract::GraphConfig::default();
+        unlike.plant.scenario = "real-flight".into();
+        unlike.plant.gust_sigma = 0.05;
+        unlike.plant.gust_tau_s = 1.5;
+        for cfg in [althold_contract::GraphConfig::default(), unlike] {
+            restored_continues(&cfg);
+        }
+    }
+
+    fn restored_continues(cfg: &althold_contract::GraphConfig) {
+        let mut a = PlantTask::new(cfg).unwrap();
         let command = |k: u64| Command {
             seq: k,
             u: 0.01 * (k as f64 * 0.7).sin(),
@@ -748,7 +841,7 @@ mod tests {
         let (read, _) = state_file::StateFile::read(&path).unwrap().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(read, snap);
-        let mut b = PlantTask::new(&cfg).unwrap();
+        let mut b = PlantTask::new(cfg).unwrap();
         b.restore(&read).unwrap();
         for k in 21..60 {
             let (ma, mb) = (

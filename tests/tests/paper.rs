@@ -1,7 +1,8 @@
 //! `althold paper`: one folder with the report, every figure a real image, Table 1 next to the
 //! paper's within ±30 % on σ²Δu and σ²φ, and P's steady-state error on the "real-flight" drone
-//! more than twice GMVSS's. Short flights (30 s each) to keep the suite's time; `paper`'s
-//! default is 100 s.
+//! more than twice GMVSS's, GMVSS lower than P on Table 2's three indexes (as powers), and a
+//! rerun of the lockstep parts the same bytes. Short flights (30 s each) to keep the suite's
+//! time; `paper`'s default is 100 s.
 
 use std::path::Path;
 
@@ -55,6 +56,8 @@ fn paper_writes_the_report_and_its_figures() {
     }
     assert_eq!(p["table_1_within_30pct"], true, "{report}");
     assert_eq!(p["p_error_over_2x_gmvss"], true, "{report}");
+    assert_eq!(p["table_2_direction"], true, "{report}");
+    assert_eq!(out.status.code(), Some(0), "{report}");
     assert_eq!(p["r_degree"], 24);
     let figures = p["figures"].as_array().unwrap();
     assert_eq!(figures.len(), 8);
@@ -74,5 +77,39 @@ fn paper_writes_the_report_and_its_figures() {
     );
     // Nothing left running.
     assert!(althold_tests::processes_with(dir.to_str().unwrap()).is_empty());
+
+    // A rerun of the lockstep parts gives the same bytes: recordings, rows, figures, Table 1.
+    let again = dir.parent().unwrap().join("again");
+    let out = althold_tests::run(
+        Path::new(BIN),
+        &["paper", "--out", again.to_str().unwrap(), "--no-flights"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "table1/sweep.csv",
+        "sim-p/recording.mcap",
+        "sim-gmvss/recording.mcap",
+        "sim-p/config.toml",
+        "fig3-p.png",
+        "fig3-gmvss.png",
+        "fig4-p.png",
+        "fig4-gmvss.png",
+    ] {
+        let (a, b) = (
+            std::fs::read(dir.join(f)).unwrap(),
+            std::fs::read(again.join(f)).unwrap(),
+        );
+        assert!(a == b, "{f} differs between the runs");
+    }
+    let table_1 = |r: &str| {
+        let from = r.find("## Table 1").unwrap();
+        r[from..from + r[from..].find("## Table 2").unwrap()].to_string()
+    };
+    let report_again = std::fs::read_to_string(again.join("REPORT.md")).unwrap();
+    assert_eq!(table_1(&report), table_1(&report_again));
     let _ = std::fs::remove_dir_all(dir.parent().unwrap());
 }

@@ -32,6 +32,11 @@ pub struct SegmentIndexes {
     /// Mean of y(k+Ny) − y_r(k): the steady-state error (P's, under a drone that is not its
     /// model; an integrating controller's is near 0).
     pub mean_e: f64,
+    /// The same three as powers, E\[x²\] about zero rather than about the mean: what the paper
+    /// calls "the power of the error" counts a steady-state offset, a variance does not.
+    pub ms_du: f64,
+    pub ms_e: f64,
+    pub ms_phi: f64,
 }
 
 fn variance(v: &[f64]) -> f64 {
@@ -41,6 +46,13 @@ fn variance(v: &[f64]) -> f64 {
     let n = v.len() as f64;
     let mean = v.iter().sum::<f64>() / n;
     v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n
+}
+
+fn mean_square(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64
 }
 
 /// Table 1 per segment over k ≥ `skip`. A segment is a run of consecutive samples with the same
@@ -178,6 +190,9 @@ impl Segment {
             var_e: variance(&self.e),
             var_phi: variance(&self.phi),
             out_of_band: self.out_of_band,
+            ms_du: mean_square(&self.du),
+            ms_e: mean_square(&self.e),
+            ms_phi: mean_square(&self.phi),
             mean_e: if self.e.is_empty() {
                 f64::NAN
             } else {

@@ -541,6 +541,10 @@ pub struct PaperArgs {
     /// Seconds each real-time flight lasts (P, then GMVSS); the reference profile takes 100
     #[arg(long, value_name = "S", default_value_t = 100)]
     pub flight_s: u64,
+    /// Only the lockstep parts (the design, Table 1, Figs 3-4), which a rerun reproduces byte
+    /// for byte; no real-time flights, no Table 2
+    #[arg(long)]
+    pub no_flights: bool,
     /// Print what was measured as JSON (the report is written either way)
     #[arg(long)]
     pub json: bool,

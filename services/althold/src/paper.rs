@@ -31,11 +31,16 @@ pub struct Paper {
     pub table_1: [[f64; 3]; 2],
     /// Table 1 within ±30 % of the paper on σ²Δu and σ²φ, for both controllers.
     pub table_1_within_30pct: bool,
-    pub table_2: [[f64; 3]; 2],
-    /// GMVSS lower than P on all three Table 2 indexes, as in the paper.
+    /// Variances (about the mean): [P, GMVSS] × (σ²Δu, σ²e, σ²φ); empty without the flights.
+    pub table_2: Option<[[f64; 3]; 2]>,
+    /// The same as powers (E\[x²\] about zero), the reading the paper's words give σ²e.
+    pub table_2_power: Option<[[f64; 3]; 2]>,
+    /// GMVSS lower than P on all three Table 2 indexes as powers, as in the paper.
     pub table_2_direction: bool,
+    /// … and as variances.
+    pub table_2_direction_variance: bool,
     /// Steady-state error |mean(y − y_r)| over the second half of each reference step: P, GMVSS.
-    pub steady_state_error_m: [f64; 2],
+    pub steady_state_error_m: Option<[f64; 2]>,
     /// P's is more than twice GMVSS's.
     pub p_error_over_2x_gmvss: bool,
     pub figures: Vec<PathBuf>,
@@ -234,7 +239,11 @@ fn free_ports() -> Result<(u16, u16, u16)> {
     Ok((port()?, port()?, port()?))
 }
 
-fn table_indexes(rec: &althold_recorder::mcap_io::Recording, skip: u64) -> Result<[f64; 3]> {
+/// (variances, powers) of (Δu, e, φ) over the flight.
+fn table_indexes(
+    rec: &althold_recorder::mcap_io::Recording,
+    skip: u64,
+) -> Result<([f64; 3], [f64; 3])> {
     let cfg = rec.config()?;
     let meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
     let cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
@@ -249,7 +258,7 @@ fn table_indexes(rec: &althold_recorder::mcap_io::Recording, skip: u64) -> Resul
         skip,
     );
     let s = segs.first().context("the flight has no sample to index")?;
-    Ok([s.var_du, s.var_e, s.var_phi])
+    Ok(([s.var_du, s.var_e, s.var_phi], [s.ms_du, s.ms_e, s.ms_phi]))
 }
 
 /// One figure per window of `rec`, `fig<n>-<controller>.png` in `out`: (n, end of the window
@@ -271,12 +280,38 @@ fn draw(
     Ok(())
 }
 
+const VARIANCES: [&str; 3] = ["σ²Δu", "σ²[y(k+Ny) − y_r(k)]", "σ²φ"];
+const POWERS: [&str; 3] = ["E[Δu²]", "E[(y(k+Ny) − y_r(k))²]", "E[φ²]"];
+
+/// A table of ours next to the paper's: rows `names`, columns P and GMVSS.
+fn table(md: &mut String, names: [&str; 3], ours: &[[f64; 3]; 2], paper: &[[f64; 3]; 2]) {
+    let _ = writeln!(
+        md,
+        "| index | P | paper P | | GMVSS | paper GMVSS | |\n|---|---|---|---|---|---|---|"
+    );
+    for j in 0..3 {
+        let _ = writeln!(
+            md,
+            "| {} | {:.5} | {:.5} | {} | {:.5} | {:.5} | {} |",
+            names[j],
+            ours[0][j],
+            paper[0][j],
+            rel(ours[0][j], paper[0][j]),
+            ours[1][j],
+            paper[1][j],
+            rel(ours[1][j], paper[1][j])
+        );
+    }
+}
+
 fn rel(ours: f64, paper: f64) -> String {
     format!("{:+.0} %", (ours / paper - 1.0) * 100.0)
 }
 
-/// Runs everything into `out` (created; it must not hold an earlier report).
-pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
+/// Runs everything into `out` (created; it must not hold an earlier report); without the
+/// real-time flights when `flight_s` is `None` (the lockstep parts only, which a rerun
+/// reproduces byte for byte).
+pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
     let started = Instant::now();
     if out.join("REPORT.md").exists() {
         bail!(
@@ -348,31 +383,11 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
     let within = |ours: f64, paper: f64| (ours / paper - 1.0).abs() <= 0.3;
     let table_1_within_30pct = (0..2)
         .all(|i| within(table_1[i][0], TABLE_1[i][0]) && within(table_1[i][2], TABLE_1[i][2]));
-    let names = ["σ²Δu", "σ²[y(k+Ny) − y_r(k)]", "σ²φ"];
-    let table = |md: &mut String, ours: &[[f64; 3]; 2], paper: &[[f64; 3]; 2]| {
-        let _ = writeln!(
-            md,
-            "| index | P | paper P | | GMVSS | paper GMVSS | |\n|---|---|---|---|---|---|---|"
-        );
-        for j in 0..3 {
-            let _ = writeln!(
-                md,
-                "| {} | {:.5} | {:.5} | {} | {:.5} | {:.5} | {} |",
-                names[j],
-                ours[0][j],
-                paper[0][j],
-                rel(ours[0][j], paper[0][j]),
-                ours[1][j],
-                paper[1][j],
-                rel(ours[1][j], paper[1][j])
-            );
-        }
-    };
     let _ = writeln!(
         md,
         "## Table 1: simulation (lockstep graphs of the real processes, seeds 1..5, 3000 samples, k ≥ 500, means)\n"
     );
-    table(&mut md, &table_1, &TABLE_1);
+    table(&mut md, VARIANCES, &table_1, &TABLE_1);
     let _ = writeln!(
         md,
         "\nσ²Δu and σ²φ within ±30 % of the paper for both controllers: **{}**.\n",
@@ -383,6 +398,11 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
         started,
     );
     let mut figures = Vec::new();
+    // The graph's name is in its recording: a fixed one keeps a rerun's recordings the same
+    // bytes. The lock makes two `paper`s on one machine take turns with it.
+    let lock = std::fs::File::create(std::env::temp_dir().join("althold-paper-sim.lock"))?;
+    lock.lock()
+        .context("cannot lock the lockstep flights' graph name")?;
     for controller in ["gmvss", "p"] {
         let run = out.join(format!("sim-{controller}"));
         let log = out.join(format!("sim-{controller}.log"));
@@ -397,7 +417,7 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
                 "--controller",
                 controller,
                 "--name",
-                &format!("papersim{}{controller}", std::process::id()),
+                &format!("paper-sim-{controller}"),
                 "--record",
                 &run.to_string_lossy(),
             ],
@@ -417,61 +437,30 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
         ];
         draw(&rec, out, controller, windows, &mut figures)?;
     }
+    drop(lock);
     let _ = writeln!(
         md,
         "Fig. 3 (whole flight) and Fig. 4 (first 20 s): `fig3-gmvss.png`, `fig3-p.png`, `fig4-gmvss.png`, `fig4-p.png`.\n"
     );
 
     // Table 2 and Figs 5-6: real flights.
-    step(
-        "Table 2: real-time flights through the gateway and the emulator",
-        started,
-    );
-    let mut table_2 = [[0.0; 3]; 2];
-    let mut ss = [0.0; 2];
-    // The takeoff and first climb left out: 10 s.
-    let skip = (10.0 / cfg.model.ts_s) as u64;
-    for (i, controller) in ["p", "gmvss"].iter().enumerate() {
-        let rec = real_flight(controller, out, flight_s, started)?;
-        table_2[i] = table_indexes(&rec, skip)?;
-        ss[i] = steady_state_error(&rec);
-        let windows = [
-            (5, None, "altitude hold, real flight"),
-            (6, Some(25.0), "the transient, real flight"),
-        ];
-        draw(&rec, out, controller, windows, &mut figures)?;
-        let r = report::build(&rec, skip)?;
-        std::fs::write(
-            out.join(format!("real-flight-{controller}.txt")),
-            report::render(&r),
-        )?;
-    }
-    let table_2_direction = (0..3).all(|j| table_2[1][j] < table_2[0][j]);
-    let p_error_over_2x_gmvss = ss[0] > 2.0 * ss[1];
-    let _ = writeln!(
-        md,
-        "## Table 2 analogue: \"real flights\"\n\nThe drone is `plant.scenario = \"real-flight\"` \
-         (not its model: 15 % less thrust gain, a 30 % slower velocity loop, one more sample of \
-         delay, a thrust offset of −0.05 draining by 0.0002/s, ground effect below 0.3 m), flown \
-         by `althold emulate-drone` in real time; the graph flies it through the gateway over UDP \
-         and the Wi-Fi delays (130 ms down, 195 ms up), P and GMVSS on the same reference profile \
-         (`fig5`: 1, 1.5, 0.7, 1.2, 1 m, 20 s each), {flight_s} s each, indexes over the flight \
-         after its first 10 s.\n"
-    );
-    table(&mut md, &table_2, &TABLE_2);
-    let _ = writeln!(
-        md,
-        "\nGMVSS lower than P on all three, as in the paper: **{}**.\n\nSteady-state error \
-         (|mean(y − y_r)| over the second half of each step): P {:.4} m, GMVSS {:.4} m; P's more \
-         than twice GMVSS's (the paper: P \"can not guarantee asymptotic reference tracking\"): \
-         **{}**.\n\nFig. 5 (whole flight) and Fig. 6 (first 25 s): `fig5-p.png`, `fig5-gmvss.png`, \
-         `fig6-p.png`, `fig6-gmvss.png`; each flight's `althold report` is in \
-         `real-flight-<controller>.txt`.\n",
-        if table_2_direction { "yes" } else { "NO" },
-        ss[0],
-        ss[1],
-        if p_error_over_2x_gmvss { "yes" } else { "NO" }
-    );
+    let t2 = match flight_s {
+        Some(flight_s) => Some(table_2(
+            out,
+            flight_s,
+            &cfg,
+            &mut md,
+            &mut figures,
+            started,
+        )?),
+        None => {
+            let _ = writeln!(
+                md,
+                "## Table 2 analogue: \"real flights\"\n\nNot flown (`--no-flights`).\n"
+            );
+            None
+        }
+    };
     let seconds = started.elapsed().as_secs_f64();
     let _ = writeln!(md, "Made in {seconds:.0} s.");
     std::fs::write(out.join("REPORT.md"), &md)?;
@@ -486,11 +475,106 @@ pub fn paper(out: &Path, flight_s: u64) -> Result<Paper> {
         r_degree: d.r.len() - 1,
         table_1,
         table_1_within_30pct,
-        table_2,
-        table_2_direction,
-        steady_state_error_m: ss,
-        p_error_over_2x_gmvss,
+        table_2: t2.as_ref().map(|t| t.variance),
+        table_2_power: t2.as_ref().map(|t| t.power),
+        table_2_direction: t2.as_ref().is_some_and(|t| t.direction_power),
+        table_2_direction_variance: t2.as_ref().is_some_and(|t| t.direction_variance),
+        steady_state_error_m: t2.as_ref().map(|t| t.steady_state_error_m),
+        p_error_over_2x_gmvss: t2.as_ref().is_some_and(|t| t.p_error_over_2x_gmvss),
         figures,
         seconds,
+    })
+}
+
+/// What the two real flights measured.
+struct Table2 {
+    variance: [[f64; 3]; 2],
+    power: [[f64; 3]; 2],
+    direction_power: bool,
+    direction_variance: bool,
+    steady_state_error_m: [f64; 2],
+    p_error_over_2x_gmvss: bool,
+}
+
+/// Table 2 and Figs 5-6: P, then GMVSS, flown in real time; their section of the report.
+fn table_2(
+    out: &Path,
+    flight_s: u64,
+    cfg: &GraphConfig,
+    md: &mut String,
+    figures: &mut Vec<PathBuf>,
+    started: Instant,
+) -> Result<Table2> {
+    step(
+        "Table 2: real-time flights through the gateway and the emulator",
+        started,
+    );
+    let mut variance = [[0.0; 3]; 2];
+    let mut power = [[0.0; 3]; 2];
+    let mut ss = [0.0; 2];
+    // The takeoff and first climb left out: 10 s.
+    let skip = (10.0 / cfg.model.ts_s) as u64;
+    for (i, controller) in ["p", "gmvss"].iter().enumerate() {
+        let rec = real_flight(controller, out, flight_s, started)?;
+        (variance[i], power[i]) = table_indexes(&rec, skip)?;
+        ss[i] = steady_state_error(&rec);
+        let windows = [
+            (5, None, "altitude hold, real flight"),
+            (6, Some(25.0), "the transient, real flight"),
+        ];
+        draw(&rec, out, controller, windows, figures)?;
+        let r = report::build(&rec, skip)?;
+        std::fs::write(
+            out.join(format!("real-flight-{controller}.txt")),
+            report::render(&r),
+        )?;
+    }
+    let lower = |t: &[[f64; 3]; 2]| (0..3).all(|j| t[1][j] < t[0][j]);
+    let (direction_power, direction_variance) = (lower(&power), lower(&variance));
+    let p_error_over_2x_gmvss = ss[0] > 2.0 * ss[1];
+    let _ = writeln!(
+        md,
+        "## Table 2 analogue: \"real flights\"\n\nThe drone is `plant.scenario = \"real-flight\"` \
+         (not its model: 15 % less thrust gain, a 30 % slower velocity loop, one more sample of \
+         delay, a thrust offset of −0.05 draining by 0.0002/s, ground effect below 0.3 m), flown \
+         by `althold emulate-drone` in real time; the graph flies it through the gateway over UDP \
+         and the Wi-Fi delays (130 ms down, 195 ms up), P and GMVSS on the same reference profile \
+         (`fig5`: 1, 1.5, 0.7, 1.2, 1 m, 20 s each), {flight_s} s each, indexes over the flight \
+         after its first 10 s.\n\n\
+         **How σ² is read.** The paper calls σ²[y(k+Ny) − y_r(k)] \"the power of the error\" \
+         (sec. 4.2) and says P's lack of asymptotic tracking \"becomes clear\" in the real \
+         flights. A power, E[x²] about zero, counts a steady-state offset; a variance, about the \
+         mean, does not. Its Table 2 reads as a power: P's σ²e grew from 0.00364 (Table 1) to \
+         0.00876, what an offset of √(0.00876 − 0.00364) = 0.072 m adds; P's offset here is \
+         {:.3} m. Both readings are below (they differ only by the squared means; σ²Δu's mean is \
+         ~0); the paper's direction is checked on the powers, and on the variances for \
+         comparison.\n",
+        ss[0]
+    );
+    table(md, VARIANCES, &variance, &TABLE_2);
+    let _ = writeln!(md, "\nAs powers (E[x²]):\n");
+    table(md, POWERS, &power, &TABLE_2);
+    let yes = |b: bool| if b { "yes" } else { "NO" };
+    let _ = writeln!(
+        md,
+        "\nGMVSS lower than P on all three, as in the paper: as powers **{}**; as variances {}.\n\n\
+         Steady-state error (|mean(y − y_r)| over the second half of each step): P {:.4} m, \
+         GMVSS {:.4} m; P's more than twice GMVSS's (the paper: P \"can not guarantee asymptotic \
+         reference tracking\"): **{}**.\n\nFig. 5 (whole flight) and Fig. 6 (first 25 s): \
+         `fig5-p.png`, `fig5-gmvss.png`, `fig6-p.png`, `fig6-gmvss.png`; each flight's `althold \
+         report` is in `real-flight-<controller>.txt`.\n",
+        yes(direction_power),
+        yes(direction_variance),
+        ss[0],
+        ss[1],
+        yes(p_error_over_2x_gmvss)
+    );
+    Ok(Table2 {
+        variance,
+        power,
+        direction_power,
+        direction_variance,
+        steady_state_error_m: ss,
+        p_error_over_2x_gmvss,
     })
 }

@@ -566,8 +566,27 @@ pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<O
         )));
     }
     let interrupted = STOP.load(Ordering::Relaxed);
-    let all = existing_rows(&csv)?;
+    let mut all = existing_rows(&csv)?;
     if !interrupted {
+        // Rows were written as runs finished, in whatever order the jobs took; once the grid is
+        // whole, they are put in the grid's order, so a rerun gives the same file byte for byte.
+        let mut order: BTreeMap<String, usize> = BTreeMap::new();
+        for run in grid.runs() {
+            for key in grid.keys_of(&run) {
+                let next = order.len();
+                order.entry(key).or_insert(next);
+            }
+        }
+        all.sort_by_key(|r| order.get(&r.key()).copied().unwrap_or(usize::MAX));
+        let tmp = out.join("sweep.csv.sorting");
+        let mut text = format!("{HEADER}\n");
+        for r in &all {
+            text += &r.csv();
+            text.push('\n');
+        }
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, &csv))
+            .with_context(|| format!("cannot rewrite {}", csv.display()))?;
         write_summary(grid, &all, out)?;
         plots(grid, &all, out)?;
     }
@@ -657,7 +676,7 @@ fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
 fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
     let cells = cells(grid, rows);
     let mut text = String::from(
-        "controller,ny,lambda,loss_pct,scenario,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda\n",
+        "controller,ny,lambda,loss_pct,scenario,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda,controller_pole_radius\n",
     );
     let mut prev: Option<(&CellKey, &Cell)> = None;
     for (k, c) in &cells {
@@ -673,8 +692,19 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             }
             _ => (String::new(), String::new()),
         };
+        // Why a tuning fails: the law's own largest |pole| (above 1: the controller is unstable).
+        let radius = if k.0 == "p" {
+            String::new()
+        } else {
+            let mut cfg = grid.base.clone();
+            cfg.controller.gmvss.ny = k.1;
+            cfg.controller.gmvss.lambda = k.2.parse::<f64>().unwrap_or(0.0);
+            althold_controller_node::gmvss_design(&cfg).map_or(String::new(), |d| {
+                format!("{:.4}", d.controller_pole_radius())
+            })
+        };
         text += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             k.0,
             k.1,
             k.2.parse::<f64>().unwrap_or(0.0),
@@ -694,7 +724,8 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
                 "fail"
             },
             falls,
-            rises
+            rises,
+            radius
         );
         prev = Some((k, c));
     }
@@ -731,7 +762,7 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             String::new()
         } else {
             format!(
-                "; fails the closed-loop check (unstable) at lambda {}",
+                "; fails the closed-loop check (unstable) at lambda {} (summary.csv: the law's own poles lie outside the unit circle there)",
                 unstable.join(", ")
             )
         };

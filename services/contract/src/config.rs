@@ -626,6 +626,12 @@ pub struct PlantConfig {
     pub turbulence_s: f64,
     /// … with the process noise's σ multiplied by this.
     pub turbulence_gain: f64,
+    /// Gusts: a slowly varying thrust disturbance (gaz units, its stationary σ; 0: none), the
+    /// air the drone stirs up near the floor and walls. Unlike the turbulence bursts it is low
+    /// frequency, so a controller without integral action follows it into an altitude error.
+    pub gust_sigma: f64,
+    /// Its correlation time in seconds (a first-order, Gauss–Markov process).
+    pub gust_tau_s: f64,
 }
 
 impl Default for PlantConfig {
@@ -644,6 +650,8 @@ impl Default for PlantConfig {
             turbulence_every_s: 0.0,
             turbulence_s: 0.0,
             turbulence_gain: 1.0,
+            gust_sigma: 0.0,
+            gust_tau_s: 0.0,
         }
     }
 }
@@ -727,6 +735,8 @@ impl PlantConfig {
             p.turbulence_every_s,
             p.turbulence_s,
             p.turbulence_gain,
+            p.gust_sigma,
+            p.gust_tau_s,
         ];
         if finite.iter().any(|v| !v.is_finite()) {
             bail!("[plant]: every value must be finite");
@@ -741,8 +751,15 @@ impl PlantConfig {
             || p.turbulence_every_s < 0.0
             || p.turbulence_s < 0.0
             || p.turbulence_gain < 0.0
+            || p.gust_sigma < 0.0
         {
-            bail!("plant.ground_effect_m and the turbulence values must be >= 0");
+            bail!("plant.ground_effect_m, the turbulence values and plant.gust_sigma must be >= 0");
+        }
+        if p.gust_sigma > 0.0 && p.gust_tau_s <= 0.0 {
+            bail!(
+                "plant.gust_sigma = {} needs plant.gust_tau_s > 0 (the gusts' correlation time, s)",
+                p.gust_sigma
+            );
         }
         Ok(())
     }
@@ -1312,6 +1329,8 @@ ground_effect_gain = 0.0  # ... by this · (1 - y / ground_effect_m) of thrust
 turbulence_every_s = 0.0  # a burst of process noise every this many seconds (0 = none) ...
 turbulence_s = 0.0        # ... lasting this long ...
 turbulence_gain = 1.0     # ... with the noise's sigma times this
+gust_sigma = 0.0          # gusts: a slow thrust disturbance of this sigma (gaz units, 0 = none) ...
+gust_tau_s = 0.0          # ... correlated over this many seconds
 
 # Impairment per direction in netem's words: delay TIME [JITTER [CORR%]] [distribution uniform|
 # normal|pareto|paretonormal], loss random P% [CORR%], loss gemodel P% [R% [1-H% [1-K%]]],

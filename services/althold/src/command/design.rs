@@ -17,6 +17,7 @@ pub fn run(a: DesignArgs) -> Result<i32> {
             "Ny": d.tuning.ny,
             "lambda": d.tuning.lambda,
             "riccati_iterations": d.riccati_iterations,
+            "controller_pole_radius": d.controller_pole_radius(),
             "closed_loop": check,
         });
         println!("{v}");
@@ -51,6 +52,15 @@ pub fn run(a: DesignArgs) -> Result<i32> {
     for (i, chunk) in d.r.chunks(5).enumerate() {
         println!("    r{:<2}.. {}", i * 5, fmt(chunk));
     }
+    let radius = d.controller_pole_radius();
+    println!(
+        "  the law's own poles (roots of (r0 + lambda) q^(Ny-1) + r1 q^(Ny-2) + ...): max |pole| = {radius:.4}{}",
+        if radius > 1.0 {
+            ": the controller alone is unstable (a larger lambda or a shorter Ny brings it inside)"
+        } else {
+            ""
+        }
+    );
     println!(
         "closed-loop check (noise-free, the link at its base delays, step 0 -> {} m, loop delay d = {}, {} samples): peak {:.4} m at k = {}, final {:.4} m: {}",
         config.controller.reference_m,

@@ -8,24 +8,29 @@ pub fn run(a: PaperArgs) -> Result<i32> {
     if a.flight_s < 30 || a.flight_s > 3600 {
         bail!("--flight-s must be between 30 and 3600 s");
     }
-    let p = althold::paper::paper(&a.out, a.flight_s)?;
+    let p = althold::paper::paper(&a.out, (!a.no_flights).then_some(a.flight_s))?;
     if a.json {
         println!("{}", serde_json::to_string(&p)?);
     } else {
         println!(
-            "{}: Table 1 within ±30 %: {}; Table 2 direction: {}; P's steady-state error > 2× GMVSS's: {}; {:.0} s",
+            "{}: Table 1 within ±30 %: {}; {}; {:.0} s",
             p.out.join("REPORT.md").display(),
             p.table_1_within_30pct,
-            p.table_2_direction,
-            p.p_error_over_2x_gmvss,
+            if a.no_flights {
+                "no real flights (--no-flights)".to_string()
+            } else {
+                format!(
+                    "Table 2 direction (powers): {} (variances: {}); P's steady-state error > 2× GMVSS's: {}",
+                    p.table_2_direction, p.table_2_direction_variance, p.p_error_over_2x_gmvss
+                )
+            },
             p.seconds
         );
     }
-    Ok(
-        if p.table_1_within_30pct && p.table_2_direction && p.p_error_over_2x_gmvss {
-            0
-        } else {
-            1
-        },
-    )
+    let flights_hold = a.no_flights || (p.table_2_direction && p.p_error_over_2x_gmvss);
+    Ok(if p.table_1_within_30pct && flights_hold {
+        0
+    } else {
+        1
+    })
 }
