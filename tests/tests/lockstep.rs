@@ -322,3 +322,35 @@ fn two_graphs_at_once_stay_apart() {
         assert_eq!(rec.counts["drone/0/measurement"], 1500);
     }
 }
+
+/// A ramp profile is flown one reference per sample and reported as one change and one
+/// segment; with a fifth of the measurements lost, a change due on a lost sample comes with the
+/// next one (every one of the 154 is applied, the last on 1.4 m), never dropped.
+#[test]
+fn a_ramp_profile_is_flown_whole_under_loss_and_reported_as_one_change() {
+    let cfg = althold_tests::config_file(
+        "[link]\ndownlink = \"delay 130ms loss random 20%\"\n[controller]\nprofile = \"ramp:1,1.4@10s\"\n",
+    );
+    let g = lockstep(
+        "ramp",
+        &[
+            "--lockstep",
+            "--steps",
+            "800",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    let r = g.report_json(Path::new(BIN), &[]);
+    let events = r["events"].as_array().unwrap();
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["kind"], "ramp");
+    let what = events[0]["what"].as_str().unwrap();
+    assert!(
+        what.contains("-> 1.400 m") && what.ends_with("(154 changes)"),
+        "{what}"
+    );
+    let segments = r["segments"].as_array().unwrap();
+    assert_eq!(segments.len(), 2, "the ramp, then the hold: {segments:?}");
+    let _ = std::fs::remove_dir_all(cfg.parent().unwrap());
+}

@@ -481,10 +481,24 @@ impl Host {
         });
     }
 
+    /// Applies the actions scheduled for k, and those for earlier samples whose measurement
+    /// never came (lost on the way): a change is late then, never dropped.
     fn apply_scheduled(&mut self, k: u64) {
-        let Some(actions) = self.schedule.remove(&k) else {
-            return;
-        };
+        while let Some(entry) = self.schedule.first_entry() {
+            if *entry.key() > k {
+                break;
+            }
+            let (at, actions) = entry.remove_entry();
+            if at < k {
+                tracing::warn!(
+                    "the action(s) scheduled for k = {at} take effect at k = {k}: the samples between were lost"
+                );
+            }
+            self.apply_actions(k, actions);
+        }
+    }
+
+    fn apply_actions(&mut self, k: u64, actions: Vec<Action>) {
         for action in actions {
             let change = match action {
                 Action::Switch(SwitchTarget::Builtin(kind)) => Change::Switch(kind),
@@ -1350,6 +1364,25 @@ mod tests {
         let c = step(&mut h, 55, Some(0.5));
         assert_eq!(c.controller, Kind::Gmvss as u32);
         assert!(h.fallback_reason.as_deref().unwrap().contains("in a row"));
+    }
+
+    /// A reference change scheduled for a sample whose measurement is lost takes effect at the
+    /// next one that arrives, not never.
+    #[test]
+    fn a_scheduled_change_on_a_lost_sample_is_late_not_dropped() {
+        let cfg = GraphConfig::from_toml("[[schedule]]\nat = 5\naction = \"ref=1.4\"\n").unwrap();
+        let mut h = Host::new(&cfg).unwrap();
+        for k in [0, 1, 2, 3, 4, 6, 7] {
+            let c = h.answer(&meas(k, 0.9, h.last.u));
+            assert_eq!(c.y_r_m, if k < 5 { 1.0 } else { 1.4 }, "k {k}");
+        }
+        let events = h.take_events();
+        assert!(
+            events
+                .iter()
+                .any(|e| e.kind == event_kind::REFERENCE && e.k == 6 && e.y_r_m == 1.4),
+            "{events:?}"
+        );
     }
 
     #[test]

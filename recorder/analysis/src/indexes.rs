@@ -5,7 +5,7 @@
 //! with `seq = k`. Δu(k) is taken from the thrust the plant *applied* for command k (the plant
 //! echoes it in every measurement), so a command lost on the way counts as a held thrust.
 
-use althold_contract::sample::{Command, ControlEvent, ControllerKind, Measurement};
+use althold_contract::sample::{Command, ControlEvent, ControllerKind, Measurement, event_kind};
 use serde::Serialize;
 use std::collections::HashMap;
 
@@ -55,9 +55,36 @@ fn mean_square(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64
 }
 
+/// Reference changes in one direction at most this many samples apart are one ramp (a
+/// profile's ramp changes the reference every sample; a burst of lost measurements delays
+/// changes to the next sample that arrives). Two steps so close are read as a ramp too.
+pub const RAMP_GAP_SAMPLES: u64 = 8;
+
+/// `events` (sorted by k) in groups: a ramp's reference changes together (one leg: the same
+/// direction throughout), every other event alone.
+pub fn group_events(events: &[ControlEvent]) -> Vec<std::ops::Range<usize>> {
+    let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
+    let direction = |i: usize| (events[i].y_r_m - events[i - 1].y_r_m).signum();
+    for (i, e) in events.iter().enumerate() {
+        let continues = i > 0
+            && e.kind == event_kind::REFERENCE
+            && events[i - 1].kind == event_kind::REFERENCE
+            && e.k <= events[i - 1].k + RAMP_GAP_SAMPLES
+            && events[i].y_r_m != events[i - 1].y_r_m
+            && groups
+                .last()
+                .is_none_or(|g| g.len() < 2 || direction(g.start + 1) == direction(i));
+        match groups.last_mut() {
+            Some(g) if continues => g.end = i + 1,
+            _ => groups.push(i..i + 1),
+        }
+    }
+    groups
+}
+
 /// Table 1 per segment over k ≥ `skip`. A segment is a run of consecutive samples with the same
-/// controller and no change between them: every switch, retune and reference change (`events`)
-/// starts a new one. `ny`/`lambda` are the tuning at the start; a retune event brings its own.
+/// controller and no change between them: every switch, retune and reference step (`events`)
+/// starts a new one; a ramp is one segment, from its first change to its last. `ny`/`lambda` are the tuning at the start; a retune event brings its own.
 /// `measurements` are the drone-side samples, `commands` the ground-side ones (any order).
 pub fn segments(
     measurements: &[Measurement],
@@ -97,6 +124,15 @@ pub fn segments(
 
     let mut events: Vec<ControlEvent> = events.to_vec();
     events.sort_by_key(|e| e.k);
+    let mut splits: Vec<u64> = Vec::new();
+    for g in group_events(&events) {
+        splits.push(events[g.start].k);
+        if g.len() > 1 {
+            splits.push(events[g.end - 1].k + 1);
+        }
+    }
+    splits.sort_unstable();
+    let mut next_split = 0;
     let mut next_event = 0;
     let (mut ny, mut lambda) = (ny, lambda);
     let mut out: Vec<SegmentIndexes> = Vec::new();
@@ -109,6 +145,9 @@ pub fn segments(
             ny = events[next_event].ny as usize;
             lambda = events[next_event].lambda;
             next_event += 1;
+        }
+        while next_split < splits.len() && splits[next_split] <= k as u64 {
+            next_split += 1;
             changed = true;
         }
         if changed {
@@ -261,5 +300,64 @@ mod tests {
         // and Δu(6) = 0.2; the variance is not zero.
         assert!(s[0].var_du > 0.0);
         assert!(s[1].var_du < 1e-20, "constant increments in the P segment");
+    }
+
+    /// A step starts a segment; a ramp (a change every sample, or every second one where a
+    /// measurement was lost) is one segment from its first change to its last; and the mean
+    /// squares count the offset the variances leave out.
+    #[test]
+    fn a_ramp_is_one_segment_and_powers_count_the_offset() {
+        let n = 400u64;
+        let meas: Vec<Measurement> = (0..n)
+            .map(|k| Measurement {
+                seq: k,
+                y_m: 1.1,
+                applied_u: 0.0,
+                applied_cmd_seq: k.saturating_sub(1),
+                ..Default::default()
+            })
+            .collect();
+        let cmds: Vec<Command> = (0..n)
+            .map(|k| Command {
+                seq: k,
+                y_r_m: 1.0,
+                ..Default::default()
+            })
+            .collect();
+        let reference = |k: u64, y_r_m: f64| ControlEvent {
+            k,
+            kind: event_kind::REFERENCE,
+            ny: 5,
+            lambda: 2.0,
+            y_r_m,
+            ..Default::default()
+        };
+        let mut events = vec![reference(100, 1.2)];
+        // Up from 1.2 to 1.7 (k 230's measurement lost: its change comes with k 231's), then
+        // down again: two legs.
+        let up = (200..=250).filter(|k| *k != 230);
+        events.extend(up.map(|k| reference(k, 1.2 + 0.01 * (k - 200) as f64)));
+        events.extend((251..=260).map(|k| reference(k, 1.7 - 0.01 * (k - 250) as f64)));
+        events.push(ControlEvent {
+            kind: event_kind::SWITCH,
+            ..reference(300, 1.6)
+        });
+        let s = segments(&meas, &cmds, &events, 5, 2.0, 1);
+        let spans: Vec<(u64, u64)> = s.iter().map(|s| (s.from_k, s.to_k)).collect();
+        assert_eq!(
+            spans,
+            [
+                (1, 99),
+                (100, 199),
+                (200, 250),
+                (251, 260),
+                (261, 299),
+                (300, 394)
+            ]
+        );
+        assert_eq!(group_events(&events).len(), 4);
+        // e = 0.1 throughout: no variance, a power of 0.01.
+        assert!(s[0].var_e < 1e-20);
+        assert!((s[0].ms_e - 0.01).abs() < 1e-12, "{}", s[0].ms_e);
     }
 }

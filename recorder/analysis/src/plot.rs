@@ -88,16 +88,24 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
                 .map_or_else(|| "the end".to_string(), |t| format!("{t:.1} s"))
         );
     }
-    let marks = rec
+    let mut events: Vec<_> = rec
         .events
         .iter()
-        .filter(|(_, e)| e.k >= first_seq)
-        .map(|(_, e)| {
+        .map(|(_, e)| *e)
+        .filter(|e| e.k >= first_seq)
+        .collect();
+    events.sort_by_key(|e| e.k);
+    // A ramp changes the reference every sample: one mark at its start, not one per change.
+    let marks = crate::indexes::group_events(&events)
+        .into_iter()
+        .map(|g| {
+            let (e, last) = (&events[g.start], &events[g.end - 1]);
             let label = match e.kind {
                 event_kind::SWITCH | event_kind::FALLBACK => {
                     format!("-> {}", cfg.controller_name(e.controller))
                 }
                 event_kind::RETUNE => format!("Ny={} l={}", e.ny, e.lambda),
+                _ if g.len() > 1 => format!("ramp to {:.2} m", last.y_r_m),
                 _ => format!("ref {} m", e.y_r_m),
             };
             (t_of(e.k), label)

@@ -395,6 +395,8 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         .map(|(_, c)| *c)
         .collect();
     let events: Vec<_> = rec.events.iter().map(|(_, e)| *e).collect();
+    let mut sorted_events = events.clone();
+    sorted_events.sort_by_key(|e| e.k);
     let mut segments = indexes::segments(&meas, &cmds, &events, ny, lambda, skip);
     indexes::name_segments(&mut segments, &cfg);
     let externals = external_lines(rec, &cfg);
@@ -456,12 +458,22 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
         segments,
         externals,
-        events: events
-            .iter()
-            .map(|e| EventLine {
+        events: indexes::group_events(&sorted_events)
+            .into_iter()
+            .map(|g| (&sorted_events[g.start], &sorted_events[g.end - 1], g.len()))
+            .map(|(e, last, n)| EventLine {
                 k: e.k,
-                kind: event_kind::name(e.kind).to_string(),
+                kind: if n > 1 {
+                    "ramp"
+                } else {
+                    event_kind::name(e.kind)
+                }
+                .to_string(),
                 what: match e.kind {
+                    event_kind::REFERENCE if n > 1 => format!(
+                        "reference ramp {:.3} -> {:.3} m over k {}..{} ({n} changes)",
+                        e.y_r_m, last.y_r_m, e.k, last.k
+                    ),
                     event_kind::SWITCH => format!(
                         "switch {} -> {}",
                         cfg.controller_name(e.previous),

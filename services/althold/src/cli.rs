@@ -148,8 +148,9 @@ pub struct UpArgs {
     #[arg(long, value_name = "PRIO", num_args = 0..=1, default_missing_value = "0")]
     pub realtime: Option<u32>,
     /// Reference profile (overrides controller.profile): steps:1,1.5,0.8@20s (the first from
-    /// the start, then the next every 20 s), file:PATH (lines `t_s ref_m`), or fig5 (the
-    /// paper's Fig. 5: steps between several altitudes)
+    /// the start, then the next every 20 s), ramp:1,1.5,0.8@20s (linear from each to the next
+    /// in 20 s), file:PATH (lines `t_s ref_m` for a step, `t_s ref_m ramp` for a ramp from the
+    /// line before), or fig5 (the paper's Fig. 5: steps between several altitudes)
     #[arg(long, value_name = "PROFILE")]
     pub profile: Option<String>,
     /// An external controller the bank can switch to (`switch ext:NAME`), as a `[[node]]` entry

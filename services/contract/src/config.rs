@@ -843,9 +843,11 @@ pub struct ControllerConfig {
     /// `[controller.external]`: deadline, fallback and transfer of external controllers.
     pub external: ExternalConfig,
     /// A reference profile: `steps:A,B,C@20s` (A from the start, then the next every 20 s),
-    /// `file:PATH` (lines `t_s ref_m`), or the preset `fig5` (steps between several altitudes,
-    /// as the paper's Fig. 5). `up` turns it into scheduled `ref=` actions
-    /// ([`GraphConfig::expand_profile`]). Empty: `reference_m` throughout.
+    /// `ramp:A,B,C@20s` (from A to B in 20 s, then on to C in 20 s), `file:PATH` (lines
+    /// `t_s ref_m`, a step at t; `t_s ref_m ramp`, a ramp from the line before to it), or the
+    /// preset `fig5` (steps between several altitudes, as the paper's Fig. 5). `up` turns it into
+    /// scheduled `ref=` actions, one per sample along a ramp ([`GraphConfig::expand_profile`]).
+    /// Empty: `reference_m` throughout.
     pub profile: String,
 }
 
@@ -994,9 +996,14 @@ impl GraphConfig {
         } else {
             text.to_string()
         };
-        let points: Vec<(f64, f64)> = if let Some(rest) = text.strip_prefix("steps:") {
+        // (t, y, reached by a ramp from the point before rather than a step).
+        let steps = text.strip_prefix("steps:");
+        let ramps = text.strip_prefix("ramp:");
+        let points: Vec<(f64, f64, bool)> = if let Some(rest) = steps.or(ramps) {
             let (values, every) = rest.split_once('@').with_context(|| {
-                format!("controller.profile {text:?}: expected steps:A,B,…@DURATION, e.g. steps:1,1.5@20s")
+                format!(
+                    "controller.profile {text:?}: expected steps:A,B,…@DURATION or ramp:A,B,…@DURATION, e.g. steps:1,1.5@20s"
+                )
             })?;
             let every = crate::clock::parse_duration(every)
                 .with_context(|| format!("controller.profile {text:?}: the step duration"))?
@@ -1011,7 +1018,7 @@ impl GraphConfig {
                     let v: f64 = v.trim().parse().with_context(|| {
                         format!("controller.profile {text:?}: {v:?} is not an altitude")
                     })?;
-                    Ok((i as f64 * every, v))
+                    Ok((i as f64 * every, v, ramps.is_some() && i > 0))
                 })
                 .collect::<Result<_>>()?
         } else if let Some(path) = text.strip_prefix("file:") {
@@ -1023,26 +1030,37 @@ impl GraphConfig {
                 if line.is_empty() {
                     continue;
                 }
-                let mut f = line.split_whitespace().map(str::parse::<f64>);
-                match (f.next(), f.next(), f.next()) {
-                    (Some(Ok(t)), Some(Ok(y)), None) if t.is_finite() && t >= 0.0 => {
-                        points.push((t, y))
+                let mut f = line.split_whitespace();
+                let mut num = || f.next().map(str::parse::<f64>);
+                let (t, y) = (num(), num());
+                let ramp = match f.next() {
+                    None => Some(false),
+                    Some("ramp") if f.next().is_none() => Some(true),
+                    Some(_) => None,
+                };
+                match (t, y, ramp) {
+                    (Some(Ok(t)), Some(Ok(y)), Some(ramp)) if t.is_finite() && t >= 0.0 => {
+                        points.push((t, y, ramp))
                     }
-                    _ => bail!("{path}:{}: expected `t_s ref_m`, got {line:?}", n + 1),
+                    _ => bail!(
+                        "{path}:{}: expected `t_s ref_m` or `t_s ref_m ramp`, got {line:?}",
+                        n + 1
+                    ),
                 }
             }
             points
         } else {
-            bail!("controller.profile {text:?}: expected steps:A,B,…@DURATION, file:PATH or fig5");
+            bail!(
+                "controller.profile {text:?}: expected steps:A,B,…@DURATION, ramp:A,B,…@DURATION, file:PATH or fig5"
+            );
         };
         if points.is_empty() {
             bail!("controller.profile {text:?}: no reference in it");
         }
         let c = &self.controller;
-        if let Some((_, y)) = points
-            .iter()
-            .find(|(_, y)| !(y.is_finite() && (c.reference_min_m..=c.reference_max_m).contains(y)))
-        {
+        if let Some((_, y, _)) = points.iter().find(|(_, y, _)| {
+            !(y.is_finite() && (c.reference_min_m..=c.reference_max_m).contains(y))
+        }) {
             bail!(
                 "controller.profile: reference {y} m is outside [{}, {}] m",
                 c.reference_min_m,
@@ -1052,16 +1070,32 @@ impl GraphConfig {
         let ts = self.model.ts_s;
         let mut points = points;
         points.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for (t, y) in points {
+        if points[0].2 {
+            bail!(
+                "controller.profile: the first point cannot be a ramp (a ramp starts from the point before)"
+            );
+        }
+        let mut before: Option<(u64, f64)> = None;
+        for (t, y, ramp) in points {
             let k = (t / ts).round() as u64;
-            if k == 0 {
-                self.controller.reference_m = y;
-            } else {
-                self.schedule.push(ScheduledAction {
-                    at: k,
-                    action: format!("ref={y}"),
+            // A ramp: one reference per sample from the point before to this one, ending on it
+            // (a ramp of no duration is a step).
+            let ramp_from = before.filter(|(k0, _)| ramp && k > *k0);
+            let from = ramp_from.map_or(k, |(k0, _)| k0 + 1);
+            for at in from..=k {
+                let y = ramp_from.map_or(y, |(k0, y0)| {
+                    y0 + (y - y0) * (at - k0) as f64 / (k - k0) as f64
                 });
+                if at == 0 {
+                    self.controller.reference_m = y;
+                } else {
+                    self.schedule.push(ScheduledAction {
+                        at,
+                        action: format!("ref={y}"),
+                    });
+                }
             }
+            before = Some((k, y));
         }
         Ok(())
     }
@@ -1346,7 +1380,7 @@ reference_m = 1.0
 reference_min_m = 0.0
 reference_max_m = 3.0
 loss_aware = true         # lost samples: prediction steps and applied (echoed) thrust; false = naive
-profile = ""              # reference profile: steps:1,1.5,0.8@20s | file:PATH (lines "t_s ref_m") | fig5
+profile = ""              # reference profile: steps:1,1.5,0.8@20s | ramp:1,1.5@10s | file:PATH (lines "t_s ref_m [ramp]") | fig5
 
 [controller.gmvss]
 ny = 25                   # virtual delay / prediction horizon Ny
@@ -1450,6 +1484,34 @@ mod tests {
             (c.schedule[0].at, c.schedule[0].action.as_str()),
             (100, "ref=2")
         );
+        // Ramps: one reference per sample, ending exactly on the point.
+        let mut c = GraphConfig::default();
+        c.controller.profile = "ramp:1,1.5@6.5s".into();
+        c.expand_profile().unwrap();
+        assert_eq!(c.controller.reference_m, 1.0);
+        assert_eq!(c.schedule.len(), 100);
+        assert_eq!(
+            (c.schedule[0].at, c.schedule[0].action.as_str()),
+            (1, "ref=1.005")
+        );
+        assert_eq!(
+            (c.schedule[99].at, c.schedule[99].action.as_str()),
+            (100, "ref=1.5")
+        );
+        std::fs::write(&path, "0 1.0\n20 1.0\n30 1.5 ramp\n40 0.8\n").unwrap();
+        let mut c = GraphConfig::default();
+        c.controller.profile = format!("file:{}", path.display());
+        c.expand_profile().unwrap();
+        let ks: Vec<u64> = c.schedule.iter().map(|a| a.at).collect();
+        // The hold at 20 s (k 308), the ramp over k 309..=462, the step at 40 s (k 615).
+        assert_eq!(ks.len(), 1 + 154 + 1);
+        assert_eq!((ks[0], ks[1], ks[154], ks[155]), (308, 309, 462, 615));
+        assert_eq!(c.schedule[154].action, "ref=1.5");
+        std::fs::write(&path, "0 1.0 ramp\n").unwrap();
+        let mut c = GraphConfig::default();
+        c.controller.profile = format!("file:{}", path.display());
+        let e = c.expand_profile().unwrap_err().to_string();
+        assert!(e.contains("first point cannot be a ramp"), "{e}");
         std::fs::write(&path, "0 0.5\n1 two\n").unwrap();
         let mut c = GraphConfig::default();
         c.controller.profile = format!("file:{}", path.display());
