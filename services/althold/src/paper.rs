@@ -349,6 +349,18 @@ pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
         "| R(q⁻¹) | degree {} | degree 24 (values omitted in the paper) |\n",
         d.r.len() - 1
     );
+    let _ = writeln!(
+        md,
+        "The law's own poles (roots of (r0 + λ) q^(Ny−1) + r1 q^(Ny−2) + …): largest |pole| \
+         {:.4}{}\n",
+        d.controller_pole_radius(),
+        if d.controller_pole_radius() > 1.0 {
+            ", outside the unit circle: the controller alone is unstable, the loop is not \
+             (Table 1); smaller λ or longer Ny go further (`althold sweep`)"
+        } else {
+            ""
+        }
+    );
 
     // Table 1 and Figs 3-4: lockstep graphs.
     step("Table 1: lockstep graphs, P and GMVSS, seeds 1..5", started);
