@@ -205,6 +205,33 @@ fn the_tradeoff_sweep_writes_its_verdict_and_plot() {
     );
     let summary = std::fs::read_to_string(dir.join("summary.csv")).unwrap();
     assert!(summary.lines().count() > 30);
+    // Every tuning that fails the closed-loop check has the law's own poles outside the unit
+    // circle; every step up in λ says whether both its tunings are stable.
+    let header: Vec<&str> = summary.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (check, radius, stable_step) = (
+        col("closed_loop_check"),
+        col("controller_pole_radius"),
+        col("step_between_stable_tunings"),
+    );
+    let gmvss: Vec<Vec<&str>> = summary
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[0] == "gmvss")
+        .collect();
+    assert_eq!(gmvss.len(), 18);
+    assert!(gmvss.iter().any(|f| f[check] == "fail"), "{summary}");
+    for f in &gmvss {
+        if f[check] == "fail" {
+            assert!(f[radius].parse::<f64>().unwrap() > 1.0, "{f:?}");
+        }
+    }
+    assert_eq!(
+        gmvss.iter().filter(|f| !f[stable_step].is_empty()).count(),
+        15,
+        "five steps up in λ per Ny"
+    );
     check_png(&dir.join("tradeoff.png"));
     let _ = std::fs::remove_dir_all(&dir);
 }

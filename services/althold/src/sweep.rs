@@ -676,21 +676,24 @@ fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
 fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
     let cells = cells(grid, rows);
     let mut text = String::from(
-        "controller,ny,lambda,loss_pct,scenario,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda,controller_pole_radius\n",
+        "controller,ny,lambda,loss_pct,scenario,seeds,var_du_mean,var_du_se,var_e_mean,var_e_se,out_of_band_frac,closed_loop_check,du_falls_with_lambda,e_rises_with_lambda,controller_pole_radius,step_between_stable_tunings\n",
     );
     let mut prev: Option<(&CellKey, &Cell)> = None;
     for (k, c) in &cells {
         let same_curve =
             prev.is_some_and(|(pk, _)| pk.0 == k.0 && pk.1 == k.1 && pk.3 == k.3 && pk.4 == k.4);
-        let (falls, rises) = match prev {
-            Some((_, p)) if same_curve && k.0 != "p" && p.stable && c.stable => {
+        // Every step up in λ of a GMVSS curve is judged, and marked whether both tunings
+        // pass the closed-loop check: the verdict is over those; the others are shown too.
+        let (falls, rises, between_stable) = match prev {
+            Some((_, p)) if same_curve && k.0 != "p" => {
                 let tol = |a: (f64, f64), b: (f64, f64)| 2.0 * (a.1 * a.1 + b.1 * b.1).sqrt();
                 (
                     (c.du.0 <= p.du.0 + tol(c.du, p.du)).to_string(),
                     (c.e.0 >= p.e.0 - tol(c.e, p.e)).to_string(),
+                    (p.stable && c.stable).to_string(),
                 )
             }
-            _ => (String::new(), String::new()),
+            _ => (String::new(), String::new(), String::new()),
         };
         // Why a tuning fails: the law's own largest |pole| (above 1: the controller is unstable).
         let radius = if k.0 == "p" {
@@ -704,7 +707,7 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             })
         };
         text += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             k.0,
             k.1,
             k.2.parse::<f64>().unwrap_or(0.0),
@@ -725,16 +728,17 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
             },
             falls,
             rises,
-            radius
+            radius,
+            between_stable
         );
         prev = Some((k, c));
     }
     std::fs::write(out.join("summary.csv"), &text)?;
     // The verdict: per GMVSS curve (Ny, loss), monotone or where not.
-    /// Per GMVSS curve: the lambdas that fail the check, the steps compared, those that break
-    /// monotony.
+    /// Per GMVSS curve: the lambdas that fail the check, the steps between stable tunings, those
+    /// that break monotony, and the steps involving an unstable tuning that break it.
     #[derive(Default)]
-    struct Curve(Vec<String>, usize, Vec<String>);
+    struct Curve(Vec<String>, usize, Vec<String>, Vec<String>);
     let mut verdicts: BTreeMap<(String, String), Curve> = BTreeMap::new();
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
@@ -747,23 +751,36 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
         if f[11] == "fail" {
             v.0.push(f[2].to_string());
         }
-        if !f[12].is_empty() {
-            v.1 += 1;
-            if !(f[12] == "true" && f[13] == "true") {
-                v.2.push(format!("lambda {}", f[2]));
+        let monotone = f[12] == "true" && f[13] == "true";
+        match f[15] {
+            "true" => {
+                v.1 += 1;
+                if !monotone {
+                    v.2.push(format!("lambda {}", f[2]));
+                }
             }
+            "false" if !monotone => v.3.push(f[2].to_string()),
+            _ => {}
         }
     }
     if grid.lambda.len() < 2 {
         return Ok(());
     }
-    for ((ny, loss), Curve(unstable, compared, bad)) in verdicts {
+    for ((ny, loss), Curve(unstable, compared, bad, bad_unstable)) in verdicts {
         let unstable = if unstable.is_empty() {
             String::new()
         } else {
             format!(
-                "; fails the closed-loop check (unstable) at lambda {} (summary.csv: the law's own poles lie outside the unit circle there)",
-                unstable.join(", ")
+                "; fails the closed-loop check (unstable) at lambda {} (summary.csv: the law's own poles lie outside the unit circle there){}",
+                unstable.join(", "),
+                if bad_unstable.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        ", where the curve is not monotone (steps up to lambda {})",
+                        bad_unstable.join(", ")
+                    )
+                }
             )
         };
         let verdict = if compared == 0 {
