@@ -829,3 +829,66 @@ fn the_emulator_stops_on_sigint_and_sigterm() {
         assert!(stopped && status.success(), "signal {sig}: {status}");
     }
 }
+
+/// Files of graph `name` anywhere under iceoryx2's /tmp directory.
+fn iceoryx2_tmp_leftovers(name: &str) -> Vec<PathBuf> {
+    let prefix = althold_contract::node::prefix(name);
+    let mut found = Vec::new();
+    let mut dirs = vec![PathBuf::from("/tmp/iceoryx2")];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if e.file_name().to_string_lossy().starts_with(&prefix) {
+                found.push(p);
+            }
+        }
+    }
+    found
+}
+
+/// A SIGTERM in the first milliseconds of `up` (while the launcher makes its node and starts
+/// its children) stops it cleanly, leaving no process and no shared-memory file. Before the fix,
+/// a release `up` SIGTERM'd 5 ms in died by the signal (143) with its node made, and left 20
+/// files.
+#[test]
+fn a_signal_during_the_start_leaves_nothing_behind() {
+    for ms in [0u64, 2, 5, 10, 20, 40, 80, 160] {
+        let name = unique_name("sigstart");
+        let dir = althold_tests::temp_dir(&unique_name("sigstartdir"));
+        let run = dir.join("run");
+        let mut child = Command::new(bin())
+            .args(["up", "--name", &name, "--record", run.to_str().unwrap()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(ms));
+        // SAFETY: kill(2) of our own child, not reaped yet.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        // Before main() takes signals (the first instant) the default action ends it, which is
+        // harmless only if it had made nothing yet: the checks below are what matters.
+        let status = child.wait().unwrap();
+        // The children's SIGTERM'd ends are reaped by the launcher before it exits.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !althold_tests::processes_with(run.to_str().unwrap()).is_empty()
+            && Instant::now() < deadline
+        {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(
+            althold_tests::processes_with(run.to_str().unwrap()).is_empty(),
+            "{ms} ms: processes left"
+        );
+        assert!(
+            shm_leftovers(&name).is_empty(),
+            "{ms} ms ({status}): {:?}",
+            shm_leftovers(&name)
+        );
+        let tmp = iceoryx2_tmp_leftovers(&name);
+        assert!(tmp.is_empty(), "{ms} ms ({status}): {tmp:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -17,6 +17,10 @@ static ALLOCATOR: althold_contract::alloc_count::Counting = althold_contract::al
 fn main() {
     let cli = Cli::parse();
     let child = matches!(cli.command, Cmd::Node(_));
+    if matches!(cli.command, Cmd::Up(_) | Cmd::Node(_)) {
+        // A signal during the start must stop the process cleanly, not kill it half made.
+        althold_contract::runtime::catch_termination_early();
+    }
     // Commands that print and end (report, export, design, …) stop quietly when their reader
     // goes away (`| head`), like other Unix tools. Processes that fly or supervise the graph
     // (`up`, `node`, `emulate-drone`, `bench`) keep SIGPIPE ignored and never fail on a closed

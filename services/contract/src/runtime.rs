@@ -120,6 +120,22 @@ pub fn node_config(
     Ok(config)
 }
 
+/// Installs iceoryx2's SIGINT/SIGTERM handler now. iceoryx2 installs it only at a node's first
+/// wait, so a signal that came after the process made its node (and services) but before that
+/// killed it by the default action, in the middle of its start, leaving its shared-memory files
+/// (measured: `up` SIGTERM'd 5 ms in died with 143 and left 20 files). Called first thing by
+/// the processes that fly or supervise a graph (`up`, `node`, and [`Process::new`] for external
+/// nodes); their loops then see the signal at their first wait and stop as on any other signal.
+pub fn catch_termination_early() {
+    // Making iceoryx2's handler singleton reads and clears the last signal. One caught before
+    // (the handler was already installed: a second call, or a node already waited) is raised
+    // again, so no stop request is lost.
+    if let Some(sig) = iceoryx2_bb_posix::signal::SignalHandler::last_signal() {
+        // SAFETY: raise(2) of a signal whose handler is installed (it has just caught it).
+        unsafe { libc::raise(sig as i32) };
+    }
+}
+
 /// Sleeps up to `d` on `node`; true when SIGINT or SIGTERM asked the process to stop. A sleep
 /// cut short by EINTR alone (the process stopped and continued: SIGSTOP/SIGCONT, Ctrl-Z and fg)
 /// is not a stop: iceoryx2 reports it as `Interrupt` like a SIGINT, so the handler's flag is
@@ -160,6 +176,9 @@ pub struct Process {
 impl Process {
     /// The process of `role` for `args` (graph, drone, mode).
     pub fn new(args: &NodeArgs, role: Role) -> Result<Self> {
+        // Before the node exists, so a signal during the start stops the process, not kills it
+        // half made (external nodes do not pass through `althold`'s main).
+        catch_termination_early();
         let cfg = &args.config;
         let drone_id = cfg.graph.drone_id;
         if !args.lockstep && cfg.realtime.enabled() && crate::rt::REALTIME_ROLES.contains(&role) {
