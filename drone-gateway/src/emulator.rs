@@ -271,6 +271,20 @@ impl Drone {
 }
 
 /// Runs the emulator until SIGINT or SIGTERM.
+/// Free ports on 127.0.0.1 for an emulator and the gateway that flies it: AT and navdata (UDP)
+/// and video (TCP). Released before use, so another process may take one first: a small race,
+/// fine for tests and `althold paper` on one machine.
+pub fn free_local_ports() -> std::io::Result<(u16, u16, u16)> {
+    let at = UdpSocket::bind("127.0.0.1:0")?;
+    let nav = UdpSocket::bind("127.0.0.1:0")?;
+    let video = TcpListener::bind("127.0.0.1:0")?;
+    Ok((
+        at.local_addr()?.port(),
+        nav.local_addr()?.port(),
+        video.local_addr()?.port(),
+    ))
+}
+
 pub fn run(opts: &EmulatorOptions) -> Result<()> {
     // Stop on SIGINT and SIGTERM like every other command, also when started with `&` from a
     // script (which starts it with SIGINT ignored): the handler replaces that disposition. It
@@ -374,6 +388,26 @@ mod tests {
             .into_bytes()
     }
 
+    /// 40 periods of gaz 0.5 from `t` (AT seq 4 on), handing each period's navdata to `each`:
+    /// the time and altitude after them.
+    fn climb(d: &mut Drone, mut t: Instant, mut each: impl FnMut(&Navdata)) -> (Instant, i32) {
+        let mut alt = 0;
+        for i in 0..40 {
+            t += Duration::from_millis(65);
+            d.at(
+                &at(
+                    4 + i,
+                    &format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(0.5)),
+                ),
+                t,
+            );
+            let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
+            each(&p);
+            alt = p.demo.unwrap().altitude_mm;
+        }
+        (t, alt)
+    }
+
     /// The emulator flies `[plant]`'s scenario: the same gaz climbs less on a drone with less
     /// thrust and a negative thrust offset (the "real-flight" preset) than on the model.
     #[test]
@@ -389,24 +423,7 @@ mod tests {
             d.tick(t0).unwrap();
             d.at(&at(2, "CTRL=SEQ,5,0"), t0);
             d.at(&at(3, &format!("REF=SEQ,{}", protocol::REF_TAKEOFF)), t0);
-            let mut t = t0;
-            let mut alt = 0;
-            for i in 0..40 {
-                t += Duration::from_millis(65);
-                d.at(
-                    &at(
-                        4 + i,
-                        &format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(0.5)),
-                    ),
-                    t,
-                );
-                alt = protocol::parse_navdata(&d.tick(t).unwrap())
-                    .unwrap()
-                    .demo
-                    .unwrap()
-                    .altitude_mm;
-            }
-            alt
+            climb(&mut d, t0, |_| {}).1
         };
         let (model, real) = (fly(""), fly("real-flight"));
         assert!(
@@ -424,21 +441,9 @@ mod tests {
         assert!(p.state & state::COMMAND_ACK != 0 && p.demo.is_some());
         d.at(&at(2, "CTRL=SEQ,5,0"), t0);
         d.at(&at(3, &format!("REF=SEQ,{}", protocol::REF_TAKEOFF)), t0);
-        let mut t = t0;
-        let mut alt = 0;
-        for i in 0..40 {
-            t += Duration::from_millis(65);
-            d.at(
-                &at(
-                    4 + i,
-                    &format!("PCMD=SEQ,1,0,0,{},0", protocol::float_arg(0.5)),
-                ),
-                t,
-            );
-            let p = protocol::parse_navdata(&d.tick(t).unwrap()).unwrap();
+        let (mut t, alt) = climb(&mut d, t0, |p| {
             assert!(p.state & state::FLYING != 0 && p.state & state::COMMAND_ACK == 0);
-            alt = p.demo.unwrap().altitude_mm;
-        }
+        });
         assert!(alt > 300, "gaz 0.5 for 2.6 s climbs: {alt} mm");
         // A stale command is ignored.
         d.at(

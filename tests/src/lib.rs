@@ -332,14 +332,7 @@ pub fn cli(bin: &Path, args: &[&str]) -> (i32, String, String) {
 
 /// Three free UDP ports and one TCP port on 127.0.0.1 (released before use: a small race).
 pub fn free_ports() -> (u16, u16, u16) {
-    let u1 = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp port");
-    let u2 = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp port");
-    let t = std::net::TcpListener::bind("127.0.0.1:0").expect("tcp port");
-    (
-        u1.local_addr().expect("addr").port(),
-        u2.local_addr().expect("addr").port(),
-        t.local_addr().expect("addr").port(),
-    )
+    althold_drone_gateway::emulator::free_local_ports().expect("free ports on 127.0.0.1")
 }
 
 /// `althold emulate-drone` on 127.0.0.1 (AT, navdata, video ports), killed on drop.

@@ -142,7 +142,7 @@ fn real_flight(
     seconds: u64,
     started: Instant,
 ) -> Result<althold_recorder::mcap_io::Recording> {
-    let (at, nav, video) = free_ports()?;
+    let (at, nav, video) = althold_drone_gateway::emulator::free_local_ports()?;
     let name = format!("paper{}{controller}", std::process::id());
     let mut cfg = GraphConfig::default();
     cfg.plant.scenario = "real-flight".into();
@@ -226,17 +226,6 @@ fn real_flight(
         );
     }
     althold_recorder::mcap_io::read(&run)
-}
-
-fn free_ports() -> Result<(u16, u16, u16)> {
-    let port = || -> Result<u16> {
-        let s = std::net::UdpSocket::bind("127.0.0.1:0")?;
-        let t = std::net::TcpListener::bind(("127.0.0.1", s.local_addr()?.port()));
-        let p = s.local_addr()?.port();
-        drop((s, t));
-        Ok(p)
-    };
-    Ok((port()?, port()?, port()?))
 }
 
 /// (variances, powers) of (Δu, e, φ) over the flight.

@@ -316,13 +316,42 @@ impl Grid {
     }
 }
 
+/// Whether each GMVSS tuning of the grid passes the closed-loop check, by (controller, Ny, λ's
+/// bits). The check depends on the tuning and the base config only (noise off, the model, the
+/// link's base delays), not on the seed, the loss or the scenario: it is run once per tuning,
+/// not once per run.
+type Checks = BTreeMap<(Variant, usize, u64), bool>;
+
+fn closed_loop_checks(grid: &Grid, runs: &[Run]) -> Checks {
+    let mut checks = Checks::new();
+    for run in runs {
+        if let Some((ny, lambda)) = run.tuning {
+            checks
+                .entry((run.variant, ny, lambda.to_bits()))
+                .or_insert_with(|| sim::tuning_check(&grid.config(run)).is_ok());
+        }
+    }
+    checks
+}
+
 /// The rows of one run from what the plant saw and the controller sent: the same function for
 /// the graph's recording and the in-process run, so equal samples give equal rows.
-fn rows_of(grid: &Grid, run: &Run, measurements: &[Measurement], commands: &[Command]) -> Vec<Row> {
+fn rows_of(
+    grid: &Grid,
+    checks: &Checks,
+    run: &Run,
+    measurements: &[Measurement],
+    commands: &[Command],
+) -> Vec<Row> {
     let check = match run.tuning {
         None => "n/a",
-        Some(_) if sim::tuning_check(&grid.config(run)).is_ok() => "pass",
-        Some(_) => "fail",
+        Some((ny, lambda)) => {
+            let pass = checks
+                .get(&(run.variant, ny, lambda.to_bits()))
+                .copied()
+                .unwrap_or_else(|| sim::tuning_check(&grid.config(run)).is_ok());
+            if pass { "pass" } else { "fail" }
+        }
     };
     grid.tunings_of(run)
         .into_iter()
@@ -349,15 +378,21 @@ fn rows_of(grid: &Grid, run: &Run, measurements: &[Measurement], commands: &[Com
         .collect()
 }
 
-fn run_in_process(grid: &Grid, run: &Run) -> Result<Vec<Row>> {
+fn run_in_process(grid: &Grid, checks: &Checks, run: &Run) -> Result<Vec<Row>> {
     let s = sim::simulate(&grid.config(run), grid.steps)?;
-    Ok(rows_of(grid, run, &s.measurements, &s.commands))
+    Ok(rows_of(grid, checks, run, &s.measurements, &s.commands))
 }
 
 /// Set by Ctrl-C: no new run starts, running graphs are stopped.
 static STOP: AtomicBool = AtomicBool::new(false);
 
-fn run_graph(grid: &Grid, run: &Run, scratch: &Path, n: usize) -> Result<Option<Vec<Row>>> {
+fn run_graph(
+    grid: &Grid,
+    checks: &Checks,
+    run: &Run,
+    scratch: &Path,
+    n: usize,
+) -> Result<Option<Vec<Row>>> {
     let dir = scratch.join(format!("run-{n}"));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -405,7 +440,7 @@ fn run_graph(grid: &Grid, run: &Run, scratch: &Path, n: usize) -> Result<Option<
     let meas: Vec<Measurement> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
     let cmds: Vec<Command> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(Some(rows_of(grid, run, &meas, &cmds)))
+    Ok(Some(rows_of(grid, checks, run, &meas, &cmds)))
 }
 
 /// What a sweep did.
@@ -460,6 +495,7 @@ pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<O
         .filter(|r| !grid.keys_of(r).iter().all(|k| done.contains(k)))
         .collect();
     let skipped = grid.runs().len() - runs.len();
+    let checks = &closed_loop_checks(grid, &runs);
     let mut file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -499,9 +535,9 @@ pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<O
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(run) = runs.get(i) else { break };
                     let result = if in_process {
-                        run_in_process(grid, run).map(Some)
+                        run_in_process(grid, checks, run).map(Some)
                     } else {
-                        run_graph(grid, run, scratch, i)
+                        run_graph(grid, checks, run, scratch, i)
                     };
                     let failed = result.is_err();
                     if tx.send((i, result)).is_err() || failed {
