@@ -50,20 +50,21 @@ impl LoopMeter {
 const WARMUP_SAMPLES: u64 = 16;
 
 /// Drains the command queue into the plant; `next_tick_ns` is the nominal time of the next tick.
+/// Hands every queued command to the task; returns how many there were.
 fn receive(
     task: &mut PlantTask,
     rx: &Rx<Command>,
     next_tick_ns: u64,
     mut meter: Option<&mut LoopMeter>,
-) -> Result<()> {
+) -> Result<u64> {
     let now = monotonic_ns();
-    rx.drain(|stamp, cmd| {
+    let n = rx.drain(|stamp, cmd| {
         if let Some(meter) = meter.as_deref_mut() {
             meter.take(&cmd, now);
         }
         task.on_command(stamp.sent_ns, &cmd, next_tick_ns)
     })?;
-    Ok(())
+    Ok(n as u64)
 }
 
 /// Takes tick `k` at `t`; a failsafe transition is logged and published on `graph/supervision`.
@@ -120,6 +121,10 @@ struct PlantProcess<'a> {
     clock: Clock,
     /// The next tick to take (lockstep: the last one taken).
     k: u64,
+    /// Lockstep: commands received so far, and the count StepDone(k) says the link had sent
+    /// (the tick ends when both are here).
+    commands_received: u64,
+    step_done: Option<u64>,
     ts_ns: u64,
     steps: Option<u64>,
     finished: bool,
@@ -160,22 +165,35 @@ impl PlantProcess<'_> {
     fn lockstep_wake(&mut self, woke: Wake, total: u64) -> Result<()> {
         let ts_ns = self.ts_ns;
         if woke == self.on_cmd {
-            receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
+            self.commands_received +=
+                receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
         }
         if woke == self.on_step {
-            let mut done_k = None;
-            self.step_rx.drain(|_, s| done_k = Some(s.tick))?;
-            if done_k == Some(self.k) {
-                // Everything the link released at t(k) is in the command queue now.
-                receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
-                self.k += 1;
-                if self.k >= total {
-                    self.finished = true;
-                } else {
-                    let t = self.k * ts_ns;
-                    let m = take_tick(&mut self.task, self.k, t, self.events_tx, self.lockstep)?;
-                    self.meas_tx.send(&m, t)?;
+            let k = self.k;
+            self.step_rx.drain(|_, s| {
+                if s.tick == k {
+                    self.step_done = Some(s.commands);
                 }
+            })?;
+            if self.step_done.is_some() {
+                // On one host everything the link released at t(k) is queued by now.
+                self.commands_received +=
+                    receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
+            }
+        }
+        // Tick k is done once StepDone(k) and every command the link sent before it are here
+        // (through a tunnel, a command may come after the StepDone).
+        if let Some(sent) = self.step_done
+            && self.commands_received >= sent
+        {
+            self.step_done = None;
+            self.k += 1;
+            if self.k >= total {
+                self.finished = true;
+            } else {
+                let t = self.k * ts_ns;
+                let m = take_tick(&mut self.task, self.k, t, self.events_tx, self.lockstep)?;
+                self.meas_tx.send(&m, t)?;
             }
         }
         Ok(())
@@ -488,6 +506,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         task,
         clock,
         k,
+        commands_received: 0,
+        step_done: None,
         ts_ns,
         steps: args.steps,
         finished,

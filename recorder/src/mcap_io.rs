@@ -798,6 +798,7 @@ mod tests {
         check(&StepDone {
             tick: 5,
             time_ns: 9,
+            commands: 4,
         });
         check(&Status::default());
         check(&ProposalRequest::default());

@@ -489,6 +489,7 @@ pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Resu
                 &StepDone {
                     tick: k,
                     time_ns: now,
+                    commands: 0,
                 },
                 now,
             )?;

@@ -23,7 +23,7 @@ pub struct Cli {
 #[derive(Subcommand)]
 pub enum Cmd {
     /// Launch the whole graph and supervise it until Ctrl-C, --duration, or the end of --steps
-    Up(UpArgs),
+    Up(Box<UpArgs>),
     /// Print the GMVSS design of a config: L, F, the R(q^-1) coefficients and a closed-loop check
     Design(DesignArgs),
     /// Print the paper's Table 1 indexes per controller segment of a recording
@@ -46,6 +46,10 @@ pub enum Cmd {
     Export(ExportArgs),
     /// Print the default config file (every key, with comments)
     Config,
+    /// Make the credential of a split graph's tunnel (`up --part … --secret FILE`): a
+    /// `user:password` line with a random password, readable by its owner only. Copy the same
+    /// file to both hosts
+    Secret(SecretArgs),
     /// Print the graph's wire spec: every service, type layout, QoS and the iceoryx2 config a
     /// process in any language needs to join a graph
     Graph(GraphArgs),
@@ -74,6 +78,18 @@ pub enum Cmd {
     /// Run one process of the graph (started by `althold up`; not for direct use)
     #[command(hide = true)]
     Node(NodeCmd),
+}
+
+#[derive(Args)]
+pub struct SecretArgs {
+    /// The file to write
+    pub file: PathBuf,
+    /// The user name in it
+    #[arg(long, default_value = "althold")]
+    pub user: String,
+    /// Replace the file if it exists
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Args)]
@@ -159,6 +175,27 @@ pub struct UpArgs {
     /// start yourself (real time only). Repeatable
     #[arg(long, value_name = "NAME[=COMMAND]")]
     pub node: Vec<String>,
+    /// Run only this host's part of a graph split over two hosts, joined over Zenoh by a tunnel
+    /// process on each: drone (the plant, or the gateway with --drone, and the tunnel) or
+    /// ground (link, controller bank, recorder, nodes, tunnel; switch/tune/ref/link/status work
+    /// here). Start both, with --listen on one and --connect on the other. Needs a build with
+    /// `--features zenoh`
+    #[arg(long, value_name = "PART", value_parser = ["drone", "ground"])]
+    pub part: Option<String>,
+    /// With --part: Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)
+    #[arg(long, value_name = "ENDPOINT", requires = "part")]
+    pub listen: Vec<String>,
+    /// With --part: Zenoh endpoint of the other part, e.g. tcp/10.0.0.2:7447 (repeatable)
+    #[arg(long, value_name = "ENDPOINT", requires = "part")]
+    pub connect: Vec<String>,
+    /// With --part: authenticate both ends with the user:password lines of FILE (make it with
+    /// `althold secret FILE` and copy it to the other host); required beyond loopback
+    #[arg(long, value_name = "FILE", requires = "part")]
+    pub secret: Option<PathBuf>,
+    /// With --part: allow an unauthenticated tunnel beyond loopback (anyone who reaches it can
+    /// read the samples and inject commands)
+    #[arg(long, requires = "part")]
+    pub insecure: bool,
 }
 
 #[derive(Subcommand)]

@@ -11,7 +11,7 @@
 //! orders the shutdown) and get SIGTERM from the kernel if the launcher itself dies
 //! (PR_SET_PDEATHSIG).
 
-use althold_contract::config::{GraphConfig, RestartPolicy};
+use althold_contract::config::{GraphConfig, Part, RestartPolicy};
 use althold_contract::control::{self, SupervisorResponse, SupervisorServer};
 use althold_contract::control::{ControlOp, LinkOp};
 use althold_contract::graph;
@@ -424,7 +424,9 @@ fn wait_ready(
         }
         status_rx.drain(|_, s| {
             if s.state >= state::READY
-                && let Some(i) = procs.iter().position(|p| p.child.id() == s.pid)
+                && let Some(i) = procs
+                    .iter()
+                    .position(|p| p.child.id() == s.pid && p.role as u32 == s.role)
             {
                 ready[i] = true;
             }
@@ -517,13 +519,20 @@ fn start_graph(
         rec_args.extend(["--drones".into(), drones.to_string()]);
     }
     // The ground side, in the role table's order: the graph-wide roles once, the per-drone
-    // ones for every drone.
+    // ones for every drone; of a split graph, those of this host's part (the drone part: only
+    // its tunnel), the tunnel with them.
+    let part = cfg.tunnel.part;
     let ground = |scope| {
         ROLES.iter().filter(move |r| {
             r.phase == Phase::Ground
                 && r.scope == scope
                 && r.exists_in(opts.lockstep, real_drone)
-                && (!r.optional || opts.with.contains(&r.role))
+                && r.side.on(part)
+                && if r.role == Role::Tunnel {
+                    part != Part::Whole
+                } else {
+                    !r.optional || opts.with.contains(&r.role)
+                }
         })
     };
     for r in ground(Scope::Graph) {
@@ -532,7 +541,7 @@ fn start_graph(
         } else {
             common.clone()
         };
-        if r.role == Role::Viewer && drones > 1 {
+        if matches!(r.role, Role::Viewer | Role::Tunnel) && drones > 1 {
             args.extend(["--drones".into(), drones.to_string()]);
         }
         procs.push(spawn(r.role, 0, &args)?);
@@ -570,6 +579,10 @@ fn start_graph(
     // every subscriber in place, and with many drones no loop runs while hundreds of
     // processes are still starting on the same cores.
     wait_ready(node, status_rx, &mut procs[ready_before..], timeout)?;
+    // The drone side of a split graph runs on the other host.
+    if !drone_side.spec().side.on(part) {
+        return Ok(());
+    }
     // Many drones: one schedule, the plants' ticks spread evenly over the period (no
     // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
     // most have been spawned (one that starts late joins the schedule at its next period
@@ -585,6 +598,23 @@ fn start_graph(
         }
         if let Some(n) = opts.steps {
             drone_args.extend(["--steps".into(), n.to_string()]);
+        }
+        if part == Part::Drone {
+            // Its tunnel is ready: every crossing service is bridged. The ground's processes
+            // are seen through it once the ground's tunnel is ready too; until then no sample
+            // would reach them.
+            let ground: Vec<&str> = ROLES
+                .iter()
+                .filter(|r| {
+                    r.side == althold_contract::graph::Side::Ground
+                        && r.phase == Phase::Ground
+                        && !r.optional
+                        && r.program == Program::Node
+                        && r.exists_in(opts.lockstep, real_drone)
+                })
+                .map(|r| r.name)
+                .collect();
+            drone_args.extend(["--wait-for".into(), ground.join(",")]);
         }
         if drone_side == Role::Plant {
             let stats = opts.record_dir.join(loop_stats_file(id + j));
@@ -614,8 +644,19 @@ fn check_options(opts: &UpOptions) -> Result<()> {
     if drones > 1 && !cfg.drone.host.is_empty() {
         bail!("--drones {drones} needs the simulated plant: a gateway flies one real drone");
     }
+    let part = cfg.tunnel.part;
+    if part != Part::Whole && !crate::tunnel::AVAILABLE {
+        bail!(
+            "tunnel.part = {:?}: {}",
+            part.name(),
+            crate::tunnel::MISSING
+        );
+    }
     for r in &opts.with {
         let spec = r.spec();
+        if *r == Role::Tunnel {
+            bail!("--with tunnel: the tunnel runs in a split graph; use up --part drone|ground");
+        }
         if !spec.optional {
             bail!(
                 "--with {}: it is not an optional node (it runs anyway, or never)",
@@ -1066,7 +1107,12 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
                     althold_contract::sample::RecorderFault::describe(s.fault)
                 );
             }
-            if let Some(p) = procs.iter_mut().find(|p| p.child.id() == s.pid) {
+            // By pid and role: in a split graph the other host's heartbeats come through the
+            // tunnel, and a pid is unique on its own host only.
+            if let Some(p) = procs
+                .iter_mut()
+                .find(|p| p.child.id() == s.pid && p.role as u32 == s.role)
+            {
                 p.last_beat = Some(Instant::now());
                 if s.role == drone_side as u32 && s.drone_id == p.drone + id {
                     p.last_processed = s.processed;

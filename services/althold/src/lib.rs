@@ -13,3 +13,26 @@ pub mod replay;
 pub mod sim;
 pub mod sweep;
 pub mod top;
+
+/// The tunnel of a split graph (`up --part`), when this build has it (`--features zenoh`).
+pub mod tunnel {
+    use althold_contract::runtime::NodeArgs;
+
+    /// Whether this build can run a split graph.
+    pub const AVAILABLE: bool = cfg!(feature = "zenoh");
+
+    /// What to say when it cannot.
+    pub const MISSING: &str = "this althold was built without the Zenoh tunnel: build it with \
+                               `cargo build --release -p althold --features zenoh`";
+
+    /// `althold node tunnel`.
+    pub fn run(args: &NodeArgs) -> anyhow::Result<()> {
+        #[cfg(feature = "zenoh")]
+        return althold_tunnel::run(args);
+        #[cfg(not(feature = "zenoh"))]
+        {
+            let _ = args;
+            anyhow::bail!("{MISSING}")
+        }
+    }
+}

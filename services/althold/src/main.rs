@@ -34,7 +34,7 @@ fn main() {
     }
     althold_contract::runtime::init_logging(child);
     let result = match cli.command {
-        Cmd::Up(a) => command::up::run(a),
+        Cmd::Up(a) => command::up::run(*a),
         Cmd::Design(a) => command::design::run(a),
         Cmd::Report(a) => command::report::run(a),
         Cmd::Replay(a) => command::replay::run(a),
@@ -42,6 +42,7 @@ fn main() {
         Cmd::Paper(a) => command::paper::run(a),
         Cmd::Plot(a) => command::plot::run(a),
         Cmd::Export(a) => command::export::run(a),
+        Cmd::Secret(a) => command::secret::run(a),
         Cmd::Config => {
             print!("{}", althold_contract::config::DEFAULT_TOML);
             Ok(0)

@@ -33,6 +33,97 @@ pub struct GraphConfig {
     pub live: LiveConfig,
     /// Real-time scheduling of the loop's processes (`up --realtime`).
     pub realtime: RealtimeConfig,
+    /// A graph split over two hosts (`up --part drone|ground`): the tunnel between them.
+    pub tunnel: TunnelConfig,
+}
+
+/// Which host's share of a split graph this is (`up --part`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Part {
+    /// The whole graph on one host (no tunnel).
+    #[default]
+    Whole,
+    /// The drone side: the plant (or the gateway) and the tunnel.
+    Drone,
+    /// The ground side: link, controller bank, recorder, external nodes, and the tunnel.
+    Ground,
+}
+
+impl Part {
+    /// Its name in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Whole => "whole",
+            Part::Drone => "drone",
+            Part::Ground => "ground",
+        }
+    }
+}
+
+/// `[tunnel]`: how the two parts of a split graph reach each other over Zenoh (`althold node
+/// tunnel`, started by `up --part`). Only the services whose publishers and subscribers sit on
+/// different parts cross ([`crate::graph::ServiceSpec::crosses`]); the control plane stays local.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct TunnelConfig {
+    /// This host's part; `whole` (the default): no tunnel.
+    pub part: Part,
+    /// Zenoh endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
+    pub listen: Vec<String>,
+    /// Zenoh endpoints of the other part to connect to, e.g. `tcp/10.0.0.2:7447`.
+    pub connect: Vec<String>,
+    /// A file of `user:password` lines (`althold secret`): the first line is what this host
+    /// presents, every line is a peer it accepts (Zenoh's user/password authentication). Empty:
+    /// no authentication, allowed only on loopback or with `insecure`.
+    pub secret_file: String,
+    /// Allow an unauthenticated tunnel beyond loopback (anyone who reaches it can read the
+    /// samples and inject commands).
+    pub insecure: bool,
+}
+
+impl TunnelConfig {
+    /// Checks the part's endpoints and that a tunnel beyond loopback is authenticated.
+    pub fn validate(&self) -> Result<()> {
+        if self.part == Part::Whole {
+            return Ok(());
+        }
+        if self.listen.is_empty() && self.connect.is_empty() {
+            bail!(
+                "tunnel: a {} part needs an endpoint to listen on or connect to \
+                 (tunnel.listen / tunnel.connect, up --listen / --connect)",
+                self.part.name()
+            );
+        }
+        for e in self.listen.iter().chain(&self.connect) {
+            let loopback =
+                endpoint_is_loopback(e).with_context(|| format!("tunnel endpoint {e:?}"))?;
+            if !loopback && self.secret_file.is_empty() && !self.insecure {
+                bail!(
+                    "tunnel endpoint {e:?} is beyond loopback and the tunnel is not \
+                     authenticated: give tunnel.secret_file (up --secret FILE, made by \
+                     `althold secret`), or --insecure to allow anyone who reaches it"
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Whether a Zenoh endpoint (`tcp/HOST:PORT`, `tls/…`, `udp/…`, optionally with `#…` options)
+/// is on loopback; an error for one that is not `PROTO/IP:PORT`.
+pub fn endpoint_is_loopback(endpoint: &str) -> Result<bool> {
+    let address = endpoint.split(['#', '?']).next().unwrap_or_default();
+    let Some((proto, addr)) = address.split_once('/') else {
+        bail!("not PROTOCOL/ADDRESS:PORT, e.g. tcp/127.0.0.1:7447");
+    };
+    if !matches!(proto, "tcp" | "tls" | "udp" | "quic") {
+        bail!("protocol {proto:?}: use tcp, tls, udp or quic");
+    }
+    let addr: std::net::SocketAddr = addr
+        .parse()
+        .with_context(|| format!("{addr:?} is not IP:PORT (names are not resolved)"))?;
+    Ok(addr.ip().is_loopback())
 }
 
 /// `[realtime]`: how the loop's processes (plant or gateway, link, controller) are scheduled in
@@ -1119,6 +1210,7 @@ impl GraphConfig {
         self.link.validate()?;
         self.drone.validate()?;
         self.realtime.validate()?;
+        self.tunnel.validate()?;
         self.plant.validate()?;
         let c = &self.controller;
         if ControllerKind::parse(&c.kind).is_none() {
@@ -1437,6 +1529,14 @@ backlog = 1024            # messages queued per client; a slow client loses the 
 priority = 0              # SCHED_FIFO priority 1..99 of their event loops; 0 = normal scheduling
 cpus = []                 # pin them to these CPUs, e.g. [1]; empty = any
 lock_memory = false       # mlockall: no page fault on the loop's path
+
+# A graph split over two hosts over Zenoh (`up --part drone|ground`, built with `--features zenoh`).
+[tunnel]
+part = "whole"            # whole (one host), drone or ground
+listen = []               # Zenoh endpoints to listen on, e.g. ["tcp/0.0.0.0:7447"]
+connect = []              # endpoints of the other part, e.g. ["tcp/10.0.0.2:7447"]
+secret_file = ""          # user:password lines (althold secret); needed beyond loopback
+insecure = false          # allow an unauthenticated tunnel beyond loopback
 "#;
 
 #[cfg(test)]

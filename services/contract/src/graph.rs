@@ -315,7 +315,7 @@ wire!(
         (
             role,
             "",
-            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external, 10 viewer"
+            "process concerned: 1 plant, 2 link, 3 controller, 4 recorder, 5 gateway, 8 observer, 9 external, 10 viewer, 11 tunnel"
         ),
         (pid, "", "its pid (0 in lockstep)"),
         (count, "", "restarts so far"),
@@ -329,6 +329,11 @@ wire!(
     [
         (tick, "", "lockstep tick acknowledged"),
         (time_ns, "ns", "graph time of the tick [ns]"),
+        (
+            commands,
+            "",
+            "commands the link has sent the drone so far, this tick's included"
+        ),
     ]
 );
 wire!(
@@ -561,6 +566,9 @@ pub enum Role {
     /// Serves the graph live over the Foxglove WebSocket protocol (`up --live`), off the loop's
     /// path: it only reads.
     Viewer = 10,
+    /// Bridges the services that cross between the two parts of a split graph over Zenoh
+    /// (`up --part`): one on each host.
+    Tunnel = 11,
 }
 
 /// Which graphs a role runs in.
@@ -584,6 +592,32 @@ impl RoleSpec {
         } else {
             self.modes.real_time
         }
+    }
+}
+
+/// Which host of a split graph (`up --part`, [`crate::config::Part`]) a role runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    /// The drone's host: what samples and actuates.
+    Drone,
+    /// The ground control unit's host.
+    Ground,
+    /// Both: each part has its own (the launcher, the tunnel).
+    Both,
+}
+
+impl Side {
+    /// Does a graph part `part` have a role of this side?
+    pub fn on(self, part: crate::config::Part) -> bool {
+        use crate::config::Part;
+        matches!(
+            (self, part),
+            (_, Part::Whole)
+                | (Side::Both, _)
+                | (Side::Drone, Part::Drone)
+                | (Side::Ground, Part::Ground)
+        )
     }
 }
 
@@ -649,6 +683,8 @@ pub struct RoleSpec {
     pub modes: Modes,
     /// Exits 0 by itself at the end of a `--steps` run (the others are stopped).
     pub finishes: bool,
+    /// Which host of a split graph runs it.
+    pub side: Side,
 }
 
 const ALL_MODES: Modes = Modes {
@@ -663,7 +699,7 @@ const NO_MODES: Modes = Modes {
 };
 
 /// The role table.
-pub const ROLES: [RoleSpec; 10] = [
+pub const ROLES: [RoleSpec; 11] = [
     RoleSpec {
         role: Role::Plant,
         name: "plant",
@@ -677,6 +713,7 @@ pub const ROLES: [RoleSpec; 10] = [
         },
         program: Program::Node,
         optional: false,
+        side: Side::Drone,
         finishes: true,
     },
     RoleSpec {
@@ -689,6 +726,7 @@ pub const ROLES: [RoleSpec; 10] = [
         modes: ALL_MODES,
         program: Program::Node,
         optional: false,
+        side: Side::Ground,
         finishes: false,
     },
     RoleSpec {
@@ -701,6 +739,7 @@ pub const ROLES: [RoleSpec; 10] = [
         modes: ALL_MODES,
         program: Program::Node,
         optional: false,
+        side: Side::Ground,
         finishes: false,
     },
     RoleSpec {
@@ -714,6 +753,7 @@ pub const ROLES: [RoleSpec; 10] = [
         modes: ALL_MODES,
         program: Program::Node,
         optional: false,
+        side: Side::Ground,
         finishes: true,
     },
     RoleSpec {
@@ -730,6 +770,7 @@ pub const ROLES: [RoleSpec; 10] = [
         },
         program: Program::Node,
         optional: false,
+        side: Side::Drone,
         finishes: true,
     },
     RoleSpec {
@@ -742,6 +783,7 @@ pub const ROLES: [RoleSpec; 10] = [
         stop_order: 1,
         stop_grace_ms: 0,
         modes: ALL_MODES,
+        side: Side::Ground,
         finishes: false,
     },
     RoleSpec {
@@ -759,6 +801,7 @@ pub const ROLES: [RoleSpec; 10] = [
             lockstep: false,
             ..ALL_MODES
         },
+        side: Side::Ground,
         finishes: false,
     },
     RoleSpec {
@@ -771,6 +814,22 @@ pub const ROLES: [RoleSpec; 10] = [
         stop_order: 1,
         stop_grace_ms: 0,
         modes: ALL_MODES,
+        side: Side::Ground,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::Tunnel,
+        name: "tunnel",
+        scope: Scope::Graph,
+        phase: Phase::Ground,
+        program: Program::Node,
+        // Started by `up --part`, on both hosts.
+        optional: true,
+        // Last: what the others publish while they stop still crosses.
+        stop_order: 3,
+        stop_grace_ms: 0,
+        modes: ALL_MODES,
+        side: Side::Both,
         finishes: false,
     },
     RoleSpec {
@@ -783,6 +842,7 @@ pub const ROLES: [RoleSpec; 10] = [
         modes: NO_MODES,
         program: Program::None,
         optional: false,
+        side: Side::Both,
         finishes: false,
     },
     RoleSpec {
@@ -795,6 +855,7 @@ pub const ROLES: [RoleSpec; 10] = [
         modes: NO_MODES,
         program: Program::None,
         optional: false,
+        side: Side::Ground,
         finishes: false,
     },
 ];
@@ -1058,6 +1119,19 @@ impl ServiceSpec {
         self.template.contains("{id}")
     }
 
+    /// Does it cross between the parts of a split graph (a publisher on one host, a
+    /// subscriber on the other)? Only publish-subscribe services can: the Zenoh tunnel does not
+    /// forward request-response (iceoryx2 #818), so every control plane stays with its server.
+    pub fn crosses(&self) -> bool {
+        use crate::config::Part;
+        if self.payload().is_none() {
+            return false;
+        }
+        let on = |roles: &[Role], part| roles.iter().any(|r| r.spec().side.on(part));
+        (on(self.publishers, Part::Drone) && on(self.subscribers, Part::Ground))
+            || (on(self.publishers, Part::Ground) && on(self.subscribers, Part::Drone))
+    }
+
     /// Does the recorder give it a channel?
     pub fn recorded(&self) -> bool {
         self.recorded != Recorded::No
@@ -1177,7 +1251,7 @@ const fn control<Req: Wire, Resp: Wire>(
 
 use QosClass::{Data, Status as StatusQos, Supervision};
 use Role::{
-    Controller, External, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool, Viewer,
+    Controller, External, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool, Tunnel, Viewer,
 };
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
@@ -1286,7 +1360,7 @@ pub const SIM_STEP: Topic<StepDone> = Topic::new(&data::<StepDone>(
 pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
     "graph/status",
     &[
-        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer, External, Viewer,
+        Plant, Link, Controller, Recorder, Gateway, Launcher, Observer, External, Viewer, Tunnel,
     ],
     &[Launcher, Recorder, Tool, Plant, Gateway, Viewer],
     StatusQos,

@@ -133,6 +133,15 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         &self.name
     }
 
+    /// A bare listener on the service's wake-ups, for a process that moves its samples without
+    /// taking them itself (the tunnel).
+    pub fn event_listener(&self) -> Result<Listener<ipc::Service>> {
+        self.event
+            .listener_builder()
+            .create()
+            .map_err(|e| Error::service(&self.name, format!("cannot listen on {:?}", self.name), e))
+    }
+
     /// A publisher stamping its samples as `role`, with `delivery`'s backpressure.
     pub fn publisher(&self, role: Role, delivery: Delivery) -> Result<Tx<T>> {
         let strategy = match delivery {

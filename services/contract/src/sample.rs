@@ -395,6 +395,10 @@ pub struct StepDone {
     pub tick: u64,
     /// Graph time of the tick (ns).
     pub time_ns: u64,
+    /// Commands the link has sent the drone so far, this tick's included: the drone side takes
+    /// the next tick only once it has received that many. On one host they are queued before
+    /// this arrives; through a tunnel the two services cross independently, in any order.
+    pub commands: u64,
 }
 
 pub use crate::graph::Role;

@@ -251,6 +251,7 @@ impl Task for LinkProcess<'_> {
                     &StepDone {
                         tick: k,
                         time_ns: t,
+                        commands: self.link.drone_cmd_tx.sent(),
                     },
                     t,
                 )?;

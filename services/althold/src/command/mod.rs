@@ -14,6 +14,7 @@ pub mod plot;
 pub mod reference;
 pub mod replay;
 pub mod report;
+pub mod secret;
 pub mod status;
 pub mod sweep;
 pub mod switch;

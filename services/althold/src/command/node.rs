@@ -34,6 +34,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         Role::Recorder => althold_recorder::node::run(&args)?,
         Role::Viewer => althold_recorder::viewer::run(&args)?,
         Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
+        Role::Tunnel => althold::tunnel::run(&args)?,
         // Roles the launcher runs as their own executable, or not at all.
         other => bail!(
             "{} is not a role of `althold node` (the launcher runs it as {:?})",

@@ -89,6 +89,24 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if let Some(p) = a.profile {
         config.controller.profile = p;
     }
+    if let Some(part) = &a.part {
+        let t = &mut config.tunnel;
+        t.part = match part.as_str() {
+            "drone" => althold_contract::config::Part::Drone,
+            _ => althold_contract::config::Part::Ground,
+        };
+        if !a.listen.is_empty() {
+            t.listen = a.listen.clone();
+        }
+        if !a.connect.is_empty() {
+            t.connect = a.connect.clone();
+        }
+        if let Some(f) = &a.secret {
+            let f = std::path::absolute(f).with_context(|| format!("--secret {}", f.display()))?;
+            t.secret_file = f.display().to_string();
+        }
+        t.insecure |= a.insecure;
+    }
     config.expand_profile()?;
     config.validate()?;
     if !a.lockstep && config.realtime.enabled() {

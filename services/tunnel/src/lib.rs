@@ -1,0 +1,387 @@
+//! The tunnel of a split graph (`althold node tunnel`, started by `up --part drone|ground` on
+//! each host): iceoryx2's link tunnel over a Zenoh session, restricted to the services of the
+//! graph table that cross between the parts ([`graph::ServiceSpec::crosses`]: the drone's
+//! measurements, the commands and lockstep steps delivered to it, heartbeats and supervision).
+//! Samples cross bit for bit, user header (the [`althold_contract::sample::Stamp`]) included; the
+//! control plane (request-response) never crosses.
+//!
+//! Must never: forward a service the table does not say crosses; report ready before every
+//! crossing service is bridged (a first sample would be lost, and a lockstep graph would wait
+//! for it for ever); let the heartbeats of its part cross before that (the other part starts
+//! its loop when it sees them).
+//!
+//! API boundary: [`run`] (the process) and [`zenoh_config`] (the session a `[tunnel]` section
+//! asks for, checked the same way everywhere).
+
+use althold_contract::config::{GraphConfig, Part};
+use althold_contract::graph::{self, Role};
+use althold_contract::ports;
+use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_contract::sample::state;
+use anyhow::{Context, Result, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
+use iceoryx2::service::messaging_pattern::MessagingPattern;
+use iceoryx2::service::service_hash::ServiceHash;
+use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
+use iceoryx2_link::Link;
+use iceoryx2_link_tunnel::Tunnel;
+use std::time::{Duration, Instant};
+
+/// How often the tunnel looks for services that appeared or went on either side while it
+/// bridges them. A discovery lists every local service and opens each one's configuration
+/// (measured: 10-14 ms in a release build, 40-70 ms in a debug one) and holds back whatever
+/// waits to cross meanwhile, so not on every wake-up.
+const DISCOVER_PERIOD: Duration = Duration::from_millis(100);
+/// Once every crossing service is bridged: the tunnel holds all of them open itself, so they
+/// stay, and Zenoh matches the channels again by itself when the other host's tunnel comes back
+/// (tested: a tunnel killed and restarted). This only catches what changed otherwise; rarely,
+/// because a sample that waits through a discovery in a debug build can miss its period.
+const REDISCOVER_PERIOD: Duration = Duration::from_secs(30);
+/// While it stops: how long it keeps moving what its part still publishes (the last samples,
+/// the final heartbeats) to the other host.
+const FLUSH: Duration = Duration::from_millis(300);
+/// A discovery or propagation longer than this holds a sample back noticeably (counted).
+const SLOW: Duration = Duration::from_millis(5);
+
+/// One service that crosses, with the hashes of its publish-subscribe and event halves (what
+/// [`Link::bridges`] knows them by).
+struct Crossing {
+    name: String,
+    pubsub: ServiceHash,
+    event: ServiceHash,
+    /// Published on this part: its wake-ups wake the tunnel.
+    outbound: bool,
+    template: &'static str,
+    id: u32,
+}
+
+fn hash(name: &ServiceName, pattern: MessagingPattern) -> ServiceHash {
+    ServiceHash::new::<<ipc::Service as Service>::ServiceNameHasher>(name, pattern)
+}
+
+/// The services that cross for drones `first..first + drones` of a graph of this mode, with
+/// whether this part publishes them.
+fn crossings(cfg: &GraphConfig, lockstep: bool, drones: u32) -> Result<Vec<Crossing>> {
+    let part = cfg.tunnel.part;
+    let first = cfg.graph.drone_id;
+    let mut out = Vec::new();
+    for spec in graph::SERVICES.iter().filter(|s| s.crosses()) {
+        // The lockstep barrier exists only in lockstep graphs.
+        if !lockstep && spec.template == graph::SIM_STEP.spec().template {
+            continue;
+        }
+        let ids: Vec<u32> = if spec.per_drone() {
+            (first..first + drones.max(1)).collect()
+        } else {
+            vec![0]
+        };
+        let outbound = spec.publishers.iter().any(|r| r.spec().side.on(part));
+        for id in ids {
+            let name = spec.name(id);
+            let service: ServiceName = name
+                .as_str()
+                .try_into()
+                .with_context(|| format!("service name {name:?}"))?;
+            out.push(Crossing {
+                pubsub: hash(&service, MessagingPattern::PublishSubscribe),
+                event: hash(&service, MessagingPattern::Event),
+                name,
+                outbound,
+                template: spec.template,
+                id,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Opens (or creates, with the table's QoS) a crossing service on this side, as its own type: a
+/// service the tunnel has to create itself otherwise gets iceoryx2's default QoS, which the
+/// roles then cannot open. Returns the open service (kept for as long as the tunnel runs) and
+/// a listener on its wake-ups.
+fn open_typed(
+    node: &Node<ipc::Service>,
+    c: &Crossing,
+) -> Result<(Box<dyn std::any::Any>, Listener<ipc::Service>)> {
+    macro_rules! typed {
+        ($($topic:expr),*) => {
+            $(
+                if c.template == $topic.spec().template {
+                    let channel = ports::open(node, $topic, c.id)?;
+                    let listener = channel.event_listener()?;
+                    return Ok((Box::new(channel), listener));
+                }
+            )*
+        };
+    }
+    typed!(
+        graph::DRONE_MEASUREMENT,
+        graph::DRONE_COMMAND,
+        graph::SIM_STEP,
+        graph::STATUS,
+        graph::SUPERVISION
+    );
+    bail!(
+        "the graph table says {:?} crosses, and the tunnel has no type for it",
+        c.name
+    )
+}
+
+/// The Zenoh session a `[tunnel]` section asks for: peer mode, no scouting (it reaches exactly
+/// the endpoints given), the endpoints, and user/password authentication from `secret_file`.
+pub fn zenoh_config(cfg: &GraphConfig) -> Result<zenoh::Config> {
+    let t = &cfg.tunnel;
+    t.validate()?;
+    let mut json = serde_json::json!({
+        "mode": "peer",
+        "listen": { "endpoints": t.listen },
+        "connect": { "endpoints": t.connect },
+        "scouting": {
+            "multicast": { "enabled": false },
+            "gossip": { "enabled": false },
+        },
+    });
+    if !t.secret_file.is_empty() {
+        let (user, password) = read_secret(&t.secret_file)?;
+        json["transport"] = serde_json::json!({
+            "auth": { "usrpwd": {
+                "user": user,
+                "password": password,
+                "dictionary_file": t.secret_file,
+            } }
+        });
+    }
+    zenoh::Config::from_json5(&json.to_string())
+        .map_err(|e| anyhow::anyhow!("the [tunnel] section makes no valid Zenoh config: {e}"))
+}
+
+/// The credential this host presents: the first `user:password` line of `path`.
+fn read_secret(path: &str) -> Result<(String, String)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read tunnel.secret_file {path:?}"))?;
+    let line = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+        .with_context(|| format!("tunnel.secret_file {path:?} holds no user:password line"))?;
+    match line.split_once(':') {
+        Some((u, p)) if !u.is_empty() && !p.is_empty() => Ok((u.to_string(), p.to_string())),
+        _ => bail!("tunnel.secret_file {path:?}: the first line is not user:password"),
+    }
+}
+
+type ZLink = Link<ipc::Service, Tunnel<ZenohCarrier>>;
+
+struct TunnelTask<'a> {
+    link: ZLink,
+    crossings: Vec<Crossing>,
+    remote: &'a Listener<iceoryx2_link_backend::WakeService>,
+    locals: &'a [Listener<ipc::Service>],
+    next_discover: Instant,
+    on_remote: Wake,
+    /// Wake-ups by the other host (Zenoh) and by this host's publishers.
+    remote_wakes: u64,
+    local_wakes: u64,
+    /// The longest discovery and propagation (they hold back what waits to cross).
+    slowest_discover: Duration,
+    slowest_propagate: Duration,
+    slow_discovers: u64,
+    slow_propagates: u64,
+    bridged: bool,
+    propagations: u64,
+    failures: u64,
+    last_warning: Option<Instant>,
+}
+
+impl TunnelTask<'_> {
+    fn all_bridged(&self) -> bool {
+        let b = self.link.bridges();
+        self.crossings
+            .iter()
+            .all(|c| b.contains(&c.pubsub) && b.contains(&c.event))
+    }
+
+    fn warn(&mut self, what: &str) {
+        self.failures += 1;
+        if self
+            .last_warning
+            .is_none_or(|t| t.elapsed() > Duration::from_secs(5))
+        {
+            self.last_warning = Some(Instant::now());
+            tracing::warn!("tunnel: {what} ({} failures so far)", self.failures);
+        }
+    }
+
+    fn cycle(&mut self) {
+        let _ = self.remote.try_wait(|_| {});
+        for l in self.locals {
+            let _ = l.try_wait(|_| {});
+        }
+        if Instant::now() >= self.next_discover {
+            let t = Instant::now();
+            if let Err(e) = self.link.discover() {
+                self.warn(&format!("discovery failed: {e}"));
+            }
+            if self.bridged {
+                self.slowest_discover = self.slowest_discover.max(t.elapsed());
+                self.slow_discovers += u64::from(t.elapsed() > SLOW);
+            }
+            self.next_discover = Instant::now()
+                + if self.bridged {
+                    REDISCOVER_PERIOD
+                } else {
+                    DISCOVER_PERIOD
+                };
+            if !self.bridged && self.all_bridged() {
+                self.bridged = true;
+                tracing::info!("tunnel: {} services bridged", self.crossings.len());
+            }
+        }
+        let t = Instant::now();
+        if let Err(e) = self.link.propagate() {
+            self.warn(&format!("propagation failed: {e}"));
+        }
+        if self.bridged {
+            if t.elapsed() > SLOW {
+                tracing::debug!(
+                    took_us = t.elapsed().as_micros() as u64,
+                    at_ns = althold_contract::clock::monotonic_ns(),
+                    "tunnel: slow propagation"
+                );
+            }
+            self.slowest_propagate = self.slowest_propagate.max(t.elapsed());
+            self.slow_propagates += u64::from(t.elapsed() > SLOW);
+        }
+        self.propagations += 1;
+    }
+}
+
+impl Task for TunnelTask<'_> {
+    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
+        if woke == self.on_remote {
+            self.remote_wakes += 1;
+        } else {
+            self.local_wakes += 1;
+        }
+        self.cycle();
+        Ok(true)
+    }
+
+    fn beat(&self) -> Beat {
+        Beat {
+            state: if self.bridged {
+                state::RUNNING
+            } else {
+                state::STARTING
+            },
+            processed: self.propagations,
+            rejected: self.failures,
+            fault: 0,
+        }
+    }
+
+    fn stop(mut self, _done: bool) -> Result<Beat> {
+        let until = Instant::now() + FLUSH;
+        while Instant::now() < until {
+            self.cycle();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        tracing::info!(
+            propagations = self.propagations,
+            remote_wakes = self.remote_wakes,
+            local_wakes = self.local_wakes,
+            slowest_discover_us = self.slowest_discover.as_micros() as u64,
+            slowest_propagate_us = self.slowest_propagate.as_micros() as u64,
+            slow_discovers = self.slow_discovers,
+            slow_propagates = self.slow_propagates,
+            failures = self.failures,
+            "tunnel stopped"
+        );
+        Ok(Beat {
+            state: state::STOPPING,
+            ..self.beat()
+        })
+    }
+}
+
+/// The tunnel process of this host's part.
+pub fn run(args: &NodeArgs) -> Result<()> {
+    let cfg = &args.config;
+    if cfg.tunnel.part == Part::Whole {
+        bail!("the tunnel runs only in a split graph: tunnel.part must be drone or ground");
+    }
+    let zenoh = zenoh_config(cfg)?;
+    let crossings = crossings(cfg, args.lockstep, args.drones)?;
+    let p = Process::new(args, Role::Tunnel)?;
+    let iox = althold_contract::node::iceoryx_config(&cfg.graph.name)?;
+    // The link's own node: what it bridges is what other nodes (this process's included) offer.
+    let node = NodeBuilder::new()
+        .name(&"althold-tunnel-link".try_into().context("node name")?)
+        .config(&iox)
+        .create::<ipc::Service>()
+        .context("cannot create the tunnel's iceoryx2 node")?;
+    let carrier = ZenohCarrier::create(zenoh).map_err(|e| {
+        anyhow::anyhow!(
+            "cannot open the Zenoh session (listen {:?}, connect {:?}): {e:?}",
+            cfg.tunnel.listen,
+            cfg.tunnel.connect
+        )
+    })?;
+    let names: Vec<String> = crossings.iter().map(|c| c.name.clone()).collect();
+    let mut link = Link::new(node, Tunnel::new(carrier, &iox))
+        .with_filter(move |n| names.iter().any(|c| c == n.as_str()));
+    let remote = link
+        .listener()
+        .map_err(|e| anyhow::anyhow!("cannot create the tunnel's wake-up: {e}"))?;
+    // Every crossing service exists on this side with the table's QoS, and the wake-ups of
+    // what this part publishes wake the tunnel.
+    let mut services = Vec::new();
+    let mut locals = Vec::new();
+    for c in &crossings {
+        let (service, listener) = open_typed(&p.node, c)?;
+        services.push(service);
+        if c.outbound {
+            locals.push(listener);
+        }
+    }
+    let (_g_remote, on_remote) = p.attach(&remote)?;
+    let mut guards = Vec::new();
+    for l in &locals {
+        guards.push(p.attach(l)?);
+    }
+    let _beat = p.wake_to_beat()?;
+    let _discover = p
+        .waitset
+        .attach_interval(DISCOVER_PERIOD)
+        .map_err(althold_contract::runtime::ws_err)?;
+    tracing::info!(
+        part = cfg.tunnel.part.name(),
+        services = crossings.len(),
+        listen = ?cfg.tunnel.listen,
+        connect = ?cfg.tunnel.connect,
+        authenticated = !cfg.tunnel.secret_file.is_empty(),
+        "tunnel up"
+    );
+    let mut task = TunnelTask {
+        link,
+        crossings,
+        remote: &remote,
+        locals: &locals,
+        next_discover: Instant::now(),
+        on_remote,
+        remote_wakes: 0,
+        local_wakes: 0,
+        slowest_discover: Duration::ZERO,
+        slowest_propagate: Duration::ZERO,
+        slow_discovers: 0,
+        slow_propagates: 0,
+        bridged: false,
+        propagations: 0,
+        failures: 0,
+        last_warning: None,
+    };
+    task.cycle();
+    p.drive(task)
+}

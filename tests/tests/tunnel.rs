@@ -1,0 +1,329 @@
+//! A graph split over two "hosts" (`up --part drone|ground`), joined by the Zenoh tunnel. On
+//! one machine the two parts are two iceoryx2 domains (graph names, so prefixes) that share
+//! nothing but a TCP connection on loopback: whatever one part's processes see of the other came
+//! through the tunnel.
+#![cfg(feature = "zenoh")]
+
+use althold_tests::{Graph, config_file, unique_name};
+use std::path::Path;
+use std::time::Duration;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+/// A TCP port on loopback nobody listens on now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// The two parts of one split graph: the ground listens, the drone connects.
+struct Split {
+    ground: Graph,
+    drone: Graph,
+}
+
+impl Split {
+    fn start(tag: &str, ground_args: &[&str], drone_args: &[&str]) -> Split {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let name = unique_name(tag);
+        let mut g = vec!["--part", "ground", "--listen", &endpoint];
+        g.extend(ground_args);
+        let ground = Graph::start_named(Path::new(BIN), &format!("{name}g"), &g);
+        let mut d = vec!["--part", "drone", "--connect", &endpoint];
+        d.extend(drone_args);
+        let drone = Graph::start_named(Path::new(BIN), &format!("{name}d"), &d);
+        Split { ground, drone }
+    }
+
+    /// Waits for both to end by themselves; both must succeed.
+    fn run_to_end(&mut self, timeout: Duration) {
+        for (part, g) in [("drone", &mut self.drone), ("ground", &mut self.ground)] {
+            let status = g
+                .wait(timeout)
+                .unwrap_or_else(|| panic!("the {part} part did not finish:\n{}", g.log()));
+            assert!(status.success(), "{part} part: {status}\n{}", g.log());
+        }
+    }
+}
+
+fn report(g: &Graph, extra: &[&str]) -> serde_json::Value {
+    g.report_json(Path::new(BIN), extra)
+}
+
+/// Acceptance: lockstep, seeds 1..3, 3000 samples, split across the two hosts: Table 1's figures
+/// equal the single-host run's, and every data channel carries the same payloads (the same
+/// messages, stamps included, in the same order).
+#[test]
+fn split_lockstep_records_what_one_host_records() {
+    for seed in ["1", "2", "3"] {
+        let args = ["--lockstep", "--steps", "3000", "--seed", seed];
+        let one = Graph::run_to_end(Path::new(BIN), &unique_name("one"), &args);
+        let mut split = Split::start("ls", &args, &args);
+        split.run_to_end(Duration::from_secs(300));
+        let (a, b) = (report(&one, &[]), report(&split.ground, &[]));
+        assert_eq!(a["segments"], b["segments"], "Table 1 figures, seed {seed}");
+        let read = |g: &Graph| althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+        let (a, b) = (read(&one), read(&split.ground));
+        assert_eq!(a.drone_measurements.len(), 3000);
+        assert_eq!(a.counts, b.counts, "seed {seed}");
+        assert_eq!(a.drone_measurements, b.drone_measurements, "seed {seed}");
+        assert_eq!(a.gnc_measurements, b.gnc_measurements, "seed {seed}");
+        assert_eq!(a.gnc_commands, b.gnc_commands, "seed {seed}");
+        assert_eq!(a.drone_commands, b.drone_commands, "seed {seed}");
+        for (x, y) in [
+            (format!("{:?}", a.references), format!("{:?}", b.references)),
+            (format!("{:?}", a.events), format!("{:?}", b.events)),
+            (
+                format!("{:?}", a.link_events),
+                format!("{:?}", b.link_events),
+            ),
+            (
+                format!("{:?}", a.supervision),
+                format!("{:?}", b.supervision),
+            ),
+        ] {
+            assert_eq!(x, y, "seed {seed}");
+        }
+        println!("seed {seed}: split lockstep = one host, 3000 samples");
+    }
+}
+
+fn std_dev(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+/// Acceptance: real time, 60 s, split across the hosts, flown at the reference from the start:
+/// no sample outside ±0.2 m, every command drives the plant exactly 6 samples later (the link's
+/// delays act on the crossing, the tunnel adds none a sample period can see), and hot-swaps
+/// P ↔ GMVSS asked for on the ground host are bumpless (≤ 3σ of the outgoing Δu).
+#[test]
+fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_ground() {
+    let level = config_file("[plant]\ny0_m = 1.0\n");
+    let cfg = level.to_str().unwrap();
+    let mut split = Split::start(
+        "rt",
+        &["--duration", "60s", "--config", cfg],
+        &["--duration", "62s", "--config", cfg],
+    );
+    assert!(
+        split
+            .ground
+            .wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}\n{}",
+        split.ground.log(),
+        split.drone.log()
+    );
+    let ground = split.ground.name.clone();
+    for to in ["p", "gmvss"] {
+        std::thread::sleep(Duration::from_secs(20));
+        let (code, out, err) =
+            althold_tests::cli(Path::new(BIN), &["switch", to, "--name", &ground]);
+        assert_eq!(code, 0, "switch {to}: {out}{err}");
+    }
+    split.run_to_end(Duration::from_secs(120));
+
+    let rec = althold_recorder::mcap_io::read(&split.ground.run_dir()).unwrap();
+    let mut exact = 0;
+    for (_, m) in &rec.drone_measurements {
+        if m.applied_cmd_seq == u64::MAX {
+            continue;
+        }
+        assert_eq!(
+            m.seq,
+            m.applied_cmd_seq + 6,
+            "y({}) driven by u({}): the loop delay is 6 samples",
+            m.seq,
+            m.applied_cmd_seq
+        );
+        exact += 1;
+    }
+    assert!(exact > 800, "{exact} samples with a command");
+    let worst = rec
+        .drone_measurements
+        .iter()
+        .map(|(_, m)| (m.y_m - 1.0).abs())
+        .fold(0.0, f64::max);
+    println!("{exact} samples, loop delay 6 for all; worst |y - y_r| = {worst:.3} m");
+    assert!(worst <= 0.2, "a sample {worst:.3} m from the reference");
+
+    let mut cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
+    cmds.sort_by_key(|c| c.seq);
+    let switches: Vec<usize> = (1..cmds.len())
+        .filter(|&k| cmds[k].controller != cmds[k - 1].controller)
+        .collect();
+    assert_eq!(switches.len(), 2, "both switches took effect");
+    let u: Vec<f64> = cmds.iter().map(|c| c.u).collect();
+    for k in switches {
+        let du: Vec<f64> = (k - 100..k).map(|j| u[j] - u[j - 1]).collect();
+        let (jump, bound) = ((u[k] - u[k - 1]).abs(), 3.0 * std_dev(&du));
+        println!("switch at {k}: |du| = {jump:.5}, 3 sigma of the outgoing du = {bound:.5}");
+        assert!(jump <= bound, "bump at {k}: {jump} > {bound}");
+    }
+    let r = report(&split.ground, &[]);
+    assert_eq!(
+        r["plant_samples_published"], r["plant_samples_recorded"],
+        "every sample of the drone reached the ground's recording"
+    );
+}
+
+/// A split graph beyond loopback must be authenticated: the launcher refuses before it starts
+/// anything, and says how to make the material.
+#[test]
+fn an_unauthenticated_tunnel_beyond_loopback_is_refused() {
+    let (code, _, err) = althold_tests::cli(
+        Path::new(BIN),
+        &[
+            "up",
+            "--name",
+            &unique_name("ins"),
+            "--part",
+            "ground",
+            "--listen",
+            "tcp/0.0.0.0:7447",
+        ],
+    );
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("not authenticated") && err.contains("--insecure"),
+        "{err}"
+    );
+}
+
+/// The number in `key=N` of the last log line that has `what` in it.
+fn logged(log: &str, what: &str, key: &str) -> u64 {
+    let line = log
+        .lines()
+        .rev()
+        .find(|l| l.contains(what))
+        .unwrap_or_else(|| panic!("no {what:?} line in:\n{log}"));
+    let at = line
+        .find(&format!("{key}="))
+        .unwrap_or_else(|| panic!("no {key} in {line}"));
+    line[at + key.len() + 1..]
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no number after {key} in {line}"))
+}
+
+fn secret(dir: &Path, name: &str) -> String {
+    let file = dir.join(name);
+    let (code, out, err) = althold_tests::cli(Path::new(BIN), &["secret", file.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    file.to_string_lossy().into_owned()
+}
+
+/// Acceptance: a peer with wrong or no credentials reads no sample and gets no command into the
+/// drone. The drone host listens with the graph's secret while its ground flies it; two ground
+/// parts that would fly it too — one with another secret, one with none — connect meanwhile.
+/// Neither records a single measurement of the drone, and the drone received exactly the
+/// commands its own ground sent. A third one with the right secret (once the real ground has
+/// gone) does read the drone's samples: the count is able to see a reader.
+#[test]
+fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
+    let keys = althold_tests::temp_dir(&unique_name("keys"));
+    let (good, bad) = (secret(&keys, "good.key"), secret(&keys, "bad.key"));
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let name = unique_name("au");
+    let mut drone = Graph::start_named(
+        Path::new(BIN),
+        &format!("{name}d"),
+        &[
+            "--part",
+            "drone",
+            "--listen",
+            &endpoint,
+            "--secret",
+            &good,
+            "--duration",
+            "30s",
+        ],
+    );
+    let ground_part = |suffix: &str, secret: Option<&str>, duration: &str| {
+        let mut args = vec![
+            "--part",
+            "ground",
+            "--connect",
+            &endpoint,
+            "--duration",
+            duration,
+        ];
+        if let Some(s) = secret {
+            args.extend(["--secret", s]);
+        }
+        Graph::start_named(Path::new(BIN), &format!("{name}{suffix}"), &args)
+    };
+    let mut ground = ground_part("g", Some(&good), "14s");
+    assert!(
+        ground.wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}\n{}",
+        ground.log(),
+        drone.log()
+    );
+    let intruders = [
+        ("another secret", ground_part("x", Some(&bad), "6s")),
+        ("no secret", ground_part("n", None, "6s")),
+    ];
+    for (what, mut g) in intruders {
+        // Its launcher gives up (its loop never connects) or is stopped here.
+        if g.wait(Duration::from_secs(8)).is_none() {
+            g.signal(libc::SIGTERM);
+            assert!(
+                g.wait(Duration::from_secs(20)).is_some(),
+                "{what}: did not stop"
+            );
+        }
+        let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+        assert_eq!(
+            rec.drone_measurements.len(),
+            0,
+            "a peer with {what} read the drone's samples:\n{}",
+            g.log()
+        );
+        assert_eq!(
+            logged(&g.log(), "tunnel stopped", "remote_wakes"),
+            0,
+            "{what}"
+        );
+        println!("peer with {what}: 0 samples read, never connected");
+    }
+    let status = ground
+        .wait(Duration::from_secs(60))
+        .expect("the ground part stops");
+    assert!(status.success(), "{}", ground.log());
+
+    // The real ground is gone: one with the right secret reads the drone (what the two above
+    // would have, had they got in).
+    let mut control = ground_part("c", Some(&good), "4s");
+    let status = control
+        .wait(Duration::from_secs(60))
+        .expect("the control part stops");
+    assert!(status.success(), "{}", control.log());
+    let read = althold_recorder::mcap_io::read(&control.run_dir()).unwrap();
+    assert!(
+        read.drone_measurements.len() > 10,
+        "a peer with the secret reads the drone: {} samples\n{}",
+        read.drone_measurements.len(),
+        control.log()
+    );
+
+    let status = drone
+        .wait(Duration::from_secs(60))
+        .expect("the drone part stops");
+    assert!(status.success(), "{}", drone.log());
+    let received = logged(&drone.log(), "plant stopped", "commands");
+    let sent = logged(&ground.log(), "link stopped", "uplink_delivered")
+        + logged(&control.log(), "link stopped", "uplink_delivered");
+    println!(
+        "drone: {received} commands received, its grounds sent {sent}; control peer read {} samples",
+        read.drone_measurements.len()
+    );
+    assert_eq!(
+        received, sent,
+        "every command the drone took came from its own ground"
+    );
+}
