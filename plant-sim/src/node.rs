@@ -51,18 +51,22 @@ const WARMUP_SAMPLES: u64 = 16;
 
 /// Drains the command queue into the plant; `next_tick_ns` is the nominal time of the next tick.
 /// Hands every queued command to the task; returns how many there were.
+/// `on_receipt` (real time, a split graph): a command's time is when it arrived, by this host's
+/// clock; its stamp is the ground host's clock, which this one does not share.
 fn receive(
     task: &mut PlantTask,
     rx: &Rx<Command>,
     next_tick_ns: u64,
     mut meter: Option<&mut LoopMeter>,
+    on_receipt: bool,
 ) -> Result<u64> {
     let now = monotonic_ns();
     let n = rx.drain(|stamp, cmd| {
         if let Some(meter) = meter.as_deref_mut() {
             meter.take(&cmd, now);
         }
-        task.on_command(stamp.sent_ns, &cmd, next_tick_ns)
+        let sent = if on_receipt { now } else { stamp.sent_ns };
+        task.on_command(sent, &cmd, next_tick_ns)
     })?;
     Ok(n as u64)
 }
@@ -125,6 +129,8 @@ struct PlantProcess<'a> {
     /// (the tick ends when both are here).
     commands_received: u64,
     step_done: Option<u64>,
+    /// Real time, a split graph: commands are timed on arrival ([`receive`]).
+    on_receipt: bool,
     ts_ns: u64,
     steps: Option<u64>,
     finished: bool,
@@ -165,8 +171,13 @@ impl PlantProcess<'_> {
     fn lockstep_wake(&mut self, woke: Wake, total: u64) -> Result<()> {
         let ts_ns = self.ts_ns;
         if woke == self.on_cmd {
-            self.commands_received +=
-                receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
+            self.commands_received += receive(
+                &mut self.task,
+                self.cmd_rx,
+                (self.k + 1) * ts_ns,
+                None,
+                false,
+            )?;
         }
         if woke == self.on_step {
             let k = self.k;
@@ -177,8 +188,13 @@ impl PlantProcess<'_> {
             })?;
             if self.step_done.is_some() {
                 // On one host everything the link released at t(k) is queued by now.
-                self.commands_received +=
-                    receive(&mut self.task, self.cmd_rx, (self.k + 1) * ts_ns, None)?;
+                self.commands_received += receive(
+                    &mut self.task,
+                    self.cmd_rx,
+                    (self.k + 1) * ts_ns,
+                    None,
+                    false,
+                )?;
             }
         }
         // Tick k is done once StepDone(k) and every command the link sent before it are here
@@ -216,6 +232,7 @@ impl PlantProcess<'_> {
                 self.cmd_rx,
                 *t0 + self.k * ts_ns,
                 Some(meter),
+                self.on_receipt,
             )?;
         }
         if woke == self.on_timer && self.timer.clear() {
@@ -226,7 +243,13 @@ impl PlantProcess<'_> {
             }
             let deadline = *t0 + self.k * ts_ns;
             // Commands released before t(k) drive this period; later ones wait.
-            receive(&mut self.task, self.cmd_rx, deadline, Some(meter))?;
+            receive(
+                &mut self.task,
+                self.cmd_rx,
+                deadline,
+                Some(meter),
+                self.on_receipt,
+            )?;
             let now = monotonic_ns();
             if now > deadline + ts_ns / 2 && self.k >= *first_k + WARMUP_SAMPLES {
                 *late_ticks += 1;
@@ -508,6 +531,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         k,
         commands_received: 0,
         step_done: None,
+        on_receipt: !args.lockstep
+            && args.config.tunnel.part != althold_contract::config::Part::Whole,
         ts_ns,
         steps: args.steps,
         finished,

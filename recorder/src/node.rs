@@ -297,6 +297,8 @@ struct Recorder {
     /// A restarted recorder: digests of the messages the earlier segments hold, so that the
     /// history the publishers deliver again is not recorded twice ([`Earlier`]).
     earlier: Earlier,
+    /// The ground part of a split graph: what came through the tunnel lately ([`Recent`]).
+    recent: Option<Recent>,
 }
 
 impl Recorder {
@@ -316,7 +318,12 @@ impl Recorder {
             .pop()
             .unwrap_or_else(|| Vec::with_capacity(MESSAGE_CAPACITY));
         mcap_io::encode_into(&mut data, stamp, sample);
-        if self.earlier.recorded(&self.topics[channel], &data) {
+        let again = self.earlier.recorded(&self.topics[channel], &data)
+            || self
+                .recent
+                .as_mut()
+                .is_some_and(|r| r.again(channel, &self.topics[channel], &data));
+        if again {
             self.spare.push(data);
             return;
         }
@@ -448,11 +455,9 @@ impl Recorder {
         self.write(true)?;
         let total = self.written.iter().sum();
         let mut meta = BTreeMap::new();
-        if self.earlier.dropped > 0 {
-            meta.insert(
-                "already_recorded".to_string(),
-                self.earlier.dropped.to_string(),
-            );
+        let again = self.earlier.dropped + self.recent.as_ref().map_or(0, |r| r.dropped);
+        if again > 0 {
+            meta.insert("already_recorded".to_string(), again.to_string());
         }
         for (topic, n) in self.topics.iter().zip(&self.written) {
             meta.insert(format!("written:{topic}"), n.to_string());
@@ -548,6 +553,53 @@ impl Earlier {
         let seen = self.digests.remove(&Self::digest(topic, data));
         self.dropped += u64::from(seen);
         seen
+    }
+}
+
+/// The channels that cross from the other host of a split graph, and digests of their last
+/// messages. A tunnel that restarts subscribes again, and the publishers on the other host
+/// deliver it their history (which is how what was published during the cut still arrives):
+/// the samples the recording already holds come a second time, byte for byte.
+struct Recent {
+    /// Per channel: crosses, and the digests of its last messages, oldest first.
+    channels: Vec<Option<std::collections::VecDeque<u64>>>,
+    seen: std::collections::HashSet<u64>,
+    dropped: u64,
+}
+
+/// Digests kept per crossing channel: twice what a publisher's history holds, per publisher
+/// of a drone's data (heartbeats: the status service has many publishers, each 32 deep).
+const RECENT_PER_CHANNEL: usize = 8 * graph::DATA_HISTORY;
+
+impl Recent {
+    fn new(topics: &[String], crossing: &[String]) -> Recent {
+        Recent {
+            channels: topics
+                .iter()
+                .map(|t| crossing.contains(t).then(std::collections::VecDeque::new))
+                .collect(),
+            seen: std::collections::HashSet::new(),
+            dropped: 0,
+        }
+    }
+
+    /// Whether `data` on `topic` came lately (then it is not written again).
+    fn again(&mut self, channel: usize, topic: &str, data: &[u8]) -> bool {
+        let Some(Some(last)) = self.channels.get_mut(channel) else {
+            return false;
+        };
+        let digest = Earlier::digest(topic, data);
+        if !self.seen.insert(digest) {
+            self.dropped += 1;
+            return true;
+        }
+        last.push_back(digest);
+        if last.len() > RECENT_PER_CHANNEL
+            && let Some(old) = last.pop_front()
+        {
+            self.seen.remove(&old);
+        }
+        false
     }
 }
 
@@ -745,7 +797,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     } else {
         SPARE_BUFFERS
     };
-    let rec = Recorder {
+    let mut rec = Recorder {
         writer: Some(writer),
         path: path.to_path_buf(),
         stopped: None,
@@ -768,7 +820,16 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         finished: vec![false; drones as usize],
         first_drone: id,
         earlier: Earlier::of(&crate::mcap_io::earlier_segments(path)),
+        recent: None,
     };
+    if cfg.tunnel.part == althold_contract::config::Part::Ground {
+        let crossing: Vec<String> = graph::SERVICES
+            .iter()
+            .filter(|s| s.crosses())
+            .flat_map(|s| (id..id + drones).map(|d| s.name(d)))
+            .collect();
+        rec.recent = Some(Recent::new(&rec.topics, &crossing));
+    }
 
     let (mut guards, mut on_data) = (Vec::new(), Vec::new());
     if !polled {

@@ -327,3 +327,67 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
         "every command the drone took came from its own ground"
     );
 }
+
+/// Acceptance: the drone's tunnel SIGKILLed mid-flight. The drone side's failsafe holds within
+/// its hold time; the drone part's supervisor restarts the tunnel; the loop resumes; the
+/// ground's recording holds the death, the restart and the failsafe's transitions, and every
+/// sample outside the cut once. Samples published during the cut come back only in part: the
+/// drone's publishers hand their history (128 samples) to the new tunnel, but the Zenoh
+/// carrier's inbox holds 64 frames per channel and drops the newest of such a burst when the
+/// receiving tunnel falls behind (a known gap of issue 15; the count is printed).
+#[test]
+fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_it_all() {
+    use althold_contract::sample::{Role, supervision_kind as kind};
+    let mut split = Split::start("kill", &["--duration", "20s"], &["--duration", "22s"]);
+    assert!(
+        split
+            .ground
+            .wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}\n{}",
+        split.ground.log(),
+        split.drone.log()
+    );
+    std::thread::sleep(Duration::from_secs(6));
+    let config = split.drone.run_dir().join("config.toml");
+    let tunnel =
+        althold_tests::processes_with(&format!("node tunnel --config {}", config.display()));
+    assert_eq!(tunnel.len(), 1, "the drone part's tunnel: {tunnel:?}");
+    // SAFETY: kill(2) on the test's own graph's process.
+    unsafe { libc::kill(tunnel[0] as i32, libc::SIGKILL) };
+    split.run_to_end(Duration::from_secs(120));
+
+    let rec = althold_recorder::mcap_io::read(&split.ground.run_dir()).unwrap();
+    let events: Vec<_> = rec.supervision.iter().map(|(_, e)| *e).collect();
+    let at = |k: u32, role: Role| {
+        events
+            .iter()
+            .position(|e| e.kind == k && e.role == role as u32)
+    };
+    let died = at(kind::DIED, Role::Tunnel).expect("the death is recorded");
+    let restarted = at(kind::RESTARTED, Role::Tunnel).expect("the restart is recorded");
+    let hold = at(kind::FAILSAFE_HOLD, Role::Plant).expect("the failsafe held");
+    let resume = at(kind::FAILSAFE_RESUME, Role::Plant).expect("the loop resumed");
+    assert!(died < restarted && hold < resume, "{events:?}");
+    let (hold_k, resume_k) = (events[hold].k, events[resume].k);
+    println!(
+        "tunnel killed: failsafe hold at k = {hold_k}, resumed at k = {resume_k} ({} samples)",
+        resume_k - hold_k
+    );
+    let mut seqs: Vec<u64> = rec.drone_measurements.iter().map(|(_, m)| m.seq).collect();
+    seqs.sort_unstable();
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "no sample twice");
+    let last = *seqs.last().unwrap();
+    let missing: Vec<u64> = (0..=last)
+        .filter(|k| seqs.binary_search(k).is_err())
+        .collect();
+    // The cut starts up to the hold time (10 samples) before the hold.
+    let cut = hold_k.saturating_sub(12)..=resume_k;
+    assert!(
+        missing.iter().all(|k| cut.contains(k)),
+        "samples lost outside the cut {cut:?}: {missing:?}"
+    );
+    println!(
+        "{} of the cut's samples lost ({missing:?}), none outside it",
+        missing.len()
+    );
+}

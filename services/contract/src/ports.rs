@@ -133,6 +133,15 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
         &self.name
     }
 
+    /// A bare notifier of the service's wake-ups, for a process that moves its samples without
+    /// publishing them itself (the tunnel).
+    pub fn event_notifier(&self) -> Result<Notifier<ipc::Service>> {
+        self.event
+            .notifier_builder()
+            .create()
+            .map_err(|e| Error::service(&self.name, format!("cannot notify on {:?}", self.name), e))
+    }
+
     /// A bare listener on the service's wake-ups, for a process that moves its samples without
     /// taking them itself (the tunnel).
     pub fn event_listener(&self) -> Result<Listener<ipc::Service>> {

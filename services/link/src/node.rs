@@ -187,6 +187,9 @@ struct LinkProcess<'a> {
     /// that the recorder is subscribed (the plant starts after every process reported ready).
     announced: bool,
     lockstep: bool,
+    /// Real time, a split graph: a measurement enters the link when it arrives, by this host's
+    /// clock (its stamp is the drone host's clock, which this one does not share).
+    on_receipt: bool,
     drone_meas_rx: &'a Rx<Measurement>,
     gnc_cmd_rx: &'a Rx<Command>,
     server: &'a LinkServer,
@@ -259,6 +262,7 @@ impl Task for LinkProcess<'_> {
         } else {
             if woke == self.on_meas {
                 let mut relay_err = None;
+                let on_receipt = self.on_receipt;
                 self.drone_meas_rx.drain(|stamp, m| {
                     if !self.announced {
                         self.announced = true;
@@ -266,7 +270,12 @@ impl Task for LinkProcess<'_> {
                             relay_err = Some(e);
                         }
                     }
-                    self.link.task.on_measurement(stamp.sent_ns, m);
+                    let entered = if on_receipt {
+                        monotonic_ns()
+                    } else {
+                        stamp.sent_ns
+                    };
+                    self.link.task.on_measurement(entered, m);
                 })?;
                 if let Some(e) = relay_err {
                     return Err(e);
@@ -352,6 +361,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         tick: Barrier::default(),
         announced: false,
         lockstep,
+        on_receipt: !lockstep && args.config.tunnel.part != althold_contract::config::Part::Whole,
         drone_meas_rx: &drone_meas_rx,
         gnc_cmd_rx: &gnc_cmd_rx,
         server: &server,

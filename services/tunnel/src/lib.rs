@@ -53,6 +53,8 @@ struct Crossing {
     event: ServiceHash,
     /// Published on this part: its wake-ups wake the tunnel.
     outbound: bool,
+    /// Subscribed to on this part: what arrives wakes its receivers.
+    subscribed_here: bool,
     template: &'static str,
     id: u32,
 }
@@ -78,6 +80,7 @@ fn crossings(cfg: &GraphConfig, lockstep: bool, drones: u32) -> Result<Vec<Cross
             vec![0]
         };
         let outbound = spec.publishers.iter().any(|r| r.spec().side.on(part));
+        let subscribed_here = spec.subscribers.iter().any(|r| r.spec().side.on(part));
         for id in ids {
             let name = spec.name(id);
             let service: ServiceName = name
@@ -89,6 +92,7 @@ fn crossings(cfg: &GraphConfig, lockstep: bool, drones: u32) -> Result<Vec<Cross
                 event: hash(&service, MessagingPattern::Event),
                 name,
                 outbound,
+                subscribed_here,
                 template: spec.template,
                 id,
             });
@@ -97,21 +101,61 @@ fn crossings(cfg: &GraphConfig, lockstep: bool, drones: u32) -> Result<Vec<Cross
     Ok(out)
 }
 
+/// What comes in through the tunnel on one service, watched from this side: the link forwards
+/// the other host's samples and its wake-ups separately, and the wake-up can come first (two
+/// Zenoh channels). A subscriber of the tunnel's own sees what arrived, and the tunnel wakes
+/// the service's receivers once it is there.
+trait Arrivals {
+    /// Wakes the receivers if samples came since the last look.
+    fn wake_if_any(&self) -> Result<bool>;
+}
+
+struct Probe<T: core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> {
+    rx: ports::Rx<T>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl<T: core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Arrivals for Probe<T> {
+    fn wake_if_any(&self) -> Result<bool> {
+        if self.rx.drain(|_, _| {})? == 0 {
+            return Ok(false);
+        }
+        self.notifier
+            .notify_with_custom_event_id(EventId::new(graph::EVENT_ID))
+            .context("cannot wake the receivers")?;
+        Ok(true)
+    }
+}
+
+/// A crossing service held open on this side.
+struct Opened {
+    /// Keeps the service (and so its QoS) for as long as the tunnel runs.
+    service: Box<dyn std::any::Any>,
+    /// Its wake-ups (what this part publishes wakes the tunnel).
+    listener: Listener<ipc::Service>,
+    /// What the other part publishes on it (inbound services).
+    arrivals: Option<Box<dyn Arrivals>>,
+}
+
 /// Opens (or creates, with the table's QoS) a crossing service on this side, as its own type: a
 /// service the tunnel has to create itself otherwise gets iceoryx2's default QoS, which the
-/// roles then cannot open. Returns the open service (kept for as long as the tunnel runs) and
-/// a listener on its wake-ups.
-fn open_typed(
-    node: &Node<ipc::Service>,
-    c: &Crossing,
-) -> Result<(Box<dyn std::any::Any>, Listener<ipc::Service>)> {
+/// roles then cannot open.
+fn open_typed(node: &Node<ipc::Service>, c: &Crossing, inbound: bool) -> Result<Opened> {
     macro_rules! typed {
         ($($topic:expr),*) => {
             $(
                 if c.template == $topic.spec().template {
                     let channel = ports::open(node, $topic, c.id)?;
                     let listener = channel.event_listener()?;
-                    return Ok((Box::new(channel), listener));
+                    let arrivals: Option<Box<dyn Arrivals>> = if inbound {
+                        Some(Box::new(Probe {
+                            rx: channel.subscriber_polled()?,
+                            notifier: channel.event_notifier()?,
+                        }))
+                    } else {
+                        None
+                    };
+                    return Ok(Opened { service: Box::new(channel), listener, arrivals });
                 }
             )*
         };
@@ -179,6 +223,11 @@ struct TunnelTask<'a> {
     crossings: Vec<Crossing>,
     remote: &'a Listener<iceoryx2_link_backend::WakeService>,
     locals: &'a [Listener<ipc::Service>],
+    arrivals: &'a [Box<dyn Arrivals>],
+    /// The drone part: heartbeats, to see the ground's tunnel come back as a new process.
+    statuses: Option<&'a ports::Rx<althold_contract::sample::Status>>,
+    /// The pid of the other part's tunnel, once seen running.
+    peer: Option<u32>,
     next_discover: Instant,
     on_remote: Wake,
     /// Wake-ups by the other host (Zenoh) and by this host's publishers.
@@ -243,6 +292,11 @@ impl TunnelTask<'_> {
         if let Err(e) = self.link.propagate() {
             self.warn(&format!("propagation failed: {e}"));
         }
+        for a in self.arrivals {
+            if let Err(e) = a.wake_if_any() {
+                self.warn(&format!("{e:#}"));
+            }
+        }
         if self.bridged {
             if t.elapsed() > SLOW {
                 tracing::debug!(
@@ -258,6 +312,39 @@ impl TunnelTask<'_> {
     }
 }
 
+impl TunnelTask<'_> {
+    /// The drone part: when the ground's tunnel comes back as a new process, what the drone
+    /// published while it was gone reached nobody over there. iceoryx2 hands a publisher's
+    /// history only to a subscriber that is new, so this tunnel ends (exit 1) and the
+    /// supervisor starts it again: its new subscribers get the drone's last samples (128 per
+    /// publisher, 8.3 s), which cross, and the ground's recorder keeps the ones it lacks.
+    /// Only the drone part does it: the ground's side of the loop is commands, which a cut
+    /// loses as a real link would (the drone's failsafe flies on).
+    fn watch_peer(&mut self) -> Result<bool> {
+        let Some(rx) = self.statuses else {
+            return Ok(true);
+        };
+        let me = std::process::id();
+        let mut back = None;
+        rx.drain(|_, s| {
+            if s.role == Role::Tunnel as u32 && s.pid != me && s.state == state::RUNNING {
+                match self.peer {
+                    None => self.peer = Some(s.pid),
+                    Some(p) if p != s.pid => back = Some((p, s.pid)),
+                    Some(_) => {}
+                }
+            }
+        })?;
+        if let Some((old, new)) = back {
+            bail!(
+                "the ground's tunnel came back (pid {old} -> {new}): restarting this one so \
+                 that what the drone published meanwhile crosses"
+            );
+        }
+        Ok(true)
+    }
+}
+
 impl Task for TunnelTask<'_> {
     fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         if woke == self.on_remote {
@@ -266,7 +353,7 @@ impl Task for TunnelTask<'_> {
             self.local_wakes += 1;
         }
         self.cycle();
-        Ok(true)
+        self.watch_peer()
     }
 
     fn beat(&self) -> Beat {
@@ -339,14 +426,26 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     // what this part publishes wake the tunnel.
     let mut services = Vec::new();
     let mut locals = Vec::new();
+    let mut arrivals = Vec::new();
     for c in &crossings {
-        let (service, listener) = open_typed(&p.node, c)?;
+        // Heartbeats and supervision go both ways and are read by polling: no probe for them.
+        let inbound = c.subscribed_here && !c.outbound;
+        let Opened {
+            service,
+            listener,
+            arrivals: probe,
+        } = open_typed(&p.node, c, inbound)?;
         services.push(service);
+        arrivals.extend(probe);
         if c.outbound {
             locals.push(listener);
         }
     }
     let (_g_remote, on_remote) = p.attach(&remote)?;
+    let statuses = match cfg.tunnel.part {
+        Part::Drone => Some(p.subscriber(graph::STATUS)?),
+        _ => None,
+    };
     let mut guards = Vec::new();
     for l in &locals {
         guards.push(p.attach(l)?);
@@ -369,6 +468,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         crossings,
         remote: &remote,
         locals: &locals,
+        arrivals: &arrivals,
+        statuses: statuses.as_ref(),
+        peer: None,
         next_discover: Instant::now(),
         on_remote,
         remote_wakes: 0,
