@@ -170,15 +170,6 @@ impl PlantProcess<'_> {
 impl PlantProcess<'_> {
     fn lockstep_wake(&mut self, woke: Wake, total: u64) -> Result<()> {
         let ts_ns = self.ts_ns;
-        if woke == self.on_cmd {
-            self.commands_received += receive(
-                &mut self.task,
-                self.cmd_rx,
-                (self.k + 1) * ts_ns,
-                None,
-                false,
-            )?;
-        }
         if woke == self.on_step {
             let k = self.k;
             self.step_rx.drain(|_, s| {
@@ -186,16 +177,16 @@ impl PlantProcess<'_> {
                     self.step_done = Some(s.commands);
                 }
             })?;
-            if self.step_done.is_some() {
-                // On one host everything the link released at t(k) is queued by now.
-                self.commands_received += receive(
-                    &mut self.task,
-                    self.cmd_rx,
-                    (self.k + 1) * ts_ns,
-                    None,
-                    false,
-                )?;
-            }
+        }
+        // On one host everything the link released at t(k) is queued once StepDone(k) is here.
+        if woke == self.on_cmd || (woke == self.on_step && self.step_done.is_some()) {
+            self.commands_received += receive(
+                &mut self.task,
+                self.cmd_rx,
+                (self.k + 1) * ts_ns,
+                None,
+                false,
+            )?;
         }
         // Tick k is done once StepDone(k) and every command the link sent before it are here
         // (through a tunnel, a command may come after the StepDone).

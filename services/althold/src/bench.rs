@@ -2139,3 +2139,186 @@ pub fn render_all(s: &Summary) -> String {
     out += &render_external(&s.external);
     out
 }
+
+/// One run of `bench tunnel`: the plant's loop round trip minus the link's delays (325 ms).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TunnelRun {
+    /// Split over two parts joined by the tunnel (else one host).
+    pub split: bool,
+    pub round: u32,
+    pub commands: u64,
+    pub loop_p50_us: f64,
+    pub loop_p99_us: f64,
+    pub loop_max_us: f64,
+    /// Samples whose command drove the plant other than 6 samples later.
+    pub loop_delay_not_6: usize,
+}
+
+/// `bench tunnel`: the whole report (runs, and the hop of the same run).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TunnelBench {
+    pub runs: Vec<TunnelRun>,
+    pub hop: Vec<Latency>,
+}
+
+/// Runs `althold up ARGS` as a child and waits for it; its output goes to `log`.
+fn up_child(args: &[String], log: &std::path::Path) -> Result<std::process::Child> {
+    use anyhow::Context;
+    let out =
+        std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+    std::process::Command::new(std::env::current_exe()?)
+        .arg("up")
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(out.try_clone()?)
+        .stderr(out)
+        .spawn()
+        .context("cannot start althold up")
+}
+
+fn wait_ok(mut child: std::process::Child, what: &str, log: &std::path::Path) -> Result<()> {
+    let status = child.wait()?;
+    if !status.success() {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        bail!("the {what} run failed ({status}):\n{text}");
+    }
+    Ok(())
+}
+
+/// `bench tunnel`: interleaved pairs of real-time runs, one host and split over the tunnel on
+/// loopback, each `duration`; then `bench hop`'s one-way latencies in the same run.
+pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench> {
+    use althold_contract::stats::LoopStats;
+    use anyhow::Context;
+    let dir = std::env::temp_dir().join(format!("althold-bench-tunnel-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let secs = |d: Duration| format!("{}s", d.as_secs());
+    let mut runs = Vec::new();
+    for round in 1..=rounds {
+        for split in [false, true] {
+            eprintln!(
+                "bench tunnel: round {round}/{rounds}, {}, {} s ...",
+                if split {
+                    "split over the tunnel"
+                } else {
+                    "one host"
+                },
+                duration.as_secs()
+            );
+            let run = dir.join(format!("{round}-{split}"));
+            let (drone_dir, graph) = (
+                run.join("drone"),
+                format!("{name}-{round}-{}", u8::from(split)),
+            );
+            let common = |graph: &str, d: Duration, record: &std::path::Path| -> Vec<String> {
+                vec![
+                    "--name".into(),
+                    graph.into(),
+                    "--duration".into(),
+                    secs(d),
+                    "--record".into(),
+                    record.display().to_string(),
+                ]
+            };
+            if split {
+                let port = std::net::TcpListener::bind("127.0.0.1:0")?
+                    .local_addr()?
+                    .port();
+                let endpoint = format!("tcp/127.0.0.1:{port}");
+                let mut g = common(&format!("{graph}g"), duration, &run.join("ground"));
+                g.extend([
+                    "--part".into(),
+                    "ground".into(),
+                    "--listen".into(),
+                    endpoint.clone(),
+                ]);
+                let mut d = common(
+                    &format!("{graph}d"),
+                    duration + Duration::from_secs(2),
+                    &drone_dir,
+                );
+                d.extend([
+                    "--part".into(),
+                    "drone".into(),
+                    "--connect".into(),
+                    endpoint,
+                ]);
+                let (gl, dl) = (
+                    dir.join(format!("{round}-g.log")),
+                    dir.join(format!("{round}-d.log")),
+                );
+                let ground = up_child(&g, &gl)?;
+                let drone = up_child(&d, &dl)?;
+                wait_ok(drone, "drone part", &dl)?;
+                wait_ok(ground, "ground part", &gl)?;
+            } else {
+                let log = dir.join(format!("{round}-one.log"));
+                wait_ok(
+                    up_child(&common(&graph, duration, &drone_dir), &log)?,
+                    "one-host",
+                    &log,
+                )?;
+            }
+            let stats_path = drone_dir.join(crate::launcher::loop_stats_file(0));
+            let stats: LoopStats = serde_json::from_str(
+                &std::fs::read_to_string(&stats_path)
+                    .with_context(|| format!("cannot read {}", stats_path.display()))?,
+            )?;
+            let recorded = if split {
+                run.join("ground")
+            } else {
+                drone_dir.clone()
+            };
+            let rec = althold_recorder::mcap_io::read(&recorded)?;
+            let loop_delay_not_6 = rec
+                .drone_measurements
+                .iter()
+                .filter(|(_, m)| m.applied_cmd_seq != u64::MAX && m.seq != m.applied_cmd_seq + 6)
+                .count();
+            let link_us = 325_000.0;
+            runs.push(TunnelRun {
+                split,
+                round,
+                commands: stats.commands,
+                loop_p50_us: stats.round_trip.p50_us - link_us,
+                loop_p99_us: stats.round_trip.p99_us - link_us,
+                loop_max_us: stats.round_trip.max_us - link_us,
+                loop_delay_not_6,
+            });
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    eprintln!("bench tunnel: the one-way hop over iceoryx2 and UDP ...");
+    let hop = hop(&format!("{name}-hop"), 20_000, 2000.0)?;
+    Ok(TunnelBench { runs, hop })
+}
+
+/// `bench tunnel`: one line per run, then the hop.
+pub fn render_tunnel(b: &TunnelBench) -> String {
+    let mut s = format!(
+        "{:<10} {:>5} {:>8} {:>16} {:>16} {:>16} {:>12}\n",
+        "loop",
+        "round",
+        "commands",
+        "overhead p50 us",
+        "overhead p99 us",
+        "overhead max us",
+        "delay != 6"
+    );
+    for r in &b.runs {
+        s += &format!(
+            "{:<10} {:>5} {:>8} {:>16.0} {:>16.0} {:>16.0} {:>12}\n",
+            if r.split { "split" } else { "one host" },
+            r.round,
+            r.commands,
+            r.loop_p50_us,
+            r.loop_p99_us,
+            r.loop_max_us,
+            r.loop_delay_not_6
+        );
+    }
+    s += "(overhead: the plant's round trip from y(k) to the command answering it, minus the link's 325 ms)\n";
+    s += &render_hop(&b.hop);
+    s
+}

@@ -299,6 +299,24 @@ pub enum BenchCmd {
     /// External controllers (the Rust and Python PD examples) active: lockstep steps/s and the
     /// real-time hop to the node, vs the built-in GMVSS
     External(BenchExternalArgs),
+    /// The loop split over two parts joined by the Zenoh tunnel on loopback (`up --part`) vs the
+    /// same graph on one host (interleaved), with the one-way hop over iceoryx2 and UDP of the
+    /// same run: what the tunnel adds to the loop's round trip. Needs `--features zenoh`
+    Tunnel(BenchTunnelArgs),
+}
+
+#[derive(Args)]
+pub struct BenchTunnelArgs {
+    /// Real-time run per configuration
+    #[arg(long, default_value = "20s")]
+    pub duration: String,
+    /// Pairs of runs (one host, split)
+    #[arg(long, default_value_t = 2)]
+    pub rounds: u32,
+    #[arg(long, default_value = "althold-bench-tunnel")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]

@@ -151,6 +151,20 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 |r| bench::render_realtime(r),
             )
         }
+        BenchCmd::Tunnel(a) => {
+            let d = parse_duration(&a.duration)?;
+            if d.is_zero() || a.rounds == 0 {
+                bail!("--duration must be > 0 and --rounds >= 1");
+            }
+            if !althold::tunnel::AVAILABLE {
+                bail!("bench tunnel: {}", althold::tunnel::MISSING);
+            }
+            emit(
+                a.json.then_some(Json::Pretty),
+                &bench::tunnel(d, a.rounds, &a.name)?,
+                bench::render_tunnel,
+            )
+        }
         BenchCmd::External(a) => {
             if a.steps == 0 {
                 bail!("--steps must be >= 1");
