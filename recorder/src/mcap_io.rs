@@ -219,6 +219,11 @@ struct PublisherInfo {
     pub_seq: u64,
     #[serde(default)]
     publisher: String,
+    /// Heartbeats: the process that beats. Two processes of one role beat on `graph/status` at
+    /// once in a split graph (each part's launcher and tunnel), so the role alone is not a
+    /// publisher there.
+    #[serde(default)]
+    pid: Option<u64>,
 }
 
 /// Decodes a recorded message into its send time and payload.
@@ -642,9 +647,9 @@ fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
 pub fn read(run: &Path) -> Result<Recording> {
     let mut rec = Recording::default();
     // Per (topic, publisher): (samples counted for earlier instances, highest pub_seq + 1 of the
-    // current one). A publisher numbers its samples 0, 1, 2, … and they arrive in order, so a
-    // number that does not go up is a restarted publisher.
-    let mut last_seq: BTreeMap<(String, String), (u64, u64)> = BTreeMap::new();
+    // current one, the newest log time). A publisher numbers its samples 0, 1, 2, … in time, so
+    // a number that does not go up on a newer sample is a restarted publisher.
+    let mut last_seq: BTreeMap<(String, String), (u64, u64, u64)> = BTreeMap::new();
     for (n, file) in segments(run)?.into_iter().enumerate() {
         let (mut first, mut last) = (u64::MAX, 0);
         // A restarted recorder that could not write anything (a full disk) leaves an empty
@@ -670,7 +675,7 @@ pub fn read(run: &Path) -> Result<Recording> {
         rec.segments
             .push((file.display().to_string(), first, last, scan.truncated));
     }
-    for ((topic, _), (earlier, current)) in last_seq {
+    for ((topic, _), (earlier, current, _)) in last_seq {
         *rec.published.entry(topic).or_default() += earlier + current;
     }
     Ok(rec)
@@ -691,7 +696,7 @@ pub fn read_bytes(path: &Path, buf: &[u8]) -> Result<Recording> {
 fn scan_one(
     file: &Path,
     rec: &mut Recording,
-    last_seq: &mut BTreeMap<(String, String), (u64, u64)>,
+    last_seq: &mut BTreeMap<(String, String), (u64, u64, u64)>,
     first: &mut u64,
     last: &mut u64,
 ) -> Result<Scan> {
@@ -704,7 +709,7 @@ fn scan_one_bytes(
     file: &Path,
     buf: &[u8],
     rec: &mut Recording,
-    last_seq: &mut BTreeMap<(String, String), (u64, u64)>,
+    last_seq: &mut BTreeMap<(String, String), (u64, u64, u64)>,
     first: &mut u64,
     last: &mut u64,
 ) -> Result<Scan> {
@@ -713,13 +718,22 @@ fn scan_one_bytes(
         *last = (*last).max(m.log_time);
         *rec.counts.entry(m.topic.to_string()).or_default() += 1;
         let info: PublisherInfo = serde_json::from_slice(m.data).context("bad recorded message")?;
-        let key = (m.topic.to_string(), info.publisher);
-        let (earlier, current) = last_seq.entry(key).or_default();
-        if info.pub_seq < *current {
+        let publisher = match info.pid {
+            Some(pid) if m.topic == althold_contract::graph::STATUS.spec().template => {
+                format!("{}/{pid}", info.publisher)
+            }
+            _ => info.publisher,
+        };
+        let key = (m.topic.to_string(), publisher);
+        let (earlier, current, newest) = last_seq.entry(key).or_default();
+        // A number that does not go up, on a sample newer than any before, is a restarted
+        // publisher; on an older one, a sample that came late (through a restarted tunnel).
+        if info.pub_seq < *current && m.log_time > *newest {
             *earlier += *current;
             *current = 0;
         }
         *current = (*current).max(info.pub_seq.saturating_add(1));
+        *newest = (*newest).max(m.log_time);
         if !m.primary {
             return Ok(());
         }

@@ -345,10 +345,10 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
 /// Acceptance: the drone's tunnel SIGKILLed mid-flight. The drone side's failsafe holds within
 /// its hold time; the drone part's supervisor restarts the tunnel; the loop resumes; the
 /// ground's recording holds the death, the restart and the failsafe's transitions, and every
-/// sample outside the cut once. Samples published during the cut come back only in part: the
-/// drone's publishers hand their history (128 samples) to the new tunnel, but the Zenoh
-/// carrier's inbox holds 64 frames per channel and drops the newest of such a burst when the
-/// receiving tunnel falls behind (a known gap of issue 15; the count is printed).
+/// sample outside the cut once. Samples published during the cut come back from the drone's
+/// publishers' history (60 samples in a drone part, to fit the Zenoh carrier's 64-frame inbox),
+/// all but, at times, one sent before the other host's subscriptions reached the new tunnel's
+/// session (a known gap of issue 15; the count is printed).
 #[test]
 fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_it_all() {
     use althold_contract::sample::{Role, supervision_kind as kind};

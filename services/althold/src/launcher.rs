@@ -1029,6 +1029,8 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     std::fs::write(&config_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
 
+    // Before the launcher opens a service: its processes will ask for the same history.
+    ports::cap_history_for(cfg.tunnel.part);
     let node = althold_contract::node::create_status_reader(&graph, Role::Launcher, id)?;
     let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
     let events_tx = ports::open(&node, graph::SUPERVISION, 0)?

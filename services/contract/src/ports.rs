@@ -72,6 +72,27 @@ pub fn open<T: Wire>(node: &Node<ipc::Service>, topic: Topic<T>, id: u32) -> Res
     open_named(node, &topic.name(id), topic.spec().qos)
 }
 
+/// The most samples of history any publisher of this process keeps (0: the table's own). A
+/// service's history is fixed by its creator and every process of a domain must ask for the
+/// same, so all the processes of a domain set the same cap, first thing ([`cap_history_for`]).
+static HISTORY_CAP: core::sync::atomic::AtomicUsize = core::sync::atomic::AtomicUsize::new(0);
+
+/// The history a drone part's publishers keep ([`cap_history_for`]): less than the 64 frames the
+/// Zenoh carrier's inbox holds per channel, so a restarted tunnel's history burst arrives whole
+/// on the ground. 60 samples are 3.9 s at the paper's period.
+pub const DRONE_PART_HISTORY: usize = 60;
+
+/// Caps the history of every service this process opens for a graph part: the drone part of a
+/// split graph has no recorder (that is on the ground, fed through the tunnel), so its history
+/// serves only a restarted tunnel, whose burst of history must fit the carrier's inbox.
+pub fn cap_history_for(part: crate::config::Part) {
+    let cap = match part {
+        crate::config::Part::Drone => DRONE_PART_HISTORY,
+        _ => 0,
+    };
+    HISTORY_CAP.store(cap, core::sync::atomic::Ordering::Relaxed);
+}
+
 /// Opens a service that is not in the graph table (a benchmark's own), with QoS class `class`.
 pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
     node: &Node<ipc::Service>,
@@ -81,7 +102,11 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| Error::service(name, format!("invalid service name {name:?}"), e))?;
-    let q = class.qos();
+    let mut q = class.qos();
+    match HISTORY_CAP.load(core::sync::atomic::Ordering::Relaxed) {
+        0 => {}
+        cap => q.history_size = q.history_size.min(cap),
+    }
     let pubsub = node
         .service_builder(&service_name)
         .publish_subscribe::<T>()

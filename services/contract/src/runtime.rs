@@ -180,6 +180,7 @@ impl Process {
         // half made (external nodes do not pass through `althold`'s main).
         catch_termination_early();
         let cfg = &args.config;
+        crate::ports::cap_history_for(cfg.tunnel.part);
         let drone_id = cfg.graph.drone_id;
         if !args.lockstep && cfg.realtime.enabled() && crate::rt::REALTIME_ROLES.contains(&role) {
             use anyhow::Context;
