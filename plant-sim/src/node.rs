@@ -522,8 +522,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         k,
         commands_received: 0,
         step_done: None,
-        on_receipt: !args.lockstep
-            && args.config.tunnel.part != althold_contract::config::Part::Whole,
+        on_receipt: args.config.tunnel.times_on_arrival(args.lockstep),
         ts_ns,
         steps: args.steps,
         finished,

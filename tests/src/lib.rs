@@ -426,3 +426,32 @@ pub fn first_difference(a: &Path, b: &Path) -> String {
         None => "the same messages and metadata (the files differ elsewhere)".into(),
     }
 }
+
+/// Population standard deviation (the hot-swap bump bound is 3 of them).
+pub fn std_dev(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+/// The loop delay of a real-time recording: asserts that no command drove the plant sooner
+/// than 6 samples after the measurement it answers (commands apply by time, whatever the
+/// scheduling), and returns (samples driven exactly 6 later, samples driven by a command).
+pub fn loop_delays(run: &Path) -> (usize, usize) {
+    let rec = althold_recorder::mcap_io::read(run).expect("read the recording");
+    let (mut exact, mut total) = (0, 0);
+    for (_, m) in &rec.drone_measurements {
+        if m.applied_cmd_seq == u64::MAX {
+            continue;
+        }
+        assert!(
+            m.seq >= m.applied_cmd_seq + 6,
+            "y({}) driven by u({}): shorter than the loop delay of 6 samples",
+            m.seq,
+            m.applied_cmd_seq
+        );
+        total += 1;
+        exact += usize::from(m.seq == m.applied_cmd_seq + 6);
+    }
+    (exact, total)
+}

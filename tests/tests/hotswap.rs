@@ -1,6 +1,6 @@
 //! Hot-swap, retune and reference changes through the real processes and the control plane.
 
-use althold_tests::{Graph, shm_leftovers};
+use althold_tests::{Graph, shm_leftovers, std_dev};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -8,12 +8,6 @@ const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 fn cli(args: &[&str]) -> (i32, String, String) {
     althold_tests::cli(Path::new(BIN), args)
-}
-
-fn std_dev(v: &[f64]) -> f64 {
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
 }
 
 /// Acceptance 1: 3000 lockstep steps, switches at 1500 (to P) and 2200 (back to GMVSS).

@@ -71,22 +71,7 @@ fn sigint_stops_everything_with_exit_0_and_nothing_left() {
 /// In real time, u(k) must drive x(k+6) at the earliest, whatever the scheduling: commands apply by
 /// graph time. (Later is possible on a starved machine; the share of exact ones is printed.)
 fn loop_delay_is_never_shorter_than_six(g: &Graph) {
-    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
-    let mut exact = 0;
-    let mut total = 0;
-    for (_, m) in &rec.drone_measurements {
-        if m.applied_cmd_seq == u64::MAX {
-            continue;
-        }
-        assert!(
-            m.seq >= m.applied_cmd_seq + 6,
-            "y({}) driven by u({})",
-            m.seq,
-            m.applied_cmd_seq
-        );
-        total += 1;
-        exact += usize::from(m.seq == m.applied_cmd_seq + 6);
-    }
+    let (exact, total) = althold_tests::loop_delays(&g.run_dir());
     assert!(total > 0);
     println!("loop delay exactly 6 samples for {exact} of {total} samples");
 }

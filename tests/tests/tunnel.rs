@@ -101,12 +101,6 @@ fn split_lockstep_records_what_one_host_records() {
     }
 }
 
-fn std_dev(v: &[f64]) -> f64 {
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
-}
-
 /// Acceptance: real time, 60 s, split across the hosts, flown at the reference from the start:
 /// no sample outside ±0.2 m, every command drives the plant exactly 6 samples later (the link's
 /// delays act on the crossing, the tunnel adds none a sample period can see), and hot-swaps
@@ -134,20 +128,7 @@ fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_g
     // Never shorter than 6; later only when the machine starves a process for most of a period
     // (the suite runs many graphs at once on two cores, in a debug build): `bench tunnel`
     // measures the exact share on an idle machine, release build.
-    let (mut exact, mut total) = (0, 0);
-    for (_, m) in &rec.drone_measurements {
-        if m.applied_cmd_seq == u64::MAX {
-            continue;
-        }
-        assert!(
-            m.seq >= m.applied_cmd_seq + 6,
-            "y({}) driven by u({}): shorter than the loop delay of 6 samples",
-            m.seq,
-            m.applied_cmd_seq
-        );
-        total += 1;
-        exact += usize::from(m.seq == m.applied_cmd_seq + 6);
-    }
+    let (exact, total) = althold_tests::loop_delays(&split.ground.run_dir());
     assert!(total > 800, "{total} samples with a command");
     assert!(
         exact * 100 >= total * 98,
@@ -170,7 +151,7 @@ fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_g
     let u: Vec<f64> = cmds.iter().map(|c| c.u).collect();
     for k in switches {
         let du: Vec<f64> = (k - 100..k).map(|j| u[j] - u[j - 1]).collect();
-        let (jump, bound) = ((u[k] - u[k - 1]).abs(), 3.0 * std_dev(&du));
+        let (jump, bound) = ((u[k] - u[k - 1]).abs(), 3.0 * althold_tests::std_dev(&du));
         println!("switch at {k}: |du| = {jump:.5}, 3 sigma of the outgoing du = {bound:.5}");
         assert!(jump <= bound, "bump at {k}: {jump} > {bound}");
     }

@@ -1783,7 +1783,6 @@ pub fn realtime(
     priority: u32,
     name: &str,
 ) -> Result<Vec<RealtimeRun>> {
-    use althold_contract::stats::LoopStats;
     use anyhow::Context;
     let rt = althold_contract::config::RealtimeConfig {
         priority,
@@ -1838,11 +1837,7 @@ pub fn realtime(
             if result? != 0 {
                 bail!("the run failed (its log is above)");
             }
-            let stats_path = run_dir.join(crate::launcher::loop_stats_file(config.graph.drone_id));
-            let stats: LoopStats = serde_json::from_str(
-                &std::fs::read_to_string(&stats_path)
-                    .with_context(|| format!("cannot read {}", stats_path.display()))?,
-            )?;
+            let stats = loop_stats(&run_dir, config.graph.drone_id)?;
             let rec = althold_recorder::mcap_io::read(&run_dir)?;
             let meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
             let jitter = althold_analysis::report::jitter(&meas, config.model.ts_ns())
@@ -2161,6 +2156,16 @@ pub struct TunnelBench {
     pub hop: Vec<Latency>,
 }
 
+/// The loop statistics the plant of drone `id` wrote into run directory `run`.
+fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_contract::stats::LoopStats> {
+    use anyhow::Context;
+    let path = run.join(crate::launcher::loop_stats_file(id));
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("bad loop statistics in {}", path.display()))
+}
+
 /// Runs `althold up ARGS` as a child and waits for it; its output goes to `log`.
 fn up_child(args: &[String], log: &std::path::Path) -> Result<std::process::Child> {
     use anyhow::Context;
@@ -2188,8 +2193,6 @@ fn wait_ok(mut child: std::process::Child, what: &str, log: &std::path::Path) ->
 /// `bench tunnel`: interleaved pairs of real-time runs, one host and split over the tunnel on
 /// loopback, each `duration`; then `bench hop`'s one-way latencies in the same run.
 pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench> {
-    use althold_contract::stats::LoopStats;
-    use anyhow::Context;
     let dir = std::env::temp_dir().join(format!("althold-bench-tunnel-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -2260,11 +2263,7 @@ pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench
                     &log,
                 )?;
             }
-            let stats_path = drone_dir.join(crate::launcher::loop_stats_file(0));
-            let stats: LoopStats = serde_json::from_str(
-                &std::fs::read_to_string(&stats_path)
-                    .with_context(|| format!("cannot read {}", stats_path.display()))?,
-            )?;
+            let stats = loop_stats(&drone_dir, 0)?;
             let recorded = if split {
                 run.join("ground")
             } else {

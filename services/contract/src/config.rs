@@ -83,6 +83,12 @@ pub struct TunnelConfig {
 }
 
 impl TunnelConfig {
+    /// Whether what crosses is timed on arrival by this host's clock: a split real-time graph
+    /// (its two hosts' clocks are not shared; lockstep times are simulated, from the stamps).
+    pub fn times_on_arrival(&self, lockstep: bool) -> bool {
+        !lockstep && self.part != Part::Whole
+    }
+
     /// Checks the part's endpoints and that a tunnel beyond loopback is authenticated.
     pub fn validate(&self) -> Result<()> {
         if self.part == Part::Whole {

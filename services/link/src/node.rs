@@ -361,7 +361,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         tick: Barrier::default(),
         announced: false,
         lockstep,
-        on_receipt: !lockstep && args.config.tunnel.part != althold_contract::config::Part::Whole,
+        on_receipt: args.config.tunnel.times_on_arrival(lockstep),
         drone_meas_rx: &drone_meas_rx,
         gnc_cmd_rx: &gnc_cmd_rx,
         server: &server,
