@@ -28,10 +28,25 @@ impl Split {
     fn start(tag: &str, ground_args: &[&str], drone_args: &[&str]) -> Split {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let name = unique_name(tag);
-        let mut g = vec!["--part", "ground", "--listen", &endpoint];
+        // Two graph names on one machine (two "hosts"), one name on the Zenoh network.
+        let mut g = vec![
+            "--part",
+            "ground",
+            "--listen",
+            &endpoint,
+            "--namespace",
+            &name,
+        ];
         g.extend(ground_args);
         let ground = Graph::start_named(Path::new(BIN), &format!("{name}g"), &g);
-        let mut d = vec!["--part", "drone", "--connect", &endpoint];
+        let mut d = vec![
+            "--part",
+            "drone",
+            "--connect",
+            &endpoint,
+            "--namespace",
+            &name,
+        ];
         d.extend(drone_args);
         let drone = Graph::start_named(Path::new(BIN), &format!("{name}d"), &d);
         Split { ground, drone }
@@ -233,9 +248,12 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
             &good,
             "--duration",
             "30s",
+            "--namespace",
+            &name,
         ],
     );
-    let ground_part = |suffix: &str, secret: Option<&str>, duration: &str| {
+    let other_graph = format!("{name}-other");
+    let ground_of = |namespace: &str, suffix: &str, secret: Option<&str>, duration: &str| {
         let mut args = vec![
             "--part",
             "ground",
@@ -243,11 +261,16 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
             &endpoint,
             "--duration",
             duration,
+            "--namespace",
+            namespace,
         ];
         if let Some(s) = secret {
             args.extend(["--secret", s]);
         }
         Graph::start_named(Path::new(BIN), &format!("{name}{suffix}"), &args)
+    };
+    let ground_part = |suffix: &str, secret: Option<&str>, duration: &str| {
+        ground_of(&name, suffix, secret, duration)
     };
     let mut ground = ground_part("g", Some(&good), "14s");
     assert!(
@@ -259,6 +282,11 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
     let intruders = [
         ("another secret", ground_part("x", Some(&bad), "6s")),
         ("no secret", ground_part("n", None, "6s")),
+        // Gets in, but is another graph's ground on the same Zenoh network.
+        (
+            "the secret and another graph's name",
+            ground_of(&other_graph, "o", Some(&good), "6s"),
+        ),
     ];
     for (what, mut g) in intruders {
         // Its launcher gives up (its loop never connects) or is stopped here.
@@ -281,7 +309,7 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
             0,
             "{what}"
         );
-        println!("peer with {what}: 0 samples read, never connected");
+        println!("peer with {what}: 0 samples read, no wake-up from the drone");
     }
     let status = ground
         .wait(Duration::from_secs(60))

@@ -2235,6 +2235,8 @@ pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench
                     "ground".into(),
                     "--listen".into(),
                     endpoint.clone(),
+                    "--namespace".into(),
+                    graph.clone(),
                 ]);
                 let mut d = common(
                     &format!("{graph}d"),
@@ -2246,6 +2248,8 @@ pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench
                     "drone".into(),
                     "--connect".into(),
                     endpoint,
+                    "--namespace".into(),
+                    graph.clone(),
                 ]);
                 let (gl, dl) = (
                     dir.join(format!("{round}-g.log")),

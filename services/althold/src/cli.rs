@@ -196,6 +196,11 @@ pub struct UpArgs {
     /// read the samples and inject commands)
     #[arg(long, requires = "part")]
     pub insecure: bool,
+    /// With --part: the name both parts share on the Zenoh network (default: the graph's
+    /// --name, which is then the same on both hosts); parts of graphs with another name never
+    /// see each other's samples
+    #[arg(long, value_name = "NAME", requires = "part")]
+    pub namespace: Option<String>,
 }
 
 #[derive(Subcommand)]

@@ -80,6 +80,11 @@ pub struct TunnelConfig {
     /// Allow an unauthenticated tunnel beyond loopback (anyone who reaches it can read the
     /// samples and inject commands).
     pub insecure: bool,
+    /// The name the two parts share on the Zenoh network: every key the tunnel uses lives
+    /// under `althold/<namespace>`, so parts of two graphs that reach the same Zenoh network
+    /// never see each other's samples. Empty (the default): the graph's name (`graph.name`,
+    /// `up --name`), the same on both hosts.
+    pub namespace: String,
 }
 
 impl TunnelConfig {
@@ -89,10 +94,31 @@ impl TunnelConfig {
         !lockstep && self.part != Part::Whole
     }
 
+    /// The Zenoh namespace of the tunnel of graph `graph`: `althold/<namespace or graph>`.
+    pub fn zenoh_namespace(&self, graph: &str) -> String {
+        let name = if self.namespace.is_empty() {
+            graph
+        } else {
+            &self.namespace
+        };
+        format!("althold/{name}")
+    }
+
     /// Checks the part's endpoints and that a tunnel beyond loopback is authenticated.
     pub fn validate(&self) -> Result<()> {
         if self.part == Part::Whole {
             return Ok(());
+        }
+        if !self.namespace.is_empty()
+            && !self
+                .namespace
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        {
+            bail!(
+                "tunnel.namespace {:?}: use letters, digits, '-', '_' and '.' only",
+                self.namespace
+            );
         }
         if self.listen.is_empty() && self.connect.is_empty() {
             bail!(
@@ -1543,6 +1569,7 @@ listen = []               # Zenoh endpoints to listen on, e.g. ["tcp/0.0.0.0:744
 connect = []              # endpoints of the other part, e.g. ["tcp/10.0.0.2:7447"]
 secret_file = ""          # user:password lines (althold secret); needed beyond loopback
 insecure = false          # allow an unauthenticated tunnel beyond loopback
+namespace = ""            # the name both parts share on Zenoh; "" = the graph's name
 "#;
 
 #[cfg(test)]
@@ -1720,5 +1747,23 @@ mod tests {
             format!("{e:#}").contains("uplink") && format!("{e:#}").contains("-5ms"),
             "{e:#}"
         );
+    }
+
+    #[test]
+    fn a_tunnel_lives_under_its_graph_namespace() {
+        let mut t = TunnelConfig {
+            part: Part::Ground,
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            ..TunnelConfig::default()
+        };
+        assert_eq!(t.zenoh_namespace("g1"), "althold/g1");
+        t.validate().unwrap();
+        t.namespace = "fleet-2".into();
+        assert_eq!(t.zenoh_namespace("g1"), "althold/fleet-2");
+        t.validate().unwrap();
+        // A wildcard would reach other graphs' keys.
+        t.namespace = "**".into();
+        let e = t.validate().unwrap_err();
+        assert!(format!("{e:#}").contains("tunnel.namespace"), "{e:#}");
     }
 }

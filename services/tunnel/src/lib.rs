@@ -174,7 +174,8 @@ fn open_typed(node: &Node<ipc::Service>, c: &Crossing, inbound: bool) -> Result<
 }
 
 /// The Zenoh session a `[tunnel]` section asks for: peer mode, no scouting (it reaches exactly
-/// the endpoints given), the endpoints, and user/password authentication from `secret_file`.
+/// the endpoints given), the endpoints, the graph's namespace (the carrier's keys do not name
+/// the graph) and user/password authentication from `secret_file`.
 pub fn zenoh_config(cfg: &GraphConfig) -> Result<zenoh::Config> {
     let t = &cfg.tunnel;
     t.validate()?;
@@ -182,6 +183,7 @@ pub fn zenoh_config(cfg: &GraphConfig) -> Result<zenoh::Config> {
         "mode": "peer",
         "listen": { "endpoints": t.listen },
         "connect": { "endpoints": t.connect },
+        "namespace": t.zenoh_namespace(&cfg.graph.name),
         "scouting": {
             "multicast": { "enabled": false },
             "gossip": { "enabled": false },

@@ -106,6 +106,9 @@ pub fn run(a: UpArgs) -> Result<i32> {
             t.secret_file = f.display().to_string();
         }
         t.insecure |= a.insecure;
+        if let Some(n) = &a.namespace {
+            t.namespace = n.clone();
+        }
     }
     config.expand_profile()?;
     config.validate()?;
