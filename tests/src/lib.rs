@@ -142,10 +142,19 @@ impl Graph {
 
     /// Like [`Graph::start`] with a given graph name (for runs that must have the same config).
     pub fn start_named(bin: &Path, name: &str, args: &[&str]) -> Graph {
+        Self::start_on(None, bin, name, args)
+    }
+
+    /// Like [`Graph::start_named`], on `host` (a network namespace) when given.
+    pub fn start_on(host: Option<&Host>, bin: &Path, name: &str, args: &[&str]) -> Graph {
         let name = name.to_string();
         let dir = temp_dir(&unique_name("dir"));
         let log = std::fs::File::create(dir.join("up.log")).expect("log file");
-        let child = Command::new(bin)
+        let mut command = match host {
+            Some(h) => h.command(bin),
+            None => Command::new(bin),
+        };
+        let child = command
             .args(["up", "--name", &name, "--record"])
             .arg(dir.join("run"))
             .args(args)
@@ -454,4 +463,128 @@ pub fn loop_delays(run: &Path) -> (usize, usize) {
         exact += usize::from(m.seq == m.applied_cmd_seq + 6);
     }
     (exact, total)
+}
+
+/// Where a network-namespace host keeps what is private to it: iceoryx2's shared memory and
+/// files, and althold's graph locks (the recording and logs stay on the shared file system).
+const HOST_PRIVATE: [&str; 3] = ["/dev/shm", "/tmp/iceoryx2", "/tmp/althold-graphs"];
+
+/// Two "hosts" on this machine: network namespaces joined by a veth pair (`address(0)` and
+/// `address(1)`), each process started in one with its own empty tmpfs on [`HOST_PRIVATE`], so
+/// the two share nothing but the network and the file system. Needs root and iproute2
+/// ([`HostPair::available`]); removed on drop (the tmpfs mounts go with their last process).
+pub struct HostPair {
+    pub hosts: [Host; 2],
+}
+
+/// One namespace of a [`HostPair`].
+pub struct Host {
+    pub netns: String,
+    pub veth: String,
+    pub address: String,
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+impl HostPair {
+    /// Whether this process may make network namespaces (it runs as root).
+    pub fn available() -> bool {
+        // SAFETY: geteuid(2) has no preconditions.
+        unsafe { libc::geteuid() == 0 }
+    }
+
+    /// Makes the two namespaces and the veth pair between them (10.231.0.1 and .2, /30: each
+    /// namespace has its own routes, so pairs of parallel runs do not collide).
+    pub fn new(tag: &str) -> Result<HostPair, String> {
+        // Interface names have at most 15 characters.
+        let id = format!(
+            "{}{}",
+            std::process::id() % 100_000,
+            COUNTER.fetch_add(1, Ordering::Relaxed)
+        );
+        let pair = HostPair {
+            hosts: [0, 1].map(|i| Host {
+                netns: format!("althold-{tag}-{id}-{i}"),
+                veth: format!("ah{id}v{i}"),
+                address: format!("10.231.0.{}", i + 1),
+            }),
+        };
+        for h in &pair.hosts {
+            ip(&["netns", "add", &h.netns])?;
+        }
+        let [a, b] = &pair.hosts;
+        ip(&[
+            "link", "add", &a.veth, "type", "veth", "peer", "name", &b.veth,
+        ])?;
+        for h in &pair.hosts {
+            ip(&["link", "set", &h.veth, "netns", &h.netns])?;
+            ip(&[
+                "-n",
+                &h.netns,
+                "addr",
+                "add",
+                &format!("{}/30", h.address),
+                "dev",
+                &h.veth,
+            ])?;
+            ip(&["-n", &h.netns, "link", "set", "lo", "up"])?;
+            ip(&["-n", &h.netns, "link", "set", &h.veth, "up"])?;
+        }
+        for d in HOST_PRIVATE {
+            std::fs::create_dir_all(d).map_err(|e| format!("{d}: {e}"))?;
+        }
+        Ok(pair)
+    }
+}
+
+impl Host {
+    /// `bin`, to run in this namespace with its private mounts.
+    pub fn command(&self, bin: &Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.netns, "sh", "-c"]);
+        // `ip netns exec` gives the command a mount namespace of its own (its mounts do not
+        // reach the machine's); the shell mounts the private folders and becomes `bin`.
+        c.arg(format!(
+            "for d in {}; do mount -t tmpfs althold-host \"$d\" || exit 1; done; exec \"$0\" \"$@\"",
+            HOST_PRIVATE.join(" ")
+        ));
+        c.arg(bin);
+        c
+    }
+
+    /// Cuts this host off the network (its end of the veth down), or joins it again.
+    pub fn set_link(&self, up: bool) -> Result<(), String> {
+        ip(&[
+            "-n",
+            &self.netns,
+            "link",
+            "set",
+            &self.veth,
+            if up { "up" } else { "down" },
+        ])
+    }
+}
+
+impl Drop for HostPair {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes its end of the veth pair, and so the pair.
+        for h in &self.hosts {
+            let _ = ip(&["netns", "del", &h.netns]);
+        }
+    }
 }

@@ -407,3 +407,227 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
         missing.len()
     );
 }
+
+/// Two hosts as alike to two machines as one machine makes them: two network namespaces over a
+/// veth pair, each part with its own /dev/shm, iceoryx2 files and graph locks
+/// ([`althold_tests::HostPair`]), so both parts run under one graph name and share nothing but
+/// the network; the endpoint is not loopback, so the tunnel is authenticated. The drone's end
+/// of the cable goes down `cut` after the graph connected, for `cut` — then both parts fly to
+/// their end. `None` where this process may not make namespaces (not root).
+fn fly_with_a_network_cut(
+    cut: Duration,
+    ground_duration: &str,
+    drone_duration: &str,
+) -> Option<(
+    Graph,
+    Graph,
+    Vec<althold_contract::sample::SupervisionEvent>,
+)> {
+    use althold_tests::HostPair;
+    if !HostPair::available() {
+        eprintln!("skipped: making network namespaces needs root");
+        return None;
+    }
+    let pair = HostPair::new("cut").unwrap_or_else(|e| panic!("two network namespaces: {e}"));
+    let [ground_host, drone_host] = &pair.hosts;
+    let keys = althold_tests::temp_dir(&unique_name("cutkeys"));
+    let key = secret(&keys, "graph.key");
+    let name = unique_name("cut");
+    let endpoint = format!("tcp/{}:7447", ground_host.address);
+    let part = |host, part: &str, endpoint_flag: &str, duration: &str| {
+        Graph::start_on(
+            Some(host),
+            Path::new(BIN),
+            &name,
+            &[
+                "--part",
+                part,
+                endpoint_flag,
+                &endpoint,
+                "--secret",
+                &key,
+                "--duration",
+                duration,
+            ],
+        )
+    };
+    let mut ground = part(ground_host, "ground", "--listen", ground_duration);
+    let mut drone = part(drone_host, "drone", "--connect", drone_duration);
+    assert!(
+        ground.wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}\n{}",
+        ground.log(),
+        drone.log()
+    );
+    std::thread::sleep(Duration::from_secs(5));
+    drone_host.set_link(false).unwrap();
+    std::thread::sleep(cut);
+    drone_host.set_link(true).unwrap();
+    for (what, g) in [("drone", &mut drone), ("ground", &mut ground)] {
+        let status = g
+            .wait(Duration::from_secs(120))
+            .unwrap_or_else(|| panic!("the {what} part did not finish:\n{}", g.log()));
+        assert!(status.success(), "{what} part: {status}\n{}", g.log());
+    }
+    let rec = althold_recorder::mcap_io::read(&ground.run_dir()).unwrap();
+    let events = rec.supervision.iter().map(|(_, e)| *e).collect();
+    Some((ground, drone, events))
+}
+
+/// The drone's samples of a recording by `seq`, checked to be there once each.
+fn samples_once(g: &Graph) -> Vec<althold_contract::sample::Measurement> {
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let mut m: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
+    m.sort_unstable_by_key(|m| m.seq);
+    assert!(m.windows(2).all(|w| w[1].seq > w[0].seq), "no sample twice");
+    m
+}
+
+/// The failsafe's transitions among `events`, printed; the last must be a resume (the loop
+/// flew on to the end), and from a second after it each command drives the plant 6 samples
+/// after its measurement (what a loaded debug build holds, as in the 60 s test).
+fn failsafe_and_resume(
+    events: &[althold_contract::sample::SupervisionEvent],
+    m: &[althold_contract::sample::Measurement],
+) -> Vec<althold_contract::sample::SupervisionEvent> {
+    use althold_contract::sample::{NO_COMMAND, Role, supervision_kind as kind};
+    let failsafe: Vec<_> = events
+        .iter()
+        .copied()
+        .filter(|e| e.role == Role::Plant as u32)
+        .collect();
+    println!(
+        "failsafe (k, kind): {:?}",
+        failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>()
+    );
+    let last = failsafe.last().expect("the failsafe acted");
+    assert_eq!(
+        last.kind,
+        kind::FAILSAFE_RESUME,
+        "the loop resumed and stayed: {failsafe:?}"
+    );
+    let after: Vec<_> = m
+        .iter()
+        .filter(|s| s.seq > last.k + 16 && s.applied_cmd_seq != NO_COMMAND)
+        .collect();
+    let exact = after
+        .iter()
+        .filter(|s| s.seq == s.applied_cmd_seq + 6)
+        .count();
+    println!(
+        "after the resume at k = {}: {exact} of {} samples with loop delay 6",
+        last.k,
+        after.len()
+    );
+    assert!(
+        after.len() >= 100,
+        "the loop flew on: {} samples",
+        after.len()
+    );
+    assert!(
+        exact * 100 >= after.len() * 98,
+        "loop delay 6 after the resume: {exact} of {}",
+        after.len()
+    );
+    failsafe
+}
+
+/// Acceptance (issue 15, faults): a network cut of 3 s between the two hosts. The drone's
+/// failsafe holds within its hold time of the commands stopping; the loop resumes; the ground's
+/// recording has the transitions and every sample the drone published, the cut's included (the
+/// TCP connection outlives a cut shorter than Zenoh's lease, and what queued behind it crosses
+/// late).
+#[test]
+fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
+    use althold_contract::sample::supervision_kind as kind;
+    let Some((ground, _drone, events)) =
+        fly_with_a_network_cut(Duration::from_secs(3), "30s", "34s")
+    else {
+        return;
+    };
+    let m = samples_once(&ground);
+    let end = m.last().unwrap().seq;
+    assert_eq!(
+        m.len() as u64,
+        end + 1,
+        "every sample of the drone recorded"
+    );
+    let failsafe = failsafe_and_resume(&events, &m);
+    let hold = failsafe
+        .iter()
+        .find(|e| e.kind == kind::FAILSAFE_HOLD)
+        .expect("the failsafe held");
+    // The commands stopped at the last sample before the hold that applied a new one.
+    let stopped = m[..=hold.k as usize]
+        .windows(2)
+        .rposition(|w| w[1].applied_cmd_seq != w[0].applied_cmd_seq)
+        .map_or(0, |i| i as u64 + 1);
+    println!(
+        "commands stopped at k = {stopped}, failsafe hold at k = {}",
+        hold.k
+    );
+    assert!(
+        hold.k - stopped <= 10,
+        "the failsafe holds within its hold time (10 samples)"
+    );
+}
+
+/// Acceptance (issue 15, faults): a network cut of 13 s, longer than Zenoh's 10 s lease: the
+/// session closes and a new one opens when the cable is back. The drone's tunnel sees the
+/// ground's come back over it and restarts (supervised, recorded), so that its publishers'
+/// history crosses: the failsafe's hold, hover, land and resume are all recorded, and no sample
+/// is lost outside the cut (inside it, all but the last 3.9 s are: the count is printed).
+#[test]
+fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsafe() {
+    use althold_contract::sample::{Role, supervision_kind as kind};
+    let Some((ground, drone, events)) =
+        fly_with_a_network_cut(Duration::from_secs(13), "45s", "49s")
+    else {
+        return;
+    };
+    assert!(
+        drone.log().contains("out of reach"),
+        "the drone's tunnel restarts for the new session:\n{}",
+        drone.log()
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| e.kind == kind::RESTARTED && e.role == Role::Tunnel as u32),
+        "the tunnel's restart is recorded: {events:?}"
+    );
+    let m = samples_once(&ground);
+    let failsafe = failsafe_and_resume(&events, &m);
+    let kinds: Vec<u32> = failsafe.iter().map(|e| e.kind).collect();
+    for (k, what) in [
+        (kind::FAILSAFE_HOLD, "hold"),
+        (kind::FAILSAFE_HOVER, "hover"),
+        (kind::FAILSAFE_LAND, "land"),
+    ] {
+        assert!(
+            kinds.contains(&k),
+            "the failsafe's {what} is recorded: {kinds:?}"
+        );
+    }
+    let hold = failsafe
+        .iter()
+        .find(|e| e.kind == kind::FAILSAFE_HOLD)
+        .unwrap()
+        .k;
+    let resume = failsafe.last().unwrap().k;
+    let end = m.last().unwrap().seq;
+    let missing: Vec<u64> = (0..=end)
+        .filter(|k| m.binary_search_by_key(k, |s| s.seq).is_err())
+        .collect();
+    // The cut starts up to the hold time (10 samples) before the hold.
+    let cut = hold.saturating_sub(12)..=resume;
+    assert!(
+        missing.iter().all(|k| cut.contains(k)),
+        "samples lost outside the cut {cut:?}: {missing:?}"
+    );
+    println!(
+        "{} of the cut's {} samples lost, none outside it",
+        missing.len(),
+        resume - hold + 1
+    );
+}

@@ -44,6 +44,10 @@ const REDISCOVER_PERIOD: Duration = Duration::from_secs(30);
 const FLUSH: Duration = Duration::from_millis(300);
 /// A discovery or propagation longer than this holds a sample back noticeably (counted).
 const SLOW: Duration = Duration::from_millis(5);
+/// Zenoh's lease (its default, which `zenoh_config` keeps): a session that hears nothing from
+/// its peer this long is closed, and what was queued in it is gone. A peer tunnel silent longer
+/// than this was reached again over a new session.
+const PEER_LOST: Duration = Duration::from_secs(10);
 
 /// One service that crosses, with the hashes of its publish-subscribe and event halves (what
 /// [`Link::bridges`] knows them by).
@@ -230,6 +234,8 @@ struct TunnelTask<'a> {
     statuses: Option<&'a ports::Rx<althold_contract::sample::Status>>,
     /// The pid of the other part's tunnel, once seen running.
     peer: Option<u32>,
+    /// When its last heartbeat came.
+    peer_heard: Option<Instant>,
     next_discover: Instant,
     on_remote: Wake,
     /// Wake-ups by the other host (Zenoh) and by this host's publishers.
@@ -315,32 +321,47 @@ impl TunnelTask<'_> {
 }
 
 impl TunnelTask<'_> {
-    /// The drone part: when the ground's tunnel comes back as a new process, what the drone
-    /// published while it was gone reached nobody over there. iceoryx2 hands a publisher's
-    /// history only to a subscriber that is new, so this tunnel ends (exit 1) and the
-    /// supervisor starts it again: its new subscribers get the drone's last samples (128 per
-    /// publisher, 8.3 s), which cross, and the ground's recorder keeps the ones it lacks.
-    /// Only the drone part does it: the ground's side of the loop is commands, which a cut
-    /// loses as a real link would (the drone's failsafe flies on).
+    /// The drone part: when the ground's tunnel comes back as a new process, or over a new
+    /// Zenoh session after a network cut longer than the lease ([`PEER_LOST`]), what the drone
+    /// published meanwhile reached nobody over there. iceoryx2 hands a publisher's history only
+    /// to a subscriber that is new, so this tunnel ends (exit 1) and the supervisor starts it
+    /// again: its new subscribers get the drone's last samples (60 per publisher, 3.9 s, and
+    /// the failsafe's transitions), which cross, and the ground's recorder keeps the ones it
+    /// lacks. Only the drone part does it: the ground's side of the loop is commands, which a
+    /// cut loses as a real link would (the drone's failsafe flies on).
     fn watch_peer(&mut self) -> Result<bool> {
         let Some(rx) = self.statuses else {
             return Ok(true);
         };
         let me = std::process::id();
-        let mut back = None;
+        let now = Instant::now();
+        let (mut back, mut silent) = (None, None);
         rx.drain(|_, s| {
             if s.role == Role::Tunnel as u32 && s.pid != me && s.state == state::RUNNING {
                 match self.peer {
                     None => self.peer = Some(s.pid),
                     Some(p) if p != s.pid => back = Some((p, s.pid)),
-                    Some(_) => {}
+                    Some(_) => {
+                        if let Some(t) = self.peer_heard.filter(|t| now - *t > PEER_LOST) {
+                            silent = Some(now - t);
+                        }
+                    }
                 }
+                self.peer_heard = Some(now);
             }
         })?;
         if let Some((old, new)) = back {
             bail!(
                 "the ground's tunnel came back (pid {old} -> {new}): restarting this one so \
                  that what the drone published meanwhile crosses"
+            );
+        }
+        if let Some(silent) = silent {
+            bail!(
+                "the ground's tunnel is back after {:.1} s out of reach (longer than Zenoh's \
+                 lease: a new session): restarting this one so that what the drone published \
+                 meanwhile crosses",
+                silent.as_secs_f64()
             );
         }
         Ok(true)
@@ -473,6 +494,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         arrivals: &arrivals,
         statuses: statuses.as_ref(),
         peer: None,
+        peer_heard: None,
         next_discover: Instant::now(),
         on_remote,
         remote_wakes: 0,
