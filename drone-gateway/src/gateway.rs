@@ -397,6 +397,39 @@ struct GatewayTask<'a> {
     on_cmd: Wake,
     on_ctl: Wake,
     on_timer: Wake,
+    meter: LoopMeter,
+    /// Where the loop statistics go at the end (`loop-<id>.json`, as the plant's).
+    output: Option<&'a std::path::Path>,
+}
+
+/// What the plant's loop statistics measure, at the gateway: from a navdata datagram's arrival
+/// (the time its measurement is stamped with) to the PCMD datagram sent for the command that
+/// answers it. The UDP hops to and from the drone come on top (`bench hop` measures one).
+struct LoopMeter {
+    round_trip: althold_contract::stats::LatencyHistogram,
+    /// Commands that answered a measurement, the first [`WARMUP_COMMANDS`] included.
+    commands: u64,
+    late: u64,
+    period_ns: u64,
+}
+
+/// Commands at the start of a flight the statistics leave out (the plant leaves out its first
+/// 16 samples: process start-up).
+const WARMUP_COMMANDS: u64 = 16;
+
+impl LoopMeter {
+    fn take(&mut self, c: &althold_contract::sample::Command, sent_ns: u64) {
+        if c.flags & althold_contract::sample::command_flags::NOOP != 0 {
+            return;
+        }
+        self.commands += 1;
+        if self.commands <= WARMUP_COMMANDS {
+            return;
+        }
+        let took = sent_ns.saturating_sub(c.meas_time_ns);
+        self.round_trip.record_ns(took);
+        self.late += u64::from(took > self.period_ns);
+    }
 }
 
 impl Task for GatewayTask<'_> {
@@ -409,7 +442,12 @@ impl Task for GatewayTask<'_> {
             self.timer,
             self.drone_id,
         );
-        let (gw, published, buf) = (&mut self.gw, &mut self.published, &mut self.buf);
+        let (gw, published, buf, meter) = (
+            &mut self.gw,
+            &mut self.published,
+            &mut self.buf,
+            &mut self.meter,
+        );
         if woke == self.on_nav {
             while let Ok((n, from)) = nav.socket.recv_from(buf) {
                 let Some(nd) = gw.take_navdata(&buf[..n], from) else {
@@ -476,6 +514,7 @@ impl Task for GatewayTask<'_> {
                     gw.event(supervision_kind::FAILSAFE_RESUME)?;
                 }
                 gw.pcmd(gaz)?;
+                meter.take(&c, monotonic_ns());
             }
         }
         if woke == self.on_ctl {
@@ -588,6 +627,24 @@ impl Task for GatewayTask<'_> {
         }
         if gw.flying {
             stop_flying(gw, self.nav, self.on_stop)?;
+        }
+        if let Some(path) = self.output {
+            let m = &self.meter;
+            let stats = althold_contract::stats::LoopStats {
+                drone_id: self.drone_id,
+                samples: self.published,
+                warmup_samples: WARMUP_COMMANDS,
+                late_ticks: 0,
+                commands: m.commands.saturating_sub(WARMUP_COMMANDS),
+                late_commands: m.late,
+                round_trip: m.round_trip.summary(),
+            };
+            // As the plant's: statistics that do not fit (a full disk) are a warning.
+            let text = serde_json::to_string_pretty(&stats)?;
+            if let Err(e) = std::fs::write(path, text + "\n") {
+                let _ = std::fs::remove_file(path);
+                tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
+            }
         }
         tracing::info!(
             navdata = self.published,
@@ -704,6 +761,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         on_cmd,
         on_ctl,
         on_timer,
+        meter: LoopMeter {
+            round_trip: althold_contract::stats::LatencyHistogram::new(),
+            commands: 0,
+            late: 0,
+            period_ns: (cfg.model.ts_s * 1e9) as u64,
+        },
+        output: args.output.as_deref(),
     };
     p.drive(task)
 }

@@ -148,6 +148,19 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
     }
     assert!(althold_tests::shm_leftovers(&g.name).is_empty());
 
+    // The gateway's loop statistics (what `bench tunnel` compares with the tunnel): every
+    // command it sent after the warm-up, its round trip over the link's 325 ms.
+    let stats: althold_contract::stats::LoopStats = serde_json::from_str(
+        &std::fs::read_to_string(g.run_dir().join("loop-0.json")).expect("loop-0.json"),
+    )
+    .unwrap();
+    println!("gateway loop: {stats:?}");
+    assert!(stats.commands > 250, "{stats:?}");
+    assert!(
+        stats.round_trip.p50_us > 325_000.0 && stats.round_trip.p50_us < 400_000.0,
+        "{stats:?}"
+    );
+
     // `replay` of an emulator flight: no twin (the drone side was the emulator), but the
     // controller re-fed the recorded measurements gives every command bit for bit, the two
     // switches made over the control plane included.

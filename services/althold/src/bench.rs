@@ -2135,18 +2135,43 @@ pub fn render_all(s: &Summary) -> String {
     out
 }
 
-/// One run of `bench tunnel`: the plant's loop round trip minus the link's delays (325 ms).
+/// How a `bench tunnel` run's loop reaches the drone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LoopPath {
+    /// The simulated plant, every process on one host.
+    OneHost,
+    /// The simulated plant on the drone part, the rest on the ground part, over the tunnel.
+    Split,
+    /// The gateway to `emulate-drone` over UDP on loopback (the real drone's path).
+    Gateway,
+}
+
+impl LoopPath {
+    fn label(self) -> &'static str {
+        match self {
+            LoopPath::OneHost => "one host",
+            LoopPath::Split => "split",
+            LoopPath::Gateway => "gateway",
+        }
+    }
+}
+
+/// One run of `bench tunnel`: the loop's round trip minus the link's delays (325 ms), as the
+/// plant measures it (from publishing y(k) to the command answering it) or, on the gateway
+/// path, the gateway (from the navdata datagram's arrival to the PCMD datagram it sends; the
+/// two UDP hops to and from the drone come on top: the hop below measures one).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct TunnelRun {
-    /// Split over two parts joined by the tunnel (else one host).
-    pub split: bool,
+    pub path: LoopPath,
     pub round: u32,
     pub commands: u64,
     pub loop_p50_us: f64,
     pub loop_p99_us: f64,
     pub loop_max_us: f64,
-    /// Samples whose command drove the plant other than 6 samples later.
-    pub loop_delay_not_6: usize,
+    /// Samples whose command drove the plant other than 6 samples later (the gateway's drone
+    /// answers in its own time: not counted there).
+    pub loop_delay_not_6: Option<usize>,
 }
 
 /// `bench tunnel`: the whole report (runs, and the hop of the same run).
@@ -2156,7 +2181,7 @@ pub struct TunnelBench {
     pub hop: Vec<Latency>,
 }
 
-/// The loop statistics the plant of drone `id` wrote into run directory `run`.
+/// The loop statistics the plant (or gateway) of drone `id` wrote into run directory `run`.
 fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_contract::stats::LoopStats> {
     use anyhow::Context;
     let path = run.join(crate::launcher::loop_stats_file(id));
@@ -2166,19 +2191,25 @@ fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_contract::stats:
         .with_context(|| format!("bad loop statistics in {}", path.display()))
 }
 
-/// Runs `althold up ARGS` as a child and waits for it; its output goes to `log`.
-fn up_child(args: &[String], log: &std::path::Path) -> Result<std::process::Child> {
+/// Runs `althold ARGS` as a child; its output goes to `log`.
+fn althold_child(args: &[String], log: &std::path::Path) -> Result<std::process::Child> {
     use anyhow::Context;
     let out =
         std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
     std::process::Command::new(std::env::current_exe()?)
-        .arg("up")
         .args(args)
         .stdin(std::process::Stdio::null())
         .stdout(out.try_clone()?)
         .stderr(out)
         .spawn()
-        .context("cannot start althold up")
+        .with_context(|| format!("cannot start althold {}", args.join(" ")))
+}
+
+/// Runs `althold up ARGS` as a child; its output goes to `log`.
+fn up_child(args: &[String], log: &std::path::Path) -> Result<std::process::Child> {
+    let mut all = vec!["up".to_string()];
+    all.extend_from_slice(args);
+    althold_child(&all, log)
 }
 
 fn wait_ok(mut child: std::process::Child, what: &str, log: &std::path::Path) -> Result<()> {
@@ -2190,8 +2221,83 @@ fn wait_ok(mut child: std::process::Child, what: &str, log: &std::path::Path) ->
     Ok(())
 }
 
-/// `bench tunnel`: interleaved pairs of real-time runs, one host and split over the tunnel on
-/// loopback, each `duration`; then `bench hop`'s one-way latencies in the same run.
+/// Kills a child on drop (the emulator, whatever the run's outcome).
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The gateway path: `emulate-drone` on free loopback ports, `up --drone 127.0.0.1` for
+/// `duration` once it is flying (`drone takeoff` as soon as the graph is connected).
+fn gateway_run(common: Vec<String>, dir: &std::path::Path, tag: &str, graph: &str) -> Result<()> {
+    use anyhow::Context;
+    let (at, nav, video) = althold_drone_gateway::emulator::free_local_ports()?;
+    let emulator = KillOnDrop(althold_child(
+        &[
+            "emulate-drone".into(),
+            "--bind".into(),
+            "127.0.0.1".into(),
+            "--at-port".into(),
+            at.to_string(),
+            "--navdata-port".into(),
+            nav.to_string(),
+            "--video-port".into(),
+            video.to_string(),
+        ],
+        &dir.join(format!("{tag}-emulator.log")),
+    )?);
+    let start = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", video)).is_err() {
+        if start.elapsed() > Duration::from_secs(10) {
+            bail!("the emulator did not start");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut args = common;
+    args.extend([
+        "--drone".into(),
+        "127.0.0.1".into(),
+        "--at-port".into(),
+        at.to_string(),
+        "--navdata-port".into(),
+        nav.to_string(),
+    ]);
+    let log = dir.join(format!("{tag}-gateway.log"));
+    let up = up_child(&args, &log)?;
+    let start = std::time::Instant::now();
+    while !std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .contains("graph connected")
+    {
+        if start.elapsed() > Duration::from_secs(60) {
+            bail!(
+                "the gateway graph did not connect:\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let takeoff = std::process::Command::new(std::env::current_exe()?)
+        .args(["drone", "takeoff", "--name", graph])
+        .output()
+        .context("cannot run althold drone takeoff")?;
+    if !takeoff.status.success() {
+        bail!(
+            "drone takeoff failed: {}",
+            String::from_utf8_lossy(&takeoff.stderr)
+        );
+    }
+    wait_ok(up, "gateway", &log)?;
+    drop(emulator);
+    Ok(())
+}
+
+/// `bench tunnel`: interleaved real-time runs of each [`LoopPath`], each `duration`; then
+/// `bench hop`'s one-way latencies in the same run.
 pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench> {
     let dir = std::env::temp_dir().join(format!("althold-bench-tunnel-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -2199,21 +2305,21 @@ pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench
     let secs = |d: Duration| format!("{}s", d.as_secs());
     let mut runs = Vec::new();
     for round in 1..=rounds {
-        for split in [false, true] {
+        for (i, path) in [LoopPath::OneHost, LoopPath::Split, LoopPath::Gateway]
+            .into_iter()
+            .enumerate()
+        {
             eprintln!(
                 "bench tunnel: round {round}/{rounds}, {}, {} s ...",
-                if split {
-                    "split over the tunnel"
-                } else {
-                    "one host"
+                match path {
+                    LoopPath::OneHost => "one host",
+                    LoopPath::Split => "split over the tunnel",
+                    LoopPath::Gateway => "the gateway to the emulator over UDP",
                 },
                 duration.as_secs()
             );
-            let run = dir.join(format!("{round}-{split}"));
-            let (drone_dir, graph) = (
-                run.join("drone"),
-                format!("{name}-{round}-{}", u8::from(split)),
-            );
+            let run = dir.join(format!("{round}-{i}"));
+            let (drone_dir, graph) = (run.join("drone"), format!("{name}-{round}-{i}"));
             let common = |graph: &str, d: Duration, record: &std::path::Path| -> Vec<String> {
                 vec![
                     "--name".into(),
@@ -2224,64 +2330,80 @@ pub fn tunnel(duration: Duration, rounds: u32, name: &str) -> Result<TunnelBench
                     record.display().to_string(),
                 ]
             };
-            if split {
-                let port = std::net::TcpListener::bind("127.0.0.1:0")?
-                    .local_addr()?
-                    .port();
-                let endpoint = format!("tcp/127.0.0.1:{port}");
-                let mut g = common(&format!("{graph}g"), duration, &run.join("ground"));
-                g.extend([
-                    "--part".into(),
-                    "ground".into(),
-                    "--listen".into(),
-                    endpoint.clone(),
-                    "--namespace".into(),
-                    graph.clone(),
-                ]);
-                let mut d = common(
-                    &format!("{graph}d"),
-                    duration + Duration::from_secs(2),
-                    &drone_dir,
-                );
-                d.extend([
-                    "--part".into(),
-                    "drone".into(),
-                    "--connect".into(),
-                    endpoint,
-                    "--namespace".into(),
-                    graph.clone(),
-                ]);
-                let (gl, dl) = (
-                    dir.join(format!("{round}-g.log")),
-                    dir.join(format!("{round}-d.log")),
-                );
-                let ground = up_child(&g, &gl)?;
-                let drone = up_child(&d, &dl)?;
-                wait_ok(drone, "drone part", &dl)?;
-                wait_ok(ground, "ground part", &gl)?;
-            } else {
-                let log = dir.join(format!("{round}-one.log"));
-                wait_ok(
-                    up_child(&common(&graph, duration, &drone_dir), &log)?,
-                    "one-host",
-                    &log,
-                )?;
+            match path {
+                LoopPath::Split => {
+                    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+                        .local_addr()?
+                        .port();
+                    let endpoint = format!("tcp/127.0.0.1:{port}");
+                    let mut g = common(&format!("{graph}g"), duration, &run.join("ground"));
+                    g.extend([
+                        "--part".into(),
+                        "ground".into(),
+                        "--listen".into(),
+                        endpoint.clone(),
+                        "--namespace".into(),
+                        graph.clone(),
+                    ]);
+                    let mut d = common(
+                        &format!("{graph}d"),
+                        duration + Duration::from_secs(2),
+                        &drone_dir,
+                    );
+                    d.extend([
+                        "--part".into(),
+                        "drone".into(),
+                        "--connect".into(),
+                        endpoint,
+                        "--namespace".into(),
+                        graph.clone(),
+                    ]);
+                    let (gl, dl) = (
+                        dir.join(format!("{round}-g.log")),
+                        dir.join(format!("{round}-d.log")),
+                    );
+                    let ground = up_child(&g, &gl)?;
+                    let drone = up_child(&d, &dl)?;
+                    wait_ok(drone, "drone part", &dl)?;
+                    wait_ok(ground, "ground part", &gl)?;
+                }
+                LoopPath::OneHost => {
+                    let log = dir.join(format!("{round}-one.log"));
+                    wait_ok(
+                        up_child(&common(&graph, duration, &drone_dir), &log)?,
+                        "one-host",
+                        &log,
+                    )?;
+                }
+                LoopPath::Gateway => gateway_run(
+                    common(&graph, duration, &drone_dir),
+                    &dir,
+                    &round.to_string(),
+                    &graph,
+                )?,
             }
             let stats = loop_stats(&drone_dir, 0)?;
-            let recorded = if split {
-                run.join("ground")
+            let loop_delay_not_6 = if path == LoopPath::Gateway {
+                None
             } else {
-                drone_dir.clone()
+                let recorded = if path == LoopPath::Split {
+                    run.join("ground")
+                } else {
+                    drone_dir.clone()
+                };
+                let rec = althold_recorder::mcap_io::read(&recorded)?;
+                Some(
+                    rec.drone_measurements
+                        .iter()
+                        .filter(|(_, m)| {
+                            m.applied_cmd_seq != u64::MAX && m.seq != m.applied_cmd_seq + 6
+                        })
+                        .count(),
+                )
             };
-            let rec = althold_recorder::mcap_io::read(&recorded)?;
-            let loop_delay_not_6 = rec
-                .drone_measurements
-                .iter()
-                .filter(|(_, m)| m.applied_cmd_seq != u64::MAX && m.seq != m.applied_cmd_seq + 6)
-                .count();
             let link_us = 325_000.0;
             runs.push(TunnelRun {
-                split,
+                path,
                 round,
                 commands: stats.commands,
                 loop_p50_us: stats.round_trip.p50_us - link_us,
@@ -2312,16 +2434,18 @@ pub fn render_tunnel(b: &TunnelBench) -> String {
     for r in &b.runs {
         s += &format!(
             "{:<10} {:>5} {:>8} {:>16.0} {:>16.0} {:>16.0} {:>12}\n",
-            if r.split { "split" } else { "one host" },
+            r.path.label(),
             r.round,
             r.commands,
             r.loop_p50_us,
             r.loop_p99_us,
             r.loop_max_us,
             r.loop_delay_not_6
+                .map_or_else(|| "-".to_string(), |n| n.to_string())
         );
     }
-    s += "(overhead: the plant's round trip from y(k) to the command answering it, minus the link's 325 ms)\n";
+    s += "(overhead: the plant's round trip from y(k) to the command answering it, minus the link's 325 ms; \
+          gateway: from the navdata datagram's arrival to the PCMD datagram sent, the two UDP hops not included)\n";
     s += &render_hop(&b.hop);
     s
 }

@@ -305,8 +305,9 @@ pub enum BenchCmd {
     /// real-time hop to the node, vs the built-in GMVSS
     External(BenchExternalArgs),
     /// The loop split over two parts joined by the Zenoh tunnel on loopback (`up --part`) vs the
-    /// same graph on one host (interleaved), with the one-way hop over iceoryx2 and UDP of the
-    /// same run: what the tunnel adds to the loop's round trip. Needs `--features zenoh`
+    /// same graph on one host and vs the gateway flying `emulate-drone` over UDP (interleaved),
+    /// with the one-way hop over iceoryx2 and UDP of the same run: what the tunnel adds to the
+    /// loop's round trip. Needs `--features zenoh`
     Tunnel(BenchTunnelArgs),
 }
 

@@ -616,14 +616,12 @@ fn start_graph(
                 .collect();
             drone_args.extend(["--wait-for".into(), ground.join(",")]);
         }
-        if drone_side == Role::Plant {
-            let stats = opts.record_dir.join(loop_stats_file(id + j));
-            drone_args.extend(["--output".into(), path_arg(&stats)]);
-            if !opts.lockstep {
-                // What a restarted plant continues the flight from (lockstep restarts nothing).
-                let state = opts.record_dir.join(format!("plant-{}.state", id + j));
-                drone_args.extend(["--state".into(), path_arg(&state)]);
-            }
+        let stats = opts.record_dir.join(loop_stats_file(id + j));
+        drone_args.extend(["--output".into(), path_arg(&stats)]);
+        if drone_side == Role::Plant && !opts.lockstep {
+            // What a restarted plant continues the flight from (lockstep restarts nothing).
+            let state = opts.record_dir.join(format!("plant-{}.state", id + j));
+            drone_args.extend(["--state".into(), path_arg(&state)]);
         }
         procs.push(spawn(drone_side, j, &drone_args)?);
     }
@@ -1225,7 +1223,8 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
 /// The effective config every process of a run reads, in its run folder.
 pub const CONFIG_FILE: &str = "config.toml";
 
-/// Where the plant of drone `id` writes its loop statistics in the run directory (real time).
+/// Where the plant (or gateway) of drone `id` writes its loop statistics in the run directory
+/// (real time).
 pub fn loop_stats_file(id: u32) -> String {
     format!("loop-{id}.json")
 }
