@@ -467,7 +467,7 @@ pub fn loop_delays(run: &Path) -> (usize, usize) {
 
 /// Where a network-namespace host keeps what is private to it: iceoryx2's shared memory and
 /// files, and althold's graph locks (the recording and logs stay on the shared file system).
-const HOST_PRIVATE: [&str; 3] = ["/dev/shm", "/tmp/iceoryx2", "/tmp/althold-graphs"];
+pub const HOST_PRIVATE: [&str; 3] = ["/dev/shm", "/tmp/iceoryx2", "/tmp/althold-graphs"];
 
 /// Two "hosts" on this machine: network namespaces joined by a veth pair (`address(0)` and
 /// `address(1)`), each process started in one with its own empty tmpfs on [`HOST_PRIVATE`], so
