@@ -630,7 +630,7 @@ impl Task for GatewayTask<'_> {
         }
         if let Some(path) = self.output {
             let m = &self.meter;
-            let stats = althold_contract::stats::LoopStats {
+            althold_contract::stats::LoopStats {
                 drone_id: self.drone_id,
                 samples: self.published,
                 warmup_samples: WARMUP_COMMANDS,
@@ -638,13 +638,8 @@ impl Task for GatewayTask<'_> {
                 commands: m.commands.saturating_sub(WARMUP_COMMANDS),
                 late_commands: m.late,
                 round_trip: m.round_trip.summary(),
-            };
-            // As the plant's: statistics that do not fit (a full disk) are a warning.
-            let text = serde_json::to_string_pretty(&stats)?;
-            if let Err(e) = std::fs::write(path, text + "\n") {
-                let _ = std::fs::remove_file(path);
-                tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
             }
+            .write_or_warn(path);
         }
         tracing::info!(
             navdata = self.published,

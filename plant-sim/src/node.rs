@@ -336,13 +336,7 @@ impl Task for PlantProcess<'_> {
                 late_commands: meter.late,
                 round_trip: meter.overhead.summary(),
             };
-            let text = serde_json::to_string_pretty(&stats)?;
-            // The flight is over and went well; statistics that do not fit (a full disk) are a
-            // warning, not a failed run.
-            if let Err(e) = std::fs::write(path, text + "\n") {
-                let _ = std::fs::remove_file(path);
-                tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
-            }
+            stats.write_or_warn(path);
         }
         tracing::info!(
             samples = k,

@@ -173,6 +173,20 @@ pub struct LoopStats {
     pub round_trip: LatencySummary,
 }
 
+impl LoopStats {
+    /// Writes them to `path` (JSON) at the end of a flight. The flight is over and went well:
+    /// statistics that do not fit (a full disk) are a warning, not a failed run.
+    pub fn write_or_warn(&self, path: &std::path::Path) {
+        let written = serde_json::to_string_pretty(self)
+            .map_err(std::io::Error::other)
+            .and_then(|text| std::fs::write(path, text + "\n"));
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(path);
+            tracing::warn!("cannot write the loop statistics {}: {e}", path.display());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
