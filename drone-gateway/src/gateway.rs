@@ -689,7 +689,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         &p.node,
         &args.wait_for,
         id,
-        Duration::from_secs_f64(cfg.graph.connect_timeout_s),
+        cfg.connect_patience(),
         heartbeat,
     )? {
         return Ok(());

@@ -437,8 +437,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let step_rx = p.subscriber(graph::SIM_STEP)?;
     p.heartbeat.publish(state::STARTING, 0, 0)?;
 
-    let timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
-    if !wait_for_roles(&p.node, &args.wait_for, id, timeout, &p.heartbeat)? {
+    if !wait_for_roles(
+        &p.node,
+        &args.wait_for,
+        id,
+        cfg.connect_patience(),
+        &p.heartbeat,
+    )? {
         return Ok(()); // stopped before the graph connected
     }
     p.heartbeat.publish(state::RUNNING, 0, 0)?;

@@ -408,6 +408,74 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
     );
 }
 
+/// The drone part started long before its ground part (longer than the connect timeout, here
+/// 2 s) waits for it, saying so, rather than failing and being restarted; the loop starts when
+/// the ground comes.
+#[test]
+fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let name = unique_name("late");
+    let patience = config_file("[graph]\nconnect_timeout_s = 2.0\n");
+    let patience = patience.to_str().unwrap();
+    let mut drone = Graph::start_named(
+        Path::new(BIN),
+        &format!("{name}d"),
+        &[
+            "--config",
+            patience,
+            "--part",
+            "drone",
+            "--listen",
+            &endpoint,
+            "--namespace",
+            &name,
+            "--duration",
+            "20s",
+        ],
+    );
+    assert!(
+        drone.wait_for_log("still waiting for the other part", Duration::from_secs(60)),
+        "{}",
+        drone.log()
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    let mut ground = Graph::start_named(
+        Path::new(BIN),
+        &format!("{name}g"),
+        &[
+            "--part",
+            "ground",
+            "--connect",
+            &endpoint,
+            "--namespace",
+            &name,
+            "--duration",
+            "8s",
+        ],
+    );
+    for (what, g) in [("ground", &mut ground), ("drone", &mut drone)] {
+        let status = g
+            .wait(Duration::from_secs(120))
+            .unwrap_or_else(|| panic!("the {what} part did not finish:\n{}", g.log()));
+        assert!(status.success(), "{what} part: {status}\n{}", g.log());
+    }
+    let log = drone.log();
+    let waits = log.matches("still waiting for the other part").count();
+    println!("the drone part said {waits} times that it waits");
+    assert!(waits >= 2, "{log}");
+    assert!(
+        !log.contains("restarting it"),
+        "no process restarted:\n{log}"
+    );
+    let rec = althold_recorder::mcap_io::read(&ground.run_dir()).unwrap();
+    assert!(
+        rec.drone_measurements.len() > 20,
+        "the loop flew once the ground came: {} samples\n{}",
+        rec.drone_measurements.len(),
+        ground.log()
+    );
+}
+
 /// Two hosts as alike to two machines as one machine makes them: two network namespaces over a
 /// veth pair, each part with its own /dev/shm, iceoryx2 files and graph locks
 /// ([`althold_tests::HostPair`]), so both parts run under one graph name and share nothing but

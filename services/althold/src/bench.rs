@@ -387,7 +387,7 @@ pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Resu
         &node,
         &[Role::Recorder],
         0,
-        Duration::from_secs(20),
+        althold_contract::runtime::Patience::For(Duration::from_secs(20)),
         &heartbeat,
     )? {
         return Ok(());

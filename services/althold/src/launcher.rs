@@ -1060,15 +1060,24 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         }
         return Err(e);
     }
+    // A drone part runs no recorder: the ground part records what crosses.
+    let records = Role::Recorder.spec().side.on(cfg.tunnel.part);
     tracing::info!(
-        "graph {graph:?} starting: {drones} drone(s), {} mode, controller {}, recording to {}",
+        "graph {graph:?} starting: {drones} drone(s), {} mode, controller {}, {}",
         if opts.lockstep {
             "lockstep"
         } else {
             "real-time"
         },
         cfg.controller.kind,
-        recording.display()
+        if records {
+            format!("recording to {}", recording.display())
+        } else {
+            format!(
+                "the drone part (the ground part records; loop statistics in {})",
+                opts.record_dir.display()
+            )
+        }
     );
 
     let events_reconnect = events_tx.reconnect();
@@ -1204,7 +1213,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         End::Signal => "stopped by signal",
         End::ChildDied(..) => "a process died",
     };
-    if opts.scratch {
+    if opts.scratch || !records {
         tracing::info!("{why}");
     } else {
         tracing::info!(

@@ -1088,6 +1088,18 @@ impl Default for OpenLoopConfig {
 }
 
 impl GraphConfig {
+    /// How long the drone side (plant or gateway) waits for the ground side's roles: the
+    /// connect timeout, except in a drone part, which waits for its ground part as long as it
+    /// takes (the other host may start much later; nothing flies meanwhile).
+    pub fn connect_patience(&self) -> crate::runtime::Patience {
+        let timeout = std::time::Duration::from_secs_f64(self.graph.connect_timeout_s);
+        if self.tunnel.part == Part::Drone {
+            crate::runtime::Patience::Forever(timeout)
+        } else {
+            crate::runtime::Patience::For(timeout)
+        }
+    }
+
     /// Parses a config file; errors name the file, line and key.
     pub fn from_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)

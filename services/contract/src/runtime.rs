@@ -472,13 +472,24 @@ impl Heartbeat {
     }
 }
 
-/// Blocks until every role in `roles` has reported READY (or later) for `drone_id`, or fails after
-/// `timeout` naming the ones that did not. Returns early (Ok(false)) on SIGINT/SIGTERM.
+/// How long [`wait_for_roles`] waits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Patience {
+    /// Fail after this long, naming the roles that did not report.
+    For(Duration),
+    /// Until they report or a signal comes, saying every this long who is still awaited: the
+    /// drone part of a split graph waits for its ground part, which may start much later on
+    /// the other host (nothing flies meanwhile).
+    Forever(Duration),
+}
+
+/// Blocks until every role in `roles` has reported READY (or later) for `drone_id`, or fails as
+/// `patience` says, naming the ones that did not. Returns early (Ok(false)) on SIGINT/SIGTERM.
 pub fn wait_for_roles(
     node: &Node<ipc::Service>,
     roles: &[Role],
     drone_id: u32,
-    timeout: Duration,
+    patience: Patience,
     heartbeat: &Heartbeat,
 ) -> Result<bool> {
     if roles.is_empty() {
@@ -495,11 +506,21 @@ pub fn wait_for_roles(
     let tick = waitset
         .attach_interval(HEARTBEAT_PERIOD)
         .context("cannot attach interval")?;
-    let start = std::time::Instant::now();
+    let (Patience::For(timeout) | Patience::Forever(timeout)) = patience;
+    let mut start = std::time::Instant::now();
     let mut failure = None;
     while !missing.is_empty() {
         if start.elapsed() > timeout {
             let names: Vec<_> = missing.iter().map(|r| r.name()).collect();
+            if let Patience::Forever(_) = patience {
+                tracing::warn!(
+                    "still waiting for the other part of the graph: no ready report from {} \
+                     yet (is it started, and can the tunnels reach each other?)",
+                    names.join(", ")
+                );
+                start = std::time::Instant::now();
+                continue;
+            }
             bail!(
                 "the graph did not connect within {:.1} s: no ready report from {}",
                 timeout.as_secs_f64(),
