@@ -137,6 +137,29 @@ fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_g
             althold_tests::cli(Path::new(BIN), &["switch", to, "--name", &ground]);
         assert_eq!(code, 0, "switch {to}: {out}{err}");
     }
+    // The rest of the control plane works on the ground host as on one host (the same values
+    // as the graph's, so that the figures below stay those of the run).
+    for args in [
+        &["status"][..],
+        &[
+            "link",
+            "set",
+            "--uplink",
+            "delay 195ms",
+            "--downlink",
+            "delay 130ms",
+        ],
+        &["tune", "--lambda", "5"],
+        &["ref", "1.0"],
+    ] {
+        let mut a = args.to_vec();
+        a.extend(["--name", &ground]);
+        let (code, out, err) = althold_tests::cli(Path::new(BIN), &a);
+        assert_eq!(code, 0, "{args:?} on the ground host: {out}{err}");
+        if args[0] == "status" {
+            assert!(out.contains("plant"), "the drone's plant in status:\n{out}");
+        }
+    }
     split.run_to_end(Duration::from_secs(120));
 
     let rec = althold_recorder::mcap_io::read(&split.ground.run_dir()).unwrap();
@@ -389,9 +412,9 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
         "tunnel killed: failsafe hold at k = {hold_k}, resumed at k = {resume_k} ({} samples)",
         resume_k - hold_k
     );
-    let mut seqs: Vec<u64> = rec.drone_measurements.iter().map(|(_, m)| m.seq).collect();
-    seqs.sort_unstable();
-    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "no sample twice");
+    let m = samples_once(&split.ground);
+    holds_within_the_hold_time(&m, hold_k);
+    let seqs: Vec<u64> = m.iter().map(|m| m.seq).collect();
     let last = *seqs.last().unwrap();
     let missing: Vec<u64> = (0..=last)
         .filter(|k| seqs.binary_search(k).is_err())
@@ -437,6 +460,13 @@ fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
         drone.wait_for_log("still waiting for the other part", Duration::from_secs(60)),
         "{}",
         drone.log()
+    );
+    // The controller's control plane is on the other host: refused at once, with where to go.
+    let (code, out, err) =
+        althold_tests::cli(Path::new(BIN), &["switch", "p", "--name", &drone.name]);
+    assert!(
+        code != 0 && err.contains("served on the ground host"),
+        "switch on the drone host: {code} {out}{err}"
     );
     std::thread::sleep(Duration::from_secs(4));
     let mut ground = Graph::start_named(
@@ -625,18 +655,23 @@ fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
         .iter()
         .find(|e| e.kind == kind::FAILSAFE_HOLD)
         .expect("the failsafe held");
-    // The commands stopped at the last sample before the hold that applied a new one.
-    let stopped = m[..=hold.k as usize]
+    holds_within_the_hold_time(&m, hold.k);
+}
+
+/// The failsafe's hold at `hold_k` came within its hold time (10 samples) of the last sample
+/// before it that applied a new command (`m` sorted by seq).
+fn holds_within_the_hold_time(m: &[althold_contract::sample::Measurement], hold_k: u64) {
+    let stopped = m
         .windows(2)
-        .rposition(|w| w[1].applied_cmd_seq != w[0].applied_cmd_seq)
-        .map_or(0, |i| i as u64 + 1);
-    println!(
-        "commands stopped at k = {stopped}, failsafe hold at k = {}",
-        hold.k
-    );
+        .filter(|w| w[1].seq <= hold_k && w[1].applied_cmd_seq != w[0].applied_cmd_seq)
+        .map(|w| w[1].seq)
+        .next_back()
+        .unwrap_or(0);
+    println!("commands stopped at k = {stopped}, failsafe hold at k = {hold_k}");
     assert!(
-        hold.k - stopped <= 10,
-        "the failsafe holds within its hold time (10 samples)"
+        hold_k - stopped <= 10,
+        "the failsafe holds within its hold time (10 samples): commands stopped at {stopped}, \
+         hold at {hold_k}"
     );
 }
 

@@ -85,6 +85,10 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
             }
         );
     }
+    if needs == Needs::Gateway {
+        // A ground part has no gateway: it is on the drone host.
+        served_on_this_host(&info, graph::DRONE_CONTROL.spec())?;
+    }
     if needs == Needs::Gateway && !info.has_gateway {
         bail!(
             "{info} flies the simulated plant: there is no drone gateway to command (start the \
@@ -117,8 +121,37 @@ fn ask<Req: althold_contract::graph::Wire, Resp: althold_contract::graph::Wire>(
     timeout: Duration,
 ) -> Result<(Resp, GraphInfo)> {
     let (node, info) = connect(graph, id, needs)?;
+    served_on_this_host(&info, plane.spec())?;
     let client = althold_contract::control::Client::new(&node, plane, id)?;
     Ok((client.call(request, timeout)?, info))
+}
+
+/// Refuses at once a request to a control plane whose server runs on the other host of a split
+/// graph: request-response does not cross the tunnel, so no answer could come.
+fn served_on_this_host(
+    info: &GraphInfo,
+    plane: &althold_contract::graph::ServiceSpec,
+) -> Result<()> {
+    use althold_contract::config::{GraphConfig, Part};
+    let config = std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE);
+    let Ok(config) = GraphConfig::from_file(&config) else {
+        return Ok(()); // not ours to judge: the request says what happens
+    };
+    let part = config.tunnel.part;
+    if part == Part::Whole || plane.subscribers.iter().any(|r| r.spec().side.on(part)) {
+        return Ok(());
+    }
+    let other = if part == Part::Drone {
+        "ground"
+    } else {
+        "drone"
+    };
+    bail!(
+        "{info} is the {} part of a split graph: {:?} is served on the {other} host (requests \
+         do not cross the tunnel); run this command there",
+        part.name(),
+        plane.template
+    )
 }
 
 #[derive(Debug, Serialize)]
@@ -140,6 +173,22 @@ pub struct ProcessHealth {
     /// What keeps it from doing all of its work although it runs (the recorder: recording
     /// stopped, and why), if anything.
     pub fault: Option<String>,
+}
+
+impl ProcessHealth {
+    /// One word for `status` and `top`: FAULT, ok, waiting (still starting, its heartbeats
+    /// fresh: e.g. a drone part's plant waiting for its ground part) or STALE.
+    pub fn health_label(&self) -> &'static str {
+        if self.fault.is_some() {
+            "FAULT"
+        } else if self.healthy {
+            "ok"
+        } else if self.state == state_name(state::STARTING) && self.last_heartbeat_ms < 1000.0 {
+            "waiting"
+        } else {
+            "STALE"
+        }
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -268,6 +317,7 @@ impl Watch {
     /// Drone `id`'s controller state, if it answers within `timeout`.
     pub fn controller_within(&mut self, id: u32, timeout: Duration) -> Result<ControlResponse> {
         if !self.controllers.contains_key(&id) {
+            served_on_this_host(&self.info, graph::GNC_CONTROL.spec())?;
             let c = ControlClient::new(&self.node, graph::GNC_CONTROL, id)?;
             self.controllers.insert(id, c);
         }
@@ -283,6 +333,7 @@ impl Watch {
     /// Drone `id`'s link: both directions' specs and counters, if it answers within `timeout`.
     pub fn link(&mut self, id: u32, timeout: Duration) -> Result<LinkView> {
         if !self.links.contains_key(&id) {
+            served_on_this_host(&self.info, graph::LINK_CONTROL.spec())?;
             let c =
                 althold_contract::control::LinkClient::new(&self.node, graph::LINK_CONTROL, id)?;
             self.links.insert(id, c);
@@ -506,18 +557,12 @@ pub fn render_status(s: &StatusReport) -> String {
     for p in &s.processes {
         let _ = writeln!(
             out,
-            "  {:<10} pid {:>7}  {:<8} {:>7.0} ms ago  {}  processed {} rejected {} restarts {}",
+            "  {:<10} pid {:>7}  {:<8} {:>7.0} ms ago  {:<5}  processed {} rejected {} restarts {}",
             p.node.as_deref().unwrap_or(&p.role),
             p.pid,
             p.state,
             p.last_heartbeat_ms,
-            if p.fault.is_some() {
-                "FAULT"
-            } else if p.healthy {
-                "ok   "
-            } else {
-                "STALE"
-            },
+            p.health_label(),
             p.processed,
             p.rejected,
             p.restarts

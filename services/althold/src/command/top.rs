@@ -118,13 +118,7 @@ fn process_cells(p: &ProcessRow) -> [String; 11] {
         h.processed.to_string(),
         h.rejected.to_string(),
         h.restarts.to_string(),
-        if h.fault.is_some() {
-            "FAULT".into()
-        } else if h.healthy {
-            "ok".into()
-        } else {
-            "STALE".into()
-        },
+        h.health_label().into(),
     ]
 }
 
