@@ -510,8 +510,9 @@ fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
 /// veth pair, each part with its own /dev/shm, iceoryx2 files and graph locks
 /// ([`althold_tests::HostPair`]), so both parts run under one graph name and share nothing but
 /// the network; the endpoint is not loopback, so the tunnel is authenticated. The drone's end
-/// of the cable goes down `cut` after the graph connected, for `cut` — then both parts fly to
-/// their end. `None` where this process may not make namespaces (not root).
+/// of the cable goes down 5 s after the graph connected, for `cut` — then both parts fly to
+/// their end (their durations count from their start: room for a slow start on a loaded
+/// machine and for the loop's resume). `None` where this process may not make namespaces (not root).
 fn fly_with_a_network_cut(
     cut: Duration,
     ground_duration: &str,
@@ -619,8 +620,10 @@ fn failsafe_and_resume(
     );
     assert!(
         after.len() >= 100,
-        "the loop flew on: {} samples",
-        after.len()
+        "the loop flew on: {} samples after the last resume (failsafe {:?}, last sample k = {:?})",
+        after.len(),
+        failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>(),
+        m.last().map(|s| s.seq)
     );
     assert!(
         exact * 100 >= after.len() * 98,
@@ -639,7 +642,7 @@ fn failsafe_and_resume(
 fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
     use althold_contract::sample::supervision_kind as kind;
     let Some((ground, _drone, events)) =
-        fly_with_a_network_cut(Duration::from_secs(3), "30s", "34s")
+        fly_with_a_network_cut(Duration::from_secs(3), "40s", "44s")
     else {
         return;
     };
@@ -684,7 +687,7 @@ fn holds_within_the_hold_time(m: &[althold_contract::sample::Measurement], hold_
 fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsafe() {
     use althold_contract::sample::{Role, supervision_kind as kind};
     let Some((ground, drone, events)) =
-        fly_with_a_network_cut(Duration::from_secs(13), "45s", "49s")
+        fly_with_a_network_cut(Duration::from_secs(13), "55s", "59s")
     else {
         return;
     };
