@@ -414,17 +414,7 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
     );
     let m = samples_once(&split.ground);
     holds_within_the_hold_time(&m, hold_k);
-    let seqs: Vec<u64> = m.iter().map(|m| m.seq).collect();
-    let last = *seqs.last().unwrap();
-    let missing: Vec<u64> = (0..=last)
-        .filter(|k| seqs.binary_search(k).is_err())
-        .collect();
-    // The cut starts up to the hold time (10 samples) before the hold.
-    let cut = hold_k.saturating_sub(12)..=resume_k;
-    assert!(
-        missing.iter().all(|k| cut.contains(k)),
-        "samples lost outside the cut {cut:?}: {missing:?}"
-    );
+    let missing = lost_only_in_the_cut(&m, hold_k, resume_k);
     println!(
         "{} of the cut's samples lost ({missing:?}), none outside it",
         missing.len()
@@ -661,6 +651,25 @@ fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
     holds_within_the_hold_time(&m, hold.k);
 }
 
+/// The samples missing from `m` (sorted by seq), asserted to be all within the cut: from up to
+/// the hold time (10 samples) before the failsafe's hold at `hold_k` to its resume at `resume_k`.
+fn lost_only_in_the_cut(
+    m: &[althold_contract::sample::Measurement],
+    hold_k: u64,
+    resume_k: u64,
+) -> Vec<u64> {
+    let end = m.last().expect("samples recorded").seq;
+    let missing: Vec<u64> = (0..=end)
+        .filter(|k| m.binary_search_by_key(k, |s| s.seq).is_err())
+        .collect();
+    let cut = hold_k.saturating_sub(12)..=resume_k;
+    assert!(
+        missing.iter().all(|k| cut.contains(k)),
+        "samples lost outside the cut {cut:?}: {missing:?}"
+    );
+    missing
+}
+
 /// The failsafe's hold at `hold_k` came within its hold time (10 samples) of the last sample
 /// before it that applied a new command (`m` sorted by seq).
 fn holds_within_the_hold_time(m: &[althold_contract::sample::Measurement], hold_k: u64) {
@@ -721,16 +730,7 @@ fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsa
         .unwrap()
         .k;
     let resume = failsafe.last().unwrap().k;
-    let end = m.last().unwrap().seq;
-    let missing: Vec<u64> = (0..=end)
-        .filter(|k| m.binary_search_by_key(k, |s| s.seq).is_err())
-        .collect();
-    // The cut starts up to the hold time (10 samples) before the hold.
-    let cut = hold.saturating_sub(12)..=resume;
-    assert!(
-        missing.iter().all(|k| cut.contains(k)),
-        "samples lost outside the cut {cut:?}: {missing:?}"
-    );
+    let missing = lost_only_in_the_cut(&m, hold, resume);
     println!(
         "{} of the cut's {} samples lost, none outside it",
         missing.len(),

@@ -24,6 +24,9 @@ pub struct GraphInfo {
     pub first_drone: u32,
     pub drones: u32,
     pub has_gateway: bool,
+    /// Which part of a split graph runs on this host (from the run's config; `whole` if unread).
+    #[serde(skip)]
+    pub part: althold_contract::config::Part,
 }
 
 impl std::fmt::Display for GraphInfo {
@@ -73,6 +76,10 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
         first_drone: r.first_drone,
         drones: r.drones,
         has_gateway: r.has_gateway != 0,
+        part: althold_contract::config::GraphConfig::from_file(
+            &std::path::Path::new(r.run_dir.as_str()).join(crate::launcher::CONFIG_FILE),
+        )
+        .map_or(althold_contract::config::Part::Whole, |c| c.tunnel.part),
     };
     let last = info.first_drone + info.drones.max(1) - 1;
     if !(info.first_drone..=last).contains(&id) {
@@ -132,12 +139,8 @@ fn served_on_this_host(
     info: &GraphInfo,
     plane: &althold_contract::graph::ServiceSpec,
 ) -> Result<()> {
-    use althold_contract::config::{GraphConfig, Part};
-    let config = std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE);
-    let Ok(config) = GraphConfig::from_file(&config) else {
-        return Ok(()); // not ours to judge: the request says what happens
-    };
-    let part = config.tunnel.part;
+    use althold_contract::config::Part;
+    let part = info.part;
     if part == Part::Whole || plane.subscribers.iter().any(|r| r.spec().side.on(part)) {
         return Ok(());
     }
