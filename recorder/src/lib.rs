@@ -3,13 +3,15 @@
 //! - [`mcap_io`]: the MCAP layout (one JSON channel per recorded service of the graph table) and
 //!   reading a recording back (the one reader; `althold-analysis` builds on it),
 //! - [`node`]: the recorder process, which writes every sample of the graph to MCAP,
-//! - [`progress`]: progress on long reads.
+//! - [`progress`]: progress on long reads,
+//! - `flat_json`: the JSON of a flat sample, byte for byte serde_json's, written faster.
 //!
 //! **Never**: stops the graph because of the disk (a write error stops the recording only); makes
 //! a lockstep file depend on the wall clock. The channel list is the graph table's
 //! (`graph::recorded_services`), not the recorder's. Analysis (report, plot, export) is in
 //! `recorder/analysis`.
 
+mod flat_json;
 pub mod mcap_io;
 pub mod node;
 pub mod progress;

@@ -187,23 +187,29 @@ pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
 /// allocation once the buffers have grown to a message's size. The sample's JSON object, its
 /// closing brace replaced by the stamp's fields.
 pub fn encode_into<T: Serialize>(buf: &mut Vec<u8>, stamp: &Stamp, sample: &T) {
-    use std::io::Write;
+    use serde_json::ser::{CompactFormatter, Formatter};
     buf.clear();
     let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
-    // Serializing plain numeric structs to a Vec cannot fail; every sample is a JSON object.
-    let _ = serde_json::to_writer(&mut *buf, sample);
+    if !crate::flat_json::write_flat_struct(buf, sample) {
+        buf.clear();
+        // Serializing plain numeric structs to a Vec cannot fail; every sample is a JSON object.
+        let _ = serde_json::to_writer(&mut *buf, sample);
+    }
     if buf.last() == Some(&b'}') {
         buf.pop();
         if buf.len() > 1 {
             buf.push(b',');
         }
     }
-    // Role names are plain identifiers: no JSON escaping needed.
-    let _ = write!(
-        buf,
-        "\"sent_ns\":{},\"pub_seq\":{},\"publisher\":\"{publisher}\"}}",
-        stamp.sent_ns, stamp.pub_seq
-    );
+    // Role names are plain identifiers: no JSON escaping needed. The numbers by serde_json's
+    // formatter, as in the sample.
+    buf.extend_from_slice(b"\"sent_ns\":");
+    let _ = CompactFormatter.write_u64(buf, stamp.sent_ns);
+    buf.extend_from_slice(b",\"pub_seq\":");
+    let _ = CompactFormatter.write_u64(buf, stamp.pub_seq);
+    buf.extend_from_slice(b",\"publisher\":\"");
+    buf.extend_from_slice(publisher.as_bytes());
+    buf.extend_from_slice(b"\"}");
 }
 
 #[derive(Deserialize)]

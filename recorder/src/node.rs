@@ -197,6 +197,10 @@ const POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(20);
 /// buffer fills (1024 samples: ~10 ms at 100 000 steps/s), or the chain waits for it.
 const LOCKSTEP_POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(1);
 
+/// The file's write buffer: a lockstep graph records ~100 MB/s, and with the default 8 KiB every
+/// few dozen messages were a write syscall.
+const WRITE_BUFFER: usize = 1 << 20;
+
 /// Real time: message buffers allocated up front.
 const SPARE_BUFFERS: usize = 1024;
 const MESSAGE_CAPACITY: usize = 1024;
@@ -694,7 +698,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .profile("althold")
         .chunk_size(Some(1024 * 1024));
     let mut writer = options
-        .create(BufWriter::new(file))
+        .create(BufWriter::with_capacity(WRITE_BUFFER, file))
         .map_err(|e| anyhow!("cannot start the MCAP file: {e}"))?;
 
     let mut meta = BTreeMap::new();
