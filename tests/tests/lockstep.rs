@@ -45,14 +45,19 @@ fn same_seed_gives_identical_recordings_and_another_seed_differs() {
 
 /// How a lockstep process waits (`graph.lockstep_spin_us`: 0 = event-driven, every sample
 /// notifies and every receiver blocks; > 0 = polling with doorbells, the recorder polling on its
-/// own) changes when processes sleep, never what they exchange: the same seed gives the same
-/// messages on every channel, in the same order.
+/// own) and where it runs (`graph.lockstep_cpus`) change when processes sleep, never what they
+/// exchange: the same seed gives the same messages on every channel, in the same order. Pinned,
+/// the loop's processes run on the CPU asked and the recorder on the others.
 #[test]
-fn polling_and_event_driven_lockstep_record_the_same_messages() {
+fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
     let event_driven = althold_tests::config_file("[graph]\nlockstep_spin_us = 0\n");
     let polling = althold_tests::config_file("[graph]\nlockstep_spin_us = 300\n");
     let default = althold_tests::config_file("");
-    let run = |config: &Path| {
+    let allowed = althold_contract::rt::allowed_cpus();
+    let loop_cpu = allowed[0];
+    let pinned = althold_tests::config_file(&format!("[graph]\nlockstep_cpus = [{loop_cpu}]\n"));
+    let mut pinned_log = String::new();
+    let mut run = |config: &Path| {
         let g = lockstep(
             "spin",
             &[
@@ -65,11 +70,38 @@ fn polling_and_event_driven_lockstep_record_the_same_messages() {
                 config.to_str().unwrap(),
             ],
         );
+        if config == pinned.as_path() {
+            pinned_log = g.log();
+        }
         althold_recorder::mcap_io::read(&g.run_dir()).expect("read the recording")
     };
-    let (a, b, c) = (run(&event_driven), run(&polling), run(&default));
+    let (a, b, c, d) = (
+        run(&event_driven),
+        run(&polling),
+        run(&default),
+        run(&pinned),
+    );
     assert_eq!(a.drone_measurements.len(), 500);
-    for other in [&b, &c] {
+    for role in ["plant", "link", "controller"] {
+        let line = format!("pinned (graph.lockstep_cpus) cpus=[{loop_cpu}]");
+        assert!(
+            pinned_log
+                .lines()
+                .any(|l| l.contains(&format!("[{role:<10}]")) && l.contains(&line)),
+            "{role} not pinned to CPU {loop_cpu}:\n{pinned_log}"
+        );
+    }
+    let others: Vec<usize> = allowed.iter().copied().filter(|&c| c != loop_cpu).collect();
+    if !others.is_empty() {
+        let line = format!("pinned (graph.lockstep_cpus) cpus={others:?}");
+        assert!(
+            pinned_log
+                .lines()
+                .any(|l| l.contains("[recorder  ]") && l.contains(&line)),
+            "recorder not pinned to {others:?}:\n{pinned_log}"
+        );
+    }
+    for other in [&b, &c, &d] {
         assert_eq!(a.counts, other.counts);
         assert_eq!(a.drone_measurements, other.drone_measurements);
         assert_eq!(a.gnc_measurements, other.gnc_measurements);

@@ -932,6 +932,11 @@ pub struct LockstepBench {
     pub event_driven_steps_per_s: f64,
     /// Polling over event-driven.
     pub polling_vs_event_driven: f64,
+    /// The same graph with `graph.lockstep_cpus` = `pinned_cpus` (the loop's processes on that
+    /// CPU, the recorder on the others), in the same rounds; none on a machine of one CPU.
+    pub pinned_cpus: Vec<usize>,
+    pub pinned_steps_per_s: Option<f64>,
+    pub pinned_vs_ring: Option<f64>,
     pub in_process_steps_per_s: f64,
     pub real_time_steps_per_s: f64,
     pub graph_vs_real_time: f64,
@@ -941,18 +946,26 @@ pub struct LockstepBench {
 /// Processes of a one-drone lockstep graph: plant, link, controller, recorder.
 pub const LOCKSTEP_PROCESSES: usize = 4;
 
-/// Rounds of `bench lockstep`: the ring and the graph alternate, and each figure is the median
-/// of its rounds, so that the ratio compares the two at the same moments (this VM's speed moves
-/// within minutes).
-const LOCKSTEP_ROUNDS: usize = 3;
+/// Rounds of `bench lockstep`: the ring, the graph and the pinned graph alternate, and each
+/// figure is the median of its rounds, so that the ratio compares them at the same moments (this
+/// VM's speed moves within minutes; a round of 20 000 laps is ~0.1 s, and with three rounds one
+/// slow ring moved the ratio by 0.1).
+const LOCKSTEP_ROUNDS: usize = 5;
 
 /// `bench lockstep`: the four-process graph in lockstep vs the polling ring of as many processes
-/// (rounds interleaved, medians), the event-driven wait, and the same models in one process, all
-/// in the same run.
+/// (rounds interleaved, medians), the same graph pinned (`graph.lockstep_cpus`), the event-driven
+/// wait, and the same models in one process, all in the same run.
 pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     let mut config = GraphConfig::default();
     config.graph.name = name.to_string();
-    let (mut ring_rates, mut graph_rates) = (Vec::new(), Vec::new());
+    // Pinned: the loop on the first CPU this process may use, the recorder on the others.
+    let mut pinned = config.clone();
+    pinned.graph.name = format!("{name}-pinned");
+    let allowed = althold_contract::rt::allowed_cpus();
+    if allowed.len() >= 2 {
+        pinned.graph.lockstep_cpus = vec![allowed[0]];
+    }
+    let (mut ring_rates, mut graph_rates, mut pinned_rates) = (Vec::new(), Vec::new(), Vec::new());
     for round in 0..LOCKSTEP_ROUNDS {
         eprintln!(
             "bench lockstep: round {} of {LOCKSTEP_ROUNDS} ...",
@@ -960,9 +973,13 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         );
         ring_rates.push(ring(&format!("{name}-ring"), LOCKSTEP_PROCESSES, steps)?);
         graph_rates.push(steps as f64 / lockstep_graph(&config, steps)?);
+        if !pinned.graph.lockstep_cpus.is_empty() {
+            pinned_rates.push(steps as f64 / lockstep_graph(&pinned, steps)?);
+        }
     }
     let ring_laps_per_s = median(ring_rates);
     let graph_steps_per_s = median(graph_rates);
+    let pinned_steps_per_s = (!pinned_rates.is_empty()).then(|| median(pinned_rates));
     eprintln!("bench lockstep: the event-driven wait ...");
     let mut event_driven = config.clone();
     event_driven.graph.name = format!("{name}-event");
@@ -980,6 +997,9 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         graph_vs_ring: graph_steps_per_s / ring_laps_per_s,
         event_driven_steps_per_s: steps as f64 / event_s,
         polling_vs_event_driven: graph_steps_per_s * event_s / steps as f64,
+        pinned_cpus: pinned.graph.lockstep_cpus.clone(),
+        pinned_steps_per_s,
+        pinned_vs_ring: pinned_steps_per_s.map(|p| p / ring_laps_per_s),
         in_process_steps_per_s: steps as f64 / sim_s,
         real_time_steps_per_s: rt,
         graph_vs_real_time: graph_steps_per_s / rt,

@@ -595,6 +595,13 @@ pub struct GraphSection {
     /// compare). Stalls of 0.2–1 ms are common on 2 busy cores; at 200 µs a run of 300 000 steps
     /// blocked ~1 000 times per process, at 1 000 µs ~20.
     pub lockstep_spin_us: u64,
+    /// Lockstep: pin the loop's processes (plant, link, controller) to these CPUs and the
+    /// recorder to the others; empty (the default): any CPU. The loop's pollers then hand the
+    /// CPU to each other and the recorder's encoding does not take it from them: on a 2-core
+    /// machine `[0]` gave more steps/s than unpinned (BENCHMARKS.md), but two lockstep graphs
+    /// pinned alike share the CPUs, so it is not the default.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub lockstep_cpus: Vec<usize>,
 }
 
 impl Default for GraphSection {
@@ -606,6 +613,7 @@ impl Default for GraphSection {
             connect_timeout_s: 20.0,
             spin_us: 0,
             lockstep_spin_us: LOCKSTEP_SPIN_US,
+            lockstep_cpus: Vec::new(),
         }
     }
 }
@@ -1235,7 +1243,8 @@ impl GraphConfig {
         Ok(())
     }
 
-    /// The config as TOML (every key).
+    /// The config as TOML (every key; `graph.lockstep_cpus` only when set, so that a recording,
+    /// which holds this text, keeps its bytes when it is not).
     pub fn to_toml(&self) -> String {
         // Serializing plain data with string keys cannot fail.
         toml::to_string(self).unwrap_or_default()
@@ -1246,6 +1255,14 @@ impl GraphConfig {
         crate::node::validate_graph_name(&self.graph.name)?;
         if self.graph.spin_us > 1_000_000 || self.graph.lockstep_spin_us > 1_000_000 {
             bail!("graph.spin_us and graph.lockstep_spin_us must be at most 1000000 (1 s)");
+        }
+        if let Some(c) = self
+            .graph
+            .lockstep_cpus
+            .iter()
+            .find(|&&c| c >= libc::CPU_SETSIZE as usize)
+        {
+            bail!("graph.lockstep_cpus: CPU {c} is out of range");
         }
         if !(self.graph.connect_timeout_s.is_finite() && self.graph.connect_timeout_s > 0.0) {
             bail!("graph.connect_timeout_s must be > 0");
@@ -1472,6 +1489,7 @@ seed = 1                  # seeds all noise; same seed + config => byte-identica
 connect_timeout_s = 20.0  # how long `up` waits for every process to connect
 spin_us = 0               # real time: poll this long (us) after each wake-up before sleeping; 0 = sleep at once
 lockstep_spin_us = 800    # lockstep: poll shared memory, block after this long (us) idle; 0 = event-driven (slower)
+lockstep_cpus = []        # lockstep: pin plant, link, controller here and the recorder elsewhere, e.g. [0]; [] = any
 
 # Identified AR.Drone 2.0 thrust -> altitude model (paper sec. 3.1, eq. 18-19):
 #   x(k) = A x(k-1) + B u(k-d) + Gamma w(k-1),  y(k) = C x(k) + v(k)
@@ -1686,6 +1704,21 @@ mod tests {
     fn serialized_config_round_trips() {
         let c = GraphConfig::default();
         assert_eq!(GraphConfig::from_toml(&c.to_toml()).unwrap(), c);
+        let mut pinned = c.clone();
+        pinned.graph.lockstep_cpus = vec![0];
+        assert_eq!(GraphConfig::from_toml(&pinned.to_toml()).unwrap(), pinned);
+    }
+
+    /// A recording holds the config's TOML: a key added unset must not change it.
+    #[test]
+    fn lockstep_cpus_is_written_only_when_set() {
+        let mut c = GraphConfig::default();
+        assert!(!c.to_toml().contains("lockstep_cpus"));
+        c.graph.lockstep_cpus = vec![1];
+        assert!(c.to_toml().contains("lockstep_cpus = [1]"));
+        c.graph.lockstep_cpus = vec![libc::CPU_SETSIZE as usize];
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("graph.lockstep_cpus"), "{e}");
     }
 
     #[test]

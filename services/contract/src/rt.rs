@@ -1,5 +1,6 @@
 //! Real-time scheduling for the loop's processes (`[realtime]`, `up --realtime`): SCHED_FIFO,
-//! CPU affinity and locked memory, so that the period holds when other work wants the CPUs.
+//! CPU affinity and locked memory, so that the period holds when other work wants the CPUs; and
+//! the lockstep graph's CPU affinity (`graph.lockstep_cpus`).
 //!
 //! Only the event-loop thread gets the priority: it is set with SCHED_RESET_ON_FORK, so the
 //! threads a process starts later (the controller's retune design, iceoryx2's own) are normally
@@ -27,14 +28,14 @@ fn errno() -> i32 {
     std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
 }
 
-/// Pins the calling thread to `cpus`.
-fn set_affinity(cpus: &[usize]) -> Result<()> {
+/// Pins the calling thread to `cpus`, as the config's `key` asks.
+fn set_affinity(cpus: &[usize], key: &str) -> Result<()> {
     // SAFETY: cpu_set_t is plain data; CPU_SET is given indices below CPU_SETSIZE (validated).
     let rc = unsafe {
         let mut set: libc::cpu_set_t = core::mem::zeroed();
         for &c in cpus {
             if c >= libc::CPU_SETSIZE as usize {
-                bail!("realtime.cpus: CPU {c} is out of range");
+                bail!("{key}: CPU {c} is out of range");
             }
             libc::CPU_SET(c, &mut set);
         }
@@ -43,15 +44,66 @@ fn set_affinity(cpus: &[usize]) -> Result<()> {
     if rc != 0 {
         let e = errno();
         if e == libc::EINVAL {
-            bail!("realtime.cpus = {cpus:?}: none of these CPUs is available to this process");
+            bail!("{key} = {cpus:?}: none of these CPUs is available to this process");
         }
         return Err(explain(
-            "pinning to realtime.cpus",
+            &format!("pinning to {key}"),
             e,
             "it needs CAP_SYS_NICE",
         ));
     }
     Ok(())
+}
+
+/// The CPUs the calling thread may run on.
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: cpu_set_t is plain data, filled by the kernel; CPU_ISSET reads below CPU_SETSIZE.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+/// `graph.lockstep_cpus` for the calling process of `role`: the loop's pollers (plant, link,
+/// controller) go to `cpus`, the recorder to the CPUs it may use that are not among them (if
+/// there are none, it stays where it was). Returns the CPUs it pinned to, if any.
+pub fn pin_lockstep(role: Role, cpus: &[usize]) -> Result<Option<Vec<usize>>> {
+    if cpus.is_empty() {
+        return Ok(None);
+    }
+    let to = if crate::doorbell::POLLING_ROLES.contains(&role) {
+        cpus.to_vec()
+    } else if role == Role::Recorder {
+        let others: Vec<usize> = allowed_cpus()
+            .into_iter()
+            .filter(|c| !cpus.contains(c))
+            .collect();
+        if others.is_empty() {
+            return Ok(None);
+        }
+        others
+    } else {
+        return Ok(None);
+    };
+    set_affinity(&to, "graph.lockstep_cpus")?;
+    Ok(Some(to))
+}
+
+/// Whether `graph.lockstep_cpus` can be had here (tried on a thread of its own): `up` checks
+/// before it starts anything.
+pub fn check_lockstep(cpus: &[usize]) -> Result<()> {
+    if cpus.is_empty() {
+        return Ok(());
+    }
+    let cpus = cpus.to_vec();
+    std::thread::spawn(move || set_affinity(&cpus, "graph.lockstep_cpus"))
+        .join()
+        .map_err(|_| anyhow::anyhow!("the CPU check panicked"))?
 }
 
 /// SCHED_FIFO at `priority` for the calling thread (not inherited by threads it starts).
@@ -94,7 +146,7 @@ fn lock_memory(flags: i32) -> Result<()> {
 /// permitted and what would permit it.
 pub fn apply(cfg: &RealtimeConfig) -> Result<()> {
     if !cfg.cpus.is_empty() {
-        set_affinity(&cfg.cpus)?;
+        set_affinity(&cfg.cpus, "realtime.cpus")?;
     }
     if cfg.priority > 0 {
         set_fifo(cfg.priority)?;
@@ -111,7 +163,7 @@ pub fn check(cfg: &RealtimeConfig) -> Result<()> {
     let trial = cfg.clone();
     let tried = std::thread::spawn(move || -> Result<()> {
         if !trial.cpus.is_empty() {
-            set_affinity(&trial.cpus)?;
+            set_affinity(&trial.cpus, "realtime.cpus")?;
         }
         if trial.priority > 0 {
             set_fifo(trial.priority)?;

@@ -194,6 +194,11 @@ impl Process {
                 "real-time scheduling"
             );
         }
+        if args.lockstep
+            && let Some(cpus) = crate::rt::pin_lockstep(role, &cfg.graph.lockstep_cpus)?
+        {
+            tracing::info!(?cpus, "pinned (graph.lockstep_cpus)");
+        }
         let node = crate::node::create(&cfg.graph.name, role, drone_id)?;
         let heartbeat = Heartbeat::new(&node, role, drone_id)?;
         let waitset = WaitSetBuilder::new()

@@ -71,7 +71,13 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                         b.polling_vs_event_driven,
                         b.in_process_steps_per_s,
                         b.in_process_vs_graph
-                    )
+                    ) + &match (b.pinned_steps_per_s, b.pinned_vs_ring) {
+                        (Some(p), Some(r)) => format!(
+                            "pinned (graph.lockstep_cpus = {:?}: the loop there, the recorder on the other CPUs): {p:.0} steps/s = {r:.2}x the ring\n",
+                            b.pinned_cpus
+                        ),
+                        _ => "pinned: not measured (one CPU)\n".to_string(),
+                    }
                 },
             )
         }

@@ -117,6 +117,9 @@ pub fn run(a: UpArgs) -> Result<i32> {
             "real-time scheduling was asked for (--realtime or [realtime]) and is not permitted here",
         )?;
     }
+    if a.lockstep {
+        althold_contract::rt::check_lockstep(&config.graph.lockstep_cpus)?;
+    }
     if a.steps == Some(0) {
         bail!("--steps must be at least 1");
     }
