@@ -212,6 +212,46 @@ fn bench_link_reports_both_phases() {
     assert!(althold_tests::shm_leftovers(&name).is_empty());
 }
 
+/// `bench lockstep` measures the ring, the graph (default, event-driven, pinned on a machine of
+/// two CPUs or more) and the models in one process, and leaves nothing behind (figures are not
+/// asserted: timing belongs to benchmarks).
+#[test]
+fn bench_lockstep_reports_every_configuration() {
+    let name = althold_tests::unique_name("bls");
+    let (code, out, err) = run(&[
+        "bench", "lockstep", "--steps", "300", "--name", &name, "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for key in [
+        "ring_laps_per_s",
+        "graph_steps_per_s",
+        "event_driven_steps_per_s",
+        "in_process_steps_per_s",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
+    }
+    let cpus = althold_contract::rt::allowed_cpus();
+    if cpus.len() >= 2 {
+        assert_eq!(v["pinned_cpus"], serde_json::json!([cpus[0]]), "{v}");
+        assert!(
+            v["pinned_steps_per_s"].as_f64().is_some_and(|x| x > 0.0),
+            "{v}"
+        );
+    }
+    for graph in [
+        name.clone(),
+        format!("{name}-event"),
+        format!("{name}-pinned"),
+    ] {
+        assert!(
+            althold_tests::shm_leftovers(&graph).is_empty(),
+            "{graph}: {:?}",
+            althold_tests::shm_leftovers(&graph)
+        );
+    }
+}
+
 /// `bench recorder` runs the recorder process against a load generator and accounts for every
 /// sample (drops are reported, not asserted: timing belongs to benchmarks).
 #[test]

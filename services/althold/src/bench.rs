@@ -933,10 +933,12 @@ pub struct LockstepBench {
     /// Polling over event-driven.
     pub polling_vs_event_driven: f64,
     /// The same graph with `graph.lockstep_cpus` = `pinned_cpus` (the loop's processes on that
-    /// CPU, the recorder on the others), in the same rounds; none on a machine of one CPU.
+    /// CPU, the recorder on the others), measured last, in rounds interleaved with the default
+    /// graph (not with the ring: see [`lockstep`]); none on a machine of one CPU.
     pub pinned_cpus: Vec<usize>,
     pub pinned_steps_per_s: Option<f64>,
-    pub pinned_vs_ring: Option<f64>,
+    /// Pinned over the default graph of those rounds.
+    pub pinned_vs_default: Option<f64>,
     pub in_process_steps_per_s: f64,
     pub real_time_steps_per_s: f64,
     pub graph_vs_real_time: f64,
@@ -946,26 +948,19 @@ pub struct LockstepBench {
 /// Processes of a one-drone lockstep graph: plant, link, controller, recorder.
 pub const LOCKSTEP_PROCESSES: usize = 4;
 
-/// Rounds of `bench lockstep`: the ring, the graph and the pinned graph alternate, and each
-/// figure is the median of its rounds, so that the ratio compares them at the same moments (this
-/// VM's speed moves within minutes; a round of 20 000 laps is ~0.1 s, and with three rounds one
-/// slow ring moved the ratio by 0.1).
+/// Rounds of `bench lockstep`: the ring and the graph alternate (then the pinned graph and the
+/// default), and each figure is the median of its rounds, so that a ratio compares the two at
+/// the same moments (this VM's speed moves within minutes; a round of 20 000 laps is ~0.1 s, and
+/// with three rounds one slow ring moved the ratio by 0.1).
 const LOCKSTEP_ROUNDS: usize = 5;
 
 /// `bench lockstep`: the four-process graph in lockstep vs the polling ring of as many processes
-/// (rounds interleaved, medians), the same graph pinned (`graph.lockstep_cpus`), the event-driven
-/// wait, and the same models in one process, all in the same run.
+/// (rounds interleaved, medians), the event-driven wait, the same models in one process, and the
+/// graph pinned (`graph.lockstep_cpus`) against the default, all in the same run.
 pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     let mut config = GraphConfig::default();
     config.graph.name = name.to_string();
-    // Pinned: the loop on the first CPU this process may use, the recorder on the others.
-    let mut pinned = config.clone();
-    pinned.graph.name = format!("{name}-pinned");
-    let allowed = althold_contract::rt::allowed_cpus();
-    if allowed.len() >= 2 {
-        pinned.graph.lockstep_cpus = vec![allowed[0]];
-    }
-    let (mut ring_rates, mut graph_rates, mut pinned_rates) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ring_rates, mut graph_rates) = (Vec::new(), Vec::new());
     for round in 0..LOCKSTEP_ROUNDS {
         eprintln!(
             "bench lockstep: round {} of {LOCKSTEP_ROUNDS} ...",
@@ -973,13 +968,9 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         );
         ring_rates.push(ring(&format!("{name}-ring"), LOCKSTEP_PROCESSES, steps)?);
         graph_rates.push(steps as f64 / lockstep_graph(&config, steps)?);
-        if !pinned.graph.lockstep_cpus.is_empty() {
-            pinned_rates.push(steps as f64 / lockstep_graph(&pinned, steps)?);
-        }
     }
     let ring_laps_per_s = median(ring_rates);
     let graph_steps_per_s = median(graph_rates);
-    let pinned_steps_per_s = (!pinned_rates.is_empty()).then(|| median(pinned_rates));
     eprintln!("bench lockstep: the event-driven wait ...");
     let mut event_driven = config.clone();
     event_driven.graph.name = format!("{name}-event");
@@ -989,6 +980,29 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     let run = crate::sim::simulate(&config, steps)?;
     let sim_s = t.elapsed().as_secs_f64();
     let _ = run;
+    // Pinned, after everything else and against the default graph in rounds of its own: a
+    // pinned run leaves this VM slower for a while (the ring after one ran 153 000 – 159 000
+    // laps/s against 173 000 – 187 000 without, the graph less so), which would flatter a ratio
+    // to the ring measured beside it.
+    let mut pinned = config.clone();
+    pinned.graph.name = format!("{name}-pinned");
+    let allowed = althold_contract::rt::allowed_cpus();
+    let (mut pinned_rates, mut unpinned_rates) = (Vec::new(), Vec::new());
+    if allowed.len() >= 2 {
+        pinned.graph.lockstep_cpus = vec![allowed[0]];
+        for round in 0..LOCKSTEP_ROUNDS {
+            eprintln!(
+                "bench lockstep: pinned (graph.lockstep_cpus = {:?}) and not, round {} of \
+                 {LOCKSTEP_ROUNDS} ...",
+                pinned.graph.lockstep_cpus,
+                round + 1
+            );
+            pinned_rates.push(steps as f64 / lockstep_graph(&pinned, steps)?);
+            unpinned_rates.push(steps as f64 / lockstep_graph(&config, steps)?);
+        }
+    }
+    let pinned_steps_per_s = (!pinned_rates.is_empty()).then(|| median(pinned_rates));
+    let pinned_vs_default = pinned_steps_per_s.map(|p| p / median(unpinned_rates));
     let rt = 1.0 / config.model.ts_s;
     Ok(LockstepBench {
         steps,
@@ -999,7 +1013,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         polling_vs_event_driven: graph_steps_per_s * event_s / steps as f64,
         pinned_cpus: pinned.graph.lockstep_cpus.clone(),
         pinned_steps_per_s,
-        pinned_vs_ring: pinned_steps_per_s.map(|p| p / ring_laps_per_s),
+        pinned_vs_default,
         in_process_steps_per_s: steps as f64 / sim_s,
         real_time_steps_per_s: rt,
         graph_vs_real_time: graph_steps_per_s / rt,

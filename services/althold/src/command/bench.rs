@@ -71,9 +71,9 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                         b.polling_vs_event_driven,
                         b.in_process_steps_per_s,
                         b.in_process_vs_graph
-                    ) + &match (b.pinned_steps_per_s, b.pinned_vs_ring) {
+                    ) + &match (b.pinned_steps_per_s, b.pinned_vs_default) {
                         (Some(p), Some(r)) => format!(
-                            "pinned (graph.lockstep_cpus = {:?}: the loop there, the recorder on the other CPUs): {p:.0} steps/s = {r:.2}x the ring\n",
+                            "pinned (graph.lockstep_cpus = {:?}: the loop there, the recorder on the other CPUs): {p:.0} steps/s = {r:.2}x the default graph in rounds of their own\n",
                             b.pinned_cpus
                         ),
                         _ => "pinned: not measured (one CPU)\n".to_string(),
