@@ -241,6 +241,7 @@ fn bench_lockstep_reports_every_configuration() {
     }
     for graph in [
         name.clone(),
+        format!("{name}-ring"),
         format!("{name}-event"),
         format!("{name}-pinned"),
     ] {
