@@ -217,6 +217,8 @@ fn bench_link_reports_both_phases() {
 /// asserted: timing belongs to benchmarks).
 #[test]
 fn bench_lockstep_reports_every_configuration() {
+    // Its ring is the benchmark worker, a binary of its own next to althold.
+    althold_tests::build_node_bin(std::path::Path::new(BIN), "althold-bench-worker");
     let name = althold_tests::unique_name("bls");
     let (code, out, err) = run(&[
         "bench", "lockstep", "--steps", "300", "--name", &name, "--json",
