@@ -253,7 +253,7 @@ impl ser::Serializer for Value<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mcap_io::encode_into;
+    use crate::mcap_io::{encode_into, encode_the_serde_way};
     use althold_contract::sample::{
         Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Role,
         Stamp, Status, StepDone, SupervisionEvent,
@@ -282,25 +282,6 @@ mod tests {
             )
         };
         sample
-    }
-
-    /// What the recorder wrote before (serde_json, then the stamp by `write!`): the bytes of a
-    /// recording must not change.
-    fn encode_as_before<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
-        use std::io::Write;
-        let mut buf = serde_json::to_vec(sample).unwrap();
-        buf.pop();
-        if buf.len() > 1 {
-            buf.push(b',');
-        }
-        let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
-        write!(
-            buf,
-            "\"sent_ns\":{},\"pub_seq\":{},\"publisher\":\"{publisher}\"}}",
-            stamp.sent_ns, stamp.pub_seq
-        )
-        .unwrap();
-        buf
     }
 
     fn check<T: Copy + Default + Serialize>(flat: bool) {
@@ -337,7 +318,7 @@ mod tests {
             encode_into(&mut buf, &stamp, &sample);
             assert_eq!(
                 String::from_utf8_lossy(&buf),
-                String::from_utf8_lossy(&encode_as_before(&stamp, &sample)),
+                String::from_utf8_lossy(&encode_the_serde_way(&stamp, &sample)),
                 "{name}"
             );
         }
@@ -368,11 +349,11 @@ mod tests {
         for (flat, expected) in [
             (
                 write_flat_struct(&mut Vec::new(), &LinkEvent::default()),
-                encode_as_before(&stamp, &LinkEvent::default()),
+                encode_the_serde_way(&stamp, &LinkEvent::default()),
             ),
             (
                 write_flat_struct(&mut Vec::new(), &Proposal::default()),
-                encode_as_before(&stamp, &Proposal::default()),
+                encode_the_serde_way(&stamp, &Proposal::default()),
             ),
         ] {
             assert!(!flat);
@@ -380,9 +361,9 @@ mod tests {
         }
         let mut buf = Vec::new();
         encode_into(&mut buf, &stamp, &LinkEvent::default());
-        assert_eq!(buf, encode_as_before(&stamp, &LinkEvent::default()));
+        assert_eq!(buf, encode_the_serde_way(&stamp, &LinkEvent::default()));
         encode_into(&mut buf, &stamp, &Proposal::default());
-        assert_eq!(buf, encode_as_before(&stamp, &Proposal::default()));
+        assert_eq!(buf, encode_the_serde_way(&stamp, &Proposal::default()));
         // Not a struct at all.
         assert!(!write_flat_struct(&mut Vec::new(), &3u64));
         assert!(!write_flat_struct(&mut Vec::new(), &"text"));

@@ -176,6 +176,18 @@ struct Envelope<'a, T: Serialize> {
     publisher: &'static str,
 }
 
+/// [`Envelope`]'s bytes: what [`encode`] must write (the tests' reference).
+#[cfg(test)]
+pub(crate) fn encode_the_serde_way<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
+    serde_json::to_vec(&Envelope {
+        sample,
+        sent_ns: stamp.sent_ns,
+        pub_seq: stamp.pub_seq,
+        publisher: Role::from_u32(stamp.role).map_or("unknown", Role::name),
+    })
+    .unwrap_or_default()
+}
+
 /// The JSON message of one recorded sample.
 pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
     let mut buf = Vec::new();
@@ -786,13 +798,7 @@ mod tests {
                     role,
                     _reserved: 0,
                 };
-                let envelope = serde_json::to_vec(&Envelope {
-                    sample,
-                    sent_ns,
-                    pub_seq,
-                    publisher: Role::from_u32(role).map_or("unknown", Role::name),
-                })
-                .unwrap();
+                let envelope = encode_the_serde_way(&stamp, sample);
                 assert_eq!(
                     String::from_utf8(encode(&stamp, sample)).unwrap(),
                     String::from_utf8(envelope).unwrap()
