@@ -12,7 +12,15 @@
 //! Simulink Development-Kit) flies. As the developer guide has it: the com-watchdog bit is set
 //! after 100 ms without a command (notes to the guide: "send something every 50-100 ms"), and
 //! after 2 s without one the connection is lost and the drone hovers (gaz 0); this model lands it
-//! after 4 s. TCP connections to the video port are accepted and kept open (no video is sent).
+//! after 4 s. TCP connections to the video port are accepted and kept open until the client
+//! closes them (no video is sent; at most [`MAX_VIDEO_CLIENTS`] at once).
+//!
+//! Navdata clients: the developer guide speaks of navdata sent "to its client" and does not say
+//! what a second client that asks gets. The emulator streams to every client that asked, up to
+//! [`MAX_NAVDATA_CLIENTS`], and a new one evicts the oldest but never the client that was
+//! flying the drone (the newest before the takeoff): a stray or hostile datagram to the navdata
+//! port cannot take the flight's navdata away. (A real drone on its open Wi-Fi may behave
+//! otherwise: the gateway notices navdata stopping in flight and asks for it again.)
 
 use crate::protocol::{self, AtCommand, Demo, Navdata, state};
 use althold_contract::config::{ModelConfig, PlantConfig};
@@ -20,6 +28,68 @@ use althold_plant_sim::Plant;
 use anyhow::{Context, Result};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::time::{Duration, Instant};
+
+/// Navdata clients streamed to at once.
+pub const MAX_NAVDATA_CLIENTS: usize = 4;
+/// Video connections held open at once; more are closed as they come.
+pub const MAX_VIDEO_CLIENTS: usize = 8;
+
+/// The clients navdata is streamed to (see the module doc).
+#[derive(Debug, Default)]
+pub struct NavClients {
+    /// Oldest first.
+    list: Vec<SocketAddr>,
+    /// The client flying the drone: never evicted while it flies.
+    flying: Option<SocketAddr>,
+}
+
+impl NavClients {
+    /// `from` asked for navdata; true if it is new.
+    pub fn ask(&mut self, from: SocketAddr) -> bool {
+        if self.list.contains(&from) {
+            return false;
+        }
+        if self.list.len() >= MAX_NAVDATA_CLIENTS
+            && let Some(i) = self.list.iter().position(|c| Some(*c) != self.flying)
+        {
+            self.list.remove(i);
+        }
+        self.list.push(from);
+        true
+    }
+
+    /// The drone took off (true) or is on the ground (false): the newest client is the one
+    /// flying it.
+    pub fn flying(&mut self, flying: bool) {
+        self.flying = if flying {
+            self.flying.or(self.list.last().copied())
+        } else {
+            None
+        };
+    }
+
+    /// Every client.
+    pub fn all(&self) -> &[SocketAddr] {
+        &self.list
+    }
+}
+
+/// Drops the video connections their clients closed (a read of 0 bytes, or an error).
+fn prune_video(clients: &mut Vec<TcpStream>) {
+    use std::io::Read;
+    let mut buf = [0u8; 512];
+    clients.retain_mut(|c| {
+        loop {
+            match c.read(&mut buf) {
+                Ok(0) => break false,
+                Ok(_) => continue,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break true,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(_) => break false,
+            }
+        }
+    });
+}
 
 #[derive(Debug, Clone)]
 pub struct EmulatorOptions {
@@ -318,7 +388,7 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         opts.video_port
     );
     let mut drone = Drone::with_scenario(&opts.model, &opts.plant, opts.noise, opts.seed)?;
-    let mut client: Option<SocketAddr> = None;
+    let mut clients = NavClients::default();
     let mut video_clients: Vec<TcpStream> = Vec::new();
     let period = Duration::from_secs_f64(opts.model.ts_s);
     let start = Instant::now();
@@ -330,9 +400,11 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         let now = Instant::now();
         if now >= deadline {
             let packet = drone.tick(now)?;
-            if let Some(c) = client {
+            clients.flying(drone.flying());
+            for c in clients.all() {
                 let _ = nav.send_to(&packet, c);
             }
+            prune_video(&mut video_clients);
             k += 1;
             continue;
         }
@@ -352,16 +424,22 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         }
         while let Ok((n, from)) = nav.recv_from(&mut buf) {
             // Any small datagram (`01 00 00 00`, `01`, `01 0D`) asks for navdata to be sent back.
-            if n <= 16 {
-                if client != Some(from) {
-                    tracing::info!("navdata client {from}");
-                }
-                client = Some(from);
+            if n <= 16 && clients.ask(from) {
+                tracing::info!("navdata client {from}");
             }
         }
         while let Ok((stream, from)) = video.accept() {
+            prune_video(&mut video_clients);
+            if video_clients.len() >= MAX_VIDEO_CLIENTS {
+                tracing::warn!(
+                    "video client {from} refused: {MAX_VIDEO_CLIENTS} connections are open"
+                );
+                continue;
+            }
             tracing::info!("video client {from} (kept open; no video is sent)");
-            video_clients.push(stream);
+            if stream.set_nonblocking(true).is_ok() {
+                video_clients.push(stream);
+            }
         }
     }
     tracing::info!("emulator stopped");
@@ -406,6 +484,31 @@ mod tests {
             alt = p.demo.unwrap().altitude_mm;
         }
         (t, alt)
+    }
+
+    /// A flood of navdata requests from other sockets never evicts the client flying the drone;
+    /// on the ground the oldest client makes room.
+    #[test]
+    fn the_flying_client_keeps_its_navdata() {
+        let addr = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
+        let mut c = NavClients::default();
+        assert!(c.ask(addr(1000)));
+        assert!(!c.ask(addr(1000)), "asking again changes nothing");
+        c.flying(true);
+        for port in 2000..22_000 {
+            c.ask(addr(port));
+        }
+        assert!(c.all().contains(&addr(1000)));
+        assert_eq!(c.all().len(), MAX_NAVDATA_CLIENTS);
+        assert!(c.all().contains(&addr(21_999)), "the newest get it too");
+        c.flying(false);
+        for port in 30_000..30_004 {
+            c.ask(addr(port));
+        }
+        assert!(
+            !c.all().contains(&addr(1000)),
+            "on the ground nobody is pinned"
+        );
     }
 
     /// The emulator flies `[plant]`'s scenario: the same gaz climbs less on a drone with less

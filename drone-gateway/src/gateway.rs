@@ -65,6 +65,10 @@ impl SynchronousMultiplexing for WaitableUdp {}
 const KEEPALIVE: Duration = Duration::from_millis(40);
 /// Navdata silence after which the init datagram is sent again.
 const NAVDATA_RESTART: Duration = Duration::from_secs(1);
+/// ... and while the drone flies, sooner: navdata at 15 Hz or more that stops for this long
+/// is lost, or another client on the drone's network asked for it (the AR.Drone streams
+/// navdata to a client that sends it a datagram): asking again takes it back.
+const NAVDATA_LOST_FLYING: Duration = Duration::from_millis(300);
 /// Navdata packets in a row with the com-watchdog bit set, although the gateway keeps sending,
 /// after which it takes the drone to be ignoring its AT sequence (a datagram with a higher
 /// sequence number from someone else took over) and resets the sequence to 1.
@@ -583,16 +587,29 @@ impl Task for GatewayTask<'_> {
         gw.finish_pending()?;
         gw.failsafe()?;
         gw.keepalive()?;
-        if gw.last_nav_at.elapsed() > NAVDATA_RESTART {
+        let silence = gw.last_nav_at.elapsed();
+        let lost_in_flight = gw.flying && silence > NAVDATA_LOST_FLYING;
+        if silence > NAVDATA_RESTART || lost_in_flight {
             nav.socket
                 .send_to(&[1, 0, 0, 0], gw.nav_addr)
                 .context("cannot restart navdata")?;
             gw.last_nav_at = Instant::now();
             gw.r.navdata_restarts += 1;
-            tracing::warn!(
-                "no navdata for {:?}: sent the init datagram again",
-                NAVDATA_RESTART
-            );
+            if lost_in_flight {
+                let count = gw.r.navdata_restarts as u32;
+                gw.event_with(supervision_kind::NAVDATA_LOST, count)?;
+                tracing::warn!(
+                    "no navdata for {:.0} ms while flying (lost, or another client on the \
+                     drone's network asked for it): asked for it again (restart {})",
+                    silence.as_secs_f64() * 1e3,
+                    gw.r.navdata_restarts
+                );
+            } else {
+                tracing::warn!(
+                    "no navdata for {:?}: sent the init datagram again",
+                    NAVDATA_RESTART
+                );
+            }
         }
         let next = gw.last_at + KEEPALIVE;
         let wait = next.saturating_duration_since(Instant::now());

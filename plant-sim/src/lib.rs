@@ -63,6 +63,8 @@ pub struct Plant {
     /// with gusts or without, so a scenario changes the drone and nothing else.
     gust: f64,
     gust_rng: ChaCha8Rng,
+    /// The first state is the altitude (C = [1 0 …]): the drone cannot go below the floor.
+    floored: bool,
 }
 
 /// The gusts' stream is the seed's, apart from the model noise's.
@@ -177,6 +179,7 @@ impl Plant {
             delayed,
             gust: 0.0,
             gust_rng,
+            floored: model.c.first() == Some(&1.0) && model.c[1..].iter().all(|c| *c == 0.0),
         })
     }
 
@@ -220,6 +223,15 @@ impl Plant {
             self.scratch[i] = v;
         }
         std::mem::swap(&mut self.x, &mut self.scratch);
+        // The floor: a drone pushed below the ground sits on it (the model alone would fly
+        // it underground with `ref 0`). Never reached at the altitudes the loop holds, so the
+        // samples of every flight above the floor are the same as without it.
+        if self.floored && self.x[0] < 0.0 {
+            self.x[0] = 0.0;
+            if self.n > 1 && self.x[1] < 0.0 {
+                self.x[1] = 0.0;
+            }
+        }
     }
 
     /// Samples y(k) = C x(k) + v(k).
@@ -497,6 +509,9 @@ pub struct PlantTask {
     seed: u64,
     /// A tick was taken: the next one advances the model.
     started: bool,
+    /// The failsafe mode the next tick flies, whatever this plant's own failsafe says (for
+    /// `althold replay`'s twin, which follows the flight's).
+    forced_failsafe: Option<FailsafeMode>,
 }
 
 impl PlantTask {
@@ -545,6 +560,18 @@ impl PlantTask {
         before
     }
 
+    /// Flies the next tick in failsafe mode `mode` (its code: 0 normal, 1 hold, 2 hover,
+    /// 3 land), whatever commands this plant received: for `althold replay`, whose twin follows
+    /// the recorded failsafe (its commands came at other times than the flight's).
+    pub fn force_failsafe(&mut self, mode: u32) {
+        self.forced_failsafe = Some(match mode {
+            1 => FailsafeMode::Hold,
+            2 => FailsafeMode::Hover,
+            3 => FailsafeMode::Land,
+            _ => FailsafeMode::Normal,
+        });
+    }
+
     /// Continues from snapshot `s` of this drone (same id and seed, same model order).
     pub fn restore(&mut self, s: &Snapshot) -> Result<()> {
         if s.drone_id != self.drone_id || s.seed != self.seed {
@@ -589,6 +616,7 @@ impl PlantTask {
             drone_id: cfg.graph.drone_id,
             seed: cfg.graph.seed,
             started: false,
+            forced_failsafe: None,
         })
     }
 
@@ -627,6 +655,9 @@ impl DroneSide for PlantTask {
                     FailsafeMode::Land => supervision_kind::FAILSAFE_LAND,
                 });
             }
+            if let Some(mode) = self.forced_failsafe.take() {
+                self.failsafe.mode = mode;
+            }
             self.plant.failsafe(self.failsafe.mode());
             self.plant.advance();
         }
@@ -649,6 +680,25 @@ mod tests {
             ..PlantConfig::default()
         };
         Plant::new(&ModelConfig::default(), &plant, 1).unwrap()
+    }
+
+    /// Issue 29, defect 12: full thrust down from 0.2 m lands the drone on the floor and keeps
+    /// it there (the model alone flew it below the ground).
+    #[test]
+    fn the_drone_sits_on_the_floor() {
+        let mut p = quiet();
+        p.x[0] = 0.2;
+        p.apply(0, -1.0).unwrap();
+        let mut lowest = f64::MAX;
+        for _ in 0..200 {
+            p.advance();
+            lowest = lowest.min(p.sample().y_true_m);
+        }
+        assert_eq!(lowest, 0.0);
+        assert_eq!(p.state()[..2], [0.0, 0.0]);
+        p.apply(1, 0.5).unwrap();
+        p.advance();
+        assert!(p.state()[0] > 0.0, "it takes off again");
     }
 
     #[test]

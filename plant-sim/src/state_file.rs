@@ -75,10 +75,10 @@ impl StateFile {
     /// The newest whole snapshot in `path` and its generation; None if the file does not exist
     /// or holds none (a plant killed before its first tick).
     pub fn read(path: &Path) -> Result<Option<(Snapshot, u64)>> {
-        let bytes = match std::fs::read(path) {
-            Ok(b) => b,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        let Some(bytes) =
+            althold_contract::files::read_if_exists(path, althold_contract::files::STATE)?
+        else {
+            return Ok(None);
         };
         let mut best: Option<(Snapshot, u64)> = None;
         for slot in bytes.chunks(SLOT) {

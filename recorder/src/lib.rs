@@ -12,6 +12,20 @@
 //! `recorder/analysis`.
 
 mod flat_json;
+
+/// The git commit this build was made from (`build.rs`: HEAD when it was built; "unknown"
+/// outside a git checkout): what every product that names its build says — `--version`, a
+/// recording's metadata, `althold paper`'s report.
+pub const GIT_COMMIT: &str = env!("ALTHOLD_GIT_COMMIT");
+
+/// The version and commit, as `althold --version` prints them.
+pub const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (commit ",
+    env!("ALTHOLD_GIT_COMMIT"),
+    ")"
+);
+
 pub mod mcap_io;
 pub mod node;
 pub mod progress;

@@ -6,7 +6,8 @@
 //! the copy was published (stamp), publish_time the sample's origin time.
 //!
 //! Metadata records: `althold` (mode, seed, versions, the effective config as TOML) at the start and
-//! `recorder` (per-channel counts) at the end.
+//! `recorder` (per-channel counts, and `run_end`: `finished` when the plant ran all its steps,
+//! `stopped` when a signal ended the run first) at the end.
 
 use althold_contract::config::GraphConfig;
 use althold_contract::graph;
@@ -96,8 +97,10 @@ impl Kind {
             .iter()
             .map(|f| {
                 let ty = match f.ty {
-                    // LinkEvent's direction is written by name.
-                    _ if self == Kind::LinkEvent && f.name == "direction" => "string",
+                    // LinkEvent's direction and cause are written by name.
+                    _ if self == Kind::LinkEvent && matches!(f.name, "direction" | "cause") => {
+                        "string"
+                    }
                     graph::FieldType::Prim(graph::Prim::F64) => "number",
                     graph::FieldType::Prim(_) => "integer",
                     graph::FieldType::Array(..) | graph::FieldType::Struct(_) => "string",
@@ -397,7 +400,7 @@ pub struct Scan {
 /// footer: the recorder was killed) is read up to its last complete record.
 pub fn scan(run: &Path, f: impl FnMut(&RawMessage) -> Result<()>) -> Result<Scan> {
     let path = recording_path(run)?;
-    let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let buf = althold_contract::files::read(&path, althold_contract::files::RECORDING)?;
     scan_bytes(&path, &buf, f)
 }
 
@@ -548,8 +551,10 @@ fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
         f.bytes(4, "a string")?;
         Ok(())
     }
+    // A file its recorder closed ends with the magic again: nothing in it is cut short.
+    let closed = buf.len() >= 2 * MCAP_MAGIC.len() && buf.ends_with(MCAP_MAGIC);
     /// The records in `b` (a file after its magic, or a chunk's records), offsets from `base`.
-    fn walk(b: &[u8], base: usize, top: bool) -> std::result::Result<usize, String> {
+    fn walk(b: &[u8], base: usize, top: bool, closed: bool) -> std::result::Result<usize, String> {
         let mut at = 0;
         while at < b.len() {
             if b.len() - at < 9 {
@@ -560,12 +565,28 @@ fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
                 };
             }
             let opcode = b[at];
+            if opcode == 0x00 {
+                // Reserved in MCAP: zeroed or overwritten bytes, not a file cut short.
+                return Err(format!(
+                    "offset {}: opcode 0x00 is no MCAP record (zeroed or overwritten bytes)",
+                    base + at
+                ));
+            }
             let len = u64::from_le_bytes(b[at + 1..at + 9].try_into().expect("8 bytes"));
             let left = (b.len() - at - 9) as u64;
             if len > left {
-                // The end magic is not a record; a record longer than the rest is a cut file.
-                return if top {
+                // The end magic is not a record; a record longer than the rest is a cut file,
+                // unless the file ends with the magic: it was closed, so a record that runs past
+                // its end has a corrupt length.
+                return if top && !closed {
                     Ok(at)
+                } else if top {
+                    Err(format!(
+                        "the record 0x{opcode:02x} at offset {} claims {len} bytes, more than the \
+                         {left} left, in a file that was closed (it ends with MCAP's magic): a \
+                         corrupt length",
+                        base + at
+                    ))
                 } else {
                     Err(format!(
                         "a record of {len} bytes at offset {} in a chunk with {left} left",
@@ -599,7 +620,7 @@ fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
                         return Err("a compressed chunk: althold writes none".to_string());
                     }
                     let start = f.bytes(8, "chunk records")?;
-                    walk(&content[start..f.at], base + at + 9 + start, false).map(|_| ())
+                    walk(&content[start..f.at], base + at + 9 + start, false, closed).map(|_| ())
                 })(),
                 0x07 => (|| {
                     f.int(2)?;
@@ -657,7 +678,7 @@ fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
         }
         Ok(at)
     }
-    walk(&buf[MCAP_MAGIC.len()..], MCAP_MAGIC.len(), true).map(|n| MCAP_MAGIC.len() + n)
+    walk(&buf[MCAP_MAGIC.len()..], MCAP_MAGIC.len(), true, closed).map(|n| MCAP_MAGIC.len() + n)
 }
 
 /// Reads a whole recording, every segment in order. A file cut short (no footer) is read up to its
@@ -719,7 +740,7 @@ fn scan_one(
     last: &mut u64,
 ) -> Result<Scan> {
     let path = recording_path(file)?;
-    let buf = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let buf = althold_contract::files::read(&path, althold_contract::files::RECORDING)?;
     scan_one_bytes(&path, &buf, rec, last_seq, first, last)
 }
 
@@ -880,5 +901,38 @@ mod tests {
         let cut = read_bytes(Path::new("cut.mcap"), &file).unwrap();
         assert!(cut.truncated);
         assert_eq!(cut.meta.get("seed").map(String::as_str), Some("1"));
+    }
+
+    /// Issue 29: a record length that runs past the end of a file that was closed, and zeroed
+    /// bytes where records should be, are corrupt files, not files cut short.
+    #[test]
+    fn corrupt_lengths_and_zeroed_records_are_corrupt_not_cut_short() {
+        let mut file = MCAP_MAGIC.to_vec();
+        file.extend(record(0x01, &[string("althold"), string("x")].concat()));
+        let at = file.len();
+        let mut bad = record(0x0C, &string("althold"));
+        bad[1..9].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        file.extend(bad);
+        file.extend_from_slice(MCAP_MAGIC);
+        let e = format!(
+            "{:#}",
+            read_bytes(Path::new("len.mcap"), &file).unwrap_err()
+        );
+        assert!(
+            e.contains("len.mcap is corrupt") && e.contains(&format!("offset {at}")),
+            "{e}"
+        );
+        assert!(e.contains("corrupt length"), "{e}");
+        let mut zeroed = MCAP_MAGIC.to_vec();
+        zeroed.extend(record(0x01, &[string("althold"), string("x")].concat()));
+        zeroed.extend(vec![0u8; 4096]);
+        let e = format!(
+            "{:#}",
+            read_bytes(Path::new("zero.mcap"), &zeroed).unwrap_err()
+        );
+        assert!(
+            e.contains("zero.mcap is corrupt") && e.contains("opcode 0x00"),
+            "{e}"
+        );
     }
 }

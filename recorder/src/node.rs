@@ -347,11 +347,13 @@ impl Recorder {
     /// Moves every queued sample into `pending`, channel by channel in the fixed order; each
     /// drone's measurements come first of its channels, so the watermark never runs ahead of
     /// what the other queues hold.
-    fn drain(&mut self, subs: &[Subscription]) -> Result<()> {
+    /// Drains every channel; how many messages came.
+    fn drain(&mut self, subs: &[Subscription]) -> Result<usize> {
+        let mut n = 0;
         for (ch, s) in subs.iter().enumerate() {
-            self.drain_one(ch, s)?;
+            n += self.drain_one(ch, s)?;
         }
-        Ok(())
+        Ok(n)
     }
 
     /// Drains channel `ch`; a drone side's measurements move the watermark.
@@ -455,10 +457,16 @@ impl Recorder {
         self.stopped.as_ref().map_or(0, |s| s.fault)
     }
 
-    fn finish(mut self) -> Result<u64> {
+    /// Closes the file; `finished_run`: the plant finished its steps (otherwise the run was
+    /// stopped, and the file says so: a lockstep run cut off by a signal is not a whole run).
+    fn finish(mut self, finished_run: bool) -> Result<u64> {
         self.write(true)?;
         let total = self.written.iter().sum();
         let mut meta = BTreeMap::new();
+        meta.insert(
+            "run_end".to_string(),
+            if finished_run { "finished" } else { "stopped" }.to_string(),
+        );
         let again = self.earlier.dropped + self.recent.as_ref().map_or(0, |r| r.dropped);
         if again > 0 {
             meta.insert("already_recorded".to_string(), again.to_string());
@@ -615,14 +623,29 @@ struct RecorderTask<'a> {
     on_data: Vec<Wake>,
     polled: bool,
     last_flush: std::time::Instant,
+    /// Lockstep: polls in a row that found nothing.
+    idle_polls: u32,
 }
+
+/// Lockstep: after this many empty polls in a row (the graph paused or waiting), the recorder
+/// sleeps [`IDLE_POLL_PERIOD`] between polls: a millisecond's poll of a dozen queues cost a
+/// paused debug graph's recorder 11–13 % of a core. When the graph goes on, its first samples
+/// wait at most that long in their 1024-sample buffers.
+const IDLE_POLLS: u32 = 8;
+const IDLE_POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(8);
 
 impl Task for RecorderTask<'_> {
     fn on_wake(&mut self, woke: Wake) -> Result<bool> {
         let rec = &mut self.rec;
         if self.polled || self.on_data.contains(&woke) {
-            rec.drain(self.subs)?;
+            let n = rec.drain(self.subs)?;
             rec.write(false)?;
+            if rec.lockstep && self.polled {
+                self.idle_polls = if n == 0 { self.idle_polls + 1 } else { 0 };
+                if self.idle_polls > IDLE_POLLS {
+                    std::thread::sleep(IDLE_POLL_PERIOD);
+                }
+            }
         }
         // Real time: close a chunk every second, so a crash loses at most ~1 s.
         if !rec.lockstep && self.last_flush.elapsed() >= std::time::Duration::from_secs(1) {
@@ -656,7 +679,7 @@ impl Task for RecorderTask<'_> {
                 rec.late
             );
         }
-        let total = rec.finish()?;
+        let total = rec.finish(finished_run)?;
         match stopped {
             None => tracing::info!(
                 messages = total,
@@ -714,7 +737,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     meta.insert("seed".into(), cfg.graph.seed.to_string());
     meta.insert("althold_version".into(), env!("CARGO_PKG_VERSION").into());
     meta.insert("iceoryx2_version".into(), "0.10.0".into());
-    meta.insert("git_commit".into(), env!("ALTHOLD_GIT_COMMIT").into());
+    meta.insert("git_commit".into(), crate::GIT_COMMIT.into());
     meta.insert("drone_id".into(), id.to_string());
     if args.drones > 1 {
         meta.insert("drones".into(), args.drones.to_string());
@@ -862,6 +885,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         on_data,
         polled,
         last_flush: std::time::Instant::now(),
+        idle_polls: 0,
     };
     p.drive(task)
 }

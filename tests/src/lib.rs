@@ -1,6 +1,8 @@
 //! Harness for tests that start the real althold processes: unique graph names (iceoryx2 prefixes)
-//! so tests run in parallel, and a guard that stops the launcher, reaps its children and removes the
-//! graph's iceoryx2 resources whatever the test's outcome.
+//! so tests run in parallel, a guard that stops the launcher, reaps its children and removes the
+//! graph's iceoryx2 resources whatever the test's outcome, and [`share`]: what each test asks of
+//! the machine, so that many run at once (most of a real-time test is waiting) and those that
+//! would disturb each other do not.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -19,12 +21,210 @@ pub fn unique_name(tag: &str) -> String {
     )
 }
 
+/// What a test asks of the machine while it runs (CONTRIBUTING.md, "Tests"). The suite runs
+/// many tests at once: a real-time test mostly waits for its flight, and 2 cores have room for
+/// several. These keep apart the ones that would disturb each other; every process test says
+/// which it is, first thing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Share {
+    /// Processes whose timing nothing asserts, or short lockstep runs.
+    Light,
+    /// A real-time flight whose band, loop delay or timing is asserted: up to four at once (see
+    /// [`MACHINE`]).
+    Flight,
+    /// CPU-bound for seconds (long lockstep runs, sweeps, many-drone graphs, benchmarks whose
+    /// figures are not asserted): their polling takes both cores, so one at a time, beside a
+    /// few flights.
+    Heavy,
+    /// A real-time graph split over two hosts (two graphs and two Zenoh tunnels, some in
+    /// network namespaces): one at a time, and never beside a heavy test. Four at once missed
+    /// their loop delays and the tunnels' stop deadlines, and the network cuts took 125-147 s
+    /// instead of 26-47 s; one beside a heavy test lost a sample outside its cut.
+    Tunnel,
+    /// Takes the machine on purpose (CPU hogs): alone.
+    Alone,
+}
+
+/// The shares of which one test at a time runs, of either (a heavy test's polling would take
+/// the CPU a tunnel's real-time loop needs).
+fn one_at_a_time(s: Share) -> bool {
+    matches!(s, Share::Heavy | Share::Tunnel)
+}
+
+/// Units of the machine each share takes, of [`MACHINE`].
+fn units(s: Share) -> u32 {
+    match s {
+        Share::Light => 1,
+        Share::Flight => 2,
+        Share::Heavy => 4,
+        Share::Tunnel => 3,
+        Share::Alone => MACHINE,
+    }
+}
+
+/// Which waiting test goes first when several fit: the machine-wide ones first (they need an
+/// empty machine, which is easiest to have at the start), then the CPU-bound ones (the longest
+/// chain: they run one or two at a time), then flights (mostly waiting, they fill the gaps).
+fn priority(s: Share) -> u8 {
+    match s {
+        Share::Alone => 0,
+        Share::Heavy => 1,
+        Share::Tunnel => 2,
+        Share::Flight => 3,
+        Share::Light => 4,
+    }
+}
+
+/// The machine, in units: 8 light tests or 4 flights (a real-time flight of a debug build takes
+/// 9 % of a core once it flies, but starting its graph takes a core for a second or two: six
+/// started at once beside a tunnel missed their bands), or a heavy test beside two flights.
+/// Never two heavy ones: their polling
+/// processes, more than the cores, thrash (two lockstep benchmarks at once took 100 and 130 s,
+/// one after the other 10 and 15 s), and the flights beside them missed their periods.
+const MACHINE: u32 = 8;
+
+struct Machine {
+    used: u32,
+    /// The share of each one-at-a-time test running ([`one_at_a_time`]).
+    running_alone_of_kind: Vec<Share>,
+    /// The tests waiting, by (priority, ticket: the order they asked), and the units each
+    /// needs. The first reserves its units: a test behind it starts first only if it leaves
+    /// them free, so that a heavy test is not starved by a stream of small ones, nor are they
+    /// held back behind it.
+    waiting: std::collections::BTreeMap<(u8, u64), (Share, u32)>,
+    next_ticket: u64,
+}
+
+static MACHINE_STATE: std::sync::Mutex<Machine> = std::sync::Mutex::new(Machine {
+    used: 0,
+    running_alone_of_kind: Vec::new(),
+    waiting: std::collections::BTreeMap::new(),
+    next_ticket: 0,
+});
+static MACHINE_FREED: std::sync::Condvar = std::sync::Condvar::new();
+/// When the first test asked for its share: test times are noted from it.
+static EPOCH: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+
+/// A test's hold on the machine ([`share`]); given back, and the test's time noted, on drop.
+#[derive(Debug)]
+pub struct Held {
+    share: Share,
+    test: String,
+    since: Instant,
+    waited: Duration,
+}
+
+/// Waits until the machine has room for a test of `share`, and holds it. Every process test
+/// calls it first thing: `let _share = share(Share::Flight);`.
+pub fn share(share: Share) -> Held {
+    let asked = Instant::now();
+    EPOCH.get_or_init(Instant::now);
+    let need = units(share);
+    let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
+    let ticket = (priority(share), m.next_ticket);
+    m.next_ticket += 1;
+    m.waiting.insert(ticket, (share, need));
+    loop {
+        // The first waiter that could start once units are free reserves them. A heavy test
+        // that waits for the running heavy one reserves nothing: it cannot start before that
+        // one ends (which frees its units anyway), and its reservation would stop every light
+        // test and flight meanwhile (it did: the suite ran one heavy test at a time, alone).
+        let kind_free =
+            |m: &Machine, s: Share| !one_at_a_time(s) || m.running_alone_of_kind.is_empty();
+        let (&first, &(_, first_needs)) = m
+            .waiting
+            .iter()
+            .find(|(_, (s, _))| kind_free(&m, *s))
+            .unwrap_or((&ticket, &(share, 0)));
+        let reserved = if first == ticket { 0 } else { first_needs };
+        if kind_free(&m, share) && m.used + need + reserved <= MACHINE {
+            break;
+        }
+        m = MACHINE_FREED.wait(m).unwrap_or_else(|e| e.into_inner());
+    }
+    m.waiting.remove(&ticket);
+    m.used += need;
+    if one_at_a_time(share) {
+        m.running_alone_of_kind.push(share);
+    }
+    drop(m);
+    MACHINE_FREED.notify_all();
+    Held {
+        share,
+        test: std::thread::current()
+            .name()
+            .unwrap_or("unnamed")
+            .to_string(),
+        since: Instant::now(),
+        waited: asked.elapsed(),
+    }
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
+        m.used -= units(self.share);
+        if let Some(i) = m
+            .running_alone_of_kind
+            .iter()
+            .position(|s| *s == self.share)
+        {
+            m.running_alone_of_kind.swap_remove(i);
+        }
+        drop(m);
+        MACHINE_FREED.notify_all();
+        // One line per test, for .ci/run's slowest tests (appended in one write: tests finish
+        // at once in many threads).
+        use std::io::Write;
+        let started = EPOCH
+            .get()
+            .map_or(0.0, |e| self.since.duration_since(*e).as_secs_f64());
+        let line = format!(
+            "{:.3}\t{:.3}\t{started:.3}\t{:?}\t{}\n",
+            self.since.elapsed().as_secs_f64(),
+            self.waited.as_secs_f64(),
+            self.share,
+            self.test
+        );
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(test_times_file())
+        {
+            let _ = f.write_all(line.as_bytes());
+        }
+    }
+}
+
+/// Where every test's time goes (seconds run, seconds waited for its share, seconds from the
+/// first test's start to its own, share, name):
+/// `target/test-times.tsv` (the test binary is `target/<profile>/deps/<name>`).
+pub fn test_times_file() -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_default();
+    exe.ancestors()
+        .nth(3)
+        .map_or_else(std::env::temp_dir, Path::to_path_buf)
+        .join("test-times.tsv")
+}
+
 /// A fresh directory under the system temp dir.
 pub fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("althold-test-{name}"));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("create temp dir");
     d
+}
+
+/// Whether `ok` holds within `timeout` (asked every 100 ms): a wait on a condition, not a sleep.
+pub fn wait_until(timeout: Duration, mut ok: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if ok() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    ok()
 }
 
 /// Files of graph `name` in /dev/shm.
@@ -69,45 +269,76 @@ pub fn processes_with(needle: &str) -> Vec<u32> {
     out
 }
 
-/// Builds binary `name` of the althold package next to `althold-under-test` (the launcher runs
-/// nodes with `Program::Executable` from its own folder); cargo builds a package's binaries only
-/// for that package's own tests. Returns its path.
+/// Binary `name` of the althold package, next to `althold-under-test` (the launcher runs nodes
+/// with `Program::Executable` from its own folder). `cargo test --workspace` builds it there
+/// (the althold package's integration test asks for it); a run of this package alone may not,
+/// and then it is built here with the features and profile of this build, so that nothing is
+/// compiled twice.
 pub fn build_node_bin(althold: &Path, name: &str) -> PathBuf {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let out = Command::new(cargo)
-        .args(["build", "--quiet", "-p", "althold", "--bin", name])
-        .output()
-        .expect("run cargo build");
-    assert!(
-        out.status.success(),
-        "cargo build --bin {name} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let bin = althold.with_file_name(name);
+    if !fresh(&bin, althold) {
+        cargo_build(&["-p", "althold", "--bin", name], true);
+    }
     assert!(bin.exists(), "{} was not built", bin.display());
     bin
 }
 
-/// Builds example `name` of package `package` (the SDK's examples: an external node) and
-/// returns its path (`target/<profile>/examples/<name>`, next to `althold`'s folder).
+/// Example `name` of package `package` (an SDK example: an external node), which `cargo test
+/// --workspace` builds (`target/<profile>/examples/<name>`); built here when it is missing or
+/// older than this build's `althold`, with the same features and profile.
 pub fn build_example(althold: &Path, package: &str, name: &str) -> PathBuf {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let out = Command::new(cargo)
-        .args(["build", "--quiet", "-p", package, "--example", name])
-        .output()
-        .expect("run cargo build");
-    assert!(
-        out.status.success(),
-        "cargo build --example {name} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let bin = althold
         .parent()
         .expect("althold has a folder")
         .join("examples")
         .join(name);
+    if !fresh(&bin, althold) {
+        cargo_build(&["-p", package, "--example", name], false);
+    }
     assert!(bin.exists(), "{} was not built", bin.display());
     bin
+}
+
+/// Whether `bin` exists and was built with (or after) `althold` (one cargo run links them within
+/// seconds of each other; a minute's slack).
+fn fresh(bin: &Path, althold: &Path) -> bool {
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    match (modified(bin), modified(althold)) {
+        (Some(b), Some(a)) => b + Duration::from_secs(60) >= a,
+        _ => false,
+    }
+}
+
+/// `cargo build ARGS` with this build's profile and features (the suite's are the workspace's
+/// dev profile, and for the althold package `zenoh` when `realtime` is on), so that it compiles
+/// nothing twice.
+fn cargo_build(args: &[&str], althold_features: bool) {
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut command = Command::new(cargo);
+    command.arg("build").arg("--quiet").args(args);
+    if althold_features && cfg!(feature = "zenoh") {
+        command.args(["--features", "zenoh"]);
+    }
+    let out = command.output().expect("run cargo build");
+    assert!(
+        out.status.success(),
+        "cargo build {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The commit the checkout is at (`git rev-parse HEAD`), if it is a git checkout.
+pub fn git_head() -> Option<String> {
+    let out = Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(repo_root())
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
 /// The repository's root (tests run in `tests/`).
@@ -280,6 +511,9 @@ impl Drop for Graph {
 /// A Python virtualenv with `packages` installed (pip from PyPI), made once under `dir` by the test
 /// setup itself. Returns its python interpreter.
 pub fn python_env(dir: &Path, packages: &[&str]) -> PathBuf {
+    // One maker at a time: tests that use the same venv run at once.
+    static MAKING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = MAKING.lock().unwrap_or_else(|e| e.into_inner());
     let python = dir.join("bin/python");
     let marker = dir.join(format!(
         "installed-{}",

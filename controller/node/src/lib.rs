@@ -109,6 +109,8 @@ pub struct External {
     consecutive_misses: u32,
     /// Proposals taken in (for any sample).
     pub proposals: u64,
+    /// The newest sample it proposed for.
+    last_seq: Option<u64>,
     /// Samples it was active for but did not answer in time (the fallback answered).
     pub misses: u64,
     /// Proposals refused (not finite) or clamped (outside [-1, 1]).
@@ -169,6 +171,52 @@ pub struct Host {
     /// Accepted measurements more than [`BAND_M`] from the reference in force.
     pub out_of_band: u64,
     pub fallback_reason: Option<String>,
+    /// After a restart: the event that says so, published with the first measurement seen.
+    restart_event: Option<u32>,
+    /// The last sample whose scheduled actions were applied (a restarted controller skips them).
+    schedule_through_k: Option<u64>,
+}
+
+/// What the operator set and a restarted controller must keep (active controller, tuning,
+/// reference, counters), written to `<run>/controller-<id>.state` whenever it changes: a
+/// controller that dies and comes back must not fly the drone to the config's reference.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OperatorState {
+    /// The drone it is for (a state of another drone is refused).
+    pub drone_id: u32,
+    /// The active controller: `gmvss`, `p` or `ext:NAME`.
+    pub active: String,
+    /// GMVSS's tuning in force.
+    pub ny: usize,
+    pub lambda: f64,
+    /// The reference in force (m).
+    pub y_r_m: f64,
+    pub switches: u64,
+    pub retunes: u64,
+    pub fallbacks: u64,
+    /// Scheduled actions up to this sample were applied.
+    pub schedule_through_k: Option<u64>,
+}
+
+impl OperatorState {
+    /// Reads a state file: None if there is none.
+    pub fn read(path: &std::path::Path) -> Result<Option<OperatorState>> {
+        use anyhow::Context;
+        let Some(bytes) =
+            althold_contract::files::read_if_exists(path, althold_contract::files::STATE)?
+        else {
+            return Ok(None);
+        };
+        serde_json::from_slice(&bytes)
+            .map(Some)
+            .with_context(|| format!("bad controller state in {}", path.display()))
+    }
+
+    /// Replaces the state file at `path` with this state.
+    pub fn write(&self, path: &std::path::Path) -> Result<()> {
+        let bytes = serde_json::to_vec(self)?;
+        althold_contract::files::write_atomic(path, &bytes)
+    }
 }
 
 /// Samples a restarted controller watches before it acts: enough for its filter to settle on the
@@ -207,6 +255,7 @@ impl Host {
                 pid: 0,
                 consecutive_misses: 0,
                 proposals: 0,
+                last_seq: None,
                 misses: 0,
                 refused: 0,
             })
@@ -245,7 +294,90 @@ impl Host {
             fallbacks: 0,
             out_of_band: 0,
             fallback_reason: None,
+            restart_event: None,
+            schedule_through_k: None,
         })
+    }
+
+    /// What the operator set, to survive a restart.
+    pub fn operator_state(&self) -> OperatorState {
+        OperatorState {
+            drone_id: self.drone_id,
+            active: match self.active_external {
+                Some(i) => format!("ext:{}", self.externals[i].name),
+                None => self.bank.active().name().to_string(),
+            },
+            ny: self.tuning.ny,
+            lambda: self.tuning.lambda,
+            y_r_m: self.y_r,
+            switches: self.switches,
+            retunes: self.bank.retunes,
+            fallbacks: self.fallbacks,
+            schedule_through_k: self.schedule_through_k,
+        }
+    }
+
+    /// Takes over what the operator set for the controller that died (`s`, from its state
+    /// file): the active controller, the tuning (designed again), the reference and the
+    /// counters; the scheduled actions it already applied are not applied again. Call
+    /// [`Self::resume`] after it.
+    pub fn restore(&mut self, s: &OperatorState) -> Result<()> {
+        if s.drone_id != self.drone_id {
+            anyhow::bail!(
+                "the state is drone {}'s, this controller flies drone {}",
+                s.drone_id,
+                self.drone_id
+            );
+        }
+        let (min, max) = self.reference_range;
+        if !(s.y_r_m.is_finite() && (min..=max).contains(&s.y_r_m)) {
+            anyhow::bail!(
+                "its reference {} m is outside the limits [{min}, {max}] m",
+                s.y_r_m
+            );
+        }
+        if s.ny != self.tuning.ny || s.lambda.to_bits() != self.tuning.lambda.to_bits() {
+            let design = gmvss::design(&self.model, self.tuning_for(Some(s.ny), Some(s.lambda)))
+                .map_err(|e| anyhow!("its tuning Ny = {}, lambda = {}: {e}", s.ny, s.lambda))?;
+            self.bank
+                .retune(design)
+                .map_err(|e| anyhow!("its tuning: {e}"))?;
+            self.tuning = self.tuning_for(Some(s.ny), Some(s.lambda));
+        }
+        match s.active.strip_prefix("ext:") {
+            Some(name) => {
+                let i = self.external_index(name).map_err(|e| anyhow!(e))?;
+                if self.bank.active() != self.fallback {
+                    self.bank.switch(self.fallback).map_err(|e| anyhow!(e))?;
+                }
+                self.externals[i].transfer.arm();
+                self.active_external = Some(i);
+            }
+            None => {
+                let kind = Kind::parse(&s.active)
+                    .ok_or_else(|| anyhow!("unknown controller {:?}", s.active))?;
+                if kind != self.bank.active() {
+                    self.bank.switch(kind).map_err(|e| anyhow!(e))?;
+                }
+            }
+        }
+        self.y_r = s.y_r_m;
+        self.switches = s.switches;
+        self.bank.switches = s.switches;
+        self.bank.retunes = s.retunes;
+        self.fallbacks = s.fallbacks;
+        self.schedule_through_k = s.schedule_through_k;
+        if let Some(done) = s.schedule_through_k {
+            self.schedule.retain(|&at, _| at > done);
+        }
+        self.restart_event = Some(event_kind::RESTORED);
+        Ok(())
+    }
+
+    /// Drops the scheduled actions before sample `k`: a replay's twin restarts its controller
+    /// where the flight's restarted, and the restored state holds what they did.
+    pub fn skip_schedule_before(&mut self, k: u64) {
+        self.schedule.retain(|&at, _| at >= k);
     }
 
     /// The active controller.
@@ -277,6 +409,37 @@ impl Host {
                     known.join(", ")
                 )
             })
+    }
+
+    /// Whether external controller `index` runs: it has proposed, lately, from a live process
+    /// (a node answers every request it gets; a switch to one that does not would answer
+    /// "ok" and fall back a few samples later).
+    pub fn external_running(&self, index: usize) -> Result<(), String> {
+        let Some(e) = self.externals.get(index) else {
+            return Err(format!("no external controller number {index}"));
+        };
+        let Some(last) = e.last_seq else {
+            return Err(format!(
+                "ext:{} is not running: it has sent no proposal (start it, or give its [[node]] a \
+                 run command so that `up` starts and supervises it)",
+                e.name
+            ));
+        };
+        if e.pid != 0 && !std::path::Path::new(&format!("/proc/{}", e.pid)).exists() {
+            return Err(format!(
+                "ext:{} is not running: its process (pid {}) has exited",
+                e.name, e.pid
+            ));
+        }
+        // A second of samples without a proposal: stopped, or not subscribed any more.
+        if self.next_k().saturating_sub(last) > 16 {
+            return Err(format!(
+                "ext:{} has sent no proposal since k = {last} (now k = {}): it does not answer",
+                e.name,
+                self.next_k()
+            ));
+        }
+        Ok(())
     }
 
     /// Queues a switch to external controller `index` for the next sample.
@@ -331,6 +494,7 @@ impl Host {
     /// reported applied thrust and a few measurements, so the restart causes no thrust step.
     pub fn resume(&mut self) {
         self.resync = self.resync_len;
+        self.restart_event.get_or_insert(event_kind::RESTARTED);
     }
 
     fn noop(&self, m: &Measurement) -> Command {
@@ -489,6 +653,7 @@ impl Host {
                 break;
             }
             let (at, actions) = entry.remove_entry();
+            self.schedule_through_k = Some(at);
             if at < k {
                 tracing::warn!(
                     "the action(s) scheduled for k = {at} take effect at k = {k}: the samples between were lost"
@@ -571,8 +736,23 @@ impl Host {
             } else {
                 self.bank.resync_start(m.y_m, m.applied_u);
                 self.resync_started = true;
+                if let Some(kind) = self.restart_event.take() {
+                    // Recorded, so that `report` starts a segment here and `replay` restarts
+                    // its twin's controller at the same sample.
+                    self.events.push(ControlEvent {
+                        k,
+                        kind,
+                        controller: self.active_id(),
+                        previous: self.active_id(),
+                        drone_id: self.drone_id,
+                        ny: self.tuning.ny as u64,
+                        lambda: self.tuning.lambda,
+                        y_r_m: self.y_r,
+                    });
+                }
             }
             self.resync -= 1;
+            self.last_y = m.y_m;
             self.last = ControlOutput {
                 u: m.applied_u,
                 du: 0.0,
@@ -629,9 +809,6 @@ impl Host {
     /// Takes in an external controller's proposal; true if it is for the sample being
     /// answered (the first one of each node counts).
     pub fn offer(&mut self, p: &Proposal) -> bool {
-        let Some(m) = self.asking else {
-            return false;
-        };
         let Some(e) = self
             .externals
             .iter_mut()
@@ -639,7 +816,14 @@ impl Host {
         else {
             return false;
         };
+        // Who proposes, and for what, whether or not a sample waits (in real time an inactive
+        // node's proposal comes after its sample was answered): `status` names the node by it
+        // and a switch checks it runs.
         e.pid = p.pid;
+        e.last_seq = e.last_seq.max(Some(p.seq));
+        let Some(m) = self.asking else {
+            return false;
+        };
         if p.seq != m.seq || e.proposal.is_some() {
             return false;
         }
@@ -660,6 +844,21 @@ impl Host {
         } else {
             self.active_external
                 .is_some_and(|i| self.externals[i].proposal.is_none())
+        }
+    }
+
+    /// The external controller the sample being answered still waits for (lockstep: every
+    /// one; real time: the active one), if any.
+    pub fn waiting_for(&self, lockstep: bool) -> Option<&str> {
+        self.asking?;
+        let pending = |e: &&External| e.proposal.is_none();
+        if lockstep {
+            self.externals.iter().find(pending).map(|e| e.name.as_str())
+        } else {
+            self.active_external
+                .map(|i| &self.externals[i])
+                .filter(|e| e.proposal.is_none())
+                .map(|e| e.name.as_str())
         }
     }
 
@@ -829,6 +1028,17 @@ impl Host {
             processed: self.processed,
             rejected: self.rejected,
             pid: std::process::id(),
+            waiting_for: self
+                .waiting_for(true)
+                .map(althold_contract::control::NodeName::cut)
+                .unwrap_or_default(),
+            external_pids: {
+                let mut pids = [0; althold_contract::control::MAX_NODES];
+                for (slot, e) in pids.iter_mut().zip(&self.externals) {
+                    *slot = e.pid;
+                }
+                pids
+            },
             ..ControlResponse::default()
         }
     }
@@ -862,6 +1072,7 @@ fn serve(
             let name = req.node.as_str().to_string();
             let r = host
                 .external_index(&name)
+                .and_then(|i| host.external_running(i).map(|()| i))
                 .and_then(|i| host.request_switch_external(i))
                 .map(|()| format!("switching to ext:{name} from sample k = {}", host.next_k()));
             reply(host, r)
@@ -900,7 +1111,13 @@ fn serve(
                     Err("Ny must be >= 1 (Ny = 0 has no prediction horizon)".into()),
                 )
             } else if !(lambda.is_finite() && lambda >= 0.0) {
-                reply(host, Err(format!("lambda = {lambda} must be >= 0")))
+                reply(
+                    host,
+                    Err(format!(
+                        "lambda = {} must be >= 0",
+                        althold_contract::number(lambda)
+                    )),
+                )
             } else if req.ny as usize > gmvss::MAX_NY {
                 reply(
                     host,
@@ -952,7 +1169,7 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
                 let msg = format!(
                     "retuned to Ny = {}, lambda = {} from sample k = {}",
                     design.tuning.ny,
-                    design.tuning.lambda,
+                    althold_contract::number(design.tuning.lambda),
                     host.next_k()
                 );
                 host.request_retune(design);
@@ -1069,7 +1286,17 @@ impl ControllerTask<'_> {
     /// it moved.
     fn send(&mut self, now: u64, cmd: &Command) -> Result<()> {
         let id = self.args.config.graph.drone_id;
-        for event in self.host.take_events() {
+        let events = self.host.take_events();
+        if !events.is_empty()
+            && let Some(path) = &self.args.state
+            && let Err(e) = self.host.operator_state().write(path)
+        {
+            tracing::warn!(
+                "cannot keep the operator's settings for a restart: {e:#} (a restarted \
+                 controller would fly the config's)"
+            );
+        }
+        for event in events {
             self.event_tx.send(&event, now)?;
             if event.kind == event_kind::REFERENCE {
                 self.reference_seq += 1;
@@ -1204,11 +1431,39 @@ impl Task for ControllerTask<'_> {
     }
 }
 
+/// A restarted controller takes over what the operator set from the state file its
+/// predecessor kept; without one (or with one it cannot use) it flies the config's, and says so.
+fn restore(host: &mut Host, args: &NodeArgs) {
+    let Some(path) = &args.state else {
+        return;
+    };
+    match OperatorState::read(path) {
+        Ok(Some(s)) => match host.restore(&s) {
+            Ok(()) => tracing::info!(
+                active = %s.active, ny = s.ny, lambda = s.lambda, y_r_m = s.y_r_m,
+                "restarted: restored the operator's settings from {}", path.display()
+            ),
+            Err(e) => tracing::warn!(
+                "restarted: the state in {} cannot be restored ({e:#}): flying the config's \
+                 controller, tuning and reference",
+                path.display()
+            ),
+        },
+        Ok(None) => tracing::info!(
+            "restarted: no change was made before, the config's settings are in force"
+        ),
+        Err(e) => {
+            tracing::warn!("restarted: {e:#}: flying the config's controller, tuning and reference")
+        }
+    }
+}
+
 pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let mut host = Host::new(cfg)?;
     if args.restarted {
+        restore(&mut host, args);
         host.resume();
     }
     let p = Process::new(args, Role::Controller)?;

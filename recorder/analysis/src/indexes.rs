@@ -39,8 +39,10 @@ pub struct SegmentIndexes {
     pub ms_phi: f64,
 }
 
+/// The population variance; NaN ("n/a") for fewer than two values, where a spread is not
+/// a measurement.
 fn variance(v: &[f64]) -> f64 {
-    if v.is_empty() {
+    if v.len() < 2 {
         return f64::NAN;
     }
     let n = v.len() as f64;
@@ -60,8 +62,29 @@ fn mean_square(v: &[f64]) -> f64 {
 /// changes to the next sample that arrives). Two steps so close are read as a ramp too.
 pub const RAMP_GAP_SAMPLES: u64 = 8;
 
-/// `events` (sorted by k) in groups: a ramp's reference changes together (one leg: the same
-/// direction throughout), every other event alone.
+/// `events` (sorted by k) with the reference changes that took effect at the same sample folded
+/// into the last of them (two `ref` between two samples: the last one is flown), each with how
+/// many it stands for.
+pub fn fold_same_sample(events: &[ControlEvent]) -> Vec<(ControlEvent, usize)> {
+    let mut out: Vec<(ControlEvent, usize)> = Vec::with_capacity(events.len());
+    for e in events {
+        match out.last_mut() {
+            Some((last, n))
+                if last.kind == event_kind::REFERENCE
+                    && e.kind == event_kind::REFERENCE
+                    && last.k == e.k =>
+            {
+                *last = *e;
+                *n += 1;
+            }
+            _ => out.push((*e, 1)),
+        }
+    }
+    out
+}
+
+/// `events` (sorted by k, [`fold_same_sample`]ed) in groups: a ramp's reference changes
+/// together (one leg: the same direction throughout), every other event alone.
 pub fn group_events(events: &[ControlEvent]) -> Vec<std::ops::Range<usize>> {
     let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
     let direction = |i: usize| (events[i].y_r_m - events[i - 1].y_r_m).signum();
@@ -124,6 +147,7 @@ pub fn segments(
 
     let mut events: Vec<ControlEvent> = events.to_vec();
     events.sort_by_key(|e| e.k);
+    let events: Vec<ControlEvent> = fold_same_sample(&events).into_iter().map(|e| e.0).collect();
     let mut splits: Vec<u64> = Vec::new();
     for g in group_events(&events) {
         splits.push(events[g.start].k);
@@ -134,6 +158,7 @@ pub fn segments(
     splits.sort_unstable();
     let mut next_split = 0;
     let mut next_event = 0;
+    let (ny_start, lambda_start) = (ny, lambda);
     let (mut ny, mut lambda) = (ny, lambda);
     let mut out: Vec<SegmentIndexes> = Vec::new();
     let mut current: Option<Segment> = None;
@@ -185,6 +210,38 @@ pub fn segments(
         cur.to_k = k as u64;
     }
     out.extend(current.map(Segment::finish));
+    // A change whose segment has no sample to index (a horizon Ny longer than what was flown
+    // after it, or a change in the last samples) is still a segment: listed, with n/a indexes.
+    splits.dedup();
+    for (i, &from) in splits.iter().enumerate() {
+        let to = splits.get(i + 1).map_or(len as u64, |&n| n);
+        if from < skip.max(1)
+            || from >= len as u64
+            || out.iter().any(|s| (from..to).contains(&s.from_k))
+        {
+            continue;
+        }
+        let Some(c) = commands
+            .iter()
+            .filter(|c| c.seq >= from && c.seq < to)
+            .min_by_key(|c| c.seq)
+            .or_else(|| {
+                commands
+                    .iter()
+                    .filter(|c| c.seq < from)
+                    .max_by_key(|c| c.seq)
+            })
+        else {
+            continue;
+        };
+        let (ny, lambda) = events
+            .iter()
+            .rev()
+            .find(|e| e.k <= from)
+            .map_or((ny_start, lambda_start), |e| (e.ny as usize, e.lambda));
+        out.push(Segment::new(c.controller, from, ny, lambda).finish());
+    }
+    out.sort_by_key(|s| s.from_k);
     out
 }
 
@@ -359,5 +416,84 @@ mod tests {
         // e = 0.1 throughout: no variance, a power of 0.01.
         assert!(s[0].var_e < 1e-20);
         assert!((s[0].ms_e - 0.01).abs() < 1e-12, "{}", s[0].ms_e);
+    }
+
+    /// Issue 29, defect 11: a change whose horizon reaches past the flight still has its
+    /// segment (n/a indexes), a one-sample segment has n/a variances, and two references that
+    /// took effect at the same sample are one change (the last), not a ramp.
+    #[test]
+    fn short_and_unreachable_segments_are_listed_and_same_sample_changes_fold() {
+        let n = 214u64;
+        let meas: Vec<Measurement> = (0..n)
+            .map(|k| Measurement {
+                seq: k,
+                y_m: 1.0 + 0.001 * (k % 7) as f64,
+                applied_cmd_seq: k.saturating_sub(1),
+                applied_u: 0.01 * (k % 5) as f64,
+                ..Default::default()
+            })
+            .collect();
+        let cmds: Vec<Command> = (0..n)
+            .map(|k| Command {
+                seq: k,
+                y_r_m: 1.0,
+                controller: if k == 150 {
+                    ControllerKind::P as u32
+                } else {
+                    ControllerKind::Gmvss as u32
+                },
+                ..Default::default()
+            })
+            .collect();
+        let ev = |k: u64, kind: u32, ny: u64, y_r_m: f64| ControlEvent {
+            k,
+            kind,
+            ny,
+            lambda: 5.0,
+            y_r_m,
+            ..Default::default()
+        };
+        let events = [
+            ev(100, event_kind::REFERENCE, 25, 3.0),
+            ev(100, event_kind::REFERENCE, 25, 0.0),
+            ev(150, event_kind::SWITCH, 25, 0.0),
+            ev(151, event_kind::SWITCH, 25, 0.0),
+            ev(184, event_kind::RETUNE, 1000, 0.0),
+        ];
+        assert_eq!(fold_same_sample(&events).len(), 4);
+        assert_eq!(fold_same_sample(&events)[0].1, 2);
+        assert_eq!(
+            group_events(
+                &fold_same_sample(&events)
+                    .iter()
+                    .map(|e| e.0)
+                    .collect::<Vec<_>>()
+            )
+            .len(),
+            4
+        );
+        let s = segments(&meas, &cmds, &events, 25, 5.0, 1);
+        let spans: Vec<(u64, u64, usize)> = s.iter().map(|s| (s.from_k, s.to_k, s.ny)).collect();
+        assert_eq!(
+            spans,
+            [
+                (1, 99, 25),
+                (100, 149, 25),
+                (150, 150, 25),
+                (151, 183, 25),
+                (184, 184, 1000)
+            ],
+            "{s:#?}"
+        );
+        assert_eq!(s[2].samples, 1);
+        assert!(
+            s[2].var_du.is_nan() && s[2].var_e.is_nan(),
+            "one sample: n/a"
+        );
+        assert_eq!(s[4].samples, 0);
+        assert!(
+            s[4].var_phi.is_nan(),
+            "Ny = 1000 reaches past the flight: n/a"
+        );
     }
 }

@@ -95,6 +95,11 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
         .filter(|e| e.k >= first_seq)
         .collect();
     events.sort_by_key(|e| e.k);
+    // References that took effect at one sample are one change (the last).
+    let events: Vec<_> = crate::indexes::fold_same_sample(&events)
+        .into_iter()
+        .map(|f| f.0)
+        .collect();
     // A ramp changes the reference every sample: one mark at its start, not one per change.
     let marks = crate::indexes::group_events(&events)
         .into_iter()
@@ -104,7 +109,10 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
                 event_kind::SWITCH | event_kind::FALLBACK => {
                     format!("-> {}", cfg.controller_name(e.controller))
                 }
-                event_kind::RETUNE => format!("Ny={} l={}", e.ny, e.lambda),
+                event_kind::RETUNE => {
+                    format!("Ny={} l={}", e.ny, althold_contract::number(e.lambda))
+                }
+                event_kind::RESTORED | event_kind::RESTARTED => "restart".to_string(),
                 _ if g.len() > 1 => format!("ramp to {:.2} m", last.y_r_m),
                 _ => format!("ref {} m", e.y_r_m),
             };

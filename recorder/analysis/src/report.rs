@@ -3,7 +3,8 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use althold_contract::sample::{
-    Measurement, Role, SupervisionEvent, command_flags, direction, event_kind, supervision_kind,
+    ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, command_flags, direction,
+    event_kind, link_cause, supervision_kind,
 };
 use althold_recorder::mcap_io::Recording;
 use anyhow::Result;
@@ -240,6 +241,8 @@ fn transient(
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     pub mode: String,
+    /// The build that recorded it: version and git commit (the recording's metadata).
+    pub recorded_by: String,
     pub seed: String,
     pub ny: usize,
     pub lambda: f64,
@@ -250,6 +253,9 @@ pub struct Report {
     pub externals: Vec<ExternalLine>,
     /// Switches, retunes and reference changes, as they took effect.
     pub events: Vec<EventLine>,
+    /// A lockstep run that did not run its steps (its launcher was killed, or a signal stopped
+    /// it): why, in words.
+    pub aborted: Option<String>,
     pub downlink: LinkStats,
     pub uplink: LinkStats,
     /// Plant samples published (max seq + 1) and recorded.
@@ -277,6 +283,25 @@ pub struct Report {
     pub faults: Vec<EventLine>,
     /// Takeoffs, landings and emergencies the user commanded (`althold drone …`).
     pub drone_commands: Vec<EventLine>,
+}
+
+/// Why a lockstep recording is not a whole run: stopped before its steps (the recorder says so
+/// at the end; an older recording by its plant samples against `steps`).
+fn aborted(rec: &Recording, published: u64) -> Option<String> {
+    if rec.meta.get("mode").map(String::as_str) != Some("lockstep") {
+        return None;
+    }
+    let steps: Option<u64> = rec.meta.get("steps").and_then(|s| s.parse().ok());
+    let stopped = rec.recorder_meta.get("run_end").map(String::as_str) == Some("stopped");
+    let short = steps.is_some_and(|n| published < n);
+    (stopped || short).then(|| {
+        format!(
+            "the run was stopped before its end (a signal, or its launcher was killed): {} of {} \
+             steps were flown",
+            published,
+            steps.map_or("?".to_string(), |n| n.to_string())
+        )
+    })
 }
 
 /// Sample numbers skipped over a commanded land: the gap between two consecutive measurements
@@ -322,13 +347,34 @@ fn node_names(rec: &Recording) -> BTreeMap<u32, String> {
         .collect()
 }
 
-fn supervision_line(e: &SupervisionEvent, nodes: &BTreeMap<u32, String>) -> EventLine {
+fn supervision_line(
+    e: &SupervisionEvent,
+    nodes: &BTreeMap<u32, String>,
+    meas: &[Measurement],
+) -> EventLine {
     let who = match (Role::from_u32(e.role), nodes.get(&e.pid)) {
         (Some(Role::External), Some(name)) => format!("external {name}"),
         (role, _) => role.map_or("?", Role::name).to_string(),
     };
+    // The launcher's events (deaths, restarts) carry no sample: the plant's newest by then.
+    let by_launcher = matches!(
+        e.kind,
+        supervision_kind::DIED
+            | supervision_kind::RESTARTED
+            | supervision_kind::HUNG
+            | supervision_kind::GAVE_UP
+    );
+    let k = if e.k == 0 && by_launcher {
+        meas.iter()
+            .filter(|m| m.time_ns <= e.time_ns)
+            .map(|m| m.seq)
+            .max()
+            .unwrap_or(0)
+    } else {
+        e.k
+    };
     EventLine {
-        k: e.k,
+        k,
         kind: supervision_kind::name(e.kind).to_string(),
         what: format!(
             "{who} {}{}",
@@ -403,26 +449,53 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     let nodes = node_names(rec);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
     let on_ground = samples_on_ground(&meas, &rec.supervision);
+    // The spec each direction started with, the operator's changes, a restarted link's
+    // restored spec, and what the changes dropped in flight.
     let last_spec = |dir: u32| {
-        let specs: Vec<String> = rec
+        let of_dir: Vec<&LinkEvent> = rec
             .link_events
             .iter()
             .filter(|(_, e)| e.direction == dir)
-            .map(|(_, e)| match e.spec.as_str() {
-                "" => "clean".to_string(),
-                spec => spec.to_string(),
-            })
+            .map(|(_, e)| e)
             .collect();
-        match specs.len() {
-            0 => String::new(),
-            1 => specs[0].clone(),
-            n => format!(
-                "{} (changed {} times; last: {})",
-                specs[0],
-                n - 1,
-                specs[n - 1]
-            ),
+        let words = |e: &LinkEvent| match e.spec.as_str() {
+            "" => "clean".to_string(),
+            spec => spec.to_string(),
+        };
+        let Some(first) = of_dir.first() else {
+            return String::new();
+        };
+        // The first is the start's (in a recording older than the cause field, too).
+        let changes: Vec<&&LinkEvent> = of_dir[1..]
+            .iter()
+            .filter(|e| e.cause == link_cause::CHANGE)
+            .collect();
+        let restored = of_dir
+            .iter()
+            .filter(|e| e.cause == link_cause::RESTORED)
+            .count();
+        let early: u64 = of_dir.iter().map(|e| e.released_early).sum();
+        let mut text = words(first);
+        if let Some(last) = changes.last() {
+            let n = changes.len();
+            text += &format!(
+                " (changed {n} time{}; last: {}{})",
+                if n == 1 { "" } else { "s" },
+                words(last),
+                if early > 0 {
+                    format!("; {early} in flight released early by the changes")
+                } else {
+                    String::new()
+                }
+            );
         }
+        if restored > 0 {
+            text += &format!(
+                " (the link restarted {restored} time{} and kept its spec)",
+                if restored == 1 { "" } else { "s" }
+            );
+        }
+        text
     };
     let downlink = link_stats(
         &rec.drone_measurements
@@ -451,6 +524,11 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     );
     Ok(Report {
         mode: rec.meta.get("mode").cloned().unwrap_or_default(),
+        recorded_by: format!(
+            "althold {} (commit {})",
+            rec.meta.get("althold_version").map_or("?", |v| v.as_str()),
+            rec.meta.get("git_commit").map_or("unknown", |v| v.as_str())
+        ),
         seed: rec.meta.get("seed").cloned().unwrap_or_default(),
         ny,
         lambda,
@@ -458,39 +536,69 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
         segments,
         externals,
-        events: indexes::group_events(&sorted_events)
-            .into_iter()
-            .map(|g| (&sorted_events[g.start], &sorted_events[g.end - 1], g.len()))
-            .map(|(e, last, n)| EventLine {
-                k: e.k,
-                kind: if n > 1 {
-                    "ramp"
-                } else {
-                    event_kind::name(e.kind)
-                }
-                .to_string(),
-                what: match e.kind {
-                    event_kind::REFERENCE if n > 1 => format!(
-                        "reference ramp {:.3} -> {:.3} m over k {}..{} ({n} changes)",
-                        e.y_r_m, last.y_r_m, e.k, last.k
-                    ),
-                    event_kind::SWITCH => format!(
-                        "switch {} -> {}",
-                        cfg.controller_name(e.previous),
-                        cfg.controller_name(e.controller)
-                    ),
-                    event_kind::FALLBACK => format!(
-                        "fallback {} -> {} (missed deadlines or the node died)",
-                        cfg.controller_name(e.previous),
-                        cfg.controller_name(e.controller)
-                    ),
-                    event_kind::RETUNE => {
-                        format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
+        events: {
+            let folded = indexes::fold_same_sample(&sorted_events);
+            let only: Vec<ControlEvent> = folded.iter().map(|f| f.0).collect();
+            indexes::group_events(&only)
+                .into_iter()
+                .map(|g| {
+                    // Every change applied counts (late ones come several at one sample).
+                    let changes: usize = folded[g.clone()].iter().map(|f| f.1).sum();
+                    (&only[g.start], &only[g.end - 1], g.len(), changes)
+                })
+                .map(|(e, last, n, changes)| EventLine {
+                    k: e.k,
+                    kind: if n > 1 {
+                        "ramp"
+                    } else {
+                        event_kind::name(e.kind)
                     }
-                    _ => format!("reference {} m", e.y_r_m),
-                },
-            })
-            .collect(),
+                    .to_string(),
+                    what: match e.kind {
+                        event_kind::REFERENCE if n > 1 => format!(
+                            "reference ramp {:.3} -> {:.3} m over k {}..{} ({changes} changes)",
+                            e.y_r_m, last.y_r_m, e.k, last.k
+                        ),
+                        event_kind::REFERENCE if changes > 1 => format!(
+                            "reference {} m ({changes} changes took effect at this sample: the \
+                             last one holds)",
+                            e.y_r_m
+                        ),
+                        event_kind::SWITCH => format!(
+                            "switch {} -> {}",
+                            cfg.controller_name(e.previous),
+                            cfg.controller_name(e.controller)
+                        ),
+                        event_kind::FALLBACK => format!(
+                            "fallback {} -> {} (missed deadlines or the node died)",
+                            cfg.controller_name(e.previous),
+                            cfg.controller_name(e.controller)
+                        ),
+                        event_kind::RETUNE => {
+                            format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
+                        }
+                        event_kind::RESTORED => format!(
+                            "the controller restarted and took over what was set: {}, Ny = {}, \
+                             lambda = {}, reference {} m",
+                            cfg.controller_name(e.controller),
+                            e.ny,
+                            e.lambda,
+                            e.y_r_m
+                        ),
+                        event_kind::RESTARTED => format!(
+                            "the controller restarted with the config's settings (nothing to \
+                             restore): {}, Ny = {}, lambda = {}, reference {} m",
+                            cfg.controller_name(e.controller),
+                            e.ny,
+                            e.lambda,
+                            e.y_r_m
+                        ),
+                        _ => format!("reference {} m", e.y_r_m),
+                    },
+                })
+                .collect()
+        },
+        aborted: aborted(rec, published),
         downlink,
         uplink,
         plant_samples_published: published,
@@ -539,15 +647,25 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             .supervision
             .iter()
             .filter(|(_, e)| !supervision_kind::is_command(e.kind))
-            .map(|(_, e)| supervision_line(e, &nodes))
+            .map(|(_, e)| supervision_line(e, &nodes, &meas))
             .collect(),
         drone_commands: rec
             .supervision
             .iter()
             .filter(|(_, e)| supervision_kind::is_command(e.kind))
-            .map(|(_, e)| supervision_line(e, &nodes))
+            .map(|(_, e)| supervision_line(e, &nodes, &meas))
             .collect(),
     })
+}
+
+/// An index in the table: 5 significant digits, or `n/a` where there is none (a segment of
+/// fewer than two samples, or none that its horizon reaches).
+fn sci(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.5e}")
+    } else {
+        "n/a".to_string()
+    }
 }
 
 pub fn render(r: &Report) -> String {
@@ -555,9 +673,12 @@ pub fn render(r: &Report) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "run: {} mode, seed {}, Ny = {}, lambda = {}, loop delay d = {} samples, indexes over k >= {}",
-        r.mode, r.seed, r.ny, r.lambda, r.loop_delay_samples, r.skip
+        "run: {} mode, seed {}, Ny = {}, lambda = {}, loop delay d = {} samples, indexes over k >= {}; recorded by {}",
+        r.mode, r.seed, r.ny, r.lambda, r.loop_delay_samples, r.skip, r.recorded_by
     );
+    if let Some(why) = &r.aborted {
+        let _ = writeln!(s, "WARNING: {why}");
+    }
     if r.truncated {
         let _ = writeln!(
             s,
@@ -601,15 +722,15 @@ pub fn render(r: &Report) -> String {
     for g in &r.segments {
         let _ = writeln!(
             s,
-            "{:<10} {:>4} {:>6} {:>7} {:>7} {:>12.5e} {:>16.5e} {:>14.5e} {:>12}",
+            "{:<10} {:>4} {:>6} {:>7} {:>7} {:>12} {:>16} {:>14} {:>12}",
             g.controller,
             g.ny,
             g.lambda,
             g.from_k,
             g.to_k,
-            g.var_du,
-            g.var_e,
-            g.var_phi,
+            sci(g.var_du),
+            sci(g.var_e),
+            sci(g.var_phi),
             g.out_of_band
         );
     }
@@ -771,9 +892,9 @@ pub fn render_side_by_side(reports: &[&Report], names: &[String]) -> String {
     let rows: [(&str, Cell); 7] = [
         ("segment k", |g| format!("{}-{}", g.from_k, g.to_k)),
         ("Ny / lambda", |g| format!("{}/{}", g.ny, g.lambda)),
-        ("var(du)", |g| format!("{:.5e}", g.var_du)),
-        ("var(y(k+Ny)-y_r)", |g| format!("{:.5e}", g.var_e)),
-        ("var(phi)", |g| format!("{:.5e}", g.var_phi)),
+        ("var(du)", |g| sci(g.var_du)),
+        ("var(y(k+Ny)-y_r)", |g| sci(g.var_e)),
+        ("var(phi)", |g| sci(g.var_phi)),
         ("out of band", |g| g.out_of_band.to_string()),
         ("samples", |g| g.samples.to_string()),
     ];

@@ -42,6 +42,11 @@ pub const CURRENT: &str = "foxglove.sdk.v1";
 const MAX_HEAD: usize = 16 * 1024;
 /// Connections served at once (two threads each); more are closed at once.
 const MAX_CONNECTIONS: usize = 32;
+/// Of them, from one address: one peer holding idle sockets cannot lock every viewer out
+/// (on loopback every local client shares one address, so a local process still can).
+const MAX_PER_PEER: usize = 8;
+/// A connection that has not sent its whole upgrade request by then is closed.
+const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Listens on `public` and forwards every connection to the server at `inner`, with an outbox of
 /// `backlog` messages per client. Returns the address bound (port 0 picks one); the accepting
@@ -50,32 +55,51 @@ pub fn serve(public: &str, inner: SocketAddr, backlog: usize) -> Result<SocketAd
     let listener =
         TcpListener::bind(public).with_context(|| format!("cannot listen on {public}"))?;
     let bound = listener.local_addr()?;
-    let open = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let open: std::sync::Arc<Mutex<std::collections::HashMap<std::net::IpAddr, usize>>> =
+        Default::default();
     std::thread::Builder::new()
         .name("live-accept".into())
         .spawn(move || {
-            use std::sync::atomic::Ordering::SeqCst;
             for client in listener.incoming().flatten() {
-                if open.fetch_add(1, SeqCst) >= MAX_CONNECTIONS {
-                    open.fetch_sub(1, SeqCst);
-                    tracing::warn!(
-                        "live view: more than {MAX_CONNECTIONS} connections, refusing one"
-                    );
+                let Ok(peer) = client.peer_addr() else {
                     continue;
+                };
+                {
+                    let mut open = open.lock().unwrap_or_else(|p| p.into_inner());
+                    let total: usize = open.values().sum();
+                    let mine = open.get(&peer.ip()).copied().unwrap_or(0);
+                    if total >= MAX_CONNECTIONS || mine >= MAX_PER_PEER {
+                        tracing::warn!(
+                            "live view: refused {peer}: {total} connections open, {mine} from \
+                             its address (at most {MAX_CONNECTIONS}, {MAX_PER_PEER} per address)"
+                        );
+                        continue;
+                    }
+                    *open.entry(peer.ip()).or_default() += 1;
                 }
-                let mine = open.clone();
+                let counts = open.clone();
                 let spawned =
                     std::thread::Builder::new()
                         .name("live-conn".into())
                         .spawn(move || {
-                            if let Err(e) = forward(client, inner, backlog) {
-                                tracing::debug!("live view connection: {e:#}");
+                            match forward(client, inner, backlog) {
+                                Ok(()) => tracing::info!("live view client {peer} left"),
+                                Err(e) => tracing::info!("live view client {peer} left: {e:#}"),
                             }
-                            mine.fetch_sub(1, SeqCst);
+                            let mut counts = counts.lock().unwrap_or_else(|p| p.into_inner());
+                            if let Some(n) = counts.get_mut(&peer.ip()) {
+                                *n -= 1;
+                                if *n == 0 {
+                                    counts.remove(&peer.ip());
+                                }
+                            }
                         });
                 if spawned.is_err() {
-                    open.fetch_sub(1, SeqCst);
                     tracing::warn!("live view: cannot start a connection's thread");
+                    let mut open = open.lock().unwrap_or_else(|p| p.into_inner());
+                    if let Some(n) = open.get_mut(&peer.ip()) {
+                        *n -= 1;
+                    }
                 }
             }
         })?;
@@ -256,7 +280,7 @@ impl Outbox {
 
 fn forward(mut client: TcpStream, inner: SocketAddr, backlog: usize) -> Result<()> {
     let peer = client.peer_addr()?;
-    client.set_read_timeout(Some(Duration::from_secs(10)))?;
+    client.set_read_timeout(Some(HANDSHAKE_TIMEOUT))?;
     let (head, rest) = read_head(&mut client)?;
     let head = String::from_utf8_lossy(&head).into_owned();
     let (head, legacy) = rename_subprotocol(&head, LEGACY, CURRENT);
@@ -509,5 +533,38 @@ mod tests {
         assert!(got.len() < FRAMES, "{} of {FRAMES}", got.len());
         // The last ones are the newest.
         assert_eq!(got.last().unwrap().bytes[11], (FRAMES - 1) as u8);
+    }
+
+    /// Issue 29, friction: idle sockets from one address cannot lock the live view out: at most
+    /// 8 from it are served, and one that sends no upgrade request is closed after 3 s.
+    #[test]
+    fn idle_connections_are_capped_per_peer_and_closed() {
+        let inner = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let inner_addr = inner.local_addr().unwrap();
+        let public = serve("127.0.0.1:0", inner_addr, 16).unwrap();
+        let closed_within = |s: &mut TcpStream, d: Duration| {
+            s.set_read_timeout(Some(d)).unwrap();
+            let mut b = [0u8; 1];
+            matches!(s.read(&mut b), Ok(0))
+        };
+        let mut idle: Vec<TcpStream> = (0..MAX_PER_PEER)
+            .map(|_| TcpStream::connect(public).unwrap())
+            .collect();
+        std::thread::sleep(Duration::from_millis(200));
+        let mut ninth = TcpStream::connect(public).unwrap();
+        assert!(
+            closed_within(&mut ninth, Duration::from_secs(2)),
+            "the 9th is refused"
+        );
+        for s in &mut idle {
+            assert!(closed_within(s, HANDSHAKE_TIMEOUT + Duration::from_secs(2)));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let mut later = TcpStream::connect(public).unwrap();
+        assert!(
+            !closed_within(&mut later, Duration::from_millis(500)),
+            "room again once the idle ones were closed"
+        );
+        drop(inner);
     }
 }

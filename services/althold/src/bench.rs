@@ -315,7 +315,9 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
     let file_mb = std::fs::metadata(&out)
         .map(|m| m.len() as f64 / 1e6)
         .unwrap_or(0.0);
-    let baseline = baseline_us_per_message(200_000)?;
+    // As many messages as the run recorded (within 20 000 .. 200 000): enough for a figure,
+    // without a short run's baseline taking longer than the run.
+    let baseline = baseline_us_per_message(published.clamp(20_000, 200_000))?;
     let _ = std::fs::remove_dir_all(&dir);
     let _ = althold_contract::node::remove_graph_resources(name);
     Ok(RecorderBench {
@@ -482,6 +484,7 @@ pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Resu
                     direction: direction::UPLINK,
                     drone_id: 0,
                     spec: Default::default(),
+                    ..Default::default()
                 },
                 now,
             )?;
@@ -1629,12 +1632,13 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
     let mut stats = Vec::new();
     for i in 0..drones {
         let path = run_dir.join(crate::launcher::loop_stats_file(config.graph.drone_id + i));
-        let text = std::fs::read_to_string(&path).with_context(|| {
-            format!(
-                "no loop statistics from drone {i} ({}); launcher ended with {status}",
-                path.display()
-            )
-        })?;
+        let text = althold_contract::files::read_to_string(&path, althold_contract::files::OUTPUT)
+            .with_context(|| {
+                format!(
+                    "no loop statistics from drone {i} ({}); launcher ended with {status}",
+                    path.display()
+                )
+            })?;
         let s: LoopStats = serde_json::from_str(&text)
             .with_context(|| format!("bad loop statistics in {}", path.display()))?;
         stats.push(s);
@@ -2219,8 +2223,7 @@ pub struct TunnelBench {
 fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_contract::stats::LoopStats> {
     use anyhow::Context;
     let path = run.join(crate::launcher::loop_stats_file(id));
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
+    let text = althold_contract::files::read_to_string(&path, althold_contract::files::OUTPUT)?;
     serde_json::from_str(&text)
         .with_context(|| format!("bad loop statistics in {}", path.display()))
 }

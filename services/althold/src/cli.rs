@@ -7,7 +7,7 @@ use std::path::PathBuf;
 #[derive(Parser)]
 #[command(
     name = "althold",
-    version,
+    version = althold_recorder::VERSION,
     about = "Networked altitude-hold autopilot: plant, link, P/GMVSS controller and recorder as processes over iceoryx2",
     long_about = "althold runs the altitude-hold loop of a quadcopter as a graph of processes that exchange \
 samples over iceoryx2 shared memory: a simulated AR.Drone 2.0 plant, a link that delays measurements and \
@@ -101,7 +101,7 @@ pub struct UpArgs {
     #[arg(long, value_parser = ControllerKind::NAMES)]
     pub controller: Option<String>,
     /// Stop after this long in real time once the graph is connected, e.g. 30s, 2m
-    #[arg(long, value_name = "D")]
+    #[arg(long, value_name = "D", allow_hyphen_values = true)]
     pub duration: Option<String>,
     /// Directory for the recording and the effective config [default: runs/<UTC timestamp>]
     #[arg(long, value_name = "DIR")]
@@ -127,8 +127,9 @@ pub struct UpArgs {
     /// The drone's navdata port (with --drone)
     #[arg(long, value_name = "PORT", requires = "drone")]
     pub navdata_port: Option<u16>,
-    /// Schedule an action at sample K (repeatable): K:switch=p|gmvss, K:tune=ny=N,lambda=L, K:ref=M
-    #[arg(long = "at", value_name = "K:ACTION")]
+    /// Schedule an action at sample K (repeatable): K:switch=p|gmvss|ext:NAME,
+    /// K:tune=ny=N,lambda=L, K:ref=M
+    #[arg(long = "at", value_name = "K:ACTION", allow_hyphen_values = true)]
     pub at: Vec<String>,
     /// Link impairment for commands, ground -> drone, in netem words (overrides link.uplink)
     #[arg(long, value_name = "SPEC")]
@@ -161,8 +162,8 @@ pub struct UpArgs {
     /// SCHED_FIFO at PRIO (default: realtime.priority of the config, else 50) and memory locked;
     /// pin them with realtime.cpus. Needs CAP_SYS_NICE / `ulimit -r` and CAP_IPC_LOCK /
     /// `ulimit -l`: refused before anything starts when not permitted. Real time only
-    #[arg(long, value_name = "PRIO", num_args = 0..=1, default_missing_value = "0")]
-    pub realtime: Option<u32>,
+    #[arg(long, value_name = "PRIO", num_args = 0..=1, default_missing_value = "")]
+    pub realtime: Option<String>,
     /// Reference profile (overrides controller.profile): steps:1,1.5,0.8@20s (the first from
     /// the start, then the next every 20 s), ramp:1,1.5,0.8@20s (linear from each to the next
     /// in 20 s), file:PATH (lines `t_s ref_m` for a step, `t_s ref_m ramp` for a ramp from the
@@ -494,8 +495,8 @@ pub struct SwitchArgs {
 #[derive(Args)]
 pub struct TuneArgs {
     /// Prediction horizon Ny (>= 1); keeps the current one if left out
-    #[arg(long)]
-    pub ny: Option<u64>,
+    #[arg(long, allow_negative_numbers = true)]
+    pub ny: Option<i64>,
     /// Control increment weight lambda (>= 0); keeps the current one if left out
     #[arg(long, allow_negative_numbers = true)]
     pub lambda: Option<f64>,
@@ -517,6 +518,7 @@ pub struct RefArgs {
 
 #[derive(Args)]
 pub struct StatusArgs {
+    /// The state as JSON (the keys of `top --once --json`'s drones)
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -591,6 +593,8 @@ pub struct ReportArgs {
     /// Ignore samples k < K (the transient), as the paper's indexes do
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub skip: u64,
+    /// The report as JSON: {"segments":[{"controller","from_k","to_k","var_du","var_e",
+    /// "var_phi","out_of_band",…}],"events":[…],"faults":[…],…}
     #[arg(long)]
     pub json: bool,
 }
@@ -675,6 +679,8 @@ pub struct ReplayArgs {
     /// Ignore samples k < K in the indexes (with changes)
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub skip: u64,
+    /// The replay as JSON: {"closed_loop":{"channels","differences","unexplained",…},
+    /// "open_loop":{…}}
     #[arg(long)]
     pub json: bool,
 }
@@ -703,8 +709,9 @@ pub struct NodeCmd {
     /// Plant: CLOCK_MONOTONIC ns of the first tick (a common schedule, `up --drones N`)
     #[arg(long)]
     pub start_at: Option<u64>,
-    /// Plant (real time): keep the simulated drone's state in FILE at every tick; with
-    /// --restarted, continue the flight from it
+    /// Real time: keep what a restarted process continues from in FILE (plant: the simulated
+    /// drone, every tick; controller, link: the operator's settings, every change); with
+    /// --restarted, continue from it
     #[arg(long, value_name = "FILE")]
     pub state: Option<PathBuf>,
     /// This process serves drone graph.drone_id + INDEX (seeded graph.seed + INDEX): `up --drones N`

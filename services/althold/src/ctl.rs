@@ -379,11 +379,35 @@ impl Watch {
                     .collect()
             })
             .unwrap_or_default();
-        let node_of = |pid: u32| {
-            supervisor.and_then(|r| {
-                let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
-                node_names.get(i).cloned()
+        // A node started by hand is not the supervisor's: the controller knows it by its
+        // proposals (in the order of the run's controller nodes).
+        let run_config = althold_contract::config::GraphConfig::from_file(
+            &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
+        )
+        .ok();
+        let proposing: Vec<(u32, String)> = run_config
+            .iter()
+            .flat_map(|c| {
+                c.external_controllers()
+                    .map(|n| n.name.clone())
+                    .collect::<Vec<_>>()
             })
+            .zip(r.external_pids)
+            .filter(|(_, pid)| *pid != 0)
+            .map(|(name, pid)| (pid, name))
+            .collect();
+        let node_of = |pid: u32| {
+            supervisor
+                .and_then(|r| {
+                    let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
+                    node_names.get(i).cloned()
+                })
+                .or_else(|| {
+                    proposing
+                        .iter()
+                        .find(|(p, _)| *p == pid)
+                        .map(|(_, name)| name.clone())
+                })
         };
         let external = Role::External as u32;
         let now = althold_contract::clock::monotonic_ns();
@@ -457,11 +481,8 @@ impl Watch {
             drone_id: id,
             // External controllers are named by the run's config (the effective one, in the run
             // folder); the wire id alone says only "the n-th".
-            controller: althold_contract::config::GraphConfig::from_file(
-                &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
-            )
-            .map_or_else(
-                |_| ControllerKind::name_of(r.active).to_string(),
+            controller: run_config.as_ref().map_or_else(
+                || ControllerKind::name_of(r.active).to_string(),
                 |c| c.controller_name(r.active),
             ),
             external_misses: r.ext_misses,
@@ -607,6 +628,10 @@ pub struct LinkDirectionView {
     pub duplicated: u64,
     pub reordered: u64,
     pub queued: u64,
+    /// In flight longer than the spec in force delays a sample (an earlier spec's, a rate's).
+    pub overdue: u64,
+    /// Released earlier than due by changes of spec (`link set`, `--clear`, `--reset`).
+    pub released_early: u64,
     pub delay_mean_ms: f64,
     pub delay_p50_ms: f64,
     pub delay_p99_ms: f64,
@@ -628,6 +653,8 @@ fn direction_view(d: &althold_contract::control::LinkDirection) -> LinkDirection
         duplicated: d.duplicated,
         reordered: d.reordered,
         queued: d.queued,
+        overdue: d.overdue,
+        released_early: d.released_early,
         delay_mean_ms: d.delay_mean_ms,
         delay_p50_ms: d.delay_p50_ms,
         delay_p99_ms: d.delay_p99_ms,
@@ -656,14 +683,16 @@ pub fn render_link(v: &LinkView) -> String {
         let _ = writeln!(out, "{name}: {spec}");
         let _ = writeln!(
             out,
-            "  sent {}  delivered {}  dropped by model {}  dropped by limit {}  duplicated {}  reordered {}  queued {}",
+            "  sent {}  delivered {}  dropped by model {}  dropped by limit {}  released early by changes {}  duplicated {}  reordered {}  in flight {} ({} overdue)",
             d.sent,
             d.delivered,
             d.dropped_by_model,
             d.dropped_by_limit,
+            d.released_early,
             d.duplicated,
             d.reordered,
-            d.queued
+            d.queued,
+            d.overdue
         );
         let _ = writeln!(
             out,

@@ -132,7 +132,13 @@ fn progress_bar(opts: &UpOptions) -> indicatif::ProgressBar {
         (None, None) => (ProgressBar::new_spinner(), "{elapsed:>5}  {msg}"),
     };
     if let Ok(style) = ProgressStyle::with_template(template) {
-        bar.set_style(style);
+        // indicatif's own {per_sec} prints four decimals ("33,874.2124/s").
+        bar.set_style(style.with_key(
+            "per_sec",
+            |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:.0} samples/s", s.per_sec());
+            },
+        ));
     }
     bar
 }
@@ -235,13 +241,21 @@ impl LiveLine {
                 (d.dropped_model + d.dropped_limit) as f64 / d.sent as f64 * 100.0
             }
         };
+        // In flight, and how many of them the spec in force would not hold so long (an earlier
+        // spec's or a rate's): a link that delivers nothing shows it here, not as 0 % loss.
+        let flight = |d: &LinkDirection| match d.overdue {
+            0 => format!("{} in flight", d.queued),
+            n => format!("{} in flight ({n} overdue)", d.queued),
+        };
         let link = self.answers.1.map_or_else(
             || "link ?".to_string(),
             |l| {
                 format!(
-                    "loss down {:.1}% up {:.1}%",
+                    "down {:.1}% lost {}, up {:.1}% lost {}",
                     loss(&l.downlink),
-                    loss(&l.uplink)
+                    flight(&l.downlink),
+                    loss(&l.uplink),
+                    flight(&l.uplink)
                 )
             },
         );
@@ -250,10 +264,14 @@ impl LiveLine {
         } else {
             format!("{:.2} ms", f64::from(self.loop_p99_us) / 1e3)
         };
+        let y = if c.last_y_m.is_finite() {
+            format!("{:.3} m", c.last_y_m)
+        } else {
+            "-".to_string()
+        };
         Some(format!(
-            "k {}  y {:.3} m  ref {:.3} m  {}  u {:+.3}  {link}  round trip p99 {p99}",
+            "k {}  y {y}  ref {:.3} m  {}  u {:+.3}  {link}  round trip p99 {p99}",
             c.last_seq,
-            c.last_y_m,
             c.y_r_m,
             self.config.controller_name(c.active),
             c.last_u
@@ -429,6 +447,8 @@ fn wait_ready(
                     .position(|p| p.child.id() == s.pid && p.role as u32 == s.role)
             {
                 ready[i] = true;
+                // Its first beat: a process that goes silent before its next one is seen.
+                procs[i].last_beat = Some(Instant::now());
             }
         })?;
         for p in procs.iter_mut() {
@@ -440,10 +460,18 @@ fn wait_ready(
             }
         }
         if start.elapsed() > timeout {
-            let waiting = ready.iter().filter(|&&r| !r).count();
+            let waiting: Vec<String> = procs
+                .iter()
+                .zip(&ready)
+                .filter(|(_, r)| !**r)
+                .map(|(p, _)| format!("{} (pid {})", p.label, p.child.id()))
+                .collect();
             bail!(
-                "the graph did not connect within {:.1} s: {waiting} process(es) not ready",
-                timeout.as_secs_f64()
+                "the graph did not connect within {:.1} s: {} did not report ready (a \
+                 heartbeat on graph/status with state READY and its own pid; see `althold \
+                 graph --json`)",
+                timeout.as_secs_f64(),
+                waiting.join(", ")
             );
         }
     }
@@ -462,6 +490,132 @@ enum End {
     Duration,
     Signal,
     ChildDied(String, ExitStatus),
+    /// Lockstep: a process stopped beating, or the run stopped stepping; why, in words.
+    Stalled(String),
+}
+
+/// Lockstep restarts nothing and every step waits for every process: a process that stops
+/// beating, or a run that stops stepping while every process beats (a node that answers
+/// nothing), would hang the run silently. This watches both.
+struct StallWatch {
+    /// The plant's last sample count and when it last moved.
+    k: u64,
+    since: Instant,
+    /// The drone side's count from its newest heartbeat (seen through the tunnel too: the
+    /// ground part of a split graph has no plant of its own).
+    plant_k: u64,
+}
+
+impl StallWatch {
+    fn new() -> Self {
+        StallWatch {
+            k: 0,
+            since: Instant::now(),
+            plant_k: 0,
+        }
+    }
+
+    /// Why the run cannot go on, if it cannot.
+    fn check(
+        &mut self,
+        procs: &mut [Proc],
+        ctx: &Ctx,
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    ) -> Option<String> {
+        let cfg = &ctx.opts.config;
+        let sv = &cfg.supervision;
+        if sv.hung_after_beats > 0 {
+            let limit = althold_contract::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
+            for p in procs.iter_mut() {
+                let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
+                let grace = p.started.elapsed()
+                    > limit + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
+                if p.restart_at.is_none()
+                    && p.poll().is_none()
+                    && quiet > limit
+                    && (p.last_beat.is_some() || grace)
+                {
+                    return Some(format!(
+                        "the {} process (pid {}) sent no heartbeat for {:.1} s (stopped, or stuck \
+                         in its work): every lockstep step waits for it, and lockstep restarts \
+                         nothing",
+                        p.label,
+                        p.child.id(),
+                        quiet.as_secs_f64()
+                    ));
+                }
+            }
+        }
+        let k = self.plant_k;
+        if k != self.k {
+            (self.k, self.since) = (k, Instant::now());
+            return None;
+        }
+        let stalled = self.since.elapsed();
+        if sv.lockstep_stall_s == 0.0 || stalled.as_secs_f64() < sv.lockstep_stall_s {
+            return None;
+        }
+        if cfg.tunnel.part == Part::Drone {
+            return Some(format!(
+                "lockstep stalled: no new sample for {:.1} s after k = {k} \
+                 (supervision.lockstep_stall_s = {}); every process of this part beats: the \
+                 ground part's (its link and controller) answers do not come through the tunnel",
+                stalled.as_secs_f64(),
+                sv.lockstep_stall_s
+            ));
+        }
+        // Every process beats: ask the controller what the sample it answers waits for.
+        let waits = control::ControlClient::new(node, graph::GNC_CONTROL, cfg.graph.drone_id)
+            .and_then(|c| {
+                c.call(
+                    control::ControlRequest {
+                        op: ControlOp::Status as u32,
+                        ..Default::default()
+                    },
+                    Duration::from_secs(1),
+                )
+            });
+        let why = match waits {
+            Ok(r) if !r.waiting_for.as_str().is_empty() => {
+                let name = r.waiting_for.as_str();
+                let node = procs
+                    .iter()
+                    .find(|p| p.label.starts_with(name) && p.node.is_some());
+                let pid = node.map_or(String::new(), |p| format!(" (pid {})", p.child.id()));
+                let quiet = node.and_then(|p| p.last_beat).map(|b| b.elapsed());
+                let k = r.last_seq.wrapping_add(1);
+                match quiet {
+                    Some(q) if q > althold_contract::runtime::HEARTBEAT_PERIOD * 3 => format!(
+                        "the external controller {name}{pid} sent no heartbeat for {:.1} s and \
+                         no proposal for sample k = {k} (stopped, or stuck in its work): the \
+                         controller waits for every node's proposal in lockstep",
+                        q.as_secs_f64()
+                    ),
+                    _ => format!(
+                        "the external controller {name}{pid} beats (last {}) but sent no \
+                         proposal for sample k = {k}: the controller waits for every node's \
+                         proposal in lockstep",
+                        quiet.map_or("never seen".into(), |q| format!(
+                            "{:.1} s ago",
+                            q.as_secs_f64()
+                        ))
+                    ),
+                }
+            }
+            Ok(r) => format!(
+                "the controller answered up to k = {} and waits for nothing: the link or the \
+                 plant is stuck",
+                r.last_seq
+            ),
+            Err(e) => format!("the controller does not answer ({e})"),
+        };
+        Some(format!(
+            "lockstep stalled: no new sample for {:.1} s after k = {k} \
+             (supervision.lockstep_stall_s = {}); {why}",
+            stalled.as_secs_f64(),
+            sv.lockstep_stall_s
+        ))
+    }
 }
 
 fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
@@ -572,7 +726,13 @@ fn start_graph(
                 }
                 continue;
             }
-            procs.push(spawn(r.role, j, &drone_args(j))?);
+            let mut args = drone_args(j);
+            if matches!(r.role, Role::Controller | Role::Link) && !opts.lockstep {
+                // What the operator set (switch, tune, ref, link set), for a restarted one.
+                let state = opts.record_dir.join(state_file(r.role, id + j));
+                args.extend(["--state".into(), path_arg(&state)]);
+            }
+            procs.push(spawn(r.role, j, &args)?);
         }
     }
     // The drone side starts once the whole ground side is ready: its first sample then finds
@@ -620,12 +780,19 @@ fn start_graph(
         drone_args.extend(["--output".into(), path_arg(&stats)]);
         if drone_side == Role::Plant && !opts.lockstep {
             // What a restarted plant continues the flight from (lockstep restarts nothing).
-            let state = opts.record_dir.join(format!("plant-{}.state", id + j));
+            let state = opts.record_dir.join(state_file(Role::Plant, id + j));
             drone_args.extend(["--state".into(), path_arg(&state)]);
         }
         procs.push(spawn(drone_side, j, &drone_args)?);
     }
     Ok(())
+}
+
+/// The file in the run directory where role `role` of drone `id` keeps what a restarted
+/// process of it continues from (the plant its flight, the controller and the link the
+/// operator's settings).
+pub fn state_file(role: Role, id: u32) -> String {
+    format!("{}-{id}.state", role.name())
 }
 
 /// Refuses what `up` cannot run before anything is touched.
@@ -710,6 +877,10 @@ fn exit_code_of(procs: &[Proc], end: &End, recording_fault: u32) -> i32 {
     let mut code = 0;
     if let End::ChildDied(label, s) = end {
         tracing::error!("the {label} process exited unexpectedly ({s}); stopped the graph");
+        code = 1;
+    }
+    if let End::Stalled(why) = end {
+        tracing::error!("{why}; stopped the graph");
         code = 1;
     }
     for p in procs {
@@ -1005,7 +1176,8 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         .join(althold_recorder::mcap_io::RECORDING_FILE);
     if recording.exists() {
         bail!(
-            "{} already holds a recording; choose another --record directory",
+            "{} already holds a run (its recording); choose another --record directory (a run \
+             is never overwritten)",
             opts.record_dir.display()
         );
     }
@@ -1023,9 +1195,30 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             cfg.model.ts_s
         );
     }
+    // The run claims its directory by creating its config exclusively: of two runs started
+    // into one directory at the same instant (with different graph names, so no graph lock
+    // tells them apart) exactly one gets it; the other would read the winner's config.
     let config_path = opts.record_dir.join(CONFIG_FILE);
-    std::fs::write(&config_path, cfg.to_toml())
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    {
+        use std::io::Write;
+        let mut file = match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&config_path)
+        {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => bail!(
+                "{} already holds a run (its {CONFIG_FILE}); choose another --record directory \
+                 (a run is never overwritten)",
+                opts.record_dir.display()
+            ),
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot create {}", config_path.display()));
+            }
+        };
+        file.write_all(cfg.to_toml().as_bytes())
+            .with_context(|| format!("cannot write {}", config_path.display()))?;
+    }
 
     // Before the launcher opens a service: its processes will ask for the same history.
     ports::cap_history_for(cfg.tunnel.part);
@@ -1104,6 +1297,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     };
     // Set once the recorder reports that it stopped recording (a full disk): the graph flies on.
     let mut recording_fault = 0;
+    let mut stall = StallWatch::new();
     let end = loop {
         if althold_contract::runtime::sleep_or_stop(&node, tick) {
             break End::Signal;
@@ -1140,6 +1334,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             {
                 stepping = Some(Duration::from_micros(u64::from(s.detail)));
             }
+            if s.role == drone_side as u32 && s.drone_id == id {
+                stall.plant_k = stall.plant_k.max(s.processed);
+            }
             if s.role == drone_side as u32 && s.drone_id == id && s.state == state::RUNNING {
                 if running_since.is_none() {
                     running_since = Some(Instant::now());
@@ -1172,6 +1369,12 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         }
         restart_due(&mut procs, &ctx, now);
         kill_hung(&mut procs, &ctx);
+        if opts.lockstep
+            && running_since.is_some()
+            && let Some(why) = stall.check(&mut procs, &ctx, &node)
+        {
+            break End::Stalled(why);
+        }
         // A restarted recorder gets the supervision events it missed (the death that restarted
         // it among them) from the history, delivered when the publisher updates its connections.
         events_reconnect.update();
@@ -1212,6 +1415,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
         End::Duration => "duration reached",
         End::Signal => "stopped by signal",
         End::ChildDied(..) => "a process died",
+        End::Stalled(..) => "the lockstep run stalled",
     };
     if opts.scratch || !records {
         tracing::info!("{why}");

@@ -33,6 +33,7 @@ fn main() {
         unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     }
     althold_contract::runtime::init_logging(child);
+    let joined = joined_graph(&cli.command);
     let result = match cli.command {
         Cmd::Up(a) => command::up::run(*a),
         Cmd::Design(a) => command::design::run(a),
@@ -59,6 +60,10 @@ fn main() {
         Cmd::EmulateDrone(a) => command::emulate::run(a),
         Cmd::Node(a) => command::node::run(a),
     };
+    // Its node is gone: if it was the last of its graph, nothing of the graph stays behind.
+    if let Some(graph) = joined {
+        althold_contract::node::leave(&graph);
+    }
     match result {
         Ok(code) => std::process::exit(code),
         Err(e) => {
@@ -67,4 +72,29 @@ fn main() {
             std::process::exit(2);
         }
     }
+}
+
+/// The graph a command joins as a client (a node of its own, dropped when it returns).
+fn joined_graph(cmd: &Cmd) -> Option<String> {
+    use cli::{DroneCmd, LinkCmd};
+    Some(match cmd {
+        Cmd::Switch(a) => a.target.name.clone(),
+        Cmd::Tune(a) => a.target.name.clone(),
+        Cmd::Ref(a) => a.target.name.clone(),
+        Cmd::Status(a) => a.target.name.clone(),
+        Cmd::Top(a) => a.target.name.clone(),
+        Cmd::Link(LinkCmd::Set(a)) => a.target.name.clone(),
+        Cmd::Link(LinkCmd::Show(a)) => a.target.name.clone(),
+        Cmd::Drone(DroneCmd::Show(a)) => a.target.name.clone(),
+        Cmd::Drone(DroneCmd::Takeoff(t) | DroneCmd::Land(t) | DroneCmd::Emergency(t)) => {
+            t.name.clone()
+        }
+        Cmd::Node(a) => {
+            althold_contract::runtime::node_config(&a.config, a.drone_index, false)
+                .ok()?
+                .graph
+                .name
+        }
+        _ => return None,
+    })
 }

@@ -316,7 +316,7 @@ pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
         "Silveira et al., *Predictive Minimum Variance Control: a Case Study on Wireless Altitude \
          Hold Autopilot*. Made by `althold paper` ({}, git {}).\n",
         env!("CARGO_PKG_VERSION"),
-        option_env!("ALTHOLD_GIT_COMMIT").unwrap_or("unknown")
+        althold_recorder::GIT_COMMIT
     );
 
     // The design.

@@ -138,6 +138,8 @@ fn recorded_changes(rec: &Recording, cfg: &GraphConfig) -> Result<Vec<ScheduledA
                  built-in controllers only",
                 e.k
             ),
+            // A restarted controller: the twin restarts its own there (`Keeping`).
+            event_kind::RESTORED | event_kind::RESTARTED => continue,
             other => bail!("unknown control event kind {other} at k = {}", e.k),
         };
         out.push(ScheduledAction { at: e.k, action });
@@ -168,8 +170,15 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
     Ok((cfg, n))
 }
 
-/// Supervision facts near sample `k`, as a cause.
+/// Supervision facts near sample `k` (a death, restart or hang in the `before` samples before
+/// it), as a cause.
 fn restart_near(rec: &Recording, k: u64, before: u64) -> Option<String> {
+    restart_around(rec, k, before, 0)
+}
+
+/// Supervision facts from `before` samples before `k` to `after` samples after it: a sample in
+/// flight when a process died is lost with it.
+fn restart_around(rec: &Recording, k: u64, before: u64, after: u64) -> Option<String> {
     let ts_ns = rec.config().map(|c| c.model.ts_ns()).unwrap_or(65_000_000);
     let t_of = |kk: u64| {
         rec.drone_measurements
@@ -177,7 +186,8 @@ fn restart_near(rec: &Recording, k: u64, before: u64) -> Option<String> {
             .find(|(_, m)| m.seq >= kk)
             .map(|(_, m)| m.time_ns)
     };
-    let (from, to) = (t_of(k.saturating_sub(before))?, t_of(k).unwrap_or(u64::MAX));
+    let from = t_of(k.saturating_sub(before))?;
+    let to = t_of(k + after).unwrap_or(u64::MAX);
     rec.supervision
         .iter()
         .find(|(_, e)| {
@@ -216,6 +226,11 @@ fn link_changes(
             direction::DOWNLINK => 1,
             _ => continue,
         };
+        if e.cause != althold_contract::sample::link_cause::CHANGE {
+            // A link's first announcement, or a restarted one's (`link_restarts`).
+            in_force[slot] = spec;
+            continue;
+        }
         if spec == in_force[slot] {
             continue;
         }
@@ -246,6 +261,27 @@ fn whole_periods(rec: &Recording, cfg: &GraphConfig) -> bool {
         && link_changes(rec, cfg).is_ok_and(|c| c.iter().all(|(_, _, s)| whole(s)))
 }
 
+/// The recorded plant's failsafe transitions: (k, mode code: 0 normal, 1 hold, 2 hover, 3 land).
+fn recorded_failsafe(rec: &Recording) -> Vec<(u64, u32)> {
+    let mut out: Vec<(u64, u32)> = rec
+        .supervision
+        .iter()
+        .filter(|(_, e)| e.role == Role::Plant as u32)
+        .filter_map(|(_, e)| {
+            let mode = match e.kind {
+                supervision_kind::FAILSAFE_RESUME => 0,
+                supervision_kind::FAILSAFE_HOLD => 1,
+                supervision_kind::FAILSAFE_HOVER => 2,
+                supervision_kind::FAILSAFE_LAND => 3,
+                _ => return None,
+            };
+            Some((e.k, mode))
+        })
+        .collect();
+    out.sort_by_key(|(k, _)| *k);
+    out
+}
+
 /// The twin's drone side: the plant, following the command the recorded plant applied.
 struct Following<'r> {
     plant: PlantTask,
@@ -259,6 +295,9 @@ struct Following<'r> {
     whole_periods: bool,
     /// Ticks at which a recorded link change took effect.
     link_changed_at: Vec<u64>,
+    /// The recorded plant's failsafe transitions (k, mode code), in order: the twin flies the
+    /// flight's failsafe (its own commands come at other times in a restart or a cut).
+    failsafe: Vec<(u64, u32)>,
     differences: Vec<Difference>,
     /// Commands the twin delivered to the plant (drone/command), in order.
     to_plant: Vec<Command>,
@@ -326,6 +365,11 @@ impl DroneSide for Following<'_> {
     }
 
     fn tick(&mut self, k: u64, t_ns: u64, failsafe: &mut dyn FnMut(u32)) -> Measurement {
+        if !self.failsafe.is_empty() {
+            let i = self.failsafe.partition_point(|(at, _)| *at <= k);
+            self.plant
+                .force_failsafe(i.checked_sub(1).map_or(0, |i| self.failsafe[i].1));
+        }
         let Some(r) = self.recorded.get(&k).copied() else {
             return self.plant.tick(k, t_ns, failsafe);
         };
@@ -354,6 +398,11 @@ impl DroneSide for Following<'_> {
         // already holds applies from the next period, as it did in the flight.
         self.plant = before;
         let held = self.plant.force_hold(r.applied_cmd_seq, r.applied_u);
+        if !self.failsafe.is_empty() {
+            let i = self.failsafe.partition_point(|(at, _)| *at <= k);
+            self.plant
+                .force_failsafe(i.checked_sub(1).map_or(0, |i| self.failsafe[i].1));
+        }
         let m = self.plant.tick(k, t_ns, failsafe);
         let no = althold_contract::sample::NO_COMMAND;
         if held.1 != no && (r.applied_cmd_seq == no || held.1 > r.applied_cmd_seq) {
@@ -363,17 +412,120 @@ impl DroneSide for Following<'_> {
     }
 }
 
-/// The twin's ground side: the controller, keeping what reached it.
-struct Keeping {
+/// The twin's ground side: the controller, keeping what reached it, and restarted where the
+/// flight's was (a fresh controller that takes over the state the recorded event names, as the
+/// flight's took it over from its state file, and resynchronises on the same measurements).
+struct Keeping<'c> {
     host: Host,
     received: Vec<Measurement>,
+    cfg: &'c GraphConfig,
+    /// The flight's controller restarts, in order: (first sample the new one saw, its event).
+    restarts: std::collections::VecDeque<althold_contract::sample::ControlEvent>,
 }
 
-impl Ground for Keeping {
+impl Keeping<'_> {
+    fn restart(&mut self, e: &althold_contract::sample::ControlEvent) -> Result<()> {
+        let mut host = Host::new(self.cfg)?;
+        if e.kind == event_kind::RESTORED {
+            host.restore(&althold_controller_node::OperatorState {
+                drone_id: e.drone_id,
+                active: self.cfg.controller_name(e.controller),
+                ny: e.ny as usize,
+                lambda: e.lambda,
+                y_r_m: e.y_r_m,
+                switches: 0,
+                retunes: 0,
+                fallbacks: 0,
+                schedule_through_k: None,
+            })?;
+        }
+        host.skip_schedule_before(e.k);
+        host.resume();
+        self.host = host;
+        Ok(())
+    }
+}
+
+impl Ground for Keeping<'_> {
     fn answer(&mut self, m: &Measurement) -> Command {
+        while let Some(e) = self.restarts.front().copied().filter(|e| e.k <= m.seq) {
+            self.restarts.pop_front();
+            if let Err(err) = self.restart(&e) {
+                // Checked before the replay starts (`check_restarts`): not reached.
+                tracing::warn!(
+                    "the twin's controller cannot restart at k = {}: {err:#}",
+                    e.k
+                );
+            }
+        }
         self.received.push(*m);
         self.host.answer(m)
     }
+}
+
+/// The recording's controller restarts, each checked (the state it restored must be one the
+/// twin can restore too).
+fn controller_restarts(
+    rec: &Recording,
+    cfg: &GraphConfig,
+) -> Result<std::collections::VecDeque<althold_contract::sample::ControlEvent>> {
+    let mut out: Vec<_> = rec
+        .events
+        .iter()
+        .map(|(_, e)| *e)
+        .filter(|e| matches!(e.kind, event_kind::RESTORED | event_kind::RESTARTED))
+        .collect();
+    out.sort_by_key(|e| e.k);
+    for e in &out {
+        let name = cfg.controller_name(e.controller);
+        if name.starts_with("ext:") {
+            bail!(
+                "the flight's controller restarted into the external controller {name} at k = {}: \
+                 a replay runs the built-in controllers only",
+                e.k
+            );
+        }
+    }
+    Ok(out.into())
+}
+
+/// The ticks at which the flight's link restarted, with the specs the new one flew: a link
+/// announces its specs with the first measurement it takes in, so a second announcement that
+/// is not a change is a restart, at the newest measurement published by then.
+fn link_restarts(rec: &Recording) -> Result<Vec<(u64, u32, althold_contract::spec::Spec)>> {
+    use althold_contract::sample::link_cause;
+    let mut seen = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for (_, e) in &rec.link_events {
+        if e.cause == link_cause::CHANGE {
+            continue;
+        }
+        if seen.insert(e.direction) {
+            continue;
+        }
+        let spec = althold_contract::spec::Spec::parse(e.spec.as_str()).map_err(|err| {
+            anyhow::anyhow!("a recorded link spec {:?}: {err:?}", e.spec.as_str())
+        })?;
+        // The new link announced with its first measurement, before it forwarded it: the first
+        // one it forwarded (published at or after the announcement) is that one, unless its
+        // loss model dropped it; then the newest published by the announcement is the guess.
+        let first_forwarded = rec
+            .gnc_measurements
+            .iter()
+            .filter(|(t, _)| *t >= e.time_ns)
+            .map(|(_, m)| m.seq)
+            .min();
+        let published_by_then = rec
+            .drone_measurements
+            .iter()
+            .filter(|(_, m)| m.time_ns <= e.time_ns)
+            .map(|(_, m)| m.seq)
+            .max()
+            .unwrap_or(0);
+        let k = first_forwarded.map_or(published_by_then, |f| f.min(published_by_then));
+        out.push((k, e.direction, spec));
+    }
+    Ok(out)
 }
 
 /// `u(k)`, or "no command" before the first.
@@ -429,24 +581,44 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
         loop_delay: cfg.link.loop_delay_samples(ts),
         whole_periods: whole_periods(rec, &cfg),
         link_changed_at: changes_of_link.iter().map(|c| c.0).collect(),
+        failsafe: recorded_failsafe(rec),
         differences: Vec::new(),
         to_plant: Vec::new(),
     };
     let mut link = LinkTask::new(&cfg)?;
+    let restarts_of_link = link_restarts(rec)?;
     let mut ground = Keeping {
         host: Host::new(&cfg)?,
         received: Vec::new(),
+        cfg: &cfg,
+        restarts: controller_restarts(rec, &cfg)?,
     };
     let (mut measurements, mut commands) = (Vec::new(), Vec::new());
     let mut answers = Vec::with_capacity(4);
     // On past the last plant tick for one loop delay: in real time the link and the controller
     // stop after the plant, so what was in flight at its last tick still arrived.
     for k in 0..=last + drone.loop_delay {
+        // A restarted link: what was in flight died with the old one, and the new one's random
+        // streams start again from the seed.
+        let restarted: Vec<_> = restarts_of_link.iter().filter(|c| c.0 == k).collect();
+        if !restarted.is_empty() {
+            let (up, down) = (link.up.spec().clone(), link.down.spec().clone());
+            link = LinkTask::new(&cfg)?;
+            link.up.set_spec(up, k * ts);
+            link.down.set_spec(down, k * ts);
+            for (_, dir, spec) in restarted {
+                if *dir == althold_contract::sample::direction::UPLINK {
+                    link.up.set_spec(spec.clone(), k * ts);
+                } else {
+                    link.down.set_spec(spec.clone(), k * ts);
+                }
+            }
+        }
         for (_, dir, spec) in changes_of_link.iter().filter(|c| c.0 == k) {
             if *dir == althold_contract::sample::direction::UPLINK {
-                link.up.set_spec(spec.clone());
+                link.up.set_spec(spec.clone(), k * ts);
             } else {
-                link.down.set_spec(spec.clone());
+                link.down.set_spec(spec.clone(), k * ts);
             }
         }
         lockstep::step(
@@ -521,7 +693,7 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
             if replayed_set.contains(s) {
                 ch.identical += 1;
             } else if *s <= last {
-                let why = restart_near(rec, *s, 8);
+                let why = restart_around(rec, *s, 8, drone.loop_delay + 2);
                 differences.push(Difference {
                     k: *s,
                     channel: name.into(),
@@ -537,7 +709,8 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
             .iter()
             .filter(|s| !recorded_set.contains(s) && **s < in_flight)
         {
-            let why = restart_near(rec, *s, 8);
+            // In flight in a process that died: its own death explains it.
+            let why = restart_around(rec, *s, 8, drone.loop_delay + 2);
             differences.push(Difference {
                 k: *s,
                 channel: name.into(),
@@ -591,12 +764,24 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
 
 /// The recorded ground-side measurements fed to the controller of `cfg`, open loop: the
 /// commands it answers them with (NOOPs included), in order.
-fn refeed(rec: &Recording, cfg: &GraphConfig) -> Result<Vec<Command>> {
-    let mut host = Host::new(cfg)?;
+///
+/// `restarts`: restart the controller where the flight's restarted (as recorded); not with
+/// changes, whose controller flies throughout.
+fn refeed(rec: &Recording, cfg: &GraphConfig, restarts: bool) -> Result<Vec<Command>> {
+    let mut ground = Keeping {
+        host: Host::new(cfg)?,
+        received: Vec::new(),
+        cfg,
+        restarts: if restarts {
+            controller_restarts(rec, cfg)?
+        } else {
+            Default::default()
+        },
+    };
     Ok(rec
         .gnc_measurements
         .iter()
-        .map(|(_, m)| host.answer(m))
+        .map(|(_, m)| ground.answer(m))
         .collect())
 }
 
@@ -619,7 +804,7 @@ pub fn open_loop(rec: &Recording, changes: &Changes) -> Result<(OpenLoop, Option
         cfg.schedule.retain(|a| a.action.starts_with("ref="));
         cfg.validate()?;
     }
-    let replayed = refeed(rec, &cfg)?;
+    let replayed = refeed(rec, &cfg, !changes.any())?;
     let sent: Vec<Command> = replayed
         .iter()
         .copied()
@@ -702,8 +887,20 @@ pub fn open_loop(rec: &Recording, changes: &Changes) -> Result<(OpenLoop, Option
 /// `althold replay RUN [changes]`.
 pub fn replay(run: &std::path::Path, changes: &Changes) -> Result<(Replay, Option<Recording>)> {
     let rec = althold_recorder::mcap_io::read(run)?;
+    // The twin's processes log what the flight's logged (a restarted controller's resync, a
+    // refused scheduled action): said once, in the flight's own log.
+    tracing::subscriber::with_default(tracing::subscriber::NoSubscriber::default(), || {
+        replay_recording(run, &rec, changes)
+    })
+}
+
+fn replay_recording(
+    run: &std::path::Path,
+    rec: &Recording,
+    changes: &Changes,
+) -> Result<(Replay, Option<Recording>)> {
     let cfg = rec.config()?;
-    let (open_loop, as_replayed) = open_loop(&rec, changes)?;
+    let (open_loop, as_replayed) = open_loop(rec, changes)?;
     let skipped = if changes.any() {
         Some("the controller was changed: an open-loop replay only".to_string())
     } else if !cfg.drone.host.is_empty() {
@@ -715,7 +912,7 @@ pub fn replay(run: &std::path::Path, changes: &Changes) -> Result<(Replay, Optio
         None
     };
     let closed_loop = match skipped {
-        None => Some(closed_loop(&rec)?),
+        None => Some(closed_loop(rec)?),
         Some(_) => None,
     };
     Ok((

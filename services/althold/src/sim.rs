@@ -107,7 +107,7 @@ pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
         "Ny = {}, lambda = {} fails the closed-loop check: the noise-free step 0 -> {} m with loop \
          delay d = {} does not settle (peak {:.3} m at k = {}, final {:.3} m; see `althold design`)",
         g.controller.gmvss.ny,
-        g.controller.gmvss.lambda,
+        althold_contract::number(g.controller.gmvss.lambda),
         g.controller.reference_m,
         c.loop_delay_samples,
         c.peak_m,

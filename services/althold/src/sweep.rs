@@ -457,11 +457,13 @@ pub struct Outcome {
 /// Rows already in `csv` (a malformed line, the last of an interrupted write, is dropped and
 /// the file rewritten without it).
 pub fn existing_rows(csv: &Path) -> Result<Vec<Row>> {
-    let text = match std::fs::read_to_string(csv) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("cannot read {}", csv.display())),
+    let Some(bytes) =
+        althold_contract::files::read_if_exists(csv, althold_contract::files::OUTPUT)?
+    else {
+        return Ok(Vec::new());
     };
+    let text = String::from_utf8(bytes)
+        .with_context(|| format!("{} is not a sweep table (not UTF-8)", csv.display()))?;
     let mut lines = text.lines();
     if let Some(h) = lines.next()
         && h != HEADER

@@ -44,6 +44,9 @@ pub struct Snapshot {
     pub run_dir: String,
     pub first_drone: u32,
     pub drones_in_graph: u32,
+    /// Its launcher runs (`top` runs on the graph's host): a graph that stopped says so
+    /// instead of showing its processes as stale.
+    pub running: bool,
     pub processes: Vec<ProcessRow>,
     pub drones: Vec<DroneRow>,
 }
@@ -112,10 +115,16 @@ impl Top {
     /// Takes the heartbeats for `listen`, then a snapshot of drones `ids`.
     pub fn snapshot(&mut self, ids: &[u32], listen: Duration) -> Result<Snapshot> {
         self.watch.listen(listen)?;
+        // A graph that stopped answers nothing: asking would only wait out the timeouts.
+        let running = process_runs(self.watch.info.launcher_pid);
         let mut drones = Vec::new();
         let mut processes = Vec::new();
         for (n, &id) in ids.iter().enumerate() {
-            let controller = self.watch.controller_within(id, CALL_TIMEOUT);
+            let controller = if running {
+                self.watch.controller_within(id, CALL_TIMEOUT)
+            } else {
+                Err(anyhow::anyhow!("the graph has stopped"))
+            };
             let controller_answered = controller.is_ok();
             let controller = controller.unwrap_or_default();
             let mut status = self.watch.report(id, &controller)?;
@@ -124,7 +133,11 @@ impl Top {
             } else {
                 status.processes.clear();
             }
-            let link = self.watch.link(id, CALL_TIMEOUT).ok();
+            let link = if running {
+                self.watch.link(id, CALL_TIMEOUT).ok()
+            } else {
+                None
+            };
             drones.push(DroneRow {
                 status,
                 controller_answered,
@@ -170,8 +183,17 @@ impl Top {
             run_dir: info.run_dir.clone(),
             first_drone: info.first_drone,
             drones_in_graph: info.drones.max(1),
+            running,
             processes: rows,
             drones,
         })
     }
+}
+
+/// Whether process `pid` runs (exists and is not a zombie).
+fn process_runs(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit_once(')')
+            .is_some_and(|(_, rest)| !rest.trim_start().starts_with('Z'))
+    })
 }

@@ -357,6 +357,10 @@ pub struct SupervisionConfig {
     /// Heartbeat periods (200 ms) without a heartbeat after which a process counts as hung and is
     /// killed and restarted; 0 disables.
     pub hung_after_beats: u32,
+    /// Lockstep: seconds without a new plant sample, every process still beating, after which
+    /// the run is stopped (exit 1) naming what it waits for; 0 disables. (A process silent for
+    /// `hung_after_beats` stops the run at once: lockstep restarts nothing.)
+    pub lockstep_stall_s: f64,
     /// Drone side: samples without a new command during which the last command is held...
     pub failsafe_hold_samples: u32,
     /// ... then it hovers (gaz 0), and lands after this long without commands (as the AR.Drone).
@@ -379,6 +383,7 @@ impl Default for SupervisionConfig {
             max_backoff_ms: 2000,
             max_restarts: 10,
             hung_after_beats: 10,
+            lockstep_stall_s: 10.0,
             failsafe_hold_samples: 10,
             failsafe_land_after_s: 2.0,
         }
@@ -528,15 +533,29 @@ impl Action {
                         anyhow::anyhow!("action {text:?}: {part:?} is not key=value")
                     })?;
                     match k.trim() {
+                        "ny" if ny.is_some() => bail!("action {text:?}: ny is given twice"),
+                        "lambda" if lambda.is_some() => {
+                            bail!("action {text:?}: lambda is given twice")
+                        }
                         "ny" => {
-                            ny = Some(v.trim().parse::<usize>().map_err(|_| {
-                                anyhow::anyhow!("action {text:?}: ny = {v:?} is not a whole number")
-                            })?)
+                            let n = v.trim().parse::<usize>().map_err(|_| {
+                                anyhow::anyhow!(
+                                    "action {text:?}: ny = {v:?} is not a whole number >= 1"
+                                )
+                            })?;
+                            if n == 0 {
+                                bail!("action {text:?}: the horizon Ny must be >= 1");
+                            }
+                            ny = Some(n)
                         }
                         "lambda" => {
-                            lambda = Some(v.trim().parse::<f64>().map_err(|_| {
+                            let l = v.trim().parse::<f64>().map_err(|_| {
                                 anyhow::anyhow!("action {text:?}: lambda = {v:?} is not a number")
-                            })?)
+                            })?;
+                            if !(l.is_finite() && l >= 0.0) {
+                                bail!("action {text:?}: lambda must be >= 0");
+                            }
+                            lambda = Some(l)
                         }
                         other => {
                             bail!("action {text:?}: unknown tuning key {other:?} (ny, lambda)")
@@ -559,10 +578,9 @@ impl ScheduledAction {
         let (k, action) = text.split_once(':').ok_or_else(|| {
             anyhow::anyhow!("--at {text:?}: expected K:ACTION, e.g. 1500:switch=p")
         })?;
-        let at: u64 = k
-            .trim()
-            .parse()
-            .map_err(|_| anyhow::anyhow!("--at {text:?}: {k:?} is not a sample number"))?;
+        let at: u64 = k.trim().parse().map_err(|_| {
+            anyhow::anyhow!("--at {text:?}: {k:?} is not a sample number (a whole number >= 0)")
+        })?;
         Action::parse(action)?;
         Ok(ScheduledAction {
             at,
@@ -570,6 +588,9 @@ impl ScheduledAction {
         })
     }
 }
+
+/// Highest starting altitude `plant.y0_m` may give (m).
+pub const MAX_Y0_M: f64 = 100.0;
 
 /// Default of `graph.lockstep_spin_us`.
 pub const LOCKSTEP_SPIN_US: u64 = 800;
@@ -855,6 +876,14 @@ impl PlantConfig {
     /// Checks the values (after the scenario).
     pub fn validate(&self) -> Result<()> {
         let p = self.effective()?;
+        // A drone starts on the floor or within reach above it (the band's reference limits
+        // are the controller's; this is the plant's own).
+        if !(p.y0_m.is_finite() && (0.0..=MAX_Y0_M).contains(&p.y0_m)) {
+            bail!(
+                "plant.y0_m = {:?} m: the drone starts between the floor (0) and {MAX_Y0_M} m",
+                p.y0_m
+            );
+        }
         let finite = [
             p.y0_m,
             p.gain,
@@ -1110,8 +1139,7 @@ impl GraphConfig {
 
     /// Parses a config file; errors name the file, line and key.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config file {}", path.display()))?;
+        let text = crate::files::read_to_string(path, crate::files::CONFIG)?;
         Self::from_toml(&text).with_context(|| format!("in config file {}", path.display()))
     }
 
@@ -1165,8 +1193,8 @@ impl GraphConfig {
                 })
                 .collect::<Result<_>>()?
         } else if let Some(path) = text.strip_prefix("file:") {
-            let body = std::fs::read_to_string(path)
-                .with_context(|| format!("controller.profile: cannot read {path}"))?;
+            let body = crate::files::read_to_string(Path::new(path), crate::files::PROFILE)
+                .context("controller.profile")?;
             let mut points = Vec::new();
             for (n, line) in body.lines().enumerate() {
                 let line = line.split('#').next().unwrap_or("").trim();
@@ -1337,6 +1365,9 @@ impl GraphConfig {
         }
         if !(sv.failsafe_land_after_s.is_finite() && sv.failsafe_land_after_s > 0.0) {
             bail!("supervision.failsafe_land_after_s must be > 0");
+        }
+        if !(sv.lockstep_stall_s.is_finite() && (0.0..=86_400.0).contains(&sv.lockstep_stall_s)) {
+            bail!("supervision.lockstep_stall_s must be 0 (off) to 86400 s");
         }
         for a in &self.schedule {
             match Action::parse(&a.action).with_context(|| format!("schedule entry at {}", a.at))? {
@@ -1560,7 +1591,8 @@ max_misses = 3
 fallback = "gmvss"        # gmvss | p
 bumpless_tau_s = 2.0      # switching in: a bias starting at the thrust gap decays with this time constant
 
-# Real time: what `up` does when a process dies or hangs, and the drone side's failsafe.
+# What `up` does when a process dies or hangs (real time: restart it; lockstep: stop the run
+# and name it), and the drone side's failsafe.
 [supervision]
 restart = "on-failure"    # always | on-failure | never
 policy = {}               # per process, e.g. { recorder = "always", plant = "never" }
@@ -1568,6 +1600,7 @@ backoff_ms = 50           # first restart delay; doubles per restart up to max_b
 max_backoff_ms = 2000
 max_restarts = 10         # per process; then the graph is stopped
 hung_after_beats = 10     # heartbeats (200 ms each) missed before a process is killed and restarted; 0 = off
+lockstep_stall_s = 10.0   # lockstep: no new sample this long (all beating) stops the run, naming what it waits for; 0 = off
 failsafe_hold_samples = 10 # commands stop: hold the last one this many samples, then hover (gaz 0)...
 failsafe_land_after_s = 2.0 # ...and land after this long without commands, like the AR.Drone
 

@@ -49,7 +49,9 @@ pub struct ControlRequest {
     pub node: NodeName,
 }
 
-const MESSAGE_LEN: usize = 200;
+/// Room for a response's message: the longest reason althold gives (a refused tuning's
+/// closed-loop check, with its figures) takes a few hundred bytes; a reason is never cut.
+pub const MESSAGE_LEN: usize = 2048;
 
 /// The answer: ok or an error with its reason, and the controller's state after the request.
 #[repr(C)]
@@ -96,6 +98,12 @@ pub struct ControlResponse {
     pub pid: u32,
     /// Bytes of message.
     pub message_len: u32,
+    /// The external controller whose proposal the sample being answered waits for (empty:
+    /// none): what a stalled lockstep run waits for.
+    pub waiting_for: NodeName,
+    /// The pid each external controller (the config's controller nodes, in order) proposes
+    /// from, 0 before its first proposal: names a node started by hand in `status`.
+    pub external_pids: [u32; MAX_NODES],
     /// UTF-8 message.
     pub message: [u8; MESSAGE_LEN],
 }
@@ -123,6 +131,8 @@ impl Default for ControlResponse {
             out_of_band: 0,
             pid: 0,
             message_len: 0,
+            waiting_for: NodeName::default(),
+            external_pids: [0; MAX_NODES],
             message: [0; MESSAGE_LEN],
         }
     }
@@ -239,6 +249,11 @@ pub struct LinkDirection {
     pub reordered: u64,
     /// In flight.
     pub queued: u64,
+    /// In flight longer than the spec in force delays a sample (held by an earlier spec, or
+    /// queued behind a rate).
+    pub overdue: u64,
+    /// Released earlier than they were due by changes of spec.
+    pub released_early: u64,
     /// Mean delay (ms).
     pub delay_mean_ms: f64,
     /// Median delay (ms).
@@ -484,6 +499,23 @@ fn write_cut(buf: &mut [u8], text: &str) -> u32 {
     end as u32
 }
 
+/// Copies a response's message into `buf` (of [`MESSAGE_LEN`]); returns the length written. A
+/// message longer than the room (no reason althold gives is: `messages_are_whole_and_a_cut_says_so`
+/// checks the longest) is cut at a character boundary and says so at its end, never silently.
+fn write_message(buf: &mut [u8], text: &str) -> u32 {
+    const MARK: &str = " [message cut]";
+    if text.len() <= buf.len() {
+        return write_cut(buf, text);
+    }
+    let mut end = buf.len() - MARK.len();
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    write_cut(buf, &text[..end]);
+    buf[end..end + MARK.len()].copy_from_slice(MARK.as_bytes());
+    (end + MARK.len()) as u32
+}
+
 /// The text of `len` bytes at the start of `buf`.
 fn read_text(buf: &[u8], len: u32) -> &str {
     let len = (len as usize).min(buf.len());
@@ -496,7 +528,7 @@ macro_rules! answer {
         impl Answer for $t {
             fn with_message(mut self, ok: bool, text: &str) -> Self {
                 self.ok = u32::from(ok);
-                self.message_len = write_cut(&mut self.message, text);
+                self.message_len = write_message(&mut self.message, text);
                 self
             }
             fn message(&self) -> &str {
@@ -764,10 +796,23 @@ mod tests {
     }
 
     #[test]
-    fn messages_are_cut_at_character_boundaries() {
-        let r = ControlResponse::default().with_message(false, &"é".repeat(150));
-        assert!(r.message().chars().all(|c| c == 'é'));
-        assert_eq!(r.message().len(), 200);
+    fn messages_are_whole_and_a_cut_says_so() {
+        // The refused tuning whose reason was cut at 200 bytes before.
+        let reason = "tuning refused, the old one stays: Ny = 2, lambda = 0: the closed-loop step \
+                      0 -> 1 m does not settle (peak 4.183 m at k = 12, final 1.149 m; see \
+                      `althold design --config` with this tuning) (--force applies it anyway)";
+        let r = ControlResponse::default().with_message(false, reason);
+        assert_eq!(r.message(), reason);
+        let long = "é".repeat(MESSAGE_LEN);
+        let r = ControlResponse::default().with_message(false, &long);
+        assert!(r.message().ends_with(" [message cut]"), "{}", r.message());
+        assert!(
+            r.message()
+                .trim_end_matches(" [message cut]")
+                .chars()
+                .all(|c| c == 'é')
+        );
+        assert!(r.message().len() <= MESSAGE_LEN);
         assert!(!r.is_ok());
         assert_eq!(
             ControlResponse::default()

@@ -299,6 +299,16 @@ wire!(
         (direction, "", "uplink or downlink"),
         (drone_id, "", "drone id"),
         (spec, "", "impairment in netem words"),
+        (
+            released_early,
+            "",
+            "samples in flight the change released early"
+        ),
+        (
+            cause,
+            "",
+            "0 start, 1 change (link set), 2 restored after a restart"
+        ),
     ]
 );
 wire!(
@@ -431,6 +441,16 @@ wire!(
         ),
         (pid, "", "controller pid"),
         (message_len, "", "bytes of message"),
+        (
+            waiting_for,
+            "",
+            "the external controller the sample being answered waits for"
+        ),
+        (
+            external_pids,
+            "",
+            "pid of each external controller's proposals (0: none yet)"
+        ),
         (message, "", "UTF-8 message"),
     ]
 );
@@ -458,6 +478,12 @@ wire!(
         (duplicated, "", "duplicated"),
         (reordered, "", "reordered"),
         (queued, "", "in flight"),
+        (
+            overdue,
+            "",
+            "in flight longer than the spec in force delays a sample"
+        ),
+        (released_early, "", "released early by changes of spec"),
         (delay_mean_ms, "ms", "mean delay"),
         (delay_p50_ms, "ms", "median delay"),
         (delay_p99_ms, "ms", "99th percentile delay"),

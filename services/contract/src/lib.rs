@@ -53,6 +53,7 @@ pub mod config;
 pub mod control;
 pub mod doorbell;
 pub mod error;
+pub mod files;
 pub mod graph;
 pub mod lockstep;
 pub mod node;
@@ -64,3 +65,13 @@ pub mod spec;
 pub mod stats;
 
 pub use config::GraphConfig;
+
+/// A number as a person reads it back: the shortest form that parses to the same f64, with an
+/// exponent when it is very large or small (`10`, `0.5`, `1e308`, not 300 digits).
+pub fn number(v: f64) -> String {
+    let s = format!("{v:?}");
+    match s.strip_suffix(".0") {
+        Some(whole) => whole.to_string(),
+        None => s,
+    }
+}

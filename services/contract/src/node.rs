@@ -184,6 +184,29 @@ pub fn remove_graph_resources(graph: &str) -> Result<bool> {
     Ok(true)
 }
 
+/// Called by a process of graph `graph` after it dropped its iceoryx2 node: if no launcher
+/// runs the graph (nobody holds its [`GraphLock`]) and no process of it is alive, removes what
+/// iceoryx2 keeps of it (dead nodes' resources, its node counter `…global_mgmt`). A launcher
+/// does this at the end of its run; this is for the processes that outlive it (its children
+/// after a SIGKILL of it, `top` left open while the graph ended): the last one out cleans up.
+/// Of two leaving at once, the later sees the other gone; each checks after dropping its own
+/// node, so one of them finds nobody.
+pub fn leave(graph: &str) {
+    if validate_graph_name(graph).is_err() || !lock_path(graph).parent().is_some_and(|d| d.is_dir())
+    {
+        return;
+    }
+    // A launcher holds the lock while its graph runs (it cleans up itself); so does a leaver.
+    let Ok(lock) = GraphLock::acquire(graph) else {
+        return;
+    };
+    remove_abandoned_segments(graph);
+    if let Err(e) = remove_graph_resources(graph) {
+        tracing::debug!("cleanup of graph {graph:?} on leaving: {e:#}");
+    }
+    drop(lock);
+}
+
 /// The part of [`remove_graph_resources`] after the dead nodes: iceoryx2's node counter and
 /// orphaned node files. Only for a caller that has just seen no node of the graph alive (with
 /// [`cleanup_dead_nodes`]) and keeps others from starting one (the launcher, holding the

@@ -42,8 +42,9 @@ pub struct NodeArgs {
     /// Plant (real time): graph time (CLOCK_MONOTONIC ns) of its first tick, or of the schedule
     /// it joins at the next period boundary if that has passed.
     pub start_at: Option<u64>,
-    /// Plant (real time): the file it keeps its state in at every tick, and resumes from when
-    /// restarted.
+    /// Real time: the file it keeps what a restarted process continues from (the plant: its
+    /// flight, at every tick; the controller and the link: the operator's settings, at every
+    /// change), and resumes from when restarted.
     pub state: Option<PathBuf>,
 }
 
@@ -79,17 +80,28 @@ pub fn init_logging(child: bool) {
         _ => tracing::Level::INFO,
     };
     use std::io::IsTerminal;
-    let builder = tracing_subscriber::fmt()
-        .with_max_level(level)
+    use tracing_subscriber::filter::{LevelFilter, Targets};
+    use tracing_subscriber::prelude::*;
+    // The live view's WebSocket crate reports every client that leaves without a close
+    // handshake (a closed tab) as an ERROR; the viewer logs departures itself, at info.
+    let filter = Targets::new().with_default(level).with_target(
+        "foxglove::websocket::connected_client::poller",
+        LevelFilter::OFF,
+    );
+    let layer = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_target(false)
         // tracing-subscriber's own report of a failed write would panic in `eprintln!`.
         .log_internal_errors(false)
         .with_ansi(!child && std::io::stderr().is_terminal());
     let _ = if child {
-        builder.without_time().try_init()
+        tracing_subscriber::registry()
+            .with(layer.without_time().with_filter(filter))
+            .try_init()
     } else {
-        builder.try_init()
+        tracing_subscriber::registry()
+            .with(layer.with_filter(filter))
+            .try_init()
     };
 }
 
@@ -134,6 +146,28 @@ pub fn catch_termination_early() {
         // SAFETY: raise(2) of a signal whose handler is installed (it has just caught it).
         unsafe { libc::raise(sig as i32) };
     }
+}
+
+static HANGUP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_hangup(_: libc::c_int) {
+    HANGUP.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Takes SIGHUP as a stop too, for a process on a terminal (`top`): closing the terminal window
+/// would otherwise kill it by the default action, its node and the graph's last files left in
+/// /dev/shm.
+pub fn catch_hangup() {
+    // SAFETY: the handler only stores to an atomic (async-signal-safe).
+    unsafe { libc::signal(libc::SIGHUP, on_hangup as *const () as libc::sighandler_t) };
+}
+
+/// Whether SIGINT, SIGTERM (or, after [`catch_hangup`], SIGHUP) asked the process to stop since
+/// the last look (for a loop that waits on something else than a node, such as `top`'s
+/// terminal; [`catch_termination_early`] first). Reading clears it.
+pub fn stop_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+        || HANGUP.swap(false, std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Sleeps up to `d` on `node`; true when SIGINT or SIGTERM asked the process to stop. A sleep

@@ -193,6 +193,12 @@ pub mod event_kind {
     /// The bank fell back from an external controller by itself (missed deadlines, refused
     /// proposals, or its node died): `controller` is the fallback.
     pub const FALLBACK: u32 = 4;
+    /// A restarted controller took over with what the operator had set (its state file): the
+    /// controller, tuning and reference the event carries; `k` is the first sample it saw.
+    pub const RESTORED: u32 = 5;
+    /// A restarted controller took over without a state to restore (none was written, or it
+    /// was unreadable): the config's controller, tuning and reference, which the event carries.
+    pub const RESTARTED: u32 = 6;
 
     /// Its name, `unknown` for none.
     pub fn name(kind: u32) -> &'static str {
@@ -201,6 +207,8 @@ pub mod event_kind {
             RETUNE => "retune",
             REFERENCE => "reference",
             FALLBACK => "fallback",
+            RESTORED => "restored",
+            RESTARTED => "restarted",
             _ => "unknown",
         }
     }
@@ -214,7 +222,7 @@ pub mod event_kind {
 pub struct ControlEvent {
     /// First sample the change applies to.
     pub k: u64,
-    /// 1 switch, 2 retune, 3 reference.
+    /// What happened ([`event_kind`]).
     pub kind: u32,
     /// Active controller after the change ([`ControllerKind`] as u32).
     pub controller: u32,
@@ -264,6 +272,9 @@ pub mod supervision_kind {
     /// The drone stopped taking the gateway's AT commands (a foreign sequence number took over):
     /// the gateway reset the sequence to 1, the AR.Drone's way (`count` = resyncs so far).
     pub const AT_RESYNC: u32 = 23;
+    /// Navdata stopped while the drone flew (lost, or another client took the stream): the
+    /// gateway asked for it again (`count` = navdata restarts so far).
+    pub const NAVDATA_LOST: u32 = 24;
 
     /// Commanded by the user, not a fault.
     pub fn is_command(kind: u32) -> bool {
@@ -280,6 +291,7 @@ pub mod supervision_kind {
             COMMANDED_LAND => "land (commanded)",
             COMMANDED_EMERGENCY => "emergency (commanded)",
             AT_RESYNC => "AT sequence resynchronised",
+            NAVDATA_LOST => "navdata lost in flight, asked for again",
             FAILSAFE_HOLD => "failsafe hold",
             FAILSAFE_HOVER => "failsafe hover",
             FAILSAFE_LAND => "failsafe land",
@@ -347,6 +359,39 @@ pub struct LinkEvent {
     pub drone_id: u32,
     /// Impairment in netem words.
     pub spec: crate::control::SpecText,
+    /// Samples in flight the change released earlier than they were due (no later than the new
+    /// spec would have let them leave).
+    pub released_early: u64,
+    /// Why the spec is announced ([`link_cause`]).
+    pub cause: u32,
+}
+
+/// Why a [`LinkEvent`] was published.
+pub mod link_cause {
+    /// The specs in force when the link's first measurement came.
+    pub const START: u32 = 0;
+    /// `link set` (or `--clear`, `--reset`) changed it.
+    pub const CHANGE: u32 = 1;
+    /// A restarted link took over the spec its predecessor had (its state file).
+    pub const RESTORED: u32 = 2;
+
+    /// Its name.
+    pub fn name(cause: u32) -> &'static str {
+        match cause {
+            START => "start",
+            RESTORED => "restored",
+            _ => "change",
+        }
+    }
+
+    /// The cause called `name` (a recording without the field: a change).
+    pub fn parse(name: &str) -> u32 {
+        match name {
+            "start" => START,
+            "restored" => RESTORED,
+            _ => CHANGE,
+        }
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -355,6 +400,11 @@ struct LinkEventJson {
     direction: String,
     drone_id: u32,
     spec: String,
+    // Recordings before these fields read as changes that dropped nothing.
+    #[serde(default)]
+    released_early: u64,
+    #[serde(default)]
+    cause: String,
 }
 
 impl Serialize for LinkEvent {
@@ -364,6 +414,8 @@ impl Serialize for LinkEvent {
             direction: direction::name(self.direction).to_string(),
             drone_id: self.drone_id,
             spec: self.spec.as_str().to_string(),
+            released_early: self.released_early,
+            cause: link_cause::name(self.cause).to_string(),
         }
         .serialize(s)
     }
@@ -382,6 +434,8 @@ impl<'de> Deserialize<'de> for LinkEvent {
             drone_id: j.drone_id,
             spec: crate::control::SpecText::new(&j.spec)
                 .ok_or_else(|| serde::de::Error::custom("spec text too long"))?,
+            released_early: j.released_early,
+            cause: link_cause::parse(&j.cause),
         })
     }
 }

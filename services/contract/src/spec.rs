@@ -18,6 +18,8 @@ use std::fmt;
 
 /// Longest delay a spec may ask for.
 pub const MAX_DELAY_NS: u64 = 60_000_000_000;
+/// The fastest `rate` (one packet per ns): above it a rate limits nothing.
+pub const MAX_RATE_PPS: f64 = 1e9;
 /// Longest spec text, in bytes: what the control plane carries (`link set`), and so what a
 /// config or `up --uplink` may give too.
 pub const MAX_TEXT_LEN: usize = 240;
@@ -359,6 +361,11 @@ impl Spec {
                     if !v.is_finite() || v <= 0.0 {
                         return err(format!("rate {t:?}: must be > 0 packets per second"));
                     }
+                    if v > MAX_RATE_PPS {
+                        return err(format!(
+                            "rate {t:?}: faster than {MAX_RATE_PPS:e} packets per second (one per ns) means no rate"
+                        ));
+                    }
                     s.rate_pps = v;
                     i += 1;
                 }
@@ -387,6 +394,14 @@ impl Spec {
                     ));
                 }
             }
+        }
+        if s.delay_ns + s.jitter_ns > MAX_DELAY_NS {
+            return err(format!(
+                "delay {} with jitter {}: {:.3} s together, more than the 60 s a link may delay",
+                fmt_time(s.delay_ns),
+                fmt_time(s.jitter_ns),
+                (s.delay_ns + s.jitter_ns) as f64 / 1e9
+            ));
         }
         Ok(s)
     }
@@ -536,6 +551,9 @@ mod tests {
             ("rate 0", "0"),
             ("limit many", "many"),
             ("duplicate 101", "101"),
+            ("delay 60s 60s", "60000ms"),
+            ("delay 30s 30001ms", "30001ms"),
+            ("rate 1e308pps", "1e308pps"),
         ] {
             let e = Spec::parse(text).unwrap_err();
             assert!(e.0.contains(token), "{text}: {e}");

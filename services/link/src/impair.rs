@@ -27,6 +27,9 @@ pub struct Counters {
     /// Samples the reorder model sent ahead, undelayed (netem's `reorder P%`). One that finds the
     /// queue empty overtakes nothing, so out-of-order deliveries can be fewer.
     pub reordered: u64,
+    /// Samples in flight that a change of spec released earlier than they were due (see
+    /// [`Impairment::set_spec`]).
+    pub released_early: u64,
     pub delay_sum_ns: f64,
 }
 
@@ -121,14 +124,53 @@ impl<T> Impairment<T> {
         &self.spec
     }
 
-    /// Changes the impairment for samples entering from now on; queued samples keep their schedule.
-    /// A spec with its own seed restarts the random stream from it.
-    pub fn set_spec(&mut self, spec: Spec) {
+    /// Changes the impairment at graph time `now_ns` for samples entering from then on. What
+    /// is in flight keeps its schedule, but leaves no later than the new spec would have let it
+    /// (entered + delay + jitter, or now if that has passed): without that, new samples would
+    /// queue behind old ones the new spec does not hold (jitter does not reorder), and
+    /// `link set --clear` after a 20 s delay, or `--reset` after a slow `rate`, would deliver
+    /// nothing for as long. Nothing is dropped: the samples released early leave in their
+    /// order (counted, `released_early`); returns how many. A spec with its own seed restarts
+    /// the random stream from it.
+    pub fn set_spec(&mut self, spec: Spec, now_ns: u64) -> u64 {
         if let Some(seed) = spec.seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
+        let hold = spec.delay_ns.saturating_add(spec.jitter_ns);
+        let mut early = 0;
+        for slot in &mut self.queue {
+            let latest = slot.entered_ns.saturating_add(hold).max(now_ns);
+            if slot.release_ns > latest {
+                slot.release_ns = latest;
+                early += 1;
+            }
+        }
+        if early > 0 {
+            // Stable: samples due at the same time keep their order.
+            self.queue
+                .make_contiguous()
+                .sort_by_key(|slot| slot.release_ns);
+            let last = self.queue.back().map_or(0, |slot| slot.release_ns);
+            self.last_delayed_release = self.last_delayed_release.min(last);
+            self.last_rate_release = self.last_rate_release.map(|r| r.min(last.max(now_ns)));
+        }
+        if spec.rate_pps == 0.0 {
+            self.last_rate_release = None;
+        }
+        self.counters.released_early += early;
         self.spec = spec;
         self.since_reorder = 0;
+        early
+    }
+
+    /// Samples in flight longer than the spec in force delays one (delay + jitter): held by an
+    /// earlier spec or queued behind a rate.
+    pub fn overdue(&self, now_ns: u64) -> usize {
+        let hold = self.spec.delay_ns.saturating_add(self.spec.jitter_ns);
+        self.queue
+            .iter()
+            .filter(|s| now_ns.saturating_sub(s.entered_ns) > hold)
+            .count()
     }
 
     fn uniform(&mut self) -> f64 {
@@ -211,7 +253,10 @@ impl<T> Impairment<T> {
             if self.spec.reorder > 0.0 {
                 self.since_reorder += 1;
             }
-            let d = (self.spec.delay_ns as f64 + self.jitter()).max(0.0).round() as u64;
+            // A heavy-tailed jitter draw never holds a sample past the 60 s a link may delay.
+            let d = (self.spec.delay_ns as f64 + self.jitter())
+                .clamp(0.0, althold_contract::spec::MAX_DELAY_NS as f64)
+                .round() as u64;
             // No reordering from jitter: leave after the previous delayed sample.
             let r = (entered_ns + d).max(self.last_delayed_release);
             self.last_delayed_release = r;
@@ -551,6 +596,53 @@ mod tests {
             spacing.iter().all(|s| *s >= 195_000_000),
             "at most one per 200 ms (on 65 ms ticks)"
         );
+    }
+
+    #[test]
+    fn a_change_releases_what_the_new_spec_would_not_hold_and_counts_it() {
+        // 20 s of delay, then a clean link 2 s later: the 31 samples in flight would hold every
+        // new one behind them (jitter does not reorder) for 18 s; they leave at once, in order.
+        let mut imp = Impairment::new(Spec::parse("delay 20s").unwrap(), 1);
+        for k in 0..31u64 {
+            imp.push(k * TS, k);
+        }
+        let now = 31 * TS;
+        assert_eq!(imp.set_spec(Spec::default(), now), 31);
+        assert_eq!(imp.counters.released_early, 31);
+        imp.push(now, 99);
+        let out: Vec<u64> = std::iter::from_fn(|| imp.pop_due(now).map(|(_, v)| v)).collect();
+        assert_eq!(out, (0..31).chain([99]).collect::<Vec<_>>());
+        // A shorter delay: each leaves no later than it would have under it.
+        let mut imp = Impairment::new(Spec::parse("delay 195ms").unwrap(), 1);
+        imp.push(0, 1);
+        imp.push(TS, 2);
+        assert_eq!(imp.set_spec(Spec::parse("delay 100ms").unwrap(), TS + 1), 2);
+        assert_eq!(imp.pop_due(100_000_000), Some((0, 1)));
+        assert_eq!(imp.pop_due(TS + 100_000_000), Some((TS, 2)));
+        // A longer delay keeps what is in flight on its schedule.
+        let mut imp = Impairment::new(Spec::parse("delay 130ms").unwrap(), 1);
+        imp.push(0, 1);
+        assert_eq!(imp.set_spec(Spec::parse("delay 500ms").unwrap(), TS), 0);
+        assert_eq!(imp.pop_due(130_000_000 - 1), None);
+        assert_eq!(imp.pop_due(130_000_000), Some((0, 1)));
+        // A rate queue that would take months: emptied by going back to the start's spec.
+        let mut imp = Impairment::new(Spec::parse("rate 0.0000001pps").unwrap(), 1);
+        for k in 0..157u64 {
+            imp.push(k * TS, k);
+        }
+        let now = 157 * TS;
+        assert!(imp.overdue(now) >= 150, "{}", imp.overdue(now));
+        assert_eq!(imp.set_spec(Spec::parse("delay 195ms").unwrap(), now), 156);
+        let out: Vec<u64> = std::iter::from_fn(|| imp.pop_due(now).map(|(_, v)| v)).collect();
+        assert_eq!(
+            out,
+            (0..155).collect::<Vec<_>>(),
+            "those in flight over 195 ms at once"
+        );
+        let out: Vec<u64> =
+            std::iter::from_fn(|| imp.pop_due(now + 195_000_000).map(|(_, v)| v)).collect();
+        assert_eq!(out, [155, 156], "the others 195 ms after they entered");
+        assert_eq!(imp.queued(), 0);
     }
 
     #[test]

@@ -18,9 +18,12 @@ use althold_contract::lockstep::{Barrier, Relay};
 use althold_contract::ports::Rx;
 use althold_contract::ports::Tx;
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
-use althold_contract::sample::{Command, LinkEvent, Measurement, Role, StepDone, direction, state};
+use althold_contract::sample::{
+    Command, LinkEvent, Measurement, Role, StepDone, direction, link_cause, state,
+};
 use althold_contract::spec::Spec;
-use anyhow::Result;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
 
 struct Link {
     task: LinkTask,
@@ -29,12 +32,53 @@ struct Link {
     event_tx: Tx<LinkEvent>,
     initial: (Spec, Spec),
     drone_id: u32,
+    /// Real time: where the specs in force are kept for a restarted link.
+    state: Option<PathBuf>,
+    /// Why the first announcement is made: the start, or a restart that restored the specs.
+    first_cause: u32,
+}
+
+/// What the operator set with `link set` and a restarted link must keep:
+/// `<run>/link-<id>.state`, rewritten at every change.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LinkState {
+    /// The drone it is for.
+    pub drone_id: u32,
+    /// Each direction's spec in force, in netem words.
+    pub uplink: String,
+    pub downlink: String,
+}
+
+impl LinkState {
+    /// Reads a state file: None if there is none.
+    pub fn read(path: &Path) -> Result<Option<LinkState>> {
+        let Some(bytes) =
+            althold_contract::files::read_if_exists(path, althold_contract::files::STATE)?
+        else {
+            return Ok(None);
+        };
+        serde_json::from_slice(&bytes)
+            .map(Some)
+            .with_context(|| format!("bad link state in {}", path.display()))
+    }
+
+    /// The specs it holds, parsed and checked.
+    pub fn specs(&self) -> Result<(Spec, Spec)> {
+        let parse = |name: &str, t: &str| {
+            Spec::parse(t).map_err(|e| anyhow::anyhow!("its {name} {t:?}: {e}"))
+        };
+        Ok((
+            parse("uplink", &self.uplink)?,
+            parse("downlink", &self.downlink)?,
+        ))
+    }
 }
 
 fn describe(
     imp_spec: &Spec,
     c: &crate::impair::Counters,
     queued: usize,
+    overdue: usize,
     d: crate::impair::DelayStats,
 ) -> LinkDirection {
     LinkDirection {
@@ -46,6 +90,8 @@ fn describe(
         duplicated: c.duplicated,
         reordered: c.reordered,
         queued: queued as u64,
+        overdue: overdue as u64,
+        released_early: c.released_early,
         delay_mean_ms: d.mean_ms,
         delay_p50_ms: d.p50_ms,
         delay_p99_ms: d.p99_ms,
@@ -87,37 +133,71 @@ impl Link {
         publish_released(drone_cmd_tx, now, |out| task.release_commands(now, out))
     }
 
-    fn announce(&self, dir: u32, spec: &Spec, now: u64) -> Result<()> {
+    fn announce(
+        &self,
+        dir: u32,
+        spec: &Spec,
+        now: u64,
+        cause: u32,
+        released_early: u64,
+    ) -> Result<()> {
         Ok(self.event_tx.send(
             &LinkEvent {
                 time_ns: now,
                 direction: dir,
                 drone_id: self.drone_id,
                 spec: SpecText::new(&spec.to_string()).unwrap_or_default(),
+                released_early,
+                cause,
             },
             now,
         )?)
     }
 
-    /// Both directions' specs in force.
+    /// Both directions' specs in force, with the first measurement.
     fn announce_specs(&self, now: u64) -> Result<()> {
-        self.announce(direction::UPLINK, self.task.up.spec(), now)?;
-        self.announce(direction::DOWNLINK, self.task.down.spec(), now)
+        let cause = self.first_cause;
+        self.announce(direction::UPLINK, self.task.up.spec(), now, cause, 0)?;
+        self.announce(direction::DOWNLINK, self.task.down.spec(), now, cause, 0)
     }
 
-    fn state(&self) -> LinkResponse {
+    /// Keeps the specs in force for a restarted link (a failure only warns: the flight goes on).
+    fn keep_state(&self) {
+        let Some(path) = &self.state else {
+            return;
+        };
+        let s = LinkState {
+            drone_id: self.drone_id,
+            uplink: self.task.up.spec().to_string(),
+            downlink: self.task.down.spec().to_string(),
+        };
+        let written = serde_json::to_vec(&s)
+            .map_err(anyhow::Error::from)
+            .and_then(|b| althold_contract::files::write_atomic(path, &b));
+        if let Err(e) = written {
+            tracing::warn!(
+                "cannot keep the link's specs for a restart: {e:#} (a restarted link would \
+                 use the config's)"
+            );
+        }
+    }
+
+    fn state(&self, now: u64) -> LinkResponse {
+        let (up, down) = (&self.task.up, &self.task.down);
         LinkResponse {
             uplink: describe(
-                self.task.up.spec(),
-                &self.task.up.counters,
-                self.task.up.queued(),
-                self.task.up.delay_stats(),
+                up.spec(),
+                &up.counters,
+                up.queued(),
+                up.overdue(now),
+                up.delay_stats(),
             ),
             downlink: describe(
-                self.task.down.spec(),
-                &self.task.down.counters,
-                self.task.down.queued(),
-                self.task.down.delay_stats(),
+                down.spec(),
+                &down.counters,
+                down.queued(),
+                down.overdue(now),
+                down.delay_stats(),
             ),
             ..LinkResponse::default()
         }
@@ -126,7 +206,7 @@ impl Link {
     /// Carries out a control request; a refused one changes nothing.
     fn serve(&mut self, req: &LinkRequest, now: u64) -> Result<LinkResponse> {
         let (up, down): (Option<Spec>, Option<Spec>) = match LinkOp::from_u32(req.op) {
-            Some(LinkOp::Show) => return Ok(self.state().with_message(true, "link state")),
+            Some(LinkOp::Show) => return Ok(self.state(now).with_message(true, "link state")),
             Some(LinkOp::Clear) => (Some(Spec::default()), Some(Spec::default())),
             Some(LinkOp::Reset) => (Some(self.initial.0.clone()), Some(self.initial.1.clone())),
             Some(LinkOp::Set) => {
@@ -144,37 +224,44 @@ impl Link {
                 match (up, down) {
                     (Ok(u), Ok(d)) if u.is_some() || d.is_some() => (u, d),
                     (Ok(_), Ok(_)) => {
-                        return Ok(self.state().with_message(
+                        return Ok(self.state(now).with_message(
                             false,
                             "nothing to set: give --uplink and/or --downlink",
                         ));
                     }
                     (Err(e), _) | (_, Err(e)) => {
                         return Ok(self
-                            .state()
+                            .state(now)
                             .with_message(false, &format!("{e}; the previous spec stays")));
                     }
                 }
             }
             None => {
                 return Ok(self
-                    .state()
+                    .state(now)
                     .with_message(false, &format!("unknown link request op {}", req.op)));
             }
         };
         let mut changed = Vec::new();
+        let early_words = |n: u64| match n {
+            0 => String::new(),
+            n => {
+                format!(" ({n} in flight released early: the new spec would not hold them so long)")
+            }
+        };
         if let Some(s) = up {
-            self.task.up.set_spec(s.clone());
-            self.announce(direction::UPLINK, &s, now)?;
-            changed.push(format!("uplink \"{s}\""));
+            let n = self.task.up.set_spec(s.clone(), now);
+            self.announce(direction::UPLINK, &s, now, link_cause::CHANGE, n)?;
+            changed.push(format!("uplink \"{s}\"{}", early_words(n)));
         }
         if let Some(s) = down {
-            self.task.down.set_spec(s.clone());
-            self.announce(direction::DOWNLINK, &s, now)?;
-            changed.push(format!("downlink \"{s}\""));
+            let n = self.task.down.set_spec(s.clone(), now);
+            self.announce(direction::DOWNLINK, &s, now, link_cause::CHANGE, n)?;
+            changed.push(format!("downlink \"{s}\"{}", early_words(n)));
         }
+        self.keep_state();
         Ok(self
-            .state()
+            .state(now)
             .with_message(true, &format!("set {}", changed.join(", "))))
     }
 }
@@ -327,21 +414,62 @@ impl Task for LinkProcess<'_> {
     }
 }
 
+/// A restarted link's specs: those its predecessor had (its state file), if it kept any.
+fn restored(args: &NodeArgs) -> Option<(Spec, Spec)> {
+    let path = args.state.as_ref().filter(|_| args.restarted)?;
+    let found = LinkState::read(path).and_then(|s| match s {
+        Some(s) if s.drone_id != args.config.graph.drone_id => anyhow::bail!(
+            "the state is drone {}'s, this link serves drone {}",
+            s.drone_id,
+            args.config.graph.drone_id
+        ),
+        Some(s) => s.specs().map(Some),
+        None => Ok(None),
+    });
+    match found {
+        Ok(Some((up, down))) => {
+            tracing::info!(uplink = %up, downlink = %down, "restarted: restored the specs in force from {}", path.display());
+            Some((up, down))
+        }
+        Ok(None) => {
+            tracing::info!(
+                "restarted: no `link set` was made before, the config's specs are in force"
+            );
+            None
+        }
+        Err(e) => {
+            tracing::warn!("restarted: {e:#}: the config's specs are in force");
+            None
+        }
+    }
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let up_spec = cfg.link.uplink_spec()?;
     let down_spec = cfg.link.downlink_spec()?;
+    let mut task = LinkTask::new(cfg)?;
+    let first_cause = match restored(args) {
+        Some((up, down)) => {
+            task.up.set_spec(up, 0);
+            task.down.set_spec(down, 0);
+            link_cause::RESTORED
+        }
+        None => link_cause::START,
+    };
     let p = Process::new(args, Role::Link)?;
     let drone_meas_rx = p.subscriber(graph::DRONE_MEASUREMENT)?;
     let gnc_cmd_rx = p.subscriber(graph::GNC_COMMAND)?;
     let link = Link {
-        task: LinkTask::new(cfg)?,
+        task,
         gnc_meas_tx: p.publisher(graph::GNC_MEASUREMENT)?,
         drone_cmd_tx: p.publisher(graph::DRONE_COMMAND)?,
         event_tx: p.publisher(graph::LINK_EVENT)?,
         initial: (up_spec.clone(), down_spec.clone()),
         drone_id: id,
+        state: args.state.clone(),
+        first_cause,
     };
     let step_tx = p.publisher(graph::SIM_STEP)?;
     let server = LinkServer::new(&p.node, graph::LINK_CONTROL, id)?;
@@ -354,7 +482,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
 
     let lockstep = args.lockstep;
     p.heartbeat.publish(state::READY, 0, 0)?;
-    tracing::info!(uplink = %up_spec, downlink = %down_spec, "link ready");
+    tracing::info!(uplink = %link.task.up.spec(), downlink = %link.task.down.spec(), "link ready");
 
     let task = LinkProcess {
         link,

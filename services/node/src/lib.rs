@@ -139,8 +139,11 @@ pub fn run_controller<C: Controller>(default_node: &str, controller: C) -> Resul
     // A child of the launcher or not, its lines are plain: the launcher prefixes them.
     althold_contract::runtime::init_logging(true);
     let opts = NodeOptions::from_env(default_node)?;
-    run_controller_with(&opts, controller)
-        .with_context(|| format!("external controller {:?}", opts.node))
+    let done = run_controller_with(&opts, controller)
+        .with_context(|| format!("external controller {:?}", opts.node));
+    // The last process of a graph whose launcher is gone leaves nothing behind.
+    althold_contract::node::leave(&opts.config.graph.name);
+    done
 }
 
 /// Joins the graph as external node `opts.node` without the controller loop: for an observer

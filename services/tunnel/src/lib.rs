@@ -209,8 +209,11 @@ pub fn zenoh_config(cfg: &GraphConfig) -> Result<zenoh::Config> {
 
 /// The credential this host presents: the first `user:password` line of `path`.
 fn read_secret(path: &str) -> Result<(String, String)> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read tunnel.secret_file {path:?}"))?;
+    let text = althold_contract::files::read_to_string(
+        std::path::Path::new(path),
+        althold_contract::files::SECRET,
+    )
+    .context("tunnel.secret_file")?;
     let line = text
         .lines()
         .map(str::trim)

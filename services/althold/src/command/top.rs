@@ -42,15 +42,31 @@ pub fn run(a: TopArgs) -> Result<i32> {
         .position(|&i| i == a.target.drone_id)
         .unwrap_or(0);
     let refresh = Duration::from_millis(a.refresh_ms);
+    // SIGTERM, SIGHUP (its terminal closed) and SIGINT from outside end it like `q`: its node
+    // is dropped and, if it was the graph's last process, nothing of the graph stays.
+    althold_contract::runtime::catch_termination_early();
+    althold_contract::runtime::catch_hangup();
+    watch_the_terminal();
     let mut terminal = ratatui::init();
     let result = (|| -> Result<()> {
         // The first screen waits for a round of heartbeats (every process beats at 5 Hz).
         let mut snap = top.snapshot(&[ids[selected]], Duration::from_millis(250))?;
         let mut last = Instant::now();
         loop {
-            terminal
-                .draw(|f| draw(f, &snap, selected, ids.len()))
-                .context("cannot draw")?;
+            if althold_contract::runtime::stop_requested()
+                || TERMINAL_GONE.load(std::sync::atomic::Ordering::Relaxed)
+            {
+                return Ok(());
+            }
+            match terminal.draw(|f| draw(f, &snap, selected, ids.len())) {
+                Ok(_) => {}
+                // The terminal went away between two looks (EIO): as if it was seen gone.
+                Err(e) if e.raw_os_error() == Some(libc::EIO) => {
+                    detach_from_terminal();
+                    return Ok(());
+                }
+                Err(e) => return Err(e).context("cannot draw"),
+            }
             if event::poll(DRAIN_PERIOD)?
                 && let Event::Key(k) = event::read()?
                 && k.kind == KeyEventKind::Press
@@ -83,9 +99,65 @@ pub fn run(a: TopArgs) -> Result<i32> {
             }
         }
     })();
-    ratatui::restore();
+    // Not `ratatui::restore`: it reports a failure with `eprintln!`, which panics when the
+    // terminal (stderr too) is gone, and its panic hook then panics again: an abort that skips
+    // dropping the node.
+    let _ = ratatui::try_restore();
     result?;
     Ok(0)
+}
+
+/// Set once the terminal went away (its window closed).
+static TERMINAL_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Watches the terminal from a thread of its own: when it hangs up (its window closed),
+/// [`detach_from_terminal`], and the loop ends like `q`.
+fn watch_the_terminal() {
+    let _ = std::thread::Builder::new()
+        .name("top-terminal".into())
+        .spawn(|| {
+            loop {
+                std::thread::sleep(Duration::from_millis(100));
+                let mut fd = libc::pollfd {
+                    fd: libc::STDIN_FILENO,
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                // SAFETY: one valid pollfd, no wait.
+                unsafe { libc::poll(&mut fd, 1, 0) };
+                if fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
+                    detach_from_terminal();
+                    return;
+                }
+            }
+        });
+}
+
+/// The terminal is gone: stdin becomes an empty non-blocking pipe and stdout and stderr
+/// /dev/null. Without that, crossterm 0.29 reads the terminal's end-of-file in a loop that
+/// never returns (its unix event source does not stop at a read of 0 bytes), and ratatui's
+/// restore and drop report their failed writes with `eprintln!`, which panics on a dead stderr,
+/// twice (its panic hook restores again): an abort that skips dropping `top`'s node. Then the
+/// loop sees [`TERMINAL_GONE`] and ends like `q`.
+fn detach_from_terminal() {
+    if TERMINAL_GONE.swap(true, std::sync::atomic::Ordering::Relaxed) {
+        return;
+    }
+    let mut ends = [0; 2];
+    // SAFETY: pipe2 into a two-int array, open of a literal path, dup2 onto the standard
+    // descriptors, whose terminal is gone. The pipe's write end stays open (leaked) so that
+    // its read end never reports end-of-file.
+    unsafe {
+        if libc::pipe2(ends.as_mut_ptr(), libc::O_NONBLOCK | libc::O_CLOEXEC) == 0 {
+            libc::dup2(ends[0], libc::STDIN_FILENO);
+        }
+        let null = libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY | libc::O_CLOEXEC);
+        if null >= 0 {
+            libc::dup2(null, libc::STDOUT_FILENO);
+            libc::dup2(null, libc::STDERR_FILENO);
+            libc::close(null);
+        }
+    }
 }
 
 /// The process table's columns and their widths (characters), on screen and in `--once`.
@@ -142,8 +214,11 @@ fn link_rows(d: &DroneRow) -> Vec<(&'static str, &LinkDirectionView)> {
         .unwrap_or_default()
 }
 
-fn drone_lines(d: &DroneRow) -> Vec<String> {
+fn drone_lines(d: &DroneRow, running: bool) -> Vec<String> {
     let s = &d.status;
+    if !running {
+        return vec!["the graph has stopped: its launcher is gone (q quits)".into()];
+    }
     if !d.controller_answered {
         return vec![
             "the controller does not answer (restarting?)".into(),
@@ -224,7 +299,7 @@ fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize)
         procs,
     );
     let lines: Vec<Line> = d
-        .map(drone_lines)
+        .map(|d| drone_lines(d, snap.running))
         .unwrap_or_else(|| vec!["no drone".into()])
         .into_iter()
         .map(Line::from)
@@ -313,7 +388,7 @@ fn render_text(snap: &Snapshot) -> String {
     }
     for d in &snap.drones {
         let _ = writeln!(out, "drone {}:", d.status.drone_id);
-        for l in drone_lines(d) {
+        for l in drone_lines(d, snap.running) {
             let _ = writeln!(out, "  {l}");
         }
         for (name, l) in link_rows(d) {

@@ -9,6 +9,16 @@ pub fn run(a: TuneArgs) -> Result<i32> {
     if a.ny.is_none() && a.lambda.is_none() {
         bail!("give --ny N and/or --lambda L");
     }
+    let ny = match a.ny {
+        Some(n) if n < 1 => bail!("--ny {n}: the horizon Ny must be >= 1"),
+        Some(n) => Some(n as u64),
+        None => None,
+    };
+    if let Some(l) = a.lambda
+        && !(l.is_finite() && l >= 0.0)
+    {
+        bail!("--lambda {l:?}: lambda must be >= 0");
+    }
     let (current, _) = althold::ctl::call(
         &a.target.name,
         a.target.drone_id,
@@ -22,7 +32,7 @@ pub fn run(a: TuneArgs) -> Result<i32> {
         a.target.drone_id,
         ControlRequest {
             op: ControlOp::Tune as u32,
-            ny: a.ny.unwrap_or(current.ny),
+            ny: ny.unwrap_or(current.ny),
             lambda: a.lambda.unwrap_or(current.lambda),
             force: u32::from(a.force),
             ..Default::default()

@@ -10,6 +10,11 @@ use anyhow::{Context, Result, bail};
 pub fn run(a: UpArgs) -> Result<i32> {
     let mut config = load_config(a.config.as_ref())?;
     if let Some(host) = a.drone {
+        if host.trim().is_empty() {
+            bail!(
+                "--drone needs the drone's address (e.g. 192.168.1.1, or 127.0.0.1 for `althold emulate-drone`)"
+            );
+        }
         if a.lockstep || a.steps.is_some() {
             bail!("--drone flies in real time: --lockstep and --steps are for the simulated plant");
         }
@@ -71,7 +76,7 @@ pub fn run(a: UpArgs) -> Result<i32> {
             );
         }
     }
-    if let Some(priority) = a.realtime {
+    if let Some(priority) = &a.realtime {
         if a.lockstep {
             bail!(
                 "--realtime is for real time: lockstep's processes poll, and polling at a \
@@ -79,10 +84,16 @@ pub fn run(a: UpArgs) -> Result<i32> {
             );
         }
         let rt = &mut config.realtime;
-        rt.priority = match (priority, rt.priority) {
-            (0, 0) => 50,
-            (0, configured) => configured,
-            (p, _) => p,
+        rt.priority = match (priority.as_str(), rt.priority) {
+            ("", 0) => 50,
+            ("", configured) => configured,
+            (p, _) => match p.parse::<u32>() {
+                Ok(p @ 1..=99) => p,
+                _ => bail!(
+                    "--realtime={p}: a SCHED_FIFO priority is 1 to 99 (--realtime alone: \
+                     realtime.priority of the config, else 50; without it, normal scheduling)"
+                ),
+            },
         };
         rt.lock_memory = true;
     }
@@ -122,6 +133,18 @@ pub fn run(a: UpArgs) -> Result<i32> {
     }
     if a.steps == Some(0) {
         bail!("--steps must be at least 1");
+    }
+    // An action the run never reaches is a mistake, not a plan.
+    if let Some(steps) = a.steps
+        && let Some(late) = config.schedule.iter().find(|s| s.at >= steps)
+    {
+        bail!(
+            "the action {:?} is scheduled for k = {}, but the run has only {steps} samples \
+             (k = 0 .. {})",
+            late.action,
+            late.at,
+            steps - 1
+        );
     }
     // Fail before starting anything if the controller cannot be designed, or if a tuning it
     // would fly does not hold the loop.

@@ -2,6 +2,7 @@
 //! interrupted sweep keeps its rows and a rerun finishes it; the loss sweep reproduces the
 //! README's loss table; the plots are real images.
 
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -41,6 +42,8 @@ const SMALL: [&str; 14] = [
 
 #[test]
 fn in_process_and_graph_rows_are_identical_and_an_interrupted_sweep_resumes() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let base = althold_tests::temp_dir(&althold_tests::unique_name("sweep"));
     let (a, b) = (base.join("in-process"), base.join("graph"));
     let out = sweep(&[&SMALL[..], &["--in-process", "--out", a.to_str().unwrap()]].concat());
@@ -135,6 +138,8 @@ fn in_process_and_graph_rows_are_identical_and_an_interrupted_sweep_resumes() {
 /// outside ±0.2 m): loss-aware 0, 0, 0; naive 215, 620, 286 for seeds 1, 2, 3.
 #[test]
 fn the_loss_sweep_reproduces_the_readme_table() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("sweeploss"));
     let out = sweep(&[
         "--in-process",
@@ -181,6 +186,8 @@ fn the_loss_sweep_reproduces_the_readme_table() {
 /// with λ within sampling error over the tunings that pass the closed-loop check.
 #[test]
 fn the_tradeoff_sweep_writes_its_verdict_and_plot() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("sweeptrade"));
     let out = sweep(&[
         "--in-process",
@@ -241,6 +248,8 @@ fn the_tradeoff_sweep_writes_its_verdict_and_plot() {
 /// keeps a steady-state error; GMVSS, incremental, does not: P's is more than twice GMVSS's.
 #[test]
 fn p_has_a_steady_state_error_on_a_drone_that_is_not_its_model_and_gmvss_not() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("sweepscn"));
     let out = sweep(&[
         "--in-process",

@@ -3,6 +3,7 @@
 //! `up --live`, while a second client subscribes and never reads.
 
 use althold_tests::{Graph, cli, python_env, repo_root};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -23,8 +24,10 @@ fn client(python: &Path, url: &str, topics: &[&str], seconds: u32, extra: &[&str
     c
 }
 
+#[cfg(feature = "realtime")]
 #[test]
 fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
+    let _share = share(Share::Flight);
     let python = python_env(
         &repo_root().join("target/test-venv-live"),
         &["websockets>=13,<18", "jsonschema>=4,<5"],
@@ -128,6 +131,7 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
 
 #[test]
 fn live_refuses_lockstep_and_a_bad_address() {
+    let _share = share(Share::Light);
     let name = althold_tests::unique_name("livebad");
     let (code, _, err) = cli(
         Path::new(BIN),
@@ -161,8 +165,10 @@ fn live_refuses_lockstep_and_a_bad_address() {
 
 /// A live view that cannot listen (the port is taken) stops the start with the reason, and the
 /// graph that did not start leaves nothing in /dev/shm.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_port_in_use_fails_the_start_and_leaves_nothing() {
+    let _share = share(Share::Light);
     let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("a port");
     let addr = taken.local_addr().unwrap().to_string();
     let name = althold_tests::unique_name("livebusy");

@@ -3,12 +3,14 @@
 //! every sample, and, since it only reads, leaves the recording bit for bit the same.
 
 use althold_tests::Graph;
+use althold_tests::{Share, share};
 use std::path::Path;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 #[test]
 fn the_observer_node_joins_from_its_table_row_and_changes_nothing() {
+    let _share = share(Share::Light);
     althold_tests::build_node_bin(Path::new(BIN), "althold-observer");
     let name = althold_tests::unique_name("obs");
     let args = ["--lockstep", "--steps", "500", "--seed", "3"];

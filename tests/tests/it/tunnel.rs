@@ -2,9 +2,9 @@
 //! one machine the two parts are two iceoryx2 domains (graph names, so prefixes) that share
 //! nothing but a TCP connection on loopback: whatever one part's processes see of the other came
 //! through the tunnel.
-#![cfg(feature = "zenoh")]
 
 use althold_tests::{Graph, config_file, unique_name};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::time::Duration;
 
@@ -83,6 +83,8 @@ fn report(g: &Graph, extra: &[&str]) -> serde_json::Value {
 /// messages, stamps included, in the same order).
 #[test]
 fn split_lockstep_records_what_one_host_records() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     for seed in ["1", "2", "3"] {
         let args = ["--lockstep", "--steps", "3000", "--seed", seed];
         let one = Graph::run_to_end(Path::new(BIN), &unique_name("one"), &args);
@@ -122,6 +124,7 @@ fn split_lockstep_records_what_one_host_records() {
 /// P ↔ GMVSS asked for on the ground host are bumpless (≤ 3σ of the outgoing Δu).
 #[test]
 fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_ground() {
+    let _share = share(Share::Tunnel);
     let level = config_file("[plant]\ny0_m = 1.0\n");
     let cfg = level.to_str().unwrap();
     let mut split = Split::start(
@@ -204,6 +207,7 @@ fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_g
 /// anything, and says how to make the material.
 #[test]
 fn an_unauthenticated_tunnel_beyond_loopback_is_refused() {
+    let _share = share(Share::Light);
     let (code, _, err) = althold_tests::cli(
         Path::new(BIN),
         &[
@@ -255,6 +259,7 @@ fn secret(dir: &Path, name: &str) -> String {
 /// gone) does read the drone's samples: the count is able to see a reader.
 #[test]
 fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
+    let _share = share(Share::Tunnel);
     let keys = althold_tests::temp_dir(&unique_name("keys"));
     let (good, bad) = (secret(&keys, "good.key"), secret(&keys, "bad.key"));
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
@@ -383,6 +388,7 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
 /// session (a known gap of issue 15; the count is printed).
 #[test]
 fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_it_all() {
+    let _share = share(Share::Tunnel);
     use althold_contract::sample::{Role, supervision_kind as kind};
     let mut split = Split::start("kill", &["--duration", "20s"], &["--duration", "22s"]);
     split.wait_connected();
@@ -422,13 +428,16 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
 }
 
 /// The drone part started long before its ground part (longer than the connect timeout, here
-/// 2 s) waits for it, saying so, rather than failing and being restarted; the loop starts when
+/// 5 s) waits for it, saying so, rather than failing and being restarted; the loop starts when
 /// the ground comes.
 #[test]
 fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
+    let _share = share(Share::Tunnel);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let name = unique_name("late");
-    let patience = config_file("[graph]\nconnect_timeout_s = 2.0\n");
+    // Its processes must still get ready within it on a loaded machine (a debug tunnel's Zenoh
+    // session took more than 2 s with the suite's tests running at once).
+    let patience = config_file("[graph]\nconnect_timeout_s = 5.0\n");
     let patience = patience.to_str().unwrap();
     let mut drone = Graph::start_named(
         Path::new(BIN),
@@ -505,8 +514,7 @@ fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
 /// machine and for the loop's resume). `None` where this process may not make namespaces (not root).
 fn fly_with_a_network_cut(
     cut: Duration,
-    ground_duration: &str,
-    drone_duration: &str,
+    tunnel_restarts: bool,
 ) -> Option<(
     Graph,
     Graph,
@@ -523,25 +531,16 @@ fn fly_with_a_network_cut(
     let key = secret(&keys, "graph.key");
     let name = unique_name("cut");
     let endpoint = format!("tcp/{}:7447", ground_host.address);
-    let part = |host, part: &str, endpoint_flag: &str, duration: &str| {
+    let part = |host, part: &str, endpoint_flag: &str| {
         Graph::start_on(
             Some(host),
             Path::new(BIN),
             &name,
-            &[
-                "--part",
-                part,
-                endpoint_flag,
-                &endpoint,
-                "--secret",
-                &key,
-                "--duration",
-                duration,
-            ],
+            &["--part", part, endpoint_flag, &endpoint, "--secret", &key],
         )
     };
-    let mut ground = part(ground_host, "ground", "--listen", ground_duration);
-    let mut drone = part(drone_host, "drone", "--connect", drone_duration);
+    let mut ground = part(ground_host, "ground", "--listen");
+    let mut drone = part(drone_host, "drone", "--connect");
     assert!(
         ground.wait_for_log("graph connected", Duration::from_secs(60)),
         "{}\n{}",
@@ -552,10 +551,50 @@ fn fly_with_a_network_cut(
     drone_host.set_link(false).unwrap();
     std::thread::sleep(cut);
     drone_host.set_link(true).unwrap();
+    // Flown on until the ground's recording shows the loop back for good: the failsafe's last
+    // transition a resume, and 140 samples after it, however long the session (and, after a
+    // long cut, the drone tunnel's restart) takes on a loaded machine (fixed durations were
+    // once too short).
+    let settled = || {
+        use althold_contract::sample::supervision_kind as kind;
+        let Ok(r) = althold_recorder::mcap_io::read(&ground.run_dir()) else {
+            return false;
+        };
+        let last = r
+            .supervision
+            .iter()
+            .filter(|(_, e)| {
+                matches!(
+                    e.kind,
+                    kind::FAILSAFE_HOLD
+                        | kind::FAILSAFE_HOVER
+                        | kind::FAILSAFE_LAND
+                        | kind::FAILSAFE_RESUME
+                )
+            })
+            .max_by_key(|(_, e)| e.k)
+            .map(|(_, e)| *e);
+        let newest = r.drone_measurements.iter().map(|(_, m)| m.seq).max();
+        // After a cut longer than the lease the drone's tunnel restarts (commands stop for a
+        // moment again): the loop is back once that is behind it too.
+        let restarted = !tunnel_restarts
+            || r.supervision.iter().any(|(_, e)| {
+                e.kind == kind::RESTARTED && e.role == althold_contract::sample::Role::Tunnel as u32
+            });
+        restarted
+            && matches!((last, newest), (Some(l), Some(n))
+                if l.kind == kind::FAILSAFE_RESUME && l.k > 16 && n >= l.k + 16 + 140)
+    };
+    let start = std::time::Instant::now();
+    while !settled() && start.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    // The drone first (its plant stops: no failsafe after the last resume), then the ground.
     for (what, g) in [("drone", &mut drone), ("ground", &mut ground)] {
+        g.signal(libc::SIGINT);
         let status = g
-            .wait(Duration::from_secs(120))
-            .unwrap_or_else(|| panic!("the {what} part did not finish:\n{}", g.log()));
+            .wait(Duration::from_secs(60))
+            .unwrap_or_else(|| panic!("the {what} part did not stop:\n{}", g.log()));
         assert!(status.success(), "{what} part: {status}\n{}", g.log());
     }
     let rec = althold_recorder::mcap_io::read(&ground.run_dir()).unwrap();
@@ -630,9 +669,9 @@ fn failsafe_and_resume(
 /// late).
 #[test]
 fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
+    let _share = share(Share::Tunnel);
     use althold_contract::sample::supervision_kind as kind;
-    let Some((ground, _drone, events)) =
-        fly_with_a_network_cut(Duration::from_secs(3), "40s", "44s")
+    let Some((ground, _drone, events)) = fly_with_a_network_cut(Duration::from_secs(3), false)
     else {
         return;
     };
@@ -694,9 +733,9 @@ fn holds_within_the_hold_time(m: &[althold_contract::sample::Measurement], hold_
 /// is lost outside the cut (inside it, all but the last 3.9 s are: the count is printed).
 #[test]
 fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsafe() {
+    let _share = share(Share::Tunnel);
     use althold_contract::sample::{Role, supervision_kind as kind};
-    let Some((ground, drone, events)) =
-        fly_with_a_network_cut(Duration::from_secs(13), "55s", "59s")
+    let Some((ground, drone, events)) = fly_with_a_network_cut(Duration::from_secs(13), true)
     else {
         return;
     };

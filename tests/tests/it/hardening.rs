@@ -3,6 +3,7 @@
 
 use althold_drone_gateway::protocol::{self, AtCommand, state};
 use althold_tests::{Emulator, Graph, cli as run_cli, free_ports, shm_leftovers, unique_name};
+use althold_tests::{Share, share};
 use std::io::Read;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -35,21 +36,13 @@ fn status_json(name: &str) -> serde_json::Value {
     serde_json::from_str(&out).expect("status JSON")
 }
 
-fn wait_until(timeout: Duration, mut ok: impl FnMut() -> bool) -> bool {
-    let start = Instant::now();
-    while start.elapsed() < timeout {
-        if ok() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    false
-}
+use althold_tests::wait_until;
 
 /// 1: two `up` with the same name started at the same instant: exactly one runs (its recording
 /// is its own and whole), the other is refused at once with exit 2, nothing is left behind.
 #[test]
 fn same_name_graphs_started_together_exactly_one_runs() {
+    let _share = share(Share::Light);
     let name = unique_name("race");
     let base = althold_tests::temp_dir(&unique_name("race"));
     for attempt in 0..20 {
@@ -60,7 +53,8 @@ fn same_name_graphs_started_together_exactly_one_runs() {
             .iter()
             .map(|d| {
                 Command::new(BIN)
-                    .args(["up", "--name", &name, "--lockstep", "--steps", "1000"])
+                    // The race is in the start; a short run is enough to check the winner's.
+                    .args(["up", "--name", &name, "--lockstep", "--steps", "200"])
                     .arg("--record")
                     .arg(d)
                     .stdin(Stdio::null())
@@ -94,9 +88,9 @@ fn same_name_graphs_started_together_exactly_one_runs() {
         let (code, out, err) = cli(&["report", dirs[w].to_str().unwrap(), "--json"]);
         assert_eq!(code, 0, "{err}");
         let r: serde_json::Value = serde_json::from_str(&out).unwrap();
-        assert_eq!(r["plant_samples_recorded"], 1000, "attempt {attempt}");
+        assert_eq!(r["plant_samples_recorded"], 200, "attempt {attempt}");
         assert_eq!(
-            r["channels"]["drone/0/measurement"]["recorded"], 1000,
+            r["channels"]["drone/0/measurement"]["recorded"], 200,
             "attempt {attempt}: only its own samples"
         );
         assert!(shm_leftovers(&name).is_empty(), "attempt {attempt}");
@@ -107,8 +101,10 @@ fn same_name_graphs_started_together_exactly_one_runs() {
 
 /// 2: a tuning that fails the closed-loop check of `althold design` is refused (exit 2, nothing
 /// changed) on a running graph, in `--at` and in a config file, unless `--force`.
+#[cfg(feature = "realtime")]
 #[test]
 fn unsettled_tunings_are_refused_unless_forced() {
+    let _share = share(Share::Light);
     let lockstep_with = |extra: &[&str]| {
         let name = unique_name("tune");
         let mut args = vec!["up", "--name", &name, "--lockstep", "--steps", "100"];
@@ -138,6 +134,8 @@ fn unsettled_tunings_are_refused_unless_forced() {
     let (code, _, err) = cli(&["tune", "--ny", "2", "--lambda", "0", "--name", &name]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("does not settle"), "{err}");
+    // Issue 29, defect 7: the reason is whole (it was cut at 200 bytes).
+    assert!(err.contains("(--force applies it anyway)"), "{err}");
     let s = status_json(&name);
     assert_eq!(
         (s["ny"].as_u64(), s["lambda"].as_f64()),
@@ -159,8 +157,10 @@ fn unsettled_tunings_are_refused_unless_forced() {
 /// writes fail with EFBIG, as on a full disk): recording stops with the reason in plain words,
 /// the recorder is not restarted, the loop flies in band for 20 s more, `status` and the log say
 /// so, and `report` reads what was written.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_full_disk_stops_the_recording_not_the_flight() {
+    let _share = share(Share::Flight);
     let mut g = Graph::start(bin(), "disk", &[]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),
@@ -305,8 +305,10 @@ impl KitClient {
 /// 150-byte NUL-padded, like the Simulink kit the paper used) and a plain P controller flies
 /// the emulator and settles near the reference (P's steady error allowed). With the old 50 ms
 /// watchdog checked per tick every PCMD was zeroed and the drone sat near 0.3 m.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_65_ms_ground_station_flies_the_emulator() {
+    let _share = share(Share::Flight);
     let (at, nav, video) = free_ports();
     let emu = Emulator::start(bin(), at, nav, video);
     let mut c = KitClient::new(&emu);
@@ -406,8 +408,10 @@ fn start_gateway_graph(emu: &Emulator, tag: &str, extra: &[&str]) -> Graph {
 /// resynchronises with seq 1, warns and counts it; `drone takeoff`/`land` report what the drone
 /// did, and fail when it does nothing. The report tells commanded landings from failsafe ones
 /// and counts samples on the ground apart from lost ones.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_spoofed_sequence_number_cannot_take_the_drone_away() {
+    let _share = share(Share::Flight);
     let (at, nav, video) = free_ports();
     let emu = Emulator::start(bin(), at, nav, video);
     let mut g = start_gateway_graph(&emu, "spoof", &[]);
@@ -481,8 +485,10 @@ fn a_spoofed_sequence_number_cannot_take_the_drone_away() {
 
 /// 6: a clean stop with the drone flying hovers it and lands it, and says so; the emulator then
 /// reports it on the ground.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_clean_stop_lands_a_flying_drone() {
+    let _share = share(Share::Light);
     let (at, nav, video) = free_ports();
     let emu = Emulator::start(bin(), at, nav, video);
     let mut g = start_gateway_graph(&emu, "land", &["--duration", "6s"]);
@@ -506,6 +512,7 @@ fn a_clean_stop_lands_a_flying_drone() {
 /// arithmetic; a garbage segment is refused naming the file.
 #[test]
 fn report_survives_empty_and_garbage_segments() {
+    let _share = share(Share::Light);
     let g = lockstep_run(300);
     let run = g.run_dir();
     std::fs::write(run.join("recording.1.mcap"), b"").unwrap();
@@ -526,6 +533,7 @@ fn report_survives_empty_and_garbage_segments() {
 /// columns, and the log time from the start of the run.
 #[test]
 fn export_checks_its_input_and_its_output() {
+    let _share = share(Share::Light);
     let dir = althold_tests::temp_dir(&unique_name("exp"));
     let random: Vec<u8> = (0..5000u32)
         .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
@@ -539,7 +547,7 @@ fn export_checks_its_input_and_its_output() {
         (dir.join("random.mcap"), "not an MCAP file"),
         (dir.join("empty.mcap"), "is empty"),
         (dir.join("cut.mcap"), "no althold recording"),
-        (PathBuf::from("/dev/null"), "is empty"),
+        (PathBuf::from("/dev/null"), "is a character device"),
     ] {
         let out_dir = dir.join("csv-bad");
         let (code, _, err) = cli(&[
@@ -600,6 +608,7 @@ fn export_checks_its_input_and_its_output() {
 /// 9 and 13: `plot` bounds its size and says plainly what is wrong with the output or window.
 #[test]
 fn plot_refuses_bad_sizes_folders_and_windows() {
+    let _share = share(Share::Light);
     let g = lockstep_run(300);
     let run = g.run_dir();
     let run = run.to_str().unwrap();
@@ -622,6 +631,7 @@ fn plot_refuses_bad_sizes_folders_and_windows() {
 /// printing commands end quietly (SIGPIPE or 0, never a panic).
 #[test]
 fn a_closed_pipe_does_not_stop_the_graph_or_panic() {
+    let _share = share(Share::Light);
     let name = unique_name("pipe");
     let dir = althold_tests::temp_dir(&unique_name("pipe"));
     let run = dir.join("run");
@@ -683,6 +693,7 @@ fn a_closed_pipe_does_not_stop_the_graph_or_panic() {
 /// created its node) are removed by the next `up` of that name.
 #[test]
 fn zero_duration_is_refused_and_orphaned_node_files_are_cleaned() {
+    let _share = share(Share::Light);
     let name = unique_name("zero");
     let (code, _, err) = cli(&["up", "--name", &name, "--duration", "0s"]);
     assert_eq!(code, 2);
@@ -702,6 +713,7 @@ fn zero_duration_is_refused_and_orphaned_node_files_are_cleaned() {
 /// 12: drone addresses and ports are checked before anything starts.
 #[test]
 fn bad_drone_addresses_are_refused_up_front() {
+    let _share = share(Share::Light);
     for (args, says) in [
         (vec!["--drone", "300.1.1.1"], "not an IPv4 address"),
         (
@@ -727,8 +739,10 @@ fn bad_drone_addresses_are_refused_up_front() {
 
 /// 13: clear messages for bad times, huge references, long and repeated specs, and one length
 /// limit for `up` and `link set`.
+#[cfg(feature = "realtime")]
 #[test]
 fn messages_say_what_is_wrong() {
+    let _share = share(Share::Light);
     let name = unique_name("msg");
     let (code, _, err) = cli(&["up", "--name", &name, "--uplink", "delay nanms"]);
     assert_eq!(code, 2);
@@ -799,8 +813,10 @@ fn messages_say_what_is_wrong() {
 
 /// 20: `emulate-drone` started with SIGINT ignored (`&` in a script) still stops on SIGINT, and
 /// on SIGTERM.
+#[cfg(feature = "realtime")]
 #[test]
 fn the_emulator_stops_on_sigint_and_sigterm() {
+    let _share = share(Share::Light);
     for sig in [libc::SIGINT, libc::SIGTERM] {
         let (at, nav, video) = free_ports();
         let mut child = Command::new("sh")
@@ -852,8 +868,10 @@ fn iceoryx2_tmp_leftovers(name: &str) -> Vec<PathBuf> {
 /// its children) stops it cleanly, leaving no process and no shared-memory file. Before the fix,
 /// a release `up` SIGTERM'd 5 ms in died by the signal (143) with its node made, and left 20
 /// files.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_signal_during_the_start_leaves_nothing_behind() {
+    let _share = share(Share::Light);
     for ms in [0u64, 2, 5, 10, 20, 40, 80, 160] {
         let name = unique_name("sigstart");
         let dir = althold_tests::temp_dir(&unique_name("sigstartdir"));
@@ -891,4 +909,475 @@ fn a_signal_during_the_start_leaves_nothing_behind() {
         assert!(tmp.is_empty(), "{ms} ms ({status}): {tmp:?}");
         let _ = std::fs::remove_dir_all(&dir);
     }
+}
+
+/// Issue 29, defect 2: every file althold reads has a bound suited to it, and a device is
+/// refused: `/dev/zero` as a config, a profile, a recording. Run under a 4 GiB address-space
+/// limit, so that a read without a bound fails in the process instead of filling the machine.
+#[test]
+fn files_are_read_within_a_bound_and_devices_are_refused() {
+    let _share = share(Share::Light);
+    use std::os::unix::process::CommandExt;
+    let limited = |args: &[&str]| {
+        let mut c = Command::new(bin());
+        c.args(args).stdin(Stdio::null());
+        // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
+        unsafe {
+            c.pre_exec(|| {
+                let lim = libc::rlimit {
+                    rlim_cur: 4 << 30,
+                    rlim_max: 4 << 30,
+                };
+                libc::setrlimit(libc::RLIMIT_AS, &lim);
+                Ok(())
+            });
+        }
+        let out = c.output().expect("run althold");
+        (
+            out.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let name = unique_name("bound");
+    let csv = althold_tests::temp_dir(&unique_name("bcsv"));
+    let csv = csv.join("out");
+    let cases: Vec<Vec<&str>> = vec![
+        vec![
+            "up",
+            "--name",
+            &name,
+            "--lockstep",
+            "--steps",
+            "200",
+            "--profile",
+            "file:/dev/zero",
+        ],
+        vec!["up", "--name", &name, "--config", "/dev/zero"],
+        vec!["design", "--config", "/dev/zero"],
+        vec!["report", "/dev/zero"],
+        vec!["plot", "/dev/zero"],
+        vec!["export", "/dev/zero", "--csv", csv.to_str().unwrap()],
+        vec!["replay", "/dev/zero"],
+        vec!["emulate-drone", "--config", "/dev/zero"],
+    ];
+    for args in &cases {
+        let (code, err) = limited(args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(
+            err.contains("/dev/zero is a character device"),
+            "{args:?}: {err}"
+        );
+    }
+    // A regular file over the bound: named, with the bound.
+    let dir = althold_tests::temp_dir(&unique_name("bbig"));
+    let big = dir.join("big.toml");
+    std::fs::write(&big, vec![b'#'; 2 << 20]).unwrap();
+    let (code, err) = limited(&["design", "--config", big.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("more than the 1 MiB a config file may have"),
+        "{err}"
+    );
+    assert!(shm_leftovers(&name).is_empty());
+}
+
+/// Issue 29, defect 3: a lockstep run whose external node stops at sample 31 — silent (no
+/// heartbeat), or beating but answering nothing — stops with exit 1 naming the node, instead of
+/// hanging until a signal; nothing is left behind.
+#[test]
+fn a_lockstep_run_with_a_stuck_node_stops_and_names_it() {
+    let _share = share(Share::Light);
+    let node = env!("CARGO_BIN_EXE_althold-test-node");
+    let config = althold_tests::config_file("[supervision]\nlockstep_stall_s = 2.0\n");
+    for (how, says) in [
+        ("silent-at=31", "sent no heartbeat"),
+        ("mute-at=31", "sent no proposal for sample k = 31"),
+    ] {
+        let name = unique_name("stall");
+        let run = althold_tests::temp_dir(&unique_name("stallrun")).join("run");
+        let out = Command::new(bin())
+            .args(["up", "--lockstep", "--steps", "300", "--name", &name])
+            .args(["--config", config.to_str().unwrap()])
+            .args(["--record", run.to_str().unwrap()])
+            .arg("--node")
+            .arg(format!("bad={node}"))
+            .env("ALTHOLD_TEST_MISBEHAVE", how)
+            .stdin(Stdio::null())
+            .output()
+            .expect("run althold");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{how}: {err}");
+        assert!(err.contains("bad") && err.contains(says), "{how}: {err}");
+        assert!(
+            shm_leftovers(&name).is_empty(),
+            "{how}: {:?}",
+            shm_leftovers(&name)
+        );
+        assert!(
+            althold_tests::processes_with(run.to_str().unwrap()).is_empty(),
+            "{how}: processes left"
+        );
+    }
+}
+
+/// Issue 29, defect 5: two lockstep runs with different names started into one record
+/// directory at the same instant: exactly one runs and its recording is its own (one file, its
+/// graph's name in its config); the other is refused at once (exit 2).
+#[test]
+fn two_runs_into_one_record_dir_only_one_gets_it() {
+    let _share = share(Share::Light);
+    for round in 0..3 {
+        let dir = althold_tests::temp_dir(&unique_name("samedir")).join("run");
+        let names = [unique_name("rd1"), unique_name("rd2")];
+        let children: Vec<_> = names
+            .iter()
+            .map(|n| {
+                Command::new(bin())
+                    .args(["up", "--lockstep", "--steps", "200", "--name", n])
+                    .args(["--record", dir.to_str().unwrap()])
+                    .stdin(Stdio::null())
+                    .stdout(Stdio::piped())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .expect("spawn up")
+            })
+            .collect();
+        let outs: Vec<_> = children
+            .into_iter()
+            .map(|c| c.wait_with_output().unwrap())
+            .collect();
+        let codes: Vec<_> = outs.iter().map(|o| o.status.code()).collect();
+        let winner = codes
+            .iter()
+            .position(|c| *c == Some(0))
+            .unwrap_or_else(|| panic!("round {round}: {codes:?}"));
+        let loser = 1 - winner;
+        let err = String::from_utf8_lossy(&outs[loser].stderr);
+        assert_eq!(codes[loser], Some(2), "round {round}: {err}");
+        assert!(err.contains("already holds a run"), "round {round}: {err}");
+        assert!(!dir.join("recording.1.mcap").exists(), "round {round}");
+        let rec = althold_recorder::mcap_io::read(&dir).unwrap();
+        assert_eq!(rec.config().unwrap().graph.name, names[winner]);
+        assert_eq!(rec.drone_measurements.len(), 200, "round {round}");
+        for n in &names {
+            assert!(shm_leftovers(n).is_empty(), "{n}");
+        }
+    }
+}
+
+/// Issue 29, defects 6 and 10: while the gateway flies the emulator, a datagram asking for
+/// navdata from another socket, then a flood of 20 000 from 200 sockets, take nothing away
+/// (the other sockets get navdata too, the gateway never has to ask again, no sample leaves the
+/// band); 300 video connections opened and closed leave no socket behind; and navdata that stops
+/// in flight (the emulator stopped for 0.6 s) is noticed, asked for again and recorded.
+#[cfg(feature = "realtime")]
+#[test]
+fn navdata_cannot_be_taken_over_and_video_connections_are_let_go() {
+    let _share = share(Share::Flight);
+    let (at, nav, video) = free_ports();
+    let emu = Emulator::start(bin(), at, nav, video);
+    let emu_pid = emu.child.id();
+    let mut g = start_gateway_graph(&emu, "navtk", &[]);
+    let name = g.name.clone();
+    let (code, out, err) = cli(&["drone", "takeoff", "--name", &name]);
+    assert_eq!(code, 0, "{out}{err}");
+    std::thread::sleep(Duration::from_secs(8));
+    let restarts = |n: &str| drone_show(n)["navdata_restarts"].as_u64().unwrap();
+    let before = restarts(&name);
+    let other = UdpSocket::bind("127.0.0.1:0").unwrap();
+    other.send_to(&[1, 0, 0, 0], ("127.0.0.1", nav)).unwrap();
+    let flood: Vec<UdpSocket> = (0..200)
+        .map(|_| UdpSocket::bind("127.0.0.1:0").unwrap())
+        .collect();
+    for _ in 0..100 {
+        for s in &flood {
+            let _ = s.send_to(&[1, 0, 0, 0], ("127.0.0.1", nav));
+        }
+    }
+    std::thread::sleep(Duration::from_secs(3));
+    assert_eq!(
+        restarts(&name),
+        before,
+        "the gateway kept its navdata: {}",
+        g.log()
+    );
+    let show = drone_show(&name);
+    assert!(show["navdata_rate_hz"].as_f64().unwrap() > 10.0, "{show}");
+    assert_eq!(show["flying"], true, "{show}");
+    // Video: connections the client closes are let go.
+    for _ in 0..300 {
+        drop(std::net::TcpStream::connect(("127.0.0.1", video)).unwrap());
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let fds = std::fs::read_dir(format!("/proc/{emu_pid}/fd"))
+        .unwrap()
+        .count();
+    assert!(
+        fds < 40,
+        "the emulator holds {fds} fds after 300 closed video connections"
+    );
+    // Navdata that stops in flight: asked for again, recorded.
+    // SAFETY: the emulator is this test's child.
+    unsafe { libc::kill(emu_pid as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(600));
+    // SAFETY: as above.
+    unsafe { libc::kill(emu_pid as i32, libc::SIGCONT) };
+    assert!(
+        wait_until(Duration::from_secs(3), || restarts(&name) > before),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    g.signal(libc::SIGINT);
+    g.wait(Duration::from_secs(20)).expect("stop");
+    assert!(g.log().contains("while flying"), "{}", g.log());
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    assert!(
+        rec.supervision
+            .iter()
+            .any(|(_, e)| e.kind == althold_contract::sample::supervision_kind::NAVDATA_LOST),
+        "recorded"
+    );
+    // In the band from 8 s after the takeoff on, through the flood.
+    let first = rec
+        .drone_measurements
+        .iter()
+        .map(|(t, _)| *t)
+        .min()
+        .unwrap();
+    let worst = rec
+        .drone_measurements
+        .iter()
+        .filter(|(t, _)| *t > first + 8_000_000_000)
+        .map(|(_, m)| (m.y_m - 1.0).abs())
+        .fold(0.0, f64::max);
+    assert!(worst <= 0.2, "left the band: {worst}");
+    drop(other);
+}
+
+/// Issue 29, defect 9: the last process of a graph leaves nothing of it in /dev/shm — the
+/// children of a SIGKILLed launcher (they stop on its death), and `top` left open while its
+/// graph ended (before, both left iceoryx2's node counter `…global_mgmt`).
+#[cfg(feature = "realtime")]
+#[test]
+fn the_last_process_out_leaves_nothing_behind() {
+    let _share = share(Share::Light);
+    let g = Graph::start(bin(), "lastout", &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let run = g.run_dir();
+    g.signal(libc::SIGKILL);
+    assert!(
+        wait_until(Duration::from_secs(20), || althold_tests::processes_with(
+            run.to_str().unwrap()
+        )
+        .is_empty()),
+        "the children stop with their launcher"
+    );
+    assert!(
+        wait_until(Duration::from_secs(5), || shm_leftovers(&g.name).is_empty()),
+        "{:?}",
+        shm_leftovers(&g.name)
+    );
+    drop(g);
+
+    let mut g = Graph::start(bin(), "topout", &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let name = g.name.clone();
+    let top_cmd = format!("{BIN} top --name {name}");
+    let mut top = Command::new("script")
+        .args(["-q", "-e", "-c", &top_cmd, "/dev/null"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("script(1) runs top on a pseudo-terminal");
+    let needle = format!("top --name {name}");
+    assert!(
+        wait_until(Duration::from_secs(10), || althold_tests::processes_with(
+            &needle
+        )
+        .iter()
+        .any(|p| std::fs::read(format!("/proc/{p}/cmdline"))
+            .is_ok_and(|c| c.starts_with(BIN.as_bytes())))),
+        "top runs"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    g.signal(libc::SIGINT);
+    assert!(
+        g.wait(Duration::from_secs(20)).is_some_and(|s| s.success()),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    for pid in althold_tests::processes_with(&needle) {
+        if std::fs::read(format!("/proc/{pid}/cmdline"))
+            .is_ok_and(|c| c.starts_with(BIN.as_bytes()))
+        {
+            // SAFETY: this test's own `top`.
+            unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+        }
+    }
+    let _ = top.wait();
+    assert!(
+        wait_until(Duration::from_secs(5), || shm_leftovers(&name).is_empty()),
+        "{:?}",
+        shm_leftovers(&name)
+    );
+}
+
+/// Issue 29, defect 11: a lockstep run whose launcher is SIGKILLed in the middle is reported as
+/// stopped before its end (it said "0 lost", as a whole run).
+#[test]
+fn an_aborted_lockstep_run_is_reported_as_aborted() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
+    let name = unique_name("abort");
+    let run = althold_tests::temp_dir(&unique_name("abortrun")).join("run");
+    let mut up = Command::new(bin())
+        .args(["up", "--lockstep", "--steps", "2000000", "--name", &name])
+        .args(["--record", run.to_str().unwrap()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(wait_until(Duration::from_secs(30), || {
+        std::fs::metadata(run.join("recording.mcap")).is_ok_and(|m| m.len() > 2 << 20)
+    }));
+    up.kill().unwrap();
+    up.wait().unwrap();
+    assert!(wait_until(Duration::from_secs(20), || {
+        althold_tests::processes_with(run.to_str().unwrap()).is_empty()
+    }));
+    let (code, out, err) = cli(&["report", run.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("stopped before its end"), "{out}");
+    assert!(out.contains("of 2000000 steps"), "{out}");
+    let (code, out, _) = cli(&["report", run.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0);
+    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(r["aborted"].is_string(), "{r}");
+    // A whole run is not.
+    let g = lockstep_run(50);
+    let r = g.report_json(bin(), &[]);
+    assert!(r["aborted"].is_null(), "{r}");
+    assert!(wait_until(Duration::from_secs(5), || shm_leftovers(&name).is_empty()));
+}
+
+/// Issue 29, frictions: flags and values that were taken silently, or refused in clap's words,
+/// are refused with what is wrong; a switch to a declared node that does not run is refused at
+/// once; the `--json` flags say what they print.
+#[cfg(feature = "realtime")]
+#[test]
+fn frictions_of_the_command_line_are_answered() {
+    let _share = share(Share::Light);
+    let name = unique_name("fric");
+    let y0 = althold_tests::config_file("[plant]\ny0_m = 1e308\n");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["up", "--name", &name, "--realtime=0"],
+            "a SCHED_FIFO priority is 1 to 99",
+        ),
+        (
+            vec!["up", "--name", &name, "--drone", ""],
+            "--drone needs the drone's address",
+        ),
+        (
+            vec![
+                "up",
+                "--name",
+                &name,
+                "--lockstep",
+                "--steps",
+                "100",
+                "--at",
+                "5000:ref=1.2",
+            ],
+            "the run has only 100 samples",
+        ),
+        (
+            vec![
+                "up",
+                "--name",
+                &name,
+                "--lockstep",
+                "--steps",
+                "100",
+                "--at",
+                "5:tune=ny=5,ny=6",
+            ],
+            "ny is given twice",
+        ),
+        (
+            vec!["tune", "--ny", "-1", "--name", &name],
+            "Ny must be >= 1",
+        ),
+        (
+            vec!["up", "--name", &name, "--at", "-5:ref=1"],
+            "\"-5\" is not a sample number",
+        ),
+        (
+            vec!["up", "--name", &name, "--duration", "-1s"],
+            "--duration",
+        ),
+        (
+            vec!["up", "--name", &name, "--config", y0.to_str().unwrap()],
+            "plant.y0_m = 1e308",
+        ),
+        (
+            vec!["up", "--name", &name, "--uplink", "delay 60s 60s"],
+            "more than the 60 s",
+        ),
+        (
+            vec!["up", "--name", &name, "--uplink", "rate 1e308pps"],
+            "faster than",
+        ),
+    ];
+    for (args, says) in &cases {
+        let (code, _, err) = cli(args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!err.contains("unexpected argument"), "{args:?}: {err}");
+        assert!(err.len() < 600, "{args:?}: {} bytes", err.len());
+    }
+    for cmd in ["status", "report", "replay"] {
+        let (_, out, _) = cli(&[cmd, "--help"]);
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with("--json"))
+            .unwrap();
+        assert!(line.trim().len() > "--json".len() + 4, "{cmd}: {line:?}");
+    }
+    // A declared node that nobody started: the switch is refused at once, nothing changes.
+    let g = Graph::start(bin(), "fricnode", &["--node", "pd"]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    let (code, _, err) = cli(&["switch", "ext:pd", "--name", &g.name]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("ext:pd is not running"), "{err}");
+    let s = status_json(&g.name);
+    assert_eq!(
+        (s["controller"].as_str(), s["switches"].as_u64()),
+        (Some("gmvss"), Some(0))
+    );
+    assert!(
+        s["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|p| p["role"] != "external"),
+        "{s}"
+    );
 }

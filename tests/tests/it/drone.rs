@@ -1,6 +1,7 @@
 //! The AR.Drone 2.0 gateway and the emulator, over real UDP on 127.0.0.1.
 
 use althold_tests::{Emulator, Graph, free_ports};
+use althold_tests::{Share, share};
 use std::net::UdpSocket;
 use std::path::Path;
 use std::process::Command;
@@ -15,6 +16,7 @@ fn cli(args: &[&str]) -> (i32, String, String) {
 /// Issue 5, acceptance 1: the PyPI client pyardrone flies the emulator.
 #[test]
 fn pyardrone_flies_the_emulator_and_every_packet_passes_its_checksum() {
+    let _share = share(Share::Flight);
     let (at, nav, video) = free_ports();
     let _emu = Emulator::start(Path::new(BIN), at, nav, video);
     let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-pyardrone");
@@ -50,6 +52,7 @@ fn drone_show(name: &str) -> serde_json::Value {
 /// 100 000 junk datagrams from another local port.
 #[test]
 fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
+    let _share = share(Share::Flight);
     let (at, nav, video) = free_ports();
     let _emu = Emulator::start(Path::new(BIN), at, nav, video);
     let mut g = Graph::start(

@@ -2,7 +2,8 @@
 //! reference under impairments, loss-aware vs naive control, and live changes.
 
 use althold_contract::config::GraphConfig;
-use althold_tests::{Graph, shm_leftovers};
+use althold_tests::{Graph, shm_leftovers, wait_until};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -23,6 +24,8 @@ const RICH_DOWN: &str = "delay 130ms 10ms loss random 10% 25% duplicate 3% limit
 /// one-process reference (so the link neither invents nor corrupts data).
 #[test]
 fn impaired_lockstep_is_reproducible_and_matches_the_reference() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let name = althold_tests::unique_name("ri");
     let args = [
         "--lockstep",
@@ -79,6 +82,8 @@ fn impaired_lockstep_is_reproducible_and_matches_the_reference() {
 /// Issue 3, acceptance 4 through the processes: 30 % loss both ways, seeds 1..3.
 #[test]
 fn loss_aware_holds_the_band_and_naive_does_not() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let loss = [
         "--uplink",
         "delay 195ms loss random 30%",
@@ -132,8 +137,10 @@ fn link_json(name: &str) -> serde_json::Value {
 }
 
 /// Issue 3, acceptance 3: a live change shows in `link show` and in the recording; --clear cleans.
+#[cfg(feature = "realtime")]
 #[test]
 fn live_link_changes_show_and_are_recorded() {
+    let _share = share(Share::Flight);
     let mut g = Graph::start(Path::new(BIN), "ll", &[]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),
@@ -209,5 +216,91 @@ fn live_link_changes_show_and_are_recorded() {
         .map(|(_, e)| e.spec.as_str().to_string())
         .collect();
     assert_eq!(specs, ["delay 195ms", "loss random 30%", "", "delay 195ms"]);
+    assert!(shm_leftovers(&g.name).is_empty());
+}
+
+/// Issue 29, defect 4: `link set --clear` 2 s after `delay 20s` releases what the long delay
+/// held at once, counts it and records it (it used to hold every later measurement behind the
+/// delayed ones for 18 s: the failsafe landed the drone, then 316 samples came in one burst); a
+/// delay whose jitter passes the 60 s cap is refused; `--reset` empties a `rate` queue that would
+/// take months.
+#[cfg(feature = "realtime")]
+#[test]
+fn a_cleared_long_delay_releases_what_it_held_at_once() {
+    let _share = share(Share::Flight);
+    let mut g = Graph::start(Path::new(BIN), "ld", &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let name = g.name.clone();
+    let delivered = |name: &str| link_json(name)["downlink"]["delivered"].as_u64().unwrap();
+    let set = |args: &[&str]| {
+        let mut all = vec!["link", "set"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&["--name", &name]);
+        cli(&all)
+    };
+
+    let (code, _, err) = set(&["--downlink", "delay 60s 60s"]);
+    assert_eq!(
+        code, 2,
+        "delay plus jitter past the 60 s cap is refused: {err}"
+    );
+    assert!(err.contains("60 s"), "{err}");
+
+    let (code, _, err) = set(&["--downlink", "delay 20s"]);
+    assert_eq!(code, 0, "{err}");
+    std::thread::sleep(Duration::from_secs(2));
+    let before = delivered(&name);
+    let v = link_json(&name);
+    assert!(v["downlink"]["queued"].as_u64().unwrap() >= 20, "{v}");
+    let (code, _, err) = set(&["--clear"]);
+    assert_eq!(code, 0, "{err}");
+    // What was held (2 s at 65 ms) leaves at once, and new samples follow it (within 3 s: the
+    // old behaviour held them 18 s).
+    assert!(
+        wait_until(Duration::from_secs(3), || delivered(&name) >= before + 25),
+        "{} delivered within 3 s of the clear (not 18 s), from {before}",
+        delivered(&name)
+    );
+    let v = link_json(&name);
+    assert!(
+        v["downlink"]["released_early"].as_u64().unwrap() >= 25,
+        "{v}"
+    );
+
+    let (code, _, err) = set(&["--downlink", "rate 0.0000001pps"]);
+    assert_eq!(code, 0, "{err}");
+    std::thread::sleep(Duration::from_secs(1));
+    let before = delivered(&name);
+    let (code, _, err) = set(&["--reset"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        wait_until(Duration::from_secs(3), || delivered(&name) >= before + 10),
+        "the rate queue was not emptied by --reset: {}",
+        link_json(&name)
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(link_json(&name)["downlink"]["overdue"], 0);
+
+    g.signal(libc::SIGINT);
+    assert!(
+        g.wait(Duration::from_secs(15)).expect("stop").success(),
+        "{}",
+        g.log()
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let released: Vec<u64> = rec
+        .link_events
+        .iter()
+        .filter(|(_, e)| e.direction == althold_contract::sample::direction::DOWNLINK)
+        .map(|(_, e)| e.released_early)
+        .collect();
+    assert!(
+        released.iter().any(|&n| n >= 25),
+        "the clear's release is recorded: {released:?}"
+    );
     assert!(shm_leftovers(&g.name).is_empty());
 }

@@ -3,6 +3,7 @@
 //! asserted (the machines are shared); the bounds below only catch hangs.
 
 use althold_tests::{Graph, shm_leftovers};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -27,6 +28,7 @@ fn assert_clean(g: &Graph) {
 
 #[test]
 fn sigint_stops_everything_with_exit_0_and_nothing_left() {
+    let _share = share(Share::Light);
     for sig in [libc::SIGINT, libc::SIGTERM] {
         let mut g = Graph::start(Path::new(BIN), "int", &[]);
         assert!(
@@ -78,6 +80,7 @@ fn loop_delay_is_never_shorter_than_six(g: &Graph) {
 
 #[test]
 fn duration_ends_the_run_by_itself() {
+    let _share = share(Share::Light);
     let mut g = Graph::start(
         Path::new(BIN),
         "dur",
@@ -98,6 +101,7 @@ fn duration_ends_the_run_by_itself() {
 
 #[test]
 fn a_child_that_dies_is_reported_and_the_graph_stopped() {
+    let _share = share(Share::Light);
     // With restarts off (`supervision.restart = "never"`); restarts are tests/faults.rs.
     let cfg = althold_tests::config_file(althold_tests::NO_RESTARTS);
     let mut g = Graph::start(Path::new(BIN), "die", &["--config", cfg.to_str().unwrap()]);

@@ -1,6 +1,7 @@
 //! Hot-swap, retune and reference changes through the real processes and the control plane.
 
 use althold_tests::{Graph, shm_leftovers, std_dev};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -13,6 +14,8 @@ fn cli(args: &[&str]) -> (i32, String, String) {
 /// Acceptance 1: 3000 lockstep steps, switches at 1500 (to P) and 2200 (back to GMVSS).
 #[test]
 fn scheduled_switches_are_bumpless_and_split_the_report() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let mut g = Graph::start(
         Path::new(BIN),
         "hs",
@@ -75,8 +78,10 @@ fn status(name: &str) -> serde_json::Value {
 }
 
 /// Acceptance 2: the control plane on a running real-time graph, with answers.
+#[cfg(feature = "realtime")]
 #[test]
 fn control_plane_switches_tunes_and_refuses_with_reasons() {
+    let _share = share(Share::Flight);
     let g = Graph::start(Path::new(BIN), "cp", &[]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),
@@ -195,6 +200,7 @@ fn control_plane_switches_tunes_and_refuses_with_reasons() {
 
 #[test]
 fn control_commands_without_a_graph_say_so() {
+    let _share = share(Share::Light);
     let name = althold_tests::unique_name("none");
     for args in [
         vec!["switch", "p"],

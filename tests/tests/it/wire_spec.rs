@@ -4,6 +4,7 @@
 //! receives every sample from the one it joined at, bit for bit as the recorder wrote them.
 
 use althold_tests::Graph;
+use althold_tests::{Share, share};
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -13,6 +14,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
 #[test]
 fn a_python_process_joins_the_graph_from_the_wire_spec_alone() {
+    let _share = share(Share::Light);
     let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-iceoryx2");
     let python = althold_tests::python_env(&venv, &["iceoryx2==0.10.0"]);
     let name = althold_tests::unique_name("py");

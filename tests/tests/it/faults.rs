@@ -7,6 +7,7 @@ use althold_contract::control::{
 };
 use althold_contract::sample::{Role, supervision_kind};
 use althold_tests::{Graph, processes_with, shm_leftovers};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -112,6 +113,7 @@ fn kill_and_recover(role: &str, must_hold_band: bool) -> althold_recorder::mcap_
 
 #[test]
 fn sigkill_of_the_controller_is_survived_inside_the_band() {
+    let _share = share(Share::Flight);
     let rec = kill_and_recover("controller", true);
     // No thrust step (the hot-swap bound): the restarted controller's first command continues
     // from the thrust the plant holds, within 3 σ of Δu before the kill.
@@ -155,8 +157,110 @@ fn sigkill_of_the_controller_is_survived_inside_the_band() {
     );
 }
 
+/// What the operator set survives a restart of the process that holds it: a switch, a
+/// retune and a reference (the controller), a `link set` (the link); the restart is recorded,
+/// `report` starts a segment there and `replay` reproduces the restarted controller.
+#[test]
+fn a_restarted_controller_and_link_keep_what_the_operator_set() {
+    let _share = share(Share::Flight);
+    let g = hovering("frs");
+    settle(&g);
+    let name = g.name.clone();
+    for args in [
+        vec!["switch", "p"],
+        vec!["tune", "--ny", "30", "--lambda", "10"],
+        vec!["ref", "1.1"],
+        vec!["link", "set", "--uplink", "delay 130ms"],
+    ] {
+        let mut args = args.clone();
+        args.extend(["--name", &name]);
+        let (code, out, err) = althold_tests::cli(Path::new(BIN), &args);
+        assert_eq!(code, 0, "{args:?}: {out}{err}");
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let (controller, link) = (pid_of(&g, "controller"), pid_of(&g, "link"));
+    kill(controller, libc::SIGKILL);
+    kill(link, libc::SIGKILL);
+    for line in [
+        "restored the operator's settings",
+        "restored the specs in force",
+        "resynchronised after a restart",
+    ] {
+        assert!(
+            g.wait_for_log(line, Duration::from_secs(15)),
+            "{line}: {}",
+            g.log()
+        );
+    }
+    assert_ne!(pid_of(&g, "controller"), controller);
+    assert_ne!(pid_of(&g, "link"), link);
+    let (_, out, _) = althold_tests::cli(Path::new(BIN), &["status", "--json", "--name", &name]);
+    let st: serde_json::Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(st["controller"], "p", "{st}");
+    assert_eq!(
+        (st["ny"].as_u64(), st["lambda"].as_f64()),
+        (Some(30), Some(10.0)),
+        "{st}"
+    );
+    assert_eq!(st["reference_m"].as_f64(), Some(1.1), "{st}");
+    assert_eq!(
+        (st["switches"].as_u64(), st["retunes"].as_u64()),
+        (Some(1), Some(1)),
+        "{st}"
+    );
+    let (_, out, _) =
+        althold_tests::cli(Path::new(BIN), &["link", "show", "--json", "--name", &name]);
+    let link: serde_json::Value =
+        serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(link["uplink"]["spec"], "delay 130ms", "{link}");
+    std::thread::sleep(Duration::from_secs(2));
+    let (g, rec) = stop(g);
+    let restored: Vec<_> = rec
+        .events
+        .iter()
+        .filter(|(_, e)| e.kind == althold_contract::sample::event_kind::RESTORED)
+        .collect();
+    assert_eq!(restored.len(), 1, "{:?}", rec.events);
+    let report = g.report_json(Path::new(BIN), &[]);
+    let last = report["segments"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
+    assert_eq!(
+        (
+            last["controller"].as_str(),
+            last["ny"].as_u64(),
+            last["from_k"].as_u64()
+        ),
+        (Some("p"), Some(30), Some(restored[0].1.k)),
+        "{report}"
+    );
+    assert!(
+        report["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["kind"] == "restored"),
+        "{report}"
+    );
+    let out = althold_tests::run(Path::new(BIN), &["replay", g.run_dir().to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "replay: {text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains(" 0 unexplained") || text.contains("0 differing"),
+        "{text}"
+    );
+}
+
 #[test]
 fn sigkill_of_the_link_is_survived_inside_the_band() {
+    let _share = share(Share::Flight);
     let _ = kill_and_recover("link", true);
 }
 
@@ -165,6 +269,7 @@ fn sigkill_of_the_link_is_survived_inside_the_band() {
 /// flown unseen), so the loop stays in the band and the numbering goes on.
 #[test]
 fn sigkill_of_the_plant_is_survived_inside_the_band() {
+    let _share = share(Share::Flight);
     let rec = kill_and_recover("plant", true);
     let resumed: Vec<_> = rec
         .supervision
@@ -208,6 +313,7 @@ fn sigkill_of_the_plant_is_survived_inside_the_band() {
 
 #[test]
 fn sigkill_of_the_recorder_continues_into_a_new_segment() {
+    let _share = share(Share::Flight);
     let g = hovering("frec");
     settle(&g);
     kill(pid_of(&g, "recorder"), libc::SIGKILL);
@@ -235,6 +341,7 @@ fn sigkill_of_the_recorder_continues_into_a_new_segment() {
 /// recorded across the six segments.
 #[test]
 fn five_recorder_kills_lose_nothing() {
+    let _share = share(Share::Flight);
     let g = hovering("frec5");
     settle(&g);
     // A random moment, reproducible from the printed seed.
@@ -324,6 +431,7 @@ fn five_recorder_kills_lose_nothing() {
 /// it hung, kills and restarts it; the loop recovers. All of it is in the recording.
 #[test]
 fn sigstop_of_the_controller_gives_failsafe_hover_then_recovery() {
+    let _share = share(Share::Flight);
     let g = hovering("fstop");
     settle(&g);
     let pid = pid_of(&g, "controller");
@@ -368,6 +476,7 @@ fn sigstop_of_the_controller_gives_failsafe_hover_then_recovery() {
 /// Acceptance 3: kill -9 of the launcher and every child, then `up` again: no manual step.
 #[test]
 fn kill_9_of_everything_then_up_starts_cleanly() {
+    let _share = share(Share::Light);
     let name = althold_tests::unique_name("k9all");
     let g = Graph::start_named(Path::new(BIN), &name, &[]);
     assert!(
@@ -412,6 +521,7 @@ fn kill_9_of_everything_then_up_starts_cleanly() {
 /// keeps running.
 #[test]
 fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
+    let _share = share(Share::Flight);
     let g = Graph::start(Path::new(BIN), "fmal", &[]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),

@@ -1,12 +1,16 @@
 //! `up --drones N`: N independent loops in one graph, each drone its own processes, one recorder.
 
 use althold_tests::{Graph, processes_with, shm_leftovers};
+use althold_tests::{Share, share};
 use std::time::Duration;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
+#[cfg(feature = "realtime")]
 #[test]
 fn three_drones_fly_their_own_loops_and_one_recorder_keeps_them_all() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let mut g = Graph::start(
         std::path::Path::new(BIN),
         "drones",
@@ -74,6 +78,7 @@ fn three_drones_fly_their_own_loops_and_one_recorder_keeps_them_all() {
 
 #[test]
 fn drones_refuses_lockstep_and_out_of_range_counts() {
+    let _share = share(Share::Light);
     for args in [
         vec!["--drones", "2", "--lockstep", "--steps", "10"],
         vec!["--drones", "0"],

@@ -1,6 +1,7 @@
 //! Recordings people can open: the Python `mcap` reader, crash safety, plots, CSV, A/B reports.
 
 use althold_tests::Graph;
+use althold_tests::{Share, share};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
@@ -16,8 +17,10 @@ fn lockstep(tag: &str, args: &[&str]) -> Graph {
 }
 
 /// Issue 6, acceptance 1: the PyPI `mcap` package reads every channel, schema, count and value.
+#[cfg(feature = "realtime")]
 #[test]
 fn python_mcap_reader_agrees_with_what_was_published() {
+    let _share = share(Share::Light);
     let g = lockstep(
         "py",
         &[
@@ -83,8 +86,10 @@ fn python_mcap_reader_agrees_with_what_was_published() {
 }
 
 /// Issue 6, acceptance 2: `kill -9` of the recorder leaves a file `report` reads, ≤ 1 s lost.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_killed_recorder_leaves_a_readable_file_losing_at_most_a_second() {
+    let _share = share(Share::Flight);
     // Restarts off, so the file the killed recorder left is the whole recording.
     let cfg = althold_tests::config_file(althold_tests::NO_RESTARTS);
     let mut g = Graph::start(Path::new(BIN), "k9", &["--config", cfg.to_str().unwrap()]);
@@ -125,6 +130,7 @@ fn a_killed_recorder_leaves_a_readable_file_losing_at_most_a_second() {
 /// non-trivial image: the right size and many colours (band, reference, two controllers, text).
 #[test]
 fn plot_writes_a_valid_non_trivial_png_and_svg() {
+    let _share = share(Share::Light);
     let g = lockstep(
         "plot",
         &[
@@ -184,6 +190,7 @@ fn plot_writes_a_valid_non_trivial_png_and_svg() {
 
 #[test]
 fn csv_export_has_a_file_per_channel_with_si_columns() {
+    let _share = share(Share::Light);
     let g = lockstep("csv", &["--lockstep", "--steps", "300"]);
     let dir = g.dir.join("csv");
     let (code, _, err) = cli(&[
@@ -224,6 +231,7 @@ fn csv_export_has_a_file_per_channel_with_si_columns() {
 
 #[test]
 fn report_puts_two_runs_side_by_side() {
+    let _share = share(Share::Light);
     let a = lockstep(
         "ab",
         &["--lockstep", "--steps", "1500", "--controller", "gmvss"],

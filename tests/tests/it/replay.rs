@@ -3,29 +3,41 @@
 //! recorded (bit for bit) and with another tuning (labelled open loop).
 
 use althold_tests::{Graph, processes_with};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
-/// The idle flight must not share the machine with the loaded one's hogs.
-static ONE_FLIGHT_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
+/// `replay --json`, and the replay in words for the messages: the JSON's differences as the
+/// text lists them (replaying twice, once for each form, doubled the test's time).
 fn replay(run: &Path, extra: &[&str]) -> (i32, serde_json::Value, String) {
     let mut args = vec!["replay", "--json"];
     args.extend_from_slice(extra);
     args.push(run.to_str().unwrap());
     let out = althold_tests::run(Path::new(BIN), &args);
-    let without_json: Vec<&str> = args.iter().copied().filter(|a| *a != "--json").collect();
-    let text = althold_tests::run(Path::new(BIN), &without_json);
-    let v = serde_json::from_slice(&out.stdout)
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
-    (
-        out.status.code().unwrap_or(-1),
-        v,
-        String::from_utf8_lossy(&text.stdout).into_owned(),
-    )
+    let mut text = String::new();
+    if let Some(diffs) = v["closed_loop"]["differences"].as_array() {
+        for d in diffs {
+            text += &format!(
+                "k {} {} {} <- {}{}\n",
+                d["k"],
+                d["channel"].as_str().unwrap_or(""),
+                d["what"].as_str().unwrap_or(""),
+                d["cause"].as_str().unwrap_or(""),
+                if d["explained"] == true {
+                    ""
+                } else {
+                    " [UNEXPLAINED]"
+                }
+            );
+        }
+    }
+    text += &format!("{}", v["open_loop"]);
+    (out.status.code().unwrap_or(-1), v, text)
 }
 
 /// Every difference of the closed-loop replay has a cause; returns how many there were.
@@ -106,12 +118,12 @@ fn flight(tag: &str, seconds: u32, during: impl FnOnce(&Graph)) -> Graph {
     g
 }
 
+#[cfg(feature = "realtime")]
 #[test]
 fn a_real_time_flight_is_its_lockstep_twin() {
-    let _alone = ONE_FLIGHT_AT_A_TIME
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
-    let g = flight("rpidle", 60, |_| {});
+    let _share = share(Share::Flight);
+    // 20 s: over 300 samples on every channel (`all_explained` wants 100).
+    let g = flight("rpidle", 20, |_| {});
     let n = all_explained(&g.run_dir());
     println!("idle machine: {n} differing samples, every one explained");
 }
@@ -119,14 +131,15 @@ fn a_real_time_flight_is_its_lockstep_twin() {
 /// Loaded: two CPU hogs for the whole flight, and the controller stopped for 0.3 s (SIGSTOP,
 /// SIGCONT), which makes commands late for certain. The controller must also survive it: a
 /// stopped-and-continued process gets EINTR from its wait, which is not a stop.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
-    let _alone = ONE_FLIGHT_AT_A_TIME
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    // Alone: its two CPU hogs would make every other test's flight late (this was the one-flight
+    // mutex of the replay tests; the idle twin needs no more than a Flight's share).
+    let _share = share(Share::Alone);
     let _hogs = Hogs::start(2);
-    let g = flight("rpload", 60, |g| {
-        std::thread::sleep(Duration::from_secs(20));
+    let g = flight("rpload", 25, |g| {
+        std::thread::sleep(Duration::from_secs(10));
         let pids = processes_with(&format!(
             "node controller --config {}",
             g.run_dir().display()
@@ -147,11 +160,10 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
 /// A jittered uplink and a `link set` while flying: real time and lockstep then release some
 /// commands at different ticks, and every such sample is explained as link timing; the link
 /// change is replayed at its tick, so the controller's commands stay bit for bit.
+#[cfg(feature = "realtime")]
 #[test]
 fn jitter_and_a_link_change_are_explained_not_flagged() {
-    let _alone = ONE_FLIGHT_AT_A_TIME
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    let _share = share(Share::Flight);
     let mut g = Graph::start(
         Path::new(BIN),
         "rpjit",
@@ -177,6 +189,7 @@ fn jitter_and_a_link_change_are_explained_not_flagged() {
 
 #[test]
 fn replay_of_a_lockstep_flight_as_recorded_and_open_loop() {
+    let _share = share(Share::Light);
     let name = althold_tests::unique_name("rplock");
     let g = Graph::run_to_end(
         Path::new(BIN),
@@ -206,9 +219,23 @@ fn replay_of_a_lockstep_flight_as_recorded_and_open_loop() {
     assert_eq!(o["bit_identical"], o["commands_compared"], "{o}");
 
     // Another tuning, open loop: its indexes next to the flight's, said to be open loop.
-    let (code, r, text) = replay(&run, &["--ny", "30", "--lambda", "10", "--skip", "200"]);
-    println!("{text}");
+    let (code, r, _) = replay(&run, &["--ny", "30", "--lambda", "10", "--skip", "200"]);
     assert_eq!(code, 0);
+    let out = althold_tests::run(
+        Path::new(BIN),
+        &[
+            "replay",
+            "--ny",
+            "30",
+            "--lambda",
+            "10",
+            "--skip",
+            "200",
+            run.to_str().unwrap(),
+        ],
+    );
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!("{text}");
     assert!(r["closed_loop"].is_null());
     assert!(
         text.contains("OPEN LOOP") && text.contains("open loop"),

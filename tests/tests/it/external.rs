@@ -3,6 +3,7 @@
 
 use althold_recorder::mcap_io::Recording;
 use althold_tests::{Graph, shm_leftovers};
+use althold_tests::{Share, share};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -140,12 +141,17 @@ fn lockstep_switches(tag: &str, node: &str) {
 
 #[test]
 fn the_rust_example_switches_in_and_out_bumplessly_in_lockstep() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let node = format!("pd={}", rust_pd().display());
     lockstep_switches("extrs", &node);
 }
 
+#[cfg(feature = "realtime")]
 #[test]
 fn the_python_example_switches_in_and_out_bumplessly_in_lockstep() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     lockstep_switches("extpy", &python_pd(""));
 }
 
@@ -179,8 +185,10 @@ fn node_pid(s: &serde_json::Value, node: &str) -> Option<u64> {
 /// Real time: kill the active external controller with SIGKILL at a settled hover. Every sample
 /// still gets one command, the fallback takes over within a period, the loop stays in band, the
 /// supervisor restarts the node and it can be switched in again.
+#[cfg(feature = "realtime")]
 #[test]
 fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
+    let _share = share(Share::Flight);
     let mut g = settled_graph("extkill", &format!("pd={}", rust_pd().display()));
     let name = g.name.clone();
 
@@ -289,8 +297,10 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
 
 /// Real time: a Python controller that sleeps 100 ms per sample misses every deadline; the
 /// fallback answers each miss and takes over after `max_misses`; the loop stays in band.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_slow_python_controller_is_answered_for_and_dropped() {
+    let _share = share(Share::Flight);
     let mut g = settled_graph("extslow", &python_pd("--sleep-ms 100"));
     let name = g.name.clone();
     let (code, _, err) = cli(&["switch", "ext:pd", "--name", &name]);
@@ -335,8 +345,10 @@ fn a_slow_python_controller_is_answered_for_and_dropped() {
 
 /// A node whose proposals are NaN or out of range: refused or clamped and counted, never
 /// applied raw (lockstep, so exactly reproducible).
+#[cfg(feature = "realtime")]
 #[test]
 fn bad_proposals_are_refused_or_clamped() {
+    let _share = share(Share::Light);
     let script = python_node_script("bad", "        return float('nan') if y.seq % 2 else 5.0");
     let config = althold_tests::config_file(&format!(
         "[controller.external]\nmax_misses = 100000\n\n[[node]]\nname = \"bad\"\nrun = [{:?}, {:?}]\n",
@@ -376,8 +388,10 @@ fn bad_proposals_are_refused_or_clamped() {
 }
 
 /// Lockstep: an external controller that dies stops the run, and the error names it.
+#[cfg(feature = "realtime")]
 #[test]
 fn a_dead_external_controller_stops_a_lockstep_run_naming_it() {
+    let _share = share(Share::Light);
     let script = python_node_script(
         "dies",
         "        if y.seq == 200:\n            os._exit(3)\n        return 0.0",
@@ -401,8 +415,11 @@ fn a_dead_external_controller_stops_a_lockstep_run_naming_it() {
 
 /// `bench external` measures the Rust example against the built-in controller (figures are
 /// printed, not asserted: timing belongs to benchmarks).
+#[cfg(feature = "realtime")]
 #[test]
 fn bench_external_measures_the_rust_example() {
+    // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
+    let _share = share(Share::Heavy);
     rust_pd();
     let name = althold_tests::unique_name("bext");
     let (code, out, err) = cli(&[
@@ -424,4 +441,35 @@ fn bench_external_measures_the_rust_example() {
     assert!(rust["samples"].as_u64().unwrap() > 10, "{v}");
     assert!(rust["hop_p50_us"].as_f64().is_some_and(|h| h > 0.0), "{v}");
     assert!(v["builtin_steps_per_s"].as_f64().unwrap() > 0.0);
+}
+
+/// Issue 29, friction: a node started by hand is named in `status` like a launched one (it was
+/// "external"): the controller knows it by its proposals.
+#[cfg(feature = "realtime")]
+#[test]
+fn status_names_a_node_started_by_hand() {
+    let _share = share(Share::Light);
+    let node = rust_pd();
+    let mut g = Graph::start(Path::new(BIN), "exthand", &["--node", "pd"]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(60)),
+        "{}",
+        g.log()
+    );
+    let mut child = std::process::Command::new(&node)
+        .args(["--name", &g.name, "--node", "pd"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let named = (0..50).any(|_| {
+        std::thread::sleep(Duration::from_millis(200));
+        node_pid(&status(&g.name), "pd") == Some(u64::from(child.id()))
+    });
+    let s = status(&g.name);
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(named, "{s}");
+    g.signal(libc::SIGINT);
+    let _ = g.wait(Duration::from_secs(20));
 }

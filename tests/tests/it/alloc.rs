@@ -5,6 +5,7 @@
 //! Allocations inside iceoryx2 and the MCAP writer are counted apart and printed: those
 //! dependencies allocate on their own data path (see `althold_contract::alloc_count`).
 
+use althold_tests::{Share, share};
 use althold_tests::{shm_leftovers, temp_dir, unique_name};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -91,11 +92,15 @@ fn check(extra: &[&str]) {
 
 #[test]
 fn no_allocation_per_sample_in_any_process() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     check(&[]);
 }
 
 #[test]
 fn no_allocation_per_sample_under_loss_and_jitter() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     check(&[
         "--downlink",
         "loss random 20% delay 100ms 30ms",

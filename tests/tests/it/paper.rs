@@ -4,6 +4,7 @@
 //! rerun of the lockstep parts the same bytes. Short flights (30 s each) to keep the suite's
 //! time; `paper`'s default is 100 s.
 
+use althold_tests::{Share, share};
 use std::path::Path;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
@@ -31,6 +32,8 @@ fn check_png(path: &Path) {
 
 #[test]
 fn paper_writes_the_report_and_its_figures() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("paper")).join("out");
     let out = althold_tests::run(
         Path::new(BIN),
@@ -53,6 +56,10 @@ fn paper_writes_the_report_and_its_figures() {
     let report = std::fs::read_to_string(dir.join("REPORT.md")).unwrap();
     for section in ["## Design", "## Table 1", "## Table 2 analogue", "Made in"] {
         assert!(report.contains(section), "{section}\n{report}");
+    }
+    // Issue 29, defect 8: the report names the commit it was built from (it said "git unknown").
+    if let Some(head) = althold_tests::git_head() {
+        assert!(report.contains(&format!("git {head}")), "{head}\n{report}");
     }
     assert_eq!(p["table_1_within_30pct"], true, "{report}");
     assert_eq!(p["p_error_over_2x_gmvss"], true, "{report}");

@@ -2,6 +2,7 @@
 //! do not; without the privilege `up` refuses before it starts anything.
 
 use althold_tests::{Graph, processes_with};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -38,8 +39,10 @@ fn permitted() -> bool {
     .is_ok()
 }
 
+#[cfg(feature = "realtime")]
 #[test]
 fn realtime_schedules_the_loop_processes_only() {
+    let _share = share(Share::Flight);
     if !permitted() {
         // The other test checks the refusal; here there is nothing to schedule.
         println!("real-time scheduling is not permitted to this user: checked by the refusal test");
@@ -77,8 +80,10 @@ fn realtime_schedules_the_loop_processes_only() {
 
 /// Without CAP_SYS_NICE (root drops it with capsh; another user has RLIMIT_RTPRIO 0 here),
 /// `up --realtime` is an error before anything starts, saying what would permit it.
+#[cfg(feature = "realtime")]
 #[test]
 fn realtime_without_the_privilege_is_refused_before_anything_starts() {
+    let _share = share(Share::Light);
     let name = althold_tests::unique_name("rtno");
     let run = althold_tests::temp_dir(&name).join("run");
     let args = [

@@ -1,5 +1,6 @@
 //! The CLI as a user meets it: the default config, the design, and clear errors for bad input.
 
+use althold_tests::{Share, share};
 use std::path::Path;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
@@ -10,6 +11,7 @@ fn run(args: &[&str]) -> (i32, String, String) {
 
 #[test]
 fn design_json_matches_the_paper() {
+    let _share = share(Share::Light);
     let (code, out, err) = run(&["design", "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
@@ -30,6 +32,7 @@ fn design_json_matches_the_paper() {
 
 #[test]
 fn printed_default_config_is_a_valid_config() {
+    let _share = share(Share::Light);
     let (code, out, _) = run(&["config"]);
     assert_eq!(code, 0);
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("cfg"));
@@ -43,6 +46,7 @@ fn printed_default_config_is_a_valid_config() {
 
 #[test]
 fn bad_input_gives_a_clear_error_and_starts_nothing() {
+    let _share = share(Share::Light);
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("bad"));
     let cases = [
         ("[graph]\nseed = 1\nsede = 2\n", "sede"),
@@ -149,6 +153,7 @@ fn bad_input_gives_a_clear_error_and_starts_nothing() {
 
 #[test]
 fn refuses_to_overwrite_a_recording() {
+    let _share = share(Share::Light);
     let name = althold_tests::unique_name("ow");
     let dir = althold_tests::temp_dir(&name);
     let run_dir = dir.join("run");
@@ -167,7 +172,7 @@ fn refuses_to_overwrite_a_recording() {
     let before = std::fs::read(run_dir.join("recording.mcap")).unwrap();
     let (code, _, err) = run(&args);
     assert_eq!(code, 2);
-    assert!(err.contains("already holds a recording"), "{err}");
+    assert!(err.contains("already holds a run"), "{err}");
     assert_eq!(
         std::fs::read(run_dir.join("recording.mcap")).unwrap(),
         before
@@ -177,6 +182,7 @@ fn refuses_to_overwrite_a_recording() {
 
 #[test]
 fn emulator_help_names_its_ports() {
+    let _share = share(Share::Light);
     let (code, out, _) = run(&["emulate-drone", "--help"]);
     assert_eq!(code, 0);
     assert!(
@@ -187,8 +193,11 @@ fn emulator_help_names_its_ports() {
 
 /// `bench link` runs both phases on the real graph and reports figures (values are not asserted:
 /// timing belongs to benchmarks, not tests).
+#[cfg(feature = "realtime")]
 #[test]
 fn bench_link_reports_both_phases() {
+    // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
+    let _share = share(Share::Heavy);
     let name = althold_tests::unique_name("bench");
     let (code, out, err) = run(&[
         "bench",
@@ -217,6 +226,8 @@ fn bench_link_reports_both_phases() {
 /// asserted: timing belongs to benchmarks).
 #[test]
 fn bench_lockstep_reports_every_configuration() {
+    // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
+    let _share = share(Share::Heavy);
     // Its ring is the benchmark worker, a binary of its own next to althold.
     althold_tests::build_node_bin(std::path::Path::new(BIN), "althold-bench-worker");
     let name = althold_tests::unique_name("bls");
@@ -257,8 +268,11 @@ fn bench_lockstep_reports_every_configuration() {
 
 /// `bench recorder` runs the recorder process against a load generator and accounts for every
 /// sample (drops are reported, not asserted: timing belongs to benchmarks).
+#[cfg(feature = "realtime")]
 #[test]
 fn bench_recorder_accounts_for_every_sample() {
+    // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
+    let _share = share(Share::Heavy);
     // Its load generator is the benchmark worker, a binary of its own next to althold.
     althold_tests::build_node_bin(std::path::Path::new(BIN), "althold-bench-worker");
     let name = althold_tests::unique_name("brec");
@@ -288,4 +302,28 @@ fn bench_recorder_accounts_for_every_sample() {
         "{:?}",
         althold_tests::shm_leftovers(&name)
     );
+}
+
+/// Issue 29, defect 8: `--version`, a recording's metadata and `report` name the same commit,
+/// the checkout's.
+#[test]
+fn every_product_names_the_commit_it_was_built_from() {
+    let _share = share(Share::Light);
+    let Some(head) = althold_tests::git_head() else {
+        println!("skipped: not a git checkout");
+        return;
+    };
+    let (code, out, _) = run(&["--version"]);
+    assert_eq!(code, 0);
+    assert!(out.contains(&head), "{out}");
+    let g = althold_tests::Graph::run_to_end(
+        std::path::Path::new(BIN),
+        &althold_tests::unique_name("ver"),
+        &["--lockstep", "--steps", "20"],
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    assert_eq!(rec.meta.get("git_commit"), Some(&head));
+    let (code, out, _) = run(&["report", g.run_dir().to_str().unwrap()]);
+    assert_eq!(code, 0);
+    assert!(out.contains(&format!("commit {head}")), "{out}");
 }

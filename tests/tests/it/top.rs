@@ -3,6 +3,7 @@
 //! `status --json`.
 
 use althold_tests::{Graph, cli, temp_dir, unique_name};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -76,6 +77,7 @@ impl Drop for Tmux {
 
 #[test]
 fn top_shows_the_graph_follows_a_switch_and_quits_on_q() {
+    let _share = share(Share::Flight);
     let mut g = Graph::start(Path::new(BIN), "top", &["--duration", "60s"]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),
@@ -191,10 +193,68 @@ fn top_shows_the_graph_follows_a_switch_and_quits_on_q() {
 
 #[test]
 fn top_needs_a_running_graph_and_a_terminal() {
+    let _share = share(Share::Light);
     let (code, _, err) = cli(
         Path::new(BIN),
         &["top", "--name", &unique_name("nograph"), "--once"],
     );
     assert_ne!(code, 0);
     assert!(err.contains("no graph named"), "{err}");
+}
+
+/// Issue 29, friction: `top` left open while its graph ends says the graph stopped (it showed
+/// every process STALE and "the controller does not answer (restarting?)"), quits on SIGTERM,
+/// and leaves nothing of the graph behind.
+#[test]
+fn top_says_when_its_graph_has_stopped() {
+    let _share = share(Share::Light);
+    let mut g = Graph::start(Path::new(BIN), "topend", &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let tmux = Tmux::start(&format!("{BIN} top --name {}", g.name));
+    tmux.wait_for(&["controller gmvss"], Duration::from_secs(15))
+        .unwrap_or_else(|s| panic!("top did not show the graph:\n{s}"));
+    g.signal(libc::SIGINT);
+    assert!(g.wait(Duration::from_secs(30)).is_some_and(|s| s.success()));
+    let (screen, _) = tmux
+        .wait_for(&["the graph has stopped"], Duration::from_secs(5))
+        .unwrap_or_else(|s| panic!("top did not say so:\n{s}"));
+    assert!(!screen.contains("restarting?"), "{screen}");
+    // Its terminal closes: SIGHUP ends it like `q`, and it was the graph's last process.
+    drop(tmux);
+    // `top` itself: the tmux server's command line names it too.
+    let needle = format!("top --name {}", g.name);
+    let top_runs = || {
+        althold_tests::processes_with(&needle).iter().any(|p| {
+            std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| c.starts_with(BIN.as_bytes()))
+        })
+    };
+    let start = Instant::now();
+    while top_runs() && start.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        !top_runs(),
+        "top did not quit on SIGHUP: {:?}",
+        althold_tests::processes_with(&needle)
+            .iter()
+            .map(|p| (
+                std::fs::read_to_string(format!("/proc/{p}/status"))
+                    .unwrap_or_default()
+                    .lines()
+                    .filter(|l| l.starts_with("State") || l.starts_with("Sig"))
+                    .collect::<Vec<_>>()
+                    .join(";"),
+                std::fs::read_to_string(format!("/proc/{p}/wchan")).unwrap_or_default()
+            ))
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        althold_tests::shm_leftovers(&g.name).is_empty(),
+        "{:?}",
+        althold_tests::shm_leftovers(&g.name)
+    );
 }

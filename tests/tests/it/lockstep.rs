@@ -3,6 +3,7 @@
 
 use althold_contract::config::GraphConfig;
 use althold_tests::{Graph, shm_leftovers};
+use althold_tests::{Share, share};
 use std::path::Path;
 use std::time::Duration;
 
@@ -29,6 +30,8 @@ fn recording(g: &Graph) -> Vec<u8> {
 
 #[test]
 fn same_seed_gives_identical_recordings_and_another_seed_differs() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     // One graph name for all three: the name is part of the recorded config.
     let name = althold_tests::unique_name("det");
     let a = lockstep_named(&name, &["--lockstep", "--steps", "800", "--seed", "7"]);
@@ -50,6 +53,8 @@ fn same_seed_gives_identical_recordings_and_another_seed_differs() {
 /// the loop's processes run on the CPU asked and the recorder on the others.
 #[test]
 fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let event_driven = althold_tests::config_file("[graph]\nlockstep_spin_us = 0\n");
     let polling = althold_tests::config_file("[graph]\nlockstep_spin_us = 300\n");
     let default = althold_tests::config_file("");
@@ -126,9 +131,11 @@ fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
 /// A polling lockstep graph whose step is paused (its plant stopped with SIGSTOP) stops polling:
 /// within its spin time the link, controller and recorder block and use next to no CPU (a
 /// polling process would use most of a core). The doorbell wakes them when the plant goes on
-/// (SIGCONT): the run finishes, and no process is left behind spinning.
+/// (SIGCONT): the run goes on, stops cleanly, and no process is left behind spinning.
 #[test]
 fn a_paused_lockstep_graph_blocks_and_wakes_again() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let mut g = Graph::start(Path::new(BIN), "idle", &["--lockstep", "--steps", "300000"]);
     assert!(
         g.wait_for_log("plant running", Duration::from_secs(30)),
@@ -166,9 +173,23 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         used.iter().all(|&t| t <= 10),
         "link, controller, recorder used {used:?} CPU ticks in 1 s of a paused graph"
     );
-    let status = g
-        .wait(Duration::from_secs(300))
-        .expect("the run resumed and ended");
+    // It goes on: the recording grows (a chunk closes every MiB). Then stopped, not waited for
+    // to its end (300 000 steps are a minute of a debug build; a release one runs 90 000 a
+    // second, so a shorter run could end before the plant was stopped).
+    let file = g.run_dir().join("recording.mcap");
+    let size = || std::fs::metadata(&file).map_or(0, |m| m.len());
+    let paused_at = size();
+    let start = std::time::Instant::now();
+    while size() < paused_at + (2 << 20) && start.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        size() >= paused_at + (2 << 20),
+        "the run did not go on: {}",
+        g.log()
+    );
+    g.signal(libc::SIGINT);
+    let status = g.wait(Duration::from_secs(30)).expect("the run stopped");
     assert!(status.success(), "{}", g.log());
     assert!(g.children().is_empty(), "processes left after the run");
 }
@@ -177,6 +198,8 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
 /// adds no numerical effect of its own, and the link relays payloads unchanged.
 #[test]
 fn graph_matches_the_in_process_simulation_sample_for_sample() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     for kind in ["gmvss", "p"] {
         let g = lockstep(
             "sim",
@@ -229,6 +252,7 @@ fn graph_matches_the_in_process_simulation_sample_for_sample() {
 /// A step in the command shows in the plant's y exactly d = 6 samples later.
 #[test]
 fn command_step_reaches_y_after_six_samples_through_the_processes() {
+    let _share = share(Share::Light);
     let cfg = "[plant]\nnoise = false\n[controller]\nkind = \"openloop\"\n\
                [controller.openloop]\nu0 = 0.0\nu1 = 0.4\nstep_at = 40\n";
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("stepcfg"));
@@ -271,6 +295,8 @@ fn report(g: &Graph, skip: &str) -> serde_json::Value {
 /// GMVSS's σ²Δu at least 20× below P's — through the real processes and `althold report`.
 #[test]
 fn table_1_reproduced_by_the_real_graph() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let expected = [
         ("gmvss", [1.0e-4, 1.8e-3, 4.3e-3]),
         ("p", [3.4e-3, 1.7e-3, 8.5e-2]),
@@ -327,6 +353,8 @@ fn table_1_reproduced_by_the_real_graph() {
 /// samples: each recording is exactly its own seed's reference.
 #[test]
 fn two_graphs_at_once_stay_apart() {
+    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
+    let _share = share(Share::Heavy);
     let mut a = Graph::start(
         Path::new(BIN),
         "iso",
@@ -360,6 +388,7 @@ fn two_graphs_at_once_stay_apart() {
 /// next one (every one of the 154 is applied, the last on 1.4 m), never dropped.
 #[test]
 fn a_ramp_profile_is_flown_whole_under_loss_and_reported_as_one_change() {
+    let _share = share(Share::Light);
     let cfg = althold_tests::config_file(
         "[link]\ndownlink = \"delay 130ms loss random 20%\"\n[controller]\nprofile = \"ramp:1,1.4@10s\"\n",
     );

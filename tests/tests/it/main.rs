@@ -1,0 +1,37 @@
+//! Every integration test of althold in one binary (one link, shared helpers, tests running at
+//! once in many threads): each module is an area, each test starts the real processes and says
+//! first what it asks of the machine (`althold_tests::share`). CONTRIBUTING.md, "Tests", has the
+//! tiers and the commands that run each: without the `realtime` feature (on by default) only the
+//! lockstep process tests are built, and no Zenoh.
+
+// Without `realtime`, helpers only its tests use are unused.
+#![cfg_attr(not(feature = "realtime"), allow(dead_code, unused_imports))]
+
+mod alloc;
+mod cli;
+#[cfg(feature = "realtime")]
+mod drone;
+mod drones;
+mod external;
+#[cfg(feature = "realtime")]
+mod faults;
+mod hardening;
+mod hotswap;
+mod link;
+mod live;
+mod lockstep;
+mod observer;
+#[cfg(feature = "realtime")]
+mod paper;
+#[cfg(feature = "realtime")]
+mod realtime;
+mod recordings;
+mod replay;
+mod rt_scheduling;
+mod sweep;
+#[cfg(feature = "realtime")]
+mod top;
+#[cfg(feature = "realtime")]
+mod tunnel;
+#[cfg(feature = "realtime")]
+mod wire_spec;
