@@ -207,6 +207,41 @@ fn restart_around(rec: &Recording, k: u64, before: u64, after: u64) -> Option<St
         })
 }
 
+/// A sample `k` of a channel that `role` publishes, delivered in the replay but not recorded:
+/// explained when that process died or was restarted at or before `k` and had not published
+/// on the channel again by `k` (it was down, or resynchronising: how long that takes depends
+/// on the machine, so no fixed window after the restart says it).
+fn producer_down(rec: &Recording, role: Role, recorded: &[u64], k: u64) -> Option<String> {
+    let ts_ns = rec.config().map(|c| c.model.ts_ns()).unwrap_or(65_000_000);
+    rec.supervision
+        .iter()
+        .filter(|(_, e)| {
+            e.role == role as u32
+                && matches!(
+                    e.kind,
+                    supervision_kind::DIED | supervision_kind::RESTARTED | supervision_kind::HUNG
+                )
+        })
+        .find_map(|(_, e)| {
+            // The sample the plant stood at when it happened.
+            let at = rec
+                .drone_measurements
+                .iter()
+                .find(|(_, m)| m.time_ns + ts_ns >= e.time_ns)
+                .map(|(_, m)| m.seq)?;
+            let back = recorded.iter().copied().filter(|&s| s > at).min();
+            (at <= k && back.is_none_or(|b| b > k)).then(|| {
+                format!(
+                    "the {} process {} at k = {at} (supervision, pid {}) and published again only at {}",
+                    role.name(),
+                    supervision_kind::name(e.kind),
+                    e.pid,
+                    back.map_or("the end".into(), |b| format!("k = {b}"))
+                )
+            })
+        })
+}
+
 /// The recording's link changes (`link set` while it flew): (first tick they act on, direction,
 /// spec), in order. The specs each direction started with are not changes.
 fn link_changes(
@@ -350,6 +385,21 @@ impl Following<'_> {
                     self.rec.drone_commands.iter().all(|(_, c)| c.seq != twin),
                 ),
             };
+        }
+        // The plant's tick ran late (a starved process, the start of a loaded flight): by then
+        // a newer command had arrived, after the tick was due, and real time applies what has
+        // arrived when the tick runs.
+        if let Some((at, _)) = self.delivered.get(&applied)
+            && applied != no
+            && *at >= tick_ns
+        {
+            return (
+                format!(
+                    "late tick: the plant ran tick {k} after u({applied}) arrived, {:.1} ms after                      the tick was due (the twin applies u({twin}), due then)",
+                    (*at - tick_ns) as f64 / 1e6
+                ),
+                true,
+            );
         }
         (
             format!("the plant applied u({applied}), newer than the twin's u({twin})"),
@@ -709,8 +759,10 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
             .iter()
             .filter(|s| !recorded_set.contains(s) && **s < in_flight)
         {
-            // In flight in a process that died: its own death explains it.
-            let why = restart_around(rec, *s, 8, drone.loop_delay + 2);
+            // In flight in a process that died: its own death explains it; so does the link (it
+            // publishes both) not yet resynchronised after a restart.
+            let why = restart_around(rec, *s, 8, drone.loop_delay + 2)
+                .or_else(|| producer_down(rec, Role::Link, &recorded_seqs, *s));
             differences.push(Difference {
                 k: *s,
                 channel: name.into(),
