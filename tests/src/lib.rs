@@ -30,7 +30,7 @@ pub enum Share {
     /// Processes whose timing nothing asserts, or short lockstep runs.
     Light,
     /// A real-time flight whose band, loop delay or timing is asserted: up to four at once (see
-    /// [`MACHINE`]).
+    /// `MACHINE`).
     Flight,
     /// CPU-bound for seconds (long lockstep runs, sweeps, many-drone graphs, benchmarks whose
     /// figures are not asserted): their polling takes both cores, so one at a time, beside a
@@ -51,7 +51,7 @@ fn one_at_a_time(s: Share) -> bool {
     matches!(s, Share::Heavy | Share::Tunnel)
 }
 
-/// Units of the machine each share takes, of [`MACHINE`].
+/// Units of the machine each share takes, of `MACHINE`.
 fn units(s: Share) -> u32 {
     match s {
         Share::Light => 1,
@@ -85,7 +85,7 @@ const MACHINE: u32 = 8;
 
 struct Machine {
     used: u32,
-    /// The share of each one-at-a-time test running ([`one_at_a_time`]).
+    /// The share of each one-at-a-time test running (`one_at_a_time`).
     running_alone_of_kind: Vec<Share>,
     /// The tests waiting, by (priority, ticket: the order they asked), and the units each
     /// needs. The first reserves its units: a test behind it starts first only if it leaves
