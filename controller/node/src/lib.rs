@@ -201,21 +201,12 @@ pub struct OperatorState {
 impl OperatorState {
     /// Reads a state file: None if there is none.
     pub fn read(path: &std::path::Path) -> Result<Option<OperatorState>> {
-        use anyhow::Context;
-        let Some(bytes) =
-            althold_contract::files::read_if_exists(path, althold_contract::files::STATE)?
-        else {
-            return Ok(None);
-        };
-        serde_json::from_slice(&bytes)
-            .map(Some)
-            .with_context(|| format!("bad controller state in {}", path.display()))
+        althold_contract::files::read_state(path, "controller")
     }
 
     /// Replaces the state file at `path` with this state.
     pub fn write(&self, path: &std::path::Path) -> Result<()> {
-        let bytes = serde_json::to_vec(self)?;
-        althold_contract::files::write_atomic(path, &bytes)
+        althold_contract::files::write_state(path, self)
     }
 }
 

@@ -130,6 +130,22 @@ pub fn read_if_exists(path: &Path, bound: Bound) -> Result<Option<Vec<u8>>> {
     }
 }
 
+/// A process's JSON state file (`what`: whose, for the error), read within [`STATE`]: None if
+/// there is none.
+pub fn read_state<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<Option<T>> {
+    let Some(bytes) = read_if_exists(path, STATE)? else {
+        return Ok(None);
+    };
+    serde_json::from_slice(&bytes)
+        .map(Some)
+        .with_context(|| format!("bad {what} state in {}", path.display()))
+}
+
+/// Replaces the JSON state file at `path` with `value` ([`write_atomic`]).
+pub fn write_state<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    write_atomic(path, &serde_json::to_vec(value)?)
+}
+
 /// Replaces `path` with `bytes` at once: written beside it, then renamed over it, so a reader
 /// (or a successor after a SIGKILL in the middle) sees the old file or the new one, never a
 /// part. No fsync: it must outlive the process, not the machine.

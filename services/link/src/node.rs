@@ -22,7 +22,7 @@ use althold_contract::sample::{
     Command, LinkEvent, Measurement, Role, StepDone, direction, link_cause, state,
 };
 use althold_contract::spec::Spec;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::path::{Path, PathBuf};
 
 struct Link {
@@ -52,14 +52,7 @@ pub struct LinkState {
 impl LinkState {
     /// Reads a state file: None if there is none.
     pub fn read(path: &Path) -> Result<Option<LinkState>> {
-        let Some(bytes) =
-            althold_contract::files::read_if_exists(path, althold_contract::files::STATE)?
-        else {
-            return Ok(None);
-        };
-        serde_json::from_slice(&bytes)
-            .map(Some)
-            .with_context(|| format!("bad link state in {}", path.display()))
+        althold_contract::files::read_state(path, "link")
     }
 
     /// The specs it holds, parsed and checked.
@@ -171,9 +164,7 @@ impl Link {
             uplink: self.task.up.spec().to_string(),
             downlink: self.task.down.spec().to_string(),
         };
-        let written = serde_json::to_vec(&s)
-            .map_err(anyhow::Error::from)
-            .and_then(|b| althold_contract::files::write_atomic(path, &b));
+        let written = althold_contract::files::write_state(path, &s);
         if let Err(e) = written {
             tracing::warn!(
                 "cannot keep the link's specs for a restart: {e:#} (a restarted link would \
