@@ -85,8 +85,8 @@ const MACHINE: u32 = 8;
 
 struct Machine {
     used: u32,
-    /// The share of each one-at-a-time test running (`one_at_a_time`).
-    running_alone_of_kind: Vec<Share>,
+    /// Whether a one-at-a-time test (`one_at_a_time`) runs.
+    one_at_a_time_runs: bool,
     /// The tests waiting, by (priority, ticket: the order they asked), and the units each
     /// needs. The first reserves its units: a test behind it starts first only if it leaves
     /// them free, so that a heavy test is not starved by a stream of small ones, nor are they
@@ -97,7 +97,7 @@ struct Machine {
 
 static MACHINE_STATE: std::sync::Mutex<Machine> = std::sync::Mutex::new(Machine {
     used: 0,
-    running_alone_of_kind: Vec::new(),
+    one_at_a_time_runs: false,
     waiting: std::collections::BTreeMap::new(),
     next_ticket: 0,
 });
@@ -129,8 +129,7 @@ pub fn share(share: Share) -> Held {
         // that waits for the running heavy one reserves nothing: it cannot start before that
         // one ends (which frees its units anyway), and its reservation would stop every light
         // test and flight meanwhile (it did: the suite ran one heavy test at a time, alone).
-        let kind_free =
-            |m: &Machine, s: Share| !one_at_a_time(s) || m.running_alone_of_kind.is_empty();
+        let kind_free = |m: &Machine, s: Share| !one_at_a_time(s) || !m.one_at_a_time_runs;
         let (&first, &(_, first_needs)) = m
             .waiting
             .iter()
@@ -144,9 +143,7 @@ pub fn share(share: Share) -> Held {
     }
     m.waiting.remove(&ticket);
     m.used += need;
-    if one_at_a_time(share) {
-        m.running_alone_of_kind.push(share);
-    }
+    m.one_at_a_time_runs |= one_at_a_time(share);
     drop(m);
     MACHINE_FREED.notify_all();
     Held {
@@ -164,12 +161,8 @@ impl Drop for Held {
     fn drop(&mut self) {
         let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
         m.used -= units(self.share);
-        if let Some(i) = m
-            .running_alone_of_kind
-            .iter()
-            .position(|s| *s == self.share)
-        {
-            m.running_alone_of_kind.swap_remove(i);
+        if one_at_a_time(self.share) {
+            m.one_at_a_time_runs = false;
         }
         drop(m);
         MACHINE_FREED.notify_all();
