@@ -18,7 +18,11 @@ pub struct Bank {
     p: P,
     openloop: Option<OpenLoop>,
     active: Kind,
+    /// The thrust applied last, u(k−1), excitation included.
     u_last: f64,
+    /// The excitation in u(k−1), and the one to add to the next decision (`crate::excite`).
+    e_last: f64,
+    e_next: f64,
     pub switches: u64,
     pub retunes: u64,
 }
@@ -37,6 +41,8 @@ impl Bank {
         }
         Ok(Bank {
             u_last: gmvss.last_u(),
+            e_last: 0.0,
+            e_next: 0.0,
             gmvss,
             p,
             openloop,
@@ -63,6 +69,19 @@ impl Bank {
         self.u_last
     }
 
+    /// Adds `e` to the next decided thrust (inside the saturation): the identification
+    /// excitation e(k). The controllers' own level carries on underneath it: GMVSS's increments
+    /// and P's transfer bias see u(k−1) − e(k−1), and its filter the applied thrust, so the
+    /// excitation neither winds the law up nor makes a switch bump.
+    pub fn excite(&mut self, e: f64) {
+        self.e_next = if e.is_finite() { e } else { 0.0 };
+    }
+
+    /// The excitation in the last applied thrust.
+    pub fn last_excitation(&self) -> f64 {
+        self.e_last
+    }
+
     /// Makes `to` the active controller from the next sample on. Switching to the active one is a
     /// no-op (not counted).
     pub fn switch(&mut self, to: Kind) -> Result<(), String> {
@@ -87,16 +106,19 @@ impl Bank {
     pub fn resync_start(&mut self, y: f64, u: f64) {
         let u = saturate(u);
         self.gmvss.reset(y, u);
-        self.p.observe(u);
+        self.p.observe(u - self.e_next);
         self.u_last = u;
+        self.e_last = self.e_next;
     }
 
-    /// Takes in a sample without deciding anything: y(k) and the thrust the plant applied.
+    /// Takes in a sample without deciding anything: y(k) and the thrust the plant applied
+    /// (the excitation set by [`Bank::excite`] included in it, if any).
     pub fn observe(&mut self, y: f64, u_applied: f64) {
         let u = saturate(u_applied);
         self.gmvss.commit(y, u - self.u_last);
-        self.p.observe(u);
+        self.p.observe(u - self.e_next);
         self.u_last = u;
+        self.e_last = self.e_next;
     }
 
     /// The resync is over and control starts: P needs its transfer bias as after a switch.
@@ -130,18 +152,20 @@ impl Controller for Bank {
     }
 
     fn step(&mut self, k: u64, y: f64, y_r: f64) -> ControlOutput {
+        let e = self.e_next;
         let u = match self.active {
-            Kind::Gmvss => saturate(self.u_last + self.gmvss.propose(y, y_r)),
-            Kind::P => self.p.law(y, y_r),
+            Kind::Gmvss => saturate(self.u_last - self.e_last + self.gmvss.propose(y, y_r) + e),
+            Kind::P => saturate(self.p.law(y, y_r) + e),
             Kind::OpenLoop => match self.openloop.as_mut() {
-                Some(o) => o.step(k, y, y_r).u,
+                Some(o) => saturate(o.step(k, y, y_r).u + e),
                 None => self.u_last,
             },
         };
         let du = u - self.u_last;
         self.gmvss.commit(y, du);
-        self.p.observe(u);
+        self.p.observe(u - e);
         self.u_last = u;
+        self.e_last = e;
         ControlOutput { u, du }
     }
 }
@@ -235,5 +259,48 @@ mod tests {
         }
         assert_eq!(b.gmvss().state(), shadow.state());
         assert_eq!(b.gmvss().last_u(), b.last_u());
+    }
+
+    /// The excitation rides on the law: every applied thrust is the law's own level plus e(k),
+    /// the level is not wound up by it (GMVSS under ±0.1 holds the same mean thrust as without),
+    /// and a switch under excitation moves u by no more than the excitation's own change.
+    #[test]
+    fn excitation_adds_to_the_law_without_winding_it_up_or_bumping_a_switch() {
+        let mut quiet = bank(Kind::Gmvss);
+        let mut excited = bank(Kind::Gmvss);
+        let (mut yq, mut ye) = (0.5, 0.5);
+        let mut exciter = crate::excite::Exciter::new(
+            crate::excite::Excitation::parse("prbs:0.1:p=0.2", 0.065).unwrap(),
+            3,
+            0,
+        );
+        let (mut sum_q, mut sum_e) = (0.0, 0.0);
+        let mut last = 0.0;
+        for k in 0..4000 {
+            let e = exciter.value(k);
+            excited.excite(e);
+            if k == 3000 {
+                excited.switch(Kind::P).unwrap();
+            }
+            let oq = quiet.step(k, yq, 1.0);
+            let oe = excited.step(k, ye, 1.0);
+            if k == 3000 {
+                let jump = (oe.u - last).abs();
+                assert!(jump <= 0.2 + 0.05, "the switch moved u by {jump}");
+            }
+            if (500..3000).contains(&k) {
+                sum_q += oq.u;
+                sum_e += oe.u - e;
+            }
+            assert_eq!(excited.last_excitation(), e);
+            last = oe.u;
+            yq = plant(yq, oq.u);
+            ye = plant(ye, oe.u);
+        }
+        let (mq, me) = (sum_q / 2500.0, sum_e / 2500.0);
+        assert!(
+            (mq - me).abs() < 0.02,
+            "mean law thrust {mq} quiet, {me} excited"
+        );
     }
 }

@@ -4,6 +4,7 @@
 //!   design from the model ([`gmvss::design`]) and the incremental control law ([`gmvss::Gmvss`]).
 //! - [`p`]: the AR Drone Simulink Development-Kit baseline, u = sat(kp (y_r − y)).
 //! - [`openloop`]: a scripted thrust step, for identification and delay measurements.
+//! - [`excite`]: the excitation added to any of them for identification (`up --excite`).
 //!
 //! - [`bank`]: all of them observing every sample, so any can take over bumplessly.
 //! - [`transfer`]: the decaying bias that makes a non-incremental controller (P, an external one)
@@ -15,6 +16,7 @@
 //! (the contract depends on this crate for [`Kind`], not the other way round).
 
 pub mod bank;
+pub mod excite;
 pub mod gmvss;
 pub mod model;
 pub mod openloop;

@@ -288,10 +288,14 @@ impl Drone {
         };
         self.gaz_integral = 0.0;
         self.period_start = Some(now);
-        let altitude_mm = if self.flying {
+        let (altitude_mm, vz_mm_s) = if self.flying {
             let _ = self.plant.apply(self.navdata_seq as u64, u);
             self.plant.advance();
-            (self.plant.sample().y_m.max(0.0) * 1000.0).round() as i32
+            let out = self.plant.sample();
+            (
+                (out.y_m.max(0.0) * 1000.0).round() as i32,
+                (out.vz_m_s * 1000.0) as f32,
+            )
         } else {
             // On the ground: the model restarts from 0 m at the next takeoff.
             self.plant = Self::ground(
@@ -300,7 +304,7 @@ impl Drone {
                 self.noise,
                 self.seed.wrapping_add(self.navdata_seq as u64),
             )?;
-            0
+            (0, 0.0)
         };
         let mut bits = state::ALTITUDE_CONTROL | state::CONTROL;
         if self.flying {
@@ -333,6 +337,7 @@ impl Drone {
                 },
                 battery_pct: 87,
                 altitude_mm,
+                vz: vz_mm_s,
                 ..Demo::default()
             }),
         };

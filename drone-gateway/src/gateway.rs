@@ -486,6 +486,8 @@ impl Task for GatewayTask<'_> {
                     time_ns: t,
                     y_m: demo.altitude_mm as f64 / 1000.0,
                     y_true_m: f64::NAN,
+                    // navdata demo's vz is in mm/s (taken as upwards, like the altitude).
+                    vz_m_s: f64::from(demo.vz) / 1000.0,
                     applied_u: gw.last_gaz as f64,
                     applied_cmd_seq: gw.last_cmd_seq,
                     drone_id: id,

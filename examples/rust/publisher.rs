@@ -26,6 +26,7 @@ fn main() -> anyhow::Result<()> {
             time_ns: t,
             y_m: y,
             y_true_m: y,
+            vz_m_s: 0.05 * (-(k as f64) * 0.05).exp() / 0.065, // its derivative
             applied_u: 0.0,
             applied_cmd_seq: NO_COMMAND,
             drone_id: 0,

@@ -32,6 +32,9 @@ pub struct Output {
     pub y_m: f64,
     /// C x(k), the noise-free altitude.
     pub y_true_m: f64,
+    /// x2(k) + its measurement noise, the vertical velocity the drone reports (NaN for a
+    /// first-order model).
+    pub vz_m_s: f64,
 }
 
 /// x(k) = A x(k−1) + B u + Γ w(k−1), y(k) = C x(k) + v(k), with u the command held during
@@ -46,6 +49,8 @@ pub struct Plant {
     gamma: Vec<f64>,
     sd_w: Vec<f64>,
     sd_v: f64,
+    /// σ of the published velocity's noise (0 without noise).
+    sd_vz: f64,
     noise: bool,
     x: Vec<f64>,
     scratch: Vec<f64>,
@@ -69,6 +74,12 @@ pub struct Plant {
 
 /// The gusts' stream is the seed's, apart from the model noise's.
 const GUST_STREAM: u64 = 0x6775_7374;
+/// The velocity measurement's noise: a stream of its own, positioned by the tick, so that it
+/// changes nothing else and a restarted plant needs no state for it.
+const VZ_STREAM: u64 = 0x767a;
+/// Words of the velocity stream reserved per tick (a normal draw takes one or two u64s, rarely
+/// more; the position is set at every tick, so a long draw cannot shift the next tick's).
+const VZ_WORDS_PER_TICK: u128 = 64;
 
 /// The scenario's part of the plant: all neutral for the identified model, and then the plant
 /// computes exactly what it always did (no term is added, no factor applied).
@@ -167,6 +178,11 @@ impl Plant {
             gamma: model.gamma.iter().flatten().copied().collect(),
             sd_w: model.sigma2_w.iter().map(|v| v.sqrt()).collect(),
             sd_v: model.sigma2_v.sqrt(),
+            sd_vz: if plant.noise {
+                plant.velocity_noise_sd
+            } else {
+                0.0
+            },
             noise: plant.noise,
             x,
             scratch: vec![0.0; n],
@@ -242,9 +258,21 @@ impl Plant {
         } else {
             0.0
         };
+        let vz = match self.x.get(1) {
+            Some(x2) if self.sd_vz > 0.0 => {
+                let mut rng = self.rng.clone();
+                rng.set_stream(VZ_STREAM);
+                rng.set_word_pos(u128::from(self.ticks) * VZ_WORDS_PER_TICK);
+                let n: f64 = StandardNormal.sample(&mut rng);
+                x2 + self.sd_vz * n
+            }
+            Some(x2) => *x2,
+            None => f64::NAN,
+        };
         Output {
             y_m: y_true + v,
             y_true_m: y_true,
+            vz_m_s: vz,
         }
     }
 
@@ -289,6 +317,7 @@ impl Plant {
             time_ns,
             y_m: out.y_m,
             y_true_m: out.y_true_m,
+            vz_m_s: out.vz_m_s,
             applied_u: self.u_held,
             applied_cmd_seq: self.held_seq,
             drone_id,
@@ -605,7 +634,7 @@ impl PlantTask {
     pub fn new(cfg: &althold_contract::GraphConfig) -> Result<Self> {
         let sv = &cfg.supervision;
         Ok(PlantTask {
-            plant: Plant::new(&cfg.model, &cfg.plant, cfg.graph.seed)?,
+            plant: Plant::new(cfg.plant_model(), &cfg.plant, cfg.graph.seed)?,
             hold: CommandHold::default(),
             failsafe: Failsafe::new(
                 sv.failsafe_hold_samples,

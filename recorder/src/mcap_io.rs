@@ -115,7 +115,7 @@ impl Kind {
         let mut props = serde_json::Map::new();
         for (name, ty, desc) in self.fields() {
             let (name, ty, desc) = (&name, &ty, &desc);
-            let ty = if matches!(*name, "y_true_m" | "y_m" | "applied_u")
+            let ty = if matches!(*name, "y_true_m" | "y_m" | "vz_m_s" | "applied_u")
                 || (self == Kind::Proposal && *name == "u")
             {
                 serde_json::json!(["number", "null"])
@@ -805,6 +805,19 @@ mod tests {
 
     /// The recorder's direct encoding writes the bytes serde's flattened envelope writes, for
     /// every recorded payload type (recordings stay byte for byte what they were).
+    /// A recording made before measurements carried the velocity and commands the excitation
+    /// still reads: the velocity is NaN (unknown), the excitation 0 (there was none).
+    #[test]
+    fn messages_recorded_before_the_velocity_and_excitation_fields_still_read() {
+        let m = br#"{"sent_ns":5,"pub_seq":0,"seq":3,"time_ns":195000000,"y_m":0.5,"y_true_m":null,"applied_u":0.1,"applied_cmd_seq":2,"drone_id":0,"flags":0}"#;
+        let (t, m): (u64, Measurement) = decode(m).unwrap();
+        assert_eq!((t, m.seq, m.y_m), (5, 3, 0.5));
+        assert!(m.vz_m_s.is_nan() && m.y_true_m.is_nan());
+        let c = br#"{"sent_ns":5,"pub_seq":0,"seq":3,"meas_time_ns":0,"u":0.2,"du":0.0,"y_r_m":1.0,"controller":2,"drone_id":0,"flags":0,"_reserved":0}"#;
+        let (_, c): (u64, Command) = decode(c).unwrap();
+        assert_eq!((c.u, c.excitation), (0.2, 0.0));
+    }
+
     #[test]
     fn direct_encoding_equals_the_flattened_envelope() {
         fn check<T: Serialize>(sample: &T) {

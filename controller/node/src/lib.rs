@@ -20,6 +20,7 @@ use althold_contract::sample::{
     ProposalRequest, Reference, Role, command_flags, event_kind, state,
 };
 use althold_controller::bank::Bank;
+use althold_controller::excite::{Excitation, Exciter};
 use althold_controller::gmvss::{self, Design, Tuning};
 use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
@@ -84,6 +85,8 @@ enum Change {
     SwitchExternal(usize),
     Retune(Box<Design>),
     Reference(f64),
+    /// Start (from the sample it applies at) or stop the excitation.
+    Excite(Option<Excitation>),
 }
 
 /// Which controller decides u(k).
@@ -132,6 +135,11 @@ pub enum Begun {
 /// were made, and each one that took effect is reported as a [`ControlEvent`].
 pub struct Host {
     bank: Bank,
+    /// The identification excitation in force, if any (`[excite]`, `--at K:excite=…`).
+    exciter: Option<Exciter>,
+    /// The run's seed (the excitation's) and the sample period.
+    seed: u64,
+    ts_s: f64,
     model: Model,
     tuning: Tuning,
     y_r: f64,
@@ -196,6 +204,9 @@ pub struct OperatorState {
     pub fallbacks: u64,
     /// Scheduled actions up to this sample were applied.
     pub schedule_through_k: Option<u64>,
+    /// The excitation in force (its spec) and the sample it started at.
+    #[serde(default)]
+    pub excite: Option<(String, u64)>,
 }
 
 impl OperatorState {
@@ -219,6 +230,11 @@ pub fn resync_samples(cfg: &GraphConfig) -> u32 {
         .failsafe_hold_samples
         .saturating_sub(2)
         .clamp(3, 25)
+}
+
+/// An excitation as its spec (the period in samples), as the state file keeps it.
+fn excitation_spec(x: Excitation) -> String {
+    x.to_string()
 }
 
 /// Longest gap (samples) the loss-aware bookkeeping looks back over.
@@ -251,7 +267,18 @@ impl Host {
                 refused: 0,
             })
             .collect();
+        let signal = cfg.excite.signal.trim();
+        let exciter = if signal.is_empty() {
+            None
+        } else {
+            let spec = Excitation::parse(signal, cfg.model.ts_s)
+                .map_err(|e| anyhow!("excite.signal: {e}"))?;
+            Some(Exciter::new(spec, cfg.graph.seed, 0))
+        };
         Ok(Host {
+            exciter,
+            seed: cfg.graph.seed,
+            ts_s: cfg.model.ts_s,
             bank: build(cfg, cfg.plant.y0_m)?,
             model: model(cfg)?,
             tuning: tuning(cfg),
@@ -305,6 +332,10 @@ impl Host {
             retunes: self.bank.retunes,
             fallbacks: self.fallbacks,
             schedule_through_k: self.schedule_through_k,
+            excite: self
+                .exciter
+                .as_ref()
+                .map(|x| (excitation_spec(x.spec()), x.start_k())),
         }
     }
 
@@ -358,6 +389,14 @@ impl Host {
         self.bank.retunes = s.retunes;
         self.fallbacks = s.fallbacks;
         self.schedule_through_k = s.schedule_through_k;
+        self.exciter = match &s.excite {
+            Some((spec, from_k)) => Some(Exciter::new(
+                Excitation::parse(spec, self.ts_s).map_err(|e| anyhow!("its excitation: {e}"))?,
+                self.seed,
+                *from_k,
+            )),
+            None => None,
+        };
         if let Some(done) = s.schedule_through_k {
             self.schedule.retain(|&at, _| at > done);
         }
@@ -495,6 +534,7 @@ impl Host {
             u: self.last.u,
             du: 0.0,
             y_r_m: self.y_r,
+            excitation: self.bank.last_excitation(),
             controller: self.active_id(),
             drone_id: self.drone_id,
             flags: command_flags::NOOP,
@@ -574,6 +614,16 @@ impl Host {
     fn apply(&mut self, k: u64, change: Change) {
         let previous = self.active_id();
         let kind = match change {
+            Change::Excite(spec) => {
+                // Recorded in every command's `excitation`, so no event of its own.
+                tracing::info!(
+                    k,
+                    excitation = spec.map(excitation_spec).as_deref().unwrap_or("off"),
+                    "excitation"
+                );
+                self.exciter = spec.map(|x| Exciter::new(x, self.seed, k));
+                return;
+            }
             Change::Switch(to) => {
                 if self.active_external.is_none() && to == self.bank.active() {
                     return;
@@ -675,6 +725,14 @@ impl Host {
                     }
                     Change::Reference(y_r)
                 }
+                Action::Excite(None) => Change::Excite(None),
+                Action::Excite(Some(spec)) => match Excitation::parse(&spec, self.ts_s) {
+                    Ok(x) => Change::Excite(Some(x)),
+                    Err(e) => {
+                        tracing::warn!("scheduled excitation at k = {k} refused: {e}");
+                        continue;
+                    }
+                },
                 Action::Tune { ny, lambda } => {
                     // Scheduled retunes are designed here, on the sample, so lockstep stays exact.
                     match gmvss::design(&self.model, self.tuning_for(ny, lambda)) {
@@ -788,6 +846,7 @@ impl Host {
             time_ns: m.time_ns,
             y_m: m.y_m,
             y_true_m: m.y_true_m,
+            vz_m_s: m.vz_m_s,
             applied_u: m.applied_u,
             applied_cmd_seq: m.applied_cmd_seq,
             y_r_m: self.y_r,
@@ -874,16 +933,23 @@ impl Host {
         }
         let mut flags = 0;
         let mut controller = self.active_id();
+        let excitation = self.exciter.as_mut().map_or(0.0, |x| x.value(k));
+        self.bank.excite(excitation);
         let out = match (self.active_external, proposal) {
             (Some(i), Some(Some(u))) if u.is_finite() => {
-                let u_prev = self.bank.last_u();
+                // The external controller's own level is under the excitation, as the bank's.
+                let u_prev = self.bank.last_u() - self.bank.last_excitation();
+                let u_last = self.bank.last_u();
                 let e = &mut self.externals[i];
                 if !(-1.0..=1.0).contains(&u) {
                     e.refused += 1;
                     flags |= command_flags::CLAMPED;
                 }
                 e.consecutive_misses = 0;
-                let u = e.transfer.apply(althold_controller::saturate(u), u_prev);
+                let u = althold_controller::saturate(
+                    e.transfer.apply(althold_controller::saturate(u), u_prev) + excitation,
+                );
+                let u_prev = u_last;
                 self.bank.observe(m.y_m, u);
                 ControlOutput { u, du: u - u_prev }
             }
@@ -926,6 +992,7 @@ impl Host {
             u: out.u,
             du: out.du,
             y_r_m: self.y_r,
+            excitation: self.bank.last_excitation(),
             controller: self.active_id(),
             drone_id: self.drone_id,
             flags,

@@ -44,6 +44,10 @@ pub enum Cmd {
     Plot(PlotArgs),
     /// Export a recording: one CSV per channel, SI units in the column names
     Export(ExportArgs),
+    /// Identify the drone from its own flight (paper sec. 3.1): the thrust -> altitude model
+    /// by least squares on the ground side's view, in two passes, its delay d, noises and fit;
+    /// `--out` writes a [model] that `--config` takes
+    Identify(IdentifyArgs),
     /// Print the default config file (every key, with comments)
     Config,
     /// Make the credential of a split graph's tunnel (`up --part … --secret FILE`): a
@@ -128,9 +132,15 @@ pub struct UpArgs {
     #[arg(long, value_name = "PORT", requires = "drone")]
     pub navdata_port: Option<u16>,
     /// Schedule an action at sample K (repeatable): K:switch=p|gmvss|ext:NAME,
-    /// K:tune=ny=N,lambda=L, K:ref=M
+    /// K:tune=ny=N,lambda=L, K:ref=M, K:excite=SPEC|off
     #[arg(long = "at", value_name = "K:ACTION", allow_hyphen_values = true)]
     pub at: Vec<String>,
+    /// Add a known excitation to the active controller's thrust from the start, for
+    /// `althold identify` (overrides excite.signal): prbs:AMP[:p=P] (±AMP, changing sign with
+    /// probability P per sample, default 0.05; seeded by the run's seed) or steps:AMP@PERIOD
+    /// (PERIOD in samples or a time: 2s). AMP at most 0.5; inside the saturation
+    #[arg(long, value_name = "SPEC")]
+    pub excite: Option<String>,
     /// Link impairment for commands, ground -> drone, in netem words (overrides link.uplink)
     #[arg(long, value_name = "SPEC")]
     pub uplink: Option<String>,
@@ -597,6 +607,36 @@ pub struct ReportArgs {
     /// "var_phi","out_of_band",…}],"events":[…],"faults":[…],…}
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args)]
+pub struct IdentifyArgs {
+    /// Run directory or .mcap file of an excited flight (`up --excite prbs:0.3:p=0.5`)
+    pub run: PathBuf,
+    /// The loop delay in samples, or auto: the d (1..20) with the least velocity residual
+    #[arg(long, value_name = "auto|N", default_value = "auto")]
+    pub d: String,
+    /// Leave out samples before k = K (a takeoff, a transient)
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub from_k: u64,
+    /// The drone to identify in a recording of several (`up --drones N`)
+    #[arg(long, value_name = "ID")]
+    pub drone_id: Option<u32>,
+    /// Another flight of the same drone to compute the fit (NRMSE) on
+    #[arg(long, value_name = "RUN2")]
+    pub validate: Option<PathBuf>,
+    /// The result as JSON: {"d", "theta1":[a11,a12,b11,g11,g12], "theta2", "se1", "se2",
+    /// "sigma2_w1", "sigma2_w2", "sigma2_v", "nrmse_pct", "nrmse_one_step_pct", "samples",
+    /// "d_curve", "naive_theta1", …}
+    #[arg(long)]
+    pub json: bool,
+    /// Write the identified model as a config file with a [model] section (Ts; d in its
+    /// comment), for `--config` (refuses to overwrite)
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Draw the paper's Fig. 2: measured against simulated altitude (.png or .svg)
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
 }
 
 #[derive(Args)]

@@ -43,6 +43,7 @@ fn main() {
         Cmd::Paper(a) => command::paper::run(a),
         Cmd::Plot(a) => command::plot::run(a),
         Cmd::Export(a) => command::export::run(a),
+        Cmd::Identify(a) => command::identify::run(a),
         Cmd::Secret(a) => command::secret::run(a),
         Cmd::Config => {
             print!("{}", althold_contract::config::DEFAULT_TOML);

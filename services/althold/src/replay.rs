@@ -487,6 +487,9 @@ impl Keeping<'_> {
                 retunes: 0,
                 fallbacks: 0,
                 schedule_through_k: None,
+                // The dead controller's excitation, as its state file held it: the twin's
+                // controller followed the same schedule up to here.
+                excite: self.host.operator_state().excite,
             })?;
         }
         host.skip_schedule_before(e.k);
@@ -591,6 +594,8 @@ fn same_measurement(a: &Measurement, b: &Measurement) -> bool {
     a.seq == b.seq
         && a.y_m.to_bits() == b.y_m.to_bits()
         && a.y_true_m.to_bits() == b.y_true_m.to_bits()
+        // A recording made before the velocity was published has none (NaN).
+        && (a.vz_m_s.to_bits() == b.vz_m_s.to_bits() || a.vz_m_s.is_nan() || b.vz_m_s.is_nan())
         && a.applied_u.to_bits() == b.applied_u.to_bits()
         && a.applied_cmd_seq == b.applied_cmd_seq
         && a.flags == b.flags
@@ -601,6 +606,7 @@ fn same_command(a: &Command, b: &Command) -> bool {
         && a.u.to_bits() == b.u.to_bits()
         && a.du.to_bits() == b.du.to_bits()
         && a.y_r_m.to_bits() == b.y_r_m.to_bits()
+        && a.excitation.to_bits() == b.excitation.to_bits()
         && a.flags == b.flags
         && a.controller == b.controller
 }

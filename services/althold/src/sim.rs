@@ -79,11 +79,12 @@ pub fn step_check(cfg: &GraphConfig, steps: u64) -> Result<StepCheck> {
 
 /// What the closed-loop check of a tuning runs: GMVSS with the config's model, tuning and
 /// reference, on the model itself (no scenario), over a link with only its base delays (no jitter, loss or duplicates: the check
-/// is of the design, not of one random draw of the link), and no scheduled change.
+/// is of the design, not of one random draw of the link), and no scheduled change or excitation.
 pub fn check_config(cfg: &GraphConfig) -> Result<GraphConfig> {
     let mut g = cfg.clone();
     g.controller.kind = "gmvss".into();
     g.schedule.clear();
+    g.excite = Default::default();
     // The design is checked against the model it was designed for, not a scenario's drone.
     g.plant = althold_contract::config::PlantConfig {
         y0_m: cfg.plant.y0_m,

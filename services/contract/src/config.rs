@@ -35,6 +35,18 @@ pub struct GraphConfig {
     pub realtime: RealtimeConfig,
     /// A graph split over two hosts (`up --part drone|ground`): the tunnel between them.
     pub tunnel: TunnelConfig,
+    /// `[excite]`: an identification excitation on the thrust from the start (`up --excite`).
+    pub excite: ExciteConfig,
+}
+
+/// `[excite]`: a known signal added to the active controller's thrust, inside the saturation,
+/// so that the flight identifies the drone (`althold identify`); recorded in every command's
+/// `excitation`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExciteConfig {
+    /// `prbs:AMP[:p=P]` or `steps:AMP@PERIOD` (`althold_controller::excite`); empty: none.
+    pub signal: String,
 }
 
 /// Which host's share of a split graph this is (`up --part`).
@@ -503,6 +515,10 @@ pub enum Action {
     },
     /// Move the altitude reference (m): `ref=1.5`.
     Reference(f64),
+    /// Start (or replace) the identification excitation, or stop it: `excite=prbs:0.1`,
+    /// `excite=off`. The spec is checked here; its period in time is turned into samples with
+    /// the graph's Ts where it applies.
+    Excite(Option<String>),
 }
 
 impl Action {
@@ -510,7 +526,7 @@ impl Action {
     pub fn parse(text: &str) -> Result<Action> {
         let (verb, arg) = text.split_once('=').ok_or_else(|| {
             anyhow::anyhow!(
-                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L or ref=METRES"
+                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L, ref=METRES or excite=SPEC|off"
             )
         })?;
         match verb.trim() {
@@ -567,7 +583,16 @@ impl Action {
                 }
                 Ok(Action::Tune { ny, lambda })
             }
-            other => bail!("action {text:?}: unknown action {other:?} (switch, tune, ref)"),
+            "excite" => match arg.trim() {
+                "off" => Ok(Action::Excite(None)),
+                spec => {
+                    // Syntax and amplitude; a period in time is checked against Ts at the start.
+                    althold_controller::excite::Excitation::parse(spec, 0.065)
+                        .map_err(|e| anyhow::anyhow!("action {text:?}: {e}"))?;
+                    Ok(Action::Excite(Some(spec.to_string())))
+                }
+            },
+            other => bail!("action {text:?}: unknown action {other:?} (switch, tune, ref, excite)"),
         }
     }
 }
@@ -753,6 +778,10 @@ pub struct PlantConfig {
     pub y0_m: f64,
     /// Process and measurement noise on (seeded by graph.seed).
     pub noise: bool,
+    /// σ of the noise on the published vertical velocity x2 (m/s; with `noise`). Drawn from a
+    /// stream of its own, so the altitude samples of a seed are the same with any value
+    /// (ARCHITECTURE.md, "Where this differs from DESIGN.md", says why 0.05).
+    pub velocity_noise_sd: f64,
     /// A named drone that is not the identified model ([`PlantConfig::SCENARIOS`]); its values
     /// fill the mismatch keys left at their neutral value. Empty: the model itself.
     pub scenario: String,
@@ -784,6 +813,11 @@ pub struct PlantConfig {
     pub gust_sigma: f64,
     /// Its correlation time in seconds (a first-order, Gauss–Markov process).
     pub gust_tau_s: f64,
+    /// `[plant.model]`: the simulated drone's own model, when it is not the `[model]` the
+    /// controllers are designed on — e.g. GMVSS designed on a model `althold identify` found,
+    /// flown against the drone that was identified. None: the drone is `[model]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelConfig>,
 }
 
 impl Default for PlantConfig {
@@ -791,6 +825,7 @@ impl Default for PlantConfig {
         Self {
             y0_m: 0.0,
             noise: true,
+            velocity_noise_sd: 0.05,
             scenario: String::new(),
             gain: 1.0,
             time_constant: 1.0,
@@ -804,6 +839,7 @@ impl Default for PlantConfig {
             turbulence_gain: 1.0,
             gust_sigma: 0.0,
             gust_tau_s: 0.0,
+            model: None,
         }
     }
 }
@@ -897,6 +933,7 @@ impl PlantConfig {
             p.turbulence_gain,
             p.gust_sigma,
             p.gust_tau_s,
+            p.velocity_noise_sd,
         ];
         if finite.iter().any(|v| !v.is_finite()) {
             bail!("[plant]: every value must be finite");
@@ -912,8 +949,12 @@ impl PlantConfig {
             || p.turbulence_s < 0.0
             || p.turbulence_gain < 0.0
             || p.gust_sigma < 0.0
+            || p.velocity_noise_sd < 0.0
         {
-            bail!("plant.ground_effect_m, the turbulence values and plant.gust_sigma must be >= 0");
+            bail!(
+                "plant.ground_effect_m, the turbulence values, plant.gust_sigma and \
+                 plant.velocity_noise_sd must be >= 0"
+            );
         }
         if p.gust_sigma > 0.0 && p.gust_tau_s <= 0.0 {
             bail!(
@@ -1125,6 +1166,11 @@ impl Default for OpenLoopConfig {
 }
 
 impl GraphConfig {
+    /// The model the simulated drone (plant or emulator) flies: `[plant.model]`, else `[model]`.
+    pub fn plant_model(&self) -> &ModelConfig {
+        self.plant.model.as_ref().unwrap_or(&self.model)
+    }
+
     /// How long the drone side (plant or gateway) waits for the ground side's roles: the
     /// connect timeout, except in a drone part, which waits for its ground part as long as it
     /// takes (the other host may start much later; nothing flies meanwhile).
@@ -1301,6 +1347,20 @@ impl GraphConfig {
         self.realtime.validate()?;
         self.tunnel.validate()?;
         self.plant.validate()?;
+        if let Some(m) = &self.plant.model {
+            m.validate()
+                .map_err(|e| anyhow::anyhow!("[plant.model]: {e:#}"))?;
+        }
+        if !self.excite.signal.trim().is_empty() {
+            althold_controller::excite::Excitation::parse(&self.excite.signal, self.model.ts_s)
+                .map_err(|e| anyhow::anyhow!("excite.signal: {e}"))?;
+        }
+        for a in &self.schedule {
+            if let Ok(Action::Excite(Some(spec))) = Action::parse(&a.action) {
+                althold_controller::excite::Excitation::parse(&spec, self.model.ts_s)
+                    .map_err(|e| anyhow::anyhow!("the action at k = {}: {e}", a.at))?;
+            }
+        }
         let c = &self.controller;
         if ControllerKind::parse(&c.kind).is_none() {
             bail!(
@@ -1536,6 +1596,7 @@ sigma2_v = 0.0016
 [plant]
 y0_m = 0.0                # initial altitude
 noise = true              # Gaussian process and measurement noise
+velocity_noise_sd = 0.05  # sigma of the noise on the published vertical velocity (m/s)
 # A drone that is not the identified model (the controllers still use [model]); the emulator flies it too.
 scenario = ""             # a preset: real-flight | battery | turbulence | mismatch; fills the keys below left neutral
 gain = 1.0                # thrust gain relative to the model's B
@@ -1550,6 +1611,9 @@ turbulence_s = 0.0        # ... lasting this long ...
 turbulence_gain = 1.0     # ... with the noise's sigma times this
 gust_sigma = 0.0          # gusts: a slow thrust disturbance of this sigma (gaz units, 0 = none) ...
 gust_tau_s = 0.0          # ... correlated over this many seconds
+# [plant.model]: the simulated drone's own model when it is not [model] (the controllers'):
+# e.g. GMVSS designed on a model `althold identify` found, flown against the drone identified.
+# The same keys as [model]; absent = the drone is [model].
 
 # Impairment per direction in netem's words: delay TIME [JITTER [CORR%]] [distribution uniform|
 # normal|pareto|paretonormal], loss random P% [CORR%], loss gemodel P% [R% [1-H% [1-K%]]],
@@ -1633,6 +1697,12 @@ connect = []              # endpoints of the other part, e.g. ["tcp/10.0.0.2:744
 secret_file = ""          # user:password lines (althold secret); needed beyond loopback
 insecure = false          # allow an unauthenticated tunnel beyond loopback
 namespace = ""            # the name both parts share on Zenoh; "" = the graph's name
+
+# A known signal on the thrust, for identification (`althold identify`; also `up --excite`,
+# `--at K:excite=SPEC|off`). Added to the active controller's thrust inside the saturation, and
+# recorded in every command's `excitation`.
+[excite]
+signal = ""               # prbs:AMP[:p=P] (+-AMP, sign change with probability P per sample) | steps:AMP@PERIOD; "" = none
 "#;
 
 #[cfg(test)]

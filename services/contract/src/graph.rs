@@ -179,6 +179,11 @@ wire!(
         (time_ns, "ns", "graph time y(k) was sampled [ns]"),
         (y_m, "m", "measured altitude y(k) [m]"),
         (y_true_m, "m", "true altitude [m] (null when unknown)"),
+        (
+            vz_m_s,
+            "m/s",
+            "the drone's vertical velocity estimate x2(k) [m/s] (null when unknown)"
+        ),
         (applied_u, "", "thrust that drove x(k), after saturation"),
         (applied_cmd_seq, "", "seq of the command applied"),
         (drone_id, "", "drone id"),
@@ -194,6 +199,11 @@ wire!(
         (u, "", "thrust u(k) in [-1, 1]"),
         (du, "", "increment du(k)"),
         (y_r_m, "m", "reference y_r(k) [m]"),
+        (
+            excitation,
+            "",
+            "identification excitation added before saturation (0: none)"
+        ),
         (
             controller,
             "",
@@ -240,6 +250,11 @@ wire!(
         (time_ns, "ns", "graph time y(k) was sampled [ns]"),
         (y_m, "m", "measured altitude y(k) [m]"),
         (y_true_m, "m", "true altitude [m] (null when unknown)"),
+        (
+            vz_m_s,
+            "m/s",
+            "the drone's vertical velocity estimate [m/s] (null when unknown)"
+        ),
         (applied_u, "", "thrust the drone side applied before y(k)"),
         (applied_cmd_seq, "", "seq of that command"),
         (y_r_m, "m", "reference y_r(k) in force [m]"),

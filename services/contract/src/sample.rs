@@ -4,6 +4,11 @@
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
+/// NaN: the value of a field a recording made before it existed (`#[serde(default = …)]`).
+pub fn nan() -> f64 {
+    f64::NAN
+}
+
 /// JSON has no NaN: serde_json writes it as `null`; this reads `null` back as NaN.
 pub fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
@@ -44,6 +49,11 @@ pub struct Measurement {
     /// True altitude x1(k) in metres where known (simulation), NaN otherwise.
     #[serde(deserialize_with = "f64_or_nan")]
     pub y_true_m: f64,
+    /// The drone's own estimate of its vertical velocity x2(k) in m/s, upwards (with its
+    /// measurement noise), NaN where the drone does not report one. Absent in recordings made
+    /// before it existed: read as NaN.
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub vz_m_s: f64,
     /// The thrust command that drove x(k), i.e. held during [t(k-1), t(k)), after saturation.
     #[serde(deserialize_with = "f64_or_nan")]
     pub applied_u: f64,
@@ -74,6 +84,11 @@ pub struct Command {
     pub du: f64,
     /// Reference y_r(k) in metres used for this command.
     pub y_r_m: f64,
+    /// The excitation added to the controller's thrust for identification (`up --excite`),
+    /// before the saturation: `u` already holds it. 0 without excitation (and in recordings
+    /// made before it existed).
+    #[serde(default)]
+    pub excitation: f64,
     /// The controller in force for it ([`ControllerKind`] as u32, or
     /// [`EXTERNAL_CONTROLLER_BASE`] + n for external controller n).
     pub controller: u32,
@@ -118,6 +133,9 @@ pub struct ProposalRequest {
     /// True altitude (m), NaN when unknown.
     #[serde(deserialize_with = "f64_or_nan")]
     pub y_true_m: f64,
+    /// The drone's vertical velocity estimate (m/s), NaN when unknown.
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub vz_m_s: f64,
     /// Thrust the drone side applied before y(k), as it reported.
     #[serde(deserialize_with = "f64_or_nan")]
     pub applied_u: f64,
@@ -141,6 +159,7 @@ impl ProposalRequest {
             time_ns: self.time_ns,
             y_m: self.y_m,
             y_true_m: self.y_true_m,
+            vz_m_s: self.vz_m_s,
             applied_u: self.applied_u,
             applied_cmd_seq: self.applied_cmd_seq,
             drone_id: self.drone_id,

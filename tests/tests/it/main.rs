@@ -17,6 +17,7 @@ mod external;
 mod faults;
 mod hardening;
 mod hotswap;
+mod identify;
 mod link;
 mod live;
 mod lockstep;

@@ -204,7 +204,7 @@ fn csv_export_has_a_file_per_channel_with_si_columns() {
     let mut lines = text.lines();
     let header = lines.next().unwrap();
     assert!(
-        header.starts_with("log_time_s,log_time_ns,seq,time_s,y_m,y_true_m,applied_u"),
+        header.starts_with("log_time_s,log_time_ns,seq,time_s,y_m,y_true_m,vz_m_s,applied_u"),
         "{header}"
     );
     assert_eq!(lines.clone().count(), 300);

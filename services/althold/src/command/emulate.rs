@@ -12,7 +12,7 @@ pub fn run(a: EmulateArgs) -> Result<i32> {
         navdata_port: a.navdata_port,
         video_port: a.video_port,
         seed: a.seed,
-        model: config.model,
+        model: config.plant_model().clone(),
         noise: !a.no_noise,
         plant: config.plant,
     })?;

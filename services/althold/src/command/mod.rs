@@ -7,6 +7,7 @@ pub mod drone;
 pub mod emulate;
 pub mod export;
 pub mod graph;
+pub mod identify;
 pub mod link;
 pub mod node;
 pub mod paper;

@@ -100,6 +100,9 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if let Some(p) = a.profile {
         config.controller.profile = p;
     }
+    if let Some(x) = a.excite {
+        config.excite.signal = if x.trim() == "off" { String::new() } else { x };
+    }
     if let Some(part) = &a.part {
         let t = &mut config.tunnel;
         t.part = match part.as_str() {
