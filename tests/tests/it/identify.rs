@@ -212,3 +212,50 @@ fn identify_refuses_what_it_cannot_identify_and_says_why() {
     let taken = short.run_dir().join("config.toml");
     refused(&["--out", taken.to_str().unwrap()], "not overwritten");
 }
+
+/// The estimator against numpy on the same regressors: the flight's CSV export, the rows and
+/// regressors the docs describe, numpy's lstsq for the first pass and two-stage least squares
+/// for the second (`tests/python/check_identify.py`) give what `identify --json` gives.
+#[test]
+fn identify_agrees_with_numpys_lstsq_on_the_same_regressors() {
+    let _share = share(Share::Light);
+    let g = fly("idnp", 3, &[]);
+    let run = g.run_dir();
+    let csv = g.dir.join("csv");
+    let (code, _, err) = cli(
+        Path::new(BIN),
+        &[
+            "export",
+            run.to_str().unwrap(),
+            "--csv",
+            csv.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    let ours = identify(&[run.to_str().unwrap(), "--d", "6"]);
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-numpy");
+    let python = althold_tests::python_env(&venv, &["numpy==2.4.6"]);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_identify.py");
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .arg(&csv)
+        .arg("6")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let numpy: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(ours["samples"], numpy["samples"]);
+    for key in ["naive_theta1", "naive_theta2", "theta1", "theta2"] {
+        for i in 0..3 {
+            let (a, b) = (f(&ours, key, i), f(&numpy, key, i));
+            assert!(
+                (a - b).abs() <= 1e-9 * b.abs().max(1e-3),
+                "{key}[{i}]: althold {a}, numpy {b}"
+            );
+        }
+    }
+}
