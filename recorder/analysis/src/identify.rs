@@ -56,6 +56,9 @@ pub struct Options {
     pub from_k: u64,
     /// The drone whose flight is identified (None: the recording's only one).
     pub drone_id: Option<u32>,
+    /// Estimate a constant term too (a thrust offset: a drone that needs a nonzero command to
+    /// hover, a battery bias); the paper's model has none.
+    pub offset: bool,
 }
 
 /// One flight as identification sees it: per k from `k0`, the measured altitude and velocity
@@ -85,6 +88,11 @@ pub struct Identified {
     pub naive_theta2: [f64; 3],
     pub naive_se1: [f64; 3],
     pub naive_se2: [f64; 3],
+    /// `--offset`: the constant terms [c1, c2], and the thrust offset they amount to (c2 / b21:
+    /// the drone flies as if every command had it added). Not part of `[model]` (GMVSS's
+    /// integral action takes it up).
+    pub offset: Option<[f64; 2]>,
+    pub thrust_offset: Option<f64>,
     pub sigma2_w1: f64,
     pub sigma2_w2: f64,
     pub sigma2_v: f64,
@@ -147,18 +155,6 @@ pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
     {
         sent.entry(c.seq).or_insert((c.u, c.excitation));
     }
-    if meas.values().all(|m| !m.vz_m_s.is_finite()) {
-        bail!(
-            "the recording has no vertical velocity (recorded before measurements carried it, \
-             or the drone does not report one): the paper's regressors need it"
-        );
-    }
-    if meas
-        .values()
-        .all(|m| !m.vz_m_s.is_finite() || m.vz_m_s == 0.0)
-    {
-        bail!("the drone reported a vertical velocity of 0 throughout: its vz is not measured");
-    }
     if let Some(last) = meas.keys().next_back()
         && *last < opts.from_k
     {
@@ -183,6 +179,23 @@ pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
             }
         );
     };
+    if meas
+        .values()
+        .filter(|m| airborne(m))
+        .all(|m| !m.vz_m_s.is_finite())
+    {
+        bail!(
+            "the recording has no vertical velocity (recorded before measurements carried it, \
+             or the drone does not report one): the paper's regressors need it"
+        );
+    }
+    if meas
+        .values()
+        .filter(|m| airborne(m))
+        .all(|m| !m.vz_m_s.is_finite() || m.vz_m_s == 0.0)
+    {
+        bail!("the drone reported a vertical velocity of 0 throughout: its vz is not measured");
+    }
     let Some(first_cmd) = sent
         .range(..=first_air)
         .next_back()
@@ -276,11 +289,19 @@ struct Solution {
 impl Solution {
     fn se(&self, eq: usize) -> [f64; 3] {
         let n = self.resid.nrows() as f64;
-        let s2 = self.resid.column(eq).norm_squared() / (n - 3.0);
+        let s2 = self.resid.column(eq).norm_squared() / (n - self.theta.nrows() as f64);
         [0, 1, 2].map(|j| (self.p[(j, j)] * s2).sqrt())
     }
     fn theta(&self, eq: usize) -> [f64; 3] {
         [0, 1, 2].map(|j| self.theta[(j, eq)])
+    }
+    /// The constant term of equation `eq` (0 without `--offset`).
+    fn offset(&self, eq: usize) -> f64 {
+        if self.theta.nrows() > 3 {
+            self.theta[(3, eq)]
+        } else {
+            0.0
+        }
     }
 }
 
@@ -307,18 +328,24 @@ fn lstsq(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Result<DMatrix<f64>> {
         .map_err(|e| anyhow::anyhow!("least squares: {e}"))
 }
 
-/// Φ, X and Z for delay d over `rows`.
-fn system(f: &Flight, d: usize, rows: &[usize]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+/// Φ, X and Z for delay d over `rows`; with `offset` a constant regressor (and instrument).
+fn system(
+    f: &Flight,
+    d: usize,
+    rows: &[usize],
+    offset: bool,
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
     let n = rows.len();
-    let phi = DMatrix::from_fn(n, 3, |r, c| {
+    let extra = usize::from(offset);
+    let phi = DMatrix::from_fn(n, 3 + extra, |r, c| {
         let i = rows[r];
-        [f.y[i - 1], f.vz[i - 1], f.u[i - d]][c]
+        [f.y[i - 1], f.vz[i - 1], f.u[i - d], 1.0][c]
     });
     let x = DMatrix::from_fn(n, 2, |r, c| {
         let i = rows[r];
         [f.y[i], f.vz[i]][c]
     });
-    let z = DMatrix::from_fn(n, 6, |r, c| {
+    let z = DMatrix::from_fn(n, 6 + extra, |r, c| {
         let i = rows[r];
         [
             f.y[i - 2],
@@ -327,6 +354,7 @@ fn system(f: &Flight, d: usize, rows: &[usize]) -> (DMatrix<f64>, DMatrix<f64>, 
             f.y[i - 3],
             f.vz[i - 3],
             f.u[i - d - 1],
+            1.0,
         ][c]
     });
     (phi, x, z)
@@ -351,7 +379,7 @@ fn check_excitation(phi: &DMatrix<f64>) -> Result<()> {
             );
         }
     }
-    let cols: Vec<_> = (0..3)
+    let cols: Vec<_> = (0..phi.ncols())
         .map(|j| {
             let c = phi.column(j);
             c / c.norm()
@@ -374,6 +402,8 @@ fn check_excitation(phi: &DMatrix<f64>) -> Result<()> {
 struct Abd {
     a: Matrix2<f64>,
     b: Vector2<f64>,
+    /// The constant term (`--offset`; zero otherwise).
+    c: Vector2<f64>,
     d: usize,
 }
 
@@ -392,10 +422,10 @@ fn free_run(m: &Abd, f: &Flight) -> Vec<(usize, f64, f64, f64)> {
     for i in start + 1..f.y.len() {
         let u = f.u[i - d];
         let prev = Vector2::new(f.y[i - 1], f.vz[i - 1]);
-        x = m.a * x + m.b * u;
+        x = m.a * x + m.b * u + m.c;
         if f.y[i].is_finite() {
             let pred = if prev[0].is_finite() && prev[1].is_finite() {
-                (m.a * prev + m.b * u)[0]
+                (m.a * prev + m.b * u + m.c)[0]
             } else {
                 f64::NAN
             };
@@ -435,11 +465,12 @@ fn nrmse(m: &Abd, f: &Flight) -> (f64, f64) {
 /// if given.
 pub fn identify(
     f: &Flight,
-    d: Option<usize>,
+    opts: &Options,
     ts_s: f64,
     prior: &ModelConfig,
     validate: Option<(&str, &Flight)>,
 ) -> Result<Identified> {
+    let (d, offset) = (opts.d, opts.offset);
     let max_d = (f.y.len() / 4).min(*D_RANGE.end());
     let mut d_curve = Vec::new();
     let d = match d {
@@ -459,7 +490,7 @@ pub fn identify(
                 if r.len() < MIN_SAMPLES {
                     continue;
                 }
-                let (phi, x, z) = system(f, d, &r);
+                let (phi, x, z) = system(f, d, &r, offset);
                 if check_excitation(&phi).is_err() {
                     continue;
                 }
@@ -485,7 +516,7 @@ pub fn identify(
             r.len()
         );
     }
-    let (phi, x, z) = system(f, d, &r);
+    let (phi, x, z) = system(f, d, &r, offset);
     check_excitation(&phi)?;
     let naive = solve(&phi, &x, None)?;
     let iv = solve(&phi, &x, Some(&z))?;
@@ -496,6 +527,7 @@ pub fn identify(
         iv.theta[(1, 1)],
     );
     let b = Vector2::new(iv.theta[(2, 0)], iv.theta[(2, 1)]);
+    let c = Vector2::new(iv.offset(0), iv.offset(1));
     // The noises from the residuals of consecutive rows.
     let n = r.len();
     let e: Vec<Vector2<f64>> = (0..n)
@@ -556,7 +588,7 @@ pub fn identify(
             ],
         )
     };
-    let model = Abd { a, b, d };
+    let model = Abd { a, b, c, d };
     let (nrmse_self, one_step_self) = nrmse(&model, f);
     let (nrmse_pct, nrmse_one_step_pct, validated_on) = match validate {
         Some((name, v)) => {
@@ -577,6 +609,8 @@ pub fn identify(
         naive_theta2: naive.theta(1),
         naive_se1: naive.se(0),
         naive_se2: naive.se(1),
+        offset: offset.then_some([c[0], c[1]]),
+        thrust_offset: offset.then_some(c[1] / b[1]),
         sigma2_w1: sigma2_w[0],
         sigma2_w2: sigma2_w[1],
         sigma2_v,
@@ -628,7 +662,7 @@ impl Identified {
         Ok(format!(
             "# Identified by `althold identify` from {source}: {} samples from k = {}, loop delay \
              d = {} samples ({:.0} ms; the link's delays and the drone's hold, not part of [model]),\n\
-             # free-run NRMSE {:.1} %{}. Gamma and sigma2_w: {}.\n{body}",
+             # free-run NRMSE {:.1} %{}. Gamma and sigma2_w: {}.{}\n{body}",
             self.samples,
             self.from_k,
             self.d,
@@ -642,7 +676,13 @@ impl Identified {
                 "identified (Gamma Sigma_w Gamma' as a Cholesky factor)"
             } else {
                 "the recording's config's (the process noise is not distinguishable from zero in this flight)"
-            }
+            },
+            self.thrust_offset
+                .map(|u0| format!(
+                    "\n# A thrust offset of {u0:+.4} was identified too; [model] has no place for it \
+                     (GMVSS's integral action takes it up)."
+                ))
+                .unwrap_or_default()
         ))
     }
 
@@ -695,6 +735,13 @@ impl Identified {
                 )
             }
         );
+        if let (Some(c), Some(u0)) = (self.offset, self.thrust_offset) {
+            s += &format!(
+                "offset: c = [{:.5}, {:.5}] per sample, as if {u0:+.4} were added to every thrust \
+                 command (not part of [model]: GMVSS's integral action takes it up)\n",
+                c[0], c[1]
+            );
+        }
         s += &format!(
             "fit: NRMSE {:.1} % free run, {:.1} % one step ahead{}\n",
             self.nrmse_pct,
@@ -720,6 +767,7 @@ pub fn simulated(id: &Identified, f: &Flight) -> (Curve, Curve) {
     let m = Abd {
         a: Matrix2::new(model.a[0][0], model.a[0][1], model.a[1][0], model.a[1][1]),
         b: Vector2::new(model.b[0], model.b[1]),
+        c: Vector2::from(id.offset.unwrap_or([0.0, 0.0])),
         d: id.d,
     };
     let t = |i: usize| (f.k0 + i as u64) as f64 * id.ts_s;
@@ -733,6 +781,15 @@ pub fn simulated(id: &Identified, f: &Flight) -> (Curve, Curve) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn how(d: Option<usize>) -> Options {
+        Options {
+            d,
+            from_k: 0,
+            drone_id: None,
+            offset: false,
+        }
+    }
 
     /// A flight of the paper's model (or `a`, `b`) whose generator this test controls: P
     /// feedback plus a PRBS on the thrust, the command acting d samples later, altitude and
@@ -785,7 +842,7 @@ mod tests {
     #[test]
     fn noise_free_regressors_give_the_model_back() {
         let f = fly(1, 3000, 6, 0.0, 0.0);
-        let id = identify(&f, None, 0.065, &ModelConfig::default(), None).unwrap();
+        let id = identify(&f, &how(None), 0.065, &ModelConfig::default(), None).unwrap();
         assert_eq!(id.d, 6, "{:?}", id.d_curve);
         for (got, want) in id.naive_theta1.iter().zip([0.9995, 0.0119, 0.0370]) {
             assert!((got - want).abs() < 2e-3, "{:?}", id.naive_theta1);
@@ -803,7 +860,7 @@ mod tests {
         let (mut naive_off, mut iv_off) = (0, 0);
         for seed in 1..=5 {
             let f = fly_excited(seed, 3000, 6, 0.04, 0.05, 0.1);
-            let id = identify(&f, Some(6), 0.065, &ModelConfig::default(), None).unwrap();
+            let id = identify(&f, &how(Some(6)), 0.065, &ModelConfig::default(), None).unwrap();
             let (a22, se) = (id.theta2[1], id.se2[1]);
             if (a22 - 0.1823).abs() > 3.0 * se {
                 iv_off += 1;
@@ -832,22 +889,108 @@ mod tests {
         );
     }
 
+    /// A recording of `n` samples of a flight at 1 m (y, vz from `fly`), with measurement k
+    /// missing where `lost(k)` and the altitude replaced where `on_ground(k)`.
+    fn recording(n: usize, lost: impl Fn(u64) -> bool, ground: impl Fn(u64) -> bool) -> Recording {
+        let f = fly(2, n, 6, 0.04, 0.05);
+        let mut rec = Recording::default();
+        for k in 0..n as u64 {
+            let i = k as usize;
+            if !lost(k) {
+                rec.gnc_measurements.push((
+                    k,
+                    Measurement {
+                        seq: k,
+                        y_m: if ground(k) { 0.0 } else { f.y[i] },
+                        vz_m_s: if ground(k) { 0.0 } else { f.vz[i] },
+                        y_true_m: f64::NAN,
+                        ..Default::default()
+                    },
+                ));
+                rec.gnc_commands.push((
+                    k,
+                    althold_contract::sample::Command {
+                        seq: k,
+                        u: f.u[i],
+                        ..Default::default()
+                    },
+                ));
+            }
+        }
+        rec
+    }
+
+    fn opts() -> Options {
+        how(None)
+    }
+
+    #[test]
+    fn a_flight_is_read_as_the_ground_saw_it_and_what_it_lacks_is_refused() {
+        // Short gaps are bridged: the thrust held, the rows that need the lost samples left out.
+        let rec = recording(2000, |k| (500..510).contains(&k), |_| false);
+        let f = flight(&rec, &opts()).unwrap();
+        assert_eq!(f.k0, 0);
+        assert!(f.y[505].is_nan() && f.u[505] == f.u[499]);
+        let id = identify(&f, &how(Some(6)), 0.065, &ModelConfig::default(), None).unwrap();
+        assert!(id.samples < 2000 - 10 - 4);
+        // A longer one is refused, saying where.
+        let rec = recording(2000, |k| (500..600).contains(&k), |_| false);
+        let e = format!("{:#}", flight(&rec, &opts()).unwrap_err());
+        assert!(e.contains("k = 500..599 are missing (100 samples"), "{e}");
+        assert!(e.contains("--from-k 600"), "{e}");
+        // On the ground throughout: no flight; before the takeoff: left out.
+        let rec = recording(2000, |_| false, |_| true);
+        let e = format!("{:#}", flight(&rec, &opts()).unwrap_err());
+        assert!(e.contains("on the ground"), "{e}");
+        let rec = recording(2000, |_| false, |k| k < 300);
+        assert_eq!(flight(&rec, &opts()).unwrap().k0, 300);
+        // No velocity (a recording made before it was measured), or a drone reporting 0.
+        let mut rec = recording(2000, |_| false, |_| false);
+        rec.gnc_measurements
+            .iter_mut()
+            .for_each(|(_, m)| m.vz_m_s = f64::NAN);
+        let e = format!("{:#}", flight(&rec, &opts()).unwrap_err());
+        assert!(e.contains("no vertical velocity"), "{e}");
+        rec.gnc_measurements
+            .iter_mut()
+            .for_each(|(_, m)| m.vz_m_s = 0.0);
+        let e = format!("{:#}", flight(&rec, &opts()).unwrap_err());
+        assert!(e.contains("vertical velocity of 0 throughout"), "{e}");
+        // Two drones: which one must be said.
+        let mut rec = recording(500, |_| false, |_| false);
+        let other: Vec<_> = rec
+            .gnc_measurements
+            .iter()
+            .map(|(t, m)| (*t, Measurement { drone_id: 1, ..*m }))
+            .collect();
+        rec.gnc_measurements.extend(other);
+        let e = format!("{:#}", flight(&rec, &opts()).unwrap_err());
+        assert!(e.contains("drones 0, 1: say which with --drone-id"), "{e}");
+    }
+
     #[test]
     fn refusals_say_why() {
         let prior = ModelConfig::default();
         let short = fly(1, 150, 6, 0.04, 0.05);
-        let e = identify(&short, Some(6), 0.065, &prior, None).unwrap_err();
+        let e = identify(&short, &how(Some(6)), 0.065, &prior, None).unwrap_err();
         assert!(format!("{e}").contains("too few samples"), "{e}");
         let mut flat = fly(1, 3000, 6, 0.04, 0.05);
         flat.u.iter_mut().for_each(|u| *u = 0.1);
-        let e = identify(&flat, Some(6), 0.065, &prior, None).unwrap_err();
+        let e = identify(&flat, &how(Some(6)), 0.065, &prior, None).unwrap_err();
         assert!(
             format!("{e}").contains("the thrust u(k-d) is constant"),
             "{e}"
         );
-        let e = identify(&flat, None, 0.065, &prior, None).unwrap_err();
+        let e = identify(&flat, &how(None), 0.065, &prior, None).unwrap_err();
         assert!(format!("{e}").contains("no excitation"), "{e}");
-        let e = identify(&fly(1, 3000, 6, 0.04, 0.05), Some(40), 0.065, &prior, None).unwrap_err();
+        let e = identify(
+            &fly(1, 3000, 6, 0.04, 0.05),
+            &how(Some(40)),
+            0.065,
+            &prior,
+            None,
+        )
+        .unwrap_err();
         assert!(format!("{e}").contains("must be within"), "{e}");
     }
 }

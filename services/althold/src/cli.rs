@@ -625,6 +625,10 @@ pub struct IdentifyArgs {
     /// Another flight of the same drone to compute the fit (NRMSE) on
     #[arg(long, value_name = "RUN2")]
     pub validate: Option<PathBuf>,
+    /// Estimate a constant term too: a drone that needs a nonzero thrust to hover (a real
+    /// AR.Drone, a battery bias, `plant.scenario = "real-flight"`). The paper's model has none
+    #[arg(long)]
+    pub offset: bool,
     /// The result as JSON: {"d", "theta1":[a11,a12,b11,g11,g12], "theta2", "se1", "se2",
     /// "sigma2_w1", "sigma2_w2", "sigma2_v", "nrmse_pct", "nrmse_one_step_pct", "samples",
     /// "d_curve", "naive_theta1", …}

@@ -43,6 +43,8 @@ pub struct Paper {
     pub steady_state_error_m: Option<[f64; 2]>,
     /// P's is more than twice GMVSS's.
     pub p_error_over_2x_gmvss: bool,
+    /// The `real-flight` drone identified from an excited flight, and GMVSS designed on it.
+    pub identification: Option<Identification>,
     pub figures: Vec<PathBuf>,
     pub seconds: f64,
 }
@@ -142,12 +144,30 @@ fn real_flight(
     seconds: u64,
     started: Instant,
 ) -> Result<althold_recorder::mcap_io::Recording> {
-    let (at, nav, video) = althold_drone_gateway::emulator::free_local_ports()?;
-    let name = format!("paper{}{controller}", std::process::id());
+    let mut cfg = real_flight_config();
+    cfg.controller.kind = controller.into();
+    fly_real_flight(controller, &cfg, dir, seconds, started)
+}
+
+/// The `real-flight` drone on Fig. 5's reference profile, P's config (the emulator flies
+/// `plant_model()` with the scenario).
+fn real_flight_config() -> GraphConfig {
     let mut cfg = GraphConfig::default();
     cfg.plant.scenario = "real-flight".into();
     cfg.controller.profile = GraphConfig::FIG5_PROFILE.into();
-    cfg.controller.kind = controller.into();
+    cfg
+}
+
+/// One real flight of `cfg`, named `controller` in its files.
+fn fly_real_flight(
+    controller: &str,
+    cfg: &GraphConfig,
+    dir: &Path,
+    seconds: u64,
+    started: Instant,
+) -> Result<althold_recorder::mcap_io::Recording> {
+    let (at, nav, video) = althold_drone_gateway::emulator::free_local_ports()?;
+    let name = format!("paper{}{controller}", std::process::id());
     let cfg_path = dir.join(format!("real-flight-{controller}.toml"));
     std::fs::write(&cfg_path, cfg.to_toml())?;
     let cfg_arg = cfg_path.to_string_lossy().into_owned();
@@ -482,13 +502,277 @@ pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
         table_2_direction_variance: t2.as_ref().is_some_and(|t| t.direction_variance),
         steady_state_error_m: t2.as_ref().map(|t| t.steady_state_error_m),
         p_error_over_2x_gmvss: t2.as_ref().is_some_and(|t| t.p_error_over_2x_gmvss),
+        identification: t2.as_ref().and_then(|t| t.identification.clone()),
         figures,
         seconds,
     })
 }
 
+/// The identification of the `real-flight` drone and GMVSS designed on what was found.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Identification {
+    /// The loop delay found (the scenario's: 7, one sample more than the model's 6).
+    pub d: usize,
+    /// b21 and the velocity loop's static gain b21 / (1 − a22) found, and the scenario's own.
+    pub b21: f64,
+    pub b21_true: f64,
+    pub static_gain: f64,
+    pub static_gain_true: f64,
+    /// The thrust offset found (the scenario's is −0.05 draining by 0.0002/s).
+    pub thrust_offset: f64,
+    pub nrmse_pct: f64,
+    pub nrmse_one_step_pct: f64,
+    /// Why GMVSS on the identified model was not flown (its design failed the closed-loop
+    /// check); None when it flew.
+    pub refused: Option<String>,
+    /// GMVSS on the identified model: variances and powers of (Δu, e, φ).
+    pub variance: Option<[f64; 3]>,
+    pub power: Option<[f64; 3]>,
+    /// Lower than P on all three as variances; as powers.
+    pub below_p_variance: bool,
+    pub below_p_power: bool,
+    /// u's oscillation in each flight (P, GMVSS on the paper's model, on the identified one):
+    /// the spectral peak between 0.2 and 3 Hz and the share of that band within ±0.1 Hz of it.
+    pub u_peak_hz: Vec<f64>,
+    pub u_peak_share: Vec<f64>,
+}
+
+/// The excitation of the identification flight (±0.3 keeps the paper's drone within 0.17 m of
+/// its reference under P) and its reference: steps wide enough for a free-run fit.
+const ID_EXCITE: &str = "prbs:0.3:p=0.5";
+const ID_PROFILE: &str = "steps:1,2,0.8,1.6@30s";
+
+/// The spectral peak of `u` (mean removed) between 0.2 and 3 Hz — above the reference profile's
+/// steps (20–30 s apart), where a limit cycle of a few seconds sits — and the share of that
+/// band's periodogram within ±0.1 Hz of it: about 0.07 for white noise, large for a cycle.
+fn oscillation(u: &[f64], ts_s: f64) -> (f64, f64) {
+    let mean = u.iter().sum::<f64>() / u.len().max(1) as f64;
+    let freqs: Vec<f64> = (20..=300).map(|i| i as f64 / 100.0).collect();
+    let power: Vec<f64> = freqs
+        .iter()
+        .map(|f| {
+            let w = std::f64::consts::TAU * f * ts_s;
+            let (mut re, mut im) = (0.0, 0.0);
+            for (k, x) in u.iter().enumerate() {
+                let (sin, cos) = (w * k as f64).sin_cos();
+                re += (x - mean) * cos;
+                im -= (x - mean) * sin;
+            }
+            re * re + im * im
+        })
+        .collect();
+    let (peak, _) =
+        power.iter().enumerate().fold(
+            (0, f64::MIN),
+            |b, (i, p)| if *p > b.1 { (i, *p) } else { b },
+        );
+    let total: f64 = power.iter().sum();
+    let near: f64 = freqs
+        .iter()
+        .zip(&power)
+        .filter(|(f, _)| (**f - freqs[peak]).abs() <= 0.1 + 1e-9)
+        .map(|(_, p)| p)
+        .sum();
+    (freqs[peak], near / total)
+}
+
+/// u as commanded over `rec` from sample `skip` on.
+fn commanded_u(rec: &althold_recorder::mcap_io::Recording, skip: u64) -> Vec<f64> {
+    rec.gnc_commands
+        .iter()
+        .filter(|(_, c)| {
+            c.seq >= skip && c.flags & althold_contract::sample::command_flags::NOOP == 0
+        })
+        .map(|(_, c)| c.u)
+        .collect()
+}
+
+/// The identification flight of the `real-flight` drone, `althold identify` on it, Fig. 2, and
+/// GMVSS designed on the model found, flown on the same drone and profile as P and GMVSS.
+fn identification(
+    out: &Path,
+    flight_s: u64,
+    skip: u64,
+    p_variance: &[f64; 3],
+    p_power: &[f64; 3],
+    figures: &mut Vec<PathBuf>,
+    started: Instant,
+) -> Result<(Identification, Option<althold_recorder::mcap_io::Recording>)> {
+    use althold_analysis::identify;
+    let mut cfg = real_flight_config();
+    cfg.controller.kind = "p".into();
+    cfg.controller.profile = ID_PROFILE.into();
+    cfg.excite.signal = ID_EXCITE.into();
+    // Twice a flight: identification wants samples more than the indexes do.
+    let rec = fly_real_flight("identification", &cfg, out, 2 * flight_s, started)?;
+    step(
+        "identifying the real-flight drone (althold identify)",
+        started,
+    );
+    let opts = identify::Options {
+        d: None,
+        from_k: skip,
+        drone_id: None,
+        offset: true,
+    };
+    let f = identify::flight(&rec, &opts)?;
+    let id = identify::identify(&f, &opts, cfg.model.ts_s, &cfg.model, None)?;
+    std::fs::write(out.join("identified.txt"), id.render())?;
+    std::fs::write(
+        out.join("identified.toml"),
+        id.model_toml("the identification flight")?,
+    )?;
+    let (meas, sim) = identify::simulated(&id, &f);
+    let fig2 = out.join("fig2-identified.png");
+    plot::xy_chart(
+        &fig2,
+        &format!(
+            "Fig. 2: vertical thrust to altitude model validation (real-flight drone), NRMSE {:.1} %",
+            id.nrmse_pct
+        ),
+        "time [s]",
+        "altitude [m]",
+        &[
+            plot::XySeries {
+                name: "measured".into(),
+                points: meas,
+                line: true,
+            },
+            plot::XySeries {
+                name: format!("identified model, d = {}", id.d),
+                points: sim,
+                line: true,
+            },
+        ],
+        false,
+    )?;
+    figures.push(fig2);
+    // The scenario's own velocity loop (plant-sim: the pole a → a^(1/f), b keeping the static
+    // gain b / (1 − a), times the gain).
+    let plant = cfg.plant.effective()?;
+    let a22 = cfg.model.a[1][1];
+    let a22_true = a22.powf(1.0 / plant.time_constant);
+    let static_true = plant.gain * cfg.model.b[1] / (1.0 - a22);
+    let b21_true = static_true * (1.0 - a22_true);
+    let mut fly = real_flight_config();
+    fly.controller.kind = "gmvss".into();
+    fly.model = id.model();
+    fly.plant.model = Some(cfg.model.clone());
+    let refused = crate::sim::tuning_check(&fly).err();
+    let (variance, power, rec_id) = match &refused {
+        Some(why) => {
+            step(
+                &format!("GMVSS on the identified model refused: {why}"),
+                started,
+            );
+            (None, None, None)
+        }
+        None => {
+            let r = fly_real_flight("gmvss-identified", &fly, out, flight_s, started)?;
+            let (v, p) = table_indexes(&r, skip)?;
+            (Some(v), Some(p), Some(r))
+        }
+    };
+    let below =
+        |ours: Option<[f64; 3]>, p: &[f64; 3]| ours.is_some_and(|o| (0..3).all(|j| o[j] < p[j]));
+    let ident = Identification {
+        d: id.d,
+        b21: id.theta2[2],
+        b21_true,
+        static_gain: id.theta2[2] / (1.0 - id.theta2[1]),
+        static_gain_true: static_true,
+        thrust_offset: id.thrust_offset.unwrap_or(0.0),
+        nrmse_pct: id.nrmse_pct,
+        nrmse_one_step_pct: id.nrmse_one_step_pct,
+        refused,
+        variance,
+        power,
+        below_p_variance: below(variance, p_variance),
+        below_p_power: below(power, p_power),
+        u_peak_hz: Vec::new(),
+        u_peak_share: Vec::new(),
+    };
+    Ok((ident, rec_id))
+}
+
+/// The report's section on identify → design → fly.
+fn identification_section(
+    md: &mut String,
+    id: &Identification,
+    variance: &[[f64; 3]; 2],
+    power: &[[f64; 3]; 2],
+) {
+    let pct = |a: f64, b: f64| format!("{:+.1} %", (a / b - 1.0) * 100.0);
+    let _ = writeln!(
+        md,
+        "## Identify, design, fly (sec. 3.1, Fig. 2)\n\nThe `real-flight` drone flown by P with \
+         `--excite {ID_EXCITE}` on the profile `{ID_PROFILE}` (twice a flight's length), then \
+         `althold identify --offset` on it (`identified.txt`, `identified.toml`): loop delay \
+         d = **{}** (the model's 6 plus the scenario's extra sample), b21 {:.4} against the \
+         scenario's {:.4} ({}), the velocity loop's static gain {:.4} against {:.4} ({}), a \
+         thrust offset of {:+.4} (the scenario's: −0.05, draining by 0.0002/s). Fig. 2 \
+         (`fig2-identified.png`): free-run NRMSE {:.1} %, one step ahead {:.1} %.\n",
+        id.d,
+        id.b21,
+        id.b21_true,
+        pct(id.b21, id.b21_true),
+        id.static_gain,
+        id.static_gain_true,
+        pct(id.static_gain, id.static_gain_true),
+        id.thrust_offset,
+        id.nrmse_pct,
+        id.nrmse_one_step_pct
+    );
+    let Some((v, p)) = id.variance.zip(id.power) else {
+        let _ = writeln!(
+            md,
+            "GMVSS designed on the identified model was **not flown**: {}\n",
+            id.refused.as_deref().unwrap_or("no result")
+        );
+        return;
+    };
+    let _ = writeln!(
+        md,
+        "GMVSS designed on the identified model (Ny = 25, λ = 5), flown on the same drone and \
+         profile:\n\n| index | P | GMVSS, paper's model | GMVSS, identified model |\n\
+         |---|---|---|---|"
+    );
+    for (names, t, ours) in [(VARIANCES, variance, v), (POWERS, power, p)] {
+        for j in 0..3 {
+            let _ = writeln!(
+                md,
+                "| {} | {:.5} | {:.5} | {:.5} |",
+                names[j], t[0][j], t[1][j], ours[j]
+            );
+        }
+    }
+    let yes = |b: bool| if b { "yes" } else { "NO" };
+    let _ = writeln!(
+        md,
+        "\nGMVSS on the identified model lower than P on all three: as variances **{}**, as \
+         powers {}.\n\nu's oscillation (its spectral peak between 0.2 and 3 Hz, above the \
+         profile's steps, and the share of that band's power within ±0.1 Hz of it; white noise \
+         gives about 0.07, a limit cycle much more):\n\n| flight | peak | share |\n|---|---|---|",
+        yes(id.below_p_variance),
+        yes(id.below_p_power)
+    );
+    for (i, name) in ["P", "GMVSS, paper's model", "GMVSS, identified model"]
+        .iter()
+        .enumerate()
+    {
+        if let (Some(hz), Some(share)) = (id.u_peak_hz.get(i), id.u_peak_share.get(i)) {
+            let _ = writeln!(md, "| {name} | {hz:.2} Hz | {share:.2} |");
+        }
+    }
+    let _ = writeln!(
+        md,
+        "\nFigs. 5 and 6 for it: `fig5-gmvss-identified.png`, `fig6-gmvss-identified.png`.\n"
+    );
+}
+
 /// What the two real flights measured.
 struct Table2 {
+    identification: Option<Identification>,
     variance: [[f64; 3]; 2],
     power: [[f64; 3]; 2],
     direction_power: bool,
@@ -515,8 +799,10 @@ fn table_2(
     let mut ss = [0.0; 2];
     // The takeoff and first climb left out: 10 s.
     let skip = (10.0 / cfg.model.ts_s) as u64;
+    let mut u_flown = Vec::new();
     for (i, controller) in ["p", "gmvss"].iter().enumerate() {
         let rec = real_flight(controller, out, flight_s, started)?;
+        u_flown.push(commanded_u(&rec, skip));
         (variance[i], power[i]) = table_indexes(&rec, skip)?;
         ss[i] = steady_state_error(&rec);
         let windows = [
@@ -529,6 +815,36 @@ fn table_2(
             out.join(format!("real-flight-{controller}.txt")),
             report::render(&r),
         )?;
+    }
+    let (mut ident, rec_id) = identification(
+        out,
+        flight_s,
+        skip,
+        &variance[0],
+        &power[0],
+        figures,
+        started,
+    )?;
+    if let Some(rec) = &rec_id {
+        u_flown.push(commanded_u(rec, skip));
+        let windows = [
+            (
+                5,
+                None,
+                "altitude hold, GMVSS designed on the identified model",
+            ),
+            (
+                6,
+                Some(25.0),
+                "the transient, GMVSS on the identified model",
+            ),
+        ];
+        draw(rec, out, "gmvss-identified", windows, figures)?;
+    }
+    for u in &u_flown {
+        let (hz, share) = oscillation(u, cfg.model.ts_s);
+        ident.u_peak_hz.push(hz);
+        ident.u_peak_share.push(share);
     }
     let lower = |t: &[[f64; 3]; 2]| (0..3).all(|j| t[1][j] < t[0][j]);
     let (direction_power, direction_variance) = (lower(&power), lower(&variance));
@@ -570,7 +886,9 @@ fn table_2(
         ss[1],
         yes(p_error_over_2x_gmvss)
     );
+    identification_section(md, &ident, &variance, &power);
     Ok(Table2 {
+        identification: Some(ident),
         variance,
         power,
         direction_power,

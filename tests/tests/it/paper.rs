@@ -14,9 +14,13 @@ fn check_png(path: &Path) {
     let mut reader = decoder.read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf).unwrap();
+    // The paper's layout (plot), or an x-y chart (Fig. 2 of the identification).
+    let fig2 = path
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().starts_with("fig2"));
     assert_eq!(
         (info.width, info.height),
-        (1400, 1000),
+        if fig2 { (1000, 700) } else { (1400, 1000) },
         "{}",
         path.display()
     );
@@ -66,8 +70,20 @@ fn paper_writes_the_report_and_its_figures() {
     assert_eq!(p["table_2_direction"], true, "{report}");
     assert_eq!(out.status.code(), Some(0), "{report}");
     assert_eq!(p["r_degree"], 24);
+    // Identify → design → fly (issue 31): the real-flight drone's extra sample of delay is
+    // found, its velocity loop's gain within 10 %, and GMVSS designed on it flies (Fig. 2 and
+    // its Figs. 5-6 are among the figures).
+    let id = &p["identification"];
+    assert_eq!(id["d"], 7, "{id}");
+    let (b21, b21_true) = (
+        id["b21"].as_f64().unwrap(),
+        id["b21_true"].as_f64().unwrap(),
+    );
+    assert!((b21 / b21_true - 1.0).abs() <= 0.10, "{id}");
+    assert!(id["refused"].is_null(), "{id}");
+    assert!(report.contains("## Identify, design, fly"), "{report}");
     let figures = p["figures"].as_array().unwrap();
-    assert_eq!(figures.len(), 8);
+    assert_eq!(figures.len(), 11);
     for f in figures {
         check_png(Path::new(f.as_str().unwrap()));
     }

@@ -20,6 +20,7 @@ pub fn run(a: IdentifyArgs) -> Result<i32> {
         d,
         from_k: a.from_k,
         drone_id: a.drone_id,
+        offset: a.offset,
     };
     let rec = althold_recorder::mcap_io::read(&a.run)?;
     let cfg = rec.config()?;
@@ -50,7 +51,7 @@ pub fn run(a: IdentifyArgs) -> Result<i32> {
     };
     let id = identify::identify(
         &flight,
-        d,
+        &opts,
         cfg.model.ts_s,
         &cfg.model,
         validation.as_ref().map(|(n, f)| (n.as_str(), f)),
