@@ -1717,4 +1717,45 @@ mod tests {
         assert!(h.offer(&proposal(0, 0.0)));
         assert!(!h.waiting(true));
     }
+
+    /// The excitation starts where it is scheduled, is recorded in every command, stops on
+    /// `excite=off`, and a controller that restores the state of one that died mid-excitation
+    /// continues the same signal (the state file keeps its spec and start).
+    #[test]
+    fn the_excitation_is_scheduled_recorded_and_survives_a_restart() {
+        let cfg = GraphConfig::from_toml(
+            "[controller]\nkind = \"p\"\n[graph]\nseed = 9\n[[schedule]]\nat = 10\n\
+             action = \"excite=prbs:0.2:p=0.3\"\n[[schedule]]\nat = 300\naction = \"excite=off\"\n",
+        )
+        .unwrap();
+        let mut a = Host::new(&cfg).unwrap();
+        let mut e = Vec::new();
+        for k in 0..400 {
+            let c = a.answer(&meas(k, 1.0, 0.0));
+            e.push(c.excitation);
+            if k == 200 {
+                // A controller restarted here from the state file.
+                let mut b = Host::new(&cfg).unwrap();
+                b.restore(&a.operator_state()).unwrap();
+                assert_eq!(
+                    b.operator_state().excite,
+                    Some(("prbs:0.2:p=0.3".into(), 10))
+                );
+                let mut x = b.exciter.clone().unwrap();
+                let mut y = a.exciter.clone().unwrap();
+                for k in 201..300 {
+                    assert_eq!(x.value(k), y.value(k));
+                }
+            }
+        }
+        assert!(e[..10].iter().all(|&x| x == 0.0));
+        assert!(
+            e[10..300].iter().all(|&x| x.abs() == 0.2),
+            "{:?}",
+            &e[10..20]
+        );
+        assert!(e[10..300].windows(2).any(|w| w[0] != w[1]), "it switches");
+        assert!(e[300..].iter().all(|&x| x == 0.0));
+        assert_eq!(a.operator_state().excite, None);
+    }
 }

@@ -165,8 +165,23 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
         }
     }
     cfg.node.clear();
+    // The operator's changes as they took effect (recorded events), and the scheduled
+    // excitation changes, which come only from the config (no event records them: every
+    // command carries the excitation) and so are the flight's exactly.
+    let excitations: Vec<_> = cfg
+        .schedule
+        .iter()
+        .filter(|a| {
+            matches!(
+                althold_contract::config::Action::parse(&a.action),
+                Ok(althold_contract::config::Action::Excite(_))
+            )
+        })
+        .cloned()
+        .collect();
     cfg.schedule = recorded_changes(rec, &cfg)?;
     let n = cfg.schedule.len();
+    cfg.schedule.extend(excitations);
     Ok((cfg, n))
 }
 

@@ -259,3 +259,29 @@ fn identify_agrees_with_numpys_lstsq_on_the_same_regressors() {
         }
     }
 }
+
+/// An excited flight is still its lockstep twin: the excitation is a function of the seed and
+/// the sample, so `replay` reproduces every command (its `excitation` included) bit for bit.
+#[test]
+fn an_excited_flight_replays_bit_for_bit() {
+    let _share = share(Share::Light);
+    let g = Graph::run_to_end(
+        Path::new(BIN),
+        &althold_tests::unique_name("idrp"),
+        &[
+            "--lockstep",
+            "--steps",
+            "800",
+            "--excite",
+            "steps:0.2@1s",
+            "--at",
+            "300:excite=prbs:0.1",
+            "--at",
+            "600:excite=off",
+        ],
+    );
+    let run = g.run_dir();
+    let (code, out, err) = cli(Path::new(BIN), &["replay", run.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("0 differing samples"), "{out}");
+}
