@@ -780,6 +780,14 @@ impl Host {
             if m.applied_cmd_seq == althold_contract::sample::NO_COMMAND || !m.y_m.is_finite() {
                 return Begun::Answered(self.noop(m));
             }
+            // The thrust the drone reports applying carries the excitation of its command: the
+            // law's level under it is what control resumes from (no step of the excitation's
+            // size at the takeover).
+            let e = self
+                .exciter
+                .as_mut()
+                .map_or(0.0, |x| x.value(m.applied_cmd_seq));
+            self.bank.excite(e);
             if self.resync_started {
                 self.bank.observe(m.y_m, m.applied_u);
             } else {
@@ -1757,5 +1765,51 @@ mod tests {
         assert!(e[10..300].windows(2).any(|w| w[0] != w[1]), "it switches");
         assert!(e[300..].iter().all(|&x| x == 0.0));
         assert_eq!(a.operator_state().excite, None);
+    }
+
+    /// A controller that takes over a flight under excitation resumes from the law's level
+    /// under it: its commands are the dead one's (no step of the excitation's size).
+    #[test]
+    fn a_restart_under_excitation_takes_over_without_a_step() {
+        let cfg = GraphConfig::from_toml(
+            "[controller]\nkind = \"p\"\n[excite]\nsignal = \"prbs:0.2:p=0.3\"\n",
+        )
+        .unwrap();
+        let mut a = Host::new(&cfg).unwrap();
+        // The drone echoes the command of 5 samples before (the loop delay), at 1 m.
+        let echo = |k: u64, u: &[f64]| Measurement {
+            seq: k,
+            y_m: 1.0,
+            applied_u: u[k as usize - 5],
+            applied_cmd_seq: k - 5,
+            ..Default::default()
+        };
+        let mut u = Vec::new();
+        for k in 0..5 {
+            u.push(a.answer(&meas(k, 1.0, 0.0)).u);
+        }
+        for k in 5..400 {
+            u.push(a.answer(&echo(k, &u)).u);
+        }
+        let mut b = Host::new(&cfg).unwrap();
+        b.restore(&a.operator_state()).unwrap();
+        b.resume();
+        let mut took_over = None;
+        for k in 200..400u64 {
+            let c = b.answer(&echo(k, &u));
+            if c.flags & command_flags::NOOP == 0 {
+                took_over.get_or_insert(k);
+                assert!(
+                    (c.u - u[k as usize]).abs() < 1e-9,
+                    "k {k}: {} after the restart, {} before",
+                    c.u,
+                    u[k as usize]
+                );
+            }
+        }
+        assert!(
+            took_over.is_some(),
+            "the restarted controller never took over"
+        );
     }
 }
