@@ -232,11 +232,6 @@ pub fn resync_samples(cfg: &GraphConfig) -> u32 {
         .clamp(3, 25)
 }
 
-/// An excitation as its spec (the period in samples), as the state file keeps it.
-fn excitation_spec(x: Excitation) -> String {
-    x.to_string()
-}
-
 /// Longest gap (samples) the loss-aware bookkeeping looks back over.
 const LOOKBACK: u64 = 512;
 
@@ -335,7 +330,7 @@ impl Host {
             excite: self
                 .exciter
                 .as_ref()
-                .map(|x| (excitation_spec(x.spec()), x.start_k())),
+                .map(|x| (x.spec().to_string(), x.start_k())),
         }
     }
 
@@ -618,7 +613,7 @@ impl Host {
                 // Recorded in every command's `excitation`, so no event of its own.
                 tracing::info!(
                     k,
-                    excitation = spec.map(excitation_spec).as_deref().unwrap_or("off"),
+                    excitation = spec.map(|x| x.to_string()).as_deref().unwrap_or("off"),
                     "excitation"
                 );
                 self.exciter = spec.map(|x| Exciter::new(x, self.seed, k));

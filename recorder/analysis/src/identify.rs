@@ -758,11 +758,9 @@ impl Identified {
     }
 }
 
-/// Points of a curve: (time s, altitude m).
-pub type Curve = Vec<(f64, f64)>;
-
-/// Measured and free-run simulated altitude of `id` on `f` against time, for Fig. 2.
-pub fn simulated(id: &Identified, f: &Flight) -> (Curve, Curve) {
+/// Draws the paper's Fig. 2 for `id` on flight `f` (PNG or SVG): the measured altitude and the
+/// identified model's free-run simulation against time, the fit in the title after `title`.
+pub fn draw_fig2(id: &Identified, f: &Flight, out: &std::path::Path, title: &str) -> Result<()> {
     let model = id.model();
     let m = Abd {
         a: Matrix2::new(model.a[0][0], model.a[0][1], model.a[1][0], model.a[1][1]),
@@ -772,9 +770,21 @@ pub fn simulated(id: &Identified, f: &Flight) -> (Curve, Curve) {
     };
     let t = |i: usize| (f.k0 + i as u64) as f64 * id.ts_s;
     let run = free_run(&m, f);
-    (
-        run.iter().map(|r| (t(r.0), r.1)).collect(),
-        run.iter().map(|r| (t(r.0), r.2)).collect(),
+    let series = |name: String, pick: fn(&(usize, f64, f64, f64)) -> f64| crate::plot::XySeries {
+        name,
+        points: run.iter().map(|r| (t(r.0), pick(r))).collect(),
+        line: true,
+    };
+    crate::plot::xy_chart(
+        out,
+        &format!("{title}: NRMSE {:.1} %", id.nrmse_pct),
+        "time [s]",
+        "altitude [m]",
+        &[
+            series("measured".into(), |r| r.1),
+            series(format!("identified model, d = {}", id.d), |r| r.2),
+        ],
+        false,
     )
 }
 

@@ -622,29 +622,12 @@ fn identification(
         out.join("identified.toml"),
         id.model_toml("the identification flight")?,
     )?;
-    let (meas, sim) = identify::simulated(&id, &f);
     let fig2 = out.join("fig2-identified.png");
-    plot::xy_chart(
+    identify::draw_fig2(
+        &id,
+        &f,
         &fig2,
-        &format!(
-            "Fig. 2: vertical thrust to altitude model validation (real-flight drone), NRMSE {:.1} %",
-            id.nrmse_pct
-        ),
-        "time [s]",
-        "altitude [m]",
-        &[
-            plot::XySeries {
-                name: "measured".into(),
-                points: meas,
-                line: true,
-            },
-            plot::XySeries {
-                name: format!("identified model, d = {}", id.d),
-                points: sim,
-                line: true,
-            },
-        ],
-        false,
+        "Fig. 2: vertical thrust to altitude model validation (real-flight drone)",
     )?;
     figures.push(fig2);
     // The scenario's own velocity loop (plant-sim: the pole a → a^(1/f), b keeping the static

@@ -71,33 +71,11 @@ pub fn run(a: IdentifyArgs) -> Result<i32> {
     }
     if let Some(plot) = &a.plot {
         let on = validation.as_ref().map_or(&flight, |(_, f)| f);
-        let (meas, sim) = identify::simulated(&id, on);
-        althold_analysis::plot::xy_chart(
-            plot,
-            &format!(
-                "Vertical thrust to altitude model validation: NRMSE {:.1} %{}",
-                id.nrmse_pct,
-                id.validated_on
-                    .as_ref()
-                    .map(|v| format!(" on {v}"))
-                    .unwrap_or_default()
-            ),
-            "time [s]",
-            "altitude [m]",
-            &[
-                althold_analysis::plot::XySeries {
-                    name: "measured".into(),
-                    points: meas,
-                    line: true,
-                },
-                althold_analysis::plot::XySeries {
-                    name: format!("identified model, d = {}", id.d),
-                    points: sim,
-                    line: true,
-                },
-            ],
-            false,
-        )?;
+        let title = match &id.validated_on {
+            Some(v) => format!("Vertical thrust to altitude model validation on {v}"),
+            None => "Vertical thrust to altitude model validation".to_string(),
+        };
+        identify::draw_fig2(&id, on, plot, &title)?;
         eprintln!("wrote {}", plot.display());
     }
     Ok(0)
