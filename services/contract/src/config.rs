@@ -586,8 +586,9 @@ impl Action {
             "excite" => match arg.trim() {
                 "off" => Ok(Action::Excite(None)),
                 spec => {
-                    // Syntax and amplitude; a period in time is checked against Ts at the start.
-                    althold_controller::excite::Excitation::parse(spec, 0.065)
+                    // Syntax and amplitude only: with a Ts of 1 µs any period in time is at least
+                    // a sample here; `GraphConfig::validate` checks it against the graph's Ts.
+                    althold_controller::excite::Excitation::parse(spec, 1e-6)
                         .map_err(|e| anyhow::anyhow!("action {text:?}: {e}"))?;
                     Ok(Action::Excite(Some(spec.to_string())))
                 }
@@ -1708,6 +1709,23 @@ signal = ""               # prbs:AMP[:p=P] (+-AMP, sign change with probability 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An excitation period in time is judged against the graph's Ts, not a fixed one: 10 ms is
+    /// one sample at Ts = 10 ms and less than one at the paper's 65 ms.
+    #[test]
+    fn an_excitation_period_is_checked_against_the_graphs_ts() {
+        assert!(Action::parse("excite=steps:0.1@10ms").is_ok());
+        let fast = GraphConfig::from_toml(
+            "[model]\nts_s = 0.01\n[controller.external]\ndeadline_ms = 5\n[[schedule]]\nat = 5\naction = \"excite=steps:0.1@10ms\"\n",
+        )
+        .unwrap();
+        fast.validate().unwrap();
+        let mut slow = fast.clone();
+        slow.model.ts_s = 0.065;
+        slow.controller.external.deadline_ms = 20.0;
+        let e = format!("{:#}", slow.validate().unwrap_err());
+        assert!(e.contains("at least one sample"), "{e}");
+    }
 
     #[test]
     fn default_file_parses_to_default() {
