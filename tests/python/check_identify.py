@@ -1,7 +1,7 @@
 """The estimator of `althold identify` recomputed with numpy from the flight's CSV export.
 
-Usage: check_identify.py CSV_DIR D  — prints {"naive_theta1", "naive_theta2", "theta1",
-"theta2", "samples"} as JSON: the first pass by numpy's lstsq, the second by two-stage least
+Usage: check_identify.py CSV_DIR D  — prints {"naive_theta1", "naive_theta2",
+"iv_theta1", "iv_theta2", "samples"} as JSON: the first pass by numpy's lstsq, the second by two-stage least
 squares (lstsq for the projection), on the rows and regressors althold's docs describe
 (recorder/analysis/src/identify.rs).
 """
@@ -54,8 +54,8 @@ def main(csv_dir, d):
         "samples": len(rows),
         "naive_theta1": naive[:, 0].tolist(),
         "naive_theta2": naive[:, 1].tolist(),
-        "theta1": iv[:, 0].tolist(),
-        "theta2": iv[:, 1].tolist(),
+        "iv_theta1": iv[:, 0].tolist(),
+        "iv_theta2": iv[:, 1].tolist(),
     }))
 
 

@@ -6,22 +6,28 @@
 //! The model: x(k) = A x(k−1) + B u(k−d) + Γ w(k−1), y(k) = x1(k) + v(k), with the measured
 //! altitude X1 and vertical velocity X2 as the regressors' states (eq. 21–24).
 //!
-//! **Two passes.** The first is the paper's plain least squares (eq. 23–24). Its regressors are
-//! measured with noise (σv ≈ 4 cm on an altitude that moves millimetres per sample, and the
+//! **Three passes.** The first is the paper's plain least squares (eq. 23–24). Its regressors
+//! are measured with noise (σv ≈ 4 cm on an altitude that moves millimetres per sample, and the
 //! velocity's own noise), so it is biased — errors in variables: on the paper's model it finds
 //! a22 ≈ 0.07 for 0.18. The second pass is instrumental variables (two-stage least squares):
 //! the same regressors, projected on instruments the measurement noise of x(k−1) does not touch
 //! — X(k−2), X(k−3), u(k−d), u(k−d−1) (white measurement noise makes k−2 independent of k−1;
-//! the command u(k−d) was computed from a measurement d samples older). θ and P (eq. 23) are
-//! then the IV's; the standard errors are P's diagonal times each equation's residual variance.
+//! the command u(k−d) was computed from a measurement d samples older). It is consistent but
+//! spends the flight's information on few instruments; the third pass (`pem`, the default)
+//! starts from it and maximises the likelihood of the measured altitude and velocity through a
+//! Kalman filter (the prediction-error method, as MATLAB's `ssest`). θ's standard errors are
+//! the pass's own (the IV's: P of eq. 23 times each equation's residual variance; the third's:
+//! the inverse Hessian of the likelihood). `--method iv` stops after the second.
 //!
-//! **Noises.** With measured states the residual is ε(k) = V(k) − A V(k−1) + Γ w(k−1), V the
-//! measurement noises: its lag-1 covariance is −A R (R = diag(σ²v, σ²vz)), which gives σ̂²v;
-//! the rest of its covariance, cov(ε) − R − A R Aᵀ, is the process noise Γ Σw Γᵀ. Only that
-//! product is identifiable (not Γ and σ²w apart), and on a drone whose measurement noise is
-//! much larger than its process noise (the paper's: σv 4 cm against Γw's 0.2 mm per sample)
-//! it is not distinguishable from zero in a flight of minutes: then the prior's (the
-//! recording's config's) Γ and σ²w are kept, and the JSON says so.
+//! **Noises.** With measured states the IV's residual is ε(k) = V(k) − A V(k−1) + Γ w(k−1), V
+//! the measurement noises: its lag-1 covariance is −A R (R = diag(σ²v, σ²vz)), which gives
+//! σ̂²v; the rest of its covariance, cov(ε) − R − A R Aᵀ, is the process noise Γ Σw Γᵀ. These
+//! moments start the third pass, which estimates R and the process noise's diagonal with θ.
+//! Only Γ Σw Γᵀ is identifiable (not Γ and σ²w apart), and on a drone whose measurement noise
+//! is much larger than its process noise (the paper's: σv 4 cm against Γw's 0.2 mm per sample)
+//! it is not distinguishable from zero in a flight of minutes (the likelihood moves by less than
+//! a unit from none to four times the paper's): then the prior's (the recording's config's) Γ
+//! and σ²w are kept, and the JSON says so.
 //!
 //! **Fit.** NRMSE as the paper's Fig. 2 (and MATLAB's `compare`): a free-run simulation of
 //! the identified model from the first sample's measured state, driven by the recorded u,
@@ -35,6 +41,8 @@ use anyhow::{Result, bail};
 use nalgebra::{DMatrix, Matrix2, Vector2};
 use serde::Serialize;
 use std::collections::BTreeMap;
+
+mod pem;
 
 /// Fewest usable rows (samples with every regressor) identification accepts.
 pub const MIN_SAMPLES: usize = 200;
@@ -59,6 +67,18 @@ pub struct Options {
     /// Estimate a constant term too (a thrust offset: a drone that needs a nonzero command to
     /// hover, a battery bias); the paper's model has none.
     pub offset: bool,
+    /// How far to go: the third pass (maximum likelihood) or stop at the second (IV).
+    pub method: Method,
+}
+
+/// The estimator of `identify --method`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Method {
+    /// The prediction-error method (maximum likelihood, the third pass), from the IV's estimate.
+    #[default]
+    Pem,
+    /// The instrumental variables of the second pass alone: seconds faster, less precise.
+    Iv,
 }
 
 /// One flight as identification sees it: per k from `k0`, the measured altitude and velocity
@@ -83,6 +103,16 @@ pub struct Identified {
     /// Standard errors of a, b (the γ are not regressed: 0).
     pub se1: [f64; 5],
     pub se2: [f64; 5],
+    /// How θ̂ was found: "prediction error" (the third pass), or the second pass's
+    /// "instrumental variables" with why the third failed.
+    pub method: String,
+    /// Likelihood evaluations the third pass took.
+    pub evaluations: u64,
+    /// The second pass alone (instrumental variables), where the third starts.
+    pub iv_theta1: [f64; 3],
+    pub iv_theta2: [f64; 3],
+    pub iv_se1: [f64; 3],
+    pub iv_se2: [f64; 3],
     /// The first pass alone (plain least squares on the noisy regressors), for comparison.
     pub naive_theta1: [f64; 3],
     pub naive_theta2: [f64; 3],
@@ -288,9 +318,16 @@ struct Solution {
 
 impl Solution {
     fn se(&self, eq: usize) -> [f64; 3] {
+        let all = self.se_all(eq);
+        [all[0], all[1], all[2]]
+    }
+    /// Standard errors of every regressor's coefficient in equation `eq` (the offset's too).
+    fn se_all(&self, eq: usize) -> Vec<f64> {
         let n = self.resid.nrows() as f64;
         let s2 = self.resid.column(eq).norm_squared() / (n - self.theta.nrows() as f64);
-        [0, 1, 2].map(|j| (self.p[(j, j)] * s2).sqrt())
+        (0..self.theta.nrows())
+            .map(|j| (self.p[(j, j)] * s2).sqrt())
+            .collect()
     }
     fn theta(&self, eq: usize) -> [f64; 3] {
         [0, 1, 2].map(|j| self.theta[(j, eq)])
@@ -555,13 +592,93 @@ pub fn identify(
         .try_inverse()
         .ok_or_else(|| anyhow::anyhow!("the identified A is singular: {a}"))?;
     let r_full = -(a_inv * lag1);
-    let sigma2_v = r_full[(0, 0)];
-    let sigma2_vz = r_full[(1, 1)];
-    let rm = Matrix2::new(sigma2_v.max(0.0), 0.0, 0.0, sigma2_vz.max(0.0));
-    let q = cov - rm - a * rm * a.transpose();
-    // A variance estimate's standard error is about var · √(2/N); the subtraction of R adds
-    // as much again.
-    let se_q = [cov[(0, 0)], cov[(1, 1)]].map(|v| 2.0 * v * (2.0 / n as f64).sqrt());
+    let (sigma2_v_iv, sigma2_vz_iv) = (r_full[(0, 0)], r_full[(1, 1)]);
+    let rm = Matrix2::new(sigma2_v_iv.max(0.0), 0.0, 0.0, sigma2_vz_iv.max(0.0));
+    let q_iv = cov - rm - a * rm * a.transpose();
+    let (se_iv1, se_iv2) = (iv.se_all(0), iv.se_all(1));
+
+    // The third pass: maximum likelihood from the second's estimate.
+    let mut theta0 = vec![a[(0, 0)], a[(0, 1)], a[(1, 0)], a[(1, 1)], b[0], b[1]];
+    let mut se0 = vec![
+        se_iv1[0], se_iv1[1], se_iv2[0], se_iv2[1], se_iv1[2], se_iv2[2],
+    ];
+    if offset {
+        theta0.extend([c[0], c[1]]);
+        se0.extend([se_iv1[3], se_iv2[3]]);
+    }
+    // A moment estimate can come out negative (or zero) by chance: the search starts from a
+    // tenth of the equation's residual variance then.
+    let start = pem::Start {
+        theta: theta0,
+        se: se0,
+        r: [
+            if sigma2_v_iv > 0.0 {
+                sigma2_v_iv
+            } else {
+                0.1 * cov[(0, 0)]
+            },
+            if sigma2_vz_iv > 0.0 {
+                sigma2_vz_iv
+            } else {
+                0.1 * cov[(1, 1)]
+            },
+        ],
+        q: [q_iv[(0, 0)], q_iv[(1, 1)]],
+        d,
+    };
+    let third = match opts.method {
+        Method::Pem => pem::estimate(f, &start),
+        Method::Iv => Err(anyhow::anyhow!("not asked: --method iv")),
+    };
+    let (a, b, c, se1, se2, sigma2_v, sigma2_vz, q, se_q, method, evaluations) = match third {
+        Ok(e) => {
+            let t = &e.theta;
+            let a = Matrix2::new(t[0], t[1], t[2], t[3]);
+            let b = Vector2::new(t[4], t[5]);
+            let c = if offset {
+                Vector2::new(t[6], t[7])
+            } else {
+                Vector2::zeros()
+            };
+            let s = &e.se;
+            let q = Matrix2::new(e.q[0], e.q[1], e.q[1], e.q[2]);
+            (
+                a,
+                b,
+                c,
+                [s[0], s[1], s[4]],
+                [s[2], s[3], s[5]],
+                e.r[0],
+                e.r[1],
+                q,
+                e.q_se,
+                "prediction error".to_string(),
+                e.evaluations,
+            )
+        }
+        Err(err) => {
+            // A variance estimate's standard error is about var · √(2/N); the
+            // subtraction of R adds as much again.
+            let se_q = [cov[(0, 0)], cov[(1, 1)]].map(|v| 2.0 * v * (2.0 / n as f64).sqrt());
+            (
+                a,
+                b,
+                c,
+                iv.se(0),
+                iv.se(1),
+                sigma2_v_iv,
+                sigma2_vz_iv,
+                q_iv,
+                se_q,
+                if opts.method == Method::Iv {
+                    "instrumental variables".to_string()
+                } else {
+                    format!("instrumental variables (the prediction-error pass failed: {err})")
+                },
+                0,
+            )
+        }
+    };
     let identified = q[(0, 0)] > 3.0 * se_q[0]
         && q[(1, 1)] > 3.0 * se_q[1]
         && q[(0, 0)] * q[(1, 1)] > q[(0, 1)] * q[(0, 1)];
@@ -597,14 +714,20 @@ pub fn identify(
         }
         None => (nrmse_self, one_step_self, None),
     };
-    let (se1, se2) = (iv.se(0), iv.se(1));
-    let (t1, t2) = (iv.theta(0), iv.theta(1));
+    let (t1, t2) = ([a[(0, 0)], a[(0, 1)], b[0]], [a[(1, 0)], a[(1, 1)], b[1]]);
+    let (iv1, iv2) = (iv.theta(0), iv.theta(1));
     Ok(Identified {
         d,
         theta1: [t1[0], t1[1], t1[2], gamma[0][0], gamma[0][1]],
         theta2: [t2[0], t2[1], t2[2], gamma[1][0], gamma[1][1]],
         se1: [se1[0], se1[1], se1[2], 0.0, 0.0],
         se2: [se2[0], se2[1], se2[2], 0.0, 0.0],
+        iv_theta1: iv1,
+        iv_theta2: iv2,
+        iv_se1: iv.se(0),
+        iv_se2: iv.se(1),
+        method,
+        evaluations,
         naive_theta1: naive.theta(0),
         naive_theta2: naive.theta(1),
         naive_se1: naive.se(0),
@@ -693,7 +816,7 @@ impl Identified {
                 "  {name:<7} {}\n",
                 t.iter()
                     .zip(se)
-                    .map(|(t, s)| format!("{t:>9.4} ±{s:<7.4}"))
+                    .map(|(t, s)| format!("{t:>9.5} ±{s:<8.5}"))
                     .collect::<Vec<_>>()
                     .join(" ")
             )
@@ -710,9 +833,20 @@ impl Identified {
                 " (chosen by the data: least velocity residual)".to_string()
             }
         );
-        s += "             a_i1              a_i2              b_i1    (± one standard error)\n";
+        s += "              a_i1                a_i2                b_i1     (± one standard error)\n";
         s += &row("theta1", &self.theta1[..3], &self.se1[..3]);
         s += &row("theta2", &self.theta2[..3], &self.se2[..3]);
+        if self.method == "prediction error" {
+            s += &format!(
+                "  by maximum likelihood (prediction error, {} evaluations), from the second pass \
+                 (instrumental variables):\n",
+                self.evaluations
+            );
+            s += &row("theta1", &self.iv_theta1, &self.iv_se1);
+            s += &row("theta2", &self.iv_theta2, &self.iv_se2);
+        } else {
+            s += &format!("  by {}\n", self.method);
+        }
         s += "  first pass alone (plain least squares, biased by the measurement noise):\n";
         s += &row("theta1", &self.naive_theta1, &self.naive_se1);
         s += &row("theta2", &self.naive_theta2, &self.naive_se2);
@@ -792,12 +926,15 @@ pub fn draw_fig2(id: &Identified, f: &Flight, out: &std::path::Path, title: &str
 mod tests {
     use super::*;
 
+    /// Identification with delay `d` that stops at the second pass (the IV), which most tests
+    /// here are about: the third takes seconds per flight in a debug build.
     fn how(d: Option<usize>) -> Options {
         Options {
             d,
             from_k: 0,
             drone_id: None,
             offset: false,
+            method: Method::Iv,
         }
     }
 
@@ -897,6 +1034,81 @@ mod tests {
             naive_off >= 4,
             "the first pass is biased in {naive_off} seeds only"
         );
+    }
+
+    /// The third pass on the flights of the test above with the identification flights'
+    /// excitation (±0.3): it uses what the IV's few instruments leave out, so its standard
+    /// errors are smaller, the true model stays within 3 of them, and the free run on another
+    /// flight fits at least as well.
+    #[test]
+    fn the_prediction_error_pass_is_more_precise_than_the_iv_and_stays_true() {
+        let truth = [0.9995, 0.0119, 0.0370, -0.0080, 0.1823, 0.5699];
+        let validation = fly(100, 3000, 6, 0.04, 0.05);
+        for seed in 1..=3 {
+            let f = fly(seed, 3000, 6, 0.04, 0.05);
+            let pem = Options {
+                method: Method::Pem,
+                ..how(Some(6))
+            };
+            let id = identify(
+                &f,
+                &pem,
+                0.065,
+                &ModelConfig::default(),
+                Some(("v", &validation)),
+            )
+            .unwrap();
+            let iv = identify(
+                &f,
+                &how(Some(6)),
+                0.065,
+                &ModelConfig::default(),
+                Some(("v", &validation)),
+            )
+            .unwrap();
+            assert_eq!(id.method, "prediction error", "seed {seed}");
+            let got = [
+                id.theta1[0],
+                id.theta1[1],
+                id.theta1[2],
+                id.theta2[0],
+                id.theta2[1],
+                id.theta2[2],
+            ];
+            let se = [
+                id.se1[0], id.se1[1], id.se1[2], id.se2[0], id.se2[1], id.se2[2],
+            ];
+            let iv_se = [
+                iv.se1[0], iv.se1[1], iv.se1[2], iv.se2[0], iv.se2[1], iv.se2[2],
+            ];
+            eprintln!(
+                "seed {seed}: pem {got:?} se {se:?} nrmse {:.1}; iv {:?} {:?} se {iv_se:?} nrmse {:.1}; sigma2 {} {}",
+                id.nrmse_pct, iv.theta1, iv.theta2, iv.nrmse_pct, id.sigma2_v, id.sigma2_vz
+            );
+            for i in 0..6 {
+                assert!(
+                    (got[i] - truth[i]).abs() <= 3.0 * se[i],
+                    "seed {seed}: parameter {i} {} vs {} (se {})",
+                    got[i],
+                    truth[i],
+                    se[i]
+                );
+            }
+            for i in [1, 2, 4, 5] {
+                assert!(
+                    se[i] < iv_se[i],
+                    "seed {seed}: se[{i}] {} vs the IV's {}",
+                    se[i],
+                    iv_se[i]
+                );
+            }
+            assert!(
+                id.nrmse_pct >= iv.nrmse_pct - 0.5,
+                "seed {seed}: NRMSE {:.1} vs the IV's {:.1}",
+                id.nrmse_pct,
+                iv.nrmse_pct
+            );
+        }
     }
 
     /// A recording of `n` samples of a flight at 1 m (y, vz from `fly`), with measurement k

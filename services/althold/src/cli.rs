@@ -45,7 +45,8 @@ pub enum Cmd {
     /// Export a recording: one CSV per channel, SI units in the column names
     Export(ExportArgs),
     /// Identify the drone from its own flight (paper sec. 3.1): the thrust -> altitude model
-    /// by least squares on the ground side's view, in two passes, its delay d, noises and fit;
+    /// by least squares on the ground side's view (plain, instrumental variables, then maximum
+    /// likelihood), its delay d, noises and fit;
     /// `--out` writes a [model] that `--config` takes
     Identify(IdentifyArgs),
     /// Print the default config file (every key, with comments)
@@ -629,9 +630,14 @@ pub struct IdentifyArgs {
     /// AR.Drone, a battery bias, `plant.scenario = "real-flight"`). The paper's model has none
     #[arg(long)]
     pub offset: bool,
-    /// The result as JSON: {"d", "theta1":[a11,a12,b11,g11,g12], "theta2", "se1", "se2",
-    /// "sigma2_w1", "sigma2_w2", "sigma2_v", "nrmse_pct", "nrmse_one_step_pct", "samples",
-    /// "d_curve", "naive_theta1", …}
+    /// The estimator: pem, maximum likelihood (the prediction-error method, as MATLAB's
+    /// ssest) from the instrumental variables' estimate; or iv, those alone (seconds faster,
+    /// less precise: on one flight in five the free run drifts)
+    #[arg(long, value_name = "pem|iv", default_value = "pem", value_parser = ["pem", "iv"])]
+    pub method: String,
+    /// The result as JSON: {"d", "method", "theta1":[a11,a12,b11,g11,g12], "theta2", "se1",
+    /// "se2", "sigma2_w1", "sigma2_w2", "sigma2_v", "nrmse_pct", "nrmse_one_step_pct",
+    /// "samples", "d_curve", "iv_theta1", "naive_theta1", …}; null where the data do not tell
     #[arg(long)]
     pub json: bool,
     /// Write the identified model as a config file with a [model] section (Ts; d in its

@@ -614,6 +614,7 @@ fn identification(
         from_k: skip,
         drone_id: None,
         offset: true,
+        method: identify::Method::Pem,
     };
     let f = identify::flight(&rec, &opts)?;
     let id = identify::identify(&f, &opts, cfg.model.ts_s, &cfg.model, None)?;

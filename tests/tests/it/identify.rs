@@ -121,10 +121,9 @@ fn identify_finds_the_papers_model_from_excited_flights() {
     );
     nrmse.sort_by(f64::total_cmp);
     eprintln!("free-run NRMSE on the validation flight: {nrmse:?} %");
-    // Measured 2026-12-21: 82.6, 90.6, 92.4, 92.4, 93.0 %. The issue asks >= 85 % for each;
-    // seed 5's model (b11 1.6 standard errors high) drifts in the free run.
-    assert!(nrmse[2] >= 85.0, "median NRMSE {nrmse:?}");
-    assert!(nrmse[0] >= 80.0, "worst NRMSE {nrmse:?}");
+    // The third pass (maximum likelihood) made every seed's free run fit: 92.4–92.8 % measured
+    // 2026-12-21, where the IV alone gave 82.6 % on seed 5 (b11 1.6 standard errors high).
+    assert!(nrmse[0] >= 85.0, "NRMSE {nrmse:?}");
 
     // GMVSS designed on each identified model, flying the paper's drone ([plant.model]).
     let paper_model = "[plant.model]\nts_s = 0.065\na = [[0.9995, 0.0119], [-0.0080, 0.1823]]\n\
@@ -152,10 +151,6 @@ fn identify_finds_the_papers_model_from_excited_flights() {
                     "gmvss",
                     "--config",
                     cfg.to_str().unwrap(),
-                    // A model whose own closed-loop check settles too slowly (seed 5's: final
-                    // 1.02 m after 3000 samples) is refused without it; it flies the paper's
-                    // drone here, whose loop it does not endanger.
-                    "--force",
                 ],
             );
             let r = g.report_json(Path::new(BIN), &["--skip", "500"]);
@@ -177,10 +172,8 @@ fn identify_finds_the_papers_model_from_excited_flights() {
             reproduced += 1;
         }
     }
-    // Measured 2026-12-21: models 1-4 within ±30 %, model 5 (b11 1.6 standard errors high)
-    // 1.9 × the paper's var_du. The issue asks for every model; what holds is checked.
-    assert!(
-        reproduced >= 4,
+    assert_eq!(
+        reproduced, 5,
         "Table 1 reproduced by {reproduced} of 5 models"
     );
 }
@@ -232,7 +225,7 @@ fn identify_agrees_with_numpys_lstsq_on_the_same_regressors() {
         ],
     );
     assert_eq!(code, 0, "{err}");
-    let ours = identify(&[run.to_str().unwrap(), "--d", "6"]);
+    let ours = identify(&[run.to_str().unwrap(), "--d", "6", "--method", "iv"]);
     let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-numpy");
     let python = althold_tests::python_env(&venv, &["numpy==2.4.6"]);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_identify.py");
@@ -249,7 +242,7 @@ fn identify_agrees_with_numpys_lstsq_on_the_same_regressors() {
     );
     let numpy: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(ours["samples"], numpy["samples"]);
-    for key in ["naive_theta1", "naive_theta2", "theta1", "theta2"] {
+    for key in ["naive_theta1", "naive_theta2", "iv_theta1", "iv_theta2"] {
         for i in 0..3 {
             let (a, b) = (f(&ours, key, i), f(&numpy, key, i));
             assert!(

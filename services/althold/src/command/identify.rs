@@ -21,6 +21,12 @@ pub fn run(a: IdentifyArgs) -> Result<i32> {
         from_k: a.from_k,
         drone_id: a.drone_id,
         offset: a.offset,
+        // clap allows only these two.
+        method: if a.method == "iv" {
+            identify::Method::Iv
+        } else {
+            identify::Method::Pem
+        },
     };
     let rec = althold_recorder::mcap_io::read(&a.run)?;
     let cfg = rec.config()?;
