@@ -5,6 +5,8 @@
 //! - [`p`]: the AR Drone Simulink Development-Kit baseline, u = sat(kp (y_r − y)).
 //! - [`openloop`]: a scripted thrust step, for identification and delay measurements.
 //! - [`excite`]: the excitation added to any of them for identification (`up --excite`).
+//! - [`rls`]: recursive identification in flight (recursive instrumental variables), for the
+//!   self-tuning GMVSS.
 //!
 //! - [`bank`]: all of them observing every sample, so any can take over bumplessly.
 //! - [`transfer`]: the decaying bias that makes a non-incremental controller (P, an external one)
@@ -21,6 +23,7 @@ pub mod gmvss;
 pub mod model;
 pub mod openloop;
 pub mod p;
+pub mod rls;
 pub mod transfer;
 
 pub use model::{DesignError, Model};

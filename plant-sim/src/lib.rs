@@ -70,6 +70,10 @@ pub struct Plant {
     gust_rng: ChaCha8Rng,
     /// The first state is the altitude (C = [1 0 …]): the drone cannot go below the floor.
     floored: bool,
+    /// The thrust's effect relative to the drone as configured, changed in flight by a
+    /// scheduled `plant=gain=G` (a payload, a sagging battery); 1 otherwise, which multiplies
+    /// exactly (every flight without it is what it was).
+    in_flight_gain: f64,
 }
 
 /// The gusts' stream is the seed's, apart from the model noise's.
@@ -196,11 +200,18 @@ impl Plant {
             gust: 0.0,
             gust_rng,
             floored: model.c.first() == Some(&1.0) && model.c[1..].iter().all(|c| *c == 0.0),
+            in_flight_gain: 1.0,
         })
     }
 
     fn gauss(&mut self) -> f64 {
         StandardNormal.sample(&mut self.rng)
+    }
+
+    /// Scales the thrust's effect (B) by `gain` relative to the drone as configured, from the
+    /// next period on (`plant=gain=G`).
+    pub fn set_gain(&mut self, gain: f64) {
+        self.in_flight_gain = gain;
     }
 
     /// Advances one period: x(k) = A x(k−1) + B u + Γ w(k−1), u the command held (after the
@@ -229,7 +240,7 @@ impl Plant {
             u += self.gust;
         }
         for i in 0..self.n {
-            let mut v = self.b[i] * u;
+            let mut v = self.b[i] * self.in_flight_gain * u;
             for j in 0..self.n {
                 v += self.a[i * self.n + j] * self.x[j];
             }
@@ -541,6 +552,9 @@ pub struct PlantTask {
     /// The failsafe mode the next tick flies, whatever this plant's own failsafe says (for
     /// `althold replay`'s twin, which follows the flight's).
     forced_failsafe: Option<FailsafeMode>,
+    /// The schedule's `plant=gain=G` changes, by k: the gain at tick k is the last one at or
+    /// before it (a function of k, so a restarted plant needs no state for it).
+    gains: Vec<(u64, f64)>,
 }
 
 impl PlantTask {
@@ -646,6 +660,22 @@ impl PlantTask {
             seed: cfg.graph.seed,
             started: false,
             forced_failsafe: None,
+            gains: {
+                let mut g: Vec<(u64, f64)> = cfg
+                    .schedule
+                    .iter()
+                    .filter_map(
+                        |a| match althold_contract::config::Action::parse(&a.action) {
+                            Ok(althold_contract::config::Action::Plant { gain }) => {
+                                Some((a.at, gain))
+                            }
+                            _ => None,
+                        },
+                    )
+                    .collect();
+                g.sort_by_key(|(at, _)| *at);
+                g
+            },
         })
     }
 
@@ -688,6 +718,15 @@ impl DroneSide for PlantTask {
                 self.failsafe.mode = mode;
             }
             self.plant.failsafe(self.failsafe.mode());
+            if !self.gains.is_empty() {
+                let gain = self
+                    .gains
+                    .iter()
+                    .rev()
+                    .find(|(at, _)| *at <= k)
+                    .map_or(1.0, |(_, g)| *g);
+                self.plant.set_gain(gain);
+            }
             self.plant.advance();
         }
         self.started = true;

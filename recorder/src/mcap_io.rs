@@ -36,6 +36,7 @@ pub enum Kind {
     Status,
     ProposalRequest,
     Proposal,
+    Estimate,
 }
 
 impl Kind {
@@ -51,6 +52,7 @@ impl Kind {
             Kind::Status => "althold.Status",
             Kind::ProposalRequest => "althold.ProposalRequest",
             Kind::Proposal => "althold.Proposal",
+            Kind::Estimate => "althold.Estimate",
         }
     }
 
@@ -68,6 +70,7 @@ impl Kind {
             Kind::Status => &Status::LAYOUT,
             Kind::ProposalRequest => &althold_contract::sample::ProposalRequest::LAYOUT,
             Kind::Proposal => &althold_contract::sample::Proposal::LAYOUT,
+            Kind::Estimate => &althold_contract::sample::Estimate::LAYOUT,
         }
     }
 
@@ -77,7 +80,7 @@ impl Kind {
         Self::ALL.into_iter().find(|k| k.layout().type_name == name)
     }
 
-    const ALL: [Kind; 10] = [
+    const ALL: [Kind; 11] = [
         Kind::Measurement,
         Kind::Command,
         Kind::Reference,
@@ -88,6 +91,7 @@ impl Kind {
         Kind::Status,
         Kind::ProposalRequest,
         Kind::Proposal,
+        Kind::Estimate,
     ];
 
     /// (field, JSON type, description) of the payload, as the recorded JSON has them.
@@ -153,16 +157,16 @@ impl Kind {
 
 /// The channels of a recording of drones `first .. first + drones`, in the order the recorder
 /// writes them ([`graph::recorded_services`]).
-pub fn channels_of(first: u32, drones: u32, external_controllers: bool) -> Vec<(String, Kind)> {
-    graph::recorded_services(first, drones, external_controllers)
+pub fn channels_of(first: u32, drones: u32, optional: graph::Optional) -> Vec<(String, Kind)> {
+    graph::recorded_services(first, drones, optional)
         .into_iter()
         .filter_map(|(name, spec)| Some((name, Kind::of(spec)?)))
         .collect()
 }
 
-/// Every channel a single-drone recording of drone `id` may have (with external controllers).
+/// Every channel a single-drone recording of drone `id` may have (every optional one).
 pub fn channels(id: u32) -> Vec<(String, Kind)> {
-    channels_of(id, 1, true)
+    channels_of(id, 1, graph::Optional::ALL)
 }
 
 /// What [`encode_into`] writes, the serde way: the sample's fields, then the stamp's, in one
@@ -271,6 +275,8 @@ pub struct Recording {
     pub gnc_commands: Vec<(u64, Command)>,
     pub drone_commands: Vec<(u64, Command)>,
     pub references: Vec<(u64, Reference)>,
+    /// The self-tuning GMVSS's estimates (none without `[controller.adaptive]`).
+    pub estimates: Vec<(u64, althold_contract::sample::Estimate)>,
     pub events: Vec<(u64, ControlEvent)>,
     pub link_events: Vec<(u64, LinkEvent)>,
     pub supervision: Vec<(u64, SupervisionEvent)>,
@@ -792,6 +798,7 @@ fn scan_one_bytes(
             (Some("graph"), "status") => rec.statuses.push(decode(data)?),
             (Some("gnc"), "request") => rec.ext_requests.push(decode(data)?),
             (Some("gnc"), "proposal") => rec.proposals.push(decode(data)?),
+            (Some("gnc"), "estimate") => rec.estimates.push(decode(data)?),
             _ => {}
         }
         Ok(())

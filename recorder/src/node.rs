@@ -57,6 +57,7 @@ pub(crate) enum Sub {
     Status(Rx<Status>),
     ProposalRequest(Rx<althold_contract::sample::ProposalRequest>),
     Proposal(Rx<althold_contract::sample::Proposal>),
+    Estimate(Rx<althold_contract::sample::Estimate>),
 }
 
 impl Sub {
@@ -94,6 +95,7 @@ impl Sub {
             Kind::Status => Sub::Status(rx(status_node, name, spec, read)?),
             Kind::ProposalRequest => Sub::ProposalRequest(rx(node, name, spec, read)?),
             Kind::Proposal => Sub::Proposal(rx(node, name, spec, read)?),
+            Kind::Estimate => Sub::Estimate(rx(node, name, spec, read)?),
         })
     }
 
@@ -110,6 +112,7 @@ impl Sub {
             Sub::StepDone(rx) => rx.drain(|st, e| to.take(&st, e.time_ns, &e)),
             Sub::ProposalRequest(rx) => rx.drain(|st, r| to.take(&st, r.time_ns, &r)),
             Sub::Proposal(rx) => rx.drain(|st, p| to.take(&st, st.sent_ns, &p)),
+            Sub::Estimate(rx) => rx.drain(|st, e| to.take(&st, st.sent_ns, &e)),
             Sub::Status(rx) => rx.drain(|st, status| to.status(&st, &status)),
         }
     }
@@ -128,6 +131,7 @@ impl Sub {
             Sub::Status(r) => r.listener(),
             Sub::ProposalRequest(r) => r.listener(),
             Sub::Proposal(r) => r.listener(),
+            Sub::Estimate(r) => r.listener(),
         }
     }
 }
@@ -762,9 +766,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     if args.lockstep && drones > 1 {
         anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
     }
-    let externals = cfg.external_controllers().next().is_some();
-    let services = graph::recorded_services(id, drones, externals);
-    let layout = mcap_io::channels_of(id, drones, externals);
+    let optional = graph::Optional::of(cfg);
+    let services = graph::recorded_services(id, drones, optional);
+    let layout = mcap_io::channels_of(id, drones, optional);
     let mut channel_ids = Vec::new();
     let mut schema_ids: BTreeMap<&str, u16> = BTreeMap::new();
     for (topic, kind) in &layout {

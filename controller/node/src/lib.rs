@@ -8,7 +8,7 @@
 
 use althold_contract::clock::monotonic_ns;
 use althold_contract::config::SwitchTarget;
-use althold_contract::config::{Action, GraphConfig};
+use althold_contract::config::{Action, AdaptiveConfig, GraphConfig};
 use althold_contract::control::{
     self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
 };
@@ -16,14 +16,15 @@ use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
 use althold_contract::sample::{
-    BAND_M, Command, ControlEvent, EXTERNAL_CONTROLLER_BASE, Measurement, Proposal,
-    ProposalRequest, Reference, Role, command_flags, event_kind, state,
+    BAND_M, Command, ControlEvent, ESTIMATE_EVERY, EXTERNAL_CONTROLLER_BASE, Estimate, Measurement,
+    Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, state,
 };
 use althold_controller::bank::Bank;
 use althold_controller::excite::{Excitation, Exciter};
 use althold_controller::gmvss::{self, Design, Tuning};
 use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
+use althold_controller::rls::{Rls, RlsConfig};
 use althold_controller::transfer::Transfer;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use anyhow::{Result, anyhow};
@@ -87,6 +88,245 @@ enum Change {
     Reference(f64),
     /// Start (from the sample it applies at) or stop the excitation.
     Excite(Option<Excitation>),
+    /// Turn the self-tuning on or off.
+    Adapt(bool),
+    /// A design from the estimate that passed every check: fly it, and its model.
+    Adapted(Box<Design>, Box<Model>, Theta),
+}
+
+/// θ as the estimator has it: [[a11, a12, b11], [a21, a22, b21]].
+pub type Theta = [[f64; 3]; 2];
+
+/// What the checks made of a candidate: the design to fly with its model and θ, or why not.
+pub type AdaptVerdict = Result<(Design, Model, Theta), String>;
+
+/// The self-tuning GMVSS's estimator and its policy ([`AdaptiveConfig`]): what the host keeps
+/// between samples. The design and its checks are the process's (off the loop in real time).
+#[derive(Debug, Clone)]
+pub struct Adaptive {
+    rls: Rls,
+    cfg: AdaptiveConfig,
+    /// The graph's config, the closed-loop check's base.
+    graph: Box<GraphConfig>,
+    /// Design and check each candidate at once, on the sample (lockstep, in-process twins):
+    /// the swap then lands at the same k every run.
+    sync_check: Option<TuningCheck>,
+    /// Adaptation on: candidates are made (the estimator runs either way).
+    pub on: bool,
+    period_samples: u64,
+    /// When the last candidate was judged (accepted or refused).
+    last_judged_k: Option<u64>,
+    /// θ of the model the flying GMVSS design was made from.
+    flown: Theta,
+    /// A candidate for the process to design and check: (k, θ).
+    candidate: Option<(u64, Theta)>,
+    /// A candidate is being designed (real time: on its thread).
+    designing: bool,
+    pub redesigns: u64,
+    pub refusals: u64,
+    /// Why the last candidate was refused or not made.
+    pub last_reason: String,
+    /// Excitation on demand (`controller.adaptive.excite`), and whether it is the one running.
+    excite: Option<Excitation>,
+    pub exciting: bool,
+    /// The estimate to publish with this sample's command (every [`ESTIMATE_EVERY`] updates).
+    publish: Option<Estimate>,
+}
+
+impl Adaptive {
+    fn new(cfg: &GraphConfig, model: &Model) -> Result<Adaptive> {
+        let a = &cfg.controller.adaptive;
+        if model.order() != 2 || model.b.len() != 2 {
+            anyhow::bail!(
+                "controller.adaptive needs the paper's model structure (2 states: altitude and \
+                 vertical velocity); [model] has {}",
+                model.order()
+            );
+        }
+        if !(a.forgetting > 0.0 && a.forgetting <= 1.0) {
+            anyhow::bail!(
+                "controller.adaptive.forgetting = {}: must be in (0, 1]",
+                a.forgetting
+            );
+        }
+        let d = if a.delay_samples > 0 {
+            a.delay_samples
+        } else {
+            cfg.link.loop_delay_samples(cfg.model.ts_ns())
+        } as usize;
+        let flown = theta_of(model);
+        Ok(Adaptive {
+            rls: Rls::new(
+                RlsConfig {
+                    d,
+                    forgetting: a.forgetting,
+                    p0: 10.0,
+                    trace_max: 30.0,
+                },
+                flown,
+            ),
+            cfg: a.clone(),
+            graph: Box::new(cfg.clone()),
+            sync_check: None,
+            on: a.enabled,
+            period_samples: ((a.period_s / cfg.model.ts_s).round() as u64).max(1),
+            last_judged_k: None,
+            flown,
+            candidate: None,
+            designing: false,
+            redesigns: 0,
+            refusals: 0,
+            last_reason: String::new(),
+            excite: if a.excite.trim().is_empty() {
+                None
+            } else {
+                Some(
+                    Excitation::parse(&a.excite, cfg.model.ts_s)
+                        .map_err(|e| anyhow!("controller.adaptive.excite: {e}"))?,
+                )
+            },
+            exciting: false,
+            publish: None,
+        })
+    }
+
+    /// The estimate as published.
+    pub fn estimate(&self, k: u64, drone_id: u32) -> Estimate {
+        let (t, se) = (self.rls.theta(), self.rls.se());
+        let [ey, evz] = self.rls.last_error;
+        Estimate {
+            k,
+            updates: self.rls.updates,
+            a11: t[0][0],
+            a12: t[0][1],
+            b11: t[0][2],
+            a21: t[1][0],
+            a22: t[1][1],
+            b21: t[1][2],
+            se_a22: se[1][1],
+            se_b21: se[1][2],
+            error_y_m: ey,
+            error_vz_m_s: evz,
+            flown_a22: self.flown[1][1],
+            flown_b21: self.flown[1][2],
+            drone_id,
+            flags: if self.on { estimate_flags::ADAPTING } else { 0 }
+                | if self.exciting {
+                    estimate_flags::EXCITING
+                } else {
+                    0
+                },
+        }
+    }
+
+    /// The model adaptation would fly: the flown model with the velocity loop's pole a22 and
+    /// gain b21 from the estimate, and b11 scaled as b21 (a payload or a battery changes the
+    /// thrust's effect, B, as a whole). The rest stays: the altitude equation is the kinematics
+    /// of integrating the velocity, which no payload changes, and in flight its a12 and b11
+    /// are known to 20–70 % (a design from them flew the drone out of band in a test), and a21
+    /// is indistinguishable from 0.
+    pub fn adapted_theta(&self) -> Theta {
+        let t = self.rls.theta();
+        let mut out = self.flown;
+        out[1][1] = t[1][1];
+        out[1][2] = t[1][2];
+        if self.flown[1][2] != 0.0 {
+            out[0][2] = self.flown[0][2] * t[1][2] / self.flown[1][2];
+        }
+        out
+    }
+
+    /// b21's relative standard error now.
+    pub fn uncertainty(&self) -> f64 {
+        let (t, se) = (self.rls.theta(), self.rls.se());
+        se[1][2] / t[1][2].abs()
+    }
+
+    /// Whether excitation on demand should run from sample k: while adaptation is on and b21
+    /// is known worse than `max_rel_se`, until it is known to half that (before `min_samples`
+    /// updates the estimate is not judged: excite if there is a signal to).
+    fn wants_excitation(&self) -> bool {
+        if !self.on || self.excite.is_none() {
+            return false;
+        }
+        let rel = self.uncertainty();
+        if self.rls.updates < self.cfg.min_samples {
+            return true;
+        }
+        if self.exciting {
+            rel.is_nan() || rel > 0.5 * self.cfg.max_rel_se
+        } else {
+            rel.is_nan() || rel > self.cfg.max_rel_se
+        }
+    }
+
+    /// The estimator (θ, standard errors, prediction error).
+    pub fn estimator(&self) -> &Rls {
+        &self.rls
+    }
+
+    /// Takes in sample k and, when adaptation is on and a period has passed, judges the
+    /// estimate: a candidate if it moved enough and the data support it, else the reason not.
+    fn observe(&mut self, k: u64, y: f64, vz: f64, u: f64, drone_id: u32) -> Option<String> {
+        if self.rls.update(k, y, vz, u) && self.rls.updates.is_multiple_of(ESTIMATE_EVERY) {
+            self.publish = Some(self.estimate(k, drone_id));
+        }
+        if !self.on
+            || self.designing
+            || self.candidate.is_some()
+            || self.rls.updates < self.cfg.min_samples
+            || self
+                .last_judged_k
+                .is_some_and(|j| k < j + self.period_samples)
+        {
+            return None;
+        }
+        self.last_judged_k = Some(k);
+        let (t, se) = (self.adapted_theta(), self.rls.se());
+        let rel = se[1][2] / t[1][2].abs();
+        if rel.is_nan() || rel > self.cfg.max_rel_se {
+            return Some(format!(
+                "the data do not support the estimate yet: b21 = {:.4} ± {:.4} ({:.1} % > {:.1} %)",
+                t[1][2],
+                se[1][2],
+                100.0 * rel,
+                100.0 * self.cfg.max_rel_se
+            ));
+        }
+        // Moved: the adapted parameters (the velocity loop's a22 and b21), in their own
+        // standard errors.
+        let moved = [(1, 1), (1, 2)]
+            .iter()
+            .map(|&(i, j)| (t[i][j] - self.flown[i][j]).abs() / se[i][j].max(1e-12))
+            .fold(0.0, f64::max);
+        if moved < self.cfg.move_se {
+            // Not a refusal: nothing to redesign.
+            self.last_reason =
+                format!("the estimate is within {moved:.1} standard errors of the model flown");
+            return None;
+        }
+        self.candidate = Some((k, t));
+        None
+    }
+}
+
+/// θ of a 2-state model: [[a11, a12, b11], [a21, a22, b21]].
+pub fn theta_of(m: &Model) -> Theta {
+    [
+        [m.a[(0, 0)], m.a[(0, 1)], m.b[0]],
+        [m.a[(1, 0)], m.a[(1, 1)], m.b[1]],
+    ]
+}
+
+/// `base` with A and B from θ (Γ, C and the noises kept: the estimator does not tell them).
+pub fn model_with(base: &Model, t: &Theta) -> Model {
+    let mut m = base.clone();
+    for (i, row) in t.iter().enumerate() {
+        m.a[(i, 0)] = row[0];
+        m.a[(i, 1)] = row[1];
+        m.b[i] = row[2];
+    }
+    m
 }
 
 /// Which controller decides u(k).
@@ -183,6 +423,9 @@ pub struct Host {
     restart_event: Option<u32>,
     /// The last sample whose scheduled actions were applied (a restarted controller skips them).
     schedule_through_k: Option<u64>,
+    /// The self-tuning GMVSS, when configured (`[controller.adaptive]` or a scheduled
+    /// `adapt=`).
+    pub adaptive: Option<Adaptive>,
 }
 
 /// What the operator set and a restarted controller must keep (active controller, tuning,
@@ -270,12 +513,19 @@ impl Host {
                 .map_err(|e| anyhow!("excite.signal: {e}"))?;
             Some(Exciter::new(spec, cfg.graph.seed, 0))
         };
+        let model = model(cfg)?;
+        let adaptive = if cfg.adapts() {
+            Some(Adaptive::new(cfg, &model)?)
+        } else {
+            None
+        };
         Ok(Host {
+            adaptive,
             exciter,
             seed: cfg.graph.seed,
             ts_s: cfg.model.ts_s,
             bank: build(cfg, cfg.plant.y0_m)?,
-            model: model(cfg)?,
+            model,
             tuning: tuning(cfg),
             y_r: cfg.controller.reference_m,
             reference_range: (
@@ -602,6 +852,109 @@ impl Host {
     }
 
     /// Changes that took effect since the last call.
+    /// The estimate to publish with the command just made, if one is due.
+    pub fn take_estimate(&mut self) -> Option<Estimate> {
+        self.adaptive.as_mut()?.publish.take()
+    }
+
+    /// Designs and checks adaptive candidates on the sample they are made at, with `check`
+    /// (lockstep and in-process twins); without it the process takes them
+    /// ([`Self::take_adapt_candidate`]) and designs them off the loop.
+    pub fn set_sync_check(&mut self, check: TuningCheck) {
+        if let Some(a) = self.adaptive.as_mut() {
+            a.sync_check = Some(check);
+        }
+    }
+
+    /// The graph's config the adaptive candidates are checked on (None: no adaptation).
+    pub fn adapt_graph(&self) -> Option<&GraphConfig> {
+        self.adaptive.as_ref().map(|a| &*a.graph)
+    }
+
+    /// Starts or stops the adaptive controller's excitation on demand at sample k (never a
+    /// user's own excitation).
+    fn excite_on_demand(&mut self, k: u64) {
+        let Some(a) = self.adaptive.as_mut() else {
+            return;
+        };
+        let want = a.wants_excitation();
+        if want == a.exciting {
+            return;
+        }
+        if want {
+            if self.exciter.is_some() {
+                return;
+            }
+            if let Some(spec) = a.excite {
+                tracing::info!(
+                    k,
+                    uncertainty = a.uncertainty(),
+                    "adaptive: exciting while b21 is uncertain"
+                );
+                self.exciter = Some(Exciter::new(spec, self.seed, k));
+                a.exciting = true;
+            }
+        } else {
+            tracing::info!(
+                k,
+                uncertainty = a.uncertainty(),
+                "adaptive: excitation stopped, b21 is known"
+            );
+            self.exciter = None;
+            a.exciting = false;
+        }
+    }
+
+    /// A candidate model from the estimator, for the process to design and check (at most
+    /// one at a time): (k it was judged at, θ, the model, the tuning to design it with, the
+    /// flying law's pole radius).
+    pub fn take_adapt_candidate(&mut self) -> Option<(u64, Theta, Model, Tuning, f64)> {
+        let a = self.adaptive.as_mut()?;
+        let (k, theta) = a.candidate.take()?;
+        a.designing = true;
+        Some((
+            k,
+            theta,
+            model_with(&self.model, &theta),
+            self.tuning,
+            self.bank.gmvss().design().controller_pole_radius(),
+        ))
+    }
+
+    /// What the process made of the candidate: a design to fly from the next sample, or why
+    /// not.
+    pub fn adapt_result(&mut self, result: AdaptVerdict) {
+        match result {
+            Ok((design, model, theta)) => {
+                self.pending
+                    .push(Change::Adapted(Box::new(design), Box::new(model), theta))
+            }
+            Err(why) => {
+                let k = self.next_k();
+                self.adapt_refused(k, why);
+            }
+        }
+    }
+
+    fn adapt_refused(&mut self, k: u64, why: String) {
+        tracing::warn!(k, "adaptation refused: {why}");
+        if let Some(a) = self.adaptive.as_mut() {
+            a.designing = false;
+            a.refusals += 1;
+            a.last_reason = why;
+        }
+        self.events.push(ControlEvent {
+            k,
+            kind: event_kind::ADAPT_REFUSED,
+            controller: self.active_id(),
+            previous: self.active_id(),
+            drone_id: self.drone_id,
+            ny: self.tuning.ny as u64,
+            lambda: self.tuning.lambda,
+            y_r_m: self.y_r,
+        });
+    }
+
     pub fn take_events(&mut self) -> Vec<ControlEvent> {
         std::mem::take(&mut self.events)
     }
@@ -617,6 +970,10 @@ impl Host {
                     "excitation"
                 );
                 self.exciter = spec.map(|x| Exciter::new(x, self.seed, k));
+                // The user's from now on: excitation on demand leaves it alone.
+                if let Some(a) = self.adaptive.as_mut() {
+                    a.exciting = false;
+                }
                 return;
             }
             Change::Switch(to) => {
@@ -667,6 +1024,53 @@ impl Host {
             Change::Reference(y_r) => {
                 self.y_r = y_r;
                 event_kind::REFERENCE
+            }
+            Change::Adapt(on) => {
+                let Some(a) = self.adaptive.as_mut() else {
+                    tracing::warn!(
+                        "adapt={} at k = {k}: no estimator runs",
+                        if on { "on" } else { "off" }
+                    );
+                    return;
+                };
+                if a.on == on {
+                    return;
+                }
+                a.on = on;
+                if on {
+                    event_kind::ADAPT_ON
+                } else {
+                    event_kind::ADAPT_OFF
+                }
+            }
+            Change::Adapted(design, model, theta) => {
+                let tuning = design.tuning;
+                if let Err(e) = self.bank.retune(*design) {
+                    self.adapt_refused(
+                        k,
+                        format!("the design does not fit the running filter: {e}"),
+                    );
+                    return;
+                }
+                self.tuning = tuning;
+                self.model = *model;
+                if let Some(a) = self.adaptive.as_mut() {
+                    a.flown = theta;
+                    a.designing = false;
+                    a.redesigns += 1;
+                    a.last_reason.clear();
+                }
+                tracing::info!(
+                    k,
+                    a11 = theta[0][0],
+                    a12 = theta[0][1],
+                    b11 = theta[0][2],
+                    a21 = theta[1][0],
+                    a22 = theta[1][1],
+                    b21 = theta[1][2],
+                    "adapted: GMVSS redesigned from the in-flight estimate"
+                );
+                event_kind::ADAPTED
             }
         };
         self.events.push(ControlEvent {
@@ -720,6 +1124,9 @@ impl Host {
                     }
                     Change::Reference(y_r)
                 }
+                Action::Adapt(on) => Change::Adapt(on),
+                // The drone's own (the plant or emulator applies it at its tick k).
+                Action::Plant { .. } => continue,
                 Action::Excite(None) => Change::Excite(None),
                 Action::Excite(Some(spec)) => match Excitation::parse(&spec, self.ts_s) {
                     Ok(x) => Change::Excite(Some(x)),
@@ -936,6 +1343,7 @@ impl Host {
         }
         let mut flags = 0;
         let mut controller = self.active_id();
+        self.excite_on_demand(k);
         let excitation = self.exciter.as_mut().map_or(0.0, |x| x.value(k));
         self.bank.excite(excitation);
         let out = match (self.active_external, proposal) {
@@ -980,6 +1388,20 @@ impl Host {
             }
             (None, _) => self.bank.step(k, m.y_m, self.y_r),
         };
+        if let Some(a) = self.adaptive.as_mut()
+            && let Some(why) = a.observe(k, m.y_m, m.vz_m_s, out.u, self.drone_id)
+        {
+            self.adapt_refused(k + 1, why);
+        }
+        if let Some(check) = self.adaptive.as_ref().and_then(|a| a.sync_check)
+            && let Some((kc, theta, model, tuning, radius)) = self.take_adapt_candidate()
+        {
+            let graph = self.adaptive.as_ref().map(|a| a.graph.clone());
+            if let Some(graph) = graph {
+                let r = adapt_design(&graph, check, kc, theta, model, tuning, radius);
+                self.adapt_result(r);
+            }
+        }
         self.last = out;
         self.last_seq = Some(k);
         Command {
@@ -1103,6 +1525,36 @@ impl Host {
             ..ControlResponse::default()
         }
     }
+}
+
+/// The checks a design from the in-flight estimate θ (judged at sample k) passes before it
+/// flies: the design itself, its law no less stable than the one flying (pole radius at most
+/// the flying law's, or 1), and the closed-loop check `tune` runs, on the estimated model.
+fn adapt_design(
+    cfg: &GraphConfig,
+    check: TuningCheck,
+    k: u64,
+    theta: Theta,
+    model: Model,
+    tuning: Tuning,
+    flying_radius: f64,
+) -> AdaptVerdict {
+    let design = gmvss::design(&model, tuning)
+        .map_err(|e| format!("the estimate of k = {k} gives no design: {e}"))?;
+    let radius = design.controller_pole_radius();
+    if radius > flying_radius.max(1.0) + 1e-9 {
+        return Err(format!(
+            "the estimate of k = {k} gives a law less stable than the one flying (pole radius \
+             {radius:.4} > {flying_radius:.4})"
+        ));
+    }
+    let mut trial = cfg.clone();
+    trial.model.a = (0..2).map(|i| vec![theta[i][0], theta[i][1]]).collect();
+    trial.model.b = (0..2).map(|i| theta[i][2]).collect();
+    trial.controller.gmvss.ny = tuning.ny;
+    trial.controller.gmvss.lambda = tuning.lambda;
+    check(&trial).map_err(|why| format!("the estimate of k = {k}: {why}"))?;
+    Ok((design, model, theta))
 }
 
 /// The closed-loop check a retune must pass before it flies (the one `althold design` prints):
@@ -1264,9 +1716,13 @@ struct ControllerTask<'a> {
     check: TuningCheck,
     host: Host,
     tunes: Vec<PendingTune>,
+    /// Real time: the adaptive candidate being designed and checked off the loop.
+    adapt_job: Option<JoinHandle<AdaptVerdict>>,
     meas_rx: &'a Rx<Measurement>,
     cmd_tx: &'a Tx<Command>,
     ref_tx: &'a Tx<Reference>,
+    /// The self-tuning GMVSS's estimates (only in a graph that adapts).
+    estimate_tx: Option<&'a Tx<Estimate>>,
     event_tx: &'a Tx<ControlEvent>,
     server: &'a ControlServer,
     on_meas: Wake,
@@ -1371,7 +1827,39 @@ impl ControllerTask<'_> {
             }
         }
         self.cmd_tx.send(cmd, now)?;
+        if let Some(tx) = self.estimate_tx
+            && let Some(e) = self.host.take_estimate()
+        {
+            tx.send(&e, now)?;
+        }
+        self.adapt_next();
         Ok(())
+    }
+
+    /// Real time: designs and checks the estimator's candidate, if it has one, off the loop
+    /// (lockstep does it on the sample: [`Host::set_sync_check`]).
+    fn adapt_next(&mut self) {
+        if self.adapt_job.is_some() {
+            return;
+        }
+        let Some((k, theta, model, tuning, radius)) = self.host.take_adapt_candidate() else {
+            return;
+        };
+        let (cfg, check) = (self.args.config.clone(), self.check);
+        let job = move || adapt_design(&cfg, check, k, theta, model, tuning, radius);
+        self.adapt_job = Some(std::thread::spawn(job));
+    }
+
+    /// Real time: hands a finished candidate's verdict to the host.
+    fn finish_adapt(&mut self) {
+        if self.adapt_job.as_ref().is_some_and(|j| j.is_finished())
+            && let Some(job) = self.adapt_job.take()
+        {
+            let result = job
+                .join()
+                .unwrap_or_else(|_| Err("the design thread failed".into()));
+            self.host.adapt_result(result);
+        }
     }
 
     /// The sample being asked about has all it needs, or its deadline passed: answer it.
@@ -1451,6 +1939,7 @@ impl Task for ControllerTask<'_> {
                 .drain(|request| serve(host, request, tunes, cfg, check))?;
         }
         finish_tunes(&mut self.host, &mut self.tunes);
+        self.finish_adapt();
         if let Some(ext) = &self.ext {
             if woke == ext.on_proposal {
                 self.on_proposals()?;
@@ -1532,6 +2021,11 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let cmd_tx = p.publisher(graph::GNC_COMMAND)?;
     let ref_tx = p.publisher(graph::GNC_REFERENCE)?;
     let event_tx = p.publisher(graph::GNC_EVENT)?;
+    let estimate_tx = if cfg.adapts() {
+        Some(p.publisher(graph::GNC_ESTIMATE)?)
+    } else {
+        None
+    };
     let server = ControlServer::new(&p.node, graph::GNC_CONTROL, id)?;
     let (_g_meas, on_meas) = p.attach(meas_rx.listener()?)?;
     let (_g_ctl, on_ctl) = p.attach(server.listener())?;
@@ -1563,6 +2057,9 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         }
         _ => None,
     };
+    if args.lockstep {
+        host.set_sync_check(check);
+    }
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, externals = host.externals.len(), "controller ready");
     let mut inputs: Vec<(Wake, &dyn althold_contract::ports::Input)> =
@@ -1575,9 +2072,11 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         check,
         host,
         tunes: Vec::new(),
+        adapt_job: None,
         meas_rx: &meas_rx,
         cmd_tx: &cmd_tx,
         ref_tx: &ref_tx,
+        estimate_tx: estimate_tx.as_ref(),
         event_tx: &event_tx,
         server: &server,
         on_meas,

@@ -145,7 +145,11 @@ pub fn segments(
         *u = last;
     }
 
-    let mut events: Vec<ControlEvent> = events.to_vec();
+    let mut events: Vec<ControlEvent> = events
+        .iter()
+        .filter(|e| event_kind::changes_the_law(e.kind))
+        .copied()
+        .collect();
     events.sort_by_key(|e| e.k);
     let events: Vec<ControlEvent> = fold_same_sample(&events).into_iter().map(|e| e.0).collect();
     let mut splits: Vec<u64> = Vec::new();

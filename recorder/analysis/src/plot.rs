@@ -113,6 +113,10 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
                     format!("Ny={} l={}", e.ny, althold_contract::number(e.lambda))
                 }
                 event_kind::RESTORED | event_kind::RESTARTED => "restart".to_string(),
+                event_kind::ADAPTED => "adapted".to_string(),
+                event_kind::ADAPT_ON => "adapt on".to_string(),
+                event_kind::ADAPT_OFF => "adapt off".to_string(),
+                event_kind::ADAPT_REFUSED => "refused".to_string(),
                 _ if g.len() > 1 => format!("ramp to {:.2} m", last.y_r_m),
                 _ => format!("ref {} m", e.y_r_m),
             };

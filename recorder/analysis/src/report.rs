@@ -593,6 +593,17 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                             e.lambda,
                             e.y_r_m
                         ),
+                        event_kind::ADAPT_ON => "self-tuning GMVSS on".to_string(),
+                        event_kind::ADAPT_OFF => {
+                            "self-tuning GMVSS off (the design flying stays)".to_string()
+                        }
+                        event_kind::ADAPTED => format!(
+                            "GMVSS redesigned from the in-flight estimate (Ny = {}, lambda = {})",
+                            e.ny, e.lambda
+                        ),
+                        event_kind::ADAPT_REFUSED => "an in-flight estimate or its design refused \
+                                                      (why: the controller's log)"
+                            .to_string(),
                         _ => format!("reference {} m", e.y_r_m),
                     },
                 })

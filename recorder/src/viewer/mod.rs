@@ -323,9 +323,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     cfg.live.host_port()?;
     let id = cfg.graph.drone_id;
     let drones = args.drones.max(1);
-    let externals = cfg.external_controllers().next().is_some();
-    let services = graph::recorded_services(id, drones, externals);
-    let layout = mcap_io::channels_of(id, drones, externals);
+    let optional = graph::Optional::of(cfg);
+    let services = graph::recorded_services(id, drones, optional);
+    let layout = mcap_io::channels_of(id, drones, optional);
 
     let p = Process::new(args, Role::Viewer)?;
     let node = &p.node;

@@ -140,6 +140,11 @@ fn recorded_changes(rec: &Recording, cfg: &GraphConfig) -> Result<Vec<ScheduledA
             ),
             // A restarted controller: the twin restarts its own there (`Keeping`).
             event_kind::RESTORED | event_kind::RESTARTED => continue,
+            event_kind::ADAPT_ON => "adapt=on".to_string(),
+            event_kind::ADAPT_OFF => "adapt=off".to_string(),
+            // The twin's own estimator makes these from the same samples (lockstep: at the
+            // same k; a real-time flight's swap lands where its design thread finished).
+            event_kind::ADAPTED | event_kind::ADAPT_REFUSED => continue,
             other => bail!("unknown control event kind {other} at k = {}", e.k),
         };
         out.push(ScheduledAction { at: e.k, action });
@@ -166,15 +171,17 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
     }
     cfg.node.clear();
     // The operator's changes as they took effect (recorded events), and the scheduled
-    // excitation changes, which come only from the config (no event records them: every
-    // command carries the excitation) and so are the flight's exactly.
+    // excitation and drone changes, which come only from the config (no event records them:
+    // every command carries the excitation; the drone's gain is the plant's, a function of k)
+    // and so are the flight's exactly.
     let excitations: Vec<_> = cfg
         .schedule
         .iter()
         .filter(|a| {
             matches!(
                 althold_contract::config::Action::parse(&a.action),
-                Ok(althold_contract::config::Action::Excite(_))
+                Ok(althold_contract::config::Action::Excite(_)
+                    | althold_contract::config::Action::Plant { .. })
             )
         })
         .cloned()
@@ -491,6 +498,7 @@ struct Keeping<'c> {
 impl Keeping<'_> {
     fn restart(&mut self, e: &althold_contract::sample::ControlEvent) -> Result<()> {
         let mut host = Host::new(self.cfg)?;
+        host.set_sync_check(crate::sim::tuning_check);
         if e.kind == event_kind::RESTORED {
             host.restore(&althold_controller_node::OperatorState {
                 drone_id: e.drone_id,
@@ -658,8 +666,10 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
     };
     let mut link = LinkTask::new(&cfg)?;
     let restarts_of_link = link_restarts(rec)?;
+    let mut host = Host::new(&cfg)?;
+    host.set_sync_check(crate::sim::tuning_check);
     let mut ground = Keeping {
-        host: Host::new(&cfg)?,
+        host,
         received: Vec::new(),
         cfg: &cfg,
         restarts: controller_restarts(rec, &cfg)?,
@@ -841,8 +851,10 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
 /// `restarts`: restart the controller where the flight's restarted (as recorded); not with
 /// changes, whose controller flies throughout.
 fn refeed(rec: &Recording, cfg: &GraphConfig, restarts: bool) -> Result<Vec<Command>> {
+    let mut host = Host::new(cfg)?;
+    host.set_sync_check(crate::sim::tuning_check);
     let mut ground = Keeping {
-        host: Host::new(cfg)?,
+        host,
         received: Vec::new(),
         cfg,
         restarts: if restarts {

@@ -27,6 +27,7 @@ pub fn simulate(cfg: &GraphConfig, steps: u64) -> Result<SimRun> {
     let mut plant = PlantTask::new(cfg)?;
     let mut link = LinkTask::new(cfg)?;
     let mut host = Host::new(cfg)?;
+    host.set_sync_check(tuning_check);
     let mut run = SimRun::default();
     let mut answers = Vec::with_capacity(4);
     for k in 0..steps {
@@ -85,6 +86,8 @@ pub fn check_config(cfg: &GraphConfig) -> Result<GraphConfig> {
     g.controller.kind = "gmvss".into();
     g.schedule.clear();
     g.excite = Default::default();
+    // The design is checked as it is: no estimator redesigning it during its own check.
+    g.controller.adaptive = Default::default();
     // The design is checked against the model it was designed for, not a scenario's drone.
     g.plant = althold_contract::config::PlantConfig {
         y0_m: cfg.plant.y0_m,
@@ -404,5 +407,166 @@ mod loss_tests {
     fn duplicates_and_reordering_do_not_upset_the_loop() {
         let (oob, max) = out_of_band(true, 4, "delay 5ms 2ms duplicate 10% reorder 10%");
         assert_eq!(oob, 0, "max {max}");
+    }
+}
+
+#[cfg(test)]
+mod adaptive_tests {
+    //! The self-tuning GMVSS's safety (issue 32), in process: samples that make the estimator
+    //! wrong never fly a design that fails the closed-loop check, and the loop holds as well
+    //! as it does without adaptation.
+    use super::*;
+    use althold_contract::config::ScheduledAction;
+    use althold_contract::sample::event_kind;
+
+    /// The host behind a fault: from `from` for `len` samples the controller sees what a stuck
+    /// sensor reports (the altitude it had when it stuck, zero velocity).
+    struct Faulty {
+        host: Host,
+        stuck: Option<(u64, u64)>,
+        held: Option<f64>,
+        /// Every design the host flew after an `adapted` event, as the checks saw it.
+        adapted: Vec<GraphConfig>,
+        refused: Vec<String>,
+        base: GraphConfig,
+    }
+
+    impl lockstep::Ground for Faulty {
+        fn answer(&mut self, m: &Measurement) -> Command {
+            let mut seen = *m;
+            if let Some((from, len)) = self.stuck
+                && (from..from + len).contains(&m.seq)
+            {
+                let y = *self.held.get_or_insert(m.y_m);
+                seen.y_m = y;
+                seen.vz_m_s = 0.0;
+            }
+            let c = self.host.answer(&seen);
+            // The events of this sample come out with the next command: look at them now.
+            let events = self.host.take_events();
+            for e in &events {
+                match e.kind {
+                    event_kind::ADAPTED => {
+                        let m = self.host.design_inputs();
+                        let mut g = self.base.clone();
+                        g.model.a = (0..2).map(|i| vec![m.a[(i, 0)], m.a[(i, 1)]]).collect();
+                        g.model.b = vec![m.b[0], m.b[1]];
+                        self.adapted.push(g);
+                    }
+                    event_kind::ADAPT_REFUSED => self.refused.push(
+                        self.host
+                            .adaptive
+                            .as_ref()
+                            .map(|a| a.last_reason.clone())
+                            .unwrap_or_default(),
+                    ),
+                    _ => {}
+                }
+            }
+            c
+        }
+    }
+
+    /// Runs `cfg` for `steps` with the fault; (samples out of band by the true altitude outside
+    /// the fault, the host's adapted designs, its refusals).
+    fn fly(
+        cfg: &GraphConfig,
+        steps: u64,
+        stuck: Option<(u64, u64)>,
+    ) -> (usize, Vec<GraphConfig>, Vec<String>) {
+        let ts = cfg.model.ts_ns();
+        let mut plant = PlantTask::new(cfg).unwrap();
+        let mut link = LinkTask::new(cfg).unwrap();
+        let mut host = Host::new(cfg).unwrap();
+        host.set_sync_check(tuning_check);
+        let mut ground = Faulty {
+            host,
+            stuck,
+            held: None,
+            adapted: Vec::new(),
+            refused: Vec::new(),
+            base: cfg.clone(),
+        };
+        let mut answers = Vec::new();
+        let mut out_of_band = 0;
+        let mut y_r = cfg.controller.reference_m;
+        for k in 0..steps {
+            let mut ms = Vec::new();
+            let mut cs = Vec::new();
+            lockstep::step(
+                k,
+                ts,
+                &mut plant,
+                &mut link,
+                &mut ground,
+                &mut answers,
+                &mut |s| match s {
+                    Stepped::Measurement(m) => ms.push(m),
+                    Stepped::Command(c) => cs.push(c),
+                },
+            );
+            if let Some(c) = cs.last() {
+                y_r = c.y_r_m;
+            }
+            let in_fault = stuck.is_some_and(|(f, l)| (f..f + 2 * l).contains(&k));
+            for m in ms {
+                if k >= 300 && !in_fault && (m.y_true_m - y_r).abs() > 0.2 {
+                    out_of_band += 1;
+                }
+            }
+        }
+        (out_of_band, ground.adapted, ground.refused)
+    }
+
+    fn adaptive(seed: u64) -> GraphConfig {
+        let mut c = GraphConfig::default();
+        c.graph.seed = seed;
+        c.controller.adaptive.enabled = true;
+        c.controller.adaptive.excite = "prbs:0.2:p=0.5".into();
+        c.controller.adaptive.period_s = 5.0;
+        c.schedule
+            .push(ScheduledAction::parse_at("800:plant=gain=0.7").unwrap());
+        c
+    }
+
+    #[test]
+    fn a_stuck_sensor_or_a_grounded_drone_never_flies_an_unchecked_design() {
+        for (case, seed) in [("stuck", 1), ("stuck", 2), ("ground", 3)] {
+            let mut cfg = adaptive(seed);
+            let stuck = if case == "stuck" {
+                Some((1500, 200))
+            } else {
+                // Landed on the floor (reference 0) for 300 samples, then back up.
+                cfg.schedule
+                    .push(ScheduledAction::parse_at("1500:ref=0").unwrap());
+                cfg.schedule
+                    .push(ScheduledAction::parse_at("1800:ref=1").unwrap());
+                None
+            };
+            let (oob, adapted, refused) = fly(&cfg, 3500, stuck);
+            let mut plain = cfg.clone();
+            plain.controller.adaptive = Default::default();
+            let (oob_plain, ..) = fly(&plain, 3500, stuck);
+            eprintln!(
+                "{case} seed {seed}: {} adapted, {} refused {refused:?}; out of band {oob} \
+                 (without adaptation {oob_plain})",
+                adapted.len(),
+                refused.len()
+            );
+            for g in &adapted {
+                // What flew passed the check: checked again, apart.
+                tuning_check(g).unwrap_or_else(|e| panic!("{case}: an adapted design fails: {e}"));
+                assert!(
+                    (g.model.b[1] / 0.5699 - 0.7).abs() < 0.25,
+                    "{case}: an adapted gain far from the drone's: {:?}",
+                    g.model.b
+                );
+            }
+            assert!(refused.iter().all(|r| !r.is_empty()), "{refused:?}");
+            assert!(
+                oob <= oob_plain + 10,
+                "{case} seed {seed}: adaptation took the drone out of band: {oob} vs {oob_plain}"
+            );
+        }
     }
 }

@@ -519,14 +519,26 @@ pub enum Action {
     /// `excite=off`. The spec is checked here; its period in time is turned into samples with
     /// the graph's Ts where it applies.
     Excite(Option<String>),
+    /// Turn the self-tuning GMVSS on or off: `adapt=on`, `adapt=off` (`[controller.adaptive]`).
+    Adapt(bool),
+    /// Change the simulated drone in flight (the plant or the emulator applies it, a real
+    /// drone refuses it): `plant=gain=0.7`, the thrust's effect scaled by 0.7 from the
+    /// config's (a payload picked up, a battery sagging).
+    Plant {
+        /// The factor on B, relative to the drone as configured.
+        gain: f64,
+    },
 }
+
+/// Highest `plant=gain=G` accepted: beyond it the drone is another machine.
+pub const MAX_PLANT_GAIN: f64 = 5.0;
 
 impl Action {
     /// Parses `switch=…`, `tune=…` or `ref=…`.
     pub fn parse(text: &str) -> Result<Action> {
         let (verb, arg) = text.split_once('=').ok_or_else(|| {
             anyhow::anyhow!(
-                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L, ref=METRES or excite=SPEC|off"
+                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L, ref=METRES, excite=SPEC|off, adapt=on|off or plant=gain=G"
             )
         })?;
         match verb.trim() {
@@ -593,7 +605,34 @@ impl Action {
                     Ok(Action::Excite(Some(spec.to_string())))
                 }
             },
-            other => bail!("action {text:?}: unknown action {other:?} (switch, tune, ref, excite)"),
+            "adapt" => match arg.trim() {
+                "on" => Ok(Action::Adapt(true)),
+                "off" => Ok(Action::Adapt(false)),
+                other => bail!("action {text:?}: adapt={other:?}: expected on or off"),
+            },
+            "plant" => {
+                let (key, v) = arg.split_once('=').ok_or_else(|| {
+                    anyhow::anyhow!("action {text:?}: expected plant=gain=G (e.g. plant=gain=0.7)")
+                })?;
+                match key.trim() {
+                    "gain" => {
+                        let g = v.trim().parse::<f64>().map_err(|_| {
+                            anyhow::anyhow!("action {text:?}: gain = {v:?} is not a number")
+                        })?;
+                        if !(g.is_finite() && g > 0.0 && g <= MAX_PLANT_GAIN) {
+                            bail!("action {text:?}: gain must be in (0, {MAX_PLANT_GAIN}]");
+                        }
+                        Ok(Action::Plant { gain: g })
+                    }
+                    other => bail!(
+                        "action {text:?}: unknown plant key {other:?} (gain; mass and extra_delay \
+                         are not changeable in flight yet)"
+                    ),
+                }
+            }
+            other => bail!(
+                "action {text:?}: unknown action {other:?} (switch, tune, ref, excite, adapt, plant)"
+            ),
         }
     }
 }
@@ -1044,6 +1083,8 @@ pub struct ControllerConfig {
     pub openloop: OpenLoopConfig,
     /// `[controller.external]`: deadline, fallback and transfer of external controllers.
     pub external: ExternalConfig,
+    /// `[controller.adaptive]`: the self-tuning GMVSS (identify in flight, redesign, swap).
+    pub adaptive: AdaptiveConfig,
     /// A reference profile: `steps:A,B,C@20s` (A from the start, then the next every 20 s),
     /// `ramp:A,B,C@20s` (from A to B in 20 s, then on to C in 20 s), `file:PATH` (lines
     /// `t_s ref_m`, a step at t; `t_s ref_m ramp`, a ramp from the line before to it), or the
@@ -1092,7 +1133,56 @@ impl Default for ControllerConfig {
             p: PConfig::default(),
             openloop: OpenLoopConfig::default(),
             external: ExternalConfig::default(),
+            adaptive: AdaptiveConfig::default(),
             profile: String::new(),
+        }
+    }
+}
+
+/// `[controller.adaptive]`: the self-tuning GMVSS. A recursive estimator
+/// (`althold_controller::rls`, the second pass of `identify` made recursive) runs in the
+/// controller process on every sample; when adaptation is on, a new GMVSS design is made from
+/// its estimate when the estimate has moved enough from the model flown, is supported by the
+/// data, and `period_s` has passed since the last; it flies only if it passes the closed-loop
+/// check a `tune` passes and its law is no less stable than the one flying.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptiveConfig {
+    /// Adapt from the start (also `--at K:adapt=on|off`). Off: the estimator still runs if a
+    /// scheduled action turns adaptation on.
+    pub enabled: bool,
+    /// The estimator's forgetting factor λf in (0, 1]: memory about 1 / (1 − λf) samples.
+    pub forgetting: f64,
+    /// The estimator's loop delay d in samples; 0: the link's (its delays plus the hold).
+    pub delay_samples: u64,
+    /// Estimator updates before the first redesign.
+    pub min_samples: u64,
+    /// Seconds between redesigns, at least.
+    pub period_s: f64,
+    /// "Moved enough": some parameter of the estimate is this many of its standard errors
+    /// away from the model the flying design was made from.
+    pub move_se: f64,
+    /// "Supported by the data": the velocity loop's gain b21 is known to this relative
+    /// standard error or better (a design from a gain the data do not pin is refused).
+    pub max_rel_se: f64,
+    /// Excitation on demand (dual control, simply): this signal (`[excite]`'s syntax) is added
+    /// to the thrust while adaptation is on and b21 is known worse than `max_rel_se`, until it
+    /// is known to half that; empty: never. Recorded in every command's `excitation`; a user's
+    /// own excitation (`--excite`, `excite=`) takes precedence and is never stopped by it.
+    pub excite: String,
+}
+
+impl Default for AdaptiveConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            forgetting: 0.999,
+            delay_samples: 0,
+            min_samples: 600,
+            period_s: 10.0,
+            move_se: 3.0,
+            max_rel_se: 0.05,
+            excite: String::new(),
         }
     }
 }
@@ -1167,6 +1257,16 @@ impl Default for OpenLoopConfig {
 }
 
 impl GraphConfig {
+    /// Whether the controller runs the self-tuning GMVSS's estimator: adaptation on from the
+    /// start, or a scheduled `adapt=` action.
+    pub fn adapts(&self) -> bool {
+        self.controller.adaptive.enabled
+            || self
+                .schedule
+                .iter()
+                .any(|a| matches!(Action::parse(&a.action), Ok(Action::Adapt(_))))
+    }
+
     /// The model the simulated drone (plant or emulator) flies: `[plant.model]`, else `[model]`.
     pub fn plant_model(&self) -> &ModelConfig {
         self.plant.model.as_ref().unwrap_or(&self.model)
@@ -1448,6 +1548,15 @@ impl GraphConfig {
                 } if l < 0.0 || !l.is_finite() => {
                     bail!("schedule entry at {}: lambda must be >= 0", a.at)
                 }
+                Action::Plant { .. } if !self.drone.host.trim().is_empty() => {
+                    bail!(
+                        "schedule entry at {}: {:?} changes a simulated drone; a real one \
+                         (drone.host = {:?}) cannot be changed from here",
+                        a.at,
+                        a.action,
+                        self.drone.host
+                    )
+                }
                 _ => {}
             }
         }
@@ -1456,6 +1565,38 @@ impl GraphConfig {
                 self.external_index(&name)
                     .with_context(|| format!("schedule entry at {}", a.at))?;
             }
+        }
+        let ad = &c.adaptive;
+        if !(ad.forgetting > 0.0 && ad.forgetting <= 1.0) {
+            bail!(
+                "controller.adaptive.forgetting = {}: must be in (0, 1]",
+                ad.forgetting
+            );
+        }
+        if !(ad.period_s.is_finite() && ad.period_s > 0.0) {
+            bail!(
+                "controller.adaptive.period_s = {}: must be > 0",
+                ad.period_s
+            );
+        }
+        if !(ad.move_se.is_finite() && ad.move_se >= 0.0) {
+            bail!("controller.adaptive.move_se = {}: must be >= 0", ad.move_se);
+        }
+        if !(ad.max_rel_se.is_finite() && ad.max_rel_se > 0.0) {
+            bail!(
+                "controller.adaptive.max_rel_se = {}: must be > 0",
+                ad.max_rel_se
+            );
+        }
+        if !ad.excite.trim().is_empty() {
+            althold_controller::excite::Excitation::parse(&ad.excite, self.model.ts_s)
+                .map_err(|e| anyhow::anyhow!("controller.adaptive.excite: {e}"))?;
+        }
+        if ad.delay_samples > 200 {
+            bail!(
+                "controller.adaptive.delay_samples = {}: at most 200",
+                ad.delay_samples
+            );
         }
         for (n, v) in [("u0", c.openloop.u0), ("u1", c.openloop.u1)] {
             if !(v.is_finite() && (-1.0..=1.0).contains(&v)) {
@@ -1655,6 +1796,20 @@ deadline_ms = 20.0
 max_misses = 3
 fallback = "gmvss"        # gmvss | p
 bumpless_tau_s = 2.0      # switching in: a bias starting at the thrust gap decays with this time constant
+
+# The self-tuning GMVSS: a recursive estimator of the model (identify's instrumental variables,
+# made recursive) runs in the controller; with adaptation on, GMVSS is redesigned from its
+# estimate when that has moved and the data support it, at most every period_s, and only a
+# design that passes tune's closed-loop check flies (also `--at K:adapt=on|off`).
+[controller.adaptive]
+enabled = false
+forgetting = 0.999        # memory about 1 / (1 - forgetting) samples
+delay_samples = 0         # the estimator's d; 0 = the link's loop delay
+min_samples = 600         # estimator updates before the first redesign
+period_s = 10.0           # at most one redesign per period
+move_se = 3.0             # redesign when a parameter moved this many standard errors from the flown model
+max_rel_se = 0.05         # ...and b21 is known to this relative standard error
+excite = ""               # excitation on demand while b21 is not known, e.g. "prbs:0.2:p=0.5"; "" = never
 
 # What `up` does when a process dies or hangs (real time: restart it; lockstep: stop the run
 # and name it), and the drone side's failsafe.

@@ -18,8 +18,8 @@ use crate::control::{
     SupervisorResponse,
 };
 use crate::sample::{
-    Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Stamp,
-    Status, StepDone, SupervisionEvent,
+    Command, ControlEvent, Estimate, LinkEvent, Measurement, Proposal, ProposalRequest, Reference,
+    Stamp, Status, StepDone, SupervisionEvent,
 };
 use core::fmt::Debug;
 use core::marker::PhantomData;
@@ -229,11 +229,49 @@ wire!(
     ]
 );
 wire!(
+    Estimate,
+    "althold::Estimate",
+    [
+        (k, "", "the sample it is the estimate after"),
+        (updates, "", "estimator updates so far"),
+        (a11, "", "theta1: a11"),
+        (a12, "", "theta1: a12"),
+        (b11, "", "theta1: b11"),
+        (a21, "", "theta2: a21"),
+        (a22, "", "theta2: a22"),
+        (b21, "", "theta2: b21"),
+        (se_a22, "", "standard error of a22"),
+        (se_b21, "", "standard error of b21"),
+        (error_y_m, "m", "last prediction error of the altitude [m]"),
+        (
+            error_vz_m_s,
+            "m/s",
+            "last prediction error of the velocity [m/s]"
+        ),
+        (
+            flown_a22,
+            "",
+            "a22 of the model the flying design was made from"
+        ),
+        (
+            flown_b21,
+            "",
+            "b21 of the model the flying design was made from"
+        ),
+        (drone_id, "", "drone id"),
+        (flags, "", "1 adapting, 2 exciting on demand"),
+    ]
+);
+wire!(
     ControlEvent,
     "althold::ControlEvent",
     [
         (k, "", "first sample the change applies to"),
-        (kind, "", "1 switch, 2 retune, 3 reference, 4 fallback"),
+        (
+            kind,
+            "",
+            "1 switch, 2 retune, 3 reference, 4 fallback, 5 restored, 6 restarted, 7 adapt on, 8 adapt off, 9 adapted, 10 adapt refused"
+        ),
         (controller, "", "active controller after the change"),
         (previous, "", "active controller before the change"),
         (drone_id, "", "drone id"),
@@ -1128,6 +1166,34 @@ pub enum Recorded {
     /// Every sample, in a graph that has external controllers (`[[node]]`); a graph without
     /// them records the channels it always had.
     WithExternalControllers,
+    /// Every sample, in a graph whose controller adapts (`[controller.adaptive]`); a graph
+    /// without it records the channels it always had.
+    WithAdaptive,
+}
+
+/// Which optional channels a recording has ([`recorded_services`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Optional {
+    /// The graph has external controllers (`[[node]]`): their requests and proposals.
+    pub external_controllers: bool,
+    /// The controller adapts: its in-flight estimate.
+    pub adaptive: bool,
+}
+
+impl Optional {
+    /// What a graph of `cfg` records.
+    pub fn of(cfg: &crate::config::GraphConfig) -> Optional {
+        Optional {
+            external_controllers: cfg.external_controllers().next().is_some(),
+            adaptive: cfg.adapts(),
+        }
+    }
+
+    /// Every optional channel.
+    pub const ALL: Optional = Optional {
+        external_controllers: true,
+        adaptive: true,
+    };
 }
 
 /// One row of the service table.
@@ -1297,7 +1363,7 @@ use Role::{
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
 /// the graph-wide ones between them, as recordings have always had them).
-pub const SERVICES: [&ServiceSpec; 16] = [
+pub const SERVICES: [&ServiceSpec; 17] = [
     DRONE_MEASUREMENT.spec,
     GNC_MEASUREMENT.spec,
     GNC_COMMAND.spec,
@@ -1314,6 +1380,7 @@ pub const SERVICES: [&ServiceSpec; 16] = [
     SUPERVISOR.spec,
     GNC_EXT_REQUEST.spec,
     GNC_EXT_PROPOSAL.spec,
+    GNC_ESTIMATE.spec,
 ];
 
 /// Measurements as sampled on the drone: plant/gateway → link.
@@ -1369,6 +1436,15 @@ pub const GNC_EVENT: Topic<ControlEvent> = Topic::new(&data::<ControlEvent>(
     Data,
     Recorded::Yes,
     "switches, retunes and reference changes as they took effect",
+));
+/// The self-tuning GMVSS's in-flight estimate: controller → recorder, viewer, `top`.
+pub const GNC_ESTIMATE: Topic<Estimate> = Topic::new(&data::<Estimate>(
+    "gnc/{id}/estimate",
+    &[Controller],
+    &[Recorder, Viewer, Tool],
+    Data,
+    Recorded::WithAdaptive,
+    "the self-tuning GMVSS's in-flight estimate, its uncertainty and prediction error",
 ));
 /// Impairment changes as they took effect: link → recorder.
 pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
@@ -1461,16 +1537,16 @@ pub const SUPERVISOR: ControlPlane<SupervisorRequest, SupervisorResponse> =
 
 /// The services the recorder writes for a graph of drones `first .. first + drones`, in channel
 /// order: the first drone's with the graph-wide ones among them ([`SERVICES`] order), then each
-/// further drone's own. `external_controllers`: the graph has some (`[[node]]`), so their
-/// requests and proposals are recorded too.
+/// further drone's own, with the `optional` channels the graph has.
 pub fn recorded_services(
     first: u32,
     drones: u32,
-    external_controllers: bool,
+    optional: Optional,
 ) -> Vec<(String, &'static ServiceSpec)> {
     let kept = |s: &&&ServiceSpec| match s.recorded {
         Recorded::No => false,
-        Recorded::WithExternalControllers => external_controllers,
+        Recorded::WithExternalControllers => optional.external_controllers,
+        Recorded::WithAdaptive => optional.adaptive,
         Recorded::Yes | Recorded::RealTimeOnly => true,
     };
     let mut out: Vec<(String, &'static ServiceSpec)> = SERVICES
@@ -1688,6 +1764,7 @@ mod tests {
         name_of::<Command>();
         name_of::<Reference>();
         name_of::<ControlEvent>();
+        name_of::<Estimate>();
         name_of::<LinkEvent>();
         name_of::<SupervisionEvent>();
         name_of::<StepDone>();
@@ -1718,6 +1795,7 @@ mod tests {
         keys::<Command>();
         keys::<Reference>();
         keys::<ControlEvent>();
+        keys::<Estimate>();
         keys::<SupervisionEvent>();
         keys::<StepDone>();
         keys::<Status>();
@@ -1789,23 +1867,37 @@ mod tests {
             "sim/0/step",
             "graph/status",
         ];
-        let one: Vec<String> = recorded_services(0, 1, false)
+        let one: Vec<String> = recorded_services(0, 1, Optional::default())
             .into_iter()
             .map(|c| c.0)
             .collect();
         assert_eq!(one, historic);
-        let two = recorded_services(4, 2, false);
+        let two = recorded_services(4, 2, Optional::default());
         assert_eq!(two.len(), 18);
         assert_eq!(two[10].0, "drone/5/measurement");
         assert_eq!(two[17].0, "sim/5/step");
         // With external controllers: their two channels after the historic ones, per drone.
-        let ext: Vec<String> = recorded_services(0, 1, true)
-            .into_iter()
-            .map(|c| c.0)
-            .collect();
+        let ext: Vec<String> = recorded_services(
+            0,
+            1,
+            Optional {
+                external_controllers: true,
+                adaptive: false,
+            },
+        )
+        .into_iter()
+        .map(|c| c.0)
+        .collect();
         assert_eq!(ext[..10], historic);
         assert_eq!(ext[10..], ["gnc/0/ext/request", "gnc/0/ext/proposal"]);
-        let two = recorded_services(4, 2, true);
+        let two = recorded_services(
+            4,
+            2,
+            Optional {
+                external_controllers: true,
+                adaptive: false,
+            },
+        );
         assert_eq!(two.len(), 22);
         assert_eq!(two[21].0, "gnc/5/ext/proposal");
     }

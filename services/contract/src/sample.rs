@@ -201,6 +201,60 @@ pub struct Reference {
     pub _reserved: u32,
 }
 
+/// The self-tuning GMVSS's in-flight estimate (`[controller.adaptive]`), published by the
+/// controller every [`ESTIMATE_EVERY`] samples the estimator updated: θ of the paper's eq. 20
+/// (the a and b of both equations), the standard errors of the two it adapts, the last
+/// prediction error, and what the flying design was made from.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::Estimate")]
+pub struct Estimate {
+    /// The sample it is the estimate after.
+    pub k: u64,
+    /// Estimator updates so far.
+    pub updates: u64,
+    /// θ1 = [a11 a12 b11]: the altitude equation.
+    pub a11: f64,
+    /// See `a11`.
+    pub a12: f64,
+    /// See `a11`.
+    pub b11: f64,
+    /// θ2 = [a21 a22 b21]: the velocity equation.
+    pub a21: f64,
+    /// See `a21`.
+    pub a22: f64,
+    /// See `a21`.
+    pub b21: f64,
+    /// Standard errors of a22 and b21 (the velocity loop's pole and gain, which adaptation
+    /// changes).
+    pub se_a22: f64,
+    /// See `se_a22`.
+    pub se_b21: f64,
+    /// The last one-step prediction error of the altitude (m) and the velocity (m/s).
+    pub error_y_m: f64,
+    /// See `error_y_m`.
+    pub error_vz_m_s: f64,
+    /// a22 and b21 of the model the flying GMVSS design was made from.
+    pub flown_a22: f64,
+    /// See `flown_a22`.
+    pub flown_b21: f64,
+    /// Drone id.
+    pub drone_id: u32,
+    /// [`estimate_flags`].
+    pub flags: u32,
+}
+
+/// Samples between two published [`Estimate`]s (about half a second at the paper's Ts).
+pub const ESTIMATE_EVERY: u64 = 8;
+
+/// Bits of [`Estimate::flags`].
+pub mod estimate_flags {
+    /// Adaptation is on (redesigns are made).
+    pub const ADAPTING: u32 = 1;
+    /// Excitation on demand is running.
+    pub const EXCITING: u32 = 2;
+}
+
 /// What a [`ControlEvent`] records.
 pub mod event_kind {
     /// The active controller changed.
@@ -218,6 +272,22 @@ pub mod event_kind {
     /// A restarted controller took over without a state to restore (none was written, or it
     /// was unreadable): the config's controller, tuning and reference, which the event carries.
     pub const RESTARTED: u32 = 6;
+    /// The self-tuning GMVSS was turned on (`adapt=on`).
+    pub const ADAPT_ON: u32 = 7;
+    /// ...or off (`adapt=off`): the design flying stays.
+    pub const ADAPT_OFF: u32 = 8;
+    /// A GMVSS design made from the in-flight estimate took effect (it passed the closed-loop
+    /// check); `ny`, `lambda` are the tuning it was designed with.
+    pub const ADAPTED: u32 = 9;
+    /// An estimate or a design made from it was refused (the reason is in the controller's
+    /// log and `status`): the design flying stays.
+    pub const ADAPT_REFUSED: u32 = 10;
+
+    /// Whether an event of this kind changes how u is computed (a segment of the indexes ends
+    /// there): not turning adaptation on or off, nor a refused design.
+    pub fn changes_the_law(kind: u32) -> bool {
+        !matches!(kind, ADAPT_ON | ADAPT_OFF | ADAPT_REFUSED)
+    }
 
     /// Its name, `unknown` for none.
     pub fn name(kind: u32) -> &'static str {
@@ -228,6 +298,10 @@ pub mod event_kind {
             FALLBACK => "fallback",
             RESTORED => "restored",
             RESTARTED => "restarted",
+            ADAPT_ON => "adapt-on",
+            ADAPT_OFF => "adapt-off",
+            ADAPTED => "adapted",
+            ADAPT_REFUSED => "adapt-refused",
             _ => "unknown",
         }
     }

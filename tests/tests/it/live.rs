@@ -80,10 +80,11 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
         .iter()
         .filter_map(|t| t.as_str())
         .collect();
-    let mut expected: Vec<String> = althold_recorder::mcap_io::channels_of(0, 1, false)
-        .into_iter()
-        .map(|(topic, _)| topic)
-        .collect();
+    let mut expected: Vec<String> =
+        althold_recorder::mcap_io::channels_of(0, 1, althold_contract::graph::Optional::default())
+            .into_iter()
+            .map(|(topic, _)| topic)
+            .collect();
     expected.extend(["view/0/loop".into(), "view/0/link".into()]);
     for t in &expected {
         assert!(

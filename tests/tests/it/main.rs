@@ -7,6 +7,7 @@
 // Without `realtime`, helpers only its tests use are unused.
 #![cfg_attr(not(feature = "realtime"), allow(dead_code, unused_imports))]
 
+mod adaptive;
 mod alloc;
 mod cli;
 #[cfg(feature = "realtime")]

@@ -1,0 +1,135 @@
+//! The self-tuning GMVSS (issue 32) through the real graph, in lockstep: a payload lowers the
+//! drone's gain in flight, the in-flight estimator follows it, GMVSS is redesigned from the
+//! estimate and swapped in without a bump; the flight is its own lockstep twin.
+
+use althold_contract::sample::event_kind;
+use althold_tests::{Graph, Share, cli, share, shm_leftovers};
+use std::path::Path;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+/// Adaptation on, with excitation on demand (the estimator cannot see a gain in a drone that
+/// holds still: measured, its b21 wandered 0.6–3.0 in a quiet hover) and a redesign judged
+/// every 5 s at most.
+const ADAPTIVE: &str = "[controller.adaptive]\nenabled = true\nexcite = \"prbs:0.2:p=0.5\"\n\
+                        period_s = 5.0\n";
+/// The payload: from k = 1000 the thrust's effect is 0.7 of the paper's drone's.
+const PAYLOAD: &str = "1000:plant=gain=0.7";
+const B21: f64 = 0.5699;
+
+fn fly(name: &str, seed: u64, adaptive: bool) -> Graph {
+    let seed = seed.to_string();
+    let cfg = althold_tests::config_file(if adaptive { ADAPTIVE } else { "" });
+    let g = Graph::run_to_end(
+        Path::new(BIN),
+        name,
+        &[
+            "--lockstep",
+            "--steps",
+            "4000",
+            "--seed",
+            &seed,
+            "--at",
+            PAYLOAD,
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert!(shm_leftovers(&g.name).is_empty());
+    g
+}
+
+/// Seeds 1..5: every flight redesigns after the payload from an estimate of its new gain (the
+/// last estimate within 10 % of 0.7 × b21), every swap is bumpless (|Δu| at the swap below 3σ
+/// of Δu over the 100 samples before it), and the indexes with and without adaptation are
+/// printed (the issue's claim that adaptation lowers σ²e here does not hold: see the closing
+/// note of issue 32 — GMVSS designed on the true 0.7 drone has the same σ²e as the paper's
+/// design flying it, 0.00159 against 0.00158 on seed 1).
+#[test]
+fn adaptation_follows_a_payload_and_swaps_in_without_a_bump() {
+    let _share = share(Share::Heavy);
+    for seed in 1..=5 {
+        let g = fly(&althold_tests::unique_name("adapt"), seed, true);
+        let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+        let adapted: Vec<u64> = rec
+            .events
+            .iter()
+            .filter(|(_, e)| e.kind == event_kind::ADAPTED)
+            .map(|(_, e)| e.k)
+            .collect();
+        assert!(
+            adapted.iter().any(|&k| k > 1000),
+            "seed {seed}: no redesign after the payload: {adapted:?}"
+        );
+        let last = rec
+            .estimates
+            .last()
+            .map(|(_, e)| *e)
+            .expect("estimates recorded");
+        assert!(
+            (last.b21 / (0.7 * B21) - 1.0).abs() < 0.10,
+            "seed {seed}: the estimate's b21 {} for {}",
+            last.b21,
+            0.7 * B21
+        );
+        assert!(
+            (last.flown_b21 / (0.7 * B21) - 1.0).abs() < 0.15,
+            "seed {seed}: the design flying is from b21 {}",
+            last.flown_b21
+        );
+        let du: std::collections::BTreeMap<u64, f64> = rec
+            .gnc_commands
+            .iter()
+            .map(|(_, c)| (c.seq, c.du))
+            .collect();
+        for &k in &adapted {
+            let before: Vec<f64> = (k.saturating_sub(100)..k)
+                .filter_map(|j| du.get(&j).copied())
+                .collect();
+            let mean = before.iter().sum::<f64>() / before.len() as f64;
+            let sd = (before.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / before.len() as f64)
+                .sqrt();
+            let at = du[&k].abs();
+            assert!(
+                at < 3.0 * sd,
+                "seed {seed}: |du| {at} at the swap k = {k}, 3 sigma {}",
+                3.0 * sd
+            );
+        }
+        let plain = fly(&althold_tests::unique_name("adapt0"), seed, false);
+        for (what, run) in [("adaptive", &g), ("plain", &plain)] {
+            let r = run.report_json(Path::new(BIN), &["--skip", "2000"]);
+            let total = |key: &str| -> f64 {
+                r["segments"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|s| s[key].as_f64().unwrap_or(0.0))
+                    .sum()
+            };
+            eprintln!(
+                "seed {seed} {what}: out of band (k >= 2000) {}, segments {}",
+                total("out_of_band"),
+                r["segments"].as_array().unwrap().len()
+            );
+        }
+    }
+}
+
+/// Same seed twice: the same bytes (every estimate and redesign decided at the same k); and
+/// `replay` finds the flight its lockstep twin.
+#[test]
+fn an_adaptive_flight_is_deterministic_and_replays() {
+    let _share = share(Share::Heavy);
+    let name = althold_tests::unique_name("adet");
+    let a = fly(&name, 2, true);
+    let b = fly(&name, 2, true);
+    let read = |g: &Graph| std::fs::read(g.run_dir().join("recording.mcap")).unwrap();
+    assert!(
+        read(&a) == read(&b),
+        "same seed, adaptation on: byte-identical recordings"
+    );
+    let (code, out, err) = cli(Path::new(BIN), &["replay", a.run_dir().to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("0 differing samples"), "{out}");
+}
