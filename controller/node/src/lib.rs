@@ -131,6 +131,9 @@ pub struct Adaptive {
     pub exciting: bool,
     /// The estimate to publish with this sample's command (every [`ESTIMATE_EVERY`] updates).
     publish: Option<Estimate>,
+    /// A replay's twin of a real-time flight: no candidates of its own; the flight's
+    /// adaptations (k, a22, b21), in order, applied at the k they took effect.
+    script: Option<std::collections::VecDeque<(u64, f64, f64)>>,
 }
 
 impl Adaptive {
@@ -187,6 +190,7 @@ impl Adaptive {
             },
             exciting: false,
             publish: None,
+            script: None,
         })
     }
 
@@ -272,6 +276,7 @@ impl Adaptive {
             self.publish = Some(self.estimate(k, drone_id));
         }
         if !self.on
+            || self.script.is_some()
             || self.designing
             || self.candidate.is_some()
             || self.rls.updates < self.cfg.min_samples
@@ -852,6 +857,84 @@ impl Host {
     }
 
     /// Changes that took effect since the last call.
+    /// A replay of a real-time flight: the design swaps landed where the flight's design
+    /// thread finished, which no twin can time; so the twin makes no candidates and applies
+    /// the flight's adaptations instead, each (k, a22, b21) as the flight adopted it (b11
+    /// scaled as b21, as the flight did).
+    pub fn follow_adaptations(&mut self, script: Vec<(u64, f64, f64)>) {
+        if let Some(a) = self.adaptive.as_mut() {
+            a.script = Some(script.into());
+        }
+    }
+
+    /// Applies the scripted adaptations due at k ([`Self::follow_adaptations`]).
+    fn apply_script(&mut self, k: u64) {
+        loop {
+            let Some(a) = self.adaptive.as_mut() else {
+                return;
+            };
+            let Some(script) = a.script.as_mut() else {
+                return;
+            };
+            let Some(&(at, a22, b21)) = script.front().filter(|s| s.0 <= k) else {
+                return;
+            };
+            script.pop_front();
+            let mut theta = a.flown;
+            theta[1][1] = a22;
+            theta[1][2] = b21;
+            if a.flown[1][2] != 0.0 {
+                theta[0][2] = a.flown[0][2] * b21 / a.flown[1][2];
+            }
+            let model = model_with(&self.model, &theta);
+            match gmvss::design(&model, self.tuning) {
+                Ok(d) => self.apply(k, Change::Adapted(Box::new(d), Box::new(model), theta)),
+                Err(e) => tracing::warn!(
+                    "the flight's adaptation at k = {at} cannot be designed again: {e}"
+                ),
+            }
+        }
+    }
+
+    /// Turns adaptation on or off from the next sample (`althold adapt on|off`).
+    pub fn request_adapt(&mut self, on: bool) {
+        self.pending.push(Change::Adapt(on));
+    }
+
+    /// What `althold adapt status` says: on or off, the estimate and its uncertainty, the
+    /// redesigns and refusals.
+    pub fn adapt_status(&self) -> String {
+        let Some(a) = &self.adaptive else {
+            return "no estimator runs".into();
+        };
+        let (t, se) = (a.rls.theta(), a.rls.se());
+        format!(
+            "adaptation {}{}; estimate after {} updates: a22 {:.4} ± {:.4}, b21 {:.4} ± {:.4} \
+             ({:.1} %), flying a design from a22 {:.4}, b21 {:.4}; {} redesign(s), {} refused{}",
+            if a.on { "on" } else { "off" },
+            if a.exciting {
+                " (exciting: the gain is uncertain)"
+            } else {
+                ""
+            },
+            a.rls.updates,
+            t[1][1],
+            se[1][1],
+            t[1][2],
+            se[1][2],
+            100.0 * a.uncertainty(),
+            a.flown[1][1],
+            a.flown[1][2],
+            a.redesigns,
+            a.refusals,
+            if a.last_reason.is_empty() {
+                String::new()
+            } else {
+                format!(" (last: {})", a.last_reason)
+            }
+        )
+    }
+
     /// The estimate to publish with the command just made, if one is due.
     pub fn take_estimate(&mut self) -> Option<Estimate> {
         self.adaptive.as_mut()?.publish.take()
@@ -1235,6 +1318,7 @@ impl Host {
         for change in std::mem::take(&mut self.pending) {
             self.apply(k, change);
         }
+        self.apply_script(k);
         if !m.y_m.is_finite() {
             self.rejected += 1;
             self.last = ControlOutput {
@@ -1658,6 +1742,27 @@ fn serve(
                 tunes.push(PendingTune { job, request });
                 return;
             }
+        }
+        Some(ControlOp::Adapt) => {
+            let r = match (req.adapt, host.adaptive.is_some()) {
+                (_, false) => Err("this graph runs no estimator: start it with \
+                     [controller.adaptive] estimator = true (or enabled = true, or a scheduled \
+                     --at K:adapt=on): the estimator must see the flight from its first sample"
+                    .to_string()),
+                (0, true) => Ok(host.adapt_status()),
+                (1 | 2, true) => {
+                    let on = req.adapt == 1;
+                    host.request_adapt(on);
+                    Ok(format!(
+                        "adaptation {} from sample k = {}; {}",
+                        if on { "on" } else { "off" },
+                        host.next_k(),
+                        host.adapt_status()
+                    ))
+                }
+                (other, true) => Err(format!("adapt = {other}: expected 0, 1 or 2")),
+            };
+            reply(host, r)
         }
         Some(ControlOp::Status) => {
             let why = host.fallback_reason.clone();

@@ -1962,6 +1962,12 @@ pub struct ControllerCost {
     /// The baseline: a P step.
     pub p_step_ns: f64,
     pub gmvss_step_vs_p: f64,
+    /// The self-tuning GMVSS's estimator: one recursive IV update, and against a GMVSS step
+    /// (it runs on every sample beside the law).
+    pub rls_update_ns: f64,
+    pub rls_update_vs_gmvss_step: f64,
+    /// One adaptive redesign off the loop: the design and the closed-loop check it must pass.
+    pub redesign_ms_median: f64,
 }
 
 pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
@@ -1993,6 +1999,36 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
         black_box(p.step(black_box(k), black_box(0.98), black_box(1.0)));
     }
     let p_step_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
+    let theta = [[0.9995, 0.0119, 0.0370], [-0.0080, 0.1823, 0.5699]];
+    let mut rls = althold_controller::rls::Rls::new(
+        althold_controller::rls::RlsConfig {
+            d: 6,
+            forgetting: 0.999,
+            p0: 10.0,
+            trace_max: 30.0,
+        },
+        theta,
+    );
+    let t = std::time::Instant::now();
+    for k in 0..n {
+        let wiggle = (k % 13) as f64 * 1e-3;
+        black_box(rls.update(
+            black_box(k),
+            black_box(1.0 + wiggle),
+            black_box(wiggle),
+            black_box(0.1 - wiggle),
+        ));
+    }
+    let rls_update_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
+    let cfg = althold_contract::config::GraphConfig::default();
+    let mut redesigns = Vec::new();
+    for _ in 0..if quick { 2 } else { 5 } {
+        let t = std::time::Instant::now();
+        design(black_box(&model), Tuning::default())
+            .map_err(|e| anyhow::anyhow!("GMVSS design failed: {e}"))?;
+        crate::sim::tuning_check(black_box(&cfg)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        redesigns.push(t.elapsed().as_secs_f64() * 1e3);
+    }
     let min = designs.iter().copied().fold(f64::INFINITY, f64::min);
     Ok(ControllerCost {
         gmvss_step_ns,
@@ -2000,6 +2036,9 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
         gmvss_design_ms_median: median(designs),
         p_step_ns,
         gmvss_step_vs_p: gmvss_step_ns / p_step_ns.max(1e-3),
+        rls_update_ns,
+        rls_update_vs_gmvss_step: rls_update_ns / gmvss_step_ns.max(1e-3),
+        redesign_ms_median: median(redesigns),
     })
 }
 
@@ -2163,12 +2202,16 @@ pub fn render_all(s: &Summary) -> String {
     );
     let c = &s.controller;
     out += &format!(
-        "\n4. controller cost: GMVSS step {:.1} ns ({:.1}x a P step, {:.1} ns); GMVSS design (Ny = 25) {:.3} ms min, {:.3} ms median\n",
+        "\n4. controller cost: GMVSS step {:.1} ns ({:.1}x a P step, {:.1} ns); GMVSS design (Ny = 25) {:.3} ms min, {:.3} ms median; \
+         self-tuning: estimator update {:.1} ns ({:.2}x a GMVSS step), redesign with its closed-loop check {:.1} ms median\n",
         c.gmvss_step_ns,
         c.gmvss_step_vs_p,
         c.p_step_ns,
         c.gmvss_design_ms_min,
-        c.gmvss_design_ms_median
+        c.gmvss_design_ms_median,
+        c.rls_update_ns,
+        c.rls_update_vs_gmvss_step,
+        c.redesign_ms_median
     );
     out += "\n5. scale: althold up --drones N in real time\n";
     out += &render_scale(&s.scale);

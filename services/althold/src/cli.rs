@@ -64,6 +64,9 @@ pub enum Cmd {
     Tune(TuneArgs),
     /// Move the running graph's altitude reference (metres, within the config's limits)
     Ref(RefArgs),
+    /// Turn the running graph's self-tuning GMVSS on or off, or show it: the in-flight
+    /// estimate, its uncertainty, the redesigns and refusals (`[controller.adaptive]`)
+    Adapt(AdaptArgs),
     /// Show the running graph: active controller, parameters, reference, last sample, processes
     Status(StatusArgs),
     /// Watch the running graph live in the terminal: per process CPU, memory, rate, restarts;
@@ -523,6 +526,17 @@ pub struct RefArgs {
     /// Altitude reference in metres
     #[arg(allow_negative_numbers = true)]
     pub metres: f64,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct AdaptArgs {
+    /// on: redesign GMVSS from the in-flight estimate when it has moved and the data support
+    /// it (every design passes tune's closed-loop check first); off: the design flying stays;
+    /// status: show the estimate and what adaptation did
+    #[arg(value_parser = ["on", "off", "status"])]
+    pub what: String,
     #[command(flatten)]
     pub target: Target,
 }

@@ -152,6 +152,28 @@ fn recorded_changes(rec: &Recording, cfg: &GraphConfig) -> Result<Vec<ScheduledA
     Ok(out)
 }
 
+/// A real-time flight's adaptations as its twin applies them ([`Host::follow_adaptations`]):
+/// (k, a22, b21) of each `adapted` event, from the first estimate recorded at or after it
+/// (its `flown_*` are the model adopted). None for a lockstep flight, whose twin decides the
+/// same swaps at the same k itself.
+fn recorded_adaptations(rec: &Recording) -> Option<Vec<(u64, f64, f64)>> {
+    if rec.meta.get("mode").map(String::as_str) == Some("lockstep") {
+        return None;
+    }
+    let script: Vec<(u64, f64, f64)> = rec
+        .events
+        .iter()
+        .filter(|(_, e)| e.kind == event_kind::ADAPTED)
+        .filter_map(|(_, e)| {
+            rec.estimates
+                .iter()
+                .find(|(_, x)| x.k >= e.k)
+                .map(|(_, x)| (e.k, x.flown_a22, x.flown_b21))
+        })
+        .collect();
+    (!script.is_empty()).then_some(script)
+}
+
 /// The flight's config with its changes as the schedule (the config's own schedule is among
 /// them: every scheduled action that took effect was recorded as an event).
 fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
@@ -493,12 +515,17 @@ struct Keeping<'c> {
     cfg: &'c GraphConfig,
     /// The flight's controller restarts, in order: (first sample the new one saw, its event).
     restarts: std::collections::VecDeque<althold_contract::sample::ControlEvent>,
+    /// A real-time flight's adaptations, for a restarted twin controller too.
+    adaptations: Option<Vec<(u64, f64, f64)>>,
 }
 
 impl Keeping<'_> {
     fn restart(&mut self, e: &althold_contract::sample::ControlEvent) -> Result<()> {
         let mut host = Host::new(self.cfg)?;
         host.set_sync_check(crate::sim::tuning_check);
+        if let Some(script) = &self.adaptations {
+            host.follow_adaptations(script.iter().copied().filter(|a| a.0 >= e.k).collect());
+        }
         if e.kind == event_kind::RESTORED {
             host.restore(&althold_controller_node::OperatorState {
                 drone_id: e.drone_id,
@@ -668,8 +695,13 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
     let restarts_of_link = link_restarts(rec)?;
     let mut host = Host::new(&cfg)?;
     host.set_sync_check(crate::sim::tuning_check);
+    let adaptations = recorded_adaptations(rec);
+    if let Some(script) = &adaptations {
+        host.follow_adaptations(script.clone());
+    }
     let mut ground = Keeping {
         host,
+        adaptations,
         received: Vec::new(),
         cfg: &cfg,
         restarts: controller_restarts(rec, &cfg)?,
@@ -853,8 +885,13 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
 fn refeed(rec: &Recording, cfg: &GraphConfig, restarts: bool) -> Result<Vec<Command>> {
     let mut host = Host::new(cfg)?;
     host.set_sync_check(crate::sim::tuning_check);
+    let adaptations = recorded_adaptations(rec);
+    if let Some(script) = &adaptations {
+        host.follow_adaptations(script.clone());
+    }
     let mut ground = Keeping {
         host,
+        adaptations,
         received: Vec::new(),
         cfg,
         restarts: if restarts {

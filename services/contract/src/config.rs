@@ -1148,9 +1148,12 @@ impl Default for ControllerConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdaptiveConfig {
-    /// Adapt from the start (also `--at K:adapt=on|off`). Off: the estimator still runs if a
-    /// scheduled action turns adaptation on.
+    /// Adapt from the start (also `--at K:adapt=on|off`, `althold adapt on|off`).
     pub enabled: bool,
+    /// Run the in-flight estimator (and record its estimate) with adaptation off, so that
+    /// `althold adapt on` acts on an estimate that has seen the flight. Implied by `enabled`
+    /// and by a scheduled `adapt=`.
+    pub estimator: bool,
     /// The estimator's forgetting factor λf in (0, 1]: memory about 1 / (1 − λf) samples.
     pub forgetting: f64,
     /// The estimator's loop delay d in samples; 0: the link's (its delays plus the hold).
@@ -1176,6 +1179,7 @@ impl Default for AdaptiveConfig {
     fn default() -> Self {
         Self {
             enabled: false,
+            estimator: false,
             forgetting: 0.999,
             delay_samples: 0,
             min_samples: 600,
@@ -1258,9 +1262,10 @@ impl Default for OpenLoopConfig {
 
 impl GraphConfig {
     /// Whether the controller runs the self-tuning GMVSS's estimator: adaptation on from the
-    /// start, or a scheduled `adapt=` action.
+    /// start, the estimator asked for, or a scheduled `adapt=` action.
     pub fn adapts(&self) -> bool {
         self.controller.adaptive.enabled
+            || self.controller.adaptive.estimator
             || self
                 .schedule
                 .iter()
@@ -1803,6 +1808,7 @@ bumpless_tau_s = 2.0      # switching in: a bias starting at the thrust gap deca
 # design that passes tune's closed-loop check flies (also `--at K:adapt=on|off`).
 [controller.adaptive]
 enabled = false
+estimator = false         # run the estimator with adaptation off (for `althold adapt on` later)
 forgetting = 0.999        # memory about 1 / (1 - forgetting) samples
 delay_samples = 0         # the estimator's d; 0 = the link's loop delay
 min_samples = 600         # estimator updates before the first redesign

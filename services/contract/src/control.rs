@@ -22,6 +22,8 @@ wire_enum! {
         Reference = 3 => "reference",
         /// Nothing but the state.
         Status = 4 => "status",
+        /// The self-tuning GMVSS: `adapt` 1 on, 2 off, 0 its state only.
+        Adapt = 5 => "adapt",
     }
 }
 
@@ -30,7 +32,7 @@ wire_enum! {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("althold::ControlRequest")]
 pub struct ControlRequest {
-    /// 1 switch, 2 tune, 3 reference, 4 status.
+    /// 1 switch, 2 tune, 3 reference, 4 status, 5 adapt.
     pub op: u32,
     /// SWITCH: the controller id to activate (`sample::ControllerKind` as u32), or 0 for the
     /// external controller named `node`.
@@ -43,8 +45,8 @@ pub struct ControlRequest {
     pub y_r_m: f64,
     /// TUNE: 1 = apply even if the closed-loop check fails.
     pub force: u32,
-    /// Zero.
-    pub _reserved: u32,
+    /// ADAPT: 1 on, 2 off, 0 the state only.
+    pub adapt: u32,
     /// SWITCH with `controller` = 0: the external controller's node name (`switch ext:NAME`).
     pub node: NodeName,
 }

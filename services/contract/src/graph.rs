@@ -444,7 +444,7 @@ wire!(
     ControlRequest,
     "althold::ControlRequest",
     [
-        (op, "", "1 switch, 2 tune, 3 reference, 4 status"),
+        (op, "", "1 switch, 2 tune, 3 reference, 4 status, 5 adapt"),
         (controller, "", "switch: controller id"),
         (ny, "", "tune: Ny"),
         (lambda, "", "tune: lambda"),
@@ -454,7 +454,7 @@ wire!(
             "",
             "tune: 1 = apply even if the closed-loop check fails"
         ),
-        (_reserved, "", "zero"),
+        (adapt, "", "ADAPT: 1 on, 2 off, 0 the state only"),
         (node, "", "switch to controller 0: the external node's name"),
     ]
 );

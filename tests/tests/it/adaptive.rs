@@ -133,3 +133,90 @@ fn an_adaptive_flight_is_deterministic_and_replays() {
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.contains("0 differing samples"), "{out}");
 }
+
+/// `althold adapt` on a real-time graph: refused (with what to do) where no estimator runs;
+/// where one does, `status` shows the estimate, `on` turns adaptation on at the next sample and
+/// the event records it.
+#[test]
+#[cfg(feature = "realtime")]
+fn adapt_turns_adaptation_on_in_flight_and_says_why_it_cannot() {
+    use std::time::Duration;
+    let _share = share(Share::Flight);
+    let bin = Path::new(BIN);
+    let connected = |g: &Graph| {
+        assert!(
+            g.wait_for_log("graph connected", Duration::from_secs(30)),
+            "{}",
+            g.log()
+        )
+    };
+    let plain = Graph::start(bin, "adcli0", &["--duration", "30s"]);
+    connected(&plain);
+    let (code, _, err) = cli(bin, &["adapt", "on", "--name", &plain.name]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("estimator = true"), "{err}");
+    drop(plain);
+
+    let cfg = althold_tests::config_file("[controller.adaptive]\nestimator = true\n");
+    let mut g = Graph::start(
+        bin,
+        "adcli",
+        &["--duration", "30s", "--config", cfg.to_str().unwrap()],
+    );
+    connected(&g);
+    // Long enough for the first estimates (one every 8 samples).
+    std::thread::sleep(Duration::from_secs(2));
+    let (code, out, err) = cli(bin, &["adapt", "status", "--name", &g.name]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("adaptation off") && out.contains("b21"),
+        "{out}"
+    );
+    let (code, out, err) = cli(bin, &["adapt", "on", "--name", &g.name]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("adaptation on from sample k ="), "{out}");
+    std::thread::sleep(Duration::from_millis(500));
+    g.signal(libc::SIGINT);
+    let status = g.wait(Duration::from_secs(30)).expect("the graph stops");
+    assert!(status.success(), "{}", g.log());
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    assert!(
+        rec.events
+            .iter()
+            .any(|(_, e)| e.kind == event_kind::ADAPT_ON),
+        "no adapt-on event"
+    );
+    assert!(!rec.estimates.is_empty(), "no estimates recorded");
+}
+
+/// A real-time adaptive flight: its design swaps land where the design thread finished, and
+/// `replay` applies them there (from the recorded events and estimates): nothing unexplained.
+#[test]
+#[cfg(feature = "realtime")]
+fn a_real_time_adaptive_flight_replays_with_nothing_unexplained() {
+    let _share = share(Share::Flight);
+    let bin = Path::new(BIN);
+    let cfg = althold_tests::config_file(&format!("{ADAPTIVE}min_samples = 200\n"));
+    let g = Graph::run_to_end(
+        bin,
+        &althold_tests::unique_name("adrt"),
+        &[
+            "--duration",
+            "30s",
+            "--at",
+            "100:plant=gain=0.7",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let adapted = rec
+        .events
+        .iter()
+        .filter(|(_, e)| e.kind == event_kind::ADAPTED)
+        .count();
+    assert!(adapted >= 1, "no redesign in 30 s:\n{}", g.log());
+    let (code, out, err) = cli(bin, &["replay", g.run_dir().to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("0 differing samples"), "{out}");
+}

@@ -467,7 +467,26 @@ fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
         code != 0 && err.contains("served on the ground host"),
         "switch on the drone host: {code} {out}{err}"
     );
-    std::thread::sleep(Duration::from_secs(4));
+    // The ground part comes after the drone part said twice that it waits (a fixed 4 s sleep
+    // here let a quick ground part connect before the second message: a flake).
+    let said_twice = {
+        let start = std::time::Instant::now();
+        loop {
+            if drone
+                .log()
+                .matches("still waiting for the other part")
+                .count()
+                >= 2
+            {
+                break true;
+            }
+            if start.elapsed() > Duration::from_secs(60) {
+                break false;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    assert!(said_twice, "{}", drone.log());
     let mut ground = Graph::start_named(
         Path::new(BIN),
         &format!("{name}g"),

@@ -1,6 +1,7 @@
 //! One module per command: each has `run(args) -> Result<exit code>`. The schema of every
 //! command's flags is [`crate::cli`]; the work is in the library crates.
 
+pub mod adapt;
 pub mod bench;
 pub mod design;
 pub mod drone;
