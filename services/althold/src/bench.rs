@@ -2042,6 +2042,22 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
     })
 }
 
+/// `bench controller` (and part 4 of `bench`).
+pub fn render_controller(c: &ControllerCost) -> String {
+    format!(
+        "controller cost: GMVSS step {:.1} ns ({:.1}x a P step, {:.1} ns); GMVSS design (Ny = 25) {:.3} ms min, {:.3} ms median; \
+         self-tuning: estimator update {:.1} ns ({:.2}x a GMVSS step), redesign with its closed-loop check {:.1} ms median\n",
+        c.gmvss_step_ns,
+        c.gmvss_step_vs_p,
+        c.p_step_ns,
+        c.gmvss_design_ms_min,
+        c.gmvss_design_ms_median,
+        c.rls_update_ns,
+        c.rls_update_vs_gmvss_step,
+        c.redesign_ms_median
+    )
+}
+
 /// The graph's own overhead in real time: the loop round trip of one drone with an unimpaired
 /// link, against the sum of the four single hops it takes (plant → link → controller → link →
 /// plant), each the event-driven hop of `bench hop` in the same run.
@@ -2201,18 +2217,8 @@ pub fn render_all(s: &Summary) -> String {
         s.lockstep_vs_hop_bound
     );
     let c = &s.controller;
-    out += &format!(
-        "\n4. controller cost: GMVSS step {:.1} ns ({:.1}x a P step, {:.1} ns); GMVSS design (Ny = 25) {:.3} ms min, {:.3} ms median; \
-         self-tuning: estimator update {:.1} ns ({:.2}x a GMVSS step), redesign with its closed-loop check {:.1} ms median\n",
-        c.gmvss_step_ns,
-        c.gmvss_step_vs_p,
-        c.p_step_ns,
-        c.gmvss_design_ms_min,
-        c.gmvss_design_ms_median,
-        c.rls_update_ns,
-        c.rls_update_vs_gmvss_step,
-        c.redesign_ms_median
-    );
+    out += "\n4. ";
+    out += &render_controller(c);
     out += "\n5. scale: althold up --drones N in real time\n";
     out += &render_scale(&s.scale);
     out += "\n6. ";

@@ -324,6 +324,19 @@ pub enum BenchCmd {
     /// with the one-way hop over iceoryx2 and UDP of the same run: what the tunnel adds to the
     /// loop's round trip. Needs `--features zenoh`
     Tunnel(BenchTunnelArgs),
+    /// The controllers' own cost, in this process: a GMVSS step against a P step, a design,
+    /// the self-tuning GMVSS's estimator update against a GMVSS step, and one adaptive
+    /// redesign with its closed-loop check
+    Controller(BenchControllerArgs),
+}
+
+#[derive(Args)]
+pub struct BenchControllerArgs {
+    /// Fewer repetitions (seconds instead of a minute)
+    #[arg(long)]
+    pub quick: bool,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]

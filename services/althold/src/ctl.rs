@@ -333,6 +333,23 @@ impl Watch {
         )?)
     }
 
+    /// Drone `id`'s self-tuning GMVSS as `althold adapt status` says it; None where the graph
+    /// runs no estimator (or the controller does not answer within `timeout`).
+    pub fn adapt_status(&mut self, id: u32, timeout: Duration) -> Option<String> {
+        use althold_contract::control::Answer;
+        let c = self.controllers.get(&id)?;
+        let r = c
+            .call(
+                ControlRequest {
+                    op: ControlOp::Adapt as u32,
+                    ..Default::default()
+                },
+                timeout,
+            )
+            .ok()?;
+        r.is_ok().then(|| r.message().to_string())
+    }
+
     /// Drone `id`'s link: both directions' specs and counters, if it answers within `timeout`.
     pub fn link(&mut self, id: u32, timeout: Duration) -> Result<LinkView> {
         if !self.links.contains_key(&id) {

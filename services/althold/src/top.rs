@@ -30,6 +30,8 @@ pub struct DroneRow {
     /// The controller answered this time (it may be restarting: its figures are then zero).
     pub controller_answered: bool,
     pub link: Option<LinkView>,
+    /// The self-tuning GMVSS (`althold adapt status`), in a graph that runs its estimator.
+    pub adaptive: Option<String>,
 }
 
 /// How long a snapshot waits for a controller or a link: a restarting one must not freeze the
@@ -138,10 +140,16 @@ impl Top {
             } else {
                 None
             };
+            let adaptive = if running && controller_answered {
+                self.watch.adapt_status(id, CALL_TIMEOUT)
+            } else {
+                None
+            };
             drones.push(DroneRow {
                 status,
                 controller_answered,
                 link,
+                adaptive,
             });
         }
         if ids.is_empty() {

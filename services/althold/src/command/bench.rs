@@ -42,6 +42,11 @@ pub fn run(a: BenchArgs) -> Result<i32> {
         return emit(a.json.then_some(Json::Pretty), &all, bench::render_all);
     };
     match which {
+        BenchCmd::Controller(a) => emit(
+            a.json.then_some(Json::Line),
+            &bench::controller_cost(a.quick)?,
+            bench::render_controller,
+        ),
         BenchCmd::Hop(a) => {
             if !rate_ok(a.rate) || a.samples == 0 {
                 bail!("--rate must be in (0, 100000] Hz and --samples >= 1");

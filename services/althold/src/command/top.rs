@@ -230,7 +230,7 @@ fn drone_lines(d: &DroneRow, running: bool) -> Vec<String> {
             ),
         ];
     }
-    vec![
+    let mut lines = vec![
         format!(
             "controller {}   GMVSS Ny = {}, λ = {}   P kp = {}   {} switches, {} retunes",
             s.controller, s.ny, s.lambda, s.kp, s.switches, s.retunes
@@ -249,7 +249,11 @@ fn drone_lines(d: &DroneRow, running: bool) -> Vec<String> {
             latency(s.loop_p99_us),
             s.failsafe
         ),
-    ]
+    ];
+    if let Some(a) = &d.adaptive {
+        lines.push(format!("self-tuning: {a}"));
+    }
+    lines
 }
 
 fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize) {
@@ -269,7 +273,11 @@ fn draw(f: &mut ratatui::Frame, snap: &Snapshot, selected: usize, drones: usize)
     let [head, procs, drone, link, _] = Layout::vertical([
         Constraint::Length(2),
         Constraint::Length(listed.len() as u16 + 3),
-        Constraint::Length(5),
+        Constraint::Length(if d.is_some_and(|d| d.adaptive.is_some()) {
+            6
+        } else {
+            5
+        }),
         Constraint::Length(5),
         Constraint::Min(0),
     ])
