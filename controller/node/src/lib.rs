@@ -455,6 +455,10 @@ pub struct OperatorState {
     /// The excitation in force (its spec) and the sample it started at.
     #[serde(default)]
     pub excite: Option<(String, u64)>,
+    /// The self-tuning GMVSS: adaptation on, and θ of the model the flying design was made
+    /// from (a restarted controller designs from it again rather than from the config's).
+    #[serde(default)]
+    pub adaptive: Option<(bool, Theta)>,
 }
 
 impl OperatorState {
@@ -586,6 +590,7 @@ impl Host {
                 .exciter
                 .as_ref()
                 .map(|x| (x.spec().to_string(), x.start_k())),
+            adaptive: self.adaptive.as_ref().map(|a| (a.on, a.flown)),
         }
     }
 
@@ -608,7 +613,17 @@ impl Host {
                 s.y_r_m
             );
         }
-        if s.ny != self.tuning.ny || s.lambda.to_bits() != self.tuning.lambda.to_bits() {
+        // The model adaptation had adopted, before the tuning is designed on it.
+        let mut adopted = false;
+        if let (Some((on, theta)), Some(a)) = (s.adaptive, self.adaptive.as_mut()) {
+            a.on = on;
+            if theta != a.flown {
+                self.model = model_with(&self.model, &theta);
+                a.flown = theta;
+                adopted = true;
+            }
+        }
+        if adopted || s.ny != self.tuning.ny || s.lambda.to_bits() != self.tuning.lambda.to_bits() {
             let design = gmvss::design(&self.model, self.tuning_for(Some(s.ny), Some(s.lambda)))
                 .map_err(|e| anyhow!("its tuning Ny = {}, lambda = {}: {e}", s.ny, s.lambda))?;
             self.bank
@@ -2323,6 +2338,37 @@ mod tests {
         assert!(!h.offer(&proposal(1, 0.0)), "a proposal for another sample");
         assert!(h.offer(&proposal(0, 0.0)));
         assert!(!h.waiting(true));
+    }
+
+    /// A controller restarted from the state of one whose adaptation had adopted a model
+    /// flies a design from that model, with adaptation as it was (not the config's model).
+    #[test]
+    fn an_adopted_model_and_adaptation_survive_a_restart() {
+        let cfg = GraphConfig::from_toml("[controller.adaptive]\nestimator = true\n").unwrap();
+        let mut a = Host::new(&cfg).unwrap();
+        let mut theta = theta_of(&a.model);
+        theta[1][2] *= 0.7;
+        theta[0][2] *= 0.7;
+        let model = model_with(&a.model, &theta);
+        let design = gmvss::design(&model, a.tuning).unwrap();
+        a.request_adapt(true);
+        a.adapt_result(Ok((design, model, theta)));
+        for k in 0..5 {
+            a.answer(&meas(k, 1.0, 0.0));
+        }
+        let state = a.operator_state();
+        assert_eq!(state.adaptive, Some((true, theta)));
+        let mut b = Host::new(&cfg).unwrap();
+        assert_ne!(theta_of(&b.model), theta);
+        b.restore(&state).unwrap();
+        assert_eq!(theta_of(&b.model), theta);
+        assert!(b.adaptive.as_ref().unwrap().on);
+        // The same law: the design's coefficients of the adopted model, not the config's.
+        let (da, db) = (a.bank.gmvss().design(), b.bank.gmvss().design());
+        assert_eq!(da.r, db.r);
+        assert_eq!(da.f, db.f);
+        let fresh = Host::new(&cfg).unwrap();
+        assert_ne!(fresh.bank.gmvss().design().r, db.r);
     }
 
     /// The excitation starts where it is scheduled, is recorded in every command, stops on

@@ -540,6 +540,8 @@ impl Keeping<'_> {
                 // The dead controller's excitation, as its state file held it: the twin's
                 // controller followed the same schedule up to here.
                 excite: self.host.operator_state().excite,
+                // And its adaptation: on or off, the model its design was made from.
+                adaptive: self.host.operator_state().adaptive,
             })?;
         }
         host.skip_schedule_before(e.k);
