@@ -136,7 +136,8 @@ pub struct UpArgs {
     #[arg(long, value_name = "PORT", requires = "drone")]
     pub navdata_port: Option<u16>,
     /// Schedule an action at sample K (repeatable): K:switch=p|gmvss|ext:NAME,
-    /// K:tune=ny=N,lambda=L, K:ref=M, K:excite=SPEC|off
+    /// K:tune=ny=N,lambda=L, K:ref=M, K:excite=SPEC|off, K:adapt=on|off (the self-tuning
+    /// GMVSS), K:plant=gain=G (the simulated drone's thrust gain from K on: a payload)
     #[arg(long = "at", value_name = "K:ACTION", allow_hyphen_values = true)]
     pub at: Vec<String>,
     /// Add a known excitation to the active controller's thrust from the start, for
