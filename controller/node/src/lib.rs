@@ -17,7 +17,8 @@ use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
 use althold_contract::sample::{
     BAND_M, Command, ControlEvent, ESTIMATE_EVERY, EXTERNAL_CONTROLLER_BASE, Estimate, Measurement,
-    Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, state,
+    Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, refusal,
+    state,
 };
 use althold_controller::bank::Bank;
 use althold_controller::excite::{Excitation, Exciter};
@@ -97,8 +98,9 @@ enum Change {
 /// θ as the estimator has it: [[a11, a12, b11], [a21, a22, b21]].
 pub type Theta = [[f64; 3]; 2];
 
-/// What the checks made of a candidate: the design to fly with its model and θ, or why not.
-pub type AdaptVerdict = Result<(Design, Model, Theta), String>;
+/// What the checks made of a candidate: the design to fly with its model and θ, or why not
+/// ([`refusal`] code and words).
+pub type AdaptVerdict = Result<(Design, Model, Theta), (u32, String)>;
 
 /// The self-tuning GMVSS's estimator and its policy ([`AdaptiveConfig`]): what the host keeps
 /// between samples. The design and its checks are the process's (off the loop in real time).
@@ -782,6 +784,7 @@ impl Host {
             ny: self.tuning.ny as u64,
             lambda: self.tuning.lambda,
             y_r_m: self.y_r,
+            ..Default::default()
         });
     }
 
@@ -1027,14 +1030,14 @@ impl Host {
                 self.pending
                     .push(Change::Adapted(Box::new(design), Box::new(model), theta))
             }
-            Err(why) => {
+            Err((reason, why)) => {
                 let k = self.next_k();
-                self.adapt_refused(k, why);
+                self.adapt_refused(k, reason, why);
             }
         }
     }
 
-    fn adapt_refused(&mut self, k: u64, why: String) {
+    fn adapt_refused(&mut self, k: u64, reason: u32, why: String) {
         tracing::warn!(k, "adaptation refused: {why}");
         if let Some(a) = self.adaptive.as_mut() {
             a.designing = false;
@@ -1050,6 +1053,8 @@ impl Host {
             ny: self.tuning.ny as u64,
             lambda: self.tuning.lambda,
             y_r_m: self.y_r,
+            reason,
+            _reserved: 0,
         });
     }
 
@@ -1146,6 +1151,7 @@ impl Host {
                 if let Err(e) = self.bank.retune(*design) {
                     self.adapt_refused(
                         k,
+                        refusal::NOT_APPLIED,
                         format!("the design does not fit the running filter: {e}"),
                     );
                     return;
@@ -1180,6 +1186,7 @@ impl Host {
             ny: self.tuning.ny as u64,
             lambda: self.tuning.lambda,
             y_r_m: self.y_r,
+            ..Default::default()
         });
     }
 
@@ -1305,6 +1312,7 @@ impl Host {
                         ny: self.tuning.ny as u64,
                         lambda: self.tuning.lambda,
                         y_r_m: self.y_r,
+                        ..Default::default()
                     });
                 }
             }
@@ -1490,7 +1498,7 @@ impl Host {
         if let Some(a) = self.adaptive.as_mut()
             && let Some(why) = a.observe(k, m.y_m, m.vz_m_s, out.u, self.drone_id)
         {
-            self.adapt_refused(k + 1, why);
+            self.adapt_refused(k + 1, refusal::UNCERTAIN, why);
         }
         if let Some(check) = self.adaptive.as_ref().and_then(|a| a.sync_check)
             && let Some((kc, theta, model, tuning, radius)) = self.take_adapt_candidate()
@@ -1638,13 +1646,20 @@ fn adapt_design(
     tuning: Tuning,
     flying_radius: f64,
 ) -> AdaptVerdict {
-    let design = gmvss::design(&model, tuning)
-        .map_err(|e| format!("the estimate of k = {k} gives no design: {e}"))?;
+    let design = gmvss::design(&model, tuning).map_err(|e| {
+        (
+            refusal::NO_DESIGN,
+            format!("the estimate of k = {k} gives no design: {e}"),
+        )
+    })?;
     let radius = design.controller_pole_radius();
     if radius > flying_radius.max(1.0) + 1e-9 {
-        return Err(format!(
-            "the estimate of k = {k} gives a law less stable than the one flying (pole radius \
-             {radius:.4} > {flying_radius:.4})"
+        return Err((
+            refusal::LESS_STABLE,
+            format!(
+                "the estimate of k = {k} gives a law less stable than the one flying (pole \
+                 radius {radius:.4} > {flying_radius:.4})"
+            ),
         ));
     }
     let mut trial = cfg.clone();
@@ -1652,7 +1667,12 @@ fn adapt_design(
     trial.model.b = (0..2).map(|i| theta[i][2]).collect();
     trial.controller.gmvss.ny = tuning.ny;
     trial.controller.gmvss.lambda = tuning.lambda;
-    check(&trial).map_err(|why| format!("the estimate of k = {k}: {why}"))?;
+    check(&trial).map_err(|why| {
+        (
+            refusal::CHECK_FAILED,
+            format!("the estimate of k = {k}: {why}"),
+        )
+    })?;
     Ok((design, model, theta))
 }
 
@@ -1977,7 +1997,7 @@ impl ControllerTask<'_> {
         {
             let result = job
                 .join()
-                .unwrap_or_else(|_| Err("the design thread failed".into()));
+                .unwrap_or_else(|_| Err((refusal::NOT_APPLIED, "the design thread failed".into())));
             self.host.adapt_result(result);
         }
     }

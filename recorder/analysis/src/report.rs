@@ -601,9 +601,11 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                             "GMVSS redesigned from the in-flight estimate (Ny = {}, lambda = {})",
                             e.ny, e.lambda
                         ),
-                        event_kind::ADAPT_REFUSED => "an in-flight estimate or its design refused \
-                                                      (why: the controller's log)"
-                            .to_string(),
+                        event_kind::ADAPT_REFUSED => format!(
+                            "an in-flight estimate or its design refused: {} (the controller's \
+                             log has the figures)",
+                            althold_contract::sample::refusal::name(e.reason)
+                        ),
                         _ => format!("reference {} m", e.y_r_m),
                     },
                 })

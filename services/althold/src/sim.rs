@@ -453,13 +453,17 @@ mod adaptive_tests {
                         g.model.b = vec![m.b[0], m.b[1]];
                         self.adapted.push(g);
                     }
-                    event_kind::ADAPT_REFUSED => self.refused.push(
-                        self.host
-                            .adaptive
-                            .as_ref()
-                            .map(|a| a.last_reason.clone())
-                            .unwrap_or_default(),
-                    ),
+                    event_kind::ADAPT_REFUSED => {
+                        // The event says why in a code, the log in words.
+                        assert_ne!(e.reason, 0, "a refusal without its reason");
+                        self.refused.push(
+                            self.host
+                                .adaptive
+                                .as_ref()
+                                .map(|a| a.last_reason.clone())
+                                .unwrap_or_default(),
+                        )
+                    }
                     _ => {}
                 }
             }

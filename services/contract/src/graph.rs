@@ -278,6 +278,12 @@ wire!(
         (ny, "", "GMVSS Ny after the change"),
         (lambda, "", "GMVSS lambda after the change"),
         (y_r_m, "m", "reference after the change [m]"),
+        (
+            reason,
+            "",
+            "adapt refused: 1 uncertain, 2 no design, 3 less stable, 4 closed-loop check, 5 not applied"
+        ),
+        (_reserved, "", "zero"),
     ]
 );
 wire!(

@@ -329,6 +329,39 @@ pub struct ControlEvent {
     pub lambda: f64,
     /// Reference in force after the change.
     pub y_r_m: f64,
+    /// Why, for an `adapt-refused` event ([`refusal`]); 0 otherwise. Absent in recordings made
+    /// before it existed (read as 0).
+    #[serde(default)]
+    pub reason: u32,
+    /// Zero.
+    #[serde(default)]
+    pub _reserved: u32,
+}
+
+/// Why the self-tuning GMVSS refused an estimate or its design ([`ControlEvent::reason`]).
+pub mod refusal {
+    /// The data do not support the estimate yet (b21's relative standard error too large).
+    pub const UNCERTAIN: u32 = 1;
+    /// The estimated model gives no GMVSS design.
+    pub const NO_DESIGN: u32 = 2;
+    /// The design's law is less stable than the one flying (pole radius).
+    pub const LESS_STABLE: u32 = 3;
+    /// The design fails the closed-loop check `tune` runs.
+    pub const CHECK_FAILED: u32 = 4;
+    /// The design does not fit the running filter, or its thread failed.
+    pub const NOT_APPLIED: u32 = 5;
+
+    /// Its name (`report`, CSV), `none` for 0.
+    pub fn name(reason: u32) -> &'static str {
+        match reason {
+            UNCERTAIN => "uncertain",
+            NO_DESIGN => "no-design",
+            LESS_STABLE => "less-stable",
+            CHECK_FAILED => "closed-loop-check",
+            NOT_APPLIED => "not-applied",
+            _ => "none",
+        }
+    }
 }
 
 /// The paper's altitude hold requirement, ±0.2 m around the reference (sec. 4.1).
