@@ -1044,18 +1044,27 @@ impl Host {
             a.refusals += 1;
             a.last_reason = why;
         }
+        let previous = self.active_id();
         self.events.push(ControlEvent {
+            reason,
+            ..self.event(k, event_kind::ADAPT_REFUSED, previous)
+        });
+    }
+
+    /// An event of `kind` at k with the state in force now (active controller, tuning,
+    /// reference); `previous` is the controller before it.
+    fn event(&self, k: u64, kind: u32, previous: u32) -> ControlEvent {
+        ControlEvent {
             k,
-            kind: event_kind::ADAPT_REFUSED,
+            kind,
             controller: self.active_id(),
-            previous: self.active_id(),
+            previous,
             drone_id: self.drone_id,
             ny: self.tuning.ny as u64,
             lambda: self.tuning.lambda,
             y_r_m: self.y_r,
-            reason,
-            _reserved: 0,
-        });
+            ..Default::default()
+        }
     }
 
     pub fn take_events(&mut self) -> Vec<ControlEvent> {
@@ -1177,17 +1186,7 @@ impl Host {
                 event_kind::ADAPTED
             }
         };
-        self.events.push(ControlEvent {
-            k,
-            kind,
-            controller: self.active_id(),
-            previous,
-            drone_id: self.drone_id,
-            ny: self.tuning.ny as u64,
-            lambda: self.tuning.lambda,
-            y_r_m: self.y_r,
-            ..Default::default()
-        });
+        self.events.push(self.event(k, kind, previous));
     }
 
     /// Applies the actions scheduled for k, and those for earlier samples whose measurement
@@ -1303,17 +1302,7 @@ impl Host {
                 if let Some(kind) = self.restart_event.take() {
                     // Recorded, so that `report` starts a segment here and `replay` restarts
                     // its twin's controller at the same sample.
-                    self.events.push(ControlEvent {
-                        k,
-                        kind,
-                        controller: self.active_id(),
-                        previous: self.active_id(),
-                        drone_id: self.drone_id,
-                        ny: self.tuning.ny as u64,
-                        lambda: self.tuning.lambda,
-                        y_r_m: self.y_r,
-                        ..Default::default()
-                    });
+                    self.events.push(self.event(k, kind, self.active_id()));
                 }
             }
             self.resync -= 1;
@@ -1503,9 +1492,9 @@ impl Host {
         if let Some(check) = self.adaptive.as_ref().and_then(|a| a.sync_check)
             && let Some((kc, theta, model, tuning, radius)) = self.take_adapt_candidate()
         {
-            let graph = self.adaptive.as_ref().map(|a| a.graph.clone());
-            if let Some(graph) = graph {
-                let r = adapt_design(&graph, check, kc, theta, model, tuning, radius);
+            // The graph's config is borrowed, not copied, on the sample.
+            if let Some(a) = self.adaptive.as_ref() {
+                let r = adapt_design(&a.graph, check, kc, theta, model, tuning, radius);
                 self.adapt_result(r);
             }
         }
