@@ -20,7 +20,8 @@ ALTHOLD_BIN. By hand: `python3 pd_controller.py --name GRAPH [--node NAME] [--dr
 Like the Rust SDK (`althold-node`): every request of `gnc/<id>/ext/request` is answered with a
 proposal on `gnc/<id>/ext/proposal`; in lockstep in order, stamped with graph time; in real time
 only the newest (an answer to an older one would come too late). A heartbeat on `graph/status`
-lets the launcher supervise the node.
+lets the launcher supervise the node. The rules it follows are the node protocol,
+docs/node-protocol.md (`althold node check -- python3 your_node.py` checks a node against it).
 """
 
 import argparse
@@ -168,12 +169,15 @@ class Subscriber:
         self.listener = port.event.listener_builder().create()
 
     def wait(self, timeout_s):
-        """False when a signal (SIGTERM, SIGINT) interrupted the wait."""
+        """Waits until a sample is announced, `timeout_s` passed or a signal came.
+
+        A signal interrupts the wait (EINTR): SIGTERM and SIGINT, whose handlers ask the loop to
+        stop, but also SIGSTOP/SIGCONT (a debugger, a suspended terminal), which is not a stop
+        (node protocol X2). The caller decides by its own stop flag."""
         try:
             self.listener.timed_wait(iox2.Duration.from_secs_f64(timeout_s))
         except iox2.ListenerWaitError:
-            return False
-        return True
+            pass
 
     def receive_all(self):
         """(stamp, payload) copies of every sample queued now."""
@@ -290,8 +294,8 @@ def run_controller(default_node, controller):
     pid = 0 if opts.lockstep else os.getpid()
     applied = getattr(controller, "applied", None)
     while not stop:
-        if not requests.wait(HEARTBEAT_PERIOD_S):
-            break
+        # Wake for the next sample or when the next beat is due, whichever comes first.
+        requests.wait(max(0.001, heartbeat.last + HEARTBEAT_PERIOD_S - time.monotonic()))
         queued = requests.receive_all()
         if not opts.lockstep and len(queued) > 1:
             skipped += len(queued) - 1

@@ -83,8 +83,8 @@ pub enum Cmd {
     Drone(DroneCmd),
     /// Be an AR.Drone 2.0 on UDP (AT 5556, navdata 5554, video 5555) flying the paper's model
     EmulateDrone(EmulateArgs),
-    /// Run one process of the graph (started by `althold up`; not for direct use)
-    #[command(hide = true)]
+    /// Check a node of your own against the node protocol (`node check -- COMMAND`,
+    /// docs/node-protocol.md); `node ROLE` runs one process of the graph as `up` starts it
     Node(NodeCmd),
 }
 
@@ -764,11 +764,16 @@ pub struct ReplayArgs {
 }
 
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct NodeCmd {
-    /// plant | link | controller | recorder | gateway
-    pub role: String,
-    #[arg(long)]
-    pub config: PathBuf,
+    #[command(subcommand)]
+    pub check: Option<NodeSub>,
+    /// plant | link | controller | recorder | gateway | viewer | tunnel (started by `althold
+    /// up`; not for direct use)
+    #[arg(required = true)]
+    pub role: Option<String>,
+    #[arg(long, required = true)]
+    pub config: Option<PathBuf>,
     #[arg(long)]
     pub lockstep: bool,
     #[arg(long)]
@@ -800,11 +805,59 @@ pub struct NodeCmd {
     pub drones: u32,
 }
 
+#[derive(Subcommand)]
+pub enum NodeSub {
+    /// Run a node of your own (any language) against a graph of its own and report, rule by rule
+    /// of docs/node-protocol.md, PASS or FAIL with what was seen: ready in time, heartbeats,
+    /// samples held, answers (fields, finite, the real-time deadline, lockstep order and
+    /// determinism over two runs), SIGSTOP/SIGCONT, SIGTERM, a restart after SIGKILL. The node
+    /// is started as `up` starts a [[node]] (ALTHOLD_* environment, no arguments). Exit 0 only
+    /// if every rule passes, 1 if one fails or could not be checked. Takes 5–15 s
+    Check(NodeCheckArgs),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum NodeKindArg {
+    /// Answers every proposal request (`[[node]] kind = "controller"`)
+    Controller,
+    /// Reads services, publishes only its heartbeat (`kind = "observer"`)
+    Observer,
+}
+
+#[derive(Args)]
+pub struct NodeCheckArgs {
+    /// What the node is
+    #[arg(long, value_enum, default_value = "controller")]
+    pub kind: NodeKindArg,
+    /// Its [[node]] name (ALTHOLD_NODE; the `node` field of its proposals)
+    #[arg(long = "node-name", value_name = "NAME", default_value = "check")]
+    pub node_name: String,
+    /// A graph config to give it (Ts, controller.external.deadline_ms, graph.connect_timeout_s
+    /// as the ready timeout); default: the built-in config
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Requests in each of the two lockstep runs
+    #[arg(long, value_name = "N", default_value_t = 100)]
+    pub lockstep_samples: u64,
+    /// Requests, one per Ts, of the real-time deadline check
+    #[arg(long, value_name = "N", default_value_t = 60)]
+    pub realtime_samples: u64,
+    /// The node's command: program and arguments, no shell (as a [[node]]'s `run`)
+    #[arg(last = true, required = true, value_name = "COMMAND")]
+    pub command: Vec<String>,
+}
+
 #[derive(Args)]
 pub struct GraphArgs {
-    /// The whole spec as JSON (what a foreign process reads: sizes, offsets, QoS, event ids)
+    /// The whole spec as JSON (what a foreign process reads: sizes, offsets, QoS, event ids,
+    /// and `node_protocol`: docs/node-protocol.md's version, environment, states and timing)
     #[arg(long)]
     pub json: bool,
+    /// The graph's config file (a node gets it as ALTHOLD_CONFIG): Ts, the deadline and the
+    /// supervision in `node_protocol` are its own (default: the built-in config). --name wins
+    /// over its graph.name
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
     pub target: Target,
 }

@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod ctl;
 pub mod launcher;
+pub mod node_check;
 pub mod paper;
 pub mod replay;
 pub mod sim;

@@ -16,8 +16,9 @@ static ALLOCATOR: althold_contract::alloc_count::Counting = althold_contract::al
 
 fn main() {
     let cli = Cli::parse();
-    let child = matches!(cli.command, Cmd::Node(_));
-    if matches!(cli.command, Cmd::Up(_) | Cmd::Node(_)) {
+    // `node ROLE` is a child of the launcher; `node check` a command like the others.
+    let child = matches!(&cli.command, Cmd::Node(n) if n.check.is_none());
+    if matches!(cli.command, Cmd::Up(_)) || child {
         // A signal during the start must stop the process cleanly, not kill it half made.
         althold_contract::runtime::catch_termination_early();
     }
@@ -93,7 +94,7 @@ fn joined_graph(cmd: &Cmd) -> Option<String> {
             t.name.clone()
         }
         Cmd::Node(a) => {
-            althold_contract::runtime::node_config(&a.config, a.drone_index, false)
+            althold_contract::runtime::node_config(a.config.as_ref()?, a.drone_index, false)
                 .ok()?
                 .graph
                 .name

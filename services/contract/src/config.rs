@@ -1706,8 +1706,8 @@ impl GraphConfig {
 /// The default config file, with comments. Parses to `GraphConfig::default()`.
 pub const DEFAULT_TOML: &str = r#"# althold graph config. Every key is optional: a missing key takes the value shown here.
 
-# Actions at given samples, applied before the command answering y(at): switch=p|gmvss,
-# tune=ny=N,lambda=L, ref=METRES. E.g. [{ at = 1500, action = "switch=p" }].
+# Actions at given samples, applied before the command answering y(at): switch=p|gmvss|ext:NAME,
+# tune=ny=N,lambda=L, ref=METRES (`althold up --help` lists them all). E.g. [{ at = 1500, action = "switch=p" }].
 # Same as `althold up --at 1500:switch=p`.
 schedule = []
 

@@ -1615,7 +1615,11 @@ fn collect_types(l: &'static Layout, out: &mut serde_json::Map<String, serde_jso
 /// What a process needs to join graph `graph` as drone `id`'s peer, in any language: the
 /// iceoryx2 config, every type's layout, every service with its QoS, paired event service and
 /// who publishes and subscribes, and the role and controller numbers on the wire.
-pub fn wire_spec(graph: &str, id: u32) -> anyhow::Result<serde_json::Value> {
+pub fn wire_spec(
+    graph: &str,
+    id: u32,
+    graph_config: &crate::config::GraphConfig,
+) -> anyhow::Result<serde_json::Value> {
     let config = crate::node::iceoryx_config(graph)?;
     let mut types = serde_json::Map::new();
     collect_types(&Stamp::LAYOUT, &mut types);
@@ -1717,7 +1721,59 @@ pub fn wire_spec(graph: &str, id: u32) -> anyhow::Result<serde_json::Value> {
         "roles": roles,
         "controllers": controllers,
         "time": "graph time in ns: CLOCK_MONOTONIC in real time, k * Ts in lockstep",
+        "type_names": "payload, user_header, request and response are iceoryx2 type names (the \
+                       type_name a publisher and a subscriber must agree on); `types` has each \
+                       one's repr(C) layout",
+        "node_protocol": node_protocol(graph_config),
     }))
+}
+
+/// The version of the node protocol (docs/node-protocol.md) this build speaks.
+pub const NODE_PROTOCOL_VERSION: u32 = 1;
+
+/// How long a node has to exit after SIGTERM before the launcher kills it (rule X1): the
+/// launcher's stop grace for one drone, rounded down.
+pub const NODE_STOP_GRACE: core::time::Duration = core::time::Duration::from_secs(1);
+
+/// What a node of graph `config` needs to know and cannot read from the table
+/// (docs/node-protocol.md): the protocol version, the environment, the lifecycle, the timing.
+pub fn node_protocol(config: &crate::config::GraphConfig) -> serde_json::Value {
+    let ts_ns = config.model.ts_ns();
+    let ext = &config.controller.external;
+    serde_json::json!({
+        "version": NODE_PROTOCOL_VERSION,
+        "document": "docs/node-protocol.md",
+        "environment": {
+            "ALTHOLD_GRAPH": "the graph name",
+            "ALTHOLD_NODE": "the node's [[node]] name (the proposals' `node`, ext:NAME)",
+            "ALTHOLD_DRONE_ID": "the drone it serves ({id} in service names)",
+            "ALTHOLD_DRONE_INDEX": "that drone's index among up --drones N",
+            "ALTHOLD_LOCKSTEP": "1 in lockstep, 0 in real time",
+            "ALTHOLD_CONFIG": "the graph's config file (TOML)",
+            "ALTHOLD_BIN": "the althold executable",
+            "ALTHOLD_RESTARTED": "1 when it replaces a node of its name that died",
+        },
+        "states": {
+            "starting": crate::sample::state::STARTING,
+            "ready": crate::sample::state::READY,
+            "running": crate::sample::state::RUNNING,
+            "finished": crate::sample::state::FINISHED,
+            "stopping": crate::sample::state::STOPPING,
+        },
+        "heartbeat_period_ms": crate::runtime::HEARTBEAT_PERIOD.as_millis() as u64,
+        "hung_after_beats": config.supervision.hung_after_beats,
+        "ready_timeout_s": config.graph.connect_timeout_s,
+        "stop_grace_ms": NODE_STOP_GRACE.as_millis() as u64,
+        "stop_signals": ["SIGTERM", "SIGINT"],
+        "ts_s": config.model.ts_s,
+        "loop_delay_samples": config.link.loop_delay_samples(ts_ns),
+        "deadline_ms": ext.deadline_ms,
+        "max_misses": ext.max_misses,
+        "history_request": 0,
+        "lockstep": "answer every request in order; proposal Stamp.sent_ns = the request's; pid 0",
+        "real_time": "answer the newest request within deadline_ms of its Stamp.sent_ns; \
+                      Stamp.sent_ns = CLOCK_MONOTONIC; pid = the node's own",
+    })
 }
 
 #[cfg(test)]
@@ -1810,7 +1866,7 @@ mod tests {
 
     #[test]
     fn the_wire_spec_names_every_service_and_type() {
-        let spec = wire_spec("spec-test", 3).unwrap();
+        let spec = wire_spec("spec-test", 3, &crate::config::GraphConfig::default()).unwrap();
         let services = spec["services"].as_array().unwrap();
         assert_eq!(services.len(), SERVICES.len());
         let meas = services

@@ -8,6 +8,9 @@
 //! supervises, lockstep (every request answered in order, stamped with graph time) and real
 //! time (only the newest request is answered: an answer to an older one would be too late).
 //!
+//! What it does is the node protocol, docs/node-protocol.md (every rule numbered; `althold
+//! node check -- COMMAND` checks a node against it).
+//!
 //! The controller process stays the single writer of `gnc/<id>/command`: a proposal counts
 //! only while the node is the active controller (`althold switch ext:NAME`), and only after
 //! the bank's saturation and bumpless transfer; a late, missing or non-finite one is answered by

@@ -22,6 +22,8 @@ mod identify;
 mod link;
 mod live;
 mod lockstep;
+#[cfg(feature = "realtime")]
+mod node_check;
 mod observer;
 #[cfg(feature = "realtime")]
 mod paper;

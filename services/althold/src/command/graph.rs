@@ -8,9 +8,13 @@ use anyhow::Result;
 pub fn run(a: GraphArgs) -> Result<i32> {
     let (name, id) = (&a.target.name, a.target.drone_id);
     if a.json {
+        let config = match &a.config {
+            Some(path) => althold_contract::config::GraphConfig::from_file(path)?,
+            None => althold_contract::config::GraphConfig::default(),
+        };
         println!(
             "{}",
-            serde_json::to_string_pretty(&graph::wire_spec(name, id)?)?
+            serde_json::to_string_pretty(&graph::wire_spec(name, id, &config)?)?
         );
         return Ok(0);
     }
@@ -18,6 +22,11 @@ pub fn run(a: GraphArgs) -> Result<i32> {
     println!(
         "graph {name:?}, drone {id}: iceoryx2 0.10 prefix {:?} (the full spec: --json)",
         althold_contract::node::prefix(name)
+    );
+    println!(
+        "  a node of its own follows docs/node-protocol.md (version {}); check one with \
+         `althold node check -- COMMAND`",
+        graph::NODE_PROTOCOL_VERSION
     );
     let roles = |r: &[graph::Role]| r.iter().map(|r| r.name()).collect::<Vec<_>>().join(",");
     for s in graph::SERVICES {

@@ -7,14 +7,20 @@ use althold_contract::sample::Role;
 use anyhow::{Context, Result, bail};
 
 pub fn run(a: NodeCmd) -> Result<i32> {
-    let Some(role) = Role::parse(&a.role) else {
-        bail!("unknown role {:?}: {}", a.role, Role::process_names());
+    if let Some(NodeSub::Check(c)) = a.check {
+        return check(c);
+    }
+    let (Some(role_name), Some(config)) = (&a.role, &a.config) else {
+        bail!("usage: althold node ROLE --config FILE, or althold node check -- COMMAND");
+    };
+    let Some(role) = Role::parse(role_name) else {
+        bail!("unknown role {role_name:?}: {}", Role::process_names());
     };
     let mut wait_for = Vec::new();
     for r in &a.wait_for {
         wait_for.push(Role::parse(r).with_context(|| format!("unknown role {r:?} in --wait-for"))?);
     }
-    let config = althold_contract::runtime::node_config(&a.config, a.drone_index, a.lockstep)?;
+    let config = althold_contract::runtime::node_config(config, a.drone_index, a.lockstep)?;
     let args = NodeArgs {
         config,
         drones: a.drones,
@@ -43,4 +49,49 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         ),
     }
     Ok(0)
+}
+
+/// `althold node check`: prints each rule's finding as it is made, then the tally.
+fn check(c: NodeCheckArgs) -> Result<i32> {
+    use althold::node_check::{self, CheckOptions, Kind, Verdict};
+    let config = match &c.config {
+        Some(p) => althold_contract::config::GraphConfig::from_file(p)?,
+        None => althold_contract::config::GraphConfig::default(),
+    };
+    let kind = match c.kind {
+        NodeKindArg::Controller => Kind::Controller,
+        NodeKindArg::Observer => Kind::Observer,
+    };
+    let opts = CheckOptions {
+        command: c.command,
+        kind,
+        node: c.node_name,
+        config,
+        lockstep_samples: c.lockstep_samples.max(1),
+        realtime_samples: c.realtime_samples.max(1),
+    };
+    let started = std::time::Instant::now();
+    println!(
+        "althold node check: {:?} as {} node {:?}, node protocol {} (docs/node-protocol.md)",
+        opts.command.join(" "),
+        match kind {
+            Kind::Controller => "controller",
+            Kind::Observer => "observer",
+        },
+        opts.node,
+        althold_contract::graph::NODE_PROTOCOL_VERSION
+    );
+    let findings = node_check::run(&opts, |f| println!("{}", f.line()))?;
+    let count = |v| findings.iter().filter(|f| f.verdict == v).count();
+    let (pass, fail, skip) = (
+        count(Verdict::Pass),
+        count(Verdict::Fail),
+        count(Verdict::Skip),
+    );
+    println!(
+        "{} rules: {pass} PASS, {fail} FAIL, {skip} SKIP ({:.1} s)",
+        findings.len(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(if fail + skip == 0 { 0 } else { 1 })
 }
