@@ -4,7 +4,7 @@ alone (it does not import examples/python/althold_node.py): every rule number it
     python3 minimal_node.py [--break RULE]
 
 `--break` makes it break one rule on purpose, for the test that `althold node check` names it:
-never-ready (S3), history (S4), hold (A3), late (T1), pid (T2), eintr (X2).
+never-ready (S3), history (S4), hold (A3), nan (A2), late (T1), pid (T2), eintr (X2).
 """
 
 import ctypes
@@ -167,6 +167,8 @@ while not stop:
         if BREAK == "late":  # T1 broken
             time.sleep(0.03)
         u = max(-1.0, min(1.0, 0.8 * (r.y_r_m - r.y_m)))  # A1, A2
+        if BREAK == "nan" and r.seq % 10 == 0:  # A2 broken: a NaN for finite inputs
+            u = float("nan")
         real_pid = BREAK == "pid" or not LOCKSTEP
         sent_ns = st.sent_ns if LOCKSTEP else time.monotonic_ns()  # T1, T2
         send(proposals, Proposal(seq=r.seq, u=u, pid=os.getpid() if real_pid else 0,

@@ -128,6 +128,12 @@ fn a_node_that_holds_samples_fails_a3() {
 }
 
 #[test]
+fn a_node_that_proposes_nan_fails_a2() {
+    let _share = share(Share::Light);
+    broken("nan", "A2", "controller");
+}
+
+#[test]
 fn a_node_that_answers_late_fails_t1() {
     let _share = share(Share::Light);
     broken("late", "T1", "controller");
