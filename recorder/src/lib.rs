@@ -1,7 +1,9 @@
 //! Recording for althold: the recorder process and the MCAP format it writes.
 //!
-//! - [`mcap_io`]: the MCAP layout (one JSON channel per recorded service of the graph table) and
-//!   reading a recording back (the one reader; `althold-analysis` builds on it),
+//! - [`mcap_io`]: the MCAP layout (one channel per recorded service of the graph table, JSON or
+//!   CDR) and reading a recording back (the one reader, of every encoding; `althold-analysis`
+//!   builds on it),
+//! - [`cdr`]: CDR messages and their `ros2msg` schemas, generated from the graph table's layouts,
 //! - [`node`]: the recorder process, which writes every sample of the graph to MCAP,
 //! - [`progress`]: progress on long reads,
 //! - `flat_json`: the JSON of a flat sample, byte for byte serde_json's, written faster.
@@ -11,6 +13,7 @@
 //! (`graph::recorded_services`), not the recorder's. Analysis (report, plot, export) is in
 //! `recorder/analysis`.
 
+pub mod cdr;
 mod flat_json;
 
 /// The git commit this build was made from (`build.rs`: HEAD when it was built; "unknown"

@@ -74,6 +74,29 @@ impl Kind {
         }
     }
 
+    /// The kind whose CDR schema is named `name` ([`crate::cdr::schema_name`]).
+    pub fn of_cdr_schema(name: &str) -> Option<Kind> {
+        Self::ALL
+            .into_iter()
+            .find(|k| crate::cdr::schema_name(k.layout()) == name)
+    }
+
+    /// The schema of its channel in `encoding`: (name, schema encoding, schema text).
+    pub fn schema(self, encoding: Encoding) -> (String, &'static str, String) {
+        match encoding {
+            Encoding::Json => (
+                self.schema_name().to_string(),
+                "jsonschema",
+                self.json_schema(),
+            ),
+            Encoding::Cdr => (
+                crate::cdr::schema_name(self.layout()),
+                "ros2msg",
+                crate::cdr::ros2msg_schema(self.layout()),
+            ),
+        }
+    }
+
     /// The kind of a service of the graph table.
     pub fn of(spec: &graph::ServiceSpec) -> Option<Kind> {
         let name = spec.payload()?.type_name;
@@ -193,6 +216,49 @@ pub(crate) fn encode_the_serde_way<T: Serialize>(stamp: &Stamp, sample: &T) -> V
         publisher: Role::from_u32(stamp.role).map_or("unknown", Role::name),
     })
     .unwrap_or_default()
+}
+
+/// How a recording's messages are encoded (`recorder.encoding`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Encoding {
+    /// JSON with a JSON Schema: Foxglove and a `json.loads` read it.
+    #[default]
+    Json,
+    /// CDR with a `ros2msg` schema ([`crate::cdr`]): Foxglove, and Python's `mcap` with
+    /// `mcap-ros2-support`, read it.
+    Cdr,
+}
+
+impl Encoding {
+    /// `recorder.encoding`'s value.
+    pub fn parse(name: &str) -> Option<Encoding> {
+        match name {
+            "json" => Some(Encoding::Json),
+            "cdr" => Some(Encoding::Cdr),
+            _ => None,
+        }
+    }
+
+    /// The MCAP message encoding.
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Encoding::Json => "json",
+            Encoding::Cdr => "cdr",
+        }
+    }
+
+    /// One recorded sample in this encoding, into `buf` (cleared first).
+    pub fn encode_into<T: Serialize + graph::Wire>(
+        self,
+        buf: &mut Vec<u8>,
+        stamp: &Stamp,
+        sample: &T,
+    ) {
+        match self {
+            Encoding::Json => encode_into(buf, stamp, sample),
+            Encoding::Cdr => crate::cdr::encode_into(buf, stamp, sample),
+        }
+    }
 }
 
 /// The JSON message of one recorded sample.
@@ -376,7 +442,11 @@ pub struct RawMessage<'a> {
     pub topic: &'a str,
     pub log_time: u64,
     pub publish_time: u64,
+    /// The message as JSON, whatever its recorded encoding (a CDR message is transcoded: every
+    /// reader of a recording reads every encoding).
     pub data: &'a [u8],
+    /// The message as recorded (the same bytes as `data` in a JSON recording).
+    pub raw: &'a [u8],
     /// The topic is graph-wide or belongs to the file's first drone: the drone `report`, `plot` and
     /// `export` describe (a `--drones N` recording holds N drones' topics).
     pub primary: bool,
@@ -432,7 +502,10 @@ pub fn scan_bytes(
     let cut_short = whole < buf.len() && !buf[whole..].starts_with(MCAP_MAGIC);
     let buf = &buf[..whole];
     let mut out = Scan::default();
-    let mut topics: BTreeMap<u16, (String, bool)> = BTreeMap::new();
+    // Per channel: its topic, whether it is the first drone's, and the kind of a CDR channel.
+    let mut topics: BTreeMap<u16, (String, bool, Option<Kind>)> = BTreeMap::new();
+    let mut json = Vec::new();
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
     // Channels are written before any message, the first drone's first.
     let mut first_drone: Option<u32> = None;
     let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
@@ -456,14 +529,43 @@ pub fn scan_bytes(
                     first_drone = drone;
                 }
                 let primary = drone.is_none() || drone == first_drone;
-                topics.insert(c.id, (c.topic.clone(), primary));
+                let cdr = match c.message_encoding.as_str() {
+                    "json" => None,
+                    "cdr" => {
+                        let schema = schemas.get(&c.schema_id).map_or("", String::as_str);
+                        Some(Kind::of_cdr_schema(schema).ok_or_else(|| {
+                            anyhow!(
+                                "{}: channel {} has CDR schema {schema:?}, not one of althold's",
+                                path.display(),
+                                c.topic
+                            )
+                        })?)
+                    }
+                    other => bail!(
+                        "{}: channel {} has message encoding {other:?} (althold writes json and cdr)",
+                        path.display(),
+                        c.topic
+                    ),
+                };
+                topics.insert(c.id, (c.topic.clone(), primary, cdr));
+            }
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
             }
             Record::Metadata(m) if m.name == "althold" => out.meta = m.metadata,
             Record::Metadata(m) if m.name == "recorder" => out.recorder_meta = m.metadata,
             Record::Footer(_) => saw_footer = true,
             Record::Message { header, data } => {
-                let Some((topic, primary)) = topics.get(&header.channel_id) else {
+                let Some((topic, primary, cdr)) = topics.get(&header.channel_id) else {
                     continue;
+                };
+                let as_json: &[u8] = match cdr {
+                    None => &data,
+                    Some(kind) => {
+                        crate::cdr::to_json(*kind, &data, &mut json)
+                            .with_context(|| format!("message {} on {topic}", out.messages + 1))?;
+                        &json
+                    }
                 };
                 out.messages += 1;
                 if out.messages.is_multiple_of(50_000) {
@@ -473,7 +575,8 @@ pub fn scan_bytes(
                     topic,
                     log_time: header.log_time,
                     publish_time: header.publish_time,
-                    data: &data,
+                    data: as_json,
+                    raw: &data,
                     primary: *primary,
                 })
                 .with_context(|| format!("message {} on {topic}", out.messages))?;
@@ -493,6 +596,50 @@ pub fn scan_bytes(
                 String::new()
             }
         );
+    }
+    Ok(out)
+}
+
+/// Largest uncompressed chunk a reader accepts: the recorder closes a chunk at 1 MiB (one
+/// message more may go over), so this is a corrupt or hostile file's claim, not a recording.
+const MAX_CHUNK: u64 = 256 << 20;
+
+/// The records of a compressed chunk, decompressed with at most `uncompressed` bytes (which
+/// must not exceed [`MAX_CHUNK`]) and exactly that many.
+fn decompress_chunk(
+    compression: &[u8],
+    data: &[u8],
+    uncompressed: u64,
+) -> std::result::Result<Vec<u8>, String> {
+    if uncompressed > MAX_CHUNK {
+        return Err(format!(
+            "it claims {uncompressed} bytes uncompressed (at most {MAX_CHUNK})"
+        ));
+    }
+    let out = match compression {
+        b"zstd" => {
+            zstd::bulk::decompress(data, uncompressed as usize).map_err(|e| format!("zstd: {e}"))?
+        }
+        b"lz4" => {
+            use std::io::Read;
+            let mut out = Vec::with_capacity(uncompressed as usize);
+            lz4::Decoder::new(data)
+                .and_then(|d| d.take(uncompressed + 1).read_to_end(&mut out))
+                .map_err(|e| format!("lz4: {e}"))?;
+            out
+        }
+        other => {
+            return Err(format!(
+                "compression {:?} (althold reads zstd and lz4)",
+                String::from_utf8_lossy(other)
+            ));
+        }
+    };
+    if out.len() as u64 != uncompressed {
+        return Err(format!(
+            "{} bytes decompressed, the chunk claims {uncompressed}",
+            out.len()
+        ));
     }
     Ok(out)
 }
@@ -619,14 +766,22 @@ fn check_records(buf: &[u8]) -> std::result::Result<usize, String> {
                 0x06 => (|| {
                     f.int(8)?;
                     f.int(8)?;
-                    f.int(8)?;
+                    let uncompressed = f.int(8)?;
                     f.int(4)?;
                     let c = f.bytes(4, "a string")?;
-                    if f.at > c {
-                        return Err("a compressed chunk: althold writes none".to_string());
-                    }
+                    let compression = &content[c..f.at];
                     let start = f.bytes(8, "chunk records")?;
-                    walk(&content[start..f.at], base + at + 9 + start, false, closed).map(|_| ())
+                    let records = &content[start..f.at];
+                    if compression.is_empty() {
+                        return walk(records, base + at + 9 + start, false, closed).map(|_| ());
+                    }
+                    // The crate would allocate what the chunk claims and parse what it
+                    // decompresses unchecked: decompress it here, bounded, and check that.
+                    let inner = decompress_chunk(compression, records, uncompressed)
+                        .map_err(|e| format!("the chunk at offset {}: {e}", base + at))?;
+                    walk(&inner, 0, false, true).map(|_| ()).map_err(|e| {
+                        format!("inside the compressed chunk at offset {}: {e}", base + at)
+                    })
                 })(),
                 0x07 => (|| {
                     f.int(2)?;

@@ -11,6 +11,7 @@
 //! minutes of samples. Samples still queued when a publisher exits are drained before the file closes.
 
 use crate::mcap_io::{self, Kind};
+use althold_contract::config::{RecordCompression, RecordEncoding};
 use althold_contract::graph;
 use althold_contract::ports::{self, Rx};
 use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, Wake, ws_err};
@@ -139,7 +140,12 @@ impl Sub {
 /// What [`Sub::drain_to`] hands the samples to: the recorder's queue, or the viewer.
 pub(crate) trait Take {
     /// One sample, stamped `st`, originally published at `publish_time`.
-    fn take<T: serde::Serialize>(&mut self, st: &Stamp, publish_time: u64, sample: &T);
+    fn take<T: serde::Serialize + graph::Wire>(
+        &mut self,
+        st: &Stamp,
+        publish_time: u64,
+        sample: &T,
+    );
     /// A heartbeat; taken like any sample unless the taker says otherwise.
     fn status(&mut self, st: &Stamp, status: &Status) {
         self.take(st, status.wall_ns, status);
@@ -162,7 +168,12 @@ struct Queue<'a> {
 }
 
 impl Take for Queue<'_> {
-    fn take<T: serde::Serialize>(&mut self, st: &Stamp, publish_time: u64, sample: &T) {
+    fn take<T: serde::Serialize + graph::Wire>(
+        &mut self,
+        st: &Stamp,
+        publish_time: u64,
+        sample: &T,
+    ) {
         self.newest = self.newest.max(st.sent_ns);
         self.rec.push(self.ch, st, publish_time, sample);
     }
@@ -279,6 +290,8 @@ struct Recorder {
     /// None once recording stopped (disk full, write error): the graph keeps flying, the queues
     /// are still drained so no publisher backs up, and what was written stays readable.
     writer: Option<mcap::Writer<BufWriter<File>>>,
+    /// `recorder.encoding`.
+    encoding: mcap_io::Encoding,
     path: std::path::PathBuf,
     stopped: Option<Stopped>,
     /// Messages received after recording stopped.
@@ -314,7 +327,7 @@ impl Recorder {
         self.finished.iter().all(|&f| f)
     }
 
-    fn push<T: serde::Serialize>(
+    fn push<T: serde::Serialize + graph::Wire>(
         &mut self,
         channel: usize,
         stamp: &Stamp,
@@ -325,7 +338,7 @@ impl Recorder {
             .spare
             .pop()
             .unwrap_or_else(|| Vec::with_capacity(MESSAGE_CAPACITY));
-        mcap_io::encode_into(&mut data, stamp, sample);
+        self.encoding.encode_into(&mut data, stamp, sample);
         let again = self.earlier.recorded(&self.topics[channel], &data)
             || self
                 .recent
@@ -531,7 +544,7 @@ impl Earlier {
                     || m.topic.ends_with("/step")
                     || m.topic.ends_with("/request")
                     || m.topic.ends_with("/proposal");
-                all.push((m.log_time, frequent, Self::digest(m.topic, m.data)));
+                all.push((m.log_time, frequent, Self::digest(m.topic, m.raw)));
                 Ok(())
             });
             if let Err(e) = read {
@@ -720,8 +733,17 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     // A restarted recorder continues into the next segment: recording.1.mcap, recording.2.mcap, …
     let path = &crate::mcap_io::next_segment(path);
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let encoding = match cfg.recorder.encoding {
+        RecordEncoding::Json => mcap_io::Encoding::Json,
+        RecordEncoding::Cdr => mcap_io::Encoding::Cdr,
+    };
+    let compression = match cfg.recorder.compression_for(args.lockstep) {
+        RecordCompression::Auto | RecordCompression::None => None,
+        RecordCompression::Zstd => Some(mcap::Compression::Zstd),
+        RecordCompression::Lz4 => Some(mcap::Compression::Lz4),
+    };
     let options = mcap::WriteOptions::new()
-        .compression(None)
+        .compression(compression)
         .profile("althold")
         .chunk_size(Some(1024 * 1024));
     let mut writer = options
@@ -755,6 +777,11 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         meta.insert("steps".into(), steps.to_string());
     }
     meta.insert("config".into(), cfg.to_toml());
+    meta.insert("encoding".into(), encoding.message_encoding().into());
+    meta.insert(
+        "compression".into(),
+        cfg.recorder.compression_for(args.lockstep).name().into(),
+    );
     writer
         .write_metadata(&mcap::records::Metadata {
             name: "althold".into(),
@@ -775,19 +802,21 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         let schema_id = match schema_ids.get(kind.schema_name()) {
             Some(s) => *s,
             None => {
+                let (name, schema_encoding, text) = kind.schema(encoding);
                 let s = writer
-                    .add_schema(
-                        kind.schema_name(),
-                        "jsonschema",
-                        kind.json_schema().as_bytes(),
-                    )
+                    .add_schema(&name, schema_encoding, text.as_bytes())
                     .map_err(|e| anyhow!("cannot add schema: {e}"))?;
                 schema_ids.insert(kind.schema_name(), s);
                 s
             }
         };
         let ch = writer
-            .add_channel(schema_id, topic, "json", &BTreeMap::new())
+            .add_channel(
+                schema_id,
+                topic,
+                encoding.message_encoding(),
+                &BTreeMap::new(),
+            )
             .map_err(|e| anyhow!("cannot add channel {topic}: {e}"))?;
         channel_ids.push(ch);
     }
@@ -829,6 +858,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         SPARE_BUFFERS
     };
     let mut rec = Recorder {
+        encoding,
         writer: Some(writer),
         path: path.to_path_buf(),
         stopped: None,

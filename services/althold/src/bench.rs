@@ -150,6 +150,9 @@ pub fn render(b: &LinkBench) -> String {
 /// channel, in real time (publishers never block, so a recorder that falls behind loses samples).
 #[derive(Debug, Serialize)]
 pub struct RecorderBench {
+    /// `recorder.encoding` and `recorder.compression`.
+    pub encoding: String,
+    pub compression: String,
     pub rate_hz: f64,
     pub channels: usize,
     pub duration_s: f64,
@@ -161,7 +164,32 @@ pub struct RecorderBench {
     pub recorder_cpu_us_per_message: f64,
     /// The same encode + MCAP write in one process, no IPC: CPU µs per message.
     pub baseline_us_per_message: f64,
+    /// Of the baseline, the encode alone (the rest is the mcap crate's write, chunking and
+    /// compression included).
+    pub encode_us_per_message: f64,
     pub file_mb: f64,
+    /// File bytes per recorded message (data channels and the rest).
+    pub bytes_per_message: f64,
+}
+
+/// Every `recorder.encoding` × `recorder.compression`.
+pub fn recorder_formats() -> Vec<althold_contract::config::RecorderConfig> {
+    use althold_contract::config::{RecordCompression as C, RecordEncoding as E, RecorderConfig};
+    let mut out = Vec::new();
+    for encoding in [E::Json, E::Cdr] {
+        for compression in [C::None, C::Zstd, C::Lz4] {
+            out.push(RecorderConfig {
+                encoding,
+                compression,
+            });
+        }
+    }
+    out
+}
+
+/// `json+none`, `cdr+zstd`, …
+pub fn format_label(r: &althold_contract::config::RecorderConfig) -> String {
+    format!("{}+{}", r.encoding.name(), r.compression.name())
 }
 
 /// CPU ticks (user + system, in `sysconf(_SC_CLK_TCK)` units) process `pid` has used; None if
@@ -183,75 +211,121 @@ pub fn ticks_per_second() -> f64 {
     if t > 0 { t as f64 } else { 100.0 }
 }
 
-/// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory.
-fn baseline_us_per_message(n: u64) -> Result<f64> {
+/// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory,
+/// in the recorder's format `r`.
+/// Returns µs per message of the encode alone, then of encode + write.
+fn baseline_us_per_message(
+    n: u64,
+    r: &althold_contract::config::RecorderConfig,
+) -> Result<(f64, f64)> {
+    use althold_contract::config::{RecordCompression, RecordEncoding};
     use althold_contract::sample::*;
     use althold_recorder::mcap_io;
+    let encoding = match r.encoding {
+        RecordEncoding::Json => mcap_io::Encoding::Json,
+        RecordEncoding::Cdr => mcap_io::Encoding::Cdr,
+    };
+    let compression = match r.compression_for(false) {
+        RecordCompression::Auto | RecordCompression::None => None,
+        RecordCompression::Zstd => Some(mcap::Compression::Zstd),
+        RecordCompression::Lz4 => Some(mcap::Compression::Lz4),
+    };
     let mut w = mcap::WriteOptions::new()
-        .compression(None)
-        .chunk_size(Some(64 * 1024))
+        .compression(compression)
+        .chunk_size(Some(1024 * 1024))
         .create(std::io::Cursor::new(Vec::new()))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let schema = w
         .add_schema("s", "jsonschema", b"{}")
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let ch = w
-        .add_channel(schema, "x", "json", &Default::default())
+        .add_channel(
+            schema,
+            "x",
+            encoding.message_encoding(),
+            &Default::default(),
+        )
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let start = std::time::Instant::now();
-    for i in 0..n {
-        let st = Stamp {
-            sent_ns: i,
-            pub_seq: i,
-            role: 1,
-            _reserved: 0,
-        };
-        let m = Measurement {
-            seq: i,
-            time_ns: i,
-            y_m: 1.0 + i as f64 * 1e-6,
-            y_true_m: 1.0,
-            vz_m_s: 0.01,
-            applied_u: 0.1,
-            applied_cmd_seq: i,
-            drone_id: 0,
-            flags: 0,
-        };
-        let c = Command {
-            seq: i,
-            meas_time_ns: i,
-            u: 0.1,
-            du: 0.001,
-            y_r_m: 1.0,
-            excitation: 0.0,
-            controller: 2,
-            drone_id: 0,
-            flags: 0,
-            _reserved: 0,
-        };
-        for data in [mcap_io::encode(&st, &m), mcap_io::encode(&st, &c)] {
-            w.write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id: ch,
-                    sequence: i as u32,
-                    log_time: i,
-                    publish_time: i,
-                },
-                &data,
-            )
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut encode_s = 0.0;
+    let mut total_s = 0.0;
+    for write in [false, true] {
+        let start = std::time::Instant::now();
+        let mut data = Vec::new();
+        for i in 0..n {
+            let st = Stamp {
+                sent_ns: i,
+                pub_seq: i,
+                role: 1,
+                _reserved: 0,
+            };
+            let m = Measurement {
+                seq: i,
+                time_ns: i,
+                y_m: 1.0 + i as f64 * 1e-6,
+                y_true_m: 1.0,
+                vz_m_s: 0.01,
+                applied_u: 0.1,
+                applied_cmd_seq: i,
+                drone_id: 0,
+                flags: 0,
+            };
+            let c = Command {
+                seq: i,
+                meas_time_ns: i,
+                u: 0.1,
+                du: 0.001,
+                y_r_m: 1.0,
+                excitation: 0.0,
+                controller: 2,
+                drone_id: 0,
+                flags: 0,
+                _reserved: 0,
+            };
+            for which in 0..2 {
+                if which == 0 {
+                    encoding.encode_into(&mut data, &st, &m);
+                } else {
+                    encoding.encode_into(&mut data, &st, &c);
+                }
+                if !write {
+                    std::hint::black_box(&data);
+                    continue;
+                }
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: ch,
+                        sequence: i as u32,
+                        log_time: i,
+                        publish_time: i,
+                    },
+                    &data,
+                )
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
+        }
+        if write {
+            w.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+            total_s = start.elapsed().as_secs_f64();
+        } else {
+            encode_s = start.elapsed().as_secs_f64();
         }
     }
-    w.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(start.elapsed().as_secs_f64() * 1e6 / (2 * n) as f64)
+    let per = |s: f64| s * 1e6 / (2 * n) as f64;
+    Ok((per(encode_s), per(total_s)))
 }
 
-pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<RecorderBench> {
+pub fn recorder(
+    rate_hz: f64,
+    duration: Duration,
+    name: &str,
+    format: &althold_contract::config::RecorderConfig,
+) -> Result<RecorderBench> {
     let dir = std::env::temp_dir().join(format!("althold-bench-rec-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let mut config = GraphConfig::default();
     config.graph.name = name.to_string();
+    config.recorder = format.clone();
     let cfg_path = dir.join("config.toml");
     std::fs::write(&cfg_path, config.to_toml())?;
     let out = dir.join("recording.mcap");
@@ -319,10 +393,20 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
         .unwrap_or(0.0);
     // As many messages as the run recorded (within 20 000 .. 200 000): enough for a figure,
     // without a short run's baseline taking longer than the run.
-    let baseline = baseline_us_per_message(published.clamp(20_000, 200_000))?;
+    let (encode_us, baseline) = baseline_us_per_message(published.clamp(20_000, 200_000), format)?;
+    let all_messages: u64 = recording.counts.values().sum();
     let _ = std::fs::remove_dir_all(&dir);
     let _ = althold_contract::node::remove_graph_resources(name);
+    let label = format_label(format);
+    let (encoding, compression) = label.split_once('+').unwrap_or((&label, ""));
     Ok(RecorderBench {
+        encoding: encoding.to_string(),
+        compression: compression.to_string(),
+        bytes_per_message: if all_messages > 0 {
+            file_mb * 1e6 / all_messages as f64
+        } else {
+            0.0
+        },
         rate_hz,
         channels: data_channels.len(),
         duration_s: wall,
@@ -336,16 +420,19 @@ pub fn recorder(rate_hz: f64, duration: Duration, name: &str) -> Result<Recorder
             0.0
         },
         baseline_us_per_message: baseline,
+        encode_us_per_message: encode_us,
         file_mb,
     })
 }
 
 pub fn render_recorder(b: &RecorderBench) -> String {
     format!(
-        "recorder at {:.0} Hz on each of {} channels for {:.1} s (real time, publishers never block):\n  \
+        "recorder ({}+{}) at {:.0} Hz on each of {} channels for {:.1} s (real time, publishers never block):\n  \
          published {}  recorded {}  dropped {}\n  \
-         recorder CPU {:.1} % of one core, {:.2} us per message; in-process encode+write baseline {:.2} us per message ({:.1}x)\n  \
-         file {:.1} MB\n",
+         recorder CPU {:.1} % of one core, {:.2} us per message; in-process encode+write baseline {:.2} us per message ({:.1}x; the encode {:.3} us of it)\n  \
+         file {:.1} MB, {:.1} bytes per message\n",
+        b.encoding,
+        b.compression,
         b.rate_hz,
         b.channels,
         b.duration_s,
@@ -356,7 +443,9 @@ pub fn render_recorder(b: &RecorderBench) -> String {
         b.recorder_cpu_us_per_message,
         b.baseline_us_per_message,
         b.recorder_cpu_us_per_message / b.baseline_us_per_message.max(1e-9),
-        b.file_mb
+        b.encode_us_per_message,
+        b.file_mb,
+        b.bytes_per_message
     )
 }
 
@@ -1026,6 +1115,36 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
         graph_vs_real_time: graph_steps_per_s / rt,
         in_process_vs_graph: steps as f64 / sim_s / graph_steps_per_s,
     })
+}
+
+/// `bench lockstep --formats`: the lockstep graph recording in each format against the polling
+/// ring, rounds interleaved (ring, then every format), medians: (format, steps/s, × ring).
+pub fn lockstep_formats(steps: u64, name: &str) -> Result<Vec<(String, f64, f64)>> {
+    let formats = recorder_formats();
+    let mut ring_rates = Vec::new();
+    let mut rates = vec![Vec::new(); formats.len()];
+    for round in 0..LOCKSTEP_ROUNDS {
+        eprintln!(
+            "bench lockstep --formats: round {} of {LOCKSTEP_ROUNDS} ...",
+            round + 1
+        );
+        ring_rates.push(ring(&format!("{name}-ring"), LOCKSTEP_PROCESSES, steps)?);
+        for (i, f) in formats.iter().enumerate() {
+            let mut config = GraphConfig::default();
+            config.graph.name = format!("{name}-{i}");
+            config.recorder = f.clone();
+            rates[i].push(steps as f64 / lockstep_graph(&config, steps)?);
+        }
+    }
+    let ring = median(ring_rates);
+    Ok(formats
+        .iter()
+        .zip(rates)
+        .map(|(f, r)| {
+            let m = median(r);
+            (format_label(f), m, m / ring)
+        })
+        .collect())
 }
 
 /// Seconds a lockstep graph of `config` takes for `steps` steps, from its first sample to its

@@ -464,6 +464,10 @@ pub struct BenchLockstepArgs {
     pub name: String,
     #[arg(long)]
     pub json: bool,
+    /// Instead: the graph recording in every recorder.encoding × recorder.compression against
+    /// the polling ring, rounds interleaved
+    #[arg(long)]
+    pub formats: bool,
 }
 
 #[derive(Args)]
@@ -477,6 +481,10 @@ pub struct BenchRecorderArgs {
     pub name: String,
     #[arg(long)]
     pub json: bool,
+    /// The recording's format, ENCODING+COMPRESSION (json|cdr, none|zstd|lz4), repeatable;
+    /// `all` for every one; default: the config's default
+    #[arg(long = "format", value_name = "FORMAT")]
+    pub formats: Vec<String>,
 }
 
 #[derive(Args)]

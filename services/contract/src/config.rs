@@ -37,6 +37,82 @@ pub struct GraphConfig {
     pub tunnel: TunnelConfig,
     /// `[excite]`: an identification excitation on the thrust from the start (`up --excite`).
     pub excite: ExciteConfig,
+    /// `[recorder]`: how the recording is encoded and compressed.
+    pub recorder: RecorderConfig,
+}
+
+/// `[recorder]`: the recording's message encoding and chunk compression. Every reader of
+/// althold (`report`, `plot`, `export`, `replay`, `identify`) reads every combination; so do
+/// Foxglove and Python's `mcap` (with `mcap-ros2-support` for CDR).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecorderConfig {
+    /// `json` (JSON Schema) or `cdr` (ROS 2 CDR with a `ros2msg` schema).
+    pub encoding: RecordEncoding,
+    /// Chunk compression: `auto` (zstd in real time, none in lockstep), `none`, `zstd` or `lz4`.
+    pub compression: RecordCompression,
+}
+
+impl RecorderConfig {
+    /// The compression a run of this mode uses (`auto` resolved).
+    pub fn compression_for(&self, lockstep: bool) -> RecordCompression {
+        match self.compression {
+            RecordCompression::Auto if lockstep => RecordCompression::None,
+            RecordCompression::Auto => RecordCompression::Zstd,
+            other => other,
+        }
+    }
+}
+
+/// `recorder.encoding`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordEncoding {
+    /// JSON messages with a JSON Schema.
+    Json,
+    /// CDR messages with a `ros2msg` schema: half JSON's bytes and the cheapest to write
+    /// (BENCHMARKS.md, "Recording formats").
+    #[default]
+    Cdr,
+}
+
+impl RecordEncoding {
+    /// Its name in the config.
+    pub fn name(self) -> &'static str {
+        match self {
+            RecordEncoding::Json => "json",
+            RecordEncoding::Cdr => "cdr",
+        }
+    }
+}
+
+/// `recorder.compression`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordCompression {
+    /// zstd in real time (a long flight's file 2.7× smaller for a recorder CPU cost the loop's
+    /// rate does not notice), none in lockstep (compressing takes the CPU the loop's pollers
+    /// need: 0.1–0.2× of the ring's throughput).
+    #[default]
+    Auto,
+    /// Chunks as they are.
+    None,
+    /// zstd (level 1 … the mcap crate's default).
+    Zstd,
+    /// LZ4 frames.
+    Lz4,
+}
+
+impl RecordCompression {
+    /// Its name in the config.
+    pub fn name(self) -> &'static str {
+        match self {
+            RecordCompression::Auto => "auto",
+            RecordCompression::None => "none",
+            RecordCompression::Zstd => "zstd",
+            RecordCompression::Lz4 => "lz4",
+        }
+    }
 }
 
 /// `[excite]`: a known signal added to the active controller's thrust, inside the saturation,
@@ -1865,6 +1941,12 @@ namespace = ""            # the name both parts share on Zenoh; "" = the graph's
 # recorded in every command's `excitation`.
 [excite]
 signal = ""               # prbs:AMP[:p=P] (+-AMP, sign change with probability P per sample) | steps:AMP@PERIOD; "" = none
+
+# The recording (RUN/recording.mcap). Every reader reads every combination: althold's own
+# (report, plot, export, replay, identify), Foxglove, Python `mcap` (+ `mcap-ros2-support` for cdr).
+[recorder]
+encoding = "cdr"          # cdr (ROS 2 CDR, ros2msg schema) | json (JSON Schema: 2x the bytes, slower to write)
+compression = "auto"      # chunk compression: auto (zstd in real time, none in lockstep) | none | zstd | lz4
 "#;
 
 #[cfg(test)]

@@ -21,9 +21,13 @@ fn lockstep(tag: &str, args: &[&str]) -> Graph {
 #[test]
 fn python_mcap_reader_agrees_with_what_was_published() {
     let _share = share(Share::Light);
+    // This reader is plain `mcap` and `json.loads`: the JSON format (CDR has its own test below).
+    let cfg = althold_tests::config_file("[recorder]\nencoding = \"json\"\n");
     let g = lockstep(
         "py",
         &[
+            "--config",
+            cfg.to_str().unwrap(),
             "--lockstep",
             "--steps",
             "600",
@@ -67,22 +71,170 @@ fn python_mcap_reader_agrees_with_what_was_published() {
         serde_json::json!({ "channels": channels }).to_string(),
     )
     .unwrap();
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-mcap");
-    let python = althold_tests::python_env(&venv, &["mcap==1.6.0"]);
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_recording.py");
+    let said = python_check(
+        "pyenv-mcap",
+        &["mcap==1.6.0"],
+        "check_recording.py",
+        &[&g.run_dir().join("recording.mcap"), &expected],
+    );
+    println!("{said}");
+}
+
+/// Runs `tests/python/SCRIPT ARGS` in venv `venv` with `packages`; asserts it succeeded and
+/// returns what it printed.
+fn python_check(venv: &str, packages: &[&str], script: &str, args: &[&Path]) -> String {
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(venv);
+    let python = althold_tests::python_env(&venv, packages);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("python")
+        .join(script);
     let out = std::process::Command::new(python)
         .arg(script)
-        .arg(g.run_dir().join("recording.mcap"))
-        .arg(&expected)
+        .args(args)
         .output()
         .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
+        "{said}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    println!("{}", String::from_utf8_lossy(&out.stdout));
+    said
+}
+
+/// The flight every format records in the tests below: lockstep, seed 7, a switch and a lossy
+/// uplink (so events and link events are recorded too).
+const FORMAT_FLIGHT: [&str; 8] = [
+    "--lockstep",
+    "--steps",
+    "800",
+    "--at",
+    "300:switch=p",
+    "--uplink",
+    "delay 195ms loss random 10%",
+    "--seed=7",
+];
+
+/// A lockstep run of [`FORMAT_FLIGHT`] recorded as ENCODING+COMPRESSION, as graph `name` (the
+/// name is in the recorded config: runs compared byte for byte share it).
+fn recorded_as(name: &str, encoding: &str, compression: &str) -> Graph {
+    let cfg = althold_tests::config_file(&format!(
+        "[recorder]\nencoding = \"{encoding}\"\ncompression = \"{compression}\"\n"
+    ));
+    let mut args = FORMAT_FLIGHT.to_vec();
+    args.extend(["--config", cfg.to_str().unwrap()]);
+    Graph::run_to_end(Path::new(BIN), name, &args)
+}
+
+/// Every message as every reader of althold sees it: (topic, log time, JSON).
+fn messages(g: &Graph) -> Vec<(String, u64, Vec<u8>)> {
+    let mut out = Vec::new();
+    althold_recorder::mcap_io::scan(&g.run_dir(), |m| {
+        out.push((m.topic.to_string(), m.log_time, m.data.to_vec()));
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+/// Issue 35: every `recorder.encoding` × `recorder.compression` records the same flight — every
+/// message, read back, is byte for byte the JSON recording's — and is deterministic (two runs,
+/// the same file); `report` reads each.
+#[test]
+fn every_format_records_the_same_flight_and_the_same_bytes_twice() {
+    let _share = share(Share::Light);
+    let name = althold_tests::unique_name("fmt");
+    let reference = recorded_as(&name, "json", "none");
+    let want = messages(&reference);
+    assert!(want.len() > 2000, "{}", want.len());
+    let size = |g: &Graph| {
+        std::fs::metadata(g.run_dir().join("recording.mcap"))
+            .unwrap()
+            .len()
+    };
+    let mut sizes = vec![("json+none".to_string(), size(&reference))];
+    for (encoding, compression) in [
+        ("json", "zstd"),
+        ("json", "lz4"),
+        ("cdr", "none"),
+        ("cdr", "zstd"),
+        ("cdr", "lz4"),
+    ] {
+        let g = recorded_as(&name, encoding, compression);
+        let got = messages(&g);
+        assert_eq!(got.len(), want.len(), "{encoding}+{compression}");
+        for (a, b) in got.iter().zip(&want) {
+            assert!(
+                a == b,
+                "{encoding}+{compression}: {} at {} differs:\n{}\n{}",
+                a.0,
+                a.1,
+                String::from_utf8_lossy(&a.2),
+                String::from_utf8_lossy(&b.2)
+            );
+        }
+        let again = recorded_as(&name, encoding, compression);
+        let bytes = |g: &Graph| std::fs::read(g.run_dir().join("recording.mcap")).unwrap();
+        assert!(
+            bytes(&g) == bytes(&again),
+            "{encoding}+{compression}: two runs of one seed differ"
+        );
+        let r = g.report_json(Path::new(BIN), &[]);
+        assert_eq!(
+            r["plant_samples_recorded"], 800,
+            "{encoding}+{compression}: {r}"
+        );
+        sizes.push((format!("{encoding}+{compression}"), size(&g)));
+    }
+    println!("{} messages; file sizes: {sizes:?}", want.len());
+    // CDR is smaller than JSON, and compression makes each smaller.
+    let of = |l: &str| sizes.iter().find(|(n, _)| n == l).unwrap().1;
+    assert!(of("cdr+none") < of("json+none"), "{sizes:?}");
+    assert!(of("cdr+zstd") < of("cdr+none"), "{sizes:?}");
+    assert!(of("json+zstd") < of("json+none"), "{sizes:?}");
+}
+
+/// Issue 35: a Python script with PyPI packages only (`mcap`, `mcap-ros2-support`) reads every
+/// channel of a CDR recording and finds every value of the JSON recording of the same seed.
+#[cfg(feature = "realtime")]
+#[test]
+fn python_reads_a_cdr_recording_with_stock_packages() {
+    let _share = share(Share::Light);
+    let name = althold_tests::unique_name("fmtpy");
+    let json = recorded_as(&name, "json", "none");
+    let cdr = recorded_as(&name, "cdr", "zstd");
+    let said = python_check(
+        "pyenv-mcap-ros2",
+        &["mcap==1.6.0", "mcap-ros2-support==0.6.0"],
+        "check_cdr_recording.py",
+        &[
+            &cdr.run_dir().join("recording.mcap"),
+            &json.run_dir().join("recording.mcap"),
+        ],
+    );
+    println!("{said}");
+    assert!(said.contains("values agree"), "{said}");
+    // The example reads either format with the same packages.
+    let python = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-mcap-ros2/bin/python");
+    let example = althold_tests::repo_root().join("examples/python/read_recording.py");
+    for g in [&json, &cdr] {
+        let out = std::process::Command::new(&python)
+            .arg(&example)
+            .arg(g.run_dir().join("recording.mcap"))
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("drone/0/measurement") && l.contains(" 800 messages")),
+            "{text}"
+        );
+    }
 }
 
 /// Issue 6, acceptance 2: `kill -9` of the recorder leaves a file `report` reads, ≤ 1 s lost.

@@ -57,6 +57,22 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 |r| bench::render_hop(r),
             )
         }
+        BenchCmd::Lockstep(a) if a.formats => {
+            if a.steps == 0 {
+                bail!("--steps must be >= 1");
+            }
+            let rows = bench::lockstep_formats(a.steps, &a.name)?;
+            emit(a.json.then_some(Json::Line), &rows, |rows| {
+                let mut s = format!(
+                    "lockstep, {} steps, recording every sample, against the polling ring of 4 processes:\n",
+                    a.steps
+                );
+                for (label, rate, vs) in rows {
+                    s += &format!("  {label:<10} {rate:>8.0} steps/s = {vs:.2}x the ring\n");
+                }
+                s
+            })
+        }
         BenchCmd::Lockstep(a) => {
             if a.steps == 0 {
                 bail!("--steps must be >= 1");
@@ -91,11 +107,22 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 bail!("--rate must be between 0 and 100000 Hz");
             }
             let d = parse_duration(&a.duration)?;
-            emit(
-                a.json.then_some(Json::Line),
-                &bench::recorder(a.rate, d, &a.name)?,
-                bench::render_recorder,
-            )
+            let formats = recorder_formats(&a.formats)?;
+            let mut runs = Vec::new();
+            for f in &formats {
+                eprintln!("bench recorder: {} ...", bench::format_label(f));
+                runs.push(bench::recorder(a.rate, d, &a.name, f)?);
+            }
+            if runs.len() == 1 {
+                return emit(
+                    a.json.then_some(Json::Line),
+                    &runs[0],
+                    bench::render_recorder,
+                );
+            }
+            emit(a.json.then_some(Json::Pretty), &runs, |runs| {
+                runs.iter().map(bench::render_recorder).collect()
+            })
         }
         BenchCmd::Scale(a) => {
             let window = parse_duration(&a.window)?;
@@ -200,4 +227,30 @@ pub fn run(a: BenchArgs) -> Result<i32> {
             )
         }
     }
+}
+
+/// `bench recorder --format`: none = the default format; `all` = every one.
+fn recorder_formats(names: &[String]) -> Result<Vec<althold_contract::config::RecorderConfig>> {
+    let all = bench::recorder_formats();
+    if names.is_empty() {
+        return Ok(vec![althold_contract::config::RecorderConfig::default()]);
+    }
+    let mut out = Vec::new();
+    for n in names {
+        if n == "all" {
+            out.extend(all.iter().cloned());
+            continue;
+        }
+        match all.iter().find(|f| bench::format_label(f) == *n) {
+            Some(f) => out.push(f.clone()),
+            None => bail!(
+                "--format {n:?}: one of {}, or all",
+                all.iter()
+                    .map(bench::format_label)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }
+    }
+    Ok(out)
 }
