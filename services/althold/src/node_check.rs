@@ -93,6 +93,9 @@ pub fn run(opts: &CheckOptions, mut report: impl FnMut(&Finding)) -> Result<Vec<
     static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
     let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let graph = format!("check-{}-{run}", std::process::id());
+    // The checker owns its graph as a launcher does: a node leaving does not wait to be the
+    // last one out (`node::leave`), and the checker cleans up at the end.
+    let _lock = althold_contract::node::GraphLock::acquire(&graph)?;
     let dir = std::env::temp_dir().join(format!("althold-{graph}"));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut config = opts.config.clone();

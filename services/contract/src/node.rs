@@ -189,8 +189,8 @@ pub fn remove_graph_resources(graph: &str) -> Result<bool> {
 /// iceoryx2 keeps of it (dead nodes' resources, its node counter `…global_mgmt`). A launcher
 /// does this at the end of its run; this is for the processes that outlive it (its children
 /// after a SIGKILL of it, `top` left open while the graph ended): the last one out cleans up.
-/// Of two leaving at once, the later sees the other gone; each checks after dropping its own
-/// node, so one of them finds nobody.
+/// Of several leaving at once, the one holding the lock waits up to [`LEAVE_WAIT`] for the others
+/// to be gone (they cannot take the lock meanwhile), then removes what is left.
 pub fn leave(graph: &str) {
     if validate_graph_name(graph).is_err() || !lock_path(graph).parent().is_some_and(|d| d.is_dir())
     {
@@ -201,11 +201,28 @@ pub fn leave(graph: &str) {
         return;
     };
     remove_abandoned_segments(graph);
-    if let Err(e) = remove_graph_resources(graph) {
-        tracing::debug!("cleanup of graph {graph:?} on leaving: {e:#}");
+    // The others leaving at the same moment (the children of a killed launcher) cannot take the
+    // lock while this one holds it, so this one waits for them a little: given up at once, a
+    // leaver that saw another still alive and one that found the lock taken both left the
+    // graph's node counter behind (seen in CI). Only a graph without its launcher waits.
+    let until = std::time::Instant::now() + LEAVE_WAIT;
+    loop {
+        match remove_graph_resources(graph) {
+            Ok(false) if std::time::Instant::now() < until => {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            Ok(_) => break,
+            Err(e) => {
+                tracing::debug!("cleanup of graph {graph:?} on leaving: {e:#}");
+                break;
+            }
+        }
     }
     drop(lock);
 }
+
+/// How long [`leave`] waits for the others of a launcher-less graph to be gone.
+const LEAVE_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// The part of [`remove_graph_resources`] after the dead nodes: iceoryx2's node counter and
 /// orphaned node files. Only for a caller that has just seen no node of the graph alive (with

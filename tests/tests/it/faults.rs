@@ -50,9 +50,14 @@ fn restart_latency(log: &str, role: &str) -> Option<f64> {
 /// A graph already hovering at its 1 m reference: the faults are injected into a settled flight,
 /// not into the take-off transient (which alone swings ±0.1 m for tens of seconds).
 fn hovering(tag: &str) -> Graph {
+    hovering_with(tag, "")
+}
+
+/// [`hovering`] with more config (TOML sections after `[plant]`).
+fn hovering_with(tag: &str, more: &str) -> Graph {
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("cfg"));
     let cfg = dir.join("hover.toml");
-    std::fs::write(&cfg, "[plant]\ny0_m = 1.0\n").unwrap();
+    std::fs::write(&cfg, format!("[plant]\ny0_m = 1.0\n{more}")).unwrap();
     Graph::start(Path::new(BIN), tag, &["--config", cfg.to_str().unwrap()])
 }
 
@@ -314,7 +319,25 @@ fn sigkill_of_the_plant_is_survived_inside_the_band() {
 #[test]
 fn sigkill_of_the_recorder_continues_into_a_new_segment() {
     let _share = share(Share::Flight);
-    let g = hovering("frec");
+    recorder_killed_once(hovering("frec"));
+}
+
+/// Issue 35: the same in the formats that are not the default in real time (CDR + zstd): a
+/// restarted recorder finds what its predecessor wrote by the bytes as recorded.
+#[test]
+fn sigkill_of_the_recorder_loses_nothing_in_json_and_in_lz4() {
+    let _share = share(Share::Flight);
+    recorder_killed_once(hovering_with(
+        "frecj",
+        "[recorder]\nencoding = \"json\"\ncompression = \"none\"\n",
+    ));
+    recorder_killed_once(hovering_with(
+        "frecl",
+        "[recorder]\ncompression = \"lz4\"\n",
+    ));
+}
+
+fn recorder_killed_once(g: Graph) {
     settle(&g);
     kill(pid_of(&g, "recorder"), libc::SIGKILL);
     std::thread::sleep(Duration::from_secs(3));
