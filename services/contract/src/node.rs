@@ -189,7 +189,7 @@ pub fn remove_graph_resources(graph: &str) -> Result<bool> {
 /// iceoryx2 keeps of it (dead nodes' resources, its node counter `…global_mgmt`). A launcher
 /// does this at the end of its run; this is for the processes that outlive it (its children
 /// after a SIGKILL of it, `top` left open while the graph ended): the last one out cleans up.
-/// Of several leaving at once, the one holding the lock waits up to [`LEAVE_WAIT`] for the others
+/// Of several leaving at once, the one holding the lock waits up to 1 s (`LEAVE_WAIT`) for the others
 /// to be gone (they cannot take the lock meanwhile), then removes what is left.
 pub fn leave(graph: &str) {
     if validate_graph_name(graph).is_err() || !lock_path(graph).parent().is_some_and(|d| d.is_dir())
