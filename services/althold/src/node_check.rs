@@ -1055,27 +1055,9 @@ fn stop_and_continue(host: &Host, node: &mut NodeProc, k: &mut u64, kind: Kind) 
             ),
         ));
     }
-    let ts = Duration::from_nanos(host.ts_ns());
     let beats = node.beats.len();
-    let mut answered = 0;
     let tries = 10;
-    let mut others = Vec::new();
-    for _ in 0..tries {
-        *k += 1;
-        match kind {
-            Kind::Controller => {
-                node.ask(host, *k)?;
-                if node.proposal(host, *k, ts, &mut others).is_some() {
-                    answered += 1;
-                }
-            }
-            Kind::Observer => {
-                host.measurements
-                    .send(&host.measurement(*k), monotonic_ns())?;
-                std::thread::sleep(ts);
-            }
-        }
-    }
+    let (answered, _) = one_by_one(host, node, k, kind, tries)?;
     // A beat is due within a period; give it two.
     let until = Instant::now() + althold_contract::runtime::HEARTBEAT_PERIOD * 2;
     while node.alive(host) && node.beats.len() == beats && Instant::now() < until {
@@ -1111,10 +1093,39 @@ fn stop_and_continue(host: &Host, node: &mut NodeProc, k: &mut u64, kind: Kind) 
     })
 }
 
+/// Sends `n` samples one per Ts (a controller: requests, each waited for; an observer:
+/// measurements); returns how many were answered, and the proposals for other seqs seen.
+fn one_by_one(
+    host: &Host,
+    node: &mut NodeProc,
+    k: &mut u64,
+    kind: Kind,
+    n: u64,
+) -> Result<(u64, Vec<(u64, Proposal)>)> {
+    let ts = Duration::from_nanos(host.ts_ns());
+    let (mut answered, mut others) = (0, Vec::new());
+    for _ in 0..n {
+        *k += 1;
+        match kind {
+            Kind::Controller => {
+                node.ask(host, *k)?;
+                if node.proposal(host, *k, ts, &mut others).is_some() {
+                    answered += 1;
+                }
+            }
+            Kind::Observer => {
+                host.measurements
+                    .send(&host.measurement(*k), monotonic_ns())?;
+                std::thread::sleep(ts);
+            }
+        }
+    }
+    Ok((answered, others))
+}
+
 /// S4, S5: an instance answers, is SIGKILLed, requests pile up in the history, a restarted one
 /// becomes ready and answers only what comes after it.
 fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
-    let ts = Duration::from_nanos(host.ts_ns());
     let mut first = host.start(false, false)?;
     let ready = first.wait_ready(host)?;
     let s4 = |verdict, seen: String| Finding {
@@ -1173,25 +1184,8 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
         ]);
     }
     std::thread::sleep(Duration::from_millis(300));
-    let mut answered = 0;
-    let mut others = Vec::new();
     let tries = 10;
-    for _ in 0..tries {
-        *k += 1;
-        match kind {
-            Kind::Controller => {
-                second.ask(host, *k)?;
-                if second.proposal(host, *k, ts, &mut others).is_some() {
-                    answered += 1;
-                }
-            }
-            Kind::Observer => {
-                host.measurements
-                    .send(&host.measurement(*k), monotonic_ns())?;
-                std::thread::sleep(ts);
-            }
-        }
-    }
+    let (answered, others) = one_by_one(host, &mut second, k, kind, tries)?;
     let stale = others
         .iter()
         .filter(|(seq, _)| (stale_from..=stale_to).contains(seq))
