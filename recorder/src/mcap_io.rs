@@ -229,6 +229,28 @@ pub enum Encoding {
     Cdr,
 }
 
+impl From<althold_contract::config::RecordEncoding> for Encoding {
+    fn from(e: althold_contract::config::RecordEncoding) -> Self {
+        match e {
+            althold_contract::config::RecordEncoding::Json => Encoding::Json,
+            althold_contract::config::RecordEncoding::Cdr => Encoding::Cdr,
+        }
+    }
+}
+
+/// The mcap crate's chunk compression for a resolved `recorder.compression`
+/// ([`althold_contract::config::RecorderConfig::compression_for`]; `auto` is taken as none).
+pub fn chunk_compression(
+    c: althold_contract::config::RecordCompression,
+) -> Option<mcap::Compression> {
+    use althold_contract::config::RecordCompression as C;
+    match c {
+        C::Auto | C::None => None,
+        C::Zstd => Some(mcap::Compression::Zstd),
+        C::Lz4 => Some(mcap::Compression::Lz4),
+    }
+}
+
 impl Encoding {
     /// `recorder.encoding`'s value.
     pub fn parse(name: &str) -> Option<Encoding> {

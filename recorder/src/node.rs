@@ -11,7 +11,6 @@
 //! minutes of samples. Samples still queued when a publisher exits are drained before the file closes.
 
 use crate::mcap_io::{self, Kind};
-use althold_contract::config::{RecordCompression, RecordEncoding};
 use althold_contract::graph;
 use althold_contract::ports::{self, Rx};
 use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, Wake, ws_err};
@@ -733,15 +732,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     // A restarted recorder continues into the next segment: recording.1.mcap, recording.2.mcap, …
     let path = &crate::mcap_io::next_segment(path);
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let encoding = match cfg.recorder.encoding {
-        RecordEncoding::Json => mcap_io::Encoding::Json,
-        RecordEncoding::Cdr => mcap_io::Encoding::Cdr,
-    };
-    let compression = match cfg.recorder.compression_for(args.lockstep) {
-        RecordCompression::Auto | RecordCompression::None => None,
-        RecordCompression::Zstd => Some(mcap::Compression::Zstd),
-        RecordCompression::Lz4 => Some(mcap::Compression::Lz4),
-    };
+    let encoding = mcap_io::Encoding::from(cfg.recorder.encoding);
+    let compression = mcap_io::chunk_compression(cfg.recorder.compression_for(args.lockstep));
     let options = mcap::WriteOptions::new()
         .compression(compression)
         .profile("althold")

@@ -218,18 +218,10 @@ fn baseline_us_per_message(
     n: u64,
     r: &althold_contract::config::RecorderConfig,
 ) -> Result<(f64, f64)> {
-    use althold_contract::config::{RecordCompression, RecordEncoding};
     use althold_contract::sample::*;
     use althold_recorder::mcap_io;
-    let encoding = match r.encoding {
-        RecordEncoding::Json => mcap_io::Encoding::Json,
-        RecordEncoding::Cdr => mcap_io::Encoding::Cdr,
-    };
-    let compression = match r.compression_for(false) {
-        RecordCompression::Auto | RecordCompression::None => None,
-        RecordCompression::Zstd => Some(mcap::Compression::Zstd),
-        RecordCompression::Lz4 => Some(mcap::Compression::Lz4),
-    };
+    let encoding = mcap_io::Encoding::from(r.encoding);
+    let compression = mcap_io::chunk_compression(r.compression_for(false));
     let mut w = mcap::WriteOptions::new()
         .compression(compression)
         .chunk_size(Some(1024 * 1024))
