@@ -166,13 +166,15 @@ fn split_real_time_holds_the_band_with_the_exact_loop_delay_and_swaps_from_the_g
     split.run_to_end(Duration::from_secs(120));
 
     let rec = althold_recorder::mcap_io::read(&split.ground.run_dir()).unwrap();
-    // Never shorter than 6; later only when the machine starves a process for most of a period
-    // (the suite runs many graphs at once on two cores, in a debug build): `bench tunnel`
-    // measures the exact share on an idle machine, release build.
+    // Never shorter than 6 (asserted per sample). Later only when the machine starves a process
+    // for most of a period: a tunnel that added a period would make nearly every sample late,
+    // while starvation makes a few (2.1 % in a CI run at f6e6380, beside `paper` and the split
+    // lockstep on two cores, debug build). The share itself is a speed figure: `bench tunnel`
+    // measures it on an idle machine, release build, against the one-host graph.
     let (exact, total) = althold_tests::loop_delays(&split.ground.run_dir());
     assert!(total > 800, "{total} samples with a command");
     assert!(
-        exact * 100 >= total * 98,
+        exact * 100 >= total * 90,
         "loop delay exactly 6 for only {exact} of {total} samples"
     );
     let worst = rec
@@ -673,8 +675,10 @@ fn failsafe_and_resume(
         failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>(),
         m.last().map(|s| s.seq)
     );
+    // As in the real-time split test: a tunnel adding a period makes nearly all late,
+    // a starved machine a few.
     assert!(
-        exact * 100 >= after.len() * 98,
+        exact * 100 >= after.len() * 90,
         "loop delay 6 after the resume: {exact} of {}",
         after.len()
     );
