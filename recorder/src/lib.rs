@@ -5,6 +5,8 @@
 //!   builds on it),
 //! - [`cdr`]: CDR messages and their `ros2msg` schemas, generated from the graph table's layouts,
 //! - [`node`]: the recorder process, which writes every sample of the graph to MCAP,
+//! - [`mcap_write`]: its MCAP writer (records written directly: the mcap crate's writer was
+//!   the recorder's cost),
 //! - [`progress`]: progress on long reads,
 //! - `flat_json`: the JSON of a flat sample, byte for byte serde_json's, written faster.
 //!
@@ -30,6 +32,7 @@ pub const VERSION: &str = concat!(
 );
 
 pub mod mcap_io;
+pub mod mcap_write;
 pub mod node;
 pub mod progress;
 pub mod viewer;

@@ -238,16 +238,17 @@ impl From<althold_contract::config::RecordEncoding> for Encoding {
     }
 }
 
-/// The mcap crate's chunk compression for a resolved `recorder.compression`
+/// The chunk compression for a resolved `recorder.compression`
 /// ([`althold_contract::config::RecorderConfig::compression_for`]; `auto` is taken as none).
 pub fn chunk_compression(
     c: althold_contract::config::RecordCompression,
-) -> Option<mcap::Compression> {
+) -> Option<crate::mcap_write::Compression> {
+    use crate::mcap_write::Compression;
     use althold_contract::config::RecordCompression as C;
     match c {
         C::Auto | C::None => None,
-        C::Zstd => Some(mcap::Compression::Zstd),
-        C::Lz4 => Some(mcap::Compression::Lz4),
+        C::Zstd => Some(Compression::Zstd),
+        C::Lz4 => Some(Compression::Lz4),
     }
 }
 

@@ -11,6 +11,7 @@
 //! minutes of samples. Samples still queued when a publisher exits are drained before the file closes.
 
 use crate::mcap_io::{self, Kind};
+use crate::mcap_write::McapWriter;
 use althold_contract::graph;
 use althold_contract::ports::{self, Rx};
 use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, Wake, ws_err};
@@ -214,6 +215,8 @@ const LOCKSTEP_POLL_PERIOD: core::time::Duration = core::time::Duration::from_mi
 /// The file's write buffer: a lockstep graph records ~100 MB/s, and with the default 8 KiB every
 /// few dozen messages were a write syscall.
 const WRITE_BUFFER: usize = 1 << 20;
+/// A chunk closes past this many bytes of records (and every second in real time).
+const CHUNK_SIZE: usize = 1 << 20;
 
 /// Real time: message buffers allocated up front.
 const SPARE_BUFFERS: usize = 1024;
@@ -257,13 +260,9 @@ fn errno_of(io: &std::io::Error) -> Option<i32> {
 }
 
 /// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
-fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
+fn stop_reason(e: &std::io::Error, path: &std::path::Path) -> Stopped {
     use althold_contract::sample::RecorderFault;
-    let io = match e {
-        mcap::McapError::Io(io) => Some(io),
-        _ => None,
-    };
-    let errno = io.and_then(errno_of);
+    let errno = errno_of(e);
     let (fault, what) = match errno {
         Some(libc::ENOSPC) => (RecorderFault::DiskFull as u32, "disk full".to_string()),
         Some(libc::EDQUOT) => (RecorderFault::DiskFull as u32, "disk quota exceeded".into()),
@@ -273,10 +272,7 @@ fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
         ),
         _ => (
             RecorderFault::WriteError as u32,
-            format!(
-                "write error: {}",
-                io.map_or_else(|| e.to_string(), |io| io.to_string())
-            ),
+            format!("write error: {e}"),
         ),
     };
     Stopped {
@@ -288,7 +284,7 @@ fn stop_reason(e: &mcap::McapError, path: &std::path::Path) -> Stopped {
 struct Recorder {
     /// None once recording stopped (disk full, write error): the graph keeps flying, the queues
     /// are still drained so no publisher backs up, and what was written stays readable.
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+    writer: Option<McapWriter<BufWriter<File>>>,
     /// `recorder.encoding`.
     encoding: mcap_io::Encoding,
     path: std::path::PathBuf,
@@ -412,16 +408,14 @@ impl Recorder {
                 }
             };
             let seq = self.sequence[p.channel];
-            // The mcap crate regrows its chunk buffer and message indexes for every chunk: counted
-            // as a dependency's allocations, apart from the recorder's own.
+            // A chunk's buffers and indexes grow to their size in the first chunks and are kept;
+            // the zstd and lz4 encoders are a dependency's allocations.
             let written = althold_contract::alloc_count::outside(|| {
-                writer.write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id: self.channel_ids[p.channel],
-                        sequence: seq,
-                        log_time: p.log_time,
-                        publish_time: p.publish_time,
-                    },
+                writer.write(
+                    self.channel_ids[p.channel],
+                    seq,
+                    p.log_time,
+                    p.publish_time,
                     &data,
                 )
             });
@@ -454,7 +448,7 @@ impl Recorder {
     }
 
     /// Stops recording after a write error; the file keeps what reached the disk.
-    fn stop(&mut self, e: &mcap::McapError) {
+    fn stop(&mut self, e: &std::io::Error) {
         let s = stop_reason(e, &self.path);
         tracing::error!(
             "recording stopped: {}; the graph keeps flying, nothing more is recorded \
@@ -462,8 +456,8 @@ impl Recorder {
             s.why
         );
         if let Some(w) = self.writer.take() {
-            // Drop the unwritten buffer instead of letting the writer's drop try to finish the
-            // file: a summary written after a gap (space freed later) would corrupt it.
+            // Drop the unwritten buffer instead of letting the BufWriter's drop write it: a
+            // summary or chunk written after a gap (space freed later) would corrupt the file.
             let (_file, _unwritten) = w.into_inner().into_parts();
         }
         self.stopped = Some(s);
@@ -494,11 +488,8 @@ impl Recorder {
             return Ok(total);
         };
         let closed = writer
-            .write_metadata(&mcap::records::Metadata {
-                name: "recorder".into(),
-                metadata: meta,
-            })
-            .and_then(|()| writer.finish().map(|_| ()));
+            .write_metadata("recorder", &meta)
+            .and_then(|()| writer.finish());
         if let Err(e) = closed {
             self.stop(&e);
         }
@@ -734,13 +725,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let encoding = mcap_io::Encoding::from(cfg.recorder.encoding);
     let compression = mcap_io::chunk_compression(cfg.recorder.compression_for(args.lockstep));
-    let options = mcap::WriteOptions::new()
-        .compression(compression)
-        .profile("althold")
-        .chunk_size(Some(1024 * 1024));
-    let mut writer = options
-        .create(BufWriter::with_capacity(WRITE_BUFFER, file))
-        .map_err(|e| anyhow!("cannot start the MCAP file: {e}"))?;
+    let mut writer = McapWriter::new(
+        BufWriter::with_capacity(WRITE_BUFFER, file),
+        "althold",
+        compression,
+        CHUNK_SIZE,
+    )
+    .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
 
     let mut meta = BTreeMap::new();
     meta.insert(
@@ -775,11 +766,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         cfg.recorder.compression_for(args.lockstep).name().into(),
     );
     writer
-        .write_metadata(&mcap::records::Metadata {
-            name: "althold".into(),
-            metadata: meta,
-        })
-        .map_err(|e| anyhow!("cannot write metadata: {e}"))?;
+        .write_metadata("althold", &meta)
+        .context("cannot write the recording's metadata")?;
 
     let drones = args.drones.max(1);
     if args.lockstep && drones > 1 {
@@ -797,19 +785,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
                 let (name, schema_encoding, text) = kind.schema(encoding);
                 let s = writer
                     .add_schema(&name, schema_encoding, text.as_bytes())
-                    .map_err(|e| anyhow!("cannot add schema: {e}"))?;
+                    .context("cannot add a schema")?;
                 schema_ids.insert(kind.schema_name(), s);
                 s
             }
         };
         let ch = writer
-            .add_channel(
-                schema_id,
-                topic,
-                encoding.message_encoding(),
-                &BTreeMap::new(),
-            )
-            .map_err(|e| anyhow!("cannot add channel {topic}: {e}"))?;
+            .add_channel(schema_id, topic, encoding.message_encoding())
+            .with_context(|| format!("cannot add channel {topic}"))?;
         channel_ids.push(ch);
     }
 
@@ -934,7 +917,7 @@ mod tests {
         }
         impl std::error::Error for Opaque {}
         let path = std::path::Path::new("/run/recording.mcap");
-        let fault = |e: Error| stop_reason(&mcap::McapError::Io(e), path);
+        let fault = |e: Error| stop_reason(&e, path);
         assert_eq!(
             fault(Error::from_raw_os_error(libc::ENOSPC)).fault,
             RecorderFault::DiskFull as u32

@@ -164,9 +164,12 @@ pub struct RecorderBench {
     pub recorder_cpu_us_per_message: f64,
     /// The same encode + MCAP write in one process, no IPC: CPU µs per message.
     pub baseline_us_per_message: f64,
-    /// Of the baseline, the encode alone (the rest is the mcap crate's write, chunking and
+    /// Of the baseline, the encode alone (the rest is the MCAP write, chunking and
     /// compression included).
     pub encode_us_per_message: f64,
+    /// The same encode + write with the mcap crate's writer (the recorder's before
+    /// `mcap_write`), in this run.
+    pub mcap_crate_us_per_message: f64,
     pub file_mb: f64,
     /// File bytes per recorded message (data channels and the rest).
     pub bytes_per_message: f64,
@@ -212,25 +215,34 @@ pub fn ticks_per_second() -> f64 {
 }
 
 /// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory,
-/// in the recorder's format `r`.
-/// Returns µs per message of the encode alone, then of encode + write.
+/// in the recorder's format `r`, with the recorder's writer and with the mcap crate's (what it
+/// replaced), one after the other in this run.
+/// Returns µs per message of the encode alone, of encode + the recorder's write, and of encode +
+/// the mcap crate's write.
 fn baseline_us_per_message(
     n: u64,
     r: &althold_contract::config::RecorderConfig,
-) -> Result<(f64, f64)> {
+) -> Result<(f64, f64, f64)> {
     use althold_contract::sample::*;
     use althold_recorder::mcap_io;
+    use althold_recorder::mcap_write::{Compression, McapWriter};
     let encoding = mcap_io::Encoding::from(r.encoding);
     let compression = mcap_io::chunk_compression(r.compression_for(false));
-    let mut w = mcap::WriteOptions::new()
-        .compression(compression)
+    let mut direct = McapWriter::new(Vec::new(), "bench", compression, 1024 * 1024)?;
+    let schema = direct.add_schema("s", "jsonschema", b"{}")?;
+    let direct_ch = direct.add_channel(schema, "x", encoding.message_encoding())?;
+    let mut krate = mcap::WriteOptions::new()
+        .compression(compression.map(|c| match c {
+            Compression::Zstd => mcap::Compression::Zstd,
+            Compression::Lz4 => mcap::Compression::Lz4,
+        }))
         .chunk_size(Some(1024 * 1024))
         .create(std::io::Cursor::new(Vec::new()))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let schema = w
+    let schema = krate
         .add_schema("s", "jsonschema", b"{}")
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let ch = w
+    let krate_ch = krate
         .add_channel(
             schema,
             "x",
@@ -238,9 +250,8 @@ fn baseline_us_per_message(
             &Default::default(),
         )
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut encode_s = 0.0;
-    let mut total_s = 0.0;
-    for write in [false, true] {
+    let mut seconds = [0.0; 3];
+    for (pass, took) in seconds.iter_mut().enumerate() {
         let start = std::time::Instant::now();
         let mut data = Vec::new();
         for i in 0..n {
@@ -279,31 +290,36 @@ fn baseline_us_per_message(
                 } else {
                     encoding.encode_into(&mut data, &st, &c);
                 }
-                if !write {
-                    std::hint::black_box(&data);
-                    continue;
+                match pass {
+                    0 => {
+                        std::hint::black_box(&data);
+                    }
+                    1 => direct.write(direct_ch, i as u32, i, i, &data)?,
+                    _ => krate
+                        .write_to_known_channel(
+                            &mcap::records::MessageHeader {
+                                channel_id: krate_ch,
+                                sequence: i as u32,
+                                log_time: i,
+                                publish_time: i,
+                            },
+                            &data,
+                        )
+                        .map_err(|e| anyhow::anyhow!("{e}"))?,
                 }
-                w.write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id: ch,
-                        sequence: i as u32,
-                        log_time: i,
-                        publish_time: i,
-                    },
-                    &data,
-                )
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
             }
         }
-        if write {
-            w.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
-            total_s = start.elapsed().as_secs_f64();
-        } else {
-            encode_s = start.elapsed().as_secs_f64();
+        match pass {
+            0 => {}
+            1 => direct.finish()?,
+            _ => {
+                krate.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
         }
+        *took = start.elapsed().as_secs_f64();
     }
     let per = |s: f64| s * 1e6 / (2 * n) as f64;
-    Ok((per(encode_s), per(total_s)))
+    Ok((per(seconds[0]), per(seconds[1]), per(seconds[2])))
 }
 
 pub fn recorder(
@@ -385,7 +401,8 @@ pub fn recorder(
         .unwrap_or(0.0);
     // As many messages as the run recorded (within 20 000 .. 200 000): enough for a figure,
     // without a short run's baseline taking longer than the run.
-    let (encode_us, baseline) = baseline_us_per_message(published.clamp(20_000, 200_000), format)?;
+    let (encode_us, baseline, mcap_crate) =
+        baseline_us_per_message(published.clamp(20_000, 200_000), format)?;
     let all_messages: u64 = recording.counts.values().sum();
     let _ = std::fs::remove_dir_all(&dir);
     let _ = althold_contract::node::remove_graph_resources(name);
@@ -413,6 +430,7 @@ pub fn recorder(
         },
         baseline_us_per_message: baseline,
         encode_us_per_message: encode_us,
+        mcap_crate_us_per_message: mcap_crate,
         file_mb,
     })
 }
@@ -421,7 +439,7 @@ pub fn render_recorder(b: &RecorderBench) -> String {
     format!(
         "recorder ({}+{}) at {:.0} Hz on each of {} channels for {:.1} s (real time, publishers never block):\n  \
          published {}  recorded {}  dropped {}\n  \
-         recorder CPU {:.1} % of one core, {:.2} us per message; in-process encode+write baseline {:.2} us per message ({:.1}x; the encode {:.3} us of it)\n  \
+         recorder CPU {:.1} % of one core, {:.2} us per message; in-process encode+write baseline {:.2} us per message ({:.1}x; the encode {:.3} us of it; with the mcap crate's writer {:.2} us)\n  \
          file {:.1} MB, {:.1} bytes per message\n",
         b.encoding,
         b.compression,
@@ -436,6 +454,7 @@ pub fn render_recorder(b: &RecorderBench) -> String {
         b.baseline_us_per_message,
         b.recorder_cpu_us_per_message / b.baseline_us_per_message.max(1e-9),
         b.encode_us_per_message,
+        b.mcap_crate_us_per_message,
         b.file_mb,
         b.bytes_per_message
     )
@@ -1565,6 +1584,10 @@ pub struct ScaleRun {
     /// With the live view (`bench live`): messages its reading client received in the window
     /// and after it (a stalled client is connected too).
     pub live_messages: Option<u64>,
+    /// The run's recording, in the default `recorder.encoding` + `recorder.compression` of real
+    /// time: its bytes over the graph time its messages span, as MB per hour of flight.
+    pub recording_format: String,
+    pub recording_mb_per_hour: f64,
     /// With the live view: messages it dropped for the slow (stalled) client, from its last log
     /// line.
     pub live_dropped_for_slow_clients: Option<u64>,
@@ -1780,6 +1803,11 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
         late_ticks: stats.iter().map(|s| s.late_ticks).sum(),
         late_commands: stats.iter().map(|s| s.late_commands).sum(),
         live_messages,
+        recording_format: format_label(&althold_contract::config::RecorderConfig {
+            compression: config.recorder.compression_for(false),
+            ..config.recorder.clone()
+        }),
+        recording_mb_per_hour: recording_mb_per_hour(&run_dir)?,
         live_dropped_for_slow_clients: live_addr.as_ref().and_then(|_| {
             let log = std::fs::read_to_string(dir.join("up.log")).ok()?;
             let (_, rest) = log.rsplit_once("dropped_for_slow_clients=")?;
@@ -1791,6 +1819,31 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
     };
     let _ = std::fs::remove_dir_all(&dir);
     Ok(run)
+}
+
+/// The recording segments in `run_dir`: their bytes per hour of the graph time their messages
+/// span (from each file's summary statistics; a file without one, from a killed recorder, is
+/// left out).
+fn recording_mb_per_hour(run_dir: &std::path::Path) -> Result<f64> {
+    let (mut bytes, mut first, mut last) = (0u64, u64::MAX, 0u64);
+    for entry in std::fs::read_dir(run_dir)? {
+        let path = entry?.path();
+        if path.extension().is_none_or(|e| e != "mcap") {
+            continue;
+        }
+        let file = std::fs::read(&path)?;
+        let Ok(Some(summary)) = mcap::Summary::read(&file) else {
+            continue;
+        };
+        let Some(stats) = summary.stats else { continue };
+        bytes += file.len() as u64;
+        first = first.min(stats.message_start_time);
+        last = last.max(stats.message_end_time);
+    }
+    if bytes == 0 || last <= first {
+        bail!("no finished recording in {}", run_dir.display());
+    }
+    Ok(bytes as f64 / 1e6 / ((last - first) as f64 / 1e9) * 3600.0)
 }
 
 /// `bench live`: one line per run.
@@ -1875,6 +1928,12 @@ pub fn render_scale(runs: &[ScaleRun]) -> String {
             r.loop_max_us,
             r.late_ticks,
             r.late_commands
+        );
+    }
+    for r in runs {
+        s += &format!(
+            "recording ({}), {} drone(s): {:.1} MB per hour of flight\n",
+            r.recording_format, r.drones, r.recording_mb_per_hour
         );
     }
     s += "per role (last run): ";
