@@ -175,6 +175,21 @@ pub struct RecorderBench {
     pub bytes_per_message: f64,
 }
 
+/// A real-time flight's recording: MB per hour of flight (`bench recorder --flights`).
+#[derive(Debug, Serialize)]
+pub struct RecordingRate {
+    pub drones: u32,
+    pub format: String,
+    pub mb_per_hour: f64,
+}
+
+/// `bench recorder` with `--flights`: the recorder at its rate in each format, then the flights.
+#[derive(Debug, Serialize)]
+pub struct RecorderFigures {
+    pub formats: Vec<RecorderBench>,
+    pub flights: Vec<RecordingRate>,
+}
+
 /// Every `recorder.encoding` × `recorder.compression`.
 pub fn recorder_formats() -> Vec<althold_contract::config::RecorderConfig> {
     use althold_contract::config::{RecordCompression as C, RecordEncoding as E, RecorderConfig};

@@ -485,6 +485,14 @@ pub struct BenchRecorderArgs {
     /// `all` for every one; default: the config's default
     #[arg(long = "format", value_name = "FORMAT")]
     pub formats: Vec<String>,
+    /// Then fly `up --drones N` in real time for each N (comma-separated, e.g. 1,100), as
+    /// `bench scale` does, and print its recording (the real-time default format) in MB per
+    /// hour of flight
+    #[arg(long, value_delimiter = ',', value_name = "N,...")]
+    pub flights: Vec<u32>,
+    /// Each flight's measured window
+    #[arg(long, default_value = "30s")]
+    pub flight_window: String,
 }
 
 #[derive(Args)]

@@ -107,11 +107,44 @@ pub fn run(a: BenchArgs) -> Result<i32> {
                 bail!("--rate must be between 0 and 100000 Hz");
             }
             let d = parse_duration(&a.duration)?;
+            let window = parse_duration(&a.flight_window)?;
+            if a.flights.iter().any(|&n| n == 0 || n as usize > MAX_DRONES) {
+                bail!("--flights: each drone count must be 1 to {MAX_DRONES}");
+            }
             let formats = recorder_formats(&a.formats)?;
             let mut runs = Vec::new();
             for f in &formats {
                 eprintln!("bench recorder: {} ...", bench::format_label(f));
                 runs.push(bench::recorder(a.rate, d, &a.name, f)?);
+            }
+            if !a.flights.is_empty() {
+                let mut flights = Vec::new();
+                for &n in &a.flights {
+                    eprintln!(
+                        "bench recorder: a real-time flight of {n} drone(s), {:.0} s window ...",
+                        window.as_secs_f64()
+                    );
+                    let run = bench::scale_run(n, window, &format!("{}-flight-{n}", a.name))?;
+                    flights.push(bench::RecordingRate {
+                        drones: n,
+                        format: run.recording_format,
+                        mb_per_hour: run.recording_mb_per_hour,
+                    });
+                }
+                let both = bench::RecorderFigures {
+                    formats: runs,
+                    flights,
+                };
+                return emit(a.json.then_some(Json::Pretty), &both, |b| {
+                    let mut s: String = b.formats.iter().map(bench::render_recorder).collect();
+                    for f in &b.flights {
+                        s += &format!(
+                            "a real-time flight of {} drone(s), recording {}: {:.1} MB per hour\n",
+                            f.drones, f.format, f.mb_per_hour
+                        );
+                    }
+                    s
+                });
             }
             if runs.len() == 1 {
                 return emit(
