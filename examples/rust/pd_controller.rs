@@ -1,9 +1,12 @@
 //! A PD controller on altitude, in the loop of an althold graph as external controller `pd`.
 //!
+//! Build it, then hand the launcher the binary (a node runs without a shell, and `cargo run`
+//! as a node would build while the graph waits for it to be ready):
+//!
 //! ```sh
-//! cargo run --release -p althold -- up --name demo \
-//!     --node pd="cargo run -q --release -p althold-node --example pd_controller"
-//! cargo run --release -p althold -- switch ext:pd --name demo   # in another terminal
+//! cargo build --release -p althold && cargo build --release --example pd_controller
+//! target/release/althold up --name demo --node pd=target/release/examples/pd_controller
+//! target/release/althold switch ext:pd --name demo   # in another terminal
 //! ```
 
 use althold_node::{Controller, Measurement};

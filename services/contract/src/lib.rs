@@ -8,7 +8,18 @@
 //! - [`ports`]: the one helper that opens every service with fixed QoS, paired with its event service,
 //! - [`config`]: the graph config (TOML, every field defaulted),
 //! - [`clock`]: the graph clock and a precise absolute-deadline timer for WaitSets,
-//! - [`node`]: node creation with the per-graph iceoryx2 prefix, and stale-resource cleanup.
+//! - [`node`]: node creation with the per-graph iceoryx2 prefix, and stale-resource cleanup,
+//! - [`control`]: the control plane (request-response: switch, tune, ref, link, drone, status),
+//! - [`runtime`]: what every process shares at run time: arguments, heartbeat, the `Task`
+//!   lifecycle, waiting for the graph,
+//! - [`lockstep`]: the lockstep protocol and the node interfaces it steps,
+//! - [`doorbell`]: lockstep's wake-ups, sent only to a receiver that may be asleep,
+//! - [`rt`]: real-time scheduling, CPU affinity, locked memory,
+//! - [`spec`]: a link direction's impairment, in netem's words,
+//! - [`stats`]: a fixed-size latency histogram,
+//! - [`files`]: bounded reads of the files althold reads,
+//! - [`error`]: the service API's error, iceoryx2's kept as its source,
+//! - [`alloc_count`]: the counting allocator behind "no allocation per sample".
 //!
 //! **API boundary.** Every process and tool, in Rust or (through `althold graph --json`) any other
 //! language, joins a graph through this crate: [`graph`] says what exists, [`ports`] and
