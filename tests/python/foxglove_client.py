@@ -104,6 +104,7 @@ async def main():
             validators[sid].validate(payload)
             if "seq" in payload:
                 r["seqs"].append(payload["seq"])
+            r["last"] = payload
         except (ValueError, jsonschema.ValidationError) as e:
             r["invalid"] += 1
             r.setdefault("errors", []).append(str(e)[:200])

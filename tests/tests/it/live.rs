@@ -130,6 +130,67 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
     assert!(log.contains("[viewer"), "{log}");
 }
 
+/// Issue 32: the self-tuning GMVSS's estimate is a channel of the live view like any other: a
+/// Foxglove client sees it advertised with its schema and receives it as the controller
+/// publishes it, every message valid, the last one an estimate that has been updated.
+#[cfg(feature = "realtime")]
+#[test]
+fn a_foxglove_client_receives_the_in_flight_estimate_of_an_adaptive_flight() {
+    let _share = share(Share::Flight);
+    let python = python_env(
+        &repo_root().join("target/test-venv-live"),
+        &["websockets>=13,<18", "jsonschema>=4,<5"],
+    );
+    let (port, _, _) = althold_tests::free_ports();
+    let url = format!("ws://127.0.0.1:{port}");
+    let watcher = client(&python, &url, &["gnc/0/estimate"], 120, &[])
+        .spawn()
+        .expect("start the client");
+    let adaptive = althold_tests::config_file("[controller.adaptive]\nenabled = true\n");
+    let addr = format!("127.0.0.1:{port}");
+    let mut g = Graph::start(
+        Path::new(BIN),
+        "liveest",
+        &[
+            "--live",
+            &addr,
+            "--duration",
+            "12s",
+            "--config",
+            adaptive.to_str().unwrap(),
+        ],
+    );
+    let status = g.wait(Duration::from_secs(60)).expect("graph timed out");
+    assert!(status.success(), "althold up failed:\n{}", g.log());
+    let out = watcher.wait_with_output().expect("client");
+    assert!(
+        out.status.success(),
+        "client failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("client summary JSON");
+    let estimate = &summary["result"]["gnc/0/estimate"];
+    let recorded = althold_recorder::mcap_io::read(&g.run_dir())
+        .expect("read the recording")
+        .estimates
+        .len() as u64;
+    let received = estimate["messages"].as_u64().unwrap();
+    eprintln!("the client received {received} of {recorded} recorded estimates live");
+    assert_eq!(estimate["invalid"], 0, "{estimate}");
+    // One per ESTIMATE_EVERY (8) samples: about 23 in 12 s, less the estimator's start.
+    assert!(recorded >= 15, "12 s of estimates: {recorded}");
+    // The client subscribes once the channel is advertised, just after the viewer starts.
+    assert!(
+        received as f64 >= 0.9 * recorded as f64,
+        "the client received {received} of {recorded} estimates"
+    );
+    let last = &estimate["last"];
+    assert!(last["updates"].as_u64().unwrap() > 0, "{last}");
+    assert!(last["k"].as_u64().unwrap() > 100, "{last}");
+    assert!(last["b21"].as_f64().is_some_and(f64::is_finite), "{last}");
+}
+
 #[test]
 fn live_refuses_lockstep_and_a_bad_address() {
     let _share = share(Share::Light);
