@@ -17,16 +17,7 @@ fn rust_pd() -> PathBuf {
     althold_tests::build_example(Path::new(BIN), "althold-node", "pd_controller")
 }
 
-/// The venv with PyPI iceoryx2 0.10.0 (made once per test binary: tests run in parallel).
-fn python() -> PathBuf {
-    static VENV: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
-    let mut venv = VENV.lock().unwrap_or_else(|e| e.into_inner());
-    venv.get_or_insert_with(|| {
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-iceoryx2-external");
-        althold_tests::python_env(&dir, &["iceoryx2==0.10.0"])
-    })
-    .clone()
-}
+use crate::python_iceoryx2 as python;
 
 fn python_pd(extra: &str) -> String {
     let script = althold_tests::repo_root().join("examples/python/pd_controller.py");

@@ -39,3 +39,10 @@ mod top;
 mod tunnel;
 #[cfg(feature = "realtime")]
 mod wire_spec;
+
+/// The venv with PyPI iceoryx2 0.10.0 that every Python node of the suite runs in (the SDK
+/// examples, node check's nodes, the wire-spec client): made once, by the first test to ask.
+fn python_iceoryx2() -> std::path::PathBuf {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-iceoryx2");
+    althold_tests::python_env(&dir, &["iceoryx2==0.10.0"])
+}

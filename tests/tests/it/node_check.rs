@@ -3,21 +3,12 @@
 //! a node that breaks one rule on purpose is failed on that rule, by its number.
 
 use althold_tests::{Share, share};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
-/// The venv with PyPI iceoryx2 0.10.0 (made once per test binary: tests run in parallel).
-fn python() -> PathBuf {
-    static VENV: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
-    let mut venv = VENV.lock().unwrap_or_else(|e| e.into_inner());
-    venv.get_or_insert_with(|| {
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-iceoryx2-node-check");
-        althold_tests::python_env(&dir, &["iceoryx2==0.10.0"])
-    })
-    .clone()
-}
+use crate::python_iceoryx2 as python;
 
 fn minimal_node() -> String {
     althold_tests::repo_root()

@@ -15,8 +15,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 #[test]
 fn a_python_process_joins_the_graph_from_the_wire_spec_alone() {
     let _share = share(Share::Light);
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyenv-iceoryx2");
-    let python = althold_tests::python_env(&venv, &["iceoryx2==0.10.0"]);
+    let python = crate::python_iceoryx2();
     let name = althold_tests::unique_name("py");
     let dir = althold_tests::temp_dir(&althold_tests::unique_name("pyspec"));
     let spec = althold_tests::run(Path::new(BIN), &["graph", "--json", "--name", &name]);
