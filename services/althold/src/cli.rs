@@ -867,8 +867,19 @@ pub struct NodeCheckArgs {
 pub struct GraphArgs {
     /// The whole spec as JSON (what a foreign process reads: sizes, offsets, QoS, event ids,
     /// and `node_protocol`: docs/node-protocol.md's version, environment, states and timing)
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["mermaid", "dot"])]
     pub json: bool,
+    /// The graph as a picture in Mermaid (GitHub renders it; the README's is this output): every
+    /// role, every service between who publishes and who subscribes, the control plane dashed
+    #[arg(long, conflicts_with = "dot")]
+    pub mermaid: bool,
+    /// The same picture in Graphviz DOT (`althold graph --dot | dot -Tsvg > graph.svg`)
+    #[arg(long)]
+    pub dot: bool,
+    /// With --mermaid or --dot: only the loop's path (plant or gateway, link, controller,
+    /// external controllers), and one node for what the recorder and the viewer read
+    #[arg(long = "loop")]
+    pub loop_only: bool,
     /// The graph's config file (a node gets it as ALTHOLD_CONFIG): Ts, the deadline and the
     /// supervision in `node_protocol` are its own (default: the built-in config). --name wins
     /// over its graph.name

@@ -1776,8 +1776,200 @@ pub fn node_protocol(config: &crate::config::GraphConfig) -> serde_json::Value {
     })
 }
 
+/// Which picture of the graph [`picture`] draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Picture {
+    /// Mermaid (`flowchart`), which GitHub renders in Markdown.
+    Mermaid,
+    /// Graphviz DOT.
+    Dot,
+}
+
+/// The roles on the loop's path: what [`picture`] draws with `loop_only`.
+const LOOP_ROLES: [Role; 5] = [
+    Role::Plant,
+    Role::Gateway,
+    Role::Link,
+    Role::Controller,
+    Role::External,
+];
+
+/// The graph table drawn: every role a node, every publish-subscribe service a node between
+/// who publishes and who subscribes (solid), every request-response service an edge from who
+/// asks to who serves (dashed). `loop_only`: only the loop's path (plant or gateway, link,
+/// controller, external controllers) and one node for what the recorder and the viewer read.
+/// Generated from [`SERVICES`] alone, so the README's picture is this output (a test compares
+/// them) and cannot drift from the table.
+pub fn picture(kind: Picture, loop_only: bool) -> String {
+    use std::fmt::Write;
+    let drawn = |r: &Role| !loop_only || LOOP_ROLES.contains(r);
+    let on_loop = |s: &ServiceSpec| {
+        !loop_only
+            || (s.payload().is_some()
+                && s.per_drone()
+                && s.publishers.iter().any(drawn)
+                && s.subscribers.iter().any(drawn))
+    };
+    let mut roles: Vec<Role> = Vec::new();
+    for s in SERVICES.iter().filter(|s| on_loop(s)) {
+        for r in s
+            .publishers
+            .iter()
+            .chain(s.subscribers)
+            .filter(|r| drawn(r))
+        {
+            if !roles.contains(r) {
+                roles.push(*r);
+            }
+        }
+    }
+    if loop_only {
+        roles.extend([Role::Recorder, Role::Viewer]);
+    }
+    let role_id = |r: &Role| format!("r_{}", r.name());
+    let mut out = String::new();
+    // Writing to a String cannot fail.
+    let mut line = |text: String| {
+        let _ = writeln!(out, "{text}");
+    };
+    match kind {
+        Picture::Mermaid => {
+            line("flowchart LR".into());
+            for r in &roles {
+                line(format!("    {}([{}])", role_id(r), r.name()));
+            }
+        }
+        Picture::Dot => {
+            line("digraph althold {".into());
+            line("    rankdir=LR;".into());
+            line("    node [fontname=\"Helvetica\"];".into());
+            for r in &roles {
+                line(format!(
+                    "    {} [label=\"{}\", shape=box, style=rounded];",
+                    role_id(r),
+                    r.name()
+                ));
+            }
+        }
+    }
+    for (i, s) in SERVICES.iter().enumerate() {
+        if !on_loop(s) {
+            continue;
+        }
+        let service = format!("s_{i}");
+        match (s.pattern, kind) {
+            (Pattern::PublishSubscribe { .. }, Picture::Mermaid) => {
+                line(format!("    {service}[/\"{}\"/]", s.template));
+                for r in s.publishers.iter().filter(|r| drawn(r)) {
+                    line(format!("    {} --> {service}", role_id(r)));
+                }
+                for r in s.subscribers.iter().filter(|r| drawn(r)) {
+                    line(format!("    {service} --> {}", role_id(r)));
+                }
+            }
+            (Pattern::PublishSubscribe { .. }, Picture::Dot) => {
+                line(format!(
+                    "    {service} [label=\"{}\", shape=parallelogram];",
+                    s.template
+                ));
+                for r in s.publishers.iter().filter(|r| drawn(r)) {
+                    line(format!("    {} -> {service};", role_id(r)));
+                }
+                for r in s.subscribers.iter().filter(|r| drawn(r)) {
+                    line(format!("    {service} -> {};", role_id(r)));
+                }
+            }
+            (Pattern::RequestResponse { .. }, Picture::Mermaid) => {
+                for a in s.publishers {
+                    for b in s.subscribers {
+                        line(format!(
+                            "    {} -.->|\"{}\"| {}",
+                            role_id(a),
+                            s.template,
+                            role_id(b)
+                        ));
+                    }
+                }
+            }
+            (Pattern::RequestResponse { .. }, Picture::Dot) => {
+                for a in s.publishers {
+                    for b in s.subscribers {
+                        line(format!(
+                            "    {} -> {} [label=\"{}\", style=dashed];",
+                            role_id(a),
+                            role_id(b),
+                            s.template
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    if loop_only {
+        let readers = format!("{} {}", role_id(&Role::Recorder), role_id(&Role::Viewer));
+        match kind {
+            Picture::Mermaid => {
+                line("    recorded[/\"every recorded service\"/]".into());
+                line(format!("    recorded --> {}", readers.replace(' ', " & ")));
+            }
+            Picture::Dot => {
+                line(
+                    "    recorded [label=\"every recorded service\", shape=parallelogram];".into(),
+                );
+                line(format!("    recorded -> {{{readers}}};"));
+            }
+        }
+    }
+    if kind == Picture::Dot {
+        line("}".into());
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
+    /// The full picture names every service of the table and every role on it; the loop's
+    /// only the loop's data path; DOT's braces close.
+    #[test]
+    fn the_pictures_are_the_table() {
+        for kind in [Picture::Mermaid, Picture::Dot] {
+            let full = picture(kind, false);
+            for s in SERVICES {
+                assert!(
+                    full.contains(s.template),
+                    "{kind:?}: {} missing",
+                    s.template
+                );
+                for r in s.publishers.iter().chain(s.subscribers) {
+                    assert!(full.contains(&format!("r_{}", r.name())), "{kind:?}: {r:?}");
+                }
+            }
+            let small = picture(kind, true);
+            for t in [
+                "drone/{id}/measurement",
+                "gnc/{id}/command",
+                "gnc/{id}/ext/proposal",
+            ] {
+                assert!(small.contains(t), "{kind:?}: {t}");
+            }
+            for t in [
+                "graph/status",
+                "gnc/{id}/control",
+                "gnc/{id}/event",
+                "r_tool",
+            ] {
+                assert!(
+                    !small.contains(t),
+                    "{kind:?}: {t} is not on the loop's path"
+                );
+            }
+            assert!(small.contains("every recorded service"));
+        }
+        let dot = picture(Picture::Dot, false);
+        assert_eq!(dot.matches('{').count(), dot.matches('}').count());
+        assert!(dot.trim_end().ends_with('}'));
+    }
+
     use super::*;
 
     /// Every layout is whole: fields in offset order, none overlapping, each aligned, padding

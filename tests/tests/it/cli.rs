@@ -327,3 +327,33 @@ fn every_product_names_the_commit_it_was_built_from() {
     assert_eq!(code, 0);
     assert!(out.contains(&format!("commit {head}")), "{out}");
 }
+
+/// The README's picture of the graph is `althold graph --mermaid --loop`, as the binary prints it
+/// now: a service renamed or rewired in the graph table fails here until the README follows.
+#[test]
+fn the_readme_picture_is_the_graph_command_output() {
+    let _share = share(Share::Light);
+    let (code, out, err) = run(&["graph", "--mermaid", "--loop"]);
+    assert_eq!(code, 0, "{err}");
+    let readme = std::fs::read_to_string(althold_tests::repo_root().join("README.md")).unwrap();
+    let block = readme
+        .split_once("```mermaid\n")
+        .and_then(|(_, rest)| rest.split_once("```"))
+        .map(|(block, _)| block)
+        .expect("README.md has a ```mermaid block");
+    assert_eq!(
+        block, out,
+        "README.md's diagram differs from `althold graph --mermaid --loop`: paste the output"
+    );
+    // The full pictures and their errors.
+    for kind in ["--mermaid", "--dot"] {
+        let (code, out, err) = run(&["graph", kind]);
+        assert_eq!(code, 0, "{err}");
+        assert!(out.contains("gnc/{id}/control"), "{kind}: {out}");
+    }
+    let (code, _, err) = run(&["graph", "--loop"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--mermaid or --dot"), "{err}");
+    let (code, _, _) = run(&["graph", "--mermaid", "--json"]);
+    assert_eq!(code, 2);
+}

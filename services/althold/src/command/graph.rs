@@ -7,6 +7,23 @@ use anyhow::Result;
 
 pub fn run(a: GraphArgs) -> Result<i32> {
     let (name, id) = (&a.target.name, a.target.drone_id);
+    if a.loop_only && !(a.mermaid || a.dot) {
+        anyhow::bail!("--loop draws a picture: give it with --mermaid or --dot");
+    }
+    if a.mermaid || a.dot {
+        print!(
+            "{}",
+            graph::picture(
+                if a.mermaid {
+                    graph::Picture::Mermaid
+                } else {
+                    graph::Picture::Dot
+                },
+                a.loop_only
+            )
+        );
+        return Ok(0);
+    }
     if a.json {
         let config = match &a.config {
             Some(path) => althold_contract::config::GraphConfig::from_file(path)?,
