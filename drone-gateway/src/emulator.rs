@@ -399,7 +399,6 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
     let start = Instant::now();
     let mut k: u32 = 1;
     let mut buf = [0u8; 2048];
-    let fds = [at.as_raw_fd_(), nav.as_raw_fd_(), video.as_raw_fd_()];
     while !STOP.load(std::sync::atomic::Ordering::Relaxed) {
         let deadline = start + period * k;
         let now = Instant::now();
@@ -413,17 +412,24 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
             k += 1;
             continue;
         }
-        let wait_ms = (deadline - now).as_micros().div_ceil(1000) as i32;
-        let mut pfds: Vec<libc::pollfd> = fds
-            .iter()
-            .map(|fd| libc::pollfd {
-                fd: *fd,
-                events: libc::POLLIN,
-                revents: 0,
-            })
-            .collect();
-        // SAFETY: pfds is a valid array of pollfd for the duration of the call.
-        unsafe { libc::poll(pfds.as_mut_ptr(), pfds.len() as libc::nfds_t, wait_ms) };
+        {
+            use rustix::event::{PollFd, PollFlags, Timespec, poll};
+            let wait = deadline - now;
+            let mut fds = [
+                PollFd::new(&at, PollFlags::IN),
+                PollFd::new(&nav, PollFlags::IN),
+                PollFd::new(&video, PollFlags::IN),
+            ];
+            // Woken by a datagram or a connection, or at the tick's deadline; an interrupted
+            // poll (a signal) is a wake-up like any other.
+            let _ = poll(
+                &mut fds,
+                Some(&Timespec {
+                    tv_sec: wait.as_secs() as i64,
+                    tv_nsec: wait.subsec_nanos() as _,
+                }),
+            );
+        }
         while let Ok((n, _from)) = at.recv_from(&mut buf) {
             drone.at(&buf[..n], Instant::now());
         }
@@ -449,16 +455,6 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
     }
     tracing::info!("emulator stopped");
     Ok(())
-}
-
-trait RawFd {
-    fn as_raw_fd_(&self) -> i32;
-}
-
-impl<T: std::os::fd::AsRawFd> RawFd for T {
-    fn as_raw_fd_(&self) -> i32 {
-        self.as_raw_fd()
-    }
 }
 
 #[cfg(test)]

@@ -36,17 +36,8 @@ impl WaitableUdp {
         socket.set_nonblocking(true)?;
         // Room for bursts (Wi-Fi, or a flood from a stranger) before the kernel drops datagrams
         // the gateway could have counted; the kernel caps it at net.core.rmem_max.
-        let size: libc::c_int = 4 << 20;
-        // SAFETY: setsockopt on our own socket with a valid int option value.
-        unsafe {
-            libc::setsockopt(
-                socket.as_raw_fd(),
-                libc::SOL_SOCKET,
-                libc::SO_RCVBUF,
-                (&size as *const libc::c_int).cast(),
-                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
-            );
-        }
+        // Best effort: a smaller buffer only means the kernel drops sooner.
+        let _ = rustix::net::sockopt::set_socket_recv_buffer_size(&socket, 4 << 20);
         let fd = FileDescriptor::non_owning_new(socket.as_raw_fd())
             .ok_or_else(|| anyhow!("invalid socket descriptor"))?;
         Ok(Self { socket, fd })

@@ -712,8 +712,7 @@ impl Task for RecorderTask<'_> {
 pub fn run(args: &NodeArgs) -> Result<()> {
     // Past RLIMIT_FSIZE a write gets SIGXFSZ, whose default is to kill the process: take the
     // EFBIG error instead and handle it like a full disk.
-    // SAFETY: setting a signal's disposition to SIG_IGN has no preconditions.
-    unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
+    althold_contract::sys::ignore(althold_contract::sys::Signal::XFSZ);
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let path = args

@@ -451,10 +451,9 @@ impl Graph {
         false
     }
 
-    pub fn signal(&self, sig: i32) {
+    pub fn signal(&self, sig: althold_contract::sys::Signal) {
         if let Some(c) = &self.child {
-            // SAFETY: kill(2) on our own unreaped child.
-            unsafe { libc::kill(c.id() as i32, sig) };
+            let _ = althold_contract::sys::signal(c.id(), sig);
         }
     }
 
@@ -471,8 +470,7 @@ impl Graph {
 impl Drop for Graph {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
-            // SAFETY: kill(2) on our own unreaped child.
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            let _ = althold_contract::sys::signal(c.id(), althold_contract::sys::Signal::TERM);
             let start = Instant::now();
             while start.elapsed() < Duration::from_secs(5) {
                 if let Ok(Some(_)) = c.try_wait() {
@@ -484,8 +482,7 @@ impl Drop for Graph {
             let _ = c.wait();
         }
         for pid in self.children() {
-            // SAFETY: these processes belong to this test's graph.
-            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            let _ = althold_contract::sys::signal(pid, althold_contract::sys::Signal::KILL);
         }
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(5) {
@@ -731,8 +728,7 @@ fn ip(args: &[&str]) -> Result<(), String> {
 impl HostPair {
     /// Whether this process may make network namespaces (it runs as root).
     pub fn available() -> bool {
-        // SAFETY: geteuid(2) has no preconditions.
-        unsafe { libc::geteuid() == 0 }
+        rustix::process::geteuid().is_root()
     }
 
     /// Makes the two namespaces and the veth pair between them (10.231.0.1 and .2, /30: each

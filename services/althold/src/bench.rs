@@ -7,6 +7,7 @@
 
 use crate::launcher::{UpOptions, up};
 use althold_contract::config::GraphConfig;
+use althold_contract::sys::Signal;
 use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::ZeroCopySend;
@@ -224,9 +225,10 @@ pub fn cpu_ticks(pid: u32) -> Option<u64> {
 
 /// Clock ticks per second of `/proc/PID/stat` times.
 pub fn ticks_per_second() -> f64 {
-    // SAFETY: sysconf is always safe to call.
-    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    if t > 0 { t as f64 } else { 100.0 }
+    match rustix::param::clock_ticks_per_second() {
+        0 => 100.0,
+        t => t as f64,
+    }
 }
 
 /// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory,
@@ -1668,8 +1670,7 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
     let expected = 3 * drones as usize + 1 + usize::from(live);
     let started = std::time::Instant::now();
     let fail = |child: &mut std::process::Child, why: String| -> anyhow::Error {
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        althold_contract::sys::signal_or_log(child.id(), Signal::INT, "althold up");
         let _ = child.wait();
         anyhow::anyhow!("{why} (log: {})", dir.join("up.log").display())
     };
@@ -1747,8 +1748,8 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
         let _ = c.kill();
         let _ = c.wait();
     }
-    // SAFETY: kill(2) on our own child: the launcher stops the graph as on Ctrl-C.
-    unsafe { libc::kill(launcher as i32, libc::SIGINT) };
+    // The launcher stops the graph as on Ctrl-C.
+    althold_contract::sys::signal_or_log(launcher, Signal::INT, "althold up");
     let status = child.wait()?;
     if b.len() < expected {
         bail!(

@@ -19,6 +19,7 @@ use althold_contract::graph::{Phase, Program, ROLES, Scope};
 use althold_contract::ports;
 use althold_contract::sample::{Role, Status, state};
 use althold_contract::sample::{SupervisionEvent, supervision_kind};
+use althold_contract::sys::Signal;
 use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use std::io::{BufRead, BufReader};
@@ -87,10 +88,10 @@ impl Proc {
         self.status
     }
 
-    fn signal(&mut self, sig: i32) {
+    fn signal(&mut self, sig: Signal) {
+        // Not reaped yet, so the pid is still our child's.
         if self.poll().is_none() {
-            // SAFETY: plain kill(2) on our own child's pid, which we have not reaped yet.
-            unsafe { libc::kill(self.child.id() as i32, sig) };
+            althold_contract::sys::signal_or_log(self.child.id(), sig, "a graph process");
         }
     }
 }
@@ -344,10 +345,11 @@ fn start(
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
-    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    // SAFETY: the hook runs between fork and exec, where only async-signal-safe calls are
+    // allowed: rustix's prctl is one system call, allocating nothing.
     unsafe {
         cmd.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            rustix::process::set_parent_process_death_signal(Some(Signal::TERM))?;
             Ok(())
         });
     }
@@ -635,13 +637,13 @@ fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
 fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         p.asked_to_stop = true;
-        p.signal(libc::SIGTERM);
+        p.signal(Signal::TERM);
     }
     wait_all(procs, roles, timeout);
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         if p.poll().is_none() {
             tracing::warn!("{} did not stop within {:?}: killing it", p.label, timeout);
-            p.signal(libc::SIGKILL);
+            p.signal(Signal::KILL);
             let _ = p.child.wait().map(|s| p.status = Some(s));
         }
     }
@@ -1063,7 +1065,7 @@ fn kill_hung(procs: &mut [Proc], ctx: &Ctx) {
                 0,
                 cfg.graph.drone_id,
             );
-            p.signal(libc::SIGKILL);
+            p.signal(Signal::KILL);
             p.last_beat = None;
         }
     }

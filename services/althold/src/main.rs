@@ -30,8 +30,7 @@ fn main() {
         cli.command,
         Cmd::Up(_) | Cmd::Node(_) | Cmd::EmulateDrone(_) | Cmd::Bench(_)
     ) {
-        // SAFETY: restoring a signal's default disposition has no preconditions.
-        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+        althold_contract::sys::default_action(althold_contract::sys::Signal::PIPE);
     }
     althold_contract::runtime::init_logging(child);
     let joined = joined_graph(&cli.command);

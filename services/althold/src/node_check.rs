@@ -14,6 +14,7 @@ use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{NodeArgs, Process};
 use althold_contract::sample::{Measurement, Proposal, ProposalRequest, Role, Status, state};
+use althold_contract::sys::{self, Signal};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -380,8 +381,8 @@ struct NodeProc {
 impl Drop for NodeProc {
     fn drop(&mut self) {
         if self.exit.is_none() && matches!(self.child.try_wait(), Ok(None)) {
-            // SAFETY: kill(2) on our own child's process group; the result is checked by wait.
-            unsafe { libc::kill(-(self.pid as i32), libc::SIGKILL) };
+            // Its process group: what it started goes too. A failure shows in the wait.
+            let _ = sys::signal_group(self.pid, Signal::KILL);
             let _ = self.child.wait();
         }
     }
@@ -547,14 +548,14 @@ impl NodeProc {
         }
         let beats_before = self.beats.len();
         let sent = Instant::now();
-        signal(self.pid as i32, libc::SIGTERM);
+        signal(self.pid, Signal::TERM);
         let grace = graph::NODE_STOP_GRACE;
         while self.alive(host) && sent.elapsed() < grace {
             std::thread::sleep(Duration::from_millis(5));
         }
         let took = sent.elapsed();
         if self.exit.is_none() {
-            signal(-(self.pid as i32), libc::SIGKILL);
+            let _ = sys::signal_group(self.pid, Signal::KILL);
             let _ = self.child.wait();
             return Ok(finding(
                 Verdict::Fail,
@@ -740,10 +741,10 @@ fn host_hung_beats() -> u32 {
     althold_contract::config::SupervisionConfig::default().hung_after_beats
 }
 
-fn signal(pid: i32, sig: i32) {
-    // SAFETY: kill(2) has no memory preconditions; a node already gone is not an error here
-    // (the caller looks at its exit status).
-    let _ = unsafe { libc::kill(pid, sig) };
+/// Signals the node under check; one already gone is not an error here (the caller looks at
+/// its exit status), any other failure is logged.
+fn signal(pid: u32, sig: Signal) {
+    sys::signal_or_log(pid, sig, "the node under check");
 }
 
 /// An iceoryx2 node of `graph` created by `pid` that is still listed (alive or dead).
@@ -1038,9 +1039,9 @@ fn stop_and_continue(host: &Host, node: &mut NodeProc, k: &mut u64, kind: Kind) 
     for _ in 0..3 {
         // While it waits: SIGCONT then interrupts the wait (EINTR).
         std::thread::sleep(Duration::from_millis(150));
-        signal(node.pid as i32, libc::SIGSTOP);
+        signal(node.pid, Signal::STOP);
         std::thread::sleep(Duration::from_millis(150));
-        signal(node.pid as i32, libc::SIGCONT);
+        signal(node.pid, Signal::CONT);
     }
     node.stopped_at = Some((start, monotonic_ns()));
     std::thread::sleep(Duration::from_millis(300));
@@ -1149,7 +1150,7 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
             s5(Verdict::Skip, "as S4".into()),
         ]);
     }
-    signal(-(first.pid as i32), libc::SIGKILL);
+    let _ = sys::signal_group(first.pid, Signal::KILL);
     let _ = first.child.wait();
     first.exit = Some(std::os::unix::process::ExitStatusExt::from_raw(
         libc::SIGKILL,

@@ -72,8 +72,12 @@ impl Drop for Reaped {
         if let Ok(Some(_)) = self.0.try_wait() {
             return;
         }
-        // SAFETY: kill(2) of our own child, not reaped yet; SIGTERM lets it clean up.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        // Not reaped yet, so the pid is still ours; SIGTERM lets it clean up.
+        althold_contract::sys::signal_or_log(
+            self.0.id(),
+            althold_contract::sys::Signal::TERM,
+            "a paper run",
+        );
         let deadline = Instant::now() + Duration::from_secs(10);
         while Instant::now() < deadline {
             if let Ok(Some(_)) = self.0.try_wait() {

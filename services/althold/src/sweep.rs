@@ -421,8 +421,11 @@ fn run_graph(
             break s;
         }
         if STOP.load(Ordering::Relaxed) {
-            // SAFETY: kill(2) of our own child.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            althold_contract::sys::signal_or_log(
+                child.id(),
+                althold_contract::sys::Signal::TERM,
+                "a sweep run",
+            );
             let _ = child.wait();
             // `up` removes its graph's resources as it ends; one stopped while it was still
             // starting may not have got that far.

@@ -91,8 +91,7 @@ fn rss_pages(pid: u32) -> Option<u64> {
 impl Top {
     /// Connects to graph `graph` (drone `id` must be one of its drones).
     pub fn connect(graph: &str, id: u32) -> Result<Top> {
-        // SAFETY: sysconf is always safe to call.
-        let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(4096) as f64;
+        let page = rustix::param::page_size().max(4096) as f64;
         Ok(Top {
             watch: Watch::connect(graph, id)?,
             cpu: HashMap::new(),

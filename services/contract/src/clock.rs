@@ -2,18 +2,13 @@
 //! machine); in lockstep it is simulated: the plant's tick k is at k·Ts and every other process takes
 //! its time from the stamps of the samples it receives.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::{FileDescriptor, FileDescriptorBased, SynchronousMultiplexing};
 
 /// CLOCK_MONOTONIC in nanoseconds.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
@@ -28,15 +23,16 @@ pub struct DeadlineTimer {
 impl DeadlineTimer {
     /// A disarmed timer.
     pub fn new() -> Result<Self> {
-        // SAFETY: plain syscall; the returned fd is checked below and owned by `FileDescriptor`.
-        let raw = unsafe {
-            libc::timerfd_create(
-                libc::CLOCK_MONOTONIC,
-                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
-            )
-        };
-        let Some(fd) = FileDescriptor::new(raw) else {
-            bail!("timerfd_create failed: {}", std::io::Error::last_os_error());
+        use rustix::fd::IntoRawFd;
+        use rustix::time::{TimerfdClockId, TimerfdFlags, timerfd_create};
+        let owned = timerfd_create(
+            TimerfdClockId::Monotonic,
+            TimerfdFlags::NONBLOCK | TimerfdFlags::CLOEXEC,
+        )
+        .context("timerfd_create failed")?;
+        // iceoryx2's WaitSet attaches its own fd type, which takes the fd over (and closes it).
+        let Some(fd) = FileDescriptor::new(owned.into_raw_fd()) else {
+            bail!("timerfd_create returned a descriptor iceoryx2 does not take");
         };
         Ok(Self { fd })
     }
@@ -54,45 +50,32 @@ impl DeadlineTimer {
     }
 
     fn set(&self, deadline_ns: u64) -> Result<()> {
-        let spec = libc::itimerspec {
-            it_interval: libc::timespec {
+        use rustix::time::{Itimerspec, TimerfdTimerFlags, Timespec, timerfd_settime};
+        let spec = Itimerspec {
+            it_interval: Timespec {
                 tv_sec: 0,
                 tv_nsec: 0,
             },
-            it_value: libc::timespec {
-                tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-                tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+            it_value: Timespec {
+                tv_sec: (deadline_ns / 1_000_000_000) as i64,
+                tv_nsec: (deadline_ns % 1_000_000_000) as _,
             },
         };
-        // SAFETY: valid fd owned by self, valid pointers.
-        let rc = unsafe {
-            libc::timerfd_settime(
-                self.raw(),
-                libc::TFD_TIMER_ABSTIME,
-                &spec,
-                core::ptr::null_mut(),
-            )
-        };
-        if rc != 0 {
-            bail!(
-                "timerfd_settime failed: {}",
-                std::io::Error::last_os_error()
-            );
-        }
+        timerfd_settime(self.borrowed(), TimerfdTimerFlags::ABSTIME, &spec)
+            .context("timerfd_settime failed")?;
         Ok(())
     }
 
     /// Consumes the expiration so the fd stops being readable; true if the timer had fired.
     pub fn clear(&self) -> bool {
         let mut buf = [0u8; 8];
-        // SAFETY: reading 8 bytes into an 8-byte buffer from our own non-blocking fd.
-        let n = unsafe { libc::read(self.raw(), buf.as_mut_ptr().cast(), 8) };
-        n == 8
+        matches!(rustix::io::read(self.borrowed(), &mut buf), Ok(8))
     }
 
-    fn raw(&self) -> i32 {
-        // SAFETY: the fd stays valid for the lifetime of self.
-        unsafe { self.fd.native_handle() }
+    fn borrowed(&self) -> rustix::fd::BorrowedFd<'_> {
+        // SAFETY: `self.fd` owns the descriptor and keeps it open for as long as the borrow,
+        // which cannot outlive `self`.
+        unsafe { rustix::fd::BorrowedFd::borrow_raw(self.fd.native_handle()) }
     }
 }
 

@@ -276,7 +276,11 @@ impl RealtimeConfig {
                 self.priority
             );
         }
-        if let Some(c) = self.cpus.iter().find(|&&c| c >= libc::CPU_SETSIZE as usize) {
+        if let Some(c) = self
+            .cpus
+            .iter()
+            .find(|&&c| c >= rustix::thread::CpuSet::MAX_CPU)
+        {
             bail!("realtime.cpus: CPU {c} is out of range");
         }
         Ok(())
@@ -1516,7 +1520,7 @@ impl GraphConfig {
             .graph
             .lockstep_cpus
             .iter()
-            .find(|&&c| c >= libc::CPU_SETSIZE as usize)
+            .find(|&&c| c >= rustix::thread::CpuSet::MAX_CPU)
         {
             bail!("graph.lockstep_cpus: CPU {c} is out of range");
         }
@@ -2080,7 +2084,7 @@ mod tests {
         assert!(!c.to_toml().contains("lockstep_cpus"));
         c.graph.lockstep_cpus = vec![1];
         assert!(c.to_toml().contains("lockstep_cpus = [1]"));
-        c.graph.lockstep_cpus = vec![libc::CPU_SETSIZE as usize];
+        c.graph.lockstep_cpus = vec![rustix::thread::CpuSet::MAX_CPU];
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("graph.lockstep_cpus"), "{e}");
     }

@@ -19,7 +19,9 @@
 //! - [`stats`]: a fixed-size latency histogram,
 //! - [`files`]: bounded reads of the files althold reads,
 //! - [`error`]: the service API's error, iceoryx2's kept as its source,
-//! - [`alloc_count`]: the counting allocator behind "no allocation per sample".
+//! - [`alloc_count`]: the counting allocator behind "no allocation per sample",
+//! - [`sys`]: signalling a process, and the system calls `rustix` does not wrap (the only raw
+//!   `libc` calls).
 //!
 //! **API boundary.** Every process and tool, in Rust or (through `althold graph --json`) any other
 //! language, joins a graph through this crate: [`graph`] says what exists, [`ports`] and
@@ -74,6 +76,7 @@ pub mod runtime;
 pub mod sample;
 pub mod spec;
 pub mod stats;
+pub mod sys;
 
 pub use config::GraphConfig;
 

@@ -10,62 +10,50 @@
 use crate::config::RealtimeConfig;
 use crate::sample::Role;
 use anyhow::{Result, bail};
+use rustix::io::Errno;
+use rustix::mm::MlockAllFlags;
+use rustix::thread::CpuSet;
 
 /// The roles on the loop's path: the ones `[realtime]` schedules.
 pub const REALTIME_ROLES: [Role; 4] = [Role::Plant, Role::Gateway, Role::Link, Role::Controller];
 
 /// What failed, with what to do about it.
-fn explain(what: &str, errno: i32, needs: &str) -> anyhow::Error {
-    let cause = std::io::Error::from_raw_os_error(errno);
-    if errno == libc::EPERM {
+fn explain(what: &str, errno: Errno, needs: &str) -> anyhow::Error {
+    let cause = std::io::Error::from(errno);
+    if errno == Errno::PERM {
         anyhow::anyhow!("{what}: not permitted ({cause}); {needs}")
     } else {
         anyhow::anyhow!("{what}: {cause}")
     }
 }
 
-fn errno() -> i32 {
-    std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
-}
-
 /// Pins the calling thread to `cpus`, as the config's `key` asks.
 fn set_affinity(cpus: &[usize], key: &str) -> Result<()> {
-    // SAFETY: cpu_set_t is plain data; CPU_SET is given indices below CPU_SETSIZE (validated).
-    let rc = unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        for &c in cpus {
-            if c >= libc::CPU_SETSIZE as usize {
-                bail!("{key}: CPU {c} is out of range");
-            }
-            libc::CPU_SET(c, &mut set);
+    let mut set = CpuSet::new();
+    for &c in cpus {
+        if c >= CpuSet::MAX_CPU {
+            bail!("{key}: CPU {c} is out of range");
         }
-        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
-    };
-    if rc != 0 {
-        let e = errno();
-        if e == libc::EINVAL {
-            bail!("{key} = {cpus:?}: none of these CPUs is available to this process");
+        set.set(c);
+    }
+    match rustix::thread::sched_setaffinity(None, &set) {
+        Ok(()) => Ok(()),
+        Err(Errno::INVAL) => {
+            bail!("{key} = {cpus:?}: none of these CPUs is available to this process")
         }
-        return Err(explain(
+        Err(e) => Err(explain(
             &format!("pinning to {key}"),
             e,
             "it needs CAP_SYS_NICE",
-        ));
+        )),
     }
-    Ok(())
 }
 
 /// The CPUs the calling thread may run on.
 pub fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: cpu_set_t is plain data, filled by the kernel; CPU_ISSET reads below CPU_SETSIZE.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
+    match rustix::thread::sched_getaffinity(None) {
+        Ok(set) => (0..CpuSet::MAX_CPU).filter(|&c| set.is_set(c)).collect(),
+        Err(_) => Vec::new(),
     }
 }
 
@@ -108,38 +96,27 @@ pub fn check_lockstep(cpus: &[usize]) -> Result<()> {
 
 /// SCHED_FIFO at `priority` for the calling thread (not inherited by threads it starts).
 fn set_fifo(priority: u32) -> Result<()> {
-    let param = libc::sched_param {
-        sched_priority: priority as i32,
-    };
-    // SAFETY: a valid sched_param for the calling thread (pid 0).
-    let rc = unsafe {
-        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
-    };
-    if rc != 0 {
-        return Err(explain(
+    crate::sys::set_fifo(priority).map_err(|e| {
+        explain(
             &format!("SCHED_FIFO priority {priority}"),
-            errno(),
+            e,
             &format!(
                 "it needs CAP_SYS_NICE (run as root, or `setcap cap_sys_nice+ep` on the binary) \
                  or an RLIMIT_RTPRIO of at least {priority} (`ulimit -r`, limits.conf rtprio)"
             ),
-        ));
-    }
-    Ok(())
+        )
+    })
 }
 
-fn lock_memory(flags: i32) -> Result<()> {
-    // SAFETY: mlockall has no memory-safety preconditions.
-    if unsafe { libc::mlockall(flags) } != 0 {
-        let e = errno();
+fn lock_memory(flags: MlockAllFlags) -> Result<()> {
+    rustix::mm::mlockall(flags).map_err(|e| {
         let needs = "it needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK (`ulimit -l`)";
-        return Err(if e == libc::ENOMEM {
+        if e == Errno::NOMEM {
             anyhow::anyhow!("locking memory: RLIMIT_MEMLOCK is too small; {needs}")
         } else {
             explain("locking memory", e, needs)
-        });
-    }
-    Ok(())
+        }
+    })
 }
 
 /// Applies `cfg` to the calling process (its event-loop thread). An error says what was not
@@ -152,7 +129,7 @@ pub fn apply(cfg: &RealtimeConfig) -> Result<()> {
         set_fifo(cfg.priority)?;
     }
     if cfg.lock_memory {
-        lock_memory(libc::MCL_CURRENT | libc::MCL_FUTURE)?;
+        lock_memory(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE)?;
     }
     Ok(())
 }
@@ -174,31 +151,17 @@ pub fn check(cfg: &RealtimeConfig) -> Result<()> {
     .map_err(|_| anyhow::anyhow!("the real-time check panicked"))?;
     tried?;
     if cfg.lock_memory {
-        lock_memory(libc::MCL_CURRENT)?;
-        // SAFETY: undoes the lock just taken.
-        unsafe { libc::munlockall() };
+        lock_memory(MlockAllFlags::CURRENT)?;
+        // Undoes the lock just taken; if that fails the check's process keeps it until it
+        // exits, which it does right after the check.
+        let _ = rustix::mm::munlockall();
     }
     Ok(())
 }
 
 /// The scheduling the calling thread has, for the log: (policy name, priority).
 pub fn current() -> (&'static str, i32) {
-    // SAFETY: plain queries of the calling thread.
-    let (policy, param) = unsafe {
-        let mut param = libc::sched_param { sched_priority: 0 };
-        let policy = libc::sched_getscheduler(0);
-        libc::sched_getparam(0, &mut param);
-        (policy & !libc::SCHED_RESET_ON_FORK, param.sched_priority)
-    };
-    let name = match policy {
-        libc::SCHED_FIFO => "SCHED_FIFO",
-        libc::SCHED_RR => "SCHED_RR",
-        libc::SCHED_OTHER => "SCHED_OTHER",
-        libc::SCHED_BATCH => "SCHED_BATCH",
-        libc::SCHED_IDLE => "SCHED_IDLE",
-        _ => "other",
-    };
-    (name, param)
+    crate::sys::scheduling()
 }
 
 #[cfg(test)]

@@ -143,8 +143,10 @@ pub fn catch_termination_early() {
     // (the handler was already installed: a second call, or a node already waited) is raised
     // again, so no stop request is lost.
     if let Some(sig) = iceoryx2_bb_posix::signal::SignalHandler::last_signal() {
-        // SAFETY: raise(2) of a signal whose handler is installed (it has just caught it).
-        unsafe { libc::raise(sig as i32) };
+        // Its handler is installed (it has just caught it).
+        if let Some(sig) = crate::sys::Signal::from_named_raw(sig as i32) {
+            crate::sys::raise(sig);
+        }
     }
 }
 
@@ -158,8 +160,8 @@ extern "C" fn on_hangup(_: libc::c_int) {
 /// would otherwise kill it by the default action, its node and the graph's last files left in
 /// /dev/shm.
 pub fn catch_hangup() {
-    // SAFETY: the handler only stores to an atomic (async-signal-safe).
-    unsafe { libc::signal(libc::SIGHUP, on_hangup as *const () as libc::sighandler_t) };
+    // The handler only stores to an atomic (async-signal-safe).
+    crate::sys::on_signal(crate::sys::Signal::HUP, on_hangup);
 }
 
 /// Whether SIGINT, SIGTERM (or, after [`catch_hangup`], SIGHUP) asked the process to stop since

@@ -7,8 +7,8 @@ use iceoryx2_bb_posix::signal::SignalHandler;
 fn a_caught_termination_survives_a_second_call() {
     althold_contract::runtime::catch_termination_early();
     assert!(!SignalHandler::termination_requested());
-    // SAFETY: raise(2); the handler installed above catches it (the process is not ended).
-    unsafe { libc::raise(libc::SIGTERM) };
+    // The handler installed above catches it (the process is not ended).
+    althold_contract::sys::raise(althold_contract::sys::Signal::TERM);
     althold_contract::runtime::catch_termination_early();
     assert!(SignalHandler::termination_requested());
     // Read once, it is gone.

@@ -176,7 +176,7 @@ fn adapt_turns_adaptation_on_in_flight_and_says_why_it_cannot() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("adaptation on from sample k ="), "{out}");
     std::thread::sleep(Duration::from_millis(500));
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     let status = g.wait(Duration::from_secs(30)).expect("the graph stops");
     assert!(status.success(), "{}", g.log());
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();

@@ -120,7 +120,7 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
     let (code, _, _) = cli(&["drone", "land", "--name", &name]);
     assert_eq!(code, 0);
     std::thread::sleep(Duration::from_millis(500));
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",

@@ -199,8 +199,11 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     let s = status(&name);
     assert_eq!(s["controller"], "ext:pd", "{s}");
     let pid = node_pid(&s, "pd").expect("status lists the node");
-    // SAFETY: kill(2) of the node's pid, which status just reported alive.
-    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    assert!(
+        althold_contract::sys::signal(pid as u32, althold_contract::sys::Signal::KILL)
+            .expect("signal"),
+        "the process was already gone"
+    );
     std::thread::sleep(Duration::from_secs(3));
     let s = status(&name);
     assert_eq!(s["controller"], "gmvss", "{s}");
@@ -223,7 +226,7 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     std::thread::sleep(Duration::from_secs(3));
     assert_eq!(status(&name)["controller"], "ext:pd");
 
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(20)).expect("stop").success(),
         "{}",
@@ -307,7 +310,7 @@ fn a_slow_python_controller_is_answered_for_and_dropped() {
             .is_some_and(|w| w.contains("missed 3 samples in a row")),
         "{s}"
     );
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(20)).expect("stop").success(),
         "{}",
@@ -461,6 +464,6 @@ fn status_names_a_node_started_by_hand() {
     let _ = child.kill();
     let _ = child.wait();
     assert!(named, "{s}");
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     let _ = g.wait(Duration::from_secs(20));
 }

@@ -20,9 +20,11 @@ fn pid_of(g: &Graph, role: &str) -> u32 {
     pids[0]
 }
 
-fn kill(pid: u32, sig: i32) {
-    // SAFETY: processes of this test's own graph.
-    unsafe { libc::kill(pid as i32, sig) };
+fn kill(pid: u32, sig: althold_contract::sys::Signal) {
+    assert!(
+        althold_contract::sys::signal(pid, sig).expect("signal"),
+        "the process was already gone"
+    );
 }
 
 /// Seconds between the launcher's "died" and "restarted" lines for `role`.
@@ -71,7 +73,7 @@ fn settle(g: &Graph) {
 }
 
 fn stop(mut g: Graph) -> (Graph, althold_recorder::mcap_io::Recording) {
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     let status = g.wait(Duration::from_secs(20)).expect("up did not stop");
     assert!(status.success(), "{}", g.log());
     assert!(g.children().is_empty(), "orphans");
@@ -88,7 +90,7 @@ fn kill_and_recover(role: &str, must_hold_band: bool) -> althold_recorder::mcap_
     let g = hovering(&format!("f{}", &role[..2]));
     settle(&g);
     let victim = pid_of(&g, role);
-    kill(victim, libc::SIGKILL);
+    kill(victim, althold_contract::sys::Signal::KILL);
     std::thread::sleep(Duration::from_secs(4));
     let fresh = pid_of(&g, role);
     assert_ne!(fresh, victim, "a new {role} process");
@@ -184,8 +186,8 @@ fn a_restarted_controller_and_link_keep_what_the_operator_set() {
     }
     std::thread::sleep(Duration::from_secs(1));
     let (controller, link) = (pid_of(&g, "controller"), pid_of(&g, "link"));
-    kill(controller, libc::SIGKILL);
-    kill(link, libc::SIGKILL);
+    kill(controller, althold_contract::sys::Signal::KILL);
+    kill(link, althold_contract::sys::Signal::KILL);
     for line in [
         "restored the operator's settings",
         "restored the specs in force",
@@ -339,7 +341,7 @@ fn sigkill_of_the_recorder_loses_nothing_in_json_and_in_lz4() {
 
 fn recorder_killed_once(g: Graph) {
     settle(&g);
-    kill(pid_of(&g, "recorder"), libc::SIGKILL);
+    kill(pid_of(&g, "recorder"), althold_contract::sys::Signal::KILL);
     std::thread::sleep(Duration::from_secs(3));
     let (g, rec) = stop(g);
     assert_eq!(rec.segments.len(), 2, "{:?}", rec.segments);
@@ -404,7 +406,7 @@ fn five_recorder_kills_lose_nothing() {
             break;
         }
         println!("kill {}: recorder {pid} after {wait} ms", n + 1);
-        kill(pid, libc::SIGKILL);
+        kill(pid, althold_contract::sys::Signal::KILL);
         victim = pid;
     }
     std::thread::sleep(Duration::from_secs(1));
@@ -458,9 +460,11 @@ fn sigstop_of_the_controller_gives_failsafe_hover_then_recovery() {
     let g = hovering("fstop");
     settle(&g);
     let pid = pid_of(&g, "controller");
-    kill(pid, libc::SIGSTOP);
+    kill(pid, althold_contract::sys::Signal::STOP);
     std::thread::sleep(Duration::from_secs(3));
-    kill(pid, libc::SIGCONT);
+    // The supervisor may have killed the hung controller by now (and started another): a
+    // stopped one is woken, one already gone needs nothing.
+    althold_contract::sys::signal(pid, althold_contract::sys::Signal::CONT).expect("SIGCONT");
     std::thread::sleep(Duration::from_secs(4));
     let (_g, rec) = stop(g);
     let kinds: Vec<(u32, u32)> = rec
@@ -511,7 +515,7 @@ fn kill_9_of_everything_then_up_starts_cleanly() {
     let mut all = g.children();
     all.push(g.child.as_ref().unwrap().id());
     for pid in &all {
-        kill(*pid, libc::SIGKILL);
+        kill(*pid, althold_contract::sys::Signal::KILL);
     }
     let start = Instant::now();
     while all.iter().any(|p| {

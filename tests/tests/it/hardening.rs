@@ -181,20 +181,17 @@ fn a_full_disk_stops_the_recording_not_the_flight() {
         .unwrap() as i32;
     let file = g.run_dir().join("recording.mcap");
     let size = std::fs::metadata(&file).unwrap().len();
-    let limit = libc::rlimit {
-        rlim_cur: size,
-        rlim_max: size,
-    };
-    // SAFETY: prlimit(2) on our own graph's recorder with a valid struct.
-    let rc = unsafe {
-        libc::prlimit(
-            recorder,
-            libc::RLIMIT_FSIZE,
-            &limit as *const libc::rlimit,
-            std::ptr::null_mut(),
-        )
-    };
-    assert_eq!(rc, 0, "prlimit: {}", std::io::Error::last_os_error());
+    use rustix::process::{Pid, Resource, Rlimit, prlimit};
+    prlimit(
+        // A pid of 0 would be this process: refused here.
+        Some(Pid::from_raw(recorder).expect("the recorder's pid")),
+        Resource::Fsize,
+        Rlimit {
+            current: Some(size),
+            maximum: Some(size),
+        },
+    )
+    .expect("prlimit on the recorder");
     let recorder_fault = |s: &serde_json::Value| {
         s["processes"]
             .as_array()
@@ -230,7 +227,7 @@ fn a_full_disk_stops_the_recording_not_the_flight() {
         }
         last_k = k;
     }
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     let code = g.wait(Duration::from_secs(15)).expect("stop").code();
     let log = g.log();
     assert_eq!(
@@ -456,7 +453,7 @@ fn a_spoofed_sequence_number_cannot_take_the_drone_away() {
     let (code, _, err) = cli(&["drone", "takeoff", "--name", &name]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("did not take off"), "{err}");
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     g.wait(Duration::from_secs(20)).expect("stop");
     let log = g.log();
     assert!(log.contains("reset the AT sequence to 1"), "{log}");
@@ -817,7 +814,10 @@ fn messages_say_what_is_wrong() {
 #[test]
 fn the_emulator_stops_on_sigint_and_sigterm() {
     let _share = share(Share::Light);
-    for sig in [libc::SIGINT, libc::SIGTERM] {
+    for sig in [
+        althold_contract::sys::Signal::INT,
+        althold_contract::sys::Signal::TERM,
+    ] {
         let (at, nav, video) = free_ports();
         let mut child = Command::new("sh")
             .args([
@@ -833,8 +833,10 @@ fn the_emulator_stops_on_sigint_and_sigterm() {
         assert!(wait_until(Duration::from_secs(10), || {
             std::net::TcpStream::connect(("127.0.0.1", video)).is_ok()
         }));
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(child.id() as i32, sig) };
+        assert!(
+            althold_contract::sys::signal(child.id(), sig).expect("signal"),
+            "the process was already gone"
+        );
         let stopped = wait_until(Duration::from_secs(3), || {
             child.try_wait().ok().flatten().is_some()
         });
@@ -842,7 +844,7 @@ fn the_emulator_stops_on_sigint_and_sigterm() {
             let _ = child.kill();
         }
         let status = child.wait().unwrap();
-        assert!(stopped && status.success(), "signal {sig}: {status}");
+        assert!(stopped && status.success(), "signal {sig:?}: {status}");
     }
 }
 
@@ -884,8 +886,11 @@ fn a_signal_during_the_start_leaves_nothing_behind() {
             .spawn()
             .unwrap();
         std::thread::sleep(Duration::from_millis(ms));
-        // SAFETY: kill(2) of our own child, not reaped yet.
-        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        assert!(
+            althold_contract::sys::signal(child.id(), althold_contract::sys::Signal::TERM)
+                .expect("signal"),
+            "the process was already gone"
+        );
         // Before main() takes signals (the first instant) the default action ends it, which is
         // harmless only if it had made nothing yet: the checks below are what matters.
         let status = child.wait().unwrap();
@@ -921,14 +926,15 @@ fn files_are_read_within_a_bound_and_devices_are_refused() {
     let limited = |args: &[&str]| {
         let mut c = Command::new(bin());
         c.args(args).stdin(Stdio::null());
-        // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
+        // SAFETY: between fork and exec only async-signal-safe calls: rustix's setrlimit is
+        // one system call, allocating nothing.
         unsafe {
             c.pre_exec(|| {
-                let lim = libc::rlimit {
-                    rlim_cur: 4 << 30,
-                    rlim_max: 4 << 30,
+                let lim = rustix::process::Rlimit {
+                    current: Some(4 << 30),
+                    maximum: Some(4 << 30),
                 };
-                libc::setrlimit(libc::RLIMIT_AS, &lim);
+                rustix::process::setrlimit(rustix::process::Resource::As, lim)?;
                 Ok(())
             });
         }
@@ -1117,18 +1123,24 @@ fn navdata_cannot_be_taken_over_and_video_connections_are_let_go() {
         "the emulator holds {fds} fds after 300 closed video connections"
     );
     // Navdata that stops in flight: asked for again, recorded.
-    // SAFETY: the emulator is this test's child.
-    unsafe { libc::kill(emu_pid as i32, libc::SIGSTOP) };
+    assert!(
+        althold_contract::sys::signal(emu_pid, althold_contract::sys::Signal::STOP)
+            .expect("signal"),
+        "the process was already gone"
+    );
     std::thread::sleep(Duration::from_millis(600));
-    // SAFETY: as above.
-    unsafe { libc::kill(emu_pid as i32, libc::SIGCONT) };
+    assert!(
+        althold_contract::sys::signal(emu_pid, althold_contract::sys::Signal::CONT)
+            .expect("signal"),
+        "the process was already gone"
+    );
     assert!(
         wait_until(Duration::from_secs(3), || restarts(&name) > before),
         "{}",
         g.log()
     );
     std::thread::sleep(Duration::from_secs(2));
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     g.wait(Duration::from_secs(20)).expect("stop");
     assert!(g.log().contains("while flying"), "{}", g.log());
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
@@ -1190,7 +1202,7 @@ fn the_last_process_out_leaves_nothing_behind() {
         g.log()
     );
     let run = g.run_dir();
-    g.signal(libc::SIGKILL);
+    g.signal(althold_contract::sys::Signal::KILL);
     assert!(
         wait_until(Duration::from_secs(20), || althold_tests::processes_with(
             run.to_str().unwrap()
@@ -1231,7 +1243,7 @@ fn the_last_process_out_leaves_nothing_behind() {
         "top runs"
     );
     std::thread::sleep(Duration::from_secs(2));
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(20)).is_some_and(|s| s.success()),
         "{}",
@@ -1242,8 +1254,7 @@ fn the_last_process_out_leaves_nothing_behind() {
         if std::fs::read(format!("/proc/{pid}/cmdline"))
             .is_ok_and(|c| c.starts_with(BIN.as_bytes()))
         {
-            // SAFETY: this test's own `top`.
-            unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+            let _ = althold_contract::sys::signal(pid, althold_contract::sys::Signal::TERM);
         }
     }
     let _ = top.wait();

@@ -182,7 +182,7 @@ fn control_plane_switches_tunes_and_refuses_with_reasons() {
     );
 
     let mut g = g;
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",

@@ -202,7 +202,7 @@ fn live_link_changes_show_and_are_recorded() {
     assert_eq!(code, 0);
     assert_eq!(link_json(&name)["uplink"]["spec"], "delay 195ms");
 
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",
@@ -285,7 +285,7 @@ fn a_cleared_long_delay_releases_what_it_held_at_once() {
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(link_json(&name)["downlink"]["overdue"], 0);
 
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",

@@ -155,8 +155,10 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         .map(|r| role(r).unwrap_or_else(|| panic!("the {r} process")))
         .collect();
     std::thread::sleep(Duration::from_millis(200));
-    // SAFETY: kill(2) on a process of this test's graph.
-    unsafe { libc::kill(plant as i32, libc::SIGSTOP) };
+    assert!(
+        althold_contract::sys::signal(plant, althold_contract::sys::Signal::STOP).expect("signal"),
+        "the process was already gone"
+    );
     std::thread::sleep(Duration::from_millis(300));
     let cpu_ticks = |pid| althold::bench::cpu_ticks(pid).expect("the process is running");
     let before: Vec<u64> = others.iter().map(|&p| cpu_ticks(p)).collect();
@@ -166,8 +168,10 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         .zip(&before)
         .map(|(&p, b)| cpu_ticks(p) - b)
         .collect();
-    // SAFETY: as above.
-    unsafe { libc::kill(plant as i32, libc::SIGCONT) };
+    assert!(
+        althold_contract::sys::signal(plant, althold_contract::sys::Signal::CONT).expect("signal"),
+        "the process was already gone"
+    );
     // A process polling for that second uses tens of ticks (100 a core); a blocked one ~0.
     assert!(
         used.iter().all(|&t| t <= 10),
@@ -188,7 +192,7 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         "the run did not go on: {}",
         g.log()
     );
-    g.signal(libc::SIGINT);
+    g.signal(althold_contract::sys::Signal::INT);
     let status = g.wait(Duration::from_secs(30)).expect("the run stopped");
     assert!(status.success(), "{}", g.log());
     assert!(g.children().is_empty(), "processes left after the run");

@@ -29,7 +29,10 @@ fn assert_clean(g: &Graph) {
 #[test]
 fn sigint_stops_everything_with_exit_0_and_nothing_left() {
     let _share = share(Share::Light);
-    for sig in [libc::SIGINT, libc::SIGTERM] {
+    for sig in [
+        althold_contract::sys::Signal::INT,
+        althold_contract::sys::Signal::TERM,
+    ] {
         let mut g = Graph::start(Path::new(BIN), "int", &[]);
         assert!(
             g.wait_for_log("graph connected", Duration::from_secs(30)),
@@ -46,7 +49,7 @@ fn sigint_stops_everything_with_exit_0_and_nothing_left() {
         let t0 = Instant::now();
         g.signal(sig);
         let status = g.wait(Duration::from_secs(15)).expect("up did not stop");
-        println!("signal {sig}: graph stopped in {:?}", t0.elapsed());
+        println!("signal {sig:?}: graph stopped in {:?}", t0.elapsed());
         assert!(status.success(), "exit {status}:\n{}", g.log());
         assert_clean(&g);
         let r = report_json(&g);
@@ -114,8 +117,11 @@ fn a_child_that_dies_is_reported_and_the_graph_stopped() {
     let needle = format!("node controller --config {}", g.run_dir().display());
     let pids = althold_tests::processes_with(&needle);
     assert_eq!(pids.len(), 1, "controller pid: {pids:?}");
-    // SAFETY: the controller of this test's own graph.
-    unsafe { libc::kill(pids[0] as i32, libc::SIGKILL) };
+    assert!(
+        althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::KILL)
+            .expect("signal"),
+        "the process was already gone"
+    );
     let status = g.wait(Duration::from_secs(15)).expect("up did not notice");
     assert_eq!(status.code(), Some(1), "{}", g.log());
     assert!(

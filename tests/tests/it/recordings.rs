@@ -254,8 +254,11 @@ fn a_killed_recorder_leaves_a_readable_file_losing_at_most_a_second() {
     let needle = format!("node recorder --config {}", g.run_dir().display());
     let pids = althold_tests::processes_with(&needle);
     assert_eq!(pids.len(), 1);
-    // SAFETY: the recorder of this test's own graph.
-    unsafe { libc::kill(pids[0] as i32, libc::SIGKILL) };
+    assert!(
+        althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::KILL)
+            .expect("signal"),
+        "the process was already gone"
+    );
     let status = g.wait(Duration::from_secs(15)).expect("up did not notice");
     assert_eq!(status.code(), Some(1), "{}", g.log());
     let log = g.log();

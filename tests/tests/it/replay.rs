@@ -145,11 +145,17 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
             g.run_dir().display()
         ));
         assert_eq!(pids.len(), 1);
-        // SAFETY: the controller of this test's own graph.
-        unsafe { libc::kill(pids[0] as i32, libc::SIGSTOP) };
+        assert!(
+            althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::STOP)
+                .expect("signal"),
+            "the process was already gone"
+        );
         std::thread::sleep(Duration::from_millis(300));
-        // SAFETY: as above.
-        unsafe { libc::kill(pids[0] as i32, libc::SIGCONT) };
+        assert!(
+            althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::CONT)
+                .expect("signal"),
+            "the process was already gone"
+        );
     });
     assert!(!g.log().contains("died"), "{}", g.log());
     let n = all_explained(&g.run_dir());

@@ -96,8 +96,7 @@ fn realtime_without_the_privilege_is_refused_before_anything_starts() {
         "--record",
         run.to_str().unwrap(),
     ];
-    // SAFETY: getuid has no preconditions.
-    let root = unsafe { libc::getuid() } == 0;
+    let root = rustix::process::getuid().is_root();
     let out = if root {
         let capsh = ["/usr/sbin/capsh", "/sbin/capsh", "/usr/bin/capsh"]
             .into_iter()

@@ -74,8 +74,11 @@ fn in_process_and_graph_rows_are_identical_and_an_interrupted_sweep_resumes() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    // SAFETY: kill(2) of our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    assert!(
+        althold_contract::sys::signal(child.id(), althold_contract::sys::Signal::INT)
+            .expect("signal"),
+        "the process was already gone"
+    );
     let status = child.wait().unwrap();
     let kept = rows(&b);
     println!(

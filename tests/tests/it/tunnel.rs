@@ -318,10 +318,14 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
             ground_of(&other_graph, "o", Some(&good), "6s"),
         ),
     ];
+    // The intruders started together: one 8 s for all of them, not 8 s each (the drone part
+    // must still fly when the control part below comes; 3 x 8 s left it ending as that began).
+    let given_up = std::time::Instant::now() + Duration::from_secs(8);
     for (what, mut g) in intruders {
         // Its launcher gives up (its loop never connects) or is stopped here.
-        if g.wait(Duration::from_secs(8)).is_none() {
-            g.signal(libc::SIGTERM);
+        let left = given_up.saturating_duration_since(std::time::Instant::now());
+        if g.wait(left).is_none() {
+            g.signal(althold_contract::sys::Signal::TERM);
             assert!(
                 g.wait(Duration::from_secs(20)).is_some(),
                 "{what}: did not stop"
@@ -349,9 +353,13 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
     // The real ground is gone: one with the right secret reads the drone (what the two above
     // would have, had they got in).
     let mut control = ground_part("c", Some(&good), "4s");
-    let status = control
-        .wait(Duration::from_secs(60))
-        .expect("the control part stops");
+    let status = control.wait(Duration::from_secs(60)).unwrap_or_else(|| {
+        panic!(
+            "the control part stops:\n{}\n--- drone:\n{}",
+            control.log(),
+            drone.log()
+        )
+    });
     assert!(status.success(), "{}", control.log());
     let read = althold_recorder::mcap_io::read(&control.run_dir()).unwrap();
     assert!(
@@ -399,8 +407,11 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
     let tunnel =
         althold_tests::processes_with(&format!("node tunnel --config {}", config.display()));
     assert_eq!(tunnel.len(), 1, "the drone part's tunnel: {tunnel:?}");
-    // SAFETY: kill(2) on the test's own graph's process.
-    unsafe { libc::kill(tunnel[0] as i32, libc::SIGKILL) };
+    assert!(
+        althold_contract::sys::signal(tunnel[0], althold_contract::sys::Signal::KILL)
+            .expect("signal"),
+        "the process was already gone"
+    );
     split.run_to_end(Duration::from_secs(120));
 
     let rec = althold_recorder::mcap_io::read(&split.ground.run_dir()).unwrap();
@@ -612,7 +623,7 @@ fn fly_with_a_network_cut(
     }
     // The drone first (its plant stops: no failsafe after the last resume), then the ground.
     for (what, g) in [("drone", &mut drone), ("ground", &mut ground)] {
-        g.signal(libc::SIGINT);
+        g.signal(althold_contract::sys::Signal::INT);
         let status = g
             .wait(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("the {what} part did not stop:\n{}", g.log()));

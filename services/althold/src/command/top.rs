@@ -118,14 +118,16 @@ fn watch_the_terminal() {
         .spawn(|| {
             loop {
                 std::thread::sleep(Duration::from_millis(100));
-                let mut fd = libc::pollfd {
-                    fd: libc::STDIN_FILENO,
-                    events: libc::POLLIN,
-                    revents: 0,
+                use rustix::event::{PollFd, PollFlags, Timespec, poll};
+                let stdin = rustix::stdio::stdin();
+                let mut fds = [PollFd::new(&stdin, PollFlags::IN)];
+                let no_wait = Timespec {
+                    tv_sec: 0,
+                    tv_nsec: 0,
                 };
-                // SAFETY: one valid pollfd, no wait.
-                unsafe { libc::poll(&mut fd, 1, 0) };
-                if fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
+                let _ = poll(&mut fds, Some(&no_wait));
+                let gone = PollFlags::HUP | PollFlags::ERR | PollFlags::NVAL;
+                if fds[0].revents().intersects(gone) {
                     detach_from_terminal();
                     return;
                 }
@@ -143,20 +145,18 @@ fn detach_from_terminal() {
     if TERMINAL_GONE.swap(true, std::sync::atomic::Ordering::Relaxed) {
         return;
     }
-    let mut ends = [0; 2];
-    // SAFETY: pipe2 into a two-int array, open of a literal path, dup2 onto the standard
-    // descriptors, whose terminal is gone. The pipe's write end stays open (leaked) so that
-    // its read end never reports end-of-file.
-    unsafe {
-        if libc::pipe2(ends.as_mut_ptr(), libc::O_NONBLOCK | libc::O_CLOEXEC) == 0 {
-            libc::dup2(ends[0], libc::STDIN_FILENO);
-        }
-        let null = libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY | libc::O_CLOEXEC);
-        if null >= 0 {
-            libc::dup2(null, libc::STDOUT_FILENO);
-            libc::dup2(null, libc::STDERR_FILENO);
-            libc::close(null);
-        }
+    // Each step is best effort: the terminal is gone and nothing could report a failure. The
+    // pipe's write end stays open (leaked) so that its read end never reports end-of-file.
+    use rustix::pipe::{PipeFlags, pipe_with};
+    if let Ok((read, write)) = pipe_with(PipeFlags::NONBLOCK | PipeFlags::CLOEXEC) {
+        let _ = rustix::stdio::dup2_stdin(&read);
+        std::mem::forget(write);
+    }
+    use rustix::fs::{Mode, OFlags};
+    if let Ok(null) = rustix::fs::open("/dev/null", OFlags::WRONLY | OFlags::CLOEXEC, Mode::empty())
+    {
+        let _ = rustix::stdio::dup2_stdout(&null);
+        let _ = rustix::stdio::dup2_stderr(&null);
     }
 }
 
