@@ -758,8 +758,9 @@ pub struct RoleSpec {
     pub program: Program,
     /// Started only when asked for (`up --with <name>`).
     pub optional: bool,
-    /// Stop order (lower first): the drone side stops first (no new samples), the recorder last
-    /// (it drains what is still queued).
+    /// Stop order (lower first): the drone side stops first (no new samples), then the link
+    /// (no new measurements), then the controller and the readers (every delivered measurement
+    /// answered), the recorder (it drains what is still queued), the tunnel last.
     pub stop_order: u8,
     /// How long it may take to stop before it is killed (ms); 0: the graph's default (about a
     /// second, more with many drones).
@@ -806,6 +807,9 @@ pub const ROLES: [RoleSpec; 11] = [
         name: "link",
         scope: Scope::PerDrone,
         phase: Phase::Ground,
+        // Before the controller: once the link is gone no measurement can arrive, and the
+        // controller, still running, answers every one it was given (stopped together, the
+        // last delivered one could go unanswered).
         stop_order: 1,
         stop_grace_ms: 0,
         modes: ALL_MODES,
@@ -819,7 +823,7 @@ pub const ROLES: [RoleSpec; 11] = [
         name: "controller",
         scope: Scope::PerDrone,
         phase: Phase::Ground,
-        stop_order: 1,
+        stop_order: 2,
         stop_grace_ms: 0,
         modes: ALL_MODES,
         program: Program::Node,
@@ -832,7 +836,7 @@ pub const ROLES: [RoleSpec; 11] = [
         name: "recorder",
         scope: Scope::Graph,
         phase: Phase::Ground,
-        stop_order: 2,
+        stop_order: 3,
         // It drains what is still queued and closes the file.
         stop_grace_ms: 5_000,
         modes: ALL_MODES,
@@ -865,7 +869,7 @@ pub const ROLES: [RoleSpec; 11] = [
         phase: Phase::Ground,
         program: Program::Executable("althold-observer"),
         optional: true,
-        stop_order: 1,
+        stop_order: 2,
         stop_grace_ms: 0,
         modes: ALL_MODES,
         side: Side::Ground,
@@ -880,7 +884,7 @@ pub const ROLES: [RoleSpec; 11] = [
         // Started by `up --live`. Not in lockstep: there every subscriber's full buffer blocks
         // its publisher, so a viewer would pace the loop; real time drops for it instead.
         optional: true,
-        stop_order: 1,
+        stop_order: 2,
         stop_grace_ms: 0,
         modes: Modes {
             lockstep: false,
@@ -896,7 +900,7 @@ pub const ROLES: [RoleSpec; 11] = [
         phase: Phase::Ground,
         program: Program::Configured,
         optional: false,
-        stop_order: 1,
+        stop_order: 2,
         stop_grace_ms: 0,
         modes: ALL_MODES,
         side: Side::Ground,
@@ -911,7 +915,7 @@ pub const ROLES: [RoleSpec; 11] = [
         // Started by `up --part`, on both hosts.
         optional: true,
         // Last: what the others publish while they stop still crosses.
-        stop_order: 3,
+        stop_order: 4,
         stop_grace_ms: 0,
         modes: ALL_MODES,
         side: Side::Both,
