@@ -148,11 +148,7 @@ struct MetadataIndex {
 
 /// Writes one MCAP file to `W`, records as the spec lays them out (see the module's doc).
 pub struct McapWriter<W: Write> {
-    out: W,
-    /// Bytes written to `out`: every offset in the file is this at some point.
-    position: u64,
-    /// The data section's CRC, over every byte before the data end record.
-    data_crc: crc32fast::Hasher,
+    sink: Sink<W>,
     encoder: Encoder,
     chunk_size: usize,
     /// The open chunk's records, uncompressed.
@@ -173,6 +169,26 @@ pub struct McapWriter<W: Write> {
     metadata_indexes: Vec<MetadataIndex>,
 }
 
+/// The file as written so far: its bytes go through here, counted and CRC'd (a field of its
+/// own, so a buffer of the writer can be written while borrowed).
+struct Sink<W: Write> {
+    out: W,
+    /// Bytes written to `out`: every offset in the file is this at some point.
+    position: u64,
+    /// The data section's CRC, over every byte before the data end record.
+    data_crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Sink<W> {
+    /// Writes `bytes` to the data section.
+    fn data(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.data_crc.update(bytes);
+        self.out.write_all(bytes)?;
+        self.position += bytes.len() as u64;
+        Ok(())
+    }
+}
+
 impl<W: Write> McapWriter<W> {
     /// Starts the file: magic and header. `chunk_size`: a chunk closes once its records pass
     /// this many bytes.
@@ -189,9 +205,11 @@ impl<W: Write> McapWriter<W> {
             Some(Compression::Lz4) => Encoder::Lz4,
         };
         let mut w = McapWriter {
-            out,
-            position: 0,
-            data_crc: crc32fast::Hasher::new(),
+            sink: Sink {
+                out,
+                position: 0,
+                data_crc: crc32fast::Hasher::new(),
+            },
             encoder,
             chunk_size,
             chunk: Vec::with_capacity(chunk_size + 4096),
@@ -212,23 +230,13 @@ impl<W: Write> McapWriter<W> {
         b.string(profile);
         b.string(concat!("althold-", env!("CARGO_PKG_VERSION")));
         b.close(at);
-        w.emit_data(&b)?;
+        w.sink.data(&b)?;
         Ok(w)
-    }
-
-    /// Writes `bytes` to the data section.
-    fn emit_data(&mut self, bytes: &[u8]) -> io::Result<()> {
-        self.data_crc.update(bytes);
-        self.out.write_all(bytes)?;
-        self.position += bytes.len() as u64;
-        Ok(())
     }
 
     /// Writes the scratch buffer's records to the data section, outside any chunk.
     fn emit_scratch(&mut self) -> io::Result<()> {
-        let b = std::mem::take(&mut self.scratch);
-        let r = self.emit_data(&b);
-        self.scratch = b;
+        let r = self.sink.data(&self.scratch);
         self.scratch.clear();
         r
     }
@@ -283,7 +291,7 @@ impl<W: Write> McapWriter<W> {
         self.scratch.string(name);
         self.scratch.map(metadata);
         self.scratch.close(at);
-        let (offset, length) = (self.position, self.scratch.len() as u64);
+        let (offset, length) = (self.sink.position, self.scratch.len() as u64);
         self.emit_scratch()?;
         self.metadata_indexes.push(MetadataIndex {
             offset,
@@ -330,7 +338,7 @@ impl<W: Write> McapWriter<W> {
     /// Closes the open chunk (if it holds anything) and hands what was written to `W`.
     pub fn flush(&mut self) -> io::Result<()> {
         self.close_chunk()?;
-        self.out.flush()
+        self.sink.out.flush()
     }
 
     /// Writes the open chunk, then its message indexes.
@@ -364,13 +372,14 @@ impl<W: Write> McapWriter<W> {
             }
         };
         let compression = self.encoder.name();
-        let offset = self.position;
-        let mut head = std::mem::take(&mut self.scratch);
-        head.clear();
-        let records_len = match records {
-            None => uncompressed_size,
-            Some(()) => self.compressed.len() as u64,
+        let offset = self.sink.position;
+        let body = match records {
+            None => &self.chunk,
+            Some(()) => &self.compressed,
         };
+        let records_len = body.len() as u64;
+        let head = &mut self.scratch;
+        head.clear();
         head.push(op::CHUNK);
         head.u64(8 + 8 + 8 + 4 + 4 + compression.len() as u64 + 8 + records_len);
         head.u64(start_time);
@@ -379,25 +388,13 @@ impl<W: Write> McapWriter<W> {
         head.u32(uncompressed_crc);
         head.string(compression);
         head.u64(records_len);
-        let written = self.emit_data(&head).and_then(|()| {
-            let body = std::mem::take(match records {
-                None => &mut self.chunk,
-                Some(()) => &mut self.compressed,
-            });
-            let r = self.emit_data(&body);
-            match records {
-                None => self.chunk = body,
-                Some(()) => self.compressed = body,
-            }
-            r
-        });
-        self.scratch = head;
-        written?;
-        let length = self.position - offset;
+        self.sink.data(head)?;
+        self.sink.data(body)?;
+        let length = self.sink.position - offset;
         self.chunk.clear();
 
         // The message indexes, one record per channel with messages in the chunk.
-        let index_start = self.position;
+        let index_start = self.sink.position;
         let mut message_indexes = Vec::new();
         self.scratch.clear();
         for (ch, entries) in self.indexes.iter_mut().enumerate() {
@@ -436,12 +433,12 @@ impl<W: Write> McapWriter<W> {
         self.close_chunk()?;
         let mut b = Vec::new();
         let at = b.open(op::DATA_END);
-        b.u32(self.data_crc.clone().finalize());
+        b.u32(self.sink.data_crc.clone().finalize());
         b.close(at);
-        self.out.write_all(&b)?;
-        self.position += b.len() as u64;
+        self.sink.out.write_all(&b)?;
+        self.sink.position += b.len() as u64;
 
-        let summary_start = self.position;
+        let summary_start = self.sink.position;
         let mut s = Vec::new();
         let mut groups = Vec::new();
         let mut group = |s: &mut Vec<u8>, opcode: u8, start: usize| {
@@ -525,14 +522,14 @@ impl<W: Write> McapWriter<W> {
         let crc = crc32fast::hash(&s);
         s.u32(crc);
         s.extend_from_slice(MAGIC);
-        self.out.write_all(&s)?;
-        self.out.flush()
+        self.sink.out.write_all(&s)?;
+        self.sink.out.flush()
     }
 
     /// Gives up the file as it is: what was written stays, the open chunk is dropped, nothing
     /// more is written (after a write error, a summary written past a gap would corrupt it).
     pub fn into_inner(self) -> W {
-        self.out
+        self.sink.out
     }
 }
 

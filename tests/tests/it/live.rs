@@ -10,6 +10,16 @@ use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
 
+/// The Foxglove test client's venv, a free port for the live view, and its URL.
+fn live_client_setup() -> (std::path::PathBuf, u16, String) {
+    let python = python_env(
+        &repo_root().join("target/test-venv-live"),
+        &["websockets>=13,<18", "jsonschema>=4,<5"],
+    );
+    let (port, _, _) = althold_tests::free_ports();
+    (python, port, format!("ws://127.0.0.1:{port}"))
+}
+
 fn client(python: &Path, url: &str, topics: &[&str], seconds: u32, extra: &[&str]) -> Command {
     let mut c = Command::new(python);
     c.arg(repo_root().join("tests/python/foxglove_client.py"))
@@ -28,12 +38,7 @@ fn client(python: &Path, url: &str, topics: &[&str], seconds: u32, extra: &[&str
 #[test]
 fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
     let _share = share(Share::Flight);
-    let python = python_env(
-        &repo_root().join("target/test-venv-live"),
-        &["websockets>=13,<18", "jsonschema>=4,<5"],
-    );
-    let (port, _, _) = althold_tests::free_ports();
-    let url = format!("ws://127.0.0.1:{port}");
+    let (python, port, url) = live_client_setup();
     // Both clients start first and retry until the server answers, so that they see the
     // flight from its first sample.
     let topics = ["drone/0/measurement", "view/0/loop", "gnc/0/event"];
@@ -137,12 +142,7 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
 #[test]
 fn a_foxglove_client_receives_the_in_flight_estimate_of_an_adaptive_flight() {
     let _share = share(Share::Flight);
-    let python = python_env(
-        &repo_root().join("target/test-venv-live"),
-        &["websockets>=13,<18", "jsonschema>=4,<5"],
-    );
-    let (port, _, _) = althold_tests::free_ports();
-    let url = format!("ws://127.0.0.1:{port}");
+    let (python, port, url) = live_client_setup();
     let watcher = client(&python, &url, &["gnc/0/estimate"], 120, &[])
         .spawn()
         .expect("start the client");
