@@ -342,6 +342,22 @@ pub fn repo_root() -> PathBuf {
         .to_path_buf()
 }
 
+/// Asserts that the first ```` ```LANG ```` block of the repository's file `doc` is `output` as
+/// a command prints it now (a picture or a reference pasted into the docs), saying what to paste.
+pub fn assert_doc_block_is(doc: &str, lang: &str, output: &str, command: &str) {
+    let text =
+        std::fs::read_to_string(repo_root().join(doc)).unwrap_or_else(|e| panic!("{doc}: {e}"));
+    let block = text
+        .split_once(&format!("```{lang}\n"))
+        .and_then(|(_, rest)| rest.split_once("```"))
+        .map(|(block, _)| block)
+        .unwrap_or_else(|| panic!("{doc} has no ```{lang} block"));
+    assert_eq!(
+        block, output,
+        "{doc}'s ```{lang} block differs from `{command}`: paste its output"
+    );
+}
+
 /// Runs `althold ARGS` to completion.
 pub fn run(bin: &Path, args: &[&str]) -> Output {
     Command::new(bin)

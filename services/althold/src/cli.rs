@@ -576,6 +576,10 @@ pub struct StatusArgs {
     /// The state as JSON (the keys of `top --once --json`'s drones)
     #[arg(long)]
     pub json: bool,
+    /// Wait up to D (e.g. 10s) for the graph to be running and its controller to answer, for a
+    /// script that starts `up` in the background; fails (exit 2) if it is not by then
+    #[arg(long, value_name = "D")]
+    pub wait: Option<String>,
     #[command(flatten)]
     pub target: Target,
 }

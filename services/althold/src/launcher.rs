@@ -706,7 +706,7 @@ fn start_graph(
     // Lockstep: the recorder subscribes before anyone else, so that it is every recorded
     // service's first subscriber and every publisher delivers to it first (iceoryx2 delivers in
     // subscriber order): a sample the next process of the chain sees is in the recorder's queue
-    // already, which its (log_time, channel) order relies on (ARCHITECTURE.md).
+    // already, which its (log_time, channel) order relies on (docs/internals.md, "Recording order and determinism").
     let mut ready_before = 0;
     if opts.lockstep {
         wait_ready(node, status_rx, procs, timeout)?;

@@ -598,7 +598,7 @@ pub mod state {
 }
 
 /// Heartbeat and lifecycle of one process. Published on a timer (wall clock), so it is liveness
-/// information, not graph data: see ARCHITECTURE.md on what the recorder keeps in lockstep.
+/// information, not graph data: see docs/internals.md, "Recording order and determinism", on what the recorder keeps in lockstep.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("althold::Status")]

@@ -335,15 +335,11 @@ fn the_readme_picture_is_the_graph_command_output() {
     let _share = share(Share::Light);
     let (code, out, err) = run(&["graph", "--mermaid", "--loop"]);
     assert_eq!(code, 0, "{err}");
-    let readme = std::fs::read_to_string(althold_tests::repo_root().join("README.md")).unwrap();
-    let block = readme
-        .split_once("```mermaid\n")
-        .and_then(|(_, rest)| rest.split_once("```"))
-        .map(|(block, _)| block)
-        .expect("README.md has a ```mermaid block");
-    assert_eq!(
-        block, out,
-        "README.md's diagram differs from `althold graph --mermaid --loop`: paste the output"
+    althold_tests::assert_doc_block_is(
+        "README.md",
+        "mermaid",
+        &out,
+        "althold graph --mermaid --loop",
     );
     // The full pictures and their errors.
     for kind in ["--mermaid", "--dot"] {

@@ -10,6 +10,7 @@
 mod adaptive;
 mod alloc;
 mod cli;
+mod docs;
 #[cfg(feature = "realtime")]
 mod drone;
 mod drones;

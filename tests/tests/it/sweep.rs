@@ -1,6 +1,6 @@
 //! `althold sweep`: the in-process engine and the lockstep graphs give the same rows; an
 //! interrupted sweep keeps its rows and a rerun finishes it; the loss sweep reproduces the
-//! README's loss table; the plots are real images.
+//! loss table (BENCHMARKS.md, "Loss-aware control"); the plots are real images.
 
 use althold_tests::{Share, share};
 use std::path::Path;
@@ -137,8 +137,8 @@ fn in_process_and_graph_rows_are_identical_and_an_interrupted_sweep_resumes() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
-/// The README's loss table (lockstep, 3000 samples, 30 % random loss both ways, samples k ≥ 500
-/// outside ±0.2 m): loss-aware 0, 0, 0; naive 215, 620, 286 for seeds 1, 2, 3.
+/// The loss table of BENCHMARKS.md, "Loss-aware control" (lockstep, 3000 samples, 30 % random
+/// loss both ways, samples k ≥ 500 outside ±0.2 m): loss-aware 0, 0, 0; naive 215, 620, 286 for seeds 1, 2, 3.
 #[test]
 fn the_loss_sweep_reproduces_the_readme_table() {
     // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
