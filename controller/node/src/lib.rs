@@ -15,6 +15,7 @@ use althold_contract::control::{
 use althold_contract::graph;
 use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_contract::sample;
 use althold_contract::sample::{
     BAND_M, Command, ControlEvent, ESTIMATE_EVERY, EXTERNAL_CONTROLLER_BASE, Estimate, Measurement,
     Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, refusal,
@@ -396,7 +397,11 @@ pub struct Host {
     last_seq: Option<u64>,
     drone_id: u32,
     schedule: BTreeMap<u64, Vec<Action>>,
-    pending: Vec<Change>,
+    /// Changes for the next sample, each with who asked for it ([`sample::origin`]).
+    pending: Vec<(Change, u32)>,
+    /// Who asks for the requests being served now; and who asked for the change being applied.
+    request_origin: u32,
+    change_origin: u32,
     events: Vec<ControlEvent>,
     loss_aware: bool,
     /// The newest command seq the plant has reported applying.
@@ -549,6 +554,8 @@ impl Host {
             drone_id: cfg.graph.drone_id,
             schedule,
             pending: Vec::new(),
+            request_origin: 0,
+            change_origin: 0,
             events: Vec::new(),
             loss_aware: cfg.controller.loss_aware,
             newest_applied: None,
@@ -749,7 +756,8 @@ impl Host {
                 "this graph runs the openloop script; it has no controller to switch".into(),
             );
         }
-        self.pending.push(Change::SwitchExternal(index));
+        self.pending
+            .push((Change::SwitchExternal(index), self.request_origin));
         Ok(())
     }
 
@@ -839,7 +847,7 @@ impl Host {
                 "this graph runs the openloop script; it has no controller to switch".into(),
             );
         }
-        self.pending.push(Change::Switch(to));
+        self.pending.push((Change::Switch(to), self.request_origin));
         Ok(())
     }
 
@@ -851,7 +859,8 @@ impl Host {
                 "reference {y_r:?} m is outside the limits [{min:?}, {max:?}] m"
             ));
         }
-        self.pending.push(Change::Reference(y_r));
+        self.pending
+            .push((Change::Reference(y_r), self.request_origin));
         Ok(())
     }
 
@@ -871,7 +880,8 @@ impl Host {
 
     /// Queues a finished, valid design for the next sample.
     pub fn request_retune(&mut self, design: Design) {
-        self.pending.push(Change::Retune(Box::new(design)));
+        self.pending
+            .push((Change::Retune(Box::new(design)), self.request_origin));
     }
 
     /// Changes that took effect since the last call.
@@ -916,7 +926,7 @@ impl Host {
 
     /// Turns adaptation on or off from the next sample (`althold adapt on|off`).
     pub fn request_adapt(&mut self, on: bool) {
-        self.pending.push(Change::Adapt(on));
+        self.pending.push((Change::Adapt(on), self.request_origin));
     }
 
     /// What `althold adapt status` says: on or off, the estimate and its uncertainty, the
@@ -1026,10 +1036,10 @@ impl Host {
     /// not.
     pub fn adapt_result(&mut self, result: AdaptVerdict) {
         match result {
-            Ok((design, model, theta)) => {
-                self.pending
-                    .push(Change::Adapted(Box::new(design), Box::new(model), theta))
-            }
+            Ok((design, model, theta)) => self.pending.push((
+                Change::Adapted(Box::new(design), Box::new(model), theta),
+                sample::origin::CLI,
+            )),
             Err((reason, why)) => {
                 let k = self.next_k();
                 self.adapt_refused(k, reason, why);
@@ -1063,8 +1073,15 @@ impl Host {
             ny: self.tuning.ny as u64,
             lambda: self.tuning.lambda,
             y_r_m: self.y_r,
+            origin: self.change_origin,
             ..Default::default()
         }
+    }
+
+    /// Who asks for the requests served from now on ([`sample::origin`]; the control plane's
+    /// `ControlRequest::origin`): recorded in the events of the changes they make.
+    pub fn set_request_origin(&mut self, origin: u32) {
+        self.request_origin = origin;
     }
 
     pub fn take_events(&mut self) -> Vec<ControlEvent> {
@@ -1327,8 +1344,10 @@ impl Host {
             self.catch_up(m);
         }
         self.apply_scheduled(k);
-        for change in std::mem::take(&mut self.pending) {
+        for (change, origin) in std::mem::take(&mut self.pending) {
+            self.change_origin = origin;
             self.apply(k, change);
+            self.change_origin = sample::origin::CLI;
         }
         self.apply_script(k);
         if !m.y_m.is_finite() {
@@ -1684,6 +1703,19 @@ fn serve(
     check: TuningCheck,
 ) {
     let req = *request.payload();
+    host.set_request_origin(req.origin);
+    serve_request(host, req, request, tunes, cfg, check);
+    host.set_request_origin(sample::origin::CLI);
+}
+
+fn serve_request(
+    host: &mut Host,
+    req: althold_contract::control::ControlRequest,
+    request: PendingRequest,
+    tunes: &mut Vec<PendingTune>,
+    cfg: &GraphConfig,
+    check: TuningCheck,
+) {
     let reply = |host: &Host, result: Result<String, String>| match result {
         Ok(msg) => host.response().with_message(true, &msg),
         Err(msg) => host.response().with_message(false, &msg),
@@ -1814,7 +1846,9 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
                     althold_contract::number(design.tuning.lambda),
                     host.next_k()
                 );
+                host.set_request_origin(t.request.payload().origin);
                 host.request_retune(design);
+                host.set_request_origin(sample::origin::CLI);
                 host.response().with_message(true, &msg)
             }
             Ok(Err(e)) => host

@@ -101,6 +101,10 @@ pub struct EventLine {
     pub k: u64,
     pub kind: String,
     pub what: String,
+    /// Who asked for a change: `cli` (the CLI, or the graph itself) or `web` (the
+    /// mission-control page); empty for faults.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub by: String,
 }
 
 /// What one link direction did to the samples, from the recording: sent (entered the link),
@@ -375,6 +379,7 @@ fn supervision_line(
     };
     EventLine {
         k,
+        by: String::new(),
         kind: supervision_kind::name(e.kind).to_string(),
         what: format!(
             "{who} {}{}",
@@ -548,6 +553,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 })
                 .map(|(e, last, n, changes)| EventLine {
                     k: e.k,
+                    by: althold_contract::sample::origin::name(e.origin).to_string(),
                     kind: if n > 1 {
                         "ramp"
                     } else {
@@ -794,7 +800,12 @@ pub fn render(r: &Report) -> String {
     if !r.events.is_empty() {
         let _ = writeln!(s, "\nchanges:");
         for e in &r.events {
-            let _ = writeln!(s, "  k = {:>6}  {}", e.k, e.what);
+            let by = if e.by == "web" {
+                " (from the web page)"
+            } else {
+                ""
+            };
+            let _ = writeln!(s, "  k = {:>6}  {}{by}", e.k, e.what);
         }
     }
     if r.segments.is_empty() {

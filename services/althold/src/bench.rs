@@ -1601,6 +1601,9 @@ pub struct ScaleRun {
     /// With the live view (`bench live`): messages its reading client received in the window
     /// and after it (a stalled client is connected too).
     pub live_messages: Option<u64>,
+    /// With mission control (`bench web`): the loop's points the open page received.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub web_points: Option<u64>,
     /// The run's recording, in the default `recorder.encoding` + `recorder.compression` of real
     /// time: its bytes over the graph time its messages span, as MB per hour of flight.
     pub recording_format: String,
@@ -1622,12 +1625,73 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// its processes over `window` once all of them run, stops it with SIGINT, and reads every
 /// plant's loop statistics.
 pub fn scale_run(drones: u32, window: Duration, name: &str) -> Result<ScaleRun> {
-    scale_run_with(drones, window, name, false)
+    scale_run_with(drones, window, name, Reader::None)
 }
 
 /// [`scale_run`], with `live`: the live view on, one Foxglove client reading every channel and
 /// one that subscribes to every channel and never reads.
-pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> Result<ScaleRun> {
+/// What reads the graph beside the recorder in a [`scale_run_with`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reader {
+    None,
+    /// The live view (`up --live`) with a reading and a stalled Foxglove client.
+    Live,
+    /// Mission control (`up --web`) with one page open, polling as the page does.
+    Web,
+}
+
+/// GET `path` from the HTTP server at `addr`: the body.
+fn http_get(addr: &str, path: &str) -> Result<String> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(Duration::from_secs(5)))?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut out = String::new();
+    s.read_to_string(&mut out)?;
+    let (head, body) = out
+        .split_once("\r\n\r\n")
+        .ok_or_else(|| anyhow::anyhow!("GET {path}: no HTTP answer"))?;
+    if !head.starts_with("HTTP/1.1 200") {
+        bail!("GET {path}: {}", head.lines().next().unwrap_or(""));
+    }
+    Ok(body.to_string())
+}
+
+/// One open mission-control page: polls the loop's points every 250 ms and the state every
+/// 500 ms, as the page does, for `seconds`; the points it got.
+fn web_page_client(addr: String, seconds: f64) -> Result<u64> {
+    let end = std::time::Instant::now() + Duration::from_secs_f64(seconds);
+    let (mut after, mut got, mut polls) = (None::<u64>, 0u64, 0u64);
+    while std::time::Instant::now() < end {
+        let path = match after {
+            Some(a) => format!("/api/samples?after={a}"),
+            None => "/api/samples".into(),
+        };
+        let v: serde_json::Value = serde_json::from_str(&http_get(&addr, &path)?)?;
+        let samples = v["samples"].as_array().map_or(&[][..], Vec::as_slice);
+        got += samples.len() as u64;
+        if let Some(n) = samples.last().and_then(|s| s[0].as_u64()) {
+            after = Some(n);
+        }
+        if polls % 2 == 0 {
+            http_get(&addr, "/api/state")?;
+        }
+        polls += 1;
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    Ok(got)
+}
+
+pub fn scale_run_with(
+    drones: u32,
+    window: Duration,
+    name: &str,
+    reader: Reader,
+) -> Result<ScaleRun> {
+    let live = reader == Reader::Live;
     use althold_contract::stats::LoopStats;
     use anyhow::Context;
     let dir = std::env::temp_dir().join(format!(
@@ -1645,7 +1709,7 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
     let log = std::fs::File::create(dir.join("up.log"))?;
     let run_dir = dir.join("run");
     let exe = std::env::current_exe()?;
-    let live_addr = if live {
+    let live_addr = if reader != Reader::None {
         let port = std::net::TcpListener::bind("127.0.0.1:0")?
             .local_addr()?
             .port();
@@ -1660,14 +1724,18 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
         .arg("--record")
         .arg(&run_dir)
         .args(["--drones", &drones.to_string()])
-        .args(live_addr.iter().flat_map(|a| ["--live", a.as_str()]))
+        .args(
+            live_addr
+                .iter()
+                .flat_map(|a| [if live { "--live" } else { "--web" }, a.as_str()]),
+        )
         .stdin(std::process::Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
         .spawn()
         .context("cannot start althold up")?;
     let launcher = child.id();
-    let expected = 3 * drones as usize + 1 + usize::from(live);
+    let expected = 3 * drones as usize + 1 + usize::from(reader != Reader::None);
     let started = std::time::Instant::now();
     let fail = |child: &mut std::process::Child, why: String| -> anyhow::Error {
         althold_contract::sys::signal_or_log(child.id(), Signal::INT, "althold up");
@@ -1702,7 +1770,12 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
     // them, then leave out 16 samples; spawning itself can take ~50 ms per plant.)
     let settle = Duration::from_secs(3) + Duration::from_millis(50) * drones;
     let mut clients = Vec::new();
-    if let Some(addr) = &live_addr {
+    let mut page = None;
+    if let (Some(addr), Reader::Web) = (&live_addr, reader) {
+        let (addr, seconds) = (addr.clone(), (settle + window).as_secs_f64());
+        page = Some(std::thread::spawn(move || web_page_client(addr, seconds)));
+    }
+    if let (Some(addr), true) = (&live_addr, live) {
         let url = format!("ws://{addr}");
         let seconds = (settle + window).as_secs_f64() + 1.0;
         for stall in [false, true] {
@@ -1748,6 +1821,12 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
         let _ = c.kill();
         let _ = c.wait();
     }
+    let web_points = match page.map(|p| p.join()) {
+        Some(Ok(Ok(n))) => Some(n),
+        Some(Ok(Err(e))) => return Err(fail(&mut child, format!("the page client: {e:#}"))),
+        Some(Err(_)) => return Err(fail(&mut child, "the page client panicked".into())),
+        None => None,
+    };
     // The launcher stops the graph as on Ctrl-C.
     althold_contract::sys::signal_or_log(launcher, Signal::INT, "althold up");
     let status = child.wait()?;
@@ -1819,12 +1898,13 @@ pub fn scale_run_with(drones: u32, window: Duration, name: &str, live: bool) -> 
         late_ticks: stats.iter().map(|s| s.late_ticks).sum(),
         late_commands: stats.iter().map(|s| s.late_commands).sum(),
         live_messages,
+        web_points,
         recording_format: format_label(&althold_contract::config::RecorderConfig {
             compression: config.recorder.compression_for(false),
             ..config.recorder.clone()
         }),
         recording_mb_per_hour: recording_mb_per_hour(&run_dir)?,
-        live_dropped_for_slow_clients: live_addr.as_ref().and_then(|_| {
+        live_dropped_for_slow_clients: live_addr.as_ref().filter(|_| live).and_then(|_| {
             let log = std::fs::read_to_string(dir.join("up.log")).ok()?;
             let (_, rest) = log.rsplit_once("dropped_for_slow_clients=")?;
             rest.split(|c: char| !c.is_ascii_digit())
@@ -1912,6 +1992,45 @@ pub fn render_live(runs: &[ScaleRun]) -> String {
           per drone; late: commands more than a period late; received: messages of the reading \
           client; dropped: messages the viewer dropped for the stalled client (subscribed to \
           every channel, never reading)\n";
+    s
+}
+
+/// `bench web`: the loop with and without mission control and one open page.
+pub fn render_web(runs: &[ScaleRun]) -> String {
+    let dash = || "-".to_string();
+    let mut s = format!(
+        "{:>6} {:>5} {:>8} {:>8} {:>9} {:>10} {:>10} {:>6} {:>8} {:>8}\n",
+        "drones",
+        "web",
+        "web CPU%",
+        "web MiB",
+        "loop p50",
+        "p99 (med)",
+        "p99 worst",
+        "late",
+        "samples",
+        "page got"
+    );
+    for r in runs {
+        let web = r.roles.iter().find(|f| f.role == "web");
+        s += &format!(
+            "{:>6} {:>5} {:>8} {:>8} {:>9.0} {:>10.0} {:>10.0} {:>6} {:>8} {:>8}\n",
+            r.drones,
+            if r.web_points.is_some() { "on" } else { "off" },
+            web.map_or_else(dash, |v| format!("{:.1}", v.cpu_pct_of_core)),
+            web.map_or_else(dash, |v| format!("{:.1}", v.rss_mb_max)),
+            r.loop_p50_us_median,
+            r.loop_p99_us_median,
+            r.loop_p99_us_worst,
+            r.late_commands,
+            r.samples,
+            r.web_points.map_or_else(dash, |n| n.to_string()),
+        );
+    }
+    s += "loop: µs from a measurement's publication to its command at the plant (clean link), \
+          per drone; late: commands more than a period late; samples: the drones' samples in \
+          the loop statistics; page got: the points (one per command, drone 0) the page polled, \
+          settling included\n";
     s
 }
 

@@ -173,6 +173,15 @@ pub struct UpArgs {
     /// WebSocket → ws://ADDR. Without a value: live.addr of the config (127.0.0.1:8765)
     #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = "")]
     pub live: Option<String>,
+    /// Serve the mission-control page (real time): live plots of altitude, thrust, the link and
+    /// the processes, in a browser, from a process of its own off the loop's path. Without a
+    /// value: web.addr of the config (127.0.0.1 and a free port, printed at start)
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = "")]
+    pub web: Option<String>,
+    /// Let the page command the graph (switch, tune, reference, link, excitation, adaptation,
+    /// takeoff/land); each request needs the token printed at start (in the page's URL)
+    #[arg(long, requires = "web")]
+    pub web_control: bool,
     /// Run the loop's processes (plant or gateway, link, controller) with real-time scheduling:
     /// SCHED_FIFO at PRIO (default: realtime.priority of the config, else 50) and memory locked;
     /// pin them with realtime.cpus. Needs CAP_SYS_NICE / `ulimit -r` and CAP_IPC_LOCK /
@@ -314,6 +323,10 @@ pub enum BenchCmd {
     /// client, against the same graph without it (interleaved): the viewer's CPU and memory, the
     /// loop's round trip and missed periods
     Live(BenchLiveArgs),
+    /// Mission control (`up --web`) with one open page polling it, against the same graph
+    /// without it (interleaved): the web process's CPU and memory, the loop's round trip and
+    /// missed periods
+    Web(BenchWebArgs),
     /// The loop with CPU-bound hog processes on the machine, without and with real-time
     /// scheduling (`up --realtime`; interleaved pairs): missed periods, jitter, loop round trip
     Realtime(BenchRealtimeArgs),
@@ -438,6 +451,23 @@ pub struct BenchLiveArgs {
     #[arg(long, default_value_t = 2)]
     pub rounds: u32,
     #[arg(long, default_value = "althold-bench-live")]
+    pub name: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchWebArgs {
+    /// Drone counts to run
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub drones: Vec<u32>,
+    /// Measured window per run, once every process runs
+    #[arg(long, default_value = "20s")]
+    pub window: String,
+    /// Pairs of runs (without, with the page) per drone count
+    #[arg(long, default_value_t = 3)]
+    pub rounds: u32,
+    #[arg(long, default_value = "althold-bench-web")]
     pub name: String,
     #[arg(long)]
     pub json: bool,

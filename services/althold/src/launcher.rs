@@ -697,7 +697,7 @@ fn start_graph(
         } else {
             common.clone()
         };
-        if matches!(r.role, Role::Viewer | Role::Tunnel) && drones > 1 {
+        if matches!(r.role, Role::Viewer | Role::Tunnel | Role::Web) && drones > 1 {
             args.extend(["--drones".into(), drones.to_string()]);
         }
         procs.push(spawn(r.role, 0, &args)?);

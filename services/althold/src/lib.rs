@@ -14,6 +14,7 @@ pub mod replay;
 pub mod sim;
 pub mod sweep;
 pub mod top;
+pub mod web;
 
 /// The tunnel of a split graph (`up --part`), when this build has it (`--features zenoh`).
 pub mod tunnel {

@@ -31,6 +31,8 @@ pub struct GraphConfig {
     pub node: Vec<NodeConfig>,
     /// The live view (`up --live`): the viewer's Foxglove WebSocket server.
     pub live: LiveConfig,
+    /// The mission-control page (`up --web`): the web process's HTTP server.
+    pub web: WebConfig,
     /// Real-time scheduling of the loop's processes (`up --realtime`).
     pub realtime: RealtimeConfig,
     /// A graph split over two hosts (`up --part drone|ground`): the tunnel between them.
@@ -320,6 +322,39 @@ impl LiveConfig {
             bail!("live.backlog must be at least 1");
         }
         Ok((addr.ip().to_string(), addr.port()))
+    }
+}
+
+/// `[web]`: where the web process (`up --web`) serves the mission-control page.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WebConfig {
+    /// `HOST:PORT` to listen on; port 0 takes a free one (printed at start).
+    pub addr: String,
+    /// Whether the page may command the graph (switch, tune, reference, link, excitation,
+    /// adaptation, takeoff/land), with the token printed at start; off: it only watches.
+    pub control: bool,
+}
+
+impl Default for WebConfig {
+    fn default() -> Self {
+        Self {
+            addr: "127.0.0.1:0".into(),
+            control: false,
+        }
+    }
+}
+
+impl WebConfig {
+    /// The address, or a message that says what is wrong with it.
+    pub fn socket_addr(&self) -> Result<std::net::SocketAddr> {
+        self.addr.parse().with_context(|| {
+            format!(
+                "web.addr {:?}: not an IP address and port (e.g. 127.0.0.1:8080, or port 0 for a \
+                 free one)",
+                self.addr
+            )
+        })
     }
 }
 
@@ -1922,6 +1957,12 @@ on_stop = "land"          # a clean stop with the drone flying: land (hover, the
 [live]
 addr = "127.0.0.1:8765"   # HOST:PORT; it only sends, but anyone who reaches it sees the flight
 backlog = 1024            # messages queued per client; a slow client loses the oldest
+
+# The mission-control page (`up --web`): a web process off the loop's path, one page that watches the
+# loop and, with control on, commands it (every request carries the token printed at start).
+[web]
+addr = "127.0.0.1:0"      # HOST:PORT; port 0 = a free port, printed at start; loopback unless meant
+control = false           # also `up --web-control`: the page may switch, tune, move the reference, set the link
 
 # Real-time scheduling of the loop's processes (plant or gateway, link, controller) in a real-time
 # graph; also `up --realtime`. Needs CAP_SYS_NICE or `ulimit -r` >= priority (and CAP_IPC_LOCK or

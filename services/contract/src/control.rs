@@ -47,6 +47,8 @@ pub struct ControlRequest {
     pub force: u32,
     /// ADAPT: 1 on, 2 off, 0 the state only.
     pub adapt: u32,
+    /// Who asks ([`crate::sample::origin`]): recorded in the change's event.
+    pub origin: u32,
     /// SWITCH with `controller` = 0: the external controller's node name (`switch ext:NAME`).
     pub node: NodeName,
 }

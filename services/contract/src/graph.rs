@@ -283,7 +283,11 @@ wire!(
             "",
             "adapt refused: 1 uncertain, 2 no design, 3 less stable, 4 closed-loop check, 5 not applied"
         ),
-        (_reserved, "", "zero"),
+        (
+            origin,
+            "",
+            "who asked: 0 the CLI or the graph itself, 1 the mission-control page"
+        ),
     ]
 );
 wire!(
@@ -461,6 +465,11 @@ wire!(
             "tune: 1 = apply even if the closed-loop check fails"
         ),
         (adapt, "", "ADAPT: 1 on, 2 off, 0 the state only"),
+        (
+            origin,
+            "",
+            "who asks: 0 the CLI, 1 the mission-control page"
+        ),
         (node, "", "switch to controller 0: the external node's name"),
     ]
 );
@@ -654,6 +663,9 @@ pub enum Role {
     /// Bridges the services that cross between the two parts of a split graph over Zenoh
     /// (`up --part`): one on each host.
     Tunnel = 11,
+    /// Serves the mission-control page (`up --web`): watches the loop and, with `--web-control`,
+    /// sends the control plane's requests as the CLI does. Off the loop's path.
+    Web = 12,
 }
 
 /// Which graphs a role runs in.
@@ -785,7 +797,7 @@ const NO_MODES: Modes = Modes {
 };
 
 /// The role table.
-pub const ROLES: [RoleSpec; 11] = [
+pub const ROLES: [RoleSpec; 12] = [
     RoleSpec {
         role: Role::Plant,
         name: "plant",
@@ -883,6 +895,23 @@ pub const ROLES: [RoleSpec; 11] = [
         program: Program::Node,
         // Started by `up --live`. Not in lockstep: there every subscriber's full buffer blocks
         // its publisher, so a viewer would pace the loop; real time drops for it instead.
+        optional: true,
+        stop_order: 2,
+        stop_grace_ms: 0,
+        modes: Modes {
+            lockstep: false,
+            ..ALL_MODES
+        },
+        side: Side::Ground,
+        finishes: false,
+    },
+    RoleSpec {
+        role: Role::Web,
+        name: "web",
+        scope: Scope::Graph,
+        phase: Phase::Ground,
+        program: Program::Node,
+        // Started by `up --web`; real time only, as the viewer.
         optional: true,
         stop_order: 2,
         stop_grace_ms: 0,
@@ -1369,6 +1398,7 @@ const fn control<Req: Wire, Resp: Wire>(
 use QosClass::{Data, Status as StatusQos, Supervision};
 use Role::{
     Controller, External, Gateway, Launcher, Link, Observer, Plant, Recorder, Tool, Tunnel, Viewer,
+    Web,
 };
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
@@ -1406,7 +1436,7 @@ pub const DRONE_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement
 pub const GNC_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
     "gnc/{id}/measurement",
     &[Link],
-    &[Controller, Recorder, Viewer],
+    &[Controller, Recorder, Viewer, Web],
     Data,
     Recorded::Yes,
     "altitude samples as delivered to the ground (after the downlink)",
@@ -1415,7 +1445,7 @@ pub const GNC_MEASUREMENT: Topic<Measurement> = Topic::new(&data::<Measurement>(
 pub const GNC_COMMAND: Topic<Command> = Topic::new(&data::<Command>(
     "gnc/{id}/command",
     &[Controller],
-    &[Link, Recorder, Viewer],
+    &[Link, Recorder, Viewer, Web],
     Data,
     Recorded::Yes,
     "thrust commands u(k) as sent by the ground",
@@ -1442,7 +1472,7 @@ pub const GNC_REFERENCE: Topic<Reference> = Topic::new(&data::<Reference>(
 pub const GNC_EVENT: Topic<ControlEvent> = Topic::new(&data::<ControlEvent>(
     "gnc/{id}/event",
     &[Controller],
-    &[Recorder, Viewer],
+    &[Recorder, Viewer, Web],
     Data,
     Recorded::Yes,
     "switches, retunes and reference changes as they took effect",
@@ -1460,7 +1490,7 @@ pub const GNC_ESTIMATE: Topic<Estimate> = Topic::new(&data::<Estimate>(
 pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
     "link/{id}/event",
     &[Link],
-    &[Recorder, Viewer],
+    &[Recorder, Viewer, Web],
     Data,
     Recorded::Yes,
     "impairment specs as they took effect",
@@ -1469,7 +1499,7 @@ pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
 pub const SUPERVISION: Topic<SupervisionEvent> = Topic::new(&data::<SupervisionEvent>(
     "graph/supervision",
     &[Plant, Gateway, Launcher],
-    &[Recorder, Tool, Viewer],
+    &[Recorder, Tool, Viewer, Web],
     Supervision,
     Recorded::Yes,
     "faults and recoveries: failsafe transitions, deaths, restarts",
@@ -1488,6 +1518,7 @@ pub const STATUS: Topic<Status> = Topic::new(&data::<Status>(
     "graph/status",
     &[
         Plant, Link, Controller, Recorder, Gateway, Launcher, Observer, External, Viewer, Tunnel,
+        Web,
     ],
     &[Launcher, Recorder, Tool, Plant, Gateway, Viewer],
     StatusQos,

@@ -333,9 +333,27 @@ pub struct ControlEvent {
     /// before it existed (read as 0).
     #[serde(default)]
     pub reason: u32,
-    /// Zero.
-    #[serde(default)]
-    pub _reserved: u32,
+    /// Who asked for it ([`origin`]): 0 for the CLI and for what the graph does itself
+    /// (scheduled actions, adaptation), 1 for the mission-control page. Zero in recordings made
+    /// before it existed (the same bytes, then `_reserved`).
+    #[serde(default, alias = "_reserved")]
+    pub origin: u32,
+}
+
+/// Who asked for a change ([`ControlEvent::origin`], [`crate::control::ControlRequest::origin`]).
+pub mod origin {
+    /// `althold switch|tune|ref|adapt`, or the graph itself (a schedule, the self-tuning).
+    pub const CLI: u32 = 0;
+    /// The mission-control page (`up --web --web-control`).
+    pub const WEB: u32 = 1;
+
+    /// Its name.
+    pub fn name(origin: u32) -> &'static str {
+        match origin {
+            WEB => "web",
+            _ => "cli",
+        }
+    }
 }
 
 /// Why the self-tuning GMVSS refused an estimate or its design ([`ControlEvent::reason`]).

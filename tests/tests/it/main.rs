@@ -39,6 +39,8 @@ mod top;
 #[cfg(feature = "realtime")]
 mod tunnel;
 #[cfg(feature = "realtime")]
+mod web;
+#[cfg(feature = "realtime")]
 mod wire_spec;
 
 /// The venv with PyPI iceoryx2 0.10.0 that every Python node of the suite runs in (the SDK

@@ -175,38 +175,29 @@ pub fn run(a: BenchArgs) -> Result<i32> {
             })
         }
         BenchCmd::Live(a) => {
-            let window = parse_duration(&a.window)?;
-            if a.drones.iter().any(|&n| n == 0 || n as usize > MAX_DRONES) {
-                bail!("--drones: each count must be 1 to {MAX_DRONES}");
-            }
-            if a.rounds == 0 {
-                bail!("--rounds must be at least 1");
-            }
-            let mut runs = Vec::new();
-            for &n in &a.drones {
-                for round in 1..=a.rounds {
-                    for live in [false, true] {
-                        eprintln!(
-                            "bench live: {n} drone(s), round {round}/{}, {}, {:.0} s window ...",
-                            a.rounds,
-                            if live {
-                                "live view + 2 clients"
-                            } else {
-                                "no viewer"
-                            },
-                            window.as_secs_f64()
-                        );
-                        runs.push(bench::scale_run_with(
-                            n,
-                            window,
-                            &format!("{}-{n}", a.name),
-                            live,
-                        )?);
-                    }
-                }
-            }
+            let runs = paired(
+                &a.drones,
+                &a.window,
+                a.rounds,
+                &a.name,
+                bench::Reader::Live,
+                ("bench live", "live view + 2 clients", "no viewer"),
+            )?;
             emit(a.json.then_some(Json::Pretty), &runs, |r| {
                 bench::render_live(r)
+            })
+        }
+        BenchCmd::Web(a) => {
+            let runs = paired(
+                &a.drones,
+                &a.window,
+                a.rounds,
+                &a.name,
+                bench::Reader::Web,
+                ("bench web", "mission control + 1 page", "no page"),
+            )?;
+            emit(a.json.then_some(Json::Pretty), &runs, |r| {
+                bench::render_web(r)
             })
         }
         BenchCmd::Realtime(a) => {
@@ -286,4 +277,40 @@ fn recorder_formats(names: &[String]) -> Result<Vec<althold_contract::config::Re
         }
     }
     Ok(out)
+}
+
+/// `bench live` and `bench web`: per drone count, `rounds` pairs of runs, the graph alone and
+/// then with `reader`, interleaved (the VM's speed moves between runs; a pair compares within
+/// minutes). `says`: the bench's name and what each run of a pair is, for the progress lines.
+fn paired(
+    drones: &[u32],
+    window: &str,
+    rounds: u32,
+    name: &str,
+    reader: bench::Reader,
+    says: (&str, &str, &str),
+) -> Result<Vec<bench::ScaleRun>> {
+    let window = parse_duration(window)?;
+    if drones.iter().any(|&n| n == 0 || n as usize > MAX_DRONES) {
+        bail!("--drones: each count must be 1 to {MAX_DRONES}");
+    }
+    if rounds == 0 {
+        bail!("--rounds must be at least 1");
+    }
+    let mut runs = Vec::new();
+    for &n in drones {
+        for round in 1..=rounds {
+            for with in [false, true] {
+                eprintln!(
+                    "{}: {n} drone(s), round {round}/{rounds}, {}, {:.0} s window ...",
+                    says.0,
+                    if with { says.1 } else { says.2 },
+                    window.as_secs_f64()
+                );
+                let r = if with { reader } else { bench::Reader::None };
+                runs.push(bench::scale_run_with(n, window, &format!("{name}-{n}"), r)?);
+            }
+        }
+    }
+    Ok(runs)
 }

@@ -41,6 +41,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         Role::Viewer => althold_recorder::viewer::run(&args)?,
         Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
         Role::Tunnel => althold::tunnel::run(&args)?,
+        Role::Web => althold::web::run(&args)?,
         // Roles the launcher runs as their own executable, or not at all.
         other => bail!(
             "{} is not a role of `althold node` (the launcher runs it as {:?})",

@@ -76,6 +76,31 @@ pub fn run(a: UpArgs) -> Result<i32> {
             );
         }
     }
+    if let Some(addr) = &a.web {
+        if a.lockstep {
+            bail!(
+                "--web runs in real time: in lockstep a reader that falls behind would pace the \
+                 loop (open the recording instead)"
+            );
+        }
+        if !addr.is_empty() {
+            config.web.addr = addr.clone();
+        }
+        if a.web_control {
+            config.web.control = true;
+        }
+        let at = config.web.socket_addr().context("--web")?;
+        if !at.ip().is_loopback() {
+            tracing::warn!(
+                "--web {at}: listening beyond loopback; anyone who reaches it sees the flight{}",
+                if config.web.control {
+                    " (commands still need the token printed at start)"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
     if let Some(priority) = &a.realtime {
         if a.lockstep {
             bail!(
@@ -185,6 +210,9 @@ pub fn run(a: UpArgs) -> Result<i32> {
     let mut with = with;
     if a.live.is_some() && !with.contains(&Role::Viewer) {
         with.push(Role::Viewer);
+    }
+    if a.web.is_some() && !with.contains(&Role::Web) {
+        with.push(Role::Web);
     }
     let opts = UpOptions {
         config,
