@@ -94,6 +94,9 @@ struct Gateway {
     seq: u32,
     last_at: Instant,
     last_gaz: f32,
+    /// Who asks for the control request being served ([`althold_contract::sample::origin`]):
+    /// the `code` of a commanded action's event.
+    request_origin: u32,
     last_cmd_seq: u64,
     first_nav_seq: Option<u32>,
     last_nav_seq: Option<u32>,
@@ -290,8 +293,12 @@ impl Gateway {
                 role: Role::Gateway as u32,
                 pid: std::process::id(),
                 count,
+                code: if supervision_kind::is_command(kind) {
+                    self.request_origin as i32
+                } else {
+                    0
+                },
                 drone_id: self.drone_id,
-                ..Default::default()
             },
             now,
         )?)
@@ -518,6 +525,7 @@ impl Task for GatewayTask<'_> {
             let mut err = None;
             server.drain(|request| {
                 let raw_op = request.payload().op;
+                gw.request_origin = request.payload().origin;
                 let op = DroneOp::from_u32(raw_op);
                 let busy = gw.pending.is_some();
                 let r = match op {
@@ -570,6 +578,8 @@ impl Task for GatewayTask<'_> {
                     }
                 }
             })?;
+            // What the gateway does by itself from here (a clean stop's land) is nobody's request.
+            gw.request_origin = 0;
             if let Some(e) = err {
                 tracing::warn!("drone request failed: {e:#}");
             }
@@ -713,6 +723,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         seq: 0,
         last_at: Instant::now(),
         last_gaz: 0.0,
+        request_origin: 0,
         last_cmd_seq: NO_COMMAND,
         first_nav_seq: None,
         last_nav_seq: None,

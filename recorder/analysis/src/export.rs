@@ -26,7 +26,7 @@ fn role_name(v: u32) -> &'static str {
 /// The columns of a channel: (JSON field, CSV column, how the value is written). The first two
 /// are the log time: seconds since the run's first message, and the graph clock in ns.
 fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
-    use althold_contract::sample::{event_kind, supervision_kind};
+    use althold_contract::sample::{event_kind, origin, supervision_kind};
     let mut cols = vec![
         (
             "@log_time_s".to_string(),
@@ -49,6 +49,7 @@ fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
             ("controller" | "previous" | "active", _) => (field.to_string(), Cell::Controller),
             ("kind", Kind::Event) => (field.to_string(), Cell::Named(event_kind::name)),
             ("kind", Kind::Supervision) => (field.to_string(), Cell::Named(supervision_kind::name)),
+            ("origin", Kind::Event) => (field.to_string(), Cell::Named(origin::name)),
             ("role", Kind::Supervision | Kind::Status) => {
                 (field.to_string(), Cell::Named(role_name))
             }

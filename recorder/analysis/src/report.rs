@@ -4,7 +4,7 @@
 use crate::indexes::{self, SegmentIndexes};
 use althold_contract::sample::{
     ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, command_flags, direction,
-    event_kind, link_cause, supervision_kind,
+    event_kind, link_cause, origin, supervision_kind,
 };
 use althold_recorder::mcap_io::Recording;
 use anyhow::Result;
@@ -473,7 +473,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         // The first is the start's (in a recording older than the cause field, too).
         let changes: Vec<&&LinkEvent> = of_dir[1..]
             .iter()
-            .filter(|e| e.cause == link_cause::CHANGE)
+            .filter(|e| link_cause::is_change(e.cause))
             .collect();
         let restored = of_dir
             .iter()
@@ -672,7 +672,10 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             .supervision
             .iter()
             .filter(|(_, e)| supervision_kind::is_command(e.kind))
-            .map(|(_, e)| supervision_line(e, &nodes, &meas))
+            .map(|(_, e)| EventLine {
+                by: origin::name(e.code as u32).to_string(),
+                ..supervision_line(e, &nodes, &meas)
+            })
             .collect(),
     })
 }
@@ -794,7 +797,12 @@ pub fn render(r: &Report) -> String {
     if !r.drone_commands.is_empty() {
         let _ = writeln!(s, "\ndrone commands:");
         for e in &r.drone_commands {
-            let _ = writeln!(s, "  k = {:>6}  {}", e.k, e.what);
+            let by = if e.by == "web" {
+                " (from the web page)"
+            } else {
+                ""
+            };
+            let _ = writeln!(s, "  k = {:>6}  {}{by}", e.k, e.what);
         }
     }
     if !r.events.is_empty() {

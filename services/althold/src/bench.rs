@@ -6,6 +6,7 @@
 //! sample's delay is its stamp on leaving the link minus its stamp on entering it.
 
 use crate::launcher::{UpOptions, up};
+use crate::procfs::{machine_ticks, ticks_per_second};
 use althold_contract::config::GraphConfig;
 use althold_contract::sys::Signal;
 use anyhow::{Result, bail};
@@ -211,24 +212,9 @@ pub fn format_label(r: &althold_contract::config::RecorderConfig) -> String {
     format!("{}+{}", r.encoding.name(), r.compression.name())
 }
 
-/// CPU ticks (user + system, in `sysconf(_SC_CLK_TCK)` units) process `pid` has used; None if
-/// it is gone.
-pub fn cpu_ticks(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let rest = stat.rsplit_once(')')?.1;
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // After the command: state is field 3; utime and stime are fields 14 and 15 (1-based).
-    let utime: u64 = fields.get(11)?.parse().ok()?;
-    let stime: u64 = fields.get(12)?.parse().ok()?;
-    Some(utime + stime)
-}
-
-/// Clock ticks per second of `/proc/PID/stat` times.
-pub fn ticks_per_second() -> f64 {
-    match rustix::param::clock_ticks_per_second() {
-        0 => 100.0,
-        t => t as f64,
-    }
+/// CPU ticks (user + system) process `pid` has used; None if it is gone.
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    crate::procfs::stat(pid).map(|s| s.cpu_ticks)
 }
 
 /// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory,
@@ -1490,70 +1476,25 @@ struct ProcSample {
 
 /// Every process whose parent is `parent`, with its role (`althold node <role>`, or "launcher").
 fn children_of(parent: u32) -> Vec<ProcSample> {
-    let mut out = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for entry in dir.flatten() {
-        let Some(pid) = entry
-            .file_name()
-            .to_str()
-            .and_then(|s| s.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        let Some((_, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let ppid: Option<u32> = rest.split_whitespace().nth(1).and_then(|s| s.parse().ok());
-        if ppid != Some(parent) {
-            continue;
-        }
-        if let Some(p) = proc_sample(pid) {
-            out.push(p);
-        }
-    }
-    out
+    crate::procfs::pids()
+        .into_iter()
+        .filter(|&pid| crate::procfs::stat(pid).is_some_and(|s| s.ppid == parent))
+        .filter_map(proc_sample)
+        .collect()
 }
 
 fn proc_sample(pid: u32) -> Option<ProcSample> {
-    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
-    let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
-    let role = match args.iter().position(|a| *a == b"node") {
-        Some(i) => String::from_utf8_lossy(args.get(i + 1)?).into_owned(),
+    let args = crate::procfs::cmdline(pid)?;
+    let role = match args.iter().position(|a| a == "node") {
+        Some(i) => args.get(i + 1)?.clone(),
         None => "launcher".to_string(),
     };
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let rss_kb = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
-        .unwrap_or(0);
     Some(ProcSample {
         pid,
         role,
         cpu_ticks: cpu_ticks(pid)?,
-        rss_kb,
+        rss_kb: crate::procfs::rss_kib(pid).unwrap_or(0),
     })
-}
-
-/// (busy, total) jiffies of the whole machine from /proc/stat.
-fn machine_ticks() -> (u64, u64) {
-    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    let Some(line) = stat.lines().next() else {
-        return (0, 0);
-    };
-    let v: Vec<u64> = line
-        .split_whitespace()
-        .skip(1)
-        .filter_map(|x| x.parse().ok())
-        .collect();
-    let total: u64 = v.iter().sum();
-    let idle = v.get(3).copied().unwrap_or(0) + v.get(4).copied().unwrap_or(0);
-    (total - idle, total)
 }
 
 fn cores() -> f64 {
@@ -2403,20 +2344,7 @@ pub struct Summary {
 }
 
 fn machine() -> String {
-    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let model = cpuinfo
-        .lines()
-        .find_map(|l| l.strip_prefix("model name"))
-        .and_then(|l| l.split(':').nth(1))
-        .unwrap_or("unknown CPU")
-        .trim()
-        .to_string();
-    let mem_gib = std::fs::read_to_string("/proc/meminfo")
-        .unwrap_or_default()
-        .lines()
-        .find_map(|l| l.strip_prefix("MemTotal:"))
-        .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
-        .map_or(0.0, |kb| kb / 1024.0 / 1024.0);
+    let (model, mem_gib) = crate::procfs::cpu_and_memory();
     format!("{} × {model}, {mem_gib:.0} GiB", cores() as u32)
 }
 

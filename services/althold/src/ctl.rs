@@ -533,7 +533,7 @@ impl Watch {
                         c.call(
                             althold_contract::control::DroneRequest {
                                 op: DroneOp::Show as u32,
-                                _reserved: 0,
+                                origin: 0,
                             },
                             TIMEOUT,
                         )

@@ -10,6 +10,7 @@ pub mod ctl;
 pub mod launcher;
 pub mod node_check;
 pub mod paper;
+pub mod procfs;
 pub mod replay;
 pub mod sim;
 pub mod sweep;

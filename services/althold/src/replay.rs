@@ -305,7 +305,7 @@ fn link_changes(
             direction::DOWNLINK => 1,
             _ => continue,
         };
-        if e.cause != althold_contract::sample::link_cause::CHANGE {
+        if !althold_contract::sample::link_cause::is_change(e.cause) {
             // A link's first announcement, or a restarted one's (`link_restarts`).
             in_force[slot] = spec;
             continue;
@@ -602,7 +602,7 @@ fn link_restarts(rec: &Recording) -> Result<Vec<(u64, u32, althold_contract::spe
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for (_, e) in &rec.link_events {
-        if e.cause == link_cause::CHANGE {
+        if link_cause::is_change(e.cause) {
             continue;
         }
         if seen.insert(e.direction) {

@@ -59,7 +59,6 @@ pub struct Top {
     cpu: HashMap<u32, Window>,
     processed: HashMap<(String, u32, u32), Window>,
     ticks_per_s: f64,
-    page_mib: f64,
 }
 
 /// A counter's readings of the last [`WINDOW`]: rates over it, not over one refresh (CPU time
@@ -82,22 +81,14 @@ impl Window {
     }
 }
 
-/// Resident memory of `pid` in pages (`/proc/PID/statm`, second field).
-fn rss_pages(pid: u32) -> Option<u64> {
-    let statm = std::fs::read_to_string(format!("/proc/{pid}/statm")).ok()?;
-    statm.split_whitespace().nth(1)?.parse().ok()
-}
-
 impl Top {
     /// Connects to graph `graph` (drone `id` must be one of its drones).
     pub fn connect(graph: &str, id: u32) -> Result<Top> {
-        let page = rustix::param::page_size().max(4096) as f64;
         Ok(Top {
             watch: Watch::connect(graph, id)?,
             cpu: HashMap::new(),
             processed: HashMap::new(),
-            ticks_per_s: crate::bench::ticks_per_second(),
-            page_mib: page / (1024.0 * 1024.0),
+            ticks_per_s: crate::procfs::ticks_per_second(),
         })
     }
 
@@ -165,7 +156,8 @@ impl Top {
             .map(|health| {
                 let pid = health.pid;
                 let tps = self.ticks_per_s;
-                let cpu_percent = crate::bench::cpu_ticks(pid).and_then(|ticks| {
+                let cpu_percent = crate::procfs::stat(pid).and_then(|s| {
+                    let ticks = s.cpu_ticks;
                     let w = self.cpu.entry(pid).or_default();
                     w.rate(ticks, now).map(|t| t / tps * 100.0)
                 });
@@ -177,7 +169,7 @@ impl Top {
                     .rate(health.processed, now);
                 ProcessRow {
                     cpu_percent,
-                    rss_mib: rss_pages(pid).map(|p| p as f64 * self.page_mib),
+                    rss_mib: crate::procfs::rss_kib(pid).map(|k| k as f64 / 1024.0),
                     rate_per_s,
                     health,
                 }
@@ -199,8 +191,5 @@ impl Top {
 
 /// Whether process `pid` runs (exists and is not a zombie).
 fn process_runs(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
-        s.rsplit_once(')')
-            .is_some_and(|(_, rest)| !rest.trim_start().starts_with('Z'))
-    })
+    crate::procfs::stat(pid).is_some_and(|s| s.runs())
 }

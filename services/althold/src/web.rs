@@ -615,7 +615,7 @@ impl Site {
                         op: op as u32,
                         set_uplink: u32::from(uplink.is_some()),
                         set_downlink: u32::from(downlink.is_some()),
-                        _reserved: 0,
+                        origin: althold_contract::sample::origin::WEB,
                         uplink: spec(&uplink)?,
                         downlink: spec(&downlink)?,
                     },
@@ -637,7 +637,7 @@ impl Site {
                     id,
                     DroneRequest {
                         op: op as u32,
-                        ..Default::default()
+                        origin: althold_contract::sample::origin::WEB,
                     },
                 )?;
                 if r.is_ok() {

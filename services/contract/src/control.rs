@@ -224,8 +224,9 @@ pub struct LinkRequest {
     pub set_uplink: u32,
     /// Set: 1 = replace the downlink spec.
     pub set_downlink: u32,
-    /// Zero.
-    pub _reserved: u32,
+    /// Who asks ([`crate::sample::origin`]): a change from the page is announced as
+    /// [`crate::sample::link_cause::CHANGE_FROM_WEB`].
+    pub origin: u32,
     /// Uplink spec.
     pub uplink: SpecText,
     /// Downlink spec.
@@ -316,8 +317,9 @@ wire_enum! {
 pub struct DroneRequest {
     /// 1 show, 2 takeoff, 3 land, 4 emergency.
     pub op: u32,
-    /// Zero.
-    pub _reserved: u32,
+    /// Who asks ([`crate::sample::origin`]): recorded as the `code` of the commanded action's
+    /// supervision event.
+    pub origin: u32,
 }
 
 /// The gateway's view of the drone link.

@@ -370,7 +370,7 @@ wire!(
         (
             cause,
             "",
-            "0 start, 1 change (link set), 2 restored after a restart"
+            "0 start, 1 change (link set), 2 restored after a restart, 3 change from the mission-control page"
         ),
     ]
 );
@@ -392,7 +392,11 @@ wire!(
         ),
         (pid, "", "its pid (0 in lockstep)"),
         (count, "", "restarts so far"),
-        (code, "", "exit status, or -signal"),
+        (
+            code,
+            "",
+            "exit status, or -signal; a commanded action: who asked (0 the CLI, 1 the page)"
+        ),
         (drone_id, "", "drone id"),
     ]
 );
@@ -529,7 +533,11 @@ wire!(
         (op, "", "1 set, 2 show, 3 clear, 4 reset"),
         (set_uplink, "", "set: 1 = replace the uplink spec"),
         (set_downlink, "", "set: 1 = replace the downlink spec"),
-        (_reserved, "", "zero"),
+        (
+            origin,
+            "",
+            "who asks: 0 the CLI, 1 the mission-control page"
+        ),
         (uplink, "", "uplink spec"),
         (downlink, "", "downlink spec"),
     ]
@@ -573,7 +581,11 @@ wire!(
     "althold::DroneRequest",
     [
         (op, "", "1 show, 2 takeoff, 3 land, 4 emergency"),
-        (_reserved, "", "zero"),
+        (
+            origin,
+            "",
+            "who asks: 0 the CLI, 1 the mission-control page"
+        ),
     ]
 );
 wire!(

@@ -467,7 +467,8 @@ pub struct SupervisionEvent {
     pub pid: u32,
     /// Restarts so far.
     pub count: u32,
-    /// Exit status, or -signal.
+    /// Exit status, or -signal; for a commanded action (`supervision_kind::is_command`), who
+    /// asked for it ([`origin`]).
     pub code: i32,
     /// Drone id.
     pub drone_id: u32,
@@ -518,12 +519,20 @@ pub mod link_cause {
     pub const CHANGE: u32 = 1;
     /// A restarted link took over the spec its predecessor had (its state file).
     pub const RESTORED: u32 = 2;
+    /// A change as [`CHANGE`], asked for by the mission-control page (`up --web`).
+    pub const CHANGE_FROM_WEB: u32 = 3;
+
+    /// A change of spec, whoever asked.
+    pub fn is_change(cause: u32) -> bool {
+        matches!(cause, CHANGE | CHANGE_FROM_WEB)
+    }
 
     /// Its name.
     pub fn name(cause: u32) -> &'static str {
         match cause {
             START => "start",
             RESTORED => "restored",
+            CHANGE_FROM_WEB => "change-web",
             _ => "change",
         }
     }
@@ -533,6 +542,7 @@ pub mod link_cause {
         match name {
             "start" => START,
             "restored" => RESTORED,
+            "change-web" => CHANGE_FROM_WEB,
             _ => CHANGE,
         }
     }
@@ -667,5 +677,27 @@ impl RecorderFault {
         Self::from_u32(fault)
             .unwrap_or(RecorderFault::WriteError)
             .name()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every cause survives a JSON recording: the page's changes stay the page's.
+    #[test]
+    fn every_link_cause_reads_back_from_its_name() {
+        for cause in [
+            link_cause::START,
+            link_cause::CHANGE,
+            link_cause::RESTORED,
+            link_cause::CHANGE_FROM_WEB,
+        ] {
+            assert_eq!(link_cause::parse(link_cause::name(cause)), cause);
+        }
+        assert!(link_cause::is_change(link_cause::CHANGE_FROM_WEB));
+        assert!(!link_cause::is_change(link_cause::RESTORED));
+        assert_eq!(origin::name(origin::WEB), "web");
+        assert_eq!(origin::name(origin::CLI), "cli");
     }
 }

@@ -234,6 +234,11 @@ impl Link {
             }
         };
         let mut changed = Vec::new();
+        let cause = if req.origin == althold_contract::sample::origin::WEB {
+            link_cause::CHANGE_FROM_WEB
+        } else {
+            link_cause::CHANGE
+        };
         let early_words = |n: u64| match n {
             0 => String::new(),
             n => {
@@ -242,12 +247,12 @@ impl Link {
         };
         if let Some(s) = up {
             let n = self.task.up.set_spec(s.clone(), now);
-            self.announce(direction::UPLINK, &s, now, link_cause::CHANGE, n)?;
+            self.announce(direction::UPLINK, &s, now, cause, n)?;
             changed.push(format!("uplink \"{s}\"{}", early_words(n)));
         }
         if let Some(s) = down {
             let n = self.task.down.set_spec(s.clone(), now);
-            self.announce(direction::DOWNLINK, &s, now, link_cause::CHANGE, n)?;
+            self.announce(direction::DOWNLINK, &s, now, cause, n)?;
             changed.push(format!("downlink \"{s}\"{}", early_words(n)));
         }
         self.keep_state();

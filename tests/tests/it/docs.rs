@@ -159,6 +159,15 @@ fn bin_dir() -> PathBuf {
 fn run_block(block: &Block, dir: &Path, bin: &Path) -> Result<(), String> {
     let suffix = althold_tests::unique_name("doc");
     let (script, names) = unique_names(&block.body, &suffix);
+    // `cmd | head` makes cmd die of SIGPIPE whenever head is done first: under pipefail the
+    // block would fail by timing (seen in CI). Write to a file, or grep, instead.
+    if block.body.contains("| head") {
+        return Err(format!(
+            "{}: a runnable block pipes into head, which fails it by timing (SIGPIPE under \
+             pipefail): write to a file instead",
+            block.at()
+        ));
+    }
     if block.body.contains("althold up") && names.is_empty() {
         return Err(format!(
             "{}: a runnable block that starts a graph gives it a --name (the default name is \
@@ -338,6 +347,7 @@ fn a_broken_block_fails_the_docs_test() {
         block("althold desing\n", &[]),
         block("althold design --jsn\n", &[]),
         block("althold design\n", &["no such text"]),
+        block("althold design | head -1\n", &[]),
         block("althold up --lockstep --steps 10 --record runs/x\n", &[]),
     ];
     for case in &cases {

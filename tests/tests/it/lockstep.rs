@@ -160,7 +160,11 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         "the process was already gone"
     );
     std::thread::sleep(Duration::from_millis(300));
-    let cpu_ticks = |pid| althold::bench::cpu_ticks(pid).expect("the process is running");
+    let cpu_ticks = |pid| {
+        althold::procfs::stat(pid)
+            .expect("the process is running")
+            .cpu_ticks
+    };
     let before: Vec<u64> = others.iter().map(|&p| cpu_ticks(p)).collect();
     std::thread::sleep(Duration::from_secs(1));
     let used: Vec<u64> = others

@@ -158,8 +158,8 @@ fn mission_control_in_chromium_watches_switches_refuses_a_tune_and_sets_the_link
         rec.link_events
             .iter()
             .any(|(_, e)| e.spec.as_str() == "delay 195ms loss random 20%"
-                && e.cause == althold_contract::sample::link_cause::CHANGE),
-        "the page's link change is not in the recording"
+                && e.cause == althold_contract::sample::link_cause::CHANGE_FROM_WEB),
+        "the page's link change is not in the recording as the page's"
     );
     assert!(
         rec.events.iter().any(

@@ -14,7 +14,7 @@ pub fn run(cmd: DroneCmd) -> Result<i32> {
     let (r, info) = althold::ctl::drone_call(
         &target.name,
         target.drone_id,
-        DroneRequest { op, _reserved: 0 },
+        DroneRequest { op, origin: 0 },
     )?;
     if !r.is_ok() {
         bail!("{info}: {}", r.message());

@@ -45,7 +45,7 @@ pub fn run(cmd: LinkCmd) -> Result<i32> {
                 op,
                 set_uplink: u32::from(a.uplink.is_some()),
                 set_downlink: u32::from(a.downlink.is_some()),
-                _reserved: 0,
+                origin: 0,
                 uplink: text(a.uplink.as_deref().unwrap_or(""))?,
                 downlink: text(a.downlink.as_deref().unwrap_or(""))?,
             };
