@@ -522,7 +522,6 @@ impl Task for GatewayTask<'_> {
             }
         }
         if woke == self.on_ctl {
-            let mut err = None;
             server.drain(|request| {
                 let raw_op = request.payload().op;
                 gw.request_origin = request.payload().origin;
@@ -571,18 +570,17 @@ impl Task for GatewayTask<'_> {
                             .with_message(false, &format!("unknown drone request op {raw_op}")),
                     ),
                     (Ok(msg), _) => control::answer(request, gw.state().with_message(true, msg)),
+                    // Answered with the reason, and logged: a request that failed is not the
+                    // gateway's end.
                     (Err(e), _) => {
+                        tracing::warn!("drone request failed: {e:#}");
                         let response = gw.state().with_message(false, &format!("{e:#}"));
-                        err = Some(e);
                         control::answer(request, response);
                     }
                 }
             })?;
             // What the gateway does by itself from here (a clean stop's land) is nobody's request.
             gw.request_origin = 0;
-            if let Some(e) = err {
-                tracing::warn!("drone request failed: {e:#}");
-            }
         }
         if woke == self.on_timer {
             timer.clear();

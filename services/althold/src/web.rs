@@ -651,10 +651,15 @@ impl Site {
     }
 }
 
-/// Takes a `top` snapshot for the page every [`STATE_PERIOD`] until `stop`.
-fn watch_state(graph: String, ids: Vec<u32>, hub: Arc<Mutex<Hub>>, stop: Arc<AtomicFlag>) {
+/// Takes a `top` snapshot for the page every [`STATE_PERIOD`] until `stop` is dropped.
+fn watch_state(
+    graph: String,
+    ids: Vec<u32>,
+    hub: Arc<Mutex<Hub>>,
+    stop: std::sync::mpsc::Receiver<()>,
+) {
     let mut top = None;
-    while !stop.get() {
+    loop {
         let started = Instant::now();
         if top.is_none() {
             match crate::top::Top::connect(&graph, ids[0]) {
@@ -675,22 +680,18 @@ fn watch_state(graph: String, ids: Vec<u32>, hub: Arc<Mutex<Hub>>, stop: Arc<Ato
                 }
             }
         }
-        std::thread::sleep(STATE_PERIOD.saturating_sub(started.elapsed()));
+        // Woken at once when the process stops (the sender is dropped).
+        match stop.recv_timeout(STATE_PERIOD.saturating_sub(started.elapsed())) {
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            _ => return,
+        }
     }
 }
 
-/// A flag set once, read by other threads.
-#[derive(Default)]
-struct AtomicFlag(std::sync::atomic::AtomicBool);
-
-impl AtomicFlag {
-    fn set(&self) {
-        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
-    }
-    fn get(&self) -> bool {
-        self.0.load(std::sync::atomic::Ordering::Relaxed)
-    }
-}
+/// How long a stopping web process waits for its threads: a snapshot or a control request in
+/// flight may wait seconds for a graph that is stopping too, and the launcher kills a process
+/// that takes longer than a second to stop (seen in CI: "web did not stop within 1.05s").
+const EXIT_GRACE: Duration = Duration::from_millis(400);
 
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = args.config.clone();
@@ -754,15 +755,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             }
         }));
     }
-    let stop = Arc::new(AtomicFlag::default());
+    let (stop, stopped) = std::sync::mpsc::channel::<()>();
     let state_thread = {
-        let (graph, ids, hub, stop) = (
-            cfg.graph.name.clone(),
-            ids.clone(),
-            hub.clone(),
-            stop.clone(),
-        );
-        std::thread::spawn(move || watch_state(graph, ids, hub, stop))
+        let (graph, ids, hub) = (cfg.graph.name.clone(), ids.clone(), hub.clone());
+        std::thread::spawn(move || watch_state(graph, ids, hub, stopped))
     };
     let _interval = p.waitset.attach_interval(POLL_PERIOD).map_err(ws_err)?;
     p.heartbeat.publish(state::READY, 0, 0)?;
@@ -783,14 +779,20 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         last_seq: BTreeMap::new(),
     };
     let r = p.drive(task);
-    stop.set();
+    drop(stop);
     for _ in 0..WORKERS {
         server.unblock();
     }
-    for w in workers {
-        let _ = w.join();
+    // A thread still inside a call after the grace ends with the process.
+    let mut threads = workers;
+    threads.push(state_thread);
+    let deadline = Instant::now() + EXIT_GRACE;
+    while threads.iter().any(|t| !t.is_finished()) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
     }
-    let _ = state_thread.join();
+    for t in threads.into_iter().filter(|t| t.is_finished()) {
+        let _ = t.join();
+    }
     r
 }
 

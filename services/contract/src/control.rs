@@ -645,6 +645,27 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
         }
         Ok(())
     }
+
+    /// [`Self::drain`] with a handler that may fail: the first error stops the drain and is
+    /// returned (later requests stay queued).
+    pub fn try_drain<E: From<Error>>(
+        &self,
+        mut f: impl FnMut(Pending<Req, Resp>) -> core::result::Result<(), E>,
+    ) -> core::result::Result<(), E> {
+        self.listener.try_wait(|_| {}).map_err(|e| {
+            Error::service(&self.name, format!("control events of {:?}", self.name), e)
+        })?;
+        while let Some(request) = self.server.receive().map_err(|e| {
+            Error::service(
+                &self.name,
+                format!("cannot receive a request on {:?}", self.name),
+                e,
+            )
+        })? {
+            f(request)?;
+        }
+        Ok(())
+    }
 }
 
 /// Answers a request; a client that went away is not an error of the server.

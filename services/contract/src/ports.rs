@@ -437,6 +437,30 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
         Ok(n)
     }
 
+    /// [`Self::drain`] with a handler that may fail: the first error stops the drain and is
+    /// returned (what is still queued stays queued), so a task's error is never smuggled out of
+    /// the closure.
+    pub fn try_drain<E: From<Error>>(
+        &self,
+        mut f: impl FnMut(Stamp, T) -> core::result::Result<(), E>,
+    ) -> core::result::Result<usize, E> {
+        if !self.loop_clears_wakeups.get() {
+            self.clear_wakeups()?;
+        }
+        let mut n = 0;
+        while let Some((stamp, payload)) = outside(|| {
+            self.subscriber
+                .receive()
+                .map(|s| s.map(|s| (*s.user_header(), *s.payload())))
+        })
+        .map_err(|e| Error::service(&self.name, format!("cannot receive on {:?}", self.name), e))?
+        {
+            f(stamp, payload)?;
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Consumes the pending wake-ups of its listener (none: nothing to do).
     pub fn clear_wakeups(&self) -> Result<()> {
         if let Some(listener) = &self.listener {

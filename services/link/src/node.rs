@@ -292,36 +292,25 @@ impl Task for LinkProcess<'_> {
             } else {
                 monotonic_ns()
             };
-            let mut err = None;
-            self.server
-                .drain(|request| match self.link.serve(request.payload(), now) {
-                    Ok(response) => control::answer(request, response),
-                    Err(e) => err = Some(e),
-                })?;
-            if let Some(e) = err {
-                return Err(e);
-            }
+            self.server.try_drain(|request| {
+                let response = self.link.serve(request.payload(), now)?;
+                control::answer(request, response);
+                anyhow::Ok(())
+            })?;
         }
         if self.lockstep {
             if woke == self.on_meas {
-                let mut relay_err = None;
-                self.drone_meas_rx.drain(|stamp, m| {
+                self.drone_meas_rx.try_drain(|stamp, m| {
                     if !self.announced {
                         self.announced = true;
-                        if let Err(e) = self.link.announce_specs(stamp.sent_ns) {
-                            relay_err = Some(e);
-                        }
+                        self.link.announce_specs(stamp.sent_ns)?;
                     }
                     self.tick.open(m.seq, stamp.sent_ns);
                     self.link.task.on_measurement(stamp.sent_ns, m);
-                    match self.link.release_down(self.tick.now()) {
-                        Ok(n) => self.tick.released(n),
-                        Err(e) => relay_err = Some(e),
-                    }
+                    let n = self.link.release_down(self.tick.now())?;
+                    self.tick.released(n);
+                    anyhow::Ok(())
                 })?;
-                if let Some(e) = relay_err {
-                    return Err(e);
-                }
             }
             if woke == self.on_cmd {
                 let mut answered = 0;
@@ -344,14 +333,11 @@ impl Task for LinkProcess<'_> {
             }
         } else {
             if woke == self.on_meas {
-                let mut relay_err = None;
                 let on_receipt = self.on_receipt;
-                self.drone_meas_rx.drain(|stamp, m| {
+                self.drone_meas_rx.try_drain(|stamp, m| {
                     if !self.announced {
                         self.announced = true;
-                        if let Err(e) = self.link.announce_specs(monotonic_ns()) {
-                            relay_err = Some(e);
-                        }
+                        self.link.announce_specs(monotonic_ns())?;
                     }
                     let entered = if on_receipt {
                         monotonic_ns()
@@ -359,10 +345,8 @@ impl Task for LinkProcess<'_> {
                         stamp.sent_ns
                     };
                     self.link.task.on_measurement(entered, m);
+                    anyhow::Ok(())
                 })?;
-                if let Some(e) = relay_err {
-                    return Err(e);
-                }
             }
             if woke == self.on_cmd {
                 self.gnc_cmd_rx

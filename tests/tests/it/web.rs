@@ -152,6 +152,8 @@ fn mission_control_in_chromium_watches_switches_refuses_a_tune_and_sets_the_link
     );
     let status = g.wait(Duration::from_secs(90)).expect("up ended");
     assert!(status.success(), "{}", g.log());
+    // It stops within the launcher's grace, whatever its threads were doing.
+    assert!(!g.log().contains("web did not stop"), "{}", g.log());
     // The page's actions are in the recording as the CLI's are.
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     assert!(
