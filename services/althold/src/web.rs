@@ -520,11 +520,7 @@ impl Site {
                 ..request
             };
             let (r, info) = ctl::call(graph_name, id, request)?;
-            if r.is_ok() {
-                Ok(format!("{} ({info})", r.message()))
-            } else {
-                bail!("refused by {info}: {}", r.message())
-            }
+            answered(&r, &info)
         };
         match path {
             "/api/switch" => {
@@ -620,11 +616,7 @@ impl Site {
                         downlink: spec(&downlink)?,
                     },
                 )?;
-                if r.is_ok() {
-                    Ok(format!("{} ({info})", r.message()))
-                } else {
-                    bail!("refused by {info}: {}", r.message())
-                }
+                answered(&r, &info)
             }
             "/api/drone" => {
                 let op = match text("op").as_deref() {
@@ -640,14 +632,19 @@ impl Site {
                         origin: althold_contract::sample::origin::WEB,
                     },
                 )?;
-                if r.is_ok() {
-                    Ok(format!("{} ({info})", r.message()))
-                } else {
-                    bail!("refused by {info}: {}", r.message())
-                }
+                answered(&r, &info)
             }
             other => bail!("no command {other}"),
         }
+    }
+}
+
+/// A control plane's answer as the CLI words it: what was done, or why it was refused.
+fn answered(r: &impl Answer, info: &ctl::GraphInfo) -> Result<String> {
+    if r.is_ok() {
+        Ok(format!("{} ({info})", r.message()))
+    } else {
+        bail!("refused by {info}: {}", r.message())
     }
 }
 

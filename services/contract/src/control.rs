@@ -631,19 +631,10 @@ impl<Req: Payload, Resp: Payload> Server<Req, Resp> {
 
     /// Hands every queued request to `f`, which answers it or keeps it for later.
     pub fn drain(&self, mut f: impl FnMut(Pending<Req, Resp>)) -> Result<()> {
-        self.listener.try_wait(|_| {}).map_err(|e| {
-            Error::service(&self.name, format!("control events of {:?}", self.name), e)
-        })?;
-        while let Some(request) = self.server.receive().map_err(|e| {
-            Error::service(
-                &self.name,
-                format!("cannot receive a request on {:?}", self.name),
-                e,
-            )
-        })? {
+        self.try_drain(|request| {
             f(request);
-        }
-        Ok(())
+            Ok::<(), Error>(())
+        })
     }
 
     /// [`Self::drain`] with a handler that may fail: the first error stops the drain and is

@@ -420,21 +420,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
     /// In a polling lockstep loop the loop consumes them, once, before it blocks
     /// ([`crate::runtime`]): a wake-up read per sample would be a syscall per sample.
     pub fn drain(&self, mut f: impl FnMut(Stamp, T)) -> Result<usize> {
-        if !self.loop_clears_wakeups.get() {
-            self.clear_wakeups()?;
-        }
-        let mut n = 0;
-        while let Some((stamp, payload)) = outside(|| {
-            self.subscriber
-                .receive()
-                .map(|s| s.map(|s| (*s.user_header(), *s.payload())))
-        })
-        .map_err(|e| Error::service(&self.name, format!("cannot receive on {:?}", self.name), e))?
-        {
+        self.try_drain(|stamp, payload| {
             f(stamp, payload);
-            n += 1;
-        }
-        Ok(n)
+            Ok::<(), Error>(())
+        })
     }
 
     /// [`Self::drain`] with a handler that may fail: the first error stops the drain and is
