@@ -23,8 +23,8 @@
 //! otherwise: the gateway notices navdata stopping in flight and asks for it again.)
 
 use crate::protocol::{self, AtCommand, Demo, Navdata, state};
-use althold_contract::config::{ModelConfig, PlantConfig};
-use althold_plant_sim::Plant;
+use althold_contract::config::{ModelConfig, PlantChange, PlantConfig};
+use althold_plant_sim::{Dynamics, Plant};
 use anyhow::{Context, Result};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::time::{Duration, Instant};
@@ -102,6 +102,9 @@ pub struct EmulatorOptions {
     pub noise: bool,
     /// The drone it is, where it is not the model (`[plant]`'s scenario keys; y0 is the ground).
     pub plant: PlantConfig,
+    /// Changes to the drone in flight (`--at K:plant=…`), K counted in samples flown since the
+    /// first takeoff, in order.
+    pub changes: Vec<(u64, PlantChange)>,
 }
 
 /// The drone's behaviour, without sockets.
@@ -124,6 +127,12 @@ pub struct Drone {
     last_seq: Option<u32>,
     last_command: Option<Instant>,
     navdata_seq: u32,
+    /// The changes in flight still to come, the samples flown so far, and the dynamics in force
+    /// (kept across a landing: a payload stays on).
+    changes: std::collections::VecDeque<(u64, PlantChange)>,
+    flown: u64,
+    dynamics: Dynamics,
+    configured: Dynamics,
     pub rejected: u64,
     pub stale: u64,
 }
@@ -148,6 +157,11 @@ impl Drone {
         noise: bool,
         seed: u64,
     ) -> Result<Drone> {
+        let configured = Dynamics {
+            gain: 1.0,
+            mass: 1.0,
+            extra_delay: scenario.effective()?.extra_delay_samples,
+        };
         Ok(Drone {
             plant: Self::ground(model, scenario, noise, seed)?,
             scenario: scenario.clone(),
@@ -165,9 +179,51 @@ impl Drone {
             last_seq: None,
             last_command: None,
             navdata_seq: 0,
+            changes: Default::default(),
+            flown: 0,
+            dynamics: configured,
+            configured,
             rejected: 0,
             stale: 0,
         })
+    }
+
+    /// Changes the drone in flight as `changes` say (K: samples flown since the first takeoff).
+    pub fn with_changes(mut self, changes: &[(u64, PlantChange)]) -> Drone {
+        let mut changes = changes.to_vec();
+        // Stable: two changes at one K apply in the order given.
+        changes.sort_by_key(|(at, _)| *at);
+        self.changes = changes.into();
+        self
+    }
+
+    /// The dynamics in force, relative to the drone as configured.
+    pub fn dynamics(&self) -> Dynamics {
+        self.dynamics
+    }
+
+    /// Applies the changes due at the sample about to be flown.
+    fn change_dynamics(&mut self) {
+        let mut changed = false;
+        while let Some((at, c)) = self.changes.front()
+            && *at <= self.flown
+        {
+            self.dynamics = self.dynamics.with(c);
+            self.changes.pop_front();
+            changed = true;
+        }
+        if changed {
+            let d = self.dynamics;
+            self.plant.set_dynamics(d.factor(), d.extra_delay as usize);
+            tracing::info!(
+                "the drone changed at sample {} in flight: gain {}, mass {}, extra delay {} \
+                 (relative to the drone as configured)",
+                self.flown,
+                d.gain,
+                d.mass,
+                d.extra_delay
+            );
+        }
     }
 
     fn ground(
@@ -289,6 +345,8 @@ impl Drone {
         self.gaz_integral = 0.0;
         self.period_start = Some(now);
         let (altitude_mm, vz_mm_s) = if self.flying {
+            self.change_dynamics();
+            self.flown += 1;
             let _ = self.plant.apply(self.navdata_seq as u64, u);
             self.plant.advance();
             let out = self.plant.sample();
@@ -304,6 +362,10 @@ impl Drone {
                 self.noise,
                 self.seed.wrapping_add(self.navdata_seq as u64),
             )?;
+            if self.dynamics != self.configured {
+                let d = self.dynamics;
+                self.plant.set_dynamics(d.factor(), d.extra_delay as usize);
+            }
             (0, 0.0)
         };
         let mut bits = state::ALTITUDE_CONTROL | state::CONTROL;
@@ -392,7 +454,8 @@ pub fn run(opts: &EmulatorOptions) -> Result<()> {
         opts.navdata_port,
         opts.video_port
     );
-    let mut drone = Drone::with_scenario(&opts.model, &opts.plant, opts.noise, opts.seed)?;
+    let mut drone = Drone::with_scenario(&opts.model, &opts.plant, opts.noise, opts.seed)?
+        .with_changes(&opts.changes);
     let mut clients = NavClients::default();
     let mut video_clients: Vec<TcpStream> = Vec::new();
     let period = Duration::from_secs_f64(opts.model.ts_s);
@@ -533,6 +596,47 @@ mod tests {
         assert!(
             real < model - 100,
             "model {model} mm, real-flight {real} mm"
+        );
+    }
+
+    /// `--at K:plant=…`: the drone flies as configured for K samples in flight, then with the
+    /// change (the same gaz climbs less with less thrust), and the change outlives a landing.
+    #[test]
+    fn a_change_in_flight_acts_at_its_sample_and_stays() {
+        let fly = |changes: &[(u64, PlantChange)]| {
+            let mut d = Drone::new(&ModelConfig::default(), false, 1)
+                .unwrap()
+                .with_changes(changes);
+            let t0 = Instant::now();
+            d.at(&at(1, "CONFIG=SEQ,\"general:navdata_demo\",\"TRUE\""), t0);
+            d.tick(t0).unwrap();
+            d.at(&at(2, "CTRL=SEQ,5,0"), t0);
+            d.at(&at(3, &format!("REF=SEQ,{}", protocol::REF_TAKEOFF)), t0);
+            let mut alts = Vec::new();
+            let (t, _) = climb(&mut d, t0, |p| alts.push(p.demo.unwrap().altitude_mm));
+            d.at(&at(100, &format!("REF=SEQ,{}", protocol::REF_LAND)), t);
+            d.tick(t + Duration::from_millis(65)).unwrap();
+            (alts, d.dynamics())
+        };
+        let change = PlantChange::parse("gain=0.5,extra_delay=2").unwrap();
+        let (before, same) = fly(&[]);
+        let (after, changed) = fly(&[(20, change)]);
+        assert_eq!(before[..20], after[..20], "as configured until sample 20");
+        assert!(
+            after[39] < before[39] - 50,
+            "less thrust after: {} vs {} mm",
+            after[39],
+            before[39]
+        );
+        assert_eq!(
+            same,
+            Drone::new(&ModelConfig::default(), false, 1)
+                .unwrap()
+                .dynamics()
+        );
+        assert_eq!(
+            (changed.gain, changed.mass, changed.extra_delay),
+            (0.5, 1.0, 2)
         );
     }
 

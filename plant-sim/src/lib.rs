@@ -13,9 +13,9 @@
 pub mod node;
 pub mod state_file;
 
-use althold_contract::config::{ModelConfig, PlantConfig};
+use althold_contract::config::{ModelConfig, PlantChange, PlantConfig};
 use althold_contract::lockstep::DroneSide;
-use althold_contract::sample::{Command, Measurement, supervision_kind};
+use althold_contract::sample::{Command, Measurement, PlantEvent, supervision_kind};
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -70,9 +70,9 @@ pub struct Plant {
     gust_rng: ChaCha8Rng,
     /// The first state is the altitude (C = [1 0 …]): the drone cannot go below the floor.
     floored: bool,
-    /// The thrust's effect relative to the drone as configured, changed in flight by a
-    /// scheduled `plant=gain=G` (a payload, a sagging battery); 1 otherwise, which multiplies
-    /// exactly (every flight without it is what it was).
+    /// The thrust's effect relative to the drone as configured (gain / mass), changed in
+    /// flight by `plant set` or `--at K:plant=…` (a payload, a sagging battery); 1 otherwise,
+    /// which multiplies exactly (every flight without it is what it was).
     in_flight_gain: f64,
 }
 
@@ -208,10 +208,20 @@ impl Plant {
         StandardNormal.sample(&mut self.rng)
     }
 
-    /// Scales the thrust's effect (B) by `gain` relative to the drone as configured, from the
-    /// next period on (`plant=gain=G`).
-    pub fn set_gain(&mut self, gain: f64) {
-        self.in_flight_gain = gain;
+    /// The drone as changed in flight, from the next period on: the thrust's effect (B) scaled
+    /// by `factor` relative to the drone as configured, and commands delayed `extra_delay`
+    /// samples. A longer delay repeats the oldest command on its way (the drone holds what it
+    /// had); a shorter one drops the oldest (they act sooner).
+    pub fn set_dynamics(&mut self, factor: f64, extra_delay: usize) {
+        self.in_flight_gain = factor;
+        while self.delayed.len() < extra_delay {
+            let oldest = self.delayed.front().copied().unwrap_or(self.u_held);
+            self.delayed.push_front(oldest);
+        }
+        while self.delayed.len() > extra_delay {
+            self.delayed.pop_front();
+        }
+        self.mismatch.extra_delay = extra_delay;
     }
 
     /// Advances one period: x(k) = A x(k−1) + B u + Γ w(k−1), u the command held (after the
@@ -412,6 +422,40 @@ pub struct Snapshot {
     pub gust: f64,
     #[serde(default)]
     pub gust_pos: [u64; 2],
+    /// The dynamics changed in flight (`plant set`, `--at K:plant=…`); None: as configured.
+    #[serde(default)]
+    pub dynamics: Option<Dynamics>,
+}
+
+/// The simulated drone's dynamics in flight, relative to the drone as configured.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Dynamics {
+    /// The factor on B.
+    pub gain: f64,
+    /// The mass relative to the configured one (B is divided by it).
+    pub mass: f64,
+    /// Samples of extra delay before a command acts.
+    pub extra_delay: u32,
+}
+
+impl Dynamics {
+    /// The keys `c` gives, the others kept.
+    pub fn with(self, c: &PlantChange) -> Dynamics {
+        Dynamics {
+            gain: c.gain.unwrap_or(self.gain),
+            mass: c.mass.unwrap_or(self.mass),
+            extra_delay: c.extra_delay.unwrap_or(self.extra_delay),
+        }
+    }
+
+    /// B's factor: gain / mass (exactly the gain when the mass is 1).
+    pub fn factor(&self) -> f64 {
+        if self.mass == 1.0 {
+            self.gain
+        } else {
+            self.gain / self.mass
+        }
+    }
 }
 
 /// What the drone side does when commands stop (controller or link dead, or total loss): hold the
@@ -552,9 +596,17 @@ pub struct PlantTask {
     /// The failsafe mode the next tick flies, whatever this plant's own failsafe says (for
     /// `althold replay`'s twin, which follows the flight's).
     forced_failsafe: Option<FailsafeMode>,
-    /// The schedule's `plant=gain=G` changes, by k: the gain at tick k is the last one at or
-    /// before it (a function of k, so a restarted plant needs no state for it).
-    gains: Vec<(u64, f64)>,
+    /// The schedule's `plant=…` changes, by k, and how many have been applied: each applies at
+    /// the first tick at or after its k.
+    scheduled: Vec<(u64, PlantChange)>,
+    next_scheduled: usize,
+    /// A `plant set` received, for the next tick (with who asked).
+    requested: Option<(PlantChange, u32)>,
+    /// The dynamics in force, and as configured.
+    dynamics: Dynamics,
+    configured: Dynamics,
+    /// A change that took effect at the last tick, for the process to publish.
+    changed: Option<PlantEvent>,
 }
 
 impl PlantTask {
@@ -587,6 +639,7 @@ impl PlantTask {
         };
         s.applied_before = self.applied_before;
         s.started = self.started;
+        s.dynamics = (self.dynamics != self.configured).then_some(self.dynamics);
     }
 
     /// The command held now: (thrust, seq).
@@ -626,6 +679,11 @@ impl PlantTask {
                 self.seed
             );
         }
+        // The dynamics first: the saved commands in flight are as many as its extra delay.
+        self.dynamics = s.dynamics.unwrap_or(self.configured);
+        self.plant
+            .set_dynamics(self.dynamics.factor(), self.dynamics.extra_delay as usize);
+        self.next_scheduled = self.scheduled.partition_point(|(at, _)| *at < s.next_k);
         self.plant.restore(s)?;
         self.hold.deferred = s.deferred;
         self.hold.newest = s.newest;
@@ -647,6 +705,11 @@ impl PlantTask {
     /// Drone `cfg.graph.drone_id` of `cfg`, seeded with `cfg.graph.seed`.
     pub fn new(cfg: &althold_contract::GraphConfig) -> Result<Self> {
         let sv = &cfg.supervision;
+        let configured = Dynamics {
+            gain: 1.0,
+            mass: 1.0,
+            extra_delay: cfg.plant.effective()?.extra_delay_samples,
+        };
         Ok(PlantTask {
             plant: Plant::new(cfg.plant_model(), &cfg.plant, cfg.graph.seed)?,
             hold: CommandHold::default(),
@@ -660,23 +723,91 @@ impl PlantTask {
             seed: cfg.graph.seed,
             started: false,
             forced_failsafe: None,
-            gains: {
-                let mut g: Vec<(u64, f64)> = cfg
+            scheduled: {
+                let mut changes: Vec<(u64, PlantChange)> = cfg
                     .schedule
                     .iter()
                     .filter_map(
                         |a| match althold_contract::config::Action::parse(&a.action) {
-                            Ok(althold_contract::config::Action::Plant { gain }) => {
-                                Some((a.at, gain))
-                            }
+                            Ok(althold_contract::config::Action::Plant(c)) => Some((a.at, c)),
                             _ => None,
                         },
                     )
                     .collect();
-                g.sort_by_key(|(at, _)| *at);
-                g
+                // Stable: two changes at one k apply in the schedule's order.
+                changes.sort_by_key(|(at, _)| *at);
+                changes
             },
+            next_scheduled: 0,
+            requested: None,
+            dynamics: configured,
+            configured,
+            changed: None,
         })
+    }
+
+    /// Changes the drone from the next tick on (`althold plant set`), as `origin` asked; a
+    /// second request before that tick adds its keys to the first's. Returns the dynamics it
+    /// will fly.
+    pub fn request(&mut self, change: &PlantChange, origin: u32) -> Dynamics {
+        let merged = match self.requested.take() {
+            Some((before, _)) => PlantChange {
+                gain: change.gain.or(before.gain),
+                mass: change.mass.or(before.mass),
+                extra_delay: change.extra_delay.or(before.extra_delay),
+            },
+            None => *change,
+        };
+        self.requested = Some((merged, origin));
+        self.dynamics.with(&merged)
+    }
+
+    /// The tick a change requested now takes effect at, `next` the next tick to take: that one,
+    /// or the one after when it is the first (tick 0 measures the drone as it starts; a change
+    /// acts on the periods flown after it).
+    pub fn change_tick(&self, next: u64) -> u64 {
+        if self.started { next } else { next + 1 }
+    }
+
+    /// The dynamics in force.
+    pub fn dynamics(&self) -> Dynamics {
+        self.dynamics
+    }
+
+    /// The change that took effect at the last tick, once.
+    pub fn take_change(&mut self) -> Option<PlantEvent> {
+        self.changed.take()
+    }
+
+    /// Applies the schedule's changes due at tick `k` and the one requested, before the tick's
+    /// period is flown.
+    fn change_dynamics(&mut self, k: u64, t_ns: u64) {
+        let mut origin = None;
+        while let Some((at, c)) = self.scheduled.get(self.next_scheduled)
+            && *at <= k
+        {
+            self.dynamics = self.dynamics.with(c);
+            origin = Some(althold_contract::sample::origin::SCHEDULE);
+            self.next_scheduled += 1;
+        }
+        if let Some((c, who)) = self.requested.take() {
+            self.dynamics = self.dynamics.with(&c);
+            origin = Some(who);
+        }
+        if let Some(origin) = origin {
+            let d = self.dynamics;
+            self.plant.set_dynamics(d.factor(), d.extra_delay as usize);
+            self.changed = Some(PlantEvent {
+                time_ns: t_ns,
+                k,
+                gain: d.gain,
+                mass: d.mass,
+                extra_delay: d.extra_delay,
+                drone_id: self.drone_id,
+                origin,
+                _reserved: 0,
+            });
+        }
     }
 
     /// The command hold's counts (applied, rejected, stale).
@@ -718,15 +849,7 @@ impl DroneSide for PlantTask {
                 self.failsafe.mode = mode;
             }
             self.plant.failsafe(self.failsafe.mode());
-            if !self.gains.is_empty() {
-                let gain = self
-                    .gains
-                    .iter()
-                    .rev()
-                    .find(|(at, _)| *at <= k)
-                    .map_or(1.0, |(_, g)| *g);
-                self.plant.set_gain(gain);
-            }
+            self.change_dynamics(k, t_ns);
             self.plant.advance();
         }
         self.started = true;
@@ -927,11 +1050,89 @@ mod tests {
         unlike.plant.gust_sigma = 0.05;
         unlike.plant.gust_tau_s = 1.5;
         for cfg in [althold_contract::GraphConfig::default(), unlike] {
-            restored_continues(&cfg);
+            restored_continues(&cfg, None);
         }
+        // A drone changed in flight (`plant set`) stays changed: its gain, mass and the
+        // commands inside its new extra delay.
+        let live = PlantChange::parse("gain=0.7,mass=1.2,extra_delay=3").unwrap();
+        restored_continues(&althold_contract::GraphConfig::default(), Some(live));
     }
 
-    fn restored_continues(cfg: &althold_contract::GraphConfig) {
+    /// `set_dynamics`: B scaled by the factor from the next period on; a longer extra delay
+    /// makes a new command act that many periods later (the drone holds what it had), a
+    /// shorter one drops the oldest commands on their way.
+    #[test]
+    fn a_change_in_flight_scales_b_and_moves_the_delay() {
+        let mut p = quiet();
+        p.set_dynamics(0.5, 0);
+        p.apply(0, 0.5).unwrap();
+        p.advance();
+        assert!((p.state()[0] - 0.0370 * 0.5 * 0.5).abs() < 1e-15);
+        let mut p = quiet();
+        p.apply(0, 0.2).unwrap();
+        p.set_dynamics(1.0, 2);
+        p.apply(1, 0.4).unwrap();
+        let mut used = Vec::new();
+        for _ in 0..3 {
+            let before = p.state()[1];
+            p.advance();
+            // x2(k) = a21 x1(k−1) + a22 x2(k−1) + b21 u: the u this period used (a21 x1 is
+            // below 1e-4 of it at these altitudes).
+            used.push((p.state()[1] - 0.1823 * before) / 0.5699);
+        }
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-3;
+        assert!(close(used[0], 0.2) && close(used[1], 0.2), "{used:?}");
+        assert!(close(used[2], 0.4), "{used:?}");
+        p.set_dynamics(1.0, 0);
+        p.apply(2, -0.3).unwrap();
+        let before = p.state()[1];
+        p.advance();
+        assert!(
+            close((p.state()[1] - 0.1823 * before) / 0.5699, -0.3),
+            "no delay left: the held command acts at once"
+        );
+    }
+
+    /// The schedule's and a request's changes take effect at their tick, once each, with who
+    /// asked; two requests before a tick add up; x(k) is the first state to follow them.
+    #[test]
+    fn changes_take_effect_at_their_tick_with_who_asked() {
+        let mut cfg = althold_contract::GraphConfig::default();
+        cfg.plant.noise = false;
+        cfg.schedule
+            .push(althold_contract::config::ScheduledAction::parse_at("5:plant=gain=0.5").unwrap());
+        let mut t = PlantTask::new(&cfg).unwrap();
+        let mut events = |_: u32| {};
+        let mut changes = Vec::new();
+        // Tick 0 measures the drone as it starts: a change asked before it acts from tick 1.
+        assert_eq!(t.change_tick(0), 1);
+        for k in 0..12 {
+            if k == 1 {
+                assert_eq!(t.change_tick(1), 1);
+            }
+            if k == 8 {
+                t.request(&PlantChange::parse("mass=2").unwrap(), 0);
+                let d = t.request(&PlantChange::parse("extra_delay=1").unwrap(), 1);
+                assert_eq!((d.gain, d.mass, d.extra_delay), (0.5, 2.0, 1));
+            }
+            t.tick(k, k * 1000, &mut events);
+            changes.extend(t.take_change());
+        }
+        let seen: Vec<_> = changes
+            .iter()
+            .map(|e| (e.k, e.gain, e.mass, e.extra_delay, e.origin))
+            .collect();
+        assert_eq!(
+            seen,
+            [
+                (5, 0.5, 1.0, 0, althold_contract::sample::origin::SCHEDULE),
+                (8, 0.5, 2.0, 1, 1)
+            ]
+        );
+        assert_eq!(t.dynamics().factor(), 0.25);
+    }
+
+    fn restored_continues(cfg: &althold_contract::GraphConfig, live: Option<PlantChange>) {
         let mut a = PlantTask::new(cfg).unwrap();
         let command = |k: u64| Command {
             seq: k,
@@ -942,6 +1143,11 @@ mod tests {
         let mut events = |_: u32| {};
         let mut snap = Snapshot::default();
         for k in 0..=20 {
+            if k == 10
+                && let Some(c) = &live
+            {
+                a.request(c, 0);
+            }
             a.tick(k, k * ts, &mut events);
             // Commands stop for 12 ticks: the failsafe is counting when the snapshot is taken.
             if !(8..20).contains(&k) {
@@ -959,6 +1165,7 @@ mod tests {
         let (read, _) = state_file::StateFile::read(&path).unwrap().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(read, snap);
+        assert_eq!(read.dynamics.is_some(), live.is_some());
         let mut b = PlantTask::new(cfg).unwrap();
         b.restore(&read).unwrap();
         for k in 21..60 {

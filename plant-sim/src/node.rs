@@ -9,12 +9,14 @@
 use crate::state_file::StateFile;
 use crate::{PlantTask, Snapshot};
 use althold_contract::clock::{DeadlineTimer, monotonic_ns};
+use althold_contract::control::{self, Answer, PlantOp, PlantResponse, PlantServer};
 use althold_contract::graph;
 use althold_contract::lockstep::DroneSide;
 use althold_contract::ports::{Rx, Tx};
 use althold_contract::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
 use althold_contract::sample::{
-    Command, Measurement, Role, StepDone, SupervisionEvent, command_flags, state, supervision_kind,
+    Command, Measurement, PlantEvent, Role, StepDone, SupervisionEvent, command_flags, origin,
+    state, supervision_kind,
 };
 use althold_contract::stats::{LatencyHistogram, LoopStats};
 use anyhow::{Result, bail};
@@ -71,16 +73,35 @@ fn receive(
     Ok(n as u64)
 }
 
-/// Takes tick `k` at `t`; a failsafe transition is logged and published on `graph/supervision`.
+/// The plant's outputs besides the measurement: its supervision events and its changes in flight.
+struct Events<'a> {
+    supervision: &'a Tx<SupervisionEvent>,
+    plant: &'a Tx<PlantEvent>,
+}
+
+/// Takes tick `k` at `t`; a failsafe transition is logged and published on `graph/supervision`,
+/// a change of the drone's dynamics on `drone/<id>/plant/event`.
 fn take_tick(
     task: &mut PlantTask,
     k: u64,
     t: u64,
-    events_tx: &Tx<SupervisionEvent>,
+    events: &Events,
     lockstep: bool,
 ) -> Result<Measurement> {
     let mut transition = None;
     let m = task.tick(k, t, &mut |kind| transition = Some(kind));
+    if let Some(change) = task.take_change() {
+        tracing::info!(
+            k,
+            gain = change.gain,
+            mass = change.mass,
+            extra_delay = change.extra_delay,
+            "the drone changed (from the {})",
+            origin::name(change.origin)
+        );
+        events.plant.send(&change, t)?;
+    }
+    let events_tx = events.supervision;
     if let Some(kind) = transition {
         if kind != supervision_kind::FAILSAFE_HOLD {
             tracing::warn!(k, "failsafe: {}", supervision_kind::name(kind));
@@ -100,6 +121,17 @@ fn take_tick(
         )?;
     }
     Ok(m)
+}
+
+/// `gain 0.7, mass 1, extra delay 1 sample`.
+fn describe(d: &crate::Dynamics) -> String {
+    format!(
+        "gain {}, mass {}, extra delay {} sample{}",
+        d.gain,
+        d.mass,
+        d.extra_delay,
+        if d.extra_delay == 1 { "" } else { "s" }
+    )
 }
 
 /// How the plant's ticks are clocked.
@@ -139,13 +171,15 @@ struct PlantProcess<'a> {
     output: Option<&'a std::path::Path>,
     node: &'a iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
     meas_tx: &'a Tx<Measurement>,
-    events_tx: &'a Tx<SupervisionEvent>,
+    events: Events<'a>,
     cmd_rx: &'a Rx<Command>,
     step_rx: &'a Rx<StepDone>,
     timer: &'a DeadlineTimer,
     on_cmd: Wake,
     on_step: Wake,
     on_timer: Wake,
+    server: &'a PlantServer,
+    on_control: Wake,
     /// Real time: where the state goes at every tick ([`crate::state_file`]), and its buffer.
     state: Option<(StateFile, Snapshot)>,
 }
@@ -168,8 +202,60 @@ impl PlantProcess<'_> {
 }
 
 impl PlantProcess<'_> {
+    /// Answers `althold plant show|set`; a set takes effect at the next tick.
+    fn serve(&mut self) -> Result<()> {
+        // Lockstep: `k` is the last tick taken; real time: the next one to take.
+        let next = self
+            .task
+            .change_tick(if self.lockstep { self.k + 1 } else { self.k });
+        self.server.try_drain(|request| {
+            let r = *request.payload();
+            let (ok, text, d) = match PlantOp::from_u32(r.op) {
+                Some(PlantOp::Show) => {
+                    let d = self.task.dynamics();
+                    (
+                        true,
+                        format!("drone {}: {}", self.drone_id, describe(&d)),
+                        d,
+                    )
+                }
+                Some(PlantOp::Set) => match r.change() {
+                    Ok(change) => {
+                        let d = self.task.request(&change, r.origin);
+                        let text = format!(
+                            "drone {}: {} from tick {next} on",
+                            self.drone_id,
+                            describe(&d)
+                        );
+                        tracing::info!(k = next, "plant set {}: {text}", change.text());
+                        (true, text, d)
+                    }
+                    Err(e) => (false, format!("{e:#}"), self.task.dynamics()),
+                },
+                None => (
+                    false,
+                    format!("unknown plant request {}", r.op),
+                    self.task.dynamics(),
+                ),
+            };
+            let response = PlantResponse {
+                k: next,
+                gain: d.gain,
+                mass: d.mass,
+                extra_delay: d.extra_delay,
+                ..PlantResponse::default()
+            }
+            .with_message(ok, &text);
+            control::answer(request, response);
+            anyhow::Ok(())
+        })
+    }
+
     fn lockstep_wake(&mut self, woke: Wake, total: u64) -> Result<()> {
         let ts_ns = self.ts_ns;
+        if woke == self.on_control {
+            self.serve()?;
+        }
         if woke == self.on_step {
             let k = self.k;
             self.step_rx.drain(|_, s| {
@@ -199,7 +285,7 @@ impl PlantProcess<'_> {
                 self.finished = true;
             } else {
                 let t = self.k * ts_ns;
-                let m = take_tick(&mut self.task, self.k, t, self.events_tx, self.lockstep)?;
+                let m = take_tick(&mut self.task, self.k, t, &self.events, self.lockstep)?;
                 self.meas_tx.send(&m, t)?;
             }
         }
@@ -208,6 +294,9 @@ impl PlantProcess<'_> {
 
     fn real_time_wake(&mut self, woke: Wake) -> Result<bool> {
         let ts_ns = self.ts_ns;
+        if woke == self.on_control {
+            self.serve()?;
+        }
         let Clock::RealTime {
             t0,
             first_k,
@@ -253,7 +342,7 @@ impl PlantProcess<'_> {
                     );
                 }
             }
-            let m = take_tick(&mut self.task, self.k, now, self.events_tx, self.lockstep)?;
+            let m = take_tick(&mut self.task, self.k, now, &self.events, self.lockstep)?;
             self.meas_tx.send(&m, now)?;
             self.k += 1;
             let t0 = *t0;
@@ -369,7 +458,7 @@ fn resume(
     task: &mut PlantTask,
     path: &std::path::Path,
     ts_ns: u64,
-    events_tx: &Tx<SupervisionEvent>,
+    events: &Events,
 ) -> Result<Option<(u64, u64, u64)>> {
     let saved = match StateFile::read(path) {
         Ok(Some((s, generation))) if s.ts_ns == ts_ns => Some((s, generation)),
@@ -402,7 +491,7 @@ fn resume(
     let due = (now + ts_ns / 2).saturating_sub(s.t0_ns).div_ceil(ts_ns);
     let next = due.max(s.next_k);
     for k in s.next_k..next {
-        take_tick(task, k, s.t0_ns + k * ts_ns, events_tx, false)?;
+        take_tick(task, k, s.t0_ns + k * ts_ns, events, false)?;
     }
     let unseen = next - s.next_k;
     tracing::warn!(
@@ -411,7 +500,7 @@ fn resume(
         "resumed the flight from the saved state of tick {} ({unseen} ticks flown unseen while no plant ran)",
         s.next_k.saturating_sub(1)
     );
-    events_tx.send(
+    events.supervision.send(
         &SupervisionEvent {
             time_ns: now,
             k: next,
@@ -449,6 +538,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     p.heartbeat.publish(state::RUNNING, 0, 0)?;
     let ts_ns = cfg.model.ts_ns();
     let events_tx = p.publisher(graph::SUPERVISION)?;
+    let plant_tx = p.publisher(graph::PLANT_EVENT)?;
+    let events = Events {
+        supervision: &events_tx,
+        plant: &plant_tx,
+    };
+    let server = PlantServer::new(&p.node, graph::PLANT_CONTROL, id)?;
+    let (_g_control, on_control) = p.attach(server.listener())?;
     let (_g_cmd, on_cmd) = p.attach(cmd_rx.listener()?)?;
     let _wake_to_beat = p.wake_to_beat()?;
     let timer = DeadlineTimer::new()?;
@@ -465,7 +561,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         };
         // Tick 0 is published before the loop; each StepDone(k) triggers tick k+1.
         if total > 0 {
-            meas_tx.send(&take_tick(&mut task, 0, 0, &events_tx, true)?, 0)?;
+            meas_tx.send(&take_tick(&mut task, 0, 0, &events, true)?, 0)?;
         } else {
             finished = true;
         }
@@ -488,7 +584,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         };
         let mut t0 = first_tick.saturating_sub(k * ts_ns);
         let saved = match (&args.state, args.restarted) {
-            (Some(path), true) => resume(&mut task, path, ts_ns, &events_tx)?,
+            (Some(path), true) => resume(&mut task, path, ts_ns, &events)?,
             _ => None,
         };
         let after = match saved {
@@ -530,13 +626,15 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         output: args.output.as_deref(),
         node: &p.node,
         meas_tx: &meas_tx,
-        events_tx: &events_tx,
+        events,
         cmd_rx: &cmd_rx,
         step_rx: &step_rx,
         timer: &timer,
         on_cmd: on_cmd.clone(),
         on_step: on_step.clone(),
         on_timer,
+        server: &server,
+        on_control,
         state,
     };
     if finished {

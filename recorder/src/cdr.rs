@@ -198,6 +198,7 @@ pub fn to_json(kind: crate::mcap_io::Kind, data: &[u8], out: &mut Vec<u8>) -> Re
         K::ProposalRequest => go::<s::ProposalRequest>(data, out),
         K::Proposal => go::<s::Proposal>(data, out),
         K::Estimate => go::<s::Estimate>(data, out),
+        K::PlantEvent => go::<s::PlantEvent>(data, out),
     }
 }
 
@@ -334,6 +335,7 @@ mod tests {
         });
         assert!(n > 40, "{n}");
         round_trip(Estimate::default());
+        round_trip(PlantEvent::default());
         round_trip(StepDone::default());
     }
 

@@ -37,6 +37,7 @@ pub enum Kind {
     ProposalRequest,
     Proposal,
     Estimate,
+    PlantEvent,
 }
 
 impl Kind {
@@ -53,6 +54,7 @@ impl Kind {
             Kind::ProposalRequest => "althold.ProposalRequest",
             Kind::Proposal => "althold.Proposal",
             Kind::Estimate => "althold.Estimate",
+            Kind::PlantEvent => "althold.PlantEvent",
         }
     }
 
@@ -71,6 +73,7 @@ impl Kind {
             Kind::ProposalRequest => &althold_contract::sample::ProposalRequest::LAYOUT,
             Kind::Proposal => &althold_contract::sample::Proposal::LAYOUT,
             Kind::Estimate => &althold_contract::sample::Estimate::LAYOUT,
+            Kind::PlantEvent => &althold_contract::sample::PlantEvent::LAYOUT,
         }
     }
 
@@ -103,7 +106,7 @@ impl Kind {
         Self::ALL.into_iter().find(|k| k.layout().type_name == name)
     }
 
-    const ALL: [Kind; 11] = [
+    const ALL: [Kind; 12] = [
         Kind::Measurement,
         Kind::Command,
         Kind::Reference,
@@ -115,6 +118,7 @@ impl Kind {
         Kind::ProposalRequest,
         Kind::Proposal,
         Kind::Estimate,
+        Kind::PlantEvent,
     ];
 
     /// (field, JSON type, description) of the payload, as the recorded JSON has them.
@@ -366,6 +370,8 @@ pub struct Recording {
     pub references: Vec<(u64, Reference)>,
     /// The self-tuning GMVSS's estimates (none without `[controller.adaptive]`).
     pub estimates: Vec<(u64, althold_contract::sample::Estimate)>,
+    /// The simulated drone's changes in flight (`plant set`, `--at K:plant=…`).
+    pub plant_events: Vec<(u64, althold_contract::sample::PlantEvent)>,
     pub events: Vec<(u64, ControlEvent)>,
     pub link_events: Vec<(u64, LinkEvent)>,
     pub supervision: Vec<(u64, SupervisionEvent)>,
@@ -977,6 +983,7 @@ fn scan_one_bytes(
             (Some("gnc"), "request") => rec.ext_requests.push(decode(data)?),
             (Some("gnc"), "proposal") => rec.proposals.push(decode(data)?),
             (Some("gnc"), "estimate") => rec.estimates.push(decode(data)?),
+            (Some("drone"), "event") => rec.plant_events.push(decode(data)?),
             _ => {}
         }
         Ok(())

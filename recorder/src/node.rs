@@ -59,6 +59,7 @@ pub(crate) enum Sub {
     ProposalRequest(Rx<althold_contract::sample::ProposalRequest>),
     Proposal(Rx<althold_contract::sample::Proposal>),
     Estimate(Rx<althold_contract::sample::Estimate>),
+    PlantEvent(Rx<althold_contract::sample::PlantEvent>),
 }
 
 impl Sub {
@@ -97,6 +98,7 @@ impl Sub {
             Kind::ProposalRequest => Sub::ProposalRequest(rx(node, name, spec, read)?),
             Kind::Proposal => Sub::Proposal(rx(node, name, spec, read)?),
             Kind::Estimate => Sub::Estimate(rx(node, name, spec, read)?),
+            Kind::PlantEvent => Sub::PlantEvent(rx(node, name, spec, read)?),
         })
     }
 
@@ -114,6 +116,7 @@ impl Sub {
             Sub::ProposalRequest(rx) => rx.drain(|st, r| to.take(&st, r.time_ns, &r)),
             Sub::Proposal(rx) => rx.drain(|st, p| to.take(&st, st.sent_ns, &p)),
             Sub::Estimate(rx) => rx.drain(|st, e| to.take(&st, st.sent_ns, &e)),
+            Sub::PlantEvent(rx) => rx.drain(|st, e| to.take(&st, e.time_ns, &e)),
             Sub::Status(rx) => rx.drain(|st, status| to.status(&st, &status)),
         }
     }
@@ -133,6 +136,7 @@ impl Sub {
             Sub::ProposalRequest(r) => r.listener(),
             Sub::Proposal(r) => r.listener(),
             Sub::Estimate(r) => r.listener(),
+            Sub::PlantEvent(r) => r.listener(),
         }
     }
 }

@@ -257,6 +257,9 @@ pub struct Report {
     pub externals: Vec<ExternalLine>,
     /// Switches, retunes and reference changes, as they took effect.
     pub events: Vec<EventLine>,
+    /// The simulated drone's changes in flight (`plant set`, `--at K:plant=…`), as they took
+    /// effect.
+    pub plant_changes: Vec<EventLine>,
     /// A lockstep run that did not run its steps (its launcher was killed, or a signal stopped
     /// it): why, in words.
     pub aborted: Option<String>,
@@ -617,6 +620,22 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 })
                 .collect()
         },
+        plant_changes: rec
+            .plant_events
+            .iter()
+            .map(|(_, e)| EventLine {
+                k: e.k,
+                kind: "plant".to_string(),
+                what: format!(
+                    "gain {}, mass {}, extra delay {} sample{}",
+                    e.gain,
+                    e.mass,
+                    e.extra_delay,
+                    if e.extra_delay == 1 { "" } else { "s" }
+                ),
+                by: origin::name(e.origin).to_string(),
+            })
+            .collect(),
         aborted: aborted(rec, published),
         downlink,
         uplink,
@@ -812,6 +831,20 @@ pub fn render(r: &Report) -> String {
                 " (from the web page)"
             } else {
                 ""
+            };
+            let _ = writeln!(s, "  k = {:>6}  {}{by}", e.k, e.what);
+        }
+    }
+    if !r.plant_changes.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nthe drone changed in flight (relative to the drone as configured):"
+        );
+        for e in &r.plant_changes {
+            let by = match e.by.as_str() {
+                "web" => " (from the web page)",
+                "schedule" => " (scheduled)",
+                _ => "",
             };
             let _ = writeln!(s, "  k = {:>6}  {}{by}", e.k, e.what);
         }

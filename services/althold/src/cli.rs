@@ -81,6 +81,10 @@ pub enum Cmd {
     /// Take off, land, cut the motors, or show the link of a real drone flown with `up --drone`
     #[command(subcommand)]
     Drone(DroneCmd),
+    /// Change the simulated drone in flight (a payload, a sagging battery, more delay), or show
+    /// it: its thrust gain, mass and extra delay, from the next sample on, recorded
+    #[command(subcommand)]
+    Plant(PlantCmd),
     /// Be an AR.Drone 2.0 on UDP (AT 5556, navdata 5554, video 5555) flying the paper's model
     EmulateDrone(EmulateArgs),
     /// Check a node of your own against the node protocol (`node check -- COMMAND`,
@@ -137,7 +141,8 @@ pub struct UpArgs {
     pub navdata_port: Option<u16>,
     /// Schedule an action at sample K (repeatable): K:switch=p|gmvss|ext:NAME,
     /// K:tune=ny=N,lambda=L, K:ref=M, K:excite=SPEC|off, K:adapt=on|off (the self-tuning
-    /// GMVSS), K:plant=gain=G (the simulated drone's thrust gain from K on: a payload)
+    /// GMVSS), K:plant=gain=G,mass=M,extra_delay=N (the simulated drone from K on, any of
+    /// the keys: a sagging battery, a payload, more delay; as `althold plant set`)
     #[arg(long = "at", value_name = "K:ACTION", allow_hyphen_values = true)]
     pub at: Vec<String>,
     /// Add a known excitation to the active controller's thrust from the start, for
@@ -277,6 +282,34 @@ pub enum DroneCmd {
     Show(DroneShowArgs),
 }
 
+#[derive(Subcommand)]
+pub enum PlantCmd {
+    /// Change the keys given from the next sample on: `plant set gain=0.7`, `plant set
+    /// mass=1.3 extra_delay=1` (relative to the drone as configured; the others keep their value)
+    Set(PlantSetArgs),
+    /// The simulated drone's gain, mass and extra delay in force
+    Show(PlantShowArgs),
+}
+
+#[derive(Args)]
+pub struct PlantSetArgs {
+    /// KEY=VALUE: gain=G (the factor on the thrust's effect B), mass=M (the mass relative to the
+    /// configured one: B is divided by it), extra_delay=N (samples before a command acts, beyond
+    /// the loop's d; at most 20)
+    #[arg(required = true, value_name = "KEY=VALUE")]
+    pub changes: Vec<String>,
+    #[command(flatten)]
+    pub target: Target,
+}
+
+#[derive(Args)]
+pub struct PlantShowArgs {
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub target: Target,
+}
+
 #[derive(Args)]
 pub struct DroneShowArgs {
     #[arg(long)]
@@ -305,6 +338,11 @@ pub struct EmulateArgs {
     /// No process or measurement noise
     #[arg(long)]
     pub no_noise: bool,
+    /// Change the drone in flight at sample K flown since the first takeoff, e.g.
+    /// 900:plant=gain=0.7 or 900:plant=mass=1.3,extra_delay=2 (repeatable; the emulator is a drone
+    /// on UDP: only plant changes, which `althold plant set` cannot reach)
+    #[arg(long, value_name = "K:plant=…")]
+    pub at: Vec<String>,
 }
 
 #[derive(Subcommand)]

@@ -45,6 +45,8 @@ pub enum Needs {
     Nothing,
     /// `althold drone …`: the graph flies a real drone through the gateway.
     Gateway,
+    /// `althold plant …`: the graph flies the simulated plant.
+    SimulatedPlant,
 }
 
 /// Connects to graph `graph` and checks, with its launcher, that drone `id` is one of its drones
@@ -102,7 +104,34 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
              graph with `althold up --drone HOST`)"
         );
     }
+    if needs == Needs::SimulatedPlant {
+        // A ground part has no plant: it is on the drone host.
+        served_on_this_host(&info, graph::PLANT_CONTROL.spec())?;
+    }
+    if needs == Needs::SimulatedPlant && info.has_gateway {
+        bail!(
+            "{info} flies a drone through the gateway (a real AR.Drone 2.0 or `althold \
+             emulate-drone`): its dynamics are not althold's to change; `althold plant` changes \
+             the simulated drone of a graph started without --drone"
+        );
+    }
     Ok((node, info))
+}
+
+/// Sends one request to drone `id`'s simulated plant and returns its answer.
+pub fn plant_call(
+    graph: &str,
+    id: u32,
+    request: althold_contract::control::PlantRequest,
+) -> Result<(althold_contract::control::PlantResponse, GraphInfo)> {
+    ask(
+        graph,
+        id,
+        graph::PLANT_CONTROL,
+        Needs::SimulatedPlant,
+        request,
+        TIMEOUT,
+    )
 }
 
 /// Sends one request to drone `id`'s controller and returns its answer.

@@ -59,6 +59,7 @@ fn main() {
         Cmd::Link(c) => command::link::run(c),
         Cmd::Bench(a) => command::bench::run(a),
         Cmd::Drone(c) => command::drone::run(c),
+        Cmd::Plant(c) => command::plant::run(c),
         Cmd::EmulateDrone(a) => command::emulate::run(a),
         Cmd::Node(a) => command::node::run(a),
     };

@@ -193,24 +193,33 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
     }
     cfg.node.clear();
     // The operator's changes as they took effect (recorded events), and the scheduled
-    // excitation and drone changes, which come only from the config (no event records them:
-    // every command carries the excitation; the drone's gain is the plant's, a function of k)
-    // and so are the flight's exactly.
-    let excitations: Vec<_> = cfg
+    // excitation, which comes only from the config (every command carries it, no event records
+    // it) and so is the flight's exactly. The drone's changes are the plant's events where the
+    // recording has them (`plant set` too, at the tick they took effect), else the config's
+    // (a recording older than the plant's event channel).
+    use althold_contract::config::Action;
+    let plant_recorded = !rec.plant_events.is_empty();
+    let from_config: Vec<_> = cfg
         .schedule
         .iter()
-        .filter(|a| {
-            matches!(
-                althold_contract::config::Action::parse(&a.action),
-                Ok(althold_contract::config::Action::Excite(_)
-                    | althold_contract::config::Action::Plant { .. })
-            )
+        .filter(|a| match Action::parse(&a.action) {
+            Ok(Action::Excite(_)) => true,
+            Ok(Action::Plant(_)) => !plant_recorded,
+            _ => false,
         })
         .cloned()
         .collect();
     cfg.schedule = recorded_changes(rec, &cfg)?;
     let n = cfg.schedule.len();
-    cfg.schedule.extend(excitations);
+    cfg.schedule.extend(from_config);
+    cfg.schedule
+        .extend(rec.plant_events.iter().map(|(_, e)| ScheduledAction {
+            at: e.k,
+            action: format!(
+                "plant=gain={},mass={},extra_delay={}",
+                e.gain, e.mass, e.extra_delay
+            ),
+        }));
     Ok((cfg, n))
 }
 

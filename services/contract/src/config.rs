@@ -636,24 +636,96 @@ pub enum Action {
     Excite(Option<String>),
     /// Turn the self-tuning GMVSS on or off: `adapt=on`, `adapt=off` (`[controller.adaptive]`).
     Adapt(bool),
-    /// Change the simulated drone in flight (the plant or the emulator applies it, a real
-    /// drone refuses it): `plant=gain=0.7`, the thrust's effect scaled by 0.7 from the
-    /// config's (a payload picked up, a battery sagging).
-    Plant {
-        /// The factor on B, relative to the drone as configured.
-        gain: f64,
-    },
+    /// Change the simulated drone in flight (the plant applies it, a real drone refuses it):
+    /// `plant=gain=0.7`, `plant=mass=1.3`, `plant=extra_delay=1`, or several at once
+    /// (`plant=gain=0.8,extra_delay=2`), relative to the drone as configured.
+    Plant(PlantChange),
 }
 
-/// Highest `plant=gain=G` accepted: beyond it the drone is another machine.
+/// Highest `plant=gain=G` (and `mass=M`) accepted: beyond it the drone is another machine.
 pub const MAX_PLANT_GAIN: f64 = 5.0;
+/// Lowest `plant=gain=G` and `mass=M` accepted.
+pub const MIN_PLANT_GAIN: f64 = 0.05;
+/// Most samples of extra delay `plant=extra_delay=N` accepts (1.3 s at the paper's Ts).
+pub const MAX_EXTRA_DELAY: u32 = 20;
+
+/// A change of the simulated drone in flight (`plant=…`, `althold plant set`): the keys given
+/// change, the others keep their value. All relative to the drone as configured.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlantChange {
+    /// The factor on the thrust's effect B (a sagging battery).
+    pub gain: Option<f64>,
+    /// The drone's mass relative to its configured one (a payload): B is divided by it. The
+    /// AR.Drone's own vertical-speed loop takes up the weight, so what changes is thrust per
+    /// command, not the hover.
+    pub mass: Option<f64>,
+    /// Samples before a command acts, beyond the model's d (`plant.extra_delay_samples`' value
+    /// in flight, not added to it).
+    pub extra_delay: Option<u32>,
+}
+
+impl PlantChange {
+    /// Parses `gain=G,mass=M,extra_delay=N` (any of them, at least one).
+    pub fn parse(text: &str) -> Result<PlantChange> {
+        let mut c = PlantChange::default();
+        let factor = |key: &str, v: &str| -> Result<f64> {
+            let g = v
+                .trim()
+                .parse::<f64>()
+                .map_err(|_| anyhow::anyhow!("{key} = {v:?} is not a number"))?;
+            if !(g.is_finite() && (MIN_PLANT_GAIN..=MAX_PLANT_GAIN).contains(&g)) {
+                bail!("{key} must be in [{MIN_PLANT_GAIN}, {MAX_PLANT_GAIN}], not {g}");
+            }
+            Ok(g)
+        };
+        for part in text.split(',') {
+            let (key, v) = part.split_once('=').ok_or_else(|| {
+                anyhow::anyhow!("{part:?} is not key=value (gain=G, mass=M, extra_delay=N)")
+            })?;
+            let key = key.trim();
+            let twice = match key {
+                "gain" => c.gain.replace(factor(key, v)?).is_some(),
+                "mass" => c.mass.replace(factor(key, v)?).is_some(),
+                "extra_delay" => {
+                    let n = v.trim().parse::<u32>().map_err(|_| {
+                        anyhow::anyhow!("extra_delay = {v:?} is not a whole number of samples")
+                    })?;
+                    if n > MAX_EXTRA_DELAY {
+                        bail!("extra_delay must be at most {MAX_EXTRA_DELAY} samples, not {n}");
+                    }
+                    c.extra_delay.replace(n).is_some()
+                }
+                other => bail!("unknown plant key {other:?} (gain, mass, extra_delay)"),
+            };
+            if twice {
+                bail!("{key} is given twice");
+            }
+        }
+        Ok(c)
+    }
+
+    /// `gain=0.7,extra_delay=1`: the keys given, in the order `parse` takes them.
+    pub fn text(&self) -> String {
+        let mut parts = Vec::new();
+        if let Some(g) = self.gain {
+            parts.push(format!("gain={g}"));
+        }
+        if let Some(m) = self.mass {
+            parts.push(format!("mass={m}"));
+        }
+        if let Some(n) = self.extra_delay {
+            parts.push(format!("extra_delay={n}"));
+        }
+        parts.join(",")
+    }
+}
 
 impl Action {
     /// Parses `switch=…`, `tune=…` or `ref=…`.
     pub fn parse(text: &str) -> Result<Action> {
         let (verb, arg) = text.split_once('=').ok_or_else(|| {
             anyhow::anyhow!(
-                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L, ref=METRES, excite=SPEC|off, adapt=on|off or plant=gain=G"
+                "action {text:?}: expected switch=NAME, tune=ny=N,lambda=L, ref=METRES, excite=SPEC|off, adapt=on|off or plant=gain=G,mass=M,extra_delay=N"
             )
         })?;
         match verb.trim() {
@@ -725,26 +797,9 @@ impl Action {
                 "off" => Ok(Action::Adapt(false)),
                 other => bail!("action {text:?}: adapt={other:?}: expected on or off"),
             },
-            "plant" => {
-                let (key, v) = arg.split_once('=').ok_or_else(|| {
-                    anyhow::anyhow!("action {text:?}: expected plant=gain=G (e.g. plant=gain=0.7)")
-                })?;
-                match key.trim() {
-                    "gain" => {
-                        let g = v.trim().parse::<f64>().map_err(|_| {
-                            anyhow::anyhow!("action {text:?}: gain = {v:?} is not a number")
-                        })?;
-                        if !(g.is_finite() && g > 0.0 && g <= MAX_PLANT_GAIN) {
-                            bail!("action {text:?}: gain must be in (0, {MAX_PLANT_GAIN}]");
-                        }
-                        Ok(Action::Plant { gain: g })
-                    }
-                    other => bail!(
-                        "action {text:?}: unknown plant key {other:?} (gain; mass and extra_delay \
-                         are not changeable in flight yet)"
-                    ),
-                }
-            }
+            "plant" => Ok(Action::Plant(
+                PlantChange::parse(arg).with_context(|| format!("action {text:?}"))?,
+            )),
             other => bail!(
                 "action {text:?}: unknown action {other:?} (switch, tune, ref, excite, adapt, plant)"
             ),
@@ -2181,6 +2236,44 @@ mod tests {
         assert_eq!(c.controller_name(16), "ext:pd");
         assert_eq!(c.controller_name(2), "gmvss");
         assert_eq!(c.external_index("pd").unwrap(), 0);
+    }
+
+    /// `plant=…` (and `althold plant set`): any of gain, mass, extra_delay, each once, within
+    /// its range; a drone flown through the gateway refuses it in its schedule.
+    #[test]
+    fn plant_changes_parse_within_their_ranges() {
+        assert_eq!(
+            Action::parse("plant=gain=0.7").unwrap(),
+            Action::Plant(PlantChange {
+                gain: Some(0.7),
+                ..PlantChange::default()
+            })
+        );
+        let c = PlantChange::parse("mass=1.3, extra_delay=2,gain=0.9").unwrap();
+        assert_eq!(
+            (c.gain, c.mass, c.extra_delay),
+            (Some(0.9), Some(1.3), Some(2))
+        );
+        assert_eq!(c.text(), "gain=0.9,mass=1.3,extra_delay=2");
+        assert_eq!(PlantChange::parse(&c.text()).unwrap(), c);
+        for (bad, why) in [
+            ("gain=0", "must be in"),
+            ("gain=9", "must be in"),
+            ("mass=nan", "must be in"),
+            ("extra_delay=21", "at most 20"),
+            ("extra_delay=-1", "whole number"),
+            ("gain=0.5,gain=0.6", "given twice"),
+            ("weight=2", "unknown plant key"),
+            ("gain", "not key=value"),
+        ] {
+            let e = PlantChange::parse(bad).unwrap_err();
+            assert!(format!("{e:#}").contains(why), "{bad}: {e:#}");
+        }
+        let e = GraphConfig::from_toml(
+            "schedule = [{ at = 5, action = \"plant=mass=1.2\" }]\n[drone]\nhost = \"127.0.0.1\"\n",
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("simulated drone"), "{e:#}");
     }
 
     #[test]

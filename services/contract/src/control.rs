@@ -383,6 +383,130 @@ pub type DroneServer = Server<DroneRequest, DroneResponse>;
 /// A client of `drone/<id>/control`.
 pub type DroneClient = Client<DroneRequest, DroneResponse>;
 
+wire_enum! {
+    /// What a [`PlantRequest`] asks the simulated plant for (`PlantRequest::op`).
+    pub enum PlantOp {
+        /// Nothing but the dynamics in force.
+        Show = 1 => "show",
+        /// Change the keys given from the next tick on.
+        Set = 2 => "set",
+    }
+}
+
+/// A request to the simulated plant (`drone/<id>/plant/control`): change the drone in flight.
+/// A key left as it is (NaN, or `extra_delay` −1) keeps its value.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("althold::PlantRequest")]
+pub struct PlantRequest {
+    /// The factor on B, or NaN to keep it.
+    pub gain: f64,
+    /// The mass relative to the configured one, or NaN to keep it.
+    pub mass: f64,
+    /// Samples of extra delay, or −1 to keep it.
+    pub extra_delay: i32,
+    /// 1 show, 2 set.
+    pub op: u32,
+    /// Who asks ([`crate::sample::origin`]): the plant event's `origin`.
+    pub origin: u32,
+    /// Reserved.
+    pub _reserved: u32,
+}
+
+impl Default for PlantRequest {
+    fn default() -> Self {
+        Self {
+            gain: f64::NAN,
+            mass: f64::NAN,
+            extra_delay: -1,
+            op: PlantOp::Show as u32,
+            origin: 0,
+            _reserved: 0,
+        }
+    }
+}
+
+impl PlantRequest {
+    /// A request to make `change`.
+    pub fn set(change: &crate::config::PlantChange, origin: u32) -> Self {
+        Self {
+            gain: change.gain.unwrap_or(f64::NAN),
+            mass: change.mass.unwrap_or(f64::NAN),
+            extra_delay: change.extra_delay.map_or(-1, |n| n as i32),
+            op: PlantOp::Set as u32,
+            origin,
+            _reserved: 0,
+        }
+    }
+
+    /// The change it asks for, checked as `plant=…` is.
+    pub fn change(&self) -> anyhow::Result<crate::config::PlantChange> {
+        let mut parts = Vec::new();
+        if !self.gain.is_nan() {
+            parts.push(format!("gain={}", self.gain));
+        }
+        if !self.mass.is_nan() {
+            parts.push(format!("mass={}", self.mass));
+        }
+        if self.extra_delay >= 0 {
+            parts.push(format!("extra_delay={}", self.extra_delay));
+        } else if self.extra_delay != -1 {
+            anyhow::bail!(
+                "extra_delay {} is not a number of samples",
+                self.extra_delay
+            );
+        }
+        if parts.is_empty() {
+            anyhow::bail!("nothing to change: give gain=G, mass=M and/or extra_delay=N");
+        }
+        crate::config::PlantChange::parse(&parts.join(","))
+    }
+}
+
+/// The plant's answer: the dynamics in force (after the change, for a set: it takes effect at
+/// tick `k`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("althold::PlantResponse")]
+pub struct PlantResponse {
+    /// 1 = done.
+    pub ok: u32,
+    /// Bytes of message.
+    pub message_len: u32,
+    /// UTF-8 message.
+    pub message: [u8; MESSAGE_LEN],
+    /// The tick the change takes effect at (show: the next tick).
+    pub k: u64,
+    /// The factor on B.
+    pub gain: f64,
+    /// The mass relative to the configured one.
+    pub mass: f64,
+    /// Samples of extra delay.
+    pub extra_delay: u32,
+    /// Reserved.
+    pub _reserved: u32,
+}
+
+impl Default for PlantResponse {
+    fn default() -> Self {
+        Self {
+            ok: 0,
+            message_len: 0,
+            message: [0; MESSAGE_LEN],
+            k: 0,
+            gain: 1.0,
+            mass: 1.0,
+            extra_delay: 0,
+            _reserved: 0,
+        }
+    }
+}
+
+/// The simulated plant's end of `drone/<id>/plant/control`.
+pub type PlantServer = Server<PlantRequest, PlantResponse>;
+/// A client of `drone/<id>/plant/control`.
+pub type PlantClient = Client<PlantRequest, PlantResponse>;
+
 /// The supervisor's view: restarts and pids per role (indexed by `Role as usize`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
@@ -547,7 +671,7 @@ macro_rules! answer {
     )*};
 }
 
-answer!(DroneResponse, ControlResponse, LinkResponse);
+answer!(DroneResponse, ControlResponse, LinkResponse, PlantResponse);
 
 type RrService<Req, Resp> =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Resp, ()>;

@@ -14,12 +14,12 @@
 
 use crate::control::{
     ControlRequest, ControlResponse, DroneRequest, DroneResponse, LinkDirection, LinkRequest,
-    LinkResponse, NodeListText, NodeName, RunDirText, SpecText, SupervisorRequest,
-    SupervisorResponse,
+    LinkResponse, NodeListText, NodeName, PlantRequest, PlantResponse, RunDirText, SpecText,
+    SupervisorRequest, SupervisorResponse,
 };
 use crate::sample::{
-    Command, ControlEvent, Estimate, LinkEvent, Measurement, Proposal, ProposalRequest, Reference,
-    Stamp, Status, StepDone, SupervisionEvent,
+    Command, ControlEvent, Estimate, LinkEvent, Measurement, PlantEvent, Proposal, ProposalRequest,
+    Reference, Stamp, Status, StepDone, SupervisionEvent,
 };
 use core::fmt::Debug;
 use core::marker::PhantomData;
@@ -606,6 +606,62 @@ wire!(
         (at_sent, "", "AT commands sent"),
         (navdata_restarts, "", "navdata stream restarts"),
         (at_resyncs, "", "AT sequence resets"),
+    ]
+);
+wire!(
+    PlantEvent,
+    "althold::PlantEvent",
+    [
+        (time_ns, "ns", "graph time of the tick [ns]"),
+        (k, "", "the first sample of the changed drone"),
+        (gain, "", "the factor on the thrust's effect B"),
+        (
+            mass,
+            "",
+            "the mass relative to the configured one (B is divided by it)"
+        ),
+        (
+            extra_delay,
+            "",
+            "samples of extra delay before a command acts"
+        ),
+        (drone_id, "", "drone id"),
+        (
+            origin,
+            "",
+            "who asked: 0 the CLI, 1 the mission-control page, 2 the schedule"
+        ),
+        (_reserved, "", "zero"),
+    ]
+);
+wire!(
+    PlantRequest,
+    "althold::PlantRequest",
+    [
+        (gain, "", "the factor on B, NaN = keep"),
+        (mass, "", "the relative mass, NaN = keep"),
+        (extra_delay, "", "samples of extra delay, -1 = keep"),
+        (op, "", "1 show, 2 set"),
+        (
+            origin,
+            "",
+            "who asks: 0 the CLI, 1 the mission-control page"
+        ),
+        (_reserved, "", "zero"),
+    ]
+);
+wire!(
+    PlantResponse,
+    "althold::PlantResponse",
+    [
+        (ok, "", "1 = done"),
+        (message_len, "", "bytes of message"),
+        (message, "", "UTF-8 message"),
+        (k, "", "the tick the change takes effect at"),
+        (gain, "", "the factor on B in force"),
+        (mass, "", "the relative mass in force"),
+        (extra_delay, "", "samples of extra delay in force"),
+        (_reserved, "", "zero"),
     ]
 );
 wire!(
@@ -1220,6 +1276,9 @@ pub enum Recorded {
     /// Every sample, in a graph whose controller adapts (`[controller.adaptive]`); a graph
     /// without it records the channels it always had.
     WithAdaptive,
+    /// Every sample, in a graph that flies the simulated plant (whose dynamics `plant set` and
+    /// `--at K:plant=…` change); a graph flying a drone records the channels it always had.
+    WithSimulatedPlant,
 }
 
 /// Which optional channels a recording has ([`recorded_services`]).
@@ -1229,6 +1288,8 @@ pub struct Optional {
     pub external_controllers: bool,
     /// The controller adapts: its in-flight estimate.
     pub adaptive: bool,
+    /// The graph flies the simulated plant: its changes in flight.
+    pub simulated_plant: bool,
 }
 
 impl Optional {
@@ -1237,6 +1298,7 @@ impl Optional {
         Optional {
             external_controllers: cfg.external_controllers().next().is_some(),
             adaptive: cfg.adapts(),
+            simulated_plant: cfg.drone.host.trim().is_empty(),
         }
     }
 
@@ -1244,6 +1306,7 @@ impl Optional {
     pub const ALL: Optional = Optional {
         external_controllers: true,
         adaptive: true,
+        simulated_plant: true,
     };
 }
 
@@ -1415,7 +1478,7 @@ use Role::{
 
 /// The service table, in the order the recorder writes its channels (the first drone's, then
 /// the graph-wide ones between them, as recordings have always had them).
-pub const SERVICES: [&ServiceSpec; 17] = [
+pub const SERVICES: [&ServiceSpec; 19] = [
     DRONE_MEASUREMENT.spec,
     GNC_MEASUREMENT.spec,
     GNC_COMMAND.spec,
@@ -1433,6 +1496,8 @@ pub const SERVICES: [&ServiceSpec; 17] = [
     GNC_EXT_REQUEST.spec,
     GNC_EXT_PROPOSAL.spec,
     GNC_ESTIMATE.spec,
+    PLANT_EVENT.spec,
+    PLANT_CONTROL.spec,
 ];
 
 /// Measurements as sampled on the drone: plant/gateway → link.
@@ -1497,6 +1562,15 @@ pub const GNC_ESTIMATE: Topic<Estimate> = Topic::new(&data::<Estimate>(
     Data,
     Recorded::WithAdaptive,
     "the self-tuning GMVSS's in-flight estimate, its uncertainty and prediction error",
+));
+/// The simulated drone's dynamics as changed in flight: plant → recorder.
+pub const PLANT_EVENT: Topic<PlantEvent> = Topic::new(&data::<PlantEvent>(
+    "drone/{id}/plant/event",
+    &[Plant],
+    &[Recorder, Viewer],
+    Data,
+    Recorded::WithSimulatedPlant,
+    "the simulated drone's gain, mass and extra delay as they took effect in flight",
 ));
 /// Impairment changes as they took effect: link → recorder.
 pub const LINK_EVENT: Topic<LinkEvent> = Topic::new(&data::<LinkEvent>(
@@ -1579,6 +1653,14 @@ pub const DRONE_CONTROL: ControlPlane<DroneRequest, DroneResponse> =
         &[Gateway],
         "takeoff, land, emergency, show (althold drone)",
     ));
+/// Control plane of drone `<id>`'s simulated plant: CLI → plant.
+pub const PLANT_CONTROL: ControlPlane<PlantRequest, PlantResponse> =
+    ControlPlane::new(&control::<PlantRequest, PlantResponse>(
+        "drone/{id}/plant/control",
+        &[Tool],
+        &[Plant],
+        "the simulated drone's gain, mass, extra delay in flight (althold plant)",
+    ));
 /// The launcher's supervisor: restarts per process, for `althold status`.
 pub const SUPERVISOR: ControlPlane<SupervisorRequest, SupervisorResponse> =
     ControlPlane::new(&control::<SupervisorRequest, SupervisorResponse>(
@@ -1600,6 +1682,7 @@ pub fn recorded_services(
         Recorded::No => false,
         Recorded::WithExternalControllers => optional.external_controllers,
         Recorded::WithAdaptive => optional.adaptive,
+        Recorded::WithSimulatedPlant => optional.simulated_plant,
         Recorded::Yes | Recorded::RealTimeOnly => true,
     };
     let mut out: Vec<(String, &'static ServiceSpec)> = SERVICES
@@ -2078,6 +2161,9 @@ mod tests {
         name_of::<DroneResponse>();
         name_of::<SupervisorRequest>();
         name_of::<SupervisorResponse>();
+        name_of::<PlantEvent>();
+        name_of::<PlantRequest>();
+        name_of::<PlantResponse>();
     }
 
     #[test]
@@ -2097,6 +2183,7 @@ mod tests {
         keys::<Reference>();
         keys::<ControlEvent>();
         keys::<Estimate>();
+        keys::<PlantEvent>();
         keys::<SupervisionEvent>();
         keys::<StepDone>();
         keys::<Status>();
@@ -2184,6 +2271,7 @@ mod tests {
             Optional {
                 external_controllers: true,
                 adaptive: false,
+                simulated_plant: false,
             },
         )
         .into_iter()
@@ -2197,6 +2285,7 @@ mod tests {
             Optional {
                 external_controllers: true,
                 adaptive: false,
+                simulated_plant: false,
             },
         );
         assert_eq!(two.len(), 22);

@@ -346,14 +346,44 @@ pub mod origin {
     pub const CLI: u32 = 0;
     /// The mission-control page (`up --web --web-control`).
     pub const WEB: u32 = 1;
+    /// The config's schedule (`--at K:…`), where a record tells it apart from the CLI
+    /// ([`super::PlantEvent::origin`]).
+    pub const SCHEDULE: u32 = 2;
 
     /// Its name.
     pub fn name(origin: u32) -> &'static str {
         match origin {
             WEB => "web",
+            SCHEDULE => "schedule",
             _ => "cli",
         }
     }
+}
+
+/// The simulated drone's dynamics as they took effect in flight (`althold plant set`,
+/// `--at K:plant=…`): published by the plant on `drone/<id>/plant/event` at the tick whose
+/// state is the first to follow them. Every value is the one in force after the change (not
+/// only the keys that changed), relative to the drone as configured.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("althold::PlantEvent")]
+pub struct PlantEvent {
+    /// Graph time of the tick.
+    pub time_ns: u64,
+    /// The first sample x(k) of the changed drone.
+    pub k: u64,
+    /// The factor on the thrust's effect B.
+    pub gain: f64,
+    /// The mass relative to the configured one (B is divided by it).
+    pub mass: f64,
+    /// Samples of extra delay before a command acts.
+    pub extra_delay: u32,
+    /// Drone id.
+    pub drone_id: u32,
+    /// Who asked ([`origin`]: cli, web, schedule).
+    pub origin: u32,
+    /// Reserved.
+    pub _reserved: u32,
 }
 
 /// Why the self-tuning GMVSS refused an estimate or its design ([`ControlEvent::reason`]).

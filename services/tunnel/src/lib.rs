@@ -141,6 +141,21 @@ struct Opened {
     arrivals: Option<Box<dyn Arrivals>>,
 }
 
+/// The publish-subscribe services that may cross, typed: `open_typed` opens them and a test
+/// checks that every service the graph table says crosses is one of them.
+macro_rules! typed_topics {
+    ($apply:ident) => {
+        $apply!(
+            graph::DRONE_MEASUREMENT,
+            graph::DRONE_COMMAND,
+            graph::SIM_STEP,
+            graph::STATUS,
+            graph::SUPERVISION,
+            graph::PLANT_EVENT
+        )
+    };
+}
+
 /// Opens (or creates, with the table's QoS) a crossing service on this side, as its own type: a
 /// service the tunnel has to create itself otherwise gets iceoryx2's default QoS, which the
 /// roles then cannot open.
@@ -164,13 +179,7 @@ fn open_typed(node: &Node<ipc::Service>, c: &Crossing, inbound: bool) -> Result<
             )*
         };
     }
-    typed!(
-        graph::DRONE_MEASUREMENT,
-        graph::DRONE_COMMAND,
-        graph::SIM_STEP,
-        graph::STATUS,
-        graph::SUPERVISION
-    );
+    typed_topics!(typed);
     bail!(
         "the graph table says {:?} crosses, and the tunnel has no type for it",
         c.name
@@ -513,4 +522,26 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     };
     task.cycle();
     p.drive(task)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A service added to the graph table that crosses needs a type here, or the tunnel stops
+    /// at start ("the tunnel has no type for it"): found here, not by a split graph failing.
+    #[test]
+    fn every_service_that_crosses_has_a_type() {
+        macro_rules! templates {
+            ($($topic:expr),*) => { [$($topic.spec().template),*] };
+        }
+        let typed = typed_topics!(templates);
+        for spec in graph::SERVICES.iter().filter(|s| s.crosses()) {
+            assert!(
+                typed.contains(&spec.template),
+                "{} crosses and has no type in the tunnel",
+                spec.template
+            );
+        }
+    }
 }

@@ -3,7 +3,7 @@
 //! estimate and swapped in without a bump; the flight is its own lockstep twin.
 
 use althold_contract::sample::event_kind;
-use althold_tests::{Graph, Share, cli, share, shm_leftovers};
+use althold_tests::{Graph, Share, cli, share, shm_leftovers, unique_name};
 use std::path::Path;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
@@ -217,6 +217,128 @@ fn a_real_time_adaptive_flight_replays_with_nothing_unexplained() {
         .count();
     assert!(adapted >= 1, "no redesign in 30 s:\n{}", g.log());
     let (code, out, err) = cli(bin, &["replay", g.run_dir().to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("0 differing samples"), "{out}");
+}
+
+/// The recorded plant changes: (k, gain, mass, extra delay, who asked).
+fn plant_changes(rec: &althold_recorder::mcap_io::Recording) -> Vec<(u64, f64, f64, u32, u32)> {
+    rec.plant_events
+        .iter()
+        .map(|(_, e)| (e.k, e.gain, e.mass, e.extra_delay, e.origin))
+        .collect()
+}
+
+/// `--at K:plant=…` changes the simulated drone at tick K exactly: the same seed with and
+/// without it flies the same samples, bit for bit, before K and differs from K on; the change
+/// is recorded (the plant's event, from the schedule) at the tick it took effect.
+#[test]
+fn a_scheduled_plant_change_acts_at_its_tick_and_is_recorded() {
+    let _share = share(Share::Light);
+    let bin = Path::new(BIN);
+    let fly = |tag: &str, extra: &[&str]| {
+        let mut args = vec!["--lockstep", "--steps", "1200", "--seed", "3"];
+        args.extend_from_slice(extra);
+        let g = Graph::run_to_end(bin, &unique_name(tag), &args);
+        assert!(shm_leftovers(&g.name).is_empty());
+        althold_recorder::mcap_io::read(&g.run_dir()).unwrap()
+    };
+    let plain = fly("plk0", &[]);
+    let changed = fly("plk1", &["--at", "600:plant=mass=1.25,extra_delay=2"]);
+    let first_difference = plain
+        .drone_measurements
+        .iter()
+        .zip(&changed.drone_measurements)
+        .find(|((_, a), (_, b))| a.y_true_m.to_bits() != b.y_true_m.to_bits())
+        .map(|((_, a), _)| a.seq);
+    assert_eq!(first_difference, Some(600));
+    assert!(plain.plant_events.is_empty());
+    let seen = plant_changes(&changed);
+    assert_eq!(
+        seen,
+        [(
+            600,
+            1.0,
+            1.25,
+            2,
+            althold_contract::sample::origin::SCHEDULE
+        )]
+    );
+}
+
+/// `althold plant set` changes the flying simulated drone from the tick it names (the one its
+/// recorded event has), refuses what is out of range with the reason, `plant show` tells what
+/// is in force, `report` lists the changes, and `replay` finds the flight its lockstep twin
+/// (the twin changes its drone at the recorded ticks).
+#[test]
+#[cfg(feature = "realtime")]
+fn plant_set_changes_the_drone_in_flight_and_the_replay_follows() {
+    use std::time::Duration;
+    let _share = share(Share::Flight);
+    let bin = Path::new(BIN);
+    let mut g = Graph::start(bin, "plset", &["--duration", "12s"]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    let name = g.name.clone();
+    let show = || {
+        let (code, out, err) = cli(bin, &["plant", "show", "--json", "--name", &name]);
+        assert_eq!(code, 0, "{err}");
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()
+    };
+    assert_eq!(show()["gain"], 1.0);
+    let mut ticks = Vec::new();
+    for change in [&["gain=0.7", "extra_delay=1"][..], &["mass=1.3"]] {
+        let mut args = vec!["plant", "set"];
+        args.extend_from_slice(change);
+        args.extend(["--name", &name]);
+        let (code, out, err) = cli(bin, &args);
+        assert_eq!(code, 0, "{err}");
+        let k: u64 = out
+            .split("from tick ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("no tick in {out:?}"));
+        ticks.push(k);
+        std::thread::sleep(Duration::from_millis(1500));
+    }
+    let now = show();
+    assert_eq!(
+        (&now["gain"], &now["mass"], &now["extra_delay"]),
+        (&0.7.into(), &1.3.into(), &1.into())
+    );
+    for (bad, why) in [
+        (&["gain=9"][..], "must be in"),
+        (&["weight=2"], "unknown plant key"),
+        (&["extra_delay=50"], "at most 20"),
+    ] {
+        let mut args = vec!["plant", "set"];
+        args.extend_from_slice(bad);
+        args.extend(["--name", &name]);
+        let (code, _, err) = cli(bin, &args);
+        assert_ne!(code, 0, "{bad:?}");
+        assert!(err.contains(why), "{bad:?}: {err}");
+    }
+    let status = g.wait(Duration::from_secs(30)).expect("the graph stops");
+    assert!(status.success(), "{}", g.log());
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let seen = plant_changes(&rec);
+    assert_eq!(
+        seen,
+        [(ticks[0], 0.7, 1.0, 1, 0), (ticks[1], 0.7, 1.3, 1, 0)],
+        "the changes took effect at the ticks `plant set` named"
+    );
+    let run = g.run_dir();
+    let (code, out, err) = cli(bin, &["report", run.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("the drone changed in flight") && out.contains("gain 0.7, mass 1.3"),
+        "{out}"
+    );
+    let (code, out, err) = cli(bin, &["replay", run.to_str().unwrap()]);
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.contains("0 differing samples"), "{out}");
 }

@@ -77,6 +77,10 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
     assert_eq!(code, 0, "{err}");
     std::thread::sleep(Duration::from_secs(2));
     assert_eq!(drone_show(&name)["flying"], true);
+    // A drone flown through the gateway is not the simulated plant: `plant set` refuses it.
+    let (code, _, err) = cli(&["plant", "set", "gain=0.7", "--name", &name]);
+    assert_ne!(code, 0);
+    assert!(err.contains("not althold's to change"), "{err}");
     // Settle (the step to 1 m peaks near 7 s), then 20 s: GMVSS, P, GMVSS, and a flood meanwhile.
     std::thread::sleep(Duration::from_secs(12));
     std::thread::sleep(Duration::from_secs(5));

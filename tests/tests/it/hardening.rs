@@ -1357,6 +1357,14 @@ fn frictions_of_the_command_line_are_answered() {
             "\"-5\" is not a sample number",
         ),
         (
+            vec!["emulate-drone", "--at", "5:switch=p"],
+            "the emulator takes only plant changes",
+        ),
+        (
+            vec!["emulate-drone", "--at", "5:plant=gain=9"],
+            "must be in",
+        ),
+        (
             vec!["up", "--name", &name, "--duration", "-1s"],
             "--duration",
         ),

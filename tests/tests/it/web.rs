@@ -336,7 +336,13 @@ fn the_page_refuses_commands_without_control_the_token_or_its_origin() {
     let (code, body) = http(&addr, "POST", "/api/ref", &good, r#"{"y_r_m":1.4}"#);
     assert_eq!(code, 200, "{body}");
     assert!(body.contains("\"ok\":true"), "{body}");
-    assert_eq!(ask(), 1.4);
+    // The reference acts from the controller's next sample ("from sample k = …"): a status
+    // asked before that sample still has the old one.
+    assert!(
+        althold_tests::wait_until(Duration::from_secs(5), || ask() == 1.4),
+        "the reference is {}",
+        ask()
+    );
     // A bad spec gets `link set`'s own error, and changes nothing.
     let (code, body) = http(
         &addr,

@@ -12,6 +12,7 @@ pub mod identify;
 pub mod link;
 pub mod node;
 pub mod paper;
+pub mod plant;
 pub mod plot;
 pub mod reference;
 pub mod replay;
