@@ -58,6 +58,9 @@ pub struct Rls {
     p: [[f64; 3]; 3],
     /// Exponentially weighted residual variance of each equation.
     s2: [f64; 2],
+    /// The velocity equation's residual variance over the last [`RECENT`] samples or so: what
+    /// a [`DelayBank`] chooses by (λf's memory is too long to see a delay change soon).
+    recent_s2: f64,
     past: [Option<Past>; HISTORY],
     /// Updates made (samples with every regressor and instrument present).
     pub updates: u64,
@@ -77,6 +80,7 @@ impl Rls {
             theta,
             p,
             s2: [0.0; 2],
+            recent_s2: 0.0,
             past: [None; HISTORY],
             updates: 0,
             last_error: [f64::NAN; 2],
@@ -101,6 +105,11 @@ impl Rls {
             }
         }
         se
+    }
+
+    /// The exponentially weighted residual variance of each equation [X1, X2].
+    pub fn residual_variance(&self) -> [f64; 2] {
+        self.s2
     }
 
     /// P's trace (the wind-up guard keeps it at or below `trace_max`).
@@ -154,6 +163,8 @@ impl Rls {
             }
             *s2 = (1.0 - w) * *s2 + w * ei * ei;
         }
+        let w = (1.0 / (self.updates + 1) as f64).max(1.0 / RECENT);
+        self.recent_s2 = (1.0 - w) * self.recent_s2 + w * e[1] * e[1];
         // φᵀ P (a row).
         let phi_p = [0, 1, 2].map(|c| (0..3).map(|r| phi[r] * self.p[r][c]).sum::<f64>());
         for (row, g) in self.p.iter_mut().zip(gain) {
@@ -169,6 +180,82 @@ impl Rls {
         self.updates += 1;
         self.last_error = e;
         true
+    }
+}
+
+/// The memory, in samples, of the residual variance a [`DelayBank`] chooses by.
+const RECENT: f64 = 150.0;
+
+/// Most delays a [`DelayBank`] tries beyond its first.
+pub const MAX_DELAY_SEARCH: usize = 8;
+
+/// Updates every estimator of a bank has made before the bank may leave its first delay.
+const SEARCH_AFTER: u64 = 200;
+
+/// A delay of the bank is chosen over the one in use when its velocity equation's residual
+/// variance is below this share of the other's: the choice does not flap between two delays
+/// that predict alike.
+const SWITCH_BELOW: f64 = 0.95;
+
+/// Estimators for the delays d, d + 1, …, d + search side by side, on the same samples; the
+/// estimate is the one whose velocity equation predicts best (the least residual variance of
+/// X2, the equation b21 is in). The loop delay the config gives is the link's; a drone, or a
+/// network, slower by a sample leaves u(k − d) nearly uncorrelated with what it moved, and the
+/// estimate of b21 at that d is small and uncertain (measured on the `real-flight` drone:
+/// b21 0.05–0.07 ± 0.02 at d = 6, where d = 7 gives 0.44). The cost is that of search + 1
+/// estimators.
+#[derive(Debug, Clone)]
+pub struct DelayBank {
+    /// Index i estimates with d = first d + i; allocated once.
+    bank: Vec<Rls>,
+    chosen: usize,
+}
+
+impl DelayBank {
+    /// `cfg.d` and the `search` delays after it (at most [`MAX_DELAY_SEARCH`]), each starting
+    /// from `theta`.
+    pub fn new(cfg: RlsConfig, search: usize, theta: [[f64; 3]; 2]) -> DelayBank {
+        let bank = (0..=search.min(MAX_DELAY_SEARCH))
+            .map(|i| {
+                Rls::new(
+                    RlsConfig {
+                        d: cfg.d + i,
+                        ..cfg
+                    },
+                    theta,
+                )
+            })
+            .collect();
+        DelayBank { bank, chosen: 0 }
+    }
+
+    /// The estimator in use.
+    pub fn chosen(&self) -> &Rls {
+        &self.bank[self.chosen]
+    }
+
+    /// Its delay.
+    pub fn d(&self) -> usize {
+        self.chosen().cfg.d
+    }
+
+    /// Takes in sample k in every estimator (see [`Rls::update`]) and chooses again; true if
+    /// the estimator in use (after the choice) updated.
+    pub fn update(&mut self, k: u64, y: f64, vz: f64, u: f64) -> bool {
+        let mut updated = [false; MAX_DELAY_SEARCH + 1];
+        for (r, up) in self.bank.iter_mut().zip(&mut updated) {
+            *up = r.update(k, y, vz, u);
+        }
+        if self.bank.iter().all(|r| r.updates >= SEARCH_AFTER) {
+            let s2 = |r: &Rls| r.recent_s2;
+            let best = (0..self.bank.len())
+                .min_by(|&a, &b| s2(&self.bank[a]).total_cmp(&s2(&self.bank[b])))
+                .unwrap_or(0);
+            if s2(&self.bank[best]) < SWITCH_BELOW * s2(&self.bank[self.chosen]) {
+                self.chosen = best;
+            }
+        }
+        updated[self.chosen]
     }
 }
 
@@ -198,6 +285,22 @@ mod tests {
     /// A closed loop of `theta` under P plus a ±0.3 PRBS, measured with the paper's altitude
     /// noise and 5 cm/s on the velocity; the estimator starts from `start`.
     fn fly(theta: [[f64; 3]; 2], start: [[f64; 3]; 2], n: u64, seed: u64) -> Rls {
+        let mut est = Rls::new(cfg(), start);
+        fly_into(theta, 6, n, seed, |k, y, vz, u| {
+            est.update(k, y, vz, u);
+        });
+        est
+    }
+
+    /// The closed loop of [`fly`] with a plant whose commands act after `delay` samples, each
+    /// sample handed to `take` as (k, y, vz, u).
+    fn fly_into(
+        theta: [[f64; 3]; 2],
+        delay: u64,
+        n: u64,
+        seed: u64,
+        mut take: impl FnMut(u64, f64, f64, f64),
+    ) {
         let mut rng = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         let mut gauss = move || {
             let mut uni = || {
@@ -209,11 +312,10 @@ mod tests {
             let (u1, u2) = (uni(), uni());
             (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
         };
-        let mut est = Rls::new(cfg(), start);
         let (mut x, mut us, mut sign) = ([1.0, 0.0], vec![0.0; n as usize], 1.0);
         for k in 0..n {
-            if k >= 6 {
-                let u = us[(k - 6) as usize];
+            if k >= delay {
+                let u = us[(k - delay) as usize];
                 x = [
                     theta[0][0] * x[0] + theta[0][1] * x[1] + theta[0][2] * u,
                     theta[1][0] * x[0] + theta[1][1] * x[1] + theta[1][2] * u + 0.003 * gauss(),
@@ -225,9 +327,37 @@ mod tests {
             }
             let u = (0.8 * (1.0 - y) + 0.3 * sign).clamp(-1.0, 1.0);
             us[k as usize] = u;
-            est.update(k, y, vz, u);
+            take(k, y, vz, u);
         }
-        est
+    }
+
+    /// A drone one sample slower than the config's d: the bank settles on its delay and its
+    /// gain, where the estimator at the config's d alone is far off; on a drone at d it stays.
+    #[test]
+    fn the_bank_finds_a_drone_slower_than_its_delay() {
+        for seed in 1..=3 {
+            for (delay, want) in [(7, 7), (6, 6)] {
+                let mut bank = DelayBank::new(cfg(), 2, PAPER);
+                let mut alone = Rls::new(cfg(), PAPER);
+                fly_into(PAPER, delay, 6000, seed, |k, y, vz, u| {
+                    bank.update(k, y, vz, u);
+                    alone.update(k, y, vz, u);
+                });
+                assert_eq!(bank.d(), want, "seed {seed}, drone at d = {delay}");
+                let b21 = bank.chosen().theta()[1][2];
+                assert!(
+                    (b21 / PAPER[1][2] - 1.0).abs() < 0.05,
+                    "seed {seed}, d = {delay}: b21 {b21}"
+                );
+                if delay == 7 {
+                    let b21 = alone.theta()[1][2];
+                    assert!(
+                        (b21 / PAPER[1][2] - 1.0).abs() > 0.3,
+                        "seed {seed}: at d = 6 alone b21 {b21} (the bank is not needed?)"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -26,7 +26,7 @@ use althold_controller::excite::{Excitation, Exciter};
 use althold_controller::gmvss::{self, Design, Tuning};
 use althold_controller::openloop::OpenLoop;
 use althold_controller::p::P;
-use althold_controller::rls::{Rls, RlsConfig};
+use althold_controller::rls::{DelayBank, MAX_DELAY_SEARCH, Rls, RlsConfig};
 use althold_controller::transfer::Transfer;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
 use anyhow::{Result, anyhow};
@@ -107,7 +107,8 @@ pub type AdaptVerdict = Result<(Design, Model, Theta), (u32, String)>;
 /// between samples. The design and its checks are the process's (off the loop in real time).
 #[derive(Debug, Clone)]
 pub struct Adaptive {
-    rls: Rls,
+    /// The in-flight estimators, one per delay tried ([`AdaptiveConfig::delay_search`]).
+    rls: DelayBank,
     cfg: AdaptiveConfig,
     /// The graph's config, the closed-loop check's base.
     graph: Box<GraphConfig>,
@@ -160,15 +161,22 @@ impl Adaptive {
         } else {
             cfg.link.loop_delay_samples(cfg.model.ts_ns())
         } as usize;
+        if a.delay_search > MAX_DELAY_SEARCH as u64 {
+            anyhow::bail!(
+                "controller.adaptive.delay_search = {}: at most {MAX_DELAY_SEARCH}",
+                a.delay_search
+            );
+        }
         let flown = theta_of(model);
         Ok(Adaptive {
-            rls: Rls::new(
+            rls: DelayBank::new(
                 RlsConfig {
                     d,
                     forgetting: a.forgetting,
                     p0: 10.0,
                     trace_max: 30.0,
                 },
+                a.delay_search as usize,
                 flown,
             ),
             cfg: a.clone(),
@@ -199,11 +207,11 @@ impl Adaptive {
 
     /// The estimate as published.
     pub fn estimate(&self, k: u64, drone_id: u32) -> Estimate {
-        let (t, se) = (self.rls.theta(), self.rls.se());
-        let [ey, evz] = self.rls.last_error;
+        let (t, se) = (self.rls.chosen().theta(), self.rls.chosen().se());
+        let [ey, evz] = self.rls.chosen().last_error;
         Estimate {
             k,
-            updates: self.rls.updates,
+            updates: self.rls.chosen().updates,
             a11: t[0][0],
             a12: t[0][1],
             b11: t[0][2],
@@ -233,7 +241,7 @@ impl Adaptive {
     /// are known to 20–70 % (a design from them flew the drone out of band in a test), and a21
     /// is indistinguishable from 0.
     pub fn adapted_theta(&self) -> Theta {
-        let t = self.rls.theta();
+        let t = self.rls.chosen().theta();
         let mut out = self.flown;
         out[1][1] = t[1][1];
         out[1][2] = t[1][2];
@@ -245,7 +253,7 @@ impl Adaptive {
 
     /// b21's relative standard error now.
     pub fn uncertainty(&self) -> f64 {
-        let (t, se) = (self.rls.theta(), self.rls.se());
+        let (t, se) = (self.rls.chosen().theta(), self.rls.chosen().se());
         se[1][2] / t[1][2].abs()
     }
 
@@ -257,7 +265,7 @@ impl Adaptive {
             return false;
         }
         let rel = self.uncertainty();
-        if self.rls.updates < self.cfg.min_samples {
+        if self.rls.chosen().updates < self.cfg.min_samples {
             return true;
         }
         if self.exciting {
@@ -269,20 +277,32 @@ impl Adaptive {
 
     /// The estimator (θ, standard errors, prediction error).
     pub fn estimator(&self) -> &Rls {
-        &self.rls
+        self.rls.chosen()
     }
 
     /// Takes in sample k and, when adaptation is on and a period has passed, judges the
     /// estimate: a candidate if it moved enough and the data support it, else the reason not.
     fn observe(&mut self, k: u64, y: f64, vz: f64, u: f64, drone_id: u32) -> Option<String> {
-        if self.rls.update(k, y, vz, u) && self.rls.updates.is_multiple_of(ESTIMATE_EVERY) {
+        let d = self.rls.d();
+        if self.rls.update(k, y, vz, u) && self.rls.chosen().updates.is_multiple_of(ESTIMATE_EVERY)
+        {
             self.publish = Some(self.estimate(k, drone_id));
+        }
+        if self.rls.d() != d {
+            tracing::info!(
+                k,
+                "the estimator's delay is now d = {} (was {}): its velocity equation predicts \
+                 best, residual variance {:.3e}",
+                self.rls.d(),
+                d,
+                self.rls.chosen().residual_variance()[1]
+            );
         }
         if !self.on
             || self.script.is_some()
             || self.designing
             || self.candidate.is_some()
-            || self.rls.updates < self.cfg.min_samples
+            || self.rls.chosen().updates < self.cfg.min_samples
             || self
                 .last_judged_k
                 .is_some_and(|j| k < j + self.period_samples)
@@ -290,7 +310,7 @@ impl Adaptive {
             return None;
         }
         self.last_judged_k = Some(k);
-        let (t, se) = (self.adapted_theta(), self.rls.se());
+        let (t, se) = (self.adapted_theta(), self.rls.chosen().se());
         let rel = se[1][2] / t[1][2].abs();
         if rel.is_nan() || rel > self.cfg.max_rel_se {
             return Some(format!(
@@ -935,9 +955,9 @@ impl Host {
         let Some(a) = &self.adaptive else {
             return "no estimator runs".into();
         };
-        let (t, se) = (a.rls.theta(), a.rls.se());
+        let (t, se) = (a.rls.chosen().theta(), a.rls.chosen().se());
         format!(
-            "adaptation {}{}; estimate after {} updates: a22 {:.4} ± {:.4}, b21 {:.4} ± {:.4} \
+            "adaptation {}{}; estimate (d = {}) after {} updates: a22 {:.4} ± {:.4}, b21 {:.4} ± {:.4} \
              ({:.1} %), flying a design from a22 {:.4}, b21 {:.4}; {} redesign(s), {} refused{}",
             if a.on { "on" } else { "off" },
             if a.exciting {
@@ -945,7 +965,8 @@ impl Host {
             } else {
                 ""
             },
-            a.rls.updates,
+            a.rls.d(),
+            a.rls.chosen().updates,
             t[1][1],
             se[1][1],
             t[1][2],

@@ -2212,6 +2212,10 @@ pub struct ControllerCost {
     /// (it runs on every sample beside the law).
     pub rls_update_ns: f64,
     pub rls_update_vs_gmvss_step: f64,
+    /// What runs on every sample by default: the bank of `controller.adaptive.delay_search` + 1
+    /// estimators, one update each, and against a GMVSS step.
+    pub bank_update_ns: f64,
+    pub bank_update_vs_gmvss_step: f64,
     /// One adaptive redesign off the loop: the design and the closed-loop check it must pass.
     pub redesign_ms_median: f64,
 }
@@ -2246,26 +2250,36 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
     }
     let p_step_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
     let theta = [[0.9995, 0.0119, 0.0370], [-0.0080, 0.1823, 0.5699]];
-    let mut rls = althold_controller::rls::Rls::new(
-        althold_controller::rls::RlsConfig {
-            d: 6,
-            forgetting: 0.999,
-            p0: 10.0,
-            trace_max: 30.0,
-        },
-        theta,
-    );
-    let t = std::time::Instant::now();
-    for k in 0..n {
+    let rls_cfg = althold_controller::rls::RlsConfig {
+        d: 6,
+        forgetting: 0.999,
+        p0: 10.0,
+        trace_max: 30.0,
+    };
+    let mut rls = althold_controller::rls::Rls::new(rls_cfg, theta);
+    let sample = |k: u64| {
         let wiggle = (k % 13) as f64 * 1e-3;
-        black_box(rls.update(
+        (
             black_box(k),
             black_box(1.0 + wiggle),
             black_box(wiggle),
             black_box(0.1 - wiggle),
-        ));
+        )
+    };
+    let t = std::time::Instant::now();
+    for k in 0..n {
+        let (k, y, vz, u) = sample(k);
+        black_box(rls.update(k, y, vz, u));
     }
     let rls_update_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
+    let search = althold_contract::config::AdaptiveConfig::default().delay_search as usize;
+    let mut bank = althold_controller::rls::DelayBank::new(rls_cfg, search, theta);
+    let t = std::time::Instant::now();
+    for k in 0..n {
+        let (k, y, vz, u) = sample(k);
+        black_box(bank.update(k, y, vz, u));
+    }
+    let bank_update_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
     let cfg = althold_contract::config::GraphConfig::default();
     let mut redesigns = Vec::new();
     for _ in 0..if quick { 2 } else { 5 } {
@@ -2284,6 +2298,8 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
         gmvss_step_vs_p: gmvss_step_ns / p_step_ns.max(1e-3),
         rls_update_ns,
         rls_update_vs_gmvss_step: rls_update_ns / gmvss_step_ns.max(1e-3),
+        bank_update_ns,
+        bank_update_vs_gmvss_step: bank_update_ns / gmvss_step_ns.max(1e-3),
         redesign_ms_median: median(redesigns),
     })
 }
@@ -2292,7 +2308,8 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
 pub fn render_controller(c: &ControllerCost) -> String {
     format!(
         "controller cost: GMVSS step {:.1} ns ({:.1}x a P step, {:.1} ns); GMVSS design (Ny = 25) {:.3} ms min, {:.3} ms median; \
-         self-tuning: estimator update {:.1} ns ({:.2}x a GMVSS step), redesign with its closed-loop check {:.1} ms median\n",
+         self-tuning: estimator update {:.1} ns ({:.2}x a GMVSS step), the default bank of delays {:.1} ns ({:.2}x), \
+         redesign with its closed-loop check {:.1} ms median\n",
         c.gmvss_step_ns,
         c.gmvss_step_vs_p,
         c.p_step_ns,
@@ -2300,6 +2317,8 @@ pub fn render_controller(c: &ControllerCost) -> String {
         c.gmvss_design_ms_median,
         c.rls_update_ns,
         c.rls_update_vs_gmvss_step,
+        c.bank_update_ns,
+        c.bank_update_vs_gmvss_step,
         c.redesign_ms_median
     )
 }

@@ -1328,6 +1328,10 @@ pub struct AdaptiveConfig {
     pub forgetting: f64,
     /// The estimator's loop delay d in samples; 0: the link's (its delays plus the hold).
     pub delay_samples: u64,
+    /// Estimators for d + 1, …, d + delay_search run beside the one at d, and the estimate is
+    /// the one whose velocity equation predicts best: a drone or a network slower than d says
+    /// (at most 8; 0: d alone).
+    pub delay_search: u64,
     /// Estimator updates before the first redesign.
     pub min_samples: u64,
     /// Seconds between redesigns, at least.
@@ -1352,6 +1356,7 @@ impl Default for AdaptiveConfig {
             estimator: false,
             forgetting: 0.999,
             delay_samples: 0,
+            delay_search: 2,
             min_samples: 600,
             period_s: 10.0,
             move_se: 3.0,
@@ -1981,6 +1986,7 @@ enabled = false
 estimator = false         # run the estimator with adaptation off (for `althold adapt on` later)
 forgetting = 0.999        # memory about 1 / (1 - forgetting) samples
 delay_samples = 0         # the estimator's d; 0 = the link's loop delay
+delay_search = 2          # estimators for d + 1 .. d + 2 too; the best predictor's is the estimate
 min_samples = 600         # estimator updates before the first redesign
 period_s = 10.0           # at most one redesign per period
 move_se = 3.0             # redesign when a parameter moved this many standard errors from the flown model

@@ -116,6 +116,57 @@ fn adaptation_follows_a_payload_and_swaps_in_without_a_bump() {
     }
 }
 
+/// A payload that also slows the drone by a sample (`plant=gain=0.7,extra_delay=1`): the
+/// estimator at the config's d sees its gain fall towards 0 and never supports a design (before
+/// the bank of delays: every candidate refused as uncertain); the bank moves to d = 7, and a
+/// redesign follows from the new gain.
+#[test]
+fn adaptation_follows_a_drone_that_slows_by_a_sample() {
+    // 4000 lockstep steps: polling both cores for seconds.
+    let _share = share(Share::Heavy);
+    let cfg = althold_tests::config_file(ADAPTIVE);
+    let g = Graph::run_to_end(
+        Path::new(BIN),
+        &unique_name("adelay"),
+        &[
+            "--lockstep",
+            "--steps",
+            "4000",
+            "--seed",
+            "2",
+            "--at",
+            "1000:plant=gain=0.7,extra_delay=1",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert!(
+        g.log()
+            .contains("the estimator's delay is now d = 7 (was 6)"),
+        "{}",
+        g.log()
+    );
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    let adapted: Vec<u64> = rec
+        .events
+        .iter()
+        .filter(|(_, e)| e.kind == event_kind::ADAPTED && e.k > 1000)
+        .map(|(_, e)| e.k)
+        .collect();
+    assert!(
+        !adapted.is_empty(),
+        "no redesign after the change: {}",
+        g.log()
+    );
+    let flown = rec.estimates.last().map(|(_, e)| e.flown_b21).unwrap();
+    assert!(
+        (flown / (0.7 * B21) - 1.0).abs() < 0.15,
+        "the design flying is from b21 {flown} for {}",
+        0.7 * B21
+    );
+    assert!(shm_leftovers(&g.name).is_empty());
+}
+
 /// Same seed twice: the same bytes (every estimate and redesign decided at the same k); and
 /// `replay` finds the flight its lockstep twin.
 #[test]
