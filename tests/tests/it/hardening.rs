@@ -105,9 +105,14 @@ fn same_name_graphs_started_together_exactly_one_runs() {
 #[test]
 fn unsettled_tunings_are_refused_unless_forced() {
     let _share = share(Share::Light);
+    // Recorded into a folder of the test's own (the default, runs/ in the working directory,
+    // is the user's).
+    let dir = althold_tests::temp_dir(&unique_name("tunerec"));
     let lockstep_with = |extra: &[&str]| {
         let name = unique_name("tune");
+        let run = dir.join(&name);
         let mut args = vec!["up", "--name", &name, "--lockstep", "--steps", "100"];
+        args.extend(["--record", run.to_str().unwrap()]);
         args.extend_from_slice(extra);
         cli(&args)
     };
@@ -151,6 +156,7 @@ fn unsettled_tunings_are_refused_unless_forced() {
         Duration::from_secs(3),
         || status_json(&name)["ny"] == 2
     ));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// 3: the recorder's file stops growing (RLIMIT_FSIZE lowered on the running recorder: its
