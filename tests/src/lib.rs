@@ -109,6 +109,8 @@ static EPOCH: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
 #[derive(Debug)]
 pub struct Held {
     share: Share,
+    /// The share it started with, if [`Held::lighten`] changed it.
+    lightened_from: Option<Share>,
     test: String,
     since: Instant,
     waited: Duration,
@@ -148,12 +150,36 @@ pub fn share(share: Share) -> Held {
     MACHINE_FREED.notify_all();
     Held {
         share,
+        lightened_from: None,
         test: std::thread::current()
             .name()
             .unwrap_or("unnamed")
             .to_string(),
         since: Instant::now(),
         waited: asked.elapsed(),
+    }
+}
+
+impl Held {
+    /// The test's load fell to `to`'s (a heavy start, then a flight that mostly waits): gives
+    /// the difference back at once. Never waits: `to` takes no more units than the share held,
+    /// and is not one-at-a-time unless the share held was.
+    pub fn lighten(&mut self, to: Share) {
+        assert!(
+            units(to) <= units(self.share) && (!one_at_a_time(to) || one_at_a_time(self.share)),
+            "{:?} is not lighter than {:?}",
+            to,
+            self.share
+        );
+        let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
+        m.used -= units(self.share) - units(to);
+        if one_at_a_time(self.share) && !one_at_a_time(to) {
+            m.one_at_a_time_runs = false;
+        }
+        drop(m);
+        MACHINE_FREED.notify_all();
+        self.lightened_from.get_or_insert(self.share);
+        self.share = to;
     }
 }
 
@@ -172,11 +198,14 @@ impl Drop for Held {
         let started = EPOCH
             .get()
             .map_or(0.0, |e| self.since.duration_since(*e).as_secs_f64());
+        let share = match self.lightened_from {
+            Some(from) => format!("{from:?}>{:?}", self.share),
+            None => format!("{:?}", self.share),
+        };
         let line = format!(
-            "{:.3}\t{:.3}\t{started:.3}\t{:?}\t{}\n",
+            "{:.3}\t{:.3}\t{started:.3}\t{share}\t{}\n",
             self.since.elapsed().as_secs_f64(),
             self.waited.as_secs_f64(),
-            self.share,
             self.test
         );
         if let Ok(mut f) = std::fs::OpenOptions::new()

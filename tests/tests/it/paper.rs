@@ -34,28 +34,61 @@ fn check_png(path: &Path) {
     );
 }
 
+/// `althold paper --out DIR ARGS`, its (stdout, stderr, exit code); `lighten` is called once,
+/// when `paper` says it starts the real-time flights.
+fn paper(dir: &Path, args: &[&str], mut lighten: impl FnMut()) -> (Vec<u8>, String, Option<i32>) {
+    use std::io::{BufRead, Read};
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(BIN)
+        .args(["paper", "--out", dir.to_str().unwrap()])
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run althold paper");
+    let mut stdout = child.stdout.take().unwrap();
+    let json = std::thread::spawn(move || {
+        let mut v = Vec::new();
+        let _ = stdout.read_to_end(&mut v);
+        v
+    });
+    let mut err = String::new();
+    let mut lightened = false;
+    for line in std::io::BufReader::new(child.stderr.take().unwrap()).lines() {
+        let Ok(line) = line else { break };
+        if !lightened && line.contains("Table 2: real-time flights") {
+            lightened = true;
+            lighten();
+        }
+        err.push_str(&line);
+        err.push('\n');
+    }
+    let status = child.wait().unwrap();
+    (json.join().unwrap(), err, status.code())
+}
+
 #[test]
 fn paper_writes_the_report_and_its_figures() {
-    // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
-    let _share = share(Share::Heavy);
-    let dir = althold_tests::temp_dir(&althold_tests::unique_name("paper")).join("out");
-    let out = althold_tests::run(
-        Path::new(BIN),
-        &[
-            "paper",
-            "--out",
-            dir.to_str().unwrap(),
-            "--flight-s",
-            "30",
-            "--json",
-        ],
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
+    // Heavy for the lockstep parts (Table 1's ten graphs poll both cores, about 7 s); the
+    // real-time flights after them (about 155 s at --flight-s 30: 14 s of CPU in all) are a
+    // flight's load, and holding Heavy through them kept every other heavy and tunnel test
+    // waiting.
+    let mut share = share(Share::Heavy);
+    let base = althold_tests::temp_dir(&althold_tests::unique_name("paper"));
+    let dir = base.join("out");
+    // The lockstep parts twice give the same bytes: this run first, while Heavy is held.
+    let again = base.join("again");
+    let (_, err, code) = paper(&again, &["--no-flights"], || {});
+    assert_eq!(code, Some(0), "{err}");
+    let (stdout, err, code) = paper(&dir, &["--flight-s", "30", "--json"], || {
+        share.lighten(Share::Flight)
+    });
     println!("{err}");
     // Exit 1 says a result did not go the paper's way: the report says which; what it claims is
     // checked below.
-    assert!(matches!(out.status.code(), Some(0 | 1)), "{err}");
-    let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(matches!(code, Some(0 | 1)), "{err}");
+    let p: serde_json::Value = serde_json::from_slice(&stdout).unwrap();
     println!("{p}");
     let report = std::fs::read_to_string(dir.join("REPORT.md")).unwrap();
     for section in ["## Design", "## Table 1", "## Table 2 analogue", "Made in"] {
@@ -68,7 +101,7 @@ fn paper_writes_the_report_and_its_figures() {
     assert_eq!(p["table_1_within_30pct"], true, "{report}");
     assert_eq!(p["p_error_over_2x_gmvss"], true, "{report}");
     assert_eq!(p["table_2_direction"], true, "{report}");
-    assert_eq!(out.status.code(), Some(0), "{report}");
+    assert_eq!(code, Some(0), "{report}");
     assert_eq!(p["r_degree"], 24);
     // Identify → design → fly (issue 31): the real-flight drone's extra sample of delay is
     // found, its velocity loop's gain within 10 %, and GMVSS designed on it flies (Fig. 2 and
@@ -101,17 +134,7 @@ fn paper_writes_the_report_and_its_figures() {
     // Nothing left running.
     assert!(althold_tests::processes_with(dir.to_str().unwrap()).is_empty());
 
-    // A rerun of the lockstep parts gives the same bytes: recordings, rows, figures, Table 1.
-    let again = dir.parent().unwrap().join("again");
-    let out = althold_tests::run(
-        Path::new(BIN),
-        &["paper", "--out", again.to_str().unwrap(), "--no-flights"],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    // The lockstep parts of the two runs are the same bytes: recordings, rows, figures, Table 1.
     for f in [
         "table1/sweep.csv",
         "sim-p/recording.mcap",
@@ -134,5 +157,5 @@ fn paper_writes_the_report_and_its_figures() {
     };
     let report_again = std::fs::read_to_string(again.join("REPORT.md")).unwrap();
     assert_eq!(table_1(&report), table_1(&report_again));
-    let _ = std::fs::remove_dir_all(dir.parent().unwrap());
+    let _ = std::fs::remove_dir_all(&base);
 }
