@@ -214,7 +214,7 @@ impl Drone {
         }
         if changed {
             let d = self.dynamics;
-            self.plant.set_dynamics(d.factor(), d.extra_delay as usize);
+            self.plant.set_dynamics(&d);
             tracing::info!(
                 "the drone changed at sample {} in flight: gain {}, mass {}, extra delay {} \
                  (relative to the drone as configured)",
@@ -364,7 +364,7 @@ impl Drone {
             )?;
             if self.dynamics != self.configured {
                 let d = self.dynamics;
-                self.plant.set_dynamics(d.factor(), d.extra_delay as usize);
+                self.plant.set_dynamics(&d);
             }
             (0, 0.0)
         };

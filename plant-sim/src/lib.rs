@@ -209,11 +209,12 @@ impl Plant {
     }
 
     /// The drone as changed in flight, from the next period on: the thrust's effect (B) scaled
-    /// by `factor` relative to the drone as configured, and commands delayed `extra_delay`
-    /// samples. A longer delay repeats the oldest command on its way (the drone holds what it
-    /// had); a shorter one drops the oldest (they act sooner).
-    pub fn set_dynamics(&mut self, factor: f64, extra_delay: usize) {
-        self.in_flight_gain = factor;
+    /// by `d.factor()` relative to the drone as configured, and commands delayed
+    /// `d.extra_delay` samples. A longer delay repeats the oldest command on its way (the drone
+    /// holds what it had); a shorter one drops the oldest (they act sooner).
+    pub fn set_dynamics(&mut self, d: &Dynamics) {
+        let extra_delay = d.extra_delay as usize;
+        self.in_flight_gain = d.factor();
         while self.delayed.len() < extra_delay {
             let oldest = self.delayed.front().copied().unwrap_or(self.u_held);
             self.delayed.push_front(oldest);
@@ -681,8 +682,7 @@ impl PlantTask {
         }
         // The dynamics first: the saved commands in flight are as many as its extra delay.
         self.dynamics = s.dynamics.unwrap_or(self.configured);
-        self.plant
-            .set_dynamics(self.dynamics.factor(), self.dynamics.extra_delay as usize);
+        self.plant.set_dynamics(&self.dynamics);
         self.next_scheduled = self.scheduled.partition_point(|(at, _)| *at < s.next_k);
         self.plant.restore(s)?;
         self.hold.deferred = s.deferred;
@@ -796,7 +796,7 @@ impl PlantTask {
         }
         if let Some(origin) = origin {
             let d = self.dynamics;
-            self.plant.set_dynamics(d.factor(), d.extra_delay as usize);
+            self.plant.set_dynamics(&d);
             self.changed = Some(PlantEvent {
                 time_ns: t_ns,
                 k,
@@ -1063,14 +1063,19 @@ mod tests {
     /// shorter one drops the oldest commands on their way.
     #[test]
     fn a_change_in_flight_scales_b_and_moves_the_delay() {
+        let dynamics = |gain, extra_delay| Dynamics {
+            gain,
+            mass: 1.0,
+            extra_delay,
+        };
         let mut p = quiet();
-        p.set_dynamics(0.5, 0);
+        p.set_dynamics(&dynamics(0.5, 0));
         p.apply(0, 0.5).unwrap();
         p.advance();
         assert!((p.state()[0] - 0.0370 * 0.5 * 0.5).abs() < 1e-15);
         let mut p = quiet();
         p.apply(0, 0.2).unwrap();
-        p.set_dynamics(1.0, 2);
+        p.set_dynamics(&dynamics(1.0, 2));
         p.apply(1, 0.4).unwrap();
         let mut used = Vec::new();
         for _ in 0..3 {
@@ -1083,7 +1088,7 @@ mod tests {
         let close = |a: f64, b: f64| (a - b).abs() < 1e-3;
         assert!(close(used[0], 0.2) && close(used[1], 0.2), "{used:?}");
         assert!(close(used[2], 0.4), "{used:?}");
-        p.set_dynamics(1.0, 0);
+        p.set_dynamics(&dynamics(1.0, 0));
         p.apply(2, -0.3).unwrap();
         let before = p.state()[1];
         p.advance();

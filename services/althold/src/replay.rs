@@ -212,14 +212,17 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
     cfg.schedule = recorded_changes(rec, &cfg)?;
     let n = cfg.schedule.len();
     cfg.schedule.extend(from_config);
-    cfg.schedule
-        .extend(rec.plant_events.iter().map(|(_, e)| ScheduledAction {
+    cfg.schedule.extend(rec.plant_events.iter().map(|(_, e)| {
+        let change = althold_contract::config::PlantChange {
+            gain: Some(e.gain),
+            mass: Some(e.mass),
+            extra_delay: Some(e.extra_delay),
+        };
+        ScheduledAction {
             at: e.k,
-            action: format!(
-                "plant=gain={},mass={},extra_delay={}",
-                e.gain, e.mass, e.extra_delay
-            ),
-        }));
+            action: format!("plant={}", change.text()),
+        }
+    }));
     Ok((cfg, n))
 }
 

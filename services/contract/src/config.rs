@@ -673,10 +673,7 @@ impl PlantChange {
                 .trim()
                 .parse::<f64>()
                 .map_err(|_| anyhow::anyhow!("{key} = {v:?} is not a number"))?;
-            if !(g.is_finite() && (MIN_PLANT_GAIN..=MAX_PLANT_GAIN).contains(&g)) {
-                bail!("{key} must be in [{MIN_PLANT_GAIN}, {MAX_PLANT_GAIN}], not {g}");
-            }
-            Ok(g)
+            Self::check_factor(key, g)
         };
         for part in text.split(',') {
             let (key, v) = part.split_once('=').ok_or_else(|| {
@@ -690,10 +687,7 @@ impl PlantChange {
                     let n = v.trim().parse::<u32>().map_err(|_| {
                         anyhow::anyhow!("extra_delay = {v:?} is not a whole number of samples")
                     })?;
-                    if n > MAX_EXTRA_DELAY {
-                        bail!("extra_delay must be at most {MAX_EXTRA_DELAY} samples, not {n}");
-                    }
-                    c.extra_delay.replace(n).is_some()
+                    c.extra_delay.replace(Self::check_extra_delay(n)?).is_some()
                 }
                 other => bail!("unknown plant key {other:?} (gain, mass, extra_delay)"),
             };
@@ -702,6 +696,22 @@ impl PlantChange {
             }
         }
         Ok(c)
+    }
+
+    /// `gain` or `mass` = `g`, if it is within the plant's range.
+    pub fn check_factor(key: &str, g: f64) -> Result<f64> {
+        if !(g.is_finite() && (MIN_PLANT_GAIN..=MAX_PLANT_GAIN).contains(&g)) {
+            bail!("{key} must be in [{MIN_PLANT_GAIN}, {MAX_PLANT_GAIN}], not {g}");
+        }
+        Ok(g)
+    }
+
+    /// `extra_delay` = `n`, if it is within the plant's range.
+    pub fn check_extra_delay(n: u32) -> Result<u32> {
+        if n > MAX_EXTRA_DELAY {
+            bail!("extra_delay must be at most {MAX_EXTRA_DELAY} samples, not {n}");
+        }
+        Ok(n)
     }
 
     /// `gain=0.7,extra_delay=1`: the keys given, in the order `parse` takes them.

@@ -441,25 +441,24 @@ impl PlantRequest {
 
     /// The change it asks for, checked as `plant=…` is.
     pub fn change(&self) -> anyhow::Result<crate::config::PlantChange> {
-        let mut parts = Vec::new();
-        if !self.gain.is_nan() {
-            parts.push(format!("gain={}", self.gain));
-        }
-        if !self.mass.is_nan() {
-            parts.push(format!("mass={}", self.mass));
-        }
-        if self.extra_delay >= 0 {
-            parts.push(format!("extra_delay={}", self.extra_delay));
-        } else if self.extra_delay != -1 {
-            anyhow::bail!(
-                "extra_delay {} is not a number of samples",
-                self.extra_delay
-            );
-        }
-        if parts.is_empty() {
+        use crate::config::PlantChange;
+        let factor = |key, g: f64| (!g.is_nan()).then(|| PlantChange::check_factor(key, g));
+        let gain = factor("gain", self.gain).transpose()?;
+        let mass = factor("mass", self.mass).transpose()?;
+        let extra_delay = match self.extra_delay {
+            -1 => None,
+            n if n >= 0 => Some(PlantChange::check_extra_delay(n as u32)?),
+            n => anyhow::bail!("extra_delay {n} is not a number of samples"),
+        };
+        let change = PlantChange {
+            gain,
+            mass,
+            extra_delay,
+        };
+        if change == PlantChange::default() {
             anyhow::bail!("nothing to change: give gain=G, mass=M and/or extra_delay=N");
         }
-        crate::config::PlantChange::parse(&parts.join(","))
+        Ok(change)
     }
 }
 
