@@ -14,11 +14,13 @@
 //!
 //! Every controller implements [`Controller`]; the controller process hosts a [`bank::Bank`].
 //!
-//! **Never**: I/O, clocks, allocation per step, or a dependency on iceoryx2 or the contract crate
-//! (the contract depends on this crate for [`Kind`], not the other way round).
+//! [`Kind`] and [`excite`] are `althold-controller-spec`'s, re-exported: the wire and the config
+//! name a controller and parse an excitation through that crate, without this one's nalgebra.
+//!
+//! **Never**: I/O, clocks, allocation per step, or a dependency on iceoryx2 or any althold crate
+//! but `althold-controller-spec`.
 
 pub mod bank;
-pub mod excite;
 pub mod gmvss;
 pub mod model;
 pub mod openloop;
@@ -26,6 +28,7 @@ pub mod p;
 pub mod rls;
 pub mod transfer;
 
+pub use althold_controller_spec::{Kind, excite};
 pub use model::{DesignError, Model};
 
 /// Thrust limits of the AR.Drone `gaz` command.
@@ -48,67 +51,6 @@ pub struct ControlOutput {
     pub u: f64,
     /// Δu(k) = u(k) − u(k−1) after saturation.
     pub du: f64,
-}
-
-/// The controllers a host can run: the one table of their wire ids (`Command::controller`,
-/// `ControlEvent::controller`) and names (config, CLI, reports).
-///
-/// ```
-/// use althold_controller::Kind;
-/// assert_eq!(Kind::parse("gmvss"), Some(Kind::Gmvss));
-/// assert_eq!(Kind::Gmvss as u32, 2);
-/// assert_eq!(Kind::name_of(1), "p");
-/// assert_eq!(Kind::name_of(99), "unknown");
-/// ```
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Kind {
-    /// The Development-Kit baseline.
-    P = 1,
-    /// GMVSS (the paper's controller).
-    Gmvss = 2,
-    /// A scripted thrust step.
-    OpenLoop = 3,
-}
-
-impl Kind {
-    /// Every kind, in the order help texts list them.
-    pub const ALL: [Kind; 3] = [Kind::Gmvss, Kind::P, Kind::OpenLoop];
-
-    /// Their names, in [`Kind::ALL`] order.
-    pub const NAMES: [&'static str; 3] = {
-        let mut names = [""; 3];
-        let mut i = 0;
-        while i < Self::ALL.len() {
-            names[i] = Self::ALL[i].name();
-            i += 1;
-        }
-        names
-    };
-
-    /// Its name (`p`, `gmvss`, `openloop`).
-    pub const fn name(self) -> &'static str {
-        match self {
-            Kind::P => "p",
-            Kind::Gmvss => "gmvss",
-            Kind::OpenLoop => "openloop",
-        }
-    }
-
-    /// The kind called `s`.
-    pub fn parse(s: &str) -> Option<Kind> {
-        Self::ALL.into_iter().find(|k| k.name() == s)
-    }
-
-    /// The kind with wire id `id`.
-    pub fn from_u32(id: u32) -> Option<Kind> {
-        Self::ALL.into_iter().find(|k| *k as u32 == id)
-    }
-
-    /// The name of wire id `id`, `unknown` for none.
-    pub fn name_of(id: u32) -> &'static str {
-        Self::from_u32(id).map_or("unknown", Kind::name)
-    }
 }
 
 /// A discrete-time altitude controller, stepped once per measurement.

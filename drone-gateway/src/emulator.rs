@@ -23,8 +23,9 @@
 //! otherwise: the gateway notices navdata stopping in flight and asks for it again.)
 
 use crate::protocol::{self, AtCommand, Demo, Navdata, state};
-use althold_contract::config::{ModelConfig, PlantChange, PlantConfig};
+use althold_config::config::{ModelConfig, PlantConfig};
 use althold_plant_sim::{Dynamics, Plant};
+use althold_wire::control::PlantChange;
 use anyhow::{Context, Result};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::time::{Duration, Instant};

@@ -10,12 +10,12 @@
 //! one, so a lost navdata packet is a gap the controller sees.
 
 use crate::protocol::{self, AtCommand, state};
-use althold_contract::clock::{DeadlineTimer, monotonic_ns};
-use althold_contract::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
-use althold_contract::graph;
-use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
-use althold_contract::sample::{
+use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
+use althold_runtime::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
+use althold_runtime::ports::{Rx, Tx};
+use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
+use althold_wire::graph;
+use althold_wire::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
 };
 use anyhow::{Context, Result, anyhow, bail};
@@ -78,7 +78,7 @@ const STOP_LAND_TIMEOUT: Duration = Duration::from_secs(6);
 
 /// A takeoff or land request waiting for the navdata to show its effect.
 struct PendingRef {
-    request: control::Pending<althold_contract::control::DroneRequest, DroneResponse>,
+    request: control::Pending<althold_runtime::control::DroneRequest, DroneResponse>,
     op: DroneOp,
     sent: Instant,
     resent: bool,
@@ -94,7 +94,7 @@ struct Gateway {
     seq: u32,
     last_at: Instant,
     last_gaz: f32,
-    /// Who asks for the control request being served ([`althold_contract::sample::origin`]):
+    /// Who asks for the control request being served ([`althold_wire::sample::origin`]):
     /// the `code` of a commanded action's event.
     request_origin: u32,
     last_cmd_seq: u64,
@@ -110,7 +110,7 @@ struct Gateway {
     failsafe: u32,
     hold: Duration,
     land_after: Duration,
-    events: althold_contract::ports::Tx<SupervisionEvent>,
+    events: althold_runtime::ports::Tx<SupervisionEvent>,
     drone_id: u32,
     /// Navdata in a row showing the com-watchdog bit while the gateway was sending.
     watchdog_packets: u32,
@@ -392,7 +392,7 @@ struct GatewayTask<'a> {
     on_stop: &'a str,
     nav: &'a WaitableUdp,
     meas_tx: &'a Tx<Measurement>,
-    cmd_rx: &'a Rx<althold_contract::sample::Command>,
+    cmd_rx: &'a Rx<althold_wire::sample::Command>,
     server: &'a DroneServer,
     timer: &'a DeadlineTimer,
     on_nav: Wake,
@@ -408,7 +408,7 @@ struct GatewayTask<'a> {
 /// (the time its measurement is stamped with) to the PCMD datagram sent for the command that
 /// answers it. The UDP hops to and from the drone come on top (`bench hop` measures one).
 struct LoopMeter {
-    round_trip: althold_contract::stats::LatencyHistogram,
+    round_trip: althold_runtime::stats::LatencyHistogram,
     /// Commands that answered a measurement, the first [`WARMUP_COMMANDS`] included.
     commands: u64,
     late: u64,
@@ -420,8 +420,8 @@ struct LoopMeter {
 const WARMUP_COMMANDS: u64 = 16;
 
 impl LoopMeter {
-    fn take(&mut self, c: &althold_contract::sample::Command, sent_ns: u64) {
-        if c.flags & althold_contract::sample::command_flags::NOOP != 0 {
+    fn take(&mut self, c: &althold_wire::sample::Command, sent_ns: u64) {
+        if c.flags & althold_wire::sample::command_flags::NOOP != 0 {
             return;
         }
         self.commands += 1;
@@ -648,7 +648,7 @@ impl Task for GatewayTask<'_> {
         }
         if let Some(path) = self.output {
             let m = &self.meter;
-            althold_contract::stats::LoopStats {
+            althold_runtime::stats::LoopStats {
                 drone_id: self.drone_id,
                 samples: self.published,
                 warmup_samples: WARMUP_COMMANDS,
@@ -776,7 +776,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         on_ctl,
         on_timer,
         meter: LoopMeter {
-            round_trip: althold_contract::stats::LatencyHistogram::new(),
+            round_trip: althold_runtime::stats::LatencyHistogram::new(),
             commands: 0,
             late: 0,
             period_ns: (cfg.model.ts_s * 1e9) as u64,

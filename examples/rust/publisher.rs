@@ -2,12 +2,13 @@
 //! the paper's Ts = 65 ms. One publisher of a graph service; run `subscriber` to see it.
 //!
 //! ```sh
-//! cargo run -p althold-contract --example subscriber -- demo   # in one terminal
-//! cargo run -p althold-contract --example publisher -- demo    # in another
+//! cargo run -p althold-runtime --example subscriber -- demo   # in one terminal
+//! cargo run -p althold-runtime --example publisher -- demo    # in another
 //! ```
 
-use althold_contract::sample::{Measurement, NO_COMMAND, Role};
-use althold_contract::{clock, graph, node, ports};
+use althold_runtime::{clock, node, ports};
+use althold_wire::graph;
+use althold_wire::sample::{Measurement, NO_COMMAND, Role};
 use core::time::Duration;
 
 fn main() -> anyhow::Result<()> {

@@ -2,10 +2,11 @@
 //!
 //! ```sh
 //! cargo run --release -p althold -- up --name demo          # a graph to listen to
-//! cargo run -p althold-contract --example subscriber -- demo
+//! cargo run -p althold-runtime --example subscriber -- demo
 //! ```
 
-use althold_contract::{graph, node, ports, sample::Role};
+use althold_runtime::{node, ports};
+use althold_wire::{graph, sample::Role};
 use iceoryx2::prelude::*;
 
 fn main() -> anyhow::Result<()> {

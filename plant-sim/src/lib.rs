@@ -13,9 +13,10 @@
 pub mod node;
 pub mod state_file;
 
-use althold_contract::config::{ModelConfig, PlantChange, PlantConfig};
-use althold_contract::lockstep::DroneSide;
-use althold_contract::sample::{Command, Measurement, PlantEvent, supervision_kind};
+use althold_config::config::{ModelConfig, PlantConfig};
+use althold_runtime::lockstep::DroneSide;
+use althold_wire::control::PlantChange;
+use althold_wire::sample::{Command, Measurement, PlantEvent, supervision_kind};
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -193,7 +194,7 @@ impl Plant {
             w: vec![0.0; m],
             rng: ChaCha8Rng::seed_from_u64(seed),
             u_held: 0.0,
-            held_seq: althold_contract::sample::NO_COMMAND,
+            held_seq: althold_wire::sample::NO_COMMAND,
             mismatch,
             ticks: 0,
             delayed,
@@ -703,7 +704,7 @@ impl PlantTask {
     }
 
     /// Drone `cfg.graph.drone_id` of `cfg`, seeded with `cfg.graph.seed`.
-    pub fn new(cfg: &althold_contract::GraphConfig) -> Result<Self> {
+    pub fn new(cfg: &althold_config::GraphConfig) -> Result<Self> {
         let sv = &cfg.supervision;
         let configured = Dynamics {
             gain: 1.0,
@@ -727,12 +728,10 @@ impl PlantTask {
                 let mut changes: Vec<(u64, PlantChange)> = cfg
                     .schedule
                     .iter()
-                    .filter_map(
-                        |a| match althold_contract::config::Action::parse(&a.action) {
-                            Ok(althold_contract::config::Action::Plant(c)) => Some((a.at, c)),
-                            _ => None,
-                        },
-                    )
+                    .filter_map(|a| match althold_config::config::Action::parse(&a.action) {
+                        Ok(althold_config::config::Action::Plant(c)) => Some((a.at, c)),
+                        _ => None,
+                    })
                     .collect();
                 // Stable: two changes at one k apply in the schedule's order.
                 changes.sort_by_key(|(at, _)| *at);
@@ -787,7 +786,7 @@ impl PlantTask {
             && *at <= k
         {
             self.dynamics = self.dynamics.with(c);
-            origin = Some(althold_contract::sample::origin::SCHEDULE);
+            origin = Some(althold_wire::sample::origin::SCHEDULE);
             self.next_scheduled += 1;
         }
         if let Some((c, who)) = self.requested.take() {
@@ -815,7 +814,7 @@ impl PlantTask {
         &self.hold
     }
 
-    /// The failsafe's state as a heartbeat carries it ([`althold_contract::sample::Status::failsafe`]).
+    /// The failsafe's state as a heartbeat carries it ([`althold_wire::sample::Status::failsafe`]).
     pub fn failsafe_code(&self) -> u32 {
         match self.failsafe.mode() {
             FailsafeMode::Normal => 0,
@@ -1045,17 +1044,17 @@ mod tests {
     /// a drone that is not its model: its delayed commands and gusts).
     #[test]
     fn a_restored_plant_continues_bit_for_bit() {
-        let mut unlike = althold_contract::GraphConfig::default();
+        let mut unlike = althold_config::GraphConfig::default();
         unlike.plant.scenario = "real-flight".into();
         unlike.plant.gust_sigma = 0.05;
         unlike.plant.gust_tau_s = 1.5;
-        for cfg in [althold_contract::GraphConfig::default(), unlike] {
+        for cfg in [althold_config::GraphConfig::default(), unlike] {
             restored_continues(&cfg, None);
         }
         // A drone changed in flight (`plant set`) stays changed: its gain, mass and the
         // commands inside its new extra delay.
         let live = PlantChange::parse("gain=0.7,mass=1.2,extra_delay=3").unwrap();
-        restored_continues(&althold_contract::GraphConfig::default(), Some(live));
+        restored_continues(&althold_config::GraphConfig::default(), Some(live));
     }
 
     /// `set_dynamics`: B scaled by the factor from the next period on; a longer extra delay
@@ -1102,10 +1101,10 @@ mod tests {
     /// asked; two requests before a tick add up; x(k) is the first state to follow them.
     #[test]
     fn changes_take_effect_at_their_tick_with_who_asked() {
-        let mut cfg = althold_contract::GraphConfig::default();
+        let mut cfg = althold_config::GraphConfig::default();
         cfg.plant.noise = false;
         cfg.schedule
-            .push(althold_contract::config::ScheduledAction::parse_at("5:plant=gain=0.5").unwrap());
+            .push(althold_config::config::ScheduledAction::parse_at("5:plant=gain=0.5").unwrap());
         let mut t = PlantTask::new(&cfg).unwrap();
         let mut events = |_: u32| {};
         let mut changes = Vec::new();
@@ -1130,14 +1129,14 @@ mod tests {
         assert_eq!(
             seen,
             [
-                (5, 0.5, 1.0, 0, althold_contract::sample::origin::SCHEDULE),
+                (5, 0.5, 1.0, 0, althold_wire::sample::origin::SCHEDULE),
                 (8, 0.5, 2.0, 1, 1)
             ]
         );
         assert_eq!(t.dynamics().factor(), 0.25);
     }
 
-    fn restored_continues(cfg: &althold_contract::GraphConfig, live: Option<PlantChange>) {
+    fn restored_continues(cfg: &althold_config::GraphConfig, live: Option<PlantChange>) {
         let mut a = PlantTask::new(cfg).unwrap();
         let command = |k: u64| Command {
             seq: k,
@@ -1187,8 +1186,8 @@ mod tests {
         }
         assert_eq!(a.failsafe_code(), b.failsafe_code());
         // Another drone's or seed's state is refused.
-        let other = althold_contract::GraphConfig {
-            graph: althold_contract::config::GraphSection {
+        let other = althold_config::GraphConfig {
+            graph: althold_config::config::GraphSection {
                 seed: 9,
                 ..cfg.graph.clone()
             },

@@ -8,17 +8,17 @@
 
 use crate::state_file::StateFile;
 use crate::{PlantTask, Snapshot};
-use althold_contract::clock::{DeadlineTimer, monotonic_ns};
-use althold_contract::control::{self, Answer, PlantOp, PlantResponse, PlantServer};
-use althold_contract::graph;
-use althold_contract::lockstep::DroneSide;
-use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
-use althold_contract::sample::{
+use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
+use althold_runtime::control::{self, Answer, PlantOp, PlantResponse, PlantServer};
+use althold_runtime::lockstep::DroneSide;
+use althold_runtime::ports::{Rx, Tx};
+use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
+use althold_runtime::stats::{LatencyHistogram, LoopStats};
+use althold_wire::graph;
+use althold_wire::sample::{
     Command, Measurement, PlantEvent, Role, StepDone, SupervisionEvent, command_flags, origin,
     state, supervision_kind,
 };
-use althold_contract::stats::{LatencyHistogram, LoopStats};
 use anyhow::{Result, bail};
 use core::time::Duration;
 
@@ -644,7 +644,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .heartbeat
             .publish(last.state, last.processed, last.rejected);
     }
-    let inputs: [(Wake, &dyn althold_contract::ports::Input); 2] =
+    let inputs: [(Wake, &dyn althold_runtime::ports::Input); 2] =
         [(on_step, &step_rx), (on_cmd, &cmd_rx)];
     p.drive_polling(process, &inputs)
 }

@@ -76,7 +76,7 @@ impl StateFile {
     /// or holds none (a plant killed before its first tick).
     pub fn read(path: &Path) -> Result<Option<(Snapshot, u64)>> {
         let Some(bytes) =
-            althold_contract::files::read_if_exists(path, althold_contract::files::STATE)?
+            althold_config::files::read_if_exists(path, althold_config::files::STATE)?
         else {
             return Ok(None);
         };

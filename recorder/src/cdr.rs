@@ -5,8 +5,8 @@
 //! `pub_seq` and the publisher's role name, as the JSON envelope has them. Every layout is
 //! fixed-size, so the envelope sits at the same offset in every message of a type.
 
-use althold_contract::graph::{FieldType, Layout, Prim, Wire};
-use althold_contract::sample::{Role, Stamp};
+use althold_wire::graph::{FieldType, Layout, Prim, Wire};
+use althold_wire::sample::{Role, Stamp};
 use anyhow::{Result, bail};
 
 /// The encapsulation header: CDR, little endian, no options.
@@ -185,7 +185,7 @@ pub fn to_json(kind: crate::mcap_io::Kind, data: &[u8], out: &mut Vec<u8>) -> Re
         crate::mcap_io::encode_into(out, &stamp, &value);
         Ok(())
     }
-    use althold_contract::sample as s;
+    use althold_wire::sample as s;
     match kind {
         K::Measurement => go::<s::Measurement>(data, out),
         K::Command => go::<s::Command>(data, out),
@@ -262,7 +262,7 @@ fn fields<'a>(text: &mut String, l: &'a Layout, nested: &mut Vec<&'a Layout>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use althold_contract::sample::*;
+    use althold_wire::sample::*;
 
     fn stamp(role: Role) -> Stamp {
         Stamp {
@@ -330,7 +330,7 @@ mod tests {
         let n = round_trip(Proposal {
             seq: 1,
             u: 0.25,
-            node: althold_contract::control::NodeName::cut("pd"),
+            node: althold_runtime::control::NodeName::cut("pd"),
             ..Default::default()
         });
         assert!(n > 40, "{n}");

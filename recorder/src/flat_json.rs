@@ -254,7 +254,7 @@ impl ser::Serializer for Value<'_> {
 mod tests {
     use super::*;
     use crate::mcap_io::{encode_into, encode_the_serde_way};
-    use althold_contract::sample::{
+    use althold_wire::sample::{
         Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Role,
         Stamp, Status, StepDone, SupervisionEvent,
     };

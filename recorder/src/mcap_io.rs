@@ -9,9 +9,9 @@
 //! `recorder` (per-channel counts, and `run_end`: `finished` when the plant ran all its steps,
 //! `stopped` when a signal ended the run first) at the end.
 
-use althold_contract::config::GraphConfig;
-use althold_contract::graph;
-use althold_contract::sample::{
+use althold_config::config::GraphConfig;
+use althold_wire::graph;
+use althold_wire::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, SupervisionEvent,
 };
 use anyhow::{Context, Result, anyhow, bail};
@@ -68,12 +68,12 @@ impl Kind {
             Kind::Event => &ControlEvent::LAYOUT,
             Kind::LinkEvent => &LinkEvent::LAYOUT,
             Kind::Supervision => &SupervisionEvent::LAYOUT,
-            Kind::StepDone => &althold_contract::sample::StepDone::LAYOUT,
+            Kind::StepDone => &althold_wire::sample::StepDone::LAYOUT,
             Kind::Status => &Status::LAYOUT,
-            Kind::ProposalRequest => &althold_contract::sample::ProposalRequest::LAYOUT,
-            Kind::Proposal => &althold_contract::sample::Proposal::LAYOUT,
-            Kind::Estimate => &althold_contract::sample::Estimate::LAYOUT,
-            Kind::PlantEvent => &althold_contract::sample::PlantEvent::LAYOUT,
+            Kind::ProposalRequest => &althold_wire::sample::ProposalRequest::LAYOUT,
+            Kind::Proposal => &althold_wire::sample::Proposal::LAYOUT,
+            Kind::Estimate => &althold_wire::sample::Estimate::LAYOUT,
+            Kind::PlantEvent => &althold_wire::sample::PlantEvent::LAYOUT,
         }
     }
 
@@ -233,22 +233,22 @@ pub enum Encoding {
     Cdr,
 }
 
-impl From<althold_contract::config::RecordEncoding> for Encoding {
-    fn from(e: althold_contract::config::RecordEncoding) -> Self {
+impl From<althold_config::config::RecordEncoding> for Encoding {
+    fn from(e: althold_config::config::RecordEncoding) -> Self {
         match e {
-            althold_contract::config::RecordEncoding::Json => Encoding::Json,
-            althold_contract::config::RecordEncoding::Cdr => Encoding::Cdr,
+            althold_config::config::RecordEncoding::Json => Encoding::Json,
+            althold_config::config::RecordEncoding::Cdr => Encoding::Cdr,
         }
     }
 }
 
 /// The chunk compression for a resolved `recorder.compression`
-/// ([`althold_contract::config::RecorderConfig::compression_for`]; `auto` is taken as none).
+/// ([`althold_config::config::RecorderConfig::compression_for`]; `auto` is taken as none).
 pub fn chunk_compression(
-    c: althold_contract::config::RecordCompression,
+    c: althold_config::config::RecordCompression,
 ) -> Option<crate::mcap_write::Compression> {
     use crate::mcap_write::Compression;
-    use althold_contract::config::RecordCompression as C;
+    use althold_config::config::RecordCompression as C;
     match c {
         C::Auto | C::None => None,
         C::Zstd => Some(Compression::Zstd),
@@ -369,17 +369,17 @@ pub struct Recording {
     pub drone_commands: Vec<(u64, Command)>,
     pub references: Vec<(u64, Reference)>,
     /// The self-tuning GMVSS's estimates (none without `[controller.adaptive]`).
-    pub estimates: Vec<(u64, althold_contract::sample::Estimate)>,
+    pub estimates: Vec<(u64, althold_wire::sample::Estimate)>,
     /// The simulated drone's changes in flight (`plant set`, `--at K:plant=…`).
-    pub plant_events: Vec<(u64, althold_contract::sample::PlantEvent)>,
+    pub plant_events: Vec<(u64, althold_wire::sample::PlantEvent)>,
     pub events: Vec<(u64, ControlEvent)>,
     pub link_events: Vec<(u64, LinkEvent)>,
     pub supervision: Vec<(u64, SupervisionEvent)>,
     pub statuses: Vec<(u64, Status)>,
     /// `gnc/<id>/ext/request` and `gnc/<id>/ext/proposal`: what the external controllers were
     /// asked and what they proposed.
-    pub ext_requests: Vec<(u64, althold_contract::sample::ProposalRequest)>,
-    pub proposals: Vec<(u64, althold_contract::sample::Proposal)>,
+    pub ext_requests: Vec<(u64, althold_wire::sample::ProposalRequest)>,
+    pub proposals: Vec<(u64, althold_wire::sample::Proposal)>,
     /// The file ended without its summary (recorder killed): data up to the last complete chunk.
     pub truncated: bool,
     /// Each segment: (file, first and last log time); more than one when the recorder restarted.
@@ -505,7 +505,7 @@ pub struct Scan {
 /// footer: the recorder was killed) is read up to its last complete record.
 pub fn scan(run: &Path, f: impl FnMut(&RawMessage) -> Result<()>) -> Result<Scan> {
     let path = recording_path(run)?;
-    let buf = althold_contract::files::read(&path, althold_contract::files::RECORDING)?;
+    let buf = althold_config::files::read(&path, althold_config::files::RECORDING)?;
     scan_bytes(&path, &buf, f)
 }
 
@@ -930,7 +930,7 @@ fn scan_one(
     last: &mut u64,
 ) -> Result<Scan> {
     let path = recording_path(file)?;
-    let buf = althold_contract::files::read(&path, althold_contract::files::RECORDING)?;
+    let buf = althold_config::files::read(&path, althold_config::files::RECORDING)?;
     scan_one_bytes(&path, &buf, rec, last_seq, first, last)
 }
 
@@ -948,7 +948,7 @@ fn scan_one_bytes(
         *rec.counts.entry(m.topic.to_string()).or_default() += 1;
         let info: PublisherInfo = serde_json::from_slice(m.data).context("bad recorded message")?;
         let publisher = match info.pid {
-            Some(pid) if m.topic == althold_contract::graph::STATUS.spec().template => {
+            Some(pid) if m.topic == althold_wire::graph::STATUS.spec().template => {
                 format!("{}/{pid}", info.publisher)
             }
             _ => info.publisher,
@@ -993,7 +993,7 @@ fn scan_one_bytes(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use althold_contract::sample::*;
+    use althold_wire::sample::*;
 
     /// The recorder's direct encoding writes the bytes serde's flattened envelope writes, for
     /// every recorded payload type (recordings stay byte for byte what they were).

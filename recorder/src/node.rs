@@ -12,10 +12,11 @@
 
 use crate::mcap_io::{self, Kind};
 use crate::mcap_write::McapWriter;
-use althold_contract::graph;
-use althold_contract::ports::{self, Rx};
-use althold_contract::runtime::{Beat, HEARTBEAT_PERIOD, NodeArgs, Process, Task, Wake, ws_err};
-use althold_contract::sample::{
+use althold_runtime::ports::{self, Rx};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
+use althold_wire::graph;
+use althold_wire::graph::HEARTBEAT_PERIOD;
+use althold_wire::sample::{
     Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
     SupervisionEvent, state,
 };
@@ -56,15 +57,15 @@ pub(crate) enum Sub {
     Supervision(Rx<SupervisionEvent>),
     StepDone(Rx<StepDone>),
     Status(Rx<Status>),
-    ProposalRequest(Rx<althold_contract::sample::ProposalRequest>),
-    Proposal(Rx<althold_contract::sample::Proposal>),
-    Estimate(Rx<althold_contract::sample::Estimate>),
-    PlantEvent(Rx<althold_contract::sample::PlantEvent>),
+    ProposalRequest(Rx<althold_wire::sample::ProposalRequest>),
+    Proposal(Rx<althold_wire::sample::Proposal>),
+    Estimate(Rx<althold_wire::sample::Estimate>),
+    PlantEvent(Rx<althold_wire::sample::PlantEvent>),
 }
 
 impl Sub {
     /// Subscribes to the recorded service `name` of the graph table. The graph-wide status
-    /// service is read through `status_node` ([`althold_contract::node::create_status_reader`]).
+    /// service is read through `status_node` ([`althold_runtime::node::create_status_reader`]).
     pub(crate) fn open(
         node: &Node<ipc::Service>,
         status_node: &Node<ipc::Service>,
@@ -77,7 +78,7 @@ impl Sub {
             name: &str,
             spec: &graph::ServiceSpec,
             read: Read,
-        ) -> althold_contract::error::Result<Rx<T>> {
+        ) -> althold_runtime::error::Result<Rx<T>> {
             let channel = ports::open_named::<T>(node, name, spec.qos)?;
             match read {
                 Read::Polled => channel.subscriber_polled(),
@@ -104,7 +105,7 @@ impl Sub {
 
     /// Hands every queued sample to `to`, with its publish time: the sample's origin time where
     /// it has one.
-    pub(crate) fn drain_to<S: Take>(&self, to: &mut S) -> althold_contract::error::Result<usize> {
+    pub(crate) fn drain_to<S: Take>(&self, to: &mut S) -> althold_runtime::error::Result<usize> {
         match self {
             Sub::Measurement(rx) => rx.drain(|st, m| to.measurement(&st, &m)),
             Sub::Command(rx) => rx.drain(|st, c| to.command(&st, &c)),
@@ -123,7 +124,7 @@ impl Sub {
 
     fn listener(
         &self,
-    ) -> althold_contract::error::Result<&iceoryx2::port::listener::Listener<ipc::Service>> {
+    ) -> althold_runtime::error::Result<&iceoryx2::port::listener::Listener<ipc::Service>> {
         match self {
             Sub::Measurement(r) => r.listener(),
             Sub::Command(r) => r.listener(),
@@ -265,7 +266,7 @@ fn errno_of(io: &std::io::Error) -> Option<i32> {
 
 /// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
 fn stop_reason(e: &std::io::Error, path: &std::path::Path) -> Stopped {
-    use althold_contract::sample::RecorderFault;
+    use althold_wire::sample::RecorderFault;
     let errno = errno_of(e);
     let (fault, what) = match errno {
         Some(libc::ENOSPC) => (RecorderFault::DiskFull as u32, "disk full".to_string()),
@@ -373,7 +374,7 @@ impl Recorder {
     }
 
     /// Drains channel `ch`; a drone side's measurements move the watermark.
-    fn drain_one(&mut self, ch: usize, s: &Subscription) -> althold_contract::error::Result<usize> {
+    fn drain_one(&mut self, ch: usize, s: &Subscription) -> althold_runtime::error::Result<usize> {
         let watermark = self.watermark;
         let mut into = Queue {
             rec: self,
@@ -414,7 +415,7 @@ impl Recorder {
             let seq = self.sequence[p.channel];
             // A chunk's buffers and indexes grow to their size in the first chunks and are kept;
             // the zstd and lz4 encoders are a dependency's allocations.
-            let written = althold_contract::alloc_count::outside(|| {
+            let written = althold_runtime::alloc_count::outside(|| {
                 writer.write(
                     self.channel_ids[p.channel],
                     seq,
@@ -445,7 +446,7 @@ impl Recorder {
     /// Closes a chunk (real time, every second), so a crash loses at most that much.
     fn flush(&mut self) {
         if let Some(w) = self.writer.as_mut()
-            && let Err(e) = althold_contract::alloc_count::outside(|| w.flush())
+            && let Err(e) = althold_runtime::alloc_count::outside(|| w.flush())
         {
             self.stop(&e);
         }
@@ -716,7 +717,7 @@ impl Task for RecorderTask<'_> {
 pub fn run(args: &NodeArgs) -> Result<()> {
     // Past RLIMIT_FSIZE a write gets SIGXFSZ, whose default is to kill the process: take the
     // EFBIG error instead and handle it like a full disk.
-    althold_contract::sys::ignore(althold_contract::sys::Signal::XFSZ);
+    althold_runtime::sys::ignore(althold_runtime::sys::Signal::XFSZ);
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
     let path = args
@@ -776,7 +777,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     if args.lockstep && drones > 1 {
         anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
     }
-    let optional = graph::Optional::of(cfg);
+    let optional = cfg.optional();
     let services = graph::recorded_services(id, drones, optional);
     let layout = mcap_io::channels_of(id, drones, optional);
     let mut channel_ids = Vec::new();
@@ -802,7 +803,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let p = Process::new(args, Role::Recorder)?;
     let node = &p.node;
     let status_node =
-        althold_contract::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
+        althold_runtime::node::create_status_reader(&cfg.graph.name, Role::Recorder, id)?;
     // Real time polls; so does lockstep when its loop polls (`graph.lockstep_spin_us` > 0): the
     // recorder is then no receiver on the loop's path, senders skip its wake-ups, and the
     // (log_time, channel) order of the file does not depend on when it drains. Lockstep with
@@ -861,7 +862,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         earlier: Earlier::of(&crate::mcap_io::earlier_segments(path)),
         recent: None,
     };
-    if cfg.tunnel.part == althold_contract::config::Part::Ground {
+    if cfg.tunnel.part == althold_wire::graph::Part::Ground {
         let crossing: Vec<String> = graph::SERVICES
             .iter()
             .filter(|s| s.crosses())
@@ -909,7 +910,7 @@ mod tests {
     /// The cause of a write error is found however the mcap crate wrapped it.
     #[test]
     fn write_errors_are_named_by_their_cause() {
-        use althold_contract::sample::RecorderFault;
+        use althold_wire::sample::RecorderFault;
         use std::io::Error;
         #[derive(Debug)]
         struct Opaque;

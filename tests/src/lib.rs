@@ -251,7 +251,7 @@ pub fn wait_until(timeout: Duration, mut ok: impl FnMut() -> bool) -> bool {
 
 /// Files of graph `name` in /dev/shm.
 pub fn shm_leftovers(name: &str) -> Vec<String> {
-    let prefix = althold_contract::node::prefix(name);
+    let prefix = althold_wire::iceoryx::prefix(name);
     std::fs::read_dir("/dev/shm")
         .map(|it| {
             it.filter_map(|e| e.ok())
@@ -496,9 +496,9 @@ impl Graph {
         false
     }
 
-    pub fn signal(&self, sig: althold_contract::sys::Signal) {
+    pub fn signal(&self, sig: althold_runtime::sys::Signal) {
         if let Some(c) = &self.child {
-            let _ = althold_contract::sys::signal(c.id(), sig);
+            let _ = althold_runtime::sys::signal(c.id(), sig);
         }
     }
 
@@ -515,7 +515,7 @@ impl Graph {
 impl Drop for Graph {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
-            let _ = althold_contract::sys::signal(c.id(), althold_contract::sys::Signal::TERM);
+            let _ = althold_runtime::sys::signal(c.id(), althold_runtime::sys::Signal::TERM);
             let start = Instant::now();
             while start.elapsed() < Duration::from_secs(5) {
                 if let Ok(Some(_)) = c.try_wait() {
@@ -527,12 +527,12 @@ impl Drop for Graph {
             let _ = c.wait();
         }
         for pid in self.children() {
-            let _ = althold_contract::sys::signal(pid, althold_contract::sys::Signal::KILL);
+            let _ = althold_runtime::sys::signal(pid, althold_runtime::sys::Signal::KILL);
         }
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(5) {
             if matches!(
-                althold_contract::node::remove_graph_resources(&self.name),
+                althold_runtime::node::remove_graph_resources(&self.name),
                 Ok(true)
             ) {
                 break;

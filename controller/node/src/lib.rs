@@ -6,21 +6,8 @@
 //! **Never**: more or fewer than one command per measurement (the lockstep rhythm); a change in the
 //! middle of a sample; a retune designed on the loop's thread in real time.
 
-use althold_contract::clock::monotonic_ns;
-use althold_contract::config::SwitchTarget;
-use althold_contract::config::{Action, AdaptiveConfig, GraphConfig};
-use althold_contract::control::{
-    self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
-};
-use althold_contract::graph;
-use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
-use althold_contract::sample;
-use althold_contract::sample::{
-    BAND_M, Command, ControlEvent, ESTIMATE_EVERY, EXTERNAL_CONTROLLER_BASE, Estimate, Measurement,
-    Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, refusal,
-    state,
-};
+use althold_config::config::SwitchTarget;
+use althold_config::config::{Action, AdaptiveConfig, GraphConfig};
 use althold_controller::bank::Bank;
 use althold_controller::excite::{Excitation, Exciter};
 use althold_controller::gmvss::{self, Design, Tuning};
@@ -29,6 +16,19 @@ use althold_controller::p::P;
 use althold_controller::rls::{DelayBank, MAX_DELAY_SEARCH, Rls, RlsConfig};
 use althold_controller::transfer::Transfer;
 use althold_controller::{ControlOutput, Controller, Kind, Model};
+use althold_runtime::clock::monotonic_ns;
+use althold_runtime::control::{
+    self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
+};
+use althold_runtime::ports::{Rx, Tx};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_wire::graph;
+use althold_wire::sample;
+use althold_wire::sample::{
+    BAND_M, Command, ControlEvent, ESTIMATE_EVERY, EXTERNAL_CONTROLLER_BASE, Estimate, Measurement,
+    Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, refusal,
+    state,
+};
 use anyhow::{Result, anyhow};
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
@@ -77,7 +77,7 @@ pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Bank> {
 }
 
 /// The controller host is the ground side of the lockstep protocol: one command per measurement.
-impl althold_contract::lockstep::Ground for Host {
+impl althold_runtime::lockstep::Ground for Host {
     fn answer(&mut self, m: &Measurement) -> Command {
         Host::answer(self, m)
     }
@@ -491,12 +491,12 @@ pub struct OperatorState {
 impl OperatorState {
     /// Reads a state file: None if there is none.
     pub fn read(path: &std::path::Path) -> Result<Option<OperatorState>> {
-        althold_contract::files::read_state(path, "controller")
+        althold_config::files::read_state(path, "controller")
     }
 
     /// Replaces the state file at `path` with this state.
     pub fn write(&self, path: &std::path::Path) -> Result<()> {
-        althold_contract::files::write_state(path, self)
+        althold_config::files::write_state(path, self)
     }
 }
 
@@ -1321,7 +1321,7 @@ impl Host {
             return Begun::Answered(self.noop(m));
         }
         if self.resync > 0 {
-            if m.applied_cmd_seq == althold_contract::sample::NO_COMMAND || !m.y_m.is_finite() {
+            if m.applied_cmd_seq == althold_wire::sample::NO_COMMAND || !m.y_m.is_finite() {
                 return Begun::Answered(self.noop(m));
             }
             // The thrust the drone reports applying carries the excitation of its command: the
@@ -1598,8 +1598,7 @@ impl Host {
             }
         }
         let a = m.applied_cmd_seq;
-        if a == althold_contract::sample::NO_COMMAND || self.newest_applied.is_some_and(|p| a <= p)
-        {
+        if a == althold_wire::sample::NO_COMMAND || self.newest_applied.is_some_and(|p| a <= p) {
             return;
         }
         let first_lost = self
@@ -1649,10 +1648,10 @@ impl Host {
             pid: std::process::id(),
             waiting_for: self
                 .waiting_for(true)
-                .map(althold_contract::control::NodeName::cut)
+                .map(althold_runtime::control::NodeName::cut)
                 .unwrap_or_default(),
             external_pids: {
-                let mut pids = [0; althold_contract::control::MAX_NODES];
+                let mut pids = [0; althold_runtime::control::MAX_NODES];
                 for (slot, e) in pids.iter_mut().zip(&self.externals) {
                     *slot = e.pid;
                 }
@@ -1731,7 +1730,7 @@ fn serve(
 
 fn serve_request(
     host: &mut Host,
-    req: althold_contract::control::ControlRequest,
+    req: althold_runtime::control::ControlRequest,
     request: PendingRequest,
     tunes: &mut Vec<PendingTune>,
     cfg: &GraphConfig,
@@ -1789,7 +1788,7 @@ fn serve_request(
                     host,
                     Err(format!(
                         "lambda = {} must be >= 0",
-                        althold_contract::number(lambda)
+                        althold_wire::number(lambda)
                     )),
                 )
             } else if req.ny as usize > gmvss::MAX_NY {
@@ -1864,7 +1863,7 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
                 let msg = format!(
                     "retuned to Ny = {}, lambda = {} from sample k = {}",
                     design.tuning.ny,
-                    althold_contract::number(design.tuning.lambda),
+                    althold_wire::number(design.tuning.lambda),
                     host.next_k()
                 );
                 host.set_request_origin(t.request.payload().origin);
@@ -1889,7 +1888,7 @@ struct ExternalPorts<'a> {
     proposal_rx: &'a Rx<Proposal>,
     on_proposal: Wake,
     /// Real time: fires at the deadline of the sample being asked about.
-    deadline: &'a althold_contract::clock::DeadlineTimer,
+    deadline: &'a althold_runtime::clock::DeadlineTimer,
     on_deadline: Wake,
     deadline_ns: u64,
 }
@@ -1913,7 +1912,7 @@ struct ControllerTask<'a> {
     on_ctl: Wake,
     ext: Option<ExternalPorts<'a>>,
     /// Measurements that arrived while an earlier one waits for proposals, in order.
-    queue: std::collections::VecDeque<(althold_contract::sample::Stamp, Measurement)>,
+    queue: std::collections::VecDeque<(althold_wire::sample::Stamp, Measurement)>,
     /// The graph time the sample being asked about arrived at (its answer leaves then too).
     asked_at: u64,
     /// Real time: its deadline (monotonic ns); an expiry seen before it is a stale one.
@@ -1926,7 +1925,7 @@ struct ControllerTask<'a> {
 
 impl ControllerTask<'_> {
     /// The graph time now: in lockstep, the time the measurement arrived (its stamp).
-    fn now(&self, stamp: althold_contract::sample::Stamp) -> u64 {
+    fn now(&self, stamp: althold_wire::sample::Stamp) -> u64 {
         if self.args.lockstep {
             stamp.sent_ns
         } else {
@@ -2222,7 +2221,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     let proposal_rx = has_externals
         .then(|| p.subscriber(graph::GNC_EXT_PROPOSAL))
         .transpose()?;
-    let deadline = althold_contract::clock::DeadlineTimer::new()?;
+    let deadline = althold_runtime::clock::DeadlineTimer::new()?;
     let mut guards = Vec::new();
     let ext = match (&request_tx, &proposal_rx) {
         (Some(request_tx), Some(proposal_rx)) => {
@@ -2246,7 +2245,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     }
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, externals = host.externals.len(), "controller ready");
-    let mut inputs: Vec<(Wake, &dyn althold_contract::ports::Input)> =
+    let mut inputs: Vec<(Wake, &dyn althold_runtime::ports::Input)> =
         vec![(on_meas.clone(), &meas_rx)];
     if let (Some(e), Some(rx)) = (&ext, &proposal_rx) {
         inputs.push((e.on_proposal.clone(), rx));
@@ -2278,7 +2277,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use althold_contract::control::NodeName;
+    use althold_runtime::control::NodeName;
 
     fn host() -> Host {
         let cfg = GraphConfig::from_toml(

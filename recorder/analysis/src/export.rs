@@ -20,13 +20,13 @@ enum Cell {
 }
 
 fn role_name(v: u32) -> &'static str {
-    althold_contract::sample::Role::from_u32(v).map_or("unknown", |r| r.name())
+    althold_wire::sample::Role::from_u32(v).map_or("unknown", |r| r.name())
 }
 
 /// The columns of a channel: (JSON field, CSV column, how the value is written). The first two
 /// are the log time: seconds since the run's first message, and the graph clock in ns.
 fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
-    use althold_contract::sample::{event_kind, origin, supervision_kind};
+    use althold_wire::sample::{event_kind, origin, supervision_kind};
     let mut cols = vec![
         (
             "@log_time_s".to_string(),
@@ -70,7 +70,7 @@ fn columns(kind: Kind) -> Vec<(String, String, Cell)> {
 fn csv_field(
     v: &serde_json::Value,
     cell: Cell,
-    cfg: &althold_contract::config::GraphConfig,
+    cfg: &althold_config::config::GraphConfig,
 ) -> String {
     match v {
         serde_json::Value::Null => String::new(), // NaN / unknown
@@ -129,7 +129,7 @@ pub fn csv(run: &Path, dir: &Path, force: bool) -> Result<Vec<(PathBuf, u64)>> {
     let cfg = rec_meta
         .meta
         .get("config")
-        .and_then(|t| althold_contract::config::GraphConfig::from_toml(t).ok())
+        .and_then(|t| althold_config::config::GraphConfig::from_toml(t).ok())
         .unwrap_or_default();
     type Columns = Vec<(String, String, Cell)>;
     let mut files: BTreeMap<String, (std::io::BufWriter<std::fs::File>, PathBuf, u64, Columns)> =

@@ -34,9 +34,9 @@
 //! against the measured altitude, 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖). The one-step-ahead figure
 //! (each prediction from the measured state before it) is given too.
 
-use althold_contract::config::ModelConfig;
-use althold_contract::sample::{Measurement, command_flags};
+use althold_config::config::ModelConfig;
 use althold_recorder::mcap_io::Recording;
+use althold_wire::sample::{Measurement, command_flags};
 use anyhow::{Result, bail};
 use nalgebra::{DMatrix, Matrix2, Vector2};
 use serde::Serialize;
@@ -1131,7 +1131,7 @@ mod tests {
                 ));
                 rec.gnc_commands.push((
                     k,
-                    althold_contract::sample::Command {
+                    althold_wire::sample::Command {
                         seq: k,
                         u: f.u[i],
                         ..Default::default()

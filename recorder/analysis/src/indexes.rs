@@ -5,11 +5,11 @@
 //! with `seq = k`. Δu(k) is taken from the thrust the plant *applied* for command k (the plant
 //! echoes it in every measurement), so a command lost on the way counts as a held thrust.
 
-use althold_contract::sample::{Command, ControlEvent, ControllerKind, Measurement, event_kind};
+use althold_wire::sample::{Command, ControlEvent, ControllerKind, Measurement, event_kind};
 use serde::Serialize;
 use std::collections::HashMap;
 
-pub use althold_contract::sample::BAND_M;
+pub use althold_wire::sample::BAND_M;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SegmentIndexes {
@@ -125,7 +125,7 @@ pub fn segments(
     let mut applied: HashMap<u64, f64> = HashMap::new();
     for m in measurements {
         y[m.seq as usize] = m.y_m;
-        if m.applied_cmd_seq != althold_contract::sample::NO_COMMAND {
+        if m.applied_cmd_seq != althold_wire::sample::NO_COMMAND {
             applied.insert(m.applied_cmd_seq, m.applied_u);
         }
     }
@@ -304,7 +304,7 @@ impl Segment {
 
 /// Names each segment's controller as the recording's config does (external controllers are
 /// `ext:NAME` only there).
-pub fn name_segments(segments: &mut [SegmentIndexes], cfg: &althold_contract::config::GraphConfig) {
+pub fn name_segments(segments: &mut [SegmentIndexes], cfg: &althold_config::config::GraphConfig) {
     for s in segments {
         s.controller = cfg.controller_name(s.controller_id);
     }

@@ -3,8 +3,8 @@
 //! segment, every switch, retune and reference change marked. PNG or SVG, by the file's extension.
 
 use crate::indexes::BAND_M;
-use althold_contract::sample::{ControllerKind, event_kind};
 use althold_recorder::mcap_io::Recording;
+use althold_wire::sample::{ControllerKind, event_kind};
 use anyhow::{Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -39,7 +39,7 @@ type Row = (f64, f64, f64, f64, f64, u32);
 
 struct Series {
     /// The recording's config: it names the controllers (`ext:NAME`).
-    cfg: althold_contract::config::GraphConfig,
+    cfg: althold_config::config::GraphConfig,
     rows: Vec<Row>,
     /// (t, label) of each change.
     marks: Vec<(f64, String)>,
@@ -110,7 +110,7 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
                     format!("-> {}", cfg.controller_name(e.controller))
                 }
                 event_kind::RETUNE => {
-                    format!("Ny={} l={}", e.ny, althold_contract::number(e.lambda))
+                    format!("Ny={} l={}", e.ny, althold_wire::number(e.lambda))
                 }
                 event_kind::RESTORED | event_kind::RESTARTED => "restart".to_string(),
                 event_kind::ADAPTED => "adapted".to_string(),

@@ -2,11 +2,11 @@
 //! jitter and what each channel carried, from one recording.
 
 use crate::indexes::{self, SegmentIndexes};
-use althold_contract::sample::{
+use althold_recorder::mcap_io::Recording;
+use althold_wire::sample::{
     ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, command_flags, direction,
     event_kind, link_cause, origin, supervision_kind,
 };
-use althold_recorder::mcap_io::Recording;
 use anyhow::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -45,17 +45,14 @@ pub struct ExternalLine {
 }
 
 /// Per external controller: its proposals, the samples it answered, and the hop to it.
-fn external_lines(
-    rec: &Recording,
-    cfg: &althold_contract::config::GraphConfig,
-) -> Vec<ExternalLine> {
+fn external_lines(rec: &Recording, cfg: &althold_config::config::GraphConfig) -> Vec<ExternalLine> {
     let asked: BTreeMap<u64, u64> = rec.ext_requests.iter().map(|(t, r)| (r.seq, *t)).collect();
     let real_time = rec.meta.get("mode").is_some_and(|m| m != "lockstep");
     cfg.external_controllers()
         .enumerate()
         .map(|(i, n)| {
-            let id = althold_contract::sample::EXTERNAL_CONTROLLER_BASE + i as u32;
-            let mine: Vec<&(u64, althold_contract::sample::Proposal)> = rec
+            let id = althold_wire::sample::EXTERNAL_CONTROLLER_BASE + i as u32;
+            let mine: Vec<&(u64, althold_wire::sample::Proposal)> = rec
                 .proposals
                 .iter()
                 .filter(|(_, p)| p.node.as_str() == n.name)
@@ -68,7 +65,7 @@ fn external_lines(
                 })
                 .collect();
             hops.sort_by(f64::total_cmp);
-            let active: Vec<&althold_contract::sample::Command> = rec
+            let active: Vec<&althold_wire::sample::Command> = rec
                 .gnc_commands
                 .iter()
                 .map(|(_, c)| c)
@@ -198,7 +195,7 @@ pub struct Transient {
 
 fn transient(
     meas: &[Measurement],
-    cmds: &[althold_contract::sample::Command],
+    cmds: &[althold_wire::sample::Command],
     first_change: Option<u64>,
     ts_s: f64,
 ) -> Option<Transient> {
@@ -556,7 +553,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                 })
                 .map(|(e, last, n, changes)| EventLine {
                     k: e.k,
-                    by: althold_contract::sample::origin::name(e.origin).to_string(),
+                    by: althold_wire::sample::origin::name(e.origin).to_string(),
                     kind: if n > 1 {
                         "ramp"
                     } else {
@@ -613,7 +610,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
                         event_kind::ADAPT_REFUSED => format!(
                             "an in-flight estimate or its design refused: {} (the controller's \
                              log has the figures)",
-                            althold_contract::sample::refusal::name(e.reason)
+                            althold_wire::sample::refusal::name(e.reason)
                         ),
                         _ => format!("reference {} m", e.y_r_m),
                     },

@@ -15,10 +15,10 @@ mod subprotocol;
 
 use crate::mcap_io;
 use crate::node::{Read, Sub, Take};
-use althold_contract::control::{LinkClient, LinkDirection, LinkRequest, LinkResponse};
-use althold_contract::graph;
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
-use althold_contract::sample::{BAND_M, Command, Measurement, Role, Stamp, state};
+use althold_runtime::control::{LinkClient, LinkDirection, LinkRequest, LinkResponse};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
+use althold_wire::graph;
+use althold_wire::sample::{BAND_M, Command, Measurement, Role, Stamp, state};
 use anyhow::{Context, Result, anyhow, bail};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
@@ -119,7 +119,7 @@ struct DroneView {
     link_view: Arc<RawChannel>,
     y_m: f64,
     link: LinkClient,
-    asked: Option<althold_contract::control::Asked<LinkRequest, LinkResponse>>,
+    asked: Option<althold_runtime::control::Asked<LinkRequest, LinkResponse>>,
 }
 
 /// Takes the drained samples of channel `ch` to the server.
@@ -227,7 +227,7 @@ impl ViewerTask {
         if due {
             self.last_link_ask = Instant::now();
         }
-        let now = althold_contract::clock::monotonic_ns();
+        let now = althold_runtime::clock::monotonic_ns();
         let unix = (i128::from(now) + self.to_unix_ns).max(0) as u64;
         for (&id, d) in &mut self.drones {
             if let Some(r) = d.asked.as_ref().and_then(|a| a.answer()) {
@@ -247,7 +247,7 @@ impl ViewerTask {
                 d.asked = d
                     .link
                     .ask(LinkRequest {
-                        op: althold_contract::control::LinkOp::Show as u32,
+                        op: althold_runtime::control::LinkOp::Show as u32,
                         ..Default::default()
                     })
                     .ok();
@@ -308,7 +308,7 @@ fn monotonic_to_unix_ns() -> i128 {
     let unix = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as i128);
-    unix - i128::from(althold_contract::clock::monotonic_ns())
+    unix - i128::from(althold_runtime::clock::monotonic_ns())
 }
 
 pub fn run(args: &NodeArgs) -> Result<()> {
@@ -323,14 +323,14 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     cfg.live.host_port()?;
     let id = cfg.graph.drone_id;
     let drones = args.drones.max(1);
-    let optional = graph::Optional::of(cfg);
+    let optional = cfg.optional();
     let services = graph::recorded_services(id, drones, optional);
     let layout = mcap_io::channels_of(id, drones, optional);
 
     let p = Process::new(args, Role::Viewer)?;
     let node = &p.node;
     let status_node =
-        althold_contract::node::create_status_reader(&cfg.graph.name, Role::Viewer, id)?;
+        althold_runtime::node::create_status_reader(&cfg.graph.name, Role::Viewer, id)?;
     let mut subs = Vec::new();
     for ((name, spec), (topic, kind)) in services.iter().zip(&layout) {
         let sub = Sub::open(node, &status_node, name, spec, Read::Polled)?;

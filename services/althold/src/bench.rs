@@ -7,8 +7,8 @@
 
 use crate::launcher::{UpOptions, up};
 use crate::procfs::{machine_ticks, ticks_per_second};
-use althold_contract::config::GraphConfig;
-use althold_contract::sys::Signal;
+use althold_config::config::GraphConfig;
+use althold_runtime::sys::Signal;
 use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::ZeroCopySend;
@@ -70,7 +70,7 @@ fn figures(run: &std::path::Path, spec_delay_ns: u64) -> Result<DelayFigures> {
 }
 
 pub fn link(delay: &str, duration: Duration, name: &str) -> Result<LinkBench> {
-    let spec = althold_contract::spec::Spec::parse(delay)?;
+    let spec = althold_wire::spec::Spec::parse(delay)?;
     let dir = std::env::temp_dir().join(format!("althold-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut results = Vec::new();
@@ -193,8 +193,8 @@ pub struct RecorderFigures {
 }
 
 /// Every `recorder.encoding` × `recorder.compression`.
-pub fn recorder_formats() -> Vec<althold_contract::config::RecorderConfig> {
-    use althold_contract::config::{RecordCompression as C, RecordEncoding as E, RecorderConfig};
+pub fn recorder_formats() -> Vec<althold_config::config::RecorderConfig> {
+    use althold_config::config::{RecordCompression as C, RecordEncoding as E, RecorderConfig};
     let mut out = Vec::new();
     for encoding in [E::Json, E::Cdr] {
         for compression in [C::None, C::Zstd, C::Lz4] {
@@ -208,7 +208,7 @@ pub fn recorder_formats() -> Vec<althold_contract::config::RecorderConfig> {
 }
 
 /// `json+none`, `cdr+zstd`, …
-pub fn format_label(r: &althold_contract::config::RecorderConfig) -> String {
+pub fn format_label(r: &althold_config::config::RecorderConfig) -> String {
     format!("{}+{}", r.encoding.name(), r.compression.name())
 }
 
@@ -224,11 +224,11 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
 /// the mcap crate's write.
 fn baseline_us_per_message(
     n: u64,
-    r: &althold_contract::config::RecorderConfig,
+    r: &althold_config::config::RecorderConfig,
 ) -> Result<(f64, f64, f64)> {
-    use althold_contract::sample::*;
     use althold_recorder::mcap_io;
     use althold_recorder::mcap_write::{Compression, McapWriter};
+    use althold_wire::sample::*;
     let encoding = mcap_io::Encoding::from(r.encoding);
     let compression = mcap_io::chunk_compression(r.compression_for(false));
     let mut direct = McapWriter::new(Vec::new(), "bench", compression, 1024 * 1024)?;
@@ -329,7 +329,7 @@ pub fn recorder(
     rate_hz: f64,
     duration: Duration,
     name: &str,
-    format: &althold_contract::config::RecorderConfig,
+    format: &althold_config::config::RecorderConfig,
 ) -> Result<RecorderBench> {
     let dir = std::env::temp_dir().join(format!("althold-bench-rec-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -340,7 +340,7 @@ pub fn recorder(
     let cfg_path = dir.join("config.toml");
     std::fs::write(&cfg_path, config.to_toml())?;
     let out = dir.join("recording.mcap");
-    althold_contract::node::cleanup_dead_nodes(name)?;
+    althold_runtime::node::cleanup_dead_nodes(name)?;
     let exe = std::env::current_exe()?;
     // Found before anything starts: a missing worker must not leave a recorder running.
     let worker = worker_exe()?;
@@ -408,7 +408,7 @@ pub fn recorder(
         baseline_us_per_message(published.clamp(20_000, 200_000), format)?;
     let all_messages: u64 = recording.counts.values().sum();
     let _ = std::fs::remove_dir_all(&dir);
-    let _ = althold_contract::node::remove_graph_resources(name);
+    let _ = althold_runtime::node::remove_graph_resources(name);
     let label = format_label(format);
     let (encoding, compression) = label.split_once('+').unwrap_or((&label, ""));
     Ok(RecorderBench {
@@ -466,24 +466,24 @@ pub fn render_recorder(b: &RecorderBench) -> String {
 /// The load generator process of `bench recorder`: publishes every data channel of drone 0 at
 /// `rate_hz`, `steps` times, on absolute deadlines; then plays the plant's part in ending a run
 /// (a FINISHED status), so the recorder drains and closes its file.
-pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Result<()> {
-    use althold_contract::clock::{DeadlineTimer, monotonic_ns};
-    use althold_contract::graph;
-    use althold_contract::ports::{self, Delivery};
-    use althold_contract::runtime::{Heartbeat, wait_for_roles};
-    use althold_contract::sample::*;
+pub fn loadgen(args: &althold_runtime::runtime::NodeArgs, rate_hz: f64) -> Result<()> {
+    use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
+    use althold_runtime::ports::{self, Delivery};
+    use althold_runtime::runtime::{Heartbeat, wait_for_roles};
+    use althold_wire::graph;
+    use althold_wire::sample::*;
     use iceoryx2::prelude::*;
     let cfg = &args.config;
-    let node = althold_contract::node::create(&cfg.graph.name, Role::Tool, 0)?;
+    let node = althold_runtime::node::create(&cfg.graph.name, Role::Tool, 0)?;
     let d = Delivery::NeverBlock;
     let meas = [graph::DRONE_MEASUREMENT, graph::GNC_MEASUREMENT]
         .into_iter()
         .map(|t| ports::open(&node, t, 0)?.publisher(Role::Plant, d))
-        .collect::<althold_contract::error::Result<Vec<_>>>()?;
+        .collect::<althold_runtime::error::Result<Vec<_>>>()?;
     let cmds = [graph::GNC_COMMAND, graph::DRONE_COMMAND]
         .into_iter()
         .map(|t| ports::open(&node, t, 0)?.publisher(Role::Controller, d))
-        .collect::<althold_contract::error::Result<Vec<_>>>()?;
+        .collect::<althold_runtime::error::Result<Vec<_>>>()?;
     let reference = ports::open(&node, graph::GNC_REFERENCE, 0)?.publisher(Role::Controller, d)?;
     let events = ports::open(&node, graph::GNC_EVENT, 0)?.publisher(Role::Controller, d)?;
     let link_events = ports::open(&node, graph::LINK_EVENT, 0)?.publisher(Role::Link, d)?;
@@ -494,7 +494,7 @@ pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Resu
         &node,
         &[Role::Recorder],
         0,
-        althold_contract::runtime::Patience::For(Duration::from_secs(20)),
+        althold_config::config::Patience::For(Duration::from_secs(20)),
         &heartbeat,
     )? {
         return Ok(());
@@ -519,10 +519,10 @@ pub fn loadgen(args: &althold_contract::runtime::NodeArgs, rate_hz: f64) -> Resu
     let timer = DeadlineTimer::new()?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(althold_contract::runtime::ws_err)?;
+        .map_err(althold_runtime::runtime::ws_err)?;
     let _g = waitset
         .attach_notification(&timer)
-        .map_err(althold_contract::runtime::ws_err)?;
+        .map_err(althold_runtime::runtime::ws_err)?;
     let cpu0 = cpu_ticks(recorder_pid).unwrap_or(0);
     let t0 = monotonic_ns();
     let mut k = 0u64;
@@ -668,8 +668,8 @@ fn latency(transport: &str, mut us: Vec<f64>) -> Latency {
 /// The receiving process of `bench hop`: takes `n` samples by `mode` and prints each one-way
 /// latency (µs, one per line) on stdout.
 pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()> {
-    use althold_contract::clock::monotonic_ns;
-    use althold_contract::ports;
+    use althold_runtime::clock::monotonic_ns;
+    use althold_runtime::ports;
     use iceoryx2::prelude::*;
     let mut out = Vec::with_capacity(n as usize);
     match mode {
@@ -687,14 +687,10 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
             }
         }
         _ => {
-            let node =
-                althold_contract::node::create(graph, althold_contract::sample::Role::Tool, 0)?;
-            let rx = ports::open_named::<Hop>(
-                &node,
-                "bench/hop",
-                althold_contract::graph::QosClass::Data,
-            )?
-            .subscriber()?;
+            let node = althold_runtime::node::create(graph, althold_wire::sample::Role::Tool, 0)?;
+            let rx =
+                ports::open_named::<Hop>(&node, "bench/hop", althold_wire::graph::QosClass::Data)?
+                    .subscriber()?;
             println!("ready");
             if mode == "poll" {
                 while (out.len() as u64) < n {
@@ -707,10 +703,10 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
             } else {
                 let waitset = WaitSetBuilder::new()
                     .create::<ipc::Service>()
-                    .map_err(althold_contract::runtime::ws_err)?;
+                    .map_err(althold_runtime::runtime::ws_err)?;
                 let _g = waitset
                     .attach_notification(rx.listener()?)
-                    .map_err(althold_contract::runtime::ws_err)?;
+                    .map_err(althold_runtime::runtime::ws_err)?;
                 while (out.len() as u64) < n {
                     let _ = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
                     rx.drain(|stamp, _| out.push(monotonic_ns().saturating_sub(stamp.sent_ns)))?;
@@ -804,10 +800,10 @@ const RING_STOP: u64 = u64::MAX;
 /// token from its own service by polling the subscriber's shared memory (yielding the CPU
 /// between polls, never blocking) and hands it to the next member without a notification.
 pub fn ring_member(graph: &str, index: usize, size: usize) -> Result<()> {
-    use althold_contract::graph::QosClass;
-    use althold_contract::ports::{self, Delivery};
-    use althold_contract::sample::Role;
-    let node = althold_contract::node::create(graph, Role::Tool, index as u32)?;
+    use althold_runtime::ports::{self, Delivery};
+    use althold_wire::graph::QosClass;
+    use althold_wire::sample::Role;
+    let node = althold_runtime::node::create(graph, Role::Tool, index as u32)?;
     let rx = ports::open_named::<Hop>(&node, &ring_service(index), QosClass::Data)?
         .subscriber_polled()?;
     let tx = ports::open_named::<Hop>(&node, &ring_service((index + 1) % size), QosClass::Data)?
@@ -830,9 +826,9 @@ pub fn ring_member(graph: &str, index: usize, size: usize) -> Result<()> {
 /// polling, for `laps` laps; returns laps per second. The bound of any lockstep chain of `size`
 /// processes on this machine: no work, no kernel on the path.
 pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
-    use althold_contract::graph::QosClass;
-    use althold_contract::ports::{self, Delivery};
-    use althold_contract::sample::Role;
+    use althold_runtime::ports::{self, Delivery};
+    use althold_wire::graph::QosClass;
+    use althold_wire::sample::Role;
     if size < 2 {
         bail!("a ring needs at least 2 processes");
     }
@@ -850,7 +846,7 @@ pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
             let (child, _) = start_worker(command, &format!("ring member {i}"))?;
             children.push(child);
         }
-        let node = althold_contract::node::create(graph, Role::Tool, 0)?;
+        let node = althold_runtime::node::create(graph, Role::Tool, 0)?;
         let rx = ports::open_named::<Hop>(&node, &ring_service(0), QosClass::Data)?
             .subscriber_polled()?;
         let tx = ports::open_named::<Hop>(&node, &ring_service(1), QosClass::Data)?
@@ -889,7 +885,7 @@ pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
         }
         let _ = c.wait();
     }
-    let _ = althold_contract::node::remove_graph_resources(graph);
+    let _ = althold_runtime::node::remove_graph_resources(graph);
     result
 }
 
@@ -933,8 +929,8 @@ fn worker_exe() -> Result<std::path::PathBuf> {
 
 /// `bench hop`: one-way latency of a 64-byte sample between two processes.
 pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
-    use althold_contract::clock::monotonic_ns;
-    use althold_contract::ports::{self, Delivery};
+    use althold_runtime::clock::monotonic_ns;
+    use althold_runtime::ports::{self, Delivery};
     let worker = worker_exe()?;
     let mut results = Vec::new();
     for mode in ["event", "poll", "udp"] {
@@ -955,10 +951,9 @@ pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
             .args(["--hop-port", &port.to_string(), "--hop-graph", graph]);
         let (mut child, lines) = start_worker(command, &format!("the {mode} receiver"))?;
         std::thread::sleep(Duration::from_millis(200));
-        let node = althold_contract::node::create(graph, althold_contract::sample::Role::Tool, 0)?;
-        let tx =
-            ports::open_named::<Hop>(&node, "bench/hop", althold_contract::graph::QosClass::Data)?
-                .publisher(althold_contract::sample::Role::Tool, Delivery::NeverBlock)?;
+        let node = althold_runtime::node::create(graph, althold_wire::sample::Role::Tool, 0)?;
+        let tx = ports::open_named::<Hop>(&node, "bench/hop", althold_wire::graph::QosClass::Data)?
+            .publisher(althold_wire::sample::Role::Tool, Delivery::NeverBlock)?;
         let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
         let period = (1e9 / rate_hz) as u64;
         let t0 = monotonic_ns();
@@ -1003,7 +998,7 @@ pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
     for r in &mut results {
         r.vs_udp_p50 = udp / r.p50_us.max(1e-9);
     }
-    let _ = althold_contract::node::remove_graph_resources(graph);
+    let _ = althold_runtime::node::remove_graph_resources(graph);
     Ok(results)
 }
 
@@ -1096,7 +1091,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     // to the ring measured beside it.
     let mut pinned = config.clone();
     pinned.graph.name = format!("{name}-pinned");
-    let allowed = althold_contract::rt::allowed_cpus();
+    let allowed = althold_runtime::rt::allowed_cpus();
     let (mut pinned_rates, mut unpinned_rates) = (Vec::new(), Vec::new());
     if allowed.len() >= 2 {
         pinned.graph.lockstep_cpus = vec![allowed[0]];
@@ -1273,14 +1268,14 @@ fn external_run(
     let mut config = GraphConfig::default();
     config.graph.name = name.to_string();
     if let Some(n) = node {
-        config.node.push(althold_contract::config::NodeConfig {
+        config.node.push(althold_config::config::NodeConfig {
             name: "pd".into(),
-            kind: althold_contract::config::NodeKind::Controller,
+            kind: althold_config::config::NodeKind::Controller,
             run: n.run.clone(),
         });
         config
             .schedule
-            .push(althold_contract::config::ScheduledAction {
+            .push(althold_config::config::ScheduledAction {
                 at: 0,
                 action: "switch=ext:pd".into(),
             });
@@ -1390,10 +1385,7 @@ pub fn external(
         let ext = report.externals.first().ok_or_else(|| {
             anyhow::anyhow!("{}: no external controller in the recording", n.label)
         })?;
-        let answer = answer_latencies(
-            &rec,
-            Some(althold_contract::sample::EXTERNAL_CONTROLLER_BASE),
-        );
+        let answer = answer_latencies(&rec, Some(althold_wire::sample::EXTERNAL_CONTROLLER_BASE));
         let sps = median(rates[i + 1].clone());
         out.nodes.push(ExternalFigures {
             node: n.label.clone(),
@@ -1633,7 +1625,7 @@ pub fn scale_run_with(
     reader: Reader,
 ) -> Result<ScaleRun> {
     let live = reader == Reader::Live;
-    use althold_contract::stats::LoopStats;
+    use althold_runtime::stats::LoopStats;
     use anyhow::Context;
     let dir = std::env::temp_dir().join(format!(
         "althold-bench-scale-{}-{drones}",
@@ -1679,7 +1671,7 @@ pub fn scale_run_with(
     let expected = 3 * drones as usize + 1 + usize::from(reader != Reader::None);
     let started = std::time::Instant::now();
     let fail = |child: &mut std::process::Child, why: String| -> anyhow::Error {
-        althold_contract::sys::signal_or_log(child.id(), Signal::INT, "althold up");
+        althold_runtime::sys::signal_or_log(child.id(), Signal::INT, "althold up");
         let _ = child.wait();
         anyhow::anyhow!("{why} (log: {})", dir.join("up.log").display())
     };
@@ -1769,7 +1761,7 @@ pub fn scale_run_with(
         None => None,
     };
     // The launcher stops the graph as on Ctrl-C.
-    althold_contract::sys::signal_or_log(launcher, Signal::INT, "althold up");
+    althold_runtime::sys::signal_or_log(launcher, Signal::INT, "althold up");
     let status = child.wait()?;
     if b.len() < expected {
         bail!(
@@ -1806,7 +1798,7 @@ pub fn scale_run_with(
     let mut stats = Vec::new();
     for i in 0..drones {
         let path = run_dir.join(crate::launcher::loop_stats_file(config.graph.drone_id + i));
-        let text = althold_contract::files::read_to_string(&path, althold_contract::files::OUTPUT)
+        let text = althold_config::files::read_to_string(&path, althold_config::files::OUTPUT)
             .with_context(|| {
                 format!(
                     "no loop statistics from drone {i} ({}); launcher ended with {status}",
@@ -1840,7 +1832,7 @@ pub fn scale_run_with(
         late_commands: stats.iter().map(|s| s.late_commands).sum(),
         live_messages,
         web_points,
-        recording_format: format_label(&althold_contract::config::RecorderConfig {
+        recording_format: format_label(&althold_config::config::RecorderConfig {
             compression: config.recorder.compression_for(false),
             ..config.recorder.clone()
         }),
@@ -2072,12 +2064,12 @@ pub fn realtime(
     name: &str,
 ) -> Result<Vec<RealtimeRun>> {
     use anyhow::Context;
-    let rt = althold_contract::config::RealtimeConfig {
+    let rt = althold_config::config::RealtimeConfig {
         priority,
         lock_memory: true,
         ..Default::default()
     };
-    althold_contract::rt::check(&rt).context(
+    althold_runtime::rt::check(&rt).context(
         "bench realtime compares with real-time scheduling, which is not permitted here",
     )?;
     let dir = std::env::temp_dir().join(format!("althold-bench-rt-{}", std::process::id()));
@@ -2272,7 +2264,7 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
         black_box(rls.update(k, y, vz, u));
     }
     let rls_update_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
-    let search = althold_contract::config::AdaptiveConfig::default().delay_search as usize;
+    let search = althold_config::config::AdaptiveConfig::default().delay_search as usize;
     let mut bank = althold_controller::rls::DelayBank::new(rls_cfg, search, theta);
     let t = std::time::Instant::now();
     for k in 0..n {
@@ -2280,7 +2272,7 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
         black_box(bank.update(k, y, vz, u));
     }
     let bank_update_ns = t.elapsed().as_secs_f64() * 1e9 / n as f64;
-    let cfg = althold_contract::config::GraphConfig::default();
+    let cfg = althold_config::config::GraphConfig::default();
     let mut redesigns = Vec::new();
     for _ in 0..if quick { 2 } else { 5 } {
         let t = std::time::Instant::now();
@@ -2525,10 +2517,10 @@ pub struct TunnelBench {
 }
 
 /// The loop statistics the plant (or gateway) of drone `id` wrote into run directory `run`.
-fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_contract::stats::LoopStats> {
+fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_runtime::stats::LoopStats> {
     use anyhow::Context;
     let path = run.join(crate::launcher::loop_stats_file(id));
-    let text = althold_contract::files::read_to_string(&path, althold_contract::files::OUTPUT)?;
+    let text = althold_config::files::read_to_string(&path, althold_config::files::OUTPUT)?;
     serde_json::from_str(&text)
         .with_context(|| format!("bad loop statistics in {}", path.display()))
 }

@@ -1,6 +1,6 @@
 //! The command line: every command, flag and help text of `althold`, and nothing else.
 
-use althold_contract::config::ControllerKind;
+use althold_config::config::ControllerKind;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 

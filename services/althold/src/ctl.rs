@@ -1,10 +1,10 @@
 //! `althold switch|tune|ref|status`: clients of a running graph's control plane.
 
-use althold_contract::control::DroneOp;
-use althold_contract::control::{ControlClient, ControlOp, ControlRequest, ControlResponse};
-use althold_contract::graph;
-use althold_contract::ports;
-use althold_contract::sample::{ControllerKind, Role, Status, state};
+use althold_runtime::control::DroneOp;
+use althold_runtime::control::{ControlClient, ControlOp, ControlRequest, ControlResponse};
+use althold_runtime::ports;
+use althold_wire::graph;
+use althold_wire::sample::{ControllerKind, Role, Status, state};
 use anyhow::{Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::*;
@@ -26,7 +26,7 @@ pub struct GraphInfo {
     pub has_gateway: bool,
     /// Which part of a split graph runs on this host (from the run's config; `whole` if unread).
     #[serde(skip)]
-    pub part: althold_contract::config::Part,
+    pub part: althold_wire::graph::Part,
 }
 
 impl std::fmt::Display for GraphInfo {
@@ -55,14 +55,14 @@ pub enum Needs {
 fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, GraphInfo)> {
     // Refuse before creating anything: a client on a graph that is not running would create
     // the graph's services itself and then wait for an answer that never comes.
-    if althold_contract::node::alive_nodes(graph)? == 0 {
+    if althold_runtime::node::alive_nodes(graph)? == 0 {
         bail!("no graph named {graph:?} is running (start one with `althold up`, or pass --name)");
     }
-    let node = althold_contract::node::create(graph, Role::Tool, 0)?;
-    let r = althold_contract::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)
+    let node = althold_runtime::node::create(graph, Role::Tool, 0)?;
+    let r = althold_runtime::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)
         .and_then(|c| {
             c.call(
-                althold_contract::control::SupervisorRequest::default(),
+                althold_runtime::control::SupervisorRequest::default(),
                 TIMEOUT,
             )
         })
@@ -78,10 +78,10 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
         first_drone: r.first_drone,
         drones: r.drones,
         has_gateway: r.has_gateway != 0,
-        part: althold_contract::config::GraphConfig::from_file(
+        part: althold_config::config::GraphConfig::from_file(
             &std::path::Path::new(r.run_dir.as_str()).join(crate::launcher::CONFIG_FILE),
         )
-        .map_or(althold_contract::config::Part::Whole, |c| c.tunnel.part),
+        .map_or(althold_wire::graph::Part::Whole, |c| c.tunnel.part),
     };
     let last = info.first_drone + info.drones.max(1) - 1;
     if !(info.first_drone..=last).contains(&id) {
@@ -122,8 +122,8 @@ fn connect(graph: &str, id: u32, needs: Needs) -> Result<(Node<ipc::Service>, Gr
 pub fn plant_call(
     graph: &str,
     id: u32,
-    request: althold_contract::control::PlantRequest,
-) -> Result<(althold_contract::control::PlantResponse, GraphInfo)> {
+    request: althold_runtime::control::PlantRequest,
+) -> Result<(althold_runtime::control::PlantResponse, GraphInfo)> {
     ask(
         graph,
         id,
@@ -148,27 +148,24 @@ pub fn call(graph: &str, id: u32, request: ControlRequest) -> Result<(ControlRes
 
 /// Sends `request` on control plane `plane` of drone `id` of a live graph and waits up to
 /// `timeout` for the answer.
-fn ask<Req: althold_contract::graph::Wire, Resp: althold_contract::graph::Wire>(
+fn ask<Req: althold_wire::graph::Wire, Resp: althold_wire::graph::Wire>(
     graph: &str,
     id: u32,
-    plane: althold_contract::graph::ControlPlane<Req, Resp>,
+    plane: althold_wire::graph::ControlPlane<Req, Resp>,
     needs: Needs,
     request: Req,
     timeout: Duration,
 ) -> Result<(Resp, GraphInfo)> {
     let (node, info) = connect(graph, id, needs)?;
     served_on_this_host(&info, plane.spec())?;
-    let client = althold_contract::control::Client::new(&node, plane, id)?;
+    let client = althold_runtime::control::Client::new(&node, plane, id)?;
     Ok((client.call(request, timeout)?, info))
 }
 
 /// Refuses at once a request to a control plane whose server runs on the other host of a split
 /// graph: request-response does not cross the tunnel, so no answer could come.
-fn served_on_this_host(
-    info: &GraphInfo,
-    plane: &althold_contract::graph::ServiceSpec,
-) -> Result<()> {
-    use althold_contract::config::Part;
+fn served_on_this_host(info: &GraphInfo, plane: &althold_wire::graph::ServiceSpec) -> Result<()> {
+    use althold_wire::graph::Part;
     let part = info.part;
     if part == Part::Whole || plane.subscribers.iter().any(|r| r.spec().side.on(part)) {
         return Ok(());
@@ -260,7 +257,7 @@ pub struct StatusReport {
 
 /// The name of a failsafe state as a heartbeat carries it ([`Status::failsafe`]).
 pub fn failsafe_name(code: u32) -> &'static str {
-    use althold_contract::sample::supervision_kind as k;
+    use althold_wire::sample::supervision_kind as k;
     match code {
         0 => "none",
         k::FAILSAFE_HOLD => "holding",
@@ -298,8 +295,8 @@ pub struct Watch {
     status_rx: ports::Rx<Status>,
     latest: BTreeMap<(u32, u32, u32), Status>,
     controllers: BTreeMap<u32, ControlClient>,
-    links: BTreeMap<u32, althold_contract::control::LinkClient>,
-    supervisor: althold_contract::control::SupervisorClient,
+    links: BTreeMap<u32, althold_runtime::control::LinkClient>,
+    supervisor: althold_runtime::control::SupervisorClient,
 }
 
 impl Watch {
@@ -308,7 +305,7 @@ impl Watch {
         let (node, info) = connect(graph, id, Needs::Nothing)?;
         let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
         let supervisor =
-            althold_contract::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)?;
+            althold_runtime::control::SupervisorClient::new(&node, graph::SUPERVISOR, 0)?;
         Ok(Watch {
             node,
             info,
@@ -329,7 +326,7 @@ impl Watch {
                 latest.insert((s.role, s.drone_id, s.pid), s);
             })?;
             if start.elapsed() >= d
-                || althold_contract::runtime::sleep_or_stop(&self.node, Duration::from_millis(20))
+                || althold_runtime::runtime::sleep_or_stop(&self.node, Duration::from_millis(20))
             {
                 return Ok(());
             }
@@ -365,7 +362,7 @@ impl Watch {
     /// Drone `id`'s self-tuning GMVSS as `althold adapt status` says it; None where the graph
     /// runs no estimator (or the controller does not answer within `timeout`).
     pub fn adapt_status(&mut self, id: u32, timeout: Duration) -> Option<String> {
-        use althold_contract::control::Answer;
+        use althold_runtime::control::Answer;
         let c = self.controllers.get(&id)?;
         let r = c
             .call(
@@ -383,13 +380,12 @@ impl Watch {
     pub fn link(&mut self, id: u32, timeout: Duration) -> Result<LinkView> {
         if !self.links.contains_key(&id) {
             served_on_this_host(&self.info, graph::LINK_CONTROL.spec())?;
-            let c =
-                althold_contract::control::LinkClient::new(&self.node, graph::LINK_CONTROL, id)?;
+            let c = althold_runtime::control::LinkClient::new(&self.node, graph::LINK_CONTROL, id)?;
             self.links.insert(id, c);
         }
         let r = self.links[&id].call(
-            althold_contract::control::LinkRequest {
-                op: althold_contract::control::LinkOp::Show as u32,
+            althold_runtime::control::LinkRequest {
+                op: althold_runtime::control::LinkOp::Show as u32,
                 ..Default::default()
             },
             timeout,
@@ -405,7 +401,7 @@ impl Watch {
         let supervisor = self
             .supervisor
             .call(
-                althold_contract::control::SupervisorRequest::default(),
+                althold_runtime::control::SupervisorRequest::default(),
                 Duration::from_millis(500),
             )
             .ok();
@@ -427,7 +423,7 @@ impl Watch {
             .unwrap_or_default();
         // A node started by hand is not the supervisor's: the controller knows it by its
         // proposals (in the order of the run's controller nodes).
-        let run_config = althold_contract::config::GraphConfig::from_file(
+        let run_config = althold_config::config::GraphConfig::from_file(
             &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
         )
         .ok();
@@ -456,7 +452,7 @@ impl Watch {
                 })
         };
         let external = Role::External as u32;
-        let now = althold_contract::clock::monotonic_ns();
+        let now = althold_runtime::clock::monotonic_ns();
         // The newest beat of each (role, drone): the supervisor names the live pids of the first
         // drone's processes only; of another drone's, a restarted one's predecessor beat last
         // before it.
@@ -515,7 +511,7 @@ impl Watch {
                             .map_or(0, |(r, i)| r.restarts[i])
                     },
                     fault: (s.fault != 0).then(|| {
-                        althold_contract::sample::RecorderFault::describe(s.fault).to_string()
+                        althold_wire::sample::RecorderFault::describe(s.fault).to_string()
                     }),
                 }
             })
@@ -535,7 +531,7 @@ impl Watch {
             external_refused: r.ext_refused,
             external_fallbacks: r.ext_fallbacks,
             last_fallback: {
-                use althold_contract::control::Answer;
+                use althold_runtime::control::Answer;
                 (r.message() != "status").then(|| r.message().to_string())
             },
             ny: r.ny,
@@ -557,10 +553,10 @@ impl Watch {
                 .iter()
                 .any(|p: &ProcessHealth| p.role == "gateway")
             {
-                althold_contract::control::DroneClient::new(node, graph::DRONE_CONTROL, id)
+                althold_runtime::control::DroneClient::new(node, graph::DRONE_CONTROL, id)
                     .and_then(|c| {
                         c.call(
-                            althold_contract::control::DroneRequest {
+                            althold_runtime::control::DroneRequest {
                                 op: DroneOp::Show as u32,
                                 origin: 0,
                             },
@@ -652,8 +648,8 @@ pub fn render_status(s: &StatusReport) -> String {
 pub fn link_call(
     graph: &str,
     id: u32,
-    request: althold_contract::control::LinkRequest,
-) -> Result<(althold_contract::control::LinkResponse, GraphInfo)> {
+    request: althold_runtime::control::LinkRequest,
+) -> Result<(althold_runtime::control::LinkResponse, GraphInfo)> {
     ask(
         graph,
         id,
@@ -689,7 +685,7 @@ pub struct LinkView {
     pub downlink: LinkDirectionView,
 }
 
-fn direction_view(d: &althold_contract::control::LinkDirection) -> LinkDirectionView {
+fn direction_view(d: &althold_runtime::control::LinkDirection) -> LinkDirectionView {
     LinkDirectionView {
         spec: d.spec.as_str().to_string(),
         sent: d.sent,
@@ -707,7 +703,7 @@ fn direction_view(d: &althold_contract::control::LinkDirection) -> LinkDirection
     }
 }
 
-pub fn link_view(r: &althold_contract::control::LinkResponse) -> LinkView {
+pub fn link_view(r: &althold_runtime::control::LinkResponse) -> LinkView {
     LinkView {
         uplink: direction_view(&r.uplink),
         downlink: direction_view(&r.downlink),
@@ -753,8 +749,8 @@ pub fn render_link(v: &LinkView) -> String {
 pub fn drone_call(
     graph: &str,
     id: u32,
-    request: althold_contract::control::DroneRequest,
-) -> Result<(althold_contract::control::DroneResponse, GraphInfo)> {
+    request: althold_runtime::control::DroneRequest,
+) -> Result<(althold_runtime::control::DroneResponse, GraphInfo)> {
     // A takeoff or land is answered once the drone shows it took effect.
     let timeout = althold_drone_gateway::gateway::REF_TIMEOUT + Duration::from_secs(2);
     ask(
@@ -785,7 +781,7 @@ pub struct DroneView {
     pub at_resyncs: u64,
 }
 
-pub fn drone_view(r: &althold_contract::control::DroneResponse) -> DroneView {
+pub fn drone_view(r: &althold_runtime::control::DroneResponse) -> DroneView {
     use althold_drone_gateway::protocol::state;
     DroneView {
         navdata_rate_hz: r.navdata_rate_hz,

@@ -11,15 +11,16 @@
 //! orders the shutdown) and get SIGTERM from the kernel if the launcher itself dies
 //! (PR_SET_PDEATHSIG).
 
-use althold_contract::config::{GraphConfig, Part, RestartPolicy};
-use althold_contract::control::{self, SupervisorResponse, SupervisorServer};
-use althold_contract::control::{ControlOp, LinkOp};
-use althold_contract::graph;
-use althold_contract::graph::{Phase, Program, ROLES, Scope};
-use althold_contract::ports;
-use althold_contract::sample::{Role, Status, state};
-use althold_contract::sample::{SupervisionEvent, supervision_kind};
-use althold_contract::sys::Signal;
+use althold_config::config::{GraphConfig, RestartPolicy};
+use althold_runtime::control::{self, SupervisorResponse, SupervisorServer};
+use althold_runtime::control::{ControlOp, LinkOp};
+use althold_runtime::ports;
+use althold_runtime::sys::Signal;
+use althold_wire::graph;
+use althold_wire::graph::Part;
+use althold_wire::graph::{Phase, Program, ROLES, Scope};
+use althold_wire::sample::{Role, Status, state};
+use althold_wire::sample::{SupervisionEvent, supervision_kind};
 use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use std::io::{BufRead, BufReader};
@@ -91,7 +92,7 @@ impl Proc {
     fn signal(&mut self, sig: Signal) {
         // Not reaped yet, so the pid is still our child's.
         if self.poll().is_none() {
-            althold_contract::sys::signal_or_log(self.child.id(), sig, "a graph process");
+            althold_runtime::sys::signal_or_log(self.child.id(), sig, "a graph process");
         }
     }
 }
@@ -230,7 +231,7 @@ impl LiveLine {
     }
 
     fn render(&self) -> Option<String> {
-        use althold_contract::control::LinkDirection;
+        use althold_runtime::control::LinkDirection;
         let c = self.answers.0?;
         if c.last_seq == u64::MAX {
             return None;
@@ -413,7 +414,7 @@ fn node_launches(opts: &UpOptions, config_path: &Path, drone: u32) -> Result<Vec
 }
 
 fn supervise_event(tx: &ports::Tx<SupervisionEvent>, kind: u32, p: &Proc, code: i32, base: u32) {
-    let now = althold_contract::clock::monotonic_ns();
+    let now = althold_runtime::clock::monotonic_ns();
     let _ = tx.send(
         &SupervisionEvent {
             time_ns: now,
@@ -439,7 +440,7 @@ fn wait_ready(
     let start = Instant::now();
     let mut ready = vec![false; procs.len()];
     while !ready.iter().all(|&r| r) {
-        if althold_contract::runtime::sleep_or_stop(node, Duration::from_millis(10)) {
+        if althold_runtime::runtime::sleep_or_stop(node, Duration::from_millis(10)) {
             bail!("stopped by signal while the graph was starting");
         }
         status_rx.drain(|_, s| {
@@ -527,7 +528,7 @@ impl StallWatch {
         let cfg = &ctx.opts.config;
         let sv = &cfg.supervision;
         if sv.hung_after_beats > 0 {
-            let limit = althold_contract::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
+            let limit = althold_wire::graph::HEARTBEAT_PERIOD * sv.hung_after_beats;
             for p in procs.iter_mut() {
                 let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
                 let grace = p.started.elapsed()
@@ -587,7 +588,7 @@ impl StallWatch {
                 let quiet = node.and_then(|p| p.last_beat).map(|b| b.elapsed());
                 let k = r.last_seq.wrapping_add(1);
                 match quiet {
-                    Some(q) if q > althold_contract::runtime::HEARTBEAT_PERIOD * 3 => format!(
+                    Some(q) if q > althold_wire::graph::HEARTBEAT_PERIOD * 3 => format!(
                         "the external controller {name}{pid} sent no heartbeat for {:.1} s and \
                          no proposal for sample k = {k} (stopped, or stuck in its work): the \
                          controller waits for every node's proposal in lockstep",
@@ -751,7 +752,7 @@ fn start_graph(
     // boundary).
     let ts_ns = cfg.model.ts_ns();
     let start_at =
-        althold_contract::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
+        althold_runtime::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
     for j in 0..drones {
         let mut drone_args = drone_args(j);
         if drones > 1 {
@@ -768,7 +769,7 @@ fn start_graph(
             let ground: Vec<&str> = ROLES
                 .iter()
                 .filter(|r| {
-                    r.side == althold_contract::graph::Side::Ground
+                    r.side == althold_wire::graph::Side::Ground
                         && r.phase == Phase::Ground
                         && !r.optional
                         && r.program == Program::Node
@@ -850,9 +851,9 @@ fn check_options(opts: &UpOptions) -> Result<()> {
 }
 
 /// Takes graph `graph`'s lock and clears what dead runs of it left; refuses a graph that runs.
-fn claim(graph: &str) -> Result<althold_contract::node::GraphLock> {
-    let lock = althold_contract::node::GraphLock::acquire(graph)?;
-    let cleanup = althold_contract::node::cleanup_dead_nodes(graph)?;
+fn claim(graph: &str) -> Result<althold_runtime::node::GraphLock> {
+    let lock = althold_runtime::node::GraphLock::acquire(graph)?;
+    let cleanup = althold_runtime::node::cleanup_dead_nodes(graph)?;
     if cleanup.removed > 0 {
         tracing::info!(
             "removed the resources of {} dead process(es) of graph {graph:?}",
@@ -868,7 +869,7 @@ fn claim(graph: &str) -> Result<althold_contract::node::GraphLock> {
     }
     // Nothing of the graph is alive and this launcher holds its lock: whatever an earlier run
     // left (iceoryx2's node counter, orphaned node files) goes now.
-    if let Err(e) = althold_contract::node::remove_leftovers(graph) {
+    if let Err(e) = althold_runtime::node::remove_leftovers(graph) {
         tracing::warn!("cleanup of graph {graph:?} before the start: {e:#}");
     }
     Ok(lock)
@@ -900,7 +901,7 @@ fn exit_code_of(procs: &[Proc], end: &End, recording_fault: u32) -> i32 {
     if recording_fault != 0 {
         tracing::error!(
             "the recording is incomplete ({}): it holds what was written before",
-            althold_contract::sample::RecorderFault::describe(recording_fault)
+            althold_wire::sample::RecorderFault::describe(recording_fault)
         );
         code = 1;
     }
@@ -1042,7 +1043,7 @@ fn kill_hung(procs: &mut [Proc], ctx: &Ctx) {
     if ctx.opts.lockstep || sv.hung_after_beats == 0 {
         return;
     }
-    let limit = althold_contract::runtime::HEARTBEAT_PERIOD * sv.hung_after_beats;
+    let limit = althold_wire::graph::HEARTBEAT_PERIOD * sv.hung_after_beats;
     for p in procs.iter_mut() {
         let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
         let grace =
@@ -1224,7 +1225,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
 
     // Before the launcher opens a service: its processes will ask for the same history.
     ports::cap_history_for(cfg.tunnel.part);
-    let node = althold_contract::node::create_status_reader(&graph, Role::Launcher, id)?;
+    let node = althold_runtime::node::create_status_reader(&graph, Role::Launcher, id)?;
     let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
     let events_tx = ports::open(&node, graph::SUPERVISION, 0)?
         .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
@@ -1248,9 +1249,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     ) {
         stop(&mut procs, &Role::ALL, Duration::from_secs(2));
         // As at the end of a run: nothing of the graph is left in /dev/shm.
-        althold_contract::node::remove_abandoned_segments(&graph);
+        althold_runtime::node::remove_abandoned_segments(&graph);
         drop((status_rx, events_tx, supervisor, node));
-        if let Err(c) = althold_contract::node::remove_graph_resources(&graph) {
+        if let Err(c) = althold_runtime::node::remove_graph_resources(&graph) {
             tracing::warn!("cleanup of graph {graph:?}: {c:#}");
         }
         return Err(e);
@@ -1301,7 +1302,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     let mut recording_fault = 0;
     let mut stall = StallWatch::new();
     let end = loop {
-        if althold_contract::runtime::sleep_or_stop(&node, tick) {
+        if althold_runtime::runtime::sleep_or_stop(&node, tick) {
             break End::Signal;
         }
         let _ = status_rx.drain(|_, s| {
@@ -1309,7 +1310,7 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
                 recording_fault = s.fault;
                 tracing::error!(
                     "{}: the graph keeps flying without a recording",
-                    althold_contract::sample::RecorderFault::describe(s.fault)
+                    althold_wire::sample::RecorderFault::describe(s.fault)
                 );
             }
             // By pid and role: in a split graph the other host's heartbeats come through the
@@ -1403,9 +1404,9 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
     drop(supervisor);
     // Dropping the node cleans up dead nodes' resources, which hangs on a segment a killed
     // child left empty (see `remove_abandoned_segments`).
-    althold_contract::node::remove_abandoned_segments(&graph);
+    althold_runtime::node::remove_abandoned_segments(&graph);
     drop(node);
-    match althold_contract::node::remove_graph_resources(&graph) {
+    match althold_runtime::node::remove_graph_resources(&graph) {
         Ok(true) => {}
         Ok(false) => tracing::warn!("graph {graph:?} still has live processes: left its resources"),
         Err(e) => tracing::warn!("cleanup of graph {graph:?}: {e:#}"),

@@ -19,7 +19,7 @@ pub mod web;
 
 /// The tunnel of a split graph (`up --part`), when this build has it (`--features zenoh`).
 pub mod tunnel {
-    use althold_contract::runtime::NodeArgs;
+    use althold_runtime::runtime::NodeArgs;
 
     /// Whether this build can run a split graph.
     pub const AVAILABLE: bool = cfg!(feature = "zenoh");

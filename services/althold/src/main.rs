@@ -12,7 +12,7 @@ use cli::{Cli, Cmd};
 
 /// Counts allocations, for the test that the sample path of every process allocates nothing.
 #[global_allocator]
-static ALLOCATOR: althold_contract::alloc_count::Counting = althold_contract::alloc_count::Counting;
+static ALLOCATOR: althold_runtime::alloc_count::Counting = althold_runtime::alloc_count::Counting;
 
 fn main() {
     let cli = Cli::parse();
@@ -20,7 +20,7 @@ fn main() {
     let child = matches!(&cli.command, Cmd::Node(n) if n.check.is_none());
     if matches!(cli.command, Cmd::Up(_)) || child {
         // A signal during the start must stop the process cleanly, not kill it half made.
-        althold_contract::runtime::catch_termination_early();
+        althold_runtime::runtime::catch_termination_early();
     }
     // Commands that print and end (report, export, design, …) stop quietly when their reader
     // goes away (`| head`), like other Unix tools. Processes that fly or supervise the graph
@@ -30,9 +30,9 @@ fn main() {
         cli.command,
         Cmd::Up(_) | Cmd::Node(_) | Cmd::EmulateDrone(_) | Cmd::Bench(_)
     ) {
-        althold_contract::sys::default_action(althold_contract::sys::Signal::PIPE);
+        althold_runtime::sys::default_action(althold_runtime::sys::Signal::PIPE);
     }
-    althold_contract::runtime::init_logging(child);
+    althold_runtime::runtime::init_logging(child);
     let joined = joined_graph(&cli.command);
     let result = match cli.command {
         Cmd::Up(a) => command::up::run(*a),
@@ -46,7 +46,7 @@ fn main() {
         Cmd::Identify(a) => command::identify::run(a),
         Cmd::Secret(a) => command::secret::run(a),
         Cmd::Config => {
-            print!("{}", althold_contract::config::DEFAULT_TOML);
+            print!("{}", althold_config::config::DEFAULT_TOML);
             Ok(0)
         }
         Cmd::Graph(a) => command::graph::run(a),
@@ -65,7 +65,7 @@ fn main() {
     };
     // Its node is gone: if it was the last of its graph, nothing of the graph stays behind.
     if let Some(graph) = joined {
-        althold_contract::node::leave(&graph);
+        althold_runtime::node::leave(&graph);
     }
     match result {
         Ok(code) => std::process::exit(code),
@@ -94,7 +94,7 @@ fn joined_graph(cmd: &Cmd) -> Option<String> {
             t.name.clone()
         }
         Cmd::Node(a) => {
-            althold_contract::runtime::node_config(a.config.as_ref()?, a.drone_index, false)
+            althold_runtime::runtime::node_config(a.config.as_ref()?, a.drone_index, false)
                 .ok()?
                 .graph
                 .name

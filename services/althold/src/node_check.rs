@@ -8,13 +8,13 @@
 //! a burst, the deadline, SIGSTOP/SIGCONT, SIGTERM), a SIGKILL and a restart, and two lockstep
 //! runs of the same requests (their bytes compared).
 
-use althold_contract::clock::monotonic_ns;
-use althold_contract::config::GraphConfig;
-use althold_contract::graph;
-use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{NodeArgs, Process};
-use althold_contract::sample::{Measurement, Proposal, ProposalRequest, Role, Status, state};
-use althold_contract::sys::{self, Signal};
+use althold_config::config::GraphConfig;
+use althold_runtime::clock::monotonic_ns;
+use althold_runtime::ports::{Rx, Tx};
+use althold_runtime::runtime::{NodeArgs, Process};
+use althold_runtime::sys::{self, Signal};
+use althold_wire::graph;
+use althold_wire::sample::{Measurement, Proposal, ProposalRequest, Role, Status, state};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -90,13 +90,13 @@ pub fn run(opts: &CheckOptions, mut report: impl FnMut(&Finding)) -> Result<Vec<
     if opts.command.is_empty() {
         bail!("no node command: althold node check [OPTIONS] -- COMMAND [ARGS...]");
     }
-    althold_contract::config::validate_node_name(&opts.node)?;
+    althold_config::config::validate_node_name(&opts.node)?;
     static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
     let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let graph = format!("check-{}-{run}", std::process::id());
     // The checker owns its graph as a launcher does: a node leaving does not wait to be the
     // last one out (`node::leave`), and the checker cleans up at the end.
-    let _lock = althold_contract::node::GraphLock::acquire(&graph)?;
+    let _lock = althold_runtime::node::GraphLock::acquire(&graph)?;
     let dir = std::env::temp_dir().join(format!("althold-{graph}"));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut config = opts.config.clone();
@@ -116,7 +116,7 @@ pub fn run(opts: &CheckOptions, mut report: impl FnMut(&Finding)) -> Result<Vec<
         drop(host);
         r
     };
-    if let Err(e) = althold_contract::node::remove_graph_resources(&graph) {
+    if let Err(e) = althold_runtime::node::remove_graph_resources(&graph) {
         tracing::warn!("cleanup of the check's graph {graph:?}: {e:#}");
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -352,7 +352,7 @@ impl Host {
             applied_cmd_seq: k.saturating_sub(1),
             y_r_m: if k % 400 < 200 { 1.0 } else { 1.2 },
             u_prev: 0.05 * (0.03 * x).sin(),
-            active: althold_contract::sample::EXTERNAL_CONTROLLER_BASE,
+            active: althold_wire::sample::EXTERNAL_CONTROLLER_BASE,
             drone_id: 0,
         }
     }
@@ -502,7 +502,7 @@ impl NodeProc {
         seq: u64,
         timeout: Duration,
         others: &mut Vec<(u64, Proposal)>,
-    ) -> Option<(u64, althold_contract::sample::Stamp, Proposal)> {
+    ) -> Option<(u64, althold_wire::sample::Stamp, Proposal)> {
         let until = Instant::now() + timeout;
         let mut found = None;
         loop {
@@ -607,7 +607,7 @@ impl NodeProc {
 
     /// H1–H3 over every beat of the session.
     fn beats_findings(&self) -> Vec<Finding> {
-        let period = althold_contract::runtime::HEARTBEAT_PERIOD;
+        let period = althold_wire::graph::HEARTBEAT_PERIOD;
         // Half the launcher's hung limit: a node beating later is one bad second from a kill.
         let limit = period * host_hung_beats() / 2;
         let ready = self.beats.iter().position(|(_, s)| s.state >= state::READY);
@@ -738,7 +738,7 @@ impl NodeProc {
 }
 
 fn host_hung_beats() -> u32 {
-    althold_contract::config::SupervisionConfig::default().hung_after_beats
+    althold_config::config::SupervisionConfig::default().hung_after_beats
 }
 
 /// Signals the node under check; one already gone is not an error here (the caller looks at
@@ -751,7 +751,7 @@ fn signal(pid: u32, sig: Signal) {
 fn leftover_node(graph: &str, pid: u32) -> Result<Option<String>> {
     use iceoryx2::node::NodeView;
     use iceoryx2::prelude::*;
-    let config = althold_contract::node::iceoryx_config(graph)?;
+    let config = althold_wire::iceoryx::config(graph)?;
     let mut found = None;
     Node::<ipc::Service>::list(&config, |state| {
         let (what, id) = match &state {
@@ -1060,7 +1060,7 @@ fn stop_and_continue(host: &Host, node: &mut NodeProc, k: &mut u64, kind: Kind) 
     let tries = 10;
     let (answered, _) = one_by_one(host, node, k, kind, tries)?;
     // A beat is due within a period; give it two.
-    let until = Instant::now() + althold_contract::runtime::HEARTBEAT_PERIOD * 2;
+    let until = Instant::now() + althold_wire::graph::HEARTBEAT_PERIOD * 2;
     while node.alive(host) && node.beats.len() == beats && Instant::now() < until {
         std::thread::sleep(Duration::from_millis(5));
     }

@@ -7,7 +7,7 @@
 
 use crate::sweep::{self, Grid, Variant};
 use althold_analysis::{indexes, plot, report};
-use althold_contract::config::GraphConfig;
+use althold_config::config::GraphConfig;
 use anyhow::{Context, Result, bail};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -73,9 +73,9 @@ impl Drop for Reaped {
             return;
         }
         // Not reaped yet, so the pid is still ours; SIGTERM lets it clean up.
-        althold_contract::sys::signal_or_log(
+        althold_runtime::sys::signal_or_log(
             self.0.id(),
-            althold_contract::sys::Signal::TERM,
+            althold_runtime::sys::Signal::TERM,
             "a paper run",
         );
         let deadline = Instant::now() + Duration::from_secs(10);
@@ -584,9 +584,7 @@ fn oscillation(u: &[f64], ts_s: f64) -> (f64, f64) {
 fn commanded_u(rec: &althold_recorder::mcap_io::Recording, skip: u64) -> Vec<f64> {
     rec.gnc_commands
         .iter()
-        .filter(|(_, c)| {
-            c.seq >= skip && c.flags & althold_contract::sample::command_flags::NOOP == 0
-        })
+        .filter(|(_, c)| c.seq >= skip && c.flags & althold_wire::sample::command_flags::NOOP == 0)
         .map(|(_, c)| c.u)
         .collect()
 }

@@ -14,15 +14,15 @@
 //!   sees only what reached it); with changes, what it would have commanded, reported next to
 //!   the flight's own indexes and labelled open-loop (its commands were never flown).
 
-use althold_contract::config::{GraphConfig, ScheduledAction};
-use althold_contract::lockstep::{self, DroneSide, Ground, Stepped};
-use althold_contract::sample::{
-    Command, Measurement, Role, command_flags, event_kind, supervision_kind,
-};
+use althold_config::config::{GraphConfig, ScheduledAction};
 use althold_controller_node::Host;
 use althold_link::task::LinkTask;
 use althold_plant_sim::PlantTask;
 use althold_recorder::mcap_io::Recording;
+use althold_runtime::lockstep::{self, DroneSide, Ground, Stepped};
+use althold_wire::sample::{
+    Command, Measurement, Role, command_flags, event_kind, supervision_kind,
+};
 use anyhow::{Result, bail};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
@@ -184,7 +184,7 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
         let active_ext = rec
             .gnc_commands
             .iter()
-            .any(|(_, c)| c.controller >= althold_contract::sample::EXTERNAL_CONTROLLER_BASE);
+            .any(|(_, c)| c.controller >= althold_wire::sample::EXTERNAL_CONTROLLER_BASE);
         if active_ext {
             bail!(
                 "the flight was flown by an external controller: a replay runs the built-ins only"
@@ -197,7 +197,7 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
     // it) and so is the flight's exactly. The drone's changes are the plant's events where the
     // recording has them (`plant set` too, at the tick they took effect), else the config's
     // (a recording older than the plant's event channel).
-    use althold_contract::config::Action;
+    use althold_config::config::Action;
     let plant_recorded = !rec.plant_events.is_empty();
     let from_config: Vec<_> = cfg
         .schedule
@@ -213,7 +213,7 @@ fn twin_config(rec: &Recording) -> Result<(GraphConfig, usize)> {
     let n = cfg.schedule.len();
     cfg.schedule.extend(from_config);
     cfg.schedule.extend(rec.plant_events.iter().map(|(_, e)| {
-        let change = althold_contract::config::PlantChange {
+        let change = althold_wire::control::PlantChange {
             gain: Some(e.gain),
             mass: Some(e.mass),
             extra_delay: Some(e.extra_delay),
@@ -303,9 +303,9 @@ fn producer_down(rec: &Recording, role: Role, recorded: &[u64], k: u64) -> Optio
 fn link_changes(
     rec: &Recording,
     cfg: &GraphConfig,
-) -> Result<Vec<(u64, u32, althold_contract::spec::Spec)>> {
-    use althold_contract::sample::direction;
-    use althold_contract::spec::Spec;
+) -> Result<Vec<(u64, u32, althold_wire::spec::Spec)>> {
+    use althold_wire::sample::direction;
+    use althold_wire::spec::Spec;
     let mut in_force = [cfg.link.uplink_spec()?, cfg.link.downlink_spec()?];
     let mut out = Vec::new();
     for (_, e) in &rec.link_events {
@@ -317,7 +317,7 @@ fn link_changes(
             direction::DOWNLINK => 1,
             _ => continue,
         };
-        if !althold_contract::sample::link_cause::is_change(e.cause) {
+        if !althold_wire::sample::link_cause::is_change(e.cause) {
             // A link's first announcement, or a restarted one's (`link_restarts`).
             in_force[slot] = spec;
             continue;
@@ -344,7 +344,7 @@ fn link_changes(
 /// time, and real time applies a command from the period it arrives in).
 fn whole_periods(rec: &Recording, cfg: &GraphConfig) -> bool {
     let ts = cfg.model.ts_ns();
-    let whole = |s: &althold_contract::spec::Spec| {
+    let whole = |s: &althold_wire::spec::Spec| {
         s.jitter_ns == 0 && s.delay_ns.is_multiple_of(ts) && s.rate_pps == 0.0 && s.reorder == 0.0
     };
     let base = [cfg.link.uplink_spec(), cfg.link.downlink_spec()];
@@ -397,7 +397,7 @@ struct Following<'r> {
 impl Following<'_> {
     /// Why the recorded plant applied command `applied` at tick `k` where the twin holds `twin`.
     fn cause(&self, k: u64, applied: u64, twin: u64, tick_ns: u64) -> (String, bool) {
-        let no = althold_contract::sample::NO_COMMAND;
+        let no = althold_wire::sample::NO_COMMAND;
         if let Some(why) = restart_near(self.rec, k, self.loop_delay + 4) {
             return (format!("{why} shortly before"), true);
         }
@@ -510,7 +510,7 @@ impl DroneSide for Following<'_> {
                 .force_failsafe(i.checked_sub(1).map_or(0, |i| self.failsafe[i].1));
         }
         let m = self.plant.tick(k, t_ns, failsafe);
-        let no = althold_contract::sample::NO_COMMAND;
+        let no = althold_wire::sample::NO_COMMAND;
         if held.1 != no && (r.applied_cmd_seq == no || held.1 > r.applied_cmd_seq) {
             self.plant.force_hold(held.1, held.0);
         }
@@ -526,13 +526,13 @@ struct Keeping<'c> {
     received: Vec<Measurement>,
     cfg: &'c GraphConfig,
     /// The flight's controller restarts, in order: (first sample the new one saw, its event).
-    restarts: std::collections::VecDeque<althold_contract::sample::ControlEvent>,
+    restarts: std::collections::VecDeque<althold_wire::sample::ControlEvent>,
     /// A real-time flight's adaptations, for a restarted twin controller too.
     adaptations: Option<Vec<(u64, f64, f64)>>,
 }
 
 impl Keeping<'_> {
-    fn restart(&mut self, e: &althold_contract::sample::ControlEvent) -> Result<()> {
+    fn restart(&mut self, e: &althold_wire::sample::ControlEvent) -> Result<()> {
         let mut host = Host::new(self.cfg)?;
         host.set_sync_check(crate::sim::tuning_check);
         if let Some(script) = &self.adaptations {
@@ -585,7 +585,7 @@ impl Ground for Keeping<'_> {
 fn controller_restarts(
     rec: &Recording,
     cfg: &GraphConfig,
-) -> Result<std::collections::VecDeque<althold_contract::sample::ControlEvent>> {
+) -> Result<std::collections::VecDeque<althold_wire::sample::ControlEvent>> {
     let mut out: Vec<_> = rec
         .events
         .iter()
@@ -609,8 +609,8 @@ fn controller_restarts(
 /// The ticks at which the flight's link restarted, with the specs the new one flew: a link
 /// announces its specs with the first measurement it takes in, so a second announcement that
 /// is not a change is a restart, at the newest measurement published by then.
-fn link_restarts(rec: &Recording) -> Result<Vec<(u64, u32, althold_contract::spec::Spec)>> {
-    use althold_contract::sample::link_cause;
+fn link_restarts(rec: &Recording) -> Result<Vec<(u64, u32, althold_wire::spec::Spec)>> {
+    use althold_wire::sample::link_cause;
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for (_, e) in &rec.link_events {
@@ -620,7 +620,7 @@ fn link_restarts(rec: &Recording) -> Result<Vec<(u64, u32, althold_contract::spe
         if seen.insert(e.direction) {
             continue;
         }
-        let spec = althold_contract::spec::Spec::parse(e.spec.as_str()).map_err(|err| {
+        let spec = althold_wire::spec::Spec::parse(e.spec.as_str()).map_err(|err| {
             anyhow::anyhow!("a recorded link spec {:?}: {err:?}", e.spec.as_str())
         })?;
         // The new link announced with its first measurement, before it forwarded it: the first
@@ -647,7 +647,7 @@ fn link_restarts(rec: &Recording) -> Result<Vec<(u64, u32, althold_contract::spe
 
 /// `u(k)`, or "no command" before the first.
 fn command_name(seq: u64) -> String {
-    if seq == althold_contract::sample::NO_COMMAND {
+    if seq == althold_wire::sample::NO_COMMAND {
         "no command".into()
     } else {
         format!("u({seq})")
@@ -734,7 +734,7 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
             link.up.set_spec(up, k * ts);
             link.down.set_spec(down, k * ts);
             for (_, dir, spec) in restarted {
-                if *dir == althold_contract::sample::direction::UPLINK {
+                if *dir == althold_wire::sample::direction::UPLINK {
                     link.up.set_spec(spec.clone(), k * ts);
                 } else {
                     link.down.set_spec(spec.clone(), k * ts);
@@ -742,7 +742,7 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
             }
         }
         for (_, dir, spec) in changes_of_link.iter().filter(|c| c.0 == k) {
-            if *dir == althold_contract::sample::direction::UPLINK {
+            if *dir == althold_wire::sample::direction::UPLINK {
                 link.up.set_spec(spec.clone(), k * ts);
             } else {
                 link.down.set_spec(spec.clone(), k * ts);
@@ -1010,8 +1010,8 @@ pub fn open_loop(rec: &Recording, changes: &Changes) -> Result<(OpenLoop, Option
     as_replayed
         .events
         .retain(|(_, e)| e.kind == event_kind::REFERENCE);
-    let kind = althold_contract::sample::ControllerKind::parse(&cfg.controller.kind)
-        .map_or(0, |k| k as u32);
+    let kind =
+        althold_wire::sample::ControllerKind::parse(&cfg.controller.kind).map_or(0, |k| k as u32);
     for (_, e) in &mut as_replayed.events {
         (e.controller, e.previous) = (kind, kind);
         (e.ny, e.lambda) = (cfg.controller.gmvss.ny as u64, cfg.controller.gmvss.lambda);

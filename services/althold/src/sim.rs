@@ -4,12 +4,12 @@
 //! multi-process graph must match sample for sample, and what `althold design` uses for its
 //! closed-loop check.
 
-use althold_contract::config::GraphConfig;
-use althold_contract::lockstep::{self, Stepped};
-use althold_contract::sample::{Command, Measurement};
+use althold_config::config::GraphConfig;
 use althold_controller_node::Host;
 use althold_link::task::LinkTask;
 use althold_plant_sim::PlantTask;
+use althold_runtime::lockstep::{self, Stepped};
+use althold_wire::sample::{Command, Measurement};
 use anyhow::Result;
 
 #[derive(Debug, Clone, Default)]
@@ -89,7 +89,7 @@ pub fn check_config(cfg: &GraphConfig) -> Result<GraphConfig> {
     // The design is checked as it is: no estimator redesigning it during its own check.
     g.controller.adaptive = Default::default();
     // The design is checked against the model it was designed for, not a scenario's drone.
-    g.plant = althold_contract::config::PlantConfig {
+    g.plant = althold_config::config::PlantConfig {
         y0_m: cfg.plant.y0_m,
         noise: cfg.plant.noise,
         ..Default::default()
@@ -111,7 +111,7 @@ pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
         "Ny = {}, lambda = {} fails the closed-loop check: the noise-free step 0 -> {} m with loop \
          delay d = {} does not settle (peak {:.3} m at k = {}, final {:.3} m; see `althold design`)",
         g.controller.gmvss.ny,
-        althold_contract::number(g.controller.gmvss.lambda),
+        althold_wire::number(g.controller.gmvss.lambda),
         g.controller.reference_m,
         c.loop_delay_samples,
         c.peak_m,
@@ -124,7 +124,7 @@ pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
 /// order (a retune that leaves out Ny or λ keeps the one in force). Each must pass
 /// [`tuning_check`].
 pub fn check_tunings(cfg: &GraphConfig) -> anyhow::Result<()> {
-    use althold_contract::config::Action;
+    use althold_config::config::Action;
     tuning_check(cfg).map_err(|e| anyhow::anyhow!("controller.gmvss: {e}"))?;
     let mut schedule: Vec<_> = cfg.schedule.iter().collect();
     schedule.sort_by_key(|a| a.at);
@@ -161,7 +161,7 @@ mod tests {
         assert!(e.contains("does not settle"), "{e}");
         let mut s = with("gmvss", 1);
         s.schedule.push(
-            althold_contract::config::ScheduledAction::parse_at("100:tune=ny=1,lambda=0").unwrap(),
+            althold_config::config::ScheduledAction::parse_at("100:tune=ny=1,lambda=0").unwrap(),
         );
         let e = check_tunings(&s).unwrap_err().to_string();
         assert!(e.contains("k = 100"), "{e}");
@@ -172,7 +172,7 @@ mod tests {
     fn command_step_reaches_y_after_the_loop_delay() {
         let mut cfg = with("openloop", 1);
         cfg.plant.noise = false;
-        cfg.controller.openloop = althold_contract::config::OpenLoopConfig {
+        cfg.controller.openloop = althold_config::config::OpenLoopConfig {
             u0: 0.0,
             u1: 0.5,
             step_at: 30,
@@ -222,11 +222,10 @@ mod tests {
         for seed in 1..=5 {
             let mut cfg = with("gmvss", seed);
             for (at, action) in [(1500, "switch=p"), (2200, "switch=gmvss")] {
-                cfg.schedule
-                    .push(althold_contract::config::ScheduledAction {
-                        at,
-                        action: action.into(),
-                    });
+                cfg.schedule.push(althold_config::config::ScheduledAction {
+                    at,
+                    action: action.into(),
+                });
             }
             let run = simulate(&cfg, 3000).unwrap();
             let u: Vec<f64> = run.commands.iter().map(|c| c.u).collect();
@@ -249,11 +248,10 @@ mod tests {
         let mut cfg = with("gmvss", 1);
         cfg.controller.p.bumpless_tau_s = 0.0;
         cfg.controller.reference_m = 1.0;
-        cfg.schedule
-            .push(althold_contract::config::ScheduledAction {
-                at: 60,
-                action: "switch=p".into(),
-            });
+        cfg.schedule.push(althold_config::config::ScheduledAction {
+            at: 60,
+            action: "switch=p".into(),
+        });
         let run = simulate(&cfg, 100).unwrap();
         let u: Vec<f64> = run.commands.iter().map(|c| c.u).collect();
         let du: Vec<f64> = (20..60).map(|j| u[j] - u[j - 1]).collect();
@@ -270,7 +268,7 @@ mod tests {
         let mut retuned = with("gmvss", 2);
         retuned
             .schedule
-            .push(althold_contract::config::ScheduledAction {
+            .push(althold_config::config::ScheduledAction {
                 at: 1000,
                 action: "tune=ny=30,lambda=10".into(),
             });
@@ -279,9 +277,9 @@ mod tests {
         fresh.controller.gmvss.lambda = 10.0;
         let a = simulate(&retuned, 4000).unwrap();
         let b = simulate(&fresh, 4000).unwrap();
-        let events = [althold_contract::sample::ControlEvent {
+        let events = [althold_wire::sample::ControlEvent {
             k: 1000,
-            kind: althold_contract::sample::event_kind::RETUNE,
+            kind: althold_wire::sample::event_kind::RETUNE,
             ny: 30,
             lambda: 10.0,
             ..Default::default()
@@ -416,8 +414,8 @@ mod adaptive_tests {
     //! wrong never fly a design that fails the closed-loop check, and the loop holds as well
     //! as it does without adaptation.
     use super::*;
-    use althold_contract::config::ScheduledAction;
-    use althold_contract::sample::event_kind;
+    use althold_config::config::ScheduledAction;
+    use althold_wire::sample::event_kind;
 
     /// The host behind a fault: from `from` for `len` samples the controller sees what a stuck
     /// sensor reports (the altitude it had when it stuck, zero velocity).

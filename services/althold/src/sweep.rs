@@ -10,8 +10,8 @@
 
 use crate::sim;
 use althold_analysis::indexes;
-use althold_contract::config::GraphConfig;
-use althold_contract::sample::{Command, Measurement};
+use althold_config::config::GraphConfig;
+use althold_wire::sample::{Command, Measurement};
 use anyhow::{Context, Result, bail};
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
@@ -421,15 +421,15 @@ fn run_graph(
             break s;
         }
         if STOP.load(Ordering::Relaxed) {
-            althold_contract::sys::signal_or_log(
+            althold_runtime::sys::signal_or_log(
                 child.id(),
-                althold_contract::sys::Signal::TERM,
+                althold_runtime::sys::Signal::TERM,
                 "a sweep run",
             );
             let _ = child.wait();
             // `up` removes its graph's resources as it ends; one stopped while it was still
             // starting may not have got that far.
-            let _ = althold_contract::node::remove_graph_resources(&cfg.graph.name);
+            let _ = althold_runtime::node::remove_graph_resources(&cfg.graph.name);
             let _ = std::fs::remove_dir_all(&dir);
             return Ok(None);
         }
@@ -460,8 +460,7 @@ pub struct Outcome {
 /// Rows already in `csv` (a malformed line, the last of an interrupted write, is dropped and
 /// the file rewritten without it).
 pub fn existing_rows(csv: &Path) -> Result<Vec<Row>> {
-    let Some(bytes) =
-        althold_contract::files::read_if_exists(csv, althold_contract::files::OUTPUT)?
+    let Some(bytes) = althold_config::files::read_if_exists(csv, althold_config::files::OUTPUT)?
     else {
         return Ok(Vec::new());
     };

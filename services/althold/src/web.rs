@@ -17,15 +17,15 @@
 //! Host header must name this server (a DNS-rebinding page cannot reach it by another name).
 
 use crate::ctl;
-use althold_contract::config::GraphConfig;
-use althold_contract::control::{
+use althold_config::config::GraphConfig;
+use althold_runtime::control::{
     Answer, ControlOp, ControlRequest, DroneOp, DroneRequest, LinkOp, LinkRequest, NodeName,
     SpecText,
 };
-use althold_contract::graph;
-use althold_contract::ports::{self, Rx};
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
-use althold_contract::sample::{
+use althold_runtime::ports::{self, Rx};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
+use althold_wire::graph;
+use althold_wire::sample::{
     BAND_M, Command, ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, direction,
     event_kind, link_cause, state, supervision_kind,
 };
@@ -204,7 +204,7 @@ impl Task for WebTask {
                     e.ny,
                     e.lambda,
                     e.y_r_m,
-                    if e.origin == althold_contract::sample::origin::WEB {
+                    if e.origin == althold_wire::sample::origin::WEB {
                         ", from this page"
                     } else {
                         ""
@@ -516,7 +516,7 @@ impl Site {
         let text = |key: &str| v[key].as_str().map(str::to_string);
         let controller = |request: ControlRequest| -> Result<String> {
             let request = ControlRequest {
-                origin: althold_contract::sample::origin::WEB,
+                origin: althold_wire::sample::origin::WEB,
                 ..request
             };
             let (r, info) = ctl::call(graph_name, id, request)?;
@@ -526,13 +526,11 @@ impl Site {
             "/api/switch" => {
                 let name = text("controller").context("give {\"controller\": NAME}")?;
                 let (controller_id, node) =
-                    match althold_contract::config::SwitchTarget::parse(&name)? {
-                        althold_contract::config::SwitchTarget::Builtin(k) => {
+                    match althold_config::config::SwitchTarget::parse(&name)? {
+                        althold_config::config::SwitchTarget::Builtin(k) => {
                             (k as u32, NodeName::default())
                         }
-                        althold_contract::config::SwitchTarget::External(n) => {
-                            (0, NodeName::cut(&n))
-                        }
+                        althold_config::config::SwitchTarget::External(n) => (0, NodeName::cut(&n)),
                     };
                 controller(ControlRequest {
                     op: ControlOp::Switch as u32,
@@ -595,8 +593,8 @@ impl Site {
                 // The same words and errors as `althold link set`.
                 for (name, s) in [("uplink", &uplink), ("downlink", &downlink)] {
                     if let Some(s) = s {
-                        althold_contract::spec::Spec::parse(s).map_err(|e| {
-                            anyhow::anyhow!("{name} {:?}: {e}", althold_contract::spec::shorten(s))
+                        althold_wire::spec::Spec::parse(s).map_err(|e| {
+                            anyhow::anyhow!("{name} {:?}: {e}", althold_wire::spec::shorten(s))
                         })?;
                     }
                 }
@@ -611,7 +609,7 @@ impl Site {
                         op: op as u32,
                         set_uplink: u32::from(uplink.is_some()),
                         set_downlink: u32::from(downlink.is_some()),
-                        origin: althold_contract::sample::origin::WEB,
+                        origin: althold_wire::sample::origin::WEB,
                         uplink: spec(&uplink)?,
                         downlink: spec(&downlink)?,
                     },
@@ -629,7 +627,7 @@ impl Site {
                     id,
                     DroneRequest {
                         op: op as u32,
-                        origin: althold_contract::sample::origin::WEB,
+                        origin: althold_wire::sample::origin::WEB,
                     },
                 )?;
                 answered(&r, &info)

@@ -9,7 +9,7 @@
 //! sample ahead of the queue. Correlated jitter uses a Gaussian AR(1) process mapped through each
 //! distribution's quantile function, so the marginal distribution is exactly the one asked for.
 
-use althold_contract::spec::{Distribution, Loss, Spec};
+use althold_wire::spec::{Distribution, Loss, Spec};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rand_distr::{Distribution as _, StandardNormal};
@@ -255,7 +255,7 @@ impl<T> Impairment<T> {
             }
             // A heavy-tailed jitter draw never holds a sample past the 60 s a link may delay.
             let d = (self.spec.delay_ns as f64 + self.jitter())
-                .clamp(0.0, althold_contract::spec::MAX_DELAY_NS as f64)
+                .clamp(0.0, althold_wire::spec::MAX_DELAY_NS as f64)
                 .round() as u64;
             // No reordering from jitter: leave after the previous delayed sample.
             let r = (entered_ns + d).max(self.last_delayed_release);

@@ -3,7 +3,7 @@
 //! packet loss live here.
 //!
 //! - [`impair`]: the pure per-direction engine (no I/O): loss, duplication, limit, reordering,
-//!   delay with jitter, rate; the spec it runs is `althold_contract::spec::Spec`.
+//!   delay with jitter, rate; the spec it runs is `althold_wire::spec::Spec`.
 //! - [`node`]: the link process and its control plane.
 //!
 //! **Never**: writes a payload (samples are relayed bit for bit, only the `Stamp` is new); reads a

@@ -9,19 +9,19 @@
 //! the commands due at t(k), then publishes StepDone(k) so the plant may take the next step.
 
 use crate::task::LinkTask;
-use althold_contract::clock::{DeadlineTimer, monotonic_ns};
-use althold_contract::control::{
+use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
+use althold_runtime::control::{
     self, Answer, LinkDirection, LinkOp, LinkRequest, LinkResponse, LinkServer, SpecText,
 };
-use althold_contract::graph::{self, Wire};
-use althold_contract::lockstep::{Barrier, Relay};
-use althold_contract::ports::Rx;
-use althold_contract::ports::Tx;
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
-use althold_contract::sample::{
+use althold_runtime::lockstep::{Barrier, Relay};
+use althold_runtime::ports::Rx;
+use althold_runtime::ports::Tx;
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_wire::graph::{self, Wire};
+use althold_wire::sample::{
     Command, LinkEvent, Measurement, Role, StepDone, direction, link_cause, state,
 };
-use althold_contract::spec::Spec;
+use althold_wire::spec::Spec;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
@@ -52,7 +52,7 @@ pub struct LinkState {
 impl LinkState {
     /// Reads a state file: None if there is none.
     pub fn read(path: &Path) -> Result<Option<LinkState>> {
-        althold_contract::files::read_state(path, "link")
+        althold_config::files::read_state(path, "link")
     }
 
     /// The specs it holds, parsed and checked.
@@ -164,7 +164,7 @@ impl Link {
             uplink: self.task.up.spec().to_string(),
             downlink: self.task.down.spec().to_string(),
         };
-        let written = althold_contract::files::write_state(path, &s);
+        let written = althold_config::files::write_state(path, &s);
         if let Err(e) = written {
             tracing::warn!(
                 "cannot keep the link's specs for a restart: {e:#} (a restarted link would \
@@ -234,7 +234,7 @@ impl Link {
             }
         };
         let mut changed = Vec::new();
-        let cause = if req.origin == althold_contract::sample::origin::WEB {
+        let cause = if req.origin == althold_wire::sample::origin::WEB {
             link_cause::CHANGE_FROM_WEB
         } else {
             link_cause::CHANGE
@@ -480,7 +480,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         on_ctl,
         on_timer,
     };
-    let inputs: [(Wake, &dyn althold_contract::ports::Input); 2] =
+    let inputs: [(Wake, &dyn althold_runtime::ports::Input); 2] =
         [(on_meas, &drone_meas_rx), (on_cmd, &gnc_cmd_rx)];
     p.drive_polling(task, &inputs)
 }

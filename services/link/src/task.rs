@@ -3,9 +3,9 @@
 //! process ([`Relay`]).
 
 use crate::impair::{Impairment, derive_seed};
-use althold_contract::GraphConfig;
-use althold_contract::lockstep::Relay;
-use althold_contract::sample::{Command, Measurement, command_flags};
+use althold_config::GraphConfig;
+use althold_runtime::lockstep::Relay;
+use althold_wire::sample::{Command, Measurement, command_flags};
 use anyhow::Result;
 
 /// Downlink (measurements, drone → ground) and uplink (commands, ground → drone).

@@ -34,17 +34,17 @@
 //! }
 //! ```
 
-use althold_contract::clock::monotonic_ns;
-use althold_contract::control::NodeName;
-use althold_contract::graph;
-use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, NodeArgs, Wake};
-use althold_contract::sample::{Role, Stamp, state};
+use althold_runtime::clock::monotonic_ns;
+use althold_runtime::control::NodeName;
+use althold_runtime::ports::{Rx, Tx};
+use althold_runtime::runtime::{Beat, NodeArgs, Wake};
+use althold_wire::graph;
+use althold_wire::sample::{Role, Stamp, state};
 use anyhow::{Context, Result, bail};
 
-pub use althold_contract::config::GraphConfig;
-pub use althold_contract::runtime::{Process, Task};
-pub use althold_contract::sample::{Measurement, Proposal, ProposalRequest};
+pub use althold_config::config::GraphConfig;
+pub use althold_runtime::runtime::{Process, Task};
+pub use althold_wire::sample::{Measurement, Proposal, ProposalRequest};
 
 /// Your controller: stepped once for every sample of the drone, whether it is the active
 /// controller or not (so that it is warm when switched in).
@@ -116,9 +116,9 @@ impl NodeOptions {
                 other => bail!("unknown argument {other:?}\n\n{USAGE}"),
             }
         }
-        althold_contract::config::validate_node_name(&node)?;
+        althold_config::config::validate_node_name(&node)?;
         let mut config = match config_path {
-            Some(p) => althold_contract::runtime::node_config(p.as_ref(), drone_index, lockstep)?,
+            Some(p) => althold_runtime::runtime::node_config(p.as_ref(), drone_index, lockstep)?,
             None => GraphConfig::default(),
         };
         if let Some(name) = graph_name {
@@ -127,7 +127,7 @@ impl NodeOptions {
         if let Some(id) = drone_id {
             config.graph.drone_id = id;
         }
-        althold_contract::node::validate_graph_name(&config.graph.name)?;
+        althold_wire::iceoryx::validate_graph_name(&config.graph.name)?;
         Ok(NodeOptions {
             node,
             config,
@@ -140,18 +140,18 @@ impl NodeOptions {
 /// the launcher names it otherwise) until the graph stops it (SIGINT, SIGTERM).
 pub fn run_controller<C: Controller>(default_node: &str, controller: C) -> Result<()> {
     // A child of the launcher or not, its lines are plain: the launcher prefixes them.
-    althold_contract::runtime::init_logging(true);
+    althold_runtime::runtime::init_logging(true);
     let opts = NodeOptions::from_env(default_node)?;
     let done = run_controller_with(&opts, controller)
         .with_context(|| format!("external controller {:?}", opts.node));
     // The last process of a graph whose launcher is gone leaves nothing behind.
-    althold_contract::node::leave(&opts.config.graph.name);
+    althold_runtime::node::leave(&opts.config.graph.name);
     done
 }
 
 /// Joins the graph as external node `opts.node` without the controller loop: for an observer
 /// (`kind = "observer"` in its `[[node]]`), which opens the services it reads with
-/// [`Process::subscriber`] (`althold_contract::graph` has them all), attaches them and runs
+/// [`Process::subscriber`] (`althold_wire::graph` has them all), attaches them and runs
 /// a [`Task`] with [`Process::drive`]. Publish READY on its heartbeat once subscribed.
 pub fn join(opts: &NodeOptions) -> Result<Process> {
     let args = NodeArgs::new(opts.config.clone(), opts.lockstep);

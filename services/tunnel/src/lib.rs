@@ -2,7 +2,7 @@
 //! each host): iceoryx2's link tunnel over a Zenoh session, restricted to the services of the
 //! graph table that cross between the parts ([`graph::ServiceSpec::crosses`]: the drone's
 //! measurements, the commands and lockstep steps delivered to it, heartbeats and supervision).
-//! Samples cross bit for bit, user header (the [`althold_contract::sample::Stamp`]) included; the
+//! Samples cross bit for bit, user header (the [`althold_wire::sample::Stamp`]) included; the
 //! control plane (request-response) never crosses.
 //!
 //! Must never: forward a service the table does not say crosses; report ready before every
@@ -13,11 +13,12 @@
 //! API boundary: [`run`] (the process) and [`zenoh_config`] (the session a `[tunnel]` section
 //! asks for, checked the same way everywhere).
 
-use althold_contract::config::{GraphConfig, Part};
-use althold_contract::graph::{self, Role};
-use althold_contract::ports;
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake};
-use althold_contract::sample::state;
+use althold_config::config::GraphConfig;
+use althold_runtime::ports;
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_wire::graph::Part;
+use althold_wire::graph::{self, Role};
+use althold_wire::sample::state;
 use anyhow::{Context, Result, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
@@ -218,9 +219,9 @@ pub fn zenoh_config(cfg: &GraphConfig) -> Result<zenoh::Config> {
 
 /// The credential this host presents: the first `user:password` line of `path`.
 fn read_secret(path: &str) -> Result<(String, String)> {
-    let text = althold_contract::files::read_to_string(
+    let text = althold_config::files::read_to_string(
         std::path::Path::new(path),
-        althold_contract::files::SECRET,
+        althold_config::files::SECRET,
     )
     .context("tunnel.secret_file")?;
     let line = text
@@ -243,7 +244,7 @@ struct TunnelTask<'a> {
     locals: &'a [Listener<ipc::Service>],
     arrivals: &'a [Box<dyn Arrivals>],
     /// The drone part: heartbeats, to see the ground's tunnel come back as a new process.
-    statuses: Option<&'a ports::Rx<althold_contract::sample::Status>>,
+    statuses: Option<&'a ports::Rx<althold_wire::sample::Status>>,
     /// The pid of the other part's tunnel, once seen running.
     peer: Option<u32>,
     /// When its last heartbeat came.
@@ -321,7 +322,7 @@ impl TunnelTask<'_> {
             if t.elapsed() > SLOW {
                 tracing::debug!(
                     took_us = t.elapsed().as_micros() as u64,
-                    at_ns = althold_contract::clock::monotonic_ns(),
+                    at_ns = althold_runtime::clock::monotonic_ns(),
                     "tunnel: slow propagation"
                 );
             }
@@ -437,7 +438,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let zenoh = zenoh_config(cfg)?;
     let crossings = crossings(cfg, args.lockstep, args.drones)?;
     let p = Process::new(args, Role::Tunnel)?;
-    let iox = althold_contract::node::iceoryx_config(&cfg.graph.name)?;
+    let iox = althold_wire::iceoryx::config(&cfg.graph.name)?;
     // The link's own node: what it bridges is what other nodes (this process's included) offer.
     let node = NodeBuilder::new()
         .name(&"althold-tunnel-link".try_into().context("node name")?)
@@ -489,7 +490,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let _discover = p
         .waitset
         .attach_interval(DISCOVER_PERIOD)
-        .map_err(althold_contract::runtime::ws_err)?;
+        .map_err(althold_runtime::runtime::ws_err)?;
     tracing::info!(
         part = cfg.tunnel.part.name(),
         services = crossings.len(),

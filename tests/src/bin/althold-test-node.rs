@@ -5,12 +5,12 @@
 //!   in its own work;
 //! - `mute-at=K`: from request K on it keeps beating but answers nothing.
 
-use althold_contract::clock::monotonic_ns;
-use althold_contract::control::NodeName;
-use althold_contract::graph;
-use althold_contract::ports::{Rx, Tx};
-use althold_contract::runtime::{Beat, Task, Wake};
-use althold_contract::sample::{Proposal, ProposalRequest, state};
+use althold_runtime::clock::monotonic_ns;
+use althold_runtime::control::NodeName;
+use althold_runtime::ports::{Rx, Tx};
+use althold_runtime::runtime::{Beat, Task, Wake};
+use althold_wire::graph;
+use althold_wire::sample::{Proposal, ProposalRequest, state};
 use anyhow::{Result, bail};
 
 #[derive(Clone, Copy)]
@@ -95,7 +95,7 @@ impl Task for Node<'_> {
 }
 
 fn main() -> Result<()> {
-    althold_contract::runtime::init_logging(true);
+    althold_runtime::runtime::init_logging(true);
     let how = misbehave()?;
     let opts = althold_node::NodeOptions::from_env("bad")?;
     let p = althold_node::join(&opts)?;

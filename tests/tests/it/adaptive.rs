@@ -2,8 +2,8 @@
 //! drone's gain in flight, the in-flight estimator follows it, GMVSS is redesigned from the
 //! estimate and swapped in without a bump; the flight is its own lockstep twin.
 
-use althold_contract::sample::event_kind;
 use althold_tests::{Graph, Share, cli, share, shm_leftovers, unique_name};
+use althold_wire::sample::event_kind;
 use std::path::Path;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
@@ -227,7 +227,7 @@ fn adapt_turns_adaptation_on_in_flight_and_says_why_it_cannot() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("adaptation on from sample k ="), "{out}");
     std::thread::sleep(Duration::from_millis(500));
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     let status = g.wait(Duration::from_secs(30)).expect("the graph stops");
     assert!(status.success(), "{}", g.log());
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
@@ -307,13 +307,7 @@ fn a_scheduled_plant_change_acts_at_its_tick_and_is_recorded() {
     let seen = plant_changes(&changed);
     assert_eq!(
         seen,
-        [(
-            600,
-            1.0,
-            1.25,
-            2,
-            althold_contract::sample::origin::SCHEDULE
-        )]
+        [(600, 1.0, 1.25, 2, althold_wire::sample::origin::SCHEDULE)]
     );
 }
 

@@ -3,7 +3,7 @@
 //! A run five times longer must not allocate more, beyond a small allowance for buffers that grow
 //! to their working size a few times (amortised growth, not one allocation per sample).
 //! Allocations inside iceoryx2 and the MCAP writer are counted apart and printed: those
-//! dependencies allocate on their own data path (see `althold_contract::alloc_count`).
+//! dependencies allocate on their own data path (see `althold_runtime::alloc_count`).
 
 use althold_tests::{Share, share};
 use althold_tests::{shm_leftovers, temp_dir, unique_name};
@@ -32,7 +32,7 @@ fn allocations(steps: u64, extra: &[&str]) -> BTreeMap<String, (u64, u64)> {
         .arg("--record")
         .arg(dir.join("run"))
         .args(extra)
-        .env(althold_contract::alloc_count::REPORT_ENV, &reports)
+        .env(althold_runtime::alloc_count::REPORT_ENV, &reports)
         .stdin(Stdio::null())
         .output()
         .expect("run althold up");

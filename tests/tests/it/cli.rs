@@ -244,7 +244,7 @@ fn bench_lockstep_reports_every_configuration() {
     ] {
         assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
     }
-    let cpus = althold_contract::rt::allowed_cpus();
+    let cpus = althold_runtime::rt::allowed_cpus();
     if cpus.len() >= 2 {
         assert_eq!(v["pinned_cpus"], serde_json::json!([cpus[0]]), "{v}");
         assert!(

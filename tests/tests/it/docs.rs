@@ -205,23 +205,23 @@ fn run_block(block: &Block, dir: &Path, bin: &Path) -> Result<(), String> {
         std::thread::sleep(Duration::from_millis(50));
     };
     // Whatever the block left running (a background `up` after a failure) goes with its group.
-    let _ = althold_contract::sys::signal_group(pgid, althold_contract::sys::Signal::TERM);
+    let _ = althold_runtime::sys::signal_group(pgid, althold_runtime::sys::Signal::TERM);
     // The launcher's children are in a group of their own and follow it (PR_SET_PDEATHSIG).
     let all_gone = || {
         names
             .iter()
-            .all(|n| althold_contract::node::alive_nodes(n).is_ok_and(|alive| alive == 0))
+            .all(|n| althold_runtime::node::alive_nodes(n).is_ok_and(|alive| alive == 0))
     };
     let gone = althold_tests::wait_until(Duration::from_secs(10), all_gone);
     if !gone {
-        let _ = althold_contract::sys::signal_group(pgid, althold_contract::sys::Signal::KILL);
+        let _ = althold_runtime::sys::signal_group(pgid, althold_runtime::sys::Signal::KILL);
     }
     let _ = child.kill();
     let _ = child.wait();
     for name in &names {
         althold_tests::wait_until(Duration::from_secs(5), || {
             matches!(
-                althold_contract::node::remove_graph_resources(name),
+                althold_runtime::node::remove_graph_resources(name),
                 Ok(true)
             )
         });

@@ -124,7 +124,7 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
     let (code, _, _) = cli(&["drone", "land", "--name", &name]);
     assert_eq!(code, 0);
     std::thread::sleep(Duration::from_millis(500));
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",
@@ -157,7 +157,7 @@ fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
 
     // The gateway's loop statistics (what `bench tunnel` compares with the tunnel): every
     // command it sent after the warm-up, its round trip over the link's 325 ms.
-    let stats: althold_contract::stats::LoopStats = serde_json::from_str(
+    let stats: althold_runtime::stats::LoopStats = serde_json::from_str(
         &std::fs::read_to_string(g.run_dir().join("loop-0.json")).expect("loop-0.json"),
     )
     .unwrap();

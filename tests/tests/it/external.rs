@@ -50,7 +50,7 @@ fn std_dev(v: &[f64]) -> f64 {
 }
 
 /// The commands in sample order, checking that every delivered measurement got exactly one.
-fn one_command_per_measurement(rec: &Recording) -> Vec<althold_contract::sample::Command> {
+fn one_command_per_measurement(rec: &Recording) -> Vec<althold_wire::sample::Command> {
     let mut cmds: Vec<_> = rec.gnc_commands.iter().map(|(_, c)| *c).collect();
     cmds.sort_by_key(|c| c.seq);
     let mut meas: Vec<u64> = rec.gnc_measurements.iter().map(|(_, m)| m.seq).collect();
@@ -200,7 +200,7 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     assert_eq!(s["controller"], "ext:pd", "{s}");
     let pid = node_pid(&s, "pd").expect("status lists the node");
     assert!(
-        althold_contract::sys::signal(pid as u32, althold_contract::sys::Signal::KILL)
+        althold_runtime::sys::signal(pid as u32, althold_runtime::sys::Signal::KILL)
             .expect("signal"),
         "the process was already gone"
     );
@@ -226,7 +226,7 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     std::thread::sleep(Duration::from_secs(3));
     assert_eq!(status(&name)["controller"], "ext:pd");
 
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(20)).expect("stop").success(),
         "{}",
@@ -234,7 +234,7 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     );
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     one_command_per_measurement(&rec);
-    use althold_contract::sample::{Role, event_kind, supervision_kind};
+    use althold_wire::sample::{Role, event_kind, supervision_kind};
     let first_k = |kind| {
         rec.events
             .iter()
@@ -270,7 +270,7 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     assert!(arrived <= died + ts_ns, "the fallback took over late");
     // The band is the drone's (true altitude): the sensor's own noise (sigma 0.04 m) alone
     // passes 0.2 m in a 5-sigma sample, whoever controls.
-    let worst = |f: fn(&althold_contract::sample::Measurement) -> f64| {
+    let worst = |f: fn(&althold_wire::sample::Measurement) -> f64| {
         rec.drone_measurements
             .iter()
             .filter(|(_, m)| m.seq >= switch_in)
@@ -310,7 +310,7 @@ fn a_slow_python_controller_is_answered_for_and_dropped() {
             .is_some_and(|w| w.contains("missed 3 samples in a row")),
         "{s}"
     );
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(20)).expect("stop").success(),
         "{}",
@@ -320,7 +320,7 @@ fn a_slow_python_controller_is_answered_for_and_dropped() {
     let cmds = one_command_per_measurement(&rec);
     let missed = cmds
         .iter()
-        .filter(|c| c.flags & althold_contract::sample::command_flags::FALLBACK != 0)
+        .filter(|c| c.flags & althold_wire::sample::command_flags::FALLBACK != 0)
         .count();
     assert_eq!(
         missed, 3,
@@ -464,6 +464,6 @@ fn status_names_a_node_started_by_hand() {
     let _ = child.kill();
     let _ = child.wait();
     assert!(named, "{s}");
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     let _ = g.wait(Duration::from_secs(20));
 }

@@ -2,12 +2,12 @@
 //! of everything, and a flood of malformed control requests. Timing is printed, not asserted
 //! tightly (the bounds only catch a supervisor that does not act).
 
-use althold_contract::control::{
+use althold_runtime::control::{
     Answer, ControlClient, ControlOp, ControlRequest, LinkClient, LinkOp, LinkRequest, SpecText,
 };
-use althold_contract::sample::{Role, supervision_kind};
 use althold_tests::{Graph, processes_with, shm_leftovers};
 use althold_tests::{Share, share};
+use althold_wire::sample::{Role, supervision_kind};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -20,9 +20,9 @@ fn pid_of(g: &Graph, role: &str) -> u32 {
     pids[0]
 }
 
-fn kill(pid: u32, sig: althold_contract::sys::Signal) {
+fn kill(pid: u32, sig: althold_runtime::sys::Signal) {
     assert!(
-        althold_contract::sys::signal(pid, sig).expect("signal"),
+        althold_runtime::sys::signal(pid, sig).expect("signal"),
         "the process was already gone"
     );
 }
@@ -73,7 +73,7 @@ fn settle(g: &Graph) {
 }
 
 fn stop(mut g: Graph) -> (Graph, althold_recorder::mcap_io::Recording) {
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     let status = g.wait(Duration::from_secs(20)).expect("up did not stop");
     assert!(status.success(), "{}", g.log());
     assert!(g.children().is_empty(), "orphans");
@@ -90,7 +90,7 @@ fn kill_and_recover(role: &str, must_hold_band: bool) -> althold_recorder::mcap_
     let g = hovering(&format!("f{}", &role[..2]));
     settle(&g);
     let victim = pid_of(&g, role);
-    kill(victim, althold_contract::sys::Signal::KILL);
+    kill(victim, althold_runtime::sys::Signal::KILL);
     std::thread::sleep(Duration::from_secs(4));
     let fresh = pid_of(&g, role);
     assert_ne!(fresh, victim, "a new {role} process");
@@ -186,8 +186,8 @@ fn a_restarted_controller_and_link_keep_what_the_operator_set() {
     }
     std::thread::sleep(Duration::from_secs(1));
     let (controller, link) = (pid_of(&g, "controller"), pid_of(&g, "link"));
-    kill(controller, althold_contract::sys::Signal::KILL);
-    kill(link, althold_contract::sys::Signal::KILL);
+    kill(controller, althold_runtime::sys::Signal::KILL);
+    kill(link, althold_runtime::sys::Signal::KILL);
     for line in [
         "restored the operator's settings",
         "restored the specs in force",
@@ -225,7 +225,7 @@ fn a_restarted_controller_and_link_keep_what_the_operator_set() {
     let restored: Vec<_> = rec
         .events
         .iter()
-        .filter(|(_, e)| e.kind == althold_contract::sample::event_kind::RESTORED)
+        .filter(|(_, e)| e.kind == althold_wire::sample::event_kind::RESTORED)
         .collect();
     assert_eq!(restored.len(), 1, "{:?}", rec.events);
     let report = g.report_json(Path::new(BIN), &[]);
@@ -341,7 +341,7 @@ fn sigkill_of_the_recorder_loses_nothing_in_json_and_in_lz4() {
 
 fn recorder_killed_once(g: Graph) {
     settle(&g);
-    kill(pid_of(&g, "recorder"), althold_contract::sys::Signal::KILL);
+    kill(pid_of(&g, "recorder"), althold_runtime::sys::Signal::KILL);
     std::thread::sleep(Duration::from_secs(3));
     let (g, rec) = stop(g);
     assert_eq!(rec.segments.len(), 2, "{:?}", rec.segments);
@@ -406,7 +406,7 @@ fn five_recorder_kills_lose_nothing() {
             break;
         }
         println!("kill {}: recorder {pid} after {wait} ms", n + 1);
-        kill(pid, althold_contract::sys::Signal::KILL);
+        kill(pid, althold_runtime::sys::Signal::KILL);
         victim = pid;
     }
     std::thread::sleep(Duration::from_secs(1));
@@ -460,11 +460,11 @@ fn sigstop_of_the_controller_gives_failsafe_hover_then_recovery() {
     let g = hovering("fstop");
     settle(&g);
     let pid = pid_of(&g, "controller");
-    kill(pid, althold_contract::sys::Signal::STOP);
+    kill(pid, althold_runtime::sys::Signal::STOP);
     std::thread::sleep(Duration::from_secs(3));
     // The supervisor may have killed the hung controller by now (and started another): a
     // stopped one is woken, one already gone needs nothing.
-    althold_contract::sys::signal(pid, althold_contract::sys::Signal::CONT).expect("SIGCONT");
+    althold_runtime::sys::signal(pid, althold_runtime::sys::Signal::CONT).expect("SIGCONT");
     std::thread::sleep(Duration::from_secs(4));
     let (_g, rec) = stop(g);
     let kinds: Vec<(u32, u32)> = rec
@@ -515,7 +515,7 @@ fn kill_9_of_everything_then_up_starts_cleanly() {
     let mut all = g.children();
     all.push(g.child.as_ref().unwrap().id());
     for pid in &all {
-        kill(*pid, althold_contract::sys::Signal::KILL);
+        kill(*pid, althold_runtime::sys::Signal::KILL);
     }
     let start = Instant::now();
     while all.iter().any(|p| {
@@ -555,9 +555,9 @@ fn a_thousand_malformed_control_requests_are_refused_and_the_graph_runs_on() {
         "{}",
         g.log()
     );
-    let node = althold_contract::node::create(&g.name, Role::Tool, 0).unwrap();
-    let ctl = ControlClient::new(&node, althold_contract::graph::GNC_CONTROL, 0).unwrap();
-    let link = LinkClient::new(&node, althold_contract::graph::LINK_CONTROL, 0).unwrap();
+    let node = althold_runtime::node::create(&g.name, Role::Tool, 0).unwrap();
+    let ctl = ControlClient::new(&node, althold_wire::graph::GNC_CONTROL, 0).unwrap();
+    let link = LinkClient::new(&node, althold_wire::graph::LINK_CONTROL, 0).unwrap();
     let mut x: u64 = 12345;
     let mut next = || {
         x ^= x << 13;

@@ -95,7 +95,7 @@ fn same_name_graphs_started_together_exactly_one_runs() {
         );
         assert!(shm_leftovers(&name).is_empty(), "attempt {attempt}");
     }
-    assert!(!althold_contract::node::lock_path(&name).exists());
+    assert!(!althold_runtime::node::lock_path(&name).exists());
     let _ = std::fs::remove_dir_all(&base);
 }
 
@@ -233,7 +233,7 @@ fn a_full_disk_stops_the_recording_not_the_flight() {
         }
         last_k = k;
     }
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     let code = g.wait(Duration::from_secs(15)).expect("stop").code();
     let log = g.log();
     assert_eq!(
@@ -459,7 +459,7 @@ fn a_spoofed_sequence_number_cannot_take_the_drone_away() {
     let (code, _, err) = cli(&["drone", "takeoff", "--name", &name]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("did not take off"), "{err}");
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     g.wait(Duration::from_secs(20)).expect("stop");
     let log = g.log();
     assert!(log.contains("reset the AT sequence to 1"), "{log}");
@@ -705,7 +705,7 @@ fn zero_duration_is_refused_and_orphaned_node_files_are_cleaned() {
     std::fs::create_dir_all(&orphan).unwrap();
     let details = orphan.join(format!(
         "{}node.details",
-        althold_contract::node::prefix(&name)
+        althold_wire::iceoryx::prefix(&name)
     ));
     std::fs::write(&details, b"orphan").unwrap();
     let _g = Graph::run_to_end(bin(), &name, &["--lockstep", "--steps", "50"]);
@@ -821,8 +821,8 @@ fn messages_say_what_is_wrong() {
 fn the_emulator_stops_on_sigint_and_sigterm() {
     let _share = share(Share::Light);
     for sig in [
-        althold_contract::sys::Signal::INT,
-        althold_contract::sys::Signal::TERM,
+        althold_runtime::sys::Signal::INT,
+        althold_runtime::sys::Signal::TERM,
     ] {
         let (at, nav, video) = free_ports();
         let mut child = Command::new("sh")
@@ -840,7 +840,7 @@ fn the_emulator_stops_on_sigint_and_sigterm() {
             std::net::TcpStream::connect(("127.0.0.1", video)).is_ok()
         }));
         assert!(
-            althold_contract::sys::signal(child.id(), sig).expect("signal"),
+            althold_runtime::sys::signal(child.id(), sig).expect("signal"),
             "the process was already gone"
         );
         let stopped = wait_until(Duration::from_secs(3), || {
@@ -856,7 +856,7 @@ fn the_emulator_stops_on_sigint_and_sigterm() {
 
 /// Files of graph `name` anywhere under iceoryx2's /tmp directory.
 fn iceoryx2_tmp_leftovers(name: &str) -> Vec<PathBuf> {
-    let prefix = althold_contract::node::prefix(name);
+    let prefix = althold_wire::iceoryx::prefix(name);
     let mut found = Vec::new();
     let mut dirs = vec![PathBuf::from("/tmp/iceoryx2")];
     while let Some(d) = dirs.pop() {
@@ -893,7 +893,7 @@ fn a_signal_during_the_start_leaves_nothing_behind() {
             .unwrap();
         std::thread::sleep(Duration::from_millis(ms));
         assert!(
-            althold_contract::sys::signal(child.id(), althold_contract::sys::Signal::TERM)
+            althold_runtime::sys::signal(child.id(), althold_runtime::sys::Signal::TERM)
                 .expect("signal"),
             "the process was already gone"
         );
@@ -1130,14 +1130,12 @@ fn navdata_cannot_be_taken_over_and_video_connections_are_let_go() {
     );
     // Navdata that stops in flight: asked for again, recorded.
     assert!(
-        althold_contract::sys::signal(emu_pid, althold_contract::sys::Signal::STOP)
-            .expect("signal"),
+        althold_runtime::sys::signal(emu_pid, althold_runtime::sys::Signal::STOP).expect("signal"),
         "the process was already gone"
     );
     std::thread::sleep(Duration::from_millis(600));
     assert!(
-        althold_contract::sys::signal(emu_pid, althold_contract::sys::Signal::CONT)
-            .expect("signal"),
+        althold_runtime::sys::signal(emu_pid, althold_runtime::sys::Signal::CONT).expect("signal"),
         "the process was already gone"
     );
     assert!(
@@ -1146,14 +1144,14 @@ fn navdata_cannot_be_taken_over_and_video_connections_are_let_go() {
         g.log()
     );
     std::thread::sleep(Duration::from_secs(2));
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     g.wait(Duration::from_secs(20)).expect("stop");
     assert!(g.log().contains("while flying"), "{}", g.log());
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     assert!(
         rec.supervision
             .iter()
-            .any(|(_, e)| e.kind == althold_contract::sample::supervision_kind::NAVDATA_LOST),
+            .any(|(_, e)| e.kind == althold_wire::sample::supervision_kind::NAVDATA_LOST),
         "recorded"
     );
     // In the band from 8 s after the takeoff on, through the flood, up to the blackout. The
@@ -1208,7 +1206,7 @@ fn the_last_process_out_leaves_nothing_behind() {
         g.log()
     );
     let run = g.run_dir();
-    g.signal(althold_contract::sys::Signal::KILL);
+    g.signal(althold_runtime::sys::Signal::KILL);
     assert!(
         wait_until(Duration::from_secs(20), || althold_tests::processes_with(
             run.to_str().unwrap()
@@ -1249,7 +1247,7 @@ fn the_last_process_out_leaves_nothing_behind() {
         "top runs"
     );
     std::thread::sleep(Duration::from_secs(2));
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(20)).is_some_and(|s| s.success()),
         "{}",
@@ -1260,7 +1258,7 @@ fn the_last_process_out_leaves_nothing_behind() {
         if std::fs::read(format!("/proc/{pid}/cmdline"))
             .is_ok_and(|c| c.starts_with(BIN.as_bytes()))
         {
-            let _ = althold_contract::sys::signal(pid, althold_contract::sys::Signal::TERM);
+            let _ = althold_runtime::sys::signal(pid, althold_runtime::sys::Signal::TERM);
         }
     }
     let _ = top.wait();

@@ -182,7 +182,7 @@ fn control_plane_switches_tunes_and_refuses_with_reasons() {
     );
 
     let mut g = g;
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",

@@ -1,7 +1,7 @@
 //! The impairment link through the real processes: determinism and equality with the in-process
 //! reference under impairments, loss-aware vs naive control, and live changes.
 
-use althold_contract::config::GraphConfig;
+use althold_config::config::GraphConfig;
 use althold_tests::{Graph, shm_leftovers, wait_until};
 use althold_tests::{Share, share};
 use std::path::Path;
@@ -202,7 +202,7 @@ fn live_link_changes_show_and_are_recorded() {
     assert_eq!(code, 0);
     assert_eq!(link_json(&name)["uplink"]["spec"], "delay 195ms");
 
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",
@@ -212,7 +212,7 @@ fn live_link_changes_show_and_are_recorded() {
     let specs: Vec<String> = rec
         .link_events
         .iter()
-        .filter(|(_, e)| e.direction == althold_contract::sample::direction::UPLINK)
+        .filter(|(_, e)| e.direction == althold_wire::sample::direction::UPLINK)
         .map(|(_, e)| e.spec.as_str().to_string())
         .collect();
     assert_eq!(specs, ["delay 195ms", "loss random 30%", "", "delay 195ms"]);
@@ -285,7 +285,7 @@ fn a_cleared_long_delay_releases_what_it_held_at_once() {
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(link_json(&name)["downlink"]["overdue"], 0);
 
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(
         g.wait(Duration::from_secs(15)).expect("stop").success(),
         "{}",
@@ -295,7 +295,7 @@ fn a_cleared_long_delay_releases_what_it_held_at_once() {
     let released: Vec<u64> = rec
         .link_events
         .iter()
-        .filter(|(_, e)| e.direction == althold_contract::sample::direction::DOWNLINK)
+        .filter(|(_, e)| e.direction == althold_wire::sample::direction::DOWNLINK)
         .map(|(_, e)| e.released_early)
         .collect();
     assert!(

@@ -86,7 +86,7 @@ fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
         .filter_map(|t| t.as_str())
         .collect();
     let mut expected: Vec<String> =
-        althold_recorder::mcap_io::channels_of(0, 1, althold_contract::graph::Optional::default())
+        althold_recorder::mcap_io::channels_of(0, 1, althold_wire::graph::Optional::default())
             .into_iter()
             .map(|(topic, _)| topic)
             .collect();

@@ -1,7 +1,7 @@
 //! The real process graph in lockstep: determinism, equality with the in-process reference, the
 //! loop delay, and the paper's Table 1 through `althold report`.
 
-use althold_contract::config::GraphConfig;
+use althold_config::config::GraphConfig;
 use althold_tests::{Graph, shm_leftovers};
 use althold_tests::{Share, share};
 use std::path::Path;
@@ -58,7 +58,7 @@ fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
     let event_driven = althold_tests::config_file("[graph]\nlockstep_spin_us = 0\n");
     let polling = althold_tests::config_file("[graph]\nlockstep_spin_us = 300\n");
     let default = althold_tests::config_file("");
-    let allowed = althold_contract::rt::allowed_cpus();
+    let allowed = althold_runtime::rt::allowed_cpus();
     let loop_cpu = allowed[0];
     let pinned = althold_tests::config_file(&format!("[graph]\nlockstep_cpus = [{loop_cpu}]\n"));
     let mut pinned_log = String::new();
@@ -156,7 +156,7 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         .collect();
     std::thread::sleep(Duration::from_millis(200));
     assert!(
-        althold_contract::sys::signal(plant, althold_contract::sys::Signal::STOP).expect("signal"),
+        althold_runtime::sys::signal(plant, althold_runtime::sys::Signal::STOP).expect("signal"),
         "the process was already gone"
     );
     std::thread::sleep(Duration::from_millis(300));
@@ -173,7 +173,7 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         .map(|(&p, b)| cpu_ticks(p) - b)
         .collect();
     assert!(
-        althold_contract::sys::signal(plant, althold_contract::sys::Signal::CONT).expect("signal"),
+        althold_runtime::sys::signal(plant, althold_runtime::sys::Signal::CONT).expect("signal"),
         "the process was already gone"
     );
     // A process polling for that second uses tens of ticks (100 a core); a blocked one ~0.
@@ -196,7 +196,7 @@ fn a_paused_lockstep_graph_blocks_and_wakes_again() {
         "the run did not go on: {}",
         g.log()
     );
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     let status = g.wait(Duration::from_secs(30)).expect("the run stopped");
     assert!(status.success(), "{}", g.log());
     assert!(g.children().is_empty(), "processes left after the run");

@@ -30,8 +30,8 @@ fn assert_clean(g: &Graph) {
 fn sigint_stops_everything_with_exit_0_and_nothing_left() {
     let _share = share(Share::Light);
     for sig in [
-        althold_contract::sys::Signal::INT,
-        althold_contract::sys::Signal::TERM,
+        althold_runtime::sys::Signal::INT,
+        althold_runtime::sys::Signal::TERM,
     ] {
         let mut g = Graph::start(Path::new(BIN), "int", &[]);
         assert!(
@@ -118,8 +118,7 @@ fn a_child_that_dies_is_reported_and_the_graph_stopped() {
     let pids = althold_tests::processes_with(&needle);
     assert_eq!(pids.len(), 1, "controller pid: {pids:?}");
     assert!(
-        althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::KILL)
-            .expect("signal"),
+        althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::KILL).expect("signal"),
         "the process was already gone"
     );
     let status = g.wait(Duration::from_secs(15)).expect("up did not notice");

@@ -255,8 +255,7 @@ fn a_killed_recorder_leaves_a_readable_file_losing_at_most_a_second() {
     let pids = althold_tests::processes_with(&needle);
     assert_eq!(pids.len(), 1);
     assert!(
-        althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::KILL)
-            .expect("signal"),
+        althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::KILL).expect("signal"),
         "the process was already gone"
     );
     let status = g.wait(Duration::from_secs(15)).expect("up did not notice");

@@ -146,13 +146,13 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
         ));
         assert_eq!(pids.len(), 1);
         assert!(
-            althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::STOP)
+            althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::STOP)
                 .expect("signal"),
             "the process was already gone"
         );
         std::thread::sleep(Duration::from_millis(300));
         assert!(
-            althold_contract::sys::signal(pids[0], althold_contract::sys::Signal::CONT)
+            althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::CONT)
                 .expect("signal"),
             "the process was already gone"
         );

@@ -31,7 +31,7 @@ fn locked_kb(pid: u32) -> u64 {
 }
 
 fn permitted() -> bool {
-    althold_contract::rt::check(&althold_contract::config::RealtimeConfig {
+    althold_runtime::rt::check(&althold_config::config::RealtimeConfig {
         priority: 50,
         lock_memory: true,
         ..Default::default()

@@ -75,7 +75,7 @@ fn in_process_and_graph_rows_are_identical_and_an_interrupted_sweep_resumes() {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(
-        althold_contract::sys::signal(child.id(), althold_contract::sys::Signal::INT)
+        althold_runtime::sys::signal(child.id(), althold_runtime::sys::Signal::INT)
             .expect("signal"),
         "the process was already gone"
     );

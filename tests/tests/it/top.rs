@@ -186,7 +186,7 @@ fn top_shows_the_graph_follows_a_switch_and_quits_on_q() {
     assert_eq!(link["spec"], "delay 130ms", "{drone}");
     assert!(drone["loop_p99_us"].as_u64().is_some(), "{drone}");
 
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(g.wait(Duration::from_secs(30)).is_some_and(|s| s.success()));
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -217,7 +217,7 @@ fn top_says_when_its_graph_has_stopped() {
     let tmux = Tmux::start(&format!("{BIN} top --name {}", g.name));
     tmux.wait_for(&["controller gmvss"], Duration::from_secs(15))
         .unwrap_or_else(|s| panic!("top did not show the graph:\n{s}"));
-    g.signal(althold_contract::sys::Signal::INT);
+    g.signal(althold_runtime::sys::Signal::INT);
     assert!(g.wait(Duration::from_secs(30)).is_some_and(|s| s.success()));
     let (screen, _) = tmux
         .wait_for(&["the graph has stopped"], Duration::from_secs(5))

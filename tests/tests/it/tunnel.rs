@@ -325,7 +325,7 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
         // Its launcher gives up (its loop never connects) or is stopped here.
         let left = given_up.saturating_duration_since(std::time::Instant::now());
         if g.wait(left).is_none() {
-            g.signal(althold_contract::sys::Signal::TERM);
+            g.signal(althold_runtime::sys::Signal::TERM);
             assert!(
                 g.wait(Duration::from_secs(20)).is_some(),
                 "{what}: did not stop"
@@ -399,7 +399,7 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
 #[test]
 fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_it_all() {
     let _share = share(Share::Tunnel);
-    use althold_contract::sample::{Role, supervision_kind as kind};
+    use althold_wire::sample::{Role, supervision_kind as kind};
     let mut split = Split::start("kill", &["--duration", "20s"], &["--duration", "22s"]);
     split.wait_connected();
     std::thread::sleep(Duration::from_secs(6));
@@ -408,7 +408,7 @@ fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_
         althold_tests::processes_with(&format!("node tunnel --config {}", config.display()));
     assert_eq!(tunnel.len(), 1, "the drone part's tunnel: {tunnel:?}");
     assert!(
-        althold_contract::sys::signal(tunnel[0], althold_contract::sys::Signal::KILL)
+        althold_runtime::sys::signal(tunnel[0], althold_runtime::sys::Signal::KILL)
             .expect("signal"),
         "the process was already gone"
     );
@@ -547,11 +547,7 @@ fn a_drone_part_waits_for_its_ground_part_however_late_it_comes() {
 fn fly_with_a_network_cut(
     cut: Duration,
     tunnel_restarts: bool,
-) -> Option<(
-    Graph,
-    Graph,
-    Vec<althold_contract::sample::SupervisionEvent>,
-)> {
+) -> Option<(Graph, Graph, Vec<althold_wire::sample::SupervisionEvent>)> {
     use althold_tests::HostPair;
     if !HostPair::available() {
         eprintln!("skipped: making network namespaces needs root");
@@ -588,7 +584,7 @@ fn fly_with_a_network_cut(
     // long cut, the drone tunnel's restart) takes on a loaded machine (fixed durations were
     // once too short).
     let settled = || {
-        use althold_contract::sample::supervision_kind as kind;
+        use althold_wire::sample::supervision_kind as kind;
         let Ok(r) = althold_recorder::mcap_io::read(&ground.run_dir()) else {
             return false;
         };
@@ -611,7 +607,7 @@ fn fly_with_a_network_cut(
         // moment again): the loop is back once that is behind it too.
         let restarted = !tunnel_restarts
             || r.supervision.iter().any(|(_, e)| {
-                e.kind == kind::RESTARTED && e.role == althold_contract::sample::Role::Tunnel as u32
+                e.kind == kind::RESTARTED && e.role == althold_wire::sample::Role::Tunnel as u32
             });
         restarted
             && matches!((last, newest), (Some(l), Some(n))
@@ -623,7 +619,7 @@ fn fly_with_a_network_cut(
     }
     // The drone first (its plant stops: no failsafe after the last resume), then the ground.
     for (what, g) in [("drone", &mut drone), ("ground", &mut ground)] {
-        g.signal(althold_contract::sys::Signal::INT);
+        g.signal(althold_runtime::sys::Signal::INT);
         let status = g
             .wait(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("the {what} part did not stop:\n{}", g.log()));
@@ -635,7 +631,7 @@ fn fly_with_a_network_cut(
 }
 
 /// The drone's samples of a recording by `seq`, checked to be there once each.
-fn samples_once(g: &Graph) -> Vec<althold_contract::sample::Measurement> {
+fn samples_once(g: &Graph) -> Vec<althold_wire::sample::Measurement> {
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     let mut m: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
     m.sort_unstable_by_key(|m| m.seq);
@@ -647,10 +643,10 @@ fn samples_once(g: &Graph) -> Vec<althold_contract::sample::Measurement> {
 /// flew on to the end), and from a second after it each command drives the plant 6 samples
 /// after its measurement (what a loaded debug build holds, as in the 60 s test).
 fn failsafe_and_resume(
-    events: &[althold_contract::sample::SupervisionEvent],
-    m: &[althold_contract::sample::Measurement],
-) -> Vec<althold_contract::sample::SupervisionEvent> {
-    use althold_contract::sample::{NO_COMMAND, Role, supervision_kind as kind};
+    events: &[althold_wire::sample::SupervisionEvent],
+    m: &[althold_wire::sample::Measurement],
+) -> Vec<althold_wire::sample::SupervisionEvent> {
+    use althold_wire::sample::{NO_COMMAND, Role, supervision_kind as kind};
     let failsafe: Vec<_> = events
         .iter()
         .copied()
@@ -704,7 +700,7 @@ fn failsafe_and_resume(
 #[test]
 fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
     let _share = share(Share::Tunnel);
-    use althold_contract::sample::supervision_kind as kind;
+    use althold_wire::sample::supervision_kind as kind;
     let Some((ground, _drone, events)) = fly_with_a_network_cut(Duration::from_secs(3), false)
     else {
         return;
@@ -727,7 +723,7 @@ fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
 /// The samples missing from `m` (sorted by seq), asserted to be all within the cut: from up to
 /// the hold time (10 samples) before the failsafe's hold at `hold_k` to its resume at `resume_k`.
 fn lost_only_in_the_cut(
-    m: &[althold_contract::sample::Measurement],
+    m: &[althold_wire::sample::Measurement],
     hold_k: u64,
     resume_k: u64,
 ) -> Vec<u64> {
@@ -745,7 +741,7 @@ fn lost_only_in_the_cut(
 
 /// The failsafe's hold at `hold_k` came within its hold time (10 samples) of the last sample
 /// before it that applied a new command (`m` sorted by seq).
-fn holds_within_the_hold_time(m: &[althold_contract::sample::Measurement], hold_k: u64) {
+fn holds_within_the_hold_time(m: &[althold_wire::sample::Measurement], hold_k: u64) {
     let stopped = m
         .windows(2)
         .filter(|w| w[1].seq <= hold_k && w[1].applied_cmd_seq != w[0].applied_cmd_seq)
@@ -768,7 +764,7 @@ fn holds_within_the_hold_time(m: &[althold_contract::sample::Measurement], hold_
 #[test]
 fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsafe() {
     let _share = share(Share::Tunnel);
-    use althold_contract::sample::{Role, supervision_kind as kind};
+    use althold_wire::sample::{Role, supervision_kind as kind};
     let Some((ground, drone, events)) = fly_with_a_network_cut(Duration::from_secs(13), true)
     else {
         return;

@@ -160,15 +160,15 @@ fn mission_control_in_chromium_watches_switches_refuses_a_tune_and_sets_the_link
         rec.link_events
             .iter()
             .any(|(_, e)| e.spec.as_str() == "delay 195ms loss random 20%"
-                && e.cause == althold_contract::sample::link_cause::CHANGE_FROM_WEB),
+                && e.cause == althold_wire::sample::link_cause::CHANGE_FROM_WEB),
         "the page's link change is not in the recording as the page's"
     );
     assert!(
-        rec.events.iter().any(
-            |(_, e)| e.kind == althold_contract::sample::event_kind::SWITCH
-                && e.controller == althold_contract::sample::ControllerKind::P as u32
-                && e.origin == althold_contract::sample::origin::WEB
-        ),
+        rec.events
+            .iter()
+            .any(|(_, e)| e.kind == althold_wire::sample::event_kind::SWITCH
+                && e.controller == althold_wire::sample::ControllerKind::P as u32
+                && e.origin == althold_wire::sample::origin::WEB),
         "the page's switch is not in the recording as the page's"
     );
     let (code, report, err) =

@@ -1,8 +1,8 @@
 //! The benchmark-only processes that `althold bench` starts: not roles of a graph, so not in the
 //! product's `althold node`.
 
-use althold_contract::config::GraphConfig;
-use althold_contract::runtime::NodeArgs;
+use althold_config::config::GraphConfig;
+use althold_runtime::runtime::NodeArgs;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 

@@ -2,10 +2,10 @@
 //! force, and says at the end how many samples it saw outside the paper's ±0.2 m band.
 //! Optional (`althold up --with observer`); it only reads, so the loop is the same with it.
 
-use althold_contract::graph::{self, Role};
-use althold_contract::ports::Rx;
-use althold_contract::runtime::{Beat, NodeArgs, Process, Task, Wake, node_config};
-use althold_contract::sample::{Measurement, Reference, state};
+use althold_runtime::ports::Rx;
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, node_config};
+use althold_wire::graph::{self, Role};
+use althold_wire::sample::{Measurement, Reference, state};
 use clap::Parser;
 use std::path::PathBuf;
 
@@ -103,7 +103,7 @@ fn run(a: Args) -> anyhow::Result<()> {
 }
 
 fn main() {
-    althold_contract::runtime::init_logging(true);
+    althold_runtime::runtime::init_logging(true);
     if let Err(e) = run(Args::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(2);

@@ -2,8 +2,8 @@
 
 use crate::cli::*;
 use althold::bench;
-use althold_contract::clock::parse_duration;
-use althold_contract::graph::MAX_DRONES;
+use althold_config::duration::parse_duration;
+use althold_wire::graph::MAX_DRONES;
 use anyhow::{Result, bail};
 use serde::Serialize;
 
@@ -254,10 +254,10 @@ pub fn run(a: BenchArgs) -> Result<i32> {
 }
 
 /// `bench recorder --format`: none = the default format; `all` = every one.
-fn recorder_formats(names: &[String]) -> Result<Vec<althold_contract::config::RecorderConfig>> {
+fn recorder_formats(names: &[String]) -> Result<Vec<althold_config::config::RecorderConfig>> {
     let all = bench::recorder_formats();
     if names.is_empty() {
-        return Ok(vec![althold_contract::config::RecorderConfig::default()]);
+        return Ok(vec![althold_config::config::RecorderConfig::default()]);
     }
     let mut out = Vec::new();
     for n in names {

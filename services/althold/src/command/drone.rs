@@ -4,7 +4,7 @@ use crate::cli::*;
 use anyhow::{Result, bail};
 
 pub fn run(cmd: DroneCmd) -> Result<i32> {
-    use althold_contract::control::{Answer, DroneOp, DroneRequest};
+    use althold_runtime::control::{Answer, DroneOp, DroneRequest};
     let (op, target, json) = match cmd {
         DroneCmd::Takeoff(t) => (DroneOp::Takeoff as u32, t, false),
         DroneCmd::Land(t) => (DroneOp::Land as u32, t, false),

@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::cli::*;
-use althold_contract::config::{Action, ScheduledAction};
+use althold_config::config::{Action, ScheduledAction};
 use anyhow::{Result, bail};
 
 pub fn run(a: EmulateArgs) -> Result<i32> {

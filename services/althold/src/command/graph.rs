@@ -1,8 +1,8 @@
-//! `althold graph`: the wire spec of a graph ([`althold_contract::graph::wire_spec`]), for a
+//! `althold graph`: the wire spec of a graph ([`althold_wire::graph::wire_spec`]), for a
 //! process in another language that joins it.
 
 use crate::cli::GraphArgs;
-use althold_contract::graph::{self, Pattern};
+use althold_wire::graph::{self, Pattern};
 use anyhow::Result;
 
 pub fn run(a: GraphArgs) -> Result<i32> {
@@ -26,19 +26,23 @@ pub fn run(a: GraphArgs) -> Result<i32> {
     }
     if a.json {
         let config = match &a.config {
-            Some(path) => althold_contract::config::GraphConfig::from_file(path)?,
-            None => althold_contract::config::GraphConfig::default(),
+            Some(path) => althold_config::config::GraphConfig::from_file(path)?,
+            None => althold_config::config::GraphConfig::default(),
         };
         println!(
             "{}",
-            serde_json::to_string_pretty(&graph::wire_spec(name, id, &config)?)?
+            serde_json::to_string_pretty(&{
+                let mut spec = graph::wire_spec(name, id)?;
+                spec["node_protocol"] = config.node_protocol();
+                spec
+            })?
         );
         return Ok(0);
     }
-    althold_contract::node::validate_graph_name(name)?;
+    althold_wire::iceoryx::validate_graph_name(name)?;
     println!(
         "graph {name:?}, drone {id}: iceoryx2 0.10 prefix {:?} (the full spec: --json)",
-        althold_contract::node::prefix(name)
+        althold_wire::iceoryx::prefix(name)
     );
     println!(
         "  a node of its own follows docs/node-protocol.md (version {}); check one with \

@@ -70,7 +70,7 @@ pub fn run(a: IdentifyArgs) -> Result<i32> {
     }
     if let Some(out) = &a.out {
         let text = id.model_toml(&a.run.display().to_string())?;
-        althold_contract::config::GraphConfig::from_toml(&text)
+        althold_config::config::GraphConfig::from_toml(&text)
             .context("the identified model does not make a valid config")?;
         std::fs::write(out, text).with_context(|| format!("cannot write {}", out.display()))?;
         eprintln!("wrote {} (use it with --config)", out.display());

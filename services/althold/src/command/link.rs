@@ -4,13 +4,13 @@ use crate::cli::*;
 use anyhow::{Result, bail};
 
 pub fn run(cmd: LinkCmd) -> Result<i32> {
-    use althold_contract::control::{Answer, LinkOp, LinkRequest, SpecText};
+    use althold_runtime::control::{Answer, LinkOp, LinkRequest, SpecText};
     let text = |s: &str| {
         SpecText::new(s).ok_or_else(|| {
             anyhow::anyhow!(
                 "spec {:?} is longer than {} bytes",
-                althold_contract::spec::shorten(s),
-                althold_contract::control::SPEC_LEN
+                althold_wire::spec::shorten(s),
+                althold_runtime::control::SPEC_LEN
             )
         })
     };
@@ -36,8 +36,8 @@ pub fn run(cmd: LinkCmd) -> Result<i32> {
             // Check the words here too, for an error before anything is sent.
             for (name, s) in [("--uplink", &a.uplink), ("--downlink", &a.downlink)] {
                 if let Some(s) = s {
-                    althold_contract::spec::Spec::parse(s).map_err(|e| {
-                        anyhow::anyhow!("{name} {:?}: {e}", althold_contract::spec::shorten(s))
+                    althold_wire::spec::Spec::parse(s).map_err(|e| {
+                        anyhow::anyhow!("{name} {:?}: {e}", althold_wire::spec::shorten(s))
                     })?;
                 }
             }

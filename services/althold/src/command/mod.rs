@@ -25,7 +25,7 @@ pub mod top;
 pub mod tune;
 pub mod up;
 
-use althold_contract::config::GraphConfig;
+use althold_config::config::GraphConfig;
 use anyhow::{Result, bail};
 use std::path::PathBuf;
 
@@ -38,11 +38,11 @@ pub fn load_config(path: Option<&PathBuf>) -> Result<GraphConfig> {
 
 pub fn answer(
     (r, info): (
-        althold_contract::control::ControlResponse,
+        althold_runtime::control::ControlResponse,
         althold::ctl::GraphInfo,
     ),
 ) -> Result<i32> {
-    use althold_contract::control::Answer;
+    use althold_runtime::control::Answer;
     if r.is_ok() {
         println!("ok: {} ({info})", r.message());
         Ok(0)

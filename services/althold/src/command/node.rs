@@ -2,8 +2,8 @@
 
 use crate::cli::*;
 use althold::sim;
-use althold_contract::runtime::NodeArgs;
-use althold_contract::sample::Role;
+use althold_runtime::runtime::NodeArgs;
+use althold_wire::sample::Role;
 use anyhow::{Context, Result, bail};
 
 pub fn run(a: NodeCmd) -> Result<i32> {
@@ -20,7 +20,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
     for r in &a.wait_for {
         wait_for.push(Role::parse(r).with_context(|| format!("unknown role {r:?} in --wait-for"))?);
     }
-    let config = althold_contract::runtime::node_config(config, a.drone_index, a.lockstep)?;
+    let config = althold_runtime::runtime::node_config(config, a.drone_index, a.lockstep)?;
     let args = NodeArgs {
         config,
         drones: a.drones,
@@ -56,8 +56,8 @@ pub fn run(a: NodeCmd) -> Result<i32> {
 fn check(c: NodeCheckArgs) -> Result<i32> {
     use althold::node_check::{self, CheckOptions, Kind, Verdict};
     let config = match &c.config {
-        Some(p) => althold_contract::config::GraphConfig::from_file(p)?,
-        None => althold_contract::config::GraphConfig::default(),
+        Some(p) => althold_config::config::GraphConfig::from_file(p)?,
+        None => althold_config::config::GraphConfig::default(),
     };
     let kind = match c.kind {
         NodeKindArg::Controller => Kind::Controller,
@@ -80,7 +80,7 @@ fn check(c: NodeCheckArgs) -> Result<i32> {
             Kind::Observer => "observer",
         },
         opts.node,
-        althold_contract::graph::NODE_PROTOCOL_VERSION
+        althold_wire::graph::NODE_PROTOCOL_VERSION
     );
     let findings = node_check::run(&opts, |f| println!("{}", f.line()))?;
     let count = |v| findings.iter().filter(|f| f.verdict == v).count();

@@ -1,8 +1,8 @@
 //! `althold plant set|show`: the simulated drone's dynamics in flight.
 
 use crate::cli::*;
-use althold_contract::config::PlantChange;
-use althold_contract::control::{Answer, PlantOp, PlantRequest, PlantResponse};
+use althold_runtime::control::{Answer, PlantOp, PlantRequest, PlantResponse};
+use althold_wire::control::PlantChange;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 
@@ -24,7 +24,7 @@ pub fn run(cmd: PlantCmd) -> Result<i32> {
             let change = PlantChange::parse(&a.changes.join(","))
                 .context("plant set takes gain=G, mass=M and/or extra_delay=N")?;
             (
-                PlantRequest::set(&change, althold_contract::sample::origin::CLI),
+                PlantRequest::set(&change, althold_wire::sample::origin::CLI),
                 a.target,
                 false,
             )

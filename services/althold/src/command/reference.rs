@@ -5,7 +5,7 @@ use crate::cli::*;
 use anyhow::Result;
 
 pub fn run(a: RefArgs) -> Result<i32> {
-    use althold_contract::control::{ControlOp, ControlRequest};
+    use althold_runtime::control::{ControlOp, ControlRequest};
     let r = althold::ctl::call(
         &a.target.name,
         a.target.drone_id,

@@ -8,7 +8,7 @@ pub fn run(a: StatusArgs) -> Result<i32> {
     let wait = a
         .wait
         .as_deref()
-        .map(althold_contract::clock::parse_duration)
+        .map(althold_config::duration::parse_duration)
         .transpose()
         .context("--wait")?
         .unwrap_or(Duration::ZERO);

@@ -2,12 +2,12 @@
 
 use super::*;
 use crate::cli::*;
-use althold_contract::config::SwitchTarget;
-use althold_contract::control::NodeName;
+use althold_config::config::SwitchTarget;
+use althold_runtime::control::NodeName;
 use anyhow::Result;
 
 pub fn run(a: SwitchArgs) -> Result<i32> {
-    use althold_contract::control::{ControlOp, ControlRequest};
+    use althold_runtime::control::{ControlOp, ControlRequest};
     // The controller checks an external name against its own list (and answers with the
     // known names): the CLI does not know the running graph's config.
     let (controller, node) = match SwitchTarget::parse(&a.controller)? {

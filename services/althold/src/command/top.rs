@@ -44,8 +44,8 @@ pub fn run(a: TopArgs) -> Result<i32> {
     let refresh = Duration::from_millis(a.refresh_ms);
     // SIGTERM, SIGHUP (its terminal closed) and SIGINT from outside end it like `q`: its node
     // is dropped and, if it was the graph's last process, nothing of the graph stays.
-    althold_contract::runtime::catch_termination_early();
-    althold_contract::runtime::catch_hangup();
+    althold_runtime::runtime::catch_termination_early();
+    althold_runtime::runtime::catch_hangup();
     watch_the_terminal();
     let mut terminal = ratatui::init();
     let result = (|| -> Result<()> {
@@ -53,7 +53,7 @@ pub fn run(a: TopArgs) -> Result<i32> {
         let mut snap = top.snapshot(&[ids[selected]], Duration::from_millis(250))?;
         let mut last = Instant::now();
         loop {
-            if althold_contract::runtime::stop_requested()
+            if althold_runtime::runtime::stop_requested()
                 || TERMINAL_GONE.load(std::sync::atomic::Ordering::Relaxed)
             {
                 return Ok(());

@@ -5,7 +5,7 @@ use crate::cli::*;
 use anyhow::{Result, bail};
 
 pub fn run(a: TuneArgs) -> Result<i32> {
-    use althold_contract::control::{ControlOp, ControlRequest};
+    use althold_runtime::control::{ControlOp, ControlRequest};
     if a.ny.is_none() && a.lambda.is_none() {
         bail!("give --ny N and/or --lambda L");
     }

@@ -4,7 +4,7 @@ use super::*;
 use crate::cli::*;
 use althold::launcher::{self, UpOptions};
 use althold::sim;
-use althold_contract::graph::Role;
+use althold_wire::graph::Role;
 use anyhow::{Context, Result, bail};
 
 pub fn run(a: UpArgs) -> Result<i32> {
@@ -47,12 +47,12 @@ pub fn run(a: UpArgs) -> Result<i32> {
     for n in &a.node {
         config
             .node
-            .push(althold_contract::config::NodeConfig::parse_cli(n)?);
+            .push(althold_config::config::NodeConfig::parse_cli(n)?);
     }
     for at in &a.at {
         config
             .schedule
-            .push(althold_contract::config::ScheduledAction::parse_at(at)?);
+            .push(althold_config::config::ScheduledAction::parse_at(at)?);
     }
     if let Some(addr) = &a.live {
         if a.lockstep {
@@ -131,8 +131,8 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if let Some(part) = &a.part {
         let t = &mut config.tunnel;
         t.part = match part.as_str() {
-            "drone" => althold_contract::config::Part::Drone,
-            _ => althold_contract::config::Part::Ground,
+            "drone" => althold_wire::graph::Part::Drone,
+            _ => althold_wire::graph::Part::Ground,
         };
         if !a.listen.is_empty() {
             t.listen = a.listen.clone();
@@ -152,12 +152,12 @@ pub fn run(a: UpArgs) -> Result<i32> {
     config.expand_profile()?;
     config.validate()?;
     if !a.lockstep && config.realtime.enabled() {
-        althold_contract::rt::check(&config.realtime).context(
+        althold_runtime::rt::check(&config.realtime).context(
             "real-time scheduling was asked for (--realtime or [realtime]) and is not permitted here",
         )?;
     }
     if a.lockstep {
-        althold_contract::rt::check_lockstep(&config.graph.lockstep_cpus)?;
+        althold_runtime::rt::check_lockstep(&config.graph.lockstep_cpus)?;
     }
     if a.steps == Some(0) {
         bail!("--steps must be at least 1");
@@ -185,7 +185,7 @@ pub fn run(a: UpArgs) -> Result<i32> {
     let duration = a
         .duration
         .as_deref()
-        .map(althold_contract::clock::parse_duration)
+        .map(althold_config::duration::parse_duration)
         .transpose()
         .context("--duration")?;
     if duration.is_some_and(|d| d.is_zero()) {
@@ -229,7 +229,7 @@ pub fn run(a: UpArgs) -> Result<i32> {
 
 /// The optional nodes of the graph table, for messages.
 fn optional_names() -> String {
-    let names: Vec<&str> = althold_contract::graph::ROLES
+    let names: Vec<&str> = althold_wire::graph::ROLES
         .iter()
         .filter(|r| r.optional)
         .map(|r| r.name)

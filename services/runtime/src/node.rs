@@ -5,43 +5,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;
 use std::collections::BTreeSet;
 
-use crate::sample::Role;
-
-/// Checks a graph name: it becomes part of file names in /dev/shm.
-pub fn validate_graph_name(name: &str) -> Result<()> {
-    if name.is_empty() || name.len() > 40 {
-        bail!("graph name {name:?} must have 1 to 40 characters");
-    }
-    if !name
-        .chars()
-        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-    {
-        bail!("graph name {name:?} may only contain letters, digits, '_' and '-'");
-    }
-    Ok(())
-}
-
-/// The iceoryx2 file prefix of graph `name` (files are `/dev/shm/<prefix>…`, `/tmp/iceoryx2/…/<prefix>…`).
-pub fn prefix(name: &str) -> String {
-    format!("alth_{name}_")
-}
-
-/// The iceoryx2 config of graph `name`: defaults plus the graph's prefix. Built in code, so no
-/// config file lookup (and no warning about a missing one) happens.
-pub fn iceoryx_config(name: &str) -> Result<Config> {
-    validate_graph_name(name)?;
-    let mut config = Config::default();
-    config.global.prefix = FileName::new(prefix(name).as_bytes())
-        .with_context(|| format!("invalid iceoryx2 prefix for graph {name:?}"))?;
-    // Room for the undelivered samples of publishers that went away, allocated per subscriber: a
-    // data service has at most MAX_PUBLISHERS publishers (the default, 128, made a recorder of 100
-    // drones hold 400 MB of it). The status readers get more ([`create_status_reader`]).
-    config
-        .defaults
-        .publish_subscribe
-        .subscriber_expired_connection_buffer = 2 * crate::ports::MAX_PUBLISHERS;
-    Ok(config)
-}
+use althold_wire::iceoryx::{config as iceoryx_config, prefix, validate_graph_name};
+use althold_wire::sample::Role;
 
 /// Creates the node a process reads the graph-wide status service on (launcher, recorder). A
 /// subscriber keeps the undelivered samples of publishers that went away until it reads them;
@@ -410,13 +375,16 @@ mod lock_tests {
         let graph = format!("abandon{}", std::process::id());
         let shm = std::path::Path::new("/dev/shm");
         let file = |name: &str, bytes: usize| {
-            let p = shm.join(format!("{}{name}", super::prefix(&graph)));
+            let p = shm.join(format!("{}{name}", althold_wire::iceoryx::prefix(&graph)));
             std::fs::write(&p, vec![0u8; bytes]).unwrap();
             p
         };
         let old_empty = file("old.connection", 0);
         let sized = file("sized.connection", 16);
-        let other = shm.join(format!("{}x.connection", super::prefix("someoneelse")));
+        let other = shm.join(format!(
+            "{}x.connection",
+            althold_wire::iceoryx::prefix("someoneelse")
+        ));
         std::fs::write(&other, b"").unwrap();
         let past = std::time::SystemTime::now() - std::time::Duration::from_secs(5);
         for p in [&old_empty, &sized, &other] {

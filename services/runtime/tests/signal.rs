@@ -5,11 +5,11 @@ use iceoryx2_bb_posix::signal::SignalHandler;
 
 #[test]
 fn a_caught_termination_survives_a_second_call() {
-    althold_contract::runtime::catch_termination_early();
+    althold_runtime::runtime::catch_termination_early();
     assert!(!SignalHandler::termination_requested());
     // The handler installed above catches it (the process is not ended).
-    althold_contract::sys::raise(althold_contract::sys::Signal::TERM);
-    althold_contract::runtime::catch_termination_early();
+    althold_runtime::sys::raise(althold_runtime::sys::Signal::TERM);
+    althold_runtime::runtime::catch_termination_early();
     assert!(SignalHandler::termination_requested());
     // Read once, it is gone.
     assert!(!SignalHandler::termination_requested());

@@ -12,7 +12,7 @@
 //! WaitSets, and [`step`] drives the same implementations in one process, in the same order,
 //! with no IPC: `althold::sim`, the reference the processes must match bit for bit.
 
-use crate::sample::{Command, Measurement, command_flags};
+use althold_wire::sample::{Command, Measurement, command_flags};
 
 /// The drone side of a graph as a node: takes ticks, holds commands.
 pub trait DroneSide {
@@ -85,7 +85,7 @@ pub fn step(
 /// and closes (`StepDone(k)` may go out) once every measurement released at t(k) is answered.
 ///
 /// ```
-/// use althold_contract::lockstep::Barrier;
+/// use althold_runtime::lockstep::Barrier;
 /// let mut b = Barrier::default();
 /// b.open(3, 195_000_000);
 /// b.released(2);

@@ -7,8 +7,8 @@
 //! scheduled and cannot starve the loop. Lockstep never runs with it: its processes poll, and
 //! polling at a real-time priority would starve everything else.
 
-use crate::config::RealtimeConfig;
-use crate::sample::Role;
+use althold_config::config::RealtimeConfig;
+use althold_wire::sample::Role;
 use anyhow::{Result, bail};
 use rustix::io::Errno;
 use rustix::mm::MlockAllFlags;

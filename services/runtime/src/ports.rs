@@ -14,10 +14,10 @@ use std::rc::Rc;
 
 use crate::alloc_count::outside;
 use crate::doorbell::Bells;
-use crate::graph::{QosClass, Topic, Wire};
-use crate::sample::{Role, Stamp};
+use althold_wire::graph::{QosClass, Topic, Wire};
+use althold_wire::sample::{Role, Stamp};
 
-pub use crate::graph::{EVENT_ID_MAX, MAX_DRONES, MAX_PUBLISHERS, STATUS_MAX_PUBLISHERS};
+pub use althold_wire::graph::{EVENT_ID_MAX, MAX_DRONES, MAX_PUBLISHERS, STATUS_MAX_PUBLISHERS};
 
 /// What a publisher does when a subscriber's buffer is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -54,7 +54,8 @@ pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
 /// Opens (or creates, with the table's QoS) service `topic` of drone `id`.
 ///
 /// ```
-/// use althold_contract::{graph, node, ports, sample::{Measurement, Role}};
+/// use althold_runtime::{node, ports};
+/// use althold_wire::{graph, sample::{Measurement, Role}};
 /// let graph_name = format!("doc-ports-{}", std::process::id());
 /// let node = node::create(&graph_name, Role::Tool, 0)?;
 /// let channel = ports::open(&node, graph::DRONE_MEASUREMENT, 0)?;
@@ -85,9 +86,9 @@ pub const DRONE_PART_HISTORY: usize = 60;
 /// Caps the history of every service this process opens for a graph part: the drone part of a
 /// split graph has no recorder (that is on the ground, fed through the tunnel), so its history
 /// serves only a restarted tunnel, whose burst of history must fit the carrier's inbox.
-pub fn cap_history_for(part: crate::config::Part) {
+pub fn cap_history_for(part: althold_wire::graph::Part) {
     let cap = match part {
-        crate::config::Part::Drone => DRONE_PART_HISTORY,
+        althold_wire::graph::Part::Drone => DRONE_PART_HISTORY,
         _ => 0,
     };
     HISTORY_CAP.store(cap, core::sync::atomic::Ordering::Relaxed);
@@ -134,7 +135,7 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
 pub(crate) fn open_event(
     node: &Node<ipc::Service>,
     name: &ServiceName,
-    q: &crate::graph::Qos,
+    q: &althold_wire::graph::Qos,
 ) -> Result<EventService> {
     node.service_builder(name)
         .event()
@@ -249,7 +250,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
     }
 
     /// [`Self::subscriber_polled`] that first receives the last samples each live publisher
-    /// still holds (at most the service's `history_size`, [`crate::graph::Qos`]), delivered when
+    /// still holds (at most the service's `history_size`, [`althold_wire::graph::Qos`]), delivered when
     /// the publisher next sends or updates its connections ([`Tx::reconnect`]). The recorder
     /// asks for all of it: a restarted recorder gets what was published while it was down.
     pub fn subscriber_with_history(&self) -> Result<Rx<T>> {

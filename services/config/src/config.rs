@@ -1,7 +1,9 @@
 //! The graph config: one TOML file, every field defaulted, unknown keys rejected.
 //! `althold config` prints [`DEFAULT_TOML`], which parses to `GraphConfig::default()` (tested).
 
-use crate::spec::Spec;
+use althold_wire::control::PlantChange;
+use althold_wire::graph::Part;
+use althold_wire::spec::Spec;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -123,37 +125,13 @@ impl RecordCompression {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExciteConfig {
-    /// `prbs:AMP[:p=P]` or `steps:AMP@PERIOD` (`althold_controller::excite`); empty: none.
+    /// `prbs:AMP[:p=P]` or `steps:AMP@PERIOD` (`althold_controller_spec::excite`); empty: none.
     pub signal: String,
-}
-
-/// Which host's share of a split graph this is (`up --part`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Part {
-    /// The whole graph on one host (no tunnel).
-    #[default]
-    Whole,
-    /// The drone side: the plant (or the gateway) and the tunnel.
-    Drone,
-    /// The ground side: link, controller bank, recorder, external nodes, and the tunnel.
-    Ground,
-}
-
-impl Part {
-    /// Its name in the config and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Part::Whole => "whole",
-            Part::Drone => "drone",
-            Part::Ground => "ground",
-        }
-    }
 }
 
 /// `[tunnel]`: how the two parts of a split graph reach each other over Zenoh (`althold node
 /// tunnel`, started by `up --part`). Only the services whose publishers and subscribers sit on
-/// different parts cross ([`crate::graph::ServiceSpec::crosses`]); the control plane stays local.
+/// different parts cross ([`althold_wire::graph::ServiceSpec::crosses`]); the control plane stays local.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct TunnelConfig {
@@ -249,7 +227,7 @@ pub fn endpoint_is_loopback(endpoint: &str) -> Result<bool> {
 }
 
 /// `[realtime]`: how the loop's processes (plant or gateway, link, controller) are scheduled in
-/// a real-time graph ([`crate::rt`]). Off by default: it needs privileges (CAP_SYS_NICE, or
+/// a real-time graph ((`althold_runtime::rt`)). Off by default: it needs privileges (CAP_SYS_NICE, or
 /// `ulimit -r` ≥ the priority; CAP_IPC_LOCK or `ulimit -l` for memory locking), and `up` refuses
 /// to start without them rather than fly with less than was asked for.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -270,7 +248,7 @@ impl RealtimeConfig {
         self.priority > 0 || !self.cpus.is_empty() || self.lock_memory
     }
 
-    /// Checks the values (not the privileges: [`crate::rt::check`]).
+    /// Checks the values (not the privileges: `althold_runtime::rt::check`).
     pub fn validate(&self) -> Result<()> {
         if self.priority > 99 {
             bail!(
@@ -406,9 +384,9 @@ impl NodeConfig {
     }
 }
 
-/// Checks an external node's name: 1 to [`crate::control::NODE_NAME_LEN`] of `a-z 0-9 _ -`.
+/// Checks an external node's name: 1 to [`althold_wire::control::NODE_NAME_LEN`] of `a-z 0-9 _ -`.
 pub fn validate_node_name(name: &str) -> Result<()> {
-    let max = crate::control::NODE_NAME_LEN;
+    let max = althold_wire::control::NODE_NAME_LEN;
     if name.is_empty() || name.len() > max {
         bail!("node name {name:?} must have 1 to {max} characters");
     }
@@ -642,94 +620,6 @@ pub enum Action {
     Plant(PlantChange),
 }
 
-/// Highest `plant=gain=G` (and `mass=M`) accepted: beyond it the drone is another machine.
-pub const MAX_PLANT_GAIN: f64 = 5.0;
-/// Lowest `plant=gain=G` and `mass=M` accepted.
-pub const MIN_PLANT_GAIN: f64 = 0.05;
-/// Most samples of extra delay `plant=extra_delay=N` accepts (1.3 s at the paper's Ts).
-pub const MAX_EXTRA_DELAY: u32 = 20;
-
-/// A change of the simulated drone in flight (`plant=…`, `althold plant set`): the keys given
-/// change, the others keep their value. All relative to the drone as configured.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct PlantChange {
-    /// The factor on the thrust's effect B (a sagging battery).
-    pub gain: Option<f64>,
-    /// The drone's mass relative to its configured one (a payload): B is divided by it. The
-    /// AR.Drone's own vertical-speed loop takes up the weight, so what changes is thrust per
-    /// command, not the hover.
-    pub mass: Option<f64>,
-    /// Samples before a command acts, beyond the model's d (`plant.extra_delay_samples`' value
-    /// in flight, not added to it).
-    pub extra_delay: Option<u32>,
-}
-
-impl PlantChange {
-    /// Parses `gain=G,mass=M,extra_delay=N` (any of them, at least one).
-    pub fn parse(text: &str) -> Result<PlantChange> {
-        let mut c = PlantChange::default();
-        let factor = |key: &str, v: &str| -> Result<f64> {
-            let g = v
-                .trim()
-                .parse::<f64>()
-                .map_err(|_| anyhow::anyhow!("{key} = {v:?} is not a number"))?;
-            Self::check_factor(key, g)
-        };
-        for part in text.split(',') {
-            let (key, v) = part.split_once('=').ok_or_else(|| {
-                anyhow::anyhow!("{part:?} is not key=value (gain=G, mass=M, extra_delay=N)")
-            })?;
-            let key = key.trim();
-            let twice = match key {
-                "gain" => c.gain.replace(factor(key, v)?).is_some(),
-                "mass" => c.mass.replace(factor(key, v)?).is_some(),
-                "extra_delay" => {
-                    let n = v.trim().parse::<u32>().map_err(|_| {
-                        anyhow::anyhow!("extra_delay = {v:?} is not a whole number of samples")
-                    })?;
-                    c.extra_delay.replace(Self::check_extra_delay(n)?).is_some()
-                }
-                other => bail!("unknown plant key {other:?} (gain, mass, extra_delay)"),
-            };
-            if twice {
-                bail!("{key} is given twice");
-            }
-        }
-        Ok(c)
-    }
-
-    /// `gain` or `mass` = `g`, if it is within the plant's range.
-    pub fn check_factor(key: &str, g: f64) -> Result<f64> {
-        if !(g.is_finite() && (MIN_PLANT_GAIN..=MAX_PLANT_GAIN).contains(&g)) {
-            bail!("{key} must be in [{MIN_PLANT_GAIN}, {MAX_PLANT_GAIN}], not {g}");
-        }
-        Ok(g)
-    }
-
-    /// `extra_delay` = `n`, if it is within the plant's range.
-    pub fn check_extra_delay(n: u32) -> Result<u32> {
-        if n > MAX_EXTRA_DELAY {
-            bail!("extra_delay must be at most {MAX_EXTRA_DELAY} samples, not {n}");
-        }
-        Ok(n)
-    }
-
-    /// `gain=0.7,extra_delay=1`: the keys given, in the order `parse` takes them.
-    pub fn text(&self) -> String {
-        let mut parts = Vec::new();
-        if let Some(g) = self.gain {
-            parts.push(format!("gain={g}"));
-        }
-        if let Some(m) = self.mass {
-            parts.push(format!("mass={m}"));
-        }
-        if let Some(n) = self.extra_delay {
-            parts.push(format!("extra_delay={n}"));
-        }
-        parts.join(",")
-    }
-}
-
 impl Action {
     /// Parses `switch=…`, `tune=…` or `ref=…`.
     pub fn parse(text: &str) -> Result<Action> {
@@ -797,7 +687,7 @@ impl Action {
                 spec => {
                     // Syntax and amplitude only: with a Ts of 1 µs any period in time is at least
                     // a sample here; `GraphConfig::validate` checks it against the graph's Ts.
-                    althold_controller::excite::Excitation::parse(spec, 1e-6)
+                    althold_controller_spec::excite::Excitation::parse(spec, 1e-6)
                         .map_err(|e| anyhow::anyhow!("action {text:?}: {e}"))?;
                     Ok(Action::Excite(Some(spec.to_string())))
                 }
@@ -1186,7 +1076,7 @@ impl PlantConfig {
     }
 }
 
-/// The link's impairment per direction, in netem's words (see `althold_contract::spec`). The
+/// The link's impairment per direction, in netem's words (see `althold_wire::spec`). The
 /// defaults are fixed delays that, with the plant's own one-step hold, make the paper's loop delay
 /// d = 1 + (130 + 195) / 65 = 6 samples (0.39 s).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -1220,7 +1110,7 @@ impl LinkConfig {
         Spec::parse(&self.downlink).map_err(|e| {
             anyhow::anyhow!(
                 "link.downlink {:?}: {e}",
-                crate::spec::shorten(&self.downlink)
+                althold_wire::spec::shorten(&self.downlink)
             )
         })
     }
@@ -1228,7 +1118,10 @@ impl LinkConfig {
     /// The uplink's spec, parsed.
     pub fn uplink_spec(&self) -> Result<Spec> {
         Spec::parse(&self.uplink).map_err(|e| {
-            anyhow::anyhow!("link.uplink {:?}: {e}", crate::spec::shorten(&self.uplink))
+            anyhow::anyhow!(
+                "link.uplink {:?}: {e}",
+                althold_wire::spec::shorten(&self.uplink)
+            )
         })
     }
 
@@ -1376,7 +1269,7 @@ impl Default for AdaptiveConfig {
     }
 }
 
-pub use crate::sample::ControllerKind;
+pub use althold_wire::sample::ControllerKind;
 
 /// `[controller.gmvss]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -1445,7 +1338,68 @@ impl Default for OpenLoopConfig {
     }
 }
 
+/// How long the launcher waits for the graph's processes to report (`althold_runtime::runtime::wait_for_roles`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Patience {
+    /// Fail after this long, naming the roles that did not report.
+    For(core::time::Duration),
+    /// Until they report or a signal comes, saying every this long who is still awaited: the
+    /// drone part of a split graph waits for its ground part, which may start much later on
+    /// the other host (nothing flies meanwhile).
+    Forever(core::time::Duration),
+}
+
 impl GraphConfig {
+    /// What this graph records beyond the fixed services ([`althold_wire::graph::Optional`]).
+    pub fn optional(&self) -> althold_wire::graph::Optional {
+        althold_wire::graph::Optional {
+            external_controllers: self.external_controllers().next().is_some(),
+            adaptive: self.adapts(),
+            simulated_plant: self.drone.host.trim().is_empty(),
+        }
+    }
+
+    /// What a node of this graph needs to know and cannot read from the table
+    /// (docs/node-protocol.md): the protocol version, the environment, the lifecycle, the timing.
+    pub fn node_protocol(&self) -> serde_json::Value {
+        let ts_ns = self.model.ts_ns();
+        let ext = &self.controller.external;
+        serde_json::json!({
+            "version": althold_wire::graph::NODE_PROTOCOL_VERSION,
+            "document": "docs/node-protocol.md",
+            "environment": {
+                "ALTHOLD_GRAPH": "the graph name",
+                "ALTHOLD_NODE": "the node's [[node]] name (the proposals' `node`, ext:NAME)",
+                "ALTHOLD_DRONE_ID": "the drone it serves ({id} in service names)",
+                "ALTHOLD_DRONE_INDEX": "that drone's index among up --drones N",
+                "ALTHOLD_LOCKSTEP": "1 in lockstep, 0 in real time",
+                "ALTHOLD_CONFIG": "the graph's config file (TOML)",
+                "ALTHOLD_BIN": "the althold executable",
+                "ALTHOLD_RESTARTED": "1 when it replaces a node of its name that died",
+            },
+            "states": {
+                "starting": althold_wire::sample::state::STARTING,
+                "ready": althold_wire::sample::state::READY,
+                "running": althold_wire::sample::state::RUNNING,
+                "finished": althold_wire::sample::state::FINISHED,
+                "stopping": althold_wire::sample::state::STOPPING,
+            },
+            "heartbeat_period_ms": althold_wire::graph::HEARTBEAT_PERIOD.as_millis() as u64,
+            "hung_after_beats": self.supervision.hung_after_beats,
+            "ready_timeout_s": self.graph.connect_timeout_s,
+            "stop_grace_ms": althold_wire::graph::NODE_STOP_GRACE.as_millis() as u64,
+            "stop_signals": ["SIGTERM", "SIGINT"],
+            "ts_s": self.model.ts_s,
+            "loop_delay_samples": self.link.loop_delay_samples(ts_ns),
+            "deadline_ms": ext.deadline_ms,
+            "max_misses": ext.max_misses,
+            "history_request": 0,
+            "lockstep": "answer every request in order; proposal Stamp.sent_ns = the request's; pid 0",
+            "real_time": "answer the newest request within deadline_ms of its Stamp.sent_ns; \
+                          Stamp.sent_ns = CLOCK_MONOTONIC; pid = the node's own",
+        })
+    }
+
     /// Whether the controller runs the self-tuning GMVSS's estimator: adaptation on from the
     /// start, the estimator asked for, or a scheduled `adapt=` action.
     pub fn adapts(&self) -> bool {
@@ -1465,12 +1419,12 @@ impl GraphConfig {
     /// How long the drone side (plant or gateway) waits for the ground side's roles: the
     /// connect timeout, except in a drone part, which waits for its ground part as long as it
     /// takes (the other host may start much later; nothing flies meanwhile).
-    pub fn connect_patience(&self) -> crate::runtime::Patience {
+    pub fn connect_patience(&self) -> Patience {
         let timeout = std::time::Duration::from_secs_f64(self.graph.connect_timeout_s);
         if self.tunnel.part == Part::Drone {
-            crate::runtime::Patience::Forever(timeout)
+            Patience::Forever(timeout)
         } else {
-            crate::runtime::Patience::For(timeout)
+            Patience::For(timeout)
         }
     }
 
@@ -1513,7 +1467,7 @@ impl GraphConfig {
                     "controller.profile {text:?}: expected steps:A,B,…@DURATION or ramp:A,B,…@DURATION, e.g. steps:1,1.5@20s"
                 )
             })?;
-            let every = crate::clock::parse_duration(every)
+            let every = crate::duration::parse_duration(every)
                 .with_context(|| format!("controller.profile {text:?}: the step duration"))?
                 .as_secs_f64();
             if every <= 0.0 {
@@ -1617,7 +1571,7 @@ impl GraphConfig {
 
     /// Checks every section; the error names the key.
     pub fn validate(&self) -> Result<()> {
-        crate::node::validate_graph_name(&self.graph.name)?;
+        althold_wire::iceoryx::validate_graph_name(&self.graph.name)?;
         if self.graph.spin_us > 1_000_000 || self.graph.lockstep_spin_us > 1_000_000 {
             bail!("graph.spin_us and graph.lockstep_spin_us must be at most 1000000 (1 s)");
         }
@@ -1643,12 +1597,15 @@ impl GraphConfig {
                 .map_err(|e| anyhow::anyhow!("[plant.model]: {e:#}"))?;
         }
         if !self.excite.signal.trim().is_empty() {
-            althold_controller::excite::Excitation::parse(&self.excite.signal, self.model.ts_s)
-                .map_err(|e| anyhow::anyhow!("excite.signal: {e}"))?;
+            althold_controller_spec::excite::Excitation::parse(
+                &self.excite.signal,
+                self.model.ts_s,
+            )
+            .map_err(|e| anyhow::anyhow!("excite.signal: {e}"))?;
         }
         for a in &self.schedule {
             if let Ok(Action::Excite(Some(spec))) = Action::parse(&a.action) {
-                althold_controller::excite::Excitation::parse(&spec, self.model.ts_s)
+                althold_controller_spec::excite::Excitation::parse(&spec, self.model.ts_s)
                     .map_err(|e| anyhow::anyhow!("the action at k = {}: {e}", a.at))?;
             }
         }
@@ -1697,14 +1654,14 @@ impl GraphConfig {
         self.validate_nodes()?;
         let sv = &self.supervision;
         for role in sv.policy.keys() {
-            let started = crate::graph::Role::parse(role).is_some_and(|r| {
-                r.spec().phase != crate::graph::Phase::NotStarted
-                    && r != crate::graph::Role::External
+            let started = althold_wire::graph::Role::parse(role).is_some_and(|r| {
+                r.spec().phase != althold_wire::graph::Phase::NotStarted
+                    && r != althold_wire::graph::Role::External
             }) || self.node.iter().any(|n| &n.name == role);
             if !started {
                 bail!(
                     "supervision.policy: {role:?} is not a process ({}, or a [[node]] name)",
-                    crate::graph::Role::process_names()
+                    althold_wire::graph::Role::process_names()
                 );
             }
         }
@@ -1779,7 +1736,7 @@ impl GraphConfig {
             );
         }
         if !ad.excite.trim().is_empty() {
-            althold_controller::excite::Excitation::parse(&ad.excite, self.model.ts_s)
+            althold_controller_spec::excite::Excitation::parse(&ad.excite, self.model.ts_s)
                 .map_err(|e| anyhow::anyhow!("controller.adaptive.excite: {e}"))?;
         }
         if ad.delay_samples > 200 {
@@ -1799,7 +1756,7 @@ impl GraphConfig {
 
 impl GraphConfig {
     fn validate_nodes(&self) -> Result<()> {
-        let max = crate::control::MAX_NODES;
+        let max = althold_wire::control::MAX_NODES;
         if self.node.len() > max {
             bail!(
                 "[[node]]: at most {max} external nodes, not {}",
@@ -1845,7 +1802,7 @@ impl GraphConfig {
     }
 
     /// The external controllers (`[[node]]` of kind controller), in order: external
-    /// controller n has wire id [`crate::sample::EXTERNAL_CONTROLLER_BASE`] + n.
+    /// controller n has wire id [`althold_wire::sample::EXTERNAL_CONTROLLER_BASE`] + n.
     pub fn external_controllers(&self) -> impl Iterator<Item = &NodeConfig> {
         self.node.iter().filter(|n| n.kind == NodeKind::Controller)
     }
@@ -1877,7 +1834,7 @@ impl GraphConfig {
 
     /// The name of controller wire id `id` (`gmvss`, `ext:pd`, …), `unknown` for none.
     pub fn controller_name(&self, id: u32) -> String {
-        let base = crate::sample::EXTERNAL_CONTROLLER_BASE;
+        let base = althold_wire::sample::EXTERNAL_CONTROLLER_BASE;
         if id >= base {
             return self
                 .external_controllers()

@@ -1,13 +1,13 @@
 //! The graph as data: the one table of every service and every process role of an althold graph.
 //!
-//! Everything else reads it: service names ([`Topic::name`]), the QoS [`crate::ports::open`] and
+//! Everything else reads it: service names ([`Topic::name`]), the QoS `althold_runtime::ports::open` and
 //! [`crate::control`] create services with, the recorder's channels and MCAP schemas, the
 //! launcher's start and stop order, the supervisor's per-role figures, and `althold graph --json`,
 //! the wire spec a process in another language joins a graph with. Adding a service or a role is
 //! a line here (and its implementation); nothing of it is written a second time.
 //!
 //! ```
-//! use althold_contract::graph::{self, Role};
+//! use althold_wire::graph::{self, Role};
 //! assert_eq!(graph::DRONE_MEASUREMENT.name(3), "drone/3/measurement");
 //! assert!(graph::DRONE_MEASUREMENT.spec().publishers.contains(&Role::Plant));
 //! ```
@@ -760,7 +760,31 @@ impl RoleSpec {
     }
 }
 
-/// Which host of a split graph (`up --part`, [`crate::config::Part`]) a role runs on.
+/// Which host's share of a split graph this is (`up --part`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Part {
+    /// The whole graph on one host (no tunnel).
+    #[default]
+    Whole,
+    /// The drone side: the plant (or the gateway) and the tunnel.
+    Drone,
+    /// The ground side: link, controller bank, recorder, external nodes, and the tunnel.
+    Ground,
+}
+
+impl Part {
+    /// Its name in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Whole => "whole",
+            Part::Drone => "drone",
+            Part::Ground => "ground",
+        }
+    }
+}
+
+/// Which host of a split graph (`up --part`, [`Part`]) a role runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Side {
@@ -774,8 +798,7 @@ pub enum Side {
 
 impl Side {
     /// Does a graph part `part` have a role of this side?
-    pub fn on(self, part: crate::config::Part) -> bool {
-        use crate::config::Part;
+    pub fn on(self, part: Part) -> bool {
         matches!(
             (self, part),
             (_, Part::Whole)
@@ -1148,7 +1171,7 @@ pub const STATUS_BUFFER: usize = 64;
 /// subscribes (the supervisor's backoff, at most `max_backoff_ms` = 2 s by default, and the
 /// start): about 3.5 s, 54 samples at Ts = 65 ms. 128 holds 8.3 s and leaves 7/8 of the
 /// subscriber's buffer free for the samples that keep coming. Only the recorder asks for it
-/// ([`crate::ports::Channel::subscriber_with_history`]): everyone else starts from now.
+/// (`althold_runtime::ports::Channel::subscriber_with_history`): everyone else starts from now.
 pub const DATA_HISTORY: usize = 128;
 /// The same for heartbeats: 32 beats of each process = 6.4 s (half of [`STATUS_BUFFER`]).
 pub const STATUS_HISTORY: usize = 32;
@@ -1157,7 +1180,7 @@ pub const STATUS_HISTORY: usize = 32;
 /// loses samples. `up` checks the supervision policy against it.
 pub fn history_window(ts_ns: u64) -> core::time::Duration {
     let data = core::time::Duration::from_nanos(ts_ns.saturating_mul(DATA_HISTORY as u64));
-    let beats = crate::runtime::HEARTBEAT_PERIOD * STATUS_HISTORY as u32;
+    let beats = HEARTBEAT_PERIOD * STATUS_HISTORY as u32;
     data.min(beats)
 }
 /// Highest event id on our event services: we notify with the default id (0) only. iceoryx2's
@@ -1293,15 +1316,6 @@ pub struct Optional {
 }
 
 impl Optional {
-    /// What a graph of `cfg` records.
-    pub fn of(cfg: &crate::config::GraphConfig) -> Optional {
-        Optional {
-            external_controllers: cfg.external_controllers().next().is_some(),
-            adaptive: cfg.adapts(),
-            simulated_plant: cfg.drone.host.trim().is_empty(),
-        }
-    }
-
     /// Every optional channel.
     pub const ALL: Optional = Optional {
         external_controllers: true,
@@ -1344,7 +1358,6 @@ impl ServiceSpec {
     /// subscriber on the other)? Only publish-subscribe services can: the Zenoh tunnel does not
     /// forward request-response (iceoryx2 #818), so every control plane stays with its server.
     pub fn crosses(&self) -> bool {
-        use crate::config::Part;
         if self.payload().is_none() {
             return false;
         }
@@ -1367,7 +1380,7 @@ impl ServiceSpec {
     }
 }
 
-/// A publish-subscribe service of payload `T`: [`crate::ports::open`] opens it, typed.
+/// A publish-subscribe service of payload `T`: `althold_runtime::ports::open` opens it, typed.
 #[derive(Debug)]
 pub struct Topic<T: Wire> {
     spec: &'static ServiceSpec,
@@ -1744,13 +1757,11 @@ fn collect_types(l: &'static Layout, out: &mut serde_json::Map<String, serde_jso
 
 /// What a process needs to join graph `graph` as drone `id`'s peer, in any language: the
 /// iceoryx2 config, every type's layout, every service with its QoS, paired event service and
-/// who publishes and subscribes, and the role and controller numbers on the wire.
-pub fn wire_spec(
-    graph: &str,
-    id: u32,
-    graph_config: &crate::config::GraphConfig,
-) -> anyhow::Result<serde_json::Value> {
-    let config = crate::node::iceoryx_config(graph)?;
+/// who publishes and subscribes, and the role and controller numbers on the wire. A configured
+/// graph adds its `node_protocol` (`althold_config::GraphConfig::node_protocol`): the wire does
+/// not know the config.
+pub fn wire_spec(graph: &str, id: u32) -> anyhow::Result<serde_json::Value> {
+    let config = crate::iceoryx::config(graph)?;
     let mut types = serde_json::Map::new();
     collect_types(&Stamp::LAYOUT, &mut types);
     let services: Vec<serde_json::Value> = SERVICES
@@ -1833,12 +1844,12 @@ pub fn wire_spec(
         "iceoryx2": {
             "version": "0.10.0",
             "service_type": "ipc",
-            "prefix": crate::node::prefix(graph),
+            "prefix": crate::iceoryx::prefix(graph),
             "root_path": config.global.root_path().to_string(),
             "service_dir": config.global.service_dir().to_string(),
             "node_dir": config.global.node_dir().to_string(),
             "differs_from_defaults": {
-                "global.prefix": crate::node::prefix(graph),
+                "global.prefix": crate::iceoryx::prefix(graph),
                 "defaults.publish_subscribe.subscriber_expired_connection_buffer":
                     config.defaults.publish_subscribe.subscriber_expired_connection_buffer,
             },
@@ -1854,9 +1865,11 @@ pub fn wire_spec(
         "type_names": "payload, user_header, request and response are iceoryx2 type names (the \
                        type_name a publisher and a subscriber must agree on); `types` has each \
                        one's repr(C) layout",
-        "node_protocol": node_protocol(graph_config),
     }))
 }
+
+/// How often every process publishes its heartbeat.
+pub const HEARTBEAT_PERIOD: core::time::Duration = core::time::Duration::from_millis(200);
 
 /// The version of the node protocol (docs/node-protocol.md) this build speaks.
 pub const NODE_PROTOCOL_VERSION: u32 = 1;
@@ -1864,47 +1877,6 @@ pub const NODE_PROTOCOL_VERSION: u32 = 1;
 /// How long a node has to exit after SIGTERM before the launcher kills it (rule X1): the
 /// launcher's stop grace for one drone, rounded down.
 pub const NODE_STOP_GRACE: core::time::Duration = core::time::Duration::from_secs(1);
-
-/// What a node of graph `config` needs to know and cannot read from the table
-/// (docs/node-protocol.md): the protocol version, the environment, the lifecycle, the timing.
-pub fn node_protocol(config: &crate::config::GraphConfig) -> serde_json::Value {
-    let ts_ns = config.model.ts_ns();
-    let ext = &config.controller.external;
-    serde_json::json!({
-        "version": NODE_PROTOCOL_VERSION,
-        "document": "docs/node-protocol.md",
-        "environment": {
-            "ALTHOLD_GRAPH": "the graph name",
-            "ALTHOLD_NODE": "the node's [[node]] name (the proposals' `node`, ext:NAME)",
-            "ALTHOLD_DRONE_ID": "the drone it serves ({id} in service names)",
-            "ALTHOLD_DRONE_INDEX": "that drone's index among up --drones N",
-            "ALTHOLD_LOCKSTEP": "1 in lockstep, 0 in real time",
-            "ALTHOLD_CONFIG": "the graph's config file (TOML)",
-            "ALTHOLD_BIN": "the althold executable",
-            "ALTHOLD_RESTARTED": "1 when it replaces a node of its name that died",
-        },
-        "states": {
-            "starting": crate::sample::state::STARTING,
-            "ready": crate::sample::state::READY,
-            "running": crate::sample::state::RUNNING,
-            "finished": crate::sample::state::FINISHED,
-            "stopping": crate::sample::state::STOPPING,
-        },
-        "heartbeat_period_ms": crate::runtime::HEARTBEAT_PERIOD.as_millis() as u64,
-        "hung_after_beats": config.supervision.hung_after_beats,
-        "ready_timeout_s": config.graph.connect_timeout_s,
-        "stop_grace_ms": NODE_STOP_GRACE.as_millis() as u64,
-        "stop_signals": ["SIGTERM", "SIGINT"],
-        "ts_s": config.model.ts_s,
-        "loop_delay_samples": config.link.loop_delay_samples(ts_ns),
-        "deadline_ms": ext.deadline_ms,
-        "max_misses": ext.max_misses,
-        "history_request": 0,
-        "lockstep": "answer every request in order; proposal Stamp.sent_ns = the request's; pid 0",
-        "real_time": "answer the newest request within deadline_ms of its Stamp.sent_ns; \
-                      Stamp.sent_ns = CLOCK_MONOTONIC; pid = the node's own",
-    })
-}
 
 /// Which picture of the graph [`picture`] draws.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -2192,7 +2164,7 @@ mod tests {
 
     #[test]
     fn the_wire_spec_names_every_service_and_type() {
-        let spec = wire_spec("spec-test", 3, &crate::config::GraphConfig::default()).unwrap();
+        let spec = wire_spec("spec-test", 3).unwrap();
         let services = spec["services"].as_array().unwrap();
         assert_eq!(services.len(), SERVICES.len());
         let meas = services

@@ -212,7 +212,7 @@ impl Spec {
     /// Parses netem words; see the module doc.
     ///
     /// ```
-    /// use althold_contract::spec::{Loss, Spec};
+    /// use althold_wire::spec::{Loss, Spec};
     /// let s = Spec::parse("delay 195ms 20ms loss random 30%").unwrap();
     /// assert_eq!((s.delay_ns, s.jitter_ns), (195_000_000, 20_000_000));
     /// assert!(matches!(s.loss, Loss::Random { p, .. } if (p - 0.3).abs() < 1e-12));

@@ -67,7 +67,7 @@ pub struct Measurement {
 
 /// The controllers, by wire id ([`Command::controller`]) and name: one table, in the pure
 /// controller crate (which must not depend on this one).
-pub use althold_controller::Kind as ControllerKind;
+pub use althold_controller_spec::Kind as ControllerKind;
 
 /// One thrust command u(k), computed by the ground side from measurement y(k).
 #[repr(C)]

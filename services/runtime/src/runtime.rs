@@ -10,15 +10,14 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::alloc_count::{inside, outside};
-use crate::config::GraphConfig;
 use crate::doorbell::{ASLEEP, AWAKE, Bells, Doorbell, POLLING_ROLES};
-use crate::graph::{self, Topic, Wire};
 use crate::ports::{self, Delivery, Input, Rx, Tx};
-use crate::sample::{Role, Status, state};
+use althold_config::GraphConfig;
+use althold_config::config::Patience;
+use althold_wire::graph::HEARTBEAT_PERIOD;
+use althold_wire::graph::{self, Topic, Wire};
+use althold_wire::sample::{Role, Status, state};
 use std::rc::Rc;
-
-/// How often every process publishes its heartbeat.
-pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 
 /// Arguments the launcher passes to each process (`althold node <role> …`).
 #[derive(Debug, Clone)]
@@ -511,17 +510,6 @@ impl Heartbeat {
         }
         Ok(())
     }
-}
-
-/// How long [`wait_for_roles`] waits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Patience {
-    /// Fail after this long, naming the roles that did not report.
-    For(Duration),
-    /// Until they report or a signal comes, saying every this long who is still awaited: the
-    /// drone part of a split graph waits for its ground part, which may start much later on
-    /// the other host (nothing flies meanwhile).
-    Forever(Duration),
 }
 
 /// Blocks until every role in `roles` has reported READY (or later) for `drone_id`, or fails as
