@@ -5,7 +5,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::model::{DesignError, Model};
+use crate::model::{DesignError, MAX_NY, Model};
 use crate::{ControlOutput, Controller, Kind, saturate};
 
 /// Tuning and numerical settings of a design.
@@ -218,10 +218,6 @@ pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
         a_lc,
     })
 }
-
-/// Longest horizon a design may have; the Δu history is kept this long so that a retune to a
-/// longer horizon starts with a full history.
-pub const MAX_NY: usize = 1000;
 
 /// The running GMVSS controller: filter state x̄(k), the Δu history and u(k−1).
 #[derive(Debug, Clone)]

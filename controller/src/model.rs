@@ -13,6 +13,10 @@ pub struct Model {
     pub sigma2_v: f64,
 }
 
+/// Longest horizon a design may have; the GMVSS controller keeps its Δu history this long so
+/// that a retune to a longer horizon starts with a full history.
+pub const MAX_NY: usize = 1000;
+
 /// Why a design was refused.
 #[derive(Debug, Clone, PartialEq)]
 pub enum DesignError {
@@ -41,7 +45,7 @@ impl std::fmt::Display for DesignError {
             DesignError::HorizonTooLong(n) => write!(
                 f,
                 "Ny = {n} is longer than the {} samples the controller keeps",
-                crate::gmvss::MAX_NY
+                MAX_NY
             ),
             DesignError::NegativeLambda(l) => write!(f, "lambda = {l} must be >= 0"),
             DesignError::NotConverged {

@@ -170,38 +170,6 @@ pub fn decode<T: Wire + Default>(data: &[u8]) -> Result<(T, Envelope)> {
     ))
 }
 
-/// The JSON message ([`crate::mcap_io::encode_into`]) of CDR message `data` of `kind`, into
-/// `out`: what every reader of a recording reads, whatever its encoding.
-pub fn to_json(kind: crate::mcap_io::Kind, data: &[u8], out: &mut Vec<u8>) -> Result<()> {
-    use crate::mcap_io::Kind as K;
-    fn go<T: Wire + Default + serde::Serialize>(data: &[u8], out: &mut Vec<u8>) -> Result<()> {
-        let (value, env) = decode::<T>(data)?;
-        let stamp = Stamp {
-            sent_ns: env.sent_ns,
-            pub_seq: env.pub_seq,
-            role: Role::parse(&env.publisher).map_or(u32::MAX, |r| r as u32),
-            ..Default::default()
-        };
-        crate::mcap_io::encode_into(out, &stamp, &value);
-        Ok(())
-    }
-    use althold_wire::sample as s;
-    match kind {
-        K::Measurement => go::<s::Measurement>(data, out),
-        K::Command => go::<s::Command>(data, out),
-        K::Reference => go::<s::Reference>(data, out),
-        K::Event => go::<s::ControlEvent>(data, out),
-        K::LinkEvent => go::<s::LinkEvent>(data, out),
-        K::Supervision => go::<s::SupervisionEvent>(data, out),
-        K::StepDone => go::<s::StepDone>(data, out),
-        K::Status => go::<s::Status>(data, out),
-        K::ProposalRequest => go::<s::ProposalRequest>(data, out),
-        K::Proposal => go::<s::Proposal>(data, out),
-        K::Estimate => go::<s::Estimate>(data, out),
-        K::PlantEvent => go::<s::PlantEvent>(data, out),
-    }
-}
-
 /// The ros2msg name of a layout: `althold::Measurement` → `althold/msg/Measurement`.
 pub fn schema_name(l: &Layout) -> String {
     format!("althold/msg/{}", short_name(l))
@@ -330,7 +298,7 @@ mod tests {
         let n = round_trip(Proposal {
             seq: 1,
             u: 0.25,
-            node: althold_runtime::control::NodeName::cut("pd"),
+            node: althold_wire::text::NodeName::cut("pd"),
             ..Default::default()
         });
         assert!(n > 40, "{n}");
@@ -354,7 +322,7 @@ mod tests {
         let st = stamp(Role::Plant);
         let mut cdr = Vec::new();
         encode_into(&mut cdr, &st, &m);
-        let json = crate::mcap_io::encode(&st, &m);
+        let json = crate::flat_json::encode(&st, &m);
         assert!(cdr.len() < json.len(), "{} vs {}", cdr.len(), json.len());
     }
 

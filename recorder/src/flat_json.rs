@@ -1,4 +1,5 @@
-//! The recorder's JSON for flat samples: the bytes `serde_json::to_writer` writes, for a struct of
+//! The recorder's JSON messages ([`encode_into`]: a sample's fields, then its stamp's) and the
+//! writer under them for flat samples: the bytes `serde_json::to_writer` writes, for a struct of
 //! numbers and booleans, written without serde_json's general machinery.
 //!
 //! Why: in a polling lockstep graph the recorder encodes every sample of the loop (five per tick)
@@ -8,9 +9,73 @@
 //! bytes). Anything else (a string, a nested value, a map) is refused and the caller falls back to
 //! serde_json; `encodes_what_serde_json_encodes` checks every recorded sample type against it.
 
+use althold_wire::sample::{Role, Stamp};
 use serde::Serialize;
 use serde::ser::{self, Impossible};
 use serde_json::ser::{CompactFormatter, Formatter};
+
+/// The JSON message of one recorded sample (the tests' shorthand for [`encode_into`]).
+#[cfg(test)]
+pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
+    let mut buf = Vec::new();
+    encode_into(&mut buf, stamp, sample);
+    buf
+}
+
+/// [`encode`] into `buf` (cleared first): a reused buffer keeps the recorder's sample path free of
+/// allocation once the buffers have grown to a message's size. The sample's JSON object, its
+/// closing brace replaced by the stamp's fields.
+pub fn encode_into<T: Serialize>(buf: &mut Vec<u8>, stamp: &Stamp, sample: &T) {
+    use serde_json::ser::{CompactFormatter, Formatter};
+    buf.clear();
+    let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
+    if !write_flat_struct(buf, sample) {
+        buf.clear();
+        // Serializing plain numeric structs to a Vec cannot fail; every sample is a JSON object.
+        let _ = serde_json::to_writer(&mut *buf, sample);
+    }
+    if buf.last() == Some(&b'}') {
+        buf.pop();
+        if buf.len() > 1 {
+            buf.push(b',');
+        }
+    }
+    // Role names are plain identifiers: no JSON escaping needed. The numbers by serde_json's
+    // formatter, as in the sample.
+    buf.extend_from_slice(b"\"sent_ns\":");
+    let _ = CompactFormatter.write_u64(buf, stamp.sent_ns);
+    buf.extend_from_slice(b",\"pub_seq\":");
+    let _ = CompactFormatter.write_u64(buf, stamp.pub_seq);
+    buf.extend_from_slice(b",\"publisher\":\"");
+    buf.extend_from_slice(publisher.as_bytes());
+    buf.extend_from_slice(b"\"}");
+}
+
+/// What [`encode_into`] writes, the serde way: the sample's fields, then the stamp's, in one
+/// object. `#[serde(flatten)]` goes through serde's map serializer, field by field; the recorder
+/// writes the same bytes more directly (it encodes every sample of a lockstep run: ~500 000 a
+/// second).
+#[cfg(test)]
+#[derive(Serialize)]
+struct Envelope<'a, T: Serialize> {
+    #[serde(flatten)]
+    sample: &'a T,
+    sent_ns: u64,
+    pub_seq: u64,
+    publisher: &'static str,
+}
+
+/// [`Envelope`]'s bytes: what [`encode`] must write (the tests' reference).
+#[cfg(test)]
+pub(crate) fn encode_the_serde_way<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
+    serde_json::to_vec(&Envelope {
+        sample,
+        sent_ns: stamp.sent_ns,
+        pub_seq: stamp.pub_seq,
+        publisher: Role::from_u32(stamp.role).map_or("unknown", Role::name),
+    })
+    .unwrap_or_default()
+}
 
 /// Writes `sample`, a struct of numbers and booleans, as serde_json would, appending to `out`.
 /// Returns false (with `out` in an unspecified state past its old length) for any other shape.
@@ -253,7 +318,6 @@ impl ser::Serializer for Value<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mcap_io::{encode_into, encode_the_serde_way};
     use althold_wire::sample::{
         Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Role,
         Stamp, Status, StepDone, SupervisionEvent,

@@ -196,32 +196,6 @@ pub fn channels(id: u32) -> Vec<(String, Kind)> {
     channels_of(id, 1, graph::Optional::ALL)
 }
 
-/// What [`encode_into`] writes, the serde way: the sample's fields, then the stamp's, in one
-/// object. `#[serde(flatten)]` goes through serde's map serializer, field by field; the recorder
-/// writes the same bytes more directly (it encodes every sample of a lockstep run: ~500 000 a
-/// second).
-#[cfg(test)]
-#[derive(Serialize)]
-struct Envelope<'a, T: Serialize> {
-    #[serde(flatten)]
-    sample: &'a T,
-    sent_ns: u64,
-    pub_seq: u64,
-    publisher: &'static str,
-}
-
-/// [`Envelope`]'s bytes: what [`encode`] must write (the tests' reference).
-#[cfg(test)]
-pub(crate) fn encode_the_serde_way<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
-    serde_json::to_vec(&Envelope {
-        sample,
-        sent_ns: stamp.sent_ns,
-        pub_seq: stamp.pub_seq,
-        publisher: Role::from_u32(stamp.role).map_or("unknown", Role::name),
-    })
-    .unwrap_or_default()
-}
-
 /// How a recording's messages are encoded (`recorder.encoding`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Encoding {
@@ -282,46 +256,45 @@ impl Encoding {
         sample: &T,
     ) {
         match self {
-            Encoding::Json => encode_into(buf, stamp, sample),
+            Encoding::Json => crate::flat_json::encode_into(buf, stamp, sample),
             Encoding::Cdr => crate::cdr::encode_into(buf, stamp, sample),
         }
     }
 }
 
-/// The JSON message of one recorded sample.
-pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
-    let mut buf = Vec::new();
-    encode_into(&mut buf, stamp, sample);
-    buf
-}
-
-/// [`encode`] into `buf` (cleared first): a reused buffer keeps the recorder's sample path free of
-/// allocation once the buffers have grown to a message's size. The sample's JSON object, its
-/// closing brace replaced by the stamp's fields.
-pub fn encode_into<T: Serialize>(buf: &mut Vec<u8>, stamp: &Stamp, sample: &T) {
-    use serde_json::ser::{CompactFormatter, Formatter};
-    buf.clear();
-    let publisher = Role::from_u32(stamp.role).map_or("unknown", Role::name);
-    if !crate::flat_json::write_flat_struct(buf, sample) {
-        buf.clear();
-        // Serializing plain numeric structs to a Vec cannot fail; every sample is a JSON object.
-        let _ = serde_json::to_writer(&mut *buf, sample);
+/// The JSON message ([`crate::flat_json::encode_into`]) of CDR message `data` of `kind`, into
+/// `out`: what every reader of a recording reads, whatever its encoding.
+pub fn cdr_to_json(kind: Kind, data: &[u8], out: &mut Vec<u8>) -> Result<()> {
+    use Kind as K;
+    fn go<T: graph::Wire + Default + serde::Serialize>(
+        data: &[u8],
+        out: &mut Vec<u8>,
+    ) -> Result<()> {
+        let (value, env) = crate::cdr::decode::<T>(data)?;
+        let stamp = Stamp {
+            sent_ns: env.sent_ns,
+            pub_seq: env.pub_seq,
+            role: Role::parse(&env.publisher).map_or(u32::MAX, |r| r as u32),
+            ..Default::default()
+        };
+        crate::flat_json::encode_into(out, &stamp, &value);
+        Ok(())
     }
-    if buf.last() == Some(&b'}') {
-        buf.pop();
-        if buf.len() > 1 {
-            buf.push(b',');
-        }
+    use althold_wire::sample as s;
+    match kind {
+        K::Measurement => go::<s::Measurement>(data, out),
+        K::Command => go::<s::Command>(data, out),
+        K::Reference => go::<s::Reference>(data, out),
+        K::Event => go::<s::ControlEvent>(data, out),
+        K::LinkEvent => go::<s::LinkEvent>(data, out),
+        K::Supervision => go::<s::SupervisionEvent>(data, out),
+        K::StepDone => go::<s::StepDone>(data, out),
+        K::Status => go::<s::Status>(data, out),
+        K::ProposalRequest => go::<s::ProposalRequest>(data, out),
+        K::Proposal => go::<s::Proposal>(data, out),
+        K::Estimate => go::<s::Estimate>(data, out),
+        K::PlantEvent => go::<s::PlantEvent>(data, out),
     }
-    // Role names are plain identifiers: no JSON escaping needed. The numbers by serde_json's
-    // formatter, as in the sample.
-    buf.extend_from_slice(b"\"sent_ns\":");
-    let _ = CompactFormatter.write_u64(buf, stamp.sent_ns);
-    buf.extend_from_slice(b",\"pub_seq\":");
-    let _ = CompactFormatter.write_u64(buf, stamp.pub_seq);
-    buf.extend_from_slice(b",\"publisher\":\"");
-    buf.extend_from_slice(publisher.as_bytes());
-    buf.extend_from_slice(b"\"}");
 }
 
 #[derive(Deserialize)]
@@ -591,7 +564,7 @@ pub fn scan_bytes(
                 let as_json: &[u8] = match cdr {
                     None => &data,
                     Some(kind) => {
-                        crate::cdr::to_json(*kind, &data, &mut json)
+                        cdr_to_json(*kind, &data, &mut json)
                             .with_context(|| format!("message {} on {topic}", out.messages + 1))?;
                         &json
                     }
@@ -995,8 +968,6 @@ mod tests {
     use super::*;
     use althold_wire::sample::*;
 
-    /// The recorder's direct encoding writes the bytes serde's flattened envelope writes, for
-    /// every recorded payload type (recordings stay byte for byte what they were).
     /// A recording made before measurements carried the velocity and commands the excitation
     /// still reads: the velocity is NaN (unknown), the excitation 0 (there was none).
     #[test]
@@ -1010,8 +981,11 @@ mod tests {
         assert_eq!((c.u, c.excitation), (0.2, 0.0));
     }
 
+    /// The recorder's direct encoding writes the bytes serde's flattened envelope writes, for
+    /// every recorded payload type (recordings stay byte for byte what they were).
     #[test]
     fn direct_encoding_equals_the_flattened_envelope() {
+        use crate::flat_json::{encode, encode_the_serde_way};
         fn check<T: Serialize>(sample: &T) {
             for (role, sent_ns, pub_seq) in [
                 (1u32, 0u64, 0u64),

@@ -1648,7 +1648,7 @@ impl Host {
             pid: std::process::id(),
             waiting_for: self
                 .waiting_for(true)
-                .map(althold_runtime::control::NodeName::cut)
+                .map(althold_wire::text::NodeName::cut)
                 .unwrap_or_default(),
             external_pids: {
                 let mut pids = [0; althold_runtime::control::MAX_NODES];
@@ -1791,13 +1791,13 @@ fn serve_request(
                         althold_wire::number(lambda)
                     )),
                 )
-            } else if req.ny as usize > gmvss::MAX_NY {
+            } else if req.ny as usize > althold_controller::model::MAX_NY {
                 reply(
                     host,
                     Err(format!(
                         "Ny = {} exceeds the maximum {}",
                         req.ny,
-                        gmvss::MAX_NY
+                        althold_controller::model::MAX_NY
                     )),
                 )
             } else {
@@ -2277,7 +2277,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use althold_runtime::control::NodeName;
+    use althold_wire::text::NodeName;
 
     fn host() -> Host {
         let cfg = GraphConfig::from_toml(

@@ -164,7 +164,7 @@ impl Take for Forward<'_> {
         }
         *self.forwarded += 1;
         if self.channel.has_sinks() {
-            mcap_io::encode_into(self.buf, st, sample);
+            crate::flat_json::encode_into(self.buf, st, sample);
             self.channel
                 .log_with_meta(self.buf, PartialMetadata::with_log_time(self.log_time(st)));
         }

@@ -19,8 +19,7 @@
 use crate::ctl;
 use althold_config::config::GraphConfig;
 use althold_runtime::control::{
-    Answer, ControlOp, ControlRequest, DroneOp, DroneRequest, LinkOp, LinkRequest, NodeName,
-    SpecText,
+    Answer, ControlOp, ControlRequest, DroneOp, DroneRequest, LinkOp, LinkRequest,
 };
 use althold_runtime::ports::{self, Rx};
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
@@ -29,6 +28,7 @@ use althold_wire::sample::{
     BAND_M, Command, ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, direction,
     event_kind, link_cause, state, supervision_kind,
 };
+use althold_wire::text::{NodeName, SpecText};
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};

@@ -384,9 +384,9 @@ impl NodeConfig {
     }
 }
 
-/// Checks an external node's name: 1 to [`althold_wire::control::NODE_NAME_LEN`] of `a-z 0-9 _ -`.
+/// Checks an external node's name: 1 to [`althold_wire::text::NODE_NAME_LEN`] of `a-z 0-9 _ -`.
 pub fn validate_node_name(name: &str) -> Result<()> {
-    let max = althold_wire::control::NODE_NAME_LEN;
+    let max = althold_wire::text::NODE_NAME_LEN;
     if name.is_empty() || name.len() > max {
         bail!("node name {name:?} must have 1 to {max} characters");
     }
@@ -1654,14 +1654,14 @@ impl GraphConfig {
         self.validate_nodes()?;
         let sv = &self.supervision;
         for role in sv.policy.keys() {
-            let started = althold_wire::graph::Role::parse(role).is_some_and(|r| {
+            let started = althold_wire::sample::Role::parse(role).is_some_and(|r| {
                 r.spec().phase != althold_wire::graph::Phase::NotStarted
-                    && r != althold_wire::graph::Role::External
+                    && r != althold_wire::sample::Role::External
             }) || self.node.iter().any(|n| &n.name == role);
             if !started {
                 bail!(
                     "supervision.policy: {role:?} is not a process ({}, or a [[node]] name)",
-                    althold_wire::graph::Role::process_names()
+                    althold_wire::sample::Role::process_names()
                 );
             }
         }

@@ -11,7 +11,7 @@
 use crate::task::LinkTask;
 use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
 use althold_runtime::control::{
-    self, Answer, LinkDirection, LinkOp, LinkRequest, LinkResponse, LinkServer, SpecText,
+    self, Answer, LinkDirection, LinkOp, LinkRequest, LinkResponse, LinkServer,
 };
 use althold_runtime::lockstep::{Barrier, Relay};
 use althold_runtime::ports::Rx;
@@ -22,6 +22,7 @@ use althold_wire::sample::{
     Command, LinkEvent, Measurement, Role, StepDone, direction, link_cause, state,
 };
 use althold_wire::spec::Spec;
+use althold_wire::text::SpecText;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 

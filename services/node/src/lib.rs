@@ -35,11 +35,11 @@
 //! ```
 
 use althold_runtime::clock::monotonic_ns;
-use althold_runtime::control::NodeName;
 use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{Beat, NodeArgs, Wake};
 use althold_wire::graph;
 use althold_wire::sample::{Role, Stamp, state};
+use althold_wire::text::NodeName;
 use anyhow::{Context, Result, bail};
 
 pub use althold_config::config::GraphConfig;

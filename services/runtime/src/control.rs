@@ -4,8 +4,6 @@
 
 use crate::error::{Error, Result};
 pub use althold_wire::control::*;
-// The wire's `NodeName` (a node's [[node]] name), not iceoryx2's.
-pub use althold_wire::control::NodeName;
 use core::time::Duration;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;

@@ -16,8 +16,9 @@
 use althold_config::config::GraphConfig;
 use althold_runtime::ports;
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_wire::graph;
 use althold_wire::graph::Part;
-use althold_wire::graph::{self, Role};
+use althold_wire::sample::Role;
 use althold_wire::sample::state;
 use anyhow::{Context, Result, bail};
 use iceoryx2::port::listener::Listener;

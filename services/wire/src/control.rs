@@ -4,6 +4,8 @@
 //! launcher `graph/supervisor`. The ports that carry them are the runtime's
 //! (`althold_runtime::control`).
 
+use crate::text::{NODE_NAME_LEN, NodeName, SpecText};
+use crate::text::{fixed_text, read_text, write_cut};
 use iceoryx2::prelude::*;
 
 wire_enum! {
@@ -134,63 +136,6 @@ impl Default for ControlResponse {
             external_pids: [0; MAX_NODES],
             message: [0; MESSAGE_LEN],
         }
-    }
-}
-
-/// Largest spec text a [`LinkRequest`] or [`LinkResponse`] carries.
-pub const SPEC_LEN: usize = crate::spec::MAX_TEXT_LEN;
-
-/// Declares a fixed-size UTF-8 text type for samples: its length and zero-padded bytes, `cut`
-/// (at a character boundary) and `as_str`.
-macro_rules! fixed_text {
-    ($(#[$m:meta])* $t:ident, $type_name:literal, $len:expr) => {
-        $(#[$m])*
-        #[repr(C)]
-        #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-        #[type_name($type_name)]
-        pub struct $t {
-            /// Bytes of text.
-            pub len: u32,
-            /// UTF-8 text, zero-padded.
-            pub bytes: [u8; $len],
-        }
-
-        impl Default for $t {
-            fn default() -> Self {
-                Self {
-                    len: 0,
-                    bytes: [0; $len],
-                }
-            }
-        }
-
-        impl $t {
-            /// `text`, cut at a character boundary if it does not fit.
-            pub fn cut(text: &str) -> Self {
-                let mut t = Self::default();
-                t.len = write_cut(&mut t.bytes, text);
-                t
-            }
-
-            /// The text.
-            pub fn as_str(&self) -> &str {
-                read_text(&self.bytes, self.len)
-            }
-        }
-    };
-}
-
-fixed_text!(
-    /// Fixed-size UTF-8 text inside a sample (an impairment spec).
-    SpecText,
-    "althold::SpecText",
-    SPEC_LEN
-);
-
-impl SpecText {
-    /// None if `text` does not fit.
-    pub fn new(text: &str) -> Option<Self> {
-        (text.len() <= SPEC_LEN).then(|| Self::cut(text))
     }
 }
 
@@ -595,11 +540,11 @@ pub struct SupervisorRequest {
 #[type_name("althold::SupervisorResponse")]
 pub struct SupervisorResponse {
     /// Restarts per role (index = role id).
-    pub restarts: [u32; crate::graph::ROLE_SLOTS],
+    pub restarts: [u32; crate::sample::ROLE_SLOTS],
     /// Pid per role, drone 0 (index = role id).
-    pub pids: [u32; crate::graph::ROLE_SLOTS],
+    pub pids: [u32; crate::sample::ROLE_SLOTS],
     /// Hung kills per role (index = role id).
-    pub hung_kills: [u32; crate::graph::ROLE_SLOTS],
+    pub hung_kills: [u32; crate::sample::ROLE_SLOTS],
     /// The launcher's own pid: which `althold up` a client reached.
     pub launcher_pid: u32,
     /// The graph's drones: ids `first_drone .. first_drone + drones`.
@@ -630,32 +575,6 @@ fixed_text!(
     MAX_NODES * (NODE_NAME_LEN + 1)
 );
 
-/// Longest external node name.
-pub const NODE_NAME_LEN: usize = 28;
-
-fixed_text!(
-    /// An external node's name inside a sample.
-    NodeName,
-    "althold::NodeName",
-    NODE_NAME_LEN
-);
-
-impl serde::Serialize for NodeName {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> core::result::Result<S::Ok, S::Error> {
-        s.serialize_str(self.as_str())
-    }
-}
-
-impl<'de> serde::Deserialize<'de> for NodeName {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> core::result::Result<Self, D::Error> {
-        let text = String::deserialize(d)?;
-        if text.len() > NODE_NAME_LEN {
-            return Err(serde::de::Error::custom("node name too long"));
-        }
-        Ok(Self::cut(&text))
-    }
-}
-
 /// Longest run folder path a [`SupervisorResponse`] carries (longer ones are cut).
 pub const RUN_DIR_LEN: usize = 512;
 
@@ -683,18 +602,6 @@ pub trait Answer: Copy {
     fn is_ok(&self) -> bool;
 }
 
-/// Copies as much of `text` as fits into `buf` (cut at a character boundary, the rest zeroed);
-/// returns the length written.
-fn write_cut(buf: &mut [u8], text: &str) -> u32 {
-    let mut end = text.len().min(buf.len());
-    while !text.is_char_boundary(end) {
-        end -= 1;
-    }
-    buf.fill(0);
-    buf[..end].copy_from_slice(&text.as_bytes()[..end]);
-    end as u32
-}
-
 /// Copies a response's message into `buf` (of [`MESSAGE_LEN`]); returns the length written. A
 /// message longer than the room (no reason althold gives is: `messages_are_whole_and_a_cut_says_so`
 /// checks the longest) is cut at a character boundary and says so at its end, never silently.
@@ -710,12 +617,6 @@ fn write_message(buf: &mut [u8], text: &str) -> u32 {
     write_cut(buf, &text[..end]);
     buf[end..end + MARK.len()].copy_from_slice(MARK.as_bytes());
     (end + MARK.len()) as u32
-}
-
-/// The text of `len` bytes at the start of `buf`.
-fn read_text(buf: &[u8], len: u32) -> &str {
-    let len = (len as usize).min(buf.len());
-    core::str::from_utf8(&buf[..len]).unwrap_or("<invalid text>")
 }
 
 /// Implements [`Answer`] for responses with `ok`, `message` and `message_len` fields.
@@ -742,15 +643,6 @@ answer!(DroneResponse, ControlResponse, LinkResponse, PlantResponse);
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn spec_text_round_trips_and_refuses_what_does_not_fit() {
-        assert_eq!(
-            SpecText::new("delay 325ms").unwrap().as_str(),
-            "delay 325ms"
-        );
-        assert!(SpecText::new(&"x".repeat(SPEC_LEN + 1)).is_none());
-    }
 
     #[test]
     fn messages_are_whole_and_a_cut_says_so() {

@@ -9,7 +9,9 @@
 //! - [`control`]: the control plane's requests and responses (switch, tune, ref, link, drone,
 //!   plant, supervisor),
 //! - [`spec`]: a link direction's impairment, in netem's words (the text a link request carries),
-//! - [`iceoryx`]: a graph's own iceoryx2 config (its file prefix, its name's rules).
+//! - [`iceoryx`]: a graph's own iceoryx2 config (its file prefix, its name's rules),
+//! - [`text`]: the fixed-size texts samples and requests carry (a node's name, a spec),
+//! - [`wire_spec`]: the wire spec (`althold graph --json`), from the table.
 //!
 //! **API boundary.** [`graph`] says what exists; `althold-runtime` opens it. **Never**: a
 //! service name, QoS number or payload layout outside [`graph`]; a port, a process, a clock or a
@@ -52,6 +54,8 @@ pub mod graph;
 pub mod iceoryx;
 pub mod sample;
 pub mod spec;
+pub mod text;
+pub mod wire_spec;
 
 /// A number as a person reads it back: the shortest form that parses to the same f64, with an
 /// exponent when it is very large or small (`10`, `0.5`, `1e308`, not 300 digits).

@@ -183,7 +183,7 @@ pub struct Proposal {
     /// Drone id.
     pub drone_id: u32,
     /// The node's name (its `[[node]]` entry).
-    pub node: crate::control::NodeName,
+    pub node: crate::text::NodeName,
 }
 
 /// An altitude reference y_r in metres, applied from the next measurement on.
@@ -533,7 +533,7 @@ pub struct LinkEvent {
     /// Drone id.
     pub drone_id: u32,
     /// Impairment in netem words.
-    pub spec: crate::control::SpecText,
+    pub spec: crate::text::SpecText,
     /// Samples in flight the change released earlier than they were due (no later than the new
     /// spec would have let them leave).
     pub released_early: u64,
@@ -616,7 +616,7 @@ impl<'de> Deserialize<'de> for LinkEvent {
                 direction::DOWNLINK
             },
             drone_id: j.drone_id,
-            spec: crate::control::SpecText::new(&j.spec)
+            spec: crate::text::SpecText::new(&j.spec)
                 .ok_or_else(|| serde::de::Error::custom("spec text too long"))?,
             released_early: j.released_early,
             cause: link_cause::parse(&j.cause),
@@ -639,7 +639,41 @@ pub struct StepDone {
     pub commands: u64,
 }
 
-pub use crate::graph::Role;
+/// The processes of a graph. The numbers are on the wire ([`Stamp::role`], [`Status::role`]).
+#[repr(u32)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+#[allow(missing_docs)]
+pub enum Role {
+    Plant = 1,
+    Link = 2,
+    Controller = 3,
+    Recorder = 4,
+    Gateway = 5,
+    Launcher = 6,
+    /// A CLI client (`althold switch`, `status`, …).
+    Tool = 7,
+    /// Watches a drone's altitude against its reference (an example node: `up --with observer`).
+    Observer = 8,
+    /// A node of the config's `[[node]]` list (`up --node NAME=COMMAND`): a controller proposing
+    /// thrust to the bank, or an observer; any language.
+    External = 9,
+    /// Serves the graph live over the Foxglove WebSocket protocol (`up --live`), off the loop's
+    /// path: it only reads.
+    Viewer = 10,
+    /// Bridges the services that cross between the two parts of a split graph over Zenoh
+    /// (`up --part`): one on each host.
+    Tunnel = 11,
+    /// Serves the mission-control page (`up --web`): watches the loop and, with `--web-control`,
+    /// sends the control plane's requests as the CLI does. Off the loop's path.
+    Web = 12,
+}
+
+/// Room for every role's figure in fixed-size per-role arrays
+/// ([`crate::control::SupervisorResponse`]), indexed by [`Role::index`].
+pub const ROLE_SLOTS: usize = 16;
 
 /// Lifecycle states reported in [`Status::state`].
 pub mod state {

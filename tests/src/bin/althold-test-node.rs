@@ -6,11 +6,11 @@
 //! - `mute-at=K`: from request K on it keeps beating but answers nothing.
 
 use althold_runtime::clock::monotonic_ns;
-use althold_runtime::control::NodeName;
 use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{Beat, Task, Wake};
 use althold_wire::graph;
 use althold_wire::sample::{Proposal, ProposalRequest, state};
+use althold_wire::text::NodeName;
 use anyhow::{Result, bail};
 
 #[derive(Clone, Copy)]

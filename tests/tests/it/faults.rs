@@ -3,11 +3,12 @@
 //! tightly (the bounds only catch a supervisor that does not act).
 
 use althold_runtime::control::{
-    Answer, ControlClient, ControlOp, ControlRequest, LinkClient, LinkOp, LinkRequest, SpecText,
+    Answer, ControlClient, ControlOp, ControlRequest, LinkClient, LinkOp, LinkRequest,
 };
 use althold_tests::{Graph, processes_with, shm_leftovers};
 use althold_tests::{Share, share};
 use althold_wire::sample::{Role, supervision_kind};
+use althold_wire::text::SpecText;
 use std::path::Path;
 use std::time::{Duration, Instant};
 

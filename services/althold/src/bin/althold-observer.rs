@@ -4,7 +4,8 @@
 
 use althold_runtime::ports::Rx;
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, node_config};
-use althold_wire::graph::{self, Role};
+use althold_wire::graph;
+use althold_wire::sample::Role;
 use althold_wire::sample::{Measurement, Reference, state};
 use clap::Parser;
 use std::path::PathBuf;

@@ -32,7 +32,7 @@ pub fn run(a: GraphArgs) -> Result<i32> {
         println!(
             "{}",
             serde_json::to_string_pretty(&{
-                let mut spec = graph::wire_spec(name, id)?;
+                let mut spec = althold_wire::wire_spec::of(name, id)?;
                 spec["node_protocol"] = config.node_protocol();
                 spec
             })?
@@ -49,7 +49,8 @@ pub fn run(a: GraphArgs) -> Result<i32> {
          `althold node check -- COMMAND`",
         graph::NODE_PROTOCOL_VERSION
     );
-    let roles = |r: &[graph::Role]| r.iter().map(|r| r.name()).collect::<Vec<_>>().join(",");
+    let roles =
+        |r: &[althold_wire::sample::Role]| r.iter().map(|r| r.name()).collect::<Vec<_>>().join(",");
     for s in graph::SERVICES {
         let types = match s.pattern {
             Pattern::PublishSubscribe { payload } => {

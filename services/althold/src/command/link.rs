@@ -4,13 +4,14 @@ use crate::cli::*;
 use anyhow::{Result, bail};
 
 pub fn run(cmd: LinkCmd) -> Result<i32> {
-    use althold_runtime::control::{Answer, LinkOp, LinkRequest, SpecText};
+    use althold_runtime::control::{Answer, LinkOp, LinkRequest};
+    use althold_wire::text::SpecText;
     let text = |s: &str| {
         SpecText::new(s).ok_or_else(|| {
             anyhow::anyhow!(
                 "spec {:?} is longer than {} bytes",
                 althold_wire::spec::shorten(s),
-                althold_runtime::control::SPEC_LEN
+                althold_wire::text::SPEC_LEN
             )
         })
     };

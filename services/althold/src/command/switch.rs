@@ -3,7 +3,7 @@
 use super::*;
 use crate::cli::*;
 use althold_config::config::SwitchTarget;
-use althold_runtime::control::NodeName;
+use althold_wire::text::NodeName;
 use anyhow::Result;
 
 pub fn run(a: SwitchArgs) -> Result<i32> {
