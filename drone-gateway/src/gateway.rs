@@ -13,7 +13,7 @@ use crate::protocol::{self, AtCommand, state};
 use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
 use althold_runtime::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
+use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, wait_for_roles};
 use althold_wire::graph;
 use althold_wire::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
@@ -395,10 +395,6 @@ struct GatewayTask<'a> {
     cmd_rx: &'a Rx<althold_wire::sample::Command>,
     server: &'a DroneServer,
     timer: &'a DeadlineTimer,
-    on_nav: Wake,
-    on_cmd: Wake,
-    on_ctl: Wake,
-    on_timer: Wake,
     meter: LoopMeter,
     /// Where the loop statistics go at the end (`loop-<id>.json`, as the plant's).
     output: Option<&'a std::path::Path>,
@@ -434,8 +430,25 @@ impl LoopMeter {
     }
 }
 
+/// What wakes the gateway.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// A navdata datagram from the drone.
+    Navdata,
+    /// The link's commands.
+    Command,
+    /// `althold drone …`.
+    Control,
+    /// The keepalive and failsafe timer.
+    Timer,
+    /// Time to beat.
+    Beat,
+}
+
 impl Task for GatewayTask<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
         let (nav, meas_tx, cmd_rx, server, timer, id) = (
             self.nav,
             self.meas_tx,
@@ -450,140 +463,145 @@ impl Task for GatewayTask<'_> {
             &mut self.buf,
             &mut self.meter,
         );
-        if woke == self.on_nav {
-            while let Ok((n, from)) = nav.socket.recv_from(buf) {
-                let Some(nd) = gw.take_navdata(&buf[..n], from) else {
-                    continue;
-                };
-                gw.check_following()?;
-                // Bootstrap → ask for demo mode; an ACK → acknowledge it.
-                if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
-                    gw.send(|seq| AtCommand::Config {
-                        seq,
-                        key: "general:navdata_demo".into(),
-                        value: "TRUE".into(),
-                    })?;
+        match woke {
+            Woke::Navdata => {
+                while let Ok((n, from)) = nav.socket.recv_from(buf) {
+                    let Some(nd) = gw.take_navdata(&buf[..n], from) else {
+                        continue;
+                    };
+                    gw.check_following()?;
+                    // Bootstrap → ask for demo mode; an ACK → acknowledge it.
+                    if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
+                        gw.send(|seq| AtCommand::Config {
+                            seq,
+                            key: "general:navdata_demo".into(),
+                            value: "TRUE".into(),
+                        })?;
+                    }
+                    if nd.state & state::COMMAND_ACK != 0 {
+                        gw.send(|seq| AtCommand::Ctrl {
+                            seq,
+                            mode: 5,
+                            arg: 0,
+                        })?;
+                    }
+                    let Some(demo) = nd.demo else { continue };
+                    // The loop runs only in the air: on the ground the altitude says nothing
+                    // about thrust, and a controller fed y = 0 would wind its thrust up.
+                    if !gw.flying {
+                        continue;
+                    }
+                    let first = *gw.first_nav_seq.get_or_insert(nd.seq);
+                    let t = monotonic_ns();
+                    let m = Measurement {
+                        seq: nd.seq.wrapping_sub(first) as u64,
+                        time_ns: t,
+                        y_m: demo.altitude_mm as f64 / 1000.0,
+                        y_true_m: f64::NAN,
+                        // navdata demo's vz is in mm/s (taken as upwards, like the altitude).
+                        vz_m_s: f64::from(demo.vz) / 1000.0,
+                        applied_u: gw.last_gaz as f64,
+                        applied_cmd_seq: gw.last_cmd_seq,
+                        drone_id: id,
+                        flags: nd.state,
+                    };
+                    meas_tx.send(&m, t)?;
+                    *published += 1;
                 }
-                if nd.state & state::COMMAND_ACK != 0 {
-                    gw.send(|seq| AtCommand::Ctrl {
-                        seq,
-                        mode: 5,
-                        arg: 0,
-                    })?;
-                }
-                let Some(demo) = nd.demo else { continue };
-                // The loop runs only in the air: on the ground the altitude says nothing
-                // about thrust, and a controller fed y = 0 would wind its thrust up.
-                if !gw.flying {
-                    continue;
-                }
-                let first = *gw.first_nav_seq.get_or_insert(nd.seq);
-                let t = monotonic_ns();
-                let m = Measurement {
-                    seq: nd.seq.wrapping_sub(first) as u64,
-                    time_ns: t,
-                    y_m: demo.altitude_mm as f64 / 1000.0,
-                    y_true_m: f64::NAN,
-                    // navdata demo's vz is in mm/s (taken as upwards, like the altitude).
-                    vz_m_s: f64::from(demo.vz) / 1000.0,
-                    applied_u: gw.last_gaz as f64,
-                    applied_cmd_seq: gw.last_cmd_seq,
-                    drone_id: id,
-                    flags: nd.state,
-                };
-                meas_tx.send(&m, t)?;
-                *published += 1;
             }
-        }
-        if woke == self.on_cmd {
-            let mut cmds = Vec::new();
-            cmd_rx.drain(|_, c| cmds.push(c))?;
-            for c in cmds {
-                if !c.u.is_finite() {
-                    gw.r.rejected_commands += 1;
-                    continue;
+            Woke::Command => {
+                let mut cmds = Vec::new();
+                cmd_rx.drain(|_, c| cmds.push(c))?;
+                for c in cmds {
+                    if !c.u.is_finite() {
+                        gw.r.rejected_commands += 1;
+                        continue;
+                    }
+                    if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
+                        continue; // stale or duplicated on the link
+                    }
+                    let gaz = c.u.clamp(-1.0, 1.0) as f32;
+                    gw.last_gaz = gaz;
+                    gw.last_cmd_seq = c.seq;
+                    if !gw.grounded_on_request {
+                        gw.last_cmd_at = Some(Instant::now());
+                    }
+                    if gw.failsafe != 0 {
+                        gw.failsafe = 0;
+                        tracing::warn!("failsafe: commands are back");
+                        gw.event(supervision_kind::FAILSAFE_RESUME)?;
+                    }
+                    gw.pcmd(gaz)?;
+                    meter.take(&c, monotonic_ns());
                 }
-                if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
-                    continue; // stale or duplicated on the link
-                }
-                let gaz = c.u.clamp(-1.0, 1.0) as f32;
-                gw.last_gaz = gaz;
-                gw.last_cmd_seq = c.seq;
-                if !gw.grounded_on_request {
-                    gw.last_cmd_at = Some(Instant::now());
-                }
-                if gw.failsafe != 0 {
-                    gw.failsafe = 0;
-                    tracing::warn!("failsafe: commands are back");
-                    gw.event(supervision_kind::FAILSAFE_RESUME)?;
-                }
-                gw.pcmd(gaz)?;
-                meter.take(&c, monotonic_ns());
             }
-        }
-        if woke == self.on_ctl {
-            server.drain(|request| {
-                let raw_op = request.payload().op;
-                gw.request_origin = request.payload().origin;
-                let op = DroneOp::from_u32(raw_op);
-                let busy = gw.pending.is_some();
-                let r = match op {
-                    Some(DroneOp::Show) => Ok("drone link state"),
-                    Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
-                    Some(DroneOp::Takeoff) => gw
-                        .event(supervision_kind::COMMANDED_TAKEOFF)
-                        .and_then(|()| gw.send_ref(DroneOp::Takeoff))
-                        .map(|()| "pending"),
-                    Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
-                    Some(DroneOp::Emergency) => gw
-                        .event(supervision_kind::COMMANDED_EMERGENCY)
-                        .and_then(|()| {
-                            // Motors cut on request: no failsafe to run for a drone that fell.
-                            gw.ground_commanded();
-                            gw.send(|seq| AtCommand::Ref {
-                                seq,
-                                input: protocol::REF_EMERGENCY,
+            Woke::Control => {
+                server.drain(|request| {
+                    let raw_op = request.payload().op;
+                    gw.request_origin = request.payload().origin;
+                    let op = DroneOp::from_u32(raw_op);
+                    let busy = gw.pending.is_some();
+                    let r = match op {
+                        Some(DroneOp::Show) => Ok("drone link state"),
+                        Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
+                        Some(DroneOp::Takeoff) => gw
+                            .event(supervision_kind::COMMANDED_TAKEOFF)
+                            .and_then(|()| gw.send_ref(DroneOp::Takeoff))
+                            .map(|()| "pending"),
+                        Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
+                        Some(DroneOp::Emergency) => gw
+                            .event(supervision_kind::COMMANDED_EMERGENCY)
+                            .and_then(|()| {
+                                // Motors cut on request: no failsafe to run for a drone that fell.
+                                gw.ground_commanded();
+                                gw.send(|seq| AtCommand::Ref {
+                                    seq,
+                                    input: protocol::REF_EMERGENCY,
+                                })
                             })
-                        })
-                        .map(|()| "emergency sent: motors cut"),
-                    _ => Ok(""),
-                };
-                match (r, op) {
-                    // Answered once the navdata shows the drone took off or landed.
-                    (Ok("pending"), Some(op)) => {
-                        gw.pending = Some(PendingRef {
+                            .map(|()| "emergency sent: motors cut"),
+                        _ => Ok(""),
+                    };
+                    match (r, op) {
+                        // Answered once the navdata shows the drone took off or landed.
+                        (Ok("pending"), Some(op)) => {
+                            gw.pending = Some(PendingRef {
+                                request,
+                                op,
+                                sent: Instant::now(),
+                                resent: false,
+                                nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
+                            });
+                        }
+                        (Ok("busy"), _) => control::answer(
                             request,
-                            op,
-                            sent: Instant::now(),
-                            resent: false,
-                            nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
-                        });
+                            gw.state()
+                                .with_message(false, "a takeoff or land is still under way"),
+                        ),
+                        (Ok(""), _) => control::answer(
+                            request,
+                            gw.state()
+                                .with_message(false, &format!("unknown drone request op {raw_op}")),
+                        ),
+                        (Ok(msg), _) => {
+                            control::answer(request, gw.state().with_message(true, msg))
+                        }
+                        // Answered with the reason, and logged: a request that failed is not the
+                        // gateway's end.
+                        (Err(e), _) => {
+                            tracing::warn!("drone request failed: {e:#}");
+                            let response = gw.state().with_message(false, &format!("{e:#}"));
+                            control::answer(request, response);
+                        }
                     }
-                    (Ok("busy"), _) => control::answer(
-                        request,
-                        gw.state()
-                            .with_message(false, "a takeoff or land is still under way"),
-                    ),
-                    (Ok(""), _) => control::answer(
-                        request,
-                        gw.state()
-                            .with_message(false, &format!("unknown drone request op {raw_op}")),
-                    ),
-                    (Ok(msg), _) => control::answer(request, gw.state().with_message(true, msg)),
-                    // Answered with the reason, and logged: a request that failed is not the
-                    // gateway's end.
-                    (Err(e), _) => {
-                        tracing::warn!("drone request failed: {e:#}");
-                        let response = gw.state().with_message(false, &format!("{e:#}"));
-                        control::answer(request, response);
-                    }
-                }
-            })?;
-            // What the gateway does by itself from here (a clean stop's land) is nobody's request.
-            gw.request_origin = 0;
-        }
-        if woke == self.on_timer {
-            timer.clear();
+                })?;
+                // What the gateway does by itself from here (a clean stop's land) is nobody's request.
+                gw.request_origin = 0;
+            }
+            Woke::Timer => {
+                timer.clear();
+            }
+            Woke::Beat => {}
         }
         gw.finish_pending()?;
         gw.failsafe()?;
@@ -753,12 +771,13 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .context("cannot start navdata")?;
     tracing::info!(drone = %d.host, at = %at_addr, navdata = %nav_addr, "gateway started navdata");
 
-    let (_g_nav, on_nav) = p.attach(&nav)?;
-    let (_g_cmd, on_cmd) = p.attach(cmd_rx.listener()?)?;
-    let (_g_ctl, on_ctl) = p.attach(server.listener())?;
     let timer = DeadlineTimer::new()?;
-    let (_g_timer, on_timer) = p.attach(&timer)?;
-    let _wake_to_beat = p.wake_to_beat()?;
+    let mut inputs = p.inputs();
+    inputs.on(&nav, Woke::Navdata)?;
+    inputs.on(cmd_rx.listener()?, Woke::Command)?;
+    inputs.on(server.listener(), Woke::Control)?;
+    inputs.on(&timer, Woke::Timer)?;
+    inputs.every_beat(Woke::Beat)?;
     timer.arm_at(monotonic_ns() + KEEPALIVE.as_nanos() as u64)?;
     let task = GatewayTask {
         gw,
@@ -771,10 +790,6 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         cmd_rx: &cmd_rx,
         server: &server,
         timer: &timer,
-        on_nav,
-        on_cmd,
-        on_ctl,
-        on_timer,
         meter: LoopMeter {
             round_trip: althold_runtime::stats::LatencyHistogram::new(),
             commands: 0,
@@ -783,7 +798,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         },
         output: args.output.as_deref(),
     };
-    p.drive(task)
+    p.drive(task, inputs)
 }
 
 /// The graph stopped cleanly with the drone in the air: its last thrust must not stay latched.

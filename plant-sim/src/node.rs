@@ -12,7 +12,7 @@ use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
 use althold_runtime::control::{self, Answer, PlantOp, PlantResponse, PlantServer};
 use althold_runtime::lockstep::DroneSide;
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, Wake, wait_for_roles};
+use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, wait_for_roles};
 use althold_runtime::stats::{LatencyHistogram, LoopStats};
 use althold_wire::graph;
 use althold_wire::sample::{
@@ -175,11 +175,7 @@ struct PlantProcess<'a> {
     cmd_rx: &'a Rx<Command>,
     step_rx: &'a Rx<StepDone>,
     timer: &'a DeadlineTimer,
-    on_cmd: Wake,
-    on_step: Wake,
-    on_timer: Wake,
     server: &'a PlantServer,
-    on_control: Wake,
     /// Real time: where the state goes at every tick ([`crate::state_file`]), and its buffer.
     state: Option<(StateFile, Snapshot)>,
 }
@@ -251,21 +247,28 @@ impl PlantProcess<'_> {
         })
     }
 
-    fn lockstep_wake(&mut self, woke: Wake, total: u64) -> Result<()> {
+    fn lockstep_wake(&mut self, woke: Woke, total: u64) -> Result<()> {
         let ts_ns = self.ts_ns;
-        if woke == self.on_control {
-            self.serve()?;
-        }
-        if woke == self.on_step {
-            let k = self.k;
-            self.step_rx.drain(|_, s| {
-                if s.tick == k {
-                    self.step_done = Some(s.commands);
-                }
-            })?;
-        }
-        // On one host everything the link released at t(k) is queued once StepDone(k) is here.
-        if woke == self.on_cmd || (woke == self.on_step && self.step_done.is_some()) {
+        let commands_may_be_here = match woke {
+            Woke::Control => {
+                self.serve()?;
+                false
+            }
+            Woke::Step => {
+                let k = self.k;
+                self.step_rx.drain(|_, s| {
+                    if s.tick == k {
+                        self.step_done = Some(s.commands);
+                    }
+                })?;
+                // On one host everything the link released at t(k) is queued once StepDone(k)
+                // is here.
+                self.step_done.is_some()
+            }
+            Woke::Command => true,
+            Woke::Timer | Woke::Beat => false,
+        };
+        if commands_may_be_here {
             self.commands_received += receive(
                 &mut self.task,
                 self.cmd_rx,
@@ -292,11 +295,34 @@ impl PlantProcess<'_> {
         Ok(())
     }
 
-    fn real_time_wake(&mut self, woke: Wake) -> Result<bool> {
-        let ts_ns = self.ts_ns;
-        if woke == self.on_control {
-            self.serve()?;
+    fn real_time_wake(&mut self, woke: Woke) -> Result<bool> {
+        match woke {
+            Woke::Control => self.serve()?,
+            Woke::Command => self.real_time_commands()?,
+            Woke::Timer if self.timer.clear() => return self.real_time_tick(),
+            Woke::Timer | Woke::Step | Woke::Beat => {}
         }
+        Ok(true)
+    }
+
+    /// Real time: the commands the link released, each driving the period it arrived in.
+    fn real_time_commands(&mut self) -> Result<()> {
+        let Clock::RealTime { t0, meter, .. } = &mut self.clock else {
+            return Ok(());
+        };
+        receive(
+            &mut self.task,
+            self.cmd_rx,
+            *t0 + self.k * self.ts_ns,
+            Some(meter),
+            self.on_receipt,
+        )?;
+        Ok(())
+    }
+
+    /// Real time: tick k is due. `Ok(false)`: told to stop, no more ticks.
+    fn real_time_tick(&mut self) -> Result<bool> {
+        let ts_ns = self.ts_ns;
         let Clock::RealTime {
             t0,
             first_k,
@@ -306,59 +332,65 @@ impl PlantProcess<'_> {
         else {
             return Ok(true);
         };
-        if woke == self.on_cmd {
-            receive(
-                &mut self.task,
-                self.cmd_rx,
-                *t0 + self.k * ts_ns,
-                Some(meter),
-                self.on_receipt,
-            )?;
+        // Told to stop (the launcher signals every plant at once): no more ticks. With a hundred
+        // processes exiting together a tick here would be late for nothing.
+        if self.node.wait(Duration::ZERO).is_err() {
+            return Ok(false);
         }
-        if woke == self.on_timer && self.timer.clear() {
-            // Told to stop (the launcher signals every plant at once): no more ticks. With
-            // a hundred processes exiting together a tick here would be late for nothing.
-            if self.node.wait(Duration::ZERO).is_err() {
-                return Ok(false);
+        let deadline = *t0 + self.k * ts_ns;
+        // Commands released before t(k) drive this period; later ones wait.
+        receive(
+            &mut self.task,
+            self.cmd_rx,
+            deadline,
+            Some(meter),
+            self.on_receipt,
+        )?;
+        let now = monotonic_ns();
+        if now > deadline + ts_ns / 2 && self.k >= *first_k + WARMUP_SAMPLES {
+            *late_ticks += 1;
+            // Said for the first few only: a machine that cannot keep up would flood the log.
+            if *late_ticks <= 3 {
+                tracing::warn!(
+                    k = self.k,
+                    late_ms = (now - deadline) as f64 / 1e6,
+                    "tick taken more than half a period late"
+                );
             }
-            let deadline = *t0 + self.k * ts_ns;
-            // Commands released before t(k) drive this period; later ones wait.
-            receive(
-                &mut self.task,
-                self.cmd_rx,
-                deadline,
-                Some(meter),
-                self.on_receipt,
-            )?;
-            let now = monotonic_ns();
-            if now > deadline + ts_ns / 2 && self.k >= *first_k + WARMUP_SAMPLES {
-                *late_ticks += 1;
-                // Said for the first few only: a machine that cannot keep up would flood the log.
-                if *late_ticks <= 3 {
-                    tracing::warn!(
-                        k = self.k,
-                        late_ms = (now - deadline) as f64 / 1e6,
-                        "tick taken more than half a period late"
-                    );
-                }
-            }
-            let m = take_tick(&mut self.task, self.k, now, &self.events, self.lockstep)?;
-            self.meas_tx.send(&m, now)?;
-            self.k += 1;
-            let t0 = *t0;
-            if self.steps.is_some_and(|n| self.k >= n) {
-                self.finished = true;
-            } else {
-                self.timer.arm_at(t0 + self.k * ts_ns)?;
-            }
-            self.save(t0);
         }
+        let m = take_tick(&mut self.task, self.k, now, &self.events, self.lockstep)?;
+        self.meas_tx.send(&m, now)?;
+        self.k += 1;
+        let t0 = *t0;
+        if self.steps.is_some_and(|n| self.k >= n) {
+            self.finished = true;
+        } else {
+            self.timer.arm_at(t0 + self.k * ts_ns)?;
+        }
+        self.save(t0);
         Ok(true)
     }
 }
 
+/// What wakes the plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// `althold plant set|show`.
+    Control,
+    /// The link's commands.
+    Command,
+    /// Real time: tick k is due.
+    Timer,
+    /// Lockstep: the link says tick k is done.
+    Step,
+    /// Time to beat.
+    Beat,
+}
+
 impl Task for PlantProcess<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
         match self.clock {
             Clock::Lockstep { total, .. } => self.lockstep_wake(woke, total)?,
             Clock::RealTime { .. } => {
@@ -544,12 +576,15 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         plant: &plant_tx,
     };
     let server = PlantServer::new(&p.node, graph::PLANT_CONTROL, id)?;
-    let (_g_control, on_control) = p.attach(server.listener())?;
-    let (_g_cmd, on_cmd) = p.attach(cmd_rx.listener()?)?;
-    let _wake_to_beat = p.wake_to_beat()?;
     let timer = DeadlineTimer::new()?;
-    let (_g_timer, on_timer) = p.attach(&timer)?;
-    let (_g_step, on_step) = p.attach(step_rx.listener()?)?;
+    let mut inputs = p.inputs();
+    inputs.on(server.listener(), Woke::Control)?;
+    inputs.on(cmd_rx.listener()?, Woke::Command)?;
+    inputs.every_beat(Woke::Beat)?;
+    inputs.on(&timer, Woke::Timer)?;
+    inputs.on(step_rx.listener()?, Woke::Step)?;
+    inputs.poll(&step_rx, Woke::Step)?;
+    inputs.poll(&cmd_rx, Woke::Command)?;
 
     let mut k = 0;
     let mut finished = false;
@@ -630,11 +665,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         cmd_rx: &cmd_rx,
         step_rx: &step_rx,
         timer: &timer,
-        on_cmd: on_cmd.clone(),
-        on_step: on_step.clone(),
-        on_timer,
         server: &server,
-        on_control,
         state,
     };
     if finished {
@@ -644,7 +675,5 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .heartbeat
             .publish(last.state, last.processed, last.rejected);
     }
-    let inputs: [(Wake, &dyn althold_runtime::ports::Input); 2] =
-        [(on_step, &step_rx), (on_cmd, &cmd_rx)];
-    p.drive_polling(process, &inputs)
+    p.drive(process, inputs)
 }

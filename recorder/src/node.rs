@@ -13,7 +13,7 @@
 use crate::mcap_io::{self, Kind};
 use crate::mcap_write::McapWriter;
 use althold_runtime::ports::{self, Rx};
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::graph::HEARTBEAT_PERIOD;
 use althold_wire::sample::{
@@ -632,7 +632,6 @@ struct RecorderTask<'a> {
     rec: Recorder,
     subs: &'a [Subscription],
     /// Lockstep: the attachments of the subscriptions (real time polls instead).
-    on_data: Vec<Wake>,
     polled: bool,
     last_flush: std::time::Instant,
     /// Lockstep: polls in a row that found nothing.
@@ -646,10 +645,25 @@ struct RecorderTask<'a> {
 const IDLE_POLLS: u32 = 8;
 const IDLE_POLL_PERIOD: core::time::Duration = core::time::Duration::from_millis(8);
 
+/// What wakes the recorder.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// A subscriber has samples (when it is not polled).
+    Data,
+    /// The polling period, or (not polled) time to beat.
+    Interval,
+}
+
 impl Task for RecorderTask<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
         let rec = &mut self.rec;
-        if self.polled || self.on_data.contains(&woke) {
+        let read = match woke {
+            Woke::Data => true,
+            Woke::Interval => self.polled,
+        };
+        if read {
             let n = rec.drain(self.subs)?;
             rec.write(false)?;
             if rec.lockstep && self.polled {
@@ -871,36 +885,33 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         rec.recent = Some(Recent::new(&rec.topics, &crossing));
     }
 
-    let (mut guards, mut on_data) = (Vec::new(), Vec::new());
+    let mut inputs = p.inputs();
     if !polled {
         for s in &subs {
-            let (guard, wake) = p.attach(s.sub.listener()?)?;
-            guards.push(guard);
-            on_data.push(wake);
+            inputs.on(s.sub.listener()?, Woke::Data)?;
         }
     }
-    // Real time: the polling period. Lockstep: wakes an idle process so that it still beats (a
+    // Polled: the polling period. Not polled: wakes an idle process so that it still beats (a
     // busy one beats from `Heartbeat::tick`).
-    let _interval = p
-        .waitset
-        .attach_interval(match (polled, args.lockstep) {
+    inputs.every(
+        match (polled, args.lockstep) {
             (true, false) => POLL_PERIOD,
             (true, true) => LOCKSTEP_POLL_PERIOD,
             (false, _) => HEARTBEAT_PERIOD,
-        })
-        .map_err(ws_err)?;
+        },
+        Woke::Interval,
+    )?;
     heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(file = %path.display(), "recorder ready");
 
     let task = RecorderTask {
         rec,
         subs: &subs,
-        on_data,
         polled,
         last_flush: std::time::Instant::now(),
         idle_polls: 0,
     };
-    p.drive(task)
+    p.drive(task, inputs)
 }
 
 #[cfg(test)]

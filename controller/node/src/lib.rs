@@ -21,7 +21,7 @@ use althold_runtime::control::{
     self, Answer, ControlOp, ControlResponse, ControlServer, PendingRequest,
 };
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::sample;
 use althold_wire::sample::{
@@ -1886,10 +1886,8 @@ fn finish_tunes(host: &mut Host, tunes: &mut Vec<PendingTune>) {
 struct ExternalPorts<'a> {
     request_tx: &'a Tx<ProposalRequest>,
     proposal_rx: &'a Rx<Proposal>,
-    on_proposal: Wake,
     /// Real time: fires at the deadline of the sample being asked about.
     deadline: &'a althold_runtime::clock::DeadlineTimer,
-    on_deadline: Wake,
     deadline_ns: u64,
 }
 
@@ -1908,8 +1906,6 @@ struct ControllerTask<'a> {
     estimate_tx: Option<&'a Tx<Estimate>>,
     event_tx: &'a Tx<ControlEvent>,
     server: &'a ControlServer,
-    on_meas: Wake,
-    on_ctl: Wake,
     ext: Option<ExternalPorts<'a>>,
     /// Measurements that arrived while an earlier one waits for proposals, in order.
     queue: std::collections::VecDeque<(althold_wire::sample::Stamp, Measurement)>,
@@ -2109,9 +2105,26 @@ impl ControllerTask<'_> {
     }
 }
 
+/// What wakes the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// The link's measurements.
+    Measurement,
+    /// `althold switch|tune|ref|status|adapt`.
+    Control,
+    /// External controllers' proposals.
+    Proposal,
+    /// Real time: the external controllers' deadline for the sample asked about.
+    Deadline,
+    /// Time to beat.
+    Beat,
+}
+
 impl Task for ControllerTask<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
-        if woke == self.on_ctl {
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
+        if let Woke::Control = woke {
             let (host, tunes, cfg, check) = (
                 &mut self.host,
                 &mut self.tunes,
@@ -2121,18 +2134,17 @@ impl Task for ControllerTask<'_> {
             self.server
                 .drain(|request| serve(host, request, tunes, cfg, check))?;
         }
+        // Retunes and designs finished in the background are taken at any wake-up.
         finish_tunes(&mut self.host, &mut self.tunes);
         self.finish_adapt();
-        if let Some(ext) = &self.ext {
-            if woke == ext.on_proposal {
-                self.on_proposals()?;
-            } else if woke == ext.on_deadline {
-                self.on_deadline()?;
+        match woke {
+            Woke::Proposal => self.on_proposals()?,
+            Woke::Deadline => self.on_deadline()?,
+            Woke::Measurement => {
+                let queue = &mut self.queue;
+                self.meas_rx.drain(|stamp, m| queue.push_back((stamp, m)))?;
             }
-        }
-        if woke == self.on_meas {
-            let queue = &mut self.queue;
-            self.meas_rx.drain(|stamp, m| queue.push_back((stamp, m)))?;
+            Woke::Control | Woke::Beat => {}
         }
         self.pump()?;
         Ok(true)
@@ -2210,9 +2222,6 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         None
     };
     let server = ControlServer::new(&p.node, graph::GNC_CONTROL, id)?;
-    let (_g_meas, on_meas) = p.attach(meas_rx.listener()?)?;
-    let (_g_ctl, on_ctl) = p.attach(server.listener())?;
-    let _wake_to_beat = p.wake_to_beat()?;
     // The external controllers' services exist only in a graph that has some.
     let has_externals = !host.externals.is_empty();
     let request_tx = has_externals
@@ -2222,19 +2231,18 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         .then(|| p.subscriber(graph::GNC_EXT_PROPOSAL))
         .transpose()?;
     let deadline = althold_runtime::clock::DeadlineTimer::new()?;
-    let mut guards = Vec::new();
+    let mut inputs = p.inputs();
+    inputs.on(meas_rx.listener()?, Woke::Measurement)?;
+    inputs.on(server.listener(), Woke::Control)?;
+    inputs.every_beat(Woke::Beat)?;
     let ext = match (&request_tx, &proposal_rx) {
         (Some(request_tx), Some(proposal_rx)) => {
-            let (g_prop, on_proposal) = p.attach(proposal_rx.listener()?)?;
-            let (g_deadline, on_deadline) = p.attach(&deadline)?;
-            guards.push(g_prop);
-            guards.push(g_deadline);
+            inputs.on(proposal_rx.listener()?, Woke::Proposal)?;
+            inputs.on(&deadline, Woke::Deadline)?;
             Some(ExternalPorts {
                 request_tx,
                 proposal_rx,
-                on_proposal,
                 deadline: &deadline,
-                on_deadline,
                 deadline_ns: (cfg.controller.external.deadline_ms * 1e6) as u64,
             })
         }
@@ -2245,10 +2253,9 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
     }
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(controller = %cfg.controller.kind, externals = host.externals.len(), "controller ready");
-    let mut inputs: Vec<(Wake, &dyn althold_runtime::ports::Input)> =
-        vec![(on_meas.clone(), &meas_rx)];
-    if let (Some(e), Some(rx)) = (&ext, &proposal_rx) {
-        inputs.push((e.on_proposal.clone(), rx));
+    inputs.poll(&meas_rx, Woke::Measurement)?;
+    if let Some(rx) = &proposal_rx {
+        inputs.poll(rx, Woke::Proposal)?;
     }
     let task = ControllerTask {
         args,
@@ -2262,8 +2269,6 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         estimate_tx: estimate_tx.as_ref(),
         event_tx: &event_tx,
         server: &server,
-        on_meas,
-        on_ctl,
         ext,
         queue: std::collections::VecDeque::with_capacity(64),
         asked_at: 0,
@@ -2271,7 +2276,7 @@ pub fn run(args: &NodeArgs, check: TuningCheck) -> Result<()> {
         announced: false,
         reference_seq: 0,
     };
-    p.drive_polling(task, &inputs)
+    p.drive(task, inputs)
 }
 
 #[cfg(test)]

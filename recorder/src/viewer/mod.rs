@@ -16,7 +16,7 @@ mod subprotocol;
 use crate::mcap_io;
 use crate::node::{Read, Sub, Take};
 use althold_runtime::control::{LinkClient, LinkDirection, LinkRequest, LinkResponse};
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::sample::{BAND_M, Command, Measurement, Role, Stamp, state};
 use anyhow::{Context, Result, anyhow, bail};
@@ -257,7 +257,10 @@ impl ViewerTask {
 }
 
 impl Task for ViewerTask {
-    fn on_wake(&mut self, _woke: Wake) -> Result<bool> {
+    /// One input: the polling period.
+    type Input = ();
+
+    fn on_wake(&mut self, (): ()) -> Result<bool> {
         for (ch, (sub, channel, per_drone)) in self.subs.iter().enumerate() {
             let mut forward = Forward {
                 channel,
@@ -369,7 +372,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let inner = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
     let public = subprotocol::serve(&cfg.live.addr, inner, cfg.live.backlog)
         .context("live.addr / up --live")?;
-    let _interval = p.waitset.attach_interval(POLL_PERIOD).map_err(ws_err)?;
+    let mut inputs = p.inputs();
+    inputs.every(POLL_PERIOD, ())?;
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(
         "live view on ws://{public} (Foxglove: Open connection → Foxglove WebSocket; \
@@ -387,7 +391,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         last_seq: HashMap::new(),
         last_link_ask: Instant::now(),
     };
-    let r = p.drive(task);
+    let r = p.drive(task, inputs);
     let _ = server.stop();
     r
 }

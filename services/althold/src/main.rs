@@ -94,7 +94,7 @@ fn joined_graph(cmd: &Cmd) -> Option<String> {
             t.name.clone()
         }
         Cmd::Node(a) => {
-            althold_runtime::runtime::node_config(a.config.as_ref()?, a.drone_index, false)
+            althold_runtime::runtime::node_config(a.config.as_ref()?, a.drone_index)
                 .ok()?
                 .graph
                 .name

@@ -22,7 +22,7 @@ use althold_runtime::control::{
     Answer, ControlOp, ControlRequest, DroneOp, DroneRequest, LinkOp, LinkRequest,
 };
 use althold_runtime::ports::{self, Rx};
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, ws_err};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::sample::{
     BAND_M, Command, ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, direction,
@@ -166,7 +166,10 @@ impl WebTask {
 }
 
 impl Task for WebTask {
-    fn on_wake(&mut self, _woke: Wake) -> Result<bool> {
+    /// One input: the polling period.
+    type Input = ();
+
+    fn on_wake(&mut self, (): ()) -> Result<bool> {
         let hub = self.hub.clone();
         let mut hub = hub.lock().unwrap_or_else(|e| e.into_inner());
         let mut seen = Vec::new();
@@ -755,7 +758,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         let (graph, ids, hub) = (cfg.graph.name.clone(), ids.clone(), hub.clone());
         std::thread::spawn(move || watch_state(graph, ids, hub, stopped))
     };
-    let _interval = p.waitset.attach_interval(POLL_PERIOD).map_err(ws_err)?;
+    let mut inputs = p.inputs();
+    inputs.every(POLL_PERIOD, ())?;
     p.heartbeat.publish(state::READY, 0, 0)?;
     match &token {
         Some(t) => tracing::info!(
@@ -773,7 +777,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         missed: 0,
         last_seq: BTreeMap::new(),
     };
-    let r = p.drive(task);
+    let r = p.drive(task, inputs);
     drop(stop);
     for _ in 0..WORKERS {
         server.unblock();

@@ -16,7 +16,7 @@ use althold_runtime::control::{
 use althold_runtime::lockstep::{Barrier, Relay};
 use althold_runtime::ports::Rx;
 use althold_runtime::ports::Tx;
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph::{self, Wire};
 use althold_wire::sample::{
     Command, LinkEvent, Measurement, Role, StepDone, direction, link_cause, state,
@@ -279,90 +279,136 @@ struct LinkProcess<'a> {
     server: &'a LinkServer,
     step_tx: &'a Tx<StepDone>,
     timer: &'a DeadlineTimer,
-    on_meas: Wake,
-    on_cmd: Wake,
-    on_ctl: Wake,
-    on_timer: Wake,
+}
+
+/// What wakes the link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// The drone side's measurements (downlink).
+    Measurement,
+    /// The controller's commands (uplink).
+    Command,
+    /// `althold link set|show`.
+    Control,
+    /// Real time: something in flight is due.
+    Timer,
+    /// Time to beat.
+    Beat,
+}
+
+impl LinkProcess<'_> {
+    /// Answers `althold link set|show`.
+    fn serve(&mut self) -> Result<()> {
+        let now = if self.lockstep {
+            self.tick.now()
+        } else {
+            monotonic_ns()
+        };
+        self.server.try_drain(|request| {
+            let response = self.link.serve(request.payload(), now)?;
+            control::answer(request, response);
+            anyhow::Ok(())
+        })
+    }
+
+    /// Lockstep: the tick's measurement opens it and goes down at once (due now).
+    fn lockstep_measurements(&mut self) -> Result<()> {
+        self.drone_meas_rx.try_drain(|stamp, m| {
+            if !self.announced {
+                self.announced = true;
+                self.link.announce_specs(stamp.sent_ns)?;
+            }
+            self.tick.open(m.seq, stamp.sent_ns);
+            self.link.task.on_measurement(stamp.sent_ns, m);
+            let n = self.link.release_down(self.tick.now())?;
+            self.tick.released(n);
+            anyhow::Ok(())
+        })?;
+        Ok(())
+    }
+
+    /// Lockstep: the controller's answers to the tick's measurements.
+    fn lockstep_commands(&mut self) -> Result<()> {
+        let mut answered = 0;
+        self.gnc_cmd_rx.drain(|stamp, c| {
+            answered += 1;
+            self.link.task.on_command(stamp.sent_ns, c);
+        })?;
+        self.tick.answered(answered);
+        Ok(())
+    }
+
+    /// Lockstep: once every measurement released was answered, the commands go up and the
+    /// plant is told the tick is done.
+    fn close_tick(&mut self) -> Result<()> {
+        if let Some((k, t)) = self.tick.close() {
+            self.link.release_up(t)?;
+            self.step_tx.send(
+                &StepDone {
+                    tick: k,
+                    time_ns: t,
+                    commands: self.link.drone_cmd_tx.sent(),
+                },
+                t,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Real time: measurements enter the link when stamped (or, split, when they arrive).
+    fn measurements(&mut self) -> Result<()> {
+        let on_receipt = self.on_receipt;
+        self.drone_meas_rx.try_drain(|stamp, m| {
+            if !self.announced {
+                self.announced = true;
+                self.link.announce_specs(monotonic_ns())?;
+            }
+            let entered = if on_receipt {
+                monotonic_ns()
+            } else {
+                stamp.sent_ns
+            };
+            self.link.task.on_measurement(entered, m);
+            anyhow::Ok(())
+        })?;
+        Ok(())
+    }
+
+    /// Real time: releases what is due both ways and arms the timer for the next.
+    fn release_due(&mut self) -> Result<()> {
+        let now = monotonic_ns();
+        self.link.release_down(now)?;
+        self.link.release_up(now)?;
+        match self.link.task.next_due() {
+            Some(due) => self.timer.arm_at(due)?,
+            None => self.timer.disarm()?,
+        }
+        Ok(())
+    }
 }
 
 impl Task for LinkProcess<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
-        if woke == self.on_ctl {
-            let now = if self.lockstep {
-                self.tick.now()
-            } else {
-                monotonic_ns()
-            };
-            self.server.try_drain(|request| {
-                let response = self.link.serve(request.payload(), now)?;
-                control::answer(request, response);
-                anyhow::Ok(())
-            })?;
-        }
-        if self.lockstep {
-            if woke == self.on_meas {
-                self.drone_meas_rx.try_drain(|stamp, m| {
-                    if !self.announced {
-                        self.announced = true;
-                        self.link.announce_specs(stamp.sent_ns)?;
-                    }
-                    self.tick.open(m.seq, stamp.sent_ns);
-                    self.link.task.on_measurement(stamp.sent_ns, m);
-                    let n = self.link.release_down(self.tick.now())?;
-                    self.tick.released(n);
-                    anyhow::Ok(())
-                })?;
-            }
-            if woke == self.on_cmd {
-                let mut answered = 0;
-                self.gnc_cmd_rx.drain(|stamp, c| {
-                    answered += 1;
-                    self.link.task.on_command(stamp.sent_ns, c);
-                })?;
-                self.tick.answered(answered);
-            }
-            if let Some((k, t)) = self.tick.close() {
-                self.link.release_up(t)?;
-                self.step_tx.send(
-                    &StepDone {
-                        tick: k,
-                        time_ns: t,
-                        commands: self.link.drone_cmd_tx.sent(),
-                    },
-                    t,
-                )?;
-            }
-        } else {
-            if woke == self.on_meas {
-                let on_receipt = self.on_receipt;
-                self.drone_meas_rx.try_drain(|stamp, m| {
-                    if !self.announced {
-                        self.announced = true;
-                        self.link.announce_specs(monotonic_ns())?;
-                    }
-                    let entered = if on_receipt {
-                        monotonic_ns()
-                    } else {
-                        stamp.sent_ns
-                    };
-                    self.link.task.on_measurement(entered, m);
-                    anyhow::Ok(())
-                })?;
-            }
-            if woke == self.on_cmd {
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
+        match (woke, self.lockstep) {
+            (Woke::Control, _) => self.serve()?,
+            (Woke::Measurement, true) => self.lockstep_measurements()?,
+            (Woke::Command, true) => self.lockstep_commands()?,
+            (Woke::Measurement, false) => self.measurements()?,
+            (Woke::Command, false) => {
                 self.gnc_cmd_rx
                     .drain(|stamp, c| self.link.task.on_command(stamp.sent_ns, c))?;
             }
-            if woke == self.on_timer {
+            (Woke::Timer, false) => {
                 self.timer.clear();
             }
-            let now = monotonic_ns();
-            self.link.release_down(now)?;
-            self.link.release_up(now)?;
-            match self.link.task.next_due() {
-                Some(due) => self.timer.arm_at(due)?,
-                None => self.timer.disarm()?,
-            }
+            (Woke::Timer | Woke::Beat, _) => {}
+        }
+        if self.lockstep {
+            self.close_tick()?;
+        } else {
+            self.release_due()?;
         }
         Ok(true)
     }
@@ -454,12 +500,15 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     };
     let step_tx = p.publisher(graph::SIM_STEP)?;
     let server = LinkServer::new(&p.node, graph::LINK_CONTROL, id)?;
-    let (_g_meas, on_meas) = p.attach(drone_meas_rx.listener()?)?;
-    let (_g_cmd, on_cmd) = p.attach(gnc_cmd_rx.listener()?)?;
-    let (_g_ctl, on_ctl) = p.attach(server.listener())?;
     let timer = DeadlineTimer::new()?;
-    let (_g_timer, on_timer) = p.attach(&timer)?;
-    let _wake_to_beat = p.wake_to_beat()?;
+    let mut inputs = p.inputs();
+    inputs.on(drone_meas_rx.listener()?, Woke::Measurement)?;
+    inputs.on(gnc_cmd_rx.listener()?, Woke::Command)?;
+    inputs.on(server.listener(), Woke::Control)?;
+    inputs.on(&timer, Woke::Timer)?;
+    inputs.every_beat(Woke::Beat)?;
+    inputs.poll(&drone_meas_rx, Woke::Measurement)?;
+    inputs.poll(&gnc_cmd_rx, Woke::Command)?;
 
     let lockstep = args.lockstep;
     p.heartbeat.publish(state::READY, 0, 0)?;
@@ -476,12 +525,6 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         server: &server,
         step_tx: &step_tx,
         timer: &timer,
-        on_meas: on_meas.clone(),
-        on_cmd: on_cmd.clone(),
-        on_ctl,
-        on_timer,
     };
-    let inputs: [(Wake, &dyn althold_runtime::ports::Input); 2] =
-        [(on_meas, &drone_meas_rx), (on_cmd, &gnc_cmd_rx)];
-    p.drive_polling(task, &inputs)
+    p.drive(task, inputs)
 }

@@ -36,7 +36,7 @@
 
 use althold_runtime::clock::monotonic_ns;
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, NodeArgs, Wake};
+use althold_runtime::runtime::{Beat, NodeArgs};
 use althold_wire::graph;
 use althold_wire::sample::{Role, Stamp, state};
 use althold_wire::text::NodeName;
@@ -118,7 +118,7 @@ impl NodeOptions {
         }
         althold_config::config::validate_node_name(&node)?;
         let mut config = match config_path {
-            Some(p) => althold_runtime::runtime::node_config(p.as_ref(), drone_index, lockstep)?,
+            Some(p) => althold_runtime::runtime::node_config(p.as_ref(), drone_index)?,
             None => GraphConfig::default(),
         };
         if let Some(name) = graph_name {
@@ -163,8 +163,9 @@ pub fn run_controller_with<C: Controller>(opts: &NodeOptions, controller: C) -> 
     let p = join(opts)?;
     let request_rx = p.subscriber(graph::GNC_EXT_REQUEST)?;
     let proposal_tx = p.publisher(graph::GNC_EXT_PROPOSAL)?;
-    let (_guard, on_request) = p.attach(request_rx.listener()?)?;
-    let _wake_to_beat = p.wake_to_beat()?;
+    let mut inputs = p.inputs();
+    inputs.on(request_rx.listener()?, Woke::Request)?;
+    inputs.every_beat(Woke::Beat)?;
     p.heartbeat.publish(state::READY, 0, 0)?;
     tracing::info!(
         node = %opts.node,
@@ -174,20 +175,31 @@ pub fn run_controller_with<C: Controller>(opts: &NodeOptions, controller: C) -> 
         "external controller ready on {}",
         graph::GNC_EXT_REQUEST.name(opts.config.graph.drone_id)
     );
-    p.drive(ControllerNode {
-        controller,
-        name: NodeName::cut(&opts.node),
-        drone_id: opts.config.graph.drone_id,
-        // A lockstep recording must not depend on the pid; only real time uses it (to tell a
-        // dead node's silence from a slow one's).
-        pid: if opts.lockstep { 0 } else { std::process::id() },
-        lockstep: opts.lockstep,
-        request_rx: &request_rx,
-        proposal_tx: &proposal_tx,
-        on_request,
-        answered: 0,
-        skipped: 0,
-    })
+    p.drive(
+        ControllerNode {
+            controller,
+            name: NodeName::cut(&opts.node),
+            drone_id: opts.config.graph.drone_id,
+            // A lockstep recording must not depend on the pid; only real time uses it (to tell a
+            // dead node's silence from a slow one's).
+            pid: if opts.lockstep { 0 } else { std::process::id() },
+            lockstep: opts.lockstep,
+            request_rx: &request_rx,
+            proposal_tx: &proposal_tx,
+            answered: 0,
+            skipped: 0,
+        },
+        inputs,
+    )
+}
+
+/// What wakes an external controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// The bank asks for a proposal.
+    Request,
+    /// Time to beat.
+    Beat,
 }
 
 struct ControllerNode<'a, C: Controller> {
@@ -198,7 +210,6 @@ struct ControllerNode<'a, C: Controller> {
     lockstep: bool,
     request_rx: &'a Rx<ProposalRequest>,
     proposal_tx: &'a Tx<Proposal>,
-    on_request: Wake,
     answered: u64,
     /// Real time: requests passed over because a newer one had come.
     skipped: u64,
@@ -227,21 +238,15 @@ impl<C: Controller> ControllerNode<'_, C> {
 }
 
 impl<C: Controller> Task for ControllerNode<'_, C> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
-        if woke != self.on_request {
-            return Ok(true);
-        }
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
+        let Woke::Request = woke else {
+            return Ok(true); // a beat
+        };
         let rx = self.request_rx;
         if self.lockstep {
-            let mut failed = None;
-            rx.drain(|stamp, r| {
-                if failed.is_none() {
-                    failed = self.answer(stamp, &r).err();
-                }
-            })?;
-            if let Some(e) = failed {
-                return Err(e);
-            }
+            rx.try_drain(|stamp, r| self.answer(stamp, &r))?;
         } else {
             let mut newest = None;
             rx.drain(|stamp, r| {

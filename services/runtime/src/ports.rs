@@ -374,7 +374,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
 }
 
 /// A subscriber a polling loop can probe, whatever its payload type.
-pub trait Input {
+pub trait Polled {
     /// Whether a sample is queued ([`Rx::has_samples`]).
     fn has_samples(&self) -> Result<bool>;
     /// Consumes the pending wake-ups ([`Rx::clear_wakeups`]).
@@ -383,7 +383,7 @@ pub trait Input {
     fn polled_by_loop(&self);
 }
 
-impl<T: Debug + ZeroCopySend + Copy + 'static> Input for Rx<T> {
+impl<T: Debug + ZeroCopySend + Copy + 'static> Polled for Rx<T> {
     fn has_samples(&self) -> Result<bool> {
         Rx::has_samples(self)
     }
@@ -401,7 +401,7 @@ pub struct Rx<T: Debug + ZeroCopySend + Copy + 'static> {
     listener: Option<Listener<ipc::Service>>,
     name: String,
     /// A polling lockstep loop consumes this subscriber's wake-ups itself, once, before it
-    /// blocks ([`Input::polled_by_loop`]).
+    /// blocks ([`Polled::polled_by_loop`]).
     loop_clears_wakeups: core::cell::Cell<bool>,
 }
 

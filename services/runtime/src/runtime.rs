@@ -7,11 +7,10 @@ use iceoryx2::prelude::*;
 pub use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::alloc_count::{inside, outside};
 use crate::doorbell::{ASLEEP, AWAKE, Bells, Doorbell, POLLING_ROLES};
-use crate::ports::{self, Delivery, Input, Rx, Tx};
+use crate::ports::{self, Delivery, Polled, Rx, Tx};
 use althold_config::GraphConfig;
 use althold_config::config::Patience;
 use althold_wire::graph::HEARTBEAT_PERIOD;
@@ -105,14 +104,8 @@ pub fn init_logging(child: bool) {
 }
 
 /// The config a process of drone index `drone_index` runs with (`--config`, `--drone-index`):
-/// drone j of `up --drones N` gets its own services (id + j) and its own noise (seed + j). Also
-/// sets the real-time event loops' spin-then-block time (`graph.spin_us`; lockstep polls
-/// instead, see [`Process::drive_polling`]).
-pub fn node_config(
-    path: &std::path::Path,
-    drone_index: u32,
-    lockstep: bool,
-) -> Result<GraphConfig> {
+/// drone j of `up --drones N` gets its own services (id + j) and its own noise (seed + j).
+pub fn node_config(path: &std::path::Path, drone_index: u32) -> Result<GraphConfig> {
     use anyhow::Context;
     let mut config = GraphConfig::from_file(path)?;
     if drone_index > 0 {
@@ -123,11 +116,6 @@ pub fn node_config(
             .context("--drone-index: drone id out of range")?;
         config.graph.seed = config.graph.seed.wrapping_add(u64::from(drone_index));
     }
-    set_spin(Duration::from_micros(if lockstep {
-        0
-    } else {
-        config.graph.spin_us
-    }));
     Ok(config)
 }
 
@@ -195,8 +183,8 @@ pub struct Process {
     pub node: Rc<Node<ipc::Service>>,
     /// Its status on `graph/status`.
     pub heartbeat: Heartbeat,
-    /// What its event loop blocks in.
-    pub waitset: WaitSet<ipc::Service>,
+    /// What its event loop blocks in (a task names its attachments in [`Inputs`]).
+    waitset: WaitSet<ipc::Service>,
     /// Its role.
     pub role: Role,
     /// The drone it serves.
@@ -204,8 +192,11 @@ pub struct Process {
     /// Lockstep: publishers block instead of dropping.
     pub delivery: Delivery,
     /// A polling lockstep process: its doorbell and how long it polls an idle graph before it
-    /// blocks ([`Self::drive_polling`]).
+    /// blocks ([`Self::drive`]).
     polling: Option<(Doorbell, Duration)>,
+    /// How long its real-time event loop spins after a wake-up before it blocks
+    /// (`graph.spin_us`; zero in lockstep, whose chain polls instead).
+    spin: Duration,
 }
 
 impl Process {
@@ -253,6 +244,7 @@ impl Process {
             drone_id,
             delivery: Delivery::for_mode(args.lockstep),
             polling,
+            spin: Duration::from_micros(if args.lockstep { 0 } else { cfg.graph.spin_us }),
         })
     }
 
@@ -280,54 +272,57 @@ impl Process {
         Ok(ports::open(&self.node, topic, self.drone_id)?.subscriber()?)
     }
 
-    /// Wakes the event loop when `source` (a listener, a timer, a socket) has an event. Keep the
-    /// guard for as long as the loop runs; the [`Wake`] is what [`Task::on_wake`] is told.
-    pub fn attach<'a, S: SynchronousMultiplexing + core::fmt::Debug + ?Sized>(
-        &'a self,
-        source: &'a S,
-    ) -> Result<(WaitSetGuard<'a, 'a, ipc::Service>, Wake)> {
-        let guard = self.waitset.attach_notification(source).map_err(ws_err)?;
-        let wake = WaitSetAttachmentId::from_guard(&guard);
-        Ok((guard, wake))
+    /// The inputs of a task of this process, to name with [`Inputs::on`], [`Inputs::every`]
+    /// and [`Inputs::poll`] and hand to [`Self::drive`].
+    pub fn inputs<I: Copy + PartialEq>(&self) -> Inputs<'_, I> {
+        Inputs {
+            waitset: &self.waitset,
+            guards: Vec::new(),
+            intervals: Vec::new(),
+            which: Vec::new(),
+            polled: Vec::new(),
+        }
     }
 
-    /// Wakes an idle process so that it still beats; a busy one beats from [`Heartbeat::tick`].
-    pub fn wake_to_beat(&self) -> Result<WaitSetGuard<'_, 'static, ipc::Service>> {
-        self.waitset
-            .attach_interval(HEARTBEAT_PERIOD)
-            .map_err(ws_err)
-    }
-
-    /// Runs `task` until its work is done or the process is told to stop ([`Task`]).
-    pub fn drive<T: Task>(&self, task: T) -> Result<()> {
-        self.drive_polling(task, &[])
-    }
-
-    /// [`Self::drive`] for a task whose samples come from `inputs` (each with the [`Wake`] of its
-    /// listener). In lockstep, for the roles that poll ([`crate::doorbell::POLLING_ROLES`],
-    /// `graph.lockstep_spin_us` > 0), the loop takes them by polling the subscribers' shared
+    /// Runs `task` until its work is done or the process is told to stop ([`Task`]), woken by
+    /// `inputs`: on every wake-up it is handed the input that fired. In lockstep, for the roles
+    /// that poll ([`crate::doorbell::POLLING_ROLES`], `graph.lockstep_spin_us` > 0), the loop
+    /// takes the samples of the subscribers named by [`Inputs::poll`] by polling their shared
     /// memory, yielding the CPU between polls, and blocks only after the graph was idle for
-    /// `lockstep_spin_us`; its other attachments (control plane, timers, the beat) are looked at
-    /// about every [`OTHERS_PERIOD`]. Otherwise (real time) it is the event loop.
-    pub fn drive_polling<T: Task>(&self, mut task: T, inputs: &[(Wake, &dyn Input)]) -> Result<()> {
-        let mut step = |woke| {
-            let more = task.on_wake(woke)?;
+    /// `lockstep_spin_us`; its other inputs (control plane, timers, the beat) are looked at
+    /// about every [`OTHERS_PERIOD`]. Otherwise it is the event loop, which spins for
+    /// `graph.spin_us` in real time before it blocks.
+    pub fn drive<T: Task>(&self, mut task: T, inputs: Inputs<'_, T::Input>) -> Result<()> {
+        let Inputs {
+            waitset: _,
+            guards: _guards,
+            intervals: _intervals,
+            which,
+            polled,
+        } = inputs;
+        let mut step = |woke: Wake| {
+            // Every attachment is named (`Inputs` makes them all); one that is not has no task
+            // work, but the wake-up still beats.
+            let more = match which.iter().find(|(w, _)| *w == woke) {
+                Some((_, input)) => task.on_wake(*input)?,
+                None => true,
+            };
             let b = task.beat();
             // Every wake-up may beat (the interval alone starves under load).
             self.heartbeat
                 .tick_with(b.state, b.processed, b.rejected, b.fault, || task.detail())?;
             Ok(more)
         };
+        let before = crate::alloc_count::allocations();
         let told_to_stop = match &self.polling {
-            Some((bell, spin)) if !inputs.is_empty() => {
-                let before = crate::alloc_count::allocations();
-                let r = poll_loop(&self.waitset, bell, *spin, inputs, &mut step)
-                    .with_context(|| self.role.name().to_string());
-                crate::alloc_count::report(self.role.name(), before);
-                r?
+            Some((bell, spin)) if !polled.is_empty() => {
+                poll_loop(&self.waitset, bell, *spin, &polled, &mut step)
             }
-            _ => self.run(step)?,
-        };
+            _ => run_event_loop(&self.waitset, self.spin, &mut step),
+        }
+        .with_context(|| self.role.name().to_string());
+        crate::alloc_count::report(self.role.name(), before);
+        let told_to_stop = told_to_stop?;
         // The last figure (the plant's stepping time in lockstep) goes with the final status.
         let detail = task.detail();
         let last = task.stop(!told_to_stop)?;
@@ -344,18 +339,69 @@ impl Process {
         }
         Ok(())
     }
-
-    /// The event loop ([`event_loop`]), its errors in the context of the role.
-    pub fn run<F>(&self, step: F) -> Result<bool>
-    where
-        F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
-    {
-        event_loop(&self.waitset, self.role.name(), step)
-    }
 }
 
-/// Which attachment woke a process ([`Process::attach`], [`Task::on_wake`]).
-pub type Wake = WaitSetAttachmentId<ipc::Service>;
+/// Which attachment of a WaitSet fired (inside the runtime; a task is handed its own
+/// [`Task::Input`]).
+type Wake = WaitSetAttachmentId<ipc::Service>;
+
+/// A task's inputs: which of its own wake-ups ([`Task::Input`]) each WaitSet attachment is, and,
+/// in a polling lockstep process, which subscribers the loop polls. Made by
+/// [`Process::inputs`]; [`Process::drive`] holds the attachments for as long as its loop runs.
+pub struct Inputs<'a, I> {
+    waitset: &'a WaitSet<ipc::Service>,
+    guards: Vec<WaitSetGuard<'a, 'a, ipc::Service>>,
+    intervals: Vec<WaitSetGuard<'a, 'static, ipc::Service>>,
+    which: Vec<(Wake, I)>,
+    polled: Vec<(Wake, &'a dyn Polled)>,
+}
+
+impl<'a, I: Copy + PartialEq> Inputs<'a, I> {
+    /// Wakes the task with `input` when `source` (a listener, a timer, a socket) has an event.
+    pub fn on<S: SynchronousMultiplexing + core::fmt::Debug + ?Sized>(
+        &mut self,
+        source: &'a S,
+        input: I,
+    ) -> Result<()> {
+        let waitset: &'a WaitSet<ipc::Service> = self.waitset;
+        let guard = waitset.attach_notification(source).map_err(ws_err)?;
+        self.keep(guard, input);
+        Ok(())
+    }
+
+    /// Wakes the task with `input` every `period`.
+    pub fn every(&mut self, period: Duration, input: I) -> Result<()> {
+        let waitset: &'a WaitSet<ipc::Service> = self.waitset;
+        let guard = waitset.attach_interval(period).map_err(ws_err)?;
+        self.which
+            .push((WaitSetAttachmentId::from_guard(&guard), input));
+        self.intervals.push(guard);
+        Ok(())
+    }
+
+    /// Wakes an idle task with `input` every heartbeat period, so that it still beats (a busy
+    /// one beats on its other wake-ups, [`Heartbeat::tick`]).
+    pub fn every_beat(&mut self, input: I) -> Result<()> {
+        self.every(HEARTBEAT_PERIOD, input)
+    }
+
+    /// In a polling lockstep process, the loop polls `rx` and hands the task `input` when it has
+    /// samples: the input [`Self::on`] named for `rx`'s listener (elsewhere the listener wakes
+    /// it, and this changes nothing).
+    pub fn poll(&mut self, rx: &'a dyn Polled, input: I) -> Result<()> {
+        let Some((wake, _)) = self.which.iter().find(|(_, i)| *i == input) else {
+            bail!("a polled input must be attached first (`Inputs::on` its listener)");
+        };
+        self.polled.push((wake.clone(), rx));
+        Ok(())
+    }
+
+    fn keep(&mut self, guard: WaitSetGuard<'a, 'a, ipc::Service>, input: I) {
+        self.which
+            .push((WaitSetAttachmentId::from_guard(&guard), input));
+        self.guards.push(guard);
+    }
+}
 
 /// What a task's heartbeat says now ([`Task::beat`]).
 #[derive(Debug, Clone, Copy, Default)]
@@ -388,9 +434,11 @@ pub struct Detail {
 /// loop: on every wake-up it calls [`Task::on_wake`] and then beats with [`Task::beat`]; when the
 /// loop ends — the task's work done, or the process told to stop — it calls [`Task::stop`] once.
 pub trait Task {
-    /// One wake-up; `woke` says what fired (compare it with the [`Wake`]s of the task's
-    /// attachments). `Ok(false)`: its work is done.
-    fn on_wake(&mut self, woke: Wake) -> Result<bool>;
+    /// What wakes it, in its own words: typically an enum with a variant per subscriber, timer
+    /// or control plane, each named once in its [`Inputs`].
+    type Input: Copy + PartialEq;
+    /// One wake-up: `input` fired. `Ok(false)`: its work is done.
+    fn on_wake(&mut self, input: Self::Input) -> Result<bool>;
     /// What its heartbeat carries now.
     fn beat(&self) -> Beat;
     /// The role-specific figures of the heartbeat, computed only when a beat is due.
@@ -598,42 +646,16 @@ pub fn ws_err<E: core::error::Error + Send + Sync + 'static>(e: E) -> anyhow::Er
 
 /// A process's event loop: `step` on every wake-up of `waitset`, until SIGINT or SIGTERM
 /// (returns `Ok(true)`) or until `step` returns `Ok(false)`, its work done (returns `Ok(false)`).
-/// A failing step ends the loop with its error, in the context of `what`.
-pub fn event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, mut step: F) -> Result<bool>
+/// After each wake-up it polls for up to `spin` (yielding between polls) before it sleeps in the
+/// kernel: the next sample of a chain usually comes within tens of µs, and a process still on its
+/// CPU takes it without the wake-up (scheduler plus idle exit) that dominates the event-driven
+/// hop. Polls yield, so on 2 cores the process with work gets the CPU from the ones spinning.
+fn run_event_loop<F>(waitset: &WaitSet<ipc::Service>, spin: Duration, step: &mut F) -> Result<bool>
 where
     F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
 {
-    let before = crate::alloc_count::allocations();
-    let result = run_event_loop(waitset, what, &mut step);
-    crate::alloc_count::report(what, before);
-    result
-}
-
-/// How long a process polls its WaitSet (yielding the CPU between polls) before it blocks; zero:
-/// block at once. See [`set_spin`].
-static SPIN_NS: AtomicU64 = AtomicU64::new(0);
-
-/// Spin-then-block waiting for every [`event_loop`] of this process: after each wake-up, poll
-/// for up to `spin` before sleeping in the kernel. The next sample of a lockstep chain usually
-/// comes within tens of µs, and a process that is still on its CPU takes it without the wake-up
-/// (scheduler plus idle exit) that dominates the event-driven hop. Polls yield, so on 2 cores the
-/// process with work gets the CPU from the ones spinning.
-pub fn set_spin(spin: Duration) {
-    SPIN_NS.store(
-        spin.as_nanos().min(u128::from(u64::MAX)) as u64,
-        Ordering::Relaxed,
-    );
-}
-
-fn run_event_loop<F>(waitset: &WaitSet<ipc::Service>, what: &str, step: &mut F) -> Result<bool>
-where
-    F: FnMut(WaitSetAttachmentId<ipc::Service>) -> Result<bool>,
-{
-    let spin = Duration::from_nanos(SPIN_NS.load(Ordering::Relaxed));
     loop {
-        if let Some(told_to_stop) =
-            wait_once(waitset, spin, true, step).with_context(|| what.to_string())?
-        {
+        if let Some(told_to_stop) = wait_once(waitset, spin, true, step)? {
             return Ok(told_to_stop);
         }
     }
@@ -722,7 +744,7 @@ fn poll_loop<F>(
     waitset: &WaitSet<ipc::Service>,
     bell: &Doorbell,
     spin: Duration,
-    inputs: &[(Wake, &dyn Input)],
+    inputs: &[(Wake, &dyn Polled)],
     step: &mut F,
 ) -> Result<bool>
 where

@@ -15,7 +15,7 @@
 
 use althold_config::config::GraphConfig;
 use althold_runtime::ports;
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::graph::Part;
 use althold_wire::sample::Role;
@@ -251,7 +251,6 @@ struct TunnelTask<'a> {
     /// When its last heartbeat came.
     peer_heard: Option<Instant>,
     next_discover: Instant,
-    on_remote: Wake,
     /// Wake-ups by the other host (Zenoh) and by this host's publishers.
     remote_wakes: u64,
     local_wakes: u64,
@@ -382,12 +381,27 @@ impl TunnelTask<'_> {
     }
 }
 
+/// What wakes the tunnel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// The other part's samples arrived over Zenoh.
+    Remote,
+    /// A local service to bridge has samples.
+    Local,
+    /// Time to beat.
+    Beat,
+    /// Time to look for the other part's services again.
+    Discover,
+}
+
 impl Task for TunnelTask<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
-        if woke == self.on_remote {
-            self.remote_wakes += 1;
-        } else {
-            self.local_wakes += 1;
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
+        match woke {
+            Woke::Remote => self.remote_wakes += 1,
+            // As before the inputs had names: every wake-up but the remote's counts as local.
+            Woke::Local | Woke::Beat | Woke::Discover => self.local_wakes += 1,
         }
         self.cycle();
         self.watch_peer()
@@ -478,20 +492,17 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             locals.push(listener);
         }
     }
-    let (_g_remote, on_remote) = p.attach(&remote)?;
+    let mut inputs = p.inputs();
+    inputs.on(&remote, Woke::Remote)?;
     let statuses = match cfg.tunnel.part {
         Part::Drone => Some(p.subscriber(graph::STATUS)?),
         _ => None,
     };
-    let mut guards = Vec::new();
     for l in &locals {
-        guards.push(p.attach(l)?);
+        inputs.on(l, Woke::Local)?;
     }
-    let _beat = p.wake_to_beat()?;
-    let _discover = p
-        .waitset
-        .attach_interval(DISCOVER_PERIOD)
-        .map_err(althold_runtime::runtime::ws_err)?;
+    inputs.every_beat(Woke::Beat)?;
+    inputs.every(DISCOVER_PERIOD, Woke::Discover)?;
     tracing::info!(
         part = cfg.tunnel.part.name(),
         services = crossings.len(),
@@ -510,7 +521,6 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         peer: None,
         peer_heard: None,
         next_discover: Instant::now(),
-        on_remote,
         remote_wakes: 0,
         local_wakes: 0,
         slowest_discover: Duration::ZERO,
@@ -523,7 +533,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         last_warning: None,
     };
     task.cycle();
-    p.drive(task)
+    p.drive(task, inputs)
 }
 
 #[cfg(test)]

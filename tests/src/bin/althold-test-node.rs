@@ -7,7 +7,7 @@
 
 use althold_runtime::clock::monotonic_ns;
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, Task, Wake};
+use althold_runtime::runtime::{Beat, Task};
 use althold_wire::graph;
 use althold_wire::sample::{Proposal, ProposalRequest, state};
 use althold_wire::text::NodeName;
@@ -39,15 +39,23 @@ struct Node<'a> {
     drone_id: u32,
     rx: &'a Rx<ProposalRequest>,
     tx: &'a Tx<Proposal>,
-    on_request: Wake,
     answered: u64,
 }
 
+/// What wakes the node.
+#[derive(Clone, Copy, PartialEq)]
+enum Woke {
+    Request,
+    Beat,
+}
+
 impl Task for Node<'_> {
-    fn on_wake(&mut self, woke: Wake) -> Result<bool> {
-        if woke != self.on_request {
-            return Ok(true);
-        }
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
+        let Woke::Request = woke else {
+            return Ok(true); // a beat
+        };
         let mut out = Vec::new();
         self.rx.drain(|stamp, r| out.push((stamp, r)))?;
         for (stamp, r) in out {
@@ -101,17 +109,20 @@ fn main() -> Result<()> {
     let p = althold_node::join(&opts)?;
     let rx = p.subscriber(graph::GNC_EXT_REQUEST)?;
     let tx = p.publisher(graph::GNC_EXT_PROPOSAL)?;
-    let (_guard, on_request) = p.attach(rx.listener()?)?;
-    let _wake_to_beat = p.wake_to_beat()?;
+    let mut inputs = p.inputs();
+    inputs.on(rx.listener()?, Woke::Request)?;
+    inputs.every_beat(Woke::Beat)?;
     p.heartbeat.publish(state::READY, 0, 0)?;
-    p.drive(Node {
-        how,
-        name: NodeName::cut(&opts.node),
-        lockstep: opts.lockstep,
-        drone_id: opts.config.graph.drone_id,
-        rx: &rx,
-        tx: &tx,
-        on_request,
-        answered: 0,
-    })
+    p.drive(
+        Node {
+            how,
+            name: NodeName::cut(&opts.node),
+            lockstep: opts.lockstep,
+            drone_id: opts.config.graph.drone_id,
+            rx: &rx,
+            tx: &tx,
+            answered: 0,
+        },
+        inputs,
+    )
 }

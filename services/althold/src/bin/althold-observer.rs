@@ -3,7 +3,7 @@
 //! Optional (`althold up --with observer`); it only reads, so the loop is the same with it.
 
 use althold_runtime::ports::Rx;
-use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, Wake, node_config};
+use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, node_config};
 use althold_wire::graph;
 use althold_wire::sample::Role;
 use althold_wire::sample::{Measurement, Reference, state};
@@ -29,26 +29,37 @@ const BAND_M: f64 = 0.2;
 struct Observer<'a> {
     measurements: &'a Rx<Measurement>,
     references: &'a Rx<Reference>,
-    on_meas: Wake,
-    on_ref: Wake,
     y_r: f64,
     samples: u64,
     out_of_band: u64,
     worst: f64,
 }
 
+/// What wakes the observer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    Measurement,
+    Reference,
+    Beat,
+}
+
 impl Task for Observer<'_> {
-    fn on_wake(&mut self, woke: Wake) -> anyhow::Result<bool> {
-        if woke == self.on_ref {
-            self.references.drain(|_, r| self.y_r = r.y_r_m)?;
-        }
-        if woke == self.on_meas {
-            self.measurements.drain(|_, m| {
-                let e = (m.y_m - self.y_r).abs();
-                self.samples += 1;
-                self.out_of_band += u64::from(e > BAND_M);
-                self.worst = self.worst.max(e);
-            })?;
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> anyhow::Result<bool> {
+        match woke {
+            Woke::Reference => {
+                self.references.drain(|_, r| self.y_r = r.y_r_m)?;
+            }
+            Woke::Measurement => {
+                self.measurements.drain(|_, m| {
+                    let e = (m.y_m - self.y_r).abs();
+                    self.samples += 1;
+                    self.out_of_band += u64::from(e > BAND_M);
+                    self.worst = self.worst.max(e);
+                })?;
+            }
+            Woke::Beat => {}
         }
         Ok(true)
     }
@@ -79,28 +90,25 @@ impl Task for Observer<'_> {
 fn run(a: Args) -> anyhow::Result<()> {
     let args = NodeArgs {
         restarted: a.restarted,
-        ..NodeArgs::new(
-            node_config(&a.config, a.drone_index, a.lockstep)?,
-            a.lockstep,
-        )
+        ..NodeArgs::new(node_config(&a.config, a.drone_index)?, a.lockstep)
     };
     let p = Process::new(&args, Role::Observer)?;
     let measurements = p.subscriber(graph::DRONE_MEASUREMENT)?;
     let references = p.subscriber(graph::GNC_REFERENCE)?;
-    let (_g_meas, on_meas) = p.attach(measurements.listener()?)?;
-    let (_g_ref, on_ref) = p.attach(references.listener()?)?;
-    let _beat = p.wake_to_beat()?;
+    let mut inputs = p.inputs();
+    inputs.on(measurements.listener()?, Woke::Measurement)?;
+    inputs.on(references.listener()?, Woke::Reference)?;
+    inputs.every_beat(Woke::Beat)?;
     p.heartbeat.publish(state::READY, 0, 0)?;
-    p.drive(Observer {
+    let observer = Observer {
         measurements: &measurements,
         references: &references,
-        on_meas,
-        on_ref,
         y_r: args.config.controller.reference_m,
         samples: 0,
         out_of_band: 0,
         worst: 0.0,
-    })
+    };
+    p.drive(observer, inputs)
 }
 
 fn main() {

@@ -20,7 +20,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
     for r in &a.wait_for {
         wait_for.push(Role::parse(r).with_context(|| format!("unknown role {r:?} in --wait-for"))?);
     }
-    let config = althold_runtime::runtime::node_config(config, a.drone_index, a.lockstep)?;
+    let config = althold_runtime::runtime::node_config(config, a.drone_index)?;
     let args = NodeArgs {
         config,
         drones: a.drones,
