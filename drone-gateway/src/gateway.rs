@@ -13,7 +13,7 @@ use crate::protocol::{self, AtCommand, state};
 use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
 use althold_runtime::control::{self, Answer, DroneOp, DroneResponse, DroneServer};
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, wait_for_roles};
+use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::sample::{
     Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
@@ -721,13 +721,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let server = DroneServer::new(&p.node, graph::DRONE_CONTROL, id)?;
     let heartbeat = &p.heartbeat;
     heartbeat.publish(life::STARTING, 0, 0)?;
-    if !wait_for_roles(
-        &p.node,
-        &args.wait_for,
-        id,
-        cfg.connect_patience(),
-        heartbeat,
-    )? {
+    if !p.wait_for_roles(&args.wait_for, cfg.connect_patience())? {
         return Ok(());
     }
     heartbeat.publish(life::RUNNING, 0, 0)?;

@@ -7,7 +7,7 @@
 //! - [`Snapshot`] and [`state_file`]: everything the simulated drone is, written at every
 //!   real-time tick, so that a restarted plant continues the flight instead of starting over.
 //!
-//! **Never**: I/O or clocks in [`Plant`] (the same model runs in `althold::sim`); a command older
+//! **Never**: I/O or clocks in [`Plant`] (the same model runs in `althold_studies::sim`); a command older
 //! than one already applied.
 
 pub mod node;
@@ -583,7 +583,7 @@ impl CommandHold {
 
 /// The plant as a node of the graph, in graph time: the model, its one-step command hold and
 /// its failsafe. The plant process drives it from its WaitSet in real time and lockstep, and
-/// `althold::sim` steps the same implementation in one process ([`DroneSide`]).
+/// `althold_studies::sim` steps the same implementation in one process ([`DroneSide`]).
 #[derive(Debug, Clone)]
 pub struct PlantTask {
     plant: Plant,

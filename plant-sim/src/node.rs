@@ -12,7 +12,7 @@ use althold_runtime::clock::{DeadlineTimer, monotonic_ns};
 use althold_runtime::control::{self, Answer, PlantOp, PlantResponse, PlantServer};
 use althold_runtime::lockstep::DroneSide;
 use althold_runtime::ports::{Rx, Tx};
-use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task, wait_for_roles};
+use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task};
 use althold_runtime::stats::{LatencyHistogram, LoopStats};
 use althold_wire::graph;
 use althold_wire::sample::{
@@ -558,13 +558,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let step_rx = p.subscriber(graph::SIM_STEP)?;
     p.heartbeat.publish(state::STARTING, 0, 0)?;
 
-    if !wait_for_roles(
-        &p.node,
-        &args.wait_for,
-        id,
-        cfg.connect_patience(),
-        &p.heartbeat,
-    )? {
+    if !p.wait_for_roles(&args.wait_for, cfg.connect_patience())? {
         return Ok(()); // stopped before the graph connected
     }
     p.heartbeat.publish(state::RUNNING, 0, 0)?;

@@ -13,10 +13,11 @@
 //! **Never**: stops the graph because of the disk (a write error stops the recording only); makes
 //! a lockstep file depend on the wall clock. The channel list is the graph table's
 //! (`graph::recorded_services`), not the recorder's. Analysis (report, plot, export) is in
-//! `recorder/analysis`.
+//! `recorder/analysis`, the live view in `recorder/viewer`: neither the analysis nor the
+//! recorder compiles the live view's WebSocket stack.
 
 pub mod cdr;
-mod flat_json;
+pub mod flat_json;
 
 /// The git commit this build was made from (`build.rs`: HEAD when it was built; "unknown"
 /// outside a git checkout): what every product that names its build says — `--version`, a
@@ -35,4 +36,3 @@ pub mod mcap_io;
 pub mod mcap_write;
 pub mod node;
 pub mod progress;
-pub mod viewer;

@@ -37,7 +37,7 @@ struct Pending {
 
 /// How a [`Sub`] is read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Read {
+pub enum Read {
     /// Polled, from now on (the viewer).
     Polled,
     /// Polled, starting with what each publisher still holds (the real-time recorder: after a
@@ -48,7 +48,7 @@ pub(crate) enum Read {
 }
 
 /// One recorded channel's subscription, typed by what it carries.
-pub(crate) enum Sub {
+pub enum Sub {
     Measurement(Rx<Measurement>),
     Command(Rx<Command>),
     Reference(Rx<Reference>),
@@ -66,7 +66,7 @@ pub(crate) enum Sub {
 impl Sub {
     /// Subscribes to the recorded service `name` of the graph table. The graph-wide status
     /// service is read through `status_node` ([`althold_runtime::node::create_status_reader`]).
-    pub(crate) fn open(
+    pub fn open(
         node: &Node<ipc::Service>,
         status_node: &Node<ipc::Service>,
         name: &str,
@@ -105,7 +105,7 @@ impl Sub {
 
     /// Hands every queued sample to `to`, with its publish time: the sample's origin time where
     /// it has one.
-    pub(crate) fn drain_to<S: Take>(&self, to: &mut S) -> althold_runtime::error::Result<usize> {
+    pub fn drain_to<S: Take>(&self, to: &mut S) -> althold_runtime::error::Result<usize> {
         match self {
             Sub::Measurement(rx) => rx.drain(|st, m| to.measurement(&st, &m)),
             Sub::Command(rx) => rx.drain(|st, c| to.command(&st, &c)),
@@ -143,7 +143,7 @@ impl Sub {
 }
 
 /// What [`Sub::drain_to`] hands the samples to: the recorder's queue, or the viewer.
-pub(crate) trait Take {
+pub trait Take {
     /// One sample, stamped `st`, originally published at `publish_time`.
     fn take<T: serde::Serialize + graph::Wire>(
         &mut self,

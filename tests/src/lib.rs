@@ -305,6 +305,24 @@ pub fn build_node_bin(althold: &Path, name: &str) -> PathBuf {
     bin
 }
 
+/// The benchmarks (`althold-bench` and its worker, package `althold-bench`), next to
+/// `althold-under-test`, where `althold bench` finds them. `cargo test --workspace` builds them
+/// (the bench package's integration test asks for them); otherwise they are built here, as
+/// [`build_node_bin`] builds a node.
+pub fn build_bench(althold: &Path) {
+    let (bench, worker) = (
+        althold.with_file_name("althold-bench"),
+        althold.with_file_name("althold-bench-worker"),
+    );
+    if !fresh(&bench, althold) || !fresh(&worker, althold) {
+        cargo_build(&["-p", "althold-bench", "--bins"], true);
+    }
+    assert!(
+        bench.exists() && worker.exists(),
+        "the benchmarks were not built"
+    );
+}
+
 /// Example `name` of package `package` (an SDK example: an external node), which `cargo test
 /// --workspace` builds (`target/<profile>/examples/<name>`); built here when it is missing or
 /// older than this build's `althold`, with the same features and profile.

@@ -281,8 +281,18 @@ impl LiveLine {
     }
 }
 
+/// The althold executable the graph's processes run: this one, or, in a tool built on its own
+/// that launches graphs (`althold-bench`, which `althold bench` starts), the althold that
+/// started it (`ALTHOLD_BIN`, the node protocol's name for it).
+pub fn althold_exe() -> Result<PathBuf> {
+    match std::env::var_os("ALTHOLD_BIN") {
+        Some(p) if !p.is_empty() => Ok(PathBuf::from(p)),
+        _ => std::env::current_exe().context("cannot find the althold executable"),
+    }
+}
+
 fn spawn(role: Role, drone: u32, args: &[String]) -> Result<Proc> {
-    let althold = std::env::current_exe().context("cannot find the althold executable")?;
+    let althold = althold_exe()?;
     let mut cmd = match role.spec().program {
         Program::Node => {
             let mut cmd = Command::new(althold);
@@ -384,7 +394,7 @@ fn start(
 /// The launches of the config's external nodes that the launcher runs (a `run` command),
 /// for drone index `drone`: the node learns its graph from the environment.
 fn node_launches(opts: &UpOptions, config_path: &Path, drone: u32) -> Result<Vec<NodeLaunch>> {
-    let althold = std::env::current_exe().context("cannot find the althold executable")?;
+    let althold = althold_exe()?;
     Ok(opts
         .config
         .node
@@ -1223,11 +1233,11 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             .with_context(|| format!("cannot write {}", config_path.display()))?;
     }
 
-    // Before the launcher opens a service: its processes will ask for the same history.
-    ports::cap_history_for(cfg.tunnel.part);
+    // With the history its part's processes ask for.
+    let part = cfg.tunnel.part;
     let node = althold_runtime::node::create_status_reader(&graph, Role::Launcher, id)?;
-    let status_rx = ports::open(&node, graph::STATUS, 0)?.subscriber()?;
-    let events_tx = ports::open(&node, graph::SUPERVISION, 0)?
+    let status_rx = ports::open_for(&node, graph::STATUS, 0, part)?.subscriber()?;
+    let events_tx = ports::open_for(&node, graph::SUPERVISION, 0, part)?
         .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
     let supervisor = SupervisorServer::new(&node, graph::SUPERVISOR, 0)?;
 

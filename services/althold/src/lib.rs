@@ -5,15 +5,10 @@
 //! **Never**: a service name or QoS of its own (they are the contract's graph table); blocking the
 //! supervisor on a child (the live line asks without waiting).
 
-pub mod bench;
 pub mod ctl;
 pub mod launcher;
 pub mod node_check;
-pub mod paper;
 pub mod procfs;
-pub mod replay;
-pub mod sim;
-pub mod sweep;
 pub mod top;
 pub mod web;
 

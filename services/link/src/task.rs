@@ -1,5 +1,5 @@
 //! The link as a node of the graph, in graph time: both directions' impairments. The link
-//! process drives it from its WaitSet; `althold::sim` steps the same implementation in one
+//! process drives it from its WaitSet; `althold_studies::sim` steps the same implementation in one
 //! process ([`Relay`]).
 
 use crate::impair::{Impairment, derive_seed};

@@ -10,7 +10,7 @@
 //! The nodes are the pure implementations behind the processes ([`DroneSide`]: the plant,
 //! [`Relay`]: the link, [`Ground`]: the controller host): the processes drive them from their
 //! WaitSets, and [`step`] drives the same implementations in one process, in the same order,
-//! with no IPC: `althold::sim`, the reference the processes must match bit for bit.
+//! with no IPC: `althold_studies::sim`, the reference the processes must match bit for bit.
 
 use althold_wire::sample::{Command, Measurement, command_flags};
 

@@ -14,7 +14,7 @@ use std::rc::Rc;
 
 use crate::alloc_count::outside;
 use crate::doorbell::Bells;
-use althold_wire::graph::{QosClass, Topic, Wire};
+use althold_wire::graph::{Part, Qos, QosClass, Topic, Wire};
 use althold_wire::sample::{Role, Stamp};
 
 pub use althold_wire::graph::{EVENT_ID_MAX, MAX_DRONES, MAX_PUBLISHERS, STATUS_MAX_PUBLISHERS};
@@ -70,28 +70,38 @@ pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
 /// # Ok::<(), anyhow::Error>(())
 /// ```
 pub fn open<T: Wire>(node: &Node<ipc::Service>, topic: Topic<T>, id: u32) -> Result<Channel<T>> {
-    open_named(node, &topic.name(id), topic.spec().qos)
+    open_for(node, topic, id, Part::Whole)
 }
 
-/// The most samples of history any publisher of this process keeps (0: the table's own). A
-/// service's history is fixed by its creator and every process of a domain must ask for the
-/// same, so all the processes of a domain set the same cap, first thing ([`cap_history_for`]).
-static HISTORY_CAP: core::sync::atomic::AtomicUsize = core::sync::atomic::AtomicUsize::new(0);
+/// [`open`] for a process of graph part `part` (`[tunnel] part`): the drone part of a split graph
+/// keeps less history ([`history_in`]). Every process of a part asks for the same, or the first
+/// one's service refuses the others.
+pub fn open_for<T: Wire>(
+    node: &Node<ipc::Service>,
+    topic: Topic<T>,
+    id: u32,
+    part: Part,
+) -> Result<Channel<T>> {
+    open_qos(
+        node,
+        &topic.name(id),
+        history_in(part, topic.spec().qos.qos()),
+    )
+}
 
-/// The history a drone part's publishers keep ([`cap_history_for`]): less than the 64 frames the
+/// The history a drone part's publishers keep ([`history_in`]): less than the 64 frames the
 /// Zenoh carrier's inbox holds per channel, so a restarted tunnel's history burst arrives whole
 /// on the ground. 60 samples are 3.9 s at the paper's period.
 pub const DRONE_PART_HISTORY: usize = 60;
 
-/// Caps the history of every service this process opens for a graph part: the drone part of a
-/// split graph has no recorder (that is on the ground, fed through the tunnel), so its history
-/// serves only a restarted tunnel, whose burst of history must fit the carrier's inbox.
-pub fn cap_history_for(part: althold_wire::graph::Part) {
-    let cap = match part {
-        althold_wire::graph::Part::Drone => DRONE_PART_HISTORY,
-        _ => 0,
-    };
-    HISTORY_CAP.store(cap, core::sync::atomic::Ordering::Relaxed);
+/// `q` as graph part `part` opens it: the drone part of a split graph has no recorder (that is on
+/// the ground, fed through the tunnel), so its history serves only a restarted tunnel, whose
+/// burst of history must fit the carrier's inbox.
+pub fn history_in(part: Part, mut q: Qos) -> Qos {
+    if part == Part::Drone {
+        q.history_size = q.history_size.min(DRONE_PART_HISTORY);
+    }
+    q
 }
 
 /// Opens a service that is not in the graph table (a benchmark's own), with QoS class `class`.
@@ -100,14 +110,17 @@ pub fn open_named<T: Debug + ZeroCopySend + Copy + 'static>(
     name: &str,
     class: QosClass,
 ) -> Result<Channel<T>> {
+    open_qos(node, name, class.qos())
+}
+
+fn open_qos<T: Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    q: Qos,
+) -> Result<Channel<T>> {
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| Error::service(name, format!("invalid service name {name:?}"), e))?;
-    let mut q = class.qos();
-    match HISTORY_CAP.load(core::sync::atomic::Ordering::Relaxed) {
-        0 => {}
-        cap => q.history_size = q.history_size.min(cap),
-    }
     let pubsub = node
         .service_builder(&service_name)
         .publish_subscribe::<T>()

@@ -14,7 +14,7 @@ use crate::ports::{self, Delivery, Polled, Rx, Tx};
 use althold_config::GraphConfig;
 use althold_config::config::Patience;
 use althold_wire::graph::HEARTBEAT_PERIOD;
-use althold_wire::graph::{self, Topic, Wire};
+use althold_wire::graph::{self, Part, Topic, Wire};
 use althold_wire::sample::{Role, Status, state};
 use std::rc::Rc;
 
@@ -197,6 +197,8 @@ pub struct Process {
     /// How long its real-time event loop spins after a wake-up before it blocks
     /// (`graph.spin_us`; zero in lockstep, whose chain polls instead).
     spin: Duration,
+    /// Its part of a split graph (`[tunnel] part`): the services' history depends on it.
+    pub part: Part,
 }
 
 impl Process {
@@ -206,7 +208,6 @@ impl Process {
         // half made (external nodes do not pass through `althold`'s main).
         catch_termination_early();
         let cfg = &args.config;
-        crate::ports::cap_history_for(cfg.tunnel.part);
         let drone_id = cfg.graph.drone_id;
         if !args.lockstep && cfg.realtime.enabled() && crate::rt::REALTIME_ROLES.contains(&role) {
             use anyhow::Context;
@@ -226,7 +227,7 @@ impl Process {
             tracing::info!(?cpus, "pinned (graph.lockstep_cpus)");
         }
         let node = crate::node::create(&cfg.graph.name, role, drone_id)?;
-        let heartbeat = Heartbeat::new(&node, role, drone_id)?;
+        let heartbeat = Heartbeat::new(&node, role, drone_id, cfg.tunnel.part)?;
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(ws_err)?;
@@ -245,6 +246,7 @@ impl Process {
             delivery: Delivery::for_mode(args.lockstep),
             polling,
             spin: Duration::from_micros(if args.lockstep { 0 } else { cfg.graph.spin_us }),
+            part: cfg.tunnel.part,
         })
     }
 
@@ -252,7 +254,7 @@ impl Process {
     /// polling lockstep process it rings its receivers' doorbells instead of notifying them
     /// while they poll ([`crate::doorbell`]).
     pub fn publisher<T: Wire>(&self, topic: Topic<T>) -> Result<Tx<T>> {
-        let channel = ports::open(&self.node, topic, self.drone_id)?;
+        let channel = self.channel(topic, self.drone_id)?;
         let bells = self
             .polling
             .as_ref()
@@ -269,7 +271,24 @@ impl Process {
 
     /// A subscriber of `topic` for this drone, with a listener to [`Self::attach`].
     pub fn subscriber<T: Wire>(&self, topic: Topic<T>) -> Result<Rx<T>> {
-        Ok(ports::open(&self.node, topic, self.drone_id)?.subscriber()?)
+        Ok(self.channel(topic, self.drone_id)?.subscriber()?)
+    }
+
+    /// Service `topic` of drone `id`, opened with the QoS of this process's graph part.
+    pub fn channel<T: Wire>(&self, topic: Topic<T>, id: u32) -> Result<ports::Channel<T>> {
+        Ok(ports::open_for(&self.node, topic, id, self.part)?)
+    }
+
+    /// [`wait_for_roles`] for this process.
+    pub fn wait_for_roles(&self, roles: &[Role], patience: Patience) -> Result<bool> {
+        wait_for_roles(
+            &self.node,
+            roles,
+            self.drone_id,
+            patience,
+            &self.heartbeat,
+            self.part,
+        )
     }
 
     /// The inputs of a task of this process, to name with [`Inputs::on`], [`Inputs::every`]
@@ -463,9 +482,10 @@ pub struct Heartbeat {
 }
 
 impl Heartbeat {
-    /// The heartbeat of `role` for drone `drone_id`.
-    pub fn new(node: &Node<ipc::Service>, role: Role, drone_id: u32) -> Result<Self> {
-        let tx = ports::open(node, graph::STATUS, 0)?.publisher(role, Delivery::NeverBlock)?;
+    /// The heartbeat of `role` for drone `drone_id`, in graph part `part`.
+    pub fn new(node: &Node<ipc::Service>, role: Role, drone_id: u32, part: Part) -> Result<Self> {
+        let tx =
+            ports::open_for(node, graph::STATUS, 0, part)?.publisher(role, Delivery::NeverBlock)?;
         Ok(Self {
             tx,
             role,
@@ -568,11 +588,12 @@ pub fn wait_for_roles(
     drone_id: u32,
     patience: Patience,
     heartbeat: &Heartbeat,
+    part: Part,
 ) -> Result<bool> {
     if roles.is_empty() {
         return Ok(true);
     }
-    let status_rx: Rx<Status> = ports::open(node, graph::STATUS, 0)?.subscriber()?;
+    let status_rx: Rx<Status> = ports::open_for(node, graph::STATUS, 0, part)?.subscriber()?;
     let mut missing: BTreeSet<Role> = roles.iter().copied().collect();
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()

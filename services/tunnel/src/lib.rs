@@ -161,12 +161,12 @@ macro_rules! typed_topics {
 /// Opens (or creates, with the table's QoS) a crossing service on this side, as its own type: a
 /// service the tunnel has to create itself otherwise gets iceoryx2's default QoS, which the
 /// roles then cannot open.
-fn open_typed(node: &Node<ipc::Service>, c: &Crossing, inbound: bool) -> Result<Opened> {
+fn open_typed(p: &Process, c: &Crossing, inbound: bool) -> Result<Opened> {
     macro_rules! typed {
         ($($topic:expr),*) => {
             $(
                 if c.template == $topic.spec().template {
-                    let channel = ports::open(node, $topic, c.id)?;
+                    let channel = p.channel($topic, c.id)?;
                     let listener = channel.event_listener()?;
                     let arrivals: Option<Box<dyn Arrivals>> = if inbound {
                         Some(Box::new(Probe {
@@ -485,7 +485,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             service,
             listener,
             arrivals: probe,
-        } = open_typed(&p.node, c, inbound)?;
+        } = open_typed(&p, c, inbound)?;
         services.push(service);
         arrivals.extend(probe);
         if c.outbound {

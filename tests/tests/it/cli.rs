@@ -198,6 +198,7 @@ fn emulator_help_names_its_ports() {
 fn bench_link_reports_both_phases() {
     // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
     let _share = share(Share::Heavy);
+    althold_tests::build_bench(std::path::Path::new(BIN));
     let name = althold_tests::unique_name("bench");
     let (code, out, err) = run(&[
         "bench",
@@ -228,8 +229,8 @@ fn bench_link_reports_both_phases() {
 fn bench_lockstep_reports_every_configuration() {
     // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
     let _share = share(Share::Heavy);
-    // Its ring is the benchmark worker, a binary of its own next to althold.
-    althold_tests::build_node_bin(std::path::Path::new(BIN), "althold-bench-worker");
+    // `althold-bench` and its ring, the benchmark worker: binaries of their own next to althold.
+    althold_tests::build_bench(std::path::Path::new(BIN));
     let name = althold_tests::unique_name("bls");
     let (code, out, err) = run(&[
         "bench", "lockstep", "--steps", "300", "--name", &name, "--json",
@@ -273,8 +274,8 @@ fn bench_lockstep_reports_every_configuration() {
 fn bench_recorder_accounts_for_every_sample() {
     // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
     let _share = share(Share::Heavy);
-    // Its load generator is the benchmark worker, a binary of its own next to althold.
-    althold_tests::build_node_bin(std::path::Path::new(BIN), "althold-bench-worker");
+    // `althold-bench` and its load generator, the benchmark worker: binaries of their own.
+    althold_tests::build_bench(std::path::Path::new(BIN));
     let name = althold_tests::unique_name("brec");
     let (code, out, err) = run(&[
         "bench",

@@ -458,6 +458,8 @@ fn written_commands() -> Vec<(String, Vec<String>, Vec<String>)> {
 #[test]
 fn the_docs_name_only_commands_and_flags_that_exist_and_every_command() {
     let _share = share(Share::Light);
+    // `althold bench --help` is althold-bench's.
+    althold_tests::build_bench(Path::new(BIN));
     let written = written_commands();
     assert!(written.len() > 80, "only {} commands found", written.len());
     let mut helps = std::collections::HashMap::new();

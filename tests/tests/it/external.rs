@@ -415,6 +415,7 @@ fn bench_external_measures_the_rust_example() {
     // Heavy: a benchmark's load; its figures are not asserted, so it may share the machine.
     let _share = share(Share::Heavy);
     rust_pd();
+    althold_tests::build_bench(std::path::Path::new(BIN));
     let name = althold_tests::unique_name("bext");
     let (code, out, err) = cli(&[
         "bench",

@@ -52,7 +52,7 @@ fn impaired_lockstep_is_reproducible_and_matches_the_reference() {
     cfg.graph.seed = 11;
     cfg.link.uplink = RICH_UP.into();
     cfg.link.downlink = RICH_DOWN.into();
-    let reference = althold::sim::simulate(&cfg, 1500).unwrap();
+    let reference = althold_studies::sim::simulate(&cfg, 1500).unwrap();
     let drone: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
     assert_eq!(drone, reference.measurements);
     let sent: Vec<_> = rec

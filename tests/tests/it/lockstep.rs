@@ -225,7 +225,7 @@ fn graph_matches_the_in_process_simulation_sample_for_sample() {
         let mut cfg = GraphConfig::default();
         cfg.graph.seed = 3;
         cfg.controller.kind = kind.into();
-        let reference = althold::sim::simulate(&cfg, 600).unwrap();
+        let reference = althold_studies::sim::simulate(&cfg, 600).unwrap();
         let drone: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
         assert_eq!(drone.len(), 600);
         for (got, want) in drone.iter().zip(&reference.measurements) {
@@ -381,7 +381,7 @@ fn two_graphs_at_once_stay_apart() {
         let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
         let mut cfg = GraphConfig::default();
         cfg.graph.seed = seed;
-        let reference = althold::sim::simulate(&cfg, 1500).unwrap();
+        let reference = althold_studies::sim::simulate(&cfg, 1500).unwrap();
         let got: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
         assert_eq!(
             got, reference.measurements,

@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::cli::*;
-use althold::sim;
+use althold_studies::sim;
 use anyhow::Result;
 
 pub fn run(a: DesignArgs) -> Result<i32> {

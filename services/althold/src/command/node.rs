@@ -1,8 +1,8 @@
 //! `althold node ROLE`: one process of the graph, as the launcher starts it.
 
 use crate::cli::*;
-use althold::sim;
 use althold_runtime::runtime::NodeArgs;
+use althold_studies::sim;
 use althold_wire::sample::Role;
 use anyhow::{Context, Result, bail};
 
@@ -38,7 +38,7 @@ pub fn run(a: NodeCmd) -> Result<i32> {
         Role::Link => althold_link::node::run(&args)?,
         Role::Controller => althold_controller_node::run(&args, sim::tuning_check)?,
         Role::Recorder => althold_recorder::node::run(&args)?,
-        Role::Viewer => althold_recorder::viewer::run(&args)?,
+        Role::Viewer => althold_viewer::run(&args)?,
         Role::Gateway => althold_drone_gateway::gateway::run(&args)?,
         Role::Tunnel => althold::tunnel::run(&args)?,
         Role::Web => althold::web::run(&args)?,

@@ -1,4 +1,4 @@
-//! `althold paper`: the paper's tables and figures in one folder ([`althold::paper`]). Exit 1
+//! `althold paper`: the paper's tables and figures in one folder ([`althold_studies::paper`]). Exit 1
 //! when a result does not go the paper's way (the report says which).
 
 use crate::cli::*;
@@ -8,7 +8,7 @@ pub fn run(a: PaperArgs) -> Result<i32> {
     if a.flight_s < 30 || a.flight_s > 3600 {
         bail!("--flight-s must be between 30 and 3600 s");
     }
-    let p = althold::paper::paper(&a.out, (!a.no_flights).then_some(a.flight_s))?;
+    let p = althold_studies::paper::paper(&a.out, (!a.no_flights).then_some(a.flight_s))?;
     if a.json {
         println!("{}", serde_json::to_string(&p)?);
     } else {

@@ -1,9 +1,9 @@
-//! `althold replay`: a recorded flight run again ([`althold::replay`]). Exit 1 when a
+//! `althold replay`: a recorded flight run again ([`althold_studies::replay`]). Exit 1 when a
 //! difference has no cause: the flight is not what its config and seed say.
 
 use crate::cli::*;
-use althold::replay::{self, Changes};
 use althold_analysis::report;
+use althold_studies::replay::{self, Changes};
 use anyhow::Result;
 
 pub fn run(a: ReplayArgs) -> Result<i32> {

@@ -1,8 +1,8 @@
-//! `althold sweep`: a grid of lockstep runs into a CSV and plots ([`althold::sweep`]).
+//! `althold sweep`: a grid of lockstep runs into a CSV and plots ([`althold_studies::sweep`]).
 
 use super::*;
 use crate::cli::*;
-use althold::sweep::{self, Grid, Variant};
+use althold_studies::sweep::{self, Grid, Variant};
 use anyhow::{Context, Result, bail};
 
 /// `1,2,3` or `1..5` (inclusive).

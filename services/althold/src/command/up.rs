@@ -3,7 +3,7 @@
 use super::*;
 use crate::cli::*;
 use althold::launcher::{self, UpOptions};
-use althold::sim;
+use althold_studies::sim;
 use althold_wire::sample::Role;
 use anyhow::{Context, Result, bail};
 

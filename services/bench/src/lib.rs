@@ -5,8 +5,8 @@
 //! baseline: what relaying alone costs), then with the delay asked for. From the recordings, each
 //! sample's delay is its stamp on leaving the link minus its stamp on entering it.
 
-use crate::launcher::{UpOptions, up};
-use crate::procfs::{machine_ticks, ticks_per_second};
+use althold::launcher::{UpOptions, up};
+use althold::procfs::{machine_ticks, ticks_per_second};
 use althold_config::config::GraphConfig;
 use althold_runtime::sys::Signal;
 use anyhow::{Result, bail};
@@ -214,7 +214,7 @@ pub fn format_label(r: &althold_config::config::RecorderConfig) -> String {
 
 /// CPU ticks (user + system) process `pid` has used; None if it is gone.
 fn cpu_ticks(pid: u32) -> Option<u64> {
-    crate::procfs::stat(pid).map(|s| s.cpu_ticks)
+    althold::procfs::stat(pid).map(|s| s.cpu_ticks)
 }
 
 /// The in-process baseline: encode and write `n` samples of each kind to an MCAP file in memory,
@@ -341,7 +341,7 @@ pub fn recorder(
     std::fs::write(&cfg_path, config.to_toml())?;
     let out = dir.join("recording.mcap");
     althold_runtime::node::cleanup_dead_nodes(name)?;
-    let exe = std::env::current_exe()?;
+    let exe = althold::launcher::althold_exe()?;
     // Found before anything starts: a missing worker must not leave a recorder running.
     let worker = worker_exe()?;
     let mut rec = std::process::Command::new(&exe)
@@ -489,13 +489,14 @@ pub fn loadgen(args: &althold_runtime::runtime::NodeArgs, rate_hz: f64) -> Resul
     let link_events = ports::open(&node, graph::LINK_EVENT, 0)?.publisher(Role::Link, d)?;
     let steps_tx = ports::open(&node, graph::SIM_STEP, 0)?.publisher(Role::Link, d)?;
     let finish = ports::open(&node, graph::STATUS, 0)?.publisher(Role::Plant, d)?;
-    let heartbeat = Heartbeat::new(&node, Role::Tool, 0)?;
+    let heartbeat = Heartbeat::new(&node, Role::Tool, 0, althold_wire::graph::Part::Whole)?;
     if !wait_for_roles(
         &node,
         &[Role::Recorder],
         0,
         althold_config::config::Patience::For(Duration::from_secs(20)),
         &heartbeat,
+        althold_wire::graph::Part::Whole,
     )? {
         return Ok(());
     }
@@ -919,8 +920,8 @@ fn worker_exe() -> Result<std::path::PathBuf> {
     let exe = std::env::current_exe()?.with_file_name("althold-bench-worker");
     if !exe.exists() {
         anyhow::bail!(
-            "{} is missing: `cargo build -p althold` builds it next to althold (with --release \
-             for a release althold)",
+            "{} is missing: `cargo build -p althold-bench` builds it next to althold-bench \
+             (with --release for a release build)",
             exe.display()
         );
     }
@@ -1082,7 +1083,7 @@ pub fn lockstep(steps: u64, name: &str) -> Result<LockstepBench> {
     event_driven.graph.lockstep_spin_us = 0;
     let event_s = lockstep_graph(&event_driven, steps)?;
     let t = std::time::Instant::now();
-    let run = crate::sim::simulate(&config, steps)?;
+    let run = althold_studies::sim::simulate(&config, steps)?;
     let sim_s = t.elapsed().as_secs_f64();
     let _ = run;
     // Pinned, after everything else and against the default graph in rounds of its own: a
@@ -1165,7 +1166,7 @@ fn lockstep_graph(config: &GraphConfig, steps: u64) -> Result<f64> {
         config.graph.name
     ));
     let _ = std::fs::remove_dir_all(&dir);
-    let outcome = crate::launcher::run(&UpOptions {
+    let outcome = althold::launcher::run(&UpOptions {
         config: config.clone(),
         lockstep: true,
         steps: Some(steps),
@@ -1283,7 +1284,7 @@ fn external_run(
     config.validate()?;
     let dir = std::env::temp_dir().join(format!("althold-bench-ext-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let outcome = crate::launcher::run(&UpOptions {
+    let outcome = althold::launcher::run(&UpOptions {
         config,
         lockstep,
         steps: lockstep.then_some(steps),
@@ -1441,7 +1442,7 @@ pub fn render_external(b: &ExternalBench) -> String {
 /// `python` (an interpreter that has PyPI iceoryx2 0.10.0) if given.
 pub fn default_nodes(python: Option<&str>) -> Vec<NodeUnderTest> {
     let mut nodes = Vec::new();
-    if let Ok(exe) = std::env::current_exe() {
+    if let Ok(exe) = althold::launcher::althold_exe() {
         let rust = exe.with_file_name("examples").join("pd_controller");
         nodes.push(NodeUnderTest {
             label: "rust".into(),
@@ -1468,15 +1469,15 @@ struct ProcSample {
 
 /// Every process whose parent is `parent`, with its role (`althold node <role>`, or "launcher").
 fn children_of(parent: u32) -> Vec<ProcSample> {
-    crate::procfs::pids()
+    althold::procfs::pids()
         .into_iter()
-        .filter(|&pid| crate::procfs::stat(pid).is_some_and(|s| s.ppid == parent))
+        .filter(|&pid| althold::procfs::stat(pid).is_some_and(|s| s.ppid == parent))
         .filter_map(proc_sample)
         .collect()
 }
 
 fn proc_sample(pid: u32) -> Option<ProcSample> {
-    let args = crate::procfs::cmdline(pid)?;
+    let args = althold::procfs::cmdline(pid)?;
     let role = match args.iter().position(|a| a == "node") {
         Some(i) => args.get(i + 1)?.clone(),
         None => "launcher".to_string(),
@@ -1485,7 +1486,7 @@ fn proc_sample(pid: u32) -> Option<ProcSample> {
         pid,
         role,
         cpu_ticks: cpu_ticks(pid)?,
-        rss_kb: crate::procfs::rss_kib(pid).unwrap_or(0),
+        rss_kb: althold::procfs::rss_kib(pid).unwrap_or(0),
     })
 }
 
@@ -1641,7 +1642,7 @@ pub fn scale_run_with(
     std::fs::write(&config_path, config.to_toml())?;
     let log = std::fs::File::create(dir.join("up.log"))?;
     let run_dir = dir.join("run");
-    let exe = std::env::current_exe()?;
+    let exe = althold::launcher::althold_exe()?;
     let live_addr = if reader != Reader::None {
         let port = std::net::TcpListener::bind("127.0.0.1:0")?
             .local_addr()?
@@ -1797,7 +1798,9 @@ pub fn scale_run_with(
         .collect();
     let mut stats = Vec::new();
     for i in 0..drones {
-        let path = run_dir.join(crate::launcher::loop_stats_file(config.graph.drone_id + i));
+        let path = run_dir.join(althold::launcher::loop_stats_file(
+            config.graph.drone_id + i,
+        ));
         let text = althold_config::files::read_to_string(&path, althold_config::files::OUTPUT)
             .with_context(|| {
                 format!(
@@ -2122,7 +2125,7 @@ pub fn realtime(
             let meas: Vec<_> = rec.drone_measurements.iter().map(|(_, m)| *m).collect();
             let jitter = althold_analysis::report::jitter(&meas, config.model.ts_ns())
                 .context("no plant periods recorded")?;
-            let twin = crate::replay::closed_loop(&rec)?;
+            let twin = althold_studies::replay::closed_loop(&rec)?;
             let link_us = 325_000.0;
             runs.push(RealtimeRun {
                 realtime,
@@ -2278,7 +2281,7 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
         let t = std::time::Instant::now();
         design(black_box(&model), Tuning::default())
             .map_err(|e| anyhow::anyhow!("GMVSS design failed: {e}"))?;
-        crate::sim::tuning_check(black_box(&cfg)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        althold_studies::sim::tuning_check(black_box(&cfg)).map_err(|e| anyhow::anyhow!("{e}"))?;
         redesigns.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let min = designs.iter().copied().fold(f64::INFINITY, f64::min);
@@ -2355,7 +2358,7 @@ pub struct Summary {
 }
 
 fn machine() -> String {
-    let (model, mem_gib) = crate::procfs::cpu_and_memory();
+    let (model, mem_gib) = althold::procfs::cpu_and_memory();
     format!("{} × {model}, {mem_gib:.0} GiB", cores() as u32)
 }
 
@@ -2519,7 +2522,7 @@ pub struct TunnelBench {
 /// The loop statistics the plant (or gateway) of drone `id` wrote into run directory `run`.
 fn loop_stats(run: &std::path::Path, id: u32) -> Result<althold_runtime::stats::LoopStats> {
     use anyhow::Context;
-    let path = run.join(crate::launcher::loop_stats_file(id));
+    let path = run.join(althold::launcher::loop_stats_file(id));
     let text = althold_config::files::read_to_string(&path, althold_config::files::OUTPUT)?;
     serde_json::from_str(&text)
         .with_context(|| format!("bad loop statistics in {}", path.display()))
@@ -2530,7 +2533,7 @@ fn althold_child(args: &[String], log: &std::path::Path) -> Result<std::process:
     use anyhow::Context;
     let out =
         std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
-    std::process::Command::new(std::env::current_exe()?)
+    std::process::Command::new(althold::launcher::althold_exe()?)
         .args(args)
         .stdin(std::process::Stdio::null())
         .stdout(out.try_clone()?)
@@ -2615,7 +2618,7 @@ fn gateway_run(common: Vec<String>, dir: &std::path::Path, tag: &str, graph: &st
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let takeoff = std::process::Command::new(std::env::current_exe()?)
+    let takeoff = std::process::Command::new(althold::launcher::althold_exe()?)
         .args(["drone", "takeoff", "--name", graph])
         .output()
         .context("cannot run althold drone takeoff")?;

@@ -13,8 +13,8 @@
 
 mod subprotocol;
 
-use crate::mcap_io;
-use crate::node::{Read, Sub, Take};
+use althold_recorder::mcap_io;
+use althold_recorder::node::{Read, Sub, Take};
 use althold_runtime::control::{LinkClient, LinkDirection, LinkRequest, LinkResponse};
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
@@ -164,7 +164,7 @@ impl Take for Forward<'_> {
         }
         *self.forwarded += 1;
         if self.channel.has_sinks() {
-            crate::flat_json::encode_into(self.buf, st, sample);
+            althold_recorder::flat_json::encode_into(self.buf, st, sample);
             self.channel
                 .log_with_meta(self.buf, PartialMetadata::with_log_time(self.log_time(st)));
         }

@@ -68,18 +68,18 @@ fn main() {
             hop_port,
             hop_graph,
             ..
-        } => althold::bench::hop_receiver(&hop_graph, &hop_mode, steps, hop_port),
+        } => althold_bench::hop_receiver(&hop_graph, &hop_mode, steps, hop_port),
         Worker::Ring {
             ring_graph,
             ring_index,
             ring_size,
-        } => althold::bench::ring_member(&ring_graph, ring_index, ring_size),
-        Worker::Hog => althold::bench::hog(),
+        } => althold_bench::ring_member(&ring_graph, ring_index, ring_size),
+        Worker::Hog => althold_bench::hog(),
         Worker::LiveClient {
             url,
             seconds,
             stall,
-        } => althold::bench::live_client(&url, seconds, stall),
+        } => althold_bench::live_client(&url, seconds, stall),
         Worker::Loadgen {
             config,
             rate,
@@ -89,7 +89,7 @@ fn main() {
                 steps,
                 ..NodeArgs::new(config, false)
             };
-            althold::bench::loadgen(&args, rate)
+            althold_bench::loadgen(&args, rate)
         }),
     };
     if let Err(e) = result {
