@@ -27,6 +27,28 @@ pub struct Bank {
     pub retunes: u64,
 }
 
+/// Why the bank refuses a controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BankError {
+    /// The openloop controller is made with its script, at the start.
+    OpenLoopWithoutScript,
+    /// The openloop controller is a scripted input, not one to switch to in flight.
+    OpenLoopInFlight,
+}
+
+impl std::fmt::Display for BankError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            BankError::OpenLoopWithoutScript => "openloop needs its script",
+            BankError::OpenLoopInFlight => {
+                "openloop is a scripted input; select it at startup with --controller openloop"
+            }
+        })
+    }
+}
+
+impl std::error::Error for BankError {}
+
 impl Bank {
     /// `openloop` is only available if given here (it is a scripted test input, not a controller to
     /// switch to in flight).
@@ -35,9 +57,9 @@ impl Bank {
         gmvss: Gmvss,
         p: P,
         openloop: Option<OpenLoop>,
-    ) -> Result<Bank, String> {
+    ) -> Result<Bank, BankError> {
         if active == Kind::OpenLoop && openloop.is_none() {
-            return Err("openloop needs its script".into());
+            return Err(BankError::OpenLoopWithoutScript);
         }
         Ok(Bank {
             u_last: gmvss.last_u(),
@@ -84,15 +106,12 @@ impl Bank {
 
     /// Makes `to` the active controller from the next sample on. Switching to the active one is a
     /// no-op (not counted).
-    pub fn switch(&mut self, to: Kind) -> Result<(), String> {
+    pub fn switch(&mut self, to: Kind) -> Result<(), BankError> {
         if to == self.active {
             return Ok(());
         }
         if to == Kind::OpenLoop {
-            return Err(
-                "openloop is a scripted input; select it at startup with --controller openloop"
-                    .into(),
-            );
+            return Err(BankError::OpenLoopInFlight);
         }
         if to == Kind::P {
             self.p.activate();

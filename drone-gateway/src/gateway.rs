@@ -15,8 +15,9 @@ use althold_runtime::control::{self, Answer, DroneOp, DroneResponse, DroneServer
 use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task};
 use althold_wire::graph;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    Measurement, NO_COMMAND, Role, SupervisionEvent, state as life, supervision_kind,
+    Measurement, NO_COMMAND, SupervisionEvent, state as life, supervision_kind,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::*;

@@ -8,7 +8,8 @@
 
 use althold_runtime::{clock, node, ports};
 use althold_wire::graph;
-use althold_wire::sample::{Measurement, NO_COMMAND, Role};
+use althold_wire::graph::Role;
+use althold_wire::sample::{Measurement, NO_COMMAND};
 use core::time::Duration;
 
 fn main() -> anyhow::Result<()> {

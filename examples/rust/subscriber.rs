@@ -6,7 +6,7 @@
 //! ```
 
 use althold_runtime::{node, ports};
-use althold_wire::{graph, sample::Role};
+use althold_wire::graph::{self, Role};
 use iceoryx2::prelude::*;
 
 fn main() -> anyhow::Result<()> {

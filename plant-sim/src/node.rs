@@ -15,9 +15,10 @@ use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{Beat, Detail, NodeArgs, Process, Task};
 use althold_runtime::stats::{LatencyHistogram, LoopStats};
 use althold_wire::graph;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    Command, Measurement, PlantEvent, Role, StepDone, SupervisionEvent, command_flags, origin,
-    state, supervision_kind,
+    Command, Measurement, PlantEvent, StepDone, SupervisionEvent, command_flags, origin, state,
+    supervision_kind,
 };
 use anyhow::{Result, bail};
 use core::time::Duration;

@@ -5,8 +5,9 @@
 //! `pub_seq` and the publisher's role name, as the JSON envelope has them. Every layout is
 //! fixed-size, so the envelope sits at the same offset in every message of a type.
 
+use althold_wire::graph::Role;
 use althold_wire::graph::{FieldType, Layout, Prim, Wire};
-use althold_wire::sample::{Role, Stamp};
+use althold_wire::sample::Stamp;
 use anyhow::{Result, bail};
 
 /// The encapsulation header: CDR, little endian, no options.
@@ -230,6 +231,7 @@ fn fields<'a>(text: &mut String, l: &'a Layout, nested: &mut Vec<&'a Layout>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use althold_wire::graph::Role;
     use althold_wire::sample::*;
 
     fn stamp(role: Role) -> Stamp {

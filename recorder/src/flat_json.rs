@@ -9,7 +9,8 @@
 //! bytes). Anything else (a string, a nested value, a map) is refused and the caller falls back to
 //! serde_json; `encodes_what_serde_json_encodes` checks every recorded sample type against it.
 
-use althold_wire::sample::{Role, Stamp};
+use althold_wire::graph::Role;
+use althold_wire::sample::Stamp;
 use serde::Serialize;
 use serde::ser::{self, Impossible};
 use serde_json::ser::{CompactFormatter, Formatter};
@@ -22,7 +23,7 @@ pub fn encode<T: Serialize>(stamp: &Stamp, sample: &T) -> Vec<u8> {
     buf
 }
 
-/// [`encode`] into `buf` (cleared first): a reused buffer keeps the recorder's sample path free of
+/// The JSON message of one recorded sample, into `buf` (cleared first): a reused buffer keeps the recorder's sample path free of
 /// allocation once the buffers have grown to a message's size. The sample's JSON object, its
 /// closing brace replaced by the stamp's fields.
 pub fn encode_into<T: Serialize>(buf: &mut Vec<u8>, stamp: &Stamp, sample: &T) {
@@ -318,9 +319,10 @@ impl ser::Serializer for Value<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use althold_wire::graph::Role;
     use althold_wire::sample::{
-        Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Role,
-        Stamp, Status, StepDone, SupervisionEvent,
+        Command, ControlEvent, LinkEvent, Measurement, Proposal, ProposalRequest, Reference, Stamp,
+        Status, StepDone, SupervisionEvent,
     };
 
     /// A sample of plain numbers with every field random: NaN, infinities, subnormals and the

@@ -11,8 +11,9 @@
 
 use althold_config::config::GraphConfig;
 use althold_wire::graph;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, SupervisionEvent,
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Stamp, Status, SupervisionEvent,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use serde::de::DeserializeOwned;
@@ -499,8 +500,9 @@ pub fn scan_bytes(
             path.display()
         );
     }
-    let whole =
-        check_records(buf).map_err(|e| anyhow::anyhow!("{} is corrupt: {e}", path.display()))?;
+    let whole = check_records(buf)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("{} is corrupt", path.display()))?;
     let cut_short = whole < buf.len() && !buf[whole..].starts_with(MCAP_MAGIC);
     let buf = &buf[..whole];
     let mut out = Scan::default();

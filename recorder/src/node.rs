@@ -16,8 +16,9 @@ use althold_runtime::ports::{self, Rx};
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::graph::HEARTBEAT_PERIOD;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    Command, ControlEvent, LinkEvent, Measurement, Reference, Role, Stamp, Status, StepDone,
+    Command, ControlEvent, LinkEvent, Measurement, Reference, Stamp, Status, StepDone,
     SupervisionEvent, state,
 };
 use anyhow::{Context, Result, anyhow};
@@ -234,6 +235,10 @@ struct Stopped {
     why: String,
 }
 
+const ENOSPC: i32 = rustix::io::Errno::NOSPC.raw_os_error();
+const EDQUOT: i32 = rustix::io::Errno::DQUOT.raw_os_error();
+const EFBIG: i32 = rustix::io::Errno::FBIG.raw_os_error();
+
 /// A write error in plain words: the cause a user can act on, not the MCAP layer's wording.
 /// The errno of an I/O error, also when it is wrapped: `io::Error::new(kind, inner)` keeps it
 /// only in the inner error, and the mcap crate's binrw error inside `io::Error::other` only in
@@ -241,9 +246,9 @@ struct Stopped {
 fn errno_of(io: &std::io::Error) -> Option<i32> {
     use std::io::ErrorKind;
     let direct = io.raw_os_error().or(match io.kind() {
-        ErrorKind::StorageFull => Some(libc::ENOSPC),
-        ErrorKind::QuotaExceeded => Some(libc::EDQUOT),
-        ErrorKind::FileTooLarge => Some(libc::EFBIG),
+        ErrorKind::StorageFull => Some(ENOSPC),
+        ErrorKind::QuotaExceeded => Some(EDQUOT),
+        ErrorKind::FileTooLarge => Some(EFBIG),
         _ => None,
     });
     direct
@@ -269,9 +274,9 @@ fn stop_reason(e: &std::io::Error, path: &std::path::Path) -> Stopped {
     use althold_wire::sample::RecorderFault;
     let errno = errno_of(e);
     let (fault, what) = match errno {
-        Some(libc::ENOSPC) => (RecorderFault::DiskFull as u32, "disk full".to_string()),
-        Some(libc::EDQUOT) => (RecorderFault::DiskFull as u32, "disk quota exceeded".into()),
-        Some(libc::EFBIG) => (
+        Some(ENOSPC) => (RecorderFault::DiskFull as u32, "disk full".to_string()),
+        Some(EDQUOT) => (RecorderFault::DiskFull as u32, "disk quota exceeded".into()),
+        Some(EFBIG) => (
             RecorderFault::FileTooLarge as u32,
             "file size limit reached (RLIMIT_FSIZE or the file system's limit)".into(),
         ),
@@ -934,20 +939,22 @@ mod tests {
         let path = std::path::Path::new("/run/recording.mcap");
         let fault = |e: Error| stop_reason(&e, path);
         assert_eq!(
-            fault(Error::from_raw_os_error(libc::ENOSPC)).fault,
+            fault(Error::from_raw_os_error(ENOSPC)).fault,
             RecorderFault::DiskFull as u32
         );
-        let nested = fault(Error::other(Error::from_raw_os_error(libc::EFBIG)));
+        let nested = fault(Error::other(Error::from_raw_os_error(EFBIG)));
         assert_eq!(nested.fault, RecorderFault::FileTooLarge as u32);
         assert_eq!(
             fault(Error::other(Opaque)).fault,
             RecorderFault::FileTooLarge as u32
         );
-        let other = fault(Error::from_raw_os_error(libc::EIO));
+        let other = fault(Error::from_raw_os_error(
+            rustix::io::Errno::IO.raw_os_error(),
+        ));
         assert_eq!(other.fault, RecorderFault::WriteError as u32);
         assert!(other.why.contains("/run/recording.mcap"), "{}", other.why);
         assert!(
-            fault(Error::from_raw_os_error(libc::ENOSPC))
+            fault(Error::from_raw_os_error(ENOSPC))
                 .why
                 .starts_with("disk full")
         );

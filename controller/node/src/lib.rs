@@ -23,21 +23,21 @@ use althold_runtime::control::{
 use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
+use althold_wire::graph::Role;
 use althold_wire::sample;
 use althold_wire::sample::{
     BAND_M, Command, ControlEvent, ESTIMATE_EVERY, EXTERNAL_CONTROLLER_BASE, Estimate, Measurement,
-    Proposal, ProposalRequest, Reference, Role, command_flags, estimate_flags, event_kind, refusal,
+    Proposal, ProposalRequest, Reference, command_flags, estimate_flags, event_kind, refusal,
     state,
 };
-use anyhow::{Result, anyhow};
+use anyhow::{Context, Result, anyhow};
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 
 /// The model of the config as the controller library sees it.
 pub fn model(cfg: &GraphConfig) -> Result<Model> {
     let m = &cfg.model;
-    Model::from_rows(&m.a, &m.b, &m.c, &m.gamma, &m.sigma2_w, m.sigma2_v)
-        .map_err(|e| anyhow!("model: {e}"))
+    Model::from_rows(&m.a, &m.b, &m.c, &m.gamma, &m.sigma2_w, m.sigma2_v).context("model")
 }
 
 pub fn tuning(cfg: &GraphConfig) -> Tuning {
@@ -52,7 +52,7 @@ pub fn tuning(cfg: &GraphConfig) -> Tuning {
 
 /// The GMVSS design of the config.
 pub fn gmvss_design(cfg: &GraphConfig) -> Result<Design> {
-    gmvss::design(&model(cfg)?, tuning(cfg)).map_err(|e| anyhow!("GMVSS design failed: {e}"))
+    gmvss::design(&model(cfg)?, tuning(cfg)).context("GMVSS design failed")
 }
 
 /// The controller bank of the config, with `controller.kind` active, starting from rest at `y0`.
@@ -73,7 +73,7 @@ pub fn build(cfg: &GraphConfig, y0: f64) -> Result<Bank> {
         P::new(c.p.kp, 0.0).with_bumpless(tau_samples),
         openloop,
     )
-    .map_err(|e| anyhow!(e))
+    .map_err(anyhow::Error::from)
 }
 
 /// The controller host is the ground side of the lockstep protocol: one command per measurement.
@@ -196,7 +196,7 @@ impl Adaptive {
             } else {
                 Some(
                     Excitation::parse(&a.excite, cfg.model.ts_s)
-                        .map_err(|e| anyhow!("controller.adaptive.excite: {e}"))?,
+                        .context("controller.adaptive.excite")?,
                 )
             },
             exciting: false,
@@ -545,8 +545,7 @@ impl Host {
         let exciter = if signal.is_empty() {
             None
         } else {
-            let spec = Excitation::parse(signal, cfg.model.ts_s)
-                .map_err(|e| anyhow!("excite.signal: {e}"))?;
+            let spec = Excitation::parse(signal, cfg.model.ts_s).context("excite.signal")?;
             Some(Exciter::new(spec, cfg.graph.seed, 0))
         };
         let model = model(cfg)?;
@@ -654,17 +653,15 @@ impl Host {
         }
         if adopted || s.ny != self.tuning.ny || s.lambda.to_bits() != self.tuning.lambda.to_bits() {
             let design = gmvss::design(&self.model, self.tuning_for(Some(s.ny), Some(s.lambda)))
-                .map_err(|e| anyhow!("its tuning Ny = {}, lambda = {}: {e}", s.ny, s.lambda))?;
-            self.bank
-                .retune(design)
-                .map_err(|e| anyhow!("its tuning: {e}"))?;
+                .with_context(|| format!("its tuning Ny = {}, lambda = {}", s.ny, s.lambda))?;
+            self.bank.retune(design).context("its tuning")?;
             self.tuning = self.tuning_for(Some(s.ny), Some(s.lambda));
         }
         match s.active.strip_prefix("ext:") {
             Some(name) => {
-                let i = self.external_index(name).map_err(|e| anyhow!(e))?;
+                let i = self.external_index(name)?;
                 if self.bank.active() != self.fallback {
-                    self.bank.switch(self.fallback).map_err(|e| anyhow!(e))?;
+                    self.bank.switch(self.fallback)?;
                 }
                 self.externals[i].transfer.arm();
                 self.active_external = Some(i);
@@ -673,7 +670,7 @@ impl Host {
                 let kind = Kind::parse(&s.active)
                     .ok_or_else(|| anyhow!("unknown controller {:?}", s.active))?;
                 if kind != self.bank.active() {
-                    self.bank.switch(kind).map_err(|e| anyhow!(e))?;
+                    self.bank.switch(kind)?;
                 }
             }
         }
@@ -685,7 +682,7 @@ impl Host {
         self.schedule_through_k = s.schedule_through_k;
         self.exciter = match &s.excite {
             Some((spec, from_k)) => Some(Exciter::new(
-                Excitation::parse(spec, self.ts_s).map_err(|e| anyhow!("its excitation: {e}"))?,
+                Excitation::parse(spec, self.ts_s).context("its excitation")?,
                 self.seed,
                 *from_k,
             )),
@@ -721,60 +718,64 @@ impl Host {
     }
 
     /// The index of external controller `name`, or why not (with the names known).
-    pub fn external_index(&self, name: &str) -> Result<usize, String> {
+    pub fn external_index(&self, name: &str) -> Result<usize, Refused> {
         self.externals
             .iter()
             .position(|e| e.name == name)
             .ok_or_else(|| {
                 let mut known = vec!["gmvss".to_string(), "p".to_string()];
                 known.extend(self.externals.iter().map(|e| format!("ext:{}", e.name)));
-                format!(
+                Refused(format!(
                     "unknown controller \"ext:{name}\": known are {}",
                     known.join(", ")
-                )
+                ))
             })
     }
 
     /// Whether external controller `index` runs: it has proposed, lately, from a live process
     /// (a node answers every request it gets; a switch to one that does not would answer
     /// "ok" and fall back a few samples later).
-    pub fn external_running(&self, index: usize) -> Result<(), String> {
+    pub fn external_running(&self, index: usize) -> Result<(), Refused> {
         let Some(e) = self.externals.get(index) else {
-            return Err(format!("no external controller number {index}"));
+            return Err(Refused::from(format!(
+                "no external controller number {index}"
+            )));
         };
         let Some(last) = e.last_seq else {
-            return Err(format!(
+            return Err(Refused::from(format!(
                 "ext:{} is not running: it has sent no proposal (start it, or give its [[node]] a \
                  run command so that `up` starts and supervises it)",
                 e.name
-            ));
+            )));
         };
         if e.pid != 0 && !std::path::Path::new(&format!("/proc/{}", e.pid)).exists() {
-            return Err(format!(
+            return Err(Refused::from(format!(
                 "ext:{} is not running: its process (pid {}) has exited",
                 e.name, e.pid
-            ));
+            )));
         }
         // A second of samples without a proposal: stopped, or not subscribed any more.
         if self.next_k().saturating_sub(last) > 16 {
-            return Err(format!(
+            return Err(Refused::from(format!(
                 "ext:{} has sent no proposal since k = {last} (now k = {}): it does not answer",
                 e.name,
                 self.next_k()
-            ));
+            )));
         }
         Ok(())
     }
 
     /// Queues a switch to external controller `index` for the next sample.
-    pub fn request_switch_external(&mut self, index: usize) -> Result<(), String> {
+    pub fn request_switch_external(&mut self, index: usize) -> Result<(), Refused> {
         if index >= self.externals.len() {
-            return Err(format!("no external controller number {index}"));
+            return Err(Refused::from(format!(
+                "no external controller number {index}"
+            )));
         }
         if self.bank.active() == Kind::OpenLoop {
-            return Err(
-                "this graph runs the openloop script; it has no controller to switch".into(),
-            );
+            return Err(Refused::from(
+                "this graph runs the openloop script; it has no controller to switch",
+            ));
         }
         self.pending
             .push((Change::SwitchExternal(index), self.request_origin));
@@ -856,28 +857,28 @@ impl Host {
     }
 
     /// Queues a switch for the next sample.
-    pub fn request_switch(&mut self, to: Kind) -> Result<(), String> {
+    pub fn request_switch(&mut self, to: Kind) -> Result<(), Refused> {
         if to == Kind::OpenLoop {
-            return Err(
-                "openloop is a scripted input: select it at startup (--controller openloop)".into(),
-            );
+            return Err(Refused::from(
+                "openloop is a scripted input: select it at startup (--controller openloop)",
+            ));
         }
         if self.bank.active() == Kind::OpenLoop {
-            return Err(
-                "this graph runs the openloop script; it has no controller to switch".into(),
-            );
+            return Err(Refused::from(
+                "this graph runs the openloop script; it has no controller to switch",
+            ));
         }
         self.pending.push((Change::Switch(to), self.request_origin));
         Ok(())
     }
 
     /// Queues a reference change for the next sample, if inside the configured limits.
-    pub fn request_reference(&mut self, y_r: f64) -> Result<(), String> {
+    pub fn request_reference(&mut self, y_r: f64) -> Result<(), Refused> {
         let (min, max) = self.reference_range;
         if !(y_r.is_finite() && (min..=max).contains(&y_r)) {
-            return Err(format!(
+            return Err(Refused::from(format!(
                 "reference {y_r:?} m is outside the limits [{min:?}, {max:?}] m"
-            ));
+            )));
         }
         self.pending
             .push((Change::Reference(y_r), self.request_origin));
@@ -1704,10 +1705,35 @@ fn adapt_design(
     Ok((design, model, theta))
 }
 
+/// Why the controller refuses a request (a switch, a reference, a tuning): the words the control
+/// plane answers with.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Refused(pub String);
+
+impl From<String> for Refused {
+    fn from(why: String) -> Self {
+        Refused(why)
+    }
+}
+
+impl From<&str> for Refused {
+    fn from(why: &str) -> Self {
+        Refused(why.to_string())
+    }
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Refused {}
+
 /// The closed-loop check a retune must pass before it flies (the one `althold design` prints):
 /// given the graph config with the new Ny and λ, `Err(reason)` if the loop does not settle.
 /// Injected by the binary, which owns the in-process simulation of the whole graph.
-pub type TuningCheck = fn(&GraphConfig) -> Result<(), String>;
+pub type TuningCheck = fn(&GraphConfig) -> Result<(), Refused>;
 
 struct PendingTune {
     job: JoinHandle<Result<Design, String>>,
@@ -1736,9 +1762,9 @@ fn serve_request(
     cfg: &GraphConfig,
     check: TuningCheck,
 ) {
-    let reply = |host: &Host, result: Result<String, String>| match result {
+    let reply = |host: &Host, result: Result<String, Refused>| match result {
         Ok(msg) => host.response().with_message(true, &msg),
-        Err(msg) => host.response().with_message(false, &msg),
+        Err(msg) => host.response().with_message(false, &msg.0),
     };
     let response = match ControlOp::from_u32(req.op) {
         Some(ControlOp::Switch) if req.controller == 0 => {
@@ -1763,7 +1789,10 @@ fn serve_request(
             }
             None => reply(
                 host,
-                Err(format!("unknown controller id {}", req.controller)),
+                Err(Refused::from(format!(
+                    "unknown controller id {}",
+                    req.controller
+                ))),
             ),
         },
         Some(ControlOp::Reference) => {
@@ -1781,24 +1810,26 @@ fn serve_request(
             if req.ny == 0 {
                 reply(
                     host,
-                    Err("Ny must be >= 1 (Ny = 0 has no prediction horizon)".into()),
+                    Err(Refused::from(
+                        "Ny must be >= 1 (Ny = 0 has no prediction horizon)",
+                    )),
                 )
             } else if !(lambda.is_finite() && lambda >= 0.0) {
                 reply(
                     host,
-                    Err(format!(
+                    Err(Refused::from(format!(
                         "lambda = {} must be >= 0",
                         althold_wire::number(lambda)
-                    )),
+                    ))),
                 )
             } else if req.ny as usize > althold_controller::model::MAX_NY {
                 reply(
                     host,
-                    Err(format!(
+                    Err(Refused::from(format!(
                         "Ny = {} exceeds the maximum {}",
                         req.ny,
                         althold_controller::model::MAX_NY
-                    )),
+                    ))),
                 )
             } else {
                 let tuning = host.tuning_for(Some(req.ny as usize), Some(lambda));
@@ -1821,10 +1852,12 @@ fn serve_request(
         }
         Some(ControlOp::Adapt) => {
             let r = match (req.adapt, host.adaptive.is_some()) {
-                (_, false) => Err("this graph runs no estimator: start it with \
+                (_, false) => Err(Refused::from(
+                    "this graph runs no estimator: start it with \
                      [controller.adaptive] estimator = true (or enabled = true, or a scheduled \
                      --at K:adapt=on): the estimator must see the flight from its first sample"
-                    .to_string()),
+                        .to_string(),
+                )),
                 (0, true) => Ok(host.adapt_status()),
                 (1 | 2, true) => {
                     let on = req.adapt == 1;
@@ -1836,7 +1869,9 @@ fn serve_request(
                         host.adapt_status()
                     ))
                 }
-                (other, true) => Err(format!("adapt = {other}: expected 0, 1 or 2")),
+                (other, true) => Err(Refused::from(format!(
+                    "adapt = {other}: expected 0, 1 or 2"
+                ))),
             };
             reply(host, r)
         }
@@ -1844,7 +1879,10 @@ fn serve_request(
             let why = host.fallback_reason.clone();
             reply(host, Ok(why.unwrap_or_else(|| "status".into())))
         }
-        None => reply(host, Err(format!("unknown request op {}", req.op))),
+        None => reply(
+            host,
+            Err(Refused::from(format!("unknown request op {}", req.op))),
+        ),
     };
     control::answer(request, response);
 }
@@ -2392,7 +2430,7 @@ mod tests {
     fn unknown_external_names_list_the_known_ones() {
         let h = host();
         let e = h.external_index("nosuch").unwrap_err();
-        assert!(e.contains("known are gmvss, p, ext:pd"), "{e}");
+        assert!(e.0.contains("known are gmvss, p, ext:pd"), "{e}");
     }
 
     #[test]

@@ -23,9 +23,25 @@ pub enum Excitation {
     Steps { amplitude: f64, period: u64 },
 }
 
+/// Why an excitation spec is refused, in the words `up --excite` answers with.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SpecError(String);
+
+impl std::fmt::Display for SpecError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SpecError {}
+
 impl Excitation {
     /// Parses `prbs:AMP[:p=P]` or `steps:AMP@PERIOD`; `ts_s` turns a time period into samples.
-    pub fn parse(spec: &str, ts_s: f64) -> Result<Excitation, String> {
+    pub fn parse(spec: &str, ts_s: f64) -> Result<Excitation, SpecError> {
+        Self::parse_text(spec, ts_s).map_err(SpecError)
+    }
+
+    fn parse_text(spec: &str, ts_s: f64) -> Result<Excitation, String> {
         let spec = spec.trim();
         let amp = |s: &str| -> Result<f64, String> {
             let a: f64 = s
@@ -230,7 +246,7 @@ mod tests {
             ("steps:0.1@0", "at least one sample"),
             ("sine:0.1", "expected prbs"),
         ] {
-            let e = Excitation::parse(bad, 0.065).unwrap_err();
+            let e = Excitation::parse(bad, 0.065).unwrap_err().to_string();
             assert!(e.contains(why), "{bad}: {e}");
         }
     }

@@ -20,7 +20,7 @@ enum Cell {
 }
 
 fn role_name(v: u32) -> &'static str {
-    althold_wire::sample::Role::from_u32(v).map_or("unknown", |r| r.name())
+    althold_wire::graph::Role::from_u32(v).map_or("unknown", |r| r.name())
 }
 
 /// The columns of a channel: (JSON field, CSV column, how the value is written). The first two

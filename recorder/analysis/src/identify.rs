@@ -37,7 +37,7 @@
 use althold_config::config::ModelConfig;
 use althold_recorder::mcap_io::Recording;
 use althold_wire::sample::{Measurement, command_flags};
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use nalgebra::{DMatrix, Matrix2, Vector2};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -362,7 +362,8 @@ fn lstsq(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Result<DMatrix<f64>> {
     a.clone()
         .svd(true, true)
         .solve(b, 1e-12)
-        .map_err(|e| anyhow::anyhow!("least squares: {e}"))
+        .map_err(anyhow::Error::msg)
+        .context("least squares")
 }
 
 /// Φ, X and Z for delay d over `rows`; with `offset` a constant regressor (and instrument).

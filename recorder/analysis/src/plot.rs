@@ -5,7 +5,7 @@
 use crate::indexes::BAND_M;
 use althold_recorder::mcap_io::Recording;
 use althold_wire::sample::{ControllerKind, event_kind};
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -130,7 +130,8 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, s: &Series, title: &st
 where
     DB::ErrorType: 'static,
 {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
+    let err =
+        |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::Error::new(e).context("drawing failed");
     root.fill(&WHITE).map_err(err)?;
     let root = root.titled(title, ("sans-serif", 22)).map_err(err)?;
     let panels = root.split_evenly((3, 1));
@@ -362,7 +363,7 @@ pub fn xy_chart(
     let (y0, y1) = span(&mut all.iter().map(|p| p.1));
     let pad = (x1 - x0) * 0.05;
     let root = BitMapBackend::new(out, (1000, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    root.fill(&WHITE).context("drawing failed")?;
     let palette = [
         RGBColor(31, 119, 180),
         RGBColor(214, 39, 40),
@@ -386,7 +387,7 @@ pub fn xy_chart(
                 .y_desc(y_label)
                 .label_style(("sans-serif", 14))
                 .draw()
-                .map_err(|e| anyhow!("{e}"))?;
+                .context("drawing failed")?;
             for (i, s) in series.iter().enumerate() {
                 let c = palette[i % palette.len()];
                 let pts: Vec<(f64, f64)> = s
@@ -398,16 +399,16 @@ pub fn xy_chart(
                 if s.line {
                     chart
                         .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
-                        .map_err(|e| anyhow!("{e}"))?
+                        .context("drawing failed")?
                         .label(s.name.clone())
                         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
                     chart
                         .draw_series(pts.iter().map(|p| Circle::new(*p, 4, c.filled())))
-                        .map_err(|e| anyhow!("{e}"))?;
+                        .context("drawing failed")?;
                 } else {
                     chart
                         .draw_series(pts.iter().map(|p| Cross::new(*p, 8, c.stroke_width(3))))
-                        .map_err(|e| anyhow!("{e}"))?
+                        .context("drawing failed")?
                         .label(s.name.clone())
                         .legend(move |(x, y)| Cross::new((x + 10, y), 6, c.stroke_width(2)));
                 }
@@ -418,24 +419,24 @@ pub fn xy_chart(
                 .border_style(BLACK)
                 .label_font(("sans-serif", 14))
                 .draw()
-                .map_err(|e| anyhow!("{e}"))?;
+                .context("drawing failed")?;
         }};
     }
     if log_y {
         draw_into!(
             chart
                 .build_cartesian_2d((x0 - pad)..(x1 + pad), (y0 * 0.7..y1 * 1.4).log_scale())
-                .map_err(|e| anyhow!("{e}"))?
+                .context("drawing failed")?
         );
     } else {
         let ypad = (y1 - y0) * 0.08;
         draw_into!(
             chart
                 .build_cartesian_2d((x0 - pad)..(x1 + pad), (y0 - ypad)..(y1 + ypad))
-                .map_err(|e| anyhow!("{e}"))?
+                .context("drawing failed")?
         );
     }
     root.present()
-        .map_err(|e| anyhow!("cannot write {}: {e}", out.display()))?;
+        .with_context(|| format!("cannot write {}", out.display()))?;
     Ok(())
 }

@@ -3,9 +3,10 @@
 
 use crate::indexes::{self, SegmentIndexes};
 use althold_recorder::mcap_io::Recording;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, command_flags, direction,
-    event_kind, link_cause, origin, supervision_kind,
+    ControlEvent, LinkEvent, Measurement, SupervisionEvent, command_flags, direction, event_kind,
+    link_cause, origin, supervision_kind,
 };
 use anyhow::Result;
 use serde::Serialize;

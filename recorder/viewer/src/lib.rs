@@ -18,8 +18,9 @@ use althold_recorder::node::{Read, Sub, Take};
 use althold_runtime::control::{LinkClient, LinkDirection, LinkRequest, LinkResponse};
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
-use althold_wire::sample::{BAND_M, Command, Measurement, Role, Stamp, state};
-use anyhow::{Context, Result, anyhow, bail};
+use althold_wire::graph::Role;
+use althold_wire::sample::{BAND_M, Command, Measurement, Stamp, state};
+use anyhow::{Context, Result, bail};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
 use std::collections::HashMap;
@@ -110,7 +111,7 @@ fn channel(topic: &str, schema_name: &str, schema: &str) -> Result<Arc<RawChanne
             schema.as_bytes().to_vec(),
         ))
         .build_raw()
-        .map_err(|e| anyhow!("cannot create the live channel {topic}: {e}"))
+        .with_context(|| format!("cannot create the live channel {topic}"))
 }
 
 /// Per drone: its derived channels, the last ground-side altitude, its link's client.
@@ -368,7 +369,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .bind("127.0.0.1", 0)
         .message_backlog_size(cfg.live.backlog)
         .start_blocking()
-        .map_err(|e| anyhow!("cannot start the live view's WebSocket server: {e}"))?;
+        .context("cannot start the live view's WebSocket server")?;
     let inner = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
     let public = subprotocol::serve(&cfg.live.addr, inner, cfg.live.backlog)
         .context("live.addr / up --live")?;

@@ -18,8 +18,9 @@ use althold_runtime::ports;
 use althold_runtime::sys::Signal;
 use althold_wire::graph;
 use althold_wire::graph::Part;
+use althold_wire::graph::Role;
 use althold_wire::graph::{Phase, Program, ROLES, Scope};
-use althold_wire::sample::{Role, Status, state};
+use althold_wire::sample::{Status, state};
 use althold_wire::sample::{SupervisionEvent, supervision_kind};
 use anyhow::{Context, Result, bail};
 use core::time::Duration;
@@ -1176,12 +1177,80 @@ pub struct Outcome {
 pub fn run(opts: &UpOptions) -> Result<Outcome> {
     let cfg = &opts.config;
     let graph = cfg.graph.name.clone();
-    let id = cfg.graph.drone_id;
-    let drones = opts.drones;
     check_options(opts)?;
     // Held until this function returns: exactly one launcher per graph name, whatever the timing.
     let _lock = claim(&graph)?;
+    let (recording, config_path) = claim_run_dir(opts)?;
+    let ports = LauncherPorts::open(&graph, cfg)?;
+    let mut common = vec!["--config".to_string(), path_arg(&config_path)];
+    if opts.lockstep {
+        common.push("--lockstep".into());
+    }
+    let drone_side = drone_side_of(opts)?;
+    let mut procs = Vec::new();
+    if let Err(e) = start_graph(
+        &mut procs,
+        opts,
+        &common,
+        &recording,
+        drone_side,
+        &ports.node,
+        &ports.status_rx,
+    ) {
+        stop(&mut procs, &Role::ALL, Duration::from_secs(2));
+        // As at the end of a run: nothing of the graph is left in /dev/shm.
+        ports.close(&graph, false);
+        return Err(e);
+    }
+    // A drone part runs no recorder: the ground part records what crosses.
+    let records = Role::Recorder.spec().side.on(cfg.tunnel.part);
+    announce_start(opts, &recording, records);
+    let ctx = Ctx {
+        opts,
+        events_tx: &ports.events_tx,
+        drone_side,
+    };
+    let mut watch = Watch::new(opts, &ports.node);
+    let end = supervise(&mut procs, &ctx, &ports, &mut watch);
+    let running = watch.running_since.map(|t| t.elapsed());
+    watch.bar.finish_and_clear();
+    shutdown(&mut procs, &end, opts.drones);
+    // The plant's last status may have come after the last look.
+    let _ = ports.status_rx.drain(|_, s| watch.take_stepping(&s, opts));
+    let (stepping, recording_fault) = (watch.stepping, watch.recording_fault);
+    drop(watch);
+    ports.close(&graph, true);
+    let code = exit_code_of(&procs, &end, recording_fault);
+    let why = match end {
+        End::Finished => "run finished",
+        End::Duration => "duration reached",
+        End::Signal => "stopped by signal",
+        End::ChildDied(..) => "a process died",
+        End::Stalled(..) => "the lockstep run stalled",
+    };
+    if opts.scratch || !records {
+        tracing::info!("{why}");
+    } else {
+        tracing::info!(
+            "{why}; recording in {} (read it with: althold report {})",
+            opts.record_dir.display(),
+            opts.record_dir.display()
+        );
+    }
+    Ok(Outcome {
+        code,
+        running,
+        stepping,
+    })
+}
 
+/// Makes the run folder and claims it: its recording must not exist, and the run's config is
+/// created exclusively, so of two runs started into one folder at the same instant (with
+/// different graph names, so no graph lock tells them apart) exactly one gets it. Returns the
+/// recording's path and the config's.
+fn claim_run_dir(opts: &UpOptions) -> Result<(PathBuf, PathBuf)> {
+    use std::io::Write;
+    let cfg = &opts.config;
     std::fs::create_dir_all(&opts.record_dir)
         .with_context(|| format!("cannot create {}", opts.record_dir.display()))?;
     let recording = opts
@@ -1208,68 +1277,96 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             cfg.model.ts_s
         );
     }
-    // The run claims its directory by creating its config exclusively: of two runs started
-    // into one directory at the same instant (with different graph names, so no graph lock
-    // tells them apart) exactly one gets it; the other would read the winner's config.
     let config_path = opts.record_dir.join(CONFIG_FILE);
+    let mut file = match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&config_path)
     {
-        use std::io::Write;
-        let mut file = match std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&config_path)
-        {
-            Ok(f) => f,
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => bail!(
-                "{} already holds a run (its {CONFIG_FILE}); choose another --record directory \
-                 (a run is never overwritten)",
-                opts.record_dir.display()
-            ),
-            Err(e) => {
-                return Err(e).with_context(|| format!("cannot create {}", config_path.display()));
-            }
-        };
-        file.write_all(cfg.to_toml().as_bytes())
-            .with_context(|| format!("cannot write {}", config_path.display()))?;
-    }
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => bail!(
+            "{} already holds a run (its {CONFIG_FILE}); choose another --record directory \
+             (a run is never overwritten)",
+            opts.record_dir.display()
+        ),
+        Err(e) => {
+            return Err(e).with_context(|| format!("cannot create {}", config_path.display()));
+        }
+    };
+    file.write_all(cfg.to_toml().as_bytes())
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    Ok((recording, config_path))
+}
 
-    // With the history its part's processes ask for.
-    let part = cfg.tunnel.part;
-    let node = althold_runtime::node::create_status_reader(&graph, Role::Launcher, id)?;
-    let status_rx = ports::open_for(&node, graph::STATUS, 0, part)?.subscriber()?;
-    let events_tx = ports::open_for(&node, graph::SUPERVISION, 0, part)?
-        .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
-    let supervisor = SupervisorServer::new(&node, graph::SUPERVISOR, 0)?;
-
-    let mut common = vec!["--config".to_string(), path_arg(&config_path)];
-    if opts.lockstep {
-        common.push("--lockstep".into());
-    }
-    // The drone side: the simulated plant, or the gateway to a real drone (or the emulator).
-    let real_drone = !cfg.drone.host.is_empty();
-    // The drone side: the one DroneSide role of the table this kind of graph has.
-    let drone_side = ROLES
+/// The drone side of this kind of graph: the simulated plant, or the gateway to a real drone
+/// (or the emulator), the one `DroneSide` role of the table.
+fn drone_side_of(opts: &UpOptions) -> Result<Role> {
+    let real_drone = !opts.config.drone.host.is_empty();
+    ROLES
         .iter()
         .find(|r| r.phase == Phase::DroneSide && r.exists_in(opts.lockstep, real_drone))
         .map(|r| r.role)
-        .context("the role table has no drone side for this graph")?;
-    let mut procs = Vec::new();
-    if let Err(e) = start_graph(
-        &mut procs, opts, &common, &recording, drone_side, &node, &status_rx,
-    ) {
-        stop(&mut procs, &Role::ALL, Duration::from_secs(2));
-        // As at the end of a run: nothing of the graph is left in /dev/shm.
-        althold_runtime::node::remove_abandoned_segments(&graph);
-        drop((status_rx, events_tx, supervisor, node));
-        if let Err(c) = althold_runtime::node::remove_graph_resources(&graph) {
-            tracing::warn!("cleanup of graph {graph:?}: {c:#}");
-        }
-        return Err(e);
+        .context("the role table has no drone side for this graph")
+}
+
+/// What the launcher itself opens: its node, the graph's statuses, the supervision events it
+/// publishes and the supervisor's control plane.
+struct LauncherPorts {
+    node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    status_rx: ports::Rx<Status>,
+    events_tx: ports::Tx<SupervisionEvent>,
+    supervisor: SupervisorServer,
+}
+
+impl LauncherPorts {
+    fn open(graph: &str, cfg: &GraphConfig) -> Result<Self> {
+        // With the history its part's processes ask for.
+        let part = cfg.tunnel.part;
+        let node =
+            althold_runtime::node::create_status_reader(graph, Role::Launcher, cfg.graph.drone_id)?;
+        let status_rx = ports::open_for(&node, graph::STATUS, 0, part)?.subscriber()?;
+        let events_tx = ports::open_for(&node, graph::SUPERVISION, 0, part)?
+            .publisher(Role::Launcher, ports::Delivery::NeverBlock)?;
+        let supervisor = SupervisorServer::new(&node, graph::SUPERVISOR, 0)?;
+        Ok(Self {
+            node,
+            status_rx,
+            events_tx,
+            supervisor,
+        })
     }
-    // A drone part runs no recorder: the ground part records what crosses.
-    let records = Role::Recorder.spec().side.on(cfg.tunnel.part);
+
+    /// Closes them and removes the graph's resources, if no process of it is left (`say_alive`:
+    /// warn when one is).
+    fn close(self, graph: &str, say_alive: bool) {
+        let Self {
+            node,
+            status_rx,
+            events_tx,
+            supervisor,
+        } = self;
+        drop((status_rx, events_tx, supervisor));
+        // Dropping the node cleans up dead nodes' resources, which hangs on a segment a killed
+        // child left empty (see `remove_abandoned_segments`).
+        althold_runtime::node::remove_abandoned_segments(graph);
+        drop(node);
+        match althold_runtime::node::remove_graph_resources(graph) {
+            Ok(true) => {}
+            Ok(false) if say_alive => {
+                tracing::warn!("graph {graph:?} still has live processes: left its resources")
+            }
+            Ok(false) => {}
+            Err(e) => tracing::warn!("cleanup of graph {graph:?}: {e:#}"),
+        }
+    }
+}
+
+fn announce_start(opts: &UpOptions, recording: &Path, records: bool) {
+    let cfg = &opts.config;
     tracing::info!(
-        "graph {graph:?} starting: {drones} drone(s), {} mode, controller {}, {}",
+        "graph {:?} starting: {} drone(s), {} mode, controller {}, {}",
+        cfg.graph.name,
+        opts.drones,
         if opts.lockstep {
             "lockstep"
         } else {
@@ -1285,165 +1382,151 @@ pub fn run(opts: &UpOptions) -> Result<Outcome> {
             )
         }
     );
+}
 
-    let events_reconnect = events_tx.reconnect();
-    let ctx = Ctx {
-        opts,
-        events_tx: &events_tx,
-        drone_side,
-    };
-    let mut running_since: Option<Instant> = None;
-    let mut stepping = None;
-    let bar = PROGRESS.get_or_init(|| progress_bar(opts));
-    // Real time only: in lockstep the bar counts samples and nothing else talks to the loop.
-    let mut live = if opts.lockstep {
-        None
-    } else {
-        LiveLine::new(&node, id, cfg).ok()
-    };
+/// What the supervisor learns from the graph's heartbeats while it runs.
+struct Watch {
+    running_since: Option<Instant>,
+    /// Lockstep: the plant's stepping time, from its final status.
+    stepping: Option<Duration>,
+    /// Set once the recorder reports that it stopped recording (a full disk): the graph flies on.
+    recording_fault: u32,
+    stall: StallWatch,
+    /// Real time only: in lockstep the bar counts samples and nothing else talks to the loop.
+    live: Option<LiveLine>,
+    bar: &'static indicatif::ProgressBar,
+}
+
+impl Watch {
+    fn new(
+        opts: &UpOptions,
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    ) -> Self {
+        let cfg = &opts.config;
+        Self {
+            running_since: None,
+            stepping: None,
+            recording_fault: 0,
+            stall: StallWatch::new(),
+            live: if opts.lockstep {
+                None
+            } else {
+                LiveLine::new(node, cfg.graph.drone_id, cfg).ok()
+            },
+            bar: PROGRESS.get_or_init(|| progress_bar(opts)),
+        }
+    }
+
+    fn take_stepping(&mut self, s: &Status, opts: &UpOptions) {
+        if opts.lockstep
+            && s.role == Role::Plant as u32
+            && s.drone_id == opts.config.graph.drone_id
+            && s.state == state::FINISHED
+        {
+            self.stepping = Some(Duration::from_micros(u64::from(s.detail)));
+        }
+    }
+
+    /// One heartbeat of the graph.
+    fn take(&mut self, s: &Status, procs: &mut [Proc], ctx: &Ctx) {
+        let (opts, drone_side) = (ctx.opts, ctx.drone_side);
+        let id = opts.config.graph.drone_id;
+        if s.role == Role::Recorder as u32 && s.fault != 0 && self.recording_fault == 0 {
+            self.recording_fault = s.fault;
+            tracing::error!(
+                "{}: the graph keeps flying without a recording",
+                althold_wire::sample::RecorderFault::describe(s.fault)
+            );
+        }
+        // By pid and role: in a split graph the other host's heartbeats come through the
+        // tunnel, and a pid is unique on its own host only.
+        if let Some(p) = procs
+            .iter_mut()
+            .find(|p| p.child.id() == s.pid && p.role as u32 == s.role)
+        {
+            p.last_beat = Some(Instant::now());
+            if s.role == drone_side as u32 && s.drone_id == p.drone + id {
+                p.last_processed = s.processed;
+            }
+        }
+        if s.role == drone_side as u32
+            && s.drone_id == id
+            && let Some(l) = self.live.as_mut()
+        {
+            l.loop_p99_us = s.detail;
+        }
+        self.take_stepping(s, opts);
+        if s.role == drone_side as u32 && s.drone_id == id {
+            self.stall.plant_k = self.stall.plant_k.max(s.processed);
+        }
+        if s.role == drone_side as u32 && s.drone_id == id && s.state == state::RUNNING {
+            if self.running_since.is_none() {
+                self.running_since = Some(Instant::now());
+                tracing::info!("graph connected: plant running");
+            }
+            if opts.steps.is_some() {
+                self.bar.set_position(s.processed);
+            }
+        }
+    }
+
+    /// The progress bar and the live line, after each look.
+    fn show(&mut self, opts: &UpOptions) {
+        if let (None, Some(t)) = (opts.steps, self.running_since) {
+            self.bar.set_position(t.elapsed().as_secs());
+        }
+        if self.running_since.is_some()
+            && let Some(l) = self.live.as_mut()
+        {
+            l.tick(self.bar);
+        }
+        if opts.steps.is_none() && opts.duration.is_none() {
+            self.bar.tick();
+        }
+    }
+}
+
+/// The supervisor's loop: looks at the graph every tick until the run ends, and says how.
+fn supervise(procs: &mut [Proc], ctx: &Ctx, ports: &LauncherPorts, watch: &mut Watch) -> End {
+    let opts = ctx.opts;
+    let events_reconnect = ports.events_tx.reconnect();
     // How often the supervisor looks at its children and their heartbeats: with hundreds of
     // processes, every look (a waitpid each, hundreds of heartbeats) costs more.
-    let tick = if drones > 1 {
+    let tick = if opts.drones > 1 {
         Duration::from_millis(50)
     } else {
         Duration::from_millis(10)
     };
-    // Set once the recorder reports that it stopped recording (a full disk): the graph flies on.
-    let mut recording_fault = 0;
-    let mut stall = StallWatch::new();
-    let end = loop {
-        if althold_runtime::runtime::sleep_or_stop(&node, tick) {
-            break End::Signal;
+    loop {
+        if althold_runtime::runtime::sleep_or_stop(&ports.node, tick) {
+            return End::Signal;
         }
-        let _ = status_rx.drain(|_, s| {
-            if s.role == Role::Recorder as u32 && s.fault != 0 && recording_fault == 0 {
-                recording_fault = s.fault;
-                tracing::error!(
-                    "{}: the graph keeps flying without a recording",
-                    althold_wire::sample::RecorderFault::describe(s.fault)
-                );
-            }
-            // By pid and role: in a split graph the other host's heartbeats come through the
-            // tunnel, and a pid is unique on its own host only.
-            if let Some(p) = procs
-                .iter_mut()
-                .find(|p| p.child.id() == s.pid && p.role as u32 == s.role)
-            {
-                p.last_beat = Some(Instant::now());
-                if s.role == drone_side as u32 && s.drone_id == p.drone + id {
-                    p.last_processed = s.processed;
-                }
-            }
-            if s.role == drone_side as u32
-                && s.drone_id == id
-                && let Some(l) = live.as_mut()
-            {
-                l.loop_p99_us = s.detail;
-            }
-            if opts.lockstep
-                && s.role == Role::Plant as u32
-                && s.drone_id == id
-                && s.state == state::FINISHED
-            {
-                stepping = Some(Duration::from_micros(u64::from(s.detail)));
-            }
-            if s.role == drone_side as u32 && s.drone_id == id {
-                stall.plant_k = stall.plant_k.max(s.processed);
-            }
-            if s.role == drone_side as u32 && s.drone_id == id && s.state == state::RUNNING {
-                if running_since.is_none() {
-                    running_since = Some(Instant::now());
-                    tracing::info!("graph connected: plant running");
-                }
-                if opts.steps.is_some() {
-                    bar.set_position(s.processed);
-                }
-            }
-        });
-        if let (None, Some(t)) = (opts.steps, running_since) {
-            bar.set_position(t.elapsed().as_secs());
-        }
-        if running_since.is_some()
-            && let Some(l) = live.as_mut()
-        {
-            l.tick(bar);
-        }
-        if opts.steps.is_none() && opts.duration.is_none() {
-            bar.tick();
-        }
-        if let (Some(d), Some(t)) = (opts.duration, running_since)
+        let _ = ports.status_rx.drain(|_, s| watch.take(&s, procs, ctx));
+        watch.show(opts);
+        if let (Some(d), Some(t)) = (opts.duration, watch.running_since)
             && t.elapsed() >= d
         {
-            break End::Duration;
+            return End::Duration;
         }
         let now = Instant::now();
-        if let Some(end) = reap(&mut procs, &ctx, now) {
-            break end;
+        if let Some(end) = reap(procs, ctx, now) {
+            return end;
         }
-        restart_due(&mut procs, &ctx, now);
-        kill_hung(&mut procs, &ctx);
+        restart_due(procs, ctx, now);
+        kill_hung(procs, ctx);
         if opts.lockstep
-            && running_since.is_some()
-            && let Some(why) = stall.check(&mut procs, &ctx, &node)
+            && watch.running_since.is_some()
+            && let Some(why) = watch.stall.check(procs, ctx, &ports.node)
         {
-            break End::Stalled(why);
+            return End::Stalled(why);
         }
         // A restarted recorder gets the supervision events it missed (the death that restarted
         // it among them) from the history, delivered when the publisher updates its connections.
         events_reconnect.update();
-        let _ = supervisor.drain(|request| control::answer(request, figures(&procs, &ctx)));
-    };
-
-    let running = running_since.map(|t| t.elapsed());
-    bar.finish_and_clear();
-    shutdown(&mut procs, &end, drones);
-    // The plant's last status may have come after the last look.
-    let _ = status_rx.drain(|_, s| {
-        if opts.lockstep
-            && s.role == Role::Plant as u32
-            && s.drone_id == id
-            && s.state == state::FINISHED
-        {
-            stepping = Some(Duration::from_micros(u64::from(s.detail)));
-        }
-    });
-    drop(live);
-    drop(status_rx);
-    drop(events_reconnect);
-    drop(events_tx);
-    drop(supervisor);
-    // Dropping the node cleans up dead nodes' resources, which hangs on a segment a killed
-    // child left empty (see `remove_abandoned_segments`).
-    althold_runtime::node::remove_abandoned_segments(&graph);
-    drop(node);
-    match althold_runtime::node::remove_graph_resources(&graph) {
-        Ok(true) => {}
-        Ok(false) => tracing::warn!("graph {graph:?} still has live processes: left its resources"),
-        Err(e) => tracing::warn!("cleanup of graph {graph:?}: {e:#}"),
+        let _ = ports
+            .supervisor
+            .drain(|request| control::answer(request, figures(procs, ctx)));
     }
-
-    let code = exit_code_of(&procs, &end, recording_fault);
-    let why = match end {
-        End::Finished => "run finished",
-        End::Duration => "duration reached",
-        End::Signal => "stopped by signal",
-        End::ChildDied(..) => "a process died",
-        End::Stalled(..) => "the lockstep run stalled",
-    };
-    if opts.scratch || !records {
-        tracing::info!("{why}");
-    } else {
-        tracing::info!(
-            "{why}; recording in {} (read it with: althold report {})",
-            opts.record_dir.display(),
-            opts.record_dir.display()
-        );
-    }
-    Ok(Outcome {
-        code,
-        running,
-        stepping,
-    })
 }
 
 /// The effective config every process of a run reads, in its run folder.

@@ -14,7 +14,8 @@ use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{NodeArgs, Process};
 use althold_runtime::sys::{self, Signal};
 use althold_wire::graph;
-use althold_wire::sample::{Measurement, Proposal, ProposalRequest, Role, Status, state};
+use althold_wire::graph::Role;
+use althold_wire::sample::{Measurement, Proposal, ProposalRequest, Status, state};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -382,7 +383,7 @@ impl Drop for NodeProc {
     fn drop(&mut self) {
         if self.exit.is_none() && matches!(self.child.try_wait(), Ok(None)) {
             // Its process group: what it started goes too. A failure shows in the wait.
-            let _ = sys::signal_group(self.pid, Signal::KILL);
+            sys::signal_group_or_log(self.pid, Signal::KILL, "the node under check");
             let _ = self.child.wait();
         }
     }
@@ -555,7 +556,7 @@ impl NodeProc {
         }
         let took = sent.elapsed();
         if self.exit.is_none() {
-            let _ = sys::signal_group(self.pid, Signal::KILL);
+            sys::signal_group_or_log(self.pid, Signal::KILL, "the node under check");
             let _ = self.child.wait();
             return Ok(finding(
                 Verdict::Fail,
@@ -1150,10 +1151,10 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
             s5(Verdict::Skip, "as S4".into()),
         ]);
     }
-    let _ = sys::signal_group(first.pid, Signal::KILL);
+    sys::signal_group_or_log(first.pid, Signal::KILL, "the node under check");
     let _ = first.child.wait();
     first.exit = Some(std::os::unix::process::ExitStatusExt::from_raw(
-        libc::SIGKILL,
+        Signal::KILL.as_raw(),
     ));
     // What a restarted node must not answer: requests (or measurements) of before its start.
     let stale_from = *k + 1;

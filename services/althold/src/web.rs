@@ -24,9 +24,10 @@ use althold_runtime::control::{
 use althold_runtime::ports::{self, Rx};
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    BAND_M, Command, ControlEvent, LinkEvent, Measurement, Role, SupervisionEvent, direction,
-    event_kind, link_cause, state, supervision_kind,
+    BAND_M, Command, ControlEvent, LinkEvent, Measurement, SupervisionEvent, direction, event_kind,
+    link_cause, state, supervision_kind,
 };
 use althold_wire::text::{NodeName, SpecText};
 use anyhow::{Context, Result, bail};
@@ -717,7 +718,8 @@ pub fn run(args: &NodeArgs) -> Result<()> {
     let supervision = ports::open(node, graph::SUPERVISION, first)?.subscriber_polled()?;
 
     let server = tiny_http::Server::http(addr)
-        .map_err(|e| anyhow::anyhow!("web.addr {addr}: cannot listen: {e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("web.addr {addr}: cannot listen"))?;
     let bound = server
         .server_addr()
         .to_ip()

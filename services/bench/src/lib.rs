@@ -9,7 +9,7 @@ use althold::launcher::{UpOptions, up};
 use althold::procfs::{machine_ticks, ticks_per_second};
 use althold_config::config::GraphConfig;
 use althold_runtime::sys::Signal;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use core::time::Duration;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
@@ -240,19 +240,14 @@ fn baseline_us_per_message(
             Compression::Lz4 => mcap::Compression::Lz4,
         }))
         .chunk_size(Some(1024 * 1024))
-        .create(std::io::Cursor::new(Vec::new()))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let schema = krate
-        .add_schema("s", "jsonschema", b"{}")
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let krate_ch = krate
-        .add_channel(
-            schema,
-            "x",
-            encoding.message_encoding(),
-            &Default::default(),
-        )
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .create(std::io::Cursor::new(Vec::new()))?;
+    let schema = krate.add_schema("s", "jsonschema", b"{}")?;
+    let krate_ch = krate.add_channel(
+        schema,
+        "x",
+        encoding.message_encoding(),
+        &Default::default(),
+    )?;
     let mut seconds = [0.0; 3];
     for (pass, took) in seconds.iter_mut().enumerate() {
         let start = std::time::Instant::now();
@@ -298,17 +293,15 @@ fn baseline_us_per_message(
                         std::hint::black_box(&data);
                     }
                     1 => direct.write(direct_ch, i as u32, i, i, &data)?,
-                    _ => krate
-                        .write_to_known_channel(
-                            &mcap::records::MessageHeader {
-                                channel_id: krate_ch,
-                                sequence: i as u32,
-                                log_time: i,
-                                publish_time: i,
-                            },
-                            &data,
-                        )
-                        .map_err(|e| anyhow::anyhow!("{e}"))?,
+                    _ => krate.write_to_known_channel(
+                        &mcap::records::MessageHeader {
+                            channel_id: krate_ch,
+                            sequence: i as u32,
+                            log_time: i,
+                            publish_time: i,
+                        },
+                        &data,
+                    )?,
                 }
             }
         }
@@ -316,7 +309,7 @@ fn baseline_us_per_message(
             0 => {}
             1 => direct.finish()?,
             _ => {
-                krate.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
+                krate.finish()?;
             }
         }
         *took = start.elapsed().as_secs_f64();
@@ -471,6 +464,7 @@ pub fn loadgen(args: &althold_runtime::runtime::NodeArgs, rate_hz: f64) -> Resul
     use althold_runtime::ports::{self, Delivery};
     use althold_runtime::runtime::{Heartbeat, wait_for_roles};
     use althold_wire::graph;
+    use althold_wire::graph::Role;
     use althold_wire::sample::*;
     use iceoryx2::prelude::*;
     let cfg = &args.config;
@@ -535,7 +529,7 @@ pub fn loadgen(args: &althold_runtime::runtime::NodeArgs, rate_hz: f64) -> Resul
                 | iceoryx2::waitset::WaitSetRunResult::Interrupt,
             ) => break,
             Ok(_) => {}
-            Err(e) => bail!("waitset: {e:?}"),
+            Err(e) => return Err(anyhow::Error::new(e).context("waitset")),
         }
         timer.clear();
         let now = monotonic_ns();
@@ -688,7 +682,7 @@ pub fn hop_receiver(graph: &str, mode: &str, n: u64, udp_port: u16) -> Result<()
             }
         }
         _ => {
-            let node = althold_runtime::node::create(graph, althold_wire::sample::Role::Tool, 0)?;
+            let node = althold_runtime::node::create(graph, althold_wire::graph::Role::Tool, 0)?;
             let rx =
                 ports::open_named::<Hop>(&node, "bench/hop", althold_wire::graph::QosClass::Data)?
                     .subscriber()?;
@@ -803,7 +797,7 @@ const RING_STOP: u64 = u64::MAX;
 pub fn ring_member(graph: &str, index: usize, size: usize) -> Result<()> {
     use althold_runtime::ports::{self, Delivery};
     use althold_wire::graph::QosClass;
-    use althold_wire::sample::Role;
+    use althold_wire::graph::Role;
     let node = althold_runtime::node::create(graph, Role::Tool, index as u32)?;
     let rx = ports::open_named::<Hop>(&node, &ring_service(index), QosClass::Data)?
         .subscriber_polled()?;
@@ -829,7 +823,7 @@ pub fn ring_member(graph: &str, index: usize, size: usize) -> Result<()> {
 pub fn ring(graph: &str, size: usize, laps: u64) -> Result<f64> {
     use althold_runtime::ports::{self, Delivery};
     use althold_wire::graph::QosClass;
-    use althold_wire::sample::Role;
+    use althold_wire::graph::Role;
     if size < 2 {
         bail!("a ring needs at least 2 processes");
     }
@@ -952,9 +946,9 @@ pub fn hop(graph: &str, samples: u64, rate_hz: f64) -> Result<Vec<Latency>> {
             .args(["--hop-port", &port.to_string(), "--hop-graph", graph]);
         let (mut child, lines) = start_worker(command, &format!("the {mode} receiver"))?;
         std::thread::sleep(Duration::from_millis(200));
-        let node = althold_runtime::node::create(graph, althold_wire::sample::Role::Tool, 0)?;
+        let node = althold_runtime::node::create(graph, althold_wire::graph::Role::Tool, 0)?;
         let tx = ports::open_named::<Hop>(&node, "bench/hop", althold_wire::graph::QosClass::Data)?
-            .publisher(althold_wire::sample::Role::Tool, Delivery::NeverBlock)?;
+            .publisher(althold_wire::graph::Role::Tool, Delivery::NeverBlock)?;
         let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
         let period = (1e9 / rate_hz) as u64;
         let t0 = monotonic_ns();
@@ -2226,7 +2220,7 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
     for _ in 0..if quick { 5 } else { 30 } {
         let t = std::time::Instant::now();
         let out = design(black_box(&model), black_box(Tuning::default()))
-            .map_err(|e| anyhow::anyhow!("GMVSS design failed: {e}"))?;
+            .context("GMVSS design failed")?;
         designs.push(t.elapsed().as_secs_f64() * 1e3);
         d = Some(out);
     }
@@ -2279,9 +2273,8 @@ pub fn controller_cost(quick: bool) -> Result<ControllerCost> {
     let mut redesigns = Vec::new();
     for _ in 0..if quick { 2 } else { 5 } {
         let t = std::time::Instant::now();
-        design(black_box(&model), Tuning::default())
-            .map_err(|e| anyhow::anyhow!("GMVSS design failed: {e}"))?;
-        althold_studies::sim::tuning_check(black_box(&cfg)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        design(black_box(&model), Tuning::default()).context("GMVSS design failed")?;
+        althold_studies::sim::tuning_check(black_box(&cfg))?;
         redesigns.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let min = designs.iter().copied().fold(f64::INFINITY, f64::min);

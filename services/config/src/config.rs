@@ -688,7 +688,7 @@ impl Action {
                     // Syntax and amplitude only: with a Ts of 1 µs any period in time is at least
                     // a sample here; `GraphConfig::validate` checks it against the graph's Ts.
                     althold_controller_spec::excite::Excitation::parse(spec, 1e-6)
-                        .map_err(|e| anyhow::anyhow!("action {text:?}: {e}"))?;
+                        .with_context(|| format!("action {text:?}"))?;
                     Ok(Action::Excite(Some(spec.to_string())))
                 }
             },
@@ -1436,7 +1436,7 @@ impl GraphConfig {
 
     /// Parses and validates a config file's text.
     pub fn from_toml(text: &str) -> Result<Self> {
-        let config: GraphConfig = toml::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let config: GraphConfig = toml::from_str(text).context("")?;
         config.validate()?;
         Ok(config)
     }
@@ -1593,20 +1593,19 @@ impl GraphConfig {
         self.tunnel.validate()?;
         self.plant.validate()?;
         if let Some(m) = &self.plant.model {
-            m.validate()
-                .map_err(|e| anyhow::anyhow!("[plant.model]: {e:#}"))?;
+            m.validate().context("[plant.model]")?;
         }
         if !self.excite.signal.trim().is_empty() {
             althold_controller_spec::excite::Excitation::parse(
                 &self.excite.signal,
                 self.model.ts_s,
             )
-            .map_err(|e| anyhow::anyhow!("excite.signal: {e}"))?;
+            .context("excite.signal")?;
         }
         for a in &self.schedule {
             if let Ok(Action::Excite(Some(spec))) = Action::parse(&a.action) {
                 althold_controller_spec::excite::Excitation::parse(&spec, self.model.ts_s)
-                    .map_err(|e| anyhow::anyhow!("the action at k = {}: {e}", a.at))?;
+                    .with_context(|| format!("the action at k = {}", a.at))?;
             }
         }
         let c = &self.controller;
@@ -1654,14 +1653,14 @@ impl GraphConfig {
         self.validate_nodes()?;
         let sv = &self.supervision;
         for role in sv.policy.keys() {
-            let started = althold_wire::sample::Role::parse(role).is_some_and(|r| {
+            let started = althold_wire::graph::Role::parse(role).is_some_and(|r| {
                 r.spec().phase != althold_wire::graph::Phase::NotStarted
-                    && r != althold_wire::sample::Role::External
+                    && r != althold_wire::graph::Role::External
             }) || self.node.iter().any(|n| &n.name == role);
             if !started {
                 bail!(
                     "supervision.policy: {role:?} is not a process ({}, or a [[node]] name)",
-                    althold_wire::sample::Role::process_names()
+                    althold_wire::graph::Role::process_names()
                 );
             }
         }
@@ -1737,7 +1736,7 @@ impl GraphConfig {
         }
         if !ad.excite.trim().is_empty() {
             althold_controller_spec::excite::Excitation::parse(&ad.excite, self.model.ts_s)
-                .map_err(|e| anyhow::anyhow!("controller.adaptive.excite: {e}"))?;
+                .context("controller.adaptive.excite")?;
         }
         if ad.delay_samples > 200 {
             bail!(

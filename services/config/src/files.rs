@@ -119,7 +119,7 @@ pub fn read(path: &Path, bound: Bound) -> Result<Vec<u8>> {
 pub fn read_to_string(path: &Path, bound: Bound) -> Result<String> {
     let bytes = read(path, bound)?;
     String::from_utf8(bytes)
-        .map_err(|e| anyhow::anyhow!("{} {} is not UTF-8 text: {e}", bound.what, path.display()))
+        .with_context(|| format!("{} {} is not UTF-8 text", bound.what, path.display()))
 }
 
 /// [`read`], or None if `path` does not exist.

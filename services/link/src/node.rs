@@ -17,13 +17,14 @@ use althold_runtime::lockstep::{Barrier, Relay};
 use althold_runtime::ports::Rx;
 use althold_runtime::ports::Tx;
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
-use althold_wire::graph::{self, Wire};
+use althold_wire::graph;
+use althold_wire::graph::Role;
 use althold_wire::sample::{
-    Command, LinkEvent, Measurement, Role, StepDone, direction, link_cause, state,
+    Command, LinkEvent, Measurement, StepDone, direction, link_cause, state,
 };
 use althold_wire::spec::Spec;
 use althold_wire::text::SpecText;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 struct Link {
@@ -58,9 +59,8 @@ impl LinkState {
 
     /// The specs it holds, parsed and checked.
     pub fn specs(&self) -> Result<(Spec, Spec)> {
-        let parse = |name: &str, t: &str| {
-            Spec::parse(t).map_err(|e| anyhow::anyhow!("its {name} {t:?}: {e}"))
-        };
+        let parse =
+            |name: &str, t: &str| Spec::parse(t).with_context(|| format!("its {name} {t:?}"));
         Ok((
             parse("uplink", &self.uplink)?,
             parse("downlink", &self.downlink)?,
@@ -92,31 +92,18 @@ fn describe(
     }
 }
 
-/// Publishes on `tx` what `release` hands out at `now`; returns how many, or the first error.
-fn publish_released<T: Wire>(
-    tx: &Tx<T>,
-    now: u64,
-    release: impl FnOnce(&mut dyn FnMut(T)) -> u64,
-) -> Result<u64> {
-    let mut err = None;
-    let n = release(&mut |sample| {
-        if err.is_none() {
-            err = tx.send(&sample, now).err();
-        }
-    });
-    match err {
-        Some(e) => Err(e.into()),
-        None => Ok(n),
-    }
-}
-
 impl Link {
     /// Publishes the measurements due at `now`; returns how many.
     fn release_down(&mut self, now: u64) -> Result<u64> {
         let Link {
             task, gnc_meas_tx, ..
         } = self;
-        publish_released(gnc_meas_tx, now, |out| task.release_measurements(now, out))
+        let mut n = 0;
+        while let Some(m) = task.due_measurement(now) {
+            gnc_meas_tx.send(&m, now)?;
+            n += 1;
+        }
+        Ok(n)
     }
 
     /// Publishes the commands due at `now`; returns how many.
@@ -124,7 +111,12 @@ impl Link {
         let Link {
             task, drone_cmd_tx, ..
         } = self;
-        publish_released(drone_cmd_tx, now, |out| task.release_commands(now, out))
+        let mut n = 0;
+        while let Some(c) = task.due_command(now) {
+            drone_cmd_tx.send(&c, now)?;
+            n += 1;
+        }
+        Ok(n)
     }
 
     fn announce(

@@ -46,21 +46,11 @@ impl Relay for LinkTask {
         }
     }
 
-    fn release_measurements(&mut self, t_ns: u64, out: &mut dyn FnMut(Measurement)) -> u64 {
-        let mut n = 0;
-        while let Some((_, m)) = self.down.pop_due(t_ns) {
-            out(m);
-            n += 1;
-        }
-        n
+    fn due_measurement(&mut self, t_ns: u64) -> Option<Measurement> {
+        self.down.pop_due(t_ns).map(|(_, m)| m)
     }
 
-    fn release_commands(&mut self, t_ns: u64, out: &mut dyn FnMut(Command)) -> u64 {
-        let mut n = 0;
-        while let Some((_, c)) = self.up.pop_due(t_ns) {
-            out(c);
-            n += 1;
-        }
-        n
+    fn due_command(&mut self, t_ns: u64) -> Option<Command> {
+        self.up.pop_due(t_ns).map(|(_, c)| c)
     }
 }

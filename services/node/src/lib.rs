@@ -38,7 +38,8 @@ use althold_runtime::clock::monotonic_ns;
 use althold_runtime::ports::{Rx, Tx};
 use althold_runtime::runtime::{Beat, NodeArgs};
 use althold_wire::graph;
-use althold_wire::sample::{Role, Stamp, state};
+use althold_wire::graph::Role;
+use althold_wire::sample::{Stamp, state};
 use althold_wire::text::NodeName;
 use anyhow::{Context, Result, bail};
 

@@ -248,8 +248,9 @@ mod tests {
     /// request nobody serves is a `NoAnswer`, not a string.
     #[test]
     fn errors_are_typed_and_keep_iceoryx2_as_the_source() {
+        use althold_wire::graph::Role;
         use althold_wire::graph::{self, QosClass};
-        use althold_wire::sample::{Measurement, Role};
+        use althold_wire::sample::Measurement;
         let name = format!("errtest-{}", std::process::id());
         let node = crate::node::create(&name, Role::Tool, 0).unwrap();
         let client = ControlClient::new(&node, graph::GNC_CONTROL, 0).unwrap();

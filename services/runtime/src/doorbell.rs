@@ -19,8 +19,8 @@
 //! A stale [`ASLEEP`] costs one spurious wake-up, never a missed one.
 
 use crate::error::{Error, Result};
+use althold_wire::graph::Role;
 use althold_wire::graph::ServiceSpec;
-use althold_wire::sample::Role;
 use core::sync::atomic::{Ordering, fence};
 use iceoryx2::port::reader::EntryHandle;
 use iceoryx2::port::writer::EntryHandleMut;

@@ -33,10 +33,10 @@ pub trait Relay {
     /// A command from the ground, published at `t_ns` (a NOOP answer is counted by the caller,
     /// never forwarded).
     fn on_command(&mut self, t_ns: u64, c: Command);
-    /// Hands every measurement due at `t_ns` to `out`; returns how many.
-    fn release_measurements(&mut self, t_ns: u64, out: &mut dyn FnMut(Measurement)) -> u64;
-    /// Hands every command due at `t_ns` to `out`; returns how many.
-    fn release_commands(&mut self, t_ns: u64, out: &mut dyn FnMut(Command)) -> u64;
+    /// The next measurement due at `t_ns`, if any (in release order).
+    fn due_measurement(&mut self, t_ns: u64) -> Option<Measurement>;
+    /// The next command due at `t_ns`, if any (in release order).
+    fn due_command(&mut self, t_ns: u64) -> Option<Command>;
 }
 
 /// The ground side as a node: one command per measurement.
@@ -71,14 +71,18 @@ pub fn step(
     out(Stepped::Measurement(m));
     link.on_measurement(t, m);
     answers.clear();
-    link.release_measurements(t, &mut |m| answers.push(ground.answer(&m)));
+    while let Some(m) = link.due_measurement(t) {
+        answers.push(ground.answer(&m));
+    }
     for c in answers.drain(..) {
         if c.flags & command_flags::NOOP == 0 {
             out(Stepped::Command(c));
             link.on_command(t, c);
         }
     }
-    link.release_commands(t, &mut |c| drone.on_command(t, &c, t + ts_ns));
+    while let Some(c) = link.due_command(t) {
+        drone.on_command(t, &c, t + ts_ns);
+    }
 }
 
 /// The link's side of the barrier in the processes: tick k opens with the drone side's y(k),

@@ -1,12 +1,12 @@
 //! iceoryx2 nodes of a graph. Every graph has its own iceoryx2 file prefix derived from its name, so two
 //! graphs (or two parallel tests) on one machine never see each other's services.
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use std::collections::BTreeSet;
 
+use althold_wire::graph::Role;
 use althold_wire::iceoryx::{config as iceoryx_config, prefix, validate_graph_name};
-use althold_wire::sample::Role;
 
 /// Creates the node a process reads the graph-wide status service on (launcher, recorder). A
 /// subscriber keeps the undelivered samples of publishers that went away until it reads them;
@@ -283,7 +283,7 @@ impl GraphLock {
         let dir = lock_dir();
         if !dir.is_dir() {
             std::fs::create_dir_all(&dir)
-                .map_err(|e| anyhow!("cannot create the lock folder {}: {e}", dir.display()))?;
+                .with_context(|| format!("cannot create the lock folder {}", dir.display()))?;
             // Shared by every user of the machine, like /tmp itself (sticky: each removes only
             // their own locks).
             use std::os::unix::fs::PermissionsExt;
@@ -299,7 +299,7 @@ impl GraphLock {
                 .create(true)
                 .truncate(false)
                 .open(&path)
-                .map_err(|e| anyhow!("cannot open the graph lock {}: {e}", path.display()))?;
+                .with_context(|| format!("cannot open the graph lock {}", path.display()))?;
             match file.try_lock() {
                 Ok(()) => {}
                 Err(std::fs::TryLockError::WouldBlock) => {
@@ -330,7 +330,7 @@ impl GraphLock {
             file.set_len(0)
                 .and_then(|()| file.rewind())
                 .and_then(|()| writeln!(file, "{}", std::process::id()))
-                .map_err(|e| anyhow!("cannot write {}: {e}", path.display()))?;
+                .with_context(|| format!("cannot write {}", path.display()))?;
             return Ok(GraphLock { file, path });
         }
         bail!(

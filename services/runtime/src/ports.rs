@@ -14,8 +14,9 @@ use std::rc::Rc;
 
 use crate::alloc_count::outside;
 use crate::doorbell::Bells;
+use althold_wire::graph::Role;
 use althold_wire::graph::{Part, Qos, QosClass, Topic, Wire};
-use althold_wire::sample::{Role, Stamp};
+use althold_wire::sample::Stamp;
 
 pub use althold_wire::graph::{EVENT_ID_MAX, MAX_DRONES, MAX_PUBLISHERS, STATUS_MAX_PUBLISHERS};
 
@@ -55,7 +56,7 @@ pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
 ///
 /// ```
 /// use althold_runtime::{node, ports};
-/// use althold_wire::{graph, sample::{Measurement, Role}};
+/// use althold_wire::{graph::{self, Role}, sample::Measurement};
 /// let graph_name = format!("doc-ports-{}", std::process::id());
 /// let node = node::create(&graph_name, Role::Tool, 0)?;
 /// let channel = ports::open(&node, graph::DRONE_MEASUREMENT, 0)?;

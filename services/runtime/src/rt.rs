@@ -8,7 +8,7 @@
 //! polling at a real-time priority would starve everything else.
 
 use althold_config::config::RealtimeConfig;
-use althold_wire::sample::Role;
+use althold_wire::graph::Role;
 use anyhow::{Result, bail};
 use rustix::io::Errno;
 use rustix::mm::MlockAllFlags;

@@ -14,8 +14,9 @@ use crate::ports::{self, Delivery, Polled, Rx, Tx};
 use althold_config::GraphConfig;
 use althold_config::config::Patience;
 use althold_wire::graph::HEARTBEAT_PERIOD;
+use althold_wire::graph::Role;
 use althold_wire::graph::{self, Part, Topic, Wire};
-use althold_wire::sample::{Role, Status, state};
+use althold_wire::sample::{Status, state};
 use std::rc::Rc;
 
 /// Arguments the launcher passes to each process (`althold node <role> …`).
@@ -137,26 +138,18 @@ pub fn catch_termination_early() {
     }
 }
 
-static HANGUP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-extern "C" fn on_hangup(_: libc::c_int) {
-    HANGUP.store(true, std::sync::atomic::Ordering::Relaxed);
-}
-
 /// Takes SIGHUP as a stop too, for a process on a terminal (`top`): closing the terminal window
 /// would otherwise kill it by the default action, its node and the graph's last files left in
 /// /dev/shm.
 pub fn catch_hangup() {
-    // The handler only stores to an atomic (async-signal-safe).
-    crate::sys::on_signal(crate::sys::Signal::HUP, on_hangup);
+    crate::sys::catch_hangup();
 }
 
 /// Whether SIGINT, SIGTERM (or, after [`catch_hangup`], SIGHUP) asked the process to stop since
 /// the last look (for a loop that waits on something else than a node, such as `top`'s
 /// terminal; [`catch_termination_early`] first). Reading clears it.
 pub fn stop_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
-        || HANGUP.swap(false, std::sync::atomic::Ordering::Relaxed)
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested() || crate::sys::hung_up()
 }
 
 /// Sleeps up to `d` on `node`; true when SIGINT or SIGTERM asked the process to stop. A sleep
@@ -269,7 +262,7 @@ impl Process {
         Ok(tx)
     }
 
-    /// A subscriber of `topic` for this drone, with a listener to [`Self::attach`].
+    /// A subscriber of `topic` for this drone, whose listener a task names in its [`Inputs`].
     pub fn subscriber<T: Wire>(&self, topic: Topic<T>) -> Result<Rx<T>> {
         Ok(self.channel(topic, self.drone_id)?.subscriber()?)
     }

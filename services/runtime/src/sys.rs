@@ -39,6 +39,14 @@ pub fn signal_or_log(pid: u32, sig: Signal, what: &str) {
     }
 }
 
+/// [`signal_group`], saying why in the log if it could not be sent (a group already gone is no
+/// failure).
+pub fn signal_group_or_log(pgid: u32, sig: Signal, what: &str) {
+    if let Err(e) = signal_group(pgid, sig) {
+        tracing::warn!("cannot signal {what} (process group {pgid}, {sig:?}): {e}");
+    }
+}
+
 /// A signal's number, for the dispositions below.
 fn raw(sig: Signal) -> libc::c_int {
     sig.as_raw()
@@ -63,6 +71,23 @@ pub fn on_signal(sig: Signal, handler: extern "C" fn(libc::c_int)) {
     // SAFETY: the caller's handler is async-signal-safe (this function's contract); the cast
     // is the C ABI's handler type.
     unsafe { libc::signal(raw(sig), handler as *const () as libc::sighandler_t) };
+}
+
+static HANGUP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_hangup(_: libc::c_int) {
+    HANGUP.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// From now on SIGHUP sets a flag ([`hung_up`]) instead of ending the process.
+pub fn catch_hangup() {
+    // The handler only stores to an atomic (async-signal-safe).
+    on_signal(Signal::HUP, on_hangup);
+}
+
+/// Whether SIGHUP came since the last look (after [`catch_hangup`]); reading clears it.
+pub fn hung_up() -> bool {
+    HANGUP.swap(false, std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Raises `sig` in this process (its handler, if any, runs before this returns).

@@ -644,7 +644,7 @@ fn identification(
     fly.controller.kind = "gmvss".into();
     fly.model = id.model();
     fly.plant.model = Some(cfg.model.clone());
-    let refused = crate::sim::tuning_check(&fly).err();
+    let refused = crate::sim::tuning_check(&fly).err().map(|r| r.0);
     let (variance, power, rec_id) = match &refused {
         Some(why) => {
             step(

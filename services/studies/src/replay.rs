@@ -20,9 +20,8 @@ use althold_link::task::LinkTask;
 use althold_plant_sim::PlantTask;
 use althold_recorder::mcap_io::Recording;
 use althold_runtime::lockstep::{self, DroneSide, Ground, Stepped};
-use althold_wire::sample::{
-    Command, Measurement, Role, command_flags, event_kind, supervision_kind,
-};
+use althold_wire::graph::Role;
+use althold_wire::sample::{Command, Measurement, command_flags, event_kind, supervision_kind};
 use anyhow::{Result, bail};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};

@@ -5,12 +5,12 @@
 //! closed-loop check.
 
 use althold_config::config::GraphConfig;
-use althold_controller_node::Host;
+use althold_controller_node::{Host, Refused};
 use althold_link::task::LinkTask;
 use althold_plant_sim::PlantTask;
 use althold_runtime::lockstep::{self, Stepped};
 use althold_wire::sample::{Command, Measurement};
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 #[derive(Debug, Clone, Default)]
 pub struct SimRun {
@@ -101,13 +101,13 @@ pub fn check_config(cfg: &GraphConfig) -> Result<GraphConfig> {
 
 /// The closed-loop check of the GMVSS tuning in `cfg` (the one `althold design` prints): the
 /// noise-free step response must settle on the reference. `Err` says why it does not.
-pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
-    let g = check_config(cfg).map_err(|e| format!("{e:#}"))?;
-    let c = step_check(&g, 3000).map_err(|e| format!("{e:#}"))?;
+pub fn tuning_check(cfg: &GraphConfig) -> Result<(), Refused> {
+    let g = check_config(cfg).map_err(|e| Refused(format!("{e:#}")))?;
+    let c = step_check(&g, 3000).map_err(|e| Refused(format!("{e:#}")))?;
     if c.settled {
         return Ok(());
     }
-    Err(format!(
+    Err(Refused(format!(
         "Ny = {}, lambda = {} fails the closed-loop check: the noise-free step 0 -> {} m with loop \
          delay d = {} does not settle (peak {:.3} m at k = {}, final {:.3} m; see `althold design`)",
         g.controller.gmvss.ny,
@@ -117,7 +117,7 @@ pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
         c.peak_m,
         c.peak_k,
         c.final_m
-    ))
+    )))
 }
 
 /// Every GMVSS tuning a run would fly: the config's own, then each scheduled retune in sample
@@ -125,7 +125,7 @@ pub fn tuning_check(cfg: &GraphConfig) -> Result<(), String> {
 /// [`tuning_check`].
 pub fn check_tunings(cfg: &GraphConfig) -> anyhow::Result<()> {
     use althold_config::config::Action;
-    tuning_check(cfg).map_err(|e| anyhow::anyhow!("controller.gmvss: {e}"))?;
+    tuning_check(cfg).context("controller.gmvss")?;
     let mut schedule: Vec<_> = cfg.schedule.iter().collect();
     schedule.sort_by_key(|a| a.at);
     let mut g = cfg.clone();
@@ -133,7 +133,7 @@ pub fn check_tunings(cfg: &GraphConfig) -> anyhow::Result<()> {
         if let Ok(Action::Tune { ny, lambda }) = Action::parse(&a.action) {
             g.controller.gmvss.ny = ny.unwrap_or(g.controller.gmvss.ny);
             g.controller.gmvss.lambda = lambda.unwrap_or(g.controller.gmvss.lambda);
-            tuning_check(&g).map_err(|e| anyhow::anyhow!("scheduled tune at k = {}: {e}", a.at))?;
+            tuning_check(&g).with_context(|| format!("scheduled tune at k = {}", a.at))?;
         }
     }
     Ok(())
@@ -158,7 +158,7 @@ mod tests {
         c.controller.gmvss.ny = 2;
         c.controller.gmvss.lambda = 0.0;
         let e = tuning_check(&c).unwrap_err();
-        assert!(e.contains("does not settle"), "{e}");
+        assert!(e.0.contains("does not settle"), "{e}");
         let mut s = with("gmvss", 1);
         s.schedule.push(
             althold_config::config::ScheduledAction::parse_at("100:tune=ny=1,lambda=0").unwrap(),

@@ -18,7 +18,7 @@ use althold_runtime::ports;
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task};
 use althold_wire::graph;
 use althold_wire::graph::Part;
-use althold_wire::sample::Role;
+use althold_wire::graph::Role;
 use althold_wire::sample::state;
 use anyhow::{Context, Result, bail};
 use iceoryx2::port::listener::Listener;
@@ -215,7 +215,8 @@ pub fn zenoh_config(cfg: &GraphConfig) -> Result<zenoh::Config> {
         });
     }
     zenoh::Config::from_json5(&json.to_string())
-        .map_err(|e| anyhow::anyhow!("the [tunnel] section makes no valid Zenoh config: {e}"))
+        .map_err(anyhow::Error::from_boxed)
+        .context("the [tunnel] section makes no valid Zenoh config")
 }
 
 /// The credential this host presents: the first `user:password` line of `path`.
@@ -460,11 +461,10 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .config(&iox)
         .create::<ipc::Service>()
         .context("cannot create the tunnel's iceoryx2 node")?;
-    let carrier = ZenohCarrier::create(zenoh).map_err(|e| {
-        anyhow::anyhow!(
-            "cannot open the Zenoh session (listen {:?}, connect {:?}): {e:?}",
-            cfg.tunnel.listen,
-            cfg.tunnel.connect
+    let carrier = ZenohCarrier::create(zenoh).with_context(|| {
+        format!(
+            "cannot open the Zenoh session (listen {:?}, connect {:?})",
+            cfg.tunnel.listen, cfg.tunnel.connect
         )
     })?;
     let names: Vec<String> = crossings.iter().map(|c| c.name.clone()).collect();
@@ -472,7 +472,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         .with_filter(move |n| names.iter().any(|c| c == n.as_str()));
     let remote = link
         .listener()
-        .map_err(|e| anyhow::anyhow!("cannot create the tunnel's wake-up: {e}"))?;
+        .context("cannot create the tunnel's wake-up")?;
     // Every crossing service exists on this side with the table's QoS, and the wake-ups of
     // what this part publishes wake the tunnel.
     let mut services = Vec::new();

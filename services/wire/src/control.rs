@@ -523,6 +523,10 @@ impl PlantChange {
     }
 }
 
+/// Room for every role's figure in fixed-size per-role arrays
+/// ([`SupervisorResponse`]), indexed by [`Role::index`](crate::graph::Role::index).
+pub const ROLE_SLOTS: usize = 16;
+
 /// The supervisor's view: restarts and pids per role (indexed by `Role as usize`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
@@ -540,11 +544,11 @@ pub struct SupervisorRequest {
 #[type_name("althold::SupervisorResponse")]
 pub struct SupervisorResponse {
     /// Restarts per role (index = role id).
-    pub restarts: [u32; crate::sample::ROLE_SLOTS],
+    pub restarts: [u32; ROLE_SLOTS],
     /// Pid per role, drone 0 (index = role id).
-    pub pids: [u32; crate::sample::ROLE_SLOTS],
+    pub pids: [u32; ROLE_SLOTS],
     /// Hung kills per role (index = role id).
-    pub hung_kills: [u32; crate::sample::ROLE_SLOTS],
+    pub hung_kills: [u32; ROLE_SLOTS],
     /// The launcher's own pid: which `althold up` a client reached.
     pub launcher_pid: u32,
     /// The graph's drones: ids `first_drone .. first_drone + drones`.

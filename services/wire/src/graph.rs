@@ -7,11 +7,12 @@
 //! a line here (and its implementation); nothing of it is written a second time.
 //!
 //! ```
-//! use althold_wire::{graph, sample::Role};
+//! use althold_wire::graph::{self, Role};
 //! assert_eq!(graph::DRONE_MEASUREMENT.name(3), "drone/3/measurement");
 //! assert!(graph::DRONE_MEASUREMENT.spec().publishers.contains(&Role::Plant));
 //! ```
 
+use crate::control::ROLE_SLOTS;
 use crate::control::{
     ControlRequest, ControlResponse, DroneRequest, DroneResponse, LinkDirection, LinkRequest,
     LinkResponse, NodeListText, PlantRequest, PlantResponse, RunDirText, SupervisorRequest,
@@ -19,7 +20,7 @@ use crate::control::{
 };
 use crate::sample::{
     Command, ControlEvent, Estimate, LinkEvent, Measurement, PlantEvent, Proposal, ProposalRequest,
-    ROLE_SLOTS, Reference, Role, Stamp, Status, StepDone, SupervisionEvent,
+    Reference, Stamp, Status, StepDone, SupervisionEvent,
 };
 use crate::text::{NodeName, SpecText};
 use core::fmt::Debug;
@@ -704,6 +705,38 @@ wire!(
 // ------------------------------------------------------------------------------------------------
 // Roles
 // ------------------------------------------------------------------------------------------------
+
+/// The processes of a graph. The numbers are on the wire ([`Stamp::role`], [`Status::role`]).
+#[repr(u32)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+#[allow(missing_docs)]
+pub enum Role {
+    Plant = 1,
+    Link = 2,
+    Controller = 3,
+    Recorder = 4,
+    Gateway = 5,
+    Launcher = 6,
+    /// A CLI client (`althold switch`, `status`, …).
+    Tool = 7,
+    /// Watches a drone's altitude against its reference (an example node: `up --with observer`).
+    Observer = 8,
+    /// A node of the config's `[[node]]` list (`up --node NAME=COMMAND`): a controller proposing
+    /// thrust to the bank, or an observer; any language.
+    External = 9,
+    /// Serves the graph live over the Foxglove WebSocket protocol (`up --live`), off the loop's
+    /// path: it only reads.
+    Viewer = 10,
+    /// Bridges the services that cross between the two parts of a split graph over Zenoh
+    /// (`up --part`): one on each host.
+    Tunnel = 11,
+    /// Serves the mission-control page (`up --web`): watches the loop and, with `--web-control`,
+    /// sends the control plane's requests as the CLI does. Off the loop's path.
+    Web = 12,
+}
 
 /// Which graphs a role runs in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -28,7 +28,7 @@ pub struct Stamp {
     /// Number of samples this publisher sent on this service before this one (0, 1, 2, …): a
     /// receiver that knows the last one knows how many were published, and so how many it missed.
     pub pub_seq: u64,
-    /// [`Role`] of the publisher, as u32.
+    /// [`Role`](crate::graph::Role) of the publisher, as u32.
     pub role: u32,
     /// Zero.
     pub _reserved: u32,
@@ -491,7 +491,7 @@ pub struct SupervisionEvent {
     pub k: u64,
     /// 1-4 failsafe hold/hover/land/resume, 10 died, 11 restarted, 12 hung, 13 gave up.
     pub kind: u32,
-    /// [`Role`] of the process concerned.
+    /// [`Role`](crate::graph::Role) of the process concerned.
     pub role: u32,
     /// Its pid (0 in lockstep).
     pub pid: u32,
@@ -638,42 +638,6 @@ pub struct StepDone {
     /// this arrives; through a tunnel the two services cross independently, in any order.
     pub commands: u64,
 }
-
-/// The processes of a graph. The numbers are on the wire ([`Stamp::role`], [`Status::role`]).
-#[repr(u32)]
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "lowercase")]
-#[allow(missing_docs)]
-pub enum Role {
-    Plant = 1,
-    Link = 2,
-    Controller = 3,
-    Recorder = 4,
-    Gateway = 5,
-    Launcher = 6,
-    /// A CLI client (`althold switch`, `status`, …).
-    Tool = 7,
-    /// Watches a drone's altitude against its reference (an example node: `up --with observer`).
-    Observer = 8,
-    /// A node of the config's `[[node]]` list (`up --node NAME=COMMAND`): a controller proposing
-    /// thrust to the bank, or an observer; any language.
-    External = 9,
-    /// Serves the graph live over the Foxglove WebSocket protocol (`up --live`), off the loop's
-    /// path: it only reads.
-    Viewer = 10,
-    /// Bridges the services that cross between the two parts of a split graph over Zenoh
-    /// (`up --part`): one on each host.
-    Tunnel = 11,
-    /// Serves the mission-control page (`up --web`): watches the loop and, with `--web-control`,
-    /// sends the control plane's requests as the CLI does. Off the loop's path.
-    Web = 12,
-}
-
-/// Room for every role's figure in fixed-size per-role arrays
-/// ([`crate::control::SupervisorResponse`]), indexed by [`Role::index`].
-pub const ROLE_SLOTS: usize = 16;
 
 /// Lifecycle states reported in [`Status::state`].
 pub mod state {

@@ -234,7 +234,8 @@ fn sigkill_of_the_active_external_controller_falls_back_within_a_period() {
     );
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     one_command_per_measurement(&rec);
-    use althold_wire::sample::{Role, event_kind, supervision_kind};
+    use althold_wire::graph::Role;
+    use althold_wire::sample::{event_kind, supervision_kind};
     let first_k = |kind| {
         rec.events
             .iter()

@@ -7,7 +7,8 @@ use althold_runtime::control::{
 };
 use althold_tests::{Graph, processes_with, shm_leftovers};
 use althold_tests::{Share, share};
-use althold_wire::sample::{Role, supervision_kind};
+use althold_wire::graph::Role;
+use althold_wire::sample::supervision_kind;
 use althold_wire::text::SpecText;
 use std::path::Path;
 use std::time::{Duration, Instant};

@@ -399,7 +399,8 @@ fn a_peer_without_the_credentials_reads_nothing_and_commands_nothing() {
 #[test]
 fn a_killed_tunnel_is_restarted_the_drone_holds_meanwhile_and_the_recording_has_it_all() {
     let _share = share(Share::Tunnel);
-    use althold_wire::sample::{Role, supervision_kind as kind};
+    use althold_wire::graph::Role;
+    use althold_wire::sample::supervision_kind as kind;
     let mut split = Split::start("kill", &["--duration", "20s"], &["--duration", "22s"]);
     split.wait_connected();
     std::thread::sleep(Duration::from_secs(6));
@@ -607,7 +608,7 @@ fn fly_with_a_network_cut(
         // moment again): the loop is back once that is behind it too.
         let restarted = !tunnel_restarts
             || r.supervision.iter().any(|(_, e)| {
-                e.kind == kind::RESTARTED && e.role == althold_wire::sample::Role::Tunnel as u32
+                e.kind == kind::RESTARTED && e.role == althold_wire::graph::Role::Tunnel as u32
             });
         restarted
             && matches!((last, newest), (Some(l), Some(n))
@@ -646,7 +647,8 @@ fn failsafe_and_resume(
     events: &[althold_wire::sample::SupervisionEvent],
     m: &[althold_wire::sample::Measurement],
 ) -> Vec<althold_wire::sample::SupervisionEvent> {
-    use althold_wire::sample::{NO_COMMAND, Role, supervision_kind as kind};
+    use althold_wire::graph::Role;
+    use althold_wire::sample::{NO_COMMAND, supervision_kind as kind};
     let failsafe: Vec<_> = events
         .iter()
         .copied()
@@ -764,7 +766,8 @@ fn holds_within_the_hold_time(m: &[althold_wire::sample::Measurement], hold_k: u
 #[test]
 fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsafe() {
     let _share = share(Share::Tunnel);
-    use althold_wire::sample::{Role, supervision_kind as kind};
+    use althold_wire::graph::Role;
+    use althold_wire::sample::supervision_kind as kind;
     let Some((ground, drone, events)) = fly_with_a_network_cut(Duration::from_secs(13), true)
     else {
         return;

@@ -5,7 +5,7 @@
 use althold_runtime::ports::Rx;
 use althold_runtime::runtime::{Beat, NodeArgs, Process, Task, node_config};
 use althold_wire::graph;
-use althold_wire::sample::Role;
+use althold_wire::graph::Role;
 use althold_wire::sample::{Measurement, Reference, state};
 use clap::Parser;
 use std::path::PathBuf;

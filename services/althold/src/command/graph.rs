@@ -50,7 +50,7 @@ pub fn run(a: GraphArgs) -> Result<i32> {
         graph::NODE_PROTOCOL_VERSION
     );
     let roles =
-        |r: &[althold_wire::sample::Role]| r.iter().map(|r| r.name()).collect::<Vec<_>>().join(",");
+        |r: &[althold_wire::graph::Role]| r.iter().map(|r| r.name()).collect::<Vec<_>>().join(",");
     for s in graph::SERVICES {
         let types = match s.pattern {
             Pattern::PublishSubscribe { payload } => {

@@ -3,7 +3,7 @@
 use crate::cli::*;
 use althold_runtime::runtime::NodeArgs;
 use althold_studies::sim;
-use althold_wire::sample::Role;
+use althold_wire::graph::Role;
 use anyhow::{Context, Result, bail};
 
 pub fn run(a: NodeCmd) -> Result<i32> {

@@ -61,7 +61,7 @@ pub fn run(a: TopArgs) -> Result<i32> {
             match terminal.draw(|f| draw(f, &snap, selected, ids.len())) {
                 Ok(_) => {}
                 // The terminal went away between two looks (EIO): as if it was seen gone.
-                Err(e) if e.raw_os_error() == Some(libc::EIO) => {
+                Err(e) if e.raw_os_error() == Some(rustix::io::Errno::IO.raw_os_error()) => {
                     detach_from_terminal();
                     return Ok(());
                 }

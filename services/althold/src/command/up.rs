@@ -4,7 +4,7 @@ use super::*;
 use crate::cli::*;
 use althold::launcher::{self, UpOptions};
 use althold_studies::sim;
-use althold_wire::sample::Role;
+use althold_wire::graph::Role;
 use anyhow::{Context, Result, bail};
 
 pub fn run(a: UpArgs) -> Result<i32> {
