@@ -431,179 +431,167 @@ impl LoopMeter {
     }
 }
 
-/// What wakes the gateway.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Woke {
-    /// A navdata datagram from the drone.
-    Navdata,
-    /// The link's commands.
-    Command,
-    /// `althold drone …`.
-    Control,
-    /// The keepalive and failsafe timer.
-    Timer,
-    /// Time to beat.
-    Beat,
-}
+impl GatewayTask<'_> {
+    /// Every navdata datagram queued: the state it asks to answer, and a measurement in flight.
+    fn navdata(&mut self) -> Result<()> {
+        let id = self.drone_id;
+        let Self {
+            nav,
+            meas_tx,
+            gw,
+            published,
+            buf,
+            ..
+        } = self;
 
-impl Task for GatewayTask<'_> {
-    type Input = Woke;
-
-    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
-        let (nav, meas_tx, cmd_rx, server, timer, id) = (
-            self.nav,
-            self.meas_tx,
-            self.cmd_rx,
-            self.server,
-            self.timer,
-            self.drone_id,
-        );
-        let (gw, published, buf, meter) = (
-            &mut self.gw,
-            &mut self.published,
-            &mut self.buf,
-            &mut self.meter,
-        );
-        match woke {
-            Woke::Navdata => {
-                while let Ok((n, from)) = nav.socket.recv_from(buf) {
-                    let Some(nd) = gw.take_navdata(&buf[..n], from) else {
-                        continue;
-                    };
-                    gw.check_following()?;
-                    // Bootstrap → ask for demo mode; an ACK → acknowledge it.
-                    if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
-                        gw.send(|seq| AtCommand::Config {
-                            seq,
-                            key: "general:navdata_demo".into(),
-                            value: "TRUE".into(),
-                        })?;
-                    }
-                    if nd.state & state::COMMAND_ACK != 0 {
-                        gw.send(|seq| AtCommand::Ctrl {
-                            seq,
-                            mode: 5,
-                            arg: 0,
-                        })?;
-                    }
-                    let Some(demo) = nd.demo else { continue };
-                    // The loop runs only in the air: on the ground the altitude says nothing
-                    // about thrust, and a controller fed y = 0 would wind its thrust up.
-                    if !gw.flying {
-                        continue;
-                    }
-                    let first = *gw.first_nav_seq.get_or_insert(nd.seq);
-                    let t = monotonic_ns();
-                    let m = Measurement {
-                        seq: nd.seq.wrapping_sub(first) as u64,
-                        time_ns: t,
-                        y_m: demo.altitude_mm as f64 / 1000.0,
-                        y_true_m: f64::NAN,
-                        // navdata demo's vz is in mm/s (taken as upwards, like the altitude).
-                        vz_m_s: f64::from(demo.vz) / 1000.0,
-                        applied_u: gw.last_gaz as f64,
-                        applied_cmd_seq: gw.last_cmd_seq,
-                        drone_id: id,
-                        flags: nd.state,
-                    };
-                    meas_tx.send(&m, t)?;
-                    *published += 1;
-                }
-            }
-            Woke::Command => {
-                let mut cmds = Vec::new();
-                cmd_rx.drain(|_, c| cmds.push(c))?;
-                for c in cmds {
-                    if !c.u.is_finite() {
-                        gw.r.rejected_commands += 1;
-                        continue;
-                    }
-                    if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
-                        continue; // stale or duplicated on the link
-                    }
-                    let gaz = c.u.clamp(-1.0, 1.0) as f32;
-                    gw.last_gaz = gaz;
-                    gw.last_cmd_seq = c.seq;
-                    if !gw.grounded_on_request {
-                        gw.last_cmd_at = Some(Instant::now());
-                    }
-                    if gw.failsafe != 0 {
-                        gw.failsafe = 0;
-                        tracing::warn!("failsafe: commands are back");
-                        gw.event(supervision_kind::FAILSAFE_RESUME)?;
-                    }
-                    gw.pcmd(gaz)?;
-                    meter.take(&c, monotonic_ns());
-                }
-            }
-            Woke::Control => {
-                server.drain(|request| {
-                    let raw_op = request.payload().op;
-                    gw.request_origin = request.payload().origin;
-                    let op = DroneOp::from_u32(raw_op);
-                    let busy = gw.pending.is_some();
-                    let r = match op {
-                        Some(DroneOp::Show) => Ok("drone link state"),
-                        Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
-                        Some(DroneOp::Takeoff) => gw
-                            .event(supervision_kind::COMMANDED_TAKEOFF)
-                            .and_then(|()| gw.send_ref(DroneOp::Takeoff))
-                            .map(|()| "pending"),
-                        Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
-                        Some(DroneOp::Emergency) => gw
-                            .event(supervision_kind::COMMANDED_EMERGENCY)
-                            .and_then(|()| {
-                                // Motors cut on request: no failsafe to run for a drone that fell.
-                                gw.ground_commanded();
-                                gw.send(|seq| AtCommand::Ref {
-                                    seq,
-                                    input: protocol::REF_EMERGENCY,
-                                })
-                            })
-                            .map(|()| "emergency sent: motors cut"),
-                        _ => Ok(""),
-                    };
-                    match (r, op) {
-                        // Answered once the navdata shows the drone took off or landed.
-                        (Ok("pending"), Some(op)) => {
-                            gw.pending = Some(PendingRef {
-                                request,
-                                op,
-                                sent: Instant::now(),
-                                resent: false,
-                                nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
-                            });
-                        }
-                        (Ok("busy"), _) => control::answer(
-                            request,
-                            gw.state()
-                                .with_message(false, "a takeoff or land is still under way"),
-                        ),
-                        (Ok(""), _) => control::answer(
-                            request,
-                            gw.state()
-                                .with_message(false, &format!("unknown drone request op {raw_op}")),
-                        ),
-                        (Ok(msg), _) => {
-                            control::answer(request, gw.state().with_message(true, msg))
-                        }
-                        // Answered with the reason, and logged: a request that failed is not the
-                        // gateway's end.
-                        (Err(e), _) => {
-                            tracing::warn!("drone request failed: {e:#}");
-                            let response = gw.state().with_message(false, &format!("{e:#}"));
-                            control::answer(request, response);
-                        }
-                    }
+        while let Ok((n, from)) = nav.socket.recv_from(buf) {
+            let Some(nd) = gw.take_navdata(&buf[..n], from) else {
+                continue;
+            };
+            gw.check_following()?;
+            // Bootstrap → ask for demo mode; an ACK → acknowledge it.
+            if nd.state & state::NAVDATA_BOOTSTRAP != 0 || nd.demo.is_none() {
+                gw.send(|seq| AtCommand::Config {
+                    seq,
+                    key: "general:navdata_demo".into(),
+                    value: "TRUE".into(),
                 })?;
-                // What the gateway does by itself from here (a clean stop's land) is nobody's request.
-                gw.request_origin = 0;
             }
-            Woke::Timer => {
-                timer.clear();
+            if nd.state & state::COMMAND_ACK != 0 {
+                gw.send(|seq| AtCommand::Ctrl {
+                    seq,
+                    mode: 5,
+                    arg: 0,
+                })?;
             }
-            Woke::Beat => {}
+            let Some(demo) = nd.demo else { continue };
+            // The loop runs only in the air: on the ground the altitude says nothing
+            // about thrust, and a controller fed y = 0 would wind its thrust up.
+            if !gw.flying {
+                continue;
+            }
+            let first = *gw.first_nav_seq.get_or_insert(nd.seq);
+            let t = monotonic_ns();
+            let m = Measurement {
+                seq: nd.seq.wrapping_sub(first) as u64,
+                time_ns: t,
+                y_m: demo.altitude_mm as f64 / 1000.0,
+                y_true_m: f64::NAN,
+                // navdata demo's vz is in mm/s (taken as upwards, like the altitude).
+                vz_m_s: f64::from(demo.vz) / 1000.0,
+                applied_u: gw.last_gaz as f64,
+                applied_cmd_seq: gw.last_cmd_seq,
+                drone_id: id,
+                flags: nd.state,
+            };
+            meas_tx.send(&m, t)?;
+            *published += 1;
         }
+        Ok(())
+    }
+
+    /// The link's commands: the newest valid one flies (PCMD).
+    fn commands(&mut self) -> Result<()> {
+        let Self {
+            cmd_rx, gw, meter, ..
+        } = self;
+
+        let mut cmds = Vec::new();
+        cmd_rx.drain(|_, c| cmds.push(c))?;
+        for c in cmds {
+            if !c.u.is_finite() {
+                gw.r.rejected_commands += 1;
+                continue;
+            }
+            if gw.last_cmd_seq != NO_COMMAND && c.seq <= gw.last_cmd_seq {
+                continue; // stale or duplicated on the link
+            }
+            let gaz = c.u.clamp(-1.0, 1.0) as f32;
+            gw.last_gaz = gaz;
+            gw.last_cmd_seq = c.seq;
+            if !gw.grounded_on_request {
+                gw.last_cmd_at = Some(Instant::now());
+            }
+            if gw.failsafe != 0 {
+                gw.failsafe = 0;
+                tracing::warn!("failsafe: commands are back");
+                gw.event(supervision_kind::FAILSAFE_RESUME)?;
+            }
+            gw.pcmd(gaz)?;
+            meter.take(&c, monotonic_ns());
+        }
+        Ok(())
+    }
+
+    /// `althold drone …`: answered now, or once the navdata shows the takeoff or landing.
+    fn control(&mut self) -> Result<()> {
+        let Self { server, gw, .. } = self;
+
+        server.drain(|request| {
+            let raw_op = request.payload().op;
+            gw.request_origin = request.payload().origin;
+            let op = DroneOp::from_u32(raw_op);
+            let busy = gw.pending.is_some();
+            let r = match op {
+                Some(DroneOp::Show) => Ok("drone link state"),
+                Some(DroneOp::Takeoff | DroneOp::Land) if busy => Ok("busy"),
+                Some(DroneOp::Takeoff) => gw
+                    .event(supervision_kind::COMMANDED_TAKEOFF)
+                    .and_then(|()| gw.send_ref(DroneOp::Takeoff))
+                    .map(|()| "pending"),
+                Some(DroneOp::Land) => gw.commanded_land().map(|()| "pending"),
+                Some(DroneOp::Emergency) => gw
+                    .event(supervision_kind::COMMANDED_EMERGENCY)
+                    .and_then(|()| {
+                        // Motors cut on request: no failsafe to run for a drone that fell.
+                        gw.ground_commanded();
+                        gw.send(|seq| AtCommand::Ref {
+                            seq,
+                            input: protocol::REF_EMERGENCY,
+                        })
+                    })
+                    .map(|()| "emergency sent: motors cut"),
+                _ => Ok(""),
+            };
+            match (r, op) {
+                // Answered once the navdata shows the drone took off or landed.
+                (Ok("pending"), Some(op)) => {
+                    gw.pending = Some(PendingRef {
+                        request,
+                        op,
+                        sent: Instant::now(),
+                        resent: false,
+                        nav_seq_at_send: gw.last_nav_seq.unwrap_or(0),
+                    });
+                }
+                (Ok("busy"), _) => control::answer(
+                    request,
+                    gw.state()
+                        .with_message(false, "a takeoff or land is still under way"),
+                ),
+                (Ok(""), _) => control::answer(
+                    request,
+                    gw.state()
+                        .with_message(false, &format!("unknown drone request op {raw_op}")),
+                ),
+                (Ok(msg), _) => control::answer(request, gw.state().with_message(true, msg)),
+                // Answered with the reason, and logged: a request that failed is not the
+                // gateway's end.
+                (Err(e), _) => {
+                    tracing::warn!("drone request failed: {e:#}");
+                    let response = gw.state().with_message(false, &format!("{e:#}"));
+                    control::answer(request, response);
+                }
+            }
+        })?;
+        // What the gateway does by itself from here (a clean stop's land) is nobody's request.
+        gw.request_origin = 0;
+        Ok(())
+    }
+
+    /// After every wake-up: pending answers, the failsafe, the keepalive, navdata restarts, the next timer.
+    fn housekeeping(&mut self) -> Result<()> {
+        let Self { nav, timer, gw, .. } = self;
         gw.finish_pending()?;
         gw.failsafe()?;
         gw.keepalive()?;
@@ -634,6 +622,39 @@ impl Task for GatewayTask<'_> {
         let next = gw.last_at + KEEPALIVE;
         let wait = next.saturating_duration_since(Instant::now());
         timer.arm_at(monotonic_ns() + wait.as_nanos() as u64)?;
+        Ok(())
+    }
+}
+
+/// What wakes the gateway.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Woke {
+    /// A navdata datagram from the drone.
+    Navdata,
+    /// The link's commands.
+    Command,
+    /// `althold drone …`.
+    Control,
+    /// The keepalive and failsafe timer.
+    Timer,
+    /// Time to beat.
+    Beat,
+}
+
+impl Task for GatewayTask<'_> {
+    type Input = Woke;
+
+    fn on_wake(&mut self, woke: Woke) -> Result<bool> {
+        match woke {
+            Woke::Navdata => self.navdata()?,
+            Woke::Command => self.commands()?,
+            Woke::Control => self.control()?,
+            Woke::Timer => {
+                self.timer.clear();
+            }
+            Woke::Beat => {}
+        }
+        self.housekeeping()?;
         Ok(true)
     }
 

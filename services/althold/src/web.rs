@@ -597,8 +597,8 @@ impl Site {
                 // The same words and errors as `althold link set`.
                 for (name, s) in [("uplink", &uplink), ("downlink", &downlink)] {
                     if let Some(s) = s {
-                        althold_wire::spec::Spec::parse(s).map_err(|e| {
-                            anyhow::anyhow!("{name} {:?}: {e}", althold_wire::spec::shorten(s))
+                        althold_wire::spec::Spec::parse(s).with_context(|| {
+                            format!("{name} {:?}", althold_wire::spec::shorten(s))
                         })?;
                     }
                 }

@@ -152,7 +152,7 @@ pub fn run_controller<C: Controller>(default_node: &str, controller: C) -> Resul
 
 /// Joins the graph as external node `opts.node` without the controller loop: for an observer
 /// (`kind = "observer"` in its `[[node]]`), which opens the services it reads with
-/// [`Process::subscriber`] (`althold_wire::graph` has them all), attaches them and runs
+/// [`Process::subscriber`] (`althold_wire::graph` has them all), names them in its `p.inputs()` and runs
 /// a [`Task`] with [`Process::drive`]. Publish READY on its heartbeat once subscribed.
 pub fn join(opts: &NodeOptions) -> Result<Process> {
     let args = NodeArgs::new(opts.config.clone(), opts.lockstep);

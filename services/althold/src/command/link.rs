@@ -1,7 +1,7 @@
 //! `althold link set|show|clear|reset`: the running graph's link impairments.
 
 use crate::cli::*;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 
 pub fn run(cmd: LinkCmd) -> Result<i32> {
     use althold_runtime::control::{Answer, LinkOp, LinkRequest};
@@ -37,9 +37,8 @@ pub fn run(cmd: LinkCmd) -> Result<i32> {
             // Check the words here too, for an error before anything is sent.
             for (name, s) in [("--uplink", &a.uplink), ("--downlink", &a.downlink)] {
                 if let Some(s) = s {
-                    althold_wire::spec::Spec::parse(s).map_err(|e| {
-                        anyhow::anyhow!("{name} {:?}: {e}", althold_wire::spec::shorten(s))
-                    })?;
+                    althold_wire::spec::Spec::parse(s)
+                        .with_context(|| format!("{name} {:?}", althold_wire::spec::shorten(s)))?;
                 }
             }
             let request = LinkRequest {

@@ -9,7 +9,41 @@ use anyhow::{Context, Result, bail};
 
 pub fn run(a: UpArgs) -> Result<i32> {
     let mut config = load_config(a.config.as_ref())?;
-    if let Some(host) = a.drone {
+    apply_flags(&mut config, &a)?;
+    apply_views(&mut config, &a)?;
+    apply_realtime(&mut config, &a)?;
+    apply_part(&mut config, &a)?;
+    config.expand_profile()?;
+    check(&config, &a)?;
+    let duration = a
+        .duration
+        .as_deref()
+        .map(althold_config::duration::parse_duration)
+        .transpose()
+        .context("--duration")?;
+    if duration.is_some_and(|d| d.is_zero()) {
+        bail!("--duration must be longer than 0 s (e.g. 30s)");
+    }
+    if a.lockstep && duration.is_some() {
+        bail!("--duration is real time; in lockstep use --steps N");
+    }
+    let with = optional_roles(&a)?;
+    let opts = UpOptions {
+        config,
+        lockstep: a.lockstep,
+        steps: a.steps,
+        duration,
+        record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
+        drones: a.drones,
+        scratch: false,
+        with,
+    };
+    launcher::up(&opts)
+}
+
+/// The flags that set a config key as they are.
+fn apply_flags(config: &mut GraphConfig, a: &UpArgs) -> Result<()> {
+    if let Some(host) = a.drone.clone() {
         if host.trim().is_empty() {
             bail!(
                 "--drone needs the drone's address (e.g. 192.168.1.1, or 127.0.0.1 for `althold emulate-drone`)"
@@ -26,19 +60,19 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if let Some(p) = a.navdata_port {
         config.drone.navdata_port = p;
     }
-    if let Some(k) = a.controller {
+    if let Some(k) = a.controller.clone() {
         config.controller.kind = k;
     }
     if let Some(s) = a.seed {
         config.graph.seed = s;
     }
-    if let Some(n) = a.name {
+    if let Some(n) = a.name.clone() {
         config.graph.name = n;
     }
-    if let Some(s) = a.uplink {
+    if let Some(s) = a.uplink.clone() {
         config.link.uplink = s;
     }
-    if let Some(s) = a.downlink {
+    if let Some(s) = a.downlink.clone() {
         config.link.downlink = s;
     }
     if a.naive_loss {
@@ -54,6 +88,17 @@ pub fn run(a: UpArgs) -> Result<i32> {
             .schedule
             .push(althold_config::config::ScheduledAction::parse_at(at)?);
     }
+    if let Some(p) = a.profile.clone() {
+        config.controller.profile = p;
+    }
+    if let Some(x) = a.excite.clone() {
+        config.excite.signal = if x.trim() == "off" { String::new() } else { x };
+    }
+    Ok(())
+}
+
+/// `--live` and `--web`: real time only, and said when they listen beyond loopback.
+fn apply_views(config: &mut GraphConfig, a: &UpArgs) -> Result<()> {
     if let Some(addr) = &a.live {
         if a.lockstep {
             bail!(
@@ -101,6 +146,11 @@ pub fn run(a: UpArgs) -> Result<i32> {
             );
         }
     }
+    Ok(())
+}
+
+/// `--realtime[=PRIO]`.
+fn apply_realtime(config: &mut GraphConfig, a: &UpArgs) -> Result<()> {
     if let Some(priority) = &a.realtime {
         if a.lockstep {
             bail!(
@@ -122,12 +172,11 @@ pub fn run(a: UpArgs) -> Result<i32> {
         };
         rt.lock_memory = true;
     }
-    if let Some(p) = a.profile {
-        config.controller.profile = p;
-    }
-    if let Some(x) = a.excite {
-        config.excite.signal = if x.trim() == "off" { String::new() } else { x };
-    }
+    Ok(())
+}
+
+/// `--part drone|ground` and the tunnel's flags.
+fn apply_part(config: &mut GraphConfig, a: &UpArgs) -> Result<()> {
     if let Some(part) = &a.part {
         let t = &mut config.tunnel;
         t.part = match part.as_str() {
@@ -149,7 +198,11 @@ pub fn run(a: UpArgs) -> Result<i32> {
             t.namespace = n.clone();
         }
     }
-    config.expand_profile()?;
+    Ok(())
+}
+
+/// Everything that can be refused before anything starts.
+fn check(config: &GraphConfig, a: &UpArgs) -> Result<()> {
     config.validate()?;
     if !a.lockstep && config.realtime.enabled() {
         althold_runtime::rt::check(&config.realtime).context(
@@ -176,24 +229,19 @@ pub fn run(a: UpArgs) -> Result<i32> {
     }
     // Fail before starting anything if the controller cannot be designed, or if a tuning it
     // would fly does not hold the loop.
-    althold_controller_node::build(&config, config.plant.y0_m)?;
+    althold_controller_node::build(config, config.plant.y0_m)?;
     if !a.force {
-        sim::check_tunings(&config).map_err(|e| {
-            anyhow::anyhow!("{e:#}\n(--force flies it anyway; `althold design` shows the check)")
-        })?;
+        sim::check_tunings(config).context(
+            "a tuning this run would fly is refused (--force flies it anyway; `althold design` \
+             shows the check)",
+        )?;
     }
-    let duration = a
-        .duration
-        .as_deref()
-        .map(althold_config::duration::parse_duration)
-        .transpose()
-        .context("--duration")?;
-    if duration.is_some_and(|d| d.is_zero()) {
-        bail!("--duration must be longer than 0 s (e.g. 30s)");
-    }
-    if a.lockstep && duration.is_some() {
-        bail!("--duration is real time; in lockstep use --steps N");
-    }
+    Ok(())
+}
+
+/// `--with` names to roles (whether each may be asked for is the launcher's check), and the
+/// views `--live` and `--web` start.
+fn optional_roles(a: &UpArgs) -> Result<Vec<Role>> {
     // Names to roles here; whether each may be asked for is the launcher's check.
     let with = a
         .with
@@ -214,17 +262,7 @@ pub fn run(a: UpArgs) -> Result<i32> {
     if a.web.is_some() && !with.contains(&Role::Web) {
         with.push(Role::Web);
     }
-    let opts = UpOptions {
-        config,
-        lockstep: a.lockstep,
-        steps: a.steps,
-        duration,
-        record_dir: a.record.unwrap_or_else(launcher::default_record_dir),
-        drones: a.drones,
-        scratch: false,
-        with,
-    };
-    launcher::up(&opts)
+    Ok(with)
 }
 
 /// The optional nodes of the graph table, for messages.
