@@ -549,6 +549,63 @@ fn resume(
     Ok(Some((next, s.t0_ns, generation)))
 }
 
+/// Where a real-time plant saves its state at every tick ([`crate::state_file`]), and its buffer.
+type Saving = (StateFile, Snapshot);
+
+/// A real-time plant's clock: its first tick one period from now (or on the common schedule of
+/// `up --drones N`), or, restarted, where its state file says; the timer armed for it.
+fn real_time_clock(
+    args: &NodeArgs,
+    task: &mut PlantTask,
+    timer: &DeadlineTimer,
+    events: &Events,
+) -> Result<(Clock, u64, Option<Saving>)> {
+    let cfg = &args.config;
+    let ts_ns = cfg.model.ts_ns();
+    tracing::info!(ts_ms = cfg.model.ts_s * 1e3, "plant running in real time");
+    // First tick one period from now, so every subscriber sees the whole run. A restarted
+    // plant continues the sample numbering it is given (the controller ignores seqs it has
+    // seen).
+    let mut k = args.start_seq.unwrap_or(0);
+    let mut state = None;
+    let now = monotonic_ns();
+    let first_tick = match args.start_at {
+        // A common start (`up --drones N`): the first period boundary of the graph's
+        // schedule from now on, so the plants of a many-drone graph tick in fixed phases.
+        Some(at) if at > 0 => at + (now.saturating_sub(at)).div_ceil(ts_ns) * ts_ns,
+        _ => now + ts_ns,
+    };
+    let mut t0 = first_tick.saturating_sub(k * ts_ns);
+    let saved = match (&args.state, args.restarted) {
+        (Some(path), true) => resume(task, path, ts_ns, events)?,
+        _ => None,
+    };
+    let after = match saved {
+        Some((next_k, origin, generation)) => {
+            (k, t0) = (next_k, origin);
+            generation
+        }
+        None => 0,
+    };
+    if let Some(path) = &args.state {
+        state = Some((StateFile::open(path, after)?, Snapshot::default()));
+    }
+    timer.arm_at(t0 + k * ts_ns)?;
+    let clock = Clock::RealTime {
+        t0,
+        first_k: k,
+        late_ticks: 0,
+        meter: LoopMeter {
+            overhead: LatencyHistogram::new(),
+            since_ns: t0 + (k + WARMUP_SAMPLES) * ts_ns,
+            period_ns: ts_ns,
+            commands: 0,
+            late: 0,
+        },
+    };
+    Ok((clock, k, state))
+}
+
 pub fn run(args: &NodeArgs) -> Result<()> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
@@ -600,46 +657,9 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             started: std::time::Instant::now(),
         }
     } else {
-        tracing::info!(ts_ms = cfg.model.ts_s * 1e3, "plant running in real time");
-        // First tick one period from now, so every subscriber sees the whole run. A restarted
-        // plant continues the sample numbering it is given (the controller ignores seqs it has
-        // seen).
-        k = args.start_seq.unwrap_or(0);
-        let now = monotonic_ns();
-        let first_tick = match args.start_at {
-            // A common start (`up --drones N`): the first period boundary of the graph's
-            // schedule from now on, so the plants of a many-drone graph tick in fixed phases.
-            Some(at) if at > 0 => at + (now.saturating_sub(at)).div_ceil(ts_ns) * ts_ns,
-            _ => now + ts_ns,
-        };
-        let mut t0 = first_tick.saturating_sub(k * ts_ns);
-        let saved = match (&args.state, args.restarted) {
-            (Some(path), true) => resume(&mut task, path, ts_ns, &events)?,
-            _ => None,
-        };
-        let after = match saved {
-            Some((next_k, origin, generation)) => {
-                (k, t0) = (next_k, origin);
-                generation
-            }
-            None => 0,
-        };
-        if let Some(path) = &args.state {
-            state = Some((StateFile::open(path, after)?, Snapshot::default()));
-        }
-        timer.arm_at(t0 + k * ts_ns)?;
-        Clock::RealTime {
-            t0,
-            first_k: k,
-            late_ticks: 0,
-            meter: LoopMeter {
-                overhead: LatencyHistogram::new(),
-                since_ns: t0 + (k + WARMUP_SAMPLES) * ts_ns,
-                period_ns: ts_ns,
-                commands: 0,
-                late: 0,
-            },
-        }
+        let (clock, first_k, saved_state) = real_time_clock(args, &mut task, &timer, &events)?;
+        (k, state) = (first_k, saved_state);
+        clock
     };
     let process = PlantProcess {
         task,

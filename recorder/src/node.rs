@@ -733,29 +733,10 @@ impl Task for RecorderTask<'_> {
     }
 }
 
-pub fn run(args: &NodeArgs) -> Result<()> {
-    // Past RLIMIT_FSIZE a write gets SIGXFSZ, whose default is to kill the process: take the
-    // EFBIG error instead and handle it like a full disk.
-    althold_runtime::sys::ignore(althold_runtime::sys::Signal::XFSZ);
+/// The recording's metadata: how it was made (mode, seed, versions, commit, config, encoding).
+fn metadata(args: &NodeArgs, encoding: mcap_io::Encoding) -> BTreeMap<String, String> {
     let cfg = &args.config;
     let id = cfg.graph.drone_id;
-    let path = args
-        .output
-        .as_ref()
-        .ok_or_else(|| anyhow!("the recorder needs --output FILE.mcap"))?;
-    // A restarted recorder continues into the next segment: recording.1.mcap, recording.2.mcap, …
-    let path = &crate::mcap_io::next_segment(path);
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let encoding = mcap_io::Encoding::from(cfg.recorder.encoding);
-    let compression = mcap_io::chunk_compression(cfg.recorder.compression_for(args.lockstep));
-    let mut writer = McapWriter::new(
-        BufWriter::with_capacity(WRITE_BUFFER, file),
-        "althold",
-        compression,
-        CHUNK_SIZE,
-    )
-    .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
-
     let mut meta = BTreeMap::new();
     meta.insert(
         "mode".into(),
@@ -788,20 +769,19 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         "compression".into(),
         cfg.recorder.compression_for(args.lockstep).name().into(),
     );
-    writer
-        .write_metadata("althold", &meta)
-        .context("cannot write the recording's metadata")?;
+    meta
+}
 
-    let drones = args.drones.max(1);
-    if args.lockstep && drones > 1 {
-        anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
-    }
-    let optional = cfg.optional();
-    let services = graph::recorded_services(id, drones, optional);
-    let layout = mcap_io::channels_of(id, drones, optional);
+/// One channel per recorded service, each with its kind's schema (added once per kind); their
+/// ids in `layout`'s order.
+fn add_channels<W: std::io::Write + std::io::Seek>(
+    writer: &mut McapWriter<W>,
+    layout: &[(String, Kind)],
+    encoding: mcap_io::Encoding,
+) -> Result<Vec<u16>> {
     let mut channel_ids = Vec::new();
     let mut schema_ids: BTreeMap<&str, u16> = BTreeMap::new();
-    for (topic, kind) in &layout {
+    for (topic, kind) in layout {
         let schema_id = match schema_ids.get(kind.schema_name()) {
             Some(s) => *s,
             None => {
@@ -818,6 +798,105 @@ pub fn run(args: &NodeArgs) -> Result<()> {
             .with_context(|| format!("cannot add channel {topic}"))?;
         channel_ids.push(ch);
     }
+    Ok(channel_ids)
+}
+
+impl Recorder {
+    /// The recorder of `layout`'s channels, writing to `writer` at `path`.
+    fn new(
+        args: &NodeArgs,
+        writer: McapWriter<BufWriter<File>>,
+        path: &std::path::Path,
+        encoding: mcap_io::Encoding,
+        channel_ids: Vec<u16>,
+        layout: &[(String, Kind)],
+    ) -> Recorder {
+        let cfg = &args.config;
+        let id = cfg.graph.drone_id;
+        let drones = args.drones.max(1);
+        // Messages in flight at most: lockstep drains every queue at once, so up to a full subscriber
+        // buffer per channel (a slow recorder under load gets there); real time writes everything it
+        // read every POLL_PERIOD, a few messages per drone, so more is allocated only if the file
+        // cannot keep up.
+        let in_flight = if args.lockstep {
+            layout.len() * graph::SUBSCRIBER_BUFFER
+        } else {
+            SPARE_BUFFERS
+        };
+        let mut rec = Recorder {
+            encoding,
+            writer: Some(writer),
+            path: path.to_path_buf(),
+            stopped: None,
+            not_recorded: 0,
+            channel_ids,
+            topics: layout.iter().map(|(t, _)| t.clone()).collect(),
+            sequence: vec![0; layout.len()],
+            written: vec![0; layout.len()],
+            pending: Vec::with_capacity(in_flight),
+            // Buffers for the messages in flight, allocated once: a message (JSON) is well under
+            // MESSAGE_CAPACITY bytes.
+            spare: (0..in_flight)
+                .map(|_| Vec::with_capacity(MESSAGE_CAPACITY))
+                .collect(),
+            arrivals: 0,
+            lockstep: args.lockstep,
+            watermark: 0,
+            written_up_to: None,
+            late: 0,
+            finished: vec![false; drones as usize],
+            first_drone: id,
+            earlier: Earlier::of(&crate::mcap_io::earlier_segments(path)),
+            recent: None,
+        };
+        if cfg.tunnel.part == althold_wire::graph::Part::Ground {
+            let crossing: Vec<String> = graph::SERVICES
+                .iter()
+                .filter(|s| s.crosses())
+                .flat_map(|s| (id..id + drones).map(|d| s.name(d)))
+                .collect();
+            rec.recent = Some(Recent::new(&rec.topics, &crossing));
+        }
+        rec
+    }
+}
+
+pub fn run(args: &NodeArgs) -> Result<()> {
+    // Past RLIMIT_FSIZE a write gets SIGXFSZ, whose default is to kill the process: take the
+    // EFBIG error instead and handle it like a full disk.
+    althold_runtime::sys::ignore(althold_runtime::sys::Signal::XFSZ);
+    let cfg = &args.config;
+    let id = cfg.graph.drone_id;
+    let path = args
+        .output
+        .as_ref()
+        .ok_or_else(|| anyhow!("the recorder needs --output FILE.mcap"))?;
+    // A restarted recorder continues into the next segment: recording.1.mcap, recording.2.mcap, …
+    let path = &crate::mcap_io::next_segment(path);
+    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let encoding = mcap_io::Encoding::from(cfg.recorder.encoding);
+    let compression = mcap_io::chunk_compression(cfg.recorder.compression_for(args.lockstep));
+    let mut writer = McapWriter::new(
+        BufWriter::with_capacity(WRITE_BUFFER, file),
+        "althold",
+        compression,
+        CHUNK_SIZE,
+    )
+    .with_context(|| format!("cannot start the MCAP file {}", path.display()))?;
+
+    let meta = metadata(args, encoding);
+    writer
+        .write_metadata("althold", &meta)
+        .context("cannot write the recording's metadata")?;
+
+    let drones = args.drones.max(1);
+    if args.lockstep && drones > 1 {
+        anyhow::bail!("a lockstep recording holds one drone (--drones {drones} needs real time)");
+    }
+    let optional = cfg.optional();
+    let services = graph::recorded_services(id, drones, optional);
+    let layout = mcap_io::channels_of(id, drones, optional);
+    let channel_ids = add_channels(&mut writer, &layout, encoding)?;
 
     let p = Process::new(args, Role::Recorder)?;
     let node = &p.node;
@@ -846,49 +925,7 @@ pub fn run(args: &NodeArgs) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let heartbeat = &p.heartbeat;
-    // Messages in flight at most: lockstep drains every queue at once, so up to a full subscriber
-    // buffer per channel (a slow recorder under load gets there); real time writes everything it
-    // read every POLL_PERIOD, a few messages per drone, so more is allocated only if the file
-    // cannot keep up.
-    let in_flight = if args.lockstep {
-        layout.len() * graph::SUBSCRIBER_BUFFER
-    } else {
-        SPARE_BUFFERS
-    };
-    let mut rec = Recorder {
-        encoding,
-        writer: Some(writer),
-        path: path.to_path_buf(),
-        stopped: None,
-        not_recorded: 0,
-        channel_ids,
-        topics: layout.iter().map(|(t, _)| t.clone()).collect(),
-        sequence: vec![0; layout.len()],
-        written: vec![0; layout.len()],
-        pending: Vec::with_capacity(in_flight),
-        // Buffers for the messages in flight, allocated once: a message (JSON) is well under
-        // MESSAGE_CAPACITY bytes.
-        spare: (0..in_flight)
-            .map(|_| Vec::with_capacity(MESSAGE_CAPACITY))
-            .collect(),
-        arrivals: 0,
-        lockstep: args.lockstep,
-        watermark: 0,
-        written_up_to: None,
-        late: 0,
-        finished: vec![false; drones as usize],
-        first_drone: id,
-        earlier: Earlier::of(&crate::mcap_io::earlier_segments(path)),
-        recent: None,
-    };
-    if cfg.tunnel.part == althold_wire::graph::Part::Ground {
-        let crossing: Vec<String> = graph::SERVICES
-            .iter()
-            .filter(|s| s.crosses())
-            .flat_map(|s| (id..id + drones).map(|d| s.name(d)))
-            .collect();
-        rec.recent = Some(Recent::new(&rec.topics, &crossing));
-    }
+    let rec = Recorder::new(args, writer, path, encoding, channel_ids, &layout);
 
     let mut inputs = p.inputs();
     if !polled {

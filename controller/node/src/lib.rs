@@ -1754,6 +1754,32 @@ fn serve(
     host.set_request_origin(sample::origin::CLI);
 }
 
+/// `althold adapt`: 0 the self-tuning GMVSS's state, 1 on, 2 off.
+fn adapt_request(host: &mut Host, adapt: u32) -> Result<String, Refused> {
+    match (adapt, host.adaptive.is_some()) {
+        (_, false) => Err(Refused::from(
+            "this graph runs no estimator: start it with \
+                     [controller.adaptive] estimator = true (or enabled = true, or a scheduled \
+                     --at K:adapt=on): the estimator must see the flight from its first sample"
+                .to_string(),
+        )),
+        (0, true) => Ok(host.adapt_status()),
+        (1 | 2, true) => {
+            let on = adapt == 1;
+            host.request_adapt(on);
+            Ok(format!(
+                "adaptation {} from sample k = {}; {}",
+                if on { "on" } else { "off" },
+                host.next_k(),
+                host.adapt_status()
+            ))
+        }
+        (other, true) => Err(Refused::from(format!(
+            "adapt = {other}: expected 0, 1 or 2"
+        ))),
+    }
+}
+
 fn serve_request(
     host: &mut Host,
     req: althold_runtime::control::ControlRequest,
@@ -1851,28 +1877,7 @@ fn serve_request(
             }
         }
         Some(ControlOp::Adapt) => {
-            let r = match (req.adapt, host.adaptive.is_some()) {
-                (_, false) => Err(Refused::from(
-                    "this graph runs no estimator: start it with \
-                     [controller.adaptive] estimator = true (or enabled = true, or a scheduled \
-                     --at K:adapt=on): the estimator must see the flight from its first sample"
-                        .to_string(),
-                )),
-                (0, true) => Ok(host.adapt_status()),
-                (1 | 2, true) => {
-                    let on = req.adapt == 1;
-                    host.request_adapt(on);
-                    Ok(format!(
-                        "adaptation {} from sample k = {}; {}",
-                        if on { "on" } else { "off" },
-                        host.next_k(),
-                        host.adapt_status()
-                    ))
-                }
-                (other, true) => Err(Refused::from(format!(
-                    "adapt = {other}: expected 0, 1 or 2"
-                ))),
-            };
+            let r = adapt_request(host, req.adapt);
             reply(host, r)
         }
         Some(ControlOp::Status) => {

@@ -455,54 +455,6 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     let nodes = node_names(rec);
     let published = meas.iter().map(|m| m.seq + 1).max().unwrap_or(0);
     let on_ground = samples_on_ground(&meas, &rec.supervision);
-    // The spec each direction started with, the operator's changes, a restarted link's
-    // restored spec, and what the changes dropped in flight.
-    let last_spec = |dir: u32| {
-        let of_dir: Vec<&LinkEvent> = rec
-            .link_events
-            .iter()
-            .filter(|(_, e)| e.direction == dir)
-            .map(|(_, e)| e)
-            .collect();
-        let words = |e: &LinkEvent| match e.spec.as_str() {
-            "" => "clean".to_string(),
-            spec => spec.to_string(),
-        };
-        let Some(first) = of_dir.first() else {
-            return String::new();
-        };
-        // The first is the start's (in a recording older than the cause field, too).
-        let changes: Vec<&&LinkEvent> = of_dir[1..]
-            .iter()
-            .filter(|e| link_cause::is_change(e.cause))
-            .collect();
-        let restored = of_dir
-            .iter()
-            .filter(|e| e.cause == link_cause::RESTORED)
-            .count();
-        let early: u64 = of_dir.iter().map(|e| e.released_early).sum();
-        let mut text = words(first);
-        if let Some(last) = changes.last() {
-            let n = changes.len();
-            text += &format!(
-                " (changed {n} time{}; last: {}{})",
-                if n == 1 { "" } else { "s" },
-                words(last),
-                if early > 0 {
-                    format!("; {early} in flight released early by the changes")
-                } else {
-                    String::new()
-                }
-            );
-        }
-        if restored > 0 {
-            text += &format!(
-                " (the link restarted {restored} time{} and kept its spec)",
-                if restored == 1 { "" } else { "s" }
-            );
-        }
-        text
-    };
     let downlink = link_stats(
         &rec.drone_measurements
             .iter()
@@ -512,7 +464,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             .iter()
             .map(|(t, m)| (m.seq, *t))
             .collect::<Vec<_>>(),
-        last_spec(direction::DOWNLINK),
+        link_spec_words(rec, direction::DOWNLINK),
     );
     let real_commands: Vec<(u64, u64)> = rec
         .gnc_commands
@@ -526,7 +478,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             .iter()
             .map(|(t, c)| (c.seq, *t))
             .collect::<Vec<_>>(),
-        last_spec(direction::UPLINK),
+        link_spec_words(rec, direction::UPLINK),
     );
     Ok(Report {
         mode: rec.meta.get("mode").cloned().unwrap_or_default(),
@@ -542,98 +494,8 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
         loop_delay_samples: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
         segments,
         externals,
-        events: {
-            let folded = indexes::fold_same_sample(&sorted_events);
-            let only: Vec<ControlEvent> = folded.iter().map(|f| f.0).collect();
-            indexes::group_events(&only)
-                .into_iter()
-                .map(|g| {
-                    // Every change applied counts (late ones come several at one sample).
-                    let changes: usize = folded[g.clone()].iter().map(|f| f.1).sum();
-                    (&only[g.start], &only[g.end - 1], g.len(), changes)
-                })
-                .map(|(e, last, n, changes)| EventLine {
-                    k: e.k,
-                    by: althold_wire::sample::origin::name(e.origin).to_string(),
-                    kind: if n > 1 {
-                        "ramp"
-                    } else {
-                        event_kind::name(e.kind)
-                    }
-                    .to_string(),
-                    what: match e.kind {
-                        event_kind::REFERENCE if n > 1 => format!(
-                            "reference ramp {:.3} -> {:.3} m over k {}..{} ({changes} changes)",
-                            e.y_r_m, last.y_r_m, e.k, last.k
-                        ),
-                        event_kind::REFERENCE if changes > 1 => format!(
-                            "reference {} m ({changes} changes took effect at this sample: the \
-                             last one holds)",
-                            e.y_r_m
-                        ),
-                        event_kind::SWITCH => format!(
-                            "switch {} -> {}",
-                            cfg.controller_name(e.previous),
-                            cfg.controller_name(e.controller)
-                        ),
-                        event_kind::FALLBACK => format!(
-                            "fallback {} -> {} (missed deadlines or the node died)",
-                            cfg.controller_name(e.previous),
-                            cfg.controller_name(e.controller)
-                        ),
-                        event_kind::RETUNE => {
-                            format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
-                        }
-                        event_kind::RESTORED => format!(
-                            "the controller restarted and took over what was set: {}, Ny = {}, \
-                             lambda = {}, reference {} m",
-                            cfg.controller_name(e.controller),
-                            e.ny,
-                            e.lambda,
-                            e.y_r_m
-                        ),
-                        event_kind::RESTARTED => format!(
-                            "the controller restarted with the config's settings (nothing to \
-                             restore): {}, Ny = {}, lambda = {}, reference {} m",
-                            cfg.controller_name(e.controller),
-                            e.ny,
-                            e.lambda,
-                            e.y_r_m
-                        ),
-                        event_kind::ADAPT_ON => "self-tuning GMVSS on".to_string(),
-                        event_kind::ADAPT_OFF => {
-                            "self-tuning GMVSS off (the design flying stays)".to_string()
-                        }
-                        event_kind::ADAPTED => format!(
-                            "GMVSS redesigned from the in-flight estimate (Ny = {}, lambda = {})",
-                            e.ny, e.lambda
-                        ),
-                        event_kind::ADAPT_REFUSED => format!(
-                            "an in-flight estimate or its design refused: {} (the controller's \
-                             log has the figures)",
-                            althold_wire::sample::refusal::name(e.reason)
-                        ),
-                        _ => format!("reference {} m", e.y_r_m),
-                    },
-                })
-                .collect()
-        },
-        plant_changes: rec
-            .plant_events
-            .iter()
-            .map(|(_, e)| EventLine {
-                k: e.k,
-                kind: "plant".to_string(),
-                what: format!(
-                    "gain {}, mass {}, extra delay {} sample{}",
-                    e.gain,
-                    e.mass,
-                    e.extra_delay,
-                    if e.extra_delay == 1 { "" } else { "s" }
-                ),
-                by: origin::name(e.origin).to_string(),
-            })
-            .collect(),
+        events: event_lines(&sorted_events, &cfg),
+        plant_changes: plant_lines(rec),
         aborted: aborted(rec, published),
         downlink,
         uplink,
@@ -648,19 +510,7 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
             events.iter().map(|e| e.k).min(),
             cfg.model.ts_s,
         ),
-        channels: rec
-            .counts
-            .iter()
-            .map(|(k, v)| {
-                (
-                    k.clone(),
-                    ChannelCount {
-                        published: rec.published.get(k).copied().unwrap_or(0),
-                        recorded: *v,
-                    },
-                )
-            })
-            .collect(),
+        channels: channel_counts(rec),
         truncated: rec.segments.last().map_or(rec.truncated, |seg| seg.3),
         segments_cut_short: rec
             .segments
@@ -697,6 +547,171 @@ pub fn build(rec: &Recording, skip: u64) -> Result<Report> {
     })
 }
 
+/// The simulated drone's changes in flight.
+fn plant_lines(rec: &Recording) -> Vec<EventLine> {
+    rec.plant_events
+        .iter()
+        .map(|(_, e)| EventLine {
+            k: e.k,
+            kind: "plant".to_string(),
+            what: format!(
+                "gain {}, mass {}, extra delay {} sample{}",
+                e.gain,
+                e.mass,
+                e.extra_delay,
+                if e.extra_delay == 1 { "" } else { "s" }
+            ),
+            by: origin::name(e.origin).to_string(),
+        })
+        .collect()
+}
+
+/// Per channel: what its publishers numbered and what the file holds.
+fn channel_counts(rec: &Recording) -> std::collections::BTreeMap<String, ChannelCount> {
+    rec.counts
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                ChannelCount {
+                    published: rec.published.get(k).copied().unwrap_or(0),
+                    recorded: *v,
+                },
+            )
+        })
+        .collect()
+}
+
+/// The spec direction `dir` started with, the operator's changes, a restarted link's restored
+/// spec, and what the changes dropped in flight.
+fn link_spec_words(rec: &Recording, dir: u32) -> String {
+    let of_dir: Vec<&LinkEvent> = rec
+        .link_events
+        .iter()
+        .filter(|(_, e)| e.direction == dir)
+        .map(|(_, e)| e)
+        .collect();
+    let words = |e: &LinkEvent| match e.spec.as_str() {
+        "" => "clean".to_string(),
+        spec => spec.to_string(),
+    };
+    let Some(first) = of_dir.first() else {
+        return String::new();
+    };
+    // The first is the start's (in a recording older than the cause field, too).
+    let changes: Vec<&&LinkEvent> = of_dir[1..]
+        .iter()
+        .filter(|e| link_cause::is_change(e.cause))
+        .collect();
+    let restored = of_dir
+        .iter()
+        .filter(|e| e.cause == link_cause::RESTORED)
+        .count();
+    let early: u64 = of_dir.iter().map(|e| e.released_early).sum();
+    let mut text = words(first);
+    if let Some(last) = changes.last() {
+        let n = changes.len();
+        text += &format!(
+            " (changed {n} time{}; last: {}{})",
+            if n == 1 { "" } else { "s" },
+            words(last),
+            if early > 0 {
+                format!("; {early} in flight released early by the changes")
+            } else {
+                String::new()
+            }
+        );
+    }
+    if restored > 0 {
+        text += &format!(
+            " (the link restarted {restored} time{} and kept its spec)",
+            if restored == 1 { "" } else { "s" }
+        );
+    }
+    text
+}
+
+/// The control events, a ramp's or one sample's changes folded into one line each.
+fn event_lines(
+    sorted_events: &[ControlEvent],
+    cfg: &althold_config::GraphConfig,
+) -> Vec<EventLine> {
+    let folded = indexes::fold_same_sample(sorted_events);
+    let only: Vec<ControlEvent> = folded.iter().map(|f| f.0).collect();
+    indexes::group_events(&only)
+        .into_iter()
+        .map(|g| {
+            // Every change applied counts (late ones come several at one sample).
+            let changes: usize = folded[g.clone()].iter().map(|f| f.1).sum();
+            (&only[g.start], &only[g.end - 1], g.len(), changes)
+        })
+        .map(|(e, last, n, changes)| EventLine {
+            k: e.k,
+            by: althold_wire::sample::origin::name(e.origin).to_string(),
+            kind: if n > 1 {
+                "ramp"
+            } else {
+                event_kind::name(e.kind)
+            }
+            .to_string(),
+            what: match e.kind {
+                event_kind::REFERENCE if n > 1 => format!(
+                    "reference ramp {:.3} -> {:.3} m over k {}..{} ({changes} changes)",
+                    e.y_r_m, last.y_r_m, e.k, last.k
+                ),
+                event_kind::REFERENCE if changes > 1 => format!(
+                    "reference {} m ({changes} changes took effect at this sample: the \
+                             last one holds)",
+                    e.y_r_m
+                ),
+                event_kind::SWITCH => format!(
+                    "switch {} -> {}",
+                    cfg.controller_name(e.previous),
+                    cfg.controller_name(e.controller)
+                ),
+                event_kind::FALLBACK => format!(
+                    "fallback {} -> {} (missed deadlines or the node died)",
+                    cfg.controller_name(e.previous),
+                    cfg.controller_name(e.controller)
+                ),
+                event_kind::RETUNE => {
+                    format!("retune GMVSS to Ny = {}, lambda = {}", e.ny, e.lambda)
+                }
+                event_kind::RESTORED => format!(
+                    "the controller restarted and took over what was set: {}, Ny = {}, \
+                             lambda = {}, reference {} m",
+                    cfg.controller_name(e.controller),
+                    e.ny,
+                    e.lambda,
+                    e.y_r_m
+                ),
+                event_kind::RESTARTED => format!(
+                    "the controller restarted with the config's settings (nothing to \
+                             restore): {}, Ny = {}, lambda = {}, reference {} m",
+                    cfg.controller_name(e.controller),
+                    e.ny,
+                    e.lambda,
+                    e.y_r_m
+                ),
+                event_kind::ADAPT_ON => "self-tuning GMVSS on".to_string(),
+                event_kind::ADAPT_OFF => {
+                    "self-tuning GMVSS off (the design flying stays)".to_string()
+                }
+                event_kind::ADAPTED => format!(
+                    "GMVSS redesigned from the in-flight estimate (Ny = {}, lambda = {})",
+                    e.ny, e.lambda
+                ),
+                event_kind::ADAPT_REFUSED => format!(
+                    "an in-flight estimate or its design refused: {} (the controller's \
+                             log has the figures)",
+                    althold_wire::sample::refusal::name(e.reason)
+                ),
+                _ => format!("reference {} m", e.y_r_m),
+            },
+        })
+        .collect()
+}
+
 /// An index in the table: 5 significant digits, or `n/a` where there is none (a segment of
 /// fewer than two samples, or none that its horizon reaches).
 fn sci(v: f64) -> String {
@@ -708,8 +723,18 @@ fn sci(v: f64) -> String {
 }
 
 pub fn render(r: &Report) -> String {
-    use std::fmt::Write;
     let mut s = String::new();
+    render_header(&mut s, r);
+    render_segments(&mut s, r);
+    render_changes(&mut s, r);
+    render_link_and_timing(&mut s, r);
+    render_channels(&mut s, r);
+    s
+}
+
+/// The header: mode, build, seed, and what cut the recording short.
+fn render_header(s: &mut String, r: &Report) {
+    use std::fmt::Write;
     let _ = writeln!(
         s,
         "run: {} mode, seed {}, Ny = {}, lambda = {}, loop delay d = {} samples, indexes over k >= {}; recorded by {}",
@@ -744,6 +769,11 @@ pub fn render(r: &Report) -> String {
             }
         );
     }
+}
+
+/// Table 1 for this run: one row per controller segment.
+fn render_segments(s: &mut String, r: &Report) {
+    use std::fmt::Write;
     let _ = writeln!(s);
     let _ = writeln!(
         s,
@@ -773,6 +803,11 @@ pub fn render(r: &Report) -> String {
             g.out_of_band
         );
     }
+}
+
+/// What changed during the flight: external controllers, faults, commands to the drone, control events, plant changes.
+fn render_changes(s: &mut String, r: &Report) {
+    use std::fmt::Write;
     if !r.externals.is_empty() {
         let _ = writeln!(s, "\nexternal controllers:");
         for e in &r.externals {
@@ -853,6 +888,11 @@ pub fn render(r: &Report) -> String {
             "(no complete segment: the run is shorter than skip + Ny samples)"
         );
     }
+}
+
+/// The plant's samples, both link directions, the period's jitter and the start's transient.
+fn render_link_and_timing(s: &mut String, r: &Report) {
+    use std::fmt::Write;
     let _ = writeln!(s);
     let _ = writeln!(
         s,
@@ -906,6 +946,11 @@ pub fn render(r: &Report) -> String {
             if t.true_altitude { "true" } else { "measured" }
         );
     }
+}
+
+/// Per channel: published against recorded.
+fn render_channels(s: &mut String, r: &Report) {
+    use std::fmt::Write;
     let _ = writeln!(s, "channels (published by their publishers / recorded):");
     for (topic, c) in &r.channels {
         let lost = c.published.saturating_sub(c.recorded);
@@ -921,7 +966,6 @@ pub fn render(r: &Report) -> String {
             }
         );
     }
-    s
 }
 
 /// Two (or more) reports as one table: a column per run and controller segment.

@@ -661,6 +661,69 @@ fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
     }
 }
 
+/// The drone side of every drone (plant or gateway), once the ground side is ready.
+fn start_drone_side(
+    procs: &mut Vec<Proc>,
+    opts: &UpOptions,
+    common: &[String],
+    drone_side: Role,
+) -> Result<()> {
+    let cfg = &opts.config;
+    let (id, drones) = (cfg.graph.drone_id, opts.drones);
+    let real_drone = !cfg.drone.host.is_empty();
+    let part = cfg.tunnel.part;
+    let drone_args = |j: u32| {
+        let mut args = common.to_vec();
+        if j > 0 {
+            args.extend(["--drone-index".into(), j.to_string()]);
+        }
+        args
+    };
+    // Many drones: one schedule, the plants' ticks spread evenly over the period (no
+    // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
+    // most have been spawned (one that starts late joins the schedule at its next period
+    // boundary).
+    let ts_ns = cfg.model.ts_ns();
+    let start_at =
+        althold_runtime::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
+    for j in 0..drones {
+        let mut drone_args = drone_args(j);
+        if drones > 1 {
+            let phase = ts_ns * u64::from(j) / u64::from(drones);
+            drone_args.extend(["--start-at".into(), (start_at + phase).to_string()]);
+        }
+        if let Some(n) = opts.steps {
+            drone_args.extend(["--steps".into(), n.to_string()]);
+        }
+        if part == Part::Drone {
+            // Its tunnel is ready: every crossing service is bridged. The ground's processes
+            // are seen through it once the ground's tunnel is ready too; until then no sample
+            // would reach them.
+            let ground: Vec<&str> = ROLES
+                .iter()
+                .filter(|r| {
+                    r.side == althold_wire::graph::Side::Ground
+                        && r.phase == Phase::Ground
+                        && !r.optional
+                        && r.program == Program::Node
+                        && r.exists_in(opts.lockstep, real_drone)
+                })
+                .map(|r| r.name)
+                .collect();
+            drone_args.extend(["--wait-for".into(), ground.join(",")]);
+        }
+        let stats = opts.record_dir.join(loop_stats_file(id + j));
+        drone_args.extend(["--output".into(), path_arg(&stats)]);
+        if drone_side == Role::Plant && !opts.lockstep {
+            // What a restarted plant continues the flight from (lockstep restarts nothing).
+            let state = opts.record_dir.join(state_file(Role::Plant, id + j));
+            drone_args.extend(["--state".into(), path_arg(&state)]);
+        }
+        procs.push(spawn(drone_side, j, &drone_args)?);
+    }
+    Ok(())
+}
+
 /// Starts the graph's processes: the ground side in the role table's order (the graph-wide
 /// roles once, the per-drone ones for every drone), then — once all of it reported ready — the
 /// drone side.
@@ -757,49 +820,7 @@ fn start_graph(
     if !drone_side.spec().side.on(part) {
         return Ok(());
     }
-    // Many drones: one schedule, the plants' ticks spread evenly over the period (no
-    // thundering herd at the same instant), starting 0.5 s + 20 ms per drone from now, once
-    // most have been spawned (one that starts late joins the schedule at its next period
-    // boundary).
-    let ts_ns = cfg.model.ts_ns();
-    let start_at =
-        althold_runtime::clock::monotonic_ns() + 500_000_000 + 20_000_000 * u64::from(drones);
-    for j in 0..drones {
-        let mut drone_args = drone_args(j);
-        if drones > 1 {
-            let phase = ts_ns * u64::from(j) / u64::from(drones);
-            drone_args.extend(["--start-at".into(), (start_at + phase).to_string()]);
-        }
-        if let Some(n) = opts.steps {
-            drone_args.extend(["--steps".into(), n.to_string()]);
-        }
-        if part == Part::Drone {
-            // Its tunnel is ready: every crossing service is bridged. The ground's processes
-            // are seen through it once the ground's tunnel is ready too; until then no sample
-            // would reach them.
-            let ground: Vec<&str> = ROLES
-                .iter()
-                .filter(|r| {
-                    r.side == althold_wire::graph::Side::Ground
-                        && r.phase == Phase::Ground
-                        && !r.optional
-                        && r.program == Program::Node
-                        && r.exists_in(opts.lockstep, real_drone)
-                })
-                .map(|r| r.name)
-                .collect();
-            drone_args.extend(["--wait-for".into(), ground.join(",")]);
-        }
-        let stats = opts.record_dir.join(loop_stats_file(id + j));
-        drone_args.extend(["--output".into(), path_arg(&stats)]);
-        if drone_side == Role::Plant && !opts.lockstep {
-            // What a restarted plant continues the flight from (lockstep restarts nothing).
-            let state = opts.record_dir.join(state_file(Role::Plant, id + j));
-            drone_args.extend(["--state".into(), path_arg(&state)]);
-        }
-        procs.push(spawn(drone_side, j, &drone_args)?);
-    }
-    Ok(())
+    start_drone_side(procs, opts, &common, drone_side)
 }
 
 /// The file in the run directory where role `role` of drone `id` keeps what a restarted

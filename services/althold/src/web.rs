@@ -583,43 +583,7 @@ impl Site {
                     ..Default::default()
                 })
             }
-            "/api/link" => {
-                let op = match text("op").as_deref().unwrap_or("set") {
-                    "set" => LinkOp::Set,
-                    "clear" => LinkOp::Clear,
-                    "reset" => LinkOp::Reset,
-                    other => bail!("op {other:?}: set, clear or reset"),
-                };
-                let (uplink, downlink) = (text("uplink"), text("downlink"));
-                if op == LinkOp::Set && uplink.is_none() && downlink.is_none() {
-                    bail!("give an uplink and/or a downlink spec");
-                }
-                // The same words and errors as `althold link set`.
-                for (name, s) in [("uplink", &uplink), ("downlink", &downlink)] {
-                    if let Some(s) = s {
-                        althold_wire::spec::Spec::parse(s).with_context(|| {
-                            format!("{name} {:?}", althold_wire::spec::shorten(s))
-                        })?;
-                    }
-                }
-                let spec = |s: &Option<String>| {
-                    SpecText::new(s.as_deref().unwrap_or(""))
-                        .context("a spec is longer than the link takes")
-                };
-                let (r, info) = ctl::link_call(
-                    graph_name,
-                    id,
-                    LinkRequest {
-                        op: op as u32,
-                        set_uplink: u32::from(uplink.is_some()),
-                        set_downlink: u32::from(downlink.is_some()),
-                        origin: althold_wire::sample::origin::WEB,
-                        uplink: spec(&uplink)?,
-                        downlink: spec(&downlink)?,
-                    },
-                )?;
-                answered(&r, &info)
-            }
+            "/api/link" => link_command(graph_name, id, v),
             "/api/drone" => {
                 let op = match text("op").as_deref() {
                     Some("takeoff") => DroneOp::Takeoff,
@@ -639,6 +603,44 @@ impl Site {
             other => bail!("no command {other}"),
         }
     }
+}
+
+/// `/api/link`: `althold link set|clear|reset`, with the same words and errors.
+fn link_command(graph_name: &str, id: u32, v: &serde_json::Value) -> Result<String> {
+    let text = |key: &str| v[key].as_str().map(str::to_string);
+    let op = match text("op").as_deref().unwrap_or("set") {
+        "set" => LinkOp::Set,
+        "clear" => LinkOp::Clear,
+        "reset" => LinkOp::Reset,
+        other => bail!("op {other:?}: set, clear or reset"),
+    };
+    let (uplink, downlink) = (text("uplink"), text("downlink"));
+    if op == LinkOp::Set && uplink.is_none() && downlink.is_none() {
+        bail!("give an uplink and/or a downlink spec");
+    }
+    // The same words and errors as `althold link set`.
+    for (name, s) in [("uplink", &uplink), ("downlink", &downlink)] {
+        if let Some(s) = s {
+            althold_wire::spec::Spec::parse(s)
+                .with_context(|| format!("{name} {:?}", althold_wire::spec::shorten(s)))?;
+        }
+    }
+    let spec = |s: &Option<String>| {
+        SpecText::new(s.as_deref().unwrap_or("")).context("a spec is longer than the link takes")
+    };
+    let (r, info) = ctl::link_call(
+        graph_name,
+        id,
+        LinkRequest {
+            op: op as u32,
+            set_uplink: u32::from(uplink.is_some()),
+            set_downlink: u32::from(downlink.is_some()),
+            origin: althold_wire::sample::origin::WEB,
+            uplink: spec(&uplink)?,
+            downlink: spec(&downlink)?,
+        },
+    )?;
+    answered(&r, &info)
 }
 
 /// A control plane's answer as the CLI words it: what was done, or why it was refused.

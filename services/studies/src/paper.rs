@@ -321,11 +321,8 @@ fn rel(ours: f64, paper: f64) -> String {
     format!("{:+.0} %", (ours / paper - 1.0) * 100.0)
 }
 
-/// Runs everything into `out` (created; it must not hold an earlier report); without the
-/// real-time flights when `flight_s` is `None` (the lockstep parts only, which a rerun
-/// reproduces byte for byte).
-pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
-    let started = Instant::now();
+/// The report's folder, new (a report is never overwritten), and its title.
+fn start_report(out: &Path) -> Result<String> {
     if out.join("REPORT.md").exists() {
         bail!(
             "{} already holds a report; choose another --out",
@@ -333,7 +330,6 @@ pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
         );
     }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let cfg = GraphConfig::default();
     let mut md = String::from("# The paper, reproduced by althold\n\n");
     let _ = writeln!(
         md,
@@ -342,41 +338,16 @@ pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
         env!("CARGO_PKG_VERSION"),
         althold_recorder::GIT_COMMIT
     );
+    Ok(md)
+}
 
-    // The design.
-    step("the GMVSS design (eq. 11-14)", started);
-    let d = althold_controller_node::gmvss_design(&cfg)?;
-    let (l, f) = (d.l.as_slice().to_vec(), d.f.as_slice().to_vec());
-    let _ = writeln!(md, "## Design (Ny = 25, λ = 5)\n");
-    let _ = writeln!(md, "| | althold | paper (eq. 26/27) |\n|---|---|---|");
-    let v = |x: &[f64]| {
-        x.iter()
-            .map(|v| format!("{v:.4}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
-    let _ = writeln!(md, "| L | {} | {} |", v(&l), v(&PAPER_L));
-    let _ = writeln!(md, "| F | {} | {} |", v(&f), v(&PAPER_F));
-    let _ = writeln!(
-        md,
-        "| R(q⁻¹) | degree {} | degree 24 (values omitted in the paper) |\n",
-        d.r.len() - 1
-    );
-    let _ = writeln!(
-        md,
-        "The law's own poles (roots of (r0 + λ) q^(Ny−1) + r1 q^(Ny−2) + …): largest |pole| \
-         {:.4}{}\n",
-        d.controller_pole_radius(),
-        if d.controller_pole_radius() > 1.0 {
-            ", outside the unit circle: the controller alone is unstable, the loop is not \
-             (Table 1); smaller λ or longer Ny go further (`althold sweep`)"
-        } else {
-            ""
-        }
-    );
-
-    // Table 1 and Figs 3-4: lockstep graphs.
-    step("Table 1: lockstep graphs, P and GMVSS, seeds 1..5", started);
+/// Table 1: lockstep graphs of P and GMVSS, seeds 1..5, against the paper's; whether σ²Δu and
+/// σ²φ are within ±30 % of it for both.
+fn table_1_section(
+    md: &mut String,
+    cfg: &GraphConfig,
+    out: &Path,
+) -> Result<([[f64; 3]; 2], bool)> {
     let grid = Grid {
         base: cfg.clone(),
         seeds: (1..=5).collect(),
@@ -412,12 +383,63 @@ pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
         md,
         "## Table 1: simulation (lockstep graphs of the real processes, seeds 1..5, 3000 samples, k ≥ 500, means)\n"
     );
-    table(&mut md, VARIANCES, &table_1, &TABLE_1);
+    table(md, VARIANCES, &table_1, &TABLE_1);
     let _ = writeln!(
         md,
         "\nσ²Δu and σ²φ within ±30 % of the paper for both controllers: **{}**.\n",
         if table_1_within_30pct { "yes" } else { "NO" }
     );
+    Ok((table_1, table_1_within_30pct))
+}
+
+/// The design's section: L, F and R against eq. 26/27, and the law's own poles.
+fn design_section(md: &mut String, d: &althold_controller::gmvss::Design, l: &[f64], f: &[f64]) {
+    let _ = writeln!(md, "## Design (Ny = 25, λ = 5)\n");
+    let _ = writeln!(md, "| | althold | paper (eq. 26/27) |\n|---|---|---|");
+    let v = |x: &[f64]| {
+        x.iter()
+            .map(|v| format!("{v:.4}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let _ = writeln!(md, "| L | {} | {} |", v(l), v(&PAPER_L));
+    let _ = writeln!(md, "| F | {} | {} |", v(f), v(&PAPER_F));
+    let _ = writeln!(
+        md,
+        "| R(q⁻¹) | degree {} | degree 24 (values omitted in the paper) |\n",
+        d.r.len() - 1
+    );
+    let _ = writeln!(
+        md,
+        "The law's own poles (roots of (r0 + λ) q^(Ny−1) + r1 q^(Ny−2) + …): largest |pole| \
+         {:.4}{}\n",
+        d.controller_pole_radius(),
+        if d.controller_pole_radius() > 1.0 {
+            ", outside the unit circle: the controller alone is unstable, the loop is not \
+             (Table 1); smaller λ or longer Ny go further (`althold sweep`)"
+        } else {
+            ""
+        }
+    );
+}
+
+/// Runs everything into `out` (created; it must not hold an earlier report); without the
+/// real-time flights when `flight_s` is `None` (the lockstep parts only, which a rerun
+/// reproduces byte for byte).
+pub fn paper(out: &Path, flight_s: Option<u64>) -> Result<Paper> {
+    let started = Instant::now();
+    let mut md = start_report(out)?;
+    let cfg = GraphConfig::default();
+
+    // The design.
+    step("the GMVSS design (eq. 11-14)", started);
+    let d = althold_controller_node::gmvss_design(&cfg)?;
+    let (l, f) = (d.l.as_slice().to_vec(), d.f.as_slice().to_vec());
+    design_section(&mut md, &d, &l, &f);
+
+    // Table 1 and Figs 3-4: lockstep graphs.
+    step("Table 1: lockstep graphs, P and GMVSS, seeds 1..5", started);
+    let (table_1, table_1_within_30pct) = table_1_section(&mut md, &cfg, out)?;
     step(
         "Figs 3-4: lockstep flights of P and GMVSS (seed 1)",
         started,

@@ -674,10 +674,181 @@ fn same_command(a: &Command, b: &Command) -> bool {
         && a.controller == b.controller
 }
 
+/// drone/measurement: y(k) of every recorded tick against the twin's.
+fn compare_measurements(
+    rec: &Recording,
+    recorded: &HashMap<u64, Measurement>,
+    measurements: &[Measurement],
+    last: u64,
+    ch: &mut ChannelMatch,
+    differences: &mut Vec<Difference>,
+) {
+    for m in measurements.iter().filter(|m| m.seq <= last) {
+        match recorded.get(&m.seq) {
+            Some(r) => {
+                ch.compared += 1;
+                if same_measurement(r, m) {
+                    ch.identical += 1;
+                } else if r.applied_cmd_seq == m.applied_cmd_seq {
+                    let why = restart_near(rec, m.seq, 4);
+                    differences.push(Difference {
+                        k: m.seq,
+                        channel: "drone/measurement".into(),
+                        what: format!("y: recorded {}, replayed {}", r.y_m, m.y_m),
+                        explained: why.is_some(),
+                        cause: why.unwrap_or_else(|| "unexplained".into()),
+                    });
+                }
+            }
+            None => {
+                let why = restart_near(rec, m.seq, 2);
+                differences.push(Difference {
+                    k: m.seq,
+                    channel: "drone/measurement".into(),
+                    what: "not in the recording".into(),
+                    explained: why.is_some(),
+                    cause: why.map_or_else(
+                        || "unexplained: the plant published no sample k".into(),
+                        |w| format!("no plant ran: {w}"),
+                    ),
+                });
+            }
+        }
+    }
+}
+
+/// gnc/measurement or drone/command: what a side received, in order, against the twin's
+/// (`last`: the last plant tick; `loop_delay`: in flight when the flight stopped).
+fn compare_sequence(
+    rec: &Recording,
+    name: &str,
+    recorded_seqs: &[u64],
+    replayed_seqs: &[u64],
+    (last, loop_delay): (u64, u64),
+    ch: &mut ChannelMatch,
+    differences: &mut Vec<Difference>,
+) {
+    let replayed_set: std::collections::HashSet<u64> = replayed_seqs.iter().copied().collect();
+    let recorded_set: std::collections::HashSet<u64> = recorded_seqs.iter().copied().collect();
+    for s in recorded_seqs {
+        ch.compared += 1;
+        if replayed_set.contains(s) {
+            ch.identical += 1;
+        } else if *s <= last {
+            let why = restart_around(rec, *s, 8, loop_delay + 2);
+            differences.push(Difference {
+                k: *s,
+                channel: name.into(),
+                what: "in the recording, not delivered in the replay".into(),
+                explained: why.is_some(),
+                cause: why.unwrap_or_else(|| "unexplained".into()),
+            });
+        }
+    }
+    // The flight's last samples still in flight when it stopped are not a difference.
+    let in_flight = last.saturating_sub(loop_delay);
+    for s in replayed_seqs
+        .iter()
+        .filter(|s| !recorded_set.contains(s) && **s < in_flight)
+    {
+        // In flight in a process that died: its own death explains it; so does the link (it
+        // publishes both) not yet resynchronised after a restart.
+        let why = restart_around(rec, *s, 8, loop_delay + 2)
+            .or_else(|| producer_down(rec, Role::Link, recorded_seqs, *s));
+        differences.push(Difference {
+            k: *s,
+            channel: name.into(),
+            what: "delivered in the replay, not in the recording".into(),
+            explained: why.is_some(),
+            cause: why.unwrap_or_else(|| "unexplained".into()),
+        });
+    }
+}
+
+/// gnc/command: each command the controller sent, by sample, against the twin's.
+fn compare_commands(
+    rec: &Recording,
+    commands: &[Command],
+    ch: &mut ChannelMatch,
+    differences: &mut Vec<Difference>,
+) {
+    let twin_cmds: HashMap<u64, Command> = commands.iter().map(|c| (c.seq, *c)).collect();
+    for (_, c) in &rec.gnc_commands {
+        if c.flags & command_flags::NOOP != 0 {
+            continue;
+        }
+        ch.compared += 1;
+        match twin_cmds.get(&c.seq) {
+            Some(t) if same_command(c, t) => ch.identical += 1,
+            other => {
+                let why = restart_near(rec, c.seq, 40);
+                differences.push(Difference {
+                    k: c.seq,
+                    channel: "gnc/command".into(),
+                    what: match other {
+                        Some(t) => format!("u: recorded {}, replayed {}", c.u, t.u),
+                        None => format!("u = {}: the replay sent no command for k", c.u),
+                    },
+                    explained: why.is_some(),
+                    cause: why.map_or_else(
+                        || "unexplained".into(),
+                        |w| format!("{w}: its state was rebuilt"),
+                    ),
+                });
+            }
+        }
+    }
+}
+
+impl<'a> Keeping<'a> {
+    /// The controller of the flight's config, following its recorded adaptations and restarts.
+    fn new(rec: &Recording, cfg: &'a GraphConfig) -> Result<Self> {
+        let mut host = Host::new(cfg)?;
+        host.set_sync_check(crate::sim::tuning_check);
+        let adaptations = recorded_adaptations(rec);
+        if let Some(script) = &adaptations {
+            host.follow_adaptations(script.clone());
+        }
+        Ok(Keeping {
+            host,
+            adaptations,
+            received: Vec::new(),
+            cfg,
+            restarts: controller_restarts(rec, cfg)?,
+        })
+    }
+}
+
+impl<'r> Following<'r> {
+    /// The drone side of the twin: the flight's plant, applying what the recording says the
+    /// real plant applied (`recorded` y(k), `delivered` commands), with the link's changes.
+    fn new(
+        rec: &'r Recording,
+        cfg: &GraphConfig,
+        recorded: &'r HashMap<u64, Measurement>,
+        delivered: &'r HashMap<u64, (u64, Command)>,
+        link_changed_at: Vec<u64>,
+    ) -> Result<Self> {
+        Ok(Following {
+            plant: PlantTask::new(cfg)?,
+            rec,
+            recorded,
+            delivered,
+            loop_delay: cfg.link.loop_delay_samples(cfg.model.ts_ns()),
+            whole_periods: whole_periods(rec, cfg),
+            link_changed_at,
+            failsafe: recorded_failsafe(rec),
+            differences: Vec::new(),
+            to_plant: Vec::new(),
+        })
+    }
+}
+
 /// The closed-loop twin of a simulated-plant recording, compared with it.
 pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
     let (cfg, changes) = twin_config(rec)?;
     let ts = cfg.model.ts_ns();
+    // y(k) as recorded, and each command as the plant received it (when, what).
     let recorded: HashMap<u64, Measurement> = rec
         .drone_measurements
         .iter()
@@ -692,33 +863,11 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
         bail!("the recording holds no plant sample");
     };
     let changes_of_link = link_changes(rec, &cfg)?;
-    let mut drone = Following {
-        plant: PlantTask::new(&cfg)?,
-        rec,
-        recorded: &recorded,
-        delivered: &delivered,
-        loop_delay: cfg.link.loop_delay_samples(ts),
-        whole_periods: whole_periods(rec, &cfg),
-        link_changed_at: changes_of_link.iter().map(|c| c.0).collect(),
-        failsafe: recorded_failsafe(rec),
-        differences: Vec::new(),
-        to_plant: Vec::new(),
-    };
+    let link_changed_at = changes_of_link.iter().map(|c| c.0).collect();
+    let mut drone = Following::new(rec, &cfg, &recorded, &delivered, link_changed_at)?;
     let mut link = LinkTask::new(&cfg)?;
     let restarts_of_link = link_restarts(rec)?;
-    let mut host = Host::new(&cfg)?;
-    host.set_sync_check(crate::sim::tuning_check);
-    let adaptations = recorded_adaptations(rec);
-    if let Some(script) = &adaptations {
-        host.follow_adaptations(script.clone());
-    }
-    let mut ground = Keeping {
-        host,
-        adaptations,
-        received: Vec::new(),
-        cfg: &cfg,
-        restarts: controller_restarts(rec, &cfg)?,
-    };
+    let mut ground = Keeping::new(rec, &cfg)?;
     let (mut measurements, mut commands) = (Vec::new(), Vec::new());
     let mut answers = Vec::with_capacity(4);
     // On past the last plant tick for one loop delay: in real time the link and the controller
@@ -763,40 +912,14 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
     let mut differences = std::mem::take(&mut drone.differences);
     let mut channels: BTreeMap<String, ChannelMatch> = BTreeMap::new();
 
-    // drone/measurement: y(k) of every recorded tick.
-    let ch = channels.entry("drone/measurement".into()).or_default();
-    for m in measurements.iter().filter(|m| m.seq <= last) {
-        match recorded.get(&m.seq) {
-            Some(r) => {
-                ch.compared += 1;
-                if same_measurement(r, m) {
-                    ch.identical += 1;
-                } else if r.applied_cmd_seq == m.applied_cmd_seq {
-                    let why = restart_near(rec, m.seq, 4);
-                    differences.push(Difference {
-                        k: m.seq,
-                        channel: "drone/measurement".into(),
-                        what: format!("y: recorded {}, replayed {}", r.y_m, m.y_m),
-                        explained: why.is_some(),
-                        cause: why.unwrap_or_else(|| "unexplained".into()),
-                    });
-                }
-            }
-            None => {
-                let why = restart_near(rec, m.seq, 2);
-                differences.push(Difference {
-                    k: m.seq,
-                    channel: "drone/measurement".into(),
-                    what: "not in the recording".into(),
-                    explained: why.is_some(),
-                    cause: why.map_or_else(
-                        || "unexplained: the plant published no sample k".into(),
-                        |w| format!("no plant ran: {w}"),
-                    ),
-                });
-            }
-        }
-    }
+    compare_measurements(
+        rec,
+        &recorded,
+        &measurements,
+        last,
+        channels.entry("drone/measurement".into()).or_default(),
+        &mut differences,
+    );
     // gnc/measurement and drone/command: what each side received, in order.
     let sequences: [(&str, Vec<u64>, Vec<u64>); 2] = [
         (
@@ -811,71 +934,22 @@ pub fn closed_loop(rec: &Recording) -> Result<ClosedLoop> {
         ),
     ];
     for (name, recorded_seqs, replayed_seqs) in sequences {
-        let ch = channels.entry(name.into()).or_default();
-        let replayed_set: std::collections::HashSet<u64> = replayed_seqs.iter().copied().collect();
-        let recorded_set: std::collections::HashSet<u64> = recorded_seqs.iter().copied().collect();
-        for s in &recorded_seqs {
-            ch.compared += 1;
-            if replayed_set.contains(s) {
-                ch.identical += 1;
-            } else if *s <= last {
-                let why = restart_around(rec, *s, 8, drone.loop_delay + 2);
-                differences.push(Difference {
-                    k: *s,
-                    channel: name.into(),
-                    what: "in the recording, not delivered in the replay".into(),
-                    explained: why.is_some(),
-                    cause: why.unwrap_or_else(|| "unexplained".into()),
-                });
-            }
-        }
-        // The flight's last samples still in flight when it stopped are not a difference.
-        let in_flight = last.saturating_sub(drone.loop_delay);
-        for s in replayed_seqs
-            .iter()
-            .filter(|s| !recorded_set.contains(s) && **s < in_flight)
-        {
-            // In flight in a process that died: its own death explains it; so does the link (it
-            // publishes both) not yet resynchronised after a restart.
-            let why = restart_around(rec, *s, 8, drone.loop_delay + 2)
-                .or_else(|| producer_down(rec, Role::Link, &recorded_seqs, *s));
-            differences.push(Difference {
-                k: *s,
-                channel: name.into(),
-                what: "delivered in the replay, not in the recording".into(),
-                explained: why.is_some(),
-                cause: why.unwrap_or_else(|| "unexplained".into()),
-            });
-        }
+        compare_sequence(
+            rec,
+            name,
+            &recorded_seqs,
+            &replayed_seqs,
+            (last, drone.loop_delay),
+            channels.entry(name.into()).or_default(),
+            &mut differences,
+        );
     }
-    // gnc/command: each command the controller sent, by sample.
-    let twin_cmds: HashMap<u64, Command> = commands.iter().map(|c| (c.seq, *c)).collect();
-    let ch = channels.entry("gnc/command".into()).or_default();
-    for (_, c) in &rec.gnc_commands {
-        if c.flags & command_flags::NOOP != 0 {
-            continue;
-        }
-        ch.compared += 1;
-        match twin_cmds.get(&c.seq) {
-            Some(t) if same_command(c, t) => ch.identical += 1,
-            other => {
-                let why = restart_near(rec, c.seq, 40);
-                differences.push(Difference {
-                    k: c.seq,
-                    channel: "gnc/command".into(),
-                    what: match other {
-                        Some(t) => format!("u: recorded {}, replayed {}", c.u, t.u),
-                        None => format!("u = {}: the replay sent no command for k", c.u),
-                    },
-                    explained: why.is_some(),
-                    cause: why.map_or_else(
-                        || "unexplained".into(),
-                        |w| format!("{w}: its state was rebuilt"),
-                    ),
-                });
-            }
-        }
-    }
+    compare_commands(
+        rec,
+        &commands,
+        channels.entry("gnc/command".into()).or_default(),
+        &mut differences,
+    );
     differences.sort_by_key(|d| (d.k, d.channel.clone()));
     let unexplained = differences.iter().filter(|d| !d.explained).count();
     let meta = |key: &str| rec.meta.get(key).cloned().unwrap_or_default();

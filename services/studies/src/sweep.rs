@@ -487,6 +487,56 @@ pub fn existing_rows(csv: &Path) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
+/// A whole grid: its rows in the grid's order (a rerun gives the same file byte for byte), the
+/// summary and the plots.
+fn finish(grid: &Grid, mut all: Vec<Row>, csv: &Path, out: &Path) -> Result<()> {
+    // Rows were written as runs finished, in whatever order the jobs took; once the grid is
+    // whole, they are put in the grid's order, so a rerun gives the same file byte for byte.
+    let mut order: BTreeMap<String, usize> = BTreeMap::new();
+    for run in grid.runs() {
+        for key in grid.keys_of(&run) {
+            let next = order.len();
+            order.entry(key).or_insert(next);
+        }
+    }
+    all.sort_by_key(|r| order.get(&r.key()).copied().unwrap_or(usize::MAX));
+    let tmp = out.join("sweep.csv.sorting");
+    let mut text = format!("{HEADER}\n");
+    for r in &all {
+        text += &r.csv();
+        text.push('\n');
+    }
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, csv))
+        .with_context(|| format!("cannot rewrite {}", csv.display()))?;
+    write_summary(grid, &all, out)?;
+    plots(grid, &all, out)?;
+    Ok(())
+}
+
+/// The sweep's CSV, for appending rows (its header first, if it is new).
+fn open_rows(csv: &Path) -> Result<std::fs::File> {
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(csv)
+        .with_context(|| format!("cannot write {}", csv.display()))?;
+    if file.metadata()?.len() == 0 {
+        writeln!(file, "{HEADER}")?;
+    }
+    Ok(file)
+}
+
+/// Ctrl-C stops the sweep after the runs under way (their rows are kept); twice, at once.
+fn stop_on_ctrl_c() {
+    let _ = ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+        eprintln!("\nsweep: stopping (finished rows are kept; Ctrl-C again to quit at once)");
+    });
+}
+
 /// Runs `grid` into `out/sweep.csv`, `jobs` at a time, in process or as graphs.
 pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<Outcome> {
     grid.validate()?;
@@ -500,20 +550,8 @@ pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<O
         .collect();
     let skipped = grid.runs().len() - runs.len();
     let checks = &closed_loop_checks(grid, &runs);
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv)
-        .with_context(|| format!("cannot write {}", csv.display()))?;
-    if file.metadata()?.len() == 0 {
-        writeln!(file, "{HEADER}")?;
-    }
-    let _ = ctrlc::set_handler(|| {
-        if STOP.swap(true, Ordering::Relaxed) {
-            std::process::exit(130);
-        }
-        eprintln!("\nsweep: stopping (finished rows are kept; Ctrl-C again to quit at once)");
-    });
+    let mut file = open_rows(&csv)?;
+    stop_on_ctrl_c();
     let started = std::time::Instant::now();
     let scratch = std::env::temp_dir().join(format!("althold-sweep-{}", std::process::id()));
     if skipped > 0 {
@@ -606,29 +644,9 @@ pub fn sweep(grid: &Grid, out: &Path, jobs: usize, in_process: bool) -> Result<O
         )));
     }
     let interrupted = STOP.load(Ordering::Relaxed);
-    let mut all = existing_rows(&csv)?;
+    let all = existing_rows(&csv)?;
     if !interrupted {
-        // Rows were written as runs finished, in whatever order the jobs took; once the grid is
-        // whole, they are put in the grid's order, so a rerun gives the same file byte for byte.
-        let mut order: BTreeMap<String, usize> = BTreeMap::new();
-        for run in grid.runs() {
-            for key in grid.keys_of(&run) {
-                let next = order.len();
-                order.entry(key).or_insert(next);
-            }
-        }
-        all.sort_by_key(|r| order.get(&r.key()).copied().unwrap_or(usize::MAX));
-        let tmp = out.join("sweep.csv.sorting");
-        let mut text = format!("{HEADER}\n");
-        for r in &all {
-            text += &r.csv();
-            text.push('\n');
-        }
-        std::fs::write(&tmp, text)
-            .and_then(|()| std::fs::rename(&tmp, &csv))
-            .with_context(|| format!("cannot rewrite {}", csv.display()))?;
-        write_summary(grid, &all, out)?;
-        plots(grid, &all, out)?;
+        finish(grid, all, &csv, out)?;
     }
     Ok(Outcome {
         csv,
@@ -709,6 +727,76 @@ fn cells(grid: &Grid, rows: &[Row]) -> BTreeMap<CellKey, Cell> {
         .collect()
 }
 
+/// The verdict per GMVSS curve (Ny, loss) of `summary` (summary.csv's text): monotone in λ
+/// within sampling error, or where not, and where the check fails.
+fn say_verdicts(grid: &Grid, summary: &str) {
+    let text = summary;
+    // The verdict: per GMVSS curve (Ny, loss), monotone or where not.
+    /// Per GMVSS curve: the lambdas that fail the check, the steps between stable tunings, those
+    /// that break monotony, and the steps involving an unstable tuning that break it.
+    #[derive(Default)]
+    struct Curve(Vec<String>, usize, Vec<String>, Vec<String>);
+    let mut verdicts: BTreeMap<(String, String), Curve> = BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[0] != "gmvss" {
+            continue;
+        }
+        let v = verdicts
+            .entry((f[1].to_string(), format!("{} %, {}", f[3], f[4])))
+            .or_default();
+        if f[11] == "fail" {
+            v.0.push(f[2].to_string());
+        }
+        let monotone = f[12] == "true" && f[13] == "true";
+        match f[15] {
+            "true" => {
+                v.1 += 1;
+                if !monotone {
+                    v.2.push(format!("lambda {}", f[2]));
+                }
+            }
+            "false" if !monotone => v.3.push(f[2].to_string()),
+            _ => {}
+        }
+    }
+    if grid.lambda.len() < 2 {
+        return;
+    }
+    for ((ny, loss), Curve(unstable, compared, bad, bad_unstable)) in verdicts {
+        let unstable = if unstable.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; fails the closed-loop check (unstable) at lambda {} (summary.csv: the law's own poles lie outside the unit circle there){}",
+                unstable.join(", "),
+                if bad_unstable.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        ", where the curve is not monotone (steps up to lambda {})",
+                        bad_unstable.join(", ")
+                    )
+                }
+            )
+        };
+        let verdict = if compared == 0 {
+            "fewer than two stable lambdas: no trade-off to check".to_string()
+        } else if bad.is_empty() {
+            format!(
+                "monotone in lambda over its {} stable step(s) (var du falls, var e rises) within 2 standard errors",
+                compared
+            )
+        } else {
+            format!(
+                "NOT monotone within 2 standard errors at {}",
+                bad.join(", ")
+            )
+        };
+        eprintln!("sweep: GMVSS Ny {ny}, loss {loss}: {verdict}{unstable}");
+    }
+}
+
 /// `summary.csv`: means over the seeds with standard errors, and for GMVSS whether each step
 /// up in λ lowers σ²Δu and raises σ²e within sampling error (2 standard errors of the
 /// difference), between tunings that pass the closed-loop check (below that λ the loop is
@@ -774,70 +862,7 @@ fn write_summary(grid: &Grid, rows: &[Row], out: &Path) -> Result<()> {
         prev = Some((k, c));
     }
     std::fs::write(out.join("summary.csv"), &text)?;
-    // The verdict: per GMVSS curve (Ny, loss), monotone or where not.
-    /// Per GMVSS curve: the lambdas that fail the check, the steps between stable tunings, those
-    /// that break monotony, and the steps involving an unstable tuning that break it.
-    #[derive(Default)]
-    struct Curve(Vec<String>, usize, Vec<String>, Vec<String>);
-    let mut verdicts: BTreeMap<(String, String), Curve> = BTreeMap::new();
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        if f[0] != "gmvss" {
-            continue;
-        }
-        let v = verdicts
-            .entry((f[1].to_string(), format!("{} %, {}", f[3], f[4])))
-            .or_default();
-        if f[11] == "fail" {
-            v.0.push(f[2].to_string());
-        }
-        let monotone = f[12] == "true" && f[13] == "true";
-        match f[15] {
-            "true" => {
-                v.1 += 1;
-                if !monotone {
-                    v.2.push(format!("lambda {}", f[2]));
-                }
-            }
-            "false" if !monotone => v.3.push(f[2].to_string()),
-            _ => {}
-        }
-    }
-    if grid.lambda.len() < 2 {
-        return Ok(());
-    }
-    for ((ny, loss), Curve(unstable, compared, bad, bad_unstable)) in verdicts {
-        let unstable = if unstable.is_empty() {
-            String::new()
-        } else {
-            format!(
-                "; fails the closed-loop check (unstable) at lambda {} (summary.csv: the law's own poles lie outside the unit circle there){}",
-                unstable.join(", "),
-                if bad_unstable.is_empty() {
-                    String::new()
-                } else {
-                    format!(
-                        ", where the curve is not monotone (steps up to lambda {})",
-                        bad_unstable.join(", ")
-                    )
-                }
-            )
-        };
-        let verdict = if compared == 0 {
-            "fewer than two stable lambdas: no trade-off to check".to_string()
-        } else if bad.is_empty() {
-            format!(
-                "monotone in lambda over its {} stable step(s) (var du falls, var e rises) within 2 standard errors",
-                compared
-            )
-        } else {
-            format!(
-                "NOT monotone within 2 standard errors at {}",
-                bad.join(", ")
-            )
-        };
-        eprintln!("sweep: GMVSS Ny {ny}, loss {loss}: {verdict}{unstable}");
-    }
+    say_verdicts(grid, &text);
     Ok(())
 }
 
