@@ -498,20 +498,16 @@ fn nrmse(m: &Abd, f: &Flight) -> (f64, f64) {
     (fit(|r| r.2), fit(|r| r.3))
 }
 
-/// Identifies the drone of flight `f` (sampled at `ts_s`; `prior` is the model the flight's
-/// config held: its Γ and σ²w stand where the data cannot tell them), validated on `validate`
-/// if given.
-pub fn identify(
+/// The delay d: the one asked for (`--d`), or the one whose velocity equation fits best, with
+/// the curve of its residual variance over d (`--d auto`).
+fn choose_delay(
     f: &Flight,
-    opts: &Options,
-    ts_s: f64,
-    prior: &ModelConfig,
-    validate: Option<(&str, &Flight)>,
-) -> Result<Identified> {
-    let (d, offset) = (opts.d, opts.offset);
+    asked: Option<usize>,
+    offset: bool,
+) -> Result<(usize, Vec<(usize, f64)>)> {
     let max_d = (f.y.len() / 4).min(*D_RANGE.end());
     let mut d_curve = Vec::new();
-    let d = match d {
+    let d = match asked {
         Some(d) => {
             if !D_RANGE.contains(&d) {
                 bail!(
@@ -546,27 +542,16 @@ pub fn identify(
             }
         }
     };
-    let r = rows(f, d);
-    if r.len() < MIN_SAMPLES {
-        bail!(
-            "too few samples: {} usable (in the air, with every regressor measured) for d = {d}; \
-             identification needs at least {MIN_SAMPLES}",
-            r.len()
-        );
-    }
-    let (phi, x, z) = system(f, d, &r, offset);
-    check_excitation(&phi)?;
-    let naive = solve(&phi, &x, None)?;
-    let iv = solve(&phi, &x, Some(&z))?;
-    let a = Matrix2::new(
-        iv.theta[(0, 0)],
-        iv.theta[(1, 0)],
-        iv.theta[(0, 1)],
-        iv.theta[(1, 1)],
-    );
-    let b = Vector2::new(iv.theta[(2, 0)], iv.theta[(2, 1)]);
-    let c = Vector2::new(iv.offset(0), iv.offset(1));
-    // The noises from the residuals of consecutive rows.
+    Ok((d, d_curve))
+}
+
+/// The noises from the residuals of consecutive rows: the residuals' covariance, the
+/// measurement noises σ²v of altitude and velocity, and the process noise they leave.
+fn residual_noises(
+    iv: &Solution,
+    r: &[usize],
+    a: &Matrix2<f64>,
+) -> Result<(Matrix2<f64>, f64, f64, Matrix2<f64>)> {
     let n = r.len();
     let e: Vec<Vector2<f64>> = (0..n)
         .map(|i| Vector2::new(iv.resid[(i, 0)], iv.resid[(i, 1)]))
@@ -596,6 +581,79 @@ pub fn identify(
     let (sigma2_v_iv, sigma2_vz_iv) = (r_full[(0, 0)], r_full[(1, 1)]);
     let rm = Matrix2::new(sigma2_v_iv.max(0.0), 0.0, 0.0, sigma2_vz_iv.max(0.0));
     let q_iv = cov - rm - a * rm * a.transpose();
+    Ok((cov, sigma2_v_iv, sigma2_vz_iv, q_iv))
+}
+
+/// Γ and σ²w from the process noise Q, if Q is identified (each variance above three standard
+/// errors, and positive definite); else the prior config's, kept.
+fn process_noise(
+    q: &Matrix2<f64>,
+    se_q: &[f64; 2],
+    prior: &ModelConfig,
+) -> (bool, [[f64; 2]; 2], [f64; 2]) {
+    let identified = q[(0, 0)] > 3.0 * se_q[0]
+        && q[(1, 1)] > 3.0 * se_q[1]
+        && q[(0, 0)] * q[(1, 1)] > q[(0, 1)] * q[(0, 1)];
+    let (gamma, sigma2_w) = if identified {
+        // Γ Σw Γᵀ = L Lᵀ (Cholesky), written as Γ = [[1, 0], [l21/l11, 1]], σ²w = [l11², l22²].
+        let l11 = q[(0, 0)].sqrt();
+        let l21 = q[(0, 1)] / l11;
+        let l22 = (q[(1, 1)] - l21 * l21).sqrt();
+        ([[1.0, 0.0], [l21 / l11, 1.0]], [l11 * l11, l22 * l22])
+    } else {
+        let g = |i: usize, j: usize| {
+            prior
+                .gamma
+                .get(i)
+                .and_then(|r| r.get(j))
+                .copied()
+                .unwrap_or(0.0)
+        };
+        (
+            [[g(0, 0), g(0, 1)], [g(1, 0), g(1, 1)]],
+            [
+                prior.sigma2_w.first().copied().unwrap_or(0.0),
+                prior.sigma2_w.get(1).copied().unwrap_or(0.0),
+            ],
+        )
+    };
+    (identified, gamma, sigma2_w)
+}
+
+/// Identifies the drone of flight `f` (sampled at `ts_s`; `prior` is the model the flight's
+/// config held: its Γ and σ²w stand where the data cannot tell them), validated on `validate`
+/// if given.
+pub fn identify(
+    f: &Flight,
+    opts: &Options,
+    ts_s: f64,
+    prior: &ModelConfig,
+    validate: Option<(&str, &Flight)>,
+) -> Result<Identified> {
+    let (d, offset) = (opts.d, opts.offset);
+    let (d, d_curve) = choose_delay(f, d, offset)?;
+    let r = rows(f, d);
+    if r.len() < MIN_SAMPLES {
+        bail!(
+            "too few samples: {} usable (in the air, with every regressor measured) for d = {d}; \
+             identification needs at least {MIN_SAMPLES}",
+            r.len()
+        );
+    }
+    let (phi, x, z) = system(f, d, &r, offset);
+    check_excitation(&phi)?;
+    let naive = solve(&phi, &x, None)?;
+    let iv = solve(&phi, &x, Some(&z))?;
+    let a = Matrix2::new(
+        iv.theta[(0, 0)],
+        iv.theta[(1, 0)],
+        iv.theta[(0, 1)],
+        iv.theta[(1, 1)],
+    );
+    let b = Vector2::new(iv.theta[(2, 0)], iv.theta[(2, 1)]);
+    let c = Vector2::new(iv.offset(0), iv.offset(1));
+    let n = r.len();
+    let (cov, sigma2_v_iv, sigma2_vz_iv, q_iv) = residual_noises(&iv, &r, &a)?;
     let (se_iv1, se_iv2) = (iv.se_all(0), iv.se_all(1));
 
     // The third pass: maximum likelihood from the second's estimate.
@@ -680,32 +738,7 @@ pub fn identify(
             )
         }
     };
-    let identified = q[(0, 0)] > 3.0 * se_q[0]
-        && q[(1, 1)] > 3.0 * se_q[1]
-        && q[(0, 0)] * q[(1, 1)] > q[(0, 1)] * q[(0, 1)];
-    let (gamma, sigma2_w) = if identified {
-        // Γ Σw Γᵀ = L Lᵀ (Cholesky), written as Γ = [[1, 0], [l21/l11, 1]], σ²w = [l11², l22²].
-        let l11 = q[(0, 0)].sqrt();
-        let l21 = q[(0, 1)] / l11;
-        let l22 = (q[(1, 1)] - l21 * l21).sqrt();
-        ([[1.0, 0.0], [l21 / l11, 1.0]], [l11 * l11, l22 * l22])
-    } else {
-        let g = |i: usize, j: usize| {
-            prior
-                .gamma
-                .get(i)
-                .and_then(|r| r.get(j))
-                .copied()
-                .unwrap_or(0.0)
-        };
-        (
-            [[g(0, 0), g(0, 1)], [g(1, 0), g(1, 1)]],
-            [
-                prior.sigma2_w.first().copied().unwrap_or(0.0),
-                prior.sigma2_w.get(1).copied().unwrap_or(0.0),
-            ],
-        )
-    };
+    let (identified, gamma, sigma2_w) = process_noise(&q, &se_q, prior);
     let model = Abd { a, b, c, d };
     let (nrmse_self, one_step_self) = nrmse(&model, f);
     let (nrmse_pct, nrmse_one_step_pct, validated_on) = match validate {

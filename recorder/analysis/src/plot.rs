@@ -126,6 +126,125 @@ fn series(rec: &Recording, window: Window) -> Result<Series> {
     Ok(Series { cfg, rows, marks })
 }
 
+/// Panel `i` of the flight's figure (0: altitude with the reference and its band, 1: thrust,
+/// 2: Δu), over `y` and the flight's time span `t`.
+fn draw_panel<DB: DrawingBackend>(
+    panel: &DrawingArea<DB, Shift>,
+    i: usize,
+    ylabel: &str,
+    (y0, y1): (f64, f64),
+    s: &Series,
+    (t0, t1): (f64, f64),
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err =
+        |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::Error::new(e).context("drawing failed");
+    let mut chart = ChartBuilder::on(panel)
+        .margin(8)
+        .x_label_area_size(38)
+        .y_label_area_size(64)
+        .build_cartesian_2d(t0..t1, y0..y1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("time [s]")
+        .y_desc(ylabel)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 15))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(err)?;
+    if i == 0 {
+        // The ±0.2 m band around the reference (sec. 4.1), then the reference itself.
+        let mut band: Vec<(f64, f64)> = s.rows.iter().map(|r| (r.0, r.2 + BAND_M)).collect();
+        band.extend(s.rows.iter().rev().map(|r| (r.0, r.2 - BAND_M)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                band,
+                RGBColor(200, 200, 200).mix(0.45).filled(),
+            )))
+            .map_err(err)?
+            .label("±0.2 m band")
+            .legend(|(x, y)| {
+                Rectangle::new(
+                    [(x, y - 5), (x + 18, y + 5)],
+                    RGBColor(200, 200, 200).filled(),
+                )
+            });
+        chart
+            .draw_series(LineSeries::new(
+                s.rows.iter().map(|r| (r.0, r.2)),
+                BLACK.stroke_width(1),
+            ))
+            .map_err(err)?
+            .label("reference y_r")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
+    }
+    // One line per controller segment, one legend entry per controller.
+    let mut labelled = Vec::new();
+    let mut start = 0;
+    while start < s.rows.len() {
+        let ctl = s.rows[start].5;
+        let mut end = start;
+        while end + 1 < s.rows.len() && s.rows[end + 1].5 == ctl {
+            end += 1;
+        }
+        let pts: Vec<(f64, f64)> = s.rows[start..=end.min(s.rows.len() - 1)]
+            .iter()
+            .chain(s.rows.get(end + 1))
+            .map(|r| (r.0, [r.1, r.3, r.4][i]))
+            .collect();
+        let c = colour(ctl);
+        let drawn = chart
+            .draw_series(LineSeries::new(pts, c.stroke_width(1)))
+            .map_err(err)?;
+        if !labelled.contains(&ctl) {
+            labelled.push(ctl);
+            let name = match i {
+                0 => format!("altitude y, {}", s.cfg.controller_name(ctl)),
+                1 => format!("u, {}", s.cfg.controller_name(ctl)),
+                _ => format!("du, {}", s.cfg.controller_name(ctl)),
+            };
+            drawn.label(name).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+            });
+        }
+        start = end + 1;
+    }
+    // Changes: a vertical line each, labelled on the top panel.
+    for (t, label) in &s.marks {
+        if *t < t0 || *t > t1 {
+            continue;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                vec![(*t, y0), (*t, y1)],
+                RGBColor(90, 90, 90).stroke_width(1),
+            ))
+            .map_err(err)?;
+        if i == 0 {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    label.clone(),
+                    (*t, y1 - 0.04 * (y1 - y0)),
+                    ("sans-serif", 13).into_font().color(&RGBColor(60, 60, 60)),
+                )))
+                .map_err(err)?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(err)?;
+    Ok(())
+}
+
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, s: &Series, title: &str) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -159,120 +278,18 @@ where
         ("du", range(&|r| [r.4, r.4], 0.1)),
     ];
     for (i, (panel, (ylabel, (y0, y1)))) in panels.iter().zip(panels_spec).enumerate() {
-        let (y0, y1) = if i == 0 {
-            (
-                y0.min(
-                    s.rows
-                        .iter()
-                        .map(|r| r.2 - BAND_M)
-                        .fold(f64::INFINITY, f64::min),
-                ),
-                y1,
+        // The altitude's panel shows the band below the reference too.
+        let y0 = if i == 0 {
+            y0.min(
+                s.rows
+                    .iter()
+                    .map(|r| r.2 - BAND_M)
+                    .fold(f64::INFINITY, f64::min),
             )
         } else {
-            (y0, y1)
+            y0
         };
-        let mut chart = ChartBuilder::on(panel)
-            .margin(8)
-            .x_label_area_size(38)
-            .y_label_area_size(64)
-            .build_cartesian_2d(t0..t1, y0..y1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("time [s]")
-            .y_desc(ylabel)
-            .label_style(("sans-serif", 14))
-            .axis_desc_style(("sans-serif", 15))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()
-            .map_err(err)?;
-        if i == 0 {
-            // The ±0.2 m band around the reference (sec. 4.1), then the reference itself.
-            let mut band: Vec<(f64, f64)> = s.rows.iter().map(|r| (r.0, r.2 + BAND_M)).collect();
-            band.extend(s.rows.iter().rev().map(|r| (r.0, r.2 - BAND_M)));
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    band,
-                    RGBColor(200, 200, 200).mix(0.45).filled(),
-                )))
-                .map_err(err)?
-                .label("±0.2 m band")
-                .legend(|(x, y)| {
-                    Rectangle::new(
-                        [(x, y - 5), (x + 18, y + 5)],
-                        RGBColor(200, 200, 200).filled(),
-                    )
-                });
-            chart
-                .draw_series(LineSeries::new(
-                    s.rows.iter().map(|r| (r.0, r.2)),
-                    BLACK.stroke_width(1),
-                ))
-                .map_err(err)?
-                .label("reference y_r")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
-        }
-        // One line per controller segment, one legend entry per controller.
-        let mut labelled = Vec::new();
-        let mut start = 0;
-        while start < s.rows.len() {
-            let ctl = s.rows[start].5;
-            let mut end = start;
-            while end + 1 < s.rows.len() && s.rows[end + 1].5 == ctl {
-                end += 1;
-            }
-            let pts: Vec<(f64, f64)> = s.rows[start..=end.min(s.rows.len() - 1)]
-                .iter()
-                .chain(s.rows.get(end + 1))
-                .map(|r| (r.0, [r.1, r.3, r.4][i]))
-                .collect();
-            let c = colour(ctl);
-            let drawn = chart
-                .draw_series(LineSeries::new(pts, c.stroke_width(1)))
-                .map_err(err)?;
-            if !labelled.contains(&ctl) {
-                labelled.push(ctl);
-                let name = match i {
-                    0 => format!("altitude y, {}", s.cfg.controller_name(ctl)),
-                    1 => format!("u, {}", s.cfg.controller_name(ctl)),
-                    _ => format!("du, {}", s.cfg.controller_name(ctl)),
-                };
-                drawn.label(name).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
-                });
-            }
-            start = end + 1;
-        }
-        // Changes: a vertical line each, labelled on the top panel.
-        for (t, label) in &s.marks {
-            if *t < t0 || *t > t1 {
-                continue;
-            }
-            chart
-                .draw_series(LineSeries::new(
-                    vec![(*t, y0), (*t, y1)],
-                    RGBColor(90, 90, 90).stroke_width(1),
-                ))
-                .map_err(err)?;
-            if i == 0 {
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        label.clone(),
-                        (*t, y1 - 0.04 * (y1 - y0)),
-                        ("sans-serif", 13).into_font().color(&RGBColor(60, 60, 60)),
-                    )))
-                    .map_err(err)?;
-            }
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
+        draw_panel(panel, i, ylabel, (y0, y1), s, (t0, t1))?;
     }
     root.present().map_err(err)?;
     Ok(())
