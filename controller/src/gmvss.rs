@@ -83,49 +83,12 @@ impl Design {
 /// Designs GMVSS for `model` with `tuning`.
 pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
     model.check()?;
-    if tuning.ny == 0 {
-        return Err(DesignError::ZeroHorizon);
-    }
-    if tuning.ny > MAX_NY {
-        return Err(DesignError::HorizonTooLong(tuning.ny));
-    }
-    if !tuning.lambda.is_finite() {
-        return Err(DesignError::NonFinite("lambda"));
-    }
-    if tuning.lambda < 0.0 {
-        return Err(DesignError::NegativeLambda(tuning.lambda));
-    }
-    let n = model.order();
-    let na = n + 1;
-    let m = model.gamma.ncols();
-
-    // Eq. 15: integrator augmentation.
-    let ca_a = model.c.transpose() * &model.a; // 1×n
-    let c_b = model.c.dot(&model.b);
-    let c_gamma = model.c.transpose() * &model.gamma; // 1×m
-    let mut aa = DMatrix::zeros(na, na);
-    aa[(0, 0)] = 1.0;
-    for j in 0..n {
-        aa[(0, 1 + j)] = ca_a[(0, j)];
-        for i in 0..n {
-            aa[(1 + i, 1 + j)] = model.a[(i, j)];
-        }
-    }
-    let mut ba = DVector::zeros(na);
-    ba[0] = c_b;
-    for i in 0..n {
-        ba[1 + i] = model.b[i];
-    }
-    let mut gamma_a = DMatrix::zeros(na, 1 + m);
-    gamma_a[(0, 0)] = 1.0;
-    for j in 0..m {
-        gamma_a[(0, 1 + j)] = c_gamma[(0, j)];
-        for i in 0..n {
-            gamma_a[(1 + i, 1 + j)] = model.gamma[(i, j)];
-        }
-    }
+    check_tuning(&tuning)?;
+    let na = model.order() + 1;
+    let Augmented { aa, ba, gamma_a } = augment(model);
 
     // Eq. 25: Q_KF = Γa diag(σ²v, σ²w…) Γaᵀ, R_KF = σ²v.
+    let m = model.gamma.ncols();
     let mut noise = DVector::zeros(1 + m);
     noise[0] = model.sigma2_v;
     for j in 0..m {
@@ -133,35 +96,7 @@ pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
     }
     let q = &gamma_a * DMatrix::from_diagonal(&noise) * gamma_a.transpose();
     let r_kf = model.sigma2_v;
-
-    // Eq. 11: Riccati difference equation iterated to its steady state S∞.
-    let mut s = q.clone();
-    let mut iterations = 0;
-    let mut residual = f64::INFINITY;
-    while iterations < tuning.riccati_max_iter {
-        iterations += 1;
-        let s_ct = s.column(0).into_owned(); // S Caᵀ, since Ca = e0ᵀ
-        let innovation = s[(0, 0)] + r_kf; // Ca S Caᵀ + R
-        if innovation.abs() < f64::MIN_POSITIVE {
-            return Err(DesignError::Singular("C S Cᵀ + R_KF"));
-        }
-        let a_s_ct = &aa * &s_ct;
-        let next = &aa * &s * aa.transpose() - &a_s_ct * a_s_ct.transpose() / innovation + &q;
-        if next.iter().any(|v| !v.is_finite()) {
-            return Err(DesignError::NonFinite("the Riccati iterate S(k)"));
-        }
-        residual = (&next - &s).amax();
-        s = next;
-        if residual < tuning.riccati_tol {
-            break;
-        }
-    }
-    if residual >= tuning.riccati_tol {
-        return Err(DesignError::NotConverged {
-            iterations,
-            residual,
-        });
-    }
+    let (s, iterations) = steady_riccati(&aa, &q, r_kf, &tuning)?;
 
     // Eq. 12: L = Aa S∞ Caᵀ (Ca S∞ Caᵀ + R)⁻¹.
     let innovation = s[(0, 0)] + r_kf;
@@ -217,6 +152,100 @@ pub fn design(model: &Model, tuning: Tuning) -> Result<Design, DesignError> {
         riccati_iterations: iterations,
         a_lc,
     })
+}
+
+fn check_tuning(tuning: &Tuning) -> Result<(), DesignError> {
+    if tuning.ny == 0 {
+        return Err(DesignError::ZeroHorizon);
+    }
+    if tuning.ny > MAX_NY {
+        return Err(DesignError::HorizonTooLong(tuning.ny));
+    }
+    if !tuning.lambda.is_finite() {
+        return Err(DesignError::NonFinite("lambda"));
+    }
+    if tuning.lambda < 0.0 {
+        return Err(DesignError::NegativeLambda(tuning.lambda));
+    }
+    Ok(())
+}
+
+/// The model with the integrator of eq. 15: Aa, Ba and Γa.
+struct Augmented {
+    aa: DMatrix<f64>,
+    ba: DVector<f64>,
+    gamma_a: DMatrix<f64>,
+}
+
+fn augment(model: &Model) -> Augmented {
+    let n = model.order();
+    let na = n + 1;
+    let m = model.gamma.ncols();
+
+    // Eq. 15: integrator augmentation.
+    let ca_a = model.c.transpose() * &model.a; // 1×n
+    let c_b = model.c.dot(&model.b);
+    let c_gamma = model.c.transpose() * &model.gamma; // 1×m
+    let mut aa = DMatrix::zeros(na, na);
+    aa[(0, 0)] = 1.0;
+    for j in 0..n {
+        aa[(0, 1 + j)] = ca_a[(0, j)];
+        for i in 0..n {
+            aa[(1 + i, 1 + j)] = model.a[(i, j)];
+        }
+    }
+    let mut ba = DVector::zeros(na);
+    ba[0] = c_b;
+    for i in 0..n {
+        ba[1 + i] = model.b[i];
+    }
+    let mut gamma_a = DMatrix::zeros(na, 1 + m);
+    gamma_a[(0, 0)] = 1.0;
+    for j in 0..m {
+        gamma_a[(0, 1 + j)] = c_gamma[(0, j)];
+        for i in 0..n {
+            gamma_a[(1 + i, 1 + j)] = model.gamma[(i, j)];
+        }
+    }
+    Augmented { aa, ba, gamma_a }
+}
+
+/// Eq. 11: the Riccati difference equation iterated to its steady state S∞, and the
+/// iterations it took.
+fn steady_riccati(
+    aa: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r_kf: f64,
+    tuning: &Tuning,
+) -> Result<(DMatrix<f64>, usize), DesignError> {
+    let mut s = q.clone();
+    let mut iterations = 0;
+    let mut residual = f64::INFINITY;
+    while iterations < tuning.riccati_max_iter {
+        iterations += 1;
+        let s_ct = s.column(0).into_owned(); // S Caᵀ, since Ca = e0ᵀ
+        let innovation = s[(0, 0)] + r_kf; // Ca S Caᵀ + R
+        if innovation.abs() < f64::MIN_POSITIVE {
+            return Err(DesignError::Singular("C S Cᵀ + R_KF"));
+        }
+        let a_s_ct = aa * &s_ct;
+        let next = aa * &s * aa.transpose() - &a_s_ct * a_s_ct.transpose() / innovation + q;
+        if next.iter().any(|v| !v.is_finite()) {
+            return Err(DesignError::NonFinite("the Riccati iterate S(k)"));
+        }
+        residual = (&next - &s).amax();
+        s = next;
+        if residual < tuning.riccati_tol {
+            break;
+        }
+    }
+    if residual >= tuning.riccati_tol {
+        return Err(DesignError::NotConverged {
+            iterations,
+            residual,
+        });
+    }
+    Ok((s, iterations))
 }
 
 /// The running GMVSS controller: filter state x̄(k), the Δu history and u(k−1).

@@ -151,12 +151,34 @@ pub struct Identified {
 /// The flight of `drone_id` (or the only one) in `rec` from `from_k`, refusing what cannot be
 /// identified: no velocity, no flight, gaps too long.
 pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
+    let id = which_drone(rec, opts)?;
+    let (meas, sent) = by_seq(rec, id);
+    let first_air = first_airborne(&meas, opts)?;
+    let Some(first_cmd) = sent
+        .range(..=first_air)
+        .next_back()
+        .map(|(k, _)| *k)
+        .or_else(|| sent.range(first_air..).next().map(|(k, _)| *k))
+    else {
+        bail!("the recording has no commands as sent by the ground");
+    };
+    let k0 = first_air.max(first_cmd);
+    let last = *meas.keys().next_back().expect("not empty");
+    if last <= k0 {
+        bail!("the flight ends at k = {last}, before the first commanded sample in the air");
+    }
+    let n = (last - k0 + 1) as usize;
+    fill(k0, n, &meas, &sent)
+}
+
+/// The drone to identify: `--drone-id`'s, or the only one recorded.
+fn which_drone(rec: &Recording, opts: &Options) -> Result<u32> {
     let ids: std::collections::BTreeSet<u32> = rec
         .gnc_measurements
         .iter()
         .map(|(_, m)| m.drone_id)
         .collect();
-    let id = match (opts.drone_id, ids.len()) {
+    Ok(match (opts.drone_id, ids.len()) {
         (Some(id), _) if ids.contains(&id) => id,
         (Some(id), _) => bail!(
             "the recording has no measurements of drone {id} (it has {})",
@@ -168,7 +190,14 @@ pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
             "the recording holds drones {}: say which with --drone-id",
             list(&ids)
         ),
-    };
+    })
+}
+
+/// Measurements received, and commands sent (u and its excitation), of drone `id` by sequence
+/// number: the first of each k.
+type BySeq = (BTreeMap<u64, Measurement>, BTreeMap<u64, (f64, f64)>);
+
+fn by_seq(rec: &Recording, id: u32) -> BySeq {
     let mut meas: BTreeMap<u64, Measurement> = BTreeMap::new();
     for (_, m) in rec
         .gnc_measurements
@@ -185,6 +214,16 @@ pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
     {
         sent.entry(c.seq).or_insert((c.u, c.excitation));
     }
+    (meas, sent)
+}
+
+fn airborne(m: &Measurement) -> bool {
+    m.y_m.is_finite() && m.y_m > GROUND_M
+}
+
+/// The first airborne k from `--from-k`, refusing a flight without one or without a measured
+/// vertical velocity.
+fn first_airborne(meas: &BTreeMap<u64, Measurement>, opts: &Options) -> Result<u64> {
     if let Some(last) = meas.keys().next_back()
         && *last < opts.from_k
     {
@@ -193,7 +232,6 @@ pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
             opts.from_k
         );
     }
-    let airborne = |m: &Measurement| m.y_m.is_finite() && m.y_m > GROUND_M;
     let Some(first_air) = meas
         .range(opts.from_k..)
         .find(|(_, m)| airborne(m))
@@ -226,20 +264,17 @@ pub fn flight(rec: &Recording, opts: &Options) -> Result<Flight> {
     {
         bail!("the drone reported a vertical velocity of 0 throughout: its vz is not measured");
     }
-    let Some(first_cmd) = sent
-        .range(..=first_air)
-        .next_back()
-        .map(|(k, _)| *k)
-        .or_else(|| sent.range(first_air..).next().map(|(k, _)| *k))
-    else {
-        bail!("the recording has no commands as sent by the ground");
-    };
-    let k0 = first_air.max(first_cmd);
-    let last = *meas.keys().next_back().expect("not empty");
-    if last <= k0 {
-        bail!("the flight ends at k = {last}, before the first commanded sample in the air");
-    }
-    let n = (last - k0 + 1) as usize;
+    Ok(first_air)
+}
+
+/// The rows k0..k0+n: u held from the last command sent, y and vz where airborne; refuses a
+/// gap of measurements longer than identification bridges.
+fn fill(
+    k0: u64,
+    n: usize,
+    meas: &BTreeMap<u64, Measurement>,
+    sent: &BTreeMap<u64, (f64, f64)>,
+) -> Result<Flight> {
     let mut f = Flight {
         k0,
         y: vec![f64::NAN; n],
@@ -620,6 +655,113 @@ fn process_noise(
     (identified, gamma, sigma2_w)
 }
 
+/// The search's start from the second pass: its θ and standard errors, and its noises. A moment
+/// estimate can come out negative (or zero) by chance: the search starts from a tenth of the
+/// equation's residual variance then.
+fn pem_start(
+    iv: &Solution,
+    (a, b, c): (&Matrix2<f64>, &Vector2<f64>, &Vector2<f64>),
+    cov: &Matrix2<f64>,
+    (sigma2_v_iv, sigma2_vz_iv): (f64, f64),
+    q_iv: &Matrix2<f64>,
+    offset: bool,
+    d: usize,
+) -> pem::Start {
+    let (se_iv1, se_iv2) = (iv.se_all(0), iv.se_all(1));
+    let mut theta0 = vec![a[(0, 0)], a[(0, 1)], a[(1, 0)], a[(1, 1)], b[0], b[1]];
+    let mut se0 = vec![
+        se_iv1[0], se_iv1[1], se_iv2[0], se_iv2[1], se_iv1[2], se_iv2[2],
+    ];
+    if offset {
+        theta0.extend([c[0], c[1]]);
+        se0.extend([se_iv1[3], se_iv2[3]]);
+    }
+    pem::Start {
+        theta: theta0,
+        se: se0,
+        r: [
+            if sigma2_v_iv > 0.0 {
+                sigma2_v_iv
+            } else {
+                0.1 * cov[(0, 0)]
+            },
+            if sigma2_vz_iv > 0.0 {
+                sigma2_vz_iv
+            } else {
+                0.1 * cov[(1, 1)]
+            },
+        ],
+        q: [q_iv[(0, 0)], q_iv[(1, 1)]],
+        d,
+    }
+}
+
+/// The model and noises identification settles on, from the third pass or the second.
+struct Estimate {
+    a: Matrix2<f64>,
+    b: Vector2<f64>,
+    c: Vector2<f64>,
+    se1: [f64; 3],
+    se2: [f64; 3],
+    sigma2_v: f64,
+    sigma2_vz: f64,
+    q: Matrix2<f64>,
+    se_q: [f64; 2],
+    method: String,
+    evaluations: u64,
+}
+
+impl Estimate {
+    /// The second pass's, when the third is not asked for or fails.
+    fn of_iv(
+        iv: &Solution,
+        (a, b, c): (Matrix2<f64>, Vector2<f64>, Vector2<f64>),
+        cov: &Matrix2<f64>,
+        (sigma2_v, sigma2_vz): (f64, f64),
+        q: Matrix2<f64>,
+        n: usize,
+    ) -> Self {
+        // A variance estimate's standard error is about var · √(2/N); the subtraction of R
+        // adds as much again.
+        let se_q = [cov[(0, 0)], cov[(1, 1)]].map(|v| 2.0 * v * (2.0 / n as f64).sqrt());
+        Estimate {
+            a,
+            b,
+            c,
+            se1: iv.se(0),
+            se2: iv.se(1),
+            sigma2_v,
+            sigma2_vz,
+            q,
+            se_q,
+            method: "instrumental variables".to_string(),
+            evaluations: 0,
+        }
+    }
+
+    fn of_pem(e: &pem::Estimate, offset: bool) -> Self {
+        let t = &e.theta;
+        let s = &e.se;
+        Estimate {
+            a: Matrix2::new(t[0], t[1], t[2], t[3]),
+            b: Vector2::new(t[4], t[5]),
+            c: if offset {
+                Vector2::new(t[6], t[7])
+            } else {
+                Vector2::zeros()
+            },
+            se1: [s[0], s[1], s[4]],
+            se2: [s[2], s[3], s[5]],
+            sigma2_v: e.r[0],
+            sigma2_vz: e.r[1],
+            q: Matrix2::new(e.q[0], e.q[1], e.q[1], e.q[2]),
+            se_q: e.q_se,
+            method: "prediction error".to_string(),
+            evaluations: e.evaluations,
+        }
+    }
+}
+
 /// Identifies the drone of flight `f` (sampled at `ts_s`; `prior` is the model the flight's
 /// config held: its Γ and σ²w stand where the data cannot tell them), validated on `validate`
 /// if given.
@@ -654,89 +796,43 @@ pub fn identify(
     let c = Vector2::new(iv.offset(0), iv.offset(1));
     let n = r.len();
     let (cov, sigma2_v_iv, sigma2_vz_iv, q_iv) = residual_noises(&iv, &r, &a)?;
-    let (se_iv1, se_iv2) = (iv.se_all(0), iv.se_all(1));
 
     // The third pass: maximum likelihood from the second's estimate.
-    let mut theta0 = vec![a[(0, 0)], a[(0, 1)], a[(1, 0)], a[(1, 1)], b[0], b[1]];
-    let mut se0 = vec![
-        se_iv1[0], se_iv1[1], se_iv2[0], se_iv2[1], se_iv1[2], se_iv2[2],
-    ];
-    if offset {
-        theta0.extend([c[0], c[1]]);
-        se0.extend([se_iv1[3], se_iv2[3]]);
-    }
-    // A moment estimate can come out negative (or zero) by chance: the search starts from a
-    // tenth of the equation's residual variance then.
-    let start = pem::Start {
-        theta: theta0,
-        se: se0,
-        r: [
-            if sigma2_v_iv > 0.0 {
-                sigma2_v_iv
-            } else {
-                0.1 * cov[(0, 0)]
-            },
-            if sigma2_vz_iv > 0.0 {
-                sigma2_vz_iv
-            } else {
-                0.1 * cov[(1, 1)]
-            },
-        ],
-        q: [q_iv[(0, 0)], q_iv[(1, 1)]],
+    let start = pem_start(
+        &iv,
+        (&a, &b, &c),
+        &cov,
+        (sigma2_v_iv, sigma2_vz_iv),
+        &q_iv,
+        offset,
         d,
-    };
+    );
     let third = match opts.method {
         Method::Pem => pem::estimate(f, &start),
         Method::Iv => Err(anyhow::anyhow!("not asked: --method iv")),
     };
-    let (a, b, c, se1, se2, sigma2_v, sigma2_vz, q, se_q, method, evaluations) = match third {
-        Ok(e) => {
-            let t = &e.theta;
-            let a = Matrix2::new(t[0], t[1], t[2], t[3]);
-            let b = Vector2::new(t[4], t[5]);
-            let c = if offset {
-                Vector2::new(t[6], t[7])
+    let Estimate {
+        a,
+        b,
+        c,
+        se1,
+        se2,
+        sigma2_v,
+        sigma2_vz,
+        q,
+        se_q,
+        method,
+        evaluations,
+    } = match third {
+        Ok(e) => Estimate::of_pem(&e, offset),
+        Err(err) => Estimate {
+            method: if opts.method == Method::Iv {
+                "instrumental variables".to_string()
             } else {
-                Vector2::zeros()
-            };
-            let s = &e.se;
-            let q = Matrix2::new(e.q[0], e.q[1], e.q[1], e.q[2]);
-            (
-                a,
-                b,
-                c,
-                [s[0], s[1], s[4]],
-                [s[2], s[3], s[5]],
-                e.r[0],
-                e.r[1],
-                q,
-                e.q_se,
-                "prediction error".to_string(),
-                e.evaluations,
-            )
-        }
-        Err(err) => {
-            // A variance estimate's standard error is about var · √(2/N); the
-            // subtraction of R adds as much again.
-            let se_q = [cov[(0, 0)], cov[(1, 1)]].map(|v| 2.0 * v * (2.0 / n as f64).sqrt());
-            (
-                a,
-                b,
-                c,
-                iv.se(0),
-                iv.se(1),
-                sigma2_v_iv,
-                sigma2_vz_iv,
-                q_iv,
-                se_q,
-                if opts.method == Method::Iv {
-                    "instrumental variables".to_string()
-                } else {
-                    format!("instrumental variables (the prediction-error pass failed: {err})")
-                },
-                0,
-            )
-        }
+                format!("instrumental variables (the prediction-error pass failed: {err})")
+            },
+            ..Estimate::of_iv(&iv, (a, b, c), &cov, (sigma2_v_iv, sigma2_vz_iv), q_iv, n)
+        },
     };
     let (identified, gamma, sigma2_w) = process_noise(&q, &se_q, prior);
     let model = Abd { a, b, c, d };

@@ -121,45 +121,9 @@ pub fn segments(
         return Vec::new();
     };
     let len = max_seq as usize + 1;
-    let mut y = vec![f64::NAN; len];
-    let mut applied: HashMap<u64, f64> = HashMap::new();
-    for m in measurements {
-        y[m.seq as usize] = m.y_m;
-        if m.applied_cmd_seq != althold_wire::sample::NO_COMMAND {
-            applied.insert(m.applied_cmd_seq, m.applied_u);
-        }
-    }
-    let mut cmd: Vec<Option<&Command>> = vec![None; len];
-    for c in commands {
-        if (c.seq as usize) < len {
-            cmd[c.seq as usize] = Some(c);
-        }
-    }
-    // u_app(k): thrust the plant applied for command k; a command never applied holds the last one.
-    let mut u_app = vec![0.0; len];
-    let mut last = 0.0;
-    for (k, u) in u_app.iter_mut().enumerate() {
-        if let Some(v) = applied.get(&(k as u64)) {
-            last = *v;
-        }
-        *u = last;
-    }
+    let Series { y, cmd, u_app } = Series::of(measurements, commands, len);
 
-    let mut events: Vec<ControlEvent> = events
-        .iter()
-        .filter(|e| event_kind::changes_the_law(e.kind))
-        .copied()
-        .collect();
-    events.sort_by_key(|e| e.k);
-    let events: Vec<ControlEvent> = fold_same_sample(&events).into_iter().map(|e| e.0).collect();
-    let mut splits: Vec<u64> = Vec::new();
-    for g in group_events(&events) {
-        splits.push(events[g.start].k);
-        if g.len() > 1 {
-            splits.push(events[g.end - 1].k + 1);
-        }
-    }
-    splits.sort_unstable();
+    let (events, mut splits) = law_changes(events);
     let mut next_split = 0;
     let mut next_event = 0;
     let (ny_start, lambda_start) = (ny, lambda);
@@ -217,11 +181,87 @@ pub fn segments(
     // A change whose segment has no sample to index (a horizon Ny longer than what was flown
     // after it, or a change in the last samples) is still a segment: listed, with n/a indexes.
     splits.dedup();
+    let start = (ny_start, lambda_start);
+    let unindexed = unindexed_segments(&out, &splits, commands, &events, start, skip, len);
+    out.extend(unindexed);
+    out.sort_by_key(|s| s.from_k);
+    out
+}
+
+/// What the plant saw and applied, by k: y(k), command k as sent, and the thrust u_app(k) the
+/// plant applied for it.
+struct Series<'a> {
+    y: Vec<f64>,
+    cmd: Vec<Option<&'a Command>>,
+    u_app: Vec<f64>,
+}
+
+impl<'a> Series<'a> {
+    fn of(measurements: &[Measurement], commands: &'a [Command], len: usize) -> Self {
+        let mut y = vec![f64::NAN; len];
+        let mut applied: HashMap<u64, f64> = HashMap::new();
+        for m in measurements {
+            y[m.seq as usize] = m.y_m;
+            if m.applied_cmd_seq != althold_wire::sample::NO_COMMAND {
+                applied.insert(m.applied_cmd_seq, m.applied_u);
+            }
+        }
+        let mut cmd: Vec<Option<&Command>> = vec![None; len];
+        for c in commands {
+            if (c.seq as usize) < len {
+                cmd[c.seq as usize] = Some(c);
+            }
+        }
+        // u_app(k): thrust the plant applied for command k; a command never applied holds the last one.
+        let mut u_app = vec![0.0; len];
+        let mut last = 0.0;
+        for (k, u) in u_app.iter_mut().enumerate() {
+            if let Some(v) = applied.get(&(k as u64)) {
+                last = *v;
+            }
+            *u = last;
+        }
+        Series { y, cmd, u_app }
+    }
+}
+
+/// The events that change the law, sorted and folded ([`fold_same_sample`]), and the samples
+/// where segments split: each group's first, and after a ramp's last.
+fn law_changes(events: &[ControlEvent]) -> (Vec<ControlEvent>, Vec<u64>) {
+    let mut events: Vec<ControlEvent> = events
+        .iter()
+        .filter(|e| event_kind::changes_the_law(e.kind))
+        .copied()
+        .collect();
+    events.sort_by_key(|e| e.k);
+    let events: Vec<ControlEvent> = fold_same_sample(&events).into_iter().map(|e| e.0).collect();
+    let mut splits: Vec<u64> = Vec::new();
+    for g in group_events(&events) {
+        splits.push(events[g.start].k);
+        if g.len() > 1 {
+            splits.push(events[g.end - 1].k + 1);
+        }
+    }
+    splits.sort_unstable();
+    (events, splits)
+}
+
+/// The segments that start at a split in `splits` and hold no indexed sample of `indexed`.
+fn unindexed_segments(
+    indexed: &[SegmentIndexes],
+    splits: &[u64],
+    commands: &[Command],
+    events: &[ControlEvent],
+    start: (usize, f64),
+    skip: u64,
+    len: usize,
+) -> Vec<SegmentIndexes> {
+    let mut found = Vec::new();
     for (i, &from) in splits.iter().enumerate() {
         let to = splits.get(i + 1).map_or(len as u64, |&n| n);
         if from < skip.max(1)
             || from >= len as u64
-            || out.iter().any(|s| (from..to).contains(&s.from_k))
+            || indexed.iter().any(|s| (from..to).contains(&s.from_k))
         {
             continue;
         }
@@ -242,11 +282,10 @@ pub fn segments(
             .iter()
             .rev()
             .find(|e| e.k <= from)
-            .map_or((ny_start, lambda_start), |e| (e.ny as usize, e.lambda));
-        out.push(Segment::new(c.controller, from, ny, lambda).finish());
+            .map_or(start, |e| (e.ny as usize, e.lambda));
+        found.push(Segment::new(c.controller, from, ny, lambda).finish());
     }
-    out.sort_by_key(|s| s.from_k);
-    out
+    found
 }
 
 /// Samples of one controller segment, collected before the variances are taken.

@@ -396,9 +396,7 @@ impl Watch {
 
     /// The report of drone `id` with controller state `r`, from the heartbeats taken so far.
     pub fn report(&mut self, id: u32, r: &ControlResponse) -> Result<StatusReport> {
-        let graph = self.info.graph.clone();
         let info = &self.info;
-        let node = &self.node;
         let supervisor = self
             .supervisor
             .call(
@@ -406,73 +404,15 @@ impl Watch {
                 Duration::from_millis(500),
             )
             .ok();
-        let mut latest = self.latest.clone();
-        // Only the live process of each role: a restarted one leaves its predecessor's last beat.
-        // Figures per role come in arrays indexed by Role::index; an unknown role has none.
-        let slot = |role: u32| Role::from_u32(role).map(Role::index);
-        let live_pid = |role: u32| supervisor.zip(slot(role)).map(|(r, i)| r.pids[i]);
-        // External nodes: one role, many processes; the supervisor lists them by name.
-        let node_names: Vec<String> = supervisor
-            .map(|r| {
-                r.node_names
-                    .as_str()
-                    .split(',')
-                    .filter(|n| !n.is_empty())
-                    .map(str::to_string)
-                    .collect()
-            })
-            .unwrap_or_default();
         // A node started by hand is not the supervisor's: the controller knows it by its
         // proposals (in the order of the run's controller nodes).
         let run_config = althold_config::config::GraphConfig::from_file(
             &std::path::Path::new(&info.run_dir).join(crate::launcher::CONFIG_FILE),
         )
         .ok();
-        let proposing: Vec<(u32, String)> = run_config
-            .iter()
-            .flat_map(|c| {
-                c.external_controllers()
-                    .map(|n| n.name.clone())
-                    .collect::<Vec<_>>()
-            })
-            .zip(r.external_pids)
-            .filter(|(_, pid)| *pid != 0)
-            .map(|(name, pid)| (pid, name))
-            .collect();
-        let node_of = |pid: u32| {
-            supervisor
-                .and_then(|r| {
-                    let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
-                    node_names.get(i).cloned()
-                })
-                .or_else(|| {
-                    proposing
-                        .iter()
-                        .find(|(p, _)| *p == pid)
-                        .map(|(_, name)| name.clone())
-                })
-        };
-        let external = Role::External as u32;
+        let who = Who::new(supervisor, run_config.as_ref(), r);
         let now = althold_runtime::clock::monotonic_ns();
-        // The newest beat of each (role, drone): the supervisor names the live pids of the first
-        // drone's processes only; of another drone's, a restarted one's predecessor beat last
-        // before it.
-        let mut newest: BTreeMap<(u32, u32), u64> = BTreeMap::new();
-        for ((role, drone, _), s) in &latest {
-            let t = newest.entry((*role, *drone)).or_default();
-            *t = (*t).max(s.wall_ns);
-        }
-        let first_drone = info.first_drone;
-        latest.retain(|(role, drone, pid), s| {
-            if *role == external {
-                // Launched ones by the supervisor's list; one started by hand while it beats.
-                node_of(*pid).is_some() || now.saturating_sub(s.wall_ns) < 1_000_000_000
-            } else if *drone == first_drone {
-                live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
-            } else {
-                newest.get(&(*role, *drone)) == Some(&s.wall_ns)
-            }
-        });
+        let latest = who.live_beats(&self.latest, info.first_drone, now);
         // Drone `id`'s drone side (plant or gateway): its loop figures and failsafe.
         let drone_side = latest
             .values()
@@ -481,44 +421,10 @@ impl Watch {
             })
             .max_by_key(|s| s.wall_ns)
             .copied();
-        let processes: Vec<ProcessHealth> = latest
-            .values()
-            .map(|s| {
-                let age_ms = now.saturating_sub(s.wall_ns) as f64 / 1e6;
-                ProcessHealth {
-                    role: Role::from_u32(s.role)
-                        .map_or("unknown", Role::name)
-                        .to_string(),
-                    node: (s.role == external).then(|| node_of(s.pid)).flatten(),
-                    drone_id: s.drone_id,
-                    pid: s.pid,
-                    state: state_name(s.state).to_string(),
-                    last_heartbeat_ms: age_ms,
-                    healthy: age_ms < 1000.0
-                        && matches!(s.state, state::READY | state::RUNNING)
-                        && s.fault == 0,
-                    processed: s.processed,
-                    rejected: s.rejected,
-                    restarts: if s.role == external {
-                        supervisor
-                            .and_then(|r| {
-                                let i = r.node_pids.iter().position(|&p| p == s.pid)?;
-                                Some(r.node_restarts[i])
-                            })
-                            .unwrap_or(0)
-                    } else {
-                        supervisor
-                            .zip(slot(s.role))
-                            .map_or(0, |(r, i)| r.restarts[i])
-                    },
-                    fault: (s.fault != 0).then(|| {
-                        althold_wire::sample::RecorderFault::describe(s.fault).to_string()
-                    }),
-                }
-            })
-            .collect();
+        let processes: Vec<ProcessHealth> = latest.values().map(|s| who.health(s, now)).collect();
+        let has_gateway = processes.iter().any(|p| p.role == "gateway");
         Ok(StatusReport {
-            graph: graph.to_string(),
+            graph: info.graph.to_string(),
             launcher_pid: info.launcher_pid,
             run_dir: info.run_dir.clone(),
             drone_id: id,
@@ -550,27 +456,160 @@ impl Watch {
                 .map(|s| s.loop_p50_us),
             loop_p99_us: drone_side.filter(|s| s.detail > 0).map(|s| s.detail),
             failsafe: failsafe_name(drone_side.map_or(0, |s| s.failsafe)).to_string(),
-            drone_link: if processes
-                .iter()
-                .any(|p: &ProcessHealth| p.role == "gateway")
-            {
-                althold_runtime::control::DroneClient::new(node, graph::DRONE_CONTROL, id)
-                    .and_then(|c| {
-                        c.call(
-                            althold_runtime::control::DroneRequest {
-                                op: DroneOp::Show as u32,
-                                origin: 0,
-                            },
-                            TIMEOUT,
-                        )
-                    })
-                    .ok()
-                    .map(|r| drone_view(&r))
-            } else {
-                None
-            },
+            drone_link: has_gateway.then(|| drone_link(&self.node, id)).flatten(),
             processes,
         })
+    }
+}
+
+/// Drone `id`'s link to the real drone, as its gateway shows it, if it answers.
+fn drone_link(node: &Node<ipc::Service>, id: u32) -> Option<DroneView> {
+    althold_runtime::control::DroneClient::new(node, graph::DRONE_CONTROL, id)
+        .and_then(|c| {
+            c.call(
+                althold_runtime::control::DroneRequest {
+                    op: DroneOp::Show as u32,
+                    origin: 0,
+                },
+                TIMEOUT,
+            )
+        })
+        .ok()
+        .map(|r| drone_view(&r))
+}
+
+/// Which process is which: the supervisor's live pids and external nodes, and the nodes the
+/// controller knows by their proposals.
+struct Who {
+    supervisor: Option<althold_runtime::control::SupervisorResponse>,
+    /// External nodes: one role, many processes; the supervisor lists them by name.
+    node_names: Vec<String>,
+    /// (pid, name) of the external controllers proposing, started by hand or not.
+    proposing: Vec<(u32, String)>,
+}
+
+impl Who {
+    fn new(
+        supervisor: Option<althold_runtime::control::SupervisorResponse>,
+        run_config: Option<&althold_config::config::GraphConfig>,
+        r: &ControlResponse,
+    ) -> Self {
+        let node_names: Vec<String> = supervisor
+            .map(|r| {
+                r.node_names
+                    .as_str()
+                    .split(',')
+                    .filter(|n| !n.is_empty())
+                    .map(str::to_string)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let proposing: Vec<(u32, String)> = run_config
+            .iter()
+            .flat_map(|c| {
+                c.external_controllers()
+                    .map(|n| n.name.clone())
+                    .collect::<Vec<_>>()
+            })
+            .zip(r.external_pids)
+            .filter(|(_, pid)| *pid != 0)
+            .map(|(name, pid)| (pid, name))
+            .collect();
+        Who {
+            supervisor,
+            node_names,
+            proposing,
+        }
+    }
+
+    /// Figures per role come in arrays indexed by Role::index; an unknown role has none.
+    fn slot(role: u32) -> Option<usize> {
+        Role::from_u32(role).map(Role::index)
+    }
+
+    fn live_pid(&self, role: u32) -> Option<u32> {
+        self.supervisor
+            .zip(Self::slot(role))
+            .map(|(r, i)| r.pids[i])
+    }
+
+    fn node_of(&self, pid: u32) -> Option<String> {
+        self.supervisor
+            .and_then(|r| {
+                let i = r.node_pids.iter().position(|&p| p != 0 && p == pid)?;
+                self.node_names.get(i).cloned()
+            })
+            .or_else(|| {
+                self.proposing
+                    .iter()
+                    .find(|(p, _)| *p == pid)
+                    .map(|(_, name)| name.clone())
+            })
+    }
+
+    /// Only the live process of each role: a restarted one leaves its predecessor's last beat.
+    fn live_beats(
+        &self,
+        latest: &BTreeMap<(u32, u32, u32), Status>,
+        first_drone: u32,
+        now: u64,
+    ) -> BTreeMap<(u32, u32, u32), Status> {
+        let mut latest = latest.clone();
+        let external = Role::External as u32;
+        // The newest beat of each (role, drone): the supervisor names the live pids of the first
+        // drone's processes only; of another drone's, a restarted one's predecessor beat last
+        // before it.
+        let mut newest: BTreeMap<(u32, u32), u64> = BTreeMap::new();
+        for ((role, drone, _), s) in &latest {
+            let t = newest.entry((*role, *drone)).or_default();
+            *t = (*t).max(s.wall_ns);
+        }
+        latest.retain(|(role, drone, pid), s| {
+            if *role == external {
+                // Launched ones by the supervisor's list; one started by hand while it beats.
+                self.node_of(*pid).is_some() || now.saturating_sub(s.wall_ns) < 1_000_000_000
+            } else if *drone == first_drone {
+                self.live_pid(*role).is_none_or(|p| p == 0 || p == *pid)
+            } else {
+                newest.get(&(*role, *drone)) == Some(&s.wall_ns)
+            }
+        });
+        latest
+    }
+
+    /// One process's health from its last beat `s`, at `now`.
+    fn health(&self, s: &Status, now: u64) -> ProcessHealth {
+        let external = Role::External as u32;
+        let age_ms = now.saturating_sub(s.wall_ns) as f64 / 1e6;
+        ProcessHealth {
+            role: Role::from_u32(s.role)
+                .map_or("unknown", Role::name)
+                .to_string(),
+            node: (s.role == external).then(|| self.node_of(s.pid)).flatten(),
+            drone_id: s.drone_id,
+            pid: s.pid,
+            state: state_name(s.state).to_string(),
+            last_heartbeat_ms: age_ms,
+            healthy: age_ms < 1000.0
+                && matches!(s.state, state::READY | state::RUNNING)
+                && s.fault == 0,
+            processed: s.processed,
+            rejected: s.rejected,
+            restarts: if s.role == external {
+                self.supervisor
+                    .and_then(|r| {
+                        let i = r.node_pids.iter().position(|&p| p == s.pid)?;
+                        Some(r.node_restarts[i])
+                    })
+                    .unwrap_or(0)
+            } else {
+                self.supervisor
+                    .zip(Self::slot(s.role))
+                    .map_or(0, |(r, i)| r.restarts[i])
+            },
+            fault: (s.fault != 0)
+                .then(|| althold_wire::sample::RecorderFault::describe(s.fault).to_string()),
+        }
     }
 }
 

@@ -608,14 +608,33 @@ impl NodeProc {
 
     /// H1–H3 over every beat of the session.
     fn beats_findings(&self) -> Vec<Finding> {
+        [
+            ("H1", "heartbeat period", self.h1_period()),
+            ("H2", "lifecycle states", self.h2_states()),
+            ("H3", "constant identity", self.h3_identity()),
+        ]
+        .into_iter()
+        .map(|(rule, title, (verdict, seen))| Finding {
+            rule,
+            title,
+            verdict,
+            seen,
+        })
+        .collect()
+    }
+
+    /// The beats from the first READY on (none without one), and where READY came.
+    fn after_ready(&self) -> (Option<usize>, &[(Instant, Status)]) {
+        let ready = self.beats.iter().position(|(_, s)| s.state >= state::READY);
+        (ready, ready.map_or(&[][..], |i| &self.beats[i..]))
+    }
+
+    /// H1: a beat every period after READY, no gap near the launcher's hung limit.
+    fn h1_period(&self) -> (Verdict, String) {
         let period = althold_wire::graph::HEARTBEAT_PERIOD;
         // Half the launcher's hung limit: a node beating later is one bad second from a kill.
         let limit = period * host_hung_beats() / 2;
-        let ready = self.beats.iter().position(|(_, s)| s.state >= state::READY);
-        let after: Vec<&(Instant, Status)> = match ready {
-            Some(i) => self.beats[i..].iter().collect(),
-            None => Vec::new(),
-        };
+        let (_, after) = self.after_ready();
         let mut gaps: Vec<Duration> = Vec::new();
         // By the node's own clock (CLOCK_MONOTONIC, as the checker's): the checker reads the
         // beats only between its checks.
@@ -633,7 +652,7 @@ impl NodeProc {
         let max = gaps.last().copied().unwrap_or_default();
         let median = gaps.get(gaps.len() / 2).copied().unwrap_or_default();
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
-        let h1 = if gaps.len() < 5 {
+        if gaps.len() < 5 {
             (Verdict::Fail, format!("{} beats after READY", after.len()))
         } else if max > limit {
             (
@@ -658,8 +677,12 @@ impl NodeProc {
                     ms(max)
                 ),
             )
-        };
-        // H2: READY, then READY/RUNNING, then (on SIGTERM) STOPPING last.
+        }
+    }
+
+    /// H2: READY, then READY/RUNNING, then (on SIGTERM) STOPPING last.
+    fn h2_states(&self) -> (Verdict, String) {
+        let (ready, after) = self.after_ready();
         let bad_state = after.iter().enumerate().find(|(i, (_, s))| {
             let last = *i + 1 == after.len();
             !(s.state == state::READY
@@ -670,7 +693,7 @@ impl NodeProc {
         let early = before_ready
             .iter()
             .find(|(_, s)| s.state != state::STARTING);
-        let h2 = match (early, bad_state) {
+        match (early, bad_state) {
             (Some((_, s)), _) => (
                 Verdict::Fail,
                 format!(
@@ -701,7 +724,11 @@ impl NodeProc {
                     .collect();
                 (Verdict::Pass, names.join(" → "))
             }
-        };
+        }
+    }
+
+    /// H3: the same role and drone in every beat.
+    fn h3_identity(&self) -> (Verdict, String) {
         let first = self.beats.first().map(|(_, s)| *s);
         let changed = first.and_then(|f| {
             self.beats
@@ -709,7 +736,7 @@ impl NodeProc {
                 .find(|(_, s)| s.role != f.role || s.drone_id != f.drone_id)
                 .map(|(_, s)| (f, *s))
         });
-        let h3 = match changed {
+        match changed {
             Some((f, s)) => (
                 Verdict::Fail,
                 format!(
@@ -721,20 +748,7 @@ impl NodeProc {
                 Verdict::Pass,
                 format!("pid {}, role external, drone 0 in every beat", self.pid),
             ),
-        };
-        [
-            ("H1", "heartbeat period", h1),
-            ("H2", "lifecycle states", h2),
-            ("H3", "constant identity", h3),
-        ]
-        .into_iter()
-        .map(|(rule, title, (verdict, seen))| Finding {
-            rule,
-            title,
-            verdict,
-            seen,
-        })
-        .collect()
+        }
     }
 }
 
@@ -852,165 +866,25 @@ fn deadline(
     k: &mut u64,
     opts: &CheckOptions,
 ) -> Result<Vec<Finding>> {
-    let ts = Duration::from_nanos(host.ts_ns());
     let ext = &host.config.controller.external;
-    let deadline_ns = (ext.deadline_ms * 1e6) as u64;
     let n = opts.realtime_samples.max(1);
-    let mut latencies = Vec::new();
-    let (mut misses, mut in_a_row, mut worst_row) = (0u64, 0u32, 0u32);
-    let mut bad_fields: Option<String> = None;
-    let mut not_finite = 0u64;
-    let mut bad_pid: Option<u32> = None;
-    let mut bad_stamp: Option<(u64, u64)> = None;
-    let mut others = Vec::new();
-    let mut answered_seqs = Vec::new();
-    let first_k = *k + 1;
+    let mut asked = Asked::new(*k + 1, (ext.deadline_ms * 1e6) as u64);
     for _ in 0..n {
         *k += 1;
-        let tick = Instant::now();
-        let sent = node.ask(host, *k)?;
-        match node.proposal(
-            host,
-            *k,
-            ts.saturating_sub(Duration::from_millis(2)),
-            &mut others,
-        ) {
-            Some((at, stamp, p)) => {
-                answered_seqs.push(p.seq);
-                let latency = at.saturating_sub(sent);
-                latencies.push(latency);
-                if latency > deadline_ns {
-                    misses += 1;
-                    in_a_row += 1;
-                } else {
-                    in_a_row = 0;
-                }
-                if p.drone_id != 0 || p.node.as_str() != opts.node {
-                    bad_fields.get_or_insert(format!(
-                        "the proposal for k = {} says drone {} and node {:?} (expected 0 and {:?})",
-                        p.seq,
-                        p.drone_id,
-                        p.node.as_str(),
-                        opts.node
-                    ));
-                }
-                if !p.u.is_finite() {
-                    not_finite += 1;
-                }
-                if p.pid != node.pid {
-                    bad_pid.get_or_insert(p.pid);
-                }
-                if stamp.sent_ns < sent || stamp.sent_ns > at {
-                    bad_stamp.get_or_insert((stamp.sent_ns, sent));
-                }
-            }
-            None => {
-                misses += 1;
-                in_a_row += 1;
-            }
-        }
-        worst_row = worst_row.max(in_a_row);
-        if !node.alive(host) {
+        if !asked.ask(host, node, *k, &opts.node)? {
             break;
         }
-        if let Some(rest) = ts.checked_sub(tick.elapsed()) {
-            std::thread::sleep(rest);
-        }
     }
-    // Late answers to an earlier request come while the next is waited for; a seq answered
-    // twice, or one never asked, is a broken answer.
-    let mut seen = std::collections::BTreeMap::<u64, u32>::new();
-    for seq in answered_seqs.iter().chain(others.iter().map(|(s, _)| s)) {
-        *seen.entry(*seq).or_default() += 1;
-    }
-    let duplicates = seen
-        .iter()
-        .filter(|(seq, n)| **n > 1 || !(first_k..=*k).contains(*seq))
-        .count();
-    let answered = latencies.len() as u64;
     let alive = node.alive(host);
-    let mut out = Vec::new();
-    let a1 = if !alive {
+    let out = [
         (
-            Verdict::Fail,
-            format!(
-                "the node {} while being asked{}",
-                node.exit_text(),
-                node.tail(4)
-            ),
-        )
-    } else if let Some(b) = bad_fields {
-        (Verdict::Fail, b)
-    } else if duplicates > 0 {
-        (
-            Verdict::Fail,
-            format!("{duplicates} proposals for requests already answered or never asked"),
-        )
-    } else if answered == 0 {
-        (Verdict::Fail, format!("none of {n} requests answered"))
-    } else {
-        (
-            Verdict::Pass,
-            format!("{answered} of {n} requests answered, seq, drone and node right"),
-        )
-    };
-    out.push(("A1", "one proposal per request", a1));
-    let a2 = if not_finite > 0 {
-        (
-            Verdict::Fail,
-            format!("{not_finite} proposals with a non-finite u for finite inputs (a miss each)"),
-        )
-    } else if answered == 0 {
-        (Verdict::Skip, "no proposal (A1)".into())
-    } else {
-        (Verdict::Pass, format!("every u of {answered} finite"))
-    };
-    out.push(("A2", "finite thrust", a2));
-    latencies.sort_unstable();
-    let q = |p: f64| {
-        latencies
-            .get(((latencies.len() as f64 - 1.0) * p).round() as usize)
-            .map_or(f64::NAN, |v| *v as f64 / 1e6)
-    };
-    let figures = format!(
-        "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; {misses} of {n} missed the {} ms deadline",
-        q(0.5),
-        q(0.99),
-        q(1.0),
-        ext.deadline_ms
-    );
-    let t1 = if answered == 0 {
-        (Verdict::Fail, format!("no answer to {n} requests"))
-    } else if worst_row >= ext.max_misses {
-        (
-            Verdict::Fail,
-            format!(
-                "{worst_row} misses in a row (the bank falls back after {}): {figures}",
-                ext.max_misses
-            ),
-        )
-    } else if misses * 20 > n {
-        (Verdict::Fail, format!("more than 5 % missed: {figures}"))
-    } else if let Some(pid) = bad_pid {
-        (
-            Verdict::Fail,
-            format!(
-                "proposals carry pid {pid}, not the node's {} (real time)",
-                node.pid
-            ),
-        )
-    } else if let Some((stamp, sent)) = bad_stamp {
-        (
-            Verdict::Fail,
-            format!(
-                "a proposal stamped {stamp} ns, before its request was sent ({sent} ns): \
-                 Stamp.sent_ns is CLOCK_MONOTONIC in real time"
-            ),
-        )
-    } else {
-        (Verdict::Pass, figures)
-    };
-    out.push(("T1", "real-time deadline", t1));
+            "A1",
+            "one proposal per request",
+            asked.a1(node, n, alive, *k),
+        ),
+        ("A2", "finite thrust", asked.a2()),
+        ("T1", "real-time deadline", asked.t1(node, n, ext)),
+    ];
     Ok(out
         .into_iter()
         .map(|(rule, title, (verdict, seen))| Finding {
@@ -1020,6 +894,213 @@ fn deadline(
             seen,
         })
         .collect())
+}
+
+/// What `deadline`'s requests, one every Ts, were answered with.
+struct Asked {
+    first_k: u64,
+    deadline_ns: u64,
+    latencies: Vec<u64>,
+    misses: u64,
+    in_a_row: u32,
+    worst_row: u32,
+    bad_fields: Option<String>,
+    not_finite: u64,
+    bad_pid: Option<u32>,
+    bad_stamp: Option<(u64, u64)>,
+    /// Proposals for other requests than the one waited for.
+    others: Vec<(u64, Proposal)>,
+    answered_seqs: Vec<u64>,
+}
+
+impl Asked {
+    fn new(first_k: u64, deadline_ns: u64) -> Self {
+        Asked {
+            first_k,
+            deadline_ns,
+            latencies: Vec::new(),
+            misses: 0,
+            in_a_row: 0,
+            worst_row: 0,
+            bad_fields: None,
+            not_finite: 0,
+            bad_pid: None,
+            bad_stamp: None,
+            others: Vec::new(),
+            answered_seqs: Vec::new(),
+        }
+    }
+
+    /// Asks for k, notes the answer, and waits out the period: false once the node is dead.
+    fn ask(&mut self, host: &Host, node: &mut NodeProc, k: u64, name: &str) -> Result<bool> {
+        let ts = Duration::from_nanos(host.ts_ns());
+        let tick = Instant::now();
+        let sent = node.ask(host, k)?;
+        match node.proposal(
+            host,
+            k,
+            ts.saturating_sub(Duration::from_millis(2)),
+            &mut self.others,
+        ) {
+            Some((at, stamp, p)) => {
+                self.answered_seqs.push(p.seq);
+                let latency = at.saturating_sub(sent);
+                self.latencies.push(latency);
+                if latency > self.deadline_ns {
+                    self.misses += 1;
+                    self.in_a_row += 1;
+                } else {
+                    self.in_a_row = 0;
+                }
+                if p.drone_id != 0 || p.node.as_str() != name {
+                    self.bad_fields.get_or_insert(format!(
+                        "the proposal for k = {} says drone {} and node {:?} (expected 0 and {:?})",
+                        p.seq,
+                        p.drone_id,
+                        p.node.as_str(),
+                        name
+                    ));
+                }
+                if !p.u.is_finite() {
+                    self.not_finite += 1;
+                }
+                if p.pid != node.pid {
+                    self.bad_pid.get_or_insert(p.pid);
+                }
+                if stamp.sent_ns < sent || stamp.sent_ns > at {
+                    self.bad_stamp.get_or_insert((stamp.sent_ns, sent));
+                }
+            }
+            None => {
+                self.misses += 1;
+                self.in_a_row += 1;
+            }
+        }
+        self.worst_row = self.worst_row.max(self.in_a_row);
+        if !node.alive(host) {
+            return Ok(false);
+        }
+        if let Some(rest) = ts.checked_sub(tick.elapsed()) {
+            std::thread::sleep(rest);
+        }
+        Ok(true)
+    }
+
+    /// Late answers to an earlier request come while the next is waited for; a seq answered
+    /// twice, or one never asked (after `last_k`), is a broken answer.
+    fn duplicates(&self, last_k: u64) -> usize {
+        let mut seen = std::collections::BTreeMap::<u64, u32>::new();
+        for seq in self
+            .answered_seqs
+            .iter()
+            .chain(self.others.iter().map(|(s, _)| s))
+        {
+            *seen.entry(*seq).or_default() += 1;
+        }
+        seen.iter()
+            .filter(|(seq, n)| **n > 1 || !(self.first_k..=last_k).contains(*seq))
+            .count()
+    }
+
+    fn a1(&self, node: &NodeProc, n: u64, alive: bool, last_k: u64) -> (Verdict, String) {
+        let answered = self.latencies.len() as u64;
+        let duplicates = self.duplicates(last_k);
+        if !alive {
+            (
+                Verdict::Fail,
+                format!(
+                    "the node {} while being asked{}",
+                    node.exit_text(),
+                    node.tail(4)
+                ),
+            )
+        } else if let Some(b) = &self.bad_fields {
+            (Verdict::Fail, b.clone())
+        } else if duplicates > 0 {
+            (
+                Verdict::Fail,
+                format!("{duplicates} proposals for requests already answered or never asked"),
+            )
+        } else if answered == 0 {
+            (Verdict::Fail, format!("none of {n} requests answered"))
+        } else {
+            (
+                Verdict::Pass,
+                format!("{answered} of {n} requests answered, seq, drone and node right"),
+            )
+        }
+    }
+
+    fn a2(&self) -> (Verdict, String) {
+        let answered = self.latencies.len();
+        let not_finite = self.not_finite;
+        if not_finite > 0 {
+            (
+                Verdict::Fail,
+                format!(
+                    "{not_finite} proposals with a non-finite u for finite inputs (a miss each)"
+                ),
+            )
+        } else if answered == 0 {
+            (Verdict::Skip, "no proposal (A1)".into())
+        } else {
+            (Verdict::Pass, format!("every u of {answered} finite"))
+        }
+    }
+
+    fn t1(
+        &self,
+        node: &NodeProc,
+        n: u64,
+        ext: &althold_config::config::ExternalConfig,
+    ) -> (Verdict, String) {
+        let (misses, worst_row) = (self.misses, self.worst_row);
+        let mut latencies = self.latencies.clone();
+        latencies.sort_unstable();
+        let q = |p: f64| {
+            latencies
+                .get(((latencies.len() as f64 - 1.0) * p).round() as usize)
+                .map_or(f64::NAN, |v| *v as f64 / 1e6)
+        };
+        let figures = format!(
+            "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; {misses} of {n} missed the {} ms deadline",
+            q(0.5),
+            q(0.99),
+            q(1.0),
+            ext.deadline_ms
+        );
+        if latencies.is_empty() {
+            (Verdict::Fail, format!("no answer to {n} requests"))
+        } else if worst_row >= ext.max_misses {
+            (
+                Verdict::Fail,
+                format!(
+                    "{worst_row} misses in a row (the bank falls back after {}): {figures}",
+                    ext.max_misses
+                ),
+            )
+        } else if misses * 20 > n {
+            (Verdict::Fail, format!("more than 5 % missed: {figures}"))
+        } else if let Some(pid) = self.bad_pid {
+            (
+                Verdict::Fail,
+                format!(
+                    "proposals carry pid {pid}, not the node's {} (real time)",
+                    node.pid
+                ),
+            )
+        } else if let Some((stamp, sent)) = self.bad_stamp {
+            (
+                Verdict::Fail,
+                format!(
+                    "a proposal stamped {stamp} ns, before its request was sent ({sent} ns): \
+                     Stamp.sent_ns is CLOCK_MONOTONIC in real time"
+                ),
+            )
+        } else {
+            (Verdict::Pass, figures)
+        }
+    }
 }
 
 /// X2: three SIGSTOP/SIGCONT cycles, then it must still answer (or, an observer, beat).
@@ -1151,25 +1232,7 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
             s5(Verdict::Skip, "as S4".into()),
         ]);
     }
-    sys::signal_group_or_log(first.pid, Signal::KILL, "the node under check");
-    let _ = first.child.wait();
-    first.exit = Some(std::os::unix::process::ExitStatusExt::from_raw(
-        Signal::KILL.as_raw(),
-    ));
-    // What a restarted node must not answer: requests (or measurements) of before its start.
-    let stale_from = *k + 1;
-    for _ in 0..20 {
-        *k += 1;
-        match kind {
-            Kind::Controller => {
-                first.ask(host, *k)?;
-            }
-            Kind::Observer => host
-                .measurements
-                .send(&host.measurement(*k), monotonic_ns())?,
-        }
-    }
-    let stale_to = *k;
+    let stale = kill_and_fill_history(host, &mut first, k, kind)?;
     std::thread::sleep(Duration::from_millis(50));
     let mut second = host.start(false, true)?;
     let ready = second.wait_ready(host)?;
@@ -1188,46 +1251,99 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
     std::thread::sleep(Duration::from_millis(300));
     let tries = 10;
     let (answered, others) = one_by_one(host, &mut second, k, kind, tries)?;
-    let stale = others
-        .iter()
-        .filter(|(seq, _)| (stale_from..=stale_to).contains(seq))
-        .count();
+    let history = stale.clone().count();
+    let stale = others.iter().filter(|(seq, _)| stale.contains(seq)).count();
     let alive = second.alive(host);
-    let s4 = match (kind, stale, alive) {
-        (Kind::Controller, 0, _) => s4(
+    let (verdict, seen) = no_history(kind, stale, alive, history, &second);
+    let s4 = s4(verdict, seen);
+    let (verdict, seen) = restarted_cleanly(kind, alive, answered, tries, &second);
+    let s5 = s5(verdict, seen);
+    let _ = second.terminate(host)?;
+    Ok([s4, s5])
+}
+
+/// SIGKILLs the node's first instance and fills the history with `kind`'s samples (requests
+/// or measurements) that a restarted node must not answer: their seqs.
+fn kill_and_fill_history(
+    host: &Host,
+    first: &mut NodeProc,
+    k: &mut u64,
+    kind: Kind,
+) -> Result<std::ops::RangeInclusive<u64>> {
+    sys::signal_group_or_log(first.pid, Signal::KILL, "the node under check");
+    let _ = first.child.wait();
+    first.exit = Some(std::os::unix::process::ExitStatusExt::from_raw(
+        Signal::KILL.as_raw(),
+    ));
+    // What a restarted node must not answer: requests (or measurements) of before its start.
+    let stale_from = *k + 1;
+    for _ in 0..20 {
+        *k += 1;
+        match kind {
+            Kind::Controller => {
+                first.ask(host, *k)?;
+            }
+            Kind::Observer => host
+                .measurements
+                .send(&host.measurement(*k), monotonic_ns())?,
+        }
+    }
+    Ok(stale_from..=*k)
+}
+
+/// S4 of a restarted node that answered `stale` of the `history` samples sent before it started.
+fn no_history(
+    kind: Kind,
+    stale: usize,
+    alive: bool,
+    history: usize,
+    second: &NodeProc,
+) -> (Verdict, String) {
+    match (kind, stale, alive) {
+        (Kind::Controller, 0, _) => (
             Verdict::Pass,
             format!(
                 "none of the {} requests sent before the restart (kept in the history) answered",
-                stale_to - stale_from + 1
+                history
             ),
         ),
-        (Kind::Controller, n, _) => s4(
+        (Kind::Controller, n, _) => (
             Verdict::Fail,
             format!(
                 "the restarted node answered {n} requests sent before it started: it asked for \
                  the publisher's history (subscribe with history 0)"
             ),
         ),
-        (Kind::Observer, _, true) => s4(
+        (Kind::Observer, _, true) => (
             Verdict::Pass,
             format!(
                 "alive after a restart with {} measurements in the history",
-                stale_to - stale_from + 1
+                history
             ),
         ),
-        (Kind::Observer, _, false) => s4(
+        (Kind::Observer, _, false) => (
             Verdict::Fail,
             format!(
                 "the restarted node {} with {} measurements in the history (it asked for them, \
                  and held more than 2?){}",
                 second.exit_text(),
-                stale_to - stale_from + 1,
+                history,
                 second.tail(4)
             ),
         ),
-    };
-    let s5 = if !alive {
-        s5(
+    }
+}
+
+/// S5 of a restarted node that answered `answered` of `tries` new requests.
+fn restarted_cleanly(
+    kind: Kind,
+    alive: bool,
+    answered: u64,
+    tries: u64,
+    second: &NodeProc,
+) -> (Verdict, String) {
+    if !alive {
+        (
             Verdict::Fail,
             format!(
                 "the restarted instance {}{}",
@@ -1236,12 +1352,12 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
             ),
         )
     } else if kind == Kind::Controller && answered + 2 < tries {
-        s5(
+        (
             Verdict::Fail,
             format!("the restarted instance answered {answered} of {tries} new requests"),
         )
     } else {
-        s5(
+        (
             Verdict::Pass,
             match kind {
                 Kind::Controller => format!(
@@ -1251,9 +1367,7 @@ fn restart(host: &Host, k: &mut u64, kind: Kind) -> Result<[Finding; 2]> {
                 Kind::Observer => "SIGKILLed, restarted with ALTHOLD_RESTARTED=1: ready".into(),
             },
         )
-    };
-    let _ = second.terminate(host)?;
-    Ok([s4, s5])
+    }
 }
 
 /// Real-time requests' seqs start after this.
