@@ -13,12 +13,90 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// A graph name no other test (or test process) uses.
 pub fn unique_name(tag: &str) -> String {
-    format!(
+    let name = format!(
         "t{}{}{}",
         tag,
         std::process::id(),
         COUNTER.fetch_add(1, Ordering::Relaxed)
-    )
+    );
+    MADE.with_borrow_mut(|m| m.names.push(name.clone()));
+    name
+}
+
+/// What a test made, cleaned up when it gives its share back ([`Held`]'s drop, the test's last:
+/// `share` is the first thing it calls). Per thread: libtest runs each test on its own.
+#[derive(Default)]
+struct Made {
+    /// [`unique_name`]'s names: graphs, maybe.
+    names: Vec<String>,
+    /// [`temp_dir`]'s directories.
+    dirs: Vec<PathBuf>,
+}
+
+thread_local! {
+    static MADE: std::cell::RefCell<Made> = std::cell::RefCell::new(Made::default());
+}
+
+/// Cleans up after the test that ran on this thread. Passed: its directories are removed, and
+/// so are its graphs' iceoryx2 resources (a graph still alive keeps them: it is its own to
+/// clean). Failed: whatever process of its graphs it left running is killed and their
+/// resources removed, so a failure does not leave shared memory behind for the next run; its
+/// directories stay, to be looked at.
+fn clean_up_after_test(failed: bool) {
+    let made = MADE.take();
+    if failed {
+        // A graph's launcher is named on its command line, its children by their run folder.
+        let by_name = made.names.iter().flat_map(|name| processes_naming(name));
+        let by_dir = made
+            .dirs
+            .iter()
+            .flat_map(|dir| processes_with(&format!("{}/", dir.display())));
+        for pid in by_name
+            .chain(by_dir)
+            .collect::<std::collections::BTreeSet<_>>()
+        {
+            let _ = althold_runtime::sys::signal(pid, althold_runtime::sys::Signal::KILL);
+        }
+    }
+    for name in &made.names {
+        if althold_wire::iceoryx::validate_graph_name(name).is_err() {
+            continue;
+        }
+        let removed = || {
+            matches!(
+                althold_runtime::node::remove_graph_resources(name),
+                Ok(true)
+            )
+        };
+        let gone = removed() || (failed && wait_until(Duration::from_secs(3), removed));
+        if !gone && failed {
+            eprintln!("graph {name:?}: a process is still alive after the failed test");
+        }
+    }
+    if !failed {
+        for dir in &made.dirs {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+/// Processes whose command line or environment names `name` as a whole word (`tx1` is not in
+/// `tx12`'s command line).
+fn processes_naming(name: &str) -> Vec<u32> {
+    let part_of_a_name = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
+    processes_with(name)
+        .into_iter()
+        .filter(|pid| {
+            let text = |f: &str| std::fs::read(format!("/proc/{pid}/{f}")).unwrap_or_default();
+            let all = String::from_utf8_lossy(&[text("cmdline"), text("environ")].concat())
+                .replace('\0', " ");
+            all.match_indices(name).any(|(i, _)| {
+                let before = all[..i].chars().next_back();
+                let after = all[i + name.len()..].chars().next();
+                !before.is_some_and(part_of_a_name) && !after.is_some_and(part_of_a_name)
+            })
+        })
+        .collect()
 }
 
 /// What a test asks of the machine while it runs (CONTRIBUTING.md, "Tests"). The suite runs
@@ -185,6 +263,7 @@ impl Held {
 
 impl Drop for Held {
     fn drop(&mut self) {
+        clean_up_after_test(std::thread::panicking());
         let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
         m.used -= units(self.share);
         if one_at_a_time(self.share) {
@@ -234,6 +313,7 @@ pub fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("althold-test-{name}"));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("create temp dir");
+    MADE.with_borrow_mut(|m| m.dirs.push(d.clone()));
     d
 }
 

@@ -372,6 +372,10 @@ fn recorded_failsafe(rec: &Recording) -> Vec<(u64, u32)> {
     out
 }
 
+/// How long after its stamp a command may become visible to the plant and still be read as a late
+/// publish, not as a command the plant ignored: a few of a loaded machine's scheduler slices.
+const LATE_PUBLISH_NS: u64 = 10_000_000;
+
 /// The twin's drone side: the plant, following the command the recorded plant applied.
 struct Following<'r> {
     plant: PlantTask,
@@ -428,6 +432,26 @@ impl Following<'_> {
                     ),
                     true,
                 ),
+                // The link stamps a command with its release time, then publishes it: a link
+                // preempted in between (a loaded machine) publishes after its stamp, and a
+                // plant that ran its tick meanwhile applies the command at the next one.
+                Some((at, _))
+                    if tick_ns - at <= LATE_PUBLISH_NS
+                        && self
+                            .recorded
+                            .get(&(k + 1))
+                            .is_some_and(|m| m.applied_cmd_seq == twin) =>
+                {
+                    (
+                        format!(
+                            "late publish: u({twin}) was stamped {:.1} ms before tick {k} but \
+                             published after the plant ran it (applied at tick {})",
+                            (tick_ns - at) as f64 / 1e6,
+                            k + 1
+                        ),
+                        true,
+                    )
+                }
                 Some((at, _)) => (
                     format!(
                         "u({twin}) reached the plant {:.1} ms before tick {k} and was not applied",
@@ -450,7 +474,8 @@ impl Following<'_> {
         {
             return (
                 format!(
-                    "late tick: the plant ran tick {k} after u({applied}) arrived, {:.1} ms after                      the tick was due (the twin applies u({twin}), due then)",
+                    "late tick: the plant ran tick {k} after u({applied}) arrived, {:.1} ms after \
+                     the tick was due (the twin applies u({twin}), due then)",
                     (*at - tick_ns) as f64 / 1e6
                 ),
                 true,
@@ -1187,4 +1212,58 @@ pub fn render(r: &Replay) -> String {
         let _ = writeln!(s, "  k {:>6} {}  <- {}", d.k, d.what, d.cause);
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Tick 160 applied u(153) where the twin holds u(154), stamped `early_ns` before the tick
+    /// was due; `next_applied` is what tick 161 applied.
+    fn cause_of(early_ns: u64, next_applied: u64) -> (String, bool) {
+        let cfg = GraphConfig::default();
+        let rec = Recording::default();
+        let tick_ns = 160 * cfg.model.ts_ns();
+        let measurement = |seq, applied_cmd_seq| Measurement {
+            seq,
+            applied_cmd_seq,
+            ..Default::default()
+        };
+        let recorded: HashMap<u64, Measurement> = [
+            (160, measurement(160, 153)),
+            (161, measurement(161, next_applied)),
+        ]
+        .into_iter()
+        .collect();
+        let command = Command {
+            seq: 154,
+            ..Default::default()
+        };
+        let delivered: HashMap<u64, (u64, Command)> =
+            [(154, (tick_ns - early_ns, command))].into_iter().collect();
+        let drone = Following::new(&rec, &cfg, &recorded, &delivered, Vec::new()).unwrap();
+        assert!(
+            drone.whole_periods,
+            "the default link acts in whole periods"
+        );
+        drone.cause(160, 153, 154, tick_ns)
+    }
+
+    #[test]
+    fn a_command_published_after_its_stamp_is_a_late_publish() {
+        let (why, explained) = cause_of(1_000_000, 154);
+        assert!(explained && why.starts_with("late publish"), "{why}");
+        assert!(why.contains("applied at tick 161"), "{why}");
+    }
+
+    #[test]
+    fn a_command_the_plant_had_in_time_and_did_not_apply_is_not_explained() {
+        // Applied neither at its tick nor at the next: the plant passed it over.
+        let (why, explained) = cause_of(1_000_000, 153);
+        assert!(!explained, "{why}");
+        // Stamped long before the tick: no preemption between stamp and publish is that long.
+        let (why, explained) = cause_of(LATE_PUBLISH_NS + 1, 154);
+        assert!(!explained, "{why}");
+        assert!(why.contains("was not applied"), "{why}");
+    }
 }

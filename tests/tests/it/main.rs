@@ -18,6 +18,8 @@ mod external;
 #[cfg(feature = "realtime")]
 mod faults;
 mod hardening;
+#[cfg(feature = "realtime")]
+mod harness;
 mod hotswap;
 mod identify;
 mod link;

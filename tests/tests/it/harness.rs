@@ -1,0 +1,73 @@
+//! The harness itself: a test that fails leaves no process and no shared memory behind for the
+//! next run (its folders stay, to be looked at); one that passes leaves no folder.
+
+use althold_tests::{Share, processes_with, share, shm_leftovers, temp_dir, unique_name};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
+
+#[test]
+fn a_failed_test_leaves_no_process_and_no_shared_memory_and_a_passed_one_no_folder() {
+    // The failing test, on a thread of its own as libtest runs each: it starts a graph by hand
+    // (no guard stops it) and panics while the graph flies.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let failing = std::thread::spawn(move || {
+        let _share = share(Share::Flight);
+        let name = unique_name("leak");
+        let dir = temp_dir(&unique_name("leakdir"));
+        let log = std::fs::File::create(dir.join("up.log")).expect("log");
+        let child = Command::new(BIN)
+            .args(["up", "--name", &name, "--duration", "120s", "--record"])
+            .arg(dir.join("run"))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().expect("log"))
+            .stderr(log)
+            .spawn()
+            .expect("start althold up");
+        std::mem::forget(child);
+        let run = format!("{}/", dir.join("run").display());
+        let started = althold_tests::wait_until(Duration::from_secs(60), || {
+            let log = std::fs::read_to_string(dir.join("up.log")).unwrap_or_default();
+            log.contains("graph connected") && !processes_with(&run).is_empty()
+        });
+        tx.send((name, dir, started)).expect("send");
+        panic!("on purpose: the harness's cleanup after a failed test is under test");
+    });
+    let (name, dir, started) = rx.recv().expect("the failing test's graph");
+    assert!(failing.join().is_err());
+    assert!(
+        started,
+        "the graph did not start: {:?}",
+        std::fs::read_to_string(dir.join("up.log"))
+    );
+    let run = format!("{}/", dir.join("run").display());
+    for needle in [&name, &run] {
+        assert!(
+            processes_with(needle).is_empty(),
+            "left running: {:?}",
+            processes_with(needle)
+        );
+    }
+    assert!(
+        shm_leftovers(&name).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_leftovers(&name)
+    );
+    assert!(
+        dir.is_dir(),
+        "a failed test's folder is kept, to be looked at"
+    );
+    std::fs::remove_dir_all(&dir).expect("remove");
+
+    let passing = std::thread::spawn(|| {
+        let _share = share(Share::Light);
+        temp_dir(&unique_name("kept"))
+    });
+    let dir = passing.join().expect("the passing test");
+    assert!(
+        !dir.exists(),
+        "a passed test's folder is left: {}",
+        dir.display()
+    );
+}
