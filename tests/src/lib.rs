@@ -140,16 +140,19 @@ fn units(s: Share) -> u32 {
     }
 }
 
-/// Which waiting test goes first when several fit: the machine-wide ones first (they need an
-/// empty machine, which is easiest to have at the start), then the CPU-bound ones (the longest
-/// chain: they run one or two at a time), then flights (mostly waiting, they fill the gaps).
+/// Which waiting test goes first when several fit: the CPU-bound ones (the longest chain: they
+/// run one at a time), then flights (mostly waiting, they fill the gaps), and the machine-wide
+/// ones last. An empty machine is easiest to have at the start, but waiting for it there held
+/// the chain back: at 4be3dd1 the machine-wide test waited 31 s for a flight that slipped in
+/// first, then ran 26 s, and no heavy test started before 56 s. At the end it waits only for the
+/// chain's last test.
 fn priority(s: Share) -> u8 {
     match s {
-        Share::Alone => 0,
-        Share::Heavy => 1,
-        Share::Tunnel => 2,
-        Share::Flight => 3,
-        Share::Light => 4,
+        Share::Heavy => 0,
+        Share::Tunnel => 1,
+        Share::Flight => 2,
+        Share::Light => 3,
+        Share::Alone => 4,
     }
 }
 

@@ -138,8 +138,10 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
     // mutex of the replay tests; the idle twin needs no more than a Flight's share).
     let _share = share(Share::Alone);
     let _hogs = Hogs::start(2);
-    let g = flight("rpload", 25, |g| {
-        std::thread::sleep(Duration::from_secs(10));
+    // 15 s (230 samples, `all_explained` wants 100 per channel), the controller stopped after
+    // 6 s (past the start's warm-up): the test holds the whole machine, so it flies no longer.
+    let g = flight("rpload", 15, |g| {
+        std::thread::sleep(Duration::from_secs(6));
         let pids = processes_with(&format!(
             "node controller --config {}",
             g.run_dir().display()
