@@ -532,6 +532,19 @@ impl NodeProc {
         Ok(now)
     }
 
+    /// Sends sample k of what a node of `kind` takes: a request, or a measurement.
+    fn feed(&self, host: &Host, k: u64, kind: Kind) -> Result<()> {
+        match kind {
+            Kind::Controller => {
+                self.ask(host, k)?;
+            }
+            Kind::Observer => host
+                .measurements
+                .send(&host.measurement(k), monotonic_ns())?,
+        }
+        Ok(())
+    }
+
     /// X1: SIGTERM; a STOPPING beat, exit 0 within the grace, its iceoryx2 node gone.
     fn terminate(&mut self, host: &Host) -> Result<Finding> {
         let finding = |verdict, seen: String| Finding {
@@ -795,14 +808,7 @@ fn burst(host: &Host, node: &mut NodeProc, k: &mut u64, kind: Kind) -> Result<Fi
     let mut others = Vec::new();
     for i in 0..burst + singles {
         *k += 1;
-        match kind {
-            Kind::Controller => {
-                node.ask(host, *k)?;
-            }
-            Kind::Observer => host
-                .measurements
-                .send(&host.measurement(*k), monotonic_ns())?,
-        }
+        node.feed(host, *k, kind)?;
         if i + 1 < burst {
             continue;
         }
@@ -1189,18 +1195,14 @@ fn one_by_one(
     let (mut answered, mut others) = (0, Vec::new());
     for _ in 0..n {
         *k += 1;
+        node.feed(host, *k, kind)?;
         match kind {
             Kind::Controller => {
-                node.ask(host, *k)?;
                 if node.proposal(host, *k, ts, &mut others).is_some() {
                     answered += 1;
                 }
             }
-            Kind::Observer => {
-                host.measurements
-                    .send(&host.measurement(*k), monotonic_ns())?;
-                std::thread::sleep(ts);
-            }
+            Kind::Observer => std::thread::sleep(ts),
         }
     }
     Ok((answered, others))
@@ -1279,14 +1281,7 @@ fn kill_and_fill_history(
     let stale_from = *k + 1;
     for _ in 0..20 {
         *k += 1;
-        match kind {
-            Kind::Controller => {
-                first.ask(host, *k)?;
-            }
-            Kind::Observer => host
-                .measurements
-                .send(&host.measurement(*k), monotonic_ns())?,
-        }
+        first.feed(host, *k, kind)?;
     }
     Ok(stale_from..=*k)
 }
