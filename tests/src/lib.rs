@@ -111,22 +111,36 @@ pub enum Share {
     /// `MACHINE`).
     Flight,
     /// CPU-bound for seconds (long lockstep runs, sweeps, many-drone graphs, benchmarks whose
-    /// figures are not asserted): their polling takes both cores, so one at a time, beside a
-    /// few flights.
+    /// figures are not asserted): one at a time (two thrash), at the lowest CPU priority (nice
+    /// 19, which every process it starts inherits), so its polling takes only the CPU that the
+    /// real-time tests beside it leave.
     Heavy,
     /// A real-time graph split over two hosts (two graphs and two Zenoh tunnels, some in
-    /// network namespaces): one at a time, and never beside a heavy test. Four at once missed
-    /// their loop delays and the tunnels' stop deadlines, and the network cuts took 125-147 s
-    /// instead of 26-47 s; one beside a heavy test lost a sample outside its cut.
+    /// network namespaces): one at a time. Four at once missed their loop delays and the
+    /// tunnels' stop deadlines, and the network cuts took 125-147 s instead of 26-47 s; one
+    /// beside a heavy test at the same priority lost a sample outside its cut.
     Tunnel,
     /// Takes the machine on purpose (CPU hogs): alone.
     Alone,
 }
 
-/// The shares of which one test at a time runs, of either (a heavy test's polling would take
-/// the CPU a tunnel's real-time loop needs).
+/// The shares of which one test at a time runs: two heavy tests thrash, two tunnel tests miss
+/// their loop delays. A heavy one runs beside a tunnel one: it yields the CPU ([`Share::Heavy`]).
 fn one_at_a_time(s: Share) -> bool {
     matches!(s, Share::Heavy | Share::Tunnel)
+}
+
+/// The nice value of a heavy test's thread, and so of every process it starts: the lowest
+/// priority, so that a real-time test's process that wakes takes the CPU from it at once.
+const HEAVY_NICE: i32 = 19;
+
+/// Sets the calling thread's nice value (on Linux a thread's own, inherited by the threads and
+/// processes it starts). Lowering it back needs CAP_SYS_NICE (CI runs as root); without, the
+/// thread keeps the lower priority, which slows its test and harms no other.
+fn set_thread_nice(nice: i32) {
+    if let Err(e) = rustix::process::setpriority_process(None, nice) {
+        eprintln!("could not set this test thread's nice value to {nice}: {e}");
+    }
 }
 
 /// Units of the machine each share takes, of `MACHINE`.
@@ -134,14 +148,14 @@ fn units(s: Share) -> u32 {
     match s {
         Share::Light => 1,
         Share::Flight => 2,
-        Share::Heavy => 4,
+        Share::Heavy => 2,
         Share::Tunnel => 3,
         Share::Alone => MACHINE,
     }
 }
 
-/// Which waiting test goes first when several fit: the CPU-bound ones (the longest chain: they
-/// run one at a time), then flights (mostly waiting, they fill the gaps), and the machine-wide
+/// Which waiting test goes first when several fit: the heavy ones, then the tunnels (each kind a
+/// chain of tests run one at a time), then flights (mostly waiting, they fill the gaps), and the machine-wide
 /// ones last. An empty machine is easiest to have at the start, but waiting for it there held
 /// the chain back: at 4be3dd1 the machine-wide test waited 31 s for a flight that slipped in
 /// first, then ran 26 s, and no heavy test started before 56 s. At the end it waits only for the
@@ -158,16 +172,16 @@ fn priority(s: Share) -> u8 {
 
 /// The machine, in units: 8 light tests or 4 flights (a real-time flight of a debug build takes
 /// 9 % of a core once it flies, but starting its graph takes a core for a second or two: six
-/// started at once beside a tunnel missed their bands), or a heavy test beside two flights.
-/// Never two heavy ones: their polling
-/// processes, more than the cores, thrash (two lockstep benchmarks at once took 100 and 130 s,
-/// one after the other 10 and 15 s), and the flights beside them missed their periods.
+/// started at once beside a tunnel missed their bands), or a heavy test and a tunnel beside a
+/// flight. Never two heavy ones: their polling processes, more than the cores, thrash (two
+/// lockstep benchmarks at once took 100 and 130 s, one after the other 10 and 15 s), and the
+/// flights beside them missed their periods.
 const MACHINE: u32 = 8;
 
 struct Machine {
     used: u32,
-    /// Whether a one-at-a-time test (`one_at_a_time`) runs.
-    one_at_a_time_runs: bool,
+    /// The one-at-a-time shares (`one_at_a_time`) of the tests running.
+    alone_of_their_kind: Vec<Share>,
     /// The tests waiting, by (priority, ticket: the order they asked), and the units each
     /// needs. The first reserves its units: a test behind it starts first only if it leaves
     /// them free, so that a heavy test is not starved by a stream of small ones, nor are they
@@ -178,7 +192,7 @@ struct Machine {
 
 static MACHINE_STATE: std::sync::Mutex<Machine> = std::sync::Mutex::new(Machine {
     used: 0,
-    one_at_a_time_runs: false,
+    alone_of_their_kind: Vec::new(),
     waiting: std::collections::BTreeMap::new(),
     next_ticket: 0,
 });
@@ -212,7 +226,8 @@ pub fn share(share: Share) -> Held {
         // that waits for the running heavy one reserves nothing: it cannot start before that
         // one ends (which frees its units anyway), and its reservation would stop every light
         // test and flight meanwhile (it did: the suite ran one heavy test at a time, alone).
-        let kind_free = |m: &Machine, s: Share| !one_at_a_time(s) || !m.one_at_a_time_runs;
+        let kind_free =
+            |m: &Machine, s: Share| !one_at_a_time(s) || !m.alone_of_their_kind.contains(&s);
         let (&first, &(_, first_needs)) = m
             .waiting
             .iter()
@@ -226,9 +241,14 @@ pub fn share(share: Share) -> Held {
     }
     m.waiting.remove(&ticket);
     m.used += need;
-    m.one_at_a_time_runs |= one_at_a_time(share);
+    if one_at_a_time(share) {
+        m.alone_of_their_kind.push(share);
+    }
     drop(m);
     MACHINE_FREED.notify_all();
+    if share == Share::Heavy {
+        set_thread_nice(HEAVY_NICE);
+    }
     Held {
         share,
         lightened_from: None,
@@ -244,21 +264,25 @@ pub fn share(share: Share) -> Held {
 impl Held {
     /// The test's load fell to `to`'s (a heavy start, then a flight that mostly waits): gives
     /// the difference back at once. Never waits: `to` takes no more units than the share held,
-    /// and is not one-at-a-time unless the share held was.
+    /// and is not one-at-a-time unless it is the share held. A heavy test's thread gets its
+    /// normal priority back (when it may: [`set_thread_nice`]).
     pub fn lighten(&mut self, to: Share) {
         assert!(
-            units(to) <= units(self.share) && (!one_at_a_time(to) || one_at_a_time(self.share)),
+            units(to) <= units(self.share) && (!one_at_a_time(to) || to == self.share),
             "{:?} is not lighter than {:?}",
             to,
             self.share
         );
         let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
         m.used -= units(self.share) - units(to);
-        if one_at_a_time(self.share) && !one_at_a_time(to) {
-            m.one_at_a_time_runs = false;
+        if to != self.share {
+            m.alone_of_their_kind.retain(|s| *s != self.share);
         }
         drop(m);
         MACHINE_FREED.notify_all();
+        if self.share == Share::Heavy && to != Share::Heavy {
+            set_thread_nice(0);
+        }
         self.lightened_from.get_or_insert(self.share);
         self.share = to;
     }
@@ -269,11 +293,14 @@ impl Drop for Held {
         clean_up_after_test(std::thread::panicking());
         let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
         m.used -= units(self.share);
-        if one_at_a_time(self.share) {
-            m.one_at_a_time_runs = false;
-        }
+        m.alone_of_their_kind.retain(|s| *s != self.share);
         drop(m);
         MACHINE_FREED.notify_all();
+        // libtest runs each test on a thread of its own, but on its main thread with
+        // `--test-threads 1`: the next test there starts at the normal priority.
+        if self.share == Share::Heavy {
+            set_thread_nice(0);
+        }
         // One line per test, for .ci/run's slowest tests (appended in one write: tests finish
         // at once in many threads).
         use std::io::Write;

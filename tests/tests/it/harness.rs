@@ -1,5 +1,6 @@
 //! The harness itself: a test that fails leaves no process and no shared memory behind for the
-//! next run (its folders stay, to be looked at); one that passes leaves no folder.
+//! next run (its folders stay, to be looked at); one that passes leaves no folder. A heavy
+//! test's processes yield the CPU to the real-time tests beside it.
 
 use althold_tests::{Share, processes_with, share, shm_leftovers, temp_dir, unique_name};
 use std::process::{Command, Stdio};
@@ -70,4 +71,24 @@ fn a_failed_test_leaves_no_process_and_no_shared_memory_and_a_passed_one_no_fold
         "a passed test's folder is left: {}",
         dir.display()
     );
+}
+
+/// What `nice` (no arguments: the nice value it runs at) prints when the calling thread starts it.
+fn nice_of_a_process_started_here() -> i32 {
+    let out = Command::new("nice").output().expect("run nice");
+    String::from_utf8_lossy(&out.stdout)
+        .trim()
+        .parse()
+        .expect("nice prints a number")
+}
+
+#[test]
+fn a_heavy_test_starts_its_processes_at_the_lowest_priority_and_a_lightened_one_does_not() {
+    let mut share = share(Share::Heavy);
+    assert_eq!(nice_of_a_process_started_here(), 19);
+    share.lighten(Share::Flight);
+    // Giving the priority back needs CAP_SYS_NICE (as root, as in CI).
+    if rustix::process::geteuid().is_root() {
+        assert_eq!(nice_of_a_process_started_here(), 0);
+    }
 }
