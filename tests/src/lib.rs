@@ -107,7 +107,7 @@ fn processes_naming(name: &str) -> Vec<u32> {
 pub enum Share {
     /// Processes whose timing nothing asserts, or short lockstep runs.
     Light,
-    /// A real-time flight whose band, loop delay or timing is asserted: up to four at once (see
+    /// A real-time flight whose band, loop delay or timing is asserted: up to six at once (see
     /// `MACHINE`).
     Flight,
     /// CPU-bound for seconds (long lockstep runs, sweeps, many-drone graphs, benchmarks whose
@@ -143,6 +143,16 @@ fn set_thread_nice(nice: i32) {
     }
 }
 
+/// Whether tests of this share start `STARTS_APART` after one another: a real-time graph takes a
+/// core for a second or two while it starts (a debug build's processes open their services), and
+/// several starting at once beside flights made those miss their periods.
+fn starts_apart(s: Share) -> bool {
+    matches!(s, Share::Flight | Share::Tunnel)
+}
+
+/// The time between two real-time tests' starts (`starts_apart`).
+const STARTS_APART: Duration = Duration::from_secs(2);
+
 /// Units of the machine each share takes, of `MACHINE`.
 fn units(s: Share) -> u32 {
     match s {
@@ -170,18 +180,21 @@ fn priority(s: Share) -> u8 {
     }
 }
 
-/// The machine, in units: 8 light tests or 4 flights (a real-time flight of a debug build takes
-/// 9 % of a core once it flies, but starting its graph takes a core for a second or two: six
-/// started at once beside a tunnel missed their bands), or a heavy test and a tunnel beside a
-/// flight. Never two heavy ones: their polling processes, more than the cores, thrash (two
-/// lockstep benchmarks at once took 100 and 130 s, one after the other 10 and 15 s), and the
-/// flights beside them missed their periods.
-const MACHINE: u32 = 8;
+/// The machine, in units: 12 light tests or 6 flights, or a heavy test and a tunnel beside three
+/// flights. A real-time flight of a debug build takes 9 % of a core once it flies; starting its
+/// graph takes a core for a second or two, so flights start `STARTS_APART` (six started at once
+/// beside a tunnel missed their bands). Four flights at once, the most there was room for with 8
+/// units, kept the CPU 12-20 % busy (at 8bab039). Never two heavy ones: their polling processes,
+/// more than the cores, thrash (two lockstep benchmarks at once took 100 and 130 s, one after the
+/// other 10 and 15 s).
+const MACHINE: u32 = 12;
 
 struct Machine {
     used: u32,
     /// The one-at-a-time shares (`one_at_a_time`) of the tests running.
     alone_of_their_kind: Vec<Share>,
+    /// When the last real-time test started (`starts_apart`).
+    last_real_time_start: Option<Instant>,
     /// The tests waiting, by (priority, ticket: the order they asked), and the units each
     /// needs. The first reserves its units: a test behind it starts first only if it leaves
     /// them free, so that a heavy test is not starved by a stream of small ones, nor are they
@@ -193,6 +206,7 @@ struct Machine {
 static MACHINE_STATE: std::sync::Mutex<Machine> = std::sync::Mutex::new(Machine {
     used: 0,
     alone_of_their_kind: Vec::new(),
+    last_real_time_start: None,
     waiting: std::collections::BTreeMap::new(),
     next_ticket: 0,
 });
@@ -234,8 +248,22 @@ pub fn share(share: Share) -> Held {
             .find(|(_, (s, _))| kind_free(&m, *s))
             .unwrap_or((&ticket, &(share, 0)));
         let reserved = if first == ticket { 0 } else { first_needs };
+        let too_soon = starts_apart(share)
+            .then_some(m.last_real_time_start)
+            .flatten()
+            .map(|t| STARTS_APART.saturating_sub(t.elapsed()))
+            .filter(|left| !left.is_zero());
         if kind_free(&m, share) && m.used + need + reserved <= MACHINE {
-            break;
+            match too_soon {
+                None => break,
+                Some(left) => {
+                    m = MACHINE_FREED
+                        .wait_timeout(m, left)
+                        .unwrap_or_else(|e| e.into_inner())
+                        .0;
+                    continue;
+                }
+            }
         }
         m = MACHINE_FREED.wait(m).unwrap_or_else(|e| e.into_inner());
     }
@@ -243,6 +271,9 @@ pub fn share(share: Share) -> Held {
     m.used += need;
     if one_at_a_time(share) {
         m.alone_of_their_kind.push(share);
+    }
+    if starts_apart(share) {
+        m.last_real_time_start = Some(Instant::now());
     }
     drop(m);
     MACHINE_FREED.notify_all();
@@ -265,7 +296,7 @@ impl Held {
     /// The test's load fell to `to`'s (a heavy start, then a flight that mostly waits): gives
     /// the difference back at once. Never waits: `to` takes no more units than the share held,
     /// and is not one-at-a-time unless it is the share held. A heavy test's thread gets its
-    /// normal priority back (when it may: [`set_thread_nice`]).
+    /// normal priority back (when it may: root, or CAP_SYS_NICE).
     pub fn lighten(&mut self, to: Share) {
         assert!(
             units(to) <= units(self.share) && (!one_at_a_time(to) || to == self.share),
