@@ -195,11 +195,10 @@ struct Machine {
     alone_of_their_kind: Vec<Share>,
     /// When the last real-time test started (`starts_apart`).
     last_real_time_start: Option<Instant>,
-    /// The tests waiting, by (priority, ticket: the order they asked), and the units each
-    /// needs. The first reserves its units: a test behind it starts first only if it leaves
-    /// them free, so that a heavy test is not starved by a stream of small ones, nor are they
-    /// held back behind it.
-    waiting: std::collections::BTreeMap<(u8, u64), (Share, u32)>,
+    /// The tests waiting, by their `Place`, and the units each needs. The first reserves its
+    /// units: a test behind it starts first only if it leaves them free, so that a heavy test is
+    /// not starved by a stream of small ones, nor are they held back behind it.
+    waiting: std::collections::BTreeMap<Place, (Share, u32)>,
     next_ticket: u64,
 }
 
@@ -225,14 +224,29 @@ pub struct Held {
     waited: Duration,
 }
 
+/// A waiting test's place in the queue: its share's priority, whether it asked to go after those
+/// that asked to go first (`share_first`), and its ticket (the order the tests asked).
+type Place = (u8, bool, u64);
+
 /// Waits until the machine has room for a test of `share`, and holds it. Every process test
 /// calls it first thing: `let _share = share(Share::Flight);`.
 pub fn share(share: Share) -> Held {
+    wait_for(share, false)
+}
+
+/// Like [`share`], ahead of the other tests of its share that wait: for a test so much longer than
+/// the others that, started after them, it would end the suite alone (the paper test, 180 s: at
+/// 127b995 it started 123 s into the tests, and ran alone for its last 44 s).
+pub fn share_first(share: Share) -> Held {
+    wait_for(share, true)
+}
+
+fn wait_for(share: Share, ahead: bool) -> Held {
     let asked = Instant::now();
     EPOCH.get_or_init(Instant::now);
     let need = units(share);
     let mut m = MACHINE_STATE.lock().unwrap_or_else(|e| e.into_inner());
-    let ticket = (priority(share), m.next_ticket);
+    let ticket = (priority(share), !ahead, m.next_ticket);
     m.next_ticket += 1;
     m.waiting.insert(ticket, (share, need));
     loop {

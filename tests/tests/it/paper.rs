@@ -4,7 +4,7 @@
 //! rerun of the lockstep parts the same bytes. Short flights (30 s each) to keep the suite's
 //! time; `paper`'s default is 100 s.
 
-use althold_tests::{Share, share};
+use althold_tests::{Share, share_first};
 use std::path::Path;
 
 const BIN: &str = env!("CARGO_BIN_EXE_althold-under-test");
@@ -74,7 +74,8 @@ fn paper_writes_the_report_and_its_figures() {
     // real-time flights after them (about 155 s at --flight-s 30: 14 s of CPU in all) are a
     // flight's load, and holding Heavy through them kept every other heavy and tunnel test
     // waiting.
-    let mut share = share(Share::Heavy);
+    // First of the heavy tests: the longest test of the suite, started late it ends it alone.
+    let mut share = share_first(Share::Heavy);
     let base = althold_tests::temp_dir(&althold_tests::unique_name("paper"));
     let dir = base.join("out");
     // The lockstep parts twice give the same bytes: this run first, while Heavy is held.
