@@ -52,7 +52,8 @@ fn drone_show(name: &str) -> serde_json::Value {
 /// 100 000 junk datagrams from another local port.
 #[test]
 fn the_graph_flies_the_emulator_through_the_gateway_and_survives_a_flood() {
-    let _share = share(Share::Flight);
+    // One of the longest flights (about 40 s): ahead of the others, not last.
+    let _share = althold_tests::share_first(Share::Flight);
     let (at, nav, video) = free_ports();
     let _emu = Emulator::start(Path::new(BIN), at, nav, video);
     let mut g = Graph::start(

@@ -166,7 +166,8 @@ fn unsettled_tunings_are_refused_unless_forced() {
 #[cfg(feature = "realtime")]
 #[test]
 fn a_full_disk_stops_the_recording_not_the_flight() {
-    let _share = share(Share::Flight);
+    // One of the longest flights (about 40 s): ahead of the others, not last.
+    let _share = althold_tests::share_first(Share::Flight);
     let mut g = Graph::start(bin(), "disk", &[]);
     assert!(
         g.wait_for_log("graph connected", Duration::from_secs(30)),

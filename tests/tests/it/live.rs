@@ -37,7 +37,8 @@ fn client(python: &Path, url: &str, topics: &[&str], seconds: u32, extra: &[&str
 #[cfg(feature = "realtime")]
 #[test]
 fn a_foxglove_client_receives_the_flight_live_and_a_stalled_one_harms_nobody() {
-    let _share = share(Share::Flight);
+    // One of the longest flights (about 40 s): ahead of the others, not last.
+    let _share = althold_tests::share_first(Share::Flight);
     let (python, port, url) = live_client_setup();
     // Both clients start first and retry until the server answers, so that they see the
     // flight from its first sample.

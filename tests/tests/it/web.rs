@@ -132,7 +132,8 @@ fn mission_control_in_chromium_watches_switches_refuses_a_tune_and_sets_the_link
     }
     // Made before the flight's share is taken: installing can take a minute.
     playwright();
-    let _share = share(Share::Flight);
+    // One of the longest flights (about 40 s): ahead of the others, not last.
+    let _share = althold_tests::share_first(Share::Flight);
     let mut g = Graph::start(
         Path::new(BIN),
         "web",
