@@ -72,6 +72,14 @@ fn clean_up_after_test(failed: bool) {
         if !gone && failed {
             eprintln!("graph {name:?}: a process is still alive after the failed test");
         }
+        // No process of the graph is alive, yet iceoryx2's cleanup can leave a file behind: a
+        // service's `.dynamic` of a graph killed under load (once in CI, at 2006ddc). Whatever is
+        // left with the graph's prefix is nobody's.
+        if gone && failed {
+            for file in shm_leftovers(name) {
+                let _ = std::fs::remove_file(Path::new("/dev/shm").join(file));
+            }
+        }
     }
     if !failed {
         for dir in &made.dirs {
@@ -107,7 +115,7 @@ fn processes_naming(name: &str) -> Vec<u32> {
 pub enum Share {
     /// Processes whose timing nothing asserts, or short lockstep runs.
     Light,
-    /// A real-time flight whose band, loop delay or timing is asserted: up to six at once (see
+    /// A real-time flight whose band, loop delay or timing is asserted: up to five at once (see
     /// `MACHINE`).
     Flight,
     /// CPU-bound for seconds (long lockstep runs, sweeps, many-drone graphs, benchmarks whose
@@ -180,14 +188,16 @@ fn priority(s: Share) -> u8 {
     }
 }
 
-/// The machine, in units: 12 light tests or 6 flights, or a heavy test and a tunnel beside three
+/// The machine, in units: 10 light tests or 5 flights, or a heavy test and a tunnel beside two
 /// flights. A real-time flight of a debug build takes 9 % of a core once it flies; starting its
 /// graph takes a core for a second or two, so flights start `STARTS_APART` (six started at once
 /// beside a tunnel missed their bands). Four flights at once, the most there was room for with 8
-/// units, kept the CPU 12-20 % busy (at 8bab039). Never two heavy ones: their polling processes,
-/// more than the cores, thrash (two lockstep benchmarks at once took 100 and 130 s, one after the
-/// other 10 and 15 s).
-const MACHINE: u32 = 12;
+/// units, kept the CPU 12-20 % busy (at 8bab039); with 12 units (six flights, or three beside a
+/// heavy test and a tunnel), the paper's identification flight had 18 late periods (up to 187
+/// ms) once in four runs, and its identified b21 missed by 18 % (at 2006ddc). Never two heavy
+/// ones: their polling processes, more than the cores, thrash (two lockstep benchmarks at once
+/// took 100 and 130 s, one after the other 10 and 15 s).
+const MACHINE: u32 = 10;
 
 struct Machine {
     used: u32,
