@@ -143,11 +143,59 @@ fn one_at_a_time(s: Share) -> bool {
 const HEAVY_NICE: i32 = 19;
 
 /// Sets the calling thread's nice value (on Linux a thread's own, inherited by the threads and
-/// processes it starts). Lowering it back needs CAP_SYS_NICE (CI runs as root); without, the
-/// thread keeps the lower priority, which slows its test and harms no other.
+/// processes it starts).
 fn set_thread_nice(nice: i32) {
     if let Err(e) = rustix::process::setpriority_process(None, nice) {
         eprintln!("could not set this test thread's nice value to {nice}: {e}");
+    }
+}
+
+/// Whether a heavy test yields the CPU (`HEAVY_NICE`), and so may run beside a tunnel test: only
+/// when this process may give a thread its normal priority back (CAP_SYS_NICE; CI runs as root),
+/// since a heavy test that becomes a flight (`Held::lighten`) needs it back. Asked once, of a
+/// thread of its own.
+fn heavy_yields() -> bool {
+    static YIELDS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *YIELDS.get_or_init(|| {
+        std::thread::spawn(|| {
+            use rustix::process::setpriority_process;
+            setpriority_process(None, 1).is_ok() && setpriority_process(None, 0).is_ok()
+        })
+        .join()
+        .unwrap_or(false)
+    })
+}
+
+/// Gives process `pid`, every thread of it and every process it started, the normal priority:
+/// for a process a heavy test started that goes on as a flight (the paper's real-time flights;
+/// they inherit its nice value). Without CAP_SYS_NICE heavy tests are not niced: nothing to do.
+pub fn normal_priority(pid: u32) {
+    if !heavy_yields() {
+        return;
+    }
+    let mut tree = vec![pid];
+    let mut i = 0;
+    while i < tree.len() {
+        let parent = tree[i];
+        let tasks = std::fs::read_dir(format!("/proc/{parent}/task"))
+            .into_iter()
+            .flatten();
+        for tid in tasks
+            .flatten()
+            .filter_map(|t| t.file_name().to_str()?.parse::<i32>().ok())
+        {
+            if let Some(tid) = rustix::process::Pid::from_raw(tid) {
+                let _ = rustix::process::setpriority_process(Some(tid), 0);
+            }
+            let children = std::fs::read_to_string(format!("/proc/{parent}/task/{tid}/children"));
+            tree.extend(
+                children
+                    .unwrap_or_default()
+                    .split_whitespace()
+                    .filter_map(|c| c.parse::<u32>().ok()),
+            );
+        }
+        i += 1;
     }
 }
 
@@ -264,8 +312,21 @@ fn wait_for(share: Share, ahead: bool) -> Held {
         // that waits for the running heavy one reserves nothing: it cannot start before that
         // one ends (which frees its units anyway), and its reservation would stop every light
         // test and flight meanwhile (it did: the suite ran one heavy test at a time, alone).
-        let kind_free =
-            |m: &Machine, s: Share| !one_at_a_time(s) || !m.alone_of_their_kind.contains(&s);
+        // A heavy test that does not yield the CPU keeps the tunnels waiting, and they it.
+        let kind_free = |m: &Machine, s: Share| {
+            let apart = |other: Share| {
+                !heavy_yields()
+                    && matches!(
+                        (s, other),
+                        (Share::Heavy, Share::Tunnel) | (Share::Tunnel, Share::Heavy)
+                    )
+            };
+            !one_at_a_time(s)
+                || !m
+                    .alone_of_their_kind
+                    .iter()
+                    .any(|&other| other == s || apart(other))
+        };
         let (&first, &(_, first_needs)) = m
             .waiting
             .iter()
@@ -301,7 +362,7 @@ fn wait_for(share: Share, ahead: bool) -> Held {
     }
     drop(m);
     MACHINE_FREED.notify_all();
-    if share == Share::Heavy {
+    if share == Share::Heavy && heavy_yields() {
         set_thread_nice(HEAVY_NICE);
     }
     Held {
@@ -335,7 +396,7 @@ impl Held {
         }
         drop(m);
         MACHINE_FREED.notify_all();
-        if self.share == Share::Heavy && to != Share::Heavy {
+        if self.share == Share::Heavy && to != Share::Heavy && heavy_yields() {
             set_thread_nice(0);
         }
         self.lightened_from.get_or_insert(self.share);
@@ -353,7 +414,7 @@ impl Drop for Held {
         MACHINE_FREED.notify_all();
         // libtest runs each test on a thread of its own, but on its main thread with
         // `--test-threads 1`: the next test there starts at the normal priority.
-        if self.share == Share::Heavy {
+        if self.share == Share::Heavy && heavy_yields() {
             set_thread_nice(0);
         }
         // One line per test, for .ci/run's slowest tests (appended in one write: tests finish

@@ -82,13 +82,49 @@ fn nice_of_a_process_started_here() -> i32 {
         .expect("nice prints a number")
 }
 
+/// The nice value of process `pid` (/proc/PID/stat's 19th field).
+fn nice_of(pid: u32) -> i32 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("stat");
+    let after_name = &stat[stat.rfind(')').expect("stat's name") + 2..];
+    after_name
+        .split(' ')
+        .nth(16)
+        .expect("nice")
+        .parse()
+        .expect("a number")
+}
+
 #[test]
 fn a_heavy_test_starts_its_processes_at_the_lowest_priority_and_a_lightened_one_does_not() {
+    // Only where the priority can be given back (CAP_SYS_NICE: as root, as in CI).
+    let yields = rustix::process::geteuid().is_root();
     let mut share = share(Share::Heavy);
-    assert_eq!(nice_of_a_process_started_here(), 19);
+    assert_eq!(
+        nice_of_a_process_started_here(),
+        if yields { 19 } else { 0 }
+    );
+    // A process tree started while heavy (`paper`, whose flights come later) is given the
+    // normal priority, every process of it.
+    let mut shell = Command::new("sh")
+        .args(["-c", "sleep 30 & wait"])
+        .spawn()
+        .expect("sh");
+    let sleep = || {
+        std::fs::read_to_string(format!("/proc/{0}/task/{0}/children", shell.id()))
+            .unwrap_or_default()
+            .split_whitespace()
+            .find_map(|c| c.parse::<u32>().ok())
+    };
+    assert!(althold_tests::wait_until(Duration::from_secs(5), || sleep(
+    )
+    .is_some()));
+    let sleep = sleep().unwrap();
+    assert_eq!(nice_of(sleep), if yields { 19 } else { 0 });
+    althold_tests::normal_priority(shell.id());
+    assert_eq!((nice_of(shell.id()), nice_of(sleep)), (0, 0));
+    let _ = althold_runtime::sys::signal(sleep, althold_runtime::sys::Signal::KILL);
+    let _ = shell.kill();
+    let _ = shell.wait();
     share.lighten(Share::Flight);
-    // Giving the priority back needs CAP_SYS_NICE (as root, as in CI).
-    if rustix::process::geteuid().is_root() {
-        assert_eq!(nice_of_a_process_started_here(), 0);
-    }
+    assert_eq!(nice_of_a_process_started_here(), 0);
 }

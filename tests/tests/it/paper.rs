@@ -35,8 +35,12 @@ fn check_png(path: &Path) {
 }
 
 /// `althold paper --out DIR ARGS`, its (stdout, stderr, exit code); `lighten` is called once,
-/// when `paper` says it starts the real-time flights.
-fn paper(dir: &Path, args: &[&str], mut lighten: impl FnMut()) -> (Vec<u8>, String, Option<i32>) {
+/// with the pid of `paper`, when it says it starts the real-time flights.
+fn paper(
+    dir: &Path,
+    args: &[&str],
+    mut lighten: impl FnMut(u32),
+) -> (Vec<u8>, String, Option<i32>) {
     use std::io::{BufRead, Read};
     use std::process::{Command, Stdio};
     let mut child = Command::new(BIN)
@@ -59,7 +63,7 @@ fn paper(dir: &Path, args: &[&str], mut lighten: impl FnMut()) -> (Vec<u8>, Stri
         let Ok(line) = line else { break };
         if !lightened && line.contains("Table 2: real-time flights") {
             lightened = true;
-            lighten();
+            lighten(child.id());
         }
         err.push_str(&line);
         err.push('\n');
@@ -80,10 +84,14 @@ fn paper_writes_the_report_and_its_figures() {
     let dir = base.join("out");
     // The lockstep parts twice give the same bytes: this run first, while Heavy is held.
     let again = base.join("again");
-    let (_, err, code) = paper(&again, &["--no-flights"], || {});
+    let (_, err, code) = paper(&again, &["--no-flights"], |_| {});
     assert_eq!(code, Some(0), "{err}");
-    let (stdout, err, code) = paper(&dir, &["--flight-s", "30", "--json"], || {
-        share.lighten(Share::Flight)
+    // `paper` was started at a heavy test's priority (nice 19): its flights, the processes it
+    // starts from here on, are flights like any other (at 2006ddc and cda1912 they were not, and
+    // the identification flight had 17-18 late periods of up to 245 ms beside a tunnel test).
+    let (stdout, err, code) = paper(&dir, &["--flight-s", "30", "--json"], |pid| {
+        share.lighten(Share::Flight);
+        althold_tests::normal_priority(pid);
     });
     println!("{err}");
     // Exit 1 says a result did not go the paper's way: the report says which; what it claims is
