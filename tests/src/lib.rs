@@ -240,11 +240,11 @@ fn priority(s: Share) -> u8 {
 /// flights. A real-time flight of a debug build takes 9 % of a core once it flies; starting its
 /// graph takes a core for a second or two, so flights start `STARTS_APART` (six started at once
 /// beside a tunnel missed their bands). Four flights at once, the most there was room for with 8
-/// units, kept the CPU 12-20 % busy (at 8bab039); with 12 units (six flights, or three beside a
-/// heavy test and a tunnel), the paper's identification flight had 18 late periods (up to 187
-/// ms) once in four runs, and its identified b21 missed by 18 % (at 2006ddc). Never two heavy
-/// ones: their polling processes, more than the cores, thrash (two lockstep benchmarks at once
-/// took 100 and 130 s, one after the other 10 and 15 s).
+/// units, kept the CPU 12-20 % busy (at 8bab039). 12 units (six flights) passed three runs of
+/// four; the fourth's failure (the paper's identification flight late) came back at 10 units
+/// and was the paper's flights running at a heavy test's nice 19 (`normal_priority`), so 12 may
+/// do: not measured since. Never two heavy ones: their polling processes, more than the cores,
+/// thrash (two lockstep benchmarks at once took 100 and 130 s, one after the other 10 and 15 s).
 const MACHINE: u32 = 10;
 
 struct Machine {
