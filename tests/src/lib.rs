@@ -79,6 +79,14 @@ fn clean_up_after_test(failed: bool) {
             for file in shm_leftovers(name) {
                 let _ = std::fs::remove_file(Path::new("/dev/shm").join(file));
             }
+            // And its static side (the `.service` file beside the `.dynamic` one, seen with it).
+            let prefix = althold_wire::iceoryx::prefix(name);
+            let services = Path::new("/tmp/iceoryx2/services");
+            for entry in std::fs::read_dir(services).into_iter().flatten().flatten() {
+                if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(entry.path());
+                }
+            }
         }
     }
     if !failed {
@@ -115,7 +123,7 @@ fn processes_naming(name: &str) -> Vec<u32> {
 pub enum Share {
     /// Processes whose timing nothing asserts, or short lockstep runs.
     Light,
-    /// A real-time flight whose band, loop delay or timing is asserted: up to five at once (see
+    /// A real-time flight whose band, loop delay or timing is asserted: up to four at once (see
     /// `MACHINE`).
     Flight,
     /// CPU-bound for seconds (long lockstep runs, sweeps, many-drone graphs, benchmarks whose
@@ -236,16 +244,16 @@ fn priority(s: Share) -> u8 {
     }
 }
 
-/// The machine, in units: 10 light tests or 5 flights, or a heavy test and a tunnel beside two
-/// flights. A real-time flight of a debug build takes 9 % of a core once it flies; starting its
+/// The machine, in units: 8 light tests or 4 flights, or a heavy test and a tunnel beside a
+/// flight. A real-time flight of a debug build takes 9 % of a core once it flies; starting its
 /// graph takes a core for a second or two, so flights start `STARTS_APART` (six started at once
-/// beside a tunnel missed their bands). Four flights at once, the most there was room for with 8
-/// units, kept the CPU 12-20 % busy (at 8bab039). 12 units (six flights) passed three runs of
-/// four; the fourth's failure (the paper's identification flight late) came back at 10 units
-/// and was the paper's flights running at a heavy test's nice 19 (`normal_priority`), so 12 may
-/// do: not measured since. Never two heavy ones: their polling processes, more than the cores,
+/// beside a tunnel missed their bands). Four flights at once kept the CPU 12-20 % busy (at
+/// 8bab039), but more did not hold: with 10 units (five flights), the navdata flood test left
+/// its band by 7 mm beside four other flights, two of them emulator flights (at 821866f; 12
+/// units passed three runs of four, the fourth failing for another cause, since mended:
+/// `normal_priority`). Never two heavy ones: their polling processes, more than the cores,
 /// thrash (two lockstep benchmarks at once took 100 and 130 s, one after the other 10 and 15 s).
-const MACHINE: u32 = 10;
+const MACHINE: u32 = 8;
 
 struct Machine {
     used: u32,
