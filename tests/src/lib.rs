@@ -158,6 +158,14 @@ fn set_thread_nice(nice: i32) {
     }
 }
 
+/// Puts the calling test thread at a heavy test's priority (`HEAVY_NICE`) or back at the normal
+/// one, where heavy tests yield the CPU at all (`heavy_yields`).
+fn heavy_priority(heavy: bool) {
+    if heavy_yields() {
+        set_thread_nice(if heavy { HEAVY_NICE } else { 0 });
+    }
+}
+
 /// Whether a heavy test yields the CPU (`HEAVY_NICE`), and so may run beside a tunnel test: only
 /// when this process may give a thread its normal priority back (CAP_SYS_NICE; CI runs as root),
 /// since a heavy test that becomes a flight (`Held::lighten`) needs it back. Asked once, of a
@@ -229,8 +237,8 @@ fn units(s: Share) -> u32 {
 }
 
 /// Which waiting test goes first when several fit: the heavy ones, then the tunnels (each kind a
-/// chain of tests run one at a time), then flights (mostly waiting, they fill the gaps), and the machine-wide
-/// ones last. An empty machine is easiest to have at the start, but waiting for it there held
+/// chain of tests run one at a time), then flights (mostly waiting, they fill the gaps), and the
+/// machine-wide ones last. An empty machine is easiest to have at the start, but waiting for it there held
 /// the chain back: at 4be3dd1 the machine-wide test waited 31 s for a flight that slipped in
 /// first, then ran 26 s, and no heavy test started before 56 s. At the end it waits only for the
 /// chain's last test.
@@ -370,8 +378,8 @@ fn wait_for(share: Share, ahead: bool) -> Held {
     }
     drop(m);
     MACHINE_FREED.notify_all();
-    if share == Share::Heavy && heavy_yields() {
-        set_thread_nice(HEAVY_NICE);
+    if share == Share::Heavy {
+        heavy_priority(true);
     }
     Held {
         share,
@@ -404,8 +412,8 @@ impl Held {
         }
         drop(m);
         MACHINE_FREED.notify_all();
-        if self.share == Share::Heavy && to != Share::Heavy && heavy_yields() {
-            set_thread_nice(0);
+        if self.share == Share::Heavy && to != Share::Heavy {
+            heavy_priority(false);
         }
         self.lightened_from.get_or_insert(self.share);
         self.share = to;
@@ -422,8 +430,8 @@ impl Drop for Held {
         MACHINE_FREED.notify_all();
         // libtest runs each test on a thread of its own, but on its main thread with
         // `--test-threads 1`: the next test there starts at the normal priority.
-        if self.share == Share::Heavy && heavy_yields() {
-            set_thread_nice(0);
+        if self.share == Share::Heavy {
+            heavy_priority(false);
         }
         // One line per test, for .ci/run's slowest tests (appended in one write: tests finish
         // at once in many threads).
