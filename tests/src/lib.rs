@@ -79,9 +79,12 @@ fn clean_up_after_test(failed: bool) {
             for file in shm_leftovers(name) {
                 let _ = std::fs::remove_file(Path::new("/dev/shm").join(file));
             }
-            // And its static side (the `.service` file beside the `.dynamic` one, seen with it).
+            // And its static side (the `.service` file beside the `.dynamic` one, seen with it),
+            // in the service folder of the graph's own iceoryx2 config.
+            let Ok(services) = althold_wire::iceoryx::service_dir(name) else {
+                continue;
+            };
             let prefix = althold_wire::iceoryx::prefix(name);
-            let services = Path::new("/tmp/iceoryx2/services");
             for entry in std::fs::read_dir(services).into_iter().flatten().flatten() {
                 if entry.file_name().to_string_lossy().starts_with(&prefix) {
                     let _ = std::fs::remove_file(entry.path());

@@ -23,6 +23,13 @@ pub fn prefix(name: &str) -> String {
     format!("alth_{name}_")
 }
 
+/// Where iceoryx2 keeps the static files of graph `name`'s services (`<prefix>….service`), from
+/// its config, not from a copy of iceoryx2's default folder.
+pub fn service_dir(name: &str) -> Result<std::path::PathBuf> {
+    let dir = config(name)?.global.service_dir();
+    Ok(String::from_utf8_lossy(dir.as_bytes()).into_owned().into())
+}
+
 /// The iceoryx2 config of graph `name`: defaults plus the graph's prefix. Built in code, so no
 /// config file lookup (and no warning about a missing one) happens.
 pub fn config(name: &str) -> Result<Config> {
@@ -38,4 +45,16 @@ pub fn config(name: &str) -> Result<Config> {
         .publish_subscribe
         .subscriber_expired_connection_buffer = 2 * crate::graph::MAX_PUBLISHERS;
     Ok(config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_graphs_service_files_are_in_iceoryx2s_service_folder() {
+        let dir = service_dir("g1").unwrap();
+        assert_eq!(dir, std::path::PathBuf::from("/tmp/iceoryx2/services"));
+        assert!(service_dir("not a name").is_err());
+    }
 }
