@@ -507,6 +507,14 @@ pub fn shm_leftovers(name: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// A failed command's stderr for an assertion message: its last lines (where the error is)
+/// first, then the whole of it. A long message may be read cut short in the middle.
+pub fn why_first(stderr: &str) -> String {
+    let lines: Vec<&str> = stderr.lines().collect();
+    let last = lines[lines.len().saturating_sub(6)..].join("\n");
+    format!("it ended with:\n{last}\n\nall of it:\n{stderr}")
+}
+
 /// Pids of live processes whose command line contains `needle` (e.g. a test's run directory).
 pub fn processes_with(needle: &str) -> Vec<u32> {
     let mut out = Vec::new();

@@ -78,9 +78,35 @@ struct Proc {
     last_beat: Option<Instant>,
     last_processed: u64,
     started: Instant,
+    /// Time since its last heartbeat (or its start, before the first) that the supervisor
+    /// itself was not running: the process's silence then is not the process's. A machine that
+    /// freezes or starves stops the supervisor too, and the heartbeats due meanwhile come only
+    /// once it runs again (a frozen lockstep run was stopped as hung at once: 3 s without a beat).
+    unwatched: Duration,
 }
 
 impl Proc {
+    /// How long it has been silent while the supervisor watched.
+    fn quiet(&self) -> Duration {
+        self.last_beat
+            .map_or(self.started.elapsed(), |b| b.elapsed())
+            .saturating_sub(self.unwatched)
+    }
+
+    /// Whether it is silent past `limit`, and had the time to beat at all (its first beat may
+    /// take the graph's connect timeout).
+    fn silent_past(&self, limit: Duration, connect_timeout: Duration) -> bool {
+        let had_time =
+            self.started.elapsed().saturating_sub(self.unwatched) > limit + connect_timeout;
+        self.quiet() > limit && (self.last_beat.is_some() || had_time)
+    }
+
+    /// A heartbeat from it.
+    fn beat(&mut self) {
+        self.last_beat = Some(Instant::now());
+        self.unwatched = Duration::ZERO;
+    }
+
     fn poll(&mut self) -> Option<ExitStatus> {
         if self.status.is_none()
             && let Ok(Some(s)) = self.child.try_wait()
@@ -389,6 +415,7 @@ fn start(
         last_beat: None,
         last_processed: 0,
         started: Instant::now(),
+        unwatched: Duration::ZERO,
     })
 }
 
@@ -462,7 +489,7 @@ fn wait_ready(
             {
                 ready[i] = true;
                 // Its first beat: a process that goes silent before its next one is seen.
-                procs[i].last_beat = Some(Instant::now());
+                procs[i].beat();
             }
         })?;
         for p in procs.iter_mut() {
@@ -540,15 +567,13 @@ impl StallWatch {
         let sv = &cfg.supervision;
         if sv.hung_after_beats > 0 {
             let limit = althold_wire::graph::HEARTBEAT_PERIOD * sv.hung_after_beats;
+            let connect_timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
             for p in procs.iter_mut() {
-                let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
-                let grace = p.started.elapsed()
-                    > limit + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
                 if p.restart_at.is_none()
                     && p.poll().is_none()
-                    && quiet > limit
-                    && (p.last_beat.is_some() || grace)
+                    && p.silent_past(limit, connect_timeout)
                 {
+                    let quiet = p.quiet();
                     return Some(format!(
                         "the {} process (pid {}) sent no heartbeat for {:.1} s (stopped, or stuck \
                          in its work): every lockstep step waits for it, and lockstep restarts \
@@ -1076,15 +1101,10 @@ fn kill_hung(procs: &mut [Proc], ctx: &Ctx) {
         return;
     }
     let limit = althold_wire::graph::HEARTBEAT_PERIOD * sv.hung_after_beats;
+    let connect_timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
     for p in procs.iter_mut() {
-        let quiet = p.last_beat.map_or(p.started.elapsed(), |b| b.elapsed());
-        let grace =
-            p.started.elapsed() > limit + Duration::from_secs(cfg.graph.connect_timeout_s as u64);
-        if p.restart_at.is_none()
-            && p.poll().is_none()
-            && quiet > limit
-            && (p.last_beat.is_some() || grace)
-        {
+        if p.restart_at.is_none() && p.poll().is_none() && p.silent_past(limit, connect_timeout) {
+            let quiet = p.quiet();
             tracing::warn!(
                 "the {} process sent no heartbeat for {:?}: killing it",
                 p.label,
@@ -1465,7 +1485,7 @@ impl Watch {
             .iter_mut()
             .find(|p| p.child.id() == s.pid && p.role as u32 == s.role)
         {
-            p.last_beat = Some(Instant::now());
+            p.beat();
             if s.role == drone_side as u32 && s.drone_id == p.drone + id {
                 p.last_processed = s.processed;
             }
@@ -1507,6 +1527,12 @@ impl Watch {
     }
 }
 
+/// A look at the graph this much later than due means the supervisor was not running: the
+/// time is not counted against a child's heartbeats or a lockstep run's steps
+/// ([`Proc::unwatched`]). A look that is merely slow is discounted too, which only delays
+/// finding a hung child by as long.
+const AWAY: Duration = Duration::from_millis(100);
+
 /// The supervisor's loop: looks at the graph every tick until the run ends, and says how.
 fn supervise(procs: &mut [Proc], ctx: &Ctx, ports: &LauncherPorts, watch: &mut Watch) -> End {
     let opts = ctx.opts;
@@ -1518,9 +1544,20 @@ fn supervise(procs: &mut [Proc], ctx: &Ctx, ports: &LauncherPorts, watch: &mut W
     } else {
         Duration::from_millis(10)
     };
+    let mut looked = Instant::now();
     loop {
         if althold_runtime::runtime::sleep_or_stop(&ports.node, tick) {
             return End::Signal;
+        }
+        // A look that came long after the last one: the supervisor did not run meanwhile (the
+        // machine froze, or starved it), and neither, maybe, did its children.
+        let away = looked.elapsed().saturating_sub(tick);
+        looked = Instant::now();
+        if away >= AWAY {
+            for p in procs.iter_mut() {
+                p.unwatched += away;
+            }
+            watch.stall.since += away;
         }
         let _ = ports.status_rx.drain(|_, s| watch.take(&s, procs, ctx));
         watch.show(opts);

@@ -395,9 +395,19 @@ struct Following<'r> {
     differences: Vec<Difference>,
     /// Commands the twin delivered to the plant (drone/command), in order.
     to_plant: Vec<Command>,
+    /// When tick 0 was due on the flight's clock, and the period: tick k is due at
+    /// t0 + k·Ts. The recording has when each tick ran; none runs before it is due, so t0 is
+    /// the earliest of time(k) − k·Ts.
+    t0_ns: u64,
+    ts_ns: u64,
 }
 
 impl Following<'_> {
+    /// When tick `k` was due on the flight's clock.
+    fn due_ns(&self, k: u64) -> u64 {
+        self.t0_ns + k * self.ts_ns
+    }
+
     /// Why the recorded plant applied command `applied` at tick `k` where the twin holds `twin`.
     fn cause(&self, k: u64, applied: u64, twin: u64, tick_ns: u64) -> (String, bool) {
         let no = althold_wire::sample::NO_COMMAND;
@@ -467,16 +477,24 @@ impl Following<'_> {
         }
         // The plant's tick ran late (a starved process, the start of a loaded flight): by then
         // a newer command had arrived, after the tick was due, and real time applies what has
-        // arrived when the tick runs.
+        // arrived when the tick runs. A plant more than a period late takes its missed ticks
+        // back to back, each with the newest command that had arrived: the recording shows it,
+        // as the tick before this one taken after the command arrived.
+        let due = self.due_ns(k);
         if let Some((at, _)) = self.delivered.get(&applied)
             && applied != no
-            && *at >= tick_ns
+            && *at >= due
+            && (*at >= tick_ns
+                || k.checked_sub(1)
+                    .and_then(|before| self.recorded.get(&before))
+                    .is_some_and(|m| m.time_ns >= *at))
         {
             return (
                 format!(
-                    "late tick: the plant ran tick {k} after u({applied}) arrived, {:.1} ms after \
-                     the tick was due (the twin applies u({twin}), due then)",
-                    (*at - tick_ns) as f64 / 1e6
+                    "late tick: the plant ran tick {k} {:.1} ms after it was due, after u({applied}) \
+                     arrived ({:.1} ms after the tick was due; the twin applies u({twin}), due then)",
+                    tick_ns.saturating_sub(due) as f64 / 1e6,
+                    (*at - due) as f64 / 1e6
                 ),
                 true,
             );
@@ -854,6 +872,12 @@ impl<'r> Following<'r> {
         delivered: &'r HashMap<u64, (u64, Command)>,
         link_changed_at: Vec<u64>,
     ) -> Result<Self> {
+        let ts_ns = cfg.model.ts_ns();
+        let t0_ns = recorded
+            .iter()
+            .map(|(k, m)| i128::from(m.time_ns) - i128::from(k * ts_ns))
+            .min()
+            .map_or(0, |t0| t0.clamp(0, i128::from(u64::MAX)) as u64);
         Ok(Following {
             plant: PlantTask::new(cfg)?,
             rec,
@@ -865,6 +889,8 @@ impl<'r> Following<'r> {
             failsafe: recorded_failsafe(rec),
             differences: Vec::new(),
             to_plant: Vec::new(),
+            t0_ns,
+            ts_ns,
         })
     }
 }
@@ -1247,6 +1273,86 @@ mod tests {
             "the default link acts in whole periods"
         );
         drone.cause(160, 153, 154, tick_ns)
+    }
+
+    /// Why tick `k` applied u(`applied`) where the twin applies u(`twin`), on a flight's clock
+    /// (tick 0 due at 5 s, ticks on time unless `taken` says when), with u(seq) stamped at
+    /// `stamped[seq]`.
+    fn cause_on_a_clock(
+        taken: &[(u64, u64, u64)],
+        stamped: &[(u64, u64)],
+        (k, applied, twin): (u64, u64, u64),
+    ) -> (String, bool) {
+        let cfg = GraphConfig::default();
+        let rec = Recording::default();
+        let ts = cfg.model.ts_ns();
+        let mut recorded: HashMap<u64, Measurement> = (100..=130)
+            .map(|k| {
+                let m = Measurement {
+                    seq: k,
+                    applied_cmd_seq: k - 6,
+                    time_ns: T0 + k * ts,
+                    ..Default::default()
+                };
+                (k, m)
+            })
+            .collect();
+        for &(k, applied_cmd_seq, time_ns) in taken {
+            let m = recorded.get_mut(&k).unwrap();
+            (m.applied_cmd_seq, m.time_ns) = (applied_cmd_seq, time_ns);
+        }
+        let delivered: HashMap<u64, (u64, Command)> = stamped
+            .iter()
+            .map(|&(seq, at)| {
+                let command = Command {
+                    seq,
+                    ..Default::default()
+                };
+                (seq, (at, command))
+            })
+            .collect();
+        let drone = Following::new(&rec, &cfg, &recorded, &delivered, Vec::new()).unwrap();
+        assert_eq!(drone.due_ns(117), T0 + 117 * ts);
+        drone.cause(k, applied, twin, recorded[&k].time_ns)
+    }
+
+    /// When tick 0 was due on the flight's clock of [`cause_on_a_clock`].
+    const T0: u64 = 5_000_000_000;
+
+    #[test]
+    fn a_plant_late_by_periods_takes_its_ticks_with_the_newest_command() {
+        // As in a flight whose plant stopped for 0.4 s after tick 116: ticks 117-123 taken back
+        // to back 392 ms after tick 117 was due, u(112)-u(116) stamped 1 ms after ticks 117-121
+        // were due. Tick 118 applied u(116) where the twin applies u(112).
+        let ts = GraphConfig::default().model.ts_ns();
+        let resumed = T0 + 117 * ts + 392_000_000;
+        let taken: Vec<_> = (117..=123)
+            .map(|k| (k, if k == 117 { 111 } else { 116 }, resumed))
+            .collect();
+        let stamped: Vec<_> = (111..=116)
+            .map(|seq| (seq, T0 + (seq + 5) * ts + 1_000_000))
+            .collect();
+        let (why, explained) = cause_on_a_clock(&taken, &stamped, (118, 116, 112));
+        assert!(explained && why.starts_with("late tick"), "{why}");
+        assert!(
+            why.contains("ran tick 118 327.0 ms after it was due"),
+            "{why}"
+        );
+    }
+
+    #[test]
+    fn a_command_applied_before_its_period_by_a_plant_on_time_is_not_explained() {
+        // Tick 117 on time, tick 118 30 ms late: u(113), stamped 10 ms after tick 118 was due,
+        // reached the plant before it took tick 118, and drives x(119); nothing made the plant
+        // take it for x(118).
+        let ts = GraphConfig::default().model.ts_ns();
+        let due_118 = T0 + 118 * ts;
+        let (why, explained) = cause_on_a_clock(
+            &[(118, 113, due_118 + 30_000_000)],
+            &[(112, due_118 - ts + 1_000_000), (113, due_118 + 10_000_000)],
+            (118, 113, 112),
+        );
+        assert!(!explained, "{why}");
     }
 
     #[test]

@@ -235,7 +235,7 @@ fn bench_lockstep_reports_every_configuration() {
     let (code, out, err) = run(&[
         "bench", "lockstep", "--steps", "300", "--name", &name, "--json",
     ]);
-    assert_eq!(code, 0, "{err}");
+    assert_eq!(code, 0, "{}", althold_tests::why_first(&err));
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     for key in [
         "ring_laps_per_s",

@@ -1426,3 +1426,77 @@ fn frictions_of_the_command_line_are_answered() {
         "{s}"
     );
 }
+
+/// Stops graph `g` whole (its launcher and every process it started) for `secs`, as a machine
+/// that freezes (a VM the host stops) or starves it; the launcher goes on first, its processes
+/// 0.1 s later, so that it looks before any of them can beat.
+fn freeze(g: &Graph, secs: u64) {
+    use althold_runtime::sys::{Signal, signal};
+    let launcher = g.child.as_ref().expect("the graph runs").id();
+    let children = g.children();
+    assert!(children.len() >= 4, "{children:?}");
+    for &pid in std::iter::once(&launcher).chain(&children) {
+        assert!(signal(pid, Signal::STOP).expect("signal"), "{pid} is gone");
+    }
+    std::thread::sleep(Duration::from_secs(secs));
+    let _ = signal(launcher, Signal::CONT);
+    std::thread::sleep(Duration::from_millis(100));
+    for &pid in &children {
+        let _ = signal(pid, Signal::CONT);
+    }
+}
+
+/// A machine frozen for 3 s (longer than the 2 s of silence that makes a process hung) is not a
+/// hung process: the supervisor counts only the silence it was awake to see. It counted the
+/// freeze, killed a real-time flight's processes as hung, and stopped a lockstep run (a lockstep
+/// benchmark failed so in CI, at fd38779).
+#[test]
+fn a_frozen_machine_is_not_a_hung_process() {
+    let _share = share(Share::Light);
+    let mut g = Graph::start(bin(), "frozen", &[]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    freeze(&g, 3);
+    // Past the 2 s a silent process is given, counted from when the launcher went on.
+    std::thread::sleep(Duration::from_secs(3));
+    g.signal(althold_runtime::sys::Signal::INT);
+    let status = g.wait(Duration::from_secs(20)).expect("up ends");
+    let log = g.log();
+    assert!(status.success(), "{log}");
+    assert!(!log.contains("sent no heartbeat"), "{log}");
+    let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
+    assert!(
+        rec.supervision.iter().all(
+            |(_, e)| e.kind != althold_wire::sample::supervision_kind::HUNG
+                && e.kind != althold_wire::sample::supervision_kind::RESTARTED
+        ),
+        "{:?}",
+        rec.supervision
+    );
+}
+
+/// The same in lockstep, where a hung process stops the run (it restarts nothing).
+#[test]
+fn a_frozen_machine_does_not_stop_a_lockstep_run() {
+    // Heavy: it steps as fast as it can for seconds.
+    let _share = share(Share::Heavy);
+    let mut g = Graph::start(bin(), "frozenls", &["--lockstep", "--steps", "100000000"]);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    freeze(&g, 3);
+    std::thread::sleep(Duration::from_secs(3));
+    g.signal(althold_runtime::sys::Signal::INT);
+    let status = g.wait(Duration::from_secs(20)).expect("up ends");
+    let log = g.log();
+    assert!(status.success(), "{log}");
+    assert!(
+        !log.contains("sent no heartbeat") && !log.contains("stalled"),
+        "{log}"
+    );
+}

@@ -46,7 +46,13 @@ fn all_explained(run: &Path) -> usize {
     println!("{text}");
     let c = &r["closed_loop"];
     let diffs = c["differences"].as_array().unwrap();
-    assert_eq!(c["unexplained"], 0, "{text}");
+    // The unexplained first: a failure's message may be read cut short.
+    let unexplained: String = text
+        .lines()
+        .filter(|l| l.ends_with("[UNEXPLAINED]"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(c["unexplained"], 0, "{unexplained}\nall of it:\n{text}");
     assert_eq!(code, 0, "{text}");
     for ch in [
         "drone/measurement",
@@ -128,9 +134,10 @@ fn a_real_time_flight_is_its_lockstep_twin() {
     println!("idle machine: {n} differing samples, every one explained");
 }
 
-/// Loaded: two CPU hogs for the whole flight, and the controller stopped for 0.3 s (SIGSTOP,
-/// SIGCONT), which makes commands late for certain. The controller must also survive it: a
-/// stopped-and-continued process gets EINTR from its wait, which is not a stop.
+/// Loaded: two CPU hogs for the whole flight, the controller stopped for 0.3 s (SIGSTOP,
+/// SIGCONT), which makes commands late for certain, and then the plant for 0.4 s, which makes
+/// its ticks late. The controller must also survive it: a stopped-and-continued process gets
+/// EINTR from its wait, which is not a stop.
 #[cfg(feature = "realtime")]
 #[test]
 fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
@@ -157,6 +164,24 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
             althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::CONT)
                 .expect("signal"),
             "the process was already gone"
+        );
+        // Then the plant, for 0.4 s (six periods): it takes the ticks it missed back to back,
+        // each with the newest command that had arrived, which the twin applies in their own
+        // periods (unexplained until 2026-12-24: the explanation compared arrivals with when
+        // the late tick ran, not with when it was due).
+        std::thread::sleep(Duration::from_secs(2));
+        let plant = processes_with(&format!("node plant --config {}", g.run_dir().display()));
+        assert_eq!(plant.len(), 1);
+        assert!(
+            althold_runtime::sys::signal(plant[0], althold_runtime::sys::Signal::STOP)
+                .expect("signal"),
+            "the plant was already gone"
+        );
+        std::thread::sleep(Duration::from_millis(400));
+        assert!(
+            althold_runtime::sys::signal(plant[0], althold_runtime::sys::Signal::CONT)
+                .expect("signal"),
+            "the plant was already gone"
         );
     });
     assert!(!g.log().contains("died"), "{}", g.log());
