@@ -155,15 +155,26 @@ pub fn remove_graph_resources(graph: &str) -> Result<bool> {
 /// does this at the end of its run; this is for the processes that outlive it (its children
 /// after a SIGKILL of it, `top` left open while the graph ended): the last one out cleans up.
 /// Of several leaving at once, the one holding the lock waits up to 1 s (`LEAVE_WAIT`) for the others
-/// to be gone (they cannot take the lock meanwhile), then removes what is left.
+/// to be gone, then removes what is left; the others wait for the lock and look again, so
+/// that the last one out looks last, however slowly each leaves.
 pub fn leave(graph: &str) {
     if validate_graph_name(graph).is_err() || !lock_path(graph).parent().is_some_and(|d| d.is_dir())
     {
         return;
     }
-    // A launcher holds the lock while its graph runs (it cleans up itself); so does a leaver.
-    let Ok(lock) = GraphLock::acquire(graph) else {
-        return;
+    // A launcher holds the lock while its graph runs (it cleans up itself): leave it to it. A
+    // leaver holds it while it looks: wait for it. Given up at once (as it was), the last one
+    // out could find the lock taken by a leaver whose wait ended before it dropped its node,
+    // and the graph's files stayed (seen in CI under load, at 54a56cd).
+    let asked = std::time::Instant::now();
+    let lock = loop {
+        match GraphLock::acquire_as(graph, LEAVING) {
+            Ok(lock) => break lock,
+            Err(_) if asked.elapsed() < LEAVE_WAIT * 10 && held_by_a_leaver(graph) => {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            Err(_) => return,
+        }
     };
     remove_abandoned_segments(graph);
     // The others leaving at the same moment (the children of a killed launcher) cannot take the
@@ -188,6 +199,17 @@ pub fn leave(graph: &str) {
 
 /// How long [`leave`] waits for the others of a launcher-less graph to be gone.
 const LEAVE_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// What a leaver writes after its pid in the graph's lock file; a launcher writes its pid alone.
+const LEAVING: &str = "leaving";
+
+/// Whether graph `graph`'s lock is held by a leaver, or its holder has not yet said who it is
+/// (it writes right after it takes the lock).
+fn held_by_a_leaver(graph: &str) -> bool {
+    let holder = std::fs::read_to_string(lock_path(graph)).unwrap_or_default();
+    let holder = holder.trim();
+    holder.is_empty() || holder.ends_with(LEAVING)
+}
 
 /// The part of [`remove_graph_resources`] after the dead nodes: iceoryx2's node counter and
 /// orphaned node files. Only for a caller that has just seen no node of the graph alive (with
@@ -277,6 +299,12 @@ pub struct GraphLock {
 impl GraphLock {
     /// Takes the lock or fails at once naming the process that holds it.
     pub fn acquire(name: &str) -> Result<GraphLock> {
+        Self::acquire_as(name, "")
+    }
+
+    /// Like [`GraphLock::acquire`], saying after its pid in the file what it holds it for
+    /// (empty: a launcher).
+    fn acquire_as(name: &str, what: &str) -> Result<GraphLock> {
         use std::io::{Read, Seek, Write};
         use std::os::unix::fs::MetadataExt;
         validate_graph_name(name)?;
@@ -306,6 +334,13 @@ impl GraphLock {
                     let mut holder = String::new();
                     let _ = file.read_to_string(&mut holder);
                     let holder = holder.trim();
+                    if let Some(pid) = holder.strip_suffix(LEAVING) {
+                        bail!(
+                            "the last process of a graph named {name:?} (pid {}) is cleaning up \
+                             after it; try again in a second",
+                            pid.trim()
+                        );
+                    }
                     bail!(
                         "a graph named {name:?} is already running{}; stop it first or pick \
                          another name with --name",
@@ -329,7 +364,7 @@ impl GraphLock {
             }
             file.set_len(0)
                 .and_then(|()| file.rewind())
-                .and_then(|()| writeln!(file, "{}", std::process::id()))
+                .and_then(|()| writeln!(file, "{} {what}", std::process::id()))
                 .with_context(|| format!("cannot write {}", path.display()))?;
             return Ok(GraphLock { file, path });
         }
@@ -366,6 +401,50 @@ mod lock_tests {
         assert!(!super::lock_path(&name).exists());
         let b = GraphLock::acquire(&name).expect("lock after release");
         drop(b);
+    }
+
+    /// Files of graph `graph` in /dev/shm.
+    fn shm_of(graph: &str) -> Vec<String> {
+        let prefix = althold_wire::iceoryx::prefix(graph);
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&prefix))
+            .collect()
+    }
+
+    /// The last one out of a graph whose launcher is gone cleans up even when another leaver
+    /// holds the lock (it waits for it, then looks itself); while a launcher holds it, it leaves
+    /// the graph to the launcher at once.
+    #[test]
+    fn the_last_one_out_waits_for_another_leaver_not_for_a_launcher() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let graph = format!("leavetest{}", std::process::id());
+        // A node made and dropped leaves iceoryx2's node counter, which `leave` removes.
+        let joined = || drop(super::create(&graph, althold_wire::graph::Role::Tool, 0).unwrap());
+        for (what, leaver) in [("a leaver", true), ("a launcher", false)] {
+            joined();
+            assert!(!shm_of(&graph).is_empty(), "{what}");
+            let held =
+                GraphLock::acquire_as(&graph, if leaver { super::LEAVING } else { "" }).unwrap();
+            let released = AtomicBool::new(false);
+            std::thread::scope(|s| {
+                s.spawn(|| {
+                    std::thread::sleep(std::time::Duration::from_millis(300));
+                    released.store(true, Ordering::SeqCst);
+                    drop(held);
+                });
+                super::leave(&graph);
+                assert_eq!(released.load(Ordering::SeqCst), leaver, "{what}");
+            });
+            if leaver {
+                assert!(shm_of(&graph).is_empty(), "{what}: {:?}", shm_of(&graph));
+            } else {
+                assert!(!shm_of(&graph).is_empty(), "{what}");
+                assert!(super::remove_graph_resources(&graph).unwrap());
+            }
+        }
     }
 
     /// An empty segment of the graph older than a second is removed; a fresh empty one (its

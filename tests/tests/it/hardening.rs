@@ -1306,7 +1306,11 @@ fn an_aborted_lockstep_run_is_reported_as_aborted() {
     let g = lockstep_run(50);
     let r = g.report_json(bin(), &[]);
     assert!(r["aborted"].is_null(), "{r}");
-    assert!(wait_until(Duration::from_secs(5), || shm_leftovers(&name).is_empty()));
+    assert!(
+        wait_until(Duration::from_secs(5), || shm_leftovers(&name).is_empty()),
+        "left by the killed launcher's graph: {:?}",
+        shm_leftovers(&name)
+    );
 }
 
 /// Issue 29, frictions: flags and values that were taken silently, or refused in clap's words,
