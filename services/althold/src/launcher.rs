@@ -671,12 +671,45 @@ fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
     }
 }
 
+/// Grace periods more that [`stop`] gives a process that spent its grace waiting for a CPU.
+const STARVED_GRACES: u32 = 10;
+
 fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
+    let waited = |p: &Proc| crate::procfs::cpu_wait_ns(p.child.id()).unwrap_or(0);
+    let mut before = Vec::new();
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         p.asked_to_stop = true;
+        before.push((p.child.id(), waited(p)));
         p.signal(Signal::TERM);
     }
     wait_all(procs, roles, timeout);
+    // A process that spent half its grace or more waiting for a CPU (a starved machine; a niced
+    // graph beside busy ones) was not given the time to stop: it gets the grace again, and is
+    // killed once it had the CPU for a grace and did not stop. A lockstep run at nice 19 in CI
+    // had its controller killed 2 s after it had said "stopped", and failed (at 875c82f).
+    for _ in 0..STARVED_GRACES {
+        let mut starved = false;
+        for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
+            let Some(at) = before.iter_mut().find(|(pid, _)| *pid == p.child.id()) else {
+                continue;
+            };
+            let now = waited(p);
+            if p.poll().is_none() && now.saturating_sub(at.1) >= timeout.as_nanos() as u64 / 2 {
+                tracing::info!(
+                    "{} waited {:.1} s of its {:?} to stop for a CPU: given more time",
+                    p.label,
+                    now.saturating_sub(at.1) as f64 / 1e9,
+                    timeout
+                );
+                starved = true;
+            }
+            at.1 = now;
+        }
+        if !starved {
+            break;
+        }
+        wait_all(procs, roles, timeout);
+    }
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         if p.poll().is_none() {
             tracing::warn!("{} did not stop within {:?}: killing it", p.label, timeout);

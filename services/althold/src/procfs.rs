@@ -1,5 +1,6 @@
-//! The one reader of `/proc` (`top` and `bench`): a process's state, parent and CPU time, its
-//! resident memory and command line, and the machine's CPU time. The graph runs on Linux, and
+//! The one reader of `/proc` (`top`, `bench` and the launcher): a process's state, parent and
+//! CPU time, how long it waited for a CPU, its resident memory and command line, and the
+//! machine's CPU time. The graph runs on Linux, and
 //! `/proc` is how Linux tells these; a process that is gone reads as `None`.
 
 /// What `/proc/PID/stat` says of a process.
@@ -35,6 +36,19 @@ fn parse_stat(line: &str) -> Option<Stat> {
 /// Process `pid`'s stat, if it exists.
 pub fn stat(pid: u32) -> Option<Stat> {
     parse_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
+}
+
+/// How long the threads of process `pid` have waited, runnable, for a CPU (ns; the second field
+/// of each `/proc/PID/task/TID/schedstat`): time it wanted to run and the machine did not let it.
+pub fn cpu_wait_ns(pid: u32) -> Option<u64> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    Some(
+        tasks
+            .flatten()
+            .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+            .filter_map(|s| s.split_whitespace().nth(1)?.parse::<u64>().ok())
+            .sum(),
+    )
 }
 
 /// Resident memory of `pid` in KiB (`/proc/PID/statm`'s second field, in pages).
