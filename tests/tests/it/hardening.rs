@@ -1450,6 +1450,25 @@ fn freeze(g: &Graph, secs: u64) {
     }
 }
 
+/// Starts graph `tag` with `args`, freezes it whole for 3 s once connected ([`freeze`]), lets
+/// it run 3 s more (past the 2 s a silent process is given, counted from when the launcher went
+/// on), stops it with SIGINT and checks that it exited 0; returns it and its log.
+fn frozen_run(tag: &str, args: &[&str]) -> (Graph, String) {
+    let mut g = Graph::start(bin(), tag, args);
+    assert!(
+        g.wait_for_log("graph connected", Duration::from_secs(30)),
+        "{}",
+        g.log()
+    );
+    freeze(&g, 3);
+    std::thread::sleep(Duration::from_secs(3));
+    g.signal(althold_runtime::sys::Signal::INT);
+    let status = g.wait(Duration::from_secs(20)).expect("up ends");
+    let log = g.log();
+    assert!(status.success(), "{log}");
+    (g, log)
+}
+
 /// A machine frozen for 3 s (longer than the 2 s of silence that makes a process hung) is not a
 /// hung process: the supervisor counts only the silence it was awake to see. It counted the
 /// freeze, killed a real-time flight's processes as hung, and stopped a lockstep run (a lockstep
@@ -1457,19 +1476,7 @@ fn freeze(g: &Graph, secs: u64) {
 #[test]
 fn a_frozen_machine_is_not_a_hung_process() {
     let _share = share(Share::Light);
-    let mut g = Graph::start(bin(), "frozen", &[]);
-    assert!(
-        g.wait_for_log("graph connected", Duration::from_secs(30)),
-        "{}",
-        g.log()
-    );
-    freeze(&g, 3);
-    // Past the 2 s a silent process is given, counted from when the launcher went on.
-    std::thread::sleep(Duration::from_secs(3));
-    g.signal(althold_runtime::sys::Signal::INT);
-    let status = g.wait(Duration::from_secs(20)).expect("up ends");
-    let log = g.log();
-    assert!(status.success(), "{log}");
+    let (g, log) = frozen_run("frozen", &[]);
     assert!(!log.contains("sent no heartbeat"), "{log}");
     let rec = althold_recorder::mcap_io::read(&g.run_dir()).unwrap();
     assert!(
@@ -1487,18 +1494,7 @@ fn a_frozen_machine_is_not_a_hung_process() {
 fn a_frozen_machine_does_not_stop_a_lockstep_run() {
     // Heavy: it steps as fast as it can for seconds.
     let _share = share(Share::Heavy);
-    let mut g = Graph::start(bin(), "frozenls", &["--lockstep", "--steps", "100000000"]);
-    assert!(
-        g.wait_for_log("graph connected", Duration::from_secs(30)),
-        "{}",
-        g.log()
-    );
-    freeze(&g, 3);
-    std::thread::sleep(Duration::from_secs(3));
-    g.signal(althold_runtime::sys::Signal::INT);
-    let status = g.wait(Duration::from_secs(20)).expect("up ends");
-    let log = g.log();
-    assert!(status.success(), "{log}");
+    let (_g, log) = frozen_run("frozenls", &["--lockstep", "--steps", "100000000"]);
     assert!(
         !log.contains("sent no heartbeat") && !log.contains("stalled"),
         "{log}"

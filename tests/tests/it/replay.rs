@@ -134,6 +134,22 @@ fn a_real_time_flight_is_its_lockstep_twin() {
     println!("idle machine: {n} differing samples, every one explained");
 }
 
+/// Stops graph `g`'s `role` process (SIGSTOP) for `ms`, then lets it go on (SIGCONT).
+fn pause(g: &Graph, role: &str, ms: u64) {
+    let pids = processes_with(&format!("node {role} --config {}", g.run_dir().display()));
+    assert_eq!(pids.len(), 1, "{role}");
+    for (signal, wait) in [
+        (althold_runtime::sys::Signal::STOP, ms),
+        (althold_runtime::sys::Signal::CONT, 0),
+    ] {
+        assert!(
+            althold_runtime::sys::signal(pids[0], signal).expect("signal"),
+            "the {role} process was already gone"
+        );
+        std::thread::sleep(Duration::from_millis(wait));
+    }
+}
+
 /// Loaded: two CPU hogs for the whole flight, the controller stopped for 0.3 s (SIGSTOP,
 /// SIGCONT), which makes commands late for certain, and then the plant for 0.4 s, which makes
 /// its ticks late. The controller must also survive it: a stopped-and-continued process gets
@@ -149,40 +165,13 @@ fn a_loaded_real_time_flight_differs_only_where_the_recording_says_why() {
     // 6 s (past the start's warm-up): the test holds the whole machine, so it flies no longer.
     let g = flight("rpload", 15, |g| {
         std::thread::sleep(Duration::from_secs(6));
-        let pids = processes_with(&format!(
-            "node controller --config {}",
-            g.run_dir().display()
-        ));
-        assert_eq!(pids.len(), 1);
-        assert!(
-            althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::STOP)
-                .expect("signal"),
-            "the process was already gone"
-        );
-        std::thread::sleep(Duration::from_millis(300));
-        assert!(
-            althold_runtime::sys::signal(pids[0], althold_runtime::sys::Signal::CONT)
-                .expect("signal"),
-            "the process was already gone"
-        );
+        pause(g, "controller", 300);
         // Then the plant, for 0.4 s (six periods): it takes the ticks it missed back to back,
         // each with the newest command that had arrived, which the twin applies in their own
         // periods (unexplained until 2026-12-24: the explanation compared arrivals with when
         // the late tick ran, not with when it was due).
         std::thread::sleep(Duration::from_secs(2));
-        let plant = processes_with(&format!("node plant --config {}", g.run_dir().display()));
-        assert_eq!(plant.len(), 1);
-        assert!(
-            althold_runtime::sys::signal(plant[0], althold_runtime::sys::Signal::STOP)
-                .expect("signal"),
-            "the plant was already gone"
-        );
-        std::thread::sleep(Duration::from_millis(400));
-        assert!(
-            althold_runtime::sys::signal(plant[0], althold_runtime::sys::Signal::CONT)
-                .expect("signal"),
-            "the plant was already gone"
-        );
+        pause(g, "plant", 400);
     });
     assert!(!g.log().contains("died"), "{}", g.log());
     let n = all_explained(&g.run_dir());
