@@ -83,6 +83,66 @@ struct Proc {
     /// freezes or starves stops the supervisor too, and the heartbeats due meanwhile come only
     /// once it runs again (a frozen lockstep run was stopped as hung at once: 3 s without a beat).
     unwatched: Duration,
+    /// Whether its silence since its last heartbeat is for want of a CPU.
+    starvation: Starvation,
+}
+
+/// A silent process's time waiting for a CPU ([`crate::procfs::cpu_wait_ns`]), read from when
+/// it has been silent half its hung limit: a process that spent its silence runnable but not
+/// running (a niced graph beside busy ones) is starved, not hung. A nice-19 lockstep run beside
+/// three nice-0 hogs was stopped with "the plant process sent no heartbeat for 2.0 s".
+#[derive(Debug, Default)]
+struct Starvation {
+    /// When it was first seen silent half the limit, and its CPU wait then (ns).
+    suspected: Option<(Instant, u64)>,
+    /// How often since then it was found silent but starved.
+    looks: u32,
+}
+
+impl Starvation {
+    /// Whether a process silent past half its limit (`past_half`) and past its limit
+    /// (`past_limit`) is hung at `now`: not before it was watched half the limit, and not if it
+    /// waited for a CPU half that time or more, up to [`STARVED_GRACES`] times (each another
+    /// half limit). A stopped or blocked process does not wait for a CPU and a spinning one
+    /// gets it, so both are found as before. `cpu_wait` is read only when it is needed.
+    fn hung(
+        &mut self,
+        past_half: bool,
+        past_limit: bool,
+        half: Duration,
+        now: Instant,
+        cpu_wait: impl Fn() -> u64,
+    ) -> Option<Starved> {
+        if !past_half {
+            return None;
+        }
+        let Some((since, at)) = self.suspected else {
+            self.suspected = Some((now, cpu_wait()));
+            return None;
+        };
+        let span = now.saturating_duration_since(since);
+        if !past_limit || span < half {
+            return None;
+        }
+        let waited = Duration::from_nanos(cpu_wait().saturating_sub(at));
+        if waited >= span / 2 && self.looks < STARVED_GRACES {
+            self.looks += 1;
+            self.suspected = Some((now, at + waited.as_nanos() as u64));
+            return Some(Starved::No { waited, span });
+        }
+        Some(Starved::Hung)
+    }
+}
+
+/// What [`Starvation::hung`] found of a silent process.
+#[derive(Debug, PartialEq)]
+enum Starved {
+    /// It waited `waited` of the last `span` for a CPU: given more time.
+    No {
+        waited: Duration,
+        span: Duration,
+    },
+    Hung,
 }
 
 impl Proc {
@@ -101,10 +161,46 @@ impl Proc {
         self.quiet() > limit && (self.last_beat.is_some() || had_time)
     }
 
+    /// Whether it is hung: silent past `limit` ([`Proc::silent_past`]), and not because it
+    /// could not get a CPU ([`Starvation`]).
+    fn hung(&mut self, limit: Duration, connect_timeout: Duration) -> bool {
+        let half = limit / 2;
+        let (past_half, past_limit) = (
+            self.silent_past(half, connect_timeout),
+            self.silent_past(limit, connect_timeout),
+        );
+        let pid = self.child.id();
+        let cpu_wait = || crate::procfs::cpu_wait_ns(pid).unwrap_or(0);
+        match self
+            .starvation
+            .hung(past_half, past_limit, half, Instant::now(), cpu_wait)
+        {
+            None => false,
+            Some(Starved::No { waited, span }) => {
+                tracing::info!(
+                    "the {} process sent no heartbeat for {:.1} s but waited {:.1} s of the \
+                     last {:.1} s for a CPU: given more time",
+                    self.label,
+                    self.quiet().as_secs_f64(),
+                    waited.as_secs_f64(),
+                    span.as_secs_f64()
+                );
+                false
+            }
+            Some(Starved::Hung) => true,
+        }
+    }
+
+    /// How long its threads have waited for a CPU in all (ns; 0 if it cannot be read).
+    fn cpu_wait_ns(&self) -> u64 {
+        crate::procfs::cpu_wait_ns(self.child.id()).unwrap_or(0)
+    }
+
     /// A heartbeat from it.
     fn beat(&mut self) {
         self.last_beat = Some(Instant::now());
         self.unwatched = Duration::ZERO;
+        self.starvation = Starvation::default();
     }
 
     fn poll(&mut self) -> Option<ExitStatus> {
@@ -416,6 +512,7 @@ fn start(
         last_processed: 0,
         started: Instant::now(),
         unwatched: Duration::ZERO,
+        starvation: Starvation::default(),
     })
 }
 
@@ -569,10 +666,7 @@ impl StallWatch {
             let limit = althold_wire::graph::HEARTBEAT_PERIOD * sv.hung_after_beats;
             let connect_timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
             for p in procs.iter_mut() {
-                if p.restart_at.is_none()
-                    && p.poll().is_none()
-                    && p.silent_past(limit, connect_timeout)
-                {
+                if p.restart_at.is_none() && p.poll().is_none() && p.hung(limit, connect_timeout) {
                     let quiet = p.quiet();
                     return Some(format!(
                         "the {} process (pid {}) sent no heartbeat for {:.1} s (stopped, or stuck \
@@ -671,11 +765,12 @@ fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
     }
 }
 
-/// Grace periods more that [`stop`] gives a process that spent its grace waiting for a CPU.
+/// Grace periods more that [`stop`] gives a process that spent its grace waiting for a CPU, and
+/// half hung limits more that a silent one gets ([`Starvation`]).
 const STARVED_GRACES: u32 = 10;
 
 fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
-    let waited = |p: &Proc| crate::procfs::cpu_wait_ns(p.child.id()).unwrap_or(0);
+    let waited = |p: &Proc| p.cpu_wait_ns();
     let mut before = Vec::new();
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         p.asked_to_stop = true;
@@ -1136,7 +1231,7 @@ fn kill_hung(procs: &mut [Proc], ctx: &Ctx) {
     let limit = althold_wire::graph::HEARTBEAT_PERIOD * sv.hung_after_beats;
     let connect_timeout = Duration::from_secs_f64(cfg.graph.connect_timeout_s);
     for p in procs.iter_mut() {
-        if p.restart_at.is_none() && p.poll().is_none() && p.silent_past(limit, connect_timeout) {
+        if p.restart_at.is_none() && p.poll().is_none() && p.hung(limit, connect_timeout) {
             let quiet = p.quiet();
             tracing::warn!(
                 "the {} process sent no heartbeat for {:?}: killing it",
@@ -1670,5 +1765,66 @@ mod tests {
         assert_eq!(super::civil_from_days(0), (1970, 1, 1));
         assert_eq!(super::civil_from_days(20_801), (2026, 12, 14));
         assert_eq!(super::civil_from_days(11_016), (2000, 2, 29));
+    }
+
+    use super::{STARVED_GRACES, Starvation, Starved};
+    use std::cell::Cell;
+    use std::time::{Duration, Instant};
+
+    const HALF: Duration = Duration::from_secs(1);
+
+    /// Looks at a process silent since `t0` every 10 ms of a fake clock, its CPU wait growing by
+    /// `wait_share` of the time, until it is found hung (limit 2 s): when, as seconds of
+    /// silence.
+    fn hung_after(wait_share: f64, max: Duration) -> Option<f64> {
+        let t0 = Instant::now();
+        let mut s = Starvation::default();
+        let mut t = Duration::ZERO;
+        while t < max {
+            t += Duration::from_millis(10);
+            let waited = Cell::new((t.as_secs_f64() * wait_share * 1e9) as u64);
+            let verdict = s.hung(t > HALF, t > HALF * 2, HALF, t0 + t, || waited.get());
+            if verdict == Some(Starved::Hung) {
+                return Some(t.as_secs_f64());
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_silent_process_that_had_the_cpu_or_did_not_want_it_is_hung_at_its_limit() {
+        // Stopped or blocked (no wait), or spinning with the CPU (a little wait).
+        for share in [0.0, 0.2] {
+            let at = hung_after(share, Duration::from_secs(30)).unwrap();
+            assert!((2.0..2.1).contains(&at), "{share}: hung at {at} s");
+        }
+    }
+
+    #[test]
+    fn a_silent_process_starved_of_the_cpu_is_given_more_time_but_not_for_ever() {
+        // Waiting for a CPU nearly all the time: each half limit more, STARVED_GRACES times.
+        let at = hung_after(0.9, Duration::from_secs(60)).unwrap();
+        let most = 2.0 + f64::from(STARVED_GRACES) * HALF.as_secs_f64();
+        assert!(
+            (most - 0.1..most + 0.1).contains(&at),
+            "hung at {at} s, not {most}"
+        );
+        // And it is not hung before its limit.
+        assert_eq!(hung_after(0.9, Duration::from_millis(1990)), None);
+    }
+
+    #[test]
+    fn the_cpu_wait_of_a_process_that_beats_is_never_read() {
+        let mut s = Starvation::default();
+        let read = Cell::new(0);
+        let now = Instant::now();
+        for _ in 0..100 {
+            let verdict = s.hung(false, false, HALF, now, || {
+                read.set(read.get() + 1);
+                0
+            });
+            assert_eq!(verdict, None);
+        }
+        assert_eq!(read.get(), 0);
     }
 }

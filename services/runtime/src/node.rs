@@ -170,10 +170,20 @@ pub fn leave(graph: &str) {
     let lock = loop {
         match GraphLock::acquire_as(graph, LEAVING) {
             Ok(lock) => break lock,
-            Err(_) if asked.elapsed() < LEAVE_WAIT * 10 && held_by_a_leaver(graph) => {
+            Err(_) if !held_by_a_leaver(graph) => return,
+            Err(_) if asked.elapsed() < LEAVE_WAIT * 10 => {
                 std::thread::sleep(std::time::Duration::from_millis(20));
             }
-            Err(_) => return,
+            Err(e) => {
+                // Said, not kept quiet: what the graph leaves in /dev/shm is then nobody's.
+                tracing::warn!(
+                    "graph {graph:?}: gave up waiting {:.1} s for the process cleaning up after \
+                     it ({e:#}); what it leaves in /dev/shm stays until the next `up --name \
+                     {graph}`",
+                    asked.elapsed().as_secs_f64()
+                );
+                return;
+            }
         }
     };
     remove_abandoned_segments(graph);
@@ -189,7 +199,7 @@ pub fn leave(graph: &str) {
             }
             Ok(_) => break,
             Err(e) => {
-                tracing::debug!("cleanup of graph {graph:?} on leaving: {e:#}");
+                tracing::warn!("graph {graph:?}: cannot clean up after it on leaving: {e:#}");
                 break;
             }
         }

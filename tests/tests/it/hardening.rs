@@ -1277,18 +1277,26 @@ fn an_aborted_lockstep_run_is_reported_as_aborted() {
     // Heavy: CPU-bound (lockstep polling, or many processes) for seconds.
     let _share = share(Share::Heavy);
     let name = unique_name("abort");
-    let run = althold_tests::temp_dir(&unique_name("abortrun")).join("run");
+    let dir = althold_tests::temp_dir(&unique_name("abortrun"));
+    let run = dir.join("run");
+    // The children's lines too: they outlive the launcher, and say why if they leave files.
+    let log = dir.join("up.log");
     let mut up = Command::new(bin())
         .args(["up", "--lockstep", "--steps", "2000000", "--name", &name])
         .args(["--record", run.to_str().unwrap()])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
-    assert!(wait_until(Duration::from_secs(30), || {
-        std::fs::metadata(run.join("recording.mcap")).is_ok_and(|m| m.len() > 2 << 20)
-    }));
+    // A wait, not a time: a starved machine (nice 19 beside busy tests) writes slowly.
+    assert!(
+        wait_until(Duration::from_secs(120), || {
+            std::fs::metadata(run.join("recording.mcap")).is_ok_and(|m| m.len() > 2 << 20)
+        }),
+        "no 2 MiB recorded; the graph said:\n{}",
+        althold_tests::why_first(&std::fs::read_to_string(&log).unwrap_or_default())
+    );
     up.kill().unwrap();
     up.wait().unwrap();
     assert!(wait_until(Duration::from_secs(20), || {
@@ -1308,8 +1316,9 @@ fn an_aborted_lockstep_run_is_reported_as_aborted() {
     assert!(r["aborted"].is_null(), "{r}");
     assert!(
         wait_until(Duration::from_secs(5), || shm_leftovers(&name).is_empty()),
-        "left by the killed launcher's graph: {:?}",
-        shm_leftovers(&name)
+        "left by the killed launcher's graph: {:?}; its processes said last:\n{}",
+        shm_leftovers(&name),
+        althold_tests::why_first(&std::fs::read_to_string(&log).unwrap_or_default())
     );
 }
 
