@@ -87,14 +87,14 @@ struct Proc {
     starvation: Starvation,
 }
 
-/// A silent process's time waiting for a CPU ([`crate::procfs::cpu_wait_ns`]), read from when
-/// it has been silent half its hung limit: a process that spent its silence runnable but not
-/// running (a niced graph beside busy ones) is starved, not hung. A nice-19 lockstep run beside
-/// three nice-0 hogs was stopped with "the plant process sent no heartbeat for 2.0 s".
+/// A silent process's time on and waiting for a CPU ([`crate::procfs::cpu_sched_ns`]), read
+/// from when it has been silent half its hung limit: a process that spent its silence runnable
+/// but hardly running (a niced graph beside busy ones) is starved, not hung. A nice-19 lockstep
+/// run beside three nice-0 hogs was stopped with "the plant process sent no heartbeat for 2.0 s".
 #[derive(Debug, Default)]
 struct Starvation {
-    /// When it was first seen silent half the limit, and its CPU wait then (ns).
-    suspected: Option<(Instant, u64)>,
+    /// When it was first seen silent half the limit, and its CPU times then.
+    suspected: Option<(Instant, crate::procfs::Sched)>,
     /// How often since then it was found silent but starved.
     looks: u32,
 }
@@ -102,32 +102,35 @@ struct Starvation {
 impl Starvation {
     /// Whether a process silent past half its limit (`past_half`) and past its limit
     /// (`past_limit`) is hung at `now`: not before it was watched half the limit, and not if it
-    /// waited for a CPU half that time or more, up to [`STARVED_GRACES`] times (each another
-    /// half limit). A stopped or blocked process does not wait for a CPU and a spinning one
-    /// gets it, so both are found as before. `cpu_wait` is read only when it is needed.
+    /// waited for a CPU half that time or more and ran less than a tenth of it, up to
+    /// [`STARVED_GRACES`] times (each another half limit). A stopped or blocked process does
+    /// not wait for a CPU, and a spinning one runs (half the time when two share a CPU), so
+    /// both are found as before. `sched` is read only when it is needed.
     fn hung(
         &mut self,
         past_half: bool,
         past_limit: bool,
         half: Duration,
         now: Instant,
-        cpu_wait: impl Fn() -> u64,
+        sched: impl Fn() -> crate::procfs::Sched,
     ) -> Option<Starved> {
         if !past_half {
             return None;
         }
         let Some((since, at)) = self.suspected else {
-            self.suspected = Some((now, cpu_wait()));
+            self.suspected = Some((now, sched()));
             return None;
         };
         let span = now.saturating_duration_since(since);
         if !past_limit || span < half {
             return None;
         }
-        let waited = Duration::from_nanos(cpu_wait().saturating_sub(at));
-        if waited >= span / 2 && self.looks < STARVED_GRACES {
+        let then = sched();
+        let waited = Duration::from_nanos(then.wait_ns.saturating_sub(at.wait_ns));
+        let ran = Duration::from_nanos(then.run_ns.saturating_sub(at.run_ns));
+        if waited >= span / 2 && ran < span / 10 && self.looks < STARVED_GRACES {
             self.looks += 1;
-            self.suspected = Some((now, at + waited.as_nanos() as u64));
+            self.suspected = Some((now, then));
             return Some(Starved::No { waited, span });
         }
         Some(Starved::Hung)
@@ -170,10 +173,10 @@ impl Proc {
             self.silent_past(limit, connect_timeout),
         );
         let pid = self.child.id();
-        let cpu_wait = || crate::procfs::cpu_wait_ns(pid).unwrap_or(0);
+        let sched = || crate::procfs::cpu_sched_ns(pid).unwrap_or_default();
         match self
             .starvation
-            .hung(past_half, past_limit, half, Instant::now(), cpu_wait)
+            .hung(past_half, past_limit, half, Instant::now(), sched)
         {
             None => false,
             Some(Starved::No { waited, span }) => {
@@ -1768,22 +1771,27 @@ mod tests {
     }
 
     use super::{STARVED_GRACES, Starvation, Starved};
+    use crate::procfs::Sched;
     use std::cell::Cell;
     use std::time::{Duration, Instant};
 
     const HALF: Duration = Duration::from_secs(1);
 
-    /// Looks at a process silent since `t0` every 10 ms of a fake clock, its CPU wait growing by
-    /// `wait_share` of the time, until it is found hung (limit 2 s): when, as seconds of
-    /// silence.
-    fn hung_after(wait_share: f64, max: Duration) -> Option<f64> {
+    /// Looks at a process silent since `t0` every 10 ms of a fake clock, its CPU wait and run
+    /// time growing by `wait` and `run` of the time, until it is found hung (limit 2 s): when,
+    /// as seconds of silence.
+    fn hung_after(wait: f64, run: f64, max: Duration) -> Option<f64> {
         let t0 = Instant::now();
         let mut s = Starvation::default();
         let mut t = Duration::ZERO;
         while t < max {
             t += Duration::from_millis(10);
-            let waited = Cell::new((t.as_secs_f64() * wait_share * 1e9) as u64);
-            let verdict = s.hung(t > HALF, t > HALF * 2, HALF, t0 + t, || waited.get());
+            let ns = |share: f64| (t.as_secs_f64() * share * 1e9) as u64;
+            let sched = Sched {
+                run_ns: ns(run),
+                wait_ns: ns(wait),
+            };
+            let verdict = s.hung(t > HALF, t > HALF * 2, HALF, t0 + t, || sched);
             if verdict == Some(Starved::Hung) {
                 return Some(t.as_secs_f64());
             }
@@ -1793,35 +1801,36 @@ mod tests {
 
     #[test]
     fn a_silent_process_that_had_the_cpu_or_did_not_want_it_is_hung_at_its_limit() {
-        // Stopped or blocked (no wait), or spinning with the CPU (a little wait).
-        for share in [0.0, 0.2] {
-            let at = hung_after(share, Duration::from_secs(30)).unwrap();
-            assert!((2.0..2.1).contains(&at), "{share}: hung at {at} s");
+        // Stopped or blocked (no wait), spinning alone (runs), spinning beside another spinner
+        // (waits half the time, runs the other half).
+        for (wait, run) in [(0.0, 0.0), (0.02, 0.98), (0.5, 0.5)] {
+            let at = hung_after(wait, run, Duration::from_secs(30)).unwrap();
+            assert!((2.0..2.1).contains(&at), "{wait} {run}: hung at {at} s");
         }
     }
 
     #[test]
     fn a_silent_process_starved_of_the_cpu_is_given_more_time_but_not_for_ever() {
         // Waiting for a CPU nearly all the time: each half limit more, STARVED_GRACES times.
-        let at = hung_after(0.9, Duration::from_secs(60)).unwrap();
+        let at = hung_after(0.9, 0.02, Duration::from_secs(60)).unwrap();
         let most = 2.0 + f64::from(STARVED_GRACES) * HALF.as_secs_f64();
         assert!(
             (most - 0.1..most + 0.1).contains(&at),
             "hung at {at} s, not {most}"
         );
         // And it is not hung before its limit.
-        assert_eq!(hung_after(0.9, Duration::from_millis(1990)), None);
+        assert_eq!(hung_after(0.9, 0.02, Duration::from_millis(1990)), None);
     }
 
     #[test]
-    fn the_cpu_wait_of_a_process_that_beats_is_never_read() {
+    fn the_cpu_times_of_a_process_that_beats_are_never_read() {
         let mut s = Starvation::default();
         let read = Cell::new(0);
         let now = Instant::now();
         for _ in 0..100 {
             let verdict = s.hung(false, false, HALF, now, || {
                 read.set(read.get() + 1);
-                0
+                Sched::default()
             });
             assert_eq!(verdict, None);
         }

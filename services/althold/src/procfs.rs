@@ -41,14 +41,31 @@ pub fn stat(pid: u32) -> Option<Stat> {
 /// How long the threads of process `pid` have waited, runnable, for a CPU (ns; the second field
 /// of each `/proc/PID/task/TID/schedstat`): time it wanted to run and the machine did not let it.
 pub fn cpu_wait_ns(pid: u32) -> Option<u64> {
+    Some(cpu_sched_ns(pid)?.wait_ns)
+}
+
+/// What the scheduler says of a process's threads, summed (`/proc/PID/task/TID/schedstat`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Sched {
+    /// Time on a CPU (ns; the first field).
+    pub run_ns: u64,
+    /// Time runnable and waiting for a CPU (ns; the second field).
+    pub wait_ns: u64,
+}
+
+/// Process `pid`'s [`Sched`], if it exists.
+pub fn cpu_sched_ns(pid: u32) -> Option<Sched> {
     let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
-    Some(
-        tasks
-            .flatten()
-            .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
-            .filter_map(|s| s.split_whitespace().nth(1)?.parse::<u64>().ok())
-            .sum(),
-    )
+    let mut sum = Sched::default();
+    for t in tasks.flatten() {
+        let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) else {
+            continue;
+        };
+        let mut f = s.split_whitespace().map(|v| v.parse::<u64>().unwrap_or(0));
+        sum.run_ns += f.next().unwrap_or(0);
+        sum.wait_ns += f.next().unwrap_or(0);
+    }
+    Some(sum)
 }
 
 /// Resident memory of `pid` in KiB (`/proc/PID/statm`'s second field, in pages).
@@ -149,6 +166,9 @@ mod tests {
         assert!(s.runs());
         assert!(rss_kib(me).is_some_and(|k| k > 0));
         assert!(cmdline(me).is_some_and(|c| !c.is_empty()));
+        // It has run (it is running this), and a process that is gone reads as nothing.
+        assert!(cpu_sched_ns(me).is_some_and(|s| s.run_ns > 0));
+        assert_eq!(cpu_sched_ns(u32::MAX), None);
         assert!(pids().contains(&me));
         let (busy, total) = machine_ticks();
         assert!(total >= busy && total > 0);

@@ -640,12 +640,27 @@ fn samples_once(g: &Graph) -> Vec<althold_wire::sample::Measurement> {
     m
 }
 
+/// The last lines of both parts' logs, for a failure message (CI shows a long one cut short).
+fn last_lines(ground: &Graph, drone: &Graph) -> String {
+    let tail = |g: &Graph| {
+        let log = g.log();
+        let lines: Vec<&str> = log.lines().collect();
+        lines[lines.len().saturating_sub(12)..].join("\n")
+    };
+    format!(
+        "the drone part ended with:\n{}\nthe ground part with:\n{}",
+        tail(drone),
+        tail(ground)
+    )
+}
+
 /// The failsafe's transitions among `events`, printed; the last must be a resume (the loop
 /// flew on to the end), and from a second after it each command drives the plant 6 samples
 /// after its measurement (what a loaded debug build holds, as in the 60 s test).
 fn failsafe_and_resume(
     events: &[althold_wire::sample::SupervisionEvent],
     m: &[althold_wire::sample::Measurement],
+    logs: &str,
 ) -> Vec<althold_wire::sample::SupervisionEvent> {
     use althold_wire::graph::Role;
     use althold_wire::sample::{NO_COMMAND, supervision_kind as kind};
@@ -662,7 +677,8 @@ fn failsafe_and_resume(
     assert_eq!(
         last.kind,
         kind::FAILSAFE_RESUME,
-        "the loop resumed and stayed: {failsafe:?}"
+        "the loop resumed and stayed: {:?}\n{logs}",
+        failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>()
     );
     let after: Vec<_> = m
         .iter()
@@ -679,7 +695,7 @@ fn failsafe_and_resume(
     );
     assert!(
         after.len() >= 100,
-        "the loop flew on: {} samples after the last resume (failsafe {:?}, last sample k = {:?})",
+        "the loop flew on: {} samples after the last resume (failsafe {:?}, last sample k = {:?})\n{logs}",
         after.len(),
         failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>(),
         m.last().map(|s| s.seq)
@@ -703,7 +719,7 @@ fn failsafe_and_resume(
 fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
     let _share = share(Share::Tunnel);
     use althold_wire::sample::supervision_kind as kind;
-    let Some((ground, _drone, events)) = fly_with_a_network_cut(Duration::from_secs(3), false)
+    let Some((ground, drone, events)) = fly_with_a_network_cut(Duration::from_secs(3), false)
     else {
         return;
     };
@@ -714,7 +730,7 @@ fn a_short_network_cut_holds_the_drone_and_loses_nothing() {
         end + 1,
         "every sample of the drone recorded"
     );
-    let failsafe = failsafe_and_resume(&events, &m);
+    let failsafe = failsafe_and_resume(&events, &m, &last_lines(&ground, &drone));
     let hold = failsafe
         .iter()
         .find(|e| e.kind == kind::FAILSAFE_HOLD)
@@ -784,7 +800,7 @@ fn a_network_cut_longer_than_the_lease_renews_the_session_and_records_the_failsa
         "the tunnel's restart is recorded: {events:?}"
     );
     let m = samples_once(&ground);
-    let failsafe = failsafe_and_resume(&events, &m);
+    let failsafe = failsafe_and_resume(&events, &m, &last_lines(&ground, &drone));
     let kinds: Vec<u32> = failsafe.iter().map(|e| e.kind).collect();
     for (k, what) in [
         (kind::FAILSAFE_HOLD, "hold"),
