@@ -113,7 +113,7 @@ impl Starvation {
         half: Duration,
         now: Instant,
         sched: impl Fn() -> crate::procfs::Sched,
-    ) -> Option<Starved> {
+    ) -> Option<Verdict> {
         if !past_half {
             return None;
         }
@@ -131,17 +131,17 @@ impl Starvation {
         if waited >= span / 2 && ran < span / 10 && self.looks < STARVED_GRACES {
             self.looks += 1;
             self.suspected = Some((now, then));
-            return Some(Starved::No { waited, span });
+            return Some(Verdict::Starved { waited, span });
         }
-        Some(Starved::Hung)
+        Some(Verdict::Hung)
     }
 }
 
 /// What [`Starvation::hung`] found of a silent process.
 #[derive(Debug, PartialEq)]
-enum Starved {
-    /// It waited `waited` of the last `span` for a CPU: given more time.
-    No {
+enum Verdict {
+    /// Not hung but starved: it waited `waited` of the last `span` for a CPU; given more time.
+    Starved {
         waited: Duration,
         span: Duration,
     },
@@ -179,7 +179,7 @@ impl Proc {
             .hung(past_half, past_limit, half, Instant::now(), sched)
         {
             None => false,
-            Some(Starved::No { waited, span }) => {
+            Some(Verdict::Starved { waited, span }) => {
                 tracing::info!(
                     "the {} process sent no heartbeat for {:.1} s but waited {:.1} s of the \
                      last {:.1} s for a CPU: given more time",
@@ -190,7 +190,7 @@ impl Proc {
                 );
                 false
             }
-            Some(Starved::Hung) => true,
+            Some(Verdict::Hung) => true,
         }
     }
 
@@ -773,11 +773,10 @@ fn wait_all(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
 const STARVED_GRACES: u32 = 10;
 
 fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
-    let waited = |p: &Proc| p.cpu_wait_ns();
     let mut before = Vec::new();
     for p in procs.iter_mut().filter(|p| roles.contains(&p.role)) {
         p.asked_to_stop = true;
-        before.push((p.child.id(), waited(p)));
+        before.push((p.child.id(), p.cpu_wait_ns()));
         p.signal(Signal::TERM);
     }
     wait_all(procs, roles, timeout);
@@ -791,7 +790,7 @@ fn stop(procs: &mut [Proc], roles: &[Role], timeout: Duration) {
             let Some(at) = before.iter_mut().find(|(pid, _)| *pid == p.child.id()) else {
                 continue;
             };
-            let now = waited(p);
+            let now = p.cpu_wait_ns();
             if p.poll().is_none() && now.saturating_sub(at.1) >= timeout.as_nanos() as u64 / 2 {
                 tracing::info!(
                     "{} waited {:.1} s of its {:?} to stop for a CPU: given more time",
@@ -1770,7 +1769,7 @@ mod tests {
         assert_eq!(super::civil_from_days(11_016), (2000, 2, 29));
     }
 
-    use super::{STARVED_GRACES, Starvation, Starved};
+    use super::{STARVED_GRACES, Starvation, Verdict};
     use crate::procfs::Sched;
     use std::cell::Cell;
     use std::time::{Duration, Instant};
@@ -1792,7 +1791,7 @@ mod tests {
                 wait_ns: ns(wait),
             };
             let verdict = s.hung(t > HALF, t > HALF * 2, HALF, t0 + t, || sched);
-            if verdict == Some(Starved::Hung) {
+            if verdict == Some(Verdict::Hung) {
                 return Some(t.as_secs_f64());
             }
         }
