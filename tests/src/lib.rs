@@ -510,9 +510,16 @@ pub fn shm_leftovers(name: &str) -> Vec<String> {
 /// A failed command's stderr for an assertion message: its last lines (where the error is)
 /// first, then the whole of it. A long message may be read cut short in the middle.
 pub fn why_first(stderr: &str) -> String {
-    let lines: Vec<&str> = stderr.lines().collect();
-    let last = lines[lines.len().saturating_sub(6)..].join("\n");
-    format!("it ended with:\n{last}\n\nall of it:\n{stderr}")
+    format!(
+        "it ended with:\n{}\n\nall of it:\n{stderr}",
+        last_lines(stderr, 6)
+    )
+}
+
+/// The last `n` lines of `text`.
+pub fn last_lines(text: &str, n: usize) -> String {
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
 }
 
 /// Pids of live processes whose command line contains `needle` (e.g. a test's run directory).

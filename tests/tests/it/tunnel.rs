@@ -642,11 +642,7 @@ fn samples_once(g: &Graph) -> Vec<althold_wire::sample::Measurement> {
 
 /// The last lines of both parts' logs, for a failure message (CI shows a long one cut short).
 fn last_lines(ground: &Graph, drone: &Graph) -> String {
-    let tail = |g: &Graph| {
-        let log = g.log();
-        let lines: Vec<&str> = log.lines().collect();
-        lines[lines.len().saturating_sub(12)..].join("\n")
-    };
+    let tail = |g: &Graph| althold_tests::last_lines(&g.log(), 12);
     format!(
         "the drone part ended with:\n{}\nthe ground part with:\n{}",
         tail(drone),
