@@ -193,7 +193,7 @@ impl Take for Queue<'_> {
                 .checked_sub(rec.first_drone)
                 .and_then(|j| rec.finished.get_mut(j as usize))
         {
-            *f = true;
+            *f = Some(status.processed);
         }
         // Heartbeats carry the wall clock: a lockstep file does not depend on it.
         if !rec.lockstep {
@@ -305,6 +305,8 @@ struct Recorder {
     topics: Vec<String>,
     sequence: Vec<u32>,
     written: Vec<u64>,
+    /// Per channel: messages taken (an earlier segment's or a repeat through the tunnel not).
+    received: Vec<u64>,
     pending: Vec<Pending>,
     /// Encoded-message buffers to reuse: no allocation per sample once they have grown.
     spare: Vec<Vec<u8>>,
@@ -317,8 +319,8 @@ struct Recorder {
     /// publisher delivers to the recorder first; see the launcher).
     written_up_to: Option<u64>,
     late: u64,
-    /// Per recorded drone: its plant reported FINISHED.
-    finished: Vec<bool>,
+    /// Per recorded drone: the steps its plant reported FINISHED with.
+    finished: Vec<Option<u64>>,
     first_drone: u32,
     /// A restarted recorder: digests of the messages the earlier segments hold, so that the
     /// history the publishers deliver again is not recorded twice ([`Earlier`]).
@@ -329,7 +331,21 @@ struct Recorder {
 
 impl Recorder {
     fn plant_finished(&self) -> bool {
-        self.finished.iter().all(|&f| f)
+        self.finished.iter().all(Option::is_some)
+    }
+
+    /// Lockstep, once the plant finished: what its measurements' channel lacks
+    /// ([`missing_measurements`]).
+    fn missing_measurements(&self) -> Option<String> {
+        if !self.lockstep {
+            return None;
+        }
+        missing_measurements(
+            &self.topics,
+            &self.received,
+            self.first_drone,
+            &self.finished,
+        )
     }
 
     fn push<T: serde::Serialize + graph::Wire>(
@@ -354,6 +370,7 @@ impl Recorder {
             return;
         }
         self.arrivals += 1;
+        self.received[channel] += 1;
         if self.lockstep && self.written_up_to.is_some_and(|t| stamp.sent_ns <= t) {
             self.late += 1;
         }
@@ -632,6 +649,32 @@ impl Recent {
     }
 }
 
+/// What the measurement channels of a lockstep recording lack: the plant publishes one
+/// measurement per step, the recorder subscribed before it began, and a lossless publisher
+/// drops nothing, so anything short of the step count its plant `finished` with was lost on
+/// the way (an iceoryx2 connection that was never made; the log says which). `received`: per
+/// channel of `topics`; the drones from `first_drone` on.
+fn missing_measurements(
+    topics: &[String],
+    received: &[u64],
+    first_drone: u32,
+    finished: &[Option<u64>],
+) -> Option<String> {
+    let short: Vec<String> = (first_drone..)
+        .zip(finished)
+        .filter_map(|(id, steps)| {
+            let steps = (*steps)?;
+            let topic = graph::DRONE_MEASUREMENT.spec().name(id);
+            let got = topics
+                .iter()
+                .position(|t| *t == topic)
+                .map_or(0, |ch| received[ch]);
+            (got != steps).then(|| format!("{topic} holds {got} of the plant's {steps}"))
+        })
+        .collect();
+    (!short.is_empty()).then(|| short.join(", "))
+}
+
 /// The recorder process's task: the recorder and the subscriptions it drains.
 struct RecorderTask<'a> {
     rec: Recorder,
@@ -701,6 +744,7 @@ impl Task for RecorderTask<'_> {
         // Whatever is still queued (also from publishers that already exited) goes into the file.
         rec.drain(self.subs)?;
         let finished_run = rec.plant_finished();
+        let missing = rec.missing_measurements();
         let (fault, not_recorded, stopped) = (rec.fault(), rec.not_recorded, rec.stopped.clone());
         let path = rec.path.clone();
         if rec.late > 0 {
@@ -723,6 +767,15 @@ impl Task for RecorderTask<'_> {
                  {not_recorded} after it were not",
                 s.why
             ),
+        }
+        // The file is closed and readable; the run still failed: a lockstep recording is
+        // complete or it is wrong.
+        if let Some(m) = missing {
+            anyhow::bail!(
+                "the lockstep recording {} lost messages: {m} (no lockstep sample may be \
+                 lost; look above for a connection iceoryx2 could not make)",
+                path.display()
+            );
         }
         Ok(Beat {
             state: state::FINISHED,
@@ -833,6 +886,7 @@ impl Recorder {
             topics: layout.iter().map(|(t, _)| t.clone()).collect(),
             sequence: vec![0; layout.len()],
             written: vec![0; layout.len()],
+            received: vec![0; layout.len()],
             pending: Vec::with_capacity(in_flight),
             // Buffers for the messages in flight, allocated once: a message (JSON) is well under
             // MESSAGE_CAPACITY bytes.
@@ -844,7 +898,7 @@ impl Recorder {
             watermark: 0,
             written_up_to: None,
             late: 0,
-            finished: vec![false; drones as usize],
+            finished: vec![None; drones as usize],
             first_drone: id,
             earlier: Earlier::of(&crate::mcap_io::earlier_segments(path)),
             recent: None,
@@ -959,6 +1013,33 @@ pub fn run(args: &NodeArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A lockstep recording with fewer measurements than its plant's steps is said to lack them
+    /// (once a recording lacked every one, and nothing said so); one with all of them, or whose
+    /// plant did not finish, is not.
+    #[test]
+    fn a_lockstep_recording_short_of_the_plants_steps_lacks_measurements() {
+        let topics: Vec<String> = [
+            "drone/3/command",
+            "drone/3/measurement",
+            "gnc/3/measurement",
+        ]
+        .map(String::from)
+        .into();
+        let lacks = |received: [u64; 3], finished: Option<u64>| {
+            missing_measurements(&topics, &received, 3, &[finished])
+        };
+        assert_eq!(lacks([495, 500, 498], Some(500)), None);
+        assert_eq!(
+            lacks([495, 0, 498], Some(500)).as_deref(),
+            Some("drone/3/measurement holds 0 of the plant's 500")
+        );
+        assert!(lacks([495, 499, 498], Some(500)).is_some());
+        assert_eq!(lacks([495, 0, 498], None), None, "the plant did not finish");
+        // A recording without the channel at all lacks every measurement.
+        let other = [String::from("drone/4/measurement")];
+        assert!(missing_measurements(&other, &[500], 3, &[Some(500)]).is_some());
+    }
 
     /// The cause of a write error is found however the mcap crate wrapped it.
     #[test]

@@ -26,6 +26,16 @@ pub enum Error {
     },
     /// A port was used for what it was not opened for (a polled subscriber has no listener).
     Misuse(String),
+    /// A lossless publisher that iceoryx2 could not connect to every subscriber of its service,
+    /// however often it was made again: what it sends would not reach them all.
+    Unconnected {
+        /// The service's full name.
+        service: String,
+        /// The connections that failed at the last attempt.
+        failed: u32,
+        /// How many times the publisher was made.
+        attempts: u32,
+    },
 }
 
 impl Error {
@@ -52,6 +62,16 @@ impl core::fmt::Display for Error {
                 waited.as_secs_f64()
             ),
             Error::Misuse(what) => f.write_str(what),
+            Error::Unconnected {
+                service,
+                failed,
+                attempts,
+            } => write!(
+                f,
+                "cannot connect a publisher on {service:?} to every subscriber: {failed} \
+                 connection(s) failed at the last of {attempts} attempts (the warnings above say \
+                 which)"
+            ),
         }
     }
 }

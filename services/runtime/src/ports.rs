@@ -9,8 +9,11 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{DegradationAction, DegradationCause, DegradationInfo};
 use iceoryx2::prelude::*;
 use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use crate::alloc_count::outside;
 use crate::doorbell::Bells;
@@ -47,7 +50,8 @@ pub(crate) type EventService = iceoryx2::service::port_factory::event::PortFacto
 /// A publish-subscribe service with its paired event service.
 pub struct Channel<T: Debug + ZeroCopySend + Copy + 'static> {
     name: String,
-    pubsub: PubSub<T>,
+    /// Shared with its lossless publishers, which count the service's subscribers at each send.
+    pubsub: Rc<PubSub<T>>,
     event: EventService,
     loaned: usize,
 }
@@ -138,7 +142,7 @@ fn open_qos<T: Debug + ZeroCopySend + Copy + 'static>(
     let event = open_event(node, &service_name, &q)?;
     Ok(Channel {
         name: name.to_string(),
-        pubsub,
+        pubsub: Rc::new(pubsub),
         event,
         loaned: q.publisher_max_loaned_samples,
     })
@@ -191,25 +195,61 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             .map_err(|e| Error::service(&self.name, format!("cannot listen on {:?}", self.name), e))
     }
 
-    /// A publisher stamping its samples as `role`, with `delivery`'s backpressure.
+    /// A publisher stamping its samples as `role`, with `delivery`'s backpressure. One that
+    /// iceoryx2 could not connect to every subscriber is made again ([`CONNECT_ATTEMPTS`]):
+    /// iceoryx2 would not try that connection again before a port of the service comes or goes.
+    /// A lossless one that never connects is an error; one that never blocks goes on without
+    /// that subscriber, said in the log (real time: the subscriber may be a dead process's).
     pub fn publisher(&self, role: Role, delivery: Delivery) -> Result<Tx<T>> {
         let strategy = match delivery {
             Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
             Delivery::NeverBlock => BackpressureStrategy::DiscardData,
         };
-        let publisher = self
-            .pubsub
-            .publisher_builder()
-            .backpressure_strategy(strategy)
-            .max_loaned_samples(self.loaned)
-            .create()
-            .map_err(|e| {
-                Error::service(
-                    &self.name,
-                    format!("cannot create publisher on {:?}", self.name),
-                    e,
-                )
-            })?;
+        let mut attempts = 0;
+        let publisher = loop {
+            attempts += 1;
+            let faults = Degradations::new(&self.name, Port::Publisher);
+            let publisher = self
+                .pubsub
+                .publisher_builder()
+                .backpressure_strategy(strategy)
+                .max_loaned_samples(self.loaned)
+                .set_degradation_handler(faults.handler())
+                .create()
+                .map_err(|e| {
+                    Error::service(
+                        &self.name,
+                        format!("cannot create publisher on {:?}", self.name),
+                        e,
+                    )
+                })?;
+            let failed = faults.count();
+            if failed == 0 {
+                break publisher;
+            }
+            if attempts == CONNECT_ATTEMPTS {
+                if delivery == Delivery::Lossless {
+                    return Err(Error::Unconnected {
+                        service: self.name.clone(),
+                        failed,
+                        attempts,
+                    });
+                }
+                tracing::warn!(
+                    "{}: going on with a publisher that does not reach every subscriber",
+                    self.name
+                );
+                break publisher;
+            }
+            drop(publisher);
+            std::thread::sleep(CONNECT_RETRY);
+        };
+        if attempts > 1 {
+            tracing::info!(
+                "{}: publisher connected to every subscriber at attempt {attempts}",
+                self.name
+            );
+        }
         let notifier = self.event.notifier_builder().create().map_err(|e| {
             Error::service(
                 &self.name,
@@ -224,6 +264,8 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             name: self.name.clone(),
             sent: core::cell::Cell::new(0),
             doorbells: None,
+            lossless: (delivery == Delivery::Lossless).then(|| self.pubsub.clone()),
+            missed: core::cell::Cell::new(0),
         })
     }
 
@@ -272,10 +314,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
     }
 
     fn subscriber_polled_with_history(&self, history: usize) -> Result<Rx<T>> {
+        let faults = Degradations::new(&self.name, Port::Subscriber);
         let subscriber = self
             .pubsub
             .subscriber_builder()
             .history_request(history)
+            .set_degradation_handler(faults.handler())
             .create()
             .map_err(|e| {
                 Error::service(
@@ -289,6 +333,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel<T> {
             listener: None,
             name: self.name.clone(),
             loop_clears_wakeups: core::cell::Cell::new(false),
+            faults,
         })
     }
 
@@ -306,6 +351,11 @@ pub struct Tx<T: Debug + ZeroCopySend + Copy + 'static> {
     name: String,
     sent: core::cell::Cell<u64>,
     doorbells: Option<Doorbells>,
+    /// A lossless publisher's service: every sample must reach every subscriber listed when it
+    /// is sent, and one that does not is said ([`Tx::publish`]).
+    lossless: Option<Rc<PubSub<T>>>,
+    /// Samples that reached fewer subscribers than the service listed.
+    missed: core::cell::Cell<u64>,
 }
 
 /// The doorbells a lockstep sender reads before it notifies, and the listeners to compare with.
@@ -369,7 +419,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
             role: self.role as u32,
             _reserved: 0,
         };
-        outside(|| {
+        // Counted before the send: a subscriber that comes meanwhile is not missed if it gets
+        // nothing. One that leaves meanwhile is (an observer closed during a lockstep run).
+        let listed = self
+            .lossless
+            .as_ref()
+            .map(|s| s.dynamic_config().number_of_subscribers());
+        let reached = outside(|| {
             let mut sample = self.publisher.loan_uninit().map_err(|e| {
                 Error::service(
                     &self.name,
@@ -382,8 +438,96 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
                 Error::service(&self.name, format!("cannot send on {:?}", self.name), e)
             })
         })?;
+        if let Some(listed) = listed
+            && reached < listed
+        {
+            let missed = self.missed.get() + 1;
+            self.missed.set(missed);
+            if missed <= 3 || missed.is_power_of_two() {
+                tracing::error!(
+                    "{}: sample {} reached {reached} of the service's {listed} subscribers ({missed} \
+                     such sample(s) so far): a subscriber is not connected, or left as it was sent",
+                    self.name,
+                    stamp.pub_seq
+                );
+            }
+        }
         self.sent.set(self.sent.get() + 1);
         Ok(())
+    }
+
+    /// Samples that reached fewer subscribers than the service listed when they were sent
+    /// (lossless publishers only; see [`Self::publish`]).
+    pub fn missed(&self) -> u64 {
+        self.missed.get()
+    }
+}
+
+/// How many times [`Channel::publisher`] makes a publisher that iceoryx2 could not connect to
+/// every subscriber, and how long it waits between two attempts.
+pub const CONNECT_ATTEMPTS: u32 = 5;
+const CONNECT_RETRY: core::time::Duration = core::time::Duration::from_millis(20);
+
+/// Which end of a connection a [`Degradations`] speaks for.
+#[derive(Debug, Clone, Copy)]
+enum Port {
+    Publisher,
+    Subscriber,
+}
+
+/// The connections iceoryx2 could not make, or found corrupted, for one port: counted, and said
+/// with the service's name (iceoryx2's own warning names ports by number only). iceoryx2 0.10
+/// tries a failed connection again only when a port of the other side comes or goes (its
+/// `update_connections` acts on a change of the port list), so one that fails as a lockstep run
+/// starts costs that subscriber every sample of the run.
+struct Degradations(Arc<DegradationLog>);
+
+struct DegradationLog {
+    service: String,
+    port: Port,
+    count: AtomicU32,
+}
+
+impl Degradations {
+    fn new(service: &str, port: Port) -> Self {
+        Self(Arc::new(DegradationLog {
+            service: service.to_string(),
+            port,
+            count: AtomicU32::new(0),
+        }))
+    }
+
+    fn count(&self) -> u32 {
+        self.0.count.load(Ordering::Relaxed)
+    }
+
+    fn handler(
+        &self,
+    ) -> impl Fn(DegradationCause, &DegradationInfo) -> DegradationAction + Send + 'static {
+        let log = self.0.clone();
+        move |cause, info| {
+            let n = log.count.fetch_add(1, Ordering::Relaxed) + 1;
+            // A corrupted connection is met at every send: said the first times, then rarely.
+            if n <= 3 || n.is_power_of_two() {
+                let (this, other, id) = match log.port {
+                    Port::Publisher => ("publisher", "subscriber", info.receiver_port_id),
+                    Port::Subscriber => ("subscriber", "publisher", info.sender_port_id),
+                };
+                let service = &log.service;
+                match cause {
+                    DegradationCause::FailedToEstablishConnection => tracing::warn!(
+                        "{service}: iceoryx2 could not connect this {this} to {other} {id:x} \
+                         ({n} failure(s) so far); no sample passes between the two until a port of \
+                         the service comes or goes"
+                    ),
+                    DegradationCause::ConnectionCorrupted => tracing::error!(
+                        "{service}: the connection of this {this} to {other} {id:x} is corrupted \
+                         ({n} time(s) so far); a sample did not pass"
+                    ),
+                }
+            }
+            DegradationAction::Ignore
+        }
     }
 }
 
@@ -417,9 +561,17 @@ pub struct Rx<T: Debug + ZeroCopySend + Copy + 'static> {
     /// A polling lockstep loop consumes this subscriber's wake-ups itself, once, before it
     /// blocks ([`Polled::polled_by_loop`]).
     loop_clears_wakeups: core::cell::Cell<bool>,
+    /// The connections to publishers iceoryx2 could not make for it.
+    faults: Degradations,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
+    /// How often iceoryx2 could not connect it to a publisher, or found a connection corrupted
+    /// (each said in the log): the samples of such a publisher do not reach it.
+    pub fn failed_connections(&self) -> u32 {
+        self.faults.count()
+    }
+
     /// The listener to attach to a WaitSet; an error for a subscriber opened for polling.
     pub fn listener(&self) -> Result<&Listener<ipc::Service>> {
         self.listener.as_ref().ok_or_else(|| {
@@ -495,5 +647,89 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
                 Error::service(&self.name, format!("cannot receive on {:?}", self.name), e)
             })?
             .map(|s| (*s.user_header(), *s.payload())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::node;
+    use althold_wire::graph;
+    use althold_wire::sample::Measurement;
+
+    /// A connection iceoryx2 cannot make (here: a subscriber that comes after the publisher's
+    /// data segment is gone) is counted, and said with the service's name, not lost in silence;
+    /// a lossless publisher whose samples reach every subscriber listed misses none.
+    #[test]
+    fn a_connection_iceoryx2_cannot_make_is_counted() {
+        let graph_name = format!("tports{}", std::process::id());
+        let node = node::create(&graph_name, Role::Tool, 0).unwrap();
+        let channel = open(&node, graph::DRONE_MEASUREMENT, 0).unwrap();
+        let first = channel.subscriber_polled().unwrap();
+        let tx = channel.publisher(Role::Plant, Delivery::Lossless).unwrap();
+        tx.send(&Measurement::default(), 0).unwrap();
+        assert_eq!(first.drain(|_, _| ()).unwrap(), 1);
+        assert_eq!((tx.missed(), first.failed_connections()), (0, 0));
+        let prefix = althold_wire::iceoryx::prefix(&graph_name);
+        let segments: Vec<_> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&prefix) && n.ends_with(".data"))
+            .collect();
+        assert_eq!(
+            segments.len(),
+            1,
+            "the publisher's data segment: {segments:?}"
+        );
+        std::fs::remove_file(format!("/dev/shm/{}", segments[0])).unwrap();
+        let late = channel.subscriber_polled().unwrap();
+        tx.send(&Measurement::default(), 1).unwrap();
+        assert_eq!(late.drain(|_, _| ()).unwrap(), 0);
+        assert!(late.failed_connections() > 0, "the failure was not counted");
+        assert_eq!(first.drain(|_, _| ()).unwrap(), 1);
+        assert_eq!(tx.missed(), 0);
+        drop((tx, first, late, channel, node));
+        node::remove_graph_resources(&graph_name).unwrap();
+    }
+
+    /// A subscriber whose connection the publisher cannot open (here: made unreadable to it) is
+    /// still listed by the service: a lossless publisher's sample that does not reach it is
+    /// counted as missed, and said.
+    #[test]
+    fn a_lossless_sample_that_misses_a_listed_subscriber_is_counted() {
+        let graph_name = format!("tportsmiss{}", std::process::id());
+        let node = node::create(&graph_name, Role::Tool, 0).unwrap();
+        let channel = open(&node, graph::DRONE_MEASUREMENT, 0).unwrap();
+        let tx = channel.publisher(Role::Plant, Delivery::Lossless).unwrap();
+        let rx = channel.subscriber_polled().unwrap();
+        let name = iceoryx2::testing::connection_name(
+            tx.publisher.id().value(),
+            rx.subscriber.id().value(),
+        );
+        let name = String::from_utf8_lossy(name.as_bytes()).into_owned();
+        let files: Vec<_> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.to_string_lossy().contains(&name))
+            .collect();
+        assert_eq!(
+            files.len(),
+            1,
+            "the subscriber's side of the connection: {files:?}"
+        );
+        use std::os::unix::fs::PermissionsExt;
+        let unreadable = std::fs::Permissions::from_mode(0o200);
+        std::fs::set_permissions(&files[0], unreadable).unwrap();
+        tx.send(&Measurement::default(), 0).unwrap();
+        assert_eq!(
+            tx.missed(),
+            1,
+            "the sample reached no subscriber, and was not counted"
+        );
+        assert_eq!(rx.drain(|_, _| ()).unwrap(), 0);
+        drop((tx, rx, channel, node));
+        node::remove_graph_resources(&graph_name).unwrap();
     }
 }

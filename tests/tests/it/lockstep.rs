@@ -61,9 +61,10 @@ fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
     let allowed = althold_runtime::rt::allowed_cpus();
     let loop_cpu = allowed[0];
     let pinned = althold_tests::config_file(&format!("[graph]\nlockstep_cpus = [{loop_cpu}]\n"));
-    let mut pinned_log = String::new();
-    let mut run = |config: &Path| {
-        let g = lockstep(
+    // Each run's recording and log: a difference names the mode and shows its log.
+    let run = |mode: &str, config: &Path| {
+        let mut g = Graph::start(
+            Path::new(BIN),
             "spin",
             &[
                 "--lockstep",
@@ -75,18 +76,33 @@ fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
                 config.to_str().unwrap(),
             ],
         );
-        if config == pinned.as_path() {
-            pinned_log = g.log();
-        }
-        althold_recorder::mcap_io::read(&g.run_dir()).expect("read the recording")
+        let status = g.wait(Duration::from_secs(120)).expect("run timed out");
+        assert!(
+            status.success(),
+            "the {mode} lockstep run failed ({status}):\n{}",
+            g.log()
+        );
+        assert!(
+            shm_leftovers(&g.name).is_empty(),
+            "{mode}: leftovers: {:?}",
+            shm_leftovers(&g.name)
+        );
+        assert!(g.children().is_empty(), "{mode}: orphan processes");
+        let recording = althold_recorder::mcap_io::read(&g.run_dir()).expect("read the recording");
+        (recording, g.log())
     };
-    let (a, b, c, d) = (
-        run(&event_driven),
-        run(&polling),
-        run(&default),
-        run(&pinned),
+    let (a, a_log) = run("event-driven", &event_driven);
+    let runs = [
+        ("polling", run("polling", &polling)),
+        ("default", run("default", &default)),
+        ("pinned", run("pinned", &pinned)),
+    ];
+    assert_eq!(
+        a.drone_measurements.len(),
+        500,
+        "event-driven: the drone's measurements\n{a_log}"
     );
-    assert_eq!(a.drone_measurements.len(), 500);
+    let pinned_log = &runs[2].1.1;
     for role in ["plant", "link", "controller"] {
         let line = format!("pinned (graph.lockstep_cpus) cpus=[{loop_cpu}]");
         assert!(
@@ -106,25 +122,29 @@ fn polling_event_driven_and_pinned_lockstep_record_the_same_messages() {
             "recorder not pinned to {others:?}:\n{pinned_log}"
         );
     }
-    for other in [&b, &c, &d] {
-        assert_eq!(a.counts, other.counts);
-        assert_eq!(a.drone_measurements, other.drone_measurements);
-        assert_eq!(a.gnc_measurements, other.gnc_measurements);
-        assert_eq!(a.gnc_commands, other.gnc_commands);
-        assert_eq!(a.drone_commands, other.drone_commands);
-        assert_eq!(
-            format!("{:?}", a.references),
-            format!("{:?}", other.references)
-        );
-        assert_eq!(format!("{:?}", a.events), format!("{:?}", other.events));
-        assert_eq!(
-            format!("{:?}", a.link_events),
-            format!("{:?}", other.link_events)
-        );
-        assert_eq!(
-            format!("{:?}", a.supervision),
-            format!("{:?}", other.supervision)
-        );
+    // Compared as their Debug text: a difference in any bit of a value shows.
+    let channels = |r: &althold_recorder::mcap_io::Recording| {
+        [
+            ("counts", format!("{:?}", r.counts)),
+            ("drone measurements", format!("{:?}", r.drone_measurements)),
+            ("ground measurements", format!("{:?}", r.gnc_measurements)),
+            ("commands", format!("{:?}", r.gnc_commands)),
+            ("drone commands", format!("{:?}", r.drone_commands)),
+            ("references", format!("{:?}", r.references)),
+            ("events", format!("{:?}", r.events)),
+            ("link events", format!("{:?}", r.link_events)),
+            ("supervision events", format!("{:?}", r.supervision)),
+        ]
+    };
+    let expected = channels(&a);
+    for (mode, (other, log)) in &runs {
+        for ((what, want), (_, got)) in expected.iter().zip(channels(other)) {
+            assert_eq!(
+                want, &got,
+                "{mode} lockstep recorded other {what} than event-driven\n--- {mode}:\n{log}\n\
+                 --- event-driven:\n{a_log}"
+            );
+        }
     }
 }
 
