@@ -456,8 +456,9 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tx<T> {
         Ok(())
     }
 
-    /// Samples that reached fewer subscribers than the service listed when they were sent
-    /// (lossless publishers only; see [`Self::publish`]).
+    /// Samples that reached fewer subscribers than the service listed just before they were
+    /// sent (lossless publishers only: a subscriber that could not be connected, or one that
+    /// left as the sample went out). Each is said in the log.
     pub fn missed(&self) -> u64 {
         self.missed.get()
     }
