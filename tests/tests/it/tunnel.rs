@@ -589,30 +589,17 @@ fn fly_with_a_network_cut(
         let Ok(r) = althold_recorder::mcap_io::read(&ground.run_dir()) else {
             return false;
         };
-        let last = r
-            .supervision
-            .iter()
-            .filter(|(_, e)| {
-                matches!(
-                    e.kind,
-                    kind::FAILSAFE_HOLD
-                        | kind::FAILSAFE_HOVER
-                        | kind::FAILSAFE_LAND
-                        | kind::FAILSAFE_RESUME
-                )
-            })
-            .max_by_key(|(_, e)| e.k)
-            .map(|(_, e)| *e);
+        let events: Vec<_> = r.supervision.iter().map(|(_, e)| *e).collect();
         let newest = r.drone_measurements.iter().map(|(_, m)| m.seq).max();
         // After a cut longer than the lease the drone's tunnel restarts (commands stop for a
         // moment again): the loop is back once that is behind it too.
         let restarted = !tunnel_restarts
-            || r.supervision.iter().any(|(_, e)| {
+            || events.iter().any(|e| {
                 e.kind == kind::RESTARTED && e.role == althold_wire::graph::Role::Tunnel as u32
             });
         restarted
-            && matches!((last, newest), (Some(l), Some(n))
-                if l.kind == kind::FAILSAFE_RESUME && l.k > 16 && n >= l.k + 16 + 140)
+            && matches!((back_for_good(&failsafe_of(&events)), newest), (Some(k), Some(n))
+                if k > 16 && n >= k + 16 + 140)
     };
     let start = std::time::Instant::now();
     while !settled() && start.elapsed() < Duration::from_secs(120) {
@@ -653,18 +640,106 @@ fn last_lines(ground: &Graph, drone: &Graph) -> String {
 /// The failsafe's transitions among `events`, printed; the last must be a resume (the loop
 /// flew on to the end), and from a second after it each command drives the plant 6 samples
 /// after its measurement (what a loaded debug build holds, as in the 60 s test).
+/// The drone's failsafe transitions (hold, hover, land, resume) among `events`, by k.
+fn failsafe_of(
+    events: &[althold_wire::sample::SupervisionEvent],
+) -> Vec<althold_wire::sample::SupervisionEvent> {
+    use althold_wire::graph::Role;
+    use althold_wire::sample::supervision_kind as kind;
+    let mut failsafe: Vec<_> = events
+        .iter()
+        .copied()
+        .filter(|e| {
+            e.role == Role::Plant as u32
+                && matches!(
+                    e.kind,
+                    kind::FAILSAFE_HOLD
+                        | kind::FAILSAFE_HOVER
+                        | kind::FAILSAFE_LAND
+                        | kind::FAILSAFE_RESUME
+                )
+        })
+        .collect();
+    failsafe.sort_by_key(|e| e.k);
+    failsafe
+}
+
+/// The k of the resume that brought the loop back for good: the first resume after the
+/// failsafe last went beyond a hold (hovered or landed: the cut), or its first resume if it
+/// never did. A hold resumed later is a loaded machine's late commands (seen in CI, round trip
+/// p99 1.3 s: holds at k 463 and 468, each resumed a sample later, as the test stopped the
+/// drone), not the loop failing to come back. None unless the last transition is a resume.
+fn back_for_good(failsafe: &[althold_wire::sample::SupervisionEvent]) -> Option<u64> {
+    use althold_wire::sample::supervision_kind as kind;
+    if failsafe.last()?.kind != kind::FAILSAFE_RESUME {
+        return None;
+    }
+    let escalated = failsafe
+        .iter()
+        .rposition(|e| matches!(e.kind, kind::FAILSAFE_HOVER | kind::FAILSAFE_LAND));
+    failsafe[escalated.map_or(0, |i| i + 1)..]
+        .iter()
+        .find(|e| e.kind == kind::FAILSAFE_RESUME)
+        .map(|e| e.k)
+}
+
+/// The loop is back for good at the first resume after the failsafe last hovered or landed;
+/// holds resumed after it do not move it, and a failsafe that did not end resumed is not back.
+#[test]
+fn the_loop_is_back_at_the_resume_after_the_cut_not_after_a_late_command() {
+    let _share = share(Share::Light);
+    use althold_wire::graph::Role;
+    use althold_wire::sample::SupervisionEvent;
+    use althold_wire::sample::supervision_kind::{
+        FAILSAFE_HOLD as H, FAILSAFE_HOVER as V, FAILSAFE_LAND as L, FAILSAFE_RESUME as R,
+    };
+    let of = |ks: &[(u64, u32)]| {
+        let events: Vec<_> = ks
+            .iter()
+            .map(|&(k, kind)| SupervisionEvent {
+                k,
+                kind,
+                role: Role::Plant as u32,
+                ..Default::default()
+            })
+            .collect();
+        back_for_good(&failsafe_of(&events))
+    };
+    // CI at 7c9b629: the cut, its resume, then two holds of late commands as the test stopped.
+    let late = [
+        (79, H),
+        (89, V),
+        (109, L),
+        (303, R),
+        (463, H),
+        (464, R),
+        (468, H),
+        (469, R),
+    ];
+    assert_eq!(of(&late), Some(303));
+    // CI at f49aadd: the loop went down again after the resume and never came back.
+    let down = [
+        (77, H),
+        (87, V),
+        (107, L),
+        (363, R),
+        (430, H),
+        (440, V),
+        (460, L),
+    ];
+    assert_eq!(of(&down), None);
+    assert_eq!(of(&[&down[..], &[(600, R)]].concat()), Some(600));
+    assert_eq!(of(&[(50, H), (55, R)]), Some(55));
+    assert_eq!(of(&[]), None);
+}
+
 fn failsafe_and_resume(
     events: &[althold_wire::sample::SupervisionEvent],
     m: &[althold_wire::sample::Measurement],
     logs: &str,
 ) -> Vec<althold_wire::sample::SupervisionEvent> {
-    use althold_wire::graph::Role;
     use althold_wire::sample::{NO_COMMAND, supervision_kind as kind};
-    let failsafe: Vec<_> = events
-        .iter()
-        .copied()
-        .filter(|e| e.role == Role::Plant as u32)
-        .collect();
+    let failsafe = failsafe_of(events);
     println!(
         "failsafe (k, kind): {:?}",
         failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>()
@@ -676,22 +751,23 @@ fn failsafe_and_resume(
         "the loop resumed and stayed: {:?}\n{logs}",
         failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>()
     );
+    let resumed = back_for_good(&failsafe).expect("the last transition is a resume");
     let after: Vec<_> = m
         .iter()
-        .filter(|s| s.seq > last.k + 16 && s.applied_cmd_seq != NO_COMMAND)
+        .filter(|s| s.seq > resumed + 16 && s.applied_cmd_seq != NO_COMMAND)
         .collect();
     let exact = after
         .iter()
         .filter(|s| s.seq == s.applied_cmd_seq + 6)
         .count();
     println!(
-        "after the resume at k = {}: {exact} of {} samples with loop delay 6",
-        last.k,
+        "after the resume at k = {resumed}: {exact} of {} samples with loop delay 6",
         after.len()
     );
     assert!(
         after.len() >= 100,
-        "the loop flew on: {} samples after the last resume (failsafe {:?}, last sample k = {:?})\n{logs}",
+        "the loop flew on: {} samples after the resume at k = {resumed} (failsafe {:?}, last \
+         sample k = {:?})\n{logs}",
         after.len(),
         failsafe.iter().map(|e| (e.k, e.kind)).collect::<Vec<_>>(),
         m.last().map(|s| s.seq)
