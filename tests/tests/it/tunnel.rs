@@ -637,9 +637,6 @@ fn last_lines(ground: &Graph, drone: &Graph) -> String {
     )
 }
 
-/// The failsafe's transitions among `events`, printed; the last must be a resume (the loop
-/// flew on to the end), and from a second after it each command drives the plant 6 samples
-/// after its measurement (what a loaded debug build holds, as in the 60 s test).
 /// The drone's failsafe transitions (hold, hover, land, resume) among `events`, by k.
 fn failsafe_of(
     events: &[althold_wire::sample::SupervisionEvent],
@@ -733,6 +730,10 @@ fn the_loop_is_back_at_the_resume_after_the_cut_not_after_a_late_command() {
     assert_eq!(of(&[]), None);
 }
 
+/// The failsafe's transitions among `events`, printed; the last must be a resume (the loop
+/// flew on to the end), and from a second after the resume that ended the cut
+/// (`back_for_good`) each command drives the plant 6 samples after its measurement (what a
+/// loaded debug build holds, as in the 60 s test).
 fn failsafe_and_resume(
     events: &[althold_wire::sample::SupervisionEvent],
     m: &[althold_wire::sample::Measurement],
